@@ -1,0 +1,325 @@
+"""The ``atm4d`` command line.
+
+Sub-commands::
+
+    atm4d plan SCENARIO [--mode ...] [--variant ...] [--polyhedron ...] [--order ...] [--seed N]
+                        [--time-limit SEC] [--formulation fast|baseline] [--out plans.json]
+                        [--set section.field=value ...]
+    atm4d validate plans.json
+    atm4d montecarlo plans.json [--runs 100000] [--seed 0] [--out-png hist.png]
+    atm4d scenarios
+
+Exit codes: 0 success (``plan`` also when some UAVs are rejected), 1 a check failed
+(``validate``: a violation; ``montecarlo``: a collision), 2 bad input (invalid scenario,
+option or plan file; the message is printed without a traceback).
+
+Adding a sub-command
+--------------------
+Argument parsing happens only in :func:`main`; each sub-command's code is imported lazily, so
+``atm4d --help`` and ``atm4d scenarios`` never import SCIP, Zenoh or rerun. To add one (e.g.
+``nm``, ``agent``, ``swarm``, ``reproduce``, ``faults``):
+
+1. write its handler ``def run(args: argparse.Namespace) -> int`` in its own module (the handler
+   may import anything; it returns the exit code and may raise ConfigError for bad input);
+2. write a light ``def _args_nm(p: argparse.ArgumentParser) -> None`` here that adds its
+   arguments (no heavy imports);
+3. register both: ``COMMANDS["nm"] = ("nm.main", "run")`` and
+   ``ARGUMENTS["nm"] = ("one-line help", _args_nm)``.
+
+``COMMANDS`` maps a sub-command name to ``(module, function)``; the module is imported only
+when that sub-command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Any, Callable
+
+from .errors import ConfigError, PlanFormatError, SolverError
+
+Handler = Callable[[argparse.Namespace], int]
+
+#: sub-command name -> (module, function); imported only when the sub-command runs.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "plan": ("common.cli", "cmd_plan"),
+    "validate": ("common.cli", "cmd_validate"),
+    "montecarlo": ("common.cli", "cmd_montecarlo"),
+    "scenarios": ("common.cli", "cmd_scenarios"),
+}
+
+EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
+
+MODES = ("distributed", "centralized")
+VARIANTS = ("dodecahedron", "bound", "optimum")
+POLYHEDRA = ("dodecahedron", "cube", "octahedron", "icosahedron")
+ORDERS = ("arrival", "random", "shortest")
+FORMULATIONS = ("fast", "baseline")
+
+
+# --------------------------------------------------------------------------- argument adders
+
+
+def _args_plan(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="scenario file or packaged name (see `atm4d scenarios`)")
+    p.add_argument("--mode", choices=MODES, default="distributed")
+    p.add_argument("--variant", choices=VARIANTS, default="dodecahedron")
+    p.add_argument("--polyhedron", choices=POLYHEDRA, default="dodecahedron")
+    p.add_argument("--order", choices=ORDERS, default="arrival", help="planning order of the requests")
+    p.add_argument("--seed", type=int, default=None, help="overrides the scenario's seed (generator and order)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="planning.time_limit_s per solve")
+    p.add_argument("--formulation", choices=FORMULATIONS, default="fast")
+    p.add_argument("--out", default=None, metavar="PLANS.json", help="write the plan file here")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override a parameter, e.g. planning.time_limit_s=5 (repeatable; value parsed as TOML, else a string)",
+    )
+
+
+def _args_validate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("plans", help="plan file (atm4d.plans/1)")
+
+
+def _args_montecarlo(p: argparse.ArgumentParser) -> None:
+    p.add_argument("plans", help="plan file (atm4d.plans/1)")
+    p.add_argument("--runs", type=int, default=100_000, help="number of noisy simulations")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out-png", default=None, metavar="FILE.png", help="histogram of the min pair distance")
+
+
+def _args_scenarios(p: argparse.ArgumentParser) -> None:
+    del p  # no arguments
+
+
+#: sub-command name -> (help, function adding its arguments). Keep these light.
+ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
+    "plan": ("plan a scenario and write a plan file", _args_plan),
+    "validate": ("check a plan file with the independent validator", _args_validate),
+    "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's controls", _args_montecarlo),
+    "scenarios": ("list the packaged scenarios", _args_scenarios),
+}
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _err(msg: str) -> None:
+    print(f"atm4d: error: {msg}", file=sys.stderr)
+
+
+def parse_value(text: str) -> Any:
+    """A ``--set`` value: TOML syntax (``5``, ``0.5``, ``true``, ``[0.1, 0.1, 0.1]``, ``"x"``), else the raw string."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``["planning.time_limit_s=5", ...]`` -> ``{"planning": {"time_limit_s": 5}}``."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        section, dot, name = key.strip().partition(".")
+        if not sep or not dot or not section or not name or "." in name:
+            raise ConfigError(f"--set expects section.field=value, got {item!r}")
+        out.setdefault(section, {})[name] = parse_value(value.strip())
+    return out
+
+
+def _progress(done: int, total: int, message: str) -> None:
+    line = f"[{done}/{total}] {message}"
+    if sys.stderr.isatty():
+        print(f"\r\033[K{line}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+    else:
+        print(line, file=sys.stderr, flush=True)
+
+
+def _fmt(x: float, spec: str = ".2f") -> str:
+    return format(x, spec)
+
+
+def summary_lines(run: Any) -> list[str]:
+    """The per-UAV summary table of a RunResult and its totals, as lines."""
+    dt = run.params.planning.dt_s
+    rows = [("uav", "status", "arrival", "flying_s", "solve_s")]
+    for o in run.outcomes:
+        if o.admitted and o.plan is not None:
+            status, arr, fly = "admitted", str(o.plan.arrival_step), _fmt(o.plan.arrival_step * dt, ".1f")
+        else:
+            status, arr, fly = f"rejected ({o.reason or 'no reason given'})", "-", "-"
+        rows.append((o.request.uav_id, status, arr, fly, _fmt(o.solve_time_s)))
+    widths = [max(len(r[i]) for r in rows) for i in range(5)]
+    lines = ["  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    total_solve = sum(o.solve_time_s for o in run.outcomes)
+    lines.append("")
+    lines.append(
+        f"{run.mode} / {run.variant} / {run.polyhedron} / {run.formulation}: "
+        f"admitted {len(run.admitted)}/{len(run.outcomes)}, "
+        f"aggregate flying time {run.aggregate_flying_time_s:.1f} s, "
+        f"total solve time {total_solve:.2f} s (wall {run.wall_time_s:.2f} s)"
+    )
+    return lines
+
+
+def _read_plans(path: str) -> Any:
+    from .planfile import read_plan_file
+
+    try:
+        return read_plan_file(path)
+    except (PlanFormatError, ConfigError, OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read plan file {path!r}: {exc}") from None
+
+
+# --------------------------------------------------------------------------- handlers
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    """``atm4d plan``: load, plan, print the summary, write the plan file."""
+    from scenarios.loader import load_scenario
+
+    overrides = parse_overrides(args.overrides)
+    if args.time_limit is not None:
+        overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
+    scenario = load_scenario(args.scenario, seed=args.seed, overrides=overrides)
+
+    from .planner import run_scenario
+
+    print(
+        f"scenario {scenario.name}: {len(scenario.requests)} UAVs, l = {scenario.params.airspace.edge_m:g} m, "
+        f"T = {scenario.params.planning.horizon_steps}, seed {scenario.seed}",
+        file=sys.stderr,
+    )
+    run = run_scenario(
+        scenario.requests,
+        scenario.params,
+        mode=args.mode,
+        variant=args.variant,
+        polyhedron=args.polyhedron,
+        order=args.order,
+        seed=scenario.seed,
+        formulation=args.formulation,
+        progress=_progress,
+    )
+    print("\n".join(summary_lines(run)))
+    if args.out:
+        from .planfile import write_plan_file
+
+        write_plan_file(run, args.out)
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    """``atm4d validate``: independent check of every plan in a plan file."""
+    run = _read_plans(args.plans)
+    from .validator import validate_run
+
+    violations = list(validate_run(run))
+    n_plans = sum(1 for o in run.outcomes if o.admitted and o.plan is not None)
+    if not violations:
+        print(f"OK: {n_plans} plans, 0 violations")
+        return EXIT_OK
+    for v in violations:
+        print(f"VIOLATION: {v}")
+    print(f"FAILED: {n_plans} plans, {len(violations)} violations")
+    return EXIT_FAIL
+
+
+def cmd_montecarlo(args: argparse.Namespace) -> int:
+    """``atm4d montecarlo``: noisy simulation of the admitted plans under their open-loop controls."""
+    if args.runs < 1:
+        raise ConfigError(f"--runs must be >= 1, got {args.runs}")
+    run = _read_plans(args.plans)
+    plans = [o.plan for o in run.outcomes if o.admitted and o.plan is not None]
+    if not plans:
+        raise ConfigError(f"{args.plans}: no admitted plans to simulate")
+    from .montecarlo import monte_carlo
+
+    result = monte_carlo(plans, run.params, runs=args.runs, seed=args.seed)
+    summary = result.summary() if callable(getattr(result, "summary", None)) else str(result)
+    print(summary)
+    if args.out_png:
+        _histogram(result, args.out_png)
+        print(f"wrote {args.out_png}")
+    return EXIT_FAIL if int(getattr(result, "collisions", 0)) > 0 else EXIT_OK
+
+
+def _histogram(result: Any, path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    d = np.asarray(result.min_distances_m, dtype=float).reshape(-1)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.hist(d, bins=100, density=True)
+    ax.set_xlabel("minimum pair distance (m)")
+    ax.set_ylabel("empirical PDF")
+    ax.set_title(f"Monte Carlo, {getattr(result, 'runs', '?')} runs")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    """``atm4d scenarios``: name and description of every packaged scenario."""
+    del args
+    from scenarios.loader import list_scenarios, load_scenario
+
+    names = list_scenarios()
+    width = max((len(n) for n in names), default=0)
+    for name in names:
+        try:
+            desc = load_scenario(name).description
+        except ConfigError as exc:  # a broken packaged file should not hide the others
+            desc = f"(invalid: {exc})"
+        print(f"{name.ljust(width)}  {desc}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- entry point
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="atm4d", description="Safe 4D trajectory planning for many UAVs.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        help_text, add_args = ARGUMENTS.get(name, ("", lambda p: None))
+        add_args(sub.add_parser(name, help=help_text, description=help_text))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the ``atm4d`` command; returns the exit code (see the module docstring)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error (2)
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    module_name, func_name = COMMANDS[args.command]
+    handler: Handler = getattr(importlib.import_module(module_name), func_name)
+    try:
+        return int(handler(args))
+    except ConfigError as exc:
+        _err(str(exc))
+        return EXIT_BAD_INPUT
+    except SolverError as exc:
+        _err(f"solver failed: {exc}")
+        return EXIT_FAIL
+    except KeyboardInterrupt:
+        _err("interrupted")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,437 @@
+"""Scenario files (TOML) and their loader.
+
+A scenario is a TOML file with
+
+* top-level keys ``name`` (default: the file's stem), ``description`` (default ``""``) and
+  ``seed`` (int >= 0, default 0);
+* optional tables ``[airspace]``, ``[vehicle]``, ``[safety]`` and ``[planning]`` whose keys
+  override the fields of :class:`common.params.Params` (defaults = Section 6.1);
+* exactly one of
+
+  - explicit ``[[uav]]`` entries with ``id`` (str), ``start`` (3 numbers, m), ``target``
+    (3 numbers, m), and *at most one* of ``velocity`` (3 numbers, m/s) or ``speed_m_s``
+    (number >= 0, direction towards the centre of the flying zone: velocity
+    ``-s * p / |p|`` for a start ``p``); with neither the UAV starts at rest. Optional
+    ``prev_control_n`` (3 numbers, N) and a ``[uav.vehicle]`` table whose keys override the
+    scenario's ``[vehicle]`` for that UAV only;
+  - a ``[generator]`` table (see below).
+
+Every unknown key, at the top level, in any table, in a ``[[uav]]`` entry or in its
+``[uav.vehicle]`` table, raises :class:`~common.errors.ConfigError` naming the key and where it is.
+Starts and targets must lie in the flying zone (``|coordinate| <= l/2``).
+
+Generator ``kind = "pool"``
+---------------------------
+Keys: ``kind`` (``"pool"``), ``count`` (number of UAVs, >= 1), ``pool``, ``speed_min_m_s``
+(default 0), ``speed_max_m_s`` (default 5), ``distinct_starts`` (default true),
+``distinct_targets`` (default true), ``target_not_start`` (default true).
+
+Pools (``h = l/2``, ``l = airspace.edge_m``), in this fixed order:
+
+* ``"corners_edges_faces"`` (default): the 26 points of ``{-h, 0, h}^3`` without the centre,
+  i.e. 8 corners, 12 edge midpoints and 6 face centres -- Section 6.1 lists the 9 points
+  ``[h, {h,0,-h}, {h,0,-h}]`` of the face at +x and "similarly" on all six faces. Order:
+  ``itertools.product((-h, 0, h), repeat=3)`` with ``(0, 0, 0)`` removed.
+* ``"corners_faces"``: the 14 points of the paper's short wording ("the corners and the centre
+  of each face"), i.e. the 8 corners then the 6 face centres, in the same product order.
+
+Sampling rule, with ``rng = numpy.random.default_rng(seed)`` and ``n = len(pool)``; the three
+draws are made in this order, from the one generator:
+
+1. starts: ``rng.choice(n, size=count, replace=False)`` if ``distinct_starts`` (then
+   ``count <= n``), else ``rng.integers(0, n, size=count)``; UAV ``k`` (ids ``uav1`` ..
+   ``uavN``) starts at ``pool[starts[k]]``;
+2. targets, for ``k = 0 .. count-1`` in turn: the candidates are the pool indices in increasing
+   order, minus the targets already drawn (if ``distinct_targets``, i.e. without replacement),
+   minus UAV ``k``'s own start (if ``target_not_start``); the target is
+   ``candidates[rng.integers(0, len(candidates))]``. Only when the last UAVs are left with no
+   candidate (possible only for ``count == n`` with both rules) are all targets drawn again,
+   continuing the same generator stream;
+3. speeds: ``rng.uniform(speed_min_m_s, speed_max_m_s, size=count)``; a UAV at ``p`` with
+   speed ``s`` gets velocity ``-s * p / |p|`` (towards the centre).
+
+The ``seed`` argument of :func:`load_scenario` overrides the file's ``seed``; so both the
+generated UAVs and ``Scenario.seed`` (which the planner uses for ``order="random"``) follow it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from common.errors import ConfigError
+from common.params import Airspace, Params, Planning, Safety, Vehicle, section_from_dict
+from common.types import UavRequest, check_uav_id
+
+__all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
+
+SECTIONS: dict[str, type] = {"airspace": Airspace, "vehicle": Vehicle, "safety": Safety, "planning": Planning}
+TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", *SECTIONS})
+UAV_KEYS = frozenset({"id", "start", "target", "velocity", "speed_m_s", "prev_control_n", "vehicle"})
+GENERATOR_KEYS = frozenset(
+    {"kind", "count", "pool", "speed_min_m_s", "speed_max_m_s", "distinct_starts", "distinct_targets", "target_not_start"}
+)
+GENERATOR_KINDS = ("pool",)
+POOLS = ("corners_edges_faces", "corners_faces")
+MAX_UAVS = 1000
+_EDGE_TOL_M = 1e-9
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A loaded scenario: parameters and the UAVs' requests, ready for the planner.
+
+    Attributes
+    ----------
+    name, description : str
+    params : Params
+        The file's tables applied over the defaults (and any ``overrides``).
+    requests : tuple of UavRequest
+        In file order (generated UAVs: ``uav1`` .. ``uavN``).
+    seed : int
+        The effective seed (argument of :func:`load_scenario` if given, else the file's).
+    source : Path or None
+        The file the scenario was read from (None for :func:`scenario_from_dict`).
+    """
+
+    name: str
+    description: str
+    params: Params
+    requests: tuple[UavRequest, ...]
+    seed: int
+    source: Path | None = None
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _unknown(data: Mapping[str, Any], allowed: frozenset[str], where: str) -> None:
+    unknown = set(data) - set(allowed)
+    if unknown:
+        raise ConfigError(f"unknown key(s) in {where}: {sorted(unknown)} (allowed: {sorted(allowed)})")
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _number(x: Any, what: str, minimum: float | None = None) -> float:
+    if not _is_number(x):
+        raise ConfigError(f"{what} must be a finite number, got {x!r}")
+    if minimum is not None and x < minimum:
+        raise ConfigError(f"{what} must be >= {minimum}, got {x!r}")
+    return float(x)
+
+
+def _vec3(x: Any, what: str) -> tuple[float, float, float]:
+    if not isinstance(x, list) or len(x) != 3 or not all(_is_number(v) for v in x):
+        raise ConfigError(f"{what} must be a list of 3 finite numbers, got {x!r}")
+    return (float(x[0]), float(x[1]), float(x[2]))
+
+
+def _bool(x: Any, what: str) -> bool:
+    if not isinstance(x, bool):
+        raise ConfigError(f"{what} must be true or false, got {x!r}")
+    return x
+
+
+def _seed(x: Any, what: str) -> int:
+    if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+        raise ConfigError(f"{what} must be an integer >= 0, got {x!r}")
+    return x
+
+
+def _towards_centre(p: tuple[float, float, float], speed_m_s: float, what: str) -> tuple[float, float, float]:
+    norm = math.sqrt(sum(c * c for c in p))
+    if speed_m_s == 0.0:
+        return (0.0, 0.0, 0.0)
+    if norm == 0.0:
+        raise ConfigError(f"{what}: speed_m_s needs a start away from the centre (direction undefined)")
+    return tuple(-speed_m_s * c / norm + 0.0 for c in p)  # type: ignore[return-value]  # +0.0: no -0.0
+
+
+def _check_in_zone(p: tuple[float, float, float], params: Params, what: str) -> None:
+    h = params.airspace.half_edge_m
+    if any(abs(c) > h + _EDGE_TOL_M for c in p):
+        raise ConfigError(f"{what} {list(p)} lies outside the flying zone |coordinate| <= {h:g} m")
+
+
+def pool_points(pool: str, edge_m: float) -> np.ndarray:
+    """The candidate start/target points of a pool, in the documented fixed order, shape (n, 3)."""
+    h = 0.5 * edge_m
+    pts = [p for p in itertools.product((-h, 0.0, h), repeat=3) if any(c != 0.0 for c in p)]
+    if pool == "corners_edges_faces":
+        chosen = pts
+    elif pool == "corners_faces":
+        corners = [p for p in pts if all(c != 0.0 for c in p)]
+        faces = [p for p in pts if sum(c != 0.0 for c in p) == 1]
+        chosen = corners + faces
+    else:
+        raise ConfigError(f"[generator] pool must be one of {POOLS}, got {pool!r}")
+    return np.array(chosen, dtype=float)
+
+
+# --------------------------------------------------------------------------- UAV tables
+
+
+def _explicit_uavs(entries: Any, params: Params) -> tuple[UavRequest, ...]:
+    if not isinstance(entries, list) or not entries:
+        raise ConfigError("[[uav]] must be a non-empty array of tables")
+    if len(entries) > MAX_UAVS:
+        raise ConfigError(f"at most {MAX_UAVS} [[uav]] entries, got {len(entries)}")
+    base_vehicle = dataclasses.asdict(params.vehicle)
+    seen: set[str] = set()
+    out = []
+    for k, entry in enumerate(entries, start=1):
+        where = f"[[uav]] #{k}"
+        if not isinstance(entry, dict):
+            raise ConfigError(f"{where} must be a table")
+        if "id" in entry and isinstance(entry["id"], str):
+            where = f"[[uav]] #{k} (id {entry['id']!r})"
+        _unknown(entry, UAV_KEYS, where)
+        for key in ("id", "start", "target"):
+            if key not in entry:
+                raise ConfigError(f"{where}: missing required key {key!r}")
+        try:
+            uav_id = check_uav_id(entry["id"])
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+        if uav_id in seen:
+            raise ConfigError(f"{where}: duplicate uav id {uav_id!r}")
+        seen.add(uav_id)
+        start = _vec3(entry["start"], f"{where} start")
+        target = _vec3(entry["target"], f"{where} target")
+        _check_in_zone(start, params, f"{where} start")
+        _check_in_zone(target, params, f"{where} target")
+        if "velocity" in entry and "speed_m_s" in entry:
+            raise ConfigError(f"{where}: give either 'velocity' or 'speed_m_s', not both")
+        if "velocity" in entry:
+            velocity = _vec3(entry["velocity"], f"{where} velocity")
+        elif "speed_m_s" in entry:
+            speed = _number(entry["speed_m_s"], f"{where} speed_m_s", minimum=0.0)
+            velocity = _towards_centre(start, speed, where)
+        else:
+            velocity = (0.0, 0.0, 0.0)
+        prev = _vec3(entry["prev_control_n"], f"{where} prev_control_n") if "prev_control_n" in entry else None
+        vehicle = None
+        if "vehicle" in entry:
+            overrides = entry["vehicle"]
+            vwhere = f"[uav.vehicle] of {where}"
+            if not isinstance(overrides, dict):
+                raise ConfigError(f"{vwhere} must be a table")
+            names = frozenset(f.name for f in dataclasses.fields(Vehicle))
+            _unknown(overrides, names, vwhere)
+            vehicle = section_from_dict(Vehicle, {**base_vehicle, **overrides}, vwhere)
+        out.append(
+            UavRequest(uav_id=uav_id, start_state=start + velocity, target_m=target, vehicle=vehicle, prev_control_n=prev)
+        )
+    return tuple(out)
+
+
+def _draw_targets(
+    rng: np.random.Generator, starts: np.ndarray, n: int, distinct: bool, not_start: bool
+) -> np.ndarray | None:
+    taken: set[int] = set()
+    targets = []
+    for s in starts:
+        cands = [i for i in range(n) if not (distinct and i in taken) and not (not_start and i == int(s))]
+        if not cands:
+            return None
+        t = cands[int(rng.integers(0, len(cands)))]
+        taken.add(t)
+        targets.append(t)
+    return np.array(targets, dtype=int)
+
+
+def _generated_uavs(gen: Any, params: Params, seed: int) -> tuple[UavRequest, ...]:
+    if not isinstance(gen, dict):
+        raise ConfigError("[generator] must be a table")
+    _unknown(gen, GENERATOR_KEYS, "[generator]")
+    kind = gen.get("kind", "pool")
+    if kind not in GENERATOR_KINDS:
+        raise ConfigError(f"[generator] kind must be one of {GENERATOR_KINDS}, got {kind!r}")
+    if "count" not in gen:
+        raise ConfigError("[generator]: missing required key 'count'")
+    count = gen["count"]
+    if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_UAVS:
+        raise ConfigError(f"[generator] count must be an integer in [1, {MAX_UAVS}], got {count!r}")
+    pool_name = gen.get("pool", "corners_edges_faces")
+    if not isinstance(pool_name, str):
+        raise ConfigError(f"[generator] pool must be a string, got {pool_name!r}")
+    pool = pool_points(pool_name, params.airspace.edge_m)
+    n = len(pool)
+    vmin = _number(gen.get("speed_min_m_s", 0.0), "[generator] speed_min_m_s", minimum=0.0)
+    vmax = _number(gen.get("speed_max_m_s", 5.0), "[generator] speed_max_m_s", minimum=0.0)
+    if vmax < vmin:
+        raise ConfigError(f"[generator] speed_max_m_s ({vmax:g}) must be >= speed_min_m_s ({vmin:g})")
+    distinct_starts = _bool(gen.get("distinct_starts", True), "[generator] distinct_starts")
+    distinct_targets = _bool(gen.get("distinct_targets", True), "[generator] distinct_targets")
+    not_start = _bool(gen.get("target_not_start", True), "[generator] target_not_start")
+    for flag, name in ((distinct_starts, "distinct_starts"), (distinct_targets, "distinct_targets")):
+        if flag and count > n:
+            raise ConfigError(f"[generator] count {count} exceeds the {n} points of pool {pool_name!r} with {name}")
+    if not_start and n < 2:
+        raise ConfigError("[generator] target_not_start needs a pool of at least 2 points")
+
+    rng = np.random.default_rng(seed)
+    if distinct_starts:
+        starts = rng.choice(n, size=count, replace=False)
+    else:
+        starts = rng.integers(0, n, size=count)
+    targets = None
+    for _ in range(10_000):  # a dead end needs count == n; each retry succeeds with prob. > 1/3
+        targets = _draw_targets(rng, starts, n, distinct_targets, not_start)
+        if targets is not None:
+            break
+    if targets is None:  # pragma: no cover - astronomically unlikely
+        raise ConfigError("[generator] could not draw targets satisfying the rules")
+    speeds = rng.uniform(vmin, vmax, size=count)
+
+    out = []
+    for k in range(count):
+        p = tuple(float(c) for c in pool[int(starts[k])])
+        v = _towards_centre(p, float(speeds[k]), f"[generator] uav{k + 1}")  # type: ignore[arg-type]
+        out.append(UavRequest(uav_id=f"uav{k + 1}", start_state=p + v, target_m=tuple(pool[int(targets[k])])))
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def scenario_from_dict(
+    data: Mapping[str, Any],
+    *,
+    seed: int | None = None,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+    default_name: str = "scenario",
+    source: Path | None = None,
+) -> Scenario:
+    """Build a :class:`Scenario` from the parsed TOML mapping (see the module docstring).
+
+    ``overrides`` (``{"planning": {"time_limit_s": 5}}``) are applied with :meth:`Params.replace`
+    after the file's tables and *before* the UAVs are built, so a generator follows an
+    overridden ``airspace.edge_m`` and per-UAV ``[uav.vehicle]`` tables extend the overridden
+    vehicle.
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError("a scenario must be a TOML table")
+    _unknown(data, TOP_KEYS, "the scenario's top level")
+    name = data.get("name", default_name)
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"name must be a non-empty string, got {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ConfigError(f"description must be a string, got {description!r}")
+    file_seed = _seed(data.get("seed", 0), "seed")
+    eff_seed = file_seed if seed is None else _seed(seed, "seed argument")
+
+    sections = {sec: section_from_dict(cls, data.get(sec, {}), f"[{sec}]") for sec, cls in SECTIONS.items()}
+    params = Params(**sections)
+    if overrides:
+        params = apply_overrides(params, overrides)
+
+    has_uav, has_gen = "uav" in data, "generator" in data
+    if has_uav == has_gen:
+        raise ConfigError("a scenario needs exactly one of [[uav]] entries or a [generator] table")
+    if has_uav:
+        requests = _explicit_uavs(data["uav"], params)
+    else:
+        requests = _generated_uavs(data["generator"], params, eff_seed)
+    return Scenario(name=name, description=description, params=params, requests=requests, seed=eff_seed, source=source)
+
+
+def apply_overrides(params: Params, overrides: Mapping[str, Mapping[str, Any]]) -> Params:
+    """``params.replace(**overrides)`` with unknown sections/fields rejected as ConfigError."""
+    changes: dict[str, dict[str, Any]] = {}
+    for sec, fields in overrides.items():
+        if sec not in SECTIONS:
+            raise ConfigError(f"unknown params section {sec!r} in overrides (allowed: {sorted(SECTIONS)})")
+        names = {f.name for f in dataclasses.fields(SECTIONS[sec])}
+        unknown = set(fields) - names
+        if unknown:
+            raise ConfigError(f"unknown key(s) in overrides of {sec}: {sorted(unknown)} (allowed: {sorted(names)})")
+        changes[sec] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in fields.items()}
+    try:
+        return params.replace(**changes)
+    except TypeError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _packaged() -> dict[str, Any]:
+    root = resources.files("scenarios")
+    return {p.name[: -len(".toml")]: p for p in root.iterdir() if p.name.endswith(".toml") and p.is_file()}
+
+
+def list_scenarios() -> list[str]:
+    """Names of the packaged scenarios (files ``scenarios/*.toml``), sorted."""
+    return sorted(_packaged())
+
+
+def scenario_path(path_or_name: str | Path) -> Path:
+    """Resolve a file path, or a bare name (``toy_6_2``) of a packaged scenario, to a file."""
+    p = Path(path_or_name)
+    if p.is_file():
+        return p
+    name = str(path_or_name)
+    packaged = _packaged()
+    if name in packaged and "/" not in name:
+        return Path(str(packaged[name]))
+    if name.endswith(".toml") or "/" in name or p.exists():
+        raise ConfigError(f"scenario file {name!r} not found")
+    raise ConfigError(f"unknown scenario {name!r}: not a file and not a packaged scenario {sorted(packaged)}")
+
+
+def load_scenario(
+    path_or_name: str | Path,
+    seed: int | None = None,
+    *,
+    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+) -> Scenario:
+    """Load a scenario file, or a packaged scenario by bare name.
+
+    Parameters
+    ----------
+    path_or_name : str or Path
+        A TOML file, or the name of a packaged scenario (see :func:`list_scenarios`).
+    seed : int, optional
+        Overrides the file's ``seed`` (generator draws and ``Scenario.seed``).
+    overrides : mapping, optional
+        ``{section: {field: value}}`` applied to the parameters before the UAVs are built.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ConfigError
+        Unknown scenario, unreadable or invalid TOML, an unknown key anywhere (the message names
+        the key and its table), or an invalid value.
+
+    Notes
+    -----
+    Generated UAVs follow the sampling rule of the module docstring exactly: with
+    ``rng = numpy.random.default_rng(seed)``, starts are drawn without replacement from the pool,
+    then each UAV's target without replacement from the pool minus its own start, then the
+    speeds uniform in ``[speed_min_m_s, speed_max_m_s]``, directed towards the centre.
+    """
+    path = scenario_path(path_or_name)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: invalid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc}") from None
+    try:
+        return scenario_from_dict(data, seed=seed, overrides=overrides, default_name=path.stem, source=path)
+    except ConfigError as exc:
+        raise ConfigError(f"{path.name}: {exc}") from None

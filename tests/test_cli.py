@@ -1,0 +1,206 @@
+"""The ``atm4d`` command line (common/cli.py).
+
+Tests of ``plan`` / ``validate`` / ``montecarlo`` need the planner, the plan file and the Monte
+Carlo modules; they are skipped while those modules do not exist yet.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common.cli import COMMANDS, main, parse_overrides, parse_value
+from common.errors import ConfigError
+
+TWO_CLOSE = """
+name = "two_close"
+[airspace]
+edge_m = 40.0
+[planning]
+horizon_steps = 20
+[[uav]]
+id = "a"
+start = [20.0, 0.0, 0.0]
+target = [-20.0, 0.0, 0.0]
+[[uav]]
+id = "b"
+start = [20.0, 0.5, 0.0]
+target = [-20.0, 10.0, 0.0]
+"""
+
+
+# --------------------------------------------------------------------------- no planner needed
+
+
+def test_help_and_usage_errors(capsys):
+    assert main(["--help"]) == 0
+    assert "plan" in capsys.readouterr().out
+    assert main([]) == 2
+    assert main(["nosuchcommand"]) == 2
+    assert main(["plan", "two_uav_demo", "--mode", "telepathic"]) == 2
+
+
+def test_every_command_is_importable():
+    import importlib
+
+    for name, (module, func) in COMMANDS.items():
+        assert callable(getattr(importlib.import_module(module), func)), name
+
+
+def test_scenarios_lists_packaged(capsys):
+    assert main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    for name in ("paper_6_1", "toy_6_2", "large_6_3_l70", "large_6_3_l100", "two_uav_demo"):
+        assert name in out
+
+
+def test_light_commands_import_no_heavy_modules():
+    code = (
+        "import sys; from common.cli import main; main(['scenarios']); main(['--help'])\n"
+        "heavy = [m for m in sys.modules if m.split('.')[0] in ('pyscipopt', 'zenoh', 'rerun', 'matplotlib', 'casadi')]\n"
+        "print(heavy)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "[]"
+
+
+def test_parse_value_and_overrides():
+    assert parse_value("5") == 5 and parse_value("0.5") == 0.5 and parse_value("true") is True
+    assert parse_value("[0.1, 0.2, 0.3]") == [0.1, 0.2, 0.3]
+    assert parse_value("until_arrival") == "until_arrival" and parse_value('"x y"') == "x y"
+    assert parse_overrides(["planning.time_limit_s=5", "safety.scope=until_arrival", "planning.horizon_steps = 3"]) == {
+        "planning": {"time_limit_s": 5, "horizon_steps": 3},
+        "safety": {"scope": "until_arrival"},
+    }
+    for bad in ["planning", "time_limit_s=5", "planning.=5", "a.b.c=1", ".x=1"]:
+        with pytest.raises(ConfigError):
+            parse_overrides([bad])
+
+
+@pytest.mark.parametrize(
+    "argv,fragment",
+    [
+        (["plan", "no_such_scenario"], "no_such_scenario"),
+        (["plan", "two_uav_demo", "--set", "planning.bogus=1"], "bogus"),
+        (["plan", "two_uav_demo", "--set", "nosection.x=1"], "nosection"),
+        (["plan", "two_uav_demo", "--set", "planning.horizon_steps=0"], "horizon_steps"),
+        (["plan", "two_uav_demo", "--set", "oops"], "section.field=value"),
+        (["plan", "two_uav_demo", "--time-limit", "-1"], "time_limit_s"),
+    ],
+)
+def test_plan_bad_input_exits_2_without_traceback(capsys, argv, fragment):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "Traceback" not in err
+
+
+def test_plan_bad_scenario_file_names_the_key(tmp_path, capsys):
+    p = tmp_path / "bad.toml"
+    p.write_text(TWO_CLOSE.replace('id = "b"', 'id = "b"\ncolour = "red"'))
+    assert main(["plan", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert "colour" in err and "[[uav]] #2" in err
+
+
+def test_validate_missing_file_exits_2(tmp_path, capsys):
+    pytest.importorskip("common.planfile")
+    assert main(["validate", str(tmp_path / "nope.json")]) == 2
+    assert "nope.json" in capsys.readouterr().err
+
+
+def test_validate_garbage_file_exits_2(tmp_path, capsys):
+    pytest.importorskip("common.planfile")
+    p = tmp_path / "garbage.json"
+    p.write_text('{"schema": "something else"}')
+    assert main(["validate", str(p)]) == 2
+    p.write_text("not json at all")
+    assert main(["validate", str(p)]) == 2
+
+
+# --------------------------------------------------------------------------- with the planner
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory):
+    """`atm4d plan two_uav_demo` once for the module: (exit code, stdout, stderr, plan file)."""
+    pytest.importorskip("common.planner")
+    pytest.importorskip("common.planfile")
+    out = tmp_path_factory.mktemp("plan") / "plans.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "common.cli", "plan", "two_uav_demo", "--time-limit", "10", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    return proc.returncode, proc.stdout, proc.stderr, out
+
+
+def test_plan_two_uav_demo(planned):
+    rc, out, err, path = planned
+    assert rc == 0, err
+    assert "alpha" in out and "bravo" in out
+    assert "admitted 2/2" in out and "aggregate flying time" in out and "total solve time" in out
+    assert "[2/2]" in err  # progress went to stderr
+    assert path.is_file()
+
+
+def test_validate_ok(planned, capsys):
+    _, _, _, path = planned
+    assert main(["validate", str(path)]) == 0
+    assert capsys.readouterr().out.strip() == "OK: 2 plans, 0 violations"
+
+
+def _tamper(obj, done: list) -> None:
+    """Scale the first control row found in the JSON by 10 (beyond u_max / Delta u)."""
+    if done:
+        return
+    if isinstance(obj, dict):
+        for key, value in obj.items():
+            if key in ("controls_n", "controls") and isinstance(value, list) and value and isinstance(value[0], list):
+                value[0] = [10.0 * float(c) + 50.0 for c in value[0]]
+                done.append(key)
+                return
+            _tamper(value, done)
+    elif isinstance(obj, list):
+        for value in obj:
+            _tamper(value, done)
+
+
+def test_validate_tampered_file_exits_1(planned, tmp_path, capsys):
+    _, _, _, path = planned
+    data = json.loads(path.read_text())
+    done: list = []
+    _tamper(data, done)
+    assert done, "no controls array found in the plan file"
+    bad = tmp_path / "tampered.json"
+    bad.write_text(json.dumps(data))
+    assert main(["validate", str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "VIOLATION" in out and "alpha" in out
+
+
+def test_plan_with_rejection_exits_0(tmp_path):
+    pytest.importorskip("common.planner")
+    p = tmp_path / "two_close.toml"
+    p.write_text(TWO_CLOSE)
+    proc = subprocess.run(
+        [sys.executable, "-m", "common.cli", "plan", str(p), "--set", "planning.time_limit_s=5"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "rejected" in proc.stdout and "admitted 1/2" in proc.stdout
+
+
+def test_montecarlo(planned, tmp_path, capsys):
+    pytest.importorskip("common.montecarlo")
+    _, _, _, path = planned
+    png = tmp_path / "hist.png"
+    assert main(["montecarlo", str(path), "--runs", "2000", "--seed", "1", "--out-png", str(png)]) == 0
+    assert capsys.readouterr().out.strip()
+    assert png.is_file() and png.stat().st_size > 0
