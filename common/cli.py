@@ -244,28 +244,37 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.plans}: no admitted plans to simulate")
     from .montecarlo import monte_carlo
 
-    result = monte_carlo(plans, run.params, runs=args.runs, seed=args.seed)
-    summary = result.summary() if callable(getattr(result, "summary", None)) else str(result)
-    print(summary)
+    def mc_progress(done: int, total: int) -> None:
+        _progress(done, total, "Monte Carlo runs")
+
+    result = monte_carlo(plans, run.params, runs=args.runs, seed=args.seed, progress=mc_progress)
+    print(result.summary())
     if args.out_png:
-        _histogram(result, args.out_png)
-        print(f"wrote {args.out_png}")
-    return EXIT_FAIL if int(getattr(result, "collisions", 0)) > 0 else EXIT_OK
+        if len(result.pair_ids) == 0:
+            print(f"no pairs of UAVs: {args.out_png} not written")
+        else:
+            _histogram(result, args.out_png)
+            print(f"wrote {args.out_png}")
+    return EXIT_FAIL if result.total_collisions > 0 else EXIT_OK
 
 
 def _histogram(result: Any, path: str) -> None:
+    """Empirical PDF of the per-run minimum pair distance, all pairs pooled (as Fig. 4)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    d = np.asarray(result.min_distances_m, dtype=float).reshape(-1)
+    d = np.asarray(result.min_distance_m, dtype=float).reshape(-1)
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.hist(d, bins=100, density=True)
-    ax.set_xlabel("minimum pair distance (m)")
+    for dm in sorted({float(x) for x in np.asarray(result.d_min_m).reshape(-1)}):
+        ax.axvline(dm, color="red", linestyle="--", linewidth=1, label=f"d_min = {dm:g} m")
+    ax.set_xlabel("minimum pair distance over the horizon (m)")
     ax.set_ylabel("empirical PDF")
-    ax.set_title(f"Monte Carlo, {getattr(result, 'runs', '?')} runs")
+    ax.set_title(f"Monte Carlo: {result.runs} runs, {len(result.pair_ids)} pairs, seed {result.seed}")
+    ax.legend(loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
