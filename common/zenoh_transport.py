@@ -1,0 +1,283 @@
+"""Zenoh binding of :class:`common.transport.Transport`, and the one place for connection flags.
+
+Every session this project opens goes through :func:`make_config`, which turns multicast and
+gossip scouting off and always sets explicit listen endpoints (Zenoh's default listen endpoint
+is all-interface). The defaults are loopback only: the NM is a router listening on
+``tcp/127.0.0.1:7447``, agents are clients connecting to it. Wildcard addresses
+(``0.0.0.0``, ``[::]``) are refused; multi-host use names a concrete interface address, e.g.
+``--listen tcp/192.0.2.10:7447`` on the NM and ``--connect tcp/192.0.2.10:7447`` on the agents.
+
+``zenoh`` is imported lazily, so argument parsing never loads it.
+
+Pitfalls handled here (see ``/work/shared/notes/platform-apis.md``): a process with callback
+subscribers hangs at exit unless its session is closed, so :class:`ZenohTransport` is a context
+manager and :meth:`ZenohTransport.close` is idempotent; values given to ``insert_json5`` are
+JSON5 text.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import re
+import socket
+import threading
+import time
+from typing import Any, Iterable, Sequence
+
+from .errors import ConfigError
+from .transport import DataCallback, Handle, LivelinessCallback, Transport, check_key
+
+log = logging.getLogger(__name__)
+
+ZENOH_MODES = ("router", "peer", "client")
+DEFAULT_PORT = 7447
+LOOPBACK = "127.0.0.1"
+_ENDPOINT = re.compile(r"^(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
+_WILDCARDS = {"0.0.0.0", "[::]", "[0:0:0:0:0:0:0:0]", "*", ""}
+
+
+def loopback_endpoint(port: int) -> str:
+    return f"tcp/{LOOPBACK}:{int(port)}"
+
+
+def free_port() -> int:
+    """A currently free TCP port on 127.0.0.1 (bind to port 0, read it back, release it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((LOOPBACK, 0))
+        return int(s.getsockname()[1])
+
+
+def _is_loopback(host: str) -> bool:
+    return host in ("localhost", "[::1]") or host.startswith("127.")
+
+
+def check_endpoint(ep: str, what: str = "endpoint", *, allow_remote: bool = False) -> str:
+    """``tcp/HOST:PORT`` with a concrete host (never a wildcard address) and port 1..65535.
+
+    Non-loopback hosts need ``allow_remote=True`` (the ``--allow-remote`` flag).
+    """
+    if not isinstance(ep, str):
+        raise ConfigError(f"{what} must be a string like tcp/127.0.0.1:7447, got {ep!r}")
+    m = _ENDPOINT.match(ep.strip())
+    if not m:
+        raise ConfigError(f"{what} {ep!r} must look like tcp/HOST:PORT (e.g. tcp/127.0.0.1:7447)")
+    host, port = m.group(2), int(m.group(3))
+    if host in _WILDCARDS:
+        raise ConfigError(f"{what} {ep!r}: wildcard addresses are not allowed; name the interface address")
+    if not 1 <= port <= 65535:
+        raise ConfigError(f"{what} {ep!r}: port must be in 1..65535")
+    if not allow_remote and not _is_loopback(host):
+        raise ConfigError(f"{what} {ep!r} is not a loopback address; pass --allow-remote for multi-host use")
+    return ep.strip()
+
+
+def make_config(
+    mode: str = "client",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    *,
+    lease_ms: int | None = None,
+    allow_remote: bool = False,
+    extra: dict[str, Any] | None = None,
+) -> Any:
+    """A ``zenoh.Config``: scouting off, explicit listen/connect endpoints, optional lease.
+
+    ``listen=()`` means *no* listening socket (never Zenoh's all-interface default).
+    """
+    import zenoh
+
+    if mode not in ZENOH_MODES:
+        raise ConfigError(f"zenoh mode must be one of {ZENOH_MODES}, got {mode!r}")
+    listen = [check_endpoint(e, "listen endpoint", allow_remote=allow_remote) for e in listen]
+    connect = [check_endpoint(e, "connect endpoint", allow_remote=allow_remote) for e in connect]
+    if mode == "client" and not connect:
+        raise ConfigError("a client needs at least one --connect endpoint")
+    if mode == "client" and listen:
+        raise ConfigError("a client does not listen; drop --listen or use --zenoh-mode peer/router")
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/gossip/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    if lease_ms is not None:
+        c.insert_json5("transport/link/tx/lease", json.dumps(int(lease_ms)))
+    for k, v in (extra or {}).items():
+        c.insert_json5(k, json.dumps(v))
+    return c
+
+
+# --------------------------------------------------------------------------- CLI flags
+
+
+def add_connection_args(parser: argparse.ArgumentParser, *, role: str) -> None:
+    """``--zenoh-mode``, ``--listen``, ``--connect``, ``--lease-ms`` with loopback defaults.
+
+    ``role``: ``"nm"`` (router, listens on tcp/127.0.0.1:7447 by default), ``"agent"`` (client,
+    connects to tcp/127.0.0.1:7447 by default) or ``"swarm"`` (the launcher's NM: router on a
+    free loopback port unless ``--listen`` is given; agents connect to the NM's first listen
+    endpoint unless ``--connect`` is given).
+    """
+    if role not in ("nm", "agent", "swarm"):
+        raise ValueError(role)
+    g = parser.add_argument_group("zenoh connection (loopback by default)")
+    default_mode = "client" if role == "agent" else "router"
+    g.add_argument("--zenoh-mode", choices=ZENOH_MODES, default=default_mode,
+                   help=f"Zenoh session mode (default {default_mode})")
+    g.add_argument("--listen", action="append", default=[], metavar="tcp/HOST:PORT",
+                   help="listen endpoint (repeatable); concrete addresses only"
+                        + ("" if role != "nm" else f"; default tcp/127.0.0.1:{DEFAULT_PORT}"))
+    g.add_argument("--connect", action="append", default=[], metavar="tcp/HOST:PORT",
+                   help="endpoint to connect to (repeatable)"
+                        + ("" if role != "agent" else f"; default tcp/127.0.0.1:{DEFAULT_PORT}"))
+    g.add_argument("--lease-ms", type=int, default=None, metavar="MS",
+                   help="this session's transport lease (how fast a frozen process is detected)")
+    g.add_argument("--allow-remote", action="store_true",
+                   help="allow non-loopback endpoints (multi-host use); wildcard addresses stay refused")
+
+
+def config_from_args(args: argparse.Namespace, *, role: str) -> Any:
+    """The ``zenoh.Config`` for parsed :func:`add_connection_args` flags."""
+    listen, connect = list(args.listen), list(args.connect)
+    if role == "nm" and not listen and args.zenoh_mode != "client":
+        listen = [loopback_endpoint(DEFAULT_PORT)]
+    if role == "agent" and not connect:
+        connect = [loopback_endpoint(DEFAULT_PORT)]
+    return make_config(args.zenoh_mode, listen, connect, lease_ms=args.lease_ms,
+                       allow_remote=bool(getattr(args, "allow_remote", False)))
+
+
+def connection_argv(mode: str, listen: Iterable[str] = (), connect: Iterable[str] = (),
+                    lease_ms: int | None = None, allow_remote: bool = False) -> list[str]:
+    """The command-line flags that reproduce a connection (used by the swarm launcher)."""
+    out = ["--zenoh-mode", mode]
+    for e in listen:
+        out += ["--listen", check_endpoint(e, allow_remote=allow_remote)]
+    for e in connect:
+        out += ["--connect", check_endpoint(e, allow_remote=allow_remote)]
+    if lease_ms is not None:
+        out += ["--lease-ms", str(int(lease_ms))]
+    if allow_remote:
+        out.append("--allow-remote")
+    return out
+
+
+# --------------------------------------------------------------------------- the transport
+
+
+def open_session(config: Any, *, retry_s: float = 0.0) -> Any:
+    """``zenoh.open`` with retries for ``retry_s`` seconds (a client whose router is not up yet)."""
+    import zenoh
+
+    deadline = time.monotonic() + retry_s
+    while True:
+        try:
+            return zenoh.open(config)
+        except zenoh.ZError as exc:
+            if time.monotonic() >= deadline:
+                raise ConnectionError(f"cannot open a Zenoh session: {exc}") from None
+            time.sleep(0.2)
+
+
+class _ZHandle(Handle):
+    def __init__(self, obj: Any) -> None:
+        self._obj = obj
+        self._lock = threading.Lock()
+
+    def undeclare(self) -> None:
+        with self._lock:
+            obj, self._obj = self._obj, None
+        if obj is not None:
+            try:
+                obj.undeclare()
+            except Exception as exc:  # session already closed: a no-op
+                log.debug("undeclare: %s", exc)
+
+
+class ZenohTransport(Transport):
+    """A :class:`Transport` over one Zenoh session (opened here or given)."""
+
+    def __init__(self, session: Any) -> None:
+        import zenoh
+
+        self._z = zenoh
+        self.session = session
+        self._pubs: dict[str, Any] = {}
+        self._handles: list[_ZHandle] = []
+        self._lock = threading.Lock()
+        self._closed = False
+
+    @classmethod
+    def open(cls, config: Any, *, retry_s: float = 0.0) -> "ZenohTransport":
+        return cls(open_session(config, retry_s=retry_s))
+
+    def _publisher(self, key: str) -> Any:
+        with self._lock:
+            if self._closed:
+                raise ConnectionError("transport closed")
+            pub = self._pubs.get(key)
+            if pub is None:
+                z = self._z
+                pub = self.session.declare_publisher(
+                    key, encoding=z.Encoding("application/msgpack"), congestion_control=z.CongestionControl.BLOCK,
+                    reliability=z.Reliability.RELIABLE)
+                self._pubs[key] = pub
+            return pub
+
+    def publish(self, key: str, payload: bytes) -> None:
+        check_key(key)
+        self._publisher(key).put(bytes(payload))
+
+    def _register(self, obj: Any) -> Handle:
+        h = _ZHandle(obj)
+        with self._lock:
+            if self._closed:
+                h.undeclare()
+                raise ConnectionError("transport closed")
+            self._handles.append(h)
+        return h
+
+    def subscribe(self, keyexpr: str, callback: DataCallback) -> Handle:
+        def on_sample(sample: Any) -> None:
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes())
+            except Exception:
+                log.exception("subscriber callback on %s failed", keyexpr)
+
+        return self._register(self.session.declare_subscriber(keyexpr, on_sample))
+
+    def declare_token(self, key: str) -> Handle:
+        check_key(key)
+        return self._register(self.session.liveliness().declare_token(key))
+
+    def subscribe_liveliness(self, keyexpr: str, callback: LivelinessCallback, history: bool = True) -> Handle:
+        put = self._z.SampleKind.PUT
+
+        def on_sample(sample: Any) -> None:
+            try:
+                callback(str(sample.key_expr), sample.kind == put)
+            except Exception:
+                log.exception("liveliness callback on %s failed", keyexpr)
+
+        return self._register(self.session.liveliness().declare_subscriber(keyexpr, on_sample, history=history))
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            handles, self._handles = self._handles, []
+            pubs, self._pubs = list(self._pubs.values()), {}
+        for h in reversed(handles):
+            h.undeclare()
+        for p in pubs:
+            try:
+                p.undeclare()
+            except Exception as exc:
+                log.debug("publisher undeclare: %s", exc)
+        try:
+            self.session.close()
+        except Exception as exc:
+            log.debug("session close: %s", exc)
