@@ -1,0 +1,100 @@
+"""Matplotlib figures (common.plots): files are written, valid and free of pyplot state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from common.errors import ConfigError
+from common.params import Vehicle
+from common.plots import band_stats, plot_band, plot_cdf, plot_min_distance_pdf, plot_trajectories_3d
+from common.records import PlanRecord
+from common.types import UavPlan
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+T = 20
+
+
+def _png_size(path):
+    data = path.read_bytes()
+    assert data[:8] == PNG_MAGIC, "not a PNG"
+    width = int.from_bytes(data[16:20], "big")
+    height = int.from_bytes(data[20:24], "big")
+    return len(data), width, height
+
+
+def _uav_plan(k):
+    start = np.array([-30.0 if k % 2 == 0 else 30.0, 0.0 if k < 2 else (30.0 if k == 2 else -30.0), 0.0])
+    target = -start
+    ms = np.zeros((T + 1, 6))
+    ms[:, :3] = np.linspace(start, target, T + 1)
+    ms[:, 2] = 3.0 * np.sin(np.linspace(0, np.pi, T + 1)) * (1 if k % 2 else -1)
+    return UavPlan(f"{k + 1}", Vehicle(), (*start, 0, 0, 0), target, np.zeros((T, 3)), ms, np.linspace(0, 1, T + 1), 16)
+
+
+@pytest.fixture(autouse=True)
+def no_pyplot_figures():
+    import matplotlib.pyplot as plt
+
+    before = plt.get_fignums()
+    yield
+    assert plt.get_fignums() == before  # no figure leaked into pyplot's global state
+
+
+def test_trajectories_3d_from_plans_and_records(tmp_path):
+    plans = [_uav_plan(k) for k in range(4)]
+    out = plot_trajectories_3d(plans, 60.0, tmp_path / "fig3.png", "4 UAVs - Centralized Dodec.")
+    size, w, h = _png_size(out)
+    assert size > 20_000 and w > 500 and h > 500
+    rec = [PlanRecord.from_plan(p, source="nm", status="committed", target_edge_m=4.0, dt_s=1.0, wall_time_s=0.0)
+           for p in plans[:2]]
+    out2 = plot_trajectories_3d(rec, 60.0, tmp_path / "sub" / "fig3b.png", "", until_arrival=True)
+    assert _png_size(out2)[0] > 10_000
+    with pytest.raises(ConfigError):
+        plot_trajectories_3d(plans, 0.0, tmp_path / "bad.png", "")
+    with pytest.raises(ConfigError):
+        plot_trajectories_3d([object()], 60.0, tmp_path / "bad.png", "")
+
+
+def test_min_distance_pdf(tmp_path):
+    rng = np.random.default_rng(7)
+    pooled = np.r_[rng.normal(14.0, 1.5, 4000), rng.normal(18.0, 1.5, 2000)]
+    out = plot_min_distance_pdf(pooled, 2.0, tmp_path / "fig4.png", title="toy example")
+    assert _png_size(out)[0] > 10_000
+    pairs = {"1-2": rng.normal(13.1, 1, 500), "1-3": rng.normal(18.4, 1, 500)}
+    out2 = plot_min_distance_pdf(pairs, 2.0, tmp_path / "fig4_pairs.pdf", bins=40)
+    assert out2.read_bytes()[:5] == b"%PDF-"
+    with pytest.raises(ConfigError):
+        plot_min_distance_pdf([np.nan], 2.0, tmp_path / "bad.png")
+
+
+def test_cdf_and_band(tmp_path):
+    rng = np.random.default_rng(3)
+    admitted = {"Distributed Dodec.": rng.integers(3, 9, 100), "Centralized Dodec.": rng.integers(6, 9, 100)}
+    out = plot_cdf(admitted, tmp_path / "table2.png", "admitted UAVs")
+    assert _png_size(out)[0] > 10_000
+
+    samples = {n: rng.normal(10 + n, 1 + 0.2 * n, 50) for n in range(1, 9)}
+    x, mean, p20, p80 = band_stats(samples)
+    assert list(x) == list(range(1, 9))
+    np.testing.assert_allclose(mean, [np.mean(samples[n]) for n in range(1, 9)])
+    assert np.all(p20 < mean) and np.all(mean < p80)
+    xs = {"Distributed": x[:6], "Centralized": x}
+    bands = {"Distributed": (mean[:6], p20[:6], p80[:6]), "Centralized": (mean - 1, p20 - 1, p80 - 1)}
+    out = plot_band(xs, bands, tmp_path / "fig5.png", "number of UAVs", "flying time [s]")
+    assert _png_size(out)[0] > 10_000
+    out = plot_band(x, {"one": (mean, p20, p80)}, tmp_path / "fig5b.svg", "n", "t")
+    assert b"<svg" in out.read_bytes()[:2000]
+    with pytest.raises(ConfigError):
+        plot_band(x, {"bad": (mean[:3], p20, p80)}, tmp_path / "bad.png", "n", "t")
+    with pytest.raises(ConfigError):
+        plot_cdf({}, tmp_path / "bad.png", "x")
+
+
+def test_plots_module_does_not_import_pyplot():
+    import subprocess
+    import sys
+
+    code = "import sys, common.plots; print('matplotlib.pyplot' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
+    assert out.stdout.strip() == "False"
