@@ -1,0 +1,275 @@
+"""Vectorised Monte Carlo of the noisy UAV dynamics under the plans' open-loop controls.
+
+Every run applies each plan's controls ``u_0..u_{T-1}`` to
+``x_{t+1} = Phi x_t + Gamma u_t + G alpha_t``, ``alpha_t ~ N(0, diag(noise_variances_m2_s4))``
+(Eq. 1-2, per UAV with its own vehicle), starting from the exactly known start state. Runs are
+simulated ``chunk`` at a time (working memory ~ ``chunk * (16 n_uav + 2 n_pairs)`` float64, plus
+the ``runs x n_pairs`` float32 result), with one ``numpy.random.default_rng(seed)`` stream; within
+a chunk the noise is drawn step by step as an ``(n_uav, chunk, 3)`` block, so results are
+reproducible for a given (seed, chunk, plan order).
+
+Per pair of UAVs and run it records the minimum distance over the steps in scope (t = 0..T, or
+t <= min(arrival_i, arrival_j) for ``Safety.scope == "until_arrival"``, with the arrival steps of
+:func:`common.validator.scope_arrival_step`), counts collisions (distance < d_min), and measures
+how often a UAV leaves its 1-eps sphere of radius r_t (Eq. 6, computed by the validator's
+independent :func:`common.validator.safety_radii_m`) around its noise-free mean -- to compare with
+eps per UAV, and with the bound 2 eps of Eq. 5 per pair and step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+from .motion import propagate_means, system_matrices
+from .params import Params
+from .types import UavPlan
+from .validator import d_min_m, pair_last_step, safety_radii_m
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    """Outcome of :func:`monte_carlo`.
+
+    Attributes
+    ----------
+    runs, seed, chunk : int
+        Number of simulated runs, RNG seed and chunk size (the result depends on all three).
+    scope : str
+        ``params.safety.scope`` used.
+    uav_ids : tuple of str
+        The plans' ids, in input order.
+    pair_ids : tuple of (str, str)
+        Pairs (i < j in input order), the column order of the per-pair arrays.
+    d_min_m : (n_pairs,) ndarray
+        d_min = d_i + d_j + s of each pair.
+    last_step : (n_pairs,) ndarray of int
+        Last step in scope of each pair (steps 0..last_step are checked).
+    mean_min_distance_m : (n_pairs,) ndarray
+        Minimum over the steps in scope of the distance between the noise-free means.
+    min_distance_m : (runs, n_pairs) float32 ndarray
+        Per run, the minimum over the steps in scope of the distance between the pair.
+    collisions : (n_pairs,) ndarray of int
+        Runs whose minimum distance is below the pair's d_min.
+    collisions_per_step : (n_pairs, T+1) ndarray of int
+        Runs whose distance at that step is below d_min (0 outside the scope).
+    outside_fraction_uav : float
+        Fraction of (run, UAV, step t=1..T) samples with the position outside the 1-eps sphere
+        ``||x_t - mu_t|| > r_t``; at most eps in theory (= eps when Sigma_alpha is isotropic).
+    outside_fraction_pair : float
+        Fraction of (run, pair, step in scope with t >= 1) samples where at least one of the two
+        UAVs is outside its sphere; at most 2 eps (Eq. 5).
+    epsilon : float
+        1 - confidence.
+    bound_per_pair_step : float
+        2 eps, the bound of Eq. 5 on the collision probability of a pair at one step.
+    overall_min_distance_m : float
+        Minimum distance between any pair in any run and step in scope (inf without pairs).
+    """
+
+    runs: int
+    seed: int
+    chunk: int
+    scope: str
+    uav_ids: tuple[str, ...]
+    pair_ids: tuple[tuple[str, str], ...]
+    d_min_m: np.ndarray
+    last_step: np.ndarray
+    mean_min_distance_m: np.ndarray
+    min_distance_m: np.ndarray
+    collisions: np.ndarray
+    collisions_per_step: np.ndarray
+    outside_fraction_uav: float
+    outside_fraction_pair: float
+    epsilon: float
+    bound_per_pair_step: float
+    overall_min_distance_m: float
+
+    @property
+    def total_collisions(self) -> int:
+        return int(self.collisions.sum())
+
+    @property
+    def max_step_collision_rate(self) -> float:
+        """Largest empirical collision frequency of one pair at one step (compare with 2 eps)."""
+        if self.collisions_per_step.size == 0:
+            return 0.0
+        return float(self.collisions_per_step.max()) / self.runs
+
+    def summary(self) -> str:
+        """A short multi-line human-readable report."""
+        lines = [
+            f"Monte Carlo: {self.runs} runs, seed {self.seed}, chunk {self.chunk}, scope {self.scope}, "
+            f"{len(self.uav_ids)} UAVs, {len(self.pair_ids)} pairs",
+            f"eps = {self.epsilon:.3g}; outside 1-eps sphere: {self.outside_fraction_uav:.3g} of UAV samples "
+            f"(<= eps), {self.outside_fraction_pair:.3g} of pair samples (<= 2 eps = {self.bound_per_pair_step:.3g})",
+            f"collisions: {self.total_collisions}; max per pair and step rate {self.max_step_collision_rate:.3g} "
+            f"(bound 2 eps = {self.bound_per_pair_step:.3g}); overall min distance {self.overall_min_distance_m:.4g} m",
+        ]
+        for k, (a, b) in enumerate(self.pair_ids):
+            col = self.min_distance_m[:, k]
+            lines.append(
+                f"  {a} - {b}: d_min {self.d_min_m[k]:.4g} m, mean-path min {self.mean_min_distance_m[k]:.4g} m, "
+                f"simulated min {float(col.min()):.4g} m (p1 {float(np.percentile(col, 1)):.4g} m), "
+                f"collisions {int(self.collisions[k])}"
+            )
+        return "\n".join(lines)
+
+
+def monte_carlo(
+    plans: Sequence[UavPlan],
+    params: Params,
+    runs: int = 100_000,
+    seed: int = 0,
+    chunk: int = 10_000,
+    progress: Callable[[int, int], None] | None = None,
+) -> MonteCarloResult:
+    """Simulate the plans' open-loop controls under the acceleration noise.
+
+    Parameters
+    ----------
+    plans : sequence of UavPlan
+        All with the same horizon; each uses its own ``plan.vehicle``.
+    params : Params
+        dt, confidence, separation and scope.
+    runs : int
+        Number of simulated runs (>= 1).
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    chunk : int
+        Runs simulated at once (bounds memory).
+    progress : callable(done_runs, total_runs), optional
+        Called after every chunk.
+
+    Returns
+    -------
+    MonteCarloResult
+    """
+    for name, value in (("runs", runs), ("chunk", chunk)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ConfigError(f"monte_carlo: {name} must be a positive int, got {value!r}")
+    plans = list(plans)
+    if not plans:
+        raise ConfigError("monte_carlo: needs at least one plan")
+    n_steps = plans[0].horizon_steps
+    if any(p.horizon_steps != n_steps for p in plans):
+        raise ConfigError("monte_carlo: all plans must have the same horizon")
+    runs, chunk = int(runs), int(chunk)
+    dt = params.planning.dt_s
+    n_uav = len(plans)
+
+    phi = np.empty((n_uav, 6, 6))
+    ctrl = np.empty((n_steps, n_uav, 6))  # Gamma u_t per UAV
+    g_mat = np.empty((n_uav, 6, 3))
+    std = np.empty((n_uav, 3))
+    means = np.empty((n_steps + 1, n_uav, 6))
+    radii = np.empty((n_steps + 1, n_uav))
+    for k, p in enumerate(plans):
+        phi[k], gamma, g_mat[k] = system_matrices(p.vehicle, dt)
+        ctrl[:, k, :] = p.controls_n @ gamma.T
+        std[k] = np.sqrt(np.asarray(p.vehicle.noise_variances_m2_s4, dtype=float))
+        means[:, k, :] = propagate_means(np.asarray(p.start_state), p.controls_n, p.vehicle, dt)
+        radii[:, k] = safety_radii_m(p.vehicle, params, n_steps)
+    x0 = np.array([p.start_state for p in plans], dtype=float)  # (n_uav, 6)
+
+    pairs = [(i, j) for i in range(n_uav) for j in range(i + 1, n_uav)]
+    n_pairs = len(pairs)
+    pi = np.array([a for a, _ in pairs], dtype=int)
+    pj = np.array([b for _, b in pairs], dtype=int)
+    # (pairs are ordered i-major: (0, 1), (0, 2), ..., (1, 2), ...; the inner loop relies on it)
+    dmin = np.array([d_min_m(plans[a].vehicle, plans[b].vehicle, params) for a, b in pairs], dtype=float)
+    last = np.array([pair_last_step(plans[a], plans[b], params) for a, b in pairs], dtype=int)
+    mean_pos = means[:, :, :3]
+    mean_min = np.full(n_pairs, np.inf)
+    for t in range(n_steps + 1):
+        act = last >= t
+        if act.any():
+            d = np.linalg.norm(mean_pos[t, pi[act]] - mean_pos[t, pj[act]], axis=1)
+            mean_min[act] = np.minimum(mean_min[act], d)
+
+    rng = np.random.default_rng(seed)
+    # layout (UAV, run, state) so that per-UAV slices are contiguous and the dynamics are one
+    # batched matmul; pairs (i, j > i) of UAV i are the contiguous columns first[i]:first[i+1]
+    phi_t = np.ascontiguousarray(phi.transpose(0, 2, 1))
+    g_t = np.ascontiguousarray(g_mat.transpose(0, 2, 1))
+    first = np.concatenate([[0], np.cumsum([n_uav - 1 - i for i in range(n_uav)])]).astype(int)
+    dmin2 = dmin**2
+    radii2 = radii**2
+    min_dist = np.empty((runs, n_pairs), dtype=np.float32)
+    coll_step = np.zeros((n_pairs, n_steps + 1), dtype=np.int64)
+    collisions = np.zeros(n_pairs, dtype=np.int64)
+    out_uav = 0
+    out_pair = 0
+    pair_samples = 0
+    done = 0
+    while done < runs:
+        c = min(chunk, runs - done)
+        x = np.broadcast_to(x0[:, None, :], (n_uav, c, 6)).copy()
+        run_min2 = np.full((n_pairs, c), np.inf)
+        for t in range(n_steps + 1):
+            pos = np.ascontiguousarray(x[:, :, :3].transpose(2, 0, 1))  # (3, n_uav, c): long rows
+            if t >= 1:
+                dev = pos - mean_pos[t].T[:, :, None]
+                outside = (dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2) > radii2[t][:, None]  # (n_uav, c)
+                out_uav += int(np.count_nonzero(outside))
+            for i in range(n_uav - 1):
+                cols = np.arange(first[i], first[i + 1])
+                js = np.arange(i + 1, n_uav)
+                act = last[cols] >= t
+                if not act.any():
+                    continue
+                if act.all():
+                    sel = slice(i + 1, n_uav)
+                    sl = slice(first[i], first[i + 1])
+                else:
+                    cols, js = cols[act], js[act]
+                    sel = sl = None
+                if sel is not None:
+                    d2 = (pos[0, sel] - pos[0, i]) ** 2
+                    d2 += (pos[1, sel] - pos[1, i]) ** 2
+                    d2 += (pos[2, sel] - pos[2, i]) ** 2  # (n_act, c) squared distances
+                    run_min2[sl] = np.minimum(run_min2[sl], d2)
+                else:
+                    d2 = (pos[0, js] - pos[0, i]) ** 2
+                    d2 += (pos[1, js] - pos[1, i]) ** 2
+                    d2 += (pos[2, js] - pos[2, i]) ** 2
+                    run_min2[cols] = np.minimum(run_min2[cols], d2)
+                coll_step[cols, t] += np.count_nonzero(d2 < dmin2[cols][:, None], axis=1)
+                if t >= 1:
+                    out_pair += int(np.count_nonzero(outside[js] | outside[i][None]))
+                    pair_samples += c * cols.size
+            if t < n_steps:
+                alpha = rng.standard_normal((n_uav, c, 3)) * std[:, None, :]
+                x = np.matmul(x, phi_t) + ctrl[t][:, None, :] + np.matmul(alpha, g_t)
+        run_min = np.sqrt(run_min2)
+        min_dist[done:done + c] = run_min.T
+        collisions += np.count_nonzero(run_min2 < dmin2[:, None], axis=1)  # float64, before rounding
+        done += c
+        if progress is not None:
+            progress(done, runs)
+
+    eps = params.safety.epsilon
+    uav_samples = runs * n_uav * n_steps
+    return MonteCarloResult(
+        runs=runs,
+        seed=int(seed),
+        chunk=chunk,
+        scope=params.safety.scope,
+        uav_ids=tuple(p.uav_id for p in plans),
+        pair_ids=tuple((plans[a].uav_id, plans[b].uav_id) for a, b in pairs),
+        d_min_m=dmin,
+        last_step=last,
+        mean_min_distance_m=mean_min,
+        min_distance_m=min_dist,
+        collisions=collisions,
+        collisions_per_step=coll_step,
+        outside_fraction_uav=out_uav / uav_samples if uav_samples else 0.0,
+        outside_fraction_pair=out_pair / pair_samples if pair_samples else 0.0,
+        epsilon=eps,
+        bound_per_pair_step=2.0 * eps,
+        overall_min_distance_m=float(min_dist.min()) if n_pairs else math.inf,
+    )

@@ -1,0 +1,303 @@
+"""The JSON plan file ``atm4d.plans/1`` (schema: docs/plan-format.md).
+
+:func:`run_to_dict` / :func:`run_from_dict` convert a :class:`~common.types.RunResult` to and
+from plain JSON data; :func:`write_plan_file` / :func:`read_plan_file` do the file I/O. Floats are
+written with ``repr`` precision, so a round trip reproduces every array bit for bit. Reading is
+strict: anything missing, unknown, of the wrong type or shape raises
+:class:`~common.errors.PlanFormatError` naming the field (e.g. ``uavs[2].mean_states``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigError, PlanFormatError
+from .params import Params, Vehicle, section_from_dict, vehicle_to_dict
+from .types import RunResult, UavOutcome, UavPlan, UavRequest
+
+FORMAT = "atm4d.plans/1"
+MODES = ("distributed", "centralized")
+VARIANTS = ("dodecahedron", "bound", "optimum")
+POLYHEDRA = ("dodecahedron", "cube", "octahedron", "icosahedron")
+FORMULATIONS = ("fast", "baseline")
+STATUSES = ("admitted", "rejected")
+
+_TOP_REQUIRED = ("format", "params", "mode", "variant", "polyhedron", "formulation", "order",
+                 "aggregate_flying_time_s", "uavs")
+_TOP_OPTIONAL = ("wall_time_s",)
+_UAV_COMMON = ("id", "status", "start_state", "target", "solve_time_s")
+_UAV_OPTIONAL = ("vehicle", "prev_control_n")
+_UAV_ADMITTED = ("controls", "mean_states", "radii_m", "arrival_step", "flying_time_s")
+_UAV_REJECTED = ("reason",)
+
+
+# ---------------------------------------------------------------------------------------------
+# writing
+# ---------------------------------------------------------------------------------------------
+
+
+def _floats(values: Any) -> list:
+    return np.asarray(values, dtype=float).tolist()
+
+
+def run_to_dict(run: RunResult) -> dict[str, Any]:
+    """The plan-file dict of a run (JSON-able: str, int, float, list, dict only).
+
+    Raises
+    ------
+    PlanFormatError
+        If the run cannot be represented (an admitted outcome without plan, a plan whose id,
+        start, target or vehicle disagrees with its request, or ``order`` not matching the
+        outcomes).
+    """
+    params = run.params
+    if not isinstance(params, Params):
+        raise PlanFormatError("params: run.params must be a Params")
+    ids = [o.request.uav_id for o in run.outcomes]
+    if list(run.order) != ids:
+        raise PlanFormatError(f"order: {list(run.order)} does not match the outcomes' ids {ids}")
+    uavs = []
+    for k, o in enumerate(run.outcomes):
+        where = f"uavs[{k}]"
+        req = o.request
+        entry: dict[str, Any] = {
+            "id": req.uav_id,
+            "status": "admitted" if o.admitted else "rejected",
+        }
+        if not o.admitted:
+            entry["reason"] = str(o.reason)
+        entry["start_state"] = _floats(req.start_state)
+        entry["target"] = _floats(req.target_m)
+        if req.vehicle is not None and req.vehicle != params.vehicle:
+            entry["vehicle"] = vehicle_to_dict(req.vehicle)
+        if req.prev_control_n is not None:
+            entry["prev_control_n"] = _floats(req.prev_control_n)
+        entry["solve_time_s"] = float(o.solve_time_s)
+        if o.admitted:
+            p = o.plan
+            if p is None:
+                raise PlanFormatError(f"{where}: admitted outcome without a plan")
+            if p.uav_id != req.uav_id:
+                raise PlanFormatError(f"{where}.id: plan id {p.uav_id!r} != request id {req.uav_id!r}")
+            if tuple(p.start_state) != tuple(req.start_state):
+                raise PlanFormatError(f"{where}.start_state: plan and request start states differ")
+            if tuple(p.target_m) != tuple(req.target_m):
+                raise PlanFormatError(f"{where}.target: plan and request targets differ")
+            expected = req.vehicle if req.vehicle is not None else params.vehicle
+            if p.vehicle != expected:
+                raise PlanFormatError(f"{where}.vehicle: the plan's vehicle differs from the request's")
+            if p.horizon_steps != params.planning.horizon_steps:
+                raise PlanFormatError(f"{where}.controls: plan has {p.horizon_steps} steps, "
+                                      f"params.planning.horizon_steps is {params.planning.horizon_steps}")
+            entry["controls"] = _floats(p.controls_n)
+            entry["mean_states"] = _floats(p.mean_states)
+            entry["radii_m"] = _floats(p.radii_m)
+            entry["arrival_step"] = int(p.arrival_step)
+            entry["flying_time_s"] = float(p.arrival_step * params.planning.dt_s)
+        uavs.append(entry)
+    return {
+        "format": FORMAT,
+        "params": params.to_dict(),
+        "mode": run.mode,
+        "variant": run.variant,
+        "polyhedron": run.polyhedron,
+        "formulation": run.formulation,
+        "order": list(run.order),
+        "aggregate_flying_time_s": float(run.aggregate_flying_time_s),
+        "wall_time_s": float(run.wall_time_s),
+        "uavs": uavs,
+    }
+
+
+def write_plan_file(run: RunResult, path: str | os.PathLike[str]) -> None:
+    """Write the run as an ``atm4d.plans/1`` JSON file (atomically: temp file, then rename)."""
+    data = run_to_dict(run)
+    try:
+        text = json.dumps(data, indent=1, allow_nan=False)
+    except ValueError as exc:
+        raise PlanFormatError(f"run holds a non-finite number: {exc}") from None
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# reading
+# ---------------------------------------------------------------------------------------------
+
+
+def _get(d: dict, key: str, where: str) -> Any:
+    if key not in d:
+        raise PlanFormatError(f"{where}{key}: missing")
+    return d[key]
+
+
+def _check_keys(d: Any, required: tuple[str, ...], optional: tuple[str, ...], where: str) -> None:
+    if not isinstance(d, dict):
+        raise PlanFormatError(f"{where or 'plan file'}: must be a JSON object, got {type(d).__name__}")
+    prefix = f"{where}." if where else ""
+    for key in required:
+        if key not in d:
+            raise PlanFormatError(f"{prefix}{key}: missing")
+    unknown = sorted(set(d) - set(required) - set(optional))
+    if unknown:
+        raise PlanFormatError(f"{where or 'plan file'}: unknown field(s) {unknown}")
+
+
+def _str(value: Any, field: str, choices: tuple[str, ...] | None = None) -> str:
+    if not isinstance(value, str):
+        raise PlanFormatError(f"{field}: must be a string, got {type(value).__name__}")
+    if choices is not None and value not in choices:
+        raise PlanFormatError(f"{field}: must be one of {list(choices)}, got {value!r}")
+    return value
+
+
+def _num(value: Any, field: str, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise PlanFormatError(f"{field}: must be a finite number, got {value!r}")
+    if nonneg and value < 0:
+        raise PlanFormatError(f"{field}: must be >= 0, got {value!r}")
+    return float(value)
+
+
+def _int(value: Any, field: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise PlanFormatError(f"{field}: must be an integer, got {value!r}")
+    return value
+
+
+def _array(value: Any, shape: tuple[int, ...], field: str) -> np.ndarray:
+    """A nested list of finite numbers of exactly ``shape``."""
+
+    def walk(v: Any, dims: tuple[int, ...], path: str) -> None:
+        if not dims:
+            if isinstance(v, list):
+                raise PlanFormatError(f"{field}: wrong shape, expected {list(shape)} (at {path}: a list "
+                                      f"instead of a number)")
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise PlanFormatError(f"{path}: must be a finite number, got {v!r}")
+            return
+        if not isinstance(v, list):
+            raise PlanFormatError(f"{field}: wrong shape, expected {list(shape)} (at {path}: "
+                                  f"{type(v).__name__} instead of a list)")
+        if len(v) != dims[0]:
+            raise PlanFormatError(f"{field}: wrong shape, expected {list(shape)} (at {path}: "
+                                  f"{len(v)} entries instead of {dims[0]})")
+        for k, item in enumerate(v):
+            walk(item, dims[1:], f"{path}[{k}]")
+
+    walk(value, shape, field)
+    return np.array(value, dtype=float).reshape(shape)
+
+
+def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
+    where = f"uavs[{k}]"
+    if not isinstance(d, dict):
+        raise PlanFormatError(f"{where}: must be a JSON object, got {type(d).__name__}")
+    status = _str(_get(d, "status", f"{where}."), f"{where}.status", STATUSES)
+    admitted = status == "admitted"
+    required = _UAV_COMMON + (_UAV_ADMITTED if admitted else _UAV_REJECTED)
+    _check_keys(d, required, _UAV_OPTIONAL, where)
+    uav_id = _str(d["id"], f"{where}.id")
+    start = tuple(_array(d["start_state"], (6,), f"{where}.start_state").tolist())
+    target = tuple(_array(d["target"], (3,), f"{where}.target").tolist())
+    vehicle: Vehicle | None = None
+    if "vehicle" in d:
+        try:
+            vehicle = section_from_dict(Vehicle, d["vehicle"], f"{where}.vehicle")
+        except ConfigError as exc:
+            raise PlanFormatError(f"{where}.vehicle: {exc}") from None
+    prev = None
+    if "prev_control_n" in d:
+        prev = tuple(_array(d["prev_control_n"], (3,), f"{where}.prev_control_n").tolist())
+    solve_time = _num(d["solve_time_s"], f"{where}.solve_time_s", nonneg=True)
+    try:
+        request = UavRequest(uav_id, start, target, vehicle=vehicle, prev_control_n=prev)
+    except ConfigError as exc:
+        raise PlanFormatError(f"{where}: {exc}") from None
+    if not admitted:
+        reason = _str(d["reason"], f"{where}.reason")
+        return UavOutcome(request, False, None, reason, solve_time)
+    n = params.planning.horizon_steps
+    controls = _array(d["controls"], (n, 3), f"{where}.controls")
+    means = _array(d["mean_states"], (n + 1, 6), f"{where}.mean_states")
+    radii = _array(d["radii_m"], (n + 1,), f"{where}.radii_m")
+    arrival = _int(d["arrival_step"], f"{where}.arrival_step")
+    if not 0 <= arrival <= n:
+        raise PlanFormatError(f"{where}.arrival_step: must be in [0, {n}], got {arrival}")
+    flying = _num(d["flying_time_s"], f"{where}.flying_time_s", nonneg=True)
+    expected = arrival * params.planning.dt_s
+    if not math.isclose(flying, expected, rel_tol=1e-12, abs_tol=1e-12):
+        raise PlanFormatError(f"{where}.flying_time_s: {flying!r} != arrival_step * dt_s = {expected!r}")
+    try:
+        plan = UavPlan(uav_id, vehicle if vehicle is not None else params.vehicle, start, target,
+                       controls, means, radii, arrival)
+    except ConfigError as exc:
+        raise PlanFormatError(f"{where}: {exc}") from None
+    return UavOutcome(request, True, plan, "", solve_time)
+
+
+def run_from_dict(data: Any) -> RunResult:
+    """Parse plan-file data (as produced by :func:`run_to_dict`) into a RunResult.
+
+    Raises
+    ------
+    PlanFormatError
+        Naming the field, for anything missing, unknown, of the wrong type, shape or value.
+    """
+    _check_keys(data, _TOP_REQUIRED, _TOP_OPTIONAL, "")
+    fmt = data["format"]
+    if fmt != FORMAT:
+        raise PlanFormatError(f"format: expected {FORMAT!r}, got {fmt!r}")
+    try:
+        params = Params.from_dict(data["params"])
+    except ConfigError as exc:
+        raise PlanFormatError(f"params: {exc}") from None
+    mode = _str(data["mode"], "mode", MODES)
+    variant = _str(data["variant"], "variant", VARIANTS)
+    polyhedron = _str(data["polyhedron"], "polyhedron", POLYHEDRA)
+    formulation = _str(data["formulation"], "formulation", FORMULATIONS)
+    order = data["order"]
+    if not isinstance(order, list) or not all(isinstance(x, str) for x in order):
+        raise PlanFormatError("order: must be a list of UAV id strings")
+    wall = _num(data.get("wall_time_s", 0.0), "wall_time_s", nonneg=True)
+    uavs = data["uavs"]
+    if not isinstance(uavs, list):
+        raise PlanFormatError(f"uavs: must be a list, got {type(uavs).__name__}")
+    outcomes = tuple(_uav_from_dict(d, k, params) for k, d in enumerate(uavs))
+    ids = [o.request.uav_id for o in outcomes]
+    if len(set(ids)) != len(ids):
+        raise PlanFormatError(f"uavs: duplicate UAV ids in {ids}")
+    if order != ids:
+        raise PlanFormatError(f"order: {order} does not match the ids of uavs {ids}")
+    run = RunResult(params, mode, variant, polyhedron, tuple(order), outcomes, formulation=formulation,
+                    wall_time_s=wall)
+    agg = _num(data["aggregate_flying_time_s"], "aggregate_flying_time_s", nonneg=True)
+    if not math.isclose(agg, run.aggregate_flying_time_s, rel_tol=1e-12, abs_tol=1e-12):
+        raise PlanFormatError(f"aggregate_flying_time_s: {agg!r} != sum of the UAVs' flying times "
+                              f"{run.aggregate_flying_time_s!r}")
+    return run
+
+
+def read_plan_file(path: str | os.PathLike[str]) -> RunResult:
+    """Read and strictly check an ``atm4d.plans/1`` JSON file."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise PlanFormatError(f"plan file is not UTF-8: {exc}") from None
+
+    def reject_constant(name: str) -> None:
+        raise PlanFormatError(f"plan file holds the non-JSON number {name}")
+
+    try:
+        data = json.loads(text, parse_constant=reject_constant)
+    except json.JSONDecodeError as exc:
+        raise PlanFormatError(f"plan file is not valid JSON: {exc}") from None
+    return run_from_dict(data)

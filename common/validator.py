@@ -1,0 +1,524 @@
+"""Independent numpy check of UAV plans: dynamics, limits, airspace, target, radii, separation.
+
+This module is the *second* check of every plan the planner returns, so it deliberately shares
+no code with :mod:`common.motion`, :mod:`common.formulation` or :mod:`common.planner`:
+
+* The dynamics (Eq. 1-2) are re-derived per axis. Because Phi, Gamma and G act on every axis
+  separately with the same scalars, the mean velocity is computed in closed form,
+  ``v_t = phi^t v_0 + gamma * sum_{k<t} phi^(t-1-k) u_k`` (one lower-triangular matrix product),
+  and the mean position as ``p_t = p_0 + dt * sum_{s<t} v_s`` (a cumulative sum), instead of
+  the recursion ``x_{t+1} = Phi x_t + Gamma u_t`` used by :mod:`common.motion`.
+* The position covariance M_t (Eq. 4) is evaluated from the *sum* form of Eq. 4 with the closed
+  form ``Phi^tau = [[I, dt s_tau I], [0, phi^tau I]]``, ``s_tau = sum_{i<tau} phi^i``. With a
+  diagonal Sigma_alpha, M_t is diagonal, ``M_t = c_t Sigma_alpha`` with
+  ``c_t = sum_{tau<t} (dt^2/2 + dt^2 s_tau)^2``, so its eigenvalues are read off the diagonal
+  and ``r_t = sqrt(K_eps c_t max_k sigma_k^2)`` (Eq. 6) needs no eigen-solver.
+* K_eps, the chi-square(3) quantile at 1 - eps, is found by a safeguarded Newton iteration on
+  the logarithm of the smaller tail: the closed-form survival function
+  ``S(x) = erfc(sqrt(x/2)) + sqrt(2x/pi) exp(-x/2)`` for the upper tail, the power series of the
+  regularised lower incomplete gamma function P(3/2, x/2) for the lower tail.
+
+Tolerances: a quantity ``q`` bounded by ``b`` fails when ``q - b > tol * max(1, |b|)``; comparisons
+are written so that NaN always fails. Every violation is listed, not only the first one.
+
+The geometric checks (speed, airspace, target, arrival, separation) use the means re-propagated
+from ``start_state`` and ``controls_n``, i.e. the trajectory the controls really produce; a stored
+``mean_states`` that differs from it is reported as a ``"dynamics"`` violation.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import Params, Vehicle
+from .types import RunResult, UavPlan
+
+KINDS = (
+    "horizon",  # plan length differs from params.planning.horizon_steps
+    "finite",  # NaN or infinite values in the plan (no further check of that plan)
+    "duplicate",  # the same UAV id twice among the plans (or in plans and `against`)
+    "request",  # validate_run: admitted outcome without a plan, or plan/request mismatch
+    "start",  # mean_states[0] != start_state
+    "dynamics",  # stored mean state differs from the re-propagated one
+    "control",  # |u_t| > u_max
+    "rate",  # |u_t - u_{t-1}| > du_max
+    "speed",  # |v_t| > v_max, t = 1..T
+    "airspace",  # |p_t,k| > edge/2
+    "target",  # |p_T - g|_inf > target_edge/2
+    "radii",  # stored r_t differs from the independently computed one
+    "arrival",  # stored arrival_step is not the first step from which the UAV stays in its target
+    "separation",  # ||mu_i - mu_j|| < r_i + r_j + d_min
+)
+
+RADII_RTOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Violation:
+    """One failed check.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`KINDS`.
+    uav_ids : tuple of str
+        The UAV (or the two UAVs of a pair) concerned.
+    step : int or None
+        Time step of the violation, None when it concerns the whole plan.
+    detail : str
+        Human-readable description with the offending values.
+    excess : float
+        By how much the bound is exceeded (same unit as the checked quantity; NaN if undefined).
+    """
+
+    kind: str
+    uav_ids: tuple[str, ...]
+    step: int | None
+    detail: str
+    excess: float
+
+    def __str__(self) -> str:
+        who = " & ".join(self.uav_ids) if self.uav_ids else "-"
+        at = f" at step {self.step}" if self.step is not None else ""
+        return f"{self.kind}: {who}{at}: {self.detail} (excess {self.excess:.6g})"
+
+
+# ---------------------------------------------------------------------------------------------
+# chi-square(3) quantile
+# ---------------------------------------------------------------------------------------------
+
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+
+
+def _chi2_3_pdf(x: float) -> float:
+    return math.sqrt(x) * math.exp(-0.5 * x) / _SQRT_2PI
+
+
+def _chi2_3_sf(x: float) -> float:
+    """Upper tail P(X > x), closed form (accurate far into the tail: no cancellation)."""
+    if x <= 0.0:
+        return 1.0
+    return math.erfc(math.sqrt(0.5 * x)) + math.sqrt(2.0 * x / math.pi) * math.exp(-0.5 * x)
+
+
+def _chi2_3_cdf_series(x: float) -> float:
+    """Lower tail P(X <= x) = P(3/2, x/2) by its power series (accurate for small x)."""
+    if x <= 0.0:
+        return 0.0
+    a, z = 1.5, 0.5 * x
+    term = 1.0 / math.gamma(a + 1.0)
+    total = term
+    n = 0
+    while True:
+        n += 1
+        term *= z / (a + n)
+        total += term
+        if term < 1e-17 * total or n > 10_000:
+            break
+    return math.exp(a * math.log(z) - z) * total
+
+
+def chi2_3_quantile(confidence: float) -> float:
+    """K_eps: the chi-square(3) quantile at ``confidence`` (= 1 - eps).
+
+    Safeguarded Newton iteration on ``log(tail(x)) = log(target tail)``, using the smaller tail
+    (upper closed form for confidence >= 1/2, lower series otherwise); a bisection step is taken
+    whenever Newton would leave the current bracket.
+
+    Parameters
+    ----------
+    confidence : float
+        In (0, 1).
+
+    Returns
+    -------
+    float
+        x with P(chi2_3 <= x) = confidence.
+    """
+    c = float(confidence)
+    if not 0.0 < c < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    upper = c >= 0.5
+    goal = math.log(1.0 - c) if upper else math.log(c)
+
+    def h(x: float) -> float:  # increasing in x for both branches after the sign below
+        if upper:
+            return goal - math.log(_chi2_3_sf(x))
+        return math.log(_chi2_3_cdf_series(x)) - goal
+
+    def dh(x: float) -> float:
+        if upper:
+            return _chi2_3_pdf(x) / _chi2_3_sf(x)
+        return _chi2_3_pdf(x) / _chi2_3_cdf_series(x)
+
+    lo, hi = 0.0, 4.0
+    while h(hi) < 0.0:
+        lo, hi = hi, 2.0 * hi
+    x = 0.5 * (lo + hi)
+    for _ in range(200):
+        hx = h(x)
+        if hx == 0.0:
+            return x
+        if hx < 0.0:
+            lo = x
+        else:
+            hi = x
+        d = dh(x)
+        x_new = x - hx / d if d > 0.0 and math.isfinite(d) else math.nan
+        if not lo < x_new < hi:
+            x_new = 0.5 * (lo + hi)
+        if abs(x_new - x) <= 4e-16 * max(x, 1e-300):
+            return x_new
+        x = x_new
+    return x
+
+
+# ---------------------------------------------------------------------------------------------
+# independent dynamics and radii
+# ---------------------------------------------------------------------------------------------
+
+
+def _geometric_sums(phi: float, n: int) -> np.ndarray:
+    """s_tau = sum_{i<tau} phi^i for tau = 0..n (s_0 = 0), by cumulative sum (exact for phi=1)."""
+    powers = phi ** np.arange(n, dtype=float)
+    return np.concatenate([[0.0], np.cumsum(powers)])
+
+
+def mean_trajectory(start_state: Sequence[float], controls_n: np.ndarray, vehicle: Vehicle, dt_s: float) -> np.ndarray:
+    """Mean states (T+1, 6) from the closed-form per-axis solution of Eq. 1 without noise.
+
+    Parameters
+    ----------
+    start_state : 6 floats
+        ``[p, v]`` at t = 0.
+    controls_n : (T, 3) array
+        Forces u_0..u_{T-1}.
+    vehicle : Vehicle
+        Mass and air resistance of this UAV.
+    dt_s : float
+        Sampling time.
+    """
+    x0 = np.asarray(start_state, dtype=float).reshape(6)
+    u = np.asarray(controls_n, dtype=float).reshape(-1, 3)
+    n = u.shape[0]
+    phi = 1.0 - vehicle.air_resistance
+    gamma = dt_s / vehicle.mass_kg
+    t_idx = np.arange(1, n + 1)[:, None]
+    k_idx = np.arange(n)[None, :]
+    expo = t_idx - 1 - k_idx
+    lower = np.where(expo >= 0, phi ** np.clip(expo, 0, None), 0.0)  # (T, T): phi^(t-1-k), k < t
+    vel = np.empty((n + 1, 3))
+    vel[0] = x0[3:]
+    vel[1:] = (phi ** t_idx) * x0[3:][None, :] + gamma * (lower @ u)
+    pos = np.empty((n + 1, 3))
+    pos[0] = x0[:3]
+    pos[1:] = x0[:3][None, :] + dt_s * np.cumsum(vel[:-1], axis=0)
+    return np.hstack([pos, vel])
+
+
+def position_variances(vehicle: Vehicle, dt_s: float, horizon_steps: int) -> np.ndarray:
+    """Diagonal of M_t (position block of Xi_t, Eq. 4) for t = 0..T, shape (T+1, 3).
+
+    From the sum form ``Xi_t = sum_{tau<t} Phi^tau Q Phi^tau^T`` with the closed-form
+    ``Phi^tau``: the position row of ``Phi^tau G`` is ``dt^2/2 + dt^2 s_tau`` per axis.
+    """
+    phi = 1.0 - vehicle.air_resistance
+    s = _geometric_sums(phi, horizon_steps)[:horizon_steps]  # s_tau for tau = 0..T-1
+    w = (0.5 * dt_s**2 + dt_s**2 * s) ** 2
+    c = np.concatenate([[0.0], np.cumsum(w)])  # c_t = sum_{tau<t} w_tau
+    var = np.asarray(vehicle.noise_variances_m2_s4, dtype=float)
+    return c[:, None] * var[None, :]
+
+
+def safety_radii_m(vehicle: Vehicle, params: Params, horizon_steps: int | None = None) -> np.ndarray:
+    """r_t = sqrt(K_eps * max eigenvalue of M_t) (Eq. 6), shape (T+1,), r_0 = 0."""
+    n = params.planning.horizon_steps if horizon_steps is None else int(horizon_steps)
+    k_eps = chi2_3_quantile(params.safety.confidence)
+    lam_max = position_variances(vehicle, params.planning.dt_s, n).max(axis=1)
+    return np.sqrt(k_eps * lam_max)
+
+
+def d_min_m(vehicle_i: Vehicle, vehicle_j: Vehicle, params: Params) -> float:
+    """d_min = d_i + d_j + s (Section 4.1)."""
+    return vehicle_i.chassis_radius_m + vehicle_j.chassis_radius_m + params.safety.separation_m
+
+
+def _target_deviation(pos: np.ndarray, target: Sequence[float]) -> np.ndarray:
+    """|p_t - g|_inf per step."""
+    return np.max(np.abs(pos - np.asarray(target, dtype=float)[None, :]), axis=1)
+
+
+def _first_staying_step(inside: np.ndarray) -> int:
+    """First a with inside[a:] all True; len(inside) if inside[-1] is False."""
+    outside = np.flatnonzero(~inside)
+    return 0 if outside.size == 0 else int(outside[-1]) + 1
+
+
+def computed_arrival_step(plan: UavPlan, params: Params) -> int:
+    """First step from which the re-propagated mean stays in the target cube (no tolerance).
+
+    Returns T + 1 when the mean is outside the target cube at T.
+    """
+    means = mean_trajectory(plan.start_state, plan.controls_n, plan.vehicle, params.planning.dt_s)
+    dev = _target_deviation(means[:, :3], plan.target_m)
+    return _first_staying_step(dev <= 0.5 * params.airspace.target_edge_m)
+
+
+def _arrival_consistent(dev: np.ndarray, half: float, arrival: int, tol_abs: float) -> bool:
+    """The stored arrival step is right up to ``tol_abs`` on the cube boundary."""
+    n = dev.shape[0] - 1
+    if isinstance(arrival, bool) or not isinstance(arrival, (int, np.integer)) or not 0 <= arrival <= n:
+        return False
+    if not bool(np.all(dev[arrival:] <= half + tol_abs)):
+        return False
+    return arrival == 0 or not bool(dev[arrival - 1] <= half - tol_abs)
+
+
+def scope_arrival_step(plan: UavPlan, params: Params, tol: float = 1e-6) -> int:
+    """Arrival step used for ``Safety.scope == "until_arrival"``.
+
+    The stored ``arrival_step`` when it passes the ``"arrival"`` check, else the independently
+    computed one (capped at T). Shared with :func:`common.montecarlo.monte_carlo`.
+    """
+    means = mean_trajectory(plan.start_state, plan.controls_n, plan.vehicle, params.planning.dt_s)
+    dev = _target_deviation(means[:, :3], plan.target_m)
+    half = 0.5 * params.airspace.target_edge_m
+    if _arrival_consistent(dev, half, plan.arrival_step, tol * max(1.0, half)):
+        return int(plan.arrival_step)
+    return min(_first_staying_step(dev <= half), plan.horizon_steps)
+
+
+def pair_last_step(plan_i: UavPlan, plan_j: UavPlan, params: Params, tol: float = 1e-6) -> int:
+    """Last step t (inclusive) at which the pair must be separated under ``params.safety.scope``."""
+    last = min(plan_i.horizon_steps, plan_j.horizon_steps)
+    if params.safety.scope == "until_arrival":
+        last = min(last, scope_arrival_step(plan_i, params, tol), scope_arrival_step(plan_j, params, tol))
+    return last
+
+
+# ---------------------------------------------------------------------------------------------
+# the checks
+# ---------------------------------------------------------------------------------------------
+
+
+def _atol(tol: float, bound: float) -> float:
+    return tol * max(1.0, abs(float(bound)))
+
+
+def _fails(value: float, bound: float, tol: float) -> bool:
+    """value <= bound up to the scaled tolerance; NaN fails."""
+    return not (value - bound <= _atol(tol, bound))
+
+
+class _Checked:
+    """Per-plan data computed once: re-propagated means and independent radii."""
+
+    def __init__(self, plan: UavPlan, params: Params, tol: float) -> None:
+        self.plan = plan
+        self.means = mean_trajectory(plan.start_state, plan.controls_n, plan.vehicle, params.planning.dt_s)
+        self.radii = safety_radii_m(plan.vehicle, params, plan.horizon_steps)
+        self.scope_arrival = scope_arrival_step(plan, params, tol) if params.safety.scope == "until_arrival" else None
+
+
+def _check_one(plan: UavPlan, data: _Checked, params: Params, prev: np.ndarray | None, tol: float) -> list[Violation]:
+    out: list[Violation] = []
+    ids = (plan.uav_id,)
+    veh = plan.vehicle
+    n = plan.horizon_steps
+    if n != params.planning.horizon_steps:
+        out.append(Violation("horizon", ids, None, f"plan has {n} steps, params.planning.horizon_steps is "
+                             f"{params.planning.horizon_steps}", float(n - params.planning.horizon_steps)))
+    start = np.asarray(plan.start_state)
+    err0 = float(np.max(np.abs(plan.mean_states[0] - start)))
+    if _fails(err0, 0.0, tol * max(1.0, float(np.max(np.abs(start))))):
+        out.append(Violation("start", ids, 0, f"mean_states[0]={plan.mean_states[0].tolist()} != start_state="
+                             f"{list(plan.start_state)}", err0))
+    means = data.means
+    for t in range(1, n + 1):
+        err = float(np.max(np.abs(plan.mean_states[t] - means[t])))
+        scale = max(1.0, float(np.max(np.abs(means[t]))))
+        if _fails(err, 0.0, tol * scale):
+            out.append(Violation("dynamics", ids, t, f"stored mean {plan.mean_states[t].tolist()} differs from "
+                                 f"re-propagated {means[t].tolist()}", err))
+    u = plan.controls_n
+    unorm = np.linalg.norm(u, axis=1)
+    for t in range(n):
+        if _fails(unorm[t], veh.u_max_n, tol):
+            out.append(Violation("control", ids, t, f"|u_{t}| = {unorm[t]:.9g} N > u_max = {veh.u_max_n:g} N",
+                                 float(unorm[t] - veh.u_max_n)))
+    if prev is not None and n >= 1:
+        d0 = float(np.linalg.norm(u[0] - prev))
+        if _fails(d0, veh.du_max_n, tol):
+            out.append(Violation("rate", ids, 0, f"|u_0 - u_prev| = {d0:.9g} N > du_max = {veh.du_max_n:g} N",
+                                 d0 - veh.du_max_n))
+    if n >= 2:
+        dnorm = np.linalg.norm(np.diff(u, axis=0), axis=1)
+        for t in range(1, n):
+            if _fails(dnorm[t - 1], veh.du_max_n, tol):
+                out.append(Violation("rate", ids, t, f"|u_{t} - u_{t - 1}| = {dnorm[t - 1]:.9g} N > du_max = "
+                                     f"{veh.du_max_n:g} N", float(dnorm[t - 1] - veh.du_max_n)))
+    vnorm = np.linalg.norm(means[:, 3:], axis=1)
+    for t in range(1, n + 1):
+        if _fails(vnorm[t], veh.v_max_m_s, tol):
+            out.append(Violation("speed", ids, t, f"|v_{t}| = {vnorm[t]:.9g} m/s > v_max = {veh.v_max_m_s:g} m/s",
+                                 float(vnorm[t] - veh.v_max_m_s)))
+    half = params.airspace.half_edge_m
+    pabs = np.max(np.abs(means[:, :3]), axis=1)
+    for t in range(n + 1):
+        if _fails(pabs[t], half, tol):
+            out.append(Violation("airspace", ids, t, f"position {means[t, :3].tolist()} leaves the cube "
+                                 f"|p|_inf <= {half:g} m", float(pabs[t] - half)))
+    thalf = 0.5 * params.airspace.target_edge_m
+    dev = _target_deviation(means[:, :3], plan.target_m)
+    reached = not _fails(dev[n], thalf, tol)
+    if not reached:
+        out.append(Violation("target", ids, n, f"final position {means[n, :3].tolist()} is {dev[n]:.9g} m "
+                             f"(inf-norm) from target {list(plan.target_m)} > {thalf:g} m", float(dev[n] - thalf)))
+    rerr = np.abs(plan.radii_m - data.radii)
+    for t in range(n + 1):
+        if not rerr[t] <= RADII_RTOL * max(1.0, abs(data.radii[t])):
+            out.append(Violation("radii", ids, t, f"stored r_{t} = {plan.radii_m[t]:.12g} m, computed "
+                                 f"{data.radii[t]:.12g} m", float(rerr[t])))
+    if reached and not _arrival_consistent(dev, thalf, plan.arrival_step, _atol(tol, thalf)):
+        expected = _first_staying_step(dev <= thalf)
+        out.append(Violation("arrival", ids, None, f"arrival_step = {plan.arrival_step}, but the mean stays in "
+                             f"its target cube from step {expected}", float(plan.arrival_step) - expected))
+    return out
+
+
+def _check_pair(a: _Checked, b: _Checked, params: Params, tol: float) -> list[Violation]:
+    pi, pj = a.plan, b.plan
+    last = min(pi.horizon_steps, pj.horizon_steps)
+    if a.scope_arrival is not None and b.scope_arrival is not None:  # scope "until_arrival"
+        last = min(last, a.scope_arrival, b.scope_arrival)
+    dmin = d_min_m(pi.vehicle, pj.vehicle, params)
+    dist = np.linalg.norm(a.means[: last + 1, :3] - b.means[: last + 1, :3], axis=1)
+    need = a.radii[: last + 1] + b.radii[: last + 1] + dmin
+    bad = ~(need - dist <= tol * np.maximum(1.0, np.abs(dist)))  # NaN fails
+    out = []
+    for t in np.flatnonzero(bad).tolist():
+        out.append(Violation("separation", (pi.uav_id, pj.uav_id), t, f"distance {dist[t]:.9g} m < r_i + r_j "
+                             f"+ d_min = {a.radii[t]:.6g} + {b.radii[t]:.6g} + {dmin:g} = {need[t]:.9g} m",
+                             float(need[t] - dist[t])))
+    return out
+
+
+def _finite(plan: UavPlan) -> bool:
+    return bool(np.all(np.isfinite(plan.controls_n)) and np.all(np.isfinite(plan.mean_states))
+                and np.all(np.isfinite(plan.radii_m)))
+
+
+def check_plans(
+    plans: Sequence[UavPlan],
+    params: Params,
+    *,
+    against: Sequence[UavPlan] = (),
+    separation: bool = True,
+    tol: float = 1e-6,
+    prev_controls: Mapping[str, Sequence[float]] | None = None,
+) -> list[Violation]:
+    """Check plans independently of the planner; return every violation found (empty = valid).
+
+    Parameters
+    ----------
+    plans : sequence of UavPlan
+        Plans to check individually and pairwise.
+    params : Params
+        Run parameters (horizon, dt, airspace, target edge, confidence, separation, scope).
+        Each plan's own ``plan.vehicle`` gives its dynamics, limits, noise and chassis radius.
+    against : sequence of UavPlan
+        Already committed plans; each plan of ``plans`` is checked for separation against each of
+        them (they are not checked themselves, nor against each other).
+    separation : bool
+        Check the pairwise sphere separation ``||mu_i - mu_j|| >= r_i + r_j + d_min`` at every step
+        t = 0..T (t <= min(arrival_i, arrival_j) when ``params.safety.scope == "until_arrival"``).
+    tol : float
+        Absolute tolerance, scaled by ``max(1, |bound|)``. Radii use a 1e-6 relative tolerance.
+    prev_controls : mapping uav id -> 3 floats, optional
+        Previous control of each UAV; when ``params.planning.first_control ==
+        "rate_from_previous"``, ``|u_0 - prev| <= du_max`` is checked for the ids present.
+
+    Returns
+    -------
+    list of Violation
+        Kinds as in :data:`KINDS`; each lists its UAV id(s) and step.
+    """
+    out: list[Violation] = []
+    ok: list[_Checked] = []
+    seen: set[str] = set()
+    for plan in plans:
+        if plan.uav_id in seen:
+            out.append(Violation("duplicate", (plan.uav_id,), None, "UAV id appears twice among the plans", math.nan))
+        seen.add(plan.uav_id)
+        if not _finite(plan):
+            out.append(Violation("finite", (plan.uav_id,), None, "controls, mean states or radii hold NaN/inf",
+                                 math.nan))
+            continue
+        data = _Checked(plan, params, tol)
+        prev = None
+        if params.planning.first_control == "rate_from_previous" and prev_controls is not None:
+            if plan.uav_id in prev_controls and prev_controls[plan.uav_id] is not None:
+                prev = np.asarray(prev_controls[plan.uav_id], dtype=float).reshape(3)
+        out.extend(_check_one(plan, data, params, prev, tol))
+        ok.append(data)
+    if not separation:
+        return out
+    for a_idx in range(len(ok)):
+        for b_idx in range(a_idx + 1, len(ok)):
+            out.extend(_check_pair(ok[a_idx], ok[b_idx], params, tol))
+    others: list[_Checked] = []
+    for plan in against:
+        if plan.uav_id in seen:
+            out.append(Violation("duplicate", (plan.uav_id,), None, "UAV id is both checked and committed", math.nan))
+        if _finite(plan):
+            others.append(_Checked(plan, params, tol))
+        else:
+            out.append(Violation("finite", (plan.uav_id,), None, "committed plan holds NaN/inf", math.nan))
+    for a in ok:
+        for b in others:
+            out.extend(_check_pair(a, b, params, tol))
+    return out
+
+
+def validate_run(run: RunResult, tol: float = 1e-6) -> list[Violation]:
+    """Check all admitted plans of a run (individually and pairwise) with :func:`check_plans`.
+
+    Also reports (kind ``"request"``) admitted outcomes without a plan and plans whose id, start,
+    target or vehicle differ from their request (a request without vehicle uses
+    ``params.vehicle``). Previous controls are taken from the requests.
+
+    For ``run.variant == "bound"`` separation is **not** checked: the Bound variant uses the
+    polyhedron inscribed in the separation sphere, so its plans are a performance bound (a lower
+    bound on flying time), not safe plans, and are expected to violate the sphere separation.
+    """
+    params: Params = run.params  # type: ignore[assignment]
+    out: list[Violation] = []
+    plans: list[UavPlan] = []
+    prev: dict[str, Sequence[float]] = {}
+    for o in run.admitted:
+        req = o.request
+        if o.plan is None:
+            out.append(Violation("request", (req.uav_id,), None, "admitted without a plan", math.nan))
+            continue
+        p = o.plan
+        expected_vehicle = req.vehicle if req.vehicle is not None else params.vehicle
+        problems = []
+        if p.uav_id != req.uav_id:
+            problems.append(f"plan id {p.uav_id!r} != request id {req.uav_id!r}")
+        if tuple(p.start_state) != tuple(req.start_state):
+            problems.append("start_state differs from the request")
+        if tuple(p.target_m) != tuple(req.target_m):
+            problems.append("target differs from the request")
+        if p.vehicle != expected_vehicle:
+            problems.append("vehicle differs from the request's")
+        for msg in problems:
+            out.append(Violation("request", (req.uav_id,), None, msg, math.nan))
+        plans.append(p)
+        if req.prev_control_n is not None:
+            prev[p.uav_id] = req.prev_control_n
+    out.extend(check_plans(plans, params, separation=run.variant != "bound", tol=tol, prev_controls=prev))
+    return out
