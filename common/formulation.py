@@ -1,0 +1,340 @@
+"""SCIP model builders for the paper's problem family, one function per constraint family.
+
+Problems (Vitale et al. 2022):
+
+* Distributed Dodecahedron (Eq. 17): one UAV against the fixed, committed plans of others.
+* Centralized Dodecahedron (Eq. 18): all UAVs jointly.
+* Bound: the same with the *inscribed* polyhedron (Section 5.4) -- a relaxation, not safe.
+* Optimum (Eq. 8 / 10): the exact, non-convex sphere constraint, solved globally by SCIP.
+
+Constraint names are readable: ``dyn_p[uav,t,axis]``, ``umax[uav,t]``, ``tgt_hi[uav,t,axis]``,
+``sep[i,j,t,face]``, ``sepsel[i,j,t]``, ``sph[i,j,t]`` ...
+
+Reading of Eq. 15-16: with outward face normals n_k and inradius d the printed form
+``A (mu_j - mu_i) <= C + b M`` holds for every point (normals come in +- pairs). "Outside the
+polyhedron" is ``n_k . (mu_j - mu_i) >= h_k d`` for at least one face k; the literal (baseline)
+formulation writes it with relaxation binaries b_k: ``n_k . D >= h_k d - M b_k``,
+``sum_k b_k <= n - 1`` (Eq. 17j's "< 12").
+
+All builders take the model from :func:`common.solver.new_model` and return handles to the
+variables the planner reads back.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from pyscipopt import Model, quicksum
+
+from .errors import ConfigError
+from .motion import min_distance_m, safety_radii, separation_distances
+from .params import Params, Vehicle
+from .polyhedra import Polyhedron
+from .types import UavPlan, UavRequest
+
+# Margins keep solver tolerances (1e-6) from producing plans that the exact validator rejects.
+SEP_MARGIN_M = 1e-4
+TARGET_MARGIN_M = 1e-5
+LIMIT_REL_MARGIN = 1e-6
+
+VARIANTS = ("dodecahedron", "bound", "optimum")
+
+
+@dataclass(frozen=True)
+class FormulationOptions:
+    """How the separation and target constraints are written (same feasible plans either way).
+
+    ``big_m``: ``"global"`` uses one M per family (the literal paper); ``"tight"`` derives each
+    row's M from the variable bounds. ``prune``: drop separation rows/binaries that reachability
+    proves can never bind. ``face_selection``: ``"relax"`` (b_k relaxes face k, sum b <= n-1, the
+    paper) or ``"select"`` (z_k selects face k, sum z = 1).
+    """
+
+    name: str = "baseline"
+    big_m: str = "global"
+    prune: bool = False
+    face_selection: str = "relax"
+
+    def __post_init__(self) -> None:
+        if self.big_m not in ("global", "tight"):
+            raise ConfigError(f"FormulationOptions.big_m must be 'global' or 'tight', got {self.big_m!r}")
+        if self.face_selection not in ("relax", "select"):
+            raise ConfigError(f"FormulationOptions.face_selection must be 'relax' or 'select', got {self.face_selection!r}")
+
+
+BASELINE = FormulationOptions()
+
+
+@dataclass
+class UavVars:
+    """SCIP variables of one planned UAV (t = 0 entries are fixed to the start state)."""
+
+    key: str
+    request: UavRequest
+    vehicle: Vehicle
+    u: list[list]  # T x 3
+    p: list[list]  # (T+1) x 3
+    v: list[list]  # (T+1) x 3
+    b: list  # index 0 is the constant 1 (not at target at the start), 1..T binaries
+    radii_m: np.ndarray  # (T+1,)
+    reach_lo: np.ndarray = field(default=None)  # (T+1, 3) reachable position box (for pruning)
+    reach_hi: np.ndarray = field(default=None)
+
+    def flat_controls(self) -> list:
+        return [x for row in self.u for x in row]
+
+
+def add_uav(model: Model, req: UavRequest, vehicle: Vehicle, params: Params) -> UavVars:
+    """Create controls, states and target binaries of one UAV; t = 0 is fixed to the start.
+
+    The airspace box (Eq. 17e) is set as bounds on the position variables, the speed box
+    ``|v_k| <= v_max`` as bounds implied by Eq. 17g.
+    """
+    n = params.planning.horizon_steps
+    key = req.uav_id
+    half = params.airspace.half_edge_m - 1e-6
+    umax, vmax = vehicle.u_max_n, vehicle.v_max_m_s
+    u = [[model.addVar(f"u[{key},{t},{k}]", lb=-umax, ub=umax) for k in range(3)] for t in range(n)]
+    s = req.start_state
+    p = [[model.addVar(f"p[{key},0,{k}]", lb=s[k], ub=s[k]) for k in range(3)]]
+    v = [[model.addVar(f"v[{key},0,{k}]", lb=s[3 + k], ub=s[3 + k]) for k in range(3)]]
+    for t in range(1, n + 1):
+        p.append([model.addVar(f"p[{key},{t},{k}]", lb=-half, ub=half) for k in range(3)])
+        v.append([model.addVar(f"v[{key},{t},{k}]", lb=-vmax, ub=vmax) for k in range(3)])
+    b = [1.0] + [model.addVar(f"b[{key},{t}]", vtype="B") for t in range(1, n + 1)]
+    radii = safety_radii(vehicle, params.planning, params.safety)
+    return UavVars(key=key, request=req, vehicle=vehicle, u=u, p=p, v=v, b=b, radii_m=radii)
+
+
+def add_dynamics(model: Model, uv: UavVars, dt_s: float) -> None:
+    """Eq. 1 without noise (the mean recursion of Eq. 4), rows ``dyn_p`` and ``dyn_v``."""
+    phi = uv.vehicle.phi
+    gamma = dt_s / uv.vehicle.mass_kg
+    for t in range(len(uv.u)):
+        for k in range(3):
+            model.addCons(uv.p[t + 1][k] == uv.p[t][k] + dt_s * uv.v[t][k], name=f"dyn_p[{uv.key},{t},{k}]")
+            model.addCons(uv.v[t + 1][k] == phi * uv.v[t][k] + gamma * uv.u[t][k], name=f"dyn_v[{uv.key},{t},{k}]")
+
+
+def add_control_limits(model: Model, uv: UavVars, first_control: str) -> None:
+    """Eq. 8f-8g as second-order cones: ``umax[uav,t]`` and ``du[uav,t]`` (through w = u_t - u_{t-1})."""
+    umax2 = (uv.vehicle.u_max_n * (1 - LIMIT_REL_MARGIN)) ** 2
+    du = uv.vehicle.du_max_n * (1 - LIMIT_REL_MARGIN)
+    for t, ut in enumerate(uv.u):
+        model.addCons(quicksum(x * x for x in ut) <= umax2, name=f"umax[{uv.key},{t}]")
+    prev = uv.request.prev_control_n
+    for t in range(len(uv.u)):
+        if t == 0:
+            if first_control != "rate_from_previous":
+                continue
+            if prev is None:
+                raise ConfigError(f"uav {uv.key}: first_control='rate_from_previous' needs prev_control_n")
+            before = list(prev)
+        else:
+            before = uv.u[t - 1]
+        w = [model.addVar(f"w[{uv.key},{t},{k}]", lb=-du, ub=du) for k in range(3)]
+        for k in range(3):
+            model.addCons(w[k] == uv.u[t][k] - before[k], name=f"dudef[{uv.key},{t},{k}]")
+        model.addCons(quicksum(x * x for x in w) <= du * du, name=f"du[{uv.key},{t}]")
+
+
+def add_speed_limits(model: Model, uv: UavVars) -> None:
+    """Eq. 8h as second-order cones ``vmax[uav,t]``, t = 1..T."""
+    vmax2 = (uv.vehicle.v_max_m_s * (1 - LIMIT_REL_MARGIN)) ** 2
+    for t in range(1, len(uv.v)):
+        model.addCons(quicksum(x * x for x in uv.v[t]) <= vmax2, name=f"vmax[{uv.key},{t}]")
+
+
+def add_target(model: Model, uv: UavVars, params: Params, opts: FormulationOptions) -> list:
+    """Eq. 17c-d: b_t = 0 only inside the target cube; b_T = 0; with ``arrival='stay'`` b_t >= b_{t+1}.
+
+    Returns the objective terms (the b_t, t = 1..T).
+    """
+    g = uv.request.target_m
+    lim = 0.5 * params.airspace.target_edge_m - TARGET_MARGIN_M
+    half = params.airspace.half_edge_m
+    n = len(uv.u)
+    for t in range(1, n + 1):
+        for k in range(3):
+            if opts.big_m == "global":
+                m_hi = m_lo = 2.0 * params.airspace.edge_m
+            else:  # from the position bounds: |p - g| <= half + |g|
+                m_hi = max(half - g[k] - lim, 0.0)
+                m_lo = max(half + g[k] - lim, 0.0)
+            model.addCons(uv.p[t][k] - g[k] - m_hi * uv.b[t] <= lim, name=f"tgt_hi[{uv.key},{t},{k}]")
+            model.addCons(g[k] - uv.p[t][k] - m_lo * uv.b[t] <= lim, name=f"tgt_lo[{uv.key},{t},{k}]")
+    model.fixVar(uv.b[n], 0.0)
+    if params.planning.arrival == "stay":
+        for t in range(1, n):
+            model.addCons(uv.b[t] - uv.b[t + 1] >= 0, name=f"stay[{uv.key},{t}]")
+    return uv.b[1:]
+
+
+def _presence_terms(params: Params, t: int, movers: Sequence[UavVars]) -> tuple[int, list]:
+    """For scope 'until_arrival': a mover is present at t while b_{t-1} = 1.
+
+    Returns (count of movers, their b_{t-1}) so callers add ``M * (count - sum b)`` slack.
+    """
+    if params.safety.scope != "until_arrival":
+        return 0, []
+    terms = [m.b[t - 1] for m in movers if not isinstance(m.b[t - 1], float)]
+    return len(terms), terms
+
+
+def _face_binaries(model: Model, name: str, n_faces: int, opts: FormulationOptions) -> tuple[list, list]:
+    """Per-face binaries; returns (vars, the 'relaxed' expression per face: b_k or 1 - z_k)."""
+    if opts.face_selection == "relax":
+        bs = [model.addVar(f"{name}_b[{k}]", vtype="B") for k in range(n_faces)]
+        model.addCons(quicksum(bs) <= n_faces - 1, name=f"{name}sel")
+        return bs, bs
+    zs = [model.addVar(f"{name}_z[{k}]", vtype="B") for k in range(n_faces)]
+    model.addCons(quicksum(zs) == 1, name=f"{name}sel")
+    return zs, [1 - z for z in zs]
+
+
+def add_separation_fixed(
+    model: Model,
+    uv: UavVars,
+    obstacle: UavPlan,
+    poly: Polyhedron,
+    params: Params,
+    opts: FormulationOptions,
+) -> int:
+    """Eq. 17h-17j: keep ``uv`` outside the polyhedron about the committed plan ``obstacle``.
+
+    Rows ``sep[obs,uav,t,face]`` and ``sepsel[obs,uav,t]``, t = 1..T (t = 0 is the given
+    start, checked by the planner). Returns the number of steps that got rows.
+    """
+    d_min = min_distance_m(obstacle.vehicle, uv.vehicle, params.safety)
+    dist = separation_distances(obstacle.radii_m, uv.radii_m, d_min)
+    c = obstacle.positions_m
+    half = params.airspace.half_edge_m
+    n = len(uv.u)
+    last = n if params.safety.scope == "horizon" else min(n, obstacle.arrival_step)
+    m_global = float(poly.offsets.max() * dist.max() + SEP_MARGIN_M + math.sqrt(3.0) * params.airspace.edge_m)
+    abs_n = np.abs(poly.normals).sum(axis=1)
+    rows = 0
+    for t in range(1, last + 1):
+        need = poly.offsets * dist[t] + SEP_MARGIN_M  # (n_faces,)
+        # lowest value of n_k . (p - c_t) over the airspace box
+        lowest = -abs_n * half - poly.normals @ c[t]
+        faces = range(poly.n_faces)
+        if opts.prune:
+            reach_low = _lowest_over_box(poly.normals, uv, t) - poly.normals @ c[t]
+            reach_high = _highest_over_box(poly.normals, uv, t) - poly.normals @ c[t]
+            if np.any(reach_low >= need):  # some face is satisfied by every reachable point
+                continue
+            faces = [k for k in faces if reach_high[k] >= need[k]]  # others can never be chosen
+        count, pres = _presence_terms(params, t, [uv])
+        if not faces:  # no reachable point is outside: the UAV must be gone, or no plan exists
+            _forbid_presence(model, f"sepinf[{obstacle.uav_id},{uv.key},{t}]", pres, uv.p[t][0], half)
+            rows += 1
+            continue
+        name = f"sep[{obstacle.uav_id},{uv.key},{t}]"
+        bins, relaxed = _face_binaries(model, name, len(faces), opts)
+        for idx, k in enumerate(faces):
+            m = m_global if opts.big_m == "global" else float(need[k] - min(lowest[k], need[k]))
+            lhs = quicksum(float(poly.normals[k, a]) * (uv.p[t][a] - float(c[t, a])) for a in range(3))
+            slack = m * relaxed[idx]
+            if count:
+                slack = slack + m * (count - quicksum(pres))
+            model.addCons(lhs + slack >= float(need[k]), name=f"sep[{obstacle.uav_id},{uv.key},{t},{k}]")
+        rows += 1
+    return rows
+
+
+def add_separation_pair(
+    model: Model,
+    ui: UavVars,
+    uj: UavVars,
+    poly: Polyhedron,
+    params: Params,
+    opts: FormulationOptions,
+) -> int:
+    """Eq. 18i-18k for two planned UAVs: ``uj`` outside the polyhedron about ``ui`` at every t."""
+    d_min = min_distance_m(ui.vehicle, uj.vehicle, params.safety)
+    dist = separation_distances(ui.radii_m, uj.radii_m, d_min)
+    edge = params.airspace.edge_m
+    abs_n = np.abs(poly.normals).sum(axis=1)
+    m_global = float(poly.offsets.max() * dist.max() + SEP_MARGIN_M + math.sqrt(3.0) * edge)
+    rows = 0
+    for t in range(1, len(ui.u) + 1):
+        need = poly.offsets * dist[t] + SEP_MARGIN_M
+        faces = range(poly.n_faces)
+        if opts.prune and ui.reach_lo is not None and uj.reach_lo is not None:
+            lo = uj.reach_lo[t] - ui.reach_hi[t]  # box of D = p_j - p_i
+            hi = uj.reach_hi[t] - ui.reach_lo[t]
+            low = np.where(poly.normals > 0, poly.normals * lo, poly.normals * hi).sum(axis=1)
+            high = np.where(poly.normals > 0, poly.normals * hi, poly.normals * lo).sum(axis=1)
+            if np.any(low >= need):
+                continue
+            faces = [k for k in faces if high[k] >= need[k]]
+        count, pres = _presence_terms(params, t, [ui, uj])
+        if not faces:
+            _forbid_presence(model, f"sepinf[{ui.key},{uj.key},{t}]", pres, ui.p[t][0], edge)
+            rows += 1
+            continue
+        name = f"sep[{ui.key},{uj.key},{t}]"
+        bins, relaxed = _face_binaries(model, name, len(faces), opts)
+        for idx, k in enumerate(faces):
+            m = m_global if opts.big_m == "global" else float(need[k] + abs_n[k] * edge)
+            lhs = quicksum(float(poly.normals[k, a]) * (uj.p[t][a] - ui.p[t][a]) for a in range(3))
+            slack = m * relaxed[idx]
+            if count:
+                slack = slack + m * (count - quicksum(pres))
+            model.addCons(lhs + slack >= float(need[k]), name=f"sep[{ui.key},{uj.key},{t},{k}]")
+        rows += 1
+    return rows
+
+
+def add_sphere_separation_fixed(model: Model, uv: UavVars, obstacle: UavPlan, params: Params) -> int:
+    """Eq. 8i exactly (non-convex): ``sph[obs,uav,t]``: |p_t - c_t|^2 >= d_t^2."""
+    d_min = min_distance_m(obstacle.vehicle, uv.vehicle, params.safety)
+    dist = separation_distances(obstacle.radii_m, uv.radii_m, d_min) + SEP_MARGIN_M
+    c = obstacle.positions_m
+    n = len(uv.u)
+    last = n if params.safety.scope == "horizon" else min(n, obstacle.arrival_step)
+    for t in range(1, last + 1):
+        count, pres = _presence_terms(params, t, [uv])
+        lhs = quicksum((uv.p[t][a] - float(c[t, a])) * (uv.p[t][a] - float(c[t, a])) for a in range(3))
+        slack = dist[t] ** 2 * (count - quicksum(pres)) if count else 0.0
+        model.addCons(lhs + slack >= float(dist[t] ** 2), name=f"sph[{obstacle.uav_id},{uv.key},{t}]")
+    return last
+
+
+def add_sphere_separation_pair(model: Model, ui: UavVars, uj: UavVars, params: Params) -> int:
+    """Eq. 10i exactly (non-convex): ``sph[i,j,t]``: |p^j_t - p^i_t|^2 >= d_t^2."""
+    d_min = min_distance_m(ui.vehicle, uj.vehicle, params.safety)
+    dist = separation_distances(ui.radii_m, uj.radii_m, d_min) + SEP_MARGIN_M
+    n = len(ui.u)
+    for t in range(1, n + 1):
+        count, pres = _presence_terms(params, t, [ui, uj])
+        lhs = quicksum((uj.p[t][a] - ui.p[t][a]) * (uj.p[t][a] - ui.p[t][a]) for a in range(3))
+        slack = dist[t] ** 2 * (count - quicksum(pres)) if count else 0.0
+        model.addCons(lhs + slack >= float(dist[t] ** 2), name=f"sph[{ui.key},{uj.key},{t}]")
+    return n
+
+
+def _lowest_over_box(normals: np.ndarray, uv: UavVars, t: int) -> np.ndarray:
+    lo, hi = uv.reach_lo[t], uv.reach_hi[t]
+    return np.where(normals > 0, normals * lo, normals * hi).sum(axis=1)
+
+
+def _highest_over_box(normals: np.ndarray, uv: UavVars, t: int) -> np.ndarray:
+    lo, hi = uv.reach_lo[t], uv.reach_hi[t]
+    return np.where(normals > 0, normals * hi, normals * lo).sum(axis=1)
+
+
+def _forbid_presence(model: Model, name: str, presence: list, any_pos_var, bound: float) -> None:
+    """No reachable configuration is separated at this step: with scope 'until_arrival' one of
+    the UAVs must already have arrived; with scope 'horizon' the model is infeasible."""
+    if presence:
+        model.addCons(quicksum(presence) <= len(presence) - 1, name=name)
+    else:
+        model.addCons(any_pos_var >= bound + 1.0, name=name)  # outside its own bounds: infeasible
+
+
+FAST = FormulationOptions(name="fast", big_m="tight", prune=True, face_selection="relax")

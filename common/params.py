@@ -1,0 +1,215 @@
+"""Frozen, validated parameter sets of the planner (defaults = Vitale et al. 2022, Section 6.1).
+
+Units are part of every field name. Each dataclass checks its fields on construction and raises
+:class:`~common.errors.ConfigError` naming the offending field.
+
+The paper is ambiguous in four places; each is an explicit field here, never a hidden choice:
+
+* ``Vehicle.noise_reading`` -- whether the entries of Sigma_alpha are variances (``"variance"``,
+  default: the paper calls Sigma_alpha a covariance matrix) or standard deviations (``"std"``;
+  the paper writes their unit as m/s^2).
+* ``Safety.scope`` -- separation enforced over the whole horizon (``"horizon"``, default) or only
+  while both UAVs are still flying, i.e. up to the arrival step of the earlier one, after which
+  it leaves the airspace (``"until_arrival"``).
+* ``Planning.first_control`` -- the first control step is free (``"free"``, default: the paper
+  states no bound) or bound by Delta-u relative to the UAV's previous control
+  (``"rate_from_previous"``, needs ``UavRequest.prev_control_n``).
+* ``Planning.arrival`` -- how the binaries b_t of Eq. 17c-d define flying time. ``"stay"``
+  (default) adds b_t >= b_{t+1}: once in its target cube a UAV stays, so sum_t b_t + 1 is the
+  arrival step. ``"literal"`` is Eq. 17 as printed: the objective counts steps outside the
+  target, and a UAV may pass through its target and come back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import ConfigError
+
+NOISE_READINGS = ("variance", "std")
+SCOPES = ("horizon", "until_arrival")
+FIRST_CONTROLS = ("free", "rate_from_previous")
+ARRIVALS = ("stay", "literal")
+
+
+def _positive(obj: Any, name: str, allow_zero: bool = False) -> None:
+    value = getattr(obj, name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ConfigError(f"{type(obj).__name__}.{name} must be a finite number, got {value!r}")
+    if value < 0 or (value == 0 and not allow_zero):
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{type(obj).__name__}.{name} must be {bound}, got {value!r}")
+
+
+def _choice(obj: Any, name: str, choices: tuple[str, ...]) -> None:
+    value = getattr(obj, name)
+    if value not in choices:
+        raise ConfigError(f"{type(obj).__name__}.{name} must be one of {choices}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Airspace:
+    """The flying zone: a cube of edge ``edge_m`` centred at the origin, and target cube size."""
+
+    edge_m: float = 30.0
+    target_edge_m: float = 2.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "edge_m")
+        _positive(self, "target_edge_m")
+
+    @property
+    def half_edge_m(self) -> float:
+        return 0.5 * self.edge_m
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """One UAV's physical model, noise and limits (Eq. 1-2, 8f-8h). UAVs may differ."""
+
+    mass_kg: float = 3.0
+    air_resistance: float = 0.8  # eta; phi = 1 - eta
+    sigma_alpha_m_s2: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    noise_reading: str = "variance"
+    chassis_radius_m: float = 0.0  # d_i: barycentre-to-chassis distance
+    u_max_n: float = 10.0
+    du_max_n: float = 1.0
+    v_max_m_s: float = 14.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "mass_kg")
+        _positive(self, "u_max_n")
+        _positive(self, "du_max_n")
+        _positive(self, "v_max_m_s")
+        _positive(self, "chassis_radius_m", allow_zero=True)
+        eta = self.air_resistance
+        if isinstance(eta, bool) or not isinstance(eta, (int, float)) or not 0.0 <= eta < 1.0:
+            raise ConfigError(f"Vehicle.air_resistance must be in [0, 1), got {eta!r}")
+        sig = tuple(self.sigma_alpha_m_s2)
+        if len(sig) != 3:
+            raise ConfigError(f"Vehicle.sigma_alpha_m_s2 needs 3 entries, got {len(sig)}")
+        for s in sig:
+            if isinstance(s, bool) or not isinstance(s, (int, float)) or not math.isfinite(s) or s < 0:
+                raise ConfigError(f"Vehicle.sigma_alpha_m_s2 entries must be finite and >= 0, got {sig!r}")
+        object.__setattr__(self, "sigma_alpha_m_s2", tuple(float(s) for s in sig))
+        _choice(self, "noise_reading", NOISE_READINGS)
+
+    @property
+    def phi(self) -> float:
+        return 1.0 - self.air_resistance
+
+    @property
+    def noise_variances_m2_s4(self) -> tuple[float, float, float]:
+        """Diagonal of Sigma_alpha as variances, whichever reading the entries use."""
+        if self.noise_reading == "variance":
+            return self.sigma_alpha_m_s2
+        return tuple(s * s for s in self.sigma_alpha_m_s2)  # type: ignore[return-value]
+
+
+@dataclass(frozen=True)
+class Safety:
+    """Collision-probability bound and separation (Eq. 5-7): d_min = d_i + d_j + s."""
+
+    confidence: float = 0.99999  # 1 - epsilon
+    separation_m: float = 2.0  # s, the inter-UAV safe distance
+    scope: str = "horizon"
+
+    def __post_init__(self) -> None:
+        c = self.confidence
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not 0.0 < c < 1.0:
+            raise ConfigError(f"Safety.confidence must be in (0, 1), got {c!r}")
+        _positive(self, "separation_m", allow_zero=True)
+        _choice(self, "scope", SCOPES)
+
+    @property
+    def epsilon(self) -> float:
+        return 1.0 - self.confidence
+
+
+@dataclass(frozen=True)
+class Planning:
+    """Discretisation, horizon and solve options."""
+
+    dt_s: float = 1.0
+    horizon_steps: int = 20
+    first_control: str = "free"
+    arrival: str = "stay"
+    time_limit_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        _positive(self, "dt_s")
+        _positive(self, "time_limit_s")
+        h = self.horizon_steps
+        if isinstance(h, bool) or not isinstance(h, int) or not 1 <= h <= 1000:
+            raise ConfigError(f"Planning.horizon_steps must be an int in [1, 1000], got {h!r}")
+        _choice(self, "first_control", FIRST_CONTROLS)
+        _choice(self, "arrival", ARRIVALS)
+
+
+@dataclass(frozen=True)
+class Params:
+    """All parameters of one planning run. ``vehicle`` is the default for UAVs that give none."""
+
+    airspace: Airspace = field(default_factory=Airspace)
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    safety: Safety = field(default_factory=Safety)
+    planning: Planning = field(default_factory=Planning)
+
+    def __post_init__(self) -> None:
+        for name, cls in (("airspace", Airspace), ("vehicle", Vehicle), ("safety", Safety), ("planning", Planning)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"Params.{name} must be a {cls.__name__}")
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """Plain JSON-able dict, nested by section (used in plan files and messages)."""
+        out = {}
+        for name in ("airspace", "vehicle", "safety", "planning"):
+            sec = dataclasses.asdict(getattr(self, name))
+            out[name] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in sec.items()}
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Any) -> "Params":
+        """Inverse of :meth:`to_dict`; unknown sections or keys raise ConfigError naming them."""
+        if not isinstance(data, dict):
+            raise ConfigError("params must be a mapping")
+        sections = {"airspace": Airspace, "vehicle": Vehicle, "safety": Safety, "planning": Planning}
+        unknown = set(data) - set(sections)
+        if unknown:
+            raise ConfigError(f"unknown params section(s): {sorted(unknown)}")
+        kwargs = {name: section_from_dict(sc, data.get(name, {}), name) for name, sc in sections.items()}
+        return cls(**kwargs)
+
+    def replace(self, **sections: Any) -> "Params":
+        """Copy with some sections' fields replaced: ``p.replace(airspace={"edge_m": 60})``."""
+        kwargs = {}
+        for name, changes in sections.items():
+            current = getattr(self, name)
+            kwargs[name] = dataclasses.replace(current, **changes) if isinstance(changes, dict) else changes
+        return dataclasses.replace(self, **kwargs)
+
+
+def section_from_dict(cls: type, data: Any, where: str) -> Any:
+    """Build one parameter dataclass from a dict, rejecting unknown keys with their names."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a mapping, got {type(data).__name__}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ConfigError(f"unknown key(s) in {where}: {sorted(unknown)} (allowed: {sorted(names)})")
+    kw = dict(data)
+    if "sigma_alpha_m_s2" in kw and isinstance(kw["sigma_alpha_m_s2"], list):
+        kw["sigma_alpha_m_s2"] = tuple(kw["sigma_alpha_m_s2"])
+    try:
+        return cls(**kw)
+    except TypeError as exc:  # wrong types that dataclass itself rejects
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def vehicle_to_dict(v: Vehicle) -> dict[str, Any]:
+    d = dataclasses.asdict(v)
+    d["sigma_alpha_m_s2"] = list(d["sigma_alpha_m_s2"])
+    return d

@@ -1,0 +1,128 @@
+"""The one adapter between atm4d and SCIP (PySCIPOpt).
+
+Everything SCIP-specific about *solving* lives here: parameter settings, the GIL-free solve,
+mapping SCIP's status strings to :class:`~common.types.SolveStatus`, and copying values out of
+the model before it is freed (a PySCIPOpt ``Variable`` used after its model is collected
+segfaults). Raw SCIP status strings never leave this module.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from pyscipopt import Model
+
+from .types import SolveStatus
+
+# SCIP status strings that end a solve early for a reason other than infeasibility.
+_LIMIT_STATUSES = {
+    "timelimit", "gaplimit", "nodelimit", "totalnodelimit", "stallnodelimit", "sollimit",
+    "bestsollimit", "memlimit", "restartlimit", "userinterrupt", "primallimit", "duallimit",
+}
+
+# Settings applied to every solve. The mpec heuristic corrupted memory on large instances of
+# this family in SCIP 10.0 (see shared platform notes), so it is off.
+BASE_SETTINGS: dict[str, object] = {
+    "parallel/maxnthreads": 1,
+    "heuristics/mpec/freq": -1,
+    "display/verblevel": 0,
+}
+
+
+def new_model(name: str) -> Model:
+    """A fresh, silent SCIP model with the project's base settings."""
+    model = Model(name)
+    model.hideOutput()
+    model.setParams(dict(BASE_SETTINGS))
+    return model
+
+
+@dataclass
+class RawSolve:
+    """What a solve produced, with every value already copied out of SCIP."""
+
+    status: SolveStatus
+    objective: float = math.nan
+    dual_bound: float = math.nan
+    gap: float = math.nan
+    solve_time_s: float = 0.0
+    nodes: int = 0
+    values: list[np.ndarray] = field(default_factory=list)  # one array per requested var group
+    message: str = ""
+    n_binaries: int = 0
+    n_constraints: int = 0
+
+
+def solve(
+    model: Model,
+    var_groups: Sequence[Sequence],
+    *,
+    time_limit_s: float,
+    settings: dict[str, object] | None = None,
+    warm_start: Callable[[Model], None] | None = None,
+) -> RawSolve:
+    """Solve ``model`` without holding the GIL and copy out the values of ``var_groups``.
+
+    Parameters
+    ----------
+    model : pyscipopt.Model
+        A built model (from :func:`new_model`).
+    var_groups : sequence of sequences of pyscipopt.Variable
+        Groups whose solution values are returned, as float arrays, in ``RawSolve.values``.
+    time_limit_s : float
+        SCIP ``limits/time``. SCIP may overshoot it somewhat.
+    settings : dict, optional
+        Extra SCIP parameters.
+    warm_start : callable, optional
+        Called with the model before solving to add a (partial) start solution.
+
+    Returns
+    -------
+    RawSolve
+    """
+    n_bin = model.getNBinVars()
+    n_cons = model.getNConss()
+    try:
+        model.setParam("limits/time", float(time_limit_s))
+        if settings:
+            model.setParams(dict(settings))
+        if warm_start is not None:
+            warm_start(model)
+        t0 = time.perf_counter()
+        model.optimizeNogil()
+        wall = time.perf_counter() - t0
+        scip_status = model.getStatus()
+        n_sols = model.getNSols()
+        nodes = int(model.getNNodes())
+        dual = float(model.getDualbound())
+    except Exception as exc:  # SCIP raised: never let it escape as a raw SCIP error
+        return RawSolve(SolveStatus.ERROR, message=f"solver error: {exc}", n_binaries=n_bin, n_constraints=n_cons)
+
+    if scip_status == "optimal" and n_sols > 0:
+        status = SolveStatus.OPTIMAL
+    elif scip_status == "infeasible":
+        status = SolveStatus.INFEASIBLE
+    elif scip_status in _LIMIT_STATUSES:
+        status = SolveStatus.FEASIBLE if n_sols > 0 else SolveStatus.TIME_LIMIT
+    else:
+        return RawSolve(SolveStatus.ERROR, solve_time_s=wall, nodes=nodes,
+                        message=f"unexpected solver outcome ({scip_status})",
+                        n_binaries=n_bin, n_constraints=n_cons)
+
+    out = RawSolve(status, solve_time_s=wall, nodes=nodes, dual_bound=dual,
+                   n_binaries=n_bin, n_constraints=n_cons)
+    if status.has_plan:
+        sol = model.getBestSol()
+        out.objective = float(model.getSolObjVal(sol))
+        out.values = [np.array([model.getSolVal(sol, v) for v in group], dtype=float) for group in var_groups]
+        if status is SolveStatus.FEASIBLE and scip_status != "gaplimit":
+            out.message = f"stopped at {scip_status.replace('limit', ' limit')} with a plan"
+        denom = max(abs(out.objective), 1e-9)
+        out.gap = 0.0 if status is SolveStatus.OPTIMAL else abs(out.objective - dual) / denom
+    elif status is SolveStatus.TIME_LIMIT:
+        out.message = "no plan found within the time limit" if scip_status == "timelimit" else f"stopped ({scip_status}) without a plan"
+    return out

@@ -1,0 +1,161 @@
+"""Value types shared by the planner, the network protocol and the plan file."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ConfigError
+from .params import Vehicle
+
+MAX_ID_LEN = 64
+
+
+def check_uav_id(uav_id: object) -> str:
+    """UAV ids are short printable strings usable inside a Zenoh key expression."""
+    if not isinstance(uav_id, str) or not 1 <= len(uav_id) <= MAX_ID_LEN:
+        raise ConfigError(f"uav id must be a string of 1..{MAX_ID_LEN} characters, got {uav_id!r}")
+    if not all(c.isalnum() or c in "-_." for c in uav_id):
+        raise ConfigError(f"uav id may hold only letters, digits, '-', '_' and '.', got {uav_id!r}")
+    return uav_id
+
+
+def _vec(values: object, n: int, what: str) -> tuple[float, ...]:
+    try:
+        arr = np.asarray(values, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be {n} numbers, got {values!r}") from None
+    if arr.shape != (n,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{what} must be {n} finite numbers, got {values!r}")
+    return tuple(float(x) for x in arr)
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    out = np.array(arr, dtype=float, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class UavRequest:
+    """A UAV's request for access: where it is, where it goes, and (optionally) its own model."""
+
+    uav_id: str
+    start_state: tuple[float, ...]  # p (m), v (m/s)
+    target_m: tuple[float, ...]
+    vehicle: Vehicle | None = None  # None: the run's default vehicle
+    prev_control_n: tuple[float, ...] | None = None  # for Planning.first_control="rate_from_previous"
+
+    def __post_init__(self) -> None:
+        check_uav_id(self.uav_id)
+        object.__setattr__(self, "start_state", _vec(self.start_state, 6, "start_state"))
+        object.__setattr__(self, "target_m", _vec(self.target_m, 3, "target_m"))
+        if self.prev_control_n is not None:
+            object.__setattr__(self, "prev_control_n", _vec(self.prev_control_n, 3, "prev_control_n"))
+        if self.vehicle is not None and not isinstance(self.vehicle, Vehicle):
+            raise ConfigError("vehicle must be a Vehicle or None")
+
+
+@dataclass(frozen=True)
+class UavPlan:
+    """A UAV's planned open-loop controls and the resulting mean trajectory with safety radii."""
+
+    uav_id: str
+    vehicle: Vehicle
+    start_state: tuple[float, ...]
+    target_m: tuple[float, ...]
+    controls_n: np.ndarray  # (T, 3)
+    mean_states: np.ndarray  # (T+1, 6), row 0 = start
+    radii_m: np.ndarray  # (T+1,)
+    arrival_step: int
+
+    def __post_init__(self) -> None:
+        check_uav_id(self.uav_id)
+        object.__setattr__(self, "start_state", _vec(self.start_state, 6, "start_state"))
+        object.__setattr__(self, "target_m", _vec(self.target_m, 3, "target_m"))
+        for name in ("controls_n", "mean_states", "radii_m"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        t = self.controls_n.shape[0]
+        if self.controls_n.shape != (t, 3) or self.mean_states.shape != (t + 1, 6) or self.radii_m.shape != (t + 1,):
+            raise ConfigError(
+                f"plan {self.uav_id}: shapes controls {self.controls_n.shape}, means {self.mean_states.shape}, "
+                f"radii {self.radii_m.shape} do not fit one horizon"
+            )
+
+    @property
+    def horizon_steps(self) -> int:
+        return int(self.controls_n.shape[0])
+
+    @property
+    def positions_m(self) -> np.ndarray:
+        return self.mean_states[:, :3]
+
+
+class SolveStatus(str, enum.Enum):
+    """Our own solver outcome; raw solver strings never leave the adapter."""
+
+    OPTIMAL = "optimal"
+    FEASIBLE = "feasible"  # a plan, optimality not proven (gap > 0)
+    INFEASIBLE = "infeasible"
+    TIME_LIMIT = "time_limit"  # no plan found within the time limit
+    ERROR = "error"
+
+    @property
+    def has_plan(self) -> bool:
+        return self in (SolveStatus.OPTIMAL, SolveStatus.FEASIBLE)
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """Outcome of one solve: status, bounds and statistics, and the plans when there are any."""
+
+    status: SolveStatus
+    objective: float = math.nan
+    dual_bound: float = math.nan
+    gap: float = math.nan
+    solve_time_s: float = 0.0
+    nodes: int = 0
+    plans: tuple[UavPlan, ...] = field(default_factory=tuple)
+    message: str = ""
+    n_binaries: int = 0
+    n_constraints: int = 0
+
+
+@dataclass(frozen=True)
+class UavOutcome:
+    """What happened to one UAV's request in a run."""
+
+    request: UavRequest
+    admitted: bool
+    plan: UavPlan | None = None  # set when admitted
+    reason: str = ""  # set when rejected ("infeasible", "time_limit", "start conflict", ...)
+    solve_time_s: float = 0.0  # time of the solve(s) that decided this request
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A whole planning run: the parameters, how it was planned, and every UAV's outcome.
+
+    ``order`` lists UAV ids in planning order. ``outcomes`` follows that order.
+    """
+
+    params: "object"  # common.params.Params (kept loose to avoid an import cycle in type hints)
+    mode: str  # "distributed" | "centralized"
+    variant: str  # "dodecahedron" | "bound" | "optimum"
+    polyhedron: str  # "dodecahedron" | "cube" | "octahedron" | "icosahedron"
+    order: tuple[str, ...]
+    outcomes: tuple[UavOutcome, ...]
+    formulation: str = "fast"  # "fast" | "baseline"
+    wall_time_s: float = 0.0
+
+    @property
+    def admitted(self) -> tuple[UavOutcome, ...]:
+        return tuple(o for o in self.outcomes if o.admitted)
+
+    @property
+    def aggregate_flying_time_s(self) -> float:
+        dt = self.params.planning.dt_s  # type: ignore[attr-defined]
+        return float(sum(o.plan.arrival_step * dt for o in self.admitted if o.plan is not None))
