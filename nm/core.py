@@ -1,0 +1,729 @@
+"""The Network Manager as a state machine over a :class:`~common.transport.Transport`.
+
+The NM admits UAVs into the airspace. It never trusts a message: each payload is decoded with
+the strict codec of :mod:`common.protocol`; a malformed one is logged, counted and dropped.
+
+Distributed mode (Distributed Dodecahedron, one UAV at a time)::
+
+    agent --request--> NM            (atm4d/req/<id>)
+    NM    --grant----> agent         (atm4d/grant/<id>: turn, committed set, deadline, params)
+    agent --submission--> NM         (atm4d/plan/<id>: controls, means, radii, arrival)
+    NM    --commit---> all           (atm4d/commit: version v+1, the new plan)
+       or --reject---> agent         (atm4d/reject/<id>: code, reason)
+
+Before committing, the NM checks that the submission is for the current turn and comes from the
+UAV holding it, rebuilds the plan from the *request's* start, target and vehicle, and runs the
+independent validator (:func:`common.validator.check_plans`) against every committed plan.
+
+Centralized mode: the NM collects a batch of requests and solves it itself
+(:func:`common.planner.run_scenario` in centralized mode when nothing is committed yet, else the
+same joint-then-incremental admission against the committed set), in a worker thread, then
+commits every admitted plan in one version and rejects the others with the planner's reason.
+
+Batches: with ``expect=N`` the first batch closes when N requests have arrived (or
+``collect_timeout_s`` after the first one); requests are then put in scenario order (their
+``index``, else arrival) and ordered by :func:`common.planner.order_requests`, which makes the
+result equal to an in-process :func:`common.planner.run_scenario`. Without ``expect`` a batch
+closes ``window_s`` after its first request (0 = at once).
+
+Threads: transport callbacks only enqueue; one loop thread owns all state (so no locks on it);
+solves (centralized) run in a worker thread that enqueues its result. Agents solve in their own
+processes.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+from common import protocol as P
+from common.errors import ConfigError, ProtocolError
+from common.params import Params
+from common.transport import Handle, Transport
+from common.types import RunResult, SolveStatus, UavOutcome, UavPlan, UavRequest
+
+log = logging.getLogger("atm4d.nm")
+
+MODES = ("distributed", "centralized")
+ORDERS = ("arrival", "random", "shortest")
+ON_DEADLINE = ("reject", "requeue")
+
+
+@dataclass(frozen=True)
+class NmConfig:
+    """How the NM runs. ``grant_timeout_s=None``: 2 x the solver time limit + 15 s."""
+
+    params: Params
+    mode: str = "distributed"
+    order: str = "arrival"
+    seed: int = 0
+    variant: str = "dodecahedron"
+    polyhedron: str = "dodecahedron"
+    formulation: str = "fast"
+    expect: int | None = None
+    window_s: float = 0.0
+    collect_timeout_s: float = 300.0
+    grant_timeout_s: float | None = None
+    on_deadline: str = "reject"
+    max_requeues: int = 1
+    sync_min_interval_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.params, Params):
+            raise ConfigError("NmConfig.params must be a Params")
+        for name, choices in (("mode", MODES), ("order", ORDERS), ("on_deadline", ON_DEADLINE),
+                              ("variant", P.VARIANTS), ("polyhedron", P.POLYHEDRA)):
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"NmConfig.{name} must be one of {choices}, got {getattr(self, name)!r}")
+        if self.expect is not None and (isinstance(self.expect, bool) or not isinstance(self.expect, int)
+                                        or self.expect < 1):
+            raise ConfigError(f"NmConfig.expect must be a positive int or None, got {self.expect!r}")
+        for name in ("window_s", "collect_timeout_s"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"NmConfig.{name} must be a finite number >= 0, got {v!r}")
+        if self.grant_timeout_s is not None and not (self.grant_timeout_s > 0):
+            raise ConfigError(f"NmConfig.grant_timeout_s must be > 0, got {self.grant_timeout_s!r}")
+
+    @property
+    def grant_deadline_s(self) -> float:
+        if self.grant_timeout_s is not None:
+            return float(self.grant_timeout_s)
+        return 2.0 * float(self.params.planning.time_limit_s) + 15.0
+
+
+@dataclass
+class _Req:
+    msg: P.Request
+    request: UavRequest
+    arrival: int  # arrival rank at the NM
+    received_at: float
+
+
+@dataclass
+class _Turn:
+    uav_id: str
+    turn: int
+    deadline: float
+    granted_at: float
+
+
+@dataclass
+class NmStats:
+    """Counters for the summary: decisions, and the codec's message counters."""
+
+    counters: P.Counters = field(default_factory=P.Counters)
+    grants: int = 0
+    commits: int = 0
+    rejects_final: int = 0
+    refusals: int = 0  # non-final rejects
+    duplicates: int = 0
+    deadlines: int = 0
+    agents_lost: int = 0
+
+
+def _status_code(status: SolveStatus) -> str:
+    return {SolveStatus.INFEASIBLE: "infeasible", SolveStatus.TIME_LIMIT: "time_limit"}.get(status, "error")
+
+
+def _reason_code(reason: str) -> str:
+    head = reason.split(":", 1)[0].strip()
+    return head if head in ("infeasible", "time_limit") else "error"
+
+
+class NmCore:
+    """The NM. ``start()`` subscribes and starts the loop; ``done`` is set when every expected
+    request is decided; ``result()`` gives the :class:`~common.types.RunResult` so far.
+
+    ``records``: an object with ``write(record)`` (a :class:`common.records.RecordWriter`) for
+    the Rerun recording; ``planner``: override of the centralized batch solver (tests).
+    """
+
+    def __init__(self, transport: Transport, config: NmConfig, *, records: Any = None,
+                 clock: Callable[[], float] = time.monotonic,
+                 batch_solver: Callable[..., list[UavOutcome]] | None = None) -> None:
+        self.t = transport
+        self.cfg = config
+        self.params = config.params
+        self.records = records
+        self.clock = clock
+        self._batch_solver = batch_solver or self._solve_batch
+        self.stats = NmStats()
+        self.done = threading.Event()
+        self._events: queue.Queue = queue.Queue()
+        self._handles: list[Handle] = []
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._seq = 0
+        self._t0 = clock()
+        self._wall0 = time.time()
+        # state (owned by the loop thread)
+        self.requests: dict[str, _Req] = {}
+        self.pending: list[str] = []  # arrived, batch not closed
+        self.queue: list[str] = []  # distributed: ordered, waiting for a grant
+        self.planning_order: list[str] = []
+        self.outcomes: dict[str, UavOutcome] = {}
+        self.committed: list[UavPlan] = []
+        self.commit_times: list[float] = []
+        self.version = 0
+        self.turn = 0
+        self.holder: _Turn | None = None
+        self.decided_turn: dict[str, int] = {}
+        self.requeues: dict[str, int] = {}
+        self.lost: set[str] = set()
+        self.alive: set[str] = set()
+        self.last_reply: dict[str, tuple[str, bytes]] = {}
+        self.batches = 0
+        self.solving = False
+        self.solving_ids: set[str] = set()
+        self.batch_opened_at: float | None = None
+        self.phase = "collecting"
+        self._last_sync = -math.inf
+        self._arrivals = 0
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        """Subscribe, announce the NM's liveliness token, start the loop thread."""
+        for kind in ("req", "plan", "sync"):
+            self._handles.append(self.t.subscribe(P.key_all(kind), self._on_data))
+        self._handles.append(self.t.subscribe_liveliness(P.key_all("alive"), self._on_live, history=True))
+        self._record_airspace()
+        self._thread = threading.Thread(target=self._loop, name="nm-loop", daemon=True)
+        self._thread.start()
+        self._handles.append(self.t.declare_token(P.KEY_NM_ALIVE))
+        self._publish_status()
+        log.info("NM up: mode=%s order=%s seed=%s expect=%s", self.cfg.mode, self.cfg.order, self.cfg.seed,
+                 self.cfg.expect)
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop the loop and undeclare this NM's subscriptions and token (not the transport)."""
+        self._stop.set()
+        self._events.put(("stop",))
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        for h in reversed(self._handles):
+            h.undeclare()
+        self._handles.clear()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self.done.wait(timeout)
+
+    # ------------------------------------------------------------------ callbacks (any thread)
+
+    def _on_data(self, key: str, payload: bytes) -> None:
+        self._events.put(("data", key, payload))
+
+    def _on_live(self, key: str, alive: bool) -> None:
+        self._events.put(("live", key, alive))
+
+    # ------------------------------------------------------------------ loop
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                ev = self._events.get(timeout=0.05)
+            except queue.Empty:
+                ev = None
+            try:
+                if ev is not None:
+                    self._handle(ev)
+                self._tick()
+            except Exception:  # never let one event kill the NM
+                log.exception("NM internal error handling %r", ev[0] if ev else "tick")
+                self.stats.counters.count_dropped("internal_error")
+
+    def _handle(self, ev: tuple) -> None:
+        kind = ev[0]
+        if kind == "data":
+            self.handle_data(ev[1], ev[2])
+        elif kind == "live":
+            self.handle_liveliness(ev[1], ev[2])
+        elif kind == "solved":
+            self._on_solved(*ev[1:])
+
+    # ------------------------------------------------------------------ publishing
+
+    def _next_seq(self) -> int:
+        self._seq += 1
+        return self._seq
+
+    def _send(self, key: str, msg: P.Message, remember_for: str | None = None) -> bytes:
+        data = P.encode(msg)
+        try:
+            self.t.publish(key, data)
+        except Exception as exc:
+            log.warning("publish on %s failed: %s", key, exc)
+            self.stats.counters.count_dropped("publish_failed")
+        self.stats.counters.count_sent(type(msg).__name__.lower(), len(data))
+        if remember_for is not None:
+            self.last_reply[remember_for] = (key, data)
+        return data
+
+    def _resend(self, uav_id: str) -> bool:
+        last = self.last_reply.get(uav_id)
+        if last is None:
+            return False
+        try:
+            self.t.publish(*last)
+            self.stats.counters.count_sent("resend", len(last[1]))
+        except Exception as exc:
+            log.warning("re-send to %s failed: %s", uav_id, exc)
+        return True
+
+    def _refuse(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0) -> None:
+        """Non-final reject: this message is refused, the request (if any) stays pending."""
+        self.stats.refusals += 1
+        log.warning("refused message from %s: %s (%s)", uav_id, code, reason)
+        self._decision(f"refused a message from {uav_id}: {code}: {reason}", "WARN")
+        self._send(P.key("reject", uav_id), P.Reject(uav_id, self._next_seq(), code, reason, False, turn, ref_seq))
+
+    def _reject_final(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0,
+                      solve_time_s: float = 0.0) -> None:
+        entry = self.requests.get(uav_id)
+        if entry is not None and uav_id not in self.outcomes:
+            self.outcomes[uav_id] = UavOutcome(entry.request, False, reason=reason, solve_time_s=solve_time_s)
+        self.decided_turn[uav_id] = turn
+        self.stats.rejects_final += 1
+        log.info("rejected %s: %s", uav_id, reason)
+        self._decision(f"{uav_id} rejected ({code}): {reason}", "WARN")
+        self._record_solve(uav_id, solve_time_s, code)
+        self._send(P.key("reject", uav_id),
+                   P.Reject(uav_id, self._next_seq(), code, reason, True, turn, ref_seq, solve_time_s),
+                   remember_for=uav_id)
+        self._publish_status()
+
+    def _publish_status(self) -> None:
+        admitted = sum(1 for o in self.outcomes.values() if o.admitted)
+        st = P.Status(self._next_seq(), self.phase, self.cfg.mode, self.version, self.cfg.expect,
+                      len(self.requests), admitted, len(self.outcomes) - admitted, self.turn,
+                      self.holder.uav_id if self.holder else "")
+        self._send(P.KEY_NM_STATUS, st)
+
+    # ------------------------------------------------------------------ incoming
+
+    def handle_data(self, key: str, payload: bytes) -> None:
+        """Decode and dispatch one message (public for tests that drive the machine directly)."""
+        try:
+            channel, key_id = P.parse_key(key)
+            expected = {"req": "request", "plan": "submission", "sync": "sync"}.get(channel)
+            if expected is None:
+                raise ProtocolError(f"the NM does not take {channel!r} messages")
+            msg = P.decode(payload, expect=expected)
+        except ProtocolError as exc:
+            self.stats.counters.count_dropped("malformed")
+            log.warning("dropped a malformed message on %s (%d bytes): %s", str(key)[:100], len(payload), exc)
+            return
+        self.stats.counters.count_received(type(msg).__name__.lower(), len(payload))
+        if getattr(msg, "uav_id", key_id) != key_id:
+            self.stats.counters.count_dropped("wrong_id")
+            self._refuse(key_id, "wrong_id", f"body id {msg.uav_id!r} differs from the key id {key_id!r}",
+                         ref_seq=msg.seq)
+            return
+        if isinstance(msg, P.Request):
+            self._on_request(msg)
+        elif isinstance(msg, P.Submission):
+            self._on_submission(msg)
+        elif isinstance(msg, P.Sync):
+            self._on_sync(msg)
+
+    def handle_liveliness(self, key: str, alive: bool) -> None:
+        try:
+            _, uav_id = P.parse_key(key)
+        except ProtocolError:
+            self.stats.counters.count_dropped("bad_token")
+            return
+        if alive:
+            self.alive.add(uav_id)
+            self.lost.discard(uav_id)
+            return
+        self.alive.discard(uav_id)
+        self.lost.add(uav_id)
+        if uav_id in self.outcomes or uav_id not in self.requests:
+            return
+        self.stats.agents_lost += 1
+        log.warning("agent %s lost (liveliness token gone)", uav_id)
+        if self.holder is not None and self.holder.uav_id == uav_id:
+            turn = self.holder.turn
+            self.holder = None
+            self._reject_final(uav_id, "agent_lost", "agent_lost: liveliness token gone during its turn", turn=turn)
+            self._grant_next()
+        else:
+            if uav_id in self.pending:
+                self.pending.remove(uav_id)
+            if uav_id in self.queue:
+                self.queue.remove(uav_id)
+            if uav_id not in self.solving_ids:  # a running joint solve decides the others
+                self._reject_final(uav_id, "agent_lost", "agent_lost: liveliness token gone before its turn")
+        self._maybe_done()
+
+    def _same_request(self, a: P.Request, b: P.Request) -> bool:
+        return (a.start_state, a.target_m, a.vehicle, a.prev_control_n, a.earliest_step, a.index) == (
+            b.start_state, b.target_m, b.vehicle, b.prev_control_n, b.earliest_step, b.index)
+
+    def _on_request(self, msg: P.Request) -> None:
+        uid = msg.uav_id
+        self.lost.discard(uid)
+        old = self.requests.get(uid)
+        if old is not None:
+            if not self._same_request(old.msg, msg):
+                self._refuse(uid, "duplicate", "this uav id already has a request with different content",
+                             ref_seq=msg.seq)
+                return
+            self.stats.duplicates += 1
+            self._resend(uid)  # a retransmission: the agent may have missed our answer
+            return
+        try:
+            request = msg.to_uav_request()
+        except ConfigError as exc:
+            self._refuse(uid, "bad_request", str(exc), ref_seq=msg.seq)
+            return
+        self._arrivals += 1
+        now = self.clock()
+        self.requests[uid] = _Req(msg, request, self._arrivals, now)
+        log.info("request from %s (index %s, pid %s)", uid, msg.index, msg.pid)
+        problem = self._request_problem(msg)
+        if problem is not None:
+            code, reason = problem
+            self._reject_final(uid, code, reason, ref_seq=msg.seq)
+            self._maybe_done()
+            return
+        self.pending.append(uid)
+        if self.batch_opened_at is None:
+            self.batch_opened_at = now
+        self._publish_status()
+
+    def _request_problem(self, msg: P.Request) -> tuple[str, str] | None:
+        if msg.earliest_step != 0:
+            return "unsupported", (f"unsupported: earliest_step {msg.earliest_step} > 0 (the planner plans every "
+                                   "UAV from step 0 of the common clock)")
+        half = self.params.airspace.half_edge_m + 1e-9
+        if max(abs(x) for x in msg.start_state[:3]) > half:
+            return "bad_request", "bad_request: start outside the airspace"
+        if max(abs(x) for x in msg.target_m) > half:
+            return "bad_request", "bad_request: target outside the airspace"
+        return None
+
+    def _on_sync(self, msg: P.Sync) -> None:
+        now = self.clock()
+        if now - self._last_sync < self.cfg.sync_min_interval_s:
+            self.stats.counters.count_dropped("sync_rate")
+            return
+        self._last_sync = now
+        self._send(P.KEY_COMMIT, P.Commit(self._next_seq(), self.version, "full", tuple(self.committed),
+                                          len(self.committed), tuple(self.commit_times)))
+
+    def _on_submission(self, msg: P.Submission) -> None:
+        uid = msg.uav_id
+        entry = self.requests.get(uid)
+        if entry is None:
+            self._refuse(uid, "wrong_id", "no request from this uav id", turn=msg.turn, ref_seq=msg.seq)
+            return
+        if uid in self.outcomes:
+            if self.decided_turn.get(uid) == msg.turn:
+                self.stats.duplicates += 1
+                self._resend(uid)
+            else:
+                self._refuse(uid, "out_of_turn", f"request already decided; turn {msg.turn} is not current",
+                             turn=msg.turn, ref_seq=msg.seq)
+            return
+        h = self.holder
+        if self.cfg.mode != "distributed" or h is None or h.uav_id != uid or h.turn != msg.turn:
+            who = f"turn {h.turn} belongs to {h.uav_id}" if h is not None else "no turn is open"
+            self._refuse(uid, "out_of_turn", f"out_of_turn: submission for turn {msg.turn}; {who}",
+                         turn=msg.turn, ref_seq=msg.seq)
+            return
+        self.holder = None
+        if msg.version != self.version:
+            self._reject_final(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "
+                               f"committed set is at {self.version}", turn=msg.turn, ref_seq=msg.seq,
+                               solve_time_s=msg.solve_time_s)
+        elif not msg.status.has_plan:
+            reason = msg.status.value + (f": {msg.message}" if msg.message else "")
+            self._reject_final(uid, _status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
+                               solve_time_s=msg.solve_time_s)
+        else:
+            self._check_and_commit(entry, msg)
+        self._grant_next()
+        self._maybe_done()
+
+    def _check_and_commit(self, entry: _Req, msg: P.Submission) -> None:
+        uid = msg.uav_id
+        req = entry.request
+        try:
+            plan = UavPlan(uav_id=uid, vehicle=req.vehicle or self.params.vehicle, start_state=req.start_state,
+                           target_m=req.target_m, controls_n=msg.controls_n, mean_states=msg.mean_states,
+                           radii_m=msg.radii_m, arrival_step=int(msg.arrival_step))
+        except ConfigError as exc:
+            self._reject_final(uid, "invalid_plan", f"invalid_plan: {exc}", turn=msg.turn, ref_seq=msg.seq,
+                               solve_time_s=msg.solve_time_s)
+            return
+        violations = self._validate([plan], self.committed)
+        if violations:
+            code = "unsafe" if any(v.kind == "separation" for v in violations) else "invalid_plan"
+            text = "; ".join(str(v) for v in violations[:5])
+            more = f" (+{len(violations) - 5} more)" if len(violations) > 5 else ""
+            self._record_plan(plan, "rejected", None)
+            self._reject_final(uid, code, f"{code}: {text}{more}", turn=msg.turn, ref_seq=msg.seq,
+                               solve_time_s=msg.solve_time_s)
+            return
+        self._commit([plan], [msg.solve_time_s], turn=msg.turn)
+
+    def _validate(self, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list:
+        from common.validator import check_plans
+
+        prev = {p.uav_id: self.requests[p.uav_id].request.prev_control_n for p in plans if p.uav_id in self.requests}
+        return check_plans(plans, self.params, against=against, separation=(self.cfg.variant != "bound"),
+                           prev_controls=prev)
+
+    def _commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0) -> None:
+        self.version += 1
+        self.committed.extend(plans)
+        self.commit_times.extend(float(s) for s in solve_times)
+        msg = P.Commit(self._next_seq(), self.version, "delta", tuple(plans), len(self.committed),
+                       tuple(float(s) for s in solve_times))
+        data = self._send(P.KEY_COMMIT, msg)
+        self.stats.commits += 1
+        for plan, st in zip(plans, solve_times):
+            uid = plan.uav_id
+            self.outcomes[uid] = UavOutcome(self.requests[uid].request, True, plan, solve_time_s=float(st))
+            self.decided_turn[uid] = turn
+            self.last_reply[uid] = (P.KEY_COMMIT, data)
+            log.info("committed %s as version %d (arrival step %d, solve %.3f s)", uid, self.version,
+                     plan.arrival_step, st)
+            self._record_plan(plan, "committed", self.version)
+            self._record_solve(uid, float(st), "admitted", float(plan.arrival_step))
+            self._decision(f"{uid} admitted: version {self.version}, arrival step {plan.arrival_step} "
+                           f"(flying time {plan.arrival_step * self.params.planning.dt_s:g} s), solve {st:.3f} s")
+        self._publish_status()
+
+    # ------------------------------------------------------------------ batches and turns
+
+    def _tick(self) -> None:
+        now = self.clock()
+        if self.pending and not self.solving and self._batch_ready(now):
+            self._close_batch()
+        h = self.holder
+        if h is not None and now > h.deadline:
+            self.stats.deadlines += 1
+            self.holder = None
+            n = self.requeues.get(h.uav_id, 0)
+            if self.cfg.on_deadline == "requeue" and n < self.cfg.max_requeues:
+                self.requeues[h.uav_id] = n + 1
+                self.queue.append(h.uav_id)
+                self._refuse(h.uav_id, "deadline", f"deadline: turn {h.turn} expired; re-queued", turn=h.turn)
+            else:
+                self._reject_final(h.uav_id, "deadline", f"deadline: no submission for turn {h.turn} within "
+                                   f"{self.cfg.grant_deadline_s:g} s", turn=h.turn)
+            self._grant_next()
+            self._maybe_done()
+
+    def _batch_ready(self, now: float) -> bool:
+        if self.batches == 0 and self.cfg.expect is not None:
+            if len(self.pending) + len(self.outcomes) >= self.cfg.expect:
+                return True
+            return self.batch_opened_at is not None and now - self.batch_opened_at >= self.cfg.collect_timeout_s
+        if self.cfg.mode == "distributed" and (self.holder is not None or self.queue):
+            return False  # let the current batch finish first
+        return self.batch_opened_at is not None and now - self.batch_opened_at >= self.cfg.window_s
+
+    def _close_batch(self) -> None:
+        from common.planner import order_requests
+
+        ids = sorted(self.pending, key=lambda u: (self.requests[u].msg.index is None,
+                                                  self.requests[u].msg.index or 0, self.requests[u].arrival))
+        self.pending = []
+        self.batch_opened_at = None
+        seed = self.cfg.seed + self.batches
+        self.batches += 1
+        reqs = [self.requests[u].request for u in ids]
+        log.info("batch %d closed with %d request(s): %s", self.batches, len(ids), ", ".join(ids))
+        self.phase = "planning"
+        if self.cfg.mode == "distributed":
+            ordered = [r.uav_id for r in order_requests(reqs, self.cfg.order, seed)]
+            self.planning_order.extend(ordered)
+            self.queue.extend(ordered)
+            self._decision(f"batch {self.batches}: planning order {', '.join(ordered)}")
+            self._grant_next()
+        else:
+            self.solving = True
+            self.solving_ids = set(ids)
+            committed = list(self.committed)
+            self._decision(f"batch {self.batches}: centralized solve of {len(reqs)} UAVs")
+            self._publish_status()
+            threading.Thread(target=self._solver_thread, args=(self.batches, reqs, committed, seed),
+                             name=f"nm-solve-{self.batches}", daemon=True).start()
+
+    def _grant_next(self) -> None:
+        if self.cfg.mode != "distributed" or self.holder is not None:
+            return
+        while self.queue:
+            uid = self.queue.pop(0)
+            if uid in self.outcomes:
+                continue
+            if uid in self.lost:
+                self._reject_final(uid, "agent_lost", "agent_lost: liveliness token gone before its turn")
+                continue
+            self.turn += 1
+            now = self.clock()
+            self.holder = _Turn(uid, self.turn, now + self.cfg.grant_deadline_s, now)
+            grant = P.Grant(uid, self._next_seq(), self.turn, self.version, tuple(self.committed),
+                            self.cfg.grant_deadline_s, self.params, self.cfg.variant, self.cfg.polyhedron,
+                            self.cfg.formulation)
+            self._send(P.key("grant", uid), grant, remember_for=uid)
+            self.stats.grants += 1
+            log.info("turn %d granted to %s against %d committed plan(s)", self.turn, uid, len(self.committed))
+            self._decision(f"turn {self.turn}: granted to {uid} (committed version {self.version})", "DEBUG")
+            self._publish_status()
+            return
+
+    def _maybe_done(self) -> None:
+        if self.done.is_set() or self.cfg.expect is None:
+            return
+        if (len(self.outcomes) >= self.cfg.expect and not self.pending and not self.queue and self.holder is None
+                and not self.solving):
+            self.phase = "done"
+            log.info("all %d expected requests decided: %d admitted", self.cfg.expect,
+                     sum(1 for o in self.outcomes.values() if o.admitted))
+            self._decision(f"done: {sum(1 for o in self.outcomes.values() if o.admitted)} of "
+                           f"{len(self.outcomes)} admitted")
+            self._publish_status()
+            self.done.set()
+
+    # ------------------------------------------------------------------ centralized
+
+    def _solver_thread(self, batch: int, reqs: list[UavRequest], committed: list[UavPlan], seed: int) -> None:
+        t0 = time.perf_counter()
+        try:
+            outcomes = self._batch_solver(reqs, committed, seed)
+            err = ""
+        except Exception as exc:  # a crashed solve becomes rejections, never a dead NM
+            log.exception("centralized solve of batch %d failed", batch)
+            outcomes, err = [], f"error: centralized solve failed: {type(exc).__name__}: {exc}"
+        self._events.put(("solved", batch, reqs, outcomes, err, time.perf_counter() - t0))
+
+    def _solve_batch(self, reqs: list[UavRequest], committed: list[UavPlan], seed: int) -> list[UavOutcome]:
+        """Joint solve of one batch; returns the outcomes in planning order."""
+        from common import planner
+
+        kw = dict(variant=self.cfg.variant, polyhedron=self.cfg.polyhedron, formulation=self.cfg.formulation)
+        if not committed:
+            run = planner.run_scenario(reqs, self.params, mode="centralized", order=self.cfg.order, seed=seed, **kw)
+            return list(run.outcomes)
+        ordered = planner.order_requests(reqs, self.cfg.order, seed)
+        res = planner.plan_centralized(ordered, self.params, committed=committed, **kw)
+        if res.status.has_plan:
+            share = res.solve_time_s / len(ordered)
+            return [UavOutcome(r, True, p, solve_time_s=share) for r, p in zip(ordered, res.plans)]
+        admitted: list[UavRequest] = []
+        plans: tuple[UavPlan, ...] = ()
+        decided: dict[str, UavOutcome] = {}
+        for req in ordered:
+            res = planner.plan_centralized(admitted + [req], self.params, committed=committed, warm_start=plans, **kw)
+            if res.status.has_plan:
+                admitted.append(req)
+                plans = res.plans
+                decided[req.uav_id] = UavOutcome(req, True, None, solve_time_s=res.solve_time_s)
+            else:
+                reason = res.status.value + (f": {res.message}" if res.message else "")
+                decided[req.uav_id] = UavOutcome(req, False, reason=reason, solve_time_s=res.solve_time_s)
+        by_id = {p.uav_id: p for p in plans}
+        return [UavOutcome(o.request, True, by_id[u], solve_time_s=o.solve_time_s) if o.admitted else o
+                for u, o in decided.items()]
+
+    def _on_solved(self, batch: int, reqs: list[UavRequest], outcomes: list[UavOutcome], err: str,
+                   wall_s: float) -> None:
+        self.solving = False
+        self.solving_ids = set()
+        log.info("batch %d solved in %.2f s", batch, wall_s)
+        if err or len(outcomes) != len(reqs):
+            err = err or "error: centralized solver returned an incomplete result"
+            self.planning_order.extend(r.uav_id for r in reqs)
+            for r in reqs:
+                if r.uav_id not in self.outcomes:
+                    self._reject_final(r.uav_id, "error", err)
+            self._maybe_done()
+            return
+        self.planning_order.extend(o.request.uav_id for o in outcomes)
+        admitted = [o for o in outcomes if o.admitted and o.plan is not None]
+        violations = self._validate([o.plan for o in admitted], self.committed) if admitted else []
+        if violations:
+            text = "; ".join(str(v) for v in violations[:5])
+            for o in outcomes:
+                self._reject_final(o.request.uav_id, "error", f"error: joint plan failed NM validation: {text}",
+                                   solve_time_s=o.solve_time_s)
+            self._maybe_done()
+            return
+        if admitted:
+            self._commit([o.plan for o in admitted], [o.solve_time_s for o in admitted])
+        for o in outcomes:
+            if not o.admitted:
+                self._reject_final(o.request.uav_id, _reason_code(o.reason), o.reason or "rejected",
+                                   solve_time_s=o.solve_time_s)
+        self._maybe_done()
+
+    # ------------------------------------------------------------------ results
+
+    def result(self) -> RunResult:
+        """The committed result in planning order (UAVs not yet decided are left out)."""
+        order = [u for u in self.planning_order if u in self.outcomes]
+        order += [u for u in self.outcomes if u not in order]  # decided before planning (bad requests, lost)
+        return RunResult(params=self.params, mode=self.cfg.mode, variant=self.cfg.variant,
+                         polyhedron=self.cfg.polyhedron, order=tuple(order),
+                         outcomes=tuple(self.outcomes[u] for u in order), formulation=self.cfg.formulation,
+                         wall_time_s=self.clock() - self._t0)
+
+    def undecided(self) -> list[str]:
+        return [u for u in self.requests if u not in self.outcomes]
+
+    def snapshot(self) -> dict[str, Any]:
+        s = self.stats
+        admitted = sum(1 for o in self.outcomes.values() if o.admitted)
+        return {"phase": self.phase, "version": self.version, "requests": len(self.requests), "admitted": admitted,
+                "rejected": len(self.outcomes) - admitted, "grants": s.grants, "commits": s.commits,
+                "refusals": s.refusals, "duplicates": s.duplicates, "deadlines": s.deadlines,
+                "agents_lost": s.agents_lost, "messages": s.counters.as_dict()}
+
+    # ------------------------------------------------------------------ records (never fatal)
+
+    def _write(self, make: Callable[[], Any]) -> None:
+        if self.records is None:
+            return
+        try:
+            self.records.write(make())
+        except Exception as exc:
+            log.warning("record not written: %s", exc)
+
+    def _record_airspace(self) -> None:
+        from common.records import AirspaceRecord
+
+        self._write(lambda: AirspaceRecord(edge_m=float(self.params.airspace.edge_m)))
+
+    def _decision(self, text: str, level: str = "INFO") -> None:
+        if self.records is None:
+            return
+        from common.records import DecisionRecord
+
+        self._write(lambda: DecisionRecord(wall_time_s=time.time(), text=text, level=level, source="nm"))
+
+    def _record_plan(self, plan: UavPlan, status: str, version: int | None) -> None:
+        if self.records is None:
+            return
+        from common.records import PlanRecord
+
+        self._write(lambda: PlanRecord.from_plan(plan, source="nm", status=status,
+                                                 target_edge_m=self.params.airspace.target_edge_m,
+                                                 dt_s=self.params.planning.dt_s, version=version))
+
+    def _record_solve(self, uav_id: str, solve_time_s: float, status: str, objective: float = math.nan) -> None:
+        if self.records is None:
+            return
+        from common.records import SolveRecord
+
+        self._write(lambda: SolveRecord(uav_id, float(solve_time_s), status[:64], objective, wall_time_s=time.time()))
+

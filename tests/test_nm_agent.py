@@ -1,0 +1,470 @@
+"""NM and agent state machines over the in-memory transport (no Zenoh)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from common import protocol as P
+from common.params import Params, Vehicle
+from common.planner import plan_distributed, run_scenario
+from common.transport import InMemoryBus
+from common.types import SolveResult, SolveStatus, UavRequest
+from nm.core import NmConfig, NmCore
+from uav_agent.core import EXIT_ERROR, EXIT_OK, EXIT_REJECTED, AgentCore, noise_rng, simulate_flight
+
+PARAMS = Params().replace(airspace={"edge_m": 40.0})
+# Three lanes far enough apart for the late-horizon safety radii (~12 m): fast solves.
+REQS = [
+    UavRequest("a", (20, -14, -14, 0, 0, 0), (-20, -14, -14)),
+    UavRequest("b", (-20, 14, -14, 0, 0, 0), (20, 14, -14)),
+    UavRequest("c", (20, 0, 14, 0, 0, 0), (-20, 0, 14)),
+]
+
+
+class Spy:
+    """Collects every message on the bus, decoded."""
+
+    def __init__(self, bus: InMemoryBus) -> None:
+        self.t = bus.transport("spy")
+        self.msgs: list[tuple[str, object]] = []
+        self.lock = threading.Lock()
+        self.t.subscribe("atm4d/**", self._on)
+
+    def _on(self, key: str, payload: bytes) -> None:
+        with self.lock:
+            self.msgs.append((key, P.decode(payload)))
+
+    def of(self, cls, uav_id: str | None = None) -> list:
+        with self.lock:
+            return [m for _, m in self.msgs if isinstance(m, cls) and (uav_id is None or getattr(m, "uav_id", None) == uav_id)]
+
+    def close(self) -> None:
+        self.t.close()
+
+
+def start_agents(bus, reqs, params=PARAMS, **kw) -> tuple[dict, list[threading.Thread]]:
+    results: dict = {}
+    threads = []
+    for i, r in enumerate(reqs):
+        t = bus.transport(r.uav_id)
+        core = AgentCore(t, r, index=i, seed=7, params=params, **kw)
+
+        def body(core=core, t=t) -> None:
+            try:
+                results[core.uav_id] = core.run(timeout_s=90)
+            finally:
+                t.close()
+
+        th = threading.Thread(target=body, daemon=True)
+        th.start()
+        threads.append(th)
+    return results, threads
+
+
+def same_run(a, b) -> None:
+    assert a.order == b.order
+    for oa, ob in zip(a.outcomes, b.outcomes):
+        assert oa.request.uav_id == ob.request.uav_id and oa.admitted == ob.admitted
+        if oa.admitted:
+            assert oa.plan.arrival_step == ob.plan.arrival_step
+            np.testing.assert_allclose(oa.plan.mean_states, ob.plan.mean_states, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return run_scenario(REQS, PARAMS, mode="distributed")
+
+
+def test_distributed_admission_equals_in_process_run() -> None:
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3))
+    try:
+        nm.start()
+        results, threads = start_agents(bus, list(reversed(REQS)))  # start order != scenario order
+        for th in threads:
+            th.join(120)
+        assert nm.wait(10)
+        run = nm.result()
+    finally:
+        nm.stop()
+        nm_t.close()
+    # the agents were given indices 0..2 in reversed order, so the NM's "arrival" order is c, b, a
+    ref = run_scenario(list(reversed(REQS)), PARAMS, mode="distributed")
+    same_run(run, ref)
+    assert [o.admitted for o in run.outcomes] == [True, True, True]
+    for r in REQS:
+        res = results[r.uav_id]
+        assert res.status == "flown" and res.exit_code == EXIT_OK
+        assert res.telemetry_steps == PARAMS.planning.horizon_steps + 1
+        assert res.plan is not None and res.solves == 1
+    commits = spy.of(P.Commit)
+    assert [c.version for c in commits] == [1, 2, 3]
+    assert [c.plans[0].uav_id for c in commits] == ["c", "b", "a"]
+    grants = spy.of(P.Grant)
+    assert [(g.uav_id, g.turn, len(g.committed)) for g in grants] == [("c", 1, 0), ("b", 2, 1), ("a", 3, 2)]
+    tel = spy.of(P.Telemetry, "a")
+    assert [t.step for t in tel] == list(range(PARAMS.planning.horizon_steps + 1)) and tel[-1].done
+    assert nm.stats.counters.dropped == {}
+    spy.close()
+
+
+def test_distributed_scenario_order_follows_index(reference) -> None:
+    """Agents started in any order: the NM orders by the request index (scenario order)."""
+    bus = InMemoryBus()
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3))
+    try:
+        nm.start()
+        results = {}
+        threads = []
+        for i in (2, 0, 1):
+            t = bus.transport(REQS[i].uav_id)
+            core = AgentCore(t, REQS[i], index=i, seed=1, params=PARAMS, fly=False)
+            th = threading.Thread(target=lambda c=core, t=t: (results.__setitem__(c.uav_id, c.run(60)), t.close()))
+            th.start()
+            threads.append(th)
+        for th in threads:
+            th.join(120)
+        assert nm.wait(10)
+        run = nm.result()
+    finally:
+        nm.stop()
+        nm_t.close()
+    same_run(run, reference)
+    assert all(results[r.uav_id].status == "admitted" for r in REQS)
+
+
+def test_centralized_in_memory_equals_in_process_run() -> None:
+    reqs = REQS[:2]
+    ref = run_scenario(reqs, PARAMS, mode="centralized")
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(PARAMS, mode="centralized", expect=2))
+    try:
+        nm.start()
+        results, threads = start_agents(bus, reqs)
+        for th in threads:
+            th.join(120)
+        assert nm.wait(10)
+        run = nm.result()
+    finally:
+        nm.stop()
+        nm_t.close()
+    same_run(run, ref)
+    assert spy.of(P.Grant) == []  # the NM plans; agents only request
+    commits = spy.of(P.Commit)
+    assert len(commits) == 1 and commits[0].version == 1 and {p.uav_id for p in commits[0].plans} == {"a", "b"}
+    assert all(results[r.uav_id].status == "flown" for r in reqs)
+    spy.close()
+
+
+# --------------------------------------------------------------------------- driven by hand
+
+
+class Driver:
+    """Drives an NM without its loop thread: deterministic, one message at a time."""
+
+    def __init__(self, expect: int, **cfg) -> None:
+        self.bus = InMemoryBus()
+        self.spy = Spy(self.bus)
+        self.nm = NmCore(self.bus.transport("nm"), NmConfig(PARAMS, expect=expect, **cfg))
+        self.seq = 0
+
+    def send(self, kind: str, uav_id: str, msg) -> None:
+        self.nm.handle_data(P.key(kind, uav_id), P.encode(msg))
+        self.nm._tick()
+        self.bus.wait_idle()
+
+    def raw(self, key: str, payload: bytes) -> None:
+        self.nm.handle_data(key, payload)
+        self.bus.wait_idle()
+
+    def request(self, req: UavRequest, index: int) -> None:
+        self.seq += 1
+        self.send("req", req.uav_id, P.Request.from_uav_request(req, self.seq, index=index))
+
+    def submit(self, uav_id: str, turn: int, result: SolveResult, version: int | None = None,
+               key_id: str | None = None) -> None:
+        self.seq += 1
+        v = self.nm.version if version is None else version
+        self.send("plan", key_id or uav_id, P.submission_from_result(uav_id, self.seq, turn, v, result))
+
+    def last_grant(self) -> P.Grant:
+        return self.spy.of(P.Grant)[-1]
+
+    def rejects(self, uav_id: str) -> list[P.Reject]:
+        return self.spy.of(P.Reject, uav_id)
+
+
+def shifted(result: SolveResult, req: UavRequest, dy: float) -> SolveResult:
+    """The same controls flown from a start shifted by dy: a plan right next to the original."""
+    from common.motion import propagate_means
+    from common.types import UavPlan
+
+    p = result.plans[0]
+    start = np.array(req.start_state)
+    means = propagate_means(start, p.controls_n, p.vehicle, PARAMS.planning.dt_s)
+    plan = UavPlan(req.uav_id, p.vehicle, req.start_state, req.target_m, p.controls_n, means, p.radii_m,
+                   p.arrival_step)
+    return SolveResult(SolveStatus.OPTIMAL, plans=(plan,), solve_time_s=0.01)
+
+
+def test_rogue_plans_are_refused_and_others_unaffected() -> None:
+    a, b = REQS[0], REQS[1]
+    ra = a.start_state
+    # rogue 1 flies right next to a (3 m away): unsafe once the radii grow
+    r1 = UavRequest("r1", (ra[0], ra[1] + 3, ra[2], 0, 0, 0), (a.target_m[0], a.target_m[1] + 3, a.target_m[2]))
+    # rogue 2 submits a plan that does not start where it said it was
+    r2 = UavRequest("r2", (20, 14, 14, 0, 0, 0), (-20, 14, 14))
+    d = Driver(expect=4)
+    for i, r in enumerate((a, r1, r2, b)):
+        d.request(r, i)
+    g = d.last_grant()
+    assert (g.uav_id, g.turn, g.version) == ("a", 1, 0)
+
+    # out of turn: r1 submits while a holds the turn -> refused, not final
+    res_a = plan_distributed(a, [], PARAMS)
+    d.submit("r1", 1, shifted(res_a, r1, 0.0))
+    rj = d.rejects("r1")[-1]
+    assert rj.code == "out_of_turn" and not rj.final and "belongs to a" in rj.reason
+    assert d.nm.holder.uav_id == "a" and "r1" not in d.nm.outcomes
+
+    # a submission under another UAV's key -> refused (body id != key id)
+    d.submit("a", 1, res_a, key_id="r2")
+    rj = d.rejects("r2")[-1]
+    assert rj.code == "wrong_id" and not rj.final
+    assert d.nm.version == 0
+
+    d.submit("a", 1, res_a)  # the real one
+    assert d.nm.version == 1 and d.nm.outcomes["a"].admitted
+    g = d.last_grant()
+    assert (g.uav_id, g.turn, g.version, [p.uav_id for p in g.committed]) == ("r1", 2, 1, ["a"])
+
+    # unsafe: r1's plan passes every single-plan check but violates separation against a
+    d.submit("r1", 2, shifted(res_a, r1, 3.0))
+    rj = d.rejects("r1")[-1]
+    assert rj.final and rj.code == "unsafe" and "separation" in rj.reason
+    assert not d.nm.outcomes["r1"].admitted and d.nm.version == 1
+
+    # r2: a plan from the wrong start (the NM rebuilds it from r2's request)
+    g = d.last_grant()
+    assert g.uav_id == "r2"
+    wrong = shifted(plan_distributed(r2, list(g.committed), PARAMS), r2, 0.0)
+    p = wrong.plans[0]
+    moved = p.mean_states.copy()
+    moved[:, 1] -= 1.0  # means claim a start 1 m off
+    from common.types import UavPlan
+
+    bad = SolveResult(SolveStatus.OPTIMAL, plans=(UavPlan("r2", p.vehicle, (20, 13, 14, 0, 0, 0), r2.target_m,
+                                                          p.controls_n, moved, p.radii_m, p.arrival_step),))
+    d.submit("r2", g.turn, bad)
+    rj = d.rejects("r2")[-1]
+    assert rj.final and rj.code == "invalid_plan" and "start" in rj.reason
+
+    # b is unaffected: planned against a only, admitted as version 2
+    g = d.last_grant()
+    assert g.uav_id == "b" and [p.uav_id for p in g.committed] == ["a"]
+    d.submit("b", g.turn, plan_distributed(b, list(g.committed), PARAMS))
+    assert d.nm.version == 2 and d.nm.outcomes["b"].admitted and d.nm.done.is_set()
+    run = d.nm.result()
+    assert [o.request.uav_id for o in run.outcomes if o.admitted] == ["a", "b"]
+    from common.validator import validate_run
+
+    assert validate_run(run) == []
+    d.spy.close()
+
+
+def test_duplicates_are_idempotent_and_garbage_is_dropped() -> None:
+    a = REQS[0]
+    d = Driver(expect=1)
+    d.request(a, 0)
+    d.request(a, 0)  # retransmission: the grant is re-sent, no second turn
+    grants = d.spy.of(P.Grant)
+    assert len(grants) == 2 and grants[0].turn == grants[1].turn == 1 and d.nm.turn == 1
+    # a different request under the same id is refused
+    d.send("req", "a", P.Request("a", 99, (0, 0, 0, 0, 0, 0), (1, 1, 1)))
+    assert d.rejects("a")[-1].code == "duplicate"
+    res = plan_distributed(a, [], PARAMS)
+    d.submit("a", 1, res)
+    d.submit("a", 1, res)  # duplicate submission: commit re-sent, nothing new committed
+    commits = d.spy.of(P.Commit)
+    assert d.nm.version == 1 and len(commits) == 2 and commits[0].version == commits[1].version == 1
+    for key, payload in [("atm4d/req/a", b"\xc1garbage"), ("atm4d/plan/a", b""), ("atm4d/plan/x", b"\x80"),
+                         ("atm4d/grant/a", P.encode(d.spy.of(P.Grant)[0])), ("weird/key", b"x"),
+                         ("atm4d/req/a", P.encode(P.Sync("a", 1, 0)))]:
+        d.raw(key, payload)
+    assert d.nm.stats.counters.dropped.get("malformed", 0) == 6
+    # late joiner: a sync gets the full committed set
+    d.send("sync", "observer", P.Sync("observer", 1, 0))
+    full = [c for c in d.spy.of(P.Commit) if c.kind == "full"]
+    assert len(full) == 1 and full[0].version == 1 and [p.uav_id for p in full[0].plans] == ["a"]
+    d.spy.close()
+
+
+def test_earliest_step_and_out_of_airspace_are_rejected() -> None:
+    d = Driver(expect=2)
+    d.send("req", "e", P.Request("e", 1, (0, 0, 0, 0, 0, 0), (5, 5, 5), earliest_step=3))
+    d.send("req", "f", P.Request("f", 2, (100, 0, 0, 0, 0, 0), (5, 5, 5)))
+    assert d.rejects("e")[-1].code == "unsupported" and d.rejects("f")[-1].code == "bad_request"
+    assert d.nm.done.is_set() and d.nm.result().admitted == ()
+    d.spy.close()
+
+
+def _stuck_planner(release: threading.Event):
+    def planner(request, committed, params, **kw):
+        release.wait(30)
+        return SolveResult(SolveStatus.ERROR, message="released")
+    return planner
+
+
+def _slow_planner(delay: float):
+    def planner(request, committed, params, **kw):
+        time.sleep(delay)
+        return plan_distributed(request, committed, params, **kw)
+    return planner
+
+
+def test_agent_lost_during_its_turn_releases_it() -> None:
+    bus = InMemoryBus()
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=2))
+    never = threading.Event()
+    try:
+        nm.start()
+        tx = bus.transport("a")
+        stuck = AgentCore(tx, REQS[0], index=0, params=PARAMS, planner=_stuck_planner(never))
+        th = threading.Thread(target=lambda: stuck.run(30), daemon=True)
+        th.start()
+        results, threads = start_agents(bus, [REQS[1]], fly=False)
+        t0 = time.monotonic()
+        while not (nm.holder and nm.holder.uav_id == "a") and time.monotonic() - t0 < 10:
+            time.sleep(0.01)
+        assert nm.holder.uav_id == "a"
+        tx.close()  # the agent "dies": its token goes
+        for t in threads:
+            t.join(60)
+        assert nm.wait(10)
+        assert results["b"].status == "admitted"
+        run = nm.result()
+        out = {o.request.uav_id: o for o in run.outcomes}
+        assert not out["a"].admitted and out["a"].reason.startswith("agent_lost")
+        assert out["b"].admitted and nm.stats.agents_lost == 1
+    finally:
+        never.set()
+        stuck.stop()
+        th.join(10)
+        nm.stop()
+        nm_t.close()
+
+
+def test_missed_deadline_rejects_and_late_submission_is_refused() -> None:
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1, grant_timeout_s=0.3))
+    late = bus.transport("late")
+    try:
+        nm.start()
+        results, threads = start_agents(bus, [REQS[0]], planner=_slow_planner(1.0))
+        for t in threads:
+            t.join(30)
+        assert nm.wait(5)
+        res = results["a"]
+        assert res.status == "rejected" and res.exit_code == EXIT_REJECTED and res.reason.startswith("deadline")
+        assert not nm.result().outcomes[0].admitted and nm.version == 0
+        # the submission that comes too late gets the final rejection again, nothing is committed
+        sub = P.submission_from_result("a", 50, 1, 0, plan_distributed(REQS[0], [], PARAMS))
+        late.publish("atm4d/plan/a", P.encode(sub))
+        t0 = time.monotonic()
+        while len(spy.of(P.Reject, "a")) < 2 and time.monotonic() - t0 < 5:
+            time.sleep(0.01)
+        first, second = spy.of(P.Reject, "a")[:2]
+        assert first.final and first.code == "deadline"
+        assert second == first and nm.version == 0 and nm.stats.duplicates == 1
+    finally:
+        late.close()
+        nm.stop()
+        nm_t.close()
+        spy.close()
+
+
+def test_requeue_on_deadline_gives_a_second_turn() -> None:
+    bus = InMemoryBus()
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1, grant_timeout_s=0.5, on_deadline="requeue", max_requeues=1))
+    calls = []
+
+    def planner(request, committed, params, **kw):
+        calls.append(time.monotonic())
+        if len(calls) == 1:
+            time.sleep(1.0)  # misses the first deadline
+        return plan_distributed(request, committed, params, **kw)
+
+    try:
+        nm.start()
+        results, threads = start_agents(bus, [REQS[0]], planner=planner, fly=False)
+        for t in threads:
+            t.join(30)
+        assert nm.wait(5)
+        assert results["a"].status == "admitted" and results["a"].turn == 2 and len(calls) == 2
+        assert nm.stats.deadlines == 1 and nm.version == 1
+    finally:
+        nm.stop()
+        nm_t.close()
+
+
+def test_agent_without_nm_times_out_with_error() -> None:
+    bus = InMemoryBus()
+    t = bus.transport("a")
+    try:
+        res = AgentCore(t, REQS[0], params=PARAMS).run(timeout_s=0.3)
+    finally:
+        t.close()
+    assert res.status == "error" and res.exit_code == EXIT_ERROR and "wait_nm" in res.reason
+
+
+def test_agent_drops_malformed_and_foreign_messages() -> None:
+    bus = InMemoryBus()
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1))
+    junk = bus.transport("junk")
+    try:
+        nm.start()
+        tx = bus.transport("a")
+        core = AgentCore(tx, REQS[0], params=PARAMS, fly=False)
+        core.start()
+        junk.publish("atm4d/grant/a", b"\xc1")
+        junk.publish("atm4d/reject/a", P.encode(P.Reject("b", 1, "error", "not for you")))  # body for someone else
+        junk.publish("atm4d/commit", b"\x00\x01")
+        res = core.run(60)
+        tx.close()
+        assert res.status == "admitted"
+        assert res.counters["dropped"].get("malformed", 0) >= 3
+    finally:
+        nm.stop()
+        nm_t.close()
+        junk.close()
+
+
+def test_simulated_flight_is_seeded_and_noise_free_without_noise() -> None:
+    quiet = Vehicle(sigma_alpha_m_s2=(0.0, 0.0, 0.0))
+    res = plan_distributed(REQS[0], [], PARAMS)
+    p = res.plans[0]
+    from common.types import UavPlan
+
+    qp = UavPlan(p.uav_id, quiet, p.start_state, p.target_m, p.controls_n, p.mean_states, p.radii_m, p.arrival_step)
+    np.testing.assert_allclose(simulate_flight(qp, 1.0, noise_rng(0, "a")), p.mean_states, atol=1e-9)
+    x1 = simulate_flight(p, 1.0, noise_rng(5, "a"))
+    x2 = simulate_flight(p, 1.0, noise_rng(5, "a"))
+    x3 = simulate_flight(p, 1.0, noise_rng(5, "b"))
+    np.testing.assert_array_equal(x1, x2)
+    assert not np.array_equal(x1, x3)
+    dev = np.linalg.norm(x1[:, :3] - p.mean_states[:, :3], axis=1)
+    assert dev[0] == 0 and 0 < dev.max() < 5

@@ -1,0 +1,450 @@
+"""A UAV agent as a state machine over a :class:`~common.transport.Transport`.
+
+States::
+
+    wait_nm --(NM token seen)--> requested --(grant)--> planning --(solved)--> submitted
+    submitted --(commit holding our plan)--> flying --(last step)--> done (flown)
+    any --(final reject)--> done (rejected);  timeout / NM lost --> done (error)
+
+In centralized mode the NM never grants: the agent stays in ``requested`` until the commit that
+holds its plan (or a final reject) arrives.
+
+The agent solves :func:`common.planner.plan_distributed` against the committed plans *of the
+grant*, with the grant's parameters and variant, in a worker thread (SCIP runs without the GIL),
+so transport callbacks and retransmission keep working during the solve.
+
+Retransmission: the request is re-sent with exponential back-off until the NM answers, the
+submission every ``submit_retry_s`` until a commit or reject arrives; re-sent messages carry the
+same sequence number, and the NM answers duplicates idempotently.
+
+Flying: the committed open-loop controls are applied to the noisy model of Eq. 1,
+``x_{t+1} = Phi x_t + Gamma u_t + G alpha_t`` with ``alpha_t ~ N(0, Sigma_alpha)`` from a seeded
+generator, one step every ``dt_s * time_scale`` seconds (0 = as fast as possible); each step is
+published as telemetry (step 0 = the start state).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+import zlib
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from common import protocol as P
+from common.errors import ProtocolError
+from common.params import Params
+from common.transport import Handle, Transport
+from common.types import SolveResult, SolveStatus, UavPlan, UavRequest
+
+log = logging.getLogger("atm4d.agent")
+
+EXIT_OK, EXIT_ERROR, EXIT_REJECTED = 0, 1, 3
+STATES = ("wait_nm", "requested", "planning", "submitted", "flying", "done")
+
+Planner = Callable[..., SolveResult]
+
+
+@dataclass
+class AgentResult:
+    """How an agent's run ended (``status``: flown, admitted, rejected or error)."""
+
+    uav_id: str
+    status: str
+    reason: str = ""
+    plan: UavPlan | None = None
+    solve_time_s: float = 0.0
+    solves: int = 0
+    turn: int = 0
+    version: int = 0
+    telemetry_steps: int = 0
+    max_deviation_m: float = 0.0
+    wall_time_s: float = 0.0
+    counters: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        if self.status in ("flown", "admitted"):
+            return EXIT_OK
+        return EXIT_REJECTED if self.status == "rejected" else EXIT_ERROR
+
+    def summary(self) -> dict[str, Any]:
+        return {"uav_id": self.uav_id, "status": self.status, "exit_code": self.exit_code, "reason": self.reason,
+                "solve_time_s": self.solve_time_s, "solves": self.solves, "turn": self.turn,
+                "version": self.version, "arrival_step": None if self.plan is None else self.plan.arrival_step,
+                "telemetry_steps": self.telemetry_steps, "max_deviation_m": self.max_deviation_m,
+                "wall_time_s": self.wall_time_s, "messages": self.counters}
+
+
+def noise_rng(seed: int, uav_id: str) -> np.random.Generator:
+    """The agent's flight-noise generator: seeded by the run seed and the UAV id."""
+    return np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(uav_id.encode())])
+
+
+def simulate_flight(plan: UavPlan, dt_s: float, rng: np.random.Generator) -> np.ndarray:
+    """Noisy states (T+1, 6) under the plan's open-loop controls (row 0 = start)."""
+    from common.motion import system_matrices
+
+    phi, gamma, g = system_matrices(plan.vehicle, dt_s)
+    std = np.sqrt(np.asarray(plan.vehicle.noise_variances_m2_s4, dtype=float))
+    x = np.array(plan.start_state, dtype=float)
+    out = [x.copy()]
+    for u in plan.controls_n:
+        alpha = rng.normal(0.0, 1.0, 3) * std
+        x = phi @ x + gamma @ u + g @ alpha
+        out.append(x.copy())
+    return np.array(out)
+
+
+class AgentCore:
+    """One UAV. ``run(timeout_s)`` blocks until the agent is done and returns an AgentResult."""
+
+    def __init__(self, transport: Transport, request: UavRequest, *, index: int | None = None, seed: int = 0,
+                 time_scale: float = 0.0, fly: bool = True, request_retry_s: float = 1.0,
+                 max_retry_s: float = 8.0, submit_retry_s: float = 3.0, nm_grace_s: float = 10.0,
+                 records: Any = None, planner: Planner | None = None, params: Params | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.t = transport
+        self.request = request
+        self.uav_id = request.uav_id
+        self.index = index
+        self.seed = seed
+        self.time_scale = max(0.0, float(time_scale))
+        self.fly = fly
+        self.request_retry_s = request_retry_s
+        self.max_retry_s = max_retry_s
+        self.submit_retry_s = submit_retry_s
+        self.nm_grace_s = nm_grace_s
+        self.records = records
+        self.planner = planner
+        self.clock = clock
+        self.counters = P.Counters()
+        self.state = "wait_nm"
+        self._events: queue.Queue = queue.Queue()
+        self._handles: list[Handle] = []
+        self._seq = 0
+        self._request_bytes: bytes | None = None
+        self._next_request_at = math.inf
+        self._retry = request_retry_s
+        self._submission: bytes | None = None
+        self._next_submit_at = math.inf
+        self._turn = 0
+        self._grant: P.Grant | None = None
+        self._version = 0
+        self._nm_alive = False
+        self._nm_lost_at: float | None = None
+        self._plan: UavPlan | None = None
+        self._submitted_plan: tuple | None = None
+        self._flight: np.ndarray | None = None
+        self._step = 0
+        self._next_step_at = 0.0
+        self._params: Params | None = params  # local knowledge (centralized); a grant overrides it
+        self._dt = float((params or Params()).planning.dt_s)
+        self._solve_time = 0.0
+        self._solves = 0
+        self._max_dev = 0.0
+        self._result: AgentResult | None = None
+        self._t0 = clock()
+        self.done = threading.Event()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def start(self) -> None:
+        uid = self.uav_id
+        self._handles.append(self.t.subscribe(P.key("grant", uid), self._on_data))
+        self._handles.append(self.t.subscribe(P.key("reject", uid), self._on_data))
+        self._handles.append(self.t.subscribe(P.KEY_COMMIT, self._on_data))
+        self._handles.append(self.t.declare_token(P.key("alive", uid)))
+        self._handles.append(self.t.subscribe_liveliness(P.KEY_NM_ALIVE, self._on_live, history=True))
+        self._seq += 1
+        import os
+
+        self._request_bytes = P.encode(P.Request.from_uav_request(
+            self.request, self._seq, index=self.index, pid=os.getpid(), sent_s=time.time()))
+
+    def run(self, timeout_s: float | None = None) -> AgentResult:
+        """Start (if needed), process events until done or ``timeout_s``, undeclare, return."""
+        if not self._handles:
+            self.start()
+        deadline = math.inf if timeout_s is None else self.clock() + timeout_s
+        try:
+            while self._result is None:
+                now = self.clock()
+                if now >= deadline:
+                    self._finish("error", f"timeout after {timeout_s:g} s in state {self.state}")
+                    break
+                wait = 0.0 if (self.state == "flying" and self._next_step_at <= now) else min(0.05, deadline - now)
+                try:
+                    ev = self._events.get(timeout=max(0.0, wait))
+                except queue.Empty:
+                    ev = None
+                try:
+                    if ev is not None:
+                        self._handle(ev)
+                    self._tick()
+                except Exception as exc:
+                    log.exception("agent %s internal error", self.uav_id)
+                    self._finish("error", f"internal error: {type(exc).__name__}: {exc}")
+        finally:
+            for h in reversed(self._handles):
+                h.undeclare()
+            self._handles.clear()
+        assert self._result is not None  # set by _finish on every path above
+        return self._result
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Ask a running agent to end (thread-safe); ``run`` returns an error result."""
+        self._events.put(("stop", reason))
+
+    # ------------------------------------------------------------------ callbacks
+
+    def _on_data(self, key: str, payload: bytes) -> None:
+        self._events.put(("data", key, payload))
+
+    def _on_live(self, key: str, alive: bool) -> None:
+        self._events.put(("live", key, alive))
+
+    def _handle(self, ev: tuple) -> None:
+        if ev[0] == "data":
+            self._on_message(ev[1], ev[2])
+        elif ev[0] == "live":
+            self._on_nm_live(ev[2])
+        elif ev[0] == "solved":
+            self._on_solved(*ev[1:])
+        elif ev[0] == "stop":
+            self._finish("error", ev[1])
+
+    # ------------------------------------------------------------------ helpers
+
+    def _publish(self, key: str, data: bytes, mtype: str) -> None:
+        try:
+            self.t.publish(key, data)
+            self.counters.count_sent(mtype, len(data))
+        except Exception as exc:
+            log.warning("%s: publish on %s failed: %s", self.uav_id, key, exc)
+            self.counters.count_dropped("publish_failed")
+
+    def _set_state(self, state: str) -> None:
+        if state != self.state:
+            log.debug("%s: %s -> %s", self.uav_id, self.state, state)
+            self.state = state
+
+    def _finish(self, status: str, reason: str = "") -> None:
+        if self._result is not None:
+            return
+        self._set_state("done")
+        self._result = AgentResult(
+            uav_id=self.uav_id, status=status, reason=reason, plan=self._plan, solve_time_s=self._solve_time,
+            solves=self._solves, turn=self._turn, version=self._version,
+            telemetry_steps=self._step if self._flight is not None else 0, max_deviation_m=self._max_dev,
+            wall_time_s=self.clock() - self._t0, counters=self.counters.as_dict())
+        level = logging.INFO if status in ("flown", "admitted") else logging.WARNING
+        log.log(level, "%s: %s%s", self.uav_id, status, f" ({reason})" if reason else "")
+        self._decision(f"{self.uav_id} {status}" + (f": {reason}" if reason else ""),
+                       "INFO" if status in ("flown", "admitted") else "WARN")
+        self.done.set()
+
+    def _send_request(self) -> None:
+        assert self._request_bytes is not None  # built in start()
+        self._publish(P.key("req", self.uav_id), self._request_bytes, "request")
+        self._next_request_at = self.clock() + self._retry
+        self._retry = min(self._retry * 2.0, self.max_retry_s)
+
+    # ------------------------------------------------------------------ incoming
+
+    def _on_nm_live(self, alive: bool) -> None:
+        if alive:
+            self._nm_alive = True
+            self._nm_lost_at = None
+            if self.state == "wait_nm":
+                self._set_state("requested")
+                self._send_request()
+            elif self.state == "requested":
+                self._retry = self.request_retry_s
+                self._send_request()  # a (re)started NM: tell it again
+            elif self.state == "submitted" and self._submission is not None:
+                self._publish(P.key("plan", self.uav_id), self._submission, "submission")
+        else:
+            self._nm_alive = False
+            if self._nm_lost_at is None:
+                self._nm_lost_at = self.clock()
+            log.warning("%s: NM liveliness lost", self.uav_id)
+
+    def _on_message(self, key: str, payload: bytes) -> None:
+        try:
+            msg = P.decode(payload, expect=("grant", "reject", "commit"))
+            if isinstance(msg, (P.Grant, P.Reject)) and (msg.uav_id != self.uav_id or
+                                                         P.parse_key(key) != (("grant" if isinstance(msg, P.Grant)
+                                                                               else "reject"), self.uav_id)):
+                raise ProtocolError(f"message for {msg.uav_id!r} on {key!r}")
+        except ProtocolError as exc:
+            self.counters.count_dropped("malformed")
+            log.warning("%s: dropped a malformed message on %s (%d bytes): %s", self.uav_id, str(key)[:100],
+                        len(payload), exc)
+            return
+        self.counters.count_received(type(msg).__name__.lower(), len(payload))
+        if isinstance(msg, P.Grant):
+            self._on_grant(msg)
+        elif isinstance(msg, P.Reject):
+            self._on_reject(msg)
+        else:
+            self._on_commit(msg)
+
+    def _on_grant(self, g: P.Grant) -> None:
+        if self.state in ("flying", "done") or g.turn < self._turn:
+            return
+        if g.turn == self._turn:
+            if self.state == "submitted" and self._submission is not None:
+                self._publish(P.key("plan", self.uav_id), self._submission, "submission")
+            return  # planning already, or a duplicate
+        self._turn = g.turn
+        self._grant = g
+        self._params = g.params
+        self._submission = None
+        self._next_submit_at = math.inf
+        self._next_request_at = math.inf
+        self._set_state("planning")
+        log.info("%s: turn %d granted against %d committed plan(s)", self.uav_id, g.turn, len(g.committed))
+        threading.Thread(target=self._solve, args=(g,), name=f"solve-{self.uav_id}-{g.turn}", daemon=True).start()
+
+    def _solve(self, g: P.Grant) -> None:
+        t0 = time.perf_counter()
+        try:
+            planner = self.planner
+            if planner is None:
+                from common.planner import plan_distributed as planner
+            res = planner(self.request, list(g.committed), g.params, variant=g.variant, polyhedron=g.polyhedron,
+                          formulation=g.formulation)
+        except Exception as exc:  # a failed solve is reported to the NM, never a dead agent
+            log.exception("%s: solve failed", self.uav_id)
+            res = SolveResult(SolveStatus.ERROR, solve_time_s=time.perf_counter() - t0,
+                              message=f"{type(exc).__name__}: {exc}")
+        self._events.put(("solved", g.turn, g.version, res, time.perf_counter() - t0))
+
+    def _on_solved(self, turn: int, version: int, res: SolveResult, wall_s: float) -> None:
+        self._solves += 1
+        self._solve_time += float(res.solve_time_s)
+        if turn != self._turn or self.state != "planning":
+            return  # a stale solve (the NM moved on)
+        self._seq += 1
+        sub = P.submission_from_result(self.uav_id, self._seq, turn, version, res)
+        self._submission = P.encode(sub)
+        if sub.controls_n is not None:
+            self._submitted_plan = (sub.controls_n.copy(), sub.arrival_step)
+            self._record_plan(res.plans[0], "proposed", None)
+        log.info("%s: turn %d solved: %s in %.3f s (wall %.3f s)", self.uav_id, turn, res.status.value,
+                 res.solve_time_s, wall_s)
+        self._set_state("submitted")
+        self._publish(P.key("plan", self.uav_id), self._submission, "submission")
+        self._next_submit_at = self.clock() + self.submit_retry_s
+
+    def _on_reject(self, r: P.Reject) -> None:
+        if self.state in ("flying", "done"):
+            return
+        if r.final:
+            self._finish("rejected", f"{r.code}: {r.reason}" if not r.reason.startswith(r.code) else r.reason)
+            return
+        log.warning("%s: NM refused a message (%s): %s", self.uav_id, r.code, r.reason)
+        if r.code == "deadline" and r.turn == self._turn:
+            self._set_state("requested")  # re-queued: wait for a new grant
+            self._submission = None
+            self._next_submit_at = math.inf
+
+    def _on_commit(self, c: P.Commit) -> None:
+        if c.kind == "delta" and c.version > self._version + 1 and self.state not in ("flying", "done"):
+            self._seq += 1  # we missed a version: ask for the full set
+            self._publish(P.key("sync", self.uav_id), P.encode(P.Sync(self.uav_id, self._seq, self._version)), "sync")
+        if c.kind == "full" or c.version > self._version:
+            self._version = max(self._version, c.version)
+        mine = next((p for p in c.plans if p.uav_id == self.uav_id), None)
+        if mine is None or self.state in ("flying", "done"):
+            return
+        if self._submitted_plan is not None:
+            controls, arrival = self._submitted_plan
+            if controls.shape != mine.controls_n.shape or not np.array_equal(controls, mine.controls_n) \
+                    or arrival != mine.arrival_step:
+                log.warning("%s: committed plan differs from the submitted one; flying the committed plan",
+                            self.uav_id)
+        self._plan = mine
+        self._version = max(self._version, c.version)
+        log.info("%s: committed in version %d (arrival step %d)", self.uav_id, c.version, mine.arrival_step)
+        if not self.fly:
+            self._finish("admitted")
+            return
+        if self._params is not None:
+            self._dt = float(self._params.planning.dt_s)
+        self._flight = simulate_flight(mine, self._dt, noise_rng(self.seed, self.uav_id))
+        self._step = 0
+        self._next_step_at = self.clock()
+        self._set_state("flying")
+
+    # ------------------------------------------------------------------ timers
+
+    def _tick(self) -> None:
+        now = self.clock()
+        if self.state == "requested" and now >= self._next_request_at:
+            self._send_request()
+        elif self.state == "submitted" and now >= self._next_submit_at and self._submission is not None:
+            self._publish(P.key("plan", self.uav_id), self._submission, "submission")
+            self._next_submit_at = now + self.submit_retry_s
+        elif self.state == "flying" and now >= self._next_step_at:
+            self._fly_step(now)
+        if (self._nm_lost_at is not None and self.state in ("requested", "planning", "submitted")
+                and now - self._nm_lost_at > self.nm_grace_s):
+            self._finish("error", f"NM lost for more than {self.nm_grace_s:g} s in state {self.state}")
+
+    def _fly_step(self, now: float) -> None:
+        assert self._flight is not None and self._plan is not None  # set when entering "flying"
+        k = self._step
+        x = self._flight[k]
+        mean = self._plan.mean_states[k]
+        self._max_dev = max(self._max_dev, float(np.linalg.norm(x[:3] - mean[:3])))
+        last = k == len(self._flight) - 1
+        self._seq += 1
+        tel = P.Telemetry(self.uav_id, self._seq, k, k * self._dt, tuple(x), tuple(mean), last)
+        self._publish(P.key("telemetry", self.uav_id), P.encode(tel), "telemetry")
+        self._record_telemetry(k, x)
+        self._step = k + 1
+        if last:
+            self._finish("flown")
+        else:
+            self._next_step_at = now + self._dt * self.time_scale
+
+    # ------------------------------------------------------------------ records (never fatal)
+
+    def _write(self, make: Callable[[], Any]) -> None:
+        if self.records is None:
+            return
+        try:
+            self.records.write(make())
+        except Exception as exc:
+            log.warning("record not written: %s", exc)
+
+    def _decision(self, text: str, level: str) -> None:
+        if self.records is None:
+            return
+        from common.records import DecisionRecord
+
+        self._write(lambda: DecisionRecord(wall_time_s=time.time(), text=text, level=level, source=self.uav_id))
+
+    def _record_plan(self, plan: UavPlan, status: str, version: int | None) -> None:
+        if self.records is None or self._params is None:
+            return
+        from common.records import PlanRecord
+
+        p = self._params
+        self._write(lambda: PlanRecord.from_plan(plan, source="agent", status=status,
+                                                 target_edge_m=p.airspace.target_edge_m, dt_s=p.planning.dt_s,
+                                                 version=version))
+
+    def _record_telemetry(self, k: int, x: np.ndarray) -> None:
+        if self.records is None:
+            return
+        from common.records import TelemetryRecord
+
+        self._write(lambda: TelemetryRecord(self.uav_id, k, k * self._dt, tuple(x[:3]), tuple(x[3:])))
