@@ -113,27 +113,33 @@ def make_config(
 
 
 def add_connection_args(parser: argparse.ArgumentParser, *, role: str) -> None:
-    """``--zenoh-mode``, ``--listen``, ``--connect``, ``--lease-ms`` with loopback defaults.
+    """``--zenoh-mode``, ``--listen``, ``--connect``, ``--lease-ms``, ``--allow-remote``.
 
-    ``role``: ``"nm"`` (router, listens on tcp/127.0.0.1:7447 by default), ``"agent"`` (client,
-    connects to tcp/127.0.0.1:7447 by default) or ``"swarm"`` (the launcher's NM: router on a
-    free loopback port unless ``--listen`` is given; agents connect to the NM's first listen
-    endpoint unless ``--connect`` is given).
+    ``role``:
+
+    * ``"nm"``: a router listening on ``tcp/127.0.0.1:7447`` unless ``--listen`` is given;
+    * ``"agent"``: a client connecting to ``tcp/127.0.0.1:7447`` unless ``--connect`` is given;
+    * ``"swarm"`` (no ``--zenoh-mode``): the launcher's NM is a router listening on a free
+      loopback port, or on ``--listen``; with ``--connect EP`` an external router at EP is used
+      instead (the NM and the agents are its clients).
     """
     if role not in ("nm", "agent", "swarm"):
         raise ValueError(role)
     g = parser.add_argument_group("zenoh connection (loopback by default)")
-    default_mode = "client" if role == "agent" else "router"
-    g.add_argument("--zenoh-mode", choices=ZENOH_MODES, default=default_mode,
-                   help=f"Zenoh session mode (default {default_mode})")
+    if role != "swarm":
+        default_mode = "client" if role == "agent" else "router"
+        g.add_argument("--zenoh-mode", choices=ZENOH_MODES, default=default_mode,
+                       help=f"Zenoh session mode (default {default_mode})")
+    listen_help = {"nm": f"; default tcp/127.0.0.1:{DEFAULT_PORT}", "agent": "",
+                   "swarm": "; the NM's endpoint (default: a free port on 127.0.0.1)"}[role]
+    connect_help = {"nm": "", "agent": f"; default tcp/127.0.0.1:{DEFAULT_PORT}",
+                    "swarm": "; an external router to use instead of the NM's own"}[role]
     g.add_argument("--listen", action="append", default=[], metavar="tcp/HOST:PORT",
-                   help="listen endpoint (repeatable); concrete addresses only"
-                        + ("" if role != "nm" else f"; default tcp/127.0.0.1:{DEFAULT_PORT}"))
+                   help="listen endpoint (repeatable); concrete addresses only" + listen_help)
     g.add_argument("--connect", action="append", default=[], metavar="tcp/HOST:PORT",
-                   help="endpoint to connect to (repeatable)"
-                        + ("" if role != "agent" else f"; default tcp/127.0.0.1:{DEFAULT_PORT}"))
+                   help="endpoint to connect to (repeatable)" + connect_help)
     g.add_argument("--lease-ms", type=int, default=None, metavar="MS",
-                   help="this session's transport lease (how fast a frozen process is detected)")
+                   help="the session's transport lease (how fast a frozen process is detected)")
     g.add_argument("--allow-remote", action="store_true",
                    help="allow non-loopback endpoints (multi-host use); wildcard addresses stay refused")
 

@@ -1,0 +1,175 @@
+"""``atm4d nm``: the Network Manager as a process (a Zenoh router by default).
+
+Example (loopback, 4 agents expected, write the result when all are decided)::
+
+    atm4d nm --scenario toy_6_2 --expect 4 --out plans.json --listen tcp/127.0.0.1:7447
+
+Exit codes: 0 every expected request was decided (and the plan file written), 1 interrupted,
+timed out or failed, 2 bad input. The last stdout line is ``ATM4D-NM-SUMMARY {json}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import resource
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from common.errors import ConfigError
+
+log = logging.getLogger("atm4d.nm")
+
+SUMMARY_TAG = "ATM4D-NM-SUMMARY"
+
+
+def setup_logging(verbose: int, name: str) -> None:
+    level = logging.DEBUG if verbose > 0 else logging.INFO
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format=f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s", datefmt="%H:%M:%S")
+    logging.getLogger("atm4d").setLevel(level)
+
+
+def load_params(args: argparse.Namespace) -> tuple[Any, int]:
+    """Params (and the seed) from ``--scenario`` or ``--params``, with ``--set``/``--time-limit``."""
+    from common.cli import parse_overrides
+    from common.params import Params
+
+    overrides = parse_overrides(list(getattr(args, "overrides", []) or []))
+    if getattr(args, "time_limit", None) is not None:
+        overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
+    scenario = getattr(args, "scenario", None)
+    params_file = getattr(args, "params", None)
+    if scenario and params_file:
+        raise ConfigError("give either --scenario or --params, not both")
+    seed = getattr(args, "seed", None)
+    if scenario:
+        from scenarios.loader import load_scenario
+
+        sc = load_scenario(scenario, seed=seed, overrides=overrides)
+        return sc.params, sc.seed
+    params = Params()
+    if params_file:
+        try:
+            data = json.loads(Path(params_file).read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"cannot read --params {params_file!r}: {exc}") from None
+        params = Params.from_dict(data)
+    if overrides:
+        from scenarios.loader import apply_overrides
+
+        params = apply_overrides(params, overrides)
+    return params, 0 if seed is None else int(seed)
+
+
+def peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _write_json_atomic(path: str, data: dict) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=1)
+    os.replace(tmp, path)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``atm4d nm`` (see the module docstring)."""
+    setup_logging(args.verbose, "nm")
+    from common.zenoh_transport import ZenohTransport, config_from_args
+    from nm.core import NmConfig, NmCore
+
+    params, seed = load_params(args)
+    cfg = NmConfig(params, mode=args.mode, order=args.order, seed=seed, variant=args.variant,
+                   polyhedron=args.polyhedron, formulation=args.formulation, expect=args.expect,
+                   window_s=args.window, collect_timeout_s=args.collect_timeout,
+                   grant_timeout_s=args.grant_timeout, on_deadline=args.on_deadline)
+    zcfg = config_from_args(args, role="nm")
+    stop = threading.Event()
+    reason = {"why": ""}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        reason["why"] = signal.Signals(signum).name
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    records = None
+    if args.records:
+        from common.records import RecordWriter
+
+        records = RecordWriter(args.records)
+    t0 = time.monotonic()
+    rc = 1
+    summary: dict[str, Any] = {}
+    try:
+        transport = ZenohTransport.open(zcfg)
+    except ConnectionError as exc:
+        log.error("%s", exc)
+        return 1
+    nm = NmCore(transport, cfg, records=records)
+    try:
+        nm.start()
+        if args.ready_file:
+            _write_json_atomic(args.ready_file, {"pid": os.getpid(), "listen": list(args.listen),
+                                                 "connect": list(args.connect), "mode": cfg.mode})
+        print("ATM4D-NM-READY", flush=True)
+        while not stop.is_set() and not nm.done.is_set():
+            stop.wait(0.1)
+        if nm.done.is_set():
+            rc = 0
+            if args.out:
+                try:
+                    from common.planfile import write_plan_file
+
+                    write_plan_file(nm.result(), args.out)
+                    log.info("wrote %s", args.out)
+                except Exception as exc:
+                    log.error("could not write the plan file %s: %s", args.out, exc)
+                    rc = 1
+            linger_end = time.monotonic() + args.linger
+            while nm.alive and not stop.is_set() and time.monotonic() < linger_end:
+                stop.wait(0.1)
+            if nm.alive:
+                log.warning("exiting with %d agent(s) still connected: %s", len(nm.alive), sorted(nm.alive))
+        else:
+            log.warning("stopped (%s) before all requests were decided; undecided: %s", reason["why"] or "?",
+                        nm.undecided())
+        summary = {"rc": rc, "pid": os.getpid(), "wall_time_s": time.monotonic() - t0,
+                   "peak_rss_mib": peak_rss_mib(), "stopped_by": reason["why"], **nm.snapshot()}
+    finally:
+        nm.stop()
+        transport.close()
+        if records is not None:
+            records.close()
+    if args.summary:
+        _write_json_atomic(args.summary, summary)
+    print(f"{SUMMARY_TAG} {json.dumps(summary)}", flush=True)
+    return rc
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m nm.main ...`` (same arguments as ``atm4d nm``)."""
+    from nm.args import add_nm_args
+
+    p = argparse.ArgumentParser(prog="atm4d nm", description="the Network Manager process")
+    add_nm_args(p)
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code) if isinstance(exc.code, int) else 2
+    try:
+        return run(args)
+    except ConfigError as exc:
+        print(f"atm4d nm: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

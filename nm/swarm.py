@@ -1,0 +1,527 @@
+"""``atm4d swarm``: run a scenario as a real distributed system, one OS process per UAV.
+
+:func:`run_swarm` starts the NM process (a Zenoh router listening on a free loopback port, or on
+``listen``), waits until it serves, starts one agent process per UAV (Zenoh clients of the NM),
+forwards the NM's log to stderr as progress, and collects the outcome: the NM's committed
+result (a :class:`~common.types.RunResult`, saved as a plan file), each agent's summary (exit
+code, solve time, message counts, pid, peak RSS), and optionally a Rerun recording rendered
+from the records every process wrote.
+
+Every child runs in its own session (its own process group), so a Ctrl-C in the terminal
+reaches only the launcher, which then terminates each child's group (SIGTERM, then SIGKILL
+after a grace period). Every wait has a timeout; whatever happens, no child is left running.
+
+With ``connect`` an external Zenoh router is used instead of the NM's own: the NM and the
+agents are all its clients.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+from common.errors import ConfigError
+
+log = logging.getLogger("atm4d.swarm")
+
+EXIT_OK, EXIT_FAIL = 0, 1
+AGENT_OK, AGENT_REJECTED = 0, 3
+_KILL_GRACE_S = 3.0
+
+
+@dataclass
+class AgentInfo:
+    """One agent process and how it ended."""
+
+    uav_id: str
+    index: int
+    pid: int
+    returncode: int | None = None
+    status: str = ""  # from the agent's summary: flown, admitted, rejected, error
+    reason: str = ""
+    solve_time_s: float = 0.0
+    peak_rss_mib: float = math.nan
+    wall_time_s: float = 0.0
+    messages: dict[str, Any] = field(default_factory=dict)
+    log_path: str = ""
+
+
+@dataclass
+class SwarmResult:
+    """Outcome of :func:`run_swarm`; ``ok`` is False if any process failed or a check failed."""
+
+    ok: bool
+    run: Any  # RunResult | None
+    agents: list[AgentInfo]
+    nm_pid: int
+    nm_returncode: int | None
+    nm_summary: dict[str, Any]
+    wall_time_s: float
+    startup_s: float  # until every agent process was started
+    problems: list[str]
+    plan_file: str | None = None
+    recording: str | None = None
+    workdir: str | None = None
+
+    @property
+    def sum_solve_time_s(self) -> float:
+        return float(sum(a.solve_time_s for a in self.agents))
+
+    def message_counts(self) -> dict[str, Any]:
+        """Messages sent/received by type, NM and agents added up, plus dropped counts."""
+        sent: dict[str, int] = {}
+        dropped: dict[str, int] = {}
+        total_bytes = 0
+        parts = [self.nm_summary.get("messages", {})] + [a.messages for a in self.agents]
+        for m in parts:
+            for k, v in (m.get("sent") or {}).items():
+                sent[k] = sent.get(k, 0) + int(v)
+            for k, v in (m.get("dropped") or {}).items():
+                dropped[k] = dropped.get(k, 0) + int(v)
+            total_bytes += int(m.get("bytes_sent", 0))
+        return {"sent": sent, "total_sent": sum(sent.values()), "bytes_sent": total_bytes, "dropped": dropped}
+
+    def summary_lines(self) -> list[str]:
+        dt = self.run.params.planning.dt_s if self.run is not None else 1.0
+        outcomes = {o.request.uav_id: o for o in self.run.outcomes} if self.run is not None else {}
+        rows = [("uav", "pid", "rc", "agent", "nm decision", "arrival", "flying_s", "solve_s", "rss_MiB")]
+        for a in self.agents:
+            o = outcomes.get(a.uav_id)
+            if o is None:
+                decision, arr, fly = "undecided", "-", "-"
+            elif o.admitted and o.plan is not None:
+                decision, arr, fly = "admitted", str(o.plan.arrival_step), f"{o.plan.arrival_step * dt:.1f}"
+            else:
+                decision, arr, fly = f"rejected ({o.reason[:60]})", "-", "-"
+            rows.append((a.uav_id, str(a.pid), "-" if a.returncode is None else str(a.returncode),
+                         a.status or "?", decision, arr, fly, f"{a.solve_time_s:.2f}",
+                         "-" if math.isnan(a.peak_rss_mib) else f"{a.peak_rss_mib:.0f}"))
+        widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+        lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+        lines.insert(1, "  ".join("-" * w for w in widths))
+        mc = self.message_counts()
+        admitted = len(self.run.admitted) if self.run is not None else 0
+        lines.append("")
+        lines.append(f"admitted {admitted}/{len(self.agents)}; wall {self.wall_time_s:.2f} s "
+                     f"(start-up {self.startup_s:.2f} s), sum of agent solve times {self.sum_solve_time_s:.2f} s, "
+                     f"NM pid {self.nm_pid} rc {self.nm_returncode}")
+        lines.append(f"messages sent: {mc['total_sent']} ({mc['bytes_sent']} bytes) "
+                     + ", ".join(f"{k} {v}" for k, v in sorted(mc["sent"].items()))
+                     + (f"; dropped: {mc['dropped']}" if mc["dropped"] else ""))
+        if self.plan_file:
+            lines.append(f"plan file: {self.plan_file}")
+        if self.recording:
+            lines.append(f"recording: {self.recording}")
+        for p in self.problems:
+            lines.append(f"PROBLEM: {p}")
+        lines.append("OK" if self.ok else "FAILED")
+        return lines
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"ok": self.ok, "wall_time_s": self.wall_time_s, "startup_s": self.startup_s,
+                "sum_solve_time_s": self.sum_solve_time_s, "nm_pid": self.nm_pid,
+                "nm_returncode": self.nm_returncode, "nm_summary": self.nm_summary,
+                "agents": [dataclasses.asdict(a) for a in self.agents], "messages": self.message_counts(),
+                "problems": self.problems, "plan_file": self.plan_file, "recording": self.recording,
+                "admitted": None if self.run is None else [o.request.uav_id for o in self.run.admitted]}
+
+
+# --------------------------------------------------------------------------- processes
+
+
+def _kill_group(p: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(p.pid, sig)  # the child leads its own session / process group
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def _stop_all(procs: Sequence[subprocess.Popen], grace_s: float = _KILL_GRACE_S) -> None:
+    """SIGTERM every live child's group, wait up to ``grace_s``, then SIGKILL, then reap."""
+    live = [p for p in procs if p.poll() is None]
+    for p in live:
+        _kill_group(p, signal.SIGTERM)
+    end = time.monotonic() + grace_s
+    for p in live:
+        try:
+            p.wait(max(0.0, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    for p in procs:
+        _kill_group(p, signal.SIGKILL)  # also reaches any grandchild left in the group
+        if p.poll() is None:
+            try:
+                p.wait(5.0)
+            except subprocess.TimeoutExpired:
+                log.error("process %d did not die after SIGKILL", p.pid)
+
+
+def _read_summary(path: Path, tag: str) -> dict[str, Any]:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return {}
+    for line in reversed(lines):
+        if line.startswith(tag + " "):
+            try:
+                data = json.loads(line[len(tag) + 1:])
+                return data if isinstance(data, dict) else {}
+            except ValueError:
+                return {}
+    return {}
+
+
+def _forward(stream: Any, log_file: Path, echo: Callable[[str], None] | None) -> None:
+    with open(log_file, "w") as fh:
+        for raw in iter(stream.readline, b""):
+            line = raw.decode(errors="replace").rstrip("\n")
+            fh.write(line + "\n")
+            fh.flush()
+            if echo is not None:
+                echo(line)
+    stream.close()
+
+
+def _default_timeout(n: int, params: Any, mode: str) -> float:
+    per = 2.0 * float(params.planning.time_limit_s) + 15.0
+    return 120.0 + (n + 2) * per if mode == "distributed" else 120.0 + (n + 2) * per
+
+
+def run_swarm(
+    scenario: Any,
+    *,
+    mode: str = "distributed",
+    order: str = "arrival",
+    seed: int | None = None,
+    variant: str = "dodecahedron",
+    polyhedron: str = "dodecahedron",
+    formulation: str = "fast",
+    overrides: dict[str, dict[str, Any]] | None = None,
+    out: str | os.PathLike | None = None,
+    record: str | os.PathLike | None = None,
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    lease_ms: int | None = None,
+    allow_remote: bool = False,
+    time_scale: float = 0.0,
+    fly: bool = True,
+    timeout_s: float | None = None,
+    workdir: str | os.PathLike | None = None,
+    python: str = sys.executable,
+    progress: Callable[[str], None] | None = None,
+) -> SwarmResult:
+    """Run ``scenario`` (a name, a path or a loaded :class:`~scenarios.loader.Scenario`) as an NM
+    process plus one process per UAV; see the module docstring.
+
+    Parameters
+    ----------
+    mode, order, seed, variant, polyhedron, formulation :
+        As for :func:`common.planner.run_scenario` (``seed`` defaults to the scenario's).
+    overrides : dict, optional
+        ``{section: {field: value}}`` applied to the scenario's parameters.
+    out : path, optional
+        Copy of the plan file (``atm4d.plans/1``) of the committed result.
+    record : path, optional
+        Render a Rerun ``.rrd`` of the run from the records of all processes.
+    listen, connect, lease_ms, allow_remote :
+        Zenoh endpoints (see :func:`common.zenoh_transport.add_connection_args`, role swarm).
+    time_scale : float
+        Wall seconds per simulated second while flying (0 = as fast as possible).
+    fly : bool
+        False: agents exit once admitted.
+    timeout_s : float, optional
+        Overall limit; default from the number of UAVs and the solver time limit.
+    workdir : path, optional
+        Logs and intermediate files; default a temporary directory, removed on success.
+    progress : callable(str), optional
+        Receives progress lines (the NM's log and the launcher's own lines).
+
+    Returns
+    -------
+    SwarmResult
+    """
+    from common.zenoh_transport import check_endpoint, connection_argv, free_port, loopback_endpoint
+    from uav_agent.main import request_to_json
+
+    say = progress or (lambda line: None)
+    t_start = time.monotonic()
+    sc = _load(scenario, seed, overrides)
+    params = sc.params
+    n = len(sc.requests)
+    if n == 0:
+        raise ConfigError("the scenario has no UAVs")
+    if time_scale < 0:
+        raise ConfigError("time_scale must be >= 0")
+    for ep in list(listen) + list(connect):
+        check_endpoint(ep, allow_remote=allow_remote)
+    timeout_s = float(timeout_s) if timeout_s is not None else _default_timeout(n, params, mode)
+    deadline = t_start + timeout_s
+    own_dir = workdir is None
+    wd = Path(tempfile.mkdtemp(prefix="atm4d-swarm-")) if own_dir else Path(workdir)
+    wd.mkdir(parents=True, exist_ok=True)
+    params_file = wd / "params.json"
+    params_file.write_text(json.dumps(params.to_dict()))
+    nm_plans = wd / "nm_plans.json"
+    rec_files: list[Path] = []
+    procs: list[subprocess.Popen] = []
+    agents: list[AgentInfo] = []
+    problems: list[str] = []
+    nm: subprocess.Popen | None = None
+    nm_thread: threading.Thread | None = None
+    startup_s = math.nan
+    run = None
+    interrupted = False
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    try:
+        # ---------------------------------------------------------- the NM
+        for attempt in range(3):
+            if connect:
+                nm_conn = connection_argv("client", connect=connect, lease_ms=lease_ms, allow_remote=allow_remote)
+                agent_connect = list(connect)
+            else:
+                nm_listen = list(listen) or [loopback_endpoint(free_port())]
+                nm_conn = connection_argv("router", listen=nm_listen, lease_ms=lease_ms, allow_remote=allow_remote)
+                agent_connect = [nm_listen[0]]
+            ready = wd / "nm_ready.json"
+            ready.unlink(missing_ok=True)
+            cmd = [python, "-m", "nm.main", "--params", str(params_file), "--mode", mode, "--order", order,
+                   "--seed", str(sc.seed), "--variant", variant, "--polyhedron", polyhedron,
+                   "--formulation", formulation, "--expect", str(n), "--out", str(nm_plans),
+                   "--summary", str(wd / "nm_summary.json"), "--ready-file", str(ready),
+                   "--collect-timeout", str(max(60.0, min(600.0, timeout_s / 4))),
+                   "--linger", str(timeout_s)] + nm_conn
+            if record:
+                rec_files.append(wd / "nm.jsonl")
+                cmd += ["--records", str(rec_files[-1])]
+            say(f"swarm: starting the NM ({mode}, {n} UAVs, Zenoh {' '.join(nm_conn[1:])})")
+            nm = subprocess.Popen(cmd, stdout=open(wd / "nm.out", "wb"), stderr=subprocess.PIPE, env=env,
+                                  start_new_session=True, cwd=str(wd))
+            procs.append(nm)
+            nm_thread = threading.Thread(target=_forward, args=(nm.stderr, wd / "nm.log",
+                                                                 (lambda l: say(f"  {l}")) if progress else None),
+                                         daemon=True)
+            nm_thread.start()
+            t_ready = time.monotonic() + 30.0
+            while not ready.exists() and nm.poll() is None and time.monotonic() < min(t_ready, deadline):
+                time.sleep(0.05)
+            if ready.exists():
+                break
+            _stop_all([nm])
+            nm_thread.join(5)
+            if listen or connect or attempt == 2:
+                raise RuntimeError(f"the NM did not start (rc {nm.returncode}); see {wd / 'nm.log'}")
+            say("swarm: the NM did not come up; retrying on another port")
+        assert nm is not None  # the loop above either breaks with a running NM or raises
+
+        # ---------------------------------------------------------- the agents
+        a_conn = connection_argv("client", connect=agent_connect, lease_ms=lease_ms, allow_remote=allow_remote)
+        agent_timeout = max(10.0, deadline - time.monotonic())
+        for i, req in enumerate(sc.requests):
+            cmd = [python, "-m", "uav_agent.main", "--request", request_to_json(req), "--index", str(i),
+                   "--seed", str(sc.seed), "--params", str(params_file), "--time-scale", str(time_scale),
+                   "--timeout", str(agent_timeout)] + a_conn
+            if not fly:
+                cmd.append("--no-fly")
+            if record:
+                rec_files.append(wd / f"agent_{req.uav_id}.jsonl")
+                cmd += ["--records", str(rec_files[-1])]
+            log_path = wd / f"agent_{req.uav_id}.log"
+            p = subprocess.Popen(cmd, stdout=open(wd / f"agent_{req.uav_id}.out", "wb"), stderr=open(log_path, "wb"),
+                                 env=env, start_new_session=True, cwd=str(wd))
+            procs.append(p)
+            agents.append(AgentInfo(req.uav_id, i, p.pid, log_path=str(log_path)))
+        startup_s = time.monotonic() - t_start
+        say(f"swarm: NM pid {nm.pid}, {n} agent processes started in {startup_s:.2f} s")
+
+        # ---------------------------------------------------------- wait
+        agent_procs = procs[-n:]
+        finished = 0
+        while True:
+            for a, p in zip(agents, agent_procs):
+                if a.returncode is None and p.poll() is not None:
+                    a.returncode = p.returncode
+                    finished += 1
+                    s = _read_summary(wd / f"agent_{a.uav_id}.out", "ATM4D-AGENT-SUMMARY")
+                    say(f"swarm: [{finished}/{n}] {a.uav_id} (pid {a.pid}) exited {p.returncode}"
+                        f" {s.get('status', '?')}{(': ' + s['reason']) if s.get('reason') else ''}")
+            if finished == n:
+                break
+            if nm.poll() is not None and nm.returncode != 0:
+                problems.append(f"the NM exited with {nm.returncode} while agents were running")
+                break
+            if time.monotonic() > deadline:
+                problems.append(f"timeout after {timeout_s:.0f} s with {n - finished} agent(s) running")
+                break
+            time.sleep(0.05)
+        if finished == n:
+            try:
+                nm.wait(max(1.0, min(30.0, deadline - time.monotonic())))
+            except subprocess.TimeoutExpired:
+                problems.append("the NM did not exit after all agents had")
+    except KeyboardInterrupt:
+        interrupted = True
+        problems.append("interrupted")
+        say("swarm: interrupted; stopping every process")
+    finally:
+        _stop_all(procs)
+        if nm_thread is not None:
+            nm_thread.join(5)
+
+    # -------------------------------------------------------------- collect
+    for a, p in zip(agents, procs[-len(agents):] if agents else []):
+        a.returncode = p.returncode
+        s = _read_summary(wd / f"agent_{a.uav_id}.out", "ATM4D-AGENT-SUMMARY")
+        a.status = str(s.get("status", ""))
+        a.reason = str(s.get("reason", ""))
+        a.solve_time_s = float(s.get("solve_time_s", 0.0) or 0.0)
+        a.peak_rss_mib = float(s.get("peak_rss_mib", math.nan))
+        a.wall_time_s = float(s.get("wall_time_s", 0.0) or 0.0)
+        a.messages = s.get("messages", {}) or {}
+        if a.returncode not in (AGENT_OK, AGENT_REJECTED):
+            problems.append(f"agent {a.uav_id} (pid {a.pid}) exited with {a.returncode}: {a.reason or 'see ' + a.log_path}")
+    nm_summary = _read_summary(wd / "nm.out", "ATM4D-NM-SUMMARY") if nm is not None else {}
+    nm_rc = nm.returncode if nm is not None else None
+    if nm is not None and nm_rc != 0 and not any("NM" in p for p in problems):
+        problems.append(f"the NM exited with {nm_rc}; see {wd / 'nm.log'}")
+    if nm_plans.exists():
+        from common.planfile import read_plan_file
+
+        try:
+            run = read_plan_file(nm_plans)
+        except Exception as exc:
+            problems.append(f"cannot read the NM's plan file: {exc}")
+    elif not interrupted:
+        problems.append("the NM wrote no plan file")
+    plan_file = None
+    if run is not None:
+        problems.extend(_check_run(run, agents))
+        if out:
+            from common.planfile import write_plan_file
+
+            write_plan_file(run, out)
+            plan_file = str(out)
+    recording = None
+    if record and rec_files:
+        try:
+            recording = str(render_recording([f for f in rec_files if f.exists()], record))
+        except Exception as exc:
+            problems.append(f"recording not rendered: {type(exc).__name__}: {exc}")
+    wall = time.monotonic() - t_start
+    ok = not problems
+    result = SwarmResult(ok=ok, run=run, agents=agents, nm_pid=nm.pid if nm is not None else 0,
+                         nm_returncode=nm_rc, nm_summary=nm_summary, wall_time_s=wall,
+                         startup_s=startup_s, problems=problems, plan_file=plan_file, recording=recording,
+                         workdir=str(wd))
+    if own_dir and ok:
+        shutil.rmtree(wd, ignore_errors=True)
+        result.workdir = None
+    if interrupted:
+        raise KeyboardInterrupt
+    return result
+
+
+def _load(scenario: Any, seed: int | None, overrides: dict | None) -> Any:
+    if hasattr(scenario, "requests") and hasattr(scenario, "params"):
+        if overrides:
+            from scenarios.loader import apply_overrides
+
+            scenario = dataclasses.replace(scenario, params=apply_overrides(scenario.params, overrides))
+        if seed is not None:
+            scenario = dataclasses.replace(scenario, seed=int(seed))
+        return scenario
+    from scenarios.loader import load_scenario
+
+    return load_scenario(scenario, seed=seed, overrides=overrides)
+
+
+def _check_run(run: Any, agents: Sequence[AgentInfo]) -> list[str]:
+    """The committed result passes the validator and agrees with how each agent ended."""
+    from common.validator import validate_run
+
+    problems = [f"plan file violation: {v}" for v in validate_run(run)[:20]]
+    decided = {o.request.uav_id: o for o in run.outcomes}
+    for a in agents:
+        o = decided.get(a.uav_id)
+        if o is None:
+            problems.append(f"{a.uav_id}: no decision in the NM's result")
+        elif o.admitted and a.returncode not in (AGENT_OK, None):
+            problems.append(f"{a.uav_id}: admitted by the NM but the agent exited {a.returncode}")
+        elif not o.admitted and a.returncode == AGENT_OK:
+            problems.append(f"{a.uav_id}: rejected by the NM but the agent exited 0")
+    return problems
+
+
+def render_recording(record_files: Sequence[Path], out: str | os.PathLike) -> Path:
+    """Hook to the records module: one ``.rrd`` from the JSON-lines records of all processes."""
+    from common.records import read_records
+    from common.rerun_render import render_rrd
+
+    records = read_records(list(record_files), strict=False)
+    return render_rrd(records, out)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def cmd_swarm(args: Any) -> int:
+    """Handler of ``atm4d swarm``."""
+    from common.cli import parse_overrides
+
+    overrides = parse_overrides(args.overrides)
+    if args.time_limit is not None:
+        overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
+    err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
+    try:
+        res = run_swarm(args.scenario, mode=args.mode, order=args.order, seed=args.seed, variant=args.variant,
+                        polyhedron=args.polyhedron, formulation=args.formulation, overrides=overrides or None,
+                        out=args.out, record=args.record, listen=args.listen, connect=args.connect,
+                        lease_ms=args.lease_ms, allow_remote=args.allow_remote, time_scale=args.time_scale,
+                        fly=not args.no_fly, timeout_s=args.timeout, workdir=args.workdir, progress=err)
+    except RuntimeError as exc:
+        print(f"atm4d swarm: {exc}", file=sys.stderr)
+        return EXIT_FAIL
+    print("\n".join(res.summary_lines()))
+    if res.workdir:
+        print(f"logs: {res.workdir}")
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(res.as_dict(), indent=1))
+    return EXIT_OK if res.ok else EXIT_FAIL
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m nm.swarm SCENARIO ...`` (same arguments as ``atm4d swarm``)."""
+    import argparse
+
+    from nm.args import add_swarm_args
+
+    p = argparse.ArgumentParser(prog="atm4d swarm", description="an NM process plus one process per UAV")
+    add_swarm_args(p)
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code) if isinstance(exc.code, int) else 2
+    try:
+        return cmd_swarm(args)
+    except ConfigError as exc:
+        print(f"atm4d swarm: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("atm4d swarm: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

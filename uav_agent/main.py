@@ -1,0 +1,169 @@
+"""``atm4d agent``: one UAV as a process (a Zenoh client of the NM by default).
+
+Examples::
+
+    atm4d agent --scenario toy_6_2 --uav uav1 --index 0 --connect tcp/127.0.0.1:7447
+    atm4d agent --request '{"uav_id": "u1", "start_state": [30,0,0,0,0,0], "target_m": [-30,0,0]}'
+
+Exit codes: 0 admitted and flown (or admitted with ``--no-fly``), 3 rejected, 1 error (timeout,
+NM lost, connection failure), 2 bad input. The last stdout line is
+``ATM4D-AGENT-SUMMARY {json}`` (status, solve time, message counts, pid, peak RSS).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from common.errors import ConfigError
+
+log = logging.getLogger("atm4d.agent")
+
+SUMMARY_TAG = "ATM4D-AGENT-SUMMARY"
+EXIT_BAD_INPUT = 2
+
+
+def request_to_json(req: Any) -> str:
+    """A :class:`~common.types.UavRequest` as JSON (floats round-trip exactly)."""
+    from common.params import vehicle_to_dict
+
+    return json.dumps({
+        "uav_id": req.uav_id,
+        "start_state": list(req.start_state),
+        "target_m": list(req.target_m),
+        "vehicle": None if req.vehicle is None else vehicle_to_dict(req.vehicle),
+        "prev_control_n": None if req.prev_control_n is None else list(req.prev_control_n),
+    })
+
+
+def request_from_json(text: str) -> Any:
+    """Inverse of :func:`request_to_json`; ConfigError on anything invalid."""
+    from common.params import Vehicle, section_from_dict
+    from common.types import UavRequest
+
+    try:
+        d = json.loads(text)
+    except ValueError as exc:
+        raise ConfigError(f"--request is not valid JSON: {exc}") from None
+    if not isinstance(d, dict):
+        raise ConfigError("--request must be a JSON object")
+    allowed = {"uav_id", "start_state", "target_m", "vehicle", "prev_control_n"}
+    unknown = set(d) - allowed
+    if unknown or not {"uav_id", "start_state", "target_m"} <= set(d):
+        raise ConfigError(f"--request needs uav_id, start_state, target_m (optional vehicle, prev_control_n); "
+                          f"unknown: {sorted(unknown)}")
+    vehicle = None if d.get("vehicle") is None else section_from_dict(Vehicle, d["vehicle"], "request.vehicle")
+    try:
+        return UavRequest(d["uav_id"], d["start_state"], d["target_m"], vehicle, d.get("prev_control_n"))
+    except TypeError as exc:
+        raise ConfigError(f"--request: {exc}") from None
+
+
+def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
+    """The UAV's request and local parameters from ``--request`` or ``--scenario``/``--uav``."""
+    from common.params import Params
+
+    params = None
+    if args.request and args.scenario:
+        raise ConfigError("give either --request or --scenario/--uav, not both")
+    if args.request:
+        text = args.request
+        if not text.lstrip().startswith("{"):
+            try:
+                text = Path(text).read_text()
+            except OSError as exc:
+                raise ConfigError(f"cannot read --request file {args.request!r}: {exc}") from None
+        req = request_from_json(text)
+    elif args.scenario:
+        if not args.uav:
+            raise ConfigError("--scenario needs --uav ID")
+        from common.cli import parse_overrides
+        from scenarios.loader import load_scenario
+
+        sc = load_scenario(args.scenario, seed=args.seed, overrides=parse_overrides(args.overrides))
+        by_id = {r.uav_id: (i, r) for i, r in enumerate(sc.requests)}
+        if args.uav not in by_id:
+            raise ConfigError(f"scenario {sc.name} has no UAV {args.uav!r} (it has {sorted(by_id)})")
+        idx, req = by_id[args.uav]
+        if args.index is None:
+            args.index = idx
+        params = sc.params
+    else:
+        raise ConfigError("give --request JSON or --scenario NAME --uav ID")
+    if args.params:
+        try:
+            params = Params.from_dict(json.loads(Path(args.params).read_text()))
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"cannot read --params {args.params!r}: {exc}") from None
+    return req, params
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``atm4d agent`` (see the module docstring)."""
+    from nm.main import peak_rss_mib, setup_logging
+
+    req, params = load_request(args)
+    setup_logging(args.verbose, req.uav_id)
+    from common.zenoh_transport import ZenohTransport, config_from_args
+    from uav_agent.core import AgentCore
+
+    if args.time_scale < 0 or args.timeout <= 0:
+        raise ConfigError("--time-scale must be >= 0 and --timeout > 0")
+    zcfg = config_from_args(args, role="agent")
+    records = None
+    if args.records:
+        from common.records import RecordWriter
+
+        records = RecordWriter(args.records)
+    summary: dict[str, Any] = {"uav_id": req.uav_id, "pid": os.getpid()}
+    rc = 1
+    try:
+        try:
+            transport = ZenohTransport.open(zcfg, retry_s=10.0)
+        except ConnectionError as exc:
+            log.error("%s", exc)
+            summary.update(status="error", exit_code=1, reason=str(exc))
+            return 1
+        try:
+            core = AgentCore(transport, req, index=args.index, seed=args.seed, time_scale=args.time_scale,
+                             fly=not args.no_fly, nm_grace_s=args.nm_grace, records=records, params=params)
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, lambda s, f: core.stop(f"stopped by {signal.Signals(s).name}"))
+            res = core.run(timeout_s=args.timeout)
+        finally:
+            transport.close()
+        summary.update(res.summary())
+        rc = res.exit_code
+    finally:
+        if records is not None:
+            records.close()
+        summary["peak_rss_mib"] = peak_rss_mib()
+        print(f"{SUMMARY_TAG} {json.dumps(summary)}", flush=True)
+    return rc
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m uav_agent.main ...`` (same arguments as ``atm4d agent``)."""
+    from nm.args import add_agent_args
+
+    p = argparse.ArgumentParser(prog="atm4d agent", description="one UAV agent process")
+    add_agent_args(p)
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    try:
+        return run(args)
+    except ConfigError as exc:
+        print(f"atm4d agent: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())
