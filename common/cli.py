@@ -47,6 +47,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "validate": ("common.cli", "cmd_validate"),
     "montecarlo": ("common.cli", "cmd_montecarlo"),
     "scenarios": ("common.cli", "cmd_scenarios"),
+    "nm": ("nm.main", "run"),
+    "agent": ("uav_agent.main", "run"),
+    "swarm": ("nm.swarm", "cmd_swarm"),
 }
 
 EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
@@ -96,12 +99,33 @@ def _args_scenarios(p: argparse.ArgumentParser) -> None:
     del p  # no arguments
 
 
+def _args_nm(p: argparse.ArgumentParser) -> None:
+    from nm.args import add_nm_args  # argparse only: no Zenoh/SCIP import
+
+    add_nm_args(p)
+
+
+def _args_agent(p: argparse.ArgumentParser) -> None:
+    from nm.args import add_agent_args
+
+    add_agent_args(p)
+
+
+def _args_swarm(p: argparse.ArgumentParser) -> None:
+    from nm.args import add_swarm_args
+
+    add_swarm_args(p)
+
+
 #: sub-command name -> (help, function adding its arguments). Keep these light.
 ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "plan": ("plan a scenario and write a plan file", _args_plan),
     "validate": ("check a plan file with the independent validator", _args_validate),
     "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's controls", _args_montecarlo),
     "scenarios": ("list the packaged scenarios", _args_scenarios),
+    "nm": ("run the Network Manager process (Zenoh router on loopback by default)", _args_nm),
+    "agent": ("run one UAV agent process (Zenoh client of the NM)", _args_agent),
+    "swarm": ("run a scenario as an NM process plus one process per UAV", _args_swarm),
 }
 
 
