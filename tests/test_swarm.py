@@ -1,0 +1,131 @@
+"""Subprocess swarms: an NM process and one process per UAV over Zenoh on loopback.
+
+Checks: the plan file passes ``atm4d validate``; the committed plans equal the in-process
+``run_scenario`` result (same admitted set and flying times, means within 1e-6); the Rerun
+recording reads back with the expected entities; no process is left running.
+
+The centralized run uses the first two UAVs of the toy scenario: with all four, two of the
+incremental joint solves end at the 60 s time limit, which is neither fast nor deterministic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+from common.planfile import read_plan_file
+from common.planner import run_scenario
+from scenarios.loader import load_scenario
+
+pytestmark = pytest.mark.slow
+
+TOY = "toy_6_2"
+
+
+def same_committed(run, ref) -> None:
+    assert run.order == ref.order
+    assert [o.request.uav_id for o in run.admitted] == [o.request.uav_id for o in ref.admitted]
+    for a, b in zip(run.outcomes, ref.outcomes):
+        assert a.admitted == b.admitted, a.request.uav_id
+        if a.admitted:
+            assert a.plan.arrival_step == b.plan.arrival_step
+            np.testing.assert_allclose(a.plan.mean_states, b.plan.mean_states, atol=1e-6)
+            np.testing.assert_allclose(a.plan.radii_m, b.plan.radii_m, atol=1e-12)
+        else:
+            assert a.reason.split(":")[0] == b.reason.split(":")[0]
+
+
+def no_leftovers(pids, marker: str) -> None:
+    for pid in pids:
+        if psutil.pid_exists(pid):
+            try:
+                assert psutil.Process(pid).status() == psutil.STATUS_ZOMBIE, f"pid {pid} still running"
+            except psutil.NoSuchProcess:
+                pass
+    for p in psutil.process_iter(["cmdline"]):
+        cmd = " ".join(p.info["cmdline"] or [])
+        assert marker not in cmd or "pytest" in cmd, f"left running: {p.pid} {cmd[:200]}"
+
+
+def test_distributed_toy_swarm_cli(tmp_path: Path) -> None:
+    wd = tmp_path / "wd"
+    plans = tmp_path / "plans.json"
+    rrd = tmp_path / "run.rrd"
+    summary = tmp_path / "summary.json"
+    cmd = [sys.executable, "-m", "common.cli", "swarm", TOY, "--out", str(plans), "--record", str(rrd),
+           "--workdir", str(wd), "--summary-json", str(summary), "--timeout", "240"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    assert "\nOK\n" in out.stdout
+    assert "granted to uav1" in out.stderr  # NM progress reaches the launcher's stderr
+    s = json.loads(summary.read_text())
+    pids = [s["nm_pid"]] + [a["pid"] for a in s["agents"]]
+    assert len(set(pids)) == 5 and os.getpid() not in pids
+    assert all(a["returncode"] in (0, 3) for a in s["agents"])
+    assert all(a["peak_rss_mib"] > 10 for a in s["agents"])
+    no_leftovers(pids, str(wd))
+
+    # the plan file passes the independent validator, via the CLI
+    v = subprocess.run([sys.executable, "-m", "common.cli", "validate", str(plans)], capture_output=True,
+                       text=True, timeout=120)
+    assert v.returncode == 0 and v.stdout.startswith("OK"), v.stdout + v.stderr
+
+    # equivalence with the in-process run
+    sc = load_scenario(TOY)
+    ref = run_scenario(sc.requests, sc.params, mode="distributed", order="arrival", seed=sc.seed)
+    run = read_plan_file(plans)
+    same_committed(run, ref)
+    assert run.mode == "distributed" and len(run.admitted) >= 1
+    by_id = {a["uav_id"]: a for a in s["agents"]}
+    for o in run.outcomes:
+        assert by_id[o.request.uav_id]["returncode"] == (0 if o.admitted else 3)
+        if o.admitted:
+            assert by_id[o.request.uav_id]["status"] == "flown"
+    # message counts: one grant per UAV, one commit per admitted UAV, telemetry per step flown
+    msgs = s["messages"]["sent"]
+    t = sc.params.planning.horizon_steps
+    assert msgs["grant"] == 4 and msgs["commit"] == len(run.admitted) and msgs["request"] >= 4
+    assert msgs["telemetry"] == (t + 1) * len(run.admitted)
+    assert s["messages"]["dropped"] == {}
+
+    # the recording: one per run, every admitted UAV's plan, safety spheres per step, telemetry
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    for c in RrdReader(str(rrd)).stream().to_chunks():
+        rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+    assert "/world/airspace" in rows and "/log/nm" in rows
+    for o in run.admitted:
+        uid = o.request.uav_id
+        for part in ("plan", "start", "target"):
+            assert f"/world/uav/{uid}/{part}" in rows
+        assert rows[f"/world/uav/{uid}/safety"] >= t + 1
+        assert rows[f"/world/uav/{uid}/actual"] >= t + 1
+
+
+def test_centralized_swarm_function(tmp_path: Path) -> None:
+    from nm.swarm import run_swarm
+
+    sc = load_scenario(TOY)
+    sc2 = dataclasses.replace(sc, requests=sc.requests[:2])
+    lines: list[str] = []
+    res = run_swarm(sc2, mode="centralized", out=tmp_path / "c.json", timeout_s=240, progress=lines.append)
+    assert res.ok, "\n".join(res.summary_lines() + lines[-30:])
+    assert res.workdir is None  # removed on success
+    run = read_plan_file(tmp_path / "c.json")
+    ref = run_scenario(sc2.requests, sc2.params, mode="centralized", order="arrival", seed=sc2.seed)
+    same_committed(run, ref)
+    assert run.mode == "centralized"
+    assert res.message_counts()["sent"].get("grant", 0) == 0  # the NM plans, agents only request
+    assert all(a.returncode == 0 and a.status == "flown" for a in res.agents)
+    no_leftovers([res.nm_pid] + [a.pid for a in res.agents], "atm4d-swarm-")
+    text = "\n".join(res.summary_lines())
+    assert "uav1" in text and "OK" in text
