@@ -50,13 +50,19 @@ class FormulationOptions:
     ``big_m``: ``"global"`` uses one M per family (the literal paper); ``"tight"`` derives each
     row's M from the variable bounds. ``prune``: drop separation rows/binaries that reachability
     proves can never bind. ``face_selection``: ``"relax"`` (b_k relaxes face k, sum b <= n-1, the
-    paper) or ``"select"`` (z_k selects face k, sum z = 1).
+    paper) or ``"select"`` (z_k selects face k, sum z = 1). ``arrival_search``: solve a single
+    UAV by searching its arrival step over feasibility problems (exact with arrival 'stay').
+    ``free_bound``: fix b_t = 1 before each UAV's obstacle-free optimum, and return the
+    obstacle-free plans at once when they already keep clear. ``cuts``: SCIP separators on/off.
     """
 
     name: str = "baseline"
     big_m: str = "global"
     prune: bool = False
     face_selection: str = "relax"
+    arrival_search: bool = False
+    free_bound: bool = False  # bound arrivals by each UAV's obstacle-free optimum (and screen with it)
+    cuts: bool = True  # False: SCIP's cutting-plane separators off (same optimum, measured faster)
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
@@ -173,6 +179,57 @@ def add_target(model: Model, uv: UavVars, params: Params, opts: FormulationOptio
     return uv.b[1:]
 
 
+def add_target_fixed_arrival(model: Model, uv: UavVars, params: Params, arrival: int) -> None:
+    """Eq. 17c-d with the arrival step fixed to ``arrival`` (used by the arrival-time search).
+
+    b_t is fixed to 1 before ``arrival`` and 0 from it on, so Eq. 17c reduces to bounds: the
+    position lies in the target cube (within the airspace) at every t >= ``arrival``.
+    """
+    g = uv.request.target_m
+    lim = 0.5 * params.airspace.target_edge_m - TARGET_MARGIN_M
+    half = params.airspace.half_edge_m - 1e-6
+    n = len(uv.u)
+    for t in range(1, n + 1):
+        model.fixVar(uv.b[t], 1.0 if t < arrival else 0.0)
+        if t < arrival:
+            continue
+        for k in range(3):
+            lo, hi = max(g[k] - lim, -half), min(g[k] + lim, half)
+            if lo > hi:  # the target cube does not meet the airspace on this axis
+                model.addCons(uv.p[t][k] >= half + 1.0, name=f"tgtout[{uv.key},{t},{k}]")
+                continue
+            model.chgVarLb(uv.p[t][k], lo)
+            model.chgVarUb(uv.p[t][k], hi)
+
+
+def tighten_position_bounds(model: Model, uv: UavVars) -> bool:
+    """Shrink position bounds to the reach boxes; False if some step has an empty box."""
+    for t in range(1, len(uv.p)):
+        for k in range(3):
+            lo, hi = float(uv.reach_lo[t, k]), float(uv.reach_hi[t, k])
+            if lo > hi + 1e-9:
+                return False
+            var = uv.p[t][k]
+            if lo - 1e-7 > var.getLbOriginal():
+                model.chgVarLb(var, lo - 1e-7)
+            if hi + 1e-7 < var.getUbOriginal():
+                model.chgVarUb(var, hi + 1e-7)
+    return True
+
+
+def fix_not_arrived_before(model: Model, uv: UavVars, step: int) -> None:
+    """Fix b_t = 1 for t < ``step`` (a proven lower bound on the arrival step).
+
+    A bound beyond the horizon makes the model infeasible through b_T = 0 = 1.
+    """
+    n = len(uv.u)
+    for t in range(1, min(step, n + 1)):
+        if t == n:
+            model.addCons(uv.b[t] >= 1, name=f"noarrive[{uv.key}]")  # contradicts b_T = 0
+        else:
+            model.chgVarLb(uv.b[t], 1.0)
+
+
 def _presence_terms(params: Params, t: int, movers: Sequence[UavVars]) -> tuple[int, list]:
     """For scope 'until_arrival': a mover is present at t while b_{t-1} = 1.
 
@@ -236,7 +293,11 @@ def add_separation_fixed(
         name = f"sep[{obstacle.uav_id},{uv.key},{t}]"
         bins, relaxed = _face_binaries(model, name, len(faces), opts)
         for idx, k in enumerate(faces):
-            m = m_global if opts.big_m == "global" else float(need[k] - min(lowest[k], need[k]))
+            if opts.big_m == "global":
+                m = m_global
+            else:  # from the lowest value of n_k . (p - c_t) over the box p can occupy
+                low_k = reach_low[k] if opts.prune else lowest[k]
+                m = float(need[k] - min(low_k, need[k]))
             lhs = quicksum(float(poly.normals[k, a]) * (uv.p[t][a] - float(c[t, a])) for a in range(3))
             slack = m * relaxed[idx]
             if count:
@@ -280,7 +341,12 @@ def add_separation_pair(
         name = f"sep[{ui.key},{uj.key},{t}]"
         bins, relaxed = _face_binaries(model, name, len(faces), opts)
         for idx, k in enumerate(faces):
-            m = m_global if opts.big_m == "global" else float(need[k] + abs_n[k] * edge)
+            if opts.big_m == "global":
+                m = m_global
+            elif opts.prune and ui.reach_lo is not None and uj.reach_lo is not None:
+                m = float(need[k] - min(low[k], need[k]))
+            else:
+                m = float(need[k] + abs_n[k] * edge)
             lhs = quicksum(float(poly.normals[k, a]) * (uj.p[t][a] - ui.p[t][a]) for a in range(3))
             slack = m * relaxed[idx]
             if count:
@@ -337,4 +403,7 @@ def _forbid_presence(model: Model, name: str, presence: list, any_pos_var, bound
         model.addCons(any_pos_var >= bound + 1.0, name=name)  # outside its own bounds: infeasible
 
 
-FAST = FormulationOptions(name="fast", big_m="tight", prune=True, face_selection="relax")
+# The fast path: what measured faster on benchmarks.planner and keeps the optimum exact.
+FAST = FormulationOptions(name="fast", big_m="tight", prune=True, cuts=False, free_bound=True)
+# Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
+SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)

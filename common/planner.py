@@ -7,7 +7,9 @@ plan that fails the check becomes a ``SolveStatus.ERROR`` result without plans.
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from functools import lru_cache
 from typing import Callable, Sequence
 
 import numpy as np
@@ -28,6 +30,7 @@ Progress = Callable[[int, int, str], None]
 _FORMULATIONS = {
     "baseline": fm.BASELINE,
     "fast": fm.FAST,
+    "search": fm.SEARCH,
 }
 
 
@@ -98,31 +101,82 @@ def _build_uavs(model, reqs: Sequence[UavRequest], params: Params, opts: fm.Form
         uv = fm.add_uav(model, req, vehicle, params)
         fm.add_dynamics(model, uv, params.planning.dt_s)
         fm.add_control_limits(model, uv, params.planning.first_control)
-        fm.add_speed_limits(model, uv)
+        if not (opts.prune and speed_limit_redundant(req, vehicle, params)):
+            fm.add_speed_limits(model, uv)
         objective += fm.add_target(model, uv, params, opts)
         if opts.prune:
             _attach_reach_boxes(uv, params)
+            if not fm.tighten_position_bounds(model, uv):
+                model.addCons(uv.b[len(uv.u)] >= 1, name=f"unreachable[{req.uav_id}]")
+            # the obstacle-free optimum bounds each arrival; for a lone UAV SCIP finds that bound
+            # itself faster than the extra convex solves cost (benchmarks.planner), so skip it
+            free = free_arrival(req, vehicle, params)[0] if opts.free_bound and len(reqs) > 1 else -1
+            fm.fix_not_arrived_before(model, uv, free if free >= 0 else earliest_arrival_bound(uv, params))
         uavs.append(uv)
     return uavs, objective
 
 
-def _attach_reach_boxes(uv: fm.UavVars, params: Params) -> None:
-    """Per-axis boxes that contain every position the UAV can reach at each step.
+def reach_boxes(request: UavRequest, vehicle, params: Params, arrival: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis boxes (lo, hi), shape (T+1, 3), containing every position a plan can visit.
 
-    The control set |u| <= u_max lies in the box |u_k| <= u_max; the dynamics are linear and
-    decoupled per axis, so the extreme positions are reached with u_k = +-u_max at every step.
-    The rate limit is ignored (it only shrinks the set), so the boxes are valid outer bounds.
+    Forward: the control set |u| <= u_max lies in the box |u_k| <= u_max and the dynamics are
+    linear and decoupled per axis, so the extreme positions and speeds come from u_k = +-u_max
+    at every step (rate limits only shrink the set). Backward: a plan ends in the target cube at
+    T, so at step t the UAV is within dt * sum_{s >= t} max|v_s,k| of it. Both are outer bounds,
+    so pruning with them never removes a feasible plan. With ``arrival`` given, the UAV is in
+    its target cube from that step on, and the backward bound runs to that step.
     """
     from .motion import mean_map
 
     n = params.planning.horizon_steps
-    a_x0, b_u = mean_map(uv.vehicle, params.planning.dt_s, n)
-    x0 = np.array(uv.request.start_state)
-    centre = a_x0[:, :3, :] @ x0  # (T+1, 3)
-    spread = np.abs(b_u[:, :3, :]).sum(axis=2) * uv.vehicle.u_max_n
+    dt = params.planning.dt_s
+    a_x0, b_u = mean_map(vehicle, dt, n)
+    centre = a_x0 @ np.array(request.start_state)  # (T+1, 6)
+    spread = np.abs(b_u).sum(axis=2) * vehicle.u_max_n  # (T+1, 6)
     half = params.airspace.half_edge_m
-    uv.reach_lo = np.maximum(centre - spread, -half)
-    uv.reach_hi = np.minimum(centre + spread, half)
+    lo = np.maximum(centre[:, :3] - spread[:, :3], -half)
+    hi = np.minimum(centre[:, :3] + spread[:, :3], half)
+    vmag = np.minimum(np.maximum(np.abs(centre[:, 3:] - spread[:, 3:]), np.abs(centre[:, 3:] + spread[:, 3:])),
+                      vehicle.v_max_m_s)  # (T+1, 3) bound on |v_t,k|
+    # still to fly after t: p_end - p_t = dt * sum_{s=t}^{end-1} v_s
+    end = n if arrival is None else arrival
+    tail = np.zeros((n + 1, 3))
+    if end > 0:
+        tail[:end] = dt * np.cumsum(vmag[:end][::-1], axis=0)[::-1]
+    g = np.array(request.target_m)
+    lg = 0.5 * params.airspace.target_edge_m
+    return np.maximum(lo, g - lg - tail), np.minimum(hi, g + lg + tail)
+
+
+def speed_limit_redundant(request: UavRequest, vehicle, params: Params) -> bool:
+    """True when no control sequence can exceed v_max (Eq. 8h can never bind).
+
+    The per-axis speed bounds come from u_k = +-u_max at every step; if even their norm stays
+    below v_max the second-order cone adds nothing. With the paper's parameters the steady
+    speed under full thrust is gamma u_max / (1 - phi) = 4.17 m/s against v_max = 14 m/s.
+    """
+    from .motion import mean_map
+
+    n = params.planning.horizon_steps
+    a_x0, b_u = mean_map(vehicle, params.planning.dt_s, n)
+    centre = (a_x0 @ np.array(request.start_state))[1:, 3:]
+    spread = np.abs(b_u[1:, 3:, :]).sum(axis=2) * vehicle.u_max_n
+    vmax_axis = np.maximum(np.abs(centre - spread), np.abs(centre + spread))
+    return bool(np.all(np.linalg.norm(vmax_axis, axis=1) < vehicle.v_max_m_s * (1 - 1e-6)))
+
+
+def _attach_reach_boxes(uv: fm.UavVars, params: Params, arrival: int | None = None) -> None:
+    uv.reach_lo, uv.reach_hi = reach_boxes(uv.request, uv.vehicle, params, arrival)
+
+
+def earliest_arrival_bound(uv: fm.UavVars, params: Params) -> int:
+    """A lower bound on the arrival step: the first step whose reach box meets the target cube."""
+    g = np.array(uv.request.target_m)
+    lg = 0.5 * params.airspace.target_edge_m
+    meets = np.all((uv.reach_lo <= g + lg) & (uv.reach_hi >= g - lg), axis=1)
+    meets &= np.all(uv.reach_lo <= uv.reach_hi, axis=1)
+    hits = np.nonzero(meets)[0]
+    return int(hits[0]) if len(hits) else params.planning.horizon_steps + 1
 
 
 def _validate(plans: Sequence[UavPlan], params: Params, against: Sequence[UavPlan], variant: str) -> list:
@@ -143,6 +197,169 @@ def _finish(raw, uavs, params: Params, committed: Sequence[UavPlan], variant: st
         more = f" (+{len(violations) - 10} more)" if len(violations) > 10 else ""
         return SolveResult(SolveStatus.ERROR, message=f"solver plan failed independent validation: {text}{more}", **stats)
     return SolveResult(raw.status, plans=plans, message=raw.message, **stats)
+
+
+@lru_cache(maxsize=4096)
+def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan | None]:
+    """Least arrival step of ``req`` with no other UAV around, and a plan achieving it.
+
+    A scan of convex, binary-free feasibility problems upward from the reachability bound
+    (exact: each probe is an SOCP that SCIP solves to proven (in)feasibility). Returns
+    ``(T + 1, None)`` if the target cannot be reached within the horizon, ``(-1, None)`` if a
+    probe hit the time limit. The result bounds the arrival step of every plan from below.
+    """
+    n = params.planning.horizon_steps
+    lo_box, hi_box = reach_boxes(req, vehicle, params)
+    g = np.array(req.target_m)
+    lg = 0.5 * params.airspace.target_edge_m
+    meets = np.all((lo_box <= g + lg) & (hi_box >= g - lg) & (lo_box <= hi_box), axis=1)
+    hits = np.nonzero(meets)[0]
+    step = int(hits[0]) if len(hits) else n + 1
+    poly = get_polyhedron("dodecahedron", "circumscribed")
+    while step <= n:
+        model, uv = _single_arrival_model(req, vehicle, (), params, "dodecahedron", poly, fm.FAST, step)
+        raw = solve(model, [uv.flat_controls()], time_limit_s=params.planning.time_limit_s)
+        if raw.status.has_plan:
+            return step, _plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
+        if raw.status is not SolveStatus.INFEASIBLE:
+            return -1, None
+        step += 1
+    return n + 1, None
+
+
+def polyhedron_clear(plan: UavPlan, others: Sequence[UavPlan], poly, params: Params) -> bool:
+    """True if ``plan`` lies outside the polyhedron about every plan in ``others`` at every
+    step (t >= 1) where separation applies -- i.e. it satisfies Eq. 17h-17j as it is."""
+    for obs in others:
+        d_min = min_distance_m(obs.vehicle, plan.vehicle, params.safety)
+        offsets = np.ones(1) if poly is None else poly.offsets
+        need = np.outer(obs.radii_m + plan.radii_m + d_min, offsets) + 2 * fm.SEP_MARGIN_M
+        diff = plan.positions_m - obs.positions_m  # (T+1, 3)
+        if poly is None:  # the exact sphere (variant "optimum")
+            ok = np.linalg.norm(diff, axis=1) >= need[:, 0]
+        else:
+            ok = np.any(diff @ poly.normals.T >= need, axis=1)
+        last = plan.horizon_steps
+        if params.safety.scope == "until_arrival":
+            last = min(last, obs.arrival_step, plan.arrival_step)
+        if not np.all(ok[1 : last + 1]):
+            return False
+    return True
+
+
+def _single_arrival_model(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Params, variant: str,
+                          poly, opts: fm.FormulationOptions, arrival: int):
+    """Feasibility model of one UAV that must be in its target from ``arrival`` on."""
+    model = new_model(f"{req.uav_id}-arrive-{arrival}")
+    uv = fm.add_uav(model, req, vehicle, params)
+    fm.add_dynamics(model, uv, params.planning.dt_s)
+    fm.add_control_limits(model, uv, params.planning.first_control)
+    if not speed_limit_redundant(req, vehicle, params):
+        fm.add_speed_limits(model, uv)
+    fm.add_target_fixed_arrival(model, uv, params, arrival)
+    _attach_reach_boxes(uv, params, arrival)
+    if not fm.tighten_position_bounds(model, uv):
+        model.addCons(uv.b[len(uv.u)] >= 1, name=f"unreachable[{req.uav_id}]")  # b_T = 0: infeasible
+    for obs in committed:
+        if variant == "optimum":
+            fm.add_sphere_separation_fixed(model, uv, obs, params)
+        else:
+            fm.add_separation_fixed(model, uv, obs, poly, params, opts)
+    return model, uv
+
+
+def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
+                                poly, opts: fm.FormulationOptions) -> SolveResult:
+    """Exact arrival-time search (Section 5.2's suggestion) for one UAV, arrival reading 'stay'.
+
+    With 'stay', a plan that arrives by step a is also a plan for every later step, so
+    feasibility is monotone in the arrival step and the optimum is the least feasible one:
+    probe the horizon end first (admission), then the reachability lower bound, then bisect
+    between the best known plan and the highest step proven infeasible. Each probe is a
+    feasibility MIQCP whose target constraints are plain bounds, which lets reachability prune
+    far more separation binaries than in the full model.
+    """
+    vehicle = req.vehicle or params.vehicle
+    n = params.planning.horizon_steps
+    budget = params.planning.time_limit_s
+    t_start = time.perf_counter()
+    stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
+    free, free_plan = free_arrival(req, vehicle, params)
+    if free > n:
+        return SolveResult(SolveStatus.INFEASIBLE, message="target not reachable within the horizon", **stats)
+    if free < 0:
+        return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+    if polyhedron_clear(free_plan, committed, None if variant == "optimum" else poly, params):
+        # the obstacle-free optimum already keeps clear of everyone: nothing can arrive earlier
+        if not _validate([free_plan], params, committed, variant):
+            obj = float(max(free_plan.arrival_step - 1, 0))
+            return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(free_plan,),
+                               message="obstacle-free optimum is clear", **stats)
+    best: UavPlan | None = None
+    proven_infeasible_upto = free - 1  # every arrival <= this is infeasible
+    timed_out = False
+
+    def probe(arrival: int):
+        nonlocal timed_out
+        left = budget - (time.perf_counter() - t_start)
+        if left <= 0:
+            timed_out = True
+            return None
+        model, uv = _single_arrival_model(req, vehicle, committed, params, variant, poly, opts, arrival)
+        raw = solve(model, [uv.flat_controls()], time_limit_s=left, cuts=opts.cuts)
+        stats["solve_time_s"] += raw.solve_time_s
+        stats["nodes"] += raw.nodes
+        stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
+        stats["n_constraints"] = max(stats["n_constraints"], raw.n_constraints)
+        if raw.status is SolveStatus.ERROR:
+            raise _ProbeError(raw.message)
+        if raw.status.has_plan:
+            return _plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
+        if raw.status is SolveStatus.TIME_LIMIT:
+            timed_out = True
+        return None if raw.status is SolveStatus.INFEASIBLE else False
+
+    try:
+        first = probe(n)  # admission: is there any plan at all?
+        if first is None and not timed_out:
+            return SolveResult(SolveStatus.INFEASIBLE, message="no plan reaches the target by the horizon end", **stats)
+        if not first:
+            return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+        best = first
+        proven_infeasible_upto = free - 1
+        if free < best.arrival_step and not timed_out:
+            got = probe(free)
+            if got:
+                best = got  # arrives at the obstacle-free optimum: nothing can be earlier
+            elif got is None and not timed_out:
+                proven_infeasible_upto = free
+        while not timed_out and best.arrival_step - 1 > proven_infeasible_upto:
+            mid = (proven_infeasible_upto + 1 + best.arrival_step - 1) // 2
+            got = probe(mid)
+            if got:
+                best = got if got.arrival_step < best.arrival_step else best
+            elif got is None and not timed_out:
+                proven_infeasible_upto = mid
+            else:
+                break
+    except _ProbeError as exc:
+        return SolveResult(SolveStatus.ERROR, message=str(exc), **stats)
+
+    violations = _validate([best], params, committed, variant)
+    if violations:
+        text = "; ".join(str(v) for v in violations[:10])
+        return SolveResult(SolveStatus.ERROR, message=f"solver plan failed independent validation: {text}", **stats)
+    proven = best.arrival_step - 1 <= proven_infeasible_upto
+    objective = float(max(best.arrival_step - 1, 0))
+    dual = float(max(proven_infeasible_upto, 0)) if not proven else objective
+    status = SolveStatus.OPTIMAL if proven else SolveStatus.FEASIBLE
+    gap = 0.0 if proven else (objective - dual) / max(objective, 1e-9)
+    msg = "" if proven else "stopped at the time limit with a plan"
+    return SolveResult(status, objective=objective, dual_bound=dual, gap=gap, plans=(best,), message=msg, **stats)
+
+
+class _ProbeError(Exception):
+    pass
 
 
 def plan_distributed(
@@ -173,8 +390,42 @@ def plan_distributed(
     SolveResult
         With one plan when the status has one.
     """
+    opts = formulation_options(formulation)
+    if opts.arrival_search and params.planning.arrival == "stay":
+        _check_variant(variant, polyhedron)
+        if any(p.uav_id == request.uav_id for p in committed):
+            raise ConfigError(f"UAV {request.uav_id} is already among the committed plans")
+        conflicts = _start_conflicts([request], params, committed)
+        if conflicts:
+            return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
+        poly = get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
+        t0 = time.perf_counter()
+        res = _plan_single_arrival_search(request, committed, params, variant, poly, opts)
+        return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
     return plan_centralized([request], params, committed=committed, variant=variant,
                             polyhedron=polyhedron, formulation=formulation)
+
+
+def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
+                       variant: str, poly) -> SolveResult | None:
+    """If every UAV's obstacle-free optimum keeps clear of the others and of the committed
+    plans, those plans are jointly optimal (each arrival is at its own lower bound)."""
+    t0 = time.perf_counter()
+    plans = []
+    for req in requests:
+        step, plan = free_arrival(req, req.vehicle or params.vehicle, params)
+        if plan is None:
+            return None
+        plans.append(plan)
+    shape = None if variant == "optimum" else poly
+    for i, plan in enumerate(plans):
+        if not polyhedron_clear(plan, list(committed) + plans[:i], shape, params):
+            return None
+    if _validate(plans, params, committed, variant):
+        return None
+    obj = float(sum(max(p.arrival_step - 1, 0) for p in plans))
+    return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=tuple(plans),
+                       solve_time_s=time.perf_counter() - t0, message="obstacle-free optima are clear")
 
 
 def plan_centralized(
@@ -208,6 +459,10 @@ def plan_centralized(
     kind = "inscribed" if variant == "bound" else "circumscribed"
     poly = get_polyhedron(polyhedron, kind)
 
+    if opts.free_bound and params.planning.arrival == "stay" and len(requests) > 1:
+        screened = _screen_free_plans(requests, committed, params, variant, poly)
+        if screened is not None:
+            return screened
     model = new_model(f"{variant}-{len(requests)}")
     uavs, objective = _build_uavs(model, requests, params, opts)
     for uv in uavs:
@@ -225,21 +480,49 @@ def plan_centralized(
     model.setObjective(fm.quicksum(objective), "minimize")
 
     hints = {p.uav_id: p for p in warm_start}
-    start = None
-    if hints:
-        def start(m) -> None:
-            sol = m.createPartialSol()
-            for uv in uavs:
-                plan = hints.get(uv.key)
-                if plan is None or plan.horizon_steps != len(uv.u):
-                    continue
-                for t, row in enumerate(uv.u):
-                    for k, var in enumerate(row):
-                        m.setSolVal(sol, var, float(plan.controls_n[t, k]))
-            m.addSol(sol)
+    if not hints and opts.prune and len(requests) > 1:
+        hints = {p.uav_id: p for p in _sequential_plans(requests, committed, params, variant, polyhedron)}
+    start = _warm_start(uavs, hints) if hints else None
 
-    raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=params.planning.time_limit_s, warm_start=start)
+    raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=params.planning.time_limit_s,
+                warm_start=start, cuts=opts.cuts)
     return _finish(raw, uavs, params, committed, variant)
+
+
+def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
+                      variant: str, polyhedron: str) -> list[UavPlan]:
+    """Distributed plans of ``requests`` in order: a feasible start for the joint problem when
+    all of them succeed (each later UAV avoids the earlier ones)."""
+    quick = dataclasses.replace(params, planning=dataclasses.replace(
+        params.planning, time_limit_s=min(params.planning.time_limit_s, 10.0)))
+    plans: list[UavPlan] = []
+    for req in requests:
+        res = plan_distributed(req, list(committed) + plans, quick, variant=variant, polyhedron=polyhedron)
+        if not res.status.has_plan:
+            break
+        plans.append(res.plans[0])
+    return plans
+
+
+def _warm_start(uavs: Sequence[fm.UavVars], hints: dict[str, UavPlan]):
+    """A partial SCIP solution with the controls, states and arrival binaries of known plans;
+    SCIP's completesol heuristic fills in the face binaries."""
+    def add(model) -> None:
+        sol = model.createPartialSol()
+        for uv in uavs:
+            plan = hints.get(uv.key)
+            if plan is None or plan.horizon_steps != len(uv.u):
+                continue
+            for t, row in enumerate(uv.u):
+                for k, var in enumerate(row):
+                    model.setSolVal(sol, var, float(plan.controls_n[t, k]))
+            for t in range(1, len(uv.p)):
+                for k in range(3):
+                    model.setSolVal(sol, uv.p[t][k], float(plan.mean_states[t, k]))
+                    model.setSolVal(sol, uv.v[t][k], float(plan.mean_states[t, 3 + k]))
+                model.setSolVal(sol, uv.b[t], 1.0 if t < plan.arrival_step else 0.0)
+        model.addSol(sol)
+    return add
 
 
 def order_requests(requests: Sequence[UavRequest], policy: str = "arrival", seed: int = 0) -> list[UavRequest]:

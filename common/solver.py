@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
-from pyscipopt import Model
+from pyscipopt import SCIP_PARAMSETTING, Model
 
 from .types import SolveStatus
 
@@ -64,6 +64,7 @@ def solve(
     time_limit_s: float,
     settings: dict[str, object] | None = None,
     warm_start: Callable[[Model], None] | None = None,
+    cuts: bool = True,
 ) -> RawSolve:
     """Solve ``model`` without holding the GIL and copy out the values of ``var_groups``.
 
@@ -79,6 +80,8 @@ def solve(
         Extra SCIP parameters.
     warm_start : callable, optional
         Called with the model before solving to add a (partial) start solution.
+    cuts : bool
+        False turns SCIP's cutting-plane separators off.
 
     Returns
     -------
@@ -88,6 +91,8 @@ def solve(
     n_cons = model.getNConss()
     try:
         model.setParam("limits/time", float(time_limit_s))
+        if not cuts:
+            model.setSeparating(SCIP_PARAMSETTING.OFF)
         if settings:
             model.setParams(dict(settings))
         if warm_start is not None:

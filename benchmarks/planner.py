@@ -1,0 +1,187 @@
+"""Planner speed: the literal formulation ("baseline") against the fast path, side by side.
+
+Run ``python -m benchmarks.planner [--workload table2|large|central|all] [--seeds N]
+[--json out.json]``. Prints one table per workload: per-solve median, p95 and max wall time
+(model build + solve + independent validation), total time, infeasible / time-limit counts and
+objective agreement, with the baseline/fast ratio. Both formulations face exactly the same
+instances: every solve of the fast path is made against the committed set that the baseline
+produced, so objectives are comparable one to one. The run fails loudly (exit 1) if any
+objective differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.params import Params
+from common.planner import free_arrival, plan_centralized, plan_distributed
+from common.types import SolveResult, SolveStatus
+from scenarios.loader import load_scenario
+
+FORMULATIONS = ("baseline", "fast")
+
+
+@dataclass
+class Tally:
+    times_s: list[float] = field(default_factory=list)
+    statuses: list[str] = field(default_factory=list)
+    objectives: list[float] = field(default_factory=list)
+
+    def add(self, res: SolveResult, wall_s: float) -> None:
+        self.times_s.append(wall_s)
+        self.statuses.append(res.status.value)
+        self.objectives.append(_objective(res))
+
+    def row(self) -> dict:
+        t = np.array(self.times_s) if self.times_s else np.zeros(1)
+        return {
+            "solves": len(self.times_s),
+            "median_s": float(np.median(t)),
+            "p95_s": float(np.percentile(t, 95)),
+            "max_s": float(t.max()),
+            "total_s": float(t.sum()),
+            "infeasible": self.statuses.count("infeasible"),
+            "time_limit": self.statuses.count("time_limit"),
+            "feasible_gap": self.statuses.count("feasible"),
+            "error": self.statuses.count("error"),
+        }
+
+
+def _objective(res: SolveResult) -> float:
+    """Aggregate arrival steps of the plans (comparable across formulations), NaN if none."""
+    if not res.status.has_plan:
+        return float("nan")
+    return float(sum(p.arrival_step for p in res.plans))
+
+
+def _timed(fn, *args, **kwargs) -> tuple[SolveResult, float]:
+    t0 = time.perf_counter()
+    res = fn(*args, **kwargs)
+    return res, time.perf_counter() - t0
+
+
+def _progress(label: str, i: int, n: int, t0: float) -> None:
+    el = time.perf_counter() - t0
+    eta = el / max(i, 1) * (n - i)
+    print(f"\r[{label}] {i}/{n}  elapsed {el:6.1f} s  eta {eta:6.1f} s", end="", file=sys.stderr, flush=True)
+    if i == n:
+        print(file=sys.stderr)
+
+
+def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, label: str,
+                        count: int | None = None) -> dict[str, Tally]:
+    """UAVs of each seed's scenario request one after another (Distributed Dodecahedron)."""
+    tallies = {f: Tally() for f in FORMULATIONS}
+    t0 = time.perf_counter()
+    for i, seed in enumerate(seeds):
+        sc = load_scenario(scenario, seed=seed)
+        params = sc.params.replace(planning={"time_limit_s": time_limit_s})
+        reqs = sc.requests[:count] if count else sc.requests
+        committed = []
+        for req in reqs:
+            results = {}
+            for f in FORMULATIONS:
+                free_arrival.cache_clear()  # each formulation pays for its own bounds
+                res, wall = _timed(plan_distributed, req, committed, params, formulation=f)
+                tallies[f].add(res, wall)
+                results[f] = res
+            base = results["baseline"]
+            if base.status.has_plan:
+                committed.append(base.plans[0])
+            elif results["fast"].status.has_plan and base.status is SolveStatus.TIME_LIMIT:
+                committed.append(results["fast"].plans[0])
+        _progress(label, i + 1, len(seeds), t0)
+    return tallies
+
+
+def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float) -> dict[str, Tally]:
+    """Centralized Dodecahedron with the first k UAVs of the Section 6.1 set-up."""
+    tallies = {f: Tally() for f in FORMULATIONS}
+    t0 = time.perf_counter()
+    jobs = [(s, k) for s in seeds for k in sizes]
+    for i, (seed, k) in enumerate(jobs):
+        sc = load_scenario("paper_6_1", seed=seed)
+        params = sc.params.replace(planning={"time_limit_s": time_limit_s})
+        for f in FORMULATIONS:
+            free_arrival.cache_clear()
+            res, wall = _timed(plan_centralized, sc.requests[:k], params, formulation=f)
+            tallies[f].add(res, wall)
+        _progress("central", i + 1, len(jobs), t0)
+    return tallies
+
+
+def agreement(tallies: dict[str, Tally]) -> tuple[int, int, list[int]]:
+    """(#compared, #equal, indices that differ) over solves where both proved optimality or
+    infeasibility."""
+    a, b = tallies["baseline"], tallies["fast"]
+    compared = equal = 0
+    bad = []
+    for i, (sa, sb) in enumerate(zip(a.statuses, b.statuses)):
+        decided = {"optimal", "infeasible"}
+        if sa in decided and sb in decided:
+            compared += 1
+            oa, ob = a.objectives[i], b.objectives[i]
+            same = (sa == sb) and (np.isnan(oa) and np.isnan(ob) or oa == ob)
+            equal += same
+            if not same:
+                bad.append(i)
+    return compared, equal, bad
+
+
+def print_table(name: str, tallies: dict[str, Tally]) -> dict:
+    rows = {f: t.row() for f, t in tallies.items()}
+    comp, eq, bad = agreement(tallies)
+    print(f"\n== {name} ==")
+    hdr = f"{'':10s} {'solves':>6s} {'median s':>9s} {'p95 s':>8s} {'max s':>8s} {'total s':>9s} {'infeas':>6s} {'tlimit':>6s} {'gap':>4s} {'err':>4s}"
+    print(hdr)
+    for f in FORMULATIONS:
+        r = rows[f]
+        print(f"{f:10s} {r['solves']:6d} {r['median_s']:9.3f} {r['p95_s']:8.3f} {r['max_s']:8.3f} {r['total_s']:9.2f} "
+              f"{r['infeasible']:6d} {r['time_limit']:6d} {r['feasible_gap']:4d} {r['error']:4d}")
+    ra, rb = rows["baseline"], rows["fast"]
+    ratio = {k: (ra[k] / rb[k] if rb[k] > 0 else float("inf")) for k in ("median_s", "p95_s", "max_s", "total_s")}
+    print(f"{'ratio':10s} {'':6s} {ratio['median_s']:9.1f}x {ratio['p95_s']:7.1f}x {ratio['max_s']:7.1f}x {ratio['total_s']:8.1f}x")
+    print(f"objective agreement: {eq}/{comp} decided solves equal" + (f"; DIFFER at {bad}" if bad else ""))
+    return {"rows": rows, "ratio": ratio, "compared": comp, "equal": eq, "differ": bad}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workload", choices=("table2", "large", "central", "all"), default="all")
+    ap.add_argument("--seeds", type=int, default=30, help="seeds of the Table-2 workload (default 30)")
+    ap.add_argument("--central-seeds", type=int, default=10)
+    ap.add_argument("--central-sizes", default="2,3,4,5,6,7,8")
+    ap.add_argument("--time-limit", type=float, default=60.0)
+    ap.add_argument("--json", default=None, help="also write the results as JSON here")
+    args = ap.parse_args(argv)
+    out: dict = {"machine": platform.platform(), "python": platform.python_version(),
+                 "time_limit_s": args.time_limit, "when": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    if args.workload in ("table2", "all"):
+        t = workload_sequential("paper_6_1", list(range(args.seeds)), args.time_limit, "table2")
+        out["table2"] = print_table(f"Table-2 workload: {args.seeds} seeds x 8 UAVs, Distributed Dodecahedron", t)
+    if args.workload in ("large", "all"):
+        t = workload_sequential("large_6_3_l100", [0], args.time_limit, "large")
+        out["large"] = print_table("large_6_3_l100: 25 UAVs, T = 25, Distributed Dodecahedron", t)
+    if args.workload in ("central", "all"):
+        sizes = [int(x) for x in args.central_sizes.split(",")]
+        t = workload_centralized(list(range(args.central_seeds)), sizes, args.time_limit)
+        out["central"] = print_table(f"Centralized Dodecahedron, sizes {sizes}, {args.central_seeds} seeds", t)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(out, fh, indent=2)
+    differ = any(out[w]["differ"] for w in ("table2", "large", "central") if w in out)
+    if differ:
+        print("FAIL: the fast path and the baseline disagree on some optimal objective", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
