@@ -69,6 +69,7 @@ KEY_NM_STATUS = f"{PREFIX}/nm/status"
 #: per-UAV channels: kind -> who publishes it
 CHANNELS = {
     "req": "agent",  # admission request
+    "ack": "nm",  # request received and queued
     "grant": "nm",  # turn grant
     "plan": "agent",  # plan submission
     "reject": "nm",  # rejection / refusal
@@ -148,6 +149,18 @@ class Request:
     @classmethod
     def from_uav_request(cls, req: UavRequest, seq: int, **kw: Any) -> "Request":
         return cls(req.uav_id, seq, req.start_state, req.target_m, req.vehicle, req.prev_control_n, **kw)
+
+
+@dataclass(frozen=True)
+class Ack:
+    """Request received, NM -> agent on ``atm4d/ack/<id>``: stop retransmitting, wait for a
+    grant (distributed) or the commit/reject (centralized). ``position``: place in the queue
+    (0 = next), None while the batch is still being collected."""
+
+    uav_id: str
+    seq: int
+    ref_seq: int
+    position: int | None = None
 
 
 @dataclass(frozen=True)
@@ -260,7 +273,7 @@ class Status:
     holder: str = ""
 
 
-Message = Request | Grant | Submission | Commit | Reject | Telemetry | Sync | Status
+Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status
 
 
 # --------------------------------------------------------------------------- low-level codec
@@ -549,6 +562,25 @@ def decode_request(payload: bytes) -> Request:
     return _decode_request(unpack(payload))
 
 
+# --------------------------------------------------------------------------- ack
+
+
+def encode_ack(m: Ack) -> bytes:
+    d = _head("ack", m.seq)
+    d.update(uav_id=m.uav_id, ref_seq=int(m.ref_seq), position=None if m.position is None else int(m.position))
+    return _packb(d)
+
+
+def _decode_ack(o: dict[str, Any]) -> Ack:
+    _fields(o, "ack", {"seq", "uav_id", "ref_seq"}, {"position"})
+    return Ack(uav_id=_id(o), seq=_int(o, "seq"), ref_seq=_int(o, "ref_seq"),
+               position=_opt_int(o, "position", 0, MAX_PLANS * 16))
+
+
+def decode_ack(payload: bytes) -> Ack:
+    return _decode_ack(unpack(payload))
+
+
 # --------------------------------------------------------------------------- grant
 
 VARIANTS = ("dodecahedron", "bound", "optimum")
@@ -805,6 +837,7 @@ def decode_status(payload: bytes) -> Status:
 
 _DECODERS: dict[str, Callable[[dict[str, Any]], Message]] = {
     "request": _decode_request,
+    "ack": _decode_ack,
     "grant": _decode_grant,
     "submission": _decode_submission,
     "commit": _decode_commit,
@@ -816,6 +849,7 @@ _DECODERS: dict[str, Callable[[dict[str, Any]], Message]] = {
 
 _ENCODERS: dict[type, Callable[[Any], bytes]] = {
     Request: encode_request,
+    Ack: encode_ack,
     Grant: encode_grant,
     Submission: encode_submission,
     Commit: encode_commit,

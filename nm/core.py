@@ -182,6 +182,8 @@ class NmCore:
         self.solving = False
         self.solving_ids: set[str] = set()
         self.batch_opened_at: float | None = None
+        self.first_batch_wall: float | None = None  # time.time() when the first batch closed
+        self.done_wall: float | None = None
         self.phase = "collecting"
         self._last_sync = -math.inf
         self._arrivals = 0
@@ -376,7 +378,8 @@ class NmCore:
                              ref_seq=msg.seq)
                 return
             self.stats.duplicates += 1
-            self._resend(uid)  # a retransmission: the agent may have missed our answer
+            if not self._resend(uid):  # a retransmission: the agent may have missed our answer
+                self._ack(uid, msg.seq)
             return
         try:
             request = msg.to_uav_request()
@@ -396,7 +399,12 @@ class NmCore:
         self.pending.append(uid)
         if self.batch_opened_at is None:
             self.batch_opened_at = now
+        self._ack(uid, msg.seq)
         self._publish_status()
+
+    def _ack(self, uid: str, ref_seq: int) -> None:
+        pos = self.queue.index(uid) if uid in self.queue else None
+        self._send(P.key("ack", uid), P.Ack(uid, self._next_seq(), ref_seq, pos))
 
     def _request_problem(self, msg: P.Request) -> tuple[str, str] | None:
         if msg.earliest_step != 0:
@@ -539,6 +547,8 @@ class NmCore:
                                                   self.requests[u].msg.index or 0, self.requests[u].arrival))
         self.pending = []
         self.batch_opened_at = None
+        if self.first_batch_wall is None:
+            self.first_batch_wall = time.time()
         seed = self.cfg.seed + self.batches
         self.batches += 1
         reqs = [self.requests[u].request for u in ids]
@@ -588,6 +598,7 @@ class NmCore:
         if (len(self.outcomes) >= self.cfg.expect and not self.pending and not self.queue and self.holder is None
                 and not self.solving):
             self.phase = "done"
+            self.done_wall = time.time()
             log.info("all %d expected requests decided: %d admitted", self.cfg.expect,
                      sum(1 for o in self.outcomes.values() if o.admitted))
             self._decision(f"done: {sum(1 for o in self.outcomes.values() if o.admitted)} of "
@@ -687,7 +698,8 @@ class NmCore:
         return {"phase": self.phase, "version": self.version, "requests": len(self.requests), "admitted": admitted,
                 "rejected": len(self.outcomes) - admitted, "grants": s.grants, "commits": s.commits,
                 "refusals": s.refusals, "duplicates": s.duplicates, "deadlines": s.deadlines,
-                "agents_lost": s.agents_lost, "messages": s.counters.as_dict()}
+                "agents_lost": s.agents_lost, "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
+                "done_wall": self.done_wall, "messages": s.counters.as_dict()}
 
     # ------------------------------------------------------------------ records (never fatal)
 

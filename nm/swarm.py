@@ -52,7 +52,8 @@ class AgentInfo:
     returncode: int | None = None
     status: str = ""  # from the agent's summary: flown, admitted, rejected, error
     reason: str = ""
-    solve_time_s: float = 0.0
+    solve_time_s: float = 0.0  # SCIP solving time reported by the agent
+    plan_wall_s: float = 0.0  # the agent's planning wall time (model build + solve)
     peak_rss_mib: float = math.nan
     wall_time_s: float = 0.0
     messages: dict[str, Any] = field(default_factory=dict)
@@ -72,6 +73,8 @@ class SwarmResult:
     wall_time_s: float
     startup_s: float  # until every agent process was started
     problems: list[str]
+    ready_s: float = math.nan  # until the NM had every request (first batch closed)
+    planning_s: float = math.nan  # from then until every request was decided
     plan_file: str | None = None
     recording: str | None = None
     workdir: str | None = None
@@ -79,6 +82,10 @@ class SwarmResult:
     @property
     def sum_solve_time_s(self) -> float:
         return float(sum(a.solve_time_s for a in self.agents))
+
+    @property
+    def sum_plan_wall_s(self) -> float:
+        return float(sum(a.plan_wall_s for a in self.agents))
 
     def message_counts(self) -> dict[str, Any]:
         """Messages sent/received by type, NM and agents added up, plus dropped counts."""
@@ -115,9 +122,14 @@ class SwarmResult:
         mc = self.message_counts()
         admitted = len(self.run.admitted) if self.run is not None else 0
         lines.append("")
-        lines.append(f"admitted {admitted}/{len(self.agents)}; wall {self.wall_time_s:.2f} s "
-                     f"(start-up {self.startup_s:.2f} s), sum of agent solve times {self.sum_solve_time_s:.2f} s, "
-                     f"NM pid {self.nm_pid} rc {self.nm_returncode}")
+        lines.append(f"admitted {admitted}/{len(self.agents)}; wall {self.wall_time_s:.2f} s = start-up "
+                     f"{self.ready_s:.2f} s (all requests in) + planning {self.planning_s:.2f} s + rest; "
+                     f"NM pid {self.nm_pid} rc {self.nm_returncode}, peak RSS "
+                     f"{self.nm_summary.get('peak_rss_mib', math.nan):.0f} MiB")
+        rss = [a.peak_rss_mib for a in self.agents if not math.isnan(a.peak_rss_mib)]
+        lines.append(f"agents: sum of SCIP solve times {self.sum_solve_time_s:.2f} s, sum of planning wall "
+                     f"times (build + solve) {self.sum_plan_wall_s:.2f} s; peak RSS per agent "
+                     + (f"{min(rss):.0f}-{max(rss):.0f} MiB (mean {sum(rss) / len(rss):.0f})" if rss else "-"))
         lines.append(f"messages sent: {mc['total_sent']} ({mc['bytes_sent']} bytes) "
                      + ", ".join(f"{k} {v}" for k, v in sorted(mc["sent"].items()))
                      + (f"; dropped: {mc['dropped']}" if mc["dropped"] else ""))
@@ -132,7 +144,8 @@ class SwarmResult:
 
     def as_dict(self) -> dict[str, Any]:
         return {"ok": self.ok, "wall_time_s": self.wall_time_s, "startup_s": self.startup_s,
-                "sum_solve_time_s": self.sum_solve_time_s, "nm_pid": self.nm_pid,
+                "ready_s": self.ready_s, "planning_s": self.planning_s,
+                "sum_solve_time_s": self.sum_solve_time_s, "sum_plan_wall_s": self.sum_plan_wall_s, "nm_pid": self.nm_pid,
                 "nm_returncode": self.nm_returncode, "nm_summary": self.nm_summary,
                 "agents": [dataclasses.asdict(a) for a in self.agents], "messages": self.message_counts(),
                 "problems": self.problems, "plan_file": self.plan_file, "recording": self.recording,
@@ -196,8 +209,9 @@ def _forward(stream: Any, log_file: Path, echo: Callable[[str], None] | None) ->
 
 
 def _default_timeout(n: int, params: Any, mode: str) -> float:
-    per = 2.0 * float(params.planning.time_limit_s) + 15.0
-    return 120.0 + (n + 2) * per if mode == "distributed" else 120.0 + (n + 2) * per
+    """Generous: every solve at its time limit (with overshoot), plus start-up."""
+    del mode  # centralized: up to n + 1 joint solves, distributed: n solves
+    return 120.0 + (n + 2) * (2.0 * float(params.planning.time_limit_s) + 15.0)
 
 
 def run_swarm(
@@ -258,6 +272,7 @@ def run_swarm(
 
     say = progress or (lambda line: None)
     t_start = time.monotonic()
+    wall_start = time.time()
     sc = _load(scenario, seed, overrides)
     params = sc.params
     n = len(sc.requests)
@@ -387,6 +402,7 @@ def run_swarm(
         a.status = str(s.get("status", ""))
         a.reason = str(s.get("reason", ""))
         a.solve_time_s = float(s.get("solve_time_s", 0.0) or 0.0)
+        a.plan_wall_s = float(s.get("plan_wall_s", 0.0) or 0.0)
         a.peak_rss_mib = float(s.get("peak_rss_mib", math.nan))
         a.wall_time_s = float(s.get("wall_time_s", 0.0) or 0.0)
         a.messages = s.get("messages", {}) or {}
@@ -421,10 +437,13 @@ def run_swarm(
             problems.append(f"recording not rendered: {type(exc).__name__}: {exc}")
     wall = time.monotonic() - t_start
     ok = not problems
+    fb, dw = nm_summary.get("first_batch_wall"), nm_summary.get("done_wall")
+    ready_s = float(fb) - wall_start if isinstance(fb, (int, float)) else math.nan
+    planning_s = float(dw) - float(fb) if isinstance(fb, (int, float)) and isinstance(dw, (int, float)) else math.nan
     result = SwarmResult(ok=ok, run=run, agents=agents, nm_pid=nm.pid if nm is not None else 0,
                          nm_returncode=nm_rc, nm_summary=nm_summary, wall_time_s=wall,
-                         startup_s=startup_s, problems=problems, plan_file=plan_file, recording=recording,
-                         workdir=str(wd))
+                         startup_s=startup_s, problems=problems, ready_s=ready_s, planning_s=planning_s,
+                         plan_file=plan_file, recording=recording, workdir=str(wd))
     if own_dir and ok:
         shutil.rmtree(wd, ignore_errors=True)
         result.workdir = None

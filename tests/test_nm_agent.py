@@ -108,6 +108,7 @@ def test_distributed_admission_equals_in_process_run() -> None:
     assert [c.plans[0].uav_id for c in commits] == ["c", "b", "a"]
     grants = spy.of(P.Grant)
     assert [(g.uav_id, g.turn, len(g.committed)) for g in grants] == [("c", 1, 0), ("b", 2, 1), ("a", 3, 2)]
+    assert len(spy.of(P.Ack)) == 3 and len(spy.of(P.Request)) == 3  # acked: no retransmissions
     tel = spy.of(P.Telemetry, "a")
     assert [t.step for t in tel] == list(range(PARAMS.planning.horizon_steps + 1)) and tel[-1].done
     assert nm.stats.counters.dropped == {}

@@ -41,6 +41,8 @@ def sample_messages() -> list:
         P.Request("uav1", 0, (30.0, 0.0, 0.0, -0.927, 0.0, 0.0), (-30.0, 0.0, 0.0)),
         P.Request("uav-7_b.c", 12, (1, 2, 3, 4, 5, 6), (0, 0, 0), Vehicle(mass_kg=2.0), (0.1, 0.2, 0.3),
                   earliest_step=0, index=3, pid=4242, sent_s=1.5),
+        P.Ack("uav1", 3, 0, None),
+        P.Ack("uav1", 4, 0, 7),
         P.Grant("uav3", 5, 3, 2, (plan1, plan2), 30.0, PARAMS, "dodecahedron", "cube", "fast"),
         P.Grant("uav3", 5, 1, 0, (), 30.0, PARAMS),
         P.Submission("uav3", 7, 3, 2, SolveStatus.OPTIMAL, plan1.controls_n, plan1.mean_states, plan1.radii_m, 17,
@@ -99,7 +101,7 @@ def test_plan_wire_is_bit_exact_and_writable() -> None:
 
 
 def test_decoded_arrays_are_writable_float64() -> None:
-    sub = sample_messages()[4]
+    sub = sample_messages()[6]
     out = P.decode(P.encode(sub))
     assert out.controls_n.dtype == np.float64 and out.controls_n.flags.writeable
 
@@ -207,7 +209,7 @@ def test_missing_field_is_refused() -> None:
 
 
 def test_submission_plan_must_match_status() -> None:
-    ok, none = sample_messages()[4], sample_messages()[5]
+    ok, none = sample_messages()[6], sample_messages()[7]
     d = msgpack.unpackb(P.encode(ok))
     d["status"] = "infeasible"
     with pytest.raises(ProtocolError, match="must not carry"):
@@ -227,7 +229,7 @@ def test_submission_plan_must_match_status() -> None:
 
 
 def test_grant_checks_plans_and_params() -> None:
-    grant = sample_messages()[2]
+    grant = sample_messages()[4]
     d = msgpack.unpackb(P.encode(grant))
     d["params"] = {"planning": {"horizon_steps": 5}}
     with pytest.raises(ProtocolError, match="horizon"):
@@ -251,11 +253,11 @@ def test_grant_checks_plans_and_params() -> None:
 
 
 def test_commit_consistency() -> None:
-    d = msgpack.unpackb(P.encode(sample_messages()[7]))
+    d = msgpack.unpackb(P.encode(sample_messages()[9]))
     d["count"] = 5
     with pytest.raises(ProtocolError, match="count"):
         P.decode(_raw(d))
-    d = msgpack.unpackb(P.encode(sample_messages()[6]))
+    d = msgpack.unpackb(P.encode(sample_messages()[8]))
     d["version"] = 0
     with pytest.raises(ProtocolError, match="delta"):
         P.decode(_raw(d))

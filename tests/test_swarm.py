@@ -92,7 +92,8 @@ def test_distributed_toy_swarm_cli(tmp_path: Path) -> None:
     # message counts: one grant per UAV, one commit per admitted UAV, telemetry per step flown
     msgs = s["messages"]["sent"]
     t = sc.params.planning.horizon_steps
-    assert msgs["grant"] == 4 and msgs["commit"] == len(run.admitted) and msgs["request"] >= 4
+    assert msgs["grant"] == 4 and msgs["commit"] == len(run.admitted) and msgs["ack"] == 4
+    assert msgs["request"] == 4  # acknowledged at once: no retransmission while waiting for a turn
     assert msgs["telemetry"] == (t + 1) * len(run.admitted)
     assert s["messages"]["dropped"] == {}
 

@@ -58,7 +58,8 @@ class AgentResult:
     status: str
     reason: str = ""
     plan: UavPlan | None = None
-    solve_time_s: float = 0.0
+    solve_time_s: float = 0.0  # SCIP's solving time, summed over this agent's solves
+    plan_wall_s: float = 0.0  # wall time of planning (model build + solve), summed
     solves: int = 0
     turn: int = 0
     version: int = 0
@@ -75,7 +76,7 @@ class AgentResult:
 
     def summary(self) -> dict[str, Any]:
         return {"uav_id": self.uav_id, "status": self.status, "exit_code": self.exit_code, "reason": self.reason,
-                "solve_time_s": self.solve_time_s, "solves": self.solves, "turn": self.turn,
+                "solve_time_s": self.solve_time_s, "plan_wall_s": self.plan_wall_s, "solves": self.solves, "turn": self.turn,
                 "version": self.version, "arrival_step": None if self.plan is None else self.plan.arrival_step,
                 "telemetry_steps": self.telemetry_steps, "max_deviation_m": self.max_deviation_m,
                 "wall_time_s": self.wall_time_s, "messages": self.counters}
@@ -101,12 +102,17 @@ def simulate_flight(plan: UavPlan, dt_s: float, rng: np.random.Generator) -> np.
     return np.array(out)
 
 
+def msg_channel(msg: P.Message) -> str:
+    return {P.Ack: "ack", P.Grant: "grant", P.Reject: "reject"}[type(msg)]
+
+
 class AgentCore:
     """One UAV. ``run(timeout_s)`` blocks until the agent is done and returns an AgentResult."""
 
     def __init__(self, transport: Transport, request: UavRequest, *, index: int | None = None, seed: int = 0,
                  time_scale: float = 0.0, fly: bool = True, request_retry_s: float = 1.0,
                  max_retry_s: float = 8.0, submit_retry_s: float = 3.0, nm_grace_s: float = 10.0,
+                 acked_retry_s: float = 30.0,
                  records: Any = None, planner: Planner | None = None, params: Params | None = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.t = transport
@@ -119,6 +125,7 @@ class AgentCore:
         self.request_retry_s = request_retry_s
         self.max_retry_s = max_retry_s
         self.submit_retry_s = submit_retry_s
+        self.acked_retry_s = acked_retry_s
         self.nm_grace_s = nm_grace_s
         self.records = records
         self.planner = planner
@@ -146,6 +153,7 @@ class AgentCore:
         self._params: Params | None = params  # local knowledge (centralized); a grant overrides it
         self._dt = float((params or Params()).planning.dt_s)
         self._solve_time = 0.0
+        self._plan_wall = 0.0
         self._solves = 0
         self._max_dev = 0.0
         self._result: AgentResult | None = None
@@ -156,6 +164,7 @@ class AgentCore:
 
     def start(self) -> None:
         uid = self.uav_id
+        self._handles.append(self.t.subscribe(P.key("ack", uid), self._on_data))
         self._handles.append(self.t.subscribe(P.key("grant", uid), self._on_data))
         self._handles.append(self.t.subscribe(P.key("reject", uid), self._on_data))
         self._handles.append(self.t.subscribe(P.KEY_COMMIT, self._on_data))
@@ -240,7 +249,7 @@ class AgentCore:
         self._set_state("done")
         self._result = AgentResult(
             uav_id=self.uav_id, status=status, reason=reason, plan=self._plan, solve_time_s=self._solve_time,
-            solves=self._solves, turn=self._turn, version=self._version,
+            plan_wall_s=self._plan_wall, solves=self._solves, turn=self._turn, version=self._version,
             telemetry_steps=self._step if self._flight is not None else 0, max_deviation_m=self._max_dev,
             wall_time_s=self.clock() - self._t0, counters=self.counters.as_dict())
         level = logging.INFO if status in ("flown", "admitted") else logging.WARNING
@@ -277,10 +286,9 @@ class AgentCore:
 
     def _on_message(self, key: str, payload: bytes) -> None:
         try:
-            msg = P.decode(payload, expect=("grant", "reject", "commit"))
-            if isinstance(msg, (P.Grant, P.Reject)) and (msg.uav_id != self.uav_id or
-                                                         P.parse_key(key) != (("grant" if isinstance(msg, P.Grant)
-                                                                               else "reject"), self.uav_id)):
+            msg = P.decode(payload, expect=("ack", "grant", "reject", "commit"))
+            if not isinstance(msg, P.Commit) and (msg.uav_id != self.uav_id or
+                                                  P.parse_key(key) != (msg_channel(msg), self.uav_id)):
                 raise ProtocolError(f"message for {msg.uav_id!r} on {key!r}")
         except ProtocolError as exc:
             self.counters.count_dropped("malformed")
@@ -288,12 +296,21 @@ class AgentCore:
                         len(payload), exc)
             return
         self.counters.count_received(type(msg).__name__.lower(), len(payload))
-        if isinstance(msg, P.Grant):
+        if isinstance(msg, P.Ack):
+            self._on_ack(msg)
+        elif isinstance(msg, P.Grant):
             self._on_grant(msg)
         elif isinstance(msg, P.Reject):
             self._on_reject(msg)
         else:
             self._on_commit(msg)
+
+    def _on_ack(self, a: P.Ack) -> None:
+        if self.state == "requested":
+            # received and queued: keep only a slow keep-alive retransmission
+            self._next_request_at = self.clock() + self.acked_retry_s
+            self._retry = self.acked_retry_s
+            log.debug("%s: request acknowledged (queue position %s)", self.uav_id, a.position)
 
     def _on_grant(self, g: P.Grant) -> None:
         if self.state in ("flying", "done") or g.turn < self._turn:
@@ -329,6 +346,7 @@ class AgentCore:
     def _on_solved(self, turn: int, version: int, res: SolveResult, wall_s: float) -> None:
         self._solves += 1
         self._solve_time += float(res.solve_time_s)
+        self._plan_wall += float(wall_s)
         if turn != self._turn or self.state != "planning":
             return  # a stale solve (the NM moved on)
         self._seq += 1
