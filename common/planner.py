@@ -428,6 +428,35 @@ def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPl
                        solve_time_s=time.perf_counter() - t0, message="obstacle-free optima are clear")
 
 
+def _joint_model(requests, committed, params: Params, variant: str, poly, opts: fm.FormulationOptions):
+    """The model of Eq. 18 (or its bound / optimum variants) with committed plans as obstacles."""
+    model = new_model(f"{variant}-{len(requests)}")
+    uavs, objective = _build_uavs(model, requests, params, opts)
+    for uv in uavs:
+        for obs in committed:
+            if variant == "optimum":
+                fm.add_sphere_separation_fixed(model, uv, obs, params)
+            else:
+                fm.add_separation_fixed(model, uv, obs, poly, params, opts)
+    for a in range(len(uavs)):
+        for b in range(a + 1, len(uavs)):
+            if variant == "optimum":
+                fm.add_sphere_separation_pair(model, uavs[a], uavs[b], params)
+            else:
+                fm.add_separation_pair(model, uavs[a], uavs[b], poly, params, opts)
+    return model, uavs, objective
+
+
+def _presolve_refutes(model) -> bool:
+    """True if SCIP's presolve alone proves the model infeasible."""
+    try:
+        model.setParam("limits/time", 5.0)
+        model.presolve()
+        return model.getStatus() == "infeasible"
+    except Exception:  # a presolve failure only means we learnt nothing
+        return False
+
+
 def plan_centralized(
     requests: Sequence[UavRequest],
     params: Params,
@@ -441,8 +470,15 @@ def plan_centralized(
     """Centralized Dodecahedron (Eq. 18) / Bound / Optimum: all ``requests`` jointly.
 
     ``committed`` plans are fixed obstacles; ``warm_start`` plans (by UAV id) seed the solver.
-    Plans in the result follow the order of ``requests``.
+    Plans in the result follow the order of ``requests``. ``solve_time_s`` of the result is the
+    wall time of the whole call (model building, bounds, solve and validation).
     """
+    t0 = time.perf_counter()
+    res = _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start)
+    return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
+
+
+def _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start) -> SolveResult:
     _check_variant(variant, polyhedron)
     if not requests:
         raise ConfigError("plan_centralized needs at least one request")
@@ -459,24 +495,21 @@ def plan_centralized(
     kind = "inscribed" if variant == "bound" else "circumscribed"
     poly = get_polyhedron(polyhedron, kind)
 
-    if opts.free_bound and params.planning.arrival == "stay" and len(requests) > 1:
+    joint = opts.free_bound and params.planning.arrival == "stay" and len(requests) > 1
+    if joint:
+        # SCIP's presolve refutes most infeasible joint requests at once; only the others pay
+        # for the obstacle-free bounds and the warm start below
+        quick = dataclasses.replace(opts, free_bound=False)
+        model, uavs, objective = _joint_model(requests, committed, params, variant, poly, quick)
+        model.setObjective(fm.quicksum(objective), "minimize")
+        refuted = _presolve_refutes(model)
+        del model, uavs, objective
+        if refuted:
+            return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve")
         screened = _screen_free_plans(requests, committed, params, variant, poly)
         if screened is not None:
             return screened
-    model = new_model(f"{variant}-{len(requests)}")
-    uavs, objective = _build_uavs(model, requests, params, opts)
-    for uv in uavs:
-        for obs in committed:
-            if variant == "optimum":
-                fm.add_sphere_separation_fixed(model, uv, obs, params)
-            else:
-                fm.add_separation_fixed(model, uv, obs, poly, params, opts)
-    for a in range(len(uavs)):
-        for b in range(a + 1, len(uavs)):
-            if variant == "optimum":
-                fm.add_sphere_separation_pair(model, uavs[a], uavs[b], params)
-            else:
-                fm.add_separation_pair(model, uavs[a], uavs[b], poly, params, opts)
+    model, uavs, objective = _joint_model(requests, committed, params, variant, poly, opts)
     model.setObjective(fm.quicksum(objective), "minimize")
 
     hints = {p.uav_id: p for p in warm_start}
