@@ -50,6 +50,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "nm": ("nm.main", "run"),
     "agent": ("uav_agent.main", "run"),
     "swarm": ("nm.swarm", "cmd_swarm"),
+    "reproduce": ("common.reproduce", "run"),
 }
 
 EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
@@ -99,6 +100,24 @@ def _args_scenarios(p: argparse.ArgumentParser) -> None:
     del p  # no arguments
 
 
+def _args_reproduce(p: argparse.ArgumentParser) -> None:
+    p.add_argument("experiment", choices=("toy", "table2", "fig5", "fig6", "sensitivity", "report"),
+                   help="Section 6 experiment to run, or `report` to write docs/reproduction.md from DIR")
+    p.add_argument("--sims", type=int, default=None, help="simulations (table2/fig5/fig6/sensitivity; default 100)")
+    p.add_argument("--seed", type=int, default=0, help="base seed: simulation i uses seed S+i (default 0)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="per solve (default 60)")
+    p.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    p.add_argument("--out", default="runs/reproduce", metavar="DIR", help="data directory (default runs/reproduce)")
+    p.add_argument("--uavs", type=int, default=None, metavar="K", help="use only the first K UAVs of each instance")
+    p.add_argument("--approaches", default=None, help="table2/fig5 subset of DD,CD,DB,CB (default all)")
+    p.add_argument("--readings", default=None, help="sensitivity readings, comma separated (e.g. baseline,du_large+std)")
+    p.add_argument("--mc-runs", type=int, default=None, help="toy Monte Carlo runs (default 100000)")
+    p.add_argument("--formulation", default="fast", help="planner formulation (default fast)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override a parameter in every simulation (repeatable)")
+    p.add_argument("--docs", default=None, metavar="DIR", help="report: docs directory (default the repository's docs/)")
+
+
 def _args_nm(p: argparse.ArgumentParser) -> None:
     from nm.args import add_nm_args  # argparse only: no Zenoh/SCIP import
 
@@ -126,6 +145,7 @@ ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "nm": ("run the Network Manager process (Zenoh router on loopback by default)", _args_nm),
     "agent": ("run one UAV agent process (Zenoh client of the NM)", _args_agent),
     "swarm": ("run a scenario as an NM process plus one process per UAV", _args_swarm),
+    "reproduce": ("reproduce the paper's Section 6 experiments (resumable) and write the report", _args_reproduce),
 }
 
 

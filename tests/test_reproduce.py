@@ -1,0 +1,371 @@
+"""``atm4d reproduce`` (common/reproduce.py): reduced versions of every experiment.
+
+The experiments run once per module into a shared directory (2 simulations, 2-3 UAVs, short time
+limits, ``--jobs 1``); the tests then check real properties of what they wrote. Seeds 2 and 3 of
+``paper_6_1`` are used for Table 2 because their solves are short on a busy machine.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import reproduce as R
+from common.cli import main
+from common.errors import ConfigError
+from common.params import Vehicle
+
+TL = "8"  # seconds per solve
+T2_ARGS = ["--sims", "2", "--seed", "2", "--uavs", "3", "--time-limit", TL, "--jobs", "1"]
+TOY_ARGS = ["--uavs", "2", "--time-limit", TL, "--jobs", "1", "--mc-runs", "3000"]
+
+
+@pytest.fixture(scope="module")
+def out(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("repro")
+
+
+def _summary(out: Path, exp: str) -> dict:
+    return json.loads((out / exp / "summary.json").read_text())
+
+
+def _records(out: Path, exp: str) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted((out / exp).glob("[0-9a-f]" * 16 + ".json"))]
+
+
+@pytest.fixture(scope="module")
+def table2(out) -> dict:
+    assert main(["reproduce", "table2", "--out", str(out), *T2_ARGS]) == 0
+    return _summary(out, "table2")
+
+
+@pytest.fixture(scope="module")
+def toy(out) -> dict:
+    assert main(["reproduce", "toy", "--out", str(out), *TOY_ARGS]) == 0
+    return _summary(out, "toy")
+
+
+@pytest.fixture(scope="module")
+def fig6(out) -> dict:
+    assert main(["reproduce", "fig6", "--out", str(out), "--sims", "1", "--uavs", "3", "--time-limit", TL,
+                 "--jobs", "1"]) == 0
+    return _summary(out, "fig6")
+
+
+@pytest.fixture(scope="module")
+def sensitivity(out, toy) -> dict:
+    assert main(["reproduce", "sensitivity", "--out", str(out), "--sims", "1", "--seed", "3",
+                 "--readings", "baseline,std+until_arrival", *TOY_ARGS[:-2]]) == 0
+    return _summary(out, "sensitivity")
+
+
+class CountSolves:
+    """Counts planner solves (plan_distributed goes through plan_centralized)."""
+
+    def __init__(self, monkeypatch) -> None:
+        from common import planner
+
+        self.n = 0
+        real = planner.plan_centralized
+
+        def counting(*a, **k):
+            self.n += 1
+            return real(*a, **k)
+
+        monkeypatch.setattr(planner, "plan_centralized", counting)
+
+
+# --------------------------------------------------------------------------- pure helpers
+
+
+def test_spec_key_is_stable_and_sensitive():
+    spec = {"kind": "admission", "seed": 3, "params": {"planning": {"time_limit_s": 5.0}}}
+    k = R.spec_key(spec)
+    assert len(k) == 16 and int(k, 16) >= 0
+    assert R.spec_key(json.loads(json.dumps(spec))) == k  # order/formatting independent
+    assert R.spec_key({**spec, "seed": 4}) != k
+    assert R.spec_key({**spec, "params": {"planning": {"time_limit_s": 6.0}}}) != k
+
+
+def test_effective_params_canonicalises_numbers():
+    a = R.effective_params("paper_6_1", {"planning": {"time_limit_s": 5}, "vehicle": {"du_max_n": 20}})
+    b = R.effective_params("paper_6_1", {"planning": {"time_limit_s": 5.0}, "vehicle": {"du_max_n": 20.0}})
+    assert a == b and R.spec_key(a) == R.spec_key(b)
+    assert a["planning"]["time_limit_s"] == 5.0 and a["airspace"]["edge_m"] == 30.0
+
+
+def test_bootstrap_and_cdf():
+    rng = np.random.default_rng(1)
+    v = rng.integers(0, 9, size=100)
+    lo, hi = R.bootstrap_ci(v)
+    assert lo < v.mean() < hi and hi - lo < 2.0
+    assert R.bootstrap_ci(v) == (lo, hi)  # seeded
+    assert R.bootstrap_ci([3, 3, 3]) == (3.0, 3.0)
+    cdf = R.empirical_cdf([1, 2, 2, 5], range(0, 6))
+    assert cdf == [0.0, 0.25, 0.75, 0.75, 0.75, 1.0]
+    lo, hi = R.cluster_bootstrap_ci([[10.0, 12.0], [14.0], [11.0, 11.0, 13.0]])
+    assert lo <= 71.0 / 6.0 <= hi
+
+
+def test_pdf_peaks_finds_two_modes():
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.normal(14, 0.5, 20000), rng.normal(18, 0.5, 10000)])
+    peaks = R.pdf_peaks(x)
+    assert len(peaks) == 2 and abs(peaks[0] - 14) < 0.5 and abs(peaks[1] - 18) < 0.5
+
+
+def test_parse_reading():
+    v = Vehicle()
+    assert R.parse_reading("baseline", v) == {}
+    r = R.parse_reading("du_large+std+until_arrival", v)
+    assert r == {"vehicle": {"du_max_n": 20.0, "noise_reading": "std"}, "safety": {"scope": "until_arrival"}}
+    assert R.parse_reading("sigma_x2", v)["vehicle"]["sigma_alpha_m_s2"] == [0.2, 0.2, 0.2]
+    assert R.parse_reading("du_5", v)["vehicle"]["du_max_n"] == 5.0
+    for bad in ("", "teleport", "sigma_x-1", "du_abc"):
+        with pytest.raises(ConfigError):
+            R.parse_reading(bad, v)
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--sims", "0"], "--sims"),
+    (["--readings", "baseline,teleport"], "teleport"),
+    (["--approaches", "DD,XX"], "XX"),
+    (["--time-limit", "-1"], "--time-limit"),
+    (["--set", "planning.bogus=1"], "bogus"),
+    (["--formulation", "nosuch"], "nosuch"),
+])
+def test_bad_input_exits_2(tmp_path, capsys, argv, fragment):
+    assert main(["reproduce", "table2", "--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "Traceback" not in err
+
+
+def test_store_ignores_a_corrupt_record(tmp_path):
+    task = R.Task("x", {"kind": "lone", "n": 1})
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / f"{task.key}.json").write_text("{truncated")
+    assert R.Store(tmp_path).load(task.key) is None
+    R._write_json(tmp_path / "x" / f"{task.key}.json",
+                  {"schema": R.SCHEMA, "key": task.key, "spec": {"kind": "other"}, "result": {}})
+    assert R.Store(tmp_path).load(task.key) is None  # spec does not hash to the key
+
+
+# --------------------------------------------------------------------------- table2 / fig5
+
+
+def test_table2_cdf_and_properties(out, table2):
+    apps = table2["approaches"]
+    assert set(apps) == {"DD", "CD", "DB", "CB"}
+    for a in apps.values():
+        assert a["n_sims"] == 2 and all(0 <= n <= 3 for n in a["admitted"])
+        cdf = a["cdf"]
+        assert all(x <= y + 1e-12 for x, y in zip(cdf, cdf[1:])), cdf
+        assert cdf[-1] == pytest.approx(1.0)
+        assert a["ci95"][0] <= a["mean"] <= a["ci95"][1]
+        assert a["violations"] == 0
+        assert sum(a["stops"].values()) == a["n_sims"]
+    # a joint re-solve admits k+1 UAVs whenever any joint plan of them exists, in particular the
+    # distributed one; so on the same instances CD >= DD and CB >= CD, except after time limits
+    for name in ("CD-DD", "CB-CD"):
+        p = table2["paired"][name]
+        assert p["n_comparable"] >= 1
+        assert p["n_ge_comparable"] == p["n_comparable"], (name, p)
+    cd = {r["spec"]["seed"]: r for r in _records(out, "table2") if r["spec"]["mode"] == "centralized"
+          and r["spec"]["variant"] == "dodecahedron"}
+    dd = {r["spec"]["seed"]: r for r in _records(out, "table2") if r["spec"]["mode"] == "distributed"
+          and r["spec"]["variant"] == "dodecahedron"}
+    comparable = [s for s in cd if (cd[s]["result"]["stop"] or {}).get("kind") != "time_limit"]
+    assert np.mean([cd[s]["result"]["admitted"] for s in comparable]) >= \
+        np.mean([dd[s]["result"]["admitted"] for s in comparable])
+    assert (out / "table2" / "table2_cdf.csv").is_file()
+    assert (out / "table2" / "figures" / "table2_cdf.png").stat().st_size > 1000
+
+
+def test_every_admitted_dodecahedron_plan_passes_the_validator(out, table2):
+    from common.planfile import run_from_dict
+    from common.validator import validate_run
+
+    n_plans = 0
+    for rec in _records(out, "table2"):
+        res = rec["result"]
+        run = run_from_dict(res["plans"])
+        assert len(run.admitted) == res["admitted_total"]
+        assert [len(s["ids"]) for s in res["stages"]] == list(range(1, res["admitted_total"] + 1))
+        violations = validate_run(run)  # separation skipped for the Bound variant only
+        assert violations == [], violations
+        assert res["validation"]["violations"] == []
+        if rec["spec"]["variant"] == "dodecahedron":
+            n_plans += len(run.admitted)
+        for k, stage in enumerate(res["stages"], start=1):
+            assert stage["flying_times_s"] == [a * res["dt_s"] for a in stage["arrival_steps"]]
+    assert n_plans >= 4
+
+
+def test_resume_skips_finished_work(out, table2, monkeypatch, capsys):
+    counter = CountSolves(monkeypatch)
+    before = {p: p.stat().st_mtime_ns for p in (out / "table2").glob("*.json") if p.name != "summary.json"}
+    assert main(["reproduce", "table2", "--out", str(out), *T2_ARGS]) == 0
+    assert counter.n == 0
+    s = _summary(out, "table2")
+    assert s["run"]["ran"] == 0 and s["run"]["resumed"] == s["run"]["total"] == 8
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert "0 simulations run, 8 resumed, 0 solves" in capsys.readouterr().out
+
+
+def test_resume_reruns_a_deleted_record(out, table2, monkeypatch):
+    rec = next(r for r in _records(out, "table2") if r["spec"]["mode"] == "distributed"
+               and r["spec"]["variant"] == "bound")
+    (out / "table2" / f"{rec['key']}.json").unlink()
+    counter = CountSolves(monkeypatch)
+    assert main(["reproduce", "table2", "--out", str(out), *T2_ARGS]) == 0
+    assert counter.n == rec["n_solves"] > 0
+    assert _summary(out, "table2")["run"]["ran"] == 1
+
+
+def test_fig5_reuses_table2_and_bands_are_ordered(out, table2, monkeypatch):
+    counter = CountSolves(monkeypatch)
+    assert main(["reproduce", "fig5", "--out", str(out), *T2_ARGS]) == 0
+    assert counter.n == 0
+    s = _summary(out, "fig5")
+    for a in s["approaches"].values():
+        ks = [r["k"] for r in a["rows"]]
+        assert ks == list(range(1, len(ks) + 1))
+        for r in a["rows"]:
+            assert r["p20_s"] <= r["mean_s"] + 1e-9 and r["mean_s"] <= r["p80_s"] + 1e-9
+            assert 1.0 <= r["mean_s"] <= 21.0
+    assert (out / "fig5" / "figures" / "fig5_flying_time.png").is_file()
+
+
+# --------------------------------------------------------------------------- toy
+
+
+def test_toy_reduced(out, toy):
+    cases = {c["k"]: c for c in toy["cases"]}
+    assert set(cases) == {1, 2}
+    lone = toy["lone"]["arrival_steps"]
+    assert set(lone) == {"uav1", "uav2"}
+    # a lone UAV is the first of the distributed sequence
+    assert cases[1]["dist"]["arrival_steps"]["uav1"] == lone["uav1"]
+    assert toy["lone_du_large"]["arrival_steps"]["uav1"] <= lone["uav1"]  # a looser rate limit cannot be slower
+    d2, c2 = cases[2]["dist"], cases[2]["cent"]
+    assert d2["violations"] == 0 and c2["violations"] == 0
+    assert sorted(cases[2]["rand"]["order"]) == ["uav1", "uav2"]
+    if c2["aggregate_s"] is not None and d2["aggregate_s"] is not None and not c2.get("gap"):
+        assert c2["aggregate_s"] <= d2["aggregate_s"]  # the distributed plans are a joint plan
+        assert cases[2]["saving_dist_s"] >= 0
+    if c2["aggregate_s"] is not None:
+        assert c2["aggregate_paper_convention_s"] == c2["aggregate_s"] - 2
+        t1 = toy["table1"]
+        assert t1["k"] == 2 and len(t1["pairs"]) == 1 and t1["pairs"][0]["min_m"] > 2.0
+        mc = toy["montecarlo"]
+        assert mc["runs"] == 3000 and mc["total_collisions"] == 0
+        assert mc["overall_min_distance_m"] >= mc["pairs"][0]["d_min_m"]
+        assert (out / "toy" / f"{toy['montecarlo_key']}.npz").is_file()
+        assert "toy_mc_pdf.png" in toy["figures"]
+    else:  # a time limit is recorded honestly, and the rest still produced
+        assert c2["status"] == "time_limit" and "table1" not in toy
+    for name in toy["figures"]:
+        assert (out / "toy" / "figures" / name).stat().st_size > 1000
+    assert any(n.startswith("toy_dist_k2") for n in toy["figures"])
+
+
+# --------------------------------------------------------------------------- fig6, sensitivity
+
+
+def test_fig6_reduced(fig6):
+    scs = fig6["scenarios"]
+    assert set(scs) == {"large_6_3_l70", "large_6_3_l100"}
+    assert {s["edge_m"] for s in scs.values()} == {70.0, 100.0}
+    for s in scs.values():
+        assert s["n_requests"] == 3 and 0 <= s["admitted_total"][0] <= 3
+        assert s["admitted_before_first_failure"][0] <= s["admitted_total"][0]
+        assert s["violations"] == 0
+        assert len(s["rows"]) == s["admitted_total"][0]
+
+
+def test_sensitivity_reduced(out, sensitivity):
+    rows = {r["reading"]: r for r in sensitivity["readings"]}
+    assert set(rows) == {"baseline", "std+until_arrival"}
+    assert rows["std+until_arrival"]["toy"]["params"]["vehicle"]["noise_reading"] == "std"
+    assert rows["std+until_arrival"]["table2"]["params"]["safety"]["scope"] == "until_arrival"
+    assert rows["baseline"]["table2"]["params"]["vehicle"]["noise_reading"] == "variance"
+    for r in rows.values():
+        assert set(r["table2"]["approaches"]) == {"DD", "CD"}
+        sc = r["score"]
+        if sc["score"] is not None:
+            assert sc["score"] == pytest.approx(sum(sc["errors"].values()) / len(sc["errors"]))
+    assert sorted(sensitivity["ranking"]) == sorted(r for r in rows if rows[r]["score"]["score"] is not None)
+    # the baseline toy cases are the toy experiment's own records (same spec, so the same key)
+    toy_keys = {p.stem for p in (out / "toy").glob("*.json")}
+    base_roles = R.toy_tasks("x", R.Config(out=out, time_limit_s=float(TL), uavs=2), random_order=False)
+    assert {t.key for t in R._toy_task_list(base_roles)} <= toy_keys
+    assert (out / "sensitivity" / "sensitivity.csv").is_file()
+
+
+# --------------------------------------------------------------------------- report
+
+
+def test_report_has_every_section_and_figure(out, table2, toy, fig6, sensitivity, tmp_path):
+    assert main(["reproduce", "fig5", "--out", str(out), *T2_ARGS]) == 0
+    docs = tmp_path / "docs"
+    assert main(["reproduce", "report", "--out", str(out), "--docs", str(docs)]) == 0
+    text = (docs / "reproduction.md").read_text()
+    for section in ("# Reproduction of Section 6", "## Summary: measured beside the paper", "## Toy example",
+                    "## Table 2", "## Fig. 5", "## Fig. 6", "## Sensitivity", "## Deviations and their explanations",
+                    "## Wall time", "## How to reproduce"):
+        assert section in text, section
+    assert "Generated by `atm4d reproduce report" in text
+    for paper in ("7.79", "5.91", "62 s"):
+        assert paper in text
+    links = [line.split("](")[1].rstrip(")") for line in text.splitlines() if line.startswith("![")]
+    assert any("table2_cdf" in x for x in links) and any("fig5" in x for x in links)
+    for link in links:
+        assert not Path(link).is_absolute() and (docs / link).is_file(), link
+    assert not re.search(r"\bnan\b", text)
+
+
+def test_report_without_data_says_what_is_missing(tmp_path):
+    docs = tmp_path / "docs"
+    assert main(["reproduce", "report", "--out", str(tmp_path / "empty"), "--docs", str(docs)]) == 0
+    text = (docs / "reproduction.md").read_text()
+    assert text.count("Not run yet") == 5
+
+
+# --------------------------------------------------------------------------- failures are loud
+
+
+def test_validator_failure_is_loud_and_fails_the_command(tmp_path, monkeypatch, capsys):
+    from common.validator import Violation
+
+    def fake(plans, params, **kwargs):
+        return [Violation("separation", (plans[0].uav_id, "x"), 3, "seeded", 1.0)]
+
+    monkeypatch.setattr(R.SimContext, "checker", staticmethod(fake))
+    assert main(["reproduce", "toy", "--out", str(tmp_path), "--uavs", "1", "--time-limit", "5", "--jobs", "1"]) == 1
+    err = capsys.readouterr().err
+    assert "VALIDATION FAILURE" in err and "FAILED" in err
+    recs = [json.loads(p.read_text()) for p in tmp_path.glob("toy/" + "[0-9a-f]" * 16 + ".json")]
+    assert recs and all(r["result"]["validation"]["violations"] for r in recs)
+
+
+def test_a_crashing_simulation_is_reported_and_retried(tmp_path, monkeypatch, capsys):
+    def boom(spec, ctx):
+        raise RuntimeError("seeded crash")
+
+    monkeypatch.setitem(R.SIMULATIONS, "lone", boom)
+    args = ["reproduce", "toy", "--out", str(tmp_path), "--uavs", "1", "--time-limit", "5", "--jobs", "1"]
+    assert main(args) == 1
+    assert "seeded crash" in capsys.readouterr().err
+    assert _summary(tmp_path, "toy")["run"]["errors"]
+    monkeypatch.undo()
+    counter = CountSolves(monkeypatch)
+    assert main(args) == 0
+    s = _summary(tmp_path, "toy")
+    assert s["run"]["ran"] == 2 and s["run"]["resumed"] == 1  # the two lone tasks were retried
+    assert counter.n == 2  # one solve per lone UAV (uav1 under both Delta-u readings)
+    assert not math.isnan(s["cases"][0]["dist"]["aggregate_s"])
