@@ -130,3 +130,20 @@ def test_centralized_swarm_function(tmp_path: Path) -> None:
     no_leftovers([res.nm_pid] + [a.pid for a in res.agents], "atm4d-swarm-")
     text = "\n".join(res.summary_lines())
     assert "uav1" in text and "OK" in text
+
+
+def test_timeout_stops_every_process(tmp_path: Path) -> None:
+    """The full toy in centralized mode needs minutes; a 6 s limit must end it cleanly."""
+    import time
+
+    from nm.swarm import run_swarm
+
+    wd = tmp_path / "wd"
+    t0 = time.monotonic()
+    res = run_swarm(TOY, mode="centralized", timeout_s=6, workdir=wd)
+    elapsed = time.monotonic() - t0
+    assert not res.ok and any("timeout" in p for p in res.problems)
+    assert elapsed < 30
+    assert res.nm_returncode is not None and all(a.returncode is not None for a in res.agents)
+    no_leftovers([res.nm_pid] + [a.pid for a in res.agents], str(wd))
+    assert res.workdir == str(wd) and (wd / "nm.log").exists()  # kept for inspection
