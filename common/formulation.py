@@ -101,7 +101,7 @@ def add_uav(model: Model, req: UavRequest, vehicle: Vehicle, params: Params) -> 
     """
     n = params.planning.horizon_steps
     key = req.uav_id
-    half = params.airspace.half_edge_m - 1e-6
+    half = params.airspace.half_edge_m  # exact: UAVs start on the boundary (Section 6.1)
     umax, vmax = vehicle.u_max_n, vehicle.v_max_m_s
     u = [[model.addVar(f"u[{key},{t},{k}]", lb=-umax, ub=umax) for k in range(3)] for t in range(n)]
     s = req.start_state
@@ -187,7 +187,7 @@ def add_target_fixed_arrival(model: Model, uv: UavVars, params: Params, arrival:
     """
     g = uv.request.target_m
     lim = 0.5 * params.airspace.target_edge_m - TARGET_MARGIN_M
-    half = params.airspace.half_edge_m - 1e-6
+    half = params.airspace.half_edge_m
     n = len(uv.u)
     for t in range(1, n + 1):
         model.fixVar(uv.b[t], 1.0 if t < arrival else 0.0)
@@ -206,14 +206,14 @@ def tighten_position_bounds(model: Model, uv: UavVars) -> bool:
     """Shrink position bounds to the reach boxes; False if some step has an empty box."""
     for t in range(1, len(uv.p)):
         for k in range(3):
-            lo, hi = float(uv.reach_lo[t, k]), float(uv.reach_hi[t, k])
-            if lo > hi + 1e-9:
-                return False
             var = uv.p[t][k]
-            if lo - 1e-7 > var.getLbOriginal():
-                model.chgVarLb(var, lo - 1e-7)
-            if hi + 1e-7 < var.getUbOriginal():
-                model.chgVarUb(var, hi + 1e-7)
+            lb = max(var.getLbOriginal(), float(uv.reach_lo[t, k]) - 1e-7)
+            ub = min(var.getUbOriginal(), float(uv.reach_hi[t, k]) + 1e-7)
+            if lb > ub + 1e-9:
+                return False
+            lb = min(lb, ub)
+            model.chgVarLb(var, lb)
+            model.chgVarUb(var, ub)
     return True
 
 
