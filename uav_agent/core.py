@@ -175,6 +175,27 @@ class AgentCore:
 
         self._request_bytes = P.encode(P.Request.from_uav_request(
             self.request, self._seq, index=self.index, pid=os.getpid(), sent_s=time.time()))
+        if self.planner is None:
+            threading.Thread(target=self._warm_up, name=f"warm-{uid}", daemon=True).start()
+
+    def _warm_up(self) -> None:
+        """Pay the planner's first-call costs (imports, cached geometry, SCIP start-up) while
+        waiting for the turn, not inside it: ~0.3 s per fresh process otherwise."""
+        t0 = time.perf_counter()
+        try:
+            import common.planner  # noqa: F401  (SCIP, formulation, solver)
+            import common.validator  # noqa: F401
+            from common.motion import safety_radii
+            from common.polyhedra import polyhedron
+            from common.solver import new_model
+
+            polyhedron("dodecahedron", "circumscribed")
+            p = self._params or Params()
+            safety_radii(self.request.vehicle or p.vehicle, p.planning, p.safety)
+            new_model("warm-up").freeProb()
+        except Exception as exc:  # only an optimisation
+            log.debug("%s: warm-up failed: %s", self.uav_id, exc)
+        log.debug("%s: planner warm-up took %.3f s", self.uav_id, time.perf_counter() - t0)
 
     def run(self, timeout_s: float | None = None) -> AgentResult:
         """Start (if needed), process events until done or ``timeout_s``, undeclare, return."""
