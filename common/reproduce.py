@@ -207,8 +207,11 @@ def env_info() -> dict[str, Any]:
             pass
         try:
             root = Path(__file__).resolve().parent.parent
-            info["git"] = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
-                                         capture_output=True, text=True, timeout=5).stdout.strip() or None
+            head = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                                  capture_output=True, text=True, timeout=5).stdout.strip()
+            dirty = subprocess.run(["git", "-C", str(root), "diff", "--quiet", "HEAD", "--", "common", "scenarios"],
+                                   capture_output=True, timeout=5).returncode == 1
+            info["git"] = (head + ("-dirty" if dirty else "")) or None
         except Exception:  # pragma: no cover
             info["git"] = None
         _ENV = info
@@ -1059,6 +1062,15 @@ def _flying_bands(records: Sequence[dict]) -> dict[str, Any]:
     return {"rows": rows}
 
 
+def code_versions(records: Iterable[dict]) -> dict[str, int]:
+    """How many records each code version (git commit at run time) produced."""
+    out: dict[str, int] = {}
+    for r in records:
+        v = str((r.get("env") or {}).get("git") or "unknown")
+        out[v] = out.get(v, 0) + 1
+    return out
+
+
 def _by_seed(records: Iterable[dict]) -> dict[int, dict]:
     return {int(r["spec"]["seed"]): r for r in records}
 
@@ -1083,7 +1095,7 @@ def summarize_table2(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
     return {"approaches": stats, "paired": paired, "n_records": len(recs), "n_tasks": len(tasks),
             "params": recs[0]["spec"]["params"] if recs else None,
             "n_requests": recs[0]["result"]["n_requests"] if recs else None,
-            "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in recs)}
+            "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in recs), "code_versions": code_versions(recs)}
 
 
 def summarize_fig5(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
@@ -1096,7 +1108,7 @@ def summarize_fig5(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
                            for a, rs in by_app.items()},
             "n_records": len(recs), "n_tasks": len(tasks),
             "params": recs[0]["spec"]["params"] if recs else None,
-            "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in recs)}
+            "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in recs), "code_versions": code_versions(recs)}
 
 
 def summarize_fig6(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
@@ -1130,7 +1142,7 @@ def summarize_fig6(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
             **_flying_bands(rs),
         }
     return {"scenarios": out, "n_records": len(recs), "n_tasks": len(tasks),
-            "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in recs)}
+            "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in recs), "code_versions": code_versions(recs)}
 
 
 def _pair_min_distances(plans: Sequence[Any], params: Any) -> dict[tuple[str, str], float]:
@@ -1202,9 +1214,9 @@ def summarize_toy(store: Store, roles: Mapping[str, Any], mc_task: Task | None) 
         if mc is not None:
             out["montecarlo"] = mc
             out["montecarlo_key"] = mc_task.key
-    total = sum(float(r["wall_time_s"]) for r in store.records(_toy_task_list(roles)).values())
-    if mc_task is not None and store.load(mc_task.key):
-        total += float(store.load(mc_task.key)["wall_time_s"])
+    recs = list(store.records(_toy_task_list(roles) + ([mc_task] if mc_task is not None else [])).values())
+    total = sum(float(r["wall_time_s"]) for r in recs)
+    out["code_versions"] = code_versions(recs)
     out["sim_wall_time_s"] = total
     out["n_tasks"] = len(_toy_task_list(roles)) + (1 if mc_task is not None else 0)
     first = store.load(roles["lone"].key)
@@ -1540,8 +1552,9 @@ def exp_sensitivity(cfg: Config) -> tuple[dict, RunStats]:
         rows.append({"reading": reading, "overrides": extra, "table2": s2, "toy": st,
                      "lone_arrival_steps": lone.get("arrival_steps"), "score": reading_score(s2, st)})
     ranked = sorted((r for r in rows if r["score"]["score"] is not None), key=lambda r: r["score"]["score"])
+    recs = list(store.records(all_tasks).values())
     summary = {"readings": rows, "ranking": [r["reading"] for r in ranked],
-               "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in store.records(all_tasks).values()),
+               "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in recs), "code_versions": code_versions(recs),
                "n_tasks": len({t.key for t in all_tasks})}
     d = cfg.out / "sensitivity"
     hdr = ["reading", "score", "DD_mean", "CD_mean", "DD_time_limit_stops", "CD_time_limit_stops",
@@ -1670,6 +1683,16 @@ def build_report(out: Path, docs: Path) -> str:
         "Experiments present: " + (", ".join(f"`{e}`" for e in S) if S else "none") + ".",
         "",
     ]
+    versions: dict[str, int] = {}
+    for s in S.values():
+        for v, n in (s.get("code_versions") or {}).items():
+            versions[v] = versions.get(v, 0) + n
+    if versions:
+        L += ["Records by code version (git commit when each simulation ran): "
+              + ", ".join(f"`{v}` {n}" for v, n in sorted(versions.items())) + "."
+              + (" **The records come from more than one code version**; results of a changed planner are not "
+                 "re-run automatically (the key holds the parameters, not the code): use a fresh `--out` to redo "
+                 "everything." if len(versions) > 1 else ""), ""]
     L += _report_summary_table(S)
     for exp, fn in (("toy", _report_toy), ("table2", _report_table2), ("fig5", _report_fig5),
                     ("fig6", _report_fig6), ("sensitivity", _report_sensitivity)):

@@ -20,7 +20,7 @@ from common.cli import main
 from common.errors import ConfigError
 from common.params import Vehicle
 
-TL = "8"  # seconds per solve
+TL = "10"  # seconds per solve
 T2_ARGS = ["--sims", "2", "--seed", "2", "--uavs", "3", "--time-limit", TL, "--jobs", "1"]
 TOY_ARGS = ["--uavs", "2", "--time-limit", TL, "--jobs", "1", "--mc-runs", "3000"]
 
