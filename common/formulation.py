@@ -88,6 +88,10 @@ class UavVars:
     radii_m: np.ndarray  # (T+1,)
     reach_lo: np.ndarray = field(default=None)  # (T+1, 3) reachable position box (for pruning)
     reach_hi: np.ndarray = field(default=None)
+    w: dict = field(default_factory=dict)  # t -> the 3 rate variables u_t - u_{t-1}
+    # face-binary groups this UAV is the "j" of: (other UavVars or None, obstacle positions or
+    # None, t, normals of the kept faces (n,3), needs (n,), binaries, face_selection)
+    sep_groups: list = field(default_factory=list)
 
     def flat_controls(self) -> list:
         return [x for row in self.u for x in row]
@@ -142,6 +146,7 @@ def add_control_limits(model: Model, uv: UavVars, first_control: str) -> None:
         else:
             before = uv.u[t - 1]
         w = [model.addVar(f"w[{uv.key},{t},{k}]", lb=-du, ub=du) for k in range(3)]
+        uv.w[t] = w
         for k in range(3):
             model.addCons(w[k] == uv.u[t][k] - before[k], name=f"dudef[{uv.key},{t},{k}]")
         model.addCons(quicksum(x * x for x in w) <= du * du, name=f"du[{uv.key},{t}]")
@@ -292,6 +297,7 @@ def add_separation_fixed(
             continue
         name = f"sep[{obstacle.uav_id},{uv.key},{t}]"
         bins, relaxed = _face_binaries(model, name, len(faces), opts)
+        uv.sep_groups.append((None, c[t], t, poly.normals[list(faces)], need[list(faces)], bins, opts.face_selection))
         for idx, k in enumerate(faces):
             if opts.big_m == "global":
                 m = m_global
@@ -340,6 +346,7 @@ def add_separation_pair(
             continue
         name = f"sep[{ui.key},{uj.key},{t}]"
         bins, relaxed = _face_binaries(model, name, len(faces), opts)
+        uj.sep_groups.append((ui, None, t, poly.normals[list(faces)], need[list(faces)], bins, opts.face_selection))
         for idx, k in enumerate(faces):
             if opts.big_m == "global":
                 m = m_global
@@ -407,3 +414,37 @@ def _forbid_presence(model: Model, name: str, presence: list, any_pos_var, bound
 FAST = FormulationOptions(name="fast", big_m="tight", prune=True, cuts=False, free_bound=True)
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
+
+
+def complete_solution(uavs: Sequence[UavVars], plans: dict) -> list[tuple[object, float]] | None:
+    """Values of every variable for known plans of all ``uavs`` (by UAV id), or None.
+
+    States come from the plans' means, rate variables from the controls, arrival binaries from
+    the arrival steps, and each face group picks its most satisfied face -- so a plan set that
+    keeps clear gives SCIP a complete, feasible incumbent instead of a partial hint.
+    """
+    if any(uv.key not in plans or plans[uv.key].horizon_steps != len(uv.u) for uv in uavs):
+        return None
+    vals: list[tuple[object, float]] = []
+    for uv in uavs:
+        plan = plans[uv.key]
+        for t, row in enumerate(uv.u):
+            vals += [(var, float(plan.controls_n[t, k])) for k, var in enumerate(row)]
+        for t in range(len(uv.p)):  # t = 0 too: unset values of a SCIP solution are 0
+            vals += [(uv.p[t][k], float(plan.mean_states[t, k])) for k in range(3)]
+            vals += [(uv.v[t][k], float(plan.mean_states[t, 3 + k])) for k in range(3)]
+            if t > 0 and not isinstance(uv.b[t], float):
+                vals.append((uv.b[t], 1.0 if t < plan.arrival_step else 0.0))
+        prev = uv.request.prev_control_n
+        for t, w in uv.w.items():
+            before = plan.controls_n[t - 1] if t > 0 else np.asarray(prev)
+            vals += [(w[k], float(plan.controls_n[t, k] - before[k])) for k in range(3)]
+    for uv in uavs:
+        pj = plans[uv.key].positions_m
+        for other, obstacle_pos, t, normals, needs, bins, selection in uv.sep_groups:
+            centre = obstacle_pos if other is None else plans[other.key].positions_m[t]
+            best = int(np.argmax(normals @ (pj[t] - centre) - needs))
+            for idx, var in enumerate(bins):
+                chosen = idx == best
+                vals.append((var, (1.0 if chosen else 0.0) if selection == "select" else (0.0 if chosen else 1.0)))
+    return vals

@@ -88,7 +88,10 @@ class Vehicle:
         eta = self.air_resistance
         if isinstance(eta, bool) or not isinstance(eta, (int, float)) or not 0.0 <= eta < 1.0:
             raise ConfigError(f"Vehicle.air_resistance must be in [0, 1), got {eta!r}")
-        sig = tuple(self.sigma_alpha_m_s2)
+        try:
+            sig = tuple(self.sigma_alpha_m_s2)
+        except TypeError:
+            raise ConfigError(f"Vehicle.sigma_alpha_m_s2 needs 3 entries, got {self.sigma_alpha_m_s2!r}") from None
         if len(sig) != 3:
             raise ConfigError(f"Vehicle.sigma_alpha_m_s2 needs 3 entries, got {len(sig)}")
         for s in sig:

@@ -513,8 +513,12 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     model.setObjective(fm.quicksum(objective), "minimize")
 
     hints = {p.uav_id: p for p in warm_start}
-    if not hints and opts.prune and len(requests) > 1:
-        hints = {p.uav_id: p for p in _sequential_plans(requests, committed, params, variant, polyhedron)}
+    missing = [r for r in requests if r.uav_id not in hints]
+    if missing and opts.prune and len(requests) > 1:
+        # complete the hint: the missing UAVs planned one by one around the hinted plans
+        known = [hints[r.uav_id] for r in requests if r.uav_id in hints]
+        for plan in _sequential_plans(missing, list(committed) + known, params, variant, polyhedron):
+            hints[plan.uav_id] = plan
     start = _warm_start(uavs, hints) if hints else None
 
     raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=params.planning.time_limit_s,
@@ -538,9 +542,17 @@ def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPla
 
 
 def _warm_start(uavs: Sequence[fm.UavVars], hints: dict[str, UavPlan]):
-    """A partial SCIP solution with the controls, states and arrival binaries of known plans;
-    SCIP's completesol heuristic fills in the face binaries."""
+    """Give SCIP the known plans: a complete solution when every UAV has one (then SCIP starts
+    with a feasible incumbent), else a partial one that its completesol heuristic may finish."""
+    values = fm.complete_solution(uavs, hints)
+
     def add(model) -> None:
+        if values is not None:
+            sol = model.createSol()
+            for var, val in values:
+                model.setSolVal(sol, var, val)
+            model.addSol(sol)
+            return
         sol = model.createPartialSol()
         for uv in uavs:
             plan = hints.get(uv.key)
@@ -549,11 +561,6 @@ def _warm_start(uavs: Sequence[fm.UavVars], hints: dict[str, UavPlan]):
             for t, row in enumerate(uv.u):
                 for k, var in enumerate(row):
                     model.setSolVal(sol, var, float(plan.controls_n[t, k]))
-            for t in range(1, len(uv.p)):
-                for k in range(3):
-                    model.setSolVal(sol, uv.p[t][k], float(plan.mean_states[t, k]))
-                    model.setSolVal(sol, uv.v[t][k], float(plan.mean_states[t, 3 + k]))
-                model.setSolVal(sol, uv.b[t], 1.0 if t < plan.arrival_step else 0.0)
         model.addSol(sol)
     return add
 

@@ -24,6 +24,13 @@ _LIMIT_STATUSES = {
     "bestsollimit", "memlimit", "restartlimit", "userinterrupt", "primallimit", "duallimit",
 }
 
+_LIMIT_WORDS = {
+    "timelimit": "time limit", "gaplimit": "gap limit", "nodelimit": "node limit",
+    "totalnodelimit": "node limit", "stallnodelimit": "stall node limit", "sollimit": "solution limit",
+    "bestsollimit": "solution limit", "memlimit": "memory limit", "restartlimit": "restart limit",
+    "userinterrupt": "interrupt", "primallimit": "objective limit", "duallimit": "objective limit",
+}
+
 # Settings applied to every solve. The mpec heuristic corrupted memory on large instances of
 # this family in SCIP 10.0 (see shared platform notes), so it is off.
 BASE_SETTINGS: dict[str, object] = {
@@ -115,7 +122,7 @@ def solve(
         status = SolveStatus.FEASIBLE if n_sols > 0 else SolveStatus.TIME_LIMIT
     else:
         return RawSolve(SolveStatus.ERROR, solve_time_s=wall, nodes=nodes,
-                        message=f"unexpected solver outcome ({scip_status})",
+                        message="unexpected solver outcome (unbounded or unknown)",
                         n_binaries=n_bin, n_constraints=n_cons)
 
     out = RawSolve(status, solve_time_s=wall, nodes=nodes, dual_bound=dual,
@@ -125,9 +132,9 @@ def solve(
         out.objective = float(model.getSolObjVal(sol))
         out.values = [np.array([model.getSolVal(sol, v) for v in group], dtype=float) for group in var_groups]
         if status is SolveStatus.FEASIBLE and scip_status != "gaplimit":
-            out.message = f"stopped at {scip_status.replace('limit', ' limit')} with a plan"
+            out.message = f"stopped at the {_LIMIT_WORDS[scip_status]} with a plan"
         denom = max(abs(out.objective), 1e-9)
         out.gap = 0.0 if status is SolveStatus.OPTIMAL else abs(out.objective - dual) / denom
     elif status is SolveStatus.TIME_LIMIT:
-        out.message = "no plan found within the time limit" if scip_status == "timelimit" else f"stopped ({scip_status}) without a plan"
+        out.message = f"no plan found within the {_LIMIT_WORDS[scip_status]}"
     return out
