@@ -129,7 +129,7 @@ def agreement(tallies: dict[str, Tally]) -> tuple[int, int, list[int]]:
             compared += 1
             oa, ob = a.objectives[i], b.objectives[i]
             same = (sa == sb) and (np.isnan(oa) and np.isnan(ob) or oa == ob)
-            equal += same
+            equal += int(same)
             if not same:
                 bad.append(i)
     return compared, equal, bad
