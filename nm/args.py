@@ -38,6 +38,16 @@ def _params_args(p: argparse.ArgumentParser, *, scenario_positional: bool) -> No
                    help="override a parameter, e.g. planning.time_limit_s=5 (repeatable)")
 
 
+def _fault_args(p: argparse.ArgumentParser, *, swarm: bool = False) -> None:
+    g = p.add_argument_group("fault injection (common.faults)")
+    g.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
+                   help="inject faults into this process's publications, e.g. "
+                        "'atm4d/**:delay=0.5..2.0,drop=0.2,dup=0.1,reorder=0.1' (repeatable; first match wins)"
+                        + ("; applied in the NM and every agent, after the scenario's [[fault]] tables" if swarm else ""))
+    g.add_argument("--fault-seed", type=int, default=None, metavar="N",
+                   help="seed of the fault decisions (default: " + ("the scenario's seed)" if swarm else "0)"))
+
+
 def add_nm_args(p: argparse.ArgumentParser) -> None:
     """``atm4d nm``: the Network Manager process."""
     _params_args(p, scenario_positional=False)
@@ -61,6 +71,7 @@ def add_nm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--linger", type=float, default=600.0, metavar="SEC",
                    help="when done, wait up to this long for the agents to leave before exiting")
     p.add_argument("-v", "--verbose", action="count", default=0)
+    _fault_args(p)
     add_connection_args(p, role="nm")
 
 
@@ -86,6 +97,7 @@ def add_agent_args(p: argparse.ArgumentParser) -> None:
                    help="how long the NM may be gone before the agent gives up")
     p.add_argument("--records", default=None, metavar="FILE.jsonl", help="write records for the Rerun recording")
     p.add_argument("-v", "--verbose", action="count", default=0)
+    _fault_args(p)
     add_connection_args(p, role="agent")
 
 
@@ -104,4 +116,5 @@ def add_swarm_args(p: argparse.ArgumentParser) -> None:
                    "(default: a temporary directory, removed unless something failed)")
     p.add_argument("--summary-json", default=None, metavar="FILE.json", help="write the swarm summary as JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    _fault_args(p, swarm=True)
     add_connection_args(p, role="swarm")

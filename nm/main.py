@@ -82,6 +82,7 @@ def _write_json_atomic(path: str, data: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d nm`` (see the module docstring)."""
     setup_logging(args.verbose, "nm")
+    from common.faults import FaultInjector, parse_fault_specs
     from common.zenoh_transport import ZenohTransport, config_from_args
     from nm.core import NmConfig, NmCore
 
@@ -108,11 +109,15 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     rc = 1
     summary: dict[str, Any] = {}
+    specs = parse_fault_specs(args.faults)
     try:
         transport = ZenohTransport.open(zcfg)
     except ConnectionError as exc:
         log.error("%s", exc)
         return 1
+    if specs:
+        transport = FaultInjector(transport, specs, seed=args.fault_seed or 0, name="nm")
+        log.info("fault injection: %s (seed %d)", "; ".join(s.text() for s in specs), args.fault_seed or 0)
     nm = NmCore(transport, cfg, records=records)
     try:
         nm.start()
@@ -146,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         nm.stop()
         transport.close()
+        if isinstance(transport, FaultInjector) and summary:
+            summary["faults"] = transport.stats.as_dict()
         if records is not None:
             records.close()
     if args.summary:

@@ -236,6 +236,8 @@ def run_swarm(
     workdir: str | os.PathLike | None = None,
     python: str = sys.executable,
     progress: Callable[[str], None] | None = None,
+    faults: Sequence[Any] = (),
+    fault_seed: int | None = None,
 ) -> SwarmResult:
     """Run ``scenario`` (a name, a path or a loaded :class:`~scenarios.loader.Scenario`) as an NM
     process plus one process per UAV; see the module docstring.
@@ -262,6 +264,11 @@ def run_swarm(
         Logs and intermediate files; default a temporary directory, removed on success.
     progress : callable(str), optional
         Receives progress lines (the NM's log and the launcher's own lines).
+    faults : sequence of FaultSpec or spec strings
+        Transport faults (:mod:`common.faults`) applied in the NM and in every agent, after the
+        scenario's own ``[[fault]]`` tables.
+    fault_seed : int, optional
+        Seed of the fault decisions (default: the scenario's seed).
 
     Returns
     -------
@@ -282,6 +289,14 @@ def run_swarm(
         raise ConfigError("time_scale must be >= 0")
     for ep in list(listen) + list(connect):
         check_endpoint(ep, allow_remote=allow_remote)
+    from common.faults import FaultSpec, parse_fault_spec
+
+    fault_specs = tuple(sc.faults) + tuple(f if isinstance(f, FaultSpec) else parse_fault_spec(f) for f in faults)
+    fault_argv: list[str] = []
+    for f in fault_specs:
+        fault_argv += ["--fault", f.text()]
+    if fault_specs:
+        fault_argv += ["--fault-seed", str(sc.seed if fault_seed is None else int(fault_seed))]
     timeout_s = float(timeout_s) if timeout_s is not None else _default_timeout(n, params, mode)
     deadline = t_start + timeout_s
     own_dir = workdir is None
@@ -317,7 +332,7 @@ def run_swarm(
                    "--formulation", formulation, "--expect", str(n), "--out", str(nm_plans),
                    "--summary", str(wd / "nm_summary.json"), "--ready-file", str(ready),
                    "--collect-timeout", str(max(60.0, min(600.0, timeout_s / 4))),
-                   "--linger", str(timeout_s)] + nm_conn
+                   "--linger", str(timeout_s)] + nm_conn + fault_argv
             if record:
                 rec_files.append(wd / "nm.jsonl")
                 cmd += ["--records", str(rec_files[-1])]
@@ -347,7 +362,7 @@ def run_swarm(
         for i, req in enumerate(sc.requests):
             cmd = [python, "-m", "uav_agent.main", "--request", request_to_json(req), "--index", str(i),
                    "--seed", str(sc.seed), "--params", str(params_file), "--time-scale", str(time_scale),
-                   "--timeout", str(agent_timeout)] + a_conn
+                   "--timeout", str(agent_timeout)] + a_conn + fault_argv
             if not fly:
                 cmd.append("--no-fly")
             if record:
@@ -508,7 +523,8 @@ def cmd_swarm(args: Any) -> int:
                         polyhedron=args.polyhedron, formulation=args.formulation, overrides=overrides or None,
                         out=args.out, record=args.record, listen=args.listen, connect=args.connect,
                         lease_ms=args.lease_ms, allow_remote=args.allow_remote, time_scale=args.time_scale,
-                        fly=not args.no_fly, timeout_s=args.timeout, workdir=args.workdir, progress=err)
+                        fly=not args.no_fly, timeout_s=args.timeout, workdir=args.workdir, progress=err,
+                        faults=args.faults, fault_seed=args.fault_seed)
     except RuntimeError as exc:
         print(f"atm4d swarm: {exc}", file=sys.stderr)
         return EXIT_FAIL

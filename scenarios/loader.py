@@ -16,6 +16,10 @@ A scenario is a TOML file with
     scenario's ``[vehicle]`` for that UAV only;
   - a ``[generator]`` table (see below).
 
+Optional ``[[fault]]`` tables configure the transport fault injector for ``atm4d swarm``
+(keys ``key``, ``delay``, ``drop``, ``dup``, ``reorder``, ``hold_s``; see :mod:`common.faults`);
+``atm4d plan`` ignores them.
+
 Every unknown key, at the top level, in any table, in a ``[[uav]]`` entry or in its
 ``[uav.vehicle]`` table, raises :class:`~common.errors.ConfigError` naming the key and where it is.
 Starts and targets must lie in the flying zone (``|coordinate| <= l/2``).
@@ -74,7 +78,7 @@ from common.types import UavRequest, check_uav_id
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
 
 SECTIONS: dict[str, type] = {"airspace": Airspace, "vehicle": Vehicle, "safety": Safety, "planning": Planning}
-TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", *SECTIONS})
+TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault", *SECTIONS})
 UAV_KEYS = frozenset({"id", "start", "target", "velocity", "speed_m_s", "prev_control_n", "vehicle"})
 GENERATOR_KEYS = frozenset(
     {"kind", "count", "pool", "speed_min_m_s", "speed_max_m_s", "distinct_starts", "distinct_targets", "target_not_start"}
@@ -100,6 +104,8 @@ class Scenario:
         The effective seed (argument of :func:`load_scenario` if given, else the file's).
     source : Path or None
         The file the scenario was read from (None for :func:`scenario_from_dict`).
+    faults : tuple of common.faults.FaultSpec
+        The ``[[fault]]`` tables, in file order (used by ``atm4d swarm``).
     """
 
     name: str
@@ -108,6 +114,7 @@ class Scenario:
     requests: tuple[UavRequest, ...]
     seed: int
     source: Path | None = None
+    faults: tuple[Any, ...] = ()
 
 
 # --------------------------------------------------------------------------- helpers
@@ -345,7 +352,17 @@ def scenario_from_dict(
         requests = _explicit_uavs(data["uav"], params)
     else:
         requests = _generated_uavs(data["generator"], params, eff_seed)
-    return Scenario(name=name, description=description, params=params, requests=requests, seed=eff_seed, source=source)
+    faults = _faults(data.get("fault", []))
+    return Scenario(name=name, description=description, params=params, requests=requests, seed=eff_seed,
+                    source=source, faults=faults)
+
+
+def _faults(entries: Any) -> tuple[Any, ...]:
+    from common.faults import fault_from_dict
+
+    if not isinstance(entries, list):
+        raise ConfigError("[[fault]] must be an array of tables")
+    return tuple(fault_from_dict(e, f"[[fault]] #{k}") for k, e in enumerate(entries, start=1))
 
 
 def apply_overrides(params: Params, overrides: Mapping[str, Mapping[str, Any]]) -> Params:

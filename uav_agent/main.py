@@ -110,12 +110,14 @@ def run(args: argparse.Namespace) -> int:
 
     req, params = load_request(args)
     setup_logging(args.verbose, req.uav_id)
+    from common.faults import FaultInjector, parse_fault_specs
     from common.zenoh_transport import ZenohTransport, config_from_args
     from uav_agent.core import AgentCore
 
     if args.time_scale < 0 or args.timeout <= 0:
         raise ConfigError("--time-scale must be >= 0 and --timeout > 0")
     zcfg = config_from_args(args, role="agent")
+    specs = parse_fault_specs(args.faults)
     records = None
     if args.records:
         from common.records import RecordWriter
@@ -130,6 +132,9 @@ def run(args: argparse.Namespace) -> int:
             log.error("%s", exc)
             summary.update(status="error", exit_code=1, reason=str(exc))
             return 1
+        if specs:
+            transport = FaultInjector(transport, specs, seed=args.fault_seed or 0, name=req.uav_id)
+            log.info("fault injection: %s (seed %d)", "; ".join(s.text() for s in specs), args.fault_seed or 0)
         try:
             core = AgentCore(transport, req, index=args.index, seed=args.seed, time_scale=args.time_scale,
                              fly=not args.no_fly, nm_grace_s=args.nm_grace, records=records, params=params)
@@ -139,6 +144,8 @@ def run(args: argparse.Namespace) -> int:
         finally:
             transport.close()
         summary.update(res.summary())
+        if isinstance(transport, FaultInjector):
+            summary["faults"] = transport.stats.as_dict()
         rc = res.exit_code
     finally:
         if records is not None:
