@@ -72,6 +72,7 @@ class NmConfig:
     on_deadline: str = "reject"
     max_requeues: int = 1
     sync_min_interval_s: float = 0.05
+    grant_retry_s: float = 5.0  # re-send the open grant this often until its submission arrives (0 = never)
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, Params):
@@ -89,6 +90,9 @@ class NmConfig:
                 raise ConfigError(f"NmConfig.{name} must be a finite number >= 0, got {v!r}")
         if self.grant_timeout_s is not None and not (self.grant_timeout_s > 0):
             raise ConfigError(f"NmConfig.grant_timeout_s must be > 0, got {self.grant_timeout_s!r}")
+        if not isinstance(self.grant_retry_s, (int, float)) or not math.isfinite(self.grant_retry_s) \
+                or self.grant_retry_s < 0:
+            raise ConfigError(f"NmConfig.grant_retry_s must be a finite number >= 0, got {self.grant_retry_s!r}")
 
     @property
     def grant_deadline_s(self) -> float:
@@ -111,6 +115,7 @@ class _Turn:
     turn: int
     deadline: float
     granted_at: float
+    resend_at: float = math.inf
 
 
 @dataclass
@@ -125,6 +130,7 @@ class NmStats:
     duplicates: int = 0
     deadlines: int = 0
     agents_lost: int = 0
+    grant_resends: int = 0
 
 
 def _status_code(status: SolveStatus) -> str:
@@ -517,6 +523,12 @@ class NmCore:
         if self.pending and not self.solving and self._batch_ready(now):
             self._close_batch()
         h = self.holder
+        if h is not None and now >= h.resend_at and now <= h.deadline:
+            # the grant (or the submission) may have been lost: the agent ignores a duplicate
+            # grant while planning and answers it with its submission once submitted
+            self.stats.grant_resends += 1
+            self._resend(h.uav_id)
+            h.resend_at = now + self.cfg.grant_retry_s
         if h is not None and now > h.deadline:
             self.stats.deadlines += 1
             self.holder = None
@@ -581,7 +593,8 @@ class NmCore:
                 continue
             self.turn += 1
             now = self.clock()
-            self.holder = _Turn(uid, self.turn, now + self.cfg.grant_deadline_s, now)
+            self.holder = _Turn(uid, self.turn, now + self.cfg.grant_deadline_s, now,
+                                now + self.cfg.grant_retry_s if self.cfg.grant_retry_s > 0 else math.inf)
             grant = P.Grant(uid, self._next_seq(), self.turn, self.version, tuple(self.committed),
                             self.cfg.grant_deadline_s, self.params, self.cfg.variant, self.cfg.polyhedron,
                             self.cfg.formulation)
@@ -698,7 +711,7 @@ class NmCore:
         return {"phase": self.phase, "version": self.version, "requests": len(self.requests), "admitted": admitted,
                 "rejected": len(self.outcomes) - admitted, "grants": s.grants, "commits": s.commits,
                 "refusals": s.refusals, "duplicates": s.duplicates, "deadlines": s.deadlines,
-                "agents_lost": s.agents_lost, "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
+                "agents_lost": s.agents_lost, "grant_resends": s.grant_resends, "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
                 "done_wall": self.done_wall, "messages": s.counters.as_dict()}
 
     # ------------------------------------------------------------------ records (never fatal)
