@@ -250,10 +250,10 @@ def _face_binaries(model: Model, name: str, n_faces: int, opts: FormulationOptio
     """Per-face binaries; returns (vars, the 'relaxed' expression per face: b_k or 1 - z_k)."""
     if opts.face_selection == "relax":
         bs = [model.addVar(f"{name}_b[{k}]", vtype="B") for k in range(n_faces)]
-        model.addCons(quicksum(bs) <= n_faces - 1, name=f"{name}sel")
+        model.addCons(quicksum(bs) <= n_faces - 1, name="sepsel" + name[len("sep"):])
         return bs, bs
     zs = [model.addVar(f"{name}_z[{k}]", vtype="B") for k in range(n_faces)]
-    model.addCons(quicksum(zs) == 1, name=f"{name}sel")
+    model.addCons(quicksum(zs) == 1, name="sepsel" + name[len("sep"):])
     return zs, [1 - z for z in zs]
 
 
