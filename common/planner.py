@@ -42,11 +42,6 @@ def formulation_options(name: str) -> fm.FormulationOptions:
         raise ConfigError(f"formulation must be one of {sorted(_FORMULATIONS)}, got {name!r}") from None
 
 
-def register_formulation(name: str, opts: fm.FormulationOptions) -> None:
-    """Make a formulation selectable by name (used by the fast path module)."""
-    _FORMULATIONS[name] = opts
-
-
 def _check_variant(variant: str, poly_name: str) -> None:
     if variant not in fm.VARIANTS:
         raise ConfigError(f"variant must be one of {fm.VARIANTS}, got {variant!r}")
@@ -111,7 +106,9 @@ def _build_uavs(model, reqs: Sequence[UavRequest], params: Params, opts: fm.Form
             # the obstacle-free optimum bounds each arrival; for a lone UAV SCIP finds that bound
             # itself faster than the extra convex solves cost (benchmarks.planner), so skip it
             free = free_arrival(req, vehicle, params)[0] if opts.free_bound and len(reqs) > 1 else -1
-            fm.fix_not_arrived_before(model, uv, free if free >= 0 else earliest_arrival_bound(uv, params))
+            if free < 0:
+                free = earliest_arrival_bound(req, uv.reach_lo, uv.reach_hi, params)
+            fm.fix_not_arrived_before(model, uv, free)
         uavs.append(uv)
     return uavs, objective
 
@@ -169,20 +166,22 @@ def _attach_reach_boxes(uv: fm.UavVars, params: Params, arrival: int | None = No
     uv.reach_lo, uv.reach_hi = reach_boxes(uv.request, uv.vehicle, params, arrival)
 
 
-def earliest_arrival_bound(uv: fm.UavVars, params: Params) -> int:
-    """A lower bound on the arrival step: the first step whose reach box meets the target cube."""
-    g = np.array(uv.request.target_m)
+def earliest_arrival_bound(request: UavRequest, lo: np.ndarray, hi: np.ndarray, params: Params) -> int:
+    """A lower bound on the arrival step: the first step whose reach box meets the target cube
+    (``T + 1`` if none does)."""
+    g = np.array(request.target_m)
     lg = 0.5 * params.airspace.target_edge_m
-    meets = np.all((uv.reach_lo <= g + lg) & (uv.reach_hi >= g - lg), axis=1)
-    meets &= np.all(uv.reach_lo <= uv.reach_hi, axis=1)
+    meets = np.all((lo <= g + lg) & (hi >= g - lg) & (lo <= hi), axis=1)
     hits = np.nonzero(meets)[0]
     return int(hits[0]) if len(hits) else params.planning.horizon_steps + 1
 
 
-def _validate(plans: Sequence[UavPlan], params: Params, against: Sequence[UavPlan], variant: str) -> list:
+def _validate(plans: Sequence[UavPlan], params: Params, against: Sequence[UavPlan], variant: str,
+              requests: Sequence[UavRequest] = ()) -> list:
     from .validator import check_plans
 
-    return check_plans(plans, params, against=against, separation=(variant != "bound"))
+    prev = {r.uav_id: r.prev_control_n for r in requests if r.prev_control_n is not None}
+    return check_plans(plans, params, against=against, separation=(variant != "bound"), prev_controls=prev or None)
 
 
 def _finish(raw, uavs, params: Params, committed: Sequence[UavPlan], variant: str) -> SolveResult:
@@ -191,7 +190,7 @@ def _finish(raw, uavs, params: Params, committed: Sequence[UavPlan], variant: st
     if not raw.status.has_plan:
         return SolveResult(raw.status, message=raw.message, **stats)
     plans = tuple(_plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values))
-    violations = _validate(plans, params, committed, variant)
+    violations = _validate(plans, params, committed, variant, [uv.request for uv in uavs])
     if violations:
         text = "; ".join(str(v) for v in violations[:10])
         more = f" (+{len(violations) - 10} more)" if len(violations) > 10 else ""
@@ -209,12 +208,7 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     probe hit the time limit. The result bounds the arrival step of every plan from below.
     """
     n = params.planning.horizon_steps
-    lo_box, hi_box = reach_boxes(req, vehicle, params)
-    g = np.array(req.target_m)
-    lg = 0.5 * params.airspace.target_edge_m
-    meets = np.all((lo_box <= g + lg) & (hi_box >= g - lg) & (lo_box <= hi_box), axis=1)
-    hits = np.nonzero(meets)[0]
-    step = int(hits[0]) if len(hits) else n + 1
+    step = earliest_arrival_bound(req, *reach_boxes(req, vehicle, params), params)
     poly = get_polyhedron("dodecahedron", "circumscribed")
     while step <= n:
         model, uv = _single_arrival_model(req, vehicle, (), params, "dodecahedron", poly, fm.FAST, step)
@@ -273,11 +267,11 @@ def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], p
     """Exact arrival-time search (Section 5.2's suggestion) for one UAV, arrival reading 'stay'.
 
     With 'stay', a plan that arrives by step a is also a plan for every later step, so
-    feasibility is monotone in the arrival step and the optimum is the least feasible one:
-    probe the horizon end first (admission), then the reachability lower bound, then bisect
+    feasibility is monotone in the arrival step and the optimum is the least feasible one.
+    The obstacle-free optimum bounds it from below (and is the answer if it keeps clear);
+    then the horizon end is probed (admission), then the lower bound, then the search bisects
     between the best known plan and the highest step proven infeasible. Each probe is a
-    feasibility MIQCP whose target constraints are plain bounds, which lets reachability prune
-    far more separation binaries than in the full model.
+    feasibility MIQCP whose target constraints are plain bounds.
     """
     vehicle = req.vehicle or params.vehicle
     n = params.planning.horizon_steps
@@ -345,7 +339,7 @@ def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], p
     except _ProbeError as exc:
         return SolveResult(SolveStatus.ERROR, message=str(exc), **stats)
 
-    violations = _validate([best], params, committed, variant)
+    violations = _validate([best], params, committed, variant, [req])
     if violations:
         text = "; ".join(str(v) for v in violations[:10])
         return SolveResult(SolveStatus.ERROR, message=f"solver plan failed independent validation: {text}", **stats)
