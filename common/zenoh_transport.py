@@ -142,6 +142,15 @@ def add_connection_args(parser: argparse.ArgumentParser, *, role: str) -> None:
                    help="the session's transport lease (how fast a frozen process is detected)")
     g.add_argument("--allow-remote", action="store_true",
                    help="allow non-loopback endpoints (multi-host use); wildcard addresses stay refused")
+    if role != "swarm":
+        g.add_argument("--auth-file", default=None, metavar="FILE.json",
+                       help="Zenoh user/password authentication: a JSON file {user, password} (a router adds "
+                            "dictionary_file and access_control); see common.security")
+    else:
+        g.add_argument("--secure", action="store_true",
+                       help="generate per-UAV credentials and a Zenoh access-control config: user/password "
+                            "authentication, each agent may publish only under its own id, only the NM may "
+                            "publish grants and commits")
 
 
 def config_from_args(args: argparse.Namespace, *, role: str) -> Any:
@@ -151,14 +160,22 @@ def config_from_args(args: argparse.Namespace, *, role: str) -> Any:
         listen = [loopback_endpoint(DEFAULT_PORT)]
     if role == "agent" and not connect:
         connect = [loopback_endpoint(DEFAULT_PORT)]
+    extra = None
+    if getattr(args, "auth_file", None):
+        from .security import read_auth_file
+
+        extra = read_auth_file(args.auth_file)
     return make_config(args.zenoh_mode, listen, connect, lease_ms=args.lease_ms,
-                       allow_remote=bool(getattr(args, "allow_remote", False)))
+                       allow_remote=bool(getattr(args, "allow_remote", False)), extra=extra)
 
 
 def connection_argv(mode: str, listen: Iterable[str] = (), connect: Iterable[str] = (),
-                    lease_ms: int | None = None, allow_remote: bool = False) -> list[str]:
+                    lease_ms: int | None = None, allow_remote: bool = False,
+                    auth_file: str | None = None) -> list[str]:
     """The command-line flags that reproduce a connection (used by the swarm launcher)."""
     out = ["--zenoh-mode", mode]
+    if auth_file is not None:
+        out += ["--auth-file", str(auth_file)]
     for e in listen:
         out += ["--listen", check_endpoint(e, allow_remote=allow_remote)]
     for e in connect:

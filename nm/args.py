@@ -70,6 +70,12 @@ def add_nm_args(p: argparse.ArgumentParser) -> None:
                    help="write this file (pid, endpoints) once the NM is serving")
     p.add_argument("--linger", type=float, default=600.0, metavar="SEC",
                    help="when done, wait up to this long for the agents to leave before exiting")
+    p.add_argument("--journal", default=None, metavar="FILE.sqlite",
+                   help="durable journal (SQLite, WAL): every commit is on disk before it is broadcast; "
+                        "restarting with the same file recovers the committed set and every decision")
+    p.add_argument("--crash-after-journal", type=int, default=None, metavar="VERSION",
+                   help="fault testing: SIGKILL this NM right after journaling commit VERSION, before "
+                        "broadcasting it")
     p.add_argument("-v", "--verbose", action="count", default=0)
     _fault_args(p)
     add_connection_args(p, role="nm")

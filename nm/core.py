@@ -131,6 +131,8 @@ class NmStats:
     deadlines: int = 0
     agents_lost: int = 0
     grant_resends: int = 0
+    rejects_by_code: dict[str, int] = field(default_factory=dict)  # final rejects per code
+    refusals_by_code: dict[str, int] = field(default_factory=dict)  # non-final rejects per code
 
 
 def _status_code(status: SolveStatus) -> str:
@@ -152,8 +154,16 @@ class NmCore:
 
     def __init__(self, transport: Transport, config: NmConfig, *, records: Any = None,
                  clock: Callable[[], float] = time.monotonic,
-                 batch_solver: Callable[..., list[UavOutcome]] | None = None) -> None:
+                 batch_solver: Callable[..., list[UavOutcome]] | None = None,
+                 journal: Any = None, after_journal_commit: Callable[[int], None] | None = None,
+                 recover_grace_s: float = 5.0) -> None:
         self.t = transport
+        self.journal = journal  # nm.journal.Journal or None
+        self._after_journal_commit = after_journal_commit  # fault testing: called between write and broadcast
+        self.recover_grace_s = float(recover_grace_s)
+        self.recovered: dict[str, int] | None = None  # what recover() restored
+        self._recovered_at: float | None = None
+        self.events: list[dict[str, Any]] = []  # agent losses and deadlines, with wall times
         self.cfg = config
         self.params = config.params
         self.records = records
@@ -197,7 +207,13 @@ class NmCore:
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> None:
-        """Subscribe, announce the NM's liveliness token, start the loop thread."""
+        """Recover from the journal (if any), subscribe, announce the NM's liveliness token, start
+        the loop thread; a recovered NM re-broadcasts the full committed set."""
+        if self.journal is not None:
+            self.journal.check_config(self.config_fingerprint())
+            state = self.journal.load()
+            if not state.empty:
+                self.recover(state)
         for kind in ("req", "plan", "sync"):
             self._handles.append(self.t.subscribe(P.key_all(kind), self._on_data))
         self._handles.append(self.t.subscribe_liveliness(P.key_all("alive"), self._on_live, history=True))
@@ -205,9 +221,105 @@ class NmCore:
         self._thread = threading.Thread(target=self._loop, name="nm-loop", daemon=True)
         self._thread.start()
         self._handles.append(self.t.declare_token(P.KEY_NM_ALIVE))
+        if self.recovered is not None:
+            self._events.put(("recovered",))  # the loop re-broadcasts and re-grants
         self._publish_status()
         log.info("NM up: mode=%s order=%s seed=%s expect=%s", self.cfg.mode, self.cfg.order, self.cfg.seed,
                  self.cfg.expect)
+
+    def config_fingerprint(self) -> dict[str, Any]:
+        """What a journal must have been written under to be recovered by this NM."""
+        c = self.cfg
+        return {"mode": c.mode, "order": c.order, "seed": c.seed, "variant": c.variant, "polyhedron": c.polyhedron,
+                "formulation": c.formulation, "expect": c.expect, "params": self.params.to_dict()}
+
+    # ------------------------------------------------------------------ journal
+
+    def _journal_meta(self) -> dict[str, Any]:
+        return {"planning_order": list(self.planning_order), "queue": list(self.queue), "batches": self.batches,
+                "requeues": dict(self.requeues), "turn": self.turn, "first_batch_wall": self.first_batch_wall}
+
+    def recover(self, state: Any) -> None:
+        """Rebuild the NM from a :class:`nm.journal.JournalState` (before ``start`` subscribes)."""
+        meta = state.meta
+        for uid, arrival, payload in state.requests:
+            msg = P.decode_request(payload)
+            self.requests[uid] = _Req(msg, msg.to_uav_request(), arrival, self.clock())
+            self._arrivals = max(self._arrivals, arrival)
+        counts: dict[str, int] = {}
+        for version, payload in state.commits:
+            c = P.decode_commit(payload)
+            if version != self.version + 1:
+                raise ConfigError(f"journal: commit version {version} after {self.version}")
+            self.version = version
+            self.committed.extend(c.plans)
+            times = list(c.solve_times_s) or [0.0] * len(c.plans)
+            self.commit_times.extend(times)
+            for p, st in zip(c.plans, times):
+                if p.uav_id in counts or p.uav_id not in self.requests:
+                    raise ConfigError(f"journal: plan of {p.uav_id} committed twice or without a request")
+                counts[p.uav_id] = version
+                self.outcomes[p.uav_id] = UavOutcome(self.requests[p.uav_id].request, True, p, solve_time_s=st)
+                self.last_reply[p.uav_id] = (P.KEY_COMMIT, payload)
+        for d in state.decisions:
+            uid = d["uav_id"]
+            self.decided_turn[uid] = int(d["turn"])
+            if d["admitted"]:
+                if counts.get(uid) != d["version"]:
+                    raise ConfigError(f"journal: decision of {uid} does not match its commit")
+                continue
+            if uid in self.requests:
+                self.outcomes[uid] = UavOutcome(self.requests[uid].request, False, reason=d["reason"],
+                                                solve_time_s=float(d["solve_time_s"]))
+            self.last_reply[uid] = (P.key("reject", uid), P.encode(P.Reject(
+                uid, self._next_seq(), d["code"] if d["code"] in P.REJECT_CODES else "error", d["reason"], True,
+                int(d["turn"]), 0, float(d["solve_time_s"]))))
+        self.batches = int(meta.get("batches", 0))
+        fb = meta.get("first_batch_wall")
+        self.first_batch_wall = float(fb) if isinstance(fb, (int, float)) else None
+        self.turn = max([int(meta.get("turn", 0))] + [t for t, _, _ in state.grants])
+        self.requeues = {str(k): int(v) for k, v in dict(meta.get("requeues", {})).items()}
+        self.planning_order = [u for u in meta.get("planning_order", []) if u in self.requests]
+        decided = set(self.outcomes)
+        in_batch = set(self.planning_order)
+        now = self.clock()
+        if self.cfg.mode == "distributed":
+            self.queue = [u for u in meta.get("queue", []) if u in self.requests and u not in decided]
+            last = state.grants[-1] if state.grants else None
+            if last is not None and last[0] == self.turn and last[1] not in decided and last[1] in self.requests:
+                uid = last[1]
+                if uid in self.queue:
+                    self.queue.remove(uid)
+                self.holder = _Turn(uid, self.turn, now + self.cfg.grant_deadline_s, now, now)
+                self.last_reply[uid] = (P.key("grant", uid), P.encode(self._grant_msg(uid)))
+            for u in self.planning_order:  # batch members neither decided, queued nor holding
+                if u not in decided and u not in self.queue and (self.holder is None or self.holder.uav_id != u):
+                    self.queue.append(u)
+        else:  # centralized: a batch that was being solved is solved again
+            self.planning_order = [u for u in self.planning_order if u in decided]
+            in_batch = set(self.planning_order)
+        self.pending = [u for u, _ in sorted(((u, r.arrival) for u, r in self.requests.items()), key=lambda x: x[1])
+                        if u not in decided and u not in in_batch]
+        if self.pending:
+            self.batch_opened_at = now
+        self.phase = "planning" if self.batches else "collecting"
+        self.stats.commits = 0
+        self.recovered = {"commits": len(state.commits), "version": self.version, "decisions": len(state.decisions),
+                          "requests": len(state.requests), "turn": self.turn,
+                          "holder": self.holder.uav_id if self.holder else "", "queue": len(self.queue)}
+        self._recovered_at = now
+        log.warning("recovered from the journal %s: %s", getattr(self.journal, "path", "?"), self.recovered)
+
+    def _on_recovered(self) -> None:
+        """First loop step of a recovered NM: re-broadcast the committed set, re-send the open grant."""
+        if self.version > 0:
+            self._send(P.KEY_COMMIT, P.Commit(self._next_seq(), self.version, "full", tuple(self.committed),
+                                              len(self.committed), tuple(self.commit_times)))
+        if self.holder is not None:
+            self._resend(self.holder.uav_id)
+        self._decision(f"recovered from the journal: {self.recovered}", "WARN")
+        self._grant_next()
+        self._maybe_done()
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the loop and undeclare this NM's subscriptions and token (not the transport)."""
@@ -254,6 +366,8 @@ class NmCore:
             self.handle_liveliness(ev[1], ev[2])
         elif kind == "solved":
             self._on_solved(*ev[1:])
+        elif kind == "recovered":
+            self._on_recovered()
 
     # ------------------------------------------------------------------ publishing
 
@@ -287,6 +401,7 @@ class NmCore:
     def _refuse(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0) -> None:
         """Non-final reject: this message is refused, the request (if any) stays pending."""
         self.stats.refusals += 1
+        self.stats.refusals_by_code[code] = self.stats.refusals_by_code.get(code, 0) + 1
         log.warning("refused message from %s: %s (%s)", uav_id, code, reason)
         self._decision(f"refused a message from {uav_id}: {code}: {reason}", "WARN")
         self._send(P.key("reject", uav_id), P.Reject(uav_id, self._next_seq(), code, reason, False, turn, ref_seq))
@@ -296,6 +411,15 @@ class NmCore:
         entry = self.requests.get(uav_id)
         if entry is not None and uav_id not in self.outcomes:
             self.outcomes[uav_id] = UavOutcome(entry.request, False, reason=reason, solve_time_s=solve_time_s)
+            if self.journal is not None:  # on disk before the agent hears of it
+                try:
+                    self.journal.record_reject({"uav_id": uav_id, "admitted": False, "turn": turn, "code": code,
+                                                "reason": reason, "solve_time_s": solve_time_s},
+                                               **self._journal_meta())
+                except Exception as exc:
+                    log.error("journal: could not record the rejection of %s: %s", uav_id, exc)
+                    self.stats.counters.count_dropped("journal_failed")
+        self.stats.rejects_by_code[code] = self.stats.rejects_by_code.get(code, 0) + 1
         self.decided_turn[uav_id] = turn
         self.stats.rejects_final += 1
         log.info("rejected %s: %s", uav_id, reason)
@@ -349,6 +473,8 @@ class NmCore:
         if alive:
             self.alive.add(uav_id)
             self.lost.discard(uav_id)
+            if self._recovered_at is not None and uav_id in self.outcomes:
+                self._resend(uav_id)  # back after an NM restart: its decision may never have reached it
             return
         self.alive.discard(uav_id)
         self.lost.add(uav_id)
@@ -359,7 +485,7 @@ class NmCore:
         if self.holder is not None and self.holder.uav_id == uav_id:
             turn = self.holder.turn
             self.holder = None
-            self._reject_final(uav_id, "agent_lost", "agent_lost: liveliness token gone during its turn", turn=turn)
+            self._lose(uav_id, "agent_lost: liveliness token gone during its turn", turn)
             self._grant_next()
         else:
             if uav_id in self.pending:
@@ -367,7 +493,7 @@ class NmCore:
             if uav_id in self.queue:
                 self.queue.remove(uav_id)
             if uav_id not in self.solving_ids:  # a running joint solve decides the others
-                self._reject_final(uav_id, "agent_lost", "agent_lost: liveliness token gone before its turn")
+                self._lose(uav_id, "agent_lost: liveliness token gone before its turn")
         self._maybe_done()
 
     def _same_request(self, a: P.Request, b: P.Request) -> bool:
@@ -394,6 +520,14 @@ class NmCore:
             return
         self._arrivals += 1
         now = self.clock()
+        if self.journal is not None:
+            try:
+                self.journal.record_request(uid, self._arrivals, P.encode(msg))
+            except Exception as exc:
+                log.error("journal: could not record the request of %s: %s", uid, exc)
+                self.stats.counters.count_dropped("journal_failed")
+                self._arrivals -= 1
+                return  # not acknowledged: the agent re-sends it
         self.requests[uid] = _Req(msg, request, self._arrivals, now)
         log.info("request from %s (index %s, pid %s)", uid, msg.index, msg.pid)
         problem = self._request_problem(msg)
@@ -495,13 +629,35 @@ class NmCore:
         return check_plans(plans, self.params, against=against, separation=(self.cfg.variant != "bound"),
                            prev_controls=prev)
 
-    def _commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0) -> None:
-        self.version += 1
+    def _commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0) -> bool:
+        """Commit ``plans`` as the next version: journal (on disk), then broadcast."""
+        version = self.version + 1
+        times = tuple(float(s) for s in solve_times)
+        msg = P.Commit(self._next_seq(), version, "delta", tuple(plans), len(self.committed) + len(plans), times)
+        data = P.encode(msg)
+        if self.journal is not None:
+            try:
+                self.journal.record_commit(version, data, [
+                    {"uav_id": p.uav_id, "admitted": True, "version": version, "turn": turn, "code": "admitted",
+                     "reason": "", "solve_time_s": st} for p, st in zip(plans, times)], **self._journal_meta())
+            except Exception as exc:  # never broadcast what is not on disk
+                log.error("journal: commit of version %d failed, not committed: %s", version, exc)
+                self.stats.counters.count_dropped("journal_failed")
+                for p, st in zip(plans, times):
+                    self._reject_final(p.uav_id, "error", f"error: the NM could not journal the commit: {exc}",
+                                       turn=turn, solve_time_s=st)
+                return False
+            if self._after_journal_commit is not None:
+                self._after_journal_commit(version)  # fault testing: a crash between the write and the broadcast
+        self.version = version
         self.committed.extend(plans)
-        self.commit_times.extend(float(s) for s in solve_times)
-        msg = P.Commit(self._next_seq(), self.version, "delta", tuple(plans), len(self.committed),
-                       tuple(float(s) for s in solve_times))
-        data = self._send(P.KEY_COMMIT, msg)
+        self.commit_times.extend(times)
+        try:
+            self.t.publish(P.KEY_COMMIT, data)
+        except Exception as exc:
+            log.warning("publish on %s failed: %s", P.KEY_COMMIT, exc)
+            self.stats.counters.count_dropped("publish_failed")
+        self.stats.counters.count_sent("commit", len(data))
         self.stats.commits += 1
         for plan, st in zip(plans, solve_times):
             uid = plan.uav_id
@@ -515,6 +671,7 @@ class NmCore:
             self._decision(f"{uid} admitted: version {self.version}, arrival step {plan.arrival_step} "
                            f"(flying time {plan.arrival_step * self.params.planning.dt_s:g} s), solve {st:.3f} s")
         self._publish_status()
+        return True
 
     # ------------------------------------------------------------------ batches and turns
 
@@ -529,8 +686,17 @@ class NmCore:
             self.stats.grant_resends += 1
             self._resend(h.uav_id)
             h.resend_at = now + self.cfg.grant_retry_s
+        if (h is not None and self._recovered_at is not None and h.granted_at <= self._recovered_at
+                and h.uav_id not in self.alive and now - self._recovered_at > self.recover_grace_s):
+            self.holder = None  # the turn restored from the journal belongs to an agent that never came back
+            self.stats.agents_lost += 1
+            self._lose(h.uav_id, f"agent_lost: not back {self.recover_grace_s:g} s after the NM restarted", h.turn)
+            self._grant_next()
+            self._maybe_done()
+            h = None
         if h is not None and now > h.deadline:
             self.stats.deadlines += 1
+            self.events.append({"kind": "deadline", "uav_id": h.uav_id, "turn": h.turn, "wall": time.time()})
             self.holder = None
             n = self.requeues.get(h.uav_id, 0)
             if self.cfg.on_deadline == "requeue" and n < self.cfg.max_requeues:
@@ -542,6 +708,15 @@ class NmCore:
                                    f"{self.cfg.grant_deadline_s:g} s", turn=h.turn)
             self._grant_next()
             self._maybe_done()
+
+    def _journal_state(self) -> None:
+        if self.journal is None:
+            return
+        try:
+            self.journal.record_state(**self._journal_meta())
+        except Exception as exc:
+            log.error("journal: could not record the state: %s", exc)
+            self.stats.counters.count_dropped("journal_failed")
 
     def _batch_ready(self, now: float) -> bool:
         if self.batches == 0 and self.cfg.expect is not None:
@@ -570,9 +745,11 @@ class NmCore:
             ordered = [r.uav_id for r in order_requests(reqs, self.cfg.order, seed)]
             self.planning_order.extend(ordered)
             self.queue.extend(ordered)
+            self._journal_state()
             self._decision(f"batch {self.batches}: planning order {', '.join(ordered)}")
             self._grant_next()
         else:
+            self._journal_state()
             self.solving = True
             self.solving_ids = set(ids)
             committed = list(self.committed)
@@ -588,22 +765,35 @@ class NmCore:
             uid = self.queue.pop(0)
             if uid in self.outcomes:
                 continue
-            if uid in self.lost:
-                self._reject_final(uid, "agent_lost", "agent_lost: liveliness token gone before its turn")
+            if uid in self.lost or (self._recovered_at is not None and uid not in self.alive
+                                    and self.clock() - self._recovered_at > self.recover_grace_s):
+                self._lose(uid, "agent_lost: liveliness token gone before its turn")
                 continue
             self.turn += 1
             now = self.clock()
+            if self.journal is not None:
+                try:
+                    self.journal.record_grant(self.turn, uid, self.version, **self._journal_meta())
+                except Exception as exc:
+                    log.error("journal: could not record turn %d: %s", self.turn, exc)
+                    self.stats.counters.count_dropped("journal_failed")
             self.holder = _Turn(uid, self.turn, now + self.cfg.grant_deadline_s, now,
                                 now + self.cfg.grant_retry_s if self.cfg.grant_retry_s > 0 else math.inf)
-            grant = P.Grant(uid, self._next_seq(), self.turn, self.version, tuple(self.committed),
-                            self.cfg.grant_deadline_s, self.params, self.cfg.variant, self.cfg.polyhedron,
-                            self.cfg.formulation)
-            self._send(P.key("grant", uid), grant, remember_for=uid)
+            self._send(P.key("grant", uid), self._grant_msg(uid), remember_for=uid)
             self.stats.grants += 1
             log.info("turn %d granted to %s against %d committed plan(s)", self.turn, uid, len(self.committed))
             self._decision(f"turn {self.turn}: granted to {uid} (committed version {self.version})", "DEBUG")
             self._publish_status()
             return
+
+    def _grant_msg(self, uid: str) -> P.Grant:
+        return P.Grant(uid, self._next_seq(), self.turn, self.version, tuple(self.committed), self.cfg.grant_deadline_s,
+                       self.params, self.cfg.variant, self.cfg.polyhedron, self.cfg.formulation)
+
+    def _lose(self, uid: str, reason: str, turn: int = 0) -> None:
+        self.events.append({"kind": "agent_lost", "uav_id": uid, "turn": turn, "wall": time.time(),
+                            "during_turn": bool(turn)})
+        self._reject_final(uid, "agent_lost", reason, turn=turn)
 
     def _maybe_done(self) -> None:
         if self.done.is_set() or self.cfg.expect is None:
@@ -711,7 +901,10 @@ class NmCore:
         return {"phase": self.phase, "version": self.version, "requests": len(self.requests), "admitted": admitted,
                 "rejected": len(self.outcomes) - admitted, "grants": s.grants, "commits": s.commits,
                 "refusals": s.refusals, "duplicates": s.duplicates, "deadlines": s.deadlines,
-                "agents_lost": s.agents_lost, "grant_resends": s.grant_resends, "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
+                "agents_lost": s.agents_lost, "grant_resends": s.grant_resends,
+                "rejects_by_code": dict(s.rejects_by_code), "refusals_by_code": dict(s.refusals_by_code),
+                "recovered": self.recovered, "events": list(self.events),
+                "journal_writes": getattr(self.journal, "writes", 0), "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
                 "done_wall": self.done_wall, "messages": s.counters.as_dict()}
 
     # ------------------------------------------------------------------ records (never fatal)

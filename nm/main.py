@@ -118,9 +118,29 @@ def run(args: argparse.Namespace) -> int:
     if specs:
         transport = FaultInjector(transport, specs, seed=args.fault_seed or 0, name="nm")
         log.info("fault injection: %s (seed %d)", "; ".join(s.text() for s in specs), args.fault_seed or 0)
-    nm = NmCore(transport, cfg, records=records)
+    journal = None
+    after_write = None
+    if args.journal:
+        from nm.journal import Journal
+
+        try:
+            journal = Journal(args.journal)
+        except ConfigError:
+            transport.close()
+            if records is not None:
+                records.close()
+            raise
+    if args.crash_after_journal is not None:
+        crash_at = int(args.crash_after_journal)
+
+        def after_write(version: int) -> None:
+            if version == crash_at:
+                log.warning("fault testing: SIGKILL after journaling version %d, before its broadcast", version)
+                os.kill(os.getpid(), signal.SIGKILL)
+
+    nm = NmCore(transport, cfg, records=records, journal=journal, after_journal_commit=after_write)
     try:
-        nm.start()
+        nm.start()  # a journal of another configuration raises ConfigError (exit 2)
         if args.ready_file:
             _write_json_atomic(args.ready_file, {"pid": os.getpid(), "listen": list(args.listen),
                                                  "connect": list(args.connect), "mode": cfg.mode})
@@ -151,6 +171,8 @@ def run(args: argparse.Namespace) -> int:
     finally:
         nm.stop()
         transport.close()
+        if journal is not None:
+            journal.close()
         if isinstance(transport, FaultInjector) and summary:
             summary["faults"] = transport.stats.as_dict()
         if records is not None:

@@ -22,6 +22,8 @@ import json
 import logging
 import math
 import os
+import queue
+import re
 import shutil
 import signal
 import subprocess
@@ -58,6 +60,10 @@ class AgentInfo:
     wall_time_s: float = 0.0
     messages: dict[str, Any] = field(default_factory=dict)
     log_path: str = ""
+    faults: dict[str, Any] = field(default_factory=dict)  # the agent's fault-injector counters
+    chaos: str = ""  # kill_agent / stop_agent if the launcher did that to it
+    arrival_step: int | None = None  # as the agent saw its committed plan
+    version: int = 0  # the newest committed-set version the agent saw
 
 
 @dataclass
@@ -78,6 +84,11 @@ class SwarmResult:
     plan_file: str | None = None
     recording: str | None = None
     workdir: str | None = None
+    chaos: list[dict[str, Any]] = field(default_factory=list)  # process faults injected, with wall times
+    nm_restarts: int = 0
+    journal: dict[str, Any] | None = None  # nm.journal.read_journal() at the end
+    secure: bool = False
+    nm_pids: list[int] = field(default_factory=list)  # every NM process (restarts included)
 
     @property
     def sum_solve_time_s(self) -> float:
@@ -100,6 +111,14 @@ class SwarmResult:
                 dropped[k] = dropped.get(k, 0) + int(v)
             total_bytes += int(m.get("bytes_sent", 0))
         return {"sent": sent, "total_sent": sum(sent.values()), "bytes_sent": total_bytes, "dropped": dropped}
+
+    def fault_counts(self) -> dict[str, int]:
+        """The fault injectors' counters, NM and agents added up ({} without faults)."""
+        out: dict[str, int] = {}
+        for f in [self.nm_summary.get("faults") or {}] + [a.faults for a in self.agents]:
+            for k, v in f.items():
+                out[k] = out.get(k, 0) + int(v)
+        return out
 
     def summary_lines(self) -> list[str]:
         dt = self.run.params.planning.dt_s if self.run is not None else 1.0
@@ -133,6 +152,20 @@ class SwarmResult:
         lines.append(f"messages sent: {mc['total_sent']} ({mc['bytes_sent']} bytes) "
                      + ", ".join(f"{k} {v}" for k, v in sorted(mc["sent"].items()))
                      + (f"; dropped: {mc['dropped']}" if mc["dropped"] else ""))
+        fs = self.fault_counts()
+        if fs:
+            lines.append("faults injected: " + ", ".join(f"{k} {v}" for k, v in fs.items()
+                                                           if k in ("faulted", "dropped", "duplicated", "reordered",
+                                                                    "delayed")))
+        for c in self.chaos:
+            what = c.get("uav_id") or "NM"
+            lines.append(f"chaos: {c['kind']}: {c['action']} {what} (pid {c.get('pid')})"
+                         + (f", down {c['down_s']:.2f} s" if "down_s" in c else ""))
+        rec = self.nm_summary.get("recovered")
+        if self.nm_restarts or rec:
+            lines.append(f"NM restarts: {self.nm_restarts}; the last NM recovered {rec}")
+        if self.secure:
+            lines.append("secure: user/password authentication and per-UAV access control")
         if self.plan_file:
             lines.append(f"plan file: {self.plan_file}")
         if self.recording:
@@ -149,6 +182,8 @@ class SwarmResult:
                 "nm_returncode": self.nm_returncode, "nm_summary": self.nm_summary,
                 "agents": [dataclasses.asdict(a) for a in self.agents], "messages": self.message_counts(),
                 "problems": self.problems, "plan_file": self.plan_file, "recording": self.recording,
+                "faults": self.fault_counts(), "chaos": self.chaos, "nm_restarts": self.nm_restarts,
+                "journal": self.journal, "secure": self.secure, "nm_pids": self.nm_pids,
                 "admitted": None if self.run is None else [o.request.uav_id for o in self.run.admitted]}
 
 
@@ -198,7 +233,7 @@ def _read_summary(path: Path, tag: str) -> dict[str, Any]:
 
 
 def _forward(stream: Any, log_file: Path, echo: Callable[[str], None] | None) -> None:
-    with open(log_file, "w") as fh:
+    with open(log_file, "a") as fh:
         for raw in iter(stream.readline, b""):
             line = raw.decode(errors="replace").rstrip("\n")
             fh.write(line + "\n")
@@ -212,6 +247,41 @@ def _default_timeout(n: int, params: Any, mode: str) -> float:
     """Generous: every solve at its time limit (with overshoot), plus start-up."""
     del mode  # centralized: up to n + 1 joint solves, distributed: n solves
     return 120.0 + (n + 2) * (2.0 * float(params.planning.time_limit_s) + 15.0)
+
+
+@dataclass(frozen=True)
+class Chaos:
+    """A process fault the launcher injects during a run (:func:`run_swarm` ``chaos=``).
+
+    ``kind``:
+
+    * ``"kill_agent"`` / ``"stop_agent"``: SIGKILL / SIGSTOP the agent process ``uav_id``
+      ``delay_s`` after the NM grants it turn ``turn`` (the NM's log line), i.e. mid-solve;
+      a stopped agent gets SIGCONT ``resume_after_s`` later (None: never; it is killed at the end);
+    * ``"kill_nm"``: SIGKILL the NM ``delay_s`` after it logs the commit of version
+      ``after_commit`` (``in_commit=True``: the NM kills itself right after *journaling* that
+      version, before broadcasting it -- ``atm4d nm --crash-after-journal``); with ``restart`` a
+      new NM process is started on the same journal and port and the agents carry on.
+    """
+
+    kind: str
+    uav_id: str = ""
+    turn: int = 1
+    after_commit: int = 1
+    delay_s: float = 0.3
+    resume_after_s: float | None = 3.0
+    restart: bool = True
+    in_commit: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("kill_agent", "stop_agent", "kill_nm"):
+            raise ConfigError(f"chaos kind must be kill_agent, stop_agent or kill_nm, got {self.kind!r}")
+        if self.kind != "kill_nm" and not self.uav_id:
+            raise ConfigError(f"chaos {self.kind} needs a uav_id")
+
+
+_GRANT_LINE = re.compile(r"turn (\d+) granted to (\S+) ")
+_COMMIT_LINE = re.compile(r"committed (\S+) as version (\d+) ")
 
 
 def run_swarm(
@@ -238,6 +308,11 @@ def run_swarm(
     progress: Callable[[str], None] | None = None,
     faults: Sequence[Any] = (),
     fault_seed: int | None = None,
+    chaos: Sequence[Chaos] = (),
+    secure: bool = False,
+    journal: bool = True,
+    nm_args: Sequence[str] = (),
+    agent_args: Sequence[str] = (),
 ) -> SwarmResult:
     """Run ``scenario`` (a name, a path or a loaded :class:`~scenarios.loader.Scenario`) as an NM
     process plus one process per UAV; see the module docstring.
@@ -253,7 +328,8 @@ def run_swarm(
     record : path, optional
         Render a Rerun ``.rrd`` of the run from the records of all processes.
     listen, connect, lease_ms, allow_remote :
-        Zenoh endpoints (see :func:`common.zenoh_transport.add_connection_args`, role swarm).
+        Zenoh endpoints (see :func:`common.zenoh_transport.add_connection_args`, role swarm);
+        ``lease_ms`` is every process's transport lease (how fast a frozen process is detected).
     time_scale : float
         Wall seconds per simulated second while flying (0 = as fast as possible).
     fly : bool
@@ -269,6 +345,15 @@ def run_swarm(
         scenario's own ``[[fault]]`` tables.
     fault_seed : int, optional
         Seed of the fault decisions (default: the scenario's seed).
+    chaos : sequence of Chaos
+        Process faults: agents killed or frozen mid-solve, the NM killed (and restarted).
+    secure : bool
+        Per-UAV credentials and the access-control config of :mod:`common.security` (the NM's
+        router authenticates every client; each agent may publish only under its own id).
+    journal : bool
+        The NM keeps its durable journal in the work directory (needed to restart it).
+    nm_args, agent_args : sequence of str
+        Extra command-line flags for the NM / every agent (e.g. ``["--on-deadline", "requeue"]``).
 
     Returns
     -------
@@ -289,6 +374,15 @@ def run_swarm(
         raise ConfigError("time_scale must be >= 0")
     for ep in list(listen) + list(connect):
         check_endpoint(ep, allow_remote=allow_remote)
+    if secure and connect:
+        raise ConfigError("--secure needs the NM's own router (no --connect to an external router)")
+    ids = [r.uav_id for r in sc.requests]
+    chaos = tuple(chaos)
+    for c in chaos:
+        if c.kind != "kill_nm" and c.uav_id not in ids:
+            raise ConfigError(f"chaos {c.kind}: no UAV {c.uav_id!r} in the scenario")
+        if c.kind == "kill_nm" and c.restart and not journal:
+            raise ConfigError("restarting the NM needs its journal")
     from common.faults import FaultSpec, parse_fault_spec
 
     fault_specs = tuple(sc.faults) + tuple(f if isinstance(f, FaultSpec) else parse_fault_spec(f) for f in faults)
@@ -305,64 +399,98 @@ def run_swarm(
     params_file = wd / "params.json"
     params_file.write_text(json.dumps(params.to_dict()))
     nm_plans = wd / "nm_plans.json"
+    journal_file = wd / "nm_journal.sqlite"
+    for stale in (nm_plans, journal_file, Path(f"{journal_file}-wal"), Path(f"{journal_file}-shm")):
+        stale.unlink(missing_ok=True)  # a reused --workdir must not resume an old run
+    creds = None
+    if secure:
+        from common.security import generate_credentials
+
+        creds = generate_credentials(wd / "secrets", ids)
+        say(f"swarm: secure mode: credentials and access control in {creds.directory}")
     rec_files: list[Path] = []
     procs: list[subprocess.Popen] = []
     agents: list[AgentInfo] = []
     problems: list[str] = []
+    chaos_log: list[dict[str, Any]] = []
     nm: subprocess.Popen | None = None
-    nm_thread: threading.Thread | None = None
+    nm_threads: list[threading.Thread] = []
+    nm_lines: "queue.Queue[str]" = queue.Queue()
     startup_s = math.nan
     run = None
     interrupted = False
+    nm_restarts = 0
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    crash_in_commit = next((c for c in chaos if c.kind == "kill_nm" and c.in_commit), None)
+
+    def echo(line: str) -> None:
+        nm_lines.put(line)
+        if progress:
+            say(f"  {line}")
+
+    def start_nm(nm_conn: list[str], first: bool) -> subprocess.Popen:
+        ready = wd / "nm_ready.json"
+        ready.unlink(missing_ok=True)
+        cmd = [python, "-m", "nm.main", "--params", str(params_file), "--mode", mode, "--order", order,
+               "--seed", str(sc.seed), "--variant", variant, "--polyhedron", polyhedron,
+               "--formulation", formulation, "--expect", str(n), "--out", str(nm_plans),
+               "--summary", str(wd / "nm_summary.json"), "--ready-file", str(ready),
+               "--collect-timeout", str(max(60.0, min(600.0, timeout_s / 4))),
+               "--linger", str(timeout_s)] + nm_conn + fault_argv + list(nm_args)
+        if journal:
+            cmd += ["--journal", str(journal_file)]
+        if first and crash_in_commit is not None:
+            cmd += ["--crash-after-journal", str(crash_in_commit.after_commit)]
+        if record:
+            rec = wd / ("nm.jsonl" if first else f"nm_{nm_restarts}.jsonl")
+            rec_files.append(rec)
+            cmd += ["--records", str(rec)]
+        p = subprocess.Popen(cmd, stdout=open(wd / "nm.out", "wb"), stderr=subprocess.PIPE, env=env,
+                             start_new_session=True, cwd=str(wd))
+        procs.append(p)
+        th = threading.Thread(target=_forward, args=(p.stderr, wd / "nm.log", echo), daemon=True)
+        th.start()
+        nm_threads.append(th)
+        t_ready = time.monotonic() + 30.0
+        while not ready.exists() and p.poll() is None and time.monotonic() < min(t_ready, deadline):
+            time.sleep(0.05)
+        if not ready.exists():
+            _stop_all([p])
+            th.join(5)
+            raise _NmStartError(f"the NM did not start (rc {p.returncode}); see {wd / 'nm.log'}")
+        return p
+
     try:
         # ---------------------------------------------------------- the NM
+        nm_auth = str(creds.router_auth) if creds else None
         for attempt in range(3):
             if connect:
                 nm_conn = connection_argv("client", connect=connect, lease_ms=lease_ms, allow_remote=allow_remote)
                 agent_connect = list(connect)
             else:
                 nm_listen = list(listen) or [loopback_endpoint(free_port())]
-                nm_conn = connection_argv("router", listen=nm_listen, lease_ms=lease_ms, allow_remote=allow_remote)
+                nm_conn = connection_argv("router", listen=nm_listen, lease_ms=lease_ms, allow_remote=allow_remote,
+                                          auth_file=nm_auth)
                 agent_connect = [nm_listen[0]]
-            ready = wd / "nm_ready.json"
-            ready.unlink(missing_ok=True)
-            cmd = [python, "-m", "nm.main", "--params", str(params_file), "--mode", mode, "--order", order,
-                   "--seed", str(sc.seed), "--variant", variant, "--polyhedron", polyhedron,
-                   "--formulation", formulation, "--expect", str(n), "--out", str(nm_plans),
-                   "--summary", str(wd / "nm_summary.json"), "--ready-file", str(ready),
-                   "--collect-timeout", str(max(60.0, min(600.0, timeout_s / 4))),
-                   "--linger", str(timeout_s)] + nm_conn + fault_argv
-            if record:
-                rec_files.append(wd / "nm.jsonl")
-                cmd += ["--records", str(rec_files[-1])]
             say(f"swarm: starting the NM ({mode}, {n} UAVs, Zenoh {' '.join(nm_conn[1:])})")
-            nm = subprocess.Popen(cmd, stdout=open(wd / "nm.out", "wb"), stderr=subprocess.PIPE, env=env,
-                                  start_new_session=True, cwd=str(wd))
-            procs.append(nm)
-            nm_thread = threading.Thread(target=_forward, args=(nm.stderr, wd / "nm.log",
-                                                                 (lambda l: say(f"  {l}")) if progress else None),
-                                         daemon=True)
-            nm_thread.start()
-            t_ready = time.monotonic() + 30.0
-            while not ready.exists() and nm.poll() is None and time.monotonic() < min(t_ready, deadline):
-                time.sleep(0.05)
-            if ready.exists():
+            try:
+                nm = start_nm(nm_conn, True)
                 break
-            _stop_all([nm])
-            nm_thread.join(5)
-            if listen or connect or attempt == 2:
-                raise RuntimeError(f"the NM did not start (rc {nm.returncode}); see {wd / 'nm.log'}")
-            say("swarm: the NM did not come up; retrying on another port")
+            except _NmStartError as exc:
+                if listen or connect or attempt == 2:
+                    raise RuntimeError(str(exc)) from None
+                say("swarm: the NM did not come up; retrying on another port")
         assert nm is not None  # the loop above either breaks with a running NM or raises
 
         # ---------------------------------------------------------- the agents
-        a_conn = connection_argv("client", connect=agent_connect, lease_ms=lease_ms, allow_remote=allow_remote)
         agent_timeout = max(10.0, deadline - time.monotonic())
+        agent_procs: dict[str, subprocess.Popen] = {}
         for i, req in enumerate(sc.requests):
+            a_conn = connection_argv("client", connect=agent_connect, lease_ms=lease_ms, allow_remote=allow_remote,
+                                     auth_file=str(creds.for_user(req.uav_id)) if creds else None)
             cmd = [python, "-m", "uav_agent.main", "--request", request_to_json(req), "--index", str(i),
                    "--seed", str(sc.seed), "--params", str(params_file), "--time-scale", str(time_scale),
-                   "--timeout", str(agent_timeout)] + a_conn + fault_argv
+                   "--timeout", str(agent_timeout)] + a_conn + fault_argv + list(agent_args)
             if not fly:
                 cmd.append("--no-fly")
             if record:
@@ -372,15 +500,60 @@ def run_swarm(
             p = subprocess.Popen(cmd, stdout=open(wd / f"agent_{req.uav_id}.out", "wb"), stderr=open(log_path, "wb"),
                                  env=env, start_new_session=True, cwd=str(wd))
             procs.append(p)
+            agent_procs[req.uav_id] = p
             agents.append(AgentInfo(req.uav_id, i, p.pid, log_path=str(log_path)))
         startup_s = time.monotonic() - t_start
         say(f"swarm: NM pid {nm.pid}, {n} agent processes started in {startup_s:.2f} s")
 
-        # ---------------------------------------------------------- wait
-        agent_procs = procs[-n:]
+        # ---------------------------------------------------------- wait (and inject process faults)
+        by_id = {a.uav_id: a for a in agents}
+        pending_chaos = [c for c in chaos if not (c.kind == "kill_nm" and c.in_commit)]
+        timers: list[tuple[float, str, Chaos]] = []  # (due, action, event)
+        expect_nm_death = False
+
+        def act(action: str, c: Chaos) -> None:
+            nonlocal expect_nm_death
+            entry: dict[str, Any] = {"kind": c.kind, "action": action, "wall": time.time()}
+            if action in ("SIGKILL", "SIGSTOP", "SIGCONT") and c.kind != "kill_nm":
+                p = agent_procs[c.uav_id]
+                entry.update(uav_id=c.uav_id, pid=p.pid)
+                by_id[c.uav_id].chaos = c.kind if action != "SIGCONT" else by_id[c.uav_id].chaos
+                _kill_group(p, getattr(signal, action))
+                if action == "SIGSTOP" and c.resume_after_s is not None:
+                    timers.append((time.monotonic() + c.resume_after_s, "SIGCONT", c))
+            elif action == "SIGKILL" and c.kind == "kill_nm":
+                entry.update(pid=nm.pid)
+                expect_nm_death = c.restart
+                _kill_group(nm, signal.SIGKILL)
+            chaos_log.append(entry)
+            say(f"swarm: chaos: {action} {entry.get('uav_id', 'NM')} (pid {entry.get('pid')})")
+
+        if crash_in_commit is not None:
+            expect_nm_death = crash_in_commit.restart
         finished = 0
         while True:
-            for a, p in zip(agents, agent_procs):
+            while True:  # triggers from the NM's log
+                try:
+                    line = nm_lines.get_nowait()
+                except queue.Empty:
+                    break
+                m = _GRANT_LINE.search(line)
+                mc = _COMMIT_LINE.search(line)
+                for c in list(pending_chaos):
+                    if c.kind in ("kill_agent", "stop_agent") and m and int(m.group(1)) == c.turn \
+                            and m.group(2) == c.uav_id:
+                        pending_chaos.remove(c)
+                        timers.append((time.monotonic() + c.delay_s,
+                                       "SIGKILL" if c.kind == "kill_agent" else "SIGSTOP", c))
+                    elif c.kind == "kill_nm" and not c.in_commit and mc and int(mc.group(2)) == c.after_commit:
+                        pending_chaos.remove(c)
+                        timers.append((time.monotonic() + c.delay_s, "SIGKILL", c))
+            now = time.monotonic()
+            for item in sorted(t for t in timers if t[0] <= now):
+                timers.remove(item)
+                act(item[1], item[2])
+            for a in agents:
+                p = agent_procs[a.uav_id]
                 if a.returncode is None and p.poll() is not None:
                     a.returncode = p.returncode
                     finished += 1
@@ -389,14 +562,41 @@ def run_swarm(
                         f" {s.get('status', '?')}{(': ' + s['reason']) if s.get('reason') else ''}")
             if finished == n:
                 break
-            if nm.poll() is not None and nm.returncode != 0:
-                problems.append(f"the NM exited with {nm.returncode} while agents were running")
-                break
+            if nm.poll() is not None:
+                if expect_nm_death and nm.returncode == -signal.SIGKILL:
+                    expect_nm_death = False
+                    nm_restarts += 1
+                    t_dead = time.time()
+                    if crash_in_commit is not None and nm_restarts == 1:
+                        chaos_log.append({"kind": "kill_nm", "action": "SIGKILL (self, journaled version "
+                                          f"{crash_in_commit.after_commit}, not broadcast)", "wall": t_dead,
+                                          "pid": nm.pid})
+                    say(f"swarm: the NM (pid {nm.pid}) is dead; restarting it on the same journal")
+                    for th in nm_threads:
+                        th.join(2)
+                    nm = None
+                    for attempt in range(5):  # the port may take a moment to be free again
+                        try:
+                            nm = start_nm(nm_conn, False)
+                            break
+                        except _NmStartError as exc:
+                            if attempt == 4:
+                                raise RuntimeError(f"restarting the NM failed: {exc}") from None
+                            time.sleep(0.5)
+                    chaos_log.append({"kind": "kill_nm", "action": "restart", "wall": time.time(), "pid": nm.pid,
+                                      "down_s": time.time() - t_dead})
+                    say(f"swarm: NM restarted as pid {nm.pid}")
+                    continue
+                if nm.returncode != 0:
+                    problems.append(f"the NM exited with {nm.returncode} while agents were running")
+                    break
             if time.monotonic() > deadline:
                 problems.append(f"timeout after {timeout_s:.0f} s with {n - finished} agent(s) running")
                 break
-            time.sleep(0.05)
-        if finished == n:
+            time.sleep(0.02)
+        for c in pending_chaos:
+            problems.append(f"chaos {c.kind} {c.uav_id or ''} never triggered")
+        if finished == n and nm is not None:
             try:
                 nm.wait(max(1.0, min(30.0, deadline - time.monotonic())))
             except subprocess.TimeoutExpired:
@@ -406,12 +606,16 @@ def run_swarm(
         problems.append("interrupted")
         say("swarm: interrupted; stopping every process")
     finally:
+        for p in procs:
+            if p.poll() is None:
+                _kill_group(p, signal.SIGCONT)  # a stopped process cannot act on SIGTERM
         _stop_all(procs)
-        if nm_thread is not None:
-            nm_thread.join(5)
+        for th in nm_threads:
+            th.join(5)
 
     # -------------------------------------------------------------- collect
-    for a, p in zip(agents, procs[-len(agents):] if agents else []):
+    for a in agents:
+        p = next(q for q in procs if q.pid == a.pid)
         a.returncode = p.returncode
         s = _read_summary(wd / f"agent_{a.uav_id}.out", "ATM4D-AGENT-SUMMARY")
         a.status = str(s.get("status", ""))
@@ -421,6 +625,13 @@ def run_swarm(
         a.peak_rss_mib = float(s.get("peak_rss_mib", math.nan))
         a.wall_time_s = float(s.get("wall_time_s", 0.0) or 0.0)
         a.messages = s.get("messages", {}) or {}
+        a.faults = s.get("faults", {}) or {}
+        a.arrival_step = s.get("arrival_step")
+        a.version = int(s.get("version", 0) or 0)
+        if a.chaos == "kill_agent":
+            continue  # killed on purpose: no summary, exit -9
+        if a.chaos == "stop_agent" and a.returncode == 1:
+            continue  # frozen on purpose: resumed after the NM may have finished (it then exits 1: NM lost)
         if a.returncode not in (AGENT_OK, AGENT_REJECTED):
             problems.append(f"agent {a.uav_id} (pid {a.pid}) exited with {a.returncode}: {a.reason or 'see ' + a.log_path}")
     nm_summary = _read_summary(wd / "nm.out", "ATM4D-NM-SUMMARY") if nm is not None else {}
@@ -436,6 +647,14 @@ def run_swarm(
             problems.append(f"cannot read the NM's plan file: {exc}")
     elif not interrupted:
         problems.append("the NM wrote no plan file")
+    journal_info = None
+    if journal and journal_file.exists():
+        from nm.journal import read_journal
+
+        try:
+            journal_info = read_journal(journal_file)
+        except Exception as exc:
+            problems.append(f"cannot read the NM's journal: {exc}")
     plan_file = None
     if run is not None:
         problems.extend(_check_run(run, agents))
@@ -458,13 +677,19 @@ def run_swarm(
     result = SwarmResult(ok=ok, run=run, agents=agents, nm_pid=nm.pid if nm is not None else 0,
                          nm_returncode=nm_rc, nm_summary=nm_summary, wall_time_s=wall,
                          startup_s=startup_s, problems=problems, ready_s=ready_s, planning_s=planning_s,
-                         plan_file=plan_file, recording=recording, workdir=str(wd))
+                         plan_file=plan_file, recording=recording, workdir=str(wd), chaos=chaos_log,
+                         nm_restarts=nm_restarts, journal=journal_info, secure=secure,
+                         nm_pids=[p.pid for p in procs if p.pid not in {a.pid for a in agents}])
     if own_dir and ok:
         shutil.rmtree(wd, ignore_errors=True)
         result.workdir = None
     if interrupted:
         raise KeyboardInterrupt
     return result
+
+
+class _NmStartError(RuntimeError):
+    pass
 
 
 def _load(scenario: Any, seed: int | None, overrides: dict | None) -> Any:
@@ -491,6 +716,14 @@ def _check_run(run: Any, agents: Sequence[AgentInfo]) -> list[str]:
         o = decided.get(a.uav_id)
         if o is None:
             problems.append(f"{a.uav_id}: no decision in the NM's result")
+        elif a.status in ("flown", "admitted") and not o.admitted:
+            problems.append(f"{a.uav_id}: the agent flew a committed plan the NM's result does not have (lost commit)")
+        elif a.status in ("flown", "admitted") and a.arrival_step is not None \
+                and o.plan is not None and a.arrival_step != o.plan.arrival_step:
+            problems.append(f"{a.uav_id}: the agent's plan (arrival {a.arrival_step}) differs from the NM's "
+                            f"(arrival {o.plan.arrival_step})")
+        elif a.chaos == "kill_agent":
+            continue  # killed on purpose
         elif o.admitted and a.returncode not in (AGENT_OK, None):
             problems.append(f"{a.uav_id}: admitted by the NM but the agent exited {a.returncode}")
         elif not o.admitted and a.returncode == AGENT_OK:
@@ -519,7 +752,8 @@ def cmd_swarm(args: Any) -> int:
         overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
     err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
     try:
-        res = run_swarm(args.scenario, mode=args.mode, order=args.order, seed=args.seed, variant=args.variant,
+        res = run_swarm(args.scenario, secure=args.secure, mode=args.mode, order=args.order, seed=args.seed,
+                        variant=args.variant,
                         polyhedron=args.polyhedron, formulation=args.formulation, overrides=overrides or None,
                         out=args.out, record=args.record, listen=args.listen, connect=args.connect,
                         lease_ms=args.lease_ms, allow_remote=args.allow_remote, time_scale=args.time_scale,
