@@ -20,6 +20,7 @@ Anything wrong raises :class:`~common.errors.ProtocolError` (a ``ValueError``); 
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
@@ -881,15 +882,86 @@ def decode(payload: bytes, expect: str | tuple[str, ...] | None = None) -> Messa
     return dec(obj)
 
 
+#: classes of refused input, in the order they are tested (first match wins)
+_REASON_CLASSES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("too_large", ("exceeds the", "exceed the cap")),
+    ("empty", ("empty payload",)),
+    ("undecodable", ("undecodable msgpack", "payload must be bytes")),
+    ("not_a_map", ("message must be a map",)),
+    ("bad_version", ("protocol version",)),
+    ("bad_key", ("not a per-uav key", "bad uav id in key", "does not take")),
+    ("wrong_type", ("message has no type", "unknown message type", "expected '", "expected (", "expected a ")),
+    ("missing_field", ("missing field",)),
+    ("unknown_field", ("unknown field",)),
+    ("foreign", ("message for ",)),
+    ("bad_array", ("an array must be", "dimensions", "dtype", "does not match", "data bytes", "non-finite",
+                   "elements exceed", "data must be bytes")),
+    ("bad_id", ("uav id", "uav_id")),
+)
+
+
+def classify_rejection(exc: BaseException | str) -> str:
+    """A short class (``undecodable``, ``bad_version``, ``missing_field``, ``bad_field``, ...) of
+    why a payload was refused, for counters; the full reason goes to the log."""
+    text = str(exc).lower()
+    for name, needles in _REASON_CLASSES:
+        if any(n in text for n in needles):
+            return name
+    return "bad_field"
+
+
+class RejectionLog:
+    """Logs refused input without letting a flood of it flood the log.
+
+    Every rejection is counted by class (``Counters.rejected``) and logged at DEBUG with its key,
+    size and full reason; at WARNING the first ``burst`` of each class are logged in full, then
+    one line every ``every`` rejections of that class with the running total and the last reason.
+    """
+
+    def __init__(self, logger: logging.Logger, counters: "Counters", who: str = "", *, burst: int = 20,
+                 every: int = 1000) -> None:
+        self.log = logger
+        self.counters = counters
+        self.who = f"{who}: " if who else ""
+        self.burst = burst
+        self.every = every
+
+    def reject(self, key: str, payload_len: int, reason: BaseException | str, *, dropped_as: str = "malformed",
+               cls: str | None = None) -> str:
+        cls = cls or classify_rejection(reason)
+        self.counters.count_dropped(dropped_as)
+        n = self.counters.count_rejected(cls)
+        text = str(reason)[:300]
+        args = (self.who, cls, str(key)[:100], payload_len, text)
+        if n <= self.burst:
+            self.log.warning("%srefused a message (%s) on %s (%d bytes): %s", *args)
+            if n == self.burst:
+                self.log.warning("%sfurther %r rejections are logged every %d (all at DEBUG)", self.who, cls,
+                                 self.every)
+        elif n % self.every == 0:
+            self.log.warning("%s%d %r rejections so far; the last on %s (%d bytes): %s", self.who, n, cls,
+                             *args[2:])
+        else:
+            self.log.debug("%srefused a message (%s) on %s (%d bytes): %s", *args)
+        return cls
+
+
 @dataclass
 class Counters:
-    """Message counters of one process: sent / received per type, dropped per reason."""
+    """Message counters of one process: sent / received per type, dropped per reason, refused
+    input per class (:func:`classify_rejection`)."""
 
     sent: dict[str, int] = field(default_factory=dict)
     received: dict[str, int] = field(default_factory=dict)
     dropped: dict[str, int] = field(default_factory=dict)
     bytes_sent: int = 0
     bytes_received: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+
+    def count_rejected(self, cls: str) -> int:
+        n = self.rejected.get(cls, 0) + 1
+        self.rejected[cls] = n
+        return n
 
     def count_sent(self, mtype: str, nbytes: int) -> None:
         self.sent[mtype] = self.sent.get(mtype, 0) + 1
@@ -904,4 +976,5 @@ class Counters:
 
     def as_dict(self) -> dict[str, Any]:
         return {"sent": dict(self.sent), "received": dict(self.received), "dropped": dict(self.dropped),
-                "bytes_sent": self.bytes_sent, "bytes_received": self.bytes_received}
+                "bytes_sent": self.bytes_sent, "bytes_received": self.bytes_received,
+                "rejected": dict(self.rejected)}

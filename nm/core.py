@@ -170,6 +170,7 @@ class NmCore:
         self.clock = clock
         self._batch_solver = batch_solver or self._solve_batch
         self.stats = NmStats()
+        self.rejections = P.RejectionLog(log, self.stats.counters)
         self.done = threading.Event()
         self._events: queue.Queue = queue.Queue()
         self._handles: list[Handle] = []
@@ -401,8 +402,12 @@ class NmCore:
     def _refuse(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0) -> None:
         """Non-final reject: this message is refused, the request (if any) stays pending."""
         self.stats.refusals += 1
-        self.stats.refusals_by_code[code] = self.stats.refusals_by_code.get(code, 0) + 1
-        log.warning("refused message from %s: %s (%s)", uav_id, code, reason)
+        n = self.stats.refusals_by_code[code] = self.stats.refusals_by_code.get(code, 0) + 1
+        if n <= 20 or n % 1000 == 0:  # every refusal is counted; a flood is not logged line by line
+            log.warning("refused message from %s: %s (%s)%s", uav_id, code, reason,
+                        f" [{n} {code} refusals so far]" if n > 1 else "")
+        else:
+            log.debug("refused message from %s: %s (%s)", uav_id, code, reason)
         self._decision(f"refused a message from {uav_id}: {code}: {reason}", "WARN")
         self._send(P.key("reject", uav_id), P.Reject(uav_id, self._next_seq(), code, reason, False, turn, ref_seq))
 
@@ -448,12 +453,12 @@ class NmCore:
                 raise ProtocolError(f"the NM does not take {channel!r} messages")
             msg = P.decode(payload, expect=expected)
         except ProtocolError as exc:
-            self.stats.counters.count_dropped("malformed")
-            log.warning("dropped a malformed message on %s (%d bytes): %s", str(key)[:100], len(payload), exc)
+            self.rejections.reject(key, len(payload), exc)
             return
         self.stats.counters.count_received(type(msg).__name__.lower(), len(payload))
         if getattr(msg, "uav_id", key_id) != key_id:
-            self.stats.counters.count_dropped("wrong_id")
+            self.rejections.reject(key, len(payload), f"body id {msg.uav_id!r} differs from the key id {key_id!r}",
+                                   dropped_as="wrong_id", cls="wrong_id")
             self._refuse(key_id, "wrong_id", f"body id {msg.uav_id!r} differs from the key id {key_id!r}",
                          ref_seq=msg.seq)
             return
@@ -467,8 +472,8 @@ class NmCore:
     def handle_liveliness(self, key: str, alive: bool) -> None:
         try:
             _, uav_id = P.parse_key(key)
-        except ProtocolError:
-            self.stats.counters.count_dropped("bad_token")
+        except ProtocolError as exc:
+            self.rejections.reject(key, 0, exc, dropped_as="bad_token", cls="bad_token")
             return
         if alive:
             self.alive.add(uav_id)
@@ -560,7 +565,9 @@ class NmCore:
     def _on_sync(self, msg: P.Sync) -> None:
         now = self.clock()
         if now - self._last_sync < self.cfg.sync_min_interval_s:
-            self.stats.counters.count_dropped("sync_rate")
+            self.rejections.reject(P.key("sync", msg.uav_id), 0, f"sync from {msg.uav_id} within "
+                                   f"{self.cfg.sync_min_interval_s:g} s of the last one", dropped_as="sync_rate",
+                                   cls="sync_rate")
             return
         self._last_sync = now
         self._send(P.KEY_COMMIT, P.Commit(self._next_seq(), self.version, "full", tuple(self.committed),

@@ -131,6 +131,7 @@ class AgentCore:
         self.planner = planner
         self.clock = clock
         self.counters = P.Counters()
+        self.rejections = P.RejectionLog(log, self.counters, self.uav_id)
         self.state = "wait_nm"
         self._events: queue.Queue = queue.Queue()
         self._handles: list[Handle] = []
@@ -312,9 +313,7 @@ class AgentCore:
                                                   P.parse_key(key) != (msg_channel(msg), self.uav_id)):
                 raise ProtocolError(f"message for {msg.uav_id!r} on {key!r}")
         except ProtocolError as exc:
-            self.counters.count_dropped("malformed")
-            log.warning("%s: dropped a malformed message on %s (%d bytes): %s", self.uav_id, str(key)[:100],
-                        len(payload), exc)
+            self.rejections.reject(key, len(payload), exc)
             return
         self.counters.count_received(type(msg).__name__.lower(), len(payload))
         if isinstance(msg, P.Ack):
