@@ -220,21 +220,28 @@ class _ZHandle(Handle):
 
 
 class ZenohTransport(Transport):
-    """A :class:`Transport` over one Zenoh session (opened here or given)."""
+    """A :class:`Transport` over one Zenoh session (opened here or given).
 
-    def __init__(self, session: Any) -> None:
+    ``declared_publishers=False`` publishes with ``session.put`` instead of one declared
+    publisher per key: with access control on the router (``--secure``), puts through a declared
+    publisher of a client were refused (0 of 8 runs delivered, zenoh 1.10.2) while ``session.put``
+    on the same key was always delivered.
+    """
+
+    def __init__(self, session: Any, *, declared_publishers: bool = True) -> None:
         import zenoh
 
         self._z = zenoh
         self.session = session
+        self.declared_publishers = bool(declared_publishers)
         self._pubs: dict[str, Any] = {}
         self._handles: list[_ZHandle] = []
         self._lock = threading.Lock()
         self._closed = False
 
     @classmethod
-    def open(cls, config: Any, *, retry_s: float = 0.0) -> "ZenohTransport":
-        return cls(open_session(config, retry_s=retry_s))
+    def open(cls, config: Any, *, retry_s: float = 0.0, declared_publishers: bool = True) -> "ZenohTransport":
+        return cls(open_session(config, retry_s=retry_s), declared_publishers=declared_publishers)
 
     def _publisher(self, key: str) -> Any:
         with self._lock:
@@ -251,7 +258,14 @@ class ZenohTransport(Transport):
 
     def publish(self, key: str, payload: bytes) -> None:
         check_key(key)
-        self._publisher(key).put(bytes(payload))
+        if self.declared_publishers:
+            self._publisher(key).put(bytes(payload))
+            return
+        if self._closed:
+            raise ConnectionError("transport closed")
+        z = self._z
+        self.session.put(key, bytes(payload), encoding=z.Encoding("application/msgpack"),
+                         congestion_control=z.CongestionControl.BLOCK)
 
     def _register(self, obj: Any) -> Handle:
         h = _ZHandle(obj)

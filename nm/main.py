@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] = {}
     specs = parse_fault_specs(args.faults)
     try:
-        transport = ZenohTransport.open(zcfg)
+        transport = ZenohTransport.open(zcfg, declared_publishers=not args.auth_file)
     except ConnectionError as exc:
         log.error("%s", exc)
         return 1

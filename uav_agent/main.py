@@ -127,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     rc = 1
     try:
         try:
-            transport = ZenohTransport.open(zcfg, retry_s=10.0)
+            transport = ZenohTransport.open(zcfg, retry_s=10.0, declared_publishers=not args.auth_file)
         except ConnectionError as exc:
             log.error("%s", exc)
             summary.update(status="error", exit_code=1, reason=str(exc))

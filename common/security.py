@@ -1,0 +1,163 @@
+"""Credentials and the Zenoh access-control configuration of a secure swarm (``--secure``).
+
+The NM's Zenoh session is the router; it authenticates every client by user name and password
+(``transport/auth/usrpwd`` with a dictionary file of ``user:password`` lines) and applies an
+access-control list with ``default_permission: "deny"``:
+
+* UAV ``<id>`` (user ``<id>``) may publish (``put``) only its own ``atm4d/req/<id>``,
+  ``atm4d/plan/<id>``, ``atm4d/telemetry/<id>`` and ``atm4d/sync/<id>``, declare only its own
+  liveliness token ``atm4d/alive/<id>``, subscribe to its own ``grant``/``ack``/``reject`` keys,
+  ``atm4d/commit`` and ``atm4d/nm/status``, and watch the NM's token ``atm4d/nm/alive``;
+* only the NM (user ``nm``) may publish grants, acks, rejects, commits and the status; an
+  external-router set-up (the NM as a client) gets every permission on ``atm4d/**``;
+* an optional read-only ``observer`` (tests, the fault benchmark) may subscribe to everything
+  under ``atm4d/**`` and publish nothing.
+
+Flows are from the router's side: a client's ``declare_subscriber`` is *ingress*, the delivery
+of a sample to it is *egress* ``put`` (``/work/shared/notes/platform-apis.md``, section 1).
+
+Everything is written into a directory with mode 0700, files 0600; passwords never appear on a
+command line (the processes read them from ``--auth-file``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable
+
+from .errors import ConfigError
+from .types import check_uav_id
+
+NM_USER = "nm"
+OBSERVER_USER = "observer"
+ROUTER_USER = "router"  # the router's own identity towards peers it connects to (unused on loopback)
+
+
+def agent_rules(uav_id: str) -> list[dict[str, Any]]:
+    """ACL rules of one UAV (rule ids carry the UAV id)."""
+    u = check_uav_id(uav_id)
+    inbox = [f"atm4d/grant/{u}", f"atm4d/ack/{u}", f"atm4d/reject/{u}", "atm4d/commit", "atm4d/nm/status"]
+    return [
+        {"id": f"{u}_out", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
+         "key_exprs": [f"atm4d/req/{u}", f"atm4d/plan/{u}", f"atm4d/telemetry/{u}", f"atm4d/sync/{u}"]},
+        {"id": f"{u}_token", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
+         "key_exprs": [f"atm4d/alive/{u}"]},
+        {"id": f"{u}_sub", "permission": "allow", "flows": ["ingress"], "messages": ["declare_subscriber"],
+         "key_exprs": inbox},
+        {"id": f"{u}_recv", "permission": "allow", "flows": ["egress"], "messages": ["put"], "key_exprs": inbox},
+        {"id": f"{u}_nm_alive", "permission": "allow", "flows": ["ingress", "egress"],
+         "messages": ["declare_liveliness_subscriber", "liveliness_token", "liveliness_query", "reply"],
+         "key_exprs": ["atm4d/nm/alive"]},
+    ]
+
+
+NM_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token",
+               "liveliness_query", "declare_liveliness_subscriber"]
+
+
+def access_control(uav_ids: Iterable[str], *, observer: bool = True) -> dict[str, Any]:
+    """The ``access_control`` section for these UAVs (see the module docstring)."""
+    ids = [check_uav_id(u) for u in uav_ids]
+    if len(set(ids)) != len(ids):
+        raise ConfigError("duplicate uav ids")
+    if NM_USER in ids or OBSERVER_USER in ids:
+        raise ConfigError(f"uav ids {NM_USER!r} and {OBSERVER_USER!r} are reserved in secure mode")
+    rules: list[dict[str, Any]] = [
+        {"id": "nm_all", "permission": "allow", "flows": ["ingress", "egress"], "messages": NM_MESSAGES,
+         "key_exprs": ["atm4d/**"]},
+    ]
+    subjects: list[dict[str, Any]] = [{"id": "nm", "usernames": [NM_USER]}]
+    policies: list[dict[str, Any]] = [{"rules": ["nm_all"], "subjects": ["nm"]}]
+    if observer:
+        rules += [
+            {"id": "observer_sub", "permission": "allow", "flows": ["ingress"],
+             "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
+             "key_exprs": ["atm4d/**"]},
+            {"id": "observer_recv", "permission": "allow", "flows": ["egress"],
+             "messages": ["put", "liveliness_token", "reply"], "key_exprs": ["atm4d/**"]},
+        ]
+        subjects.append({"id": "observer", "usernames": [OBSERVER_USER]})
+        policies.append({"rules": ["observer_sub", "observer_recv"], "subjects": ["observer"]})
+    for u in ids:
+        rs = agent_rules(u)
+        rules += rs
+        subjects.append({"id": f"uav_{u}", "usernames": [u]})
+        policies.append({"rules": [r["id"] for r in rs], "subjects": [f"uav_{u}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """Files of a secure run: the router's auth file (with the dictionary and the ACL) and one
+    client auth file per user."""
+
+    directory: Path
+    router_auth: Path  # {"user", "password", "dictionary_file", "access_control"}
+    client_auth: dict[str, Path]  # user -> {"user", "password"}
+
+    def for_user(self, user: str) -> Path:
+        try:
+            return self.client_auth[user]
+        except KeyError:
+            raise ConfigError(f"no credentials for user {user!r}") from None
+
+
+def _write_private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+
+
+def generate_credentials(directory: str | os.PathLike, uav_ids: Iterable[str], *, observer: bool = True) -> Credentials:
+    """Random passwords for the NM, every UAV (and the observer), the dictionary file, the ACL."""
+    ids = [check_uav_id(u) for u in uav_ids]
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    os.chmod(d, 0o700)
+    users = [NM_USER] + ([OBSERVER_USER] if observer else []) + ids
+    passwords = {u: secrets.token_urlsafe(18) for u in users}
+    router_password = secrets.token_urlsafe(18)
+    dictionary = d / "credentials.txt"
+    _write_private(dictionary, "".join(f"{u}:{passwords[u]}\n" for u in users))
+    acl = access_control(ids, observer=observer)
+    router_auth = d / "nm_router_auth.json"
+    _write_private(router_auth, json.dumps({"user": ROUTER_USER, "password": router_password,
+                                            "dictionary_file": str(dictionary.resolve()),
+                                            "access_control": acl}, indent=1))
+    clients = {}
+    for u in users:
+        p = d / f"auth_{u}.json"
+        _write_private(p, json.dumps({"user": u, "password": passwords[u]}))
+        clients[u] = p
+    return Credentials(d, router_auth, clients)
+
+
+def read_auth_file(path: str | os.PathLike) -> dict[str, Any]:
+    """An ``--auth-file``: ``{"user", "password"}`` (client), plus ``dictionary_file`` and optionally
+    ``access_control`` for the router. Returns the ``extra`` settings for
+    :func:`common.zenoh_transport.make_config`."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read --auth-file {str(path)!r}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError("--auth-file must hold a JSON object")
+    allowed = {"user", "password", "dictionary_file", "access_control"}
+    unknown = set(data) - allowed
+    if unknown or not isinstance(data.get("user"), str) or not isinstance(data.get("password"), str):
+        raise ConfigError(f"--auth-file needs string user and password (optional dictionary_file, "
+                          f"access_control); unknown keys: {sorted(unknown)}")
+    usrpwd: dict[str, Any] = {"user": data["user"], "password": data["password"]}
+    if data.get("dictionary_file") is not None:
+        usrpwd["dictionary_file"] = str(data["dictionary_file"])
+    extra: dict[str, Any] = {"transport/auth/usrpwd": usrpwd}
+    if data.get("access_control") is not None:
+        if not isinstance(data["access_control"], dict):
+            raise ConfigError("--auth-file access_control must be an object")
+        extra["access_control"] = data["access_control"]
+    return extra
