@@ -51,6 +51,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "agent": ("uav_agent.main", "run"),
     "swarm": ("nm.swarm", "cmd_swarm"),
     "reproduce": ("common.reproduce", "run"),
+    "faults": ("benchmarks.faults", "run"),
 }
 
 EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
@@ -136,6 +137,12 @@ def _args_swarm(p: argparse.ArgumentParser) -> None:
     add_swarm_args(p)
 
 
+def _args_faults(p: argparse.ArgumentParser) -> None:
+    from benchmarks.faults import add_args  # argparse only: no Zenoh/SCIP import
+
+    add_args(p)
+
+
 #: sub-command name -> (help, function adding its arguments). Keep these light.
 ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "plan": ("plan a scenario and write a plan file", _args_plan),
@@ -146,6 +153,8 @@ ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "agent": ("run one UAV agent process (Zenoh client of the NM)", _args_agent),
     "swarm": ("run a scenario as an NM process plus one process per UAV", _args_swarm),
     "reproduce": ("reproduce the paper's Section 6 experiments (resumable) and write the report", _args_reproduce),
+    "faults": ("fault matrix: delay, loss, duplication/reordering, agent and NM crashes; checks no commit is "
+               "unsafe, lost or duplicated", _args_faults),
 }
 
 

@@ -1,0 +1,313 @@
+"""Fault matrix: the swarm under message delay, loss, duplication and reordering, an agent
+killed mid-solve, and the NM killed and restarted; checks that no commit is unsafe, lost or
+duplicated.
+
+``atm4d faults [--scenario toy_6_2] [--uavs 3] [--rows none,delay,...] [--time-limit SEC]`` or
+``python -m benchmarks.faults ...``. Each row is one :func:`nm.swarm.run_swarm` of real
+processes over Zenoh on loopback, with an observer client recording every commit broadcast.
+Per row it prints:
+
+* ``admitted`` / ``rejected``: the NM's final result;
+* ``unsafe``: violations of the independent validator in the final result, plus separation
+  violations among *all* plans ever broadcast (the observer's view) -- must be 0;
+* ``lost``: UAVs whose plan was committed (in the NM's journal, on the wire, or flown by the
+  agent) but is missing from the final result -- must be 0;
+* ``dup``: UAVs committed in more than one version (journal or wire), twice in the result, or
+  broadcast with two different plans -- must be 0;
+* ``time``: the row's wall time relative to the ``none`` row (and in seconds).
+
+Exit code 0 if every row's invariants hold, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+ROW_NAMES = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart", "nm-crash-in-commit")
+DEFAULT_ROWS = ROW_NAMES
+
+
+@dataclass
+class Row:
+    name: str
+    description: str
+    admitted: int = 0
+    rejected: int = 0
+    unsafe: int = 0
+    lost: int = 0
+    duplicate: int = 0
+    wall_s: float = math.nan
+    relative: float = math.nan
+    ok: bool = False
+    notes: list[str] = field(default_factory=list)
+    faults: dict[str, int] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def invariants_hold(self) -> bool:
+        return self.unsafe == 0 and self.lost == 0 and self.duplicate == 0
+
+    def as_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["invariants_hold"] = self.invariants_hold
+        return d
+
+
+def row_setup(name: str, ids: Sequence[str]) -> tuple[str, dict[str, Any]]:
+    """(description, run_swarm keyword arguments) of a matrix row."""
+    from nm.swarm import Chaos
+
+    victim = ids[1] if len(ids) > 1 else ids[0]
+    turn = 2 if len(ids) > 1 else 1
+    if name == "none":
+        return "no fault", {}
+    if name == "delay":
+        return "delay 0.5-2 s on all traffic", {"faults": ["atm4d/**:delay=0.5..2.0"]}
+    if name == "loss":
+        return "20 % loss on all traffic", {"faults": ["atm4d/**:drop=0.2"]}
+    if name == "dup+reorder":
+        return "20 % duplication + 20 % reordering", {"faults": ["atm4d/**:dup=0.2,reorder=0.2,hold=0.5"]}
+    if name == "agent-kill":
+        return f"SIGKILL {victim} mid-solve (turn {turn})", {
+            "chaos": [Chaos("kill_agent", victim, turn=turn, delay_s=0.15)]}
+    if name == "nm-restart":
+        return "SIGKILL the NM after commit 1, restart", {"chaos": [Chaos("kill_nm", after_commit=1, delay_s=0.0)]}
+    if name == "nm-crash-in-commit":
+        return "NM dies between journaling commit 1 and its broadcast, restart", {
+            "chaos": [Chaos("kill_nm", after_commit=1, in_commit=True)]}
+    raise ValueError(f"unknown row {name!r} (rows: {', '.join(ROW_NAMES)})")
+
+
+class CommitObserver:
+    """A Zenoh client recording every commit broadcast (reconnects by itself after an NM restart)."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.endpoint = endpoint
+        self.commits: list[Any] = []
+        self.errors = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._t: Any = None
+        self._thread = threading.Thread(target=self._connect, name="commit-observer", daemon=True)
+        self._thread.start()
+
+    def _connect(self) -> None:
+        from common.zenoh_transport import ZenohTransport, make_config
+
+        while not self._stop.is_set():
+            try:
+                t = ZenohTransport.open(make_config("client", connect=[self.endpoint]), retry_s=0.0)
+            except ConnectionError:
+                self._stop.wait(0.1)
+                continue
+            t.subscribe("atm4d/commit", self._on)
+            self._t = t
+            return
+
+    def _on(self, key: str, payload: bytes) -> None:
+        from common import protocol as P
+
+        try:
+            c = P.decode_commit(payload)
+        except Exception:
+            with self._lock:
+                self.errors += 1
+            return
+        with self._lock:
+            self.commits.append(c)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        if self._t is not None:
+            self._t.close()
+
+
+def evaluate(res: Any, observed: Sequence[Any]) -> tuple[int, int, int, list[str]]:
+    """(unsafe, lost, duplicate, notes) of one swarm result and the observed commit broadcasts."""
+    import numpy as np
+
+    from common.validator import check_plans, validate_run
+
+    notes: list[str] = []
+    run = res.run
+    final: dict[str, Any] = {}
+    unsafe = lost = dup = 0
+    if run is None:
+        return 0, 0, 0, ["no final result"]
+    for o in run.admitted:
+        uid = o.request.uav_id
+        if uid in final:
+            dup += 1
+            notes.append(f"{uid} twice in the result")
+        final[uid] = o.plan
+    violations = validate_run(run)
+    unsafe += len(violations)
+    notes += [f"violation: {v}" for v in violations[:3]]
+    # what was committed according to the journal, the wire and the agents
+    committed: dict[str, set[int]] = {}
+    for c in (res.journal or {}).get("commits", []):
+        for uid in c["uav_ids"]:
+            committed.setdefault(uid, set()).add(int(c["version"]))
+    wire_versions: dict[str, set[int]] = {}
+    wire_plans: dict[str, Any] = {}
+    for c in observed:
+        for p in c.plans:
+            if c.kind == "delta":
+                wire_versions.setdefault(p.uav_id, set()).add(c.version)
+            prev = wire_plans.get(p.uav_id)
+            if prev is None:
+                wire_plans[p.uav_id] = p
+            elif not (np.array_equal(prev.controls_n, p.controls_n) and prev.arrival_step == p.arrival_step):
+                dup += 1
+                notes.append(f"{p.uav_id} broadcast with two different plans")
+    for uid, vs in list(committed.items()) + list(wire_versions.items()):
+        if len(vs) > 1:
+            dup += 1
+            notes.append(f"{uid} committed in versions {sorted(vs)}")
+    flown = {a.uav_id for a in res.agents if a.status in ("flown", "admitted")}
+    for uid in sorted(set(committed) | set(wire_plans) | flown):
+        if uid not in final:
+            lost += 1
+            notes.append(f"{uid} committed (journal/wire/agent) but not in the final result")
+        elif uid in wire_plans and not np.array_equal(wire_plans[uid].controls_n, final[uid].controls_n):
+            dup += 1
+            notes.append(f"{uid}: the broadcast plan differs from the final one")
+    if len(wire_plans) > 1:  # everything ever broadcast, pairwise
+        wire = check_plans(list(wire_plans.values()), run.params, separation=run.variant != "bound")
+        sep = [v for v in wire if v.kind == "separation"]
+        unsafe += len(sep)
+        notes += [f"wire: {v}" for v in sep[:3]]
+    return unsafe, lost, dup, notes
+
+
+def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequence[str] = DEFAULT_ROWS,
+               overrides: dict[str, dict[str, Any]] | None = None, seed: int | None = None,
+               timeout_s: float = 300.0, progress: Callable[[str], None] | None = None,
+               time_scale: float = 0.0) -> list[Row]:
+    """Run the rows (see the module docstring) and return them; ``none`` first if present."""
+    from common.zenoh_transport import free_port, loopback_endpoint
+    from nm.swarm import _load, run_swarm
+
+    say = progress or (lambda line: None)
+    sc = _load(scenario, seed, overrides)
+    if uavs is not None:
+        sc = dataclasses.replace(sc, requests=sc.requests[:uavs])
+    ids = [r.uav_id for r in sc.requests]
+    order = sorted(rows, key=lambda r: r != "none")
+    out: list[Row] = []
+    base = math.nan
+    for name in order:
+        desc, kw = row_setup(name, ids)
+        ep = loopback_endpoint(free_port())
+        obs = CommitObserver(ep)
+        say(f"faults: row {name!r}: {desc} ({len(ids)} UAVs of {sc.name})")
+        t0 = time.monotonic()
+        try:
+            res = run_swarm(sc, listen=[ep], timeout_s=timeout_s, time_scale=time_scale,
+                            agent_args=["--nm-grace", "20"], **kw)
+        finally:
+            time.sleep(0.1)
+            obs.close()
+        wall = time.monotonic() - t0
+        row = Row(name, desc, wall_s=wall)
+        if res.run is not None:
+            row.admitted = len(res.run.admitted)
+            row.rejected = len(res.run.outcomes) - row.admitted
+        row.unsafe, row.lost, row.duplicate, row.notes = evaluate(res, obs.commits)
+        row.faults = res.fault_counts()
+        row.problems = list(res.problems)
+        row.ok = res.ok
+        for o in (res.run.outcomes if res.run is not None else ()):
+            if not o.admitted:
+                row.notes.insert(0, f"{o.request.uav_id} rejected: {o.reason.split(':')[0]}")
+        if res.nm_restarts:
+            row.notes.append(f"NM restarted {res.nm_restarts}x, recovered version "
+                             f"{(res.nm_summary.get('recovered') or {}).get('version')}")
+        if name == "none":
+            base = wall
+        row.relative = wall / base if base == base and base > 0 else math.nan
+        say(f"faults: row {name!r}: admitted {row.admitted}, rejected {row.rejected}, unsafe {row.unsafe}, "
+            f"lost {row.lost}, dup {row.duplicate}, {wall:.1f} s" + ("" if row.ok else f"; problems: {row.problems}"))
+        out.append(row)
+    return out
+
+
+def format_table(rows: Sequence[Row]) -> list[str]:
+    head = ("row", "faults", "admitted", "rejected", "unsafe", "lost", "dup", "time", "wall_s", "notes")
+    lines = [head]
+    for r in rows:
+        fc = r.faults
+        inj = (f"drop {fc.get('dropped', 0)} dup {fc.get('duplicated', 0)} reord {fc.get('reordered', 0)} "
+               f"delay {fc.get('delayed', 0)}" if fc else "-")
+        lines.append((r.name, inj, str(r.admitted), str(r.rejected), str(r.unsafe), str(r.lost), str(r.duplicate),
+                      "-" if r.relative != r.relative else f"{r.relative:.2f}x", f"{r.wall_s:.1f}",
+                      "; ".join(r.notes[:2]) + ("" if r.ok else "; NOT OK: " + "; ".join(r.problems[:2]))))
+    widths = [max(len(x[i]) for x in lines) for i in range(len(head) - 1)]
+    text = ["  ".join(c.ljust(w) for c, w in zip(x[:-1], widths)) + "  " + x[-1] for x in lines]
+    text.insert(1, "  ".join("-" * w for w in widths) + "  " + "-" * 5)
+    return text
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="toy_6_2", help="scenario file or packaged name (default toy_6_2)")
+    p.add_argument("--uavs", type=int, default=3, metavar="K",
+                   help="use the first K UAVs (default 3; 0 = all). The 4th toy UAV is infeasible in "
+                        "distributed mode and slow to refute")
+    p.add_argument("--rows", default=",".join(DEFAULT_ROWS), help=f"comma-separated subset of {','.join(ROW_NAMES)}")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="planning.time_limit_s per solve")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override a parameter (repeatable)")
+    p.add_argument("--seed", type=int, default=None, help="scenario seed (also the fault seed)")
+    p.add_argument("--timeout", type=float, default=300.0, metavar="SEC", help="per row")
+    p.add_argument("--json", default=None, metavar="FILE.json", help="write the rows as JSON")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Handler of ``atm4d faults``."""
+    from common.cli import parse_overrides
+    from common.errors import ConfigError
+
+    rows = [r.strip() for r in args.rows.split(",") if r.strip()]
+    bad = [r for r in rows if r not in ROW_NAMES]
+    if bad or not rows:
+        raise ConfigError(f"unknown row(s) {bad}; rows: {', '.join(ROW_NAMES)}")
+    overrides = parse_overrides(args.overrides)
+    if args.time_limit is not None:
+        overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
+    say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
+    result = run_matrix(args.scenario, uavs=args.uavs or None, rows=rows, overrides=overrides or None,
+                        seed=args.seed, timeout_s=args.timeout, progress=say)
+    print("\n".join(format_table(result)))
+    good = all(r.invariants_hold and r.ok for r in result)
+    print("invariants: unsafe = lost = duplicate = 0 in every row" if good else "FAILED: see the rows above")
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump([r.as_dict() for r in result], fh, indent=1)
+    return 0 if good else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    from common.errors import ConfigError
+
+    p = argparse.ArgumentParser(prog="atm4d faults", description=__doc__.split("\n\n")[0])
+    add_args(p)
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except ConfigError as exc:
+        print(f"atm4d faults: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
