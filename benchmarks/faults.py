@@ -226,9 +226,12 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
         row.faults = res.fault_counts()
         row.problems = list(res.problems)
         row.ok = res.ok
+        by_code: dict[str, list[str]] = {}
         for o in (res.run.outcomes if res.run is not None else ()):
             if not o.admitted:
-                row.notes.insert(0, f"{o.request.uav_id} rejected: {o.reason.split(':')[0]}")
+                by_code.setdefault(o.reason.split(":")[0], []).append(o.request.uav_id)
+        if by_code:
+            row.notes.insert(0, "rejected " + "; ".join(f"{c}: {','.join(u)}" for c, u in by_code.items()))
         if res.nm_restarts:
             row.notes.append(f"NM restarted {res.nm_restarts}x, recovered version "
                              f"{(res.nm_summary.get('recovered') or {}).get('version')}")

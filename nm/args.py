@@ -43,7 +43,7 @@ def _fault_args(p: argparse.ArgumentParser, *, swarm: bool = False) -> None:
     g.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
                    help="inject faults into this process's publications, e.g. "
                         "'atm4d/**:delay=0.5..2.0,drop=0.2,dup=0.1,reorder=0.1' (repeatable; first match wins)"
-                        + ("; applied in the NM and every agent, after the scenario's [[fault]] tables" if swarm else ""))
+                        + ("; applied in the NM and every agent, ahead of the scenario's [[fault]] tables" if swarm else ""))
     g.add_argument("--fault-seed", type=int, default=None, metavar="N",
                    help="seed of the fault decisions (default: " + ("the scenario's seed)" if swarm else "0)"))
 
@@ -122,5 +122,9 @@ def add_swarm_args(p: argparse.ArgumentParser) -> None:
                    "(default: a temporary directory, removed unless something failed)")
     p.add_argument("--summary-json", default=None, metavar="FILE.json", help="write the swarm summary as JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--grant-timeout", type=float, default=None, metavar="SEC",
+                   help="the NM's grant deadline (default 2 x time limit + 15 s)")
+    p.add_argument("--on-deadline", choices=("reject", "requeue"), default="reject",
+                   help="what the NM does with an agent that misses its grant's deadline")
     _fault_args(p, swarm=True)
     add_connection_args(p, role="swarm")

@@ -341,8 +341,8 @@ def run_swarm(
     progress : callable(str), optional
         Receives progress lines (the NM's log and the launcher's own lines).
     faults : sequence of FaultSpec or spec strings
-        Transport faults (:mod:`common.faults`) applied in the NM and in every agent, after the
-        scenario's own ``[[fault]]`` tables.
+        Transport faults (:mod:`common.faults`) applied in the NM and in every agent, before the
+        scenario's own ``[[fault]]`` tables (the first matching spec applies).
     fault_seed : int, optional
         Seed of the fault decisions (default: the scenario's seed).
     chaos : sequence of Chaos
@@ -385,7 +385,8 @@ def run_swarm(
             raise ConfigError("restarting the NM needs its journal")
     from common.faults import FaultSpec, parse_fault_spec
 
-    fault_specs = tuple(sc.faults) + tuple(f if isinstance(f, FaultSpec) else parse_fault_spec(f) for f in faults)
+    # the command line's specs come first, so they take precedence over the scenario's (first match wins)
+    fault_specs = tuple(f if isinstance(f, FaultSpec) else parse_fault_spec(f) for f in faults) + tuple(sc.faults)
     fault_argv: list[str] = []
     for f in fault_specs:
         fault_argv += ["--fault", f.text()]
@@ -758,7 +759,9 @@ def cmd_swarm(args: Any) -> int:
                         out=args.out, record=args.record, listen=args.listen, connect=args.connect,
                         lease_ms=args.lease_ms, allow_remote=args.allow_remote, time_scale=args.time_scale,
                         fly=not args.no_fly, timeout_s=args.timeout, workdir=args.workdir, progress=err,
-                        faults=args.faults, fault_seed=args.fault_seed)
+                        faults=args.faults, fault_seed=args.fault_seed,
+                        nm_args=(["--on-deadline", args.on_deadline]
+                                 + (["--grant-timeout", str(args.grant_timeout)] if args.grant_timeout else [])))
     except RuntimeError as exc:
         print(f"atm4d swarm: {exc}", file=sys.stderr)
         return EXIT_FAIL
