@@ -26,7 +26,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Iterable, Sequence, Union
+from typing import Any, Callable, ClassVar, Iterable, Sequence, Union
 
 import numpy as np
 
@@ -440,6 +440,14 @@ class RecordWriter:
             if self._fsync:
                 os.fsync(self._fd)
             self.count += 1
+
+    def write_quietly(self, make: Callable[[], Record]) -> None:
+        """Build and append a record, logging instead of raising: recording is never fatal to
+        the process that records (the NM and the agents call this on their hot paths)."""
+        try:
+            self.write(make())
+        except Exception as exc:
+            logging.getLogger("atm4d.records").warning("record not written: %s", exc)
 
     def write_all(self, records: Iterable[Record]) -> None:
         for r in records:

@@ -917,12 +917,8 @@ class NmCore:
     # ------------------------------------------------------------------ records (never fatal)
 
     def _write(self, make: Callable[[], Any]) -> None:
-        if self.records is None:
-            return
-        try:
-            self.records.write(make())
-        except Exception as exc:
-            log.warning("record not written: %s", exc)
+        if self.records is not None:
+            self.records.write_quietly(make)
 
     def _record_airspace(self) -> None:
         from common.records import AirspaceRecord

@@ -456,12 +456,8 @@ class AgentCore:
     # ------------------------------------------------------------------ records (never fatal)
 
     def _write(self, make: Callable[[], Any]) -> None:
-        if self.records is None:
-            return
-        try:
-            self.records.write(make())
-        except Exception as exc:
-            log.warning("record not written: %s", exc)
+        if self.records is not None:
+            self.records.write_quietly(make)
 
     def _decision(self, text: str, level: str) -> None:
         if self.records is None:
