@@ -306,7 +306,8 @@ def parse_reading(name: str, base_vehicle: Any) -> dict[str, dict[str, Any]]:
     (``Vehicle.noise_reading``), ``horizon`` / ``until_arrival`` (``Safety.scope``),
     ``du_large`` (``Vehicle.du_max_n = 2 u_max``, so the rate limit can never bind:
     ``|u_t - u_{t-1}| <= 2 u_max``), ``du_<F>`` (``du_max_n = F``), ``sigma_x<F>`` (every entry of
-    Sigma_alpha scaled by F).
+    Sigma_alpha scaled by F), ``eta_<F>`` (``Vehicle.air_resistance = F``; ``eta_0.2`` reads the
+    paper's "eta = 0.8" as the velocity kept per second, phi = 0.8).
     """
     out: dict[str, dict[str, Any]] = {}
     if not isinstance(name, str) or not name.strip():
@@ -323,13 +324,18 @@ def parse_reading(name: str, base_vehicle: Any) -> dict[str, dict[str, Any]]:
             out.setdefault("vehicle", {})["du_max_n"] = 2.0 * float(base_vehicle.u_max_n)
         elif tok.startswith("du_"):
             out.setdefault("vehicle", {})["du_max_n"] = _reading_float(tok[3:], tok)
+        elif tok.startswith("eta_"):  # Eq. 2's air resistance; "eta_0.2" reads 0.8 as phi = retention
+            eta = _reading_float(tok[4:], tok)
+            if eta >= 1.0:
+                raise ConfigError(f"reading token {tok!r}: eta must be < 1")
+            out.setdefault("vehicle", {})["air_resistance"] = eta
         elif tok.startswith("sigma_x"):
             f = _reading_float(tok[7:], tok)
             out.setdefault("vehicle", {})["sigma_alpha_m_s2"] = [float(s) * f for s in base_vehicle.sigma_alpha_m_s2]
         else:
             raise ConfigError(
                 f"unknown reading token {tok!r} in {name!r} (known: baseline, variance, std, horizon, "
-                "until_arrival, du_large, du_<N>, sigma_x<F>)")
+                "until_arrival, du_large, du_<N>, sigma_x<F>, eta_<F>)")
     return out
 
 
@@ -1946,7 +1952,8 @@ def _report_sensitivity(s: Mapping[str, Any], links: Mapping[str, str], S: Mappi
          "Each reading changes the set-up as named: `std` = Sigma_alpha entries are standard deviations (the "
          "default reads them as variances); `until_arrival` = separation only until the earlier UAV of a pair has "
          "arrived (the default keeps it over the whole horizon); `du_large` = Delta-u = 2 u_max, i.e. no rate "
-         "limit (the default is Delta-u = 1 N); `sigma_xF` = Sigma_alpha scaled by F. Table 2 uses the "
+         "limit (the default is Delta-u = 1 N); `sigma_xF` = Sigma_alpha scaled by F; `eta_F` = air resistance F "
+         "(the default reads the paper's 0.8 as eta, so phi = 0.2; `eta_0.2` reads it as phi = 0.8). Table 2 uses the "
          "Distributed and Centralized Dodecahedron; the toy uses the order uav1..uav4.",
          "",
          "Score = mean relative error over the available metrics: |mean admitted - paper| / paper for both "
