@@ -25,7 +25,7 @@ from common.planner import free_arrival, plan_centralized, plan_distributed
 from common.types import SolveResult, SolveStatus
 from scenarios.loader import load_scenario
 
-FORMULATIONS = ("baseline", "fast")
+FORMULATIONS = ("baseline", "fast")  # (reference, candidate); --compare changes them
 
 
 @dataclass
@@ -33,8 +33,10 @@ class Tally:
     times_s: list[float] = field(default_factory=list)
     statuses: list[str] = field(default_factory=list)
     objectives: list[float] = field(default_factory=list)
+    labels: list[str] = field(default_factory=list)
 
-    def add(self, res: SolveResult, wall_s: float) -> None:
+    def add(self, res: SolveResult, wall_s: float, label: str = "") -> None:
+        self.labels.append(label)
         self.times_s.append(wall_s)
         self.statuses.append(res.status.value)
         self.objectives.append(_objective(res))
@@ -76,9 +78,10 @@ def _progress(label: str, i: int, n: int, t0: float) -> None:
 
 
 def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, label: str,
-                        count: int | None = None) -> dict[str, Tally]:
+                        count: int | None = None, forms: tuple[str, str] = FORMULATIONS) -> dict[str, Tally]:
     """UAVs of each seed's scenario request one after another (Distributed Dodecahedron)."""
-    tallies = {f: Tally() for f in FORMULATIONS}
+    ref, cand = forms
+    tallies = {f: Tally() for f in forms}
     t0 = time.perf_counter()
     for i, seed in enumerate(seeds):
         sc = load_scenario(scenario, seed=seed)
@@ -87,40 +90,41 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
         committed = []
         for req in reqs:
             results = {}
-            for f in FORMULATIONS:
+            for f in forms:
                 free_arrival.cache_clear()  # each formulation pays for its own bounds
                 res, wall = _timed(plan_distributed, req, committed, params, formulation=f)
-                tallies[f].add(res, wall)
+                tallies[f].add(res, wall, f"seed {seed} {req.uav_id} ({len(committed)} committed)")
                 results[f] = res
-            base = results["baseline"]
+            base = results[ref]
             if base.status.has_plan:
                 committed.append(base.plans[0])
-            elif results["fast"].status.has_plan and base.status is SolveStatus.TIME_LIMIT:
-                committed.append(results["fast"].plans[0])
+            elif results[cand].status.has_plan and base.status is SolveStatus.TIME_LIMIT:
+                committed.append(results[cand].plans[0])
         _progress(label, i + 1, len(seeds), t0)
     return tallies
 
 
-def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float) -> dict[str, Tally]:
+def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float,
+                         forms: tuple[str, str] = FORMULATIONS) -> dict[str, Tally]:
     """Centralized Dodecahedron with the first k UAVs of the Section 6.1 set-up."""
-    tallies = {f: Tally() for f in FORMULATIONS}
+    tallies = {f: Tally() for f in forms}
     t0 = time.perf_counter()
     jobs = [(s, k) for s in seeds for k in sizes]
     for i, (seed, k) in enumerate(jobs):
         sc = load_scenario("paper_6_1", seed=seed)
         params = sc.params.replace(planning={"time_limit_s": time_limit_s})
-        for f in FORMULATIONS:
+        for f in forms:
             free_arrival.cache_clear()
             res, wall = _timed(plan_centralized, sc.requests[:k], params, formulation=f)
-            tallies[f].add(res, wall)
+            tallies[f].add(res, wall, f"seed {seed} k={k}")
         _progress("central", i + 1, len(jobs), t0)
     return tallies
 
 
-def agreement(tallies: dict[str, Tally]) -> tuple[int, int, list[int]]:
+def agreement(tallies: dict[str, Tally]) -> tuple[int, int, list[str]]:
     """(#compared, #equal, indices that differ) over solves where both proved optimality or
     infeasibility."""
-    a, b = tallies["baseline"], tallies["fast"]
+    a, b = tallies.values()
     compared = equal = 0
     bad = []
     for i, (sa, sb) in enumerate(zip(a.statuses, b.statuses)):
@@ -131,7 +135,7 @@ def agreement(tallies: dict[str, Tally]) -> tuple[int, int, list[int]]:
             same = (sa == sb) and (np.isnan(oa) and np.isnan(ob) or oa == ob)
             equal += int(same)
             if not same:
-                bad.append(i)
+                bad.append(f"{a.labels[i]}: {oa:g} vs {ob:g}")
     return compared, equal, bad
 
 
@@ -141,11 +145,11 @@ def print_table(name: str, tallies: dict[str, Tally]) -> dict:
     print(f"\n== {name} ==")
     hdr = f"{'':10s} {'solves':>6s} {'median s':>9s} {'p95 s':>8s} {'max s':>8s} {'total s':>9s} {'infeas':>6s} {'tlimit':>6s} {'gap':>4s} {'err':>4s}"
     print(hdr)
-    for f in FORMULATIONS:
+    for f in rows:
         r = rows[f]
         print(f"{f:10s} {r['solves']:6d} {r['median_s']:9.3f} {r['p95_s']:8.3f} {r['max_s']:8.3f} {r['total_s']:9.2f} "
               f"{r['infeasible']:6d} {r['time_limit']:6d} {r['feasible_gap']:4d} {r['error']:4d}")
-    ra, rb = rows["baseline"], rows["fast"]
+    ra, rb = rows.values()
     ratio = {k: (ra[k] / rb[k] if rb[k] > 0 else float("inf")) for k in ("median_s", "p95_s", "max_s", "total_s")}
     print(f"{'ratio':10s} {'':6s} {ratio['median_s']:9.1f}x {ratio['p95_s']:7.1f}x {ratio['max_s']:7.1f}x {ratio['total_s']:8.1f}x")
     print(f"objective agreement: {eq}/{comp} decided solves equal" + (f"; DIFFER at {bad}" if bad else ""))
@@ -160,18 +164,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--central-sizes", default="2,3,4,5,6,7,8")
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
+    ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
+                    help="the two formulations to compare (default baseline,fast)")
     args = ap.parse_args(argv)
-    out: dict = {"machine": platform.platform(), "python": platform.python_version(),
+    forms = tuple(args.compare.split(","))
+    if len(forms) != 2 or len(set(forms)) != 2:
+        ap.error("--compare takes two different formulation names, e.g. baseline,fast")
+    out: dict = {"machine": platform.platform(), "python": platform.python_version(), "compare": list(forms),
                  "time_limit_s": args.time_limit, "when": time.strftime("%Y-%m-%dT%H:%M:%S")}
     if args.workload in ("table2", "all"):
-        t = workload_sequential("paper_6_1", list(range(args.seeds)), args.time_limit, "table2")
+        t = workload_sequential("paper_6_1", list(range(args.seeds)), args.time_limit, "table2", forms=forms)
         out["table2"] = print_table(f"Table-2 workload: {args.seeds} seeds x 8 UAVs, Distributed Dodecahedron", t)
     if args.workload in ("large", "all"):
-        t = workload_sequential("large_6_3_l100", [0], args.time_limit, "large")
+        t = workload_sequential("large_6_3_l100", [0], args.time_limit, "large", forms=forms)
         out["large"] = print_table("large_6_3_l100: 25 UAVs, T = 25, Distributed Dodecahedron", t)
     if args.workload in ("central", "all"):
         sizes = [int(x) for x in args.central_sizes.split(",")]
-        t = workload_centralized(list(range(args.central_seeds)), sizes, args.time_limit)
+        t = workload_centralized(list(range(args.central_seeds)), sizes, args.time_limit, forms=forms)
         out["central"] = print_table(f"Centralized Dodecahedron, sizes {sizes}, {args.central_seeds} seeds", t)
     if args.json:
         with open(args.json, "w") as fh:

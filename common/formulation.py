@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Collection, Sequence
 
 import numpy as np
 from pyscipopt import Model, quicksum
@@ -63,12 +63,26 @@ class FormulationOptions:
     arrival_search: bool = False
     free_bound: bool = False  # bound arrivals by each UAV's obstacle-free optimum (and screen with it)
     cuts: bool = True  # False: SCIP's cutting-plane separators off (same optimum, measured faster)
+    # lazy: one UAV against committed plans by constraint generation -- solve with the
+    # separation steps found violated so far (+- lazy_width steps, -1: all steps of that
+    # obstacle), re-check the plan, repeat; a relaxation's optimum that keeps clear is optimal
+    lazy: bool = False
+    lazy_width: int = 2
+    # SCIP heuristics switched off (they never change the optimum; multistart alone cost 1.4 s
+    # of a 1.6 s lone-UAV solve in benchmarks.planner)
+    heuristics_off: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
             raise ConfigError(f"FormulationOptions.big_m must be 'global' or 'tight', got {self.big_m!r}")
         if self.face_selection not in ("relax", "select"):
             raise ConfigError(f"FormulationOptions.face_selection must be 'relax' or 'select', got {self.face_selection!r}")
+        if self.lazy_width < -1:
+            raise ConfigError(f"FormulationOptions.lazy_width must be >= -1, got {self.lazy_width}")
+
+    def solver_settings(self) -> dict[str, object]:
+        """SCIP parameters this formulation adds to the base settings."""
+        return {f"heuristics/{h}/freq": -1 for h in self.heuristics_off}
 
 
 BASELINE = FormulationOptions()
@@ -264,11 +278,13 @@ def add_separation_fixed(
     poly: Polyhedron,
     params: Params,
     opts: FormulationOptions,
+    steps: Collection[int] | None = None,
 ) -> int:
     """Eq. 17h-17j: keep ``uv`` outside the polyhedron about the committed plan ``obstacle``.
 
     Rows ``sep[obs,uav,t,face]`` and ``sepsel[obs,uav,t]``, t = 1..T (t = 0 is the given
-    start, checked by the planner). Returns the number of steps that got rows.
+    start, checked by the planner), or only the ``steps`` given (constraint generation).
+    Returns the number of steps that got rows.
     """
     d_min = min_distance_m(obstacle.vehicle, uv.vehicle, params.safety)
     dist = separation_distances(obstacle.radii_m, uv.radii_m, d_min)
@@ -280,6 +296,8 @@ def add_separation_fixed(
     abs_n = np.abs(poly.normals).sum(axis=1)
     rows = 0
     for t in range(1, last + 1):
+        if steps is not None and t not in steps:
+            continue
         need = poly.offsets * dist[t] + SEP_MARGIN_M  # (n_faces,)
         # lowest value of n_k . (p - c_t) over the airspace box
         lowest = -abs_n * half - poly.normals @ c[t]
@@ -411,7 +429,12 @@ def _forbid_presence(model: Model, name: str, presence: list, any_pos_var, bound
 
 
 # The fast path: what measured faster on benchmarks.planner and keeps the optimum exact.
-FAST = FormulationOptions(name="fast", big_m="tight", prune=True, cuts=False, free_bound=True)
+FAST = FormulationOptions(name="fast", big_m="tight", prune=True, cuts=False, free_bound=True,
+                          heuristics_off=("multistart",), lazy=True)
+# The fast path without constraint generation (every separation step modelled up front),
+# kept selectable for measurement.
+FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cuts=False, free_bound=True,
+                                heuristics_off=("multistart",))
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 

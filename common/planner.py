@@ -31,6 +31,7 @@ _FORMULATIONS = {
     "baseline": fm.BASELINE,
     "fast": fm.FAST,
     "search": fm.SEARCH,
+    "fast-eager": fm.FAST_EAGER,
 }
 
 
@@ -105,7 +106,9 @@ def _build_uavs(model, reqs: Sequence[UavRequest], params: Params, opts: fm.Form
                 model.addCons(uv.b[len(uv.u)] >= 1, name=f"unreachable[{req.uav_id}]")
             # the obstacle-free optimum bounds each arrival; for a lone UAV SCIP finds that bound
             # itself faster than the extra convex solves cost (benchmarks.planner), so skip it
-            free = free_arrival(req, vehicle, params)[0] if opts.free_bound and len(reqs) > 1 else -1
+            # (a valid bound only under the 'stay' reading: a 'literal' plan may pass through early)
+            use_free = opts.free_bound and len(reqs) > 1 and params.planning.arrival == "stay"
+            free = free_arrival(req, vehicle, params)[0] if use_free else -1
             if free < 0:
                 free = earliest_arrival_bound(req, uv.reach_lo, uv.reach_hi, params)
             fm.fix_not_arrived_before(model, uv, free)
@@ -200,45 +203,53 @@ def _finish(raw, uavs, params: Params, committed: Sequence[UavPlan], variant: st
 
 @lru_cache(maxsize=4096)
 def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan | None]:
-    """Least arrival step of ``req`` with no other UAV around, and a plan achieving it.
+    """Least step from which ``req`` can stay in its target with no other UAV around, and a
+    plan achieving it.
 
-    A scan of convex, binary-free feasibility problems upward from the reachability bound
-    (exact: each probe is an SOCP that SCIP solves to proven (in)feasibility). Returns
-    ``(T + 1, None)`` if the target cannot be reached within the horizon, ``(-1, None)`` if a
-    probe hit the time limit. The result bounds the arrival step of every plan from below.
+    The lone UAV's MIQCP (arrival reading 'stay', fast formulation) solved to optimality:
+    exact, and faster than a scan of convex probes once SCIP's multistart heuristic is off.
+    Returns ``(T + 1, None)`` if the target cannot be reached within the horizon, ``(-1, None)``
+    if the solve hit the time limit. The result bounds the arrival step of every plan from below
+    under the 'stay' reading.
     """
     n = params.planning.horizon_steps
-    step = earliest_arrival_bound(req, *reach_boxes(req, vehicle, params), params)
-    poly = get_polyhedron("dodecahedron", "circumscribed")
-    while step <= n:
-        model, uv = _single_arrival_model(req, vehicle, (), params, "dodecahedron", poly, fm.FAST, step)
-        raw = solve(model, [uv.flat_controls()], time_limit_s=params.planning.time_limit_s)
-        if raw.status.has_plan:
-            return step, _plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
-        if raw.status is not SolveStatus.INFEASIBLE:
-            return -1, None
-        step += 1
-    return n + 1, None
+    if req.vehicle is not None and req.vehicle != vehicle:
+        req = dataclasses.replace(req, vehicle=vehicle)
+    stay = params if params.planning.arrival == "stay" else params.replace(planning={"arrival": "stay"})
+    model = new_model(f"free-{req.uav_id}")
+    uavs, objective = _build_uavs(model, [req], stay, fm.FAST)
+    model.setObjective(fm.quicksum(objective), "minimize")
+    raw = solve(model, [uavs[0].flat_controls()], time_limit_s=params.planning.time_limit_s,
+                cuts=fm.FAST.cuts, settings=fm.FAST.solver_settings())
+    if raw.status is SolveStatus.OPTIMAL:
+        plan = _plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), stay)
+        return plan.arrival_step, plan
+    if raw.status is SolveStatus.INFEASIBLE:
+        return n + 1, None
+    return -1, None
+
+
+def separation_violations(plan: UavPlan, obstacle: UavPlan, poly, params: Params, margin_m: float) -> np.ndarray:
+    """Steps t >= 1 (where separation applies) at which ``plan`` is inside the polyhedron
+    about ``obstacle`` grown by ``margin_m`` (``poly`` None: the exact sphere)."""
+    d_min = min_distance_m(obstacle.vehicle, plan.vehicle, params.safety)
+    offsets = np.ones(1) if poly is None else poly.offsets
+    need = np.outer(obstacle.radii_m + plan.radii_m + d_min, offsets) + margin_m
+    diff = plan.positions_m - obstacle.positions_m  # (T+1, 3)
+    if poly is None:
+        ok = np.linalg.norm(diff, axis=1) >= need[:, 0]
+    else:
+        ok = np.any(diff @ poly.normals.T >= need, axis=1)
+    last = plan.horizon_steps
+    if params.safety.scope == "until_arrival":
+        last = min(last, obstacle.arrival_step, plan.arrival_step)
+    return np.nonzero(~ok[1 : last + 1])[0] + 1
 
 
 def polyhedron_clear(plan: UavPlan, others: Sequence[UavPlan], poly, params: Params) -> bool:
     """True if ``plan`` lies outside the polyhedron about every plan in ``others`` at every
     step (t >= 1) where separation applies -- i.e. it satisfies Eq. 17h-17j as it is."""
-    for obs in others:
-        d_min = min_distance_m(obs.vehicle, plan.vehicle, params.safety)
-        offsets = np.ones(1) if poly is None else poly.offsets
-        need = np.outer(obs.radii_m + plan.radii_m + d_min, offsets) + 2 * fm.SEP_MARGIN_M
-        diff = plan.positions_m - obs.positions_m  # (T+1, 3)
-        if poly is None:  # the exact sphere (variant "optimum")
-            ok = np.linalg.norm(diff, axis=1) >= need[:, 0]
-        else:
-            ok = np.any(diff @ poly.normals.T >= need, axis=1)
-        last = plan.horizon_steps
-        if params.safety.scope == "until_arrival":
-            last = min(last, obs.arrival_step, plan.arrival_step)
-        if not np.all(ok[1 : last + 1]):
-            return False
-    return True
+    return all(len(separation_violations(plan, obs, poly, params, 2 * fm.SEP_MARGIN_M)) == 0 for obs in others)
 
 
 def _single_arrival_model(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Params, variant: str,
@@ -300,7 +311,8 @@ def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], p
             timed_out = True
             return None
         model, uv = _single_arrival_model(req, vehicle, committed, params, variant, poly, opts, arrival)
-        raw = solve(model, [uv.flat_controls()], time_limit_s=left, cuts=opts.cuts)
+        raw = solve(model, [uv.flat_controls()], time_limit_s=left, cuts=opts.cuts,
+                    settings=opts.solver_settings())
         stats["solve_time_s"] += raw.solve_time_s
         stats["nodes"] += raw.nodes
         stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
@@ -356,6 +368,93 @@ class _ProbeError(Exception):
     pass
 
 
+def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
+                      poly, opts: fm.FormulationOptions) -> SolveResult:
+    """Distributed Dodecahedron / Bound for one UAV by constraint generation (exact).
+
+    Start from the obstacle-free optimum; while the current plan enters the polyhedron about a
+    committed plan at steps not yet modelled, add those steps (and ``opts.lazy_width`` steps
+    either side) and re-solve the MIQCP with only the modelled steps. Each model is a
+    relaxation of Eq. 17, so its optimal arrival bounds the true one from below (and is fixed
+    as a bound in the next model), its infeasibility proves Eq. 17 infeasible, and an optimal
+    plan that keeps clear at every step is optimal for Eq. 17.
+    """
+    vehicle = req.vehicle or params.vehicle
+    n = params.planning.horizon_steps
+    budget = params.planning.time_limit_s
+    t_start = time.perf_counter()
+    stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
+    # SCIP's presolve refutes most infeasible requests on the full model at once (measured:
+    # median 15 ms); generating constraints for them would take several rounds
+    model, uavs, objective = _joint_model([req], committed, params, variant, poly, opts)
+    model.setObjective(fm.quicksum(objective), "minimize")
+    refuted = _presolve_refutes(model)
+    del model, uavs, objective
+    if refuted:
+        return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve", **stats)
+    free, plan = free_arrival(req, vehicle, params)
+    if free > n:
+        return SolveResult(SolveStatus.INFEASIBLE, message="target not reachable within the horizon", **stats)
+    if free < 0:
+        return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+    lower = free
+    active: list[set[int]] = [set() for _ in committed]
+    rounds = 0
+    raw = uavs = None
+    while True:
+        grew = False
+        for i, obs in enumerate(committed):
+            bad = set(int(t) for t in separation_violations(plan, obs, poly, params, fm.SEP_MARGIN_M - 1e-7))
+            new = bad - active[i]
+            if not new:
+                continue
+            grew = True
+            if opts.lazy_width < 0:
+                active[i].update(range(1, n + 1))
+            else:
+                w = opts.lazy_width
+                active[i].update(s for t in new for s in range(max(1, t - w), min(n, t + w) + 1))
+        if not grew:
+            break
+        left = budget - (time.perf_counter() - t_start)
+        if left <= 0:
+            return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+        rounds += 1
+        model = new_model(f"{variant}-lazy-{req.uav_id}-{rounds}")
+        uavs, objective = _build_uavs(model, [req], params, opts)
+        fm.fix_not_arrived_before(model, uavs[0], lower)
+        for i, obs in enumerate(committed):
+            if active[i]:
+                fm.add_separation_fixed(model, uavs[0], obs, poly, params, opts, steps=active[i])
+        model.setObjective(fm.quicksum(objective), "minimize")
+        raw = solve(model, [uavs[0].flat_controls()], time_limit_s=left, cuts=opts.cuts,
+                    settings=opts.solver_settings())
+        stats["solve_time_s"] += raw.solve_time_s
+        stats["nodes"] += raw.nodes
+        stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
+        stats["n_constraints"] = max(stats["n_constraints"], raw.n_constraints)
+        del model
+        if raw.status is not SolveStatus.OPTIMAL:
+            if raw.status is SolveStatus.FEASIBLE:
+                # a relaxation's incumbent: a plan of Eq. 17 only if it happens to keep clear
+                plan = _plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
+                if polyhedron_clear(plan, committed, poly, params):
+                    return _finish(raw, uavs, params, committed, variant)
+                return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+            return SolveResult(raw.status, message=raw.message, **stats)
+        plan = _plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
+        lower = max(lower, plan.arrival_step)
+    msg = f"constraint generation: {rounds} round(s), {sum(map(len, active))} separation steps modelled"
+    if raw is None:  # the obstacle-free optimum keeps clear: nothing can arrive earlier
+        if _validate([plan], params, committed, variant, [req]):
+            return SolveResult(SolveStatus.ERROR, message="obstacle-free plan failed independent validation", **stats)
+        obj = float(max(plan.arrival_step - 1, 0))
+        return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(plan,),
+                           message="obstacle-free optimum is clear", **stats)
+    res = _finish(raw, uavs, params, committed, variant)
+    return dataclasses.replace(res, message=res.message or msg, **{k: v for k, v in stats.items()})
+
+
 def plan_distributed(
     request: UavRequest,
     committed: Sequence[UavPlan],
@@ -395,6 +494,21 @@ def plan_distributed(
         poly = get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
         t0 = time.perf_counter()
         res = _plan_single_arrival_search(request, committed, params, variant, poly, opts)
+        return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
+    if opts.lazy and committed and variant != "optimum":
+        _check_variant(variant, polyhedron)
+        if any(p.uav_id == request.uav_id for p in committed):
+            raise ConfigError(f"UAV {request.uav_id} is already among the committed plans")
+        conflicts = _start_conflicts([request], params, committed)
+        if conflicts:
+            return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
+        for p in committed:
+            if p.horizon_steps != params.planning.horizon_steps:
+                raise ConfigError(f"committed plan {p.uav_id} has horizon {p.horizon_steps}, "
+                                  f"expected {params.planning.horizon_steps}")
+        poly = get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
+        t0 = time.perf_counter()
+        res = _plan_single_lazy(request, committed, params, variant, poly, opts)
         return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
     return plan_centralized([request], params, committed=committed, variant=variant,
                             polyhedron=polyhedron, formulation=formulation)
@@ -516,7 +630,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     start = _warm_start(uavs, hints) if hints else None
 
     raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=params.planning.time_limit_s,
-                warm_start=start, cuts=opts.cuts)
+                warm_start=start, cuts=opts.cuts, settings=opts.solver_settings())
     return _finish(raw, uavs, params, committed, variant)
 
 

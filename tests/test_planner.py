@@ -56,7 +56,7 @@ def _registered(name: str) -> bool:
 
 
 # further exact formulations registered by the planner are held to the same single-UAV answers
-SINGLE_UAV_FORMULATIONS = FORMULATIONS + tuple(f for f in ("search",) if _registered(f))
+SINGLE_UAV_FORMULATIONS = FORMULATIONS + tuple(f for f in ("search", "fast-eager") if _registered(f))
 VARIANTS = ("bound", "optimum", "dodecahedron")
 
 
@@ -328,6 +328,30 @@ def test_baseline_and_fast_give_the_same_objective(variant):
             assert res.objective == pytest.approx(getter(variant, "baseline").objective, abs=1e-6), (variant, what, extra)
             against = [] if getter is first_plan else [committed_a()]
             assert check_plans(list(res.plans), CROSS, against=against, separation=variant != "bound") == []
+
+
+def test_constraint_generation_matches_the_literal_formulation_against_many_obstacles():
+    """Constraint generation (the fast path's separation steps added only where the current plan
+    violates them) must end
+    with the literal formulation's optimum, or its proof of infeasibility, for every UAV of a
+    Section 6.1 instance planned against the same committed set -- and it must actually have
+    generated constraints somewhere (the obstacle-free optimum is not always clear)."""
+    sc = load_scenario("paper_6_1", seed=19)  # uav2's obstacle-free optimum meets uav1
+    params = sc.params.replace(planning={"time_limit_s": TIME_LIMIT_S})
+    committed, rounds = [], 0
+    for req in sc.requests[:5]:
+        base = plan_distributed(req, committed, params, formulation="baseline")
+        lazy = plan_distributed(req, committed, params, formulation="fast")
+        assert base.status in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE), (req.uav_id, base.message)
+        assert lazy.status is base.status, (req.uav_id, lazy.status, lazy.message)
+        if base.status is SolveStatus.OPTIMAL:
+            assert lazy.plans[0].arrival_step == base.plans[0].arrival_step, req.uav_id
+            assert lazy.objective == pytest.approx(base.objective, abs=1e-6)
+            assert check_plans(list(lazy.plans), params, against=committed) == []
+            committed.append(base.plans[0])
+        if "constraint generation" in lazy.message:
+            rounds += int(lazy.message.split(":")[1].split("round")[0])
+    assert len(committed) >= 2 and rounds >= 1, (len(committed), rounds)
 
 
 # --------------------------------------------------------------------------- Monte Carlo on the toy
