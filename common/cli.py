@@ -111,7 +111,7 @@ def _args_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="runs/reproduce", metavar="DIR", help="data directory (default runs/reproduce)")
     p.add_argument("--uavs", type=int, default=None, metavar="K", help="use only the first K UAVs of each instance")
     p.add_argument("--approaches", default=None, help="table2/fig5 subset of DD,CD,DB,CB (default all)")
-    p.add_argument("--readings", default=None, help="sensitivity readings, comma separated (e.g. baseline,du_large+std)")
+    p.add_argument("--readings", default=None, help="sensitivity readings, comma separated, each optionally @N simulations (e.g. baseline@100,du_large+std)")
     p.add_argument("--mc-runs", type=int, default=None, help="toy Monte Carlo runs (default 100000)")
     p.add_argument("--formulation", default="fast", help="planner formulation (default fast)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",

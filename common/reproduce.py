@@ -884,6 +884,7 @@ class Config:
     uavs: int | None = None
     approaches: tuple[str, ...] = ("DD", "CD", "DB", "CB")
     readings: tuple[str, ...] = DEFAULT_READINGS
+    reading_sims: dict = field(default_factory=dict)  # reading -> simulations (``--readings r@N``)
     mc_runs: int = DEFAULT_MC_RUNS
     formulation: str = "fast"
     sets: dict = field(default_factory=dict)
@@ -896,7 +897,7 @@ class Config:
     def describe(self) -> dict[str, Any]:
         return {"sims": self.sims, "seed": self.seed, "time_limit_s": self.time_limit_s, "jobs": self.jobs,
                 "uavs": self.uavs, "approaches": list(self.approaches), "readings": list(self.readings),
-                "mc_runs": self.mc_runs, "formulation": self.formulation, "sets": self.sets}
+                "reading_sims": dict(self.reading_sims), "mc_runs": self.mc_runs, "formulation": self.formulation, "sets": self.sets}
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
@@ -927,12 +928,22 @@ def config_from_args(args: argparse.Namespace) -> Config:
     for a in approaches:
         if a not in APPROACHES:
             raise ConfigError(f"--approaches: unknown approach {a!r} (known: {', '.join(APPROACHES)})")
-    readings = tuple(r.strip() for r in (getattr(args, "readings", None) or ",".join(DEFAULT_READINGS)).split(",")
-                     if r.strip())
+    entries = tuple(r.strip() for r in (getattr(args, "readings", None) or ",".join(DEFAULT_READINGS)).split(",")
+                    if r.strip())
     from .params import Vehicle
 
-    for r in readings:
+    readings, reading_sims = [], {}
+    for entry in entries:
+        r, at, n = entry.partition("@")
         parse_reading(r, Vehicle())
+        if at:  # "reading@N": N simulations for this reading instead of --sims
+            if not n.isdigit() or int(n) < 1:
+                raise ConfigError(f"--readings: {entry!r}: the count after '@' must be an integer >= 1")
+            reading_sims[r] = int(n)
+        if r in readings:
+            raise ConfigError(f"--readings: {r!r} is listed twice")
+        readings.append(r)
+    readings = tuple(readings)
     mc_runs = positive_int("mc-runs", getattr(args, "mc_runs", None)) or DEFAULT_MC_RUNS
     formulation = getattr(args, "formulation", None) or "fast"
     formulation_options(formulation)
@@ -940,7 +951,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
     docs = getattr(args, "docs", None)
     return Config(out=Path(getattr(args, "out", None) or "runs/reproduce"), sims=sims, seed=seed,
                   time_limit_s=float(tl), jobs=jobs, uavs=uavs, approaches=approaches, readings=readings,
-                  mc_runs=mc_runs, formulation=formulation, sets=sets,
+                  reading_sims=reading_sims, mc_runs=mc_runs, formulation=formulation, sets=sets,
                   docs=Path(docs) if docs else None)
 
 
@@ -1545,7 +1556,8 @@ def exp_sensitivity(cfg: Config) -> tuple[dict, RunStats]:
     all_tasks: list[Task] = []
     for reading in cfg.readings:
         extra = parse_reading(reading, base_vehicle)
-        t2 = admission_tasks("sensitivity", TABLE2_SCENARIO, cfg, SENSITIVITY_APPROACHES, extra=extra, uavs=cfg.uavs)
+        rcfg = dataclasses.replace(cfg, sims=cfg.reading_sims.get(reading, cfg.sims))
+        t2 = admission_tasks("sensitivity", TABLE2_SCENARIO, rcfg, SENSITIVITY_APPROACHES, extra=extra, uavs=cfg.uavs)
         roles = toy_tasks("sensitivity", cfg, extra, random_order=False)
         plan.append((reading, extra, t2, roles))
         all_tasks += t2 + _toy_task_list(roles)
@@ -1973,12 +1985,13 @@ def _report_sensitivity(s: Mapping[str, Any], links: Mapping[str, str], S: Mappi
             tl = x["stops"]["time_limit"]
             return f"{x['mean']:.2f} {_ci_text(x['ci95'])}" + (f", {tl} time-limit stops" if tl else "")
         lone = (r.get("lone_arrival_steps") or {})
-        rows.append([f"`{r['reading']}`", _num(r["score"]["score"], ".3f"), mean_ci("DD"), mean_ci("CD"),
+        n_sims = max((x.get("n_sims", 0) for x in a.values()), default=0)
+        rows.append([f"`{r['reading']}`", _num(r["score"]["score"], ".3f"), str(n_sims), mean_ci("DD"), mean_ci("CD"),
                      " / ".join(_num(cases.get(k, {}).get("saving_dist_s"), "g") for k in (2, 3, 4)),
                      f"{m['value_s']:g} ({m['approach']}, {m['convention']})" if m else "-",
                      ", ".join("inf" if v is None else str(v) for v in lone.values()),
                      ", ".join(r["score"]["missing"]) or "-"])
-    L += _md_table(["reading", "score", "DD mean admitted (paper 5.91)", "CD mean admitted (paper 7.79)",
+    L += _md_table(["reading", "score", "Table-2 sims", "DD mean admitted (paper 5.91)", "CD mean admitted (paper 7.79)",
                     "toy savings k=2/3/4 (paper 1/2/3)", "toy 4-UAV total (paper 62)", "lone toy steps",
                     "missing metrics"], rows) + [""]
     if s["ranking"]:

@@ -60,24 +60,32 @@ def fig6(out) -> dict:
 @pytest.fixture(scope="module")
 def sensitivity(out, toy) -> dict:
     assert main(["reproduce", "sensitivity", "--out", str(out), "--sims", "1", "--seed", "3",
-                 "--readings", "baseline,std+until_arrival", *TOY_ARGS[:-2]]) == 0
+                 "--readings", "baseline@2,std+until_arrival", *TOY_ARGS[:-2]]) == 0
     return _summary(out, "sensitivity")
 
 
 class CountSolves:
-    """Counts planner solves (plan_distributed goes through plan_centralized)."""
+    """Counts the planner calls the experiments make (plan_distributed / plan_centralized; calls
+    nested inside another planner call are not counted)."""
 
     def __init__(self, monkeypatch) -> None:
         from common import planner
 
         self.n = 0
-        real = planner.plan_centralized
+        self.depth = 0
 
-        def counting(*a, **k):
-            self.n += 1
-            return real(*a, **k)
+        def counted(real):
+            def wrapper(*a, **k):
+                self.n += self.depth == 0
+                self.depth += 1
+                try:
+                    return real(*a, **k)
+                finally:
+                    self.depth -= 1
+            return wrapper
 
-        monkeypatch.setattr(planner, "plan_centralized", counting)
+        monkeypatch.setattr(planner, "plan_centralized", counted(planner.plan_centralized))
+        monkeypatch.setattr(planner, "plan_distributed", counted(planner.plan_distributed))
 
 
 # --------------------------------------------------------------------------- pure helpers
@@ -134,6 +142,8 @@ def test_parse_reading():
 @pytest.mark.parametrize("argv,fragment", [
     (["--sims", "0"], "--sims"),
     (["--readings", "baseline,teleport"], "teleport"),
+    (["--readings", "baseline@0"], "baseline@0"),
+    (["--readings", "std,std@3"], "twice"),
     (["--approaches", "DD,XX"], "XX"),
     (["--time-limit", "-1"], "--time-limit"),
     (["--set", "planning.bogus=1"], "bogus"),
@@ -291,6 +301,9 @@ def test_fig6_reduced(fig6):
 def test_sensitivity_reduced(out, sensitivity):
     rows = {r["reading"]: r for r in sensitivity["readings"]}
     assert set(rows) == {"baseline", "std+until_arrival"}
+    # "baseline@2": that reading ran 2 simulations, the other one --sims 1
+    assert {a["n_sims"] for a in rows["baseline"]["table2"]["approaches"].values()} == {2}
+    assert {a["n_sims"] for a in rows["std+until_arrival"]["table2"]["approaches"].values()} == {1}
     assert rows["std+until_arrival"]["toy"]["params"]["vehicle"]["noise_reading"] == "std"
     assert rows["std+until_arrival"]["table2"]["params"]["safety"]["scope"] == "until_arrival"
     assert rows["baseline"]["table2"]["params"]["vehicle"]["noise_reading"] == "variance"
