@@ -68,6 +68,7 @@ class FormulationOptions:
     # obstacle), re-check the plan, repeat; a relaxation's optimum that keeps clear is optimal
     lazy: bool = False
     lazy_width: int = 2
+    lazy_joint: bool = False  # the same for joint (centralized) problems
     # SCIP heuristics switched off (they never change the optimum; multistart alone cost 1.4 s
     # of a 1.6 s lone-UAV solve in benchmarks.planner)
     heuristics_off: tuple[str, ...] = ()
@@ -338,8 +339,10 @@ def add_separation_pair(
     poly: Polyhedron,
     params: Params,
     opts: FormulationOptions,
+    steps: Collection[int] | None = None,
 ) -> int:
-    """Eq. 18i-18k for two planned UAVs: ``uj`` outside the polyhedron about ``ui`` at every t."""
+    """Eq. 18i-18k for two planned UAVs: ``uj`` outside the polyhedron about ``ui`` at every t
+    (or only at the ``steps`` given: constraint generation)."""
     d_min = min_distance_m(ui.vehicle, uj.vehicle, params.safety)
     dist = separation_distances(ui.radii_m, uj.radii_m, d_min)
     edge = params.airspace.edge_m
@@ -347,6 +350,8 @@ def add_separation_pair(
     m_global = float(poly.offsets.max() * dist.max() + SEP_MARGIN_M + math.sqrt(3.0) * edge)
     rows = 0
     for t in range(1, len(ui.u) + 1):
+        if steps is not None and t not in steps:
+            continue
         need = poly.offsets * dist[t] + SEP_MARGIN_M
         faces = range(poly.n_faces)
         if opts.prune and ui.reach_lo is not None and uj.reach_lo is not None:
@@ -430,7 +435,7 @@ def _forbid_presence(model: Model, name: str, presence: list, any_pos_var, bound
 
 # The fast path: what measured faster on benchmarks.planner and keeps the optimum exact.
 FAST = FormulationOptions(name="fast", big_m="tight", prune=True, cuts=False, free_bound=True,
-                          heuristics_off=("multistart",), lazy=True)
+                          heuristics_off=("multistart",), lazy=True, lazy_joint=True)
 # The fast path without constraint generation (every separation step modelled up front),
 # kept selectable for measurement.
 FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cuts=False, free_bound=True,

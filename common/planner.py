@@ -8,6 +8,7 @@ plan that fails the check becomes a ``SolveStatus.ERROR`` result without plans.
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from functools import lru_cache
 from typing import Callable, Sequence
@@ -617,9 +618,6 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         screened = _screen_free_plans(requests, committed, params, variant, poly)
         if screened is not None:
             return screened
-    model, uavs, objective = _joint_model(requests, committed, params, variant, poly, opts)
-    model.setObjective(fm.quicksum(objective), "minimize")
-
     hints = {p.uav_id: p for p in warm_start}
     missing = [r for r in requests if r.uav_id not in hints]
     if missing and opts.prune and len(requests) > 1:
@@ -627,11 +625,123 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         known = [hints[r.uav_id] for r in requests if r.uav_id in hints]
         for plan in _sequential_plans(missing, list(committed) + known, params, variant, polyhedron):
             hints[plan.uav_id] = plan
+    if opts.lazy_joint and joint and variant != "optimum":
+        return _plan_joint_lazy(requests, committed, params, variant, poly, opts, hints)
+
+    model, uavs, objective = _joint_model(requests, committed, params, variant, poly, opts)
+    model.setObjective(fm.quicksum(objective), "minimize")
     start = _warm_start(uavs, hints) if hints else None
 
     raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=params.planning.time_limit_s,
                 warm_start=start, cuts=opts.cuts, settings=opts.solver_settings())
     return _finish(raw, uavs, params, committed, variant)
+
+
+def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
+                     poly, opts: fm.FormulationOptions, hints: dict) -> SolveResult:
+    """Centralized Dodecahedron / Bound by constraint generation (exact).
+
+    As :func:`_plan_single_lazy`, over pairs of planned UAVs and (UAV, committed plan) pairs:
+    start from the obstacle-free optima, model only the separation steps found violated so far
+    (+- ``opts.lazy_width``), re-solve with the aggregate objective bounded below by the last
+    relaxation's optimum and with the one-by-one plans (feasible for the full problem) as the
+    incumbent, until the optimum keeps clear everywhere.
+    """
+    n = params.planning.horizon_steps
+    budget = params.planning.time_limit_s
+    t_start = time.perf_counter()
+    frees = [free_arrival(r, r.vehicle or params.vehicle, params) for r in requests]
+    if any(step > n for step, _ in frees):
+        return SolveResult(SolveStatus.INFEASIBLE, message="a target is not reachable within the horizon")
+    if any(plan is None for _, plan in frees):
+        return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+    plans = [plan for _, plan in frees]
+    lower = float(sum(max(p.arrival_step - 1, 0) for p in plans))
+    k = len(requests)
+    obs_steps = {(i, j): set() for i in range(k) for j in range(len(committed))}
+    pair_steps = {(a, b): set() for a in range(k) for b in range(a + 1, k)}
+    incumbent = [hints.get(r.uav_id) for r in requests]
+    have_incumbent = all(p is not None for p in incumbent)
+    margin = fm.SEP_MARGIN_M - 1e-7
+
+    def widen(active: set, bad) -> bool:
+        new = set(int(t) for t in bad) - active
+        if not new:
+            return False
+        if opts.lazy_width < 0:
+            active.update(range(1, n + 1))
+        else:
+            w = opts.lazy_width
+            active.update(s for t in new for s in range(max(1, t - w), min(n, t + w) + 1))
+        return True
+
+    rounds, raw, uavs = 0, None, None
+    stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
+    while True:
+        grew = False
+        for (i, j), active in obs_steps.items():
+            grew |= widen(active, separation_violations(plans[i], committed[j], poly, params, margin))
+        for (a, b), active in pair_steps.items():
+            grew |= widen(active, separation_violations(plans[b], plans[a], poly, params, margin))
+        if not grew:
+            break
+        left = budget - (time.perf_counter() - t_start)
+        if left <= 0:
+            raw = None
+            break
+        rounds += 1
+        model = new_model(f"{variant}-lazy-{k}-{rounds}")
+        uavs, objective = _build_uavs(model, requests, params, opts)
+        for (i, j), active in obs_steps.items():
+            if active:
+                fm.add_separation_fixed(model, uavs[i], committed[j], poly, params, opts, steps=active)
+        for (a, b), active in pair_steps.items():
+            if active:
+                fm.add_separation_pair(model, uavs[a], uavs[b], poly, params, opts, steps=active)
+        model.addCons(fm.quicksum(objective) >= lower, name="relaxation_bound")
+        model.setObjective(fm.quicksum(objective), "minimize")
+        start = _warm_start(uavs, hints) if have_incumbent else None
+        raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left, warm_start=start,
+                    cuts=opts.cuts, settings=opts.solver_settings())
+        stats["solve_time_s"] += raw.solve_time_s
+        stats["nodes"] += raw.nodes
+        stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
+        stats["n_constraints"] = max(stats["n_constraints"], raw.n_constraints)
+        del model
+        if raw.status is not SolveStatus.OPTIMAL:
+            break
+        plans = [_plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
+        lower = max(lower, float(round(raw.objective)))
+    msg = f"constraint generation: {rounds} round(s), " \
+          f"{sum(map(len, obs_steps.values())) + sum(map(len, pair_steps.values()))} separation steps modelled"
+    if raw is None and rounds == 0:  # the obstacle-free optima keep clear of everything
+        if _validate(plans, params, committed, variant):
+            return SolveResult(SolveStatus.ERROR, message="obstacle-free plans failed independent validation")
+        return SolveResult(SolveStatus.OPTIMAL, objective=lower, dual_bound=lower, gap=0.0, plans=tuple(plans),
+                           message="obstacle-free optima are clear")
+    if raw is not None and raw.status is SolveStatus.OPTIMAL:
+        res = _finish(raw, uavs, params, committed, variant)
+        return dataclasses.replace(res, message=res.message or msg, **stats)
+    if raw is not None and raw.status in (SolveStatus.INFEASIBLE, SolveStatus.ERROR):
+        return SolveResult(raw.status, message=raw.message, **stats)
+    # stopped at the time limit: the relaxation's incumbent counts only if it keeps clear;
+    # otherwise the one-by-one plans are a plan of the full problem
+    dual = lower if raw is None or math.isnan(raw.dual_bound) else max(lower, raw.dual_bound)
+    if raw is not None and raw.status is SolveStatus.FEASIBLE:
+        cand = [_plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
+        if _all_clear(cand, committed, poly, params):
+            res = _finish(raw, uavs, params, committed, variant)
+            return dataclasses.replace(res, dual_bound=dual, **{x: y for x, y in stats.items() if x != "solve_time_s"})
+    if have_incumbent and not _validate(incumbent, params, committed, variant):
+        obj = float(sum(max(p.arrival_step - 1, 0) for p in incumbent))
+        gap = (obj - dual) / max(obj, 1e-9)
+        return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual, gap=max(gap, 0.0),
+                           plans=tuple(incumbent), message="stopped at the time limit with a plan", **stats)
+    return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+
+
+def _all_clear(plans: Sequence[UavPlan], committed: Sequence[UavPlan], poly, params: Params) -> bool:
+    return all(polyhedron_clear(p, list(committed) + list(plans[:i]), poly, params) for i, p in enumerate(plans))
 
 
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,

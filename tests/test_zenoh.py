@@ -13,7 +13,7 @@ import pytest
 from common import protocol as P
 from common.errors import ConfigError
 from common.params import Params
-from common.types import UavRequest
+from common.types import SolveStatus, UavRequest
 from common.zenoh_transport import (
     ZenohTransport,
     add_connection_args,
@@ -171,30 +171,39 @@ def test_process_with_subscriptions_exits_promptly() -> None:
 
 
 def test_callbacks_are_not_stalled_by_a_solve(pair) -> None:
-    """A SCIP solve (optimizeNogil in the planner) in a worker thread leaves callbacks running."""
+    """A SCIP solve (optimizeNogil in the planner) in a worker thread leaves callbacks running:
+    no telemetry message waits anywhere near as long as the solve takes (a solve holding the GIL
+    would delay some message by about its whole length). Relative, so a loaded machine that
+    slows both does not fail it."""
     from common.planner import plan_distributed
+    from scenarios.loader import load_scenario
 
     router, client = pair
-    params = Params().replace(airspace={"edge_m": 40.0})
+    sc = load_scenario("paper_6_1", seed=19)  # uav2 against uav1: a solve of about a second
+    params = sc.params
+    first = plan_distributed(sc.requests[0], [], params)
+    assert first.status is SolveStatus.OPTIMAL
     stamps: list[float] = []
     router.subscribe("atm4d/telemetry/x", lambda k, p: stamps.append(time.monotonic()))
     done = threading.Event()
+    solve_s: list[float] = []
 
     def solve() -> None:
         try:
-            plan_distributed(UavRequest("b", (-20, 14, -14, 0, 0, 0), (20, 14, -14)), [], params)
-            plan_distributed(UavRequest("c", (20, 0, 14, 0, 0, 0), (-20, 0, 14)), [], params)
+            res = plan_distributed(sc.requests[1], [first.plans[0]], params)
+            solve_s.append(res.solve_time_s)
         finally:
             done.set()
 
     th = threading.Thread(target=solve)
     th.start()
     sent = []
-    while not done.is_set() and len(sent) < 400:
+    while not done.is_set() and len(sent) < 2000:
         sent.append(time.monotonic())
         client.publish("atm4d/telemetry/x", b"t")
         time.sleep(0.005)
     th.join(60)
+    assert solve_s and solve_s[0] >= 0.3, solve_s  # long enough for a stall to show
     assert wait_for(lambda: len(stamps) >= len(sent), 5)
     lags = [r - s for s, r in zip(sent, stamps)]
-    assert max(lags) < 0.1, max(lags)
+    assert max(lags) < 0.25 * solve_s[0], (max(lags), solve_s[0])
