@@ -1231,6 +1231,7 @@ def summarize_toy(store: Store, roles: Mapping[str, Any], mc_task: Task | None) 
         if mc is not None:
             out["montecarlo"] = mc
             out["montecarlo_key"] = mc_task.key
+            out["montecarlo_k"] = mc_task.spec["source"].get("uavs")
     recs = list(store.records(_toy_task_list(roles) + ([mc_task] if mc_task is not None else [])).values())
     total = sum(float(r["wall_time_s"]) for r in recs)
     out["code_versions"] = code_versions(recs)
@@ -1506,14 +1507,16 @@ def exp_fig6(cfg: Config) -> tuple[dict, RunStats]:
 
 
 def _mc_task(home: str, cfg: Config, roles: Mapping[str, Any], store: Store) -> Task | None:
-    if not roles["cent"]:
-        return None
-    k = max(roles["cent"])
-    src = roles["cent"][k]
-    rec = store.load(src.key)
-    if rec is None or rec["result"]["aggregate_flying_time_s"] is None:
-        return None
-    return Task(home, {"kind": "montecarlo", "source": src.spec, "runs": cfg.mc_runs, "seed": cfg.seed})
+    # the largest toy case with a centralized plan (the paper's Fig. 4 uses all 4 UAVs; under
+    # some readings only fewer fit)
+    for k in sorted(roles["cent"], reverse=True):
+        if k < 2:
+            break
+        src = roles["cent"][k]
+        rec = store.load(src.key)
+        if rec is not None and rec["result"]["aggregate_flying_time_s"] is not None:
+            return Task(home, {"kind": "montecarlo", "source": src.spec, "runs": cfg.mc_runs, "seed": cfg.seed})
+    return None
 
 
 def exp_toy(cfg: Config) -> tuple[dict, RunStats]:
@@ -1863,7 +1866,11 @@ def _report_toy(s: Mapping[str, Any], links: Mapping[str, str], S: Mapping[str, 
         L += ["Table 1: no centralized plan with several UAVs was found (see the aggregates above).", ""]
     mc = s.get("montecarlo")
     if mc:
-        L += [f"Monte Carlo of the centralized plan: {mc['runs']} runs (seed {mc['seed']}), scope {mc['scope']}: "
+        k_mc = s.get("montecarlo_k")
+        which = f"the {k_mc}-UAV centralized plan" if k_mc else "the centralized plan"
+        if k_mc and k_mc != 4:
+            which += " (the largest toy case with a centralized plan; the paper's Fig. 4 uses 4 UAVs)"
+        L += [f"Monte Carlo of {which}: {mc['runs']} runs (seed {mc['seed']}), scope {mc['scope']}: "
               f"{mc['total_collisions']} collisions, minimum distance {mc['overall_min_distance_m']:.2f} m "
               f"(paper {PAPER['mc_min_m']} m), PDF peaks at {', '.join(f'{p:.1f}' for p in mc['pdf_peaks_m'])} m "
               f"(paper ~14 and ~18 m); fraction of UAV samples outside their 1-eps sphere "
@@ -1876,7 +1883,7 @@ def _report_toy(s: Mapping[str, Any], links: Mapping[str, str], S: Mapping[str, 
                           for p in mc["pairs"]]), ""]
         L += [f"![{n}]({links[n]})" for n in ("toy_mc_pdf.png", "toy_mc_pdf_pairs.png") if n in links] + [""]
     else:
-        L += ["Monte Carlo: not run (no centralized plan of the largest case).", ""]
+        L += ["Monte Carlo: not run (no centralized toy plan with 2 or more UAVs).", ""]
     return L
 
 

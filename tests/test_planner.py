@@ -322,6 +322,8 @@ def test_baseline_and_fast_give_the_same_objective(variant):
         fast = _optimal(getter(variant, "fast"), f"{what} fast")
         assert base.objective == pytest.approx(fast.objective, abs=1e-6), (variant, what)
         assert sum(p.arrival_step for p in base.plans) == sum(p.arrival_step for p in fast.plans), (variant, what)
+        if what != "A alone" and variant != "optimum":  # the crossing plans meet: steps were generated
+            assert "constraint generation: 1 round(s)" in fast.message, (variant, what, fast.message)
     for extra in SINGLE_UAV_FORMULATIONS[len(FORMULATIONS):]:  # single-UAV formulations: distributed only
         for getter, what in ((first_plan, "A alone"), (second_plan, "B against A")):
             res = _optimal(getter(variant, extra), f"{what} {extra}")

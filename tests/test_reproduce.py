@@ -273,6 +273,7 @@ def test_toy_reduced(out, toy):
         t1 = toy["table1"]
         assert t1["k"] == 2 and len(t1["pairs"]) == 1 and t1["pairs"][0]["min_m"] > 2.0
         mc = toy["montecarlo"]
+        assert toy["montecarlo_k"] == 2  # the largest case with a centralized plan
         assert mc["runs"] == 3000 and mc["total_collisions"] == 0
         assert mc["overall_min_distance_m"] >= mc["pairs"][0]["d_min_m"]
         assert (out / "toy" / f"{toy['montecarlo_key']}.npz").is_file()
