@@ -625,20 +625,24 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         known = [hints[r.uav_id] for r in requests if r.uav_id in hints]
         for plan in _sequential_plans(missing, list(committed) + known, params, variant, polyhedron):
             hints[plan.uav_id] = plan
-    if opts.lazy_joint and joint and variant != "optimum":
+    if (opts.lazy_joint and joint and variant != "optimum"
+            and all(r.uav_id in hints and hints[r.uav_id].horizon_steps == params.planning.horizon_steps
+                    for r in requests)):
+        # a plan for every UAV is known, so the problem is feasible and only optimality is left
+        # to prove: constraint generation does that faster. Without one, the request may well be
+        # infeasible, and SCIP proves that faster on the full model (measured on the Section 6.1
+        # set-up: 3-UAV refusals in 2-7 s on the full model, time limits by generation)
         return _plan_joint_lazy(requests, committed, params, variant, poly, opts, hints)
-
     model, uavs, objective = _joint_model(requests, committed, params, variant, poly, opts)
     model.setObjective(fm.quicksum(objective), "minimize")
     start = _warm_start(uavs, hints) if hints else None
-
     raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=params.planning.time_limit_s,
                 warm_start=start, cuts=opts.cuts, settings=opts.solver_settings())
     return _finish(raw, uavs, params, committed, variant)
 
 
 def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
-                     poly, opts: fm.FormulationOptions, hints: dict) -> SolveResult:
+                     poly, opts: fm.FormulationOptions, hints: dict, budget_s: float | None = None) -> SolveResult:
     """Centralized Dodecahedron / Bound by constraint generation (exact).
 
     As :func:`_plan_single_lazy`, over pairs of planned UAVs and (UAV, committed plan) pairs:
@@ -648,7 +652,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     incumbent, until the optimum keeps clear everywhere.
     """
     n = params.planning.horizon_steps
-    budget = params.planning.time_limit_s
+    budget = params.planning.time_limit_s if budget_s is None else budget_s
     t_start = time.perf_counter()
     frees = [free_arrival(r, r.vehicle or params.vehicle, params) for r in requests]
     if any(step > n for step, _ in frees):
