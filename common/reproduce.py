@@ -1675,6 +1675,8 @@ def _config_line(s: Mapping[str, Any]) -> str:
                 f"random planning order drawn with seed {c.get('seed')}")
     else:
         what = f"Simulations: {c.get('sims')} (seeds {c.get('seed')}..{c.get('seed', 0) + (c.get('sims') or 1) - 1})"
+        if c.get("reading_sims"):
+            what += " except " + ", ".join(f"`{r}` {n}" for r, n in sorted(c["reading_sims"].items()))
     uavs = f", only the first {c['uavs']} UAVs of each instance" if c.get("uavs") else ""
     return (f"{what}, time limit {c.get('time_limit_s'):g} s per solve, formulation `{c.get('formulation')}`{uavs}, "
             f"extra settings {c.get('sets') or 'none'}; the last invocation ran {run.get('ran')} simulations "
@@ -1725,11 +1727,36 @@ def build_report(out: Path, docs: Path) -> str:
     L += _report_deviations(S)
     L += _report_walltime(S)
     L += ["## How to reproduce", "", "```",
-          *[f"atm4d reproduce {e} --out {out} --jobs 2" for e in REPORT_EXPERIMENTS],
+          *[_command_line(e, S.get(e), out) for e in REPORT_EXPERIMENTS],
           f"atm4d reproduce report --out {out}", "```", "",
           "Every simulation's record (`<key>.json`: spec, result, plans in `atm4d.plans/1` form, solver "
           "statistics, wall time) lies under the experiment's directory; reruns skip finished keys.", ""]
     return "\n".join(L)
+
+
+def _command_line(exp: str, s: Mapping[str, Any] | None, out: Path) -> str:
+    """The command that reproduces ``exp`` with the configuration its summary records."""
+    c = (s or {}).get("config", {})
+    parts = [f"atm4d reproduce {exp} --out {out} --jobs 2"]
+    if exp != "toy" and c.get("sims"):
+        parts.append(f"--sims {c['sims']}")
+    if c.get("time_limit_s") is not None:
+        parts.append(f"--time-limit {c['time_limit_s']:g}")
+    if c.get("uavs"):
+        parts.append(f"--uavs {c['uavs']}")
+    if exp in ("table2", "fig5") and c.get("approaches") and list(c["approaches"]) != ["DD", "CD", "DB", "CB"]:
+        parts.append("--approaches " + ",".join(c["approaches"]))
+    if exp == "sensitivity" and c.get("readings"):
+        n = c.get("reading_sims") or {}
+        parts.append("--readings " + ",".join(f"{r}@{n[r]}" if r in n else r for r in c["readings"]))
+    if exp == "toy" and c.get("mc_runs"):
+        parts.append(f"--mc-runs {c['mc_runs']}")
+    if c.get("formulation") and c["formulation"] != "fast":
+        parts.append(f"--formulation {c['formulation']}")
+    for sec, fields in sorted((c.get("sets") or {}).items()):
+        for k, v in sorted(fields.items()):
+            parts.append(f"--set {sec}.{k}={v}")
+    return " ".join(parts)
 
 
 _TITLES = {"toy": "Toy example (Section 6.2, Fig. 3-4, Table 1)", "table2": "Table 2: admitted UAVs (Section 6.3)",

@@ -383,3 +383,21 @@ def test_a_crashing_simulation_is_reported_and_retried(tmp_path, monkeypatch, ca
     assert s["run"]["ran"] == 2 and s["run"]["resumed"] == 1  # the two lone tasks were retried
     assert counter.n == 2  # one solve per lone UAV (uav1 under both Delta-u readings)
     assert not math.isnan(s["cases"][0]["dist"]["aggregate_s"])
+
+
+def test_report_command_line_round_trips_the_configuration(tmp_path):
+    """The report's "How to reproduce" line, parsed back by the CLI, gives the same config."""
+    import argparse
+    import shlex
+
+    from common.cli import _args_reproduce
+
+    cfg = R.Config(out=tmp_path, sims=12, time_limit_s=20.0, jobs=2,
+                   readings=("baseline", "std+until_arrival"), reading_sims={"baseline": 100},
+                   sets={"vehicle": {"du_max_n": 5.0}})
+    line = R._command_line("sensitivity", {"config": cfg.describe()}, tmp_path)
+    p = argparse.ArgumentParser()
+    _args_reproduce(p)
+    back = R.config_from_args(p.parse_args(shlex.split(line)[2:]))
+    for name in ("sims", "time_limit_s", "readings", "reading_sims", "sets", "jobs"):
+        assert getattr(back, name) == getattr(cfg, name), name
