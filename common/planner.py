@@ -496,7 +496,8 @@ def plan_distributed(
         t0 = time.perf_counter()
         res = _plan_single_arrival_search(request, committed, params, variant, poly, opts)
         return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
-    if opts.lazy and committed and variant != "optimum":
+    # (the obstacle-free arrival bounds the relaxations only under the 'stay' reading)
+    if opts.lazy and committed and variant != "optimum" and params.planning.arrival == "stay":
         _check_variant(variant, polyhedron)
         if any(p.uav_id == request.uav_id for p in committed):
             raise ConfigError(f"UAV {request.uav_id} is already among the committed plans")
@@ -679,7 +680,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
             active.update(s for t in new for s in range(max(1, t - w), min(n, t + w) + 1))
         return True
 
-    rounds, raw, uavs = 0, None, None
+    rounds, raw, uavs, clear = 0, None, None, False
     stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
     while True:
         grew = False
@@ -688,6 +689,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         for (a, b), active in pair_steps.items():
             grew |= widen(active, separation_violations(plans[b], plans[a], poly, params, margin))
         if not grew:
+            clear = True
             break
         left = budget - (time.perf_counter() - t_start)
         if left <= 0:
@@ -718,12 +720,12 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         lower = max(lower, float(round(raw.objective)))
     msg = f"constraint generation: {rounds} round(s), " \
           f"{sum(map(len, obs_steps.values())) + sum(map(len, pair_steps.values()))} separation steps modelled"
-    if raw is None and rounds == 0:  # the obstacle-free optima keep clear of everything
+    if clear and rounds == 0:  # the obstacle-free optima keep clear of everything
         if _validate(plans, params, committed, variant):
             return SolveResult(SolveStatus.ERROR, message="obstacle-free plans failed independent validation")
         return SolveResult(SolveStatus.OPTIMAL, objective=lower, dual_bound=lower, gap=0.0, plans=tuple(plans),
                            message="obstacle-free optima are clear")
-    if raw is not None and raw.status is SolveStatus.OPTIMAL:
+    if clear and raw is not None and raw.status is SolveStatus.OPTIMAL:
         res = _finish(raw, uavs, params, committed, variant)
         return dataclasses.replace(res, message=res.message or msg, **stats)
     if raw is not None and raw.status in (SolveStatus.INFEASIBLE, SolveStatus.ERROR):
