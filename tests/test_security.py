@@ -200,7 +200,10 @@ def test_secure_router_refuses_strangers_and_forgeries(tmp_path: Path) -> None:
         assert nm.stats.counters.received == {"request": 1, "submission": 1} and nm.stats.refusals == 0
         # no snooping either (a session sees its own publications locally: the forgeries, seq 900/902)
         assert all(g.seq == 902 for g in rogue.of(P.Grant)) and all(s.seq == 900 for s in rogue.of(P.Submission))
-        # the observer saw the honest exchange and none of the forgeries
+        # the observer saw the honest exchange and none of the forgeries (the NM is done once the
+        # commit is on its journal; the broadcast may still be on its way to the observer)
+        assert wait_for(lambda: len(observer.of(P.Commit)) >= 1)
+        time.sleep(0.3)  # a forged commit, had it been let through, would have come long before
         assert [m.seq for m in observer.of(P.Commit)] != [901] and len(observer.of(P.Commit)) == 1
         assert all(g.seq != 902 for g in observer.of(P.Grant)) and len(observer.of(P.Grant)) >= 1
         assert all(s.seq != 900 for s in observer.of(P.Submission))
