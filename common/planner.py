@@ -558,10 +558,14 @@ def _joint_model(requests, committed, params: Params, variant: str, poly, opts: 
 
 
 def _presolve_refutes(model) -> bool:
-    """True if SCIP's presolve alone proves the model infeasible."""
+    """True if SCIP's presolve alone proves the model infeasible.
+
+    Run as a GIL-free solve stopped before the first node (``Model.presolve`` holds the GIL,
+    which stalled the transport callbacks of an agent for a few hundred milliseconds).
+    """
     try:
-        model.setParam("limits/time", 5.0)
-        model.presolve()
+        model.setParams({"limits/time": 5.0, "limits/nodes": 0})
+        model.optimizeNogil()
         return model.getStatus() == "infeasible"
     except Exception:  # a presolve failure only means we learnt nothing
         return False
