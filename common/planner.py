@@ -314,10 +314,7 @@ def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], p
         model, uv = _single_arrival_model(req, vehicle, committed, params, variant, poly, opts, arrival)
         raw = solve(model, [uv.flat_controls()], time_limit_s=left, cuts=opts.cuts,
                     settings=opts.solver_settings())
-        stats["solve_time_s"] += raw.solve_time_s
-        stats["nodes"] += raw.nodes
-        stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
-        stats["n_constraints"] = max(stats["n_constraints"], raw.n_constraints)
+        _tally(stats, raw)
         if raw.status is SolveStatus.ERROR:
             raise _ProbeError(raw.message)
         if raw.status.has_plan:
@@ -369,6 +366,27 @@ class _ProbeError(Exception):
     pass
 
 
+def _tally(stats: dict, raw) -> None:
+    """Add one solve's statistics to a multi-solve call's totals."""
+    stats["solve_time_s"] += raw.solve_time_s
+    stats["nodes"] += raw.nodes
+    stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
+    stats["n_constraints"] = max(stats["n_constraints"], raw.n_constraints)
+
+
+def _widen(active: set, bad, n: int, width: int) -> bool:
+    """Add the violated steps ``bad`` (+- ``width``, or every step for ``width < 0``) to the
+    modelled steps ``active``; True if any step was not modelled yet."""
+    new = set(int(t) for t in bad) - active
+    if not new:
+        return False
+    if width < 0:
+        active.update(range(1, n + 1))
+    else:
+        active.update(s for t in new for s in range(max(1, t - width), min(n, t + width) + 1))
+    return True
+
+
 def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
                       poly, opts: fm.FormulationOptions) -> SolveResult:
     """Distributed Dodecahedron / Bound for one UAV by constraint generation (exact).
@@ -405,16 +423,8 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
     while True:
         grew = False
         for i, obs in enumerate(committed):
-            bad = set(int(t) for t in separation_violations(plan, obs, poly, params, fm.SEP_MARGIN_M - 1e-7))
-            new = bad - active[i]
-            if not new:
-                continue
-            grew = True
-            if opts.lazy_width < 0:
-                active[i].update(range(1, n + 1))
-            else:
-                w = opts.lazy_width
-                active[i].update(s for t in new for s in range(max(1, t - w), min(n, t + w) + 1))
+            bad = separation_violations(plan, obs, poly, params, fm.SEP_MARGIN_M - 1e-7)
+            grew |= _widen(active[i], bad, n, opts.lazy_width)
         if not grew:
             break
         left = budget - (time.perf_counter() - t_start)
@@ -430,10 +440,7 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
         model.setObjective(fm.quicksum(objective), "minimize")
         raw = solve(model, [uavs[0].flat_controls()], time_limit_s=left, cuts=opts.cuts,
                     settings=opts.solver_settings())
-        stats["solve_time_s"] += raw.solve_time_s
-        stats["nodes"] += raw.nodes
-        stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
-        stats["n_constraints"] = max(stats["n_constraints"], raw.n_constraints)
+        _tally(stats, raw)
         del model
         if raw.status is not SolveStatus.OPTIMAL:
             if raw.status is SolveStatus.FEASIBLE:
@@ -485,32 +492,26 @@ def plan_distributed(
         With one plan when the status has one.
     """
     opts = formulation_options(formulation)
-    if opts.arrival_search and params.planning.arrival == "stay":
-        _check_variant(variant, polyhedron)
-        if any(p.uav_id == request.uav_id for p in committed):
-            raise ConfigError(f"UAV {request.uav_id} is already among the committed plans")
-        conflicts = _start_conflicts([request], params, committed)
-        if conflicts:
-            return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
-        poly = get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
-        t0 = time.perf_counter()
-        res = _plan_single_arrival_search(request, committed, params, variant, poly, opts)
-        return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
+    search = opts.arrival_search and params.planning.arrival == "stay"
     # (the obstacle-free arrival bounds the relaxations only under the 'stay' reading)
-    if opts.lazy and committed and variant != "optimum" and params.planning.arrival == "stay":
+    lazy = (not search and opts.lazy and bool(committed) and variant != "optimum"
+            and params.planning.arrival == "stay")
+    if search or lazy:
         _check_variant(variant, polyhedron)
         if any(p.uav_id == request.uav_id for p in committed):
             raise ConfigError(f"UAV {request.uav_id} is already among the committed plans")
         conflicts = _start_conflicts([request], params, committed)
         if conflicts:
             return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
-        for p in committed:
-            if p.horizon_steps != params.planning.horizon_steps:
-                raise ConfigError(f"committed plan {p.uav_id} has horizon {p.horizon_steps}, "
-                                  f"expected {params.planning.horizon_steps}")
+        if lazy:
+            for p in committed:
+                if p.horizon_steps != params.planning.horizon_steps:
+                    raise ConfigError(f"committed plan {p.uav_id} has horizon {p.horizon_steps}, "
+                                      f"expected {params.planning.horizon_steps}")
         poly = get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
         t0 = time.perf_counter()
-        res = _plan_single_lazy(request, committed, params, variant, poly, opts)
+        single = _plan_single_arrival_search if search else _plan_single_lazy
+        res = single(request, committed, params, variant, poly, opts)
         return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
     return plan_centralized([request], params, committed=committed, variant=variant,
                             polyhedron=polyhedron, formulation=formulation)
@@ -527,10 +528,8 @@ def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPl
         if plan is None:
             return None
         plans.append(plan)
-    shape = None if variant == "optimum" else poly
-    for i, plan in enumerate(plans):
-        if not polyhedron_clear(plan, list(committed) + plans[:i], shape, params):
-            return None
+    if not _all_clear(plans, committed, None if variant == "optimum" else poly, params):
+        return None
     if _validate(plans, params, committed, variant):
         return None
     obj = float(sum(max(p.arrival_step - 1, 0) for p in plans))
@@ -673,25 +672,16 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     have_incumbent = all(p is not None for p in incumbent)
     margin = fm.SEP_MARGIN_M - 1e-7
 
-    def widen(active: set, bad) -> bool:
-        new = set(int(t) for t in bad) - active
-        if not new:
-            return False
-        if opts.lazy_width < 0:
-            active.update(range(1, n + 1))
-        else:
-            w = opts.lazy_width
-            active.update(s for t in new for s in range(max(1, t - w), min(n, t + w) + 1))
-        return True
-
     rounds, raw, uavs, clear = 0, None, None, False
     stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
     while True:
         grew = False
         for (i, j), active in obs_steps.items():
-            grew |= widen(active, separation_violations(plans[i], committed[j], poly, params, margin))
+            bad = separation_violations(plans[i], committed[j], poly, params, margin)
+            grew |= _widen(active, bad, n, opts.lazy_width)
         for (a, b), active in pair_steps.items():
-            grew |= widen(active, separation_violations(plans[b], plans[a], poly, params, margin))
+            bad = separation_violations(plans[b], plans[a], poly, params, margin)
+            grew |= _widen(active, bad, n, opts.lazy_width)
         if not grew:
             clear = True
             break
@@ -713,10 +703,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         start = _warm_start(uavs, hints) if have_incumbent else None
         raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left, warm_start=start,
                     cuts=opts.cuts, settings=opts.solver_settings())
-        stats["solve_time_s"] += raw.solve_time_s
-        stats["nodes"] += raw.nodes
-        stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
-        stats["n_constraints"] = max(stats["n_constraints"], raw.n_constraints)
+        _tally(stats, raw)
         del model
         if raw.status is not SolveStatus.OPTIMAL:
             break
