@@ -66,6 +66,38 @@ def propagate_means(x0: np.ndarray, controls_n: np.ndarray, vehicle: Vehicle, dt
     return out
 
 
+def travel_bound_m(vehicle: Vehicle, dt_s: float, horizon_steps: int, speed0_m_s: float) -> np.ndarray:
+    """Upper bound on the distance a mean trajectory can cover from its start, per step.
+
+    From Eq. 1, ``|v_{t+1}| <= phi |v_t| + (dt/m) |u_t|`` with ``|u_t| <= u_max`` and
+    ``|v_t| <= v_max``, so the speed is at most ``s_{t+1} = min(v_max, phi s_t + dt u_max / m)``
+    and ``|p_t - p_0| <= dt * sum_{s<t} s_s``. Rate limits and stopping at the target only
+    shorten the trip, so a target farther than ``bound[t]`` cannot be reached by step t.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+    dt_s : float
+    horizon_steps : int
+    speed0_m_s : float
+        Initial speed |v_0|.
+
+    Returns
+    -------
+    (T+1,) ndarray
+        ``bound[t]`` in metres, ``bound[0] = 0``.
+    """
+    if horizon_steps < 0 or speed0_m_s < 0:
+        raise ConfigError("travel_bound_m: horizon_steps and speed0_m_s must be >= 0")
+    gain = dt_s * vehicle.u_max_n / vehicle.mass_kg
+    out = np.zeros(horizon_steps + 1)
+    s = float(speed0_m_s)  # the start is given; v_max binds from t = 1 on
+    for t in range(horizon_steps):
+        out[t + 1] = out[t] + dt_s * s
+        s = min(vehicle.v_max_m_s, abs(vehicle.phi) * s + gain)
+    return out
+
+
 def state_covariances(vehicle: Vehicle, dt_s: float, horizon_steps: int) -> np.ndarray:
     """Xi_t of Eq. 4 for t = 0..T, shape (T+1, 6, 6); Xi_0 = 0 (start known exactly).
 

@@ -1128,6 +1128,48 @@ def summarize_fig5(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
             "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in recs), "code_versions": code_versions(recs)}
 
 
+def reach_analysis(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Which requests of admission records are out of reach even for a lone UAV at full thrust.
+
+    A request is *beyond reach* when the distance from its start to the nearest point of its
+    target cube exceeds :func:`common.motion.travel_bound_m` at T: no plan exists whatever the
+    other UAVs do (the bound ignores rate limits and stopping, so it never excludes a plan).
+    """
+    import numpy as np
+
+    from .motion import travel_bound_m
+
+    n_req = n_beyond = fail_alone = fail_alone_beyond = 0
+    top = bound_rest = trip_max = None
+    for r in records:
+        sc, reqs = _load(r["spec"])
+        p = sc.params
+        failed_alone = {f["uav"] for f in r["result"]["failures"] if f.get("alone_status") == "infeasible"}
+        for req in reqs:
+            veh = req.vehicle or p.vehicle
+            x0 = np.array(req.start_state)
+            gap = np.maximum(np.abs(np.array(req.target_m) - x0[:3]) - 0.5 * p.airspace.target_edge_m, 0.0)
+            trip = float(np.linalg.norm(gap))
+            bound = travel_bound_m(veh, p.planning.dt_s, p.planning.horizon_steps, float(np.linalg.norm(x0[3:])))
+            beyond = trip > bound[-1]
+            n_req += 1
+            n_beyond += beyond
+            if req.uav_id in failed_alone:
+                fail_alone += 1
+                fail_alone_beyond += beyond
+            trip_max = trip if trip_max is None else max(trip_max, trip)
+        if top is None:
+            veh = p.vehicle
+            rest = travel_bound_m(veh, p.planning.dt_s, p.planning.horizon_steps, 0.0)
+            bound_rest = float(rest[-1])
+            steady = (p.planning.dt_s * veh.u_max_n / veh.mass_kg / (1.0 - abs(veh.phi))
+                      if abs(veh.phi) < 1.0 else math.inf)  # the speed full thrust settles at
+            top = float(min(veh.v_max_m_s, steady))
+    return {"n_requests": n_req, "beyond_reach": n_beyond, "failed_alone": fail_alone,
+            "failed_alone_beyond_reach": fail_alone_beyond, "top_speed_m_s": top,
+            "travel_bound_from_rest_m": bound_rest, "longest_trip_m": trip_max}
+
+
 def summarize_fig6(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
     recs = _records_of(store, tasks)
     by_sc: dict[str, list[dict]] = {}
@@ -1156,6 +1198,7 @@ def summarize_fig6(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
             "ci95_mean_flying_time_s": [lo, hi],
             "violations": sum(len(r["result"]["validation"]["violations"]) for r in rs),
             "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in rs),
+            "params": rs[0]["spec"]["params"], "reach": reach_analysis(rs),
             **_flying_bands(rs),
         }
     return {"scenarios": out, "n_records": len(recs), "n_tasks": len(tasks),
@@ -2123,12 +2166,33 @@ def _report_deviations(S: Mapping[str, Any]) -> list[str]:
                 f = x["failures"]
                 notes.append(f"**Fig. 6, l = {x['edge_m']:g} m:** all 25 admitted in {x['n_all_admitted']}/{x['n_sims']} "
                              f"simulations (paper: all). Failures: {f['infeasible']} infeasible ({x['failures_alone_infeasible']} "
-                             f"of them infeasible even alone), {f['time_limit']} time limits, {f['error']} errors.")
+                             f"of them infeasible even alone), {f['time_limit']} time limits, {f['error']} errors."
+                             + _reach_text(x))
     notes += _radius_notes(S)
     notes.append("**Solver.** The paper used GUROBI with no stated time limit; we use SCIP with the time limit "
                  "given above per solve. Optimal values agree whenever both prove optimality; differences arise "
                  "only from time limits (counted above) and from ties between optimal plans.")
     return L + [f"* {n}" for n in notes] + [""]
+
+
+def _reach_text(x: Mapping[str, Any]) -> str:
+    """Why UAVs fail even alone: the speed the dynamics allow (from :func:`reach_analysis`)."""
+    r = x.get("reach")
+    if not r or not r["failed_alone"] or r["top_speed_m_s"] is None:
+        return ""
+    veh = x["params"]["vehicle"]
+    T = x["params"]["planning"]["horizon_steps"]
+    txt = (f" Why UAVs fail even alone: with phi = 1 - eta = {1.0 - veh['air_resistance']:g} the mean speed can never "
+           f"exceed {r['top_speed_m_s']:.2f} m/s (gamma u_max / (1 - phi); v_max = {veh['v_max_m_s']:g} m/s never binds "
+           f"then), so from rest a UAV covers at most {r['travel_bound_from_rest_m']:.0f} m in T = {T} steps. "
+           f"{r['beyond_reach']} of the {r['n_requests']} requests ({r['beyond_reach'] / r['n_requests']:.0%}) have a "
+           f"target farther than that bound (longest trip {r['longest_trip_m']:.0f} m), and they account for "
+           f"{r['failed_alone_beyond_reach']} of the {r['failed_alone']} alone-infeasible failures; the others are "
+           "within the bound but cannot also brake to stay in the target cube under the rate limit "
+           f"(Delta-u = {veh['du_max_n']:g} N per step). All 25 UAVs arriving within T, as in the paper, needs "
+           "faster dynamics than this reading of Eq. 1 allows (for instance phi = 0.8, the `eta_0.2` reading, whose "
+           "speed is capped only by v_max); fig6 was not run under other readings.")
+    return txt
 
 
 def _radius_notes(S: Mapping[str, Any]) -> list[str]:
@@ -2141,11 +2205,13 @@ def _radius_notes(S: Mapping[str, Any]) -> list[str]:
     from .validator import safety_radii_m
 
     out = []
-    for exp, what in (("toy", "toy"), ("table2", "Table 2")):
-        s = S.get(exp)
-        if not s or not s.get("params"):
+    sources = [(exp, what, (S.get(exp) or {}).get("params")) for exp, what in (("toy", "toy"), ("table2", "Table 2"))]
+    for x in ((S.get("fig6") or {}).get("scenarios") or {}).values():
+        sources.append(("fig6", f"Fig. 6, l = {x['edge_m']:g} m", x.get("params")))
+    for exp, what, pdict in sources:
+        if not pdict:
             continue
-        params = Params.from_dict(s["params"])
+        params = Params.from_dict(pdict)
         v = params.vehicle
         sep = {}
         for reading in ("variance", "std"):

@@ -71,6 +71,41 @@ def test_mean_map_equals_propagate_means(seed):
     np.testing.assert_array_equal(rec[0], x0)
 
 
+@pytest.mark.parametrize("seed", [5, 6, 7])
+def test_travel_bound_holds_for_random_admissible_controls(seed):
+    rng = np.random.default_rng(seed)
+    veh = Vehicle(air_resistance=float(rng.uniform(0.05, 0.95)), v_max_m_s=float(rng.uniform(3.0, 14.0)))
+    n, dt = 25, 1.0
+    v0 = rng.normal(size=3)
+    v0 *= 2.0 / np.linalg.norm(v0)
+    bound = motion.travel_bound_m(veh, dt, n, 2.0)
+    worst = np.zeros(n + 1)
+    for _ in range(200):
+        u = rng.normal(size=(n, 3))
+        u *= veh.u_max_n * rng.uniform(0.5, 1.0, size=(n, 1)) / np.linalg.norm(u, axis=1, keepdims=True)
+        u[:] = u[0] if rng.random() < 0.3 else u  # some straight full-thrust runs
+        x = motion.propagate_means(np.r_[np.zeros(3), v0], u, veh, dt)
+        speed = np.linalg.norm(x[1:, 3:], axis=1)
+        if np.any(speed > veh.v_max_m_s):  # only plans within v_max count
+            continue
+        worst = np.maximum(worst, np.linalg.norm(x[:, :3], axis=1))
+    assert worst[-1] > 0.5 * bound[-1]  # the sample did explore
+    assert np.all(worst <= bound + 1e-9)
+
+
+def test_travel_bound_is_reached_by_straight_full_thrust():
+    veh = Vehicle()  # the paper's set-up: phi = 0.2, steady speed 4.17 m/s < v_max
+    n, dt = 25, 1.0
+    u = np.tile([veh.u_max_n, 0.0, 0.0], (n, 1))
+    x = motion.propagate_means(np.array([0, 0, 0, 3.0, 0, 0]), u, veh, dt)
+    np.testing.assert_allclose(motion.travel_bound_m(veh, dt, n, 3.0), x[:, 0], rtol=1e-12)
+    steady = dt * veh.u_max_n / veh.mass_kg / (1 - veh.phi)
+    assert steady == pytest.approx(4.1667, abs=1e-4)
+    assert x[-1, 3] == pytest.approx(steady, rel=1e-6)
+    with pytest.raises(ConfigError):
+        motion.travel_bound_m(veh, dt, -1, 0.0)
+
+
 @pytest.mark.parametrize("seed", [3, 4])
 def test_means_equal_eq4_sum(seed):
     """mu_t = Phi^t x0 + sum_{tau<t} Phi^tau Gamma u_{t-tau-1}, written out with matrix powers."""

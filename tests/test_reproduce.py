@@ -297,6 +297,13 @@ def test_fig6_reduced(fig6):
         assert s["admitted_before_first_failure"][0] <= s["admitted_total"][0]
         assert s["violations"] == 0
         assert len(s["rows"]) == s["admitted_total"][0]
+        reach = s["reach"]
+        assert reach["n_requests"] == 3 and reach["top_speed_m_s"] == pytest.approx(4.1667, abs=1e-4)
+        # beyond reach means no plan exists: every such request must fail, alone too
+        assert reach["failed_alone_beyond_reach"] == reach["beyond_reach"] <= reach["failed_alone"]
+        assert s["failures_alone_infeasible"] == reach["failed_alone"]
+        if s["edge_m"] == 100.0:  # seed 0: uav1 and uav3 have 110.5 m to fly, the bound is ~104 m
+            assert reach["beyond_reach"] == 2 and s["admitted_total"][0] == 1
 
 
 def test_sensitivity_reduced(out, sensitivity):
