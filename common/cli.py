@@ -112,6 +112,8 @@ def _args_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--uavs", type=int, default=None, metavar="K", help="use only the first K UAVs of each instance")
     p.add_argument("--approaches", default=None, help="table2/fig5 subset of DD,CD,DB,CB (default all)")
     p.add_argument("--readings", default=None, help="sensitivity readings, comma separated, each optionally @N simulations (e.g. baseline@100,du_large+std)")
+    p.add_argument("--fig6-readings", default=None, metavar="R@N,...",
+                   help="sensitivity: also run fig6 (l = 70 and 100 m) under these readings, N simulations each (default 3)")
     p.add_argument("--mc-runs", type=int, default=None, help="toy Monte Carlo runs (default 100000)")
     p.add_argument("--formulation", default="fast", help="planner formulation (default fast)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",

@@ -105,6 +105,7 @@ DEFAULT_MC_RUNS = 100_000
 TOY_SCENARIO = "toy_6_2"
 TABLE2_SCENARIO = "paper_6_1"
 FIG6_SCENARIOS = ("large_6_3_l70", "large_6_3_l100")
+DEFAULT_FIG6_READING_SIMS = 3  # fig6 under a sensitivity reading (l = 70 m costs ~100 s per simulation)
 SENSITIVITY_APPROACHES = ("DD", "CD")
 DEFAULT_READINGS = (
     "baseline", "std", "until_arrival", "du_large",
@@ -885,6 +886,7 @@ class Config:
     approaches: tuple[str, ...] = ("DD", "CD", "DB", "CB")
     readings: tuple[str, ...] = DEFAULT_READINGS
     reading_sims: dict = field(default_factory=dict)  # reading -> simulations (``--readings r@N``)
+    fig6_readings: dict = field(default_factory=dict)  # reading -> fig6 simulations (``--fig6-readings r@N``)
     mc_runs: int = DEFAULT_MC_RUNS
     formulation: str = "fast"
     sets: dict = field(default_factory=dict)
@@ -897,7 +899,7 @@ class Config:
     def describe(self) -> dict[str, Any]:
         return {"sims": self.sims, "seed": self.seed, "time_limit_s": self.time_limit_s, "jobs": self.jobs,
                 "uavs": self.uavs, "approaches": list(self.approaches), "readings": list(self.readings),
-                "reading_sims": dict(self.reading_sims), "mc_runs": self.mc_runs, "formulation": self.formulation, "sets": self.sets}
+                "reading_sims": dict(self.reading_sims), "fig6_readings": dict(self.fig6_readings), "mc_runs": self.mc_runs, "formulation": self.formulation, "sets": self.sets}
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
@@ -944,6 +946,17 @@ def config_from_args(args: argparse.Namespace) -> Config:
             raise ConfigError(f"--readings: {r!r} is listed twice")
         readings.append(r)
     readings = tuple(readings)
+    fig6_readings: dict[str, int] = {}
+    for entry in (r.strip() for r in (getattr(args, "fig6_readings", None) or "").split(",")):
+        if not entry:
+            continue
+        r, at, n = entry.partition("@")
+        parse_reading(r, Vehicle())
+        if at and (not n.isdigit() or int(n) < 1):
+            raise ConfigError(f"--fig6-readings: {entry!r}: the count after '@' must be an integer >= 1")
+        if r in fig6_readings:
+            raise ConfigError(f"--fig6-readings: {r!r} is listed twice")
+        fig6_readings[r] = int(n) if at else DEFAULT_FIG6_READING_SIMS
     mc_runs = positive_int("mc-runs", getattr(args, "mc_runs", None)) or DEFAULT_MC_RUNS
     formulation = getattr(args, "formulation", None) or "fast"
     formulation_options(formulation)
@@ -951,7 +964,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
     docs = getattr(args, "docs", None)
     return Config(out=Path(getattr(args, "out", None) or "runs/reproduce"), sims=sims, seed=seed,
                   time_limit_s=float(tl), jobs=jobs, uavs=uavs, approaches=approaches, readings=readings,
-                  reading_sims=reading_sims, mc_runs=mc_runs, formulation=formulation, sets=sets,
+                  reading_sims=reading_sims, fig6_readings=fig6_readings, mc_runs=mc_runs, formulation=formulation, sets=sets,
                   docs=Path(docs) if docs else None)
 
 
@@ -1607,6 +1620,14 @@ def exp_sensitivity(cfg: Config) -> tuple[dict, RunStats]:
         roles = toy_tasks("sensitivity", cfg, extra, random_order=False)
         plan.append((reading, extra, t2, roles))
         all_tasks += t2 + _toy_task_list(roles)
+    f6_plan = []
+    for reading, n in cfg.fig6_readings.items():
+        extra = parse_reading(reading, base_vehicle)
+        fcfg = dataclasses.replace(cfg, sims=n)
+        f6 = [t for sc in FIG6_SCENARIOS
+              for t in admission_tasks("sensitivity", sc, fcfg, ("DD",), extra=extra, stop="continue", uavs=cfg.uavs)]
+        f6_plan.append((reading, extra, f6))
+        all_tasks += f6
     stats = run_tasks(all_tasks, store, cfg.jobs, "sensitivity")
     rows = []
     for reading, extra, t2, roles in plan:
@@ -1617,7 +1638,9 @@ def exp_sensitivity(cfg: Config) -> tuple[dict, RunStats]:
                      "lone_arrival_steps": lone.get("arrival_steps"), "score": reading_score(s2, st)})
     ranked = sorted((r for r in rows if r["score"]["score"] is not None), key=lambda r: r["score"]["score"])
     recs = list(store.records(all_tasks).values())
-    summary = {"readings": rows, "ranking": [r["reading"] for r in ranked],
+    fig6_rows = [{"reading": reading, "overrides": extra, "scenarios": summarize_fig6(store, f6)["scenarios"]}
+                 for reading, extra, f6 in f6_plan]
+    summary = {"readings": rows, "fig6_readings": fig6_rows, "ranking": [r["reading"] for r in ranked],
                "sim_wall_time_s": sum(float(r["wall_time_s"]) for r in recs), "code_versions": code_versions(recs),
                "n_tasks": len({t.key for t in all_tasks})}
     d = cfg.out / "sensitivity"
@@ -1792,6 +1815,8 @@ def _command_line(exp: str, s: Mapping[str, Any] | None, out: Path) -> str:
     if exp == "sensitivity" and c.get("readings"):
         n = c.get("reading_sims") or {}
         parts.append("--readings " + ",".join(f"{r}@{n[r]}" if r in n else r for r in c["readings"]))
+        if c.get("fig6_readings"):
+            parts.append("--fig6-readings " + ",".join(f"{r}@{k}" for r, k in c["fig6_readings"].items()))
     if exp == "toy" and c.get("mc_runs"):
         parts.append(f"--mc-runs {c['mc_runs']}")
     if c.get("formulation") and c["formulation"] != "fast":
@@ -2035,6 +2060,33 @@ def _report_fig6(s: Mapping[str, Any], links: Mapping[str, str], S: Mapping[str,
     return L
 
 
+def _report_fig6_readings(s: Mapping[str, Any]) -> list[str]:
+    """Fig. 6 (Distributed Dodecahedron, 25 UAVs, T = 25) under the readings run with --fig6-readings."""
+    runs = s.get("fig6_readings") or []
+    if not runs:
+        return []
+    L = ["### Fig. 6 under the readings", "",
+         "Distributed Dodecahedron, 25 UAVs in arrival order, a UAV without a plan is rejected and the next one goes "
+         "on (as in `fig6`), with the time limit above. Paper: all 25 admitted in all 100 simulations, flying times "
+         "larger at l = 100 m than at l = 70 m.", ""]
+    rows = []
+    for r in runs:
+        for sc, x in sorted(r["scenarios"].items(), key=lambda kv: kv[1]["edge_m"]):
+            reach = x.get("reach") or {}
+            ft = x["mean_flying_time_s"]
+            rows.append([f"`{r['reading']}`", f"{x['edge_m']:g} m", str(x["n_sims"]),
+                         f"{x['n_all_admitted']}/{x['n_sims']}",
+                         f"{x['mean_admitted_total']:.2f} {_ci_text(x['ci95_admitted_total'])}",
+                         f"{x['failures']['infeasible']}/{x['failures']['time_limit']}/{x['failures']['error']}",
+                         f"{reach.get('beyond_reach', '-')}/{reach.get('n_requests', '-')}",
+                         _num(reach.get("top_speed_m_s"), ".2f"), "-" if ft is None else f"{ft:.2f}",
+                         str(x["violations"])])
+    L += _md_table(["reading", "airspace", "sims", "all 25 admitted", "mean admitted (95% CI)",
+                    "failures infeasible/time limit/error", "requests beyond reach", "top speed [m/s]",
+                    "mean flying time [s]", "validator violations"], rows) + [""]
+    return L
+
+
 def _report_sensitivity(s: Mapping[str, Any], links: Mapping[str, str], S: Mapping[str, Any]) -> list[str]:
     c = s.get("config", {})
     L = [f"## {_TITLES['sensitivity']}", "", _config_line(s), "",
@@ -2080,6 +2132,7 @@ def _report_sensitivity(s: Mapping[str, Any], links: Mapping[str, str], S: Mappi
         L += [txt + ").", ""]
     if "sensitivity_table2.png" in links:
         L += [f"![sensitivity]({links['sensitivity_table2.png']})", ""]
+    L += _report_fig6_readings(s)
     del c
     return L
 
@@ -2167,7 +2220,7 @@ def _report_deviations(S: Mapping[str, Any]) -> list[str]:
                 notes.append(f"**Fig. 6, l = {x['edge_m']:g} m:** all 25 admitted in {x['n_all_admitted']}/{x['n_sims']} "
                              f"simulations (paper: all). Failures: {f['infeasible']} infeasible ({x['failures_alone_infeasible']} "
                              f"of them infeasible even alone), {f['time_limit']} time limits, {f['error']} errors."
-                             + _reach_text(x))
+                             + _reach_text(x, sc, S.get("sensitivity")))
     notes += _radius_notes(S)
     notes.append("**Solver.** The paper used GUROBI with no stated time limit; we use SCIP with the time limit "
                  "given above per solve. Optimal values agree whenever both prove optimality; differences arise "
@@ -2175,8 +2228,9 @@ def _report_deviations(S: Mapping[str, Any]) -> list[str]:
     return L + [f"* {n}" for n in notes] + [""]
 
 
-def _reach_text(x: Mapping[str, Any]) -> str:
-    """Why UAVs fail even alone: the speed the dynamics allow (from :func:`reach_analysis`)."""
+def _reach_text(x: Mapping[str, Any], scenario: str, sens: Mapping[str, Any] | None) -> str:
+    """Why UAVs fail even alone: the speed the dynamics allow (from :func:`reach_analysis`), and
+    what fig6 gave under other readings in the sensitivity runs."""
     r = x.get("reach")
     if not r or not r["failed_alone"] or r["top_speed_m_s"] is None:
         return ""
@@ -2191,7 +2245,16 @@ def _reach_text(x: Mapping[str, Any]) -> str:
            "within the bound but cannot also brake to stay in the target cube under the rate limit "
            f"(Delta-u = {veh['du_max_n']:g} N per step). All 25 UAVs arriving within T, as in the paper, needs "
            "faster dynamics than this reading of Eq. 1 allows (for instance phi = 0.8, the `eta_0.2` reading, whose "
-           "speed is capped only by v_max); fig6 was not run under other readings.")
+           "speed is capped only by v_max).")
+    other = [(f["reading"], f["scenarios"][scenario]) for f in (sens or {}).get("fig6_readings", [])
+             if scenario in f["scenarios"]]
+    if other:
+        txt += " In the sensitivity runs: " + "; ".join(
+            f"`{name}` admitted all {y['n_requests']} in {y['n_all_admitted']}/{y['n_sims']} simulations (mean "
+            f"{y['mean_admitted_total']:.2f}, top speed {_num((y.get('reach') or {}).get('top_speed_m_s'), '.2f')} m/s)"
+            for name, y in other) + "."
+    else:
+        txt += " Fig. 6 was not run under other readings (`--fig6-readings`)."
     return txt
 
 

@@ -60,7 +60,8 @@ def fig6(out) -> dict:
 @pytest.fixture(scope="module")
 def sensitivity(out, toy) -> dict:
     assert main(["reproduce", "sensitivity", "--out", str(out), "--sims", "1", "--seed", "3",
-                 "--readings", "baseline@2,std+until_arrival", *TOY_ARGS[:-2]]) == 0
+                 "--readings", "baseline@2,std+until_arrival", "--fig6-readings", "eta_0.2+std@1",
+                 *TOY_ARGS[:-2]]) == 0
     return _summary(out, "sensitivity")
 
 
@@ -326,6 +327,15 @@ def test_sensitivity_reduced(out, sensitivity):
     base_roles = R.toy_tasks("x", R.Config(out=out, time_limit_s=float(TL), uavs=2), random_order=False)
     assert {t.key for t in R._toy_task_list(base_roles)} <= toy_keys
     assert (out / "sensitivity" / "sensitivity.csv").is_file()
+    # fig6 under a reading: both airspaces, one simulation, the reading's parameters, validated plans
+    (f6,) = sensitivity["fig6_readings"]
+    assert f6["reading"] == "eta_0.2+std" and set(f6["scenarios"]) == {"large_6_3_l70", "large_6_3_l100"}
+    for x in f6["scenarios"].values():
+        assert x["n_sims"] == 1 and x["n_requests"] == 2 and x["violations"] == 0
+        assert x["params"]["vehicle"]["air_resistance"] == 0.2 and x["params"]["vehicle"]["noise_reading"] == "std"
+        # phi = 0.8: full thrust would settle at 16.7 m/s, so v_max = 14 m/s caps the speed
+        assert x["reach"]["top_speed_m_s"] == pytest.approx(14.0)
+        assert x["reach"]["beyond_reach"] == 0
 
 
 # --------------------------------------------------------------------------- report
@@ -348,6 +358,12 @@ def test_report_has_every_section_and_figure(out, table2, toy, fig6, sensitivity
     for link in links:
         assert not Path(link).is_absolute() and (docs / link).is_file(), link
     assert not re.search(r"\bnan\b", text)
+    assert "### Fig. 6 under the readings" in text
+    # the explanation of lone failures (written for 25-UAV runs; here called on the reduced ones)
+    why = R._reach_text(fig6["scenarios"]["large_6_3_l100"], "large_6_3_l100", sensitivity)
+    assert "2 of the 3 requests (67%) have a target farther than that bound" in why
+    assert "they account for 2 of the 2 alone-infeasible failures" in why
+    assert "In the sensitivity runs: `eta_0.2+std` admitted all 2 in " in why
 
 
 def test_report_without_data_says_what_is_missing(tmp_path):
@@ -401,10 +417,10 @@ def test_report_command_line_round_trips_the_configuration(tmp_path):
 
     cfg = R.Config(out=tmp_path, sims=12, time_limit_s=20.0, jobs=2,
                    readings=("baseline", "std+until_arrival"), reading_sims={"baseline": 100},
-                   sets={"vehicle": {"du_max_n": 5.0}})
+                   fig6_readings={"eta_0.2+std": 5, "baseline": 3}, sets={"vehicle": {"du_max_n": 5.0}})
     line = R._command_line("sensitivity", {"config": cfg.describe()}, tmp_path)
     p = argparse.ArgumentParser()
     _args_reproduce(p)
     back = R.config_from_args(p.parse_args(shlex.split(line)[2:]))
-    for name in ("sims", "time_limit_s", "readings", "reading_sims", "sets", "jobs"):
+    for name in ("sims", "time_limit_s", "readings", "reading_sims", "fig6_readings", "sets", "jobs"):
         assert getattr(back, name) == getattr(cfg, name), name
