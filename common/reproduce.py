@@ -2202,9 +2202,7 @@ def _report_deviations(S: Mapping[str, Any]) -> list[str]:
                    f"({t2['params']['planning']['time_limit_s']:g} s per solve) and {st['error']} errors; in "
                    f"{a['stops_alone_infeasible']} stops the failing UAV cannot reach its target within T even alone.")
             if a["stops_alone_infeasible"]:
-                txt += (" Those UAVs are rejected by every approach, whatever the others do: under our reading of the "
-                        f"set-up (Delta-u = {t2['params']['vehicle']['du_max_n']:g} N) a corner-to-far-corner trip does not fit "
-                        "in the horizon.")
+                txt += " Those UAVs are rejected by every approach, whatever the others do."
             if st["time_limit"]:
                 txt += " Time-limit stops make the measured mean a lower bound of what a longer limit would admit."
             best = _best_reading_for(sens_rows, code)
