@@ -556,14 +556,14 @@ def _joint_model(requests, committed, params: Params, variant: str, poly, opts: 
     return model, uavs, objective
 
 
-def _presolve_refutes(model) -> bool:
+def _presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
     """True if SCIP's presolve alone proves the model infeasible.
 
     Run as a GIL-free solve stopped before the first node (``Model.presolve`` holds the GIL,
     which stalled the transport callbacks of an agent for a few hundred milliseconds).
     """
     try:
-        model.setParams({"limits/time": 5.0, "limits/nodes": 0})
+        model.setParams({"limits/time": max(min(5.0, time_limit_s), 0.01), "limits/nodes": 0})
         model.optimizeNogil()
         return model.getStatus() == "infeasible"
     except Exception:  # a presolve failure only means we learnt nothing
@@ -584,14 +584,17 @@ def plan_centralized(
 
     ``committed`` plans are fixed obstacles; ``warm_start`` plans (by UAV id) seed the solver.
     Plans in the result follow the order of ``requests``. ``solve_time_s`` of the result is the
-    wall time of the whole call (model building, bounds, solve and validation).
+    wall time of the whole call (model building, bounds, solve and validation); the time limit
+    covers the whole call too (the one-by-one warm start included), up to SCIP's overshoot.
     """
     t0 = time.perf_counter()
-    res = _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start)
+    res = _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
+                            deadline=t0 + params.planning.time_limit_s)
     return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
 
 
-def _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start) -> SolveResult:
+def _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
+                      deadline: float) -> SolveResult:
     _check_variant(variant, polyhedron)
     if not requests:
         raise ConfigError("plan_centralized needs at least one request")
@@ -608,6 +611,9 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     kind = "inscribed" if variant == "bound" else "circumscribed"
     poly = get_polyhedron(polyhedron, kind)
 
+    def left() -> float:  # what remains of the call's time limit (a little is always granted)
+        return max(deadline - time.perf_counter(), 0.05)
+
     joint = opts.free_bound and params.planning.arrival == "stay" and len(requests) > 1
     if joint:
         # SCIP's presolve refutes most infeasible joint requests at once; only the others pay
@@ -615,7 +621,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         quick = dataclasses.replace(opts, free_bound=False)
         model, uavs, objective = _joint_model(requests, committed, params, variant, poly, quick)
         model.setObjective(fm.quicksum(objective), "minimize")
-        refuted = _presolve_refutes(model)
+        refuted = _presolve_refutes(model, left())
         del model, uavs, objective
         if refuted:
             return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve")
@@ -627,7 +633,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     if missing and opts.prune and len(requests) > 1:
         # complete the hint: the missing UAVs planned one by one around the hinted plans
         known = [hints[r.uav_id] for r in requests if r.uav_id in hints]
-        for plan in _sequential_plans(missing, list(committed) + known, params, variant, polyhedron):
+        for plan in _sequential_plans(missing, list(committed) + known, params, variant, polyhedron, deadline):
             hints[plan.uav_id] = plan
     if (opts.lazy_joint and joint and variant != "optimum"
             and all(r.uav_id in hints and hints[r.uav_id].horizon_steps == params.planning.horizon_steps
@@ -636,11 +642,11 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         # to prove: constraint generation does that faster. Without one, the request may well be
         # infeasible, and SCIP proves that faster on the full model (measured on the Section 6.1
         # set-up: 3-UAV refusals in 2-7 s on the full model, time limits by generation)
-        return _plan_joint_lazy(requests, committed, params, variant, poly, opts, hints)
+        return _plan_joint_lazy(requests, committed, params, variant, poly, opts, hints, budget_s=left())
     model, uavs, objective = _joint_model(requests, committed, params, variant, poly, opts)
     model.setObjective(fm.quicksum(objective), "minimize")
     start = _warm_start(uavs, hints) if hints else None
-    raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=params.planning.time_limit_s,
+    raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left(),
                 warm_start=start, cuts=opts.cuts, settings=opts.solver_settings())
     return _finish(raw, uavs, params, committed, variant)
 
@@ -742,13 +748,20 @@ def _all_clear(plans: Sequence[UavPlan], committed: Sequence[UavPlan], poly, par
 
 
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
-                      variant: str, polyhedron: str) -> list[UavPlan]:
+                      variant: str, polyhedron: str, deadline: float | None = None) -> list[UavPlan]:
     """Distributed plans of ``requests`` in order: a feasible start for the joint problem when
-    all of them succeed (each later UAV avoids the earlier ones)."""
-    quick = dataclasses.replace(params, planning=dataclasses.replace(
-        params.planning, time_limit_s=min(params.planning.time_limit_s, 10.0)))
+    all of them succeed (each later UAV avoids the earlier ones). Each solve gets at most 10 s
+    and none starts after ``deadline`` (a ``time.perf_counter`` value)."""
     plans: list[UavPlan] = []
+    cap = min(params.planning.time_limit_s, 10.0)
+    quick = params.replace(planning={"time_limit_s": cap})  # one Params: free_arrival's cache hits
     for req in requests:
+        if deadline is not None:
+            left = deadline - time.perf_counter()
+            if left <= 0.05:
+                break
+            if left < cap:
+                quick = params.replace(planning={"time_limit_s": left})
         res = plan_distributed(req, list(committed) + plans, quick, variant=variant, polyhedron=polyhedron)
         if not res.status.has_plan:
             break

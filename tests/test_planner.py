@@ -402,6 +402,41 @@ def test_tiny_time_limit_gives_our_status():
             assert len(res.plans) == 2 and res.gap >= 0.0
 
 
+def test_joint_time_limit_covers_the_warm_start(monkeypatch):
+    """The one-by-one warm start comes out of the joint call's time limit: every solve is
+    granted at most what is left of it (the obstacle-free bounds, one cached lone-UAV solve
+    each, keep the full limit)."""
+    import common.planner as planner
+
+    sc = load_scenario("paper_6_1", seed=0)  # 3 UAVs: feasible, solved by constraint generation
+    limit = 30.0
+    params = sc.params.replace(planning={"time_limit_s": limit})
+    granted = []
+    real_solve = planner.solve
+
+    def spy(model, groups, *, time_limit_s, **kw):
+        raw = real_solve(model, groups, time_limit_s=time_limit_s, **kw)
+        if not model.getProbName().startswith("free-"):
+            granted.append((time_limit_s, time.perf_counter()))
+        return raw
+
+    monkeypatch.setattr(planner, "solve", spy)
+    planner.free_arrival.cache_clear()
+    t0 = time.perf_counter()
+    res = plan_centralized(sc.requests[:3], params)
+    assert res.status is SolveStatus.OPTIMAL, res.message
+    assert len(granted) >= 2  # the one-by-one plans and the joint rounds
+    # each grant was computed after the previous solve had ended
+    ends = [t0] + [end for _, end in granted]
+    for (lim, _), before in zip(granted, ends):
+        assert lim <= limit - (before - t0) + 1e-3, (before - t0, lim)
+    # past its deadline, the one-by-one warm start starts no solve
+    n = len(granted)
+    assert planner._sequential_plans(sc.requests[:2], [], params, "dodecahedron", "dodecahedron",
+                                     deadline=time.perf_counter()) == []
+    assert len(granted) == n
+
+
 def _tiny_model(kind: str):
     m = solver.new_model(kind)
     x = m.addVar("x", lb=None if kind == "unbounded" else 0.0, ub=None if kind == "unbounded" else 4.0)
