@@ -1609,6 +1609,11 @@ def exp_toy(cfg: Config) -> tuple[dict, RunStats]:
 def exp_sensitivity(cfg: Config) -> tuple[dict, RunStats]:
     from .params import Vehicle
 
+    # --approaches DD (or CD) runs only that half, e.g. the cheap distributed runs first
+    approaches = tuple(a for a in SENSITIVITY_APPROACHES if a in cfg.approaches)
+    if not approaches:
+        raise ConfigError(f"sensitivity runs {' and '.join(SENSITIVITY_APPROACHES)}; --approaches selects none of them")
+
     store = Store(cfg.out)
     base_vehicle = Vehicle()
     plan = []
@@ -1616,7 +1621,7 @@ def exp_sensitivity(cfg: Config) -> tuple[dict, RunStats]:
     for reading in cfg.readings:
         extra = parse_reading(reading, base_vehicle)
         rcfg = dataclasses.replace(cfg, sims=cfg.reading_sims.get(reading, cfg.sims))
-        t2 = admission_tasks("sensitivity", TABLE2_SCENARIO, rcfg, SENSITIVITY_APPROACHES, extra=extra, uavs=cfg.uavs)
+        t2 = admission_tasks("sensitivity", TABLE2_SCENARIO, rcfg, approaches, extra=extra, uavs=cfg.uavs)
         roles = toy_tasks("sensitivity", cfg, extra, random_order=False)
         plan.append((reading, extra, t2, roles))
         all_tasks += t2 + _toy_task_list(roles)
@@ -1810,7 +1815,7 @@ def _command_line(exp: str, s: Mapping[str, Any] | None, out: Path) -> str:
         parts.append(f"--time-limit {c['time_limit_s']:g}")
     if c.get("uavs"):
         parts.append(f"--uavs {c['uavs']}")
-    if exp in ("table2", "fig5") and c.get("approaches") and list(c["approaches"]) != ["DD", "CD", "DB", "CB"]:
+    if exp in ("table2", "fig5", "sensitivity") and c.get("approaches") and list(c["approaches"]) != ["DD", "CD", "DB", "CB"]:
         parts.append("--approaches " + ",".join(c["approaches"]))
     if exp == "sensitivity" and c.get("readings"):
         n = c.get("reading_sims") or {}

@@ -408,6 +408,16 @@ def test_a_crashing_simulation_is_reported_and_retried(tmp_path, monkeypatch, ca
     assert not math.isnan(s["cases"][0]["dist"]["aggregate_s"])
 
 
+def test_sensitivity_approaches_subset(tmp_path):
+    with pytest.raises(ConfigError, match="selects none"):
+        R.exp_sensitivity(R.Config(out=tmp_path, approaches=("DB", "CB")))
+    cfg = R.Config(out=tmp_path, sims=1, time_limit_s=float(TL), uavs=2, readings=("baseline",), approaches=("DD",))
+    summary, _ = R.exp_sensitivity(cfg)
+    (row,) = summary["readings"]
+    assert set(row["table2"]["approaches"]) == {"DD"}
+    assert "--approaches DD" in R._command_line("sensitivity", {"config": cfg.describe()}, tmp_path)
+
+
 def test_report_command_line_round_trips_the_configuration(tmp_path):
     """The report's "How to reproduce" line, parsed back by the CLI, gives the same config."""
     import argparse
