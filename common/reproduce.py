@@ -1152,10 +1152,11 @@ def reach_analysis(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
 
     from .motion import travel_bound_m
 
-    n_req = n_beyond = fail_alone = fail_alone_beyond = 0
+    n_req = n_beyond = fail_alone = fail_alone_beyond = sims_beyond = 0
     top = bound_rest = trip_max = None
     for r in records:
         sc, reqs = _load(r["spec"])
+        before = n_beyond
         p = sc.params
         failed_alone = {f["uav"] for f in r["result"]["failures"] if f.get("alone_status") == "infeasible"}
         for req in reqs:
@@ -1171,6 +1172,7 @@ def reach_analysis(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
                 fail_alone += 1
                 fail_alone_beyond += beyond
             trip_max = trip if trip_max is None else max(trip_max, trip)
+        sims_beyond += n_beyond > before
         if top is None:
             veh = p.vehicle
             rest = travel_bound_m(veh, p.planning.dt_s, p.planning.horizon_steps, 0.0)
@@ -1178,7 +1180,8 @@ def reach_analysis(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             steady = (p.planning.dt_s * veh.u_max_n / veh.mass_kg / (1.0 - abs(veh.phi))
                       if abs(veh.phi) < 1.0 else math.inf)  # the speed full thrust settles at
             top = float(min(veh.v_max_m_s, steady))
-    return {"n_requests": n_req, "beyond_reach": n_beyond, "failed_alone": fail_alone,
+    return {"n_requests": n_req, "beyond_reach": n_beyond, "sims_with_beyond_reach": sims_beyond,
+            "n_sims": len(records), "failed_alone": fail_alone,
             "failed_alone_beyond_reach": fail_alone_beyond, "top_speed_m_s": top,
             "travel_bound_from_rest_m": bound_rest, "longest_trip_m": trip_max}
 
@@ -2246,9 +2249,10 @@ def _reach_text(x: Mapping[str, Any], scenario: str, sens: Mapping[str, Any] | N
            f"target farther than that bound (longest trip {r['longest_trip_m']:.0f} m), and they account for "
            f"{r['failed_alone_beyond_reach']} of the {r['failed_alone']} alone-infeasible failures; the others are "
            "within the bound but cannot also brake to stay in the target cube under the rate limit "
-           f"(Delta-u = {veh['du_max_n']:g} N per step). All 25 UAVs arriving within T, as in the paper, needs "
-           "faster dynamics than this reading of Eq. 1 allows (for instance phi = 0.8, the `eta_0.2` reading, whose "
-           "speed is capped only by v_max).")
+           f"(Delta-u = {veh['du_max_n']:g} N per step). {r['sims_with_beyond_reach']} of the {r['n_sims']} "
+           "simulations contain at least one request beyond reach, so under this reading of Eq. 1 they cannot admit "
+           "everyone whatever the planner does; faster dynamics (for instance phi = 0.8, the `eta_0.2` reading, whose "
+           "speed is capped only by v_max) remove that limit.")
     other = [(f["reading"], f["scenarios"][scenario]) for f in (sens or {}).get("fig6_readings", [])
              if scenario in f["scenarios"]]
     if other:

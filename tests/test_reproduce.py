@@ -305,6 +305,7 @@ def test_fig6_reduced(fig6):
         assert s["failures_alone_infeasible"] == reach["failed_alone"]
         if s["edge_m"] == 100.0:  # seed 0: uav1 and uav3 have 110.5 m to fly, the bound is ~104 m
             assert reach["beyond_reach"] == 2 and s["admitted_total"][0] == 1
+            assert reach["sims_with_beyond_reach"] == 1 == reach["n_sims"]
 
 
 def test_sensitivity_reduced(out, sensitivity):
