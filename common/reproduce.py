@@ -2242,9 +2242,10 @@ def _reach_text(x: Mapping[str, Any], scenario: str, sens: Mapping[str, Any] | N
         return ""
     veh = x["params"]["vehicle"]
     T = x["params"]["planning"]["horizon_steps"]
+    why = (f"gamma u_max / (1 - phi); v_max = {veh['v_max_m_s']:g} m/s never binds then"
+           if r["top_speed_m_s"] < veh["v_max_m_s"] else "v_max")
     txt = (f" Why UAVs fail even alone: with phi = 1 - eta = {1.0 - veh['air_resistance']:g} the mean speed can never "
-           f"exceed {r['top_speed_m_s']:.2f} m/s (gamma u_max / (1 - phi); v_max = {veh['v_max_m_s']:g} m/s never binds "
-           f"then), so from rest a UAV covers at most {r['travel_bound_from_rest_m']:.0f} m in T = {T} steps. "
+           f"exceed {r['top_speed_m_s']:.2f} m/s ({why}), so from rest a UAV covers at most {r['travel_bound_from_rest_m']:.0f} m in T = {T} steps. "
            f"{r['beyond_reach']} of the {r['n_requests']} requests ({r['beyond_reach'] / r['n_requests']:.0%}) have a "
            f"target farther than that bound (longest trip {r['longest_trip_m']:.0f} m), and they account for "
            f"{r['failed_alone_beyond_reach']} of the {r['failed_alone']} alone-infeasible failures; the others are "
