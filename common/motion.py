@@ -98,6 +98,15 @@ def travel_bound_m(vehicle: Vehicle, dt_s: float, horizon_steps: int, speed0_m_s
     return out
 
 
+def top_speed_m_s(vehicle: Vehicle, dt_s: float) -> float:
+    """The speed bound of :func:`travel_bound_m` in the limit: full thrust settles at
+    ``gamma u_max / (1 - phi)`` (with ``gamma = dt / m``), capped by ``v_max``."""
+    if abs(vehicle.phi) >= 1.0:
+        return float(vehicle.v_max_m_s)
+    steady = dt_s * vehicle.u_max_n / vehicle.mass_kg / (1.0 - abs(vehicle.phi))
+    return float(min(vehicle.v_max_m_s, steady))
+
+
 def state_covariances(vehicle: Vehicle, dt_s: float, horizon_steps: int) -> np.ndarray:
     """Xi_t of Eq. 4 for t = 0..T, shape (T+1, 6, 6); Xi_0 = 0 (start known exactly).
 

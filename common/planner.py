@@ -556,6 +556,9 @@ def _joint_model(requests, committed, params: Params, variant: str, poly, opts: 
     return model, uavs, objective
 
 
+_MIN_GRANT_S = 0.05  # the least time a solve is given once a call's time limit has run out
+
+
 def _presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
     """True if SCIP's presolve alone proves the model infeasible.
 
@@ -563,7 +566,7 @@ def _presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
     which stalled the transport callbacks of an agent for a few hundred milliseconds).
     """
     try:
-        model.setParams({"limits/time": max(min(5.0, time_limit_s), 0.01), "limits/nodes": 0})
+        model.setParams({"limits/time": min(5.0, time_limit_s), "limits/nodes": 0})
         model.optimizeNogil()
         return model.getStatus() == "infeasible"
     except Exception:  # a presolve failure only means we learnt nothing
@@ -612,7 +615,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     poly = get_polyhedron(polyhedron, kind)
 
     def left() -> float:  # what remains of the call's time limit (a little is always granted)
-        return max(deadline - time.perf_counter(), 0.05)
+        return max(deadline - time.perf_counter(), _MIN_GRANT_S)
 
     joint = opts.free_bound and params.planning.arrival == "stay" and len(requests) > 1
     if joint:
@@ -758,7 +761,7 @@ def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPla
     for req in requests:
         if deadline is not None:
             left = deadline - time.perf_counter()
-            if left <= 0.05:
+            if left <= _MIN_GRANT_S:
                 break
             if left < cap:
                 quick = params.replace(planning={"time_limit_s": left})

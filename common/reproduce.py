@@ -902,6 +902,24 @@ class Config:
                 "reading_sims": dict(self.reading_sims), "fig6_readings": dict(self.fig6_readings), "mc_runs": self.mc_runs, "formulation": self.formulation, "sets": self.sets}
 
 
+def _reading_counts(text: str, flag: str) -> dict[str, int | None]:
+    """``"r1,r2@N"`` -> ``{"r1": None, "r2": N}`` in the given order, each reading checked."""
+    from .params import Vehicle
+
+    out: dict[str, int | None] = {}
+    for entry in (e.strip() for e in text.split(",")):
+        if not entry:
+            continue
+        r, at, n = entry.partition("@")
+        parse_reading(r, Vehicle())
+        if at and (not n.isdigit() or int(n) < 1):
+            raise ConfigError(f"{flag}: {entry!r}: the count after '@' must be an integer >= 1")
+        if r in out:
+            raise ConfigError(f"{flag}: {r!r} is listed twice")
+        out[r] = int(n) if at else None
+    return out
+
+
 def config_from_args(args: argparse.Namespace) -> Config:
     """Validate the command-line options (ConfigError on bad input)."""
     from .cli import parse_overrides
@@ -930,33 +948,11 @@ def config_from_args(args: argparse.Namespace) -> Config:
     for a in approaches:
         if a not in APPROACHES:
             raise ConfigError(f"--approaches: unknown approach {a!r} (known: {', '.join(APPROACHES)})")
-    entries = tuple(r.strip() for r in (getattr(args, "readings", None) or ",".join(DEFAULT_READINGS)).split(",")
-                    if r.strip())
-    from .params import Vehicle
-
-    readings, reading_sims = [], {}
-    for entry in entries:
-        r, at, n = entry.partition("@")
-        parse_reading(r, Vehicle())
-        if at:  # "reading@N": N simulations for this reading instead of --sims
-            if not n.isdigit() or int(n) < 1:
-                raise ConfigError(f"--readings: {entry!r}: the count after '@' must be an integer >= 1")
-            reading_sims[r] = int(n)
-        if r in readings:
-            raise ConfigError(f"--readings: {r!r} is listed twice")
-        readings.append(r)
-    readings = tuple(readings)
-    fig6_readings: dict[str, int] = {}
-    for entry in (r.strip() for r in (getattr(args, "fig6_readings", None) or "").split(",")):
-        if not entry:
-            continue
-        r, at, n = entry.partition("@")
-        parse_reading(r, Vehicle())
-        if at and (not n.isdigit() or int(n) < 1):
-            raise ConfigError(f"--fig6-readings: {entry!r}: the count after '@' must be an integer >= 1")
-        if r in fig6_readings:
-            raise ConfigError(f"--fig6-readings: {r!r} is listed twice")
-        fig6_readings[r] = int(n) if at else DEFAULT_FIG6_READING_SIMS
+    counts = _reading_counts(getattr(args, "readings", None) or ",".join(DEFAULT_READINGS), "--readings")
+    readings = tuple(counts)
+    reading_sims = {r: n for r, n in counts.items() if n is not None}  # "reading@N" instead of --sims
+    fig6_readings = {r: DEFAULT_FIG6_READING_SIMS if n is None else n
+                     for r, n in _reading_counts(getattr(args, "fig6_readings", None) or "", "--fig6-readings").items()}
     mc_runs = positive_int("mc-runs", getattr(args, "mc_runs", None)) or DEFAULT_MC_RUNS
     formulation = getattr(args, "formulation", None) or "fast"
     formulation_options(formulation)
@@ -1150,7 +1146,7 @@ def reach_analysis(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """
     import numpy as np
 
-    from .motion import travel_bound_m
+    from .motion import top_speed_m_s, travel_bound_m
 
     n_req = n_beyond = fail_alone = fail_alone_beyond = sims_beyond = 0
     top = bound_rest = trip_max = None
@@ -1177,9 +1173,7 @@ def reach_analysis(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             veh = p.vehicle
             rest = travel_bound_m(veh, p.planning.dt_s, p.planning.horizon_steps, 0.0)
             bound_rest = float(rest[-1])
-            steady = (p.planning.dt_s * veh.u_max_n / veh.mass_kg / (1.0 - abs(veh.phi))
-                      if abs(veh.phi) < 1.0 else math.inf)  # the speed full thrust settles at
-            top = float(min(veh.v_max_m_s, steady))
+            top = top_speed_m_s(veh, p.planning.dt_s)
     return {"n_requests": n_req, "beyond_reach": n_beyond, "sims_with_beyond_reach": sims_beyond,
             "n_sims": len(records), "failed_alone": fail_alone,
             "failed_alone_beyond_reach": fail_alone_beyond, "top_speed_m_s": top,
