@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from common.params import Params
-from common.planner import free_arrival, plan_centralized, plan_distributed
-from common.types import SolveResult, SolveStatus
-from scenarios.loader import load_scenario
+from atm4d.common.params import Params
+from atm4d.common.planning.planner import free_arrival, plan_centralized, plan_distributed
+from atm4d.common.types import SolveResult, SolveStatus
+from atm4d.scenarios.loader import load_scenario
 
 FORMULATIONS = ("baseline", "fast")  # (reference, candidate); --compare changes them
 

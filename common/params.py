@@ -1,7 +1,7 @@
 """Frozen, validated parameter sets of the planner (defaults = Vitale et al. 2022, Section 6.1).
 
 Units are part of every field name. Each dataclass checks its fields on construction and raises
-:class:`~common.errors.ConfigError` naming the offending field.
+:class:`~atm4d.common.errors.ConfigError` naming the offending field.
 
 The paper is ambiguous in four places; each is an explicit field here, never a hidden choice:
 
@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from .errors import ConfigError
+from atm4d.common.errors import ConfigError
 
 NOISE_READINGS = ("variance", "std")
 SCOPES = ("horizon", "until_arrival")

@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import ConfigError
-from .params import Vehicle
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Vehicle
 
 MAX_ID_LEN = 64
 
@@ -142,7 +142,7 @@ class RunResult:
     ``order`` lists UAV ids in planning order. ``outcomes`` follows that order.
     """
 
-    params: "object"  # common.params.Params (kept loose to avoid an import cycle in type hints)
+    params: "object"  # atm4d.common.params.Params (kept loose to avoid an import cycle in type hints)
     mode: str  # "distributed" | "centralized"
     variant: str  # "dodecahedron" | "bound" | "optimum"
     polyhedron: str  # "dodecahedron" | "cube" | "octahedron" | "icosahedron"

@@ -1,13 +1,13 @@
 """Independent numpy check of UAV plans: dynamics, limits, airspace, target, radii, separation.
 
 This module is the *second* check of every plan the planner returns, so it deliberately shares
-no code with :mod:`common.motion`, :mod:`common.formulation` or :mod:`common.planner`:
+no code with :mod:`atm4d.common.planning.motion`, :mod:`atm4d.common.planning.formulation` or :mod:`atm4d.common.planning.planner`:
 
 * The dynamics (Eq. 1-2) are re-derived per axis. Because Phi, Gamma and G act on every axis
   separately with the same scalars, the mean velocity is computed in closed form,
   ``v_t = phi^t v_0 + gamma * sum_{k<t} phi^(t-1-k) u_k`` (one lower-triangular matrix product),
   and the mean position as ``p_t = p_0 + dt * sum_{s<t} v_s`` (a cumulative sum), instead of
-  the recursion ``x_{t+1} = Phi x_t + Gamma u_t`` used by :mod:`common.motion`.
+  the recursion ``x_{t+1} = Phi x_t + Gamma u_t`` used by :mod:`atm4d.common.planning.motion`.
 * The position covariance M_t (Eq. 4) is evaluated from the *sum* form of Eq. 4 with the closed
   form ``Phi^tau = [[I, dt s_tau I], [0, phi^tau I]]``, ``s_tau = sum_{i<tau} phi^i``. With a
   diagonal Sigma_alpha, M_t is diagonal, ``M_t = c_t Sigma_alpha`` with
@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .params import Params, Vehicle
-from .types import RunResult, UavPlan
+from atm4d.common.params import Params, Vehicle
+from atm4d.common.types import RunResult, UavPlan
 
 KINDS = (
     "horizon",  # plan length differs from params.planning.horizon_steps
@@ -282,7 +282,7 @@ def scope_arrival_step(plan: UavPlan, params: Params, tol: float = 1e-6) -> int:
     """Arrival step used for ``Safety.scope == "until_arrival"``.
 
     The stored ``arrival_step`` when it passes the ``"arrival"`` check, else the independently
-    computed one (capped at T). Shared with :func:`common.montecarlo.monte_carlo`.
+    computed one (capped at T). Shared with :func:`atm4d.common.planning.montecarlo.monte_carlo`.
     """
     means = mean_trajectory(plan.start_state, plan.controls_n, plan.vehicle, params.planning.dt_s)
     dev = _target_deviation(means[:, :3], plan.target_m)

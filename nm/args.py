@@ -1,6 +1,6 @@
 """Command-line arguments of ``atm4d nm``, ``atm4d agent`` and ``atm4d swarm``.
 
-Light on purpose (argparse only): ``common.cli`` imports this to build its parser, so nothing
+Light on purpose (argparse only): ``atm4d.cli`` imports this to build its parser, so nothing
 here may import Zenoh, SCIP or numpy.
 """
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from common.zenoh_transport import add_connection_args
+from atm4d.common.wire.zenoh_transport import add_connection_args
 
 MODES = ("distributed", "centralized")
 ORDERS = ("arrival", "random", "shortest")
@@ -39,7 +39,7 @@ def _params_args(p: argparse.ArgumentParser, *, scenario_positional: bool) -> No
 
 
 def _fault_args(p: argparse.ArgumentParser, *, swarm: bool = False) -> None:
-    g = p.add_argument_group("fault injection (common.faults)")
+    g = p.add_argument_group("fault injection (atm4d.common.wire.faults)")
     g.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
                    help="inject faults into this process's publications, e.g. "
                         "'atm4d/**:delay=0.5..2.0,drop=0.2,dup=0.1,reorder=0.1' (repeatable; first match wins)"

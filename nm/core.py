@@ -1,7 +1,7 @@
-"""The Network Manager as a state machine over a :class:`~common.transport.Transport`.
+"""The Network Manager as a state machine over a :class:`~atm4d.common.wire.transport.Transport`.
 
 The NM admits UAVs into the airspace. It never trusts a message: each payload is decoded with
-the strict codec of :mod:`common.protocol`; a malformed one is logged, counted and dropped.
+the strict codec of :mod:`atm4d.common.wire.protocol`; a malformed one is logged, counted and dropped.
 
 Distributed mode (Distributed Dodecahedron, one UAV at a time)::
 
@@ -13,17 +13,17 @@ Distributed mode (Distributed Dodecahedron, one UAV at a time)::
 
 Before committing, the NM checks that the submission is for the current turn and comes from the
 UAV holding it, rebuilds the plan from the *request's* start, target and vehicle, and runs the
-independent validator (:func:`common.validator.check_plans`) against every committed plan.
+independent validator (:func:`atm4d.common.validator.check_plans`) against every committed plan.
 
 Centralized mode: the NM collects a batch of requests and solves it itself
-(:func:`common.planner.run_scenario` in centralized mode when nothing is committed yet, else the
+(:func:`atm4d.common.planning.planner.run_scenario` in centralized mode when nothing is committed yet, else the
 same joint-then-incremental admission against the committed set), in a worker thread, then
 commits every admitted plan in one version and rejects the others with the planner's reason.
 
 Batches: with ``expect=N`` the first batch closes when N requests have arrived (or
 ``collect_timeout_s`` after the first one); requests are then put in scenario order (their
-``index``, else arrival) and ordered by :func:`common.planner.order_requests`, which makes the
-result equal to an in-process :func:`common.planner.run_scenario`. Without ``expect`` a batch
+``index``, else arrival) and ordered by :func:`atm4d.common.planning.planner.order_requests`, which makes the
+result equal to an in-process :func:`atm4d.common.planning.planner.run_scenario`. Without ``expect`` a batch
 closes ``window_s`` after its first request (0 = at once).
 
 Threads: transport callbacks only enqueue; one loop thread owns all state (so no locks on it);
@@ -41,11 +41,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
-from common import protocol as P
-from common.errors import ConfigError, ProtocolError
-from common.params import Params
-from common.transport import Handle, Transport
-from common.types import RunResult, SolveStatus, UavOutcome, UavPlan, UavRequest
+from atm4d.common.wire import protocol as P
+from atm4d.common.errors import ConfigError, ProtocolError
+from atm4d.common.params import Params
+from atm4d.common.wire.transport import Handle, Transport
+from atm4d.common.types import RunResult, SolveStatus, UavOutcome, UavPlan, UavRequest
 
 log = logging.getLogger("atm4d.nm")
 
@@ -146,9 +146,9 @@ def _reason_code(reason: str) -> str:
 
 class NmCore:
     """The NM. ``start()`` subscribes and starts the loop; ``done`` is set when every expected
-    request is decided; ``result()`` gives the :class:`~common.types.RunResult` so far.
+    request is decided; ``result()`` gives the :class:`~atm4d.common.types.RunResult` so far.
 
-    ``records``: an object with ``write(record)`` (a :class:`common.records.RecordWriter`) for
+    ``records``: an object with ``write(record)`` (a :class:`atm4d.common.outputs.records.RecordWriter`) for
     the Rerun recording; ``planner``: override of the centralized batch solver (tests).
     """
 
@@ -158,7 +158,7 @@ class NmCore:
                  journal: Any = None, after_journal_commit: Callable[[int], None] | None = None,
                  recover_grace_s: float = 5.0) -> None:
         self.t = transport
-        self.journal = journal  # nm.journal.Journal or None
+        self.journal = journal  # atm4d.nm.journal.Journal or None
         self._after_journal_commit = after_journal_commit  # fault testing: called between write and broadcast
         self.recover_grace_s = float(recover_grace_s)
         self.recovered: dict[str, int] | None = None  # what recover() restored
@@ -241,7 +241,7 @@ class NmCore:
                 "requeues": dict(self.requeues), "turn": self.turn, "first_batch_wall": self.first_batch_wall}
 
     def recover(self, state: Any) -> None:
-        """Rebuild the NM from a :class:`nm.journal.JournalState` (before ``start`` subscribes)."""
+        """Rebuild the NM from a :class:`atm4d.nm.journal.JournalState` (before ``start`` subscribes)."""
         meta = state.meta
         for uid, arrival, payload in state.requests:
             msg = P.decode_request(payload)
@@ -630,7 +630,7 @@ class NmCore:
         self._commit([plan], [msg.solve_time_s], turn=msg.turn)
 
     def _validate(self, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list:
-        from common.validator import check_plans
+        from atm4d.common.validator import check_plans
 
         prev = {p.uav_id: self.requests[p.uav_id].request.prev_control_n for p in plans if p.uav_id in self.requests}
         return check_plans(plans, self.params, against=against, separation=(self.cfg.variant != "bound"),
@@ -735,7 +735,7 @@ class NmCore:
         return self.batch_opened_at is not None and now - self.batch_opened_at >= self.cfg.window_s
 
     def _close_batch(self) -> None:
-        from common.planner import order_requests
+        from atm4d.common.planning.planner import order_requests
 
         ids = sorted(self.pending, key=lambda u: (self.requests[u].msg.index is None,
                                                   self.requests[u].msg.index or 0, self.requests[u].arrival))
@@ -830,7 +830,7 @@ class NmCore:
 
     def _solve_batch(self, reqs: list[UavRequest], committed: list[UavPlan], seed: int) -> list[UavOutcome]:
         """Joint solve of one batch; returns the outcomes in planning order."""
-        from common import planner
+        from atm4d.common.planning import planner
 
         kw = dict(variant=self.cfg.variant, polyhedron=self.cfg.polyhedron, formulation=self.cfg.formulation)
         if not committed:
@@ -921,21 +921,21 @@ class NmCore:
             self.records.write_quietly(make)
 
     def _record_airspace(self) -> None:
-        from common.records import AirspaceRecord
+        from atm4d.common.outputs.records import AirspaceRecord
 
         self._write(lambda: AirspaceRecord(edge_m=float(self.params.airspace.edge_m)))
 
     def _decision(self, text: str, level: str = "INFO") -> None:
         if self.records is None:
             return
-        from common.records import DecisionRecord
+        from atm4d.common.outputs.records import DecisionRecord
 
         self._write(lambda: DecisionRecord(wall_time_s=time.time(), text=text, level=level, source="nm"))
 
     def _record_plan(self, plan: UavPlan, status: str, version: int | None) -> None:
         if self.records is None:
             return
-        from common.records import PlanRecord
+        from atm4d.common.outputs.records import PlanRecord
 
         self._write(lambda: PlanRecord.from_plan(plan, source="nm", status=status,
                                                  target_edge_m=self.params.airspace.target_edge_m,
@@ -944,7 +944,7 @@ class NmCore:
     def _record_solve(self, uav_id: str, solve_time_s: float, status: str, objective: float = math.nan) -> None:
         if self.records is None:
             return
-        from common.records import SolveRecord
+        from atm4d.common.outputs.records import SolveRecord
 
         self._write(lambda: SolveRecord(uav_id, float(solve_time_s), status[:64], objective, wall_time_s=time.time()))
 

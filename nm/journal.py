@@ -8,7 +8,7 @@ the reject message. Each write is one transaction with ``synchronous=FULL``, so 
 process is SIGKILLed on the next line.
 
 After a crash, ``atm4d nm --journal PATH`` (same path) calls :meth:`Journal.load` and
-:meth:`nm.core.NmCore.recover` rebuilds the requests, the committed set and its version, every
+:meth:`atm4d.nm.core.NmCore.recover` rebuilds the requests, the committed set and its version, every
 decision, the planning order, the queue and the open turn; the NM then re-broadcasts the full
 committed set and answers each agent's retransmission with its decision.
 
@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from common.errors import ConfigError
+from atm4d.common.errors import ConfigError
 
 log = logging.getLogger("atm4d.nm")
 
@@ -180,7 +180,7 @@ class Journal:
 def read_journal(path: str | Path) -> dict[str, Any]:
     """A plain summary of a journal file (for the launcher and the fault benchmark): the committed
     versions with their UAV ids, and the decisions."""
-    from common import protocol as P
+    from atm4d.common.wire import protocol as P
 
     j = Journal(path)
     try:

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common.errors import ConfigError
+from atm4d.common.errors import ConfigError
 
 log = logging.getLogger("atm4d.nm")
 
@@ -38,8 +38,8 @@ def setup_logging(verbose: int, name: str) -> None:
 
 def load_params(args: argparse.Namespace) -> tuple[Any, int]:
     """Params (and the seed) from ``--scenario`` or ``--params``, with ``--set``/``--time-limit``."""
-    from common.cli import parse_overrides
-    from common.params import Params
+    from atm4d.cli import parse_overrides
+    from atm4d.common.params import Params
 
     overrides = parse_overrides(list(getattr(args, "overrides", []) or []))
     if getattr(args, "time_limit", None) is not None:
@@ -50,7 +50,7 @@ def load_params(args: argparse.Namespace) -> tuple[Any, int]:
         raise ConfigError("give either --scenario or --params, not both")
     seed = getattr(args, "seed", None)
     if scenario:
-        from scenarios.loader import load_scenario
+        from atm4d.scenarios.loader import load_scenario
 
         sc = load_scenario(scenario, seed=seed, overrides=overrides)
         return sc.params, sc.seed
@@ -62,7 +62,7 @@ def load_params(args: argparse.Namespace) -> tuple[Any, int]:
             raise ConfigError(f"cannot read --params {params_file!r}: {exc}") from None
         params = Params.from_dict(data)
     if overrides:
-        from scenarios.loader import apply_overrides
+        from atm4d.scenarios.loader import apply_overrides
 
         params = apply_overrides(params, overrides)
     return params, 0 if seed is None else int(seed)
@@ -82,9 +82,9 @@ def _write_json_atomic(path: str, data: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d nm`` (see the module docstring)."""
     setup_logging(args.verbose, "nm")
-    from common.faults import FaultInjector, parse_fault_specs
-    from common.zenoh_transport import ZenohTransport, config_from_args
-    from nm.core import NmConfig, NmCore
+    from atm4d.common.wire.faults import FaultInjector, parse_fault_specs
+    from atm4d.common.wire.zenoh_transport import ZenohTransport, config_from_args
+    from atm4d.nm.core import NmConfig, NmCore
 
     params, seed = load_params(args)
     cfg = NmConfig(params, mode=args.mode, order=args.order, seed=seed, variant=args.variant,
@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     records = None
     if args.records:
-        from common.records import RecordWriter
+        from atm4d.common.outputs.records import RecordWriter
 
         records = RecordWriter(args.records)
     t0 = time.monotonic()
@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     journal = None
     after_write = None
     if args.journal:
-        from nm.journal import Journal
+        from atm4d.nm.journal import Journal
 
         try:
             journal = Journal(args.journal)
@@ -151,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
             rc = 0
             if args.out:
                 try:
-                    from common.planfile import write_plan_file
+                    from atm4d.common.outputs.planfile import write_plan_file
 
                     write_plan_file(nm.result(), args.out)
                     log.info("wrote %s", args.out)
@@ -184,8 +184,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m nm.main ...`` (same arguments as ``atm4d nm``)."""
-    from nm.args import add_nm_args
+    """``python -m atm4d.nm.main ...`` (same arguments as ``atm4d nm``)."""
+    from atm4d.nm.args import add_nm_args
 
     p = argparse.ArgumentParser(prog="atm4d nm", description="the Network Manager process")
     add_nm_args(p)

@@ -5,7 +5,7 @@ A scenario is a TOML file with
 * top-level keys ``name`` (default: the file's stem), ``description`` (default ``""``) and
   ``seed`` (int >= 0, default 0);
 * optional tables ``[airspace]``, ``[vehicle]``, ``[safety]`` and ``[planning]`` whose keys
-  override the fields of :class:`common.params.Params` (defaults = Section 6.1);
+  override the fields of :class:`atm4d.common.params.Params` (defaults = Section 6.1);
 * exactly one of
 
   - explicit ``[[uav]]`` entries with ``id`` (str), ``start`` (3 numbers, m), ``target``
@@ -17,11 +17,11 @@ A scenario is a TOML file with
   - a ``[generator]`` table (see below).
 
 Optional ``[[fault]]`` tables configure the transport fault injector for ``atm4d swarm``
-(keys ``key``, ``delay``, ``drop``, ``dup``, ``reorder``, ``hold_s``; see :mod:`common.faults`);
+(keys ``key``, ``delay``, ``drop``, ``dup``, ``reorder``, ``hold_s``; see :mod:`atm4d.common.wire.faults`);
 ``atm4d plan`` ignores them.
 
 Every unknown key, at the top level, in any table, in a ``[[uav]]`` entry or in its
-``[uav.vehicle]`` table, raises :class:`~common.errors.ConfigError` naming the key and where it is.
+``[uav.vehicle]`` table, raises :class:`~atm4d.common.errors.ConfigError` naming the key and where it is.
 Starts and targets must lie in the flying zone (``|coordinate| <= l/2``).
 
 Generator ``kind = "pool"``
@@ -71,9 +71,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from common.errors import ConfigError
-from common.params import Airspace, Params, Planning, Safety, Vehicle, section_from_dict
-from common.types import UavRequest, check_uav_id
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Airspace, Params, Planning, Safety, Vehicle, section_from_dict
+from atm4d.common.types import UavRequest, check_uav_id
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
 
@@ -104,7 +104,7 @@ class Scenario:
         The effective seed (argument of :func:`load_scenario` if given, else the file's).
     source : Path or None
         The file the scenario was read from (None for :func:`scenario_from_dict`).
-    faults : tuple of common.faults.FaultSpec
+    faults : tuple of atm4d.common.wire.faults.FaultSpec
         The ``[[fault]]`` tables, in file order (used by ``atm4d swarm``).
     """
 
@@ -358,7 +358,7 @@ def scenario_from_dict(
 
 
 def _faults(entries: Any) -> tuple[Any, ...]:
-    from common.faults import fault_from_dict
+    from atm4d.common.wire.faults import fault_from_dict
 
     if not isinstance(entries, list):
         raise ConfigError("[[fault]] must be an array of tables")
@@ -383,7 +383,7 @@ def apply_overrides(params: Params, overrides: Mapping[str, Mapping[str, Any]]) 
 
 
 def _packaged() -> dict[str, Any]:
-    root = resources.files("scenarios")
+    root = resources.files(__package__)
     return {p.name[: -len(".toml")]: p for p in root.iterdir() if p.name.endswith(".toml") and p.is_file()}
 
 

@@ -17,10 +17,10 @@ from typing import Any, Callable
 import msgpack
 import numpy as np
 
-from common import protocol as P
-from common.errors import ProtocolError
-from common.params import Params
-from common.types import SolveStatus, UavPlan
+from atm4d.common.wire import protocol as P
+from atm4d.common.errors import ProtocolError
+from atm4d.common.params import Params
+from atm4d.common.types import SolveStatus, UavPlan
 
 PARAMS = Params().replace(airspace={"edge_m": 60.0})
 T = PARAMS.planning.horizon_steps
@@ -172,7 +172,7 @@ def agent_refuses(uav_id: str, key: str, payload: bytes) -> bool:
         msg = P.decode(payload, expect=("ack", "grant", "reject", "commit"))
         if isinstance(msg, P.Commit):
             return False
-        from uav_agent.core import msg_channel
+        from atm4d.uav_agent.core import msg_channel
 
         return msg.uav_id != uav_id or P.parse_key(key) != (msg_channel(msg), uav_id)
     except ProtocolError:

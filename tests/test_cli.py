@@ -12,8 +12,8 @@ import sys
 
 import pytest
 
-from common.cli import COMMANDS, main, parse_overrides, parse_value
-from common.errors import ConfigError
+from atm4d.cli import COMMANDS, main, parse_overrides, parse_value
+from atm4d.common.errors import ConfigError
 
 TWO_CLOSE = """
 name = "two_close"
@@ -59,7 +59,7 @@ def test_scenarios_lists_packaged(capsys):
 
 def test_light_commands_import_no_heavy_modules():
     code = (
-        "import sys; from common.cli import main; main(['scenarios']); main(['--help'])\n"
+        "import sys; from atm4d.cli import main; main(['scenarios']); main(['--help'])\n"
         "heavy = [m for m in sys.modules if m.split('.')[0] in ('pyscipopt', 'zenoh', 'rerun', 'matplotlib', 'casadi')]\n"
         "print(heavy)"
     )
@@ -106,13 +106,13 @@ def test_plan_bad_scenario_file_names_the_key(tmp_path, capsys):
 
 
 def test_validate_missing_file_exits_2(tmp_path, capsys):
-    pytest.importorskip("common.planfile")
+    pytest.importorskip("atm4d.common.outputs.planfile")
     assert main(["validate", str(tmp_path / "nope.json")]) == 2
     assert "nope.json" in capsys.readouterr().err
 
 
 def test_validate_garbage_file_exits_2(tmp_path, capsys):
-    pytest.importorskip("common.planfile")
+    pytest.importorskip("atm4d.common.outputs.planfile")
     p = tmp_path / "garbage.json"
     p.write_text('{"schema": "something else"}')
     assert main(["validate", str(p)]) == 2
@@ -126,11 +126,11 @@ def test_validate_garbage_file_exits_2(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def planned(tmp_path_factory):
     """`atm4d plan two_uav_demo` once for the module: (exit code, stdout, stderr, plan file)."""
-    pytest.importorskip("common.planner")
-    pytest.importorskip("common.planfile")
+    pytest.importorskip("atm4d.common.planning.planner")
+    pytest.importorskip("atm4d.common.outputs.planfile")
     out = tmp_path_factory.mktemp("plan") / "plans.json"
     proc = subprocess.run(
-        [sys.executable, "-m", "common.cli", "plan", "two_uav_demo", "--time-limit", "10", "--out", str(out)],
+        [sys.executable, "-m", "atm4d.cli", "plan", "two_uav_demo", "--time-limit", "10", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=120,
@@ -183,11 +183,11 @@ def test_validate_tampered_file_exits_1(planned, tmp_path, capsys):
 
 
 def test_plan_with_rejection_exits_0(tmp_path):
-    pytest.importorskip("common.planner")
+    pytest.importorskip("atm4d.common.planning.planner")
     p = tmp_path / "two_close.toml"
     p.write_text(TWO_CLOSE)
     proc = subprocess.run(
-        [sys.executable, "-m", "common.cli", "plan", str(p), "--set", "planning.time_limit_s=5"],
+        [sys.executable, "-m", "atm4d.cli", "plan", str(p), "--set", "planning.time_limit_s=5"],
         capture_output=True,
         text=True,
         timeout=120,
@@ -197,7 +197,7 @@ def test_plan_with_rejection_exits_0(tmp_path):
 
 
 def test_montecarlo(planned, tmp_path, capsys):
-    pytest.importorskip("common.montecarlo")
+    pytest.importorskip("atm4d.common.planning.montecarlo")
     _, _, _, path = planned
     png = tmp_path / "hist.png"
     assert main(["montecarlo", str(path), "--runs", "2000", "--seed", "1", "--out-png", str(png)]) == 0

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.planner import run_scenario
-from common.validator import validate_run
-from nm.swarm import Chaos, run_swarm
-from scenarios.loader import load_scenario
+from atm4d.common.planning.planner import run_scenario
+from atm4d.common.validator import validate_run
+from atm4d.swarm import Chaos, run_swarm
+from atm4d.scenarios.loader import load_scenario
 from test_swarm import no_leftovers
 
 pytestmark = pytest.mark.slow

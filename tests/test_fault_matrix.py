@@ -17,7 +17,7 @@ ROWS = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart")
 
 def test_reduced_fault_matrix_keeps_the_invariants(tmp_path: Path) -> None:
     out = tmp_path / "rows.json"
-    proc = subprocess.run([sys.executable, "-m", "common.cli", "faults", "--uavs", "2", "--rows", ",".join(ROWS),
+    proc = subprocess.run([sys.executable, "-m", "atm4d.cli", "faults", "--uavs", "2", "--rows", ",".join(ROWS),
                            "--json", str(out), "--timeout", "150"], capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-4000:]
     assert "invariants: unsafe = lost = duplicate = 0 in every row" in proc.stdout
@@ -43,9 +43,9 @@ def test_the_checks_catch_unsafe_lost_and_duplicate_commits() -> None:
     """The matrix's zeros mean something: a doctored result is caught on each count."""
     from types import SimpleNamespace
 
-    from benchmarks.faults import evaluate
-    from common import protocol as P
-    from common.planner import run_scenario
+    from atm4d.faults import evaluate
+    from atm4d.common.wire import protocol as P
+    from atm4d.common.planning.planner import run_scenario
     from test_nm_agent import PARAMS, REQS
 
     run = run_scenario(REQS[:2], PARAMS, mode="distributed")
@@ -61,7 +61,7 @@ def test_the_checks_catch_unsafe_lost_and_duplicate_commits() -> None:
     lost = SimpleNamespace(run=run, journal=clean.journal, agents=agents + [SimpleNamespace(uav_id="c",
                                                                                                status="flown")])
     assert evaluate(lost, wire)[1] == 1
-    from common.types import UavPlan
+    from atm4d.common.types import UavPlan
 
     near = UavPlan("g", a.vehicle, a.start_state, a.target_m, a.controls_n, a.mean_states, a.radii_m, a.arrival_step)
     unsafe, lost_n, _, notes = evaluate(clean, wire + [P.Commit(4, 3, "delta", (near,), 3)])

@@ -9,15 +9,15 @@ import time
 
 import pytest
 
-from common.errors import ConfigError
-from common.faults import (
+from atm4d.common.errors import ConfigError
+from atm4d.common.wire.faults import (
     Delay,
     FaultInjector,
     FaultSpec,
     fault_from_dict,
     parse_fault_spec,
 )
-from common.transport import InMemoryBus
+from atm4d.common.wire.transport import InMemoryBus
 
 
 class FakeClock:
@@ -103,7 +103,7 @@ def test_fault_table_from_scenario_dict() -> None:
 
 
 def test_scenario_file_fault_table(tmp_path) -> None:
-    from scenarios.loader import load_scenario
+    from atm4d.scenarios.loader import load_scenario
 
     base = ('[[uav]]\nid = "a"\nstart = [10, 0, 0]\ntarget = [-10, 0, 0]\n')
     p = tmp_path / "f.toml"

@@ -15,12 +15,12 @@ import re
 import numpy as np
 import pytest
 
-from common import formulation as fm
-from common.params import Params
-from common.polyhedra import polyhedron
-from common.solver import new_model
-from common.types import UavPlan, UavRequest
-from common.validator import mean_trajectory, safety_radii_m
+from atm4d.common.planning import formulation as fm
+from atm4d.common.params import Params
+from atm4d.common.planning.polyhedra import polyhedron
+from atm4d.common.planning.solver import new_model
+from atm4d.common.types import UavPlan, UavRequest
+from atm4d.common.validator import mean_trajectory, safety_radii_m
 
 T = 3
 

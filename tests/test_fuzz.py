@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import protocol as P
-from common.planner import run_scenario
-from common.validator import validate_run
-from common.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
+from atm4d.common.wire import protocol as P
+from atm4d.common.planning.planner import run_scenario
+from atm4d.common.validator import validate_run
+from atm4d.common.wire.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
 from fuzzlib import agent_refuses, corpus, messages_for, nm_refuses
-from nm.swarm import run_swarm
-from scenarios.loader import load_scenario
+from atm4d.swarm import run_swarm
+from atm4d.scenarios.loader import load_scenario
 from test_swarm import no_leftovers
 
 pytestmark = pytest.mark.slow

@@ -8,15 +8,15 @@ import time
 
 import pytest
 
-from common import protocol as P
-from common.errors import ConfigError
-from common.planner import plan_distributed, run_scenario
-from common.transport import InMemoryBus, TransportWrapper
-from common.validator import validate_run
-from nm.core import NmConfig, NmCore
-from nm.journal import Journal, read_journal
+from atm4d.common.wire import protocol as P
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.planner import plan_distributed, run_scenario
+from atm4d.common.wire.transport import InMemoryBus, TransportWrapper
+from atm4d.common.validator import validate_run
+from atm4d.nm.core import NmConfig, NmCore
+from atm4d.nm.journal import Journal, read_journal
 from test_nm_agent import PARAMS, REQS, Spy, same_run
-from uav_agent.core import AgentCore
+from atm4d.uav_agent.core import AgentCore
 
 
 def committed_versions_on_disk(path) -> list[int]:

@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from common import motion
-from common.errors import ConfigError
-from common.montecarlo import MonteCarloResult, monte_carlo
-from common.params import Params
-from common.types import UavPlan
-from common.validator import check_plans, pair_last_step
+from atm4d.common.planning import motion
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.montecarlo import MonteCarloResult, monte_carlo
+from atm4d.common.params import Params
+from atm4d.common.types import UavPlan
+from atm4d.common.validator import check_plans, pair_last_step
 
 T = 10
 RUNS = 20_000

@@ -15,9 +15,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common import motion
-from common.errors import ConfigError
-from common.params import Airspace, Params, Planning, Safety, Vehicle
+from atm4d.common.planning import motion
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Airspace, Params, Planning, Safety, Vehicle
 
 SETTINGS = settings(max_examples=40, deadline=None, derandomize=True)
 
@@ -287,7 +287,7 @@ def test_radii_scale_with_std_and_sqrt_of_variance(base, scale):
 
 
 def test_radii_agree_with_the_independent_validator():
-    from common.validator import safety_radii_m
+    from atm4d.common.validator import safety_radii_m
 
     for veh in (Vehicle(), Vehicle(sigma_alpha_m_s2=(0.2, 0.05, 0.3), noise_reading="std", air_resistance=0.5)):
         params = Params(vehicle=veh, planning=_planning(20))

@@ -8,13 +8,13 @@ import time
 import numpy as np
 import pytest
 
-from common import protocol as P
-from common.params import Params, Vehicle
-from common.planner import plan_distributed, run_scenario
-from common.transport import InMemoryBus
-from common.types import SolveResult, SolveStatus, UavRequest
-from nm.core import NmConfig, NmCore
-from uav_agent.core import EXIT_ERROR, EXIT_OK, EXIT_REJECTED, AgentCore, noise_rng, simulate_flight
+from atm4d.common.wire import protocol as P
+from atm4d.common.params import Params, Vehicle
+from atm4d.common.planning.planner import plan_distributed, run_scenario
+from atm4d.common.wire.transport import InMemoryBus
+from atm4d.common.types import SolveResult, SolveStatus, UavRequest
+from atm4d.nm.core import NmConfig, NmCore
+from atm4d.uav_agent.core import EXIT_ERROR, EXIT_OK, EXIT_REJECTED, AgentCore, noise_rng, simulate_flight
 
 PARAMS = Params().replace(airspace={"edge_m": 40.0})
 # Three lanes far enough apart for the late-horizon safety radii (~12 m): fast solves.
@@ -206,8 +206,8 @@ class Driver:
 
 def shifted(result: SolveResult, req: UavRequest, dy: float) -> SolveResult:
     """The same controls flown from a start shifted by dy: a plan right next to the original."""
-    from common.motion import propagate_means
-    from common.types import UavPlan
+    from atm4d.common.planning.motion import propagate_means
+    from atm4d.common.types import UavPlan
 
     p = result.plans[0]
     start = np.array(req.start_state)
@@ -261,7 +261,7 @@ def test_rogue_plans_are_refused_and_others_unaffected() -> None:
     p = wrong.plans[0]
     moved = p.mean_states.copy()
     moved[:, 1] -= 1.0  # means claim a start 1 m off
-    from common.types import UavPlan
+    from atm4d.common.types import UavPlan
 
     bad = SolveResult(SolveStatus.OPTIMAL, plans=(UavPlan("r2", p.vehicle, (20, 13, 14, 0, 0, 0), r2.target_m,
                                                           p.controls_n, moved, p.radii_m, p.arrival_step),))
@@ -276,7 +276,7 @@ def test_rogue_plans_are_refused_and_others_unaffected() -> None:
     assert d.nm.version == 2 and d.nm.outcomes["b"].admitted and d.nm.done.is_set()
     run = d.nm.result()
     assert [o.request.uav_id for o in run.outcomes if o.admitted] == ["a", "b"]
-    from common.validator import validate_run
+    from atm4d.common.validator import validate_run
 
     assert validate_run(run) == []
     d.spy.close()
@@ -458,7 +458,7 @@ def test_simulated_flight_is_seeded_and_noise_free_without_noise() -> None:
     quiet = Vehicle(sigma_alpha_m_s2=(0.0, 0.0, 0.0))
     res = plan_distributed(REQS[0], [], PARAMS)
     p = res.plans[0]
-    from common.types import UavPlan
+    from atm4d.common.types import UavPlan
 
     qp = UavPlan(p.uav_id, quiet, p.start_state, p.target_m, p.controls_n, p.mean_states, p.radii_m, p.arrival_step)
     np.testing.assert_allclose(simulate_flight(qp, 1.0, noise_rng(0, "a")), p.mean_states, atol=1e-9)

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import motion
-from common.errors import PlanFormatError
-from common.params import Params, Vehicle
-from common.planfile import FORMAT, read_plan_file, run_from_dict, run_to_dict, write_plan_file
-from common.types import RunResult, UavOutcome, UavPlan, UavRequest
-from common.validator import validate_run
+from atm4d.common.planning import motion
+from atm4d.common.errors import PlanFormatError
+from atm4d.common.params import Params, Vehicle
+from atm4d.common.outputs.planfile import FORMAT, read_plan_file, run_from_dict, run_to_dict, write_plan_file
+from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
+from atm4d.common.validator import validate_run
 
 T = 6
 

@@ -1,7 +1,7 @@
 """Tests of the planner (common/planner.py) and the solver adapter (common/solver.py).
 
 * Known answers: a single UAV on an axis reaches its target at the least step for which an
-  independent 1-D linear program (CasADi + HiGHS, no SCIP, no common.formulation) is feasible.
+  independent 1-D linear program (CasADi + HiGHS, no SCIP, no atm4d.common.planning.formulation) is feasible.
 * Infeasible requests give SolveStatus.INFEASIBLE, not a crash.
 * Variant ordering on a small crossing (Bound <= Optimum <= Dodecahedron, distributed and
   centralized), centralized <= distributed, baseline == fast, every safe plan validated.
@@ -33,15 +33,15 @@ import numpy as np
 import pytest
 from pyscipopt import quicksum
 
-from common import solver
-from common.errors import ConfigError
-from common.montecarlo import monte_carlo
-from common.params import Params
-from common.planner import formulation_options, plan_centralized, plan_distributed, run_scenario
-from common.polyhedra import polyhedron
-from common.types import SolveResult, SolveStatus, UavRequest
-from common.validator import check_plans, mean_trajectory, safety_radii_m
-from scenarios.loader import load_scenario
+from atm4d.common.planning import solver
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.montecarlo import monte_carlo
+from atm4d.common.params import Params
+from atm4d.common.planning.planner import formulation_options, plan_centralized, plan_distributed, run_scenario
+from atm4d.common.planning.polyhedra import polyhedron
+from atm4d.common.types import SolveResult, SolveStatus, UavRequest
+from atm4d.common.validator import check_plans, mean_trajectory, safety_radii_m
+from atm4d.scenarios.loader import load_scenario
 
 TIME_LIMIT_S = 60.0
 FORMULATIONS = ("baseline", "fast")
@@ -406,7 +406,7 @@ def test_joint_time_limit_covers_the_warm_start(monkeypatch):
     """The one-by-one warm start comes out of the joint call's time limit: every solve is
     granted at most what is left of it (the obstacle-free bounds, one cached lone-UAV solve
     each, keep the full limit)."""
-    import common.planner as planner
+    import atm4d.common.planning.planner as planner
 
     sc = load_scenario("paper_6_1", seed=0)  # 3 UAVs: feasible, solved by constraint generation
     limit = 30.0
@@ -475,7 +475,7 @@ def test_solver_adapter_outcomes():
 def test_node_limit_is_a_limit_status():
     """A limit other than time (SCIP 'nodelimit') also maps to FEASIBLE / TIME_LIMIT."""
     params = _hard_params(TIME_LIMIT_S)
-    from common import formulation as fm
+    from atm4d.common.planning import formulation as fm
 
     m = solver.new_model("nodes")
     reqs = [UavRequest("a", (20.0, 0, 0, 0, 0, 0), (-20.0, 0, 0)), UavRequest("b", (0, 20.0, 0, 0, 0, 0), (0, -20.0, 0))]

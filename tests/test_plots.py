@@ -1,15 +1,15 @@
-"""Matplotlib figures (common.plots): files are written, valid and free of pyplot state."""
+"""Matplotlib figures (atm4d.common.outputs.plots): files are written, valid and free of pyplot state."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from common.errors import ConfigError
-from common.params import Vehicle
-from common.plots import band_stats, plot_band, plot_cdf, plot_min_distance_pdf, plot_trajectories_3d
-from common.records import PlanRecord
-from common.types import UavPlan
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Vehicle
+from atm4d.common.outputs.plots import band_stats, plot_band, plot_cdf, plot_min_distance_pdf, plot_trajectories_3d
+from atm4d.common.outputs.records import PlanRecord
+from atm4d.common.types import UavPlan
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T = 20
@@ -95,6 +95,6 @@ def test_plots_module_does_not_import_pyplot():
     import subprocess
     import sys
 
-    code = "import sys, common.plots; print('matplotlib.pyplot' in sys.modules)"
+    code = "import sys, atm4d.common.outputs.plots; print('matplotlib.pyplot' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "False"

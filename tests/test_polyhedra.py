@@ -19,8 +19,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.errors import ConfigError
-from common.polyhedra import GOLDEN, NAMES, dodecahedron_vertices, polyhedron
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.polyhedra import GOLDEN, NAMES, dodecahedron_vertices, polyhedron
 
 SETTINGS = settings(max_examples=200, deadline=None, derandomize=True)
 FACES = {"dodecahedron": 12, "cube": 6, "octahedron": 8, "icosahedron": 20}

@@ -8,12 +8,12 @@ import msgpack
 import numpy as np
 import pytest
 
-from common import protocol as P
-from common.errors import ProtocolError
-from common.motion import propagate_means, safety_radii
-from common.params import Params, Vehicle
-from common.transport import keyexpr_matches
-from common.types import SolveStatus, UavPlan
+from atm4d.common.wire import protocol as P
+from atm4d.common.errors import ProtocolError
+from atm4d.common.planning.motion import propagate_means, safety_radii
+from atm4d.common.params import Params, Vehicle
+from atm4d.common.wire.transport import keyexpr_matches
+from atm4d.common.types import SolveStatus, UavPlan
 
 PARAMS = Params().replace(airspace={"edge_m": 60.0})
 

@@ -1,4 +1,4 @@
-"""Records and their JSON-lines files (common.records)."""
+"""Records and their JSON-lines files (atm4d.common.outputs.records)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import time
 import numpy as np
 import pytest
 
-from common.errors import ConfigError
-from common.params import Params
-from common.records import (
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Params
+from atm4d.common.outputs.records import (
     AirspaceRecord,
     DecisionRecord,
     PlanRecord,
@@ -31,8 +31,8 @@ from common.records import (
     telemetry_records,
     write_records,
 )
-from common.params import Vehicle
-from common.types import RunResult, UavOutcome, UavPlan, UavRequest
+from atm4d.common.params import Vehicle
+from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
 
 T = 10
 
@@ -178,7 +178,7 @@ def test_sigkilled_writer_leaves_a_readable_file(tmp_path):
     path = tmp_path / "killed.jsonl"
     code = textwrap.dedent(f"""
         import numpy as np, sys
-        from common.records import RecordWriter, PlanRecord
+        from atm4d.common.outputs.records import RecordWriter, PlanRecord
         mu = np.zeros((201, 3)); r = np.ones(201)
         w = RecordWriter({str(path)!r})
         i = 0

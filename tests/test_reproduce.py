@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import reproduce as R
-from common.cli import main
-from common.errors import ConfigError
-from common.params import Vehicle
+from atm4d import reproduce as R
+from atm4d.cli import main
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Vehicle
 
 TL = "10"  # seconds per solve
 T2_ARGS = ["--sims", "2", "--seed", "2", "--uavs", "3", "--time-limit", TL, "--jobs", "1"]
@@ -70,7 +70,7 @@ class CountSolves:
     nested inside another planner call are not counted)."""
 
     def __init__(self, monkeypatch) -> None:
-        from common import planner
+        from atm4d.common.planning import planner
 
         self.n = 0
         self.depth = 0
@@ -198,8 +198,8 @@ def test_table2_cdf_and_properties(out, table2):
 
 
 def test_every_admitted_dodecahedron_plan_passes_the_validator(out, table2):
-    from common.planfile import run_from_dict
-    from common.validator import validate_run
+    from atm4d.common.outputs.planfile import run_from_dict
+    from atm4d.common.validator import validate_run
 
     n_plans = 0
     for rec in _records(out, "table2"):
@@ -378,7 +378,7 @@ def test_report_without_data_says_what_is_missing(tmp_path):
 
 
 def test_validator_failure_is_loud_and_fails_the_command(tmp_path, monkeypatch, capsys):
-    from common.validator import Violation
+    from atm4d.common.validator import Violation
 
     def fake(plans, params, **kwargs):
         return [Violation("separation", (plans[0].uav_id, "x"), 3, "seeded", 1.0)]
@@ -424,7 +424,7 @@ def test_report_command_line_round_trips_the_configuration(tmp_path):
     import argparse
     import shlex
 
-    from common.cli import _args_reproduce
+    from atm4d.cli import _args_reproduce
 
     cfg = R.Config(out=tmp_path, sims=12, time_limit_s=20.0, jobs=2,
                    readings=("baseline", "std+until_arrival"), reading_sims={"baseline": 100},

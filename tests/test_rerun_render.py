@@ -1,4 +1,4 @@
-"""Rendering records into a Rerun recording (common.rerun_render), read back with RrdReader."""
+"""Rendering records into a Rerun recording (atm4d.common.outputs.rerun_render), read back with RrdReader."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-import common  # noqa: E402
-from common.records import (  # noqa: E402
+from atm4d.common import outputs  # noqa: E402
+from atm4d.common.outputs.records import (  # noqa: E402
     AirspaceRecord,
     DecisionRecord,
     PlanRecord,
@@ -22,7 +22,7 @@ from common.records import (  # noqa: E402
     telemetry_records,
     write_records,
 )
-from common.rerun_render import merge_rrd, render_plan_file, render_rrd, rerun_cli_command, select_plans  # noqa: E402
+from atm4d.common.outputs.rerun_render import merge_rrd, render_plan_file, render_rrd, rerun_cli_command, select_plans  # noqa: E402
 
 T = 20
 UAVS = ("uav1", "uav2")
@@ -188,8 +188,8 @@ def test_merge_errors(tmp_path):
 
 
 def _hand_run():
-    from common.params import Params, Vehicle
-    from common.types import RunResult, UavOutcome, UavPlan, UavRequest
+    from atm4d.common.params import Params, Vehicle
+    from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
 
     outcomes = []
     for k, uav in enumerate(UAVS):
@@ -204,15 +204,15 @@ def _hand_run():
 def test_render_plan_file_uses_read_plan_file(tmp_path, monkeypatch):
     run = _hand_run()
     seen = []
-    fake = types.ModuleType("common.planfile")
+    fake = types.ModuleType("atm4d.common.outputs.planfile")
 
     def read_plan_file(path):
         seen.append(path)
         return run
 
     fake.read_plan_file = read_plan_file
-    monkeypatch.setitem(sys.modules, "common.planfile", fake)
-    monkeypatch.setattr(common, "planfile", fake, raising=False)
+    monkeypatch.setitem(sys.modules, "atm4d.common.outputs.planfile", fake)
+    monkeypatch.setattr(outputs, "planfile", fake, raising=False)
     plan_json = tmp_path / "plans.json"
     plan_json.write_text("{}")
     out = render_plan_file(plan_json, tmp_path / "plans.rrd")
@@ -223,9 +223,9 @@ def test_render_plan_file_uses_read_plan_file(tmp_path, monkeypatch):
 
 
 def test_render_plan_file_without_planfile_module(tmp_path, monkeypatch):
-    monkeypatch.setitem(sys.modules, "common.planfile", None)  # makes the import fail
-    monkeypatch.delattr(common, "planfile", raising=False)
-    with pytest.raises(RuntimeError, match="common.planfile is not available"):
+    monkeypatch.setitem(sys.modules, "atm4d.common.outputs.planfile", None)  # makes the import fail
+    monkeypatch.delattr(outputs, "planfile", raising=False)
+    with pytest.raises(RuntimeError, match="atm4d.common.outputs.planfile is not available"):
         render_plan_file(tmp_path / "x.json", tmp_path / "x.rrd")
 
 
@@ -236,7 +236,7 @@ def test_in_process_run_records_render(tmp_path):
 
 
 def test_render_real_plan_file(tmp_path):
-    planfile = pytest.importorskip("common.planfile")
+    planfile = pytest.importorskip("atm4d.common.outputs.planfile")
     plan_json = tmp_path / "plans.json"
     planfile.write_plan_file(_hand_run(), plan_json)
     out = render_plan_file(plan_json, tmp_path / "plans.rrd", recording_id="from-file")

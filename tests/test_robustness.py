@@ -9,13 +9,13 @@ import time
 import numpy as np
 import pytest
 
-from common import protocol as P
-from common.faults import FaultInjector, parse_fault_spec
-from common.planner import plan_distributed, run_scenario
-from common.transport import InMemoryBus
-from nm.core import NmConfig, NmCore
+from atm4d.common.wire import protocol as P
+from atm4d.common.wire.faults import FaultInjector, parse_fault_spec
+from atm4d.common.planning.planner import plan_distributed, run_scenario
+from atm4d.common.wire.transport import InMemoryBus
+from atm4d.nm.core import NmConfig, NmCore
 from test_nm_agent import PARAMS, REQS, Driver, Spy, same_run
-from uav_agent.core import AgentCore
+from atm4d.uav_agent.core import AgentCore
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common.errors import ConfigError
-from common.params import Params, Vehicle
-from scenarios.loader import Scenario, list_scenarios, load_scenario, pool_points
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Params, Vehicle
+from atm4d.scenarios.loader import Scenario, list_scenarios, load_scenario, pool_points
 
 PACKAGED = ["large_6_3_l100", "large_6_3_l70", "paper_6_1", "toy_6_2", "two_uav_demo"]
 

@@ -12,15 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import protocol as P
-from common.planner import plan_distributed
-from common.security import access_control, generate_credentials, read_auth_file
-from common.types import SolveResult, SolveStatus, UavPlan, UavRequest
-from common.validator import validate_run
-from common.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
-from nm.core import NmConfig, NmCore
+from atm4d.common.wire import protocol as P
+from atm4d.common.planning.planner import plan_distributed
+from atm4d.common.wire.security import access_control, generate_credentials, read_auth_file
+from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
+from atm4d.common.validator import validate_run
+from atm4d.common.wire.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
+from atm4d.nm.core import NmConfig, NmCore
 from test_nm_agent import PARAMS, REQS, shifted
-from uav_agent.core import AgentCore
+from atm4d.uav_agent.core import AgentCore
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -216,14 +216,14 @@ def test_secure_router_refuses_strangers_and_forgeries(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_secure_swarm_cli(tmp_path: Path) -> None:
-    from scenarios.loader import load_scenario
+    from atm4d.scenarios.loader import load_scenario
 
     sc = load_scenario("toy_6_2")
     toml = Path(str(sc.source)).read_text()
     two = toml.split("[[uav]]")
     (tmp_path / "toy2.toml").write_text("[[uav]]".join(two[:3]))  # the first two UAVs
     summary = tmp_path / "s.json"
-    out = subprocess.run([sys.executable, "-m", "common.cli", "swarm", str(tmp_path / "toy2.toml"), "--secure",
+    out = subprocess.run([sys.executable, "-m", "atm4d.cli", "swarm", str(tmp_path / "toy2.toml"), "--secure",
                           "--out", str(tmp_path / "p.json"), "--summary-json", str(summary), "--timeout", "120",
                           "--workdir", str(tmp_path / "wd")],
                          capture_output=True, text=True, timeout=180)
@@ -234,6 +234,6 @@ def test_secure_swarm_cli(tmp_path: Path) -> None:
     assert s["messages"]["dropped"] == {}
     for pid_cmd in (tmp_path / "wd").glob("agent_*.log"):
         assert "password" not in pid_cmd.read_text()
-    v = subprocess.run([sys.executable, "-m", "common.cli", "validate", str(tmp_path / "p.json")],
+    v = subprocess.run([sys.executable, "-m", "atm4d.cli", "validate", str(tmp_path / "p.json")],
                        capture_output=True, text=True, timeout=120)
     assert v.returncode == 0, v.stdout + v.stderr

@@ -21,9 +21,9 @@ import numpy as np
 import psutil
 import pytest
 
-from common.planfile import read_plan_file
-from common.planner import run_scenario
-from scenarios.loader import load_scenario
+from atm4d.common.outputs.planfile import read_plan_file
+from atm4d.common.planning.planner import run_scenario
+from atm4d.scenarios.loader import load_scenario
 
 pytestmark = pytest.mark.slow
 
@@ -60,7 +60,7 @@ def test_distributed_toy_swarm_cli(tmp_path: Path) -> None:
     plans = tmp_path / "plans.json"
     rrd = tmp_path / "run.rrd"
     summary = tmp_path / "summary.json"
-    cmd = [sys.executable, "-m", "common.cli", "swarm", TOY, "--out", str(plans), "--record", str(rrd),
+    cmd = [sys.executable, "-m", "atm4d.cli", "swarm", TOY, "--out", str(plans), "--record", str(rrd),
            "--workdir", str(wd), "--summary-json", str(summary), "--timeout", "240"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
@@ -74,7 +74,7 @@ def test_distributed_toy_swarm_cli(tmp_path: Path) -> None:
     no_leftovers(pids, str(wd))
 
     # the plan file passes the independent validator, via the CLI
-    v = subprocess.run([sys.executable, "-m", "common.cli", "validate", str(plans)], capture_output=True,
+    v = subprocess.run([sys.executable, "-m", "atm4d.cli", "validate", str(plans)], capture_output=True,
                        text=True, timeout=120)
     assert v.returncode == 0 and v.stdout.startswith("OK"), v.stdout + v.stderr
 
@@ -113,7 +113,7 @@ def test_distributed_toy_swarm_cli(tmp_path: Path) -> None:
 
 
 def test_centralized_swarm_function(tmp_path: Path) -> None:
-    from nm.swarm import run_swarm
+    from atm4d.swarm import run_swarm
 
     sc = load_scenario(TOY)
     sc2 = dataclasses.replace(sc, requests=sc.requests[:2])
@@ -136,7 +136,7 @@ def test_timeout_stops_every_process(tmp_path: Path) -> None:
     """The full toy in centralized mode needs minutes; a 6 s limit must end it cleanly."""
     import time
 
-    from nm.swarm import run_swarm
+    from atm4d.swarm import run_swarm
 
     wd = tmp_path / "wd"
     t0 = time.monotonic()

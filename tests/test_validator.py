@@ -1,7 +1,7 @@
 """Tests of the independent plan validator (common/validator.py).
 
 Correct plans are built without the planner: controls are chosen by hand, the means are propagated
-with common.motion, the radii come from common.motion.safety_radii and the target is put where the
+with atm4d.common.planning.motion, the radii come from atm4d.common.planning.motion.safety_radii and the target is put where the
 UAV ends. Violations are then seeded one at a time and must be reported with the right kind, ids
 and step.
 """
@@ -16,10 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from common import motion, validator
-from common.params import Params, Vehicle
-from common.types import RunResult, UavOutcome, UavPlan, UavRequest
-from common.validator import Violation, check_plans, validate_run
+from atm4d.common.planning import motion
+from atm4d.common import validator
+from atm4d.common.params import Params, Vehicle
+from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
+from atm4d.common.validator import Violation, check_plans, validate_run
 
 T = 10
 
@@ -44,7 +45,7 @@ def arrival_of(pos: np.ndarray, target, half: float) -> int:
 
 
 def make_plan(uav_id, start, controls, params, vehicle=None, target=None) -> UavPlan:
-    """A correct plan: means and radii from common.motion, target = final position unless given."""
+    """A correct plan: means and radii from atm4d.common.planning.motion, target = final position unless given."""
     vehicle = params.vehicle if vehicle is None else vehicle
     controls = np.asarray(controls, dtype=float)
     means = motion.propagate_means(np.asarray(start, dtype=float), controls, vehicle, params.planning.dt_s)

@@ -10,11 +10,11 @@ import time
 
 import pytest
 
-from common import protocol as P
-from common.errors import ConfigError
-from common.params import Params
-from common.types import SolveStatus, UavRequest
-from common.zenoh_transport import (
+from atm4d.common.wire import protocol as P
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Params
+from atm4d.common.types import SolveStatus, UavRequest
+from atm4d.common.wire.zenoh_transport import (
     ZenohTransport,
     add_connection_args,
     check_endpoint,
@@ -126,9 +126,9 @@ def test_client_without_router_fails_fast() -> None:
 
 def test_nm_and_agent_over_zenoh(pair) -> None:
     """The same state machines as the in-memory tests, over a real router/client pair."""
-    from common.planner import plan_distributed
-    from nm.core import NmConfig, NmCore
-    from uav_agent.core import AgentCore
+    from atm4d.common.planning.planner import plan_distributed
+    from atm4d.nm.core import NmConfig, NmCore
+    from atm4d.uav_agent.core import AgentCore
 
     router, client = pair
     params = Params().replace(airspace={"edge_m": 40.0})
@@ -154,7 +154,7 @@ def test_nm_and_agent_over_zenoh(pair) -> None:
 def test_process_with_subscriptions_exits_promptly() -> None:
     """A process with callback subscribers and liveliness would hang at exit without close()."""
     code = (
-        "from common.zenoh_transport import *\n"
+        "from atm4d.common.wire.zenoh_transport import *\n"
         "ep = loopback_endpoint(free_port())\n"
         "t = ZenohTransport.open(make_config('router', [ep]))\n"
         "try:\n"
@@ -175,8 +175,8 @@ def test_callbacks_are_not_stalled_by_a_solve(pair) -> None:
     no telemetry message waits anywhere near as long as the solve takes (a solve holding the GIL
     would delay some message by about its whole length). Relative, so a loaded machine that
     slows both does not fail it."""
-    from common.planner import plan_distributed
-    from scenarios.loader import load_scenario
+    from atm4d.common.planning.planner import plan_distributed
+    from atm4d.scenarios.loader import load_scenario
 
     router, client = pair
     sc = load_scenario("paper_6_1", seed=19)  # uav2 against uav1: a solve of about a second

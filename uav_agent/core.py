@@ -1,4 +1,4 @@
-"""A UAV agent as a state machine over a :class:`~common.transport.Transport`.
+"""A UAV agent as a state machine over a :class:`~atm4d.common.wire.transport.Transport`.
 
 States::
 
@@ -9,7 +9,7 @@ States::
 In centralized mode the NM never grants: the agent stays in ``requested`` until the commit that
 holds its plan (or a final reject) arrives.
 
-The agent solves :func:`common.planner.plan_distributed` against the committed plans *of the
+The agent solves :func:`atm4d.common.planning.planner.plan_distributed` against the committed plans *of the
 grant*, with the grant's parameters and variant, in a worker thread (SCIP runs without the GIL),
 so transport callbacks and retransmission keep working during the solve.
 
@@ -36,11 +36,11 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common import protocol as P
-from common.errors import ProtocolError
-from common.params import Params
-from common.transport import Handle, Transport
-from common.types import SolveResult, SolveStatus, UavPlan, UavRequest
+from atm4d.common.wire import protocol as P
+from atm4d.common.errors import ProtocolError
+from atm4d.common.params import Params
+from atm4d.common.wire.transport import Handle, Transport
+from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 log = logging.getLogger("atm4d.agent")
 
@@ -89,7 +89,7 @@ def noise_rng(seed: int, uav_id: str) -> np.random.Generator:
 
 def simulate_flight(plan: UavPlan, dt_s: float, rng: np.random.Generator) -> np.ndarray:
     """Noisy states (T+1, 6) under the plan's open-loop controls (row 0 = start)."""
-    from common.motion import system_matrices
+    from atm4d.common.planning.motion import system_matrices
 
     phi, gamma, g = system_matrices(plan.vehicle, dt_s)
     std = np.sqrt(np.asarray(plan.vehicle.noise_variances_m2_s4, dtype=float))
@@ -184,11 +184,11 @@ class AgentCore:
         waiting for the turn, not inside it: ~0.3 s per fresh process otherwise."""
         t0 = time.perf_counter()
         try:
-            import common.planner  # noqa: F401  (SCIP, formulation, solver)
-            import common.validator  # noqa: F401
-            from common.motion import safety_radii
-            from common.polyhedra import polyhedron
-            from common.solver import new_model
+            import atm4d.common.planning.planner  # noqa: F401  (SCIP, formulation, solver)
+            import atm4d.common.validator  # noqa: F401
+            from atm4d.common.planning.motion import safety_radii
+            from atm4d.common.planning.polyhedra import polyhedron
+            from atm4d.common.planning.solver import new_model
 
             polyhedron("dodecahedron", "circumscribed")
             p = self._params or Params()
@@ -354,7 +354,7 @@ class AgentCore:
         try:
             planner = self.planner
             if planner is None:
-                from common.planner import plan_distributed as planner
+                from atm4d.common.planning.planner import plan_distributed as planner
             res = planner(self.request, list(g.committed), g.params, variant=g.variant, polyhedron=g.polyhedron,
                           formulation=g.formulation)
         except Exception as exc:  # a failed solve is reported to the NM, never a dead agent
@@ -462,14 +462,14 @@ class AgentCore:
     def _decision(self, text: str, level: str) -> None:
         if self.records is None:
             return
-        from common.records import DecisionRecord
+        from atm4d.common.outputs.records import DecisionRecord
 
         self._write(lambda: DecisionRecord(wall_time_s=time.time(), text=text, level=level, source=self.uav_id))
 
     def _record_plan(self, plan: UavPlan, status: str, version: int | None) -> None:
         if self.records is None or self._params is None:
             return
-        from common.records import PlanRecord
+        from atm4d.common.outputs.records import PlanRecord
 
         p = self._params
         self._write(lambda: PlanRecord.from_plan(plan, source="agent", status=status,
@@ -479,6 +479,6 @@ class AgentCore:
     def _record_telemetry(self, k: int, x: np.ndarray) -> None:
         if self.records is None:
             return
-        from common.records import TelemetryRecord
+        from atm4d.common.outputs.records import TelemetryRecord
 
         self._write(lambda: TelemetryRecord(self.uav_id, k, k * self._dt, tuple(x[:3]), tuple(x[3:])))

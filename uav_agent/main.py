@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from common.errors import ConfigError
+from atm4d.common.errors import ConfigError
 
 log = logging.getLogger("atm4d.agent")
 
@@ -30,8 +30,8 @@ EXIT_BAD_INPUT = 2
 
 
 def request_to_json(req: Any) -> str:
-    """A :class:`~common.types.UavRequest` as JSON (floats round-trip exactly)."""
-    from common.params import vehicle_to_dict
+    """A :class:`~atm4d.common.types.UavRequest` as JSON (floats round-trip exactly)."""
+    from atm4d.common.params import vehicle_to_dict
 
     return json.dumps({
         "uav_id": req.uav_id,
@@ -44,8 +44,8 @@ def request_to_json(req: Any) -> str:
 
 def request_from_json(text: str) -> Any:
     """Inverse of :func:`request_to_json`; ConfigError on anything invalid."""
-    from common.params import Vehicle, section_from_dict
-    from common.types import UavRequest
+    from atm4d.common.params import Vehicle, section_from_dict
+    from atm4d.common.types import UavRequest
 
     try:
         d = json.loads(text)
@@ -67,7 +67,7 @@ def request_from_json(text: str) -> Any:
 
 def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
     """The UAV's request and local parameters from ``--request`` or ``--scenario``/``--uav``."""
-    from common.params import Params
+    from atm4d.common.params import Params
 
     params = None
     if args.request and args.scenario:
@@ -83,8 +83,8 @@ def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
     elif args.scenario:
         if not args.uav:
             raise ConfigError("--scenario needs --uav ID")
-        from common.cli import parse_overrides
-        from scenarios.loader import load_scenario
+        from atm4d.cli import parse_overrides
+        from atm4d.scenarios.loader import load_scenario
 
         sc = load_scenario(args.scenario, seed=args.seed, overrides=parse_overrides(args.overrides))
         by_id = {r.uav_id: (i, r) for i, r in enumerate(sc.requests)}
@@ -106,13 +106,13 @@ def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d agent`` (see the module docstring)."""
-    from nm.main import peak_rss_mib, setup_logging
+    from atm4d.nm.main import peak_rss_mib, setup_logging
 
     req, params = load_request(args)
     setup_logging(args.verbose, req.uav_id)
-    from common.faults import FaultInjector, parse_fault_specs
-    from common.zenoh_transport import ZenohTransport, config_from_args
-    from uav_agent.core import AgentCore
+    from atm4d.common.wire.faults import FaultInjector, parse_fault_specs
+    from atm4d.common.wire.zenoh_transport import ZenohTransport, config_from_args
+    from atm4d.uav_agent.core import AgentCore
 
     if args.time_scale < 0 or args.timeout <= 0:
         raise ConfigError("--time-scale must be >= 0 and --timeout > 0")
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     specs = parse_fault_specs(args.faults)
     records = None
     if args.records:
-        from common.records import RecordWriter
+        from atm4d.common.outputs.records import RecordWriter
 
         records = RecordWriter(args.records)
     summary: dict[str, Any] = {"uav_id": req.uav_id, "pid": os.getpid()}
@@ -156,8 +156,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m uav_agent.main ...`` (same arguments as ``atm4d agent``)."""
-    from nm.args import add_agent_args
+    """``python -m atm4d.uav_agent.main ...`` (same arguments as ``atm4d agent``)."""
+    from atm4d.nm.args import add_agent_args
 
     p = argparse.ArgumentParser(prog="atm4d agent", description="one UAV agent process")
     add_agent_args(p)

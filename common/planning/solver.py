@@ -1,7 +1,7 @@
 """The one adapter between atm4d and SCIP (PySCIPOpt).
 
 Everything SCIP-specific about *solving* lives here: parameter settings, the GIL-free solve,
-mapping SCIP's status strings to :class:`~common.types.SolveStatus`, and copying values out of
+mapping SCIP's status strings to :class:`~atm4d.common.types.SolveStatus`, and copying values out of
 the model before it is freed (a PySCIPOpt ``Variable`` used after its model is collected
 segfaults). Raw SCIP status strings never leave this module.
 """
@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 import numpy as np
 from pyscipopt import SCIP_PARAMSETTING, Model
 
-from .types import SolveStatus
+from atm4d.common.types import SolveStatus
 
 # SCIP status strings that end a solve early for a reason other than infeasibility.
 _LIMIT_STATUSES = {

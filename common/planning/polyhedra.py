@@ -20,7 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .errors import ConfigError
+from atm4d.common.errors import ConfigError
 
 GOLDEN = (1.0 + 5.0**0.5) / 2.0
 NAMES = ("dodecahedron", "cube", "octahedron", "icosahedron")

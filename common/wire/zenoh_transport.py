@@ -1,4 +1,4 @@
-"""Zenoh binding of :class:`common.transport.Transport`, and the one place for connection flags.
+"""Zenoh binding of :class:`atm4d.common.wire.transport.Transport`, and the one place for connection flags.
 
 Every session this project opens goes through :func:`make_config`, which turns multicast and
 gossip scouting off and always sets explicit listen endpoints (Zenoh's default listen endpoint
@@ -26,8 +26,8 @@ import threading
 import time
 from typing import Any, Iterable, Sequence
 
-from .errors import ConfigError
-from .transport import DataCallback, Handle, LivelinessCallback, Transport, check_key
+from atm4d.common.errors import ConfigError
+from atm4d.common.wire.transport import DataCallback, Handle, LivelinessCallback, Transport, check_key
 
 log = logging.getLogger(__name__)
 
@@ -145,7 +145,7 @@ def add_connection_args(parser: argparse.ArgumentParser, *, role: str) -> None:
     if role != "swarm":
         g.add_argument("--auth-file", default=None, metavar="FILE.json",
                        help="Zenoh user/password authentication: a JSON file {user, password} (a router adds "
-                            "dictionary_file and access_control); see common.security")
+                            "dictionary_file and access_control); see atm4d.common.wire.security")
     else:
         g.add_argument("--secure", action="store_true",
                        help="generate per-UAV credentials and a Zenoh access-control config: user/password "
@@ -162,7 +162,7 @@ def config_from_args(args: argparse.Namespace, *, role: str) -> Any:
         connect = [loopback_endpoint(DEFAULT_PORT)]
     extra = None
     if getattr(args, "auth_file", None):
-        from .security import read_auth_file
+        from atm4d.common.wire.security import read_auth_file
 
         extra = read_auth_file(args.auth_file)
     return make_config(args.zenoh_mode, listen, connect, lease_ms=args.lease_ms,

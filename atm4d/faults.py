@@ -3,7 +3,7 @@ killed mid-solve, and the NM killed and restarted; checks that no commit is unsa
 duplicated.
 
 ``atm4d faults [--scenario toy_6_2] [--uavs 3] [--rows none,delay,...] [--time-limit SEC]`` or
-``python -m benchmarks.faults ...``. Each row is one :func:`nm.swarm.run_swarm` of real
+``python -m atm4d.faults ...``. Each row is one :func:`atm4d.swarm.run_swarm` of real
 processes over Zenoh on loopback, with an observer client recording every commit broadcast.
 Per row it prints:
 
@@ -63,7 +63,7 @@ class Row:
 
 def row_setup(name: str, ids: Sequence[str]) -> tuple[str, dict[str, Any]]:
     """(description, run_swarm keyword arguments) of a matrix row."""
-    from nm.swarm import Chaos
+    from atm4d.swarm import Chaos
 
     victim = ids[1] if len(ids) > 1 else ids[0]
     turn = 2 if len(ids) > 1 else 1
@@ -100,7 +100,7 @@ class CommitObserver:
         self._thread.start()
 
     def _connect(self) -> None:
-        from common.zenoh_transport import ZenohTransport, make_config
+        from atm4d.common.wire.zenoh_transport import ZenohTransport, make_config
 
         while not self._stop.is_set():
             try:
@@ -113,7 +113,7 @@ class CommitObserver:
             return
 
     def _on(self, key: str, payload: bytes) -> None:
-        from common import protocol as P
+        from atm4d.common.wire import protocol as P
 
         try:
             c = P.decode_commit(payload)
@@ -135,7 +135,7 @@ def evaluate(res: Any, observed: Sequence[Any]) -> tuple[int, int, int, list[str
     """(unsafe, lost, duplicate, notes) of one swarm result and the observed commit broadcasts."""
     import numpy as np
 
-    from common.validator import check_plans, validate_run
+    from atm4d.common.validator import check_plans, validate_run
 
     notes: list[str] = []
     run = res.run
@@ -194,8 +194,8 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
                timeout_s: float = 300.0, progress: Callable[[str], None] | None = None,
                time_scale: float = 0.0) -> list[Row]:
     """Run the rows (see the module docstring) and return them; ``none`` first if present."""
-    from common.zenoh_transport import free_port, loopback_endpoint
-    from nm.swarm import _load, run_swarm
+    from atm4d.common.wire.zenoh_transport import free_port, loopback_endpoint
+    from atm4d.swarm import _load, run_swarm
 
     say = progress or (lambda line: None)
     sc = _load(scenario, seed, overrides)
@@ -277,8 +277,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d faults``."""
-    from common.cli import parse_overrides
-    from common.errors import ConfigError
+    from atm4d.cli import parse_overrides
+    from atm4d.common.errors import ConfigError
 
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     bad = [r for r in rows if r not in ROW_NAMES]
@@ -300,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from common.errors import ConfigError
+    from atm4d.common.errors import ConfigError
 
     p = argparse.ArgumentParser(prog="atm4d faults", description=__doc__.split("\n\n")[0])
     add_args(p)

@@ -12,8 +12,8 @@ A :class:`Transport` moves opaque ``bytes`` between key expressions (Zenoh seman
 
 Key expressions use Zenoh's chunk syntax: ``*`` matches one chunk, ``**`` any number of chunks.
 
-The process code (``nm.core``, ``uav_agent.core``) sees only this interface, so the same state
-machines run over :class:`InMemoryTransport` (tests), :class:`common.zenoh_transport.ZenohTransport`
+The process code (``atm4d.nm.core``, ``atm4d.uav_agent.core``) sees only this interface, so the same state
+machines run over :class:`InMemoryTransport` (tests), :class:`atm4d.common.wire.zenoh_transport.ZenohTransport`
 and wrappers such as a fault injector (:class:`TransportWrapper` is the base for those).
 """
 
@@ -25,7 +25,7 @@ import threading
 from abc import ABC, abstractmethod
 from typing import Callable
 
-from .errors import ConfigError
+from atm4d.common.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

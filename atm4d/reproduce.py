@@ -68,7 +68,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from .errors import ConfigError
+from atm4d.common.errors import ConfigError
 
 SCHEMA = "atm4d.repro/1"
 EXPERIMENTS = ("toy", "table2", "fig5", "fig6", "sensitivity", "report")
@@ -355,7 +355,7 @@ def effective_params(scenario: str, overrides: Mapping[str, Mapping[str, Any]]) 
 
     Numbers of float fields are floats (so ``5`` and ``5.0`` give the same key).
     """
-    from scenarios.loader import load_scenario
+    from atm4d.scenarios.loader import load_scenario
 
     params = load_scenario(scenario, overrides=overrides or None).params
     data = params.to_dict()
@@ -390,7 +390,7 @@ def _guard(res: Any) -> Any:
 class SimContext:
     """Per-simulation state: the store root (for Monte Carlo sources) and solve counters."""
 
-    #: the independent plan check (common.validator.check_plans when None; tests may replace it)
+    #: the independent plan check (atm4d.common.validator.check_plans when None; tests may replace it)
     checker: Callable[..., list] | None = None
 
     def __init__(self, root: Path, home: str, key: str) -> None:
@@ -401,14 +401,14 @@ class SimContext:
         self.violations: list[str] = []
 
     def distributed(self, req: Any, committed: Sequence[Any], params: Any, variant: str, formulation: str) -> Any:
-        from . import planner
+        from atm4d.common.planning import planner
 
         self.n_solves += 1
         return _guard(planner.plan_distributed(req, list(committed), params, variant=variant, formulation=formulation))
 
     def centralized(self, reqs: Sequence[Any], params: Any, variant: str, formulation: str,
                     warm_start: Sequence[Any] = ()) -> Any:
-        from . import planner
+        from atm4d.common.planning import planner
 
         self.n_solves += 1
         return _guard(planner.plan_centralized(list(reqs), params, variant=variant, formulation=formulation,
@@ -416,7 +416,7 @@ class SimContext:
 
     def check(self, plans: Sequence[Any], params: Any, variant: str, what: str, against: Sequence[Any] = ()) -> int:
         """Independent validator on admitted plans (separation only for safe variants)."""
-        from .validator import check_plans
+        from atm4d.common.validator import check_plans
 
         checker = type(self).checker or check_plans
         violations = checker(list(plans), params, against=list(against), separation=(variant != "bound"))
@@ -428,7 +428,7 @@ class SimContext:
 
 
 def _load(spec: Mapping[str, Any]) -> Any:
-    from scenarios.loader import load_scenario
+    from atm4d.scenarios.loader import load_scenario
 
     sc = load_scenario(spec["scenario"], seed=spec.get("seed"), overrides=spec["params"])
     k = spec.get("uavs")
@@ -448,8 +448,8 @@ def _solve_info(res: Any, uav_id: str, n_planned: int) -> dict[str, Any]:
 def _plans_dict(params: Any, mode: str, variant: str, formulation: str, considered: Sequence[Any],
                 plans: Sequence[Any], reasons: Mapping[str, str]) -> dict[str, Any]:
     """An ``atm4d.plans/1`` dict of the considered requests (admitted ones with their plans)."""
-    from .planfile import run_to_dict
-    from .types import RunResult, UavOutcome
+    from atm4d.common.outputs.planfile import run_to_dict
+    from atm4d.common.types import RunResult, UavOutcome
 
     by_id = {p.uav_id: p for p in plans}
     outcomes = []
@@ -542,7 +542,7 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
 
 def sim_toy_case(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
     """The first k UAVs of the toy: distributed (given order, a rejected UAV is skipped) or one joint solve."""
-    from .planner import order_requests
+    from atm4d.common.planning.planner import order_requests
 
     sc, reqs = _load(spec)
     params = sc.params
@@ -627,8 +627,8 @@ def sim_montecarlo(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
     """Monte Carlo of the admitted plans of a source record (its samples go to ``<key>.npz``)."""
     import numpy as np
 
-    from .montecarlo import monte_carlo
-    from .planfile import run_from_dict
+    from atm4d.common.planning.montecarlo import monte_carlo
+    from atm4d.common.outputs.planfile import run_from_dict
 
     src = Store(ctx.root).load(spec_key(spec["source"]))
     if src is None:
@@ -904,7 +904,7 @@ class Config:
 
 def _reading_counts(text: str, flag: str) -> dict[str, int | None]:
     """``"r1,r2@N"`` -> ``{"r1": None, "r2": N}`` in the given order, each reading checked."""
-    from .params import Vehicle
+    from atm4d.common.params import Vehicle
 
     out: dict[str, int | None] = {}
     for entry in (e.strip() for e in text.split(",")):
@@ -922,8 +922,8 @@ def _reading_counts(text: str, flag: str) -> dict[str, int | None]:
 
 def config_from_args(args: argparse.Namespace) -> Config:
     """Validate the command-line options (ConfigError on bad input)."""
-    from .cli import parse_overrides
-    from .planner import formulation_options
+    from atm4d.cli import parse_overrides
+    from atm4d.common.planning.planner import formulation_options
 
     def positive_int(name: str, v: Any, minimum: int = 1) -> int:
         if v is None:
@@ -1067,7 +1067,7 @@ def _paired(records_a: Mapping[int, dict], records_b: Mapping[int, dict]) -> dic
 
 def _flying_bands(records: Sequence[dict]) -> dict[str, Any]:
     """Flying times after k admissions (the k admitted UAVs' times), pooled over simulations."""
-    from .plots import band_stats
+    from atm4d.common.outputs.plots import band_stats
 
     by_k: dict[int, list[float]] = {}
     groups: dict[int, list[list[float]]] = {}
@@ -1141,12 +1141,12 @@ def reach_analysis(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Which requests of admission records are out of reach even for a lone UAV at full thrust.
 
     A request is *beyond reach* when the distance from its start to the nearest point of its
-    target cube exceeds :func:`common.motion.travel_bound_m` at T: no plan exists whatever the
+    target cube exceeds :func:`atm4d.common.planning.motion.travel_bound_m` at T: no plan exists whatever the
     other UAVs do (the bound ignores rate limits and stopping, so it never excludes a plan).
     """
     import numpy as np
 
-    from .motion import top_speed_m_s, travel_bound_m
+    from atm4d.common.planning.motion import top_speed_m_s, travel_bound_m
 
     n_req = n_beyond = fail_alone = fail_alone_beyond = sims_beyond = 0
     top = bound_rest = trip_max = None
@@ -1219,7 +1219,7 @@ def _pair_min_distances(plans: Sequence[Any], params: Any) -> dict[tuple[str, st
     """Table 1: minimum distance between the expected positions of each pair (steps in scope)."""
     import numpy as np
 
-    from .validator import pair_last_step
+    from atm4d.common.validator import pair_last_step
 
     plans = sorted(plans, key=lambda p: p.uav_id)
     out = {}
@@ -1232,7 +1232,7 @@ def _pair_min_distances(plans: Sequence[Any], params: Any) -> dict[tuple[str, st
 
 
 def _run_of(rec: dict) -> Any:
-    from .planfile import run_from_dict
+    from atm4d.common.outputs.planfile import run_from_dict
 
     return run_from_dict(rec["result"]["plans"])
 
@@ -1308,7 +1308,7 @@ def figures_toy(store: Store, roles: Mapping[str, Any], mc_task: Task | None, fi
     """Fig. 3-style trajectory plots per case and the Fig. 4 PDF; returns the file names."""
     import numpy as np
 
-    from .plots import plot_min_distance_pdf, plot_trajectories_3d
+    from atm4d.common.outputs.plots import plot_min_distance_pdf, plot_trajectories_3d
 
     names = []
     for role, title in (("dist", "Distributed Dodecahedron (order uav1..uavk)"),
@@ -1351,7 +1351,7 @@ def figures_toy(store: Store, roles: Mapping[str, Any], mc_task: Task | None, fi
 
 
 def figures_table2(summary: Mapping[str, Any], fig_dir: Path) -> list[str]:
-    from .plots import plot_cdf
+    from atm4d.common.outputs.plots import plot_cdf
 
     series = {s["label"]: s["admitted"] for s in summary["approaches"].values() if s["admitted"]}
     if not series:
@@ -1364,7 +1364,7 @@ def figures_table2(summary: Mapping[str, Any], fig_dir: Path) -> list[str]:
 def _band_figure(groups: Mapping[str, Mapping[str, Any]], path: Path, title: str) -> bool:
     import numpy as np
 
-    from .plots import plot_band
+    from atm4d.common.outputs.plots import plot_band
 
     xs, bands = {}, {}
     for label, g in groups.items():
@@ -1576,7 +1576,7 @@ def exp_toy(cfg: Config) -> tuple[dict, RunStats]:
     store = Store(cfg.out)
     roles = toy_tasks("toy", cfg)
     # the lone flying time under the large-Delta-u reading explains the 62 s total (cheap)
-    from .params import Vehicle
+    from atm4d.common.params import Vehicle
 
     du_lone = toy_tasks("toy", cfg, parse_reading("du_large", Vehicle()))["lone"]
     stats = run_tasks(_toy_task_list(roles) + [du_lone], store, cfg.jobs, "toy")
@@ -1604,7 +1604,7 @@ def exp_toy(cfg: Config) -> tuple[dict, RunStats]:
 
 
 def exp_sensitivity(cfg: Config) -> tuple[dict, RunStats]:
-    from .params import Vehicle
+    from atm4d.common.params import Vehicle
 
     # --approaches DD (or CD) runs only that half, e.g. the cheap distributed runs first
     approaches = tuple(a for a in SENSITIVITY_APPROACHES if a in cfg.approaches)
@@ -2266,8 +2266,8 @@ def _radius_notes(S: Mapping[str, Any]) -> list[str]:
 
     import numpy as np
 
-    from .params import Params
-    from .validator import safety_radii_m
+    from atm4d.common.params import Params
+    from atm4d.common.validator import safety_radii_m
 
     out = []
     sources = [(exp, what, (S.get(exp) or {}).get("params")) for exp, what in (("toy", "toy"), ("table2", "Table 2"))]
@@ -2297,7 +2297,7 @@ def _radius_notes(S: Mapping[str, Any]) -> list[str]:
                         f"{sep['std'].max():.1f} m: a crossing 13.1 m apart after t = {t_star} is allowed only under the "
                         "latter.")
         else:
-            from scenarios.loader import pool_points
+            from atm4d.scenarios.loader import pool_points
 
             pool = pool_points("corners_edges_faces", params.airspace.edge_m)
             d = [float(np.linalg.norm(a - b)) for a, b in itertools.combinations(pool, 2)]

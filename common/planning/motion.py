@@ -1,6 +1,6 @@
 """Linear-Gaussian UAV motion model (Eq. 1-4) and the chance-constraint safety distance (Eq. 5-7).
 
-All functions are pure numpy over the frozen parameter dataclasses of :mod:`common.params`.
+All functions are pure numpy over the frozen parameter dataclasses of :mod:`atm4d.common.params`.
 States are ``[p_x, p_y, p_z, v_x, v_y, v_z]`` (m, m/s); controls are forces (N).
 """
 
@@ -11,8 +11,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from .errors import ConfigError
-from .params import Planning, Safety, Vehicle
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Planning, Safety, Vehicle
 
 
 def system_matrices(vehicle: Vehicle, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,7 +1,7 @@
 """Seeded fault injection in the transport layer: delay, loss, duplication and reordering.
 
 Linux ``tc netem`` is not available, so faults are injected where every message of the NM and
-the agents goes through: :class:`FaultInjector` wraps any :class:`~common.transport.Transport`
+the agents goes through: :class:`FaultInjector` wraps any :class:`~atm4d.common.wire.transport.Transport`
 (the Zenoh binding in the processes, the in-memory bus in tests) and applies the first matching
 :class:`FaultSpec` to each *published* message. Every process (NM and agents) wraps its own
 transport with the same specs, so every message between them meets its faults exactly once, on
@@ -60,8 +60,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from .errors import ConfigError
-from .transport import Transport, TransportWrapper, keyexpr_matches
+from atm4d.common.errors import ConfigError
+from atm4d.common.wire.transport import Transport, TransportWrapper, keyexpr_matches
 
 log = logging.getLogger("atm4d.faults")
 

@@ -14,7 +14,7 @@ Decoding is strict because payloads come from the network:
 * numpy arrays travel as ``{"dtype", "shape", "data"}`` maps with an allow-list of dtypes and
   size checks before ``numpy.frombuffer``.
 
-Anything wrong raises :class:`~common.errors.ProtocolError` (a ``ValueError``); nothing here uses
+Anything wrong raises :class:`~atm4d.common.errors.ProtocolError` (a ``ValueError``); nothing here uses
 ``assert`` on input. Callers log, count and drop such messages.
 """
 
@@ -28,9 +28,9 @@ from typing import Any, Callable, Mapping
 import msgpack
 import numpy as np
 
-from .errors import ConfigError, ProtocolError
-from .params import Params, Vehicle, section_from_dict, vehicle_to_dict
-from .types import MAX_ID_LEN, SolveStatus, UavPlan, UavRequest, check_uav_id
+from atm4d.common.errors import ConfigError, ProtocolError
+from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
+from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan, UavRequest, check_uav_id
 
 PROTOCOL_VERSION = 1
 
@@ -693,7 +693,7 @@ def decode_submission(payload: bytes) -> Submission:
 
 
 def submission_from_result(uav_id: str, seq: int, turn: int, version: int, result: Any) -> Submission:
-    """Build a submission from a :class:`~common.types.SolveResult` of ``plan_distributed``."""
+    """Build a submission from a :class:`~atm4d.common.types.SolveResult` of ``plan_distributed``."""
     if result.status.has_plan and result.plans:
         p = result.plans[0]
         return Submission(uav_id, seq, turn, version, result.status, p.controls_n, p.mean_states, p.radii_m,

@@ -23,7 +23,7 @@ Argument parsing happens only in :func:`main`; each sub-command's code is import
    may import anything; it returns the exit code and may raise ConfigError for bad input);
 2. write a light ``def _args_nm(p: argparse.ArgumentParser) -> None`` here that adds its
    arguments (no heavy imports);
-3. register both: ``COMMANDS["nm"] = ("nm.main", "run")`` and
+3. register both: ``COMMANDS["nm"] = ("atm4d.nm.main", "run")`` and
    ``ARGUMENTS["nm"] = ("one-line help", _args_nm)``.
 
 ``COMMANDS`` maps a sub-command name to ``(module, function)``; the module is imported only
@@ -37,21 +37,21 @@ import importlib
 import sys
 from typing import Any, Callable
 
-from .errors import ConfigError, PlanFormatError, SolverError
+from atm4d.common.errors import ConfigError, PlanFormatError, SolverError
 
 Handler = Callable[[argparse.Namespace], int]
 
 #: sub-command name -> (module, function); imported only when the sub-command runs.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "plan": ("common.cli", "cmd_plan"),
-    "validate": ("common.cli", "cmd_validate"),
-    "montecarlo": ("common.cli", "cmd_montecarlo"),
-    "scenarios": ("common.cli", "cmd_scenarios"),
-    "nm": ("nm.main", "run"),
-    "agent": ("uav_agent.main", "run"),
-    "swarm": ("nm.swarm", "cmd_swarm"),
-    "reproduce": ("common.reproduce", "run"),
-    "faults": ("benchmarks.faults", "run"),
+    "plan": ("atm4d.cli", "cmd_plan"),
+    "validate": ("atm4d.cli", "cmd_validate"),
+    "montecarlo": ("atm4d.cli", "cmd_montecarlo"),
+    "scenarios": ("atm4d.cli", "cmd_scenarios"),
+    "nm": ("atm4d.nm.main", "run"),
+    "agent": ("atm4d.uav_agent.main", "run"),
+    "swarm": ("atm4d.swarm", "cmd_swarm"),
+    "reproduce": ("atm4d.reproduce", "run"),
+    "faults": ("atm4d.faults", "run"),
 }
 
 EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
@@ -122,25 +122,25 @@ def _args_reproduce(p: argparse.ArgumentParser) -> None:
 
 
 def _args_nm(p: argparse.ArgumentParser) -> None:
-    from nm.args import add_nm_args  # argparse only: no Zenoh/SCIP import
+    from atm4d.nm.args import add_nm_args  # argparse only: no Zenoh/SCIP import
 
     add_nm_args(p)
 
 
 def _args_agent(p: argparse.ArgumentParser) -> None:
-    from nm.args import add_agent_args
+    from atm4d.nm.args import add_agent_args
 
     add_agent_args(p)
 
 
 def _args_swarm(p: argparse.ArgumentParser) -> None:
-    from nm.args import add_swarm_args
+    from atm4d.nm.args import add_swarm_args
 
     add_swarm_args(p)
 
 
 def _args_faults(p: argparse.ArgumentParser) -> None:
-    from benchmarks.faults import add_args  # argparse only: no Zenoh/SCIP import
+    from atm4d.faults import add_args  # argparse only: no Zenoh/SCIP import
 
     add_args(p)
 
@@ -226,7 +226,7 @@ def summary_lines(run: Any) -> list[str]:
 
 
 def _read_plans(path: str) -> Any:
-    from .planfile import read_plan_file
+    from atm4d.common.outputs.planfile import read_plan_file
 
     try:
         return read_plan_file(path)
@@ -239,14 +239,14 @@ def _read_plans(path: str) -> Any:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     """``atm4d plan``: load, plan, print the summary, write the plan file."""
-    from scenarios.loader import load_scenario
+    from atm4d.scenarios.loader import load_scenario
 
     overrides = parse_overrides(args.overrides)
     if args.time_limit is not None:
         overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
     scenario = load_scenario(args.scenario, seed=args.seed, overrides=overrides)
 
-    from .planner import run_scenario
+    from atm4d.common.planning.planner import run_scenario
 
     print(
         f"scenario {scenario.name}: {len(scenario.requests)} UAVs, l = {scenario.params.airspace.edge_m:g} m, "
@@ -266,7 +266,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     )
     print("\n".join(summary_lines(run)))
     if args.out:
-        from .planfile import write_plan_file
+        from atm4d.common.outputs.planfile import write_plan_file
 
         write_plan_file(run, args.out)
         print(f"wrote {args.out}")
@@ -276,7 +276,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     """``atm4d validate``: independent check of every plan in a plan file."""
     run = _read_plans(args.plans)
-    from .validator import validate_run
+    from atm4d.common.validator import validate_run
 
     violations = list(validate_run(run))
     n_plans = sum(1 for o in run.outcomes if o.admitted and o.plan is not None)
@@ -297,7 +297,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     plans = [o.plan for o in run.outcomes if o.admitted and o.plan is not None]
     if not plans:
         raise ConfigError(f"{args.plans}: no admitted plans to simulate")
-    from .montecarlo import monte_carlo
+    from atm4d.common.planning.montecarlo import monte_carlo
 
     def mc_progress(done: int, total: int) -> None:
         _progress(done, total, "Monte Carlo runs")
@@ -338,7 +338,7 @@ def _histogram(result: Any, path: str) -> None:
 def cmd_scenarios(args: argparse.Namespace) -> int:
     """``atm4d scenarios``: name and description of every packaged scenario."""
     del args
-    from scenarios.loader import list_scenarios, load_scenario
+    from atm4d.scenarios.loader import list_scenarios, load_scenario
 
     names = list_scenarios()
     width = max((len(n) for n in names), default=0)

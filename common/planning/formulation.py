@@ -16,7 +16,7 @@ polyhedron" is ``n_k . (mu_j - mu_i) >= h_k d`` for at least one face k; the lit
 formulation writes it with relaxation binaries b_k: ``n_k . D >= h_k d - M b_k``,
 ``sum_k b_k <= n - 1`` (Eq. 17j's "< 12").
 
-All builders take the model from :func:`common.solver.new_model` and return handles to the
+All builders take the model from :func:`atm4d.common.planning.solver.new_model` and return handles to the
 variables the planner reads back.
 """
 
@@ -29,11 +29,11 @@ from typing import Collection, Sequence
 import numpy as np
 from pyscipopt import Model, quicksum
 
-from .errors import ConfigError
-from .motion import min_distance_m, safety_radii, separation_distances
-from .params import Params, Vehicle
-from .polyhedra import Polyhedron
-from .types import UavPlan, UavRequest
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.motion import min_distance_m, safety_radii, separation_distances
+from atm4d.common.params import Params, Vehicle
+from atm4d.common.planning.polyhedra import Polyhedron
+from atm4d.common.types import UavPlan, UavRequest
 
 # Margins keep solver tolerances (1e-6) from producing plans that the exact validator rejects.
 SEP_MARGIN_M = 1e-4

@@ -3,7 +3,7 @@
 :func:`run_swarm` starts the NM process (a Zenoh router listening on a free loopback port, or on
 ``listen``), waits until it serves, starts one agent process per UAV (Zenoh clients of the NM),
 forwards the NM's log to stderr as progress, and collects the outcome: the NM's committed
-result (a :class:`~common.types.RunResult`, saved as a plan file), each agent's summary (exit
+result (a :class:`~atm4d.common.types.RunResult`, saved as a plan file), each agent's summary (exit
 code, solve time, message counts, pid, peak RSS), and optionally a Rerun recording rendered
 from the records every process wrote.
 
@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from common.errors import ConfigError
+from atm4d.common.errors import ConfigError
 
 log = logging.getLogger("atm4d.swarm")
 
@@ -86,7 +86,7 @@ class SwarmResult:
     workdir: str | None = None
     chaos: list[dict[str, Any]] = field(default_factory=list)  # process faults injected, with wall times
     nm_restarts: int = 0
-    journal: dict[str, Any] | None = None  # nm.journal.read_journal() at the end
+    journal: dict[str, Any] | None = None  # atm4d.nm.journal.read_journal() at the end
     secure: bool = False
     nm_pids: list[int] = field(default_factory=list)  # every NM process (restarts included)
 
@@ -314,13 +314,13 @@ def run_swarm(
     nm_args: Sequence[str] = (),
     agent_args: Sequence[str] = (),
 ) -> SwarmResult:
-    """Run ``scenario`` (a name, a path or a loaded :class:`~scenarios.loader.Scenario`) as an NM
+    """Run ``scenario`` (a name, a path or a loaded :class:`~atm4d.scenarios.loader.Scenario`) as an NM
     process plus one process per UAV; see the module docstring.
 
     Parameters
     ----------
     mode, order, seed, variant, polyhedron, formulation :
-        As for :func:`common.planner.run_scenario` (``seed`` defaults to the scenario's).
+        As for :func:`atm4d.common.planning.planner.run_scenario` (``seed`` defaults to the scenario's).
     overrides : dict, optional
         ``{section: {field: value}}`` applied to the scenario's parameters.
     out : path, optional
@@ -328,7 +328,7 @@ def run_swarm(
     record : path, optional
         Render a Rerun ``.rrd`` of the run from the records of all processes.
     listen, connect, lease_ms, allow_remote :
-        Zenoh endpoints (see :func:`common.zenoh_transport.add_connection_args`, role swarm);
+        Zenoh endpoints (see :func:`atm4d.common.wire.zenoh_transport.add_connection_args`, role swarm);
         ``lease_ms`` is every process's transport lease (how fast a frozen process is detected).
     time_scale : float
         Wall seconds per simulated second while flying (0 = as fast as possible).
@@ -341,14 +341,14 @@ def run_swarm(
     progress : callable(str), optional
         Receives progress lines (the NM's log and the launcher's own lines).
     faults : sequence of FaultSpec or spec strings
-        Transport faults (:mod:`common.faults`) applied in the NM and in every agent, before the
+        Transport faults (:mod:`atm4d.common.wire.faults`) applied in the NM and in every agent, before the
         scenario's own ``[[fault]]`` tables (the first matching spec applies).
     fault_seed : int, optional
         Seed of the fault decisions (default: the scenario's seed).
     chaos : sequence of Chaos
         Process faults: agents killed or frozen mid-solve, the NM killed (and restarted).
     secure : bool
-        Per-UAV credentials and the access-control config of :mod:`common.security` (the NM's
+        Per-UAV credentials and the access-control config of :mod:`atm4d.common.wire.security` (the NM's
         router authenticates every client; each agent may publish only under its own id).
     journal : bool
         The NM keeps its durable journal in the work directory (needed to restart it).
@@ -359,8 +359,8 @@ def run_swarm(
     -------
     SwarmResult
     """
-    from common.zenoh_transport import check_endpoint, connection_argv, free_port, loopback_endpoint
-    from uav_agent.main import request_to_json
+    from atm4d.common.wire.zenoh_transport import check_endpoint, connection_argv, free_port, loopback_endpoint
+    from atm4d.uav_agent.main import request_to_json
 
     say = progress or (lambda line: None)
     t_start = time.monotonic()
@@ -383,7 +383,7 @@ def run_swarm(
             raise ConfigError(f"chaos {c.kind}: no UAV {c.uav_id!r} in the scenario")
         if c.kind == "kill_nm" and c.restart and not journal:
             raise ConfigError("restarting the NM needs its journal")
-    from common.faults import FaultSpec, parse_fault_spec
+    from atm4d.common.wire.faults import FaultSpec, parse_fault_spec
 
     # the command line's specs come first, so they take precedence over the scenario's (first match wins)
     fault_specs = tuple(f if isinstance(f, FaultSpec) else parse_fault_spec(f) for f in faults) + tuple(sc.faults)
@@ -405,7 +405,7 @@ def run_swarm(
         stale.unlink(missing_ok=True)  # a reused --workdir must not resume an old run
     creds = None
     if secure:
-        from common.security import generate_credentials
+        from atm4d.common.wire.security import generate_credentials
 
         creds = generate_credentials(wd / "secrets", ids)
         say(f"swarm: secure mode: credentials and access control in {creds.directory}")
@@ -432,7 +432,7 @@ def run_swarm(
     def start_nm(nm_conn: list[str], first: bool) -> subprocess.Popen:
         ready = wd / "nm_ready.json"
         ready.unlink(missing_ok=True)
-        cmd = [python, "-m", "nm.main", "--params", str(params_file), "--mode", mode, "--order", order,
+        cmd = [python, "-m", "atm4d.nm.main", "--params", str(params_file), "--mode", mode, "--order", order,
                "--seed", str(sc.seed), "--variant", variant, "--polyhedron", polyhedron,
                "--formulation", formulation, "--expect", str(n), "--out", str(nm_plans),
                "--summary", str(wd / "nm_summary.json"), "--ready-file", str(ready),
@@ -489,7 +489,7 @@ def run_swarm(
         for i, req in enumerate(sc.requests):
             a_conn = connection_argv("client", connect=agent_connect, lease_ms=lease_ms, allow_remote=allow_remote,
                                      auth_file=str(creds.for_user(req.uav_id)) if creds else None)
-            cmd = [python, "-m", "uav_agent.main", "--request", request_to_json(req), "--index", str(i),
+            cmd = [python, "-m", "atm4d.uav_agent.main", "--request", request_to_json(req), "--index", str(i),
                    "--seed", str(sc.seed), "--params", str(params_file), "--time-scale", str(time_scale),
                    "--timeout", str(agent_timeout)] + a_conn + fault_argv + list(agent_args)
             if not fly:
@@ -640,7 +640,7 @@ def run_swarm(
     if nm is not None and nm_rc != 0 and not any("NM" in p for p in problems):
         problems.append(f"the NM exited with {nm_rc}; see {wd / 'nm.log'}")
     if nm_plans.exists():
-        from common.planfile import read_plan_file
+        from atm4d.common.outputs.planfile import read_plan_file
 
         try:
             run = read_plan_file(nm_plans)
@@ -650,7 +650,7 @@ def run_swarm(
         problems.append("the NM wrote no plan file")
     journal_info = None
     if journal and journal_file.exists():
-        from nm.journal import read_journal
+        from atm4d.nm.journal import read_journal
 
         try:
             journal_info = read_journal(journal_file)
@@ -660,7 +660,7 @@ def run_swarm(
     if run is not None:
         problems.extend(_check_run(run, agents))
         if out:
-            from common.planfile import write_plan_file
+            from atm4d.common.outputs.planfile import write_plan_file
 
             write_plan_file(run, out)
             plan_file = str(out)
@@ -696,20 +696,20 @@ class _NmStartError(RuntimeError):
 def _load(scenario: Any, seed: int | None, overrides: dict | None) -> Any:
     if hasattr(scenario, "requests") and hasattr(scenario, "params"):
         if overrides:
-            from scenarios.loader import apply_overrides
+            from atm4d.scenarios.loader import apply_overrides
 
             scenario = dataclasses.replace(scenario, params=apply_overrides(scenario.params, overrides))
         if seed is not None:
             scenario = dataclasses.replace(scenario, seed=int(seed))
         return scenario
-    from scenarios.loader import load_scenario
+    from atm4d.scenarios.loader import load_scenario
 
     return load_scenario(scenario, seed=seed, overrides=overrides)
 
 
 def _check_run(run: Any, agents: Sequence[AgentInfo]) -> list[str]:
     """The committed result passes the validator and agrees with how each agent ended."""
-    from common.validator import validate_run
+    from atm4d.common.validator import validate_run
 
     problems = [f"plan file violation: {v}" for v in validate_run(run)[:20]]
     decided = {o.request.uav_id: o for o in run.outcomes}
@@ -734,8 +734,8 @@ def _check_run(run: Any, agents: Sequence[AgentInfo]) -> list[str]:
 
 def render_recording(record_files: Sequence[Path], out: str | os.PathLike) -> Path:
     """Hook to the records module: one ``.rrd`` from the JSON-lines records of all processes."""
-    from common.records import read_records
-    from common.rerun_render import render_rrd
+    from atm4d.common.outputs.records import read_records
+    from atm4d.common.outputs.rerun_render import render_rrd
 
     records = read_records(list(record_files), strict=False)
     return render_rrd(records, out)
@@ -746,7 +746,7 @@ def render_recording(record_files: Sequence[Path], out: str | os.PathLike) -> Pa
 
 def cmd_swarm(args: Any) -> int:
     """Handler of ``atm4d swarm``."""
-    from common.cli import parse_overrides
+    from atm4d.cli import parse_overrides
 
     overrides = parse_overrides(args.overrides)
     if args.time_limit is not None:
@@ -774,10 +774,10 @@ def cmd_swarm(args: Any) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m nm.swarm SCENARIO ...`` (same arguments as ``atm4d swarm``)."""
+    """``python -m atm4d.swarm SCENARIO ...`` (same arguments as ``atm4d swarm``)."""
     import argparse
 
-    from nm.args import add_swarm_args
+    from atm4d.nm.args import add_swarm_args
 
     p = argparse.ArgumentParser(prog="atm4d swarm", description="an NM process plus one process per UAV")
     add_swarm_args(p)

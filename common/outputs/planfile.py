@@ -1,10 +1,10 @@
 """The JSON plan file ``atm4d.plans/1`` (schema: docs/plan-format.md).
 
-:func:`run_to_dict` / :func:`run_from_dict` convert a :class:`~common.types.RunResult` to and
+:func:`run_to_dict` / :func:`run_from_dict` convert a :class:`~atm4d.common.types.RunResult` to and
 from plain JSON data; :func:`write_plan_file` / :func:`read_plan_file` do the file I/O. Floats are
 written with ``repr`` precision, so a round trip reproduces every array bit for bit. Reading is
 strict: anything missing, unknown, of the wrong type or shape raises
-:class:`~common.errors.PlanFormatError` naming the field (e.g. ``uavs[2].mean_states``).
+:class:`~atm4d.common.errors.PlanFormatError` naming the field (e.g. ``uavs[2].mean_states``).
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError, PlanFormatError
-from .params import Params, Vehicle, section_from_dict, vehicle_to_dict
-from .types import RunResult, UavOutcome, UavPlan, UavRequest
+from atm4d.common.errors import ConfigError, PlanFormatError
+from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
+from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
 
 FORMAT = "atm4d.plans/1"
 MODES = ("distributed", "centralized")

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-from .errors import ConfigError
-from .types import check_uav_id
+from atm4d.common.errors import ConfigError
+from atm4d.common.types import check_uav_id
 
 NM_USER = "nm"
 OBSERVER_USER = "observer"
@@ -140,7 +140,7 @@ def generate_credentials(directory: str | os.PathLike, uav_ids: Iterable[str], *
 def read_auth_file(path: str | os.PathLike) -> dict[str, Any]:
     """An ``--auth-file``: ``{"user", "password"}`` (client), plus ``dictionary_file`` and optionally
     ``access_control`` for the router. Returns the ``extra`` settings for
-    :func:`common.zenoh_transport.make_config`."""
+    :func:`atm4d.common.wire.zenoh_transport.make_config`."""
     try:
         data = json.loads(Path(path).read_text())
     except (OSError, ValueError) as exc:

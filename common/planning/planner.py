@@ -15,14 +15,14 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import formulation as fm
-from .errors import ConfigError
-from .motion import min_distance_m, propagate_means, safety_radii
-from .params import Params
-from .polyhedra import NAMES as POLYHEDRA
-from .polyhedra import polyhedron as get_polyhedron
-from .solver import new_model, solve
-from .types import RunResult, SolveResult, SolveStatus, UavOutcome, UavPlan, UavRequest
+from atm4d.common.planning import formulation as fm
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.motion import min_distance_m, propagate_means, safety_radii
+from atm4d.common.params import Params
+from atm4d.common.planning.polyhedra import NAMES as POLYHEDRA
+from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
+from atm4d.common.planning.solver import new_model, solve
+from atm4d.common.types import RunResult, SolveResult, SolveStatus, UavOutcome, UavPlan, UavRequest
 
 MODES = ("distributed", "centralized")
 ORDERS = ("arrival", "random", "shortest")
@@ -127,7 +127,7 @@ def reach_boxes(request: UavRequest, vehicle, params: Params, arrival: int | Non
     so pruning with them never removes a feasible plan. With ``arrival`` given, the UAV is in
     its target cube from that step on, and the backward bound runs to that step.
     """
-    from .motion import mean_map
+    from atm4d.common.planning.motion import mean_map
 
     n = params.planning.horizon_steps
     dt = params.planning.dt_s
@@ -156,7 +156,7 @@ def speed_limit_redundant(request: UavRequest, vehicle, params: Params) -> bool:
     below v_max the second-order cone adds nothing. With the paper's parameters the steady
     speed under full thrust is gamma u_max / (1 - phi) = 4.17 m/s against v_max = 14 m/s.
     """
-    from .motion import mean_map
+    from atm4d.common.planning.motion import mean_map
 
     n = params.planning.horizon_steps
     a_x0, b_u = mean_map(vehicle, params.planning.dt_s, n)
@@ -182,7 +182,7 @@ def earliest_arrival_bound(request: UavRequest, lo: np.ndarray, hi: np.ndarray, 
 
 def _validate(plans: Sequence[UavPlan], params: Params, against: Sequence[UavPlan], variant: str,
               requests: Sequence[UavRequest] = ()) -> list:
-    from .validator import check_plans
+    from atm4d.common.validator import check_plans
 
     prev = {r.uav_id: r.prev_control_n for r in requests if r.prev_control_n is not None}
     return check_plans(plans, params, against=against, separation=(variant != "bound"), prev_controls=prev or None)

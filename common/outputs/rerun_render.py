@@ -1,4 +1,4 @@
-"""Render planning records (:mod:`common.records`) into a Rerun ``.rrd`` recording.
+"""Render planning records (:mod:`atm4d.common.outputs.records`) into a Rerun ``.rrd`` recording.
 
 "Record, then render": processes only write JSON-lines records; this module, run afterwards,
 turns them into one recording. Layout (all entity paths are relative to the recording root)::
@@ -50,8 +50,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .errors import ConfigError
-from .records import (
+from atm4d.common.errors import ConfigError
+from atm4d.common.outputs.records import (
     AirspaceRecord,
     DecisionRecord,
     PlanRecord,
@@ -151,7 +151,7 @@ def render_rrd(
     Parameters
     ----------
     records : iterable of records
-        Any mix of :mod:`common.records` records, e.g. from :func:`~common.records.read_records`.
+        Any mix of :mod:`atm4d.common.outputs.records` records, e.g. from :func:`~atm4d.common.outputs.records.read_records`.
     out_path : path
         The ``.rrd`` file to (over)write; parent directories are created.
     application_id, recording_id : str
@@ -409,18 +409,18 @@ def render_plan_file(
     application_id: str = "atm4d",
     recording_id: str | None = None,
 ) -> Path:
-    """Render a plan file (``atm4d.plans/1``, read by ``common.planfile.read_plan_file``).
+    """Render a plan file (``atm4d.plans/1``, read by ``atm4d.common.outputs.planfile.read_plan_file``).
 
-    The run's records come from :func:`~common.records.records_from_run`, with wall times
+    The run's records come from :func:`~atm4d.common.outputs.records.records_from_run`, with wall times
     starting at the file's modification time (so re-rendering a file is reproducible apart
     from Rerun's own ids). ``extra_records`` (e.g. telemetry of a Monte Carlo run) are added.
     """
     try:
-        from . import planfile  # written by another module owner; imported lazily
+        from atm4d.common.outputs import planfile  # imported lazily: rendering records needs no plan-file code
     except ModuleNotFoundError as exc:
-        if exc.name not in ("common.planfile", f"{__package__}.planfile"):
+        if exc.name not in ("atm4d.common.outputs.planfile", f"{__package__}.planfile"):
             raise
-        raise RuntimeError("common.planfile is not available: cannot read plan files yet") from exc
+        raise RuntimeError("atm4d.common.outputs.planfile is not available: cannot read plan files yet") from exc
     path = Path(plan_json_path)
     run = planfile.read_plan_file(path)
     records = records_from_run(run, wall_time0_s=path.stat().st_mtime)

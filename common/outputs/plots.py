@@ -17,8 +17,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from .errors import ConfigError
-from .records import UAV_COLORS, PlanRecord
+from atm4d.common.errors import ConfigError
+from atm4d.common.outputs.records import UAV_COLORS, PlanRecord
 
 __all__ = [
     "plot_trajectories_3d",
@@ -54,7 +54,7 @@ def _plan_fields(plan: Any) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, in
     if isinstance(plan, PlanRecord):
         return plan.uav_id, plan.means_array, np.asarray(plan.start_m), np.asarray(plan.target_m), \
             plan.arrival_step, plan.target_edge_m
-    if hasattr(plan, "positions_m") and hasattr(plan, "target_m"):  # common.types.UavPlan
+    if hasattr(plan, "positions_m") and hasattr(plan, "target_m"):  # atm4d.common.types.UavPlan
         pos = np.asarray(plan.positions_m, dtype=float)
         return plan.uav_id, pos, np.asarray(plan.start_state[:3], dtype=float), \
             np.asarray(plan.target_m, dtype=float), int(plan.arrival_step), None
@@ -87,8 +87,8 @@ def plot_trajectories_3d(
     """Expected positions of each UAV at every step, as in the paper's Fig. 3.
 
     One colour per UAV; dot size grows with time; the start is a black-edged square, the target
-    cube a wireframe. ``plans`` are :class:`~common.types.UavPlan` or
-    :class:`~common.records.PlanRecord` objects (a record's own ``target_edge_m`` wins over
+    cube a wireframe. ``plans`` are :class:`~atm4d.common.types.UavPlan` or
+    :class:`~atm4d.common.outputs.records.PlanRecord` objects (a record's own ``target_edge_m`` wins over
     the argument). ``until_arrival`` drops the dots after each UAV's arrival step.
     """
     if not math.isfinite(airspace_edge_m) or airspace_edge_m <= 0:

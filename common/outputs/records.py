@@ -1,8 +1,8 @@
 """Plain records that the planning processes emit, and their JSON-lines files.
 
 "Record, then render": every process (the NM, each UAV agent, an in-process run) appends small
-frozen records to its own ``*.jsonl`` file while it runs; :mod:`common.rerun_render` and
-:mod:`common.plots` turn them into a Rerun recording or figures afterwards. This module imports
+frozen records to its own ``*.jsonl`` file while it runs; :mod:`atm4d.common.outputs.rerun_render` and
+:mod:`atm4d.common.outputs.plots` turn them into a Rerun recording or figures afterwards. This module imports
 neither rerun nor matplotlib.
 
 One line per record, each a JSON object with a ``"kind"`` key (``plan``, ``telemetry``,
@@ -30,8 +30,8 @@ from typing import Any, Callable, ClassVar, Iterable, Sequence, Union
 
 import numpy as np
 
-from .errors import ConfigError
-from .types import RunResult, UavPlan, check_uav_id
+from atm4d.common.errors import ConfigError
+from atm4d.common.types import RunResult, UavPlan, check_uav_id
 
 __all__ = [
     "PLAN_SOURCES",
@@ -222,7 +222,7 @@ class PlanRecord:
         wall_time_s: float | None = None,
         version: int | None = None,
     ) -> "PlanRecord":
-        """Record of a :class:`~common.types.UavPlan` (wall time defaults to now)."""
+        """Record of a :class:`~atm4d.common.types.UavPlan` (wall time defaults to now)."""
         return cls(
             uav_id=plan.uav_id,
             source=source,

@@ -10,9 +10,9 @@ reproducible for a given (seed, chunk, plan order).
 
 Per pair of UAVs and run it records the minimum distance over the steps in scope (t = 0..T, or
 t <= min(arrival_i, arrival_j) for ``Safety.scope == "until_arrival"``, with the arrival steps of
-:func:`common.validator.scope_arrival_step`), counts collisions (distance < d_min), and measures
+:func:`atm4d.common.validator.scope_arrival_step`), counts collisions (distance < d_min), and measures
 how often a UAV leaves its 1-eps sphere of radius r_t (Eq. 6, computed by the validator's
-independent :func:`common.validator.safety_radii_m`) around its noise-free mean -- to compare with
+independent :func:`atm4d.common.validator.safety_radii_m`) around its noise-free mean -- to compare with
 eps per UAV, and with the bound 2 eps of Eq. 5 per pair and step.
 """
 
@@ -24,11 +24,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError
-from .motion import propagate_means, system_matrices
-from .params import Params
-from .types import UavPlan
-from .validator import d_min_m, pair_last_step, safety_radii_m
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.motion import propagate_means, system_matrices
+from atm4d.common.params import Params
+from atm4d.common.types import UavPlan
+from atm4d.common.validator import d_min_m, pair_last_step, safety_radii_m
 
 
 @dataclass(frozen=True)

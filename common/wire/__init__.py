@@ -1,0 +1,1 @@
+"""What crosses the network: message types and codec, transports (in-memory, Zenoh), fault injection, credentials."""
