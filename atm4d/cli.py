@@ -167,28 +167,6 @@ def _err(msg: str) -> None:
     print(f"atm4d: error: {msg}", file=sys.stderr)
 
 
-def parse_value(text: str) -> Any:
-    """A ``--set`` value: TOML syntax (``5``, ``0.5``, ``true``, ``[0.1, 0.1, 0.1]``, ``"x"``), else the raw string."""
-    import tomllib
-
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
-    """``["planning.time_limit_s=5", ...]`` -> ``{"planning": {"time_limit_s": 5}}``."""
-    out: dict[str, dict[str, Any]] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot or not section or not name or "." in name:
-            raise ConfigError(f"--set expects section.field=value, got {item!r}")
-        out.setdefault(section, {})[name] = parse_value(value.strip())
-    return out
-
-
 def _progress(done: int, total: int, message: str) -> None:
     line = f"[{done}/{total}] {message}"
     if sys.stderr.isatty():
@@ -240,11 +218,9 @@ def _read_plans(path: str) -> Any:
 def cmd_plan(args: argparse.Namespace) -> int:
     """``atm4d plan``: load, plan, print the summary, write the plan file."""
     from atm4d.scenarios.loader import load_scenario
+    from atm4d.scenarios.overrides import overrides_from_args
 
-    overrides = parse_overrides(args.overrides)
-    if args.time_limit is not None:
-        overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
-    scenario = load_scenario(args.scenario, seed=args.seed, overrides=overrides)
+    scenario = load_scenario(args.scenario, seed=args.seed, overrides=overrides_from_args(args))
 
     from atm4d.common.planning.planner import run_scenario
 

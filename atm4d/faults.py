@@ -277,16 +277,14 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d faults``."""
-    from atm4d.cli import parse_overrides
     from atm4d.common.errors import ConfigError
+    from atm4d.scenarios.overrides import overrides_from_args
 
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     bad = [r for r in rows if r not in ROW_NAMES]
     if bad or not rows:
         raise ConfigError(f"unknown row(s) {bad}; rows: {', '.join(ROW_NAMES)}")
-    overrides = parse_overrides(args.overrides)
-    if args.time_limit is not None:
-        overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
+    overrides = overrides_from_args(args)
     say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     result = run_matrix(args.scenario, uavs=args.uavs or None, rows=rows, overrides=overrides or None,
                         seed=args.seed, timeout_s=args.timeout, progress=say)

@@ -922,7 +922,7 @@ def _reading_counts(text: str, flag: str) -> dict[str, int | None]:
 
 def config_from_args(args: argparse.Namespace) -> Config:
     """Validate the command-line options (ConfigError on bad input)."""
-    from atm4d.cli import parse_overrides
+    from atm4d.scenarios.overrides import parse_overrides
     from atm4d.common.planning.planner import formulation_options
 
     def positive_int(name: str, v: Any, minimum: int = 1) -> int:

@@ -696,7 +696,7 @@ class _NmStartError(RuntimeError):
 def _load(scenario: Any, seed: int | None, overrides: dict | None) -> Any:
     if hasattr(scenario, "requests") and hasattr(scenario, "params"):
         if overrides:
-            from atm4d.scenarios.loader import apply_overrides
+            from atm4d.scenarios.overrides import apply_overrides
 
             scenario = dataclasses.replace(scenario, params=apply_overrides(scenario.params, overrides))
         if seed is not None:
@@ -746,11 +746,9 @@ def render_recording(record_files: Sequence[Path], out: str | os.PathLike) -> Pa
 
 def cmd_swarm(args: Any) -> int:
     """Handler of ``atm4d swarm``."""
-    from atm4d.cli import parse_overrides
+    from atm4d.scenarios.overrides import overrides_from_args
 
-    overrides = parse_overrides(args.overrides)
-    if args.time_limit is not None:
-        overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
+    overrides = overrides_from_args(args)
     err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
     try:
         res = run_swarm(args.scenario, secure=args.secure, mode=args.mode, order=args.order, seed=args.seed,

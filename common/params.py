@@ -195,6 +195,10 @@ class Params:
         return dataclasses.replace(self, **kwargs)
 
 
+#: the sections of :class:`Params`, by the name they have in scenario files and overrides
+SECTIONS: dict[str, type] = {"airspace": Airspace, "vehicle": Vehicle, "safety": Safety, "planning": Planning}
+
+
 def section_from_dict(cls: type, data: Any, where: str) -> Any:
     """Build one parameter dataclass from a dict, rejecting unknown keys with their names."""
     if not isinstance(data, dict):

@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from atm4d.common.wire import protocol as P
+from atm4d.common.choices import MODES, ON_DEADLINE, ORDERS, POLYHEDRA, VARIANTS
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.params import Params
 from atm4d.common.wire.transport import Handle, Transport
@@ -49,9 +50,6 @@ from atm4d.common.types import RunResult, SolveStatus, UavOutcome, UavPlan, UavR
 
 log = logging.getLogger("atm4d.nm")
 
-MODES = ("distributed", "centralized")
-ORDERS = ("arrival", "random", "shortest")
-ON_DEADLINE = ("reject", "requeue")
 
 
 @dataclass(frozen=True)
@@ -78,7 +76,7 @@ class NmConfig:
         if not isinstance(self.params, Params):
             raise ConfigError("NmConfig.params must be a Params")
         for name, choices in (("mode", MODES), ("order", ORDERS), ("on_deadline", ON_DEADLINE),
-                              ("variant", P.VARIANTS), ("polyhedron", P.POLYHEDRA)):
+                              ("variant", VARIANTS), ("polyhedron", POLYHEDRA)):
             if getattr(self, name) not in choices:
                 raise ConfigError(f"NmConfig.{name} must be one of {choices}, got {getattr(self, name)!r}")
         if self.expect is not None and (isinstance(self.expect, bool) or not isinstance(self.expect, int)

@@ -38,12 +38,10 @@ def setup_logging(verbose: int, name: str) -> None:
 
 def load_params(args: argparse.Namespace) -> tuple[Any, int]:
     """Params (and the seed) from ``--scenario`` or ``--params``, with ``--set``/``--time-limit``."""
-    from atm4d.cli import parse_overrides
     from atm4d.common.params import Params
+    from atm4d.scenarios.overrides import overrides_from_args
 
-    overrides = parse_overrides(list(getattr(args, "overrides", []) or []))
-    if getattr(args, "time_limit", None) is not None:
-        overrides.setdefault("planning", {})["time_limit_s"] = args.time_limit
+    overrides = overrides_from_args(args)
     scenario = getattr(args, "scenario", None)
     params_file = getattr(args, "params", None)
     if scenario and params_file:
@@ -62,7 +60,7 @@ def load_params(args: argparse.Namespace) -> tuple[Any, int]:
             raise ConfigError(f"cannot read --params {params_file!r}: {exc}") from None
         params = Params.from_dict(data)
     if overrides:
-        from atm4d.scenarios.loader import apply_overrides
+        from atm4d.scenarios.overrides import apply_overrides
 
         params = apply_overrides(params, overrides)
     return params, 0 if seed is None else int(seed)

@@ -72,12 +72,12 @@ from typing import Any, Mapping
 import numpy as np
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.params import Airspace, Params, Planning, Safety, Vehicle, section_from_dict
+from atm4d.common.params import SECTIONS, Airspace, Params, Planning, Safety, Vehicle, section_from_dict
 from atm4d.common.types import UavRequest, check_uav_id
+from atm4d.scenarios.overrides import apply_overrides
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
 
-SECTIONS: dict[str, type] = {"airspace": Airspace, "vehicle": Vehicle, "safety": Safety, "planning": Planning}
 TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault", *SECTIONS})
 UAV_KEYS = frozenset({"id", "start", "target", "velocity", "speed_m_s", "prev_control_n", "vehicle"})
 GENERATOR_KEYS = frozenset(
@@ -363,23 +363,6 @@ def _faults(entries: Any) -> tuple[Any, ...]:
     if not isinstance(entries, list):
         raise ConfigError("[[fault]] must be an array of tables")
     return tuple(fault_from_dict(e, f"[[fault]] #{k}") for k, e in enumerate(entries, start=1))
-
-
-def apply_overrides(params: Params, overrides: Mapping[str, Mapping[str, Any]]) -> Params:
-    """``params.replace(**overrides)`` with unknown sections/fields rejected as ConfigError."""
-    changes: dict[str, dict[str, Any]] = {}
-    for sec, fields in overrides.items():
-        if sec not in SECTIONS:
-            raise ConfigError(f"unknown params section {sec!r} in overrides (allowed: {sorted(SECTIONS)})")
-        names = {f.name for f in dataclasses.fields(SECTIONS[sec])}
-        unknown = set(fields) - names
-        if unknown:
-            raise ConfigError(f"unknown key(s) in overrides of {sec}: {sorted(unknown)} (allowed: {sorted(names)})")
-        changes[sec] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in fields.items()}
-    try:
-        return params.replace(**changes)
-    except TypeError as exc:
-        raise ConfigError(str(exc)) from None
 
 
 def _packaged() -> dict[str, Any]:

@@ -12,7 +12,8 @@ import sys
 
 import pytest
 
-from atm4d.cli import COMMANDS, main, parse_overrides, parse_value
+from atm4d.cli import COMMANDS, main
+from atm4d.scenarios.overrides import parse_overrides, parse_value
 from atm4d.common.errors import ConfigError
 
 TWO_CLOSE = """

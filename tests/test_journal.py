@@ -15,7 +15,7 @@ from atm4d.common.wire.transport import InMemoryBus, TransportWrapper
 from atm4d.common.validator import validate_run
 from atm4d.nm.core import NmConfig, NmCore
 from atm4d.nm.journal import Journal, read_journal
-from test_nm_agent import PARAMS, REQS, Spy, same_run
+from conftest import PARAMS, REQS, Spy, same_run
 from atm4d.uav_agent.core import AgentCore
 
 

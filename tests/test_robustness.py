@@ -14,7 +14,7 @@ from atm4d.common.wire.faults import FaultInjector, parse_fault_spec
 from atm4d.common.planning.planner import plan_distributed, run_scenario
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.nm.core import NmConfig, NmCore
-from test_nm_agent import PARAMS, REQS, Driver, Spy, same_run
+from conftest import PARAMS, REQS, Driver, Spy, same_run
 from atm4d.uav_agent.core import AgentCore
 
 

@@ -83,10 +83,10 @@ def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
     elif args.scenario:
         if not args.uav:
             raise ConfigError("--scenario needs --uav ID")
-        from atm4d.cli import parse_overrides
         from atm4d.scenarios.loader import load_scenario
+        from atm4d.scenarios.overrides import overrides_from_args
 
-        sc = load_scenario(args.scenario, seed=args.seed, overrides=parse_overrides(args.overrides))
+        sc = load_scenario(args.scenario, seed=args.seed, overrides=overrides_from_args(args))
         by_id = {r.uav_id: (i, r) for i, r in enumerate(sc.requests)}
         if args.uav not in by_id:
             raise ConfigError(f"scenario {sc.name} has no UAV {args.uav!r} (it has {sorted(by_id)})")

@@ -17,15 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from atm4d.common.choices import FORMULATIONS, MODES, POLYHEDRA, VARIANTS
 from atm4d.common.errors import ConfigError, PlanFormatError
 from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
 
 FORMAT = "atm4d.plans/1"
-MODES = ("distributed", "centralized")
-VARIANTS = ("dodecahedron", "bound", "optimum")
-POLYHEDRA = ("dodecahedron", "cube", "octahedron", "icosahedron")
-FORMULATIONS = ("fast", "baseline")
 STATUSES = ("admitted", "rejected")
 
 _TOP_REQUIRED = ("format", "params", "mode", "variant", "polyhedron", "formulation", "order",

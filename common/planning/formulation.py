@@ -40,7 +40,6 @@ SEP_MARGIN_M = 1e-4
 TARGET_MARGIN_M = 1e-5
 LIMIT_REL_MARGIN = 1e-6
 
-VARIANTS = ("dodecahedron", "bound", "optimum")
 
 
 @dataclass(frozen=True)

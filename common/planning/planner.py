@@ -19,13 +19,11 @@ from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.motion import min_distance_m, propagate_means, safety_radii
 from atm4d.common.params import Params
-from atm4d.common.planning.polyhedra import NAMES as POLYHEDRA
+from atm4d.common.choices import FORMULATIONS, MODES, ORDERS, POLYHEDRA, VARIANTS
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.solver import new_model, solve
 from atm4d.common.types import RunResult, SolveResult, SolveStatus, UavOutcome, UavPlan, UavRequest
 
-MODES = ("distributed", "centralized")
-ORDERS = ("arrival", "random", "shortest")
 Progress = Callable[[int, int, str], None]
 
 _FORMULATIONS = {
@@ -41,12 +39,12 @@ def formulation_options(name: str) -> fm.FormulationOptions:
     try:
         return _FORMULATIONS[name]
     except KeyError:
-        raise ConfigError(f"formulation must be one of {sorted(_FORMULATIONS)}, got {name!r}") from None
+        raise ConfigError(f"formulation must be one of {FORMULATIONS}, got {name!r}") from None
 
 
 def _check_variant(variant: str, poly_name: str) -> None:
-    if variant not in fm.VARIANTS:
-        raise ConfigError(f"variant must be one of {fm.VARIANTS}, got {variant!r}")
+    if variant not in VARIANTS:
+        raise ConfigError(f"variant must be one of {VARIANTS}, got {variant!r}")
     if poly_name not in POLYHEDRA:
         raise ConfigError(f"polyhedron must be one of {POLYHEDRA}, got {poly_name!r}")
 

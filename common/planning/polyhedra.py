@@ -20,10 +20,11 @@ from functools import lru_cache
 
 import numpy as np
 
+from atm4d.common.choices import POLYHEDRA
 from atm4d.common.errors import ConfigError
 
 GOLDEN = (1.0 + 5.0**0.5) / 2.0
-NAMES = ("dodecahedron", "cube", "octahedron", "icosahedron")
+NAMES = POLYHEDRA  # the polyhedra this module builds
 KINDS = ("circumscribed", "inscribed")
 
 

@@ -28,6 +28,7 @@ from typing import Any, Callable, Mapping
 import msgpack
 import numpy as np
 
+from atm4d.common.choices import MODES, POLYHEDRA, VARIANTS
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
 from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan, UavRequest, check_uav_id
@@ -584,8 +585,6 @@ def decode_ack(payload: bytes) -> Ack:
 
 # --------------------------------------------------------------------------- grant
 
-VARIANTS = ("dodecahedron", "bound", "optimum")
-POLYHEDRA = ("dodecahedron", "cube", "octahedron", "icosahedron")
 
 
 def encode_grant(m: Grant) -> bytes:
@@ -807,7 +806,6 @@ def decode_sync(payload: bytes) -> Sync:
 
 # --------------------------------------------------------------------------- status
 
-MODES = ("distributed", "centralized")
 
 
 def encode_status(m: Status) -> bytes:

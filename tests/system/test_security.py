@@ -19,7 +19,7 @@ from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 from atm4d.common.validator import validate_run
 from atm4d.common.wire.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
 from atm4d.nm.core import NmConfig, NmCore
-from test_nm_agent import PARAMS, REQS, shifted
+from conftest import PARAMS, REQS, shifted
 from atm4d.uav_agent.core import AgentCore
 
 zenoh = pytest.importorskip("zenoh")

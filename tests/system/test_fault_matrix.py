@@ -46,7 +46,7 @@ def test_the_checks_catch_unsafe_lost_and_duplicate_commits() -> None:
     from atm4d.faults import evaluate
     from atm4d.common.wire import protocol as P
     from atm4d.common.planning.planner import run_scenario
-    from test_nm_agent import PARAMS, REQS
+    from conftest import PARAMS, REQS
 
     run = run_scenario(REQS[:2], PARAMS, mode="distributed")
     a, b = (o.plan for o in run.outcomes)

@@ -24,35 +24,11 @@ import pytest
 from atm4d.common.outputs.planfile import read_plan_file
 from atm4d.common.planning.planner import run_scenario
 from atm4d.scenarios.loader import load_scenario
+from conftest import no_leftovers, same_committed
 
 pytestmark = pytest.mark.slow
 
 TOY = "toy_6_2"
-
-
-def same_committed(run, ref) -> None:
-    assert run.order == ref.order
-    assert [o.request.uav_id for o in run.admitted] == [o.request.uav_id for o in ref.admitted]
-    for a, b in zip(run.outcomes, ref.outcomes):
-        assert a.admitted == b.admitted, a.request.uav_id
-        if a.admitted:
-            assert a.plan.arrival_step == b.plan.arrival_step
-            np.testing.assert_allclose(a.plan.mean_states, b.plan.mean_states, atol=1e-6)
-            np.testing.assert_allclose(a.plan.radii_m, b.plan.radii_m, atol=1e-12)
-        else:
-            assert a.reason.split(":")[0] == b.reason.split(":")[0]
-
-
-def no_leftovers(pids, marker: str) -> None:
-    for pid in pids:
-        if psutil.pid_exists(pid):
-            try:
-                assert psutil.Process(pid).status() == psutil.STATUS_ZOMBIE, f"pid {pid} still running"
-            except psutil.NoSuchProcess:
-                pass
-    for p in psutil.process_iter(["cmdline"]):
-        cmd = " ".join(p.info["cmdline"] or [])
-        assert marker not in cmd or "pytest" in cmd, f"left running: {p.pid} {cmd[:200]}"
 
 
 def test_distributed_toy_swarm_cli(tmp_path: Path) -> None:

@@ -20,7 +20,7 @@ from atm4d.common.wire.zenoh_transport import ZenohTransport, free_port, loopbac
 from fuzzlib import agent_refuses, corpus, messages_for, nm_refuses
 from atm4d.swarm import run_swarm
 from atm4d.scenarios.loader import load_scenario
-from test_swarm import no_leftovers
+from conftest import no_leftovers
 
 pytestmark = pytest.mark.slow
 

@@ -14,7 +14,7 @@ from atm4d.common.planning.planner import run_scenario
 from atm4d.common.validator import validate_run
 from atm4d.swarm import Chaos, run_swarm
 from atm4d.scenarios.loader import load_scenario
-from test_swarm import no_leftovers
+from conftest import no_leftovers
 
 pytestmark = pytest.mark.slow
 

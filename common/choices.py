@@ -1,0 +1,92 @@
+"""The one list of the names of every choice a user, a process or a file can make.
+
+Every layer takes its names from here (the command line's ``choices=``, the NM's configuration
+check, the codec, the plan file, the planner), so that a name accepted in one place is never
+refused in another. Each tuple lists the default first; :data:`DESCRIPTIONS` says in a few
+words what each name means (the command line's help is built from it).
+"""
+
+from __future__ import annotations
+
+from atm4d.common.errors import ConfigError
+
+#: planning modes: each UAV against the committed plans of earlier ones (Eq. 17) or all jointly (Eq. 18)
+MODES = ("distributed", "centralized")
+#: the order in which the NM takes the requests of a batch
+ORDERS = ("arrival", "random", "shortest")
+#: what a separation constraint is: the circumscribed polyhedron (safe), the inscribed one (a
+#: lower bound on flying time, not a safe plan) or the exact sphere (global non-convex solve)
+VARIANTS = ("dodecahedron", "bound", "optimum")
+#: the polyhedron replacing the separation sphere
+POLYHEDRA = ("dodecahedron", "cube", "octahedron", "icosahedron")
+#: how the MIQCP is written (all give the same optimum; ``fast`` is the measured fastest)
+FORMULATIONS = ("fast", "baseline", "fast-eager", "search")
+#: what the NM does with a UAV that misses its turn's deadline
+ON_DEADLINE = ("reject", "requeue")
+
+DESCRIPTIONS: dict[str, dict[str, str]] = {
+    "mode": {
+        "distributed": "Distributed Dodecahedron: each UAV plans against the committed plans of earlier ones (Eq. 17)",
+        "centralized": "Centralized Dodecahedron: the NM plans all UAVs of a batch jointly (Eq. 18)",
+    },
+    "order": {
+        "arrival": "in the order the requests arrived",
+        "random": "a seeded random permutation",
+        "shortest": "shortest straight-line distance to target first",
+    },
+    "variant": {
+        "dodecahedron": "circumscribed polyhedron about the safety sphere: a safe plan (the paper)",
+        "bound": "inscribed polyhedron: a lower bound on flying time, not a safe plan",
+        "optimum": "the exact sphere, solved globally (small cases)",
+    },
+    "polyhedron": {
+        "dodecahedron": "12 faces (the paper)",
+        "cube": "6 faces",
+        "octahedron": "8 faces",
+        "icosahedron": "20 faces",
+    },
+    "formulation": {
+        "fast": "exact levers measured faster (constraint generation, reach boxes, tight big-M)",
+        "baseline": "the literal Eq. 17/18 with one global big-M",
+        "fast-eager": "fast without constraint generation (kept for measurement)",
+        "search": "arrival-time search over feasibility probes (kept for measurement)",
+    },
+    "on_deadline": {
+        "reject": "reject the UAV",
+        "requeue": "put it back at the end of the queue once",
+    },
+}
+
+_BY_KIND: dict[str, tuple[str, ...]] = {
+    "mode": MODES,
+    "order": ORDERS,
+    "variant": VARIANTS,
+    "polyhedron": POLYHEDRA,
+    "formulation": FORMULATIONS,
+    "on_deadline": ON_DEADLINE,
+}
+
+
+def names(kind: str) -> tuple[str, ...]:
+    """The names of a kind of choice (``"mode"``, ``"order"``, ...), the default first."""
+    return _BY_KIND[kind]
+
+
+def default(kind: str) -> str:
+    """The default name of a kind of choice."""
+    return _BY_KIND[kind][0]
+
+
+def check(kind: str, value: str) -> str:
+    """``value`` if it is a name of ``kind``; else :class:`ConfigError` naming the valid ones."""
+    valid = _BY_KIND[kind]
+    if value not in valid:
+        raise ConfigError(f"{kind} must be one of {', '.join(valid)}; got {value!r}")
+    return value
+
+
+def help_text(kind: str, what: str = "") -> str:
+    """One help line for a command-line option: each name with its meaning, and the default."""
+    parts = [f"{n}: {DESCRIPTIONS[kind][n]}" for n in _BY_KIND[kind]]
+    head = f"{what}. " if what else ""
+    return f"{head}{'; '.join(parts)} (default: {default(kind)})"

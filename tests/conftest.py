@@ -1,0 +1,164 @@
+"""Shared test helpers (imported by the test modules as ``from conftest import ...``) and markers.
+
+Unit tests live in ``tests/``; tests that start processes, open Zenoh sessions or run whole
+swarms live in ``tests/system/`` and are marked ``slow``.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import psutil
+import pytest
+
+from atm4d.common.params import Params
+from atm4d.common.types import SolveResult, SolveStatus, UavRequest
+from atm4d.common.wire import protocol as P
+from atm4d.common.wire.transport import InMemoryBus
+from atm4d.nm.core import NmConfig, NmCore
+from atm4d.uav_agent.core import AgentCore
+
+# ------------------------------------------------------------------ an in-memory airspace
+
+PARAMS = Params().replace(airspace={"edge_m": 40.0})
+# Three lanes far enough apart for the late-horizon safety radii (~12 m): fast solves.
+REQS = [
+    UavRequest("a", (20, -14, -14, 0, 0, 0), (-20, -14, -14)),
+    UavRequest("b", (-20, 14, -14, 0, 0, 0), (20, 14, -14)),
+    UavRequest("c", (20, 0, 14, 0, 0, 0), (-20, 0, 14)),
+]
+
+
+class Spy:
+    """Collects every message on the bus, decoded."""
+
+    def __init__(self, bus: InMemoryBus) -> None:
+        self.t = bus.transport("spy")
+        self.msgs: list[tuple[str, object]] = []
+        self.lock = threading.Lock()
+        self.t.subscribe("atm4d/**", self._on)
+
+    def _on(self, key: str, payload: bytes) -> None:
+        with self.lock:
+            self.msgs.append((key, P.decode(payload)))
+
+    def of(self, cls, uav_id: str | None = None) -> list:
+        with self.lock:
+            return [m for _, m in self.msgs if isinstance(m, cls) and (uav_id is None or getattr(m, "uav_id", None) == uav_id)]
+
+    def close(self) -> None:
+        self.t.close()
+
+
+def start_agents(bus, reqs, params=PARAMS, **kw) -> tuple[dict, list[threading.Thread]]:
+    results: dict = {}
+    threads = []
+    for i, r in enumerate(reqs):
+        t = bus.transport(r.uav_id)
+        core = AgentCore(t, r, index=i, seed=7, params=params, **kw)
+
+        def body(core=core, t=t) -> None:
+            try:
+                results[core.uav_id] = core.run(timeout_s=90)
+            finally:
+                t.close()
+
+        th = threading.Thread(target=body, daemon=True)
+        th.start()
+        threads.append(th)
+    return results, threads
+
+
+def same_run(a, b) -> None:
+    assert a.order == b.order
+    for oa, ob in zip(a.outcomes, b.outcomes):
+        assert oa.request.uav_id == ob.request.uav_id and oa.admitted == ob.admitted
+        if oa.admitted:
+            assert oa.plan.arrival_step == ob.plan.arrival_step
+            np.testing.assert_allclose(oa.plan.mean_states, ob.plan.mean_states, atol=1e-6)
+
+
+class Driver:
+    """Drives an NM without its loop thread: deterministic, one message at a time."""
+
+    def __init__(self, expect: int, **cfg) -> None:
+        self.bus = InMemoryBus()
+        self.spy = Spy(self.bus)
+        self.nm = NmCore(self.bus.transport("nm"), NmConfig(PARAMS, expect=expect, **cfg))
+        self.seq = 0
+
+    def send(self, kind: str, uav_id: str, msg) -> None:
+        self.nm.handle_data(P.key(kind, uav_id), P.encode(msg))
+        self.nm._tick()
+        self.bus.wait_idle()
+
+    def raw(self, key: str, payload: bytes) -> None:
+        self.nm.handle_data(key, payload)
+        self.bus.wait_idle()
+
+    def request(self, req: UavRequest, index: int) -> None:
+        self.seq += 1
+        self.send("req", req.uav_id, P.Request.from_uav_request(req, self.seq, index=index))
+
+    def submit(self, uav_id: str, turn: int, result: SolveResult, version: int | None = None,
+               key_id: str | None = None) -> None:
+        self.seq += 1
+        v = self.nm.version if version is None else version
+        self.send("plan", key_id or uav_id, P.submission_from_result(uav_id, self.seq, turn, v, result))
+
+    def last_grant(self) -> P.Grant:
+        return self.spy.of(P.Grant)[-1]
+
+    def rejects(self, uav_id: str) -> list[P.Reject]:
+        return self.spy.of(P.Reject, uav_id)
+
+
+def shifted(result: SolveResult, req: UavRequest, dy: float) -> SolveResult:
+    """The same controls flown from a start shifted by dy: a plan right next to the original."""
+    from atm4d.common.planning.motion import propagate_means
+    from atm4d.common.types import UavPlan
+
+    p = result.plans[0]
+    start = np.array(req.start_state)
+    means = propagate_means(start, p.controls_n, p.vehicle, PARAMS.planning.dt_s)
+    plan = UavPlan(req.uav_id, p.vehicle, req.start_state, req.target_m, p.controls_n, means, p.radii_m,
+                   p.arrival_step)
+    return SolveResult(SolveStatus.OPTIMAL, plans=(plan,), solve_time_s=0.01)
+
+
+
+# ------------------------------------------------------------------ processes
+
+def same_committed(run, ref) -> None:
+    assert run.order == ref.order
+    assert [o.request.uav_id for o in run.admitted] == [o.request.uav_id for o in ref.admitted]
+    for a, b in zip(run.outcomes, ref.outcomes):
+        assert a.admitted == b.admitted, a.request.uav_id
+        if a.admitted:
+            assert a.plan.arrival_step == b.plan.arrival_step
+            np.testing.assert_allclose(a.plan.mean_states, b.plan.mean_states, atol=1e-6)
+            np.testing.assert_allclose(a.plan.radii_m, b.plan.radii_m, atol=1e-12)
+        else:
+            assert a.reason.split(":")[0] == b.reason.split(":")[0]
+
+
+def no_leftovers(pids, marker: str) -> None:
+    for pid in pids:
+        if psutil.pid_exists(pid):
+            try:
+                assert psutil.Process(pid).status() == psutil.STATUS_ZOMBIE, f"pid {pid} still running"
+            except psutil.NoSuchProcess:
+                pass
+    for p in psutil.process_iter(["cmdline"]):
+        cmd = " ".join(p.info["cmdline"] or [])
+        assert marker not in cmd or "pytest" in cmd, f"left running: {p.pid} {cmd[:200]}"
+
+
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Every test under tests/system/ is ``slow`` (it starts processes or Zenoh sessions)."""
+    for item in items:
+        if "system" in item.path.parts:
+            item.add_marker(pytest.mark.slow)
