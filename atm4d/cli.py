@@ -222,7 +222,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario, seed=args.seed, overrides=overrides_from_args(args))
 
-    from atm4d.common.planning.planner import run_scenario
+    from atm4d.common.planning.run import run_scenario
 
     print(
         f"scenario {scenario.name}: {len(scenario.requests)} UAVs, l = {scenario.params.airspace.edge_m:g} m, "

@@ -16,14 +16,14 @@ UAV holding it, rebuilds the plan from the *request's* start, target and vehicle
 independent validator (:func:`atm4d.common.validator.check_plans`) against every committed plan.
 
 Centralized mode: the NM collects a batch of requests and solves it itself
-(:func:`atm4d.common.planning.planner.run_scenario` in centralized mode when nothing is committed yet, else the
-same joint-then-incremental admission against the committed set), in a worker thread, then
+with the one admission loop, :func:`atm4d.common.planning.run.admit` (joint first, then one by one
+against the committed set), in a worker thread, then
 commits every admitted plan in one version and rejects the others with the planner's reason.
 
 Batches: with ``expect=N`` the first batch closes when N requests have arrived (or
 ``collect_timeout_s`` after the first one); requests are then put in scenario order (their
-``index``, else arrival) and ordered by :func:`atm4d.common.planning.planner.order_requests`, which makes the
-result equal to an in-process :func:`atm4d.common.planning.planner.run_scenario`. Without ``expect`` a batch
+``index``, else arrival) and ordered by :func:`atm4d.common.planning.run.order_requests`, which makes the
+result equal to an in-process :func:`atm4d.common.planning.run.run_scenario`. Without ``expect`` a batch
 closes ``window_s`` after its first request (0 = at once).
 
 Threads: transport callbacks only enqueue; one loop thread owns all state (so no locks on it);
@@ -38,108 +38,19 @@ import math
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from atm4d.common.wire import protocol as P
-from atm4d.common.choices import MODES, ON_DEADLINE, ORDERS, POLYHEDRA, VARIANTS
 from atm4d.common.errors import ConfigError, ProtocolError
-from atm4d.common.params import Params
 from atm4d.common.wire.transport import Handle, Transport
-from atm4d.common.types import RunResult, SolveStatus, UavOutcome, UavPlan, UavRequest
+from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
+
+from atm4d.nm import recovery
+from atm4d.nm.recording import NmRecorder
+from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest, reason_code, status_code
 
 log = logging.getLogger("atm4d.nm")
 
-
-
-@dataclass(frozen=True)
-class NmConfig:
-    """How the NM runs. ``grant_timeout_s=None``: 2 x the solver time limit + 15 s."""
-
-    params: Params
-    mode: str = "distributed"
-    order: str = "arrival"
-    seed: int = 0
-    variant: str = "dodecahedron"
-    polyhedron: str = "dodecahedron"
-    formulation: str = "fast"
-    expect: int | None = None
-    window_s: float = 0.0
-    collect_timeout_s: float = 300.0
-    grant_timeout_s: float | None = None
-    on_deadline: str = "reject"
-    max_requeues: int = 1
-    sync_min_interval_s: float = 0.05
-    grant_retry_s: float = 5.0  # re-send the open grant this often until its submission arrives (0 = never)
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.params, Params):
-            raise ConfigError("NmConfig.params must be a Params")
-        for name, choices in (("mode", MODES), ("order", ORDERS), ("on_deadline", ON_DEADLINE),
-                              ("variant", VARIANTS), ("polyhedron", POLYHEDRA)):
-            if getattr(self, name) not in choices:
-                raise ConfigError(f"NmConfig.{name} must be one of {choices}, got {getattr(self, name)!r}")
-        if self.expect is not None and (isinstance(self.expect, bool) or not isinstance(self.expect, int)
-                                        or self.expect < 1):
-            raise ConfigError(f"NmConfig.expect must be a positive int or None, got {self.expect!r}")
-        for name in ("window_s", "collect_timeout_s"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"NmConfig.{name} must be a finite number >= 0, got {v!r}")
-        if self.grant_timeout_s is not None and not (self.grant_timeout_s > 0):
-            raise ConfigError(f"NmConfig.grant_timeout_s must be > 0, got {self.grant_timeout_s!r}")
-        if not isinstance(self.grant_retry_s, (int, float)) or not math.isfinite(self.grant_retry_s) \
-                or self.grant_retry_s < 0:
-            raise ConfigError(f"NmConfig.grant_retry_s must be a finite number >= 0, got {self.grant_retry_s!r}")
-
-    @property
-    def grant_deadline_s(self) -> float:
-        if self.grant_timeout_s is not None:
-            return float(self.grant_timeout_s)
-        return 2.0 * float(self.params.planning.time_limit_s) + 15.0
-
-
-@dataclass
-class _Req:
-    msg: P.Request
-    request: UavRequest
-    arrival: int  # arrival rank at the NM
-    received_at: float
-
-
-@dataclass
-class _Turn:
-    uav_id: str
-    turn: int
-    deadline: float
-    granted_at: float
-    resend_at: float = math.inf
-
-
-@dataclass
-class NmStats:
-    """Counters for the summary: decisions, and the codec's message counters."""
-
-    counters: P.Counters = field(default_factory=P.Counters)
-    grants: int = 0
-    commits: int = 0
-    rejects_final: int = 0
-    refusals: int = 0  # non-final rejects
-    duplicates: int = 0
-    deadlines: int = 0
-    agents_lost: int = 0
-    grant_resends: int = 0
-    rejects_by_code: dict[str, int] = field(default_factory=dict)  # final rejects per code
-    refusals_by_code: dict[str, int] = field(default_factory=dict)  # non-final rejects per code
-
-
-def _status_code(status: SolveStatus) -> str:
-    return {SolveStatus.INFEASIBLE: "infeasible", SolveStatus.TIME_LIMIT: "time_limit"}.get(status, "error")
-
-
-def _reason_code(reason: str) -> str:
-    head = reason.split(":", 1)[0].strip()
-    return head if head in ("infeasible", "time_limit") else "error"
 
 
 class NmCore:
@@ -165,6 +76,7 @@ class NmCore:
         self.cfg = config
         self.params = config.params
         self.records = records
+        self.rec = NmRecorder(records, self.params)
         self.clock = clock
         self._batch_solver = batch_solver or self._solve_batch
         self.stats = NmStats()
@@ -178,7 +90,7 @@ class NmCore:
         self._t0 = clock()
         self._wall0 = time.time()
         # state (owned by the loop thread)
-        self.requests: dict[str, _Req] = {}
+        self.requests: dict[str, QueuedRequest] = {}
         self.pending: list[str] = []  # arrived, batch not closed
         self.queue: list[str] = []  # distributed: ordered, waiting for a grant
         self.planning_order: list[str] = []
@@ -187,7 +99,7 @@ class NmCore:
         self.commit_times: list[float] = []
         self.version = 0
         self.turn = 0
-        self.holder: _Turn | None = None
+        self.holder: OpenTurn | None = None
         self.decided_turn: dict[str, int] = {}
         self.requeues: dict[str, int] = {}
         self.lost: set[str] = set()
@@ -216,7 +128,7 @@ class NmCore:
         for kind in ("req", "plan", "sync"):
             self._handles.append(self.t.subscribe(P.key_all(kind), self._on_data))
         self._handles.append(self.t.subscribe_liveliness(P.key_all("alive"), self._on_live, history=True))
-        self._record_airspace()
+        self.rec.airspace()
         self._thread = threading.Thread(target=self._loop, name="nm-loop", daemon=True)
         self._thread.start()
         self._handles.append(self.t.declare_token(P.KEY_NM_ALIVE))
@@ -240,74 +152,7 @@ class NmCore:
 
     def recover(self, state: Any) -> None:
         """Rebuild the NM from a :class:`atm4d.nm.journal.JournalState` (before ``start`` subscribes)."""
-        meta = state.meta
-        for uid, arrival, payload in state.requests:
-            msg = P.decode_request(payload)
-            self.requests[uid] = _Req(msg, msg.to_uav_request(), arrival, self.clock())
-            self._arrivals = max(self._arrivals, arrival)
-        counts: dict[str, int] = {}
-        for version, payload in state.commits:
-            c = P.decode_commit(payload)
-            if version != self.version + 1:
-                raise ConfigError(f"journal: commit version {version} after {self.version}")
-            self.version = version
-            self.committed.extend(c.plans)
-            times = list(c.solve_times_s) or [0.0] * len(c.plans)
-            self.commit_times.extend(times)
-            for p, st in zip(c.plans, times):
-                if p.uav_id in counts or p.uav_id not in self.requests:
-                    raise ConfigError(f"journal: plan of {p.uav_id} committed twice or without a request")
-                counts[p.uav_id] = version
-                self.outcomes[p.uav_id] = UavOutcome(self.requests[p.uav_id].request, True, p, solve_time_s=st)
-                self.last_reply[p.uav_id] = (P.KEY_COMMIT, payload)
-        for d in state.decisions:
-            uid = d["uav_id"]
-            self.decided_turn[uid] = int(d["turn"])
-            if d["admitted"]:
-                if counts.get(uid) != d["version"]:
-                    raise ConfigError(f"journal: decision of {uid} does not match its commit")
-                continue
-            if uid in self.requests:
-                self.outcomes[uid] = UavOutcome(self.requests[uid].request, False, reason=d["reason"],
-                                                solve_time_s=float(d["solve_time_s"]))
-            self.last_reply[uid] = (P.key("reject", uid), P.encode(P.Reject(
-                uid, self._next_seq(), d["code"] if d["code"] in P.REJECT_CODES else "error", d["reason"], True,
-                int(d["turn"]), 0, float(d["solve_time_s"]))))
-        self.batches = int(meta.get("batches", 0))
-        fb = meta.get("first_batch_wall")
-        self.first_batch_wall = float(fb) if isinstance(fb, (int, float)) else None
-        self.turn = max([int(meta.get("turn", 0))] + [t for t, _, _ in state.grants])
-        self.requeues = {str(k): int(v) for k, v in dict(meta.get("requeues", {})).items()}
-        self.planning_order = [u for u in meta.get("planning_order", []) if u in self.requests]
-        decided = set(self.outcomes)
-        in_batch = set(self.planning_order)
-        now = self.clock()
-        if self.cfg.mode == "distributed":
-            self.queue = [u for u in meta.get("queue", []) if u in self.requests and u not in decided]
-            last = state.grants[-1] if state.grants else None
-            if last is not None and last[0] == self.turn and last[1] not in decided and last[1] in self.requests:
-                uid = last[1]
-                if uid in self.queue:
-                    self.queue.remove(uid)
-                self.holder = _Turn(uid, self.turn, now + self.cfg.grant_deadline_s, now, now)
-                self.last_reply[uid] = (P.key("grant", uid), P.encode(self._grant_msg(uid)))
-            for u in self.planning_order:  # batch members neither decided, queued nor holding
-                if u not in decided and u not in self.queue and (self.holder is None or self.holder.uav_id != u):
-                    self.queue.append(u)
-        else:  # centralized: a batch that was being solved is solved again
-            self.planning_order = [u for u in self.planning_order if u in decided]
-            in_batch = set(self.planning_order)
-        self.pending = [u for u, _ in sorted(((u, r.arrival) for u, r in self.requests.items()), key=lambda x: x[1])
-                        if u not in decided and u not in in_batch]
-        if self.pending:
-            self.batch_opened_at = now
-        self.phase = "planning" if self.batches else "collecting"
-        self.stats.commits = 0
-        self.recovered = {"commits": len(state.commits), "version": self.version, "decisions": len(state.decisions),
-                          "requests": len(state.requests), "turn": self.turn,
-                          "holder": self.holder.uav_id if self.holder else "", "queue": len(self.queue)}
-        self._recovered_at = now
-        log.warning("recovered from the journal %s: %s", getattr(self.journal, "path", "?"), self.recovered)
+        recovery.recover(self, state)
 
     def _on_recovered(self) -> None:
         """First loop step of a recovered NM: re-broadcast the committed set, re-send the open grant."""
@@ -316,7 +161,7 @@ class NmCore:
                                               len(self.committed), tuple(self.commit_times)))
         if self.holder is not None:
             self._resend(self.holder.uav_id)
-        self._decision(f"recovered from the journal: {self.recovered}", "WARN")
+        self.rec.decision(f"recovered from the journal: {self.recovered}", "WARN")
         self._grant_next()
         self._maybe_done()
 
@@ -406,7 +251,7 @@ class NmCore:
                         f" [{n} {code} refusals so far]" if n > 1 else "")
         else:
             log.debug("refused message from %s: %s (%s)", uav_id, code, reason)
-        self._decision(f"refused a message from {uav_id}: {code}: {reason}", "WARN")
+        self.rec.decision(f"refused a message from {uav_id}: {code}: {reason}", "WARN")
         self._send(P.key("reject", uav_id), P.Reject(uav_id, self._next_seq(), code, reason, False, turn, ref_seq))
 
     def _reject_final(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0,
@@ -426,8 +271,8 @@ class NmCore:
         self.decided_turn[uav_id] = turn
         self.stats.rejects_final += 1
         log.info("rejected %s: %s", uav_id, reason)
-        self._decision(f"{uav_id} rejected ({code}): {reason}", "WARN")
-        self._record_solve(uav_id, solve_time_s, code)
+        self.rec.decision(f"{uav_id} rejected ({code}): {reason}", "WARN")
+        self.rec.solve(uav_id, solve_time_s, code)
         self._send(P.key("reject", uav_id),
                    P.Reject(uav_id, self._next_seq(), code, reason, True, turn, ref_seq, solve_time_s),
                    remember_for=uav_id)
@@ -531,7 +376,7 @@ class NmCore:
                 self.stats.counters.count_dropped("journal_failed")
                 self._arrivals -= 1
                 return  # not acknowledged: the agent re-sends it
-        self.requests[uid] = _Req(msg, request, self._arrivals, now)
+        self.requests[uid] = QueuedRequest(msg, request, self._arrivals, now)
         log.info("request from %s (index %s, pid %s)", uid, msg.index, msg.pid)
         problem = self._request_problem(msg)
         if problem is not None:
@@ -598,14 +443,14 @@ class NmCore:
                                solve_time_s=msg.solve_time_s)
         elif not msg.status.has_plan:
             reason = msg.status.value + (f": {msg.message}" if msg.message else "")
-            self._reject_final(uid, _status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
+            self._reject_final(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s)
         else:
             self._check_and_commit(entry, msg)
         self._grant_next()
         self._maybe_done()
 
-    def _check_and_commit(self, entry: _Req, msg: P.Submission) -> None:
+    def _check_and_commit(self, entry: QueuedRequest, msg: P.Submission) -> None:
         uid = msg.uav_id
         req = entry.request
         try:
@@ -621,7 +466,7 @@ class NmCore:
             code = "unsafe" if any(v.kind == "separation" for v in violations) else "invalid_plan"
             text = "; ".join(str(v) for v in violations[:5])
             more = f" (+{len(violations) - 5} more)" if len(violations) > 5 else ""
-            self._record_plan(plan, "rejected", None)
+            self.rec.plan(plan, "rejected", None)
             self._reject_final(uid, code, f"{code}: {text}{more}", turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s)
             return
@@ -671,9 +516,9 @@ class NmCore:
             self.last_reply[uid] = (P.KEY_COMMIT, data)
             log.info("committed %s as version %d (arrival step %d, solve %.3f s)", uid, self.version,
                      plan.arrival_step, st)
-            self._record_plan(plan, "committed", self.version)
-            self._record_solve(uid, float(st), "admitted", float(plan.arrival_step))
-            self._decision(f"{uid} admitted: version {self.version}, arrival step {plan.arrival_step} "
+            self.rec.plan(plan, "committed", self.version)
+            self.rec.solve(uid, float(st), "admitted", float(plan.arrival_step))
+            self.rec.decision(f"{uid} admitted: version {self.version}, arrival step {plan.arrival_step} "
                            f"(flying time {plan.arrival_step * self.params.planning.dt_s:g} s), solve {st:.3f} s")
         self._publish_status()
         return True
@@ -733,7 +578,7 @@ class NmCore:
         return self.batch_opened_at is not None and now - self.batch_opened_at >= self.cfg.window_s
 
     def _close_batch(self) -> None:
-        from atm4d.common.planning.planner import order_requests
+        from atm4d.common.planning.run import order_requests
 
         ids = sorted(self.pending, key=lambda u: (self.requests[u].msg.index is None,
                                                   self.requests[u].msg.index or 0, self.requests[u].arrival))
@@ -751,14 +596,14 @@ class NmCore:
             self.planning_order.extend(ordered)
             self.queue.extend(ordered)
             self._journal_state()
-            self._decision(f"batch {self.batches}: planning order {', '.join(ordered)}")
+            self.rec.decision(f"batch {self.batches}: planning order {', '.join(ordered)}")
             self._grant_next()
         else:
             self._journal_state()
             self.solving = True
             self.solving_ids = set(ids)
             committed = list(self.committed)
-            self._decision(f"batch {self.batches}: centralized solve of {len(reqs)} UAVs")
+            self.rec.decision(f"batch {self.batches}: centralized solve of {len(reqs)} UAVs")
             self._publish_status()
             threading.Thread(target=self._solver_thread, args=(self.batches, reqs, committed, seed),
                              name=f"nm-solve-{self.batches}", daemon=True).start()
@@ -782,12 +627,12 @@ class NmCore:
                 except Exception as exc:
                     log.error("journal: could not record turn %d: %s", self.turn, exc)
                     self.stats.counters.count_dropped("journal_failed")
-            self.holder = _Turn(uid, self.turn, now + self.cfg.grant_deadline_s, now,
+            self.holder = OpenTurn(uid, self.turn, now + self.cfg.grant_deadline_s, now,
                                 now + self.cfg.grant_retry_s if self.cfg.grant_retry_s > 0 else math.inf)
             self._send(P.key("grant", uid), self._grant_msg(uid), remember_for=uid)
             self.stats.grants += 1
             log.info("turn %d granted to %s against %d committed plan(s)", self.turn, uid, len(self.committed))
-            self._decision(f"turn {self.turn}: granted to {uid} (committed version {self.version})", "DEBUG")
+            self.rec.decision(f"turn {self.turn}: granted to {uid} (committed version {self.version})", "DEBUG")
             self._publish_status()
             return
 
@@ -809,7 +654,7 @@ class NmCore:
             self.done_wall = time.time()
             log.info("all %d expected requests decided: %d admitted", self.cfg.expect,
                      sum(1 for o in self.outcomes.values() if o.admitted))
-            self._decision(f"done: {sum(1 for o in self.outcomes.values() if o.admitted)} of "
+            self.rec.decision(f"done: {sum(1 for o in self.outcomes.values() if o.admitted)} of "
                            f"{len(self.outcomes)} admitted")
             self._publish_status()
             self.done.set()
@@ -827,33 +672,13 @@ class NmCore:
         self._events.put(("solved", batch, reqs, outcomes, err, time.perf_counter() - t0))
 
     def _solve_batch(self, reqs: list[UavRequest], committed: list[UavPlan], seed: int) -> list[UavOutcome]:
-        """Joint solve of one batch; returns the outcomes in planning order."""
-        from atm4d.common.planning import planner
+        """Joint solve of one batch (the one admission loop); returns the outcomes in planning order."""
+        from atm4d.common.planning.run import admit, order_requests
 
-        kw = dict(variant=self.cfg.variant, polyhedron=self.cfg.polyhedron, formulation=self.cfg.formulation)
-        if not committed:
-            run = planner.run_scenario(reqs, self.params, mode="centralized", order=self.cfg.order, seed=seed, **kw)
-            return list(run.outcomes)
-        ordered = planner.order_requests(reqs, self.cfg.order, seed)
-        res = planner.plan_centralized(ordered, self.params, committed=committed, **kw)
-        if res.status.has_plan:
-            share = res.solve_time_s / len(ordered)
-            return [UavOutcome(r, True, p, solve_time_s=share) for r, p in zip(ordered, res.plans)]
-        admitted: list[UavRequest] = []
-        plans: tuple[UavPlan, ...] = ()
-        decided: dict[str, UavOutcome] = {}
-        for req in ordered:
-            res = planner.plan_centralized(admitted + [req], self.params, committed=committed, warm_start=plans, **kw)
-            if res.status.has_plan:
-                admitted.append(req)
-                plans = res.plans
-                decided[req.uav_id] = UavOutcome(req, True, None, solve_time_s=res.solve_time_s)
-            else:
-                reason = res.status.value + (f": {res.message}" if res.message else "")
-                decided[req.uav_id] = UavOutcome(req, False, reason=reason, solve_time_s=res.solve_time_s)
-        by_id = {p.uav_id: p for p in plans}
-        return [UavOutcome(o.request, True, by_id[u], solve_time_s=o.solve_time_s) if o.admitted else o
-                for u, o in decided.items()]
+        ordered = order_requests(reqs, self.cfg.order, seed)
+        adm = admit(ordered, self.params, mode="centralized", committed=committed, variant=self.cfg.variant,
+                    polyhedron=self.cfg.polyhedron, formulation=self.cfg.formulation)
+        return adm.outcomes()
 
     def _on_solved(self, batch: int, reqs: list[UavRequest], outcomes: list[UavOutcome], err: str,
                    wall_s: float) -> None:
@@ -882,7 +707,7 @@ class NmCore:
             self._commit([o.plan for o in admitted], [o.solve_time_s for o in admitted])
         for o in outcomes:
             if not o.admitted:
-                self._reject_final(o.request.uav_id, _reason_code(o.reason), o.reason or "rejected",
+                self._reject_final(o.request.uav_id, reason_code(o.reason), o.reason or "rejected",
                                    solve_time_s=o.solve_time_s)
         self._maybe_done()
 
@@ -911,38 +736,3 @@ class NmCore:
                 "recovered": self.recovered, "events": list(self.events),
                 "journal_writes": getattr(self.journal, "writes", 0), "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
                 "done_wall": self.done_wall, "messages": s.counters.as_dict()}
-
-    # ------------------------------------------------------------------ records (never fatal)
-
-    def _write(self, make: Callable[[], Any]) -> None:
-        if self.records is not None:
-            self.records.write_quietly(make)
-
-    def _record_airspace(self) -> None:
-        from atm4d.common.outputs.records import AirspaceRecord
-
-        self._write(lambda: AirspaceRecord(edge_m=float(self.params.airspace.edge_m)))
-
-    def _decision(self, text: str, level: str = "INFO") -> None:
-        if self.records is None:
-            return
-        from atm4d.common.outputs.records import DecisionRecord
-
-        self._write(lambda: DecisionRecord(wall_time_s=time.time(), text=text, level=level, source="nm"))
-
-    def _record_plan(self, plan: UavPlan, status: str, version: int | None) -> None:
-        if self.records is None:
-            return
-        from atm4d.common.outputs.records import PlanRecord
-
-        self._write(lambda: PlanRecord.from_plan(plan, source="nm", status=status,
-                                                 target_edge_m=self.params.airspace.target_edge_m,
-                                                 dt_s=self.params.planning.dt_s, version=version))
-
-    def _record_solve(self, uav_id: str, solve_time_s: float, status: str, objective: float = math.nan) -> None:
-        if self.records is None:
-            return
-        from atm4d.common.outputs.records import SolveRecord
-
-        self._write(lambda: SolveRecord(uav_id, float(solve_time_s), status[:64], objective, wall_time_s=time.time()))
-

@@ -10,7 +10,8 @@ import pytest
 
 from atm4d.common.wire import protocol as P
 from atm4d.common.params import Params, Vehicle
-from atm4d.common.planning.planner import plan_distributed, run_scenario
+from atm4d.common.planning.planner import plan_distributed
+from atm4d.common.planning.run import run_scenario
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.common.types import SolveResult, SolveStatus, UavRequest
 from atm4d.nm.core import NmConfig, NmCore

@@ -37,7 +37,8 @@ from atm4d.common.planning import solver
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.montecarlo import monte_carlo
 from atm4d.common.params import Params
-from atm4d.common.planning.planner import formulation_options, plan_centralized, plan_distributed, run_scenario
+from atm4d.common.planning.planner import formulation_options, plan_centralized, plan_distributed
+from atm4d.common.planning.run import run_scenario
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveResult, SolveStatus, UavRequest
 from atm4d.common.validator import check_plans, mean_trajectory, safety_radii_m

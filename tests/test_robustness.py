@@ -11,7 +11,8 @@ import pytest
 
 from atm4d.common.wire import protocol as P
 from atm4d.common.wire.faults import FaultInjector, parse_fault_spec
-from atm4d.common.planning.planner import plan_distributed, run_scenario
+from atm4d.common.planning.planner import plan_distributed
+from atm4d.common.planning.run import run_scenario
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.nm.core import NmConfig, NmCore
 from conftest import PARAMS, REQS, Driver, Spy, same_run

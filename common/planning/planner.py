@@ -11,7 +11,7 @@ import dataclasses
 import math
 import time
 from functools import lru_cache
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -19,12 +19,13 @@ from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.motion import min_distance_m, propagate_means, safety_radii
 from atm4d.common.params import Params
-from atm4d.common.choices import FORMULATIONS, MODES, ORDERS, POLYHEDRA, VARIANTS
+from atm4d.common.choices import FORMULATIONS, POLYHEDRA, VARIANTS
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
+from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations
+from atm4d.common.planning.reach import arrival_step, earliest_arrival_bound, reach_boxes, speed_limit_redundant
 from atm4d.common.planning.solver import new_model, solve
-from atm4d.common.types import RunResult, SolveResult, SolveStatus, UavOutcome, UavPlan, UavRequest
+from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
-Progress = Callable[[int, int, str], None]
 
 _FORMULATIONS = {
     "baseline": fm.BASELINE,
@@ -42,25 +43,12 @@ def formulation_options(name: str) -> fm.FormulationOptions:
         raise ConfigError(f"formulation must be one of {FORMULATIONS}, got {name!r}") from None
 
 
-def _check_variant(variant: str, poly_name: str) -> None:
+def check_variant(variant: str, poly_name: str) -> None:
+    """ConfigError unless ``variant`` and ``poly_name`` are names of :mod:`atm4d.common.choices`."""
     if variant not in VARIANTS:
         raise ConfigError(f"variant must be one of {VARIANTS}, got {variant!r}")
     if poly_name not in POLYHEDRA:
         raise ConfigError(f"polyhedron must be one of {POLYHEDRA}, got {poly_name!r}")
-
-
-def arrival_step(means: np.ndarray, target_m: Sequence[float], target_edge_m: float, tol: float = 1e-6) -> int:
-    """First step from which the mean position stays in the target cube to the horizon end.
-
-    Returns ``len(means)`` if it is not in the target at the last step.
-    """
-    inside = np.all(np.abs(means[:, :3] - np.asarray(target_m)) <= 0.5 * target_edge_m + tol, axis=1)
-    step = len(means)
-    for t in range(len(means) - 1, -1, -1):
-        if not inside[t]:
-            break
-        step = t
-    return step
 
 
 def _plan_from_controls(uv: fm.UavVars, controls: np.ndarray, params: Params) -> UavPlan:
@@ -115,67 +103,8 @@ def _build_uavs(model, reqs: Sequence[UavRequest], params: Params, opts: fm.Form
     return uavs, objective
 
 
-def reach_boxes(request: UavRequest, vehicle, params: Params, arrival: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Per-axis boxes (lo, hi), shape (T+1, 3), containing every position a plan can visit.
-
-    Forward: the control set |u| <= u_max lies in the box |u_k| <= u_max and the dynamics are
-    linear and decoupled per axis, so the extreme positions and speeds come from u_k = +-u_max
-    at every step (rate limits only shrink the set). Backward: a plan ends in the target cube at
-    T, so at step t the UAV is within dt * sum_{s >= t} max|v_s,k| of it. Both are outer bounds,
-    so pruning with them never removes a feasible plan. With ``arrival`` given, the UAV is in
-    its target cube from that step on, and the backward bound runs to that step.
-    """
-    from atm4d.common.planning.motion import mean_map
-
-    n = params.planning.horizon_steps
-    dt = params.planning.dt_s
-    a_x0, b_u = mean_map(vehicle, dt, n)
-    centre = a_x0 @ np.array(request.start_state)  # (T+1, 6)
-    spread = np.abs(b_u).sum(axis=2) * vehicle.u_max_n  # (T+1, 6)
-    half = params.airspace.half_edge_m
-    lo = np.maximum(centre[:, :3] - spread[:, :3], -half)
-    hi = np.minimum(centre[:, :3] + spread[:, :3], half)
-    vmag = np.minimum(np.maximum(np.abs(centre[:, 3:] - spread[:, 3:]), np.abs(centre[:, 3:] + spread[:, 3:])),
-                      vehicle.v_max_m_s)  # (T+1, 3) bound on |v_t,k|
-    # still to fly after t: p_end - p_t = dt * sum_{s=t}^{end-1} v_s
-    end = n if arrival is None else arrival
-    tail = np.zeros((n + 1, 3))
-    if end > 0:
-        tail[:end] = dt * np.cumsum(vmag[:end][::-1], axis=0)[::-1]
-    g = np.array(request.target_m)
-    lg = 0.5 * params.airspace.target_edge_m
-    return np.maximum(lo, g - lg - tail), np.minimum(hi, g + lg + tail)
-
-
-def speed_limit_redundant(request: UavRequest, vehicle, params: Params) -> bool:
-    """True when no control sequence can exceed v_max (Eq. 8h can never bind).
-
-    The per-axis speed bounds come from u_k = +-u_max at every step; if even their norm stays
-    below v_max the second-order cone adds nothing. With the paper's parameters the steady
-    speed under full thrust is gamma u_max / (1 - phi) = 4.17 m/s against v_max = 14 m/s.
-    """
-    from atm4d.common.planning.motion import mean_map
-
-    n = params.planning.horizon_steps
-    a_x0, b_u = mean_map(vehicle, params.planning.dt_s, n)
-    centre = (a_x0 @ np.array(request.start_state))[1:, 3:]
-    spread = np.abs(b_u[1:, 3:, :]).sum(axis=2) * vehicle.u_max_n
-    vmax_axis = np.maximum(np.abs(centre - spread), np.abs(centre + spread))
-    return bool(np.all(np.linalg.norm(vmax_axis, axis=1) < vehicle.v_max_m_s * (1 - 1e-6)))
-
-
 def _attach_reach_boxes(uv: fm.UavVars, params: Params, arrival: int | None = None) -> None:
     uv.reach_lo, uv.reach_hi = reach_boxes(uv.request, uv.vehicle, params, arrival)
-
-
-def earliest_arrival_bound(request: UavRequest, lo: np.ndarray, hi: np.ndarray, params: Params) -> int:
-    """A lower bound on the arrival step: the first step whose reach box meets the target cube
-    (``T + 1`` if none does)."""
-    g = np.array(request.target_m)
-    lg = 0.5 * params.airspace.target_edge_m
-    meets = np.all((lo <= g + lg) & (hi >= g - lg) & (lo <= hi), axis=1)
-    hits = np.nonzero(meets)[0]
-    return int(hits[0]) if len(hits) else params.planning.horizon_steps + 1
 
 
 def _validate(plans: Sequence[UavPlan], params: Params, against: Sequence[UavPlan], variant: str,
@@ -226,29 +155,6 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     if raw.status is SolveStatus.INFEASIBLE:
         return n + 1, None
     return -1, None
-
-
-def separation_violations(plan: UavPlan, obstacle: UavPlan, poly, params: Params, margin_m: float) -> np.ndarray:
-    """Steps t >= 1 (where separation applies) at which ``plan`` is inside the polyhedron
-    about ``obstacle`` grown by ``margin_m`` (``poly`` None: the exact sphere)."""
-    d_min = min_distance_m(obstacle.vehicle, plan.vehicle, params.safety)
-    offsets = np.ones(1) if poly is None else poly.offsets
-    need = np.outer(obstacle.radii_m + plan.radii_m + d_min, offsets) + margin_m
-    diff = plan.positions_m - obstacle.positions_m  # (T+1, 3)
-    if poly is None:
-        ok = np.linalg.norm(diff, axis=1) >= need[:, 0]
-    else:
-        ok = np.any(diff @ poly.normals.T >= need, axis=1)
-    last = plan.horizon_steps
-    if params.safety.scope == "until_arrival":
-        last = min(last, obstacle.arrival_step, plan.arrival_step)
-    return np.nonzero(~ok[1 : last + 1])[0] + 1
-
-
-def polyhedron_clear(plan: UavPlan, others: Sequence[UavPlan], poly, params: Params) -> bool:
-    """True if ``plan`` lies outside the polyhedron about every plan in ``others`` at every
-    step (t >= 1) where separation applies -- i.e. it satisfies Eq. 17h-17j as it is."""
-    return all(len(separation_violations(plan, obs, poly, params, 2 * fm.SEP_MARGIN_M)) == 0 for obs in others)
 
 
 def _single_arrival_model(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Params, variant: str,
@@ -495,7 +401,7 @@ def plan_distributed(
     lazy = (not search and opts.lazy and bool(committed) and variant != "optimum"
             and params.planning.arrival == "stay")
     if search or lazy:
-        _check_variant(variant, polyhedron)
+        check_variant(variant, polyhedron)
         if any(p.uav_id == request.uav_id for p in committed):
             raise ConfigError(f"UAV {request.uav_id} is already among the committed plans")
         conflicts = _start_conflicts([request], params, committed)
@@ -526,7 +432,7 @@ def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPl
         if plan is None:
             return None
         plans.append(plan)
-    if not _all_clear(plans, committed, None if variant == "optimum" else poly, params):
+    if not all_clear(plans, committed, None if variant == "optimum" else poly, params):
         return None
     if _validate(plans, params, committed, variant):
         return None
@@ -596,7 +502,7 @@ def plan_centralized(
 
 def _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
                       deadline: float) -> SolveResult:
-    _check_variant(variant, polyhedron)
+    check_variant(variant, polyhedron)
     if not requests:
         raise ConfigError("plan_centralized needs at least one request")
     ids = [r.uav_id for r in requests] + [p.uav_id for p in committed]
@@ -733,7 +639,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     dual = lower if raw is None or math.isnan(raw.dual_bound) else max(lower, raw.dual_bound)
     if raw is not None and raw.status is SolveStatus.FEASIBLE:
         cand = [_plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
-        if _all_clear(cand, committed, poly, params):
+        if all_clear(cand, committed, poly, params):
             res = _finish(raw, uavs, params, committed, variant)
             return dataclasses.replace(res, dual_bound=dual, **{x: y for x, y in stats.items() if x != "solve_time_s"})
     if have_incumbent and not _validate(incumbent, params, committed, variant):
@@ -742,10 +648,6 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual, gap=max(gap, 0.0),
                            plans=tuple(incumbent), message="stopped at the time limit with a plan", **stats)
     return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
-
-
-def _all_clear(plans: Sequence[UavPlan], committed: Sequence[UavPlan], poly, params: Params) -> bool:
-    return all(polyhedron_clear(p, list(committed) + list(plans[:i]), poly, params) for i, p in enumerate(plans))
 
 
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
@@ -794,98 +696,11 @@ def _warm_start(uavs: Sequence[fm.UavVars], hints: dict[str, UavPlan]):
     return add
 
 
-def order_requests(requests: Sequence[UavRequest], policy: str = "arrival", seed: int = 0) -> list[UavRequest]:
-    """Planning order: ``arrival`` (as given), ``random`` (seeded shuffle, the paper's), or
-    ``shortest`` (shortest straight-line trip first, ties by arrival)."""
-    reqs = list(requests)
-    if policy == "arrival":
-        return reqs
-    if policy == "random":
-        perm = np.random.default_rng(seed).permutation(len(reqs))
-        return [reqs[i] for i in perm]
-    if policy == "shortest":
-        def trip(r: UavRequest) -> float:
-            return float(np.linalg.norm(np.array(r.target_m) - np.array(r.start_state[:3])))
-        return sorted(reqs, key=trip)  # sorted is stable: ties keep arrival order
-    raise ConfigError(f"order must be one of {ORDERS}, got {policy!r}")
 
 
-def _reason(res: SolveResult) -> str:
-    return res.status.value + (f": {res.message}" if res.message else "")
+def __getattr__(name: str):  # TEMPORARY (layout work in progress): run_scenario moved to run.py
+    if name in ("run_scenario", "order_requests"):
+        from atm4d.common.planning import run
 
-
-def run_scenario(
-    requests: Sequence[UavRequest],
-    params: Params,
-    *,
-    mode: str = "distributed",
-    variant: str = "dodecahedron",
-    polyhedron: str = "dodecahedron",
-    order: str = "arrival",
-    seed: int = 0,
-    formulation: str = "fast",
-    progress: Progress | None = None,
-) -> RunResult:
-    """Plan a whole scenario in-process.
-
-    ``distributed``: UAVs in order, each against the plans committed before it (Eq. 17);
-    a UAV with no plan is rejected and the next one goes on.
-    ``centralized``: first all UAVs jointly (Eq. 18); if that has no plan, UAVs are admitted
-    one by one, each admission re-solving the admitted set plus the newcomer jointly (warm
-    started from the previous joint plan), and a newcomer that does not fit is rejected.
-    """
-    if mode not in MODES:
-        raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
-    _check_variant(variant, polyhedron)
-    ordered = order_requests(requests, order, seed)
-    t0 = time.perf_counter()
-    total = len(ordered)
-    kw = dict(variant=variant, polyhedron=polyhedron, formulation=formulation)
-    outcomes: dict[str, UavOutcome] = {}
-
-    def tell(done: int, msg: str) -> None:
-        if progress is not None:
-            progress(done, total, msg)
-
-    if mode == "distributed":
-        committed: list[UavPlan] = []
-        for i, req in enumerate(ordered):
-            tell(i, f"planning {req.uav_id}")
-            res = plan_distributed(req, committed, params, **kw)
-            if res.status.has_plan:
-                committed.append(res.plans[0])
-                outcomes[req.uav_id] = UavOutcome(req, True, res.plans[0], solve_time_s=res.solve_time_s)
-            else:
-                outcomes[req.uav_id] = UavOutcome(req, False, reason=_reason(res), solve_time_s=res.solve_time_s)
-            tell(i + 1, f"{req.uav_id}: {res.status.value} in {res.solve_time_s:.2f} s")
-    else:
-        tell(0, f"joint solve of {total} UAVs")
-        res = plan_centralized(ordered, params, **kw)
-        if res.status.has_plan:
-            share = res.solve_time_s / total
-            for req, plan in zip(ordered, res.plans):
-                outcomes[req.uav_id] = UavOutcome(req, True, plan, solve_time_s=share)
-            tell(total, f"all {total} admitted jointly in {res.solve_time_s:.2f} s")
-        else:
-            tell(0, f"joint solve: {res.status.value}; admitting one by one")
-            admitted: list[UavRequest] = []
-            plans: tuple[UavPlan, ...] = ()
-            for i, req in enumerate(ordered):
-                res = plan_centralized(admitted + [req], params, warm_start=plans, **kw)
-                if res.status.has_plan:
-                    admitted.append(req)
-                    plans = res.plans
-                    outcomes[req.uav_id] = UavOutcome(req, True, None, solve_time_s=res.solve_time_s)
-                else:
-                    outcomes[req.uav_id] = UavOutcome(req, False, reason=_reason(res), solve_time_s=res.solve_time_s)
-                tell(i + 1, f"{req.uav_id}: {res.status.value} in {res.solve_time_s:.2f} s")
-            by_id = {p.uav_id: p for p in plans}
-            for uid, o in list(outcomes.items()):
-                if o.admitted:
-                    outcomes[uid] = UavOutcome(o.request, True, by_id[uid], solve_time_s=o.solve_time_s)
-    return RunResult(
-        params=params, mode=mode, variant=variant, polyhedron=polyhedron,
-        order=tuple(r.uav_id for r in ordered),
-        outcomes=tuple(outcomes[r.uav_id] for r in ordered),
-        formulation=formulation, wall_time_s=time.perf_counter() - t0,
-    )
+        return getattr(run, name)
+    raise AttributeError(name)

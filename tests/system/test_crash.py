@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from atm4d.common.planning.planner import run_scenario
+from atm4d.common.planning.run import run_scenario
 from atm4d.common.validator import validate_run
 from atm4d.swarm import Chaos, run_swarm
 from atm4d.scenarios.loader import load_scenario

@@ -45,7 +45,7 @@ def test_the_checks_catch_unsafe_lost_and_duplicate_commits() -> None:
 
     from atm4d.faults import evaluate
     from atm4d.common.wire import protocol as P
-    from atm4d.common.planning.planner import run_scenario
+    from atm4d.common.planning.run import run_scenario
     from conftest import PARAMS, REQS
 
     run = run_scenario(REQS[:2], PARAMS, mode="distributed")

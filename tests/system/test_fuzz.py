@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from atm4d.common.wire import protocol as P
-from atm4d.common.planning.planner import run_scenario
+from atm4d.common.planning.run import run_scenario
 from atm4d.common.validator import validate_run
 from atm4d.common.wire.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
 from fuzzlib import agent_refuses, corpus, messages_for, nm_refuses

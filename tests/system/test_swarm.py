@@ -22,7 +22,7 @@ import psutil
 import pytest
 
 from atm4d.common.outputs.planfile import read_plan_file
-from atm4d.common.planning.planner import run_scenario
+from atm4d.common.planning.run import run_scenario
 from atm4d.scenarios.loader import load_scenario
 from conftest import no_leftovers, same_committed
 

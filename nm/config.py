@@ -1,0 +1,109 @@
+"""The NM's configuration and the small value types it keeps: queued requests, the open turn,
+the counters of its summary, and the reject codes of solve outcomes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from atm4d.common.choices import MODES, ON_DEADLINE, ORDERS, POLYHEDRA, VARIANTS
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Params
+from atm4d.common.types import SolveStatus, UavRequest
+from atm4d.common.wire import protocol as P
+
+
+@dataclass(frozen=True)
+class NmConfig:
+    """How the NM runs. ``grant_timeout_s=None``: 2 x the solver time limit + 15 s."""
+
+    params: Params
+    mode: str = "distributed"
+    order: str = "arrival"
+    seed: int = 0
+    variant: str = "dodecahedron"
+    polyhedron: str = "dodecahedron"
+    formulation: str = "fast"
+    expect: int | None = None
+    window_s: float = 0.0
+    collect_timeout_s: float = 300.0
+    grant_timeout_s: float | None = None
+    on_deadline: str = "reject"
+    max_requeues: int = 1
+    sync_min_interval_s: float = 0.05
+    grant_retry_s: float = 5.0  # re-send the open grant this often until its submission arrives (0 = never)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.params, Params):
+            raise ConfigError("NmConfig.params must be a Params")
+        for name, choices in (("mode", MODES), ("order", ORDERS), ("on_deadline", ON_DEADLINE),
+                              ("variant", VARIANTS), ("polyhedron", POLYHEDRA)):
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"NmConfig.{name} must be one of {choices}, got {getattr(self, name)!r}")
+        if self.expect is not None and (isinstance(self.expect, bool) or not isinstance(self.expect, int)
+                                        or self.expect < 1):
+            raise ConfigError(f"NmConfig.expect must be a positive int or None, got {self.expect!r}")
+        for name in ("window_s", "collect_timeout_s"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"NmConfig.{name} must be a finite number >= 0, got {v!r}")
+        if self.grant_timeout_s is not None and not (self.grant_timeout_s > 0):
+            raise ConfigError(f"NmConfig.grant_timeout_s must be > 0, got {self.grant_timeout_s!r}")
+        if not isinstance(self.grant_retry_s, (int, float)) or not math.isfinite(self.grant_retry_s) \
+                or self.grant_retry_s < 0:
+            raise ConfigError(f"NmConfig.grant_retry_s must be a finite number >= 0, got {self.grant_retry_s!r}")
+
+    @property
+    def grant_deadline_s(self) -> float:
+        if self.grant_timeout_s is not None:
+            return float(self.grant_timeout_s)
+        return 2.0 * float(self.params.planning.time_limit_s) + 15.0
+
+
+@dataclass
+class QueuedRequest:
+    """A request the NM holds: the message, the request it describes, its arrival rank and time."""
+
+    msg: P.Request
+    request: UavRequest
+    arrival: int  # arrival rank at the NM
+    received_at: float
+
+
+@dataclass
+class OpenTurn:
+    """The turn a UAV holds (distributed mode): until its deadline, re-sent from ``resend_at``."""
+
+    uav_id: str
+    turn: int
+    deadline: float
+    granted_at: float
+    resend_at: float = math.inf
+
+
+@dataclass
+class NmStats:
+    """Counters for the summary: decisions, and the codec's message counters."""
+
+    counters: P.Counters = field(default_factory=P.Counters)
+    grants: int = 0
+    commits: int = 0
+    rejects_final: int = 0
+    refusals: int = 0  # non-final rejects
+    duplicates: int = 0
+    deadlines: int = 0
+    agents_lost: int = 0
+    grant_resends: int = 0
+    rejects_by_code: dict[str, int] = field(default_factory=dict)  # final rejects per code
+    refusals_by_code: dict[str, int] = field(default_factory=dict)  # non-final rejects per code
+
+
+def status_code(status: SolveStatus) -> str:
+    """The reject code of a solve status."""
+    return {SolveStatus.INFEASIBLE: "infeasible", SolveStatus.TIME_LIMIT: "time_limit"}.get(status, "error")
+
+
+def reason_code(reason: str) -> str:
+    """The reject code of an outcome's reason text (``status: message``), as the planner writes it."""
+    head = reason.split(":", 1)[0].strip()
+    return head if head in ("infeasible", "time_limit") else "error"
