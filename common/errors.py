@@ -1,4 +1,27 @@
-"""Exceptions of atm4d. Each subclasses the built-in it refines, so callers may catch either."""
+"""Exceptions of atm4d. Each subclasses the built-in it refines, so callers may catch either.
+
+Errors about network input carry a short ``code`` (one of :data:`PROTOCOL_CODES`): the message
+counters and the refusal log count by code, never by matching the message's text.
+"""
+
+from __future__ import annotations
+
+#: why a network message was refused; the classes the counters of every process report
+PROTOCOL_CODES = (
+    "too_large",  # over a size cap
+    "empty",  # no bytes
+    "undecodable",  # not msgpack, or not bytes
+    "not_a_map",  # the top level is not a map
+    "bad_version",  # another protocol version
+    "bad_key",  # a key expression this end does not take
+    "wrong_type",  # a message type this key does not carry (or an unknown type)
+    "missing_field",
+    "unknown_field",
+    "foreign",  # addressed to another UAV
+    "bad_array",  # an array's dtype, shape, size or values
+    "bad_id",  # a UAV id that is not valid, or ids that repeat
+    "bad_field",  # any other field out of its range or type
+)
 
 
 class ConfigError(ValueError):
@@ -9,8 +32,19 @@ class PlanFormatError(ValueError):
     """A plan file does not follow the ``atm4d.plans/1`` schema."""
 
 
+class RecordFormatError(ValueError):
+    """A records file line is not a valid record; the message names the file and line."""
+
+
 class ProtocolError(ValueError):
-    """A network message is malformed, too large or violates the protocol schema."""
+    """A network message is malformed, too large or violates the protocol schema.
+
+    ``code`` says which class of refusal it is (:data:`PROTOCOL_CODES`).
+    """
+
+    def __init__(self, message: str, code: str = "bad_field") -> None:
+        super().__init__(message)
+        self.code = code if code in PROTOCOL_CODES else "bad_field"
 
 
 class SolverError(RuntimeError):

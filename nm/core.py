@@ -293,7 +293,7 @@ class NmCore:
             channel, key_id = P.parse_key(key)
             expected = {"req": "request", "plan": "submission", "sync": "sync"}.get(channel)
             if expected is None:
-                raise ProtocolError(f"the NM does not take {channel!r} messages")
+                raise ProtocolError(f"the NM does not take {channel!r} messages", code="bad_key")
             msg = P.decode(payload, expect=expected)
         except ProtocolError as exc:
             self.rejections.reject(key, len(payload), exc)

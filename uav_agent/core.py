@@ -311,7 +311,7 @@ class AgentCore:
             msg = P.decode(payload, expect=("ack", "grant", "reject", "commit"))
             if not isinstance(msg, P.Commit) and (msg.uav_id != self.uav_id or
                                                   P.parse_key(key) != (msg_channel(msg), self.uav_id)):
-                raise ProtocolError(f"message for {msg.uav_id!r} on {key!r}")
+                raise ProtocolError(f"message for {msg.uav_id!r} on {key!r}", code="foreign")
         except ProtocolError as exc:
             self.rejections.reject(key, len(payload), exc)
             return

@@ -30,7 +30,7 @@ from typing import Any, Callable, ClassVar, Iterable, Sequence, Union
 
 import numpy as np
 
-from atm4d.common.errors import ConfigError
+from atm4d.common.errors import ConfigError, RecordFormatError
 from atm4d.common.types import RunResult, UavPlan, check_uav_id
 
 __all__ = [
@@ -81,10 +81,6 @@ UAV_COLORS: tuple[tuple[int, int, int], ...] = (
 def uav_color(index: int) -> tuple[int, int, int]:
     """RGB colour (0-255) of the ``index``-th UAV; the palette repeats after 10 UAVs."""
     return UAV_COLORS[int(index) % len(UAV_COLORS)]
-
-
-class RecordFormatError(ValueError):
-    """A records file line is not a valid record; the message names the file and line."""
 
 
 # --------------------------------------------------------------------------- field checks

@@ -1,0 +1,633 @@
+"""The msgpack codec of the protocol: ``encode_<type>(msg) -> bytes`` and ``decode_<type>(payload)
+-> msg`` as small pure functions, plus :func:`encode` / :func:`decode`, which dispatch on type.
+
+Decoding is strict because payloads come from the network:
+
+* a total payload cap (:data:`MAX_PAYLOAD_BYTES`) checked before msgpack sees the bytes;
+* ``msgpack.unpackb`` with explicit limits on string, binary, array and map sizes, no ext types,
+  string map keys only;
+* every field is type-, range- and shape-checked; unknown fields are refused;
+* numpy arrays travel as ``{"dtype", "shape", "data"}`` maps with an allow-list of dtypes and
+  size checks before ``numpy.frombuffer``.
+
+Anything wrong raises :class:`~atm4d.common.errors.ProtocolError` (a ``ValueError``) with a
+``code`` saying which kind of refusal it is; nothing here uses ``assert`` on input. Callers log,
+count and drop such messages.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Mapping
+
+import msgpack
+import numpy as np
+
+from atm4d.common.choices import MODES, POLYHEDRA, VARIANTS
+from atm4d.common.errors import ConfigError, ProtocolError
+from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
+from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan, check_uav_id
+
+from atm4d.common.wire.messages import MAX_BIN_LEN, MAX_PAYLOAD_BYTES, MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, MAX_STR_LEN, PROTOCOL_VERSION, UNPACK_LIMITS, ALLOWED_DTYPES, REJECT_CODES, PHASES, Ack, Commit, Grant, Message, Reject, Request, Status, Submission, Sync, Telemetry
+
+
+# --------------------------------------------------------------------------- low-level codec
+
+
+def _packb(obj: Any) -> bytes:
+    data = msgpack.packb(obj, use_bin_type=True)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"message of {len(data)} bytes exceeds the {MAX_PAYLOAD_BYTES}-byte cap", code="too_large")
+    return data
+
+
+def unpack(payload: Any) -> dict[str, Any]:
+    """Bytes -> the top-level map, with the size cap, msgpack limits and the version check."""
+    if isinstance(payload, (bytearray, memoryview)):
+        payload = bytes(payload)
+    if not isinstance(payload, bytes):
+        raise ProtocolError(f"payload must be bytes, got {type(payload).__name__}", code="undecodable")
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise ProtocolError(f"payload of {len(payload)} bytes exceeds the {MAX_PAYLOAD_BYTES}-byte cap", code="too_large")
+    if not payload:
+        raise ProtocolError("empty payload", code="empty")
+    try:
+        obj = msgpack.unpackb(payload, **UNPACK_LIMITS)
+    except (ValueError, msgpack.UnpackException, TypeError, RecursionError) as exc:
+        raise ProtocolError(f"undecodable msgpack: {type(exc).__name__}: {str(exc)[:200]}", code="undecodable") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"message must be a map, got {type(obj).__name__}", code="not_a_map")
+    v = obj.get("v")
+    if v != PROTOCOL_VERSION or isinstance(v, bool):
+        raise ProtocolError(f"unsupported protocol version {v!r} (this end speaks {PROTOCOL_VERSION})", code="bad_version")
+    if not isinstance(obj.get("type"), str):
+        raise ProtocolError("message has no type", code="wrong_type")
+    return obj
+
+
+def message_type(payload: bytes) -> str:
+    """The ``type`` of a payload (after all the :func:`unpack` checks)."""
+    return unpack(payload)["type"]
+
+
+def _fields(obj: Mapping[str, Any], mtype: str, required: set[str], optional: set[str] = frozenset()) -> None:
+    if obj.get("type") != mtype:
+        raise ProtocolError(f"expected a {mtype!r} message, got {obj.get('type')!r}", code="wrong_type")
+    keys = set(obj) - {"v", "type"}
+    missing = required - keys
+    if missing:
+        raise ProtocolError(f"{mtype}: missing field(s) {sorted(missing)}", code="missing_field")
+    unknown = keys - required - optional
+    if unknown:
+        raise ProtocolError(f"{mtype}: unknown field(s) {sorted(unknown)[:10]}", code="unknown_field")
+
+
+def _int(obj: Mapping[str, Any], name: str, lo: int = 0, hi: int = MAX_SEQ) -> int:
+    x = obj[name]
+    if isinstance(x, bool) or not isinstance(x, int) or not lo <= x <= hi:
+        raise ProtocolError(f"field {name!r} must be an int in [{lo}, {hi}], got {_short(x)}", code="bad_field")
+    return int(x)
+
+
+def _opt_int(obj: Mapping[str, Any], name: str, lo: int = 0, hi: int = MAX_SEQ) -> int | None:
+    if obj.get(name) is None:
+        return None
+    return _int(obj, name, lo, hi)
+
+
+def _float(obj: Mapping[str, Any], name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    x = obj[name]
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or not lo <= x <= hi:
+        raise ProtocolError(f"field {name!r} must be a finite number in [{lo}, {hi}], got {_short(x)}", code="bad_field")
+    return float(x)
+
+
+def _bool(obj: Mapping[str, Any], name: str) -> bool:
+    x = obj[name]
+    if not isinstance(x, bool):
+        raise ProtocolError(f"field {name!r} must be a bool, got {_short(x)}", code="bad_field")
+    return x
+
+
+def _str(obj: Mapping[str, Any], name: str, max_len: int = MAX_STR_LEN, choices: tuple[str, ...] | None = None) -> str:
+    x = obj[name]
+    if not isinstance(x, str) or len(x) > max_len:
+        raise ProtocolError(f"field {name!r} must be a string of at most {max_len} characters, got {_short(x)}", code="bad_field")
+    if choices is not None and x not in choices:
+        raise ProtocolError(f"field {name!r} must be one of {choices}, got {_short(x)}", code="bad_field")
+    return x
+
+
+def _id(obj: Mapping[str, Any], name: str = "uav_id") -> str:
+    x = obj[name]
+    try:
+        return check_uav_id(x)
+    except ConfigError as exc:
+        raise ProtocolError(f"field {name!r}: {exc}", code="bad_id") from None
+
+
+def _vec(obj: Mapping[str, Any], name: str, n: int) -> tuple[float, ...]:
+    x = obj[name]
+    if not isinstance(x, list) or len(x) != n:
+        raise ProtocolError(f"field {name!r} must be a list of {n} numbers, got {_short(x)}", code="bad_field")
+    out = []
+    for v in x:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ProtocolError(f"field {name!r} must hold finite numbers, got {_short(x)}", code="bad_field")
+        out.append(float(v))
+    return tuple(out)
+
+
+def _opt_vec(obj: Mapping[str, Any], name: str, n: int) -> tuple[float, ...] | None:
+    if obj.get(name) is None:
+        return None
+    return _vec(obj, name, n)
+
+
+def _short(x: Any) -> str:
+    text = repr(x)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def encode_array(a: np.ndarray) -> dict[str, Any]:
+    """A numpy array as ``{"dtype", "shape", "data"}`` (float arrays travel as ``<f8``)."""
+    arr = np.asarray(a)
+    if arr.dtype.kind == "f":
+        arr = arr.astype("<f8", copy=False)
+    elif arr.dtype.kind in "iu":
+        arr = arr.astype("<i8", copy=False)
+    else:
+        raise ProtocolError(f"cannot encode an array of dtype {arr.dtype}", code="bad_array")
+    return {"dtype": arr.dtype.str, "shape": list(arr.shape), "data": np.ascontiguousarray(arr).tobytes()}
+
+
+def decode_array(
+    obj: Any, what: str, shape: tuple[int | None, ...], *, max_size: int = MAX_BIN_LEN // 8, finite: bool = True
+) -> np.ndarray:
+    """Inverse of :func:`encode_array`: a writable float64 copy, after every check.
+
+    ``shape`` gives the expected dimensions (``None`` = any length up to the size cap).
+    """
+    if not isinstance(obj, dict) or set(obj) != {"dtype", "shape", "data"}:
+        raise ProtocolError(f"{what}: an array must be a map with dtype, shape and data", code="bad_array")
+    dtype, dims, data = obj["dtype"], obj["shape"], obj["data"]
+    if not isinstance(dtype, str) or dtype not in ALLOWED_DTYPES:
+        raise ProtocolError(f"{what}: dtype {_short(dtype)} not allowed (allowed: {sorted(ALLOWED_DTYPES)})", code="bad_array")
+    if not isinstance(dims, list) or len(dims) != len(shape):
+        raise ProtocolError(f"{what}: expected {len(shape)} dimensions, got {_short(dims)}", code="bad_array")
+    for d, want in zip(dims, shape):
+        if isinstance(d, bool) or not isinstance(d, int) or d < 0 or (want is not None and d != want):
+            raise ProtocolError(f"{what}: shape {_short(dims)} does not match {shape}", code="bad_array")
+    size = math.prod(dims)
+    if size > max_size:
+        raise ProtocolError(f"{what}: {size} elements exceed the cap of {max_size}", code="too_large")
+    if not isinstance(data, bytes):
+        raise ProtocolError(f"{what}: data must be bytes", code="bad_array")
+    dt = np.dtype(dtype)
+    if len(data) != size * dt.itemsize:
+        raise ProtocolError(f"{what}: {len(data)} data bytes for shape {dims} of {dtype}", code="bad_array")
+    arr = np.frombuffer(data, dtype=dt).reshape(dims).astype(np.float64)  # astype copies: writable
+    if finite and not np.all(np.isfinite(arr)):
+        raise ProtocolError(f"{what}: non-finite values", code="bad_array")
+    return arr
+
+
+# --------------------------------------------------------------------------- shared pieces
+
+
+def _vehicle_from(obj: Any, what: str) -> Vehicle:
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"{what}: vehicle must be a map", code="bad_field")
+    try:
+        return section_from_dict(Vehicle, obj, what)
+    except (ConfigError, TypeError) as exc:
+        raise ProtocolError(f"{what}: {exc}", code="bad_field") from None
+
+
+def _params_from(obj: Any) -> Params:
+    try:
+        return Params.from_dict(obj)
+    except (ConfigError, TypeError) as exc:
+        raise ProtocolError(f"params: {exc}", code="bad_field") from None
+
+
+def plan_to_wire(plan: UavPlan) -> dict[str, Any]:
+    """A committed plan as a plain map (everything an agent needs to avoid it)."""
+    return {
+        "uav_id": plan.uav_id,
+        "vehicle": vehicle_to_dict(plan.vehicle),
+        "start": list(plan.start_state),
+        "target": list(plan.target_m),
+        "controls": encode_array(plan.controls_n),
+        "means": encode_array(plan.mean_states),
+        "radii": encode_array(plan.radii_m),
+        "arrival": int(plan.arrival_step),
+    }
+
+
+_PLAN_FIELDS = {"uav_id", "vehicle", "start", "target", "controls", "means", "radii", "arrival"}
+
+
+def plan_from_wire(obj: Any, what: str = "plan") -> UavPlan:
+    """Inverse of :func:`plan_to_wire`, with shape checks (T = len(controls))."""
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"{what} must be a map", code="bad_field")
+    keys = set(obj)
+    if keys != _PLAN_FIELDS:
+        raise ProtocolError(f"{what}: fields {sorted(keys)[:12]} != {sorted(_PLAN_FIELDS)}", code="bad_field")
+    uav_id = _id(obj)
+    controls = decode_array(obj["controls"], f"{what}.controls", (None, 3))
+    t = controls.shape[0]
+    if not 1 <= t <= MAX_STEPS:
+        raise ProtocolError(f"{what}: horizon {t} not in [1, {MAX_STEPS}]", code="bad_field")
+    means = decode_array(obj["means"], f"{what}.means", (t + 1, 6))
+    radii = decode_array(obj["radii"], f"{what}.radii", (t + 1,))
+    if np.any(radii < 0):
+        raise ProtocolError(f"{what}: negative radii", code="bad_field")
+    arrival = _int(obj, "arrival", 0, t + 1)
+    try:
+        return UavPlan(
+            uav_id=uav_id,
+            vehicle=_vehicle_from(obj["vehicle"], f"{what}.vehicle"),
+            start_state=_vec(obj, "start", 6),
+            target_m=_vec(obj, "target", 3),
+            controls_n=controls,
+            mean_states=means,
+            radii_m=radii,
+            arrival_step=arrival,
+        )
+    except ConfigError as exc:
+        raise ProtocolError(f"{what}: {exc}", code="bad_field") from None
+
+
+def _plans_from(obj: Any, what: str) -> tuple[UavPlan, ...]:
+    if not isinstance(obj, list) or len(obj) > MAX_PLANS:
+        raise ProtocolError(f"{what} must be a list of at most {MAX_PLANS} plans", code="bad_field")
+    plans = tuple(plan_from_wire(p, f"{what}[{i}]") for i, p in enumerate(obj))
+    ids = [p.uav_id for p in plans]
+    if len(set(ids)) != len(ids):
+        raise ProtocolError(f"{what}: duplicate uav ids", code="bad_id")
+    return plans
+
+
+def _head(mtype: str, seq: int) -> dict[str, Any]:
+    if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= MAX_SEQ:
+        raise ProtocolError(f"seq must be an int in [0, {MAX_SEQ}], got {seq!r}", code="bad_field")
+    return {"v": PROTOCOL_VERSION, "type": mtype, "seq": int(seq)}
+
+
+# --------------------------------------------------------------------------- request
+
+
+def encode_request(m: Request) -> bytes:
+    d = _head("request", m.seq)
+    d.update(
+        uav_id=m.uav_id,
+        start=[float(x) for x in m.start_state],
+        target=[float(x) for x in m.target_m],
+        vehicle=None if m.vehicle is None else vehicle_to_dict(m.vehicle),
+        prev_control=None if m.prev_control_n is None else [float(x) for x in m.prev_control_n],
+        earliest_step=int(m.earliest_step),
+        index=None if m.index is None else int(m.index),
+        pid=None if m.pid is None else int(m.pid),
+        sent_s=float(m.sent_s),
+    )
+    return _packb(d)
+
+
+def _decode_request(o: dict[str, Any]) -> Request:
+    _fields(o, "request", {"seq", "uav_id", "start", "target"},
+            {"vehicle", "prev_control", "earliest_step", "index", "pid", "sent_s"})
+    vehicle = None if o.get("vehicle") is None else _vehicle_from(o["vehicle"], "request.vehicle")
+    return Request(
+        uav_id=_id(o),
+        seq=_int(o, "seq"),
+        start_state=_vec(o, "start", 6),
+        target_m=_vec(o, "target", 3),
+        vehicle=vehicle,
+        prev_control_n=_opt_vec(o, "prev_control", 3),
+        earliest_step=_int(o, "earliest_step", 0, 1 << 31) if "earliest_step" in o else 0,
+        index=_opt_int(o, "index", 0, 1 << 31),
+        pid=_opt_int(o, "pid", 0, 1 << 31),
+        sent_s=_float(o, "sent_s") if "sent_s" in o else 0.0,
+    )
+
+
+def decode_request(payload: bytes) -> Request:
+    return _decode_request(unpack(payload))
+
+
+# --------------------------------------------------------------------------- ack
+
+
+def encode_ack(m: Ack) -> bytes:
+    d = _head("ack", m.seq)
+    d.update(uav_id=m.uav_id, ref_seq=int(m.ref_seq), position=None if m.position is None else int(m.position))
+    return _packb(d)
+
+
+def _decode_ack(o: dict[str, Any]) -> Ack:
+    _fields(o, "ack", {"seq", "uav_id", "ref_seq"}, {"position"})
+    return Ack(uav_id=_id(o), seq=_int(o, "seq"), ref_seq=_int(o, "ref_seq"),
+               position=_opt_int(o, "position", 0, MAX_PLANS * 16))
+
+
+def decode_ack(payload: bytes) -> Ack:
+    return _decode_ack(unpack(payload))
+
+
+# --------------------------------------------------------------------------- grant
+
+
+
+def encode_grant(m: Grant) -> bytes:
+    d = _head("grant", m.seq)
+    d.update(
+        uav_id=m.uav_id,
+        turn=int(m.turn),
+        version=int(m.version),
+        committed=[plan_to_wire(p) for p in m.committed],
+        deadline_s=float(m.deadline_s),
+        params=m.params.to_dict(),
+        variant=m.variant,
+        polyhedron=m.polyhedron,
+        formulation=m.formulation,
+    )
+    return _packb(d)
+
+
+def _decode_grant(o: dict[str, Any]) -> Grant:
+    _fields(o, "grant", {"seq", "uav_id", "turn", "version", "committed", "deadline_s", "params",
+                         "variant", "polyhedron", "formulation"})
+    params = _params_from(o["params"])
+    committed = _plans_from(o["committed"], "grant.committed")
+    for p in committed:
+        if p.horizon_steps != params.planning.horizon_steps:
+            raise ProtocolError(f"grant: committed plan {p.uav_id} has horizon {p.horizon_steps}, "
+                                f"params say {params.planning.horizon_steps}", code="bad_field")
+    return Grant(
+        uav_id=_id(o),
+        seq=_int(o, "seq"),
+        turn=_int(o, "turn", 1),
+        version=_int(o, "version"),
+        committed=committed,
+        deadline_s=_float(o, "deadline_s", 0.0, 1e6),
+        params=params,
+        variant=_str(o, "variant", 32, VARIANTS),
+        polyhedron=_str(o, "polyhedron", 32, POLYHEDRA),
+        formulation=_str(o, "formulation", 32),
+    )
+
+
+def decode_grant(payload: bytes) -> Grant:
+    return _decode_grant(unpack(payload))
+
+
+# --------------------------------------------------------------------------- submission
+
+STATUSES = tuple(s.value for s in SolveStatus)
+
+
+def encode_submission(m: Submission) -> bytes:
+    d = _head("submission", m.seq)
+    has = m.controls_n is not None
+    d.update(
+        uav_id=m.uav_id,
+        turn=int(m.turn),
+        version=int(m.version),
+        status=SolveStatus(m.status).value,
+        controls=encode_array(m.controls_n) if has else None,
+        means=encode_array(m.mean_states) if has else None,
+        radii=encode_array(m.radii_m) if has else None,
+        arrival=int(m.arrival_step) if has and m.arrival_step is not None else None,
+        solve_time_s=float(m.solve_time_s),
+        message=str(m.message)[:MAX_REASON_LEN],
+    )
+    return _packb(d)
+
+
+def _decode_submission(o: dict[str, Any]) -> Submission:
+    _fields(o, "submission", {"seq", "uav_id", "turn", "version", "status", "solve_time_s"},
+            {"controls", "means", "radii", "arrival", "message"})
+    status = SolveStatus(_str(o, "status", 32, STATUSES))
+    parts = [o.get(k) for k in ("controls", "means", "radii", "arrival")]
+    if status.has_plan:
+        if any(p is None for p in parts):
+            raise ProtocolError(f"submission: status {status.value} needs controls, means, radii and arrival", code="bad_field")
+        controls = decode_array(o["controls"], "submission.controls", (None, 3))
+        t = controls.shape[0]
+        if not 1 <= t <= MAX_STEPS:
+            raise ProtocolError(f"submission: horizon {t} not in [1, {MAX_STEPS}]", code="bad_field")
+        means = decode_array(o["means"], "submission.means", (t + 1, 6))
+        radii = decode_array(o["radii"], "submission.radii", (t + 1,))
+        arrival = _int(o, "arrival", 0, t + 1)
+    else:
+        if any(p is not None for p in parts):
+            raise ProtocolError(f"submission: status {status.value} must not carry a plan", code="bad_field")
+        controls = means = radii = arrival = None
+    return Submission(
+        uav_id=_id(o),
+        seq=_int(o, "seq"),
+        turn=_int(o, "turn", 1),
+        version=_int(o, "version"),
+        status=status,
+        controls_n=controls,
+        mean_states=means,
+        radii_m=radii,
+        arrival_step=arrival,
+        solve_time_s=_float(o, "solve_time_s", 0.0),
+        message=_str(o, "message", MAX_REASON_LEN) if "message" in o else "",
+    )
+
+
+def decode_submission(payload: bytes) -> Submission:
+    return _decode_submission(unpack(payload))
+
+
+def submission_from_result(uav_id: str, seq: int, turn: int, version: int, result: Any) -> Submission:
+    """Build a submission from a :class:`~atm4d.common.types.SolveResult` of ``plan_distributed``."""
+    if result.status.has_plan and result.plans:
+        p = result.plans[0]
+        return Submission(uav_id, seq, turn, version, result.status, p.controls_n, p.mean_states, p.radii_m,
+                          int(p.arrival_step), float(result.solve_time_s), str(result.message)[:MAX_REASON_LEN])
+    status = result.status if not result.status.has_plan else SolveStatus.ERROR
+    return Submission(uav_id, seq, turn, version, status, solve_time_s=float(result.solve_time_s),
+                      message=str(result.message)[:MAX_REASON_LEN])
+
+
+# --------------------------------------------------------------------------- commit
+
+
+def encode_commit(m: Commit) -> bytes:
+    if m.kind not in ("delta", "full"):
+        raise ProtocolError(f"commit kind must be delta or full, got {m.kind!r}", code="bad_field")
+    d = _head("commit", m.seq)
+    times = list(m.solve_times_s) or [0.0] * len(m.plans)
+    d.update(version=int(m.version), kind=m.kind, plans=[plan_to_wire(p) for p in m.plans], count=int(m.count),
+             solve_times_s=[float(x) for x in times])
+    return _packb(d)
+
+
+def _decode_commit(o: dict[str, Any]) -> Commit:
+    _fields(o, "commit", {"seq", "version", "kind", "plans", "count"}, {"solve_times_s"})
+    kind = _str(o, "kind", 8, ("delta", "full"))
+    plans = _plans_from(o["plans"], "commit.plans")
+    version = _int(o, "version")
+    count = _int(o, "count", 0, MAX_PLANS)
+    if kind == "full" and count != len(plans):
+        raise ProtocolError(f"commit: full set of {len(plans)} plans but count {count}", code="bad_field")
+    if kind == "delta" and (version < 1 or count < len(plans)):
+        raise ProtocolError(f"commit: delta version {version} with {len(plans)} plans and count {count}", code="bad_field")
+    times: tuple[float, ...] = ()
+    if o.get("solve_times_s") is not None:
+        times = _vec(o, "solve_times_s", len(plans))
+    return Commit(seq=_int(o, "seq"), version=version, kind=kind, plans=plans, count=count, solve_times_s=times)
+
+
+def decode_commit(payload: bytes) -> Commit:
+    return _decode_commit(unpack(payload))
+
+
+# --------------------------------------------------------------------------- reject
+
+
+def encode_reject(m: Reject) -> bytes:
+    if m.code not in REJECT_CODES:
+        raise ProtocolError(f"unknown reject code {m.code!r}", code="bad_field")
+    d = _head("reject", m.seq)
+    d.update(uav_id=m.uav_id, code=m.code, reason=str(m.reason)[:MAX_REASON_LEN], final=bool(m.final),
+             turn=int(m.turn), ref_seq=int(m.ref_seq), solve_time_s=float(m.solve_time_s))
+    return _packb(d)
+
+
+def _decode_reject(o: dict[str, Any]) -> Reject:
+    _fields(o, "reject", {"seq", "uav_id", "code", "reason", "final"}, {"turn", "ref_seq", "solve_time_s"})
+    return Reject(
+        uav_id=_id(o),
+        seq=_int(o, "seq"),
+        code=_str(o, "code", 32, REJECT_CODES),
+        reason=_str(o, "reason", MAX_REASON_LEN),
+        final=_bool(o, "final"),
+        turn=_int(o, "turn") if "turn" in o else 0,
+        ref_seq=_int(o, "ref_seq") if "ref_seq" in o else 0,
+        solve_time_s=_float(o, "solve_time_s", 0.0) if "solve_time_s" in o else 0.0,
+    )
+
+
+def decode_reject(payload: bytes) -> Reject:
+    return _decode_reject(unpack(payload))
+
+
+# --------------------------------------------------------------------------- telemetry
+
+
+def encode_telemetry(m: Telemetry) -> bytes:
+    d = _head("telemetry", m.seq)
+    d.update(uav_id=m.uav_id, step=int(m.step), time_s=float(m.time_s), state=[float(x) for x in m.state],
+             planned=[float(x) for x in m.planned], done=bool(m.done))
+    return _packb(d)
+
+
+def _decode_telemetry(o: dict[str, Any]) -> Telemetry:
+    _fields(o, "telemetry", {"seq", "uav_id", "step", "time_s", "state", "planned", "done"})
+    return Telemetry(uav_id=_id(o), seq=_int(o, "seq"), step=_int(o, "step", 0, MAX_STEPS),
+                     time_s=_float(o, "time_s", 0.0), state=_vec(o, "state", 6), planned=_vec(o, "planned", 6),
+                     done=_bool(o, "done"))
+
+
+def decode_telemetry(payload: bytes) -> Telemetry:
+    return _decode_telemetry(unpack(payload))
+
+
+# --------------------------------------------------------------------------- sync
+
+
+def encode_sync(m: Sync) -> bytes:
+    d = _head("sync", m.seq)
+    d.update(uav_id=m.uav_id, have_version=int(m.have_version))
+    return _packb(d)
+
+
+def _decode_sync(o: dict[str, Any]) -> Sync:
+    _fields(o, "sync", {"seq", "uav_id", "have_version"})
+    return Sync(uav_id=_id(o), seq=_int(o, "seq"), have_version=_int(o, "have_version"))
+
+
+def decode_sync(payload: bytes) -> Sync:
+    return _decode_sync(unpack(payload))
+
+
+# --------------------------------------------------------------------------- status
+
+
+
+def encode_status(m: Status) -> bytes:
+    d = _head("status", m.seq)
+    d.update(phase=m.phase, mode=m.mode, version=int(m.version),
+             expected=None if m.expected is None else int(m.expected), received=int(m.received),
+             admitted=int(m.admitted), rejected=int(m.rejected), turn=int(m.turn), holder=m.holder)
+    return _packb(d)
+
+
+def _decode_status(o: dict[str, Any]) -> Status:
+    _fields(o, "status", {"seq", "phase", "mode", "version", "expected", "received", "admitted", "rejected",
+                          "turn", "holder"})
+    holder = _str(o, "holder", MAX_ID_LEN)
+    if holder:
+        holder = _id(o, "holder")
+    return Status(seq=_int(o, "seq"), phase=_str(o, "phase", 16, PHASES), mode=_str(o, "mode", 16, MODES),
+                  version=_int(o, "version"), expected=_opt_int(o, "expected", 0, 1 << 31),
+                  received=_int(o, "received"), admitted=_int(o, "admitted"), rejected=_int(o, "rejected"),
+                  turn=_int(o, "turn"), holder=holder)
+
+
+def decode_status(payload: bytes) -> Status:
+    return _decode_status(unpack(payload))
+
+
+# --------------------------------------------------------------------------- dispatch
+
+_DECODERS: dict[str, Callable[[dict[str, Any]], Message]] = {
+    "request": _decode_request,
+    "ack": _decode_ack,
+    "grant": _decode_grant,
+    "submission": _decode_submission,
+    "commit": _decode_commit,
+    "reject": _decode_reject,
+    "telemetry": _decode_telemetry,
+    "sync": _decode_sync,
+    "status": _decode_status,
+}
+
+_ENCODERS: dict[type, Callable[[Any], bytes]] = {
+    Request: encode_request,
+    Ack: encode_ack,
+    Grant: encode_grant,
+    Submission: encode_submission,
+    Commit: encode_commit,
+    Reject: encode_reject,
+    Telemetry: encode_telemetry,
+    Sync: encode_sync,
+    Status: encode_status,
+}
+
+
+def encode(m: Message) -> bytes:
+    """Encode any message dataclass of this module."""
+    try:
+        enc = _ENCODERS[type(m)]
+    except KeyError:
+        raise ProtocolError(f"not a protocol message: {type(m).__name__}", code="bad_field") from None
+    return enc(m)
+
+
+def decode(payload: bytes, expect: str | tuple[str, ...] | None = None) -> Message:
+    """Decode any message; ``expect`` restricts the accepted type(s)."""
+    obj = unpack(payload)
+    mtype = obj["type"]
+    if expect is not None and mtype not in ((expect,) if isinstance(expect, str) else expect):
+        raise ProtocolError(f"expected {expect!r}, got a {mtype[:32]!r} message", code="wrong_type")
+    dec = _DECODERS.get(mtype)
+    if dec is None:
+        raise ProtocolError(f"unknown message type {mtype[:32]!r}", code="wrong_type")
+    return dec(obj)

@@ -1,0 +1,257 @@
+"""The messages of the NM <-> UAV agent protocol: version, size limits, key expressions, reject
+codes, and one frozen dataclass per message type (``docs/protocol.md``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from atm4d.common.errors import ConfigError, ProtocolError
+from atm4d.common.params import Params, Vehicle
+from atm4d.common.types import SolveStatus, UavPlan, UavRequest, check_uav_id
+
+PROTOCOL_VERSION = 1
+
+# --------------------------------------------------------------------------- limits
+
+MAX_PAYLOAD_BYTES = 8 << 20  # a whole message
+MAX_STR_LEN = 4096
+MAX_BIN_LEN = 1 << 20  # one array's bytes
+MAX_ARRAY_LEN = 10_000  # list items (e.g. committed plans in a grant)
+MAX_MAP_LEN = 64
+MAX_REASON_LEN = 1024
+MAX_PLANS = 4096  # committed plans in one grant / commit
+MAX_STEPS = 1000  # = Planning.horizon_steps upper bound
+MAX_SEQ = (1 << 63) - 1
+
+UNPACK_LIMITS: dict[str, Any] = dict(
+    max_str_len=MAX_STR_LEN,
+    max_bin_len=MAX_BIN_LEN,
+    max_array_len=MAX_ARRAY_LEN,
+    max_map_len=MAX_MAP_LEN,
+    max_ext_len=0,
+    strict_map_key=True,
+    raw=False,
+    use_list=True,
+)
+
+#: dtypes accepted for arrays on the wire (little-endian numbers only; never objects).
+ALLOWED_DTYPES = frozenset({"<f8", "<f4", "<i8", "<i4"})
+
+# --------------------------------------------------------------------------- key expressions
+
+PREFIX = "atm4d"
+KEY_COMMIT = f"{PREFIX}/commit"
+KEY_NM_ALIVE = f"{PREFIX}/nm/alive"
+KEY_NM_STATUS = f"{PREFIX}/nm/status"
+
+#: per-UAV channels: kind -> who publishes it
+CHANNELS = {
+    "req": "agent",  # admission request
+    "ack": "nm",  # request received and queued
+    "grant": "nm",  # turn grant
+    "plan": "agent",  # plan submission
+    "reject": "nm",  # rejection / refusal
+    "telemetry": "agent",  # actual state while flying
+    "alive": "agent",  # liveliness token
+    "sync": "any",  # ask the NM to re-broadcast the full committed set
+}
+
+
+def key(kind: str, uav_id: str) -> str:
+    """``atm4d/<kind>/<uav_id>`` for one of :data:`CHANNELS`."""
+    if kind not in CHANNELS:
+        raise ConfigError(f"unknown channel {kind!r}")
+    return f"{PREFIX}/{kind}/{check_uav_id(uav_id)}"
+
+
+def key_all(kind: str) -> str:
+    """Key expression matching ``kind`` for every UAV: ``atm4d/<kind>/*``."""
+    if kind not in CHANNELS:
+        raise ConfigError(f"unknown channel {kind!r}")
+    return f"{PREFIX}/{kind}/*"
+
+
+def parse_key(key_expr: str) -> tuple[str, str]:
+    """``"atm4d/plan/uav3"`` -> ``("plan", "uav3")``; ProtocolError for anything else."""
+    parts = str(key_expr).split("/")
+    if len(parts) != 3 or parts[0] != PREFIX or parts[1] not in CHANNELS:
+        raise ProtocolError(f"not a per-UAV key: {str(key_expr)[:200]!r}", code="bad_key")
+    try:
+        return parts[1], check_uav_id(parts[2])
+    except ConfigError as exc:
+        raise ProtocolError(f"bad uav id in key {str(key_expr)[:200]!r}: {exc}", code="bad_key") from None
+
+
+# --------------------------------------------------------------------------- reject codes
+
+REJECT_CODES = (
+    "infeasible",  # the solver found no plan (agent-side or centralized)
+    "time_limit",  # no plan within the time limit
+    "invalid_plan",  # submission failed the NM's checks (shape, start, dynamics, radii, bounds)
+    "unsafe",  # submission violates separation against the committed set
+    "wrong_id",  # body id differs from the key id, or the UAV has no request
+    "out_of_turn",  # submission without a grant, or for another turn
+    "deadline",  # the turn's deadline passed
+    "agent_lost",  # the agent's liveliness token disappeared
+    "duplicate",  # a different request under an id that already has one
+    "unsupported",  # a request the NM cannot serve (e.g. earliest_step > 0)
+    "bad_request",  # a request with impossible content (out of the airspace, ...)
+    "error",  # solver error or internal failure
+    "shutdown",  # the NM stopped before deciding
+)
+
+PHASES = ("collecting", "planning", "done")
+
+
+# --------------------------------------------------------------------------- messages
+
+
+@dataclass(frozen=True)
+class Request:
+    """Admission request, agent -> NM on ``atm4d/req/<id>``."""
+
+    uav_id: str
+    seq: int
+    start_state: tuple[float, ...]
+    target_m: tuple[float, ...]
+    vehicle: Vehicle | None = None
+    prev_control_n: tuple[float, ...] | None = None
+    earliest_step: int = 0
+    index: int | None = None  # rank in the scenario file (deterministic "arrival" order)
+    pid: int | None = None
+    sent_s: float = 0.0
+
+    def to_uav_request(self) -> UavRequest:
+        return UavRequest(self.uav_id, self.start_state, self.target_m, self.vehicle, self.prev_control_n)
+
+    @classmethod
+    def from_uav_request(cls, req: UavRequest, seq: int, **kw: Any) -> "Request":
+        return cls(req.uav_id, seq, req.start_state, req.target_m, req.vehicle, req.prev_control_n, **kw)
+
+
+@dataclass(frozen=True)
+class Ack:
+    """Request received, NM -> agent on ``atm4d/ack/<id>``: stop retransmitting, wait for a
+    grant (distributed) or the commit/reject (centralized). ``position``: place in the queue
+    (0 = next), None while the batch is still being collected."""
+
+    uav_id: str
+    seq: int
+    ref_seq: int
+    position: int | None = None
+
+
+@dataclass(frozen=True)
+class Grant:
+    """Turn grant, NM -> agent on ``atm4d/grant/<id>``: plan now against ``committed``."""
+
+    uav_id: str
+    seq: int
+    turn: int
+    version: int  # committed-set version the grant was built from
+    committed: tuple[UavPlan, ...]
+    deadline_s: float  # seconds from receipt to submit
+    params: Params
+    variant: str = "dodecahedron"
+    polyhedron: str = "dodecahedron"
+    formulation: str = "fast"
+
+
+@dataclass(frozen=True)
+class Submission:
+    """Plan submission, agent -> NM on ``atm4d/plan/<id>``.
+
+    ``controls_n``/``mean_states``/``radii_m``/``arrival_step`` are set iff ``status`` has a plan;
+    otherwise the agent reports that it found none (``message`` says why).
+    """
+
+    uav_id: str
+    seq: int
+    turn: int
+    version: int
+    status: SolveStatus
+    controls_n: np.ndarray | None = None
+    mean_states: np.ndarray | None = None
+    radii_m: np.ndarray | None = None
+    arrival_step: int | None = None
+    solve_time_s: float = 0.0
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class Commit:
+    """Commit broadcast, NM -> all on ``atm4d/commit``.
+
+    ``kind="delta"``: ``plans`` were committed by this ``version`` (version - 1 was the previous
+    set). ``kind="full"``: ``plans`` is the whole committed set at ``version`` (late joiners,
+    resynchronisation). ``count`` is the size of the committed set at ``version``.
+    """
+
+    seq: int
+    version: int
+    kind: str
+    plans: tuple[UavPlan, ...]
+    count: int
+    solve_times_s: tuple[float, ...] = ()  # per plan in ``plans`` (0 if unknown)
+
+
+@dataclass(frozen=True)
+class Reject:
+    """Rejection, NM -> agent on ``atm4d/reject/<id>``.
+
+    ``final=True``: the request is rejected for good. ``final=False``: only the referenced
+    message (``ref_seq``) was refused; the request stays pending (e.g. an out-of-turn duplicate).
+    """
+
+    uav_id: str
+    seq: int
+    code: str
+    reason: str
+    final: bool = True
+    turn: int = 0
+    ref_seq: int = 0
+    solve_time_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """Actual (simulated) state while flying, agent -> all on ``atm4d/telemetry/<id>``."""
+
+    uav_id: str
+    seq: int
+    step: int
+    time_s: float
+    state: tuple[float, ...]  # actual p, v
+    planned: tuple[float, ...]  # mean state of the plan at this step
+    done: bool = False
+
+
+@dataclass(frozen=True)
+class Sync:
+    """Ask the NM for the full committed set, anyone -> NM on ``atm4d/sync/<id>``."""
+
+    uav_id: str
+    seq: int
+    have_version: int = 0
+
+
+@dataclass(frozen=True)
+class Status:
+    """NM status, NM -> all on ``atm4d/nm/status``."""
+
+    seq: int
+    phase: str
+    mode: str
+    version: int
+    expected: int | None
+    received: int
+    admitted: int
+    rejected: int
+    turn: int = 0
+    holder: str = ""
+
+
+Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status

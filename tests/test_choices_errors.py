@@ -1,0 +1,70 @@
+"""The one list of choices and the error codes: every layer agrees with them."""
+
+from __future__ import annotations
+
+import pytest
+
+from atm4d.common import choices
+from atm4d.common.errors import PROTOCOL_CODES, ConfigError, ProtocolError
+from atm4d.common.outputs import planfile
+from atm4d.common.planning import planner, polyhedra
+from atm4d.common.wire import protocol as P
+
+
+def test_the_planner_knows_exactly_the_formulations_of_choices():
+    for name in choices.FORMULATIONS:
+        planner.formulation_options(name)  # no ConfigError
+    assert set(planner._FORMULATIONS) == set(choices.FORMULATIONS)
+    with pytest.raises(ConfigError):
+        planner.formulation_options("nope")
+
+
+def test_every_choice_has_a_description_and_a_default_first():
+    for kind in ("mode", "order", "variant", "polyhedron", "formulation", "on_deadline"):
+        assert set(choices.DESCRIPTIONS[kind]) == set(choices.names(kind))
+        assert choices.default(kind) == choices.names(kind)[0]
+        assert choices.check(kind, choices.default(kind)) == choices.default(kind)
+        with pytest.raises(ConfigError, match=kind):
+            choices.check(kind, "no-such-name")
+        text = choices.help_text(kind)
+        assert all(n in text for n in choices.names(kind)) and "default" in text
+
+
+def test_polyhedra_are_built_for_every_name():
+    for name in choices.POLYHEDRA:
+        for kind in ("circumscribed", "inscribed"):
+            assert polyhedra.polyhedron(name, kind).normals.shape[1] == 3
+
+
+def test_a_plan_file_of_every_formulation_reads_back(tmp_path):
+    """The plan file accepts every formulation the planner runs (it accepted two of four)."""
+    from atm4d.common.params import Params
+    from atm4d.common.types import RunResult
+
+    for name in choices.FORMULATIONS:
+        run = RunResult(params=Params(), mode="distributed", variant="dodecahedron", polyhedron="dodecahedron",
+                        order=(), outcomes=(), formulation=name)
+        path = tmp_path / f"{name}.json"
+        planfile.write_plan_file(run, path)
+        assert planfile.read_plan_file(path).formulation == name
+
+
+def test_refusals_are_classed_by_code_not_by_text():
+    assert P.classify_rejection(ProtocolError("any words at all", code="too_large")) == "too_large"
+    assert P.classify_rejection(ProtocolError("exceeds the cap", code="bad_id")) == "bad_id"
+    assert P.classify_rejection(ProtocolError("unknown code", code="no-such-code")) == "bad_field"
+    assert P.classify_rejection(ValueError("missing field x")) == "bad_field"
+    assert P.classify_rejection("a plain string") == "bad_field"
+
+
+@pytest.mark.parametrize("payload,code", [
+    (b"", "empty"),
+    (b"\xc1", "undecodable"),
+    (b"\x01", "not_a_map"),
+    (P.MAX_PAYLOAD_BYTES * b"\x00" + b"\x00", "too_large"),
+])
+def test_the_codec_raises_with_codes(payload, code):
+    with pytest.raises(ProtocolError) as err:
+        P.decode(payload)
+    assert err.value.code == code and P.classify_rejection(err.value) == code
+    assert code in PROTOCOL_CODES
