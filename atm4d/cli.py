@@ -103,7 +103,7 @@ def _args_scenarios(p: argparse.ArgumentParser) -> None:
 
 def _args_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("experiment", choices=("toy", "table2", "fig5", "fig6", "sensitivity", "report"),
-                   help="Section 6 experiment to run, or `report` to write docs/reproduction.md from DIR")
+                   help="Section 6 experiment to run, or `report` to write reproduction.md (into --docs) from DIR")
     p.add_argument("--sims", type=int, default=None, help="simulations (table2/fig5/fig6/sensitivity; default 100)")
     p.add_argument("--seed", type=int, default=0, help="base seed: simulation i uses seed S+i (default 0)")
     p.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="per solve (default 60)")
@@ -118,7 +118,8 @@ def _args_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--formulation", default="fast", help="planner formulation (default fast)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a parameter in every simulation (repeatable)")
-    p.add_argument("--docs", default=None, metavar="DIR", help="report: docs directory (default the repository's docs/)")
+    p.add_argument("--docs", default=None, metavar="DIR",
+                   help="report: where reproduction.md and figures/ go (default ./docs of the current directory)")
 
 
 def _args_nm(p: argparse.ArgumentParser) -> None:
