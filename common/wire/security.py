@@ -11,7 +11,9 @@ access-control list with ``default_permission: "deny"``:
 * only the NM (user ``nm``) may publish grants, acks, rejects, commits and the status; an
   external-router set-up (the NM as a client) gets every permission on ``atm4d/**``;
 * an optional read-only ``observer`` (tests, the fault benchmark) may subscribe to everything
-  under ``atm4d/**`` and publish nothing.
+  under ``atm4d/**`` and publish nothing;
+* the optional ``launcher`` (``atm4d swarm``, which fires its chaos on the NM's statuses) may
+  subscribe to (and receive) ``atm4d/nm/status`` only, and publish nothing.
 
 Flows are from the router's side: a client's ``declare_subscriber`` is *ingress*, the delivery
 of a sample to it is *egress* ``put`` (``/work/shared/notes/platform-apis.md``, section 1).
@@ -34,6 +36,8 @@ from atm4d.common.types import check_uav_id
 
 NM_USER = "nm"
 OBSERVER_USER = "observer"
+LAUNCHER_USER = "launcher"
+RESERVED_USERS = (NM_USER, OBSERVER_USER, LAUNCHER_USER)
 ROUTER_USER = "router"  # the router's own identity towards peers it connects to (unused on loopback)
 
 
@@ -59,13 +63,25 @@ NM_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare
                "liveliness_query", "declare_liveliness_subscriber"]
 
 
-def access_control(uav_ids: Iterable[str], *, observer: bool = True) -> dict[str, Any]:
+def launcher_rules() -> list[dict[str, Any]]:
+    """ACL rules of the launcher: receive the NM's status, nothing else."""
+    status = ["atm4d/nm/status"]
+    return [
+        {"id": "launcher_sub", "permission": "allow", "flows": ["ingress"], "messages": ["declare_subscriber"],
+         "key_exprs": status},
+        {"id": "launcher_recv", "permission": "allow", "flows": ["egress"], "messages": ["put"], "key_exprs": status},
+    ]
+
+
+def access_control(uav_ids: Iterable[str], *, observer: bool = True, launcher: bool = True) -> dict[str, Any]:
     """The ``access_control`` section for these UAVs (see the module docstring)."""
     ids = [check_uav_id(u) for u in uav_ids]
     if len(set(ids)) != len(ids):
         raise ConfigError("duplicate uav ids")
-    if NM_USER in ids or OBSERVER_USER in ids:
-        raise ConfigError(f"uav ids {NM_USER!r} and {OBSERVER_USER!r} are reserved in secure mode")
+    reserved = sorted(set(ids) & set(RESERVED_USERS))
+    if reserved:
+        raise ConfigError(f"uav ids {', '.join(map(repr, RESERVED_USERS))} are reserved in secure mode; "
+                          f"got {', '.join(map(repr, reserved))}")
     rules: list[dict[str, Any]] = [
         {"id": "nm_all", "permission": "allow", "flows": ["ingress", "egress"], "messages": NM_MESSAGES,
          "key_exprs": ["atm4d/**"]},
@@ -82,6 +98,11 @@ def access_control(uav_ids: Iterable[str], *, observer: bool = True) -> dict[str
         ]
         subjects.append({"id": "observer", "usernames": [OBSERVER_USER]})
         policies.append({"rules": ["observer_sub", "observer_recv"], "subjects": ["observer"]})
+    if launcher:
+        rs = launcher_rules()
+        rules += rs
+        subjects.append({"id": "launcher", "usernames": [LAUNCHER_USER]})
+        policies.append({"rules": [r["id"] for r in rs], "subjects": ["launcher"]})
     for u in ids:
         rs = agent_rules(u)
         rules += rs
@@ -113,18 +134,19 @@ def _write_private(path: Path, text: str) -> None:
         fh.write(text)
 
 
-def generate_credentials(directory: str | os.PathLike, uav_ids: Iterable[str], *, observer: bool = True) -> Credentials:
-    """Random passwords for the NM, every UAV (and the observer), the dictionary file, the ACL."""
+def generate_credentials(directory: str | os.PathLike, uav_ids: Iterable[str], *, observer: bool = True,
+                         launcher: bool = True) -> Credentials:
+    """Random passwords for the NM, every UAV (the observer, the launcher), the dictionary file, the ACL."""
     ids = [check_uav_id(u) for u in uav_ids]
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, 0o700)
-    users = [NM_USER] + ([OBSERVER_USER] if observer else []) + ids
+    users = [NM_USER] + ([OBSERVER_USER] if observer else []) + ([LAUNCHER_USER] if launcher else []) + ids
     passwords = {u: secrets.token_urlsafe(18) for u in users}
     router_password = secrets.token_urlsafe(18)
     dictionary = d / "credentials.txt"
     _write_private(dictionary, "".join(f"{u}:{passwords[u]}\n" for u in users))
-    acl = access_control(ids, observer=observer)
+    acl = access_control(ids, observer=observer, launcher=launcher)
     router_auth = d / "nm_router_auth.json"
     _write_private(router_auth, json.dumps({"user": ROUTER_USER, "password": router_password,
                                             "dictionary_file": str(dictionary.resolve()),
