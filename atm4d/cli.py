@@ -56,34 +56,16 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
 
-MODES = ("distributed", "centralized")
-VARIANTS = ("dodecahedron", "bound", "optimum")
-POLYHEDRA = ("dodecahedron", "cube", "octahedron", "icosahedron")
-ORDERS = ("arrival", "random", "shortest")
-FORMULATIONS = ("fast", "baseline")
-
 
 # --------------------------------------------------------------------------- argument adders
 
 
 def _args_plan(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="scenario file or packaged name (see `atm4d scenarios`)")
-    p.add_argument("--mode", choices=MODES, default="distributed")
-    p.add_argument("--variant", choices=VARIANTS, default="dodecahedron")
-    p.add_argument("--polyhedron", choices=POLYHEDRA, default="dodecahedron")
-    p.add_argument("--order", choices=ORDERS, default="arrival", help="planning order of the requests")
-    p.add_argument("--seed", type=int, default=None, help="overrides the scenario's seed (generator and order)")
-    p.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="planning.time_limit_s per solve")
-    p.add_argument("--formulation", choices=FORMULATIONS, default="fast")
+    from atm4d.common.process.flags import add_params_args, add_planning_args  # argparse only
+
+    add_params_args(p, scenario_positional=True)
+    add_planning_args(p)
     p.add_argument("--out", default=None, metavar="PLANS.json", help="write the plan file here")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.FIELD=VALUE",
-        help="override a parameter, e.g. planning.time_limit_s=5 (repeatable; value parsed as TOML, else a string)",
-    )
 
 
 def _args_validate(p: argparse.ArgumentParser) -> None:
@@ -123,19 +105,19 @@ def _args_reproduce(p: argparse.ArgumentParser) -> None:
 
 
 def _args_nm(p: argparse.ArgumentParser) -> None:
-    from atm4d.nm.args import add_nm_args  # argparse only: no Zenoh/SCIP import
+    from atm4d.nm.flags import add_nm_args  # argparse only: no Zenoh/SCIP import
 
     add_nm_args(p)
 
 
 def _args_agent(p: argparse.ArgumentParser) -> None:
-    from atm4d.nm.args import add_agent_args
+    from atm4d.uav_agent.flags import add_agent_args
 
     add_agent_args(p)
 
 
 def _args_swarm(p: argparse.ArgumentParser) -> None:
-    from atm4d.nm.args import add_swarm_args
+    from atm4d.swarm import add_swarm_args
 
     add_swarm_args(p)
 

@@ -36,11 +36,11 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from atm4d.common.errors import ConfigError
+from atm4d.common.process.contract import AGENT_OK, AGENT_REJECTED, AGENT_SUMMARY, NM_SUMMARY, read_summary
 
 log = logging.getLogger("atm4d.swarm")
 
 EXIT_OK, EXIT_FAIL = 0, 1
-AGENT_OK, AGENT_REJECTED = 0, 3
 _KILL_GRACE_S = 3.0
 
 
@@ -217,21 +217,6 @@ def _stop_all(procs: Sequence[subprocess.Popen], grace_s: float = _KILL_GRACE_S)
                 log.error("process %d did not die after SIGKILL", p.pid)
 
 
-def _read_summary(path: Path, tag: str) -> dict[str, Any]:
-    try:
-        lines = path.read_text(errors="replace").splitlines()
-    except OSError:
-        return {}
-    for line in reversed(lines):
-        if line.startswith(tag + " "):
-            try:
-                data = json.loads(line[len(tag) + 1:])
-                return data if isinstance(data, dict) else {}
-            except ValueError:
-                return {}
-    return {}
-
-
 def _forward(stream: Any, log_file: Path, echo: Callable[[str], None] | None) -> None:
     with open(log_file, "a") as fh:
         for raw in iter(stream.readline, b""):
@@ -360,7 +345,7 @@ def run_swarm(
     SwarmResult
     """
     from atm4d.common.wire.zenoh_transport import check_endpoint, connection_argv, free_port, loopback_endpoint
-    from atm4d.uav_agent.main import request_to_json
+    from atm4d.uav_agent.request_json import request_to_json
 
     say = progress or (lambda line: None)
     t_start = time.monotonic()
@@ -558,7 +543,7 @@ def run_swarm(
                 if a.returncode is None and p.poll() is not None:
                     a.returncode = p.returncode
                     finished += 1
-                    s = _read_summary(wd / f"agent_{a.uav_id}.out", "ATM4D-AGENT-SUMMARY")
+                    s = read_summary(wd / f"agent_{a.uav_id}.out", AGENT_SUMMARY)
                     say(f"swarm: [{finished}/{n}] {a.uav_id} (pid {a.pid}) exited {p.returncode}"
                         f" {s.get('status', '?')}{(': ' + s['reason']) if s.get('reason') else ''}")
             if finished == n:
@@ -618,7 +603,7 @@ def run_swarm(
     for a in agents:
         p = next(q for q in procs if q.pid == a.pid)
         a.returncode = p.returncode
-        s = _read_summary(wd / f"agent_{a.uav_id}.out", "ATM4D-AGENT-SUMMARY")
+        s = read_summary(wd / f"agent_{a.uav_id}.out", AGENT_SUMMARY)
         a.status = str(s.get("status", ""))
         a.reason = str(s.get("reason", ""))
         a.solve_time_s = float(s.get("solve_time_s", 0.0) or 0.0)
@@ -635,7 +620,7 @@ def run_swarm(
             continue  # frozen on purpose: resumed after the NM may have finished (it then exits 1: NM lost)
         if a.returncode not in (AGENT_OK, AGENT_REJECTED):
             problems.append(f"agent {a.uav_id} (pid {a.pid}) exited with {a.returncode}: {a.reason or 'see ' + a.log_path}")
-    nm_summary = _read_summary(wd / "nm.out", "ATM4D-NM-SUMMARY") if nm is not None else {}
+    nm_summary = read_summary(wd / "nm.out", NM_SUMMARY) if nm is not None else {}
     nm_rc = nm.returncode if nm is not None else None
     if nm is not None and nm_rc != 0 and not any("NM" in p for p in problems):
         problems.append(f"the NM exited with {nm_rc}; see {wd / 'nm.log'}")
@@ -744,6 +729,29 @@ def render_recording(record_files: Sequence[Path], out: str | os.PathLike) -> Pa
 # --------------------------------------------------------------------------- CLI
 
 
+def add_swarm_args(p: Any) -> None:
+    """``atm4d swarm``: an NM process plus one process per UAV of a scenario (argparse only)."""
+    from atm4d.common.process.flags import add_deadline_args, add_fault_args, add_params_args, add_planning_args
+    from atm4d.common.wire.zenoh_transport import add_connection_args
+
+    add_params_args(p, scenario_positional=True)
+    add_planning_args(p)
+    p.add_argument("--out", default=None, metavar="PLANS.json", help="write the plan file (atm4d.plans/1) here")
+    p.add_argument("--record", default=None, metavar="OUT.rrd", help="render a Rerun recording of the run")
+    p.add_argument("--time-scale", type=float, default=0.0, metavar="F",
+                   help="wall seconds per simulated second while the UAVs fly (default 0: as fast as possible)")
+    p.add_argument("--no-fly", action="store_true", help="agents exit once admitted, without flying")
+    p.add_argument("--timeout", type=float, default=None, metavar="SEC",
+                   help="give up (and kill everything) after this long (default from the scenario size)")
+    p.add_argument("--workdir", default=None, metavar="DIR", help="where logs and intermediate files go "
+                   "(default: a temporary directory, removed unless something failed)")
+    p.add_argument("--summary-json", default=None, metavar="FILE.json", help="write the swarm summary as JSON")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    add_deadline_args(p)
+    add_fault_args(p, swarm=True)
+    add_connection_args(p, role="swarm")
+
+
 def cmd_swarm(args: Any) -> int:
     """Handler of ``atm4d swarm``."""
     from atm4d.scenarios.overrides import overrides_from_args
@@ -774,8 +782,6 @@ def cmd_swarm(args: Any) -> int:
 def main(argv: list[str] | None = None) -> int:
     """``python -m atm4d.swarm SCENARIO ...`` (same arguments as ``atm4d swarm``)."""
     import argparse
-
-    from atm4d.nm.args import add_swarm_args
 
     p = argparse.ArgumentParser(prog="atm4d swarm", description="an NM process plus one process per UAV")
     add_swarm_args(p)

@@ -5,7 +5,8 @@ Example (loopback, 4 agents expected, write the result when all are decided)::
     atm4d nm --scenario toy_6_2 --expect 4 --out plans.json --listen tcp/127.0.0.1:7447
 
 Exit codes: 0 every expected request was decided (and the plan file written), 1 interrupted,
-timed out or failed, 2 bad input. The last stdout line is ``ATM4D-NM-SUMMARY {json}``.
+timed out or failed, 2 bad input. The last stdout line is ``ATM4D-NM-SUMMARY {json}``; both are
+the agreement with the launcher in :mod:`atm4d.common.process.contract`.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import argparse
 import json
 import logging
 import os
-import resource
 import signal
 import sys
 import threading
@@ -23,17 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from atm4d.common.errors import ConfigError
+from atm4d.common.process.contract import (BAD_INPUT, NM_FAILED, NM_OK, NM_READY, NM_SUMMARY, peak_rss_mib,
+                                           print_summary, setup_logging, write_json_atomic)
 
 log = logging.getLogger("atm4d.nm")
-
-SUMMARY_TAG = "ATM4D-NM-SUMMARY"
-
-
-def setup_logging(verbose: int, name: str) -> None:
-    level = logging.DEBUG if verbose > 0 else logging.INFO
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format=f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s", datefmt="%H:%M:%S")
-    logging.getLogger("atm4d").setLevel(level)
 
 
 def load_params(args: argparse.Namespace) -> tuple[Any, int]:
@@ -66,17 +59,6 @@ def load_params(args: argparse.Namespace) -> tuple[Any, int]:
     return params, 0 if seed is None else int(seed)
 
 
-def peak_rss_mib() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-
-
-def _write_json_atomic(path: str, data: dict) -> None:
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=1)
-    os.replace(tmp, path)
-
-
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d nm`` (see the module docstring)."""
     setup_logging(args.verbose, "nm")
@@ -105,14 +87,14 @@ def run(args: argparse.Namespace) -> int:
 
         records = RecordWriter(args.records)
     t0 = time.monotonic()
-    rc = 1
+    rc = NM_FAILED
     summary: dict[str, Any] = {}
     specs = parse_fault_specs(args.faults)
     try:
         transport = ZenohTransport.open(zcfg, declared_publishers=not args.auth_file)
     except ConnectionError as exc:
         log.error("%s", exc)
-        return 1
+        return NM_FAILED
     if specs:
         transport = FaultInjector(transport, specs, seed=args.fault_seed or 0, name="nm")
         log.info("fault injection: %s (seed %d)", "; ".join(s.text() for s in specs), args.fault_seed or 0)
@@ -140,13 +122,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         nm.start()  # a journal of another configuration raises ConfigError (exit 2)
         if args.ready_file:
-            _write_json_atomic(args.ready_file, {"pid": os.getpid(), "listen": list(args.listen),
+            write_json_atomic(args.ready_file, {"pid": os.getpid(), "listen": list(args.listen),
                                                  "connect": list(args.connect), "mode": cfg.mode})
-        print("ATM4D-NM-READY", flush=True)
+        print(NM_READY, flush=True)
         while not stop.is_set() and not nm.done.is_set():
             stop.wait(0.1)
         if nm.done.is_set():
-            rc = 0
+            rc = NM_OK
             if args.out:
                 try:
                     from atm4d.common.outputs.planfile import write_plan_file
@@ -155,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
                     log.info("wrote %s", args.out)
                 except Exception as exc:
                     log.error("could not write the plan file %s: %s", args.out, exc)
-                    rc = 1
+                    rc = NM_FAILED
             linger_end = time.monotonic() + args.linger
             while nm.alive and not stop.is_set() and time.monotonic() < linger_end:
                 stop.wait(0.1)
@@ -176,26 +158,26 @@ def run(args: argparse.Namespace) -> int:
         if records is not None:
             records.close()
     if args.summary:
-        _write_json_atomic(args.summary, summary)
-    print(f"{SUMMARY_TAG} {json.dumps(summary)}", flush=True)
+        write_json_atomic(args.summary, summary)
+    print_summary(NM_SUMMARY, summary)
     return rc
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m atm4d.nm.main ...`` (same arguments as ``atm4d nm``)."""
-    from atm4d.nm.args import add_nm_args
+    from atm4d.nm.flags import add_nm_args
 
     p = argparse.ArgumentParser(prog="atm4d nm", description="the Network Manager process")
     add_nm_args(p)
     try:
         args = p.parse_args(argv)
     except SystemExit as exc:
-        return int(exc.code) if isinstance(exc.code, int) else 2
+        return int(exc.code) if isinstance(exc.code, int) else BAD_INPUT
     try:
         return run(args)
     except ConfigError as exc:
         print(f"atm4d nm: error: {exc}", file=sys.stderr)
-        return 2
+        return BAD_INPUT
 
 
 if __name__ == "__main__":

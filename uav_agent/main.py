@@ -7,7 +7,8 @@ Examples::
 
 Exit codes: 0 admitted and flown (or admitted with ``--no-fly``), 3 rejected, 1 error (timeout,
 NM lost, connection failure), 2 bad input. The last stdout line is
-``ATM4D-AGENT-SUMMARY {json}`` (status, solve time, message counts, pid, peak RSS).
+``ATM4D-AGENT-SUMMARY {json}`` (status, solve time, message counts, pid, peak RSS); both are the
+agreement with the launcher in :mod:`atm4d.common.process.contract`.
 """
 
 from __future__ import annotations
@@ -22,47 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from atm4d.common.errors import ConfigError
+from atm4d.common.process.contract import (AGENT_FAILED, AGENT_SUMMARY, BAD_INPUT, peak_rss_mib, print_summary,
+                                           setup_logging)
 
 log = logging.getLogger("atm4d.agent")
-
-SUMMARY_TAG = "ATM4D-AGENT-SUMMARY"
-EXIT_BAD_INPUT = 2
-
-
-def request_to_json(req: Any) -> str:
-    """A :class:`~atm4d.common.types.UavRequest` as JSON (floats round-trip exactly)."""
-    from atm4d.common.params import vehicle_to_dict
-
-    return json.dumps({
-        "uav_id": req.uav_id,
-        "start_state": list(req.start_state),
-        "target_m": list(req.target_m),
-        "vehicle": None if req.vehicle is None else vehicle_to_dict(req.vehicle),
-        "prev_control_n": None if req.prev_control_n is None else list(req.prev_control_n),
-    })
-
-
-def request_from_json(text: str) -> Any:
-    """Inverse of :func:`request_to_json`; ConfigError on anything invalid."""
-    from atm4d.common.params import Vehicle, section_from_dict
-    from atm4d.common.types import UavRequest
-
-    try:
-        d = json.loads(text)
-    except ValueError as exc:
-        raise ConfigError(f"--request is not valid JSON: {exc}") from None
-    if not isinstance(d, dict):
-        raise ConfigError("--request must be a JSON object")
-    allowed = {"uav_id", "start_state", "target_m", "vehicle", "prev_control_n"}
-    unknown = set(d) - allowed
-    if unknown or not {"uav_id", "start_state", "target_m"} <= set(d):
-        raise ConfigError(f"--request needs uav_id, start_state, target_m (optional vehicle, prev_control_n); "
-                          f"unknown: {sorted(unknown)}")
-    vehicle = None if d.get("vehicle") is None else section_from_dict(Vehicle, d["vehicle"], "request.vehicle")
-    try:
-        return UavRequest(d["uav_id"], d["start_state"], d["target_m"], vehicle, d.get("prev_control_n"))
-    except TypeError as exc:
-        raise ConfigError(f"--request: {exc}") from None
 
 
 def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
@@ -79,6 +43,8 @@ def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
                 text = Path(text).read_text()
             except OSError as exc:
                 raise ConfigError(f"cannot read --request file {args.request!r}: {exc}") from None
+        from atm4d.uav_agent.request_json import request_from_json
+
         req = request_from_json(text)
     elif args.scenario:
         if not args.uav:
@@ -106,8 +72,6 @@ def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d agent`` (see the module docstring)."""
-    from atm4d.nm.main import peak_rss_mib, setup_logging
-
     req, params = load_request(args)
     setup_logging(args.verbose, req.uav_id)
     from atm4d.common.wire.faults import FaultInjector, parse_fault_specs
@@ -124,14 +88,14 @@ def run(args: argparse.Namespace) -> int:
 
         records = RecordWriter(args.records)
     summary: dict[str, Any] = {"uav_id": req.uav_id, "pid": os.getpid()}
-    rc = 1
+    rc = AGENT_FAILED
     try:
         try:
             transport = ZenohTransport.open(zcfg, retry_s=10.0, declared_publishers=not args.auth_file)
         except ConnectionError as exc:
             log.error("%s", exc)
-            summary.update(status="error", exit_code=1, reason=str(exc))
-            return 1
+            summary.update(status="error", exit_code=AGENT_FAILED, reason=str(exc))
+            return AGENT_FAILED
         if specs:
             transport = FaultInjector(transport, specs, seed=args.fault_seed or 0, name=req.uav_id)
             log.info("fault injection: %s (seed %d)", "; ".join(s.text() for s in specs), args.fault_seed or 0)
@@ -151,25 +115,25 @@ def run(args: argparse.Namespace) -> int:
         if records is not None:
             records.close()
         summary["peak_rss_mib"] = peak_rss_mib()
-        print(f"{SUMMARY_TAG} {json.dumps(summary)}", flush=True)
+        print_summary(AGENT_SUMMARY, summary)
     return rc
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m atm4d.uav_agent.main ...`` (same arguments as ``atm4d agent``)."""
-    from atm4d.nm.args import add_agent_args
+    from atm4d.uav_agent.flags import add_agent_args
 
     p = argparse.ArgumentParser(prog="atm4d agent", description="one UAV agent process")
     add_agent_args(p)
     try:
         args = p.parse_args(argv)
     except SystemExit as exc:
-        return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
+        return int(exc.code) if isinstance(exc.code, int) else BAD_INPUT
     try:
         return run(args)
     except ConfigError as exc:
         print(f"atm4d agent: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return BAD_INPUT
 
 
 if __name__ == "__main__":

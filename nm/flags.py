@@ -1,0 +1,43 @@
+"""Command-line flags of ``atm4d nm`` (and ``python -m atm4d.nm.main``).
+
+Light on purpose (argparse only): ``atm4d.cli`` imports this to build its parser, so nothing
+here may import Zenoh, SCIP or numpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from atm4d.common.process.flags import (add_deadline_args, add_fault_args, add_params_args, add_planning_args,
+                                        add_verbose_arg)
+from atm4d.common.wire.zenoh_transport import add_connection_args
+
+
+def add_nm_args(p: argparse.ArgumentParser) -> None:
+    """``atm4d nm``: the Network Manager process."""
+    add_params_args(p, scenario_positional=False)
+    add_planning_args(p)
+    p.add_argument("--expect", type=int, default=None, metavar="N",
+                   help="number of requests to expect: the first batch closes when they are in, and the NM "
+                        "finishes once all are decided (default: serve until stopped)")
+    p.add_argument("--window", type=float, default=0.0, metavar="SEC",
+                   help="batch window without --expect (requests within it are ordered together)")
+    p.add_argument("--collect-timeout", type=float, default=300.0, metavar="SEC",
+                   help="with --expect: close the first batch this long after its first request anyway")
+    add_deadline_args(p)
+    p.add_argument("--out", default=None, metavar="PLANS.json", help="write the committed result here when done")
+    p.add_argument("--records", default=None, metavar="FILE.jsonl", help="write records for the Rerun recording")
+    p.add_argument("--summary", default=None, metavar="FILE.json", help="write a JSON summary at exit")
+    p.add_argument("--ready-file", default=None, metavar="FILE.json",
+                   help="write this file (pid, endpoints) once the NM is serving")
+    p.add_argument("--linger", type=float, default=600.0, metavar="SEC",
+                   help="when done, wait up to this long for the agents to leave before exiting")
+    p.add_argument("--journal", default=None, metavar="FILE.sqlite",
+                   help="durable journal (SQLite, WAL): every commit is on disk before it is broadcast; "
+                        "restarting with the same file recovers the committed set and every decision")
+    p.add_argument("--crash-after-journal", type=int, default=None, metavar="VERSION",
+                   help="fault testing: SIGKILL this NM right after journaling commit VERSION, before "
+                        "broadcasting it")
+    add_verbose_arg(p)
+    add_fault_args(p)
+    add_connection_args(p, role="nm")

@@ -1,0 +1,37 @@
+"""Command-line flags of ``atm4d agent`` (and ``python -m atm4d.uav_agent.main``).
+
+Light on purpose (argparse only): ``atm4d.cli`` imports this to build its parser, so nothing
+here may import Zenoh, SCIP or numpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from atm4d.common.process.flags import add_fault_args, add_set_arg, add_verbose_arg
+from atm4d.common.wire.zenoh_transport import add_connection_args
+
+
+def add_agent_args(p: argparse.ArgumentParser) -> None:
+    """``atm4d agent``: one UAV process."""
+    src = p.add_argument_group("the UAV's request (one of)")
+    src.add_argument("--request", default=None, metavar="JSON|FILE",
+                     help='request as JSON or a JSON file: {"uav_id", "start_state", "target_m", "vehicle"?, '
+                          '"prev_control_n"?}')
+    src.add_argument("--scenario", default=None, help="take the request of --uav from this scenario")
+    src.add_argument("--uav", default=None, metavar="ID", help="the UAV id within --scenario")
+    p.add_argument("--params", default=None, metavar="FILE.json",
+                   help="local parameters (only dt is used, for flying in centralized mode; a grant overrides)")
+    add_set_arg(p, help="parameter override for --scenario (repeatable)")
+    p.add_argument("--index", type=int, default=None, help="rank of this UAV in the scenario (arrival order)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the flight noise (and of --scenario)")
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="F",
+                   help="wall seconds per simulated second while flying (0 = as fast as possible)")
+    p.add_argument("--no-fly", action="store_true", help="exit once admitted, without flying")
+    p.add_argument("--timeout", type=float, default=3600.0, metavar="SEC", help="give up (exit 1) after this long")
+    p.add_argument("--nm-grace", type=float, default=10.0, metavar="SEC",
+                   help="how long the NM may be gone before the agent gives up")
+    p.add_argument("--records", default=None, metavar="FILE.jsonl", help="write records for the Rerun recording")
+    add_verbose_arg(p)
+    add_fault_args(p)
+    add_connection_args(p, role="agent")

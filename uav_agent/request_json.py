@@ -1,0 +1,44 @@
+"""A UAV's request as JSON: what ``atm4d agent --request`` takes and the launcher writes."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from atm4d.common.errors import ConfigError
+
+
+def request_to_json(req: Any) -> str:
+    """A :class:`~atm4d.common.types.UavRequest` as JSON (floats round-trip exactly)."""
+    from atm4d.common.params import vehicle_to_dict
+
+    return json.dumps({
+        "uav_id": req.uav_id,
+        "start_state": list(req.start_state),
+        "target_m": list(req.target_m),
+        "vehicle": None if req.vehicle is None else vehicle_to_dict(req.vehicle),
+        "prev_control_n": None if req.prev_control_n is None else list(req.prev_control_n),
+    })
+
+
+def request_from_json(text: str) -> Any:
+    """Inverse of :func:`request_to_json`; ConfigError on anything invalid."""
+    from atm4d.common.params import Vehicle, section_from_dict
+    from atm4d.common.types import UavRequest
+
+    try:
+        d = json.loads(text)
+    except ValueError as exc:
+        raise ConfigError(f"--request is not valid JSON: {exc}") from None
+    if not isinstance(d, dict):
+        raise ConfigError("--request must be a JSON object")
+    allowed = {"uav_id", "start_state", "target_m", "vehicle", "prev_control_n"}
+    unknown = set(d) - allowed
+    if unknown or not {"uav_id", "start_state", "target_m"} <= set(d):
+        raise ConfigError(f"--request needs uav_id, start_state, target_m (optional vehicle, prev_control_n); "
+                          f"unknown: {sorted(unknown)}")
+    vehicle = None if d.get("vehicle") is None else section_from_dict(Vehicle, d["vehicle"], "request.vehicle")
+    try:
+        return UavRequest(d["uav_id"], d["start_state"], d["target_m"], vehicle, d.get("prev_control_n"))
+    except TypeError as exc:
+        raise ConfigError(f"--request: {exc}") from None
