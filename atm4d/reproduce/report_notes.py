@@ -36,7 +36,7 @@ def _report_deviations(S: Mapping[str, Any]) -> list[str]:
                    f"(Delta-u = {du:g} N), {lo_sum:g} s together ({lo_sum - len(lone) * dt:g} s in the paper's "
                    f"`arrival_step - 1` convention): no plan of these {len(lone)} UAVs can have a smaller aggregate.")
             if k4 and lo_sum - 4 * dt > PAPER["toy_total_4_s"]:
-                txt += (f" The paper's 62 s is below this floor, so the paper's runs cannot have had the 1 N rate limit "
+                txt += (" The paper's 62 s is below this floor, so the paper's runs cannot have had the 1 N rate limit "
                         "binding as we model it (Eq. 17f with Delta-u = 1 N from the first step on).")
             if lone_du and all(v is not None for v in lone_du.values()):
                 s_du = sum(lone_du.values()) * dt

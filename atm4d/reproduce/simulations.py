@@ -123,8 +123,12 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
     """UAVs request access one after another; count admissions before the first failure.
 
     ``spec["stop"] == "first_failure"`` stops there (Table 2); ``"continue"`` rejects the UAV
-    and goes on (Fig. 6), recording every failure.
+    and goes on (Fig. 6), recording every failure. The admission itself is the one loop of
+    :func:`atm4d.common.planning.run.admit` (centralized: one by one, each newcomer solved
+    jointly with the admitted set).
     """
+    from atm4d.common.planning.run import admit  # lazy: the planner loads SCIP (pyscipopt)
+
     sc, reqs = _load(spec)
     params = sc.params
     mode, variant, form = spec["mode"], spec["variant"], spec["formulation"]
@@ -134,36 +138,29 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
     stages: list[dict] = []  # after each admission: ids and arrival steps of the admitted set
     failures: list[dict] = []
     reasons: dict[str, str] = {}
-    considered: list[Any] = []
-    plans: list[Any] = []
-    admitted_reqs: list[Any] = []
+    decisions: list[Any] = []
     n_checks = 0
-    for idx, req in enumerate(reqs):
-        considered.append(req)
-        if mode == "distributed":
-            res = ctx.distributed(req, plans, params, variant, form)
-            n_planned = len(plans) + 1
-        else:
-            res = ctx.centralized(admitted_reqs + [req], params, variant, form, warm_start=plans)
-            n_planned = len(admitted_reqs) + 1
-        solves.append(_solve_info(res, req.uav_id, n_planned))
-        if res.status.has_plan:
+
+    def decided(idx: int, d: Any) -> None:
+        nonlocal n_checks
+        decisions.append(d)
+        req, res = d.request, d.result
+        solves.append(_solve_info(res, req.uav_id, d.n_planned))
+        if d.admitted:
+            n_checks += 1
             if mode == "distributed":
-                n_checks += 1
-                ctx.check([res.plans[0]], params, variant, f"{req.uav_id} against {len(plans)} committed",
-                          against=plans)
-                plans = plans + [res.plans[0]]
+                before = list(d.plans[:-1])
+                ctx.check([d.plans[-1]], params, variant, f"{req.uav_id} against {len(before)} committed",
+                          against=before)
             else:
-                n_checks += 1
-                ctx.check(res.plans, params, variant, f"joint plan of {len(res.plans)}")
-                plans = list(res.plans)
-            admitted_reqs.append(req)
-            stages.append({"ids": [p.uav_id for p in plans], "arrival_steps": [int(p.arrival_step) for p in plans],
-                           "flying_times_s": [float(p.arrival_step * dt) for p in plans]})
-            continue
-        fail = {"uav": req.uav_id, "index": idx, "n_admitted": len(admitted_reqs), "status": res.status.value,
+                ctx.check(list(d.plans), params, variant, f"joint plan of {len(d.plans)}")
+            stages.append({"ids": [p.uav_id for p in d.plans], "arrival_steps": [int(p.arrival_step) for p in d.plans],
+                           "flying_times_s": [float(p.arrival_step * dt) for p in d.plans]})
+            return
+        n_admitted = sum(1 for x in decisions if x.admitted)
+        fail = {"uav": req.uav_id, "index": idx, "n_admitted": n_admitted, "status": res.status.value,
                 "kind": _failure_kind(res.status.value), "message": res.message[:500]}
-        if n_planned > 1:  # would it fit in an empty airspace?
+        if d.n_planned > 1:  # would it fit in an empty airspace?
             alone = ctx.distributed(req, [], params, variant, form)
             solves.append(_solve_info(alone, req.uav_id, 1) | {"alone_check": True})
             fail["alone_status"] = alone.status.value
@@ -171,8 +168,15 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
             fail["alone_status"] = res.status.value
         failures.append(fail)
         reasons[req.uav_id] = f"{res.status.value}: {res.message}"[:500]
-        if stop_first:
-            break
+
+    adm = admit(reqs, params, mode=mode, joint_first=False, stop_at_first_failure=stop_first,
+                solve_one=lambda req, committed, params, **kw: ctx.distributed(req, committed, params, variant, form),
+                solve_joint=lambda reqs_, params, *, committed, warm_start=(), **kw: ctx.centralized(
+                    reqs_, params, variant, form, warm_start=warm_start),
+                on_decision=decided)
+    considered = [d.request for d in adm.decisions]
+    plans = list(adm.plans)
+    admitted_reqs = [d.request for d in adm.decisions if d.admitted]
     final_check = 0
     if mode == "distributed" and len(plans) > 1:  # whole committed set once more, all pairs
         final_check = ctx.check(plans, params, variant, "final committed set")
@@ -194,7 +198,7 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
 
 def sim_toy_case(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
     """The first k UAVs of the toy: distributed (given order, a rejected UAV is skipped) or one joint solve."""
-    from atm4d.common.planning.planner import order_requests  # lazy: the planner loads SCIP (pyscipopt)
+    from atm4d.common.planning.run import admit, order_requests  # lazy: the planner loads SCIP (pyscipopt)
 
     sc, reqs = _load(spec)
     params = sc.params
@@ -205,16 +209,20 @@ def sim_toy_case(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
     hint_info = None
     if spec["mode"] == "distributed":
         ordered = order_requests(reqs, spec["order"], spec.get("order_seed", 0))
-        plans: list[Any] = []
-        for req in ordered:
-            res = ctx.distributed(req, plans, params, variant, form)
-            solves.append(_solve_info(res, req.uav_id, len(plans) + 1))
-            if res.status.has_plan:
-                ctx.check([res.plans[0]], params, variant, f"{req.uav_id} against {len(plans)} committed",
-                          against=plans)
-                plans.append(res.plans[0])
+
+        def decided(idx: int, d: Any) -> None:
+            req, res = d.request, d.result
+            solves.append(_solve_info(res, req.uav_id, d.n_planned))
+            if d.admitted:
+                before = list(d.plans[:-1])
+                ctx.check([d.plans[-1]], params, variant, f"{req.uav_id} against {len(before)} committed",
+                          against=before)
             else:
                 reasons[req.uav_id] = f"{res.status.value}: {res.message}"[:500]
+
+        plans: list[Any] = list(admit(
+            ordered, params, mode="distributed", on_decision=decided,
+            solve_one=lambda req, committed, params, **kw: ctx.distributed(req, committed, params, variant, form)).plans)
         if len(plans) > 1:
             ctx.check(plans, params, variant, "final committed set")
         status = "all_admitted" if len(plans) == len(ordered) else "some_rejected"
