@@ -49,7 +49,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "scenarios": ("atm4d.cli", "cmd_scenarios"),
     "nm": ("atm4d.nm.main", "run"),
     "agent": ("atm4d.uav_agent.main", "run"),
-    "swarm": ("atm4d.swarm", "cmd_swarm"),
+    "swarm": ("atm4d.swarm.command", "cmd_swarm"),
     "reproduce": ("atm4d.reproduce", "run"),
     "faults": ("atm4d.faults", "run"),
 }
@@ -117,7 +117,7 @@ def _args_agent(p: argparse.ArgumentParser) -> None:
 
 
 def _args_swarm(p: argparse.ArgumentParser) -> None:
-    from atm4d.swarm import add_swarm_args
+    from atm4d.swarm.flags import add_swarm_args
 
     add_swarm_args(p)
 

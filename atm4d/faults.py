@@ -195,10 +195,10 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
                time_scale: float = 0.0) -> list[Row]:
     """Run the rows (see the module docstring) and return them; ``none`` first if present."""
     from atm4d.common.wire.zenoh_transport import free_port, loopback_endpoint
-    from atm4d.swarm import _load, run_swarm
+    from atm4d.swarm import load_scenario_for_swarm, run_swarm
 
     say = progress or (lambda line: None)
-    sc = _load(scenario, seed, overrides)
+    sc = load_scenario_for_swarm(scenario, seed, overrides)
     if uavs is not None:
         sc = dataclasses.replace(sc, requests=sc.requests[:uavs])
     ids = [r.uav_id for r in sc.requests]

@@ -1,0 +1,64 @@
+"""``atm4d swarm`` (and ``python -m atm4d.swarm``): parse the flags, run, print the summary.
+
+Exit codes: 0 every check passed, 1 a process or a check failed, 2 bad input, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from atm4d.common.errors import ConfigError
+
+EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def cmd_swarm(args: Any) -> int:
+    """Handler of ``atm4d swarm``."""
+    from atm4d.scenarios.overrides import overrides_from_args
+    from atm4d.swarm.launcher import run_swarm
+
+    overrides = overrides_from_args(args)
+    err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
+    try:
+        res = run_swarm(args.scenario, secure=args.secure, mode=args.mode, order=args.order, seed=args.seed,
+                        variant=args.variant,
+                        polyhedron=args.polyhedron, formulation=args.formulation, overrides=overrides or None,
+                        out=args.out, record=args.record, listen=args.listen, connect=args.connect,
+                        lease_ms=args.lease_ms, allow_remote=args.allow_remote, time_scale=args.time_scale,
+                        fly=not args.no_fly, timeout_s=args.timeout, workdir=args.workdir, progress=err,
+                        faults=args.faults, fault_seed=args.fault_seed,
+                        nm_args=(["--on-deadline", args.on_deadline]
+                                 + (["--grant-timeout", str(args.grant_timeout)] if args.grant_timeout else [])))
+    except RuntimeError as exc:
+        print(f"atm4d swarm: {exc}", file=sys.stderr)
+        return EXIT_FAIL
+    print("\n".join(res.summary_lines()))
+    if res.workdir:
+        print(f"logs: {res.workdir}")
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(res.as_dict(), indent=1))
+    return EXIT_OK if res.ok else EXIT_FAIL
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m atm4d.swarm SCENARIO ...`` (same arguments as ``atm4d swarm``)."""
+    from atm4d.swarm.flags import add_swarm_args
+
+    p = argparse.ArgumentParser(prog="atm4d swarm", description="an NM process plus one process per UAV")
+    add_swarm_args(p)
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    try:
+        return cmd_swarm(args)
+    except ConfigError as exc:
+        print(f"atm4d swarm: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("atm4d swarm: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
