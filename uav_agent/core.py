@@ -36,6 +36,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from atm4d.common.process.contract import AGENT_FAILED, AGENT_OK, AGENT_REJECTED
 from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ProtocolError
 from atm4d.common.params import Params
@@ -44,7 +45,8 @@ from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 log = logging.getLogger("atm4d.agent")
 
-EXIT_OK, EXIT_ERROR, EXIT_REJECTED = 0, 1, 3
+# the exit codes of the agent process, as the launcher reads them (common/process/contract.py)
+EXIT_OK, EXIT_ERROR, EXIT_REJECTED = AGENT_OK, AGENT_FAILED, AGENT_REJECTED
 STATES = ("wait_nm", "requested", "planning", "submitted", "flying", "done")
 
 Planner = Callable[..., SolveResult]

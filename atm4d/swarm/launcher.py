@@ -101,7 +101,7 @@ def run_swarm(
     Parameters
     ----------
     mode, order, seed, variant, polyhedron, formulation :
-        As for :func:`atm4d.common.planning.planner.run_scenario` (``seed`` defaults to the scenario's).
+        As for :func:`atm4d.common.planning.run.run_scenario` (``seed`` defaults to the scenario's).
     overrides : dict, optional
         ``{section: {field: value}}`` applied to the scenario's parameters.
     out : path, optional

@@ -697,10 +697,3 @@ def _warm_start(uavs: Sequence[fm.UavVars], hints: dict[str, UavPlan]):
 
 
 
-
-def __getattr__(name: str):  # TEMPORARY (layout work in progress): run_scenario moved to run.py
-    if name in ("run_scenario", "order_requests"):
-        from atm4d.common.planning import run
-
-        return getattr(run, name)
-    raise AttributeError(name)
