@@ -132,3 +132,22 @@ def test_no_module_is_over_the_size_limit():
             if n > MAX_LINES:
                 too_long.append(f"{src.relative_to(ROOT)}: {n} lines")
     assert not too_long, too_long
+
+
+def _listed_in_architecture() -> set[str]:
+    """The file paths of the layout block of docs/architecture.md (first word of each line)."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    block = text.split("## Layout", 1)[1].split("```", 2)[1]
+    return {line.split()[0] for line in block.splitlines() if line.strip()}
+
+
+def test_architecture_lists_every_module_and_nothing_else():
+    """docs/architecture.md's layout has one line per module of the tree, no more, no less."""
+    on_disk = set()
+    for package in SETUPTOOLS["packages"]:
+        for src in _source_dir(package).glob("*.py"):
+            on_disk.add(str(src.relative_to(ROOT)))
+    on_disk |= {str(p.relative_to(ROOT)) for p in (ROOT / "benchmarks").glob("*.py")}
+    listed = _listed_in_architecture()
+    assert not on_disk - listed, f"add to docs/architecture.md: {sorted(on_disk - listed)}"
+    assert not listed - on_disk, f"no such file (remove from docs/architecture.md): {sorted(listed - on_disk)}"
