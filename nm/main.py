@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.process.contract import (BAD_INPUT, NM_FAILED, NM_OK, NM_READY, NM_SUMMARY, peak_rss_mib,
+from atm4d.common.process.contract import (entry_point, NM_FAILED, NM_OK, NM_READY, NM_SUMMARY, peak_rss_mib,
                                            print_summary, setup_logging, write_json_atomic)
 
 log = logging.getLogger("atm4d.nm")
@@ -167,17 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m atm4d.nm.main ...`` (same arguments as ``atm4d nm``)."""
     from atm4d.nm.flags import add_nm_args
 
-    p = argparse.ArgumentParser(prog="atm4d nm", description="the Network Manager process")
-    add_nm_args(p)
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code) if isinstance(exc.code, int) else BAD_INPUT
-    try:
-        return run(args)
-    except ConfigError as exc:
-        print(f"atm4d nm: error: {exc}", file=sys.stderr)
-        return BAD_INPUT
+    return entry_point("atm4d nm", "the Network Manager process", add_nm_args, run, argv)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.process.contract import (AGENT_FAILED, AGENT_SUMMARY, BAD_INPUT, peak_rss_mib, print_summary,
+from atm4d.common.process.contract import (entry_point, AGENT_FAILED, AGENT_SUMMARY, peak_rss_mib, print_summary,
                                            setup_logging)
 
 log = logging.getLogger("atm4d.agent")
@@ -123,17 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m atm4d.uav_agent.main ...`` (same arguments as ``atm4d agent``)."""
     from atm4d.uav_agent.flags import add_agent_args
 
-    p = argparse.ArgumentParser(prog="atm4d agent", description="one UAV agent process")
-    add_agent_args(p)
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code) if isinstance(exc.code, int) else BAD_INPUT
-    try:
-        return run(args)
-    except ConfigError as exc:
-        print(f"atm4d agent: error: {exc}", file=sys.stderr)
-        return BAD_INPUT
+    return entry_point("atm4d agent", "one UAV agent process", add_agent_args, run, argv)
 
 
 if __name__ == "__main__":

@@ -5,13 +5,11 @@ Exit codes: 0 every check passed, 1 a process or a check failed, 2 bad input, 13
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 from typing import Any
 
-from atm4d.common.errors import ConfigError
 
 EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -46,19 +44,7 @@ def cmd_swarm(args: Any) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m atm4d.swarm SCENARIO ...`` (same arguments as ``atm4d swarm``)."""
+    from atm4d.common.process.contract import entry_point
     from atm4d.swarm.flags import add_swarm_args
 
-    p = argparse.ArgumentParser(prog="atm4d swarm", description="an NM process plus one process per UAV")
-    add_swarm_args(p)
-    try:
-        args = p.parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code) if isinstance(exc.code, int) else EXIT_BAD_INPUT
-    try:
-        return cmd_swarm(args)
-    except ConfigError as exc:
-        print(f"atm4d swarm: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("atm4d swarm: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    return entry_point("atm4d swarm", "an NM process plus one process per UAV", add_swarm_args, cmd_swarm, argv)

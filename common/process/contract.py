@@ -20,19 +20,23 @@ Standard library only.
 
 from __future__ import annotations
 
+import argparse
 import json
 import logging
 import os
 import resource
 import sys
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
+
+from atm4d.common.errors import ConfigError
 
 NM_MODULE = "atm4d.nm.main"
 AGENT_MODULE = "atm4d.uav_agent.main"
 
 #: exit codes of both processes
 BAD_INPUT = 2
+INTERRUPTED = 130  # Ctrl-C (SIGINT), as a shell reports it
 NM_OK, NM_FAILED = 0, 1
 AGENT_OK, AGENT_FAILED, AGENT_REJECTED = 0, 1, 3
 
@@ -97,3 +101,26 @@ def read_summary(path: str | os.PathLike, tag: str) -> dict[str, Any]:
     except OSError:
         return {}
     return parse_summary(lines, tag)
+
+
+def entry_point(prog: str, description: str, add_args: Callable[[argparse.ArgumentParser], None],
+                handler: Callable[[argparse.Namespace], int], argv: Sequence[str] | None = None) -> int:
+    """The ``main()`` of a process (``python -m ...``): parse its flags, run ``handler``.
+
+    A usage error or ``--help`` exits with argparse's code, a :class:`ConfigError` with
+    :data:`BAD_INPUT` and a one-line message, Ctrl-C with :data:`INTERRUPTED`.
+    """
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    add_args(p)
+    try:
+        args = p.parse_args(None if argv is None else list(argv))
+    except SystemExit as exc:
+        return int(exc.code) if isinstance(exc.code, int) else BAD_INPUT
+    try:
+        return int(handler(args))
+    except ConfigError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return BAD_INPUT
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return INTERRUPTED
