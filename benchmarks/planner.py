@@ -1,7 +1,11 @@
 """Planner speed: the literal formulation ("baseline") against the fast path, side by side.
 
 Run ``python -m benchmarks.planner [--workload table2|large|central|all] [--seeds N]
-[--json out.json]``. Prints one table per workload: per-solve median, p95 and max wall time
+[--reading R] [--variant dodecahedron|bound|optimum] [--compare REF,CAND] [--json out.json]``.
+``--reading`` takes a reading of the reproduction (``sigma_x0.2``, ``std``, ``eta_0.2+std``, ...:
+see ``atm4d.reproduce.readings.parse_reading``), so the workloads can be measured where the
+airspace is actually used rather than only under the default reading, where most solves are
+infeasible. Prints one table per workload: per-solve median, p95 and max wall time
 (model build + solve + independent validation), total time, infeasible / time-limit counts and
 objective agreement, with the baseline/fast ratio. Both formulations face exactly the same
 instances: every solve of the fast path is made against the committed set that the baseline
@@ -20,10 +24,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from atm4d.common import choices
+from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning.planner import free_arrival, plan_centralized, plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
+from atm4d.reproduce.readings import parse_reading
 from atm4d.scenarios.loader import load_scenario
+from atm4d.scenarios.overrides import apply_overrides
 
 FORMULATIONS = ("baseline", "fast")  # (reference, candidate); --compare changes them
 
@@ -77,22 +85,29 @@ def _progress(label: str, i: int, n: int, t0: float) -> None:
         print(file=sys.stderr)
 
 
+def reading_params(params: Params, reading: str, time_limit_s: float) -> Params:
+    """``params`` under a reading of the reproduction, with the benchmark's time limit."""
+    params = apply_overrides(params, parse_reading(reading, params.vehicle))
+    return params.replace(planning={"time_limit_s": time_limit_s})
+
+
 def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, label: str,
-                        count: int | None = None, forms: tuple[str, str] = FORMULATIONS) -> dict[str, Tally]:
-    """UAVs of each seed's scenario request one after another (Distributed Dodecahedron)."""
+                        count: int | None = None, forms: tuple[str, str] = FORMULATIONS,
+                        reading: str = "baseline", variant: str = "dodecahedron") -> dict[str, Tally]:
+    """UAVs of each seed's scenario request one after another (Distributed ``variant``)."""
     ref, cand = forms
     tallies = {f: Tally() for f in forms}
     t0 = time.perf_counter()
     for i, seed in enumerate(seeds):
         sc = load_scenario(scenario, seed=seed)
-        params = sc.params.replace(planning={"time_limit_s": time_limit_s})
+        params = reading_params(sc.params, reading, time_limit_s)
         reqs = sc.requests[:count] if count else sc.requests
         committed = []
         for req in reqs:
             results = {}
             for f in forms:
                 free_arrival.cache_clear()  # each formulation pays for its own bounds
-                res, wall = _timed(plan_distributed, req, committed, params, formulation=f)
+                res, wall = _timed(plan_distributed, req, committed, params, formulation=f, variant=variant)
                 tallies[f].add(res, wall, f"seed {seed} {req.uav_id} ({len(committed)} committed)")
                 results[f] = res
             base = results[ref]
@@ -105,17 +120,18 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
 
 
 def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float,
-                         forms: tuple[str, str] = FORMULATIONS) -> dict[str, Tally]:
-    """Centralized Dodecahedron with the first k UAVs of the Section 6.1 set-up."""
+                         forms: tuple[str, str] = FORMULATIONS, reading: str = "baseline",
+                         variant: str = "dodecahedron") -> dict[str, Tally]:
+    """Centralized ``variant`` with the first k UAVs of the Section 6.1 set-up."""
     tallies = {f: Tally() for f in forms}
     t0 = time.perf_counter()
     jobs = [(s, k) for s in seeds for k in sizes]
     for i, (seed, k) in enumerate(jobs):
         sc = load_scenario("paper_6_1", seed=seed)
-        params = sc.params.replace(planning={"time_limit_s": time_limit_s})
+        params = reading_params(sc.params, reading, time_limit_s)
         for f in forms:
             free_arrival.cache_clear()
-            res, wall = _timed(plan_centralized, sc.requests[:k], params, formulation=f)
+            res, wall = _timed(plan_centralized, sc.requests[:k], params, formulation=f, variant=variant)
             tallies[f].add(res, wall, f"seed {seed} k={k}")
         _progress("central", i + 1, len(jobs), t0)
     return tallies
@@ -165,23 +181,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
-                    help="the two formulations to compare (default baseline,fast)")
+                    help=f"the two formulations to compare (default baseline,fast; of {', '.join(choices.FORMULATIONS)})")
+    ap.add_argument("--reading", default="baseline",
+                    help="a reading of the reproduction, e.g. sigma_x0.2, std, eta_0.2+std (default baseline)")
+    ap.add_argument("--variant", choices=choices.VARIANTS, default=choices.default("variant"),
+                    help=choices.help_text("variant", "separation constraint"))
     args = ap.parse_args(argv)
     forms = tuple(args.compare.split(","))
-    if len(forms) != 2 or len(set(forms)) != 2:
-        ap.error("--compare takes two different formulation names, e.g. baseline,fast")
+    if len(forms) != 2 or len(set(forms)) != 2 or not set(forms) <= set(choices.FORMULATIONS):
+        ap.error(f"--compare takes two different formulation names of {', '.join(choices.FORMULATIONS)}, "
+                 "e.g. baseline,fast")
+    try:
+        parse_reading(args.reading, Params().vehicle)
+    except ConfigError as exc:
+        ap.error(f"--reading: {exc}")
+    kw = dict(forms=forms, reading=args.reading, variant=args.variant)
+    what = f"reading {args.reading}, variant {args.variant}"
     out: dict = {"machine": platform.platform(), "python": platform.python_version(), "compare": list(forms),
+                 "reading": args.reading, "variant": args.variant,
                  "time_limit_s": args.time_limit, "when": time.strftime("%Y-%m-%dT%H:%M:%S")}
     if args.workload in ("table2", "all"):
-        t = workload_sequential("paper_6_1", list(range(args.seeds)), args.time_limit, "table2", forms=forms)
-        out["table2"] = print_table(f"Table-2 workload: {args.seeds} seeds x 8 UAVs, Distributed Dodecahedron", t)
+        t = workload_sequential("paper_6_1", list(range(args.seeds)), args.time_limit, "table2", **kw)
+        out["table2"] = print_table(f"Table-2 workload: {args.seeds} seeds x 8 UAVs, distributed, {what}", t)
     if args.workload in ("large", "all"):
-        t = workload_sequential("large_6_3_l100", [0], args.time_limit, "large", forms=forms)
-        out["large"] = print_table("large_6_3_l100: 25 UAVs, T = 25, Distributed Dodecahedron", t)
+        t = workload_sequential("large_6_3_l100", [0], args.time_limit, "large", **kw)
+        out["large"] = print_table(f"large_6_3_l100: 25 UAVs, T = 25, distributed, {what}", t)
     if args.workload in ("central", "all"):
         sizes = [int(x) for x in args.central_sizes.split(",")]
-        t = workload_centralized(list(range(args.central_seeds)), sizes, args.time_limit, forms=forms)
-        out["central"] = print_table(f"Centralized Dodecahedron, sizes {sizes}, {args.central_seeds} seeds", t)
+        t = workload_centralized(list(range(args.central_seeds)), sizes, args.time_limit, **kw)
+        out["central"] = print_table(f"Centralized, sizes {sizes}, {args.central_seeds} seeds, {what}", t)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)
