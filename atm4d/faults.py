@@ -108,8 +108,17 @@ class CommitObserver:
             except ConnectionError:
                 self._stop.wait(0.1)
                 continue
-            t.subscribe("atm4d/commit", self._on)
-            self._t = t
+            try:
+                t.subscribe("atm4d/commit", self._on)
+            except Exception:  # the router went away meanwhile: never leave a session open
+                t.close()
+                self._stop.wait(0.1)
+                continue
+            with self._lock:
+                if not self._stop.is_set():
+                    self._t = t
+                    return
+            t.close()  # opened after close() was asked for
             return
 
     def _on(self, key: str, payload: bytes) -> None:
@@ -125,10 +134,12 @@ class CommitObserver:
             self.commits.append(c)
 
     def close(self) -> None:
-        self._stop.set()
+        with self._lock:
+            self._stop.set()
+            t, self._t = self._t, None
+        if t is not None:
+            t.close()
         self._thread.join(5)
-        if self._t is not None:
-            self._t.close()
 
 
 def evaluate(res: Any, observed: Sequence[Any]) -> tuple[int, int, int, list[str]]:
