@@ -70,6 +70,11 @@ def _args_plan(p: argparse.ArgumentParser) -> None:
 
 def _args_validate(p: argparse.ArgumentParser) -> None:
     p.add_argument("plans", help="plan file (atm4d.plans/1)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--scenario", default=None,
+                   help="also check every admitted UAV against this scenario's registered vehicles")
+    g.add_argument("--registry", default=None, metavar="FILE.json",
+                   help="also check every admitted UAV against this registry file (as `atm4d nm --registry`)")
 
 
 def _args_montecarlo(p: argparse.ArgumentParser) -> None:
@@ -186,6 +191,21 @@ def summary_lines(run: Any) -> list[str]:
     return lines
 
 
+def _registry(args: argparse.Namespace, default_vehicle: Any) -> Any:
+    """The registry of ``--scenario`` or ``--registry`` (None without either; a registry file's
+    null entries are ``default_vehicle``, the plan file's)."""
+    from atm4d.common.registry import Registry, load_registry
+
+    if getattr(args, "scenario", None):
+        from atm4d.scenarios.loader import load_scenario
+
+        sc = load_scenario(args.scenario)
+        return Registry.from_requests(sc.requests, sc.params.vehicle)
+    if getattr(args, "registry", None):
+        return load_registry(args.registry, default_vehicle)
+    return None
+
+
 def _read_plans(path: str) -> Any:
     from atm4d.common.outputs.planfile import read_plan_file
 
@@ -235,9 +255,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     """``atm4d validate``: independent check of every plan in a plan file."""
     run = _read_plans(args.plans)
+    registry = _registry(args, run.params.vehicle)
     from atm4d.common.validator import validate_run
 
-    violations = list(validate_run(run))
+    violations = list(validate_run(run, registry=registry))
     n_plans = sum(1 for o in run.outcomes if o.admitted and o.plan is not None)
     if not violations:
         print(f"OK: {n_plans} plans, 0 violations")

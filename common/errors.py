@@ -21,6 +21,11 @@ PROTOCOL_CODES = (
     "bad_array",  # an array's dtype, shape, size or values
     "bad_id",  # a UAV id that is not valid, or ids that repeat
     "bad_field",  # any other field out of its range or type
+    "unsigned",  # an NM message without a signature (agents take signed NM messages only)
+    "bad_signature",  # a signature that does not verify with the NM's public key
+    "unregistered",  # a UAV id the NM's registry does not hold
+    "rate_limit",  # over a per-id or the global rate limit
+    "overload",  # the NM's bounded input queue was full
 )
 
 

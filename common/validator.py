@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atm4d.common.params import Params, Vehicle
+from atm4d.common.registry import Registry
 from atm4d.common.types import RunResult, UavPlan
 
 KINDS = (
@@ -52,6 +53,7 @@ KINDS = (
     "radii",  # stored r_t differs from the independently computed one
     "arrival",  # stored arrival_step is not the first step from which the UAV stays in its target
     "separation",  # ||mu_i - mu_j|| < r_i + r_j + d_min
+    "registry",  # validate_run with a registry: an unregistered id, or a vehicle other than the registered one
 )
 
 RADII_RTOL = 1e-6
@@ -484,7 +486,7 @@ def check_plans(
     return out
 
 
-def validate_run(run: RunResult, tol: float = 1e-6) -> list[Violation]:
+def validate_run(run: RunResult, tol: float = 1e-6, registry: Registry | None = None) -> list[Violation]:
     """Check all admitted plans of a run (individually and pairwise) with :func:`check_plans`.
 
     Also reports (kind ``"request"``) admitted outcomes without a plan and plans whose id, start,
@@ -494,6 +496,10 @@ def validate_run(run: RunResult, tol: float = 1e-6) -> list[Violation]:
     For ``run.variant == "bound"`` separation is **not** checked: the Bound variant uses the
     polyhedron inscribed in the separation sphere, so its plans are a performance bound (a lower
     bound on flying time), not safe plans, and are expected to violate the sphere separation.
+
+    With a ``registry`` (:class:`~atm4d.common.registry.Registry`, e.g. the scenario's), every
+    admitted UAV must be registered and fly its registered vehicle (kind ``"registry"``): a plan
+    file whose vehicles were declared by the UAVs themselves does not pass.
     """
     params: Params = run.params  # type: ignore[assignment]
     out: list[Violation] = []
@@ -517,6 +523,12 @@ def validate_run(run: RunResult, tol: float = 1e-6) -> list[Violation]:
             problems.append("vehicle differs from the request's")
         for msg in problems:
             out.append(Violation("request", (req.uav_id,), None, msg, math.nan))
+        if registry is not None:
+            if req.uav_id not in registry:
+                out.append(Violation("registry", (req.uav_id,), None, "not a registered uav id", math.nan))
+            elif p.vehicle != registry.vehicle(req.uav_id):
+                out.append(Violation("registry", (req.uav_id,), None,
+                                     registry.mismatch(req.uav_id, p.vehicle, params.vehicle), math.nan))
         plans.append(p)
         if req.prev_control_n is not None:
             prev[p.uav_id] = req.prev_control_n

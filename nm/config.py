@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from atm4d.common.choices import MODES, ON_DEADLINE, ORDERS, POLYHEDRA, VARIANTS
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
+from atm4d.common.registry import Registry
 from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.wire import protocol as P
 
@@ -32,6 +33,8 @@ class NmConfig:
     max_requeues: int = 1
     sync_min_interval_s: float = 0.05
     grant_retry_s: float = 5.0  # re-send the open grant this often until its submission arrives (0 = never)
+    registry: Registry | None = None  # the registered vehicles (and rank) of every admissible uav id
+    index_hint: bool = True  # without a registry: order a batch by the requests' own `index` (never when secure)
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, Params):
@@ -47,6 +50,8 @@ class NmConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"NmConfig.{name} must be a finite number >= 0, got {v!r}")
+        if self.registry is not None and not isinstance(self.registry, Registry):
+            raise ConfigError("NmConfig.registry must be a Registry or None")
         if self.grant_timeout_s is not None and not (self.grant_timeout_s > 0):
             raise ConfigError(f"NmConfig.grant_timeout_s must be > 0, got {self.grant_timeout_s!r}")
         if not isinstance(self.grant_retry_s, (int, float)) or not math.isfinite(self.grant_retry_s) \

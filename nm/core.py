@@ -46,6 +46,7 @@ from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
 
 from atm4d.nm import recovery
+from atm4d.nm.admission import normalize_request, start_conflict
 from atm4d.nm.recording import NmRecorder
 from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest, reason_code, status_code
 
@@ -142,7 +143,8 @@ class NmCore:
         """What a journal must have been written under to be recovered by this NM."""
         c = self.cfg
         return {"mode": c.mode, "order": c.order, "seed": c.seed, "variant": c.variant, "polyhedron": c.polyhedron,
-                "formulation": c.formulation, "expect": c.expect, "params": self.params.to_dict()}
+                "formulation": c.formulation, "expect": c.expect, "params": self.params.to_dict(),
+                "registry": None if c.registry is None else c.registry.to_dict()}
 
     # ------------------------------------------------------------------ journal
 
@@ -350,6 +352,10 @@ class NmCore:
 
     def _on_request(self, msg: P.Request) -> None:
         uid = msg.uav_id
+        msg, problem = normalize_request(msg, self.params, self.cfg.registry, self.cfg.index_hint)
+        if problem is not None and problem[0] == "unregistered":  # no state for ids the NM does not know
+            self._refuse(uid, "unregistered", problem[1], ref_seq=msg.seq)
+            return
         self.lost.discard(uid)
         old = self.requests.get(uid)
         if old is not None:
@@ -378,7 +384,7 @@ class NmCore:
                 return  # not acknowledged: the agent re-sends it
         self.requests[uid] = QueuedRequest(msg, request, self._arrivals, now)
         log.info("request from %s (index %s, pid %s)", uid, msg.index, msg.pid)
-        problem = self._request_problem(msg)
+        problem = problem or self._request_problem(msg) or self._conflict(uid)
         if problem is not None:
             code, reason = problem
             self._reject_final(uid, code, reason, ref_seq=msg.seq)
@@ -404,6 +410,13 @@ class NmCore:
         if max(abs(x) for x in msg.target_m) > half:
             return "bad_request", "bad_request: target outside the airspace"
         return None
+
+    def _conflict(self, uid: str) -> tuple[str, str] | None:
+        """A start within d_min of a live request that arrived first: the first request wins."""
+        earlier = [q.request for u, q in self.requests.items()
+                   if u != uid and (u not in self.outcomes or self.outcomes[u].admitted)]
+        why = start_conflict(self.requests[uid].request, earlier, self.params)
+        return None if why is None else ("conflict", why)
 
     def _on_sync(self, msg: P.Sync) -> None:
         now = self.clock()

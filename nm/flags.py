@@ -17,6 +17,9 @@ def add_nm_args(p: argparse.ArgumentParser) -> None:
     """``atm4d nm``: the Network Manager process."""
     add_params_args(p, scenario_positional=False)
     add_planning_args(p)
+    p.add_argument("--registry", default=None, metavar="FILE.json",
+                   help="the registered vehicles ({uav id: vehicle fields or null}, in rank order); default: "
+                        "the --scenario's UAVs. Only registered ids are served, each with its registered vehicle")
     p.add_argument("--expect", type=int, default=None, metavar="N",
                    help="number of requests to expect: the first batch closes when they are in, and the NM "
                         "finishes once all are decided (default: serve until stopped)")

@@ -29,8 +29,18 @@ from atm4d.common.process.contract import (entry_point, NM_FAILED, NM_OK, NM_REA
 log = logging.getLogger("atm4d.nm")
 
 
-def load_params(args: argparse.Namespace) -> tuple[Any, int]:
-    """Params (and the seed) from ``--scenario`` or ``--params``, with ``--set``/``--time-limit``."""
+def load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
+    """Params, the seed and the registry (None without one) from ``--scenario`` or ``--params``,
+    with ``--set``/``--time-limit``; ``--registry FILE`` replaces the scenario's registry."""
+    params, seed, registry = _load_params(args)
+    if getattr(args, "registry", None):
+        from atm4d.common.registry import load_registry
+
+        registry = load_registry(args.registry, params.vehicle)
+    return params, seed, registry
+
+
+def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
     from atm4d.common.params import Params
     from atm4d.scenarios.overrides import overrides_from_args
 
@@ -43,8 +53,10 @@ def load_params(args: argparse.Namespace) -> tuple[Any, int]:
     if scenario:
         from atm4d.scenarios.loader import load_scenario
 
+        from atm4d.common.registry import Registry
+
         sc = load_scenario(scenario, seed=seed, overrides=overrides)
-        return sc.params, sc.seed
+        return sc.params, sc.seed, Registry.from_requests(sc.requests, sc.params.vehicle)
     params = Params()
     if params_file:
         try:
@@ -56,7 +68,7 @@ def load_params(args: argparse.Namespace) -> tuple[Any, int]:
         from atm4d.scenarios.overrides import apply_overrides
 
         params = apply_overrides(params, overrides)
-    return params, 0 if seed is None else int(seed)
+    return params, 0 if seed is None else int(seed), None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,11 +78,12 @@ def run(args: argparse.Namespace) -> int:
     from atm4d.common.wire.zenoh_transport import ZenohTransport, config_from_args
     from atm4d.nm.core import NmConfig, NmCore
 
-    params, seed = load_params(args)
+    params, seed, registry = load_params(args)
     cfg = NmConfig(params, mode=args.mode, order=args.order, seed=seed, variant=args.variant,
                    polyhedron=args.polyhedron, formulation=args.formulation, expect=args.expect,
                    window_s=args.window, collect_timeout_s=args.collect_timeout,
-                   grant_timeout_s=args.grant_timeout, on_deadline=args.on_deadline)
+                   grant_timeout_s=args.grant_timeout, on_deadline=args.on_deadline,
+                   registry=registry, index_hint=not args.auth_file)  # secure: a UAV's index is never trusted
     zcfg = config_from_args(args, role="nm")
     stop = threading.Event()
     reason = {"why": ""}

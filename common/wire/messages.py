@@ -101,6 +101,9 @@ REJECT_CODES = (
     "bad_request",  # a request with impossible content (out of the airspace, ...)
     "error",  # solver error or internal failure
     "shutdown",  # the NM stopped before deciding
+    "conflict",  # a start within d_min of the start of a request that arrived first
+    "unregistered",  # the uav id is not in the NM's registry
+    "rate_limit",  # over a per-id or the global rate limit (non-final)
 )
 
 PHASES = ("collecting", "planning", "done")

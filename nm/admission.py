@@ -1,0 +1,53 @@
+"""What the NM makes of a request before it queues it: the request as the NM will plan it
+(registered vehicle, the NM's own rank) and the conflicts that refuse it.
+
+Nothing a UAV says about itself is taken on trust: its vehicle must be the registered one (the
+NM then uses the registry's copy), its self-declared ``index`` is at most a hint (ignored when
+the NM has a registry, whose order is the rank, or when hints are off), and a start within
+d_min of the start of a request that arrived first is a conflict: the first request wins.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Iterable
+
+from atm4d.common.params import Params
+from atm4d.common.registry import Registry
+from atm4d.common.types import UavRequest
+from atm4d.common.wire import protocol as P
+
+
+def normalize_request(msg: P.Request, params: Params, registry: Registry | None,
+                      index_hint: bool) -> tuple[P.Request, tuple[str, str] | None]:
+    """The request as the NM records it, and a ``(code, reason)`` refusal or None.
+
+    With a registry the id must be registered and the declared vehicle (None = the run's
+    default) must equal the registered one; the recorded request carries the registered vehicle
+    and the registry rank as its ``index``. Without one, ``index`` survives only as a hint
+    (``index_hint``).
+    """
+    if registry is None:
+        return (msg if index_hint else dataclasses.replace(msg, index=None)), None
+    if msg.uav_id not in registry:
+        return msg, ("unregistered", f"unregistered: {msg.uav_id} is not a registered uav id")
+    why = registry.mismatch(msg.uav_id, msg.vehicle, params.vehicle)
+    if why:
+        return msg, ("bad_request", f"bad_request: {why}")
+    return dataclasses.replace(msg, vehicle=registry.vehicle(msg.uav_id), index=registry.rank(msg.uav_id)), None
+
+
+def start_conflict(req: UavRequest, earlier: Iterable[UavRequest], params: Params) -> str | None:
+    """The reason ``req`` conflicts with a request that arrived before it (None if it does not):
+    every plan starts at step 0 of the common clock, so two starts closer than
+    d_min = d_i + d_j + s can never both be admitted; the first request wins."""
+    mine = req.vehicle or params.vehicle
+    for other in earlier:
+        theirs = other.vehicle or params.vehicle
+        d_min = mine.chassis_radius_m + theirs.chassis_radius_m + params.safety.separation_m
+        dist = math.dist(req.start_state[:3], other.start_state[:3])
+        if dist < d_min:
+            return (f"conflict: start {dist:.3g} m from the start of {other.uav_id}, whose request arrived first "
+                    f"(d_min {d_min:g} m); the first request wins")
+    return None

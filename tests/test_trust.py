@@ -1,0 +1,127 @@
+"""Issue 15, in memory: the NM trusts nothing a UAV says about itself (registered vehicles,
+NM-assigned order, start conflicts, escaped logs, prompt refusals), agents trust only what the NM
+signed and what starts where they are, and a flood is bounded."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from atm4d.common.params import Vehicle
+from atm4d.common.planning.planner import plan_distributed
+from atm4d.common.planning.run import run_scenario
+from atm4d.common.registry import Registry
+from atm4d.common.types import UavRequest
+from atm4d.common.validator import validate_run
+from atm4d.common.wire import protocol as P
+from conftest import PARAMS, REQS, Driver
+
+A, B, C = REQS
+REGISTRY = Registry.from_requests(REQS, PARAMS.vehicle)
+GREEDY = Vehicle(u_max_n=1000.0, du_max_n=1000.0, v_max_m_s=1000.0, sigma_alpha_m_s2=(0.0, 0.0, 0.0))
+
+
+# ------------------------------------------------------------------ 1. registered vehicles
+
+
+def test_a_request_declaring_another_vehicle_is_refused_with_a_reason() -> None:
+    d = Driver(expect=1, registry=REGISTRY)
+    d.request(dataclasses.replace(A, vehicle=GREEDY), index=0)
+    (rej,) = d.rejects("a")
+    assert rej.final and rej.code == "bad_request"
+    assert "registered vehicle of a" in rej.reason and "u_max_n 1000.0" in rej.reason
+    assert not d.spy.of(P.Grant)
+
+
+def test_unregistered_ids_are_refused_and_do_not_count_for_expect() -> None:
+    d = Driver(expect=1, registry=REGISTRY)
+    for i in range(5):
+        d.request(UavRequest(f"fake{i}", A.start_state, A.target_m), index=0)
+    assert [r.code for r in d.spy.of(P.Reject)] == ["unregistered"] * 5
+    assert all(not r.final for r in d.spy.of(P.Reject))
+    assert d.nm.requests == {} and not d.spy.of(P.Grant)  # no state, the batch is still open
+    d.request(A, index=0)
+    assert d.last_grant().uav_id == "a"
+
+
+def test_the_nm_plans_and_commits_with_the_registered_vehicle() -> None:
+    heavy = dataclasses.replace(PARAMS.vehicle, chassis_radius_m=0.5, mass_kg=4.0)
+    reg = Registry(("a",), (heavy,))
+    d = Driver(expect=1, registry=reg)
+    d.request(A, index=0)  # vehicle None = the default vehicle, which is not a's registered one
+    assert d.rejects("a")[0].code == "bad_request"
+    d = Driver(expect=1, registry=reg)
+    mine = dataclasses.replace(A, vehicle=heavy)
+    d.request(mine, index=0)
+    g = d.last_grant()
+    res = plan_distributed(mine, list(g.committed), g.params)
+    d.submit("a", g.turn, res)
+    (commit,) = d.spy.of(P.Commit)
+    assert commit.plans[0].vehicle == heavy
+    run = d.nm.result()
+    assert run.outcomes[0].request.vehicle == heavy  # what the plan file records
+    assert validate_run(run, registry=reg) == []
+
+
+def test_validate_with_a_registry_refuses_self_declared_vehicles() -> None:
+    run = run_scenario([dataclasses.replace(A, vehicle=GREEDY)], PARAMS, mode="distributed")
+    assert run.outcomes[0].admitted
+    assert validate_run(run) == []  # consistent with itself...
+    kinds = {v.kind for v in validate_run(run, registry=REGISTRY)}
+    assert kinds == {"registry"}  # ...but not the registered vehicle
+    other = Registry(("b",), (PARAMS.vehicle,))
+    assert "not a registered uav id" in str(validate_run(run, registry=other)[0])
+
+
+# ------------------------------------------------------------------ 2. NM-assigned order
+
+
+def _first_grant(d: Driver) -> str:
+    return d.spy.of(P.Grant)[0].uav_id
+
+
+def test_a_self_declared_index_does_not_jump_the_queue() -> None:
+    d = Driver(expect=2, registry=REGISTRY)
+    d.request(B, index=5)
+    d.request(A, index=0)
+    assert _first_grant(d) == "a"  # the registry's rank
+    d = Driver(expect=2, registry=REGISTRY)
+    d.request(A, index=7)
+    d.request(B, index=0)  # claims to be first: ignored
+    assert _first_grant(d) == "a"
+    d = Driver(expect=2, index_hint=False)  # no registry, hints off (secure mode): arrival
+    d.request(B, index=9)
+    d.request(A, index=0)
+    assert _first_grant(d) == "b"
+
+
+def test_start_squatting_is_a_conflict_the_first_request_wins() -> None:
+    squat = UavRequest("rjump", (A.start_state[0] - 0.8, *A.start_state[1:]), (0.0, 0.0, 0.0))
+    reg = Registry.from_requests([*REQS, squat], PARAMS.vehicle)
+    d = Driver(expect=2, registry=reg)
+    d.request(A, index=1)
+    d.request(squat, index=0)
+    (rej,) = d.rejects("rjump")
+    assert rej.final and rej.code == "conflict" and "of a, whose request arrived first" in rej.reason
+    assert _first_grant(d) == "a"
+    d = Driver(expect=2, registry=reg)
+    d.request(squat, index=0)
+    d.request(A, index=0)
+    (rej,) = d.rejects("a")  # stated rule, told at once, not a planner failure after the squatter's turn
+    assert rej.code == "conflict" and "the first request wins" in rej.reason
+    assert not d.spy.of(P.Commit)
+
+
+def test_atm4d_validate_checks_the_scenarios_registry(tmp_path, capsys) -> None:
+    from atm4d.cli import main
+    from atm4d.common.outputs.planfile import write_plan_file
+    from atm4d.scenarios.loader import load_scenario
+
+    sc = load_scenario("toy_6_2")
+    first = dataclasses.replace(sc.requests[0], vehicle=GREEDY)
+    write_plan_file(run_scenario([first], sc.params, mode="distributed"), tmp_path / "p.json")
+    assert main(["validate", str(tmp_path / "p.json")]) == 0
+    assert main(["validate", "--scenario", "toy_6_2", str(tmp_path / "p.json")]) == 1
+    assert "vehicle differs from the registered vehicle of uav1" in capsys.readouterr().out
