@@ -455,7 +455,7 @@ class NmCore:
                                f"committed set is at {self.version}", turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s)
         elif not msg.status.has_plan:
-            reason = msg.status.value + (f": {msg.message}" if msg.message else "")
+            reason = msg.status.value + (f": {P.clean_text(msg.message)}" if msg.message else "")  # network text
             self._reject_final(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s)
         else:

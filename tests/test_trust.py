@@ -125,3 +125,37 @@ def test_atm4d_validate_checks_the_scenarios_registry(tmp_path, capsys) -> None:
     assert main(["validate", str(tmp_path / "p.json")]) == 0
     assert main(["validate", "--scenario", "toy_6_2", str(tmp_path / "p.json")]) == 1
     assert "vehicle differs from the registered vehicle of uav1" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------ 3. log injection
+
+
+def test_network_text_cannot_forge_log_lines() -> None:
+    import io
+    import logging
+
+    from atm4d.common.process.contract import OneLineFormatter
+    from atm4d.common.types import SolveResult, SolveStatus
+
+    out = io.StringIO()
+    handler = logging.StreamHandler(out)
+    handler.setFormatter(OneLineFormatter("%(name)s %(levelname)s %(message)s"))
+    logger = logging.getLogger("atm4d")
+    old_level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    forged = "no plan\n12:00:00.000 nm INFO committed uav9 as version 99\r\x1b[2J" + "x" * 5000
+    try:
+        d = Driver(expect=1)
+        d.request(A, index=0)
+        d.submit("a", d.last_grant().turn, SolveResult(SolveStatus.INFEASIBLE, message=forged[:1024]))
+        logging.getLogger("atm4d.nm").info("direct: %s", forged)  # even a line that forgot to clean
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(old_level)
+    lines = out.getvalue().splitlines()
+    assert any("rejected a: infeasible: no plan\\n12:00:00.000" in ln for ln in lines)
+    assert not any(ln.startswith("12:00:00.000") for ln in lines)
+    assert all("\x1b" not in ln and "\r" not in ln for ln in lines)
+    (rej,) = d.rejects("a")
+    assert "\n" not in rej.reason and len(rej.reason) <= 220

@@ -386,10 +386,11 @@ class AgentCore:
     def _on_reject(self, r: P.Reject) -> None:
         if self.state in ("flying", "done"):
             return
+        reason = P.clean_text(r.reason, P.MAX_REASON_LEN)  # network text: one line, bounded
         if r.final:
-            self._finish("rejected", f"{r.code}: {r.reason}" if not r.reason.startswith(r.code) else r.reason)
+            self._finish("rejected", f"{r.code}: {reason}" if not reason.startswith(r.code) else reason)
             return
-        log.warning("%s: NM refused a message (%s): %s", self.uav_id, r.code, r.reason)
+        log.warning("%s: NM refused a message (%s): %s", self.uav_id, r.code, reason)
         if r.code == "deadline" and r.turn == self._turn:
             self._set_state("requested")  # re-queued: wait for a new grant
             self._submission = None

@@ -15,7 +15,7 @@ Both sides import this module: the processes to write what the launcher reads, t
   :data:`NM_SUMMARY` or :data:`AGENT_SUMMARY` (:func:`print_summary`, :func:`read_summary`);
 * **logging**: on stderr, one format (:func:`setup_logging`), which the launcher forwards.
 
-Standard library only.
+Standard library only (and :func:`atm4d.common.wire.counters.clean_text`, itself standard library only).
 """
 
 from __future__ import annotations
@@ -52,11 +52,25 @@ def command(python: str, module: str, argv: Sequence[str]) -> list[str]:
     return [python, "-m", module, *argv]
 
 
+class OneLineFormatter(logging.Formatter):
+    """Every message on one line: control characters escaped (a newline that came from the
+    network can never start a forged line); tracebacks are kept as they are."""
+
+    def formatMessage(self, record: logging.LogRecord) -> str:
+        from atm4d.common.wire.counters import clean_text
+
+        record.message = clean_text(record.message, 4096)
+        return super().formatMessage(record)
+
+
 def setup_logging(verbose: int, name: str) -> None:
-    """Log records of ``atm4d.*`` on stderr as ``HH:MM:SS.mmm NAME LEVEL message``."""
+    """Log records of ``atm4d.*`` on stderr as ``HH:MM:SS.mmm NAME LEVEL message`` (one line each:
+    :class:`OneLineFormatter`)."""
     level = logging.DEBUG if verbose > 0 else logging.INFO
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format=f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s", datefmt="%H:%M:%S")
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(OneLineFormatter(f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s",
+                                          datefmt="%H:%M:%S"))
+    logging.basicConfig(level=level, handlers=[handler])
     logging.getLogger("atm4d").setLevel(level)
 
 

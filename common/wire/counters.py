@@ -10,6 +10,20 @@ from typing import Any
 from atm4d.common.errors import PROTOCOL_CODES
 
 
+#: how much of one string from the network a log line or a reason shows
+MAX_LOGGED_CHARS = 200
+
+
+def clean_text(text: object, max_len: int = MAX_LOGGED_CHARS) -> str:
+    """A string from the network made safe to log: every control character (newline, carriage
+    return, escape, ...) and every non-printable one written as its escape (``\\n``, ``\\x1b``), so
+    a line can never be forged, then cut to ``max_len`` characters (with ``...``)."""
+    s = str(text)
+    if not s.isprintable():
+        s = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in s)
+    return s if len(s) <= max_len else s[:max_len - 3] + "..."
+
+
 def classify_rejection(exc: BaseException | str) -> str:
     """The class of a refusal, for counters: the ``code`` of a
     :class:`~atm4d.common.errors.ProtocolError` (one of ``PROTOCOL_CODES``); ``"bad_field"``
@@ -39,8 +53,8 @@ class RejectionLog:
         cls = cls or classify_rejection(reason)
         self.counters.count_dropped(dropped_as)
         n = self.counters.count_rejected(cls)
-        text = str(reason)[:300]
-        args = (self.who, cls, str(key)[:100], payload_len, text)
+        text = clean_text(reason, 300)
+        args = (self.who, cls, clean_text(key, 100), payload_len, text)
         if n <= self.burst:
             self.log.warning("%srefused a message (%s) on %s (%d bytes): %s", *args)
             if n == self.burst:
