@@ -26,6 +26,8 @@ PROTOCOL_CODES = (
     "unregistered",  # a UAV id the NM's registry does not hold
     "rate_limit",  # over a per-id or the global rate limit
     "overload",  # the NM's bounded input queue was full
+    "stale",  # a commit older than the version the agent holds
+    "wrong_start",  # a committed plan for this UAV that does not start at its own current state
 )
 
 

@@ -159,3 +159,61 @@ def test_network_text_cannot_forge_log_lines() -> None:
     assert all("\x1b" not in ln and "\r" not in ln for ln in lines)
     (rej,) = d.rejects("a")
     assert "\n" not in rej.reason and len(rej.reason) <= 220
+
+
+# ------------------------------------------------------------------ 4. agents check commits
+
+
+class _FakeNm:
+    """An NM stand-in on the bus that publishes exactly what a test tells it to."""
+
+    def __init__(self, bus) -> None:
+        self.t = bus.transport("nm")
+        self.token = self.t.declare_token(P.KEY_NM_ALIVE)
+        self.seq = 0
+
+    def commit(self, version: int, plans, kind: str = "delta", count: int | None = None) -> None:
+        self.seq += 1
+        self.t.publish(P.KEY_COMMIT, self.encode(P.Commit(self.seq, version, kind, tuple(plans),
+                                                          count if count is not None else len(plans))))
+
+    def encode(self, msg) -> bytes:
+        return P.encode(msg)
+
+
+def _agent(bus, req, **kw):
+    import threading
+
+    from atm4d.uav_agent.core import AgentCore
+
+    core = AgentCore(bus.transport(req.uav_id), req, seed=1, params=PARAMS, fly=False, **kw)
+    out: dict = {}
+    th = threading.Thread(target=lambda: out.setdefault("res", core.run(timeout_s=3.0)), daemon=True)
+    th.start()
+    return core, th, out
+
+
+def _plan_of(req):
+    return plan_distributed(req, [], PARAMS).plans[0]
+
+
+def test_an_agent_refuses_a_commit_for_another_start_and_an_older_version() -> None:
+    import time
+
+    from atm4d.common.wire.transport import InMemoryBus
+
+    bus = InMemoryBus()
+    nm = _FakeNm(bus)
+    core, th, out = _agent(bus, A)
+    time.sleep(0.2)
+    squatter = UavRequest("a", (0.0, 0.0, 3.0, 0, 0, 0), A.target_m)
+    nm.commit(1, [_plan_of(squatter)])  # "a"'s plan, from where the squatter is
+    nm.commit(3, [_plan_of(B)], count=3)  # the agent now holds version 3
+    nm.commit(2, [_plan_of(A)], count=2)  # its own plan, but older than what it holds (a replay)
+    time.sleep(0.3)
+    assert core.state == "requested"
+    assert core.counters.rejected == {"wrong_start": 1, "stale": 1}
+    nm.commit(3, [_plan_of(B), _plan_of(A)], kind="full")  # the set it asked for (sync)
+    th.join(5)
+    assert out["res"].status == "admitted"
+    np.testing.assert_array_equal(out["res"].plan.start_state, A.start_state)

@@ -396,13 +396,35 @@ class AgentCore:
             self._submission = None
             self._next_submit_at = math.inf
 
+    def _commit_problem(self, c: P.Commit, mine: UavPlan | None) -> tuple[str, str] | None:
+        """Why a commit holding a plan for this UAV cannot be flown: older than the version held
+        (a replay), or a plan that does not start at this UAV's own state (another's plan)."""
+        if mine is None:
+            return None
+        if c.version < self._version:
+            return "stale", f"commit version {c.version} is older than the version {self._version} held"
+        start = np.asarray(self.request.start_state, dtype=float)
+        if not (np.allclose(mine.start_state, start, rtol=0, atol=1e-6)
+                and np.allclose(mine.mean_states[0], start, rtol=0, atol=1e-6)):
+            return "wrong_start", (f"committed plan starts at {np.round(mine.mean_states[0][:3], 3).tolist()}, "
+                                   f"this UAV is at {np.round(start[:3], 3).tolist()}")
+        return None
+
     def _on_commit(self, c: P.Commit) -> None:
+        mine = next((p for p in c.plans if p.uav_id == self.uav_id), None)
+        problem = self._commit_problem(c, mine) if self.state not in ("flying", "done") else None
+        if problem is not None:
+            self.rejections.reject(P.KEY_COMMIT, 0, problem[1], dropped_as=problem[0], cls=problem[0])
+            if problem[0] == "stale":  # ours may be in a newer set we have not seen whole: ask for it
+                self._seq += 1
+                self._publish(P.key("sync", self.uav_id), P.encode(P.Sync(self.uav_id, self._seq, self._version)),
+                              "sync")
+            return
         if c.kind == "delta" and c.version > self._version + 1 and self.state not in ("flying", "done"):
             self._seq += 1  # we missed a version: ask for the full set
             self._publish(P.key("sync", self.uav_id), P.encode(P.Sync(self.uav_id, self._seq, self._version)), "sync")
         if c.kind == "full" or c.version > self._version:
             self._version = max(self._version, c.version)
-        mine = next((p for p in c.plans if p.uav_id == self.uav_id), None)
         if mine is None or self.state in ("flying", "done"):
             return
         if self._submitted_plan is not None:
