@@ -291,6 +291,7 @@ class NmCore:
 
     def handle_data(self, key: str, payload: bytes) -> None:
         """Decode and dispatch one message (public for tests that drive the machine directly)."""
+        channel = key_id = ""
         try:
             channel, key_id = P.parse_key(key)
             expected = {"req": "request", "plan": "submission", "sync": "sync"}.get(channel)
@@ -299,6 +300,8 @@ class NmCore:
             msg = P.decode(payload, expect=expected)
         except ProtocolError as exc:
             self.rejections.reject(key, len(payload), exc)
+            if channel == "plan":
+                self._on_bad_submission(key_id, payload, exc)
             return
         self.stats.counters.count_received(type(msg).__name__.lower(), len(payload))
         if getattr(msg, "uav_id", key_id) != key_id:
@@ -313,6 +316,25 @@ class NmCore:
             self._on_submission(msg)
         elif isinstance(msg, P.Sync):
             self._on_sync(msg)
+
+    def _on_bad_submission(self, uid: str, payload: bytes, exc: ProtocolError) -> None:
+        """A submission for the open turn that the codec refuses (NaN controls, bad shapes, ...)
+        ends that turn at once with the reason, instead of leaving it open until its deadline."""
+        h = self.holder
+        if h is None or h.uav_id != uid:
+            return
+        try:
+            head = P.unpack(payload)
+        except ProtocolError:
+            return  # not even a message: nothing says it is this turn's submission
+        turn, seq = head.get("turn"), head.get("seq")
+        if head.get("type") != "submission" or head.get("uav_id") != uid or type(turn) is not int or turn != h.turn:
+            return
+        self.holder = None
+        self._reject_final(uid, "invalid_plan", f"invalid_plan: undecodable submission: {P.clean_text(exc)}",
+                           turn=turn, ref_seq=seq if type(seq) is int and 0 <= seq <= P.MAX_SEQ else 0)
+        self._grant_next()
+        self._maybe_done()
 
     def handle_liveliness(self, key: str, alive: bool) -> None:
         try:

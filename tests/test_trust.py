@@ -13,7 +13,7 @@ from atm4d.common.params import Vehicle
 from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.run import run_scenario
 from atm4d.common.registry import Registry
-from atm4d.common.types import UavRequest
+from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.validator import validate_run
 from atm4d.common.wire import protocol as P
 from conftest import PARAMS, REQS, Driver
@@ -217,3 +217,24 @@ def test_an_agent_refuses_a_commit_for_another_start_and_an_older_version() -> N
     th.join(5)
     assert out["res"].status == "admitted"
     np.testing.assert_array_equal(out["res"].plan.start_state, A.start_state)
+
+
+# ------------------------------------------------------------------ 5. prompt refusal
+
+
+def test_a_nan_submission_is_rejected_at_once_with_its_reason() -> None:
+    d = Driver(expect=2)
+    d.request(A, index=0)
+    d.request(B, index=1)
+    g = d.last_grant()
+    p = plan_distributed(A, [], PARAMS).plans[0]
+    bad = p.controls_n.copy()
+    bad[3, 1] = np.nan
+    d.seq += 1
+    d.raw(P.key("plan", "a"), P.encode(P.Submission("a", d.seq, g.turn, 0, SolveStatus.OPTIMAL, bad, p.mean_states,
+                                                   p.radii_m, p.arrival_step)))
+    (rej,) = d.rejects("a")
+    assert rej.final and rej.code == "invalid_plan" and "non-finite" in rej.reason and rej.turn == g.turn
+    assert d.last_grant().uav_id == "b"  # the next turn is open at once, not after a deadline
+    d.raw(P.key("plan", "b"), b"\xc1garbage")  # not a message at all: counted and dropped, the turn stays
+    assert d.rejects("b") == [] and d.nm.holder.uav_id == "b"

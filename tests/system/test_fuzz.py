@@ -40,7 +40,10 @@ def test_fuzzed_live_swarm_keeps_serving_and_finishes_correctly(tmp_path: Path) 
     th.start()
     rng = random.Random(20240601)
     seeds = corpus(ids[0]) + corpus(ids[1]) + corpus("fz1")
-    nm_eps = {ch: [f"atm4d/{ch}/{u}" for u in ids + ["fz1", "x" * 65]] for ch in ("req", "plan", "sync")}
+    nm_eps = {ch: [f"atm4d/{ch}/{u}" for u in ids + ["fz1", "x" * 65]] for ch in ("req", "sync")}
+    # a malformed submission on the key of the UAV holding the turn ends that turn at once (issue 15,
+    # tests/test_trust.py), so the NM's plan keys are fuzzed under ids that hold no turn
+    nm_eps["plan"] = [f"atm4d/plan/{u}" for u in ["fz1", "fz2", "x" * 65]]
     agent_eps = {(u, ch): [f"atm4d/{ch}/{u}"] for u in ids for ch in ("grant", "ack", "reject")}
     batches: list[tuple[str, list[tuple[str, bytes]]]] = []
     skipped = 0
