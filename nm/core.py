@@ -42,6 +42,7 @@ from typing import Any, Callable, Sequence
 
 from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError, ProtocolError
+from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
 
@@ -66,8 +67,9 @@ class NmCore:
                  clock: Callable[[], float] = time.monotonic,
                  batch_solver: Callable[..., list[UavOutcome]] | None = None,
                  journal: Any = None, after_journal_commit: Callable[[int], None] | None = None,
-                 recover_grace_s: float = 5.0) -> None:
+                 recover_grace_s: float = 5.0, signer: NmSigner | None = None) -> None:
         self.t = transport
+        self.signer = signer or NmSigner.generate()  # signs everything the NM publishes (signing.py)
         self.journal = journal  # atm4d.nm.journal.Journal or None
         self._after_journal_commit = after_journal_commit  # fault testing: called between write and broadcast
         self.recover_grace_s = float(recover_grace_s)
@@ -222,7 +224,7 @@ class NmCore:
         return self._seq
 
     def _send(self, key: str, msg: P.Message, remember_for: str | None = None) -> bytes:
-        data = P.encode(msg)
+        data = self.signer.sign(key, P.encode(msg))
         try:
             self.t.publish(key, data)
         except Exception as exc:
@@ -537,6 +539,7 @@ class NmCore:
         self.version = version
         self.committed.extend(plans)
         self.commit_times.extend(times)
+        data = self.signer.sign(P.KEY_COMMIT, data)  # journaled as the plain body, broadcast signed
         try:
             self.t.publish(P.KEY_COMMIT, data)
         except Exception as exc:

@@ -20,6 +20,10 @@ def add_nm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--registry", default=None, metavar="FILE.json",
                    help="the registered vehicles ({uav id: vehicle fields or null}, in rank order); default: "
                         "the --scenario's UAVs. Only registered ids are served, each with its registered vehicle")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="the NM's Ed25519 signing key (PEM); made (0600, public half in FILE.pub) if missing. "
+                        "Agents take only messages this key signed (`atm4d agent --nm-key FILE.pub`). Default: a "
+                        "key made for this run, its public half written to the --ready-file")
     p.add_argument("--expect", type=int, default=None, metavar="N",
                    help="number of requests to expect: the first batch closes when they are in, and the NM "
                         "finishes once all are decided (default: serve until stopped)")

@@ -84,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
                    window_s=args.window, collect_timeout_s=args.collect_timeout,
                    grant_timeout_s=args.grant_timeout, on_deadline=args.on_deadline,
                    registry=registry, index_hint=not args.auth_file)  # secure: a UAV's index is never trusted
+    from atm4d.common.wire.signing import NmSigner
+
+    signer = NmSigner.load_or_create(args.signing_key) if args.signing_key else NmSigner.generate()
     zcfg = config_from_args(args, role="nm")
     stop = threading.Event()
     reason = {"why": ""}
@@ -131,12 +134,13 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("fault testing: SIGKILL after journaling version %d, before its broadcast", version)
                 os.kill(os.getpid(), signal.SIGKILL)
 
-    nm = NmCore(transport, cfg, records=records, journal=journal, after_journal_commit=after_write)
+    nm = NmCore(transport, cfg, records=records, journal=journal, after_journal_commit=after_write, signer=signer)
     try:
         nm.start()  # a journal of another configuration raises ConfigError (exit 2)
         if args.ready_file:
             write_json_atomic(args.ready_file, {"pid": os.getpid(), "listen": list(args.listen),
-                                                 "connect": list(args.connect), "mode": cfg.mode})
+                                                 "connect": list(args.connect), "mode": cfg.mode,
+                                                 "public_key_pem": signer.verifier().pem().decode("ascii")})
         print(NM_READY, flush=True)
         while not stop.is_set() and not nm.done.is_set():
             stop.wait(0.1)

@@ -15,11 +15,17 @@ import pytest
 from atm4d.common.params import Params
 from atm4d.common.types import SolveResult, SolveStatus, UavRequest
 from atm4d.common.wire import protocol as P
+from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.nm.core import NmConfig, NmCore
 from atm4d.uav_agent.core import AgentCore
 
 # ------------------------------------------------------------------ an in-memory airspace
+
+# The NM's signing key of the in-memory tests (NmCore(signer=SIGNER)) and its public half, which
+# every AgentCore needs: agents take signed NM messages only.
+SIGNER = NmSigner.generate()
+NM_KEY = SIGNER.verifier()
 
 PARAMS = Params().replace(airspace={"edge_m": 40.0})
 # Three lanes far enough apart for the late-horizon safety radii (~12 m): fast solves.
@@ -56,7 +62,7 @@ def start_agents(bus, reqs, params=PARAMS, **kw) -> tuple[dict, list[threading.T
     threads = []
     for i, r in enumerate(reqs):
         t = bus.transport(r.uav_id)
-        core = AgentCore(t, r, index=i, seed=7, params=params, **kw)
+        core = AgentCore(t, r, index=i, seed=7, params=params, **{"nm_key": NM_KEY, **kw})
 
         def body(core=core, t=t) -> None:
             try:
@@ -85,7 +91,7 @@ class Driver:
     def __init__(self, expect: int, **cfg) -> None:
         self.bus = InMemoryBus()
         self.spy = Spy(self.bus)
-        self.nm = NmCore(self.bus.transport("nm"), NmConfig(PARAMS, expect=expect, **cfg))
+        self.nm = NmCore(self.bus.transport("nm"), NmConfig(PARAMS, expect=expect, **cfg), signer=SIGNER)
         self.seq = 0
 
     def send(self, kind: str, uav_id: str, msg) -> None:

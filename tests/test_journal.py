@@ -16,7 +16,7 @@ from atm4d.common.wire.transport import InMemoryBus, TransportWrapper
 from atm4d.common.validator import validate_run
 from atm4d.nm.core import NmConfig, NmCore
 from atm4d.nm.journal import Journal, read_journal
-from conftest import PARAMS, REQS, Spy, same_run
+from conftest import PARAMS, REQS, Spy, same_run, NM_KEY, SIGNER
 from atm4d.uav_agent.core import AgentCore
 
 
@@ -50,7 +50,7 @@ def run_agents(bus, reqs, **kw):
     for i, r in enumerate(reqs):
         t = bus.transport(r.uav_id)
         core = AgentCore(t, r, index=i, params=PARAMS, fly=False, request_retry_s=0.3, max_retry_s=1.0,
-                         submit_retry_s=0.5, **kw)
+                         submit_retry_s=0.5, **kw, nm_key=NM_KEY)
 
         def body(core=core, t=t):
             try:
@@ -68,7 +68,7 @@ def test_wal_mode_and_every_commit_on_disk_before_its_broadcast(tmp_path) -> Non
     path = tmp_path / "j.sqlite"
     bus = InMemoryBus()
     nm_t = DiskCheck(bus.transport("nm"), path)
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3), journal=Journal(path))
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3), journal=Journal(path), signer=SIGNER)
     try:
         nm.start()
         results, threads = run_agents(bus, REQS)
@@ -108,7 +108,7 @@ def test_crash_between_journal_write_and_broadcast_loses_nothing(tmp_path) -> No
         if version == 1:
             raise _Crash()  # kills the NM loop thread, like SIGKILL kills the process
 
-    nm1 = NmCore(nm1_t, NmConfig(PARAMS, expect=3), journal=Journal(path), after_journal_commit=crash)
+    nm1 = NmCore(nm1_t, NmConfig(PARAMS, expect=3), journal=Journal(path), after_journal_commit=crash, signer=SIGNER)
     nm2 = None
     try:
         nm1.start()
@@ -122,7 +122,7 @@ def test_crash_between_journal_write_and_broadcast_loses_nothing(tmp_path) -> No
         nm1.journal.close()
         time.sleep(0.2)
         nm2_t = bus.transport("nm2")
-        nm2 = NmCore(nm2_t, NmConfig(PARAMS, expect=3), journal=Journal(path))
+        nm2 = NmCore(nm2_t, NmConfig(PARAMS, expect=3), journal=Journal(path), signer=SIGNER)
         nm2.start()
         assert nm2.recovered["version"] == 1 and nm2.recovered["commits"] == 1
         for th in threads:
@@ -154,7 +154,7 @@ def test_recovery_restores_decisions_queue_and_open_turn(tmp_path) -> None:
     path = tmp_path / "j.sqlite"
     bus = InMemoryBus()
     cfg = NmConfig(PARAMS, expect=3)
-    nm = NmCore(bus.transport("nm"), cfg, journal=Journal(path))
+    nm = NmCore(bus.transport("nm"), cfg, journal=Journal(path), signer=SIGNER)
     a, b = REQS[0], REQS[1]
     nm.handle_data("atm4d/req/e", P.encode(P.Request("e", 1, (0, 0, 0, 0, 0, 0), (5, 5, 5), earliest_step=2,
                                                      index=2)))
@@ -166,7 +166,7 @@ def test_recovery_restores_decisions_queue_and_open_turn(tmp_path) -> None:
     nm.journal.close()
 
     spy = Spy(bus)
-    nm2 = NmCore(bus.transport("nm2"), cfg, journal=Journal(path))
+    nm2 = NmCore(bus.transport("nm2"), cfg, journal=Journal(path), signer=SIGNER)
     nm2.recover(nm2.journal.load())
     assert nm2.holder.uav_id == "a" and nm2.holder.turn == 1 and nm2.queue == ["b"]
     assert set(nm2.requests) == {"a", "b", "e"} and not nm2.outcomes["e"].admitted
@@ -189,12 +189,12 @@ def test_recovery_restores_decisions_queue_and_open_turn(tmp_path) -> None:
 def test_journal_of_another_configuration_is_refused(tmp_path) -> None:
     path = tmp_path / "j.sqlite"
     bus = InMemoryBus()
-    nm = NmCore(bus.transport("nm"), NmConfig(PARAMS, expect=3), journal=Journal(path))
+    nm = NmCore(bus.transport("nm"), NmConfig(PARAMS, expect=3), journal=Journal(path), signer=SIGNER)
     nm.start()
     nm.stop()
     nm.t.close()
     nm.journal.close()
-    other = NmCore(bus.transport("nm2"), NmConfig(PARAMS, expect=4), journal=Journal(path))
+    other = NmCore(bus.transport("nm2"), NmConfig(PARAMS, expect=4), journal=Journal(path), signer=SIGNER)
     with pytest.raises(ConfigError, match="expect"):
         other.start()
     other.stop()

@@ -16,7 +16,7 @@ from atm4d.common.wire.transport import InMemoryBus
 from atm4d.common.types import SolveResult, SolveStatus, UavRequest
 from atm4d.nm.core import NmConfig, NmCore
 from atm4d.uav_agent.core import EXIT_ERROR, EXIT_OK, EXIT_REJECTED, AgentCore, noise_rng, simulate_flight
-from conftest import PARAMS, REQS, Driver, Spy, same_run, shifted, start_agents
+from conftest import PARAMS, REQS, Driver, Spy, same_run, shifted, start_agents, NM_KEY, SIGNER
 
 @pytest.fixture(scope="module")
 def reference():
@@ -27,7 +27,7 @@ def test_distributed_admission_equals_in_process_run() -> None:
     bus = InMemoryBus()
     spy = Spy(bus)
     nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3))
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3), signer=SIGNER)
     try:
         nm.start()
         results, threads = start_agents(bus, list(reversed(REQS)))  # start order != scenario order
@@ -63,14 +63,14 @@ def test_distributed_scenario_order_follows_index(reference) -> None:
     """Agents started in any order: the NM orders by the request index (scenario order)."""
     bus = InMemoryBus()
     nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3))
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3), signer=SIGNER)
     try:
         nm.start()
         results = {}
         threads = []
         for i in (2, 0, 1):
             t = bus.transport(REQS[i].uav_id)
-            core = AgentCore(t, REQS[i], index=i, seed=1, params=PARAMS, fly=False)
+            core = AgentCore(t, REQS[i], index=i, seed=1, params=PARAMS, fly=False, nm_key=NM_KEY)
             th = threading.Thread(target=lambda c=core, t=t: (results.__setitem__(c.uav_id, c.run(60)), t.close()))
             th.start()
             threads.append(th)
@@ -91,7 +91,7 @@ def test_centralized_in_memory_equals_in_process_run() -> None:
     bus = InMemoryBus()
     spy = Spy(bus)
     nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, mode="centralized", expect=2))
+    nm = NmCore(nm_t, NmConfig(PARAMS, mode="centralized", expect=2), signer=SIGNER)
     try:
         nm.start()
         results, threads = start_agents(bus, reqs)
@@ -231,12 +231,12 @@ def _slow_planner(delay: float):
 def test_agent_lost_during_its_turn_releases_it() -> None:
     bus = InMemoryBus()
     nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=2))
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=2), signer=SIGNER)
     never = threading.Event()
     try:
         nm.start()
         tx = bus.transport("a")
-        stuck = AgentCore(tx, REQS[0], index=0, params=PARAMS, planner=_stuck_planner(never))
+        stuck = AgentCore(tx, REQS[0], index=0, params=PARAMS, planner=_stuck_planner(never), nm_key=NM_KEY)
         th = threading.Thread(target=lambda: stuck.run(30), daemon=True)
         th.start()
         results, threads = start_agents(bus, [REQS[1]], fly=False)
@@ -265,7 +265,7 @@ def test_missed_deadline_rejects_and_late_submission_is_refused() -> None:
     bus = InMemoryBus()
     spy = Spy(bus)
     nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1, grant_timeout_s=0.3))
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1, grant_timeout_s=0.3), signer=SIGNER)
     late = bus.transport("late")
     try:
         nm.start()
@@ -295,7 +295,7 @@ def test_missed_deadline_rejects_and_late_submission_is_refused() -> None:
 def test_requeue_on_deadline_gives_a_second_turn() -> None:
     bus = InMemoryBus()
     nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1, grant_timeout_s=0.5, on_deadline="requeue", max_requeues=1))
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1, grant_timeout_s=0.5, on_deadline="requeue", max_requeues=1), signer=SIGNER)
     calls = []
 
     def planner(request, committed, params, **kw):
@@ -321,7 +321,7 @@ def test_agent_without_nm_times_out_with_error() -> None:
     bus = InMemoryBus()
     t = bus.transport("a")
     try:
-        res = AgentCore(t, REQS[0], params=PARAMS).run(timeout_s=0.3)
+        res = AgentCore(t, REQS[0], params=PARAMS, nm_key=NM_KEY).run(timeout_s=0.3)
     finally:
         t.close()
     assert res.status == "error" and res.exit_code == EXIT_ERROR and "wait_nm" in res.reason
@@ -330,12 +330,12 @@ def test_agent_without_nm_times_out_with_error() -> None:
 def test_agent_drops_malformed_and_foreign_messages() -> None:
     bus = InMemoryBus()
     nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1))
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1), signer=SIGNER)
     junk = bus.transport("junk")
     try:
         nm.start()
         tx = bus.transport("a")
-        core = AgentCore(tx, REQS[0], params=PARAMS, fly=False)
+        core = AgentCore(tx, REQS[0], params=PARAMS, fly=False, nm_key=NM_KEY)
         core.start()
         junk.publish("atm4d/grant/a", b"\xc1")
         junk.publish("atm4d/reject/a", P.encode(P.Reject("b", 1, "error", "not for you")))  # body for someone else

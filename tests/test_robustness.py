@@ -15,7 +15,7 @@ from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.run import run_scenario
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.nm.core import NmConfig, NmCore
-from conftest import PARAMS, REQS, Driver, Spy, same_run
+from conftest import PARAMS, REQS, Driver, Spy, same_run, NM_KEY, SIGNER
 from atm4d.uav_agent.core import AgentCore
 
 
@@ -29,7 +29,7 @@ def faulty_run(spec: str, seed: int, *, timeout: float = 120.0):
     bus = InMemoryBus()
     spy = Spy(bus)
     nm_t = FaultInjector(bus.transport("nm"), specs, seed=seed, name="nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3, grant_retry_s=0.5))
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=3, grant_retry_s=0.5), signer=SIGNER)
     results: dict = {}
     injectors = {"nm": nm_t}
     threads = []
@@ -39,7 +39,7 @@ def faulty_run(spec: str, seed: int, *, timeout: float = 120.0):
             t = FaultInjector(bus.transport(r.uav_id), specs, seed=seed, name=r.uav_id)
             injectors[r.uav_id] = t
             core = AgentCore(t, r, index=i, params=PARAMS, fly=False, request_retry_s=0.3, max_retry_s=1.0,
-                             submit_retry_s=0.5, acked_retry_s=2.0)
+                             submit_retry_s=0.5, acked_retry_s=2.0, nm_key=NM_KEY)
 
             def body(core=core, t=t) -> None:
                 try:
@@ -99,12 +99,12 @@ def test_total_loss_of_the_first_grant_is_recovered_by_retransmission(reference)
             super().publish(key, payload)
 
     nm_t = LoseFirstGrant(bus.transport("nm"), [], name="nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1, grant_retry_s=0.3))
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1, grant_retry_s=0.3), signer=SIGNER)
     a_t = bus.transport("a")
     try:
         nm.start()
         t0 = time.monotonic()
-        res = AgentCore(a_t, REQS[0], index=0, params=PARAMS, fly=False, acked_retry_s=60.0).run(30)
+        res = AgentCore(a_t, REQS[0], index=0, params=PARAMS, fly=False, acked_retry_s=60.0, nm_key=NM_KEY).run(30)
         assert res.status == "admitted" and time.monotonic() - t0 < 10
         assert nm.stats.grant_resends >= 1 and nm_t.lost == 1
         assert [g.turn for g in spy.of(P.Grant)][:1] == [1]
@@ -168,7 +168,7 @@ def test_agent_ignores_stale_grants_and_commits() -> None:
         calls.append(len(committed))
         return plan_distributed(request, committed, params, **kw)
 
-    core = AgentCore(a_t, REQS[0], index=0, params=PARAMS, fly=False, planner=planner)
+    core = AgentCore(a_t, REQS[0], index=0, params=PARAMS, fly=False, planner=planner, nm_key=NM_KEY)
     try:
         nm_side.declare_token(P.KEY_NM_ALIVE)
         core.start()

@@ -16,7 +16,7 @@ from atm4d.common.registry import Registry
 from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.validator import validate_run
 from atm4d.common.wire import protocol as P
-from conftest import PARAMS, REQS, Driver
+from conftest import NM_KEY, PARAMS, REQS, SIGNER, Driver
 
 A, B, C = REQS
 REGISTRY = Registry.from_requests(REQS, PARAMS.vehicle)
@@ -167,18 +167,20 @@ def test_network_text_cannot_forge_log_lines() -> None:
 class _FakeNm:
     """An NM stand-in on the bus that publishes exactly what a test tells it to."""
 
-    def __init__(self, bus) -> None:
+    def __init__(self, bus, signer=SIGNER) -> None:
         self.t = bus.transport("nm")
         self.token = self.t.declare_token(P.KEY_NM_ALIVE)
         self.seq = 0
+        self.signer = signer
 
-    def commit(self, version: int, plans, kind: str = "delta", count: int | None = None) -> None:
+    def commit(self, version: int, plans, kind: str = "delta", count: int | None = None, key=P.KEY_COMMIT) -> None:
         self.seq += 1
-        self.t.publish(P.KEY_COMMIT, self.encode(P.Commit(self.seq, version, kind, tuple(plans),
-                                                          count if count is not None else len(plans))))
+        self.t.publish(key, self.encode(key, P.Commit(self.seq, version, kind, tuple(plans),
+                                                      count if count is not None else len(plans))))
 
-    def encode(self, msg) -> bytes:
-        return P.encode(msg)
+    def encode(self, key: str, msg) -> bytes:
+        body = P.encode(msg)
+        return body if self.signer is None else self.signer.sign(key, body)
 
 
 def _agent(bus, req, **kw):
@@ -186,7 +188,7 @@ def _agent(bus, req, **kw):
 
     from atm4d.uav_agent.core import AgentCore
 
-    core = AgentCore(bus.transport(req.uav_id), req, seed=1, params=PARAMS, fly=False, **kw)
+    core = AgentCore(bus.transport(req.uav_id), req, seed=1, params=PARAMS, fly=False, **kw, nm_key=NM_KEY)
     out: dict = {}
     th = threading.Thread(target=lambda: out.setdefault("res", core.run(timeout_s=3.0)), daemon=True)
     th.start()
@@ -238,3 +240,49 @@ def test_a_nan_submission_is_rejected_at_once_with_its_reason() -> None:
     assert d.last_grant().uav_id == "b"  # the next turn is open at once, not after a deadline
     d.raw(P.key("plan", "b"), b"\xc1garbage")  # not a message at all: counted and dropped, the turn stays
     assert d.rejects("b") == [] and d.nm.holder.uav_id == "b"
+
+
+# ------------------------------------------------------------------ 6. signed NM messages
+
+
+def test_an_agent_drops_unsigned_and_foreign_signed_nm_messages() -> None:
+    import time
+
+    from atm4d.common.wire.signing import NmSigner
+    from atm4d.common.wire.transport import InMemoryBus
+
+    bus = InMemoryBus()
+    nm = _FakeNm(bus)
+    forger = _FakeNm(bus, signer=None)
+    other_run = _FakeNm(bus, signer=NmSigner.generate())  # another NM, or this scenario's previous run
+    core, th, out = _agent(bus, A)
+    time.sleep(0.2)
+    far = dataclasses.replace(_plan_of(A))
+    forger.commit(1, [far])  # unsigned: the forged commit of the issue
+    other_run.commit(1, [far])  # signed, by another key: a replay of an earlier run
+    grant = P.Grant("a", 1, 1, 0, (), 30.0, PARAMS)
+    forger.t.publish(P.key("grant", "a"), P.encode(grant))
+    # signed by this NM, but for another key: the signature binds the key expression
+    forger.t.publish(P.key("reject", "a"), SIGNER.sign(P.key("reject", "b"), P.encode(P.Reject("a", 9, "error", "x"))))
+    time.sleep(0.3)
+    assert core.state == "requested"
+    assert core.counters.rejected == {"unsigned": 2, "bad_signature": 2}
+    nm.commit(1, [_plan_of(A)])
+    th.join(5)
+    assert out["res"].status == "admitted"
+
+
+def test_every_nm_publication_is_signed() -> None:
+    d = Driver(expect=1)
+    seen: list[tuple[str, bytes]] = []
+    d.bus.transport("raw").subscribe("atm4d/**", lambda k, p: seen.append((k, p)))
+    d.request(A, index=0)
+    g = d.last_grant()
+    d.submit("a", g.turn, plan_distributed(A, [], PARAMS))
+    d.nm._publish_status()
+    d.bus.wait_idle()
+    nm_keys = [(k, p) for k, p in seen if not k.startswith(("atm4d/req/", "atm4d/plan/"))]
+    kinds = {P.message_type(p) for _, p in nm_keys}
+    assert {"ack", "grant", "commit", "status"} <= kinds
+    for k, p in nm_keys:
+        NM_KEY.open(k, p)  # raises unless signed by this NM for this key

@@ -38,7 +38,8 @@ import numpy as np
 
 from atm4d.common.process.contract import AGENT_FAILED, AGENT_OK, AGENT_REJECTED
 from atm4d.common.wire import protocol as P
-from atm4d.common.errors import ProtocolError
+from atm4d.common.errors import ConfigError, ProtocolError
+from atm4d.common.wire.signing import NmVerifier
 from atm4d.common.params import Params
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
@@ -116,7 +117,10 @@ class AgentCore:
                  max_retry_s: float = 8.0, submit_retry_s: float = 3.0, nm_grace_s: float = 10.0,
                  acked_retry_s: float = 30.0,
                  records: Any = None, planner: Planner | None = None, params: Params | None = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, nm_key: NmVerifier) -> None:
+        if not isinstance(nm_key, NmVerifier):
+            raise ConfigError("AgentCore needs the NM's public key (nm_key): it takes signed NM messages only")
+        self.nm_key = nm_key
         self.t = transport
         self.request = request
         self.uav_id = request.uav_id
@@ -309,8 +313,8 @@ class AgentCore:
             log.warning("%s: NM liveliness lost", self.uav_id)
 
     def _on_message(self, key: str, payload: bytes) -> None:
-        try:
-            msg = P.decode(payload, expect=("ack", "grant", "reject", "commit"))
+        try:  # anything unsigned, or signed by another key (another NM, an earlier run), is dropped
+            msg = P.decode(self.nm_key.open(key, payload), expect=("ack", "grant", "reject", "commit"))
             if not isinstance(msg, P.Commit) and (msg.uav_id != self.uav_id or
                                                   P.parse_key(key) != (msg_channel(msg), self.uav_id)):
                 raise ProtocolError(f"message for {msg.uav_id!r} on {key!r}", code="foreign")

@@ -23,6 +23,9 @@ def add_agent_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", default=None, metavar="FILE.json",
                    help="local parameters (only dt is used, for flying in centralized mode; a grant overrides)")
     add_set_arg(p, help="parameter override for --scenario (repeatable)")
+    p.add_argument("--nm-key", default=None, metavar="FILE.pub",
+                   help="the NM's public key (PEM; `atm4d nm --signing-key FILE` writes FILE.pub, `atm4d swarm` "
+                        "passes it): required, the agent takes only NM messages this key signed")
     p.add_argument("--index", type=int, default=None, help="rank of this UAV in the scenario (arrival order)")
     p.add_argument("--seed", type=int, default=0, help="seed of the flight noise (and of --scenario)")
     p.add_argument("--time-scale", type=float, default=1.0, metavar="F",

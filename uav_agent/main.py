@@ -80,6 +80,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.time_scale < 0 or args.timeout <= 0:
         raise ConfigError("--time-scale must be >= 0 and --timeout > 0")
+    if not args.nm_key:
+        raise ConfigError("give --nm-key FILE: the NM's public key (the agent takes only messages it signed)")
+    from atm4d.common.wire.signing import NmVerifier
+
+    nm_key = NmVerifier.load(args.nm_key)
     zcfg = config_from_args(args, role="agent")
     specs = parse_fault_specs(args.faults)
     records = None
@@ -101,7 +106,8 @@ def run(args: argparse.Namespace) -> int:
             log.info("fault injection: %s (seed %d)", "; ".join(s.text() for s in specs), args.fault_seed or 0)
         try:
             core = AgentCore(transport, req, index=args.index, seed=args.seed, time_scale=args.time_scale,
-                             fly=not args.no_fly, nm_grace_s=args.nm_grace, records=records, params=params)
+                             fly=not args.no_fly, nm_grace_s=args.nm_grace, records=records, params=params,
+                             nm_key=nm_key)
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, lambda s, f: core.stop(f"stopped by {signal.Signals(s).name}"))
             res = core.run(timeout_s=args.timeout)

@@ -7,11 +7,13 @@ The NM runs as ``python -m atm4d.nm.main`` and every agent as ``python -m atm4d.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
 from atm4d.common.process.contract import AGENT_MODULE, NM_MODULE, command
+from atm4d.common.wire.signing import public_key_path
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,16 @@ class Workdir:
     def secrets(self) -> Path:
         return self.path / "secrets"
 
+    @property
+    def registry(self) -> Path:
+        """The registered vehicles of the run's UAVs (``atm4d nm --registry``)."""
+        return self.path / "registry.json"
+
+    @property
+    def nm_key(self) -> Path:
+        """The NM's signing key of this run (its public half: :func:`atm4d.common.wire.signing.public_key_path`)."""
+        return self.path / "nm_signing.key"
+
     def nm_records(self, restarts: int) -> Path:
         return self.path / ("nm.jsonl" if restarts == 0 else f"nm_{restarts}.jsonl")
 
@@ -65,10 +77,17 @@ class Workdir:
         return self.path / f"agent_{uav_id}.jsonl"
 
     def clear_stale(self) -> None:
-        """A reused work directory must not resume an old run: no old plan file or journal."""
+        """A reused work directory must not resume an old run: no old plan file, journal or NM key."""
         j = self.journal
-        for stale in (self.nm_plans, j, Path(f"{j}-wal"), Path(f"{j}-shm")):
+        for stale in (self.nm_plans, j, Path(f"{j}-wal"), Path(f"{j}-shm"), self.nm_key, public_key_path(self.nm_key)):
             stale.unlink(missing_ok=True)
+
+    def new_run_keys(self, registry: Any) -> None:
+        """This run's NM key pair (fresh, so nothing signed in an earlier run verifies) and registry."""
+        from atm4d.common.wire.signing import NmSigner
+
+        NmSigner.generate().save(self.nm_key)
+        self.registry.write_text(json.dumps(registry.to_dict()))
 
 
 def fault_argv(specs: Sequence[Any], seed: int) -> list[str]:
@@ -119,7 +138,7 @@ class Commands:
         argv = ["--params", str(wd.params), "--mode", self.mode, "--order", self.order, "--seed", str(self.seed),
                 "--variant", self.variant, "--polyhedron", self.polyhedron, "--formulation", self.formulation,
                 "--expect", str(self.expect), "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary),
-                "--ready-file", str(wd.nm_ready),
+                "--ready-file", str(wd.nm_ready), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
                 "--collect-timeout", str(max(60.0, min(600.0, self.timeout_s / 4))),
                 "--linger", str(self.timeout_s), *conn, *self.faults, *self.nm_extra]
         if self.journal:
@@ -137,6 +156,7 @@ class Commands:
 
         argv = ["--request", request_to_json(req), "--index", str(index), "--seed", str(self.seed),
                 "--params", str(self.wd.params), "--time-scale", str(self.time_scale), "--timeout", str(timeout_s),
+                "--nm-key", str(public_key_path(self.wd.nm_key)),
                 *conn, *self.faults, *self.agent_extra]
         if not self.fly:
             argv.append("--no-fly")

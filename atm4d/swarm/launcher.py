@@ -169,6 +169,9 @@ def run_swarm(
     wd.path.mkdir(parents=True, exist_ok=True)
     wd.params.write_text(json.dumps(sc.params.to_dict()))
     wd.clear_stale()
+    from atm4d.common.registry import Registry
+
+    wd.new_run_keys(Registry.from_requests(sc.requests, sc.params.vehicle))
     cmds = Commands(python=python, wd=wd, seed=sc.seed, mode=mode, order=order, variant=variant,
                     polyhedron=polyhedron, formulation=formulation, expect=n, timeout_s=timeout_s,
                     time_scale=time_scale, fly=fly, journal=journal, lease_ms=lease_ms, allow_remote=allow_remote,

@@ -28,7 +28,7 @@ from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
 from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan, check_uav_id
 
-from atm4d.common.wire.messages import MAX_BIN_LEN, MAX_PAYLOAD_BYTES, MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, MAX_STR_LEN, PROTOCOL_VERSION, UNPACK_LIMITS, ALLOWED_DTYPES, REJECT_CODES, PHASES, Ack, Commit, Grant, Message, Reject, Request, Status, Submission, Sync, Telemetry
+from atm4d.common.wire.messages import SIG_LEN, SIGNED_MAGIC, MAX_BIN_LEN, MAX_PAYLOAD_BYTES, MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, MAX_STR_LEN, PROTOCOL_VERSION, UNPACK_LIMITS, ALLOWED_DTYPES, REJECT_CODES, PHASES, Ack, Commit, Grant, Message, Reject, Request, Status, Submission, Sync, Telemetry
 
 
 # --------------------------------------------------------------------------- low-level codec
@@ -47,6 +47,8 @@ def unpack(payload: Any) -> dict[str, Any]:
         payload = bytes(payload)
     if not isinstance(payload, bytes):
         raise ProtocolError(f"payload must be bytes, got {type(payload).__name__}", code="undecodable")
+    if payload.startswith(SIGNED_MAGIC):  # an NM-signed envelope: the body, unverified (see signing.py)
+        payload = payload[len(SIGNED_MAGIC) + SIG_LEN:]
     if len(payload) > MAX_PAYLOAD_BYTES:
         raise ProtocolError(f"payload of {len(payload)} bytes exceeds the {MAX_PAYLOAD_BYTES}-byte cap", code="too_large")
     if not payload:

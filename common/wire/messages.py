@@ -26,6 +26,11 @@ MAX_PLANS = 4096  # committed plans in one grant / commit
 MAX_STEPS = 1000  # = Planning.horizon_steps upper bound
 MAX_SEQ = (1 << 63) - 1
 
+#: start of a signed NM message (``common/wire/signing.py``): 0xc1 is the one byte msgpack never
+#: uses, so no plain message starts like this; then the 64-byte Ed25519 signature, then the body
+SIGNED_MAGIC = b"\xc1atm4d-sig1"
+SIG_LEN = 64
+
 UNPACK_LIMITS: dict[str, Any] = dict(
     max_str_len=MAX_STR_LEN,
     max_bin_len=MAX_BIN_LEN,

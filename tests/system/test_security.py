@@ -19,7 +19,7 @@ from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 from atm4d.common.validator import validate_run
 from atm4d.common.wire.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
 from atm4d.nm.core import NmConfig, NmCore
-from conftest import PARAMS, REQS, shifted
+from conftest import PARAMS, REQS, shifted, NM_KEY, SIGNER
 from atm4d.uav_agent.core import AgentCore
 
 zenoh = pytest.importorskip("zenoh")
@@ -60,7 +60,7 @@ class Client:
 
 
 def run_agent(transport, req, index, results) -> threading.Thread:
-    core = AgentCore(transport, req, index=index, params=PARAMS, fly=False, request_retry_s=0.5)
+    core = AgentCore(transport, req, index=index, params=PARAMS, fly=False, request_retry_s=0.5, nm_key=NM_KEY)
     th = threading.Thread(target=lambda: results.__setitem__(req.uav_id, core.run(60)), daemon=True)
     th.start()
     return th
@@ -80,7 +80,7 @@ def test_rogue_agents_over_zenoh_are_refused_and_the_others_unaffected() -> None
                                                                   p.controls_n, moved, p.radii_m, p.arrival_step),))
     ep = loopback_endpoint(free_port())
     router = ZenohTransport.open(make_config("router", [ep]))
-    nm = NmCore(router, NmConfig(PARAMS, expect=4))
+    nm = NmCore(router, NmConfig(PARAMS, expect=4), signer=SIGNER)
     clients = []
     try:
         nm.start()
@@ -158,7 +158,7 @@ def test_secure_router_refuses_strangers_and_forgeries(tmp_path: Path) -> None:
     ep = loopback_endpoint(free_port())
     router = ZenohTransport.open(make_config("router", [ep], extra=read_auth_file(creds.router_auth)),
                                  declared_publishers=False)
-    nm = NmCore(router, NmConfig(PARAMS, expect=1))
+    nm = NmCore(router, NmConfig(PARAMS, expect=1), signer=SIGNER)
     opened = []
     try:
         nm.start()

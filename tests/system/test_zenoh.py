@@ -14,6 +14,7 @@ from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.types import SolveStatus, UavRequest
+from conftest import NM_KEY, SIGNER
 from atm4d.common.wire.zenoh_transport import (
     ZenohTransport,
     add_connection_args,
@@ -133,12 +134,12 @@ def test_nm_and_agent_over_zenoh(pair) -> None:
     router, client = pair
     params = Params().replace(airspace={"edge_m": 40.0})
     req = UavRequest("a", (20, -14, -14, 0, 0, 0), (-20, -14, -14))
-    nm = NmCore(router, NmConfig(params, expect=1))
+    nm = NmCore(router, NmConfig(params, expect=1), signer=SIGNER)
     telemetry: list[P.Telemetry] = []
     router.subscribe("atm4d/telemetry/*", lambda k, p: telemetry.append(P.decode(p)))
     try:
         nm.start()
-        res = AgentCore(client, req, index=0, params=params).run(timeout_s=60)
+        res = AgentCore(client, req, index=0, params=params, nm_key=NM_KEY).run(timeout_s=60)
         assert nm.wait(10)
         assert res.status == "flown" and res.exit_code == 0 and res.solves == 1
         run = nm.result()
