@@ -10,6 +10,7 @@ from atm4d.common.choices import MODES, ON_DEADLINE, ORDERS, POLYHEDRA, VARIANTS
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.registry import Registry
+from atm4d.nm.intake import IntakeLimits
 from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.wire import protocol as P
 
@@ -35,6 +36,7 @@ class NmConfig:
     grant_retry_s: float = 5.0  # re-send the open grant this often until its submission arrives (0 = never)
     registry: Registry | None = None  # the registered vehicles (and rank) of every admissible uav id
     index_hint: bool = True  # without a registry: order a batch by the requests' own `index` (never when secure)
+    intake: IntakeLimits = field(default_factory=IntakeLimits)  # queue bound and rate limits (nm/intake.py)
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, Params):

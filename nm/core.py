@@ -44,14 +44,18 @@ from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import Handle, Transport
-from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
+from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
 
-from atm4d.nm import recovery
+from atm4d.nm import centralized, recovery
 from atm4d.nm.admission import normalize_request, start_conflict
+from atm4d.nm.intake import Intake, TokenBucket
 from atm4d.nm.recording import NmRecorder
-from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest, reason_code, status_code
+from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest, status_code
 
 log = logging.getLogger("atm4d.nm")
+
+#: status publishes a second before they coalesce (a burst of changes costs one status per 1/STATUS_HZ s)
+STATUS_HZ = 20.0
 
 
 
@@ -85,7 +89,10 @@ class NmCore:
         self.stats = NmStats()
         self.rejections = P.RejectionLog(log, self.stats.counters)
         self.done = threading.Event()
-        self._events: queue.Queue = queue.Queue()
+        self.intake = Intake(config.intake, config.registry, clock)  # bounded, rate-limited (intake.py)
+        self._events: queue.Queue = queue.Queue(maxsize=config.intake.max_queue)
+        self._status_bucket = TokenBucket(STATUS_HZ, STATUS_HZ, clock())  # status publishes coalesce in a burst
+        self._status_dirty = False
         self._handles: list[Handle] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -172,7 +179,10 @@ class NmCore:
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the loop and undeclare this NM's subscriptions and token (not the transport)."""
         self._stop.set()
-        self._events.put(("stop",))
+        try:
+            self._events.put_nowait(("stop",))
+        except queue.Full:
+            pass  # the loop checks _stop at every event anyway
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout)
         for h in reversed(self._handles):
@@ -185,10 +195,20 @@ class NmCore:
     # ------------------------------------------------------------------ callbacks (any thread)
 
     def _on_data(self, key: str, payload: bytes) -> None:
-        self._events.put(("data", key, payload))
+        if self.intake.check(key) is None:  # O(1), before any decoding: unregistered ids, rate limits
+            self._enqueue(("data", key, payload))
 
     def _on_live(self, key: str, alive: bool) -> None:
-        self._events.put(("live", key, alive))
+        uid = key.rsplit("/", 1)[-1]
+        if self.cfg.registry is not None and uid not in self.cfg.registry:
+            return  # a token of an id the NM does not serve changes nothing
+        self._enqueue(("live", key, alive))
+
+    def _enqueue(self, ev: tuple) -> None:
+        try:
+            self._events.put_nowait(ev)
+        except queue.Full:
+            self.intake.overloaded()
 
     # ------------------------------------------------------------------ loop
 
@@ -202,6 +222,7 @@ class NmCore:
                 if ev is not None:
                     self._handle(ev)
                 self._tick()
+                self._notify_refused()
             except Exception:  # never let one event kill the NM
                 log.exception("NM internal error handling %r", ev[0] if ev else "tick")
                 self.stats.counters.count_dropped("internal_error")
@@ -282,7 +303,24 @@ class NmCore:
                    remember_for=uav_id)
         self._publish_status()
 
-    def _publish_status(self) -> None:
+    def _notify_refused(self) -> None:
+        """Tell the senders the intake refused why (bounded: :meth:`Intake.notices`)."""
+        for uid, code, reason in self.intake.notices():
+            try:
+                check_uav_id(uid)
+            except ConfigError:
+                continue  # no key to answer on
+            self._refuse(uid, code, reason)
+
+    def _publish_status(self, force: bool = False) -> None:
+        """Publish the status now, or (in a burst of changes) at the next tick the bucket allows."""
+        if force or self._status_bucket.take(self.clock()):
+            self._status_dirty = False
+            self._send_status()
+        else:
+            self._status_dirty = True
+
+    def _send_status(self) -> None:
         admitted = sum(1 for o in self.outcomes.values() if o.admitted)
         st = P.Status(self._next_seq(), self.phase, self.cfg.mode, self.version, self.cfg.expect,
                       len(self.requests), admitted, len(self.outcomes) - admitted, self.turn,
@@ -565,6 +603,9 @@ class NmCore:
 
     def _tick(self) -> None:
         now = self.clock()
+        if self._status_dirty and self._status_bucket.take(now):
+            self._status_dirty = False
+            self._send_status()
         if self.pending and not self.solving and self._batch_ready(now):
             self._close_batch()
         h = self.holder
@@ -694,60 +735,19 @@ class NmCore:
                      sum(1 for o in self.outcomes.values() if o.admitted))
             self.rec.decision(f"done: {sum(1 for o in self.outcomes.values() if o.admitted)} of "
                            f"{len(self.outcomes)} admitted")
-            self._publish_status()
+            self._publish_status(force=True)
             self.done.set()
 
-    # ------------------------------------------------------------------ centralized
+    # ------------------------------------------------------------------ centralized (nm/centralized.py)
 
     def _solver_thread(self, batch: int, reqs: list[UavRequest], committed: list[UavPlan], seed: int) -> None:
-        t0 = time.perf_counter()
-        try:
-            outcomes = self._batch_solver(reqs, committed, seed)
-            err = ""
-        except Exception as exc:  # a crashed solve becomes rejections, never a dead NM
-            log.exception("centralized solve of batch %d failed", batch)
-            outcomes, err = [], f"error: centralized solve failed: {type(exc).__name__}: {exc}"
-        self._events.put(("solved", batch, reqs, outcomes, err, time.perf_counter() - t0))
+        centralized.solver_thread(self, batch, reqs, committed, seed)
 
     def _solve_batch(self, reqs: list[UavRequest], committed: list[UavPlan], seed: int) -> list[UavOutcome]:
-        """Joint solve of one batch (the one admission loop); returns the outcomes in planning order."""
-        from atm4d.common.planning.run import admit, order_requests
+        return centralized.solve_batch(self, reqs, committed, seed)
 
-        ordered = order_requests(reqs, self.cfg.order, seed)
-        adm = admit(ordered, self.params, mode="centralized", committed=committed, variant=self.cfg.variant,
-                    polyhedron=self.cfg.polyhedron, formulation=self.cfg.formulation)
-        return adm.outcomes()
-
-    def _on_solved(self, batch: int, reqs: list[UavRequest], outcomes: list[UavOutcome], err: str,
-                   wall_s: float) -> None:
-        self.solving = False
-        self.solving_ids = set()
-        log.info("batch %d solved in %.2f s", batch, wall_s)
-        if err or len(outcomes) != len(reqs):
-            err = err or "error: centralized solver returned an incomplete result"
-            self.planning_order.extend(r.uav_id for r in reqs)
-            for r in reqs:
-                if r.uav_id not in self.outcomes:
-                    self._reject_final(r.uav_id, "error", err)
-            self._maybe_done()
-            return
-        self.planning_order.extend(o.request.uav_id for o in outcomes)
-        admitted = [o for o in outcomes if o.admitted and o.plan is not None]
-        violations = self._validate([o.plan for o in admitted], self.committed) if admitted else []
-        if violations:
-            text = "; ".join(str(v) for v in violations[:5])
-            for o in outcomes:
-                self._reject_final(o.request.uav_id, "error", f"error: joint plan failed NM validation: {text}",
-                                   solve_time_s=o.solve_time_s)
-            self._maybe_done()
-            return
-        if admitted:
-            self._commit([o.plan for o in admitted], [o.solve_time_s for o in admitted])
-        for o in outcomes:
-            if not o.admitted:
-                self._reject_final(o.request.uav_id, reason_code(o.reason), o.reason or "rejected",
-                                   solve_time_s=o.solve_time_s)
-        self._maybe_done()
+    def _on_solved(self, *result: Any) -> None:
+        centralized.on_solved(self, *result)
 
     # ------------------------------------------------------------------ results
 
@@ -773,4 +773,4 @@ class NmCore:
                 "rejects_by_code": dict(s.rejects_by_code), "refusals_by_code": dict(s.refusals_by_code),
                 "recovered": self.recovered, "events": list(self.events),
                 "journal_writes": getattr(self.journal, "writes", 0), "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
-                "done_wall": self.done_wall, "messages": s.counters.as_dict()}
+                "done_wall": self.done_wall, "messages": s.counters.as_dict(), "intake": self.intake.as_dict()}

@@ -338,12 +338,14 @@ def test_agent_drops_malformed_and_foreign_messages() -> None:
         core = AgentCore(tx, REQS[0], params=PARAMS, fly=False, nm_key=NM_KEY)
         core.start()
         junk.publish("atm4d/grant/a", b"\xc1")
-        junk.publish("atm4d/reject/a", P.encode(P.Reject("b", 1, "error", "not for you")))  # body for someone else
+        # signed by the NM, but a body for someone else
+        junk.publish("atm4d/reject/a", SIGNER.sign("atm4d/reject/a", P.encode(P.Reject("b", 1, "error", "not for you"))))
         junk.publish("atm4d/commit", b"\x00\x01")
         res = core.run(60)
         tx.close()
         assert res.status == "admitted"
         assert res.counters["dropped"].get("malformed", 0) >= 3
+        assert res.counters["rejected"].get("foreign") == 1 and res.counters["rejected"].get("unsigned") == 2
     finally:
         nm.stop()
         nm_t.close()

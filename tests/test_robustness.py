@@ -177,14 +177,14 @@ def test_agent_ignores_stale_grants_and_commits() -> None:
         g2 = P.Grant("a", 10, 2, 0, (), 30.0, PARAMS)
         g1 = P.Grant("a", 9, 1, 0, (), 30.0, PARAMS)
         for g in (g2, g2, g1):
-            nm_side.publish("atm4d/grant/a", P.encode(g))
+            nm_side.publish("atm4d/grant/a", SIGNER.sign("atm4d/grant/a", P.encode(g)))
         t0 = time.monotonic()
         while not spy.of(P.Submission) and time.monotonic() - t0 < 20:
             time.sleep(0.01)
         subs = spy.of(P.Submission)
         assert len(calls) == 1 and subs and {s.turn for s in subs} == {2}
         other = plan_distributed(REQS[1], [], PARAMS).plans[0]
-        nm_side.publish("atm4d/commit", P.encode(P.Commit(11, 2, "delta", (other,), 2)))  # v1 never seen
+        nm_side.publish("atm4d/commit", SIGNER.sign("atm4d/commit", P.encode(P.Commit(11, 2, "delta", (other,), 2))))  # v1 never seen
         t0 = time.monotonic()
         while not spy.of(P.Sync) and time.monotonic() - t0 < 5:
             time.sleep(0.01)

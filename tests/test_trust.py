@@ -286,3 +286,63 @@ def test_every_nm_publication_is_signed() -> None:
     assert {"ack", "grant", "commit", "status"} <= kinds
     for k, p in nm_keys:
         NM_KEY.open(k, p)  # raises unless signed by this NM for this key
+
+
+# ------------------------------------------------------------------ 7. bounded under load
+
+
+def test_a_flood_of_fake_and_repeated_requests_is_bounded_and_honest_uavs_are_admitted() -> None:
+    import time
+
+    from atm4d.common.wire.transport import InMemoryBus
+    from atm4d.nm.core import NmConfig, NmCore
+    from atm4d.nm.intake import IntakeLimits
+    from conftest import Spy, start_agents
+
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    limits = IntakeLimits(max_queue=500, per_id_hz=20.0, per_id_burst=20.0)
+    nm = NmCore(bus.transport("nm"), NmConfig(PARAMS, expect=3, registry=REGISTRY, intake=limits), signer=SIGNER)
+    flood = bus.transport("flood")
+    nm.start()
+    try:
+        fake = P.encode(P.Request("fake0", 1, A.start_state, A.target_m))
+        t0 = time.monotonic()
+        for i in range(20_000):  # fake ids: dropped before decoding, never journaled, never counted for expect
+            flood.publish(f"atm4d/req/fake{i}", fake)
+        squat = P.encode(P.Request.from_uav_request(C, 1, index=0))
+        for _ in range(2_000):  # a registered id hammering its own key
+            flood.publish("atm4d/req/c", squat)
+        flood_s = time.monotonic() - t0
+        results, threads = start_agents(bus, [A, B])
+        for th in threads:
+            th.join(60)
+        assert {u: r.status for u, r in results.items()} == {"a": "admitted", "b": "admitted"} or \
+            {u: r.status for u, r in results.items()} == {"a": "flown", "b": "flown"}
+        bus.wait_idle(10)
+        intake = nm.snapshot()["intake"]
+    finally:
+        nm.stop()
+        flood.close()
+    assert intake["unregistered"] == 20_000
+    assert intake.get("rate_limit", 0) + intake.get("overload", 0) >= 2_000 - limits.per_id_burst - 10
+    assert set(nm.requests) <= {"a", "b", "c"}  # no fake id holds any state
+    refusals = [r for r in spy.of(P.Reject) if r.code in ("unregistered", "rate_limit")]
+    assert all(not r.final for r in refusals)
+    assert len(refusals) <= limits.notices_hz * (flood_s + 60) + limits.notices_hz  # replies are bounded too
+    spy.close()
+
+
+def test_status_publishes_coalesce_in_a_burst() -> None:
+    d = Driver(expect=1)
+    for _ in range(200):
+        d.nm._publish_status()
+    d.bus.wait_idle()
+    n = len(d.spy.of(P.Status))
+    assert n <= 25  # the bucket's burst, not one per change
+    import time
+
+    time.sleep(0.1)
+    d.nm._tick()
+    d.bus.wait_idle()
+    assert len(d.spy.of(P.Status)) == n + 1  # the latest state still goes out

@@ -1,0 +1,134 @@
+"""The NM's intake: what a transport callback does with a message before the NM's loop sees it.
+
+A flood must cost little per message and never grow the NM's memory, so the callbacks (any
+thread) decide in O(1), before any decoding, whether a message is queued at all:
+
+* with a registry, a request or submission under an unregistered id is dropped (``unregistered``):
+  fake ids never reach the decoder, the journal or the log, and never count for ``--expect``;
+* every id has a token bucket (``per_id_hz``, burst ``per_id_burst``) and all ids share one
+  (``global_hz``, ``global_burst``): beyond them a message is dropped (``rate_limit``);
+* the queue to the loop is bounded (``max_queue``): beyond it a message is dropped (``overload``).
+
+Every drop is counted by reason and by id class. The NM tells the sender why -- a non-final
+reject with code ``unregistered`` or ``rate_limit`` -- at most once per id per ``notice_s`` and
+at most ``notices_hz`` times a second in all (:meth:`Intake.notices`), so the replies cannot be
+turned into a flood of their own. Honest agents re-send what was dropped (requests with back-off,
+submissions every few seconds), so a drop delays them but loses nothing.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.registry import Registry
+
+
+@dataclass(frozen=True)
+class IntakeLimits:
+    """The bounds of the NM's intake (defaults: far above what a swarm of a few hundred UAVs sends)."""
+
+    max_queue: int = 10_000
+    per_id_hz: float = 50.0
+    per_id_burst: float = 200.0
+    global_hz: float = 5_000.0
+    global_burst: float = 10_000.0
+    notice_s: float = 1.0  # at most one refusal notice per id this often
+    notices_hz: float = 50.0  # and at most this many notices a second in all
+    max_ids: int = 100_000  # ids with a bucket (without a registry): beyond it, new ids share one
+
+    def __post_init__(self) -> None:
+        for name in ("max_queue", "per_id_hz", "per_id_burst", "global_hz", "global_burst", "notice_s",
+                     "notices_hz", "max_ids"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+                raise ConfigError(f"IntakeLimits.{name} must be > 0, got {v!r}")
+
+
+class TokenBucket:
+    """``rate_hz`` tokens a second up to ``burst``; :meth:`take` spends one if there is one."""
+
+    __slots__ = ("rate", "burst", "tokens", "t")
+
+    def __init__(self, rate_hz: float, burst: float, now: float) -> None:
+        self.rate, self.burst, self.tokens, self.t = float(rate_hz), float(burst), float(burst), now
+
+    def take(self, now: float) -> bool:
+        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
+        self.t = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
+_OVERFLOW = "\x00overflow"  # the one bucket shared by ids beyond max_ids (never a valid uav id)
+
+
+class Intake:
+    """Admission of raw messages into the NM's loop queue (thread-safe; see the module docstring)."""
+
+    def __init__(self, limits: IntakeLimits, registry: Registry | None, clock: Callable[[], float]) -> None:
+        self.limits = limits
+        self.registry = registry
+        self.clock = clock
+        self.queue_size = limits.max_queue
+        self.dropped: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._buckets: dict[str, TokenBucket] = {}
+        now = clock()
+        self._global = TokenBucket(limits.global_hz, limits.global_burst, now)
+        self._notice_budget = TokenBucket(limits.notices_hz, limits.notices_hz, now)
+        self._noticed: dict[str, float] = {}
+        self._notices: deque[tuple[str, str, str]] = deque(maxlen=int(max(1, limits.notices_hz * 2)))
+
+    def check(self, key: str) -> str | None:
+        """None if the message on ``key`` may be queued, else why it is dropped (counted)."""
+        parts = key.split("/")
+        channel, uid = (parts[1], parts[2]) if len(parts) == 3 else ("", "")
+        now = self.clock()
+        with self._lock:
+            if self.registry is not None and channel in ("req", "plan") and uid not in self.registry:
+                return self._drop("unregistered", uid, now, f"unregistered: {uid[:64]} is not a registered uav id")
+            bucket = self._buckets.get(uid)
+            if bucket is None:
+                if len(self._buckets) >= self.limits.max_ids:
+                    uid = _OVERFLOW
+                bucket = self._buckets.setdefault(uid, TokenBucket(self.limits.per_id_hz, self.limits.per_id_burst,
+                                                                   now))
+            if not bucket.take(now):
+                return self._drop("rate_limit", uid, now, f"rate_limit: more than {self.limits.per_id_hz:g} "
+                                  f"messages/s from {uid[:64]}")
+            if not self._global.take(now):
+                return self._drop("rate_limit", uid, now, f"rate_limit: the NM takes at most "
+                                  f"{self.limits.global_hz:g} messages/s in all")
+        return None
+
+    def overloaded(self) -> None:
+        """The loop queue was full (counted)."""
+        with self._lock:
+            self.dropped["overload"] = self.dropped.get("overload", 0) + 1
+
+    def _drop(self, reason: str, uid: str, now: float, text: str) -> str:
+        self.dropped[reason] = self.dropped.get(reason, 0) + 1
+        if uid and uid != _OVERFLOW and now - self._noticed.get(uid, -1e18) >= self.limits.notice_s \
+                and self._notice_budget.take(now):
+            if len(self._noticed) > self.limits.max_ids:
+                self._noticed.clear()
+            self._noticed[uid] = now
+            self._notices.append((uid, reason, text))
+        return reason
+
+    def notices(self) -> list[tuple[str, str, str]]:
+        """The refusals to tell their senders now: ``(uav id, code, reason)`` (bounded; see above)."""
+        with self._lock:
+            out = list(self._notices)
+            self._notices.clear()
+        return out
+
+    def as_dict(self) -> dict[str, Any]:
+        with self._lock:
+            return dict(self.dropped)
