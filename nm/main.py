@@ -163,6 +163,15 @@ def run(args: argparse.Namespace) -> int:
         else:
             log.warning("stopped (%s) before all requests were decided; undecided: %s", reason["why"] or "?",
                         nm.undecided())
+            if args.out:  # what was committed so far (decided UAVs only), never lost to a stop
+                try:
+                    from atm4d.common.outputs.planfile import write_plan_file
+
+                    nm.stop()  # the loop no longer changes the state being written
+                    write_plan_file(nm.result(), args.out)
+                    log.info("wrote %s with the %d decided request(s)", args.out, len(nm.outcomes))
+                except Exception as exc:
+                    log.error("could not write the plan file %s: %s", args.out, exc)
         summary = {"rc": rc, "pid": os.getpid(), "wall_time_s": time.monotonic() - t0,
                    "peak_rss_mib": peak_rss_mib(), "stopped_by": reason["why"], **nm.snapshot()}
     finally:
