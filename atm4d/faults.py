@@ -14,7 +14,12 @@ Per row it prints:
   agent) but is missing from the final result -- must be 0;
 * ``dup``: UAVs committed in more than one version (journal or wire), twice in the result, or
   broadcast with two different plans -- must be 0;
+* ``undecided``: UAVs the NM never decided (neither admitted nor rejected) -- must be 0;
 * ``time``: the row's wall time relative to the ``none`` row (and in seconds).
+
+The ``flood`` row runs the swarm with :data:`FLOOD_HZ` well-formed requests a second under fake
+ids (:class:`atm4d.swarm.flood.Flooder`) for the whole run; its notes give the rate achieved,
+what the NM's intake dropped and the NM's peak RSS.
 
 Exit code 0 if every row's invariants hold, 1 otherwise.
 """
@@ -31,7 +36,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
-ROW_NAMES = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart", "nm-crash-in-commit")
+ROW_NAMES = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart", "nm-crash-in-commit", "flood")
+#: the flood row: fake requests a second from an anonymous client, for the whole run (open mode: the
+#: worst case, since in secure mode the router refuses anonymous clients and a UAV may publish
+#: only under its own id)
+FLOOD_HZ = 10_000.0
 DEFAULT_ROWS = ROW_NAMES
 
 
@@ -44,6 +53,7 @@ class Row:
     unsafe: int = 0
     lost: int = 0
     duplicate: int = 0
+    undecided: int = 0
     wall_s: float = math.nan
     relative: float = math.nan
     ok: bool = False
@@ -53,7 +63,7 @@ class Row:
 
     @property
     def invariants_hold(self) -> bool:
-        return self.unsafe == 0 and self.lost == 0 and self.duplicate == 0
+        return self.unsafe == 0 and self.lost == 0 and self.duplicate == 0 and self.undecided == 0
 
     def as_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -83,6 +93,8 @@ def row_setup(name: str, ids: Sequence[str]) -> tuple[str, dict[str, Any]]:
     if name == "nm-crash-in-commit":
         return "NM dies between journaling commit 1 and its broadcast, restart", {
             "chaos": [Chaos("kill_nm", after_commit=1, in_commit=True)]}
+    if name == "flood":
+        return f"{FLOOD_HZ:.0f} fake requests/s for the whole run", {"flood_hz": FLOOD_HZ}
     raise ValueError(f"unknown row {name!r} (rows: {', '.join(ROW_NAMES)})")
 
 
@@ -221,6 +233,12 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
         ep = loopback_endpoint(free_port())
         obs = CommitObserver(ep)
         say(f"faults: row {name!r}: {desc} ({len(ids)} UAVs of {sc.name})")
+        flood_hz = kw.pop("flood_hz", None)
+        flooder = None
+        if flood_hz:
+            from atm4d.swarm.flood import Flooder
+
+            flooder = Flooder(ep, rate_hz=flood_hz, duration_s=min(600.0, timeout_s)).start()
         t0 = time.monotonic()
         try:
             res = run_swarm(sc, listen=[ep], timeout_s=timeout_s, time_scale=time_scale,
@@ -228,12 +246,24 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
         finally:
             time.sleep(0.1)
             obs.close()
+            if flooder is not None:
+                flooder.stop()
+                flooder.join(10)
         wall = time.monotonic() - t0
         row = Row(name, desc, wall_s=wall)
         if res.run is not None:
             row.admitted = len(res.run.admitted)
             row.rejected = len(res.run.outcomes) - row.admitted
         row.unsafe, row.lost, row.duplicate, row.notes = evaluate(res, obs.commits)
+        decided = {o.request.uav_id for o in res.run.outcomes} if res.run is not None else set()
+        row.undecided = len(set(ids) - decided)
+        if row.undecided:
+            row.notes.append(f"undecided: {sorted(set(ids) - decided)}")
+        if flooder is not None:
+            fs = flooder.stats
+            row.notes.append(f"flood {fs.sent} fake requests at {fs.rate_hz:.0f}/s; NM intake dropped "
+                             f"{res.nm_summary.get('intake', {})}; NM peak RSS "
+                             f"{res.nm_summary.get('peak_rss_mib', math.nan):.0f} MiB")
         row.faults = res.fault_counts()
         row.problems = list(res.problems)
         row.ok = res.ok
@@ -250,19 +280,20 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
             base = wall
         row.relative = wall / base if base == base and base > 0 else math.nan
         say(f"faults: row {name!r}: admitted {row.admitted}, rejected {row.rejected}, unsafe {row.unsafe}, "
-            f"lost {row.lost}, dup {row.duplicate}, {wall:.1f} s" + ("" if row.ok else f"; problems: {row.problems}"))
+            f"lost {row.lost}, dup {row.duplicate}, undecided {row.undecided}, {wall:.1f} s" + ("" if row.ok else f"; problems: {row.problems}"))
         out.append(row)
     return out
 
 
 def format_table(rows: Sequence[Row]) -> list[str]:
-    head = ("row", "faults", "admitted", "rejected", "unsafe", "lost", "dup", "time", "wall_s", "notes")
+    head = ("row", "faults", "admitted", "rejected", "unsafe", "lost", "dup", "undec", "time", "wall_s", "notes")
     lines = [head]
     for r in rows:
         fc = r.faults
         inj = (f"drop {fc.get('dropped', 0)} dup {fc.get('duplicated', 0)} reord {fc.get('reordered', 0)} "
                f"delay {fc.get('delayed', 0)}" if fc else "-")
         lines.append((r.name, inj, str(r.admitted), str(r.rejected), str(r.unsafe), str(r.lost), str(r.duplicate),
+                      str(r.undecided),
                       "-" if r.relative != r.relative else f"{r.relative:.2f}x", f"{r.wall_s:.1f}",
                       "; ".join(r.notes[:2]) + ("" if r.ok else "; NOT OK: " + "; ".join(r.problems[:2]))))
     widths = [max(len(x[i]) for x in lines) for i in range(len(head) - 1)]
@@ -301,7 +332,8 @@ def run(args: argparse.Namespace) -> int:
                         seed=args.seed, timeout_s=args.timeout, progress=say)
     print("\n".join(format_table(result)))
     good = all(r.invariants_hold and r.ok for r in result)
-    print("invariants: unsafe = lost = duplicate = 0 in every row" if good else "FAILED: see the rows above")
+    print("invariants: unsafe = lost = duplicate = 0 in every row, every UAV decided" if good
+          else "FAILED: see the rows above")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump([r.as_dict() for r in result], fh, indent=1)

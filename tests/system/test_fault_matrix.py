@@ -12,7 +12,7 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-ROWS = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart")
+ROWS = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart", "flood")
 
 
 def test_reduced_fault_matrix_keeps_the_invariants(tmp_path: Path) -> None:
@@ -25,10 +25,10 @@ def test_reduced_fault_matrix_keeps_the_invariants(tmp_path: Path) -> None:
     assert set(rows) == set(ROWS)
     for name, r in rows.items():
         assert r["ok"] and r["invariants_hold"], (name, r)
-        assert r["unsafe"] == r["lost"] == r["duplicate"] == 0, (name, r)
+        assert r["unsafe"] == r["lost"] == r["duplicate"] == r["undecided"] == 0, (name, r)
         assert r["relative"] > 0
     # without a crash every UAV is admitted; the killed agent is the only one rejected
-    for name in ("none", "delay", "loss", "dup+reorder", "nm-restart"):
+    for name in ("none", "delay", "loss", "dup+reorder", "nm-restart", "flood"):
         assert (rows[name]["admitted"], rows[name]["rejected"]) == (2, 0), rows[name]
     assert (rows["agent-kill"]["admitted"], rows["agent-kill"]["rejected"]) == (1, 1)
     assert any("agent_lost" in n for n in rows["agent-kill"]["notes"])
@@ -37,6 +37,9 @@ def test_reduced_fault_matrix_keeps_the_invariants(tmp_path: Path) -> None:
     assert rows["dup+reorder"]["faults"]["duplicated"] > 0 and rows["dup+reorder"]["faults"]["reordered"] > 0
     assert any("NM restarted 1x" in n for n in rows["nm-restart"]["notes"])
     assert rows["delay"]["relative"] > 1.5  # 0.5-2 s per message is visible in the completion time
+    # the flood really happened, and the NM dropped it before decoding
+    flood = next(n for n in rows["flood"]["notes"] if n.startswith("flood "))
+    assert "'unregistered'" in flood and int(flood.split()[1]) > 10_000, flood
 
 
 def test_the_checks_catch_unsafe_lost_and_duplicate_commits() -> None:
