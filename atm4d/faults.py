@@ -241,7 +241,8 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
             flooder = Flooder(ep, rate_hz=flood_hz, duration_s=min(600.0, timeout_s)).start()
         t0 = time.monotonic()
         try:
-            res = run_swarm(sc, listen=[ep], timeout_s=timeout_s, time_scale=time_scale,
+            # open mode: the observer (and the flooder) are anonymous clients of the NM's router
+            res = run_swarm(sc, listen=[ep], timeout_s=timeout_s, time_scale=time_scale, secure=False,
                             agent_args=["--nm-grace", "20"], **kw)
         finally:
             time.sleep(0.1)

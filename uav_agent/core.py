@@ -69,6 +69,7 @@ class AgentResult:
     telemetry_steps: int = 0
     max_deviation_m: float = 0.0
     wall_time_s: float = 0.0
+    decided_s: float = math.nan  # from the start to the NM's decision (the commit holding its plan, or a final reject)
     counters: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -82,7 +83,7 @@ class AgentResult:
                 "solve_time_s": self.solve_time_s, "plan_wall_s": self.plan_wall_s, "solves": self.solves, "turn": self.turn,
                 "version": self.version, "arrival_step": None if self.plan is None else self.plan.arrival_step,
                 "telemetry_steps": self.telemetry_steps, "max_deviation_m": self.max_deviation_m,
-                "wall_time_s": self.wall_time_s, "messages": self.counters}
+                "wall_time_s": self.wall_time_s, "decided_s": self.decided_s, "messages": self.counters}
 
 
 def noise_rng(seed: int, uav_id: str) -> np.random.Generator:
@@ -165,6 +166,7 @@ class AgentCore:
         self._max_dev = 0.0
         self._result: AgentResult | None = None
         self._t0 = clock()
+        self._decided_at = math.nan
         self.done = threading.Event()
 
     # ------------------------------------------------------------------ lifecycle
@@ -279,7 +281,8 @@ class AgentCore:
             uav_id=self.uav_id, status=status, reason=reason, plan=self._plan, solve_time_s=self._solve_time,
             plan_wall_s=self._plan_wall, solves=self._solves, turn=self._turn, version=self._version,
             telemetry_steps=self._step if self._flight is not None else 0, max_deviation_m=self._max_dev,
-            wall_time_s=self.clock() - self._t0, counters=self.counters.as_dict())
+            wall_time_s=self.clock() - self._t0, counters=self.counters.as_dict(),
+            decided_s=self._decided_at - self._t0 if status != "rejected" else self.clock() - self._t0)
         level = logging.INFO if status in ("flown", "admitted") else logging.WARNING
         log.log(level, "%s: %s%s", self.uav_id, status, f" ({reason})" if reason else "")
         self._decision(f"{self.uav_id} {status}" + (f": {reason}" if reason else ""),
@@ -438,6 +441,7 @@ class AgentCore:
                 log.warning("%s: committed plan differs from the submitted one; flying the committed plan",
                             self.uav_id)
         self._plan = mine
+        self._decided_at = self.clock()
         self._version = max(self._version, c.version)
         log.info("%s: committed in version %d (arrival step %d)", self.uav_id, c.version, mine.arrival_step)
         if not self.fly:

@@ -22,7 +22,7 @@ def cmd_swarm(args: Any) -> int:
     overrides = overrides_from_args(args)
     err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
     try:
-        res = run_swarm(args.scenario, secure=args.secure, mode=args.mode, order=args.order, seed=args.seed,
+        res = run_swarm(args.scenario, secure=not args.insecure, mode=args.mode, order=args.order, seed=args.seed,
                         variant=args.variant,
                         polyhedron=args.polyhedron, formulation=args.formulation, overrides=overrides or None,
                         out=args.out, record=args.record, listen=args.listen, connect=args.connect,

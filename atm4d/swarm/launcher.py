@@ -90,7 +90,7 @@ def run_swarm(
     faults: Sequence[Any] = (),
     fault_seed: int | None = None,
     chaos: Sequence[Chaos] = (),
-    secure: bool = False,
+    secure: bool = True,
     journal: bool = True,
     nm_args: Sequence[str] = (),
     agent_args: Sequence[str] = (),
@@ -129,8 +129,11 @@ def run_swarm(
     chaos : sequence of Chaos
         Process faults: agents killed or frozen mid-solve, the NM killed (and restarted).
     secure : bool
-        Per-UAV credentials and the access-control config of :mod:`atm4d.common.wire.security` (the NM's
-        router authenticates every client; each agent may publish only under its own id).
+        True (the default): per-run credentials, the access-control config of
+        :mod:`atm4d.common.wire.security` (the NM's router authenticates every client; each agent may
+        publish only under its own id) and TLS certificates (:mod:`atm4d.common.wire.tls`: the router
+        listens on TLS only). False is a debugging switch (``--insecure``): anyone on the machine
+        can then connect and publish under any id; NM messages are still signed.
     journal : bool
         The NM keeps its durable journal in the work directory (needed to restart it).
     nm_args, agent_args : sequence of str
@@ -153,7 +156,7 @@ def run_swarm(
     for ep in list(listen) + list(connect):
         check_endpoint(ep, allow_remote=allow_remote)
     if secure and connect:
-        raise ConfigError("--secure needs the NM's own router (no --connect to an external router)")
+        raise ConfigError("an external router (--connect) needs --insecure: secure mode needs the NM's own router")
     ids = [r.uav_id for r in sc.requests]
     chaos = tuple(chaos)
     for c in chaos:
@@ -210,7 +213,7 @@ class _Swarm:
         if secure:
             from atm4d.common.wire.security import generate_credentials
 
-            self.creds = generate_credentials(self.wd.secrets, [r.uav_id for r in sc.requests])
+            self.creds = generate_credentials(self.wd.secrets, [r.uav_id for r in sc.requests], tls=True)
             self.say(f"swarm: secure mode: credentials and access control in {self.creds.directory}")
         self.procs: list[subprocess.Popen] = []
         self.agents: list[AgentInfo] = []
@@ -263,8 +266,13 @@ class _Swarm:
                 self.agent_connect = list(self.connect)
             else:
                 nm_listen = self.listen or [loopback_endpoint(free_port())]
-                self.nm_conn = self.cmds.connection("router", listen=nm_listen, auth_file=nm_auth)
                 self.agent_connect = [nm_listen[0]]
+                if self.creds is not None and self.creds.tls:  # nothing in clear: TLS only
+                    from atm4d.common.wire.tls import tls_endpoint
+
+                    nm_listen = [tls_endpoint(e, client=False) for e in nm_listen]
+                    self.agent_connect = [tls_endpoint(nm_listen[0], client=True)]
+                self.nm_conn = self.cmds.connection("router", listen=nm_listen, auth_file=nm_auth)
             self.say(f"swarm: starting the NM ({self.cmds.mode}, {self.n} UAVs, Zenoh {' '.join(self.nm_conn[1:])})")
             try:
                 self.nm = self._start_nm()

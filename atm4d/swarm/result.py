@@ -26,6 +26,7 @@ class AgentInfo:
     plan_wall_s: float = 0.0  # the agent's planning wall time (model build + solve)
     peak_rss_mib: float = math.nan
     wall_time_s: float = 0.0
+    decided_s: float = math.nan  # the agent's time from its start to the NM's decision
     messages: dict[str, Any] = field(default_factory=dict)
     log_path: str = ""
     faults: dict[str, Any] = field(default_factory=dict)  # the agent's fault-injector counters
@@ -41,6 +42,7 @@ class AgentInfo:
         self.plan_wall_s = float(s.get("plan_wall_s", 0.0) or 0.0)
         self.peak_rss_mib = float(s.get("peak_rss_mib", math.nan))
         self.wall_time_s = float(s.get("wall_time_s", 0.0) or 0.0)
+        self.decided_s = float(s.get("decided_s", math.nan) if s.get("decided_s") is not None else math.nan)
         self.messages = s.get("messages", {}) or {}
         self.faults = s.get("faults", {}) or {}
         self.arrival_step = s.get("arrival_step")
@@ -146,7 +148,9 @@ class SwarmResult:
         if self.nm_restarts or rec:
             lines.append(f"NM restarts: {self.nm_restarts}; the last NM recovered {rec}")
         if self.secure:
-            lines.append("secure: user/password authentication and per-UAV access control")
+            lines.append("secure: user/password authentication and per-UAV access control over TLS")
+        else:
+            lines.append("INSECURE (--insecure): no authentication, no access control, no TLS")
         if self.plan_file:
             lines.append(f"plan file: {self.plan_file}")
         if self.recording:

@@ -118,8 +118,9 @@ class Credentials:
     client auth file per user."""
 
     directory: Path
-    router_auth: Path  # {"user", "password", "dictionary_file", "access_control"}
-    client_auth: dict[str, Path]  # user -> {"user", "password"}
+    router_auth: Path  # {"user", "password", "dictionary_file", "access_control", "tls"?}
+    client_auth: dict[str, Path]  # user -> {"user", "password", "tls"?}
+    tls: bool = False  # the router listens on TLS only (tls/127.0.0.1:PORT; clients: tls/localhost:PORT)
 
     def for_user(self, user: str) -> Path:
         try:
@@ -135,8 +136,11 @@ def _write_private(path: Path, text: str) -> None:
 
 
 def generate_credentials(directory: str | os.PathLike, uav_ids: Iterable[str], *, observer: bool = True,
-                         launcher: bool = True) -> Credentials:
-    """Random passwords for the NM, every UAV (the observer, the launcher), the dictionary file, the ACL."""
+                         launcher: bool = True, tls: bool = False) -> Credentials:
+    """Random passwords for the NM, every UAV (the observer, the launcher), the dictionary file, the
+    ACL; with ``tls`` also a throwaway CA and server certificate (:mod:`atm4d.common.wire.tls`): the
+    router's auth file names its key and certificate, every client's the CA, so nothing (passwords
+    included) travels in clear."""
     ids = [check_uav_id(u) for u in uav_ids]
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
@@ -147,16 +151,30 @@ def generate_credentials(directory: str | os.PathLike, uav_ids: Iterable[str], *
     dictionary = d / "credentials.txt"
     _write_private(dictionary, "".join(f"{u}:{passwords[u]}\n" for u in users))
     acl = access_control(ids, observer=observer, launcher=launcher)
+    router_tls: dict[str, str] = {}
+    client_tls: dict[str, str] = {}
+    if tls:
+        from atm4d.common.wire.tls import generate_tls
+
+        files = generate_tls(d)
+        router_tls = {"listen_private_key": str(files.server_key.resolve()),
+                      "listen_certificate": str(files.server_certificate.resolve())}
+        client_tls = {"root_ca_certificate": str(files.ca_certificate.resolve())}
     router_auth = d / "nm_router_auth.json"
     _write_private(router_auth, json.dumps({"user": ROUTER_USER, "password": router_password,
                                             "dictionary_file": str(dictionary.resolve()),
-                                            "access_control": acl}, indent=1))
+                                            "access_control": acl, **({"tls": router_tls} if tls else {})},
+                                           indent=1))
     clients = {}
     for u in users:
         p = d / f"auth_{u}.json"
-        _write_private(p, json.dumps({"user": u, "password": passwords[u]}))
+        _write_private(p, json.dumps({"user": u, "password": passwords[u], **({"tls": client_tls} if tls else {})}))
         clients[u] = p
-    return Credentials(d, router_auth, clients)
+    return Credentials(d, router_auth, clients, tls=tls)
+
+
+#: the TLS settings an auth file may carry (Zenoh's ``transport/link/tls/<name>``: PEM file paths)
+TLS_KEYS = ("listen_private_key", "listen_certificate", "root_ca_certificate")
 
 
 def read_auth_file(path: str | os.PathLike) -> dict[str, Any]:
@@ -169,7 +187,7 @@ def read_auth_file(path: str | os.PathLike) -> dict[str, Any]:
         raise ConfigError(f"cannot read --auth-file {str(path)!r}: {exc}") from None
     if not isinstance(data, dict):
         raise ConfigError("--auth-file must hold a JSON object")
-    allowed = {"user", "password", "dictionary_file", "access_control"}
+    allowed = {"user", "password", "dictionary_file", "access_control", "tls"}
     unknown = set(data) - allowed
     if unknown or not isinstance(data.get("user"), str) or not isinstance(data.get("password"), str):
         raise ConfigError(f"--auth-file needs string user and password (optional dictionary_file, "
@@ -182,4 +200,10 @@ def read_auth_file(path: str | os.PathLike) -> dict[str, Any]:
         if not isinstance(data["access_control"], dict):
             raise ConfigError("--auth-file access_control must be an object")
         extra["access_control"] = data["access_control"]
+    tls = data.get("tls")
+    if tls is not None:
+        if not isinstance(tls, dict) or set(tls) - set(TLS_KEYS) or not all(isinstance(v, str) for v in tls.values()):
+            raise ConfigError(f"--auth-file tls must map some of {list(TLS_KEYS)} to PEM file paths")
+        for k, v in tls.items():
+            extra[f"transport/link/tls/{k}"] = v
     return extra

@@ -36,7 +36,7 @@ def test_fuzzed_live_swarm_keeps_serving_and_finishes_correctly(tmp_path: Path) 
     out: dict = {}
     # flights of 20 steps x 1.5 s keep the agents alive while they are fuzzed
     th = threading.Thread(target=lambda: out.update(res=run_swarm(
-        SC2, listen=[ep], time_scale=1.5, timeout_s=150, workdir=wd, out=tmp_path / "plans.json")), daemon=True)
+        SC2, listen=[ep], time_scale=1.5, secure=False, timeout_s=150, workdir=wd, out=tmp_path / "plans.json")), daemon=True)
     th.start()
     rng = random.Random(20240601)
     seeds = corpus(ids[0]) + corpus(ids[1]) + corpus("fz1")
