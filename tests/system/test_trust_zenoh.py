@@ -183,3 +183,65 @@ def test_nm_under_a_flood_serves_honest_uavs_and_stops_within_2_s_of_sigterm(tmp
     assert sorted(u["id"] for u in plans["uavs"]) == ["uav1", "uav2"]
     print(f"honest uav1 and uav2 admitted in {honest_s:.2f} s under {flood.stats.rate_hz:.0f} fake requests/s; "
           f"NM stopped {stop_s:.2f} s after SIGTERM; peak RSS {s['peak_rss_mib']:.0f} MiB; intake {s['intake']}")
+
+
+def test_secure_nm_process_over_tls_refuses_a_uavs_own_false_claims(tmp_path: Path) -> None:
+    """The same attacks on real processes: an `atm4d nm` router with credentials, ACL and TLS, the
+    honest uav1 as an `atm4d agent` process, and clients holding uav2's and uav3's own credentials
+    (over TLS). uav2 declares another vehicle, uav3 claims index 0 and squats next to uav1's
+    start: both are refused with their reasons, uav1 is admitted, and the plan file passes
+    `atm4d validate --scenario toy_6_2`."""
+    from atm4d.common.wire.tls import tls_endpoint
+    from atm4d.scenarios.loader import load_scenario
+    from atm4d.uav_agent.request_json import request_to_json
+
+    toy = load_scenario("toy_6_2")
+    creds = generate_credentials(tmp_path / "secrets", [r.uav_id for r in toy.requests], tls=True)
+    port = free_port()
+    listen, connect = f"tls/127.0.0.1:{port}", tls_endpoint(f"tcp/127.0.0.1:{port}", client=True)
+    key = tmp_path / "nm.key"
+    plans = tmp_path / "plans.json"
+    nm = subprocess.Popen([sys.executable, "-m", "atm4d.nm.main", "--scenario", "toy_6_2", "--expect", "3",
+                           "--listen", listen, "--auth-file", str(creds.router_auth), "--signing-key", str(key),
+                           "--out", str(plans), "--ready-file", str(tmp_path / "ready.json"), "--linger", "5"],
+                          stdout=open(tmp_path / "nm.out", "w"), stderr=open(tmp_path / "nm.log", "w"))
+    agent = None
+    opened = []
+    try:
+        assert wait_for(lambda: (tmp_path / "ready.json").exists(), 30)
+        agent = subprocess.Popen([sys.executable, "-m", "atm4d.uav_agent.main", "--request",
+                                  request_to_json(toy.requests[0]), "--index", "2", "--connect", connect,
+                                  "--auth-file", str(creds.for_user("uav1")), "--nm-key", str(public_key_path(key)),
+                                  "--no-fly", "--timeout", "60"], stdout=open(tmp_path / "uav1.out", "w"),
+                                 stderr=open(tmp_path / "uav1.log", "w"))
+        r2 = Client(connect, read_auth_file(creds.for_user("uav2")))
+        r3 = Client(connect, read_auth_file(creds.for_user("uav3")))
+        opened += [r2, r3]
+        r2.listen("atm4d/reject/uav2")
+        r3.listen("atm4d/reject/uav3")
+        with pytest.raises(ConnectionError):  # TLS only: a plain-tcp client gets nowhere
+            ZenohTransport.open(make_config("client", connect=[f"tcp/127.0.0.1:{port}"],
+                                            extra=read_auth_file(creds.for_user("uav2"))), retry_s=0.0)
+        time.sleep(2.5)  # uav1's request first (an agent process starts in ~1-2 s)
+        greedy = Vehicle(u_max_n=1000.0, du_max_n=1000.0, v_max_m_s=1000.0, sigma_alpha_m_s2=(0.0, 0.0, 0.0))
+        u2 = dataclasses.replace(toy.requests[1], vehicle=greedy)
+        r2.t.publish("atm4d/req/uav2", P.encode(P.Request.from_uav_request(u2, 1, index=0)))
+        s1 = toy.requests[0].start_state
+        squat = UavRequest("uav3", (s1[0] - 0.8, *s1[1:]), (0.0, 0.0, 0.0))
+        r3.t.publish("atm4d/req/uav3", P.encode(P.Request.from_uav_request(squat, 1, index=0)))
+        assert agent.wait(60) == 0
+        assert nm.wait(30) == 0
+    finally:
+        for p in (nm, agent):
+            if p is not None and p.poll() is None:
+                p.kill()
+        for c in opened:
+            c.t.close()
+    (rej2,) = [m for m in r2.of(P.Reject, "uav2") if m.final]
+    assert rej2.code == "bad_request" and "registered vehicle of uav2" in rej2.reason
+    (rej3,) = [m for m in r3.of(P.Reject, "uav3") if m.final]
+    assert rej3.code == "conflict" and "uav1, whose request arrived first" in rej3.reason
+    assert read_summary(tmp_path / "uav1.out", AGENT_SUMMARY)["status"] == "admitted"
+    v = subprocess.run([sys.executable, "-m", "atm4d.cli", "validate", "--scenario", "toy_6_2", str(plans)],
+                       capture_output=True, text=True, timeout=60)
+    assert v.returncode == 0, v.stdout + v.stderr
