@@ -13,6 +13,7 @@ import dataclasses
 import math
 from typing import Iterable
 
+from atm4d.common.errors import ProtocolError
 from atm4d.common.params import Params
 from atm4d.common.registry import Registry
 from atm4d.common.types import UavRequest
@@ -51,3 +52,17 @@ def start_conflict(req: UavRequest, earlier: Iterable[UavRequest], params: Param
             return (f"conflict: start {dist:.3g} m from the start of {other.uav_id}, whose request arrived first "
                     f"(d_min {d_min:g} m); the first request wins")
     return None
+
+
+def submission_for_turn(payload: bytes, uav_id: str, turn: int) -> int | None:
+    """The ``seq`` of a payload the codec refused if its header still says it is ``uav_id``'s
+    submission for ``turn`` (0 for a bad seq), else None: such a submission ends that turn at once
+    with the codec's reason instead of leaving it open until its deadline."""
+    try:
+        head = P.unpack(payload)
+    except ProtocolError:
+        return None  # not even a message: nothing says it is this turn's submission
+    t, seq = head.get("turn"), head.get("seq")
+    if head.get("type") != "submission" or head.get("uav_id") != uav_id or type(t) is not int or t != turn:
+        return None
+    return seq if type(seq) is int and 0 <= seq <= P.MAX_SEQ else 0

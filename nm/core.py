@@ -47,12 +47,16 @@ from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
 
 from atm4d.nm import centralized, recovery
-from atm4d.nm.admission import normalize_request, start_conflict
+from atm4d.nm.admission import normalize_request, start_conflict, submission_for_turn
 from atm4d.nm.intake import Intake, TokenBucket
+from atm4d.nm.outbox import Outbox
 from atm4d.nm.recording import NmRecorder
 from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest, status_code
 
 log = logging.getLogger("atm4d.nm")
+
+#: events handled in one drain of the loop queue (one journal transaction, then the publications)
+DRAIN_MAX = 256
 
 #: status publishes a second before they coalesce (a burst of changes costs one status per 1/STATUS_HZ s)
 STATUS_HZ = 20.0
@@ -93,6 +97,7 @@ class NmCore:
         self._events: queue.Queue = queue.Queue(maxsize=config.intake.max_queue)
         self._status_bucket = TokenBucket(STATUS_HZ, STATUS_HZ, clock())  # status publishes coalesce in a burst
         self._status_dirty = False
+        self.out = Outbox(transport, journal, self.stats.counters)  # publications, after the journal's group commit
         self._handles: list[Handle] = []
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -218,14 +223,28 @@ class NmCore:
                 ev = self._events.get(timeout=0.05)
             except queue.Empty:
                 ev = None
+            self.out.begin()  # one journal transaction (and fsync) per drain of the queue (outbox.py)
             try:
-                if ev is not None:
-                    self._handle(ev)
-                self._tick()
-                self._notify_refused()
-            except Exception:  # never let one event kill the NM
-                log.exception("NM internal error handling %r", ev[0] if ev else "tick")
-                self.stats.counters.count_dropped("internal_error")
+                for _ in range(DRAIN_MAX):
+                    self._step(ev)
+                    if self._stop.is_set():
+                        break
+                    try:
+                        ev = self._events.get_nowait()
+                    except queue.Empty:
+                        break
+            finally:
+                self.out.flush(reopen=False)
+
+    def _step(self, ev: tuple | None) -> None:
+        try:
+            if ev is not None:
+                self._handle(ev)
+            self._tick()
+            self._notify_refused()
+        except Exception:  # never let one event kill the NM
+            log.exception("NM internal error handling %r", ev[0] if ev else "tick")
+            self.stats.counters.count_dropped("internal_error")
 
     def _handle(self, ev: tuple) -> None:
         kind = ev[0]
@@ -246,11 +265,7 @@ class NmCore:
 
     def _send(self, key: str, msg: P.Message, remember_for: str | None = None) -> bytes:
         data = self.signer.sign(key, P.encode(msg))
-        try:
-            self.t.publish(key, data)
-        except Exception as exc:
-            log.warning("publish on %s failed: %s", key, exc)
-            self.stats.counters.count_dropped("publish_failed")
+        self.out.publish(key, data)
         self.stats.counters.count_sent(type(msg).__name__.lower(), len(data))
         if remember_for is not None:
             self.last_reply[remember_for] = (key, data)
@@ -260,11 +275,8 @@ class NmCore:
         last = self.last_reply.get(uav_id)
         if last is None:
             return False
-        try:
-            self.t.publish(*last)
-            self.stats.counters.count_sent("resend", len(last[1]))
-        except Exception as exc:
-            log.warning("re-send to %s failed: %s", uav_id, exc)
+        self.out.publish(*last)
+        self.stats.counters.count_sent("resend", len(last[1]))
         return True
 
     def _refuse(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0) -> None:
@@ -361,18 +373,12 @@ class NmCore:
         """A submission for the open turn that the codec refuses (NaN controls, bad shapes, ...)
         ends that turn at once with the reason, instead of leaving it open until its deadline."""
         h = self.holder
-        if h is None or h.uav_id != uid:
-            return
-        try:
-            head = P.unpack(payload)
-        except ProtocolError:
-            return  # not even a message: nothing says it is this turn's submission
-        turn, seq = head.get("turn"), head.get("seq")
-        if head.get("type") != "submission" or head.get("uav_id") != uid or type(turn) is not int or turn != h.turn:
+        ref = submission_for_turn(payload, uid, h.turn) if h is not None and h.uav_id == uid else None
+        if ref is None:
             return
         self.holder = None
         self._reject_final(uid, "invalid_plan", f"invalid_plan: undecodable submission: {P.clean_text(exc)}",
-                           turn=turn, ref_seq=seq if type(seq) is int and 0 <= seq <= P.MAX_SEQ else 0)
+                           turn=h.turn, ref_seq=ref)
         self._grant_next()
         self._maybe_done()
 
@@ -572,17 +578,15 @@ class NmCore:
                     self._reject_final(p.uav_id, "error", f"error: the NM could not journal the commit: {exc}",
                                        turn=turn, solve_time_s=st)
                 return False
+            if self.out.grouping:
+                self.out.flush()  # the commit is on disk now (and what waited before it is out)
             if self._after_journal_commit is not None:
                 self._after_journal_commit(version)  # fault testing: a crash between the write and the broadcast
         self.version = version
         self.committed.extend(plans)
         self.commit_times.extend(times)
         data = self.signer.sign(P.KEY_COMMIT, data)  # journaled as the plain body, broadcast signed
-        try:
-            self.t.publish(P.KEY_COMMIT, data)
-        except Exception as exc:
-            log.warning("publish on %s failed: %s", P.KEY_COMMIT, exc)
-            self.stats.counters.count_dropped("publish_failed")
+        self.out.publish(P.KEY_COMMIT, data)
         self.stats.counters.count_sent("commit", len(data))
         self.stats.commits += 1
         for plan, st in zip(plans, solve_times):
@@ -772,5 +776,6 @@ class NmCore:
                 "agents_lost": s.agents_lost, "grant_resends": s.grant_resends,
                 "rejects_by_code": dict(s.rejects_by_code), "refusals_by_code": dict(s.refusals_by_code),
                 "recovered": self.recovered, "events": list(self.events),
-                "journal_writes": getattr(self.journal, "writes", 0), "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
+                "journal_writes": getattr(self.journal, "writes", 0),
+                "journal_transactions": getattr(self.journal, "transactions", 0), "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
                 "done_wall": self.done_wall, "messages": s.counters.as_dict(), "intake": self.intake.as_dict()}

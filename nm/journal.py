@@ -7,6 +7,12 @@ the reject message. Each write is one transaction with ``synchronous=FULL``, so 
 :meth:`Journal.record_commit` returns the plan is on disk (the WAL is fsynced) even if the
 process is SIGKILLed on the next line.
 
+Group commit: between :meth:`Journal.begin_group` and :meth:`Journal.end_group` the records share
+one transaction (each in its own savepoint, so a failed record is undone alone), and the caller
+holds back everything it would announce until :meth:`end_group` has returned. The NM's loop
+wraps each drain of its event queue in a group, so a burst of requests costs one fsync, not one
+per request, and still nothing is announced before it is on disk.
+
 After a crash, ``atm4d nm --journal PATH`` (same path) calls :meth:`Journal.load` and
 :meth:`atm4d.nm.core.NmCore.recover` rebuilds the requests, the committed set and its version, every
 decision, the planning order, the queue and the open turn; the NM then re-broadcasts the full
@@ -81,12 +87,40 @@ class Journal:
             self.conn.executescript(SCHEMA)
         except sqlite3.Error as exc:
             raise JournalError(f"cannot open the journal {self.path}: {exc}") from None
-        self.writes = 0
+        self.writes = 0  # records written
+        self.transactions = 0  # transactions committed (fsyncs): fewer than writes under group commit
+        self._group = False
+        self._group_open = False
 
     # ------------------------------------------------------------------ writing
 
+    def begin_group(self) -> None:
+        """Records from now on share one transaction (opened at the first record)."""
+        with self._lock:
+            self._group = True
+
+    def end_group(self) -> None:
+        """Commit the group's transaction (if any record opened one); JournalError if that fails
+        (the group's records are then rolled back: none of them may be announced)."""
+        with self._lock:
+            was_open, self._group, self._group_open = self._group_open, False, False
+            if not was_open:
+                return
+            try:
+                self.conn.execute("COMMIT")
+                self.transactions += 1
+            except sqlite3.Error as exc:
+                try:
+                    self.conn.execute("ROLLBACK")
+                except sqlite3.Error:
+                    pass
+                raise JournalError(f"journal group commit failed: {exc}") from None
+
     def _tx(self, statements: Iterable[tuple[str, Sequence[Any]]]) -> None:
         with self._lock:
+            if self._group:
+                self._group_record(statements)
+                return
             try:
                 self.conn.execute("BEGIN IMMEDIATE")
                 try:
@@ -97,8 +131,28 @@ class Journal:
                     raise
                 self.conn.execute("COMMIT")
                 self.writes += 1
+                self.transactions += 1
             except sqlite3.Error as exc:
                 raise JournalError(f"journal write failed: {exc}") from None
+
+    def _group_record(self, statements: Iterable[tuple[str, Sequence[Any]]]) -> None:
+        """One record inside the group's transaction, in a savepoint (the lock is held)."""
+        try:
+            if not self._group_open:
+                self.conn.execute("BEGIN IMMEDIATE")
+                self._group_open = True
+            self.conn.execute("SAVEPOINT rec")
+            try:
+                for sql, args in statements:
+                    self.conn.execute(sql, args)
+            except BaseException:
+                self.conn.execute("ROLLBACK TO rec")
+                self.conn.execute("RELEASE rec")
+                raise
+            self.conn.execute("RELEASE rec")
+            self.writes += 1
+        except sqlite3.Error as exc:
+            raise JournalError(f"journal write failed: {exc}") from None
 
     @staticmethod
     def _meta(items: dict[str, Any]) -> list[tuple[str, Sequence[Any]]]:

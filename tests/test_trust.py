@@ -346,3 +346,41 @@ def test_status_publishes_coalesce_in_a_burst() -> None:
     d.nm._tick()
     d.bus.wait_idle()
     assert len(d.spy.of(P.Status)) == n + 1  # the latest state still goes out
+
+
+def test_a_burst_of_requests_is_journaled_in_one_transaction_before_any_ack(tmp_path) -> None:
+    import sqlite3
+    import time
+
+    from atm4d.common.wire.transport import InMemoryBus
+    from atm4d.nm.core import NmConfig, NmCore
+    from atm4d.nm.journal import Journal
+
+    bus = InMemoryBus()
+    path = tmp_path / "j.sqlite"
+    journal = Journal(path)
+    on_disk_at_ack: dict[str, bool] = {}
+
+    def on_ack(key: str, payload: bytes) -> None:  # what a reader sees the moment the ack is out
+        uid = key.rsplit("/", 1)[1]
+        with sqlite3.connect(str(path)) as c:
+            on_disk_at_ack[uid] = c.execute("SELECT 1 FROM requests WHERE uav_id = ?", (uid,)).fetchone() is not None
+
+    bus.transport("watch").subscribe("atm4d/ack/*", on_ack)
+    nm = NmCore(bus.transport("nm"), NmConfig(PARAMS, expect=3, registry=REGISTRY), journal=journal, signer=SIGNER)
+    for i, r in enumerate(REQS):  # a burst: all three are waiting when the loop starts
+        nm._on_data(P.key("req", r.uav_id), P.encode(P.Request.from_uav_request(r, i + 1)))
+    before = journal.transactions
+    nm.start()
+    try:
+        deadline = time.monotonic() + 10
+        while len(on_disk_at_ack) < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        bus.wait_idle(5)
+    finally:
+        nm.stop()
+        journal.close()
+    assert on_disk_at_ack == {"a": True, "b": True, "c": True}
+    # start() stores the configuration (one transaction); then three requests, the batch's order and
+    # the first grant: one transaction (one fsync), not five
+    assert journal.writes >= 5 and journal.transactions - before == 2, (journal.writes, journal.transactions)
