@@ -291,7 +291,10 @@ class _Swarm:
 
         auth = str(self.creds.for_user(LAUNCHER_USER)) if self.creds else None
         try:
-            self.watcher = StatusWatcher(self.agent_connect, allow_remote=self.cmds.allow_remote, auth_file=auth)
+            from atm4d.common.wire.signing import NmVerifier, public_key_path
+
+            self.watcher = StatusWatcher(self.agent_connect, allow_remote=self.cmds.allow_remote, auth_file=auth,
+                                         nm_key=NmVerifier.load(public_key_path(self.wd.nm_key)))
         except (ConnectionError, ConfigError) as exc:
             self.problems.append(f"cannot watch the NM's status, no chaos injected: {exc}")
 

@@ -23,7 +23,7 @@ class StatusWatcher:
     """Decoded NM statuses, in arrival order, for :meth:`drain` (undecodable payloads are counted)."""
 
     def __init__(self, connect: Sequence[str], *, allow_remote: bool = False, auth_file: str | None = None,
-                 retry_s: float = 5.0) -> None:
+                 retry_s: float = 5.0, nm_key: Any = None) -> None:
         from atm4d.common.wire import protocol as P
         from atm4d.common.wire.zenoh_transport import ZenohTransport, make_config
 
@@ -33,6 +33,7 @@ class StatusWatcher:
 
             extra = read_auth_file(auth_file)
         self._decode = P.decode_status
+        self._nm_key = nm_key  # a common.wire.signing.NmVerifier: take only statuses this run's NM signed
         self._queue: "queue.Queue[Any]" = queue.Queue()
         self.received = 0
         self.errors = 0
@@ -46,7 +47,7 @@ class StatusWatcher:
 
     def _on(self, key: str, payload: bytes) -> None:
         try:
-            st = self._decode(payload)
+            st = self._decode(payload if self._nm_key is None else self._nm_key.open(key, payload))
         except ProtocolError as exc:  # never from the NM: counted and ignored
             self.errors += 1
             log.debug("undecodable status on %s: %s", key, exc)
