@@ -167,6 +167,7 @@ class AgentCore:
         self._result: AgentResult | None = None
         self._t0 = clock()
         self._decided_at = math.nan
+        self._stale_sync_at = -math.inf
         self.done = threading.Event()
 
     # ------------------------------------------------------------------ lifecycle
@@ -422,7 +423,9 @@ class AgentCore:
         problem = self._commit_problem(c, mine) if self.state not in ("flying", "done") else None
         if problem is not None:
             self.rejections.reject(P.KEY_COMMIT, 0, problem[1], dropped_as=problem[0], cls=problem[0])
-            if problem[0] == "stale":  # ours may be in a newer set we have not seen whole: ask for it
+            now = self.clock()
+            if problem[0] == "stale" and now - self._stale_sync_at >= 1.0:  # ours may be in a newer set: ask
+                self._stale_sync_at = now  # (at most once a second: a replay flood must not become a sync flood)
                 self._seq += 1
                 self._publish(P.key("sync", self.uav_id), P.encode(P.Sync(self.uav_id, self._seq, self._version)),
                               "sync")
