@@ -329,6 +329,8 @@ def test_a_flood_of_fake_and_repeated_requests_is_bounded_and_honest_uavs_are_ad
     assert set(nm.requests) <= {"a", "b", "c"}  # no fake id holds any state
     refusals = [r for r in spy.of(P.Reject) if r.code in ("unregistered", "rate_limit")]
     assert all(not r.final for r in refusals)
+    assert any(r.uav_id == "c" and r.code == "rate_limit" and "messages/s from c" in r.reason for r in refusals)
+    assert any(r.code == "unregistered" and "not a registered uav id" in r.reason for r in refusals)
     assert len(refusals) <= limits.notices_hz * (flood_s + 60) + limits.notices_hz  # replies are bounded too
     spy.close()
 
