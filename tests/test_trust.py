@@ -7,7 +7,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 
 from atm4d.common.params import Vehicle
 from atm4d.common.planning.planner import plan_distributed

@@ -6,11 +6,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -26,7 +24,7 @@ from atm4d.common.wire.security import generate_credentials, read_auth_file
 from atm4d.common.wire.signing import NmSigner, public_key_path
 from atm4d.common.wire.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
 from atm4d.nm.core import NmConfig, NmCore
-from conftest import NM_KEY, PARAMS, REQS, SIGNER
+from conftest import PARAMS, REQS, SIGNER
 from test_security import Client, run_agent, wait_for
 
 pytest.importorskip("zenoh")
