@@ -38,6 +38,7 @@ import sys
 from typing import Any, Callable
 
 from atm4d.common.errors import ConfigError, PlanFormatError, SolverError
+from atm4d.common.process.outpaths import check_outputs
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -220,6 +221,7 @@ def _read_plans(path: str) -> Any:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     """``atm4d plan``: load, plan, print the summary, write the plan file."""
+    check_outputs(files=[("--out", args.out)])
     from atm4d.scenarios.loader import load_scenario
     from atm4d.scenarios.overrides import overrides_from_args
 
@@ -271,6 +273,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """``atm4d montecarlo``: noisy simulation of the admitted plans under their open-loop controls."""
+    check_outputs(files=[("--out-png", args.out_png)])
     if args.runs < 1:
         raise ConfigError(f"--runs must be >= 1, got {args.runs}")
     run = _read_plans(args.plans)

@@ -321,8 +321,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d faults``."""
     from atm4d.common.errors import ConfigError
+    from atm4d.common.process.outpaths import check_outputs
     from atm4d.scenarios.overrides import overrides_from_args
 
+    check_outputs(files=[("--json", args.json)])
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     bad = [r for r in rows if r not in ROW_NAMES]
     if bad or not rows:

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from atm4d.common.errors import ConfigError
+from atm4d.common.process.outpaths import check_outputs
 from atm4d.common.process.contract import (entry_point, NM_FAILED, NM_OK, NM_READY, NM_SUMMARY, peak_rss_mib,
                                            print_summary, setup_logging, write_json_atomic)
 
@@ -74,6 +75,8 @@ def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d nm`` (see the module docstring)."""
     setup_logging(args.verbose, "nm")
+    check_outputs(files=[("--out", args.out), ("--records", args.records), ("--summary", args.summary),
+                         ("--ready-file", args.ready_file), ("--journal", args.journal)])
     from atm4d.common.wire.faults import FaultInjector, parse_fault_specs
     from atm4d.common.wire.zenoh_transport import ZenohTransport, config_from_args
     from atm4d.nm.core import NmConfig, NmCore

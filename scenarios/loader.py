@@ -67,13 +67,14 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import SECTIONS, Airspace, Params, Planning, Safety, Vehicle, section_from_dict
 from atm4d.common.types import UavRequest, check_uav_id
+from atm4d.common.planning.motion import min_distance_m
 from atm4d.scenarios.overrides import apply_overrides
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
@@ -352,9 +353,24 @@ def scenario_from_dict(
         requests = _explicit_uavs(data["uav"], params)
     else:
         requests = _generated_uavs(data["generator"], params, eff_seed)
+    _check_starts_apart(requests, params)
     faults = _faults(data.get("fault", []))
     return Scenario(name=name, description=description, params=params, requests=requests, seed=eff_seed,
                     source=source, faults=faults)
+
+
+def _check_starts_apart(requests: Sequence[UavRequest], params: Params) -> None:
+    """Two UAVs that start within d_min of each other collide at t = 0 whatever is planned: a bad
+    scenario, refused when it loads (as the planner would refuse the second of them)."""
+    starts = [np.array(r.start_state[:3]) for r in requests]
+    vehicles = [r.vehicle or params.vehicle for r in requests]
+    for a in range(len(requests)):
+        for b in range(a + 1, len(requests)):
+            gap = float(np.linalg.norm(starts[a] - starts[b]))
+            d_min = min_distance_m(vehicles[a], vehicles[b], params.safety)
+            if gap < d_min:
+                raise ConfigError(f"UAVs {requests[a].uav_id!r} and {requests[b].uav_id!r} start {gap:.2f} m apart, "
+                                  f"within d_min = {d_min:g} m of each other (they would collide at t = 0)")
 
 
 def _faults(entries: Any) -> tuple[Any, ...]:

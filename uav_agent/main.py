@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from atm4d.common.errors import ConfigError
+from atm4d.common.process.outpaths import check_outputs
 from atm4d.common.process.contract import (entry_point, AGENT_FAILED, AGENT_SUMMARY, peak_rss_mib, print_summary,
                                            setup_logging)
 
@@ -72,6 +73,7 @@ def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d agent`` (see the module docstring)."""
+    check_outputs(files=[("--records", args.records)])
     req, params = load_request(args)
     setup_logging(args.verbose, req.uav_id)
     from atm4d.common.wire.faults import FaultInjector, parse_fault_specs

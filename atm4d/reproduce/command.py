@@ -10,7 +10,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.reproduce.config import config_from_args
 from atm4d.reproduce.experiments import EXPERIMENT_FUNCS
 from atm4d.reproduce.formatting import _ci_text, _fmt_hms, _num
-from atm4d.reproduce.paper import EXPERIMENTS, PAPER
+from atm4d.reproduce.paper import DEFAULT_OUT, EXPERIMENTS, PAPER
 
 
 def _print_summary(exp: str, s: Mapping[str, Any]) -> None:
@@ -51,6 +51,12 @@ def run(args: argparse.Namespace) -> int:
     exp = args.experiment
     if exp not in EXPERIMENT_FUNCS:
         raise ConfigError(f"unknown experiment {exp!r} (known: {', '.join(EXPERIMENTS)})")
+    from atm4d.common.process.outpaths import check_outputs
+
+    # the data directory is created (it is where the runs go, ./runs/reproduce by default); a
+    # folder the user names must lie inside an existing one
+    check_outputs(dirs=[("--docs", getattr(args, "docs", None))] + ([] if exp == "report" or getattr(args, "out", DEFAULT_OUT) in (None, DEFAULT_OUT) else
+                                                  [("--out", args.out)]))
     cfg = config_from_args(args)
     summary, stats = EXPERIMENT_FUNCS[exp](cfg)
     if exp != "report":

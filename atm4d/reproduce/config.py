@@ -14,6 +14,7 @@ from atm4d.reproduce.paper import (
     APPROACHES,
     DEFAULT_FIG6_READING_SIMS,
     DEFAULT_MC_RUNS,
+    DEFAULT_OUT,
     DEFAULT_READINGS,
     DEFAULT_SIMS,
     DEFAULT_TIME_LIMIT_S,
@@ -95,7 +96,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
     formulation_options(formulation)
     sets = parse_overrides(list(getattr(args, "overrides", None) or []))
     docs = getattr(args, "docs", None)
-    return Config(out=Path(getattr(args, "out", None) or "runs/reproduce"), sims=sims, seed=seed,
+    return Config(out=Path(getattr(args, "out", None) or DEFAULT_OUT), sims=sims, seed=seed,
                   time_limit_s=float(tl), jobs=jobs, uavs=uavs, approaches=approaches, readings=readings,
                   reading_sims=reading_sims, fig6_readings=fig6_readings, mc_runs=mc_runs, formulation=formulation, sets=sets,
                   docs=Path(docs) if docs else None)

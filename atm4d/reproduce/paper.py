@@ -48,4 +48,5 @@ DEFAULT_READINGS = (
     "sigma_x0.5", "sigma_x2", "sigma_x4",
 )
 N_BOOT = 10_000
+DEFAULT_OUT = "runs/reproduce"  # the data directory without --out (created under the current directory)
 DEFAULT_DOCS = Path("docs")  # where ``report`` writes reproduction.md and figures/ without --docs

@@ -127,12 +127,21 @@ def run_tasks(tasks: Sequence[Task], store: Store, jobs: int, label: str) -> Run
             try:
                 for fut in as_completed(futures):
                     exc = fut.exception()
+                    if isinstance(exc, KeyboardInterrupt):  # Ctrl-C reached a worker's solve first
+                        raise KeyboardInterrupt
                     if exc is None:
                         done(fut.result())
                     else:
                         failed(futures[fut], exc)
             except KeyboardInterrupt:
+                workers = list((getattr(pool, "_processes", None) or {}).values())
                 pool.shutdown(wait=False, cancel_futures=True)
+                # a worker whose solve caught the Ctrl-C goes on with the tasks already queued to it,
+                # and the executor's exit hook waits for them: stop the workers now (each record is
+                # written atomically, so an interrupted one leaves nothing behind)
+                for proc in workers:
+                    if proc.is_alive():
+                        proc.terminate()
                 raise
     stats.elapsed_s = time.perf_counter() - t0
     return stats

@@ -37,7 +37,7 @@ class SolveInterrupted(RuntimeError):
 
 
 def _guard(res: Any) -> Any:
-    if "userinterrupt" in (res.message or ""):
+    if "interrupt" in (res.message or ""):  # the solve adapter's words for SCIP's userinterrupt
         raise SolveInterrupted("a solve was interrupted; the simulation is not recorded")
     if res.status.value == "error":
         print(f"atm4d reproduce: SOLVER ERROR (counted as a failure): {res.message[:300]}", file=sys.stderr, flush=True)

@@ -16,6 +16,10 @@ EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 def cmd_swarm(args: Any) -> int:
     """Handler of ``atm4d swarm``."""
+    from atm4d.common.process.outpaths import check_outputs
+
+    check_outputs(files=[("--out", args.out), ("--record", args.record), ("--summary-json", args.summary_json)],
+                  dirs=[("--workdir", args.workdir)])
     from atm4d.scenarios.overrides import overrides_from_args
     from atm4d.swarm.launcher import run_swarm
 

@@ -23,7 +23,7 @@ from atm4d.common.choices import FORMULATIONS, POLYHEDRA, VARIANTS
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations
 from atm4d.common.planning.reach import arrival_step, earliest_arrival_bound, reach_boxes, speed_limit_redundant
-from atm4d.common.planning.solver import new_model, solve
+from atm4d.common.planning.solver import new_model, optimize, solve
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 
@@ -471,8 +471,7 @@ def _presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
     """
     try:
         model.setParams({"limits/time": min(5.0, time_limit_s), "limits/nodes": 0})
-        model.optimizeNogil()
-        return model.getStatus() == "infeasible"
+        return optimize(model) == "infeasible"
     except Exception:  # a presolve failure only means we learnt nothing
         return False
 

@@ -9,6 +9,8 @@ segfaults). Raw SCIP status strings never leave this module.
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -46,6 +48,24 @@ def new_model(name: str) -> Model:
     model.hideOutput()
     model.setParams(dict(BASE_SETTINGS))
     return model
+
+
+def optimize(model: Model) -> str:
+    """``optimizeNogil`` and SCIP's status string, with Ctrl-C passed on to the program.
+
+    SCIP installs its own SIGINT handler during a solve (``misc/catchctrlc``): a Ctrl-C stops
+    the solve within a fraction of a second with status ``userinterrupt``, but Python never
+    sees the signal, so the program would go on as if a time limit had been hit. After the
+    solve (SCIP's handler is gone by then) the signal is raised again: in the main thread the
+    program's handler runs at once (``KeyboardInterrupt`` by default, raised from here); a solve
+    in another thread returns and the main thread's handler stops the program. Nothing in atm4d
+    calls ``interruptSolve``, so ``userinterrupt`` always means SIGINT.
+    """
+    model.optimizeNogil()
+    status = model.getStatus()
+    if status == "userinterrupt":
+        signal.raise_signal(signal.SIGINT)
+    return status
 
 
 @dataclass
@@ -105,9 +125,8 @@ def solve(
         if warm_start is not None:
             warm_start(model)
         t0 = time.perf_counter()
-        model.optimizeNogil()
+        scip_status = optimize(model)
         wall = time.perf_counter() - t0
-        scip_status = model.getStatus()
         n_sols = model.getNSols()
         nodes = int(model.getNNodes())
         dual = float(model.getDualbound())

@@ -1,0 +1,139 @@
+"""What a new user hits (issue 14), checked on the real command line: bad output paths refused
+before any work, Ctrl-C, bad scenarios, help texts, pictures and the live viewer."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.slow
+
+ATM4D = [sys.executable, "-m", "atm4d"]
+SAME_START = """name = "same_start"
+seed = 0
+[airspace]
+edge_m = 40.0
+[planning]
+horizon_steps = 20
+[[uav]]
+id = "alpha"
+start = [20.0, 0.0, 0.0]
+target = [-20.0, 0.0, 0.0]
+[[uav]]
+id = "bravo"
+start = [20.0, 0.5, 0.0]
+target = [20.0, 0.0, 0.0]
+"""
+
+
+def atm4d(*argv: str, cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([*ATM4D, *argv], capture_output=True, text=True, cwd=cwd, timeout=timeout)
+
+
+def assert_refused(proc: subprocess.CompletedProcess, fragment: str) -> None:
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and fragment in lines[0], proc.stderr
+
+
+@pytest.fixture(scope="module")
+def plans_json(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("plans")
+    proc = atm4d("plan", "two_uav_demo", "--out", "plans.json", cwd=d)
+    assert proc.returncode == 0, proc.stderr
+    return d / "plans.json"
+
+
+# ------------------------------------------------------------------ item 2: output paths
+
+
+@pytest.mark.parametrize("argv", [
+    ["plan", "two_uav_demo", "--out", "{missing}/p.json"],
+    ["plan", "two_uav_demo", "--png", "{missing}/p.png"],
+    ["swarm", "two_uav_demo", "--out", "{missing}/p.json"],
+    ["swarm", "two_uav_demo", "--record", "{missing}/r.rrd"],
+    ["swarm", "two_uav_demo", "--summary-json", "{missing}/s.json"],
+    ["swarm", "two_uav_demo", "--workdir", "{missing}/wd"],
+    ["swarm", "two_uav_demo", "--png", "{missing}/p.png"],
+    ["montecarlo", "{plans}", "--runs", "10", "--out-png", "{missing}/x.png"],
+    ["show", "{plans}", "--png", "{missing}/x.png"],
+    ["faults", "--rows", "none", "--json", "{missing}/f.json"],
+    ["reproduce", "report", "--docs", "{missing}/docs"],
+    ["reproduce", "toy", "--out", "{missing}/runs"],
+    ["nm", "--scenario", "two_uav_demo", "--expect", "2", "--out", "{missing}/p.json"],
+    ["agent", "--scenario", "two_uav_demo", "--uav", "alpha", "--records", "{missing}/r.jsonl"],
+])
+def test_bad_output_path_refused_before_any_work(tmp_path, plans_json, argv):
+    missing = tmp_path / "no" / "such"
+    argv = [a.format(missing=missing, plans=plans_json) for a in argv]
+    t0 = time.monotonic()
+    proc = atm4d(*argv, cwd=tmp_path, timeout=60)
+    assert_refused(proc, "does not exist")
+    assert time.monotonic() - t0 < 15  # refused before planning or starting any process
+    assert not (tmp_path / "no").exists()  # no folder created
+    assert "wrote" not in proc.stdout
+
+
+def test_output_path_that_is_a_folder_refused(tmp_path):
+    assert_refused(atm4d("plan", "two_uav_demo", "--out", str(tmp_path), cwd=tmp_path), "is a folder")
+
+
+# ------------------------------------------------------------------ item 3: Ctrl-C
+
+
+def _interrupt(argv: list[str], cwd: Path, after_s: float) -> tuple[int, float, str]:
+    """Start ``atm4d argv`` in its own process group, send SIGINT to the group (as a terminal's
+    Ctrl-C does) after ``after_s``, and return (exit code, seconds until it exited, stderr)."""
+    p = subprocess.Popen([*ATM4D, *argv], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)
+    time.sleep(after_s)
+    assert p.poll() is None, "finished before the interrupt: " + p.communicate()[1]
+    t0 = time.monotonic()
+    os.killpg(p.pid, signal.SIGINT)
+    try:
+        _, err = p.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        os.killpg(p.pid, signal.SIGKILL)
+        _, err = p.communicate()
+        pytest.fail("did not stop within 20 s of SIGINT")
+    return p.returncode, time.monotonic() - t0, err
+
+
+def test_ctrl_c_stops_plan_mid_solve(tmp_path):
+    # uav2 of toy_6_2 with the icosahedron takes ~2 s and uav4 ~18 s: the interrupt lands in a solve
+    rc, took, err = _interrupt(["plan", "toy_6_2", "--polyhedron", "icosahedron", "--out", "p.json"], tmp_path, 3.0)
+    assert rc == 130 and took < 2.0, (rc, took, err)
+    assert not (tmp_path / "p.json").exists() and not list(tmp_path.iterdir())
+    assert "Traceback" not in err
+
+
+def test_ctrl_c_stops_centralized_plan(tmp_path):
+    rc, took, err = _interrupt(["plan", "toy_6_2", "--mode", "centralized", "--out", "p.json"], tmp_path, 4.0)
+    assert rc == 130 and took < 2.0, (rc, took, err)
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_ctrl_c_stops_reproduce(tmp_path):
+    rc, took, err = _interrupt(["reproduce", "table2", "--sims", "4", "--jobs", "2", "--out", "runs"], tmp_path, 6.0)
+    assert rc == 130 and took < 2.0, (rc, took, err)
+    assert not (tmp_path / "runs" / "table2" / "summary.json").exists()
+    assert "Traceback" not in err
+
+
+# ------------------------------------------------------------------ item 10: same start
+
+
+def test_same_start_refused_when_the_scenario_loads(tmp_path):
+    (tmp_path / "same.toml").write_text(SAME_START)
+    proc = atm4d("plan", "same.toml", "--out", "p.json", cwd=tmp_path)
+    assert_refused(proc, "within d_min")
+    assert "'alpha' and 'bravo'" in proc.stderr
+    assert not (tmp_path / "p.json").exists()
+    assert_refused(atm4d("swarm", "same.toml", cwd=tmp_path), "within d_min")
