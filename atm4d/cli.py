@@ -170,25 +170,31 @@ def _fmt(x: float, spec: str = ".2f") -> str:
 
 def summary_lines(run: Any) -> list[str]:
     """The per-UAV summary table of a RunResult and its totals, as lines."""
+    from atm4d.common.outputs.summary import reason_lines, solve_text, status_line
+
     dt = run.params.planning.dt_s
-    rows = [("uav", "status", "arrival", "flying_s", "solve_s")]
+    rows = [("uav", "status", "solver", "arrival", "flying_s", "solve_s")]
     for o in run.outcomes:
         if o.admitted and o.plan is not None:
             status, arr, fly = "admitted", str(o.plan.arrival_step), _fmt(o.plan.arrival_step * dt, ".1f")
         else:
-            status, arr, fly = f"rejected ({o.reason or 'no reason given'})", "-", "-"
-        rows.append((o.request.uav_id, status, arr, fly, _fmt(o.solve_time_s)))
-    widths = [max(len(r[i]) for r in rows) for i in range(5)]
-    lines = ["  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
+            status, arr, fly = f"rejected ({o.reason_code or 'see below'})", "-", "-"
+        rows.append((o.request.uav_id, status, solve_text(o), arr, fly, _fmt(o.solve_time_s)))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.ljust(w) if i < 3 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))) for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
+    lines += reason_lines(run.outcomes)
     total_solve = sum(o.solve_time_s for o in run.outcomes)
     lines.append("")
+    # the polyhedron is named only where one replaces the sphere (not for the exact 'optimum')
+    how = run.variant if run.variant == "optimum" else f"{run.variant} / {run.polyhedron}"
     lines.append(
-        f"{run.mode} / {run.variant} / {run.polyhedron} / {run.formulation}: "
+        f"{run.mode} / {how} / {run.formulation}: "
         f"admitted {len(run.admitted)}/{len(run.outcomes)}, "
         f"aggregate flying time {run.aggregate_flying_time_s:.1f} s, "
         f"total solve time {total_solve:.2f} s (wall {run.wall_time_s:.2f} s)"
     )
+    lines.append(status_line(run.outcomes))
     return lines
 
 
@@ -234,17 +240,25 @@ def cmd_plan(args: argparse.Namespace) -> int:
         f"T = {scenario.params.planning.horizon_steps}, seed {scenario.seed}",
         file=sys.stderr,
     )
-    run = run_scenario(
-        scenario.requests,
-        scenario.params,
-        mode=args.mode,
-        variant=args.variant,
-        polyhedron=args.polyhedron,
-        order=args.order,
-        seed=scenario.seed,
-        formulation=args.formulation,
-        progress=_progress,
-    )
+    from atm4d.common.outputs.live import LiveLine
+    from atm4d.common.planning.solver import watch_solves
+
+    with LiveLine() as live, watch_solves(live.update):
+        def progress(done: int, total: int, message: str) -> None:
+            _progress(done, total, message)
+            live.begin(f"[{done}/{total}] {message}" if done < total else "")
+
+        run = run_scenario(
+            scenario.requests,
+            scenario.params,
+            mode=args.mode,
+            variant=args.variant,
+            polyhedron=args.polyhedron,
+            order=args.order,
+            seed=scenario.seed,
+            formulation=args.formulation,
+            progress=progress,
+        )
     print("\n".join(summary_lines(run)))
     if args.out:
         from atm4d.common.outputs.planfile import write_plan_file

@@ -24,6 +24,9 @@ FORMULATIONS = ("fast", "baseline", "fast-eager", "search")
 #: what the NM does with a UAV that misses its turn's deadline
 ON_DEADLINE = ("reject", "requeue")
 
+#: why a UAV was not admitted (atm4d.common.planning.diagnose), in the order they are tried; no default
+REASONS = ("start_conflict", "beyond_reach", "target_blocked", "no_gap", "time_limit", "error")
+
 DESCRIPTIONS: dict[str, dict[str, str]] = {
     "mode": {
         "distributed": "Distributed Dodecahedron: each UAV plans against the committed plans of earlier ones (Eq. 17)",
@@ -55,6 +58,17 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "reject": "reject the UAV",
         "requeue": "put it back at the end of the queue once",
     },
+    # each with what a user can do about it
+    "reason": {
+        "start_conflict": "starts within d_min of another UAV (fix the scenario)",
+        "beyond_reach": "target farther than the UAV can fly within the horizon (longer horizon or nearer target)",
+        "target_blocked": "target cube inside another UAV's safety region to the horizon end (the paper's noise "
+                          "reading makes that region large: --set vehicle.noise_reading=std, or --set "
+                          "safety.scope=until_arrival, or a bigger airspace)",
+        "no_gap": "no route through the committed plans (another --order, or fewer UAVs)",
+        "time_limit": "no plan found within the time limit (--time-limit SEC)",
+        "error": "solver or validator failure",
+    },
 }
 
 _BY_KIND: dict[str, tuple[str, ...]] = {
@@ -64,6 +78,7 @@ _BY_KIND: dict[str, tuple[str, ...]] = {
     "polyhedron": POLYHEDRA,
     "formulation": FORMULATIONS,
     "on_deadline": ON_DEADLINE,
+    "reason": REASONS,
 }
 
 

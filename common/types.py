@@ -133,6 +133,9 @@ class UavOutcome:
     plan: UavPlan | None = None  # set when admitted
     reason: str = ""  # set when rejected ("infeasible", "time_limit", "start conflict", ...)
     solve_time_s: float = 0.0  # time of the solve(s) that decided this request
+    reason_code: str = ""  # set when rejected and diagnosed: one of atm4d.common.choices.REASONS
+    solve_status: str = ""  # how the deciding solve ended (a SolveStatus value; "" if not known)
+    solve_gap: float = math.nan  # its relative optimality gap (0 when proven optimal)
 
 
 @dataclass(frozen=True)

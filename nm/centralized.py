@@ -58,9 +58,10 @@ def on_solved(core: Any, batch: int, reqs: list[UavRequest], outcomes: list[UavO
         core._maybe_done()
         return
     if admitted:
-        core._commit([o.plan for o in admitted], [o.solve_time_s for o in admitted])
+        core._commit([o.plan for o in admitted], [o.solve_time_s for o in admitted],
+                     statuses=[(o.solve_status, o.solve_gap) for o in admitted])
     for o in outcomes:
         if not o.admitted:
             core._reject_final(o.request.uav_id, reason_code(o.reason), o.reason or "rejected",
-                               solve_time_s=o.solve_time_s)
+                               solve_time_s=o.solve_time_s, why=o.reason_code, solve_status=o.solve_status)
     core._maybe_done()

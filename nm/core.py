@@ -44,6 +44,7 @@ from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import Handle, Transport
+from atm4d.common.planning.diagnose import diagnose
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
 
 from atm4d.nm import centralized, recovery
@@ -292,10 +293,11 @@ class NmCore:
         self._send(P.key("reject", uav_id), P.Reject(uav_id, self._next_seq(), code, reason, False, turn, ref_seq))
 
     def _reject_final(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0,
-                      solve_time_s: float = 0.0) -> None:
+                      solve_time_s: float = 0.0, why: str = "", solve_status: str = "") -> None:
         entry = self.requests.get(uav_id)
         if entry is not None and uav_id not in self.outcomes:
-            self.outcomes[uav_id] = UavOutcome(entry.request, False, reason=reason, solve_time_s=solve_time_s)
+            self.outcomes[uav_id] = UavOutcome(entry.request, False, reason=reason, solve_time_s=solve_time_s,
+                                               reason_code=why or code, solve_status=solve_status)
             if self.journal is not None:  # on disk before the agent hears of it
                 try:
                     self.journal.record_reject({"uav_id": uav_id, "admitted": False, "turn": turn, "code": code,
@@ -523,9 +525,12 @@ class NmCore:
                                f"committed set is at {self.version}", turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s)
         elif not msg.status.has_plan:
-            reason = msg.status.value + (f": {P.clean_text(msg.message)}" if msg.message else "")  # network text
+            # the agent says only how its solve ended; the NM knows what it planned against
+            diag = diagnose(entry.request, msg.status, P.clean_text(msg.message) if msg.message else "", self.params,
+                            fixed=self.committed, variant=self.cfg.variant, polyhedron=self.cfg.polyhedron)
+            reason = msg.status.value + f": {diag.text}"
             self._reject_final(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
-                               solve_time_s=msg.solve_time_s)
+                               solve_time_s=msg.solve_time_s, why=diag.code, solve_status=msg.status.value)
         else:
             self._check_and_commit(entry, msg)
         self._grant_next()
@@ -551,7 +556,7 @@ class NmCore:
             self._reject_final(uid, code, f"{code}: {text}{more}", turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s)
             return
-        self._commit([plan], [msg.solve_time_s], turn=msg.turn)
+        self._commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)])
 
     def _validate(self, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list:
         from atm4d.common.validator import check_plans
@@ -560,7 +565,8 @@ class NmCore:
         return check_plans(plans, self.params, against=against, separation=(self.cfg.variant != "bound"),
                            prev_controls=prev)
 
-    def _commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0) -> bool:
+    def _commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0,
+                statuses: Sequence[tuple[str, float]] = ()) -> bool:
         """Commit ``plans`` as the next version: journal (on disk), then broadcast."""
         version = self.version + 1
         times = tuple(float(s) for s in solve_times)
@@ -589,9 +595,12 @@ class NmCore:
         self.out.publish(P.KEY_COMMIT, data)
         self.stats.counters.count_sent("commit", len(data))
         self.stats.commits += 1
+        how = dict(zip((p.uav_id for p in plans), statuses))
         for plan, st in zip(plans, solve_times):
             uid = plan.uav_id
-            self.outcomes[uid] = UavOutcome(self.requests[uid].request, True, plan, solve_time_s=float(st))
+            status, gap = how.get(uid, ("", math.nan))
+            self.outcomes[uid] = UavOutcome(self.requests[uid].request, True, plan, solve_time_s=float(st),
+                                            solve_status=status, solve_gap=gap)
             self.decided_turn[uid] = turn
             self.last_reply[uid] = (P.KEY_COMMIT, data)
             log.info("committed %s as version %d (arrival step %d, solve %.3f s)", uid, self.version,

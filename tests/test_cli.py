@@ -16,6 +16,7 @@ from atm4d.cli import COMMANDS, main
 from atm4d.scenarios.overrides import parse_overrides, parse_value
 from atm4d.common.errors import ConfigError
 
+# b's target is 10 m from a's: inside a's safety region at the horizon end, so b is rejected
 TWO_CLOSE = """
 name = "two_close"
 [airspace]
@@ -28,7 +29,7 @@ start = [20.0, 0.0, 0.0]
 target = [-20.0, 0.0, 0.0]
 [[uav]]
 id = "b"
-start = [20.0, 0.5, 0.0]
+start = [20.0, 10.0, 0.0]
 target = [-20.0, 10.0, 0.0]
 """
 
@@ -194,7 +195,9 @@ def test_plan_with_rejection_exits_0(tmp_path):
         timeout=120,
     )
     assert proc.returncode == 0, proc.stderr
-    assert "rejected" in proc.stdout and "admitted 1/2" in proc.stdout
+    assert "rejected (target_blocked)" in proc.stdout and "admitted 1/2" in proc.stdout
+    assert "b: infeasible: its target cube lies inside a's committed safety dodecahedron" in proc.stdout
+    assert "1 rejected: target_blocked 1" in proc.stdout
 
 
 def test_montecarlo(planned, tmp_path, capsys):

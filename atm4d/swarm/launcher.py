@@ -464,7 +464,7 @@ class _Swarm:
         plan_file = None
         if run is not None:
             problems.extend(check_run(run, self.agents))
-            if out:
+            if out and not self.interrupted:  # after Ctrl-C nothing that looks like a result
                 from atm4d.common.outputs.planfile import write_plan_file
 
                 write_plan_file(run, out)

@@ -104,9 +104,11 @@ class SwarmResult:
         return out
 
     def summary_lines(self) -> list[str]:
+        from atm4d.common.outputs.summary import reason_lines, solve_text, status_line
+
         dt = self.run.params.planning.dt_s if self.run is not None else 1.0
         outcomes = {o.request.uav_id: o for o in self.run.outcomes} if self.run is not None else {}
-        rows = [("uav", "pid", "rc", "agent", "nm decision", "arrival", "flying_s", "solve_s", "rss_MiB")]
+        rows = [("uav", "pid", "rc", "agent", "nm decision", "solver", "arrival", "flying_s", "solve_s", "rss_MiB")]
         for a in self.agents:
             o = outcomes.get(a.uav_id)
             if o is None:
@@ -114,24 +116,39 @@ class SwarmResult:
             elif o.admitted and o.plan is not None:
                 decision, arr, fly = "admitted", str(o.plan.arrival_step), f"{o.plan.arrival_step * dt:.1f}"
             else:
-                decision, arr, fly = f"rejected ({o.reason[:60]})", "-", "-"
+                decision, arr, fly = f"rejected ({o.reason_code or 'see below'})", "-", "-"
+            # the solve that decided it: the agent's own (distributed) or its share of the NM's
+            # joint solve (centralized), as the NM recorded it
+            solve_s = o.solve_time_s if o is not None else a.solve_time_s
             rows.append((a.uav_id, str(a.pid), "-" if a.returncode is None else str(a.returncode),
-                         a.status or "?", decision, arr, fly, f"{a.solve_time_s:.2f}",
-                         "-" if math.isnan(a.peak_rss_mib) else f"{a.peak_rss_mib:.0f}"))
+                         a.status or "?", decision, solve_text(o) if o is not None else "-", arr, fly,
+                         f"{solve_s:.2f}", "-" if math.isnan(a.peak_rss_mib) else f"{a.peak_rss_mib:.0f}"))
         widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
         lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
         lines.insert(1, "  ".join("-" * w for w in widths))
+        if self.run is not None:
+            lines += reason_lines(self.run.outcomes)
         mc = self.message_counts()
         admitted = len(self.run.admitted) if self.run is not None else 0
         lines.append("")
-        lines.append(f"admitted {admitted}/{len(self.agents)}; wall {self.wall_time_s:.2f} s = start-up "
-                     f"{self.ready_s:.2f} s (all requests in) + planning {self.planning_s:.2f} s + rest; "
+        undecided = [a.uav_id for a in self.agents if a.uav_id not in outcomes]
+        planning = (f"planning {self.planning_s:.2f} s" if not math.isnan(self.planning_s) else
+                    "planning not finished" if not math.isnan(self.ready_s) else "requests not all in")
+        lines.append(f"admitted {admitted}/{len(self.agents)}"
+                     + (f" ({len(undecided)} undecided: {', '.join(undecided)})" if undecided else "")
+                     + f"; wall {self.wall_time_s:.2f} s = start-up "
+                     f"{self.ready_s:.2f} s (all requests in) + {planning} + rest; "
                      f"NM pid {self.nm_pid} rc {self.nm_returncode}, peak RSS "
                      f"{self.nm_summary.get('peak_rss_mib', math.nan):.0f} MiB")
         rss = [a.peak_rss_mib for a in self.agents if not math.isnan(a.peak_rss_mib)]
         lines.append(f"agents: sum of SCIP solve times {self.sum_solve_time_s:.2f} s, sum of planning wall "
                      f"times (build + solve) {self.sum_plan_wall_s:.2f} s; peak RSS per agent "
                      + (f"{min(rss):.0f}-{max(rss):.0f} MiB (mean {sum(rss) / len(rss):.0f})" if rss else "-"))
+        if self.run is not None and self.run.mode == "centralized":
+            lines.append(f"NM: joint solves {sum(o.solve_time_s for o in self.run.outcomes):.2f} s, shared out as "
+                         "each UAV's solve_s (the agents solve nothing in centralized mode)")
+        if self.run is not None:
+            lines.append(status_line(self.run.outcomes))
         lines.append(f"messages sent: {mc['total_sent']} ({mc['bytes_sent']} bytes) "
                      + ", ".join(f"{k} {v}" for k, v in sorted(mc["sent"].items()))
                      + (f"; dropped: {mc['dropped']}" if mc["dropped"] else ""))

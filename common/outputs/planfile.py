@@ -29,7 +29,7 @@ _TOP_REQUIRED = ("format", "params", "mode", "variant", "polyhedron", "formulati
                  "aggregate_flying_time_s", "uavs")
 _TOP_OPTIONAL = ("wall_time_s",)
 _UAV_COMMON = ("id", "status", "start_state", "target", "solve_time_s")
-_UAV_OPTIONAL = ("vehicle", "prev_control_n")
+_UAV_OPTIONAL = ("vehicle", "prev_control_n", "reason_code", "solve_status", "solve_gap")
 _UAV_ADMITTED = ("controls", "mean_states", "radii_m", "arrival_step", "flying_time_s")
 _UAV_REJECTED = ("reason",)
 
@@ -76,6 +76,12 @@ def run_to_dict(run: RunResult) -> dict[str, Any]:
         if req.prev_control_n is not None:
             entry["prev_control_n"] = _floats(req.prev_control_n)
         entry["solve_time_s"] = float(o.solve_time_s)
+        if o.reason_code and not o.admitted:
+            entry["reason_code"] = str(o.reason_code)
+        if o.solve_status:
+            entry["solve_status"] = str(o.solve_status)
+        if math.isfinite(o.solve_gap):
+            entry["solve_gap"] = float(o.solve_gap)
         if o.admitted:
             p = o.plan
             if p is None:
@@ -219,9 +225,15 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
         request = UavRequest(uav_id, start, target, vehicle=vehicle, prev_control_n=prev)
     except ConfigError as exc:
         raise PlanFormatError(f"{where}: {exc}") from None
+    extra: dict[str, Any] = {}
+    for key in ("reason_code", "solve_status"):
+        if key in d:
+            extra[key] = _str(d[key], f"{where}.{key}")
+    if "solve_gap" in d:
+        extra["solve_gap"] = _num(d["solve_gap"], f"{where}.solve_gap", nonneg=True)
     if not admitted:
         reason = _str(d["reason"], f"{where}.reason")
-        return UavOutcome(request, False, None, reason, solve_time)
+        return UavOutcome(request, False, None, reason, solve_time, **extra)
     n = params.planning.horizon_steps
     controls = _array(d["controls"], (n, 3), f"{where}.controls")
     means = _array(d["mean_states"], (n + 1, 6), f"{where}.mean_states")
@@ -238,7 +250,8 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
                        controls, means, radii, arrival)
     except ConfigError as exc:
         raise PlanFormatError(f"{where}: {exc}") from None
-    return UavOutcome(request, True, plan, "", solve_time)
+    extra.pop("reason_code", None)
+    return UavOutcome(request, True, plan, "", solve_time, **extra)
 
 
 def run_from_dict(data: Any) -> RunResult:

@@ -19,6 +19,7 @@ from atm4d.common.choices import MODES, ORDERS
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import planner
+from atm4d.common.planning.diagnose import Diagnosis, diagnose
 from atm4d.common.types import RunResult, SolveResult, UavOutcome, UavPlan, UavRequest
 
 Progress = Callable[[int, int, str], None]
@@ -44,9 +45,22 @@ def order_requests(requests: Sequence[UavRequest], policy: str = "arrival", seed
     raise ConfigError(f"order must be one of {ORDERS}, got {policy!r}")
 
 
-def reason_of(res: SolveResult) -> str:
-    """Why a request was not admitted, as the outcome records it (``status: message``)."""
-    return res.status.value + (f": {res.message}" if res.message else "")
+def reason_of(res: SolveResult, diagnosis: Diagnosis | None = None) -> str:
+    """Why a request was not admitted, as the outcome records it: ``status: sentence``, the
+    sentence from :func:`~atm4d.common.planning.diagnose.diagnose` when given, else the solver's message."""
+    text = diagnosis.text if diagnosis is not None else res.message
+    return res.status.value + (f": {text}" if text else "")
+
+
+def outcome_of(req: UavRequest, res: SolveResult, admitted: bool, plan: UavPlan | None, solve_time_s: float,
+               diagnosis: Diagnosis | None = None) -> UavOutcome:
+    """The outcome of a decided request, with how its solve ended (status, gap) and, when
+    rejected, the diagnosed reason."""
+    gap = float(res.gap) if res.status.has_plan else float("nan")
+    if admitted:
+        return UavOutcome(req, True, plan, solve_time_s=solve_time_s, solve_status=res.status.value, solve_gap=gap)
+    return UavOutcome(req, False, reason=reason_of(res, diagnosis), solve_time_s=solve_time_s,
+                      reason_code=diagnosis.code if diagnosis is not None else "", solve_status=res.status.value)
 
 
 @dataclass(frozen=True)
@@ -65,6 +79,7 @@ class Decision:
     plans: tuple[UavPlan, ...]
     solve_time_s: float
     whole_batch: bool = False  # admitted by the joint solve of every request at once
+    diagnosis: Diagnosis | None = None  # why it was rejected (set when not admitted)
 
 
 @dataclass(frozen=True)
@@ -78,8 +93,7 @@ class Admission:
     def outcomes(self) -> list[UavOutcome]:
         """One outcome per decided request, in planning order, each admitted one with its final plan."""
         by_id = {p.uav_id: p for p in self.plans}
-        return [UavOutcome(d.request, True, by_id[d.request.uav_id], solve_time_s=d.solve_time_s) if d.admitted
-                else UavOutcome(d.request, False, reason=reason_of(d.result), solve_time_s=d.solve_time_s)
+        return [outcome_of(d.request, d.result, d.admitted, by_id.get(d.request.uav_id), d.solve_time_s, d.diagnosis)
                 for d in self.decisions]
 
 
@@ -128,6 +142,10 @@ def admit(
     committed = list(committed)
     decisions: list[Decision] = []
 
+    def why(req: UavRequest, res: SolveResult, fixed: Sequence[UavPlan], joint: Sequence[UavRequest] = ()) -> Diagnosis:
+        return diagnose(req, res.status, res.message, params, fixed=fixed, joint=joint,
+                        variant=kw.get("variant", "dodecahedron"), polyhedron=kw.get("polyhedron", "dodecahedron"))
+
     def decide(i: int, d: Decision) -> bool:
         decisions.append(d)
         if on_decision is not None:
@@ -143,7 +161,9 @@ def admit(
             ok = res.status.has_plan
             if ok:
                 plans.append(res.plans[0])
-            if not decide(i, Decision(req, res, ok, len(plans) + (0 if ok else 1), tuple(plans), res.solve_time_s)):
+            diag = None if ok else why(req, res, committed + plans)
+            if not decide(i, Decision(req, res, ok, len(plans) + (0 if ok else 1), tuple(plans), res.solve_time_s,
+                                      diagnosis=diag)):
                 return Admission(tuple(decisions), tuple(plans), stopped_early=i + 1 < len(ordered))
         return Admission(tuple(decisions), tuple(plans))
 
@@ -168,7 +188,9 @@ def admit(
         if ok:
             admitted.append(req)
             current = tuple(res.plans)
-        if not decide(i, Decision(req, res, ok, len(admitted) + (0 if ok else 1), current, res.solve_time_s)):
+        diag = None if ok else why(req, res, committed, admitted)
+        if not decide(i, Decision(req, res, ok, len(admitted) + (0 if ok else 1), current, res.solve_time_s,
+                                  diagnosis=diag)):
             return Admission(tuple(decisions), current, stopped_early=i + 1 < len(ordered))
     return Admission(tuple(decisions), current)
 
@@ -209,10 +231,14 @@ def run_scenario(
             tell(0, f"joint solve of {total} UAVs")
         elif mode == "distributed":
             tell(i, f"planning {req.uav_id}")
+        else:
+            tell(i, f"joint solve with {req.uav_id} added")
 
     def joint_done(res: SolveResult) -> None:
         if res.status.has_plan:
-            tell(total, f"all {total} admitted jointly in {res.solve_time_s:.2f} s")
+            how = "proven optimal" if res.status.value == "optimal" else \
+                f"NOT proven optimal: {res.message or 'stopped early'}, gap {100 * res.gap:.1f}%"
+            tell(total, f"all {total} admitted jointly in {res.solve_time_s:.2f} s ({how})")
         else:
             tell(0, f"joint solve: {res.status.value}; admitting one by one")
 

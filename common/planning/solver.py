@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 import signal
-import threading
 import time
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
-from pyscipopt import SCIP_PARAMSETTING, Model
+from pyscipopt import SCIP_EVENTTYPE, SCIP_PARAMSETTING, Eventhdlr, Model
 
 from atm4d.common.types import SolveStatus
 
@@ -42,11 +43,64 @@ BASE_SETTINGS: dict[str, object] = {
 }
 
 
+#: ``fn(model_name, incumbent, bound)`` told of every solve's progress (nan: none yet), or None. A context
+#: variable, not a global: set by a caller for its own solves with :func:`watch_solves`, and not
+#: seen by the solves of other threads (a new thread starts with an empty context).
+SolveWatch = Callable[[str, float, float], None]
+_WATCH: ContextVar[SolveWatch | None] = ContextVar("atm4d_solve_watch", default=None)
+
+
+@contextmanager
+def watch_solves(fn: SolveWatch) -> Iterator[None]:
+    """Within the block, every model made by :func:`new_model` in this thread tells ``fn`` of its
+    incumbent and dual bound as SCIP finds them (from SCIP's event callbacks)."""
+    token = _WATCH.set(fn)
+    try:
+        yield
+    finally:
+        _WATCH.reset(token)
+
+
+class _Watcher(Eventhdlr):
+    """SCIP event handler passing the incumbent and bound on: at every new best solution, and at
+    most every 0.2 s on node or bound events. The callbacks take the GIL only for that (the
+    solve itself runs without it); a failing watcher never breaks a solve."""
+
+    EVENTS = SCIP_EVENTTYPE.BESTSOLFOUND | SCIP_EVENTTYPE.DUALBOUNDIMPROVED | SCIP_EVENTTYPE.NODESOLVED
+
+    def __init__(self, fn: SolveWatch) -> None:
+        self.fn = fn
+        self.last = 0.0
+
+    def eventinit(self) -> None:
+        self.model.catchEvent(self.EVENTS, self)
+
+    def eventexit(self) -> None:
+        self.model.dropEvent(self.EVENTS, self)
+
+    def eventexec(self, event) -> None:
+        now = time.monotonic()
+        if event.getType() != SCIP_EVENTTYPE.BESTSOLFOUND and now - self.last < 0.2:
+            return
+        self.last = now
+        try:
+            m = self.model
+            inf = m.infinity()
+            primal, dual = float(m.getPrimalbound()), float(m.getDualbound())
+            self.fn(m.getProbName(), primal if abs(primal) < inf else math.nan, dual if abs(dual) < inf else math.nan)
+        except Exception:  # noqa: BLE001 - progress display only
+            pass
+
+
 def new_model(name: str) -> Model:
-    """A fresh, silent SCIP model with the project's base settings."""
+    """A fresh, silent SCIP model with the project's base settings (and the watcher of
+    :func:`watch_solves`, if one is set)."""
     model = Model(name)
     model.hideOutput()
     model.setParams(dict(BASE_SETTINGS))
+    fn = _WATCH.get()
+    if fn is not None:
+        model.includeEventhdlr(_Watcher(fn), "atm4d_watch", "live progress of the solve")
     return model
 
 

@@ -1,0 +1,210 @@
+"""Why a UAV was not admitted, in words a user can act on (pure numpy over the parameters).
+
+A solve only says *infeasible* or *time limit*; :func:`diagnose` finds what blocks the request,
+each test a sound proof of infeasibility on its own (so the sentence never blames the wrong
+thing), tried in this order:
+
+``start_conflict``
+    its start is within d_min of another UAV's start: no control can change t = 0;
+``beyond_reach``
+    the target cube is farther from where the UAV drifts to than full thrust can take it within
+    the horizon (the reach bound in m against the distance);
+``target_blocked``
+    at every step from k to the horizon end, its whole target cube lies inside the separation
+    region (the polyhedron, or sphere, of radius d_t = r_t^i + r_t^j + d_min) about one other
+    UAV that stays there: it can never be in its target at the end;
+``no_gap``
+    infeasible, and none of the above alone explains it: the committed plans together leave no
+    route (their regions close the way, or together cover the target);
+``time_limit``
+    no plan found within the solver's time limit (not a proof of anything);
+``error``
+    the solver or the validator failed.
+
+The codes are :data:`atm4d.common.choices.REASONS` (with what a user can do about each in
+``choices.DESCRIPTIONS["reason"]``); summaries count rejections by them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from atm4d.common.params import Params
+from atm4d.common.planning.motion import mean_map, min_distance_m, safety_radii
+from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
+from atm4d.common.planning.reach import earliest_arrival_bound, reach_boxes
+from atm4d.common.types import SolveStatus, UavPlan, UavRequest
+
+_TOL_M = 1e-6
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """One rejected request: the reason's code (one of ``choices.REASONS``) and one sentence."""
+
+    code: str  # one of atm4d.common.choices.REASONS
+    text: str
+    blocker: str = ""  # the UAV that blocks it, if one does
+    step: int = -1  # from which step on, if it applies
+
+    @property
+    def reason(self) -> str:
+        """The outcome's reason as a line: ``code: sentence``."""
+        return f"{self.code}: {self.text}"
+
+
+def _vehicle(req: UavRequest, params: Params):
+    return req.vehicle or params.vehicle
+
+
+def _cube_corners(centre: Sequence[float], edge_m: float) -> np.ndarray:
+    h = 0.5 * edge_m
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    return np.asarray(centre, dtype=float) + h * signs
+
+
+def _region(variant: str, polyhedron: str):
+    """The separation region the planner enforced: None for the exact sphere."""
+    if variant == "optimum":
+        return None
+    return get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
+
+
+def _inside(diffs: np.ndarray, size_m: float, poly) -> bool:
+    """True if every point ``diffs`` (offsets from the centre) is strictly inside the region."""
+    if poly is None:
+        return bool(np.all(np.linalg.norm(diffs, axis=1) < size_m - _TOL_M))
+    return bool(np.all(diffs @ poly.normals.T < np.outer(np.ones(len(diffs)), poly.offsets) * size_m - _TOL_M))
+
+
+def reach_gap(req: UavRequest, params: Params) -> tuple[float, float, int]:
+    """``(need_m, reach_m, step)``: at the step where it is closest, how far the target cube is
+    from where the UAV drifts with no thrust, and how far full thrust can take it by then."""
+    vehicle = _vehicle(req, params)
+    n, dt = params.planning.horizon_steps, params.planning.dt_s
+    a_x0, b_u = mean_map(vehicle, dt, n)
+    drift = (a_x0 @ np.array(req.start_state))[:, :3]  # (T+1, 3)
+    reach = np.abs(b_u[:, 0, :]).sum(axis=1) * vehicle.u_max_n  # same on each axis (decoupled, isotropic)
+    h = 0.5 * params.airspace.target_edge_m
+    out = np.maximum(np.abs(drift - np.array(req.target_m)) - h, 0.0)
+    need = np.linalg.norm(out, axis=1)
+    t = int(np.argmin(need - reach))
+    return float(need[t]), float(reach[t]), t
+
+
+def _start_conflict(req: UavRequest, params: Params, others: Sequence[tuple[str, np.ndarray, object]]) -> Diagnosis | None:
+    p = np.array(req.start_state[:3])
+    for uid, q, veh in others:
+        gap = float(np.linalg.norm(p - q))
+        d_min = min_distance_m(_vehicle(req, params), veh, params.safety)
+        if gap < d_min:
+            return Diagnosis("start_conflict", f"its start is {gap:.2f} m from {uid}'s, within d_min = {d_min:g} m",
+                             blocker=uid, step=0)
+    return None
+
+
+def _blocked_from(blocked: np.ndarray, first: int) -> int:
+    """The first step k of the run of blocked steps that ends at the horizon end, if that run
+    covers every step from ``first`` on (-1 otherwise)."""
+    if not blocked[-1]:
+        return -1
+    k = len(blocked) - 1
+    while k - 1 >= 1 and blocked[k - 1]:
+        k -= 1
+    return k if k <= first else -1
+
+
+def diagnose(
+    req: UavRequest,
+    status: SolveStatus,
+    message: str,
+    params: Params,
+    *,
+    fixed: Sequence[UavPlan] = (),
+    joint: Sequence[UavRequest] = (),
+    variant: str = "dodecahedron",
+    polyhedron: str = "dodecahedron",
+) -> Diagnosis:
+    """Why ``req`` got no plan.
+
+    Parameters
+    ----------
+    req : UavRequest
+        The rejected request.
+    status, message : SolveStatus, str
+        How its solve ended.
+    fixed : sequence of UavPlan
+        Plans it was planned against, which could not move (committed plans, and in distributed
+        mode the plans admitted before it).
+    joint : sequence of UavRequest
+        Requests solved jointly with it (centralized mode), whose plans could move.
+    variant, polyhedron : str
+        The separation constraint that was enforced.
+    """
+    if status is SolveStatus.TIME_LIMIT:
+        return Diagnosis("time_limit", f"no plan found within the {params.planning.time_limit_s:g} s time limit"
+                                       " (raise it with --time-limit SEC)")
+    if status is not SolveStatus.INFEASIBLE:
+        return Diagnosis("error", message or status.value)
+    others = [(p.uav_id, p.positions_m[0], p.vehicle) for p in fixed]
+    others += [(r.uav_id, np.array(r.start_state[:3]), _vehicle(r, params)) for r in joint if r.uav_id != req.uav_id]
+    found = _start_conflict(req, params, others)
+    if found is not None:
+        return found
+    n, dt = params.planning.horizon_steps, params.planning.dt_s
+    need, reach, t = reach_gap(req, params)
+    lo, hi = reach_boxes(req, _vehicle(req, params), params)
+    if need > reach + _TOL_M or earliest_arrival_bound(req, lo, hi, params) > n:
+        return Diagnosis("beyond_reach", f"its target cube is {need:.1f} m beyond where it drifts to, but in "
+                                         f"{n} steps ({n * dt:g} s) full thrust moves it at most {reach:.1f} m",
+                         step=t)
+    blocked = _target_blocked(req, params, fixed, joint, _region(variant, polyhedron), lo, hi)
+    if blocked is not None:
+        return blocked
+    names = [p.uav_id for p in fixed] + [r.uav_id for r in joint if r.uav_id != req.uav_id]
+    shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+    return Diagnosis("no_gap", f"no route to its target within {n} steps keeps clear of the plans of {shown or 'none'}"
+                               f" ({message or 'infeasible'})")
+
+
+def _target_blocked(req: UavRequest, params: Params, fixed: Sequence[UavPlan], joint: Sequence[UavRequest],
+                    poly, lo: np.ndarray, hi: np.ndarray) -> Diagnosis | None:
+    n = params.planning.horizon_steps
+    edge = params.airspace.target_edge_m
+    corners = _cube_corners(req.target_m, edge)
+    vi = _vehicle(req, params)
+    r_i = safety_radii(vi, params.planning, params.safety)
+    # 'stay': in the target from its arrival to T, so blocked at T suffices; 'literal': it may
+    # be in the target at any one step from the earliest it can get there
+    first = n if params.planning.arrival == "stay" else earliest_arrival_bound(req, lo, hi, params)
+    what = "sphere" if poly is None else f"{poly.name}"
+    for plan in fixed:
+        d_min = min_distance_m(vi, plan.vehicle, params.safety)
+        size = r_i + plan.radii_m + d_min  # (T+1,)
+        last = n if params.safety.scope == "horizon" else min(n, plan.arrival_step)
+        blocked = np.array([1 <= t <= last and _inside(corners - plan.positions_m[t], size[t], poly)
+                            for t in range(n + 1)])
+        k = _blocked_from(blocked, first)
+        if k >= 0:
+            far = float(np.linalg.norm(corners - plan.positions_m[n], axis=1).max())
+            return Diagnosis("target_blocked", f"its target cube lies inside {plan.uav_id}'s committed safety "
+                                               f"{what} from step {k} on (d_t = {size[n]:.1f} m at step {n}; the "
+                                               f"cube's farthest corner is {far:.1f} m from {plan.uav_id})",
+                             blocker=plan.uav_id, step=k)
+    if params.planning.arrival == "stay" and params.safety.scope == "horizon":
+        # jointly planned UAVs can move, but both end in their target cubes: blocked if every
+        # point of one cube is inside the region about every point of the other at T
+        corner_pairs = (corners[:, None, :] - _cube_corners((0, 0, 0), edge)[None, :, :]).reshape(-1, 3)
+        for other in joint:
+            if other.uav_id == req.uav_id:
+                continue
+            vj = _vehicle(other, params)
+            size_t = r_i[n] + safety_radii(vj, params.planning, params.safety)[n] + min_distance_m(vi, vj, params.safety)
+            if _inside(corner_pairs - np.array(other.target_m), size_t, poly):
+                return Diagnosis("target_blocked", f"its target cube and {other.uav_id}'s are too close: at step {n}"
+                                                   f" both must be in their cubes, but every pair of points of the two"
+                                                   f" is within d_t = {size_t:.1f} m", blocker=other.uav_id, step=n)
+    return None
