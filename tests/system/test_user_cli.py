@@ -137,3 +137,63 @@ def test_same_start_refused_when_the_scenario_loads(tmp_path):
     assert "'alpha' and 'bravo'" in proc.stderr
     assert not (tmp_path / "p.json").exists()
     assert_refused(atm4d("swarm", "same.toml", cwd=tmp_path), "within d_min")
+
+
+# ------------------------------------------------------------------ items 1, 5, 6: what the summaries say
+
+
+def _row(stdout: str, uav: str) -> list[str]:
+    return next(line.split() for line in stdout.splitlines() if line.startswith(uav + " "))
+
+
+def test_swarm_rejections_say_why_and_are_counted(tmp_path):
+    proc = atm4d("swarm", "paper_6_1", "--seed", "3", "--no-fly", "--out", "p.json", cwd=tmp_path, timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "rejected (target_blocked)" in proc.stdout
+    assert "lies inside uav" in proc.stdout and "committed safety dodecahedron from step" in proc.stdout
+    assert "5 rejected: target_blocked 4, no_gap 1" in proc.stdout
+    assert "--set vehicle.noise_reading=std" in proc.stdout  # what to do about it
+    import json
+
+    uavs = json.loads((tmp_path / "p.json").read_text())["uavs"]
+    assert sorted(u.get("reason_code", "") for u in uavs if u["status"] == "rejected") == \
+        ["no_gap"] + ["target_blocked"] * 4
+
+
+def test_long_solve_shows_a_live_line_and_its_final_status(tmp_path):
+    proc = atm4d("plan", "toy_6_2", "--mode", "centralized", "--time-limit", "4", "--out", "p.json", cwd=tmp_path,
+                 timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    live = [line for line in proc.stderr.splitlines() if "joint solve of 4 UAVs: " in line and "SCIP model" in line]
+    assert live, proc.stderr  # a line while the 4 s joint solve runs
+    assert "solver: " in proc.stdout and "solver" in proc.stdout.splitlines()[0]
+    import json
+
+    uavs = json.loads((tmp_path / "p.json").read_text())["uavs"]
+    assert all(u["solve_status"] in ("optimal", "feasible") for u in uavs if u["status"] == "admitted")
+    unproven = [u for u in uavs if u.get("solve_status") == "feasible"]
+    if unproven:  # stopped at the limit with a plan: the summary must say it is not proven optimal
+        assert "NOT proven optimal" in proc.stdout and all(u["solve_gap"] > 0 for u in unproven)
+
+
+def test_swarm_centralized_shows_the_nms_solve_share(tmp_path):
+    proc = atm4d("swarm", "two_uav_demo", "--mode", "centralized", "--no-fly", cwd=tmp_path, timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for uav in ("alpha", "bravo"):
+        assert float(_row(proc.stdout, uav)[-2]) > 0.0  # solve_s: the share of the NM's joint solve
+    assert "NM: joint solves" in proc.stdout
+
+
+def test_swarm_timeout_still_reports_what_the_nm_committed(tmp_path):
+    # uav4 of toy_6_2 with the icosahedron takes ~18 s: the 8 s timeout falls after some commits
+    proc = atm4d("swarm", "toy_6_2", "--polyhedron", "icosahedron", "--timeout", "8", "--out", "p.json",
+                 cwd=tmp_path, timeout=120)
+    assert proc.returncode == 1
+    assert "the NM wrote no plan file" not in proc.stdout
+    assert _row(proc.stdout, "uav1")[4] == "admitted"
+    assert _row(proc.stdout, "uav4")[4] == "undecided"
+    assert "undecided: " in proc.stdout and "PROBLEM: timeout" in proc.stdout
+    from atm4d.common.outputs.planfile import read_plan_file
+
+    run = read_plan_file(tmp_path / "p.json")
+    assert "uav1" in {o.request.uav_id for o in run.admitted}
