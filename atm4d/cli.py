@@ -80,9 +80,10 @@ def _args_validate(p: argparse.ArgumentParser) -> None:
 
 def _args_montecarlo(p: argparse.ArgumentParser) -> None:
     p.add_argument("plans", help="plan file (atm4d.plans/1)")
-    p.add_argument("--runs", type=int, default=100_000, help="number of noisy simulations")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out-png", default=None, metavar="FILE.png", help="histogram of the min pair distance")
+    p.add_argument("--runs", type=int, default=100_000, help="number of noisy simulations (default 100000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
+    p.add_argument("--out-png", default=None, metavar="FILE.png",
+                   help="write a histogram of the minimum pair distance here")
 
 
 def _args_scenarios(p: argparse.ArgumentParser) -> None:

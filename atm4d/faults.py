@@ -306,14 +306,15 @@ def format_table(rows: Sequence[Row]) -> list[str]:
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="toy_6_2", help="scenario file or packaged name (default toy_6_2)")
     p.add_argument("--uavs", type=int, default=3, metavar="K",
-                   help="use the first K UAVs (default 3; 0 = all). The 4th toy UAV is infeasible in "
-                        "distributed mode and slow to refute")
+                   help="use the first K UAVs (default 3, to keep each row short: the 4th toy UAV is admitted "
+                        "but its solve is the slowest; 0 = all)")
     p.add_argument("--rows", default=",".join(DEFAULT_ROWS), help=f"comma-separated subset of {','.join(ROW_NAMES)}")
-    p.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="planning.time_limit_s per solve")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SEC",
+                   help="planning.time_limit_s per solve (default: the scenario's)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a parameter (repeatable)")
-    p.add_argument("--seed", type=int, default=None, help="scenario seed (also the fault seed)")
-    p.add_argument("--timeout", type=float, default=300.0, metavar="SEC", help="per row")
+    p.add_argument("--seed", type=int, default=None, help="scenario seed (also the fault seed; default: the scenario's)")
+    p.add_argument("--timeout", type=float, default=300.0, metavar="SEC", help="per row (default 300)")
     p.add_argument("--json", default=None, metavar="FILE.json", help="write the rows as JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
 

@@ -207,3 +207,39 @@ def test_montecarlo(planned, tmp_path, capsys):
     assert main(["montecarlo", str(path), "--runs", "2000", "--seed", "1", "--out-png", str(png)]) == 0
     assert capsys.readouterr().out.strip()
     assert png.is_file() and png.stat().st_size > 0
+
+
+def _help(command: str) -> str:
+    from atm4d.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, __import__("argparse")._SubParsersAction))
+    return " ".join(sub.choices[command].format_help().split())
+
+
+def test_help_texts_say_defaults_and_tell_the_truth():
+    plan = _help("plan")
+    for opt, default in (("--mode", "distributed"), ("--variant", "dodecahedron"), ("--polyhedron", "dodecahedron"),
+                         ("--formulation", "fast"), ("--order", "arrival")):
+        assert f"(default: {default})" in plan.split(opt + " {")[-1].split(" --")[0], opt
+    assert "default: the scenario's" in plan  # --seed, --time-limit
+    faults = _help("faults")
+    assert "infeasible" not in faults and "the 4th toy UAV is admitted" in faults
+    assert "default 1: real time" in _help("agent") and "`atm4d swarm`" in _help("agent")
+    assert "default 0: as fast as possible" in _help("swarm") and "real time" in _help("swarm")
+    assert "(default 100000)" in _help("montecarlo")
+
+
+def test_optimum_summary_names_no_polyhedron():
+    from atm4d.common.params import Params
+    from atm4d.common.types import RunResult
+
+    from atm4d.cli import summary_lines
+
+    run = RunResult(params=Params(), mode="distributed", variant="optimum", polyhedron="dodecahedron", order=(),
+                    outcomes=())
+    text = "\n".join(summary_lines(run))
+    assert "distributed / optimum / fast" in text and "dodecahedron" not in text
+    run = RunResult(params=Params(), mode="distributed", variant="dodecahedron", polyhedron="icosahedron", order=(),
+                    outcomes=())
+    assert "distributed / dodecahedron / icosahedron / fast" in "\n".join(summary_lines(run))

@@ -26,14 +26,16 @@ def add_agent_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nm-key", default=None, metavar="FILE.pub",
                    help="the NM's public key (PEM; `atm4d nm --signing-key FILE` writes FILE.pub, `atm4d swarm` "
                         "passes it): required, the agent takes only NM messages this key signed")
-    p.add_argument("--index", type=int, default=None, help="rank of this UAV in the scenario (arrival order)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the flight noise (and of --scenario)")
+    p.add_argument("--index", type=int, default=None,
+                   help="rank of this UAV in the scenario (arrival order; default: its place in --scenario, else none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the flight noise (and of --scenario) (default 0)")
     p.add_argument("--time-scale", type=float, default=1.0, metavar="F",
-                   help="wall seconds per simulated second while flying (0 = as fast as possible)")
+                   help="wall seconds per simulated second while flying (default 1: real time, as a UAV flies; "
+                        "0 = as fast as possible, as `atm4d swarm` does by default)")
     p.add_argument("--no-fly", action="store_true", help="exit once admitted, without flying")
-    p.add_argument("--timeout", type=float, default=3600.0, metavar="SEC", help="give up (exit 1) after this long")
+    p.add_argument("--timeout", type=float, default=3600.0, metavar="SEC", help="give up (exit 1) after this long (default 3600)")
     p.add_argument("--nm-grace", type=float, default=10.0, metavar="SEC",
-                   help="how long the NM may be gone before the agent gives up")
+                   help="how long the NM may be gone before the agent gives up (default 10)")
     p.add_argument("--records", default=None, metavar="FILE.jsonl", help="write records for the Rerun recording")
     add_verbose_arg(p)
     add_fault_args(p)

@@ -19,7 +19,8 @@ def add_swarm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default=None, metavar="PLANS.json", help="write the plan file (atm4d.plans/1) here")
     p.add_argument("--record", default=None, metavar="OUT.rrd", help="render a Rerun recording of the run")
     p.add_argument("--time-scale", type=float, default=0.0, metavar="F",
-                   help="wall seconds per simulated second while the UAVs fly (default 0: as fast as possible)")
+                   help="wall seconds per simulated second while the UAVs fly (default 0: as fast as possible; "
+                        "`atm4d agent` alone flies in real time, 1, by default)")
     p.add_argument("--no-fly", action="store_true", help="agents exit once admitted, without flying")
     p.add_argument("--timeout", type=float, default=None, metavar="SEC",
                    help="give up (and kill everything) after this long (default from the scenario size)")

@@ -38,8 +38,10 @@ def add_params_args(p: argparse.ArgumentParser, *, scenario_positional: bool) ->
         p.add_argument("--scenario", default=None, help="take the parameters from this scenario")
         p.add_argument("--params", default=None, metavar="FILE.json",
                        help="parameters as JSON (Params.to_dict()); instead of --scenario")
-    p.add_argument("--seed", type=int, default=None, help="overrides the scenario's seed (generator and order)")
-    p.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="planning.time_limit_s per solve")
+    p.add_argument("--seed", type=int, default=None,
+                   help="overrides the scenario's seed (generator and order; default: the scenario's)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SEC",
+                   help="planning.time_limit_s per solve (default: the scenario's, 60 s unless it says otherwise)")
     add_set_arg(p)
 
 
