@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import time
 from typing import Any, Callable
 
 from atm4d.common.errors import ConfigError, PlanFormatError, SolverError
@@ -48,6 +49,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "validate": ("atm4d.cli", "cmd_validate"),
     "montecarlo": ("atm4d.cli", "cmd_montecarlo"),
     "scenarios": ("atm4d.cli", "cmd_scenarios"),
+    "show": ("atm4d.cli", "cmd_show"),
     "nm": ("atm4d.nm.main", "run"),
     "agent": ("atm4d.uav_agent.main", "run"),
     "swarm": ("atm4d.swarm.command", "cmd_swarm"),
@@ -62,11 +64,19 @@ EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
 
 
 def _args_plan(p: argparse.ArgumentParser) -> None:
-    from atm4d.common.process.flags import add_params_args, add_planning_args  # argparse only
+    from atm4d.common.process.flags import add_params_args, add_planning_args, add_view_args  # argparse only
 
     add_params_args(p, scenario_positional=True)
     add_planning_args(p)
     p.add_argument("--out", default=None, metavar="PLANS.json", help="write the plan file here")
+    add_view_args(p)
+
+
+def _args_show(p: argparse.ArgumentParser) -> None:
+    from atm4d.common.process.flags import add_view_args
+
+    p.add_argument("plans", help="plan file (atm4d.plans/1)")
+    add_view_args(p)
 
 
 def _args_validate(p: argparse.ArgumentParser) -> None:
@@ -141,6 +151,7 @@ ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "validate": ("check a plan file with the independent validator", _args_validate),
     "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's controls", _args_montecarlo),
     "scenarios": ("list the packaged scenarios", _args_scenarios),
+    "show": ("print a plan file's summary; draw it (--png) or serve it to a browser (--serve-web)", _args_show),
     "nm": ("run the Network Manager process (Zenoh router on loopback by default)", _args_nm),
     "agent": ("run one UAV agent process (Zenoh client of the NM)", _args_agent),
     "swarm": ("run a scenario as an NM process plus one process per UAV", _args_swarm),
@@ -226,46 +237,106 @@ def _read_plans(path: str) -> Any:
 # --------------------------------------------------------------------------- handlers
 
 
+def decision_records(d: Any, params: Any, wall_s: float) -> list:
+    """Records of one admission decision, for the live viewer: the admitted set's plans right
+    after it (in centralized mode earlier ones may have moved) and a line saying what happened."""
+    from atm4d.common.outputs.records import DecisionRecord, PlanRecord
+
+    out: list = [PlanRecord.from_plan(p, source="nm", status="committed", target_edge_m=params.airspace.target_edge_m,
+                                      dt_s=params.planning.dt_s, wall_time_s=wall_s) for p in d.plans]
+    uav = d.request.uav_id
+    text = f"{uav} admitted ({d.result.status.value})" if d.admitted else \
+        f"{uav} rejected: {d.diagnosis.reason if d.diagnosis is not None else d.result.status.value}"
+    out.append(DecisionRecord(wall_time_s=wall_s, text=text, level="INFO" if d.admitted else "WARN"))
+    return out
+
+
+def write_png(run: Any, path: str | None) -> None:
+    if path:
+        from atm4d.common.outputs.plan_plot import plot_run
+
+        plot_run(run, path)
+        print(f"wrote {path}")
+
+
 def cmd_plan(args: argparse.Namespace) -> int:
     """``atm4d plan``: load, plan, print the summary, write the plan file."""
-    check_outputs(files=[("--out", args.out)])
+    check_outputs(files=[("--out", args.out), ("--png", args.png)])
     from atm4d.scenarios.loader import load_scenario
     from atm4d.scenarios.overrides import overrides_from_args
 
     scenario = load_scenario(args.scenario, seed=args.seed, overrides=overrides_from_args(args))
 
+    from atm4d.common.outputs.live import LiveLine
     from atm4d.common.planning.run import run_scenario
+    from atm4d.common.planning.solver import watch_solves
 
     print(
         f"scenario {scenario.name}: {len(scenario.requests)} UAVs, l = {scenario.params.airspace.edge_m:g} m, "
         f"T = {scenario.params.planning.horizon_steps}, seed {scenario.seed}",
         file=sys.stderr,
     )
-    from atm4d.common.outputs.live import LiveLine
-    from atm4d.common.planning.solver import watch_solves
+    from atm4d.common.outputs.web_viewer import open_viewer, serve_until_interrupted
 
-    with LiveLine() as live, watch_solves(live.update):
-        def progress(done: int, total: int, message: str) -> None:
-            _progress(done, total, message)
-            live.begin(f"[{done}/{total}] {message}" if done < total else "")
+    viewer = open_viewer(getattr(args, "serve_web", None))
+    try:
+        if viewer is not None:
+            from atm4d.common.outputs.records import AirspaceRecord
 
-        run = run_scenario(
-            scenario.requests,
-            scenario.params,
-            mode=args.mode,
-            variant=args.variant,
-            polyhedron=args.polyhedron,
-            order=args.order,
-            seed=scenario.seed,
-            formulation=args.formulation,
-            progress=progress,
-        )
+            viewer.log([AirspaceRecord(edge_m=float(scenario.params.airspace.edge_m))])
+        with LiveLine() as live, watch_solves(live.update):
+            def progress(done: int, total: int, message: str) -> None:
+                _progress(done, total, message)
+                live.begin(f"[{done}/{total}] {message}" if done < total else "")
+
+            def shown(d: Any) -> None:
+                viewer.log(decision_records(d, scenario.params, time.time()))
+
+            run = run_scenario(
+                scenario.requests,
+                scenario.params,
+                mode=args.mode,
+                variant=args.variant,
+                polyhedron=args.polyhedron,
+                order=args.order,
+                seed=scenario.seed,
+                formulation=args.formulation,
+                progress=progress,
+                on_decision=shown if viewer is not None else None,
+            )
+        print("\n".join(summary_lines(run)))
+        if args.out:
+            from atm4d.common.outputs.planfile import write_plan_file
+
+            write_plan_file(run, args.out)
+            print(f"wrote {args.out}")
+        write_png(run, args.png)
+        if viewer is not None:
+            serve_until_interrupted(viewer)
+    finally:
+        if viewer is not None:
+            viewer.close()
+    return EXIT_OK
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    """``atm4d show``: a plan file's summary table, its picture (``--png``), its recording served
+    to a browser (``--serve-web``)."""
+    check_outputs(files=[("--png", args.png)])
+    run = _read_plans(args.plans)
     print("\n".join(summary_lines(run)))
-    if args.out:
-        from atm4d.common.outputs.planfile import write_plan_file
+    write_png(run, args.png)
+    from atm4d.common.outputs.web_viewer import open_viewer, serve_until_interrupted
 
-        write_plan_file(run, args.out)
-        print(f"wrote {args.out}")
+    viewer = open_viewer(getattr(args, "serve_web", None))
+    if viewer is not None:
+        try:
+            from atm4d.common.outputs.records import records_from_run
+
+            viewer.log(records_from_run(run))
+            serve_until_interrupted(viewer)
+        finally:
+            viewer.close()
     return EXIT_OK
 
 

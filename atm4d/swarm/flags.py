@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import argparse
 
-from atm4d.common.process.flags import add_deadline_args, add_fault_args, add_params_args, add_planning_args
+from atm4d.common.process.flags import (add_deadline_args, add_fault_args, add_params_args, add_planning_args,
+                                        add_view_args)
 from atm4d.common.wire.zenoh_transport import add_connection_args
 
 
@@ -28,6 +29,7 @@ def add_swarm_args(p: argparse.ArgumentParser) -> None:
                    "(default: a temporary directory, removed unless something failed)")
     p.add_argument("--summary-json", default=None, metavar="FILE.json", help="write the swarm summary as JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    add_view_args(p)
     add_deadline_args(p)
     add_fault_args(p, swarm=True)
     add_connection_args(p, role="swarm")

@@ -186,8 +186,18 @@ def render_rrd(
     return out
 
 
-def _log_all(rr, rec, records: list[Record], *, scene: bool) -> None:
+def log_records(rec, records: Iterable[Record], *, scene: bool = True,
+                color_index: dict[str, int] | None = None) -> None:
+    """Log ``records`` into an open recording stream ``rec`` (a live one: see
+    :mod:`atm4d.common.outputs.web_viewer`), with the layout of :func:`render_rrd`.
+    ``color_index`` fixes each UAV's colour across several calls."""
+    _log_all(_rr(), rec, list(records), scene=scene, color_index=color_index)
+
+
+def _log_all(rr, rec, records: list[Record], *, scene: bool, color_index: dict[str, int] | None = None) -> None:
     colors = {uav: uav_color(i) for i, uav in enumerate(_uav_order(records))}
+    if color_index:
+        colors.update({uav: uav_color(i) for uav, i in color_index.items()})
 
     # --- static scene ------------------------------------------------------------------
     airspaces = [r for r in records if isinstance(r, AirspaceRecord)] if scene else []

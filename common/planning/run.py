@@ -206,6 +206,7 @@ def run_scenario(
     seed: int = 0,
     formulation: str = "fast",
     progress: Progress | None = None,
+    on_decision: Callable[[Decision], None] | None = None,
 ) -> RunResult:
     """Plan a whole scenario in-process: :func:`order_requests`, then :func:`admit`.
 
@@ -214,6 +215,7 @@ def run_scenario(
     ``centralized``: first all UAVs jointly (Eq. 18); if that has no plan, UAVs are admitted
     one by one, each admission re-solving the admitted set plus the newcomer jointly (warm
     started from the previous joint plan), and a newcomer that does not fit is rejected.
+    ``on_decision`` is called with each :class:`Decision` as it is made (e.g. to draw it live).
     """
     if mode not in MODES:
         raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
@@ -243,6 +245,8 @@ def run_scenario(
             tell(0, f"joint solve: {res.status.value}; admitting one by one")
 
     def decided(i: int, d: Decision) -> None:
+        if on_decision is not None:
+            on_decision(d)
         if not d.whole_batch:
             tell(i + 1, f"{d.request.uav_id}: {d.result.status.value} in {d.result.solve_time_s:.2f} s")
 

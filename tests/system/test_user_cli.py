@@ -197,3 +197,79 @@ def test_swarm_timeout_still_reports_what_the_nm_committed(tmp_path):
 
     run = read_plan_file(tmp_path / "p.json")
     assert "uav1" in {o.request.uav_id for o in run.admitted}
+
+
+# ------------------------------------------------------------------ item 4: pictures and the live viewer
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def test_plan_and_show_draw_a_png(tmp_path, plans_json):
+    proc = atm4d("plan", "two_uav_demo", "--png", "p.png", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "p.png").read_bytes()[:8] == PNG_MAGIC
+    proc = atm4d("show", str(plans_json), "--png", "s.png", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "admitted 2/2" in proc.stdout and (tmp_path / "s.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_swarm_draws_a_png(tmp_path):
+    proc = atm4d("swarm", "two_uav_demo", "--no-fly", "-q", "--png", "w.png", cwd=tmp_path, timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert (tmp_path / "w.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def _get(url: str) -> tuple[int, dict, bytes]:
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(url, timeout=10) as r:
+            return r.status, dict(r.headers), r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, dict(e.headers), b""
+
+
+@pytest.mark.parametrize("argv", [["show", "{plans}"], ["plan", "two_uav_demo"]])
+def test_serve_web_answers_on_loopback(tmp_path, plans_json, argv):
+    import re
+    import socket
+
+    argv = [a.format(plans=plans_json) for a in argv]
+    p = subprocess.Popen([*ATM4D, *argv, "--serve-web"], cwd=tmp_path, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        url = None
+        t0 = time.monotonic()
+        while url is None and time.monotonic() - t0 < 90:
+            line = p.stderr.readline()
+            assert line, "exited before serving: " + p.communicate()[1]
+            m = re.search(r"serving the recording at (\S+); Ctrl-C to stop", line)
+            url = m.group(1) if m else None
+        assert url is not None
+        m = re.fullmatch(r"http://127\.0\.0\.1:(\d+)/\?url=rerun%2Bhttp%3A%2F%2F127\.0\.0\.1%3A(\d+)%2Fproxy", url)
+        assert m, url  # loopback only
+        web, grpc = int(m.group(1)), int(m.group(2))
+        status, _, body = _get(f"http://127.0.0.1:{web}/")
+        assert status == 200 and b"Rerun" in body  # the web viewer's page
+        status, headers, _ = _get(f"http://127.0.0.1:{grpc}/proxy")
+        # the recording's gRPC(-web) server answers (a plain GET is not a gRPC call: 4xx, CORS headers)
+        assert 400 <= status < 500 and "access-control-allow-credentials" in {k.lower() for k in headers}
+        for port in (web, grpc):  # not on any other interface
+            with socket.socket() as s:
+                s.settimeout(1)
+                other = socket.gethostbyname(socket.gethostname())
+                if other.startswith("127."):
+                    continue
+                assert s.connect_ex((other, port)) != 0
+        t1 = time.monotonic()
+        os.killpg(p.pid, signal.SIGINT)
+        p.wait(10)
+        assert p.returncode == 0 and time.monotonic() - t1 < 2.0  # the run was complete: stop serving, no error
+        time.sleep(0.5)
+        with socket.socket() as s:
+            assert s.connect_ex(("127.0.0.1", web)) != 0  # the viewer went with it
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()

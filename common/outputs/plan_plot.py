@@ -1,0 +1,119 @@
+"""One picture of a plan file without a GUI: ``atm4d plan|swarm --png`` and ``atm4d show --png``.
+
+Left, the expected 3-D paths of the admitted UAVs with their safety spheres (radius r_t, the
+sphere enclosing the position ellipsoid) at a few steps, starts and target cubes; right, the
+distance between the expected positions of every pair over time against the separation it
+needs, d_t = r_t^i + r_t^j + d_min (dashed, where it applies). A pair is safe where its solid
+line stays above its dashed one. Matplotlib on the Agg backend only.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from atm4d.common.outputs.records import UAV_COLORS
+from atm4d.common.types import RunResult, UavPlan
+from atm4d.common.validator import d_min_m, pair_last_step
+
+DPI = 120
+MAX_PAIRS = 12  # more pairs than this: only the closest ones are drawn
+
+
+def _color(i: int) -> tuple[float, float, float]:
+    r, g, b = UAV_COLORS[i % len(UAV_COLORS)]
+    return (r / 255.0, g / 255.0, b / 255.0)
+
+
+def sphere_steps(horizon: int, n: int = 3) -> list[int]:
+    """``n`` steps spread over the horizon (the first at a quarter), where spheres are drawn."""
+    return sorted({max(1, round(horizon * (k + 1) / (n + 1))) for k in range(n)})
+
+
+def pair_curves(plans: Sequence[UavPlan], run: RunResult) -> list[tuple[str, np.ndarray, np.ndarray, int]]:
+    """``(label, distance_m (T+1,), needed_m (T+1,), last_step)`` per pair, closest first."""
+    out = []
+    for a in range(len(plans)):
+        for b in range(a + 1, len(plans)):
+            pi, pj = plans[a], plans[b]
+            dist = np.linalg.norm(pi.positions_m - pj.positions_m, axis=1)
+            need = pi.radii_m + pj.radii_m + d_min_m(pi.vehicle, pj.vehicle, run.params)
+            last = pair_last_step(pi, pj, run.params)
+            out.append((f"{pi.uav_id}-{pj.uav_id}", dist, need, last))
+    out.sort(key=lambda c: float(np.min((c[1] - c[2])[1 : c[3] + 1])) if c[3] >= 1 else np.inf)
+    return out
+
+
+def _wire_sphere(ax, centre: np.ndarray, radius: float, color, n: int = 14) -> None:
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n), np.linspace(0, np.pi, n // 2 + 1))
+    ax.plot_wireframe(centre[0] + radius * np.cos(u) * np.sin(v), centre[1] + radius * np.sin(u) * np.sin(v),
+                      centre[2] + radius * np.cos(v), color=color, linewidth=0.3, alpha=0.35)
+
+
+def _cube(ax, centre: np.ndarray, edge: float, color) -> None:
+    h = 0.5 * edge
+    c = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)]) + centre
+    for i in range(8):
+        for j in range(i + 1, 8):
+            if np.count_nonzero(np.abs(c[i] - c[j]) > 1e-12) == 1:
+                ax.plot(*c[[i, j]].T, color=color, linewidth=1.0)
+
+
+def plot_run(run: RunResult, path: str | os.PathLike, title: str = "") -> Path:
+    """Draw ``run`` (see the module docstring) into ``path`` (format from its suffix)."""
+    plans = [o.plan for o in run.outcomes if o.admitted and o.plan is not None]
+    params = run.params
+    fig = Figure(figsize=(13, 5.6), dpi=DPI)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    h = params.airspace.half_edge_m
+    horizon = params.planning.horizon_steps
+    steps = sphere_steps(horizon)
+    for i, p in enumerate(plans):
+        c = _color(i)
+        mu = p.positions_m
+        ax.plot(*mu.T, color=c, linewidth=1.2, label=f"{p.uav_id} (arrival {p.arrival_step})")
+        ax.scatter(*mu[0], s=40, marker="s", color=c, edgecolor="k", depthshade=False)
+        _cube(ax, np.asarray(p.target_m), params.airspace.target_edge_m, c)
+        for t in steps:
+            _wire_sphere(ax, mu[t], float(p.radii_m[t]), c)
+            ax.scatter(*mu[t], s=12, color=c, depthshade=False)
+    ax.set_xlim(-h, h)
+    ax.set_ylim(-h, h)
+    ax.set_zlim(-h, h)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(f"expected paths; safety spheres r_t at steps {', '.join(map(str, steps))}", fontsize="small")
+    if plans:
+        ax.legend(loc="upper left", fontsize="x-small")
+    bx = fig.add_subplot(1, 2, 2)
+    curves = pair_curves(plans, run)
+    t = np.arange(horizon + 1) * params.planning.dt_s
+    for k, (label, dist, need, last) in enumerate(curves[:MAX_PAIRS]):
+        c = f"C{k % 10}"
+        bx.plot(t, dist, color=c, linewidth=1.2, label=label)
+        if last >= 1:
+            bx.plot(t[1 : last + 1], need[1 : last + 1], color=c, linewidth=1.0, linestyle="--")
+    bx.set_xlabel("time [s]")
+    bx.set_ylabel("distance between expected positions [m]")
+    more = f" (the {MAX_PAIRS} closest of {len(curves)} pairs)" if len(curves) > MAX_PAIRS else ""
+    bx.set_title("pair distance (solid) against the needed d_t = r_i + r_j + d_min (dashed)" + more,
+                 fontsize="small")
+    if curves:
+        bx.legend(loc="upper right", fontsize="x-small", ncol=2)
+    else:
+        bx.text(0.5, 0.5, "fewer than two admitted UAVs: no pairs", ha="center", va="center", transform=bx.transAxes)
+    bx.grid(alpha=0.3)
+    rejected = len(run.outcomes) - len(plans)
+    fig.suptitle(title or f"{run.mode} / {run.variant}: {len(plans)} admitted, {rejected} rejected, "
+                          f"aggregate flying time {run.aggregate_flying_time_s:g} s")
+    out = Path(path)
+    fig.savefig(out, dpi=DPI, bbox_inches="tight")
+    return out
