@@ -127,6 +127,15 @@ def test_ctrl_c_stops_reproduce(tmp_path):
     assert "Traceback" not in err
 
 
+def test_ctrl_c_stops_montecarlo_and_faults(tmp_path, plans_json):
+    rc, took, err = _interrupt(["montecarlo", str(plans_json), "--runs", "20000000", "--out-png", "h.png"],
+                               tmp_path, 3.0)
+    assert rc == 130 and took < 2.0 and not (tmp_path / "h.png").exists(), (rc, took, err)
+    rc, took, err = _interrupt(["faults", "--rows", "none,delay", "--json", "f.json"], tmp_path, 5.0)
+    assert rc == 130 and took < 2.0 and not (tmp_path / "f.json").exists(), (rc, took, err)
+    assert "Traceback" not in err
+
+
 # ------------------------------------------------------------------ item 10: same start
 
 
@@ -273,3 +282,27 @@ def test_serve_web_answers_on_loopback(tmp_path, plans_json, argv):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+# ------------------------------------------------------------------ item 7: where commands write
+
+
+def _tree(root: Path) -> dict[str, float]:
+    return {str(p): p.stat().st_mtime for p in root.rglob("*") if p.is_file() and "__pycache__" not in p.parts}
+
+
+def test_commands_write_only_where_told_or_into_the_current_directory(tmp_path):
+    import importlib
+
+    pkgs = [Path(importlib.import_module(m).__file__).resolve().parent
+            for m in ("atm4d", "atm4d.common", "atm4d.nm", "atm4d.uav_agent", "atm4d.scenarios")]
+    # and the folder beside the packages, where `reproduce report` once wrote docs/ (site-packages)
+    roots = pkgs + [d / "docs" for d in {p.parent for p in pkgs} if (d / "docs").is_dir()]
+    before = {str(r): _tree(r) for r in roots}
+    (tmp_path / "runs").mkdir()
+    assert atm4d("plan", "two_uav_demo", "--out", "p.json", "--png", "p.png", cwd=tmp_path).returncode == 0
+    assert atm4d("reproduce", "report", "--out", "runs", cwd=tmp_path).returncode == 0
+    assert atm4d("show", "p.json", "--png", "s.png", cwd=tmp_path).returncode == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["docs", "p.json", "p.png", "runs", "s.png"]
+    assert (tmp_path / "docs" / "reproduction.md").is_file()
+    assert {str(r): _tree(r) for r in roots} == before  # nothing written into the installed package
