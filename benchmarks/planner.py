@@ -195,6 +195,12 @@ def main(argv: list[str] | None = None) -> int:
         parse_reading(args.reading, Params().vehicle)
     except ConfigError as exc:
         ap.error(f"--reading: {exc}")
+    from atm4d.common.process.outpaths import check_outputs
+
+    try:
+        check_outputs(files=[("--json", args.json)])  # before the minutes of solving, not after
+    except ConfigError as exc:
+        ap.error(str(exc))
     kw = dict(forms=forms, reading=args.reading, variant=args.variant)
     what = f"reading {args.reading}, variant {args.variant}"
     out: dict = {"machine": platform.platform(), "python": platform.python_version(), "compare": list(forms),

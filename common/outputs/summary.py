@@ -49,8 +49,11 @@ def status_line(outcomes: Any) -> str:
     unproven = [o for o in admitted if getattr(o, "solve_status", "") == "feasible"]
     unknown = [o for o in admitted if not getattr(o, "solve_status", "")]
     if unproven:
+        groups: dict[str, list[str]] = {}  # one joint solve: one gap shared by its UAVs
+        for o in unproven:
+            groups.setdefault(solve_text(o), []).append(o.request.uav_id)
         return ("solver: NOT proven optimal (stopped at the time limit with a plan): "
-                + ", ".join(f"{o.request.uav_id} {solve_text(o)}" for o in unproven))
+                + "; ".join(f"{', '.join(ids)} {text}" for text, ids in groups.items()))
     if unknown and len(unknown) == len(admitted):
         return "solver: status not recorded"
     return f"solver: every admitted plan proven optimal ({len(admitted) - len(unknown)} of {len(admitted)})"
