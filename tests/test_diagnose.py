@@ -133,3 +133,16 @@ def test_live_line_prints_only_after_the_delay():
     text = out.getvalue()
     assert "[1/2] planning b: " in text and "incumbent 20, bound 18, gap 10.0%" in text
     assert progress_text("x", 1.0, "m", math.nan, 3.0) == "x: 1.0 s; SCIP model m: no incumbent yet, bound 3"
+
+
+def test_scip_leaves_an_ignored_ctrl_c_alone():
+    import signal
+
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert solver.new_model("bg").getParam("misc/catchctrlc") is False
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert solver.new_model("fg").getParam("misc/catchctrlc") is True  # SCIP stops the solve; optimize() re-raises
+    d = diagnose(A, SolveStatus.TIME_LIMIT, "no plan found within the interrupt (SIGINT)", PARAMS)
+    assert d.code == "time_limit" and "interrupted" in d.text

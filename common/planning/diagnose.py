@@ -144,6 +144,8 @@ def diagnose(
     variant, polyhedron : str
         The separation constraint that was enforced.
     """
+    if status is SolveStatus.TIME_LIMIT and "interrupt" in message:
+        return Diagnosis("time_limit", "the solve was interrupted (SIGINT) before it found a plan")
     if status is SolveStatus.TIME_LIMIT:
         return Diagnosis("time_limit", f"no plan found within the {params.planning.time_limit_s:g} s time limit"
                                        " (raise it with --time-limit SEC)")

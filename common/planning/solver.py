@@ -31,7 +31,7 @@ _LIMIT_WORDS = {
     "timelimit": "time limit", "gaplimit": "gap limit", "nodelimit": "node limit",
     "totalnodelimit": "node limit", "stallnodelimit": "stall node limit", "sollimit": "solution limit",
     "bestsollimit": "solution limit", "memlimit": "memory limit", "restartlimit": "restart limit",
-    "userinterrupt": "interrupt", "primallimit": "objective limit", "duallimit": "objective limit",
+    "userinterrupt": "interrupt (SIGINT)", "primallimit": "objective limit", "duallimit": "objective limit",
 }
 
 # Settings applied to every solve. The mpec heuristic corrupted memory on large instances of
@@ -98,6 +98,10 @@ def new_model(name: str) -> Model:
     model = Model(name)
     model.hideOutput()
     model.setParams(dict(BASE_SETTINGS))
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        # a process meant to ignore Ctrl-C (a background job, a worker): SCIP must not act on it
+        # either, or it would stop the solve and the request would look timed out
+        model.setParam("misc/catchctrlc", False)
     fn = _WATCH.get()
     if fn is not None:
         model.includeEventhdlr(_Watcher(fn), "atm4d_watch", "live progress of the solve")
