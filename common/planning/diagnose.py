@@ -167,9 +167,36 @@ def diagnose(
     if blocked is not None:
         return blocked
     names = [p.uav_id for p in fixed] + [r.uav_id for r in joint if r.uav_id != req.uav_id]
-    shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
-    return Diagnosis("no_gap", f"no route to its target within {n} steps keeps clear of the plans of {shown or 'none'}"
-                               f" ({message or 'infeasible'})")
+    near = _covering_at_end(req, params, fixed, _region(variant, polyhedron))
+    covers = f"the safety region of {near[0]} covers" if len(near) == 1 else \
+        f"the safety regions of {_names(near)} cover"
+    where = (f"; at step {n} {covers} part of its target cube" if near else
+             f"; its target cube is clear at step {n}, so they close the way there" if fixed else "")
+    return Diagnosis("no_gap", f"no route to its target within {n} steps keeps clear of the plans of "
+                               f"{_names(names) or 'none'}{where} ({message or 'infeasible'})",
+                     blocker=near[0] if near else "")
+
+
+def _names(ids: Sequence[str], most: int = 5) -> str:
+    return ", ".join(ids[:most]) + (f" and {len(ids) - most} more" if len(ids) > most else "")
+
+
+def _covering_at_end(req: UavRequest, params: Params, fixed: Sequence[UavPlan], poly) -> list[str]:
+    """The fixed plans whose separation region at the horizon end holds a corner or the centre
+    of the target cube (the cube is only partly covered: it is not blocked by one alone)."""
+    n = params.planning.horizon_steps
+    points = np.vstack([_cube_corners(req.target_m, params.airspace.target_edge_m), np.asarray(req.target_m)])
+    vi = _vehicle(req, params)
+    r_i = safety_radii(vi, params.planning, params.safety)
+    out = []
+    for plan in fixed:
+        if params.safety.scope != "horizon" and plan.arrival_step < n:
+            continue  # its region is gone by then
+        size = r_i[n] + plan.radii_m[n] + min_distance_m(vi, plan.vehicle, params.safety)
+        diffs = points - plan.positions_m[n]
+        if any(_inside(diffs[k : k + 1], size, poly) for k in range(len(points))):
+            out.append(plan.uav_id)
+    return out
 
 
 def _target_blocked(req: UavRequest, params: Params, fixed: Sequence[UavPlan], joint: Sequence[UavRequest],
