@@ -72,7 +72,12 @@ def test_joint_targets_too_close_are_blocked_even_though_plans_can_move():
 
 def test_otherwise_no_gap_and_time_limit_and_error(plan_a):
     c = UavRequest("c", (-20, 0, 10, 0, 0, 0), (20, 0, -18))
-    assert diagnose(c, SolveStatus.INFEASIBLE, "refuted in presolve", PARAMS, fixed=[plan_a]).code == "no_gap"
+    d = diagnose(c, SolveStatus.INFEASIBLE, "refuted in presolve", PARAMS, fixed=[plan_a])
+    assert d.code == "no_gap" and "its target cube is clear at step 20" in d.text
+    # 30.5 m below a's end (in a bigger airspace): the dodecahedron about a reaches only part of the cube
+    near = UavRequest("near", (-20, 0, 10, 0, 0, 0), (-19.5, 0, -30.5))
+    d = diagnose(near, SolveStatus.INFEASIBLE, "", PARAMS.replace(airspace={"edge_m": 80.0}), fixed=[plan_a])
+    assert d.code == "no_gap" and "the safety region of a covers part of its target cube" in d.text
     t = diagnose(c, SolveStatus.TIME_LIMIT, "", PARAMS)
     assert t.code == "time_limit" and "20 s time limit" in t.text
     assert diagnose(c, SolveStatus.ERROR, "boom", PARAMS).code == "error"
