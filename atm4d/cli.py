@@ -324,18 +324,19 @@ def cmd_show(args: argparse.Namespace) -> int:
     to a browser (``--serve-web``)."""
     check_outputs(files=[("--png", args.png)])
     run = _read_plans(args.plans)
-    print("\n".join(summary_lines(run)))
-    write_png(run, args.png)
     from atm4d.common.outputs.web_viewer import open_viewer, serve_until_interrupted
 
     viewer = open_viewer(getattr(args, "serve_web", None))
-    if viewer is not None:
-        try:
+    try:
+        print("\n".join(summary_lines(run)))
+        write_png(run, args.png)
+        if viewer is not None:
             from atm4d.common.outputs.records import records_from_run
 
             viewer.log(records_from_run(run))
             serve_until_interrupted(viewer)
-        finally:
+    finally:
+        if viewer is not None:
             viewer.close()
     return EXIT_OK
 

@@ -47,6 +47,12 @@ class WebViewer:
     """The ``rerun --serve-web`` child and the recording stream logging into it."""
 
     def __init__(self, web_port: int = 0, *, start_timeout_s: float = 30.0) -> None:
+        if web_port:
+            with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+                try:
+                    s.bind((HOST, int(web_port)))
+                except OSError as exc:  # else the page of whatever listens there would be shown
+                    raise RuntimeError(f"port {web_port} on {HOST} is not free: {exc.strerror}") from None
         self.web_port = int(web_port) or free_port()
         self.grpc_port = free_port()
         while self.grpc_port == self.web_port:

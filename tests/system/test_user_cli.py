@@ -127,6 +127,22 @@ def test_ctrl_c_stops_reproduce(tmp_path):
     assert "Traceback" not in err
 
 
+def test_ctrl_c_stops_swarm_without_a_result_file(tmp_path):
+    rc, took, err = _interrupt(["swarm", "toy_6_2", "--out", "p.json", "--summary-json", "s.json"], tmp_path, 5.0)
+    assert rc == 130 and took < 10.0, (rc, took, err)  # every process is stopped (SIGTERM, then SIGKILL) first
+    assert not (tmp_path / "p.json").exists() and not (tmp_path / "s.json").exists()
+
+
+def test_serve_web_on_a_busy_port_is_refused(tmp_path, plans_json):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        proc = atm4d("show", str(plans_json), "--serve-web", str(s.getsockname()[1]), cwd=tmp_path)
+    assert_refused(proc, "is not free")
+
+
 def test_ctrl_c_stops_montecarlo_and_faults(tmp_path, plans_json):
     rc, took, err = _interrupt(["montecarlo", str(plans_json), "--runs", "20000000", "--out-png", "h.png"],
                                tmp_path, 3.0)
