@@ -159,6 +159,10 @@ def serve_until_interrupted(viewer: WebViewer) -> None:
             time.sleep(0.2)
     except KeyboardInterrupt:
         pass
+    try:  # stopped here, so that a Ctrl-C landing in the shutdown is no error either
+        viewer.close()
+    except KeyboardInterrupt:
+        viewer.close()
 
 
 class RecordsTail:

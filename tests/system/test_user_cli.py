@@ -290,7 +290,8 @@ def test_serve_web_answers_on_loopback(tmp_path, plans_json, argv):
         t1 = time.monotonic()
         os.killpg(p.pid, signal.SIGINT)
         p.wait(10)
-        assert p.returncode == 0 and time.monotonic() - t1 < 2.0  # the run was complete: stop serving, no error
+        took = time.monotonic() - t1
+        assert p.returncode == 0 and took < 2.0, (p.returncode, took, p.stderr.read())  # complete: no error
         time.sleep(0.5)
         with socket.socket() as s:
             assert s.connect_ex(("127.0.0.1", web)) != 0  # the viewer went with it
