@@ -153,16 +153,17 @@ def open_viewer(port: int | None) -> WebViewer | None:
 
 def serve_until_interrupted(viewer: WebViewer) -> None:
     """Keep serving the finished recording until Ctrl-C (the run is complete: that is no error)."""
-    print(f"serving the recording at {viewer.url}; Ctrl-C to stop", file=sys.stderr, flush=True)
-    try:
+    try:  # entered before the line is printed: a Ctrl-C right after it is caught too
+        print(f"serving the recording at {viewer.url}; Ctrl-C to stop", file=sys.stderr, flush=True)
         while viewer.proc.poll() is None:
             time.sleep(0.2)
     except KeyboardInterrupt:
         pass
-    try:  # stopped here, so that a Ctrl-C landing in the shutdown is no error either
-        viewer.close()
-    except KeyboardInterrupt:
-        viewer.close()
+    # the run is complete and the user asked to stop: a second delivery of that Ctrl-C (the Rerun
+    # SDK's own handler may pass it on late) must not turn the finished run into an error
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    viewer.close()
 
 
 class RecordsTail:
