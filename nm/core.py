@@ -526,8 +526,9 @@ class NmCore:
                                solve_time_s=msg.solve_time_s)
         elif not msg.status.has_plan:
             # the agent says only how its solve ended; the NM knows what it planned against
-            diag = diagnose(entry.request, msg.status, P.clean_text(msg.message) if msg.message else "", self.params,
-                            fixed=self.committed, variant=self.cfg.variant, polyhedron=self.cfg.polyhedron)
+            quoted = P.clean_text(msg.message, 48) if msg.message else ""  # network text: escaped, short
+            diag = diagnose(entry.request, msg.status, quoted, self.params, fixed=self.committed,
+                            variant=self.cfg.variant, polyhedron=self.cfg.polyhedron)
             reason = msg.status.value + f": {diag.text}"
             self._reject_final(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s, why=diag.code, solve_status=msg.status.value)

@@ -153,7 +153,8 @@ def test_network_text_cannot_forge_log_lines() -> None:
         logger.removeHandler(handler)
         logger.setLevel(old_level)
     lines = out.getvalue().splitlines()
-    assert any("rejected a: infeasible: no plan\\n12:00:00.000" in ln for ln in lines)
+    # the NM's diagnosis of the rejection quotes the agent's text, escaped
+    assert any("rejected a: infeasible: " in ln and "no plan\\n12:00:00.000" in ln for ln in lines)
     assert not any(ln.startswith("12:00:00.000") for ln in lines)
     assert all("\x1b" not in ln and "\r" not in ln for ln in lines)
     (rej,) = d.rejects("a")

@@ -167,6 +167,9 @@ def diagnose(
     if blocked is not None:
         return blocked
     names = [p.uav_id for p in fixed] + [r.uav_id for r in joint if r.uav_id != req.uav_id]
+    if not names:  # infeasible alone: the limits the reach bound leaves out (speed, control rate, airspace)
+        return Diagnosis("beyond_reach", f"even with no other UAV, no plan reaches its target within {n} steps under "
+                                         f"its speed, control-rate and airspace limits ({message or 'infeasible'})")
     near = _covering_at_end(req, params, fixed, _region(variant, polyhedron))
     covers = f"the safety region of {near[0]} covers" if len(near) == 1 else \
         f"the safety regions of {_names(near)} cover"
