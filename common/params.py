@@ -10,7 +10,10 @@ The paper is ambiguous in four places; each is an explicit field here, never a h
   the paper writes their unit as m/s^2).
 * ``Safety.scope`` -- separation enforced over the whole horizon (``"horizon"``, default) or only
   while both UAVs are still flying, i.e. up to the arrival step of the earlier one, after which
-  it leaves the airspace (``"until_arrival"``).
+  it leaves the airspace (``"until_arrival"``). A third value, not one of the paper's readings,
+  serves the shared airspace clock: ``"dwell"`` -- a plan constrains others until
+  ``Safety.dwell_steps`` steps after its arrival, then the UAV has left (``"until_arrival"`` is
+  ``"dwell"`` with ``dwell_steps = 0``).
 * ``Planning.first_control`` -- the first control step is free (``"free"``, default: the paper
   states no bound) or bound by Delta-u relative to the UAV's previous control
   (``"rate_from_previous"``, needs ``UavRequest.prev_control_n``).
@@ -30,7 +33,7 @@ from typing import Any
 from atm4d.common.errors import ConfigError
 
 NOISE_READINGS = ("variance", "std")
-SCOPES = ("horizon", "until_arrival")
+SCOPES = ("horizon", "until_arrival", "dwell")
 FIRST_CONTROLS = ("free", "rate_from_previous")
 ARRIVALS = ("stay", "literal")
 
@@ -119,6 +122,7 @@ class Safety:
     confidence: float = 0.99999  # 1 - epsilon
     separation_m: float = 2.0  # s, the inter-UAV safe distance
     scope: str = "horizon"
+    dwell_steps: int = 0  # scope "dwell": steps a UAV stays in its target cube after arrival
 
     def __post_init__(self) -> None:
         c = self.confidence
@@ -126,6 +130,9 @@ class Safety:
             raise ConfigError(f"Safety.confidence must be in (0, 1), got {c!r}")
         _positive(self, "separation_m", allow_zero=True)
         _choice(self, "scope", SCOPES)
+        d = self.dwell_steps
+        if isinstance(d, bool) or not isinstance(d, int) or d < 0:
+            raise ConfigError(f"Safety.dwell_steps must be an int >= 0, got {d!r}")
 
     @property
     def epsilon(self) -> float:

@@ -23,6 +23,16 @@ def check_uav_id(uav_id: object) -> str:
     return uav_id
 
 
+MAX_STEP = 1 << 31  # absolute steps of the airspace clock (also the wire's bound)
+
+
+def check_step(step: object, what: str) -> int:
+    """An absolute step of the airspace clock: an int in [0, MAX_STEP)."""
+    if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or not 0 <= int(step) < MAX_STEP:
+        raise ConfigError(f"{what} must be an int in [0, {MAX_STEP}), got {step!r}")
+    return int(step)
+
+
 def _vec(values: object, n: int, what: str) -> tuple[float, ...]:
     try:
         arr = np.asarray(values, dtype=float).reshape(-1)
@@ -48,15 +58,30 @@ class UavRequest:
     target_m: tuple[float, ...]
     vehicle: Vehicle | None = None  # None: the run's default vehicle
     prev_control_n: tuple[float, ...] | None = None  # for Planning.first_control="rate_from_previous"
+    # departure on the airspace clock: the plan's row 0 is the absolute step start_step (the
+    # earliest departure); with latest_step set, any later slot up to it is acceptable too
+    start_step: int = 0
+    latest_step: int | None = None
 
     def __post_init__(self) -> None:
         check_uav_id(self.uav_id)
+        object.__setattr__(self, "start_step", check_step(self.start_step, "start_step"))
+        if self.latest_step is not None:
+            object.__setattr__(self, "latest_step", check_step(self.latest_step, "latest_step"))
+            if self.latest_step < self.start_step:
+                raise ConfigError(f"uav {self.uav_id}: latest_step {self.latest_step} is before the earliest "
+                                  f"departure {self.start_step}")
         object.__setattr__(self, "start_state", _vec(self.start_state, 6, "start_state"))
         object.__setattr__(self, "target_m", _vec(self.target_m, 3, "target_m"))
         if self.prev_control_n is not None:
             object.__setattr__(self, "prev_control_n", _vec(self.prev_control_n, 3, "prev_control_n"))
         if self.vehicle is not None and not isinstance(self.vehicle, Vehicle):
             raise ConfigError("vehicle must be a Vehicle or None")
+
+    @property
+    def last_departure_step(self) -> int:
+        """The latest acceptable departure step (start_step when the request has no window)."""
+        return self.start_step if self.latest_step is None else self.latest_step
 
 
 @dataclass(frozen=True)
@@ -70,10 +95,12 @@ class UavPlan:
     controls_n: np.ndarray  # (T, 3)
     mean_states: np.ndarray  # (T+1, 6), row 0 = start
     radii_m: np.ndarray  # (T+1,)
-    arrival_step: int
+    arrival_step: int  # local: steps after start_step
+    start_step: int = 0  # absolute step of the airspace clock at which row 0 is
 
     def __post_init__(self) -> None:
         check_uav_id(self.uav_id)
+        object.__setattr__(self, "start_step", check_step(self.start_step, "start_step"))
         object.__setattr__(self, "start_state", _vec(self.start_state, 6, "start_state"))
         object.__setattr__(self, "target_m", _vec(self.target_m, 3, "target_m"))
         for name in ("controls_n", "mean_states", "radii_m"):
@@ -92,6 +119,11 @@ class UavPlan:
     @property
     def positions_m(self) -> np.ndarray:
         return self.mean_states[:, :3]
+
+    @property
+    def end_step(self) -> int:
+        """Absolute step of the plan's last row (start_step + T)."""
+        return self.start_step + self.horizon_steps
 
 
 class SolveStatus(str, enum.Enum):

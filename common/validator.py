@@ -52,7 +52,7 @@ KINDS = (
     "target",  # |p_T - g|_inf > target_edge/2
     "radii",  # stored r_t differs from the independently computed one
     "arrival",  # stored arrival_step is not the first step from which the UAV stays in its target
-    "separation",  # ||mu_i - mu_j|| < r_i + r_j + d_min
+    "separation",  # ||mu_i - mu_j|| < r_i + r_j + d_min on an absolute step both are in the air
     "registry",  # validate_run with a registry: an unregistered id, or a vehicle other than the registered one
 )
 
@@ -294,12 +294,21 @@ def scope_arrival_step(plan: UavPlan, params: Params, tol: float = 1e-6) -> int:
     return min(_first_staying_step(dev <= half), plan.horizon_steps)
 
 
+def last_in_air_step(plan: UavPlan, params: Params, tol: float = 1e-6) -> int:
+    """Last local step (inclusive) at which ``plan`` must keep clear of others under
+    ``params.safety.scope``: T (``"horizon"``), its arrival (``"until_arrival"``), or
+    ``dwell_steps`` after its arrival, at most T (``"dwell"``)."""
+    scope = params.safety.scope
+    if scope == "horizon":
+        return plan.horizon_steps
+    after = params.safety.dwell_steps if scope == "dwell" else 0
+    return min(plan.horizon_steps, scope_arrival_step(plan, params, tol) + after)
+
+
 def pair_last_step(plan_i: UavPlan, plan_j: UavPlan, params: Params, tol: float = 1e-6) -> int:
-    """Last step t (inclusive) at which the pair must be separated under ``params.safety.scope``."""
-    last = min(plan_i.horizon_steps, plan_j.horizon_steps)
-    if params.safety.scope == "until_arrival":
-        last = min(last, scope_arrival_step(plan_i, params, tol), scope_arrival_step(plan_j, params, tol))
-    return last
+    """Last step t (inclusive) at which the pair must be separated under ``params.safety.scope``
+    (both plans on the same start step; :func:`check_plans` handles any two start steps)."""
+    return min(last_in_air_step(plan_i, params, tol), last_in_air_step(plan_j, params, tol))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -323,7 +332,9 @@ class _Checked:
         self.plan = plan
         self.means = mean_trajectory(plan.start_state, plan.controls_n, plan.vehicle, params.planning.dt_s)
         self.radii = safety_radii_m(plan.vehicle, params, plan.horizon_steps)
-        self.scope_arrival = scope_arrival_step(plan, params, tol) if params.safety.scope == "until_arrival" else None
+        # the absolute steps (airspace clock) in which this plan is in the air and keeps clear
+        self.first_abs = int(plan.start_step)
+        self.last_abs = self.first_abs + last_in_air_step(plan, params, tol)
 
 
 def _check_one(plan: UavPlan, data: _Checked, params: Params, prev: np.ndarray | None, tol: float) -> list[Violation]:
@@ -393,19 +404,27 @@ def _check_one(plan: UavPlan, data: _Checked, params: Params, prev: np.ndarray |
 
 
 def _check_pair(a: _Checked, b: _Checked, params: Params, tol: float) -> list[Violation]:
+    """Sphere separation on the absolute steps both plans are in the air, each plan's row (and
+    radius) taken at its own elapsed time. The reported step is plan ``a``'s row when both
+    start together (the plans' common step), else the absolute step."""
     pi, pj = a.plan, b.plan
-    last = min(pi.horizon_steps, pj.horizon_steps)
-    if a.scope_arrival is not None and b.scope_arrival is not None:  # scope "until_arrival"
-        last = min(last, a.scope_arrival, b.scope_arrival)
+    first, last = max(a.first_abs, b.first_abs), min(a.last_abs, b.last_abs)
+    if last < first:
+        return []
+    ra = np.arange(first - a.first_abs, last - a.first_abs + 1)
+    rb = np.arange(first - b.first_abs, last - b.first_abs + 1)
     dmin = d_min_m(pi.vehicle, pj.vehicle, params)
-    dist = np.linalg.norm(a.means[: last + 1, :3] - b.means[: last + 1, :3], axis=1)
-    need = a.radii[: last + 1] + b.radii[: last + 1] + dmin
+    dist = np.linalg.norm(a.means[ra, :3] - b.means[rb, :3], axis=1)
+    need = a.radii[ra] + b.radii[rb] + dmin
     bad = ~(need - dist <= tol * np.maximum(1.0, np.abs(dist)))  # NaN fails
+    together = a.first_abs == b.first_abs
     out = []
-    for t in np.flatnonzero(bad).tolist():
-        out.append(Violation("separation", (pi.uav_id, pj.uav_id), t, f"distance {dist[t]:.9g} m < r_i + r_j "
-                             f"+ d_min = {a.radii[t]:.6g} + {b.radii[t]:.6g} + {dmin:g} = {need[t]:.9g} m",
-                             float(need[t] - dist[t])))
+    for k in np.flatnonzero(bad).tolist():
+        at = int(ra[k]) if together else first + k
+        when = "" if together else f" (rows {int(ra[k])} and {int(rb[k])})"
+        out.append(Violation("separation", (pi.uav_id, pj.uav_id), at, f"distance {dist[k]:.9g} m < r_i + r_j "
+                             f"+ d_min = {a.radii[ra[k]]:.6g} + {b.radii[rb[k]]:.6g} + {dmin:g} = {need[k]:.9g} m"
+                             f"{when}", float(need[k] - dist[k])))
     return out
 
 
@@ -436,8 +455,10 @@ def check_plans(
         Already committed plans; each plan of ``plans`` is checked for separation against each of
         them (they are not checked themselves, nor against each other).
     separation : bool
-        Check the pairwise sphere separation ``||mu_i - mu_j|| >= r_i + r_j + d_min`` at every step
-        t = 0..T (t <= min(arrival_i, arrival_j) when ``params.safety.scope == "until_arrival"``).
+        Check the pairwise sphere separation ``||mu_i - mu_j|| >= r_i + r_j + d_min`` at every
+        absolute step both plans are in the air: plan rows 0..T from each ``start_step``, up to
+        its arrival under scope ``"until_arrival"``, ``dwell_steps`` after it under ``"dwell"``
+        (:func:`last_in_air_step`); each plan's mean and radius at its own elapsed time.
     tol : float
         Absolute tolerance, scaled by ``max(1, |bound|)``. Radii use a 1e-6 relative tolerance.
     prev_controls : mapping uav id -> 3 floats, optional
@@ -521,6 +542,10 @@ def validate_run(run: RunResult, tol: float = 1e-6, registry: Registry | None = 
             problems.append("target differs from the request")
         if p.vehicle != expected_vehicle:
             problems.append("vehicle differs from the request's")
+        latest = req.start_step if req.latest_step is None else req.latest_step
+        if not req.start_step <= p.start_step <= latest:
+            problems.append(f"departs at step {p.start_step}, outside the requested window "
+                            f"[{req.start_step}, {latest}]")
         for msg in problems:
             out.append(Violation("request", (req.uav_id,), None, msg, math.nan))
         if registry is not None:

@@ -29,7 +29,8 @@ _TOP_REQUIRED = ("format", "params", "mode", "variant", "polyhedron", "formulati
                  "aggregate_flying_time_s", "uavs")
 _TOP_OPTIONAL = ("wall_time_s",)
 _UAV_COMMON = ("id", "status", "start_state", "target", "solve_time_s")
-_UAV_OPTIONAL = ("vehicle", "prev_control_n", "reason_code", "solve_status", "solve_gap")
+_UAV_OPTIONAL = ("vehicle", "prev_control_n", "reason_code", "solve_status", "solve_gap", "earliest_step",
+                 "latest_step", "start_step")
 _UAV_ADMITTED = ("controls", "mean_states", "radii_m", "arrival_step", "flying_time_s")
 _UAV_REJECTED = ("reason",)
 
@@ -75,6 +76,13 @@ def run_to_dict(run: RunResult) -> dict[str, Any]:
             entry["vehicle"] = vehicle_to_dict(req.vehicle)
         if req.prev_control_n is not None:
             entry["prev_control_n"] = _floats(req.prev_control_n)
+        # the airspace clock (additive: absent means 0 / no window, so batch files stay as they were)
+        if req.start_step:
+            entry["earliest_step"] = int(req.start_step)
+        if req.latest_step is not None:
+            entry["latest_step"] = int(req.latest_step)
+        if o.admitted and o.plan is not None and o.plan.start_step:
+            entry["start_step"] = int(o.plan.start_step)
         entry["solve_time_s"] = float(o.solve_time_s)
         if o.reason_code and not o.admitted:
             entry["reason_code"] = str(o.reason_code)
@@ -221,8 +229,11 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
     if "prev_control_n" in d:
         prev = tuple(_array(d["prev_control_n"], (3,), f"{where}.prev_control_n").tolist())
     solve_time = _num(d["solve_time_s"], f"{where}.solve_time_s", nonneg=True)
+    earliest = _int(d["earliest_step"], f"{where}.earliest_step") if "earliest_step" in d else 0
+    latest = _int(d["latest_step"], f"{where}.latest_step") if "latest_step" in d else None
     try:
-        request = UavRequest(uav_id, start, target, vehicle=vehicle, prev_control_n=prev)
+        request = UavRequest(uav_id, start, target, vehicle=vehicle, prev_control_n=prev,
+                             start_step=earliest, latest_step=latest)
     except ConfigError as exc:
         raise PlanFormatError(f"{where}: {exc}") from None
     extra: dict[str, Any] = {}
@@ -231,6 +242,8 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
             extra[key] = _str(d[key], f"{where}.{key}")
     if "solve_gap" in d:
         extra["solve_gap"] = _num(d["solve_gap"], f"{where}.solve_gap", nonneg=True)
+    if "start_step" in d and not admitted:
+        raise PlanFormatError(f"{where}.start_step: only an admitted UAV has a departure step")
     if not admitted:
         reason = _str(d["reason"], f"{where}.reason")
         return UavOutcome(request, False, None, reason, solve_time, **extra)
@@ -245,9 +258,10 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
     expected = arrival * params.planning.dt_s
     if not math.isclose(flying, expected, rel_tol=1e-12, abs_tol=1e-12):
         raise PlanFormatError(f"{where}.flying_time_s: {flying!r} != arrival_step * dt_s = {expected!r}")
+    departure = _int(d["start_step"], f"{where}.start_step") if "start_step" in d else 0
     try:
         plan = UavPlan(uav_id, vehicle if vehicle is not None else params.vehicle, start, target,
-                       controls, means, radii, arrival)
+                       controls, means, radii, arrival, start_step=departure)
     except ConfigError as exc:
         raise PlanFormatError(f"{where}: {exc}") from None
     extra.pop("reason_code", None)

@@ -10,24 +10,33 @@ import numpy as np
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.motion import min_distance_m
+from atm4d.common.planning.timeline import align, last_present_step
 from atm4d.common.types import UavPlan
 
 
 def separation_violations(plan: UavPlan, obstacle: UavPlan, poly, params: Params, margin_m: float) -> np.ndarray:
-    """Steps t >= 1 (where separation applies) at which ``plan`` is inside the polyhedron
-    about ``obstacle`` grown by ``margin_m`` (``poly`` None: the exact sphere)."""
+    """Local steps t >= 1 of ``plan`` (where separation applies) at which it is inside the
+    polyhedron about ``obstacle`` grown by ``margin_m`` (``poly`` None: the exact sphere).
+
+    Both plans are put on one clock (:func:`timeline.align`): only the absolute steps at which
+    both are in the air under ``params.safety.scope`` count, each plan with its own radii.
+    """
+    n = plan.horizon_steps
+    seen = align(obstacle, plan.start_step, n, params.safety)
+    here = seen.present.copy()
+    here[0] = False  # t = 0 is the given start (the planner's start check)
+    here[last_present_step(plan, params.safety) + 1:] = False
+    if not here.any():
+        return np.zeros(0, dtype=int)
     d_min = min_distance_m(obstacle.vehicle, plan.vehicle, params.safety)
     offsets = np.ones(1) if poly is None else poly.offsets
-    need = np.outer(obstacle.radii_m + plan.radii_m + d_min, offsets) + margin_m
-    diff = plan.positions_m - obstacle.positions_m  # (T+1, 3)
+    need = np.outer(seen.radii_m[here] + plan.radii_m[here] + d_min, offsets) + margin_m
+    diff = plan.positions_m[here] - seen.positions_m[here]
     if poly is None:
         ok = np.linalg.norm(diff, axis=1) >= need[:, 0]
     else:
         ok = np.any(diff @ poly.normals.T >= need, axis=1)
-    last = plan.horizon_steps
-    if params.safety.scope == "until_arrival":
-        last = min(last, obstacle.arrival_step, plan.arrival_step)
-    return np.nonzero(~ok[1 : last + 1])[0] + 1
+    return np.flatnonzero(here)[~ok]
 
 
 def polyhedron_clear(plan: UavPlan, others: Sequence[UavPlan], poly, params: Params) -> bool:

@@ -33,6 +33,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.planning.motion import min_distance_m, safety_radii, separation_distances
 from atm4d.common.params import Params, Vehicle
 from atm4d.common.planning.polyhedra import Polyhedron
+from atm4d.common.planning.timeline import align, presence_lag
 from atm4d.common.types import UavPlan, UavRequest
 
 # Margins keep solver tolerances (1e-6) from producing plans that the exact validator rejects.
@@ -250,13 +251,16 @@ def fix_not_arrived_before(model: Model, uv: UavVars, step: int) -> None:
 
 
 def _presence_terms(params: Params, t: int, movers: Sequence[UavVars]) -> tuple[int, list]:
-    """For scope 'until_arrival': a mover is present at t while b_{t-1} = 1.
+    """For the scopes that end a UAV's presence (``until_arrival``, ``dwell``): a mover is
+    present at t while b_{t-1-lag} = 1 (lag = 0 for 'until_arrival', ``dwell_steps`` for
+    'dwell'), i.e. until ``lag`` steps after its arrival.
 
-    Returns (count of movers, their b_{t-1}) so callers add ``M * (count - sum b)`` slack.
+    Returns (count of movers, their binaries) so callers add ``M * (count - sum b)`` slack.
     """
-    if params.safety.scope != "until_arrival":
+    lag = presence_lag(params.safety)
+    if lag is None or t - 1 - lag < 1:  # b_0 = 1: every mover is present that early
         return 0, []
-    terms = [m.b[t - 1] for m in movers if not isinstance(m.b[t - 1], float)]
+    terms = [m.b[t - 1 - lag] for m in movers if not isinstance(m.b[t - 1 - lag], float)]
     return len(terms), terms
 
 
@@ -287,15 +291,20 @@ def add_separation_fixed(
     Returns the number of steps that got rows.
     """
     d_min = min_distance_m(obstacle.vehicle, uv.vehicle, params.safety)
-    dist = separation_distances(obstacle.radii_m, uv.radii_m, d_min)
-    c = obstacle.positions_m
     half = params.airspace.half_edge_m
     n = len(uv.u)
-    last = n if params.safety.scope == "horizon" else min(n, obstacle.arrival_step)
-    m_global = float(poly.offsets.max() * dist.max() + SEP_MARGIN_M + math.sqrt(3.0) * params.airspace.edge_m)
+    # the obstacle on this UAV's clock: rows only where both are in the air (timeline.align)
+    seen = align(obstacle, uv.request.start_step, n, params.safety)
+    if not seen.steps:
+        return 0
+    dist = separation_distances(seen.radii_m, uv.radii_m, d_min)
+    c = seen.positions_m
+    # (the whole-horizon bound keeps M -- and so the model -- as it was when both start together)
+    d_big = max(float(separation_distances(obstacle.radii_m, uv.radii_m, d_min).max()), float(np.nanmax(dist)))
+    m_global = float(poly.offsets.max() * d_big + SEP_MARGIN_M + math.sqrt(3.0) * params.airspace.edge_m)
     abs_n = np.abs(poly.normals).sum(axis=1)
     rows = 0
-    for t in range(1, last + 1):
+    for t in seen.steps:
         if steps is not None and t not in steps:
             continue
         need = poly.offsets * dist[t] + SEP_MARGIN_M  # (n_faces,)
@@ -388,16 +397,15 @@ def add_separation_pair(
 def add_sphere_separation_fixed(model: Model, uv: UavVars, obstacle: UavPlan, params: Params) -> int:
     """Eq. 8i exactly (non-convex): ``sph[obs,uav,t]``: |p_t - c_t|^2 >= d_t^2."""
     d_min = min_distance_m(obstacle.vehicle, uv.vehicle, params.safety)
-    dist = separation_distances(obstacle.radii_m, uv.radii_m, d_min) + SEP_MARGIN_M
-    c = obstacle.positions_m
-    n = len(uv.u)
-    last = n if params.safety.scope == "horizon" else min(n, obstacle.arrival_step)
-    for t in range(1, last + 1):
+    seen = align(obstacle, uv.request.start_step, len(uv.u), params.safety)
+    dist = separation_distances(seen.radii_m, uv.radii_m, d_min) + SEP_MARGIN_M
+    c = seen.positions_m
+    for t in seen.steps:
         count, pres = _presence_terms(params, t, [uv])
         lhs = quicksum((uv.p[t][a] - float(c[t, a])) * (uv.p[t][a] - float(c[t, a])) for a in range(3))
         slack = dist[t] ** 2 * (count - quicksum(pres)) if count else 0.0
         model.addCons(lhs + slack >= float(dist[t] ** 2), name=f"sph[{obstacle.uav_id},{uv.key},{t}]")
-    return last
+    return len(seen.steps)
 
 
 def add_sphere_separation_pair(model: Model, ui: UavVars, uj: UavVars, params: Params) -> int:

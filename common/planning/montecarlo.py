@@ -158,6 +158,10 @@ def monte_carlo(
     n_steps = plans[0].horizon_steps
     if any(p.horizon_steps != n_steps for p in plans):
         raise ConfigError("monte_carlo: all plans must have the same horizon")
+    if len({p.start_step for p in plans}) > 1:
+        # the sampler runs every UAV on one shared step loop; plans offset on the airspace clock
+        # would need per-UAV windows (not built: a later session's live telemetry measures those)
+        raise ConfigError("monte_carlo: all plans must start on the same step of the airspace clock")
     runs, chunk = int(runs), int(chunk)
     dt = params.planning.dt_s
     n_uav = len(plans)

@@ -24,6 +24,7 @@ from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations
 from atm4d.common.planning.reach import arrival_step, earliest_arrival_bound, reach_boxes, speed_limit_redundant
 from atm4d.common.planning.solver import new_model, optimize, solve
+from atm4d.common.planning.timeline import align, same_start
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 
@@ -62,18 +63,26 @@ def _plan_from_controls(uv: fm.UavVars, controls: np.ndarray, params: Params) ->
         mean_states=means,
         radii_m=safety_radii(uv.vehicle, params.planning, params.safety),
         arrival_step=arrival_step(means, uv.request.target_m, params.airspace.target_edge_m),
+        start_step=uv.request.start_step,
     )
 
 
 def _start_conflicts(reqs: Sequence[UavRequest], params: Params, committed: Sequence[UavPlan]) -> list[str]:
-    """Pairs already closer than d_min at t = 0 (no controls can change the start)."""
+    """Starts already inside the separation of another UAV at their own step 0 (no controls
+    can change it): pairs of starts closer than d_min (requests start together), and a start
+    closer than r + d_min to a committed plan in the air at that absolute step."""
     out = []
     starts = [(r.uav_id, np.array(r.start_state[:3]), r.vehicle or params.vehicle) for r in reqs]
-    others = [(p.uav_id, p.positions_m[0], p.vehicle) for p in committed]
     for a, (ia, pa, va) in enumerate(starts):
-        for ib, pb, vb in starts[a + 1 :] + others:
+        for ib, pb, vb in starts[a + 1 :]:
             if np.linalg.norm(pa - pb) < min_distance_m(va, vb, params.safety):
                 out.append(f"start of {ia} within d_min of {ib}")
+    for req, (ia, pa, va) in zip(reqs, starts):
+        for p in committed:
+            seen = align(p, req.start_step, 0, params.safety)
+            if seen.present[0] and np.linalg.norm(pa - seen.positions_m[0]) < (
+                    seen.radii_m[0] + min_distance_m(va, p.vehicle, params.safety)):
+                out.append(f"start of {ia} within d_min of {p.uav_id}")
     return out
 
 
@@ -140,6 +149,10 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     if the solve hit the time limit. The result bounds the arrival step of every plan from below
     under the 'stay' reading.
     """
+    if req.start_step:
+        # the lone UAV's optimum does not depend on the clock: one solve serves every slot
+        step, plan = free_arrival(dataclasses.replace(req, start_step=0), vehicle, params)
+        return step, (None if plan is None else dataclasses.replace(plan, start_step=req.start_step))
     n = params.planning.horizon_steps
     if req.vehicle is not None and req.vehicle != vehicle:
         req = dataclasses.replace(req, vehicle=vehicle)
@@ -510,6 +523,9 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     for p in committed:
         if p.horizon_steps != params.planning.horizon_steps:
             raise ConfigError(f"committed plan {p.uav_id} has horizon {p.horizon_steps}, expected {params.planning.horizon_steps}")
+    if not same_start(r.start_step for r in requests):
+        raise ConfigError("a joint problem plans UAVs that start at one step; got start steps "
+                          f"{sorted(set(r.start_step for r in requests))}")
     conflicts = _start_conflicts(requests, params, committed)
     if conflicts:
         return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))

@@ -1,0 +1,120 @@
+"""Departure slots: a request that has no plan at its earliest departure waits on the ground.
+
+:func:`plan_first_slot` probes the departure steps of a window in order, each one a distributed
+solve (Eq. 17) against the committed plans put on the airspace clock, and returns the first
+slot with a plan -- the earliest feasible departure, since every earlier slot was refuted. A
+window with no feasible slot is refused with the reason ``"no feasible slot in [a, b]"``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Params
+from atm4d.common.planning import planner
+from atm4d.common.planning.timeline import last_present_step
+from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest, check_step
+
+#: ``(request, committed, params, **kw) -> SolveResult``, as :func:`planner.plan_distributed`
+SolveOne = Callable[..., SolveResult]
+
+MAX_SLOTS = 100_000  # a window wider than this is refused before any solve
+
+
+@dataclass(frozen=True)
+class SlotResult:
+    """The outcome of a slot search.
+
+    ``start_step`` is the chosen departure (None: no feasible slot); ``result`` the solve of
+    that slot, or the refusal; ``tried`` every probed slot with its status, in order.
+    """
+
+    start_step: int | None
+    result: SolveResult
+    tried: tuple[tuple[int, SolveStatus], ...]
+
+    @property
+    def delay_steps(self) -> int | None:
+        """Steps waited on the ground after the earliest departure (None: refused)."""
+        return None if self.start_step is None else self.start_step - self.tried[0][0]
+
+
+def _clear_from(committed: Sequence[UavPlan], params: Params) -> int:
+    """First absolute step at which no committed plan is in the air any more."""
+    return max((p.start_step + last_present_step(p, params.safety) + 1 for p in committed), default=0)
+
+
+def plan_first_slot(
+    request: UavRequest,
+    committed: Sequence[UavPlan],
+    params: Params,
+    earliest: int,
+    latest: int,
+    *,
+    solve_one: SolveOne | None = None,
+    **kw,
+) -> SlotResult:
+    """The earliest departure step in ``[earliest, latest]`` at which ``request`` has a plan.
+
+    Slots are probed in increasing order, each by ``solve_one`` (default
+    :func:`planner.plan_distributed`) with ``request.start_step`` set to the slot. A slot whose
+    solve stops at the time limit (or fails) is not proven infeasible; the search goes on and
+    ``tried`` records it, so "earliest" holds among the slots decided. Once the slot is past
+    every committed plan's presence, the slot's problem is the obstacle-free one, the same for
+    all later slots: its answer ends the search (a refusal then covers the rest of the window).
+
+    Parameters
+    ----------
+    request : UavRequest
+        Its ``start_step`` / ``latest_step`` are ignored: the window is given explicitly.
+    earliest, latest : int
+        The window of acceptable departure steps (absolute, inclusive).
+    **kw
+        ``variant``, ``polyhedron``, ``formulation``: passed to every solve.
+
+    Returns
+    -------
+    SlotResult
+        With the plan of the chosen slot, or ``SolveStatus.INFEASIBLE`` with the message
+        ``"no feasible slot in [earliest, latest]"`` (``TIME_LIMIT`` if some slot was undecided).
+    """
+    earliest, latest = check_step(earliest, "earliest"), check_step(latest, "latest")
+    if latest < earliest:
+        raise ConfigError(f"slot window [{earliest}, {latest}] is empty")
+    if latest - earliest + 1 > MAX_SLOTS:
+        raise ConfigError(f"slot window [{earliest}, {latest}] has more than {MAX_SLOTS} slots")
+    one = solve_one or planner.plan_distributed
+    t0 = time.perf_counter()
+    tried: list[tuple[int, SolveStatus]] = []
+    free_from = _clear_from(committed, params)
+    undecided = 0
+    for slot in range(earliest, latest + 1):
+        res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, params, **kw)
+        tried.append((slot, res.status))
+        if res.status.has_plan:
+            return SlotResult(slot, dataclasses.replace(res, solve_time_s=time.perf_counter() - t0), tuple(tried))
+        if res.status is not SolveStatus.INFEASIBLE:
+            undecided += 1
+        if slot >= free_from:
+            break  # alone in the air and still no plan: every later slot is this same problem
+    window = f"[{earliest}, {latest}]"
+    if undecided:
+        status, why = SolveStatus.TIME_LIMIT, f"no feasible slot in {window} ({undecided} slot(s) undecided)"
+    else:
+        status, why = SolveStatus.INFEASIBLE, f"no feasible slot in {window}"
+    return SlotResult(None, SolveResult(status, message=why, solve_time_s=time.perf_counter() - t0), tuple(tried))
+
+
+def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Params,
+                 *, solve_one: SolveOne | None = None, **kw) -> SolveResult:
+    """One request against the committed plans: at its ``start_step``, or -- with a window
+    (``latest_step`` after it) -- at the earliest feasible slot of that window."""
+    one = solve_one or planner.plan_distributed
+    if request.latest_step is None or request.latest_step == request.start_step:
+        return one(request, committed, params, **kw)
+    return plan_first_slot(request, committed, params, request.start_step, request.latest_step,
+                           solve_one=one, **kw).result

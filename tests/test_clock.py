@@ -1,0 +1,205 @@
+"""One clock for the airspace (issue 13, items 1-2): plans on absolute start steps, the 'dwell'
+scope, and departure slots proven earliest against a brute-force probe of every slot."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Params
+from atm4d.common.planning import formulation as fm
+from atm4d.common.planning import planner
+from atm4d.common.planning.clearance import separation_violations
+from atm4d.common.planning.polyhedra import polyhedron
+from atm4d.common.planning.slots import plan_first_slot, plan_request
+from atm4d.common.planning.solver import new_model
+from atm4d.common.planning.timeline import align, last_present_step
+from atm4d.common.types import SolveStatus, UavRequest
+from atm4d.common.validator import check_plans, last_in_air_step
+
+P = Params().replace(airspace={"edge_m": 40.0})
+DWELL = P.replace(safety={"scope": "dwell", "dwell_steps": 2})
+A = UavRequest("a", (-20, 0, 0, 0, 0, 0), (20, 0, 0))
+B = UavRequest("b", (0, -20, 0, 0, 0, 0), (0, 20, 0))  # crosses A's lane at the origin
+
+
+def _free(req, params=P):
+    step, plan = planner.free_arrival(req, params.vehicle, params)
+    assert plan is not None
+    return plan
+
+
+def _sep(viol):
+    return [v for v in viol if v.kind == "separation"]
+
+
+# ------------------------------------------------------------------ absolute-time separation
+
+
+def test_crossing_plans_collide_together_and_clear_when_offset():
+    """The two obstacle-free plans cross at the origin when they start together; B departing
+    7 steps later passes behind A (accepted), 3 steps later still meets it (refused)."""
+    pa, pb = _free(A), _free(B)
+    assert _sep(check_plans([pb], P, against=[pa]))
+    late = dataclasses.replace(pb, start_step=7)
+    assert check_plans([late], P, against=[pa]) == []
+    assert check_plans([pa], P, against=[late]) == []  # symmetric: A sees B shifted back
+    near = dataclasses.replace(pb, start_step=3)
+    bad = _sep(check_plans([near], P, against=[pa]))
+    assert bad and all(3 <= v.step <= 20 for v in bad)  # reported on the absolute clock
+    # the planner's own screen agrees with the independent validator on both offsets
+    assert len(separation_violations(late, pa, None, P, 0.0)) == 0
+    assert len(separation_violations(near, pa, None, P, 0.0)) > 0
+
+
+def test_a_later_departure_sees_the_earlier_plan_shifted():
+    """align: the obstacle's row t + shift at local row t, absent before its start and after
+    its horizon; each plan keeps its own radii."""
+    pa = _free(A)
+    seen = align(pa, 5, 20, P.safety)
+    assert seen.shift == 5 and seen.present[:16].all() and not seen.present[16:].any()
+    np.testing.assert_array_equal(seen.positions_m[0], pa.positions_m[5])
+    np.testing.assert_array_equal(seen.radii_m[3], pa.radii_m[8])
+    early = align(dataclasses.replace(pa, start_step=4), 0, 20, P.safety)
+    assert not early.present[:4].any() and early.present[4:].all()
+    np.testing.assert_array_equal(early.positions_m[4], pa.positions_m[0])
+    same = align(pa, 0, 20, P.safety)
+    assert same.present.all() and np.array_equal(same.positions_m, pa.positions_m)
+
+
+def test_separation_rows_only_on_the_overlapping_steps():
+    """add_separation_fixed writes rows on the obstacle's absolute steps only; same start: all."""
+    pa = _free(A)
+    poly = polyhedron("dodecahedron", "circumscribed")
+    opts = dataclasses.replace(fm.BASELINE)
+
+    def rows_for(obstacle, start):
+        model = new_model("t")
+        uv = fm.add_uav(model, dataclasses.replace(B, start_step=start), P.vehicle, P)
+        fm.add_dynamics(model, uv, P.planning.dt_s)
+        fm.add_separation_fixed(model, uv, obstacle, poly, P, opts)
+        return sorted({int(c.name.split(",")[2].rstrip("]")) for c in model.getConss() if c.name.startswith("sepsel[")})
+
+    assert rows_for(pa, 0) == list(range(1, 21))
+    assert rows_for(pa, 6) == list(range(1, 15))  # A's rows 7..20
+    assert rows_for(dataclasses.replace(pa, start_step=9), 0) == list(range(9, 21))
+    assert rows_for(pa, 20) == []  # A's last row meets B's row 0 only (the start check)
+
+
+def test_planner_detours_when_together_and_flies_straight_when_offset():
+    pa = _free(A)
+    together = planner.plan_distributed(B, [pa], P)
+    assert together.status.has_plan and together.plans[0].arrival_step > _free(B).arrival_step
+    later = planner.plan_distributed(dataclasses.replace(B, start_step=9), [pa], P)
+    assert later.status.has_plan and later.plans[0].start_step == 9
+    assert later.plans[0].arrival_step == _free(B).arrival_step
+    for res in (together, later):
+        assert check_plans(res.plans, P, against=[pa]) == []
+
+
+def test_overlap_refused_offset_accepted():
+    """B starts on A's lane near A's target: refused while A approaches and holds its cube,
+    accepted before and after (dwell scope: A leaves 2 steps after its arrival)."""
+    pa = planner.plan_distributed(UavRequest("a", (-20, 0, 0, 0, 0, 0), (16, 0, 0)), [], DWELL).plans[0]
+    b = UavRequest("b", (10, 0, 5, 0, 0, 0), (-10, 0, 18))
+    assert planner.plan_distributed(b, [pa], DWELL).status.has_plan
+    blocked = planner.plan_distributed(dataclasses.replace(b, start_step=8), [pa], DWELL)
+    assert blocked.status is SolveStatus.INFEASIBLE
+    after = planner.plan_distributed(dataclasses.replace(b, start_step=pa.arrival_step + 3), [pa], DWELL)
+    assert after.status.has_plan and check_plans(after.plans, DWELL, against=[pa]) == []
+    # under the paper's 'horizon' scope A holds its cube to the end of its horizon: still refused
+    assert planner.plan_distributed(dataclasses.replace(b, start_step=pa.arrival_step + 3), [pa],
+                                    P).status is SolveStatus.INFEASIBLE
+
+
+def test_dwell_scope_is_until_arrival_plus_dwell():
+    pa = _free(A)
+    assert last_present_step(pa, P.safety) == 20 == last_in_air_step(pa, P)
+    until = P.replace(safety={"scope": "until_arrival"})
+    assert last_present_step(pa, until.safety) == pa.arrival_step == last_in_air_step(pa, until)
+    dwell0 = P.replace(safety={"scope": "dwell", "dwell_steps": 0})
+    assert last_present_step(pa, dwell0.safety) == pa.arrival_step == last_in_air_step(pa, dwell0)
+    assert last_present_step(pa, DWELL.safety) == pa.arrival_step + 2 == last_in_air_step(pa, DWELL)
+    # A's own path flown again right after A left: no common step in the air under 'dwell',
+    # while under 'horizon' A still holds its target cube when the copy gets there
+    again = dataclasses.replace(pa, uav_id="p", start_step=pa.arrival_step + 3)
+    assert check_plans([again], DWELL, against=[pa]) == []
+    assert _sep(check_plans([dataclasses.replace(again, start_step=20 - pa.arrival_step)], P, against=[pa]))
+    with pytest.raises(ConfigError):
+        P.replace(safety={"dwell_steps": -1})
+
+
+def test_joint_problems_plan_on_one_clock():
+    with pytest.raises(ConfigError, match="start at one step"):
+        planner.plan_centralized([A, dataclasses.replace(B, start_step=2)], P)
+
+
+def test_request_window_is_checked():
+    with pytest.raises(ConfigError):
+        UavRequest("x", (0, 0, 0, 0, 0, 0), (1, 1, 1), start_step=5, latest_step=4)
+    with pytest.raises(ConfigError):
+        UavRequest("x", (0, 0, 0, 0, 0, 0), (1, 1, 1), start_step=-1)
+    assert UavRequest("x", (0, 0, 0, 0, 0, 0), (1, 1, 1), start_step=3).last_departure_step == 3
+
+
+# ------------------------------------------------------------------ departure slots
+
+
+# (B's start, B's target, window): A flies (-20,0,0) -> (16,0,0) from step 0, scope dwell 2.
+SLOT_CASES = [
+    ((0, 6, 0), (0, -18, 0), (0, 19)),  # blocked from the earliest slot on
+    ((14, 4, 0), (14, 18, 0), (6, 19)),  # blocked middle window
+    ((10, 0, 5), (-10, 0, 18), (4, 19)),
+    ((10, 0, 5), (-10, 0, 18), (5, 14)),  # no feasible slot in the window
+]
+
+
+@pytest.fixture(scope="module")
+def obstacle_a():
+    return planner.plan_distributed(UavRequest("a", (-20, 0, 0, 0, 0, 0), (16, 0, 0)), [], DWELL).plans[0]
+
+
+@pytest.mark.parametrize("start,target,window", SLOT_CASES)
+def test_first_slot_is_the_earliest_feasible_by_brute_force(obstacle_a, start, target, window):
+    req = UavRequest("b", start + (0, 0, 0), target)
+    lo, hi = window
+    probe = {k: planner.plan_distributed(dataclasses.replace(req, start_step=k), [obstacle_a], DWELL)
+             for k in range(lo, hi + 1)}
+    feasible = [k for k, r in probe.items() if r.status.has_plan]
+    assert all(r.status in (SolveStatus.INFEASIBLE,) or r.status.has_plan for r in probe.values())
+    got = plan_first_slot(req, [obstacle_a], DWELL, lo, hi)
+    if not feasible:
+        assert got.start_step is None and got.result.status is SolveStatus.INFEASIBLE
+        assert got.result.message == f"no feasible slot in [{lo}, {hi}]"
+        return
+    assert feasible[0] > lo  # every case has a blocked earliest slot
+    assert got.start_step == feasible[0] and got.delay_steps == feasible[0] - lo
+    plan = got.result.plans[0]
+    assert plan.start_step == feasible[0]
+    assert plan.arrival_step == probe[feasible[0]].plans[0].arrival_step
+    assert [k for k, _ in got.tried] == list(range(lo, feasible[0] + 1))
+    assert check_plans([plan], DWELL, against=[obstacle_a]) == []
+
+
+def test_slot_search_stops_once_alone_in_the_air():
+    """Past every committed plan's presence all slots are one problem: an unreachable target is
+    refused after that slot, not after probing the whole window."""
+    short = DWELL.replace(planning={"horizon_steps": 10})
+    obstacle = planner.plan_distributed(UavRequest("a", (-5, 0, 0, 0, 0, 0), (5, 0, 0)), [], short).plans[0]
+    far = UavRequest("z", (-20, -20, -20, 0, 0, 0), (20, 20, 20))  # not reachable within T = 10
+    assert planner.free_arrival(far, short.vehicle, short)[0] > 10
+    got = plan_first_slot(far, [obstacle], short, 0, 500)
+    assert got.start_step is None and got.result.message == "no feasible slot in [0, 500]"
+    assert got.tried[-1][0] == obstacle.arrival_step + 2 + 1 < 500
+
+
+def test_plan_request_uses_the_window_only_when_given(obstacle_a):
+    req = UavRequest("b", (0, 6, 0, 0, 0, 0), (0, -18, 0))
+    assert plan_request(req, [obstacle_a], DWELL).status is SolveStatus.INFEASIBLE
+    res = plan_request(dataclasses.replace(req, latest_step=19), [obstacle_a], DWELL)
+    assert res.status.has_plan and res.plans[0].start_step > 0
+    with pytest.raises(ConfigError):
+        plan_first_slot(req, [], DWELL, 5, 4)
