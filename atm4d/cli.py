@@ -189,6 +189,10 @@ def summary_lines(run: Any) -> list[str]:
     for o in run.outcomes:
         if o.admitted and o.plan is not None:
             status, arr, fly = "admitted", str(o.plan.arrival_step), _fmt(o.plan.arrival_step * dt, ".1f")
+            if o.plan.start_step != o.request.start_step:  # waited on the ground for a later slot
+                status += f" (departs step {o.plan.start_step}, +{o.plan.start_step - o.request.start_step})"
+            elif o.plan.start_step:
+                status += f" (departs step {o.plan.start_step})"
         else:
             status, arr, fly = f"rejected ({o.reason_code or 'see below'})", "-", "-"
         rows.append((o.request.uav_id, status, solve_text(o), arr, fly, _fmt(o.solve_time_s)))

@@ -13,7 +13,10 @@ A scenario is a TOML file with
     (number >= 0, direction towards the centre of the flying zone: velocity
     ``-s * p / |p|`` for a start ``p``); with neither the UAV starts at rest. Optional
     ``prev_control_n`` (3 numbers, N) and a ``[uav.vehicle]`` table whose keys override the
-    scenario's ``[vehicle]`` for that UAV only;
+    scenario's ``[vehicle]`` for that UAV only. Optional departure window on the airspace
+    clock: ``earliest_step`` (int >= 0, default 0) and ``latest_step`` (int >= earliest_step;
+    with it, the UAV departs at the earliest feasible step of the window, see
+    :mod:`atm4d.common.planning.slots`); needs the distributed mode;
   - a ``[generator]`` table (see below).
 
 Optional ``[[fault]]`` tables configure the transport fault injector for ``atm4d swarm``
@@ -73,14 +76,15 @@ import numpy as np
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import SECTIONS, Airspace, Params, Planning, Safety, Vehicle, section_from_dict
-from atm4d.common.types import UavRequest, check_uav_id
+from atm4d.common.types import MAX_STEP, UavRequest, check_uav_id
 from atm4d.common.planning.motion import min_distance_m
 from atm4d.scenarios.overrides import apply_overrides
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
 
 TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault", *SECTIONS})
-UAV_KEYS = frozenset({"id", "start", "target", "velocity", "speed_m_s", "prev_control_n", "vehicle"})
+UAV_KEYS = frozenset({"id", "start", "target", "velocity", "speed_m_s", "prev_control_n", "vehicle",
+                      "earliest_step", "latest_step"})
 GENERATOR_KEYS = frozenset(
     {"kind", "count", "pool", "speed_min_m_s", "speed_max_m_s", "distinct_starts", "distinct_targets", "target_not_start"}
 )
@@ -157,6 +161,13 @@ def _seed(x: Any, what: str) -> int:
     return x
 
 
+def _step(x: Any, what: str) -> int:
+    """A step of the airspace clock: an int in [0, MAX_STEP)."""
+    if isinstance(x, bool) or not isinstance(x, int) or not 0 <= x < MAX_STEP:
+        raise ConfigError(f"{what} must be an integer in [0, {MAX_STEP}), got {x!r}")
+    return x
+
+
 def _towards_centre(p: tuple[float, float, float], speed_m_s: float, what: str) -> tuple[float, float, float]:
     norm = math.sqrt(sum(c * c for c in p))
     if speed_m_s == 0.0:
@@ -229,6 +240,10 @@ def _explicit_uavs(entries: Any, params: Params) -> tuple[UavRequest, ...]:
         else:
             velocity = (0.0, 0.0, 0.0)
         prev = _vec3(entry["prev_control_n"], f"{where} prev_control_n") if "prev_control_n" in entry else None
+        earliest = _step(entry["earliest_step"], f"{where} earliest_step") if "earliest_step" in entry else 0
+        latest = _step(entry["latest_step"], f"{where} latest_step") if "latest_step" in entry else None
+        if latest is not None and latest < earliest:
+            raise ConfigError(f"{where}: latest_step {latest} is before earliest_step {earliest}")
         vehicle = None
         if "vehicle" in entry:
             overrides = entry["vehicle"]
@@ -239,7 +254,8 @@ def _explicit_uavs(entries: Any, params: Params) -> tuple[UavRequest, ...]:
             _unknown(overrides, names, vwhere)
             vehicle = section_from_dict(Vehicle, {**base_vehicle, **overrides}, vwhere)
         out.append(
-            UavRequest(uav_id=uav_id, start_state=start + velocity, target_m=target, vehicle=vehicle, prev_control_n=prev)
+            UavRequest(uav_id=uav_id, start_state=start + velocity, target_m=target, vehicle=vehicle, prev_control_n=prev,
+                       start_step=earliest, latest_step=latest)
         )
     return tuple(out)
 

@@ -18,7 +18,7 @@ import numpy as np
 from atm4d.common.choices import MODES, ORDERS
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
-from atm4d.common.planning import planner
+from atm4d.common.planning import planner, slots
 from atm4d.common.planning.diagnose import Diagnosis, diagnose
 from atm4d.common.types import RunResult, SolveResult, UavOutcome, UavPlan, UavRequest
 
@@ -43,6 +43,14 @@ def order_requests(requests: Sequence[UavRequest], policy: str = "arrival", seed
             return float(np.linalg.norm(np.array(r.target_m) - np.array(r.start_state[:3])))
         return sorted(reqs, key=trip)  # sorted is stable: ties keep arrival order
     raise ConfigError(f"order must be one of {ORDERS}, got {policy!r}")
+
+
+def check_one_clock(requests: Sequence[UavRequest]) -> None:
+    """ConfigError unless every request departs at one step with no window: a joint problem
+    (centralized mode) plans its UAVs on one clock; departure slots need the distributed mode."""
+    if any(r.last_departure_step != r.start_step for r in requests) or len({r.start_step for r in requests}) > 1:
+        raise ConfigError("centralized mode plans every UAV at one departure step; earliest_step/latest_step "
+                          "windows need mode distributed")
 
 
 def reason_of(res: SolveResult, diagnosis: Diagnosis | None = None) -> str:
@@ -136,7 +144,10 @@ def admit(
     """
     if mode not in MODES:
         raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
-    one = solve_one or (lambda *a, **k: planner.plan_distributed(*a, **k))
+    if mode == "centralized":
+        check_one_clock(ordered)
+    # (a request with a departure window is planned at the earliest feasible slot of it)
+    one = solve_one or (lambda *a, **k: slots.plan_request(*a, **k))
     joint = solve_joint or (lambda *a, **k: planner.plan_centralized(*a, **k))
     ordered = list(ordered)
     committed = list(committed)
@@ -220,6 +231,8 @@ def run_scenario(
     if mode not in MODES:
         raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
     planner.check_variant(variant, polyhedron)
+    if mode == "centralized":
+        check_one_clock(requests)
     ordered = order_requests(requests, order, seed)
     t0 = time.perf_counter()
     total = len(ordered)
