@@ -13,10 +13,11 @@ import dataclasses
 import math
 from typing import Iterable
 
-from atm4d.common.errors import ProtocolError
-from atm4d.common.params import Params
+from atm4d.common.errors import ConfigError, ProtocolError
+from atm4d.common.params import Params, Vehicle
+from atm4d.common.planning.slots import MAX_SLOTS
 from atm4d.common.registry import Registry
-from atm4d.common.types import UavRequest
+from atm4d.common.types import UavPlan, UavRequest
 from atm4d.common.wire import protocol as P
 
 
@@ -39,12 +40,46 @@ def normalize_request(msg: P.Request, params: Params, registry: Registry | None,
     return dataclasses.replace(msg, vehicle=registry.vehicle(msg.uav_id), index=registry.rank(msg.uav_id)), None
 
 
+def window_problem(msg: P.Request, mode: str) -> tuple[str, str] | None:
+    """A ``(code, reason)`` refusal of the request's departure window, or None.
+
+    Distributed mode serves any window: the agent plans at the earliest feasible slot
+    (:func:`atm4d.common.planning.slots.plan_request`) and the NM checks the slot it submits.
+    A joint (centralized) solve plans every UAV on one clock from step 0, so there a request
+    departing later, or with a window, is ``unsupported``.
+    """
+    latest = msg.earliest_step if msg.latest_step is None else msg.latest_step
+    if latest < msg.earliest_step:
+        return "bad_request", f"bad_request: latest_step {latest} is before earliest_step {msg.earliest_step}"
+    if latest - msg.earliest_step + 1 > MAX_SLOTS:
+        return "bad_request", f"bad_request: a departure window of more than {MAX_SLOTS} steps"
+    if mode != "distributed" and latest != 0:
+        return "unsupported", (f"unsupported: departure window [{msg.earliest_step}, {latest}] in {mode} mode "
+                               "(a joint solve plans every UAV from step 0; windows need mode distributed)")
+    return None
+
+
+def submitted_plan(req: UavRequest, sub: P.Submission, vehicle: Vehicle) -> UavPlan:
+    """The plan a submission proposes for ``req`` (ConfigError if it cannot be one, or if it
+    departs outside the request's window)."""
+    if not req.start_step <= sub.start_step <= req.last_departure_step:
+        raise ConfigError(f"departs at step {sub.start_step}, outside the requested window "
+                          f"[{req.start_step}, {req.last_departure_step}]")
+    return UavPlan(uav_id=req.uav_id, vehicle=vehicle, start_state=req.start_state, target_m=req.target_m,
+                   controls_n=sub.controls_n, mean_states=sub.mean_states, radii_m=sub.radii_m,
+                   arrival_step=int(sub.arrival_step), start_step=sub.start_step)
+
+
 def start_conflict(req: UavRequest, earlier: Iterable[UavRequest], params: Params) -> str | None:
     """The reason ``req`` conflicts with a request that arrived before it (None if it does not):
-    every plan starts at step 0 of the common clock, so two starts closer than
-    d_min = d_i + d_j + s can never both be admitted; the first request wins."""
+    two requests departing at the same single step of the airspace clock from starts closer than
+    d_min = d_i + d_j + s can never both be admitted; the first request wins. (Requests with a
+    departure window, or departing at different steps, are left to the planner's start check,
+    which sees each committed plan where it is at the newcomer's departure.)"""
     mine = req.vehicle or params.vehicle
     for other in earlier:
+        if not (req.latest_step is None and other.latest_step is None and req.start_step == other.start_step):
+            continue
         theirs = other.vehicle or params.vehicle
         d_min = mine.chassis_radius_m + theirs.chassis_radius_m + params.safety.separation_m
         dist = math.dist(req.start_state[:3], other.start_state[:3])

@@ -48,7 +48,7 @@ from atm4d.common.planning.diagnose import diagnose
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
 
 from atm4d.nm import centralized, recovery
-from atm4d.nm.admission import normalize_request, start_conflict, submission_for_turn
+from atm4d.nm.admission import normalize_request, start_conflict, submission_for_turn, submitted_plan, window_problem
 from atm4d.nm.intake import Intake, TokenBucket
 from atm4d.nm.outbox import Outbox
 from atm4d.nm.recording import NmRecorder
@@ -417,8 +417,8 @@ class NmCore:
         self._maybe_done()
 
     def _same_request(self, a: P.Request, b: P.Request) -> bool:
-        return (a.start_state, a.target_m, a.vehicle, a.prev_control_n, a.earliest_step, a.index) == (
-            b.start_state, b.target_m, b.vehicle, b.prev_control_n, b.earliest_step, b.index)
+        return (a.start_state, a.target_m, a.vehicle, a.prev_control_n, a.earliest_step, a.latest_step, a.index) == (
+            b.start_state, b.target_m, b.vehicle, b.prev_control_n, b.earliest_step, b.latest_step, b.index)
 
     def _on_request(self, msg: P.Request) -> None:
         uid = msg.uav_id
@@ -471,9 +471,8 @@ class NmCore:
         self._send(P.key("ack", uid), P.Ack(uid, self._next_seq(), ref_seq, pos))
 
     def _request_problem(self, msg: P.Request) -> tuple[str, str] | None:
-        if msg.earliest_step != 0:
-            return "unsupported", (f"unsupported: earliest_step {msg.earliest_step} > 0 (the planner plans every "
-                                   "UAV from step 0 of the common clock)")
+        if (problem := window_problem(msg, self.cfg.mode)) is not None:
+            return problem
         half = self.params.airspace.half_edge_m + 1e-9
         if max(abs(x) for x in msg.start_state[:3]) > half:
             return "bad_request", "bad_request: start outside the airspace"
@@ -541,9 +540,7 @@ class NmCore:
         uid = msg.uav_id
         req = entry.request
         try:
-            plan = UavPlan(uav_id=uid, vehicle=req.vehicle or self.params.vehicle, start_state=req.start_state,
-                           target_m=req.target_m, controls_n=msg.controls_n, mean_states=msg.mean_states,
-                           radii_m=msg.radii_m, arrival_step=int(msg.arrival_step))
+            plan = submitted_plan(req, msg, req.vehicle or self.params.vehicle)  # on its departure slot
         except ConfigError as exc:
             self._reject_final(uid, "invalid_plan", f"invalid_plan: {exc}", turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s)

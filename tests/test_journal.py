@@ -156,7 +156,7 @@ def test_recovery_restores_decisions_queue_and_open_turn(tmp_path) -> None:
     cfg = NmConfig(PARAMS, expect=3)
     nm = NmCore(bus.transport("nm"), cfg, journal=Journal(path), signer=SIGNER)
     a, b = REQS[0], REQS[1]
-    nm.handle_data("atm4d/req/e", P.encode(P.Request("e", 1, (0, 0, 0, 0, 0, 0), (5, 5, 5), earliest_step=2,
+    nm.handle_data("atm4d/req/e", P.encode(P.Request("e", 1, (0, 0, 0, 0, 0, 0), (50, 5, 5),
                                                      index=2)))
     for i, r in enumerate((a, b)):
         nm.handle_data(P.key("req", r.uav_id), P.encode(P.Request.from_uav_request(r, 10 + i, index=i)))
@@ -170,17 +170,17 @@ def test_recovery_restores_decisions_queue_and_open_turn(tmp_path) -> None:
     nm2.recover(nm2.journal.load())
     assert nm2.holder.uav_id == "a" and nm2.holder.turn == 1 and nm2.queue == ["b"]
     assert set(nm2.requests) == {"a", "b", "e"} and not nm2.outcomes["e"].admitted
-    assert nm2.outcomes["e"].reason.startswith("unsupported")
+    assert nm2.outcomes["e"].reason.startswith("bad_request")
     # the agent's submission for the turn granted before the crash is accepted after it
     res = plan_distributed(a, [], PARAMS)
     nm2.handle_data("atm4d/plan/a", P.encode(P.submission_from_result("a", 12, 1, 0, res)))
     assert nm2.version == 1 and nm2.outcomes["a"].admitted and nm2.holder.uav_id == "b" and nm2.turn == 2
     # e's retransmitted request gets its (restored) final rejection again
-    nm2.handle_data("atm4d/req/e", P.encode(P.Request("e", 1, (0, 0, 0, 0, 0, 0), (5, 5, 5), earliest_step=2,
+    nm2.handle_data("atm4d/req/e", P.encode(P.Request("e", 1, (0, 0, 0, 0, 0, 0), (50, 5, 5),
                                                       index=2)))
     bus.wait_idle()
     rj = spy.of(P.Reject, "e")
-    assert rj and rj[-1].final and rj[-1].code == "unsupported"
+    assert rj and rj[-1].final and rj[-1].code == "bad_request"
     nm2.t.close()
     nm2.journal.close()
     spy.close()

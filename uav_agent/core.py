@@ -9,7 +9,8 @@ States::
 In centralized mode the NM never grants: the agent stays in ``requested`` until the commit that
 holds its plan (or a final reject) arrives.
 
-The agent solves :func:`atm4d.common.planning.planner.plan_distributed` against the committed plans *of the
+The agent solves :func:`atm4d.common.planning.slots.plan_request` (the distributed problem at its
+departure step, or at the earliest feasible slot of its departure window) against the committed plans *of the
 grant*, with the grant's parameters and variant, in a worker thread (SCIP runs without the GIL),
 so transport callbacks and retransmission keep working during the solve.
 
@@ -364,7 +365,8 @@ class AgentCore:
         try:
             planner = self.planner
             if planner is None:
-                from atm4d.common.planning.planner import plan_distributed as planner
+                # at the request's departure, or at the earliest feasible slot of its window
+                from atm4d.common.planning.slots import plan_request as planner
             res = planner(self.request, list(g.committed), g.params, variant=g.variant, polyhedron=g.polyhedron,
                           formulation=g.formulation)
         except Exception as exc:  # a failed solve is reported to the NM, never a dead agent

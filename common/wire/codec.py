@@ -26,12 +26,15 @@ import numpy as np
 from atm4d.common.choices import MODES, POLYHEDRA, VARIANTS
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
-from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan, check_uav_id
+from atm4d.common.types import MAX_ID_LEN, MAX_STEP, SolveStatus, UavPlan, check_uav_id
 
 from atm4d.common.wire.messages import SIG_LEN, SIGNED_MAGIC, MAX_BIN_LEN, MAX_PAYLOAD_BYTES, MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, MAX_STR_LEN, PROTOCOL_VERSION, UNPACK_LIMITS, ALLOWED_DTYPES, REJECT_CODES, PHASES, Ack, Commit, Grant, Message, Reject, Request, Status, Submission, Sync, Telemetry
 
 
 # --------------------------------------------------------------------------- low-level codec
+
+
+MAX_CLOCK_STEP = MAX_STEP - 1  # the last step of the airspace clock a message may name
 
 
 def _packb(obj: Any) -> bytes:
@@ -224,10 +227,13 @@ def plan_to_wire(plan: UavPlan) -> dict[str, Any]:
         "means": encode_array(plan.mean_states),
         "radii": encode_array(plan.radii_m),
         "arrival": int(plan.arrival_step),
+        # the airspace clock, additive: absent (every batch) means departure at step 0
+        **({"start_step": int(plan.start_step)} if plan.start_step else {}),
     }
 
 
 _PLAN_FIELDS = {"uav_id", "vehicle", "start", "target", "controls", "means", "radii", "arrival"}
+_PLAN_OPTIONAL = {"start_step"}
 
 
 def plan_from_wire(obj: Any, what: str = "plan") -> UavPlan:
@@ -235,8 +241,9 @@ def plan_from_wire(obj: Any, what: str = "plan") -> UavPlan:
     if not isinstance(obj, dict):
         raise ProtocolError(f"{what} must be a map", code="bad_field")
     keys = set(obj)
-    if keys != _PLAN_FIELDS:
-        raise ProtocolError(f"{what}: fields {sorted(keys)[:12]} != {sorted(_PLAN_FIELDS)}", code="bad_field")
+    if not _PLAN_FIELDS <= keys <= _PLAN_FIELDS | _PLAN_OPTIONAL:
+        raise ProtocolError(f"{what}: fields {sorted(keys)[:12]} != {sorted(_PLAN_FIELDS)} (+ optional "
+                            f"{sorted(_PLAN_OPTIONAL)})", code="bad_field")
     uav_id = _id(obj)
     controls = decode_array(obj["controls"], f"{what}.controls", (None, 3))
     t = controls.shape[0]
@@ -257,6 +264,7 @@ def plan_from_wire(obj: Any, what: str = "plan") -> UavPlan:
             mean_states=means,
             radii_m=radii,
             arrival_step=arrival,
+            start_step=_int(obj, "start_step", 0, MAX_CLOCK_STEP) if "start_step" in obj else 0,
         )
     except ConfigError as exc:
         raise ProtocolError(f"{what}: {exc}", code="bad_field") from None
@@ -290,6 +298,7 @@ def encode_request(m: Request) -> bytes:
         vehicle=None if m.vehicle is None else vehicle_to_dict(m.vehicle),
         prev_control=None if m.prev_control_n is None else [float(x) for x in m.prev_control_n],
         earliest_step=int(m.earliest_step),
+        **({"latest_step": int(m.latest_step)} if m.latest_step is not None else {}),
         index=None if m.index is None else int(m.index),
         pid=None if m.pid is None else int(m.pid),
         sent_s=float(m.sent_s),
@@ -299,7 +308,7 @@ def encode_request(m: Request) -> bytes:
 
 def _decode_request(o: dict[str, Any]) -> Request:
     _fields(o, "request", {"seq", "uav_id", "start", "target"},
-            {"vehicle", "prev_control", "earliest_step", "index", "pid", "sent_s"})
+            {"vehicle", "prev_control", "earliest_step", "latest_step", "index", "pid", "sent_s"})
     vehicle = None if o.get("vehicle") is None else _vehicle_from(o["vehicle"], "request.vehicle")
     return Request(
         uav_id=_id(o),
@@ -308,7 +317,8 @@ def _decode_request(o: dict[str, Any]) -> Request:
         target_m=_vec(o, "target", 3),
         vehicle=vehicle,
         prev_control_n=_opt_vec(o, "prev_control", 3),
-        earliest_step=_int(o, "earliest_step", 0, 1 << 31) if "earliest_step" in o else 0,
+        earliest_step=_int(o, "earliest_step", 0, MAX_CLOCK_STEP) if "earliest_step" in o else 0,
+        latest_step=_opt_int(o, "latest_step", 0, MAX_CLOCK_STEP),
         index=_opt_int(o, "index", 0, 1 << 31),
         pid=_opt_int(o, "pid", 0, 1 << 31),
         sent_s=_float(o, "sent_s") if "sent_s" in o else 0.0,
@@ -405,12 +415,14 @@ def encode_submission(m: Submission) -> bytes:
         solve_time_s=float(m.solve_time_s),
         message=str(m.message)[:MAX_REASON_LEN],
     )
+    if has and m.start_step:  # additive: a plan departing at step 0 is sent as before
+        d["start_step"] = int(m.start_step)
     return _packb(d)
 
 
 def _decode_submission(o: dict[str, Any]) -> Submission:
     _fields(o, "submission", {"seq", "uav_id", "turn", "version", "status", "solve_time_s"},
-            {"controls", "means", "radii", "arrival", "message"})
+            {"controls", "means", "radii", "arrival", "message", "start_step"})
     status = SolveStatus(_str(o, "status", 32, STATUSES))
     parts = [o.get(k) for k in ("controls", "means", "radii", "arrival")]
     if status.has_plan:
@@ -423,10 +435,12 @@ def _decode_submission(o: dict[str, Any]) -> Submission:
         means = decode_array(o["means"], "submission.means", (t + 1, 6))
         radii = decode_array(o["radii"], "submission.radii", (t + 1,))
         arrival = _int(o, "arrival", 0, t + 1)
+        start_step = _int(o, "start_step", 0, MAX_CLOCK_STEP) if "start_step" in o else 0
     else:
-        if any(p is not None for p in parts):
+        if any(p is not None for p in parts) or "start_step" in o:
             raise ProtocolError(f"submission: status {status.value} must not carry a plan", code="bad_field")
         controls = means = radii = arrival = None
+        start_step = 0
     return Submission(
         uav_id=_id(o),
         seq=_int(o, "seq"),
@@ -437,6 +451,7 @@ def _decode_submission(o: dict[str, Any]) -> Submission:
         mean_states=means,
         radii_m=radii,
         arrival_step=arrival,
+        start_step=start_step,
         solve_time_s=_float(o, "solve_time_s", 0.0),
         message=_str(o, "message", MAX_REASON_LEN) if "message" in o else "",
     )
@@ -451,7 +466,8 @@ def submission_from_result(uav_id: str, seq: int, turn: int, version: int, resul
     if result.status.has_plan and result.plans:
         p = result.plans[0]
         return Submission(uav_id, seq, turn, version, result.status, p.controls_n, p.mean_states, p.radii_m,
-                          int(p.arrival_step), float(result.solve_time_s), str(result.message)[:MAX_REASON_LEN])
+                          int(p.arrival_step), float(result.solve_time_s), str(result.message)[:MAX_REASON_LEN],
+                          start_step=int(p.start_step))
     status = result.status if not result.status.has_plan else SolveStatus.ERROR
     return Submission(uav_id, seq, turn, version, status, solve_time_s=float(result.solve_time_s),
                       message=str(result.message)[:MAX_REASON_LEN])

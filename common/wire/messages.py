@@ -127,17 +127,20 @@ class Request:
     target_m: tuple[float, ...]
     vehicle: Vehicle | None = None
     prev_control_n: tuple[float, ...] | None = None
-    earliest_step: int = 0
+    earliest_step: int = 0  # earliest departure, a step of the airspace clock
     index: int | None = None  # rank in the scenario file (deterministic "arrival" order)
     pid: int | None = None
     sent_s: float = 0.0
+    latest_step: int | None = None  # latest acceptable departure (None: earliest_step only)
 
     def to_uav_request(self) -> UavRequest:
-        return UavRequest(self.uav_id, self.start_state, self.target_m, self.vehicle, self.prev_control_n)
+        return UavRequest(self.uav_id, self.start_state, self.target_m, self.vehicle, self.prev_control_n,
+                          start_step=self.earliest_step, latest_step=self.latest_step)
 
     @classmethod
     def from_uav_request(cls, req: UavRequest, seq: int, **kw: Any) -> "Request":
-        return cls(req.uav_id, seq, req.start_state, req.target_m, req.vehicle, req.prev_control_n, **kw)
+        return cls(req.uav_id, seq, req.start_state, req.target_m, req.vehicle, req.prev_control_n,
+                   earliest_step=req.start_step, latest_step=req.latest_step, **kw)
 
 
 @dataclass(frozen=True)
@@ -187,6 +190,7 @@ class Submission:
     arrival_step: int | None = None
     solve_time_s: float = 0.0
     message: str = ""
+    start_step: int = 0  # the plan's departure on the airspace clock (a slot of the request's window)
 
 
 @dataclass(frozen=True)
