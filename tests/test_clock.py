@@ -197,9 +197,89 @@ def test_slot_search_stops_once_alone_in_the_air():
 
 
 def test_plan_request_uses_the_window_only_when_given(obstacle_a):
-    req = UavRequest("b", (0, 6, 0, 0, 0, 0), (0, -18, 0))
+    req = UavRequest("b", (14, 4, 0, 0, 0, 0), (14, 18, 0), start_step=6)
     assert plan_request(req, [obstacle_a], DWELL).status is SolveStatus.INFEASIBLE
     res = plan_request(dataclasses.replace(req, latest_step=19), [obstacle_a], DWELL)
-    assert res.status.has_plan and res.plans[0].start_step > 0
+    assert res.status.has_plan and res.plans[0].start_step > 6
     with pytest.raises(ConfigError):
         plan_first_slot(req, [], DWELL, 5, 4)
+
+
+@pytest.mark.slow
+def test_first_slot_against_brute_force_on_random_instances(obstacle_a):
+    """12 seeded instances (B near A's lane, an 11-slot window each): the slot search returns
+    exactly the first slot the brute-force probe finds feasible (or refuses when none is), and
+    feasibility need not be monotone in the slot (which is why every slot is probed in order)."""
+    rng = np.random.default_rng(13)
+    blocked = non_monotone = 0
+    for i in range(12):
+        x = rng.uniform(-14, 18)
+        y, z = rng.uniform(-7, 7, 2)
+        req = UavRequest(f"b{i}", (x, y, z, 0, 0, 0), tuple(rng.uniform(-18, 18, 3)))
+        lo = int(rng.integers(0, 8))
+        hi = lo + 10
+        ok = [planner.plan_distributed(dataclasses.replace(req, start_step=k), [obstacle_a], DWELL).status.has_plan
+              for k in range(lo, hi + 1)]
+        got = plan_first_slot(req, [obstacle_a], DWELL, lo, hi)
+        first = next((lo + j for j, f in enumerate(ok) if f), None)
+        assert got.start_step == first, (i, ok)
+        if first is not None:
+            assert check_plans(got.result.plans, DWELL, against=[obstacle_a]) == []
+            blocked += first > lo
+            non_monotone += not all(ok[first - lo:])
+    assert blocked >= 3 and non_monotone >= 1  # the family exercises what it claims to
+
+
+def test_validate_run_checks_the_departure_window():
+    from atm4d.common.types import RunResult, UavOutcome
+    from atm4d.common.validator import validate_run
+
+    plan = dataclasses.replace(_free(B), start_step=4)
+    inside = dataclasses.replace(B, start_step=2, latest_step=6)
+    run = RunResult(P, "distributed", "dodecahedron", "dodecahedron", ("b",), (UavOutcome(inside, True, plan),))
+    assert validate_run(run) == []
+    outside = dataclasses.replace(B, start_step=5, latest_step=9)
+    bad = dataclasses.replace(run, outcomes=(UavOutcome(outside, True, plan),))
+    assert [v.kind for v in validate_run(bad)] == ["request"]
+
+
+def test_plan_file_keeps_the_clock_and_batch_files_unchanged():
+    from atm4d.common.errors import PlanFormatError
+    from atm4d.common.outputs.planfile import run_from_dict, run_to_dict
+    from atm4d.common.types import RunResult, UavOutcome
+
+    pa = _free(A)
+    batch = RunResult(P, "distributed", "dodecahedron", "dodecahedron", ("a",), (UavOutcome(A, True, pa),))
+    d = run_to_dict(batch)
+    assert not {"start_step", "earliest_step", "latest_step"} & set(d["uavs"][0])  # additive
+    late = dataclasses.replace(pa, start_step=7)
+    req = dataclasses.replace(A, start_step=3, latest_step=9)
+    run = dataclasses.replace(batch, outcomes=(UavOutcome(req, True, late),))
+    d = run_to_dict(run)
+    assert (d["uavs"][0]["earliest_step"], d["uavs"][0]["latest_step"], d["uavs"][0]["start_step"]) == (3, 9, 7)
+    back = run_from_dict(d)
+    assert back.outcomes[0].plan.start_step == 7 and back.outcomes[0].request == req
+    for key, value in (("start_step", -1), ("latest_step", 2), ("earliest_step", "x")):
+        broken = run_to_dict(run)
+        broken["uavs"][0][key] = value
+        with pytest.raises(PlanFormatError):
+            run_from_dict(broken)
+
+
+def test_scenario_windows_and_their_refusals(tmp_path):
+    from atm4d.common.planning.run import run_scenario
+    from atm4d.scenarios.loader import load_scenario
+
+    base = ('[airspace]\nedge_m = 40.0\n[[uav]]\nid = "a"\nstart = [-20, 0, 0]\ntarget = [20, 0, 0]\n'
+            '[[uav]]\nid = "b"\nstart = [0, -20, 0]\ntarget = [0, 20, 0]\n')
+    path = tmp_path / "s.toml"
+    path.write_text(base + "earliest_step = 2\nlatest_step = 12\n")
+    sc = load_scenario(str(path))
+    assert (sc.requests[1].start_step, sc.requests[1].latest_step) == (2, 12)
+    assert (sc.requests[0].start_step, sc.requests[0].latest_step) == (0, None)
+    with pytest.raises(ConfigError, match="mode distributed"):
+        run_scenario(sc.requests, sc.params, mode="centralized")
+    for bad in ("earliest_step = 4\nlatest_step = 3\n", "earliest_step = -1\n", "latest_step = 1.5\n"):
+        path.write_text(base + bad)
+        with pytest.raises(ConfigError):
+            load_scenario(str(path))
