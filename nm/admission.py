@@ -45,17 +45,17 @@ def window_problem(msg: P.Request, mode: str) -> tuple[str, str] | None:
 
     Distributed mode serves any window: the agent plans at the earliest feasible slot
     (:func:`atm4d.common.planning.slots.plan_request`) and the NM checks the slot it submits.
-    A joint (centralized) solve plans every UAV on one clock from step 0, so there a request
-    departing later, or with a window, is ``unsupported``.
+    A joint (centralized) solve plans each UAV at its ``earliest_step``, so there a window
+    (a ``latest_step`` after it) is ``unsupported``.
     """
     latest = msg.earliest_step if msg.latest_step is None else msg.latest_step
     if latest < msg.earliest_step:
         return "bad_request", f"bad_request: latest_step {latest} is before earliest_step {msg.earliest_step}"
     if latest - msg.earliest_step + 1 > MAX_SLOTS:
         return "bad_request", f"bad_request: a departure window of more than {MAX_SLOTS} steps"
-    if mode != "distributed" and latest != 0:
+    if mode != "distributed" and latest != msg.earliest_step:
         return "unsupported", (f"unsupported: departure window [{msg.earliest_step}, {latest}] in {mode} mode "
-                               "(a joint solve plans every UAV from step 0; windows need mode distributed)")
+                               "(a joint solve plans each UAV at its earliest_step; windows need mode distributed)")
     return None
 
 

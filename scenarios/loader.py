@@ -16,7 +16,7 @@ A scenario is a TOML file with
     scenario's ``[vehicle]`` for that UAV only. Optional departure window on the airspace
     clock: ``earliest_step`` (int >= 0, default 0) and ``latest_step`` (int >= earliest_step;
     with it, the UAV departs at the earliest feasible step of the window, see
-    :mod:`atm4d.common.planning.slots`); needs the distributed mode;
+    :mod:`atm4d.common.planning.slots`; a window needs the distributed mode);
   - a ``[generator]`` table (see below).
 
 Optional ``[[fault]]`` tables configure the transport fault injector for ``atm4d swarm``

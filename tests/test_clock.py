@@ -132,9 +132,29 @@ def test_dwell_scope_is_until_arrival_plus_dwell():
         P.replace(safety={"dwell_steps": -1})
 
 
-def test_joint_problems_plan_on_one_clock():
-    with pytest.raises(ConfigError, match="start at one step"):
-        planner.plan_centralized([A, dataclasses.replace(B, start_step=2)], P)
+@pytest.mark.slow
+def test_joint_problem_on_the_airspace_clock():
+    """Centralized (Eq. 18) with B departing 3 steps after A: the lazy fast path and the full
+    model (fast-eager) agree on the optimum, their plans pass the validator on the absolute
+    clock, and the joint optimum beats both one-by-one orders (27 < 29, 32 measured)."""
+    late_b = dataclasses.replace(B, start_step=3)
+    lazy = planner.plan_centralized([A, late_b], P)
+    full = planner.plan_centralized([A, late_b], P, formulation="fast-eager")
+    assert lazy.status is full.status is SolveStatus.OPTIMAL and lazy.objective == full.objective
+    for res in (lazy, full):
+        assert [p.start_step for p in res.plans] == [0, 3] and check_plans(res.plans, P) == []
+    pa = planner.plan_distributed(A, [], P).plans[0]
+    after_a = planner.plan_distributed(late_b, [pa], P).plans[0]
+    pb = planner.plan_distributed(late_b, [], P).plans[0]
+    after_b = planner.plan_distributed(A, [pb], P).plans[0]
+    for one_by_one in ((pa, after_a), (pb, after_b)):
+        assert lazy.objective <= sum(p.arrival_step - 1 for p in one_by_one)
+    # the pair builders take the later departure as ui: a swapped call is refused, not mis-modelled
+    model = new_model("t")
+    ua, ub = (fm.add_uav(model, r, P.vehicle, P) for r in (A, late_b))
+    with pytest.raises(ConfigError, match="departs after"):
+        fm.add_separation_pair(model, ua, ub, polyhedron("dodecahedron", "circumscribed"), P, fm.FAST)
+    assert fm.pair_order(0, 1, [0, 3]) == (1, 0) and fm.pair_order(0, 1, [2, 2]) == (0, 1)
 
 
 def test_request_window_is_checked():
@@ -277,7 +297,7 @@ def test_scenario_windows_and_their_refusals(tmp_path):
     sc = load_scenario(str(path))
     assert (sc.requests[1].start_step, sc.requests[1].latest_step) == (2, 12)
     assert (sc.requests[0].start_step, sc.requests[0].latest_step) == (0, None)
-    with pytest.raises(ConfigError, match="mode distributed"):
+    with pytest.raises(ConfigError, match="need mode distributed"):
         run_scenario(sc.requests, sc.params, mode="centralized")
     for bad in ("earliest_step = 4\nlatest_step = 3\n", "earliest_step = -1\n", "latest_step = 1.5\n"):
         path.write_text(base + bad)

@@ -205,9 +205,9 @@ def test_duplicates_are_idempotent_and_garbage_is_dropped() -> None:
     d.spy.close()
 
 
-def test_earliest_step_in_centralized_mode_and_out_of_airspace_are_rejected() -> None:
+def test_departure_window_in_centralized_mode_and_out_of_airspace_are_rejected() -> None:
     d = Driver(expect=2, mode="centralized")  # (distributed mode serves departure windows: test_nm_slots)
-    d.send("req", "e", P.Request("e", 1, (0, 0, 0, 0, 0, 0), (5, 5, 5), earliest_step=3))
+    d.send("req", "e", P.Request("e", 1, (0, 0, 0, 0, 0, 0), (5, 5, 5), earliest_step=3, latest_step=5))
     d.send("req", "f", P.Request("f", 2, (100, 0, 0, 0, 0, 0), (5, 5, 5)))
     assert d.rejects("e")[-1].code == "unsupported" and d.rejects("f")[-1].code == "bad_request"
     assert d.nm.done.is_set() and d.nm.result().admitted == ()

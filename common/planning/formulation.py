@@ -250,17 +250,19 @@ def fix_not_arrived_before(model: Model, uv: UavVars, step: int) -> None:
             model.chgVarLb(uv.b[t], 1.0)
 
 
-def _presence_terms(params: Params, t: int, movers: Sequence[UavVars]) -> tuple[int, list]:
+def _presence_terms(params: Params, at: Sequence[tuple[UavVars, int]]) -> tuple[int, list]:
     """For the scopes that end a UAV's presence (``until_arrival``, ``dwell``): a mover is
-    present at t while b_{t-1-lag} = 1 (lag = 0 for 'until_arrival', ``dwell_steps`` for
-    'dwell'), i.e. until ``lag`` steps after its arrival.
+    present at its local step t while b_{t-1-lag} = 1 (lag = 0 for 'until_arrival',
+    ``dwell_steps`` for 'dwell'), i.e. until ``lag`` steps after its arrival. ``at`` pairs each
+    mover with its local step (the movers of a pair may run on different start steps).
 
     Returns (count of movers, their binaries) so callers add ``M * (count - sum b)`` slack.
     """
     lag = presence_lag(params.safety)
-    if lag is None or t - 1 - lag < 1:  # b_0 = 1: every mover is present that early
+    if lag is None:
         return 0, []
-    terms = [m.b[t - 1 - lag] for m in movers if not isinstance(m.b[t - 1 - lag], float)]
+    # b_0 = 1 (and rows before it): a mover is present that early, no term needed
+    terms = [m.b[t - 1 - lag] for m, t in at if t - 1 - lag >= 1 and not isinstance(m.b[t - 1 - lag], float)]
     return len(terms), terms
 
 
@@ -317,7 +319,7 @@ def add_separation_fixed(
             if np.any(reach_low >= need):  # some face is satisfied by every reachable point
                 continue
             faces = [k for k in faces if reach_high[k] >= need[k]]  # others can never be chosen
-        count, pres = _presence_terms(params, t, [uv])
+        count, pres = _presence_terms(params, [(uv, t)])
         if not faces:  # no reachable point is outside: the UAV must be gone, or no plan exists
             _forbid_presence(model, f"sepinf[{obstacle.uav_id},{uv.key},{t}]", pres, uv.p[t][0], half)
             rows += 1
@@ -349,30 +351,43 @@ def add_separation_pair(
     opts: FormulationOptions,
     steps: Collection[int] | None = None,
 ) -> int:
-    """Eq. 18i-18k for two planned UAVs: ``uj`` outside the polyhedron about ``ui`` at every t
-    (or only at the ``steps`` given: constraint generation)."""
+    """Eq. 18i-18k for two planned UAVs: ``uj`` outside the polyhedron about ``ui`` at every
+    local step t of ``uj`` (or only at the ``steps`` given: constraint generation).
+
+    On the airspace clock ``ui``'s row at ``uj``'s row t is ``t + shift`` (shift = uj's start
+    step - ui's); rows exist where both rows are in the horizon. ``uj`` must not depart after
+    ``ui`` (:func:`pair_order`), so ``uj``'s row 0 -- its given start -- meets ``ui`` only at
+    ``ui``'s row 0 (the planner's start check) and every other common step has a row here.
+    """
+    shift = uj.request.start_step - ui.request.start_step
+    if shift > 0:
+        raise ConfigError(f"add_separation_pair: {uj.key} departs after {ui.key}; pass it as ui (pair_order)")
     d_min = min_distance_m(ui.vehicle, uj.vehicle, params.safety)
-    dist = separation_distances(ui.radii_m, uj.radii_m, d_min)
+    n = len(ui.u)
+    # (the same-step bound when both start together keeps M -- and so the model -- as it was)
+    d_big = float(separation_distances(ui.radii_m, uj.radii_m, d_min).max() if shift == 0
+                  else ui.radii_m.max() + uj.radii_m.max() + d_min)
     edge = params.airspace.edge_m
     abs_n = np.abs(poly.normals).sum(axis=1)
-    m_global = float(poly.offsets.max() * dist.max() + SEP_MARGIN_M + math.sqrt(3.0) * edge)
+    m_global = float(poly.offsets.max() * d_big + SEP_MARGIN_M + math.sqrt(3.0) * edge)
     rows = 0
-    for t in range(1, len(ui.u) + 1):
+    for t in range(max(1, -shift), n + 1):
+        tau = t + shift  # ui's row at uj's row t
         if steps is not None and t not in steps:
             continue
-        need = poly.offsets * dist[t] + SEP_MARGIN_M
+        need = poly.offsets * (ui.radii_m[tau] + uj.radii_m[t] + d_min) + SEP_MARGIN_M
         faces = range(poly.n_faces)
         if opts.prune and ui.reach_lo is not None and uj.reach_lo is not None:
-            lo = uj.reach_lo[t] - ui.reach_hi[t]  # box of D = p_j - p_i
-            hi = uj.reach_hi[t] - ui.reach_lo[t]
+            lo = uj.reach_lo[t] - ui.reach_hi[tau]  # box of D = p_j - p_i
+            hi = uj.reach_hi[t] - ui.reach_lo[tau]
             low = np.where(poly.normals > 0, poly.normals * lo, poly.normals * hi).sum(axis=1)
             high = np.where(poly.normals > 0, poly.normals * hi, poly.normals * lo).sum(axis=1)
             if np.any(low >= need):
                 continue
             faces = [k for k in faces if high[k] >= need[k]]
-        count, pres = _presence_terms(params, t, [ui, uj])
+        count, pres = _presence_terms(params, [(ui, tau), (uj, t)])
         if not faces:
-            _forbid_presence(model, f"sepinf[{ui.key},{uj.key},{t}]", pres, ui.p[t][0], edge)
+            _forbid_presence(model, f"sepinf[{ui.key},{uj.key},{t}]", pres, ui.p[tau][0], edge)
             rows += 1
             continue
         name = f"sep[{ui.key},{uj.key},{t}]"
@@ -385,7 +400,7 @@ def add_separation_pair(
                 m = float(need[k] - min(low[k], need[k]))
             else:
                 m = float(need[k] + abs_n[k] * edge)
-            lhs = quicksum(float(poly.normals[k, a]) * (uj.p[t][a] - ui.p[t][a]) for a in range(3))
+            lhs = quicksum(float(poly.normals[k, a]) * (uj.p[t][a] - ui.p[tau][a]) for a in range(3))
             slack = m * relaxed[idx]
             if count:
                 slack = slack + m * (count - quicksum(pres))
@@ -401,7 +416,7 @@ def add_sphere_separation_fixed(model: Model, uv: UavVars, obstacle: UavPlan, pa
     dist = separation_distances(seen.radii_m, uv.radii_m, d_min) + SEP_MARGIN_M
     c = seen.positions_m
     for t in seen.steps:
-        count, pres = _presence_terms(params, t, [uv])
+        count, pres = _presence_terms(params, [(uv, t)])
         lhs = quicksum((uv.p[t][a] - float(c[t, a])) * (uv.p[t][a] - float(c[t, a])) for a in range(3))
         slack = dist[t] ** 2 * (count - quicksum(pres)) if count else 0.0
         model.addCons(lhs + slack >= float(dist[t] ** 2), name=f"sph[{obstacle.uav_id},{uv.key},{t}]")
@@ -409,16 +424,29 @@ def add_sphere_separation_fixed(model: Model, uv: UavVars, obstacle: UavPlan, pa
 
 
 def add_sphere_separation_pair(model: Model, ui: UavVars, uj: UavVars, params: Params) -> int:
-    """Eq. 10i exactly (non-convex): ``sph[i,j,t]``: |p^j_t - p^i_t|^2 >= d_t^2."""
+    """Eq. 10i exactly (non-convex): ``sph[i,j,t]``: |p^j_t - p^i_(t+shift)|^2 >= d^2, on the
+    airspace clock as :func:`add_separation_pair` (``uj`` must not depart after ``ui``)."""
+    shift = uj.request.start_step - ui.request.start_step
+    if shift > 0:
+        raise ConfigError(f"add_sphere_separation_pair: {uj.key} departs after {ui.key}; pass it as ui")
     d_min = min_distance_m(ui.vehicle, uj.vehicle, params.safety)
-    dist = separation_distances(ui.radii_m, uj.radii_m, d_min) + SEP_MARGIN_M
     n = len(ui.u)
-    for t in range(1, n + 1):
-        count, pres = _presence_terms(params, t, [ui, uj])
-        lhs = quicksum((uj.p[t][a] - ui.p[t][a]) * (uj.p[t][a] - ui.p[t][a]) for a in range(3))
-        slack = dist[t] ** 2 * (count - quicksum(pres)) if count else 0.0
-        model.addCons(lhs + slack >= float(dist[t] ** 2), name=f"sph[{ui.key},{uj.key},{t}]")
-    return n
+    rows = 0
+    for t in range(max(1, -shift), n + 1):
+        tau = t + shift
+        dist = float(ui.radii_m[tau] + uj.radii_m[t] + d_min + SEP_MARGIN_M)
+        count, pres = _presence_terms(params, [(ui, tau), (uj, t)])
+        lhs = quicksum((uj.p[t][a] - ui.p[tau][a]) * (uj.p[t][a] - ui.p[tau][a]) for a in range(3))
+        slack = dist ** 2 * (count - quicksum(pres)) if count else 0.0
+        model.addCons(lhs + slack >= dist ** 2, name=f"sph[{ui.key},{uj.key},{t}]")
+        rows += 1
+    return rows
+
+
+def pair_order(a: int, b: int, starts: Sequence[int]) -> tuple[int, int]:
+    """The pair (i, j) of planned UAVs ``a`` < ``b`` as the pair builders take it: ``j`` departs
+    no later than ``i`` (with equal starts, as given: the model of a batch is unchanged)."""
+    return (a, b) if starts[b] <= starts[a] else (b, a)
 
 
 def _lowest_over_box(normals: np.ndarray, uv: UavVars, t: int) -> np.ndarray:
@@ -477,7 +505,8 @@ def complete_solution(uavs: Sequence[UavVars], plans: dict) -> list[tuple[object
     for uv in uavs:
         pj = plans[uv.key].positions_m
         for other, obstacle_pos, t, normals, needs, bins, selection in uv.sep_groups:
-            centre = obstacle_pos if other is None else plans[other.key].positions_m[t]
+            centre = obstacle_pos if other is None else \
+                plans[other.key].positions_m[t + uv.request.start_step - other.request.start_step]
             best = int(np.argmax(normals @ (pj[t] - centre) - needs))
             for idx, var in enumerate(bins):
                 chosen = idx == best

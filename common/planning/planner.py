@@ -24,7 +24,7 @@ from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations
 from atm4d.common.planning.reach import arrival_step, earliest_arrival_bound, reach_boxes, speed_limit_redundant
 from atm4d.common.planning.solver import new_model, optimize, solve
-from atm4d.common.planning.timeline import align, same_start
+from atm4d.common.planning.timeline import align
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 
@@ -69,12 +69,14 @@ def _plan_from_controls(uv: fm.UavVars, controls: np.ndarray, params: Params) ->
 
 def _start_conflicts(reqs: Sequence[UavRequest], params: Params, committed: Sequence[UavPlan]) -> list[str]:
     """Starts already inside the separation of another UAV at their own step 0 (no controls
-    can change it): pairs of starts closer than d_min (requests start together), and a start
-    closer than r + d_min to a committed plan in the air at that absolute step."""
+    can change it): pairs of requests departing together from starts closer than d_min, and a
+    start closer than r + d_min to a committed plan in the air at that absolute step."""
     out = []
     starts = [(r.uav_id, np.array(r.start_state[:3]), r.vehicle or params.vehicle) for r in reqs]
     for a, (ia, pa, va) in enumerate(starts):
-        for ib, pb, vb in starts[a + 1 :]:
+        for b, (ib, pb, vb) in enumerate(starts[a + 1 :], start=a + 1):
+            if reqs[a].start_step != reqs[b].start_step:
+                continue  # the later start meets the earlier UAV in the air: a model row, not a given
             if np.linalg.norm(pa - pb) < min_distance_m(va, vb, params.safety):
                 out.append(f"start of {ia} within d_min of {ib}")
     for req, (ia, pa, va) in zip(reqs, starts):
@@ -464,12 +466,14 @@ def _joint_model(requests, committed, params: Params, variant: str, poly, opts: 
                 fm.add_sphere_separation_fixed(model, uv, obs, params)
             else:
                 fm.add_separation_fixed(model, uv, obs, poly, params, opts)
+    starts = [r.start_step for r in requests]
     for a in range(len(uavs)):
         for b in range(a + 1, len(uavs)):
+            i, j = fm.pair_order(a, b, starts)  # on the airspace clock: j departs no later than i
             if variant == "optimum":
-                fm.add_sphere_separation_pair(model, uavs[a], uavs[b], params)
+                fm.add_sphere_separation_pair(model, uavs[i], uavs[j], params)
             else:
-                fm.add_separation_pair(model, uavs[a], uavs[b], poly, params, opts)
+                fm.add_separation_pair(model, uavs[i], uavs[j], poly, params, opts)
     return model, uavs, objective
 
 
@@ -523,9 +527,6 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     for p in committed:
         if p.horizon_steps != params.planning.horizon_steps:
             raise ConfigError(f"committed plan {p.uav_id} has horizon {p.horizon_steps}, expected {params.planning.horizon_steps}")
-    if not same_start(r.start_step for r in requests):
-        raise ConfigError("a joint problem plans UAVs that start at one step; got start steps "
-                          f"{sorted(set(r.start_step for r in requests))}")
     conflicts = _start_conflicts(requests, params, committed)
     if conflicts:
         return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
@@ -595,7 +596,8 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     lower = float(sum(max(p.arrival_step - 1, 0) for p in plans))
     k = len(requests)
     obs_steps = {(i, j): set() for i in range(k) for j in range(len(committed))}
-    pair_steps = {(a, b): set() for a in range(k) for b in range(a + 1, k)}
+    starts = [r.start_step for r in requests]
+    pair_steps = {fm.pair_order(a, b, starts): set() for a in range(k) for b in range(a + 1, k)}
     incumbent = [hints.get(r.uav_id) for r in requests]
     have_incumbent = all(p is not None for p in incumbent)
     margin = fm.SEP_MARGIN_M - 1e-7

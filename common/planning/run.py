@@ -46,11 +46,12 @@ def order_requests(requests: Sequence[UavRequest], policy: str = "arrival", seed
 
 
 def check_one_clock(requests: Sequence[UavRequest]) -> None:
-    """ConfigError unless every request departs at one step with no window: a joint problem
-    (centralized mode) plans its UAVs on one clock; departure slots need the distributed mode."""
-    if any(r.last_departure_step != r.start_step for r in requests) or len({r.start_step for r in requests}) > 1:
-        raise ConfigError("centralized mode plans every UAV at one departure step; earliest_step/latest_step "
-                          "windows need mode distributed")
+    """ConfigError if a request has a departure window: a joint problem (centralized mode)
+    plans each UAV at its given departure step; the slot search is the distributed mode's."""
+    windowed = [r.uav_id for r in requests if r.last_departure_step != r.start_step]
+    if windowed:
+        raise ConfigError(f"centralized mode plans each UAV at its earliest_step; latest_step windows "
+                          f"({', '.join(windowed[:5])}) need mode distributed")
 
 
 def reason_of(res: SolveResult, diagnosis: Diagnosis | None = None) -> str:

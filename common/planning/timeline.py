@@ -64,8 +64,3 @@ def align(obstacle: UavPlan, start_step: int, n: int, safety: Safety) -> Aligned
     pos[present] = obstacle.positions_m[tau[present]]
     radii[present] = obstacle.radii_m[tau[present]]
     return Aligned(present=present, positions_m=pos, radii_m=radii, shift=shift)
-
-
-def same_start(starts) -> bool:
-    """True if all the given start steps are equal (joint problems are built on one clock)."""
-    return len(set(int(s) for s in starts)) <= 1
