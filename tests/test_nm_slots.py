@@ -7,7 +7,9 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
+from atm4d.common.errors import ConfigError
 from atm4d.common.outputs.planfile import run_from_dict, run_to_dict
 from atm4d.common.params import Params
 from atm4d.common.planning import planner
@@ -127,3 +129,14 @@ def test_bad_windows_are_bad_requests():
     finally:
         nm.t.close()
         spy.close()
+
+
+def test_agent_request_json_carries_the_window():
+    """The launcher hands each agent process its request as JSON: the window must survive it."""
+    from atm4d.uav_agent.request_json import request_from_json, request_to_json
+
+    windowed = dataclasses.replace(B, start_step=2)
+    assert request_from_json(request_to_json(windowed)) == windowed
+    assert "start_step" not in request_to_json(A) and request_from_json(request_to_json(A)) == A
+    with pytest.raises(ConfigError):
+        request_from_json(request_to_json(A)[:-1] + ', "latest_step": -3}')

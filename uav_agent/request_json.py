@@ -12,13 +12,19 @@ def request_to_json(req: Any) -> str:
     """A :class:`~atm4d.common.types.UavRequest` as JSON (floats round-trip exactly)."""
     from atm4d.common.params import vehicle_to_dict
 
-    return json.dumps({
+    d = {
         "uav_id": req.uav_id,
         "start_state": list(req.start_state),
         "target_m": list(req.target_m),
         "vehicle": None if req.vehicle is None else vehicle_to_dict(req.vehicle),
         "prev_control_n": None if req.prev_control_n is None else list(req.prev_control_n),
-    })
+    }
+    # the departure window on the airspace clock, only when there is one (batch JSON unchanged)
+    if req.start_step:
+        d["start_step"] = req.start_step
+    if req.latest_step is not None:
+        d["latest_step"] = req.latest_step
+    return json.dumps(d)
 
 
 def request_from_json(text: str) -> Any:
@@ -32,13 +38,14 @@ def request_from_json(text: str) -> Any:
         raise ConfigError(f"--request is not valid JSON: {exc}") from None
     if not isinstance(d, dict):
         raise ConfigError("--request must be a JSON object")
-    allowed = {"uav_id", "start_state", "target_m", "vehicle", "prev_control_n"}
+    allowed = {"uav_id", "start_state", "target_m", "vehicle", "prev_control_n", "start_step", "latest_step"}
     unknown = set(d) - allowed
     if unknown or not {"uav_id", "start_state", "target_m"} <= set(d):
-        raise ConfigError(f"--request needs uav_id, start_state, target_m (optional vehicle, prev_control_n); "
-                          f"unknown: {sorted(unknown)}")
+        raise ConfigError(f"--request needs uav_id, start_state, target_m (optional vehicle, prev_control_n, "
+                          f"start_step, latest_step); unknown: {sorted(unknown)}")
     vehicle = None if d.get("vehicle") is None else section_from_dict(Vehicle, d["vehicle"], "request.vehicle")
     try:
-        return UavRequest(d["uav_id"], d["start_state"], d["target_m"], vehicle, d.get("prev_control_n"))
+        return UavRequest(d["uav_id"], d["start_state"], d["target_m"], vehicle, d.get("prev_control_n"),
+                          start_step=d.get("start_step", 0), latest_step=d.get("latest_step"))
     except TypeError as exc:
         raise ConfigError(f"--request: {exc}") from None
