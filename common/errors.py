@@ -28,6 +28,7 @@ PROTOCOL_CODES = (
     "overload",  # the NM's bounded input queue was full
     "stale",  # a commit older than the version the agent holds
     "wrong_start",  # a committed plan for this UAV that does not start at its own current state
+    "wrong_slot",  # a committed plan for this UAV that departs outside its requested window
 )
 
 

@@ -386,3 +386,22 @@ def test_a_burst_of_requests_is_journaled_in_one_transaction_before_any_ack(tmp_
     # start() stores the configuration (one transaction); then three requests, the batch's order and
     # the first grant: one transaction (one fsync), not five
     assert journal.writes >= 5 and journal.transactions - before == 2, (journal.writes, journal.transactions)
+
+
+def test_an_agent_refuses_a_commit_outside_its_departure_window() -> None:
+    import dataclasses
+    import time
+
+    from atm4d.common.wire.transport import InMemoryBus
+
+    bus = InMemoryBus()
+    nm = _FakeNm(bus)
+    windowed = dataclasses.replace(A, start_step=2, latest_step=6)
+    core, th, out = _agent(bus, windowed)
+    time.sleep(0.2)
+    nm.commit(1, [dataclasses.replace(_plan_of(A), start_step=9)])  # signed, but after the window
+    time.sleep(0.3)
+    assert core.state == "requested" and core.counters.rejected == {"wrong_slot": 1}
+    nm.commit(1, [dataclasses.replace(_plan_of(A), start_step=4)], kind="full")
+    th.join(5)
+    assert out["res"].status == "admitted" and out["res"].plan.start_step == 4

@@ -408,7 +408,8 @@ class AgentCore:
 
     def _commit_problem(self, c: P.Commit, mine: UavPlan | None) -> tuple[str, str] | None:
         """Why a commit holding a plan for this UAV cannot be flown: older than the version held
-        (a replay), or a plan that does not start at this UAV's own state (another's plan)."""
+        (a replay), a plan that does not start at this UAV's own state (another's plan), or one
+        that departs outside this UAV's requested window."""
         if mine is None:
             return None
         if c.version < self._version:
@@ -418,6 +419,9 @@ class AgentCore:
                 and np.allclose(mine.mean_states[0], start, rtol=0, atol=1e-6)):
             return "wrong_start", (f"committed plan starts at {np.round(mine.mean_states[0][:3], 3).tolist()}, "
                                    f"this UAV is at {np.round(start[:3], 3).tolist()}")
+        if not self.request.start_step <= mine.start_step <= self.request.last_departure_step:
+            return "wrong_slot", (f"committed plan departs at step {mine.start_step}, outside this UAV's window "
+                                  f"[{self.request.start_step}, {self.request.last_departure_step}]")
         return None
 
     def _on_commit(self, c: P.Commit) -> None:
