@@ -140,3 +140,33 @@ def test_agent_request_json_carries_the_window():
     assert "start_step" not in request_to_json(A) and request_from_json(request_to_json(A)) == A
     with pytest.raises(ConfigError):
         request_from_json(request_to_json(A)[:-1] + ', "latest_step": -3}')
+
+
+def test_a_restarted_nm_recovers_the_departures_and_windows(tmp_path):
+    from atm4d.nm.journal import Journal
+
+    a = UavRequest("a", (-20, 0, 0, 0, 0, 0), (16, 0, 0))
+    b = UavRequest("b", (14, 4, 0, 0, 0, 0), (14, 18, 0), start_step=6, latest_step=19)
+    path = tmp_path / "j.sqlite"
+    bus = InMemoryBus()
+    cfg = NmConfig(DWELL, expect=2)
+    nm = NmCore(bus.transport("nm"), cfg, journal=Journal(path), signer=SIGNER)
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(a, 1, index=0))
+    _send(bus, nm, "req", "b", P.Request.from_uav_request(b, 2, index=1))
+    res_a = planner.plan_distributed(a, [], DWELL)
+    _send(bus, nm, "plan", "a", P.submission_from_result("a", 3, nm.holder.turn, nm.version, res_a))
+    slot = plan_first_slot(b, list(nm.committed), DWELL, 6, 19)
+    assert slot.start_step is not None and slot.start_step > 6
+    _send(bus, nm, "plan", "b", P.submission_from_result("b", 4, nm.holder.turn, nm.version, slot.result))
+    assert [p.start_step for p in nm.committed] == [0, slot.start_step]
+    nm.t.close()
+    nm.journal.close()
+
+    nm2 = NmCore(bus.transport("nm2"), cfg, journal=Journal(path), signer=SIGNER)
+    try:
+        nm2.recover(nm2.journal.load())
+        assert [p.start_step for p in nm2.committed] == [0, slot.start_step]
+        assert nm2.requests["b"].request == b and validate_run(nm2.result()) == []
+    finally:
+        nm2.t.close()
+        nm2.journal.close()
