@@ -303,3 +303,19 @@ def test_scenario_windows_and_their_refusals(tmp_path):
         path.write_text(base + bad)
         with pytest.raises(ConfigError):
             load_scenario(str(path))
+
+
+def test_a_planned_uav_stops_constraining_dwell_steps_after_its_own_arrival():
+    """C departs from next to B's target at step k. Under 'dwell' (2 steps) B, arriving at 14
+    at the earliest, has left by 17: its obstacle-free plan is accepted; at k = 15 it has not
+    (refused: the presence binaries b_{t-1-dwell} of the model). Under the paper's 'horizon'
+    scope B holds its target to T = 20, so even k = 17 is refused."""
+    for k, scope, ok in ((17, DWELL, True), (15, DWELL, False), (17, P, False)):
+        c = planner.plan_distributed(UavRequest("c", (2, 19, 0, 0, 0, 0), (-15, 0, 10), start_step=k), [],
+                                     DWELL).plans[0]
+        res = planner.plan_distributed(B, [c], scope)
+        assert res.status.has_plan is ok, (k, scope.safety.scope)
+        if ok:
+            assert res.plans[0].arrival_step == _free(B).arrival_step
+            assert check_plans(res.plans, scope, against=[c]) == []
+            assert _sep(check_plans(res.plans, P, against=[c]))  # the same plans under 'horizon'
