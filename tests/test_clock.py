@@ -319,3 +319,24 @@ def test_a_planned_uav_stops_constraining_dwell_steps_after_its_own_arrival():
             assert res.plans[0].arrival_step == _free(B).arrival_step
             assert check_plans(res.plans, scope, against=[c]) == []
             assert _sep(check_plans(res.plans, P, against=[c]))  # the same plans under 'horizon'
+
+
+def test_slot_search_keeps_to_its_budget():
+    """An NM turn has a deadline: with a budget the search stops in time and says which slots
+    it did not probe (a time limit, not a proof that none is feasible)."""
+    import time
+
+    from atm4d.common.types import SolveResult
+
+    calls = []
+
+    def slow_refusal(req, committed, params, **kw):
+        calls.append((req.start_step, params.planning.time_limit_s))
+        time.sleep(0.1)
+        return SolveResult(SolveStatus.INFEASIBLE)
+
+    obstacle = dataclasses.replace(_free(A), start_step=0)
+    got = plan_first_slot(B, [obstacle], P, 0, 15, solve_one=slow_refusal, budget_s=0.35)
+    assert got.start_step is None and got.result.status is SolveStatus.TIME_LIMIT
+    assert 2 <= len(calls) <= 5 and f"slots {len(calls)}..15 not probed" in got.result.message
+    assert all(limit <= 0.35 for _, limit in calls)  # each solve got at most what was left

@@ -49,6 +49,8 @@ log = logging.getLogger("atm4d.agent")
 
 # the exit codes of the agent process, as the launcher reads them (common/process/contract.py)
 EXIT_OK, EXIT_ERROR, EXIT_REJECTED = AGENT_OK, AGENT_FAILED, AGENT_REJECTED
+SLOT_BUDGET_SHARE = 0.75  # share of a turn's deadline a departure-slot search may use
+
 STATES = ("wait_nm", "requested", "planning", "submitted", "flying", "done")
 
 Planner = Callable[..., SolveResult]
@@ -363,12 +365,14 @@ class AgentCore:
     def _solve(self, g: P.Grant) -> None:
         t0 = time.perf_counter()
         try:
-            planner = self.planner
+            planner, kw = self.planner, {}
             if planner is None:
-                # at the request's departure, or at the earliest feasible slot of its window
+                # at the request's departure, or at the earliest feasible slot of its window; the
+                # slot search must end inside the turn (a quarter of it is left for overshoot)
                 from atm4d.common.planning.slots import plan_request as planner
+                kw = {"budget_s": SLOT_BUDGET_SHARE * g.deadline_s}
             res = planner(self.request, list(g.committed), g.params, variant=g.variant, polyhedron=g.polyhedron,
-                          formulation=g.formulation)
+                          formulation=g.formulation, **kw)
         except Exception as exc:  # a failed solve is reported to the NM, never a dead agent
             log.exception("%s: solve failed", self.uav_id)
             res = SolveResult(SolveStatus.ERROR, solve_time_s=time.perf_counter() - t0,

@@ -56,6 +56,7 @@ def plan_first_slot(
     latest: int,
     *,
     solve_one: SolveOne | None = None,
+    budget_s: float | None = None,
     **kw,
 ) -> SlotResult:
     """The earliest departure step in ``[earliest, latest]`` at which ``request`` has a plan.
@@ -73,6 +74,10 @@ def plan_first_slot(
         Its ``start_step`` / ``latest_step`` are ignored: the window is given explicitly.
     earliest, latest : int
         The window of acceptable departure steps (absolute, inclusive).
+    budget_s : float, optional
+        Wall time for the whole search (e.g. what is left of an NM turn): each slot's solve
+        gets at most what remains, and the search stops when nothing does (``TIME_LIMIT``, the
+        reason naming the slots not probed). None: each slot has the solver's own time limit.
     **kw
         ``variant``, ``polyhedron``, ``formulation``: passed to every solve.
 
@@ -92,8 +97,17 @@ def plan_first_slot(
     tried: list[tuple[int, SolveStatus]] = []
     free_from = _clear_from(committed, params)
     undecided = 0
+    unprobed = ""
     for slot in range(earliest, latest + 1):
-        res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, params, **kw)
+        slot_params = params
+        if budget_s is not None:
+            left = budget_s - (time.perf_counter() - t0)
+            if left <= 0:
+                unprobed = f"; slots {slot}..{latest} not probed within the {budget_s:g} s budget"
+                break
+            if left < params.planning.time_limit_s:
+                slot_params = params.replace(planning={"time_limit_s": left})
+        res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, slot_params, **kw)
         tried.append((slot, res.status))
         if res.status.has_plan:
             return SlotResult(slot, dataclasses.replace(res, solve_time_s=time.perf_counter() - t0), tuple(tried))
@@ -102,19 +116,21 @@ def plan_first_slot(
         if slot >= free_from:
             break  # alone in the air and still no plan: every later slot is this same problem
     window = f"[{earliest}, {latest}]"
-    if undecided:
-        status, why = SolveStatus.TIME_LIMIT, f"no feasible slot in {window} ({undecided} slot(s) undecided)"
+    if undecided or unprobed:
+        status = SolveStatus.TIME_LIMIT
+        why = f"no feasible slot in {window} ({undecided} slot(s) undecided{unprobed})"
     else:
         status, why = SolveStatus.INFEASIBLE, f"no feasible slot in {window}"
     return SlotResult(None, SolveResult(status, message=why, solve_time_s=time.perf_counter() - t0), tuple(tried))
 
 
 def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Params,
-                 *, solve_one: SolveOne | None = None, **kw) -> SolveResult:
+                 *, solve_one: SolveOne | None = None, budget_s: float | None = None, **kw) -> SolveResult:
     """One request against the committed plans: at its ``start_step``, or -- with a window
-    (``latest_step`` after it) -- at the earliest feasible slot of that window."""
+    (``latest_step`` after it) -- at the earliest feasible slot of that window (within
+    ``budget_s``, see :func:`plan_first_slot`)."""
     one = solve_one or planner.plan_distributed
     if request.latest_step is None or request.latest_step == request.start_step:
         return one(request, committed, params, **kw)
     return plan_first_slot(request, committed, params, request.start_step, request.latest_step,
-                           solve_one=one, **kw).result
+                           solve_one=one, budget_s=budget_s, **kw).result
