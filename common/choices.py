@@ -25,7 +25,7 @@ FORMULATIONS = ("fast", "baseline", "fast-eager", "search")
 ON_DEADLINE = ("reject", "requeue")
 
 #: why a UAV was not admitted (atm4d.common.planning.diagnose), in the order they are tried; no default
-REASONS = ("start_conflict", "beyond_reach", "target_blocked", "no_gap", "time_limit", "error")
+REASONS = ("start_conflict", "beyond_reach", "target_blocked", "no_gap", "no_slot", "time_limit", "error")
 
 DESCRIPTIONS: dict[str, dict[str, str]] = {
     "mode": {
@@ -66,6 +66,7 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
                           "reading makes that region large: --set vehicle.noise_reading=std, or --set "
                           "safety.scope=until_arrival, or a bigger airspace)",
         "no_gap": "no route through the committed plans (another --order, or fewer UAVs)",
+        "no_slot": "no departure step of its window has a plan (a later latest_step, or safety.scope=dwell)",
         "time_limit": "no plan found within the time limit (--time-limit SEC)",
         "error": "solver or validator failure",
     },

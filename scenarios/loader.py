@@ -376,12 +376,17 @@ def scenario_from_dict(
 
 
 def _check_starts_apart(requests: Sequence[UavRequest], params: Params) -> None:
-    """Two UAVs that start within d_min of each other collide at t = 0 whatever is planned: a bad
-    scenario, refused when it loads (as the planner would refuse the second of them)."""
+    """Two UAVs that depart together from starts within d_min of each other collide at their
+    departure whatever is planned: a bad scenario, refused when it loads (as the planner would
+    refuse the second of them). UAVs departing at other steps (or with a departure window) may
+    share a pad: the planner sees where the earlier one is when the later one leaves."""
     starts = [np.array(r.start_state[:3]) for r in requests]
     vehicles = [r.vehicle or params.vehicle for r in requests]
+    fixed = [r.latest_step is None or r.latest_step == r.start_step for r in requests]
     for a in range(len(requests)):
         for b in range(a + 1, len(requests)):
+            if not (fixed[a] and fixed[b] and requests[a].start_step == requests[b].start_step):
+                continue
             gap = float(np.linalg.norm(starts[a] - starts[b]))
             d_min = min_distance_m(vehicles[a], vehicles[b], params.safety)
             if gap < d_min:

@@ -340,3 +340,23 @@ def test_slot_search_keeps_to_its_budget():
     assert got.start_step is None and got.result.status is SolveStatus.TIME_LIMIT
     assert 2 <= len(calls) <= 5 and f"slots {len(calls)}..15 not probed" in got.result.message
     assert all(limit <= 0.35 for _, limit in calls)  # each solve got at most what was left
+
+
+def test_a_pad_shared_at_other_departures_is_a_scenario():
+    """Two UAVs from one pad: refused when they depart together, planned when the second
+    waits for a slot (it departs once the first is clear of the pad)."""
+    from atm4d.common.planning.run import run_scenario
+    from atm4d.scenarios.loader import scenario_from_dict
+
+    def scenario(extra):
+        return scenario_from_dict({"airspace": {"edge_m": 40.0}, "uav": [
+            {"id": "a", "start": [0, -20, 0], "target": [0, 20, 0]},
+            {"id": "b", "start": [0, -20, 0], "target": [15, 15, 0], **extra}]}, default_name="pad")
+
+    with pytest.raises(ConfigError, match="within d_min"):
+        scenario({})
+    sc = scenario({"latest_step": 10})
+    run = run_scenario(sc.requests, sc.params)
+    b = run.outcomes[1]
+    assert b.admitted and b.plan.start_step > 0
+    assert check_plans([b.plan], sc.params, against=[run.outcomes[0].plan]) == []

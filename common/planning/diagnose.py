@@ -16,6 +16,11 @@ thing), tried in this order:
 ``no_gap``
     infeasible, and none of the above alone explains it: the committed plans together leave no
     route (their regions close the way, or together cover the target);
+``no_slot``
+    a request with a departure window (:mod:`atm4d.common.planning.slots`) has no plan at any
+    step of it; with a window, or among plans departing at other steps, the tests above that
+    compare equal rows are not made (rows of equal index are then not the same instants): only
+    the reach bound, then ``no_slot`` / ``no_gap``;
 ``time_limit``
     no plan found within the solver's time limit (not a proof of anything);
 ``error``
@@ -144,6 +149,8 @@ def diagnose(
     variant, polyhedron : str
         The separation constraint that was enforced.
     """
+    if _off_one_clock(req, fixed, joint):
+        return _clock_diagnosis(req, status, message, params)
     if status is SolveStatus.TIME_LIMIT and "interrupt" in message:
         return Diagnosis("time_limit", "the solve was interrupted (SIGINT) before it found a plan")
     if status is SolveStatus.TIME_LIMIT:
@@ -178,6 +185,34 @@ def diagnose(
     return Diagnosis("no_gap", f"no route to its target within {n} steps keeps clear of the plans of "
                                f"{_names(names) or 'none'}{where} ({message or 'infeasible'})",
                      blocker=near[0] if near else "")
+
+
+def _off_one_clock(req: UavRequest, fixed: Sequence[UavPlan], joint: Sequence[UavRequest]) -> bool:
+    """True if the request has a departure window or meets plans departing at other steps:
+    the tests below compare rows of equal index, which are then not the same instants."""
+    return (req.latest_step is not None and req.latest_step != req.start_step) or \
+        any(p.start_step != req.start_step for p in fixed) or any(r.start_step != req.start_step for r in joint)
+
+
+def _clock_diagnosis(req: UavRequest, status: SolveStatus, message: str, params: Params) -> Diagnosis:
+    """The sound part of the diagnosis on the airspace clock: the reach bound does not depend on
+    the departure; a refused window is ``no_slot`` (every slot of it was probed); otherwise the
+    solve's own words."""
+    n, dt = params.planning.horizon_steps, params.planning.dt_s
+    need, reach, t = reach_gap(req, params)
+    if need > reach + _TOL_M:
+        return Diagnosis("beyond_reach", f"its target cube is {need:.1f} m beyond where it drifts to, but in "
+                                         f"{n} steps ({n * dt:g} s) full thrust moves it at most {reach:.1f} m",
+                         step=t)
+    if status is SolveStatus.TIME_LIMIT:
+        return Diagnosis("time_limit", message or f"no plan found within the {params.planning.time_limit_s:g} s "
+                                                  "time limit")
+    if status is not SolveStatus.INFEASIBLE:
+        return Diagnosis("error", message or status.value)
+    if req.latest_step is not None and req.latest_step != req.start_step:  # (the slot search probed each)
+        return Diagnosis("no_slot", f"no feasible slot in [{req.start_step}, {req.latest_step}]")
+    return Diagnosis("no_gap", f"no route to its target keeps clear of the plans in the air on the airspace clock "
+                               f"({message or 'infeasible'})")
 
 
 def _names(ids: Sequence[str], most: int = 5) -> str:
