@@ -66,7 +66,7 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
                           "reading makes that region large: --set vehicle.noise_reading=std, or --set "
                           "safety.scope=until_arrival, or a bigger airspace)",
         "no_gap": "no route through the committed plans (another --order, or fewer UAVs)",
-        "no_slot": "no departure step of its window has a plan (a later latest_step, or safety.scope=dwell)",
+        "no_slot": "no departure step of its window has a plan (a later latest_step, or a shorter safety.dwell_steps)",
         "time_limit": "no plan found within the time limit (--time-limit SEC)",
         "error": "solver or validator failure",
     },
