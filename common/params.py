@@ -14,6 +14,12 @@ The paper is ambiguous in four places; each is an explicit field here, never a h
 * ``Planning.first_control`` -- the first control step is free (``"free"``, default: the paper
   states no bound) or bound by Delta-u relative to the UAV's previous control
   (``"rate_from_previous"``, needs ``UavRequest.prev_control_n``).
+* ``Safety.uncertainty`` -- not an ambiguity of the paper but a step beyond it: ``"open_loop"``
+  (default, the paper: each UAV applies its planned forces blindly and Xi_t grows as Eq. 3) or
+  ``"closed_loop"`` (it tracks its plan with the feedback u_t = u_bar_t + sat(K (x_t - x_bar_t))
+  of :class:`Tracking`, and Xi_t follows the closed-loop Lyapunov recursion; docs/closed-loop.md).
+* ``Tracking.rate_limit`` -- whether Delta-u binds only the planned forces (``"planned"``,
+  default: the paper puts it on the planned forces) or the applied ones (``"applied"``).
 * ``Planning.arrival`` -- how the binaries b_t of Eq. 17c-d define flying time. ``"stay"``
   (default) adds b_t >= b_{t+1}: once in its target cube a UAV stays, so sum_t b_t + 1 is the
   arrival step. ``"literal"`` is Eq. 17 as printed: the objective counts steps outside the
@@ -33,6 +39,8 @@ NOISE_READINGS = ("variance", "std")
 SCOPES = ("horizon", "until_arrival")
 FIRST_CONTROLS = ("free", "rate_from_previous")
 ARRIVALS = ("stay", "literal")
+UNCERTAINTIES = ("open_loop", "closed_loop")
+RATE_LIMITS = ("planned", "applied")
 
 
 def _positive(obj: Any, name: str, allow_zero: bool = False) -> None:
@@ -48,6 +56,12 @@ def _choice(obj: Any, name: str, choices: tuple[str, ...]) -> None:
     value = getattr(obj, name)
     if value not in choices:
         raise ConfigError(f"{type(obj).__name__}.{name} must be one of {choices}, got {value!r}")
+
+
+def _probability(obj: Any, name: str) -> None:
+    c = getattr(obj, name)
+    if isinstance(c, bool) or not isinstance(c, (int, float)) or not 0.0 < c < 1.0:
+        raise ConfigError(f"{type(obj).__name__}.{name} must be in (0, 1), got {c!r}")
 
 
 @dataclass(frozen=True)
@@ -119,17 +133,67 @@ class Safety:
     confidence: float = 0.99999  # 1 - epsilon
     separation_m: float = 2.0  # s, the inter-UAV safe distance
     scope: str = "horizon"
+    uncertainty: str = "open_loop"  # "closed_loop": the covariance of Tracking's feedback
 
     def __post_init__(self) -> None:
-        c = self.confidence
-        if isinstance(c, bool) or not isinstance(c, (int, float)) or not 0.0 < c < 1.0:
-            raise ConfigError(f"Safety.confidence must be in (0, 1), got {c!r}")
+        _probability(self, "confidence")
         _positive(self, "separation_m", allow_zero=True)
         _choice(self, "scope", SCOPES)
+        _choice(self, "uncertainty", UNCERTAINTIES)
 
     @property
     def epsilon(self) -> float:
         return 1.0 - self.confidence
+
+
+@dataclass(frozen=True)
+class Tracking:
+    """The feedback a UAV flies with under ``Safety.uncertainty = "closed_loop"`` (unused otherwise).
+
+    The gain K (3 x 6, u = u_bar + K (x - x_bar) before saturation) is ``gain`` when given,
+    else the discrete LQR gain of Eq. 2 with the state weights ``q_position`` (per position axis,
+    1/m^2), ``q_velocity`` (per velocity axis, s^2/m^2) and the force weight ``r_force`` (1/N^2).
+    ``margin_confidence`` is the probability 1 - delta with which the feedback must fit, at each
+    step, into the margin taken off u_max (and off Delta-u under ``rate_limit = "applied"``).
+    ``rate_limit`` says what Delta-u binds: the planned forces only (``"planned"``) or the
+    applied ones (``"applied"``); under ``"applied"`` at most ``rate_share_max`` of Delta-u is
+    reserved for the feedback's increments, which are clipped at flight time when they need more.
+    """
+
+    q_position: float = 1.0
+    q_velocity: float = 1.0
+    r_force: float = 1.0
+    gain: tuple[tuple[float, ...], ...] | None = None
+    margin_confidence: float = 0.99999
+    rate_limit: str = "planned"
+    rate_share_max: float = 0.5
+
+    def __post_init__(self) -> None:
+        _positive(self, "q_position", allow_zero=True)
+        _positive(self, "q_velocity", allow_zero=True)
+        _positive(self, "r_force")
+        _probability(self, "margin_confidence")
+        _choice(self, "rate_limit", RATE_LIMITS)
+        _positive(self, "rate_share_max")
+        if self.rate_share_max >= 1.0:
+            raise ConfigError(f"Tracking.rate_share_max must be < 1, got {self.rate_share_max!r}")
+        if self.gain is not None:
+            object.__setattr__(self, "gain", _gain_3x6(self.gain))
+
+
+def _gain_3x6(value: Any) -> tuple[tuple[float, ...], ...]:
+    bad = ConfigError(f"Tracking.gain must be 3 rows of 6 finite numbers (N/m, N s/m), got {value!r}")
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 3:
+        raise bad
+    rows = []
+    for row in value:
+        if isinstance(row, (str, bytes)) or not hasattr(row, "__len__") or len(row) != 6:
+            raise bad
+        for x in row:
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise bad
+        rows.append(tuple(float(x) for x in row))
+    return tuple(rows)
 
 
 @dataclass(frozen=True)
@@ -160,18 +224,29 @@ class Params:
     vehicle: Vehicle = field(default_factory=Vehicle)
     safety: Safety = field(default_factory=Safety)
     planning: Planning = field(default_factory=Planning)
+    tracking: Tracking = field(default_factory=Tracking)
 
     def __post_init__(self) -> None:
-        for name, cls in (("airspace", Airspace), ("vehicle", Vehicle), ("safety", Safety), ("planning", Planning)):
+        for name, cls in SECTIONS.items():
             if not isinstance(getattr(self, name), cls):
                 raise ConfigError(f"Params.{name} must be a {cls.__name__}")
 
-    def to_dict(self) -> dict[str, dict[str, Any]]:
-        """Plain JSON-able dict, nested by section (used in plan files and messages)."""
+    def to_dict(self, full: bool = False) -> dict[str, dict[str, Any]]:
+        """Plain JSON-able dict, nested by section (used in plan files and messages).
+
+        Under ``safety.uncertainty = "open_loop"`` (the paper) the tracking parameters have no
+        effect, so unless ``full`` the dict leaves them and ``safety.uncertainty`` out: open-loop
+        plan files, messages and reproduction keys stay what they were before closed loop existed.
+        """
         out = {}
-        for name in ("airspace", "vehicle", "safety", "planning"):
+        closed = full or self.safety.uncertainty != "open_loop"
+        for name in SECTIONS:
+            if name == "tracking" and not closed:
+                continue
             sec = dataclasses.asdict(getattr(self, name))
-            out[name] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in sec.items()}
+            out[name] = {k: _plain(v) for k, v in sec.items()}
+            if name == "safety" and not closed:
+                del out[name]["uncertainty"]
         return out
 
     @classmethod
@@ -179,11 +254,10 @@ class Params:
         """Inverse of :meth:`to_dict`; unknown sections or keys raise ConfigError naming them."""
         if not isinstance(data, dict):
             raise ConfigError("params must be a mapping")
-        sections = {"airspace": Airspace, "vehicle": Vehicle, "safety": Safety, "planning": Planning}
-        unknown = set(data) - set(sections)
+        unknown = set(data) - set(SECTIONS)
         if unknown:
             raise ConfigError(f"unknown params section(s): {sorted(unknown)}")
-        kwargs = {name: section_from_dict(sc, data.get(name, {}), name) for name, sc in sections.items()}
+        kwargs = {name: section_from_dict(sc, data.get(name, {}), name) for name, sc in SECTIONS.items()}
         return cls(**kwargs)
 
     def replace(self, **sections: Any) -> "Params":
@@ -196,7 +270,13 @@ class Params:
 
 
 #: the sections of :class:`Params`, by the name they have in scenario files and overrides
-SECTIONS: dict[str, type] = {"airspace": Airspace, "vehicle": Vehicle, "safety": Safety, "planning": Planning}
+SECTIONS: dict[str, type] = {"airspace": Airspace, "vehicle": Vehicle, "safety": Safety, "planning": Planning,
+                             "tracking": Tracking}
+
+
+def _plain(value: Any) -> Any:
+    """Tuples (also nested, as the gain) as lists for JSON."""
+    return [_plain(v) for v in value] if isinstance(value, tuple) else value
 
 
 def section_from_dict(cls: type, data: Any, where: str) -> Any:
@@ -210,6 +290,8 @@ def section_from_dict(cls: type, data: Any, where: str) -> Any:
     kw = dict(data)
     if "sigma_alpha_m_s2" in kw and isinstance(kw["sigma_alpha_m_s2"], list):
         kw["sigma_alpha_m_s2"] = tuple(kw["sigma_alpha_m_s2"])
+    if "gain" in kw and isinstance(kw["gain"], list):
+        kw["gain"] = tuple(tuple(r) if isinstance(r, list) else r for r in kw["gain"])
     try:
         return cls(**kw)
     except TypeError as exc:  # wrong types that dataclass itself rejects

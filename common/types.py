@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.params import Vehicle
+from atm4d.common.params import UNCERTAINTIES, Vehicle
 
 MAX_ID_LEN = 64
 
@@ -71,6 +71,13 @@ class UavPlan:
     mean_states: np.ndarray  # (T+1, 6), row 0 = start
     radii_m: np.ndarray  # (T+1,)
     arrival_step: int
+    # how the plan is flown (Safety.uncertainty): "closed_loop" tracks the means with
+    # u = u_bar + sat(K e) and plans ||u_bar|| <= u_max - control_margin_n,
+    # ||u_bar_t - u_bar_{t-1}|| <= du_max - rate_margin_n (docs/closed-loop.md)
+    uncertainty: str = "open_loop"
+    feedback_gain: np.ndarray | None = None  # (3, 6) K, closed loop only
+    control_margin_n: float = 0.0
+    rate_margin_n: float = 0.0
 
     def __post_init__(self) -> None:
         check_uav_id(self.uav_id)
@@ -78,12 +85,32 @@ class UavPlan:
         object.__setattr__(self, "target_m", _vec(self.target_m, 3, "target_m"))
         for name in ("controls_n", "mean_states", "radii_m"):
             object.__setattr__(self, name, _frozen(getattr(self, name)))
+        self._check_tracking()
         t = self.controls_n.shape[0]
         if self.controls_n.shape != (t, 3) or self.mean_states.shape != (t + 1, 6) or self.radii_m.shape != (t + 1,):
             raise ConfigError(
                 f"plan {self.uav_id}: shapes controls {self.controls_n.shape}, means {self.mean_states.shape}, "
                 f"radii {self.radii_m.shape} do not fit one horizon"
             )
+
+    def _check_tracking(self) -> None:
+        if self.uncertainty not in UNCERTAINTIES:
+            raise ConfigError(f"plan {self.uav_id}: uncertainty must be one of {UNCERTAINTIES}, got {self.uncertainty!r}")
+        closed = self.uncertainty == "closed_loop"
+        if closed != (self.feedback_gain is not None):
+            raise ConfigError(f"plan {self.uav_id}: a feedback gain is given iff the plan is flown closed loop")
+        if closed:
+            gain = _frozen(self.feedback_gain)
+            if gain.shape != (3, 6) or not np.all(np.isfinite(gain)):
+                raise ConfigError(f"plan {self.uav_id}: feedback_gain must be 3 x 6 finite numbers")
+            object.__setattr__(self, "feedback_gain", gain)
+        for name in ("control_margin_n", "rate_margin_n"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"plan {self.uav_id}: {name} must be a finite number >= 0, got {v!r}")
+            if not closed and v != 0:
+                raise ConfigError(f"plan {self.uav_id}: {name} must be 0 for an open-loop plan")
+            object.__setattr__(self, name, float(v))
 
     @property
     def horizon_steps(self) -> int:

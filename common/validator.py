@@ -18,6 +18,15 @@ no code with :mod:`atm4d.common.planning.motion`, :mod:`atm4d.common.planning.fo
   ``S(x) = erfc(sqrt(x/2)) + sqrt(2x/pi) exp(-x/2)`` for the upper tail, the power series of the
   regularised lower incomplete gamma function P(3/2, x/2) for the lower tail.
 
+* Closed loop (``params.safety.uncertainty == "closed_loop"``, docs/closed-loop.md): the gain
+  is ``params.tracking.gain`` or the LQR gain, which this module finds per axis (Eq. 2 acts on
+  each axis alike, so the 6-state problem is three copies of a 2-state one) by the structured
+  doubling algorithm instead of the planner's Riccati iteration; the deviation covariance is
+  the *sum* ``Xi_t = sum_{tau<t} A_cl^tau G Sigma_alpha G^T A_cl^tau^T`` instead of the
+  planner's Lyapunov recursion; radii and the margins m_u, m_du follow from it. The plan's
+  stated gain and margins must match these, and its controls must keep the tightened limits
+  ``|u_t| <= u_max - m_u``, ``|u_t - u_{t-1}| <= du_max - m_du``.
+
 Tolerances: a quantity ``q`` bounded by ``b`` fails when ``q - b > tol * max(1, |b|)``; comparisons
 are written so that NaN always fails. Every violation is listed, not only the first one.
 
@@ -51,12 +60,14 @@ KINDS = (
     "airspace",  # |p_t,k| > edge/2
     "target",  # |p_T - g|_inf > target_edge/2
     "radii",  # stored r_t differs from the independently computed one
+    "tracking",  # stated uncertainty model, feedback gain or margins differ from the derived ones
     "arrival",  # stored arrival_step is not the first step from which the UAV stays in its target
     "separation",  # ||mu_i - mu_j|| < r_i + r_j + d_min
     "registry",  # validate_run with a registry: an unregistered id, or a vehicle other than the registered one
 )
 
 RADII_RTOL = 1e-6
+GAIN_RTOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -244,6 +255,84 @@ def safety_radii_m(vehicle: Vehicle, params: Params, horizon_steps: int | None =
     return np.sqrt(k_eps * lam_max)
 
 
+def _axis_lqr_gain(vehicle: Vehicle, dt_s: float, qp: float, qv: float, r: float) -> np.ndarray:
+    """LQR gain (1, 2) of one axis, ``[k_p, k_v]``, by the structured doubling algorithm.
+
+    With ``A_0 = A``, ``G_0 = B R^-1 B^T``, ``H_0 = Q``:
+    ``A_{k+1} = A_k W A_k``, ``G_{k+1} = G_k + A_k W G_k A_k^T``, ``H_{k+1} = H_k + A_k^T H_k W A_k``,
+    ``W = (I + G_k H_k)^-1``; H_k converges (quadratically) to the Riccati solution P.
+    """
+    phi = 1.0 - vehicle.air_resistance
+    a = np.array([[1.0, dt_s], [0.0, phi]])
+    b = np.array([[0.0], [dt_s / vehicle.mass_kg]])
+    ak, gk, hk = a.copy(), (b @ b.T) / r, np.diag([qp, qv]).astype(float)
+    for _ in range(200):
+        w = np.linalg.inv(np.eye(2) + gk @ hk)
+        h_new = hk + ak.T @ hk @ w @ ak
+        gk, ak = gk + ak @ w @ gk @ ak.T, ak @ w @ ak
+        done = np.max(np.abs(h_new - hk)) <= 1e-15 * max(1.0, float(np.max(np.abs(h_new))))
+        hk = h_new
+        if done:
+            break
+    return np.linalg.solve(r + b.T @ hk @ b, b.T @ hk @ a)
+
+
+def feedback_gain_n(vehicle: Vehicle, params: Params) -> np.ndarray:
+    """K (3, 6) of ``params.tracking``: its explicit gain, else the per-axis LQR gain."""
+    tr = params.tracking
+    if tr.gain is not None:
+        return np.array(tr.gain, dtype=float)
+    k = _axis_lqr_gain(vehicle, params.planning.dt_s, tr.q_position, tr.q_velocity, tr.r_force)
+    return np.hstack([k[0, 0] * np.eye(3), k[0, 1] * np.eye(3)])
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """The closed-loop numbers of one UAV as this module derives them (see the module text)."""
+
+    gain: np.ndarray  # (3, 6)
+    radii_m: np.ndarray  # (T+1,)
+    control_margin_n: float
+    rate_margin_n: float
+
+
+def closed_loop_model(vehicle: Vehicle, params: Params, horizon_steps: int | None = None,
+                      gain: np.ndarray | None = None) -> ClosedLoop:
+    """Gain, radii and margins under ``u = u_bar + K e`` (``gain`` given, or :func:`feedback_gain_n`)."""
+    n = params.planning.horizon_steps if horizon_steps is None else int(horizon_steps)
+    dt = params.planning.dt_s
+    k_mat = feedback_gain_n(vehicle, params) if gain is None else np.asarray(gain, dtype=float)
+    phi, gam = 1.0 - vehicle.air_resistance, dt / vehicle.mass_kg
+    eye = np.eye(3)
+    a_cl = np.block([[eye, dt * eye], [np.zeros((3, 3)), phi * eye]]) - np.vstack([np.zeros((3, 3)), gam * eye]) @ k_mat
+    g_sq = np.vstack([0.5 * dt * dt * eye, dt * eye]) * np.sqrt(np.asarray(vehicle.noise_variances_m2_s4))[None, :]
+    terms = np.empty((n, 6, 6))  # A_cl^tau G Sigma^1/2 (..)^T, tau = 0..T-1
+    m = g_sq
+    for tau in range(n):
+        terms[tau] = m @ m.T
+        m = a_cl @ m
+    xi = np.concatenate([np.zeros((1, 6, 6)), np.cumsum(terms, axis=0)])  # Xi_t = sum_{tau<t}
+    k_eps = chi2_3_quantile(params.safety.confidence)
+    radii = np.sqrt(k_eps * np.clip(np.linalg.eigvalsh(xi[:, :3, :3]), 0.0, None)[:, -1])
+    k_del = chi2_3_quantile(params.tracking.margin_confidence)
+    fb = k_mat @ xi @ k_mat.T
+    m_u = float(np.sqrt(k_del * np.clip(np.linalg.eigvalsh(fb), 0.0, None)[:, -1]).max())
+    m_du = 0.0
+    if params.tracking.rate_limit == "applied" and n >= 1:
+        d = a_cl - np.eye(6)
+        inc = k_mat @ (d @ xi[:-1] @ d.T + terms[0]) @ k_mat.T  # e_t - e_{t-1} = D e_{t-1} + G alpha
+        cover = float(np.sqrt(k_del * np.clip(np.linalg.eigvalsh(inc), 0.0, None)[:, -1]).max())
+        m_du = min(cover, params.tracking.rate_share_max * vehicle.du_max_n)
+    return ClosedLoop(k_mat, radii, m_u, m_du)
+
+
+def plan_radii_m(vehicle: Vehicle, params: Params, horizon_steps: int | None = None) -> np.ndarray:
+    """r_t under ``params.safety.uncertainty``: :func:`safety_radii_m` or the closed-loop radii."""
+    if params.safety.uncertainty == "closed_loop":
+        return closed_loop_model(vehicle, params, horizon_steps).radii_m
+    return safety_radii_m(vehicle, params, horizon_steps)
+
+
 def d_min_m(vehicle_i: Vehicle, vehicle_j: Vehicle, params: Params) -> float:
     """d_min = d_i + d_j + s (Section 4.1)."""
     return vehicle_i.chassis_radius_m + vehicle_j.chassis_radius_m + params.safety.separation_m
@@ -322,7 +411,12 @@ class _Checked:
     def __init__(self, plan: UavPlan, params: Params, tol: float) -> None:
         self.plan = plan
         self.means = mean_trajectory(plan.start_state, plan.controls_n, plan.vehicle, params.planning.dt_s)
-        self.radii = safety_radii_m(plan.vehicle, params, plan.horizon_steps)
+        self.closed = None
+        if params.safety.uncertainty == "closed_loop":
+            self.closed = closed_loop_model(plan.vehicle, params, plan.horizon_steps)
+            self.radii = self.closed.radii_m
+        else:
+            self.radii = safety_radii_m(plan.vehicle, params, plan.horizon_steps)
         self.scope_arrival = scope_arrival_step(plan, params, tol) if params.safety.scope == "until_arrival" else None
 
 
@@ -346,23 +440,29 @@ def _check_one(plan: UavPlan, data: _Checked, params: Params, prev: np.ndarray |
         if _fails(err, 0.0, tol * scale):
             out.append(Violation("dynamics", ids, t, f"stored mean {plan.mean_states[t].tolist()} differs from "
                                  f"re-propagated {means[t].tolist()}", err))
+    out.extend(_check_tracking(plan, data, params))
     u = plan.controls_n
     unorm = np.linalg.norm(u, axis=1)
+    u_lim, du_lim, what = veh.u_max_n, veh.du_max_n, ""
+    if data.closed is not None:  # the nominal plan leaves the feedback its margins
+        u_lim -= data.closed.control_margin_n
+        du_lim -= data.closed.rate_margin_n
+        what = " less the feedback margin"
     for t in range(n):
-        if _fails(unorm[t], veh.u_max_n, tol):
-            out.append(Violation("control", ids, t, f"|u_{t}| = {unorm[t]:.9g} N > u_max = {veh.u_max_n:g} N",
-                                 float(unorm[t] - veh.u_max_n)))
+        if _fails(unorm[t], u_lim, tol):
+            out.append(Violation("control", ids, t, f"|u_{t}| = {unorm[t]:.9g} N > u_max{what} = {u_lim:.9g} N",
+                                 float(unorm[t] - u_lim)))
     if prev is not None and n >= 1:
         d0 = float(np.linalg.norm(u[0] - prev))
-        if _fails(d0, veh.du_max_n, tol):
-            out.append(Violation("rate", ids, 0, f"|u_0 - u_prev| = {d0:.9g} N > du_max = {veh.du_max_n:g} N",
-                                 d0 - veh.du_max_n))
+        if _fails(d0, du_lim, tol):
+            out.append(Violation("rate", ids, 0, f"|u_0 - u_prev| = {d0:.9g} N > du_max{what} = {du_lim:.9g} N",
+                                 d0 - du_lim))
     if n >= 2:
         dnorm = np.linalg.norm(np.diff(u, axis=0), axis=1)
         for t in range(1, n):
-            if _fails(dnorm[t - 1], veh.du_max_n, tol):
-                out.append(Violation("rate", ids, t, f"|u_{t} - u_{t - 1}| = {dnorm[t - 1]:.9g} N > du_max = "
-                                     f"{veh.du_max_n:g} N", float(dnorm[t - 1] - veh.du_max_n)))
+            if _fails(dnorm[t - 1], du_lim, tol):
+                out.append(Violation("rate", ids, t, f"|u_{t} - u_{t - 1}| = {dnorm[t - 1]:.9g} N > du_max{what} = "
+                                     f"{du_lim:.9g} N", float(dnorm[t - 1] - du_lim)))
     vnorm = np.linalg.norm(means[:, 3:], axis=1)
     for t in range(1, n + 1):
         if _fails(vnorm[t], veh.v_max_m_s, tol):
@@ -389,6 +489,31 @@ def _check_one(plan: UavPlan, data: _Checked, params: Params, prev: np.ndarray |
         expected = _first_staying_step(dev <= thalf)
         out.append(Violation("arrival", ids, None, f"arrival_step = {plan.arrival_step}, but the mean stays in "
                              f"its target cube from step {expected}", float(plan.arrival_step) - expected))
+    return out
+
+
+def _check_tracking(plan: UavPlan, data: _Checked, params: Params) -> list[Violation]:
+    """The plan states the run's uncertainty model, and (closed loop) the derived gain and margins."""
+    ids = (plan.uav_id,)
+    want = params.safety.uncertainty
+    if plan.uncertainty != want:
+        return [Violation("tracking", ids, None, f"plan is flown {plan.uncertainty}, the run's params say {want}",
+                          math.nan)]
+    if data.closed is None:
+        return []
+    out = []
+    cl = data.closed
+    gain = plan.feedback_gain
+    scale = max(1.0, float(np.max(np.abs(cl.gain))))
+    err = math.inf if gain is None or gain.shape != (3, 6) else float(np.max(np.abs(gain - cl.gain)))
+    if not err <= GAIN_RTOL * scale:
+        out.append(Violation("tracking", ids, None, f"stated feedback gain differs from the derived one by {err:.6g}",
+                             err))
+    for name, mine in (("control_margin_n", cl.control_margin_n), ("rate_margin_n", cl.rate_margin_n)):
+        stated = float(getattr(plan, name))
+        if not abs(stated - mine) <= RADII_RTOL * max(1.0, mine):
+            out.append(Violation("tracking", ids, None, f"stated {name} = {stated:.9g} N, derived {mine:.9g} N",
+                                 abs(stated - mine)))
     return out
 
 

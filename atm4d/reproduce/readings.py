@@ -7,7 +7,7 @@ import math
 from typing import Any, Mapping
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.params import Vehicle
+from atm4d.common.params import UNCERTAINTIES, Vehicle
 from atm4d.scenarios.loader import load_scenario
 
 
@@ -19,7 +19,9 @@ def parse_reading(name: str, base_vehicle: Any) -> dict[str, dict[str, Any]]:
     ``du_large`` (``Vehicle.du_max_n = 2 u_max``, so the rate limit can never bind:
     ``|u_t - u_{t-1}| <= 2 u_max``), ``du_<F>`` (``du_max_n = F``), ``sigma_x<F>`` (every entry of
     Sigma_alpha scaled by F), ``eta_<F>`` (``Vehicle.air_resistance = F``; ``eta_0.2`` reads the
-    paper's "eta = 0.8" as the velocity kept per second, phi = 0.8).
+    paper's "eta = 0.8" as the velocity kept per second, phi = 0.8), ``open_loop`` /
+    ``closed_loop`` (``Safety.uncertainty``: the paper's open-loop covariance, or the UAVs track
+    their plans with the feedback of ``[tracking]``, docs/closed-loop.md).
     """
     out: dict[str, dict[str, Any]] = {}
     if not isinstance(name, str) or not name.strip():
@@ -30,6 +32,8 @@ def parse_reading(name: str, base_vehicle: Any) -> dict[str, dict[str, Any]]:
             continue
         if tok in ("variance", "std"):
             out.setdefault("vehicle", {})["noise_reading"] = tok
+        elif tok in UNCERTAINTIES:
+            out.setdefault("safety", {})["uncertainty"] = tok
         elif tok in ("horizon", "until_arrival"):
             out.setdefault("safety", {})["scope"] = tok
         elif tok == "du_large":
@@ -47,7 +51,7 @@ def parse_reading(name: str, base_vehicle: Any) -> dict[str, dict[str, Any]]:
         else:
             raise ConfigError(
                 f"unknown reading token {tok!r} in {name!r} (known: baseline, variance, std, horizon, "
-                "until_arrival, du_large, du_<N>, sigma_x<F>, eta_<F>)")
+                "until_arrival, du_large, du_<N>, sigma_x<F>, eta_<F>, open_loop, closed_loop)")
     return out
 
 
@@ -68,7 +72,7 @@ def effective_params(scenario: str, overrides: Mapping[str, Mapping[str, Any]]) 
     """
     params = load_scenario(scenario, overrides=overrides or None).params
     data = params.to_dict()
-    defaults = type(params)().to_dict()
+    defaults = type(params)().to_dict(full=True)
     for sec, fields in data.items():
         for k, v in fields.items():
             d = defaults[sec][k]

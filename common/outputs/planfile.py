@@ -31,6 +31,8 @@ _TOP_OPTIONAL = ("wall_time_s",)
 _UAV_COMMON = ("id", "status", "start_state", "target", "solve_time_s")
 _UAV_OPTIONAL = ("vehicle", "prev_control_n")
 _UAV_ADMITTED = ("controls", "mean_states", "radii_m", "arrival_step", "flying_time_s")
+# additive, closed-loop plans only (absent: flown open loop, the paper); docs/closed-loop.md
+_UAV_TRACKING = ("uncertainty", "feedback_gain", "control_margin_n", "rate_margin_n")
 _UAV_REJECTED = ("reason",)
 
 
@@ -97,6 +99,11 @@ def run_to_dict(run: RunResult) -> dict[str, Any]:
             entry["radii_m"] = _floats(p.radii_m)
             entry["arrival_step"] = int(p.arrival_step)
             entry["flying_time_s"] = float(p.arrival_step * params.planning.dt_s)
+            if p.uncertainty != "open_loop":
+                entry["uncertainty"] = p.uncertainty
+                entry["feedback_gain"] = _floats(p.feedback_gain)
+                entry["control_margin_n"] = float(p.control_margin_n)
+                entry["rate_margin_n"] = float(p.rate_margin_n)
         uavs.append(entry)
     return {
         "format": FORMAT,
@@ -201,7 +208,7 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
     status = _str(_get(d, "status", f"{where}."), f"{where}.status", STATUSES)
     admitted = status == "admitted"
     required = _UAV_COMMON + (_UAV_ADMITTED if admitted else _UAV_REJECTED)
-    _check_keys(d, required, _UAV_OPTIONAL, where)
+    _check_keys(d, required, _UAV_OPTIONAL + (_UAV_TRACKING if admitted else ()), where)
     uav_id = _str(d["id"], f"{where}.id")
     start = tuple(_array(d["start_state"], (6,), f"{where}.start_state").tolist())
     target = tuple(_array(d["target"], (3,), f"{where}.target").tolist())
@@ -233,12 +240,27 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
     expected = arrival * params.planning.dt_s
     if not math.isclose(flying, expected, rel_tol=1e-12, abs_tol=1e-12):
         raise PlanFormatError(f"{where}.flying_time_s: {flying!r} != arrival_step * dt_s = {expected!r}")
+    tracking = _tracking_fields(d, where)
     try:
         plan = UavPlan(uav_id, vehicle if vehicle is not None else params.vehicle, start, target,
-                       controls, means, radii, arrival)
+                       controls, means, radii, arrival, **tracking)
     except ConfigError as exc:
         raise PlanFormatError(f"{where}: {exc}") from None
     return UavOutcome(request, True, plan, "", solve_time)
+
+
+def _tracking_fields(d: dict, where: str) -> dict[str, Any]:
+    """The closed-loop fields of an admitted UAV: all four or none (none: open loop)."""
+    present = [k for k in _UAV_TRACKING if k in d]
+    if not present:
+        return {}
+    missing = [k for k in _UAV_TRACKING if k not in d]
+    if missing:
+        raise PlanFormatError(f"{where}.{missing[0]}: missing (a closed-loop plan states all of {list(_UAV_TRACKING)})")
+    unc = _str(d["uncertainty"], f"{where}.uncertainty", ("closed_loop",))
+    return {"uncertainty": unc, "feedback_gain": _array(d["feedback_gain"], (3, 6), f"{where}.feedback_gain"),
+            "control_margin_n": _num(d["control_margin_n"], f"{where}.control_margin_n", nonneg=True),
+            "rate_margin_n": _num(d["rate_margin_n"], f"{where}.rate_margin_n", nonneg=True)}
 
 
 def run_from_dict(data: Any) -> RunResult:

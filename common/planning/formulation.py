@@ -30,7 +30,8 @@ import numpy as np
 from pyscipopt import Model, quicksum
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.planning.motion import min_distance_m, safety_radii, separation_distances
+from atm4d.common.planning.motion import min_distance_m, separation_distances
+from atm4d.common.planning.tracking import tracking_model
 from atm4d.common.params import Params, Vehicle
 from atm4d.common.planning.polyhedra import Polyhedron
 from atm4d.common.types import UavPlan, UavRequest
@@ -100,6 +101,9 @@ class UavVars:
     v: list[list]  # (T+1) x 3
     b: list  # index 0 is the constant 1 (not at target at the start), 1..T binaries
     radii_m: np.ndarray  # (T+1,)
+    # limits of the nominal plan: the vehicle's, less the closed-loop margins (tracking.py)
+    u_max_n: float = math.inf
+    du_max_n: float = math.inf
     reach_lo: np.ndarray = field(default=None)  # (T+1, 3) reachable position box (for pruning)
     reach_hi: np.ndarray = field(default=None)
     w: dict = field(default_factory=dict)  # t -> the 3 rate variables u_t - u_{t-1}
@@ -129,8 +133,9 @@ def add_uav(model: Model, req: UavRequest, vehicle: Vehicle, params: Params) -> 
         p.append([model.addVar(f"p[{key},{t},{k}]", lb=-half, ub=half) for k in range(3)])
         v.append([model.addVar(f"v[{key},{t},{k}]", lb=-vmax, ub=vmax) for k in range(3)])
     b = [1.0] + [model.addVar(f"b[{key},{t}]", vtype="B") for t in range(1, n + 1)]
-    radii = safety_radii(vehicle, params.planning, params.safety)
-    return UavVars(key=key, request=req, vehicle=vehicle, u=u, p=p, v=v, b=b, radii_m=radii)
+    model_ = tracking_model(vehicle, params)
+    return UavVars(key=key, request=req, vehicle=vehicle, u=u, p=p, v=v, b=b, radii_m=np.array(model_.radii_m),
+                   u_max_n=model_.nominal_u_max_n(vehicle), du_max_n=model_.nominal_du_max_n(vehicle))
 
 
 def add_dynamics(model: Model, uv: UavVars, dt_s: float) -> None:
@@ -144,9 +149,12 @@ def add_dynamics(model: Model, uv: UavVars, dt_s: float) -> None:
 
 
 def add_control_limits(model: Model, uv: UavVars, first_control: str) -> None:
-    """Eq. 8f-8g as second-order cones: ``umax[uav,t]`` and ``du[uav,t]`` (through w = u_t - u_{t-1})."""
-    umax2 = (uv.vehicle.u_max_n * (1 - LIMIT_REL_MARGIN)) ** 2
-    du = uv.vehicle.du_max_n * (1 - LIMIT_REL_MARGIN)
+    """Eq. 8f-8g as second-order cones: ``umax[uav,t]`` and ``du[uav,t]`` (through w = u_t - u_{t-1}).
+
+    The limits are the nominal ones of ``uv`` (the vehicle's under open loop, less the
+    feedback's margins under closed loop)."""
+    umax2 = (uv.u_max_n * (1 - LIMIT_REL_MARGIN)) ** 2
+    du = uv.du_max_n * (1 - LIMIT_REL_MARGIN)
     for t, ut in enumerate(uv.u):
         model.addCons(quicksum(x * x for x in ut) <= umax2, name=f"umax[{uv.key},{t}]")
     prev = uv.request.prev_control_n

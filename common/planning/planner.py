@@ -17,7 +17,8 @@ import numpy as np
 
 from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
-from atm4d.common.planning.motion import min_distance_m, propagate_means, safety_radii
+from atm4d.common.planning.motion import min_distance_m, propagate_means
+from atm4d.common.planning.tracking import tracking_model
 from atm4d.common.params import Params
 from atm4d.common.choices import FORMULATIONS, POLYHEDRA, VARIANTS
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
@@ -53,6 +54,7 @@ def check_variant(variant: str, poly_name: str) -> None:
 
 def _plan_from_controls(uv: fm.UavVars, controls: np.ndarray, params: Params) -> UavPlan:
     means = propagate_means(np.array(uv.request.start_state), controls, uv.vehicle, params.planning.dt_s)
+    track = tracking_model(uv.vehicle, params)
     return UavPlan(
         uav_id=uv.key,
         vehicle=uv.vehicle,
@@ -60,8 +62,12 @@ def _plan_from_controls(uv: fm.UavVars, controls: np.ndarray, params: Params) ->
         target_m=uv.request.target_m,
         controls_n=controls,
         mean_states=means,
-        radii_m=safety_radii(uv.vehicle, params.planning, params.safety),
+        radii_m=track.radii_m,
         arrival_step=arrival_step(means, uv.request.target_m, params.airspace.target_edge_m),
+        uncertainty=track.uncertainty,
+        feedback_gain=track.gain,
+        control_margin_n=track.control_margin_n,
+        rate_margin_n=track.rate_margin_n,
     )
 
 
