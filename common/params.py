@@ -16,7 +16,7 @@ The paper is ambiguous in four places; each is an explicit field here, never a h
   (``"rate_from_previous"``, needs ``UavRequest.prev_control_n``).
 * ``Safety.uncertainty`` -- not an ambiguity of the paper but a step beyond it: ``"open_loop"``
   (default, the paper: each UAV applies its planned forces blindly and Xi_t grows as Eq. 3) or
-  ``"closed_loop"`` (it tracks its plan with the feedback u_t = u_bar_t + sat(K (x_t - x_bar_t))
+  ``"closed_loop"`` (it tracks its plan with the feedback u_t = u_bar_t + sat(-K (x_t - x_bar_t))
   of :class:`Tracking`, and Xi_t follows the closed-loop Lyapunov recursion; docs/closed-loop.md).
 * ``Tracking.rate_limit`` -- whether Delta-u binds only the planned forces (``"planned"``,
   default: the paper puts it on the planned forces) or the applied ones (``"applied"``).
@@ -150,7 +150,7 @@ class Safety:
 class Tracking:
     """The feedback a UAV flies with under ``Safety.uncertainty = "closed_loop"`` (unused otherwise).
 
-    The gain K (3 x 6, u = u_bar + K (x - x_bar) before saturation) is ``gain`` when given,
+    The gain K (3 x 6, u = u_bar - K (x - x_bar) before saturation: the sign of LQR) is ``gain`` when given,
     else the discrete LQR gain of Eq. 2 with the state weights ``q_position`` (per position axis,
     1/m^2), ``q_velocity`` (per velocity axis, s^2/m^2) and the force weight ``r_force`` (1/N^2).
     ``margin_confidence`` is the probability 1 - delta with which the feedback must fit, at each

@@ -72,7 +72,7 @@ class UavPlan:
     radii_m: np.ndarray  # (T+1,)
     arrival_step: int
     # how the plan is flown (Safety.uncertainty): "closed_loop" tracks the means with
-    # u = u_bar + sat(K e) and plans ||u_bar|| <= u_max - control_margin_n,
+    # u = u_bar + sat(-K e) and plans ||u_bar|| <= u_max - control_margin_n,
     # ||u_bar_t - u_bar_{t-1}|| <= du_max - rate_margin_n (docs/closed-loop.md)
     uncertainty: str = "open_loop"
     feedback_gain: np.ndarray | None = None  # (3, 6) K, closed loop only

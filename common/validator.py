@@ -298,7 +298,7 @@ class ClosedLoop:
 
 def closed_loop_model(vehicle: Vehicle, params: Params, horizon_steps: int | None = None,
                       gain: np.ndarray | None = None) -> ClosedLoop:
-    """Gain, radii and margins under ``u = u_bar + K e`` (``gain`` given, or :func:`feedback_gain_n`)."""
+    """Gain, radii and margins under ``u = u_bar - K e`` (``gain`` given, or :func:`feedback_gain_n`)."""
     n = params.planning.horizon_steps if horizon_steps is None else int(horizon_steps)
     dt = params.planning.dt_s
     k_mat = feedback_gain_n(vehicle, params) if gain is None else np.asarray(gain, dtype=float)

@@ -535,9 +535,14 @@ class NmCore:
         uid = msg.uav_id
         req = entry.request
         try:
+            from atm4d.common.planning.tracking import with_policy
+
             plan = UavPlan(uav_id=uid, vehicle=req.vehicle or self.params.vehicle, start_state=req.start_state,
                            target_m=req.target_m, controls_n=msg.controls_n, mean_states=msg.mean_states,
                            radii_m=msg.radii_m, arrival_step=int(msg.arrival_step))
+            # the policy (open/closed loop, gain, margins) comes from the NM's own params; the
+            # validator then checks the submitted radii and controls against it
+            plan = with_policy(plan, self.params)
         except ConfigError as exc:
             self._reject_final(uid, "invalid_plan", f"invalid_plan: {exc}", turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s)

@@ -367,3 +367,63 @@ def test_simulated_flight_is_seeded_and_noise_free_without_noise() -> None:
     assert not np.array_equal(x1, x3)
     dev = np.linalg.norm(x1[:, :3] - p.mean_states[:, :3], axis=1)
     assert dev[0] == 0 and 0 < dev.max() < 5
+
+
+def test_closed_loop_run_over_the_bus_flies_the_feedback() -> None:
+    """safety.uncertainty = closed_loop end to end: the agents plan with the closed-loop radii and
+    tightened limits, the NM derives the policy itself and re-validates, the agents fly
+    u_bar - K e with saturation counted, telemetry carries the applied force."""
+    from atm4d.common.planning.tracking import tracking_model
+    from atm4d.common.validator import validate_run
+
+    params = PARAMS.replace(safety={"uncertainty": "closed_loop"})
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(params, expect=3))
+    try:
+        nm.start()
+        results, threads = start_agents(bus, REQS, params=params)
+        for th in threads:
+            th.join(120)
+        assert nm.wait(10)
+        run = nm.result()
+    finally:
+        nm.stop()
+        nm_t.close()
+    assert [o.admitted for o in run.outcomes] == [True, True, True]
+    assert validate_run(run) == []
+    model = tracking_model(params.vehicle, params)
+    for o in run.admitted:
+        assert o.plan.uncertainty == "closed_loop"
+        np.testing.assert_array_equal(o.plan.feedback_gain, model.gain)
+        np.testing.assert_array_equal(o.plan.radii_m, model.radii_m)
+    for r in REQS:
+        res = results[r.uav_id]
+        assert res.status == "flown" and res.plan.uncertainty == "closed_loop"
+        assert 0 < res.max_deviation_ratio < 1.5 and res.saturated_steps == 0
+        tel = spy.of(P.Telemetry, r.uav_id)
+        assert all(t.force_n is not None and t.saturated is False for t in tel[:-1])
+        assert tel[-1].force_n is None  # no force after the last step
+        # the applied force is the nominal one plus the feedback -K e of that step's deviation
+        k = 5
+        e = np.array(tel[k].state) - np.array(tel[k].planned)
+        want = res.plan.controls_n[k] - model.gain @ e
+        np.testing.assert_allclose(tel[k].force_n, want, atol=1e-9)
+    spy.close()
+
+
+def test_open_loop_flight_is_unchanged_by_the_closed_loop_code() -> None:
+    """The open-loop flight draws the same noise in the same order as Eq. 1 written out."""
+    from atm4d.common.planning.motion import system_matrices
+
+    p = plan_distributed(REQS[0], [], PARAMS).plans[0]
+    rng = noise_rng(3, "a")
+    phi, gamma, g = system_matrices(p.vehicle, 1.0)
+    std = np.sqrt(p.vehicle.noise_variances_m2_s4)
+    x = np.array(p.start_state)
+    ref = [x]
+    for u in p.controls_n:
+        x = phi @ x + gamma @ u + g @ (rng.normal(0.0, 1.0, 3) * std)
+        ref.append(x)
+    np.testing.assert_array_equal(simulate_flight(p, 1.0, noise_rng(3, "a")), np.array(ref))

@@ -68,6 +68,9 @@ class AgentResult:
     version: int = 0
     telemetry_steps: int = 0
     max_deviation_m: float = 0.0
+    # largest ||x_t - mu_t|| / r_t over the flown steps t >= 1, and the steps whose feedback was cut
+    max_deviation_ratio: float = 0.0
+    saturated_steps: int = 0
     wall_time_s: float = 0.0
     decided_s: float = math.nan  # from the start to the NM's decision (the commit holding its plan, or a final reject)
     counters: dict[str, Any] = field(default_factory=dict)
@@ -83,6 +86,8 @@ class AgentResult:
                 "solve_time_s": self.solve_time_s, "plan_wall_s": self.plan_wall_s, "solves": self.solves, "turn": self.turn,
                 "version": self.version, "arrival_step": None if self.plan is None else self.plan.arrival_step,
                 "telemetry_steps": self.telemetry_steps, "max_deviation_m": self.max_deviation_m,
+                "max_deviation_ratio": self.max_deviation_ratio, "saturated_steps": self.saturated_steps,
+                "uncertainty": None if self.plan is None else self.plan.uncertainty,
                 "wall_time_s": self.wall_time_s, "decided_s": self.decided_s, "messages": self.counters}
 
 
@@ -92,18 +97,17 @@ def noise_rng(seed: int, uav_id: str) -> np.random.Generator:
 
 
 def simulate_flight(plan: UavPlan, dt_s: float, rng: np.random.Generator) -> np.ndarray:
-    """Noisy states (T+1, 6) under the plan's open-loop controls (row 0 = start)."""
-    from atm4d.common.planning.motion import system_matrices
+    """Noisy states (T+1, 6) under the policy the plan states (row 0 = start): open loop its
+    controls, closed loop its controls plus the saturated feedback (:func:`fly`)."""
+    return fly(plan, dt_s, rng).states
 
-    phi, gamma, g = system_matrices(plan.vehicle, dt_s)
-    std = np.sqrt(np.asarray(plan.vehicle.noise_variances_m2_s4, dtype=float))
-    x = np.array(plan.start_state, dtype=float)
-    out = [x.copy()]
-    for u in plan.controls_n:
-        alpha = rng.normal(0.0, 1.0, 3) * std
-        x = phi @ x + gamma @ u + g @ alpha
-        out.append(x.copy())
-    return np.array(out)
+
+def fly(plan: UavPlan, dt_s: float, rng: np.random.Generator, rate_bound: bool = False):
+    """The flight (states, applied forces, saturated steps) of
+    :func:`atm4d.common.planning.tracking.fly_plan`."""
+    from atm4d.common.planning.tracking import fly_plan
+
+    return fly_plan(plan, dt_s, rng, rate_bound)
 
 
 def msg_channel(msg: P.Message) -> str:
@@ -164,6 +168,9 @@ class AgentCore:
         self._plan_wall = 0.0
         self._solves = 0
         self._max_dev = 0.0
+        self._max_ratio = 0.0
+        self._sat_steps = 0
+        self._forces = self._saturated = None
         self._result: AgentResult | None = None
         self._t0 = clock()
         self._decided_at = math.nan
@@ -282,6 +289,7 @@ class AgentCore:
             uav_id=self.uav_id, status=status, reason=reason, plan=self._plan, solve_time_s=self._solve_time,
             plan_wall_s=self._plan_wall, solves=self._solves, turn=self._turn, version=self._version,
             telemetry_steps=self._step if self._flight is not None else 0, max_deviation_m=self._max_dev,
+            max_deviation_ratio=self._max_ratio, saturated_steps=self._sat_steps,
             wall_time_s=self.clock() - self._t0, counters=self.counters.as_dict(),
             decided_s=self._decided_at - self._t0 if status != "rejected" else self.clock() - self._t0)
         level = logging.INFO if status in ("flown", "admitted") else logging.WARNING
@@ -450,9 +458,20 @@ class AgentCore:
         if not self.fly:
             self._finish("admitted")
             return
+        rate_bound = False
         if self._params is not None:
+            from atm4d.common.planning.tracking import with_policy
+
             self._dt = float(self._params.planning.dt_s)
-        self._flight = simulate_flight(mine, self._dt, noise_rng(self.seed, self.uav_id))
+            # the wire's committed plan carries no gain: the policy follows from the NM's params
+            try:
+                mine = self._plan = with_policy(mine, self._params)
+            except ConfigError as exc:
+                self._finish("error", f"cannot derive the tracking policy: {exc}")
+                return
+            rate_bound = self._params.tracking.rate_limit == "applied"
+        flight = fly(mine, self._dt, noise_rng(self.seed, self.uav_id), rate_bound)
+        self._flight, self._forces, self._saturated = flight.states, flight.forces_n, flight.saturated
         self._step = 0
         self._next_step_at = self.clock()
         self._set_state("flying")
@@ -477,10 +496,17 @@ class AgentCore:
         k = self._step
         x = self._flight[k]
         mean = self._plan.mean_states[k]
-        self._max_dev = max(self._max_dev, float(np.linalg.norm(x[:3] - mean[:3])))
+        dev = float(np.linalg.norm(x[:3] - mean[:3]))
+        self._max_dev = max(self._max_dev, dev)
+        if k >= 1 and self._plan.radii_m[k] > 0:
+            self._max_ratio = max(self._max_ratio, dev / float(self._plan.radii_m[k]))
         last = k == len(self._flight) - 1
         self._seq += 1
-        tel = P.Telemetry(self.uav_id, self._seq, k, k * self._dt, tuple(x), tuple(mean), last)
+        extra = {}
+        if self._plan.uncertainty == "closed_loop" and k < len(self._forces):
+            self._sat_steps += int(self._saturated[k])
+            extra = {"force_n": tuple(self._forces[k]), "saturated": bool(self._saturated[k])}
+        tel = P.Telemetry(self.uav_id, self._seq, k, k * self._dt, tuple(x), tuple(mean), last, **extra)
         self._publish(P.key("telemetry", self.uav_id), P.encode(tel), "telemetry")
         self._record_telemetry(k, x)
         self._step = k + 1

@@ -1,6 +1,6 @@
 """Closed-loop tracking: the feedback gain, the deviation covariance, its radii and the margins.
 
-Under ``Safety.uncertainty = "closed_loop"`` a UAV flies ``u_t = u_bar_t + sat(K e_t)`` with the
+Under ``Safety.uncertainty = "closed_loop"`` a UAV flies ``u_t = u_bar_t + sat(-K e_t)`` with the
 deviation ``e_t = x_t - x_bar_t`` from its nominal (planned, noise-free) state. Without
 saturation ``e_{t+1} = (Phi - Gamma K) e_t + G alpha_t`` with ``e_0 = 0``, so its covariance is
 the Lyapunov recursion ``Xi_{t+1} = A_cl Xi_t A_cl^T + G Sigma_alpha G^T`` from ``Xi_0 = 0``, which
@@ -22,6 +22,7 @@ its own code. docs/closed-loop.md has the derivation and what saturation does to
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -29,6 +30,7 @@ import numpy as np
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params, Vehicle
+from atm4d.common.types import UavPlan
 from atm4d.common.planning.motion import k_epsilon, safety_radii, system_matrices
 
 RICCATI_TOL = 1e-13
@@ -90,7 +92,7 @@ def _lqr_cached(vehicle: Vehicle, dt_s: float, qp: float, qv: float, r: float) -
 
 
 def closed_loop_covariances(vehicle: Vehicle, dt_s: float, horizon_steps: int, gain: np.ndarray) -> np.ndarray:
-    """Xi_t of the deviation e_t under u = u_bar + K e, t = 0..T, shape (T+1, 6, 6); Xi_0 = 0."""
+    """Xi_t of the deviation e_t under u = u_bar - K e, t = 0..T, shape (T+1, 6, 6); Xi_0 = 0."""
     a, b, g = system_matrices(vehicle, dt_s)
     a_cl = a - b @ np.asarray(gain, dtype=float)
     qw = g @ np.diag(vehicle.noise_variances_m2_s4) @ g.T
@@ -183,9 +185,20 @@ def plan_radii(vehicle: Vehicle, params: Params) -> np.ndarray:
     return np.array(tracking_model(vehicle, params).radii_m)
 
 
+def with_policy(plan: UavPlan, params: Params) -> UavPlan:
+    """``plan`` stating the uncertainty model, gain and margins that ``params`` give its vehicle.
+
+    For plans that travel without them (the wire's committed plans, a submission): the NM and
+    the agents derive the policy from their own params, never from what another process says.
+    """
+    track = tracking_model(plan.vehicle, params)
+    return dataclasses.replace(plan, uncertainty=track.uncertainty, feedback_gain=track.gain,
+                               control_margin_n=track.control_margin_n, rate_margin_n=track.rate_margin_n)
+
+
 def applied_force(nominal_n: np.ndarray, feedback_n: np.ndarray, previous_n: np.ndarray | None,
                   vehicle: Vehicle, rate_bound: bool) -> tuple[np.ndarray, np.ndarray]:
-    """The force a UAV applies, ``u_bar + K e`` saturated to the limits, over a batch.
+    """The force a UAV applies, ``nominal_n + feedback_n`` (feedback ``-K e``) saturated, over a batch.
 
     First (with ``rate_bound``, i.e. ``rate_limit = "applied"`` and a previous applied force)
     the step from ``previous_n`` is clipped to the ball of radius Delta-u, then the force to the
@@ -202,7 +215,7 @@ def applied_force(nominal_n: np.ndarray, feedback_n: np.ndarray, previous_n: np.
     -------
     force : (..., 3) ndarray
     saturated : (...,) bool ndarray
-        Where the force differs from ``u_bar + K e`` (the feedback was cut).
+        Where the force differs from ``u_bar - K e`` (the feedback was cut).
     """
     want = np.asarray(nominal_n, dtype=float) + np.asarray(feedback_n, dtype=float)
     force = want
@@ -218,3 +231,42 @@ def applied_force(nominal_n: np.ndarray, feedback_n: np.ndarray, previous_n: np.
     force = np.where(over, force * (vehicle.u_max_n / np.maximum(norm, 1e-300)), force)
     cut |= over[..., 0]
     return force, cut
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One simulated flight of a plan: the states, the forces applied, where the feedback was cut."""
+
+    states: np.ndarray  # (T+1, 6), row 0 = start
+    forces_n: np.ndarray  # (T, 3) applied forces
+    saturated: np.ndarray  # (T,) bool: the feedback did not fit into the limits at that step
+
+
+def fly_plan(plan: UavPlan, dt_s: float, rng: np.random.Generator, rate_bound: bool = False) -> Flight:
+    """Fly ``plan`` once under the acceleration noise, with the policy the plan states.
+
+    Open loop applies ``u_bar_t``; closed loop ``u_bar_t + sat(-K (x_t - x_bar_t))`` through
+    :func:`applied_force` (``rate_bound``: Delta-u binds the applied force, from step 1 on).
+    The noise is drawn as one ``rng.normal(0, 1, 3)`` per step in both cases, so an open-loop
+    flight is the same draw for draw as before closed loop existed.
+    """
+    phi, gamma, g = system_matrices(plan.vehicle, dt_s)
+    std = np.sqrt(np.asarray(plan.vehicle.noise_variances_m2_s4, dtype=float))
+    closed = plan.uncertainty == "closed_loop"
+    x = np.array(plan.start_state, dtype=float)
+    states, forces, cut = [x.copy()], [], []
+    prev = None
+    for t, u_bar in enumerate(plan.controls_n):
+        alpha = rng.normal(0.0, 1.0, 3) * std
+        u, sat = u_bar, False
+        if closed:
+            feedback = -plan.feedback_gain @ (x - plan.mean_states[t])
+            u, s = applied_force(u_bar, feedback, prev, plan.vehicle, rate_bound)
+            sat = bool(s)
+        x = phi @ x + gamma @ u + g @ alpha
+        prev = u
+        states.append(x.copy())
+        forces.append(np.array(u, dtype=float))
+        cut.append(sat)
+    n = len(forces)
+    return Flight(np.array(states), np.array(forces).reshape(n, 3), np.array(cut, dtype=bool))

@@ -527,14 +527,19 @@ def encode_telemetry(m: Telemetry) -> bytes:
     d = _head("telemetry", m.seq)
     d.update(uav_id=m.uav_id, step=int(m.step), time_s=float(m.time_s), state=[float(x) for x in m.state],
              planned=[float(x) for x in m.planned], done=bool(m.done))
+    if m.force_n is not None:  # closed-loop flights only: open-loop telemetry is unchanged
+        d.update(force=[float(x) for x in m.force_n], saturated=bool(m.saturated))
     return _packb(d)
 
 
 def _decode_telemetry(o: dict[str, Any]) -> Telemetry:
-    _fields(o, "telemetry", {"seq", "uav_id", "step", "time_s", "state", "planned", "done"})
+    _fields(o, "telemetry", {"seq", "uav_id", "step", "time_s", "state", "planned", "done"}, {"force", "saturated"})
+    if ("force" in o) != ("saturated" in o):
+        raise ProtocolError("telemetry: force and saturated come together", code="missing_field")
+    closed = {"force_n": _vec(o, "force", 3), "saturated": _bool(o, "saturated")} if "force" in o else {}
     return Telemetry(uav_id=_id(o), seq=_int(o, "seq"), step=_int(o, "step", 0, MAX_STEPS),
                      time_s=_float(o, "time_s", 0.0), state=_vec(o, "state", 6), planned=_vec(o, "planned", 6),
-                     done=_bool(o, "done"))
+                     done=_bool(o, "done"), **closed)
 
 
 def decode_telemetry(payload: bytes) -> Telemetry:

@@ -235,6 +235,10 @@ class Telemetry:
     state: tuple[float, ...]  # actual p, v
     planned: tuple[float, ...]  # mean state of the plan at this step
     done: bool = False
+    # closed-loop flights only (optional, additive): the force applied at this step (N) and
+    # whether the feedback was cut by the limits; the deviation is state - planned
+    force_n: tuple[float, ...] | None = None
+    saturated: bool | None = None
 
 
 @dataclass(frozen=True)
