@@ -82,6 +82,7 @@ def _args_montecarlo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, default=100_000, help="number of noisy simulations")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out-png", default=None, metavar="FILE.png", help="histogram of the min pair distance")
+    p.add_argument("--per-step", action="store_true", help="one line per pair and step (rate, bound, verdict)")
 
 
 def _args_scenarios(p: argparse.ArgumentParser) -> None:
@@ -137,7 +138,7 @@ def _args_faults(p: argparse.ArgumentParser) -> None:
 ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "plan": ("plan a scenario and write a plan file", _args_plan),
     "validate": ("check a plan file with the independent validator", _args_validate),
-    "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's controls", _args_montecarlo),
+    "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's policies (open or closed loop)", _args_montecarlo),
     "scenarios": ("list the packaged scenarios", _args_scenarios),
     "nm": ("run the Network Manager process (Zenoh router on loopback by default)", _args_nm),
     "agent": ("run one UAV agent process (Zenoh client of the NM)", _args_agent),
@@ -270,7 +271,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
-    """``atm4d montecarlo``: noisy simulation of the admitted plans under their open-loop controls."""
+    """``atm4d montecarlo``: noisy simulation of the admitted plans under the policy each states
+    (open loop, or closed loop with saturation), with Clopper-Pearson bounds and verdicts."""
     if args.runs < 1:
         raise ConfigError(f"--runs must be >= 1, got {args.runs}")
     run = _read_plans(args.plans)
@@ -283,7 +285,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         _progress(done, total, "Monte Carlo runs")
 
     result = monte_carlo(plans, run.params, runs=args.runs, seed=args.seed, progress=mc_progress)
-    print(result.summary())
+    print(result.summary(per_step=getattr(args, "per_step", False)))
     if args.out_png:
         if len(result.pair_ids) == 0:
             print(f"no pairs of UAVs: {args.out_png} not written")

@@ -157,3 +157,79 @@ def test_bad_arguments():
     short = make_plan("S", (0.0,) * 6, np.zeros((T - 2, 3)), params.replace(planning={"horizon_steps": T - 2}))
     with pytest.raises(ConfigError):
         monte_carlo([a, short], params, runs=10)
+
+
+# --------------------------------------------------------------------------- closed loop, bounds
+
+
+def closed(plan: UavPlan, params: Params) -> UavPlan:
+    from atm4d.common.planning.tracking import with_policy
+
+    p = with_policy(plan, params)
+    from atm4d.common.planning.tracking import plan_radii
+
+    return dataclasses.replace(p, radii_m=plan_radii(p.vehicle, params))
+
+
+def test_closed_loop_spheres_hold_one_minus_eps():
+    """With u_bar - K e the deviation is Gaussian with the closed-loop covariance, so the 1-eps
+    sphere (exact for isotropic noise) is left in a fraction eps of the samples (eps = 1e-2)."""
+    params = make_params(safety={"confidence": 0.99, "uncertainty": "closed_loop"})
+    a, b = closed(straight(-20.0, params), params), closed(straight(20.0, params), params)
+    assert check_plans([a, b], params) == []
+    res = monte_carlo([a, b], params, runs=RUNS, seed=4)
+    assert res.uncertainty == ("closed_loop", "closed_loop")
+    assert res.outside_fraction_uav == pytest.approx(0.01, rel=0.1)
+    assert res.outside_per_step[:, 0].sum() == 0 and res.outside_per_step[:, 1:].min() > 0
+    assert res.saturated_fraction == 0.0  # |u_bar| <= 3 N, m_u ~ 2 N at 99 %: never near 10 N
+    # the open-loop spheres of the same plan would be left far less often: they are larger
+    assert a.radii_m[-1] < motion.safety_radii(a.vehicle, params.planning, params.safety)[-1]
+    assert "closed loop" in res.summary()
+
+
+def test_saturation_is_counted():
+    """A plan flown at the force limit leaves the feedback no room: it is cut, and counted."""
+    params = make_params(safety={"uncertainty": "closed_loop"}, vehicle={"u_max_n": 3.5})
+    p = closed(straight(0.0, params), params)  # |u_bar| up to 3 N, u_max 3.5 N: 0.5 N for the feedback
+    assert p.control_margin_n > 0.5  # (the planner would refuse these controls: m_u ~ 3 N)
+    res = monte_carlo([p], params, runs=2000, seed=1)
+    assert 0.0 < res.saturated_fraction < 1.0
+    assert res.saturated_per_step[0, 2:4].min() > 0  # the 3 N steps
+    assert "saturated feedback" in res.summary()
+
+
+def test_clopper_pearson_bounds_and_verdicts():
+    from atm4d.common.planning import binomial
+
+    n = 10**6
+    assert binomial.upper_bound(0, n) == pytest.approx(1 - 0.05 ** (1 / n), rel=1e-12)
+    assert binomial.lower_bound(0, n) == 0.0
+    for k, nn in [(1, n), (20, n), (50, 100), (3, 7)]:
+        u, lo = binomial.upper_bound(k, nn), binomial.lower_bound(k, nn)
+        assert lo < k / nn < u
+        # P(X <= k; u) = 0.05 and P(X >= k; lo) = 0.05, from the binomial sum directly
+        pmf = lambda p, i: np.exp(  # noqa: E731
+            np.sum(np.log(np.arange(nn - i + 1, nn + 1))) - np.sum(np.log(np.arange(1, i + 1)))
+            + i * np.log(p) + (nn - i) * np.log1p(-p))
+        assert sum(pmf(u, i) for i in range(k + 1)) == pytest.approx(0.05, rel=1e-6)
+        assert 1 - sum(pmf(lo, i) for i in range(k)) == pytest.approx(0.05, rel=1e-6)
+    stats = pytest.importorskip("scipy.stats")
+    assert binomial.upper_bound(20, n) == pytest.approx(stats.beta.ppf(0.95, 21, n - 20), rel=1e-8)
+    assert binomial.verdict(0, n, 2e-5) == "consistent"
+    assert binomial.verdict(0, 1000, 2e-5) == "undecided"
+    assert binomial.verdict(100, n, 2e-5) == "above"
+    assert binomial.runs_needed(2e-5) == 149_786
+
+
+def test_a_verdict_never_says_consistent_beside_a_rate_above_the_bound():
+    params = make_params()
+    a, b = straight(0.0, params), straight(1.0, params)  # 1 m apart: certain collisions
+    res = monte_carlo([a, b], params, runs=2000, seed=2)
+    text = res.summary(per_step=True)
+    assert "ABOVE the bound" in text
+    for line in text.splitlines():
+        if "step 0:" in line.strip()[:8]:
+            assert "ABOVE" in line and "consistent" not in line
+    assert "<= eps" not in text and "<= 2 eps" not in text
+    far = monte_carlo([straight(-20.0, params), straight(20.0, params)], params, runs=200, seed=2)
+    assert "too few runs to tell" in far.summary() and "consistent with the bound" not in far.summary().split("\n")[3]

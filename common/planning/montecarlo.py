@@ -1,7 +1,10 @@
-"""Vectorised Monte Carlo of the noisy UAV dynamics under the plans' open-loop controls.
+"""Vectorised Monte Carlo of the noisy UAV dynamics under the policy each plan states.
 
-Every run applies each plan's controls ``u_0..u_{T-1}`` to
-``x_{t+1} = Phi x_t + Gamma u_t + G alpha_t``, ``alpha_t ~ N(0, diag(noise_variances_m2_s4))``
+Every run applies each plan's force to
+``x_{t+1} = Phi x_t + Gamma u_t + G alpha_t``: open loop its controls ``u_0..u_{T-1}``, closed
+loop (``plan.uncertainty == "closed_loop"``) ``u_bar_t - K (x_t - x_bar_t)`` saturated to u_max
+(and to Delta-u per step under ``tracking.rate_limit = "applied"``) by
+:func:`atm4d.common.planning.tracking.applied_force`, every saturated UAV-step counted; ``alpha_t ~ N(0, diag(noise_variances_m2_s4))``
 (Eq. 1-2, per UAV with its own vehicle), starting from the exactly known start state. Runs are
 simulated ``chunk`` at a time (working memory ~ ``chunk * (16 n_uav + 2 n_pairs)`` float64, plus
 the ``runs x n_pairs`` float32 result), with one ``numpy.random.default_rng(seed)`` stream; within
@@ -12,8 +15,10 @@ Per pair of UAVs and run it records the minimum distance over the steps in scope
 t <= min(arrival_i, arrival_j) for ``Safety.scope == "until_arrival"``, with the arrival steps of
 :func:`atm4d.common.validator.scope_arrival_step`), counts collisions (distance < d_min), and measures
 how often a UAV leaves its 1-eps sphere of radius r_t (Eq. 6, computed by the validator's
-independent :func:`atm4d.common.validator.safety_radii_m`) around its noise-free mean -- to compare with
-eps per UAV, and with the bound 2 eps of Eq. 5 per pair and step.
+independent :func:`atm4d.common.validator.safety_radii_m`, or its closed-loop radii from the
+plan's gain) around its noise-free mean -- to compare with eps per UAV, and with the bound
+2 eps of Eq. 5 per pair and step. :meth:`MonteCarloResult.summary` states each comparison with
+a one-sided 95 % Clopper-Pearson bound and a verdict (:mod:`atm4d.common.planning.binomial`).
 """
 
 from __future__ import annotations
@@ -25,10 +30,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from atm4d.common.errors import ConfigError
+from atm4d.common.planning import binomial
 from atm4d.common.planning.motion import propagate_means, system_matrices
+from atm4d.common.planning.tracking import applied_force
 from atm4d.common.params import Params
 from atm4d.common.types import UavPlan
-from atm4d.common.validator import d_min_m, pair_last_step, safety_radii_m
+from atm4d.common.validator import closed_loop_model, d_min_m, pair_last_step, safety_radii_m
 
 
 @dataclass(frozen=True)
@@ -69,6 +76,14 @@ class MonteCarloResult:
         2 eps, the bound of Eq. 5 on the collision probability of a pair at one step.
     overall_min_distance_m : float
         Minimum distance between any pair in any run and step in scope (inf without pairs).
+    uncertainty : tuple of str
+        Each UAV's policy (``"open_loop"`` / ``"closed_loop"``), in input order.
+    rate_limit : str
+        ``params.tracking.rate_limit`` the closed-loop UAVs were flown with.
+    outside_per_step : (n_uav, T+1) ndarray of int
+        Runs in which the UAV is outside its 1-eps sphere at that step (0 at t = 0).
+    saturated_per_step : (n_uav, T) ndarray of int
+        Runs in which the UAV's feedback was cut by the limits at that step (0 for open loop).
     """
 
     runs: int
@@ -88,6 +103,10 @@ class MonteCarloResult:
     epsilon: float
     bound_per_pair_step: float
     overall_min_distance_m: float
+    uncertainty: tuple[str, ...] = ()
+    rate_limit: str = "planned"
+    outside_per_step: np.ndarray | None = None
+    saturated_per_step: np.ndarray | None = None
 
     @property
     def total_collisions(self) -> int:
@@ -100,24 +119,101 @@ class MonteCarloResult:
             return 0.0
         return float(self.collisions_per_step.max()) / self.runs
 
-    def summary(self) -> str:
-        """A short multi-line human-readable report."""
+    @property
+    def saturated_fraction(self) -> float:
+        """Fraction of closed-loop (run, UAV, step) samples whose feedback was cut (0 without any)."""
+        if self.saturated_per_step is None:
+            return 0.0
+        closed = np.array([u == "closed_loop" for u in self.uncertainty], dtype=bool)
+        n = int(closed.sum()) * self.runs * self.saturated_per_step.shape[1]
+        return float(self.saturated_per_step[closed].sum()) / n if n else 0.0
+
+    def pair_step_verdicts(self) -> np.ndarray:
+        """Verdict (:data:`binomial.VERDICTS`) of each pair and step in scope against 2 eps; '' outside it."""
+        out = np.full(self.collisions_per_step.shape, "", dtype=object)
+        for k in range(self.collisions_per_step.shape[0]):
+            for t in range(int(self.last_step[k]) + 1):
+                out[k, t] = binomial.verdict(int(self.collisions_per_step[k, t]), self.runs, self.bound_per_pair_step)
+        return out
+
+    def summary(self, per_step: bool = False) -> str:
+        """A human-readable report; ``per_step`` adds one line per pair and step."""
+        eps, bound, n = self.epsilon, self.bound_per_pair_step, self.runs
+        closed = sum(u == "closed_loop" for u in self.uncertainty)
+        policy = "open loop (planned forces)" if not closed else (
+            f"closed loop (u_bar - K e, saturated; Delta-u binds the {self.rate_limit} force) for {closed} of "
+            f"{len(self.uav_ids)} UAVs")
         lines = [
-            f"Monte Carlo: {self.runs} runs, seed {self.seed}, chunk {self.chunk}, scope {self.scope}, "
-            f"{len(self.uav_ids)} UAVs, {len(self.pair_ids)} pairs",
-            f"eps = {self.epsilon:.3g}; outside 1-eps sphere: {self.outside_fraction_uav:.3g} of UAV samples "
-            f"(<= eps), {self.outside_fraction_pair:.3g} of pair samples (<= 2 eps = {self.bound_per_pair_step:.3g})",
-            f"collisions: {self.total_collisions}; max per pair and step rate {self.max_step_collision_rate:.3g} "
-            f"(bound 2 eps = {self.bound_per_pair_step:.3g}); overall min distance {self.overall_min_distance_m:.4g} m",
+            f"Monte Carlo: {n} runs, seed {self.seed}, chunk {self.chunk}, scope {self.scope}, "
+            f"{len(self.uav_ids)} UAVs, {len(self.pair_ids)} pairs; policy: {policy}",
+            f"bounds: one-sided 95 % Clopper-Pearson; a verdict is 'consistent with the bound' when the upper "
+            f"bound is <= the bound, 'ABOVE the bound' when the lower bound is > it, else 'too few runs to tell' "
+            f"(zero events need >= {binomial.runs_needed(bound)} runs against 2 eps = {bound:.3g})",
+            f"collisions (distance < d_min): {self.total_collisions} in {n} runs; overall min distance "
+            f"{self.overall_min_distance_m:.4g} m",
         ]
+        verdicts = self.pair_step_verdicts()
         for k, (a, b) in enumerate(self.pair_ids):
             col = self.min_distance_m[:, k]
+            counts = self.collisions_per_step[k, : int(self.last_step[k]) + 1]
+            t = int(np.argmax(counts))  # step 0 when no step has a collision
+            c = int(counts[t])
+            v = list(verdicts[k, : int(self.last_step[k]) + 1])
             lines.append(
                 f"  {a} - {b}: d_min {self.d_min_m[k]:.4g} m, mean-path min {self.mean_min_distance_m[k]:.4g} m, "
                 f"simulated min {float(col.min()):.4g} m (p1 {float(np.percentile(col, 1)):.4g} m), "
-                f"collisions {int(self.collisions[k])}"
-            )
+                f"collisions {int(self.collisions[k])}; worst step {t}: rate {c / n:.3g}, 95 % upper bound "
+                f"{binomial.upper_bound(c, n):.3g} vs 2 eps = {bound:.3g}: {binomial.VERDICT_TEXT[_worst(v)]} "
+                f"(steps: {v.count('consistent')} consistent, {v.count('above')} above, "
+                f"{v.count('undecided')} too few runs)")
+            if per_step:
+                for s_, cs in enumerate(counts.tolist()):
+                    lines.append(f"    step {s_}: {cs}/{n} = {cs / n:.3g}, 95 % upper bound "
+                                 f"{binomial.upper_bound(cs, n):.3g}: {binomial.VERDICT_TEXT[verdicts[k, s_]]}")
+        flat = [x for row in verdicts for x in row if x]
+        if flat:
+            m = len(flat)
+            fw = [binomial.verdict(int(self.collisions_per_step[k, t]), n, bound, 1.0 - 0.05 / m)
+                  for k in range(len(self.pair_ids)) for t in range(int(self.last_step[k]) + 1)]
+            lines.append(f"every pair and step against 2 eps: each at 95 %: {flat.count('consistent')} consistent, "
+                         f"{flat.count('above')} above, {flat.count('undecided')} too few runs, of {m}; all {m} "
+                         f"together (Bonferroni, 95 % family-wise): {binomial.VERDICT_TEXT[_worst(fw)]}")
+        lines += self._sphere_lines(eps)
+        if closed:
+            sat = int(self.saturated_per_step.sum()) if self.saturated_per_step is not None else 0
+            lines.append(f"saturated feedback: {sat} of {closed * n * self.saturated_per_step.shape[1]} closed-loop "
+                         f"UAV steps = {self.saturated_fraction:.3g}")
         return "\n".join(lines)
+
+    def _sphere_lines(self, eps: float) -> list[str]:
+        if self.outside_per_step is None:
+            return [f"outside the 1-eps sphere: {self.outside_fraction_uav:.3g} of UAV samples (eps = {eps:.3g})"]
+        steps = self.outside_per_step.shape[1] - 1
+        total, samples = int(self.outside_per_step.sum()), len(self.uav_ids) * self.runs * steps
+        if samples == 0:
+            return []
+        up = binomial.upper_bound(total, samples)
+        out = [f"outside the 1-eps sphere: {total} of {samples} UAV samples = {total / samples:.3g}, 95 % upper bound "
+               f"{up:.3g} vs eps = {eps:.3g}: {binomial.VERDICT_TEXT[binomial.verdict(total, samples, eps)]} "
+               f"(a UAV's steps in one run are correlated: the pooled bound is approximate); "
+               f"{self.outside_fraction_pair:.3g} of pair samples (2 eps = {self.bound_per_pair_step:.3g})"]
+        worst = np.unravel_index(int(np.argmax(self.outside_per_step)), self.outside_per_step.shape)
+        c = int(self.outside_per_step[worst])
+        m = len(self.uav_ids) * steps  # the worst of m cells: judged at 95 % family-wise (Bonferroni)
+        conf = 1.0 - 0.05 / m
+        out.append(f"  worst of the {m} UAV steps: {self.uav_ids[worst[0]]} at step {int(worst[1])}: {c}/{self.runs} = "
+                   f"{c / self.runs:.3g}; Bonferroni 95 % family-wise upper bound "
+                   f"{binomial.upper_bound(c, self.runs, conf):.3g} vs eps: "
+                   f"{binomial.VERDICT_TEXT[binomial.verdict(c, self.runs, eps, conf)]}")
+        return out
+
+
+def _worst(verdicts: Sequence[str]) -> str:
+    """'above' if any is above, else 'undecided' if any is undecided, else 'consistent'."""
+    for v in ("above", "undecided"):
+        if v in verdicts:
+            return v
+    return "consistent"
 
 
 def monte_carlo(
@@ -128,7 +224,7 @@ def monte_carlo(
     chunk: int = 10_000,
     progress: Callable[[int, int], None] | None = None,
 ) -> MonteCarloResult:
-    """Simulate the plans' open-loop controls under the acceleration noise.
+    """Simulate the plans' policies (open or closed loop, with saturation) under the acceleration noise.
 
     Parameters
     ----------
@@ -168,12 +264,20 @@ def monte_carlo(
     std = np.empty((n_uav, 3))
     means = np.empty((n_steps + 1, n_uav, 6))
     radii = np.empty((n_steps + 1, n_uav))
+    gammas = np.empty((n_uav, 6, 3))
+    closed = [p.uncertainty == "closed_loop" for p in plans]
     for k, p in enumerate(plans):
-        phi[k], gamma, g_mat[k] = system_matrices(p.vehicle, dt)
-        ctrl[:, k, :] = p.controls_n @ gamma.T
+        phi[k], gammas[k], g_mat[k] = system_matrices(p.vehicle, dt)
+        ctrl[:, k, :] = p.controls_n @ gammas[k].T
         std[k] = np.sqrt(np.asarray(p.vehicle.noise_variances_m2_s4, dtype=float))
         means[:, k, :] = propagate_means(np.asarray(p.start_state), p.controls_n, p.vehicle, dt)
-        radii[:, k] = safety_radii_m(p.vehicle, params, n_steps)
+        if closed[k]:  # the radii of the plan's own gain, by the validator's independent code
+            radii[:, k] = closed_loop_model(p.vehicle, params, n_steps, gain=p.feedback_gain).radii_m
+        else:
+            radii[:, k] = safety_radii_m(p.vehicle, params, n_steps)
+    rate_bound = params.tracking.rate_limit == "applied"
+    outside_step = np.zeros((n_uav, n_steps + 1), dtype=np.int64)
+    sat_step = np.zeros((n_uav, n_steps), dtype=np.int64)
     x0 = np.array([p.start_state for p in plans], dtype=float)  # (n_uav, 6)
 
     pairs = [(i, j) for i in range(n_uav) for j in range(i + 1, n_uav)]
@@ -209,13 +313,16 @@ def monte_carlo(
     while done < runs:
         c = min(chunk, runs - done)
         x = np.broadcast_to(x0[:, None, :], (n_uav, c, 6)).copy()
+        prev: list = [None] * n_uav  # applied force of the previous step, closed-loop UAVs
         run_min2 = np.full((n_pairs, c), np.inf)
         for t in range(n_steps + 1):
             pos = np.ascontiguousarray(x[:, :, :3].transpose(2, 0, 1))  # (3, n_uav, c): long rows
             if t >= 1:
                 dev = pos - mean_pos[t].T[:, :, None]
                 outside = (dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2) > radii2[t][:, None]  # (n_uav, c)
-                out_uav += int(np.count_nonzero(outside))
+                per_uav = np.count_nonzero(outside, axis=1)
+                outside_step[:, t] += per_uav
+                out_uav += int(per_uav.sum())
             for i in range(n_uav - 1):
                 cols = np.arange(first[i], first[i + 1])
                 js = np.arange(i + 1, n_uav)
@@ -244,7 +351,18 @@ def monte_carlo(
                     pair_samples += c * cols.size
             if t < n_steps:
                 alpha = rng.standard_normal((n_uav, c, 3)) * std[:, None, :]
-                x = np.matmul(x, phi_t) + ctrl[t][:, None, :] + np.matmul(alpha, g_t)
+                if any(closed):
+                    push = np.broadcast_to(ctrl[t][:, None, :], (n_uav, c, 6)).copy()
+                    for k in (k for k in range(n_uav) if closed[k]):
+                        feedback = -(x[k] - means[t, k]) @ plans[k].feedback_gain.T  # (c, 3)
+                        u, cut = applied_force(plans[k].controls_n[t], feedback, prev[k], plans[k].vehicle,
+                                               rate_bound)
+                        prev[k] = u
+                        sat_step[k, t] += int(np.count_nonzero(cut))
+                        push[k] = u @ gammas[k].T
+                    x = np.matmul(x, phi_t) + push + np.matmul(alpha, g_t)
+                else:  # the open-loop arithmetic exactly as before closed loop existed
+                    x = np.matmul(x, phi_t) + ctrl[t][:, None, :] + np.matmul(alpha, g_t)
         run_min = np.sqrt(run_min2)
         min_dist[done:done + c] = run_min.T
         collisions += np.count_nonzero(run_min2 < dmin2[:, None], axis=1)  # float64, before rounding
@@ -272,4 +390,8 @@ def monte_carlo(
         epsilon=eps,
         bound_per_pair_step=2.0 * eps,
         overall_min_distance_m=float(min_dist.min()) if n_pairs else math.inf,
+        uncertainty=tuple(p.uncertainty for p in plans),
+        rate_limit=params.tracking.rate_limit,
+        outside_per_step=outside_step,
+        saturated_per_step=sat_step,
     )
