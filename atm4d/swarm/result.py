@@ -33,6 +33,10 @@ class AgentInfo:
     chaos: str = ""  # kill_agent / stop_agent if the launcher did that to it
     arrival_step: int | None = None  # as the agent saw its committed plan
     version: int = 0  # the newest committed-set version the agent saw
+    uncertainty: str = ""  # the policy the agent flew (open_loop / closed_loop)
+    max_deviation_m: float = 0.0  # largest flown ||x_t - mu_t||
+    max_deviation_ratio: float = 0.0  # largest ||x_t - mu_t|| / r_t, t >= 1
+    saturated_steps: int = 0  # closed loop: steps whose feedback the limits cut
 
     def take_summary(self, s: dict[str, Any]) -> None:
         """Fill in what the agent's summary line (``ATM4D-AGENT-SUMMARY``) says; {} leaves defaults."""
@@ -47,6 +51,10 @@ class AgentInfo:
         self.faults = s.get("faults", {}) or {}
         self.arrival_step = s.get("arrival_step")
         self.version = int(s.get("version", 0) or 0)
+        self.uncertainty = str(s.get("uncertainty") or "")
+        self.max_deviation_m = float(s.get("max_deviation_m", 0.0) or 0.0)
+        self.max_deviation_ratio = float(s.get("max_deviation_ratio", 0.0) or 0.0)
+        self.saturated_steps = int(s.get("saturated_steps", 0) or 0)
 
 
 @dataclass
@@ -135,6 +143,14 @@ class SwarmResult:
         lines.append(f"messages sent: {mc['total_sent']} ({mc['bytes_sent']} bytes) "
                      + ", ".join(f"{k} {v}" for k, v in sorted(mc["sent"].items()))
                      + (f"; dropped: {mc['dropped']}" if mc["dropped"] else ""))
+        flown = [a for a in self.agents if a.status == "flown"]
+        if flown:
+            worst = max(flown, key=lambda a: a.max_deviation_ratio)
+            kinds = sorted({a.uncertainty or "?" for a in flown})
+            lines.append(f"flown: {len(flown)} agents ({', '.join(kinds)}); largest deviation / safety radius at that "
+                         f"step {worst.max_deviation_ratio:.3f} ({worst.uav_id}); largest deviation "
+                         f"{max(a.max_deviation_m for a in flown):.3f} m; saturated feedback steps "
+                         f"{sum(a.saturated_steps for a in flown)}")
         fs = self.fault_counts()
         if fs:
             lines.append("faults injected: " + ", ".join(f"{k} {v}" for k, v in fs.items()
