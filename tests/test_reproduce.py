@@ -135,9 +135,22 @@ def test_parse_reading():
     assert r == {"vehicle": {"du_max_n": 20.0, "noise_reading": "std"}, "safety": {"scope": "until_arrival"}}
     assert R.parse_reading("sigma_x2", v)["vehicle"]["sigma_alpha_m_s2"] == [0.2, 0.2, 0.2]
     assert R.parse_reading("du_5", v)["vehicle"]["du_max_n"] == 5.0
-    for bad in ("", "teleport", "sigma_x-1", "du_abc"):
+    for bad in ("", "teleport", "sigma_x-1", "du_abc", "rate_both", "track_r0"):
         with pytest.raises(ConfigError):
             R.parse_reading(bad, v)
+
+
+def test_closed_loop_readings_combine_with_the_others():
+    v = Vehicle()
+    r = R.parse_reading("closed_loop+std+rate_applied+track_r3", v)
+    assert r == {"safety": {"uncertainty": "closed_loop"}, "vehicle": {"noise_reading": "std"},
+                 "tracking": {"rate_limit": "applied", "r_force": 3.0}}
+    closed = R.effective_params("paper_6_1", r)
+    assert closed["safety"]["uncertainty"] == "closed_loop" and closed["tracking"]["r_force"] == 3.0
+    # the open-loop key of the paper's set-up is what it was before closed loop existed
+    base = R.effective_params("paper_6_1", {})
+    assert "tracking" not in base and "uncertainty" not in base["safety"]
+    assert R.effective_params("paper_6_1", R.parse_reading("open_loop", v)) == base
 
 
 @pytest.mark.parametrize("argv,fragment", [

@@ -7,7 +7,7 @@ import math
 from typing import Any, Mapping
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.params import UNCERTAINTIES, Vehicle
+from atm4d.common.params import RATE_LIMITS, UNCERTAINTIES, Vehicle
 from atm4d.scenarios.loader import load_scenario
 
 
@@ -21,7 +21,9 @@ def parse_reading(name: str, base_vehicle: Any) -> dict[str, dict[str, Any]]:
     Sigma_alpha scaled by F), ``eta_<F>`` (``Vehicle.air_resistance = F``; ``eta_0.2`` reads the
     paper's "eta = 0.8" as the velocity kept per second, phi = 0.8), ``open_loop`` /
     ``closed_loop`` (``Safety.uncertainty``: the paper's open-loop covariance, or the UAVs track
-    their plans with the feedback of ``[tracking]``, docs/closed-loop.md).
+    their plans with the feedback of ``[tracking]``, docs/closed-loop.md), ``rate_planned`` /
+    ``rate_applied`` (``Tracking.rate_limit``: Delta-u binds the planned or the applied force),
+    ``track_r<F>`` (``Tracking.r_force = F``: a softer LQR gain for F > 1).
     """
     out: dict[str, dict[str, Any]] = {}
     if not isinstance(name, str) or not name.strip():
@@ -34,6 +36,10 @@ def parse_reading(name: str, base_vehicle: Any) -> dict[str, dict[str, Any]]:
             out.setdefault("vehicle", {})["noise_reading"] = tok
         elif tok in UNCERTAINTIES:
             out.setdefault("safety", {})["uncertainty"] = tok
+        elif tok.startswith("rate_") and tok[5:] in RATE_LIMITS:
+            out.setdefault("tracking", {})["rate_limit"] = tok[5:]
+        elif tok.startswith("track_r"):
+            out.setdefault("tracking", {})["r_force"] = _reading_float(tok[7:], tok)
         elif tok in ("horizon", "until_arrival"):
             out.setdefault("safety", {})["scope"] = tok
         elif tok == "du_large":
@@ -51,7 +57,8 @@ def parse_reading(name: str, base_vehicle: Any) -> dict[str, dict[str, Any]]:
         else:
             raise ConfigError(
                 f"unknown reading token {tok!r} in {name!r} (known: baseline, variance, std, horizon, "
-                "until_arrival, du_large, du_<N>, sigma_x<F>, eta_<F>, open_loop, closed_loop)")
+                "until_arrival, du_large, du_<N>, sigma_x<F>, eta_<F>, open_loop, closed_loop, rate_planned, "
+                "rate_applied, track_r<F>)")
     return out
 
 
