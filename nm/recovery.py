@@ -23,15 +23,19 @@ def recover(core: Any, state: Any) -> None:
         core.requests[uid] = QueuedRequest(msg, msg.to_uav_request(), arrival, core.clock())
         core._arrivals = max(core._arrivals, arrival)
     counts: dict[str, int] = {}
+    from atm4d.common.planning.tracking import with_policy
+
     for version, payload in state.commits:
         c = P.decode_commit(payload)
         if version != core.version + 1:
             raise ConfigError(f"journal: commit version {version} after {core.version}")
         core.version = version
-        core.committed.extend(c.plans)
+        # a commit message carries no tracking policy: it follows from the NM's params
+        plans = [with_policy(p, core.params) for p in c.plans]
+        core.committed.extend(plans)
         times = list(c.solve_times_s) or [0.0] * len(c.plans)
         core.commit_times.extend(times)
-        for p, st in zip(c.plans, times):
+        for p, st in zip(plans, times):
             if p.uav_id in counts or p.uav_id not in core.requests:
                 raise ConfigError(f"journal: plan of {p.uav_id} committed twice or without a request")
             counts[p.uav_id] = version
