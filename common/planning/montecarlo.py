@@ -163,13 +163,13 @@ class MonteCarloResult:
                 f"  {a} - {b}: d_min {self.d_min_m[k]:.4g} m, mean-path min {self.mean_min_distance_m[k]:.4g} m, "
                 f"simulated min {float(col.min()):.4g} m (p1 {float(np.percentile(col, 1)):.4g} m), "
                 f"collisions {int(self.collisions[k])}; worst step {t}: rate {c / n:.3g}, 95 % upper bound "
-                f"{binomial.upper_bound(c, n):.3g} vs 2 eps = {bound:.3g}: {binomial.VERDICT_TEXT[_worst(v)]} "
+                f"{binomial.upper_bound(c, n):.4g} vs 2 eps = {bound:.3g}: {binomial.VERDICT_TEXT[_worst(v)]} "
                 f"(steps: {v.count('consistent')} consistent, {v.count('above')} above, "
                 f"{v.count('undecided')} too few runs)")
             if per_step:
                 for s_, cs in enumerate(counts.tolist()):
                     lines.append(f"    step {s_}: {cs}/{n} = {cs / n:.3g}, 95 % upper bound "
-                                 f"{binomial.upper_bound(cs, n):.3g}: {binomial.VERDICT_TEXT[verdicts[k, s_]]}")
+                                 f"{binomial.upper_bound(cs, n):.4g}: {binomial.VERDICT_TEXT[verdicts[k, s_]]}")
         flat = [x for row in verdicts for x in row if x]
         if flat:
             m = len(flat)
@@ -194,7 +194,7 @@ class MonteCarloResult:
             return []
         up = binomial.upper_bound(total, samples)
         out = [f"outside the 1-eps sphere: {total} of {samples} UAV samples = {total / samples:.3g}, 95 % upper bound "
-               f"{up:.3g} vs eps = {eps:.3g}: {binomial.VERDICT_TEXT[binomial.verdict(total, samples, eps)]} "
+               f"{up:.4g} vs eps = {eps:.3g}: {binomial.VERDICT_TEXT[binomial.verdict(total, samples, eps)]} "
                f"(a UAV's steps in one run are correlated: the pooled bound is approximate); "
                f"{self.outside_fraction_pair:.3g} of pair samples (2 eps = {self.bound_per_pair_step:.3g})"]
         worst = np.unravel_index(int(np.argmax(self.outside_per_step)), self.outside_per_step.shape)
@@ -203,7 +203,7 @@ class MonteCarloResult:
         conf = 1.0 - 0.05 / m
         out.append(f"  worst of the {m} UAV steps: {self.uav_ids[worst[0]]} at step {int(worst[1])}: {c}/{self.runs} = "
                    f"{c / self.runs:.3g}; Bonferroni 95 % family-wise upper bound "
-                   f"{binomial.upper_bound(c, self.runs, conf):.3g} vs eps: "
+                   f"{binomial.upper_bound(c, self.runs, conf):.4g} vs eps: "
                    f"{binomial.VERDICT_TEXT[binomial.verdict(c, self.runs, eps, conf)]}")
         return out
 
