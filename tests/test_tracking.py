@@ -215,3 +215,17 @@ def test_plan_file_round_trip_with_tracking_fields(closed_run):
     del entry["rate_margin_n"]
     with pytest.raises(PlanFormatError, match="rate_margin_n"):
         run_from_dict(d)
+
+
+def test_swarm_summary_reports_deviation_over_radius():
+    from atm4d.swarm.result import AgentInfo, SwarmResult
+
+    agents = []
+    for i, ratio in enumerate((0.4, 0.73)):
+        a = AgentInfo(f"u{i}", i, 100 + i, returncode=0)
+        a.take_summary({"status": "flown", "uncertainty": "closed_loop", "max_deviation_m": 2.0 + i,
+                        "max_deviation_ratio": ratio, "saturated_steps": i})
+        agents.append(a)
+    res = SwarmResult(True, None, agents, 1, 0, {}, 1.0, 0.5, [])
+    (line,) = [x for x in res.summary_lines() if x.startswith("flown:")]
+    assert "closed_loop" in line and "0.730 (u1)" in line and "3.000 m" in line and "steps 1" in line
