@@ -380,7 +380,7 @@ def test_closed_loop_run_over_the_bus_flies_the_feedback() -> None:
     bus = InMemoryBus()
     spy = Spy(bus)
     nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(params, expect=3))
+    nm = NmCore(nm_t, NmConfig(params, expect=3), signer=SIGNER)
     try:
         nm.start()
         results, threads = start_agents(bus, REQS, params=params)
