@@ -88,10 +88,10 @@ def same_run(a, b) -> None:
 class Driver:
     """Drives an NM without its loop thread: deterministic, one message at a time."""
 
-    def __init__(self, expect: int, **cfg) -> None:
+    def __init__(self, expect: int, params: Params = PARAMS, **cfg) -> None:
         self.bus = InMemoryBus()
         self.spy = Spy(self.bus)
-        self.nm = NmCore(self.bus.transport("nm"), NmConfig(PARAMS, expect=expect, **cfg), signer=SIGNER)
+        self.nm = NmCore(self.bus.transport("nm"), NmConfig(params, expect=expect, **cfg), signer=SIGNER)
         self.seq = 0
 
     def send(self, kind: str, uav_id: str, msg) -> None:

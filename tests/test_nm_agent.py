@@ -427,3 +427,29 @@ def test_open_loop_flight_is_unchanged_by_the_closed_loop_code() -> None:
         x = phi @ x + gamma @ u + g @ (rng.normal(0.0, 1.0, 3) * std)
         ref.append(x)
     np.testing.assert_array_equal(simulate_flight(p, 1.0, noise_rng(3, "a")), np.array(ref))
+
+
+def test_closed_loop_nm_refuses_a_plan_made_under_the_open_loop_model() -> None:
+    """The NM derives the tracking policy from its own params: a submission planned with the
+    open-loop radii (or any other radii) is refused, the closed-loop one is committed."""
+    from conftest import Driver
+
+    params = PARAMS.replace(safety={"uncertainty": "closed_loop"})
+    import dataclasses
+
+    d = Driver(expect=3, params=params)
+    a, b, c = REQS
+    for i, r in enumerate(REQS):
+        d.request(r, i)
+    d.submit("a", 1, plan_distributed(a, [], PARAMS))  # the open-loop plan uses the whole u_max
+    rj = d.rejects("a")[-1]
+    assert rj.final and rj.code == "invalid_plan" and "less the feedback margin" in rj.reason
+    res_b = plan_distributed(b, [], params)
+    claimed = dataclasses.replace(res_b.plans[0], radii_m=0.5 * res_b.plans[0].radii_m)  # smaller spheres
+    d.submit("b", 2, dataclasses.replace(res_b, plans=(claimed,)))
+    rj = d.rejects("b")[-1]
+    assert rj.final and rj.code == "invalid_plan" and "radii" in rj.reason
+    d.submit("c", 3, plan_distributed(c, [], params))
+    assert d.nm.outcomes["c"].admitted
+    committed = d.nm.outcomes["c"].plan
+    assert committed.uncertainty == "closed_loop" and committed.feedback_gain is not None
