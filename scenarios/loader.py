@@ -353,8 +353,20 @@ def scenario_from_dict(
     else:
         requests = _generated_uavs(data["generator"], params, eff_seed)
     faults = _faults(data.get("fault", []))
+    _check_tracking(params, requests)
     return Scenario(name=name, description=description, params=params, requests=requests, seed=eff_seed,
                     source=source, faults=faults)
+
+
+def _check_tracking(params: Params, requests: Any) -> None:
+    """Under closed loop, every vehicle's gain must stabilise it and leave force for the plan:
+    refused here, before any work starts, rather than at the first solve."""
+    if params.safety.uncertainty != "closed_loop":
+        return
+    from atm4d.common.planning.tracking import tracking_model
+
+    for vehicle in {r.vehicle or params.vehicle for r in requests} | {params.vehicle}:
+        tracking_model(vehicle, params)
 
 
 def _faults(entries: Any) -> tuple[Any, ...]:

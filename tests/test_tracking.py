@@ -229,3 +229,15 @@ def test_swarm_summary_reports_deviation_over_radius():
     res = SwarmResult(True, None, agents, 1, 0, {}, 1.0, 0.5, [])
     (line,) = [x for x in res.summary_lines() if x.startswith("flown:")]
     assert "closed_loop" in line and "0.730 (u1)" in line and "3.000 m" in line and "steps 1" in line
+
+
+def test_a_gain_without_room_is_refused_when_the_scenario_loads():
+    from atm4d.scenarios.loader import load_scenario
+
+    with pytest.raises(ConfigError, match="no force"):
+        load_scenario("toy_6_2", overrides={"safety": {"uncertainty": "closed_loop"},
+                                            "vehicle": {"sigma_alpha_m_s2": [10.0, 10.0, 10.0]}})
+    with pytest.raises(ConfigError, match="not stable"):
+        load_scenario("toy_6_2", overrides={"safety": {"uncertainty": "closed_loop"},
+                                            "tracking": {"gain": [[-1.0] * 6] * 3}})
+    load_scenario("toy_6_2", overrides={"vehicle": {"sigma_alpha_m_s2": [10.0, 10.0, 10.0]}})  # open loop: no gain
