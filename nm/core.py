@@ -477,6 +477,13 @@ class NmCore:
             return "bad_request", "bad_request: start outside the airspace"
         if max(abs(x) for x in msg.target_m) > half:
             return "bad_request", "bad_request: target outside the airspace"
+        if self.params.safety.uncertainty == "closed_loop":  # else its vehicle would fail a whole batch's solve
+            from atm4d.common.planning.tracking import tracking_model
+
+            try:
+                tracking_model(msg.vehicle or self.params.vehicle, self.params)
+            except ConfigError as exc:
+                return "bad_request", f"bad_request: {exc}"
         return None
 
     def _conflict(self, uid: str) -> tuple[str, str] | None:

@@ -453,3 +453,15 @@ def test_closed_loop_nm_refuses_a_plan_made_under_the_open_loop_model() -> None:
     assert d.nm.outcomes["c"].admitted
     committed = d.nm.outcomes["c"].plan
     assert committed.uncertainty == "closed_loop" and committed.feedback_gain is not None
+
+
+def test_closed_loop_nm_refuses_a_vehicle_it_cannot_track() -> None:
+    """A request whose own vehicle leaves the feedback no force is refused on arrival, before it
+    can take part in (and fail) a solve."""
+    params = PARAMS.replace(safety={"uncertainty": "closed_loop"})
+    d = Driver(expect=2, params=params)
+    noisy = Vehicle(sigma_alpha_m_s2=(10.0, 10.0, 10.0))
+    a = REQS[0]
+    d.request(UavRequest(a.uav_id, a.start_state, a.target_m, vehicle=noisy), 0)
+    rj = d.rejects("a")[-1]
+    assert rj.final and rj.code == "bad_request" and "no force" in rj.reason
