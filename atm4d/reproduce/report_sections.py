@@ -311,6 +311,12 @@ def _report_fig6_readings(s: Mapping[str, Any]) -> list[str]:
     return L
 
 
+_CLOSED_LOOP_NOTE = (
+    " Beyond the paper: `closed_loop` = the UAVs track their plans with LQR feedback and the radii come from the "
+    "closed-loop covariance, the plan's force limits tightened by the feedback's margins (docs/closed-loop.md); "
+    "`rate_applied` = Delta-u also binds the applied force; `track_rF` = LQR force weight F.")
+
+
 def _report_sensitivity(s: Mapping[str, Any], links: Mapping[str, str], S: Mapping[str, Any]) -> list[str]:
     c = s.get("config", {})
     L = [f"## {_TITLES['sensitivity']}", "", _config_line(s), "",
@@ -319,7 +325,8 @@ def _report_sensitivity(s: Mapping[str, Any], links: Mapping[str, str], S: Mappi
          "arrived (the default keeps it over the whole horizon); `du_large` = Delta-u = 2 u_max, i.e. no rate "
          "limit (the default is Delta-u = 1 N); `sigma_xF` = Sigma_alpha scaled by F; `eta_F` = air resistance F "
          "(the default reads the paper's 0.8 as eta, so phi = 0.2; `eta_0.2` reads it as phi = 0.8). Table 2 uses the "
-         "Distributed and Centralized Dodecahedron; the toy uses the order uav1..uav4.",
+         "Distributed and Centralized Dodecahedron; the toy uses the order uav1..uav4."
+         + (_CLOSED_LOOP_NOTE if any("closed_loop" in str(r.get("reading", "")) for r in s.get("readings", [])) else ""),
          "",
          "Score = mean relative error over the available metrics: |mean admitted - paper| / paper for both "
          "Dodecahedron approaches, |4-UAV toy total - 62| / 62 (closest interpretation), and |saving - paper| / "
