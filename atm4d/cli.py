@@ -94,6 +94,7 @@ def _args_montecarlo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     p.add_argument("--out-png", default=None, metavar="FILE.png",
                    help="write a histogram of the minimum pair distance here")
+    p.add_argument("--per-step", action="store_true", help="one line per pair and step (rate, bound, verdict)")
 
 
 def _args_scenarios(p: argparse.ArgumentParser) -> None:
@@ -149,7 +150,7 @@ def _args_faults(p: argparse.ArgumentParser) -> None:
 ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "plan": ("plan a scenario and write a plan file", _args_plan),
     "validate": ("check a plan file with the independent validator", _args_validate),
-    "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's controls", _args_montecarlo),
+    "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's policies (open or closed loop)", _args_montecarlo),
     "scenarios": ("list the packaged scenarios", _args_scenarios),
     "show": ("print a plan file's summary; draw it (--png) or serve it to a browser (--serve-web)", _args_show),
     "nm": ("run the Network Manager process (Zenoh router on loopback by default)", _args_nm),
@@ -363,7 +364,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_montecarlo(args: argparse.Namespace) -> int:
-    """``atm4d montecarlo``: noisy simulation of the admitted plans under their open-loop controls."""
+    """``atm4d montecarlo``: noisy simulation of the admitted plans under the policy each states
+    (open loop, or closed loop with saturation), with Clopper-Pearson bounds and verdicts."""
     check_outputs(files=[("--out-png", args.out_png)])
     if args.runs < 1:
         raise ConfigError(f"--runs must be >= 1, got {args.runs}")
@@ -377,7 +379,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         _progress(done, total, "Monte Carlo runs")
 
     result = monte_carlo(plans, run.params, runs=args.runs, seed=args.seed, progress=mc_progress)
-    print(result.summary())
+    print(result.summary(per_step=getattr(args, "per_step", False)))
     if args.out_png:
         if len(result.pair_ids) == 0:
             print(f"no pairs of UAVs: {args.out_png} not written")

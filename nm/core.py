@@ -478,6 +478,13 @@ class NmCore:
             return "bad_request", "bad_request: start outside the airspace"
         if max(abs(x) for x in msg.target_m) > half:
             return "bad_request", "bad_request: target outside the airspace"
+        if self.params.safety.uncertainty == "closed_loop":  # else its vehicle would fail a whole batch's solve
+            from atm4d.common.planning.tracking import tracking_model
+
+            try:
+                tracking_model(msg.vehicle or self.params.vehicle, self.params)
+            except ConfigError as exc:
+                return "bad_request", f"bad_request: {exc}"
         return None
 
     def _conflict(self, uid: str) -> tuple[str, str] | None:
@@ -540,7 +547,11 @@ class NmCore:
         uid = msg.uav_id
         req = entry.request
         try:
-            plan = submitted_plan(req, msg, req.vehicle or self.params.vehicle)  # on its departure slot
+            from atm4d.common.planning.tracking import with_policy
+
+            # on its departure slot; the policy (open/closed loop, gain, margins) comes from the
+            # NM's own params, and the validator then checks the submitted radii and controls
+            plan = with_policy(submitted_plan(req, msg, req.vehicle or self.params.vehicle), self.params)
         except ConfigError as exc:
             self._reject_final(uid, "invalid_plan", f"invalid_plan: {exc}", turn=msg.turn, ref_seq=msg.seq,
                                solve_time_s=msg.solve_time_s)

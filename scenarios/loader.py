@@ -371,6 +371,7 @@ def scenario_from_dict(
         requests = _generated_uavs(data["generator"], params, eff_seed)
     _check_starts_apart(requests, params)
     faults = _faults(data.get("fault", []))
+    _check_tracking(params, requests)
     return Scenario(name=name, description=description, params=params, requests=requests, seed=eff_seed,
                     source=source, faults=faults)
 
@@ -392,6 +393,17 @@ def _check_starts_apart(requests: Sequence[UavRequest], params: Params) -> None:
             if gap < d_min:
                 raise ConfigError(f"UAVs {requests[a].uav_id!r} and {requests[b].uav_id!r} start {gap:.2f} m apart, "
                                   f"within d_min = {d_min:g} m of each other (they would collide at t = 0)")
+
+
+def _check_tracking(params: Params, requests: Any) -> None:
+    """Under closed loop, every vehicle's gain must stabilise it and leave force for the plan:
+    refused here, before any work starts, rather than at the first solve."""
+    if params.safety.uncertainty != "closed_loop":
+        return
+    from atm4d.common.planning.tracking import tracking_model
+
+    for vehicle in {r.vehicle or params.vehicle for r in requests} | {params.vehicle}:
+        tracking_model(vehicle, params)
 
 
 def _faults(entries: Any) -> tuple[Any, ...]:

@@ -367,3 +367,101 @@ def test_simulated_flight_is_seeded_and_noise_free_without_noise() -> None:
     assert not np.array_equal(x1, x3)
     dev = np.linalg.norm(x1[:, :3] - p.mean_states[:, :3], axis=1)
     assert dev[0] == 0 and 0 < dev.max() < 5
+
+
+def test_closed_loop_run_over_the_bus_flies_the_feedback() -> None:
+    """safety.uncertainty = closed_loop end to end: the agents plan with the closed-loop radii and
+    tightened limits, the NM derives the policy itself and re-validates, the agents fly
+    u_bar - K e with saturation counted, telemetry carries the applied force."""
+    from atm4d.common.planning.tracking import tracking_model
+    from atm4d.common.validator import validate_run
+
+    params = PARAMS.replace(safety={"uncertainty": "closed_loop"})
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(params, expect=3), signer=SIGNER)
+    try:
+        nm.start()
+        results, threads = start_agents(bus, REQS, params=params)
+        for th in threads:
+            th.join(120)
+        assert nm.wait(10)
+        run = nm.result()
+    finally:
+        nm.stop()
+        nm_t.close()
+    assert [o.admitted for o in run.outcomes] == [True, True, True]
+    assert validate_run(run) == []
+    model = tracking_model(params.vehicle, params)
+    for o in run.admitted:
+        assert o.plan.uncertainty == "closed_loop"
+        np.testing.assert_array_equal(o.plan.feedback_gain, model.gain)
+        np.testing.assert_array_equal(o.plan.radii_m, model.radii_m)
+    for r in REQS:
+        res = results[r.uav_id]
+        assert res.status == "flown" and res.plan.uncertainty == "closed_loop"
+        assert 0 < res.max_deviation_ratio < 1.5 and res.saturated_steps == 0
+        tel = spy.of(P.Telemetry, r.uav_id)
+        assert all(t.force_n is not None and t.saturated is False for t in tel[:-1])
+        assert tel[-1].force_n is None  # no force after the last step
+        # the applied force is the nominal one plus the feedback -K e of that step's deviation
+        k = 5
+        e = np.array(tel[k].state) - np.array(tel[k].planned)
+        want = res.plan.controls_n[k] - model.gain @ e
+        np.testing.assert_allclose(tel[k].force_n, want, atol=1e-9)
+    spy.close()
+
+
+def test_open_loop_flight_is_unchanged_by_the_closed_loop_code() -> None:
+    """The open-loop flight draws the same noise in the same order as Eq. 1 written out."""
+    from atm4d.common.planning.motion import system_matrices
+
+    p = plan_distributed(REQS[0], [], PARAMS).plans[0]
+    rng = noise_rng(3, "a")
+    phi, gamma, g = system_matrices(p.vehicle, 1.0)
+    std = np.sqrt(p.vehicle.noise_variances_m2_s4)
+    x = np.array(p.start_state)
+    ref = [x]
+    for u in p.controls_n:
+        x = phi @ x + gamma @ u + g @ (rng.normal(0.0, 1.0, 3) * std)
+        ref.append(x)
+    np.testing.assert_array_equal(simulate_flight(p, 1.0, noise_rng(3, "a")), np.array(ref))
+
+
+def test_closed_loop_nm_refuses_a_plan_made_under_the_open_loop_model() -> None:
+    """The NM derives the tracking policy from its own params: a submission planned with the
+    open-loop radii (or any other radii) is refused, the closed-loop one is committed."""
+    from conftest import Driver
+
+    params = PARAMS.replace(safety={"uncertainty": "closed_loop"})
+    import dataclasses
+
+    d = Driver(expect=3, params=params)
+    a, b, c = REQS
+    for i, r in enumerate(REQS):
+        d.request(r, i)
+    d.submit("a", 1, plan_distributed(a, [], PARAMS))  # the open-loop plan uses the whole u_max
+    rj = d.rejects("a")[-1]
+    assert rj.final and rj.code == "invalid_plan" and "less the feedback margin" in rj.reason
+    res_b = plan_distributed(b, [], params)
+    claimed = dataclasses.replace(res_b.plans[0], radii_m=0.5 * res_b.plans[0].radii_m)  # smaller spheres
+    d.submit("b", 2, dataclasses.replace(res_b, plans=(claimed,)))
+    rj = d.rejects("b")[-1]
+    assert rj.final and rj.code == "invalid_plan" and "radii" in rj.reason
+    d.submit("c", 3, plan_distributed(c, [], params))
+    assert d.nm.outcomes["c"].admitted
+    committed = d.nm.outcomes["c"].plan
+    assert committed.uncertainty == "closed_loop" and committed.feedback_gain is not None
+
+
+def test_closed_loop_nm_refuses_a_vehicle_it_cannot_track() -> None:
+    """A request whose own vehicle leaves the feedback no force is refused on arrival, before it
+    can take part in (and fail) a solve."""
+    params = PARAMS.replace(safety={"uncertainty": "closed_loop"})
+    d = Driver(expect=2, params=params)
+    noisy = Vehicle(sigma_alpha_m_s2=(10.0, 10.0, 10.0))
+    a = REQS[0]
+    d.request(UavRequest(a.uav_id, a.start_state, a.target_m, vehicle=noisy), 0)
+    rj = d.rejects("a")[-1]
+    assert rj.final and rj.code == "bad_request" and "no force" in rj.reason

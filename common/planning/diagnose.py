@@ -38,7 +38,8 @@ from typing import Sequence
 import numpy as np
 
 from atm4d.common.params import Params
-from atm4d.common.planning.motion import mean_map, min_distance_m, safety_radii
+from atm4d.common.planning.motion import mean_map, min_distance_m
+from atm4d.common.planning.tracking import plan_radii
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.reach import earliest_arrival_bound, reach_boxes
 from atm4d.common.types import SolveStatus, UavPlan, UavRequest
@@ -225,7 +226,7 @@ def _covering_at_end(req: UavRequest, params: Params, fixed: Sequence[UavPlan], 
     n = params.planning.horizon_steps
     points = np.vstack([_cube_corners(req.target_m, params.airspace.target_edge_m), np.asarray(req.target_m)])
     vi = _vehicle(req, params)
-    r_i = safety_radii(vi, params.planning, params.safety)
+    r_i = plan_radii(vi, params)
     out = []
     for plan in fixed:
         if params.safety.scope != "horizon" and plan.arrival_step < n:
@@ -243,7 +244,7 @@ def _target_blocked(req: UavRequest, params: Params, fixed: Sequence[UavPlan], j
     edge = params.airspace.target_edge_m
     corners = _cube_corners(req.target_m, edge)
     vi = _vehicle(req, params)
-    r_i = safety_radii(vi, params.planning, params.safety)
+    r_i = plan_radii(vi, params)
     # 'stay': in the target from its arrival to T, so blocked at T suffices; 'literal': it may
     # be in the target at any one step from the earliest it can get there
     first = n if params.planning.arrival == "stay" else earliest_arrival_bound(req, lo, hi, params)
@@ -269,7 +270,7 @@ def _target_blocked(req: UavRequest, params: Params, fixed: Sequence[UavPlan], j
             if other.uav_id == req.uav_id:
                 continue
             vj = _vehicle(other, params)
-            size_t = r_i[n] + safety_radii(vj, params.planning, params.safety)[n] + min_distance_m(vi, vj, params.safety)
+            size_t = r_i[n] + plan_radii(vj, params)[n] + min_distance_m(vi, vj, params.safety)
             if _inside(corner_pairs - np.array(other.target_m), size_t, poly):
                 return Diagnosis("target_blocked", f"its target cube and {other.uav_id}'s are too close: at step {n}"
                                                    f" both must be in their cubes, but every pair of points of the two"
