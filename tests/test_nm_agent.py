@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 from atm4d.common.wire import protocol as P
-from atm4d.common.params import Params, Vehicle
+from atm4d.common.params import Vehicle
 from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.run import run_scenario
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.common.types import SolveResult, SolveStatus, UavRequest
 from atm4d.nm.core import NmConfig, NmCore
 from atm4d.uav_agent.core import EXIT_ERROR, EXIT_OK, EXIT_REJECTED, AgentCore, noise_rng, simulate_flight
-from conftest import PARAMS, REQS, Driver, Spy, same_run, shifted, start_agents, NM_KEY, SIGNER
+from conftest import NM_KEY, PARAMS, REQS, SIGNER, Driver, Spy, run_nm_with_agents, same_run, shifted, start_agents
 
 @pytest.fixture(scope="module")
 def reference():
@@ -379,18 +379,7 @@ def test_closed_loop_run_over_the_bus_flies_the_feedback() -> None:
     params = PARAMS.replace(safety={"uncertainty": "closed_loop"})
     bus = InMemoryBus()
     spy = Spy(bus)
-    nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(params, expect=3), signer=SIGNER)
-    try:
-        nm.start()
-        results, threads = start_agents(bus, REQS, params=params)
-        for th in threads:
-            th.join(120)
-        assert nm.wait(10)
-        run = nm.result()
-    finally:
-        nm.stop()
-        nm_t.close()
+    run, results = run_nm_with_agents(REQS, params, bus=bus, expect=3)
     assert [o.admitted for o in run.outcomes] == [True, True, True]
     assert validate_run(run) == []
     model = tracking_model(params.vehicle, params)

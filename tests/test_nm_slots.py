@@ -21,7 +21,7 @@ from atm4d.common.wire import protocol as P
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.nm.core import NmConfig, NmCore
 from atm4d.uav_agent.core import EXIT_OK
-from conftest import SIGNER, Spy, same_run, start_agents
+from conftest import SIGNER, Spy, run_nm_with_agents, same_run
 
 DWELL = Params().replace(airspace={"edge_m": 40.0}, safety={"scope": "dwell", "dwell_steps": 2})
 A = UavRequest("a", (-20, 0, 0, 0, 0, 0), (16, 0, 0))
@@ -85,19 +85,7 @@ def test_agents_depart_at_their_slots_like_the_in_process_run():
     c = UavRequest("c", (10, 0, 5, 0, 0, 0), (-10, 0, 18), start_step=5, latest_step=14)
     reqs = [A, B, c]
     ref = run_scenario(reqs, DWELL, mode="distributed")
-    bus = InMemoryBus()
-    nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(DWELL, expect=3), signer=SIGNER)
-    try:
-        nm.start()
-        results, threads = start_agents(bus, reqs, params=DWELL)
-        for th in threads:
-            th.join(120)
-        assert nm.wait(10)
-        run = nm.result()
-    finally:
-        nm.stop()
-        nm_t.close()
+    run, results = run_nm_with_agents(reqs, DWELL, expect=3)
     same_run(run, ref)
     by_id = {o.request.uav_id: o for o in run.outcomes}
     assert by_id["a"].plan.start_step == 0
