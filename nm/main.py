@@ -164,13 +164,13 @@ def run(args: argparse.Namespace) -> int:
             if nm.alive:
                 log.warning("exiting with %d agent(s) still connected: %s", len(nm.alive), sorted(nm.alive))
         else:
+            nm.stop()  # first: no decision after the stop (e.g. an agent "lost" because it was stopped too)
             log.warning("stopped (%s) before all requests were decided; undecided: %s", reason["why"] or "?",
                         nm.undecided())
             if args.out:  # what was committed so far (decided UAVs only), never lost to a stop
                 try:
                     from atm4d.common.outputs.planfile import write_plan_file
 
-                    nm.stop()  # the loop no longer changes the state being written
                     write_plan_file(nm.result(), args.out)
                     log.info("wrote %s with the %d decided request(s)", args.out, len(nm.outcomes))
                 except Exception as exc:

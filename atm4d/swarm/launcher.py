@@ -420,6 +420,8 @@ class _Swarm:
             for p in self.procs:
                 if p.poll() is None:
                     signal_group(p, signal.SIGCONT)  # a stopped process cannot act on SIGTERM
+            if self.nm is not None:  # the NM first: what it writes is what was decided by then,
+                stop_all([self.nm])   # not agents "lost" because the launcher stopped them
             stop_all(self.procs)
             for th in self.nm_threads:
                 th.join(5)
