@@ -75,7 +75,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.params import SECTIONS, Airspace, Params, Planning, Safety, Vehicle, section_from_dict
+from atm4d.common.params import SECTIONS, Params, Vehicle, section_from_dict
 from atm4d.common.types import MAX_STEP, UavRequest, check_uav_id
 from atm4d.common.planning.motion import min_distance_m
 from atm4d.scenarios.overrides import apply_overrides
