@@ -11,6 +11,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.registry import Registry
 from atm4d.nm.intake import IntakeLimits
+from atm4d.nm.live import LiveConfig
 from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.wire import protocol as P
 
@@ -37,6 +38,7 @@ class NmConfig:
     registry: Registry | None = None  # the registered vehicles (and rank) of every admissible uav id
     index_hint: bool = True  # without a registry: order a batch by the requests' own `index` (never when secure)
     intake: IntakeLimits = field(default_factory=IntakeLimits)  # queue bound and rate limits (nm/intake.py)
+    live: LiveConfig | None = None  # the live service on the airspace clock (nm/live.py); None: a batch run
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, Params):
@@ -56,6 +58,12 @@ class NmConfig:
             raise ConfigError("NmConfig.registry must be a Registry or None")
         if self.grant_timeout_s is not None and not (self.grant_timeout_s > 0):
             raise ConfigError(f"NmConfig.grant_timeout_s must be > 0, got {self.grant_timeout_s!r}")
+        if self.live is not None:
+            if not isinstance(self.live, LiveConfig):
+                raise ConfigError("NmConfig.live must be a LiveConfig or None")
+            if self.mode != "distributed" or self.expect is not None:
+                raise ConfigError("the live service runs in mode distributed without expect (it serves traffic "
+                                  "until stopped; a centralized slot search is not built)")
         if not isinstance(self.grant_retry_s, (int, float)) or not math.isfinite(self.grant_retry_s) \
                 or self.grant_retry_s < 0:
             raise ConfigError(f"NmConfig.grant_retry_s must be a finite number >= 0, got {self.grant_retry_s!r}")

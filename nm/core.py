@@ -33,6 +33,7 @@ processes.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -44,15 +45,14 @@ from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import Handle, Transport
-from atm4d.common.planning.diagnose import diagnose
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
 
-from atm4d.nm import centralized, recovery
-from atm4d.nm.admission import normalize_request, start_conflict, submission_for_turn, submitted_plan, window_problem
+from atm4d.nm import centralized, live, recovery, submissions
+from atm4d.nm.admission import normalize_request, start_conflict, submission_for_turn, window_problem
 from atm4d.nm.intake import Intake, TokenBucket
 from atm4d.nm.outbox import Outbox
 from atm4d.nm.recording import NmRecorder
-from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest, status_code
+from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest
 
 log = logging.getLogger("atm4d.nm")
 
@@ -130,6 +130,9 @@ class NmCore:
         self.phase = "collecting"
         self._last_sync = -math.inf
         self._arrivals = 0
+        self.clock_step = -1  # live: the airspace clock (nm/live.py), -1 in a batch run
+        self.airspace_clock: live.AirspaceClock | None = None
+        self.live: dict[str, live.LiveEntry] = {}
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -141,6 +144,8 @@ class NmCore:
             state = self.journal.load()
             if not state.empty:
                 self.recover(state)
+        if self.cfg.live is not None:
+            live.start(self)  # the clock (resumed if recovered), telemetry for conformance monitoring
         for kind in ("req", "plan", "sync"):
             self._handles.append(self.t.subscribe(P.key_all(kind), self._on_data))
         self._handles.append(self.t.subscribe_liveliness(P.key_all("alive"), self._on_live, history=True))
@@ -159,13 +164,15 @@ class NmCore:
         c = self.cfg
         return {"mode": c.mode, "order": c.order, "seed": c.seed, "variant": c.variant, "polyhedron": c.polyhedron,
                 "formulation": c.formulation, "expect": c.expect, "params": self.params.to_dict(),
-                "registry": None if c.registry is None else c.registry.to_dict()}
+                "registry": None if c.registry is None else c.registry.to_dict(),
+                **({} if c.live is None else {"live": dataclasses.asdict(c.live)})}
 
     # ------------------------------------------------------------------ journal
 
     def _journal_meta(self) -> dict[str, Any]:
-        return {"planning_order": list(self.planning_order), "queue": list(self.queue), "batches": self.batches,
+        meta = {"planning_order": list(self.planning_order), "queue": list(self.queue), "batches": self.batches,
                 "requeues": dict(self.requeues), "turn": self.turn, "first_batch_wall": self.first_batch_wall}
+        return meta if self.airspace_clock is None else {**meta, **live.journal_meta(self)}
 
     def recover(self, state: Any) -> None:
         """Rebuild the NM from a :class:`atm4d.nm.journal.JournalState` (before ``start`` subscribes)."""
@@ -298,6 +305,7 @@ class NmCore:
         if entry is not None and uav_id not in self.outcomes:
             self.outcomes[uav_id] = UavOutcome(entry.request, False, reason=reason, solve_time_s=solve_time_s,
                                                reason_code=why or code, solve_status=solve_status)
+            live.decided(self, uav_id)
             if self.journal is not None:  # on disk before the agent hears of it
                 try:
                     self.journal.record_reject({"uav_id": uav_id, "admitted": False, "turn": turn, "code": code,
@@ -338,7 +346,7 @@ class NmCore:
         admitted = sum(1 for o in self.outcomes.values() if o.admitted)
         st = P.Status(self._next_seq(), self.phase, self.cfg.mode, self.version, self.cfg.expect,
                       len(self.requests), admitted, len(self.outcomes) - admitted, self.turn,
-                      self.holder.uav_id if self.holder else "")
+                      self.holder.uav_id if self.holder else "", None if self.clock_step < 0 else self.clock_step)
         self._send(P.KEY_NM_STATUS, st)
 
     # ------------------------------------------------------------------ incoming
@@ -348,7 +356,7 @@ class NmCore:
         channel = key_id = ""
         try:
             channel, key_id = P.parse_key(key)
-            expected = {"req": "request", "plan": "submission", "sync": "sync"}.get(channel)
+            expected = {"req": "request", "plan": "submission", "sync": "sync", "telemetry": "telemetry"}.get(channel)
             if expected is None:
                 raise ProtocolError(f"the NM does not take {channel!r} messages", code="bad_key")
             msg = P.decode(payload, expect=expected)
@@ -370,6 +378,8 @@ class NmCore:
             self._on_submission(msg)
         elif isinstance(msg, P.Sync):
             self._on_sync(msg)
+        elif isinstance(msg, P.Telemetry):
+            live.on_telemetry(self, msg)
 
     def _on_bad_submission(self, uid: str, payload: bytes, exc: ProtocolError) -> None:
         """A submission for the open turn that the codec refuses (NaN controls, bad shapes, ...)
@@ -454,7 +464,7 @@ class NmCore:
                 return  # not acknowledged: the agent re-sends it
         self.requests[uid] = QueuedRequest(msg, request, self._arrivals, now)
         log.info("request from %s (index %s, pid %s)", uid, msg.index, msg.pid)
-        problem = problem or self._request_problem(msg) or self._conflict(uid)
+        problem = problem or self._request_problem(msg) or self._conflict(uid) or live.on_request(self, uid)
         if problem is not None:
             code, reason = problem
             self._reject_final(uid, code, reason, ref_seq=msg.seq)
@@ -502,77 +512,14 @@ class NmCore:
                                    cls="sync_rate")
             return
         self._last_sync = now
-        self._send(P.KEY_COMMIT, P.Commit(self._next_seq(), self.version, "full", tuple(self.committed),
-                                          len(self.committed), tuple(self.commit_times)))
+        plans, times = live.present(self)
+        self._send(P.KEY_COMMIT, P.Commit(self._next_seq(), self.version, "full", plans, len(plans), times))
 
     def _on_submission(self, msg: P.Submission) -> None:
-        uid = msg.uav_id
-        entry = self.requests.get(uid)
-        if entry is None:
-            self._refuse(uid, "wrong_id", "no request from this uav id", turn=msg.turn, ref_seq=msg.seq)
-            return
-        if uid in self.outcomes:
-            if self.decided_turn.get(uid) == msg.turn:
-                self.stats.duplicates += 1
-                self._resend(uid)
-            else:
-                self._refuse(uid, "out_of_turn", f"request already decided; turn {msg.turn} is not current",
-                             turn=msg.turn, ref_seq=msg.seq)
-            return
-        h = self.holder
-        if self.cfg.mode != "distributed" or h is None or h.uav_id != uid or h.turn != msg.turn:
-            who = f"turn {h.turn} belongs to {h.uav_id}" if h is not None else "no turn is open"
-            self._refuse(uid, "out_of_turn", f"out_of_turn: submission for turn {msg.turn}; {who}",
-                         turn=msg.turn, ref_seq=msg.seq)
-            return
-        self.holder = None
-        if msg.version != self.version:
-            self._reject_final(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "
-                               f"committed set is at {self.version}", turn=msg.turn, ref_seq=msg.seq,
-                               solve_time_s=msg.solve_time_s)
-        elif not msg.status.has_plan:
-            # the agent says only how its solve ended; the NM knows what it planned against
-            quoted = P.clean_text(msg.message, 48) if msg.message else ""  # network text: escaped, short
-            diag = diagnose(entry.request, msg.status, quoted, self.params, fixed=self.committed,
-                            variant=self.cfg.variant, polyhedron=self.cfg.polyhedron)
-            reason = msg.status.value + f": {diag.text}"
-            self._reject_final(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
-                               solve_time_s=msg.solve_time_s, why=diag.code, solve_status=msg.status.value)
-        else:
-            self._check_and_commit(entry, msg)
-        self._grant_next()
-        self._maybe_done()
-
-    def _check_and_commit(self, entry: QueuedRequest, msg: P.Submission) -> None:
-        uid = msg.uav_id
-        req = entry.request
-        try:
-            from atm4d.common.planning.tracking import with_policy
-
-            # on its departure slot; the policy (open/closed loop, gain, margins) comes from the
-            # NM's own params, and the validator then checks the submitted radii and controls
-            plan = with_policy(submitted_plan(req, msg, req.vehicle or self.params.vehicle), self.params)
-        except ConfigError as exc:
-            self._reject_final(uid, "invalid_plan", f"invalid_plan: {exc}", turn=msg.turn, ref_seq=msg.seq,
-                               solve_time_s=msg.solve_time_s)
-            return
-        violations = self._validate([plan], self.committed)
-        if violations:
-            code = "unsafe" if any(v.kind == "separation" for v in violations) else "invalid_plan"
-            text = "; ".join(str(v) for v in violations[:5])
-            more = f" (+{len(violations) - 5} more)" if len(violations) > 5 else ""
-            self.rec.plan(plan, "rejected", None)
-            self._reject_final(uid, code, f"{code}: {text}{more}", turn=msg.turn, ref_seq=msg.seq,
-                               solve_time_s=msg.solve_time_s)
-            return
-        self._commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)])
+        submissions.on_submission(self, msg)
 
     def _validate(self, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list:
-        from atm4d.common.validator import check_plans
-
-        prev = {p.uav_id: self.requests[p.uav_id].request.prev_control_n for p in plans if p.uav_id in self.requests}
-        return check_plans(plans, self.params, against=against, separation=(self.cfg.variant != "bound"),
-                           prev_controls=prev)
+        return submissions.validate(self, plans, against)
 
     def _commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0,
                 statuses: Sequence[tuple[str, float]] = ()) -> bool:
@@ -625,6 +572,8 @@ class NmCore:
 
     def _tick(self) -> None:
         now = self.clock()
+        if self.airspace_clock is not None:
+            live.tick(self, now)  # a new step: status with the clock; old telemetry folded
         if self._status_dirty and self._status_bucket.take(now):
             self._status_dirty = False
             self._send_status()
@@ -720,6 +669,8 @@ class NmCore:
                                     and self.clock() - self._recovered_at > self.recover_grace_s):
                 self._lose(uid, "agent_lost: liveliness token gone before its turn")
                 continue
+            if self.airspace_clock is not None and not live.open_window(self, uid):
+                continue  # its window has passed: rejected as late
             self.turn += 1
             now = self.clock()
             if self.journal is not None:
@@ -738,6 +689,8 @@ class NmCore:
             return
 
     def _grant_msg(self, uid: str) -> P.Grant:
+        if self.airspace_clock is not None:
+            return live.grant_msg(self, uid)
         return P.Grant(uid, self._next_seq(), self.turn, self.version, tuple(self.committed), self.cfg.grant_deadline_s,
                        self.params, self.cfg.variant, self.cfg.polyhedron, self.cfg.formulation)
 
@@ -796,4 +749,5 @@ class NmCore:
                 "recovered": self.recovered, "events": list(self.events),
                 "journal_writes": getattr(self.journal, "writes", 0),
                 "journal_transactions": getattr(self.journal, "transactions", 0), "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
-                "done_wall": self.done_wall, "messages": s.counters.as_dict(), "intake": self.intake.as_dict()}
+                "done_wall": self.done_wall, "messages": s.counters.as_dict(), "intake": self.intake.as_dict(),
+                **({"live": live.snapshot(self)} if self.airspace_clock is not None else {})}

@@ -31,6 +31,16 @@ def add_nm_args(p: argparse.ArgumentParser) -> None:
                    help="batch window without --expect (requests within it are ordered together)")
     p.add_argument("--collect-timeout", type=float, default=300.0, metavar="SEC",
                    help="with --expect: close the first batch this long after its first request anyway")
+    p.add_argument("--live", action="store_true",
+                   help="serve traffic on the airspace clock until stopped: requests at any time, departure "
+                        "windows on the clock, no late commit, conformance monitoring (distributed mode)")
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                   help="with --live: wall seconds per second of the airspace clock (0.05 runs a 1 s step in 50 ms)")
+    p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
+                   help="with --live: wall time a grant leaves for planning before the earliest departure it allows")
+    p.add_argument("--conformance-steps", type=int, default=1, metavar="N",
+                   help="with --live: consecutive telemetry samples outside the plan's sphere that make a UAV "
+                        "non-conforming")
     add_deadline_args(p)
     p.add_argument("--out", default=None, metavar="PLANS.json", help="write the committed result here when done")
     p.add_argument("--records", default=None, metavar="FILE.jsonl", help="write records for the Rerun recording")

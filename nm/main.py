@@ -72,6 +72,17 @@ def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
     return params, 0 if seed is None else int(seed), None
 
 
+def live_config(args: argparse.Namespace) -> Any:
+    """The LiveConfig of ``--live`` (None without it); ConfigError (exit 2) for a bad combination."""
+    if not getattr(args, "live", False):
+        return None
+    from atm4d.nm.live import LiveConfig
+
+    if args.expect is not None:
+        raise ConfigError("--live serves until stopped: it takes no --expect")
+    return LiveConfig(time_scale=args.time_scale, lead_s=args.lead, conformance_steps=args.conformance_steps)
+
+
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d nm`` (see the module docstring)."""
     setup_logging(args.verbose, "nm")
@@ -86,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
                    polyhedron=args.polyhedron, formulation=args.formulation, expect=args.expect,
                    window_s=args.window, collect_timeout_s=args.collect_timeout,
                    grant_timeout_s=args.grant_timeout, on_deadline=args.on_deadline,
-                   registry=registry, index_hint=not args.auth_file)  # secure: a UAV's index is never trusted
+                   registry=registry, index_hint=not args.auth_file,  # secure: a UAV's index is never trusted
+                   live=live_config(args))
     from atm4d.common.wire.signing import NmSigner
 
     signer = NmSigner.load_or_create(args.signing_key) if args.signing_key else NmSigner.generate()
@@ -163,6 +175,14 @@ def run(args: argparse.Namespace) -> int:
                 stop.wait(0.1)
             if nm.alive:
                 log.warning("exiting with %d agent(s) still connected: %s", len(nm.alive), sorted(nm.alive))
+        elif cfg.live is not None:  # a live service ends when it is stopped: what it committed is its result
+            nm.stop()
+            rc = NM_OK
+            log.info("live service stopped (%s) at step %d", reason["why"] or "?", nm.clock_step)
+            if args.out:
+                from atm4d.common.outputs.planfile import write_plan_file
+
+                write_plan_file(nm.result(), args.out)
         else:
             nm.stop()  # first: no decision after the stop (e.g. an agent "lost" because it was stopped too)
             log.warning("stopped (%s) before all requests were decided; undecided: %s", reason["why"] or "?",

@@ -84,6 +84,10 @@ def recover(core: Any, state: Any) -> None:
         core.batch_opened_at = now
     core.phase = "planning" if core.batches else "collecting"
     core.stats.commits = 0
+    if core.cfg.live is not None:
+        from atm4d.nm import live
+
+        live.recover(core, meta)
     core.recovered = {"commits": len(state.commits), "version": core.version, "decisions": len(state.decisions),
                       "requests": len(state.requests), "turn": core.turn,
                       "holder": core.holder.uav_id if core.holder else "", "queue": len(core.queue)}

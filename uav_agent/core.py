@@ -74,6 +74,7 @@ class AgentResult:
     # largest ||x_t - mu_t|| / r_t over the flown steps t >= 1, and the steps whose feedback was cut
     max_deviation_ratio: float = 0.0
     saturated_steps: int = 0
+    non_conforming: tuple = ()  # live: the NM's non-conformance notices (step, deviation_m, radius_m)
     wall_time_s: float = 0.0
     decided_s: float = math.nan  # from the start to the NM's decision (the commit holding its plan, or a final reject)
     counters: dict[str, Any] = field(default_factory=dict)
@@ -91,6 +92,8 @@ class AgentResult:
                 "telemetry_steps": self.telemetry_steps, "max_deviation_m": self.max_deviation_m,
                 "max_deviation_ratio": self.max_deviation_ratio, "saturated_steps": self.saturated_steps,
                 "uncertainty": None if self.plan is None else self.plan.uncertainty,
+                **({"start_step": self.plan.start_step} if self.plan is not None and self.plan.start_step else {}),
+                **({"non_conforming": list(self.non_conforming)} if self.non_conforming else {}),
                 "wall_time_s": self.wall_time_s, "decided_s": self.decided_s, "messages": self.counters}
 
 
@@ -114,7 +117,7 @@ def fly(plan: UavPlan, dt_s: float, rng: np.random.Generator, rate_bound: bool =
 
 
 def msg_channel(msg: P.Message) -> str:
-    return {P.Ack: "ack", P.Grant: "grant", P.Reject: "reject"}[type(msg)]
+    return {P.Ack: "ack", P.Grant: "grant", P.Reject: "reject", P.Conformance: "conformance"}[type(msg)]
 
 
 class AgentCore:
@@ -178,6 +181,12 @@ class AgentCore:
         self._t0 = clock()
         self._decided_at = math.nan
         self._stale_sync_at = -math.inf
+        # live service: the grant's departure window and the airspace clock measured on ours
+        self._window: tuple[int, int] | None = None
+        self._step_wall_s: float | None = None
+        self._epoch: float | None = None  # our monotonic time at which the airspace's step 0 began
+        self._last_row: int | None = None  # live: the row at which it lands (the end of its presence)
+        self._non_conforming: list[dict[str, Any]] = []
         self.done = threading.Event()
 
     # ------------------------------------------------------------------ lifecycle
@@ -187,6 +196,7 @@ class AgentCore:
         self._handles.append(self.t.subscribe(P.key("ack", uid), self._on_data))
         self._handles.append(self.t.subscribe(P.key("grant", uid), self._on_data))
         self._handles.append(self.t.subscribe(P.key("reject", uid), self._on_data))
+        self._handles.append(self.t.subscribe(P.key("conformance", uid), self._on_data))
         self._handles.append(self.t.subscribe(P.KEY_COMMIT, self._on_data))
         self._handles.append(self.t.declare_token(P.key("alive", uid)))
         self._handles.append(self.t.subscribe_liveliness(P.KEY_NM_ALIVE, self._on_live, history=True))
@@ -228,7 +238,9 @@ class AgentCore:
                 if now >= deadline:
                     self._finish("error", f"timeout after {timeout_s:g} s in state {self.state}")
                     break
-                wait = 0.0 if (self.state == "flying" and self._next_step_at <= now) else min(0.05, deadline - now)
+                wait = min(0.05, deadline - now)
+                if self.state == "flying":  # wake for the next step on time (a live step may be 50 ms)
+                    wait = max(0.0, min(wait, self._next_step_at - now))
                 try:
                     ev = self._events.get(timeout=max(0.0, wait))
                 except queue.Empty:
@@ -293,6 +305,7 @@ class AgentCore:
             plan_wall_s=self._plan_wall, solves=self._solves, turn=self._turn, version=self._version,
             telemetry_steps=self._step if self._flight is not None else 0, max_deviation_m=self._max_dev,
             max_deviation_ratio=self._max_ratio, saturated_steps=self._sat_steps,
+            non_conforming=tuple(self._non_conforming),
             wall_time_s=self.clock() - self._t0, counters=self.counters.as_dict(),
             decided_s=self._decided_at - self._t0 if status != "rejected" else self.clock() - self._t0)
         level = logging.INFO if status in ("flown", "admitted") else logging.WARNING
@@ -329,7 +342,7 @@ class AgentCore:
 
     def _on_message(self, key: str, payload: bytes) -> None:
         try:  # anything unsigned, or signed by another key (another NM, an earlier run), is dropped
-            msg = P.decode(self.nm_key.open(key, payload), expect=("ack", "grant", "reject", "commit"))
+            msg = P.decode(self.nm_key.open(key, payload), expect=("ack", "grant", "reject", "commit", "conformance"))
             if not isinstance(msg, P.Commit) and (msg.uav_id != self.uav_id or
                                                   P.parse_key(key) != (msg_channel(msg), self.uav_id)):
                 raise ProtocolError(f"message for {msg.uav_id!r} on {key!r}", code="foreign")
@@ -343,6 +356,8 @@ class AgentCore:
             self._on_grant(msg)
         elif isinstance(msg, P.Reject):
             self._on_reject(msg)
+        elif isinstance(msg, P.Conformance):
+            self._on_conformance(msg)
         else:
             self._on_commit(msg)
 
@@ -360,9 +375,16 @@ class AgentCore:
             if self.state == "submitted" and self._submission is not None:
                 self._publish(P.key("plan", self.uav_id), self._submission, "submission")
             return  # planning already, or a duplicate
+        if g.window is not None and not self._window_ok(g.window):
+            self.rejections.reject(P.key("grant", self.uav_id), 0, f"grant window {list(g.window)} is not within "
+                                   f"what was asked", dropped_as="wrong_slot", cls="wrong_slot")
+            return
         self._turn = g.turn
         self._grant = g
         self._params = g.params
+        if g.window is not None:  # live: plan in the granted window, depart on the airspace clock
+            self._window, self._step_wall_s = g.window, float(g.step_wall_s)
+            self._epoch = self.clock() - int(g.clock_step) * self._step_wall_s
         self._submission = None
         self._next_submit_at = math.inf
         self._next_request_at = math.inf
@@ -379,7 +401,12 @@ class AgentCore:
                 # slot search must end inside the turn (a quarter of it is left for overshoot)
                 from atm4d.common.planning.slots import plan_request as planner
                 kw = {"budget_s": SLOT_BUDGET_SHARE * g.deadline_s}
-            res = planner(self.request, list(g.committed), g.params, variant=g.variant, polyhedron=g.polyhedron,
+            req = self.request
+            if g.window is not None:
+                import dataclasses
+
+                req = dataclasses.replace(req, start_step=g.window[0], latest_step=g.window[1])
+            res = planner(req, list(g.committed), g.params, variant=g.variant, polyhedron=g.polyhedron,
                           formulation=g.formulation, **kw)
         except Exception as exc:  # a failed solve is reported to the NM, never a dead agent
             log.exception("%s: solve failed", self.uav_id)
@@ -431,10 +458,23 @@ class AgentCore:
                 and np.allclose(mine.mean_states[0], start, rtol=0, atol=1e-6)):
             return "wrong_start", (f"committed plan starts at {np.round(mine.mean_states[0][:3], 3).tolist()}, "
                                    f"this UAV is at {np.round(start[:3], 3).tolist()}")
-        if not self.request.start_step <= mine.start_step <= self.request.last_departure_step:
+        first, last = self._window or (self.request.start_step, self.request.last_departure_step)
+        if not first <= mine.start_step <= last:
             return "wrong_slot", (f"committed plan departs at step {mine.start_step}, outside this UAV's window "
-                                  f"[{self.request.start_step}, {self.request.last_departure_step}]")
+                                  f"[{first}, {last}]")
         return None
+
+    def _window_ok(self, window: tuple[int, int]) -> bool:
+        """A live grant's window may start later than asked (the UAV requested after its earliest
+        step, or planning needs a lead) but never allows a longer wait than the request's."""
+        asked = self.request.last_departure_step - self.request.start_step
+        return window[0] >= self.request.start_step and window[1] - window[0] <= asked
+
+    def _on_conformance(self, c: P.Conformance) -> None:
+        self._non_conforming.append({"step": c.step, "deviation_m": c.deviation_m, "radius_m": c.radius_m})
+        log.warning("%s: the NM reports this UAV non-conforming at step %d (%.2f m off, radius %.2f m)",
+                    self.uav_id, c.step, c.deviation_m, c.radius_m)
+        self._decision(f"{self.uav_id}: non-conforming at step {c.step} (NM)", "WARN")
 
     def _on_commit(self, c: P.Commit) -> None:
         mine = next((p for p in c.plans if p.uav_id == self.uav_id), None)
@@ -484,6 +524,11 @@ class AgentCore:
         self._flight, self._forces, self._saturated = flight.states, flight.forces_n, flight.saturated
         self._step = 0
         self._next_step_at = self.clock()
+        if self._epoch is not None and self._params is not None:  # live: wait on the ground for the slot
+            from atm4d.common.planning.timeline import last_present_step
+
+            self._next_step_at = self._epoch + mine.start_step * self._step_wall_s
+            self._last_row = last_present_step(mine, self._params.safety)  # landed (gone) after it
         self._set_state("flying")
 
     # ------------------------------------------------------------------ timers
@@ -510,7 +555,7 @@ class AgentCore:
         self._max_dev = max(self._max_dev, dev)
         if k >= 1 and self._plan.radii_m[k] > 0:
             self._max_ratio = max(self._max_ratio, dev / float(self._plan.radii_m[k]))
-        last = k == len(self._flight) - 1
+        last = k == (len(self._flight) - 1 if self._last_row is None else min(self._last_row, len(self._flight) - 1))
         self._seq += 1
         extra = {}
         if self._plan.uncertainty == "closed_loop" and k < len(self._forces):
@@ -522,6 +567,8 @@ class AgentCore:
         self._step = k + 1
         if last:
             self._finish("flown")
+        elif self._epoch is not None:  # live: step k + 1 of the plan on the airspace clock
+            self._next_step_at = self._epoch + (self._plan.start_step + k + 1) * self._step_wall_s
         else:
             self._next_step_at = now + self._dt * self.time_scale
 

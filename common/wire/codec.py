@@ -28,7 +28,7 @@ from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
 from atm4d.common.types import MAX_ID_LEN, MAX_STEP, SolveStatus, UavPlan, check_uav_id
 
-from atm4d.common.wire.messages import SIG_LEN, SIGNED_MAGIC, MAX_BIN_LEN, MAX_PAYLOAD_BYTES, MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, MAX_STR_LEN, PROTOCOL_VERSION, UNPACK_LIMITS, ALLOWED_DTYPES, REJECT_CODES, PHASES, Ack, Commit, Grant, Message, Reject, Request, Status, Submission, Sync, Telemetry
+from atm4d.common.wire.messages import SIG_LEN, SIGNED_MAGIC, MAX_BIN_LEN, MAX_PAYLOAD_BYTES, MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, MAX_STR_LEN, PROTOCOL_VERSION, UNPACK_LIMITS, ALLOWED_DTYPES, REJECT_CODES, PHASES, CONFORMANCE_STATUSES, Ack, Commit, Conformance, Grant, Message, Reject, Request, Status, Submission, Sync, Telemetry
 
 
 # --------------------------------------------------------------------------- low-level codec
@@ -365,12 +365,32 @@ def encode_grant(m: Grant) -> bytes:
         polyhedron=m.polyhedron,
         formulation=m.formulation,
     )
+    if m.window is not None:  # live service only: a batch grant is sent as before
+        d.update(window=[int(m.window[0]), int(m.window[1])], clock_step=int(m.clock_step),
+                 step_wall_s=float(m.step_wall_s))
     return _packb(d)
+
+
+def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
+    """The live fields of a grant (all three or none)."""
+    present = {"window", "clock_step", "step_wall_s"} & set(o)
+    if not present:
+        return {}
+    if len(present) != 3:
+        raise ProtocolError("grant: window, clock_step and step_wall_s come together", code="missing_field")
+    w = o["window"]
+    if not isinstance(w, list) or len(w) != 2:
+        raise ProtocolError("grant: window must be [first, last]", code="bad_field")
+    first, last = (_int({"w": x}, "w", 0, MAX_CLOCK_STEP) for x in w)
+    if last < first:
+        raise ProtocolError(f"grant: window [{first}, {last}] ends before it starts", code="bad_field")
+    return {"window": (first, last), "clock_step": _int(o, "clock_step", 0, MAX_CLOCK_STEP),
+            "step_wall_s": _float(o, "step_wall_s", 1e-4, 3600.0)}
 
 
 def _decode_grant(o: dict[str, Any]) -> Grant:
     _fields(o, "grant", {"seq", "uav_id", "turn", "version", "committed", "deadline_s", "params",
-                         "variant", "polyhedron", "formulation"})
+                         "variant", "polyhedron", "formulation"}, {"window", "clock_step", "step_wall_s"})
     params = _params_from(o["params"])
     committed = _plans_from(o["committed"], "grant.committed")
     for p in committed:
@@ -388,6 +408,7 @@ def _decode_grant(o: dict[str, Any]) -> Grant:
         variant=_str(o, "variant", 32, VARIANTS),
         polyhedron=_str(o, "polyhedron", 32, POLYHEDRA),
         formulation=_str(o, "formulation", 32),
+        **_live_grant(o),
     )
 
 
@@ -589,23 +610,47 @@ def encode_status(m: Status) -> bytes:
     d.update(phase=m.phase, mode=m.mode, version=int(m.version),
              expected=None if m.expected is None else int(m.expected), received=int(m.received),
              admitted=int(m.admitted), rejected=int(m.rejected), turn=int(m.turn), holder=m.holder)
+    if m.clock_step is not None:  # live service only
+        d["clock_step"] = int(m.clock_step)
     return _packb(d)
 
 
 def _decode_status(o: dict[str, Any]) -> Status:
     _fields(o, "status", {"seq", "phase", "mode", "version", "expected", "received", "admitted", "rejected",
-                          "turn", "holder"})
+                          "turn", "holder"}, {"clock_step"})
     holder = _str(o, "holder", MAX_ID_LEN)
     if holder:
         holder = _id(o, "holder")
     return Status(seq=_int(o, "seq"), phase=_str(o, "phase", 16, PHASES), mode=_str(o, "mode", 16, MODES),
                   version=_int(o, "version"), expected=_opt_int(o, "expected", 0, 1 << 31),
                   received=_int(o, "received"), admitted=_int(o, "admitted"), rejected=_int(o, "rejected"),
-                  turn=_int(o, "turn"), holder=holder)
+                  turn=_int(o, "turn"), holder=holder, clock_step=_opt_int(o, "clock_step", 0, MAX_CLOCK_STEP))
 
 
 def decode_status(payload: bytes) -> Status:
     return _decode_status(unpack(payload))
+
+
+# --------------------------------------------------------------------------- conformance
+
+
+def encode_conformance(m: Conformance) -> bytes:
+    d = _head("conformance", m.seq)
+    d.update(uav_id=m.uav_id, step=int(m.step), state=[float(x) for x in m.state],
+             deviation_m=float(m.deviation_m), radius_m=float(m.radius_m), samples=int(m.samples), status=m.status)
+    return _packb(d)
+
+
+def _decode_conformance(o: dict[str, Any]) -> Conformance:
+    _fields(o, "conformance", {"seq", "uav_id", "step", "state", "deviation_m", "radius_m", "samples", "status"})
+    return Conformance(uav_id=_id(o), seq=_int(o, "seq"), step=_int(o, "step", 0, MAX_CLOCK_STEP),
+                       state=_vec(o, "state", 6), deviation_m=_float(o, "deviation_m", 0.0, 1e9),
+                       radius_m=_float(o, "radius_m", 0.0, 1e9), samples=_int(o, "samples", 1, MAX_STEPS),
+                       status=_str(o, "status", 32, CONFORMANCE_STATUSES))
+
+
+def decode_conformance(payload: bytes) -> Conformance:
+    return _decode_conformance(unpack(payload))
 
 
 # --------------------------------------------------------------------------- dispatch
@@ -620,6 +665,7 @@ _DECODERS: dict[str, Callable[[dict[str, Any]], Message]] = {
     "telemetry": _decode_telemetry,
     "sync": _decode_sync,
     "status": _decode_status,
+    "conformance": _decode_conformance,
 }
 
 _ENCODERS: dict[type, Callable[[Any], bytes]] = {
@@ -632,6 +678,7 @@ _ENCODERS: dict[type, Callable[[Any], bytes]] = {
     Telemetry: encode_telemetry,
     Sync: encode_sync,
     Status: encode_status,
+    Conformance: encode_conformance,
 }
 
 

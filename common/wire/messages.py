@@ -62,6 +62,7 @@ CHANNELS = {
     "telemetry": "agent",  # actual state while flying
     "alive": "agent",  # liveliness token
     "sync": "any",  # ask the NM to re-broadcast the full committed set
+    "conformance": "nm",  # live: a UAV found outside its plan's sphere (non-conforming)
 }
 
 
@@ -109,6 +110,7 @@ REJECT_CODES = (
     "conflict",  # a start within d_min of the start of a request that arrived first
     "unregistered",  # the uav id is not in the NM's registry
     "rate_limit",  # over a per-id or the global rate limit (non-final)
+    "late",  # live: the departure window passed before a plan could be committed
 )
 
 PHASES = ("collecting", "planning", "done")
@@ -169,6 +171,11 @@ class Grant:
     variant: str = "dodecahedron"
     polyhedron: str = "dodecahedron"
     formulation: str = "fast"
+    # live service only (additive; None in a batch run): the departure window this turn allows,
+    # the airspace clock when the grant was sent and the wall seconds of one of its steps
+    window: tuple[int, int] | None = None
+    clock_step: int | None = None
+    step_wall_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -268,6 +275,28 @@ class Status:
     rejected: int
     turn: int = 0
     holder: str = ""
+    clock_step: int | None = None  # live service only: the step of the airspace clock
 
 
-Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status
+@dataclass(frozen=True)
+class Conformance:
+    """Live service, NM -> all on ``atm4d/conformance/<id>``: the NM found the UAV's telemetry
+    outside its committed plan's 1-eps sphere for ``samples`` consecutive steps (non-conforming).
+
+    ``step`` is the absolute step of the airspace clock, ``state`` the measured state there,
+    ``deviation_m`` / ``radius_m`` the distance from the plan's mean and the sphere's radius.
+    """
+
+    uav_id: str
+    seq: int
+    step: int
+    state: tuple[float, ...]
+    deviation_m: float
+    radius_m: float
+    samples: int = 1
+    status: str = "non_conforming"
+
+
+CONFORMANCE_STATUSES = ("non_conforming",)
+
+Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status | Conformance

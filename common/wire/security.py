@@ -6,7 +6,7 @@ access-control list with ``default_permission: "deny"``:
 
 * UAV ``<id>`` (user ``<id>``) may publish (``put``) only its own ``atm4d/req/<id>``,
   ``atm4d/plan/<id>``, ``atm4d/telemetry/<id>`` and ``atm4d/sync/<id>``, declare only its own
-  liveliness token ``atm4d/alive/<id>``, subscribe to its own ``grant``/``ack``/``reject`` keys,
+  liveliness token ``atm4d/alive/<id>``, subscribe to its own ``grant``/``ack``/``reject``/``conformance`` keys,
   ``atm4d/commit`` and ``atm4d/nm/status``, and watch the NM's token ``atm4d/nm/alive``;
 * only the NM (user ``nm``) may publish grants, acks, rejects, commits and the status; an
   external-router set-up (the NM as a client) gets every permission on ``atm4d/**``;
@@ -44,7 +44,8 @@ ROUTER_USER = "router"  # the router's own identity towards peers it connects to
 def agent_rules(uav_id: str) -> list[dict[str, Any]]:
     """ACL rules of one UAV (rule ids carry the UAV id)."""
     u = check_uav_id(uav_id)
-    inbox = [f"atm4d/grant/{u}", f"atm4d/ack/{u}", f"atm4d/reject/{u}", "atm4d/commit", "atm4d/nm/status"]
+    inbox = [f"atm4d/grant/{u}", f"atm4d/ack/{u}", f"atm4d/reject/{u}", f"atm4d/conformance/{u}", "atm4d/commit",
+             "atm4d/nm/status"]
     return [
         {"id": f"{u}_out", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
          "key_exprs": [f"atm4d/req/{u}", f"atm4d/plan/{u}", f"atm4d/telemetry/{u}", f"atm4d/sync/{u}"]},

@@ -1,0 +1,379 @@
+"""The NM as a live service: one step clock for the airspace, requests at any time, departure
+windows on that clock, never a late commit, and landed UAVs that stop constraining anyone.
+
+A batch run is the special case in which every request arrives at step 0 and nothing has a
+clock; ``NmConfig.live`` (a :class:`LiveConfig`) switches the NM to this module's rules:
+
+* **The clock.** Step ``k`` of the airspace begins ``k * dt_s * time_scale`` wall seconds after
+  the NM's epoch (:class:`AirspaceClock`). The NM publishes it with every status (one per step)
+  and in every grant, so an agent departs at the step its plan says, measured on its own
+  monotonic clock from the grant's receipt (no wall-clock agreement between hosts is needed,
+  only the message latency, a few ms here, which is far below a step).
+* **Windows.** A request asks for departure in ``[earliest, latest]`` on that clock. One that
+  arrives after its ``earliest`` keeps the length of its window from the step it arrived at
+  (it asked for "as soon as possible, at most this much delay"). At a grant the window starts no
+  earlier than ``lead`` steps after the clock (:func:`turn_window`): the plan must be committed
+  before its departure, and planning takes wall time. A window that has passed is rejected as
+  ``late``; a submission that arrives when its departure step has begun is never committed: the
+  turn is granted again with a later window (:func:`too_late`), up to ``max_late`` times.
+* **Presence.** Only plans still in the air at or after the window's first step constrain a
+  grant or a validation (:func:`constraining`): under the ``dwell`` scope a UAV has landed
+  ``dwell_steps`` after its arrival and its cube is free again.
+
+The per-request record of when it arrived, which window it was granted and when it was decided
+is :class:`LiveEntry`; the session summary comes from them (:func:`summary`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import resource
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.timeline import last_present_step
+from atm4d.common.types import UavPlan
+from atm4d.common.wire import protocol as P
+from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
+
+log = logging.getLogger("atm4d.nm")
+
+#: steps behind the clock at which the flown positions of a step are compared (late samples count)
+FOLD_LAG_STEPS = 3
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    """How the live service keeps time.
+
+    ``time_scale``: wall seconds per second of the airspace clock (0.05 runs a 1 s step in 50 ms);
+    ``lead_s``: wall time a grant leaves for planning and the commit before the earliest departure
+    it allows (at least one step); ``max_late``: how often a turn whose departure passed before its
+    plan could be committed is granted again; ``conformance_steps``: consecutive telemetry samples
+    outside the plan's sphere that make a UAV non-conforming; ``step_tolerance``: telemetry whose
+    step is further than this from the NM's clock is refused (``off_clock``).
+    """
+
+    time_scale: float = 1.0
+    lead_s: float = 1.0
+    max_late: int = 3
+    conformance_steps: int = 1
+    step_tolerance: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("time_scale", "lead_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"live.{name} must be a finite number > 0, got {v!r}")
+        for name, lo in (("max_late", 0), ("conformance_steps", 1), ("step_tolerance", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ConfigError(f"live.{name} must be an int >= {lo}, got {v!r}")
+
+
+@dataclass
+class AirspaceClock:
+    """Steps of the airspace on a monotonic clock: step k begins at ``t0 + k * step_wall_s``.
+
+    ``epoch_wall`` is the same instant as ``time.time()``, kept so that a restarted NM resumes the
+    clock where it was (the journal stores it).
+    """
+
+    step_wall_s: float
+    t0: float
+    epoch_wall: float
+
+    @classmethod
+    def started(cls, dt_s: float, time_scale: float, clock: Callable[[], float],
+                epoch_wall: float | None = None) -> "AirspaceClock":
+        """A clock whose step 0 began now, or at the wall time ``epoch_wall`` (recovery)."""
+        now, wall = clock(), time.time()
+        epoch = wall if epoch_wall is None else float(epoch_wall)
+        return cls(float(dt_s) * float(time_scale), now - (wall - epoch), epoch)
+
+    def step(self, now: float) -> int:
+        """The step in progress at monotonic time ``now`` (0 before the epoch)."""
+        return max(0, math.floor((now - self.t0) / self.step_wall_s + 1e-9))
+
+    def begins(self, step: int) -> float:
+        """Monotonic time at which ``step`` begins."""
+        return self.t0 + step * self.step_wall_s
+
+    def lead_steps(self, lead_s: float) -> int:
+        """Whole steps covering ``lead_s`` wall seconds (at least 1)."""
+        return max(1, math.ceil(lead_s / self.step_wall_s - 1e-9))
+
+
+@dataclass
+class LiveEntry:
+    """What the live NM knows about one request's time line (steps of the airspace clock)."""
+
+    arrived_step: int  # the clock when the NM received the request
+    first_step: int  # the window as the NM serves it: [first_step, last_step]
+    last_step: int
+    received_at: float  # monotonic
+    granted_window: tuple[int, int] | None = None
+    lates: int = 0
+    decided_at: float | None = None
+    start_step: int | None = None  # the committed departure
+    non_conforming: list[dict[str, Any]] = field(default_factory=list)
+
+
+def served_window(earliest: int, latest: int | None, arrived_step: int) -> tuple[int, int]:
+    """The departure window of a request that arrived at ``arrived_step``: as asked if its
+    earliest departure is still ahead, else shifted to the arrival with the same length (the UAV
+    asked for a departure with at most that delay)."""
+    last = earliest if latest is None else latest
+    if earliest >= arrived_step:
+        return earliest, last
+    return arrived_step, arrived_step + (last - earliest)
+
+
+def turn_window(entry: LiveEntry, clock_step: int, lead: int) -> tuple[int, int] | None:
+    """The window a grant at ``clock_step`` allows: no departure before ``lead`` steps from now
+    (doubled for each late commit of this request), None if nothing of the window is left."""
+    first = max(entry.first_step, clock_step + lead * (2 ** entry.lates))
+    return (first, entry.last_step) if first <= entry.last_step else None
+
+
+def too_late(plan: UavPlan, clock_step: int) -> bool:
+    """A plan whose departure step has begun can no longer be committed."""
+    return plan.start_step <= clock_step
+
+
+def constraining(committed: Sequence[UavPlan], from_step: int, safety: Any) -> list[UavPlan]:
+    """The committed plans still in the air at or after the absolute step ``from_step``."""
+    return [p for p in committed if p.start_step + last_present_step(p, safety) >= from_step]
+
+
+def _pct(values: Sequence[float], q: float) -> float:
+    if not values:
+        return math.nan
+    v = sorted(values)
+    return float(v[min(len(v) - 1, max(0, math.ceil(q * len(v)) - 1))])
+
+
+def summary(entries: dict[str, LiveEntry], outcomes: dict[str, Any], dt_s: float, step_wall_s: float) -> dict:
+    """Figures of a live session from its per-request entries and the NM's outcomes."""
+    admitted = [u for u, o in outcomes.items() if o.admitted and u in entries]
+    delays = [(entries[u].start_step - entries[u].first_step) * dt_s for u in admitted
+              if entries[u].start_step is not None]
+    latency = [entries[u].decided_at - entries[u].received_at for u in entries
+               if entries[u].decided_at is not None]
+    rejected: dict[str, int] = {}
+    for u, o in outcomes.items():
+        if not o.admitted and u in entries:
+            code = o.reason_code or o.reason.split(":", 1)[0]
+            rejected[code] = rejected.get(code, 0) + 1
+    return {"requests": len(entries), "admitted": len(admitted),
+            "admitted_after_delay": sum(1 for d in delays if d > 0),
+            "delay_s": {"p50": _pct(delays, 0.5), "p95": _pct(delays, 0.95), "max": max(delays, default=math.nan)},
+            "rejected": rejected, "late_regrants": sum(e.lates for e in entries.values()),
+            "decision_latency_s": {"p50": _pct(latency, 0.5), "p95": _pct(latency, 0.95),
+                                   "max": max(latency, default=math.nan)},
+            "step_wall_s": step_wall_s}
+
+
+# --------------------------------------------------------------------------- the NmCore hooks
+# Each takes the NmCore (``core``) and is called from its loop thread only.
+
+
+def start(core: Any) -> None:
+    """Start the clock (or resume the journaled one), the monitors, the telemetry subscription."""
+    lc = core.cfg.live
+    epoch = getattr(core, "_recovered_epoch", None)
+    core.airspace_clock = AirspaceClock.started(core.params.planning.dt_s, lc.time_scale, core.clock, epoch)
+    core.clock_step = core.airspace_clock.step(core.clock())
+    core.monitor = ConformanceMonitor(lc.conformance_steps)
+    core.flown = FlownSeparation(lambda a, b: _d_min(core, a, b))
+    core._handles.append(core.t.subscribe(P.key_all("telemetry"), core._on_data))
+    log.info("live airspace: step %d, %.4g s of wall time per %g s step", core.clock_step,
+             core.airspace_clock.step_wall_s, core.params.planning.dt_s)
+
+
+def _d_min(core: Any, a: str, b: str) -> float:
+    va = (core.requests[a].request.vehicle if a in core.requests else None) or core.params.vehicle
+    vb = (core.requests[b].request.vehicle if b in core.requests else None) or core.params.vehicle
+    return va.chassis_radius_m + vb.chassis_radius_m + core.params.safety.separation_m
+
+
+def journal_meta(core: Any) -> dict[str, Any]:
+    """What a restarted NM needs of the clock and the requests' time lines."""
+    return {"clock_epoch_wall": core.airspace_clock.epoch_wall,
+            "live": {u: [e.arrived_step, e.first_step, e.last_step, e.lates] for u, e in core.live.items()}}
+
+
+def recover(core: Any, meta: dict[str, Any]) -> None:
+    """Before :func:`start`: the journaled clock epoch and time lines (recovery.py)."""
+    epoch = meta.get("clock_epoch_wall")
+    if isinstance(epoch, (int, float)) and math.isfinite(epoch):
+        core._recovered_epoch = float(epoch)
+    now = core.clock()
+    for uid, row in dict(meta.get("live", {})).items():
+        if uid in core.requests and isinstance(row, list) and len(row) == 4:
+            core.live[uid] = LiveEntry(int(row[0]), int(row[1]), int(row[2]), now, lates=int(row[3]))
+    if core.holder is not None:  # its grant's window is stale: granted again on the resumed clock
+        core.queue.insert(0, core.holder.uav_id)
+        core.holder = None
+    for uid, o in core.outcomes.items():
+        if uid in core.live:
+            core.live[uid].decided_at = now
+            if o.admitted:
+                core.live[uid].start_step = o.plan.start_step
+
+
+def tick(core: Any, now: float) -> None:
+    """A new step of the clock: publish it (the status), fold the flown positions of old steps."""
+    step = core.airspace_clock.step(now)
+    if step == core.clock_step:
+        return
+    core.clock_step = step
+    core._publish_status(force=True)
+    core.flown.fold(step - FOLD_LAG_STEPS)
+
+
+def on_request(core: Any, uid: str) -> tuple[str, str] | None:
+    """A new request in the live service: its time line, or a ``late`` refusal if its window is over."""
+    if core.airspace_clock is None:
+        return None
+    msg = core.requests[uid].msg
+    first, last = served_window(msg.earliest_step, msg.latest_step, core.clock_step)
+    core.live[uid] = LiveEntry(core.clock_step, first, last, core.clock())
+    if turn_window(core.live[uid], core.clock_step, _lead(core)) is None:
+        return "late", (f"late: departure window [{first}, {last}] ends within {_lead(core)} step(s) of the "
+                        f"clock (step {core.clock_step}); no plan can be committed before it")
+    return None
+
+
+def _lead(core: Any) -> int:
+    return core.airspace_clock.lead_steps(core.cfg.live.lead_s)
+
+
+def open_window(core: Any, uid: str) -> bool:
+    """Before a grant: the window this turn allows (the request is planned in it), or a final
+    ``late`` rejection (False) when none of it is left."""
+    entry = core.live[uid]
+    window = turn_window(entry, core.clock_step, _lead(core))
+    if window is None:
+        core._reject_final(uid, "late", f"late: departure window [{entry.first_step}, {entry.last_step}] "
+                           f"passed (clock at step {core.clock_step}, {entry.lates} late re-plan(s))")
+        return False
+    entry.granted_window = window
+    q = core.requests[uid]  # submitted_plan checks the slot against this window
+    q.request = dataclasses.replace(q.request, start_step=window[0], latest_step=window[1])
+    return True
+
+
+def grant_msg(core: Any, uid: str) -> P.Grant:
+    """A live grant: the plans still in the air during its window, the window, the clock."""
+    window = core.live[uid].granted_window
+    against = constraining(core.committed, window[0], core.params.safety)
+    return P.Grant(uid, core._next_seq(), core.turn, core.version, tuple(against), core.cfg.grant_deadline_s,
+                   core.params, core.cfg.variant, core.cfg.polyhedron, core.cfg.formulation,
+                   window=window, clock_step=core.clock_step, step_wall_s=core.airspace_clock.step_wall_s)
+
+
+def validation_set(core: Any, plan: UavPlan) -> list[UavPlan]:
+    """What a submitted plan is validated against: every committed plan in a batch run, the ones
+    still in the air at its departure in the live service."""
+    if core.airspace_clock is None:
+        return list(core.committed)
+    return constraining(core.committed, plan.start_step, core.params.safety)
+
+
+def late(core: Any, uid: str, plan: UavPlan, msg: P.Submission) -> bool:
+    """True (and the turn granted again, first in the queue, with a later window) if ``plan``'s
+    departure has begun: a plan is never committed late."""
+    if core.airspace_clock is None:
+        return False
+    step = core.airspace_clock.step(core.clock())
+    if not too_late(plan, step):
+        return False
+    entry = core.live[uid]
+    entry.lates += 1
+    core.stats.counters.count_dropped("late_submission")
+    core.rec.decision(f"{uid}: plan for step {plan.start_step} arrived at step {step}; planned again", "WARN")
+    if entry.lates > core.cfg.live.max_late:
+        core._reject_final(uid, "late", f"late: {entry.lates} plans arrived after their departure step "
+                           f"(last: step {plan.start_step}, clock at {step})", turn=msg.turn, ref_seq=msg.seq,
+                           solve_time_s=msg.solve_time_s)
+        return True
+    core._refuse(uid, "late", f"late: the plan departs at step {plan.start_step}, the clock is at step {step}; "
+                 "a new turn follows with a later window", turn=msg.turn, ref_seq=msg.seq)
+    core.queue.insert(0, uid)
+    return True
+
+
+def committed(core: Any, plan: UavPlan) -> None:
+    if plan.uav_id in core.live:
+        core.live[plan.uav_id].start_step = plan.start_step
+        core.live[plan.uav_id].decided_at = core.clock()
+
+
+def decided(core: Any, uid: str) -> None:
+    if uid in core.live and core.live[uid].decided_at is None:
+        core.live[uid].decided_at = core.clock()
+
+
+def present(core: Any) -> tuple[tuple[UavPlan, ...], tuple[float, ...]]:
+    """The committed set a full re-broadcast carries: all of it in a batch run, the plans not yet
+    landed in the live service (a session's history would outgrow any message)."""
+    if core.airspace_clock is None:
+        return tuple(core.committed), tuple(core.commit_times)
+    keep = [i for i, p in enumerate(core.committed)
+            if p.start_step + last_present_step(p, core.params.safety) >= core.clock_step]
+    return tuple(core.committed[i] for i in keep), tuple(core.commit_times[i] for i in keep)
+
+
+def on_telemetry(core: Any, msg: P.Telemetry) -> None:
+    """One telemetry sample: checked against the NM's clock, then against the committed plan."""
+    uid = msg.uav_id
+    o = core.outcomes.get(uid)
+    if o is None or not o.admitted or core.airspace_clock is None:
+        core.rejections.reject(P.key("telemetry", uid), 0, f"telemetry from {uid}, which has no committed plan",
+                               dropped_as="telemetry_no_plan", cls="telemetry_no_plan")
+        return
+    plan = o.plan
+    absolute = plan.start_step + msg.step
+    clock = core.airspace_clock.step(core.clock())
+    if abs(absolute - clock) > core.cfg.live.step_tolerance or msg.step > plan.horizon_steps:
+        # the NM knows the clock: a sample that claims another step is not believed
+        core.rejections.reject(P.key("telemetry", uid), 0, f"telemetry of {uid} for step {absolute} "
+                               f"(local {msg.step}) at clock step {clock}", dropped_as="off_clock", cls="off_clock")
+        return
+    core.flown.add(absolute, uid, msg.state)
+    if msg.done:
+        core.flown.landed[uid] = absolute
+    verdict = core.monitor.observe(uid, plan, msg.step, msg.state)
+    if verdict is None:
+        return
+    entry = core.live.get(uid)
+    event = {"kind": "non_conforming", "uav_id": uid, "step": verdict.step, "first_outside": verdict.first_outside,
+             "deviation_m": verdict.deviation_m, "radius_m": verdict.radius_m, "samples": verdict.samples,
+             "detected_after_steps": verdict.step - verdict.first_outside, "wall": time.time()}
+    core.events.append(event)
+    if entry is not None:
+        entry.non_conforming.append(event)
+    log.warning("%s non-conforming at step %d: %.2f m from its plan's mean, radius %.2f m", uid, verdict.step,
+                verdict.deviation_m, verdict.radius_m)
+    core.rec.decision(f"{uid} NON-CONFORMING at step {verdict.step}: {verdict.deviation_m:.2f} m from the "
+                      f"plan's mean (radius {verdict.radius_m:.2f} m)", "WARN")
+    core._send(P.key("conformance", uid), P.Conformance(uid, core._next_seq(), verdict.step, tuple(msg.state),
+                                                        verdict.deviation_m, verdict.radius_m, verdict.samples))
+
+
+def snapshot(core: Any) -> dict[str, Any]:
+    """The live session's figures (nm/live.py, nm/conformance.py) and the NM's own CPU and memory."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    out = summary(core.live, core.outcomes, core.params.planning.dt_s, core.airspace_clock.step_wall_s)
+    out.update(clock_step=core.clock_step, time_scale=core.cfg.live.time_scale,
+               lead_steps=_lead(core), flown=core.flown.as_dict(),
+               non_conforming=[e for e in core.events if e["kind"] == "non_conforming"],
+               conformance_samples=sum(t.samples for t in core.monitor.tracks.values()),
+               max_deviation_ratio=max((t.max_ratio for t in core.monitor.tracks.values()), default=None),
+               nm_cpu_s=ru.ru_utime + ru.ru_stime, nm_max_rss_mib=ru.ru_maxrss / 1024.0)
+    return out

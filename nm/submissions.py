@@ -1,0 +1,98 @@
+"""What the NM does with a plan submission (distributed mode): refuse it when it is not for the
+open turn, diagnose a report of no plan, and otherwise rebuild the plan from the request (never
+from what the UAV says about its start, target or vehicle), re-validate it with the independent
+validator against every committed plan, and commit or reject it."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.diagnose import diagnose
+from atm4d.common.types import UavPlan
+from atm4d.common.wire import protocol as P
+from atm4d.nm import live
+from atm4d.nm.admission import submitted_plan
+from atm4d.nm.config import QueuedRequest, status_code
+
+
+def on_submission(core: Any, msg: P.Submission) -> None:
+    """A plan submission: for the open turn and its holder, else refused; a plan is checked and
+    committed (:func:`check_and_commit`), a report of no plan is a final rejection with the NM's
+    own diagnosis."""
+    uid = msg.uav_id
+    entry = core.requests.get(uid)
+    if entry is None:
+        core._refuse(uid, "wrong_id", "no request from this uav id", turn=msg.turn, ref_seq=msg.seq)
+        return
+    if uid in core.outcomes:
+        if core.decided_turn.get(uid) == msg.turn:
+            core.stats.duplicates += 1
+            core._resend(uid)
+        else:
+            core._refuse(uid, "out_of_turn", f"request already decided; turn {msg.turn} is not current",
+                         turn=msg.turn, ref_seq=msg.seq)
+        return
+    h = core.holder
+    if core.cfg.mode != "distributed" or h is None or h.uav_id != uid or h.turn != msg.turn:
+        who = f"turn {h.turn} belongs to {h.uav_id}" if h is not None else "no turn is open"
+        core._refuse(uid, "out_of_turn", f"out_of_turn: submission for turn {msg.turn}; {who}",
+                     turn=msg.turn, ref_seq=msg.seq)
+        return
+    core.holder = None
+    if msg.version != core.version:
+        core._reject_final(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "
+                           f"committed set is at {core.version}", turn=msg.turn, ref_seq=msg.seq,
+                           solve_time_s=msg.solve_time_s)
+    elif not msg.status.has_plan:
+        # the agent says only how its solve ended; the NM knows what it planned against
+        quoted = P.clean_text(msg.message, 48) if msg.message else ""  # network text: escaped, short
+        diag = diagnose(entry.request, msg.status, quoted, core.params, fixed=core.committed,
+                        variant=core.cfg.variant, polyhedron=core.cfg.polyhedron)
+        reason = msg.status.value + f": {diag.text}"
+        core._reject_final(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
+                           solve_time_s=msg.solve_time_s, why=diag.code, solve_status=msg.status.value)
+    else:
+        check_and_commit(core, entry, msg)
+    core._grant_next()
+    core._maybe_done()
+
+
+def check_and_commit(core: Any, entry: QueuedRequest, msg: P.Submission) -> None:
+    """Rebuild the submitted plan from the *request*, re-validate it against the committed set,
+    commit it or reject it with the validator's findings."""
+    uid = msg.uav_id
+    req = entry.request
+    try:
+        from atm4d.common.planning.tracking import with_policy
+
+        # on its departure slot; the policy (open/closed loop, gain, margins) comes from the
+        # NM's own params, and the validator then checks the submitted radii and controls
+        plan = with_policy(submitted_plan(req, msg, req.vehicle or core.params.vehicle), core.params)
+    except ConfigError as exc:
+        core._reject_final(uid, "invalid_plan", f"invalid_plan: {exc}", turn=msg.turn, ref_seq=msg.seq,
+                           solve_time_s=msg.solve_time_s)
+        return
+    if live.late(core, uid, plan, msg):
+        return  # its departure has begun: granted again with a later window, never committed late
+    violations = validate(core, [plan], live.validation_set(core, plan))
+    if violations:
+        code = "unsafe" if any(v.kind == "separation" for v in violations) else "invalid_plan"
+        text = "; ".join(str(v) for v in violations[:5])
+        more = f" (+{len(violations) - 5} more)" if len(violations) > 5 else ""
+        core.rec.plan(plan, "rejected", None)
+        core._reject_final(uid, code, f"{code}: {text}{more}", turn=msg.turn, ref_seq=msg.seq,
+                           solve_time_s=msg.solve_time_s)
+        return
+    if core._commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
+        live.committed(core, plan)
+
+
+def validate(core: Any, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list:
+    """The independent validator on ``plans`` against ``against``, under the NM's params."""
+    from atm4d.common.validator import check_plans
+
+    prev = {p.uav_id: core.requests[p.uav_id].request.prev_control_n for p in plans if p.uav_id in core.requests}
+    return check_plans(plans, core.params, against=against, separation=(core.cfg.variant != "bound"),
+                       prev_controls=prev)

@@ -1,0 +1,307 @@
+"""The live service (issue 13, items 1-3 and 5): one airspace clock, windows served on it, never a
+late commit, landed plans that stop constraining, conformance monitoring on telemetry, and a
+restart that resumes the clock and the queue."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Params
+from atm4d.common.planning import planner
+from atm4d.common.types import UavRequest
+from atm4d.common.validator import check_plans
+from atm4d.common.wire import protocol as P
+from atm4d.common.wire.transport import InMemoryBus
+from atm4d.nm import live
+from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
+from atm4d.nm.core import NmConfig, NmCore
+from atm4d.nm.journal import Journal
+from conftest import SIGNER, Spy, start_agents
+
+DWELL = Params().replace(airspace={"edge_m": 40.0}, safety={"scope": "dwell", "dwell_steps": 2})
+A = UavRequest("a", (-20, 0, 0, 0, 0, 0), (16, 0, 0), latest_step=60)
+B = UavRequest("b", (0, 6, 0, 0, 0, 0), (0, -18, 0), latest_step=60)
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _live_nm(clock=None, journal=None, **lc):
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    cfg = NmConfig(DWELL, live=live.LiveConfig(**{"time_scale": 1.0, "lead_s": 2.0, **lc}))
+    nm = NmCore(bus.transport("nm"), cfg, signer=SIGNER, clock=clock or FakeClock(), journal=journal)
+    return bus, spy, nm
+
+
+def _driven(nm):
+    """Start the NM (journal, clock, subscriptions) and halt its loop: the test drives it."""
+    nm.start()
+    nm._stop.set()
+    nm._thread.join(5)
+    return nm
+
+
+def _driven_nm(clock, **kw):
+    bus, spy, nm = _live_nm(clock, **kw)
+    return bus, spy, _driven(nm)
+
+
+def _send(bus, nm, kind, uid, msg):
+    nm.handle_data(P.key(kind, uid), P.encode(msg))
+    nm._tick()
+    bus.wait_idle()
+
+
+def _at(nm, clock, step):
+    clock.t = nm.airspace_clock.begins(step) + 1e-3
+    nm._tick()
+
+
+# ------------------------------------------------------------------ wire and pure rules
+
+
+def test_live_fields_round_trip_and_batch_messages_are_unchanged():
+    g = P.Grant("a", 1, 1, 0, (), 10.0, DWELL, window=(5, 9), clock_step=3, step_wall_s=0.05)
+    assert P.decode(P.encode(g)) == g
+    batch = P.Grant("a", 1, 1, 0, (), 10.0, DWELL)
+    assert not {"window", "clock_step", "step_wall_s"} & set(P.unpack(P.encode(batch)))
+    st = P.Status(1, "planning", "distributed", 0, None, 0, 0, 0, clock_step=42)
+    assert P.decode(P.encode(st)).clock_step == 42
+    assert "clock_step" not in P.unpack(P.encode(dataclasses.replace(st, clock_step=None)))
+    c = P.Conformance("a", 2, 17, (1.0, 2.0, 3.0, 0.0, 0.0, 0.0), 5.5, 3.75, 2)
+    assert P.decode(P.encode(c)) == c
+
+
+@pytest.mark.parametrize("bad", [{"window": [5, 9]}, {"window": [9, 5], "clock_step": 1, "step_wall_s": 1.0},
+                                 {"window": [1, 2, 3], "clock_step": 1, "step_wall_s": 1.0},
+                                 {"window": [1, 2], "clock_step": 1, "step_wall_s": 0.0}])
+def test_malformed_live_grants_are_refused(bad):
+    d = P.unpack(P.encode(P.Grant("a", 1, 1, 0, (), 10.0, DWELL)))
+    d.update(bad)
+    import msgpack
+
+    with pytest.raises(P.ProtocolError):
+        P.decode(msgpack.packb(d))
+
+
+def test_windows_on_the_clock():
+    assert live.served_window(10, 20, 4) == (10, 20)  # ahead: as asked
+    assert live.served_window(0, 30, 12) == (12, 42)  # asked for step 0 at step 12: same 30 steps of delay
+    assert live.served_window(0, None, 12) == (12, 12)
+    e = live.LiveEntry(12, 12, 42, 0.0)
+    assert live.turn_window(e, 12, 2) == (14, 42)
+    e.lates = 2
+    assert live.turn_window(e, 12, 2) == (20, 42)  # lead doubled per late commit
+    assert live.turn_window(e, 40, 2) is None
+
+
+def test_landed_plans_stop_constraining():
+    p = dataclasses.replace(planner.plan_distributed(A, [], DWELL).plans[0], start_step=10)
+    last = 10 + p.arrival_step + 2
+    assert live.constraining([p], last, DWELL.safety) == [p]
+    assert live.constraining([p], last + 1, DWELL.safety) == []
+
+
+def test_config_refuses_live_batches_and_centralized():
+    with pytest.raises(ConfigError):
+        NmConfig(DWELL, live=live.LiveConfig(), expect=2)
+    with pytest.raises(ConfigError):
+        NmConfig(DWELL, live=live.LiveConfig(), mode="centralized")
+    with pytest.raises(ConfigError):
+        live.LiveConfig(time_scale=0)
+
+
+# ------------------------------------------------------------------ the NM on the clock
+
+
+def test_a_grant_allows_no_departure_before_the_lead_and_a_late_plan_is_planned_again():
+    clock = FakeClock()
+    bus, spy, nm = _driven_nm(clock)
+    try:
+        _at(nm, clock, 7)
+        _send(bus, nm, "req", "a", P.Request.from_uav_request(dataclasses.replace(A, start_step=0, latest_step=30), 1))
+        g = spy.of(P.Grant, "a")[-1]
+        assert g.clock_step == 7 and g.window == (9, 37)  # arrived at 7: [7, 37], lead 2 steps
+        res = planner.plan_distributed(dataclasses.replace(A, start_step=9), list(g.committed), DWELL)
+        _at(nm, clock, 9)  # the submission arrives when its departure step has begun
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version, res))
+        assert nm.version == 0 and "a" not in nm.outcomes
+        assert [r.code for r in spy.of(P.Reject, "a")] == ["late"]
+        g2 = spy.of(P.Grant, "a")[-1]
+        assert g2.turn == g.turn + 1 and g2.window == (13, 37)  # clock 9 + 2 x lead
+        res = planner.plan_distributed(dataclasses.replace(A, start_step=13), list(g2.committed), DWELL)
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 3, g2.turn, nm.version, res))
+        assert nm.outcomes["a"].admitted and nm.outcomes["a"].plan.start_step == 13
+        snap = nm.snapshot()["live"]
+        assert snap["admitted"] == 1 and snap["late_regrants"] == 1 and snap["delay_s"]["max"] == 6.0
+    finally:
+        nm.stop()
+
+
+def test_a_window_that_has_passed_is_rejected_as_late():
+    clock = FakeClock()
+    bus, spy, nm = _driven_nm(clock)
+    try:
+        _at(nm, clock, 50)
+        _send(bus, nm, "req", "b", P.Request.from_uav_request(dataclasses.replace(B, start_step=51,
+                                                                                   latest_step=51), 1))
+        assert not nm.outcomes["b"].admitted and spy.of(P.Reject, "b")[-1].code == "late"
+    finally:
+        nm.stop()
+
+
+def test_live_session_end_to_end_plans_depart_in_their_slots_and_land():
+    """Three UAVs request at different times on a fast clock; each departs at a committed step
+    after its request and after the commit, flies on the clock and lands; the committed set is
+    safe on the absolute time line and the NM saw every flight conform."""
+    bus = InMemoryBus()
+    lc = live.LiveConfig(time_scale=0.05, lead_s=1.5)  # a 1 s step in 50 ms
+    nm = NmCore(bus.transport("nm"), NmConfig(DWELL, live=lc, grant_timeout_s=30), signer=SIGNER)
+    nm.start()
+    import time
+
+    try:
+        reqs = [dataclasses.replace(A, start_step=0, latest_step=80),
+                dataclasses.replace(B, start_step=0, latest_step=80),
+                UavRequest("c", (20, 10, 5, 0, 0, 0), (-16, 10, 5), start_step=0, latest_step=80)]
+        parts, threads = [], []
+        for r in reqs:
+            res, th = start_agents(bus, [r], params=DWELL)
+            parts.append(res)
+            threads += th
+            time.sleep(0.3)  # requests at different steps of the clock
+        for th in threads:
+            th.join(60)
+        results = {u: a for part in parts for u, a in part.items()}
+        assert all(results[r.uav_id].status == "flown" for r in reqs), {u: r.reason for u, r in results.items()}
+        plans = [nm.outcomes[r.uav_id].plan for r in reqs]
+        for r in reqs:
+            e = nm.live[r.uav_id]
+            assert e.start_step >= e.arrived_step + 1 and e.decided_at is not None
+            # never committed late: the commit came before its departure step began
+            assert nm.airspace_clock.step(e.decided_at) < e.start_step
+            # the agent landed after its dwell: its telemetry stopped at the end of its presence
+            assert results[r.uav_id].telemetry_steps == nm.outcomes[r.uav_id].plan.arrival_step + 2 + 1
+        assert check_plans(plans, DWELL) == []
+        snap = nm.snapshot()["live"]
+        assert snap["requests"] == 3 and snap["admitted"] == 3 and snap["flown"]["collisions"] == 0
+        assert snap["flown"]["landed"] == 3 and snap["non_conforming"] == []
+        assert snap["conformance_samples"] >= 3 * 10
+        assert snap["flown"]["min_flown_distance_m"] is not None or snap["flown"]["pair_steps"] == 0
+    finally:
+        nm.stop()
+
+
+# ------------------------------------------------------------------ conformance
+
+
+def _committed_nm():
+    clock = FakeClock()
+    bus, spy, nm = _driven_nm(clock, conformance_steps=2)
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
+    g = spy.of(P.Grant, "a")[-1]
+    res = planner.plan_distributed(dataclasses.replace(A, start_step=g.window[0]), [], DWELL)
+    _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version, res))
+    return clock, bus, spy, nm, nm.outcomes["a"].plan
+
+
+def _telemetry(bus, nm, plan, k, offset_m, seq):
+    x = plan.mean_states[k].copy()
+    x[0] += offset_m
+    _send(bus, nm, "telemetry", "a", P.Telemetry("a", seq, k, float(k), tuple(x), tuple(plan.mean_states[k])))
+
+
+def test_conformance_is_detected_after_the_configured_samples_and_reported_once():
+    clock, bus, spy, nm, plan = _committed_nm()
+    try:
+        for k in range(1, 4):  # inside the sphere
+            _at(nm, clock, plan.start_step + k)
+            _telemetry(bus, nm, plan, k, 0.5 * plan.radii_m[k], k)
+        assert spy.of(P.Conformance) == []
+        for k in range(4, 8):  # outside from step 4 on
+            _at(nm, clock, plan.start_step + k)
+            _telemetry(bus, nm, plan, k, 1.5 * plan.radii_m[k], k)
+        notes = spy.of(P.Conformance, "a")
+        assert len(notes) == 1 and notes[0].step == plan.start_step + 5 and notes[0].samples == 2
+        ev = nm.snapshot()["live"]["non_conforming"][0]
+        assert ev["first_outside"] == plan.start_step + 4 and ev["detected_after_steps"] == 1
+    finally:
+        nm.stop()
+
+
+def test_telemetry_that_claims_another_step_or_comes_without_a_plan_is_not_believed():
+    clock, bus, spy, nm, plan = _committed_nm()
+    try:
+        _at(nm, clock, plan.start_step + 3)
+        _telemetry(bus, nm, plan, 9, 100.0, 1)  # says step 9 at clock step 3: off the clock
+        _telemetry(bus, nm, plan, 9, 100.0, 2)
+        _send(bus, nm, "telemetry", "zz", P.Telemetry("zz", 1, 3, 3.0, (0,) * 6, (0,) * 6))
+        assert spy.of(P.Conformance) == []
+        dropped = nm.stats.counters.as_dict()["dropped"]
+        assert dropped.get("off_clock") == 2 and dropped.get("telemetry_no_plan") == 1
+    finally:
+        nm.stop()
+
+
+def test_monitor_and_flown_separation_units():
+    plan = planner.plan_distributed(A, [], DWELL).plans[0]
+    m = ConformanceMonitor(1)
+    assert m.observe("a", plan, 0, plan.mean_states[0]) is None  # at the start, radius 0
+    v = m.observe("a", plan, 3, plan.mean_states[3] + np.array([0, 0, plan.radii_m[3] * 1.01, 0, 0, 0]))
+    assert v is not None and v.samples == 1 and math.isclose(v.deviation_m, plan.radii_m[3] * 1.01)
+    fs = FlownSeparation(lambda a, b: 2.0)
+    fs.add(5, "a", (0, 0, 0))
+    fs.add(5, "b", (1.5, 0, 0))
+    fs.add(6, "a", (0, 0, 0))
+    fs.fold(6)  # step 6 still open
+    assert fs.collisions == [("a", "b", 5, 1.5)] and fs.pair_steps == 1 and fs.min_distance_m == 1.5
+
+
+# ------------------------------------------------------------------ restart
+
+
+def test_restart_resumes_the_clock_the_committed_plans_and_the_queue(tmp_path, monkeypatch):
+    clock = FakeClock()
+    j = Journal(tmp_path / "nm.db")
+    bus, spy, nm = _driven_nm(clock, journal=j)
+    _at(nm, clock, 4)
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
+    g = spy.of(P.Grant, "a")[-1]
+    res = planner.plan_distributed(dataclasses.replace(A, start_step=g.window[0]), [], DWELL)
+    _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version, res))
+    _send(bus, nm, "req", "b", P.Request.from_uav_request(B, 3))  # granted, never answered
+    epoch = nm.airspace_clock.epoch_wall
+    nm.stop()
+    nm.out.flush(reopen=False)
+    j.close()
+
+    clock2 = FakeClock()
+    clock2.t = 5000.0  # another monotonic clock: the epoch (wall time) carries the step over
+    import types
+
+    monkeypatch.setattr(live, "time", types.SimpleNamespace(time=lambda: epoch + 6.5))  # 6.5 s later
+    bus2, spy2, nm2 = _live_nm(clock2, journal=Journal(tmp_path / "nm.db"))
+    nm2.start()
+    try:
+        import time
+
+        t_end = time.monotonic() + 5  # the loop thread re-grants the recovered queue
+        while not spy2.of(P.Grant, "b") and time.monotonic() < t_end:
+            time.sleep(0.02)
+        assert nm2.airspace_clock.epoch_wall == epoch and nm2.clock_step == 6
+        assert nm2.outcomes["a"].admitted and nm2.live["a"].start_step == g.window[0]
+        g2 = spy2.of(P.Grant, "b")[-1]  # b's turn is granted again on the resumed clock
+        assert g2.window[0] >= nm2.clock_step + 1 and [p.uav_id for p in g2.committed] == ["a"]
+    finally:
+        nm2.stop()
