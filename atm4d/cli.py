@@ -53,6 +53,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "nm": ("atm4d.nm.main", "run"),
     "agent": ("atm4d.uav_agent.main", "run"),
     "swarm": ("atm4d.swarm.command", "cmd_swarm"),
+    "traffic": ("atm4d.traffic.command", "cmd_traffic"),
     "reproduce": ("atm4d.reproduce", "run"),
     "faults": ("atm4d.faults", "run"),
 }
@@ -140,6 +141,12 @@ def _args_swarm(p: argparse.ArgumentParser) -> None:
     add_swarm_args(p)
 
 
+def _args_traffic(p: argparse.ArgumentParser) -> None:
+    from atm4d.traffic.flags import add_traffic_args
+
+    add_traffic_args(p)
+
+
 def _args_faults(p: argparse.ArgumentParser) -> None:
     from atm4d.faults import add_args  # argparse only: no Zenoh/SCIP import
 
@@ -156,6 +163,7 @@ ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "nm": ("run the Network Manager process (Zenoh router on loopback by default)", _args_nm),
     "agent": ("run one UAV agent process (Zenoh client of the NM)", _args_agent),
     "swarm": ("run a scenario as an NM process plus one process per UAV", _args_swarm),
+    "traffic": ("live airspace: the NM on the airspace clock and one agent process per arriving UAV", _args_traffic),
     "reproduce": ("reproduce the paper's Section 6 experiments (resumable) and write the report", _args_reproduce),
     "faults": ("fault matrix: delay, loss, duplication/reordering, agent and NM crashes; checks no commit is "
                "unsafe, lost or duplicated", _args_faults),

@@ -50,6 +50,7 @@ log = logging.getLogger("atm4d.agent")
 # the exit codes of the agent process, as the launcher reads them (common/process/contract.py)
 EXIT_OK, EXIT_ERROR, EXIT_REJECTED = AGENT_OK, AGENT_FAILED, AGENT_REJECTED
 SLOT_BUDGET_SHARE = 0.75  # share of a turn's deadline a departure-slot search may use
+COMMIT_MARGIN_S = 0.2  # live: wall time a submission and the NM's checks need before the departure step
 
 STATES = ("wait_nm", "requested", "planning", "submitted", "flying", "done")
 
@@ -128,10 +129,11 @@ class AgentCore:
                  max_retry_s: float = 8.0, submit_retry_s: float = 3.0, nm_grace_s: float = 10.0,
                  acked_retry_s: float = 30.0,
                  records: Any = None, planner: Planner | None = None, params: Params | None = None,
-                 clock: Callable[[], float] = time.monotonic, nm_key: NmVerifier) -> None:
+                 clock: Callable[[], float] = time.monotonic, nm_key: NmVerifier, plant: Any = None) -> None:
         if not isinstance(nm_key, NmVerifier):
             raise ConfigError("AgentCore needs the NM's public key (nm_key): it takes signed NM messages only")
         self.nm_key = nm_key
+        self.plant = plant  # a PlantSpec to fly on (common/planning/plants.py); None: the planning model
         self.t = transport
         self.request = request
         self.uav_id = request.uav_id
@@ -401,6 +403,8 @@ class AgentCore:
                 # slot search must end inside the turn (a quarter of it is left for overshoot)
                 from atm4d.common.planning.slots import plan_request as planner
                 kw = {"budget_s": SLOT_BUDGET_SHARE * g.deadline_s}
+                if g.window is not None:  # live: never probe a slot the clock has (nearly) reached
+                    kw["not_before"] = self._first_committable_step
             req = self.request
             if g.window is not None:
                 import dataclasses
@@ -464,6 +468,12 @@ class AgentCore:
                                   f"[{first}, {last}]")
         return None
 
+    def _first_committable_step(self) -> int:
+        """Live: the first slot a plan found now can still be committed for: the step after the
+        one in progress, plus :data:`COMMIT_MARGIN_S` for the submission and the NM's checks."""
+        ahead = (self.clock() + COMMIT_MARGIN_S - self._epoch) / self._step_wall_s
+        return max(0, math.floor(ahead)) + 1
+
     def _window_ok(self, window: tuple[int, int]) -> bool:
         """A live grant's window may start later than asked (the UAV requested after its earliest
         step, or planning needs a lead) but never allows a longer wait than the request's."""
@@ -520,7 +530,12 @@ class AgentCore:
                 self._finish("error", f"cannot derive the tracking policy: {exc}")
                 return
             rate_bound = self._params.tracking.rate_limit == "applied"
-        flight = fly(mine, self._dt, noise_rng(self.seed, self.uav_id), rate_bound)
+        if self.plant is not None:  # a nonlinear plant (drag, gusts, thrust fault): deviations on purpose
+            from atm4d.common.planning.plants import fly_plan_on
+
+            flight = fly_plan_on(mine, self._dt, self.plant, noise_rng(self.seed, self.uav_id), rate_bound)
+        else:
+            flight = fly(mine, self._dt, noise_rng(self.seed, self.uav_id), rate_bound)
         self._flight, self._forces, self._saturated = flight.states, flight.forces_n, flight.saturated
         self._step = 0
         self._next_step_at = self.clock()

@@ -37,6 +37,9 @@ def add_agent_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--nm-grace", type=float, default=10.0, metavar="SEC",
                    help="how long the NM may be gone before the agent gives up (default 10)")
     p.add_argument("--records", default=None, metavar="FILE.jsonl", help="write records for the Rerun recording")
+    p.add_argument("--plant", default=None, metavar="ID:SPEC",
+                   help="fly on a nonlinear plant instead of the planning model, e.g. 'uav3:gust=3,drag=0.05,"
+                        "thrust=0.5@10,wind=2/0/0' (the id must be this UAV's; see common/planning/plants.py)")
     add_verbose_arg(p)
     add_fault_args(p)
     add_connection_args(p, role="agent")

@@ -87,6 +87,13 @@ def run(args: argparse.Namespace) -> int:
     from atm4d.common.wire.signing import NmVerifier
 
     nm_key = NmVerifier.load(args.nm_key)
+    plant = None
+    if args.plant:
+        from atm4d.common.planning.plants import parse_plant_spec
+
+        uid, plant = parse_plant_spec(args.plant)
+        if uid != req.uav_id:
+            raise ConfigError(f"--plant names {uid}, this agent is {req.uav_id}")
     zcfg = config_from_args(args, role="agent")
     specs = parse_fault_specs(args.faults)
     records = None
@@ -109,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             core = AgentCore(transport, req, index=args.index, seed=args.seed, time_scale=args.time_scale,
                              fly=not args.no_fly, nm_grace_s=args.nm_grace, records=records, params=params,
-                             nm_key=nm_key)
+                             nm_key=nm_key, plant=plant)
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, lambda s, f: core.stop(f"stopped by {signal.Signals(s).name}"))
             res = core.run(timeout_s=args.timeout)

@@ -218,3 +218,35 @@ def fly_open_loop(x0: Sequence[float], controls_n: np.ndarray, vehicle: Vehicle,
         out[t + 1] = np.asarray(step(out[t], u[t], winds[t], alphas[t], spec.drag_n_s2_m2,
                                      thrust_at(spec, t))).reshape(6)
     return out
+
+
+def fly_plan_on(plan: Any, dt_s: float, spec: PlantSpec, rng: np.random.Generator, rate_bound: bool = False) -> Any:
+    """Fly ``plan`` once on the plant ``spec`` with the policy the plan states (a
+    :class:`atm4d.common.planning.tracking.Flight`): open loop its forces, closed loop its forces
+    plus the saturated feedback ``-K (x_t - x_bar_t)`` (:func:`~atm4d.common.planning.tracking.applied_force`).
+
+    The thrust fault scales the applied force *after* the limits (the motors deliver less than
+    commanded); the noise is drawn as in :func:`fly_open_loop`, the wind after it.
+    """
+    from atm4d.common.planning.tracking import Flight, applied_force
+
+    step = plant_step(plan.vehicle, dt_s)
+    u_bar = np.asarray(plan.controls_n, dtype=float).reshape(-1, 3)
+    std = np.sqrt(np.asarray(plan.vehicle.noise_variances_m2_s4, dtype=float))
+    alphas = rng.normal(0.0, 1.0, (len(u_bar), 3)) * std
+    winds = wind_series(spec, dt_s, len(u_bar), rng)
+    closed = plan.uncertainty == "closed_loop"
+    x = np.array(plan.start_state, dtype=float)
+    states, forces, cut, prev = [x.copy()], [], [], None
+    for t in range(len(u_bar)):
+        u, sat = u_bar[t], False
+        if closed:
+            u, s = applied_force(u_bar[t], -plan.feedback_gain @ (x - plan.mean_states[t]), prev, plan.vehicle,
+                                 rate_bound)
+            sat = bool(s)
+        x = np.asarray(step(x, u, winds[t], alphas[t], spec.drag_n_s2_m2, thrust_at(spec, t))).reshape(6)
+        prev = u
+        states.append(x.copy())
+        forces.append(np.array(u, dtype=float))
+        cut.append(sat)
+    return Flight(np.array(states), np.array(forces).reshape(len(forces), 3), np.array(cut, dtype=bool))

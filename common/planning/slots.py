@@ -35,7 +35,7 @@ class SlotResult:
 
     start_step: int | None
     result: SolveResult
-    tried: tuple[tuple[int, SolveStatus], ...]
+    tried: tuple[tuple[int, SolveStatus | str], ...]  # "passed": skipped, the clock was past it
 
     @property
     def delay_steps(self) -> int | None:
@@ -57,6 +57,7 @@ def plan_first_slot(
     *,
     solve_one: SolveOne | None = None,
     budget_s: float | None = None,
+    not_before: Callable[[], int] | None = None,
     **kw,
 ) -> SlotResult:
     """The earliest departure step in ``[earliest, latest]`` at which ``request`` has a plan.
@@ -78,6 +79,10 @@ def plan_first_slot(
         Wall time for the whole search (e.g. what is left of an NM turn): each slot's solve
         gets at most what remains, and the search stops when nothing does (``TIME_LIMIT``, the
         reason naming the slots not probed). None: each slot has the solver's own time limit.
+    not_before : callable() -> int, optional
+        On a live clock: the first slot that can still be committed in time, asked before each
+        probe. Slots before it are skipped (``tried`` records them as ``"passed"``): a plan for a
+        slot that has begun would never be committed, so probing it only wastes the step.
     **kw
         ``variant``, ``polyhedron``, ``formulation``: passed to every solve.
 
@@ -94,11 +99,19 @@ def plan_first_slot(
         raise ConfigError(f"slot window [{earliest}, {latest}] has more than {MAX_SLOTS} slots")
     one = solve_one or planner.plan_distributed
     t0 = time.perf_counter()
-    tried: list[tuple[int, SolveStatus]] = []
+    tried: list[tuple[int, SolveStatus | str]] = []
     free_from = _clear_from(committed, params)
     undecided = 0
     unprobed = ""
-    for slot in range(earliest, latest + 1):
+    slot = earliest - 1
+    while slot < latest:
+        slot += 1
+        if not_before is not None and (first := not_before()) > slot:
+            tried += [(s, "passed") for s in range(slot, min(first, latest + 1))]
+            slot = first
+            if slot > latest:
+                unprobed = "; the clock passed the rest of the window while probing"
+                break
         slot_params = params
         if budget_s is not None:
             left = budget_s - (time.perf_counter() - t0)
@@ -125,7 +138,8 @@ def plan_first_slot(
 
 
 def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Params,
-                 *, solve_one: SolveOne | None = None, budget_s: float | None = None, **kw) -> SolveResult:
+                 *, solve_one: SolveOne | None = None, budget_s: float | None = None,
+                 not_before: Callable[[], int] | None = None, **kw) -> SolveResult:
     """One request against the committed plans: at its ``start_step``, or -- with a window
     (``latest_step`` after it) -- at the earliest feasible slot of that window (within
     ``budget_s``, see :func:`plan_first_slot`)."""
@@ -133,4 +147,4 @@ def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Para
     if request.latest_step is None or request.latest_step == request.start_step:
         return one(request, committed, params, **kw)
     return plan_first_slot(request, committed, params, request.start_step, request.latest_step,
-                           solve_one=one, budget_s=budget_s, **kw).result
+                           solve_one=one, budget_s=budget_s, not_before=not_before, **kw).result

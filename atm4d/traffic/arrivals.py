@@ -1,0 +1,91 @@
+"""Traffic for the live service: when UAVs ask, and where they fly from and to.
+
+Arrivals are a Poisson process (exponential gaps at ``rate_per_min``, seeded) over a session of
+``duration_s`` seconds of the airspace clock, or an explicit list of request times. Each UAV
+takes a start and a target from a *pool*: the scenario's own start/target pairs and, so that a
+busy airspace does not run out of pads, their images under the 24 rotations of the cube (the
+airspace is a cube centred at the origin, so a rotated pair is as valid as the original). A pad
+and its target are in use from the request until the UAV's agent has exited (landed, or rejected),
+and a UAV never takes a pair with a point near one in use: a UAV waiting on its pad is on the
+ground, where no plan sees it, so nobody may land on it or share it. An arrival that finds no
+free pair is skipped and counted. (Pads therefore depend on when earlier UAVs landed: the
+request times are reproducible from the seed, the pads only as far as the timing is.) An arrival that finds every pad in use is skipped and counted.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Sequence
+
+import numpy as np
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.types import UavRequest
+
+
+def poisson_times(rate_per_min: float, duration_s: float, seed: int) -> list[float]:
+    """Request times of a Poisson process of ``rate_per_min`` over ``[0, duration_s)``."""
+    if not (rate_per_min > 0 and math.isfinite(rate_per_min)):
+        raise ConfigError(f"the rate must be a number > 0 per minute, got {rate_per_min!r}")
+    if not (duration_s > 0 and math.isfinite(duration_s)):
+        raise ConfigError(f"the duration must be > 0 s, got {duration_s!r}")
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x7AFF1C])
+    times, t = [], 0.0
+    while True:
+        t += float(rng.exponential(60.0 / rate_per_min))
+        if t >= duration_s:
+            return times
+        times.append(t)
+
+
+def cube_rotations() -> list[np.ndarray]:
+    """The 24 proper rotations of the cube (signed permutation matrices with determinant 1)."""
+    out = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1, -1), repeat=3):
+            m = np.zeros((3, 3))
+            for row, (col, s) in enumerate(zip(perm, signs)):
+                m[row, col] = s
+            if round(np.linalg.det(m)) == 1:
+                out.append(m)
+    return out
+
+
+def pad_pool(requests: Sequence[UavRequest], rotations: bool = True) -> list[tuple[tuple, tuple]]:
+    """(start state, target) pairs: the requests' own and, with ``rotations``, their 24 images."""
+    mats = cube_rotations() if rotations else [np.eye(3)]
+    pool, seen = [], set()
+    for m in mats:
+        for r in requests:
+            x = np.asarray(r.start_state, dtype=float)
+            start = tuple(float(v) for v in np.concatenate([m @ x[:3], m @ x[3:]]))
+            target = tuple(float(v) for v in m @ np.asarray(r.target_m, dtype=float))
+            key = tuple(round(v, 6) for v in start[:3])
+            if key not in seen:
+                seen.add(key)
+                pool.append((start, target))
+    return pool
+
+
+def choose_pair(pool: Sequence[tuple[tuple, tuple]], in_use: Sequence[Sequence[float]], d_min_m: float,
+                rng: np.random.Generator) -> tuple[tuple, tuple] | None:
+    """A (start, target) pair of ``pool`` whose start and target are both at least ``d_min_m`` from
+    every point ``in_use`` (the pads and targets of UAVs not yet gone), chosen at random; None if
+    there is none."""
+    used = np.asarray(in_use, dtype=float).reshape(-1, 3)
+    free = []
+    for i, (start, target) in enumerate(pool):
+        if used.size == 0 or (np.linalg.norm(used - np.asarray(start[:3]), axis=1).min() >= d_min_m
+                              and np.linalg.norm(used - np.asarray(target), axis=1).min() >= d_min_m):
+            free.append(i)
+    if not free:
+        return None
+    return pool[free[int(rng.integers(len(free)))]]
+
+
+def traffic_request(uav_id: str, pair: tuple[tuple, tuple], max_delay_steps: int) -> UavRequest:
+    """The request of a UAV of the traffic: as soon as possible, at most ``max_delay_steps`` later
+    (the live NM serves the window from the step the request arrives at)."""
+    start, target = pair
+    return UavRequest(uav_id, start, target, start_step=0, latest_step=int(max_delay_steps))

@@ -1,0 +1,38 @@
+"""``atm4d traffic``: parse the flags, run the session, print the summary.
+
+Exit codes: 0 every check passed, 1 a process or a check failed, 2 bad input, 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+EXIT_OK, EXIT_FAIL = 0, 1
+
+
+def cmd_traffic(args: Any) -> int:
+    """Handler of ``atm4d traffic``."""
+    from atm4d.common.process.outpaths import check_outputs
+
+    check_outputs(files=[("--out", args.out), ("--summary-json", args.summary_json)], dirs=[("--workdir", args.workdir)])
+    from atm4d.scenarios.overrides import overrides_from_args
+    from atm4d.traffic.launcher import run_traffic
+
+    err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
+    try:
+        res = run_traffic(args.scenario, rate_per_min=args.rate, duration_s=args.duration, time_scale=args.time_scale,
+                          seed=args.seed or 0, max_delay_s=args.max_delay, max_agents=args.max_agents,
+                          lead_s=args.lead, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
+                          out=args.out, workdir=args.workdir, progress=err)
+    except RuntimeError as exc:
+        print(f"atm4d traffic: {exc}", file=sys.stderr)
+        return EXIT_FAIL
+    print("\n".join(res.summary_lines()))
+    if res.workdir:
+        print(f"logs: {res.workdir}")
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(res.as_dict(), indent=1, default=str))
+    return EXIT_OK if res.ok else EXIT_FAIL

@@ -1,0 +1,70 @@
+"""Command-line flags of ``atm4d traffic``.
+
+Light on purpose (argparse only): ``atm4d.cli`` imports this to build its parser.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+
+from atm4d.common.process.flags import add_params_args
+
+_UNITS_S = {"": 1.0, "s": 1.0, "min": 60.0, "h": 3600.0}
+
+
+def parse_duration(text: str) -> float:
+    """``600``, ``600s``, ``10min`` or ``1h`` in seconds (argparse type: a bad one is exit 2)."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*(s|min|h)?\s*", text)
+    if not m or float(m.group(1)) <= 0:
+        raise argparse.ArgumentTypeError(f"not a duration > 0 (e.g. 600s, 10min, 1h): {text!r}")
+    return float(m.group(1)) * _UNITS_S[m.group(2) or ""]
+
+
+def parse_rate(text: str) -> float:
+    """``20/min``, ``0.5/s``, ``600/h`` or ``20`` (per minute) in requests per minute."""
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*(?:/\s*(s|min|h))?\s*", text)
+    if not m or float(m.group(1)) <= 0:
+        raise argparse.ArgumentTypeError(f"not a rate > 0 (e.g. 20/min, 0.5/s): {text!r}")
+    return float(m.group(1)) * 60.0 / _UNITS_S[m.group(2) or "min"]
+
+
+def parse_times(text: str) -> list[float]:
+    """A comma-separated list of request times in seconds of the airspace clock."""
+    try:
+        out = [float(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of seconds: {text!r}") from None
+    if not out or any(not (t >= 0) for t in out):
+        raise argparse.ArgumentTypeError(f"request times must be seconds >= 0: {text!r}")
+    return out
+
+
+def add_traffic_args(p: argparse.ArgumentParser) -> None:
+    """``atm4d traffic``: the live NM plus one agent process per arriving UAV."""
+    add_params_args(p, scenario_positional=True)
+    p.add_argument("--rate", type=parse_rate, default=parse_rate("20/min"), metavar="N/min",
+                   help="Poisson arrivals per minute of the airspace clock (20/min, 0.5/s, 600/h; default 20/min)")
+    p.add_argument("--duration", type=parse_duration, default=parse_duration("10min"), metavar="T",
+                   help="length of the session on the airspace clock (600s, 10min, 1h; default 10min)")
+    p.add_argument("--times", type=parse_times, default=None, metavar="S1,S2,...",
+                   help="request times (s of the airspace clock) instead of Poisson arrivals")
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                   help="wall seconds per second of the airspace clock (default 1: real time; 0.25 runs 4x faster "
+                        "but leaves planning 4x less of a step)")
+    p.add_argument("--max-delay", type=float, default=60.0, metavar="SEC",
+                   help="the longest a UAV accepts to wait on the ground for a slot (default 60 s)")
+    p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
+                   help="wall time the NM leaves for planning before the earliest departure a grant allows")
+    p.add_argument("--max-agents", type=int, default=32, metavar="N",
+                   help="agents running at once; an arrival beyond it is turned away (default 32)")
+    p.add_argument("--plant", default=None, metavar="SPEC",
+                   help="a nonlinear plant some UAVs fly on, e.g. 'gust=3m/s' or 'drag=0.05,thrust=0.5@8' "
+                        "(common/planning/plants.py); with --plant-share")
+    p.add_argument("--plant-share", type=float, default=0.1, metavar="F",
+                   help="with --plant: the share of the UAVs (chosen at random, seeded) that fly on it (default 0.1)")
+    p.add_argument("--out", default=None, metavar="PLANS.json", help="the session's committed plans (atm4d.plans/1)")
+    p.add_argument("--summary-json", default=None, metavar="FILE.json", help="the summary and figures as JSON")
+    p.add_argument("--workdir", default=None, metavar="DIR", help="logs and intermediate files (default: a "
+                   "temporary directory, removed unless something failed)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")

@@ -1,0 +1,323 @@
+""":func:`run_traffic`: the live NM as a process and one agent process per arriving UAV.
+
+The NM starts first (``atm4d nm --live``, a Zenoh router on a free loopback port). Request times
+come from :func:`atm4d.traffic.arrivals.poisson_times` (or a list); at each one, in scaled real
+time, the launcher gives the UAV a free pad (:func:`~atm4d.traffic.arrivals.choose_pair`) and
+starts its agent, which requests, plans its turn in the window the NM grants, waits on the
+ground for its slot, flies on the airspace clock and exits once it has landed. A cap on the
+agents running at once turns an arrival away (counted, with a message) instead of overloading
+the machine. When the session's duration is over and every agent has exited, the NM is
+stopped; its summary (the live figures of :mod:`atm4d.nm.live`) and every agent's make the
+:class:`TrafficResult`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.process.contract import AGENT_MODULE, AGENT_SUMMARY, NM_MODULE, NM_SUMMARY, command, read_summary
+from atm4d.swarm.commands import Workdir
+from atm4d.swarm.procs import signal_group, start_child, stop_all, wait_ready
+from atm4d.traffic.arrivals import choose_pair, pad_pool, poisson_times, traffic_request
+
+PROGRESS_EVERY_S = 2.0
+
+
+@dataclass
+class TrafficResult:
+    """What a traffic session did: the launcher's counts, the NM's live summary, every agent's."""
+
+    ok: bool
+    arrivals: int
+    started: int
+    skipped_no_pad: int
+    skipped_cap: int
+    peak_agents: int
+    wall_time_s: float
+    duration_s: float
+    nm: dict[str, Any]
+    agents: dict[str, dict[str, Any]] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    workdir: str | None = None
+    plan_file: str | None = None
+    peak_agent_rss_mib: float = math.nan
+    planted: list[str] = field(default_factory=list)  # the UAVs that flew on the --plant
+
+    def figures(self) -> dict[str, Any]:
+        live = self.nm.get("live", {})
+        flown = live.get("flown", {})
+        landed = sum(1 for a in self.agents.values() if a.get("status") == "flown")
+        nc = live.get("non_conforming", [])
+        flagged = {e["uav_id"] for e in nc}
+        return {
+            "arrivals": self.arrivals, "agents_started": self.started, "skipped_no_free_pad": self.skipped_no_pad,
+            "skipped_agent_cap": self.skipped_cap, "requests": live.get("requests"), "admitted": live.get("admitted"),
+            "admitted_after_delay": live.get("admitted_after_delay"), "delay_s": live.get("delay_s"),
+            "rejected": live.get("rejected"), "late_regrants": live.get("late_regrants"),
+            "decision_latency_s": live.get("decision_latency_s"), "step_wall_s": live.get("step_wall_s"),
+            "non_conforming": len(nc), "non_conforming_detected_after_steps": [e["detected_after_steps"] for e in nc],
+            "on_plant": len(self.planted), "on_plant_flown": sum(1 for u in self.planted
+                                                                 if self.agents.get(u, {}).get("status") == "flown"),
+            "on_plant_non_conforming": len(flagged & set(self.planted)),
+            "non_conforming_not_on_plant": len(flagged - set(self.planted)),
+            "min_flown_distance_m": flown.get("min_flown_distance_m"),
+            "min_margin_to_d_min_m": flown.get("min_margin_to_d_min_m"), "collisions": flown.get("collisions"),
+            "landed": landed, "landed_per_hour": landed / (self.duration_s / 3600.0) if self.duration_s else None,
+            "agents_lost": self.nm.get("agents_lost"), "peak_concurrent_agents": self.peak_agents,
+            "peak_agent_rss_mib": self.peak_agent_rss_mib,
+            "nm_cpu_s": live.get("nm_cpu_s"), "nm_peak_rss_mib": self.nm.get("peak_rss_mib"),
+            "wall_time_s": self.wall_time_s,
+        }
+
+    def summary_lines(self) -> list[str]:
+        f = self.figures()
+
+        def pct(d: Any, unit: str) -> str:
+            if not isinstance(d, dict):
+                return "n/a"
+            return " / ".join("n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.3g}"
+                              for v in (d.get("p50"), d.get("p95"), d.get("max"))) + f" {unit} (p50/p95/max)"
+
+        rej = f["rejected"] or {}
+        lines = [
+            f"traffic: {f['arrivals']} arrivals over {self.duration_s:g} s of the airspace clock; {f['agents_started']} "
+            f"agents started ({f['skipped_no_free_pad']} skipped: no free pad; {f['skipped_agent_cap']}: agent cap)",
+            f"requests {f['requests']}, admitted {f['admitted']} ({f['admitted_after_delay']} after a delay: "
+            f"{pct(f['delay_s'], 's')}), rejected {sum(rej.values())}"
+            + (f" ({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))})" if rej else ""),
+            f"decision latency {pct(f['decision_latency_s'], 's wall')} against a step of {f['step_wall_s']} s wall; "
+            f"{f['late_regrants']} turn(s) planned again for a later slot",
+            f"flown: smallest distance {_num(f['min_flown_distance_m'])} m (margin to d_min "
+            f"{_num(f['min_margin_to_d_min_m'])} m), collisions {f['collisions']}, landed {f['landed']} "
+            f"({_num(f['landed_per_hour'])} per hour), agents lost {f['agents_lost']}",
+            f"on the plant: {f['on_plant']} UAVs ({f['on_plant_flown']} flew), {f['on_plant_non_conforming']} of them "
+            f"non-conforming; non-conforming UAVs on the planning model: {f['non_conforming_not_on_plant']}",
+            f"non-conforming {f['non_conforming']} (detected after {f['non_conforming_detected_after_steps']} step(s)); "
+            f"peak concurrent agents {f['peak_concurrent_agents']} (largest agent {_num(f['peak_agent_rss_mib'])} MiB)",
+            f"NM: {_num(f['nm_cpu_s'])} s CPU, {_num(f['nm_peak_rss_mib'])} MiB peak; wall {self.wall_time_s:.1f} s",
+        ]
+        lines += [f"problem: {p}" for p in self.problems]
+        return lines
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"ok": self.ok, "figures": self.figures(), "problems": self.problems, "nm": self.nm,
+                "agents": self.agents, "plan_file": self.plan_file, "workdir": self.workdir}
+
+
+def _num(v: Any) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3g}"
+
+
+def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_scale: float = 1.0, seed: int = 0,
+                max_delay_s: float = 60.0, max_agents: int = 32, lead_s: float = 1.0, times_s: Sequence[float] | None = None,
+                overrides: dict | None = None, out: str | os.PathLike | None = None, plant: str | None = None,
+                plant_share: float = 0.1,
+                workdir: str | os.PathLike | None = None, python: str = sys.executable,
+                progress: Callable[[str], None] | None = None, nm_args: Sequence[str] = ()) -> TrafficResult:
+    """Run a traffic session of ``scenario`` (see the module docstring); ConfigError on bad input
+    before anything starts. ``times_s`` replaces the Poisson arrivals by these request times."""
+    from atm4d.common.registry import Registry
+    from atm4d.common.wire.signing import NmSigner, public_key_path
+    from atm4d.common.wire.zenoh_transport import connection_argv, free_port, loopback_endpoint
+    from atm4d.swarm.launcher import load_scenario_for_swarm
+
+    if not (time_scale > 0 and math.isfinite(time_scale)):
+        raise ConfigError(f"--time-scale must be > 0, got {time_scale!r}")
+    if not (max_delay_s >= 0 and math.isfinite(max_delay_s)):
+        raise ConfigError(f"--max-delay must be >= 0 s, got {max_delay_s!r}")
+    if isinstance(max_agents, bool) or not isinstance(max_agents, int) or max_agents < 1:
+        raise ConfigError(f"--max-agents must be an int >= 1, got {max_agents!r}")
+    if plant is not None:
+        from atm4d.common.planning.plants import parse_plant_spec
+
+        parse_plant_spec(f"x:{plant}")  # refused here, before anything starts
+        if not 0.0 <= plant_share <= 1.0:
+            raise ConfigError(f"--plant-share must be in [0, 1], got {plant_share!r}")
+    sc = load_scenario_for_swarm(scenario, seed, overrides)
+    params = sc.params
+    if params.safety.scope == "horizon":
+        raise ConfigError("live traffic needs UAVs that land: set safety.scope = \"dwell\" (or until_arrival); "
+                          "under \"horizon\" every plan holds the airspace to the end of its horizon")
+    times = sorted(float(t) for t in times_s) if times_s is not None else poisson_times(rate_per_min, duration_s, seed)
+    if times_s is not None and any(not (0 <= t < duration_s) for t in times):
+        raise ConfigError(f"every request time must be in [0, {duration_s:g}) s")
+    dt = params.planning.dt_s
+    max_delay_steps = int(round(max_delay_s / dt))
+    pool = pad_pool(sc.requests)
+    d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
+    ids = [f"t{i + 1:04d}" for i in range(len(times))]
+    own = workdir is None
+    wd = Workdir(Path(tempfile.mkdtemp(prefix="atm4d-traffic-")) if own else Path(workdir))
+    wd.path.mkdir(parents=True, exist_ok=True)
+    wd.clear_stale()
+    wd.params.write_text(json.dumps(params.to_dict()))
+    NmSigner.generate().save(wd.nm_key)
+    wd.registry.write_text(json.dumps(Registry(tuple(ids), tuple(params.vehicle for _ in ids)).to_dict()))
+    say = progress or (lambda line: None)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    t_start = time.monotonic()
+    listen = loopback_endpoint(free_port())
+    nm_argv = ["--params", str(wd.params), "--live", "--time-scale", str(time_scale), "--lead", str(lead_s),
+               "--seed", str(seed), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
+               "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary), "--ready-file", str(wd.nm_ready),
+               *connection_argv("router", listen=[listen]), *nm_args]
+    nm, nm_thread = start_child(command(python, NM_MODULE, nm_argv), out=wd.nm_out, log_path=wd.nm_log, env=env,
+                                cwd=wd.path, forward=True, echo=None)
+    procs: dict[str, subprocess.Popen] = {}
+    pairs: dict[str, tuple] = {}
+    running: set[str] = set()
+    started = skipped_pad = skipped_cap = peak = 0
+    problems: list[str] = []
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xBAD5])
+    plant_rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x91A7])
+    planted: list[str] = []
+    horizon_s = params.planning.horizon_steps * dt
+    agent_timeout = (max_delay_s + horizon_s) * time_scale + 8 * lead_s + 120.0
+    peak_rss = math.nan
+    interrupted = False
+    try:
+        if not wait_ready(nm, wd.nm_ready, time.monotonic() + 60):
+            raise RuntimeError(f"the live NM did not start (rc {nm.poll()}); see {wd.nm_log}")
+        t0 = time.monotonic()
+        say(f"traffic: live NM pid {nm.pid} on {listen}; {len(times)} requests over {duration_s:g} s "
+            f"(time scale {time_scale:g}: {duration_s * time_scale:.0f} s wall)")
+        next_progress = t0
+        i = 0
+        end_at = t0 + duration_s * time_scale
+        while True:
+            now = time.monotonic()
+            for uid in list(running):
+                if procs[uid].poll() is not None:
+                    running.discard(uid)
+            if i < len(times) and now >= t0 + times[i] * time_scale:
+                uid = ids[i]
+                i += 1
+                if len(running) >= max_agents:
+                    skipped_cap += 1
+                    say(f"traffic: {uid} turned away: {max_agents} agents running (--max-agents)")
+                    continue
+                pair = choose_pair(pool, [p for u in running for p in (pairs[u][0][:3], pairs[u][1])], d_min, rng)
+                if pair is None:
+                    skipped_pad += 1
+                    continue
+                req = traffic_request(uid, pair, max_delay_steps)
+                pairs[uid] = pair
+                on_plant = plant is not None and plant_rng.random() < plant_share
+                if on_plant:
+                    planted.append(uid)
+                procs[uid] = _start_agent(python, wd, req, started, seed, agent_timeout, time_scale, listen, env,
+                                          public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None)
+                running.add(uid)
+                started += 1
+                peak = max(peak, len(running))
+                continue
+            if now >= next_progress:
+                next_progress = now + PROGRESS_EVERY_S
+                peak_rss = _max_rss([procs[u] for u in running], peak_rss)
+                say(f"traffic: t = {(now - t0) / time_scale:6.0f} s of {duration_s:g} s, {started} started, "
+                    f"{len(running)} running (peak {peak})")
+            if i >= len(times) and now >= end_at and not running:
+                break
+            if nm.poll() is not None:
+                problems.append(f"the NM exited with {nm.returncode} during the session; see {wd.nm_log}")
+                break
+            if now > end_at + agent_timeout:
+                problems.append(f"{len(running)} agent(s) still running {agent_timeout:.0f} s after the session")
+                break
+            time.sleep(0.01)
+    except KeyboardInterrupt:
+        interrupted = True
+        say("traffic: interrupted; stopping every process")
+    finally:
+        for p in list(procs.values()) + [nm]:
+            if p.poll() is None:
+                signal_group(p, signal.SIGCONT)
+        stop_all([nm])  # the NM first: its summary is what it decided by then
+        stop_all(list(procs.values()))
+        if nm_thread is not None:
+            nm_thread.join(5)
+    if interrupted:
+        if own:
+            shutil.rmtree(wd.path, ignore_errors=True)
+        raise KeyboardInterrupt
+    nm_summary = read_summary(wd.nm_out, NM_SUMMARY)
+    if not nm_summary:
+        problems.append(f"the NM wrote no summary; see {wd.nm_log}")
+    agents = {u: read_summary(wd.agent_out(u), AGENT_SUMMARY) for u in procs}
+    for u, a in agents.items():
+        if a.get("status") not in ("flown", "rejected"):
+            problems.append(f"agent {u} ended {a.get('status', 'without a summary')}: {a.get('reason', '')}"[:300])
+    live = nm_summary.get("live", {})
+    if live.get("flown", {}).get("collisions"):
+        problems.append(f"{live['flown']['collisions']} collision(s) in the flown telemetry")
+    plan_file = None
+    if wd.nm_plans.exists():
+        problems += _revalidate(wd.nm_plans)
+        if out:
+            shutil.copyfile(wd.nm_plans, out)
+            plan_file = str(out)
+    res = TrafficResult(ok=not problems, arrivals=len(times), started=started, skipped_no_pad=skipped_pad,
+                        skipped_cap=skipped_cap, peak_agents=peak, wall_time_s=time.monotonic() - t_start,
+                        duration_s=float(duration_s), nm=nm_summary, agents=agents, problems=problems,
+                        workdir=str(wd.path), plan_file=plan_file, peak_agent_rss_mib=peak_rss, planted=planted)
+    if own and res.ok:
+        shutil.rmtree(wd.path, ignore_errors=True)
+        res.workdir = None
+    return res
+
+
+def _start_agent(python: str, wd: Workdir, req: Any, index: int, seed: int, timeout_s: float, time_scale: float,
+                 listen: str, env: dict, nm_pub: Path, plant: str | None) -> subprocess.Popen:
+    from atm4d.common.wire.zenoh_transport import connection_argv
+    from atm4d.uav_agent.request_json import request_to_json
+
+    argv = ["--request", request_to_json(req), "--index", str(index), "--seed", str(seed), "--params",
+            str(wd.params), "--time-scale", str(time_scale), "--timeout", str(timeout_s), "--nm-key", str(nm_pub),
+            *connection_argv("client", connect=[listen]), *(["--plant", plant] if plant else [])]
+    p, _ = start_child(command(python, AGENT_MODULE, argv), out=wd.agent_out(req.uav_id),
+                       log_path=wd.agent_log(req.uav_id), env=env, cwd=wd.path)
+    return p
+
+
+def _max_rss(procs: Sequence[subprocess.Popen], so_far: float) -> float:
+    """The largest resident set (MiB) of the running agents, and of those seen before."""
+    try:
+        import psutil
+    except ImportError:
+        return so_far
+    best = so_far
+    for p in procs:
+        try:
+            rss = psutil.Process(p.pid).memory_info().rss / 2**20
+        except Exception:
+            continue
+        best = rss if math.isnan(best) else max(best, rss)
+    return best
+
+
+def _revalidate(plan_file: Path) -> list[str]:
+    """Every committed plan of the session, re-verified on the absolute time line."""
+    from atm4d.common.outputs.planfile import read_plan_file
+    from atm4d.common.validator import validate_run
+
+    try:
+        run = read_plan_file(plan_file)
+    except Exception as exc:
+        return [f"cannot read the NM's plan file: {exc}"]
+    violations = validate_run(run)
+    return [f"validator: {v}" for v in violations[:10]] + (
+        [f"validator: {len(violations) - 10} more"] if len(violations) > 10 else [])
