@@ -11,9 +11,37 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.registry import Registry
 from atm4d.nm.intake import IntakeLimits
-from atm4d.nm.live import LiveConfig
 from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.wire import protocol as P
+
+
+@dataclass(frozen=True)
+class LiveConfig:
+    """How the live service keeps time.
+
+    ``time_scale``: wall seconds per second of the airspace clock (0.05 runs a 1 s step in 50 ms);
+    ``lead_s``: wall time a grant leaves for planning and the commit before the earliest departure
+    it allows (at least one step); ``max_late``: how often a turn whose departure passed before its
+    plan could be committed is granted again; ``conformance_steps``: consecutive telemetry samples
+    outside the plan's sphere that make a UAV non-conforming; ``step_tolerance``: telemetry whose
+    step is further than this from the NM's clock is refused (``off_clock``).
+    """
+
+    time_scale: float = 1.0
+    lead_s: float = 1.0
+    max_late: int = 3
+    conformance_steps: int = 1
+    step_tolerance: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("time_scale", "lead_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"live.{name} must be a finite number > 0, got {v!r}")
+        for name, lo in (("max_late", 0), ("conformance_steps", 1), ("step_tolerance", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ConfigError(f"live.{name} must be an int >= {lo}, got {v!r}")
 
 
 @dataclass(frozen=True)

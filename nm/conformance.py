@@ -109,6 +109,8 @@ class FlownSeparation:
         self.min_margin_m = math.inf  # smallest distance - d_min of the pair
         self.collisions: list[tuple[str, str, int, float]] = []
         self.pair_steps = 0
+        self.uav_steps = 0  # flown (UAV, step) samples: their mean per step is the traffic airborne
+        self.peak_airborne = 0
         self.landed: dict[str, int] = {}
 
     def add(self, step: int, uav_id: str, position_m: Sequence[float]) -> None:
@@ -119,6 +121,8 @@ class FlownSeparation:
         for step in sorted(s for s in self._open if s < before_step):
             pos = self._open.pop(step)
             ids = sorted(pos)
+            self.uav_steps += len(ids)
+            self.peak_airborne = max(self.peak_airborne, len(ids))
             for i, a in enumerate(ids):
                 for b in ids[i + 1:]:
                     d = float(np.linalg.norm(pos[a] - pos[b]))
@@ -134,4 +138,5 @@ class FlownSeparation:
         return {"min_flown_distance_m": None if math.isinf(self.min_distance_m) else self.min_distance_m,
                 "min_pair": None if self.min_pair is None else list(self.min_pair),
                 "min_margin_to_d_min_m": None if math.isinf(self.min_margin_m) else self.min_margin_m,
-                "collisions": len(self.collisions), "pair_steps": self.pair_steps, "landed": len(self.landed)}
+                "collisions": len(self.collisions), "pair_steps": self.pair_steps, "landed": len(self.landed),
+                "uav_steps": self.uav_steps, "peak_airborne": self.peak_airborne}

@@ -47,7 +47,7 @@ from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
 
-from atm4d.nm import centralized, live, recovery, submissions
+from atm4d.nm import centralized, live, recovery, replan, submissions
 from atm4d.nm.admission import normalize_request, start_conflict, submission_for_turn, window_problem
 from atm4d.nm.intake import Intake, TokenBucket
 from atm4d.nm.outbox import Outbox
@@ -661,6 +661,8 @@ class NmCore:
     def _grant_next(self) -> None:
         if self.cfg.mode != "distributed" or self.holder is not None:
             return
+        if self.airspace_clock is not None and replan.grant_next(self):
+            return  # a non-conforming UAV's re-plan goes first
         while self.queue:
             uid = self.queue.pop(0)
             if uid in self.outcomes:

@@ -2,7 +2,7 @@
 windows on that clock, never a late commit, and landed UAVs that stop constraining anyone.
 
 A batch run is the special case in which every request arrives at step 0 and nothing has a
-clock; ``NmConfig.live`` (a :class:`LiveConfig`) switches the NM to this module's rules:
+clock; ``NmConfig.live`` (a :class:`atm4d.nm.config.LiveConfig`) switches the NM to this module's rules:
 
 * **The clock.** Step ``k`` of the airspace begins ``k * dt_s * time_scale`` wall seconds after
   the NM's epoch (:class:`AirspaceClock`). The NM publishes it with every status (one per step)
@@ -34,45 +34,16 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
-from atm4d.common.errors import ConfigError
-from atm4d.common.planning.timeline import last_present_step
+from atm4d.common.planning.timeline import constraining, last_present_step
 from atm4d.common.types import UavPlan
 from atm4d.common.wire import protocol as P
+from atm4d.nm import replan
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
 
 log = logging.getLogger("atm4d.nm")
 
 #: steps behind the clock at which the flown positions of a step are compared (late samples count)
 FOLD_LAG_STEPS = 3
-
-
-@dataclass(frozen=True)
-class LiveConfig:
-    """How the live service keeps time.
-
-    ``time_scale``: wall seconds per second of the airspace clock (0.05 runs a 1 s step in 50 ms);
-    ``lead_s``: wall time a grant leaves for planning and the commit before the earliest departure
-    it allows (at least one step); ``max_late``: how often a turn whose departure passed before its
-    plan could be committed is granted again; ``conformance_steps``: consecutive telemetry samples
-    outside the plan's sphere that make a UAV non-conforming; ``step_tolerance``: telemetry whose
-    step is further than this from the NM's clock is refused (``off_clock``).
-    """
-
-    time_scale: float = 1.0
-    lead_s: float = 1.0
-    max_late: int = 3
-    conformance_steps: int = 1
-    step_tolerance: int = 1
-
-    def __post_init__(self) -> None:
-        for name in ("time_scale", "lead_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"live.{name} must be a finite number > 0, got {v!r}")
-        for name, lo in (("max_late", 0), ("conformance_steps", 1), ("step_tolerance", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-                raise ConfigError(f"live.{name} must be an int >= {lo}, got {v!r}")
 
 
 @dataclass
@@ -145,11 +116,6 @@ def too_late(plan: UavPlan, clock_step: int) -> bool:
     return plan.start_step <= clock_step
 
 
-def constraining(committed: Sequence[UavPlan], from_step: int, safety: Any) -> list[UavPlan]:
-    """The committed plans still in the air at or after the absolute step ``from_step``."""
-    return [p for p in committed if p.start_step + last_present_step(p, safety) >= from_step]
-
-
 def _pct(values: Sequence[float], q: float) -> float:
     if not values:
         return math.nan
@@ -189,6 +155,8 @@ def start(core: Any) -> None:
     core.airspace_clock = AirspaceClock.started(core.params.planning.dt_s, lc.time_scale, core.clock, epoch)
     core.clock_step = core.airspace_clock.step(core.clock())
     core.monitor = ConformanceMonitor(lc.conformance_steps)
+    core.replans = {}  # uav id -> nm/replan.py Ticket: non-conforming UAVs waiting for a re-plan turn
+    core.superseded = {}  # uav id -> the plan a re-plan replaces, until the new one starts
     core.flown = FlownSeparation(lambda a, b: _d_min(core, a, b))
     core._handles.append(core.t.subscribe(P.key_all("telemetry"), core._on_data))
     log.info("live airspace: step %d, %.4g s of wall time per %g s step", core.clock_step,
@@ -234,6 +202,15 @@ def tick(core: Any, now: float) -> None:
     core.clock_step = step
     core._publish_status(force=True)
     core.flown.fold(step - FOLD_LAG_STEPS)
+    h = core.holder
+    t = core.replans.get(h.uav_id) if h is not None else None
+    if t is not None and t.turn == h.turn and t.request is not None and step >= t.request.start_step:
+        core.holder = None  # the re-plan's departure step began without a plan: try a later one
+        t.turn, t.tries = 0, t.tries + 1
+        if t.tries >= replan.MAX_TRIES:
+            replan._close(core, h.uav_id, "contingency", f"{h.uav_id}: no re-plan within {t.tries} tries; "
+                          "told to land")
+        core._grant_next()
 
 
 def on_request(core: Any, uid: str) -> tuple[str, str] | None:
@@ -337,7 +314,7 @@ def on_telemetry(core: Any, msg: P.Telemetry) -> None:
         core.rejections.reject(P.key("telemetry", uid), 0, f"telemetry from {uid}, which has no committed plan",
                                dropped_as="telemetry_no_plan", cls="telemetry_no_plan")
         return
-    plan = o.plan
+    plan = replan.telemetry_plan(core, uid, o.plan, core.airspace_clock.step(core.clock()))
     absolute = plan.start_step + msg.step
     clock = core.airspace_clock.step(core.clock())
     if abs(absolute - clock) > core.cfg.live.step_tolerance or msg.step > plan.horizon_steps:
@@ -364,6 +341,7 @@ def on_telemetry(core: Any, msg: P.Telemetry) -> None:
                       f"plan's mean (radius {verdict.radius_m:.2f} m)", "WARN")
     core._send(P.key("conformance", uid), P.Conformance(uid, core._next_seq(), verdict.step, tuple(msg.state),
                                                         verdict.deviation_m, verdict.radius_m, verdict.samples))
+    replan.open_ticket(core, uid, verdict.step, msg.state)
 
 
 def snapshot(core: Any) -> dict[str, Any]:
@@ -371,8 +349,11 @@ def snapshot(core: Any) -> dict[str, Any]:
     ru = resource.getrusage(resource.RUSAGE_SELF)
     out = summary(core.live, core.outcomes, core.params.planning.dt_s, core.airspace_clock.step_wall_s)
     out.update(clock_step=core.clock_step, time_scale=core.cfg.live.time_scale,
+               mean_airborne=core.flown.uav_steps / max(1, core.clock_step),
                lead_steps=_lead(core), flown=core.flown.as_dict(),
                non_conforming=[e for e in core.events if e["kind"] == "non_conforming"],
+               replans={k: sum(1 for e in core.events if e["kind"] == f"replan_{k}")
+                        for k in ("replanned", "contingency", "lands")},
                conformance_samples=sum(t.samples for t in core.monitor.tracks.values()),
                max_deviation_ratio=max((t.max_ratio for t in core.monitor.tracks.values()), default=None),
                nm_cpu_s=ru.ru_utime + ru.ru_stime, nm_max_rss_mib=ru.ru_maxrss / 1024.0)

@@ -76,7 +76,7 @@ def live_config(args: argparse.Namespace) -> Any:
     """The LiveConfig of ``--live`` (None without it); ConfigError (exit 2) for a bad combination."""
     if not getattr(args, "live", False):
         return None
-    from atm4d.nm.live import LiveConfig
+    from atm4d.nm.config import LiveConfig
 
     if args.expect is not None:
         raise ConfigError("--live serves until stopped: it takes no --expect")
@@ -180,9 +180,13 @@ def run(args: argparse.Namespace) -> int:
             rc = NM_OK
             log.info("live service stopped (%s) at step %d", reason["why"] or "?", nm.clock_step)
             if args.out:
-                from atm4d.common.outputs.planfile import write_plan_file
+                try:
+                    from atm4d.common.outputs.planfile import write_plan_file
 
-                write_plan_file(nm.result(), args.out)
+                    write_plan_file(nm.result(), args.out)
+                except Exception as exc:
+                    log.error("could not write the plan file %s: %s", args.out, exc)
+                    rc = NM_FAILED
         else:
             nm.stop()  # first: no decision after the stop (e.g. an agent "lost" because it was stopped too)
             log.warning("stopped (%s) before all requests were decided; undecided: %s", reason["why"] or "?",

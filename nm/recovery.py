@@ -32,8 +32,14 @@ def recover(core: Any, state: Any) -> None:
         core.version = version
         # a commit message carries no tracking policy: it follows from the NM's params
         plans = [with_policy(p, core.params) for p in c.plans]
-        core.committed.extend(plans)
         times = list(c.solve_times_s) or [0.0] * len(c.plans)
+        for p in plans:
+            if p.uav_id in counts and core.cfg.live is not None:  # a re-plan (nm/replan.py) replaced it
+                i = next(i for i, q in enumerate(core.committed) if q.uav_id == p.uav_id)
+                core.committed.pop(i)
+                core.commit_times.pop(i)
+                counts.pop(p.uav_id)
+        core.committed.extend(plans)
         core.commit_times.extend(times)
         for p, st in zip(plans, times):
             if p.uav_id in counts or p.uav_id not in core.requests:

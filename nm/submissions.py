@@ -12,7 +12,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.planning.diagnose import diagnose
 from atm4d.common.types import UavPlan
 from atm4d.common.wire import protocol as P
-from atm4d.nm import live
+from atm4d.nm import live, replan
 from atm4d.nm.admission import submitted_plan
 from atm4d.nm.config import QueuedRequest, status_code
 
@@ -25,6 +25,10 @@ def on_submission(core: Any, msg: P.Submission) -> None:
     entry = core.requests.get(uid)
     if entry is None:
         core._refuse(uid, "wrong_id", "no request from this uav id", turn=msg.turn, ref_seq=msg.seq)
+        return
+    if core.airspace_clock is not None and replan.is_open(core, uid, msg.turn):
+        replan.on_submission(core, msg)  # a non-conforming UAV's new plan
+        core._grant_next()
         return
     if uid in core.outcomes:
         if core.decided_turn.get(uid) == msg.turn:

@@ -13,12 +13,14 @@ import pytest
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import planner
+from atm4d.common.planning.timeline import constraining
 from atm4d.common.types import UavRequest
 from atm4d.common.validator import check_plans
 from atm4d.common.wire import protocol as P
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.nm import live
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
+from atm4d.nm.config import LiveConfig
 from atm4d.nm.core import NmConfig, NmCore
 from atm4d.nm.journal import Journal
 from conftest import SIGNER, Spy, start_agents
@@ -39,7 +41,7 @@ class FakeClock:
 def _live_nm(clock=None, journal=None, **lc):
     bus = InMemoryBus()
     spy = Spy(bus)
-    cfg = NmConfig(DWELL, live=live.LiveConfig(**{"time_scale": 1.0, "lead_s": 2.0, **lc}))
+    cfg = NmConfig(DWELL, live=LiveConfig(**{"time_scale": 1.0, "lead_s": 2.0, **lc}))
     nm = NmCore(bus.transport("nm"), cfg, signer=SIGNER, clock=clock or FakeClock(), journal=journal)
     return bus, spy, nm
 
@@ -109,17 +111,17 @@ def test_windows_on_the_clock():
 def test_landed_plans_stop_constraining():
     p = dataclasses.replace(planner.plan_distributed(A, [], DWELL).plans[0], start_step=10)
     last = 10 + p.arrival_step + 2
-    assert live.constraining([p], last, DWELL.safety) == [p]
-    assert live.constraining([p], last + 1, DWELL.safety) == []
+    assert constraining([p], last, DWELL.safety) == [p]
+    assert constraining([p], last + 1, DWELL.safety) == []
 
 
 def test_config_refuses_live_batches_and_centralized():
     with pytest.raises(ConfigError):
-        NmConfig(DWELL, live=live.LiveConfig(), expect=2)
+        NmConfig(DWELL, live=LiveConfig(), expect=2)
     with pytest.raises(ConfigError):
-        NmConfig(DWELL, live=live.LiveConfig(), mode="centralized")
+        NmConfig(DWELL, live=LiveConfig(), mode="centralized")
     with pytest.raises(ConfigError):
-        live.LiveConfig(time_scale=0)
+        LiveConfig(time_scale=0)
 
 
 # ------------------------------------------------------------------ the NM on the clock
@@ -166,7 +168,7 @@ def test_live_session_end_to_end_plans_depart_in_their_slots_and_land():
     after its request and after the commit, flies on the clock and lands; the committed set is
     safe on the absolute time line and the NM saw every flight conform."""
     bus = InMemoryBus()
-    lc = live.LiveConfig(time_scale=0.05, lead_s=1.5)  # a 1 s step in 50 ms
+    lc = LiveConfig(time_scale=0.05, lead_s=1.5)  # a 1 s step in 50 ms
     nm = NmCore(bus.transport("nm"), NmConfig(DWELL, live=lc, grant_timeout_s=30), signer=SIGNER)
     nm.start()
     import time
@@ -232,10 +234,41 @@ def test_conformance_is_detected_after_the_configured_samples_and_reported_once(
         for k in range(4, 8):  # outside from step 4 on
             _at(nm, clock, plan.start_step + k)
             _telemetry(bus, nm, plan, k, 1.5 * plan.radii_m[k], k)
-        notes = spy.of(P.Conformance, "a")
+        notes = [c for c in spy.of(P.Conformance, "a") if c.status == "non_conforming"]
         assert len(notes) == 1 and notes[0].step == plan.start_step + 5 and notes[0].samples == 2
         ev = nm.snapshot()["live"]["non_conforming"][0]
         assert ev["first_outside"] == plan.start_step + 4 and ev["detected_after_steps"] == 1
+    finally:
+        nm.stop()
+
+
+def test_a_non_conforming_uav_is_replanned_first_from_the_nms_prediction_and_its_plan_replaced():
+    clock, bus, spy, nm, plan = _committed_nm()
+    try:
+        _send(bus, nm, "req", "c", P.Request.from_uav_request(dataclasses.replace(B, uav_id="c",
+                                                                                   start_state=(10, 10, 10, 0, 0, 0)), 7))
+        assert nm.holder.uav_id == "c"  # a new request's turn is open when "a" goes off its plan
+        for k in (1, 2):  # far outside: non-conforming after 2 samples
+            _at(nm, clock, plan.start_step + k)
+            _telemetry(bus, nm, plan, k, 3.0 * plan.radii_m[k] + 1.0, k)
+        assert spy.of(P.Conformance, "a")[-1].status == "non_conforming"
+        gc = spy.of(P.Grant, "c")[-1]
+        _send(bus, nm, "plan", "c", P.submission_from_result("c", 8, gc.turn, nm.version, planner.plan_distributed(
+            dataclasses.replace(nm.requests["c"].request, start_step=gc.window[0]), list(gc.committed), DWELL)))
+        g = spy.of(P.Grant, "a")[-1]  # the re-plan turn comes next, before anything else waiting
+        assert g.replan_state is not None and g.window[0] == g.window[1] > nm.clock_step
+        assert "a" not in [p.uav_id for p in g.committed]  # planned against the others only
+        req = UavRequest("a", g.replan_state, A.target_m, prev_control_n=g.replan_prev_n, start_step=g.window[0])
+        res = planner.plan_distributed(req, list(g.committed), DWELL)
+        version = nm.version
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 9, g.turn, nm.version, res))
+        new = nm.outcomes["a"].plan
+        assert nm.version == version + 1 and new.start_step == g.window[0]
+        assert [p.uav_id for p in nm.committed].count("a") == 1
+        np.testing.assert_allclose(new.start_state, g.replan_state)
+        assert spy.of(P.Conformance, "a")[-1].status == "replanned"
+        assert check_plans([p for p in nm.committed], DWELL) == []
+        assert nm.snapshot()["live"]["replans"]["replanned"] == 1
     finally:
         nm.stop()
 

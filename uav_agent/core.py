@@ -76,13 +76,14 @@ class AgentResult:
     max_deviation_ratio: float = 0.0
     saturated_steps: int = 0
     non_conforming: tuple = ()  # live: the NM's non-conformance notices (step, deviation_m, radius_m)
+    replans: int = 0  # live: re-plans flown after a non-conformance
     wall_time_s: float = 0.0
     decided_s: float = math.nan  # from the start to the NM's decision (the commit holding its plan, or a final reject)
     counters: dict[str, Any] = field(default_factory=dict)
 
     @property
     def exit_code(self) -> int:
-        if self.status in ("flown", "admitted"):
+        if self.status in ("flown", "admitted", "contingency"):  # a contingency landing is a safe end
             return EXIT_OK
         return EXIT_REJECTED if self.status == "rejected" else EXIT_ERROR
 
@@ -94,7 +95,8 @@ class AgentResult:
                 "max_deviation_ratio": self.max_deviation_ratio, "saturated_steps": self.saturated_steps,
                 "uncertainty": None if self.plan is None else self.plan.uncertainty,
                 **({"start_step": self.plan.start_step} if self.plan is not None and self.plan.start_step else {}),
-                **({"non_conforming": list(self.non_conforming)} if self.non_conforming else {}),
+                **({"non_conforming": list(self.non_conforming), "replans": self.replans}
+                   if self.non_conforming else {}),
                 "wall_time_s": self.wall_time_s, "decided_s": self.decided_s, "messages": self.counters}
 
 
@@ -189,6 +191,9 @@ class AgentCore:
         self._epoch: float | None = None  # our monotonic time at which the airspace's step 0 began
         self._last_row: int | None = None  # live: the row at which it lands (the end of its presence)
         self._non_conforming: list[dict[str, Any]] = []
+        self._replan_grant: P.Grant | None = None  # the open re-plan turn (flying, non-conforming)
+        self._next_plan: UavPlan | None = None  # the committed re-plan, flown from its start step
+        self._replans = 0
         self.done = threading.Event()
 
     # ------------------------------------------------------------------ lifecycle
@@ -307,7 +312,7 @@ class AgentCore:
             plan_wall_s=self._plan_wall, solves=self._solves, turn=self._turn, version=self._version,
             telemetry_steps=self._step if self._flight is not None else 0, max_deviation_m=self._max_dev,
             max_deviation_ratio=self._max_ratio, saturated_steps=self._sat_steps,
-            non_conforming=tuple(self._non_conforming),
+            non_conforming=tuple(self._non_conforming), replans=self._replans,
             wall_time_s=self.clock() - self._t0, counters=self.counters.as_dict(),
             decided_s=self._decided_at - self._t0 if status != "rejected" else self.clock() - self._t0)
         level = logging.INFO if status in ("flown", "admitted") else logging.WARNING
@@ -371,6 +376,9 @@ class AgentCore:
             log.debug("%s: request acknowledged (queue position %s)", self.uav_id, a.position)
 
     def _on_grant(self, g: P.Grant) -> None:
+        if self.state == "flying" and g.replan_state is not None and g.turn > self._turn:
+            self._replan(g)  # non-conforming: the NM grants a re-plan from where it predicts us
+            return
         if self.state in ("flying", "done") or g.turn < self._turn:
             return
         if g.turn == self._turn:
@@ -410,6 +418,9 @@ class AgentCore:
                 import dataclasses
 
                 req = dataclasses.replace(req, start_step=g.window[0], latest_step=g.window[1])
+                if g.replan_state is not None:  # from the NM's predicted state, with its previous force
+                    req = dataclasses.replace(req, start_state=g.replan_state, prev_control_n=g.replan_prev_n,
+                                              latest_step=None)
             res = planner(req, list(g.committed), g.params, variant=g.variant, polyhedron=g.polyhedron,
                           formulation=g.formulation, **kw)
         except Exception as exc:  # a failed solve is reported to the NM, never a dead agent
@@ -422,6 +433,11 @@ class AgentCore:
         self._solves += 1
         self._solve_time += float(res.solve_time_s)
         self._plan_wall += float(wall_s)
+        if turn == self._turn and self._replan_grant is not None and self.state == "flying":
+            self._seq += 1  # a re-plan's submission: we keep flying the current plan meanwhile
+            self._publish(P.key("plan", self.uav_id), P.encode(P.submission_from_result(
+                self.uav_id, self._seq, turn, version, res)), "submission")
+            return
         if turn != self._turn or self.state != "planning":
             return  # a stale solve (the NM moved on)
         self._seq += 1
@@ -481,13 +497,63 @@ class AgentCore:
         return window[0] >= self.request.start_step and window[1] - window[0] <= asked
 
     def _on_conformance(self, c: P.Conformance) -> None:
+        if c.status == "contingency" and self.state == "flying":
+            self._finish("contingency", f"the NM found no safe re-plan at step {c.step}: landed")
+            return
+        if c.status != "non_conforming":
+            return
         self._non_conforming.append({"step": c.step, "deviation_m": c.deviation_m, "radius_m": c.radius_m})
         log.warning("%s: the NM reports this UAV non-conforming at step %d (%.2f m off, radius %.2f m)",
                     self.uav_id, c.step, c.deviation_m, c.radius_m)
         self._decision(f"{self.uav_id}: non-conforming at step {c.step} (NM)", "WARN")
 
+    def _replan(self, g: P.Grant) -> None:
+        self._turn = g.turn
+        self._replan_grant = g
+        log.warning("%s: re-plan turn %d from step %d", self.uav_id, g.turn, g.window[0])
+        threading.Thread(target=self._solve, args=(g,), name=f"replan-{self.uav_id}-{g.turn}", daemon=True).start()
+
+    def _take_replan(self, mine: UavPlan) -> bool:
+        """A committed plan that is our re-plan: flown from its start step on (True)."""
+        g = self._replan_grant
+        if g is None or self.state != "flying" or mine.start_step != g.window[0] or not np.allclose(
+                mine.start_state, g.replan_state, rtol=0, atol=1e-6):
+            return False
+        from atm4d.common.planning.tracking import with_policy
+
+        self._next_plan = with_policy(mine, self._params)
+        self._replan_grant = None
+        log.warning("%s: re-plan committed; switching at step %d", self.uav_id, mine.start_step)
+        return True
+
+    def _switch(self, x: np.ndarray) -> None:
+        """At the re-plan's start step: fly the new plan from where we actually are."""
+        import dataclasses
+        import zlib as _z
+
+        plan = self._next_plan
+        self._next_plan = None
+        rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFF, _z.crc32(self.uav_id.encode()), self._turn])
+        actual = dataclasses.replace(plan, start_state=tuple(float(v) for v in x))
+        rate_bound = self._params.tracking.rate_limit == "applied"
+        if self.plant is not None:
+            from atm4d.common.planning.plants import fly_plan_on
+
+            flight = fly_plan_on(actual, self._dt, self.plant, rng, rate_bound)
+        else:
+            flight = fly(actual, self._dt, rng, rate_bound)
+        self._plan, self._step = plan, 0
+        self._flight, self._forces, self._saturated = flight.states, flight.forces_n, flight.saturated
+        from atm4d.common.planning.timeline import last_present_step
+
+        self._last_row = last_present_step(plan, self._params.safety)
+        self._replans += 1
+
     def _on_commit(self, c: P.Commit) -> None:
         mine = next((p for p in c.plans if p.uav_id == self.uav_id), None)
+        if mine is not None and self._replan_grant is not None and self._take_replan(mine):
+            self._version = max(self._version, c.version)
+            return
         problem = self._commit_problem(c, mine) if self.state not in ("flying", "done") else None
         if problem is not None:
             self.rejections.reject(P.KEY_COMMIT, 0, problem[1], dropped_as=problem[0], cls=problem[0])
@@ -563,6 +629,8 @@ class AgentCore:
 
     def _fly_step(self, now: float) -> None:
         assert self._flight is not None and self._plan is not None  # set when entering "flying"
+        if self._next_plan is not None and self._plan.start_step + self._step >= self._next_plan.start_step:
+            self._switch(self._flight[min(self._step, len(self._flight) - 1)])
         k = self._step
         x = self._flight[k]
         mean = self._plan.mean_states[k]

@@ -74,10 +74,12 @@ class TrafficResult:
                                                                  if self.agents.get(u, {}).get("status") == "flown"),
             "on_plant_non_conforming": len(flagged & set(self.planted)),
             "non_conforming_not_on_plant": len(flagged - set(self.planted)),
+            "replans": live.get("replans"),
             "min_flown_distance_m": flown.get("min_flown_distance_m"),
             "min_margin_to_d_min_m": flown.get("min_margin_to_d_min_m"), "collisions": flown.get("collisions"),
             "landed": landed, "landed_per_hour": landed / (self.duration_s / 3600.0) if self.duration_s else None,
             "agents_lost": self.nm.get("agents_lost"), "peak_concurrent_agents": self.peak_agents,
+            "mean_airborne": live.get("mean_airborne"), "peak_airborne": flown.get("peak_airborne"),
             "peak_agent_rss_mib": self.peak_agent_rss_mib,
             "nm_cpu_s": live.get("nm_cpu_s"), "nm_peak_rss_mib": self.nm.get("peak_rss_mib"),
             "wall_time_s": self.wall_time_s,
@@ -103,9 +105,11 @@ class TrafficResult:
             f"{f['late_regrants']} turn(s) planned again for a later slot",
             f"flown: smallest distance {_num(f['min_flown_distance_m'])} m (margin to d_min "
             f"{_num(f['min_margin_to_d_min_m'])} m), collisions {f['collisions']}, landed {f['landed']} "
-            f"({_num(f['landed_per_hour'])} per hour), agents lost {f['agents_lost']}",
+            f"({_num(f['landed_per_hour'])} per hour), agents lost {f['agents_lost']}; airborne "
+            f"{_num(f['mean_airborne'])} on average, {f['peak_airborne']} at most",
             f"on the plant: {f['on_plant']} UAVs ({f['on_plant_flown']} flew), {f['on_plant_non_conforming']} of them "
             f"non-conforming; non-conforming UAVs on the planning model: {f['non_conforming_not_on_plant']}",
+            f"re-plans after non-conformance: {f['replans']}",
             f"non-conforming {f['non_conforming']} (detected after {f['non_conforming_detected_after_steps']} step(s)); "
             f"peak concurrent agents {f['peak_concurrent_agents']} (largest agent {_num(f['peak_agent_rss_mib'])} MiB)",
             f"NM: {_num(f['nm_cpu_s'])} s CPU, {_num(f['nm_peak_rss_mib'])} MiB peak; wall {self.wall_time_s:.1f} s",
@@ -259,7 +263,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_s
         problems.append(f"the NM wrote no summary; see {wd.nm_log}")
     agents = {u: read_summary(wd.agent_out(u), AGENT_SUMMARY) for u in procs}
     for u, a in agents.items():
-        if a.get("status") not in ("flown", "rejected"):
+        if a.get("status") not in ("flown", "rejected", "contingency"):
             problems.append(f"agent {u} ended {a.get('status', 'without a summary')}: {a.get('reason', '')}"[:300])
     live = nm_summary.get("live", {})
     if live.get("flown", {}).get("collisions"):

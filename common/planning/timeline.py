@@ -11,6 +11,7 @@ every existing model, row name and number stays as it was.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -32,6 +33,12 @@ def last_present_step(plan: UavPlan, safety: Safety) -> int:
     if lag is None:
         return plan.horizon_steps
     return min(plan.horizon_steps, plan.arrival_step + lag)
+
+
+def constraining(committed: Sequence[UavPlan], from_step: int, safety: Safety) -> list[UavPlan]:
+    """The committed plans still in the air at or after the absolute step ``from_step`` (the
+    others have landed and left: they constrain no plan that starts then or later)."""
+    return [p for p in committed if p.start_step + last_present_step(p, safety) >= from_step]
 
 
 @dataclass(frozen=True)

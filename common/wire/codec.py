@@ -368,6 +368,9 @@ def encode_grant(m: Grant) -> bytes:
     if m.window is not None:  # live service only: a batch grant is sent as before
         d.update(window=[int(m.window[0]), int(m.window[1])], clock_step=int(m.clock_step),
                  step_wall_s=float(m.step_wall_s))
+        if m.replan_state is not None:
+            d.update(replan_state=[float(x) for x in m.replan_state],
+                     replan_prev=[float(x) for x in m.replan_prev_n])
     return _packb(d)
 
 
@@ -375,6 +378,8 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
     """The live fields of a grant (all three or none)."""
     present = {"window", "clock_step", "step_wall_s"} & set(o)
     if not present:
+        if "replan_state" in o or "replan_prev" in o:
+            raise ProtocolError("grant: a re-plan needs a window", code="missing_field")
         return {}
     if len(present) != 3:
         raise ProtocolError("grant: window, clock_step and step_wall_s come together", code="missing_field")
@@ -384,13 +389,19 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
     first, last = (_int({"w": x}, "w", 0, MAX_CLOCK_STEP) for x in w)
     if last < first:
         raise ProtocolError(f"grant: window [{first}, {last}] ends before it starts", code="bad_field")
-    return {"window": (first, last), "clock_step": _int(o, "clock_step", 0, MAX_CLOCK_STEP),
-            "step_wall_s": _float(o, "step_wall_s", 1e-4, 3600.0)}
+    out = {"window": (first, last), "clock_step": _int(o, "clock_step", 0, MAX_CLOCK_STEP),
+           "step_wall_s": _float(o, "step_wall_s", 1e-4, 3600.0)}
+    if ("replan_state" in o) != ("replan_prev" in o):
+        raise ProtocolError("grant: replan_state and replan_prev come together", code="missing_field")
+    if "replan_state" in o:
+        out.update(replan_state=_vec(o, "replan_state", 6), replan_prev_n=_vec(o, "replan_prev", 3))
+    return out
 
 
 def _decode_grant(o: dict[str, Any]) -> Grant:
     _fields(o, "grant", {"seq", "uav_id", "turn", "version", "committed", "deadline_s", "params",
-                         "variant", "polyhedron", "formulation"}, {"window", "clock_step", "step_wall_s"})
+                         "variant", "polyhedron", "formulation"},
+            {"window", "clock_step", "step_wall_s", "replan_state", "replan_prev"})
     params = _params_from(o["params"])
     committed = _plans_from(o["committed"], "grant.committed")
     for p in committed:

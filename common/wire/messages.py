@@ -176,6 +176,10 @@ class Grant:
     window: tuple[int, int] | None = None
     clock_step: int | None = None
     step_wall_s: float | None = None
+    # a re-plan of a flying (non-conforming) UAV: plan from this state (the NM's prediction of
+    # where it will be at the window's step), with this force applied in the step before
+    replan_state: tuple[float, ...] | None = None
+    replan_prev_n: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -297,6 +301,6 @@ class Conformance:
     status: str = "non_conforming"
 
 
-CONFORMANCE_STATUSES = ("non_conforming",)
+CONFORMANCE_STATUSES = ("non_conforming", "replanned", "contingency")
 
 Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status | Conformance

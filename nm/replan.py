@@ -1,0 +1,200 @@
+"""Re-planning a non-conforming UAV in the live service, with priority over new requests.
+
+When :mod:`atm4d.nm.conformance` flags a UAV at absolute step ``s`` with the measured state
+``x_s``, the NM (not the UAV: it knows the clock, the committed plan and the telemetry) predicts
+where the UAV will be at ``s1 = clock + lead`` if it keeps flying its policy -- the noise-free
+closed loop (or open loop) from ``x_s`` (:func:`predict`) -- and grants the UAV a priority turn:
+plan from that state, departing at ``s1``, against every *other* plan still in the air. The
+submission is rebuilt from the NM's own start state and re-validated like any other; committed,
+it *replaces* the UAV's plan from ``s1`` on (the agent switches at ``s1``, from wherever it
+actually is, and its feedback then tracks the new plan). A re-plan that cannot be committed
+before ``s1`` is tried again with a later ``s1``; after :data:`MAX_TRIES`, or if no plan exists,
+the UAV is told to land (``contingency``), which is recorded.
+
+What is guaranteed in between (from the first sample outside to ``s1``): nothing more than the
+others' own spheres and d_min -- the non-conforming UAV's old tube no longer holds. The new plan
+starts from a prediction, so its radii (which start at 0 at ``s1``) do not cover the error of
+that prediction either; both are measured in the flown telemetry (the smallest flown distance).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.planning.motion import system_matrices
+from atm4d.common.planning.timeline import constraining
+from atm4d.common.types import UavPlan, UavRequest
+from atm4d.common.wire import protocol as P
+from atm4d.nm.config import OpenTurn
+
+log = logging.getLogger("atm4d.nm")
+
+MAX_TRIES = 3  # re-plan turns per non-conformance before the UAV is told to land
+
+
+@dataclass
+class Ticket:
+    """A non-conforming UAV waiting for (or holding) its re-plan turn."""
+
+    uav_id: str
+    step: int  # absolute step of the measured state
+    state: tuple[float, ...]
+    tries: int = 0
+    request: UavRequest | None = None  # the re-plan as the NM planned it (start, window, previous force)
+    turn: int = 0
+
+
+def predict(plan: UavPlan, dt_s: float, from_step: int, state: Sequence[float],
+            to_step: int) -> tuple[np.ndarray, np.ndarray]:
+    """The noise-free state at local ``to_step`` of a UAV at ``state`` at local ``from_step`` that
+    keeps flying ``plan``'s policy, and the force it applies in the step before (N)."""
+    from atm4d.common.planning.tracking import applied_force
+
+    phi, gamma, _ = system_matrices(plan.vehicle, dt_s)
+    x = np.asarray(state, dtype=float).copy()
+    u = np.asarray(plan.controls_n[max(0, min(from_step, len(plan.controls_n) - 1))], dtype=float)
+    for t in range(from_step, to_step):
+        row = min(t, len(plan.controls_n) - 1)
+        u = np.asarray(plan.controls_n[row], dtype=float)
+        if plan.uncertainty == "closed_loop":
+            u, _ = applied_force(u, -plan.feedback_gain @ (x - plan.mean_states[min(t, plan.horizon_steps)]), None,
+                                 plan.vehicle, False)
+        x = phi @ x + gamma @ u
+    return x, u
+
+
+def open_ticket(core: Any, uid: str, step: int, state: Sequence[float]) -> None:
+    """A UAV has just been found non-conforming: queue its re-plan (first of all turns)."""
+    core.replans[uid] = Ticket(uid, int(step), tuple(float(x) for x in state))
+    core._grant_next()
+
+
+def grant_next(core: Any) -> bool:
+    """Open the next re-plan turn if one waits (True: a turn was opened or a ticket closed)."""
+    while core.replans:
+        uid, ticket = next(iter(core.replans.items()))
+        if ticket.turn:
+            return False  # its turn is open
+        o = core.outcomes.get(uid)
+        if o is None or not o.admitted:
+            core.replans.pop(uid)
+            continue
+        plan = o.plan
+        lead = core.airspace_clock.lead_steps(core.cfg.live.lead_s) * (2 ** ticket.tries)
+        s1 = core.clock_step + lead
+        from atm4d.common.planning.timeline import last_present_step
+
+        if s1 > plan.start_step + last_present_step(plan, core.params.safety):
+            _close(core, uid, "lands", f"{uid}: its plan ends before a re-plan could start (step {s1})")
+            continue
+        x1, prev = predict(plan, core.params.planning.dt_s, ticket.step - plan.start_step, ticket.state,
+                           s1 - plan.start_step)
+        half = core.params.airspace.half_edge_m
+        if not np.all(np.isfinite(x1)) or np.max(np.abs(x1[:3])) > half:
+            _close(core, uid, "contingency", f"{uid}: predicted to leave the airspace; told to land")
+            continue
+        req = UavRequest(uid, tuple(float(v) for v in x1), plan.target_m, plan.vehicle,
+                         tuple(float(v) for v in prev), start_step=s1)
+        ticket.request = req
+        core.turn += 1
+        ticket.turn = core.turn
+        now = core.clock()
+        core.holder = OpenTurn(uid, core.turn, now + core.cfg.grant_deadline_s, now, math.inf)
+        others = [p for p in core.committed if p.uav_id != uid]
+        g = P.Grant(uid, core._next_seq(), core.turn, core.version, tuple(constraining(others, s1, core.params.safety)),
+                    core.cfg.grant_deadline_s, core.params, core.cfg.variant, core.cfg.polyhedron,
+                    core.cfg.formulation, window=(s1, s1), clock_step=core.clock_step,
+                    step_wall_s=core.airspace_clock.step_wall_s, replan_state=req.start_state,
+                    replan_prev_n=req.prev_control_n)
+        core._send(P.key("grant", uid), g, remember_for=uid)
+        core.stats.grants += 1
+        core.rec.decision(f"turn {core.turn}: RE-PLAN of {uid} from step {s1} (priority)", "WARN")
+        log.warning("turn %d: re-plan of %s from step %d", core.turn, uid, s1)
+        return True
+    return False
+
+
+def is_open(core: Any, uid: str, turn: int) -> bool:
+    t = core.replans.get(uid)
+    return t is not None and t.turn == turn and core.holder is not None and core.holder.uav_id == uid
+
+
+def on_submission(core: Any, msg: P.Submission) -> None:
+    """The re-plan's submission: rebuilt from the NM's start, validated against the others,
+    committed as the UAV's plan from its start step on; else tried again or a contingency."""
+    from atm4d.common.planning.tracking import with_policy
+    from atm4d.nm.admission import submitted_plan
+
+    uid = msg.uav_id
+    ticket = core.replans[uid]
+    core.holder = None
+    if not msg.status.has_plan:
+        _close(core, uid, "contingency", f"{uid}: no re-plan ({msg.status.value}); told to land")
+        return
+    try:
+        plan = with_policy(submitted_plan(ticket.request, msg, ticket.request.vehicle), core.params)
+    except ConfigError as exc:
+        _close(core, uid, "contingency", f"{uid}: invalid re-plan ({exc}); told to land")
+        return
+    if plan.start_step <= core.airspace_clock.step(core.clock()):  # never committed late
+        ticket.tries += 1
+        ticket.turn = 0
+        if ticket.tries >= MAX_TRIES:
+            _close(core, uid, "contingency", f"{uid}: {ticket.tries} re-plans arrived late; told to land")
+        return
+    others = [p for p in core.committed if p.uav_id != uid]
+    violations = core._validate([plan], constraining(others, plan.start_step, core.params.safety))
+    if violations:
+        _close(core, uid, "contingency", f"{uid}: re-plan refused by the validator ({violations[0]}); told to land")
+        return
+    old = core.outcomes[uid].plan
+    old_request = core.requests[uid].request
+    core.requests[uid].request = ticket.request  # the outcome's request is the re-plan's (its start, its step)
+    i = next(i for i, p in enumerate(core.committed) if p.uav_id == uid)
+    core.committed.pop(i)
+    old_time = core.commit_times.pop(i)
+    if not core._commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
+        core.committed.insert(i, old)
+        core.commit_times.insert(i, old_time)
+        core.requests[uid].request = old_request
+        _close(core, uid, "contingency", f"{uid}: re-plan could not be journaled; told to land")
+        return
+    core.superseded[uid] = old  # telemetry before the switch still follows the old plan
+    core.replans.pop(uid)
+    core.monitor.tracks.pop(uid, None)  # the new plan is monitored afresh
+    _event(core, uid, "replanned", f"{uid} re-planned: new plan from step {plan.start_step}, arrival step "
+           f"{plan.arrival_step}", ticket)
+    core._send(P.key("conformance", uid), P.Conformance(uid, core._next_seq(), plan.start_step, ticket.state, 0.0,
+                                                        0.0, 1, "replanned"))
+
+
+def _close(core: Any, uid: str, outcome: str, text: str) -> None:
+    ticket = core.replans.pop(uid, None)
+    _event(core, uid, outcome, text, ticket)
+    if outcome == "contingency":
+        core._send(P.key("conformance", uid), P.Conformance(uid, core._next_seq(), core.clock_step,
+                                                            ticket.state if ticket else (0.0,) * 6, 0.0, 0.0, 1,
+                                                            "contingency"))
+
+
+def _event(core: Any, uid: str, outcome: str, text: str, ticket: Ticket | None) -> None:
+    core.events.append({"kind": f"replan_{outcome}", "uav_id": uid, "detected_step": ticket.step if ticket else None,
+                        "clock_step": core.clock_step, "reason": text})
+    core.rec.decision(text, "WARN")
+    log.warning("%s", text)
+
+
+def telemetry_plan(core: Any, uid: str, plan: UavPlan, clock: int) -> UavPlan:
+    """The plan a telemetry sample follows: a superseded plan until its replacement starts."""
+    old = core.superseded.get(uid)
+    if old is not None and clock < plan.start_step:
+        return old
+    if old is not None and clock >= plan.start_step:
+        core.superseded.pop(uid)
+    return plan
