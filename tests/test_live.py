@@ -208,9 +208,9 @@ def test_live_session_end_to_end_plans_depart_in_their_slots_and_land():
 # ------------------------------------------------------------------ conformance
 
 
-def _committed_nm():
+def _committed_nm(journal=None):
     clock = FakeClock()
-    bus, spy, nm = _driven_nm(clock, conformance_steps=2)
+    bus, spy, nm = _driven_nm(clock, conformance_steps=2, journal=journal)
     _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
     g = spy.of(P.Grant, "a")[-1]
     res = planner.plan_distributed(dataclasses.replace(A, start_step=g.window[0]), [], DWELL)
@@ -336,5 +336,27 @@ def test_restart_resumes_the_clock_the_committed_plans_and_the_queue(tmp_path, m
         assert nm2.outcomes["a"].admitted and nm2.live["a"].start_step == g.window[0]
         g2 = spy2.of(P.Grant, "b")[-1]  # b's turn is granted again on the resumed clock
         assert g2.window[0] >= nm2.clock_step + 1 and [p.uav_id for p in g2.committed] == ["a"]
+    finally:
+        nm2.stop()
+
+
+def test_a_replaced_plan_survives_a_restart(tmp_path):
+    clock, bus, spy, nm, plan = _committed_nm(Journal(tmp_path / "nm.db"))
+    for k in (1, 2):
+        _at(nm, clock, plan.start_step + k)
+        _telemetry(bus, nm, plan, k, 3.0 * plan.radii_m[k] + 1.0, k)
+    g = spy.of(P.Grant, "a")[-1]
+    req = UavRequest("a", g.replan_state, A.target_m, prev_control_n=g.replan_prev_n, start_step=g.window[0])
+    _send(bus, nm, "plan", "a", P.submission_from_result("a", 9, g.turn, nm.version,
+                                                         planner.plan_distributed(req, list(g.committed), DWELL)))
+    new = nm.outcomes["a"].plan
+    nm.stop()
+    nm.out.flush(reopen=False)
+    nm.journal.close()
+    bus2, spy2, nm2 = _live_nm(FakeClock(), journal=Journal(tmp_path / "nm.db"), conformance_steps=2)
+    nm2.start()
+    try:
+        assert nm2.version == 2 and [p.uav_id for p in nm2.committed] == ["a"]
+        assert nm2.committed[0].start_step == new.start_step and nm2.outcomes["a"].plan.start_step == new.start_step
     finally:
         nm2.stop()

@@ -246,3 +246,19 @@ def test_render_real_plan_file(tmp_path):
         assert sum(c.num_rows for c in temporal) == T + 1
         half = np.array(_column(temporal, "Ellipsoids3D:half_sizes"), dtype=float)[np.argsort(_column(temporal, "step")), 0, 0]
         np.testing.assert_allclose(half, _line(k)[1], atol=1e-6)
+
+
+def test_a_live_plan_is_drawn_on_the_airspace_clock_and_cleared_after_it(tmp_path):
+    mu, radii, start, target = _line(0)
+    recs = [AirspaceRecord(30.0),
+            PlanRecord("uav1", "nm", 11.0, 1, mu, radii, start, target, 2.0, T - 1, "committed", start_step=40)]
+    path = render_rrd(recs, tmp_path / "live.rrd")
+    temporal = _chunks(path, "/world/uav/uav1/safety", is_static=False)
+    steps = sorted(_column(temporal, "step"))
+    assert steps[:T + 1] == list(range(40, 40 + T + 1))  # the spheres from its departure on
+    assert steps[-1] == 40 + T + 1  # ... and the Clear after its last row
+    # a batch plan (start_step 0) writes no start_step into its record: old files stay as they were
+    from atm4d.common.outputs.records import record_to_dict
+
+    assert "start_step" not in record_to_dict(recs[1].__class__(**{**recs[1].__dict__, "start_step": 0}))
+    assert record_to_dict(recs[1])["start_step"] == 40

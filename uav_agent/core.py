@@ -646,7 +646,7 @@ class AgentCore:
             extra = {"force_n": tuple(self._forces[k]), "saturated": bool(self._saturated[k])}
         tel = P.Telemetry(self.uav_id, self._seq, k, k * self._dt, tuple(x), tuple(mean), last, **extra)
         self._publish(P.key("telemetry", self.uav_id), P.encode(tel), "telemetry")
-        self._record_telemetry(k, x)
+        self._record_telemetry(k + (self._plan.start_step if self._epoch is not None else 0), x)
         self._step = k + 1
         if last:
             self._finish("flown")

@@ -17,7 +17,8 @@ def cmd_traffic(args: Any) -> int:
     """Handler of ``atm4d traffic``."""
     from atm4d.common.process.outpaths import check_outputs
 
-    check_outputs(files=[("--out", args.out), ("--summary-json", args.summary_json)], dirs=[("--workdir", args.workdir)])
+    check_outputs(files=[("--out", args.out), ("--summary-json", args.summary_json), ("--record", args.record)],
+                  dirs=[("--workdir", args.workdir)])
     from atm4d.scenarios.overrides import overrides_from_args
     from atm4d.traffic.launcher import run_traffic
 
@@ -26,7 +27,7 @@ def cmd_traffic(args: Any) -> int:
         res = run_traffic(args.scenario, rate_per_min=args.rate, duration_s=args.duration, time_scale=args.time_scale,
                           seed=args.seed or 0, max_delay_s=args.max_delay, max_agents=args.max_agents,
                           lead_s=args.lead, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
-                          out=args.out, workdir=args.workdir, progress=err)
+                          out=args.out, workdir=args.workdir, progress=err, record=args.record)
     except RuntimeError as exc:
         print(f"atm4d traffic: {exc}", file=sys.stderr)
         return EXIT_FAIL

@@ -64,6 +64,9 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant-share", type=float, default=0.1, metavar="F",
                    help="with --plant: the share of the UAVs (chosen at random, seeded) that fly on it (default 0.1)")
     p.add_argument("--out", default=None, metavar="PLANS.json", help="the session's committed plans (atm4d.plans/1)")
+    p.add_argument("--record", default=None, metavar="OUT.rrd",
+                   help="a Rerun recording of the session on the airspace clock (plans appear when they depart, "
+                        "vanish when they land; every decision and non-conformance in the log)")
     p.add_argument("--summary-json", default=None, metavar="FILE.json", help="the summary and figures as JSON")
     p.add_argument("--workdir", default=None, metavar="DIR", help="logs and intermediate files (default: a "
                    "temporary directory, removed unless something failed)")

@@ -56,6 +56,7 @@ class TrafficResult:
     plan_file: str | None = None
     peak_agent_rss_mib: float = math.nan
     planted: list[str] = field(default_factory=list)  # the UAVs that flew on the --plant
+    recording: str | None = None
 
     def figures(self) -> dict[str, Any]:
         live = self.nm.get("live", {})
@@ -114,6 +115,8 @@ class TrafficResult:
             f"peak concurrent agents {f['peak_concurrent_agents']} (largest agent {_num(f['peak_agent_rss_mib'])} MiB)",
             f"NM: {_num(f['nm_cpu_s'])} s CPU, {_num(f['nm_peak_rss_mib'])} MiB peak; wall {self.wall_time_s:.1f} s",
         ]
+        if self.recording:
+            lines.append(f"recording: {self.recording} (timeline 'step' is the airspace clock)")
         lines += [f"problem: {p}" for p in self.problems]
         return lines
 
@@ -129,7 +132,7 @@ def _num(v: Any) -> str:
 def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_scale: float = 1.0, seed: int = 0,
                 max_delay_s: float = 60.0, max_agents: int = 32, lead_s: float = 1.0, times_s: Sequence[float] | None = None,
                 overrides: dict | None = None, out: str | os.PathLike | None = None, plant: str | None = None,
-                plant_share: float = 0.1,
+                plant_share: float = 0.1, record: str | os.PathLike | None = None,
                 workdir: str | os.PathLike | None = None, python: str = sys.executable,
                 progress: Callable[[str], None] | None = None, nm_args: Sequence[str] = ()) -> TrafficResult:
     """Run a traffic session of ``scenario`` (see the module docstring); ConfigError on bad input
@@ -179,6 +182,8 @@ def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_s
                "--seed", str(seed), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
                "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary), "--ready-file", str(wd.nm_ready),
                *connection_argv("router", listen=[listen]), *nm_args]
+    if record:
+        nm_argv += ["--records", str(wd.nm_records(0))]
     nm, nm_thread = start_child(command(python, NM_MODULE, nm_argv), out=wd.nm_out, log_path=wd.nm_log, env=env,
                                 cwd=wd.path, forward=True, echo=None)
     procs: dict[str, subprocess.Popen] = {}
@@ -224,7 +229,8 @@ def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_s
                 if on_plant:
                     planted.append(uid)
                 procs[uid] = _start_agent(python, wd, req, started, seed, agent_timeout, time_scale, listen, env,
-                                          public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None)
+                                          public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None,
+                                          wd.agent_records(uid) if record else None)
                 running.add(uid)
                 started += 1
                 peak = max(peak, len(running))
@@ -274,10 +280,20 @@ def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_s
         if out:
             shutil.copyfile(wd.nm_plans, out)
             plan_file = str(out)
+    recording = None
+    if record:
+        from atm4d.swarm.launcher import render_recording
+
+        files = [f for f in [wd.nm_records(0)] + [wd.agent_records(u) for u in procs] if f.exists()]
+        try:
+            recording = str(render_recording(files, record))
+        except Exception as exc:
+            problems.append(f"recording not rendered: {type(exc).__name__}: {exc}")
     res = TrafficResult(ok=not problems, arrivals=len(times), started=started, skipped_no_pad=skipped_pad,
                         skipped_cap=skipped_cap, peak_agents=peak, wall_time_s=time.monotonic() - t_start,
                         duration_s=float(duration_s), nm=nm_summary, agents=agents, problems=problems,
-                        workdir=str(wd.path), plan_file=plan_file, peak_agent_rss_mib=peak_rss, planted=planted)
+                        workdir=str(wd.path), plan_file=plan_file, peak_agent_rss_mib=peak_rss, planted=planted,
+                        recording=recording)
     if own and res.ok:
         shutil.rmtree(wd.path, ignore_errors=True)
         res.workdir = None
@@ -285,13 +301,14 @@ def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_s
 
 
 def _start_agent(python: str, wd: Workdir, req: Any, index: int, seed: int, timeout_s: float, time_scale: float,
-                 listen: str, env: dict, nm_pub: Path, plant: str | None) -> subprocess.Popen:
+                 listen: str, env: dict, nm_pub: Path, plant: str | None, records: Path | None) -> subprocess.Popen:
     from atm4d.common.wire.zenoh_transport import connection_argv
     from atm4d.uav_agent.request_json import request_to_json
 
     argv = ["--request", request_to_json(req), "--index", str(index), "--seed", str(seed), "--params",
             str(wd.params), "--time-scale", str(time_scale), "--timeout", str(timeout_s), "--nm-key", str(nm_pub),
-            *connection_argv("client", connect=[listen]), *(["--plant", plant] if plant else [])]
+            *connection_argv("client", connect=[listen]), *(["--plant", plant] if plant else []),
+            *(["--records", str(records)] if records else [])]
     p, _ = start_child(command(python, AGENT_MODULE, argv), out=wd.agent_out(req.uav_id),
                        log_path=wd.agent_log(req.uav_id), env=env, cwd=wd.path)
     return p

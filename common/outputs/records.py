@@ -167,6 +167,7 @@ class PlanRecord:
     arrival_step: int
     status: str  # one of PLAN_STATUSES
     dt_s: float = 1.0
+    start_step: int = 0  # the absolute step of the airspace clock at which row 0 is (live service)
 
     def __post_init__(self) -> None:
         check_uav_id(self.uav_id)
@@ -192,6 +193,7 @@ class PlanRecord:
         if step > n - 1:
             raise ConfigError(f"PlanRecord.arrival_step {step} is beyond the horizon T = {n - 1}")
         _set(self, "arrival_step", step)
+        _set(self, "start_step", _int(self, "start_step"))
 
     @property
     def horizon_steps(self) -> int:
@@ -232,6 +234,7 @@ class PlanRecord:
             arrival_step=plan.arrival_step,
             status=status,
             dt_s=dt_s,
+            start_step=plan.start_step,
         )
 
 
@@ -340,8 +343,15 @@ def record_to_dict(record: Record) -> dict[str, Any]:
         raise TypeError(f"not a record: {type(record).__name__}")
     out: dict[str, Any] = {"kind": record.KIND}
     for f in dataclasses.fields(record):
-        out[f.name] = _jsonable(getattr(record, f.name))
+        value = getattr(record, f.name)
+        if f.name in _ADDITIVE and value == f.default:
+            continue  # a field added later is written only when it says something: old files stay as they were
+        out[f.name] = _jsonable(value)
     return out
+
+
+#: fields added to a record kind after its first release, left out of the JSON at their default
+_ADDITIVE = frozenset({"start_step"})
 
 
 def record_from_dict(data: Any) -> Record:

@@ -329,7 +329,7 @@ def _log_plan(rr, rec, plan: PlanRecord, rgb: tuple[int, int, int]) -> None:
     mu = plan.means_array
     r = plan.radii_array
     n = mu.shape[0]
-    steps = np.arange(n, dtype=np.int64)
+    steps = plan.start_step + np.arange(n, dtype=np.int64)  # on the airspace clock (0 in a batch run)
     indexes = [
         rr.TimeColumn("step", sequence=steps),
         rr.TimeColumn("sim_time", duration=steps * plan.dt_s),
@@ -350,6 +350,11 @@ def _log_plan(rr, rec, plan: PlanRecord, rgb: tuple[int, int, int]) -> None:
     )
     rec.log(f"{base}/mean", rr.Points3D.from_fields(colors=[rgb], radii=[0.3]), static=True)
     rec.send_columns(f"{base}/mean", indexes=indexes, columns=rr.Points3D.columns(positions=mu))
+    if plan.start_step:  # live: the plan appears at its departure and is gone after its last row
+        rec.set_time("step", sequence=int(steps[-1]) + 1)
+        rec.set_time("sim_time", duration=(int(steps[-1]) + 1) * plan.dt_s)
+        for part in ("safety", "mean"):
+            rec.log(f"{base}/{part}", rr.Clear(recursive=False))
     _log_endpoints(rr, rec, plan, rgb)
 
 
