@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+from collections import deque
 import math
 import resource
 import time
@@ -156,6 +157,8 @@ def start(core: Any) -> None:
     core.clock_step = core.airspace_clock.step(core.clock())
     core.monitor = ConformanceMonitor(lc.conformance_steps)
     core.replans = {}  # uav id -> nm/replan.py Ticket: non-conforming UAVs waiting for a re-plan turn
+    core.turn_times = deque(maxlen=TURN_WINDOW)  # the last turns (grant to submission, wall s): the lead
+    core.turn_log = []  # every turn, for the summary
     core.superseded = {}  # uav id -> the plan a re-plan replaces, until the new one starts
     core.flown = FlownSeparation(lambda a, b: _d_min(core, a, b))
     core._handles.append(core.t.subscribe(P.key_all("telemetry"), core._on_data))
@@ -227,7 +230,25 @@ def on_request(core: Any, uid: str) -> tuple[str, str] | None:
 
 
 def _lead(core: Any) -> int:
-    return core.airspace_clock.lead_steps(core.cfg.live.lead_s)
+    """Steps a grant leaves before its earliest departure: ``lead_s``, or -- once turns have been
+    timed -- 1.5 x the 90th percentile of the last :data:`TURN_WINDOW` turns (grant to
+    submission, wall), if that is longer: a lead shorter than a turn makes every plan late."""
+    lead_s = core.cfg.live.lead_s
+    if core.turn_times:
+        lead_s = max(lead_s, 1.5 * _pct(list(core.turn_times), 0.9))
+    return core.airspace_clock.lead_steps(lead_s)
+
+
+#: turns the adaptive lead looks back on
+TURN_WINDOW = 20
+
+
+def turn_took(core: Any, seconds: float) -> None:
+    """A turn (grant to submission) took ``seconds`` of wall time (live service only)."""
+    if core.airspace_clock is None or not math.isfinite(seconds) or seconds < 0:
+        return
+    core.turn_times.append(float(seconds))
+    core.turn_log.append(float(seconds))
 
 
 def open_window(core: Any, uid: str) -> bool:
@@ -351,6 +372,8 @@ def snapshot(core: Any) -> dict[str, Any]:
     out.update(clock_step=core.clock_step, time_scale=core.cfg.live.time_scale,
                mean_airborne=core.flown.uav_steps / max(1, core.clock_step),
                lead_steps=_lead(core), flown=core.flown.as_dict(),
+               turn_s={"p50": _pct(core.turn_log, 0.5), "p95": _pct(core.turn_log, 0.95),
+                       "max": max(core.turn_log, default=math.nan)},
                non_conforming=[e for e in core.events if e["kind"] == "non_conforming"],
                replans={k: sum(1 for e in core.events if e["kind"] == f"replan_{k}")
                         for k in ("replanned", "contingency", "lands")},

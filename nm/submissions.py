@@ -45,6 +45,7 @@ def on_submission(core: Any, msg: P.Submission) -> None:
                      turn=msg.turn, ref_seq=msg.seq)
         return
     core.holder = None
+    live.turn_took(core, core.clock() - h.granted_at)  # the live lead learns how long turns take
     if msg.version != core.version:
         core._reject_final(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "
                            f"committed set is at {core.version}", turn=msg.turn, ref_seq=msg.seq,

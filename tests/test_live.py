@@ -141,12 +141,14 @@ def test_a_grant_allows_no_departure_before_the_lead_and_a_late_plan_is_planned_
         assert nm.version == 0 and "a" not in nm.outcomes
         assert [r.code for r in spy.of(P.Reject, "a")] == ["late"]
         g2 = spy.of(P.Grant, "a")[-1]
-        assert g2.turn == g.turn + 1 and g2.window == (13, 37)  # clock 9 + 2 x lead
-        res = planner.plan_distributed(dataclasses.replace(A, start_step=13), list(g2.committed), DWELL)
+        # the turn took 2 s: the lead becomes 1.5 x 2 s = 3 steps, doubled for the late plan
+        assert g2.turn == g.turn + 1 and g2.window == (9 + 2 * 3, 37)
+        res = planner.plan_distributed(dataclasses.replace(A, start_step=15), list(g2.committed), DWELL)
         _send(bus, nm, "plan", "a", P.submission_from_result("a", 3, g2.turn, nm.version, res))
-        assert nm.outcomes["a"].admitted and nm.outcomes["a"].plan.start_step == 13
+        assert nm.outcomes["a"].admitted and nm.outcomes["a"].plan.start_step == 15
         snap = nm.snapshot()["live"]
-        assert snap["admitted"] == 1 and snap["late_regrants"] == 1 and snap["delay_s"]["max"] == 6.0
+        assert snap["admitted"] == 1 and snap["late_regrants"] == 1 and snap["delay_s"]["max"] == 8.0
+        assert snap["turn_s"]["max"] == 2.0
     finally:
         nm.stop()
 

@@ -4,7 +4,8 @@ Arrivals are a Poisson process (exponential gaps at ``rate_per_min``, seeded) ov
 ``duration_s`` seconds of the airspace clock, or an explicit list of request times. Each UAV
 takes a start and a target from a *pool*: the scenario's own start/target pairs and, so that a
 busy airspace does not run out of pads, their images under the 24 rotations of the cube (the
-airspace is a cube centred at the origin, so a rotated pair is as valid as the original). A pad
+airspace is a cube centred at the origin, so a rotated pair is as valid as the original), or a
+grid of pads on the cube's faces (:func:`grid_pool`). A pad
 and its target are in use from the request until the UAV's agent has exited (landed, or rejected),
 and a UAV never takes a pair with a point near one in use: a UAV waiting on its pad is on the
 ground, where no plan sees it, so nobody may land on it or share it. An arrival that finds no
@@ -65,6 +66,25 @@ def pad_pool(requests: Sequence[UavRequest], rotations: bool = True) -> list[tup
             if key not in seen:
                 seen.add(key)
                 pool.append((start, target))
+    return pool
+
+
+def grid_pool(half_edge_m: float, n: int, seed: int, targets_per_pad: int = 3) -> list[tuple[tuple, tuple]]:
+    """Pads on an ``n`` x ``n`` grid on each face of the cube (edges and corners once), each with
+    ``targets_per_pad`` targets drawn (seeded) among the pads at least one half edge away; UAVs
+    start at rest. A busy airspace needs more pads than a scenario's handful."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+        raise ConfigError(f"a pad grid needs n >= 2 points per face edge, got {n!r}")
+    ticks = np.linspace(-half_edge_m, half_edge_m, n)
+    pads = sorted({tuple(float(v) for v in p) for p in itertools.product(ticks, repeat=3)
+                   if max(abs(v) for v in p) >= half_edge_m - 1e-9})
+    pts = np.array(pads)
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x9A1D])
+    pool = []
+    for i, p in enumerate(pts):
+        far = np.flatnonzero(np.linalg.norm(pts - p, axis=1) >= half_edge_m)
+        for j in rng.choice(far, size=min(targets_per_pad, len(far)), replace=False):
+            pool.append(((*pads[i], 0.0, 0.0, 0.0), pads[int(j)]))
     return pool
 
 

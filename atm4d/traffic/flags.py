@@ -56,6 +56,9 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
                    help="the longest a UAV accepts to wait on the ground for a slot (default 60 s)")
     p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
                    help="wall time the NM leaves for planning before the earliest departure a grant allows")
+    p.add_argument("--pads", type=int, default=None, metavar="N",
+                   help="start and target pads on an N x N grid on each face of the cube (default: the scenario's "
+                        "pairs and their images under the cube's 24 rotations)")
     p.add_argument("--max-agents", type=int, default=32, metavar="N",
                    help="agents running at once; an arrival beyond it is turned away (default 32)")
     p.add_argument("--plant", default=None, metavar="SPEC",

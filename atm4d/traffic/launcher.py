@@ -32,7 +32,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.process.contract import AGENT_MODULE, AGENT_SUMMARY, NM_MODULE, NM_SUMMARY, command, read_summary
 from atm4d.swarm.commands import Workdir
 from atm4d.swarm.procs import signal_group, start_child, stop_all, wait_ready
-from atm4d.traffic.arrivals import choose_pair, pad_pool, poisson_times, traffic_request
+from atm4d.traffic.arrivals import choose_pair, grid_pool, pad_pool, poisson_times, traffic_request
 
 PROGRESS_EVERY_S = 2.0
 
@@ -70,6 +70,7 @@ class TrafficResult:
             "admitted_after_delay": live.get("admitted_after_delay"), "delay_s": live.get("delay_s"),
             "rejected": live.get("rejected"), "late_regrants": live.get("late_regrants"),
             "decision_latency_s": live.get("decision_latency_s"), "step_wall_s": live.get("step_wall_s"),
+            "turn_s": live.get("turn_s"), "lead_steps": live.get("lead_steps"),
             "non_conforming": len(nc), "non_conforming_detected_after_steps": [e["detected_after_steps"] for e in nc],
             "on_plant": len(self.planted), "on_plant_flown": sum(1 for u in self.planted
                                                                  if self.agents.get(u, {}).get("status") == "flown"),
@@ -102,8 +103,9 @@ class TrafficResult:
             f"requests {f['requests']}, admitted {f['admitted']} ({f['admitted_after_delay']} after a delay: "
             f"{pct(f['delay_s'], 's')}), rejected {sum(rej.values())}"
             + (f" ({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))})" if rej else ""),
-            f"decision latency {pct(f['decision_latency_s'], 's wall')} against a step of {f['step_wall_s']} s wall; "
-            f"{f['late_regrants']} turn(s) planned again for a later slot",
+            f"decision latency (request to decision) {pct(f['decision_latency_s'], 's wall')}; turns (grant to "
+            f"submission) {pct(f['turn_s'], 's wall')}; against a step of {f['step_wall_s']} s wall",
+            f"{f['late_regrants']} turn(s) planned again for a later slot; lead at the end {f['lead_steps']} step(s)",
             f"flown: smallest distance {_num(f['min_flown_distance_m'])} m (margin to d_min "
             f"{_num(f['min_margin_to_d_min_m'])} m), collisions {f['collisions']}, landed {f['landed']} "
             f"({_num(f['landed_per_hour'])} per hour), agents lost {f['agents_lost']}; airborne "
@@ -132,7 +134,7 @@ def _num(v: Any) -> str:
 def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_scale: float = 1.0, seed: int = 0,
                 max_delay_s: float = 60.0, max_agents: int = 32, lead_s: float = 1.0, times_s: Sequence[float] | None = None,
                 overrides: dict | None = None, out: str | os.PathLike | None = None, plant: str | None = None,
-                plant_share: float = 0.1, record: str | os.PathLike | None = None,
+                plant_share: float = 0.1, record: str | os.PathLike | None = None, pads: int | None = None,
                 workdir: str | os.PathLike | None = None, python: str = sys.executable,
                 progress: Callable[[str], None] | None = None, nm_args: Sequence[str] = ()) -> TrafficResult:
     """Run a traffic session of ``scenario`` (see the module docstring); ConfigError on bad input
@@ -164,7 +166,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_s
         raise ConfigError(f"every request time must be in [0, {duration_s:g}) s")
     dt = params.planning.dt_s
     max_delay_steps = int(round(max_delay_s / dt))
-    pool = pad_pool(sc.requests)
+    pool = pad_pool(sc.requests) if pads is None else grid_pool(params.airspace.half_edge_m, pads, seed)
     d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
     ids = [f"t{i + 1:04d}" for i in range(len(times))]
     own = workdir is None
