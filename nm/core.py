@@ -683,9 +683,10 @@ class NmCore:
                     self.stats.counters.count_dropped("journal_failed")
             self.holder = OpenTurn(uid, self.turn, now + self.cfg.grant_deadline_s, now,
                                 now + self.cfg.grant_retry_s if self.cfg.grant_retry_s > 0 else math.inf)
-            self._send(P.key("grant", uid), self._grant_msg(uid), remember_for=uid)
+            grant = self._grant_msg(uid)
+            self._send(P.key("grant", uid), grant, remember_for=uid)
             self.stats.grants += 1
-            log.info("turn %d granted to %s against %d committed plan(s)", self.turn, uid, len(self.committed))
+            log.info("turn %d granted to %s against %d committed plan(s)", self.turn, uid, len(grant.committed))
             self.rec.decision(f"turn {self.turn}: granted to {uid} (committed version {self.version})", "DEBUG")
             self._publish_status()
             return

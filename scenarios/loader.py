@@ -82,7 +82,9 @@ from atm4d.scenarios.overrides import apply_overrides
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
 
-TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault", *SECTIONS})
+TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault", "traffic", *SECTIONS})
+#: the optional ``[traffic]`` table: what ``atm4d traffic`` runs when its flags do not say
+TRAFFIC_KEYS = frozenset({"rate_per_min", "duration_s", "times_s", "max_delay_s", "pads", "plant", "plant_share"})
 UAV_KEYS = frozenset({"id", "start", "target", "velocity", "speed_m_s", "prev_control_n", "vehicle",
                       "earliest_step", "latest_step"})
 GENERATOR_KEYS = frozenset(
@@ -120,6 +122,7 @@ class Scenario:
     seed: int
     source: Path | None = None
     faults: tuple[Any, ...] = ()
+    traffic: Mapping[str, Any] = dataclasses.field(default_factory=dict)  # the [traffic] table, validated
 
 
 # --------------------------------------------------------------------------- helpers
@@ -373,7 +376,7 @@ def scenario_from_dict(
     faults = _faults(data.get("fault", []))
     _check_tracking(params, requests)
     return Scenario(name=name, description=description, params=params, requests=requests, seed=eff_seed,
-                    source=source, faults=faults)
+                    source=source, faults=faults, traffic=_traffic(data.get("traffic", {})))
 
 
 def _check_starts_apart(requests: Sequence[UavRequest], params: Params) -> None:
@@ -404,6 +407,45 @@ def _check_tracking(params: Params, requests: Any) -> None:
 
     for vehicle in {r.vehicle or params.vehicle for r in requests} | {params.vehicle}:
         tracking_model(vehicle, params)
+
+
+def _traffic(table: Any) -> dict[str, Any]:
+    """The ``[traffic]`` table: rates and durations > 0, request times >= 0, a pad grid >= 2, a
+    plant spec that parses, a share in [0, 1]."""
+    if not isinstance(table, Mapping):
+        raise ConfigError("[traffic] must be a table")
+    _unknown(table, TRAFFIC_KEYS, "[traffic]")
+    out: dict[str, Any] = {}
+    for key in ("rate_per_min", "duration_s"):
+        if key in table:
+            out[key] = _number(table[key], f"[traffic].{key}")
+            if out[key] <= 0:
+                raise ConfigError(f"[traffic].{key} must be > 0, got {table[key]!r}")
+    if "max_delay_s" in table:
+        out["max_delay_s"] = _number(table["max_delay_s"], "[traffic].max_delay_s", minimum=0.0)
+    if "times_s" in table:
+        times = table["times_s"]
+        if not isinstance(times, list) or not times:
+            raise ConfigError("[traffic].times_s must be a non-empty list of seconds")
+        out["times_s"] = [_number(t, "[traffic].times_s[]", minimum=0.0) for t in times]
+    if "pads" in table:
+        n = table["pads"]
+        if isinstance(n, bool) or not isinstance(n, int) or n < 2:
+            raise ConfigError(f"[traffic].pads must be an int >= 2, got {n!r}")
+        out["pads"] = n
+    if "plant" in table:
+        from atm4d.common.planning.plants import parse_plant_spec
+
+        if not isinstance(table["plant"], str):
+            raise ConfigError("[traffic].plant must be a spec string, e.g. \"drag=0.3,gust=3m/s\"")
+        parse_plant_spec(f"x:{table['plant']}")
+        out["plant"] = table["plant"]
+    if "plant_share" in table:
+        share = _number(table["plant_share"], "[traffic].plant_share", minimum=0.0)
+        if share > 1:
+            raise ConfigError(f"[traffic].plant_share must be in [0, 1], got {share!r}")
+        out["plant_share"] = share
+    return out
 
 
 def _faults(entries: Any) -> tuple[Any, ...]:

@@ -12,7 +12,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params, Vehicle
 from atm4d.scenarios.loader import Scenario, list_scenarios, load_scenario, pool_points
 
-PACKAGED = ["large_6_3_l100", "large_6_3_l70", "paper_6_1", "toy_6_2", "two_uav_demo"]
+PACKAGED = ["large_6_3_l100", "large_6_3_l70", "live_6_1", "paper_6_1", "toy_6_2", "two_uav_demo"]
 
 
 def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
@@ -315,3 +315,19 @@ def test_overrides_reject_unknown_fields(tmp_path):
     sc = load_scenario(path, overrides={"planning": {"time_limit_s": 5}, "vehicle": {"sigma_alpha_m_s2": [0.2, 0.2, 0.2]}})
     assert sc.params.planning.time_limit_s == 5
     assert sc.params.vehicle.sigma_alpha_m_s2 == (0.2, 0.2, 0.2)
+
+
+def test_the_traffic_table_is_validated_and_read(tmp_path):
+    sc = load_scenario("live_6_1")
+    assert sc.traffic == {"rate_per_min": 44.0, "duration_s": 600.0, "max_delay_s": 60.0, "pads": 4}
+    assert load_scenario("paper_6_1").traffic == {}
+    base = ("name = \"t\"\ndescription = \"t\"\n[airspace]\nedge_m = 30.0\n[[uav]]\nid = \"a\"\n"
+            "start = [15.0, 15.0, 15.0]\ntarget = [-15.0, -15.0, -15.0]\n[[uav]]\nid = \"b\"\n"
+            "start = [-15.0, 15.0, -15.0]\ntarget = [15.0, -15.0, 15.0]\n")
+    for bad, fragment in (("rate_per_min = 0", "rate_per_min"), ("pads = 1", "pads"), ("speed = 3", "unknown"),
+                          ("plant = \"gusty\"", "--plant"), ("times_s = [-1.0]", "times_s"),
+                          ("plant_share = 1.5", "plant_share")):
+        with pytest.raises(ConfigError, match=fragment):
+            load_scenario(write(tmp_path, base + f"[traffic]\n{bad}\n"))
+    ok = load_scenario(write(tmp_path, base + "[traffic]\ntimes_s = [0.0, 2.5]\nplant = \"drag=0.3,gust=3m/s\"\n"))
+    assert ok.traffic == {"times_s": [0.0, 2.5], "plant": "drag=0.3,gust=3m/s"}

@@ -43,17 +43,20 @@ def parse_times(text: str) -> list[float]:
 def add_traffic_args(p: argparse.ArgumentParser) -> None:
     """``atm4d traffic``: the live NM plus one agent process per arriving UAV."""
     add_params_args(p, scenario_positional=True)
-    p.add_argument("--rate", type=parse_rate, default=parse_rate("20/min"), metavar="N/min",
-                   help="Poisson arrivals per minute of the airspace clock (20/min, 0.5/s, 600/h; default 20/min)")
-    p.add_argument("--duration", type=parse_duration, default=parse_duration("10min"), metavar="T",
-                   help="length of the session on the airspace clock (600s, 10min, 1h; default 10min)")
+    p.add_argument("--rate", type=parse_rate, default=None, metavar="N/min",
+                   help="Poisson arrivals per minute of the airspace clock (20/min, 0.5/s, 600/h; default: the "
+                        "scenario's [traffic] rate_per_min, else 20/min)")
+    p.add_argument("--duration", type=parse_duration, default=None, metavar="T",
+                   help="length of the session on the airspace clock (600s, 10min, 1h; default: the scenario's "
+                        "[traffic] duration_s, else 10min)")
     p.add_argument("--times", type=parse_times, default=None, metavar="S1,S2,...",
                    help="request times (s of the airspace clock) instead of Poisson arrivals")
     p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
                    help="wall seconds per second of the airspace clock (default 1: real time; 0.25 runs 4x faster "
                         "but leaves planning 4x less of a step)")
-    p.add_argument("--max-delay", type=float, default=60.0, metavar="SEC",
-                   help="the longest a UAV accepts to wait on the ground for a slot (default 60 s)")
+    p.add_argument("--max-delay", type=float, default=None, metavar="SEC",
+                   help="the longest a UAV accepts to wait on the ground for a slot (default: [traffic] max_delay_s, "
+                        "else 60 s)")
     p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
                    help="wall time the NM leaves for planning before the earliest departure a grant allows")
     p.add_argument("--pads", type=int, default=None, metavar="N",
@@ -64,7 +67,7 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", default=None, metavar="SPEC",
                    help="a nonlinear plant some UAVs fly on, e.g. 'gust=3m/s' or 'drag=0.05,thrust=0.5@8' "
                         "(common/planning/plants.py); with --plant-share")
-    p.add_argument("--plant-share", type=float, default=0.1, metavar="F",
+    p.add_argument("--plant-share", type=float, default=None, metavar="F",
                    help="with --plant: the share of the UAVs (chosen at random, seeded) that fly on it (default 0.1)")
     p.add_argument("--out", default=None, metavar="PLANS.json", help="the session's committed plans (atm4d.plans/1)")
     p.add_argument("--record", default=None, metavar="OUT.rrd",

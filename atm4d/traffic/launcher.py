@@ -131,19 +131,33 @@ def _num(v: Any) -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.3g}"
 
 
-def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_scale: float = 1.0, seed: int = 0,
-                max_delay_s: float = 60.0, max_agents: int = 32, lead_s: float = 1.0, times_s: Sequence[float] | None = None,
+#: what a session runs when neither the caller nor the scenario's ``[traffic]`` table says
+DEFAULTS = {"rate_per_min": 20.0, "duration_s": 600.0, "max_delay_s": 60.0, "times_s": None, "pads": None,
+            "plant": None, "plant_share": 0.1}
+
+
+def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s: float | None = None,
+                time_scale: float = 1.0, seed: int = 0, max_delay_s: float | None = None, max_agents: int = 32,
+                lead_s: float = 1.0, times_s: Sequence[float] | None = None,
                 overrides: dict | None = None, out: str | os.PathLike | None = None, plant: str | None = None,
-                plant_share: float = 0.1, record: str | os.PathLike | None = None, pads: int | None = None,
+                plant_share: float | None = None, record: str | os.PathLike | None = None, pads: int | None = None,
                 workdir: str | os.PathLike | None = None, python: str = sys.executable,
                 progress: Callable[[str], None] | None = None, nm_args: Sequence[str] = ()) -> TrafficResult:
     """Run a traffic session of ``scenario`` (see the module docstring); ConfigError on bad input
-    before anything starts. ``times_s`` replaces the Poisson arrivals by these request times."""
+    before anything starts. ``times_s`` replaces the Poisson arrivals by these request times.
+    An argument left None takes the scenario's ``[traffic]`` value, else :data:`DEFAULTS`."""
     from atm4d.common.registry import Registry
     from atm4d.common.wire.signing import NmSigner, public_key_path
     from atm4d.common.wire.zenoh_transport import connection_argv, free_port, loopback_endpoint
     from atm4d.swarm.launcher import load_scenario_for_swarm
 
+    sc = load_scenario_for_swarm(scenario, seed, overrides)
+    given = {"rate_per_min": rate_per_min, "duration_s": duration_s, "max_delay_s": max_delay_s, "times_s": times_s,
+             "pads": pads, "plant": plant, "plant_share": plant_share}
+    cfg = {k: v if v is not None else sc.traffic.get(k, DEFAULTS[k]) for k, v in given.items()}
+    rate_per_min, duration_s, max_delay_s, times_s = (cfg[k] for k in ("rate_per_min", "duration_s", "max_delay_s",
+                                                                     "times_s"))
+    pads, plant, plant_share = cfg["pads"], cfg["plant"], cfg["plant_share"]
     if not (time_scale > 0 and math.isfinite(time_scale)):
         raise ConfigError(f"--time-scale must be > 0, got {time_scale!r}")
     if not (max_delay_s >= 0 and math.isfinite(max_delay_s)):
@@ -156,7 +170,6 @@ def run_traffic(scenario: Any, *, rate_per_min: float, duration_s: float, time_s
         parse_plant_spec(f"x:{plant}")  # refused here, before anything starts
         if not 0.0 <= plant_share <= 1.0:
             raise ConfigError(f"--plant-share must be in [0, 1], got {plant_share!r}")
-    sc = load_scenario_for_swarm(scenario, seed, overrides)
     params = sc.params
     if params.safety.scope == "horizon":
         raise ConfigError("live traffic needs UAVs that land: set safety.scope = \"dwell\" (or until_arrival); "
