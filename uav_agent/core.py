@@ -413,6 +413,7 @@ class AgentCore:
                 kw = {"budget_s": SLOT_BUDGET_SHARE * g.deadline_s}
                 if g.window is not None:  # live: never probe a slot the clock has (nearly) reached
                     kw["not_before"] = self._first_committable_step
+                    kw["time_left"] = self._time_left
             req = self.request
             if g.window is not None:
                 import dataclasses
@@ -489,6 +490,10 @@ class AgentCore:
         one in progress, plus :data:`COMMIT_MARGIN_S` for the submission and the NM's checks."""
         ahead = (self.clock() + COMMIT_MARGIN_S - self._epoch) / self._step_wall_s
         return max(0, math.floor(ahead)) + 1
+
+    def _time_left(self, slot: int) -> float:
+        """Live: wall seconds a probe of ``slot`` may solve before its plan would come too late."""
+        return self._epoch + slot * self._step_wall_s - COMMIT_MARGIN_S - self.clock()
 
     def _window_ok(self, window: tuple[int, int]) -> bool:
         """A live grant's window may start later than asked (the UAV requested after its earliest

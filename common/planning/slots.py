@@ -58,6 +58,7 @@ def plan_first_slot(
     solve_one: SolveOne | None = None,
     budget_s: float | None = None,
     not_before: Callable[[], int] | None = None,
+    time_left: Callable[[int], float] | None = None,
     **kw,
 ) -> SlotResult:
     """The earliest departure step in ``[earliest, latest]`` at which ``request`` has a plan.
@@ -83,6 +84,9 @@ def plan_first_slot(
         On a live clock: the first slot that can still be committed in time, asked before each
         probe. Slots before it are skipped (``tried`` records them as ``"passed"``): a plan for a
         slot that has begun would never be committed, so probing it only wastes the step.
+    time_left : callable(slot) -> float, optional
+        On a live clock: the wall seconds left before a plan for ``slot`` could no longer be
+        committed; a probe's solve gets at most that (then the search moves on to the next slot).
     **kw
         ``variant``, ``polyhedron``, ``formulation``: passed to every solve.
 
@@ -120,6 +124,13 @@ def plan_first_slot(
                 break
             if left < params.planning.time_limit_s:
                 slot_params = params.replace(planning={"time_limit_s": left})
+        if time_left is not None:
+            left = time_left(slot)
+            if left <= 0:
+                tried.append((slot, "passed"))  # the clock got there first
+                continue
+            if left < slot_params.planning.time_limit_s:
+                slot_params = slot_params.replace(planning={"time_limit_s": left})
         res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, slot_params, **kw)
         tried.append((slot, res.status))
         if res.status.has_plan:
@@ -129,6 +140,9 @@ def plan_first_slot(
         if slot >= free_from:
             break  # alone in the air and still no plan: every later slot is this same problem
     window = f"[{earliest}, {latest}]"
+    passed = sum(1 for _, st in tried if st == "passed")
+    if passed and not unprobed:
+        unprobed = f"; {passed} slot(s) passed by the clock before they were probed"
     if undecided or unprobed:
         status = SolveStatus.TIME_LIMIT
         why = f"no feasible slot in {window} ({undecided} slot(s) undecided{unprobed})"
@@ -139,7 +153,8 @@ def plan_first_slot(
 
 def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Params,
                  *, solve_one: SolveOne | None = None, budget_s: float | None = None,
-                 not_before: Callable[[], int] | None = None, **kw) -> SolveResult:
+                 not_before: Callable[[], int] | None = None, time_left: Callable[[int], float] | None = None,
+                 **kw) -> SolveResult:
     """One request against the committed plans: at its ``start_step``, or -- with a window
     (``latest_step`` after it) -- at the earliest feasible slot of that window (within
     ``budget_s``, see :func:`plan_first_slot`)."""
@@ -147,4 +162,5 @@ def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Para
     if request.latest_step is None or request.latest_step == request.start_step:
         return one(request, committed, params, **kw)
     return plan_first_slot(request, committed, params, request.start_step, request.latest_step,
-                           solve_one=one, budget_s=budget_s, not_before=not_before, **kw).result
+                           solve_one=one, budget_s=budget_s, not_before=not_before, time_left=time_left,
+                           **kw).result
