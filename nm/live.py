@@ -211,7 +211,7 @@ def tick(core: Any, now: float) -> None:
         core.holder = None  # the re-plan's departure step began without a plan: try a later one
         t.turn, t.tries = 0, t.tries + 1
         if t.tries >= replan.MAX_TRIES:
-            replan._close(core, h.uav_id, "contingency", f"{h.uav_id}: no re-plan within {t.tries} tries; "
+            replan.close(core, h.uav_id, "contingency", f"{h.uav_id}: no re-plan within {t.tries} tries; "
                           "told to land")
         core._grant_next()
 
@@ -257,8 +257,10 @@ def open_window(core: Any, uid: str) -> bool:
     entry = core.live[uid]
     window = turn_window(entry, core.clock_step, _lead(core))
     if window is None:
-        core._reject_final(uid, "late", f"late: departure window [{entry.first_step}, {entry.last_step}] "
-                           f"passed (clock at step {core.clock_step}, {entry.lates} late re-plan(s))")
+        lead = _lead(core) * (2 ** entry.lates)
+        core._reject_final(uid, "late", f"late: departure window [{entry.first_step}, {entry.last_step}] ends "
+                           f"before the earliest departure a grant can allow now (clock at step {core.clock_step}, "
+                           f"lead {lead} step(s) after {entry.lates} late plan(s))")
         return False
     entry.granted_window = window
     q = core.requests[uid]  # submitted_plan checks the slot against this window

@@ -91,13 +91,13 @@ def grant_next(core: Any) -> bool:
         from atm4d.common.planning.timeline import last_present_step
 
         if s1 > plan.start_step + last_present_step(plan, core.params.safety):
-            _close(core, uid, "lands", f"{uid}: its plan ends before a re-plan could start (step {s1})")
+            close(core, uid, "lands", f"{uid}: its plan ends before a re-plan could start (step {s1})")
             continue
         x1, prev = predict(plan, core.params.planning.dt_s, ticket.step - plan.start_step, ticket.state,
                            s1 - plan.start_step)
         half = core.params.airspace.half_edge_m
         if not np.all(np.isfinite(x1)) or np.max(np.abs(x1[:3])) > half:
-            _close(core, uid, "contingency", f"{uid}: predicted to leave the airspace; told to land")
+            close(core, uid, "contingency", f"{uid}: predicted to leave the airspace; told to land")
             continue
         req = UavRequest(uid, tuple(float(v) for v in x1), plan.target_m, plan.vehicle,
                          tuple(float(v) for v in prev), start_step=s1)
@@ -135,23 +135,23 @@ def on_submission(core: Any, msg: P.Submission) -> None:
     ticket = core.replans[uid]
     core.holder = None
     if not msg.status.has_plan:
-        _close(core, uid, "contingency", f"{uid}: no re-plan ({msg.status.value}); told to land")
+        close(core, uid, "contingency", f"{uid}: no re-plan ({msg.status.value}); told to land")
         return
     try:
         plan = with_policy(submitted_plan(ticket.request, msg, ticket.request.vehicle), core.params)
     except ConfigError as exc:
-        _close(core, uid, "contingency", f"{uid}: invalid re-plan ({exc}); told to land")
+        close(core, uid, "contingency", f"{uid}: invalid re-plan ({exc}); told to land")
         return
     if plan.start_step <= core.airspace_clock.step(core.clock()):  # never committed late
         ticket.tries += 1
         ticket.turn = 0
         if ticket.tries >= MAX_TRIES:
-            _close(core, uid, "contingency", f"{uid}: {ticket.tries} re-plans arrived late; told to land")
+            close(core, uid, "contingency", f"{uid}: {ticket.tries} re-plans arrived late; told to land")
         return
     others = [p for p in core.committed if p.uav_id != uid]
     violations = core._validate([plan], constraining(others, plan.start_step, core.params.safety))
     if violations:
-        _close(core, uid, "contingency", f"{uid}: re-plan refused by the validator ({violations[0]}); told to land")
+        close(core, uid, "contingency", f"{uid}: re-plan refused by the validator ({violations[0]}); told to land")
         return
     old = core.outcomes[uid].plan
     old_request = core.requests[uid].request
@@ -163,7 +163,7 @@ def on_submission(core: Any, msg: P.Submission) -> None:
         core.committed.insert(i, old)
         core.commit_times.insert(i, old_time)
         core.requests[uid].request = old_request
-        _close(core, uid, "contingency", f"{uid}: re-plan could not be journaled; told to land")
+        close(core, uid, "contingency", f"{uid}: re-plan could not be journaled; told to land")
         return
     core.superseded[uid] = old  # telemetry before the switch still follows the old plan
     core.replans.pop(uid)
@@ -174,7 +174,7 @@ def on_submission(core: Any, msg: P.Submission) -> None:
                                                         0.0, 1, "replanned"))
 
 
-def _close(core: Any, uid: str, outcome: str, text: str) -> None:
+def close(core: Any, uid: str, outcome: str, text: str) -> None:
     ticket = core.replans.pop(uid, None)
     _event(core, uid, outcome, text, ticket)
     if outcome == "contingency":

@@ -26,6 +26,7 @@ published as telemetry (step 0 = the start state).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -416,8 +417,6 @@ class AgentCore:
                     kw["time_left"] = self._time_left
             req = self.request
             if g.window is not None:
-                import dataclasses
-
                 req = dataclasses.replace(req, start_step=g.window[0], latest_step=g.window[1])
                 if g.replan_state is not None:  # from the NM's predicted state, with its previous force
                     req = dataclasses.replace(req, start_state=g.replan_state, prev_control_n=g.replan_prev_n,
@@ -533,12 +532,9 @@ class AgentCore:
 
     def _switch(self, x: np.ndarray) -> None:
         """At the re-plan's start step: fly the new plan from where we actually are."""
-        import dataclasses
-        import zlib as _z
-
         plan = self._next_plan
         self._next_plan = None
-        rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFF, _z.crc32(self.uav_id.encode()), self._turn])
+        rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFF, zlib.crc32(self.uav_id.encode()), self._turn])
         actual = dataclasses.replace(plan, start_state=tuple(float(v) for v in x))
         rate_bound = self._params.tracking.rate_limit == "applied"
         if self.plant is not None:
