@@ -69,10 +69,12 @@ def pad_pool(requests: Sequence[UavRequest], rotations: bool = True) -> list[tup
     return pool
 
 
-def grid_pool(half_edge_m: float, n: int, seed: int, targets_per_pad: int = 3) -> list[tuple[tuple, tuple]]:
+def grid_pool(half_edge_m: float, n: int, seed: int, targets_per_pad: int = 3,
+              max_target_m: float = math.inf) -> list[tuple[tuple, tuple]]:
     """Pads on an ``n`` x ``n`` grid on each face of the cube (edges and corners once), each with
-    ``targets_per_pad`` targets drawn (seeded) among the pads at least one half edge away; UAVs
-    start at rest. A busy airspace needs more pads than a scenario's handful."""
+    ``targets_per_pad`` targets drawn (seeded) among the pads at least half an edge and at most
+    ``max_target_m`` away (a target beyond the reach would only be rejected); UAVs start at rest.
+    A busy airspace needs more pads than a scenario's handful."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 2:
         raise ConfigError(f"a pad grid needs n >= 2 points per face edge, got {n!r}")
     ticks = np.linspace(-half_edge_m, half_edge_m, n)
@@ -82,7 +84,10 @@ def grid_pool(half_edge_m: float, n: int, seed: int, targets_per_pad: int = 3) -
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x9A1D])
     pool = []
     for i, p in enumerate(pts):
-        far = np.flatnonzero(np.linalg.norm(pts - p, axis=1) >= half_edge_m)
+        dist = np.linalg.norm(pts - p, axis=1)
+        far = np.flatnonzero((dist >= half_edge_m) & (dist <= max_target_m))
+        if len(far) == 0:
+            continue
         for j in rng.choice(far, size=min(targets_per_pad, len(far)), replace=False):
             pool.append(((*pads[i], 0.0, 0.0, 0.0), pads[int(j)]))
     return pool

@@ -179,7 +179,16 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         raise ConfigError(f"every request time must be in [0, {duration_s:g}) s")
     dt = params.planning.dt_s
     max_delay_steps = int(round(max_delay_s / dt))
-    pool = pad_pool(sc.requests) if pads is None else grid_pool(params.airspace.half_edge_m, pads, seed)
+    if pads is None:
+        pool = pad_pool(sc.requests)
+    else:
+        from atm4d.common.planning.motion import travel_bound_m
+
+        # targets within 80 % of the full-thrust reach from rest (the rate limit makes the real one shorter)
+        reach = float(travel_bound_m(params.vehicle, dt, params.planning.horizon_steps, 0.0)[-1])
+        pool = grid_pool(params.airspace.half_edge_m, pads, seed, max_target_m=0.8 * reach)
+        if not pool:
+            raise ConfigError(f"--pads {pads}: no two pads within the reach ({reach:.0f} m) of each other")
     d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
     ids = [f"t{i + 1:04d}" for i in range(len(times))]
     own = workdir is None
