@@ -241,3 +241,17 @@ def test_a_gain_without_room_is_refused_when_the_scenario_loads():
         load_scenario("toy_6_2", overrides={"safety": {"uncertainty": "closed_loop"},
                                             "tracking": {"gain": [[-1.0] * 6] * 3}})
     load_scenario("toy_6_2", overrides={"vehicle": {"sigma_alpha_m_s2": [10.0, 10.0, 10.0]}})  # open loop: no gain
+
+
+def test_the_plan_reaches_only_as_far_as_the_force_it_may_use():
+    from atm4d.common.planning.motion import top_speed_m_s, travel_bound_m
+    from atm4d.common.planning.tracking import planning_vehicle, tracking_model
+
+    p = Params()
+    assert planning_vehicle(p.vehicle, p) is p.vehicle  # open loop: the paper's limits, its reach unchanged
+    cl = p.replace(safety={"uncertainty": "closed_loop"})
+    v = planning_vehicle(cl.vehicle, cl)
+    m_u = tracking_model(cl.vehicle, cl).control_margin_n
+    assert v.u_max_n == pytest.approx(cl.vehicle.u_max_n - m_u) and v.du_max_n == cl.vehicle.du_max_n  # planned
+    assert top_speed_m_s(v, 1.0) == pytest.approx(2.91, abs=0.01)  # 4.17 m/s with the full 10 N
+    assert travel_bound_m(v, 1.0, 25, 0.0)[-1] < travel_bound_m(cl.vehicle, 1.0, 25, 0.0)[-1]

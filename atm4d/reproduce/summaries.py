@@ -8,6 +8,7 @@ import numpy as np
 
 from atm4d.common.outputs.planfile import run_from_dict
 from atm4d.common.planning.motion import top_speed_m_s, travel_bound_m
+from atm4d.common.planning.tracking import planning_vehicle
 from atm4d.common.validator import pair_last_step
 from atm4d.reproduce.paper import APPROACHES, PAPER
 from atm4d.reproduce.simulations import _load
@@ -152,7 +153,7 @@ def reach_analysis(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         p = sc.params
         failed_alone = {f["uav"] for f in r["result"]["failures"] if f.get("alone_status") == "infeasible"}
         for req in reqs:
-            veh = req.vehicle or p.vehicle
+            veh = planning_vehicle(req.vehicle or p.vehicle, p)  # closed loop: the force the plan may use
             x0 = np.array(req.start_state)
             gap = np.maximum(np.abs(np.array(req.target_m) - x0[:3]) - 0.5 * p.airspace.target_edge_m, 0.0)
             trip = float(np.linalg.norm(gap))
@@ -166,7 +167,7 @@ def reach_analysis(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             trip_max = trip if trip_max is None else max(trip_max, trip)
         sims_beyond += n_beyond > before
         if top is None:
-            veh = p.vehicle
+            veh = planning_vehicle(p.vehicle, p)
             rest = travel_bound_m(veh, p.planning.dt_s, p.planning.horizon_steps, 0.0)
             bound_rest = float(rest[-1])
             top = top_speed_m_s(veh, p.planning.dt_s)

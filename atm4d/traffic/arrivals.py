@@ -73,7 +73,7 @@ def grid_pool(half_edge_m: float, n: int, seed: int, targets_per_pad: int = 3,
               max_target_m: float = math.inf) -> list[tuple[tuple, tuple]]:
     """Pads on an ``n`` x ``n`` grid on each face of the cube (edges and corners once), each with
     ``targets_per_pad`` targets drawn (seeded) among the pads at least half an edge and at most
-    ``max_target_m`` away (a target beyond the reach would only be rejected); UAVs start at rest.
+    ``max_target_m`` away (the caller's reach: a target beyond it has no plan); UAVs start at rest.
     A busy airspace needs more pads than a scenario's handful."""
     if isinstance(n, bool) or not isinstance(n, int) or n < 2:
         raise ConfigError(f"a pad grid needs n >= 2 points per face edge, got {n!r}")

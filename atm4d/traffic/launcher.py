@@ -183,10 +183,12 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         pool = pad_pool(sc.requests)
     else:
         from atm4d.common.planning.motion import travel_bound_m
+        from atm4d.common.planning.tracking import planning_vehicle
 
-        # targets within 80 % of the full-thrust reach from rest (the rate limit makes the real one shorter)
-        reach = float(travel_bound_m(params.vehicle, dt, params.planning.horizon_steps, 0.0)[-1])
-        pool = grid_pool(params.airspace.half_edge_m, pads, seed, max_target_m=0.8 * reach)
+        # no target beyond the reach from rest with the force the plan may use (no plan could get there)
+        reach = float(travel_bound_m(planning_vehicle(params.vehicle, params), dt, params.planning.horizon_steps,
+                                     0.0)[-1])
+        pool = grid_pool(params.airspace.half_edge_m, pads, seed, max_target_m=reach)
         if not pool:
             raise ConfigError(f"--pads {pads}: no two pads within the reach ({reach:.0f} m) of each other")
     d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m

@@ -140,6 +140,17 @@ class TrackingModel:
         return vehicle.du_max_n - self.rate_margin_n
 
 
+def planning_vehicle(vehicle: Vehicle, params: Params) -> Vehicle:
+    """``vehicle`` with the force limits its *plan* may use: u_max - m_u and Delta-u - m_du under
+    closed loop (the feedback keeps the rest), ``vehicle`` itself under open loop. Reach and top
+    speed of a plan come from this vehicle."""
+    track = tracking_model(vehicle, params)
+    if track.uncertainty == "open_loop":
+        return vehicle
+    return dataclasses.replace(vehicle, u_max_n=track.nominal_u_max_n(vehicle),
+                               du_max_n=track.nominal_du_max_n(vehicle))
+
+
 def tracking_model(vehicle: Vehicle, params: Params) -> TrackingModel:
     """The :class:`TrackingModel` of a UAV with ``vehicle`` under ``params`` (cached; read-only arrays).
 
