@@ -387,6 +387,15 @@ def test_report_without_data_says_what_is_missing(tmp_path):
     assert text.count("Not run yet") == 5
 
 
+def test_report_appends_the_hand_measured_sections_verbatim(tmp_path):
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "reproduction-beyond.md").write_text("## Beyond the paper: measured elsewhere\n\n| a | 1 |\n")
+    assert main(["reproduce", "report", "--out", str(tmp_path / "empty"), "--docs", str(docs)]) == 0
+    text = (docs / "reproduction.md").read_text()
+    assert text.count("Not run yet") == 5 and text.endswith("## Beyond the paper: measured elsewhere\n\n| a | 1 |\n")
+
+
 # --------------------------------------------------------------------------- failures are loud
 
 

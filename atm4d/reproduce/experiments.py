@@ -202,9 +202,16 @@ def exp_sensitivity(cfg: Config) -> tuple[dict, RunStats]:
     return _finish(cfg, "sensitivity", summary, stats, figs), stats
 
 
+#: a file next to reproduction.md appended to it by ``report``: results measured outside the store
+BEYOND_FILE = "reproduction-beyond.md"
+
+
 def exp_report(cfg: Config) -> tuple[dict, RunStats]:
     docs = cfg.docs if cfg.docs is not None else DEFAULT_DOCS  # relative: under the current directory
     text = build_report(cfg.out, docs)
+    beyond = docs / BEYOND_FILE  # hand-measured sections the generator does not produce (kept verbatim)
+    if beyond.is_file():
+        text = text.rstrip("\n") + "\n\n" + beyond.read_text(encoding="utf-8")
     docs.mkdir(parents=True, exist_ok=True)
     path = docs / "reproduction.md"
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
