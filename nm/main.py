@@ -72,6 +72,9 @@ def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
     return params, 0 if seed is None else int(seed), None
 
 
+EXIT_INTERRUPTED = 130  # Ctrl-C, as every command
+
+
 def live_config(args: argparse.Namespace) -> Any:
     """The LiveConfig of ``--live`` (None without it); ConfigError (exit 2) for a bad combination."""
     if not getattr(args, "live", False):
@@ -177,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("exiting with %d agent(s) still connected: %s", len(nm.alive), sorted(nm.alive))
         elif cfg.live is not None:  # a live service ends when it is stopped: what it committed is its result
             nm.stop()
-            rc = NM_OK
+            rc = EXIT_INTERRUPTED if reason["why"] == "SIGINT" else NM_OK  # SIGTERM: a managed stop
             log.info("live service stopped (%s) at step %d", reason["why"] or "?", nm.clock_step)
             if args.out:
                 try:
