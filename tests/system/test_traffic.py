@@ -60,3 +60,35 @@ def test_traffic_needs_uavs_that_land(tmp_path):
     proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", "--duration", "5s", "--workdir", str(tmp_path / "wd")],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "dwell" in proc.stderr
+
+
+@pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 0)])
+def test_a_live_nm_stops_on_a_signal_with_its_committed_plans(tmp_path, sig, rc):
+    import os
+    import signal
+    import time
+
+    from atm4d.common.wire.zenoh_transport import connection_argv, free_port, loopback_endpoint
+
+    out, ready = tmp_path / "p.json", tmp_path / "ready.json"
+    p = subprocess.Popen([*ATM4D, "nm", "--live", "--scenario", "live_6_1", "--out", str(out), "--ready-file",
+                          str(ready), *connection_argv("router", listen=[loopback_endpoint(free_port())])],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        t_end = time.monotonic() + 60
+        while not ready.exists() and p.poll() is None and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert ready.exists(), p.communicate(timeout=5)
+        time.sleep(1.5)  # a step or so of the clock
+        t0 = time.monotonic()
+        os.killpg(p.pid, getattr(signal, sig))
+        stdout, stderr = p.communicate(timeout=20)
+        took = time.monotonic() - t0
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == rc and took < 2.0, (p.returncode, took, stderr[-2000:])
+    from atm4d.common.outputs.planfile import read_plan_file
+
+    assert read_plan_file(out).outcomes == ()  # nobody asked: an empty but complete plan file
+    assert '"clock_step"' in stdout and "Traceback" not in stderr
