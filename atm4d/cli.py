@@ -111,7 +111,8 @@ def _args_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
     p.add_argument("--out", default="runs/reproduce", metavar="DIR", help="data directory (default runs/reproduce)")
     p.add_argument("--uavs", type=int, default=None, metavar="K", help="use only the first K UAVs of each instance")
-    p.add_argument("--approaches", default=None, help="table2/fig5 subset of DD,CD,DB,CB (default all); sensitivity: DD and/or CD")
+    p.add_argument("--approaches", default=None, help="table2/fig5 subset of DD,CD,DB,CB (default all) or DO (the "
+                   "exact-sphere Distributed Optimum, beyond the paper: never by default); sensitivity: DD, CD and/or DO")
     p.add_argument("--readings", default=None, help="sensitivity readings, comma separated, each optionally @N simulations (e.g. baseline@100,du_large+std)")
     p.add_argument("--fig6-readings", default=None, metavar="R@N,...",
                    help="sensitivity: also run fig6 (l = 70 and 100 m) under these readings, N simulations each (default 3)")

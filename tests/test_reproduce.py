@@ -457,3 +457,14 @@ def test_report_command_line_round_trips_the_configuration(tmp_path):
     back = R.config_from_args(p.parse_args(shlex.split(line)[2:]))
     for name in ("sims", "time_limit_s", "readings", "reading_sims", "fig6_readings", "sets", "jobs"):
         assert getattr(back, name) == getattr(cfg, name), name
+
+
+def test_the_distributed_optimum_is_an_opt_in_approach(tmp_path):
+    from atm4d.reproduce.paper import APPROACHES
+
+    assert APPROACHES["DO"][:2] == ("distributed", "optimum")
+    assert main(["reproduce", "sensitivity", "--readings", "closed_loop", "--approaches", "DD,DO", "--sims", "2",
+                 "--uavs", "3", "--time-limit", "10", "--jobs", "1", "--out", str(tmp_path)]) == 0
+    (row,) = json.loads((tmp_path / "sensitivity" / "summary.json").read_text())["readings"]
+    apps = row["table2"]["approaches"]
+    assert set(apps) == {"DD", "DO"} and apps["DO"]["n_sims"] == 2 and "DO-DD" in row["table2"]["paired"]

@@ -14,6 +14,9 @@ APPROACHES: dict[str, tuple[str, str, str]] = {
     "CD": ("centralized", "dodecahedron", "Centralized Dodecahedron"),
     "DB": ("distributed", "bound", "Distributed Bound"),
     "CB": ("centralized", "bound", "Centralized Bound"),
+    # beyond the paper (opt-in, never in the default --approaches): the exact sphere, each UAV
+    # against the committed plans of the earlier ones (SCIP's spatial branch-and-bound)
+    "DO": ("distributed", "optimum", "Distributed Optimum"),
 }
 
 #: The paper's numbers (Section 6.2-6.3 text and Table 1; Table 2 and Fig. 5-6 are images in
@@ -41,7 +44,7 @@ TOY_SCENARIO = "toy_6_2"
 TABLE2_SCENARIO = "paper_6_1"
 FIG6_SCENARIOS = ("large_6_3_l70", "large_6_3_l100")
 DEFAULT_FIG6_READING_SIMS = 3  # fig6 under a sensitivity reading (l = 70 m costs ~100 s per simulation)
-SENSITIVITY_APPROACHES = ("DD", "CD")
+SENSITIVITY_APPROACHES = ("DD", "CD", "DO")
 DEFAULT_READINGS = (
     "baseline", "std", "until_arrival", "du_large",
     "std+until_arrival", "du_large+std", "du_large+until_arrival", "du_large+std+until_arrival",

@@ -116,7 +116,7 @@ def summarize_table2(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
         by_app.setdefault(code, []).append(r)
     stats = {a: _admission_stats(rs, a) for a, rs in by_app.items()}
     paired = {}
-    for a, b in (("DD", "CD"), ("CD", "CB"), ("DD", "DB")):
+    for a, b in (("DD", "CD"), ("CD", "CB"), ("DD", "DB"), ("DD", "DO")):
         if a in by_app and b in by_app:
             paired[f"{b}-{a}"] = _paired(_by_seed(by_app[a]), _by_seed(by_app[b]))
     return {"approaches": stats, "paired": paired, "n_records": len(recs), "n_tasks": len(tasks),
