@@ -389,3 +389,14 @@ def test_a_slot_search_on_the_clock_skips_the_slots_it_can_no_longer_commit():
     none = plan_first_slot(A, far, DWELL, 2, 4, solve_one=one, time_left=lambda slot: -1.0)
     assert none.start_step is None and none.result.status is SolveStatus.TIME_LIMIT
     assert "passed by the clock" in none.result.message
+
+
+def test_the_live_benchmark_prints_what_a_session_measured():
+    from benchmarks.live import COLUMNS, row
+
+    f = {"requests": 5, "admitted": 4, "rejected": {"late": 1}, "decision_latency_s": {"p50": 0.5, "p95": 1.25,
+         "max": 2.0}, "turn_s": {"p50": 0.25, "p95": math.nan, "max": 1.0}, "step_wall_s": 1.0, "lead_steps": 2,
+         "mean_airborne": 3.456, "collisions": 0, "nm_cpu_s": 1.23}
+    r = row(7, f)
+    assert len(r) == len(COLUMNS)
+    assert r == ["7", "5", "4", "1", "0.50/1.25/2.00", "0.25/n/a/1.00", "1.0", "2", "3.46", "0", "1.2"]
