@@ -24,7 +24,10 @@ class LiveConfig:
     it allows (at least one step); ``max_late``: how often a turn whose departure passed before its
     plan could be committed is granted again; ``conformance_steps``: consecutive telemetry samples
     outside the plan's sphere that make a UAV non-conforming; ``step_tolerance``: telemetry whose
-    step is further than this from the NM's clock is refused (``off_clock``).
+    step is further than this from the NM's clock is refused (``off_clock``); ``parallel_turns``:
+    turns open at once -- above 1 the turns are optimistic: each plans against the set of its
+    grant, and a submission whose version is older is committed only if it still passes the
+    validator against every plan committed since (else a new turn follows).
     """
 
     time_scale: float = 1.0
@@ -32,13 +35,14 @@ class LiveConfig:
     max_late: int = 3
     conformance_steps: int = 1
     step_tolerance: int = 1
+    parallel_turns: int = 1  # turns open at once (> 1: optimistic; a stale plan is re-validated)
 
     def __post_init__(self) -> None:
         for name in ("time_scale", "lead_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"live.{name} must be a finite number > 0, got {v!r}")
-        for name, lo in (("max_late", 0), ("conformance_steps", 1), ("step_tolerance", 0)):
+        for name, lo in (("max_late", 0), ("conformance_steps", 1), ("step_tolerance", 0), ("parallel_turns", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ConfigError(f"live.{name} must be an int >= {lo}, got {v!r}")

@@ -116,6 +116,7 @@ class NmCore:
         self.version = 0
         self.turn = 0
         self.holder: OpenTurn | None = None
+        self.extra: dict[str, OpenTurn] = {}  # live, parallel_turns > 1: the other open turns
         self.decided_turn: dict[str, int] = {}
         self.requeues: dict[str, int] = {}
         self.lost: set[str] = set()
@@ -412,9 +413,11 @@ class NmCore:
             return
         self.stats.agents_lost += 1
         log.warning("agent %s lost (liveliness token gone)", uav_id)
-        if self.holder is not None and self.holder.uav_id == uav_id:
-            turn = self.holder.turn
-            self.holder = None
+        extra = self.extra.pop(uav_id, None)  # live: one of several open turns
+        if extra is not None or (self.holder is not None and self.holder.uav_id == uav_id):
+            turn = extra.turn if extra is not None else self.holder.turn
+            if extra is None:
+                self.holder = None
             self._lose(uav_id, "agent_lost: liveliness token gone during its turn", turn)
             self._grant_next()
         else:
@@ -623,7 +626,7 @@ class NmCore:
             if len(self.pending) + len(self.outcomes) >= self.cfg.expect:
                 return True
             return self.batch_opened_at is not None and now - self.batch_opened_at >= self.cfg.collect_timeout_s
-        if self.cfg.mode == "distributed" and (self.holder is not None or self.queue):
+        if self.cfg.mode == "distributed" and (self.holder is not None or self.queue) and not live.room(self):
             return False  # let the current batch finish first
         return self.batch_opened_at is not None and now - self.batch_opened_at >= self.cfg.window_s
 
@@ -659,6 +662,11 @@ class NmCore:
                              name=f"nm-solve-{self.batches}", daemon=True).start()
 
     def _grant_next(self) -> None:
+        self._grant_primary()
+        if self.airspace_clock is not None:
+            live.grant_extra(self)  # LiveConfig.parallel_turns > 1: more turns at once
+
+    def _grant_primary(self) -> None:
         if self.cfg.mode != "distributed" or self.holder is not None:
             return
         if self.airspace_clock is not None and replan.grant_next(self):

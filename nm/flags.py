@@ -38,6 +38,9 @@ def add_nm_args(p: argparse.ArgumentParser) -> None:
                    help="with --live: wall seconds per second of the airspace clock (0.05 runs a 1 s step in 50 ms)")
     p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
                    help="with --live: wall time a grant leaves for planning before the earliest departure it allows")
+    p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
+                   help="with --live: turns open at once (default 1, Eq. 17's one at a time); above 1 a plan made "
+                        "against an older committed set is committed only if it still passes the validator")
     p.add_argument("--conformance-steps", type=int, default=1, metavar="N",
                    help="with --live: consecutive telemetry samples outside the plan's sphere that make a UAV "
                         "non-conforming")

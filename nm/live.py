@@ -39,6 +39,7 @@ from atm4d.common.planning.timeline import constraining, last_present_step
 from atm4d.common.types import UavPlan
 from atm4d.common.wire import protocol as P
 from atm4d.nm import replan
+from atm4d.nm.config import OpenTurn
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
 
 log = logging.getLogger("atm4d.nm")
@@ -205,6 +206,8 @@ def tick(core: Any, now: float) -> None:
     core.clock_step = step
     core._publish_status(force=True)
     core.flown.fold(step - FOLD_LAG_STEPS)
+    if core.extra:
+        expire_extra(core, now)
     h = core.holder
     t = core.replans.get(h.uav_id) if h is not None else None
     if t is not None and t.turn == h.turn and t.request is not None and step >= t.request.start_step:
@@ -266,6 +269,62 @@ def open_window(core: Any, uid: str) -> bool:
     q = core.requests[uid]  # submitted_plan checks the slot against this window
     q.request = dataclasses.replace(q.request, start_step=window[0], latest_step=window[1])
     return True
+
+
+def room(core: Any) -> bool:
+    """Whether another turn could open now (parallel turns, none queued): new requests then form
+    their batch at once instead of waiting for the open turns to end."""
+    lc = core.cfg.live
+    return (lc is not None and lc.parallel_turns > 1 and not core.queue
+            and (core.holder is not None) + len(core.extra) < lc.parallel_turns)
+
+
+def grant_extra(core: Any) -> None:
+    """Open more turns while fewer than ``parallel_turns`` are (the primary one counts, and a
+    re-plan waiting goes through the primary turn first)."""
+    k = core.cfg.live.parallel_turns
+    if k <= 1 or core.cfg.mode != "distributed" or core.replans:
+        return
+    while core.queue and (core.holder is not None) + len(core.extra) < k:
+        uid = core.queue.pop(0)
+        if uid in core.outcomes or uid in core.extra or (core.holder is not None and core.holder.uav_id == uid):
+            continue
+        if uid in core.lost:
+            core._lose(uid, "agent_lost: liveliness token gone before its turn")
+            continue
+        if not open_window(core, uid):
+            continue
+        core.turn += 1
+        now = core.clock()
+        if core.journal is not None:
+            try:
+                core.journal.record_grant(core.turn, uid, core.version, **core._journal_meta())
+            except Exception as exc:
+                log.error("journal: could not record turn %d: %s", core.turn, exc)
+                core.stats.counters.count_dropped("journal_failed")
+        core.extra[uid] = OpenTurn(uid, core.turn, now + core.cfg.grant_deadline_s, now,
+                                   now + core.cfg.grant_retry_s if core.cfg.grant_retry_s > 0 else math.inf)
+        grant = grant_msg(core, uid)
+        core._send(P.key("grant", uid), grant, remember_for=uid)
+        core.stats.grants += 1
+        log.info("turn %d granted to %s against %d committed plan(s) (%d turns open)", core.turn, uid,
+                 len(grant.committed), (core.holder is not None) + len(core.extra))
+
+
+def expire_extra(core: Any, now: float) -> None:
+    """The other open turns: re-send a grant that may be lost, end one past its deadline."""
+    for uid, h in list(core.extra.items()):
+        if now > h.deadline:
+            core.extra.pop(uid)
+            core.stats.deadlines += 1
+            core.events.append({"kind": "deadline", "uav_id": uid, "turn": h.turn, "wall": time.time()})
+            core._reject_final(uid, "deadline", f"deadline: no submission for turn {h.turn} within "
+                               f"{core.cfg.grant_deadline_s:g} s", turn=h.turn)
+        elif now >= h.resend_at:
+            core.stats.grant_resends += 1
+            core._resend(uid)
+            h.resend_at = now + core.cfg.grant_retry_s
+    core._grant_next()
 
 
 def grant_msg(core: Any, uid: str) -> P.Grant:

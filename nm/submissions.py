@@ -39,14 +39,19 @@ def on_submission(core: Any, msg: P.Submission) -> None:
                          turn=msg.turn, ref_seq=msg.seq)
         return
     h = core.holder
-    if core.cfg.mode != "distributed" or h is None or h.uav_id != uid or h.turn != msg.turn:
+    extra = core.extra.get(uid)
+    if extra is not None and extra.turn == msg.turn:
+        h = core.extra.pop(uid)  # live: one of several open turns
+    elif core.cfg.mode != "distributed" or h is None or h.uav_id != uid or h.turn != msg.turn:
         who = f"turn {h.turn} belongs to {h.uav_id}" if h is not None else "no turn is open"
         core._refuse(uid, "out_of_turn", f"out_of_turn: submission for turn {msg.turn}; {who}",
                      turn=msg.turn, ref_seq=msg.seq)
         return
-    core.holder = None
+    else:
+        core.holder = None
     live.turn_took(core, core.clock() - h.granted_at)  # the live lead learns how long turns take
-    if msg.version != core.version:
+    optimistic = core.cfg.live is not None and core.cfg.live.parallel_turns > 1
+    if msg.version != core.version and not optimistic:
         core._reject_final(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "
                            f"committed set is at {core.version}", turn=msg.turn, ref_seq=msg.seq,
                            solve_time_s=msg.solve_time_s)
@@ -59,12 +64,12 @@ def on_submission(core: Any, msg: P.Submission) -> None:
         core._reject_final(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
                            solve_time_s=msg.solve_time_s, why=diag.code, solve_status=msg.status.value)
     else:
-        check_and_commit(core, entry, msg)
+        check_and_commit(core, entry, msg, stale=msg.version != core.version)
     core._grant_next()
     core._maybe_done()
 
 
-def check_and_commit(core: Any, entry: QueuedRequest, msg: P.Submission) -> None:
+def check_and_commit(core: Any, entry: QueuedRequest, msg: P.Submission, stale: bool = False) -> None:
     """Rebuild the submitted plan from the *request*, re-validate it against the committed set,
     commit it or reject it with the validator's findings."""
     uid = msg.uav_id
@@ -82,6 +87,14 @@ def check_and_commit(core: Any, entry: QueuedRequest, msg: P.Submission) -> None
     if live.late(core, uid, plan, msg):
         return  # its departure has begun: granted again with a later window, never committed late
     violations = validate(core, [plan], live.validation_set(core, plan))
+    if violations and stale and any(v.kind == "separation" for v in violations):
+        # planned against an older set (several turns at once): plans committed meanwhile conflict
+        # with it; a new turn follows against the newer set
+        core.stats.counters.count_dropped("stale_conflict")
+        core._refuse(uid, "unsafe", f"unsafe against plans committed since version {msg.version}: "
+                     f"{violations[0]}; a new turn follows", turn=msg.turn, ref_seq=msg.seq)
+        core.queue.insert(0, uid)
+        return
     if violations:
         code = "unsafe" if any(v.kind == "separation" for v in violations) else "invalid_plan"
         text = "; ".join(str(v) for v in violations[:5])

@@ -400,3 +400,49 @@ def test_the_live_benchmark_prints_what_a_session_measured():
     r = row(7, f)
     assert len(r) == len(COLUMNS)
     assert r == ["7", "5", "4", "1", "0.50/1.25/2.00", "0.25/n/a/1.00", "1.0", "2", "3.46", "0", "1.2"]
+
+
+def test_parallel_turns_commit_a_stale_plan_only_if_it_is_still_safe():
+    clock = FakeClock()
+    bus, spy, nm = _driven_nm(clock, parallel_turns=2)
+    try:
+        c = UavRequest("c", (0, -15, 0, 0, 0, 0), (0, 15, 0), latest_step=60)  # crosses a's path
+        _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
+        _send(bus, nm, "req", "c", P.Request.from_uav_request(c, 2))
+        ga, gc = spy.of(P.Grant, "a")[-1], spy.of(P.Grant, "c")[-1]
+        assert nm.holder.uav_id == "a" and set(nm.extra) == {"c"}  # two turns open, both against version 0
+        assert ga.version == gc.version == 0
+        ra = planner.plan_distributed(dataclasses.replace(A, start_step=ga.window[0]), [], DWELL)
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 3, ga.turn, 0, ra))
+        assert nm.outcomes["a"].admitted and nm.version == 1
+        # c planned alone (against version 0) straight through a's path: refused, planned again
+        rc = planner.plan_distributed(dataclasses.replace(c, start_step=gc.window[0]), [], DWELL)
+        _send(bus, nm, "plan", "c", P.submission_from_result("c", 4, gc.turn, 0, rc))
+        assert "c" not in nm.outcomes and spy.of(P.Reject, "c")[-1].code == "unsafe"
+        assert not spy.of(P.Reject, "c")[-1].final
+        gc2 = spy.of(P.Grant, "c")[-1]
+        assert gc2.turn > gc.turn and [p.uav_id for p in gc2.committed] == ["a"]
+        rc2 = planner.plan_distributed(dataclasses.replace(c, start_step=gc2.window[0]), list(gc2.committed), DWELL)
+        _send(bus, nm, "plan", "c", P.submission_from_result("c", 5, gc2.turn, gc2.version, rc2))
+        assert nm.outcomes["c"].admitted
+        assert check_plans(list(nm.committed), DWELL) == []
+    finally:
+        nm.stop()
+
+
+def test_a_stale_plan_that_is_still_safe_is_committed():
+    clock = FakeClock()
+    bus, spy, nm = _driven_nm(clock, parallel_turns=2)
+    try:
+        far = UavRequest("f", (15, 15, 15, 0, 0, 0), (15, 15, -15), latest_step=60)
+        _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
+        _send(bus, nm, "req", "f", P.Request.from_uav_request(far, 2))
+        ga, gf = spy.of(P.Grant, "a")[-1], spy.of(P.Grant, "f")[-1]
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 3, ga.turn, 0, planner.plan_distributed(
+            dataclasses.replace(A, start_step=ga.window[0]), [], DWELL)))
+        _send(bus, nm, "plan", "f", P.submission_from_result("f", 4, gf.turn, 0, planner.plan_distributed(
+            dataclasses.replace(far, start_step=gf.window[0]), [], DWELL)))
+        assert nm.outcomes["f"].admitted and nm.version == 2  # version 0 < 1, but still safe: committed
+        assert check_plans(list(nm.committed), DWELL) == []
+    finally:
+        nm.stop()

@@ -27,7 +27,8 @@ def cmd_traffic(args: Any) -> int:
         res = run_traffic(args.scenario, rate_per_min=args.rate, duration_s=args.duration, time_scale=args.time_scale,
                           seed=args.seed or 0, max_delay_s=args.max_delay, max_agents=args.max_agents,
                           lead_s=args.lead, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
-                          out=args.out, workdir=args.workdir, progress=err, record=args.record, pads=args.pads)
+                          out=args.out, workdir=args.workdir, progress=err, record=args.record, pads=args.pads,
+                          nm_args=["--parallel-turns", str(args.parallel_turns)] if args.parallel_turns != 1 else [])
     except RuntimeError as exc:
         print(f"atm4d traffic: {exc}", file=sys.stderr)
         return EXIT_FAIL

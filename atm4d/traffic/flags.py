@@ -62,6 +62,8 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pads", type=int, default=None, metavar="N",
                    help="start and target pads on an N x N grid on each face of the cube (default: the scenario's "
                         "pairs and their images under the cube's 24 rotations)")
+    p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
+                   help="turns the live NM opens at once (default 1; see atm4d nm --parallel-turns)")
     p.add_argument("--max-agents", type=int, default=32, metavar="N",
                    help="agents running at once; an arrival beyond it is turned away (default 32)")
     p.add_argument("--plant", default=None, metavar="SPEC",
