@@ -671,9 +671,19 @@ class NmCore:
             return
         if self.airspace_clock is not None and replan.grant_next(self):
             return  # a non-conforming UAV's re-plan goes first
+        uid = self._next_grantable()
+        if uid is None:
+            return
+        self.holder = self._open_turn(uid)
+        self.rec.decision(f"turn {self.turn}: granted to {uid} (committed version {self.version})", "DEBUG")
+        self._publish_status()
+
+    def _next_grantable(self) -> str | None:
+        """The first queued UAV that can be granted a turn now (popped), deciding on the way those
+        that cannot: lost agents, and (live) windows that have passed."""
         while self.queue:
             uid = self.queue.pop(0)
-            if uid in self.outcomes:
+            if uid in self.outcomes or uid in self.extra or (self.holder is not None and self.holder.uav_id == uid):
                 continue
             if uid in self.lost or (self._recovered_at is not None and uid not in self.alive
                                     and self.clock() - self._recovered_at > self.recover_grace_s):
@@ -681,23 +691,27 @@ class NmCore:
                 continue
             if self.airspace_clock is not None and not live.open_window(self, uid):
                 continue  # its window has passed: rejected as late
-            self.turn += 1
-            now = self.clock()
-            if self.journal is not None:
-                try:
-                    self.journal.record_grant(self.turn, uid, self.version, **self._journal_meta())
-                except Exception as exc:
-                    log.error("journal: could not record turn %d: %s", self.turn, exc)
-                    self.stats.counters.count_dropped("journal_failed")
-            self.holder = OpenTurn(uid, self.turn, now + self.cfg.grant_deadline_s, now,
-                                now + self.cfg.grant_retry_s if self.cfg.grant_retry_s > 0 else math.inf)
-            grant = self._grant_msg(uid)
-            self._send(P.key("grant", uid), grant, remember_for=uid)
-            self.stats.grants += 1
-            log.info("turn %d granted to %s against %d committed plan(s)", self.turn, uid, len(grant.committed))
-            self.rec.decision(f"turn {self.turn}: granted to {uid} (committed version {self.version})", "DEBUG")
-            self._publish_status()
-            return
+            return uid
+        return None
+
+    def _open_turn(self, uid: str) -> OpenTurn:
+        """A new turn for ``uid``: journaled, its grant sent (and kept for re-sends)."""
+        self.turn += 1
+        now = self.clock()
+        if self.journal is not None:
+            try:
+                self.journal.record_grant(self.turn, uid, self.version, **self._journal_meta())
+            except Exception as exc:
+                log.error("journal: could not record turn %d: %s", self.turn, exc)
+                self.stats.counters.count_dropped("journal_failed")
+        turn = OpenTurn(uid, self.turn, now + self.cfg.grant_deadline_s, now,
+                        now + self.cfg.grant_retry_s if self.cfg.grant_retry_s > 0 else math.inf)
+        grant = self._grant_msg(uid)
+        self._send(P.key("grant", uid), grant, remember_for=uid)
+        self.stats.grants += 1
+        log.info("turn %d granted to %s against %d committed plan(s) (%d turn(s) open)", self.turn, uid,
+                 len(grant.committed), (self.holder is not None) + len(self.extra) + 1)
+        return turn
 
     def _grant_msg(self, uid: str) -> P.Grant:
         if self.airspace_clock is not None:

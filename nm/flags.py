@@ -13,6 +13,19 @@ from atm4d.common.process.flags import (add_deadline_args, add_fault_args, add_p
 from atm4d.common.wire.zenoh_transport import add_connection_args
 
 
+def add_live_clock_args(p: argparse.ArgumentParser) -> None:
+    """How the live service keeps time and turns (``atm4d nm --live`` and ``atm4d traffic``, which
+    passes them on to its NM)."""
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                   help="live: wall seconds per second of the airspace clock (default 1: real time; 0.05 runs a "
+                        "1 s step in 50 ms but leaves planning 20x less of a step)")
+    p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
+                   help="live: wall time a grant leaves for planning before the earliest departure it allows")
+    p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
+                   help="live: turns open at once (default 1, Eq. 17's one at a time); above 1 a plan made "
+                        "against an older committed set is committed only if it still passes the validator")
+
+
 def add_nm_args(p: argparse.ArgumentParser) -> None:
     """``atm4d nm``: the Network Manager process."""
     add_params_args(p, scenario_positional=False)
@@ -34,13 +47,7 @@ def add_nm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--live", action="store_true",
                    help="serve traffic on the airspace clock until stopped: requests at any time, departure "
                         "windows on the clock, no late commit, conformance monitoring (distributed mode)")
-    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
-                   help="with --live: wall seconds per second of the airspace clock (0.05 runs a 1 s step in 50 ms)")
-    p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
-                   help="with --live: wall time a grant leaves for planning before the earliest departure it allows")
-    p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
-                   help="with --live: turns open at once (default 1, Eq. 17's one at a time); above 1 a plan made "
-                        "against an older committed set is committed only if it still passes the validator")
+    add_live_clock_args(p)
     p.add_argument("--conformance-steps", type=int, default=1, metavar="N",
                    help="with --live: consecutive telemetry samples outside the plan's sphere that make a UAV "
                         "non-conforming")

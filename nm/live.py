@@ -39,7 +39,6 @@ from atm4d.common.planning.timeline import constraining, last_present_step
 from atm4d.common.types import UavPlan
 from atm4d.common.wire import protocol as P
 from atm4d.nm import replan
-from atm4d.nm.config import OpenTurn
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
 
 log = logging.getLogger("atm4d.nm")
@@ -286,29 +285,10 @@ def grant_extra(core: Any) -> None:
     if k <= 1 or core.cfg.mode != "distributed" or core.replans:
         return
     while core.queue and (core.holder is not None) + len(core.extra) < k:
-        uid = core.queue.pop(0)
-        if uid in core.outcomes or uid in core.extra or (core.holder is not None and core.holder.uav_id == uid):
-            continue
-        if uid in core.lost:
-            core._lose(uid, "agent_lost: liveliness token gone before its turn")
-            continue
-        if not open_window(core, uid):
-            continue
-        core.turn += 1
-        now = core.clock()
-        if core.journal is not None:
-            try:
-                core.journal.record_grant(core.turn, uid, core.version, **core._journal_meta())
-            except Exception as exc:
-                log.error("journal: could not record turn %d: %s", core.turn, exc)
-                core.stats.counters.count_dropped("journal_failed")
-        core.extra[uid] = OpenTurn(uid, core.turn, now + core.cfg.grant_deadline_s, now,
-                                   now + core.cfg.grant_retry_s if core.cfg.grant_retry_s > 0 else math.inf)
-        grant = grant_msg(core, uid)
-        core._send(P.key("grant", uid), grant, remember_for=uid)
-        core.stats.grants += 1
-        log.info("turn %d granted to %s against %d committed plan(s) (%d turns open)", core.turn, uid,
-                 len(grant.committed), (core.holder is not None) + len(core.extra))
+        uid = core._next_grantable()
+        if uid is None:
+            return
+        core.extra[uid] = core._open_turn(uid)
 
 
 def expire_extra(core: Any, now: float) -> None:

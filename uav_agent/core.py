@@ -530,21 +530,25 @@ class AgentCore:
         log.warning("%s: re-plan committed; switching at step %d", self.uav_id, mine.start_step)
         return True
 
+    def _take_flight(self, plan: UavPlan, rng: np.random.Generator, rate_bound: bool) -> None:
+        """Simulate the flight of ``plan`` (from its start state) on this UAV's plant: the planning
+        model, or a nonlinear one (drag, gusts, thrust fault) that makes deviations on purpose."""
+        if self.plant is not None:
+            from atm4d.common.planning.plants import fly_plan_on
+
+            flight = fly_plan_on(plan, self._dt, self.plant, rng, rate_bound)
+        else:
+            flight = fly(plan, self._dt, rng, rate_bound)
+        self._flight, self._forces, self._saturated = flight.states, flight.forces_n, flight.saturated
+
     def _switch(self, x: np.ndarray) -> None:
         """At the re-plan's start step: fly the new plan from where we actually are."""
         plan = self._next_plan
         self._next_plan = None
         rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFF, zlib.crc32(self.uav_id.encode()), self._turn])
         actual = dataclasses.replace(plan, start_state=tuple(float(v) for v in x))
-        rate_bound = self._params.tracking.rate_limit == "applied"
-        if self.plant is not None:
-            from atm4d.common.planning.plants import fly_plan_on
-
-            flight = fly_plan_on(actual, self._dt, self.plant, rng, rate_bound)
-        else:
-            flight = fly(actual, self._dt, rng, rate_bound)
+        self._take_flight(actual, rng, self._params.tracking.rate_limit == "applied")
         self._plan, self._step = plan, 0
-        self._flight, self._forces, self._saturated = flight.states, flight.forces_n, flight.saturated
         from atm4d.common.planning.timeline import last_present_step
 
         self._last_row = last_present_step(plan, self._params.safety)
@@ -597,13 +601,7 @@ class AgentCore:
                 self._finish("error", f"cannot derive the tracking policy: {exc}")
                 return
             rate_bound = self._params.tracking.rate_limit == "applied"
-        if self.plant is not None:  # a nonlinear plant (drag, gusts, thrust fault): deviations on purpose
-            from atm4d.common.planning.plants import fly_plan_on
-
-            flight = fly_plan_on(mine, self._dt, self.plant, noise_rng(self.seed, self.uav_id), rate_bound)
-        else:
-            flight = fly(mine, self._dt, noise_rng(self.seed, self.uav_id), rate_bound)
-        self._flight, self._forces, self._saturated = flight.states, flight.forces_n, flight.saturated
+        self._take_flight(mine, noise_rng(self.seed, self.uav_id), rate_bound)
         self._step = 0
         self._next_step_at = self.clock()
         if self._epoch is not None and self._params is not None:  # live: wait on the ground for the slot

@@ -9,6 +9,7 @@ import argparse
 import re
 
 from atm4d.common.process.flags import add_params_args
+from atm4d.nm.flags import add_live_clock_args
 
 _UNITS_S = {"": 1.0, "s": 1.0, "min": 60.0, "h": 3600.0}
 
@@ -43,6 +44,7 @@ def parse_times(text: str) -> list[float]:
 def add_traffic_args(p: argparse.ArgumentParser) -> None:
     """``atm4d traffic``: the live NM plus one agent process per arriving UAV."""
     add_params_args(p, scenario_positional=True)
+    add_live_clock_args(p)  # --time-scale, --lead, --parallel-turns: passed on to the live NM
     p.add_argument("--rate", type=parse_rate, default=None, metavar="N/min",
                    help="Poisson arrivals per minute of the airspace clock (20/min, 0.5/s, 600/h; default: the "
                         "scenario's [traffic] rate_per_min, else 20/min)")
@@ -51,19 +53,12 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
                         "[traffic] duration_s, else 10min)")
     p.add_argument("--times", type=parse_times, default=None, metavar="S1,S2,...",
                    help="request times (s of the airspace clock) instead of Poisson arrivals")
-    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
-                   help="wall seconds per second of the airspace clock (default 1: real time; 0.25 runs 4x faster "
-                        "but leaves planning 4x less of a step)")
     p.add_argument("--max-delay", type=float, default=None, metavar="SEC",
                    help="the longest a UAV accepts to wait on the ground for a slot (default: [traffic] max_delay_s, "
                         "else 60 s)")
-    p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
-                   help="wall time the NM leaves for planning before the earliest departure a grant allows")
     p.add_argument("--pads", type=int, default=None, metavar="N",
                    help="start and target pads on an N x N grid on each face of the cube (default: the scenario's "
                         "pairs and their images under the cube's 24 rotations)")
-    p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
-                   help="turns the live NM opens at once (default 1; see atm4d nm --parallel-turns)")
     p.add_argument("--max-agents", type=int, default=32, metavar="N",
                    help="agents running at once; an arrival beyond it is turned away (default 32)")
     p.add_argument("--plant", default=None, metavar="SPEC",

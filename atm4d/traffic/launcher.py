@@ -342,10 +342,8 @@ def _start_agent(python: str, wd: Workdir, req: Any, index: int, seed: int, time
 
 def _max_rss(procs: Sequence[subprocess.Popen], so_far: float) -> float:
     """The largest resident set (MiB) of the running agents, and of those seen before."""
-    try:
-        import psutil
-    except ImportError:
-        return so_far
+    import psutil
+
     best = so_far
     for p in procs:
         try:
