@@ -6,8 +6,9 @@ Run ``python -m benchmarks.planner [--workload table2|large|central|all] [--seed
 see ``atm4d.reproduce.readings.parse_reading``), so the workloads can be measured where the
 airspace is actually used rather than only under the default reading, where most solves are
 infeasible. Prints one table per workload: per-solve median, p95 and max wall time
-(model build + solve + independent validation), total time, infeasible / time-limit counts and
-objective agreement, with the baseline/fast ratio. Both formulations face exactly the same
+(model build + solve + independent validation), total time, infeasible / time-limit counts, objective
+agreement and, for the sequential workloads, the mean admitted per seed (plans per sequence),
+with the baseline/fast ratio. Both formulations face exactly the same
 instances: every solve of the fast path is made against the committed set that the baseline
 produced, so objectives are comparable one to one. The run fails loudly (exit 1) if any
 objective differs.
@@ -42,6 +43,7 @@ class Tally:
     statuses: list[str] = field(default_factory=list)
     objectives: list[float] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
+    runs: int = 0  # sequences of requests (seeds) the solves belong to, for the mean admitted
 
     def add(self, res: SolveResult, wall_s: float, label: str = "") -> None:
         self.labels.append(label)
@@ -51,7 +53,9 @@ class Tally:
 
     def row(self) -> dict:
         t = np.array(self.times_s) if self.times_s else np.zeros(1)
+        plans = self.statuses.count("optimal") + self.statuses.count("feasible")
         return {
+            "mean_admitted": plans / self.runs if self.runs else float("nan"),
             "solves": len(self.times_s),
             "median_s": float(np.median(t)),
             "p95_s": float(np.percentile(t, 95)),
@@ -96,7 +100,7 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
                         reading: str = "baseline", variant: str = "dodecahedron") -> dict[str, Tally]:
     """UAVs of each seed's scenario request one after another (Distributed ``variant``)."""
     ref, cand = forms
-    tallies = {f: Tally() for f in forms}
+    tallies = {f: Tally(runs=len(seeds)) for f in forms}
     t0 = time.perf_counter()
     for i, seed in enumerate(seeds):
         sc = load_scenario(scenario, seed=seed)
@@ -159,17 +163,22 @@ def print_table(name: str, tallies: dict[str, Tally]) -> dict:
     rows = {f: t.row() for f, t in tallies.items()}
     comp, eq, bad = agreement(tallies)
     print(f"\n== {name} ==")
-    hdr = f"{'':10s} {'solves':>6s} {'median s':>9s} {'p95 s':>8s} {'max s':>8s} {'total s':>9s} {'infeas':>6s} {'tlimit':>6s} {'gap':>4s} {'err':>4s}"
+    hdr = (f"{'':10s} {'solves':>6s} {'median s':>9s} {'p95 s':>8s} {'max s':>8s} {'total s':>9s} {'infeas':>6s} "
+           f"{'tlimit':>6s} {'gap':>4s} {'err':>4s} {'admitted':>8s}")
     print(hdr)
     for f in rows:
         r = rows[f]
         print(f"{f:10s} {r['solves']:6d} {r['median_s']:9.3f} {r['p95_s']:8.3f} {r['max_s']:8.3f} {r['total_s']:9.2f} "
-              f"{r['infeasible']:6d} {r['time_limit']:6d} {r['feasible_gap']:4d} {r['error']:4d}")
+              f"{r['infeasible']:6d} {r['time_limit']:6d} {r['feasible_gap']:4d} {r['error']:4d} "
+              f"{r['mean_admitted']:8.2f}")
     ra, rb = rows.values()
     ratio = {k: (ra[k] / rb[k] if rb[k] > 0 else float("inf")) for k in ("median_s", "p95_s", "max_s", "total_s")}
     print(f"{'ratio':10s} {'':6s} {ratio['median_s']:9.1f}x {ratio['p95_s']:7.1f}x {ratio['max_s']:7.1f}x {ratio['total_s']:8.1f}x")
     print(f"objective agreement: {eq}/{comp} decided solves equal" + (f"; DIFFER at {bad}" if bad else ""))
-    return {"rows": rows, "ratio": ratio, "compared": comp, "equal": eq, "differ": bad}
+    solves = {f: [{"label": lab, "status": st, "wall_s": round(w, 4), "objective": None if np.isnan(o) else o}
+                  for lab, st, w, o in zip(t.labels, t.statuses, t.times_s, t.objectives)]
+              for f, t in tallies.items()}
+    return {"rows": rows, "ratio": ratio, "compared": comp, "equal": eq, "differ": bad, "solves": solves}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,7 +20,7 @@ VARIANTS = ("dodecahedron", "bound", "optimum")
 #: the polyhedron replacing the separation sphere
 POLYHEDRA = ("dodecahedron", "cube", "octahedron", "icosahedron")
 #: how the MIQCP is written (all give the same optimum; ``fast`` is the measured fastest)
-FORMULATIONS = ("fast", "baseline", "fast-eager", "search")
+FORMULATIONS = ("fast", "baseline", "fast-eager", "search", "realtime")
 #: what the NM does with a UAV that misses its turn's deadline
 ON_DEADLINE = ("reject", "requeue")
 
@@ -53,6 +53,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "baseline": "the literal Eq. 17/18 with one global big-M",
         "fast-eager": "fast without constraint generation (kept for measurement)",
         "search": "arrival-time search over feasibility probes (kept for measurement)",
+        "realtime": "fast, plus: the obstacle-free plan screened before the presolve refutation, and the "
+                    "exact-sphere Optimum between the inscribed and circumscribed polyhedra with a local NLP",
     },
     "on_deadline": {
         "reject": "reject the UAV",

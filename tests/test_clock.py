@@ -331,7 +331,7 @@ def test_slot_search_keeps_to_its_budget():
     calls = []
 
     def slow_refusal(req, committed, params, **kw):
-        calls.append((req.start_step, params.planning.time_limit_s))
+        calls.append((req.start_step, kw["time_limit_s"]))
         time.sleep(0.1)
         return SolveResult(SolveStatus.INFEASIBLE)
 

@@ -373,7 +373,7 @@ def test_a_slot_search_on_the_clock_skips_the_slots_it_can_no_longer_commit():
 
     def one(req, committed, params, **kw):  # each probe takes one step of the clock
         probed.append(req.start_step)
-        limits.append(params.planning.time_limit_s)
+        limits.append(kw["time_limit_s"])
         clock["step"] += 1
         ok = req.start_step >= 6
         return SolveResult(SolveStatus.OPTIMAL if ok else SolveStatus.INFEASIBLE,

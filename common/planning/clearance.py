@@ -1,5 +1,6 @@
 """Whether plans keep clear of each other: the steps at which a plan enters the polyhedron (or the
-exact sphere) about another, used by constraint generation and the obstacle-free screens."""
+exact sphere) about another, used by constraint generation and the obstacle-free screens, and a
+target cube that a committed plan's region holds at the horizon end (a refutation)."""
 
 from __future__ import annotations
 
@@ -7,11 +8,12 @@ from typing import Sequence
 
 import numpy as np
 
-from atm4d.common.params import Params
+from atm4d.common.params import Params, Vehicle
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.motion import min_distance_m
 from atm4d.common.planning.timeline import align, last_present_step
-from atm4d.common.types import UavPlan
+from atm4d.common.planning.tracking import tracking_model
+from atm4d.common.types import UavPlan, UavRequest
 
 
 def separation_violations(plan: UavPlan, obstacle: UavPlan, poly, params: Params, margin_m: float) -> np.ndarray:
@@ -48,3 +50,35 @@ def polyhedron_clear(plan: UavPlan, others: Sequence[UavPlan], poly, params: Par
 def all_clear(plans: Sequence[UavPlan], committed: Sequence[UavPlan], poly, params: Params) -> bool:
     """True if each plan keeps clear of the committed plans and of the plans before it."""
     return all(polyhedron_clear(p, list(committed) + list(plans[:i]), poly, params) for i, p in enumerate(plans))
+
+
+def target_blocked(request: UavRequest, vehicle: Vehicle, committed: Sequence[UavPlan], poly, params: Params) -> str:
+    """The id of a committed plan whose separation region holds the whole target cube of
+    ``request`` at its last step, or "" -- a proof of infeasibility without a solve.
+
+    Sound only where the UAV must be in its cube *and* separated at step T: the arrival
+    reading 'stay' (b_T = 0) with the scope 'horizon' (both UAVs in the air to the end); under
+    the other scopes a UAV leaves after its arrival and "" is returned. The region (``poly``
+    about the obstacle's mean, None: the exact sphere) is convex, so the cube lies in it when
+    its eight corners do, each by more than the planner's separation margin.
+    """
+    if params.safety.scope != "horizon" or params.planning.arrival != "stay":
+        return ""
+    n = params.planning.horizon_steps
+    h = 0.5 * params.airspace.target_edge_m
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    corners = np.asarray(request.target_m, dtype=float) + h * signs
+    own = tracking_model(vehicle, params).radii_m[n]
+    for obs in committed:
+        seen = align(obs, request.start_step, n, params.safety)
+        if not seen.present[n]:
+            continue
+        d = own + seen.radii_m[n] + min_distance_m(obs.vehicle, vehicle, params.safety)
+        diff = corners - seen.positions_m[n]
+        if poly is None:
+            inside = np.linalg.norm(diff, axis=1) < d - 2 * fm.SEP_MARGIN_M
+        else:
+            inside = np.all(diff @ poly.normals.T < np.outer(np.ones(8), poly.offsets) * d - 2 * fm.SEP_MARGIN_M, axis=1)
+        if inside.all():
+            return obs.uav_id
+    return ""

@@ -73,6 +73,12 @@ class FormulationOptions:
     # SCIP heuristics switched off (they never change the optimum; multistart alone cost 1.4 s
     # of a 1.6 s lone-UAV solve in benchmarks.planner)
     heuristics_off: tuple[str, ...] = ()
+    # the exact-sphere Optimum of one UAV between the inscribed relaxation and the circumscribed
+    # restriction, with a local NLP at the relaxation's arrival (atm4d.common.planning.sandwich)
+    sandwich: bool = False
+    # look at the obstacle-free optimum before SCIP's presolve refutation: when it keeps clear
+    # it is the answer, and the refutation (up to 0.6 s on a feasible request) is not needed
+    screen_first: bool = False
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
@@ -483,6 +489,11 @@ FAST = FormulationOptions(name="fast", big_m="tight", prune=True, cuts=False, fr
 # kept selectable for measurement.
 FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cuts=False, free_bound=True,
                                 heuristics_off=("multistart",))
+# The real-time path: the fast path with the levers of the real-time work (benchmarks.planner
+# measures each against "fast", which stays the reproduction's formulation).
+REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
+                              heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
+                              screen_first=True)
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 

@@ -10,197 +10,25 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
 
 from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
-from atm4d.common.planning.motion import min_distance_m, propagate_means
-from atm4d.common.planning.tracking import tracking_model
+from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, check_variant, finish,
+                                          formulation_options, free_arrival, joint_model, plan_from_controls,
+                                          plan_of, single_arrival_model, start_conflicts, tally,
+                                          validate_plans, warm_start_of, widen)
 from atm4d.common.params import Params
-from atm4d.common.choices import FORMULATIONS, POLYHEDRA, VARIANTS
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
-from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations
-from atm4d.common.planning.reach import arrival_step, earliest_arrival_bound, reach_boxes, speed_limit_redundant
+from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations, target_blocked
 from atm4d.common.planning.solver import new_model, optimize, solve
-from atm4d.common.planning.timeline import align
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 
-_FORMULATIONS = {
-    "baseline": fm.BASELINE,
-    "fast": fm.FAST,
-    "search": fm.SEARCH,
-    "fast-eager": fm.FAST_EAGER,
-}
-
-
-def formulation_options(name: str) -> fm.FormulationOptions:
-    """The named formulation (``baseline`` = the literal paper; ``fast`` = the exact fast path)."""
-    try:
-        return _FORMULATIONS[name]
-    except KeyError:
-        raise ConfigError(f"formulation must be one of {FORMULATIONS}, got {name!r}") from None
-
-
-def check_variant(variant: str, poly_name: str) -> None:
-    """ConfigError unless ``variant`` and ``poly_name`` are names of :mod:`atm4d.common.choices`."""
-    if variant not in VARIANTS:
-        raise ConfigError(f"variant must be one of {VARIANTS}, got {variant!r}")
-    if poly_name not in POLYHEDRA:
-        raise ConfigError(f"polyhedron must be one of {POLYHEDRA}, got {poly_name!r}")
-
-
-def _plan_from_controls(uv: fm.UavVars, controls: np.ndarray, params: Params) -> UavPlan:
-    means = propagate_means(np.array(uv.request.start_state), controls, uv.vehicle, params.planning.dt_s)
-    track = tracking_model(uv.vehicle, params)
-    return UavPlan(
-        uav_id=uv.key,
-        vehicle=uv.vehicle,
-        start_state=uv.request.start_state,
-        target_m=uv.request.target_m,
-        controls_n=controls,
-        mean_states=means,
-        radii_m=track.radii_m,
-        arrival_step=arrival_step(means, uv.request.target_m, params.airspace.target_edge_m),
-        start_step=uv.request.start_step,
-        uncertainty=track.uncertainty,
-        feedback_gain=track.gain,
-        control_margin_n=track.control_margin_n,
-        rate_margin_n=track.rate_margin_n,
-    )
-
-
-def _start_conflicts(reqs: Sequence[UavRequest], params: Params, committed: Sequence[UavPlan]) -> list[str]:
-    """Starts already inside the separation of another UAV at their own step 0 (no controls
-    can change it): pairs of requests departing together from starts closer than d_min, and a
-    start closer than r + d_min to a committed plan in the air at that absolute step."""
-    out = []
-    starts = [(r.uav_id, np.array(r.start_state[:3]), r.vehicle or params.vehicle) for r in reqs]
-    for a, (ia, pa, va) in enumerate(starts):
-        for b, (ib, pb, vb) in enumerate(starts[a + 1 :], start=a + 1):
-            if reqs[a].start_step != reqs[b].start_step:
-                continue  # the later start meets the earlier UAV in the air: a model row, not a given
-            if np.linalg.norm(pa - pb) < min_distance_m(va, vb, params.safety):
-                out.append(f"start of {ia} within d_min of {ib}")
-    for req, (ia, pa, va) in zip(reqs, starts):
-        for p in committed:
-            seen = align(p, req.start_step, 0, params.safety)
-            if seen.present[0] and np.linalg.norm(pa - seen.positions_m[0]) < (
-                    seen.radii_m[0] + min_distance_m(va, p.vehicle, params.safety)):
-                out.append(f"start of {ia} within d_min of {p.uav_id}")
-    return out
-
-
-def _build_uavs(model, reqs: Sequence[UavRequest], params: Params, opts: fm.FormulationOptions) -> tuple[list, list]:
-    uavs, objective = [], []
-    for req in reqs:
-        vehicle = req.vehicle or params.vehicle
-        uv = fm.add_uav(model, req, vehicle, params)
-        fm.add_dynamics(model, uv, params.planning.dt_s)
-        fm.add_control_limits(model, uv, params.planning.first_control)
-        if not (opts.prune and speed_limit_redundant(req, vehicle, params)):
-            fm.add_speed_limits(model, uv)
-        objective += fm.add_target(model, uv, params, opts)
-        if opts.prune:
-            _attach_reach_boxes(uv, params)
-            if not fm.tighten_position_bounds(model, uv):
-                model.addCons(uv.b[len(uv.u)] >= 1, name=f"unreachable[{req.uav_id}]")
-            # the obstacle-free optimum bounds each arrival; for a lone UAV SCIP finds that bound
-            # itself faster than the extra convex solves cost (benchmarks.planner), so skip it
-            # (a valid bound only under the 'stay' reading: a 'literal' plan may pass through early)
-            use_free = opts.free_bound and len(reqs) > 1 and params.planning.arrival == "stay"
-            free = free_arrival(req, vehicle, params)[0] if use_free else -1
-            if free < 0:
-                free = earliest_arrival_bound(req, uv.reach_lo, uv.reach_hi, params)
-            fm.fix_not_arrived_before(model, uv, free)
-        uavs.append(uv)
-    return uavs, objective
-
-
-def _attach_reach_boxes(uv: fm.UavVars, params: Params, arrival: int | None = None) -> None:
-    uv.reach_lo, uv.reach_hi = reach_boxes(uv.request, uv.vehicle, params, arrival)
-
-
-def _validate(plans: Sequence[UavPlan], params: Params, against: Sequence[UavPlan], variant: str,
-              requests: Sequence[UavRequest] = ()) -> list:
-    from atm4d.common.validator import check_plans
-
-    prev = {r.uav_id: r.prev_control_n for r in requests if r.prev_control_n is not None}
-    return check_plans(plans, params, against=against, separation=(variant != "bound"), prev_controls=prev or None)
-
-
-def _finish(raw, uavs, params: Params, committed: Sequence[UavPlan], variant: str) -> SolveResult:
-    stats = dict(objective=raw.objective, dual_bound=raw.dual_bound, gap=raw.gap, solve_time_s=raw.solve_time_s,
-                 nodes=raw.nodes, n_binaries=raw.n_binaries, n_constraints=raw.n_constraints)
-    if not raw.status.has_plan:
-        return SolveResult(raw.status, message=raw.message, **stats)
-    plans = tuple(_plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values))
-    violations = _validate(plans, params, committed, variant, [uv.request for uv in uavs])
-    if violations:
-        text = "; ".join(str(v) for v in violations[:10])
-        more = f" (+{len(violations) - 10} more)" if len(violations) > 10 else ""
-        return SolveResult(SolveStatus.ERROR, message=f"solver plan failed independent validation: {text}{more}", **stats)
-    return SolveResult(raw.status, plans=plans, message=raw.message, **stats)
-
-
-@lru_cache(maxsize=4096)
-def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan | None]:
-    """Least step from which ``req`` can stay in its target with no other UAV around, and a
-    plan achieving it.
-
-    The lone UAV's MIQCP (arrival reading 'stay', fast formulation) solved to optimality:
-    exact, and faster than a scan of convex probes once SCIP's multistart heuristic is off.
-    Returns ``(T + 1, None)`` if the target cannot be reached within the horizon, ``(-1, None)``
-    if the solve hit the time limit. The result bounds the arrival step of every plan from below
-    under the 'stay' reading.
-    """
-    if req.start_step:
-        # the lone UAV's optimum does not depend on the clock: one solve serves every slot
-        step, plan = free_arrival(dataclasses.replace(req, start_step=0), vehicle, params)
-        return step, (None if plan is None else dataclasses.replace(plan, start_step=req.start_step))
-    n = params.planning.horizon_steps
-    if req.vehicle is not None and req.vehicle != vehicle:
-        req = dataclasses.replace(req, vehicle=vehicle)
-    stay = params if params.planning.arrival == "stay" else params.replace(planning={"arrival": "stay"})
-    model = new_model(f"free-{req.uav_id}")
-    uavs, objective = _build_uavs(model, [req], stay, fm.FAST)
-    model.setObjective(fm.quicksum(objective), "minimize")
-    raw = solve(model, [uavs[0].flat_controls()], time_limit_s=params.planning.time_limit_s,
-                cuts=fm.FAST.cuts, settings=fm.FAST.solver_settings())
-    if raw.status is SolveStatus.OPTIMAL:
-        plan = _plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), stay)
-        return plan.arrival_step, plan
-    if raw.status is SolveStatus.INFEASIBLE:
-        return n + 1, None
-    return -1, None
-
-
-def _single_arrival_model(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Params, variant: str,
-                          poly, opts: fm.FormulationOptions, arrival: int):
-    """Feasibility model of one UAV that must be in its target from ``arrival`` on."""
-    model = new_model(f"{req.uav_id}-arrive-{arrival}")
-    uv = fm.add_uav(model, req, vehicle, params)
-    fm.add_dynamics(model, uv, params.planning.dt_s)
-    fm.add_control_limits(model, uv, params.planning.first_control)
-    if not speed_limit_redundant(req, vehicle, params):
-        fm.add_speed_limits(model, uv)
-    fm.add_target_fixed_arrival(model, uv, params, arrival)
-    _attach_reach_boxes(uv, params, arrival)
-    if not fm.tighten_position_bounds(model, uv):
-        model.addCons(uv.b[len(uv.u)] >= 1, name=f"unreachable[{req.uav_id}]")  # b_T = 0: infeasible
-    for obs in committed:
-        if variant == "optimum":
-            fm.add_sphere_separation_fixed(model, uv, obs, params)
-        else:
-            fm.add_separation_fixed(model, uv, obs, poly, params, opts)
-    return model, uv
-
-
 def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
-                                poly, opts: fm.FormulationOptions) -> SolveResult:
+                                poly, opts: fm.FormulationOptions, budget_s: float) -> SolveResult:
     """Exact arrival-time search (Section 5.2's suggestion) for one UAV, arrival reading 'stay'.
 
     With 'stay', a plan that arrives by step a is also a plan for every later step, so
@@ -212,7 +40,7 @@ def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], p
     """
     vehicle = req.vehicle or params.vehicle
     n = params.planning.horizon_steps
-    budget = params.planning.time_limit_s
+    budget = budget_s
     t_start = time.perf_counter()
     stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
     free, free_plan = free_arrival(req, vehicle, params)
@@ -222,7 +50,7 @@ def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], p
         return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
     if polyhedron_clear(free_plan, committed, None if variant == "optimum" else poly, params):
         # the obstacle-free optimum already keeps clear of everyone: nothing can arrive earlier
-        if not _validate([free_plan], params, committed, variant):
+        if not validate_plans([free_plan], params, committed, variant):
             obj = float(max(free_plan.arrival_step - 1, 0))
             return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(free_plan,),
                                message="obstacle-free optimum is clear", **stats)
@@ -236,14 +64,14 @@ def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], p
         if left <= 0:
             timed_out = True
             return None
-        model, uv = _single_arrival_model(req, vehicle, committed, params, variant, poly, opts, arrival)
+        model, uv = single_arrival_model(req, vehicle, committed, params, variant, poly, opts, arrival)
         raw = solve(model, [uv.flat_controls()], time_limit_s=left, cuts=opts.cuts,
                     settings=opts.solver_settings())
-        _tally(stats, raw)
+        tally(stats, raw)
         if raw.status is SolveStatus.ERROR:
             raise _ProbeError(raw.message)
         if raw.status.has_plan:
-            return _plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
+            return plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
         if raw.status is SolveStatus.TIME_LIMIT:
             timed_out = True
         return None if raw.status is SolveStatus.INFEASIBLE else False
@@ -274,7 +102,7 @@ def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], p
     except _ProbeError as exc:
         return SolveResult(SolveStatus.ERROR, message=str(exc), **stats)
 
-    violations = _validate([best], params, committed, variant, [req])
+    violations = validate_plans([best], params, committed, variant, [req])
     if violations:
         text = "; ".join(str(v) for v in violations[:10])
         return SolveResult(SolveStatus.ERROR, message=f"solver plan failed independent validation: {text}", **stats)
@@ -291,29 +119,8 @@ class _ProbeError(Exception):
     pass
 
 
-def _tally(stats: dict, raw) -> None:
-    """Add one solve's statistics to a multi-solve call's totals."""
-    stats["solve_time_s"] += raw.solve_time_s
-    stats["nodes"] += raw.nodes
-    stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
-    stats["n_constraints"] = max(stats["n_constraints"], raw.n_constraints)
-
-
-def _widen(active: set, bad, n: int, width: int) -> bool:
-    """Add the violated steps ``bad`` (+- ``width``, or every step for ``width < 0``) to the
-    modelled steps ``active``; True if any step was not modelled yet."""
-    new = set(int(t) for t in bad) - active
-    if not new:
-        return False
-    if width < 0:
-        active.update(range(1, n + 1))
-    else:
-        active.update(s for t in new for s in range(max(1, t - width), min(n, t + width) + 1))
-    return True
-
-
 def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
-                      poly, opts: fm.FormulationOptions) -> SolveResult:
+                      poly, opts: fm.FormulationOptions, budget_s: float) -> SolveResult:
     """Distributed Dodecahedron / Bound for one UAV by constraint generation (exact).
 
     Start from the obstacle-free optimum; while the current plan enters the polyhedron about a
@@ -325,22 +132,31 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
     """
     vehicle = req.vehicle or params.vehicle
     n = params.planning.horizon_steps
-    budget = params.planning.time_limit_s
+    budget = budget_s
     t_start = time.perf_counter()
     stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
-    # SCIP's presolve refutes most infeasible requests on the full model at once (measured:
-    # median 15 ms); generating constraints for them would take several rounds
-    model, uavs, objective = _joint_model([req], committed, params, variant, poly, opts)
-    model.setObjective(fm.quicksum(objective), "minimize")
-    refuted = _presolve_refutes(model)
-    del model, uavs, objective
-    if refuted:
+
+    def refuted() -> bool:
+        # SCIP's presolve refutes most infeasible requests on the full model at once (measured:
+        # median 15 ms); generating constraints for them would take several rounds
+        model, uavs, objective = joint_model([req], committed, params, variant, poly, opts)
+        model.setObjective(fm.quicksum(objective), "minimize")
+        return _presolve_refutes(model, budget)
+
+    if not opts.screen_first and refuted():
         return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve", **stats)
+    if opts.screen_first and (blocker := target_blocked(req, vehicle, committed, poly, params)):
+        return SolveResult(SolveStatus.INFEASIBLE, message=f"target cube inside {blocker}'s region at the horizon end",
+                           **stats)
     free, plan = free_arrival(req, vehicle, params)
     if free > n:
         return SolveResult(SolveStatus.INFEASIBLE, message="target not reachable within the horizon", **stats)
     if free < 0:
         return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+    margin = fm.SEP_MARGIN_M - 1e-7
+    if opts.screen_first and any(len(separation_violations(plan, obs, poly, params, margin)) for obs in committed) \
+            and refuted():  # (an obstacle-free optimum that keeps clear needs no refutation)
+        return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve", **stats)
     lower = free
     active: list[set[int]] = [set() for _ in committed]
     rounds = 0
@@ -349,7 +165,7 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
         grew = False
         for i, obs in enumerate(committed):
             bad = separation_violations(plan, obs, poly, params, fm.SEP_MARGIN_M - 1e-7)
-            grew |= _widen(active[i], bad, n, opts.lazy_width)
+            grew |= widen(active[i], bad, n, opts.lazy_width)
         if not grew:
             break
         left = budget - (time.perf_counter() - t_start)
@@ -357,7 +173,7 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
             return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
         rounds += 1
         model = new_model(f"{variant}-lazy-{req.uav_id}-{rounds}")
-        uavs, objective = _build_uavs(model, [req], params, opts)
+        uavs, objective = build_uavs(model, [req], params, opts)
         fm.fix_not_arrived_before(model, uavs[0], lower)
         for i, obs in enumerate(committed):
             if active[i]:
@@ -365,26 +181,26 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
         model.setObjective(fm.quicksum(objective), "minimize")
         raw = solve(model, [uavs[0].flat_controls()], time_limit_s=left, cuts=opts.cuts,
                     settings=opts.solver_settings())
-        _tally(stats, raw)
+        tally(stats, raw)
         del model
         if raw.status is not SolveStatus.OPTIMAL:
             if raw.status is SolveStatus.FEASIBLE:
                 # a relaxation's incumbent: a plan of Eq. 17 only if it happens to keep clear
-                plan = _plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
+                plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
                 if polyhedron_clear(plan, committed, poly, params):
-                    return _finish(raw, uavs, params, committed, variant)
+                    return finish(raw, uavs, params, committed, variant)
                 return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
             return SolveResult(raw.status, message=raw.message, **stats)
-        plan = _plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
+        plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
         lower = max(lower, plan.arrival_step)
     msg = f"constraint generation: {rounds} round(s), {sum(map(len, active))} separation steps modelled"
     if raw is None:  # the obstacle-free optimum keeps clear: nothing can arrive earlier
-        if _validate([plan], params, committed, variant, [req]):
+        if validate_plans([plan], params, committed, variant, [req]):
             return SolveResult(SolveStatus.ERROR, message="obstacle-free plan failed independent validation", **stats)
         obj = float(max(plan.arrival_step - 1, 0))
         return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(plan,),
                            message="obstacle-free optimum is clear", **stats)
-    res = _finish(raw, uavs, params, committed, variant)
+    res = finish(raw, uavs, params, committed, variant)
     return dataclasses.replace(res, message=res.message or msg, **{k: v for k, v in stats.items()})
 
 
@@ -396,6 +212,7 @@ def plan_distributed(
     variant: str = "dodecahedron",
     polyhedron: str = "dodecahedron",
     formulation: str = "fast",
+    time_limit_s: float | None = None,
 ) -> SolveResult:
     """Distributed Dodecahedron (Eq. 17) / Bound / Optimum for one UAV against committed plans.
 
@@ -409,7 +226,11 @@ def plan_distributed(
     variant : {"dodecahedron", "bound", "optimum"}
     polyhedron : {"dodecahedron", "cube", "octahedron", "icosahedron"}
     formulation : str
-        ``"baseline"`` (literal Eq. 17) or ``"fast"`` (same optimum, faster).
+        ``"baseline"`` (literal Eq. 17), ``"fast"`` (same optimum, faster), ... (the names of
+        :data:`atm4d.common.choices.FORMULATIONS`).
+    time_limit_s : float, optional
+        The call's deadline from now (default: ``params.planning.time_limit_s``); it bounds
+        the solves, not the cached obstacle-free bound, which keeps the parameters' limit.
 
     Returns
     -------
@@ -417,6 +238,9 @@ def plan_distributed(
         With one plan when the status has one.
     """
     opts = formulation_options(formulation)
+    budget = params.planning.time_limit_s if time_limit_s is None else max(float(time_limit_s), MIN_GRANT_S)
+    if opts.sandwich and variant == "optimum" and params.planning.arrival == "stay":
+        return _plan_sandwich(request, committed, params, polyhedron, budget, formulation)
     search = opts.arrival_search and params.planning.arrival == "stay"
     # (the obstacle-free arrival bounds the relaxations only under the 'stay' reading)
     lazy = (not search and opts.lazy and bool(committed) and variant != "optimum"
@@ -425,7 +249,7 @@ def plan_distributed(
         check_variant(variant, polyhedron)
         if any(p.uav_id == request.uav_id for p in committed):
             raise ConfigError(f"UAV {request.uav_id} is already among the committed plans")
-        conflicts = _start_conflicts([request], params, committed)
+        conflicts = start_conflicts([request], params, committed)
         if conflicts:
             return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
         if lazy:
@@ -436,10 +260,46 @@ def plan_distributed(
         poly = get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
         t0 = time.perf_counter()
         single = _plan_single_arrival_search if search else _plan_single_lazy
-        res = single(request, committed, params, variant, poly, opts)
+        res = single(request, committed, params, variant, poly, opts, budget)
         return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
     return plan_centralized([request], params, committed=committed, variant=variant,
-                            polyhedron=polyhedron, formulation=formulation)
+                            polyhedron=polyhedron, formulation=formulation, time_limit_s=budget)
+
+
+def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Params, polyhedron: str,
+                   budget_s: float, formulation: str) -> SolveResult:
+    """The exact-sphere Optimum by :func:`atm4d.common.planning.sandwich.plan_optimum`."""
+    from atm4d.common.planning.sandwich import Solvers, plan_optimum
+
+    check_variant("optimum", polyhedron)
+    vehicle = request.vehicle or params.vehicle
+    t0 = time.perf_counter()
+
+    def polyhedral(variant: str):
+        return lambda s: plan_distributed(request, committed, params, variant=variant, polyhedron=polyhedron,
+                                          formulation=formulation, time_limit_s=s)
+
+    def feasible_at(arrival: int, s: float) -> SolveResult:
+        model, uv = single_arrival_model(request, vehicle, committed, params, "optimum", None, fm.FAST, arrival)
+        raw = solve(model, [uv.flat_controls()], time_limit_s=max(s, MIN_GRANT_S), cuts=fm.FAST.cuts,
+                    settings=fm.FAST.solver_settings())
+        return finish(raw, [uv], params, committed, "optimum")
+
+    conflicts = start_conflicts([request], params, committed)
+    if conflicts:
+        return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
+    if blocker := target_blocked(request, vehicle, committed, None, params):
+        return SolveResult(SolveStatus.INFEASIBLE, message=f"target cube inside {blocker}'s sphere at the horizon end")
+    solvers = Solvers(relaxed=polyhedral("bound"), restricted=polyhedral("dodecahedron"), feasible_at=feasible_at,
+                      plan_of=lambda u: plan_of(request, vehicle, np.asarray(u, dtype=float).reshape(-1, 3), params),
+                      violations=lambda p: validate_plans([p], params, committed, "optimum", [request]))
+    res = plan_optimum(request, vehicle, committed, params, solvers, budget_s,
+                       sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M)
+    if res is None:  # the relaxation stopped unproven: the exact model as a whole, in the time left
+        left = budget_s - (time.perf_counter() - t0)
+        res = plan_centralized([request], params, committed=committed, variant="optimum", polyhedron=polyhedron,
+                               formulation="fast", time_limit_s=max(left, MIN_GRANT_S))
+    return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
 
 
 def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
@@ -455,35 +315,11 @@ def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPl
         plans.append(plan)
     if not all_clear(plans, committed, None if variant == "optimum" else poly, params):
         return None
-    if _validate(plans, params, committed, variant):
+    if validate_plans(plans, params, committed, variant):
         return None
     obj = float(sum(max(p.arrival_step - 1, 0) for p in plans))
     return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=tuple(plans),
                        solve_time_s=time.perf_counter() - t0, message="obstacle-free optima are clear")
-
-
-def _joint_model(requests, committed, params: Params, variant: str, poly, opts: fm.FormulationOptions):
-    """The model of Eq. 18 (or its bound / optimum variants) with committed plans as obstacles."""
-    model = new_model(f"{variant}-{len(requests)}")
-    uavs, objective = _build_uavs(model, requests, params, opts)
-    for uv in uavs:
-        for obs in committed:
-            if variant == "optimum":
-                fm.add_sphere_separation_fixed(model, uv, obs, params)
-            else:
-                fm.add_separation_fixed(model, uv, obs, poly, params, opts)
-    starts = [r.start_step for r in requests]
-    for a in range(len(uavs)):
-        for b in range(a + 1, len(uavs)):
-            i, j = fm.pair_order(a, b, starts)  # on the airspace clock: j departs no later than i
-            if variant == "optimum":
-                fm.add_sphere_separation_pair(model, uavs[i], uavs[j], params)
-            else:
-                fm.add_separation_pair(model, uavs[i], uavs[j], poly, params, opts)
-    return model, uavs, objective
-
-
-_MIN_GRANT_S = 0.05  # the least time a solve is given once a call's time limit has run out
 
 
 def _presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
@@ -508,17 +344,20 @@ def plan_centralized(
     polyhedron: str = "dodecahedron",
     formulation: str = "fast",
     warm_start: Sequence[UavPlan] = (),
+    time_limit_s: float | None = None,
 ) -> SolveResult:
     """Centralized Dodecahedron (Eq. 18) / Bound / Optimum: all ``requests`` jointly.
 
     ``committed`` plans are fixed obstacles; ``warm_start`` plans (by UAV id) seed the solver.
     Plans in the result follow the order of ``requests``. ``solve_time_s`` of the result is the
     wall time of the whole call (model building, bounds, solve and validation); the time limit
-    covers the whole call too (the one-by-one warm start included), up to SCIP's overshoot.
+    covers the whole call too (the one-by-one warm start included), up to SCIP's overshoot;
+    ``time_limit_s`` replaces the parameters' limit for this call (a deadline from now).
     """
     t0 = time.perf_counter()
+    limit = params.planning.time_limit_s if time_limit_s is None else time_limit_s
     res = _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
-                            deadline=t0 + params.planning.time_limit_s)
+                            deadline=t0 + limit)
     return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
 
 
@@ -533,7 +372,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     for p in committed:
         if p.horizon_steps != params.planning.horizon_steps:
             raise ConfigError(f"committed plan {p.uav_id} has horizon {p.horizon_steps}, expected {params.planning.horizon_steps}")
-    conflicts = _start_conflicts(requests, params, committed)
+    conflicts = start_conflicts(requests, params, committed)
     if conflicts:
         return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
     opts = formulation_options(formulation)
@@ -541,14 +380,14 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     poly = get_polyhedron(polyhedron, kind)
 
     def left() -> float:  # what remains of the call's time limit (a little is always granted)
-        return max(deadline - time.perf_counter(), _MIN_GRANT_S)
+        return max(deadline - time.perf_counter(), MIN_GRANT_S)
 
     joint = opts.free_bound and params.planning.arrival == "stay" and len(requests) > 1
     if joint:
         # SCIP's presolve refutes most infeasible joint requests at once; only the others pay
         # for the obstacle-free bounds and the warm start below
         quick = dataclasses.replace(opts, free_bound=False)
-        model, uavs, objective = _joint_model(requests, committed, params, variant, poly, quick)
+        model, uavs, objective = joint_model(requests, committed, params, variant, poly, quick)
         model.setObjective(fm.quicksum(objective), "minimize")
         refuted = _presolve_refutes(model, left())
         del model, uavs, objective
@@ -572,12 +411,12 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         # infeasible, and SCIP proves that faster on the full model (measured on the Section 6.1
         # set-up: 3-UAV refusals in 2-7 s on the full model, time limits by generation)
         return _plan_joint_lazy(requests, committed, params, variant, poly, opts, hints, budget_s=left())
-    model, uavs, objective = _joint_model(requests, committed, params, variant, poly, opts)
+    model, uavs, objective = joint_model(requests, committed, params, variant, poly, opts)
     model.setObjective(fm.quicksum(objective), "minimize")
-    start = _warm_start(uavs, hints) if hints else None
+    start = warm_start_of(uavs, hints) if hints else None
     raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left(),
                 warm_start=start, cuts=opts.cuts, settings=opts.solver_settings())
-    return _finish(raw, uavs, params, committed, variant)
+    return finish(raw, uavs, params, committed, variant)
 
 
 def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
@@ -614,10 +453,10 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         grew = False
         for (i, j), active in obs_steps.items():
             bad = separation_violations(plans[i], committed[j], poly, params, margin)
-            grew |= _widen(active, bad, n, opts.lazy_width)
+            grew |= widen(active, bad, n, opts.lazy_width)
         for (a, b), active in pair_steps.items():
             bad = separation_violations(plans[b], plans[a], poly, params, margin)
-            grew |= _widen(active, bad, n, opts.lazy_width)
+            grew |= widen(active, bad, n, opts.lazy_width)
         if not grew:
             clear = True
             break
@@ -627,7 +466,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
             break
         rounds += 1
         model = new_model(f"{variant}-lazy-{k}-{rounds}")
-        uavs, objective = _build_uavs(model, requests, params, opts)
+        uavs, objective = build_uavs(model, requests, params, opts)
         for (i, j), active in obs_steps.items():
             if active:
                 fm.add_separation_fixed(model, uavs[i], committed[j], poly, params, opts, steps=active)
@@ -636,24 +475,24 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
                 fm.add_separation_pair(model, uavs[a], uavs[b], poly, params, opts, steps=active)
         model.addCons(fm.quicksum(objective) >= lower, name="relaxation_bound")
         model.setObjective(fm.quicksum(objective), "minimize")
-        start = _warm_start(uavs, hints) if have_incumbent else None
+        start = warm_start_of(uavs, hints) if have_incumbent else None
         raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left, warm_start=start,
                     cuts=opts.cuts, settings=opts.solver_settings())
-        _tally(stats, raw)
+        tally(stats, raw)
         del model
         if raw.status is not SolveStatus.OPTIMAL:
             break
-        plans = [_plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
+        plans = [plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
         lower = max(lower, float(round(raw.objective)))
     msg = f"constraint generation: {rounds} round(s), " \
           f"{sum(map(len, obs_steps.values())) + sum(map(len, pair_steps.values()))} separation steps modelled"
     if clear and rounds == 0:  # the obstacle-free optima keep clear of everything
-        if _validate(plans, params, committed, variant):
+        if validate_plans(plans, params, committed, variant):
             return SolveResult(SolveStatus.ERROR, message="obstacle-free plans failed independent validation")
         return SolveResult(SolveStatus.OPTIMAL, objective=lower, dual_bound=lower, gap=0.0, plans=tuple(plans),
                            message="obstacle-free optima are clear")
     if clear and raw is not None and raw.status is SolveStatus.OPTIMAL:
-        res = _finish(raw, uavs, params, committed, variant)
+        res = finish(raw, uavs, params, committed, variant)
         return dataclasses.replace(res, message=res.message or msg, **stats)
     if raw is not None and raw.status in (SolveStatus.INFEASIBLE, SolveStatus.ERROR):
         return SolveResult(raw.status, message=raw.message, **stats)
@@ -661,11 +500,11 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     # otherwise the one-by-one plans are a plan of the full problem
     dual = lower if raw is None or math.isnan(raw.dual_bound) else max(lower, raw.dual_bound)
     if raw is not None and raw.status is SolveStatus.FEASIBLE:
-        cand = [_plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
+        cand = [plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
         if all_clear(cand, committed, poly, params):
-            res = _finish(raw, uavs, params, committed, variant)
+            res = finish(raw, uavs, params, committed, variant)
             return dataclasses.replace(res, dual_bound=dual, **{x: y for x, y in stats.items() if x != "solve_time_s"})
-    if have_incumbent and not _validate(incumbent, params, committed, variant):
+    if have_incumbent and not validate_plans(incumbent, params, committed, variant):
         obj = float(sum(max(p.arrival_step - 1, 0) for p in incumbent))
         gap = (obj - dual) / max(obj, 1e-9)
         return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual, gap=max(gap, 0.0),
@@ -684,7 +523,7 @@ def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPla
     for req in requests:
         if deadline is not None:
             left = deadline - time.perf_counter()
-            if left <= _MIN_GRANT_S:
+            if left <= MIN_GRANT_S:
                 break
             if left < cap:
                 quick = params.replace(planning={"time_limit_s": left})
@@ -693,30 +532,4 @@ def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPla
             break
         plans.append(res.plans[0])
     return plans
-
-
-def _warm_start(uavs: Sequence[fm.UavVars], hints: dict[str, UavPlan]):
-    """Give SCIP the known plans: a complete solution when every UAV has one (then SCIP starts
-    with a feasible incumbent), else a partial one that its completesol heuristic may finish."""
-    values = fm.complete_solution(uavs, hints)
-
-    def add(model) -> None:
-        if values is not None:
-            sol = model.createSol()
-            for var, val in values:
-                model.setSolVal(sol, var, val)
-            model.addSol(sol)
-            return
-        sol = model.createPartialSol()
-        for uv in uavs:
-            plan = hints.get(uv.key)
-            if plan is None or plan.horizon_steps != len(uv.u):
-                continue
-            for t, row in enumerate(uv.u):
-                for k, var in enumerate(row):
-                    model.setSolVal(sol, var, float(plan.controls_n[t, k]))
-        model.addSol(sol)
-    return add
-
-
 

@@ -19,7 +19,8 @@ from atm4d.common.planning import planner
 from atm4d.common.planning.timeline import last_present_step
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest, check_step
 
-#: ``(request, committed, params, **kw) -> SolveResult``, as :func:`planner.plan_distributed`
+#: ``(request, committed, params, *, time_limit_s, **kw) -> SolveResult``, as
+#: :func:`planner.plan_distributed` (a slot search passes each probe's deadline as ``time_limit_s``)
 SolveOne = Callable[..., SolveResult]
 
 MAX_SLOTS = 100_000  # a window wider than this is refused before any solve
@@ -78,7 +79,7 @@ def plan_first_slot(
         The window of acceptable departure steps (absolute, inclusive).
     budget_s : float, optional
         Wall time for the whole search (e.g. what is left of an NM turn): each slot's solve
-        gets at most what remains, and the search stops when nothing does (``TIME_LIMIT``, the
+        gets at most what remains (as its ``time_limit_s``), and the search stops when nothing does (``TIME_LIMIT``, the
         reason naming the slots not probed). None: each slot has the solver's own time limit.
     not_before : callable() -> int, optional
         On a live clock: the first slot that can still be committed in time, asked before each
@@ -116,22 +117,23 @@ def plan_first_slot(
             if slot > latest:
                 unprobed = "; the clock passed the rest of the window while probing"
                 break
-        slot_params = params
+        # the probe's deadline goes as the call's time limit, not into the parameters: the same
+        # parameters for every probe keep the obstacle-free bound of the request cached
+        limit = params.planning.time_limit_s
         if budget_s is not None:
             left = budget_s - (time.perf_counter() - t0)
             if left <= 0:
                 unprobed = f"; slots {slot}..{latest} not probed within the {budget_s:g} s budget"
                 break
-            if left < params.planning.time_limit_s:
-                slot_params = params.replace(planning={"time_limit_s": left})
+            limit = min(limit, left)
         if time_left is not None:
             left = time_left(slot)
             if left <= 0:
                 tried.append((slot, "passed"))  # the clock got there first
                 continue
-            if left < slot_params.planning.time_limit_s:
-                slot_params = slot_params.replace(planning={"time_limit_s": left})
-        res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, slot_params, **kw)
+            limit = min(limit, left)
+        res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, params,
+                  time_limit_s=limit, **kw)
         tried.append((slot, res.status))
         if res.status.has_plan:
             return SlotResult(slot, dataclasses.replace(res, solve_time_s=time.perf_counter() - t0), tuple(tried))

@@ -1,0 +1,140 @@
+"""The exact-sphere Optimum of one UAV, sandwiched between its polyhedral neighbours.
+
+For one UAV against committed plans the exact separation sphere lies between two polyhedra:
+the *inscribed* one (``bound``) is a relaxation, so its optimal arrival step ``a`` is a lower
+bound on the exact optimum; the *circumscribed* one (``dodecahedron``) is a restriction, so
+its plan keeps clear of the spheres and is an incumbent. Both are MIQCPs that SCIP solves by
+constraint generation in well under a second; the sphere itself needs spatial branching. So:
+
+1. solve the relaxation; if it is infeasible, so is the exact problem (a proof);
+2. if its plan already keeps clear of the exact spheres, it is the exact optimum;
+3. else a local NLP (:mod:`atm4d.common.planning.nlp`) looks, from the relaxed plan, for a
+   plan that keeps clear of the spheres and arrives at ``a``, then ``a + 1``, ... (a few
+   tries); if one passes the independent validator at ``a``, it is the exact optimum;
+4. else the best validated plan (the NLP's, or the circumscribed restriction's when the NLP
+   found none) arrives at some ``k > a``. Under the arrival reading 'stay' feasibility is
+   monotone in the arrival step, so one proof suffices: SCIP decides the exact problem with
+   the arrival fixed to ``k - 1`` (a feasibility model, no objective). Infeasible: the plan is
+   optimal. A plan: it becomes the best, and the step below it is decided next;
+5. when the time runs out, the best validated plan is returned as ``FEASIBLE`` with its gap
+   to the proven lower bound -- never nothing when a validated plan exists.
+
+Every plan returned here has passed the independent validator (the exact spheres on the
+airspace clock, the limits, the target). The solvers are given by the caller
+(:func:`atm4d.common.planning.planner.plan_distributed`), so this module needs no planner.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from atm4d.common.params import Params, Vehicle
+from atm4d.common.planning.nlp import sphere_plan_nlp
+from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
+
+#: IPOPT's share of the call's time limit, and its cap (a local solve that takes longer is
+#: lost; SCIP has the rest)
+NLP_SHARE = 0.25
+NLP_CAP_S = 1.0
+
+
+@dataclass(frozen=True)
+class Solvers:
+    """What the sandwich needs from the planner, each with the time it may take.
+
+    ``relaxed(s)`` / ``restricted(s)``: the bound / dodecahedron variants of the same request;
+    ``feasible_at(k, s)``: the exact-sphere problem with the arrival fixed to step ``k``
+    (``OPTIMAL`` with a validated plan, ``INFEASIBLE`` with a proof, or ``TIME_LIMIT``);
+    ``plan_of(u)``: the plan of forces ``u`` (re-propagated, with the plan's uncertainty
+    model); ``violations(p)``: the independent validator's findings for ``p``.
+    """
+
+    relaxed: Callable[[float], SolveResult]
+    restricted: Callable[[float], SolveResult]
+    feasible_at: Callable[[int, float], SolveResult]
+    plan_of: Callable[[np.ndarray], UavPlan]
+    violations: Callable[[UavPlan], list]
+
+
+#: arrival steps the NLP tries above the relaxation's before the restriction is asked
+NLP_TRIES = 3
+
+
+def _optimal(plan: UavPlan, how: str, start: float) -> SolveResult:
+    obj = float(max(plan.arrival_step - 1, 0))
+    return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(plan,),
+                       solve_time_s=time.perf_counter() - start, message=how)
+
+
+def _with_gap(plan: UavPlan, lower: int, how: str, start: float) -> SolveResult:
+    obj = float(max(plan.arrival_step - 1, 0))
+    dual = float(max(lower - 1, 0))
+    return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual, gap=(obj - dual) / max(obj, 1e-9),
+                       plans=(plan,), solve_time_s=time.perf_counter() - start, message=how)
+
+
+def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Params, solvers: Solvers,
+                 time_limit_s: float, *, sep_margin_m: float, target_margin_m: float) -> SolveResult | None:
+    """The exact-sphere Optimum of ``request`` against ``committed`` (see the module's text),
+    under the arrival reading 'stay'.
+
+    Returns
+    -------
+    SolveResult or None
+        ``OPTIMAL`` with a proof, ``INFEASIBLE`` when the relaxation is, ``FEASIBLE`` with the
+        gap to the proven lower bound when time ran out with a validated plan, ``TIME_LIMIT``
+        without one; None when the relaxation stopped unproven (no lower bound: the caller
+        solves the exact problem as a whole).
+    """
+    start = time.perf_counter()
+    n = params.planning.horizon_steps
+
+    def left() -> float:
+        return time_limit_s - (time.perf_counter() - start)
+
+    relaxed = solvers.relaxed(left())
+    if relaxed.status is SolveStatus.INFEASIBLE:
+        return SolveResult(SolveStatus.INFEASIBLE, solve_time_s=time.perf_counter() - start,
+                           message="the inscribed relaxation is infeasible: " + (relaxed.message or ""))
+    if relaxed.status is not SolveStatus.OPTIMAL:
+        return None
+    guess = np.asarray(relaxed.plans[0].controls_n)
+    lower = relaxed.plans[0].arrival_step  # proven: no plan of the exact problem arrives earlier
+    candidate = solvers.plan_of(guess)
+    if candidate.arrival_step <= lower and not solvers.violations(candidate):
+        return _optimal(candidate, "the relaxation's plan keeps clear of the exact spheres", start)
+    best: UavPlan | None = None
+    for arrival in range(lower, min(lower + NLP_TRIES, n + 1)):
+        nlp_s = min(NLP_CAP_S, NLP_SHARE * left())
+        if nlp_s <= 0:
+            break
+        forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, guess, sep_margin_m=sep_margin_m,
+                                 target_margin_m=target_margin_m, time_limit_s=nlp_s)
+        if forces is None:
+            continue
+        candidate = solvers.plan_of(forces)
+        if candidate.arrival_step <= arrival and not solvers.violations(candidate):
+            best = candidate
+            break
+    if best is not None and best.arrival_step <= lower:
+        return _optimal(best, "local NLP at the relaxation's arrival, validated", start)
+    if best is None and left() > 0:
+        safe = solvers.restricted(left())
+        best = safe.plans[0] if safe.status.has_plan else None
+    if best is None:
+        return SolveResult(SolveStatus.TIME_LIMIT, solve_time_s=time.perf_counter() - start,
+                           message="no plan found within the time limit")
+    while best.arrival_step - 1 >= lower:
+        if left() <= 0:
+            return _with_gap(best, lower, "stopped at the time limit with a validated plan", start)
+        below = solvers.feasible_at(best.arrival_step - 1, left())
+        if below.status is SolveStatus.INFEASIBLE:
+            return _optimal(best, f"exact sphere infeasible at arrival {best.arrival_step - 1} (SCIP)", start)
+        if not below.status.has_plan or below.plans[0].arrival_step >= best.arrival_step:
+            return _with_gap(best, lower, "stopped at the time limit with a validated plan", start)
+        best = below.plans[0]
+    return _optimal(best, "arrives at the relaxation's bound", start)

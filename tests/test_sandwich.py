@@ -1,0 +1,217 @@
+"""The exact-sphere Optimum between the polyhedra (common/planning/sandwich.py, nlp.py).
+
+* The sandwich's logic with stand-in solvers: every branch (relaxation infeasible, relaxed plan
+  clear, NLP at the bound, NLP above it with the step below refuted, a plan found below,
+  time running out) returns a proof, a gap or nothing -- and only ever a plan that passed the
+  validator stand-in.
+* On real instances of the Table-2 workload at ``sigma_x0.2`` (where the exact sphere admits
+  more UAVs than the dodecahedron): the sandwich proves the same optimal arrival as SCIP's
+  global solve of the exact model, and every plan passes the independent validator with exact
+  spheres on the airspace clock.
+* The local NLP alone: its candidate is re-checked by the validator, and a plan through a
+  committed UAV's sphere is never found.
+* A deadline: a call given a fraction of a second returns by it (plus SCIP's overshoot).
+"""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from atm4d.common.planning import formulation as fm
+from atm4d.common.planning import sandwich
+from atm4d.common.planning.nlp import sphere_plan_nlp, sphere_rows
+from atm4d.common.planning.planner import plan_distributed
+from atm4d.common.types import SolveResult, SolveStatus
+from atm4d.common.validator import check_plans
+from atm4d.reproduce.readings import parse_reading
+from atm4d.scenarios.loader import load_scenario
+from atm4d.scenarios.overrides import apply_overrides
+
+# --------------------------------------------------------------------------- stand-in solvers
+
+
+def _plan(arrival: int, tag: str = "") -> SimpleNamespace:
+    return SimpleNamespace(arrival_step=arrival, controls_n=np.zeros((20, 3)), tag=tag)
+
+
+def _res(status: SolveStatus, plan=None, message: str = "") -> SolveResult:
+    return SolveResult(status, plans=(plan,) if plan is not None else (), message=message)
+
+
+class Stand:
+    """Stand-in solvers: ``relaxed`` gives the bound plan, ``safe`` the restriction's, the
+    exact feasibility answers are looked up by arrival, ``bad`` are the tags the validator
+    stand-in refuses, ``nlp`` maps an arrival to the tag of the plan the NLP returns."""
+
+    def __init__(self, relaxed, safe=None, feasible=None, bad=(), nlp=None):
+        self.relaxed, self.safe, self.feasible = relaxed, safe, feasible or {}
+        self.bad, self.nlp, self.calls = set(bad), nlp or {}, []
+
+    def solvers(self) -> sandwich.Solvers:
+        return sandwich.Solvers(
+            relaxed=lambda s: self.relaxed,
+            restricted=lambda s: (self.calls.append("restricted"), self.safe)[1],
+            feasible_at=lambda k, s: (self.calls.append(("feasible_at", k)), self.feasible.get(
+                k, _res(SolveStatus.TIME_LIMIT)))[1],
+            plan_of=lambda u: self._last_candidate,
+            violations=lambda p: ["inside a sphere"] if p.tag in self.bad else [],
+        )
+
+    def fake_nlp(self, request, vehicle, committed, params, arrival, guess, **kw):
+        self.calls.append(("nlp", arrival))
+        tag = self.nlp.get(arrival)
+        if tag is None:
+            self._last_candidate = self._relaxed_candidate
+            return None
+        self._last_candidate = _plan(arrival, tag)
+        return np.zeros((20, 3))
+
+
+def _run(stand: Stand, monkeypatch, time_limit_s: float = 10.0):
+    stand._relaxed_candidate = _plan(stand.relaxed.plans[0].arrival_step, "relaxed") \
+        if stand.relaxed.status.has_plan else None
+    stand._last_candidate = stand._relaxed_candidate
+    monkeypatch.setattr(sandwich, "sphere_plan_nlp", stand.fake_nlp)
+    params = SimpleNamespace(planning=SimpleNamespace(horizon_steps=20))
+    return sandwich.plan_optimum(None, None, [], params, stand.solvers(), time_limit_s,
+                                 sep_margin_m=1e-4, target_margin_m=1e-5)
+
+
+def test_an_infeasible_relaxation_proves_the_exact_problem_infeasible(monkeypatch):
+    res = _run(Stand(_res(SolveStatus.INFEASIBLE, message="presolve")), monkeypatch)
+    assert res.status is SolveStatus.INFEASIBLE and res.plans == ()
+
+
+def test_an_unproven_relaxation_leaves_the_exact_problem_to_the_caller(monkeypatch):
+    assert _run(Stand(_res(SolveStatus.TIME_LIMIT)), monkeypatch) is None
+
+
+def test_a_relaxed_plan_that_keeps_clear_is_the_optimum(monkeypatch):
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)))
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.OPTIMAL and res.plans[0].tag == "relaxed" and res.objective == 10
+    assert stand.calls == []  # no NLP, no restriction, no SCIP
+
+
+def test_an_nlp_plan_at_the_bound_is_the_optimum_only_if_validated(monkeypatch):
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), bad={"relaxed"}, nlp={11: "nlp11"})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.OPTIMAL and res.plans[0].tag == "nlp11"
+    # the same candidate refused by the validator is never returned
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.OPTIMAL, _plan(13, "safe")),
+                  bad={"relaxed", "nlp11"}, nlp={11: "nlp11"},
+                  feasible={12: _res(SolveStatus.INFEASIBLE)})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.OPTIMAL and res.plans[0].tag == "safe"
+    assert ("feasible_at", 12) in stand.calls and "restricted" in stand.calls
+
+
+def test_an_nlp_plan_above_the_bound_is_optimal_once_the_step_below_is_refuted(monkeypatch):
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), bad={"relaxed"}, nlp={12: "nlp12"},
+                  feasible={11: _res(SolveStatus.INFEASIBLE)})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.OPTIMAL and res.plans[0].tag == "nlp12" and res.objective == 11
+    assert stand.calls == [("nlp", 11), ("nlp", 12), ("feasible_at", 11)]  # no restriction needed
+
+
+def test_a_plan_found_below_replaces_the_incumbent(monkeypatch):
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(10)), bad={"relaxed"}, nlp={12: "nlp12"},
+                  feasible={11: _res(SolveStatus.OPTIMAL, _plan(11, "scip11")), 10: _res(SolveStatus.INFEASIBLE)})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.OPTIMAL and res.plans[0].tag == "scip11"
+
+
+def test_when_time_runs_out_the_validated_plan_comes_with_its_gap(monkeypatch):
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(10)), bad={"relaxed"}, nlp={12: "nlp12"})  # SCIP: time limit
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "nlp12"
+    assert res.objective == 11 and res.dual_bound == 9 and res.gap == pytest.approx(2 / 11)
+    # nothing validated and no restriction: no plan at all rather than an unchecked one
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(10)), safe=_res(SolveStatus.TIME_LIMIT),
+                  bad={"relaxed", "nlp10"}, nlp={10: "nlp10"})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans == ()
+
+
+# --------------------------------------------------------------------------- real instances
+
+
+def _committed(seed: int, upto: str, params):
+    """The plans of the UAVs before ``upto`` in seed ``seed``'s order (exact-sphere Optimum)."""
+    sc = load_scenario("paper_6_1", seed=seed)
+    committed = []
+    for req in sc.requests:
+        if req.uav_id == upto:
+            return req, committed
+        res = plan_distributed(req, committed, params, variant="optimum", formulation="realtime")
+        assert res.status is SolveStatus.OPTIMAL, res.message
+        committed.append(res.plans[0])
+    raise AssertionError(upto)
+
+
+def _sigma_params(seed: int = 0, time_limit_s: float = 60.0):
+    sc = load_scenario("paper_6_1", seed=seed)
+    params = apply_overrides(sc.params, parse_reading("sigma_x0.2", sc.params.vehicle))
+    return params.replace(planning={"time_limit_s": time_limit_s})
+
+
+@pytest.mark.parametrize("seed, uav, branch", [(0, "uav4", "exact sphere infeasible at arrival 12"),
+                                               (0, "uav5", "local NLP at the relaxation's arrival"),
+                                               (1, "uav5", "local NLP at the relaxation's arrival")])
+def test_the_sandwich_proves_the_global_solve_s_optimum(seed, uav, branch):
+    """seed 0 uav4: a plan above the relaxation's bound, the step below refuted by SCIP; seed 0
+    uav5 and seed 1 uav5: the NLP's plan at the bound."""
+    params = _sigma_params(seed)
+    req, committed = _committed(seed, uav, params)
+    fast = plan_distributed(req, committed, params, variant="optimum", formulation="fast")
+    ours = plan_distributed(req, committed, params, variant="optimum", formulation="realtime")
+    assert fast.status is SolveStatus.OPTIMAL and ours.status is SolveStatus.OPTIMAL, (fast.message, ours.message)
+    assert ours.message.startswith(branch), ours.message
+    assert ours.plans[0].arrival_step == fast.plans[0].arrival_step
+    assert ours.objective == fast.objective
+    assert check_plans(list(ours.plans), params, against=committed) == []
+    bound = plan_distributed(req, committed, params, variant="bound")
+    assert bound.plans[0].arrival_step <= ours.plans[0].arrival_step
+
+
+def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
+    params = _sigma_params(0)
+    req, committed = _committed(0, "uav5", params)
+    bound = plan_distributed(req, committed, params, variant="bound")
+    a = bound.plans[0].arrival_step
+    rows = sphere_rows(req, params.vehicle, committed, params, a)
+    assert rows  # the committed UAVs are in the air with it
+    forces = sphere_plan_nlp(req, params.vehicle, committed, params, a, bound.plans[0].controls_n,
+                             sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M, time_limit_s=5.0)
+    assert forces is not None
+    from atm4d.common.planning.models import plan_of
+
+    plan = plan_of(req, params.vehicle, forces, params)
+    assert plan.arrival_step <= a and check_plans([plan], params, against=committed) == []
+    for t, centre, dist in rows:
+        assert np.linalg.norm(plan.positions_m[t] - centre) >= dist
+    # a target inside a committed UAV's sphere for ever: the NLP finds nothing
+    blocker = committed[0]
+    trapped = type(req)(req.uav_id, req.start_state, tuple(blocker.positions_m[-1]))
+    got = sphere_plan_nlp(trapped, params.vehicle, [blocker], params, params.planning.horizon_steps,
+                          bound.plans[0].controls_n, sep_margin_m=fm.SEP_MARGIN_M,
+                          target_margin_m=fm.TARGET_MARGIN_M, time_limit_s=2.0)
+    assert got is None
+
+
+def test_a_deadline_is_kept_and_whatever_comes_back_is_validated():
+    params = _sigma_params(0)
+    req, committed = _committed(0, "uav4", params)
+    for limit in (0.05, 0.3):
+        t0 = time.perf_counter()
+        res = plan_distributed(req, committed, params, variant="optimum", formulation="realtime",
+                               time_limit_s=limit)
+        took = time.perf_counter() - t0
+        assert took < limit + 1.5, took  # SCIP and IPOPT stop at their next check
+        assert res.status in (SolveStatus.OPTIMAL, SolveStatus.FEASIBLE, SolveStatus.TIME_LIMIT)
+        if res.status.has_plan:
+            assert check_plans(list(res.plans), params, against=committed) == []
