@@ -331,7 +331,7 @@ def test_slot_search_keeps_to_its_budget():
     calls = []
 
     def slow_refusal(req, committed, params, **kw):
-        calls.append((req.start_step, kw["time_limit_s"]))
+        calls.append((req.start_step, kw.get("time_limit_s")))
         time.sleep(0.1)
         return SolveResult(SolveStatus.INFEASIBLE)
 
@@ -340,6 +340,13 @@ def test_slot_search_keeps_to_its_budget():
     assert got.start_step is None and got.result.status is SolveStatus.TIME_LIMIT
     assert 2 <= len(calls) <= 5 and f"slots {len(calls)}..15 not probed" in got.result.message
     assert all(limit <= 0.35 for _, limit in calls)  # each solve got at most what was left
+    # a request without a window is one solve, and it too ends by the turn's budget when that
+    # is shorter than the parameters' limit (and keeps the parameters' limit otherwise)
+    calls.clear()
+    plan_request(B, [obstacle], P, solve_one=slow_refusal, budget_s=0.35)
+    plan_request(B, [obstacle], P, solve_one=slow_refusal, budget_s=10 * P.planning.time_limit_s)
+    plan_request(B, [obstacle], P, solve_one=slow_refusal)
+    assert [limit for _, limit in calls] == [0.35, None, None]
 
 
 def test_a_pad_shared_at_other_departures_is_a_scenario():

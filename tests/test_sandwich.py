@@ -11,6 +11,8 @@
 * The local NLP alone: its candidate is re-checked by the validator, and a plan through a
   committed UAV's sphere is never found.
 * A deadline: a call given a fraction of a second returns by it (plus SCIP's overshoot).
+* The screens of the realtime formulation: a target cube held by a committed region at the
+  horizon end is refuted without a solve, and the realtime Dodecahedron answers as the fast path.
 """
 
 from __future__ import annotations
@@ -23,6 +25,8 @@ import pytest
 
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning import sandwich
+from atm4d.common.planning.clearance import target_blocked
+from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.planning.nlp import sphere_plan_nlp, sphere_rows
 from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
@@ -215,3 +219,53 @@ def test_a_deadline_is_kept_and_whatever_comes_back_is_validated():
         assert res.status in (SolveStatus.OPTIMAL, SolveStatus.FEASIBLE, SolveStatus.TIME_LIMIT)
         if res.status.has_plan:
             assert check_plans(list(res.plans), params, against=committed) == []
+
+
+# --------------------------------------------------------------------------- the other screens
+
+
+def test_a_target_held_by_a_committed_region_is_refuted_without_a_solve():
+    sc = load_scenario("paper_6_1", seed=0)
+    params = sc.params  # the paper's reading: large regions at the horizon end
+    first = plan_distributed(sc.requests[0], [], params).plans[0]
+    poly = polyhedron("dodecahedron", "circumscribed")
+    parked = type(sc.requests[1])("parked", sc.requests[1].start_state, tuple(first.positions_m[-1]))
+    assert target_blocked(parked, params.vehicle, [first], poly, params) == first.uav_id
+    assert target_blocked(parked, params.vehicle, [first], None, params) == first.uav_id
+    # a UAV that leaves after its arrival (scope dwell) holds nothing at the horizon end
+    dwell = params.replace(safety={"scope": "dwell", "dwell_steps": 2})
+    assert target_blocked(parked, params.vehicle, [first], poly, dwell) == ""
+    # a cube whose centre is on the sphere's surface has corners outside every region: not blocked
+    from atm4d.common.planning.motion import min_distance_m
+
+    d_end = 2 * first.radii_m[-1] + min_distance_m(params.vehicle, params.vehicle, params.safety)
+    edge = type(parked)("edge", parked.start_state, tuple(np.asarray(first.positions_m[-1]) + [0.0, 0.0, d_end]))
+    assert target_blocked(edge, params.vehicle, [first], None, params) == ""
+    # (the circumscribed dodecahedron reaches 1.26 d out at its vertices)
+    far = type(parked)("far", parked.start_state, tuple(np.asarray(first.positions_m[-1]) + [0.0, 0.0, 1.3 * d_end]))
+    assert target_blocked(far, params.vehicle, [first], poly, params) == ""
+    for formulation in ("fast", "realtime"):
+        res = plan_distributed(parked, [first], params, formulation=formulation)
+        assert res.status is SolveStatus.INFEASIBLE, (formulation, res.message)
+    assert "target cube inside" in res.message
+
+
+@pytest.mark.parametrize("reading", ["baseline", "sigma_x0.2"])
+def test_realtime_dodecahedron_gives_the_fast_path_s_answers(reading):
+    """The screens change how an answer is found, never the answer: the same arrival (or the
+    same refusal) as the fast path for every UAV of a seed, against the same committed plans."""
+    sc = load_scenario("paper_6_1", seed=2)
+    params = apply_overrides(sc.params, parse_reading(reading, sc.params.vehicle)).replace(
+        planning={"time_limit_s": 60.0})
+    committed, refused = [], 0
+    for req in sc.requests:
+        fast = plan_distributed(req, committed, params, formulation="fast")
+        ours = plan_distributed(req, committed, params, formulation="realtime")
+        assert fast.status is ours.status and fast.objective == ours.objective or \
+            (not fast.status.has_plan and not ours.status.has_plan and fast.status is ours.status), (req.uav_id,)
+        if ours.status.has_plan:
+            assert check_plans(list(ours.plans), params, against=committed) == []
+            committed.append(fast.plans[0])
+        else:
+            refused += 1
+    assert committed and (refused or reading == "sigma_x0.2")

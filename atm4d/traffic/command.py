@@ -13,6 +13,12 @@ from typing import Any
 EXIT_OK, EXIT_FAIL = 0, 1
 
 
+def _nm_args(args: Any) -> list[str]:
+    """The flags of ``atm4d traffic`` that the live NM takes as they are."""
+    out = ["--variant", args.variant, "--formulation", args.formulation]
+    return out + (["--parallel-turns", str(args.parallel_turns)] if args.parallel_turns != 1 else [])
+
+
 def cmd_traffic(args: Any) -> int:
     """Handler of ``atm4d traffic``."""
     from atm4d.common.process.outpaths import check_outputs
@@ -28,7 +34,7 @@ def cmd_traffic(args: Any) -> int:
                           seed=args.seed or 0, max_delay_s=args.max_delay, max_agents=args.max_agents,
                           lead_s=args.lead, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
                           out=args.out, workdir=args.workdir, progress=err, record=args.record, pads=args.pads,
-                          nm_args=["--parallel-turns", str(args.parallel_turns)] if args.parallel_turns != 1 else [])
+                          nm_args=_nm_args(args))
     except RuntimeError as exc:
         print(f"atm4d traffic: {exc}", file=sys.stderr)
         return EXIT_FAIL

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import re
 
+from atm4d.common import choices
 from atm4d.common.process.flags import add_params_args
 from atm4d.nm.flags import add_live_clock_args
 
@@ -45,6 +46,12 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
     """``atm4d traffic``: the live NM plus one agent process per arriving UAV."""
     add_params_args(p, scenario_positional=True)
     add_live_clock_args(p)  # --time-scale, --lead, --parallel-turns: passed on to the live NM
+    # a traffic session flies its plans: the bound variant (not a safe plan) is not offered
+    p.add_argument("--variant", choices=[v for v in choices.VARIANTS if v != "bound"], default=choices.default("variant"),
+                   help="separation constraint of the live NM's plans: dodecahedron (the paper) or optimum (the "
+                        "exact sphere; with --formulation realtime) (default dodecahedron)")
+    p.add_argument("--formulation", choices=choices.names("formulation"), default=choices.default("formulation"),
+                   help=choices.help_text("formulation", "how the agents' MIQCPs are written") + " (passed on to the live NM)")
     p.add_argument("--rate", type=parse_rate, default=None, metavar="N/min",
                    help="Poisson arrivals per minute of the airspace clock (20/min, 0.5/s, 600/h; default: the "
                         "scenario's [traffic] rate_per_min, else 20/min)")

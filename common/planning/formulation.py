@@ -76,8 +76,9 @@ class FormulationOptions:
     # the exact-sphere Optimum of one UAV between the inscribed relaxation and the circumscribed
     # restriction, with a local NLP at the relaxation's arrival (atm4d.common.planning.sandwich)
     sandwich: bool = False
-    # look at the obstacle-free optimum before SCIP's presolve refutation: when it keeps clear
-    # it is the answer, and the refutation (up to 0.6 s on a feasible request) is not needed
+    # one UAV against committed plans: no SCIP presolve refutation of the full model (up to
+    # 0.6 s on a feasible request) but a screen for a target cube held by a committed region at
+    # the horizon end (microseconds); constraint generation refutes the other infeasible ones
     screen_first: bool = False
 
     def __post_init__(self) -> None:

@@ -143,6 +143,8 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
         model.setObjective(fm.quicksum(objective), "minimize")
         return _presolve_refutes(model, budget)
 
+    # (screen_first: a microsecond screen instead, and constraint generation refutes the rest:
+    # measured faster in total on the Table-2 workload, benchmarks.planner fast,realtime)
     if not opts.screen_first and refuted():
         return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve", **stats)
     if opts.screen_first and (blocker := target_blocked(req, vehicle, committed, poly, params)):
@@ -153,10 +155,6 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
         return SolveResult(SolveStatus.INFEASIBLE, message="target not reachable within the horizon", **stats)
     if free < 0:
         return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
-    margin = fm.SEP_MARGIN_M - 1e-7
-    if opts.screen_first and any(len(separation_violations(plan, obs, poly, params, margin)) for obs in committed) \
-            and refuted():  # (an obstacle-free optimum that keeps clear needs no refutation)
-        return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve", **stats)
     lower = free
     active: list[set[int]] = [set() for _ in committed]
     rounds = 0

@@ -159,9 +159,12 @@ def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Para
                  **kw) -> SolveResult:
     """One request against the committed plans: at its ``start_step``, or -- with a window
     (``latest_step`` after it) -- at the earliest feasible slot of that window (within
-    ``budget_s``, see :func:`plan_first_slot`)."""
+    ``budget_s``, see :func:`plan_first_slot`). A single slot's solve, too, ends by
+    ``budget_s`` when that is shorter than the parameters' time limit."""
     one = solve_one or planner.plan_distributed
     if request.latest_step is None or request.latest_step == request.start_step:
+        if budget_s is not None and budget_s < params.planning.time_limit_s:  # the turn's deadline first
+            kw["time_limit_s"] = max(budget_s, 0.0)
         return one(request, committed, params, **kw)
     return plan_first_slot(request, committed, params, request.start_step, request.latest_step,
                            solve_one=one, budget_s=budget_s, not_before=not_before, time_left=time_left,

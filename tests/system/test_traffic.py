@@ -24,7 +24,9 @@ def test_a_short_traffic_session_lands_everyone_safely(tmp_path):
     plans = tmp_path / "plans.json"
     proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", *LIVE, "--times", "0,1,2,6,9", "--duration", "12s",
                            "--time-scale", "0.25", "--lead", "0.75", "--workdir", str(wd), "--summary-json", str(out),
-                           "--out", str(plans), "--plant", "drag=0.3,gust=3m/s", "--plant-share", "0.4"],
+                           "--out", str(plans), "--plant", "drag=0.3,gust=3m/s", "--plant-share", "0.4",
+                           # the exact sphere on the live clock (the Dodecahedron's live path: tests/test_live.py)
+                           "--variant", "optimum", "--formulation", "realtime"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, (proc.stdout, proc.stderr[-3000:])
     f = json.loads(out.read_text())["figures"]
@@ -47,6 +49,7 @@ def test_a_short_traffic_session_lands_everyone_safely(tmp_path):
     (["--time-scale", "0"], "--time-scale"),
     (["--plant", "gusty"], "--plant"),
     (["--times", "5", "--duration", "2s"], "request time"),
+    (["--variant", "bound"], "--variant"),  # not a safe plan: never flown
 ])
 def test_bad_traffic_input_is_refused_before_anything_starts(tmp_path, argv, fragment):
     proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", *LIVE, *argv, "--workdir", str(tmp_path / "wd")],
