@@ -90,8 +90,14 @@ def test_an_infeasible_relaxation_proves_the_exact_problem_infeasible(monkeypatc
     assert res.status is SolveStatus.INFEASIBLE and res.plans == ()
 
 
-def test_an_unproven_relaxation_leaves_the_exact_problem_to_the_caller(monkeypatch):
-    assert _run(Stand(_res(SolveStatus.TIME_LIMIT)), monkeypatch) is None
+def test_an_unproven_relaxation_still_gives_the_safe_plan_if_there_is_one(monkeypatch):
+    stand = Stand(_res(SolveStatus.TIME_LIMIT), safe=_res(SolveStatus.OPTIMAL, _plan(14, "safe")))
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "safe"
+    assert res.dual_bound == 0 and res.gap == 1.0  # no lower bound was proven
+    stand = Stand(_res(SolveStatus.TIME_LIMIT), safe=_res(SolveStatus.TIME_LIMIT))
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans == ()
 
 
 def test_a_relaxed_plan_that_keeps_clear_is_the_optimum(monkeypatch):

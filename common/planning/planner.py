@@ -293,10 +293,6 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
                       violations=lambda p: validate_plans([p], params, committed, "optimum", [request]))
     res = plan_optimum(request, vehicle, committed, params, solvers, budget_s,
                        sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M)
-    if res is None:  # the relaxation stopped unproven: the exact model as a whole, in the time left
-        left = budget_s - (time.perf_counter() - t0)
-        res = plan_centralized([request], params, committed=committed, variant="optimum", polyhedron=polyhedron,
-                               formulation="fast", time_limit_s=max(left, MIN_GRANT_S))
     return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
 
 

@@ -6,7 +6,9 @@ bound on the exact optimum; the *circumscribed* one (``dodecahedron``) is a rest
 its plan keeps clear of the spheres and is an incumbent. Both are MIQCPs that SCIP solves by
 constraint generation in well under a second; the sphere itself needs spatial branching. So:
 
-1. solve the relaxation; if it is infeasible, so is the exact problem (a proof);
+1. solve the relaxation (in at most half of the time); if it is infeasible, so is the exact
+   problem (a proof); if it stops unproven, the restriction's plan (if it finds one in the rest
+   of the time) is returned as ``FEASIBLE`` without a proven bound;
 2. if its plan already keeps clear of the exact spheres, it is the exact optimum;
 3. else a local NLP (:mod:`atm4d.common.planning.nlp`) looks, from the relaxed plan, for a
    plan that keeps clear of the spheres and arrives at ``a``, then ``a + 1``, ... (a few
@@ -62,6 +64,8 @@ class Solvers:
 
 #: arrival steps the NLP tries above the relaxation's before the restriction is asked
 NLP_TRIES = 3
+#: the relaxation's share of the call's time: the restriction needs the rest for a safe plan
+RELAX_SHARE = 0.5
 
 
 def _optimal(plan: UavPlan, how: str, start: float) -> SolveResult:
@@ -78,17 +82,16 @@ def _with_gap(plan: UavPlan, lower: int, how: str, start: float) -> SolveResult:
 
 
 def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Params, solvers: Solvers,
-                 time_limit_s: float, *, sep_margin_m: float, target_margin_m: float) -> SolveResult | None:
+                 time_limit_s: float, *, sep_margin_m: float, target_margin_m: float) -> SolveResult:
     """The exact-sphere Optimum of ``request`` against ``committed`` (see the module's text),
     under the arrival reading 'stay'.
 
     Returns
     -------
-    SolveResult or None
+    SolveResult
         ``OPTIMAL`` with a proof, ``INFEASIBLE`` when the relaxation is, ``FEASIBLE`` with the
-        gap to the proven lower bound when time ran out with a validated plan, ``TIME_LIMIT``
-        without one; None when the relaxation stopped unproven (no lower bound: the caller
-        solves the exact problem as a whole).
+        gap to the proven lower bound (to step 1 if none was proven) when time ran out with a
+        validated plan, ``TIME_LIMIT`` without one.
     """
     start = time.perf_counter()
     n = params.planning.horizon_steps
@@ -96,12 +99,16 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     def left() -> float:
         return time_limit_s - (time.perf_counter() - start)
 
-    relaxed = solvers.relaxed(left())
+    relaxed = solvers.relaxed(RELAX_SHARE * left())
     if relaxed.status is SolveStatus.INFEASIBLE:
         return SolveResult(SolveStatus.INFEASIBLE, solve_time_s=time.perf_counter() - start,
                            message="the inscribed relaxation is infeasible: " + (relaxed.message or ""))
-    if relaxed.status is not SolveStatus.OPTIMAL:
-        return None
+    if relaxed.status is not SolveStatus.OPTIMAL:  # no lower bound: a safe plan at least, if there is time
+        safe = solvers.restricted(left()) if left() > 0 else None
+        if safe is not None and safe.status.has_plan:
+            return _with_gap(safe.plans[0], 1, "the relaxation stopped unproven: the circumscribed plan", start)
+        return SolveResult(SolveStatus.TIME_LIMIT, solve_time_s=time.perf_counter() - start,
+                           message="no plan found within the time limit")
     guess = np.asarray(relaxed.plans[0].controls_n)
     lower = relaxed.plans[0].arrival_step  # proven: no plan of the exact problem arrives earlier
     candidate = solvers.plan_of(guess)
