@@ -103,8 +103,9 @@ def check(kind: str, value: str) -> str:
     return value
 
 
-def help_text(kind: str, what: str = "") -> str:
-    """One help line for a command-line option: each name with its meaning, and the default."""
+def help_text(kind: str, what: str = "", default_name: str | None = None) -> str:
+    """One help line for a command-line option: each name with its meaning, and the default
+    (``default_name`` where a command's default is not the kind's first name)."""
     parts = [f"{n}: {DESCRIPTIONS[kind][n]}" for n in _BY_KIND[kind]]
     head = f"{what}. " if what else ""
-    return f"{head}{'; '.join(parts)} (default: {default(kind)})"
+    return f"{head}{'; '.join(parts)} (default: {default_name or default(kind)})"
