@@ -135,6 +135,37 @@ def test_a_plan_found_below_replaces_the_incumbent(monkeypatch):
     assert res.status is SolveStatus.OPTIMAL and res.plans[0].tag == "scip11"
 
 
+def test_when_the_restriction_is_infeasible_too_a_plan_by_the_horizon_end_starts_the_descent(monkeypatch):
+    # the dodecahedron's extra volume can leave no plan where the sphere has one (measured:
+    # seed 26 uav7 of the sigma_x0.2 Table-2 workload): the NLP at the last step gives one
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE), bad={"relaxed"},
+                  nlp={20: "nlp20"}, feasible={19: _res(SolveStatus.OPTIMAL, _plan(15, "scip15")),
+                                               14: _res(SolveStatus.INFEASIBLE)})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.OPTIMAL and res.plans[0].tag == "scip15" and res.objective == 14
+    assert stand.calls[:5] == [("nlp", 11), ("nlp", 12), ("nlp", 13), "restricted", ("nlp", 20)]
+    assert stand.calls[5:] == [("feasible_at", 19), ("feasible_at", 14)]
+
+
+def test_without_any_local_plan_scip_decides_the_last_arrival(monkeypatch):
+    # its infeasibility there is a proof for every arrival (monotone under 'stay')
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE), bad={"relaxed"},
+                  feasible={20: _res(SolveStatus.INFEASIBLE)})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.INFEASIBLE and res.plans == ()
+    assert stand.calls[-3:] == [("nlp", 20), ("nlp", 20), ("feasible_at", 20)]  # from the relaxed plan, from rest
+    # a plan there is an incumbent like any other; unrefuted steps below leave a gap
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE), bad={"relaxed"},
+                  feasible={20: _res(SolveStatus.OPTIMAL, _plan(18, "scip18"))})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "scip18" and res.dual_bound == 10
+    # and a plan the validator refuses is never the incumbent
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE),
+                  bad={"relaxed", "nlp20"}, nlp={20: "nlp20"})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans == ()
+
+
 def test_when_time_runs_out_the_validated_plan_comes_with_its_gap(monkeypatch):
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(10)), bad={"relaxed"}, nlp={12: "nlp12"})  # SCIP: time limit
     res = _run(stand, monkeypatch)

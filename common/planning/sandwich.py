@@ -14,7 +14,10 @@ constraint generation in well under a second; the sphere itself needs spatial br
    plan that keeps clear of the spheres and arrives at ``a``, then ``a + 1``, ... (a few
    tries); if one passes the independent validator at ``a``, it is the exact optimum;
 4. else the best validated plan (the NLP's, or the circumscribed restriction's when the NLP
-   found none) arrives at some ``k > a``. Under the arrival reading 'stay' feasibility is
+   found none, or -- when the restriction is infeasible too, as its extra volume allows -- one
+   arriving by the horizon's end: the NLP there from the relaxed plan and from rest, then
+   SCIP's feasibility model at the last step, whose infeasibility is a proof) arrives at some
+   ``k > a``. Under the arrival reading 'stay' feasibility is
    monotone in the arrival step, so one proof suffices: SCIP decides the exact problem with
    the arrival fixed to ``k - 1`` (a feasibility model, no objective). Infeasible: the plan is
    optimal. A plan: it becomes the best, and the step below it is decided next;
@@ -28,6 +31,7 @@ airspace clock, the limits, the target). The solvers are given by the caller
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -81,6 +85,33 @@ def _with_gap(plan: UavPlan, lower: int, how: str, start: float) -> SolveResult:
                        plans=(plan,), solve_time_s=time.perf_counter() - start, message=how)
 
 
+def _latest_plan(request, vehicle, committed, params, solvers: Solvers, guess: np.ndarray, left, *,
+                 sep_margin_m: float, target_margin_m: float) -> UavPlan | SolveResult | None:
+    """A validated plan arriving by the horizon's end, or the proof that none exists.
+
+    The local NLP from the relaxed plan and from rest (zero forces: a different basin), then
+    SCIP's exact feasibility model at the last step. Returns the plan, an ``INFEASIBLE``
+    result with SCIP's proof, or None when time ran out.
+    """
+    n = params.planning.horizon_steps
+    for start_guess in (guess, np.zeros_like(guess)):
+        nlp_s = min(NLP_CAP_S, NLP_SHARE * left())
+        if nlp_s <= 0:
+            return None
+        forces = sphere_plan_nlp(request, vehicle, committed, params, n, start_guess, sep_margin_m=sep_margin_m,
+                                 target_margin_m=target_margin_m, time_limit_s=nlp_s)
+        if forces is not None:
+            plan = solvers.plan_of(forces)
+            if not solvers.violations(plan):
+                return plan
+    if left() <= 0:
+        return None
+    last = solvers.feasible_at(n, left())
+    if last.status is SolveStatus.INFEASIBLE:
+        return SolveResult(SolveStatus.INFEASIBLE, message=f"exact sphere infeasible at the last arrival {n} (SCIP)")
+    return last.plans[0] if last.status.has_plan else None
+
+
 def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Params, solvers: Solvers,
                  time_limit_s: float, *, sep_margin_m: float, target_margin_m: float) -> SolveResult:
     """The exact-sphere Optimum of ``request`` against ``committed`` (see the module's text),
@@ -132,6 +163,14 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     if best is None and left() > 0:
         safe = solvers.restricted(left())
         best = safe.plans[0] if safe.status.has_plan else None
+    if best is None and left() > 0:
+        # the dodecahedron can be infeasible where the sphere is not (its extra volume): look
+        # for any plan, locally at the horizon's end (the most room) and then by SCIP, whose
+        # infeasibility there is a proof for every arrival (monotone under 'stay')
+        best = _latest_plan(request, vehicle, committed, params, solvers, guess, left,
+                            sep_margin_m=sep_margin_m, target_margin_m=target_margin_m)
+        if isinstance(best, SolveResult):
+            return dataclasses.replace(best, solve_time_s=time.perf_counter() - start)
     if best is None:
         return SolveResult(SolveStatus.TIME_LIMIT, solve_time_s=time.perf_counter() - start,
                            message="no plan found within the time limit")
