@@ -153,7 +153,7 @@ def test_without_any_local_plan_scip_decides_the_last_arrival(monkeypatch):
                   feasible={20: _res(SolveStatus.INFEASIBLE)})
     res = _run(stand, monkeypatch)
     assert res.status is SolveStatus.INFEASIBLE and res.plans == ()
-    assert stand.calls[-3:] == [("nlp", 20), ("nlp", 20), ("feasible_at", 20)]  # from the relaxed plan, from rest
+    assert stand.calls[-2:] == [("nlp", 20), ("feasible_at", 20)]
     # a plan there is an incumbent like any other; unrefuted steps below leave a gap
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE), bad={"relaxed"},
                   feasible={20: _res(SolveStatus.OPTIMAL, _plan(18, "scip18"))})

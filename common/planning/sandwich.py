@@ -13,14 +13,14 @@ constraint generation in well under a second; the sphere itself needs spatial br
 3. else a local NLP (:mod:`atm4d.common.planning.nlp`) looks, from the relaxed plan, for a
    plan that keeps clear of the spheres and arrives at ``a``, then ``a + 1``, ... (a few
    tries); if one passes the independent validator at ``a``, it is the exact optimum;
-4. else the best validated plan (the NLP's, or the circumscribed restriction's when the NLP
-   found none, or -- when the restriction is infeasible too, as its extra volume allows -- one
-   arriving by the horizon's end: the NLP there from the relaxed plan and from rest, then
-   SCIP's feasibility model at the last step, whose infeasibility is a proof) arrives at some
-   ``k > a``. Under the arrival reading 'stay' feasibility is
-   monotone in the arrival step, so one proof suffices: SCIP decides the exact problem with
-   the arrival fixed to ``k - 1`` (a feasibility model, no objective). Infeasible: the plan is
-   optimal. A plan: it becomes the best, and the step below it is decided next;
+4. else the best validated plan (the NLP's; or the circumscribed restriction's, given a share
+   of the time, when the NLP found none; or -- when the restriction has none either, as its
+   extra volume allows -- one arriving by the horizon's end: the NLP there, then SCIP's
+   feasibility model at the last step, whose infeasibility is a proof) arrives at some
+   ``k > a``. Under the arrival reading 'stay' feasibility is monotone in the arrival step, so
+   one proof suffices: SCIP decides the exact problem with the arrival fixed to ``k - 1`` (a
+   feasibility model, no objective). Infeasible: the plan is optimal. A plan: it becomes the
+   best, and the step below it is decided next;
 5. when the time runs out, the best validated plan is returned as ``FEASIBLE`` with its gap
    to the proven lower bound -- never nothing when a validated plan exists.
 
@@ -70,6 +70,9 @@ class Solvers:
 NLP_TRIES = 3
 #: the relaxation's share of the call's time: the restriction needs the rest for a safe plan
 RELAX_SHARE = 0.5
+#: the restriction's share of what is left after the NLP: the search at the horizon's end and
+#: the proofs need the rest
+RESTRICT_SHARE = 0.25
 
 
 def _optimal(plan: UavPlan, how: str, start: float) -> SolveResult:
@@ -89,21 +92,20 @@ def _latest_plan(request, vehicle, committed, params, solvers: Solvers, guess: n
                  sep_margin_m: float, target_margin_m: float) -> UavPlan | SolveResult | None:
     """A validated plan arriving by the horizon's end, or the proof that none exists.
 
-    The local NLP from the relaxed plan and from rest (zero forces: a different basin), then
-    SCIP's exact feasibility model at the last step. Returns the plan, an ``INFEASIBLE``
-    result with SCIP's proof, or None when time ran out.
+    The local NLP from the relaxed plan, then exact feasibility model at the last step (often a fraction of a second when a plan
+    exists: 0.17 s on seed 4 uav6 of the sigma_x0.2 workload, where the NLP found none).
+    Returns the plan, an ``INFEASIBLE`` result with SCIP's proof, or None when time ran out.
     """
     n = params.planning.horizon_steps
-    for start_guess in (guess, np.zeros_like(guess)):
-        nlp_s = min(NLP_CAP_S, NLP_SHARE * left())
-        if nlp_s <= 0:
-            return None
-        forces = sphere_plan_nlp(request, vehicle, committed, params, n, start_guess, sep_margin_m=sep_margin_m,
-                                 target_margin_m=target_margin_m, time_limit_s=nlp_s)
-        if forces is not None:
-            plan = solvers.plan_of(forces)
-            if not solvers.violations(plan):
-                return plan
+    nlp_s = min(NLP_CAP_S, NLP_SHARE * left())
+    if nlp_s <= 0:
+        return None
+    forces = sphere_plan_nlp(request, vehicle, committed, params, n, guess, sep_margin_m=sep_margin_m,
+                             target_margin_m=target_margin_m, time_limit_s=nlp_s)
+    if forces is not None:
+        plan = solvers.plan_of(forces)
+        if not solvers.violations(plan):
+            return plan
     if left() <= 0:
         return None
     last = solvers.feasible_at(n, left())
@@ -161,7 +163,9 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     if best is not None and best.arrival_step <= lower:
         return _optimal(best, "local NLP at the relaxation's arrival, validated", start)
     if best is None and left() > 0:
-        safe = solvers.restricted(left())
+        # a share of the time only: the restriction can spend all of it failing to refute
+        # itself (measured: 15 s on seed 4 uav6 of the sigma_x0.2 Table-2 workload)
+        safe = solvers.restricted(RESTRICT_SHARE * left())
         best = safe.plans[0] if safe.status.has_plan else None
     if best is None and left() > 0:
         # the dodecahedron can be infeasible where the sphere is not (its extra volume): look
