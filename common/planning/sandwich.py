@@ -92,8 +92,9 @@ def _latest_plan(request, vehicle, committed, params, solvers: Solvers, guess: n
                  sep_margin_m: float, target_margin_m: float) -> UavPlan | SolveResult | None:
     """A validated plan arriving by the horizon's end, or the proof that none exists.
 
-    The local NLP from the relaxed plan, then exact feasibility model at the last step (often a fraction of a second when a plan
-    exists: 0.17 s on seed 4 uav6 of the sigma_x0.2 workload, where the NLP found none).
+    The local NLP from the relaxed plan, then SCIP's exact feasibility model at the last step
+    (often a fraction of a second when a plan exists: 0.17 s on seed 4 uav6 of the sigma_x0.2
+    workload, where the NLP found none).
     Returns the plan, an ``INFEASIBLE`` result with SCIP's proof, or None when time ran out.
     """
     n = params.planning.horizon_steps
