@@ -1,8 +1,8 @@
 """The exact-sphere Optimum between the polyhedra (common/planning/sandwich.py, nlp.py).
 
 * The sandwich's logic with stand-in solvers: every branch (relaxation infeasible, relaxed plan
-  clear, NLP at the bound, NLP above it with the step below refuted, a plan found below,
-  time running out) returns a proof, a gap or nothing -- and only ever a plan that passed the
+  clear, NLP at the bound, NLP above it with the step below refuted, a plan found below, the
+  restriction infeasible too and a plan by the horizon's end, time running out) returns a proof, a gap or nothing -- and only ever a plan that passed the
   validator stand-in.
 * On real instances of the Table-2 workload at ``sigma_x0.2`` (where the exact sphere admits
   more UAVs than the dodecahedron): the sandwich proves the same optimal arrival as SCIP's
