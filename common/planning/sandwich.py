@@ -31,7 +31,6 @@ airspace clock, the limits, the target). The solvers are given by the caller
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -88,33 +87,6 @@ def _with_gap(plan: UavPlan, lower: int, how: str, start: float) -> SolveResult:
                        plans=(plan,), solve_time_s=time.perf_counter() - start, message=how)
 
 
-def _latest_plan(request, vehicle, committed, params, solvers: Solvers, guess: np.ndarray, left, *,
-                 sep_margin_m: float, target_margin_m: float) -> UavPlan | SolveResult | None:
-    """A validated plan arriving by the horizon's end, or the proof that none exists.
-
-    The local NLP from the relaxed plan, then SCIP's exact feasibility model at the last step
-    (often a fraction of a second when a plan exists: 0.17 s on seed 4 uav6 of the sigma_x0.2
-    workload, where the NLP found none).
-    Returns the plan, an ``INFEASIBLE`` result with SCIP's proof, or None when time ran out.
-    """
-    n = params.planning.horizon_steps
-    nlp_s = min(NLP_CAP_S, NLP_SHARE * left())
-    if nlp_s <= 0:
-        return None
-    forces = sphere_plan_nlp(request, vehicle, committed, params, n, guess, sep_margin_m=sep_margin_m,
-                             target_margin_m=target_margin_m, time_limit_s=nlp_s)
-    if forces is not None:
-        plan = solvers.plan_of(forces)
-        if not solvers.violations(plan):
-            return plan
-    if left() <= 0:
-        return None
-    last = solvers.feasible_at(n, left())
-    if last.status is SolveStatus.INFEASIBLE:
-        return SolveResult(SolveStatus.INFEASIBLE, message=f"exact sphere infeasible at the last arrival {n} (SCIP)")
-    return last.plans[0] if last.status.has_plan else None
-
-
 def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Params, solvers: Solvers,
                  time_limit_s: float, *, sep_margin_m: float, target_margin_m: float) -> SolveResult:
     """The exact-sphere Optimum of ``request`` against ``committed`` (see the module's text),
@@ -148,18 +120,24 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     candidate = solvers.plan_of(guess)
     if candidate.arrival_step <= lower and not solvers.violations(candidate):
         return _optimal(candidate, "the relaxation's plan keeps clear of the exact spheres", start)
-    best: UavPlan | None = None
-    for arrival in range(lower, min(lower + NLP_TRIES, n + 1)):
+
+    def local(arrival: int) -> UavPlan | None:
+        """The NLP's plan arriving by ``arrival`` if it passes the validator (None as well when
+        no time is left: ``left()`` only decreases)."""
         nlp_s = min(NLP_CAP_S, NLP_SHARE * left())
         if nlp_s <= 0:
-            break
+            return None
         forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, guess, sep_margin_m=sep_margin_m,
                                  target_margin_m=target_margin_m, time_limit_s=nlp_s)
         if forces is None:
-            continue
-        candidate = solvers.plan_of(forces)
-        if candidate.arrival_step <= arrival and not solvers.violations(candidate):
-            best = candidate
+            return None
+        plan = solvers.plan_of(forces)
+        return plan if plan.arrival_step <= arrival and not solvers.violations(plan) else None
+
+    best: UavPlan | None = None
+    for arrival in range(lower, min(lower + NLP_TRIES, n + 1)):
+        best = local(arrival)
+        if best is not None:
             break
     if best is not None and best.arrival_step <= lower:
         return _optimal(best, "local NLP at the relaxation's arrival, validated", start)
@@ -168,14 +146,18 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
         # itself (measured: 15 s on seed 4 uav6 of the sigma_x0.2 Table-2 workload)
         safe = solvers.restricted(RESTRICT_SHARE * left())
         best = safe.plans[0] if safe.status.has_plan else None
+    # the dodecahedron can be infeasible where the sphere is not (its extra volume): look for
+    # any plan arriving by the horizon's end, locally (the most room) and then by SCIP (often a
+    # fraction of a second when a plan exists: 0.17 s on seed 4 uav6, where the NLP found
+    # none), whose infeasibility there is a proof for every arrival (monotone under 'stay')
     if best is None and left() > 0:
-        # the dodecahedron can be infeasible where the sphere is not (its extra volume): look
-        # for any plan, locally at the horizon's end (the most room) and then by SCIP, whose
-        # infeasibility there is a proof for every arrival (monotone under 'stay')
-        best = _latest_plan(request, vehicle, committed, params, solvers, guess, left,
-                            sep_margin_m=sep_margin_m, target_margin_m=target_margin_m)
-        if isinstance(best, SolveResult):
-            return dataclasses.replace(best, solve_time_s=time.perf_counter() - start)
+        best = local(n)
+    if best is None and left() > 0:
+        last = solvers.feasible_at(n, left())
+        if last.status is SolveStatus.INFEASIBLE:
+            return SolveResult(SolveStatus.INFEASIBLE, solve_time_s=time.perf_counter() - start,
+                               message=f"exact sphere infeasible at the last arrival {n} (SCIP)")
+        best = last.plans[0] if last.status.has_plan else None
     if best is None:
         return SolveResult(SolveStatus.TIME_LIMIT, solve_time_s=time.perf_counter() - start,
                            message="no plan found within the time limit")
