@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import threading
@@ -103,14 +104,19 @@ def test_config_is_loopback_only() -> None:
     with pytest.raises(ConfigError):
         make_config("warp")
     cfg = make_config("router", ["tcp/127.0.0.1:7447"])
-    text = str(cfg)
-    assert '"enabled":false' in text.replace(" ", "") or "enabled: false" in text or "false" in text
+    # read the settings back (the old substring check passed on any "false" in the config)
+    assert cfg.get_json("scouting/multicast/enabled") == "false"
+    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+    cfg = make_config("client", connect=["tcp/127.0.0.1:7447"])
+    assert cfg.get_json("scouting/multicast/enabled") == "false"
 
     p = argparse.ArgumentParser()
     add_connection_args(p, role="nm")
     args = p.parse_args([])
     assert args.zenoh_mode == "router" and args.listen == []
-    config_from_args(args, role="nm")  # defaults to tcp/127.0.0.1:7447, never all-interface
+    cfg = config_from_args(args, role="nm")  # defaults to tcp/127.0.0.1:7447, never all-interface
+    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert cfg.get_json("scouting/multicast/enabled") == "false"
     p = argparse.ArgumentParser()
     add_connection_args(p, role="agent")
     config_from_args(p.parse_args([]), role="agent")
