@@ -17,7 +17,9 @@ objective differs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import math
 import platform
 import sys
 import time
@@ -35,6 +37,7 @@ from atm4d.scenarios.loader import load_scenario
 from atm4d.scenarios.overrides import apply_overrides
 
 FORMULATIONS = ("baseline", "fast")  # (reference, candidate); --compare changes them
+WORKLOADS = ("table2", "large", "central", "live")
 
 
 @dataclass
@@ -44,12 +47,15 @@ class Tally:
     objectives: list[float] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
     runs: int = 0  # sequences of requests (seeds) the solves belong to, for the mean admitted
+    probes: list[list[tuple[int, str, float]]] = field(default_factory=list)  # live: (slot, status, wall s)
+    delays: list[int] = field(default_factory=list)  # live: steps waited on the ground, per plan
 
-    def add(self, res: SolveResult, wall_s: float, label: str = "") -> None:
+    def add(self, res: SolveResult, wall_s: float, label: str = "", *, status: str | None = None,
+            objective: float | None = None) -> None:
         self.labels.append(label)
         self.times_s.append(wall_s)
-        self.statuses.append(res.status.value)
-        self.objectives.append(_objective(res))
+        self.statuses.append(status or res.status.value)
+        self.objectives.append(_objective(res) if objective is None else objective)
 
     def row(self) -> dict:
         t = np.array(self.times_s) if self.times_s else np.zeros(1)
@@ -65,7 +71,19 @@ class Tally:
             "time_limit": self.statuses.count("time_limit"),
             "feasible_gap": self.statuses.count("feasible"),
             "error": self.statuses.count("error"),
+            **(_probe_row(self.probes, self.delays, float(t.sum())) if self.probes else {}),
         }
+
+
+def _probe_row(probes: list[list[tuple[int, str, float]]], delays: list[int], total_s: float) -> dict:
+    """Live workload: slots probed per request, the share of the time spent on slots refuted,
+    and the delays (steps on the ground) of the plans."""
+    refuting = sum(w for ps in probes for _, st, w in ps if st == "infeasible")
+    d = np.array(delays if delays else [0])
+    return {"probes_mean": float(np.mean([len(ps) for ps in probes])),
+            "refuting_share": refuting / total_s if total_s > 0 else 0.0,
+            "delay_mean_steps": float(d.mean()), "delay_p95_steps": float(np.percentile(d, 95)),
+            "delay_max_steps": int(d.max())}
 
 
 def _objective(res: SolveResult) -> float:
@@ -141,6 +159,85 @@ def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float
     return tallies
 
 
+def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration_s: float,
+                  forms: tuple[str, str] = FORMULATIONS, reading: str = "baseline", variant: str = "dodecahedron",
+                  lead_steps: int = 2, budget_s: float | None = None) -> dict[str, Tally]:
+    """The planning of a live session (``atm4d traffic``) on a simulated clock, in this process.
+
+    The scenario's ``[traffic]`` table gives the Poisson rate, the pads and the longest delay;
+    a request arriving at step ``a`` is served the window ``[a + lead_steps, + max delay]`` by
+    the slot search of the live service (:func:`plan_first_slot`) against the committed plans
+    still in the air then, exactly what an agent solves at its grant. The clock does not wait
+    for planning (one request at a time, each decided at its arrival step), so every
+    formulation meets the same sequence of instances: the reference's plans are the ones
+    committed. A request's answer counts as proven ("optimal") only when every earlier slot
+    was refuted and its own solve is optimal (the earliest departure, then the earliest
+    arrival); its objective is the absolute arrival step. ``budget_s`` bounds each request's
+    whole slot search (the deadline an agent would be given), as in the service.
+    """
+    from atm4d.common.planning.slots import plan_first_slot
+    from atm4d.common.planning.timeline import constraining
+    from atm4d.traffic.arrivals import choose_pair, poisson_times, session_pool, traffic_request
+
+    ref, cand = forms
+    tallies = {f: Tally(runs=len(seeds)) for f in forms}
+    t0 = time.perf_counter()
+    for k, seed in enumerate(seeds):
+        sc = load_scenario(scenario, seed=seed)
+        params = reading_params(sc.params, reading, time_limit_s)
+        if params.safety.scope == "horizon":
+            raise ConfigError(f"{scenario}: live traffic needs UAVs that land (safety.scope dwell or until_arrival)")
+        traffic = sc.traffic
+        dt = params.planning.dt_s
+        max_delay = int(round(traffic.get("max_delay_s", 60.0) / dt))
+        dwell = params.safety.dwell_steps
+        pool = session_pool(sc.requests, params, traffic.get("pads"), seed)
+        d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
+        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xBAD5])
+        committed: list = []
+        in_use: dict[str, tuple[tuple, int]] = {}  # pads held: (pair, step the UAV is gone)
+        times = poisson_times(traffic.get("rate_per_min", 20.0), duration_s, seed)
+        for i, t in enumerate(times):
+            step = math.ceil(t / dt - 1e-9)
+            in_use = {u: v for u, v in in_use.items() if v[1] > step}
+            pair = choose_pair(pool, [q for v in in_use.values() for q in (v[0][0][:3], v[0][1])], d_min, rng)
+            if pair is None:
+                continue  # every pad in use: the traffic source skips the arrival too
+            uid = f"t{i + 1:04d}"
+            req = traffic_request(uid, pair, max_delay)
+            first = step + lead_steps
+            live = constraining(committed, first, params.safety)
+            results = {}
+            for f in forms:
+                free_arrival.cache_clear()  # an agent is a fresh process: no bound cached from others
+                probes: list[tuple[int, str, float]] = []
+
+                def one(r, c, p, _probes=probes, **kw):
+                    res, w = _timed(plan_distributed, r, c, p, **kw)
+                    _probes.append((r.start_step, res.status.value, round(w, 4)))
+                    return res
+
+                sr, wall = _timed(plan_first_slot, req, live, params, first, first + max_delay, solve_one=one,
+                                  budget_s=budget_s, formulation=f, variant=variant)
+                proven = sr.result.status is SolveStatus.OPTIMAL and all(st == "infeasible" for _, st, _ in probes[:-1])
+                status = "optimal" if proven else ("feasible" if sr.result.status.has_plan else sr.result.status.value)
+                arrival = float(sr.start_step + sr.result.plans[0].arrival_step) if sr.result.status.has_plan \
+                    else float("nan")
+                tallies[f].add(sr.result, wall, f"seed {seed} {uid} at step {step} ({len(live)} in the air)",
+                               status=status, objective=arrival)
+                tallies[f].probes.append(probes)
+                if sr.start_step is not None:
+                    tallies[f].delays.append(sr.delay_steps)
+                results[f] = sr
+            _progress(f"live seed {seed}", i + 1, len(times), t0)
+            chosen = results[ref] if results[ref].result.status.has_plan else results[cand]
+            if chosen.result.status.has_plan:
+                plan = dataclasses.replace(chosen.result.plans[0], start_step=chosen.start_step)
+                committed.append(plan)
+                in_use[uid] = (pair, chosen.start_step + plan.arrival_step + dwell + 1)
+    return tallies
+
+
 def agreement(tallies: dict[str, Tally]) -> tuple[int, int, list[str]]:
     """(#compared, #equal, indices that differ) over solves where both proved optimality or
     infeasibility."""
@@ -159,11 +256,11 @@ def agreement(tallies: dict[str, Tally]) -> tuple[int, int, list[str]]:
     return compared, equal, bad
 
 
-def print_table(name: str, tallies: dict[str, Tally]) -> dict:
+def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_s: float = 1.0) -> dict:
     rows = {f: t.row() for f, t in tallies.items()}
     comp, eq, bad = agreement(tallies)
     print(f"\n== {name} ==")
-    hdr = (f"{'':10s} {'solves':>6s} {'median s':>9s} {'p95 s':>8s} {'max s':>8s} {'total s':>9s} {'infeas':>6s} "
+    hdr = (f"{'':10s} {per[:6]:>6s} {'median s':>9s} {'p95 s':>8s} {'max s':>8s} {'total s':>9s} {'infeas':>6s} "
            f"{'tlimit':>6s} {'gap':>4s} {'err':>4s} {'admitted':>8s}")
     print(hdr)
     for f in rows:
@@ -171,6 +268,15 @@ def print_table(name: str, tallies: dict[str, Tally]) -> dict:
         print(f"{f:10s} {r['solves']:6d} {r['median_s']:9.3f} {r['p95_s']:8.3f} {r['max_s']:8.3f} {r['total_s']:9.2f} "
               f"{r['infeasible']:6d} {r['time_limit']:6d} {r['feasible_gap']:4d} {r['error']:4d} "
               f"{r['mean_admitted']:8.2f}")
+    for f, t in tallies.items():
+        if t.probes:  # live: the latency against the step, and where it went
+            within = float(np.mean(np.array(t.times_s) <= step_s))
+            rows[f]["within_step"] = within
+            print(f"{f:10s} {100 * within:5.1f} % of the requests decided within one {step_s:g} s step; "
+                  f"{rows[f]['probes_mean']:.2f} slots probed per request, "
+                  f"{100 * rows[f]['refuting_share']:.0f} % of the time on slots refuted; delay mean "
+                  f"{rows[f]['delay_mean_steps']:.2f} / p95 {rows[f]['delay_p95_steps']:.0f} / max "
+                  f"{rows[f]['delay_max_steps']} steps")
     ra, rb = rows.values()
     ratio = {k: (ra[k] / rb[k] if rb[k] > 0 else float("inf")) for k in ("median_s", "p95_s", "max_s", "total_s")}
     print(f"{'ratio':10s} {'':6s} {ratio['median_s']:9.1f}x {ratio['p95_s']:7.1f}x {ratio['max_s']:7.1f}x {ratio['total_s']:8.1f}x")
@@ -183,10 +289,18 @@ def print_table(name: str, tallies: dict[str, Tally]) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workload", choices=("table2", "large", "central", "all"), default="all")
+    ap.add_argument("--workload", choices=WORKLOADS + ("all",), default="all")
     ap.add_argument("--seeds", type=int, default=30, help="seeds of the Table-2 workload (default 30)")
     ap.add_argument("--central-seeds", type=int, default=10)
     ap.add_argument("--central-sizes", default="2,3,4,5,6,7,8")
+    ap.add_argument("--live-seeds", type=int, default=2, help="sessions of the live workload (default 2)")
+    ap.add_argument("--live-duration", type=float, default=180.0,
+                    help="simulated seconds of each live session of live_6_1 (default 180)")
+    ap.add_argument("--lead-steps", type=int, default=2,
+                    help="live: steps between a request's arrival and its earliest departure (default 2)")
+    ap.add_argument("--live-budget", type=float, default=None, metavar="S",
+                    help="live: wall seconds for each request's whole slot search (default: none, each "
+                         "slot's solve has --time-limit)")
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
@@ -200,6 +314,12 @@ def main(argv: list[str] | None = None) -> int:
     if len(forms) != 2 or len(set(forms)) != 2 or not set(forms) <= set(choices.FORMULATIONS):
         ap.error(f"--compare takes two different formulation names of {', '.join(choices.FORMULATIONS)}, "
                  "e.g. baseline,fast")
+    if args.live_seeds < 1 or args.lead_steps < 1:
+        ap.error("--live-seeds and --lead-steps take an integer >= 1")
+    if not (math.isfinite(args.live_duration) and args.live_duration > 0):
+        ap.error(f"--live-duration must be > 0 s, got {args.live_duration:g}")
+    if args.live_budget is not None and not (math.isfinite(args.live_budget) and args.live_budget > 0):
+        ap.error(f"--live-budget must be > 0 s, got {args.live_budget:g}")
     try:
         parse_reading(args.reading, Params().vehicle)
     except ConfigError as exc:
@@ -225,10 +345,17 @@ def main(argv: list[str] | None = None) -> int:
         sizes = [int(x) for x in args.central_sizes.split(",")]
         t = workload_centralized(list(range(args.central_seeds)), sizes, args.time_limit, **kw)
         out["central"] = print_table(f"Centralized, sizes {sizes}, {args.central_seeds} seeds, {what}", t)
+    if args.workload in ("live", "all"):
+        t = workload_live("live_6_1", list(range(1, args.live_seeds + 1)), args.time_limit, args.live_duration,
+                          lead_steps=args.lead_steps, budget_s=args.live_budget, **kw)
+        out["live"] = print_table(f"Live traffic of live_6_1 on a simulated clock: {args.live_seeds} session(s) of "
+                                  f"{args.live_duration:g} s, slot search per request"
+                                  + (f" within {args.live_budget:g} s" if args.live_budget else "") + f", {what}",
+                                  t, per="requests")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)
-    differ = any(out[w]["differ"] for w in ("table2", "large", "central") if w in out)
+    differ = any(out[w]["differ"] for w in WORKLOADS if w in out)
     if differ:
         print("FAIL: the fast path and the baseline disagree on some optimal objective", file=sys.stderr)
         return 1

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from benchmarks.planner import main
 
 
@@ -30,3 +32,36 @@ def test_one_seed_side_by_side_agrees_and_keeps_every_solve(tmp_path, capsys):
         assert abs(row["total_s"] - sum(s["wall_s"] for s in solves)) < 1e-2
     # the two formulations faced the same instances and gave the same answers
     assert [s["objective"] for s in t2["solves"]["fast"]] == [s["objective"] for s in t2["solves"]["realtime"]]
+
+
+def test_live_workload_replays_one_session_with_slot_searches(tmp_path, capsys):
+    """A few seconds of live_6_1's traffic on the simulated clock: each request is one slot
+    search per formulation against the same committed plans, so their answers agree; every
+    request that got a plan has a delay within its window and its probes in order."""
+    out = tmp_path / "live.json"
+    rc = main(["--workload", "live", "--live-seeds", "1", "--live-duration", "8", "--compare", "fast,realtime",
+               "--time-limit", "30", "--json", str(out)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "decided within one 1 s step" in printed
+    live = json.loads(out.read_text())["live"]
+    assert live["differ"] == [] and live["compared"] == live["equal"] >= 1
+    for form in ("fast", "realtime"):
+        row, solves = live["rows"][form], live["solves"][form]
+        assert row["solves"] == len(solves) >= 3
+        assert 0.0 <= row["within_step"] <= 1.0 and row["probes_mean"] >= 1.0
+        assert 0 <= row["delay_mean_steps"] <= row["delay_max_steps"] <= 60
+        # objectives are absolute arrival steps: after the request's arrival step, within the horizon
+        for s in solves:
+            if s["objective"] is not None:
+                arrived = int(s["label"].split(" at step ")[1].split(" ")[0])
+                assert arrived < s["objective"] <= arrived + 2 + 60 + 20
+
+
+def test_live_workload_refuses_bad_options_before_solving(capsys):
+
+    for argv in (["--live-duration", "0"], ["--live-budget", "-1"], ["--lead-steps", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            main(["--workload", "live", *argv])
+        assert exc.value.code == 2
+    assert "--live-duration must be > 0" in capsys.readouterr().err

@@ -93,6 +93,23 @@ def grid_pool(half_edge_m: float, n: int, seed: int, targets_per_pad: int = 3,
     return pool
 
 
+def session_pool(requests: Sequence[UavRequest], params, pads: int | None, seed: int) -> list[tuple[tuple, tuple]]:
+    """The (start, target) pairs of a traffic session: the scenario's pairs and their rotations,
+    or (``pads``) a seeded grid of pads whose targets are within the reach from rest with the
+    force a plan may use (no plan could get further). ConfigError if no two pads are in reach."""
+    if pads is None:
+        return pad_pool(requests)
+    from atm4d.common.planning.motion import travel_bound_m
+    from atm4d.common.planning.tracking import planning_vehicle
+
+    reach = float(travel_bound_m(planning_vehicle(params.vehicle, params), params.planning.dt_s,
+                                 params.planning.horizon_steps, 0.0)[-1])
+    pool = grid_pool(params.airspace.half_edge_m, pads, seed, max_target_m=reach)
+    if not pool:
+        raise ConfigError(f"--pads {pads}: no two pads within the reach ({reach:.0f} m) of each other")
+    return pool
+
+
 def choose_pair(pool: Sequence[tuple[tuple, tuple]], in_use: Sequence[Sequence[float]], d_min_m: float,
                 rng: np.random.Generator) -> tuple[tuple, tuple] | None:
     """A (start, target) pair of ``pool`` whose start and target are both at least ``d_min_m`` from

@@ -32,7 +32,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.process.contract import AGENT_MODULE, AGENT_SUMMARY, NM_MODULE, NM_SUMMARY, command, read_summary
 from atm4d.swarm.commands import Workdir
 from atm4d.swarm.procs import signal_group, start_child, stop_all, wait_ready
-from atm4d.traffic.arrivals import choose_pair, grid_pool, pad_pool, poisson_times, traffic_request
+from atm4d.traffic.arrivals import choose_pair, poisson_times, session_pool, traffic_request
 
 PROGRESS_EVERY_S = 2.0
 
@@ -179,18 +179,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         raise ConfigError(f"every request time must be in [0, {duration_s:g}) s")
     dt = params.planning.dt_s
     max_delay_steps = int(round(max_delay_s / dt))
-    if pads is None:
-        pool = pad_pool(sc.requests)
-    else:
-        from atm4d.common.planning.motion import travel_bound_m
-        from atm4d.common.planning.tracking import planning_vehicle
-
-        # no target beyond the reach from rest with the force the plan may use (no plan could get there)
-        reach = float(travel_bound_m(planning_vehicle(params.vehicle, params), dt, params.planning.horizon_steps,
-                                     0.0)[-1])
-        pool = grid_pool(params.airspace.half_edge_m, pads, seed, max_target_m=reach)
-        if not pool:
-            raise ConfigError(f"--pads {pads}: no two pads within the reach ({reach:.0f} m) of each other")
+    pool = session_pool(sc.requests, params, pads, seed)
     d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
     ids = [f"t{i + 1:04d}" for i in range(len(times))]
     own = workdir is None
