@@ -389,6 +389,37 @@ def _hard_params(limit: float) -> Params:
     return Params().replace(airspace={"edge_m": 40.0}, planning={"horizon_steps": 20, "time_limit_s": limit})
 
 
+def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails(monkeypatch):
+    """realtime: when the new UAV of a warm-started joint call finds no plan around the hinted
+    plans, the Distributed plans of all requests in order are the incumbent, so the joint call
+    answers with a validated plan; fast keeps the paper's behaviour (no such second try)."""
+    import atm4d.common.planning.planner as planner
+
+    sc = load_scenario("paper_6_1", seed=0)
+    params = sc.params.replace(planning={"time_limit_s": 30.0})
+    reqs = list(sc.requests[:3])
+    first_two = plan_centralized(reqs[:2], params).plans
+    real = planner._sequential_plans
+    calls = []
+
+    def completion_fails(requests, committed, *a, **kw):
+        calls.append([r.uav_id for r in requests])
+        if len(requests) < len(reqs):  # the completion of the warm start: pretend it found nothing
+            return []
+        return real(requests, committed, *a, **kw)
+
+    monkeypatch.setattr(planner, "_sequential_plans", completion_fails)
+    fast = plan_centralized(reqs, params, warm_start=first_two, formulation="fast")
+    assert calls == [["uav3"]]  # fast: the completion only, then the full joint model decides
+    calls.clear()
+    res = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
+    assert calls == [["uav3"], ["uav1", "uav2", "uav3"]]
+    assert res.status.has_plan and len(res.plans) == 3, res.message
+    assert check_plans(list(res.plans), params) == []
+    if fast.status is SolveStatus.OPTIMAL and res.status is SolveStatus.OPTIMAL:
+        assert sum(p.arrival_step for p in res.plans) == sum(p.arrival_step for p in fast.plans)
+
+
 def test_tiny_time_limit_gives_our_status():
     reqs = [UavRequest("a", (20.0, 0, 0, 0, 0, 0), (-20.0, 0, 0)), UavRequest("b", (0, 20.0, 0, 0, 0, 0), (0, -20.0, 0))]
     for formulation in FORMULATIONS:

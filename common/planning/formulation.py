@@ -80,6 +80,9 @@ class FormulationOptions:
     # 0.6 s on a feasible request) but a screen for a target cube held by a committed region at
     # the horizon end (microseconds); constraint generation refutes the other infeasible ones
     screen_first: bool = False
+    # centralized: when the warm start's new UAVs find no plan one by one around the hinted
+    # plans, the Distributed plans of all requests in order as the incumbent instead
+    joint_fallback: bool = False
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
@@ -494,7 +497,7 @@ FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cu
 # measures each against "fast", which stays the reproduction's formulation).
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
-                              screen_first=True)
+                              screen_first=True, joint_fallback=True)
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 

@@ -355,6 +355,11 @@ def plan_centralized(
     return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
 
 
+#: share of a joint call's time the one-by-one completion of its warm start may take when the
+#: Distributed sequence of all its requests is the fallback incumbent (formulation joint_fallback)
+JOINT_COMPLETION_SHARE = 0.1
+
+
 def _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
                       deadline: float) -> SolveResult:
     check_variant(variant, polyhedron)
@@ -395,8 +400,20 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     if missing and opts.prune and len(requests) > 1:
         # complete the hint: the missing UAVs planned one by one around the hinted plans
         known = [hints[r.uav_id] for r in requests if r.uav_id in hints]
-        for plan in _sequential_plans(missing, list(committed) + known, params, variant, polyhedron, deadline):
+        # (with the fallback below, a share of the time only: it needs room for a whole sequence)
+        until = deadline if not opts.joint_fallback else time.perf_counter() + JOINT_COMPLETION_SHARE * left()
+        done = _sequential_plans(missing, list(committed) + known, params, variant, polyhedron, until,
+                                 formulation=formulation)
+        for plan in done:
             hints[plan.uav_id] = plan
+        if opts.joint_fallback and len(done) < len(missing) and deadline - time.perf_counter() > MIN_GRANT_S:
+            # the new UAVs found no plan around the hinted ones: the Distributed plans of all
+            # requests in order (Eq. 17) are another incumbent, and with one the joint problem is
+            # known feasible (a time limit then returns that plan, never nothing)
+            alt = _sequential_plans(requests, committed, params, variant, polyhedron, deadline,
+                                    formulation=formulation, cap_s=math.inf)
+            if len(alt) == len(requests):
+                hints = {p.uav_id: p for p in alt}
     if (opts.lazy_joint and joint and variant != "optimum"
             and all(r.uav_id in hints and hints[r.uav_id].horizon_steps == params.planning.horizon_steps
                     for r in requests)):
@@ -507,12 +524,13 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
 
 
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
-                      variant: str, polyhedron: str, deadline: float | None = None) -> list[UavPlan]:
+                      variant: str, polyhedron: str, deadline: float | None = None,
+                      formulation: str = "fast", cap_s: float = 10.0) -> list[UavPlan]:
     """Distributed plans of ``requests`` in order: a feasible start for the joint problem when
-    all of them succeed (each later UAV avoids the earlier ones). Each solve gets at most 10 s
-    and none starts after ``deadline`` (a ``time.perf_counter`` value)."""
+    all of them succeed (each later UAV avoids the earlier ones). Each solve gets at most
+    ``cap_s`` and none starts after ``deadline`` (a ``time.perf_counter`` value)."""
     plans: list[UavPlan] = []
-    cap = min(params.planning.time_limit_s, 10.0)
+    cap = min(params.planning.time_limit_s, cap_s)
     quick = params.replace(planning={"time_limit_s": cap})  # one Params: free_arrival's cache hits
     for req in requests:
         if deadline is not None:
@@ -521,7 +539,8 @@ def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPla
                 break
             if left < cap:
                 quick = params.replace(planning={"time_limit_s": left})
-        res = plan_distributed(req, list(committed) + plans, quick, variant=variant, polyhedron=polyhedron)
+        res = plan_distributed(req, list(committed) + plans, quick, variant=variant, polyhedron=polyhedron,
+                               formulation=formulation)
         if not res.status.has_plan:
             break
         plans.append(res.plans[0])
