@@ -27,7 +27,11 @@ class LiveConfig:
     step is further than this from the NM's clock is refused (``off_clock``); ``parallel_turns``:
     turns open at once -- above 1 the turns are optimistic: each plans against the set of its
     grant, and a submission whose version is older is committed only if it still passes the
-    validator against every plan committed since (else a new turn follows).
+    validator against every plan committed since (else a new turn follows); ``turn_budget_s``:
+    wall seconds an agent's planning may take in one turn (sent in the grant; None: a share of the
+    grant's deadline), and ``max_undecided``: how often a turn that ended undecided within it (no
+    plan, no proof: a time limit) is granted again with a later window before the request is
+    rejected ``time_limit``.
     """
 
     time_scale: float = 1.0
@@ -36,13 +40,20 @@ class LiveConfig:
     conformance_steps: int = 1
     step_tolerance: int = 1
     parallel_turns: int = 1  # turns open at once (> 1: optimistic; a stale plan is re-validated)
+    turn_budget_s: float | None = None
+    max_undecided: int = 3
 
     def __post_init__(self) -> None:
         for name in ("time_scale", "lead_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"live.{name} must be a finite number > 0, got {v!r}")
-        for name, lo in (("max_late", 0), ("conformance_steps", 1), ("step_tolerance", 0), ("parallel_turns", 1)):
+        v = self.turn_budget_s
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
+                              or not 1e-3 <= v <= 1e6):
+            raise ConfigError(f"live.turn_budget_s must be a number in [0.001, 1e6] s or None, got {v!r}")
+        for name, lo in (("max_late", 0), ("conformance_steps", 1), ("step_tolerance", 0), ("parallel_turns", 1),
+                         ("max_undecided", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 raise ConfigError(f"live.{name} must be an int >= {lo}, got {v!r}")

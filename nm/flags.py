@@ -21,6 +21,10 @@ def add_live_clock_args(p: argparse.ArgumentParser) -> None:
                         "1 s step in 50 ms but leaves planning 20x less of a step)")
     p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
                    help="live: wall time a grant leaves for planning before the earliest departure it allows")
+    p.add_argument("--turn-budget", type=float, default=None, metavar="SEC",
+                   help="live: wall seconds an agent may plan in one turn (sent in the grant; default: a share of "
+                        "the grant's deadline); a turn that ends undecided within it is granted again later, "
+                        "up to 3 times, before the request is rejected time_limit")
     p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
                    help="live: turns open at once (default 1, Eq. 17's one at a time); above 1 a plan made "
                         "against an older committed set is committed only if it still passes the validator")

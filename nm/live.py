@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 from atm4d.common.planning.timeline import constraining, last_present_step
-from atm4d.common.types import UavPlan
+from atm4d.common.types import SolveStatus, UavPlan
 from atm4d.common.wire import protocol as P
 from atm4d.nm import replan
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
@@ -90,6 +90,7 @@ class LiveEntry:
     received_at: float  # monotonic
     granted_window: tuple[int, int] | None = None
     lates: int = 0
+    undecided: int = 0  # turns that ended with no plan and no proof (granted again)
     decided_at: float | None = None
     start_step: int | None = None  # the committed departure
     non_conforming: list[dict[str, Any]] = field(default_factory=list)
@@ -140,6 +141,7 @@ def summary(entries: dict[str, LiveEntry], outcomes: dict[str, Any], dt_s: float
             "admitted_after_delay": sum(1 for d in delays if d > 0),
             "delay_s": {"p50": _pct(delays, 0.5), "p95": _pct(delays, 0.95), "max": max(delays, default=math.nan)},
             "rejected": rejected, "late_regrants": sum(e.lates for e in entries.values()),
+            "undecided_regrants": sum(e.undecided for e in entries.values()),
             "decision_latency_s": {"p50": _pct(latency, 0.5), "p95": _pct(latency, 0.95),
                                    "max": max(latency, default=math.nan)},
             "step_wall_s": step_wall_s}
@@ -175,7 +177,8 @@ def _d_min(core: Any, a: str, b: str) -> float:
 def journal_meta(core: Any) -> dict[str, Any]:
     """What a restarted NM needs of the clock and the requests' time lines."""
     return {"clock_epoch_wall": core.airspace_clock.epoch_wall,
-            "live": {u: [e.arrived_step, e.first_step, e.last_step, e.lates] for u, e in core.live.items()}}
+            "live": {u: [e.arrived_step, e.first_step, e.last_step, e.lates, e.undecided]
+                     for u, e in core.live.items()}}
 
 
 def recover(core: Any, meta: dict[str, Any]) -> None:
@@ -185,8 +188,9 @@ def recover(core: Any, meta: dict[str, Any]) -> None:
         core._recovered_epoch = float(epoch)
     now = core.clock()
     for uid, row in dict(meta.get("live", {})).items():
-        if uid in core.requests and isinstance(row, list) and len(row) == 4:
-            core.live[uid] = LiveEntry(int(row[0]), int(row[1]), int(row[2]), now, lates=int(row[3]))
+        if uid in core.requests and isinstance(row, list) and len(row) in (4, 5):  # 4: before undecided
+            core.live[uid] = LiveEntry(int(row[0]), int(row[1]), int(row[2]), now, lates=int(row[3]),
+                                       undecided=int(row[4]) if len(row) == 5 else 0)
     if core.holder is not None:  # its grant's window is stale: granted again on the resumed clock
         core.queue.insert(0, core.holder.uav_id)
         core.holder = None
@@ -313,7 +317,8 @@ def grant_msg(core: Any, uid: str) -> P.Grant:
     against = constraining(core.committed, window[0], core.params.safety)
     return P.Grant(uid, core._next_seq(), core.turn, core.version, tuple(against), core.cfg.grant_deadline_s,
                    core.params, core.cfg.variant, core.cfg.polyhedron, core.cfg.formulation,
-                   window=window, clock_step=core.clock_step, step_wall_s=core.airspace_clock.step_wall_s)
+                   window=window, clock_step=core.clock_step, step_wall_s=core.airspace_clock.step_wall_s,
+                   budget_s=core.cfg.live.turn_budget_s)
 
 
 def validation_set(core: Any, plan: UavPlan) -> list[UavPlan]:
@@ -344,6 +349,28 @@ def late(core: Any, uid: str, plan: UavPlan, msg: P.Submission) -> bool:
     core._refuse(uid, "late", f"late: the plan departs at step {plan.start_step}, the clock is at step {step}; "
                  "a new turn follows with a later window", turn=msg.turn, ref_seq=msg.seq)
     core.queue.insert(0, uid)
+    return True
+
+
+def undecided(core: Any, uid: str, msg: P.Submission) -> bool:
+    """True (and the request queued again, its next window later) if its turn ended with no plan
+    and no proof that none exists -- the turn's budget ran out -- and it has turns left: a
+    request is not rejected for the time a turn allows, only once ``max_undecided`` turns in a
+    row have ended so (or its window has passed, checked at the next grant)."""
+    if core.airspace_clock is None or msg.status is not SolveStatus.TIME_LIMIT:
+        return False
+    entry = core.live.get(uid)
+    if entry is None or entry.undecided >= core.cfg.live.max_undecided:
+        return False
+    entry.undecided += 1
+    core.stats.counters.count_dropped("undecided_turn")
+    core.rec.decision(f"{uid}: turn {msg.turn} ended undecided ({entry.undecided} of "
+                      f"{core.cfg.live.max_undecided}); queued again", "WARN")
+    core._refuse(uid, "time_limit", f"time_limit: turn {msg.turn} ended with no plan and no proof; a new turn "
+                 "follows with a later window", turn=msg.turn, ref_seq=msg.seq)
+    if core.pending:
+        core._close_batch()  # the requests that came meanwhile are ordered (and granted) first
+    core.queue.append(uid)  # behind them: a hard request does not hold the others up
     return True
 
 
@@ -415,6 +442,8 @@ def snapshot(core: Any) -> dict[str, Any]:
                lead_steps=_lead(core), flown=core.flown.as_dict(),
                turn_s={"p50": _pct(core.turn_log, 0.5), "p95": _pct(core.turn_log, 0.95),
                        "max": max(core.turn_log, default=math.nan)},
+               turns_within_step=(sum(t <= core.airspace_clock.step_wall_s for t in core.turn_log) / len(core.turn_log)
+                                  if core.turn_log else math.nan),
                non_conforming=[e for e in core.events if e["kind"] == "non_conforming"],
                replans={k: sum(1 for e in core.events if e["kind"] == f"replan_{k}")
                         for k in ("replanned", "contingency", "lands")},

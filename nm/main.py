@@ -84,7 +84,7 @@ def live_config(args: argparse.Namespace) -> Any:
     if args.expect is not None:
         raise ConfigError("--live serves until stopped: it takes no --expect")
     return LiveConfig(time_scale=args.time_scale, lead_s=args.lead, conformance_steps=args.conformance_steps,
-                      parallel_turns=args.parallel_turns)
+                      parallel_turns=args.parallel_turns, turn_budget_s=args.turn_budget)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -55,6 +55,8 @@ def on_submission(core: Any, msg: P.Submission) -> None:
         core._reject_final(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "
                            f"committed set is at {core.version}", turn=msg.turn, ref_seq=msg.seq,
                            solve_time_s=msg.solve_time_s)
+    elif not msg.status.has_plan and live.undecided(core, uid, msg):
+        pass  # live: the turn's budget ran out; queued again with a later window
     elif not msg.status.has_plan:
         # the agent says only how its solve ended; the NM knows what it planned against
         quoted = P.clean_text(msg.message, 48) if msg.message else ""  # network text: escaped, short

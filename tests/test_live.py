@@ -165,6 +165,62 @@ def test_a_window_that_has_passed_is_rejected_as_late():
         nm.stop()
 
 
+def test_a_turn_that_ends_undecided_is_granted_again_later_and_rejected_only_after_max_undecided():
+    """--turn-budget: the grant carries the budget; a time-limit submission (no plan, no proof)
+    queues the request again with a later window -- behind the requests that came meanwhile --
+    and only the (max_undecided + 1)-th such turn rejects it ``time_limit``."""
+    from atm4d.common.types import SolveResult, SolveStatus
+
+    clock = FakeClock()
+    bus, spy, nm = _driven_nm(clock, turn_budget_s=0.9, max_undecided=2)
+    undecided = SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+    try:
+        _at(nm, clock, 3)
+        _send(bus, nm, "req", "a", P.Request.from_uav_request(dataclasses.replace(A, start_step=0, latest_step=40), 1))
+        g = spy.of(P.Grant, "a")[-1]
+        assert g.budget_s == 0.9 and g.window == (5, 43)
+        _send(bus, nm, "req", "b", P.Request.from_uav_request(dataclasses.replace(B, start_step=0, latest_step=40), 1))
+        _at(nm, clock, 4)
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version, undecided))
+        assert "a" not in nm.outcomes and [r.code for r in spy.of(P.Reject, "a")] == ["time_limit"]
+        assert not spy.of(P.Reject, "a")[-1].final
+        gb = spy.of(P.Grant, "b")[-1]  # b, which waited meanwhile, is served first
+        assert gb.turn == g.turn + 1 and nm.queue == ["a"]
+        res = planner.plan_distributed(dataclasses.replace(B, start_step=gb.window[0]), list(gb.committed), DWELL)
+        _send(bus, nm, "plan", "b", P.submission_from_result("b", 2, gb.turn, nm.version, res))
+        assert nm.outcomes["b"].admitted
+        g2 = spy.of(P.Grant, "a")[-1]
+        assert g2.turn == gb.turn + 1 and g2.window[0] > g.window[0] and g2.window[1] == 43
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 3, g2.turn, nm.version, undecided))
+        g3 = spy.of(P.Grant, "a")[-1]
+        assert g3.turn == g2.turn + 1 and "a" not in nm.outcomes
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 4, g3.turn, nm.version, undecided))
+        final = spy.of(P.Reject, "a")[-1]
+        assert final.final and final.code == "time_limit" and not nm.outcomes["a"].admitted
+        assert nm.snapshot()["live"]["undecided_regrants"] == 2
+    finally:
+        nm.stop()
+
+
+def test_turn_budget_is_checked_and_sent_only_with_a_window():
+    with pytest.raises(ConfigError):
+        LiveConfig(turn_budget_s=0.0)
+    with pytest.raises(ConfigError):
+        LiveConfig(max_undecided=-1)
+    g = P.Grant("a", 1, 1, 0, (), 10.0, DWELL, window=(5, 9), clock_step=3, step_wall_s=1.0, budget_s=0.75)
+    assert P.decode(P.encode(g)) == g
+    import msgpack
+
+    d = P.unpack(P.encode(P.Grant("a", 1, 1, 0, (), 10.0, DWELL)))
+    d["budget_s"] = 1.0  # a budget without a window: not a live grant
+    with pytest.raises(P.ProtocolError):
+        P.decode(msgpack.packb(d))
+    d = P.unpack(P.encode(g))
+    d["budget_s"] = -1.0
+    with pytest.raises(P.ProtocolError):
+        P.decode(msgpack.packb(d))
+
+
 def test_live_session_end_to_end_plans_depart_in_their_slots_and_land():
     """Three UAVs request at different times on a fast clock; each departs at a committed step
     after its request and after the commit, flies on the clock and lands; the committed set is

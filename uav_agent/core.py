@@ -411,7 +411,8 @@ class AgentCore:
                 # at the request's departure, or at the earliest feasible slot of its window; the
                 # slot search must end inside the turn (a quarter of it is left for overshoot)
                 from atm4d.common.planning.slots import plan_request as planner
-                kw = {"budget_s": SLOT_BUDGET_SHARE * g.deadline_s}
+                kw = {"budget_s": SLOT_BUDGET_SHARE * g.deadline_s if g.budget_s is None
+                      else min(g.budget_s, SLOT_BUDGET_SHARE * g.deadline_s)}
                 if g.window is not None:  # live: never probe a slot the clock has (nearly) reached
                     kw["not_before"] = self._first_committable_step
                     kw["time_left"] = self._time_left

@@ -69,6 +69,7 @@ class TrafficResult:
             "skipped_agent_cap": self.skipped_cap, "requests": live.get("requests"), "admitted": live.get("admitted"),
             "admitted_after_delay": live.get("admitted_after_delay"), "delay_s": live.get("delay_s"),
             "rejected": live.get("rejected"), "late_regrants": live.get("late_regrants"),
+            "undecided_regrants": live.get("undecided_regrants"), "turns_within_step": live.get("turns_within_step"),
             "decision_latency_s": live.get("decision_latency_s"), "step_wall_s": live.get("step_wall_s"),
             "turn_s": live.get("turn_s"), "lead_steps": live.get("lead_steps"),
             "non_conforming": len(nc), "non_conforming_detected_after_steps": [e["detected_after_steps"] for e in nc],
@@ -105,7 +106,9 @@ class TrafficResult:
             + (f" ({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))})" if rej else ""),
             f"decision latency (request to decision) {pct(f['decision_latency_s'], 's wall')}; turns (grant to "
             f"submission) {pct(f['turn_s'], 's wall')}; against a step of {f['step_wall_s']} s wall",
-            f"{f['late_regrants']} turn(s) planned again for a later slot; lead at the end {f['lead_steps']} step(s)",
+            f"{f['late_regrants']} turn(s) planned again for a later slot (late), {f['undecided_regrants']} after a "
+            f"turn ended undecided within its budget; turns within one step: {_share(f['turns_within_step'])}; "
+            f"lead at the end {f['lead_steps']} step(s)",
             f"flown: smallest distance {_num(f['min_flown_distance_m'])} m (margin to d_min "
             f"{_num(f['min_margin_to_d_min_m'])} m), collisions {f['collisions']}, landed {f['landed']} "
             f"({_num(f['landed_per_hour'])} per hour), agents lost {f['agents_lost']}; airborne "
@@ -125,6 +128,10 @@ class TrafficResult:
     def as_dict(self) -> dict[str, Any]:
         return {"ok": self.ok, "figures": self.figures(), "problems": self.problems, "nm": self.nm,
                 "agents": self.agents, "plan_file": self.plan_file, "workdir": self.workdir}
+
+
+def _share(v: Any) -> str:
+    return "n/a" if not isinstance(v, (int, float)) or math.isnan(v) else f"{100 * v:.1f} %"
 
 
 def _num(v: Any) -> str:

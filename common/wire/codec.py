@@ -371,6 +371,8 @@ def encode_grant(m: Grant) -> bytes:
         if m.replan_state is not None:
             d.update(replan_state=[float(x) for x in m.replan_state],
                      replan_prev=[float(x) for x in m.replan_prev_n])
+        if m.budget_s is not None:
+            d.update(budget_s=float(m.budget_s))
     return _packb(d)
 
 
@@ -378,8 +380,8 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
     """The live fields of a grant (all three or none)."""
     present = {"window", "clock_step", "step_wall_s"} & set(o)
     if not present:
-        if "replan_state" in o or "replan_prev" in o:
-            raise ProtocolError("grant: a re-plan needs a window", code="missing_field")
+        if "replan_state" in o or "replan_prev" in o or "budget_s" in o:
+            raise ProtocolError("grant: a re-plan or a turn budget needs a window", code="missing_field")
         return {}
     if len(present) != 3:
         raise ProtocolError("grant: window, clock_step and step_wall_s come together", code="missing_field")
@@ -391,6 +393,8 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
         raise ProtocolError(f"grant: window [{first}, {last}] ends before it starts", code="bad_field")
     out = {"window": (first, last), "clock_step": _int(o, "clock_step", 0, MAX_CLOCK_STEP),
            "step_wall_s": _float(o, "step_wall_s", 1e-4, 3600.0)}
+    if "budget_s" in o:
+        out["budget_s"] = _float(o, "budget_s", 1e-3, 1e6)
     if ("replan_state" in o) != ("replan_prev" in o):
         raise ProtocolError("grant: replan_state and replan_prev come together", code="missing_field")
     if "replan_state" in o:
@@ -401,7 +405,7 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
 def _decode_grant(o: dict[str, Any]) -> Grant:
     _fields(o, "grant", {"seq", "uav_id", "turn", "version", "committed", "deadline_s", "params",
                          "variant", "polyhedron", "formulation"},
-            {"window", "clock_step", "step_wall_s", "replan_state", "replan_prev"})
+            {"window", "clock_step", "step_wall_s", "replan_state", "replan_prev", "budget_s"})
     params = _params_from(o["params"])
     committed = _plans_from(o["committed"], "grant.committed")
     for p in committed:

@@ -180,6 +180,9 @@ class Grant:
     # where it will be at the window's step), with this force applied in the step before
     replan_state: tuple[float, ...] | None = None
     replan_prev_n: tuple[float, ...] | None = None
+    # live: wall seconds the agent's planning may take in this turn (None: a share of the deadline);
+    # a turn that ends undecided within it is granted again with a later window
+    budget_s: float | None = None
 
 
 @dataclass(frozen=True)
