@@ -30,6 +30,27 @@ def add_live_clock_args(p: argparse.ArgumentParser) -> None:
                         "against an older committed set is committed only if it still passes the validator")
 
 
+#: LiveConfig field -> the flag of add_live_clock_args that sets it (for the messages of a refusal)
+LIVE_CLOCK_FLAGS = {"time_scale": "--time-scale", "lead_s": "--lead", "parallel_turns": "--parallel-turns",
+                    "turn_budget_s": "--turn-budget"}
+
+
+def live_clock_config(args: argparse.Namespace, **more):
+    """The :class:`atm4d.nm.config.LiveConfig` of the flags of :func:`add_live_clock_args` (and
+    ``more`` fields); ConfigError naming the flag that is wrong."""
+    from atm4d.common.errors import ConfigError
+    from atm4d.nm.config import LiveConfig
+
+    fields = {f: getattr(args, flag[2:].replace("-", "_")) for f, flag in LIVE_CLOCK_FLAGS.items()}
+    try:
+        return LiveConfig(**fields, **more)
+    except ConfigError as exc:
+        text = str(exc)
+        for field, flag in LIVE_CLOCK_FLAGS.items():
+            text = text.replace(f"live.{field}", flag)
+        raise ConfigError(text) from None
+
+
 def add_nm_args(p: argparse.ArgumentParser) -> None:
     """``atm4d nm``: the Network Manager process."""
     add_params_args(p, scenario_positional=False)

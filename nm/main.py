@@ -79,12 +79,11 @@ def live_config(args: argparse.Namespace) -> Any:
     """The LiveConfig of ``--live`` (None without it); ConfigError (exit 2) for a bad combination."""
     if not getattr(args, "live", False):
         return None
-    from atm4d.nm.config import LiveConfig
+    from atm4d.nm.flags import live_clock_config
 
     if args.expect is not None:
         raise ConfigError("--live serves until stopped: it takes no --expect")
-    return LiveConfig(time_scale=args.time_scale, lead_s=args.lead, conformance_steps=args.conformance_steps,
-                      parallel_turns=args.parallel_turns, turn_budget_s=args.turn_budget)
+    return live_clock_config(args, conformance_steps=args.conformance_steps)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -26,13 +26,11 @@ def cmd_traffic(args: Any) -> int:
 
     check_outputs(files=[("--out", args.out), ("--summary-json", args.summary_json), ("--record", args.record)],
                   dirs=[("--workdir", args.workdir)])
-    from atm4d.nm.config import LiveConfig
+    from atm4d.nm.flags import live_clock_config
     from atm4d.scenarios.overrides import overrides_from_args
     from atm4d.traffic.launcher import run_traffic
 
-    # the live NM's clock and turn flags, refused here (exit 2) rather than by the NM process later
-    LiveConfig(time_scale=args.time_scale, lead_s=args.lead, parallel_turns=args.parallel_turns,
-               turn_budget_s=args.turn_budget)
+    live_clock_config(args)  # the live NM's flags, refused here (exit 2), not by the NM process later
 
     err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
     try:
