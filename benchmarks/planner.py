@@ -49,6 +49,7 @@ class Tally:
     runs: int = 0  # sequences of requests (seeds) the solves belong to, for the mean admitted
     probes: list[list[tuple[int, str, float]]] = field(default_factory=list)  # live: (slot, status, wall s)
     delays: list[int] = field(default_factory=list)  # live: steps waited on the ground, per plan
+    turns: list[float] = field(default_factory=list)  # live: wall s of every turn (several per request with a budget)
 
     def add(self, res: SolveResult, wall_s: float, label: str = "", *, status: str | None = None,
             objective: float | None = None) -> None:
@@ -172,10 +173,13 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     formulation meets the same sequence of instances: the reference's plans are the ones
     committed. A request's answer counts as proven ("optimal") only when every earlier slot
     was refuted and its own solve is optimal (the earliest departure, then the earliest
-    arrival); its objective is the absolute arrival step. ``budget_s`` bounds each request's
-    whole slot search (the deadline an agent would be given), as in the service.
+    arrival); its objective is the absolute arrival step. ``budget_s`` bounds each turn's
+    whole slot search, as ``--turn-budget`` in the service: a turn that ends undecided is
+    granted again later, up to ``LiveConfig.max_undecided`` times; a request's time is then the
+    sum of its turns (its decision latency without the queue).
     """
     from atm4d.common.planning.slots import plan_first_slot
+    from atm4d.nm.config import LiveConfig
     from atm4d.common.planning.timeline import constraining
     from atm4d.traffic.arrivals import choose_pair, poisson_times, session_pool, traffic_request
 
@@ -191,6 +195,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
         dt = params.planning.dt_s
         max_delay = int(round(traffic.get("max_delay_s", 60.0) / dt))
         dwell = params.safety.dwell_steps
+        max_undecided = LiveConfig().max_undecided
         pool = session_pool(sc.requests, params, traffic.get("pads"), seed)
         d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
         rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xBAD5])
@@ -217,17 +222,30 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                     _probes.append((r.start_step, res.status.value, round(w, 4)))
                     return res
 
-                sr, wall = _timed(plan_first_slot, req, live, params, first, first + max_delay, solve_one=one,
-                                  budget_s=budget_s, formulation=f, variant=variant)
-                proven = sr.result.status is SolveStatus.OPTIMAL and all(st == "infeasible" for _, st, _ in probes[:-1])
+                # with a budget, as the service with --turn-budget: a turn that ends undecided is
+                # granted again later (the clock moved on by the turn's whole steps), its window's
+                # end kept, up to max_undecided times
+                turns: list[float] = []
+                at = step
+                while True:
+                    sr, wall = _timed(plan_first_slot, req, live, params, at + lead_steps, first + max_delay,
+                                      solve_one=one, budget_s=budget_s, formulation=f, variant=variant)
+                    turns.append(wall)
+                    at += max(1, math.ceil(wall / dt - 1e-9))
+                    if (budget_s is None or sr.result.status is not SolveStatus.TIME_LIMIT
+                            or len(turns) > max_undecided or at + lead_steps > first + max_delay):
+                        break
+                proven = (sr.result.status is SolveStatus.OPTIMAL and len(turns) == 1
+                          and all(st == "infeasible" for _, st, _ in probes[:-1]))
                 status = "optimal" if proven else ("feasible" if sr.result.status.has_plan else sr.result.status.value)
                 arrival = float(sr.start_step + sr.result.plans[0].arrival_step) if sr.result.status.has_plan \
                     else float("nan")
-                tallies[f].add(sr.result, wall, f"seed {seed} {uid} at step {step} ({len(live)} in the air)",
+                tallies[f].add(sr.result, sum(turns), f"seed {seed} {uid} at step {step} ({len(live)} in the air)",
                                status=status, objective=arrival)
                 tallies[f].probes.append(probes)
+                tallies[f].turns += turns
                 if sr.start_step is not None:
-                    tallies[f].delays.append(sr.delay_steps)
+                    tallies[f].delays.append(sr.start_step - first)
                 results[f] = sr
             _progress(f"live seed {seed}", i + 1, len(times), t0)
             chosen = results[ref] if results[ref].result.status.has_plan else results[cand]
@@ -271,8 +289,12 @@ def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_
     for f, t in tallies.items():
         if t.probes:  # live: the latency against the step, and where it went
             within = float(np.mean(np.array(t.times_s) <= step_s))
-            rows[f]["within_step"] = within
-            print(f"{f:10s} {100 * within:5.1f} % of the requests decided within one {step_s:g} s step; "
+            turns = np.array(t.turns if t.turns else [np.nan])
+            rows[f].update(within_step=within, turns=len(t.turns), turn_p95_s=float(np.percentile(turns, 95)),
+                           turns_within_step=float(np.mean(turns <= step_s)))
+            print(f"{f:10s} {100 * within:5.1f} % of the requests decided within one {step_s:g} s step "
+                  f"({len(t.turns)} turns, p95 {rows[f]['turn_p95_s']:.3f} s, "
+                  f"{100 * rows[f]['turns_within_step']:.1f} % within the step); "
                   f"{rows[f]['probes_mean']:.2f} slots probed per request, "
                   f"{100 * rows[f]['refuting_share']:.0f} % of the time on slots refuted; delay mean "
                   f"{rows[f]['delay_mean_steps']:.2f} / p95 {rows[f]['delay_p95_steps']:.0f} / max "

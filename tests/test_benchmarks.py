@@ -65,3 +65,19 @@ def test_live_workload_refuses_bad_options_before_solving(capsys):
             main(["--workload", "live", *argv])
         assert exc.value.code == 2
     assert "--live-duration must be > 0" in capsys.readouterr().err
+
+
+def test_live_workload_with_a_turn_budget_grants_undecided_requests_again(tmp_path):
+    """--live-budget: as the service's --turn-budget, a request whose turn ends undecided gets
+    another turn (at 50 ms some do), so there are more turns than requests, and every request is answered
+    with a plan, a refusal or a time limit after its last turn."""
+    out = tmp_path / "live.json"
+    rc = main(["--workload", "live", "--live-seeds", "1", "--live-duration", "8", "--live-budget", "0.05",
+               "--compare", "fast,realtime", "--time-limit", "30", "--json", str(out)])
+    assert rc == 0
+    live = json.loads(out.read_text())["live"]
+    for form in ("fast", "realtime"):
+        row, solves = live["rows"][form], live["solves"][form]
+        assert row["turns"] > row["solves"] == len(solves) >= 3  # 50 ms: some turns end undecided
+        assert 0.0 <= row["turns_within_step"] <= 1.0
+        assert {s["status"] for s in solves} <= {"optimal", "feasible", "infeasible", "time_limit"}
