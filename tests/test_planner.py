@@ -392,32 +392,45 @@ def _hard_params(limit: float) -> Params:
 def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails(monkeypatch):
     """realtime: when the new UAV of a warm-started joint call finds no plan around the hinted
     plans, the Distributed plans of all requests in order are the incumbent, so the joint call
-    answers with a validated plan; fast keeps the paper's behaviour (no such second try)."""
+    answers with a validated plan; fast keeps the paper's behaviour (no such second try). The
+    chain's decided solves are kept: a second call on the same sequence solves nothing again."""
     import atm4d.common.planning.planner as planner
 
     sc = load_scenario("paper_6_1", seed=0)
     params = sc.params.replace(planning={"time_limit_s": 30.0})
     reqs = list(sc.requests[:3])
     first_two = plan_centralized(reqs[:2], params).plans
-    real = planner._sequential_plans
-    calls = []
+    completions, chains, solves = [], [], []
+    real_chain, real_distributed = planner._distributed_chain, planner.plan_distributed
 
-    def completion_fails(requests, committed, *a, **kw):
-        calls.append([r.uav_id for r in requests])
-        if len(requests) < len(reqs):  # the completion of the warm start: pretend it found nothing
-            return []
-        return real(requests, committed, *a, **kw)
+    def completion_fails(requests, *a, **kw):  # the completion of the warm start finds nothing
+        completions.append([r.uav_id for r in requests])
+        return []
+
+    def chain(requests, *a, **kw):
+        chains.append([r.uav_id for r in requests])
+        return real_chain(requests, *a, **kw)
+
+    def distributed(*a, **kw):
+        solves.append(a[0].uav_id)
+        return real_distributed(*a, **kw)
 
     monkeypatch.setattr(planner, "_sequential_plans", completion_fails)
+    monkeypatch.setattr(planner, "_distributed_chain", chain)
+    monkeypatch.setattr(planner, "plan_distributed", distributed)
+    monkeypatch.setattr(planner, "_CHAIN", planner.OrderedDict())
     fast = plan_centralized(reqs, params, warm_start=first_two, formulation="fast")
-    assert calls == [["uav3"]]  # fast: the completion only, then the full joint model decides
-    calls.clear()
+    assert completions == [["uav3"]] and chains == []  # fast: the full joint model decides
     res = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
-    assert calls == [["uav3"], ["uav1", "uav2", "uav3"]]
+    assert completions == [["uav3"]] * 2 and chains == [["uav1", "uav2", "uav3"]]
     assert res.status.has_plan and len(res.plans) == 3, res.message
     assert check_plans(list(res.plans), params) == []
     if fast.status is SolveStatus.OPTIMAL and res.status is SolveStatus.OPTIMAL:
         assert sum(p.arrival_step for p in res.plans) == sum(p.arrival_step for p in fast.plans)
+    assert solves == ["uav1", "uav2", "uav3"]
+    again = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
+    assert solves == ["uav1", "uav2", "uav3"]  # every solve of the chain was decided: reused
+    assert again.status.has_plan and [p.arrival_step for p in again.plans] == [p.arrival_step for p in res.plans]
 
 
 def test_tiny_time_limit_gives_our_status():

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections import OrderedDict
 from typing import Sequence
 
 import numpy as np
@@ -410,8 +411,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
             # the new UAVs found no plan around the hinted ones: the Distributed plans of all
             # requests in order (Eq. 17) are another incumbent, and with one the joint problem is
             # known feasible (a time limit then returns that plan, never nothing)
-            alt = _sequential_plans(requests, committed, params, variant, polyhedron, deadline,
-                                    formulation=formulation, cap_s=math.inf)
+            alt = _distributed_chain(requests, committed, params, variant, polyhedron, deadline, formulation)
             if len(alt) == len(requests):
                 hints = {p.uav_id: p for p in alt}
     if (opts.lazy_joint and joint and variant != "optimum"
@@ -523,14 +523,51 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
 
 
+#: decided Distributed plans of request sequences: (prefix key) -> the plan of its last request,
+#: or None when that request was proven to have none. A joint call of the admission sequence asks
+#: for the chain of its k requests; the calls before it have usually decided the first k - 1.
+_CHAIN: OrderedDict = OrderedDict()
+_CHAIN_SIZE = 512
+
+
+def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
+                       variant: str, polyhedron: str, deadline: float, formulation: str) -> list[UavPlan]:
+    """Distributed plans of ``requests`` in order (Eq. 17's sequence, each solve up to
+    ``deadline``), reusing the decided solves of earlier calls on the same sequence; the plans
+    up to the first request without one."""
+    base = (tuple(p.uav_id for p in committed), tuple(p.start_step for p in committed),
+            tuple(p.controls_n.tobytes() for p in committed), params, variant, polyhedron, formulation)
+    plans: list[UavPlan] = []
+    for j, req in enumerate(requests):
+        key = (base, tuple(requests[: j + 1]))
+        if key in _CHAIN:
+            _CHAIN.move_to_end(key)
+            plan = _CHAIN[key]
+        else:
+            left = deadline - time.perf_counter()
+            if left <= MIN_GRANT_S:
+                break
+            res = plan_distributed(req, list(committed) + plans, params, variant=variant, polyhedron=polyhedron,
+                                   formulation=formulation, time_limit_s=left)
+            plan = res.plans[0] if res.status.has_plan else None
+            if res.status in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE):  # decided: the same next time
+                _CHAIN[key] = plan
+                while len(_CHAIN) > _CHAIN_SIZE:
+                    _CHAIN.popitem(last=False)
+        if plan is None:
+            break
+        plans.append(plan)
+    return plans
+
+
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
                       variant: str, polyhedron: str, deadline: float | None = None,
-                      formulation: str = "fast", cap_s: float = 10.0) -> list[UavPlan]:
+                      formulation: str = "fast") -> list[UavPlan]:
     """Distributed plans of ``requests`` in order: a feasible start for the joint problem when
-    all of them succeed (each later UAV avoids the earlier ones). Each solve gets at most
-    ``cap_s`` and none starts after ``deadline`` (a ``time.perf_counter`` value)."""
+    all of them succeed (each later UAV avoids the earlier ones). Each solve gets at most 10 s
+    and none starts after ``deadline`` (a ``time.perf_counter`` value)."""
     plans: list[UavPlan] = []
-    cap = min(params.planning.time_limit_s, cap_s)
+    cap = min(params.planning.time_limit_s, 10.0)
     quick = params.replace(planning={"time_limit_s": cap})  # one Params: free_arrival's cache hits
     for req in requests:
         if deadline is not None:
