@@ -162,7 +162,8 @@ def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float
 
 def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration_s: float,
                   forms: tuple[str, str] = FORMULATIONS, reading: str = "baseline", variant: str = "dodecahedron",
-                  lead_steps: int = 2, budget_s: float | None = None) -> dict[str, Tally]:
+                  lead_steps: int = 2, budget_s: float | None = None,
+                  max_undecided: int | None = None) -> dict[str, Tally]:
     """The planning of a live session (``atm4d traffic``) on a simulated clock, in this process.
 
     The scenario's ``[traffic]`` table gives the Poisson rate, the pads and the longest delay;
@@ -195,7 +196,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
         dt = params.planning.dt_s
         max_delay = int(round(traffic.get("max_delay_s", 60.0) / dt))
         dwell = params.safety.dwell_steps
-        max_undecided = LiveConfig().max_undecided
+        max_undecided = LiveConfig().max_undecided if max_undecided is None else max_undecided
         pool = session_pool(sc.requests, params, traffic.get("pads"), seed)
         d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
         rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xBAD5])
@@ -323,6 +324,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--live-budget", type=float, default=None, metavar="S",
                     help="live: wall seconds for each request's whole slot search (default: none, each "
                          "slot's solve has --time-limit)")
+    ap.add_argument("--max-undecided", type=int, default=None, metavar="N",
+                    help="live, with --live-budget: turns that may end undecided before a request is refused "
+                         "(default: the live service's)")
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
@@ -338,6 +342,8 @@ def main(argv: list[str] | None = None) -> int:
                  "e.g. baseline,fast")
     if args.live_seeds < 1 or args.lead_steps < 1:
         ap.error("--live-seeds and --lead-steps take an integer >= 1")
+    if args.max_undecided is not None and args.max_undecided < 0:
+        ap.error(f"--max-undecided must be >= 0, got {args.max_undecided}")
     if not (math.isfinite(args.live_duration) and args.live_duration > 0):
         ap.error(f"--live-duration must be > 0 s, got {args.live_duration:g}")
     if args.live_budget is not None and not (math.isfinite(args.live_budget) and args.live_budget > 0):
@@ -369,10 +375,13 @@ def main(argv: list[str] | None = None) -> int:
         out["central"] = print_table(f"Centralized, sizes {sizes}, {args.central_seeds} seeds, {what}", t)
     if args.workload in ("live", "all"):
         t = workload_live("live_6_1", list(range(1, args.live_seeds + 1)), args.time_limit, args.live_duration,
-                          lead_steps=args.lead_steps, budget_s=args.live_budget, **kw)
+                          lead_steps=args.lead_steps, budget_s=args.live_budget, max_undecided=args.max_undecided,
+                          **kw)
         out["live"] = print_table(f"Live traffic of live_6_1 on a simulated clock: {args.live_seeds} session(s) of "
                                   f"{args.live_duration:g} s, slot search per request"
-                                  + (f" within {args.live_budget:g} s" if args.live_budget else "") + f", {what}",
+                                  + (f" within {args.live_budget:g} s" if args.live_budget else "")
+                                  + ("" if args.max_undecided is None else f", {args.max_undecided} undecided again")
+                                  + f", {what}",
                                   t, per="requests")
     if args.json:
         with open(args.json, "w") as fh:

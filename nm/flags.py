@@ -23,8 +23,10 @@ def add_live_clock_args(p: argparse.ArgumentParser) -> None:
                    help="live: wall time a grant leaves for planning before the earliest departure it allows")
     p.add_argument("--turn-budget", type=float, default=None, metavar="SEC",
                    help="live: wall seconds an agent may plan in one turn (sent in the grant; default: a share of "
-                        "the grant's deadline); a turn that ends undecided within it is granted again later, "
-                        "up to 3 times, before the request is rejected time_limit")
+                        "the grant's deadline); a turn that ends undecided within it is granted again later")
+    p.add_argument("--max-undecided", type=int, default=3, metavar="N",
+                   help="live: turns that may end undecided (no plan, no proof) before a request is rejected "
+                        "time_limit (default 3; its window's end rejects it too)")
     p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
                    help="live: turns open at once (default 1, Eq. 17's one at a time); above 1 a plan made "
                         "against an older committed set is committed only if it still passes the validator")
@@ -32,7 +34,7 @@ def add_live_clock_args(p: argparse.ArgumentParser) -> None:
 
 #: LiveConfig field -> the flag of add_live_clock_args that sets it (for the messages of a refusal)
 LIVE_CLOCK_FLAGS = {"time_scale": "--time-scale", "lead_s": "--lead", "parallel_turns": "--parallel-turns",
-                    "turn_budget_s": "--turn-budget"}
+                    "turn_budget_s": "--turn-budget", "max_undecided": "--max-undecided"}
 
 
 def live_clock_config(args: argparse.Namespace, **more):

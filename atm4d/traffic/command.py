@@ -17,6 +17,7 @@ def _nm_args(args: Any) -> list[str]:
     """The flags of ``atm4d traffic`` that the live NM takes as they are."""
     out = ["--variant", args.variant, "--formulation", args.formulation]
     out += ["--turn-budget", repr(float(args.turn_budget))] if args.turn_budget is not None else []
+    out += ["--max-undecided", str(args.max_undecided)]
     return out + (["--parallel-turns", str(args.parallel_turns)] if args.parallel_turns != 1 else [])
 
 
