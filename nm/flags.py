@@ -25,8 +25,8 @@ def add_live_clock_args(p: argparse.ArgumentParser) -> None:
                    help="live: wall seconds an agent may plan in one turn (sent in the grant; default: a share of "
                         "the grant's deadline); a turn that ends undecided within it is granted again later")
     p.add_argument("--max-undecided", type=int, default=3, metavar="N",
-                   help="live: turns that may end undecided (no plan, no proof) before a request is rejected "
-                        "time_limit (default 3; its window's end rejects it too)")
+                   help="live, with --turn-budget: turns that may end undecided (no plan, no proof) before a "
+                        "request is rejected time_limit (default 3; its window's end rejects it too)")
     p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
                    help="live: turns open at once (default 1, Eq. 17's one at a time); above 1 a plan made "
                         "against an older committed set is committed only if it still passes the validator")

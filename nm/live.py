@@ -353,11 +353,13 @@ def late(core: Any, uid: str, plan: UavPlan, msg: P.Submission) -> bool:
 
 
 def undecided(core: Any, uid: str, msg: P.Submission) -> bool:
-    """True (and the request queued again, its next window later) if its turn ended with no plan
-    and no proof that none exists -- the turn's budget ran out -- and it has turns left: a
-    request is not rejected for the time a turn allows, only once ``max_undecided`` turns in a
-    row have ended so (or its window has passed, checked at the next grant)."""
-    if core.airspace_clock is None or msg.status is not SolveStatus.TIME_LIMIT:
+    """With a turn budget (``LiveConfig.turn_budget_s``): True (and the request queued again, its
+    next window later) if its turn ended with no plan and no proof that none exists -- the
+    budget ran out -- and it has turns left: a request is not rejected for the time a turn
+    allows, only once ``max_undecided`` of its turns have ended so (or its window has passed,
+    checked at the next grant). Without a budget a time limit is final, as before."""
+    if (core.airspace_clock is None or core.cfg.live.turn_budget_s is None
+            or msg.status is not SolveStatus.TIME_LIMIT):
         return False
     entry = core.live.get(uid)
     if entry is None or entry.undecided >= core.cfg.live.max_undecided:
@@ -433,6 +435,11 @@ def on_telemetry(core: Any, msg: P.Telemetry) -> None:
     replan.open_ticket(core, uid, verdict.step, msg.state)
 
 
+def _share_within(seconds: Sequence[float], limit_s: float) -> float:
+    """Share of ``seconds`` that are at most ``limit_s`` (NaN if there are none)."""
+    return sum(t <= limit_s for t in seconds) / len(seconds) if seconds else math.nan
+
+
 def snapshot(core: Any) -> dict[str, Any]:
     """The live session's figures (nm/live.py, nm/conformance.py) and the NM's own CPU and memory."""
     ru = resource.getrusage(resource.RUSAGE_SELF)
@@ -442,8 +449,7 @@ def snapshot(core: Any) -> dict[str, Any]:
                lead_steps=_lead(core), flown=core.flown.as_dict(),
                turn_s={"p50": _pct(core.turn_log, 0.5), "p95": _pct(core.turn_log, 0.95),
                        "max": max(core.turn_log, default=math.nan)},
-               turns_within_step=(sum(t <= core.airspace_clock.step_wall_s for t in core.turn_log) / len(core.turn_log)
-                                  if core.turn_log else math.nan),
+               turns_within_step=_share_within(core.turn_log, core.airspace_clock.step_wall_s),
                non_conforming=[e for e in core.events if e["kind"] == "non_conforming"],
                replans={k: sum(1 for e in core.events if e["kind"] == f"replan_{k}")
                         for k in ("replanned", "contingency", "lands")},

@@ -202,6 +202,24 @@ def test_a_turn_that_ends_undecided_is_granted_again_later_and_rejected_only_aft
         nm.stop()
 
 
+def test_without_a_turn_budget_a_time_limit_stays_final():
+    from atm4d.common.types import SolveResult, SolveStatus
+
+    clock = FakeClock()
+    bus, spy, nm = _driven_nm(clock)
+    try:
+        _at(nm, clock, 3)
+        _send(bus, nm, "req", "a", P.Request.from_uav_request(dataclasses.replace(A, start_step=0, latest_step=40), 1))
+        g = spy.of(P.Grant, "a")[-1]
+        assert g.budget_s is None
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version,
+                                                             SolveResult(SolveStatus.TIME_LIMIT, message="x")))
+        r = spy.of(P.Reject, "a")[-1]
+        assert r.final and r.code == "time_limit" and not nm.outcomes["a"].admitted
+    finally:
+        nm.stop()
+
+
 def test_turn_budget_is_checked_and_sent_only_with_a_window():
     with pytest.raises(ConfigError):
         LiveConfig(turn_budget_s=0.0)
