@@ -538,9 +538,10 @@ def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPl
     base = (tuple(p.uav_id for p in committed), tuple(p.start_step for p in committed),
             tuple(p.controls_n.tobytes() for p in committed), params, variant, polyhedron, formulation)
     plans: list[UavPlan] = []
+    decided = True  # every plan so far is the one a call without a deadline would find
     for j, req in enumerate(requests):
         key = (base, tuple(requests[: j + 1]))
-        if key in _CHAIN:
+        if decided and key in _CHAIN:
             _CHAIN.move_to_end(key)
             plan = _CHAIN[key]
         else:
@@ -550,14 +551,15 @@ def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPl
             res = plan_distributed(req, list(committed) + plans, params, variant=variant, polyhedron=polyhedron,
                                    formulation=formulation, time_limit_s=left)
             plan = res.plans[0] if res.status.has_plan else None
-            if res.status in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE):  # decided: the same next time
+            decided = decided and res.status in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE)
+            if decided:  # the same answer next time (a plan after an undecided one is not kept)
                 _CHAIN[key] = plan
                 while len(_CHAIN) > _CHAIN_SIZE:
                     _CHAIN.popitem(last=False)
         if plan is None:
             break
         plans.append(plan)
-    return plans
+    return plans  # a joint call still validates them before it returns them
 
 
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
