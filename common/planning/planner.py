@@ -356,11 +356,6 @@ def plan_centralized(
     return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
 
 
-#: share of a joint call's time the one-by-one completion of its warm start may take when the
-#: Distributed sequence of all its requests is the fallback incumbent (formulation joint_fallback)
-JOINT_COMPLETION_SHARE = 0.1
-
-
 def _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
                       deadline: float) -> SolveResult:
     check_variant(variant, polyhedron)
@@ -401,9 +396,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     if missing and opts.prune and len(requests) > 1:
         # complete the hint: the missing UAVs planned one by one around the hinted plans
         known = [hints[r.uav_id] for r in requests if r.uav_id in hints]
-        # (with the fallback below, a share of the time only: it needs room for a whole sequence)
-        until = deadline if not opts.joint_fallback else time.perf_counter() + JOINT_COMPLETION_SHARE * left()
-        done = _sequential_plans(missing, list(committed) + known, params, variant, polyhedron, until,
+        done = _sequential_plans(missing, list(committed) + known, params, variant, polyhedron, deadline,
                                  formulation=formulation)
         for plan in done:
             hints[plan.uav_id] = plan
