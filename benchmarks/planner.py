@@ -186,8 +186,10 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
 
     ref, cand = forms
     tallies = {f: Tally(runs=len(seeds)) for f in forms}
+    if max_undecided is None:
+        max_undecided = LiveConfig().max_undecided
     t0 = time.perf_counter()
-    for k, seed in enumerate(seeds):
+    for seed in seeds:
         sc = load_scenario(scenario, seed=seed)
         params = reading_params(sc.params, reading, time_limit_s)
         if params.safety.scope == "horizon":
@@ -196,7 +198,6 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
         dt = params.planning.dt_s
         max_delay = int(round(traffic.get("max_delay_s", 60.0) / dt))
         dwell = params.safety.dwell_steps
-        max_undecided = LiveConfig().max_undecided if max_undecided is None else max_undecided
         pool = session_pool(sc.requests, params, traffic.get("pads"), seed)
         d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
         rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xBAD5])

@@ -90,6 +90,10 @@ def test_liveliness_history_and_session_close(pair) -> None:
 
 
 def test_config_is_loopback_only() -> None:
+    # every address below is an input to the pure validator check_endpoint, which opens nothing:
+    # the wildcard and remote ones must be refused (or, 192.0.2.10, a documentation-only address,
+    # accepted as a string only with --allow-remote); the configs made at the end are read back
+    # to listen on 127.0.0.1 only, with multicast scouting off
     for bad in ("tcp/0.0.0.0:7447", "tcp/[::]:7447", "tcp/:7447", "udp/127.0.0.1:7447", "tcp/127.0.0.1",
                 "tcp/127.0.0.1:0", "tcp/127.0.0.1:70000"):
         with pytest.raises(ConfigError):
