@@ -163,7 +163,7 @@ def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float
 def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration_s: float,
                   forms: tuple[str, str] = FORMULATIONS, reading: str = "baseline", variant: str = "dodecahedron",
                   lead_steps: int = 2, budget_s: float | None = None,
-                  max_undecided: int | None = None) -> dict[str, Tally]:
+                  max_undecided: int | None = None, probe_cap_s: float | None = None) -> dict[str, Tally]:
     """The planning of a live session (``atm4d traffic``) on a simulated clock, in this process.
 
     The scenario's ``[traffic]`` table gives the Poisson rate, the pads and the longest delay;
@@ -177,7 +177,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     arrival); its objective is the absolute arrival step. ``budget_s`` bounds each turn's
     whole slot search, as ``--turn-budget`` in the service: a turn that ends undecided is
     granted again later, up to ``LiveConfig.max_undecided`` times; a request's time is then the
-    sum of its turns (its decision latency without the queue).
+    sum of its turns (its decision latency without the queue). ``probe_cap_s`` bounds each
+    slot's solve inside a turn (``--probe-cap`` of the service).
     """
     from atm4d.common.planning.slots import plan_first_slot
     from atm4d.nm.config import LiveConfig
@@ -188,8 +189,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     tallies = {f: Tally(runs=len(seeds)) for f in forms}
     if max_undecided is None:
         max_undecided = LiveConfig().max_undecided
-    t0 = time.perf_counter()
-    for seed in seeds:
+    for k, seed in enumerate(seeds):
+        t0 = time.perf_counter()  # the eta of this session: the next one's arrivals are not drawn yet
         sc = load_scenario(scenario, seed=seed)
         params = reading_params(sc.params, reading, time_limit_s)
         if params.safety.scope == "horizon":
@@ -231,7 +232,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                 at = step
                 while True:
                     sr, wall = _timed(plan_first_slot, req, live, params, at + lead_steps, first + max_delay,
-                                      solve_one=one, budget_s=budget_s, formulation=f, variant=variant)
+                                      solve_one=one, budget_s=budget_s, probe_cap_s=probe_cap_s,
+                                      formulation=f, variant=variant)
                     turns.append(wall)
                     at += max(1, math.ceil(wall / dt - 1e-9))
                     if (budget_s is None or sr.result.status is not SolveStatus.TIME_LIMIT
@@ -249,7 +251,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                 if sr.start_step is not None:
                     tallies[f].delays.append(sr.start_step - first)
                 results[f] = sr
-            _progress(f"live seed {seed}", i + 1, len(times), t0)
+            _progress(f"live session {k + 1} of {len(seeds)}, seed {seed}", i + 1, len(times), t0)
             chosen = results[ref] if results[ref].result.status.has_plan else results[cand]
             if chosen.result.status.has_plan:
                 plan = dataclasses.replace(chosen.result.plans[0], start_step=chosen.start_step)
@@ -328,6 +330,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-undecided", type=int, default=None, metavar="N",
                     help="live, with --live-budget: turns that may end undecided before a request is refused "
                          "(default: the live service's)")
+    ap.add_argument("--probe-cap", type=float, default=None, metavar="S",
+                    help="live: wall seconds for one slot's solve at most, then the next slot (default: none)")
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
@@ -349,6 +353,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--live-duration must be > 0 s, got {args.live_duration:g}")
     if args.live_budget is not None and not (math.isfinite(args.live_budget) and args.live_budget > 0):
         ap.error(f"--live-budget must be > 0 s, got {args.live_budget:g}")
+    if args.probe_cap is not None and not (math.isfinite(args.probe_cap) and args.probe_cap > 0):
+        ap.error(f"--probe-cap must be > 0 s, got {args.probe_cap:g}")
     try:
         parse_reading(args.reading, Params().vehicle)
     except ConfigError as exc:
@@ -377,11 +383,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.workload in ("live", "all"):
         t = workload_live("live_6_1", list(range(1, args.live_seeds + 1)), args.time_limit, args.live_duration,
                           lead_steps=args.lead_steps, budget_s=args.live_budget, max_undecided=args.max_undecided,
-                          **kw)
+                          probe_cap_s=args.probe_cap, **kw)
         out["live"] = print_table(f"Live traffic of live_6_1 on a simulated clock: {args.live_seeds} session(s) of "
                                   f"{args.live_duration:g} s, slot search per request"
                                   + (f" within {args.live_budget:g} s" if args.live_budget else "")
                                   + ("" if args.max_undecided is None else f", {args.max_undecided} undecided again")
+                                  + ("" if args.probe_cap is None else f", {args.probe_cap:g} s per slot at most")
                                   + f", {what}",
                                   t, per="requests")
     if args.json:

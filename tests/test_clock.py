@@ -349,6 +349,33 @@ def test_slot_search_keeps_to_its_budget():
     assert [limit for _, limit in calls] == [0.35, None, None]
 
 
+def test_probe_cap_leaves_a_hard_slot_undecided_and_takes_the_next_decided_one():
+    """benchmarks.planner --probe-cap: a slot's solve gets at most the cap; one that stops on it is undecided (the
+    answer is the earliest *decided* slot, and not a proven earliest), the next slot gets the
+    rest of the budget."""
+    from atm4d.common.types import SolveResult
+
+    calls = []
+
+    def hard_first(req, committed, params, **kw):
+        calls.append((req.start_step, kw.get("time_limit_s")))
+        if req.start_step < 2:  # as SCIP on a hard slot: it would need more than any cap
+            return SolveResult(SolveStatus.TIME_LIMIT)
+        return planner.plan_distributed(req, committed, params)  # an easy slot: decided within the cap
+
+    obstacle = dataclasses.replace(_free(A), start_step=0)
+    got = plan_first_slot(B, [obstacle], P, 0, 15, solve_one=hard_first, budget_s=30.0, probe_cap_s=0.25)
+    assert got.start_step == 2 and got.result.status.has_plan
+    assert [(s, st) for s, st in got.tried] == [(0, SolveStatus.TIME_LIMIT), (1, SolveStatus.TIME_LIMIT),
+                                                 (2, got.result.status)]
+    assert all(limit <= 0.25 for _, limit in calls)
+    assert check_plans([dataclasses.replace(got.result.plans[0], start_step=2)], P, against=[obstacle]) == []
+    # without the cap the first probe may take the whole budget
+    calls.clear()
+    plan_first_slot(B, [obstacle], P, 0, 15, solve_one=hard_first, budget_s=30.0)
+    assert calls[0][1] > 0.25
+
+
 def test_a_pad_shared_at_other_departures_is_a_scenario():
     """Two UAVs from one pad: refused when they depart together, planned when the second
     waits for a slot (it departs once the first is clear of the pad)."""

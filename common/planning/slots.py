@@ -58,6 +58,7 @@ def plan_first_slot(
     *,
     solve_one: SolveOne | None = None,
     budget_s: float | None = None,
+    probe_cap_s: float | None = None,
     not_before: Callable[[], int] | None = None,
     time_left: Callable[[int], float] | None = None,
     **kw,
@@ -81,6 +82,11 @@ def plan_first_slot(
         Wall time for the whole search (e.g. what is left of an NM turn): each slot's solve
         gets at most what remains (as its ``time_limit_s``), and the search stops when nothing does (``TIME_LIMIT``, the
         reason naming the slots not probed). None: each slot has the solver's own time limit.
+    probe_cap_s : float, optional
+        Wall time for one slot's solve at most: a slot that is hard to decide is left undecided
+        after that and the next slot is probed with the rest of the budget (a later departure
+        is often clear at once). The answer is then the earliest *decided* slot, as for a slot
+        stopped by the time limit. None: a probe may use all that is left.
     not_before : callable() -> int, optional
         On a live clock: the first slot that can still be committed in time, asked before each
         probe. Slots before it are skipped (``tried`` records them as ``"passed"``): a plan for a
@@ -126,6 +132,8 @@ def plan_first_slot(
                 unprobed = f"; slots {slot}..{latest} not probed within the {budget_s:g} s budget"
                 break
             limit = min(limit, left)
+        if probe_cap_s is not None:
+            limit = min(limit, probe_cap_s)
         if time_left is not None:
             left = time_left(slot)
             if left <= 0:
@@ -155,8 +163,8 @@ def plan_first_slot(
 
 def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Params,
                  *, solve_one: SolveOne | None = None, budget_s: float | None = None,
-                 not_before: Callable[[], int] | None = None, time_left: Callable[[int], float] | None = None,
-                 **kw) -> SolveResult:
+                 probe_cap_s: float | None = None, not_before: Callable[[], int] | None = None,
+                 time_left: Callable[[int], float] | None = None, **kw) -> SolveResult:
     """One request against the committed plans: at its ``start_step``, or -- with a window
     (``latest_step`` after it) -- at the earliest feasible slot of that window (within
     ``budget_s``, see :func:`plan_first_slot`). A single slot's solve, too, ends by
@@ -167,5 +175,5 @@ def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Para
             kw["time_limit_s"] = max(budget_s, 0.0)
         return one(request, committed, params, **kw)
     return plan_first_slot(request, committed, params, request.start_step, request.latest_step,
-                           solve_one=one, budget_s=budget_s, not_before=not_before, time_left=time_left,
-                           **kw).result
+                           solve_one=one, budget_s=budget_s, probe_cap_s=probe_cap_s, not_before=not_before,
+                           time_left=time_left, **kw).result
