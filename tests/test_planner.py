@@ -391,9 +391,10 @@ def _hard_params(limit: float) -> Params:
 
 def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails(monkeypatch):
     """realtime: when the new UAV of a warm-started joint call finds no plan around the hinted
-    plans, the Distributed plans of all requests in order are the incumbent, so the joint call
-    answers with a validated plan; fast keeps the paper's behaviour (no such second try). The
-    chain's decided solves are kept: a second call on the same sequence solves nothing again."""
+    plans, the Distributed plans of all requests -- the new UAV first, then (if that chain
+    breaks) the requests' own order -- are the incumbent, so the joint call answers with a
+    validated plan; fast keeps the paper's behaviour (no such second try). The chain's decided
+    solves are kept: a second call on the same sequence solves nothing again."""
     import atm4d.common.planning.planner as planner
 
     sc = load_scenario("paper_6_1", seed=0)
@@ -402,6 +403,7 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
     first_two = plan_centralized(reqs[:2], params).plans
     completions, chains, solves = [], [], []
     real_chain, real_distributed = planner._distributed_chain, planner.plan_distributed
+    broken = set()  # chains (by their first UAV) made to find nothing
 
     def completion_fails(requests, *a, **kw):  # the completion of the warm start finds nothing
         completions.append([r.uav_id for r in requests])
@@ -409,7 +411,7 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
 
     def chain(requests, *a, **kw):
         chains.append([r.uav_id for r in requests])
-        return real_chain(requests, *a, **kw)
+        return [] if requests[0].uav_id in broken else real_chain(requests, *a, **kw)
 
     def distributed(*a, **kw):
         solves.append(a[0].uav_id)
@@ -422,15 +424,22 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
     fast = plan_centralized(reqs, params, warm_start=first_two, formulation="fast")
     assert completions == [["uav3"]] and chains == []  # fast: the full joint model decides
     res = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
-    assert completions == [["uav3"]] * 2 and chains == [["uav1", "uav2", "uav3"]]
+    assert completions == [["uav3"]] * 2 and chains == [["uav3", "uav1", "uav2"]]
     assert res.status.has_plan and len(res.plans) == 3, res.message
+    assert [p.uav_id for p in res.plans] == ["uav1", "uav2", "uav3"]  # the requests' order, as always
     assert check_plans(list(res.plans), params) == []
     if fast.status is SolveStatus.OPTIMAL and res.status is SolveStatus.OPTIMAL:
         assert sum(p.arrival_step for p in res.plans) == sum(p.arrival_step for p in fast.plans)
-    assert solves == ["uav1", "uav2", "uav3"]
+    assert solves == ["uav3", "uav1", "uav2"]
     again = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
-    assert solves == ["uav1", "uav2", "uav3"]  # every solve of the chain was decided: reused
+    assert solves == ["uav3", "uav1", "uav2"]  # every solve of the chain was decided: reused
     assert again.status.has_plan and [p.arrival_step for p in again.plans] == [p.arrival_step for p in res.plans]
+    # the new UAV's chain breaks: the requests' own order is tried next
+    broken.add("uav3")
+    chains.clear()
+    other = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
+    assert chains == [["uav3", "uav1", "uav2"], ["uav1", "uav2", "uav3"]]
+    assert other.status.has_plan and check_plans(list(other.plans), params) == []
 
 
 def test_tiny_time_limit_gives_our_status():

@@ -402,11 +402,18 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
             hints[plan.uav_id] = plan
         if opts.joint_fallback and len(done) < len(missing) and deadline - time.perf_counter() > MIN_GRANT_S:
             # the new UAVs found no plan around the hinted ones: the Distributed plans of all
-            # requests in order (Eq. 17) are another incumbent, and with one the joint problem is
-            # known feasible (a time limit then returns that plan, never nothing)
-            alt = _distributed_chain(requests, committed, params, variant, polyhedron, deadline, formulation)
-            if len(alt) == len(requests):
-                hints = {p.uav_id: p for p in alt}
+            # requests (Eq. 17's chain) are another incumbent, and with one the joint problem is
+            # known feasible (a time limit then returns that plan, never nothing). The new UAVs
+            # go first: one that crosses the earlier plans often has an easy plan alone, and the
+            # others go around it (closed_loop seed 28: no plan for the 4th UAV after the first
+            # three; all four in 0.8 s with it first); then the requests' own order
+            newcomers = {r.uav_id for r in missing}
+            first = [r for r in requests if r.uav_id in newcomers] + [r for r in requests if r.uav_id not in newcomers]
+            for order in [first] + ([list(requests)] if first != list(requests) else []):
+                alt = _distributed_chain(order, committed, params, variant, polyhedron, deadline, formulation)
+                if len(alt) == len(requests):
+                    hints = {p.uav_id: p for p in alt}
+                    break
     if (opts.lazy_joint and joint and variant != "optimum"
             and all(r.uav_id in hints and hints[r.uav_id].horizon_steps == params.planning.horizon_steps
                     for r in requests)):
