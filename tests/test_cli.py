@@ -243,3 +243,18 @@ def test_optimum_summary_names_no_polyhedron():
     run = RunResult(params=Params(), mode="distributed", variant="dodecahedron", polyhedron="icosahedron", order=(),
                     outcomes=())
     assert "distributed / dodecahedron / icosahedron / fast" in "\n".join(summary_lines(run))
+
+
+def test_a_relative_workdir_is_resolved_before_the_children_run_inside_it(tmp_path, monkeypatch):
+    """swarm and traffic start the NM and the agents with the work directory as their cwd, so a
+    relative --workdir must be made absolute first (it named a folder inside itself)."""
+    from atm4d.swarm.commands import Workdir
+
+    monkeypatch.chdir(tmp_path)
+    wd = Workdir.at("runs/wd", "atm4d-test-")
+    assert wd.path == tmp_path / "runs" / "wd" and wd.nm_plans.is_absolute()
+    own = Workdir.at(None, "atm4d-test-")
+    try:
+        assert own.path.is_absolute() and own.path.is_dir() and own.path.name.startswith("atm4d-test-")
+    finally:
+        own.path.rmdir()

@@ -8,6 +8,7 @@ The NM runs as ``python -m atm4d.nm.main`` and every agent as ``python -m atm4d.
 from __future__ import annotations
 
 import json
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -21,6 +22,12 @@ class Workdir:
     """The files of one swarm run: parameters, the NM's plan file, journal, ready file, logs."""
 
     path: Path
+
+    @classmethod
+    def at(cls, workdir: str | Path | None, prefix: str) -> "Workdir":
+        """The user's ``--workdir`` as an absolute path (the children run inside it, so a
+        relative one would name a folder inside itself), or a new temporary folder."""
+        return cls(Path(tempfile.mkdtemp(prefix=prefix)) if workdir is None else Path(workdir).resolve())
 
     @property
     def params(self) -> Path:

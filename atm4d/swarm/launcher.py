@@ -19,7 +19,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -168,7 +167,7 @@ def run_swarm(
     fault_specs = tuple(f if isinstance(f, FaultSpec) else parse_fault_spec(f) for f in faults) + tuple(sc.faults)
     timeout_s = float(timeout_s) if timeout_s is not None else default_timeout(n, sc.params)
     own_dir = workdir is None
-    wd = Workdir(Path(tempfile.mkdtemp(prefix="atm4d-swarm-")) if own_dir else Path(workdir))
+    wd = Workdir.at(workdir, "atm4d-swarm-")
     wd.path.mkdir(parents=True, exist_ok=True)
     wd.params.write_text(json.dumps(sc.params.to_dict()))
     wd.clear_stale()

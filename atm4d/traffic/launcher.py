@@ -20,7 +20,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -190,7 +189,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
     ids = [f"t{i + 1:04d}" for i in range(len(times))]
     own = workdir is None
-    wd = Workdir(Path(tempfile.mkdtemp(prefix="atm4d-traffic-")) if own else Path(workdir))
+    wd = Workdir.at(workdir, "atm4d-traffic-")
     wd.path.mkdir(parents=True, exist_ok=True)
     wd.clear_stale()
     wd.params.write_text(json.dumps(params.to_dict()))

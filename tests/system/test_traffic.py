@@ -23,11 +23,12 @@ def test_a_short_traffic_session_lands_everyone_safely(tmp_path):
     out = tmp_path / "session.json"
     plans = tmp_path / "plans.json"
     proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", *LIVE, "--times", "0,1,2,6,9", "--duration", "12s",
-                           "--time-scale", "0.25", "--lead", "0.75", "--workdir", str(wd), "--summary-json", str(out),
+                           # a relative --workdir (the NM and the agents run inside it: it must be resolved)
+                           "--time-scale", "0.25", "--lead", "0.75", "--workdir", "wd", "--summary-json", str(out),
                            "--out", str(plans), "--plant", "drag=0.3,gust=3m/s", "--plant-share", "0.4",
                            # the exact sphere on the live clock (the Dodecahedron's live path: tests/test_live.py)
                            "--variant", "optimum", "--formulation", "realtime"],
-                          capture_output=True, text=True, timeout=300)
+                          capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, (proc.stdout, proc.stderr[-3000:])
     f = json.loads(out.read_text())["figures"]
     assert f["arrivals"] == 5 and f["agents_started"] + f["skipped_no_free_pad"] == 5
