@@ -178,7 +178,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     whole slot search, as ``--turn-budget`` in the service: a turn that ends undecided is
     granted again later, up to ``LiveConfig.max_undecided`` times; a request's time is then the
     sum of its turns (its decision latency without the queue). ``probe_cap_s`` bounds each
-    slot's solve inside a turn (``--probe-cap`` of the service).
+    slot's solve inside a turn (``--probe-cap``; the service does not offer it: it measured
+    worse, docs/live.md).
     """
     from atm4d.common.planning.slots import plan_first_slot
     from atm4d.nm.config import LiveConfig
