@@ -408,8 +408,9 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
             # others go around it (closed_loop seed 28: no plan for the 4th UAV after the first
             # three; all four in 0.8 s with it first); then the requests' own order
             newcomers = {r.uav_id for r in missing}
-            first = [r for r in requests if r.uav_id in newcomers] + [r for r in requests if r.uav_id not in newcomers]
-            for order in [first] + ([list(requests)] if first != list(requests) else []):
+            first = sorted(requests, key=lambda r: r.uav_id not in newcomers)  # stable: the rest keep their order
+            same = [r.uav_id for r in first] == [r.uav_id for r in requests]
+            for order in [first] + ([] if same else [list(requests)]):
                 alt = _distributed_chain(order, committed, params, variant, polyhedron, deadline, formulation)
                 if len(alt) == len(requests):
                     hints = {p.uav_id: p for p in alt}
