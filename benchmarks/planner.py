@@ -32,6 +32,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning.planner import free_arrival, plan_centralized, plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
+from atm4d.nm.flags import fallback_after as fallback_after_flag
 from atm4d.reproduce.readings import parse_reading
 from atm4d.scenarios.loader import load_scenario
 from atm4d.scenarios.overrides import apply_overrides
@@ -50,6 +51,7 @@ class Tally:
     probes: list[list[tuple[int, str, float]]] = field(default_factory=list)  # live: (slot, status, wall s)
     delays: list[int] = field(default_factory=list)  # live: steps waited on the ground, per plan
     turns: list[float] = field(default_factory=list)  # live: wall s of every turn (several per request with a budget)
+    fallbacks: int = 0  # live: requests answered by the obstacle-free slot after an undecided search
 
     def add(self, res: SolveResult, wall_s: float, label: str = "", *, status: str | None = None,
             objective: float | None = None) -> None:
@@ -163,7 +165,8 @@ def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float
 def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration_s: float,
                   forms: tuple[str, str] = FORMULATIONS, reading: str = "baseline", variant: str = "dodecahedron",
                   lead_steps: int = 2, budget_s: float | None = None,
-                  max_undecided: int | None = None, probe_cap_s: float | None = None) -> dict[str, Tally]:
+                  max_undecided: int | None = None, probe_cap_s: float | None = None,
+                  fallback_after: int | None = 0) -> dict[str, Tally]:
     """The planning of a live session (``atm4d traffic``) on a simulated clock, in this process.
 
     The scenario's ``[traffic]`` table gives the Poisson rate, the pads and the longest delay;
@@ -179,7 +182,9 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     granted again later, up to ``LiveConfig.max_undecided`` times; a request's time is then the
     sum of its turns (its decision latency without the queue). ``probe_cap_s`` bounds each
     slot's solve inside a turn (``--probe-cap``; the service does not offer it: it measured
-    worse, docs/live.md).
+    worse, docs/live.md). ``fallback_after`` is the service's ``--fallback-after``: from that
+    many undecided turns of a request on (and at its last allowed one), a turn that decides no
+    slot answers with :func:`atm4d.common.planning.slots.free_slot`'s; None: never.
     """
     from atm4d.common.planning.slots import plan_first_slot
     from atm4d.nm.config import LiveConfig
@@ -190,6 +195,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     tallies = {f: Tally(runs=len(seeds)) for f in forms}
     if max_undecided is None:
         max_undecided = LiveConfig().max_undecided
+    policy = LiveConfig(turn_budget_s=budget_s, max_undecided=max_undecided, fallback_after=fallback_after)
     for k, seed in enumerate(seeds):
         t0 = time.perf_counter()  # the eta of this session: the next one's arrivals are not drawn yet
         sc = load_scenario(scenario, seed=seed)
@@ -234,7 +240,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                 while True:
                     sr, wall = _timed(plan_first_slot, req, live, params, at + lead_steps, first + max_delay,
                                       solve_one=one, budget_s=budget_s, probe_cap_s=probe_cap_s,
-                                      formulation=f, variant=variant)
+                                      fallback=policy.fallback_at(len(turns)), formulation=f, variant=variant)
                     turns.append(wall)
                     at += max(1, math.ceil(wall / dt - 1e-9))
                     if (budget_s is None or sr.result.status is not SolveStatus.TIME_LIMIT
@@ -249,6 +255,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                                status=status, objective=arrival)
                 tallies[f].probes.append(probes)
                 tallies[f].turns += turns
+                tallies[f].fallbacks += sr.fallback
                 if sr.start_step is not None:
                     tallies[f].delays.append(sr.start_step - first)
                 results[f] = sr
@@ -296,14 +303,15 @@ def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_
             within = float(np.mean(np.array(t.times_s) <= step_s))
             turns = np.array(t.turns if t.turns else [np.nan])
             rows[f].update(within_step=within, turns=len(t.turns), turn_p95_s=float(np.percentile(turns, 95)),
-                           turns_within_step=float(np.mean(turns <= step_s)))
+                           turns_within_step=float(np.mean(turns <= step_s)), fallbacks=t.fallbacks)
             print(f"{f:10s} {100 * within:5.1f} % of the requests decided within one {step_s:g} s step "
                   f"({len(t.turns)} turns, p95 {rows[f]['turn_p95_s']:.3f} s, "
                   f"{100 * rows[f]['turns_within_step']:.1f} % within the step); "
                   f"{rows[f]['probes_mean']:.2f} slots probed per request, "
                   f"{100 * rows[f]['refuting_share']:.0f} % of the time on slots refuted; delay mean "
                   f"{rows[f]['delay_mean_steps']:.2f} / p95 {rows[f]['delay_p95_steps']:.0f} / max "
-                  f"{rows[f]['delay_max_steps']} steps")
+                  f"{rows[f]['delay_max_steps']} steps"
+                  + (f"; {t.fallbacks} answered by the obstacle-free slot" if t.fallbacks else ""))
     ra, rb = rows.values()
     ratio = {k: (ra[k] / rb[k] if rb[k] > 0 else float("inf")) for k in ("median_s", "p95_s", "max_s", "total_s")}
     print(f"{'ratio':10s} {'':6s} {ratio['median_s']:9.1f}x {ratio['p95_s']:7.1f}x {ratio['max_s']:7.1f}x {ratio['total_s']:8.1f}x")
@@ -333,6 +341,10 @@ def main(argv: list[str] | None = None) -> int:
                          "(default: the live service's)")
     ap.add_argument("--probe-cap", type=float, default=None, metavar="S",
                     help="live: wall seconds for one slot's solve at most, then the next slot (default: none)")
+    ap.add_argument("--fallback-after", type=fallback_after_flag, default=0, metavar="N|never",
+                    help="live, with --live-budget: as the service's flag (default 0: a turn that decides no slot "
+                         "answers with the first slot where the obstacle-free plan keeps clear; never: it ends "
+                         "undecided)")
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
@@ -384,12 +396,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.workload in ("live", "all"):
         t = workload_live("live_6_1", list(range(1, args.live_seeds + 1)), args.time_limit, args.live_duration,
                           lead_steps=args.lead_steps, budget_s=args.live_budget, max_undecided=args.max_undecided,
-                          probe_cap_s=args.probe_cap, **kw)
+                          probe_cap_s=args.probe_cap, fallback_after=args.fallback_after, **kw)
         out["live"] = print_table(f"Live traffic of live_6_1 on a simulated clock: {args.live_seeds} session(s) of "
                                   f"{args.live_duration:g} s, slot search per request"
                                   + (f" within {args.live_budget:g} s" if args.live_budget else "")
                                   + ("" if args.max_undecided is None else f", {args.max_undecided} undecided again")
                                   + ("" if args.probe_cap is None else f", {args.probe_cap:g} s per slot at most")
+                                  + ("" if not args.live_budget else ", fallback never" if args.fallback_after is None
+                                     else f", fallback after {args.fallback_after} undecided turn(s)")
                                   + f", {what}",
                                   t, per="requests")
     if args.json:

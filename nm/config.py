@@ -31,7 +31,11 @@ class LiveConfig:
     wall seconds an agent's planning may take in one turn (sent in the grant; None: a share of the
     grant's deadline), and ``max_undecided``: how often a turn that ended undecided within it (no
     plan, no proof: a time limit) is granted again with a later window before the request is
-    rejected ``time_limit``.
+    rejected ``time_limit``; ``fallback_after``: from this many undecided turns of a request on
+    (and always at its last allowed turn, or without a budget), a turn whose slot search decides no
+    slot answers with the first slot at which the UAV's obstacle-free plan keeps clear
+    (:func:`atm4d.common.planning.slots.free_slot`: a safe departure, maybe later than the earliest
+    feasible one) instead of nothing; None: never.
     """
 
     time_scale: float = 1.0
@@ -42,6 +46,13 @@ class LiveConfig:
     parallel_turns: int = 1  # turns open at once (> 1: optimistic; a stale plan is re-validated)
     turn_budget_s: float | None = None
     max_undecided: int = 3
+    fallback_after: int | None = 0
+
+    def fallback_at(self, undecided: int) -> bool:
+        """Whether a turn of a request that has had ``undecided`` undecided turns may fall back."""
+        if self.fallback_after is None:
+            return False
+        return self.turn_budget_s is None or undecided >= min(self.fallback_after, self.max_undecided)
 
     def __post_init__(self) -> None:
         for name in ("time_scale", "lead_s"):
@@ -52,6 +63,9 @@ class LiveConfig:
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)
                               or not 1e-3 <= v <= 1e6):
             raise ConfigError(f"live.turn_budget_s must be a number in [0.001, 1e6] s or None, got {v!r}")
+        if self.fallback_after is not None and (isinstance(self.fallback_after, bool)
+                                                or not isinstance(self.fallback_after, int) or self.fallback_after < 0):
+            raise ConfigError(f"live.fallback_after must be an int >= 0 or None, got {self.fallback_after!r}")
         for name, lo in (("max_late", 0), ("conformance_steps", 1), ("step_tolerance", 0), ("parallel_turns", 1),
                          ("max_undecided", 0)):
             v = getattr(self, name)

@@ -27,6 +27,11 @@ def add_live_clock_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-undecided", type=int, default=3, metavar="N",
                    help="live, with --turn-budget: turns that may end undecided (no plan, no proof) before a "
                         "request is rejected time_limit (default 3; its window's end rejects it too)")
+    p.add_argument("--fallback-after", type=fallback_after, default=0, metavar="N|never",
+                   help="live: from the N-th undecided turn of a request on (default 0: at once; and always at its "
+                        "last allowed turn), a turn that decides no departure slot answers with the first slot at "
+                        "which the UAV's obstacle-free plan keeps clear of every committed plan -- a safe departure, "
+                        "maybe later than the earliest feasible one; 'never': the turn ends undecided")
     p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
                    help="live: turns open at once (default 1, Eq. 17's one at a time); above 1 a plan made "
                         "against an older committed set is committed only if it still passes the validator")
@@ -34,7 +39,21 @@ def add_live_clock_args(p: argparse.ArgumentParser) -> None:
 
 #: LiveConfig field -> the flag of add_live_clock_args that sets it (for the messages of a refusal)
 LIVE_CLOCK_FLAGS = {"time_scale": "--time-scale", "lead_s": "--lead", "parallel_turns": "--parallel-turns",
-                    "turn_budget_s": "--turn-budget", "max_undecided": "--max-undecided"}
+                    "turn_budget_s": "--turn-budget", "max_undecided": "--max-undecided",
+                    "fallback_after": "--fallback-after"}
+
+
+def fallback_after(text: str) -> int | None:
+    """``--fallback-after``: an int >= 0, or ``never`` (None)."""
+    if text.strip().lower() == "never":
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0 or 'never', got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0 or 'never', got {text!r}")
+    return n
 
 
 def live_clock_config(args: argparse.Namespace, **more):

@@ -93,6 +93,8 @@ class LiveEntry:
     undecided: int = 0  # turns that ended with no plan and no proof (granted again)
     decided_at: float | None = None
     start_step: int | None = None  # the committed departure
+    unproven: bool = False  # committed on a plan not proven the earliest (status feasible: a gap, or the
+    # obstacle-free slot of a turn whose budget decided no earlier one)
     non_conforming: list[dict[str, Any]] = field(default_factory=list)
 
 
@@ -139,6 +141,7 @@ def summary(entries: dict[str, LiveEntry], outcomes: dict[str, Any], dt_s: float
             rejected[code] = rejected.get(code, 0) + 1
     return {"requests": len(entries), "admitted": len(admitted),
             "admitted_after_delay": sum(1 for d in delays if d > 0),
+            "admitted_unproven": sum(1 for u in admitted if entries[u].unproven),
             "delay_s": {"p50": _pct(delays, 0.5), "p95": _pct(delays, 0.95), "max": max(delays, default=math.nan)},
             "rejected": rejected, "late_regrants": sum(e.lates for e in entries.values()),
             "undecided_regrants": sum(e.undecided for e in entries.values()),
@@ -318,7 +321,8 @@ def grant_msg(core: Any, uid: str) -> P.Grant:
     return P.Grant(uid, core._next_seq(), core.turn, core.version, tuple(against), core.cfg.grant_deadline_s,
                    core.params, core.cfg.variant, core.cfg.polyhedron, core.cfg.formulation,
                    window=window, clock_step=core.clock_step, step_wall_s=core.airspace_clock.step_wall_s,
-                   budget_s=core.cfg.live.turn_budget_s)
+                   budget_s=core.cfg.live.turn_budget_s,
+                   fallback=core.cfg.live.fallback_at(core.live[uid].undecided))
 
 
 def validation_set(core: Any, plan: UavPlan) -> list[UavPlan]:
@@ -376,9 +380,10 @@ def undecided(core: Any, uid: str, msg: P.Submission) -> bool:
     return True
 
 
-def committed(core: Any, plan: UavPlan) -> None:
+def committed(core: Any, plan: UavPlan, status: SolveStatus = SolveStatus.OPTIMAL) -> None:
     if plan.uav_id in core.live:
         core.live[plan.uav_id].start_step = plan.start_step
+        core.live[plan.uav_id].unproven = status is SolveStatus.FEASIBLE
         core.live[plan.uav_id].decided_at = core.clock()
 
 

@@ -106,7 +106,7 @@ def check_and_commit(core: Any, entry: QueuedRequest, msg: P.Submission, stale: 
                            solve_time_s=msg.solve_time_s)
         return
     if core._commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
-        live.committed(core, plan)
+        live.committed(core, plan, msg.status)
 
 
 def validate(core: Any, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list:

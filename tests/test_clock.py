@@ -14,7 +14,7 @@ from atm4d.common.planning import formulation as fm
 from atm4d.common.planning import planner
 from atm4d.common.planning.clearance import separation_violations
 from atm4d.common.planning.polyhedra import polyhedron
-from atm4d.common.planning.slots import plan_first_slot, plan_request
+from atm4d.common.planning.slots import free_slot, plan_first_slot, plan_request
 from atm4d.common.planning.solver import new_model
 from atm4d.common.planning.timeline import align, last_present_step
 from atm4d.common.types import SolveStatus, UavRequest
@@ -336,7 +336,7 @@ def test_slot_search_keeps_to_its_budget():
         return SolveResult(SolveStatus.INFEASIBLE)
 
     obstacle = dataclasses.replace(_free(A), start_step=0)
-    got = plan_first_slot(B, [obstacle], P, 0, 15, solve_one=slow_refusal, budget_s=0.35)
+    got = plan_first_slot(B, [obstacle], P, 0, 15, solve_one=slow_refusal, budget_s=0.35, fallback=False)
     assert got.start_step is None and got.result.status is SolveStatus.TIME_LIMIT
     assert 2 <= len(calls) <= 5 and f"slots {len(calls)}..15 not probed" in got.result.message
     assert all(limit <= 0.35 for _, limit in calls)  # each solve got at most what was left
@@ -347,6 +347,60 @@ def test_slot_search_keeps_to_its_budget():
     plan_request(B, [obstacle], P, solve_one=slow_refusal, budget_s=10 * P.planning.time_limit_s)
     plan_request(B, [obstacle], P, solve_one=slow_refusal)
     assert [limit for _, limit in calls] == [0.35, None, None]
+
+
+def _clear_slots(req, obstacle, lo, hi, params=P):
+    """Brute force: the slots at which ``req``'s obstacle-free optimum, departing then, passes the
+    independent validator against ``obstacle`` (exact spheres)."""
+    plan = _free(req, params)
+    return [k for k in range(lo, hi + 1)
+            if check_plans([dataclasses.replace(plan, start_step=k)], params, against=[obstacle]) == []]
+
+
+def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one():
+    """Anytime (issue 16 item 2): when a turn's budget ends before any slot is decided, the
+    answer is the first slot at which the obstacle-free optimum keeps clear -- a safe plan,
+    FEASIBLE (the earlier slots are undecided), never nothing when such a slot exists."""
+    import time
+
+    from atm4d.common.types import SolveResult
+
+    def undecided(req, committed, params, **kw):
+        time.sleep(min(0.05, kw.get("time_limit_s") or 0.05))
+        return SolveResult(SolveStatus.TIME_LIMIT)
+
+    obstacle = dataclasses.replace(_free(A, DWELL), start_step=0)  # A lands: B may cross later
+    clear = _clear_slots(B, obstacle, 0, 15, DWELL)
+    assert clear and clear[0] > 0  # B's lone optimum crosses A's lane at slot 0, not later
+    got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=undecided, budget_s=0.2)
+    assert got.fallback and got.result.status is SolveStatus.FEASIBLE
+    assert clear[0] <= got.start_step <= clear[-1]  # the dodecahedron's check is stricter than the sphere's
+    plan = got.result.plans[0]
+    assert plan.start_step == got.start_step and plan.arrival_step == _free(B, DWELL).arrival_step
+    assert check_plans([plan], DWELL, against=[obstacle]) == []
+    assert "undecided" in got.result.message and got.tried[-1] == (got.start_step, SolveStatus.FEASIBLE)
+    # the first such slot: one step earlier the lone optimum enters the dodecahedron about A
+    assert free_slot(B, [obstacle], DWELL, 0, got.start_step - 1) is None
+    # exactly the earliest feasible slot (OPTIMAL) when every slot before it was refuted
+    first = got.start_step
+
+    def refuted_then_stuck(req, committed, params, **kw):
+        if req.start_step < first:
+            return SolveResult(SolveStatus.INFEASIBLE)
+        time.sleep(0.3)
+        return SolveResult(SolveStatus.TIME_LIMIT)
+
+    got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=refuted_then_stuck, budget_s=0.2)
+    assert got.start_step == first and got.result.status is SolveStatus.OPTIMAL
+    # a slot the clock has (nearly) reached is never the answer; nor is a window without a clear slot
+    got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=undecided, budget_s=0.2, not_before=lambda: first + 3)
+    assert got.start_step == first + 3 and got.fallback
+    got = plan_first_slot(B, [obstacle], DWELL, 0, first - 1, solve_one=undecided, budget_s=0.2)
+    assert got.start_step is None and got.result.status is SolveStatus.TIME_LIMIT and not got.fallback
+    # without a budget (a batch run) or for the bound variant (its plans are not safe): no fallback
+    assert free_slot(B, [obstacle], DWELL, 0, 15, variant="bound") is None
+    got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=undecided)
+    assert got.start_step is None and not got.fallback
 
 
 def test_probe_cap_leaves_a_hard_slot_undecided_and_takes_the_next_decided_one():

@@ -202,6 +202,49 @@ def test_a_turn_that_ends_undecided_is_granted_again_later_and_rejected_only_aft
         nm.stop()
 
 
+def test_grants_carry_the_fallback_of_the_policy_and_a_fallback_plan_counts_as_unproven():
+    """--fallback-after N: the first N undecided turns of a request search without the anytime
+    answer, later ones (and always the last allowed one) with it; the grant says which. A plan
+    committed with status feasible (the fallback's, or a gap) is counted as not proven."""
+    from atm4d.common.planning.slots import plan_first_slot
+    from atm4d.common.types import SolveResult, SolveStatus
+
+    lc = LiveConfig(turn_budget_s=0.9, max_undecided=3, fallback_after=2)
+    assert [lc.fallback_at(k) for k in range(4)] == [False, False, True, True]
+    assert LiveConfig(turn_budget_s=0.9, max_undecided=1, fallback_after=5).fallback_at(1)  # the last turn
+    assert not LiveConfig(turn_budget_s=0.9, fallback_after=None).fallback_at(9)
+    assert LiveConfig().fallback_at(0)  # no budget: a time limit would be final
+    with pytest.raises(ConfigError):
+        LiveConfig(fallback_after=-1)
+    clock = FakeClock()
+    bus, spy, nm = _driven_nm(clock, turn_budget_s=0.9, max_undecided=3, fallback_after=2)
+    undecided = SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+    try:
+        _at(nm, clock, 3)
+        _send(bus, nm, "req", "a", P.Request.from_uav_request(dataclasses.replace(A, start_step=0, latest_step=40), 1))
+        flags = []
+        for seq in (2, 3):
+            g = spy.of(P.Grant, "a")[-1]
+            flags.append(g.fallback)
+            _send(bus, nm, "plan", "a", P.submission_from_result("a", seq, g.turn, nm.version, undecided))
+        g = spy.of(P.Grant, "a")[-1]
+        assert flags + [g.fallback] == [False, False, True]
+        # what the agent's slot search answers in that turn when it decides nothing
+        stuck = (lambda req, committed, params, **kw: SolveResult(SolveStatus.TIME_LIMIT))
+        sr = plan_first_slot(A, list(g.committed), g.params, *g.window, solve_one=stuck, budget_s=0.2,
+                             fallback=g.fallback)
+        assert sr.fallback and sr.start_step == g.window[0]
+        # nothing to avoid: the lone optimum at the window's first slot is proven the earliest
+        assert sr.result.status is SolveStatus.OPTIMAL
+        unproven = dataclasses.replace(sr.result, status=SolveStatus.FEASIBLE)  # as with earlier slots undecided
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 4, g.turn, nm.version, unproven))
+        assert nm.outcomes["a"].admitted and nm.outcomes["a"].plan.start_step == sr.start_step
+        live = nm.snapshot()["live"]
+        assert live["admitted_unproven"] == 1 and live["undecided_regrants"] == 2
+    finally:
+        nm.stop()
+
+
 def test_without_a_turn_budget_a_time_limit_stays_final():
     from atm4d.common.types import SolveResult, SolveStatus
 
@@ -227,7 +270,19 @@ def test_turn_budget_is_checked_and_sent_only_with_a_window():
         LiveConfig(max_undecided=-1)
     g = P.Grant("a", 1, 1, 0, (), 10.0, DWELL, window=(5, 9), clock_step=3, step_wall_s=1.0, budget_s=0.75)
     assert P.decode(P.encode(g)) == g
+    gf = dataclasses.replace(g, fallback=True)
+    assert P.decode(P.encode(gf)) == gf and "fallback" not in P.unpack(P.encode(g))
     import msgpack
+
+    for bad in ({"fallback": 1}, {"fallback": "yes"}):  # a bool, nothing else
+        d = P.unpack(P.encode(gf))
+        d.update(bad)
+        with pytest.raises(P.ProtocolError):
+            P.decode(msgpack.packb(d))
+    d = P.unpack(P.encode(P.Grant("a", 1, 1, 0, (), 10.0, DWELL)))
+    d["fallback"] = True  # a fallback without a window: not a live grant
+    with pytest.raises(P.ProtocolError):
+        P.decode(msgpack.packb(d))
 
     d = P.unpack(P.encode(P.Grant("a", 1, 1, 0, (), 10.0, DWELL)))
     d["budget_s"] = 1.0  # a budget without a window: not a live grant

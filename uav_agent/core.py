@@ -416,6 +416,7 @@ class AgentCore:
                 if g.window is not None:  # live: never probe a slot the clock has (nearly) reached
                     kw["not_before"] = self._first_committable_step
                     kw["time_left"] = self._time_left
+                kw["fallback"] = bool(g.fallback)  # as the NM's grant says (a batch grant: never)
             req = self.request
             if g.window is not None:
                 req = dataclasses.replace(req, start_step=g.window[0], latest_step=g.window[1])

@@ -18,6 +18,7 @@ def _nm_args(args: Any) -> list[str]:
     out = ["--variant", args.variant, "--formulation", args.formulation]
     out += ["--turn-budget", repr(float(args.turn_budget))] if args.turn_budget is not None else []
     out += ["--max-undecided", str(args.max_undecided)]
+    out += ["--fallback-after", "never" if args.fallback_after is None else str(args.fallback_after)]
     return out + (["--parallel-turns", str(args.parallel_turns)] if args.parallel_turns != 1 else [])
 
 

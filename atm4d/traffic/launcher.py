@@ -67,6 +67,7 @@ class TrafficResult:
             "arrivals": self.arrivals, "agents_started": self.started, "skipped_no_free_pad": self.skipped_no_pad,
             "skipped_agent_cap": self.skipped_cap, "requests": live.get("requests"), "admitted": live.get("admitted"),
             "admitted_after_delay": live.get("admitted_after_delay"), "delay_s": live.get("delay_s"),
+            "admitted_unproven": live.get("admitted_unproven"),
             "rejected": live.get("rejected"), "late_regrants": live.get("late_regrants"),
             "undecided_regrants": live.get("undecided_regrants"), "turns_within_step": live.get("turns_within_step"),
             "decision_latency_s": live.get("decision_latency_s"), "step_wall_s": live.get("step_wall_s"),
@@ -101,7 +102,8 @@ class TrafficResult:
             f"traffic: {f['arrivals']} arrivals over {self.duration_s:g} s of the airspace clock; {f['agents_started']} "
             f"agents started ({f['skipped_no_free_pad']} skipped: no free pad; {f['skipped_agent_cap']}: agent cap)",
             f"requests {f['requests']}, admitted {f['admitted']} ({f['admitted_after_delay']} after a delay: "
-            f"{pct(f['delay_s'], 's')}), rejected {sum(rej.values())}"
+            f"{pct(f['delay_s'], 's')}; {f['admitted_unproven']} on a plan not proven the earliest), "
+            f"rejected {sum(rej.values())}"
             + (f" ({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))})" if rej else ""),
             f"decision latency (request to decision) {pct(f['decision_latency_s'], 's wall')}; turns (grant to "
             f"submission) {pct(f['turn_s'], 's wall')}; against a step of {f['step_wall_s']} s wall",

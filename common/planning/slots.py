@@ -4,6 +4,11 @@
 solve (Eq. 17) against the committed plans put on the airspace clock, and returns the first
 slot with a plan -- the earliest feasible departure, since every earlier slot was refuted. A
 window with no feasible slot is refused with the reason ``"no feasible slot in [a, b]"``.
+
+With a budget (a live turn) the search is anytime: :func:`free_slot` finds, without a solve, the
+first slot at which the request's obstacle-free optimum keeps clear of every committed plan, and
+when the budget ends before an earlier slot is decided that slot comes back (``FEASIBLE``: a safe
+departure, not proven the earliest) instead of nothing.
 """
 
 from __future__ import annotations
@@ -16,6 +21,9 @@ from typing import Callable, Sequence
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import planner
+from atm4d.common.planning.clearance import polyhedron_clear
+from atm4d.common.planning.models import free_arrival, validate_plans
+from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.timeline import last_present_step
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest, check_step
 
@@ -31,12 +39,14 @@ class SlotResult:
     """The outcome of a slot search.
 
     ``start_step`` is the chosen departure (None: no feasible slot); ``result`` the solve of
-    that slot, or the refusal; ``tried`` every probed slot with its status, in order.
+    that slot, or the refusal; ``tried`` every probed slot with its status, in order (the
+    fallback's slot last).
     """
 
     start_step: int | None
     result: SolveResult
     tried: tuple[tuple[int, SolveStatus | str], ...]  # "passed": skipped, the clock was past it
+    fallback: bool = False  # the slot of :func:`free_slot`, taken when the budget decided no earlier one
 
     @property
     def delay_steps(self) -> int | None:
@@ -47,6 +57,39 @@ class SlotResult:
 def _clear_from(committed: Sequence[UavPlan], params: Params) -> int:
     """First absolute step at which no committed plan is in the air any more."""
     return max((p.start_step + last_present_step(p, params.safety) + 1 for p in committed), default=0)
+
+
+def free_slot(request: UavRequest, committed: Sequence[UavPlan], params: Params, earliest: int, latest: int,
+              *, variant: str = "dodecahedron", polyhedron: str = "dodecahedron",
+              usable: Callable[[int], bool] | None = None) -> tuple[int, UavPlan] | None:
+    """The first slot in ``[earliest, latest]`` at which the request's obstacle-free optimum,
+    departing then, keeps clear of every committed plan, with that plan (None: no such slot).
+
+    A safe departure found without a search: the lone UAV's optimum is one cached solve, and each
+    slot costs a clearance check (``variant``'s region: the circumscribed polyhedron, or the exact
+    sphere for ``optimum``) and the independent validator's. The plan is the optimum *of that
+    slot* (nothing arrives earlier than the lone UAV), not necessarily the earliest departure.
+    ``usable(slot)`` False skips a slot (on a live clock: one that can no longer be committed).
+    The ``bound`` variant, a relaxation whose plans are not safe, has none.
+    """
+    if variant == "bound" or latest < earliest:
+        return None
+    vehicle = request.vehicle or params.vehicle
+    _, plan = free_arrival(dataclasses.replace(request, start_step=earliest, latest_step=None), vehicle, params)
+    if plan is None:
+        return None
+    poly = None if variant == "optimum" else get_polyhedron(polyhedron, "circumscribed")
+    free_from = _clear_from(committed, params)
+    for slot in range(earliest, latest + 1):
+        if usable is not None and not usable(slot):
+            continue
+        shifted = dataclasses.replace(plan, start_step=slot)
+        if slot < free_from and not polyhedron_clear(shifted, committed, poly, params):
+            continue
+        req = dataclasses.replace(request, start_step=slot, latest_step=None)
+        if not validate_plans([shifted], params, committed, variant, [req]):
+            return slot, shifted
+    return None
 
 
 def plan_first_slot(
@@ -61,6 +104,7 @@ def plan_first_slot(
     probe_cap_s: float | None = None,
     not_before: Callable[[], int] | None = None,
     time_left: Callable[[int], float] | None = None,
+    fallback: bool = True,
     **kw,
 ) -> SlotResult:
     """The earliest departure step in ``[earliest, latest]`` at which ``request`` has a plan.
@@ -153,6 +197,10 @@ def plan_first_slot(
     passed = sum(1 for _, st in tried if st == "passed")
     if passed and not unprobed:
         unprobed = f"; {passed} slot(s) passed by the clock before they were probed"
+    if budget_s is not None and fallback and (undecided or unprobed):
+        found = _fallback(request, committed, params, earliest, latest, tried, not_before, time_left, t0, **kw)
+        if found is not None:
+            return found
     if undecided or unprobed:
         status = SolveStatus.TIME_LIMIT
         why = f"no feasible slot in {window} ({undecided} slot(s) undecided{unprobed})"
@@ -161,10 +209,35 @@ def plan_first_slot(
     return SlotResult(None, SolveResult(status, message=why, solve_time_s=time.perf_counter() - t0), tuple(tried))
 
 
+def _fallback(request: UavRequest, committed: Sequence[UavPlan], params: Params, earliest: int, latest: int,
+              tried: list, not_before, time_left, t0: float, **kw) -> SlotResult | None:
+    """The answer of a budgeted search that decided no slot: :func:`free_slot`'s, if any."""
+    first = not_before() if not_before is not None else earliest
+
+    def usable(slot: int) -> bool:
+        return slot >= first and (time_left is None or time_left(slot) > 0)
+
+    found = free_slot(request, committed, params, earliest, latest, variant=kw.get("variant", "dodecahedron"),
+                      polyhedron=kw.get("polyhedron", "dodecahedron"), usable=usable)
+    if found is None:
+        return None
+    slot, plan = found
+    refuted = {s for s, st in tried if st is SolveStatus.INFEASIBLE}
+    proven = all(s in refuted for s in range(earliest, slot))
+    obj = float(max(plan.arrival_step - 1, 0))
+    open_ = [s for s in range(earliest, slot) if s not in refuted]
+    why = ("the obstacle-free optimum departing at the first slot after refuted ones" if proven else
+           f"the first slot where the obstacle-free optimum keeps clear; {len(open_)} earlier slot(s) undecided "
+           "within the budget")
+    res = SolveResult(SolveStatus.OPTIMAL if proven else SolveStatus.FEASIBLE, objective=obj, dual_bound=obj,
+                      gap=0.0, plans=(plan,), message=why, solve_time_s=time.perf_counter() - t0)
+    return SlotResult(slot, res, tuple(tried) + ((slot, res.status),), fallback=True)
+
+
 def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Params,
                  *, solve_one: SolveOne | None = None, budget_s: float | None = None,
                  probe_cap_s: float | None = None, not_before: Callable[[], int] | None = None,
-                 time_left: Callable[[int], float] | None = None, **kw) -> SolveResult:
+                 time_left: Callable[[int], float] | None = None, fallback: bool = True, **kw) -> SolveResult:
     """One request against the committed plans: at its ``start_step``, or -- with a window
     (``latest_step`` after it) -- at the earliest feasible slot of that window (within
     ``budget_s``, see :func:`plan_first_slot`). A single slot's solve, too, ends by
@@ -176,4 +249,4 @@ def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Para
         return one(request, committed, params, **kw)
     return plan_first_slot(request, committed, params, request.start_step, request.latest_step,
                            solve_one=one, budget_s=budget_s, probe_cap_s=probe_cap_s, not_before=not_before,
-                           time_left=time_left, **kw).result
+                           time_left=time_left, fallback=fallback, **kw).result

@@ -373,6 +373,8 @@ def encode_grant(m: Grant) -> bytes:
                      replan_prev=[float(x) for x in m.replan_prev_n])
         if m.budget_s is not None:
             d.update(budget_s=float(m.budget_s))
+        if m.fallback:
+            d.update(fallback=True)
     return _packb(d)
 
 
@@ -380,8 +382,8 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
     """The live fields of a grant (all three or none)."""
     present = {"window", "clock_step", "step_wall_s"} & set(o)
     if not present:
-        if "replan_state" in o or "replan_prev" in o or "budget_s" in o:
-            raise ProtocolError("grant: a re-plan or a turn budget needs a window", code="missing_field")
+        if "replan_state" in o or "replan_prev" in o or "budget_s" in o or "fallback" in o:
+            raise ProtocolError("grant: a re-plan, a turn budget or a fallback needs a window", code="missing_field")
         return {}
     if len(present) != 3:
         raise ProtocolError("grant: window, clock_step and step_wall_s come together", code="missing_field")
@@ -395,6 +397,8 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
            "step_wall_s": _float(o, "step_wall_s", 1e-4, 3600.0)}
     if "budget_s" in o:
         out["budget_s"] = _float(o, "budget_s", 1e-3, 1e6)
+    if "fallback" in o:
+        out["fallback"] = _bool(o, "fallback")
     if ("replan_state" in o) != ("replan_prev" in o):
         raise ProtocolError("grant: replan_state and replan_prev come together", code="missing_field")
     if "replan_state" in o:
@@ -405,7 +409,7 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
 def _decode_grant(o: dict[str, Any]) -> Grant:
     _fields(o, "grant", {"seq", "uav_id", "turn", "version", "committed", "deadline_s", "params",
                          "variant", "polyhedron", "formulation"},
-            {"window", "clock_step", "step_wall_s", "replan_state", "replan_prev", "budget_s"})
+            {"window", "clock_step", "step_wall_s", "replan_state", "replan_prev", "budget_s", "fallback"})
     params = _params_from(o["params"])
     committed = _plans_from(o["committed"], "grant.committed")
     for p in committed:

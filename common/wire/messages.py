@@ -183,6 +183,9 @@ class Grant:
     # live: wall seconds the agent's planning may take in this turn (None: a share of the deadline);
     # a turn that ends undecided within it is granted again with a later window
     budget_s: float | None = None
+    # live: a slot search that decides no slot within the turn answers with the first slot at which
+    # the UAV's obstacle-free plan keeps clear (common.planning.slots.free_slot) instead of nothing
+    fallback: bool = False
 
 
 @dataclass(frozen=True)
