@@ -73,7 +73,7 @@ def test_live_workload_with_a_turn_budget_grants_undecided_requests_again(tmp_pa
     with a plan, a refusal or a time limit after its last turn."""
     out = tmp_path / "live.json"
     rc = main(["--workload", "live", "--live-seeds", "1", "--live-duration", "8", "--live-budget", "0.05",
-               "--compare", "fast,realtime", "--time-limit", "30", "--json", str(out)])
+               "--fallback-after", "never", "--compare", "fast,realtime", "--time-limit", "30", "--json", str(out)])
     assert rc == 0
     live = json.loads(out.read_text())["live"]
     for form in ("fast", "realtime"):
@@ -81,3 +81,19 @@ def test_live_workload_with_a_turn_budget_grants_undecided_requests_again(tmp_pa
         assert row["turns"] > row["solves"] == len(solves) >= 3  # 50 ms: some turns end undecided
         assert 0.0 <= row["turns_within_step"] <= 1.0
         assert {s["status"] for s in solves} <= {"optimal", "feasible", "infeasible", "time_limit"}
+
+
+def test_live_workload_falls_back_to_the_obstacle_free_slot_by_default(tmp_path):
+    """The service's default (--fallback-after 0): a turn that decides no slot within its budget
+    answers with the first slot where the lone UAV's optimum keeps clear, so every request that
+    has such a slot is answered with a plan in one turn."""
+    out = tmp_path / "live.json"
+    rc = main(["--workload", "live", "--live-seeds", "1", "--live-duration", "8", "--live-budget", "0.05",
+               "--compare", "fast,realtime", "--time-limit", "30", "--json", str(out)])
+    assert rc == 0
+    live = json.loads(out.read_text())["live"]
+    for form in ("fast", "realtime"):
+        row, solves = live["rows"][form], live["solves"][form]
+        assert row["fallbacks"] >= 1  # 50 ms: some slot searches decide nothing
+        assert row["time_limit"] == 0 and row["mean_admitted"] == row["solves"] == len(solves)
+        assert row["turns"] == row["solves"]  # nobody needed a second turn

@@ -54,6 +54,7 @@ def test_a_short_traffic_session_lands_everyone_safely(tmp_path):
     (["--turn-budget", "0"], "--turn-budget"),  # the live NM's flags: refused here, not by the NM process
     (["--parallel-turns", "0"], "--parallel-turns"),
     (["--max-undecided", "-1"], "--max-undecided"),
+    (["--fallback-after", "soon"], "--fallback-after"),
 ])
 def test_bad_traffic_input_is_refused_before_anything_starts(tmp_path, argv, fragment):
     proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", *LIVE, *argv, "--workdir", str(tmp_path / "wd")],
