@@ -166,7 +166,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                   forms: tuple[str, str] = FORMULATIONS, reading: str = "baseline", variant: str = "dodecahedron",
                   lead_steps: int = 2, budget_s: float | None = None,
                   max_undecided: int | None = None, probe_cap_s: float | None = None,
-                  fallback_after: int | None = 0) -> dict[str, Tally]:
+                  fallback_after: int | None = 0, improve_share: float | None = None) -> dict[str, Tally]:
     """The planning of a live session (``atm4d traffic``) on a simulated clock, in this process.
 
     The scenario's ``[traffic]`` table gives the Poisson rate, the pads and the longest delay;
@@ -185,6 +185,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     worse, docs/live.md). ``fallback_after`` is the service's ``--fallback-after``: from that
     many undecided turns of a request on (and at its last allowed one), a turn that decides no
     slot answers with :func:`atm4d.common.planning.slots.free_slot`'s; None: never.
+    ``improve_share`` (``--improve-share``, not offered by the service) keeps that share of each
+    turn's budget for probing the slots before the fallback's, downwards.
     """
     from atm4d.common.planning.slots import plan_first_slot
     from atm4d.nm.config import LiveConfig
@@ -240,7 +242,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                 while True:
                     sr, wall = _timed(plan_first_slot, req, live, params, at + lead_steps, first + max_delay,
                                       solve_one=one, budget_s=budget_s, probe_cap_s=probe_cap_s,
-                                      fallback=policy.fallback_at(len(turns)), formulation=f, variant=variant)
+                                      fallback=policy.fallback_at(len(turns)), improve_share=improve_share,
+                                      formulation=f, variant=variant)
                     turns.append(wall)
                     at += max(1, math.ceil(wall / dt - 1e-9))
                     if (budget_s is None or sr.result.status is not SolveStatus.TIME_LIMIT
@@ -345,6 +348,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="live, with --live-budget: as the service's flag (default 0: a turn that decides no slot "
                          "answers with the first slot where the obstacle-free plan keeps clear; never: it ends "
                          "undecided)")
+    ap.add_argument("--improve-share", type=float, default=None, metavar="F",
+                    help="live, with the fallback: the share of each turn's budget kept for probing the slots "
+                         "before the fallback's, downwards (default: none)")
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
@@ -366,6 +372,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--live-duration must be > 0 s, got {args.live_duration:g}")
     if args.live_budget is not None and not (math.isfinite(args.live_budget) and args.live_budget > 0):
         ap.error(f"--live-budget must be > 0 s, got {args.live_budget:g}")
+    if args.improve_share is not None and not (0.0 < args.improve_share < 1.0):
+        ap.error(f"--improve-share must be in (0, 1), got {args.improve_share:g}")
     if args.probe_cap is not None and not (math.isfinite(args.probe_cap) and args.probe_cap > 0):
         ap.error(f"--probe-cap must be > 0 s, got {args.probe_cap:g}")
     try:
@@ -396,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.workload in ("live", "all"):
         t = workload_live("live_6_1", list(range(1, args.live_seeds + 1)), args.time_limit, args.live_duration,
                           lead_steps=args.lead_steps, budget_s=args.live_budget, max_undecided=args.max_undecided,
-                          probe_cap_s=args.probe_cap, fallback_after=args.fallback_after, **kw)
+                          probe_cap_s=args.probe_cap, fallback_after=args.fallback_after,
+                          improve_share=args.improve_share, **kw)
         out["live"] = print_table(f"Live traffic of live_6_1 on a simulated clock: {args.live_seeds} session(s) of "
                                   f"{args.live_duration:g} s, slot search per request"
                                   + (f" within {args.live_budget:g} s" if args.live_budget else "")
@@ -404,6 +413,7 @@ def main(argv: list[str] | None = None) -> int:
                                   + ("" if args.probe_cap is None else f", {args.probe_cap:g} s per slot at most")
                                   + ("" if not args.live_budget else ", fallback never" if args.fallback_after is None
                                      else f", fallback after {args.fallback_after} undecided turn(s)")
+                                  + ("" if not args.improve_share else f", {args.improve_share:g} of it kept to improve it")
                                   + f", {what}",
                                   t, per="requests")
     if args.json:

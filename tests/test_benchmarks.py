@@ -60,7 +60,8 @@ def test_live_workload_replays_one_session_with_slot_searches(tmp_path, capsys):
 
 def test_live_workload_refuses_bad_options_before_solving(capsys):
 
-    for argv in (["--live-duration", "0"], ["--live-budget", "-1"], ["--lead-steps", "0"]):
+    for argv in (["--live-duration", "0"], ["--live-budget", "-1"], ["--lead-steps", "0"], ["--improve-share", "1.5"],
+                 ["--fallback-after", "soon"]):
         with pytest.raises(SystemExit) as exc:
             main(["--workload", "live", *argv])
         assert exc.value.code == 2

@@ -403,6 +403,36 @@ def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one
     assert got.start_step is None and not got.fallback
 
 
+def test_improve_share_probes_the_slots_before_the_fallback_downwards():
+    """benchmarks.planner --improve-share: part of the budget is kept back; when the probes in
+    increasing order decide nothing, the slots just before the fallback's are probed downwards
+    while each has a plan, and the lowest one is the answer (FEASIBLE, safe)."""
+    import time
+
+    from atm4d.common.types import SolveResult
+
+    obstacle = dataclasses.replace(_free(A, DWELL), start_step=0)
+    fallback = free_slot(B, [obstacle], DWELL, 0, 15)[0]
+    assert fallback >= 10  # B's lone optimum is clear of A only late (test_a_budgeted_search_...)
+    low = fallback - 3
+    calls = []
+
+    def hard_early(req, committed, params, **kw):
+        calls.append(req.start_step)
+        if req.start_step == 0:
+            time.sleep(kw["time_limit_s"])  # the forward probe uses all it is given
+        if req.start_step < low:
+            return SolveResult(SolveStatus.TIME_LIMIT)
+        return planner.plan_distributed(req, committed, params, **kw)
+
+    got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=hard_early, budget_s=6.0, improve_share=0.8)
+    assert calls == [0, *range(fallback - 1, low - 2, -1)]  # down to the first slot without a plan
+    assert got.start_step == low and got.fallback and got.result.status is SolveStatus.FEASIBLE
+    plan = got.result.plans[0]
+    assert plan.start_step == low and check_plans([plan], DWELL, against=[obstacle]) == []
+    assert [s for s, _ in got.tried] == [0, fallback, *range(fallback - 1, low - 2, -1)]
+
+
 def test_probe_cap_leaves_a_hard_slot_undecided_and_takes_the_next_decided_one():
     """benchmarks.planner --probe-cap: a slot's solve gets at most the cap; one that stops on it is undecided (the
     answer is the earliest *decided* slot, and not a proven earliest), the next slot gets the

@@ -105,6 +105,7 @@ def plan_first_slot(
     not_before: Callable[[], int] | None = None,
     time_left: Callable[[int], float] | None = None,
     fallback: bool = True,
+    improve_share: float | None = None,
     **kw,
 ) -> SlotResult:
     """The earliest departure step in ``[earliest, latest]`` at which ``request`` has a plan.
@@ -138,6 +139,16 @@ def plan_first_slot(
     time_left : callable(slot) -> float, optional
         On a live clock: the wall seconds left before a plan for ``slot`` could no longer be
         committed; a probe's solve gets at most that (then the search moves on to the next slot).
+    fallback : bool
+        With ``budget_s``: when the search ends with no slot decided feasible, the slot of
+        :func:`free_slot` (if the window has one) is the answer, ``FEASIBLE`` with the slots
+        before it left undecided (``OPTIMAL`` if every one of them was refuted). False: the
+        search answers ``TIME_LIMIT`` then, as without a budget.
+    improve_share : float, optional
+        With ``budget_s`` and ``fallback``: this share of the budget is kept back from the probes
+        in increasing order and spent, when they decide no slot, on probing the slots just
+        before the fallback's, downwards, while each has a plan (a measurement lever of
+        ``benchmarks.planner --improve-share``). None: the probes may use the whole budget.
     **kw
         ``variant``, ``polyhedron``, ``formulation``: passed to every solve.
 
@@ -154,6 +165,9 @@ def plan_first_slot(
         raise ConfigError(f"slot window [{earliest}, {latest}] has more than {MAX_SLOTS} slots")
     one = solve_one or planner.plan_distributed
     t0 = time.perf_counter()
+    full_budget = budget_s
+    if budget_s is not None and fallback and improve_share:
+        budget_s = budget_s * (1.0 - improve_share)  # the rest is for the slots before the fallback's
     tried: list[tuple[int, SolveStatus | str]] = []
     free_from = _clear_from(committed, params)
     undecided = 0
@@ -200,6 +214,8 @@ def plan_first_slot(
     if budget_s is not None and fallback and (undecided or unprobed):
         found = _fallback(request, committed, params, earliest, latest, tried, not_before, time_left, t0, **kw)
         if found is not None:
+            if improve_share and found.result.status is not SolveStatus.OPTIMAL:
+                found = _improve(found, request, committed, params, one, tried, full_budget, t0, time_left, **kw)
             return found
     if undecided or unprobed:
         status = SolveStatus.TIME_LIMIT
@@ -232,6 +248,33 @@ def _fallback(request: UavRequest, committed: Sequence[UavPlan], params: Params,
     res = SolveResult(SolveStatus.OPTIMAL if proven else SolveStatus.FEASIBLE, objective=obj, dual_bound=obj,
                       gap=0.0, plans=(plan,), message=why, solve_time_s=time.perf_counter() - t0)
     return SlotResult(slot, res, tuple(tried) + ((slot, res.status),), fallback=True)
+
+
+def _improve(found: SlotResult, request: UavRequest, committed: Sequence[UavPlan], params: Params, one: SolveOne,
+             tried: list, budget_s: float, t0: float, time_left, **kw) -> SlotResult:
+    """The fallback's slot improved by probing the slots before it, downwards, while each has a
+    plan and the budget lasts (they are close to clear, so they may be cheap to decide)."""
+    best = found
+    floor = max((s for s, _ in tried), default=found.start_step - 1)  # probed already, upwards
+    out = list(found.tried)
+    slot = found.start_step - 1
+    while slot > floor:
+        left = budget_s - (time.perf_counter() - t0)
+        if time_left is not None:
+            left = min(left, time_left(slot))
+        if left <= 0:
+            break
+        res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, params,
+                  time_limit_s=min(left, params.planning.time_limit_s), **kw)
+        out.append((slot, res.status))
+        if not res.status.has_plan:
+            break
+        best = SlotResult(slot, dataclasses.replace(
+            res, status=SolveStatus.FEASIBLE, solve_time_s=time.perf_counter() - t0,
+            message=f"{found.start_step - slot} slot(s) before the obstacle-free one; earlier slots undecided"),
+            (), fallback=True)
+        slot -= 1
+    return SlotResult(best.start_step, best.result, tuple(out), fallback=True)
 
 
 def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Params,
