@@ -239,9 +239,9 @@ def _fallback(request: UavRequest, committed: Sequence[UavPlan], params: Params,
         return None
     slot, plan = found
     refuted = {s for s, st in tried if st is SolveStatus.INFEASIBLE}
-    proven = all(s in refuted for s in range(earliest, slot))
-    obj = float(max(plan.arrival_step - 1, 0))
     open_ = [s for s in range(earliest, slot) if s not in refuted]
+    proven = not open_
+    obj = float(max(plan.arrival_step - 1, 0))
     why = ("the obstacle-free optimum departing at the first slot after refuted ones" if proven else
            f"the first slot where the obstacle-free optimum keeps clear; {len(open_)} earlier slot(s) undecided "
            "within the budget")
@@ -254,7 +254,7 @@ def _improve(found: SlotResult, request: UavRequest, committed: Sequence[UavPlan
              tried: list, budget_s: float, t0: float, time_left, **kw) -> SlotResult:
     """The fallback's slot improved by probing the slots before it, downwards, while each has a
     plan and the budget lasts (they are close to clear, so they may be cheap to decide)."""
-    best = found
+    best_slot, best = found.start_step, found.result
     floor = max((s for s, _ in tried), default=found.start_step - 1)  # probed already, upwards
     out = list(found.tried)
     slot = found.start_step - 1
@@ -269,12 +269,11 @@ def _improve(found: SlotResult, request: UavRequest, committed: Sequence[UavPlan
         out.append((slot, res.status))
         if not res.status.has_plan:
             break
-        best = SlotResult(slot, dataclasses.replace(
+        best_slot, best = slot, dataclasses.replace(
             res, status=SolveStatus.FEASIBLE, solve_time_s=time.perf_counter() - t0,
-            message=f"{found.start_step - slot} slot(s) before the obstacle-free one; earlier slots undecided"),
-            (), fallback=True)
+            message=f"{found.start_step - slot} slot(s) before the obstacle-free one; earlier slots undecided")
         slot -= 1
-    return SlotResult(best.start_step, best.result, tuple(out), fallback=True)
+    return SlotResult(best_slot, best, tuple(out), fallback=True)
 
 
 def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Params,
