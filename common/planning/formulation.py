@@ -83,6 +83,10 @@ class FormulationOptions:
     # centralized: when the warm start's new UAVs find no plan one by one around the hinted
     # plans, the Distributed plans of all requests in order as the incumbent instead
     joint_fallback: bool = False
+    # constraint generation: before each round, a plan of Eq. 17 with every separation step's
+    # face fixed to the one the last relaxed plan satisfies most (models.fixed_face_plan); the
+    # round's incumbent, the answer when it arrives at the proven bound or when time runs out
+    face_probe: bool = False
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
@@ -497,7 +501,7 @@ FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cu
 # measures each against "fast", which stays the reproduction's formulation).
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
-                              screen_first=True, joint_fallback=True)
+                              screen_first=True, joint_fallback=True, face_probe=True)
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 

@@ -182,6 +182,39 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     return -1, None
 
 
+def fixed_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str, poly,
+                    opts: fm.FormulationOptions, reference: UavPlan, lower: int, time_limit_s: float) -> UavPlan | None:
+    """A validated plan of Eq. 17 near ``reference``, or None: a primal heuristic.
+
+    Every separation step against every committed plan keeps the face that ``reference``
+    satisfies most (or violates least) there, so no face binary is left and the model is a
+    convex restriction of Eq. 17 in the positions; the arrival binaries (a chain under 'stay')
+    stay free and the earliest arrival from ``lower`` on is sought. Its plan keeps clear of every
+    committed plan, so it is an incumbent for the relaxation a constraint-generation round solves
+    (and the answer when it arrives at the round's proven lower bound).
+    """
+    model = new_model(f"{variant}-faces-{req.uav_id}")
+    uavs, objective = build_uavs(model, [req], params, opts)
+    uv = uavs[0]
+    fm.fix_not_arrived_before(model, uv, lower)
+    for obs in committed:
+        fm.add_separation_fixed(model, uv, obs, poly, params, opts)
+    for other, centre, t, normals, needs, bins, selection in uv.sep_groups:
+        slack = normals @ (reference.positions_m[t] - centre) - needs
+        best = int(np.argmax(slack))
+        if slack[best] < 0:  # the reference is inside here: the face stays the solver's choice
+            continue
+        for idx, var in enumerate(bins):
+            chosen = idx == best
+            model.fixVar(var, (1.0 if chosen else 0.0) if selection == "select" else (0.0 if chosen else 1.0))
+    model.setObjective(fm.quicksum(objective), "minimize")
+    raw = solve(model, [uv.flat_controls()], time_limit_s=time_limit_s, cuts=opts.cuts, settings=opts.solver_settings())
+    if not raw.status.has_plan:
+        return None
+    plan = plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
+    return None if validate_plans([plan], params, committed, variant, [req]) else plan
+
+
 def single_arrival_model(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Params, variant: str,
                           poly, opts: fm.FormulationOptions, arrival: int):
     """Feasibility model of one UAV that must be in its target from ``arrival`` on."""

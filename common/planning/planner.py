@@ -17,7 +17,7 @@ import numpy as np
 
 from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
-from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, check_variant, finish,
+from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, check_variant, finish, fixed_face_plan,
                                           formulation_options, free_arrival, joint_model, plan_from_controls,
                                           plan_of, single_arrival_model, start_conflicts, tally,
                                           validate_plans, warm_start_of, widen)
@@ -26,6 +26,10 @@ from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations, target_blocked
 from atm4d.common.planning.solver import new_model, optimize, solve
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
+
+
+#: the most a face probe (a primal heuristic of constraint generation) may take; measured 20-100 ms
+PROBE_S = 1.0
 
 
 def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
@@ -160,6 +164,21 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
     active: list[set[int]] = [set() for _ in committed]
     rounds = 0
     raw = uavs = None
+    best: UavPlan | None = None  # the best plan of Eq. 17 the face probes found
+
+    def anytime(message: str) -> SolveResult:
+        # out of time: the best probe plan, safe and validated, with its gap to the proven bound
+        if best is None:
+            return SolveResult(SolveStatus.TIME_LIMIT, message=message, **stats)
+        obj, bound = float(best.arrival_step - 1), float(max(lower - 1, 0))
+        return SolveResult(SolveStatus.FEASIBLE, objective=obj, plans=(best,), message=f"{message}; a face probe's plan",
+                           **{**stats, "dual_bound": bound, "gap": (obj - bound) / max(obj, 1e-9)})
+
+    def at_bound() -> SolveResult:
+        obj = float(best.arrival_step - 1)
+        return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(best,),
+                           message=f"a face probe's plan at the proven bound after {rounds} round(s)", **stats)
+
     while True:
         grew = False
         for i, obs in enumerate(committed):
@@ -169,7 +188,18 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
             break
         left = budget - (time.perf_counter() - t_start)
         if left <= 0:
-            return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+            return anytime("no plan found within the time limit")
+        if opts.face_probe:
+            # SCIP finds the optimum of the round late when left to itself (given the optimum
+            # as incumbent, the 8 slowest sigma_x0.2 solves took 12.4 s instead of 32.2 s)
+            probe = fixed_face_plan(req, committed, params, variant, poly, opts, plan, lower, min(left, PROBE_S))
+            if probe is not None and (best is None or probe.arrival_step < best.arrival_step):
+                best = probe
+            if best is not None and best.arrival_step <= lower:  # at a proven lower bound: optimal
+                return at_bound()
+            left = budget - (time.perf_counter() - t_start)
+            if left <= 0:
+                return anytime("no plan proven within the time limit")
         rounds += 1
         model = new_model(f"{variant}-lazy-{req.uav_id}-{rounds}")
         uavs, objective = build_uavs(model, [req], params, opts)
@@ -178,8 +208,9 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
             if active[i]:
                 fm.add_separation_fixed(model, uavs[0], obs, poly, params, opts, steps=active[i])
         model.setObjective(fm.quicksum(objective), "minimize")
+        start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
         raw = solve(model, [uavs[0].flat_controls()], time_limit_s=left, cuts=opts.cuts,
-                    settings=opts.solver_settings())
+                    settings=opts.solver_settings(), warm_start=start)
         tally(stats, raw)
         del model
         if raw.status is not SolveStatus.OPTIMAL:
@@ -188,10 +219,16 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
                 plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
                 if polyhedron_clear(plan, committed, poly, params):
                     return finish(raw, uavs, params, committed, variant)
-                return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+                return anytime("no plan found within the time limit")
+            if raw.status is SolveStatus.TIME_LIMIT:
+                return anytime(raw.message)
             return SolveResult(raw.status, message=raw.message, **stats)
         plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
         lower = max(lower, plan.arrival_step)
+        if best is not None and best.arrival_step <= lower:
+            # the relaxation's optimum is the probe plan's arrival: that plan is optimal (a plan
+            # of the relaxation with the same arrival may still cut into unmodelled steps)
+            return at_bound()
     msg = f"constraint generation: {rounds} round(s), {sum(map(len, active))} separation steps modelled"
     if raw is None:  # the obstacle-free optimum keeps clear: nothing can arrive earlier
         if validate_plans([plan], params, committed, variant, [req]):
