@@ -606,3 +606,55 @@ def test_run_scenario_timing_is_reported():
     assert 0.0 <= run.wall_time_s <= wall + 1e-6
     assert run.order == ("uavA",) and run.aggregate_flying_time_s == 9.0 * CROSS.planning.dt_s
     assert not math.isnan(run.outcomes[0].solve_time_s)
+
+
+def _sigma_chain(seed: int, upto: str):
+    """``paper_6_1`` at the reproduction's ``sigma_x0.2`` reading: the request ``upto`` and the
+    plans committed before it (``fast``, in order)."""
+    from atm4d.reproduce.readings import parse_reading
+    from atm4d.scenarios.overrides import apply_overrides
+
+    sc = load_scenario("paper_6_1", seed=seed)
+    params = apply_overrides(sc.params, parse_reading("sigma_x0.2", sc.params.vehicle))
+    committed = []
+    for req in sc.requests:
+        if req.uav_id == upto:
+            return req, committed, params
+        res = plan_distributed(req, committed, params, formulation="fast")
+        if res.plans:
+            committed.append(res.plans[0])
+    raise AssertionError(upto)
+
+
+def test_face_probe_answers_at_the_proven_bound():
+    """seed 0 uav5: the probe's plan (faces of the obstacle-free plan where it keeps clear)
+    arrives at the obstacle-free bound, so no constraint-generation round is solved; the same
+    optimum as the fast path, and a plan the validator accepts."""
+    req, committed, params = _sigma_chain(0, "uav5")
+    ref = plan_distributed(req, committed, params, formulation="fast")
+    got = plan_distributed(req, committed, params, formulation="realtime")
+    assert got.status is SolveStatus.OPTIMAL and got.objective == ref.objective
+    assert "face probe" in got.message and "0 round(s)" in got.message
+    assert check_plans([got.plans[0]], params, against=committed) == []
+
+
+def test_face_probe_plan_is_the_answer_when_the_rounds_run_out_of_time(monkeypatch):
+    """seed 0 uav4: the probe finds a plan two steps above the proven bound; if the round's solve
+    stops on its limit, that validated plan comes back as FEASIBLE with its gap, not nothing."""
+    from atm4d.common.planning import planner
+
+    req, committed, params = _sigma_chain(0, "uav4")
+    real = planner.solve
+
+    def limited(model, groups, **kw):
+        if "-lazy-" in model.getProbName():
+            return solver.RawSolve(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+        return real(model, groups, **kw)
+
+    monkeypatch.setattr(planner, "solve", limited)
+    got = plan_distributed(req, committed, params, formulation="realtime")
+    monkeypatch.setattr(planner, "solve", real)
+    best = plan_distributed(req, committed, params, formulation="realtime")
+    assert got.status is SolveStatus.FEASIBLE and "face probe" in got.message
+    assert got.objective >= best.objective and got.dual_bound < got.objective and got.gap > 0
+    assert check_plans([got.plans[0]], params, against=committed) == []
