@@ -53,7 +53,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "baseline": "the literal Eq. 17/18 with one global big-M",
         "fast-eager": "fast without constraint generation (kept for measurement)",
         "search": "arrival-time search over feasibility probes (kept for measurement)",
-        "realtime": "fast, plus: the obstacle-free plan screened before the presolve refutation, and the "
+        "realtime": "fast, plus: the obstacle-free plan screened before the presolve refutation, a face "
+                    "probe's plan as each constraint-generation round's incumbent, and the "
                     "exact-sphere Optimum between the inscribed and circumscribed polyhedra with a local NLP",
     },
     "on_deadline": {
