@@ -83,9 +83,10 @@ class FormulationOptions:
     # centralized: when the warm start's new UAVs find no plan one by one around the hinted
     # plans, the Distributed plans of all requests in order as the incumbent instead
     joint_fallback: bool = False
-    # constraint generation: before each round, a plan of Eq. 17 with every separation step's
-    # face fixed to the one the last relaxed plan satisfies most (models.fixed_face_plan); the
-    # round's incumbent, the answer when it arrives at the proven bound or when time runs out
+    # constraint generation: before each round, a plan of Eq. 17 with the face of every separation
+    # step where the last relaxed plan keeps clear fixed to the one it satisfies most
+    # (models.fixed_face_plan); the round's incumbent, the answer when it arrives at the proven
+    # bound, and the answer (with its gap) when time runs out
     face_probe: bool = False
 
     def __post_init__(self) -> None:

@@ -186,12 +186,14 @@ def fixed_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Param
                     opts: fm.FormulationOptions, reference: UavPlan, lower: int, time_limit_s: float) -> UavPlan | None:
     """A validated plan of Eq. 17 near ``reference``, or None: a primal heuristic.
 
-    Every separation step against every committed plan keeps the face that ``reference``
-    satisfies most (or violates least) there, so no face binary is left and the model is a
-    convex restriction of Eq. 17 in the positions; the arrival binaries (a chain under 'stay')
-    stay free and the earliest arrival from ``lower`` on is sought. Its plan keeps clear of every
-    committed plan, so it is an incumbent for the relaxation a constraint-generation round solves
-    (and the answer when it arrives at the round's proven lower bound).
+    Every separation step (against every committed plan) where ``reference`` keeps clear keeps
+    the face it satisfies most there; only the steps where it cuts in keep their face binaries,
+    so the model is a restriction of Eq. 17 with few binaries left. The earliest arrival from
+    ``lower`` on is sought. Its plan keeps clear of every committed plan at every step, so it is
+    an incumbent for the relaxation a constraint-generation round solves (and the answer when it
+    arrives at the round's proven lower bound). Fixing the face also where ``reference`` cuts in
+    (the least violated one) found no plan on most slow solves; freeing the steps where it is
+    within 1 m or 3 m of a region was slower (docs/architecture.md).
     """
     model = new_model(f"{variant}-faces-{req.uav_id}")
     uavs, objective = build_uavs(model, [req], params, opts)

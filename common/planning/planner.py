@@ -28,7 +28,7 @@ from atm4d.common.planning.solver import new_model, optimize, solve
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 
-#: the most a face probe (a primal heuristic of constraint generation) may take; measured 20-100 ms
+#: the most a face probe (a primal heuristic of constraint generation) may take; measured 0.03-0.8 s
 PROBE_S = 1.0
 
 
@@ -217,9 +217,10 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
             if raw.status is SolveStatus.FEASIBLE:
                 # a relaxation's incumbent: a plan of Eq. 17 only if it happens to keep clear
                 plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
-                if polyhedron_clear(plan, committed, poly, params):
+                if polyhedron_clear(plan, committed, poly, params) and (
+                        best is None or plan.arrival_step <= best.arrival_step):
                     return finish(raw, uavs, params, committed, variant)
-                return anytime("no plan found within the time limit")
+                return anytime("no plan proven within the time limit")
             if raw.status is SolveStatus.TIME_LIMIT:
                 return anytime(raw.message)
             return SolveResult(raw.status, message=raw.message, **stats)
