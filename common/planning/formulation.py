@@ -507,6 +507,20 @@ REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=F
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 
 
+def chosen_face(normals: np.ndarray, needs: np.ndarray, offset: np.ndarray, selection: str) -> tuple[float, list[float]]:
+    """The face a position satisfies most in one separation group, and the group's binary values
+    that choose it.
+
+    ``offset`` is the position less the obstacle's centre. Returns the face's slack (negative:
+    the position is inside the polyhedron) and one value per face binary (``select``: z = 1 for
+    the chosen face; ``relax``: b = 0 for it, 1 for the others).
+    """
+    slack = normals @ offset - needs
+    best = int(np.argmax(slack))
+    on, off = (1.0, 0.0) if selection == "select" else (0.0, 1.0)
+    return float(slack[best]), [on if k == best else off for k in range(len(needs))]
+
+
 def complete_solution(uavs: Sequence[UavVars], plans: dict) -> list[tuple[object, float]] | None:
     """Values of every variable for known plans of all ``uavs`` (by UAV id), or None.
 
@@ -535,8 +549,6 @@ def complete_solution(uavs: Sequence[UavVars], plans: dict) -> list[tuple[object
         for other, obstacle_pos, t, normals, needs, bins, selection in uv.sep_groups:
             centre = obstacle_pos if other is None else \
                 plans[other.key].positions_m[t + uv.request.start_step - other.request.start_step]
-            best = int(np.argmax(normals @ (pj[t] - centre) - needs))
-            for idx, var in enumerate(bins):
-                chosen = idx == best
-                vals.append((var, (1.0 if chosen else 0.0) if selection == "select" else (0.0 if chosen else 1.0)))
+            _, values = chosen_face(normals, needs, pj[t] - centre, selection)
+            vals += list(zip(bins, values))
     return vals

@@ -202,13 +202,11 @@ def fixed_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Param
     for obs in committed:
         fm.add_separation_fixed(model, uv, obs, poly, params, opts)
     for other, centre, t, normals, needs, bins, selection in uv.sep_groups:
-        slack = normals @ (reference.positions_m[t] - centre) - needs
-        best = int(np.argmax(slack))
-        if slack[best] < 0:  # the reference is inside here: the face stays the solver's choice
+        slack, values = fm.chosen_face(normals, needs, reference.positions_m[t] - centre, selection)
+        if slack < 0:  # the reference is inside here: the face stays the solver's choice
             continue
-        for idx, var in enumerate(bins):
-            chosen = idx == best
-            model.fixVar(var, (1.0 if chosen else 0.0) if selection == "select" else (0.0 if chosen else 1.0))
+        for var, value in zip(bins, values):
+            model.fixVar(var, value)
     model.setObjective(fm.quicksum(objective), "minimize")
     raw = solve(model, [uv.flat_controls()], time_limit_s=time_limit_s, cuts=opts.cuts, settings=opts.solver_settings())
     if not raw.status.has_plan:
