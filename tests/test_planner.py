@@ -658,3 +658,64 @@ def test_face_probe_plan_is_the_answer_when_the_rounds_run_out_of_time(monkeypat
     assert got.status is SolveStatus.FEASIBLE and "face probe" in got.message
     assert got.objective >= best.objective and got.dual_bound < got.objective and got.gap > 0
     assert check_plans([got.plans[0]], params, against=committed) == []
+
+
+def test_joint_repair_answers_at_the_relaxation_bound(monkeypatch):
+    """sigma_x0.2 seed 19, 3 UAVs jointly: the first relaxation's plans cut into each other;
+    re-planning a cover of the conflicts one by one around the others gives plans at the
+    relaxation's bound, so realtime answers after one round with a proven optimum -- the fast
+    path's objective -- and plans the validator accepts."""
+    from atm4d.common.planning import planner
+    from atm4d.reproduce.readings import parse_reading
+    from atm4d.scenarios.overrides import apply_overrides
+
+    sc = load_scenario("paper_6_1", seed=19)
+    params = apply_overrides(sc.params, parse_reading("sigma_x0.2", sc.params.vehicle))
+    repaired = []
+    real = planner._repair
+
+    def spy(*a, **kw):
+        out = real(*a, **kw)
+        repaired.extend(planner.aggregate(p) for p in out)
+        return out
+
+    monkeypatch.setattr(planner, "_repair", spy)
+    got = plan_centralized(sc.requests[:3], params, formulation="realtime")
+    ref = plan_centralized(sc.requests[:3], params, formulation="fast")
+    assert ref.status is SolveStatus.OPTIMAL and got.status is SolveStatus.OPTIMAL, (ref.message, got.message)
+    assert got.objective == ref.objective and got.objective in repaired
+    assert "proven bound after 1 round(s)" in got.message
+    assert check_plans(list(got.plans), params) == []
+
+
+def test_order_search_puts_the_uav_a_chain_stops_at_first(monkeypatch):
+    """A chain that stops at a UAV (no plan) is followed by the order with that UAV first;
+    solves of a planned prefix are not repeated, and the search ends at the lower bound."""
+    from types import SimpleNamespace
+
+    from atm4d.common.planning import planner
+
+    reqs = [SimpleNamespace(uav_id=u, vehicle="v") for u in ("a", "b", "c")]
+    calls = []
+
+    def plan(uav_id):
+        return SimpleNamespace(uav_id=uav_id, arrival_step=5)
+
+    def distributed(req, committed, params, **kw):
+        calls.append((req.uav_id, tuple(p.uav_id for p in committed)))
+        if req.uav_id == "c" and committed:  # c finds a plan only when it goes first
+            return SolveResult(SolveStatus.INFEASIBLE)
+        return SolveResult(SolveStatus.OPTIMAL, objective=4.0, plans=(plan(req.uav_id),))
+
+    monkeypatch.setattr(planner, "plan_distributed", distributed)
+    monkeypatch.setattr(planner, "free_arrival", lambda req, vehicle, params: (5, plan(req.uav_id)))
+    best, tried = planner._order_search(reqs, [], None, "dodecahedron", "dodecahedron", "realtime", None, 12.0,
+                                        until=time.perf_counter() + 30)
+    assert tried == 2 and [p.uav_id for p in best] == ["a", "b", "c"]  # the requests' order, as always
+    # order (a, b, c): a is the lone plan, b and c solved; then (c, a, b): c lone, a and b solved
+    assert calls == [("b", ("a",)), ("c", ("a", "b")), ("a", ("c",)), ("b", ("c", "a"))]
+    # at the lower bound already: nothing is tried
+    calls.clear()
+    same, tried = planner._order_search(reqs, [], None, "dodecahedron", "dodecahedron", "realtime", best, 12.0,
+                                        until=time.perf_counter() + 30)
+    assert same is best and tried == 0 and calls == []

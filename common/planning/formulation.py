@@ -88,6 +88,10 @@ class FormulationOptions:
     # (models.fixed_face_plan); the round's incumbent, the answer when it arrives at the proven
     # bound, and the answer (with its gap) when time runs out
     face_probe: bool = False
+    # centralized: Distributed chains of the requests in further (seeded random) orders, each
+    # stopped once it cannot beat the best plans known, as incumbents of the joint problem
+    # (planner._order_search); the answer when they reach a proven lower bound
+    order_search: bool = False
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
@@ -502,7 +506,8 @@ FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cu
 # measures each against "fast", which stays the reproduction's formulation).
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
-                              screen_first=True, joint_fallback=True, face_probe=True)
+                              screen_first=True, joint_fallback=True, face_probe=True,
+                              order_search=True)
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 

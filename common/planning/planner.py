@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
 import time
+import zlib
 from collections import OrderedDict
 from typing import Sequence
 
@@ -453,6 +455,15 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
                 if len(alt) == len(requests):
                     hints = {p.uav_id: p for p in alt}
                     break
+            else:
+                if opts.order_search:
+                    # neither order places everyone: further orders, for half of the time left
+                    floor = sum(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0) for r in requests)
+                    now = time.perf_counter()
+                    found, _ = _order_search(requests, committed, params, variant, polyhedron, formulation, None,
+                                             float(floor), until=now + ORDER_SHARE * (deadline - now))
+                    if found is not None:
+                        hints = {p.uav_id: p for p in found}
     if (opts.lazy_joint and joint and variant != "optimum"
             and all(r.uav_id in hints and hints[r.uav_id].horizon_steps == params.planning.horizon_steps
                     for r in requests)):
@@ -460,7 +471,8 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         # to prove: constraint generation does that faster. Without one, the request may well be
         # infeasible, and SCIP proves that faster on the full model (measured on the Section 6.1
         # set-up: 3-UAV refusals in 2-7 s on the full model, time limits by generation)
-        return _plan_joint_lazy(requests, committed, params, variant, poly, opts, hints, budget_s=left())
+        return _plan_joint_lazy(requests, committed, params, variant, poly, opts, hints, budget_s=left(),
+                                polyhedron=polyhedron, formulation=formulation)
     model, uavs, objective = joint_model(requests, committed, params, variant, poly, opts)
     model.setObjective(fm.quicksum(objective), "minimize")
     start = warm_start_of(uavs, hints) if hints else None
@@ -470,7 +482,8 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
 
 
 def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
-                     poly, opts: fm.FormulationOptions, hints: dict, budget_s: float | None = None) -> SolveResult:
+                     poly, opts: fm.FormulationOptions, hints: dict, budget_s: float | None = None,
+                     polyhedron: str = "dodecahedron", formulation: str = "fast") -> SolveResult:
     """Centralized Dodecahedron / Bound by constraint generation (exact).
 
     As :func:`_plan_single_lazy`, over pairs of planned UAVs and (UAV, committed plan) pairs:
@@ -496,9 +509,18 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     incumbent = [hints.get(r.uav_id) for r in requests]
     have_incumbent = all(p is not None for p in incumbent)
     margin = fm.SEP_MARGIN_M - 1e-7
+    # the best validated plans of Eq. 18 known (order_search only: the hints, then the heuristics')
+    best = incumbent if opts.order_search and have_incumbent and not validate_plans(
+        incumbent, params, committed, variant, requests) else None
 
     rounds, raw, uavs, clear = 0, None, None, False
     stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
+
+    def at_bound() -> SolveResult:
+        obj = aggregate(best)
+        return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=tuple(best),
+                           message=f"known plans at the proven bound after {rounds} round(s)", **stats)
+
     while True:
         grew = False
         for (i, j), active in obs_steps.items():
@@ -514,6 +536,8 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         if left <= 0:
             raw = None
             break
+        if best is not None and aggregate(best) <= lower:
+            return at_bound()  # the known plans are at the obstacle-free bound
         rounds += 1
         model = new_model(f"{variant}-lazy-{k}-{rounds}")
         uavs, objective = build_uavs(model, requests, params, opts)
@@ -525,7 +549,10 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
                 fm.add_separation_pair(model, uavs[a], uavs[b], poly, params, opts, steps=active)
         model.addCons(fm.quicksum(objective) >= lower, name="relaxation_bound")
         model.setObjective(fm.quicksum(objective), "minimize")
-        start = warm_start_of(uavs, hints) if have_incumbent else None
+        if best is not None:
+            start = warm_start_of(uavs, {p.uav_id: p for p in best})
+        else:
+            start = warm_start_of(uavs, hints) if have_incumbent else None
         raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left, warm_start=start,
                     cuts=opts.cuts, settings=opts.solver_settings())
         tally(stats, raw)
@@ -534,6 +561,17 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
             break
         plans = [plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
         lower = max(lower, float(round(raw.objective)))
+        if best is not None and aggregate(best) <= lower:
+            return at_bound()  # (the relaxation's own optimum may still cut into unmodelled steps)
+        if opts.order_search and not all_clear(plans, committed, poly, params):
+            # SCIP finds the relaxation's optimum fast but a plan of Eq. 18 at it late (sigma_x0.2
+            # seed 6, 7 UAVs: bound 75 in 1.1 s, a plan at 75 after 56 s): look for one by
+            # Distributed solves, which take tenths of a second each
+            now = time.perf_counter()
+            best = _joint_heuristics(requests, committed, params, variant, polyhedron, formulation, poly, plans, best,
+                                     lower, until=now + ORDER_SHARE * (budget - (now - t_start)))
+            if best is not None and aggregate(best) <= lower:
+                return at_bound()
     msg = f"constraint generation: {rounds} round(s), " \
           f"{sum(map(len, obs_steps.values())) + sum(map(len, pair_steps.values()))} separation steps modelled"
     if clear and rounds == 0:  # the obstacle-free optima keep clear of everything
@@ -551,15 +589,24 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     dual = lower if raw is None or math.isnan(raw.dual_bound) else max(lower, raw.dual_bound)
     if raw is not None and raw.status is SolveStatus.FEASIBLE:
         cand = [plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
-        if all_clear(cand, committed, poly, params):
+        if all_clear(cand, committed, poly, params) and (best is None or aggregate(cand) <= aggregate(best)):
             res = finish(raw, uavs, params, committed, variant)
             return dataclasses.replace(res, dual_bound=dual, **{x: y for x, y in stats.items() if x != "solve_time_s"})
+    if best is not None:
+        obj = aggregate(best)
+        return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual, gap=max((obj - dual) / max(obj, 1e-9), 0.0),
+                           plans=tuple(best), message="stopped at the time limit with a plan", **stats)
     if have_incumbent and not validate_plans(incumbent, params, committed, variant):
-        obj = float(sum(max(p.arrival_step - 1, 0) for p in incumbent))
+        obj = aggregate(incumbent)
         gap = (obj - dual) / max(obj, 1e-9)
         return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual, gap=max(gap, 0.0),
                            plans=tuple(incumbent), message="stopped at the time limit with a plan", **stats)
     return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+
+
+def aggregate(plans: Sequence[UavPlan]) -> float:
+    """Eq. 18's objective of a plan set: the steps before arrival, summed over the UAVs."""
+    return float(sum(max(p.arrival_step - 1, 0) for p in plans))
 
 
 #: decided Distributed plans of request sequences: (prefix key) -> the plan of its last request,
@@ -599,6 +646,127 @@ def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPl
             break
         plans.append(plan)
     return plans  # a joint call still validates them before it returns them
+
+
+def _repair(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
+            polyhedron: str, formulation: str, relaxed: Sequence[UavPlan], poly, until: float,
+            tries: int = 4) -> list[list[UavPlan]]:
+    """Plan sets of Eq. 18 repaired from a relaxation's plans: the UAVs of a cover of its
+    conflicts re-planned one by one (Distributed) around the plans of the others, which are
+    clear of each other and of ``committed`` and stay. Up to ``tries`` covers (from each
+    conflicting pair the UAV with more conflicts first, then the other); each result in the
+    requests' order."""
+    k = len(requests)
+    margin = fm.SEP_MARGIN_M - 1e-7
+    must = {i for i in range(k) for obs in committed if len(separation_violations(relaxed[i], obs, poly, params, margin))}
+    pairs = [(a, b) for a in range(k) for b in range(a + 1, k)
+             if len(separation_violations(relaxed[b], relaxed[a], poly, params, margin))]
+    degree = [sum(i in pr for pr in pairs) for i in range(k)]
+    out: list[list[UavPlan]] = []
+    covers: list[frozenset[int]] = []
+    for flip in range(tries):
+        cover = set(must)
+        for n_pair, (a, b) in enumerate(pairs):
+            if a in cover or b in cover:
+                continue
+            first, second = (a, b) if degree[a] >= degree[b] else (b, a)
+            cover.add(second if (flip >> (n_pair % 2)) & 1 and n_pair < 2 else first)
+        if frozenset(cover) in covers:
+            continue
+        covers.append(frozenset(cover))
+        kept = [relaxed[i] for i in range(k) if i not in cover]
+        plans = {i: relaxed[i] for i in range(k) if i not in cover}
+        for idx in sorted(cover, key=lambda i: -degree[i]):
+            left = until - time.perf_counter()
+            if left <= MIN_GRANT_S:
+                return out
+            res = plan_distributed(requests[idx], list(committed) + kept, params, variant=variant, polyhedron=polyhedron,
+                                   formulation=formulation, time_limit_s=min(left, ORDER_SOLVE_S))
+            if not res.status.has_plan:
+                break
+            plans[idx] = res.plans[0]
+            kept.append(res.plans[0])
+        if len(plans) == k:
+            out.append([plans[i] for i in range(k)])
+    return out
+
+
+def _joint_heuristics(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
+                      polyhedron: str, formulation: str, poly, relaxed: Sequence[UavPlan],
+                      best: list[UavPlan] | None, lower: float, until: float) -> list[UavPlan] | None:
+    """The best validated plans of Eq. 18 among ``best`` and those :func:`_repair` (from the
+    relaxation's plans ``relaxed``) and then :func:`_order_search` find by ``until``; both stop
+    at ``lower``, a proven lower bound of the aggregate objective."""
+    def better(cand: list[UavPlan]) -> bool:
+        return (best is None or aggregate(cand) < aggregate(best)) and not validate_plans(
+            cand, params, committed, variant, requests)
+
+    for fixed in _repair(requests, committed, params, variant, polyhedron, formulation, relaxed, poly, until):
+        if better(fixed):
+            best = fixed
+    if best is not None and aggregate(best) <= lower:
+        return best
+    found, _ = _order_search(requests, committed, params, variant, polyhedron, formulation, best, lower, until)
+    return found if found is not None and found is not best and better(found) else best
+
+
+ORDER_SOLVE_S = 2.0  # the most one Distributed solve of an order search is given
+ORDER_SHARE = 0.5  # the share of a joint call's remaining time an order search may use
+
+
+def _order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
+                  polyhedron: str, formulation: str, best: list[UavPlan] | None, lower: float,
+                  until: float) -> tuple[list[UavPlan] | None, int]:
+    """Distributed chains of ``requests`` in further orders until ``until`` (a
+    ``time.perf_counter`` value) or until one arrives at ``lower``: the best plans of Eq. 18
+    found (in the requests' order; ``best`` if none beats it) and how many orders were tried.
+
+    Each chain is a plan of the joint problem when every UAV finds one (each avoids the ones
+    before it). A chain stops as soon as a UAV finds no plan or its UAVs so far plus the
+    obstacle-free bounds of the rest cannot beat ``best``; the next order puts the UAV it
+    stopped at first (the others keep theirs), or is a seeded random one when that was tried.
+    Solves of a prefix already planned are not repeated.
+    """
+    k = len(requests)
+    floor = [float(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)) for r in requests]
+    target = aggregate(best) if best is not None else math.inf
+    rng = random.Random(zlib.crc32("|".join(r.uav_id for r in requests).encode()))
+    seen: set[tuple[int, ...]] = set()
+    planned: dict[tuple[int, ...], UavPlan | None] = {}  # prefix -> the plan of its last UAV
+    order = tuple(range(k))
+    while target > lower and len(seen) < math.factorial(min(k, 10)) and time.perf_counter() < until:
+        while order in seen:
+            order = tuple(rng.sample(range(k), k))
+        seen.add(order)
+        plans: list[UavPlan] = []
+        spent, stop = 0.0, None
+        for pos, idx in enumerate(order):
+            key = order[: pos + 1]
+            if key not in planned and not committed and not plans:
+                planned[key] = free_arrival(requests[idx], requests[idx].vehicle or params.vehicle, params)[1]
+            if key not in planned:
+                left = until - time.perf_counter()
+                if left <= MIN_GRANT_S:
+                    break
+                res = plan_distributed(requests[idx], list(committed) + plans, params, variant=variant,
+                                       polyhedron=polyhedron, formulation=formulation,
+                                       time_limit_s=min(left, ORDER_SOLVE_S))
+                planned[key] = res.plans[0] if res.status.has_plan else None
+            plan = planned[key]
+            if plan is None:
+                stop = idx
+                break
+            plans.append(plan)
+            spent += max(plan.arrival_step - 1, 0)
+            if spent + sum(floor[j] for j in order[pos + 1:]) >= target:
+                stop = idx  # this order cannot beat the best plans known
+                break
+        if len(plans) == k and spent < target:
+            by_id = {p.uav_id: p for p in plans}
+            best, target = [by_id[r.uav_id] for r in requests], spent
+        if stop is not None:
+            order = (stop,) + tuple(i for i in order if i != stop)
+    return best, len(seen)
 
 
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
