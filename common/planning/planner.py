@@ -457,11 +457,14 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
                     break
             else:
                 if opts.order_search:
-                    # neither order places everyone: further orders, for half of the time left
-                    floor = sum(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0) for r in requests)
+                    # neither order places everyone: further orders, until one does (then constraint
+                    # generation has an incumbent) or a share of the time left has gone (the full
+                    # model below decides some of these calls in 12-17 s)
+                    floor = sum(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)
+                                for r in requests)
                     now = time.perf_counter()
                     found, _ = _order_search(requests, committed, params, variant, polyhedron, formulation, None,
-                                             float(floor), until=now + ORDER_SHARE * (deadline - now))
+                                             float(floor), until=now + FIRST_SHARE * (deadline - now), first=True)
                     if found is not None:
                         hints = {p.uav_id: p for p in found}
     if (opts.lazy_joint and joint and variant != "optimum"
@@ -490,7 +493,10 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     start from the obstacle-free optima, model only the separation steps found violated so far
     (+- ``opts.lazy_width``), re-solve with the aggregate objective bounded below by the last
     relaxation's optimum and with the one-by-one plans (feasible for the full problem) as the
-    incumbent, until the optimum keeps clear everywhere.
+    incumbent, until the optimum keeps clear everywhere. With ``opts.order_search``, after each
+    round whose plans cut in, :func:`_joint_heuristics` looks for better plans of Eq. 18 by
+    Distributed solves: the next round's incumbent, the answer when they are at the proven
+    bound, and the answer with its gap when time runs out.
     """
     n = params.planning.horizon_steps
     budget = params.planning.time_limit_s if budget_s is None else budget_s
@@ -568,8 +574,8 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
             # seed 6, 7 UAVs: bound 75 in 1.1 s, a plan at 75 after 56 s): look for one by
             # Distributed solves, which take tenths of a second each
             now = time.perf_counter()
-            best = _joint_heuristics(requests, committed, params, variant, polyhedron, formulation, poly, plans, best,
-                                     lower, until=now + ORDER_SHARE * (budget - (now - t_start)))
+            best = _joint_heuristics(requests, committed, params, variant, polyhedron, formulation, poly, plans,
+                                     best, lower, until=now + ORDER_SHARE * (budget - (now - t_start)))
             if best is not None and aggregate(best) <= lower:
                 return at_bound()
     msg = f"constraint generation: {rounds} round(s), " \
@@ -594,8 +600,9 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
             return dataclasses.replace(res, dual_bound=dual, **{x: y for x, y in stats.items() if x != "solve_time_s"})
     if best is not None:
         obj = aggregate(best)
-        return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual, gap=max((obj - dual) / max(obj, 1e-9), 0.0),
-                           plans=tuple(best), message="stopped at the time limit with a plan", **stats)
+        return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual,
+                           gap=max((obj - dual) / max(obj, 1e-9), 0.0), plans=tuple(best),
+                           message="stopped at the time limit with a plan", **stats)
     if have_incumbent and not validate_plans(incumbent, params, committed, variant):
         obj = aggregate(incumbent)
         gap = (obj - dual) / max(obj, 1e-9)
@@ -658,19 +665,23 @@ def _repair(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params
     requests' order."""
     k = len(requests)
     margin = fm.SEP_MARGIN_M - 1e-7
-    must = {i for i in range(k) for obs in committed if len(separation_violations(relaxed[i], obs, poly, params, margin))}
+    must = {i for i in range(k) for obs in committed
+            if len(separation_violations(relaxed[i], obs, poly, params, margin))}  # cut into a committed plan
     pairs = [(a, b) for a in range(k) for b in range(a + 1, k)
              if len(separation_violations(relaxed[b], relaxed[a], poly, params, margin))]
     degree = [sum(i in pr for pr in pairs) for i in range(k)]
     out: list[list[UavPlan]] = []
     covers: list[frozenset[int]] = []
     for flip in range(tries):
+        # cover 0 takes from each conflicting pair not yet covered the UAV with more conflicts;
+        # covers 1, 2 and 3 take the other one instead for the first, the second or both of the
+        # first two pairs
         cover = set(must)
         for n_pair, (a, b) in enumerate(pairs):
             if a in cover or b in cover:
                 continue
-            first, second = (a, b) if degree[a] >= degree[b] else (b, a)
-            cover.add(second if (flip >> (n_pair % 2)) & 1 and n_pair < 2 else first)
+            more, fewer = (a, b) if degree[a] >= degree[b] else (b, a)
+            cover.add(fewer if n_pair < 2 and (flip >> n_pair) & 1 else more)
         if frozenset(cover) in covers:
             continue
         covers.append(frozenset(cover))
@@ -680,8 +691,9 @@ def _repair(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params
             left = until - time.perf_counter()
             if left <= MIN_GRANT_S:
                 return out
-            res = plan_distributed(requests[idx], list(committed) + kept, params, variant=variant, polyhedron=polyhedron,
-                                   formulation=formulation, time_limit_s=min(left, ORDER_SOLVE_S))
+            res = plan_distributed(requests[idx], list(committed) + kept, params, variant=variant,
+                                   polyhedron=polyhedron, formulation=formulation,
+                                   time_limit_s=min(left, ORDER_SOLVE_S))
             if not res.status.has_plan:
                 break
             plans[idx] = res.plans[0]
@@ -712,11 +724,12 @@ def _joint_heuristics(requests: Sequence[UavRequest], committed: Sequence[UavPla
 
 ORDER_SOLVE_S = 2.0  # the most one Distributed solve of an order search is given
 ORDER_SHARE = 0.5  # the share of a joint call's remaining time an order search may use
+FIRST_SHARE = 0.25  # the share of it an order search for a first incumbent may use
 
 
 def _order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
                   polyhedron: str, formulation: str, best: list[UavPlan] | None, lower: float,
-                  until: float) -> tuple[list[UavPlan] | None, int]:
+                  until: float, first: bool = False) -> tuple[list[UavPlan] | None, int]:
     """Distributed chains of ``requests`` in further orders until ``until`` (a
     ``time.perf_counter`` value) or until one arrives at ``lower``: the best plans of Eq. 18
     found (in the requests' order; ``best`` if none beats it) and how many orders were tried.
@@ -725,7 +738,8 @@ def _order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], 
     before it). A chain stops as soon as a UAV finds no plan or its UAVs so far plus the
     obstacle-free bounds of the rest cannot beat ``best``; the next order puts the UAV it
     stopped at first (the others keep theirs), or is a seeded random one when that was tried.
-    Solves of a prefix already planned are not repeated.
+    Solves of a prefix already planned are not repeated. With ``first``, the first plans found
+    are returned.
     """
     k = len(requests)
     floor = [float(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)) for r in requests]
@@ -764,6 +778,8 @@ def _order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], 
         if len(plans) == k and spent < target:
             by_id = {p.uav_id: p for p in plans}
             best, target = [by_id[r.uav_id] for r in requests], spent
+            if first:
+                break
         if stop is not None:
             order = (stop,) + tuple(i for i in order if i != stop)
     return best, len(seen)
