@@ -457,14 +457,13 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
                     break
             else:
                 if opts.order_search:
-                    # neither order places everyone: further orders, until one does (then constraint
-                    # generation has an incumbent) or a share of the time left has gone (the full
-                    # model below decides some of these calls in 12-17 s)
+                    # neither order places everyone: further orders, for half of the time left (a
+                    # quarter, stopped at the first plans found, admitted fewer: docs/architecture.md)
                     floor = sum(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)
                                 for r in requests)
                     now = time.perf_counter()
                     found, _ = _order_search(requests, committed, params, variant, polyhedron, formulation, None,
-                                             float(floor), until=now + FIRST_SHARE * (deadline - now), first=True)
+                                             float(floor), until=now + ORDER_SHARE * (deadline - now))
                     if found is not None:
                         hints = {p.uav_id: p for p in found}
     if (opts.lazy_joint and joint and variant != "optimum"
@@ -724,12 +723,11 @@ def _joint_heuristics(requests: Sequence[UavRequest], committed: Sequence[UavPla
 
 ORDER_SOLVE_S = 2.0  # the most one Distributed solve of an order search is given
 ORDER_SHARE = 0.5  # the share of a joint call's remaining time an order search may use
-FIRST_SHARE = 0.25  # the share of it an order search for a first incumbent may use
 
 
 def _order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
                   polyhedron: str, formulation: str, best: list[UavPlan] | None, lower: float,
-                  until: float, first: bool = False) -> tuple[list[UavPlan] | None, int]:
+                  until: float) -> tuple[list[UavPlan] | None, int]:
     """Distributed chains of ``requests`` in further orders until ``until`` (a
     ``time.perf_counter`` value) or until one arrives at ``lower``: the best plans of Eq. 18
     found (in the requests' order; ``best`` if none beats it) and how many orders were tried.
@@ -738,8 +736,7 @@ def _order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], 
     before it). A chain stops as soon as a UAV finds no plan or its UAVs so far plus the
     obstacle-free bounds of the rest cannot beat ``best``; the next order puts the UAV it
     stopped at first (the others keep theirs), or is a seeded random one when that was tried.
-    Solves of a prefix already planned are not repeated. With ``first``, the first plans found
-    are returned.
+    Solves of a prefix already planned are not repeated.
     """
     k = len(requests)
     floor = [float(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)) for r in requests]
@@ -778,8 +775,6 @@ def _order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], 
         if len(plans) == k and spent < target:
             by_id = {p.uav_id: p for p in plans}
             best, target = [by_id[r.uav_id] for r in requests], spent
-            if first:
-                break
         if stop is not None:
             order = (stop,) + tuple(i for i in order if i != stop)
     return best, len(seen)
