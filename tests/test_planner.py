@@ -665,21 +665,21 @@ def test_joint_repair_answers_at_the_relaxation_bound(monkeypatch):
     re-planning a cover of the conflicts one by one around the others gives plans at the
     relaxation's bound, so realtime answers after one round with a proven optimum -- the fast
     path's objective -- and plans the validator accepts."""
-    from atm4d.common.planning import planner
+    from atm4d.common.planning import chains
     from atm4d.reproduce.readings import parse_reading
     from atm4d.scenarios.overrides import apply_overrides
 
     sc = load_scenario("paper_6_1", seed=19)
     params = apply_overrides(sc.params, parse_reading("sigma_x0.2", sc.params.vehicle))
     repaired = []
-    real = planner._repair
+    real = chains.repair
 
     def spy(*a, **kw):
         out = real(*a, **kw)
-        repaired.extend(planner.aggregate(p) for p in out)
+        repaired.extend(chains.aggregate(p) for p in out)
         return out
 
-    monkeypatch.setattr(planner, "_repair", spy)
+    monkeypatch.setattr(chains, "repair", spy)
     got = plan_centralized(sc.requests[:3], params, formulation="realtime")
     ref = plan_centralized(sc.requests[:3], params, formulation="fast")
     assert ref.status is SolveStatus.OPTIMAL and got.status is SolveStatus.OPTIMAL, (ref.message, got.message)
@@ -688,34 +688,47 @@ def test_joint_repair_answers_at_the_relaxation_bound(monkeypatch):
     assert check_plans(list(got.plans), params) == []
 
 
-def test_order_search_puts_the_uav_a_chain_stops_at_first(monkeypatch):
+def test_order_search_puts_the_uav_a_chain_stops_at_first():
     """A chain that stops at a UAV (no plan) is followed by the order with that UAV first;
     solves of a planned prefix are not repeated, and the search ends at the lower bound."""
     from types import SimpleNamespace
 
-    from atm4d.common.planning import planner
+    from atm4d.common.planning import chains
 
-    reqs = [SimpleNamespace(uav_id=u, vehicle="v") for u in ("a", "b", "c")]
+    reqs = [SimpleNamespace(uav_id=u) for u in ("a", "b", "c")]
     calls = []
 
     def plan(uav_id):
         return SimpleNamespace(uav_id=uav_id, arrival_step=5)
 
-    def distributed(req, committed, params, **kw):
-        calls.append((req.uav_id, tuple(p.uav_id for p in committed)))
-        if req.uav_id == "c" and committed:  # c finds a plan only when it goes first
+    def solve_one(req, avoid, limit_s):
+        calls.append((req.uav_id, tuple(p.uav_id for p in avoid)))
+        if req.uav_id == "c" and avoid:  # c finds a plan only when it goes first
             return SolveResult(SolveStatus.INFEASIBLE)
         return SolveResult(SolveStatus.OPTIMAL, objective=4.0, plans=(plan(req.uav_id),))
 
-    monkeypatch.setattr(planner, "plan_distributed", distributed)
-    monkeypatch.setattr(planner, "free_arrival", lambda req, vehicle, params: (5, plan(req.uav_id)))
-    best, tried = planner._order_search(reqs, [], None, "dodecahedron", "dodecahedron", "realtime", None, 12.0,
-                                        until=time.perf_counter() + 30)
+    lone = [(5, plan(r.uav_id)) for r in reqs]  # the obstacle-free arrival and plan of each
+    until = time.perf_counter() + 30
+    best, tried = chains.order_search(reqs, [], solve_one, lone, None, 12.0, until, 2.0)
     assert tried == 2 and [p.uav_id for p in best] == ["a", "b", "c"]  # the requests' order, as always
-    # order (a, b, c): a is the lone plan, b and c solved; then (c, a, b): c lone, a and b solved
+    assert chains.aggregate(best) == 12.0
+    # order (a, b, c): a flies its lone plan, b and c solved; then (c, a, b): c lone, a and b solved
     assert calls == [("b", ("a",)), ("c", ("a", "b")), ("a", ("c",)), ("b", ("c", "a"))]
     # at the lower bound already: nothing is tried
     calls.clear()
-    same, tried = planner._order_search(reqs, [], None, "dodecahedron", "dodecahedron", "realtime", best, 12.0,
-                                        until=time.perf_counter() + 30)
+    same, tried = chains.order_search(reqs, [], solve_one, lone, best, 12.0, until, 2.0)
     assert same is best and tried == 0 and calls == []
+    # a chain that cannot beat the best known is abandoned: every solve here costs 12 steps, so
+    # each order stops right after its second UAV (its lone first UAV costs 4), never completes
+    calls.clear()
+
+    def slow(req, avoid, limit_s):
+        calls.append((req.uav_id, tuple(p.uav_id for p in avoid)))
+        return SolveResult(SolveStatus.OPTIMAL, objective=12.0,
+                           plans=(SimpleNamespace(uav_id=req.uav_id, arrival_step=13),))
+
+    floors = [(1, plan(r.uav_id)) for r in reqs]  # bounds of 0: the lower bound 0 is never reached
+    kept, tried = chains.order_search(reqs, [], slow, floors, best, 0.0, time.perf_counter() + 30, 2.0)
+    assert kept is best and tried == 6  # every order of three tried, none better
+    assert calls and all(len(avoid) == 1 for _, avoid in calls)
+    assert len(calls) == len(set(calls))  # a planned prefix is not solved again

@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import random
 import time
-import zlib
 from collections import OrderedDict
 from typing import Sequence
 
@@ -25,6 +23,8 @@ from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, check_variant
                                           validate_plans, warm_start_of, widen)
 from atm4d.common.params import Params
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
+from atm4d.common.planning import chains
+from atm4d.common.planning.chains import aggregate
 from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations, target_blocked
 from atm4d.common.planning.solver import new_model, optimize, solve
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
@@ -462,8 +462,8 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
                     floor = sum(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)
                                 for r in requests)
                     now = time.perf_counter()
-                    found, _ = _order_search(requests, committed, params, variant, polyhedron, formulation, None,
-                                             float(floor), until=now + ORDER_SHARE * (deadline - now))
+                    found = _joint_heuristics(requests, committed, params, variant, polyhedron, formulation, poly,
+                                              None, None, float(floor), until=now + ORDER_SHARE * (deadline - now))
                     if found is not None:
                         hints = {p.uav_id: p for p in found}
     if (opts.lazy_joint and joint and variant != "optimum"
@@ -610,11 +610,6 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
 
 
-def aggregate(plans: Sequence[UavPlan]) -> float:
-    """Eq. 18's objective of a plan set: the steps before arrival, summed over the UAVs."""
-    return float(sum(max(p.arrival_step - 1, 0) for p in plans))
-
-
 #: decided Distributed plans of request sequences: (prefix key) -> the plan of its last request,
 #: or None when that request was proven to have none. A joint call of the admission sequence asks
 #: for the chain of its k requests; the calls before it have usually decided the first k - 1.
@@ -654,130 +649,34 @@ def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPl
     return plans  # a joint call still validates them before it returns them
 
 
-def _repair(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
-            polyhedron: str, formulation: str, relaxed: Sequence[UavPlan], poly, until: float,
-            tries: int = 4) -> list[list[UavPlan]]:
-    """Plan sets of Eq. 18 repaired from a relaxation's plans: the UAVs of a cover of its
-    conflicts re-planned one by one (Distributed) around the plans of the others, which are
-    clear of each other and of ``committed`` and stay. Up to ``tries`` covers (from each
-    conflicting pair the UAV with more conflicts first, then the other); each result in the
-    requests' order."""
-    k = len(requests)
-    margin = fm.SEP_MARGIN_M - 1e-7
-    must = {i for i in range(k) for obs in committed
-            if len(separation_violations(relaxed[i], obs, poly, params, margin))}  # cut into a committed plan
-    pairs = [(a, b) for a in range(k) for b in range(a + 1, k)
-             if len(separation_violations(relaxed[b], relaxed[a], poly, params, margin))]
-    degree = [sum(i in pr for pr in pairs) for i in range(k)]
-    out: list[list[UavPlan]] = []
-    covers: list[frozenset[int]] = []
-    for flip in range(tries):
-        # cover 0 takes from each conflicting pair not yet covered the UAV with more conflicts;
-        # covers 1, 2 and 3 take the other one instead for the first, the second or both of the
-        # first two pairs
-        cover = set(must)
-        for n_pair, (a, b) in enumerate(pairs):
-            if a in cover or b in cover:
-                continue
-            more, fewer = (a, b) if degree[a] >= degree[b] else (b, a)
-            cover.add(fewer if n_pair < 2 and (flip >> n_pair) & 1 else more)
-        if frozenset(cover) in covers:
-            continue
-        covers.append(frozenset(cover))
-        kept = [relaxed[i] for i in range(k) if i not in cover]
-        plans = {i: relaxed[i] for i in range(k) if i not in cover}
-        for idx in sorted(cover, key=lambda i: -degree[i]):
-            left = until - time.perf_counter()
-            if left <= MIN_GRANT_S:
-                return out
-            res = plan_distributed(requests[idx], list(committed) + kept, params, variant=variant,
-                                   polyhedron=polyhedron, formulation=formulation,
-                                   time_limit_s=min(left, ORDER_SOLVE_S))
-            if not res.status.has_plan:
-                break
-            plans[idx] = res.plans[0]
-            kept.append(res.plans[0])
-        if len(plans) == k:
-            out.append([plans[i] for i in range(k)])
-    return out
+ORDER_SOLVE_S = 2.0  # the most one Distributed solve of the joint heuristics is given
+ORDER_SHARE = 0.5  # the share of a joint call's remaining time the joint heuristics may use
 
 
 def _joint_heuristics(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
-                      polyhedron: str, formulation: str, poly, relaxed: Sequence[UavPlan],
+                      polyhedron: str, formulation: str, poly, relaxed: Sequence[UavPlan] | None,
                       best: list[UavPlan] | None, lower: float, until: float) -> list[UavPlan] | None:
-    """The best validated plans of Eq. 18 among ``best`` and those :func:`_repair` (from the
-    relaxation's plans ``relaxed``) and then :func:`_order_search` find by ``until``; both stop
-    at ``lower``, a proven lower bound of the aggregate objective."""
+    """The best validated plans of Eq. 18 among ``best`` and those :func:`chains.repair` (from
+    a relaxation's plans ``relaxed``, if any) and then :func:`chains.order_search` find by
+    ``until``, both by Distributed solves; they stop at ``lower``, a proven lower bound of the
+    aggregate objective."""
+    def solve_one(req: UavRequest, avoid: Sequence[UavPlan], limit_s: float) -> SolveResult:
+        return plan_distributed(req, avoid, params, variant=variant, polyhedron=polyhedron, formulation=formulation,
+                                time_limit_s=limit_s)
+
     def better(cand: list[UavPlan]) -> bool:
         return (best is None or aggregate(cand) < aggregate(best)) and not validate_plans(
             cand, params, committed, variant, requests)
 
-    for fixed in _repair(requests, committed, params, variant, polyhedron, formulation, relaxed, poly, until):
-        if better(fixed):
-            best = fixed
-    if best is not None and aggregate(best) <= lower:
-        return best
-    found, _ = _order_search(requests, committed, params, variant, polyhedron, formulation, best, lower, until)
+    if relaxed is not None:
+        for fixed in chains.repair(requests, committed, relaxed, poly, params, solve_one, until, ORDER_SOLVE_S):
+            if better(fixed):
+                best = fixed
+        if best is not None and aggregate(best) <= lower:
+            return best
+    lone = [free_arrival(r, r.vehicle or params.vehicle, params) for r in requests]
+    found, _ = chains.order_search(requests, committed, solve_one, lone, best, lower, until, ORDER_SOLVE_S)
     return found if found is not None and found is not best and better(found) else best
-
-
-ORDER_SOLVE_S = 2.0  # the most one Distributed solve of an order search is given
-ORDER_SHARE = 0.5  # the share of a joint call's remaining time an order search may use
-
-
-def _order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
-                  polyhedron: str, formulation: str, best: list[UavPlan] | None, lower: float,
-                  until: float) -> tuple[list[UavPlan] | None, int]:
-    """Distributed chains of ``requests`` in further orders until ``until`` (a
-    ``time.perf_counter`` value) or until one arrives at ``lower``: the best plans of Eq. 18
-    found (in the requests' order; ``best`` if none beats it) and how many orders were tried.
-
-    Each chain is a plan of the joint problem when every UAV finds one (each avoids the ones
-    before it). A chain stops as soon as a UAV finds no plan or its UAVs so far plus the
-    obstacle-free bounds of the rest cannot beat ``best``; the next order puts the UAV it
-    stopped at first (the others keep theirs), or is a seeded random one when that was tried.
-    Solves of a prefix already planned are not repeated.
-    """
-    k = len(requests)
-    floor = [float(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)) for r in requests]
-    target = aggregate(best) if best is not None else math.inf
-    rng = random.Random(zlib.crc32("|".join(r.uav_id for r in requests).encode()))
-    seen: set[tuple[int, ...]] = set()
-    planned: dict[tuple[int, ...], UavPlan | None] = {}  # prefix -> the plan of its last UAV
-    order = tuple(range(k))
-    while target > lower and len(seen) < math.factorial(min(k, 10)) and time.perf_counter() < until:
-        while order in seen:
-            order = tuple(rng.sample(range(k), k))
-        seen.add(order)
-        plans: list[UavPlan] = []
-        spent, stop = 0.0, None
-        for pos, idx in enumerate(order):
-            key = order[: pos + 1]
-            if key not in planned and not committed and not plans:
-                planned[key] = free_arrival(requests[idx], requests[idx].vehicle or params.vehicle, params)[1]
-            if key not in planned:
-                left = until - time.perf_counter()
-                if left <= MIN_GRANT_S:
-                    break
-                res = plan_distributed(requests[idx], list(committed) + plans, params, variant=variant,
-                                       polyhedron=polyhedron, formulation=formulation,
-                                       time_limit_s=min(left, ORDER_SOLVE_S))
-                planned[key] = res.plans[0] if res.status.has_plan else None
-            plan = planned[key]
-            if plan is None:
-                stop = idx
-                break
-            plans.append(plan)
-            spent += max(plan.arrival_step - 1, 0)
-            if spent + sum(floor[j] for j in order[pos + 1:]) >= target:
-                stop = idx  # this order cannot beat the best plans known
-                break
-        if len(plans) == k and spent < target:
-            by_id = {p.uav_id: p for p in plans}
-            best, target = [by_id[r.uav_id] for r in requests], spent
-        if stop is not None:
-            order = (stop,) + tuple(i for i in order if i != stop)
-    return best, len(seen)
 
 
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
