@@ -88,9 +88,9 @@ class FormulationOptions:
     # (models.fixed_face_plan); the round's incumbent, the answer when it arrives at the proven
     # bound, and the answer (with its gap) when time runs out
     face_probe: bool = False
-    # centralized: Distributed chains of the requests in further (seeded random) orders, each
-    # stopped once it cannot beat the best plans known, as incumbents of the joint problem
-    # (planner._order_search); the answer when they reach a proven lower bound
+    # centralized: plans of the joint problem from Distributed solves -- a relaxation's conflicts
+    # repaired, chains of the requests in further orders (atm4d.common.planning.chains) -- as the
+    # incumbents of constraint generation, and the answer when they reach a proven lower bound
     order_search: bool = False
 
     def __post_init__(self) -> None:
