@@ -352,7 +352,7 @@ def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPl
         return None
     if validate_plans(plans, params, committed, variant):
         return None
-    obj = float(sum(max(p.arrival_step - 1, 0) for p in plans))
+    obj = aggregate(plans)
     return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=tuple(plans),
                        solve_time_s=time.perf_counter() - t0, message="obstacle-free optima are clear")
 
@@ -506,7 +506,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     if any(plan is None for _, plan in frees):
         return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
     plans = [plan for _, plan in frees]
-    lower = float(sum(max(p.arrival_step - 1, 0) for p in plans))
+    lower = aggregate(plans)
     k = len(requests)
     obs_steps = {(i, j): set() for i in range(k) for j in range(len(committed))}
     starts = [r.start_step for r in requests]
