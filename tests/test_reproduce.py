@@ -396,6 +396,15 @@ def test_report_appends_the_hand_measured_sections_verbatim(tmp_path):
     assert text.count("Not run yet") == 5 and text.endswith("## Beyond the paper: measured elsewhere\n\n| a | 1 |\n")
 
 
+def test_the_shipped_report_ends_with_the_hand_measured_file_verbatim():
+    # `atm4d reproduce report` rebuilds docs/reproduction.md and appends docs/reproduction-beyond.md:
+    # a section edited only in reproduction.md would be lost at the next regeneration
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    report = (docs / "reproduction.md").read_text(encoding="utf-8")
+    beyond = (docs / R.experiments.BEYOND_FILE).read_text(encoding="utf-8")
+    assert report.endswith("\n\n" + beyond), "edit docs/reproduction-beyond.md and append it to reproduction.md"
+
+
 # --------------------------------------------------------------------------- failures are loud
 
 
