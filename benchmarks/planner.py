@@ -52,9 +52,12 @@ class Tally:
     delays: list[int] = field(default_factory=list)  # live: steps waited on the ground, per plan
     turns: list[float] = field(default_factory=list)  # live: wall s of every turn (several per request with a budget)
     fallbacks: int = 0  # live: requests answered by the obstacle-free slot after an undecided search
+    sizes: list[int] = field(default_factory=list)  # central: UAVs planned jointly, per solve
 
     def add(self, res: SolveResult, wall_s: float, label: str = "", *, status: str | None = None,
-            objective: float | None = None) -> None:
+            objective: float | None = None, size: int | None = None) -> None:
+        if size is not None:
+            self.sizes.append(size)
         self.labels.append(label)
         self.times_s.append(wall_s)
         self.statuses.append(status or res.status.value)
@@ -157,7 +160,7 @@ def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float
         for f in forms:
             free_arrival.cache_clear()
             res, wall = _timed(plan_centralized, sc.requests[:k], params, formulation=f, variant=variant)
-            tallies[f].add(res, wall, f"seed {seed} k={k}")
+            tallies[f].add(res, wall, f"seed {seed} k={k}", size=k)
         _progress("central", i + 1, len(jobs), t0)
     return tallies
 
@@ -289,6 +292,15 @@ def agreement(tallies: dict[str, Tally]) -> tuple[int, int, list[str]]:
     return compared, equal, bad
 
 
+def proven_by_size(tally: Tally) -> dict[int, tuple[int, int]]:
+    """Joint solves proven optimal and solves in all, per number of UAVs planned jointly."""
+    out: dict[int, tuple[int, int]] = {}
+    for k, status in zip(tally.sizes, tally.statuses):
+        n_opt, n = out.get(k, (0, 0))
+        out[k] = (n_opt + (status == "optimal"), n + 1)
+    return dict(sorted(out.items()))
+
+
 def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_s: float = 1.0) -> dict:
     rows = {f: t.row() for f, t in tallies.items()}
     comp, eq, bad = agreement(tallies)
@@ -315,6 +327,11 @@ def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_
                   f"{rows[f]['delay_mean_steps']:.2f} / p95 {rows[f]['delay_p95_steps']:.0f} / max "
                   f"{rows[f]['delay_max_steps']} steps"
                   + (f"; {t.fallbacks} answered by the obstacle-free slot" if t.fallbacks else ""))
+    for f, t in tallies.items():
+        if t.sizes:  # central: how many of each size were proven optimal within the limit
+            rows[f]["proven_by_size"] = by_size = proven_by_size(t)
+            print(f"{f:10s} proven optimal per size: "
+                  + ", ".join(f"{k} UAVs {n_opt}/{n}" for k, (n_opt, n) in by_size.items()))
     ra, rb = rows.values()
     ratio = {k: (ra[k] / rb[k] if rb[k] > 0 else float("inf")) for k in ("median_s", "p95_s", "max_s", "total_s")}
     print(f"{'ratio':10s} {'':6s} {ratio['median_s']:9.1f}x {ratio['p95_s']:7.1f}x {ratio['max_s']:7.1f}x {ratio['total_s']:8.1f}x")

@@ -98,3 +98,19 @@ def test_live_workload_falls_back_to_the_obstacle_free_slot_by_default(tmp_path)
         assert row["fallbacks"] >= 1  # 50 ms: some slot searches decide nothing
         assert row["time_limit"] == 0 and row["mean_admitted"] == row["solves"] == len(solves)
         assert row["turns"] == row["solves"]  # nobody needed a second turn
+
+
+def test_central_workload_counts_the_proven_joint_solves_per_size(tmp_path, capsys):
+    out = tmp_path / "c.json"
+    rc = main(["--workload", "central", "--central-seeds", "1", "--central-sizes", "2,3", "--compare",
+               "fast,realtime", "--reading", "std", "--time-limit", "30", "--json", str(out)])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    central = json.loads(out.read_text())["central"]
+    for form in ("fast", "realtime"):
+        solves = central["solves"][form]
+        assert [s["label"] for s in solves] == ["seed 0 k=2", "seed 0 k=3"]
+        by_size = central["rows"][form]["proven_by_size"]
+        assert by_size == {str(k): [int(s["status"] == "optimal"), 1] for k, s in zip((2, 3), solves)}
+        line = f"{form:10s} proven optimal per size: 2 UAVs {by_size['2'][0]}/1, 3 UAVs {by_size['3'][0]}/1"
+        assert line in printed
