@@ -29,6 +29,8 @@ def test_one_seed_side_by_side_agrees_and_keeps_every_solve(tmp_path, capsys):
         plans = sum(s["status"] in ("optimal", "feasible") for s in solves)
         assert row["mean_admitted"] == plans  # one seed: plans of its one sequence
         assert row["infeasible"] == sum(s["status"] == "infeasible" for s in solves)
+        assert row["optimal"] == sum(s["status"] == "optimal" for s in solves)
+        assert row["optimal"] + row["infeasible"] + row["time_limit"] + row["feasible_gap"] + row["error"] == 8
         assert abs(row["total_s"] - sum(s["wall_s"] for s in solves)) < 1e-2
     # the two formulations faced the same instances and gave the same answers
     assert [s["objective"] for s in t2["solves"]["fast"]] == [s["objective"] for s in t2["solves"]["realtime"]]
