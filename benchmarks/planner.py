@@ -53,6 +53,7 @@ class Tally:
     turns: list[float] = field(default_factory=list)  # live: wall s of every turn (several per request with a budget)
     fallbacks: int = 0  # live: requests answered by the obstacle-free slot after an undecided search
     sizes: list[int] = field(default_factory=list)  # central: UAVs planned jointly, per solve
+    pre_turn_s: float = 0.0  # --bound-before-turn: the obstacle-free solves made before the timed ones
 
     def add(self, res: SolveResult, wall_s: float, label: str = "", *, status: str | None = None,
             objective: float | None = None, size: int | None = None) -> None:
@@ -79,6 +80,7 @@ class Tally:
             "feasible_gap": self.statuses.count("feasible"),
             "error": self.statuses.count("error"),
             **(_probe_row(self.probes, self.delays, float(t.sum())) if self.probes else {}),
+            **({"pre_turn_s": self.pre_turn_s} if self.pre_turn_s else {}),
         }
 
 
@@ -122,8 +124,14 @@ def reading_params(params: Params, reading: str, time_limit_s: float) -> Params:
 
 def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, label: str,
                         count: int | None = None, forms: tuple[str, str] = FORMULATIONS,
-                        reading: str = "baseline", variant: str = "dodecahedron") -> dict[str, Tally]:
-    """UAVs of each seed's scenario request one after another (Distributed ``variant``)."""
+                        reading: str = "baseline", variant: str = "dodecahedron",
+                        bound_before_turn: bool = False) -> dict[str, Tally]:
+    """UAVs of each seed's scenario request one after another (Distributed ``variant``).
+
+    With ``bound_before_turn`` each request's obstacle-free optimum is solved before its timed
+    solve, as an agent does while it waits for its turn (``uav_agent.core``), and tallied apart
+    (``pre_turn_s``): the times are then what the NM waits for.
+    """
     ref, cand = forms
     tallies = {f: Tally(runs=len(seeds)) for f in forms}
     t0 = time.perf_counter()
@@ -136,6 +144,8 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
             results = {}
             for f in forms:
                 free_arrival.cache_clear()  # each formulation pays for its own bounds
+                if bound_before_turn:
+                    tallies[f].pre_turn_s += _timed(free_arrival, req, req.vehicle or params.vehicle, params)[1]
                 res, wall = _timed(plan_distributed, req, committed, params, formulation=f, variant=variant)
                 tallies[f].add(res, wall, f"seed {seed} {req.uav_id} ({len(committed)} committed)")
                 results[f] = res
@@ -329,6 +339,9 @@ def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_
                   f"{rows[f]['delay_max_steps']} steps"
                   + (f"; {t.fallbacks} answered by the obstacle-free slot" if t.fallbacks else ""))
     for f, t in tallies.items():
+        if t.pre_turn_s:
+            print(f"{f:10s} + {t.pre_turn_s:.2f} s of obstacle-free solves before the turns (not in the times above)")
+    for f, t in tallies.items():
         if t.sizes:  # central: how many of each size were proven optimal within the limit
             rows[f]["proven_by_size"] = by_size = proven_by_size(t)
             print(f"{f:10s} proven optimal per size: "
@@ -369,6 +382,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--improve-share", type=float, default=None, metavar="F",
                     help="live, with the fallback: the share of each turn's budget kept for probing the slots "
                          "before the fallback's, downwards (default: none)")
+    ap.add_argument("--bound-before-turn", action="store_true",
+                    help="table2/large: solve each request's obstacle-free optimum before its timed solve, as "
+                         "an agent does while it waits for its turn, and report it apart")
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
@@ -409,12 +425,15 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"machine": platform.platform(), "python": platform.python_version(), "compare": list(forms),
                  "reading": args.reading, "variant": args.variant,
                  "time_limit_s": args.time_limit, "when": time.strftime("%Y-%m-%dT%H:%M:%S")}
+    seq = dict(kw, bound_before_turn=args.bound_before_turn)
+    pre = ", obstacle-free bound before the turn" if args.bound_before_turn else ""
+    out["bound_before_turn"] = args.bound_before_turn
     if args.workload in ("table2", "all"):
-        t = workload_sequential("paper_6_1", list(range(args.seeds)), args.time_limit, "table2", **kw)
-        out["table2"] = print_table(f"Table-2 workload: {args.seeds} seeds x 8 UAVs, distributed, {what}", t)
+        t = workload_sequential("paper_6_1", list(range(args.seeds)), args.time_limit, "table2", **seq)
+        out["table2"] = print_table(f"Table-2 workload: {args.seeds} seeds x 8 UAVs, distributed, {what}{pre}", t)
     if args.workload in ("large", "all"):
-        t = workload_sequential("large_6_3_l100", [0], args.time_limit, "large", **kw)
-        out["large"] = print_table(f"large_6_3_l100: 25 UAVs, T = 25, distributed, {what}", t)
+        t = workload_sequential("large_6_3_l100", [0], args.time_limit, "large", **seq)
+        out["large"] = print_table(f"large_6_3_l100: 25 UAVs, T = 25, distributed, {what}{pre}", t)
     if args.workload in ("central", "all"):
         sizes = [int(x) for x in args.central_sizes.split(",")]
         t = workload_centralized(list(range(args.central_seeds)), sizes, args.time_limit, **kw)

@@ -116,3 +116,23 @@ def test_central_workload_counts_the_proven_joint_solves_per_size(tmp_path, caps
         assert by_size == {str(k): [int(s["status"] == "optimal"), 1] for k, s in zip((2, 3), solves)}
         line = f"{form:10s} proven optimal per size: 2 UAVs {by_size['2'][0]}/1, 3 UAVs {by_size['3'][0]}/1"
         assert line in printed
+
+
+def test_bound_before_turn_reports_the_obstacle_free_solves_apart_and_changes_no_answer(tmp_path, capsys):
+    """``--bound-before-turn`` solves each request's lone optimum before the timed solve (as an
+    agent does while it waits for its turn): the time goes to its own line and field, the
+    answers are those of the run without it."""
+    runs = {}
+    for flag in ([], ["--bound-before-turn"]):
+        out = tmp_path / f"b{len(flag)}.json"
+        assert main(["--workload", "table2", "--seeds", "1", "--compare", "fast,realtime", "--reading", "baseline",
+                     "--time-limit", "30", "--json", str(out)] + flag) == 0
+        runs[bool(flag)] = json.loads(out.read_text())
+    printed = capsys.readouterr().out
+    assert printed.count("of obstacle-free solves before the turns") == 2  # one line per formulation
+    with_, without = runs[True], runs[False]
+    assert with_["bound_before_turn"] and not without["bound_before_turn"]
+    for form in ("fast", "realtime"):
+        assert with_["table2"]["rows"][form]["pre_turn_s"] > 0 and "pre_turn_s" not in without["table2"]["rows"][form]
+        assert ([s["objective"] for s in with_["table2"]["solves"][form]]
+                == [s["objective"] for s in without["table2"]["solves"][form]])

@@ -478,3 +478,17 @@ def test_a_pad_shared_at_other_departures_is_a_scenario():
     b = run.outcomes[1]
     assert b.admitted and b.plan.start_step > 0
     assert check_plans([b.plan], sc.params, against=[run.outcomes[0].plan]) == []
+
+
+def test_the_obstacle_free_optimum_is_one_cache_entry_for_every_slot_and_window():
+    """The lone UAV's optimum does not depend on the departure: a request with another start
+    step or a departure window finds the entry of the plain request (an agent's solve before
+    its turn serves the turn's), and gets the plan on its own clock."""
+    planner.free_arrival.cache_clear()
+    step, plan = planner.free_arrival(A, P.vehicle, P)
+    later = dataclasses.replace(A, start_step=5, latest_step=9)
+    step_l, plan_l = planner.free_arrival(later, P.vehicle, P)
+    info = planner.free_arrival.cache_info()
+    assert (step_l, plan_l.start_step, plan.start_step) == (step, 5, 0)
+    assert np.array_equal(plan_l.controls_n, plan.controls_n)
+    assert info.misses == 2 and info.hits == 1  # `later` itself and the shared entry, found once

@@ -454,3 +454,37 @@ def test_closed_loop_nm_refuses_a_vehicle_it_cannot_track() -> None:
     d.request(UavRequest(a.uav_id, a.start_state, a.target_m, vehicle=noisy), 0)
     rj = d.rejects("a")[-1]
     assert rj.final and rj.code == "bad_request" and "no force" in rj.reason
+
+
+def test_the_agent_solves_its_obstacle_free_optimum_before_its_turn() -> None:
+    """With local parameters the agent's warm-up solves the lone UAV's optimum while it waits
+    for the grant, and the turn's solve takes it from the planner's cache (one solve, not
+    two); with local parameters other than the NM's it only misses the cache."""
+    from atm4d.common.planning.models import free_arrival
+
+    free_arrival.cache_clear()
+    run, results = run_nm_with_agents(REQS[:2], PARAMS)
+    info = free_arrival.cache_info()
+    assert [o.admitted for o in run.outcomes] == [True, True]
+    assert all(results[u].pre_turn_solve_s > 0 and results[u].summary()["pre_turn_solve_s"] > 0 for u in "ab")
+    # the warm-ups' two solves and nothing else: b's turn (against a's plan) took its bound from
+    # the cache (a's turn, with nothing committed, is the lone model itself)
+    assert info.misses == 2 and info.hits >= 1
+
+    free_arrival.cache_clear()
+    other = PARAMS.replace(planning={"time_limit_s": 7.0})
+    bus = InMemoryBus()
+    nm_t = bus.transport("nm")
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1), signer=SIGNER)
+    try:
+        nm.start()
+        results, threads = start_agents(bus, REQS[:2], params=other)
+        for th in threads:
+            th.join(120)
+        assert nm.wait(10)
+        run = nm.result()
+    finally:
+        nm.stop()
+        nm_t.close()
+    assert [o.admitted for o in run.outcomes] == [True, True] and results["b"].status == "flown"
+    assert free_arrival.cache_info().misses == 3  # the two guesses, and b's turn under the grant's parameters

@@ -68,6 +68,7 @@ class AgentResult:
     plan: UavPlan | None = None
     solve_time_s: float = 0.0  # SCIP's solving time, summed over this agent's solves
     plan_wall_s: float = 0.0  # wall time of planning (model build + solve), summed
+    pre_turn_solve_s: float = 0.0  # the obstacle-free solve while waiting for the turn (not in the two above)
     solves: int = 0
     turn: int = 0
     version: int = 0
@@ -90,7 +91,8 @@ class AgentResult:
 
     def summary(self) -> dict[str, Any]:
         return {"uav_id": self.uav_id, "status": self.status, "exit_code": self.exit_code, "reason": self.reason,
-                "solve_time_s": self.solve_time_s, "plan_wall_s": self.plan_wall_s, "solves": self.solves, "turn": self.turn,
+                "solve_time_s": self.solve_time_s, "plan_wall_s": self.plan_wall_s,
+                "pre_turn_solve_s": self.pre_turn_solve_s, "solves": self.solves, "turn": self.turn,
                 "version": self.version, "arrival_step": None if self.plan is None else self.plan.arrival_step,
                 "telemetry_steps": self.telemetry_steps, "max_deviation_m": self.max_deviation_m,
                 "max_deviation_ratio": self.max_deviation_ratio, "saturated_steps": self.saturated_steps,
@@ -177,6 +179,8 @@ class AgentCore:
         self._dt = float((params or Params()).planning.dt_s)
         self._solve_time = 0.0
         self._plan_wall = 0.0
+        self._warm: threading.Thread | None = None  # the warm-up before the first turn (start())
+        self._free_s = 0.0  # its obstacle-free solve (not in solve_time_s: before any turn)
         self._solves = 0
         self._max_dev = 0.0
         self._max_ratio = 0.0
@@ -214,11 +218,20 @@ class AgentCore:
         self._request_bytes = P.encode(P.Request.from_uav_request(
             self.request, self._seq, index=self.index, pid=os.getpid(), sent_s=time.time()))
         if self.planner is None:
-            threading.Thread(target=self._warm_up, name=f"warm-{uid}", daemon=True).start()
+            self._warm = threading.Thread(target=self._warm_up, name=f"warm-{uid}", daemon=True)
+            self._warm.start()
 
     def _warm_up(self) -> None:
-        """Pay the planner's first-call costs (imports, cached geometry, SCIP start-up) while
-        waiting for the turn, not inside it: ~0.3 s per fresh process otherwise."""
+        """Pay the planner's first-call costs while waiting for the turn, not inside it.
+
+        Imports, cached geometry and SCIP's start-up cost ~0.3 s per fresh process. With local
+        parameters (``--scenario`` or ``--params``) the UAV's obstacle-free optimum is solved
+        too: it depends on nothing the NM commits, and the turn's solve finds it in the planner's
+        cache when the grant's parameters are the same (the Table-2 workload at ``sigma_x0.2``:
+        median solve 0.169 -> 0.077 s, total 91.5 -> 68.9 s; docs/architecture.md). Different
+        parameters only miss the cache. The turn's solve waits for this thread, so two SCIP
+        solves never run at once in the agent.
+        """
         t0 = time.perf_counter()
         try:
             import atm4d.common.planning.planner  # noqa: F401  (SCIP, formulation, solver)
@@ -231,6 +244,14 @@ class AgentCore:
             p = self._params or Params()
             safety_radii(self.request.vehicle or p.vehicle, p.planning, p.safety)
             new_model("warm-up").freeProb()
+            if self._params is not None:
+                from atm4d.common.planning.models import free_arrival
+
+                t1 = time.perf_counter()
+                step, _ = free_arrival(self.request, self.request.vehicle or p.vehicle, p)
+                self._free_s = time.perf_counter() - t1
+                log.debug("%s: obstacle-free arrival %d solved before the turn in %.3f s", self.uav_id, step,
+                          self._free_s)
         except Exception as exc:  # only an optimisation
             log.debug("%s: warm-up failed: %s", self.uav_id, exc)
         log.debug("%s: planner warm-up took %.3f s", self.uav_id, time.perf_counter() - t0)
@@ -310,7 +331,7 @@ class AgentCore:
         self._set_state("done")
         self._result = AgentResult(
             uav_id=self.uav_id, status=status, reason=reason, plan=self._plan, solve_time_s=self._solve_time,
-            plan_wall_s=self._plan_wall, solves=self._solves, turn=self._turn, version=self._version,
+            plan_wall_s=self._plan_wall, pre_turn_solve_s=self._free_s, solves=self._solves, turn=self._turn, version=self._version,
             telemetry_steps=self._step if self._flight is not None else 0, max_deviation_m=self._max_dev,
             max_deviation_ratio=self._max_ratio, saturated_steps=self._sat_steps,
             non_conforming=tuple(self._non_conforming), replans=self._replans,
@@ -404,6 +425,8 @@ class AgentCore:
         threading.Thread(target=self._solve, args=(g,), name=f"solve-{self.uav_id}-{g.turn}", daemon=True).start()
 
     def _solve(self, g: P.Grant) -> None:
+        if self._warm is not None:
+            self._warm.join()  # its SCIP solve first: one solve at a time, and its result cached
         t0 = time.perf_counter()
         try:
             planner, kw = self.planner, {}

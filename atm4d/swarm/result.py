@@ -24,6 +24,7 @@ class AgentInfo:
     reason: str = ""
     solve_time_s: float = 0.0  # SCIP solving time reported by the agent
     plan_wall_s: float = 0.0  # the agent's planning wall time (model build + solve)
+    pre_turn_solve_s: float = 0.0  # its obstacle-free solve while waiting for the turn (not in the two above)
     peak_rss_mib: float = math.nan
     wall_time_s: float = 0.0
     decided_s: float = math.nan  # the agent's time from its start to the NM's decision
@@ -44,6 +45,7 @@ class AgentInfo:
         self.reason = str(s.get("reason", ""))
         self.solve_time_s = float(s.get("solve_time_s", 0.0) or 0.0)
         self.plan_wall_s = float(s.get("plan_wall_s", 0.0) or 0.0)
+        self.pre_turn_solve_s = float(s.get("pre_turn_solve_s", 0.0) or 0.0)
         self.peak_rss_mib = float(s.get("peak_rss_mib", math.nan))
         self.wall_time_s = float(s.get("wall_time_s", 0.0) or 0.0)
         self.decided_s = float(s.get("decided_s", math.nan) if s.get("decided_s") is not None else math.nan)
@@ -149,8 +151,11 @@ class SwarmResult:
                      f"NM pid {self.nm_pid} rc {self.nm_returncode}, peak RSS "
                      f"{self.nm_summary.get('peak_rss_mib', math.nan):.0f} MiB")
         rss = [a.peak_rss_mib for a in self.agents if not math.isnan(a.peak_rss_mib)]
+        pre = sum(a.pre_turn_solve_s for a in self.agents)
         lines.append(f"agents: sum of SCIP solve times {self.sum_solve_time_s:.2f} s, sum of planning wall "
-                     f"times (build + solve) {self.sum_plan_wall_s:.2f} s; peak RSS per agent "
+                     f"times (build + solve) {self.sum_plan_wall_s:.2f} s"
+                     + (f" (+ {pre:.2f} s of obstacle-free solves before the turns)" if pre > 0 else "")
+                     + "; peak RSS per agent "
                      + (f"{min(rss):.0f}-{max(rss):.0f} MiB (mean {sum(rss) / len(rss):.0f})" if rss else "-"))
         if self.run is not None and self.run.mode == "centralized":
             lines.append(f"NM: joint solves {sum(o.solve_time_s for o in self.run.outcomes):.2f} s, shared out as "

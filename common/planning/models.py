@@ -161,9 +161,11 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     if the solve hit the time limit. The result bounds the arrival step of every plan from below
     under the 'stay' reading.
     """
-    if req.start_step:
-        # the lone UAV's optimum does not depend on the clock: one solve serves every slot
-        step, plan = free_arrival(dataclasses.replace(req, start_step=0), vehicle, params)
+    if req.start_step or req.latest_step is not None:
+        # the lone UAV's optimum does not depend on the clock: one solve (one cache entry) serves
+        # every slot and every departure window, and an agent's solve before its turn
+        # (uav_agent.core) serves the turn's
+        step, plan = free_arrival(dataclasses.replace(req, start_step=0, latest_step=None), vehicle, params)
         return step, (None if plan is None else dataclasses.replace(plan, start_step=req.start_step))
     n = params.planning.horizon_steps
     if req.vehicle is not None and req.vehicle != vehicle:
