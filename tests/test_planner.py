@@ -732,3 +732,21 @@ def test_order_search_puts_the_uav_a_chain_stops_at_first():
     assert kept is best and tried == 6  # every order of three tried, none better
     assert calls and all(len(avoid) == 1 for _, avoid in calls)
     assert len(calls) == len(set(calls))  # a planned prefix is not solved again
+
+
+def test_realtime_lone_uav_is_the_cached_obstacle_free_optimum():
+    """With nothing committed, ``realtime`` answers with the obstacle-free optimum (the plan
+    ``fast`` solves for itself), from the planner's cache when an agent solved it before its
+    turn: no second solve."""
+    from atm4d.common.planning.models import free_arrival
+
+    ref = plan_distributed(REQ_A, [], CROSS, formulation="fast")
+    free_arrival.cache_clear()
+    free_arrival(REQ_A, CROSS.vehicle, CROSS)  # what the agent's warm-up does
+    before = free_arrival.cache_info()
+    res = plan_distributed(REQ_A, [], CROSS, formulation="realtime")
+    after = free_arrival.cache_info()
+    assert after.misses == before.misses and after.hits > before.hits  # taken from the cache, not solved again
+    assert res.status is ref.status is SolveStatus.OPTIMAL and res.objective == ref.objective
+    assert np.array_equal(res.plans[0].controls_n, ref.plans[0].controls_n)
+    assert res.message == "obstacle-free optimum is clear"

@@ -92,6 +92,11 @@ class FormulationOptions:
     # repaired, chains of the requests in further orders (atm4d.common.planning.chains) -- as the
     # incumbents of constraint generation, and the answer when they reach a proven lower bound
     order_search: bool = False
+    # one UAV with nothing committed: the (cached) obstacle-free optimum is the answer, so an
+    # agent that solved it while waiting for its turn (uav_agent.core) answers at once; the
+    # same model as the lone MIQCP (the same plan on the 60 first UAVs of the Table-2 workload
+    # at sigma_x0.2 and closed_loop)
+    lone_from_bound: bool = False
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
@@ -507,7 +512,7 @@ FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cu
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
                               screen_first=True, joint_fallback=True, face_probe=True,
-                              order_search=True)
+                              order_search=True, lone_from_bound=True)
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 

@@ -282,7 +282,7 @@ def plan_distributed(
         return _plan_sandwich(request, committed, params, polyhedron, budget, formulation)
     search = opts.arrival_search and params.planning.arrival == "stay"
     # (the obstacle-free arrival bounds the relaxations only under the 'stay' reading)
-    lazy = (not search and opts.lazy and bool(committed) and variant != "optimum"
+    lazy = (not search and opts.lazy and (bool(committed) or opts.lone_from_bound) and variant != "optimum"
             and params.planning.arrival == "stay")
     if search or lazy:
         check_variant(variant, polyhedron)
