@@ -1,7 +1,8 @@
 """Planner speed: the literal formulation ("baseline") against the fast path, side by side.
 
 Run ``python -m benchmarks.planner [--workload table2|large|central|all] [--seeds N]
-[--reading R] [--variant dodecahedron|bound|optimum] [--compare REF,CAND] [--json out.json]``.
+[--reading R] [--variant dodecahedron|bound|optimum] [--compare REF,CAND] [--bound-before-turn]
+[--json out.json]``.
 ``--reading`` takes a reading of the reproduction (``sigma_x0.2``, ``std``, ``eta_0.2+std``, ...:
 see ``atm4d.reproduce.readings.parse_reading``), so the workloads can be measured where the
 airspace is actually used rather than only under the default reading, where most solves are
