@@ -475,7 +475,7 @@ def test_the_agent_solves_its_obstacle_free_optimum_before_its_turn() -> None:
     other = PARAMS.replace(planning={"time_limit_s": 7.0})
     bus = InMemoryBus()
     nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=1), signer=SIGNER)
+    nm = NmCore(nm_t, NmConfig(PARAMS, expect=2), signer=SIGNER)
     try:
         nm.start()
         results, threads = start_agents(bus, REQS[:2], params=other)

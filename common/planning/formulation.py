@@ -94,8 +94,8 @@ class FormulationOptions:
     order_search: bool = False
     # one UAV with nothing committed: the (cached) obstacle-free optimum is the answer, so an
     # agent that solved it while waiting for its turn (uav_agent.core) answers at once; the
-    # same model as the lone MIQCP (the same plan on the 60 first UAVs of the Table-2 workload
-    # at sigma_x0.2 and closed_loop)
+    # same model as the lone MIQCP (the same plan on the 90 first UAVs of the Table-2 workload
+    # under the paper's reading, sigma_x0.2 and closed_loop)
     lone_from_bound: bool = False
 
     def __post_init__(self) -> None:
