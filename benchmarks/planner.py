@@ -181,7 +181,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                   forms: tuple[str, str] = FORMULATIONS, reading: str = "baseline", variant: str = "dodecahedron",
                   lead_steps: int = 2, budget_s: float | None = None,
                   max_undecided: int | None = None, probe_cap_s: float | None = None,
-                  fallback_after: int | None = 0, improve_share: float | None = None) -> dict[str, Tally]:
+                  fallback_after: int | None = 0, improve_share: float | None = None,
+                  bound_before_turn: bool = False) -> dict[str, Tally]:
     """The planning of a live session (``atm4d traffic``) on a simulated clock, in this process.
 
     The scenario's ``[traffic]`` table gives the Poisson rate, the pads and the longest delay;
@@ -202,6 +203,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     slot answers with :func:`atm4d.common.planning.slots.free_slot`'s; None: never.
     ``improve_share`` (``--improve-share``, not offered by the service) keeps that share of each
     turn's budget for probing the slots before the fallback's, downwards.
+    ``bound_before_turn``: the request's obstacle-free optimum is solved before its first turn,
+    as its agent does while it waits for the grant, and tallied apart (``pre_turn_s``).
     """
     from atm4d.common.planning.slots import plan_first_slot
     from atm4d.nm.config import LiveConfig
@@ -242,6 +245,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
             results = {}
             for f in forms:
                 free_arrival.cache_clear()  # an agent is a fresh process: no bound cached from others
+                if bound_before_turn:
+                    tallies[f].pre_turn_s += _timed(free_arrival, req, req.vehicle or params.vehicle, params)[1]
                 probes: list[tuple[int, str, float]] = []
 
                 def one(r, c, p, _probes=probes, **kw):
@@ -384,8 +389,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="live, with the fallback: the share of each turn's budget kept for probing the slots "
                          "before the fallback's, downwards (default: none)")
     ap.add_argument("--bound-before-turn", action="store_true",
-                    help="table2/large: solve each request's obstacle-free optimum before its timed solve, as "
-                         "an agent does while it waits for its turn, and report it apart")
+                    help="table2/large/live: solve each request's obstacle-free optimum before its timed solve "
+                         "(live: its first turn), as an agent does while it waits for its turn, and report it apart")
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
@@ -443,7 +448,7 @@ def main(argv: list[str] | None = None) -> int:
         t = workload_live("live_6_1", list(range(1, args.live_seeds + 1)), args.time_limit, args.live_duration,
                           lead_steps=args.lead_steps, budget_s=args.live_budget, max_undecided=args.max_undecided,
                           probe_cap_s=args.probe_cap, fallback_after=args.fallback_after,
-                          improve_share=args.improve_share, **kw)
+                          improve_share=args.improve_share, bound_before_turn=args.bound_before_turn, **kw)
         out["live"] = print_table(f"Live traffic of live_6_1 on a simulated clock: {args.live_seeds} session(s) of "
                                   f"{args.live_duration:g} s, slot search per request"
                                   + (f" within {args.live_budget:g} s" if args.live_budget else "")
@@ -452,7 +457,7 @@ def main(argv: list[str] | None = None) -> int:
                                   + ("" if not args.live_budget else ", fallback never" if args.fallback_after is None
                                      else f", fallback after {args.fallback_after} undecided turn(s)")
                                   + ("" if not args.improve_share else f", {args.improve_share:g} of it kept to improve it")
-                                  + f", {what}",
+                                  + f", {what}{pre}",
                                   t, per="requests")
     if args.json:
         with open(args.json, "w") as fh:
