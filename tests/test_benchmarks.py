@@ -136,3 +136,20 @@ def test_bound_before_turn_reports_the_obstacle_free_solves_apart_and_changes_no
         assert with_["table2"]["rows"][form]["pre_turn_s"] > 0 and "pre_turn_s" not in without["table2"]["rows"][form]
         assert ([s["objective"] for s in with_["table2"]["solves"][form]]
                 == [s["objective"] for s in without["table2"]["solves"][form]])
+
+
+def test_live_workload_with_the_bound_before_the_turn_gives_the_same_answers(tmp_path, capsys):
+    """The live workload with ``--bound-before-turn``: each request's obstacle-free solve is
+    tallied apart, and without a turn budget (so the answers do not depend on the wall clock)
+    every request gets the answer of the run without it."""
+    runs = {}
+    for flag in ([], ["--bound-before-turn"]):
+        out = tmp_path / f"live{len(flag)}.json"
+        assert main(["--workload", "live", "--live-seeds", "1", "--live-duration", "8", "--compare", "fast,realtime",
+                     "--time-limit", "30", "--json", str(out)] + flag) == 0
+        runs[bool(flag)] = json.loads(out.read_text())["live"]
+    assert "of obstacle-free solves before the turns" in capsys.readouterr().out
+    for form in ("fast", "realtime"):
+        assert runs[True]["rows"][form]["pre_turn_s"] > 0
+        assert ([s["objective"] for s in runs[True]["solves"][form]]
+                == [s["objective"] for s in runs[False]["solves"][form]])
