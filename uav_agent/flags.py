@@ -21,7 +21,9 @@ def add_agent_args(p: argparse.ArgumentParser) -> None:
     src.add_argument("--scenario", default=None, help="take the request of --uav from this scenario")
     src.add_argument("--uav", default=None, metavar="ID", help="the UAV id within --scenario")
     p.add_argument("--params", default=None, metavar="FILE.json",
-                   help="local parameters (only dt is used, for flying in centralized mode; a grant overrides)")
+                   help="local parameters: dt for flying in centralized mode, and the obstacle-free solve made "
+                        "while waiting for the turn (used by the turn when the grant's are the same); a "
+                        "grant overrides them")
     add_set_arg(p, help="parameter override for --scenario (repeatable)")
     p.add_argument("--nm-key", default=None, metavar="FILE.pub",
                    help="the NM's public key (PEM; `atm4d nm --signing-key FILE` writes FILE.pub, `atm4d swarm` "
