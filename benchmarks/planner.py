@@ -65,6 +65,11 @@ class Tally:
         self.statuses.append(status or res.status.value)
         self.objectives.append(_objective(res) if objective is None else objective)
 
+    def solve_before_turn(self, req, params: Params) -> None:
+        """The request's obstacle-free optimum, solved (into the planner's cache) as its agent
+        does while it waits for its turn; its time goes to ``pre_turn_s``, not to the solves."""
+        self.pre_turn_s += _timed(free_arrival, req, req.vehicle or params.vehicle, params)[1]
+
     def row(self) -> dict:
         t = np.array(self.times_s) if self.times_s else np.zeros(1)
         plans = self.statuses.count("optimal") + self.statuses.count("feasible")
@@ -146,7 +151,7 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
             for f in forms:
                 free_arrival.cache_clear()  # each formulation pays for its own bounds
                 if bound_before_turn:
-                    tallies[f].pre_turn_s += _timed(free_arrival, req, req.vehicle or params.vehicle, params)[1]
+                    tallies[f].solve_before_turn(req, params)
                 res, wall = _timed(plan_distributed, req, committed, params, formulation=f, variant=variant)
                 tallies[f].add(res, wall, f"seed {seed} {req.uav_id} ({len(committed)} committed)")
                 results[f] = res
@@ -246,7 +251,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
             for f in forms:
                 free_arrival.cache_clear()  # an agent is a fresh process: no bound cached from others
                 if bound_before_turn:
-                    tallies[f].pre_turn_s += _timed(free_arrival, req, req.vehicle or params.vehicle, params)[1]
+                    tallies[f].solve_before_turn(req, params)
                 probes: list[tuple[int, str, float]] = []
 
                 def one(r, c, p, _probes=probes, **kw):

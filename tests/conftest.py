@@ -79,14 +79,15 @@ def start_agents(bus, reqs, params=PARAMS, **kw) -> tuple[dict, list[threading.T
 def run_nm_with_agents(reqs, params, *, bus=None, expect=None, agent_kw=None, **nm_kw):
     """An NM and one agent thread per request on an in-memory bus, run to the end.
 
-    Returns ``(run, results)``: the NM's RunResult and each agent's AgentResult by id.
+    ``agent_kw`` goes to every AgentCore (``params`` in it: the agents' local parameters, else
+    the NM's). Returns ``(run, results)``: the NM's RunResult and each agent's AgentResult by id.
     """
     bus = bus or InMemoryBus()
     nm_t = bus.transport("nm")
     nm = NmCore(nm_t, NmConfig(params, expect=len(reqs) if expect is None else expect, **nm_kw), signer=SIGNER)
     try:
         nm.start()
-        results, threads = start_agents(bus, reqs, params=params, **(agent_kw or {}))
+        results, threads = start_agents(bus, reqs, **{"params": params, **(agent_kw or {})})
         for th in threads:
             th.join(120)
         assert nm.wait(10)

@@ -473,18 +473,6 @@ def test_the_agent_solves_its_obstacle_free_optimum_before_its_turn() -> None:
 
     free_arrival.cache_clear()
     other = PARAMS.replace(planning={"time_limit_s": 7.0})
-    bus = InMemoryBus()
-    nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, expect=2), signer=SIGNER)
-    try:
-        nm.start()
-        results, threads = start_agents(bus, REQS[:2], params=other)
-        for th in threads:
-            th.join(120)
-        assert nm.wait(10)
-        run = nm.result()
-    finally:
-        nm.stop()
-        nm_t.close()
+    run, results = run_nm_with_agents(REQS[:2], PARAMS, agent_kw={"params": other})
     assert [o.admitted for o in run.outcomes] == [True, True] and results["b"].status == "flown"
     assert free_arrival.cache_info().misses == 3  # the two guesses, and b's turn under the grant's parameters
