@@ -54,7 +54,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "fast-eager": "fast without constraint generation (kept for measurement)",
         "search": "arrival-time search over feasibility probes (kept for measurement)",
         "realtime": "fast, plus: the obstacle-free plan screened before the presolve refutation, a face "
-                    "probe's plan as each constraint-generation round's incumbent, joint incumbents repaired "
+                    "probe's plan as each constraint-generation round's incumbent (SCIP's heuristics on their "
+                    "fast emphasis), joint incumbents repaired "
                     "from the relaxation and from Distributed chains in further orders, and the "
                     "exact-sphere Optimum between the inscribed and circumscribed polyhedra with a local NLP",
     },

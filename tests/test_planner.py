@@ -750,3 +750,40 @@ def test_realtime_lone_uav_is_the_cached_obstacle_free_optimum():
     assert res.status is ref.status is SolveStatus.OPTIMAL and res.objective == ref.objective
     assert np.array_equal(res.plans[0].controls_n, ref.plans[0].controls_n)
     assert res.message == "obstacle-free optimum is clear"
+
+
+def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
+    """seed 0 uav4 at ``sigma_x0.2`` (a face probe and a constraint-generation round): under
+    ``realtime`` both models are solved with SCIP's 'fast' heuristic emphasis (read back from
+    SCIP: RENS and the sub-NLP heuristic off, and multistart and mpec still off), under ``fast``
+    with SCIP's defaults; the same optimum either way, and a bad emphasis name is refused."""
+    from atm4d.common.planning import models, planner
+    from atm4d.common.planning.formulation import FormulationOptions
+
+    req, committed, params = _sigma_chain(0, "uav4")
+    seen: list[tuple[str, int, int, int, int]] = []
+
+    def spy(real):
+        def solve(model, groups, **kw):
+            raw = real(model, groups, **kw)
+            seen.append((model.getProbName(), *(model.getParam(f"heuristics/{h}/freq")
+                                                for h in ("rens", "subnlp", "multistart", "mpec"))))
+            return raw
+        return solve
+
+    monkeypatch.setattr(planner, "solve", spy(planner.solve))
+    monkeypatch.setattr(models, "solve", spy(models.solve))
+    got = {}
+    for name in ("fast", "realtime"):
+        seen.clear()
+        got[name] = plan_distributed(req, committed, params, formulation=name)
+        rows = [s for s in seen if "-lazy-" in s[0] or "-faces-" in s[0]]
+        assert rows, name
+        expected = (-1, -1, -1, -1) if name == "realtime" else (0, 1, -1, -1)
+        assert all(s[1:] == expected for s in rows), (name, rows)
+        if name == "realtime":
+            assert {"-lazy-" in s[0] for s in rows} == {True, False}  # a round and a probe
+    assert got["realtime"].status is got["fast"].status is SolveStatus.OPTIMAL
+    assert got["realtime"].objective == got["fast"].objective
+    with pytest.raises(ConfigError, match="single_heuristics"):
+        FormulationOptions(single_heuristics="aggressive")

@@ -34,6 +34,7 @@ from atm4d.common.planning.motion import min_distance_m, separation_distances
 from atm4d.common.planning.tracking import tracking_model
 from atm4d.common.params import Params, Vehicle
 from atm4d.common.planning.polyhedra import Polyhedron
+from atm4d.common.planning.solver import HEURISTIC_EMPHASES
 from atm4d.common.planning.timeline import align, presence_lag
 from atm4d.common.types import UavPlan, UavRequest
 
@@ -97,12 +98,19 @@ class FormulationOptions:
     # same model as the lone MIQCP (the same plan on the 90 first UAVs of the Table-2 workload
     # under the paper's reading, sigma_x0.2 and closed_loop)
     lone_from_bound: bool = False
+    # SCIP's heuristic emphasis (solver.HEURISTIC_EMPHASES) for the models of one UAV against
+    # committed plans (constraint-generation rounds and face probes): with the face probe giving
+    # each round its incumbent, SCIP's own heuristics mostly cost time (docs/architecture.md)
+    single_heuristics: str = "default"
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
             raise ConfigError(f"FormulationOptions.big_m must be 'global' or 'tight', got {self.big_m!r}")
         if self.face_selection not in ("relax", "select"):
             raise ConfigError(f"FormulationOptions.face_selection must be 'relax' or 'select', got {self.face_selection!r}")
+        if self.single_heuristics not in HEURISTIC_EMPHASES:
+            raise ConfigError(f"FormulationOptions.single_heuristics must be one of {sorted(HEURISTIC_EMPHASES)}, "
+                              f"got {self.single_heuristics!r}")
         if self.lazy_width < -1:
             raise ConfigError(f"FormulationOptions.lazy_width must be >= -1, got {self.lazy_width}")
 
@@ -512,7 +520,7 @@ FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cu
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
                               screen_first=True, joint_fallback=True, face_probe=True,
-                              order_search=True, lone_from_bound=True)
+                              order_search=True, lone_from_bound=True, single_heuristics="fast")
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 

@@ -212,7 +212,7 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
         model.setObjective(fm.quicksum(objective), "minimize")
         start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
         raw = solve(model, [uavs[0].flat_controls()], time_limit_s=left, cuts=opts.cuts,
-                    settings=opts.solver_settings(), warm_start=start)
+                    settings=opts.solver_settings(), warm_start=start, heuristics=opts.single_heuristics)
         tally(stats, raw)
         del model
         if raw.status is not SolveStatus.OPTIMAL:

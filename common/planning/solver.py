@@ -42,6 +42,13 @@ BASE_SETTINGS: dict[str, object] = {
     "display/verblevel": 0,
 }
 
+#: SCIP's emphasis settings for its primal heuristics, by the name a formulation gives them
+HEURISTIC_EMPHASES: dict[str, SCIP_PARAMSETTING] = {
+    "default": SCIP_PARAMSETTING.DEFAULT,
+    "fast": SCIP_PARAMSETTING.FAST,
+    "off": SCIP_PARAMSETTING.OFF,
+}
+
 
 #: ``fn(model_name, incumbent, bound)`` told of every solve's progress (nan: none yet), or None. A context
 #: variable, not a global: set by a caller for its own solves with :func:`watch_solves`, and not
@@ -150,6 +157,7 @@ def solve(
     settings: dict[str, object] | None = None,
     warm_start: Callable[[Model], None] | None = None,
     cuts: bool = True,
+    heuristics: str = "default",
 ) -> RawSolve:
     """Solve ``model`` without holding the GIL and copy out the values of ``var_groups``.
 
@@ -167,6 +175,9 @@ def solve(
         Called with the model before solving to add a (partial) start solution.
     cuts : bool
         False turns SCIP's cutting-plane separators off.
+    heuristics : {"default", "fast", "off"}
+        SCIP's emphasis for its primal heuristics (:data:`HEURISTIC_EMPHASES`), applied before
+        ``settings`` (so a heuristic that ``settings`` switches off stays off).
 
     Returns
     -------
@@ -178,6 +189,8 @@ def solve(
         model.setParam("limits/time", float(time_limit_s))
         if not cuts:
             model.setSeparating(SCIP_PARAMSETTING.OFF)
+        if heuristics != "default":
+            model.setHeuristics(HEURISTIC_EMPHASES[heuristics])
         if settings:
             model.setParams(dict(settings))
         if warm_start is not None:
