@@ -755,19 +755,23 @@ def test_realtime_lone_uav_is_the_cached_obstacle_free_optimum():
 def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
     """seed 0 uav4 at ``sigma_x0.2`` (a face probe and a constraint-generation round): under
     ``realtime`` both models are solved with SCIP's 'fast' heuristic emphasis (read back from
-    SCIP: RENS and the sub-NLP heuristic off, and multistart and mpec still off), under ``fast``
-    with SCIP's defaults; the same optimum either way, and a bad emphasis name is refused."""
+    SCIP: RENS and the sub-NLP heuristic off, and multistart and mpec still off) and the probe
+    without strong branching (reliability 0; the round keeps SCIP's 5), under ``fast`` with SCIP's
+    defaults; the same optimum either way, and a bad emphasis name is refused."""
     from atm4d.common.planning import models, planner
     from atm4d.common.planning.formulation import FormulationOptions
 
     req, committed, params = _sigma_chain(0, "uav4")
     seen: list[tuple[str, int, int, int, int]] = []
+    reliable: dict[str, set[float]] = {}
 
     def spy(real):
         def solve(model, groups, **kw):
             raw = real(model, groups, **kw)
             seen.append((model.getProbName(), *(model.getParam(f"heuristics/{h}/freq")
                                                 for h in ("rens", "subnlp", "multistart", "mpec"))))
+            kind = "probe" if "-faces-" in model.getProbName() else "round"
+            reliable.setdefault(kind, set()).add(model.getParam("branching/relpscost/maxreliable"))
             return raw
         return solve
 
@@ -776,7 +780,13 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
     got = {}
     for name in ("fast", "realtime"):
         seen.clear()
+        reliable.clear()
         got[name] = plan_distributed(req, committed, params, formulation=name)
+        assert reliable["round"] == {5.0}
+        if name == "realtime":
+            assert reliable["probe"] == {0.0}
+        else:
+            assert "probe" not in reliable  # fast has no face probe
         rows = [s for s in seen if "-lazy-" in s[0] or "-faces-" in s[0]]
         assert rows, name
         expected = (-1, -1, -1, -1) if name == "realtime" else (0, 1, -1, -1)

@@ -102,6 +102,10 @@ class FormulationOptions:
     # committed plans (constraint-generation rounds and face probes): with the face probe giving
     # each round its incumbent, SCIP's own heuristics mostly cost time (docs/architecture.md)
     single_heuristics: str = "default"
+    # further SCIP parameters for the face probes alone, as (name, value) pairs (realtime: no
+    # strong branching, 0.03 s of a one-node probe's 0.14 s; the rounds were slower without it,
+    # docs/architecture.md)
+    probe_settings: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
@@ -520,7 +524,9 @@ FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cu
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
                               screen_first=True, joint_fallback=True, face_probe=True,
-                              order_search=True, lone_from_bound=True, single_heuristics="fast")
+                              order_search=True, lone_from_bound=True, single_heuristics="fast",
+                              probe_settings=(("branching/relpscost/maxreliable", 0.0),
+                                              ("branching/relpscost/minreliable", 0.0)))
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 
