@@ -31,7 +31,8 @@ import numpy as np
 from atm4d.common import choices
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
-from atm4d.common.planning.planner import free_arrival, plan_centralized, plan_distributed
+from atm4d.common.planning.models import clear_turn_caches, prepare_turn
+from atm4d.common.planning.planner import plan_centralized, plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
 from atm4d.nm.flags import fallback_after as fallback_after_flag
 from atm4d.reproduce.readings import parse_reading
@@ -65,10 +66,12 @@ class Tally:
         self.statuses.append(status or res.status.value)
         self.objectives.append(_objective(res) if objective is None else objective)
 
-    def solve_before_turn(self, req, params: Params) -> None:
-        """The request's obstacle-free optimum, solved (into the planner's cache) as its agent
-        does while it waits for its turn; its time goes to ``pre_turn_s``, not to the solves."""
-        self.pre_turn_s += _timed(free_arrival, req, req.vehicle or params.vehicle, params)[1]
+    def solve_before_turn(self, req, params: Params, formulation: str) -> None:
+        """What the request's turn needs of the request alone (its obstacle-free optimum, and the
+        face supports if ``formulation`` uses them: ``models.prepare_turn``), solved into the
+        planner's caches as its agent does while it waits for its turn; its time goes to
+        ``pre_turn_s``, not to the solves."""
+        self.pre_turn_s += _timed(prepare_turn, req, params, formulation)[1]
 
     def row(self) -> dict:
         t = np.array(self.times_s) if self.times_s else np.zeros(1)
@@ -149,9 +152,9 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
         for req in reqs:
             results = {}
             for f in forms:
-                free_arrival.cache_clear()  # each formulation pays for its own bounds
+                clear_turn_caches()  # each formulation pays for its own bounds
                 if bound_before_turn:
-                    tallies[f].solve_before_turn(req, params)
+                    tallies[f].solve_before_turn(req, params, f)
                 res, wall = _timed(plan_distributed, req, committed, params, formulation=f, variant=variant)
                 tallies[f].add(res, wall, f"seed {seed} {req.uav_id} ({len(committed)} committed)")
                 results[f] = res
@@ -175,7 +178,7 @@ def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float
         sc = load_scenario("paper_6_1", seed=seed)
         params = reading_params(sc.params, reading, time_limit_s)
         for f in forms:
-            free_arrival.cache_clear()
+            clear_turn_caches()
             res, wall = _timed(plan_centralized, sc.requests[:k], params, formulation=f, variant=variant)
             tallies[f].add(res, wall, f"seed {seed} k={k}", size=k)
         _progress("central", i + 1, len(jobs), t0)
@@ -249,9 +252,9 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
             live = constraining(committed, first, params.safety)
             results = {}
             for f in forms:
-                free_arrival.cache_clear()  # an agent is a fresh process: no bound cached from others
+                clear_turn_caches()  # an agent is a fresh process: no bound cached from others
                 if bound_before_turn:
-                    tallies[f].solve_before_turn(req, params)
+                    tallies[f].solve_before_turn(req, params, f)
                 probes: list[tuple[int, str, float]] = []
 
                 def one(r, c, p, _probes=probes, **kw):

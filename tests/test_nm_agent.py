@@ -461,10 +461,13 @@ def test_the_agent_solves_its_obstacle_free_optimum_before_its_turn() -> None:
     for the grant, and the turn's solve takes it from the planner's cache (one solve, not
     two); with local parameters other than the NM's it only misses the cache."""
     from atm4d.common.planning.models import free_arrival
+    from atm4d.common.planning.support import reach_supports
 
     free_arrival.cache_clear()
+    reach_supports.cache_clear()
     run, results = run_nm_with_agents(REQS[:2], PARAMS)
     info = free_arrival.cache_info()
+    assert reach_supports.cache_info().misses == 4  # each warm-up: the face and the axis supports
     assert [o.admitted for o in run.outcomes] == [True, True]
     assert all(results[u].pre_turn_solve_s > 0 and results[u].summary()["pre_turn_solve_s"] > 0 for u in "ab")
     # the warm-ups' two solves and nothing else: b's turn (against a's plan) took its bound from

@@ -201,15 +201,15 @@ def _sigma_params(seed: int = 0, time_limit_s: float = 60.0):
 
 
 @pytest.mark.parametrize("seed, uav, branch", [(0, "uav4", "exact sphere infeasible at arrival 12"),
-                                               (0, "uav5", "local NLP at the relaxation's arrival"),
-                                               (1, "uav5", "the relaxation's plan keeps clear of the exact spheres")])
+                                               (1, "uav5", "local NLP at the relaxation's arrival"),
+                                               (0, "uav5", "the relaxation's plan keeps clear of the exact spheres")])
 def test_the_sandwich_proves_the_global_solve_s_optimum(seed, uav, branch):
-    """seed 0 uav4: a plan above the relaxation's bound, the step below refuted by SCIP; seed 0
-    uav5: the NLP's plan at the bound; seed 1 uav5: the relaxation's own plan (its face probe's,
+    """seed 0 uav4: a plan above the relaxation's bound, the step below refuted by SCIP; seed 1
+    uav5: the NLP's plan at the bound; seed 0 uav5: the relaxation's own plan (its face probe's,
     since the probe exists) keeps clear of the exact spheres. Which of the relaxation's equal
-    optima SCIP returns decides the branch (with strong branching in the probe, one that cut
-    into a sphere, and SCIP's feasibility models then descended to the bound: optimum 14 both
-    ways); the arrival and objective are the global solve's either way."""
+    optima SCIP returns decides the branch of the last two (with the directional supports in the
+    relaxation's rows the two swapped: optima 10 and 14 either way); the arrival and objective
+    are the global solve's either way, and each branch also has its fake-solver test above."""
     params = _sigma_params(seed)
     req, committed = _committed(seed, uav, params)
     fast = plan_distributed(req, committed, params, variant="optimum", formulation="fast")

@@ -245,10 +245,10 @@ class AgentCore:
             safety_radii(self.request.vehicle or p.vehicle, p.planning, p.safety)
             new_model("warm-up").freeProb()
             if self._params is not None:
-                from atm4d.common.planning.models import free_arrival
+                from atm4d.common.planning.models import prepare_turn
 
                 t1 = time.perf_counter()
-                step, _ = free_arrival(self.request, self.request.vehicle or p.vehicle, p)
+                step = prepare_turn(self.request, p)  # the obstacle-free optimum and the face supports
                 self._free_s = time.perf_counter() - t1
                 log.debug("%s: obstacle-free arrival %d solved before the turn in %.3f s", self.uav_id, step,
                           self._free_s)

@@ -35,6 +35,7 @@ from atm4d.common.planning.tracking import tracking_model
 from atm4d.common.params import Params, Vehicle
 from atm4d.common.planning.polyhedra import Polyhedron
 from atm4d.common.planning.solver import HEURISTIC_EMPHASES
+from atm4d.common.planning.support import face_supports
 from atm4d.common.planning.timeline import align, presence_lag
 from atm4d.common.types import UavPlan, UavRequest
 
@@ -106,6 +107,11 @@ class FormulationOptions:
     # strong branching, 0.03 s of a one-node probe's 0.14 s; the rounds were slower without it,
     # docs/architecture.md)
     probe_settings: tuple[tuple[str, object], ...] = ()
+    # separation rows of one UAV against a committed plan: the lowest and highest value of each
+    # face's n . p_t from the one-axis LP along n (support.face_supports: the ball's projection
+    # and the rate limit) where it is tighter than the reach box's, for each row's big-M and
+    # for dropping steps and faces (exact: an outer bound of what a plan can reach)
+    directional_reach: bool = False
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
@@ -349,6 +355,8 @@ def add_separation_fixed(
     d_big = max(float(separation_distances(obstacle.radii_m, uv.radii_m, d_min).max()), float(np.nanmax(dist)))
     m_global = float(poly.offsets.max() * d_big + SEP_MARGIN_M + math.sqrt(3.0) * params.airspace.edge_m)
     abs_n = np.abs(poly.normals).sum(axis=1)
+    supports = (face_supports(uv.request, uv.vehicle, params, poly.normals)
+                if opts.prune and opts.directional_reach else None)
     rows = 0
     for t in seen.steps:
         if steps is not None and t not in steps:
@@ -360,6 +368,9 @@ def add_separation_fixed(
         if opts.prune:
             reach_low = _lowest_over_box(poly.normals, uv, t) - poly.normals @ c[t]
             reach_high = _highest_over_box(poly.normals, uv, t) - poly.normals @ c[t]
+            if supports is not None:  # along the normals themselves, with the rate limit: tighter
+                reach_low = np.maximum(reach_low, supports[0][:, t] - poly.normals @ c[t])
+                reach_high = np.minimum(reach_high, supports[1][:, t] - poly.normals @ c[t])
             if np.any(reach_low >= need):  # some face is satisfied by every reachable point
                 continue
             faces = [k for k in faces if reach_high[k] >= need[k]]  # others can never be chosen
@@ -526,7 +537,8 @@ REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=F
                               screen_first=True, joint_fallback=True, face_probe=True,
                               order_search=True, lone_from_bound=True, single_heuristics="fast",
                               probe_settings=(("branching/relpscost/maxreliable", 0.0),
-                                              ("branching/relpscost/minreliable", 0.0)))
+                                              ("branching/relpscost/minreliable", 0.0)),
+                              directional_reach=True)
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 

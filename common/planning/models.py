@@ -20,8 +20,10 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.motion import min_distance_m, propagate_means
+from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.planning.reach import arrival_step, earliest_arrival_bound, reach_boxes, speed_limit_redundant
 from atm4d.common.planning.solver import new_model, solve
+from atm4d.common.planning.support import axis_supports, face_supports, reach_supports
 from atm4d.common.planning.timeline import align
 from atm4d.common.planning.tracking import tracking_model
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
@@ -110,6 +112,9 @@ def build_uavs(model, reqs: Sequence[UavRequest], params: Params, opts: fm.Formu
         objective += fm.add_target(model, uv, params, opts)
         if opts.prune:
             attach_reach_boxes(uv, params)
+            if opts.directional_reach:  # the boxes narrowed by the one-axis LP (rate limit, both ends)
+                lo, hi = axis_supports(req, vehicle, params)
+                uv.reach_lo, uv.reach_hi = np.maximum(uv.reach_lo, lo), np.minimum(uv.reach_hi, hi)
             if not fm.tighten_position_bounds(model, uv):
                 model.addCons(uv.b[len(uv.u)] >= 1, name=f"unreachable[{req.uav_id}]")
             # the obstacle-free optimum bounds each arrival; for a lone UAV SCIP finds that bound
@@ -182,6 +187,29 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     if raw.status is SolveStatus.INFEASIBLE:
         return n + 1, None
     return -1, None
+
+
+def prepare_turn(req: UavRequest, params: Params, formulation: str | None = None) -> int:
+    """Solve into the planner's caches what a turn of ``req`` needs that depends on the request
+    alone, and return its obstacle-free arrival step (:func:`free_arrival`).
+
+    With ``formulation`` None (an agent waiting for its grant, which names the formulation) or
+    one with ``directional_reach``, the dodecahedron's face supports too
+    (:func:`atm4d.common.planning.support.face_supports`, a few milliseconds).
+    """
+    vehicle = req.vehicle or params.vehicle
+    step, _ = free_arrival(req, vehicle, params)
+    opts = None if formulation is None else formulation_options(formulation)
+    if opts is None or (opts.prune and opts.directional_reach):
+        face_supports(req, vehicle, params, polyhedron("dodecahedron", "circumscribed").normals)
+        axis_supports(req, vehicle, params)
+    return step
+
+
+def clear_turn_caches() -> None:
+    """Forget what :func:`prepare_turn` cached (a fresh agent process, in the benchmarks)."""
+    free_arrival.cache_clear()
+    reach_supports.cache_clear()
 
 
 def fixed_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str, poly,
