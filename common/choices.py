@@ -55,7 +55,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "search": "arrival-time search over feasibility probes (kept for measurement)",
         "realtime": "fast, plus: the obstacle-free plan screened before the presolve refutation, a face "
                     "probe's plan as each constraint-generation round's incumbent (SCIP's heuristics on their "
-                    "fast emphasis, the probe without strong branching), joint incumbents repaired "
+                    "fast emphasis, the probe without strong branching), big-Ms and pruning from directional "
+                    "reach supports (one-axis LPs with the rate limit), joint incumbents repaired "
                     "from the relaxation and from Distributed chains in further orders, and the "
                     "exact-sphere Optimum between the inscribed and circumscribed polyhedra with a local NLP",
     },
