@@ -248,7 +248,7 @@ class AgentCore:
                 from atm4d.common.planning.models import prepare_turn
 
                 t1 = time.perf_counter()
-                step = prepare_turn(self.request, p)  # the obstacle-free optimum and the face supports
+                step = prepare_turn(self.request, p)  # the obstacle-free optimum and the reach supports
                 self._free_s = time.perf_counter() - t1
                 log.debug("%s: obstacle-free arrival %d solved before the turn in %.3f s", self.uav_id, step,
                           self._free_s)

@@ -110,7 +110,8 @@ class FormulationOptions:
     # separation rows of one UAV against a committed plan: the lowest and highest value of each
     # face's n . p_t from the one-axis LP along n (support.face_supports: the ball's projection
     # and the rate limit) where it is tighter than the reach box's, for each row's big-M and
-    # for dropping steps and faces (exact: an outer bound of what a plan can reach)
+    # for dropping steps and faces, and the reach boxes narrowed by the same LP along the axes
+    # (exact: outer bounds of what a plan can reach)
     directional_reach: bool = False
 
     def __post_init__(self) -> None:

@@ -194,8 +194,8 @@ def prepare_turn(req: UavRequest, params: Params, formulation: str | None = None
     alone, and return its obstacle-free arrival step (:func:`free_arrival`).
 
     With ``formulation`` None (an agent waiting for its grant, which names the formulation) or
-    one with ``directional_reach``, the dodecahedron's face supports too
-    (:func:`atm4d.common.planning.support.face_supports`, a few milliseconds).
+    one with ``directional_reach``, the reach supports too: along the dodecahedron's face normals
+    and along the axes (:mod:`atm4d.common.planning.support`, about 10 ms).
     """
     vehicle = req.vehicle or params.vehicle
     step, _ = free_arrival(req, vehicle, params)
