@@ -107,8 +107,8 @@ class FormulationOptions:
     # strong branching, 0.03 s of a one-node probe's 0.14 s; the rounds were slower without it,
     # docs/architecture.md)
     probe_settings: tuple[tuple[str, object], ...] = ()
-    # separation rows of one UAV against a committed plan: the lowest and highest value of each
-    # face's n . p_t from the one-axis LP along n (support.face_supports: the ball's projection
+    # separation rows (one UAV against a committed plan, and UAV pairs): the lowest and highest
+    # value of each face's n . p_t from the one-axis LP along n (support.face_supports: the ball's projection
     # and the rate limit) where it is tighter than the reach box's, for each row's big-M and
     # for dropping steps and faces, and the reach boxes narrowed by the same LP along the axes
     # (exact: outer bounds of what a plan can reach)
@@ -426,6 +426,11 @@ def add_separation_pair(
     edge = params.airspace.edge_m
     abs_n = np.abs(poly.normals).sum(axis=1)
     m_global = float(poly.offsets.max() * d_big + SEP_MARGIN_M + math.sqrt(3.0) * edge)
+    supports = None
+    if opts.prune and opts.directional_reach and ui.reach_lo is not None and uj.reach_lo is not None:
+        # each UAV's own supports along the normals (local steps): bounds of n . (p_j - p_i)
+        supports = (face_supports(ui.request, ui.vehicle, params, poly.normals),
+                    face_supports(uj.request, uj.vehicle, params, poly.normals))
     rows = 0
     for t in range(max(1, -shift), n + 1):
         tau = t + shift  # ui's row at uj's row t
@@ -438,6 +443,10 @@ def add_separation_pair(
             hi = uj.reach_hi[t] - ui.reach_lo[tau]
             low = np.where(poly.normals > 0, poly.normals * lo, poly.normals * hi).sum(axis=1)
             high = np.where(poly.normals > 0, poly.normals * hi, poly.normals * lo).sum(axis=1)
+            if supports is not None:
+                (lo_i, hi_i), (lo_j, hi_j) = supports
+                low = np.maximum(low, lo_j[:, t] - hi_i[:, tau])
+                high = np.minimum(high, hi_j[:, t] - lo_i[:, tau])
             if np.any(low >= need):
                 continue
             faces = [k for k in faces if high[k] >= need[k]]
