@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
@@ -82,6 +83,13 @@ class UavRequest:
     def last_departure_step(self) -> int:
         """The latest acceptable departure step (start_step when the request has no window)."""
         return self.start_step if self.latest_step is None else self.latest_step
+
+    def off_clock(self) -> "UavRequest":
+        """This request departing at step 0 without a window: what depends on the request alone
+        (its obstacle-free optimum, its reach) is the same for every slot, so caches key on it."""
+        if self.start_step == 0 and self.latest_step is None:
+            return self
+        return dataclasses.replace(self, start_step=0, latest_step=None)
 
 
 @dataclass(frozen=True)

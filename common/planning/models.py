@@ -170,7 +170,7 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
         # the lone UAV's optimum does not depend on the clock: one solve (one cache entry) serves
         # every slot and every departure window, and an agent's solve before its turn
         # (uav_agent.core) serves the turn's
-        step, plan = free_arrival(dataclasses.replace(req, start_step=0, latest_step=None), vehicle, params)
+        step, plan = free_arrival(req.off_clock(), vehicle, params)
         return step, (None if plan is None else dataclasses.replace(plan, start_step=req.start_step))
     n = params.planning.horizon_steps
     if req.vehicle is not None and req.vehicle != vehicle:

@@ -19,7 +19,6 @@ gives all of them (SCIP's LP interface; a few milliseconds per request, cached p
 
 from __future__ import annotations
 
-import dataclasses
 from functools import lru_cache
 
 import numpy as np
@@ -100,9 +99,7 @@ def face_supports(request: UavRequest, vehicle: Vehicle, params: Params,
                   normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Lowest and highest ``n_k . p_t`` over every plan, each (n_faces, T+1), for the rows of
     :func:`atm4d.common.planning.formulation.add_separation_fixed`."""
-    if request.start_step or request.latest_step is not None:
-        # the clock does not move the reachable set: one cache entry for every slot and window
-        request = dataclasses.replace(request, start_step=0, latest_step=None)
+    request = request.off_clock()  # the clock does not move the reachable set: one cache entry
     # one LP per distinct direction: the polyhedra here have their faces in opposite pairs, so
     # the lowest value along n_k is minus the highest along the opposite normal
     both = np.vstack([normals, -normals]).round(12)
@@ -120,7 +117,5 @@ def axis_supports(request: UavRequest, vehicle: Vehicle, params: Params) -> tupl
     """Per-axis position bounds (lo, hi), each (T+1, 3), from the one-axis LP: within the reach
     boxes of :func:`atm4d.common.planning.reach.reach_boxes` and tighter mid-flight, where the
     rate limit keeps a plan from turning back in time to reach its target."""
-    if request.start_step or request.latest_step is not None:
-        request = dataclasses.replace(request, start_step=0, latest_step=None)
-    highest = reach_supports(request, vehicle, params, _AXES)
+    highest = reach_supports(request.off_clock(), vehicle, params, _AXES)
     return -highest[3:].T, highest[:3].T
