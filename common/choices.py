@@ -58,7 +58,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
                     "fast emphasis, the probe without strong branching), big-Ms and pruning from directional "
                     "reach supports (one-axis LPs with the rate limit), joint incumbents repaired "
                     "from the relaxation and from Distributed chains in further orders, and the "
-                    "exact-sphere Optimum between the inscribed and circumscribed polyhedra with a local NLP",
+                    "exact-sphere Optimum between the inscribed and circumscribed polyhedra with a local NLP "
+                    "(its SCIP proofs with the nonlinear cuts strengthened by efficacy)",
     },
     "on_deadline": {
         "reject": "reject the UAV",

@@ -223,6 +223,37 @@ def test_the_sandwich_proves_the_global_solve_s_optimum(seed, uav, branch):
     assert bound.plans[0].arrival_step <= ours.plans[0].arrival_step
 
 
+def test_the_exact_sphere_proof_takes_its_formulation_s_scip_settings(monkeypatch):
+    """seed 0 uav4 is refuted at arrival 12 by SCIP's exact-sphere model: under ``realtime`` that
+    model gets ``sphere_settings`` (the nonlinear handler's cuts strengthened by efficacy);
+    without them the same model is refuted too (the setting changes cuts, not the feasible set)."""
+    import dataclasses
+
+    from atm4d.common.planning import models, planner
+
+    params = _sigma_params(0)
+    req, committed = _committed(0, "uav4", params)
+    seen = []
+    real_solve = planner.solve
+
+    def spy(model, *args, **kwargs):
+        raw = real_solve(model, *args, **kwargs)
+        if "-arrive-" in model.getProbName():
+            seen.append((model.getProbName(), (kwargs.get("settings") or {}).get("constraints/nonlinear/strongcutefficacy"),
+                         raw.status))
+        return raw
+
+    monkeypatch.setattr(planner, "solve", spy)
+    assert dict(fm.REALTIME.sphere_settings) == {"constraints/nonlinear/strongcutefficacy": True}
+    for options, expected in ((fm.REALTIME, True), (dataclasses.replace(fm.REALTIME, sphere_settings=()), None)):
+        monkeypatch.setitem(models.FORMULATION_OPTIONS, "realtime", options)
+        seen.clear()
+        res = plan_distributed(req, committed, params, variant="optimum", formulation="realtime")
+        assert res.status is SolveStatus.OPTIMAL and res.plans[0].arrival_step == 13, res.message
+        assert seen == [("uav4-arrive-12", expected, SolveStatus.INFEASIBLE)], seen
+    assert fm.FAST.sphere_settings == ()
+
+
 def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
     params = _sigma_params(0)
     req, committed = _committed(0, "uav5", params)

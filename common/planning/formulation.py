@@ -113,6 +113,10 @@ class FormulationOptions:
     # for dropping steps and faces, and the reach boxes narrowed by the same LP along the axes
     # (exact: outer bounds of what a plan can reach)
     directional_reach: bool = False
+    # further SCIP parameters for the exact-sphere models (the Optimum's proof of the step below
+    # its best plan, sandwich.py): realtime strengthens the nonlinear handler's cuts by their
+    # efficacy, 40 % fewer LP iterations on the slow proofs (docs/architecture.md)
+    sphere_settings: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self) -> None:
         if self.big_m not in ("global", "tight"):
@@ -548,7 +552,8 @@ REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=F
                               order_search=True, lone_from_bound=True, single_heuristics="fast",
                               probe_settings=(("branching/relpscost/maxreliable", 0.0),
                                               ("branching/relpscost/minreliable", 0.0)),
-                              directional_reach=True)
+                              directional_reach=True,
+                              sphere_settings=(("constraints/nonlinear/strongcutefficacy", True),))
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 

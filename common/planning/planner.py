@@ -311,6 +311,7 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
     from atm4d.common.planning.sandwich import Solvers, plan_optimum
 
     check_variant("optimum", polyhedron)
+    opts = formulation_options(formulation)
     vehicle = request.vehicle or params.vehicle
     t0 = time.perf_counter()
 
@@ -321,7 +322,7 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
     def feasible_at(arrival: int, s: float) -> SolveResult:
         model, uv = single_arrival_model(request, vehicle, committed, params, "optimum", None, fm.FAST, arrival)
         raw = solve(model, [uv.flat_controls()], time_limit_s=max(s, MIN_GRANT_S), cuts=fm.FAST.cuts,
-                    settings=fm.FAST.solver_settings())
+                    settings={**fm.FAST.solver_settings(), **dict(opts.sphere_settings)})
         return finish(raw, [uv], params, committed, "optimum")
 
     conflicts = start_conflicts([request], params, committed)
