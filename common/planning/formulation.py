@@ -115,7 +115,7 @@ class FormulationOptions:
     directional_reach: bool = False
     # further SCIP parameters for the exact-sphere models (the Optimum's proof of the step below
     # its best plan, sandwich.py): realtime strengthens the nonlinear handler's cuts by their
-    # efficacy, 40 % fewer LP iterations on the slow proofs (docs/architecture.md)
+    # efficacy: a third fewer LP iterations on three slow proofs (docs/architecture.md)
     sphere_settings: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self) -> None:
