@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import io
 import math
+import signal
 import time
+from types import SimpleNamespace
 
 import pytest
+from pyscipopt import quicksum
 
 from atm4d.common.choices import DESCRIPTIONS, REASONS
 from atm4d.common.outputs.live import LiveLine, progress_text
@@ -125,6 +128,40 @@ def test_watch_solves_reports_incumbent_and_bound():
     seen.clear()
     solver.new_model("unwatched")  # outside the block: no watcher
     assert not seen
+
+
+def test_a_ctrl_c_taken_in_the_watcher_is_handed_back_not_swallowed():
+    """KeyboardInterrupt raised inside a SCIP callback is printed and dropped by PySCIPOpt, so a
+    Ctrl-C that Python takes there (a model freed after its solve calls the watcher's exit) must be
+    raised again: here from the progress callback in mid-solve, where SCIP then stops the solve and
+    the adapter passes the interrupt on."""
+    calls = []
+
+    def interrupted(name, inc, bound):
+        calls.append(name)
+        raise KeyboardInterrupt
+
+    with solver.watch_solves(interrupted):
+        m = solver.new_model("ctrl-c")
+        xs = [m.addVar(f"x{i}", vtype="I", lb=0, ub=50) for i in range(30)]
+        m.addCons(quicksum((3 + i % 7) * x for i, x in enumerate(xs)) == 1001)
+        m.setObjective(quicksum((i % 5 + 1) * x for i, x in enumerate(xs)), "maximize")
+        with pytest.raises(KeyboardInterrupt):
+            solver.solve(m, [xs], time_limit_s=30)
+    assert calls
+
+    got = []
+    previous = signal.signal(signal.SIGINT, lambda *_: got.append("SIGINT"))
+    try:
+        class Freed:  # what the watcher's exit sees when the Ctrl-C lands in it
+            def dropEvent(self, *_):
+                raise KeyboardInterrupt
+
+        # (the method on a stand-in: PySCIPOpt types the real handler's model)
+        solver._Watcher.eventexit(SimpleNamespace(model=Freed(), EVENTS=solver._Watcher.EVENTS))
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert got == ["SIGINT"]
 
 
 def test_live_line_prints_only_after_the_delay():

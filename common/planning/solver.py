@@ -79,13 +79,31 @@ class _Watcher(Eventhdlr):
         self.fn = fn
         self.last = 0.0
 
+    # A Ctrl-C that Python takes while SCIP runs one of these callbacks (outside a solve, when
+    # SCIP's own handler is not installed: eventexit runs when a model is freed) would raise
+    # KeyboardInterrupt inside the callback, where PySCIPOpt prints and swallows it, and the
+    # program would go on. So each callback hands the signal back: raised again, it reaches
+    # SCIP's handler (during a solve) or the program's at its next line of Python.
+
     def eventinit(self) -> None:
-        self.model.catchEvent(self.EVENTS, self)
+        try:
+            self.model.catchEvent(self.EVENTS, self)
+        except KeyboardInterrupt:
+            signal.raise_signal(signal.SIGINT)
 
     def eventexit(self) -> None:
-        self.model.dropEvent(self.EVENTS, self)
+        try:
+            self.model.dropEvent(self.EVENTS, self)
+        except KeyboardInterrupt:
+            signal.raise_signal(signal.SIGINT)
 
     def eventexec(self, event) -> None:
+        try:
+            self._progress(event)
+        except KeyboardInterrupt:
+            signal.raise_signal(signal.SIGINT)
+
+    def _progress(self, event) -> None:
         now = time.monotonic()
         if event.getType() != SCIP_EVENTTYPE.BESTSOLFOUND and now - self.last < 0.2:
             return
