@@ -133,13 +133,14 @@ def test_watch_solves_reports_incumbent_and_bound():
 def test_a_ctrl_c_taken_in_the_watcher_is_handed_back_not_swallowed():
     """KeyboardInterrupt raised inside a SCIP callback is printed and dropped by PySCIPOpt, so a
     Ctrl-C that Python takes there (a model freed after its solve calls the watcher's exit) must be
-    raised again: here from the progress callback in mid-solve, where SCIP then stops the solve and
-    the adapter passes the interrupt on."""
+    sent again, after the callback: from the progress callback (the interrupt must come out of the
+    solve or right after it) and from the exit callback (the program's handler runs, not inside)."""
     calls = []
 
-    def interrupted(name, inc, bound):
+    def interrupted(name, inc, bound):  # the Ctrl-C lands in the first callback
         calls.append(name)
-        raise KeyboardInterrupt
+        if len(calls) == 1:
+            raise KeyboardInterrupt
 
     with solver.watch_solves(interrupted):
         m = solver.new_model("ctrl-c")
@@ -147,21 +148,27 @@ def test_a_ctrl_c_taken_in_the_watcher_is_handed_back_not_swallowed():
         m.addCons(quicksum((3 + i % 7) * x for i, x in enumerate(xs)) == 1001)
         m.setObjective(quicksum((i % 5 + 1) * x for i, x in enumerate(xs)), "maximize")
         with pytest.raises(KeyboardInterrupt):
-            solver.solve(m, [xs], time_limit_s=30)
+            solver.solve(m, [xs], time_limit_s=30)  # SCIP stops the solve if it is still running,
+            time.sleep(2.0)  # and else the program's handler raises it at its next line
     assert calls
 
-    got = []
-    previous = signal.signal(signal.SIGINT, lambda *_: got.append("SIGINT"))
+    got, inside = [], [False]
+    previous = signal.signal(signal.SIGINT, lambda *_: got.append("inside" if inside[0] else "after"))
     try:
         class Freed:  # what the watcher's exit sees when the Ctrl-C lands in it
             def dropEvent(self, *_):
                 raise KeyboardInterrupt
 
         # (the method on a stand-in: PySCIPOpt types the real handler's model)
+        inside[0] = True
         solver._Watcher.eventexit(SimpleNamespace(model=Freed(), EVENTS=solver._Watcher.EVENTS))
+        inside[0] = False
+        deadline = time.monotonic() + 2.0
+        while not got and time.monotonic() < deadline:
+            time.sleep(0.01)
     finally:
         signal.signal(signal.SIGINT, previous)
-    assert got == ["SIGINT"]
+    assert got == ["after"]  # the program's handler ran, and not inside the callback
 
 
 def test_live_line_prints_only_after_the_delay():

@@ -9,7 +9,9 @@ segfaults). Raw SCIP status strings never leave this module.
 from __future__ import annotations
 
 import math
+import os
 import signal
+import threading
 import time
 from contextlib import contextmanager
 from contextvars import ContextVar
@@ -68,6 +70,20 @@ def watch_solves(fn: SolveWatch) -> Iterator[None]:
         _WATCH.reset(token)
 
 
+#: how long after a callback took a Ctrl-C it is sent again (the callback has long returned)
+HAND_BACK_S = 0.05
+
+
+def _hand_back() -> None:
+    """Send SIGINT again a moment later, from a timer thread: raised in the callback itself, the
+    program's handler would run at once, still inside it. Later it reaches SCIP's handler
+    (during a solve) or the program's at the main thread's next line of Python (a callback it
+    lands in again hands it back again)."""
+    timer = threading.Timer(HAND_BACK_S, os.kill, args=(os.getpid(), signal.SIGINT))
+    timer.daemon = True
+    timer.start()
+
+
 class _Watcher(Eventhdlr):
     """SCIP event handler passing the incumbent and bound on: at every new best solution, and at
     most every 0.2 s on node or bound events. The callbacks take the GIL only for that (the
@@ -82,26 +98,25 @@ class _Watcher(Eventhdlr):
     # A Ctrl-C that Python takes while SCIP runs one of these callbacks (outside a solve, when
     # SCIP's own handler is not installed: eventexit runs when a model is freed) would raise
     # KeyboardInterrupt inside the callback, where PySCIPOpt prints and swallows it, and the
-    # program would go on. So each callback hands the signal back: raised again, it reaches
-    # SCIP's handler (during a solve) or the program's at its next line of Python.
+    # program would go on. So each callback hands the signal back (_hand_back).
 
     def eventinit(self) -> None:
         try:
             self.model.catchEvent(self.EVENTS, self)
         except KeyboardInterrupt:
-            signal.raise_signal(signal.SIGINT)
+            _hand_back()
 
     def eventexit(self) -> None:
         try:
             self.model.dropEvent(self.EVENTS, self)
         except KeyboardInterrupt:
-            signal.raise_signal(signal.SIGINT)
+            _hand_back()
 
     def eventexec(self, event) -> None:
         try:
             self._progress(event)
         except KeyboardInterrupt:
-            signal.raise_signal(signal.SIGINT)
+            _hand_back()
 
     def _progress(self, event) -> None:
         now = time.monotonic()
