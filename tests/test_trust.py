@@ -311,8 +311,13 @@ def test_a_flood_of_fake_and_repeated_requests_is_bounded_and_honest_uavs_are_ad
         for i in range(20_000):  # fake ids: dropped before decoding, never journaled, never counted for expect
             flood.publish(f"atm4d/req/fake{i}", fake)
         squat = P.encode(P.Request.from_uav_request(C, 1, index=0))
+        t_squat = time.monotonic()
         for _ in range(2_000):  # a registered id hammering its own key
             flood.publish("atm4d/req/c", squat)
+        bus.wait_idle(30)
+        # c's bucket refills while its messages are taken, so on a slow machine more than the
+        # burst get through: at most per_id_hz tokens for every second between its first and last
+        squat_s = time.monotonic() - t_squat
         flood_s = time.monotonic() - t0
         results, threads = start_agents(bus, [A, B])
         for th in threads:
@@ -325,7 +330,8 @@ def test_a_flood_of_fake_and_repeated_requests_is_bounded_and_honest_uavs_are_ad
         nm.stop()
         flood.close()
     assert intake["unregistered"] == 20_000
-    assert intake.get("rate_limit", 0) + intake.get("overload", 0) >= 2_000 - limits.per_id_burst - 10
+    passed = 2_000 - intake.get("rate_limit", 0) - intake.get("overload", 0)
+    assert passed <= limits.per_id_burst + limits.per_id_hz * squat_s + 1, (passed, squat_s)
     assert set(nm.requests) <= {"a", "b", "c"}  # no fake id holds any state
     refusals = [r for r in spy.of(P.Reject) if r.code in ("unregistered", "rate_limit")]
     assert all(not r.final for r in refusals)
