@@ -279,6 +279,33 @@ def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
     assert got is None
 
 
+def test_the_nlp_holds_the_force_rate_and_speed_limits_from_the_previous_force():
+    """seed 1 uav5 under first_control='rate_from_previous', started from a guess whose first force
+    is 1.5 rate limits away from the previous one: the NLP's plan must move it within the limit."""
+    import dataclasses
+
+    from atm4d.common.planning.models import plan_of
+    from atm4d.common.planning.tracking import tracking_model
+
+    params = _sigma_params(1)
+    req, committed = _committed(1, "uav5", params)
+    free = plan_distributed(req, committed, params, variant="bound")
+    a, guess = free.plans[0].arrival_step, np.asarray(free.plans[0].controls_n)
+    track = tracking_model(params.vehicle, params)
+    u_max, du_max = track.nominal_u_max_n(params.vehicle), track.nominal_du_max_n(params.vehicle)
+    prev = guess[0] + np.array([1.5 * du_max, 0.0, 0.0])
+    req = dataclasses.replace(req, prev_control_n=tuple(prev))
+    params = params.replace(planning={"first_control": "rate_from_previous"})
+    forces = sphere_plan_nlp(req, params.vehicle, committed, params, a, guess, sep_margin_m=fm.SEP_MARGIN_M,
+                             target_margin_m=fm.TARGET_MARGIN_M, time_limit_s=5.0)
+    assert forces is not None
+    steps = np.diff(np.vstack([prev, forces]), axis=0)
+    assert np.linalg.norm(steps, axis=1).max() <= du_max and np.linalg.norm(forces, axis=1).max() <= u_max
+    plan = plan_of(req, params.vehicle, forces, params)
+    assert np.linalg.norm(plan.mean_states[:, 3:], axis=1).max() <= params.vehicle.v_max_m_s
+    assert plan.arrival_step <= a and check_plans([plan], params, against=committed) == []
+
+
 def test_a_deadline_is_kept_and_whatever_comes_back_is_validated():
     params = _sigma_params(0)
     req, committed = _committed(0, "uav4", params)

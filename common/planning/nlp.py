@@ -7,7 +7,8 @@ step ``a`` bounds the exact optimum from below. If a plan that keeps clear of th
 and arrives by ``a`` exists near the relaxed plan, a local solver finds it in milliseconds:
 IPOPT, started from the relaxed plan, minimises the distance to it subject to Eq. 1 (as the
 mean recursion), the nominal force and rate limits, the speed and airspace limits, the target
-cube from ``a`` on and the exact spheres. Whatever it returns is only a candidate: the caller
+cube from ``a`` on and the exact spheres. The states are variables of the NLP beside the
+forces, tied to them by Eq. 1 as equality rows, so that every row touches a few variables. Whatever it returns is only a candidate: the caller
 re-propagates it and gives it to the independent validator, so a local solver's tolerance or a
 modelling slip here can cost a proof, never safety.
 
@@ -22,7 +23,7 @@ from typing import Sequence
 import numpy as np
 
 from atm4d.common.params import Params, Vehicle
-from atm4d.common.planning.motion import min_distance_m, separation_distances, system_matrices
+from atm4d.common.planning.motion import min_distance_m, propagate_means, separation_distances, system_matrices
 from atm4d.common.planning.timeline import align, presence_lag
 from atm4d.common.planning.tracking import tracking_model
 from atm4d.common.types import UavPlan, UavRequest
@@ -89,47 +90,65 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
     lo, hi = np.maximum(g - lim, -half), np.minimum(g + lim, half)
     if np.any(lo > hi):
         return None
-    phi, gamma, _ = system_matrices(vehicle, dt)
 
-    opti = ca.Opti()
-    u = opti.variable(n, 3)
-    x = ca.DM(np.asarray(request.start_state, dtype=float))
-    states = []
-    for t in range(n):
-        x = ca.DM(phi) @ x + ca.DM(gamma) @ u[t, :].T
-        states.append(x)  # row t + 1
-    for t in range(n):
-        opti.subject_to(ca.sumsqr(u[t, :]) <= u_max ** 2)
-    prev = request.prev_control_n
-    for t in range(n):
-        if t == 0:
-            if params.planning.first_control != "rate_from_previous" or prev is None:
-                continue
-            before = ca.DM(np.asarray(prev, dtype=float)).T
-        else:
-            before = u[t - 1, :]
-        if np.isfinite(du_max):
-            opti.subject_to(ca.sumsqr(u[t, :] - before) <= du_max ** 2)
-    for t in range(1, n + 1):
-        p, v = states[t - 1][:3], states[t - 1][3:]
-        opti.subject_to(ca.sumsqr(v) <= v_max ** 2)
-        if t >= arrival:
-            opti.subject_to(opti.bounded(ca.DM(lo), p, ca.DM(hi)))
-        else:
-            opti.subject_to(opti.bounded(-half, p, half))
-    for t, centre, dist in sphere_rows(request, vehicle, committed, params, arrival):
-        need = dist + sep_margin_m + NLP_MARGIN_M
-        opti.subject_to(ca.sumsqr(states[t - 1][:3] - ca.DM(centre)) >= need ** 2)
-    guess = np.asarray(guess_controls_n, dtype=float).reshape(n, 3)
-    opti.minimize(ca.sumsqr(u - ca.DM(guess)))
-    opti.set_initial(u, guess)
-    opti.solver("ipopt", {"print_time": False, "expand": True},
-                {"print_level": 0, "sb": "yes", "max_wall_time": float(time_limit_s), "max_iter": 500})
+    # the states are variables too, tied to the forces by Eq. 1 as equality rows. With the
+    # forces alone every position is a dense sum over the forces before it: CasADi then took
+    # longer to derive the dense Hessian than IPOPT to solve, and IPOPT factored a dense KKT
+    # system (measured: ~5x slower per call; docs/architecture.md)
+    phi, gamma, _ = system_matrices(vehicle, dt)
+    x0 = np.asarray(request.start_state, dtype=float)
+    u = ca.SX.sym("u", 3 * n)  # u[3t + k] is force k at step t, as controls_n.reshape(-1)
+    x = ca.SX.sym("x", 6 * n)  # x[6(t - 1) + k] is state k at step t
+    forces = ca.reshape(u, 3, n)  # column t: the force at step t
+    states = ca.reshape(x, 6, n)  # column t - 1: the state at step t
+    before = ca.horzcat(ca.DM(x0), states[:, :-1])
+    pos, vel = states[:3, :], states[3:, :]
+    rows: list = []  # (expression, lower, upper) of each constraint family
+
+    def family(expr, lower, upper) -> None:
+        rows.append((expr, np.broadcast_to(np.asarray(lower, dtype=float), expr.shape).reshape(-1, order="F"),
+                     np.broadcast_to(np.asarray(upper, dtype=float), expr.shape).reshape(-1, order="F")))
+
+    family(states - ca.mtimes(ca.DM(phi), before) - ca.mtimes(ca.DM(gamma), forces), 0.0, 0.0)
+    family(ca.sum1(forces ** 2), -np.inf, u_max ** 2)
+    if np.isfinite(du_max):
+        steps = forces[:, 1:] - forces[:, :-1]
+        prev = request.prev_control_n
+        if params.planning.first_control == "rate_from_previous" and prev is not None:
+            steps = ca.horzcat(forces[:, 0] - ca.DM(np.asarray(prev, dtype=float)), steps)
+        if steps.shape[1]:
+            family(ca.sum1(steps ** 2), -np.inf, du_max ** 2)
+    family(ca.sum1(vel ** 2), -np.inf, v_max ** 2)
+    # the airspace and the target cube are bounds on the position variables
+    in_target = np.arange(1, n + 1) >= arrival
+    lbx = np.full((6, n), -np.inf)
+    ubx = np.full((6, n), np.inf)
+    lbx[:3], ubx[:3] = np.where(in_target, lo[:, None], -half), np.where(in_target, hi[:, None], half)
+    spheres = sphere_rows(request, vehicle, committed, params, arrival)
+    if spheres:
+        cols = [t - 1 for t, _, _ in spheres]
+        centres = np.array([c for _, c, _ in spheres], dtype=float).T
+        need = np.array([d for _, _, d in spheres], dtype=float) + sep_margin_m + NLP_MARGIN_M
+        family(ca.sum1((pos[:, cols] - ca.DM(centres)) ** 2).T, need[:, None] ** 2, np.inf)
+    guess = np.asarray(guess_controls_n, dtype=float).reshape(-1)
+    guess_x = propagate_means(x0, guess.reshape(n, 3), vehicle, dt)[1:].reshape(-1)
+    problem = {"x": ca.vertcat(u, x), "f": ca.sumsqr(u - ca.DM(guess)),
+               "g": ca.vertcat(*[ca.reshape(e, -1, 1) for e, _, _ in rows])}
+    solver = ca.nlpsol("sphere_nlp", "ipopt", problem,
+                       {"print_time": False,
+                        "ipopt": {"print_level": 0, "sb": "yes", "max_wall_time": float(time_limit_s),
+                                  "max_iter": 500}})
+    free = np.full(3 * n, np.inf)  # the forces are bounded by their rows
     t0 = time.perf_counter()
     try:
-        sol = opti.solve()
-    except RuntimeError:  # IPOPT gave up (infeasible locally, iteration or time limit)
+        sol = solver(x0=np.concatenate([guess, guess_x]),
+                     lbx=np.concatenate([-free, lbx.reshape(-1, order="F")]),
+                     ubx=np.concatenate([free, ubx.reshape(-1, order="F")]),
+                     lbg=np.concatenate([lb for _, lb, _ in rows]), ubg=np.concatenate([ub for _, _, ub in rows]))
+    except RuntimeError:  # an evaluation error
+        return None
+    if not solver.stats()["success"]:  # IPOPT gave up (infeasible locally, iteration or time limit)
         return None
     if time.perf_counter() - t0 > time_limit_s * 1.5:
         return None
-    return np.asarray(sol.value(u), dtype=float).reshape(n, 3)
+    return np.asarray(sol["x"], dtype=float)[: 3 * n].reshape(n, 3)
