@@ -8,6 +8,7 @@ segfaults). Raw SCIP status strings never leave this module.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import signal
@@ -84,6 +85,20 @@ def _hand_back() -> None:
     timer.start()
 
 
+def _hands_back_ctrl_c(callback: Callable) -> Callable:
+    """A SCIP callback that hands a Ctrl-C it takes back (:func:`_hand_back`) instead of letting
+    PySCIPOpt print and swallow it."""
+
+    @functools.wraps(callback)
+    def wrapped(self, *args):
+        try:
+            return callback(self, *args)
+        except KeyboardInterrupt:
+            _hand_back()
+
+    return wrapped
+
+
 class _Watcher(Eventhdlr):
     """SCIP event handler passing the incumbent and bound on: at every new best solution, and at
     most every 0.2 s on node or bound events. The callbacks take the GIL only for that (the
@@ -98,27 +113,18 @@ class _Watcher(Eventhdlr):
     # A Ctrl-C that Python takes while SCIP runs one of these callbacks (outside a solve, when
     # SCIP's own handler is not installed: eventexit runs when a model is freed) would raise
     # KeyboardInterrupt inside the callback, where PySCIPOpt prints and swallows it, and the
-    # program would go on. So each callback hands the signal back (_hand_back).
+    # program would go on. So each callback hands the signal back.
 
+    @_hands_back_ctrl_c
     def eventinit(self) -> None:
-        try:
-            self.model.catchEvent(self.EVENTS, self)
-        except KeyboardInterrupt:
-            _hand_back()
+        self.model.catchEvent(self.EVENTS, self)
 
+    @_hands_back_ctrl_c
     def eventexit(self) -> None:
-        try:
-            self.model.dropEvent(self.EVENTS, self)
-        except KeyboardInterrupt:
-            _hand_back()
+        self.model.dropEvent(self.EVENTS, self)
 
+    @_hands_back_ctrl_c
     def eventexec(self, event) -> None:
-        try:
-            self._progress(event)
-        except KeyboardInterrupt:
-            _hand_back()
-
-    def _progress(self, event) -> None:
         now = time.monotonic()
         if event.getType() != SCIP_EVENTTYPE.BESTSOLFOUND and now - self.last < 0.2:
             return
