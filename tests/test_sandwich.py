@@ -39,7 +39,7 @@ from atm4d.scenarios.overrides import apply_overrides
 
 
 def _plan(arrival: int, tag: str = "") -> SimpleNamespace:
-    return SimpleNamespace(arrival_step=arrival, controls_n=np.zeros((20, 3)), tag=tag)
+    return SimpleNamespace(arrival_step=arrival, controls_n=np.ones((20, 3)), tag=tag)
 
 
 def _res(status: SolveStatus, plan=None, message: str = "") -> SolveResult:
@@ -49,11 +49,12 @@ def _res(status: SolveStatus, plan=None, message: str = "") -> SolveResult:
 class Stand:
     """Stand-in solvers: ``relaxed`` gives the bound plan, ``safe`` the restriction's, the
     exact feasibility answers are looked up by arrival, ``bad`` are the tags the validator
-    stand-in refuses, ``nlp`` maps an arrival to the tag of the plan the NLP returns."""
+    stand-in refuses, ``nlp`` maps an arrival to the tag of the plan the NLP returns from the
+    relaxed plan, ``rest_nlp`` the same from rest (forces all zero)."""
 
-    def __init__(self, relaxed, safe=None, feasible=None, bad=(), nlp=None):
+    def __init__(self, relaxed, safe=None, feasible=None, bad=(), nlp=None, rest_nlp=None):
         self.relaxed, self.safe, self.feasible = relaxed, safe, feasible or {}
-        self.bad, self.nlp, self.calls = set(bad), nlp or {}, []
+        self.bad, self.nlp, self.rest_nlp, self.calls = set(bad), nlp or {}, rest_nlp or {}, []
 
     def solvers(self) -> sandwich.Solvers:
         return sandwich.Solvers(
@@ -66,8 +67,9 @@ class Stand:
         )
 
     def fake_nlp(self, request, vehicle, committed, params, arrival, guess, **kw):
-        self.calls.append(("nlp", arrival))
-        tag = self.nlp.get(arrival)
+        rest = not np.any(guess)
+        self.calls.append(("nlp from rest" if rest else "nlp", arrival))
+        tag = (self.rest_nlp if rest else self.nlp).get(arrival)
         if tag is None:
             self._last_candidate = self._relaxed_candidate
             return None
@@ -153,7 +155,7 @@ def test_without_any_local_plan_scip_decides_the_last_arrival(monkeypatch):
                   feasible={20: _res(SolveStatus.INFEASIBLE)})
     res = _run(stand, monkeypatch)
     assert res.status is SolveStatus.INFEASIBLE and res.plans == ()
-    assert stand.calls[-2:] == [("nlp", 20), ("feasible_at", 20)]
+    assert stand.calls[-3:] == [("nlp", 20), ("nlp from rest", 20), ("feasible_at", 20)]
     # a plan there is an incumbent like any other; unrefuted steps below leave a gap
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE), bad={"relaxed"},
                   feasible={20: _res(SolveStatus.OPTIMAL, _plan(18, "scip18"))})
@@ -162,6 +164,22 @@ def test_without_any_local_plan_scip_decides_the_last_arrival(monkeypatch):
     # and a plan the validator refuses is never the incumbent
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE),
                   bad={"relaxed", "nlp20"}, nlp={20: "nlp20"})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans == ()
+
+
+def test_at_the_horizon_end_the_nlp_starts_from_rest_when_the_relaxed_plan_leads_nowhere(monkeypatch):
+    # measured: closed_loop seeds 4 uav6 and 19 uav7 of the Table-2 workload, where SCIP's model
+    # at the last step found no plan in the time left and the turn ended without one
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.TIME_LIMIT), bad={"relaxed"},
+                  rest_nlp={20: "rest20"}, feasible={19: _res(SolveStatus.INFEASIBLE)})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.OPTIMAL and res.plans[0].tag == "rest20" and res.objective == 19
+    assert stand.calls == [("nlp", 11), ("nlp", 12), ("nlp", 13), "restricted", ("nlp", 20),
+                           ("nlp from rest", 20), ("feasible_at", 19)]  # SCIP never searched at 20
+    # a plan from rest is validated like any other
+    stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.TIME_LIMIT),
+                  bad={"relaxed", "rest20"}, rest_nlp={20: "rest20"})
     res = _run(stand, monkeypatch)
     assert res.status is SolveStatus.TIME_LIMIT and res.plans == ()
 

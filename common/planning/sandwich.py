@@ -15,8 +15,9 @@ constraint generation in well under a second; the sphere itself needs spatial br
    tries); if one passes the independent validator at ``a``, it is the exact optimum;
 4. else the best validated plan (the NLP's; or the circumscribed restriction's, given a share
    of the time, when the NLP found none; or -- when the restriction has none either, as its
-   extra volume allows -- one arriving by the horizon's end: the NLP there, then SCIP's
-   feasibility model at the last step, whose infeasibility is a proof) arrives at some
+   extra volume allows -- one arriving by the horizon's end: the NLP there, from the relaxed
+   plan and then from rest, then SCIP's feasibility model at the last step, whose
+   infeasibility is a proof) arrives at some
    ``k > a``. Under the arrival reading 'stay' feasibility is monotone in the arrival step, so
    one proof suffices: SCIP decides the exact problem with the arrival fixed to ``k - 1`` (a
    feasibility model, no objective). Infeasible: the plan is optimal. A plan: it becomes the
@@ -121,13 +122,13 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     if candidate.arrival_step <= lower and not solvers.violations(candidate):
         return _optimal(candidate, "the relaxation's plan keeps clear of the exact spheres", start)
 
-    def local(arrival: int) -> UavPlan | None:
-        """The NLP's plan arriving by ``arrival`` if it passes the validator (None as well when
-        no time is left: ``left()`` only decreases)."""
+    def local(arrival: int, start: np.ndarray = guess) -> UavPlan | None:
+        """The NLP's plan arriving by ``arrival``, from the forces ``start``, if it passes the
+        validator (None as well when no time is left: ``left()`` only decreases)."""
         nlp_s = min(NLP_CAP_S, NLP_SHARE * left())
         if nlp_s <= 0:
             return None
-        forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, guess, sep_margin_m=sep_margin_m,
+        forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, start, sep_margin_m=sep_margin_m,
                                  target_margin_m=target_margin_m, time_limit_s=nlp_s)
         if forces is None:
             return None
@@ -152,6 +153,11 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     # none), whose infeasibility there is a proof for every arrival (monotone under 'stay')
     if best is None and left() > 0:
         best = local(n)
+    if best is None and left() > 0:
+        # and from rest: the relaxed plan can lead IPOPT into a local infeasibility that a plan
+        # without it avoids (closed_loop seeds 4 uav6 and 19 uav7: a plan in 0.10-0.15 s, where
+        # SCIP's model at the last step found none in the 12-14 s left)
+        best = local(n, np.zeros_like(guess))
     if best is None and left() > 0:
         last = solvers.feasible_at(n, left())
         if last.status is SolveStatus.INFEASIBLE:
