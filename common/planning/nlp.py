@@ -8,9 +8,10 @@ and arrives by ``a`` exists near the relaxed plan, a local solver finds it in mi
 IPOPT, started from the relaxed plan, minimises the distance to it subject to Eq. 1 (as the
 mean recursion), the nominal force and rate limits, the speed and airspace limits, the target
 cube from ``a`` on and the exact spheres. The states are variables of the NLP beside the
-forces, tied to them by Eq. 1 as equality rows, so that every row touches a few variables. Whatever it returns is only a candidate: the caller
-re-propagates it and gives it to the independent validator, so a local solver's tolerance or a
-modelling slip here can cost a proof, never safety.
+forces, tied to them by Eq. 1 as equality rows, so that every row touches a few variables.
+Whatever it returns is only a candidate: the caller re-propagates it and gives it to the
+independent validator, so a local solver's tolerance or a modelling slip here can cost a
+proof, never safety.
 
 Pure maths over numpy and CasADi (a dependency); no network, no viewer.
 """
@@ -94,7 +95,7 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
     # the states are variables too, tied to the forces by Eq. 1 as equality rows. With the
     # forces alone every position is a dense sum over the forces before it: CasADi then took
     # longer to derive the dense Hessian than IPOPT to solve, and IPOPT factored a dense KKT
-    # system (measured: ~5x slower per call; docs/architecture.md)
+    # system (measured: 2-5x slower per call; docs/architecture.md)
     phi, gamma, _ = system_matrices(vehicle, dt)
     x0 = np.asarray(request.start_state, dtype=float)
     u = ca.SX.sym("u", 3 * n)  # u[3t + k] is force k at step t, as controls_n.reshape(-1)

@@ -154,8 +154,8 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     if best is None and left() > 0:
         best = local(n)
     if best is None and left() > 0:
-        # and from rest: the relaxed plan can lead IPOPT into a local infeasibility that a plan
-        # without it avoids (closed_loop seeds 4 uav6 and 19 uav7: a plan in 0.10-0.15 s, where
+        # and from rest: the relaxed plan can lead IPOPT into a local infeasibility that a start
+        # from rest avoids (closed_loop seeds 4 uav6 and 19 uav7: a plan in 0.10-0.15 s, where
         # SCIP's model at the last step found none in the 12-14 s left)
         best = local(n, np.zeros_like(guess))
     if best is None and left() > 0:
