@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from types import SimpleNamespace
 
@@ -24,11 +25,14 @@ import numpy as np
 import pytest
 
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning import sandwich
+from atm4d.common.planning import models, planner, sandwich
 from atm4d.common.planning.clearance import target_blocked
-from atm4d.common.planning.polyhedra import polyhedron
+from atm4d.common.planning.models import plan_of
+from atm4d.common.planning.motion import min_distance_m
 from atm4d.common.planning.nlp import sphere_plan_nlp, sphere_rows
 from atm4d.common.planning.planner import plan_distributed
+from atm4d.common.planning.polyhedra import polyhedron
+from atm4d.common.planning.tracking import tracking_model
 from atm4d.common.types import SolveResult, SolveStatus
 from atm4d.common.validator import check_plans
 from atm4d.reproduce.readings import parse_reading
@@ -245,10 +249,6 @@ def test_the_exact_sphere_proof_takes_its_formulation_s_scip_settings(monkeypatc
     """seed 0 uav4 is refuted at arrival 12 by SCIP's exact-sphere model: under ``realtime`` that
     model gets ``sphere_settings`` (the nonlinear handler's cuts strengthened by efficacy);
     without them the same model is refuted too (the setting changes cuts, not the feasible set)."""
-    import dataclasses
-
-    from atm4d.common.planning import models, planner
-
     params = _sigma_params(0)
     req, committed = _committed(0, "uav4", params)
     seen = []
@@ -282,8 +282,6 @@ def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
     forces = sphere_plan_nlp(req, params.vehicle, committed, params, a, bound.plans[0].controls_n,
                              sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M, time_limit_s=5.0)
     assert forces is not None
-    from atm4d.common.planning.models import plan_of
-
     plan = plan_of(req, params.vehicle, forces, params)
     assert plan.arrival_step <= a and check_plans([plan], params, against=committed) == []
     for t, centre, dist in rows:
@@ -300,11 +298,6 @@ def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
 def test_the_nlp_holds_the_force_rate_and_speed_limits_from_the_previous_force():
     """seed 1 uav5 under first_control='rate_from_previous', started from a guess whose first force
     is 1.5 rate limits away from the previous one: the NLP's plan must move it within the limit."""
-    import dataclasses
-
-    from atm4d.common.planning.models import plan_of
-    from atm4d.common.planning.tracking import tracking_model
-
     params = _sigma_params(1)
     req, committed = _committed(1, "uav5", params)
     free = plan_distributed(req, committed, params, variant="bound")
@@ -353,8 +346,6 @@ def test_a_target_held_by_a_committed_region_is_refuted_without_a_solve():
     dwell = params.replace(safety={"scope": "dwell", "dwell_steps": 2})
     assert target_blocked(parked, params.vehicle, [first], poly, dwell) == ""
     # a cube whose centre is on the sphere's surface has corners outside every region: not blocked
-    from atm4d.common.planning.motion import min_distance_m
-
     d_end = 2 * first.radii_m[-1] + min_distance_m(params.vehicle, params.vehicle, params.safety)
     edge = type(parked)("edge", parked.start_state, tuple(np.asarray(first.positions_m[-1]) + [0.0, 0.0, d_end]))
     assert target_blocked(edge, params.vehicle, [first], None, params) == ""
