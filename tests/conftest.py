@@ -155,6 +155,26 @@ def shifted(result: SolveResult, req: UavRequest, dy: float) -> SolveResult:
     return SolveResult(SolveStatus.OPTIMAL, plans=(plan,), solve_time_s=0.01)
 
 
+def reading_chain(seed: int, upto: str, reading: str = "sigma_x0.2"):
+    """``paper_6_1`` at one of the reproduction's readings: the request ``upto`` and the plans
+    committed before it (``fast``, in order), with the reading's parameters."""
+    from atm4d.common.planning.planner import plan_distributed
+    from atm4d.reproduce.readings import parse_reading
+    from atm4d.scenarios.loader import load_scenario
+    from atm4d.scenarios.overrides import apply_overrides
+
+    sc = load_scenario("paper_6_1", seed=seed)
+    params = apply_overrides(sc.params, parse_reading(reading, sc.params.vehicle))
+    committed = []
+    for req in sc.requests:
+        if req.uav_id == upto:
+            return req, committed, params
+        res = plan_distributed(req, committed, params, formulation="fast")
+        if res.plans:
+            committed.append(res.plans[0])
+    raise AssertionError(upto)
+
+
 
 # ------------------------------------------------------------------ processes
 

@@ -43,6 +43,7 @@ from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveResult, SolveStatus, UavRequest
 from atm4d.common.validator import check_plans, mean_trajectory, safety_radii_m
 from atm4d.scenarios.loader import load_scenario
+from conftest import reading_chain
 
 TIME_LIMIT_S = 60.0
 FORMULATIONS = ("baseline", "fast")
@@ -608,29 +609,11 @@ def test_run_scenario_timing_is_reported():
     assert not math.isnan(run.outcomes[0].solve_time_s)
 
 
-def _sigma_chain(seed: int, upto: str):
-    """``paper_6_1`` at the reproduction's ``sigma_x0.2`` reading: the request ``upto`` and the
-    plans committed before it (``fast``, in order)."""
-    from atm4d.reproduce.readings import parse_reading
-    from atm4d.scenarios.overrides import apply_overrides
-
-    sc = load_scenario("paper_6_1", seed=seed)
-    params = apply_overrides(sc.params, parse_reading("sigma_x0.2", sc.params.vehicle))
-    committed = []
-    for req in sc.requests:
-        if req.uav_id == upto:
-            return req, committed, params
-        res = plan_distributed(req, committed, params, formulation="fast")
-        if res.plans:
-            committed.append(res.plans[0])
-    raise AssertionError(upto)
-
-
 def test_face_probe_answers_at_the_proven_bound():
     """seed 0 uav5: the probe's plan (faces of the obstacle-free plan where it keeps clear)
     arrives at the obstacle-free bound, so no constraint-generation round is solved; the same
     optimum as the fast path, and a plan the validator accepts."""
-    req, committed, params = _sigma_chain(0, "uav5")
+    req, committed, params = reading_chain(0, "uav5")
     ref = plan_distributed(req, committed, params, formulation="fast")
     got = plan_distributed(req, committed, params, formulation="realtime")
     assert got.status is SolveStatus.OPTIMAL and got.objective == ref.objective
@@ -643,7 +626,7 @@ def test_face_probe_plan_is_the_answer_when_the_rounds_run_out_of_time(monkeypat
     stops on its limit, that validated plan comes back as FEASIBLE with its gap, not nothing."""
     from atm4d.common.planning import planner
 
-    req, committed, params = _sigma_chain(0, "uav4")
+    req, committed, params = reading_chain(0, "uav4")
     real = planner.solve
 
     def limited(model, groups, **kw):
@@ -761,7 +744,7 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
     from atm4d.common.planning import models, planner
     from atm4d.common.planning.formulation import FormulationOptions
 
-    req, committed, params = _sigma_chain(0, "uav4")
+    req, committed, params = reading_chain(0, "uav4")
     seen: list[tuple[str, int, int, int, int]] = []
     reliable: dict[str, set[float]] = {}
 

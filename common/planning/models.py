@@ -10,6 +10,7 @@ in the planner; they differ only in which of these models they solve and in what
 from __future__ import annotations
 
 import dataclasses
+import time
 from functools import lru_cache
 from typing import Sequence
 
@@ -20,6 +21,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.motion import min_distance_m, propagate_means
+from atm4d.common.planning.nlp import sphere_plan_nlp
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.planning.reach import arrival_step, earliest_arrival_bound, reach_boxes, speed_limit_redundant
 from atm4d.common.planning.solver import new_model, solve
@@ -244,6 +246,52 @@ def fixed_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Param
         return None
     plan = plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
     return None if validate_plans([plan], params, committed, variant, [req]) else plan
+
+
+#: the NLP reference's spheres, scaled: at 1.1 the face probe from its plan found plans for 12 of
+#: the 25 closed-loop turns that ended with nothing at 1 s (16 from rest), at 1.0 for 12 (slower),
+#: at the dodecahedron's circumradius (1.26) the NLP's plan itself for 10, all at the horizon's
+#: end (docs/architecture.md)
+NLP_PROBE_SCALE = 1.1
+NLP_PROBE_CAP_S = 0.5  # per NLP (a success takes 0.05-0.3 s there, a failure up to the cap)
+
+
+def nlp_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str, poly,
+                  opts: fm.FormulationOptions, free_plan: UavPlan | None, lower: int,
+                  time_limit_s: float) -> UavPlan | None:
+    """A validated plan of Eq. 17 by :func:`fixed_face_plan` from an NLP plan, or None.
+
+    The obstacle-free plan is a poor reference where it cuts through several committed regions
+    (its face probe keeps those steps' binaries free, and often finds nothing). An exact-sphere
+    NLP (:func:`atm4d.common.planning.nlp.sphere_plan_nlp`, spheres scaled by
+    ``NLP_PROBE_SCALE``) that may arrive as late as the horizon's end finds a plan around the
+    regions more often; it starts from the obstacle-free plan and, if IPOPT gives up, from rest.
+    Its plan keeps clear of the dodecahedra at most steps, so the face probe from it has few
+    binaries left and seeks the earliest arrival from ``lower`` on.
+    """
+    t0 = time.perf_counter()
+    vehicle = req.vehicle or params.vehicle
+    n = params.planning.horizon_steps
+    starts = [np.zeros((n, 3))]
+    if free_plan is not None:
+        starts.insert(0, free_plan.controls_n)
+    for start in starts:
+        left = time_limit_s - (time.perf_counter() - t0)
+        if left <= 0:
+            return None
+        forces = sphere_plan_nlp(req, vehicle, committed, params, n, start, sep_margin_m=fm.SEP_MARGIN_M,
+                                 target_margin_m=fm.TARGET_MARGIN_M, time_limit_s=min(NLP_PROBE_CAP_S, 0.5 * left),
+                                 sphere_scale=NLP_PROBE_SCALE)
+        if forces is None:
+            continue
+        left = time_limit_s - (time.perf_counter() - t0)
+        if left <= 0:
+            return None
+        plan = fixed_face_plan(req, committed, params, variant, poly, opts, plan_of(req, vehicle, forces, params),
+                               lower, left)
+        if plan is not None:
+            return plan
+    return None
 
 
 def single_arrival_model(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Params, variant: str,

@@ -57,7 +57,8 @@ def sphere_rows(request: UavRequest, vehicle: Vehicle, committed: Sequence[UavPl
 
 def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[UavPlan], params: Params,
                     arrival: int, guess_controls_n: np.ndarray, *, sep_margin_m: float,
-                    target_margin_m: float, time_limit_s: float = 1.0) -> np.ndarray | None:
+                    target_margin_m: float, time_limit_s: float = 1.0,
+                    sphere_scale: float = 1.0) -> np.ndarray | None:
     """Forces (T, 3) of a plan that keeps clear of the exact spheres and stays in the target
     cube from ``arrival`` on, found by IPOPT from ``guess_controls_n``; None if IPOPT does not
     report success within ``time_limit_s``.
@@ -74,6 +75,9 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
         The planner's margins (added to the spheres, taken off the target cube).
     time_limit_s : float
         IPOPT's wall-clock limit.
+    sphere_scale : float
+        Factor on every sphere's radius (1: the exact spheres; above 1, a plan that keeps clear
+        of the dodecahedron about them at most steps: :func:`atm4d.common.planning.models.nlp_face_plan`).
     """
     import casadi as ca
 
@@ -129,7 +133,7 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
     if spheres:
         cols = [t - 1 for t, _, _ in spheres]
         centres = np.array([c for _, c, _ in spheres], dtype=float).T
-        need = np.array([d for _, _, d in spheres], dtype=float) + sep_margin_m + NLP_MARGIN_M
+        need = sphere_scale * np.array([d for _, _, d in spheres], dtype=float) + sep_margin_m + NLP_MARGIN_M
         family(ca.sum1((pos[:, cols] - ca.DM(centres)) ** 2).T, need[:, None] ** 2, np.inf)
     guess = np.asarray(guess_controls_n, dtype=float).reshape(-1)
     guess_x = propagate_means(x0, guess.reshape(n, 3), vehicle, dt)[1:].reshape(-1)

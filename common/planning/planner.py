@@ -18,9 +18,9 @@ import numpy as np
 from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, check_variant, finish, fixed_face_plan,
-                                          formulation_options, free_arrival, joint_model, plan_from_controls,
-                                          plan_of, single_arrival_model, start_conflicts, tally,
-                                          validate_plans, warm_start_of, widen)
+                                          formulation_options, free_arrival, joint_model, nlp_face_plan,
+                                          plan_from_controls, plan_of, single_arrival_model, start_conflicts,
+                                          tally, validate_plans, warm_start_of, widen)
 from atm4d.common.params import Params
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning import chains
@@ -32,6 +32,10 @@ from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 #: the most a face probe (a primal heuristic of constraint generation) may take; measured 0.03-0.8 s
 PROBE_S = 1.0
+#: a round that has not finished by then, with no plan to answer with, waits for the face probe
+#: from an NLP plan (models.nlp_face_plan); the rounds that finish earlier -- most quick
+#: refutations among them -- do not pay for it
+NLP_PROBE_AFTER_S = 0.25
 
 
 def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
@@ -181,6 +185,23 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
         return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(best,),
                            message=f"a face probe's plan at the proven bound after {rounds} round(s)", **stats)
 
+    def solve_round(limit_s: float):
+        # the relaxation with the separation steps modelled so far, the best plan as incumbent
+        model = new_model(f"{variant}-lazy-{req.uav_id}-{rounds}")
+        uavs, objective = build_uavs(model, [req], params, opts)
+        fm.fix_not_arrived_before(model, uavs[0], lower)
+        for i, obs in enumerate(committed):
+            if active[i]:
+                fm.add_separation_fixed(model, uavs[0], obs, poly, params, opts, steps=active[i])
+        model.setObjective(fm.quicksum(objective), "minimize")
+        start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
+        out = solve(model, [uavs[0].flat_controls()], time_limit_s=limit_s, cuts=opts.cuts,
+                    settings=opts.solver_settings(), warm_start=start, heuristics=opts.single_heuristics)
+        tally(stats, out)
+        return out, uavs
+
+    free_plan = plan
+    nlp_pending = opts.nlp_probe  # the NLP reference is tried once, when a round first runs long
     while True:
         grew = False
         for i, obs in enumerate(committed):
@@ -203,18 +224,22 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
             if left <= 0:
                 return anytime("no plan proven within the time limit")
         rounds += 1
-        model = new_model(f"{variant}-lazy-{req.uav_id}-{rounds}")
-        uavs, objective = build_uavs(model, [req], params, opts)
-        fm.fix_not_arrived_before(model, uavs[0], lower)
-        for i, obs in enumerate(committed):
-            if active[i]:
-                fm.add_separation_fixed(model, uavs[0], obs, poly, params, opts, steps=active[i])
-        model.setObjective(fm.quicksum(objective), "minimize")
-        start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
-        raw = solve(model, [uavs[0].flat_controls()], time_limit_s=left, cuts=opts.cuts,
-                    settings=opts.solver_settings(), warm_start=start, heuristics=opts.single_heuristics)
-        tally(stats, raw)
-        del model
+        # (the Bound variant is only asked for a bound: no plan of its own is worth the time)
+        first_slice = best is None and nlp_pending and variant == "dodecahedron"
+        raw, uavs = solve_round(min(left, NLP_PROBE_AFTER_S) if first_slice else left)
+        if first_slice and raw.status not in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE):
+            # the round needs longer and nothing could answer at a deadline: the face probe from
+            # an NLP plan around the regions (models.nlp_face_plan), then the round again with
+            # its plan as the incumbent (measured: docs/architecture.md)
+            nlp_pending = False
+            left = budget - (time.perf_counter() - t_start)
+            best = nlp_face_plan(req, committed, params, variant, poly, opts, free_plan, lower, min(left, PROBE_S))
+            if best is not None and best.arrival_step <= lower:
+                return at_bound()
+            left = budget - (time.perf_counter() - t_start)
+            if left <= 0:
+                return anytime("no plan proven within the time limit")
+            raw, uavs = solve_round(left)
         if raw.status is not SolveStatus.OPTIMAL:
             if raw.status is SolveStatus.FEASIBLE:
                 # a relaxation's incumbent: a plan of Eq. 17 only if it happens to keep clear

@@ -1,0 +1,53 @@
+"""The NLP reference for the face probe (``models.nlp_face_plan``, ``realtime`` only).
+
+Under closed loop the obstacle-free plan often cuts through several committed regions, so the
+face probe from it finds nothing, and a turn whose rounds need more than its deadline ends
+with nothing. The face probe from an exact-sphere NLP plan around the regions gives those
+turns a validated plan with its gap.
+"""
+
+from __future__ import annotations
+
+from atm4d.common.planning import models, planner, solver
+from atm4d.common.planning.planner import plan_distributed
+from atm4d.common.planning.polyhedra import polyhedron
+from atm4d.common.types import SolveStatus
+from atm4d.common.validator import check_plans
+from conftest import reading_chain
+
+
+def test_the_nlp_reference_finds_a_plan_where_the_obstacle_free_one_does_not():
+    """closed_loop seed 4 uav4, three plans committed: the probe from the obstacle-free plan
+    finds none; the one from the NLP's plan finds a plan the validator accepts, no earlier
+    than the proven optimum."""
+    req, committed, params = reading_chain(4, "uav4", "closed_loop")
+    poly, opts = polyhedron("dodecahedron"), models.formulation_options("realtime")
+    free, free_plan = models.free_arrival(req, params.vehicle, params)
+    assert models.fixed_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free, 5.0) is None
+    got = models.nlp_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free, 5.0)
+    assert got is not None and check_plans([got], params, against=committed) == []
+    best = plan_distributed(req, committed, params, formulation="fast")
+    assert best.status is SolveStatus.OPTIMAL
+    assert got.arrival_step >= best.plans[0].arrival_step > free
+
+
+def test_a_turn_whose_rounds_run_out_of_time_answers_with_the_nlp_probes_plan(monkeypatch):
+    """The same turn with every constraint-generation round stopped on its limit: realtime
+    answers FEASIBLE with the NLP probe's validated plan and its gap; without that probe it
+    ends with nothing."""
+    req, committed, params = reading_chain(4, "uav4", "closed_loop")
+    real = planner.solve
+
+    def limited(model, groups, **kw):
+        if "-lazy-" in model.getProbName():
+            return solver.RawSolve(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+        return real(model, groups, **kw)
+
+    monkeypatch.setattr(planner, "solve", limited)
+    got = plan_distributed(req, committed, params, formulation="realtime")
+    assert got.status is SolveStatus.FEASIBLE and "face probe" in got.message, got.message
+    assert got.dual_bound < got.objective and got.gap > 0
+    assert check_plans([got.plans[0]], params, against=committed) == []
+    monkeypatch.setattr(planner, "nlp_face_plan", lambda *a, **k: None)
+    none = plan_distributed(req, committed, params, formulation="realtime")
+    assert none.status is SolveStatus.TIME_LIMIT and not none.plans
