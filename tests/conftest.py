@@ -175,6 +175,21 @@ def reading_chain(seed: int, upto: str, reading: str = "sigma_x0.2"):
     raise AssertionError(upto)
 
 
+def rounds_time_out(monkeypatch) -> None:
+    """Every constraint-generation round of the planner stops on its time limit without a plan
+    (the other SCIP solves -- bounds, face probes -- run as built); undone with monkeypatch."""
+    from atm4d.common.planning import planner, solver
+
+    real = planner.solve
+
+    def limited(model, groups, **kw):
+        if "-lazy-" in model.getProbName():
+            return solver.RawSolve(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+        return real(model, groups, **kw)
+
+    monkeypatch.setattr(planner, "solve", limited)
+
+
 
 # ------------------------------------------------------------------ processes
 

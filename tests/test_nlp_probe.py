@@ -8,12 +8,12 @@ turns a validated plan with its gap.
 
 from __future__ import annotations
 
-from atm4d.common.planning import models, planner, solver
+from atm4d.common.planning import models, planner
 from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveStatus
 from atm4d.common.validator import check_plans
-from conftest import reading_chain
+from conftest import reading_chain, rounds_time_out
 
 
 def test_the_nlp_reference_finds_a_plan_where_the_obstacle_free_one_does_not():
@@ -36,14 +36,7 @@ def test_a_turn_whose_rounds_run_out_of_time_answers_with_the_nlp_probes_plan(mo
     answers FEASIBLE with the NLP probe's validated plan and its gap; without that probe it
     ends with nothing."""
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
-    real = planner.solve
-
-    def limited(model, groups, **kw):
-        if "-lazy-" in model.getProbName():
-            return solver.RawSolve(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
-        return real(model, groups, **kw)
-
-    monkeypatch.setattr(planner, "solve", limited)
+    rounds_time_out(monkeypatch)
     got = plan_distributed(req, committed, params, formulation="realtime")
     assert got.status is SolveStatus.FEASIBLE and "face probe" in got.message, got.message
     assert got.dual_bound < got.objective and got.gap > 0

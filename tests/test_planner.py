@@ -43,7 +43,7 @@ from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveResult, SolveStatus, UavRequest
 from atm4d.common.validator import check_plans, mean_trajectory, safety_radii_m
 from atm4d.scenarios.loader import load_scenario
-from conftest import reading_chain
+from conftest import reading_chain, rounds_time_out
 
 TIME_LIMIT_S = 60.0
 FORMULATIONS = ("baseline", "fast")
@@ -624,20 +624,10 @@ def test_face_probe_answers_at_the_proven_bound():
 def test_face_probe_plan_is_the_answer_when_the_rounds_run_out_of_time(monkeypatch):
     """seed 0 uav4: the probe finds a plan two steps above the proven bound; if the round's solve
     stops on its limit, that validated plan comes back as FEASIBLE with its gap, not nothing."""
-    from atm4d.common.planning import planner
-
     req, committed, params = reading_chain(0, "uav4")
-    real = planner.solve
-
-    def limited(model, groups, **kw):
-        if "-lazy-" in model.getProbName():
-            return solver.RawSolve(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
-        return real(model, groups, **kw)
-
-    monkeypatch.setattr(planner, "solve", limited)
-    got = plan_distributed(req, committed, params, formulation="realtime")
-    monkeypatch.setattr(planner, "solve", real)
     best = plan_distributed(req, committed, params, formulation="realtime")
+    rounds_time_out(monkeypatch)
+    got = plan_distributed(req, committed, params, formulation="realtime")
     assert got.status is SolveStatus.FEASIBLE and "face probe" in got.message
     assert got.objective >= best.objective and got.dual_bound < got.objective and got.gap > 0
     assert check_plans([got.plans[0]], params, against=committed) == []
