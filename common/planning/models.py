@@ -257,7 +257,7 @@ NLP_PROBE_CAP_S = 0.5  # per NLP (a success takes 0.05-0.3 s there, a failure up
 
 
 def nlp_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str, poly,
-                  opts: fm.FormulationOptions, free_plan: UavPlan | None, lower: int,
+                  opts: fm.FormulationOptions, free_plan: UavPlan, lower: int,
                   time_limit_s: float) -> UavPlan | None:
     """A validated plan of Eq. 17 by :func:`fixed_face_plan` from an NLP plan, or None.
 
@@ -272,10 +272,7 @@ def nlp_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Params,
     t0 = time.perf_counter()
     vehicle = req.vehicle or params.vehicle
     n = params.planning.horizon_steps
-    starts = [np.zeros((n, 3))]
-    if free_plan is not None:
-        starts.insert(0, free_plan.controls_n)
-    for start in starts:
+    for start in (free_plan.controls_n, np.zeros_like(free_plan.controls_n)):
         left = time_limit_s - (time.perf_counter() - t0)
         if left <= 0:
             return None
