@@ -81,14 +81,14 @@ class Stand:
         return np.zeros((20, 3))
 
 
-def _run(stand: Stand, monkeypatch, time_limit_s: float = 10.0):
+def _run(stand: Stand, monkeypatch, time_limit_s: float = 10.0, unproven_nlp: bool = False):
     stand._relaxed_candidate = _plan(stand.relaxed.plans[0].arrival_step, "relaxed") \
         if stand.relaxed.status.has_plan else None
     stand._last_candidate = stand._relaxed_candidate
     monkeypatch.setattr(sandwich, "sphere_plan_nlp", stand.fake_nlp)
     params = SimpleNamespace(planning=SimpleNamespace(horizon_steps=20))
     return sandwich.plan_optimum(None, None, [], params, stand.solvers(), time_limit_s,
-                                 sep_margin_m=1e-4, target_margin_m=1e-5)
+                                 sep_margin_m=1e-4, target_margin_m=1e-5, unproven_nlp=unproven_nlp)
 
 
 def test_an_infeasible_relaxation_proves_the_exact_problem_infeasible(monkeypatch):
@@ -104,6 +104,49 @@ def test_an_unproven_relaxation_still_gives_the_safe_plan_if_there_is_one(monkey
     stand = Stand(_res(SolveStatus.TIME_LIMIT), safe=_res(SolveStatus.TIME_LIMIT))
     res = _run(stand, monkeypatch)
     assert res.status is SolveStatus.TIME_LIMIT and res.plans == ()
+
+
+def _unproven(plan=None, dual: float = float("nan")) -> SolveResult:
+    """A relaxation stopped on its time limit, with its incumbent and dual bound if it had one."""
+    if plan is None:
+        return SolveResult(SolveStatus.TIME_LIMIT)
+    return SolveResult(SolveStatus.FEASIBLE, objective=plan.arrival_step - 1.0, dual_bound=dual, plans=(plan,))
+
+
+def test_an_unproven_relaxation_gets_a_plan_from_the_nlp_at_the_horizon_end_first(monkeypatch):
+    # measured: closed_loop at 1 s, the restriction found no plan after 21 of 21 unproven
+    # relaxations, the NLP at the horizon's end one from the relaxation's incumbent in 11 of 11
+    stand = Stand(_unproven(_plan(15), dual=12.0), safe=_res(SolveStatus.TIME_LIMIT), nlp={20: "nlp20", 15: "nlp15"})
+    res = _run(stand, monkeypatch, unproven_nlp=True)
+    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "nlp15"
+    assert res.objective == 14 and res.dual_bound == 12 and res.gap == pytest.approx(2 / 14)
+    assert stand.calls == [("nlp", 20), ("nlp", 15), "restricted"]
+    # the restriction, given the rest of the time, replaces the NLP's plan only by a better one
+    stand = Stand(_unproven(_plan(15), dual=12.0), safe=_res(SolveStatus.OPTIMAL, _plan(14, "safe")), nlp={20: "nlp20"})
+    res = _run(stand, monkeypatch, unproven_nlp=True)
+    assert res.plans[0].tag == "safe" and res.objective == 13
+    assert stand.calls == [("nlp", 20), ("nlp", 15), "restricted"]
+    # a plan at the relaxation's dual bound is proven optimal: nothing more is asked
+    stand = Stand(_unproven(_plan(15), dual=14.0), nlp={20: "nlp20", 15: "nlp15"})
+    res = _run(stand, monkeypatch, unproven_nlp=True)
+    assert res.status is SolveStatus.OPTIMAL and res.plans[0].tag == "nlp15" and res.gap == 0.0
+    assert stand.calls == [("nlp", 20), ("nlp", 15)]
+
+
+def test_an_unproven_relaxation_without_an_incumbent_starts_the_nlp_from_rest(monkeypatch):
+    stand = Stand(_unproven(), safe=_res(SolveStatus.TIME_LIMIT), rest_nlp={20: "rest20"})
+    res = _run(stand, monkeypatch, unproven_nlp=True)
+    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "rest20"
+    assert res.dual_bound == 0 and res.gap == 1.0  # no lower bound was proven
+    assert stand.calls == [("nlp from rest", 20), "restricted"]
+    # the validator refuses the NLP's plan: no plan rather than an unchecked one
+    stand = Stand(_unproven(), safe=_res(SolveStatus.TIME_LIMIT), rest_nlp={20: "rest20"}, bad={"rest20"})
+    res = _run(stand, monkeypatch, unproven_nlp=True)
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans == ()
+    # without the option the restriction alone is asked
+    stand = Stand(_unproven(), safe=_res(SolveStatus.TIME_LIMIT), rest_nlp={20: "rest20"})
+    res = _run(stand, monkeypatch)
+    assert res.status is SolveStatus.TIME_LIMIT and stand.calls == ["restricted"]
 
 
 def test_a_relaxed_plan_that_keeps_clear_is_the_optimum(monkeypatch):

@@ -78,6 +78,10 @@ class FormulationOptions:
     # the exact-sphere Optimum of one UAV between the inscribed relaxation and the circumscribed
     # restriction, with a local NLP at the relaxation's arrival (atm4d.common.planning.sandwich)
     sandwich: bool = False
+    # the sandwich when the relaxation stops unproven (the call's time is short): a plan from the
+    # local NLP at the horizon's end (from the relaxation's incumbent, else from rest), improved
+    # by the NLP at that incumbent's arrival and then by the restriction, before nothing
+    unproven_nlp: bool = False
     # one UAV against committed plans: no SCIP presolve refutation of the full model (up to
     # 0.6 s on a feasible request) but a screen for a target cube held by a committed region at
     # the horizon end (microseconds); constraint generation refutes the other infeasible ones
@@ -554,7 +558,7 @@ FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cu
 # measures each against "fast", which stays the reproduction's formulation).
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
-                              screen_first=True, joint_fallback=True, face_probe=True, nlp_probe=True,
+                              unproven_nlp=True, screen_first=True, joint_fallback=True, face_probe=True, nlp_probe=True,
                               order_search=True, lone_from_bound=True, single_heuristics="fast",
                               probe_settings=(("branching/relpscost/maxreliable", 0.0),
                                               ("branching/relpscost/minreliable", 0.0)),

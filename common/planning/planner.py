@@ -359,7 +359,8 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
                       plan_of=lambda u: plan_of(request, vehicle, np.asarray(u, dtype=float).reshape(-1, 3), params),
                       violations=lambda p: validate_plans([p], params, committed, "optimum", [request]))
     res = plan_optimum(request, vehicle, committed, params, solvers, budget_s,
-                       sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M)
+                       sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M,
+                       unproven_nlp=opts.unproven_nlp)
     return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
 
 

@@ -32,6 +32,7 @@ airspace clock, the limits, the target). The solvers are given by the caller
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -70,6 +71,9 @@ class Solvers:
 NLP_TRIES = 3
 #: the relaxation's share of the call's time: the restriction needs the rest for a safe plan
 RELAX_SHARE = 0.5
+#: the NLP's share of what is left after a relaxation that stopped unproven (a plan from it is
+#: the answer then: tenths of a second, measured)
+UNPROVEN_NLP_SHARE = 0.5
 #: the restriction's share of what is left after the NLP: the search at the horizon's end and
 #: the proofs need the rest
 RESTRICT_SHARE = 0.25
@@ -89,9 +93,13 @@ def _with_gap(plan: UavPlan, lower: int, how: str, start: float) -> SolveResult:
 
 
 def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Params, solvers: Solvers,
-                 time_limit_s: float, *, sep_margin_m: float, target_margin_m: float) -> SolveResult:
+                 time_limit_s: float, *, sep_margin_m: float, target_margin_m: float,
+                 unproven_nlp: bool = False) -> SolveResult:
     """The exact-sphere Optimum of ``request`` against ``committed`` (see the module's text),
     under the arrival reading 'stay'.
+
+    With ``unproven_nlp``, a relaxation that stops unproven is followed by :func:`_unproven`
+    (the local NLP first) instead of the restriction alone.
 
     Returns
     -------
@@ -106,10 +114,25 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     def left() -> float:
         return time_limit_s - (time.perf_counter() - start)
 
+    def local(arrival: int, start: np.ndarray, share: float = NLP_SHARE) -> UavPlan | None:
+        """The NLP's plan arriving by ``arrival``, from the forces ``start``, if it passes the
+        validator (None as well when no time is left: ``left()`` only decreases)."""
+        nlp_s = min(NLP_CAP_S, share * left())
+        if nlp_s <= 0:
+            return None
+        forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, start, sep_margin_m=sep_margin_m,
+                                 target_margin_m=target_margin_m, time_limit_s=nlp_s)
+        if forces is None:
+            return None
+        plan = solvers.plan_of(forces)
+        return plan if plan.arrival_step <= arrival and not solvers.violations(plan) else None
+
     relaxed = solvers.relaxed(RELAX_SHARE * left())
     if relaxed.status is SolveStatus.INFEASIBLE:
         return SolveResult(SolveStatus.INFEASIBLE, solve_time_s=time.perf_counter() - start,
                            message="the inscribed relaxation is infeasible: " + (relaxed.message or ""))
+    if relaxed.status is not SolveStatus.OPTIMAL and unproven_nlp:
+        return _unproven(relaxed, n, local, solvers.restricted, left, start)
     if relaxed.status is not SolveStatus.OPTIMAL:  # no lower bound: a safe plan at least, if there is time
         safe = solvers.restricted(left()) if left() > 0 else None
         if safe is not None and safe.status.has_plan:
@@ -122,22 +145,9 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     if candidate.arrival_step <= lower and not solvers.violations(candidate):
         return _optimal(candidate, "the relaxation's plan keeps clear of the exact spheres", start)
 
-    def local(arrival: int, start: np.ndarray = guess) -> UavPlan | None:
-        """The NLP's plan arriving by ``arrival``, from the forces ``start``, if it passes the
-        validator (None as well when no time is left: ``left()`` only decreases)."""
-        nlp_s = min(NLP_CAP_S, NLP_SHARE * left())
-        if nlp_s <= 0:
-            return None
-        forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, start, sep_margin_m=sep_margin_m,
-                                 target_margin_m=target_margin_m, time_limit_s=nlp_s)
-        if forces is None:
-            return None
-        plan = solvers.plan_of(forces)
-        return plan if plan.arrival_step <= arrival and not solvers.violations(plan) else None
-
     best: UavPlan | None = None
     for arrival in range(lower, min(lower + NLP_TRIES, n + 1)):
-        best = local(arrival)
+        best = local(arrival, guess)
         if best is not None:
             break
     if best is not None and best.arrival_step <= lower:
@@ -152,7 +162,7 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     # fraction of a second when a plan exists: 0.17 s on seed 4 uav6, where the NLP found
     # none), whose infeasibility there is a proof for every arrival (monotone under 'stay')
     if best is None and left() > 0:
-        best = local(n)
+        best = local(n, guess)
     if best is None and left() > 0:
         # and from rest: the relaxed plan can lead IPOPT into a local infeasibility that a start
         # from rest avoids (closed_loop seeds 4 uav6 and 19 uav7: a plan in 0.10-0.15 s, where
@@ -177,3 +187,42 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
             return _with_gap(best, lower, "stopped at the time limit with a validated plan", start)
         best = below.plans[0]
     return _optimal(best, "arrives at the relaxation's bound", start)
+
+
+def _unproven(relaxed: SolveResult, n: int, local: Callable[..., UavPlan | None],
+              restricted: Callable[[float], SolveResult], left: Callable[[], float], start: float) -> SolveResult:
+    """The sandwich after a relaxation that stopped unproven (``relaxed``: ``FEASIBLE`` with its
+    incumbent and dual bound, or ``TIME_LIMIT`` with neither): the time is short.
+
+    The restriction rarely finds a plan in what is left (closed_loop at 1 s: none in 21 of 21
+    such turns), while the local NLP at the horizon's end finds one in tenths of a second from
+    the relaxation's incumbent (in 11 of 11) or from rest (in 8 of 10). So: the NLP there (from
+    the incumbent, then from rest), then the NLP at the incumbent's own arrival, then -- if the
+    plan is still above the bound -- the restriction with all the time left, and the best plan
+    that passed the validator with its gap to the relaxation's dual bound (step 1 without one).
+    """
+    lower = 1
+    guesses = [np.zeros((n, 3))]
+    if relaxed.status.has_plan:
+        guesses.insert(0, np.asarray(relaxed.plans[0].controls_n))
+        if math.isfinite(relaxed.dual_bound):  # objective = arrival step - 1, an integer
+            lower = max(int(math.ceil(relaxed.dual_bound - 1e-6)) + 1, 1)
+    best = None
+    for guess in guesses:
+        best = local(n, guess, UNPROVEN_NLP_SHARE)
+        if best is not None:
+            break
+    if best is not None and relaxed.status.has_plan and relaxed.plans[0].arrival_step < best.arrival_step:
+        better = local(relaxed.plans[0].arrival_step, guesses[0], UNPROVEN_NLP_SHARE)
+        best = better if better is not None and better.arrival_step < best.arrival_step else best
+    if left() > 0 and (best is None or best.arrival_step > lower):
+        safe = restricted(left())
+        if safe.status.has_plan and (best is None or safe.plans[0].arrival_step < best.arrival_step):
+            best = safe.plans[0]
+    if best is None:
+        return SolveResult(SolveStatus.TIME_LIMIT, solve_time_s=time.perf_counter() - start,
+                           message="no plan found within the time limit")
+    if best.arrival_step <= lower:
+        return _optimal(best, "the relaxation stopped unproven: a plan at its dual bound", start)
+    return _with_gap(best, lower, "the relaxation stopped unproven: the best validated plan", start)
+
