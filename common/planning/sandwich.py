@@ -8,7 +8,9 @@ constraint generation in well under a second; the sphere itself needs spatial br
 
 1. solve the relaxation (in at most half of the time); if it is infeasible, so is the exact
    problem (a proof); if it stops unproven, the restriction's plan (if it finds one in the rest
-   of the time) is returned as ``FEASIBLE`` without a proven bound;
+   of the time) is returned as ``FEASIBLE`` without a proven bound -- or, with ``unproven_nlp``,
+   the best of the NLP's plans at the horizon's end and at the relaxation's incumbent arrival
+   and the restriction's, with its gap to the relaxation's dual bound (:func:`_unproven`);
 2. if its plan already keeps clear of the exact spheres, it is the exact optimum;
 3. else a local NLP (:mod:`atm4d.common.planning.nlp`) looks, from the relaxed plan, for a
    plan that keeps clear of the spheres and arrives at ``a``, then ``a + 1``, ... (a few
@@ -114,13 +116,14 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     def left() -> float:
         return time_limit_s - (time.perf_counter() - start)
 
-    def local(arrival: int, start: np.ndarray, share: float = NLP_SHARE) -> UavPlan | None:
-        """The NLP's plan arriving by ``arrival``, from the forces ``start``, if it passes the
-        validator (None as well when no time is left: ``left()`` only decreases)."""
+    def local(arrival: int, from_n: np.ndarray, share: float = NLP_SHARE) -> UavPlan | None:
+        """The NLP's plan arriving by ``arrival``, from the forces ``from_n``, if it passes the
+        validator (None as well when no time is left: ``left()`` only decreases); the NLP gets
+        ``share`` of what is left, up to ``NLP_CAP_S``."""
         nlp_s = min(NLP_CAP_S, share * left())
         if nlp_s <= 0:
             return None
-        forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, start, sep_margin_m=sep_margin_m,
+        forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, from_n, sep_margin_m=sep_margin_m,
                                  target_margin_m=target_margin_m, time_limit_s=nlp_s)
         if forces is None:
             return None
