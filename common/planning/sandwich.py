@@ -228,4 +228,3 @@ def _unproven(relaxed: SolveResult, n: int, local: Callable[..., UavPlan | None]
     if best.arrival_step <= lower:
         return _optimal(best, "the relaxation stopped unproven: a plan at its dual bound", start)
     return _with_gap(best, lower, "the relaxation stopped unproven: the best validated plan", start)
-
