@@ -57,9 +57,11 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
                     "probe's plan as each constraint-generation round's incumbent (SCIP's heuristics on their "
                     "fast emphasis, the probe without strong branching), big-Ms and pruning from directional "
                     "reach supports (one-axis LPs with the rate limit), joint incumbents repaired "
-                    "from the relaxation and from Distributed chains in further orders, and the "
+                    "from the relaxation and from Distributed chains in further orders, a face probe from a "
+                    "local NLP plan when a round is slow and nothing is known, and the "
                     "exact-sphere Optimum between the inscribed and circumscribed polyhedra with a local NLP "
-                    "(its SCIP proofs with the nonlinear cuts strengthened by efficacy)",
+                    "(its SCIP proofs with the nonlinear cuts strengthened by efficacy; the NLP's plan first "
+                    "when the relaxation stops unproven)",
     },
     "on_deadline": {
         "reject": "reject the UAV",
