@@ -155,13 +155,13 @@ def test_a_ctrl_c_taken_in_the_watcher_is_handed_back_not_swallowed():
     got, inside = [], [False]
     previous = signal.signal(signal.SIGINT, lambda *_: got.append("inside" if inside[0] else "after"))
     try:
-        class Freed:  # what the watcher's exit sees when the Ctrl-C lands in it
-            def dropEvent(self, *_):
+        class Caught:  # what the watcher's init sees when the Ctrl-C lands in it
+            def catchEvent(self, *_):
                 raise KeyboardInterrupt
 
         # (the method on a stand-in: PySCIPOpt types the real handler's model)
         inside[0] = True
-        solver._Watcher.eventexit(SimpleNamespace(model=Freed(), EVENTS=solver._Watcher.EVENTS))
+        solver._Watcher.eventinit(SimpleNamespace(model=Caught(), EVENTS=solver._Watcher.EVENTS))
         inside[0] = False
         deadline = time.monotonic() + 2.0
         while not got and time.monotonic() < deadline:

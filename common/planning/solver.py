@@ -111,17 +111,17 @@ class _Watcher(Eventhdlr):
         self.last = 0.0
 
     # A Ctrl-C that Python takes while SCIP runs one of these callbacks (outside a solve, when
-    # SCIP's own handler is not installed: eventexit runs when a model is freed) would raise
-    # KeyboardInterrupt inside the callback, where PySCIPOpt prints and swallows it, and the
-    # program would go on. So each callback hands the signal back.
+    # SCIP's own handler is not installed) would raise KeyboardInterrupt inside the callback,
+    # where PySCIPOpt prints and swallows it, and the program would go on. So each callback hands
+    # the signal back -- but a signal already pending when the callback is entered is raised at
+    # its first line, before the hand-back can catch it (seen twice in four CI runs:
+    # "solver.py, in wrapped ... KeyboardInterrupt", then no exit). So there is no Python
+    # eventexit, the callback that runs when a model is freed, outside any solve: PySCIPOpt
+    # (>= 6.3) drops the events caught through ``catchEvent`` itself on exit.
 
     @_hands_back_ctrl_c
     def eventinit(self) -> None:
         self.model.catchEvent(self.EVENTS, self)
-
-    @_hands_back_ctrl_c
-    def eventexit(self) -> None:
-        self.model.dropEvent(self.EVENTS, self)
 
     @_hands_back_ctrl_c
     def eventexec(self, event) -> None:
