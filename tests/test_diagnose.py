@@ -5,12 +5,9 @@ from __future__ import annotations
 
 import io
 import math
-import signal
 import time
-from types import SimpleNamespace
 
 import pytest
-from pyscipopt import quicksum
 
 from atm4d.common.choices import DESCRIPTIONS, REASONS
 from atm4d.common.outputs.live import LiveLine, progress_text
@@ -130,47 +127,6 @@ def test_watch_solves_reports_incumbent_and_bound():
     assert not seen
 
 
-def test_a_ctrl_c_taken_in_the_watcher_is_handed_back_not_swallowed():
-    """KeyboardInterrupt raised inside a SCIP callback is printed and dropped by PySCIPOpt, so a
-    Ctrl-C that Python takes there (a model freed after its solve calls the watcher's exit) must be
-    sent again, after the callback: from the progress callback (the interrupt must come out of the
-    solve or right after it) and from the exit callback (the program's handler runs, not inside)."""
-    calls = []
-
-    def interrupted(name, inc, bound):  # the Ctrl-C lands in the first callback
-        calls.append(name)
-        if len(calls) == 1:
-            raise KeyboardInterrupt
-
-    with solver.watch_solves(interrupted):
-        m = solver.new_model("ctrl-c")
-        xs = [m.addVar(f"x{i}", vtype="I", lb=0, ub=50) for i in range(30)]
-        m.addCons(quicksum((3 + i % 7) * x for i, x in enumerate(xs)) == 1001)
-        m.setObjective(quicksum((i % 5 + 1) * x for i, x in enumerate(xs)), "maximize")
-        with pytest.raises(KeyboardInterrupt):
-            solver.solve(m, [xs], time_limit_s=30)  # SCIP stops the solve if it is still running,
-            time.sleep(2.0)  # and else the program's handler raises it at its next line
-    assert calls
-
-    got, inside = [], [False]
-    previous = signal.signal(signal.SIGINT, lambda *_: got.append("inside" if inside[0] else "after"))
-    try:
-        class Caught:  # what the watcher's init sees when the Ctrl-C lands in it
-            def catchEvent(self, *_):
-                raise KeyboardInterrupt
-
-        # (the method on a stand-in: PySCIPOpt types the real handler's model)
-        inside[0] = True
-        solver._Watcher.eventinit(SimpleNamespace(model=Caught(), EVENTS=solver._Watcher.EVENTS))
-        inside[0] = False
-        deadline = time.monotonic() + 2.0
-        while not got and time.monotonic() < deadline:
-            time.sleep(0.01)
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    assert got == ["after"]  # the program's handler ran, and not inside the callback
-
-
 def test_live_line_prints_only_after_the_delay():
     out = io.StringIO()
     with LiveLine(out, after_s=0.3, every_s=0.1, tty=False) as live:
@@ -184,14 +140,6 @@ def test_live_line_prints_only_after_the_delay():
     assert progress_text("x", 1.0, "m", math.nan, 3.0) == "x: 1.0 s; SCIP model m: no incumbent yet, bound 3"
 
 
-def test_scip_leaves_an_ignored_ctrl_c_alone():
-    import signal
-
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        assert solver.new_model("bg").getParam("misc/catchctrlc") is False
-    finally:
-        signal.signal(signal.SIGINT, old)
-    assert solver.new_model("fg").getParam("misc/catchctrlc") is True  # SCIP stops the solve; optimize() re-raises
+def test_an_interrupted_solve_is_diagnosed_as_such():
     d = diagnose(A, SolveStatus.TIME_LIMIT, "no plan found within the interrupt (SIGINT)", PARAMS)
     assert d.code == "time_limit" and "interrupted" in d.text

@@ -8,9 +8,7 @@ segfaults). Raw SCIP status strings never leave this module.
 
 from __future__ import annotations
 
-import functools
 import math
-import os
 import signal
 import threading
 import time
@@ -71,34 +69,6 @@ def watch_solves(fn: SolveWatch) -> Iterator[None]:
         _WATCH.reset(token)
 
 
-#: how long after a callback took a Ctrl-C it is sent again (the callback has long returned)
-HAND_BACK_S = 0.05
-
-
-def _hand_back() -> None:
-    """Send SIGINT again a moment later, from a timer thread: raised in the callback itself, the
-    program's handler would run at once, still inside it. Later it reaches SCIP's handler
-    (during a solve) or the program's at the main thread's next line of Python (a callback it
-    lands in again hands it back again)."""
-    timer = threading.Timer(HAND_BACK_S, os.kill, args=(os.getpid(), signal.SIGINT))
-    timer.daemon = True
-    timer.start()
-
-
-def _hands_back_ctrl_c(callback: Callable) -> Callable:
-    """A SCIP callback that hands a Ctrl-C it takes back (:func:`_hand_back`) instead of letting
-    PySCIPOpt print and swallow it."""
-
-    @functools.wraps(callback)
-    def wrapped(self, *args):
-        try:
-            return callback(self, *args)
-        except KeyboardInterrupt:
-            _hand_back()
-
-    return wrapped
-
-
 class _Watcher(Eventhdlr):
     """SCIP event handler passing the incumbent and bound on: at every new best solution, and at
     most every 0.2 s on node or bound events. The callbacks take the GIL only for that (the
@@ -110,20 +80,15 @@ class _Watcher(Eventhdlr):
         self.fn = fn
         self.last = 0.0
 
-    # A Ctrl-C that Python takes while SCIP runs one of these callbacks (outside a solve, when
-    # SCIP's own handler is not installed) would raise KeyboardInterrupt inside the callback,
-    # where PySCIPOpt prints and swallows it, and the program would go on. So each callback hands
-    # the signal back -- but a signal already pending when the callback is entered is raised at
-    # its first line, before the hand-back can catch it (seen twice in four CI runs:
-    # "solver.py, in wrapped ... KeyboardInterrupt", then no exit). So there is no Python
-    # eventexit, the callback that runs when a model is freed, outside any solve: PySCIPOpt
-    # (>= 6.3) drops the events caught through ``catchEvent`` itself on exit.
+    # The callbacks run in the thread that solves. A solve is never run by the main thread
+    # (:func:`optimize`), and Python raises KeyboardInterrupt only there, so no Ctrl-C can land
+    # inside a callback, where PySCIPOpt would print and swallow it. There is no Python
+    # eventexit, the callback that runs when a model is freed (by whichever thread drops it):
+    # PySCIPOpt (>= 6.3) drops the events caught through ``catchEvent`` itself on exit.
 
-    @_hands_back_ctrl_c
     def eventinit(self) -> None:
         self.model.catchEvent(self.EVENTS, self)
 
-    @_hands_back_ctrl_c
     def eventexec(self, event) -> None:
         now = time.monotonic()
         if event.getType() != SCIP_EVENTTYPE.BESTSOLFOUND and now - self.last < 0.2:
@@ -138,16 +103,19 @@ class _Watcher(Eventhdlr):
             pass
 
 
+#: how often the main thread, waiting for a solve, looks for a Ctrl-C
+POLL_S = 0.05
+
+#: how long a solve stopped by Ctrl-C is waited for before the interrupt goes on regardless
+INTERRUPT_WAIT_S = 1.0
+
+
 def new_model(name: str) -> Model:
     """A fresh, silent SCIP model with the project's base settings (and the watcher of
     :func:`watch_solves`, if one is set)."""
     model = Model(name)
     model.hideOutput()
     model.setParams(dict(BASE_SETTINGS))
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        # a process meant to ignore Ctrl-C (a background job, a worker): SCIP must not act on it
-        # either, or it would stop the solve and the request would look timed out
-        model.setParam("misc/catchctrlc", False)
     fn = _WATCH.get()
     if fn is not None:
         model.includeEventhdlr(_Watcher(fn), "atm4d_watch", "live progress of the solve")
@@ -157,19 +125,62 @@ def new_model(name: str) -> Model:
 def optimize(model: Model) -> str:
     """``optimizeNogil`` and SCIP's status string, with Ctrl-C passed on to the program.
 
-    SCIP installs its own SIGINT handler during a solve (``misc/catchctrlc``): a Ctrl-C stops
-    the solve within a fraction of a second with status ``userinterrupt``, but Python never
-    sees the signal, so the program would go on as if a time limit had been hit. After the
-    solve (SCIP's handler is gone by then) the signal is raised again: in the main thread the
-    program's handler runs at once (``KeyboardInterrupt`` by default, raised from here); a solve
-    in another thread returns and the main thread's handler stops the program. Nothing in atm4d
-    calls ``interruptSolve``, so ``userinterrupt`` always means SIGINT.
+    Python runs signal handlers only in the main thread, and only between lines of Python,
+    never while that thread is inside a GIL-free solve. So how a Ctrl-C reaches the program
+    depends on the thread that solves:
+
+    - **The main thread** hands the solve to a helper thread and waits for it. The wait is
+      interruptible: the program's handler runs at once (``KeyboardInterrupt`` by default),
+      the solve is stopped with ``interruptSolve``, and the exception goes on from here.
+      SCIP's own SIGINT handler (``misc/catchctrlc``) is off: a Ctrl-C that came just before a
+      solve ended would otherwise be counted by SCIP, not seen by its next check, and reset by
+      the next solve -- the program would go on as if nothing had been pressed.
+    - **Another thread** solves itself, with SCIP's handler on: a Ctrl-C stops the solve with
+      status ``userinterrupt`` and is raised again afterwards (SCIP's handler is gone by then),
+      so the main thread's handler stops the program.
+    - **A process meant to ignore Ctrl-C** (a background job, a worker): SCIP must not act on
+      it either, or it would stop the solve and the request would look timed out.
+
+    ``userinterrupt`` therefore always means SIGINT.
     """
-    model.optimizeNogil()
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    in_main = threading.current_thread() is threading.main_thread()
+    model.setParam("misc/catchctrlc", not (ignored or in_main))
+    if in_main and not ignored:
+        _optimize_in_helper(model)
+    else:
+        model.optimizeNogil()
     status = model.getStatus()
-    if status == "userinterrupt":
+    if status == "userinterrupt" and not in_main:
         signal.raise_signal(signal.SIGINT)
     return status
+
+
+def _optimize_in_helper(model: Model) -> None:
+    """Solve ``model`` in a helper thread while the main thread waits, interruptibly."""
+    failed: list[BaseException] = []
+
+    def run() -> None:  # the thread holds the model: it is not freed while SCIP still runs
+        try:
+            model.optimizeNogil()
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
+            failed.append(exc)
+
+    helper = threading.Thread(target=run, name=f"scip-{model.getProbName()}", daemon=True)
+    helper.start()
+    try:
+        # in short waits: a signal the kernel delivered to another thread (the helper, say)
+        # interrupts no wait of the main thread, and is handled at its next line of Python
+        while helper.is_alive():
+            helper.join(timeout=POLL_S)
+    except BaseException:
+        # the program's handler raised (Ctrl-C): stop the solve, wait a moment for SCIP to
+        # notice, and let the exception go on; a second Ctrl-C while waiting goes on at once
+        model.interruptSolve()
+        helper.join(timeout=INTERRUPT_WAIT_S)
+        raise
+    if failed:
+        raise failed[0]
 
 
 @dataclass

@@ -1,0 +1,106 @@
+"""Ctrl-C and the SCIP adapter: a SIGINT during or between solves always reaches the program.
+
+Python runs signal handlers only in the main thread and only between lines of Python, and SCIP
+counts a Ctrl-C it catches itself only until its next solve; these tests send real signals.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import threading
+import time
+
+import pytest
+from pyscipopt import quicksum
+
+from atm4d.common.planning import solver
+
+
+def _market_split(name: str, seed: int = 1, n: int = 40, rows: int = 4):
+    """A market-split instance: a few equalities over binaries, far beyond a minute of B&B."""
+    rng = random.Random(seed)
+    m = solver.new_model(name)
+    xs = [m.addVar(f"x{i}", vtype="B") for i in range(n)]
+    for r in range(rows):
+        a = [rng.randrange(100) for _ in range(n)]
+        m.addCons(quicksum(c * x for c, x in zip(a, xs)) == sum(a) // 2, name=f"split[{r}]")
+    m.setObjective(quicksum(xs), "minimize")
+    return m, xs
+
+
+def _tiny(name: str):
+    m = solver.new_model(name)
+    x = m.addVar("x", vtype="I", lb=0, ub=10)
+    y = m.addVar("y", vtype="I", lb=0, ub=10)
+    m.addCons(3 * x + 2 * y >= 7)
+    m.setObjective(x + y, "minimize")
+    return m, [x, y]
+
+
+def _sigint_after(delay_s: float) -> threading.Timer:
+    timer = threading.Timer(delay_s, os.kill, args=(os.getpid(), signal.SIGINT))  # as a terminal does
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
+def test_ctrl_c_stops_a_long_solve_in_the_main_thread_at_once():
+    m, xs = _market_split("long")
+    _sigint_after(0.5)
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        solver.solve(m, [xs], time_limit_s=60)
+    took = time.monotonic() - t0
+    assert 0.4 < took < 1.5, took  # the interrupt, not the 60 s limit, ended it
+
+
+def test_ctrl_c_between_or_inside_short_solves_is_never_lost():
+    """The failure this guards against: SCIP's own handler took a Ctrl-C just before a short
+    solve ended, the solve returned ``optimal``, and the next solve reset SCIP's count, so the
+    program planned on (a flaky ``plan --mode centralized`` Ctrl-C test, 2 runs in 4)."""
+    rng = random.Random(7)
+    for trial in range(25):
+        _sigint_after(rng.uniform(0.02, 0.15))
+        t0 = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            while time.monotonic() - t0 < 3.0:
+                m, xs = _tiny(f"t{trial}")
+                assert solver.solve(m, [xs], time_limit_s=5).objective == pytest.approx(3.0)
+        assert time.monotonic() - t0 < 1.0, trial
+
+
+def test_scip_catches_ctrl_c_only_for_solves_outside_the_main_thread():
+    m, xs = _tiny("main")
+    solver.solve(m, [xs], time_limit_s=5)
+    assert m.getParam("misc/catchctrlc") is False  # the main thread waits interruptibly instead
+    seen = {}
+
+    def in_thread():
+        m2, xs2 = _tiny("thread")
+        solver.solve(m2, [xs2], time_limit_s=5)
+        seen["thread"] = m2.getParam("misc/catchctrlc")
+
+    th = threading.Thread(target=in_thread)
+    th.start()
+    th.join()
+    assert seen == {"thread": True}  # SCIP stops the solve; optimize() raises the signal again
+
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:  # a process meant to ignore Ctrl-C: SCIP must not act on it either
+        m, xs = _tiny("bg")
+        solver.solve(m, [xs], time_limit_s=5)
+        assert m.getParam("misc/catchctrlc") is False
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def test_a_solve_error_in_the_helper_thread_is_reported_not_lost():
+    m, xs = _tiny("err")
+
+    def broken_start(model):
+        raise RuntimeError("no")
+
+    raw = solver.solve(m, [xs], time_limit_s=5, warm_start=broken_start)
+    assert raw.status.name == "ERROR" and "no" in raw.message
