@@ -71,7 +71,7 @@ def test_ctrl_c_between_or_inside_short_solves_is_never_lost():
         assert time.monotonic() - t0 < 1.0, trial
 
 
-def test_scip_catches_ctrl_c_only_for_solves_outside_the_main_thread():
+def test_scip_never_catches_ctrl_c_itself():
     m, xs = _tiny("main")
     solver.solve(m, [xs], time_limit_s=5)
     assert m.getParam("misc/catchctrlc") is False  # the main thread waits interruptibly instead
@@ -85,18 +85,44 @@ def test_scip_catches_ctrl_c_only_for_solves_outside_the_main_thread():
     th = threading.Thread(target=in_thread)
     th.start()
     th.join()
-    assert seen == {"thread": True}  # SCIP stops the solve; optimize() raises the signal again
-
-    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:  # a process meant to ignore Ctrl-C: SCIP must not act on it either
-        m, xs = _tiny("bg")
-        solver.solve(m, [xs], time_limit_s=5)
-        assert m.getParam("misc/catchctrlc") is False
-    finally:
-        signal.signal(signal.SIGINT, old)
+    assert seen == {"thread": False}
 
 
-def test_a_solve_error_in_the_helper_thread_is_reported_not_lost():
+MANY_THREADS = """
+import sys, threading
+from pyscipopt import quicksum
+from atm4d.common.planning import solver
+
+def one():  # a quadratic constraint: SCIP's NLP heuristics evaluate it with CppAD
+    m = solver.new_model("q")
+    xs = [m.addVar(f"x{i}", vtype="I" if i % 2 else "C", lb=-5, ub=5) for i in range(6)]
+    m.addCons(quicksum(x * x for x in xs) <= 20)
+    m.addCons(xs[0] * xs[1] + xs[2] * xs[3] >= 3)
+    m.setObjective(quicksum((i + 1) * x for i, x in enumerate(xs)), "minimize")
+    assert solver.solve(m, [xs], time_limit_s=5).status.has_plan
+
+for _ in range(int(sys.argv[1])):
+    th = threading.Thread(target=one)
+    th.start()
+    th.join()
+print("ok")
+"""
+
+
+def test_solves_asked_for_from_many_threads_do_not_crash_scip(tmp_path):
+    """More than about 64 threads that have run a SCIP solve with a quadratic constraint crash
+    the process in CppAD (70 did, measured: one new thread per agent turn or NM batch would
+    crash a long session); every solve runs on the one solve thread, whoever asks for it."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "many.py"
+    script.write_text(MANY_THREADS)
+    proc = subprocess.run([sys.executable, str(script), "100"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", (proc.returncode, proc.stderr[-2000:])
+
+
+def test_a_solve_error_on_the_solve_thread_is_reported_not_lost():
     m, xs = _tiny("err")
 
     def broken_start(model):

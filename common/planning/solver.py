@@ -9,8 +9,6 @@ segfaults). Raw SCIP status strings never leave this module.
 from __future__ import annotations
 
 import math
-import signal
-import threading
 import time
 from contextlib import contextmanager
 from contextvars import ContextVar
@@ -20,6 +18,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 from pyscipopt import SCIP_EVENTTYPE, SCIP_PARAMSETTING, Eventhdlr, Model
 
+from atm4d.common.planning.solve_thread import run_solve
 from atm4d.common.types import SolveStatus
 
 # SCIP status strings that end a solve early for a reason other than infeasibility.
@@ -80,9 +79,9 @@ class _Watcher(Eventhdlr):
         self.fn = fn
         self.last = 0.0
 
-    # The callbacks run in the thread that solves. A solve is never run by the main thread
-    # (:func:`optimize`), and Python raises KeyboardInterrupt only there, so no Ctrl-C can land
-    # inside a callback, where PySCIPOpt would print and swallow it. There is no Python
+    # The callbacks run on the solve thread (:mod:`.solve_thread`), never on the main thread,
+    # the only one where Python raises KeyboardInterrupt: no Ctrl-C can land inside a callback,
+    # where PySCIPOpt would print and swallow it. There is no Python
     # eventexit, the callback that runs when a model is freed (by whichever thread drops it):
     # PySCIPOpt (>= 6.3) drops the events caught through ``catchEvent`` itself on exit.
 
@@ -103,13 +102,6 @@ class _Watcher(Eventhdlr):
             pass
 
 
-#: how often the main thread, waiting for a solve, looks for a Ctrl-C
-POLL_S = 0.05
-
-#: how long a solve stopped by Ctrl-C is waited for before the interrupt goes on regardless
-INTERRUPT_WAIT_S = 1.0
-
-
 def new_model(name: str) -> Model:
     """A fresh, silent SCIP model with the project's base settings (and the watcher of
     :func:`watch_solves`, if one is set)."""
@@ -123,64 +115,20 @@ def new_model(name: str) -> Model:
 
 
 def optimize(model: Model) -> str:
-    """``optimizeNogil`` and SCIP's status string, with Ctrl-C passed on to the program.
+    """Solve ``model`` on the process's solve thread (:mod:`.solve_thread`) and return SCIP's
+    status string, with Ctrl-C passed on to the program.
 
-    Python runs signal handlers only in the main thread, and only between lines of Python,
-    never while that thread is inside a GIL-free solve. So how a Ctrl-C reaches the program
-    depends on the thread that solves:
-
-    - **The main thread** hands the solve to a helper thread and waits for it. The wait is
-      interruptible: the program's handler runs at once (``KeyboardInterrupt`` by default),
-      the solve is stopped with ``interruptSolve``, and the exception goes on from here.
-      SCIP's own SIGINT handler (``misc/catchctrlc``) is off: a Ctrl-C that came just before a
-      solve ended would otherwise be counted by SCIP, not seen by its next check, and reset by
-      the next solve -- the program would go on as if nothing had been pressed.
-    - **Another thread** solves itself, with SCIP's handler on: a Ctrl-C stops the solve with
-      status ``userinterrupt`` and is raised again afterwards (SCIP's handler is gone by then),
-      so the main thread's handler stops the program.
-    - **A process meant to ignore Ctrl-C** (a background job, a worker): SCIP must not act on
-      it either, or it would stop the solve and the request would look timed out.
-
-    ``userinterrupt`` therefore always means SIGINT.
+    SCIP's own SIGINT handler (``misc/catchctrlc``) is off for every solve: a Ctrl-C that came
+    just before a solve ended was counted by SCIP, not seen by its next check and reset by the
+    next solve, so the program planned on as if nothing had been pressed (2 CI runs in 4), and
+    two solves in two threads restored each other's handlers. Instead the program's handler
+    runs at once in the main thread (``KeyboardInterrupt`` by default, raised from here when
+    the main thread is the one waiting, after the solve has been stopped); a process that
+    ignores Ctrl-C (a background job, a worker) is not stopped by it either.
     """
-    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-    in_main = threading.current_thread() is threading.main_thread()
-    model.setParam("misc/catchctrlc", not (ignored or in_main))
-    if in_main and not ignored:
-        _optimize_in_helper(model)
-    else:
-        model.optimizeNogil()
-    status = model.getStatus()
-    if status == "userinterrupt" and not in_main:
-        signal.raise_signal(signal.SIGINT)
-    return status
-
-
-def _optimize_in_helper(model: Model) -> None:
-    """Solve ``model`` in a helper thread while the main thread waits, interruptibly."""
-    failed: list[BaseException] = []
-
-    def run() -> None:  # the thread holds the model: it is not freed while SCIP still runs
-        try:
-            model.optimizeNogil()
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
-            failed.append(exc)
-
-    helper = threading.Thread(target=run, name=f"scip-{model.getProbName()}", daemon=True)
-    helper.start()
-    try:
-        # in short waits: a signal the kernel delivered to another thread (the helper, say)
-        # interrupts no wait of the main thread, and is handled at its next line of Python
-        while helper.is_alive():
-            helper.join(timeout=POLL_S)
-    except BaseException:
-        # the program's handler raised (Ctrl-C): stop the solve, wait a moment for SCIP to
-        # notice, and let the exception go on; a second Ctrl-C while waiting goes on at once
-        model.interruptSolve()
-        helper.join(timeout=INTERRUPT_WAIT_S)
-        raise
-    if failed:
-        raise failed[0]
+    model.setParam("misc/catchctrlc", False)
+    run_solve(model)
+    return model.getStatus()
 
 
 @dataclass
