@@ -58,7 +58,7 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
                     "fast emphasis, the probe without strong branching), big-Ms and pruning from directional "
                     "reach supports (one-axis LPs with the rate limit), joint incumbents repaired "
                     "from the relaxation and from Distributed chains in further orders, a face probe from a "
-                    "local NLP plan when a round is slow and nothing is known, and the "
+                    "local NLP plan when a round is slow and nothing is known (the round then goes on), and the "
                     "exact-sphere Optimum between the inscribed and circumscribed polyhedra with a local NLP "
                     "(its SCIP proofs with the nonlinear cuts strengthened by efficacy; the NLP's plan first "
                     "when the relaxation stops unproven)",

@@ -180,14 +180,15 @@ def rounds_time_out(monkeypatch) -> None:
     (the other SCIP solves -- bounds, face probes -- run as built); undone with monkeypatch."""
     from atm4d.common.planning import planner, solver
 
-    real = planner.solve
+    def limited(real):
+        def run(model, groups, **kw):
+            if "-lazy-" in model.getProbName():
+                return solver.RawSolve(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+            return real(model, groups, **kw)
+        return run
 
-    def limited(model, groups, **kw):
-        if "-lazy-" in model.getProbName():
-            return solver.RawSolve(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
-        return real(model, groups, **kw)
-
-    monkeypatch.setattr(planner, "solve", limited)
+    monkeypatch.setattr(planner, "solve", limited(planner.solve))
+    monkeypatch.setattr(planner, "resume", limited(planner.resume))  # a round that goes on, too
 
 
 

@@ -97,9 +97,12 @@ class FormulationOptions:
     # constraint generation, the Dodecahedron: when a round has not finished within
     # planner.NLP_PROBE_AFTER_S and no face probe has found a plan, the exact-sphere NLP (spheres
     # scaled up a little, at the horizon's end, from the obstacle-free plan and then from rest)
-    # gives the face probe another reference (models.nlp_face_plan), and the round is solved
-    # again with its plan: a plan with its gap for turns that would end with nothing at a deadline
+    # gives the face probe another reference (models.nlp_face_plan), and the round has its plan
+    # as incumbent: a plan with its gap for turns that would end with nothing at a deadline
     nlp_probe: bool = False
+    # the NLP probe's round goes on after the probe (solver.resume: SCIP's tree, cuts and
+    # incumbent kept) instead of being solved again from the start with the probe's plan
+    resume_round: bool = False
     # centralized: plans of the joint problem from Distributed solves -- a relaxation's conflicts
     # repaired, chains of the requests in further orders (atm4d.common.planning.chains) -- as the
     # incumbents of constraint generation, and the answer when they reach a proven lower bound
@@ -559,7 +562,7 @@ FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cu
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
                               unproven_nlp=True, screen_first=True, joint_fallback=True, face_probe=True, nlp_probe=True,
-                              order_search=True, lone_from_bound=True, single_heuristics="fast",
+                              order_search=True, lone_from_bound=True, single_heuristics="fast", resume_round=True,
                               probe_settings=(("branching/relpscost/maxreliable", 0.0),
                                               ("branching/relpscost/minreliable", 0.0)),
                               directional_reach=True,

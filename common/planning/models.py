@@ -15,6 +15,7 @@ from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
+from pyscipopt import SCIP_STAGE
 
 from atm4d.common.choices import FORMULATIONS, POLYHEDRA, VARIANTS
 from atm4d.common.errors import ConfigError
@@ -363,6 +364,15 @@ def warm_start_of(uavs: Sequence[fm.UavVars], hints: dict[str, UavPlan]):
     values = fm.complete_solution(uavs, hints)
 
     def add(model) -> None:
+        if model.getStage() != SCIP_STAGE.PROBLEM:
+            # a solve that goes on (solver.resume): SCIP takes a plan of the original problem
+            # then, checked, whatever its presolve fixed (a partial one it no longer takes)
+            if values is not None:
+                sol = model.createOrigSol()
+                for var, val in values:
+                    model.setSolVal(sol, var, val)
+                model.trySol(sol)
+            return
         if values is not None:
             sol = model.createSol()
             for var, val in values:

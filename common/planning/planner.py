@@ -26,7 +26,7 @@ from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning import chains
 from atm4d.common.planning.chains import aggregate
 from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations, target_blocked
-from atm4d.common.planning.solver import new_model, optimize, solve
+from atm4d.common.planning.solver import new_model, optimize, resume, solve
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 
@@ -198,7 +198,7 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
         out = solve(model, [uavs[0].flat_controls()], time_limit_s=limit_s, cuts=opts.cuts,
                     settings=opts.solver_settings(), warm_start=start, heuristics=opts.single_heuristics)
         tally(stats, out)
-        return out, uavs
+        return out, uavs, model
 
     free_plan = plan
     nlp_pending = opts.nlp_probe  # the NLP reference is tried once, when a round first runs long
@@ -226,11 +226,11 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
         rounds += 1
         # (the Bound variant is only asked for a bound: no plan of its own is worth the time)
         first_slice = best is None and nlp_pending and variant == "dodecahedron"
-        raw, uavs = solve_round(min(left, NLP_PROBE_AFTER_S) if first_slice else left)
+        raw, uavs, model = solve_round(min(left, NLP_PROBE_AFTER_S) if first_slice else left)
         if first_slice and raw.status not in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE):
             # the round needs longer and nothing could answer at a deadline: the face probe from
-            # an NLP plan around the regions (models.nlp_face_plan), then the round again with
-            # its plan as the incumbent (measured: docs/architecture.md)
+            # an NLP plan around the regions (models.nlp_face_plan), then the round goes on
+            # with its plan as the incumbent (measured: docs/architecture.md)
             nlp_pending = False
             left = budget - (time.perf_counter() - t_start)
             best = nlp_face_plan(req, committed, params, variant, poly, opts, free_plan, lower, min(left, PROBE_S))
@@ -239,7 +239,12 @@ def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Par
             left = budget - (time.perf_counter() - t_start)
             if left <= 0:
                 return anytime("no plan proven within the time limit")
-            raw, uavs = solve_round(left)
+            if opts.resume_round:
+                start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
+                raw = resume(model, [uavs[0].flat_controls()], time_limit_s=left, warm_start=start)
+                tally(stats, raw)
+            else:
+                raw, uavs, model = solve_round(left)
         if raw.status is not SolveStatus.OPTIMAL:
             if raw.status is SolveStatus.FEASIBLE:
                 # a relaxation's incumbent: a plan of Eq. 17 only if it happens to keep clear

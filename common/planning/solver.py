@@ -193,11 +193,43 @@ def solve(
             model.setParams(dict(settings))
         if warm_start is not None:
             warm_start(model)
+    except Exception as exc:  # SCIP raised: never let it escape as a raw SCIP error
+        return RawSolve(SolveStatus.ERROR, message=f"solver error: {exc}", n_binaries=n_bin, n_constraints=n_cons)
+    return _run(model, var_groups, nodes_before=0)
+
+
+def resume(model: Model, var_groups: Sequence[Sequence], *, time_limit_s: float,
+           warm_start: Callable[[Model], None] | None = None) -> RawSolve:
+    """Go on with a solve that :func:`solve` stopped at its time limit, for ``time_limit_s`` more.
+
+    SCIP keeps its search tree, cuts and incumbent between the two calls, so nothing of the
+    first part is solved again. ``warm_start`` may add a plan found meanwhile (it is then called
+    in SCIP's solving stage: see :func:`models.warm_start_of`). Nodes and time are those of
+    this part only.
+    """
+    n_bin = model.getNBinVars()
+    n_cons = model.getNConss()
+    try:
+        nodes_before = int(model.getNNodes())
+        # SCIP's limit is on the whole solving time of the problem, this part included
+        model.setParam("limits/time", float(model.getSolvingTime()) + float(time_limit_s))
+        if warm_start is not None:
+            warm_start(model)
+    except Exception as exc:  # SCIP raised: never let it escape as a raw SCIP error
+        return RawSolve(SolveStatus.ERROR, message=f"solver error: {exc}", n_binaries=n_bin, n_constraints=n_cons)
+    return _run(model, var_groups, nodes_before=nodes_before)
+
+
+def _run(model: Model, var_groups: Sequence[Sequence], *, nodes_before: int) -> RawSolve:
+    """Solve the prepared ``model`` and copy out what it produced."""
+    n_bin = model.getNBinVars()
+    n_cons = model.getNConss()
+    try:
         t0 = time.perf_counter()
         scip_status = optimize(model)
         wall = time.perf_counter() - t0
         n_sols = model.getNSols()
-        nodes = int(model.getNNodes())
+        nodes = int(model.getNNodes()) - nodes_before
         dual = float(model.getDualbound())
     except Exception as exc:  # SCIP raised: never let it escape as a raw SCIP error
         return RawSolve(SolveStatus.ERROR, message=f"solver error: {exc}", n_binaries=n_bin, n_constraints=n_cons)

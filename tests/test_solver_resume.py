@@ -1,0 +1,85 @@
+"""``solver.resume``: a solve stopped at its time limit goes on where it stopped.
+
+The Dodecahedron's constraint-generation round that outlives the NLP probe's first slice goes on
+with the probe's plan as its incumbent (``FormulationOptions.resume_round``) instead of being
+solved again from the start.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import random
+
+import pytest
+from pyscipopt import quicksum
+
+from atm4d.common.planning import formulation as fm
+from atm4d.common.planning import models, planner, solver
+from atm4d.common.planning.planner import plan_distributed
+from atm4d.common.planning.polyhedra import polyhedron
+from atm4d.common.types import SolveStatus
+from atm4d.common.validator import check_plans
+from conftest import reading_chain
+
+
+def _market_split(seed: int = 5, n: int = 40, rows: int = 4):
+    rng = random.Random(seed)
+    m = solver.new_model("split")
+    xs = [m.addVar(f"x{i}", vtype="B") for i in range(n)]
+    for r in range(rows):
+        a = [rng.randrange(100) for _ in range(n)]
+        m.addCons(quicksum(c * x for c, x in zip(a, xs)) == sum(a) // 2, name=f"split[{r}]")
+    m.setObjective(quicksum(xs), "minimize")
+    return m, xs
+
+
+def test_a_resumed_solve_goes_on_for_the_time_given_from_where_it_stopped():
+    m, xs = _market_split()
+    first = solver.solve(m, [xs], time_limit_s=0.3)
+    assert first.status is SolveStatus.TIME_LIMIT and first.nodes > 0
+    again = solver.resume(m, [xs], time_limit_s=0.3)
+    assert again.status is SolveStatus.TIME_LIMIT
+    assert 0.2 < again.solve_time_s < 1.0, again.solve_time_s  # this part's time, not the total
+    assert again.nodes > 0  # this part's nodes: the tree grew on
+    assert m.getSolvingTime() >= 0.55  # one solve: the two parts
+
+
+def test_a_resumed_round_takes_a_plan_as_its_incumbent_in_the_solving_stage():
+    """The full Eq.-17 model of a closed-loop turn, stopped almost at once, then resumed with
+    no time at all and the optimal plan as the warm start: SCIP answers with that plan."""
+    req, committed, params = reading_chain(4, "uav4", "closed_loop")
+    best = plan_distributed(req, committed, params, formulation="fast")
+    assert best.status is SolveStatus.OPTIMAL
+    opts, poly = models.formulation_options("fast"), polyhedron("dodecahedron")
+    model = solver.new_model("resume-start")
+    uavs, objective = models.build_uavs(model, [req], params, opts)
+    for obs in committed:
+        fm.add_separation_fixed(model, uavs[0], obs, poly, params, opts)
+    model.setObjective(fm.quicksum(objective), "minimize")
+    first = solver.solve(model, [uavs[0].flat_controls()], time_limit_s=0.02, heuristics="off")
+    assert first.status is not SolveStatus.OPTIMAL
+    start = models.warm_start_of(uavs, {req.uav_id: best.plans[0]})
+    again = solver.resume(model, [uavs[0].flat_controls()], time_limit_s=0.0, warm_start=start)
+    assert again.status.has_plan and again.objective == pytest.approx(best.objective)
+
+
+def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):
+    """closed_loop seed 4 uav4: its first round outlives the NLP probe's slice. With the round
+    resumed or solved again, realtime proves the optimum ``fast`` proves, and the plan passes the
+    validator."""
+    req, committed, params = reading_chain(4, "uav4", "closed_loop")
+    ref = plan_distributed(req, committed, params, formulation="fast")
+    resumed = []
+    real = planner.resume
+    monkeypatch.setattr(planner, "resume", lambda *a, **k: resumed.append(1) or real(*a, **k))
+    got = {}
+    for on in (True, False):
+        opts = dataclasses.replace(models.FORMULATION_OPTIONS["realtime"], resume_round=on)
+        monkeypatch.setitem(models.FORMULATION_OPTIONS, "realtime", opts)
+        models.clear_turn_caches()
+        got[on] = plan_distributed(req, committed, params, formulation="realtime", time_limit_s=20)
+        assert got[on].status is SolveStatus.OPTIMAL, got[on].message
+        assert got[on].objective == ref.objective
+        assert check_plans([got[on].plans[0]], params, against=committed) == []
+        assert bool(resumed) is on
+        resumed.clear()
