@@ -770,3 +770,31 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
     assert got["realtime"].objective == got["fast"].objective
     with pytest.raises(ConfigError, match="single_heuristics"):
         FormulationOptions(single_heuristics="aggressive")
+
+
+def test_warm_started_joint_rounds_run_without_scip_heuristics_in_realtime(monkeypatch):
+    """sigma_x0.2 seed 19, 3 UAVs: realtime's joint rounds that start from a known plan of
+    Eq. 18 switch SCIP's primal heuristics off (it only has to prove or improve on that plan);
+    fast keeps them, and both prove the same optimum."""
+    from atm4d.common.planning import planner
+    from atm4d.reproduce.readings import parse_reading
+    from atm4d.scenarios.overrides import apply_overrides
+
+    sc = load_scenario("paper_6_1", seed=19)
+    params = apply_overrides(sc.params, parse_reading("sigma_x0.2", sc.params.vehicle))
+    seen = []
+    real = planner.solve
+
+    def spy(model, groups, **kw):
+        if "-lazy-3-" in model.getProbName():
+            seen.append((kw.get("warm_start") is not None, kw.get("heuristics", "default")))
+        return real(model, groups, **kw)
+
+    monkeypatch.setattr(planner, "solve", spy)
+    got = plan_centralized(sc.requests[:3], params, formulation="realtime")
+    rt, seen[:] = list(seen), []
+    ref = plan_centralized(sc.requests[:3], params, formulation="fast")
+    assert got.status is SolveStatus.OPTIMAL and ref.status is SolveStatus.OPTIMAL
+    assert got.objective == ref.objective
+    assert rt and all(h == ("off" if started else "default") for started, h in rt) and any(s for s, _ in rt), rt
+    assert seen and all(h == "default" for _, h in seen), seen

@@ -116,6 +116,9 @@ class FormulationOptions:
     # committed plans (constraint-generation rounds and face probes): with the face probe giving
     # each round its incumbent, SCIP's own heuristics mostly cost time (docs/architecture.md)
     single_heuristics: str = "default"
+    # the same for the joint constraint-generation rounds that start from a known plan of Eq. 18
+    # (the one-by-one plans or the order search's): SCIP only has to prove or improve on it
+    joint_heuristics: str = "default"
     # further SCIP parameters for the face probes alone, as (name, value) pairs (realtime: no
     # strong branching, 0.03 s of a one-node probe's 0.14 s; the rounds were slower without it,
     # docs/architecture.md)
@@ -562,7 +565,8 @@ FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cu
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
                               unproven_nlp=True, screen_first=True, joint_fallback=True, face_probe=True, nlp_probe=True,
-                              order_search=True, lone_from_bound=True, single_heuristics="fast", resume_round=True,
+                              order_search=True, lone_from_bound=True, single_heuristics="fast", joint_heuristics="off",
+                              resume_round=True,
                               probe_settings=(("branching/relpscost/maxreliable", 0.0),
                                               ("branching/relpscost/minreliable", 0.0)),
                               directional_reach=True,

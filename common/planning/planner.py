@@ -591,7 +591,8 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         else:
             start = warm_start_of(uavs, hints) if have_incumbent else None
         raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left, warm_start=start,
-                    cuts=opts.cuts, settings=opts.solver_settings())
+                    cuts=opts.cuts, settings=opts.solver_settings(),
+                    heuristics=opts.joint_heuristics if start is not None else "default")
         tally(stats, raw)
         del model
         if raw.status is not SolveStatus.OPTIMAL:
