@@ -175,6 +175,25 @@ def reading_chain(seed: int, upto: str, reading: str = "sigma_x0.2"):
     raise AssertionError(upto)
 
 
+def market_split(name: str = "split", seed: int = 5, n: int = 40, rows: int = 4):
+    """A SCIP model (``solver.new_model``) and its binaries: a market-split instance, a few
+    equalities over binaries, far beyond a minute of branch and bound."""
+    import random
+
+    from pyscipopt import quicksum
+
+    from atm4d.common.planning import solver
+
+    rng = random.Random(seed)
+    m = solver.new_model(name)
+    xs = [m.addVar(f"x{i}", vtype="B") for i in range(n)]
+    for r in range(rows):
+        a = [rng.randrange(100) for _ in range(n)]
+        m.addCons(quicksum(c * x for c, x in zip(a, xs)) == sum(a) // 2, name=f"split[{r}]")
+    m.setObjective(quicksum(xs), "minimize")
+    return m, xs
+
+
 def rounds_time_out(monkeypatch) -> None:
     """Every constraint-generation round of the planner stops on its time limit without a plan
     (the other SCIP solves -- bounds, face probes -- run as built); undone with monkeypatch."""

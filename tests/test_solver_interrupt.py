@@ -13,21 +13,9 @@ import threading
 import time
 
 import pytest
-from pyscipopt import quicksum
 
 from atm4d.common.planning import solver
-
-
-def _market_split(name: str, seed: int = 1, n: int = 40, rows: int = 4):
-    """A market-split instance: a few equalities over binaries, far beyond a minute of B&B."""
-    rng = random.Random(seed)
-    m = solver.new_model(name)
-    xs = [m.addVar(f"x{i}", vtype="B") for i in range(n)]
-    for r in range(rows):
-        a = [rng.randrange(100) for _ in range(n)]
-        m.addCons(quicksum(c * x for c, x in zip(a, xs)) == sum(a) // 2, name=f"split[{r}]")
-    m.setObjective(quicksum(xs), "minimize")
-    return m, xs
+from conftest import market_split
 
 
 def _tiny(name: str):
@@ -47,7 +35,7 @@ def _sigint_after(delay_s: float) -> threading.Timer:
 
 
 def test_ctrl_c_stops_a_long_solve_in_the_main_thread_at_once():
-    m, xs = _market_split("long")
+    m, xs = market_split("long", seed=1)
     _sigint_after(0.5)
     t0 = time.monotonic()
     with pytest.raises(KeyboardInterrupt):

@@ -8,10 +8,8 @@ solved again from the start.
 from __future__ import annotations
 
 import dataclasses
-import random
 
 import pytest
-from pyscipopt import quicksum
 
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning import models, planner, solver
@@ -19,22 +17,11 @@ from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveStatus
 from atm4d.common.validator import check_plans
-from conftest import reading_chain
-
-
-def _market_split(seed: int = 5, n: int = 40, rows: int = 4):
-    rng = random.Random(seed)
-    m = solver.new_model("split")
-    xs = [m.addVar(f"x{i}", vtype="B") for i in range(n)]
-    for r in range(rows):
-        a = [rng.randrange(100) for _ in range(n)]
-        m.addCons(quicksum(c * x for c, x in zip(a, xs)) == sum(a) // 2, name=f"split[{r}]")
-    m.setObjective(quicksum(xs), "minimize")
-    return m, xs
+from conftest import market_split, reading_chain
 
 
 def test_a_resumed_solve_goes_on_for_the_time_given_from_where_it_stopped():
-    m, xs = _market_split()
+    m, xs = market_split()
     first = solver.solve(m, [xs], time_limit_s=0.3)
     assert first.status is SolveStatus.TIME_LIMIT and first.nodes > 0
     again = solver.resume(m, [xs], time_limit_s=0.3)

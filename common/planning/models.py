@@ -364,20 +364,19 @@ def warm_start_of(uavs: Sequence[fm.UavVars], hints: dict[str, UavPlan]):
     values = fm.complete_solution(uavs, hints)
 
     def add(model) -> None:
-        if model.getStage() != SCIP_STAGE.PROBLEM:
-            # a solve that goes on (solver.resume): SCIP takes a plan of the original problem
-            # then, checked, whatever its presolve fixed (a partial one it no longer takes)
-            if values is not None:
-                sol = model.createOrigSol()
-                for var, val in values:
-                    model.setSolVal(sol, var, val)
-                model.trySol(sol)
-            return
+        # a solve that goes on (solver.resume): SCIP takes a plan of the original problem then,
+        # checked, whatever its presolve fixed (and a partial one no longer)
+        going_on = model.getStage() != SCIP_STAGE.PROBLEM
         if values is not None:
-            sol = model.createSol()
+            sol = model.createOrigSol() if going_on else model.createSol()
             for var, val in values:
                 model.setSolVal(sol, var, val)
-            model.addSol(sol)
+            if going_on:
+                model.trySol(sol)
+            else:
+                model.addSol(sol)
+            return
+        if going_on:
             return
         sol = model.createPartialSol()
         for uv in uavs:
