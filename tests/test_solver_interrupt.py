@@ -118,3 +118,30 @@ def test_a_solve_error_on_the_solve_thread_is_reported_not_lost():
 
     raw = solver.solve(m, [xs], time_limit_s=5, warm_start=broken_start)
     assert raw.status.name == "ERROR" and "no" in raw.message
+
+
+def test_a_stage_that_refuses_the_interrupt_does_not_replace_the_ctrl_c():
+    """SCIP refuses ``interruptSolve`` in its INITSOLVE stage; raised in the wait's handler, that
+    error replaced the KeyboardInterrupt and the solve came back as a solver error (1 run in 10
+    of the test above). The interrupt is asked again until the solve ends."""
+    from atm4d.common.planning import solve_thread
+
+    class Starting:  # a model whose solve refuses the first two interrupts
+        def __init__(self):
+            self.asked, self.stop = 0, threading.Event()
+
+        def optimizeNogil(self):
+            self.stop.wait(10.0)
+
+        def interruptSolve(self):
+            self.asked += 1
+            if self.asked <= 2:
+                raise Exception("SCIP: method cannot be called at this time in solution process!")
+            self.stop.set()
+
+    m = Starting()
+    _sigint_after(0.1)
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        solve_thread.run_solve(m)
+    assert m.asked == 3 and time.monotonic() - t0 < 1.0

@@ -85,16 +85,21 @@ def run_solve(model: Model) -> None:
         return
     job = _Job(model)
     _solve_thread()
-    _JOBS.put(job)
     try:
+        _JOBS.put(job)  # (in the try: a Ctrl-C raised right after the put must still stop the job)
         while not job.done.wait(POLL_S):
             pass
     except BaseException:
-        # SCIP clears a pending interrupt when a solve starts, so it is asked again until the
-        # solve has ended (a second Ctrl-C meanwhile goes on at once)
+        # SCIP clears a pending interrupt when a solve starts and refuses one in some stages
+        # (INITSOLVE: "cannot call method <SCIPinterruptSolve> in init solve stage", which as
+        # an exception here would have replaced the KeyboardInterrupt), so it is asked again
+        # until the solve has ended (a second Ctrl-C meanwhile goes on at once)
         job.cancelled = True
         for _ in range(max(1, round(INTERRUPT_WAIT_S / POLL_S))):
-            model.interruptSolve()
+            try:
+                model.interruptSolve()
+            except Exception:  # noqa: BLE001 - a stage that takes no interrupt: ask again
+                pass
             if job.done.wait(POLL_S):
                 break
         raise

@@ -81,9 +81,9 @@ class _Watcher(Eventhdlr):
 
     # The callbacks run on the solve thread (:mod:`.solve_thread`), never on the main thread,
     # the only one where Python raises KeyboardInterrupt: no Ctrl-C can land inside a callback,
-    # where PySCIPOpt would print and swallow it. There is no Python
-    # eventexit, the callback that runs when a model is freed (by whichever thread drops it):
-    # PySCIPOpt (>= 6.3) drops the events caught through ``catchEvent`` itself on exit.
+    # where PySCIPOpt would print and swallow it. There is no Python eventexit, the callback
+    # that runs when a model is freed (by whichever thread drops it): PySCIPOpt (>= 6.3) drops
+    # the events caught through ``catchEvent`` itself on exit.
 
     def eventinit(self) -> None:
         self.model.catchEvent(self.EVENTS, self)
