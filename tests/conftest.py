@@ -175,6 +175,19 @@ def reading_chain(seed: int, upto: str, reading: str = "sigma_x0.2"):
     raise AssertionError(upto)
 
 
+def tiny_model(name: str = "tiny"):
+    """A SCIP model (``solver.new_model``) and its two integers: min x + y, 3x + 2y >= 7
+    (optimum 3), solved in milliseconds."""
+    from atm4d.common.planning import solver
+
+    m = solver.new_model(name)
+    x = m.addVar("x", vtype="I", lb=0, ub=10)
+    y = m.addVar("y", vtype="I", lb=0, ub=10)
+    m.addCons(3 * x + 2 * y >= 7)
+    m.setObjective(x + y, "minimize")
+    return m, [x, y]
+
+
 def market_split(name: str = "split", seed: int = 5, n: int = 40, rows: int = 4):
     """A SCIP model (``solver.new_model``) and its binaries: a market-split instance, a few
     equalities over binaries, far beyond a minute of branch and bound."""

@@ -15,16 +15,7 @@ import time
 import pytest
 
 from atm4d.common.planning import solver
-from conftest import market_split
-
-
-def _tiny(name: str):
-    m = solver.new_model(name)
-    x = m.addVar("x", vtype="I", lb=0, ub=10)
-    y = m.addVar("y", vtype="I", lb=0, ub=10)
-    m.addCons(3 * x + 2 * y >= 7)
-    m.setObjective(x + y, "minimize")
-    return m, [x, y]
+from conftest import market_split, tiny_model
 
 
 def _sigint_after(delay_s: float) -> threading.Timer:
@@ -54,19 +45,19 @@ def test_ctrl_c_between_or_inside_short_solves_is_never_lost():
         t0 = time.monotonic()
         with pytest.raises(KeyboardInterrupt):
             while time.monotonic() - t0 < 3.0:
-                m, xs = _tiny(f"t{trial}")
+                m, xs = tiny_model(f"t{trial}")
                 assert solver.solve(m, [xs], time_limit_s=5).objective == pytest.approx(3.0)
         assert time.monotonic() - t0 < 1.0, trial
 
 
 def test_scip_never_catches_ctrl_c_itself():
-    m, xs = _tiny("main")
+    m, xs = tiny_model("main")
     solver.solve(m, [xs], time_limit_s=5)
     assert m.getParam("misc/catchctrlc") is False  # the main thread waits interruptibly instead
     seen = {}
 
     def in_thread():
-        m2, xs2 = _tiny("thread")
+        m2, xs2 = tiny_model("thread")
         solver.solve(m2, [xs2], time_limit_s=5)
         seen["thread"] = m2.getParam("misc/catchctrlc")
 
@@ -111,7 +102,7 @@ def test_solves_asked_for_from_many_threads_do_not_crash_scip(tmp_path):
 
 
 def test_a_solve_error_on_the_solve_thread_is_reported_not_lost():
-    m, xs = _tiny("err")
+    m, xs = tiny_model("err")
 
     def broken_start(model):
         raise RuntimeError("no")

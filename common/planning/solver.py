@@ -35,11 +35,13 @@ _LIMIT_WORDS = {
 }
 
 # Settings applied to every solve. The mpec heuristic corrupted memory on large instances of
-# this family in SCIP 10.0 (see shared platform notes), so it is off.
+# this family in SCIP 10.0 (see shared platform notes), so it is off. SCIP's own SIGINT handler
+# is off too: Ctrl-C reaches the program instead (:func:`optimize`).
 BASE_SETTINGS: dict[str, object] = {
     "parallel/maxnthreads": 1,
     "heuristics/mpec/freq": -1,
     "display/verblevel": 0,
+    "misc/catchctrlc": False,
 }
 
 #: SCIP's emphasis settings for its primal heuristics, by the name a formulation gives them
@@ -118,7 +120,7 @@ def optimize(model: Model) -> str:
     """Solve ``model`` on the process's solve thread (:mod:`.solve_thread`) and return SCIP's
     status string, with Ctrl-C passed on to the program.
 
-    SCIP's own SIGINT handler (``misc/catchctrlc``) is off for every solve: a Ctrl-C that came
+    SCIP's own SIGINT handler (``misc/catchctrlc``) is off (:data:`BASE_SETTINGS`): a Ctrl-C that came
     just before a solve ended was counted by SCIP, not seen by its next check and reset by the
     next solve, so the program planned on as if nothing had been pressed (2 CI runs in 4), and
     two solves in two threads restored each other's handlers. Instead the program's handler
@@ -126,7 +128,6 @@ def optimize(model: Model) -> str:
     the main thread is the one waiting, after the solve has been stopped); a process that
     ignores Ctrl-C (a background job, a worker) is not stopped by it either.
     """
-    model.setParam("misc/catchctrlc", False)
     run_solve(model)
     return model.getStatus()
 
@@ -181,9 +182,8 @@ def solve(
     -------
     RawSolve
     """
-    n_bin = model.getNBinVars()
-    n_cons = model.getNConss()
-    try:
+
+    def prepare() -> int:
         model.setParam("limits/time", float(time_limit_s))
         if not cuts:
             model.setSeparating(SCIP_PARAMSETTING.OFF)
@@ -193,9 +193,9 @@ def solve(
             model.setParams(dict(settings))
         if warm_start is not None:
             warm_start(model)
-    except Exception as exc:  # SCIP raised: never let it escape as a raw SCIP error
-        return RawSolve(SolveStatus.ERROR, message=f"solver error: {exc}", n_binaries=n_bin, n_constraints=n_cons)
-    return _run(model, var_groups, nodes_before=0)
+        return 0
+
+    return _run(model, var_groups, prepare)
 
 
 def resume(model: Model, var_groups: Sequence[Sequence], *, time_limit_s: float,
@@ -207,24 +207,25 @@ def resume(model: Model, var_groups: Sequence[Sequence], *, time_limit_s: float,
     in SCIP's solving stage: see :func:`models.warm_start_of`). Nodes and time are those of
     this part only.
     """
-    n_bin = model.getNBinVars()
-    n_cons = model.getNConss()
-    try:
+
+    def prepare() -> int:
         nodes_before = int(model.getNNodes())
         # SCIP's limit is on the whole solving time of the problem, this part included
         model.setParam("limits/time", float(model.getSolvingTime()) + float(time_limit_s))
         if warm_start is not None:
             warm_start(model)
-    except Exception as exc:  # SCIP raised: never let it escape as a raw SCIP error
-        return RawSolve(SolveStatus.ERROR, message=f"solver error: {exc}", n_binaries=n_bin, n_constraints=n_cons)
-    return _run(model, var_groups, nodes_before=nodes_before)
+        return nodes_before
+
+    return _run(model, var_groups, prepare)
 
 
-def _run(model: Model, var_groups: Sequence[Sequence], *, nodes_before: int) -> RawSolve:
-    """Solve the prepared ``model`` and copy out what it produced."""
+def _run(model: Model, var_groups: Sequence[Sequence], prepare: Callable[[], int]) -> RawSolve:
+    """Set ``model`` up with ``prepare`` (which returns the nodes solved before), solve it and
+    copy out what it produced."""
     n_bin = model.getNBinVars()
     n_cons = model.getNConss()
     try:
+        nodes_before = prepare()
         t0 = time.perf_counter()
         scip_status = optimize(model)
         wall = time.perf_counter() - t0
