@@ -204,7 +204,7 @@ def test_sigkilled_writer_leaves_a_readable_file(tmp_path):
 def _hand_run():
     params = Params()
     veh = Vehicle()
-    plans, outcomes = [], []
+    outcomes = []
     for k, (uav, admitted) in enumerate((("uav1", True), ("uav2", True), ("uav3", False))):
         start = (-15.0, 3.0 * k, 0.0, 1.0, 0.0, 0.0)
         target = (15.0, 3.0 * k, 0.0)

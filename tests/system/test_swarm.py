@@ -17,8 +17,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
-import psutil
 import pytest
 
 from atm4d.common.outputs.planfile import read_plan_file
