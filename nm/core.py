@@ -47,7 +47,7 @@ from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
 
-from atm4d.nm import centralized, live, recovery, replan, submissions
+from atm4d.nm import centralized, live, recovery, scheduling, submissions
 from atm4d.nm.admission import normalize_request, start_conflict, submission_for_turn, window_problem
 from atm4d.nm.intake import Intake, TokenBucket
 from atm4d.nm.outbox import Outbox
@@ -571,7 +571,7 @@ class NmCore:
         self._publish_status()
         return True
 
-    # ------------------------------------------------------------------ batches and turns
+    # ------------------------------------------------------------------ the loop's periodic step
 
     def _tick(self) -> None:
         now = self.clock()
@@ -580,37 +580,7 @@ class NmCore:
         if self._status_dirty and self._status_bucket.take(now):
             self._status_dirty = False
             self._send_status()
-        if self.pending and not self.solving and self._batch_ready(now):
-            self._close_batch()
-        h = self.holder
-        if h is not None and now >= h.resend_at and now <= h.deadline:
-            # the grant (or the submission) may have been lost: the agent ignores a duplicate
-            # grant while planning and answers it with its submission once submitted
-            self.stats.grant_resends += 1
-            self._resend(h.uav_id)
-            h.resend_at = now + self.cfg.grant_retry_s
-        if (h is not None and self._recovered_at is not None and h.granted_at <= self._recovered_at
-                and h.uav_id not in self.alive and now - self._recovered_at > self.recover_grace_s):
-            self.holder = None  # the turn restored from the journal belongs to an agent that never came back
-            self.stats.agents_lost += 1
-            self._lose(h.uav_id, f"agent_lost: not back {self.recover_grace_s:g} s after the NM restarted", h.turn)
-            self._grant_next()
-            self._maybe_done()
-            h = None
-        if h is not None and now > h.deadline:
-            self.stats.deadlines += 1
-            self.events.append({"kind": "deadline", "uav_id": h.uav_id, "turn": h.turn, "wall": time.time()})
-            self.holder = None
-            n = self.requeues.get(h.uav_id, 0)
-            if self.cfg.on_deadline == "requeue" and n < self.cfg.max_requeues:
-                self.requeues[h.uav_id] = n + 1
-                self.queue.append(h.uav_id)
-                self._refuse(h.uav_id, "deadline", f"deadline: turn {h.turn} expired; re-queued", turn=h.turn)
-            else:
-                self._reject_final(h.uav_id, "deadline", f"deadline: no submission for turn {h.turn} within "
-                                   f"{self.cfg.grant_deadline_s:g} s", turn=h.turn)
-            self._grant_next()
-            self._maybe_done()
+        scheduling.tick(self, now)
 
     def _journal_state(self) -> None:
         if self.journal is None:
@@ -621,103 +591,22 @@ class NmCore:
             log.error("journal: could not record the state: %s", exc)
             self.stats.counters.count_dropped("journal_failed")
 
-    def _batch_ready(self, now: float) -> bool:
-        if self.batches == 0 and self.cfg.expect is not None:
-            if len(self.pending) + len(self.outcomes) >= self.cfg.expect:
-                return True
-            return self.batch_opened_at is not None and now - self.batch_opened_at >= self.cfg.collect_timeout_s
-        if self.cfg.mode == "distributed" and (self.holder is not None or self.queue) and not live.room(self):
-            return False  # let the current batch finish first
-        return self.batch_opened_at is not None and now - self.batch_opened_at >= self.cfg.window_s
+    # ------------------------------------------------------------------ batches and turns (nm/scheduling.py)
 
     def _close_batch(self) -> None:
-        from atm4d.common.planning.run import order_requests
-
-        ids = sorted(self.pending, key=lambda u: (self.requests[u].msg.index is None,
-                                                  self.requests[u].msg.index or 0, self.requests[u].arrival))
-        self.pending = []
-        self.batch_opened_at = None
-        if self.first_batch_wall is None:
-            self.first_batch_wall = time.time()
-        seed = self.cfg.seed + self.batches
-        self.batches += 1
-        reqs = [self.requests[u].request for u in ids]
-        log.info("batch %d closed with %d request(s): %s", self.batches, len(ids), ", ".join(ids))
-        self.phase = "planning"
-        if self.cfg.mode == "distributed":
-            ordered = [r.uav_id for r in order_requests(reqs, self.cfg.order, seed)]
-            self.planning_order.extend(ordered)
-            self.queue.extend(ordered)
-            self._journal_state()
-            self.rec.decision(f"batch {self.batches}: planning order {', '.join(ordered)}")
-            self._grant_next()
-        else:
-            self._journal_state()
-            self.solving = True
-            self.solving_ids = set(ids)
-            committed = list(self.committed)
-            self.rec.decision(f"batch {self.batches}: centralized solve of {len(reqs)} UAVs")
-            self._publish_status()
-            threading.Thread(target=self._solver_thread, args=(self.batches, reqs, committed, seed),
-                             name=f"nm-solve-{self.batches}", daemon=True).start()
+        scheduling.close_batch(self)
 
     def _grant_next(self) -> None:
-        self._grant_primary()
-        if self.airspace_clock is not None:
-            live.grant_extra(self)  # LiveConfig.parallel_turns > 1: more turns at once
-
-    def _grant_primary(self) -> None:
-        if self.cfg.mode != "distributed" or self.holder is not None:
-            return
-        if self.airspace_clock is not None and replan.grant_next(self):
-            return  # a non-conforming UAV's re-plan goes first
-        uid = self._next_grantable()
-        if uid is None:
-            return
-        self.holder = self._open_turn(uid)
-        self.rec.decision(f"turn {self.turn}: granted to {uid} (committed version {self.version})", "DEBUG")
-        self._publish_status()
+        scheduling.grant_next(self)
 
     def _next_grantable(self) -> str | None:
-        """The first queued UAV that can be granted a turn now (popped), deciding on the way those
-        that cannot: lost agents, and (live) windows that have passed."""
-        while self.queue:
-            uid = self.queue.pop(0)
-            if uid in self.outcomes or uid in self.extra or (self.holder is not None and self.holder.uav_id == uid):
-                continue
-            if uid in self.lost or (self._recovered_at is not None and uid not in self.alive
-                                    and self.clock() - self._recovered_at > self.recover_grace_s):
-                self._lose(uid, "agent_lost: liveliness token gone before its turn")
-                continue
-            if self.airspace_clock is not None and not live.open_window(self, uid):
-                continue  # its window has passed: rejected as late
-            return uid
-        return None
+        return scheduling.next_grantable(self)
 
     def _open_turn(self, uid: str) -> OpenTurn:
-        """A new turn for ``uid``: journaled, its grant sent (and kept for re-sends)."""
-        self.turn += 1
-        now = self.clock()
-        if self.journal is not None:
-            try:
-                self.journal.record_grant(self.turn, uid, self.version, **self._journal_meta())
-            except Exception as exc:
-                log.error("journal: could not record turn %d: %s", self.turn, exc)
-                self.stats.counters.count_dropped("journal_failed")
-        turn = OpenTurn(uid, self.turn, now + self.cfg.grant_deadline_s, now,
-                        now + self.cfg.grant_retry_s if self.cfg.grant_retry_s > 0 else math.inf)
-        grant = self._grant_msg(uid)
-        self._send(P.key("grant", uid), grant, remember_for=uid)
-        self.stats.grants += 1
-        log.info("turn %d granted to %s against %d committed plan(s) (%d turn(s) open)", self.turn, uid,
-                 len(grant.committed), (self.holder is not None) + len(self.extra) + 1)
-        return turn
+        return scheduling.open_turn(self, uid)
 
     def _grant_msg(self, uid: str) -> P.Grant:
-        if self.airspace_clock is not None:
-            return live.grant_msg(self, uid)
-        return P.Grant(uid, self._next_seq(), self.turn, self.version, tuple(self.committed), self.cfg.grant_deadline_s,
-                       self.params, self.cfg.variant, self.cfg.polyhedron, self.cfg.formulation)
+        return scheduling.grant_msg(self, uid)
 
     def _lose(self, uid: str, reason: str, turn: int = 0) -> None:
         self.events.append({"kind": "agent_lost", "uav_id": uid, "turn": turn, "wall": time.time(),
