@@ -6,7 +6,7 @@ The envelope is ``SIGNED_MAGIC + signature (64 bytes) + body``, where ``body`` i
 ``SIGN_CONTEXT + key expression + NUL + body``: a signed message cannot be moved to another key
 (a grant for uav1 replayed on uav2's key fails), and ``SIGNED_MAGIC`` starts with 0xc1, the one
 byte msgpack never uses, so no unsigned message can look signed. Observers that do not verify
-(recorders, tests) decode the body as usual: :func:`~atm4d.common.wire.codec.unpack` skips the
+(recorders, tests) decode the body as usual: :func:`~atm4d.common.wire.fields.unpack` skips the
 envelope.
 
 The key pair is made for one run (by the launcher, or by the NM when it starts without a key
