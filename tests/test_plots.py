@@ -1,4 +1,4 @@
-"""Matplotlib figures (atm4d.common.outputs.plots): files are written, valid and free of pyplot state."""
+"""Matplotlib figures (atm4d.common.outputs.plots, plan_plot): files are written, valid and free of pyplot state."""
 
 from __future__ import annotations
 
@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.params import Vehicle
+from atm4d.common.params import Params, Vehicle
 from atm4d.common.outputs.plots import band_stats, plot_band, plot_cdf, plot_min_distance_pdf, plot_trajectories_3d
+from atm4d.common.outputs.plan_plot import pair_curves, plot_run
 from atm4d.common.outputs.records import PlanRecord
-from atm4d.common.types import UavPlan
+from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T = 20
@@ -98,3 +99,25 @@ def test_plots_module_does_not_import_pyplot():
     code = "import sys, atm4d.common.outputs.plots; print('matplotlib.pyplot' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_plan_figure_of_a_run(tmp_path):
+    """``atm4d plan --png`` / ``atm4d swarm --png``: the admitted plans' paths and spheres beside
+    their pair distances, closest pair first (a rejected request in the run has no plan)."""
+    params = Params().replace(planning={"horizon_steps": T})
+    plans = [_uav_plan(k) for k in range(3)]
+    outcomes = tuple(UavOutcome(UavRequest(p.uav_id, p.start_state, p.target_m), True, p) for p in plans)
+    rejected = UavOutcome(UavRequest("9", (0.0, 0.0, 0.0, 0, 0, 0), (5.0, 0.0, 0.0)), False, reason="infeasible")
+    run = RunResult(params, "distributed", "dodecahedron", "dodecahedron", tuple(p.uav_id for p in plans) + ("9",),
+                    outcomes + (rejected,))
+    out = plot_run(run, tmp_path / "plans.png", "three crossing UAVs")
+    size, w, h = _png_size(out)
+    assert size > 20_000 and w > 1000 and h > 400
+    curves = pair_curves(plans, run)
+    assert sorted(c[0] for c in curves) == ["1-2", "1-3", "2-3"]
+    # closest first: the smallest distance-minus-needed of the first pair is the least of all
+    margins = [float(np.min((d - need)[1:last + 1])) for _, d, need, last in curves]
+    assert margins == sorted(margins)
+    np.testing.assert_allclose(curves[0][1], np.linalg.norm(
+        {p.uav_id: p for p in plans}[curves[0][0][0]].positions_m
+        - {p.uav_id: p for p in plans}[curves[0][0][2]].positions_m, axis=1))

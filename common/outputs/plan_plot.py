@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from atm4d.common.outputs.plots import cube_axes
 from atm4d.common.outputs.records import UAV_COLORS
 from atm4d.common.types import RunResult, UavPlan
 from atm4d.common.validator import d_min_m, pair_last_step
@@ -83,13 +84,7 @@ def plot_run(run: RunResult, path: str | os.PathLike, title: str = "") -> Path:
         for t in steps:
             _wire_sphere(ax, mu[t], float(p.radii_m[t]), c)
             ax.scatter(*mu[t], s=12, color=c, depthshade=False)
-    ax.set_xlim(-h, h)
-    ax.set_ylim(-h, h)
-    ax.set_zlim(-h, h)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
+    cube_axes(ax, h)
     ax.set_title(f"expected paths; safety spheres r_t at steps {', '.join(map(str, steps))}", fontsize="small")
     if plans:
         ax.legend(loc="upper left", fontsize="x-small")

@@ -26,9 +26,21 @@ __all__ = [
     "plot_cdf",
     "plot_band",
     "band_stats",
+    "cube_axes",
 ]
 
 DPI = 150
+
+
+def cube_axes(ax, h: float) -> None:
+    """A 3-D axes over the airspace cube [-h, h]^3, equal scales, axes labelled in metres."""
+    ax.set_xlim(-h, h)
+    ax.set_ylim(-h, h)
+    ax.set_zlim(-h, h)
+    ax.set_box_aspect((1, 1, 1))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
 
 
 def _color(i: int) -> tuple[float, float, float]:
@@ -113,13 +125,7 @@ def plot_trajectories_3d(
         ax.scatter(*start, s=60, marker="s", facecolor=c, edgecolor="k", depthshade=False)
         for seg in _cube_edges(target, edge if edge is not None else target_edge_m):
             ax.plot(*seg.T, color=c, linewidth=1.0)
-    ax.set_xlim(-h, h)
-    ax.set_ylim(-h, h)
-    ax.set_zlim(-h, h)
-    ax.set_box_aspect((1, 1, 1))
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
+    cube_axes(ax, h)
     ax.view_init(elev=elev, azim=azim)
     if title:
         ax.set_title(title)
