@@ -90,18 +90,7 @@ def test_centralized_in_memory_equals_in_process_run() -> None:
     ref = run_scenario(reqs, PARAMS, mode="centralized")
     bus = InMemoryBus()
     spy = Spy(bus)
-    nm_t = bus.transport("nm")
-    nm = NmCore(nm_t, NmConfig(PARAMS, mode="centralized", expect=2), signer=SIGNER)
-    try:
-        nm.start()
-        results, threads = start_agents(bus, reqs)
-        for th in threads:
-            th.join(120)
-        assert nm.wait(10)
-        run = nm.result()
-    finally:
-        nm.stop()
-        nm_t.close()
+    run, results = run_nm_with_agents(reqs, PARAMS, bus=bus, expect=2, mode="centralized")
     same_run(run, ref)
     assert spy.of(P.Grant) == []  # the NM plans; agents only request
     commits = spy.of(P.Commit)
