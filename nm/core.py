@@ -20,8 +20,8 @@ with the one admission loop, :func:`atm4d.common.planning.run.admit` (joint firs
 against the committed set), in a worker thread, then
 commits every admitted plan in one version and rejects the others with the planner's reason.
 
-Batches: with ``expect=N`` the first batch closes when N requests have arrived (or
-``collect_timeout_s`` after the first one); requests are then put in scenario order (their
+Batches and turns (:mod:`atm4d.nm.scheduling`): with ``expect=N`` the first batch closes when N
+requests have arrived (or ``collect_timeout_s`` after the first one); requests are then put in scenario order (their
 ``index``, else arrival) and ordered by :func:`atm4d.common.planning.run.order_requests`, which makes the
 result equal to an in-process :func:`atm4d.common.planning.run.run_scenario`. Without ``expect`` a batch
 closes ``window_s`` after its first request (0 = at once).

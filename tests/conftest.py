@@ -7,6 +7,7 @@ swarms live in ``tests/system/`` and are marked ``slow``.
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 import psutil
@@ -96,6 +97,16 @@ def run_nm_with_agents(reqs, params, *, bus=None, expect=None, agent_kw=None, **
         nm.stop()
         nm_t.close()
     return run, results
+
+
+def wait_for(pred, timeout: float = 10.0) -> bool:
+    """Poll ``pred`` every 10 ms until it holds or ``timeout`` s pass; its last value."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
 
 
 def same_run(a, b) -> None:

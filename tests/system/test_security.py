@@ -19,19 +19,10 @@ from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 from atm4d.common.validator import validate_run
 from atm4d.common.wire.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
 from atm4d.nm.core import NmConfig, NmCore
-from conftest import PARAMS, REQS, shifted, NM_KEY, SIGNER
+from conftest import PARAMS, REQS, shifted, NM_KEY, SIGNER, wait_for
 from atm4d.uav_agent.core import AgentCore
 
 zenoh = pytest.importorskip("zenoh")
-
-
-def wait_for(pred, timeout: float = 10.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 class Client:

@@ -15,7 +15,7 @@ from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.types import SolveStatus, UavRequest
-from conftest import NM_KEY, SIGNER
+from conftest import NM_KEY, SIGNER, wait_for
 from atm4d.common.wire.zenoh_transport import (
     ZenohTransport,
     add_connection_args,
@@ -27,15 +27,6 @@ from atm4d.common.wire.zenoh_transport import (
 )
 
 zenoh = pytest.importorskip("zenoh")
-
-
-def wait_for(pred, timeout: float = 5.0) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 @pytest.fixture
