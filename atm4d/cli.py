@@ -39,6 +39,7 @@ import time
 from typing import Any, Callable
 
 from atm4d.common.errors import ConfigError, PlanFormatError, SolverError
+from atm4d.common.process import contract
 from atm4d.common.process.outpaths import check_outputs
 
 Handler = Callable[[argparse.Namespace], int]
@@ -58,7 +59,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "faults": ("atm4d.faults", "run"),
 }
 
-EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = contract.OK, contract.FAILED, contract.BAD_INPUT
 
 
 # --------------------------------------------------------------------------- argument adders

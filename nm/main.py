@@ -24,8 +24,8 @@ from typing import Any
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.process.outpaths import check_outputs
-from atm4d.common.process.contract import (entry_point, NM_FAILED, NM_OK, NM_READY, NM_SUMMARY, peak_rss_mib,
-                                           print_summary, setup_logging, write_json_atomic)
+from atm4d.common.process.contract import (entry_point, INTERRUPTED, NM_FAILED, NM_OK, NM_READY, NM_SUMMARY,
+                                           peak_rss_mib, print_summary, setup_logging, write_json_atomic)
 
 log = logging.getLogger("atm4d.nm")
 
@@ -72,7 +72,6 @@ def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
     return params, 0 if seed is None else int(seed), None
 
 
-EXIT_INTERRUPTED = 130  # Ctrl-C, as every command
 
 
 def live_config(args: argparse.Namespace) -> Any:
@@ -180,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("exiting with %d agent(s) still connected: %s", len(nm.alive), sorted(nm.alive))
         elif cfg.live is not None:  # a live service ends when it is stopped: what it committed is its result
             nm.stop()
-            rc = EXIT_INTERRUPTED if reason["why"] == "SIGINT" else NM_OK  # SIGTERM: a managed stop
+            rc = INTERRUPTED if reason["why"] == "SIGINT" else NM_OK  # SIGTERM: a managed stop
             log.info("live service stopped (%s) at step %d", reason["why"] or "?", nm.clock_step)
             if args.out:
                 try:

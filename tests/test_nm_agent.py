@@ -15,7 +15,8 @@ from atm4d.common.planning.run import run_scenario
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.common.types import SolveResult, SolveStatus, UavRequest
 from atm4d.nm.core import NmConfig, NmCore
-from atm4d.uav_agent.core import EXIT_ERROR, EXIT_OK, EXIT_REJECTED, AgentCore, noise_rng, simulate_flight
+from atm4d.uav_agent.core import AgentCore, noise_rng, simulate_flight
+from atm4d.uav_agent.result import EXIT_ERROR, EXIT_OK, EXIT_REJECTED
 from conftest import NM_KEY, PARAMS, REQS, SIGNER, Driver, Spy, run_nm_with_agents, same_run, shifted, start_agents
 
 @pytest.fixture(scope="module")

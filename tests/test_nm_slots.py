@@ -20,7 +20,7 @@ from atm4d.common.validator import validate_run
 from atm4d.common.wire import protocol as P
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.nm.core import NmConfig, NmCore
-from atm4d.uav_agent.core import EXIT_OK
+from atm4d.uav_agent.result import EXIT_OK
 from conftest import SIGNER, Spy, run_nm_with_agents, same_run
 
 DWELL = Params().replace(airspace={"edge_m": 40.0}, safety={"scope": "dwell", "dwell_steps": 2})

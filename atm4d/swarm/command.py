@@ -12,8 +12,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from atm4d.common.process import contract
 
-EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_FAIL = contract.OK, contract.FAILED  # (bad input and Ctrl-C: contract.entry_point)
 
 
 def cmd_swarm(args: Any) -> int:
@@ -82,7 +83,6 @@ def cmd_swarm(args: Any) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m atm4d.swarm SCENARIO ...`` (same arguments as ``atm4d swarm``)."""
-    from atm4d.common.process.contract import entry_point
     from atm4d.swarm.flags import add_swarm_args
 
-    return entry_point("atm4d swarm", "an NM process plus one process per UAV", add_swarm_args, cmd_swarm, argv)
+    return contract.entry_point("atm4d swarm", "an NM process plus one process per UAV", add_swarm_args, cmd_swarm, argv)

@@ -10,7 +10,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-EXIT_OK, EXIT_FAIL = 0, 1
+from atm4d.common.process import contract
+
+EXIT_OK, EXIT_FAIL = contract.OK, contract.FAILED
 
 
 def _nm_args(args: Any) -> list[str]:

@@ -34,7 +34,8 @@ from atm4d.common.errors import ConfigError
 NM_MODULE = "atm4d.nm.main"
 AGENT_MODULE = "atm4d.uav_agent.main"
 
-#: exit codes of both processes
+#: exit codes of both processes (OK, FAILED, BAD_INPUT and INTERRUPTED: of every atm4d command too)
+OK, FAILED = 0, 1
 BAD_INPUT = 2
 INTERRUPTED = 130  # Ctrl-C (SIGINT), as a shell reports it
 NM_OK, NM_FAILED = 0, 1
