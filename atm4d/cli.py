@@ -468,7 +468,7 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_FAIL
     except KeyboardInterrupt:
         _err("interrupted")
-        return 130
+        return contract.INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -345,16 +345,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from atm4d.common.errors import ConfigError
+    """``python -m atm4d.faults`` (the flags of ``atm4d faults``): bad input exits 2, Ctrl-C 130."""
+    from atm4d.common.process.contract import entry_point
 
-    p = argparse.ArgumentParser(prog="atm4d faults", description=__doc__.split("\n\n")[0])
-    add_args(p)
-    args = p.parse_args(argv)
-    try:
-        return run(args)
-    except ConfigError as exc:
-        print(f"atm4d faults: error: {exc}", file=sys.stderr)
-        return 2
+    return entry_point("atm4d faults", __doc__.split("\n\n")[0], add_args, run, argv)
 
 
 if __name__ == "__main__":
