@@ -221,7 +221,7 @@ def market_split(name: str = "split", seed: int = 5, n: int = 40, rows: int = 4)
 def rounds_time_out(monkeypatch) -> None:
     """Every constraint-generation round of the planner stops on its time limit without a plan
     (the other SCIP solves -- bounds, face probes -- run as built); undone with monkeypatch."""
-    from atm4d.common.planning import planner, solver
+    from atm4d.common.planning import planner, single, solver
 
     def limited(real):
         def run(model, groups, **kw):
@@ -230,8 +230,9 @@ def rounds_time_out(monkeypatch) -> None:
             return real(model, groups, **kw)
         return run
 
-    monkeypatch.setattr(planner, "solve", limited(planner.solve))
-    monkeypatch.setattr(planner, "resume", limited(planner.resume))  # a round that goes on, too
+    monkeypatch.setattr(planner, "solve", limited(planner.solve))  # joint rounds
+    monkeypatch.setattr(single, "solve", limited(single.solve))  # one UAV's rounds
+    monkeypatch.setattr(single, "resume", limited(single.resume))  # a round that goes on, too
 
 
 

@@ -8,7 +8,7 @@ turns a validated plan with its gap.
 
 from __future__ import annotations
 
-from atm4d.common.planning import models, planner
+from atm4d.common.planning import models, single
 from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveStatus
@@ -41,6 +41,6 @@ def test_a_turn_whose_rounds_run_out_of_time_answers_with_the_nlp_probes_plan(mo
     assert got.status is SolveStatus.FEASIBLE and "face probe" in got.message, got.message
     assert got.dual_bound < got.objective and got.gap > 0
     assert check_plans([got.plans[0]], params, against=committed) == []
-    monkeypatch.setattr(planner, "nlp_face_plan", lambda *a, **k: None)
+    monkeypatch.setattr(single, "nlp_face_plan", lambda *a, **k: None)
     none = plan_distributed(req, committed, params, formulation="realtime")
     assert none.status is SolveStatus.TIME_LIMIT and not none.plans

@@ -12,7 +12,7 @@ import dataclasses
 import pytest
 
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning import models, planner, solver
+from atm4d.common.planning import models, single, solver
 from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveStatus
@@ -57,8 +57,8 @@ def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
     ref = plan_distributed(req, committed, params, formulation="fast")
     resumed = []
-    real = planner.resume
-    monkeypatch.setattr(planner, "resume", lambda *a, **k: resumed.append(1) or real(*a, **k))
+    real = single.resume
+    monkeypatch.setattr(single, "resume", lambda *a, **k: resumed.append(1) or real(*a, **k))
     got = {}
     for on in (True, False):
         opts = dataclasses.replace(models.FORMULATION_OPTIONS["realtime"], resume_round=on)

@@ -95,7 +95,7 @@ class FormulationOptions:
     # bound, and the answer (with its gap) when time runs out
     face_probe: bool = False
     # constraint generation, the Dodecahedron: when a round has not finished within
-    # planner.NLP_PROBE_AFTER_S and no face probe has found a plan, the exact-sphere NLP (spheres
+    # single.NLP_PROBE_AFTER_S and no face probe has found a plan, the exact-sphere NLP (spheres
     # scaled up a little, at the horizon's end, from the obstacle-free plan and then from rest)
     # gives the face probe another reference (models.nlp_face_plan), and the round has its plan
     # as incumbent: a plan with its gap for turns that would end with nothing at a deadline

@@ -17,260 +17,18 @@ import numpy as np
 
 from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
-from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, check_variant, finish, fixed_face_plan,
-                                          formulation_options, free_arrival, joint_model, nlp_face_plan,
+from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, check_variant, finish,
+                                          formulation_options, free_arrival, joint_model,
                                           plan_from_controls, plan_of, single_arrival_model, start_conflicts,
                                           tally, validate_plans, warm_start_of, widen)
 from atm4d.common.params import Params
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning import chains
 from atm4d.common.planning.chains import aggregate
-from atm4d.common.planning.clearance import all_clear, polyhedron_clear, separation_violations, target_blocked
-from atm4d.common.planning.solver import new_model, optimize, resume, solve
+from atm4d.common.planning.clearance import all_clear, separation_violations, target_blocked
+from atm4d.common.planning.single import plan_single_arrival_search, plan_single_lazy, presolve_refutes
+from atm4d.common.planning.solver import new_model, solve
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
-
-
-#: the most a face probe (a primal heuristic of constraint generation) may take; measured 0.03-0.8 s
-PROBE_S = 1.0
-#: a round that has not finished by then, with no plan to answer with, waits for the face probe
-#: from an NLP plan (models.nlp_face_plan); the rounds that finish earlier -- most quick
-#: refutations among them -- do not pay for it
-NLP_PROBE_AFTER_S = 0.25
-
-
-def _plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
-                                poly, opts: fm.FormulationOptions, budget_s: float) -> SolveResult:
-    """Exact arrival-time search (Section 5.2's suggestion) for one UAV, arrival reading 'stay'.
-
-    With 'stay', a plan that arrives by step a is also a plan for every later step, so
-    feasibility is monotone in the arrival step and the optimum is the least feasible one.
-    The obstacle-free optimum bounds it from below (and is the answer if it keeps clear);
-    then the horizon end is probed (admission), then the lower bound, then the search bisects
-    between the best known plan and the highest step proven infeasible. Each probe is a
-    feasibility MIQCP whose target constraints are plain bounds.
-    """
-    vehicle = req.vehicle or params.vehicle
-    n = params.planning.horizon_steps
-    budget = budget_s
-    t_start = time.perf_counter()
-    stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
-    free, free_plan = free_arrival(req, vehicle, params)
-    if free > n:
-        return SolveResult(SolveStatus.INFEASIBLE, message="target not reachable within the horizon", **stats)
-    if free < 0:
-        return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
-    if polyhedron_clear(free_plan, committed, None if variant == "optimum" else poly, params):
-        # the obstacle-free optimum already keeps clear of everyone: nothing can arrive earlier
-        if not validate_plans([free_plan], params, committed, variant):
-            obj = float(max(free_plan.arrival_step - 1, 0))
-            return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(free_plan,),
-                               message="obstacle-free optimum is clear", **stats)
-    best: UavPlan | None = None
-    proven_infeasible_upto = free - 1  # every arrival <= this is infeasible
-    timed_out = False
-
-    def probe(arrival: int):
-        nonlocal timed_out
-        left = budget - (time.perf_counter() - t_start)
-        if left <= 0:
-            timed_out = True
-            return None
-        model, uv = single_arrival_model(req, vehicle, committed, params, variant, poly, opts, arrival)
-        raw = solve(model, [uv.flat_controls()], time_limit_s=left, cuts=opts.cuts,
-                    settings=opts.solver_settings())
-        tally(stats, raw)
-        if raw.status is SolveStatus.ERROR:
-            raise _ProbeError(raw.message)
-        if raw.status.has_plan:
-            return plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
-        if raw.status is SolveStatus.TIME_LIMIT:
-            timed_out = True
-        return None if raw.status is SolveStatus.INFEASIBLE else False
-
-    try:
-        first = probe(n)  # admission: is there any plan at all?
-        if first is None and not timed_out:
-            return SolveResult(SolveStatus.INFEASIBLE, message="no plan reaches the target by the horizon end", **stats)
-        if not first:
-            return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
-        best = first
-        proven_infeasible_upto = free - 1
-        if free < best.arrival_step and not timed_out:
-            got = probe(free)
-            if got:
-                best = got  # arrives at the obstacle-free optimum: nothing can be earlier
-            elif got is None and not timed_out:
-                proven_infeasible_upto = free
-        while not timed_out and best.arrival_step - 1 > proven_infeasible_upto:
-            mid = (proven_infeasible_upto + 1 + best.arrival_step - 1) // 2
-            got = probe(mid)
-            if got:
-                best = got if got.arrival_step < best.arrival_step else best
-            elif got is None and not timed_out:
-                proven_infeasible_upto = mid
-            else:
-                break
-    except _ProbeError as exc:
-        return SolveResult(SolveStatus.ERROR, message=str(exc), **stats)
-
-    violations = validate_plans([best], params, committed, variant, [req])
-    if violations:
-        text = "; ".join(str(v) for v in violations[:10])
-        return SolveResult(SolveStatus.ERROR, message=f"solver plan failed independent validation: {text}", **stats)
-    proven = best.arrival_step - 1 <= proven_infeasible_upto
-    objective = float(max(best.arrival_step - 1, 0))
-    dual = float(max(proven_infeasible_upto, 0)) if not proven else objective
-    status = SolveStatus.OPTIMAL if proven else SolveStatus.FEASIBLE
-    gap = 0.0 if proven else (objective - dual) / max(objective, 1e-9)
-    msg = "" if proven else "stopped at the time limit with a plan"
-    return SolveResult(status, objective=objective, dual_bound=dual, gap=gap, plans=(best,), message=msg, **stats)
-
-
-class _ProbeError(Exception):
-    pass
-
-
-def _plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
-                      poly, opts: fm.FormulationOptions, budget_s: float) -> SolveResult:
-    """Distributed Dodecahedron / Bound for one UAV by constraint generation (exact).
-
-    Start from the obstacle-free optimum; while the current plan enters the polyhedron about a
-    committed plan at steps not yet modelled, add those steps (and ``opts.lazy_width`` steps
-    either side) and re-solve the MIQCP with only the modelled steps. Each model is a
-    relaxation of Eq. 17, so its optimal arrival bounds the true one from below (and is fixed
-    as a bound in the next model), its infeasibility proves Eq. 17 infeasible, and an optimal
-    plan that keeps clear at every step is optimal for Eq. 17.
-    """
-    vehicle = req.vehicle or params.vehicle
-    n = params.planning.horizon_steps
-    budget = budget_s
-    t_start = time.perf_counter()
-    stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
-
-    def refuted() -> bool:
-        # SCIP's presolve refutes most infeasible requests on the full model at once (measured:
-        # median 15 ms); generating constraints for them would take several rounds
-        model, uavs, objective = joint_model([req], committed, params, variant, poly, opts)
-        model.setObjective(fm.quicksum(objective), "minimize")
-        return _presolve_refutes(model, budget)
-
-    # (screen_first: a microsecond screen instead, and constraint generation refutes the rest:
-    # measured faster in total on the Table-2 workload, benchmarks.planner fast,realtime)
-    if not opts.screen_first and refuted():
-        return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve", **stats)
-    if opts.screen_first and (blocker := target_blocked(req, vehicle, committed, poly, params)):
-        return SolveResult(SolveStatus.INFEASIBLE, message=f"target cube inside {blocker}'s region at the horizon end",
-                           **stats)
-    free, plan = free_arrival(req, vehicle, params)
-    if free > n:
-        return SolveResult(SolveStatus.INFEASIBLE, message="target not reachable within the horizon", **stats)
-    if free < 0:
-        return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
-    lower = free
-    active: list[set[int]] = [set() for _ in committed]
-    rounds = 0
-    raw = uavs = None
-    best: UavPlan | None = None  # the best plan of Eq. 17 the face probes found
-
-    def anytime(message: str) -> SolveResult:
-        # out of time: the best probe plan, safe and validated, with its gap to the proven bound
-        if best is None:
-            return SolveResult(SolveStatus.TIME_LIMIT, message=message, **stats)
-        obj, bound = float(best.arrival_step - 1), float(max(lower - 1, 0))
-        return SolveResult(SolveStatus.FEASIBLE, objective=obj, plans=(best,), message=f"{message}; a face probe's plan",
-                           **{**stats, "dual_bound": bound, "gap": (obj - bound) / max(obj, 1e-9)})
-
-    def at_bound() -> SolveResult:
-        obj = float(best.arrival_step - 1)
-        return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(best,),
-                           message=f"a face probe's plan at the proven bound after {rounds} round(s)", **stats)
-
-    def solve_round(limit_s: float):
-        # the relaxation with the separation steps modelled so far, the best plan as incumbent
-        model = new_model(f"{variant}-lazy-{req.uav_id}-{rounds}")
-        uavs, objective = build_uavs(model, [req], params, opts)
-        fm.fix_not_arrived_before(model, uavs[0], lower)
-        for i, obs in enumerate(committed):
-            if active[i]:
-                fm.add_separation_fixed(model, uavs[0], obs, poly, params, opts, steps=active[i])
-        model.setObjective(fm.quicksum(objective), "minimize")
-        start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
-        out = solve(model, [uavs[0].flat_controls()], time_limit_s=limit_s, cuts=opts.cuts,
-                    settings=opts.solver_settings(), warm_start=start, heuristics=opts.single_heuristics)
-        tally(stats, out)
-        return out, uavs, model
-
-    free_plan = plan
-    nlp_pending = opts.nlp_probe  # the NLP reference is tried once, when a round first runs long
-    while True:
-        grew = False
-        for i, obs in enumerate(committed):
-            bad = separation_violations(plan, obs, poly, params, fm.SEP_MARGIN_M - 1e-7)
-            grew |= widen(active[i], bad, n, opts.lazy_width)
-        if not grew:
-            break
-        left = budget - (time.perf_counter() - t_start)
-        if left <= 0:
-            return anytime("no plan found within the time limit")
-        if opts.face_probe:
-            # SCIP finds the optimum of the round late when left to itself (given the optimum
-            # as incumbent, the 8 slowest sigma_x0.2 solves took 12.4 s instead of 32.2 s)
-            probe = fixed_face_plan(req, committed, params, variant, poly, opts, plan, lower, min(left, PROBE_S))
-            if probe is not None and (best is None or probe.arrival_step < best.arrival_step):
-                best = probe
-            if best is not None and best.arrival_step <= lower:  # at a proven lower bound: optimal
-                return at_bound()
-            left = budget - (time.perf_counter() - t_start)
-            if left <= 0:
-                return anytime("no plan proven within the time limit")
-        rounds += 1
-        # (the Bound variant is only asked for a bound: no plan of its own is worth the time)
-        first_slice = best is None and nlp_pending and variant == "dodecahedron"
-        raw, uavs, model = solve_round(min(left, NLP_PROBE_AFTER_S) if first_slice else left)
-        if first_slice and raw.status not in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE):
-            # the round needs longer and nothing could answer at a deadline: the face probe from
-            # an NLP plan around the regions (models.nlp_face_plan), then the round goes on
-            # with its plan as the incumbent (measured: docs/architecture.md)
-            nlp_pending = False
-            left = budget - (time.perf_counter() - t_start)
-            best = nlp_face_plan(req, committed, params, variant, poly, opts, free_plan, lower, min(left, PROBE_S))
-            if best is not None and best.arrival_step <= lower:
-                return at_bound()
-            left = budget - (time.perf_counter() - t_start)
-            if left <= 0:
-                return anytime("no plan proven within the time limit")
-            if opts.resume_round:
-                start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
-                raw = resume(model, [uavs[0].flat_controls()], time_limit_s=left, warm_start=start)
-                tally(stats, raw)
-            else:
-                raw, uavs, model = solve_round(left)
-        if raw.status is not SolveStatus.OPTIMAL:
-            if raw.status is SolveStatus.FEASIBLE:
-                # a relaxation's incumbent: a plan of Eq. 17 only if it happens to keep clear
-                plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
-                if polyhedron_clear(plan, committed, poly, params) and (
-                        best is None or plan.arrival_step <= best.arrival_step):
-                    return finish(raw, uavs, params, committed, variant)
-                return anytime("no plan proven within the time limit")
-            if raw.status is SolveStatus.TIME_LIMIT:
-                return anytime(raw.message)
-            return SolveResult(raw.status, message=raw.message, **stats)
-        plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
-        lower = max(lower, plan.arrival_step)
-        if best is not None and best.arrival_step <= lower:
-            # the relaxation's optimum is the probe plan's arrival: that plan is optimal (a plan
-            # of the relaxation with the same arrival may still cut into unmodelled steps)
-            return at_bound()
-    msg = f"constraint generation: {rounds} round(s), {sum(map(len, active))} separation steps modelled"
-    if raw is None:  # the obstacle-free optimum keeps clear: nothing can arrive earlier
-        if validate_plans([plan], params, committed, variant, [req]):
-            return SolveResult(SolveStatus.ERROR, message="obstacle-free plan failed independent validation", **stats)
-        obj = float(max(plan.arrival_step - 1, 0))
-        return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(plan,),
-                           message="obstacle-free optimum is clear", **stats)
-    res = finish(raw, uavs, params, committed, variant)
-    return dataclasses.replace(res, message=res.message or msg, **{k: v for k, v in stats.items()})
 
 
 def plan_distributed(
@@ -328,8 +86,8 @@ def plan_distributed(
                                       f"expected {params.planning.horizon_steps}")
         poly = get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
         t0 = time.perf_counter()
-        single = _plan_single_arrival_search if search else _plan_single_lazy
-        res = single(request, committed, params, variant, poly, opts, budget)
+        solve_one = plan_single_arrival_search if search else plan_single_lazy
+        res = solve_one(request, committed, params, variant, poly, opts, budget)
         return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
     return plan_centralized([request], params, committed=committed, variant=variant,
                             polyhedron=polyhedron, formulation=formulation, time_limit_s=budget)
@@ -389,19 +147,6 @@ def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPl
                        solve_time_s=time.perf_counter() - t0, message="obstacle-free optima are clear")
 
 
-def _presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
-    """True if SCIP's presolve alone proves the model infeasible.
-
-    Run as a GIL-free solve stopped before the first node (``Model.presolve`` holds the GIL,
-    which stalled the transport callbacks of an agent for a few hundred milliseconds).
-    """
-    try:
-        model.setParams({"limits/time": min(5.0, time_limit_s), "limits/nodes": 0})
-        return optimize(model) == "infeasible"
-    except Exception:  # a presolve failure only means we learnt nothing
-        return False
-
-
 def plan_centralized(
     requests: Sequence[UavRequest],
     params: Params,
@@ -456,7 +201,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         quick = dataclasses.replace(opts, free_bound=False)
         model, uavs, objective = joint_model(requests, committed, params, variant, poly, quick)
         model.setObjective(fm.quicksum(objective), "minimize")
-        refuted = _presolve_refutes(model, left())
+        refuted = presolve_refutes(model, left())
         del model, uavs, objective
         if refuted:
             return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve")
@@ -520,7 +265,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
                      polyhedron: str = "dodecahedron", formulation: str = "fast") -> SolveResult:
     """Centralized Dodecahedron / Bound by constraint generation (exact).
 
-    As :func:`_plan_single_lazy`, over pairs of planned UAVs and (UAV, committed plan) pairs:
+    As :func:`~atm4d.common.planning.single.plan_single_lazy`, over pairs of planned UAVs and (UAV, committed plan) pairs:
     start from the obstacle-free optima, model only the separation steps found violated so far
     (+- ``opts.lazy_width``), re-solve with the aggregate objective bounded below by the last
     relaxation's optimum and with the one-by-one plans (feasible for the full problem) as the
