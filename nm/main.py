@@ -72,8 +72,6 @@ def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
     return params, 0 if seed is None else int(seed), None
 
 
-
-
 def live_config(args: argparse.Namespace) -> Any:
     """The LiveConfig of ``--live`` (None without it); ConfigError (exit 2) for a bad combination."""
     if not getattr(args, "live", False):
