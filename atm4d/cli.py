@@ -276,7 +276,7 @@ def write_png(run: Any, path: str | None) -> None:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     """``atm4d plan``: load, plan, print the summary, write the plan file."""
-    check_outputs(files=[("--out", args.out), ("--png", args.png)])
+    check_outputs(files=[("--out", args.out)], figures=[("--png", args.png)])
     from atm4d.scenarios.loader import load_scenario
     from atm4d.scenarios.overrides import overrides_from_args
 
@@ -337,7 +337,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 def cmd_show(args: argparse.Namespace) -> int:
     """``atm4d show``: a plan file's summary table, its picture (``--png``), its recording served
     to a browser (``--serve-web``)."""
-    check_outputs(files=[("--png", args.png)])
+    check_outputs(figures=[("--png", args.png)])
     run = _read_plans(args.plans)
     from atm4d.common.outputs.web_viewer import open_viewer, serve_until_interrupted
 
@@ -376,7 +376,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_montecarlo(args: argparse.Namespace) -> int:
     """``atm4d montecarlo``: noisy simulation of the admitted plans under the policy each states
     (open loop, or closed loop with saturation), with Clopper-Pearson bounds and verdicts."""
-    check_outputs(files=[("--out-png", args.out_png)])
+    check_outputs(figures=[("--out-png", args.out_png)])
     if args.runs < 1:
         raise ConfigError(f"--runs must be >= 1, got {args.runs}")
     run = _read_plans(args.plans)

@@ -24,6 +24,9 @@ FORMULATIONS = ("fast", "baseline", "fast-eager", "search", "realtime")
 #: what the NM does with a UAV that misses its turn's deadline
 ON_DEADLINE = ("reject", "requeue")
 
+#: the file formats of every figure a command writes (``--png``, ``--out-png``), from the file's suffix
+FIGURE_FORMATS = ("png", "pdf", "svg")
+
 #: why a UAV was not admitted (atm4d.common.planning.diagnose), in the order they are tried; no default
 REASONS = ("start_conflict", "beyond_reach", "target_blocked", "no_gap", "no_slot", "time_limit", "error")
 
@@ -64,6 +67,11 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
                     "(its SCIP proofs with the nonlinear cuts strengthened by efficacy; the NLP's plan first "
                     "when the relaxation stops unproven)",
     },
+    "figure_format": {
+        "png": "a raster image",
+        "pdf": "a vector document",
+        "svg": "a vector image for the web",
+    },
     "on_deadline": {
         "reject": "reject the UAV",
         "requeue": "put it back at the end of the queue once",
@@ -89,6 +97,7 @@ _BY_KIND: dict[str, tuple[str, ...]] = {
     "polyhedron": POLYHEDRA,
     "formulation": FORMULATIONS,
     "on_deadline": ON_DEADLINE,
+    "figure_format": FIGURE_FORMATS,
     "reason": REASONS,
 }
 
@@ -117,3 +126,15 @@ def help_text(kind: str, what: str = "", default_name: str | None = None) -> str
     parts = [f"{n}: {DESCRIPTIONS[kind][n]}" for n in _BY_KIND[kind]]
     head = f"{what}. " if what else ""
     return f"{head}{'; '.join(parts)} (default: {default_name or default(kind)})"
+
+
+def figure_format(path: str) -> str:
+    """The format of a figure file, from its suffix (``plan.PNG``: ``png``); :class:`ConfigError`
+    naming the suffixes of :data:`FIGURE_FORMATS` otherwise (matplotlib would only refuse it
+    once the figure is drawn, after the run)."""
+    name = str(path)
+    fmt = name.rsplit(".", 1)[-1].lower() if "." in name.replace("\\", "/").rsplit("/", 1)[-1] else ""
+    if fmt not in FIGURE_FORMATS:
+        raise ConfigError(f"a figure's file name ends in {', '.join('.' + f for f in FIGURE_FORMATS)}; "
+                          f"got {name!r}")
+    return fmt

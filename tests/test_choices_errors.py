@@ -20,7 +20,7 @@ def test_the_planner_knows_exactly_the_formulations_of_choices():
 
 
 def test_every_choice_has_a_description_and_a_default_first():
-    for kind in ("mode", "order", "variant", "polyhedron", "formulation", "on_deadline"):
+    for kind in ("mode", "order", "variant", "polyhedron", "formulation", "on_deadline", "figure_format"):
         assert set(choices.DESCRIPTIONS[kind]) == set(choices.names(kind))
         assert choices.default(kind) == choices.names(kind)[0]
         assert choices.check(kind, choices.default(kind)) == choices.default(kind)
@@ -28,6 +28,28 @@ def test_every_choice_has_a_description_and_a_default_first():
             choices.check(kind, "no-such-name")
         text = choices.help_text(kind)
         assert all(n in text for n in choices.names(kind)) and "default" in text
+
+
+def test_a_figure_name_is_checked_by_its_suffix_before_any_work(tmp_path):
+    """Every figure format is one matplotlib writes; a name with another suffix (or none) is
+    refused by the output check with the option's name, before a command runs."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from atm4d.common.process.outpaths import check_outputs
+
+    assert set(choices.FIGURE_FORMATS) <= set(FigureCanvasAgg(Figure()).get_supported_filetypes())
+    assert choices.figure_format("out/plan.PNG") == "png" and choices.figure_format("a.b.svg") == "svg"
+    for bad in ("plan.txt", "plan", "figs.png/plan", ".png/"):
+        with pytest.raises(ConfigError, match="ends in .png, .pdf, .svg"):
+            choices.figure_format(bad)
+    check_outputs(files=[("--json", tmp_path / "r.json")], figures=[("--png", tmp_path / "r.png"), ("--x", None)])
+    with pytest.raises(ConfigError, match=r"^--png '.*r\.json': a figure's file name ends in"):
+        check_outputs(figures=[("--png", tmp_path / "r.json")])
+    with pytest.raises(ConfigError, match="name the same file"):
+        check_outputs(files=[("--out", tmp_path / "r.png")], figures=[("--png", tmp_path / "r.png")])
+    with pytest.raises(ConfigError, match="does not exist"):
+        check_outputs(figures=[("--png", tmp_path / "no" / "r.png")])
 
 
 def test_polyhedra_are_built_for_every_name():

@@ -91,6 +91,9 @@ def test_parse_value_and_overrides():
         (["plan", "two_uav_demo", "--set", "planning.horizon_steps=0"], "horizon_steps"),
         (["plan", "two_uav_demo", "--set", "oops"], "section.field=value"),
         (["plan", "two_uav_demo", "--time-limit", "-1"], "time_limit_s"),
+        # a figure's suffix is checked before the plan, not by matplotlib after it
+        (["plan", "two_uav_demo", "--png", "plan.txt"], "--png 'plan.txt': a figure's file name ends in .png"),
+        (["show", "nosuch.json", "--png", "plan"], "--png 'plan'"),
     ],
 )
 def test_plan_bad_input_exits_2_without_traceback(capsys, argv, fragment):

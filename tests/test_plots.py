@@ -92,6 +92,12 @@ def test_cdf_and_band(tmp_path):
         plot_cdf({}, tmp_path / "bad.png", "x")
 
 
+def test_a_figure_with_an_unknown_suffix_is_refused_in_one_line(tmp_path):
+    with pytest.raises(ConfigError, match=r"ends in \.png, \.pdf, \.svg"):
+        plot_cdf({"a": [1.0, 2.0]}, tmp_path / "cdf.txt", "x")
+    assert not (tmp_path / "cdf.txt").exists()
+
+
 def test_plots_module_does_not_import_pyplot():
     import subprocess
     import sys

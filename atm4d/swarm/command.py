@@ -22,9 +22,8 @@ def cmd_swarm(args: Any) -> int:
     from atm4d.common.process.outpaths import check_outputs
 
     png = getattr(args, "png", None)
-    check_outputs(files=[("--out", args.out), ("--record", args.record), ("--summary-json", args.summary_json),
-                         ("--png", png)],
-                  dirs=[("--workdir", args.workdir)])
+    check_outputs(files=[("--out", args.out), ("--record", args.record), ("--summary-json", args.summary_json)],
+                  dirs=[("--workdir", args.workdir)], figures=[("--png", png)])
     from atm4d.common.outputs.web_viewer import RecordsTail, open_viewer, serve_until_interrupted
     from atm4d.scenarios.overrides import overrides_from_args
     from atm4d.swarm.launcher import run_swarm

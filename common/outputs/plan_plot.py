@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from atm4d.common.outputs.plots import cube_axes
+from atm4d.common.outputs.plots import cube_axes, save_figure
 from atm4d.common.outputs.records import UAV_COLORS
 from atm4d.common.types import RunResult, UavPlan
 from atm4d.common.validator import d_min_m, pair_last_step
@@ -109,6 +109,4 @@ def plot_run(run: RunResult, path: str | os.PathLike, title: str = "") -> Path:
     rejected = len(run.outcomes) - len(plans)
     fig.suptitle(title or f"{run.mode} / {run.variant}: {len(plans)} admitted, {rejected} rejected, "
                           f"aggregate flying time {run.aggregate_flying_time_s:g} s")
-    out = Path(path)
-    fig.savefig(out, dpi=DPI, bbox_inches="tight")
-    return out
+    return save_figure(fig, path, dpi=DPI)

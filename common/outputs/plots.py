@@ -2,7 +2,7 @@
 
 Each function builds its own :class:`matplotlib.figure.Figure` (no ``pyplot``, so no global
 figure state and no GUI backend), saves it to ``path`` and returns the path. The format follows
-the file suffix (``.png``, ``.pdf``, ``.svg``).
+the file suffix (``.png``, ``.pdf``, ``.svg``: :data:`atm4d.common.choices.FIGURE_FORMATS`).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from atm4d.common.choices import figure_format
 from atm4d.common.errors import ConfigError
 from atm4d.common.outputs.records import UAV_COLORS, PlanRecord
 
@@ -27,6 +28,7 @@ __all__ = [
     "plot_band",
     "band_stats",
     "cube_axes",
+    "save_figure",
 ]
 
 DPI = 150
@@ -54,10 +56,12 @@ def _new_figure(figsize: tuple[float, float]) -> Figure:
     return fig
 
 
-def _save(fig: Figure, path: str | os.PathLike) -> Path:
+def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = DPI) -> Path:
+    """Write ``fig`` to ``path`` in the format of its suffix (:func:`atm4d.common.choices.figure_format`)."""
+    figure_format(str(path))  # a one-line ConfigError, not matplotlib's traceback
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=DPI, bbox_inches="tight")
+    fig.savefig(out, dpi=dpi, bbox_inches="tight")
     return out
 
 
@@ -135,7 +139,7 @@ def plot_trajectories_3d(
         handles.append(Line2D([], [], linestyle="", marker="s", markerfacecolor="none", markeredgecolor="0.3",
                               markersize=9, label="target cube"))
         ax.legend(handles=handles, loc="upper left", fontsize="small")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_min_distance_pdf(
@@ -185,7 +189,7 @@ def plot_min_distance_pdf(
         ax.set_title(title)
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_cdf(
@@ -215,7 +219,7 @@ def plot_cdf(
         ax.set_title(title)
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def band_stats(
@@ -273,4 +277,4 @@ def plot_band(
         ax.set_title(title)
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)

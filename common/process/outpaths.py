@@ -7,7 +7,8 @@ process, so a typo costs a one-line error (exit 2) instead of the whole run. Fol
 created silently: the folder a file goes into must exist; a directory option may name a new
 directory, but only inside a folder that exists.
 
-Standard library only (``atm4d.cli`` imports this before anything heavy).
+Standard library only, and :mod:`atm4d.common.choices` (``atm4d.cli`` imports this before anything
+heavy).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import os
 from pathlib import Path
 from typing import Iterable
 
+from atm4d.common.choices import figure_format
 from atm4d.common.errors import ConfigError
 
 
@@ -76,11 +78,20 @@ def check_output_dir(path: str | os.PathLike | None, option: str) -> Path | None
     return p
 
 
-def check_outputs(files: Iterable[tuple[str, object]] = (), dirs: Iterable[tuple[str, object]] = ()) -> None:
-    """:func:`check_output_file` for each ``(option, value)`` of ``files``, :func:`check_output_dir`
-    for each of ``dirs``; also refuses two options naming the same file."""
+def check_outputs(files: Iterable[tuple[str, object]] = (), dirs: Iterable[tuple[str, object]] = (),
+                  figures: Iterable[tuple[str, object]] = ()) -> None:
+    """:func:`check_output_file` for each ``(option, value)`` of ``files`` and ``figures`` (whose
+    names must also end in a suffix of :data:`atm4d.common.choices.FIGURE_FORMATS`),
+    :func:`check_output_dir` for each of ``dirs``; also refuses two options naming the same file."""
+    figures = list(figures)
+    for option, value in figures:
+        if value is not None:
+            try:
+                figure_format(str(value))
+            except ConfigError as exc:
+                raise ConfigError(f"{option} {str(value)!r}: {str(exc).split(';')[0]}") from None
     seen: dict[Path, str] = {}
-    for option, value in files:
+    for option, value in [*files, *figures]:
         p = check_output_file(value, option)  # type: ignore[arg-type]
         if p is None:
             continue
