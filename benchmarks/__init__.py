@@ -1,0 +1,20 @@
+"""Commands that print figures (``python -m benchmarks.NAME``); none of them asserts a timing."""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable, NoReturn
+
+
+def run_command(main: Callable[[], int], prog: str) -> NoReturn:
+    """Exit with ``main()``'s code; a Ctrl-C ends with one line and exit 130 instead of a
+    traceback (no benchmark writes its JSON or figure before its last solve, so nothing is
+    left half written)."""
+    from atm4d.common.process.contract import INTERRUPTED
+
+    try:
+        code = main()
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        code = INTERRUPTED
+    sys.exit(code)

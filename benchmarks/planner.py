@@ -2,7 +2,7 @@
 
 Run ``python -m benchmarks.planner [--workload table2|large|central|all] [--seeds N]
 [--reading R] [--variant dodecahedron|bound|optimum] [--compare REF,CAND] [--bound-before-turn]
-[--json out.json]``.
+[--json out.json] [--png out.png]``.
 ``--reading`` takes a reading of the reproduction (``sigma_x0.2``, ``std``, ``eta_0.2+std``, ...:
 see ``atm4d.reproduce.readings.parse_reading``), so the workloads can be measured where the
 airspace is actually used rather than only under the default reading, where most solves are
@@ -38,9 +38,9 @@ from atm4d.nm.flags import fallback_after as fallback_after_flag
 from atm4d.reproduce.readings import parse_reading
 from atm4d.scenarios.loader import load_scenario
 from atm4d.scenarios.overrides import apply_overrides
+from benchmarks.plot import WORKLOADS, plot_result
 
 FORMULATIONS = ("baseline", "fast")  # (reference, candidate); --compare changes them
-WORKLOADS = ("table2", "large", "central", "live")
 
 
 @dataclass
@@ -401,6 +401,10 @@ def main(argv: list[str] | None = None) -> int:
                          "(live: its first turn), as an agent does while it waits for its turn, and report it apart")
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
+    ap.add_argument("--png", default=None, metavar="OUT.png",
+                    help="also draw each formulation's solve times as a CDF here (.png, .pdf or .svg; one file "
+                         "per workload, OUT_WORKLOAD.png, when several run; python -m benchmarks.plot draws it "
+                         "from a JSON)")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
                     help=f"the two formulations to compare (default baseline,fast; of {', '.join(choices.FORMULATIONS)})")
     ap.add_argument("--reading", default="baseline",
@@ -431,7 +435,7 @@ def main(argv: list[str] | None = None) -> int:
     from atm4d.common.process.outpaths import check_outputs
 
     try:
-        check_outputs(files=[("--json", args.json)])  # before the minutes of solving, not after
+        check_outputs(files=[("--json", args.json)], figures=[("--png", args.png)])  # before the minutes of solving
     except ConfigError as exc:
         ap.error(str(exc))
     kw = dict(forms=forms, reading=args.reading, variant=args.variant)
@@ -470,6 +474,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)
+    if args.png:
+        for path in plot_result(out, args.png):
+            print(f"wrote {path}")
     differ = any(out[w]["differ"] for w in WORKLOADS if w in out)
     if differ:
         print("FAIL: the fast path and the baseline disagree on some optimal objective", file=sys.stderr)
@@ -478,4 +485,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from benchmarks import run_command
+
+    run_command(main, "python -m benchmarks.planner")

@@ -10,16 +10,18 @@ import json
 
 import pytest
 
+from benchmarks import plot
 from benchmarks.planner import main
 
 
 def test_one_seed_side_by_side_agrees_and_keeps_every_solve(tmp_path, capsys):
-    out = tmp_path / "b.json"
+    out, png = tmp_path / "b.json", tmp_path / "b.svg"
     rc = main(["--workload", "table2", "--seeds", "1", "--compare", "fast,realtime", "--reading", "baseline",
-               "--time-limit", "30", "--json", str(out)])
+               "--time-limit", "30", "--json", str(out), "--png", str(png)])
     assert rc == 0
     printed = capsys.readouterr().out
     assert "objective agreement: 8/8 decided solves equal" in printed and "admitted" in printed
+    assert f"wrote {png}" in printed and "realtime: p95" in png.read_text()
     data = json.loads(out.read_text())
     t2 = data["table2"]
     assert t2["compared"] == t2["equal"] == 8 and t2["differ"] == []
@@ -153,3 +155,48 @@ def test_live_workload_with_the_bound_before_the_turn_gives_the_same_answers(tmp
         assert runs[True]["rows"][form]["pre_turn_s"] > 0
         assert ([s["objective"] for s in runs[True]["solves"][form]]
                 == [s["objective"] for s in runs[False]["solves"][form]])
+
+
+def _result(workloads: dict[str, dict[str, list[float]]]) -> dict:
+    """A result as benchmarks.planner writes it, with only what the figure reads."""
+    out = {"reading": "sigma_x0.2", "variant": "dodecahedron", "time_limit_s": 20.0, "bound_before_turn": True}
+    for w, times in workloads.items():
+        out[w] = {"solves": {form: [{"label": f"s{i}", "status": "optimal", "wall_s": t, "objective": 1.0}
+                                    for i, t in enumerate(ts)] for form, ts in times.items()}}
+    return out
+
+
+def test_plot_draws_one_figure_per_workload_with_each_formulations_tail(tmp_path, capsys):
+    """python -m benchmarks.plot on a saved result: one figure per workload it holds, each
+    formulation's p95 and max in the legend as computed from its solves."""
+    src = tmp_path / "r.json"
+    src.write_text(json.dumps(_result({"table2": {"fast": [0.01 * i for i in range(1, 101)], "realtime": [0.5, 3.0]},
+                                       "central": {"fast": [1.0], "realtime": [2.0]}})))
+    assert plot.main([str(src), "--png", str(tmp_path / "f.svg")]) == 0
+    assert capsys.readouterr().out.split() == ["wrote", str(tmp_path / "f_table2.svg"),
+                                               "wrote", str(tmp_path / "f_central.svg")]
+    svg = (tmp_path / "f_table2.svg").read_text()
+    assert "fast: p95 0.95 s, max 1.00 s, total 50.5 s" in svg and "realtime: p95 2.88 s, max 3.00 s" in svg
+    assert "time limit (20 s)" in svg and "obstacle-free bound before the turn" in svg
+    # one workload: the name given (default: the result's own, as .png)
+    src.write_text(json.dumps(_result({"live": {"fast": [0.2], "realtime": [0.1]}})))
+    assert plot.main([str(src)]) == 0 and (tmp_path / "r.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("content,fragment", [
+    (None, "cannot be read"), ("{not json", "not JSON"), ("[1, 2]", "not a benchmarks.planner result"),
+    ('{"reading": "x"}', "no workload of table2"), ('{"table2": {"rows": {}}}', "no solve times"),
+])
+def test_plot_refuses_what_is_not_a_result_in_one_line(tmp_path, capsys, content, fragment):
+    src = tmp_path / "r.json"
+    if content is not None:
+        src.write_text(content)
+    assert plot.main([str(src)]) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "r.png").exists()
+
+
+def test_planner_refuses_a_figure_name_before_solving(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--workload", "table2", "--seeds", "1", "--png", "out.txt"])
+    assert exc.value.code == 2 and "--png 'out.txt': a figure's file name ends in .png" in capsys.readouterr().err

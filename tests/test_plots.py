@@ -92,6 +92,20 @@ def test_cdf_and_band(tmp_path):
         plot_cdf({}, tmp_path / "bad.png", "x")
 
 
+def test_cdf_of_solve_times_on_a_log_axis_with_reference_lines(tmp_path):
+    """Solve times span a millisecond to the time limit: a log axis, zeros drawn at the floor,
+    the step, the limit and the 95 % level as labelled lines."""
+    rng = np.random.default_rng(5)
+    times = {"fast": np.r_[0.0, rng.lognormal(-2.0, 1.5, 239)], "realtime": rng.lognormal(-4.0, 2.0, 240)}
+    out = plot_cdf(times, tmp_path / "times.svg", "wall time per solve [s]", log_x=True,
+                   vlines={"one step (1 s)": 1.0, "time limit (20 s)": 20.0}, hlines={"95 %": 0.95})
+    svg = out.read_text()
+    assert "one step (1 s)" in svg and "time limit (20 s)" in svg and "95 %" in svg
+    assert "realtime (n=240)" in svg and "fast (n=240)" in svg  # the zero time is drawn, not dropped
+    with pytest.raises(ConfigError, match="x_floor"):
+        plot_cdf(times, tmp_path / "bad.png", "s", log_x=True, x_floor=0.0)
+
+
 def test_a_figure_with_an_unknown_suffix_is_refused_in_one_line(tmp_path):
     with pytest.raises(ConfigError, match=r"ends in \.png, \.pdf, \.svg"):
         plot_cdf({"a": [1.0, 2.0]}, tmp_path / "cdf.txt", "x")

@@ -199,10 +199,21 @@ def plot_cdf(
     *,
     ylabel: str = "empirical CDF",
     title: str = "",
+    log_x: bool = False,
+    x_floor: float = 1e-4,
+    vlines: Mapping[str, float] | None = None,
+    hlines: Mapping[str, float] | None = None,
 ) -> Path:
-    """Empirical CDFs (right-continuous steps), one per label, e.g. admitted UAVs (Table 2)."""
+    """Empirical CDFs (right-continuous steps), one per label, e.g. admitted UAVs (Table 2).
+
+    With ``log_x`` (times that span milliseconds to the time limit) values below ``x_floor``
+    are drawn at ``x_floor``. ``vlines`` / ``hlines`` map a legend label to an x or a y at which
+    a dashed reference line is drawn (a deadline, a quantile).
+    """
     if not values_by_label:
         raise ConfigError("plot_cdf needs at least one series")
+    if log_x and not x_floor > 0:
+        raise ConfigError(f"plot_cdf: x_floor must be > 0 on a log axis, got {x_floor!r}")
     fig = _new_figure((6.4, 4.0))
     ax = fig.add_subplot()
     for i, (label, values) in enumerate(values_by_label.items()):
@@ -210,8 +221,16 @@ def plot_cdf(
         v = v[np.isfinite(v)]
         if v.size == 0:
             continue
+        if log_x:
+            v = np.maximum(v, x_floor)
         y = np.arange(1, v.size + 1) / v.size
         ax.step(np.r_[v[0], v], np.r_[0.0, y], where="post", color=_color(i), label=f"{label} (n={v.size})")
+    if log_x:
+        ax.set_xscale("log")
+    for j, (label, x) in enumerate((vlines or {}).items()):
+        ax.axvline(float(x), color="0.35", linestyle=("--", ":", "-.")[j % 3], linewidth=1.0, label=label)
+    for label, y in (hlines or {}).items():
+        ax.axhline(float(y), color="red", linestyle=":", linewidth=1.0, label=label)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_ylim(0.0, 1.02)
