@@ -400,25 +400,14 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
 
 
 def _histogram(result: Any, path: str) -> None:
-    """Empirical PDF of the per-run minimum pair distance, all pairs pooled (as Fig. 4)."""
-    import matplotlib
+    """Empirical PDF of the per-run minimum pair distance, all pairs pooled (as Fig. 4), each
+    sample against its own pair's d_min."""
+    from atm4d.common.outputs.plots import plot_min_distance_pdf
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    d = np.asarray(result.min_distance_m, dtype=float).reshape(-1)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.hist(d, bins=100, density=True)
-    for dm in sorted({float(x) for x in np.asarray(result.d_min_m).reshape(-1)}):
-        ax.axvline(dm, color="red", linestyle="--", linewidth=1, label=f"d_min = {dm:g} m")
-    ax.set_xlabel("minimum pair distance over the horizon (m)")
-    ax.set_ylabel("empirical PDF")
-    ax.set_title(f"Monte Carlo: {result.runs} runs, {len(result.pair_ids)} pairs, seed {result.seed}")
-    ax.legend(loc="upper left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    n = len(result.pair_ids)
+    plot_min_distance_pdf(result.min_distance_m, result.d_min_m, path,
+                          title=f"Monte Carlo: {result.runs} runs, {n} pair{'s' if n != 1 else ''}, seed {result.seed}",
+                          xlabel="minimum pair distance over the horizon [m]")
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:

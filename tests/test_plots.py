@@ -69,6 +69,22 @@ def test_min_distance_pdf(tmp_path):
         plot_min_distance_pdf([np.nan], 2.0, tmp_path / "bad.png")
 
 
+def test_min_distance_pdf_counts_each_sample_against_its_own_pairs_d_min(tmp_path):
+    """Pairs of different vehicles have different d_min: a Monte Carlo result's (runs, pairs)
+    distances are counted against their own pair's (as ``atm4d montecarlo --out-png`` draws)."""
+    rng = np.random.default_rng(11)
+    dist = np.c_[rng.normal(6.0, 1.0, 300), rng.normal(7.5, 1.0, 300)]  # pair 1: some below 6, not below 4
+    d_min = np.array([6.0, 4.0])
+    below = int(np.count_nonzero(dist[:, 0] < 6.0)) + int(np.count_nonzero(dist[:, 1] < 4.0))
+    assert 100 < below < 200 and int(np.count_nonzero(dist < 4.0)) < below < int(np.count_nonzero(dist < 6.0))
+    svg = plot_min_distance_pdf(dist, d_min, tmp_path / "mc.svg").read_text()
+    assert f"({below}/600 below their pair" in svg and "= 6 m" in svg and "= 4 m" in svg
+    with pytest.raises(ConfigError, match="one column per pair"):
+        plot_min_distance_pdf(dist[:, :1], d_min, tmp_path / "bad.png")
+    with pytest.raises(ConfigError, match="finite d_min"):
+        plot_min_distance_pdf(dist, [np.nan], tmp_path / "bad.png")
+
+
 def test_cdf_and_band(tmp_path):
     rng = np.random.default_rng(3)
     admitted = {"Distributed Dodec.": rng.integers(3, 9, 100), "Centralized Dodec.": rng.integers(6, 9, 100)}

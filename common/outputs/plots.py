@@ -144,7 +144,7 @@ def plot_trajectories_3d(
 
 def plot_min_distance_pdf(
     min_distances: Sequence[float] | np.ndarray | Mapping[str, Sequence[float]],
-    d_min: float,
+    d_min: float | Sequence[float] | np.ndarray,
     path: str | os.PathLike,
     *,
     bins: int | str = 100,
@@ -156,17 +156,34 @@ def plot_min_distance_pdf(
     ``min_distances`` is one array (e.g. every pair's minimum over every Monte Carlo run,
     pooled) or a mapping label -> array (one curve per pair). ``d_min`` is drawn as a red
     dashed line; the legend gives the sample minimum and the fraction of samples below d_min.
+    Where the pairs' d_min differ (vehicles of different sizes), ``min_distances`` is the
+    (runs, pairs) array of a Monte Carlo result and ``d_min`` one value per pair: each sample
+    is counted against its own pair's, and each distinct value is drawn.
     """
+    d_arr = np.asarray(d_min, dtype=float).ravel()
+    if d_arr.size == 0 or not np.all(np.isfinite(d_arr)):
+        raise ConfigError(f"plot_min_distance_pdf needs a finite d_min, got {d_min!r}")
     series: dict[str, np.ndarray]
-    if isinstance(min_distances, Mapping):
-        series = {str(k): np.asarray(v, dtype=float).ravel() for k, v in min_distances.items()}
+    if d_arr.size > 1:
+        raw = None if isinstance(min_distances, Mapping) else np.asarray(min_distances, dtype=float)
+        if raw is None or raw.ndim != 2 or raw.shape[1] != d_arr.size:
+            raise ConfigError(f"plot_min_distance_pdf: {d_arr.size} values of d_min need a (runs, {d_arr.size}) "
+                              "array of distances, one column per pair")
+        finite = np.isfinite(raw)
+        below = int(np.count_nonzero(finite & (raw < d_arr[None, :])))
+        series = {"": raw[finite]}
     else:
-        series = {"": np.asarray(min_distances, dtype=float).ravel()}
-    series = {k: v[np.isfinite(v)] for k, v in series.items()}
+        if isinstance(min_distances, Mapping):
+            series = {str(k): np.asarray(v, dtype=float).ravel() for k, v in min_distances.items()}
+        else:
+            series = {"": np.asarray(min_distances, dtype=float).ravel()}
+        series = {k: v[np.isfinite(v)] for k, v in series.items()}
     if not series or all(v.size == 0 for v in series.values()):
         raise ConfigError("plot_min_distance_pdf needs at least one finite distance")
     allv = np.concatenate([v for v in series.values() if v.size])
-    lo, hi = min(float(allv.min()), d_min), float(allv.max())
+    if d_arr.size == 1:
+        below = int(np.count_nonzero(allv < d_arr[0]))
+    lo, hi = min(float(allv.min()), float(d_arr.min())), float(allv.max())
     pad = 0.02 * (hi - lo) if hi > lo else 1.0
     edges = np.histogram_bin_edges(allv, bins=bins, range=(lo - pad, hi + pad))
     fig = _new_figure((6.4, 4.0))
@@ -179,10 +196,11 @@ def plot_min_distance_pdf(
             ax.hist(v, bins=edges, density=True, color=_color(0), alpha=0.75, label=label or None)
         else:
             ax.hist(v, bins=edges, density=True, histtype="step", color=_color(i), linewidth=1.2, label=label)
-    below = int(np.count_nonzero(allv < d_min))
-    ax.axvline(d_min, color="red", linestyle="--", linewidth=1.2, label=f"$d_{{min}}$ = {d_min:g} m")
+    for dm in sorted({float(x) for x in d_arr}):
+        ax.axvline(dm, color="red", linestyle="--", linewidth=1.2, label=f"$d_{{min}}$ = {dm:g} m")
+    whose = "their pair's $d_{min}$" if d_arr.size > 1 else "$d_{min}$"
     ax.axvline(float(allv.min()), color="k", linestyle=":", linewidth=1.0,
-               label=f"sample min = {float(allv.min()):.2f} m ({below}/{allv.size} below $d_{{min}}$)")
+               label=f"sample min = {float(allv.min()):.2f} m ({below}/{allv.size} below {whose})")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("empirical PDF")
     if title:
