@@ -33,13 +33,25 @@ def figure_paths(path: str | Path, workloads: list[str]) -> dict[str, Path]:
     return {w: p.with_name(f"{p.stem}_{w}{p.suffix}") for w in workloads}
 
 
-def solve_times(result: dict, workload: str) -> dict[str, list[float]]:
-    """Wall seconds of every solve (request, for ``live``) per formulation, in the result's order."""
+def solve_times(result: dict, workload: str) -> dict[str, tuple[list[float], list[str]]]:
+    """Wall seconds and status of every solve (request, for ``live``) per formulation, in the
+    result's order."""
     try:
         solves = result[workload]["solves"]
-        return {form: [float(s["wall_s"]) for s in rows] for form, rows in solves.items()}
-    except (KeyError, TypeError, ValueError) as exc:
+        return {form: ([float(s["wall_s"]) for s in rows], [str(s["status"]) for s in rows])
+                for form, rows in solves.items()}
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
         raise ConfigError(f"the {workload!r} part has no solve times per formulation ({exc!r})") from None
+
+
+def legend(form: str, times: np.ndarray, statuses: list[str]) -> str:
+    """``form`` with its p95, max and total, and the solves that ended undecided (they end the
+    curve at the time limit)."""
+    text = f"{form}: p95 {np.percentile(times, 95):.2f} s, max {times.max():.2f} s, total {times.sum():.1f} s"
+    for status, one, many in (("time_limit", "time limit", "time limits"), ("feasible", "with a gap", "with a gap")):
+        if n := statuses.count(status):
+            text += f", {n} {one if n == 1 else many}"
+    return text
 
 
 def plot_result(result: dict, path: str | Path) -> list[Path]:
@@ -55,10 +67,10 @@ def plot_result(result: dict, path: str | Path) -> list[Path]:
     written = []
     for w, out in figure_paths(path, workloads).items():
         series = {}
-        for form, times in solve_times(result, w).items():
+        for form, (times, statuses) in solve_times(result, w).items():
             t = np.asarray(times, dtype=float)
             if t.size:
-                series[f"{form}: p95 {np.percentile(t, 95):.2f} s, max {t.max():.2f} s, total {t.sum():.1f} s"] = t
+                series[legend(form, t, statuses)] = t
         if not series:
             raise ConfigError(f"the {w!r} part has no solves")
         vlines = {f"one step ({STEP_S:g} s)": STEP_S}
@@ -67,7 +79,7 @@ def plot_result(result: dict, path: str | Path) -> list[Path]:
         per = "request" if w == "live" else "solve"
         written.append(plot_cdf(series, out, f"wall time per {per} [s] (log scale)",
                                 ylabel=f"share of the {per}s", title=f"{w}: {what}", log_x=True,
-                                vlines=vlines, hlines={"95 %": 0.95}))
+                                vlines=vlines, hlines={"95 %": 0.95}, legend_below=True))
     return written
 
 

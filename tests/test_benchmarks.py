@@ -157,12 +157,13 @@ def test_live_workload_with_the_bound_before_the_turn_gives_the_same_answers(tmp
                 == [s["objective"] for s in runs[False]["solves"][form]])
 
 
-def _result(workloads: dict[str, dict[str, list[float]]]) -> dict:
-    """A result as benchmarks.planner writes it, with only what the figure reads."""
+def _result(workloads: dict[str, dict[str, list[float]]], undecided: dict[int, str] | None = None) -> dict:
+    """A result as benchmarks.planner writes it, with only what the figure reads (``undecided``:
+    the status of some solves by index, the others optimal)."""
     out = {"reading": "sigma_x0.2", "variant": "dodecahedron", "time_limit_s": 20.0, "bound_before_turn": True}
     for w, times in workloads.items():
-        out[w] = {"solves": {form: [{"label": f"s{i}", "status": "optimal", "wall_s": t, "objective": 1.0}
-                                    for i, t in enumerate(ts)] for form, ts in times.items()}}
+        out[w] = {"solves": {form: [{"label": f"s{i}", "status": (undecided or {}).get(i, "optimal"), "wall_s": t,
+                                     "objective": 1.0} for i, t in enumerate(ts)] for form, ts in times.items()}}
     return out
 
 
@@ -171,12 +172,14 @@ def test_plot_draws_one_figure_per_workload_with_each_formulations_tail(tmp_path
     formulation's p95 and max in the legend as computed from its solves."""
     src = tmp_path / "r.json"
     src.write_text(json.dumps(_result({"table2": {"fast": [0.01 * i for i in range(1, 101)], "realtime": [0.5, 3.0]},
-                                       "central": {"fast": [1.0], "realtime": [2.0]}})))
+                                       "central": {"fast": [1.0], "realtime": [2.0]}},
+                                      undecided={0: "time_limit", 1: "feasible", 2: "feasible"})))
     assert plot.main([str(src), "--png", str(tmp_path / "f.svg")]) == 0
     assert capsys.readouterr().out.split() == ["wrote", str(tmp_path / "f_table2.svg"),
                                                "wrote", str(tmp_path / "f_central.svg")]
     svg = (tmp_path / "f_table2.svg").read_text()
-    assert "fast: p95 0.95 s, max 1.00 s, total 50.5 s" in svg and "realtime: p95 2.88 s, max 3.00 s" in svg
+    assert "fast: p95 0.95 s, max 1.00 s, total 50.5 s, 1 time limit, 2 with a gap" in svg
+    assert "realtime: p95 2.88 s, max 3.00 s, total 3.5 s, 1 time limit, 1 with a gap (n=2)" in svg
     assert "time limit (20 s)" in svg and "obstacle-free bound before the turn" in svg
     # one workload: the name given (default: the result's own, as .png)
     src.write_text(json.dumps(_result({"live": {"fast": [0.2], "realtime": [0.1]}})))

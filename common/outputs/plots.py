@@ -221,12 +221,14 @@ def plot_cdf(
     x_floor: float = 1e-4,
     vlines: Mapping[str, float] | None = None,
     hlines: Mapping[str, float] | None = None,
+    legend_below: bool = False,
 ) -> Path:
     """Empirical CDFs (right-continuous steps), one per label, e.g. admitted UAVs (Table 2).
 
     With ``log_x`` (times that span milliseconds to the time limit) values below ``x_floor``
     are drawn at ``x_floor``. ``vlines`` / ``hlines`` map a legend label to an x or a y at which
-    a dashed reference line is drawn (a deadline, a quantile).
+    a dashed reference line is drawn (a deadline, a quantile). ``legend_below`` puts the legend
+    under the axes, where long labels cover no curve.
     """
     if not values_by_label:
         raise ConfigError("plot_cdf needs at least one series")
@@ -254,7 +256,10 @@ def plot_cdf(
     ax.set_ylim(0.0, 1.02)
     if title:
         ax.set_title(title)
-    ax.legend(fontsize="small")
+    if legend_below:
+        ax.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.16))
+    else:
+        ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
     return save_figure(fig, path)
 
