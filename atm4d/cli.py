@@ -91,11 +91,13 @@ def _args_validate(p: argparse.ArgumentParser) -> None:
 
 
 def _args_montecarlo(p: argparse.ArgumentParser) -> None:
+    from atm4d.common.process.flags import figure_suffixes  # argparse only
+
     p.add_argument("plans", help="plan file (atm4d.plans/1)")
     p.add_argument("--runs", type=int, default=100_000, help="number of noisy simulations (default 100000)")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     p.add_argument("--out-png", default=None, metavar="FILE.png",
-                   help="write a histogram of the minimum pair distance here")
+                   help=f"write a histogram of the minimum pair distance here ({figure_suffixes()})")
     p.add_argument("--per-step", action="store_true", help="one line per pair and step (rate, bound, verdict)")
 
 

@@ -65,11 +65,18 @@ def add_fault_args(p: argparse.ArgumentParser, *, swarm: bool = False) -> None:
                    help="seed of the fault decisions (default: " + ("the scenario's seed)" if swarm else "0)"))
 
 
+def figure_suffixes() -> str:
+    """The suffixes a figure option takes, for its help: ``.png, .pdf or .svg``."""
+    names = [f".{f}" for f in choices.FIGURE_FORMATS]
+    return ", ".join(names[:-1]) + " or " + names[-1]
+
+
 def add_view_args(p: argparse.ArgumentParser) -> None:
     """``--png FILE`` (a picture of the plans) and ``--serve-web [PORT]`` (watch live in a browser)."""
     g = p.add_argument_group("looking at the result without a GUI")
     g.add_argument("--png", default=None, metavar="FILE.png",
-                   help="draw the plans here: 3-D paths with safety spheres, pair distances against d_t")
+                   help=f"draw the plans here ({figure_suffixes()}): 3-D paths with safety spheres, pair distances "
+                        "against d_t")
     g.add_argument("--serve-web", nargs="?", type=int, const=0, default=None, metavar="PORT",
                    help="serve Rerun's web viewer on 127.0.0.1:PORT (default: a free port) with the recording as "
                         "it is made; the address is printed; Ctrl-C stops serving")
