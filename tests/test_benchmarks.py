@@ -6,6 +6,8 @@ decided solve agrees, the rows count the solves and the plans, and the JSON keep
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import pytest
@@ -13,16 +15,40 @@ import pytest
 from benchmarks import plot
 from benchmarks.planner import main
 
+TABLE2 = ["--workload", "table2", "--seeds", "1", "--compare", "fast,realtime", "--reading", "baseline",
+          "--time-limit", "30"]
+LIVE = ["--workload", "live", "--live-seeds", "1", "--live-duration", "8", "--compare", "fast,realtime",
+        "--time-limit", "30"]
 
-def test_one_seed_side_by_side_agrees_and_keeps_every_solve(tmp_path, capsys):
-    out, png = tmp_path / "b.json", tmp_path / "b.svg"
-    rc = main(["--workload", "table2", "--seeds", "1", "--compare", "fast,realtime", "--reading", "baseline",
-               "--time-limit", "30", "--json", str(out), "--png", str(png)])
+
+def _run(folder, name: str, argv: list[str]) -> tuple[int, str, dict, object]:
+    """``main(argv)`` with its JSON (and an SVG figure) in ``folder``: (exit code, what it
+    printed, the JSON, the figure's path)."""
+    out, png = folder / f"{name}.json", folder / f"{name}.svg"
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        rc = main(argv + ["--json", str(out), "--png", str(png)])
+    return rc, printed.getvalue(), json.loads(out.read_text()), png
+
+
+@pytest.fixture(scope="module")
+def table2_run(tmp_path_factory):
+    """One seed of the Table-2 workload, run once for the tests that read it (a solve each of
+    8 requests by two formulations)."""
+    return _run(tmp_path_factory.mktemp("table2"), "b", TABLE2)
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory):
+    """Eight simulated seconds of live_6_1, run once for the tests that read it."""
+    return _run(tmp_path_factory.mktemp("live"), "live", LIVE)
+
+
+def test_one_seed_side_by_side_agrees_and_keeps_every_solve(table2_run):
+    rc, printed, data, png = table2_run
     assert rc == 0
-    printed = capsys.readouterr().out
     assert "objective agreement: 8/8 decided solves equal" in printed and "admitted" in printed
     assert f"wrote {png}" in printed and "realtime: p95" in png.read_text()
-    data = json.loads(out.read_text())
     t2 = data["table2"]
     assert t2["compared"] == t2["equal"] == 8 and t2["differ"] == []
     for form in ("fast", "realtime"):
@@ -38,17 +64,14 @@ def test_one_seed_side_by_side_agrees_and_keeps_every_solve(tmp_path, capsys):
     assert [s["objective"] for s in t2["solves"]["fast"]] == [s["objective"] for s in t2["solves"]["realtime"]]
 
 
-def test_live_workload_replays_one_session_with_slot_searches(tmp_path, capsys):
+def test_live_workload_replays_one_session_with_slot_searches(live_run):
     """A few seconds of live_6_1's traffic on the simulated clock: each request is one slot
     search per formulation against the same committed plans, so their answers agree; every
     request that got a plan has a delay within its window and its probes in order."""
-    out = tmp_path / "live.json"
-    rc = main(["--workload", "live", "--live-seeds", "1", "--live-duration", "8", "--compare", "fast,realtime",
-               "--time-limit", "30", "--json", str(out)])
+    rc, printed, data, _ = live_run
     assert rc == 0
-    printed = capsys.readouterr().out
     assert "decided within one 1 s step" in printed
-    live = json.loads(out.read_text())["live"]
+    live = data["live"]
     assert live["differ"] == [] and live["compared"] == live["equal"] >= 1
     for form in ("fast", "realtime"):
         row, solves = live["rows"][form], live["solves"][form]
@@ -120,19 +143,15 @@ def test_central_workload_counts_the_proven_joint_solves_per_size(tmp_path, caps
         assert line in printed
 
 
-def test_bound_before_turn_reports_the_obstacle_free_solves_apart_and_changes_no_answer(tmp_path, capsys):
+def test_bound_before_turn_reports_the_obstacle_free_solves_apart_and_changes_no_answer(tmp_path, table2_run):
     """``--bound-before-turn`` solves each request's lone optimum before the timed solve (as an
     agent does while it waits for its turn): the time goes to its own line and field, the
     answers are those of the run without it."""
-    runs = {}
-    for flag in ([], ["--bound-before-turn"]):
-        out = tmp_path / f"b{len(flag)}.json"
-        assert main(["--workload", "table2", "--seeds", "1", "--compare", "fast,realtime", "--reading", "baseline",
-                     "--time-limit", "30", "--json", str(out)] + flag) == 0
-        runs[bool(flag)] = json.loads(out.read_text())
-    printed = capsys.readouterr().out
+    rc, printed, with_, _ = _run(tmp_path, "b1", TABLE2 + ["--bound-before-turn"])
+    assert rc == 0
     assert printed.count("of obstacle-free solves before the turns") == 2  # one line per formulation
-    with_, without = runs[True], runs[False]
+    assert "of obstacle-free solves before the turns" not in table2_run[1]
+    without = table2_run[2]
     assert with_["bound_before_turn"] and not without["bound_before_turn"]
     for form in ("fast", "realtime"):
         assert with_["table2"]["rows"][form]["pre_turn_s"] > 0 and "pre_turn_s" not in without["table2"]["rows"][form]
@@ -140,17 +159,13 @@ def test_bound_before_turn_reports_the_obstacle_free_solves_apart_and_changes_no
                 == [s["objective"] for s in without["table2"]["solves"][form]])
 
 
-def test_live_workload_with_the_bound_before_the_turn_gives_the_same_answers(tmp_path, capsys):
+def test_live_workload_with_the_bound_before_the_turn_gives_the_same_answers(tmp_path, live_run):
     """The live workload with ``--bound-before-turn``: each request's obstacle-free solve is
     tallied apart, and without a turn budget (so the answers do not depend on the wall clock)
     every request gets the answer of the run without it."""
-    runs = {}
-    for flag in ([], ["--bound-before-turn"]):
-        out = tmp_path / f"live{len(flag)}.json"
-        assert main(["--workload", "live", "--live-seeds", "1", "--live-duration", "8", "--compare", "fast,realtime",
-                     "--time-limit", "30", "--json", str(out)] + flag) == 0
-        runs[bool(flag)] = json.loads(out.read_text())["live"]
-    assert "of obstacle-free solves before the turns" in capsys.readouterr().out
+    rc, printed, with_, _ = _run(tmp_path, "live1", LIVE + ["--bound-before-turn"])
+    assert rc == 0 and "of obstacle-free solves before the turns" in printed
+    runs = {True: with_["live"], False: live_run[2]["live"]}
     for form in ("fast", "realtime"):
         assert runs[True]["rows"][form]["pre_turn_s"] > 0
         assert ([s["objective"] for s in runs[True]["solves"][form]]
