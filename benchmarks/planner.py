@@ -34,6 +34,7 @@ from atm4d.common.params import Params
 from atm4d.common.planning.models import clear_turn_caches, prepare_turn
 from atm4d.common.planning.planner import plan_centralized, plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
+from atm4d.common.process.flags import figure_suffixes
 from atm4d.nm.flags import fallback_after as fallback_after_flag
 from atm4d.reproduce.readings import parse_reading
 from atm4d.scenarios.loader import load_scenario
@@ -402,7 +403,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time-limit", type=float, default=60.0)
     ap.add_argument("--json", default=None, help="also write the results as JSON here")
     ap.add_argument("--png", default=None, metavar="OUT.png",
-                    help="also draw each formulation's solve times as a CDF here (.png, .pdf or .svg; one file "
+                    help=f"also draw each formulation's solve times as a CDF here ({figure_suffixes()}; one file "
                          "per workload, OUT_WORKLOAD.png, when several run; python -m benchmarks.plot draws it "
                          "from a JSON)")
     ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",

@@ -85,12 +85,13 @@ def plot_result(result: dict, path: str | Path) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     from atm4d.common.process.contract import entry_point
+    from atm4d.common.process.flags import figure_suffixes
 
     def add_args(ap: argparse.ArgumentParser) -> None:
         ap.add_argument("result", help="a JSON written by python -m benchmarks.planner --json")
         ap.add_argument("--png", default=None, metavar="OUT.png",
-                        help="the figure (a .png, .pdf or .svg; default: the result's path with .png); "
-                             "with several workloads in the result, one file per workload, named OUT_WORKLOAD.png")
+                        help=f"the figure ({figure_suffixes()}; default: the result's path with .png); with "
+                             "several workloads in the result, one file per workload, named OUT_WORKLOAD.png")
 
     def run(args: argparse.Namespace) -> int:
         from atm4d.common.process.outpaths import check_outputs
