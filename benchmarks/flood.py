@@ -43,15 +43,23 @@ def one_run(sc, flood_hz: float, duration_s: float) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m benchmarks.flood", description=__doc__.split("\n\n")[0])
     p.add_argument("--scenario", default="paper_6_1")
     p.add_argument("--rate", type=float, default=10_000.0)
     p.add_argument("--duration", type=float, default=20.0)
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
+    from atm4d.common.errors import ConfigError
+    from atm4d.common.process.outpaths import check_outputs
     from atm4d.swarm import load_scenario_for_swarm
+    from atm4d.swarm.flood import check_flood
 
-    sc = load_scenario_for_swarm(args.scenario)
+    try:  # refused before the two swarms run (each takes the flood's whole duration)
+        check_flood(args.rate, args.duration)
+        check_outputs(files=[("--json", args.json)])
+        sc = load_scenario_for_swarm(args.scenario)
+    except ConfigError as exc:
+        p.error(str(exc))
     base = one_run(sc, 0.0, args.duration)
     flood = one_run(sc, args.rate, args.duration)
     print(f"{'uav':6} {'no flood: decided after':>24} {'flood: decided after':>24}")

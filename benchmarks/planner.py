@@ -417,8 +417,19 @@ def main(argv: list[str] | None = None) -> int:
     if len(forms) != 2 or len(set(forms)) != 2 or not set(forms) <= set(choices.FORMULATIONS):
         ap.error(f"--compare takes two different formulation names of {', '.join(choices.FORMULATIONS)}, "
                  "e.g. baseline,fast")
-    if args.live_seeds < 1 or args.lead_steps < 1:
-        ap.error("--live-seeds and --lead-steps take an integer >= 1")
+    for flag, value in (("--seeds", args.seeds), ("--central-seeds", args.central_seeds),
+                        ("--live-seeds", args.live_seeds), ("--lead-steps", args.lead_steps)):
+        if value < 1:  # (a run of nothing printed an empty table and exited 0)
+            ap.error(f"{flag} takes an integer >= 1, got {value}")
+    if not (math.isfinite(args.time_limit) and args.time_limit > 0):
+        ap.error(f"--time-limit must be > 0 s, got {args.time_limit:g}")
+    n_central = len(load_scenario("paper_6_1", seed=0).requests)
+    try:
+        sizes = [int(x) for x in args.central_sizes.split(",")]
+    except ValueError:
+        ap.error(f"--central-sizes takes integers separated by commas, e.g. 2,3,8; got {args.central_sizes!r}")
+    if not sizes or not all(1 <= k <= n_central for k in sizes):
+        ap.error(f"--central-sizes: each size must be in [1, {n_central}] (the UAVs of paper_6_1), got {args.central_sizes!r}")
     if args.max_undecided is not None and args.max_undecided < 0:
         ap.error(f"--max-undecided must be >= 0, got {args.max_undecided}")
     if not (math.isfinite(args.live_duration) and args.live_duration > 0):
@@ -454,7 +465,6 @@ def main(argv: list[str] | None = None) -> int:
         t = workload_sequential("large_6_3_l100", [0], args.time_limit, "large", **seq)
         out["large"] = print_table(f"large_6_3_l100: 25 UAVs, T = 25, distributed, {what}{pre}", t)
     if args.workload in ("central", "all"):
-        sizes = [int(x) for x in args.central_sizes.split(",")]
         t = workload_centralized(list(range(args.central_seeds)), sizes, args.time_limit, **kw)
         out["central"] = print_table(f"Centralized, sizes {sizes}, {args.central_seeds} seeds, {what}", t)
     if args.workload in ("live", "all"):

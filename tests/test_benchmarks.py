@@ -88,7 +88,7 @@ def test_live_workload_replays_one_session_with_slot_searches(live_run):
 def test_live_workload_refuses_bad_options_before_solving(capsys):
 
     for argv in (["--live-duration", "0"], ["--live-budget", "-1"], ["--lead-steps", "0"], ["--improve-share", "1.5"],
-                 ["--fallback-after", "soon"]):
+                 ["--fallback-after", "soon"], ["--live-seeds", "0"]):
         with pytest.raises(SystemExit) as exc:
             main(["--workload", "live", *argv])
         assert exc.value.code == 2
@@ -212,6 +212,40 @@ def test_plot_refuses_what_is_not_a_result_in_one_line(tmp_path, capsys, content
     assert plot.main([str(src)]) == 2
     err = capsys.readouterr().err
     assert fragment in err and len(err.strip().splitlines()) == 1 and not (tmp_path / "r.png").exists()
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--workload", "table2", "--seeds", "0"], "--seeds takes an integer >= 1, got 0"),
+    (["--workload", "central", "--central-seeds", "-1"], "--central-seeds takes an integer >= 1"),
+    (["--workload", "table2", "--time-limit", "0"], "--time-limit must be > 0 s, got 0"),
+    (["--workload", "table2", "--time-limit", "nan"], "--time-limit must be > 0 s, got nan"),
+    (["--workload", "central", "--central-sizes", "a,b"], "--central-sizes takes integers"),
+    (["--workload", "central", "--central-sizes", "2,9"], "each size must be in [1, 8]"),
+    (["--workload", "central", "--central-sizes", "0"], "each size must be in [1, 8]"),
+])
+def test_planner_refuses_bad_counts_and_limits_before_solving(capsys, argv, fragment):
+    """Before: --seeds 0 ran nothing and exited 0; --time-limit 0 and --central-sizes a,b or 0
+    ended in a traceback."""
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and fragment in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["--rate", "0"], "got 0 /s"), (["--rate", "nan"], "got nan /s"), (["--duration", "601"], "601 s"),
+    (["--scenario", "nosuch"], "unknown scenario 'nosuch'"), (["--json", "/nonexistent-folder/f.json"], "does not exist"),
+])
+def test_flood_figure_refuses_bad_options_before_any_swarm(capsys, argv, fragment):
+    """Before: --rate 0 or nan ran two flood-free swarms, a bad --duration died in the flooder
+    with a traceback after the first swarm, an unknown scenario with a traceback, and a bad --json
+    folder only after both swarms."""
+    from benchmarks import flood
+
+    with pytest.raises(SystemExit) as exc:
+        flood.main(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and fragment in err and "Traceback" not in err
 
 
 def test_planner_refuses_a_figure_name_before_solving(capsys):

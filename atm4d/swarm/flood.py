@@ -10,6 +10,18 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from atm4d.common.errors import ConfigError
+
+#: the bounds of a flood: it is a test load, bounded in rate, time and fake ids
+MAX_RATE_HZ, MAX_DURATION_S, MAX_IDS = 100_000.0, 600.0, 1_000_000
+
+
+def check_flood(rate_hz: float, duration_s: float, ids: int = 10_000) -> None:
+    """ConfigError (a ValueError) unless the flood is within its bounds (NaN is not)."""
+    if not (0 < rate_hz <= MAX_RATE_HZ and 0 < duration_s <= MAX_DURATION_S and 1 <= ids <= MAX_IDS):
+        raise ConfigError(f"flood: rate in (0, {MAX_RATE_HZ:g}] /s, duration in (0, {MAX_DURATION_S:g}] s, "
+                          f"ids in [1, {MAX_IDS}]; got {rate_hz:g} /s, {duration_s:g} s, {ids} ids")
+
 
 @dataclass
 class FloodStats:
@@ -37,8 +49,7 @@ class Flooder:
 
     def __init__(self, endpoint: str, *, rate_hz: float = 10_000.0, duration_s: float = 20.0, ids: int = 10_000,
                  start_delay_s: float = 0.0, auth_file: str | None = None) -> None:
-        if not (0 < rate_hz <= 100_000 and 0 < duration_s <= 600 and 1 <= ids <= 1_000_000):
-            raise ValueError("flood: rate in (0, 100000] /s, duration in (0, 600] s, ids in [1, 1e6]")
+        check_flood(rate_hz, duration_s, ids)
         self.endpoint, self.rate_hz, self.duration_s, self.n_ids = endpoint, float(rate_hz), float(duration_s), ids
         self.start_delay_s = float(start_delay_s)
         self.auth_file = auth_file
