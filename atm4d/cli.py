@@ -381,6 +381,8 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     check_outputs(figures=[("--out-png", args.out_png)])
     if args.runs < 1:
         raise ConfigError(f"--runs must be >= 1, got {args.runs}")
+    if args.seed < 0:  # (numpy's generator refused it with a traceback after the plans were read)
+        raise ConfigError(f"--seed must be an integer >= 0, got {args.seed}")
     run = _read_plans(args.plans)
     plans = [o.plan for o in run.outcomes if o.admitted and o.plan is not None]
     if not plans:

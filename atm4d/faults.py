@@ -326,6 +326,8 @@ def run(args: argparse.Namespace) -> int:
     from atm4d.scenarios.overrides import overrides_from_args
 
     check_outputs(files=[("--json", args.json)])
+    if not (math.isfinite(args.timeout) and args.timeout > 0):  # before any row (0 ended in a traceback)
+        raise ConfigError(f"--timeout must be > 0 s, got {args.timeout!r}")
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     bad = [r for r in rows if r not in ROW_NAMES]
     if bad or not rows:

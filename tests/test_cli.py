@@ -94,6 +94,12 @@ def test_parse_value_and_overrides():
         # a figure's suffix is checked before the plan, not by matplotlib after it
         (["plan", "two_uav_demo", "--png", "plan.txt"], "--png 'plan.txt': a figure's file name ends in .png"),
         (["show", "nosuch.json", "--png", "plan"], "--png 'plan'"),
+        # refused before any process starts (0 killed the NM at its start, NaN never timed out)
+        (["swarm", "two_uav_demo", "--timeout", "0"], "--timeout must be > 0 s, got 0.0"),
+        (["swarm", "two_uav_demo", "--timeout", "nan"], "--timeout must be > 0 s, got nan"),
+        (["faults", "--rows", "none", "--timeout", "0"], "--timeout must be > 0 s"),
+        (["montecarlo", "nosuch.json", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+        (["traffic", "live_6_1", "--plant-share", "2"], "--plant-share must be in [0, 1], got 2.0"),
     ],
 )
 def test_plan_bad_input_exits_2_without_traceback(capsys, argv, fragment):

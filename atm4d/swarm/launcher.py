@@ -166,6 +166,8 @@ def run_swarm(
     # the command line's specs come first, so they take precedence over the scenario's (first match wins)
     fault_specs = tuple(f if isinstance(f, FaultSpec) else parse_fault_spec(f) for f in faults) + tuple(sc.faults)
     timeout_s = float(timeout_s) if timeout_s is not None else default_timeout(n, sc.params)
+    if not (math.isfinite(timeout_s) and timeout_s > 0):  # (0 killed the NM at start, NaN never timed out)
+        raise ConfigError(f"--timeout must be > 0 s, got {timeout_s!r}")
     own_dir = workdir is None
     wd = Workdir.at(workdir, "atm4d-swarm-")
     wd.path.mkdir(parents=True, exist_ok=True)

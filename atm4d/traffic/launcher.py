@@ -176,8 +176,8 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         from atm4d.common.planning.plants import parse_plant_spec
 
         parse_plant_spec(f"x:{plant}")  # refused here, before anything starts
-        if not 0.0 <= plant_share <= 1.0:
-            raise ConfigError(f"--plant-share must be in [0, 1], got {plant_share!r}")
+    if not 0.0 <= plant_share <= 1.0:  # (also without --plant: a share of nothing is still a typo)
+        raise ConfigError(f"--plant-share must be in [0, 1], got {plant_share!r}")
     params = sc.params
     if params.safety.scope == "horizon":
         raise ConfigError("live traffic needs UAVs that land: set safety.scope = \"dwell\" (or until_arrival); "
