@@ -88,6 +88,10 @@ def run(args: argparse.Namespace) -> int:
     setup_logging(args.verbose, "nm")
     check_outputs(files=[("--out", args.out), ("--records", args.records), ("--summary", args.summary),
                          ("--ready-file", args.ready_file), ("--journal", args.journal)])
+    if not 0.0 <= args.linger < float("inf"):
+        raise ConfigError(f"--linger must be a finite number >= 0 s, got {args.linger!r}")
+    if args.crash_after_journal is not None and args.crash_after_journal < 1:  # versions count from 1
+        raise ConfigError(f"--crash-after-journal takes a commit version >= 1, got {args.crash_after_journal}")
     from atm4d.common.wire.faults import FaultInjector, parse_fault_specs
     from atm4d.common.wire.zenoh_transport import ZenohTransport, config_from_args
     from atm4d.nm.core import NmConfig, NmCore

@@ -32,6 +32,8 @@ from atm4d.common.wire.transport import DataCallback, Handle, LivelinessCallback
 log = logging.getLogger(__name__)
 
 ZENOH_MODES = ("router", "peer", "client")
+#: the longest transport lease a session may ask for (an hour; Zenoh's default is 10 s)
+MAX_LEASE_MS = 3_600_000
 DEFAULT_PORT = 7447
 LOOPBACK = "127.0.0.1"
 _ENDPOINT = re.compile(r"^(tcp|tls)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
@@ -90,6 +92,8 @@ def make_config(
 
     if mode not in ZENOH_MODES:
         raise ConfigError(f"zenoh mode must be one of {ZENOH_MODES}, got {mode!r}")
+    if lease_ms is not None and not (isinstance(lease_ms, int) and 1 <= lease_ms <= MAX_LEASE_MS):
+        raise ConfigError(f"--lease-ms must be an int in [1, {MAX_LEASE_MS}], got {lease_ms!r}")
     listen = [check_endpoint(e, "listen endpoint", allow_remote=allow_remote) for e in listen]
     connect = [check_endpoint(e, "connect endpoint", allow_remote=allow_remote) for e in connect]
     if mode == "client" and not connect:

@@ -81,6 +81,17 @@ def test_bad_output_path_refused_before_any_work(tmp_path, plans_json, argv):
     assert "wrote" not in proc.stdout
 
 
+@pytest.mark.parametrize("argv,fragment", [
+    (["--linger", "-1"], "--linger must be a finite number >= 0 s"),
+    (["--lease-ms", "0"], "--lease-ms must be an int in [1, 3600000], got 0"),
+    (["--crash-after-journal", "0"], "--crash-after-journal takes a commit version >= 1"),
+])
+def test_nm_refuses_bad_flags_before_serving(tmp_path, argv, fragment):
+    """Before, each of these started the NM and served (until the test's own timeout)."""
+    proc = atm4d("nm", "--scenario", "two_uav_demo", "--expect", "2", *argv, cwd=tmp_path, timeout=60)
+    assert_refused(proc, fragment)
+
+
 def test_output_path_that_is_a_folder_refused(tmp_path):
     assert_refused(atm4d("plan", "two_uav_demo", "--out", str(tmp_path), cwd=tmp_path), "is a folder")
 

@@ -98,6 +98,9 @@ def test_config_is_loopback_only() -> None:
         make_config("client")
     with pytest.raises(ConfigError):
         make_config("warp")
+    for lease in (0, -5, 3_600_001, 1.5):  # (0 was passed on to Zenoh as it was)
+        with pytest.raises(ConfigError, match="--lease-ms must be an int"):
+            make_config("router", ["tcp/127.0.0.1:7447"], lease_ms=lease)
     cfg = make_config("router", ["tcp/127.0.0.1:7447"])
     # read the settings back (the old substring check passed on any "false" in the config)
     assert cfg.get_json("scouting/multicast/enabled") == "false"
