@@ -8,6 +8,8 @@ words what each name means (the command line's help is built from it).
 
 from __future__ import annotations
 
+from pathlib import PurePath
+
 from atm4d.common.errors import ConfigError
 
 #: planning modes: each UAV against the committed plans of earlier ones (Eq. 17) or all jointly (Eq. 18)
@@ -128,13 +130,13 @@ def help_text(kind: str, what: str = "", default_name: str | None = None) -> str
     return f"{head}{'; '.join(parts)} (default: {default_name or default(kind)})"
 
 
-def figure_format(path: str) -> str:
+def figure_format(path: str, option: str | None = None) -> str:
     """The format of a figure file, from its suffix (``plan.PNG``: ``png``); :class:`ConfigError`
     naming the suffixes of :data:`FIGURE_FORMATS` otherwise (matplotlib would only refuse it
-    once the figure is drawn, after the run)."""
+    once the figure is drawn, after the run), led by ``option`` (``--png``) when given."""
     name = str(path)
-    fmt = name.rsplit(".", 1)[-1].lower() if "." in name.replace("\\", "/").rsplit("/", 1)[-1] else ""
+    fmt = PurePath(name).suffix.lower().lstrip(".")
     if fmt not in FIGURE_FORMATS:
-        raise ConfigError(f"a figure's file name ends in {', '.join('.' + f for f in FIGURE_FORMATS)}; "
-                          f"got {name!r}")
+        rule = f"a figure's file name ends in {', '.join('.' + f for f in FIGURE_FORMATS)}"
+        raise ConfigError(f"{option} {name!r}: {rule}" if option else f"{rule}; got {name!r}")
     return fmt

@@ -86,10 +86,7 @@ def check_outputs(files: Iterable[tuple[str, object]] = (), dirs: Iterable[tuple
     figures = list(figures)
     for option, value in figures:
         if value is not None:
-            try:
-                figure_format(str(value))
-            except ConfigError as exc:
-                raise ConfigError(f"{option} {str(value)!r}: {str(exc).split(';')[0]}") from None
+            figure_format(str(value), option)
     seen: dict[Path, str] = {}
     for option, value in [*files, *figures]:
         p = check_output_file(value, option)  # type: ignore[arg-type]
