@@ -1,6 +1,8 @@
 site_name: atm4d
 site_description: Safe 4D trajectories for many UAVs (Vitale et al., JIRS 2022) as a distributed system
 docs_dir: docs
+# build/ is ignored by git; the hook lays the API layout out there too
+site_dir: build/site
 strict: true
 
 theme:
