@@ -34,6 +34,7 @@ processes.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import queue
@@ -53,6 +54,7 @@ from atm4d.nm.intake import Intake, TokenBucket
 from atm4d.nm.outbox import Outbox
 from atm4d.nm.recording import NmRecorder
 from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest
+from atm4d.nm.state import LiveState
 
 log = logging.getLogger("atm4d.nm")
 
@@ -63,18 +65,20 @@ DRAIN_MAX = 256
 STATUS_HZ = 20.0
 
 
-
 class NmCore:
     """The NM. ``start()`` subscribes and starts the loop; ``done`` is set when every expected
     request is decided; ``result()`` gives the :class:`~atm4d.common.types.RunResult` so far.
 
     ``records``: an object with ``write(record)`` (a :class:`atm4d.common.outputs.records.RecordWriter`) for
-    the Rerun recording; ``planner``: override of the centralized batch solver (tests).
+    the Rerun recording; ``batch_solver``: override of the centralized batch solver (tests).
+
+    The helper modules (scheduling, submissions, live, replan, centralized, recovery) see it as
+    an :class:`~atm4d.nm.state.NmContext`: its public attributes and methods, nothing private.
     """
 
     def __init__(self, transport: Transport, config: NmConfig, *, records: Any = None,
                  clock: Callable[[], float] = time.monotonic,
-                 batch_solver: Callable[..., list[UavOutcome]] | None = None,
+                 batch_solver: centralized.BatchSolver | None = None,
                  journal: Any = None, after_journal_commit: Callable[[int], None] | None = None,
                  recover_grace_s: float = 5.0, signer: NmSigner | None = None) -> None:
         self.t = transport
@@ -83,14 +87,14 @@ class NmCore:
         self._after_journal_commit = after_journal_commit  # fault testing: called between write and broadcast
         self.recover_grace_s = float(recover_grace_s)
         self.recovered: dict[str, int] | None = None  # what recover() restored
-        self._recovered_at: float | None = None
+        self.recovered_at: float | None = None  # the clock when recover() ran
         self.events: list[dict[str, Any]] = []  # agent losses and deadlines, with wall times
         self.cfg = config
         self.params = config.params
         self.records = records
         self.rec = NmRecorder(records, self.params)
         self.clock = clock
-        self._batch_solver = batch_solver or self._solve_batch
+        self._batch_solver = batch_solver or functools.partial(centralized.solve_batch, config)
         self.stats = NmStats()
         self.rejections = P.RejectionLog(log, self.stats.counters)
         self.done = threading.Event()
@@ -130,10 +134,8 @@ class NmCore:
         self.done_wall: float | None = None
         self.phase = "collecting"
         self._last_sync = -math.inf
-        self._arrivals = 0
-        self.clock_step = -1  # live: the airspace clock (nm/live.py), -1 in a batch run
-        self.airspace_clock: live.AirspaceClock | None = None
-        self.live: dict[str, live.LiveEntry] = {}
+        self.arrivals = 0  # requests recorded so far (each one's arrival number)
+        self.live = LiveState()  # the live service's (nm/live.py); its clock stays None in a batch run
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -146,7 +148,8 @@ class NmCore:
             if not state.empty:
                 self.recover(state)
         if self.cfg.live is not None:
-            live.start(self)  # the clock (resumed if recovered), telemetry for conformance monitoring
+            live.start(self)  # the clock (resumed if recovered), the conformance monitors
+            self._handles.append(self.t.subscribe(P.key_all("telemetry"), self._on_data))
         for kind in ("req", "plan", "sync"):
             self._handles.append(self.t.subscribe(P.key_all(kind), self._on_data))
         self._handles.append(self.t.subscribe_liveliness(P.key_all("alive"), self._on_live, history=True))
@@ -156,7 +159,7 @@ class NmCore:
         self._handles.append(self.t.declare_token(P.KEY_NM_ALIVE))
         if self.recovered is not None:
             self._events.put(("recovered",))  # the loop re-broadcasts and re-grants
-        self._publish_status()
+        self.publish_status()
         log.info("NM up: mode=%s order=%s seed=%s expect=%s", self.cfg.mode, self.cfg.order, self.cfg.seed,
                  self.cfg.expect)
 
@@ -170,10 +173,10 @@ class NmCore:
 
     # ------------------------------------------------------------------ journal
 
-    def _journal_meta(self) -> dict[str, Any]:
+    def journal_meta(self) -> dict[str, Any]:
         meta = {"planning_order": list(self.planning_order), "queue": list(self.queue), "batches": self.batches,
                 "requeues": dict(self.requeues), "turn": self.turn, "first_batch_wall": self.first_batch_wall}
-        return meta if self.airspace_clock is None else {**meta, **live.journal_meta(self)}
+        return meta if self.live.clock is None else {**meta, **live.journal_meta(self)}
 
     def recover(self, state: Any) -> None:
         """Rebuild the NM from a :class:`atm4d.nm.journal.JournalState` (before ``start`` subscribes)."""
@@ -182,13 +185,13 @@ class NmCore:
     def _on_recovered(self) -> None:
         """First loop step of a recovered NM: re-broadcast the committed set, re-send the open grant."""
         if self.version > 0:
-            self._send(P.KEY_COMMIT, P.Commit(self._next_seq(), self.version, "full", tuple(self.committed),
-                                              len(self.committed), tuple(self.commit_times)))
+            self.send(P.KEY_COMMIT, P.Commit(self.next_seq(), self.version, "full", tuple(self.committed),
+                                             len(self.committed), tuple(self.commit_times)))
         if self.holder is not None:
-            self._resend(self.holder.uav_id)
+            self.resend(self.holder.uav_id)
         self.rec.decision(f"recovered from the journal: {self.recovered}", "WARN")
-        self._grant_next()
-        self._maybe_done()
+        self.grant_next()
+        self.maybe_done()
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the loop and undeclare this NM's subscriptions and token (not the transport)."""
@@ -262,17 +265,17 @@ class NmCore:
         elif kind == "live":
             self.handle_liveliness(ev[1], ev[2])
         elif kind == "solved":
-            self._on_solved(*ev[1:])
+            centralized.on_solved(self, *ev[1:])
         elif kind == "recovered":
             self._on_recovered()
 
     # ------------------------------------------------------------------ publishing
 
-    def _next_seq(self) -> int:
+    def next_seq(self) -> int:
         self._seq += 1
         return self._seq
 
-    def _send(self, key: str, msg: P.Message, remember_for: str | None = None) -> bytes:
+    def send(self, key: str, msg: P.Message, remember_for: str | None = None) -> bytes:
         data = self.signer.sign(key, P.encode(msg))
         self.out.publish(key, data)
         self.stats.counters.count_sent(type(msg).__name__.lower(), len(data))
@@ -280,7 +283,7 @@ class NmCore:
             self.last_reply[remember_for] = (key, data)
         return data
 
-    def _resend(self, uav_id: str) -> bool:
+    def resend(self, uav_id: str) -> bool:
         last = self.last_reply.get(uav_id)
         if last is None:
             return False
@@ -288,7 +291,7 @@ class NmCore:
         self.stats.counters.count_sent("resend", len(last[1]))
         return True
 
-    def _refuse(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0) -> None:
+    def refuse(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0) -> None:
         """Non-final reject: this message is refused, the request (if any) stays pending."""
         self.stats.refusals += 1
         n = self.stats.refusals_by_code[code] = self.stats.refusals_by_code.get(code, 0) + 1
@@ -298,10 +301,10 @@ class NmCore:
         else:
             log.debug("refused message from %s: %s (%s)", uav_id, code, reason)
         self.rec.decision(f"refused a message from {uav_id}: {code}: {reason}", "WARN")
-        self._send(P.key("reject", uav_id), P.Reject(uav_id, self._next_seq(), code, reason, False, turn, ref_seq))
+        self.send(P.key("reject", uav_id), P.Reject(uav_id, self.next_seq(), code, reason, False, turn, ref_seq))
 
-    def _reject_final(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0,
-                      solve_time_s: float = 0.0, why: str = "", solve_status: str = "") -> None:
+    def reject(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0,
+               solve_time_s: float = 0.0, why: str = "", solve_status: str = "") -> None:
         entry = self.requests.get(uav_id)
         if entry is not None and uav_id not in self.outcomes:
             self.outcomes[uav_id] = UavOutcome(entry.request, False, reason=reason, solve_time_s=solve_time_s,
@@ -311,7 +314,7 @@ class NmCore:
                 try:
                     self.journal.record_reject({"uav_id": uav_id, "admitted": False, "turn": turn, "code": code,
                                                 "reason": reason, "solve_time_s": solve_time_s},
-                                               **self._journal_meta())
+                                               **self.journal_meta())
                 except Exception as exc:
                     log.error("journal: could not record the rejection of %s: %s", uav_id, exc)
                     self.stats.counters.count_dropped("journal_failed")
@@ -321,10 +324,10 @@ class NmCore:
         log.info("rejected %s: %s", uav_id, reason)
         self.rec.decision(f"{uav_id} rejected ({code}): {reason}", "WARN")
         self.rec.solve(uav_id, solve_time_s, code)
-        self._send(P.key("reject", uav_id),
-                   P.Reject(uav_id, self._next_seq(), code, reason, True, turn, ref_seq, solve_time_s),
-                   remember_for=uav_id)
-        self._publish_status()
+        self.send(P.key("reject", uav_id),
+                  P.Reject(uav_id, self.next_seq(), code, reason, True, turn, ref_seq, solve_time_s),
+                  remember_for=uav_id)
+        self.publish_status()
 
     def _notify_refused(self) -> None:
         """Tell the senders the intake refused why (bounded: :meth:`Intake.notices`)."""
@@ -333,9 +336,9 @@ class NmCore:
                 check_uav_id(uid)
             except ConfigError:
                 continue  # no key to answer on
-            self._refuse(uid, code, reason)
+            self.refuse(uid, code, reason)
 
-    def _publish_status(self, force: bool = False) -> None:
+    def publish_status(self, force: bool = False) -> None:
         """Publish the status now, or (in a burst of changes) at the next tick the bucket allows."""
         if force or self._status_bucket.take(self.clock()):
             self._status_dirty = False
@@ -345,10 +348,10 @@ class NmCore:
 
     def _send_status(self) -> None:
         admitted = sum(1 for o in self.outcomes.values() if o.admitted)
-        st = P.Status(self._next_seq(), self.phase, self.cfg.mode, self.version, self.cfg.expect,
+        st = P.Status(self.next_seq(), self.phase, self.cfg.mode, self.version, self.cfg.expect,
                       len(self.requests), admitted, len(self.outcomes) - admitted, self.turn,
-                      self.holder.uav_id if self.holder else "", None if self.clock_step < 0 else self.clock_step)
-        self._send(P.KEY_NM_STATUS, st)
+                      self.holder.uav_id if self.holder else "", None if self.live.step < 0 else self.live.step)
+        self.send(P.KEY_NM_STATUS, st)
 
     # ------------------------------------------------------------------ incoming
 
@@ -370,13 +373,13 @@ class NmCore:
         if getattr(msg, "uav_id", key_id) != key_id:
             self.rejections.reject(key, len(payload), f"body id {msg.uav_id!r} differs from the key id {key_id!r}",
                                    dropped_as="wrong_id", cls="wrong_id")
-            self._refuse(key_id, "wrong_id", f"body id {msg.uav_id!r} differs from the key id {key_id!r}",
-                         ref_seq=msg.seq)
+            self.refuse(key_id, "wrong_id", f"body id {msg.uav_id!r} differs from the key id {key_id!r}",
+                        ref_seq=msg.seq)
             return
         if isinstance(msg, P.Request):
             self._on_request(msg)
         elif isinstance(msg, P.Submission):
-            self._on_submission(msg)
+            submissions.on_submission(self, msg)
         elif isinstance(msg, P.Sync):
             self._on_sync(msg)
         elif isinstance(msg, P.Telemetry):
@@ -390,10 +393,10 @@ class NmCore:
         if ref is None:
             return
         self.holder = None
-        self._reject_final(uid, "invalid_plan", f"invalid_plan: undecodable submission: {P.clean_text(exc)}",
-                           turn=h.turn, ref_seq=ref)
-        self._grant_next()
-        self._maybe_done()
+        self.reject(uid, "invalid_plan", f"invalid_plan: undecodable submission: {P.clean_text(exc)}",
+                    turn=h.turn, ref_seq=ref)
+        self.grant_next()
+        self.maybe_done()
 
     def handle_liveliness(self, key: str, alive: bool) -> None:
         try:
@@ -404,8 +407,8 @@ class NmCore:
         if alive:
             self.alive.add(uav_id)
             self.lost.discard(uav_id)
-            if self._recovered_at is not None and uav_id in self.outcomes:
-                self._resend(uav_id)  # back after an NM restart: its decision may never have reached it
+            if self.recovered_at is not None and uav_id in self.outcomes:
+                self.resend(uav_id)  # back after an NM restart: its decision may never have reached it
             return
         self.alive.discard(uav_id)
         self.lost.add(uav_id)
@@ -418,16 +421,16 @@ class NmCore:
             turn = extra.turn if extra is not None else self.holder.turn
             if extra is None:
                 self.holder = None
-            self._lose(uav_id, "agent_lost: liveliness token gone during its turn", turn)
-            self._grant_next()
+            self.lose(uav_id, "agent_lost: liveliness token gone during its turn", turn)
+            self.grant_next()
         else:
             if uav_id in self.pending:
                 self.pending.remove(uav_id)
             if uav_id in self.queue:
                 self.queue.remove(uav_id)
             if uav_id not in self.solving_ids:  # a running joint solve decides the others
-                self._lose(uav_id, "agent_lost: liveliness token gone before its turn")
-        self._maybe_done()
+                self.lose(uav_id, "agent_lost: liveliness token gone before its turn")
+        self.maybe_done()
 
     def _same_request(self, a: P.Request, b: P.Request) -> bool:
         return (a.start_state, a.target_m, a.vehicle, a.prev_control_n, a.earliest_step, a.latest_step, a.index) == (
@@ -437,51 +440,51 @@ class NmCore:
         uid = msg.uav_id
         msg, problem = normalize_request(msg, self.params, self.cfg.registry, self.cfg.index_hint)
         if problem is not None and problem[0] == "unregistered":  # no state for ids the NM does not know
-            self._refuse(uid, "unregistered", problem[1], ref_seq=msg.seq)
+            self.refuse(uid, "unregistered", problem[1], ref_seq=msg.seq)
             return
         self.lost.discard(uid)
         old = self.requests.get(uid)
         if old is not None:
             if not self._same_request(old.msg, msg):
-                self._refuse(uid, "duplicate", "this uav id already has a request with different content",
-                             ref_seq=msg.seq)
+                self.refuse(uid, "duplicate", "this uav id already has a request with different content",
+                            ref_seq=msg.seq)
                 return
             self.stats.duplicates += 1
-            if not self._resend(uid):  # a retransmission: the agent may have missed our answer
+            if not self.resend(uid):  # a retransmission: the agent may have missed our answer
                 self._ack(uid, msg.seq)
             return
         try:
             request = msg.to_uav_request()
         except ConfigError as exc:
-            self._refuse(uid, "bad_request", str(exc), ref_seq=msg.seq)
+            self.refuse(uid, "bad_request", str(exc), ref_seq=msg.seq)
             return
-        self._arrivals += 1
+        self.arrivals += 1
         now = self.clock()
         if self.journal is not None:
             try:
-                self.journal.record_request(uid, self._arrivals, P.encode(msg))
+                self.journal.record_request(uid, self.arrivals, P.encode(msg))
             except Exception as exc:
                 log.error("journal: could not record the request of %s: %s", uid, exc)
                 self.stats.counters.count_dropped("journal_failed")
-                self._arrivals -= 1
+                self.arrivals -= 1
                 return  # not acknowledged: the agent re-sends it
-        self.requests[uid] = QueuedRequest(msg, request, self._arrivals, now)
+        self.requests[uid] = QueuedRequest(msg, request, self.arrivals, now)
         log.info("request from %s (index %s, pid %s)", uid, msg.index, msg.pid)
         problem = problem or self._request_problem(msg) or self._conflict(uid) or live.on_request(self, uid)
         if problem is not None:
             code, reason = problem
-            self._reject_final(uid, code, reason, ref_seq=msg.seq)
-            self._maybe_done()
+            self.reject(uid, code, reason, ref_seq=msg.seq)
+            self.maybe_done()
             return
         self.pending.append(uid)
         if self.batch_opened_at is None:
             self.batch_opened_at = now
         self._ack(uid, msg.seq)
-        self._publish_status()
+        self.publish_status()
 
     def _ack(self, uid: str, ref_seq: int) -> None:
         pos = self.queue.index(uid) if uid in self.queue else None
-        self._send(P.key("ack", uid), P.Ack(uid, self._next_seq(), ref_seq, pos))
+        self.send(P.key("ack", uid), P.Ack(uid, self.next_seq(), ref_seq, pos))
 
     def _request_problem(self, msg: P.Request) -> tuple[str, str] | None:
         if (problem := window_problem(msg, self.cfg.mode)) is not None:
@@ -516,32 +519,34 @@ class NmCore:
             return
         self._last_sync = now
         plans, times = live.present(self)
-        self._send(P.KEY_COMMIT, P.Commit(self._next_seq(), self.version, "full", plans, len(plans), times))
+        self.send(P.KEY_COMMIT, P.Commit(self.next_seq(), self.version, "full", plans, len(plans), times))
 
-    def _on_submission(self, msg: P.Submission) -> None:
-        submissions.on_submission(self, msg)
+    def validate(self, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list:
+        """The independent validator on ``plans`` against ``against``, under the NM's params."""
+        from atm4d.common.validator import check_plans
 
-    def _validate(self, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list:
-        return submissions.validate(self, plans, against)
+        prev = {p.uav_id: self.requests[p.uav_id].request.prev_control_n for p in plans if p.uav_id in self.requests}
+        return check_plans(plans, self.params, against=against, separation=(self.cfg.variant != "bound"),
+                           prev_controls=prev)
 
-    def _commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0,
-                statuses: Sequence[tuple[str, float]] = ()) -> bool:
+    def commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0,
+               statuses: Sequence[tuple[str, float]] = ()) -> bool:
         """Commit ``plans`` as the next version: journal (on disk), then broadcast."""
         version = self.version + 1
         times = tuple(float(s) for s in solve_times)
-        msg = P.Commit(self._next_seq(), version, "delta", tuple(plans), len(self.committed) + len(plans), times)
+        msg = P.Commit(self.next_seq(), version, "delta", tuple(plans), len(self.committed) + len(plans), times)
         data = P.encode(msg)
         if self.journal is not None:
             try:
                 self.journal.record_commit(version, data, [
                     {"uav_id": p.uav_id, "admitted": True, "version": version, "turn": turn, "code": "admitted",
-                     "reason": "", "solve_time_s": st} for p, st in zip(plans, times)], **self._journal_meta())
+                     "reason": "", "solve_time_s": st} for p, st in zip(plans, times)], **self.journal_meta())
             except Exception as exc:  # never broadcast what is not on disk
                 log.error("journal: commit of version %d failed, not committed: %s", version, exc)
                 self.stats.counters.count_dropped("journal_failed")
                 for p, st in zip(plans, times):
-                    self._reject_final(p.uav_id, "error", f"error: the NM could not journal the commit: {exc}",
-                                       turn=turn, solve_time_s=st)
+                    self.reject(p.uav_id, "error", f"error: the NM could not journal the commit: {exc}",
+                                turn=turn, solve_time_s=st)
                 return False
             if self.out.grouping:
                 self.out.flush()  # the commit is on disk now (and what waited before it is out)
@@ -568,52 +573,47 @@ class NmCore:
             self.rec.solve(uid, float(st), "admitted", float(plan.arrival_step))
             self.rec.decision(f"{uid} admitted: version {self.version}, arrival step {plan.arrival_step} "
                            f"(flying time {plan.arrival_step * self.params.planning.dt_s:g} s), solve {st:.3f} s")
-        self._publish_status()
+        self.publish_status()
         return True
 
     # ------------------------------------------------------------------ the loop's periodic step
 
     def _tick(self) -> None:
         now = self.clock()
-        if self.airspace_clock is not None:
+        if self.live.clock is not None:
             live.tick(self, now)  # a new step: status with the clock; old telemetry folded
         if self._status_dirty and self._status_bucket.take(now):
             self._status_dirty = False
             self._send_status()
         scheduling.tick(self, now)
 
-    def _journal_state(self) -> None:
+    def journal_state(self) -> None:
         if self.journal is None:
             return
         try:
-            self.journal.record_state(**self._journal_meta())
+            self.journal.record_state(**self.journal_meta())
         except Exception as exc:
             log.error("journal: could not record the state: %s", exc)
             self.stats.counters.count_dropped("journal_failed")
 
     # ------------------------------------------------------------------ batches and turns (nm/scheduling.py)
 
-    def _close_batch(self) -> None:
-        scheduling.close_batch(self)
-
-    def _grant_next(self) -> None:
+    def grant_next(self) -> None:
+        """Open the next turn if none is open (:func:`atm4d.nm.scheduling.grant_next`)."""
         scheduling.grant_next(self)
 
-    def _next_grantable(self) -> str | None:
-        return scheduling.next_grantable(self)
+    def solve_in_background(self, batch: int, reqs: list[UavRequest], committed: list[UavPlan], seed: int) -> None:
+        """Solve a closed batch in a worker thread; its result comes back as a ``solved`` event."""
+        threading.Thread(target=centralized.solver_thread,
+                         args=(self._batch_solver, self._events.put, batch, reqs, committed, seed),
+                         name=f"nm-solve-{batch}", daemon=True).start()
 
-    def _open_turn(self, uid: str) -> OpenTurn:
-        return scheduling.open_turn(self, uid)
-
-    def _grant_msg(self, uid: str) -> P.Grant:
-        return scheduling.grant_msg(self, uid)
-
-    def _lose(self, uid: str, reason: str, turn: int = 0) -> None:
+    def lose(self, uid: str, reason: str, turn: int = 0) -> None:
         self.events.append({"kind": "agent_lost", "uav_id": uid, "turn": turn, "wall": time.time(),
                             "during_turn": bool(turn)})
-        self._reject_final(uid, "agent_lost", reason, turn=turn)
+        self.reject(uid, "agent_lost", reason, turn=turn)
 
-    def _maybe_done(self) -> None:
+    def maybe_done(self) -> None:
         if self.done.is_set() or self.cfg.expect is None:
             return
         if (len(self.outcomes) >= self.cfg.expect and not self.pending and not self.queue and self.holder is None
@@ -624,19 +624,8 @@ class NmCore:
                      sum(1 for o in self.outcomes.values() if o.admitted))
             self.rec.decision(f"done: {sum(1 for o in self.outcomes.values() if o.admitted)} of "
                            f"{len(self.outcomes)} admitted")
-            self._publish_status(force=True)
+            self.publish_status(force=True)
             self.done.set()
-
-    # ------------------------------------------------------------------ centralized (nm/centralized.py)
-
-    def _solver_thread(self, batch: int, reqs: list[UavRequest], committed: list[UavPlan], seed: int) -> None:
-        centralized.solver_thread(self, batch, reqs, committed, seed)
-
-    def _solve_batch(self, reqs: list[UavRequest], committed: list[UavPlan], seed: int) -> list[UavOutcome]:
-        return centralized.solve_batch(self, reqs, committed, seed)
-
-    def _on_solved(self, *result: Any) -> None:
-        centralized.on_solved(self, *result)
 
     # ------------------------------------------------------------------ results
 
@@ -664,4 +653,4 @@ class NmCore:
                 "journal_writes": getattr(self.journal, "writes", 0),
                 "journal_transactions": getattr(self.journal, "transactions", 0), "start_wall": self._wall0, "first_batch_wall": self.first_batch_wall,
                 "done_wall": self.done_wall, "messages": s.counters.as_dict(), "intake": self.intake.as_dict(),
-                **({"live": live.snapshot(self)} if self.airspace_clock is not None else {})}
+                **({"live": live.snapshot(self)} if self.live.clock is not None else {})}

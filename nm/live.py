@@ -5,7 +5,7 @@ A batch run is the special case in which every request arrives at step 0 and not
 clock; ``NmConfig.live`` (a :class:`atm4d.nm.config.LiveConfig`) switches the NM to this module's rules:
 
 * **The clock.** Step ``k`` of the airspace begins ``k * dt_s * time_scale`` wall seconds after
-  the NM's epoch (:class:`AirspaceClock`). The NM publishes it with every status (one per step)
+  the NM's epoch (:class:`~atm4d.nm.state.AirspaceClock`). The NM publishes it with every status (one per step)
   and in every grant, so an agent departs at the step its plan says, measured on its own
   monotonic clock from the grant's receipt (no wall-clock agreement between hosts is needed,
   only the message latency, a few ms here, which is far below a step).
@@ -21,81 +21,30 @@ clock; ``NmConfig.live`` (a :class:`atm4d.nm.config.LiveConfig`) switches the NM
   ``dwell_steps`` after its arrival and its cube is free again.
 
 The per-request record of when it arrived, which window it was granted and when it was decided
-is :class:`LiveEntry`; the session summary comes from them (:func:`summary`).
+is :class:`~atm4d.nm.state.LiveEntry` (kept in the core's
+:class:`~atm4d.nm.state.LiveState`); the session summary comes from them (:func:`summary`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
-from collections import deque
 import math
 import resource
 import time
-from dataclasses import dataclass, field
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 from atm4d.common.planning.timeline import constraining, last_present_step
 from atm4d.common.types import SolveStatus, UavPlan
 from atm4d.common.wire import protocol as P
 from atm4d.nm import replan
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
+from atm4d.nm.state import AirspaceClock, LiveEntry, NmContext
 
 log = logging.getLogger("atm4d.nm")
 
 #: steps behind the clock at which the flown positions of a step are compared (late samples count)
 FOLD_LAG_STEPS = 3
-
-
-@dataclass
-class AirspaceClock:
-    """Steps of the airspace on a monotonic clock: step k begins at ``t0 + k * step_wall_s``.
-
-    ``epoch_wall`` is the same instant as ``time.time()``, kept so that a restarted NM resumes the
-    clock where it was (the journal stores it).
-    """
-
-    step_wall_s: float
-    t0: float
-    epoch_wall: float
-
-    @classmethod
-    def started(cls, dt_s: float, time_scale: float, clock: Callable[[], float],
-                epoch_wall: float | None = None) -> "AirspaceClock":
-        """A clock whose step 0 began now, or at the wall time ``epoch_wall`` (recovery)."""
-        now, wall = clock(), time.time()
-        epoch = wall if epoch_wall is None else float(epoch_wall)
-        return cls(float(dt_s) * float(time_scale), now - (wall - epoch), epoch)
-
-    def step(self, now: float) -> int:
-        """The step in progress at monotonic time ``now`` (0 before the epoch)."""
-        return max(0, math.floor((now - self.t0) / self.step_wall_s + 1e-9))
-
-    def begins(self, step: int) -> float:
-        """Monotonic time at which ``step`` begins."""
-        return self.t0 + step * self.step_wall_s
-
-    def lead_steps(self, lead_s: float) -> int:
-        """Whole steps covering ``lead_s`` wall seconds (at least 1)."""
-        return max(1, math.ceil(lead_s / self.step_wall_s - 1e-9))
-
-
-@dataclass
-class LiveEntry:
-    """What the live NM knows about one request's time line (steps of the airspace clock)."""
-
-    arrived_step: int  # the clock when the NM received the request
-    first_step: int  # the window as the NM serves it: [first_step, last_step]
-    last_step: int
-    received_at: float  # monotonic
-    granted_window: tuple[int, int] | None = None
-    lates: int = 0
-    undecided: int = 0  # turns that ended with no plan and no proof (granted again)
-    decided_at: float | None = None
-    start_step: int | None = None  # the committed departure
-    unproven: bool = False  # committed on a plan not proven the earliest (status feasible: a gap, or the
-    # obstacle-free slot of a turn whose budget decided no earlier one)
-    non_conforming: list[dict[str, Any]] = field(default_factory=list)
 
 
 def served_window(earliest: int, latest: int | None, arrived_step: int) -> tuple[int, int]:
@@ -151,125 +100,117 @@ def summary(entries: dict[str, LiveEntry], outcomes: dict[str, Any], dt_s: float
 
 
 # --------------------------------------------------------------------------- the NmCore hooks
-# Each takes the NmCore (``core``) and is called from its loop thread only.
+# Each takes the NmCore (``core``, seen as an NmContext) and is called from its loop thread only.
 
 
-def start(core: Any) -> None:
-    """Start the clock (or resume the journaled one), the monitors, the telemetry subscription."""
+def start(core: NmContext) -> None:
+    """Start the clock (or resume the journaled one) and the monitors; the core subscribes to
+    the telemetry they watch."""
     lc = core.cfg.live
-    epoch = getattr(core, "_recovered_epoch", None)
-    core.airspace_clock = AirspaceClock.started(core.params.planning.dt_s, lc.time_scale, core.clock, epoch)
-    core.clock_step = core.airspace_clock.step(core.clock())
-    core.monitor = ConformanceMonitor(lc.conformance_steps)
-    core.replans = {}  # uav id -> nm/replan.py Ticket: non-conforming UAVs waiting for a re-plan turn
-    core.turn_times = deque(maxlen=TURN_WINDOW)  # the last turns (grant to submission, wall s): the lead
-    core.turn_log = []  # every turn, for the summary
-    core.superseded = {}  # uav id -> the plan a re-plan replaces, until the new one starts
-    core.flown = FlownSeparation(lambda a, b: _d_min(core, a, b))
-    core._handles.append(core.t.subscribe(P.key_all("telemetry"), core._on_data))
-    log.info("live airspace: step %d, %.4g s of wall time per %g s step", core.clock_step,
-             core.airspace_clock.step_wall_s, core.params.planning.dt_s)
+    ls = core.live
+    ls.clock = AirspaceClock.started(core.params.planning.dt_s, lc.time_scale, core.clock, ls.recovered_epoch)
+    ls.step = ls.clock.step(core.clock())
+    ls.monitor = ConformanceMonitor(lc.conformance_steps)
+    ls.flown = FlownSeparation(lambda a, b: _d_min(core, a, b))
+    log.info("live airspace: step %d, %.4g s of wall time per %g s step", core.live.step,
+             core.live.clock.step_wall_s, core.params.planning.dt_s)
 
 
-def _d_min(core: Any, a: str, b: str) -> float:
+def _d_min(core: NmContext, a: str, b: str) -> float:
     va = (core.requests[a].request.vehicle if a in core.requests else None) or core.params.vehicle
     vb = (core.requests[b].request.vehicle if b in core.requests else None) or core.params.vehicle
     return va.chassis_radius_m + vb.chassis_radius_m + core.params.safety.separation_m
 
 
-def journal_meta(core: Any) -> dict[str, Any]:
+def journal_meta(core: NmContext) -> dict[str, Any]:
     """What a restarted NM needs of the clock and the requests' time lines."""
-    return {"clock_epoch_wall": core.airspace_clock.epoch_wall,
+    return {"clock_epoch_wall": core.live.clock.epoch_wall,
             "live": {u: [e.arrived_step, e.first_step, e.last_step, e.lates, e.undecided]
-                     for u, e in core.live.items()}}
+                     for u, e in core.live.entries.items()}}
 
 
-def recover(core: Any, meta: dict[str, Any]) -> None:
+def recover(core: NmContext, meta: dict[str, Any]) -> None:
     """Before :func:`start`: the journaled clock epoch and time lines (recovery.py)."""
     epoch = meta.get("clock_epoch_wall")
     if isinstance(epoch, (int, float)) and math.isfinite(epoch):
-        core._recovered_epoch = float(epoch)
+        core.live.recovered_epoch = float(epoch)
     now = core.clock()
     for uid, row in dict(meta.get("live", {})).items():
         if uid in core.requests and isinstance(row, list) and len(row) in (4, 5):  # 4: before undecided
-            core.live[uid] = LiveEntry(int(row[0]), int(row[1]), int(row[2]), now, lates=int(row[3]),
-                                       undecided=int(row[4]) if len(row) == 5 else 0)
+            core.live.entries[uid] = LiveEntry(int(row[0]), int(row[1]), int(row[2]), now, lates=int(row[3]),
+                                               undecided=int(row[4]) if len(row) == 5 else 0)
     if core.holder is not None:  # its grant's window is stale: granted again on the resumed clock
         core.queue.insert(0, core.holder.uav_id)
         core.holder = None
     for uid, o in core.outcomes.items():
-        if uid in core.live:
-            core.live[uid].decided_at = now
+        if uid in core.live.entries:
+            core.live.entries[uid].decided_at = now
             if o.admitted:
-                core.live[uid].start_step = o.plan.start_step
+                core.live.entries[uid].start_step = o.plan.start_step
 
 
-def tick(core: Any, now: float) -> None:
+def tick(core: NmContext, now: float) -> None:
     """A new step of the clock: publish it (the status), fold the flown positions of old steps."""
-    step = core.airspace_clock.step(now)
-    if step == core.clock_step:
+    step = core.live.clock.step(now)
+    if step == core.live.step:
         return
-    core.clock_step = step
-    core._publish_status(force=True)
-    core.flown.fold(step - FOLD_LAG_STEPS)
+    core.live.step = step
+    core.publish_status(force=True)
+    core.live.flown.fold(step - FOLD_LAG_STEPS)
     if core.extra:
         expire_extra(core, now)
     h = core.holder
-    t = core.replans.get(h.uav_id) if h is not None else None
+    t = core.live.replans.get(h.uav_id) if h is not None else None
     if t is not None and t.turn == h.turn and t.request is not None and step >= t.request.start_step:
         core.holder = None  # the re-plan's departure step began without a plan: try a later one
         t.turn, t.tries = 0, t.tries + 1
         if t.tries >= replan.MAX_TRIES:
             replan.close(core, h.uav_id, "contingency", f"{h.uav_id}: no re-plan within {t.tries} tries; "
                           "told to land")
-        core._grant_next()
+        core.grant_next()
 
 
-def on_request(core: Any, uid: str) -> tuple[str, str] | None:
+def on_request(core: NmContext, uid: str) -> tuple[str, str] | None:
     """A new request in the live service: its time line, or a ``late`` refusal if its window is over."""
-    if core.airspace_clock is None:
+    if core.live.clock is None:
         return None
     msg = core.requests[uid].msg
-    first, last = served_window(msg.earliest_step, msg.latest_step, core.clock_step)
-    core.live[uid] = LiveEntry(core.clock_step, first, last, core.clock())
-    if turn_window(core.live[uid], core.clock_step, _lead(core)) is None:
+    first, last = served_window(msg.earliest_step, msg.latest_step, core.live.step)
+    core.live.entries[uid] = LiveEntry(core.live.step, first, last, core.clock())
+    if turn_window(core.live.entries[uid], core.live.step, _lead(core)) is None:
         return "late", (f"late: departure window [{first}, {last}] ends within {_lead(core)} step(s) of the "
-                        f"clock (step {core.clock_step}); no plan can be committed before it")
+                        f"clock (step {core.live.step}); no plan can be committed before it")
     return None
 
 
-def _lead(core: Any) -> int:
+def _lead(core: NmContext) -> int:
     """Steps a grant leaves before its earliest departure: ``lead_s``, or -- once turns have been
-    timed -- 1.5 x the 90th percentile of the last :data:`TURN_WINDOW` turns (grant to
-    submission, wall), if that is longer: a lead shorter than a turn makes every plan late."""
+    timed -- 1.5 x the 90th percentile of the last :data:`~atm4d.nm.state.TURN_WINDOW` turns
+    (grant to submission, wall), if that is longer: a lead shorter than a turn makes every plan late."""
     lead_s = core.cfg.live.lead_s
-    if core.turn_times:
-        lead_s = max(lead_s, 1.5 * _pct(list(core.turn_times), 0.9))
-    return core.airspace_clock.lead_steps(lead_s)
+    if core.live.turn_times:
+        lead_s = max(lead_s, 1.5 * _pct(list(core.live.turn_times), 0.9))
+    return core.live.clock.lead_steps(lead_s)
 
 
-#: turns the adaptive lead looks back on
-TURN_WINDOW = 20
-
-
-def turn_took(core: Any, seconds: float) -> None:
+def turn_took(core: NmContext, seconds: float) -> None:
     """A turn (grant to submission) took ``seconds`` of wall time (live service only)."""
-    if core.airspace_clock is None or not math.isfinite(seconds) or seconds < 0:
+    if core.live.clock is None or not math.isfinite(seconds) or seconds < 0:
         return
-    core.turn_times.append(float(seconds))
-    core.turn_log.append(float(seconds))
+    core.live.turn_times.append(float(seconds))
+    core.live.turn_log.append(float(seconds))
 
 
-def open_window(core: Any, uid: str) -> bool:
+def open_window(core: NmContext, uid: str) -> bool:
     """Before a grant: the window this turn allows (the request is planned in it), or a final
     ``late`` rejection (False) when none of it is left."""
-    entry = core.live[uid]
-    window = turn_window(entry, core.clock_step, _lead(core))
+    entry = core.live.entries[uid]
+    window = turn_window(entry, core.live.step, _lead(core))
     if window is None:
         lead = _lead(core) * (2 ** entry.lates)
-        core._reject_final(uid, "late", f"late: departure window [{entry.first_step}, {entry.last_step}] ends "
-                           f"before the earliest departure a grant can allow now (clock at step {core.clock_step}, "
-                           f"lead {lead} step(s) after {entry.lates} late plan(s))")
+        core.reject(uid, "late", f"late: departure window [{entry.first_step}, {entry.last_step}] ends "
+                    f"before the earliest departure a grant can allow now (clock at step {core.live.step}, "
+                    f"lead {lead} step(s) after {entry.lates} late plan(s))")
         return False
     entry.granted_window = window
     q = core.requests[uid]  # submitted_plan checks the slot against this window
@@ -277,7 +218,7 @@ def open_window(core: Any, uid: str) -> bool:
     return True
 
 
-def room(core: Any) -> bool:
+def room(core: NmContext) -> bool:
     """Whether another turn could open now (parallel turns, none queued): new requests then form
     their batch at once instead of waiting for the open turns to end."""
     lc = core.cfg.live
@@ -285,146 +226,130 @@ def room(core: Any) -> bool:
             and (core.holder is not None) + len(core.extra) < lc.parallel_turns)
 
 
-def grant_extra(core: Any) -> None:
-    """Open more turns while fewer than ``parallel_turns`` are (the primary one counts, and a
-    re-plan waiting goes through the primary turn first)."""
-    k = core.cfg.live.parallel_turns
-    if k <= 1 or core.cfg.mode != "distributed" or core.replans:
-        return
-    while core.queue and (core.holder is not None) + len(core.extra) < k:
-        uid = core._next_grantable()
-        if uid is None:
-            return
-        core.extra[uid] = core._open_turn(uid)
-
-
-def expire_extra(core: Any, now: float) -> None:
+def expire_extra(core: NmContext, now: float) -> None:
     """The other open turns: re-send a grant that may be lost, end one past its deadline."""
     for uid, h in list(core.extra.items()):
         if now > h.deadline:
             core.extra.pop(uid)
             core.stats.deadlines += 1
             core.events.append({"kind": "deadline", "uav_id": uid, "turn": h.turn, "wall": time.time()})
-            core._reject_final(uid, "deadline", f"deadline: no submission for turn {h.turn} within "
-                               f"{core.cfg.grant_deadline_s:g} s", turn=h.turn)
+            core.reject(uid, "deadline", f"deadline: no submission for turn {h.turn} within "
+                        f"{core.cfg.grant_deadline_s:g} s", turn=h.turn)
         elif now >= h.resend_at:
             core.stats.grant_resends += 1
-            core._resend(uid)
+            core.resend(uid)
             h.resend_at = now + core.cfg.grant_retry_s
-    core._grant_next()
+    core.grant_next()
 
 
-def grant_msg(core: Any, uid: str) -> P.Grant:
+def grant_msg(core: NmContext, uid: str) -> P.Grant:
     """A live grant: the plans still in the air during its window, the window, the clock."""
-    window = core.live[uid].granted_window
+    window = core.live.entries[uid].granted_window
     against = constraining(core.committed, window[0], core.params.safety)
-    return P.Grant(uid, core._next_seq(), core.turn, core.version, tuple(against), core.cfg.grant_deadline_s,
+    return P.Grant(uid, core.next_seq(), core.turn, core.version, tuple(against), core.cfg.grant_deadline_s,
                    core.params, core.cfg.variant, core.cfg.polyhedron, core.cfg.formulation,
-                   window=window, clock_step=core.clock_step, step_wall_s=core.airspace_clock.step_wall_s,
+                   window=window, clock_step=core.live.step, step_wall_s=core.live.clock.step_wall_s,
                    budget_s=core.cfg.live.turn_budget_s,
-                   fallback=core.cfg.live.fallback_at(core.live[uid].undecided))
+                   fallback=core.cfg.live.fallback_at(core.live.entries[uid].undecided))
 
 
-def validation_set(core: Any, plan: UavPlan) -> list[UavPlan]:
+def validation_set(core: NmContext, plan: UavPlan) -> list[UavPlan]:
     """What a submitted plan is validated against: every committed plan in a batch run, the ones
     still in the air at its departure in the live service."""
-    if core.airspace_clock is None:
+    if core.live.clock is None:
         return list(core.committed)
     return constraining(core.committed, plan.start_step, core.params.safety)
 
 
-def late(core: Any, uid: str, plan: UavPlan, msg: P.Submission) -> bool:
+def late(core: NmContext, uid: str, plan: UavPlan, msg: P.Submission) -> bool:
     """True (and the turn granted again, first in the queue, with a later window) if ``plan``'s
     departure has begun: a plan is never committed late."""
-    if core.airspace_clock is None:
+    if core.live.clock is None:
         return False
-    step = core.airspace_clock.step(core.clock())
+    step = core.live.clock.step(core.clock())
     if not too_late(plan, step):
         return False
-    entry = core.live[uid]
+    entry = core.live.entries[uid]
     entry.lates += 1
     core.stats.counters.count_dropped("late_submission")
     core.rec.decision(f"{uid}: plan for step {plan.start_step} arrived at step {step}; planned again", "WARN")
     if entry.lates > core.cfg.live.max_late:
-        core._reject_final(uid, "late", f"late: {entry.lates} plans arrived after their departure step "
-                           f"(last: step {plan.start_step}, clock at {step})", turn=msg.turn, ref_seq=msg.seq,
-                           solve_time_s=msg.solve_time_s)
+        core.reject(uid, "late", f"late: {entry.lates} plans arrived after their departure step "
+                    f"(last: step {plan.start_step}, clock at {step})", turn=msg.turn, ref_seq=msg.seq,
+                    solve_time_s=msg.solve_time_s)
         return True
-    core._refuse(uid, "late", f"late: the plan departs at step {plan.start_step}, the clock is at step {step}; "
-                 "a new turn follows with a later window", turn=msg.turn, ref_seq=msg.seq)
+    core.refuse(uid, "late", f"late: the plan departs at step {plan.start_step}, the clock is at step {step}; "
+                "a new turn follows with a later window", turn=msg.turn, ref_seq=msg.seq)
     core.queue.insert(0, uid)
     return True
 
 
-def undecided(core: Any, uid: str, msg: P.Submission) -> bool:
-    """With a turn budget (``LiveConfig.turn_budget_s``): True (and the request queued again, its
-    next window later) if its turn ended with no plan and no proof that none exists -- the
+def undecided(core: NmContext, uid: str, msg: P.Submission) -> bool:
+    """With a turn budget (``LiveConfig.turn_budget_s``): True (and the caller queues the request
+    again, its next window later) if its turn ended with no plan and no proof that none exists -- the
     budget ran out -- and it has turns left: a request is not rejected for the time a turn
     allows, only once ``max_undecided`` of its turns have ended so (or its window has passed,
     checked at the next grant). Without a budget a time limit is final, as before."""
-    if (core.airspace_clock is None or core.cfg.live.turn_budget_s is None
+    if (core.live.clock is None or core.cfg.live.turn_budget_s is None
             or msg.status is not SolveStatus.TIME_LIMIT):
         return False
-    entry = core.live.get(uid)
+    entry = core.live.entries.get(uid)
     if entry is None or entry.undecided >= core.cfg.live.max_undecided:
         return False
     entry.undecided += 1
     core.stats.counters.count_dropped("undecided_turn")
     core.rec.decision(f"{uid}: turn {msg.turn} ended undecided ({entry.undecided} of "
                       f"{core.cfg.live.max_undecided}); queued again", "WARN")
-    core._refuse(uid, "time_limit", f"time_limit: turn {msg.turn} ended with no plan and no proof; a new turn "
-                 "follows with a later window", turn=msg.turn, ref_seq=msg.seq)
-    if core.pending:
-        core._close_batch()  # the requests that came meanwhile are ordered (and granted) first
-    core.queue.append(uid)  # behind them: a hard request does not hold the others up
+    core.refuse(uid, "time_limit", f"time_limit: turn {msg.turn} ended with no plan and no proof; a new turn "
+                "follows with a later window", turn=msg.turn, ref_seq=msg.seq)
     return True
 
 
-def committed(core: Any, plan: UavPlan, status: SolveStatus = SolveStatus.OPTIMAL) -> None:
-    if plan.uav_id in core.live:
-        core.live[plan.uav_id].start_step = plan.start_step
-        core.live[plan.uav_id].unproven = status is SolveStatus.FEASIBLE
-        core.live[plan.uav_id].decided_at = core.clock()
+def committed(core: NmContext, plan: UavPlan, status: SolveStatus = SolveStatus.OPTIMAL) -> None:
+    if plan.uav_id in core.live.entries:
+        core.live.entries[plan.uav_id].start_step = plan.start_step
+        core.live.entries[plan.uav_id].unproven = status is SolveStatus.FEASIBLE
+        core.live.entries[plan.uav_id].decided_at = core.clock()
 
 
-def decided(core: Any, uid: str) -> None:
-    if uid in core.live and core.live[uid].decided_at is None:
-        core.live[uid].decided_at = core.clock()
+def decided(core: NmContext, uid: str) -> None:
+    if uid in core.live.entries and core.live.entries[uid].decided_at is None:
+        core.live.entries[uid].decided_at = core.clock()
 
 
-def present(core: Any) -> tuple[tuple[UavPlan, ...], tuple[float, ...]]:
+def present(core: NmContext) -> tuple[tuple[UavPlan, ...], tuple[float, ...]]:
     """The committed set a full re-broadcast carries: all of it in a batch run, the plans not yet
     landed in the live service (a session's history would outgrow any message)."""
-    if core.airspace_clock is None:
+    if core.live.clock is None:
         return tuple(core.committed), tuple(core.commit_times)
     keep = [i for i, p in enumerate(core.committed)
-            if p.start_step + last_present_step(p, core.params.safety) >= core.clock_step]
+            if p.start_step + last_present_step(p, core.params.safety) >= core.live.step]
     return tuple(core.committed[i] for i in keep), tuple(core.commit_times[i] for i in keep)
 
 
-def on_telemetry(core: Any, msg: P.Telemetry) -> None:
+def on_telemetry(core: NmContext, msg: P.Telemetry) -> None:
     """One telemetry sample: checked against the NM's clock, then against the committed plan."""
     uid = msg.uav_id
     o = core.outcomes.get(uid)
-    if o is None or not o.admitted or core.airspace_clock is None:
+    if o is None or not o.admitted or core.live.clock is None:
         core.rejections.reject(P.key("telemetry", uid), 0, f"telemetry from {uid}, which has no committed plan",
                                dropped_as="telemetry_no_plan", cls="telemetry_no_plan")
         return
-    plan = replan.telemetry_plan(core, uid, o.plan, core.airspace_clock.step(core.clock()))
+    plan = replan.telemetry_plan(core, uid, o.plan, core.live.clock.step(core.clock()))
     absolute = plan.start_step + msg.step
-    clock = core.airspace_clock.step(core.clock())
+    clock = core.live.clock.step(core.clock())
     if abs(absolute - clock) > core.cfg.live.step_tolerance or msg.step > plan.horizon_steps:
         # the NM knows the clock: a sample that claims another step is not believed
         core.rejections.reject(P.key("telemetry", uid), 0, f"telemetry of {uid} for step {absolute} "
                                f"(local {msg.step}) at clock step {clock}", dropped_as="off_clock", cls="off_clock")
         return
-    core.flown.add(absolute, uid, msg.state)
+    core.live.flown.add(absolute, uid, msg.state)
     if msg.done:
-        core.flown.landed[uid] = absolute
-    verdict = core.monitor.observe(uid, plan, msg.step, msg.state)
+        core.live.flown.landed[uid] = absolute
+    verdict = core.live.monitor.observe(uid, plan, msg.step, msg.state)
     if verdict is None:
         return
-    entry = core.live.get(uid)
+    entry = core.live.entries.get(uid)
     event = {"kind": "non_conforming", "uav_id": uid, "step": verdict.step, "first_outside": verdict.first_outside,
              "deviation_m": verdict.deviation_m, "radius_m": verdict.radius_m, "samples": verdict.samples,
              "detected_after_steps": verdict.step - verdict.first_outside, "wall": time.time()}
@@ -435,8 +360,8 @@ def on_telemetry(core: Any, msg: P.Telemetry) -> None:
                 verdict.deviation_m, verdict.radius_m)
     core.rec.decision(f"{uid} NON-CONFORMING at step {verdict.step}: {verdict.deviation_m:.2f} m from the "
                       f"plan's mean (radius {verdict.radius_m:.2f} m)", "WARN")
-    core._send(P.key("conformance", uid), P.Conformance(uid, core._next_seq(), verdict.step, tuple(msg.state),
-                                                        verdict.deviation_m, verdict.radius_m, verdict.samples))
+    core.send(P.key("conformance", uid), P.Conformance(uid, core.next_seq(), verdict.step, tuple(msg.state),
+                                                       verdict.deviation_m, verdict.radius_m, verdict.samples))
     replan.open_ticket(core, uid, verdict.step, msg.state)
 
 
@@ -445,20 +370,20 @@ def _share_within(seconds: Sequence[float], limit_s: float) -> float:
     return sum(t <= limit_s for t in seconds) / len(seconds) if seconds else math.nan
 
 
-def snapshot(core: Any) -> dict[str, Any]:
+def snapshot(core: NmContext) -> dict[str, Any]:
     """The live session's figures (nm/live.py, nm/conformance.py) and the NM's own CPU and memory."""
     ru = resource.getrusage(resource.RUSAGE_SELF)
-    out = summary(core.live, core.outcomes, core.params.planning.dt_s, core.airspace_clock.step_wall_s)
-    out.update(clock_step=core.clock_step, time_scale=core.cfg.live.time_scale,
-               mean_airborne=core.flown.uav_steps / max(1, core.clock_step),
-               lead_steps=_lead(core), flown=core.flown.as_dict(),
-               turn_s={"p50": _pct(core.turn_log, 0.5), "p95": _pct(core.turn_log, 0.95),
-                       "max": max(core.turn_log, default=math.nan)},
-               turns_within_step=_share_within(core.turn_log, core.airspace_clock.step_wall_s),
+    out = summary(core.live.entries, core.outcomes, core.params.planning.dt_s, core.live.clock.step_wall_s)
+    out.update(clock_step=core.live.step, time_scale=core.cfg.live.time_scale,
+               mean_airborne=core.live.flown.uav_steps / max(1, core.live.step),
+               lead_steps=_lead(core), flown=core.live.flown.as_dict(),
+               turn_s={"p50": _pct(core.live.turn_log, 0.5), "p95": _pct(core.live.turn_log, 0.95),
+                       "max": max(core.live.turn_log, default=math.nan)},
+               turns_within_step=_share_within(core.live.turn_log, core.live.clock.step_wall_s),
                non_conforming=[e for e in core.events if e["kind"] == "non_conforming"],
                replans={k: sum(1 for e in core.events if e["kind"] == f"replan_{k}")
                         for k in ("replanned", "contingency", "lands")},
-               conformance_samples=sum(t.samples for t in core.monitor.tracks.values()),
-               max_deviation_ratio=max((t.max_ratio for t in core.monitor.tracks.values()), default=None),
+               conformance_samples=sum(t.samples for t in core.live.monitor.tracks.values()),
+               max_deviation_ratio=max((t.max_ratio for t in core.live.monitor.tracks.values()), default=None),
                nm_cpu_s=ru.ru_utime + ru.ru_stime, nm_max_rss_mib=ru.ru_maxrss / 1024.0)
     return out

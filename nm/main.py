@@ -182,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
         elif cfg.live is not None:  # a live service ends when it is stopped: what it committed is its result
             nm.stop()
             rc = INTERRUPTED if reason["why"] == "SIGINT" else NM_OK  # SIGTERM: a managed stop
-            log.info("live service stopped (%s) at step %d", reason["why"] or "?", nm.clock_step)
+            log.info("live service stopped (%s) at step %d", reason["why"] or "?", nm.live.step)
             if args.out:
                 try:
                     from atm4d.common.outputs.planfile import write_plan_file

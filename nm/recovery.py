@@ -4,24 +4,26 @@ decisions, the open turn and the queue, exactly as they were journaled."""
 from __future__ import annotations
 
 import logging
-from typing import Any
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.types import UavOutcome
 from atm4d.common.wire import protocol as P
+from atm4d.nm import scheduling
 from atm4d.nm.config import OpenTurn, QueuedRequest
+from atm4d.nm.journal import JournalState
+from atm4d.nm.state import NmContext
 
 log = logging.getLogger("atm4d.nm")
 
 
-def recover(core: Any, state: Any) -> None:
+def recover(core: NmContext, state: JournalState) -> None:
     """Rebuild ``core`` (an :class:`atm4d.nm.core.NmCore` before ``start``) from a
     :class:`atm4d.nm.journal.JournalState`; ConfigError if the journal contradicts itself."""
     meta = state.meta
     for uid, arrival, payload in state.requests:
         msg = P.decode_request(payload)
         core.requests[uid] = QueuedRequest(msg, msg.to_uav_request(), arrival, core.clock())
-        core._arrivals = max(core._arrivals, arrival)
+        core.arrivals = max(core.arrivals, arrival)
     counts: dict[str, int] = {}
     from atm4d.common.planning.tracking import with_policy
 
@@ -58,7 +60,7 @@ def recover(core: Any, state: Any) -> None:
             core.outcomes[uid] = UavOutcome(core.requests[uid].request, False, reason=d["reason"],
                                             solve_time_s=float(d["solve_time_s"]))
         core.last_reply[uid] = (P.key("reject", uid), P.encode(P.Reject(
-            uid, core._next_seq(), d["code"] if d["code"] in P.REJECT_CODES else "error", d["reason"], True,
+            uid, core.next_seq(), d["code"] if d["code"] in P.REJECT_CODES else "error", d["reason"], True,
             int(d["turn"]), 0, float(d["solve_time_s"]))))
     core.batches = int(meta.get("batches", 0))
     fb = meta.get("first_batch_wall")
@@ -77,7 +79,7 @@ def recover(core: Any, state: Any) -> None:
             if uid in core.queue:
                 core.queue.remove(uid)
             core.holder = OpenTurn(uid, core.turn, now + core.cfg.grant_deadline_s, now, now)
-            core.last_reply[uid] = (P.key("grant", uid), P.encode(core._grant_msg(uid)))
+            core.last_reply[uid] = (P.key("grant", uid), P.encode(scheduling.grant_msg(core, uid)))
         for u in core.planning_order:  # batch members neither decided, queued nor holding
             if u not in decided and u not in core.queue and (core.holder is None or core.holder.uav_id != u):
                 core.queue.append(u)
@@ -97,5 +99,5 @@ def recover(core: Any, state: Any) -> None:
     core.recovered = {"commits": len(state.commits), "version": core.version, "decisions": len(state.decisions),
                       "requests": len(state.requests), "turn": core.turn,
                       "holder": core.holder.uav_id if core.holder else "", "queue": len(core.queue)}
-    core._recovered_at = now
+    core.recovered_at = now
     log.warning("recovered from the journal %s: %s", getattr(core.journal, "path", "?"), core.recovered)

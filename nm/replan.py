@@ -21,8 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -32,22 +31,11 @@ from atm4d.common.planning.timeline import constraining
 from atm4d.common.types import UavPlan, UavRequest
 from atm4d.common.wire import protocol as P
 from atm4d.nm.config import OpenTurn
+from atm4d.nm.state import NmContext, Ticket
 
 log = logging.getLogger("atm4d.nm")
 
 MAX_TRIES = 3  # re-plan turns per non-conformance before the UAV is told to land
-
-
-@dataclass
-class Ticket:
-    """A non-conforming UAV waiting for (or holding) its re-plan turn."""
-
-    uav_id: str
-    step: int  # absolute step of the measured state
-    state: tuple[float, ...]
-    tries: int = 0
-    request: UavRequest | None = None  # the re-plan as the NM planned it (start, window, previous force)
-    turn: int = 0
 
 
 def predict(plan: UavPlan, dt_s: float, from_step: int, state: Sequence[float],
@@ -69,25 +57,25 @@ def predict(plan: UavPlan, dt_s: float, from_step: int, state: Sequence[float],
     return x, u
 
 
-def open_ticket(core: Any, uid: str, step: int, state: Sequence[float]) -> None:
+def open_ticket(core: NmContext, uid: str, step: int, state: Sequence[float]) -> None:
     """A UAV has just been found non-conforming: queue its re-plan (first of all turns)."""
-    core.replans[uid] = Ticket(uid, int(step), tuple(float(x) for x in state))
-    core._grant_next()
+    core.live.replans[uid] = Ticket(uid, int(step), tuple(float(x) for x in state))
+    core.grant_next()
 
 
-def grant_next(core: Any) -> bool:
+def grant_next(core: NmContext) -> bool:
     """Open the next re-plan turn if one waits (True: a turn was opened or a ticket closed)."""
-    while core.replans:
-        uid, ticket = next(iter(core.replans.items()))
+    while core.live.replans:
+        uid, ticket = next(iter(core.live.replans.items()))
         if ticket.turn:
             return False  # its turn is open
         o = core.outcomes.get(uid)
         if o is None or not o.admitted:
-            core.replans.pop(uid)
+            core.live.replans.pop(uid)
             continue
         plan = o.plan
-        lead = core.airspace_clock.lead_steps(core.cfg.live.lead_s) * (2 ** ticket.tries)
-        s1 = core.clock_step + lead
+        lead = core.live.clock.lead_steps(core.cfg.live.lead_s) * (2 ** ticket.tries)
+        s1 = core.live.step + lead
         from atm4d.common.planning.timeline import last_present_step
 
         if s1 > plan.start_step + last_present_step(plan, core.params.safety):
@@ -107,12 +95,12 @@ def grant_next(core: Any) -> bool:
         now = core.clock()
         core.holder = OpenTurn(uid, core.turn, now + core.cfg.grant_deadline_s, now, math.inf)
         others = [p for p in core.committed if p.uav_id != uid]
-        g = P.Grant(uid, core._next_seq(), core.turn, core.version, tuple(constraining(others, s1, core.params.safety)),
+        g = P.Grant(uid, core.next_seq(), core.turn, core.version, tuple(constraining(others, s1, core.params.safety)),
                     core.cfg.grant_deadline_s, core.params, core.cfg.variant, core.cfg.polyhedron,
-                    core.cfg.formulation, window=(s1, s1), clock_step=core.clock_step,
-                    step_wall_s=core.airspace_clock.step_wall_s, replan_state=req.start_state,
+                    core.cfg.formulation, window=(s1, s1), clock_step=core.live.step,
+                    step_wall_s=core.live.clock.step_wall_s, replan_state=req.start_state,
                     replan_prev_n=req.prev_control_n)
-        core._send(P.key("grant", uid), g, remember_for=uid)
+        core.send(P.key("grant", uid), g, remember_for=uid)
         core.stats.grants += 1
         core.rec.decision(f"turn {core.turn}: RE-PLAN of {uid} from step {s1} (priority)", "WARN")
         log.warning("turn %d: re-plan of %s from step %d", core.turn, uid, s1)
@@ -120,19 +108,19 @@ def grant_next(core: Any) -> bool:
     return False
 
 
-def is_open(core: Any, uid: str, turn: int) -> bool:
-    t = core.replans.get(uid)
+def is_open(core: NmContext, uid: str, turn: int) -> bool:
+    t = core.live.replans.get(uid)
     return t is not None and t.turn == turn and core.holder is not None and core.holder.uav_id == uid
 
 
-def on_submission(core: Any, msg: P.Submission) -> None:
+def on_submission(core: NmContext, msg: P.Submission) -> None:
     """The re-plan's submission: rebuilt from the NM's start, validated against the others,
     committed as the UAV's plan from its start step on; else tried again or a contingency."""
     from atm4d.common.planning.tracking import with_policy
     from atm4d.nm.admission import submitted_plan
 
     uid = msg.uav_id
-    ticket = core.replans[uid]
+    ticket = core.live.replans[uid]
     core.holder = None
     if not msg.status.has_plan:
         close(core, uid, "contingency", f"{uid}: no re-plan ({msg.status.value}); told to land")
@@ -142,14 +130,14 @@ def on_submission(core: Any, msg: P.Submission) -> None:
     except ConfigError as exc:
         close(core, uid, "contingency", f"{uid}: invalid re-plan ({exc}); told to land")
         return
-    if plan.start_step <= core.airspace_clock.step(core.clock()):  # never committed late
+    if plan.start_step <= core.live.clock.step(core.clock()):  # never committed late
         ticket.tries += 1
         ticket.turn = 0
         if ticket.tries >= MAX_TRIES:
             close(core, uid, "contingency", f"{uid}: {ticket.tries} re-plans arrived late; told to land")
         return
     others = [p for p in core.committed if p.uav_id != uid]
-    violations = core._validate([plan], constraining(others, plan.start_step, core.params.safety))
+    violations = core.validate([plan], constraining(others, plan.start_step, core.params.safety))
     if violations:
         close(core, uid, "contingency", f"{uid}: re-plan refused by the validator ({violations[0]}); told to land")
         return
@@ -159,42 +147,42 @@ def on_submission(core: Any, msg: P.Submission) -> None:
     i = next(i for i, p in enumerate(core.committed) if p.uav_id == uid)
     core.committed.pop(i)
     old_time = core.commit_times.pop(i)
-    if not core._commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
+    if not core.commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
         core.committed.insert(i, old)
         core.commit_times.insert(i, old_time)
         core.requests[uid].request = old_request
         close(core, uid, "contingency", f"{uid}: re-plan could not be journaled; told to land")
         return
-    core.superseded[uid] = old  # telemetry before the switch still follows the old plan
-    core.replans.pop(uid)
-    core.monitor.tracks.pop(uid, None)  # the new plan is monitored afresh
+    core.live.superseded[uid] = old  # telemetry before the switch still follows the old plan
+    core.live.replans.pop(uid)
+    core.live.monitor.tracks.pop(uid, None)  # the new plan is monitored afresh
     _event(core, uid, "replanned", f"{uid} re-planned: new plan from step {plan.start_step}, arrival step "
            f"{plan.arrival_step}", ticket)
-    core._send(P.key("conformance", uid), P.Conformance(uid, core._next_seq(), plan.start_step, ticket.state, 0.0,
-                                                        0.0, 1, "replanned"))
+    core.send(P.key("conformance", uid), P.Conformance(uid, core.next_seq(), plan.start_step, ticket.state, 0.0,
+                                                       0.0, 1, "replanned"))
 
 
-def close(core: Any, uid: str, outcome: str, text: str) -> None:
-    ticket = core.replans.pop(uid, None)
+def close(core: NmContext, uid: str, outcome: str, text: str) -> None:
+    ticket = core.live.replans.pop(uid, None)
     _event(core, uid, outcome, text, ticket)
     if outcome == "contingency":
-        core._send(P.key("conformance", uid), P.Conformance(uid, core._next_seq(), core.clock_step,
-                                                            ticket.state if ticket else (0.0,) * 6, 0.0, 0.0, 1,
-                                                            "contingency"))
+        core.send(P.key("conformance", uid), P.Conformance(uid, core.next_seq(), core.live.step,
+                                                           ticket.state if ticket else (0.0,) * 6, 0.0, 0.0, 1,
+                                                           "contingency"))
 
 
-def _event(core: Any, uid: str, outcome: str, text: str, ticket: Ticket | None) -> None:
+def _event(core: NmContext, uid: str, outcome: str, text: str, ticket: Ticket | None) -> None:
     core.events.append({"kind": f"replan_{outcome}", "uav_id": uid, "detected_step": ticket.step if ticket else None,
-                        "clock_step": core.clock_step, "reason": text})
+                        "clock_step": core.live.step, "reason": text})
     core.rec.decision(text, "WARN")
     log.warning("%s", text)
 
 
-def telemetry_plan(core: Any, uid: str, plan: UavPlan, clock: int) -> UavPlan:
+def telemetry_plan(core: NmContext, uid: str, plan: UavPlan, clock: int) -> UavPlan:
     """The plan a telemetry sample follows: a superseded plan until its replacement starts."""
-    old = core.superseded.get(uid)
+    old = core.live.superseded.get(uid)
     if old is not None and clock < plan.start_step:
         return old
     if old is not None and clock >= plan.start_step:
-        core.superseded.pop(uid)
+        core.live.superseded.pop(uid)
     return plan

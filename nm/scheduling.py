@@ -6,25 +6,25 @@ Distributed mode it becomes a planning order of turns (:func:`atm4d.common.plann
 in Centralized mode a joint solve in a worker thread (:mod:`atm4d.nm.centralized`). A turn is
 journaled before its grant is sent; its grant is re-sent every ``grant_retry_s`` (either message
 may be lost), and a turn past its deadline is re-queued or decided. The functions take the
-:class:`~atm4d.nm.core.NmCore` and run on its loop thread, which owns all of its state.
+:class:`~atm4d.nm.core.NmCore` (as an :class:`~atm4d.nm.state.NmContext`) and run on its loop
+thread, which owns all of its state.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
-from typing import Any
 
 from atm4d.common.wire import protocol as P
 from atm4d.nm import live, replan
 from atm4d.nm.config import OpenTurn
+from atm4d.nm.state import NmContext
 
 log = logging.getLogger("atm4d.nm")
 
 
-def tick(core: Any, now: float) -> None:
+def tick(core: NmContext, now: float) -> None:
     """The loop's periodic step for batches and turns: close a batch that is due, re-send an
     open grant, end a turn restored from the journal whose agent never came back, and end a
     turn past its deadline."""
@@ -35,15 +35,15 @@ def tick(core: Any, now: float) -> None:
         # the grant (or the submission) may have been lost: the agent ignores a duplicate
         # grant while planning and answers it with its submission once submitted
         core.stats.grant_resends += 1
-        core._resend(h.uav_id)
+        core.resend(h.uav_id)
         h.resend_at = now + core.cfg.grant_retry_s
-    if (h is not None and core._recovered_at is not None and h.granted_at <= core._recovered_at
-            and h.uav_id not in core.alive and now - core._recovered_at > core.recover_grace_s):
+    if (h is not None and core.recovered_at is not None and h.granted_at <= core.recovered_at
+            and h.uav_id not in core.alive and now - core.recovered_at > core.recover_grace_s):
         core.holder = None  # the turn restored from the journal belongs to an agent that never came back
         core.stats.agents_lost += 1
-        core._lose(h.uav_id, f"agent_lost: not back {core.recover_grace_s:g} s after the NM restarted", h.turn)
+        core.lose(h.uav_id, f"agent_lost: not back {core.recover_grace_s:g} s after the NM restarted", h.turn)
         grant_next(core)
-        core._maybe_done()
+        core.maybe_done()
         h = None
     if h is not None and now > h.deadline:
         core.stats.deadlines += 1
@@ -53,15 +53,15 @@ def tick(core: Any, now: float) -> None:
         if core.cfg.on_deadline == "requeue" and n < core.cfg.max_requeues:
             core.requeues[h.uav_id] = n + 1
             core.queue.append(h.uav_id)
-            core._refuse(h.uav_id, "deadline", f"deadline: turn {h.turn} expired; re-queued", turn=h.turn)
+            core.refuse(h.uav_id, "deadline", f"deadline: turn {h.turn} expired; re-queued", turn=h.turn)
         else:
-            core._reject_final(h.uav_id, "deadline", f"deadline: no submission for turn {h.turn} within "
-                               f"{core.cfg.grant_deadline_s:g} s", turn=h.turn)
+            core.reject(h.uav_id, "deadline", f"deadline: no submission for turn {h.turn} within "
+                        f"{core.cfg.grant_deadline_s:g} s", turn=h.turn)
         grant_next(core)
-        core._maybe_done()
+        core.maybe_done()
 
 
-def batch_ready(core: Any, now: float) -> bool:
+def batch_ready(core: NmContext, now: float) -> bool:
     """Whether the pending requests' batch closes now."""
     if core.batches == 0 and core.cfg.expect is not None:
         if len(core.pending) + len(core.outcomes) >= core.cfg.expect:
@@ -72,7 +72,7 @@ def batch_ready(core: Any, now: float) -> bool:
     return core.batch_opened_at is not None and now - core.batch_opened_at >= core.cfg.window_s
 
 
-def close_batch(core: Any) -> None:
+def close_batch(core: NmContext) -> None:
     """Close the pending batch: in scenario order, then queued as turns (Distributed) or solved
     jointly in a worker thread (Centralized)."""
     from atm4d.common.planning.run import order_requests
@@ -92,82 +92,94 @@ def close_batch(core: Any) -> None:
         ordered = [r.uav_id for r in order_requests(reqs, core.cfg.order, seed)]
         core.planning_order.extend(ordered)
         core.queue.extend(ordered)
-        core._journal_state()
+        core.journal_state()
         core.rec.decision(f"batch {core.batches}: planning order {', '.join(ordered)}")
         grant_next(core)
     else:
-        core._journal_state()
+        core.journal_state()
         core.solving = True
         core.solving_ids = set(ids)
         committed = list(core.committed)
         core.rec.decision(f"batch {core.batches}: centralized solve of {len(reqs)} UAVs")
-        core._publish_status()
-        threading.Thread(target=core._solver_thread, args=(core.batches, reqs, committed, seed),
-                         name=f"nm-solve-{core.batches}", daemon=True).start()
+        core.publish_status()
+        core.solve_in_background(core.batches, reqs, committed, seed)
 
 
-def grant_next(core: Any) -> None:
+def grant_next(core: NmContext) -> None:
     """Open the next turn if none is open (a re-plan first), and more in a live service with
     ``parallel_turns`` > 1."""
     _grant_primary(core)
-    if core.airspace_clock is not None:
-        live.grant_extra(core)  # LiveConfig.parallel_turns > 1: more turns at once
+    if core.live.clock is not None:
+        _grant_extra(core)  # LiveConfig.parallel_turns > 1: more turns at once
 
 
-def _grant_primary(core: Any) -> None:
+def _grant_primary(core: NmContext) -> None:
     if core.cfg.mode != "distributed" or core.holder is not None:
         return
-    if core.airspace_clock is not None and replan.grant_next(core):
+    if core.live.clock is not None and replan.grant_next(core):
         return  # a non-conforming UAV's re-plan goes first
     uid = next_grantable(core)
     if uid is None:
         return
     core.holder = open_turn(core, uid)
     core.rec.decision(f"turn {core.turn}: granted to {uid} (committed version {core.version})", "DEBUG")
-    core._publish_status()
+    core.publish_status()
 
 
-def next_grantable(core: Any) -> str | None:
+def _grant_extra(core: NmContext) -> None:
+    """Open more turns while fewer than ``parallel_turns`` are (the primary one counts, and a
+    re-plan waiting goes through the primary turn first)."""
+    k = core.cfg.live.parallel_turns
+    if k <= 1 or core.cfg.mode != "distributed" or core.live.replans:
+        return
+    while core.queue and (core.holder is not None) + len(core.extra) < k:
+        uid = next_grantable(core)
+        if uid is None:
+            return
+        core.extra[uid] = open_turn(core, uid)
+
+
+def next_grantable(core: NmContext) -> str | None:
     """The first queued UAV that can be granted a turn now (popped), deciding on the way those
     that cannot: lost agents, and (live) windows that have passed."""
     while core.queue:
         uid = core.queue.pop(0)
         if uid in core.outcomes or uid in core.extra or (core.holder is not None and core.holder.uav_id == uid):
             continue
-        if uid in core.lost or (core._recovered_at is not None and uid not in core.alive
-                                and core.clock() - core._recovered_at > core.recover_grace_s):
-            core._lose(uid, "agent_lost: liveliness token gone before its turn")
+        if uid in core.lost or (core.recovered_at is not None and uid not in core.alive
+                                and core.clock() - core.recovered_at > core.recover_grace_s):
+            core.lose(uid, "agent_lost: liveliness token gone before its turn")
             continue
-        if core.airspace_clock is not None and not live.open_window(core, uid):
+        if core.live.clock is not None and not live.open_window(core, uid):
             continue  # its window has passed: rejected as late
         return uid
     return None
 
 
-def open_turn(core: Any, uid: str) -> OpenTurn:
+def open_turn(core: NmContext, uid: str) -> OpenTurn:
     """A new turn for ``uid``: journaled, its grant sent (and kept for re-sends)."""
     core.turn += 1
     now = core.clock()
     if core.journal is not None:
         try:
-            core.journal.record_grant(core.turn, uid, core.version, **core._journal_meta())
+            core.journal.record_grant(core.turn, uid, core.version, **core.journal_meta())
         except Exception as exc:
             log.error("journal: could not record turn %d: %s", core.turn, exc)
             core.stats.counters.count_dropped("journal_failed")
     turn = OpenTurn(uid, core.turn, now + core.cfg.grant_deadline_s, now,
                     now + core.cfg.grant_retry_s if core.cfg.grant_retry_s > 0 else math.inf)
     grant = grant_msg(core, uid)
-    core._send(P.key("grant", uid), grant, remember_for=uid)
+    core.send(P.key("grant", uid), grant, remember_for=uid)
     core.stats.grants += 1
     log.info("turn %d granted to %s against %d committed plan(s) (%d turn(s) open)", core.turn, uid,
              len(grant.committed), (core.holder is not None) + len(core.extra) + 1)
     return turn
 
 
-def grant_msg(core: Any, uid: str) -> P.Grant:
+def grant_msg(core: NmContext, uid: str) -> P.Grant:
     """The grant of ``uid``'s turn: the committed set, the deadline, the parameters and choices
     (a live grant: the plans in the air during its window, the window and the clock)."""
-    if core.airspace_clock is not None:
+    if core.live.clock is not None:
         return live.grant_msg(core, uid)
-    return P.Grant(uid, core._next_seq(), core.turn, core.version, tuple(core.committed), core.cfg.grant_deadline_s,
+    return P.Grant(uid, core.next_seq(), core.turn, core.version, tuple(core.committed), core.cfg.grant_deadline_s,
                    core.params, core.cfg.variant, core.cfg.polyhedron, core.cfg.formulation)

@@ -6,37 +6,36 @@ validator against every committed plan, and commit or reject it."""
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.diagnose import diagnose
-from atm4d.common.types import UavPlan
 from atm4d.common.wire import protocol as P
-from atm4d.nm import live, replan
+from atm4d.nm import live, replan, scheduling
 from atm4d.nm.admission import submitted_plan
 from atm4d.nm.config import QueuedRequest, status_code
+from atm4d.nm.state import NmContext
 
 
-def on_submission(core: Any, msg: P.Submission) -> None:
+def on_submission(core: NmContext, msg: P.Submission) -> None:
     """A plan submission: for the open turn and its holder, else refused; a plan is checked and
     committed (:func:`check_and_commit`), a report of no plan is a final rejection with the NM's
     own diagnosis."""
     uid = msg.uav_id
     entry = core.requests.get(uid)
     if entry is None:
-        core._refuse(uid, "wrong_id", "no request from this uav id", turn=msg.turn, ref_seq=msg.seq)
+        core.refuse(uid, "wrong_id", "no request from this uav id", turn=msg.turn, ref_seq=msg.seq)
         return
-    if core.airspace_clock is not None and replan.is_open(core, uid, msg.turn):
+    if core.live.clock is not None and replan.is_open(core, uid, msg.turn):
         replan.on_submission(core, msg)  # a non-conforming UAV's new plan
-        core._grant_next()
+        core.grant_next()
         return
     if uid in core.outcomes:
         if core.decided_turn.get(uid) == msg.turn:
             core.stats.duplicates += 1
-            core._resend(uid)
+            core.resend(uid)
         else:
-            core._refuse(uid, "out_of_turn", f"request already decided; turn {msg.turn} is not current",
-                         turn=msg.turn, ref_seq=msg.seq)
+            core.refuse(uid, "out_of_turn", f"request already decided; turn {msg.turn} is not current",
+                        turn=msg.turn, ref_seq=msg.seq)
         return
     h = core.holder
     extra = core.extra.get(uid)
@@ -44,34 +43,38 @@ def on_submission(core: Any, msg: P.Submission) -> None:
         h = core.extra.pop(uid)  # live: one of several open turns
     elif core.cfg.mode != "distributed" or h is None or h.uav_id != uid or h.turn != msg.turn:
         who = f"turn {h.turn} belongs to {h.uav_id}" if h is not None else "no turn is open"
-        core._refuse(uid, "out_of_turn", f"out_of_turn: submission for turn {msg.turn}; {who}",
-                     turn=msg.turn, ref_seq=msg.seq)
+        core.refuse(uid, "out_of_turn", f"out_of_turn: submission for turn {msg.turn}; {who}",
+                    turn=msg.turn, ref_seq=msg.seq)
         return
     else:
         core.holder = None
     live.turn_took(core, core.clock() - h.granted_at)  # the live lead learns how long turns take
     optimistic = core.cfg.live is not None and core.cfg.live.parallel_turns > 1
     if msg.version != core.version and not optimistic:
-        core._reject_final(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "
-                           f"committed set is at {core.version}", turn=msg.turn, ref_seq=msg.seq,
-                           solve_time_s=msg.solve_time_s)
+        core.reject(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "
+                    f"committed set is at {core.version}", turn=msg.turn, ref_seq=msg.seq,
+                    solve_time_s=msg.solve_time_s)
     elif not msg.status.has_plan and live.undecided(core, uid, msg):
-        pass  # live: the turn's budget ran out; queued again with a later window
+        # live: the turn's budget ran out; queued again with a later window, behind the requests
+        # that came meanwhile (ordered and granted first): a hard request does not hold them up
+        if core.pending:
+            scheduling.close_batch(core)
+        core.queue.append(uid)
     elif not msg.status.has_plan:
         # the agent says only how its solve ended; the NM knows what it planned against
         quoted = P.clean_text(msg.message, 48) if msg.message else ""  # network text: escaped, short
         diag = diagnose(entry.request, msg.status, quoted, core.params, fixed=core.committed,
                         variant=core.cfg.variant, polyhedron=core.cfg.polyhedron)
         reason = msg.status.value + f": {diag.text}"
-        core._reject_final(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
-                           solve_time_s=msg.solve_time_s, why=diag.code, solve_status=msg.status.value)
+        core.reject(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
+                    solve_time_s=msg.solve_time_s, why=diag.code, solve_status=msg.status.value)
     else:
         check_and_commit(core, entry, msg, stale=msg.version != core.version)
-    core._grant_next()
-    core._maybe_done()
+    core.grant_next()
+    core.maybe_done()
 
 
-def check_and_commit(core: Any, entry: QueuedRequest, msg: P.Submission, stale: bool = False) -> None:
+def check_and_commit(core: NmContext, entry: QueuedRequest, msg: P.Submission, stale: bool = False) -> None:
     """Rebuild the submitted plan from the *request*, re-validate it against the committed set,
     commit it or reject it with the validator's findings."""
     uid = msg.uav_id
@@ -83,18 +86,18 @@ def check_and_commit(core: Any, entry: QueuedRequest, msg: P.Submission, stale: 
         # NM's own params, and the validator then checks the submitted radii and controls
         plan = with_policy(submitted_plan(req, msg, req.vehicle or core.params.vehicle), core.params)
     except ConfigError as exc:
-        core._reject_final(uid, "invalid_plan", f"invalid_plan: {exc}", turn=msg.turn, ref_seq=msg.seq,
-                           solve_time_s=msg.solve_time_s)
+        core.reject(uid, "invalid_plan", f"invalid_plan: {exc}", turn=msg.turn, ref_seq=msg.seq,
+                    solve_time_s=msg.solve_time_s)
         return
     if live.late(core, uid, plan, msg):
         return  # its departure has begun: granted again with a later window, never committed late
-    violations = validate(core, [plan], live.validation_set(core, plan))
+    violations = core.validate([plan], live.validation_set(core, plan))
     if violations and stale and any(v.kind == "separation" for v in violations):
         # planned against an older set (several turns at once): plans committed meanwhile conflict
         # with it; a new turn follows against the newer set
         core.stats.counters.count_dropped("stale_conflict")
-        core._refuse(uid, "unsafe", f"unsafe against plans committed since version {msg.version}: "
-                     f"{violations[0]}; a new turn follows", turn=msg.turn, ref_seq=msg.seq)
+        core.refuse(uid, "unsafe", f"unsafe against plans committed since version {msg.version}: "
+                    f"{violations[0]}; a new turn follows", turn=msg.turn, ref_seq=msg.seq)
         core.queue.insert(0, uid)
         return
     if violations:
@@ -102,17 +105,9 @@ def check_and_commit(core: Any, entry: QueuedRequest, msg: P.Submission, stale: 
         text = "; ".join(str(v) for v in violations[:5])
         more = f" (+{len(violations) - 5} more)" if len(violations) > 5 else ""
         core.rec.plan(plan, "rejected", None)
-        core._reject_final(uid, code, f"{code}: {text}{more}", turn=msg.turn, ref_seq=msg.seq,
-                           solve_time_s=msg.solve_time_s)
+        core.reject(uid, code, f"{code}: {text}{more}", turn=msg.turn, ref_seq=msg.seq,
+                    solve_time_s=msg.solve_time_s)
         return
-    if core._commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
+    if core.commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
         live.committed(core, plan, msg.status)
 
-
-def validate(core: Any, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list:
-    """The independent validator on ``plans`` against ``against``, under the NM's params."""
-    from atm4d.common.validator import check_plans
-
-    prev = {p.uav_id: core.requests[p.uav_id].request.prev_control_n for p in plans if p.uav_id in core.requests}
-    return check_plans(plans, core.params, against=against, separation=(core.cfg.variant != "bound"),
-                       prev_controls=prev)

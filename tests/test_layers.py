@@ -151,3 +151,76 @@ def test_architecture_lists_every_module_and_nothing_else():
     listed = _listed_in_architecture()
     assert not on_disk - listed, f"add to docs/architecture.md: {sorted(on_disk - listed)}"
     assert not listed - on_disk, f"no such file (remove from docs/architecture.md): {sorted(listed - on_disk)}"
+
+
+# --------------------------------------------------------------------------- the NM's state and its context
+
+NM_HELPERS = ("scheduling", "submissions", "live", "replan", "centralized", "recovery")
+
+
+def _context_members() -> set[str]:
+    """The attributes and methods :class:`atm4d.nm.state.NmContext` declares."""
+    from atm4d.nm.state import NmContext
+
+    methods = {n for n, v in vars(NmContext).items() if callable(v) and not n.startswith("_")}
+    return set(NmContext.__annotations__) | methods
+
+
+def _core_uses(source: str) -> dict[str, set[str]]:
+    """Per function taking a ``core`` parameter: its annotation (``<none>`` if it has none) ->
+    the attributes the function reads or sets on it."""
+    import ast
+
+    uses: dict[str, set[str]] = {}
+    for fn in ast.walk(ast.parse(source)):
+        if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            continue
+        arg = next((a for a in fn.args.args + fn.args.kwonlyargs if a.arg == "core"), None)
+        if arg is None:
+            continue
+        kind = ast.unparse(arg.annotation) if arg.annotation is not None else "<none>"
+        attrs = uses.setdefault(kind, set())
+        attrs |= {n.attr for n in ast.walk(fn) if isinstance(n, ast.Attribute)
+                  and isinstance(n.value, ast.Name) and n.value.id == "core"}
+    return uses
+
+
+def test_the_nm_helpers_use_the_core_only_through_its_context():
+    """Every helper function takes the core as an ``NmContext`` and uses only what it declares
+    (no private name of the core, no attribute the core does not declare)."""
+    members = _context_members()
+    for name in NM_HELPERS:
+        uses = _core_uses((ROOT / "nm" / f"{name}.py").read_text())
+        assert set(uses) <= {"NmContext"}, f"nm/{name}.py: core annotated {sorted(set(uses) - {'NmContext'})}"
+        unknown = uses.get("NmContext", set()) - members
+        assert not unknown, f"nm/{name}.py uses {sorted(unknown)} of the core, not declared by NmContext"
+
+
+def test_the_context_check_sees_a_private_name():
+    """The check above: a private name, or a core typed Any, is seen."""
+    uses = _core_uses("def f(core: NmContext):\n    core._refuse('a')\n    core.queue = []\n"
+                      "def g(core: Any):\n    return core.turn\n")
+    assert uses == {"NmContext": {"_refuse", "queue"}, "Any": {"turn"}}
+    assert "_refuse" not in _context_members()
+
+
+def test_nmcore_declares_its_state_in_init_and_has_every_context_member():
+    """``NmCore.__init__`` declares every attribute its methods set, and the core has every
+    member of NmContext (an attribute declared in ``__init__``, or a method)."""
+    import ast
+
+    tree = ast.parse((ROOT / "nm" / "core.py").read_text())
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "NmCore")
+    methods = {f.name: f for f in cls.body if isinstance(f, ast.FunctionDef)}
+
+    def set_on_self(fn: ast.FunctionDef) -> set[str]:
+        targets = [t for n in ast.walk(fn) if isinstance(n, (ast.Assign, ast.AugAssign, ast.AnnAssign))
+                   for t in (n.targets if isinstance(n, ast.Assign) else [n.target])]
+        return {t.attr for t in targets if isinstance(t, ast.Attribute)
+                and isinstance(t.value, ast.Name) and t.value.id == "self"}
+
+    declared = set_on_self(methods["__init__"])
+    for name, fn in methods.items():
+        assert not set_on_self(fn) - declared, f"NmCore.{name} sets {sorted(set_on_self(fn) - declared)}"
+    missing = _context_members() - declared - set(methods)
+    assert not missing, f"NmCore lacks {sorted(missing)} of NmContext"

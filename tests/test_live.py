@@ -18,7 +18,7 @@ from atm4d.common.types import UavRequest
 from atm4d.common.validator import check_plans
 from atm4d.common.wire import protocol as P
 from atm4d.common.wire.transport import InMemoryBus
-from atm4d.nm import live
+from atm4d.nm import live, state
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
 from atm4d.nm.config import LiveConfig
 from atm4d.nm.core import NmConfig, NmCore
@@ -66,7 +66,7 @@ def _send(bus, nm, kind, uid, msg):
 
 
 def _at(nm, clock, step):
-    clock.t = nm.airspace_clock.begins(step) + 1e-3
+    clock.t = nm.live.clock.begins(step) + 1e-3
     nm._tick()
 
 
@@ -101,7 +101,7 @@ def test_windows_on_the_clock():
     assert live.served_window(10, 20, 4) == (10, 20)  # ahead: as asked
     assert live.served_window(0, 30, 12) == (12, 42)  # asked for step 0 at step 12: same 30 steps of delay
     assert live.served_window(0, None, 12) == (12, 12)
-    e = live.LiveEntry(12, 12, 42, 0.0)
+    e = state.LiveEntry(12, 12, 42, 0.0)
     assert live.turn_window(e, 12, 2) == (14, 42)
     e.lates = 2
     assert live.turn_window(e, 12, 2) == (20, 42)  # lead doubled per late commit
@@ -320,10 +320,10 @@ def test_live_session_end_to_end_plans_depart_in_their_slots_and_land():
         assert all(results[r.uav_id].status == "flown" for r in reqs), {u: r.reason for u, r in results.items()}
         plans = [nm.outcomes[r.uav_id].plan for r in reqs]
         for r in reqs:
-            e = nm.live[r.uav_id]
+            e = nm.live.entries[r.uav_id]
             assert e.start_step >= e.arrived_step + 1 and e.decided_at is not None
             # never committed late: the commit came before its departure step began
-            assert nm.airspace_clock.step(e.decided_at) < e.start_step
+            assert nm.live.clock.step(e.decided_at) < e.start_step
             # the agent landed after its dwell: its telemetry stopped at the end of its presence
             assert results[r.uav_id].telemetry_steps == nm.outcomes[r.uav_id].plan.arrival_step + 2 + 1
         assert check_plans(plans, DWELL) == []
@@ -387,7 +387,7 @@ def test_a_non_conforming_uav_is_replanned_first_from_the_nms_prediction_and_its
         _send(bus, nm, "plan", "c", P.submission_from_result("c", 8, gc.turn, nm.version, planner.plan_distributed(
             dataclasses.replace(nm.requests["c"].request, start_step=gc.window[0]), list(gc.committed), DWELL)))
         g = spy.of(P.Grant, "a")[-1]  # the re-plan turn comes next, before anything else waiting
-        assert g.replan_state is not None and g.window[0] == g.window[1] > nm.clock_step
+        assert g.replan_state is not None and g.window[0] == g.window[1] > nm.live.step
         assert "a" not in [p.uav_id for p in g.committed]  # planned against the others only
         req = UavRequest("a", g.replan_state, A.target_m, prev_control_n=g.replan_prev_n, start_step=g.window[0])
         res = planner.plan_distributed(req, list(g.committed), DWELL)
@@ -445,7 +445,7 @@ def test_restart_resumes_the_clock_the_committed_plans_and_the_queue(tmp_path, m
     res = planner.plan_distributed(dataclasses.replace(A, start_step=g.window[0]), [], DWELL)
     _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version, res))
     _send(bus, nm, "req", "b", P.Request.from_uav_request(B, 3))  # granted, never answered
-    epoch = nm.airspace_clock.epoch_wall
+    epoch = nm.live.clock.epoch_wall
     nm.stop()
     nm.out.flush(reopen=False)
     j.close()
@@ -454,7 +454,7 @@ def test_restart_resumes_the_clock_the_committed_plans_and_the_queue(tmp_path, m
     clock2.t = 5000.0  # another monotonic clock: the epoch (wall time) carries the step over
     import types
 
-    monkeypatch.setattr(live, "time", types.SimpleNamespace(time=lambda: epoch + 6.5))  # 6.5 s later
+    monkeypatch.setattr(state, "time", types.SimpleNamespace(time=lambda: epoch + 6.5))  # 6.5 s later
     bus2, spy2, nm2 = _live_nm(clock2, journal=Journal(tmp_path / "nm.db"))
     nm2.start()
     try:
@@ -463,10 +463,10 @@ def test_restart_resumes_the_clock_the_committed_plans_and_the_queue(tmp_path, m
         t_end = time.monotonic() + 5  # the loop thread re-grants the recovered queue
         while not spy2.of(P.Grant, "b") and time.monotonic() < t_end:
             time.sleep(0.02)
-        assert nm2.airspace_clock.epoch_wall == epoch and nm2.clock_step == 6
-        assert nm2.outcomes["a"].admitted and nm2.live["a"].start_step == g.window[0]
+        assert nm2.live.clock.epoch_wall == epoch and nm2.live.step == 6
+        assert nm2.outcomes["a"].admitted and nm2.live.entries["a"].start_step == g.window[0]
         g2 = spy2.of(P.Grant, "b")[-1]  # b's turn is granted again on the resumed clock
-        assert g2.window[0] >= nm2.clock_step + 1 and [p.uav_id for p in g2.committed] == ["a"]
+        assert g2.window[0] >= nm2.live.step + 1 and [p.uav_id for p in g2.committed] == ["a"]
     finally:
         nm2.stop()
 

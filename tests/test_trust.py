@@ -279,7 +279,7 @@ def test_every_nm_publication_is_signed() -> None:
     d.request(A, index=0)
     g = d.last_grant()
     d.submit("a", g.turn, plan_distributed(A, [], PARAMS))
-    d.nm._publish_status()
+    d.nm.publish_status()
     d.bus.wait_idle()
     nm_keys = [(k, p) for k, p in seen if not k.startswith(("atm4d/req/", "atm4d/plan/"))]
     kinds = {P.message_type(p) for _, p in nm_keys}
@@ -344,7 +344,7 @@ def test_a_flood_of_fake_and_repeated_requests_is_bounded_and_honest_uavs_are_ad
 def test_status_publishes_coalesce_in_a_burst() -> None:
     d = Driver(expect=1)
     for _ in range(200):
-        d.nm._publish_status()
+        d.nm.publish_status()
     d.bus.wait_idle()
     n = len(d.spy.of(P.Status))
     assert n <= 25  # the bucket's burst, not one per change

@@ -1,0 +1,184 @@
+"""The NM's state, declared: the live service's (:class:`LiveState`, with the airspace clock, the
+requests' time lines and the re-plan tickets) and :class:`NmContext`, what the helper modules
+(:mod:`~atm4d.nm.scheduling`, :mod:`~atm4d.nm.submissions`, :mod:`~atm4d.nm.live`,
+:mod:`~atm4d.nm.replan`, :mod:`~atm4d.nm.centralized`, :mod:`~atm4d.nm.recovery`) may use of the
+:class:`~atm4d.nm.core.NmCore` they are called with, on its loop thread, which owns all of it.
+
+The rules of the live service are in :mod:`atm4d.nm.live`, those of re-planning in
+:mod:`atm4d.nm.replan`; this module holds only what they keep between two events, so that the
+core declares every attribute it has in its ``__init__``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol, Sequence
+
+from atm4d.common.params import Params
+from atm4d.common.types import UavOutcome, UavPlan, UavRequest
+from atm4d.common.wire import protocol as P
+from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest
+from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
+from atm4d.nm.recording import NmRecorder
+
+#: turns the adaptive lead looks back on (:func:`atm4d.nm.live.turn_took`)
+TURN_WINDOW = 20
+
+
+@dataclass
+class AirspaceClock:
+    """Steps of the airspace on a monotonic clock: step k begins at ``t0 + k * step_wall_s``.
+
+    ``epoch_wall`` is the same instant as ``time.time()``, kept so that a restarted NM resumes the
+    clock where it was (the journal stores it).
+    """
+
+    step_wall_s: float
+    t0: float
+    epoch_wall: float
+
+    @classmethod
+    def started(cls, dt_s: float, time_scale: float, clock: Callable[[], float],
+                epoch_wall: float | None = None) -> "AirspaceClock":
+        """A clock whose step 0 began now, or at the wall time ``epoch_wall`` (recovery)."""
+        now, wall = clock(), time.time()
+        epoch = wall if epoch_wall is None else float(epoch_wall)
+        return cls(float(dt_s) * float(time_scale), now - (wall - epoch), epoch)
+
+    def step(self, now: float) -> int:
+        """The step in progress at monotonic time ``now`` (0 before the epoch)."""
+        return max(0, math.floor((now - self.t0) / self.step_wall_s + 1e-9))
+
+    def begins(self, step: int) -> float:
+        """Monotonic time at which ``step`` begins."""
+        return self.t0 + step * self.step_wall_s
+
+    def lead_steps(self, lead_s: float) -> int:
+        """Whole steps covering ``lead_s`` wall seconds (at least 1)."""
+        return max(1, math.ceil(lead_s / self.step_wall_s - 1e-9))
+
+
+@dataclass
+class LiveEntry:
+    """What the live NM knows about one request's time line (steps of the airspace clock)."""
+
+    arrived_step: int  # the clock when the NM received the request
+    first_step: int  # the window as the NM serves it: [first_step, last_step]
+    last_step: int
+    received_at: float  # monotonic
+    granted_window: tuple[int, int] | None = None
+    lates: int = 0
+    undecided: int = 0  # turns that ended with no plan and no proof (granted again)
+    decided_at: float | None = None
+    start_step: int | None = None  # the committed departure
+    unproven: bool = False  # committed on a plan not proven the earliest (status feasible: a gap, or the
+    # obstacle-free slot of a turn whose budget decided no earlier one)
+    non_conforming: list[dict[str, Any]] = field(default_factory=list)
+
+
+@dataclass
+class Ticket:
+    """A non-conforming UAV waiting for (or holding) its re-plan turn (:mod:`atm4d.nm.replan`)."""
+
+    uav_id: str
+    step: int  # absolute step of the measured state
+    state: tuple[float, ...]
+    tries: int = 0
+    request: UavRequest | None = None  # the re-plan as the NM planned it (start, window, previous force)
+    turn: int = 0
+
+
+@dataclass
+class LiveState:
+    """The live service's state on the NM. In a batch run ``clock`` stays None, ``step`` -1 and
+    the rest empty; :func:`atm4d.nm.live.start` starts the clock and the monitors."""
+
+    clock: AirspaceClock | None = None
+    step: int = -1  # the step of the airspace clock the NM last published
+    entries: dict[str, LiveEntry] = field(default_factory=dict)  # uav id -> its request's time line
+    monitor: ConformanceMonitor | None = None
+    flown: FlownSeparation | None = None
+    replans: dict[str, Ticket] = field(default_factory=dict)  # non-conforming UAVs waiting for a re-plan turn
+    turn_times: deque[float] = field(default_factory=lambda: deque(maxlen=TURN_WINDOW))  # the lead's window
+    turn_log: list[float] = field(default_factory=list)  # every turn (grant to submission, wall s), for the summary
+    superseded: dict[str, UavPlan] = field(default_factory=dict)  # the plan a re-plan replaces, until it starts
+    recovered_epoch: float | None = None  # the journaled clock epoch a restarted NM resumes
+
+
+class NmContext(Protocol):
+    """What the NM's helper modules use of the core: its configuration and records, the state
+    of admission (read and updated on the loop thread), and the NM's own actions."""
+
+    # configuration, records, time
+    cfg: NmConfig
+    params: Params
+    stats: NmStats
+    rec: NmRecorder
+    rejections: P.RejectionLog
+    journal: Any  # atm4d.nm.journal.Journal or None
+    clock: Callable[[], float]
+    events: list[dict[str, Any]]  # agent losses, deadlines, re-plans, with wall times
+    recover_grace_s: float
+    recovered: dict[str, int] | None  # what recovery restored
+    recovered_at: float | None  # the clock when the NM was rebuilt from its journal
+
+    # the state of admission
+    requests: dict[str, QueuedRequest]
+    arrivals: int
+    pending: list[str]
+    queue: list[str]
+    planning_order: list[str]
+    batches: int
+    batch_opened_at: float | None
+    first_batch_wall: float | None
+    phase: str
+    solving: bool
+    solving_ids: set[str]
+    turn: int
+    holder: OpenTurn | None
+    extra: dict[str, OpenTurn]
+    requeues: dict[str, int]
+    version: int
+    committed: list[UavPlan]
+    commit_times: list[float]
+    outcomes: dict[str, UavOutcome]
+    decided_turn: dict[str, int]
+    last_reply: dict[str, tuple[str, bytes]]
+    lost: set[str]
+    alive: set[str]
+    live: LiveState
+
+    # the NM's actions
+    def next_seq(self) -> int: ...
+
+    def send(self, key: str, msg: P.Message, remember_for: str | None = None) -> bytes: ...
+
+    def resend(self, uav_id: str) -> bool: ...
+
+    def refuse(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0) -> None: ...
+
+    def reject(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0,
+               solve_time_s: float = 0.0, why: str = "", solve_status: str = "") -> None: ...
+
+    def lose(self, uid: str, reason: str, turn: int = 0) -> None: ...
+
+    def validate(self, plans: Sequence[UavPlan], against: Sequence[UavPlan]) -> list: ...
+
+    def commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0,
+               statuses: Sequence[tuple[str, float]] = ()) -> bool: ...
+
+    def grant_next(self) -> None: ...
+
+    def solve_in_background(self, batch: int, reqs: list[UavRequest], committed: list[UavPlan],
+                            seed: int) -> None: ...
+
+    def journal_meta(self) -> dict[str, Any]: ...
+
+    def journal_state(self) -> None: ...
+
+    def publish_status(self, force: bool = False) -> None: ...
+
+    def maybe_done(self) -> None: ...
