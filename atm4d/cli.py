@@ -128,13 +128,13 @@ def _args_reproduce(p: argparse.ArgumentParser) -> None:
 
 
 def _args_nm(p: argparse.ArgumentParser) -> None:
-    from atm4d.nm.flags import add_nm_args  # argparse only: no Zenoh/SCIP import
+    from atm4d.nm import add_nm_args  # argparse only: no Zenoh/SCIP import
 
     add_nm_args(p)
 
 
 def _args_agent(p: argparse.ArgumentParser) -> None:
-    from atm4d.uav_agent.flags import add_agent_args
+    from atm4d.uav_agent import add_agent_args
 
     add_agent_args(p)
 

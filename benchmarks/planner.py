@@ -35,7 +35,7 @@ from atm4d.common.planning.models import clear_turn_caches, prepare_turn
 from atm4d.common.planning.planner import plan_centralized, plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
 from atm4d.common.process.flags import figure_suffixes
-from atm4d.nm.flags import fallback_after as fallback_after_flag
+from atm4d.nm import fallback_after as fallback_after_flag
 from atm4d.reproduce.readings import parse_reading
 from atm4d.scenarios.loader import load_scenario
 from atm4d.scenarios.overrides import apply_overrides
@@ -216,7 +216,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     as its agent does while it waits for the grant, and tallied apart (``pre_turn_s``).
     """
     from atm4d.common.planning.slots import plan_first_slot
-    from atm4d.nm.config import LiveConfig
+    from atm4d.nm import LiveConfig
     from atm4d.common.planning.timeline import constraining
     from atm4d.traffic.arrivals import choose_pair, poisson_times, session_pool, traffic_request
 

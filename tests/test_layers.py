@@ -1,13 +1,17 @@
-"""The architecture, checked: one import name, layers without cycles (import-linter), small files.
+"""The architecture, checked: one import name, layers without cycles (import-linter), small files,
+the processes' public surfaces, the NM's state declared.
 
 The source is laid out as it is installed (``[tool.setuptools.package-dir]`` maps ``common/``
-to ``atm4d.common`` and so on) in a temporary folder, because import-linter and grimp find a
-package's modules by walking its folder, and the editable install spreads ``atm4d`` over
-several root folders. The contracts themselves are in ``pyproject.toml``.
+to ``atm4d.common`` and so on) in a temporary folder, with ``benchmarks/`` beside it as it is
+run from the checkout, because import-linter and grimp find a package's modules by walking its
+folder, and the editable install spreads ``atm4d`` over several root folders. The contracts
+themselves are in ``pyproject.toml``.
 """
 
 from __future__ import annotations
 
+import ast
+import importlib
 import shutil
 import subprocess
 import sys
@@ -19,6 +23,9 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 SETUPTOOLS = PYPROJECT["tool"]["setuptools"]
+#: the top-level packages the contracts cover: atm4d, and those run from the checkout beside it
+ROOT_PACKAGES: list[str] = PYPROJECT["tool"]["importlinter"]["root_packages"]
+BESIDE = [p for p in ROOT_PACKAGES if p != "atm4d"]
 MAX_LINES = 800
 
 
@@ -45,13 +52,18 @@ def _packages_on_disk() -> set[str]:
 
 @pytest.fixture(scope="module")
 def installed_layout(tmp_path_factory) -> Path:
-    """The package tree as ``pip install .`` lays it out (Python files only)."""
+    """The package tree as ``pip install .`` lays it out, and ``benchmarks/`` beside it (Python
+    files only)."""
     root = tmp_path_factory.mktemp("layout")
     for package in SETUPTOOLS["packages"]:
         dst = root / Path(*package.split("."))
         dst.mkdir(parents=True, exist_ok=True)
         for src in _source_dir(package).glob("*.py"):
             shutil.copy2(src, dst / src.name)
+    for package in BESIDE:
+        (root / package).mkdir()
+        for src in (ROOT / package).glob("*.py"):
+            shutil.copy2(src, root / package / src.name)
     return root
 
 
@@ -75,7 +87,7 @@ def test_import_contracts_hold(installed_layout):
 
 _CYCLES = r"""
 import sys, grimp
-g = grimp.build_graph("atm4d", cache_dir=None)
+g = grimp.build_graph(*sys.argv[1:], cache_dir=None)
 mods = sorted(g.modules)
 edges = {m: sorted(g.find_modules_directly_imported_by(m)) for m in mods}
 index, low, stack, on, sccs, n = {}, {}, [], set(), [], [0]
@@ -102,8 +114,9 @@ for c in sccs: print("CYCLE", " <-> ".join(c))
 
 def test_no_import_cycles_counting_imports_inside_functions(installed_layout):
     """No two modules import each other, directly or through others, anywhere in their code."""
-    proc = subprocess.run([sys.executable, "-c", _CYCLES], cwd=installed_layout, capture_output=True,
-                          text=True, timeout=300, env={"PYTHONPATH": str(installed_layout), "PATH": "/usr/bin:/bin"})
+    proc = subprocess.run([sys.executable, "-c", _CYCLES, *ROOT_PACKAGES], cwd=installed_layout,
+                          capture_output=True, text=True, timeout=300,
+                          env={"PYTHONPATH": str(installed_layout), "PATH": "/usr/bin:/bin"})
     assert proc.returncode == 0, proc.stderr
     n_modules = int(proc.stdout.split()[0])
     assert n_modules > 40, proc.stdout  # the whole package was seen
@@ -118,7 +131,7 @@ def test_a_cycle_would_be_found(tmp_path):
     (pkg / "__init__.py").write_text("")
     (pkg / "a.py").write_text("def f():\n    from atm4d import b\n")
     (pkg / "b.py").write_text("def g():\n    import atm4d.a\n")
-    proc = subprocess.run([sys.executable, "-c", _CYCLES], cwd=tmp_path, capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-c", _CYCLES, "atm4d"], cwd=tmp_path, capture_output=True, text=True,
                           timeout=120, env={"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin"})
     assert "CYCLE atm4d.a <-> atm4d.b" in proc.stdout, proc.stdout + proc.stderr
 
@@ -151,6 +164,72 @@ def test_architecture_lists_every_module_and_nothing_else():
     listed = _listed_in_architecture()
     assert not on_disk - listed, f"add to docs/architecture.md: {sorted(on_disk - listed)}"
     assert not listed - on_disk, f"no such file (remove from docs/architecture.md): {sorted(listed - on_disk)}"
+
+
+# --------------------------------------------------------------------------- the processes' public surface
+
+#: the process packages: the application and the benchmarks reach them only through their surface
+PROCESS_PACKAGES = ("atm4d.nm", "atm4d.uav_agent")
+
+
+def _private_process_imports(source: str, public: dict[str, set[str]]) -> list[str]:
+    """The imports in ``source`` (anywhere, also inside functions) that reach past a process
+    package's public surface. Public means: ``from <package> import NAME`` with NAME in the
+    package's ``__all__``. Anything else -- one of its modules (``from atm4d.nm.journal import
+    ...``, ``import atm4d.nm.flags``), a name ``__all__`` does not list, the package as an
+    object (``import atm4d.nm``, ``from atm4d import nm``) -- is private."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found += [f"import {a.name}" for a in node.names
+                      if any(a.name == p or a.name.startswith(p + ".") for p in public)]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            mod = node.module
+            for a in node.names:
+                full = f"{mod}.{a.name}"
+                if mod in public and a.name not in public[mod]:
+                    found.append(f"from {mod} import {a.name} (not in its __all__)")
+                elif full in public or any(mod.startswith(p + ".") for p in public):
+                    found.append(f"from {mod} import {a.name}")
+    return found
+
+
+def _process_surfaces() -> dict[str, set[str]]:
+    return {p: set(importlib.import_module(p).__all__) for p in PROCESS_PACKAGES}
+
+
+def test_the_application_and_the_benchmarks_use_only_the_processes_public_names():
+    """atm4d/ (the application) and benchmarks/ import of atm4d.nm and atm4d.uav_agent only
+    the names their ``__all__`` lists; the CLI runs each process by its entry point
+    ``<package>.main.run`` (a command, named in its table, not imported)."""
+    from atm4d.cli import COMMANDS
+
+    public = _process_surfaces()
+    sources = sorted((ROOT / "atm4d").rglob("*.py")) + [f for p in BESIDE for f in sorted((ROOT / p).glob("*.py"))]
+    private = [f"{src.relative_to(ROOT)}: {imp}" for src in sources
+               for imp in _private_process_imports(src.read_text(), public)]
+    assert not private, "\n".join(private)
+    for module, func in COMMANDS.values():
+        if any(module == p or module.startswith(p + ".") for p in public):
+            assert (module.rsplit(".", 1)[0] in public and module.endswith(".main") and func == "run"), module
+
+
+def test_every_public_name_of_a_process_exists():
+    """Each ``__all__`` name is there (a package cannot promise what it does not have)."""
+    for package, names in _process_surfaces().items():
+        module = importlib.import_module(package)
+        assert names and all(hasattr(module, n) for n in names), package
+
+
+def test_the_surface_check_sees_private_imports():
+    """The check above: every form of reaching past ``__all__`` is seen, the public form is not."""
+    public = {"atm4d.nm": {"read_journal"}}
+    source = ("from atm4d.nm import read_journal\n"
+              "def f():\n    from atm4d.nm.journal import read_journal\n"
+              "import atm4d.nm.flags\nimport atm4d.nm\nfrom atm4d import nm\nfrom atm4d.nm import Journal\n")
+    assert sorted(_private_process_imports(source, public)) == sorted([
+        "from atm4d.nm.journal import read_journal", "import atm4d.nm.flags", "import atm4d.nm",
+        "from atm4d import nm", "from atm4d.nm import Journal (not in its __all__)"])
 
 
 # --------------------------------------------------------------------------- the NM's state and its context

@@ -159,7 +159,7 @@ class Commands:
     def agent(self, req: Any, index: int, conn: Sequence[str], *, timeout_s: float,
               records: Path | None = None) -> list[str]:
         """One agent: its request as JSON, its rank, the run's parameters and seed."""
-        from atm4d.uav_agent.request_json import request_to_json
+        from atm4d.uav_agent import request_to_json
 
         argv = ["--request", request_to_json(req), "--index", str(index), "--seed", str(self.seed),
                 "--params", str(self.wd.params), "--time-scale", str(self.time_scale), "--timeout", str(timeout_s),

@@ -458,7 +458,7 @@ class _Swarm:
             problems.append("the NM wrote no plan file")
         journal_info = None
         if self.cmds.journal and wd.journal.exists():
-            from atm4d.nm.journal import read_journal
+            from atm4d.nm import read_journal
 
             try:
                 journal_info = read_journal(wd.journal)

@@ -30,7 +30,7 @@ def cmd_traffic(args: Any) -> int:
 
     check_outputs(files=[("--out", args.out), ("--summary-json", args.summary_json), ("--record", args.record)],
                   dirs=[("--workdir", args.workdir)])
-    from atm4d.nm.flags import live_clock_config
+    from atm4d.nm import live_clock_config
     from atm4d.scenarios.overrides import overrides_from_args
     from atm4d.traffic.launcher import run_traffic
 

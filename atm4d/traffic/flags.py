@@ -10,7 +10,7 @@ import re
 
 from atm4d.common import choices
 from atm4d.common.process.flags import add_params_args
-from atm4d.nm.flags import add_live_clock_args
+from atm4d.nm import add_live_clock_args
 
 _UNITS_S = {"": 1.0, "s": 1.0, "min": 60.0, "h": 3600.0}
 

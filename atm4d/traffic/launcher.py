@@ -326,7 +326,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
 def _start_agent(python: str, wd: Workdir, req: Any, index: int, seed: int, timeout_s: float, time_scale: float,
                  listen: str, env: dict, nm_pub: Path, plant: str | None, records: Path | None) -> subprocess.Popen:
     from atm4d.common.wire.zenoh_transport import connection_argv
-    from atm4d.uav_agent.request_json import request_to_json
+    from atm4d.uav_agent import request_to_json
 
     argv = ["--request", request_to_json(req), "--index", str(index), "--seed", str(seed), "--params",
             str(wd.params), "--time-scale", str(time_scale), "--timeout", str(timeout_s), "--nm-key", str(nm_pub),
