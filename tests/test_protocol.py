@@ -88,8 +88,8 @@ def test_round_trip(msg) -> None:
 def test_typed_decoders_refuse_other_types() -> None:
     req = P.encode(sample_messages()[0])
     assert P.decode_request(req).uav_id == "uav1"
-    with pytest.raises(ProtocolError, match="expected a 'grant'"):
-        P.decode_grant(req)
+    with pytest.raises(ProtocolError, match="expected a 'commit'"):
+        P.decode_commit(req)
     with pytest.raises(ProtocolError, match="expected"):
         P.decode(req, expect=("submission", "sync"))
 

@@ -1,5 +1,7 @@
-"""The msgpack codec of the protocol: ``encode_<type>(msg) -> bytes`` and ``decode_<type>(payload)
--> msg`` as small pure functions, plus :func:`encode` / :func:`decode`, which dispatch on type.
+"""The msgpack codec of the protocol: :func:`encode` / :func:`decode`, which dispatch on type to
+one small pure ``encode_<type>(msg) -> bytes`` and ``_decode_<type>(map) -> msg`` per message,
+plus typed decoders for payloads that can only be of one type (:func:`decode_request`,
+:func:`decode_commit`, :func:`decode_status`: a journal's records, the NM's status).
 
 Decoding is strict because payloads come from the network:
 
@@ -181,10 +183,6 @@ def _decode_ack(o: dict[str, Any]) -> Ack:
                position=_opt_int(o, "position", 0, MAX_PLANS * 16))
 
 
-def decode_ack(payload: bytes) -> Ack:
-    return _decode_ack(unpack(payload))
-
-
 # --------------------------------------------------------------------------- grant
 
 
@@ -268,10 +266,6 @@ def _decode_grant(o: dict[str, Any]) -> Grant:
     )
 
 
-def decode_grant(payload: bytes) -> Grant:
-    return _decode_grant(unpack(payload))
-
-
 # --------------------------------------------------------------------------- submission
 
 STATUSES = tuple(s.value for s in SolveStatus)
@@ -332,10 +326,6 @@ def _decode_submission(o: dict[str, Any]) -> Submission:
         solve_time_s=_float(o, "solve_time_s", 0.0),
         message=_str(o, "message", MAX_REASON_LEN) if "message" in o else "",
     )
-
-
-def decode_submission(payload: bytes) -> Submission:
-    return _decode_submission(unpack(payload))
 
 
 def submission_from_result(uav_id: str, seq: int, turn: int, version: int, result: Any) -> Submission:
@@ -409,10 +399,6 @@ def _decode_reject(o: dict[str, Any]) -> Reject:
     )
 
 
-def decode_reject(payload: bytes) -> Reject:
-    return _decode_reject(unpack(payload))
-
-
 # --------------------------------------------------------------------------- telemetry
 
 
@@ -435,10 +421,6 @@ def _decode_telemetry(o: dict[str, Any]) -> Telemetry:
                      done=_bool(o, "done"), **closed)
 
 
-def decode_telemetry(payload: bytes) -> Telemetry:
-    return _decode_telemetry(unpack(payload))
-
-
 # --------------------------------------------------------------------------- sync
 
 
@@ -451,10 +433,6 @@ def encode_sync(m: Sync) -> bytes:
 def _decode_sync(o: dict[str, Any]) -> Sync:
     _fields(o, "sync", {"seq", "uav_id", "have_version"})
     return Sync(uav_id=_id(o), seq=_int(o, "seq"), have_version=_int(o, "have_version"))
-
-
-def decode_sync(payload: bytes) -> Sync:
-    return _decode_sync(unpack(payload))
 
 
 # --------------------------------------------------------------------------- status
@@ -503,10 +481,6 @@ def _decode_conformance(o: dict[str, Any]) -> Conformance:
                        state=_vec(o, "state", 6), deviation_m=_float(o, "deviation_m", 0.0, 1e9),
                        radius_m=_float(o, "radius_m", 0.0, 1e9), samples=_int(o, "samples", 1, MAX_STEPS),
                        status=_str(o, "status", 32, CONFORMANCE_STATUSES))
-
-
-def decode_conformance(payload: bytes) -> Conformance:
-    return _decode_conformance(unpack(payload))
 
 
 # --------------------------------------------------------------------------- dispatch
