@@ -50,8 +50,6 @@ log = logging.getLogger("atm4d.agent")
 SLOT_BUDGET_SHARE = 0.75  # share of a turn's deadline a departure-slot search may use
 COMMIT_MARGIN_S = 0.2  # live: wall time a submission and the NM's checks need before the departure step
 
-STATES = ("wait_nm", "requested", "planning", "submitted", "flying", "done")
-
 Planner = Callable[..., SolveResult]
 
 
