@@ -326,13 +326,6 @@ def closed_loop_model(vehicle: Vehicle, params: Params, horizon_steps: int | Non
     return ClosedLoop(k_mat, radii, m_u, m_du)
 
 
-def plan_radii_m(vehicle: Vehicle, params: Params, horizon_steps: int | None = None) -> np.ndarray:
-    """r_t under ``params.safety.uncertainty``: :func:`safety_radii_m` or the closed-loop radii."""
-    if params.safety.uncertainty == "closed_loop":
-        return closed_loop_model(vehicle, params, horizon_steps).radii_m
-    return safety_radii_m(vehicle, params, horizon_steps)
-
-
 def d_min_m(vehicle_i: Vehicle, vehicle_j: Vehicle, params: Params) -> float:
     """d_min = d_i + d_j + s (Section 4.1)."""
     return vehicle_i.chassis_radius_m + vehicle_j.chassis_radius_m + params.safety.separation_m
@@ -347,16 +340,6 @@ def _first_staying_step(inside: np.ndarray) -> int:
     """First a with inside[a:] all True; len(inside) if inside[-1] is False."""
     outside = np.flatnonzero(~inside)
     return 0 if outside.size == 0 else int(outside[-1]) + 1
-
-
-def computed_arrival_step(plan: UavPlan, params: Params) -> int:
-    """First step from which the re-propagated mean stays in the target cube (no tolerance).
-
-    Returns T + 1 when the mean is outside the target cube at T.
-    """
-    means = mean_trajectory(plan.start_state, plan.controls_n, plan.vehicle, params.planning.dt_s)
-    dev = _target_deviation(means[:, :3], plan.target_m)
-    return _first_staying_step(dev <= 0.5 * params.airspace.target_edge_m)
 
 
 def _arrival_consistent(dev: np.ndarray, half: float, arrival: int, tol_abs: float) -> bool:
