@@ -257,7 +257,7 @@ def test_optimum_summary_names_no_polyhedron():
 def test_a_relative_workdir_is_resolved_before_the_children_run_inside_it(tmp_path, monkeypatch):
     """swarm and traffic start the NM and the agents with the work directory as their cwd, so a
     relative --workdir must be made absolute first (it named a folder inside itself)."""
-    from atm4d.swarm.commands import Workdir
+    from atm4d.swarm.children import Workdir
 
     monkeypatch.chdir(tmp_path)
     wd = Workdir.at("runs/wd", "atm4d-test-")

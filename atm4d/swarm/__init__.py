@@ -18,7 +18,7 @@ agents are all its clients.
 The package, one idea per module:
 
 * :mod:`~atm4d.swarm.launcher`: :func:`run_swarm` (start, wait, collect);
-* :mod:`~atm4d.swarm.commands`: the children's command lines and the work directory's files;
+* :mod:`~atm4d.swarm.children`: the children's command lines and the work directory's files;
 * :mod:`~atm4d.swarm.procs`: starting, forwarding and stopping process groups;
 * :mod:`~atm4d.swarm.chaos`: the process faults and when they fire;
 * :mod:`~atm4d.swarm.status`: the launcher's Zenoh session receiving the NM's statuses;

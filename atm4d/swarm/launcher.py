@@ -28,7 +28,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.process.contract import (AGENT_FAILED, AGENT_OK, AGENT_REJECTED, AGENT_SUMMARY, NM_OK, NM_SUMMARY,
                                            read_summary)
 from atm4d.swarm.chaos import Chaos, ChaosSchedule
-from atm4d.swarm.commands import Commands, Workdir, fault_argv
+from atm4d.swarm.children import Commands, Workdir, fault_argv
 from atm4d.swarm.procs import NmStartError, signal_group, start_child, stop_all, wait_ready
 from atm4d.swarm.result import AgentInfo, SwarmResult, check_run
 

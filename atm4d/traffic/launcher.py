@@ -29,7 +29,7 @@ import numpy as np
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.process.contract import AGENT_MODULE, AGENT_SUMMARY, NM_MODULE, NM_SUMMARY, command, read_summary
-from atm4d.swarm.commands import Workdir
+from atm4d.swarm.children import Workdir
 from atm4d.swarm.procs import signal_group, start_child, stop_all, wait_ready
 from atm4d.traffic.arrivals import choose_pair, poisson_times, session_pool, traffic_request
 
