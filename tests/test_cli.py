@@ -97,6 +97,8 @@ def test_parse_value_and_overrides():
         # refused before any process starts (0 killed the NM at its start, NaN never timed out)
         (["swarm", "two_uav_demo", "--timeout", "0"], "--timeout must be > 0 s, got 0.0"),
         (["swarm", "two_uav_demo", "--timeout", "nan"], "--timeout must be > 0 s, got nan"),
+        # --secure names the default mode; with --insecure the command line contradicts itself
+        (["swarm", "two_uav_demo", "--insecure", "--secure"], "--secure: not allowed with argument --insecure"),
         (["faults", "--rows", "none", "--timeout", "0"], "--timeout must be > 0 s"),
         (["montecarlo", "nosuch.json", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),
         (["traffic", "live_6_1", "--plant-share", "2"], "--plant-share must be in [0, 1], got 2.0"),

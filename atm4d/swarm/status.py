@@ -3,7 +3,7 @@ every :class:`~atm4d.common.wire.protocol.Status` the NM publishes on ``atm4d/nm
 every grant, commit, rejection and batch).
 
 Loopback only and scouting off (:func:`atm4d.common.wire.zenoh_transport.make_config`); in
-``--secure`` mode the session logs in as the launcher's own user, which the router's ACL lets
+secure mode (the default) the session logs in as the launcher's own user, which the router's ACL lets
 subscribe to ``atm4d/nm/status`` only (:mod:`atm4d.common.wire.security`). The client
 reconnects by itself after an NM restart. Zenoh and the codec are imported when it opens.
 """

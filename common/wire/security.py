@@ -1,4 +1,4 @@
-"""Credentials and the Zenoh access-control configuration of a secure swarm (``--secure``).
+"""Credentials and the Zenoh access-control configuration of a secure swarm (the default of ``atm4d swarm``).
 
 The NM's Zenoh session is the router; it authenticates every client by user name and password
 (``transport/auth/usrpwd`` with a dictionary file of ``user:password`` lines) and applies an

@@ -151,13 +151,15 @@ def add_connection_args(parser: argparse.ArgumentParser, *, role: str) -> None:
                        help="Zenoh user/password authentication: a JSON file {user, password} (a router adds "
                             "dictionary_file and access_control); see atm4d.common.wire.security")
     else:
-        g.add_argument("--insecure", action="store_true",
-                       help="debugging switch: no credentials, no access control, no TLS (anyone on the machine "
-                            "may then connect and publish under any UAV's id; NM messages stay signed). By "
-                            "default the swarm makes per-run credentials, a Zenoh access-control config (each "
-                            "agent may publish only under its own id, only the NM grants and commits) and TLS "
-                            "certificates, and the NM's router listens on TLS only")
-        g.add_argument("--secure", action="store_true", help="the default (kept for old command lines)")
+        secure = g.add_mutually_exclusive_group()
+        secure.add_argument("--insecure", action="store_true",
+                            help="debugging switch: no credentials, no access control, no TLS (anyone on the "
+                                 "machine may then connect and publish under any UAV's id; NM messages stay "
+                                 "signed). By default the swarm makes per-run credentials, a Zenoh access-control "
+                                 "config (each agent may publish only under its own id, only the NM grants and "
+                                 "commits) and TLS certificates, and the NM's router listens on TLS only")
+        secure.add_argument("--secure", action="store_true",
+                            help="secure mode, the default: accepted so that a command line may say so")
 
 
 def config_from_args(args: argparse.Namespace, *, role: str) -> Any:

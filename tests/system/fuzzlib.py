@@ -4,7 +4,7 @@
 must refuse: each candidate (a mutant of a valid message, a random msgpack object or random
 bytes) is checked with the same codec and key checks the receiver applies, and one it would
 accept is replaced by another candidate. (A *well-formed* forged message is not malformed input
-but a rogue or unauthenticated sender: that is what the rogue-agent and ``--secure`` tests are
+but a rogue or unauthenticated sender: that is what the rogue-agent and secure-mode tests are
 for.)
 """
 
