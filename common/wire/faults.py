@@ -112,10 +112,6 @@ class Delay:
     def active(self) -> bool:
         return self.kind != "none" and (self.a > 0 or self.b > 0)
 
-    @property
-    def max_s(self) -> float:
-        return {"none": 0.0, "fixed": self.a, "uniform": self.b, "exp": EXP_CAP * self.a}[self.kind]
-
     def sample(self, u: float) -> float:
         """The delay for a uniform draw ``u`` in [0, 1)."""
         if self.kind == "fixed":
@@ -485,8 +481,3 @@ class FaultInjector(TransportWrapper):
             if self.stats.faulted:
                 log.info("%s: faults %s", self.name, self.stats.as_dict())
             self.inner.close()
-
-
-def wrap(inner: Transport, specs: Sequence[FaultSpec], *, seed: int = 0, name: str = "") -> Transport:
-    """``inner`` itself without specs, else a :class:`FaultInjector` around it."""
-    return FaultInjector(inner, specs, seed=seed, name=name) if specs else inner
