@@ -116,9 +116,7 @@ class AgentCore:
         self._submission: bytes | None = None
         self._next_submit_at = math.inf
         self._turn = 0
-        self._grant: P.Grant | None = None
         self._version = 0
-        self._nm_alive = False
         self._nm_lost_at: float | None = None
         self._plan: UavPlan | None = None
         self._submitted_plan: tuple | None = None
@@ -303,7 +301,6 @@ class AgentCore:
 
     def _on_nm_live(self, alive: bool) -> None:
         if alive:
-            self._nm_alive = True
             self._nm_lost_at = None
             if self.state == "wait_nm":
                 self._set_state("requested")
@@ -314,7 +311,6 @@ class AgentCore:
             elif self.state == "submitted" and self._submission is not None:
                 self._publish(P.key("plan", self.uav_id), self._submission, "submission")
         else:
-            self._nm_alive = False
             if self._nm_lost_at is None:
                 self._nm_lost_at = self.clock()
             log.warning("%s: NM liveliness lost", self.uav_id)
@@ -362,7 +358,6 @@ class AgentCore:
                                    f"what was asked", dropped_as="wrong_slot", cls="wrong_slot")
             return
         self._turn = g.turn
-        self._grant = g
         self._params = g.params
         if g.window is not None:  # live: plan in the granted window, depart on the airspace clock
             self._window, self._step_wall_s = g.window, float(g.step_wall_s)

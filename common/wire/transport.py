@@ -215,10 +215,6 @@ class InMemoryBus:
             self._subs = [s for s in self._subs if s[1] is not d]
             self._live_subs = [s for s in self._live_subs if s[1] is not d]
 
-    def alive_tokens(self) -> list[str]:
-        with self._lock:
-            return sorted(self._tokens)
-
     def wait_idle(self, timeout: float = 5.0) -> bool:
         """Wait until every delivery queue is empty (messages published so far were handled)."""
         with self._lock:
