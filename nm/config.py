@@ -160,7 +160,6 @@ class NmStats:
     counters: P.Counters = field(default_factory=P.Counters)
     grants: int = 0
     commits: int = 0
-    rejects_final: int = 0
     refusals: int = 0  # non-final rejects
     duplicates: int = 0
     deadlines: int = 0

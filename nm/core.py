@@ -320,7 +320,6 @@ class NmCore:
                     self.stats.counters.count_dropped("journal_failed")
         self.stats.rejects_by_code[code] = self.stats.rejects_by_code.get(code, 0) + 1
         self.decided_turn[uav_id] = turn
-        self.stats.rejects_final += 1
         log.info("rejected %s: %s", uav_id, reason)
         self.rec.decision(f"{uav_id} rejected ({code}): {reason}", "WARN")
         self.rec.solve(uav_id, solve_time_s, code)

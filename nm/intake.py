@@ -75,7 +75,6 @@ class Intake:
         self.limits = limits
         self.registry = registry
         self.clock = clock
-        self.queue_size = limits.max_queue
         self.dropped: dict[str, int] = {}
         self._lock = threading.Lock()
         self._buckets: dict[str, TokenBucket] = {}
