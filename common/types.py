@@ -155,11 +155,6 @@ class UavPlan:
     def positions_m(self) -> np.ndarray:
         return self.mean_states[:, :3]
 
-    @property
-    def end_step(self) -> int:
-        """Absolute step of the plan's last row (start_step + T)."""
-        return self.start_step + self.horizon_steps
-
 
 class SolveStatus(str, enum.Enum):
     """Our own solver outcome; raw solver strings never leave the adapter."""
