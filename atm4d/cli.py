@@ -1,30 +1,23 @@
-"""The ``atm4d`` command line.
-
-Sub-commands::
-
-    atm4d plan SCENARIO [--mode ...] [--variant ...] [--polyhedron ...] [--order ...] [--seed N]
-                        [--time-limit SEC] [--formulation fast|baseline] [--out plans.json]
-                        [--set section.field=value ...]
-    atm4d validate plans.json
-    atm4d montecarlo plans.json [--runs 100000] [--seed 0] [--out-png hist.png]
-    atm4d scenarios
+"""The ``atm4d`` command line: one sub-command per entry of :data:`COMMANDS` (``atm4d --help``
+lists them with their one-line help from :data:`ARGUMENTS`; ``atm4d COMMAND --help`` their flags).
 
 Exit codes: 0 success (``plan`` also when some UAVs are rejected), 1 a check failed
-(``validate``: a violation; ``montecarlo``: a collision), 2 bad input (invalid scenario,
-option or plan file; the message is printed without a traceback).
+(``validate``: a violation; ``montecarlo``: a collision; ``swarm``, ``traffic``, ``faults``: a
+process or an invariant), 2 bad input (invalid scenario, option or plan file; the message is
+printed without a traceback), 130 interrupted. The processes ``nm`` and ``agent`` have their own
+(:mod:`atm4d.nm.main`, :mod:`atm4d.uav_agent.main`).
 
 Adding a sub-command
 --------------------
 Argument parsing happens only in :func:`main`; each sub-command's code is imported lazily, so
-``atm4d --help`` and ``atm4d scenarios`` never import SCIP, Zenoh or rerun. To add one (e.g.
-``nm``, ``agent``, ``swarm``, ``reproduce``, ``faults``):
+``atm4d --help`` and ``atm4d scenarios`` never import SCIP, Zenoh or rerun. To add one, ``foo``:
 
 1. write its handler ``def run(args: argparse.Namespace) -> int`` in its own module (the handler
    may import anything; it returns the exit code and may raise ConfigError for bad input);
-2. write a light ``def _args_nm(p: argparse.ArgumentParser) -> None`` here that adds its
+2. write a light ``def _args_foo(p: argparse.ArgumentParser) -> None`` here that adds its
    arguments (no heavy imports);
-3. register both: ``COMMANDS["nm"] = ("atm4d.nm.main", "run")`` and
-   ``ARGUMENTS["nm"] = ("one-line help", _args_nm)``.
+3. register both: ``COMMANDS["foo"] = ("atm4d.foo", "run")`` and
+   ``ARGUMENTS["foo"] = ("one-line help", _args_foo)``.
 
 ``COMMANDS`` maps a sub-command name to ``(module, function)``; the module is imported only
 when that sub-command runs.

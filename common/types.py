@@ -208,12 +208,12 @@ class RunResult:
     """
 
     params: "object"  # atm4d.common.params.Params (kept loose to avoid an import cycle in type hints)
-    mode: str  # "distributed" | "centralized"
-    variant: str  # "dodecahedron" | "bound" | "optimum"
-    polyhedron: str  # "dodecahedron" | "cube" | "octahedron" | "icosahedron"
+    mode: str  # one of atm4d.common.choices.MODES
+    variant: str  # one of atm4d.common.choices.VARIANTS
+    polyhedron: str  # one of atm4d.common.choices.POLYHEDRA
     order: tuple[str, ...]
     outcomes: tuple[UavOutcome, ...]
-    formulation: str = "fast"  # "fast" | "baseline"
+    formulation: str = "fast"  # one of atm4d.common.choices.FORMULATIONS
     wall_time_s: float = 0.0
 
     @property
