@@ -1,4 +1,4 @@
-"""Tests of the SCIP model builders (common/formulation.py): readable names, row families, big-M
+"""Tests of the SCIP model builders (common/planning/formulation.py): readable names, row families, big-M
 validity and the reachability pruning of the fast formulation.
 
 Models are built directly with the formulation functions (no planner). Reach boxes for pruning

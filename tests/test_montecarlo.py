@@ -1,4 +1,4 @@
-"""Tests of the vectorised Monte Carlo (common/montecarlo.py) on two-UAV plans of known geometry."""
+"""Tests of the vectorised Monte Carlo (common/planning/montecarlo.py) on two-UAV plans of known geometry."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Tests of the motion model (common/motion.py, Eq. 1-7) and the parameter validation (common/params.py).
+"""Tests of the motion model (common/planning/motion.py, Eq. 1-7) and the parameter validation (common/params.py).
 
 Reference values are computed here independently: Eq. 2 is written out entry by entry, Eq. 4's
 covariance is evaluated as the explicit sum with matrix powers, and K_eps is checked against a

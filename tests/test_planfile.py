@@ -1,4 +1,4 @@
-"""Tests of the JSON plan file atm4d.plans/1 (common/planfile.py)."""
+"""Tests of the JSON plan file atm4d.plans/1 (common/outputs/planfile.py)."""
 
 from __future__ import annotations
 

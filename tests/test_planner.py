@@ -1,4 +1,4 @@
-"""Tests of the planner (common/planner.py) and the solver adapter (common/solver.py).
+"""Tests of the planner (common/planning/planner.py) and the solver adapter (common/planning/solver.py).
 
 * Known answers: a single UAV on an axis reaches its target at the least step for which an
   independent 1-D linear program (CasADi + HiGHS, no SCIP, no atm4d.common.planning.formulation) is feasible.

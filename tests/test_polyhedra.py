@@ -1,4 +1,4 @@
-"""Tests of the regular polyhedra about the separation sphere (common/polyhedra.py, Section 5.1/5.4).
+"""Tests of the regular polyhedra about the separation sphere (common/planning/polyhedra.py, Section 5.1/5.4).
 
 Semantics used by the formulation: a polyhedron about a sphere of radius d is
 ``{x : n_k . x <= h_k d for all k}``; a point is *outside* it when ``n_k . x >= h_k d`` for at

@@ -1,4 +1,4 @@
-"""Seeded generators of random and mutated protocol messages (used by ``tests/test_fuzz.py``).
+"""Seeded generators of random and mutated protocol messages (used by ``tests/system/test_fuzz.py``).
 
 ``messages_for(endpoint, n, rng)`` returns ``n`` (key, payload) pairs that the receiving process
 must refuse: each candidate (a mutant of a valid message, a random msgpack object or random
