@@ -18,7 +18,8 @@ Retransmission: the request is re-sent with exponential back-off until the NM an
 submission every ``submit_retry_s`` until a commit or reject arrives; re-sent messages carry the
 same sequence number, and the NM answers duplicates idempotently.
 
-Flying: the committed open-loop controls are applied to the noisy model of Eq. 1,
+Flying: the committed plan's policy (:func:`fly`: open loop its controls, closed loop its controls
+plus the saturated feedback) is applied to the noisy model of Eq. 1,
 ``x_{t+1} = Phi x_t + Gamma u_t + G alpha_t`` with ``alpha_t ~ N(0, Sigma_alpha)`` from a seeded
 generator, one step every ``dt_s * time_scale`` seconds (0 = as fast as possible); each step is
 published as telemetry (step 0 = the start state).
