@@ -16,7 +16,7 @@ access-control list with ``default_permission: "deny"``:
   subscribe to (and receive) ``atm4d/nm/status`` only, and publish nothing.
 
 Flows are from the router's side: a client's ``declare_subscriber`` is *ingress*, the delivery
-of a sample to it is *egress* ``put`` (``/work/shared/notes/platform-apis.md``, section 1).
+of a sample to it is *egress* ``put``.
 
 Everything is written into a directory with mode 0700, files 0600; passwords never appear on a
 command line (the processes read them from ``--auth-file``).

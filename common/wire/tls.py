@@ -3,10 +3,9 @@ for the NM's router, made for one run with the ``cryptography`` package.
 
 rustls (Zenoh's TLS) refuses a self-signed certificate used as its own root, so the server
 certificate (``basicConstraints=CA:FALSE``, subjectAltName ``DNS:localhost`` and
-``IP:127.0.0.1``) is signed by a separate CA certificate, which the clients trust
-(``/work/shared/notes/platform-apis.md``, TLS on loopback). The router listens on
-``tls/127.0.0.1:PORT``; clients connect to ``tls/localhost:PORT`` (the name is checked against
-the certificate).
+``IP:127.0.0.1``) is signed by a separate CA certificate, which the clients trust. The router
+listens on ``tls/127.0.0.1:PORT``; clients connect to ``tls/localhost:PORT`` (the name is
+checked against the certificate).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ is all-interface). The defaults are loopback only: the NM is a router listening 
 
 ``zenoh`` is imported lazily, so argument parsing never loads it.
 
-Pitfalls handled here (see ``/work/shared/notes/platform-apis.md``): a process with callback
+Pitfalls handled here: a process with callback
 subscribers hangs at exit unless its session is closed, so :class:`ZenohTransport` is a context
 manager and :meth:`ZenohTransport.close` is idempotent; values given to ``insert_json5`` are
 JSON5 text.
@@ -232,9 +232,9 @@ class ZenohTransport(Transport):
     """A :class:`Transport` over one Zenoh session (opened here or given).
 
     ``declared_publishers=False`` publishes with ``session.put`` instead of one declared
-    publisher per key: with access control on the router (``--secure``), puts through a declared
-    publisher of a client were refused (0 of 8 runs delivered, zenoh 1.10.2) while ``session.put``
-    on the same key was always delivered.
+    publisher per key: with access control on the router (secure mode), the router does not
+    deliver a client's puts through a declared publisher, while it delivers ``session.put`` on
+    the same key.
     """
 
     def __init__(self, session: Any, *, declared_publishers: bool = True) -> None:
