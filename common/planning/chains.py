@@ -8,8 +8,6 @@ callable (one UAV against fixed plans, up to a time limit: the planner's Distrib
 * :func:`repair` -- from a relaxation's plans, re-plan a cover of their conflicts and keep the
   rest;
 * :func:`order_search` -- chains in further orders, each abandoned once it cannot win.
-
-Measured on the Centralized Dodecahedron at ``sigma_x0.2`` in docs/architecture.md.
 """
 
 from __future__ import annotations

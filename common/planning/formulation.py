@@ -65,15 +65,15 @@ class FormulationOptions:
     face_selection: str = "relax"
     arrival_search: bool = False
     free_bound: bool = False  # bound arrivals by each UAV's obstacle-free optimum (and screen with it)
-    cuts: bool = True  # False: SCIP's cutting-plane separators off (same optimum, measured faster)
+    cuts: bool = True  # False: SCIP's cutting-plane separators off (same optimum; they cost more than they save)
     # lazy: one UAV against committed plans by constraint generation -- solve with the
     # separation steps found violated so far (+- lazy_width steps, -1: all steps of that
     # obstacle), re-check the plan, repeat; a relaxation's optimum that keeps clear is optimal
     lazy: bool = False
     lazy_width: int = 2
     lazy_joint: bool = False  # the same for joint (centralized) problems
-    # SCIP heuristics switched off (they never change the optimum; multistart alone cost 1.4 s
-    # of a 1.6 s lone-UAV solve in benchmarks.planner)
+    # SCIP heuristics switched off (they never change the optimum; multistart alone takes most of
+    # a lone UAV's solve)
     heuristics_off: tuple[str, ...] = ()
     # the exact-sphere Optimum of one UAV between the inscribed relaxation and the circumscribed
     # restriction, with a local NLP at the relaxation's arrival (atm4d.common.planning.sandwich)
@@ -82,9 +82,9 @@ class FormulationOptions:
     # local NLP at the horizon's end (from the relaxation's incumbent, else from rest), improved
     # by the NLP at that incumbent's arrival and then by the restriction, before nothing
     unproven_nlp: bool = False
-    # one UAV against committed plans: no SCIP presolve refutation of the full model (up to
-    # 0.6 s on a feasible request) but a screen for a target cube held by a committed region at
-    # the horizon end (microseconds); constraint generation refutes the other infeasible ones
+    # one UAV against committed plans: no SCIP presolve refutation of the full model (which every
+    # feasible request pays for too) but a screen for a target cube held by a committed region at
+    # the horizon end (nearly free); constraint generation refutes the other infeasible ones
     screen_first: bool = False
     # centralized: when the warm start's new UAVs find no plan one by one around the hinted
     # plans, the Distributed plans of all requests in order as the incumbent instead
@@ -109,8 +109,7 @@ class FormulationOptions:
     order_search: bool = False
     # one UAV with nothing committed: the (cached) obstacle-free optimum is the answer, so an
     # agent that solved it while waiting for its turn (uav_agent.core) answers at once; the
-    # same model as the lone MIQCP (the same plan on the 90 first UAVs of the Table-2 workload
-    # under the paper's reading, sigma_x0.2 and closed_loop)
+    # same model as the lone MIQCP, so the same plan
     lone_from_bound: bool = False
     # SCIP's heuristic emphasis (solver.HEURISTIC_EMPHASES) for the models of one UAV against
     # committed plans (constraint-generation rounds and face probes): with the face probe giving
@@ -120,8 +119,7 @@ class FormulationOptions:
     # (the one-by-one plans or the order search's): SCIP only has to prove or improve on it
     joint_heuristics: str = "default"
     # further SCIP parameters for the face probes alone, as (name, value) pairs (realtime: no
-    # strong branching, 0.03 s of a one-node probe's 0.14 s; the rounds were slower without it,
-    # docs/architecture.md)
+    # strong branching, a large share of a one-node probe, while the rounds need it)
     probe_settings: tuple[tuple[str, object], ...] = ()
     # separation rows (one UAV against a committed plan, and UAV pairs): the lowest and highest
     # value of each face's n . p_t from the one-axis LP along n (support.face_supports: the ball's projection
@@ -553,7 +551,8 @@ def _forbid_presence(model: Model, name: str, presence: list, any_pos_var, bound
         model.addCons(any_pos_var >= bound + 1.0, name=name)  # outside its own bounds: infeasible
 
 
-# The fast path: what measured faster on benchmarks.planner and keeps the optimum exact.
+# The fast path: the levers that keep the optimum exact and shorten the solves (benchmarks.planner
+# compares the formulations).
 FAST = FormulationOptions(name="fast", big_m="tight", prune=True, cuts=False, free_bound=True,
                           heuristics_off=("multistart",), lazy=True, lazy_joint=True)
 # The fast path without constraint generation (every separation step modelled up front),

@@ -256,7 +256,8 @@ def monte_carlo(
         raise ConfigError("monte_carlo: all plans must have the same horizon")
     if len({p.start_step for p in plans}) > 1:
         # the sampler runs every UAV on one shared step loop; plans offset on the airspace clock
-        # would need per-UAV windows (not built: a later session's live telemetry measures those)
+        # would need per-UAV windows (not built: live flights are checked on their telemetry, by
+        # the NM's conformance monitor)
         raise ConfigError("monte_carlo: all plans must start on the same step of the airspace clock")
     runs, chunk = int(runs), int(chunk)
     dt = params.planning.dt_s

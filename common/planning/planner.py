@@ -222,8 +222,8 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
             # requests (Eq. 17's chain) are another incumbent, and with one the joint problem is
             # known feasible (a time limit then returns that plan, never nothing). The new UAVs
             # go first: one that crosses the earlier plans often has an easy plan alone, and the
-            # others go around it (closed_loop seed 28: no plan for the 4th UAV after the first
-            # three; all four in 0.8 s with it first); then the requests' own order
+            # others go around it, where placed last it may find no way through them; then the
+            # requests' own order
             newcomers = {r.uav_id for r in missing}
             first = sorted(requests, key=lambda r: r.uav_id not in newcomers)  # stable: the rest keep their order
             same = [r.uav_id for r in first] == [r.uav_id for r in requests]
@@ -234,8 +234,8 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
                     break
             else:
                 if opts.order_search:
-                    # neither order places everyone: further orders, for half of the time left (a
-                    # quarter, stopped at the first plans found, admitted fewer: docs/architecture.md)
+                    # neither order places everyone: further orders, for half of the time left (less
+                    # time, or stopping at the first plans found, places fewer UAVs)
                     floor = sum(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)
                                 for r in requests)
                     now = time.perf_counter()
@@ -248,8 +248,8 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
                     for r in requests)):
         # a plan for every UAV is known, so the problem is feasible and only optimality is left
         # to prove: constraint generation does that faster. Without one, the request may well be
-        # infeasible, and SCIP proves that faster on the full model (measured on the Section 6.1
-        # set-up: 3-UAV refusals in 2-7 s on the full model, time limits by generation)
+        # infeasible, and SCIP refutes it on the full model, where constraint generation tends to
+        # run into the time limit instead
         return _plan_joint_lazy(requests, committed, params, variant, poly, opts, hints, budget_s=left(),
                                 polyhedron=polyhedron, formulation=formulation)
     model, uavs, objective = joint_model(requests, committed, params, variant, poly, opts)
@@ -347,9 +347,8 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         if best is not None and aggregate(best) <= lower:
             return at_bound()  # (the relaxation's own optimum may still cut into unmodelled steps)
         if opts.order_search and not all_clear(plans, committed, poly, params):
-            # SCIP finds the relaxation's optimum fast but a plan of Eq. 18 at it late (sigma_x0.2
-            # seed 6, 7 UAVs: bound 75 in 1.1 s, a plan at 75 after 56 s): look for one by
-            # Distributed solves, which take tenths of a second each
+            # SCIP finds the relaxation's optimum fast but a plan of Eq. 18 at it late: look for
+            # one by Distributed solves, each far cheaper than the joint one
             now = time.perf_counter()
             best = _joint_heuristics(requests, committed, params, variant, polyhedron, formulation, poly, plans,
                                      best, lower, until=now + ORDER_SHARE * (budget - (now - t_start)))

@@ -74,7 +74,7 @@ NLP_TRIES = 3
 #: the relaxation's share of the call's time: the restriction needs the rest for a safe plan
 RELAX_SHARE = 0.5
 #: the NLP's share of what is left after a relaxation that stopped unproven (a plan from it is
-#: the answer then: tenths of a second, measured)
+#: the answer then, and a local NLP needs little time)
 UNPROVEN_NLP_SHARE = 0.5
 #: the restriction's share of what is left after the NLP: the search at the horizon's end and
 #: the proofs need the rest
@@ -157,19 +157,18 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
         return _optimal(best, "local NLP at the relaxation's arrival, validated", start)
     if best is None and left() > 0:
         # a share of the time only: the restriction can spend all of it failing to refute
-        # itself (measured: 15 s on seed 4 uav6 of the sigma_x0.2 Table-2 workload)
+        # itself
         safe = solvers.restricted(RESTRICT_SHARE * left())
         best = safe.plans[0] if safe.status.has_plan else None
     # the dodecahedron can be infeasible where the sphere is not (its extra volume): look for
-    # any plan arriving by the horizon's end, locally (the most room) and then by SCIP (often a
-    # fraction of a second when a plan exists: 0.17 s on seed 4 uav6, where the NLP found
-    # none), whose infeasibility there is a proof for every arrival (monotone under 'stay')
+    # any plan arriving by the horizon's end, locally (the most room) and then by SCIP (quick
+    # when a plan exists, also where the NLP finds none), whose infeasibility there is a proof
+    # for every arrival (monotone under 'stay')
     if best is None and left() > 0:
         best = local(n, guess)
     if best is None and left() > 0:
         # and from rest: the relaxed plan can lead IPOPT into a local infeasibility that a start
-        # from rest avoids (closed_loop seeds 4 uav6 and 19 uav7: a plan in 0.10-0.15 s, where
-        # SCIP's model at the last step found none in the 12-14 s left)
+        # from rest avoids, where SCIP's model at the last step may find nothing in the time left
         best = local(n, np.zeros_like(guess))
     if best is None and left() > 0:
         last = solvers.feasible_at(n, left())
@@ -197,12 +196,12 @@ def _unproven(relaxed: SolveResult, n: int, local: Callable[..., UavPlan | None]
     """The sandwich after a relaxation that stopped unproven (``relaxed``: ``FEASIBLE`` with its
     incumbent and dual bound, or ``TIME_LIMIT`` with neither): the time is short.
 
-    The restriction rarely finds a plan in what is left (closed_loop at 1 s: none in 21 of 21
-    such turns), while the local NLP at the horizon's end finds one in tenths of a second from
-    the relaxation's incumbent (in 11 of 11) or from rest (in 8 of 10). So: the NLP there (from
-    the incumbent, then from rest), then the NLP at the incumbent's own arrival, then -- if the
-    plan is still above the bound -- the restriction with all the time left, and the best plan
-    that passed the validator with its gap to the relaxation's dual bound (step 1 without one).
+    The restriction rarely finds a plan in what is left, while the local NLP at the horizon's
+    end usually finds one quickly from the relaxation's incumbent or from rest. So: the NLP
+    there (from the incumbent, then from rest), then the NLP at the incumbent's own arrival,
+    then -- if the plan is still above the bound -- the restriction with all the time left, and
+    the best plan that passed the validator with its gap to the relaxation's dual bound (step 1
+    without one).
     """
     lower = 1
     guesses = [np.zeros((n, 3))]

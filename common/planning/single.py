@@ -36,7 +36,8 @@ def presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
         return False
 
 
-#: the most a face probe (a primal heuristic of constraint generation) may take; measured 0.03-0.8 s
+#: the most a face probe (a primal heuristic of constraint generation) may take: a cap above what
+#: a probe usually needs, so that one stuck probe cannot eat a round's time
 PROBE_S = 1.0
 #: a round that has not finished by then, with no plan to answer with, waits for the face probe
 #: from an NLP plan (models.nlp_face_plan); the rounds that finish earlier -- most quick
@@ -154,14 +155,14 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
     stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
 
     def refuted() -> bool:
-        # SCIP's presolve refutes most infeasible requests on the full model at once (measured:
-        # median 15 ms); generating constraints for them would take several rounds
+        # SCIP's presolve refutes most infeasible requests on the full model at once; generating
+        # constraints for them would take several rounds
         model, uavs, objective = joint_model([req], committed, params, variant, poly, opts)
         model.setObjective(fm.quicksum(objective), "minimize")
         return presolve_refutes(model, budget)
 
-    # (screen_first: a microsecond screen instead, and constraint generation refutes the rest:
-    # measured faster in total on the Table-2 workload, benchmarks.planner fast,realtime)
+    # (screen_first: a nearly free screen instead, and constraint generation refutes the rest:
+    # less time in total where most requests are feasible)
     if not opts.screen_first and refuted():
         return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve", **stats)
     if opts.screen_first and (blocker := target_blocked(req, vehicle, committed, poly, params)):
@@ -219,8 +220,8 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
         if left <= 0:
             return anytime("no plan found within the time limit")
         if opts.face_probe:
-            # SCIP finds the optimum of the round late when left to itself (given the optimum
-            # as incumbent, the 8 slowest sigma_x0.2 solves took 12.4 s instead of 32.2 s)
+            # SCIP finds the optimum of the round late when left to itself, and far sooner with
+            # a plan at it as the incumbent
             probe = fixed_face_plan(req, committed, params, variant, poly, opts, plan, lower, min(left, PROBE_S))
             if probe is not None and (best is None or probe.arrival_step < best.arrival_step):
                 best = probe
@@ -236,7 +237,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
         if first_slice and raw.status not in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE):
             # the round needs longer and nothing could answer at a deadline: the face probe from
             # an NLP plan around the regions (models.nlp_face_plan), then the round goes on
-            # with its plan as the incumbent (measured: docs/architecture.md)
+            # with its plan as the incumbent
             nlp_pending = False
             left = budget - (time.perf_counter() - t_start)
             best = nlp_face_plan(req, committed, params, variant, poly, opts, free_plan, lower, min(left, PROBE_S))

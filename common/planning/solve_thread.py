@@ -5,9 +5,9 @@ Two facts of SCIP as PySCIPOpt ships it decide how solves are run:
 - SCIP's expression interpreter (CppAD, used by the NLP heuristics of every model with a
   quadratic constraint, such as the obstacle-free MIQCP) numbers each thread that evaluates an
   expression, and a process in which more than about 64 different threads have done so
-  segfaults (measured: 60 threads, one solve each, ran; 70 crashed in ``SCIPexprintEval``). A
-  thread per solve -- per turn in an agent, per batch in the Network Manager -- would crash a long
-  session. So every solve of the process runs on one long-lived thread, this module's.
+  segfaults in ``SCIPexprintEval``. A thread per solve -- per turn in an agent, per batch in the
+  Network Manager -- would crash a long run. So every solve of the process runs on one
+  long-lived thread, this module's.
 - Python runs signal handlers only in the main thread, between lines of Python, never while
   it is inside a GIL-free solve. A caller in the main thread therefore waits for the solve
   thread in short, interruptible waits: a Ctrl-C raises ``KeyboardInterrupt`` there at once, and
