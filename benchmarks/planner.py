@@ -206,8 +206,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     whole slot search, as ``--turn-budget`` in the service: a turn that ends undecided is
     granted again later, up to ``LiveConfig.max_undecided`` times; a request's time is then the
     sum of its turns (its decision latency without the queue). ``probe_cap_s`` bounds each
-    slot's solve inside a turn (``--probe-cap``; the service does not offer it: it measured
-    worse, docs/live.md). ``fallback_after`` is the service's ``--fallback-after``: from that
+    slot's solve inside a turn (``--probe-cap``; not an option of the service, which docs/live.md
+    compares it with). ``fallback_after`` is the service's ``--fallback-after``: from that
     many undecided turns of a request on (and at its last allowed one), a turn that decides no
     slot answers with :func:`atm4d.common.planning.slots.free_slot`'s; None: never.
     ``improve_share`` (``--improve-share``, not offered by the service) keeps that share of each

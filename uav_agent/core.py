@@ -173,12 +173,11 @@ class AgentCore:
     def _warm_up(self) -> None:
         """Pay the planner's first-call costs while waiting for the turn, not inside it.
 
-        Imports, cached geometry and SCIP's start-up cost ~0.3 s per fresh process. With local
-        parameters (``--scenario`` or ``--params``) the UAV's obstacle-free optimum is solved
-        too: it depends on nothing the NM commits, and the turn's solve finds it in the planner's
-        cache when the grant's parameters are the same (the Table-2 workload at ``sigma_x0.2``,
-        realtime: median turn 0.162 -> 0.025 s, total 87.1 -> 57.0 s; docs/architecture.md).
-        Different parameters only miss the cache. The turn's solve waits for this thread, so
+        Imports, cached geometry and SCIP's start-up are a fixed cost of every fresh process.
+        With local parameters (``--scenario`` or ``--params``) the UAV's obstacle-free optimum is
+        solved too: it depends on nothing the NM commits, and the turn's solve finds it in the
+        planner's cache when the grant's parameters are the same. Different parameters only miss
+        the cache. The turn's solve waits for this thread, so
         two SCIP solves never run at once in the agent.
         """
         t0 = time.perf_counter()

@@ -43,7 +43,7 @@ DEFAULT_MC_RUNS = 100_000
 TOY_SCENARIO = "toy_6_2"
 TABLE2_SCENARIO = "paper_6_1"
 FIG6_SCENARIOS = ("large_6_3_l70", "large_6_3_l100")
-DEFAULT_FIG6_READING_SIMS = 3  # fig6 under a sensitivity reading (l = 70 m costs ~100 s per simulation)
+DEFAULT_FIG6_READING_SIMS = 3  # fig6 under a sensitivity reading: few, each simulation at l = 70 m is long
 SENSITIVITY_APPROACHES = ("DD", "CD", "DO")
 DEFAULT_READINGS = (
     "baseline", "std", "until_arrival", "du_large",

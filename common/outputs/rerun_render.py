@@ -31,9 +31,9 @@ When each process renders its own file, give them the same ``recording_id`` (and
 keeps the blueprint store, one per input file that has one.
 
 Cost: every :func:`render_rrd` call leaves two idle native threads behind (Rerun keeps Python
-recording streams alive after ``disconnect()``, rerun-io/rerun#2116): measured +2 threads per
-call (one stream; the blueprint goes in the same sink). Fine for a CLI or a test run; a
-long-lived process rendering hundreds of files should render in a child process.
+recording streams alive after ``disconnect()``, rerun-io/rerun#2116; one stream per call, the
+blueprint goes into the same sink). Fine for a CLI or a test run; a long-lived process
+rendering hundreds of files should render in a child process.
 """
 
 from __future__ import annotations
