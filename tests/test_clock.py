@@ -136,7 +136,7 @@ def test_dwell_scope_is_until_arrival_plus_dwell():
 def test_joint_problem_on_the_airspace_clock():
     """Centralized (Eq. 18) with B departing 3 steps after A: the lazy fast path and the full
     model (fast-eager) agree on the optimum, their plans pass the validator on the absolute
-    clock, and the joint optimum beats both one-by-one orders (27 < 29, 32 measured)."""
+    clock, and the joint optimum is no worse than either one-by-one order."""
     late_b = dataclasses.replace(B, start_step=3)
     lazy = planner.plan_centralized([A, late_b], P)
     full = planner.plan_centralized([A, late_b], P, formulation="fast-eager")

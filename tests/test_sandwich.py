@@ -114,8 +114,8 @@ def _unproven(plan=None, dual: float = float("nan")) -> SolveResult:
 
 
 def test_an_unproven_relaxation_gets_a_plan_from_the_nlp_at_the_horizon_end_first(monkeypatch):
-    # measured: closed_loop at 1 s, the restriction found no plan after 21 of 21 unproven
-    # relaxations, the NLP at the horizon's end one from the relaxation's incumbent in 11 of 11
+    # after an unproven relaxation the time is short: the restriction rarely finds a plan in it,
+    # the NLP at the horizon's end from the relaxation's incumbent usually does
     stand = Stand(_unproven(_plan(15), dual=12.0), safe=_res(SolveStatus.TIME_LIMIT), nlp={20: "nlp20", 15: "nlp15"})
     res = _run(stand, monkeypatch, unproven_nlp=True)
     assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "nlp15"
@@ -185,8 +185,8 @@ def test_a_plan_found_below_replaces_the_incumbent(monkeypatch):
 
 
 def test_when_the_restriction_is_infeasible_too_a_plan_by_the_horizon_end_starts_the_descent(monkeypatch):
-    # the dodecahedron's extra volume can leave no plan where the sphere has one (measured:
-    # seed 26 uav7 of the sigma_x0.2 Table-2 workload): the NLP at the last step gives one
+    # the dodecahedron's extra volume can leave no plan where the sphere has one: the NLP at
+    # the last step gives one
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE), bad={"relaxed"},
                   nlp={20: "nlp20"}, feasible={19: _res(SolveStatus.OPTIMAL, _plan(15, "scip15")),
                                                14: _res(SolveStatus.INFEASIBLE)})
@@ -216,8 +216,8 @@ def test_without_any_local_plan_scip_decides_the_last_arrival(monkeypatch):
 
 
 def test_at_the_horizon_end_the_nlp_starts_from_rest_when_the_relaxed_plan_leads_nowhere(monkeypatch):
-    # measured: closed_loop seeds 4 uav6 and 19 uav7 of the Table-2 workload, where SCIP's model
-    # at the last step found no plan in the time left and the turn ended without one
+    # where SCIP's model at the last step finds no plan in the time left, the turn would end
+    # without one
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.TIME_LIMIT), bad={"relaxed"},
                   rest_nlp={20: "rest20"}, feasible={19: _res(SolveStatus.INFEASIBLE)})
     res = _run(stand, monkeypatch)

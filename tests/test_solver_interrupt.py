@@ -90,8 +90,8 @@ print("ok")
 
 def test_solves_asked_for_from_many_threads_do_not_crash_scip(tmp_path):
     """More than about 64 threads that have run a SCIP solve with a quadratic constraint crash
-    the process in CppAD (70 did, measured: one new thread per agent turn or NM batch would
-    crash a long session); every solve runs on the one solve thread, whoever asks for it."""
+    the process in CppAD (one new thread per agent turn or NM batch would crash a long run);
+    every solve runs on the one solve thread, whoever asks for it."""
     import subprocess
     import sys
 

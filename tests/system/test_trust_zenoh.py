@@ -220,7 +220,7 @@ def test_secure_nm_process_over_tls_refuses_a_uavs_own_false_claims(tmp_path: Pa
         with pytest.raises(ConnectionError):  # TLS only: a plain-tcp client gets nowhere
             ZenohTransport.open(make_config("client", connect=[f"tcp/127.0.0.1:{port}"],
                                             extra=read_auth_file(creds.for_user("uav2"))), retry_s=0.0)
-        time.sleep(2.5)  # uav1's request first (an agent process starts in ~1-2 s)
+        time.sleep(2.5)  # uav1's request first (its agent process has started by then)
         greedy = Vehicle(u_max_n=1000.0, du_max_n=1000.0, v_max_m_s=1000.0, sigma_alpha_m_s2=(0.0, 0.0, 0.0))
         u2 = dataclasses.replace(toy.requests[1], vehicle=greedy)
         r2.t.publish("atm4d/req/uav2", P.encode(P.Request.from_uav_request(u2, 1, index=0)))

@@ -118,7 +118,8 @@ def _interrupt(argv: list[str], cwd: Path, after_s: float) -> tuple[int, float, 
 
 
 def test_ctrl_c_stops_plan_mid_solve(tmp_path):
-    # uav2 of toy_6_2 with the icosahedron takes ~2 s and uav4 ~18 s: the interrupt lands in a solve
+    # toy_6_2 with the icosahedron solves its later UAVs for far longer than the 3 s before the
+    # interrupt: it lands in a solve
     rc, took, err = _interrupt(["plan", "toy_6_2", "--polyhedron", "icosahedron", "--out", "p.json"], tmp_path, 3.0)
     assert rc == 130 and took < 2.0, (rc, took, err)
     assert not (tmp_path / "p.json").exists() and not list(tmp_path.iterdir())
@@ -221,7 +222,8 @@ def test_swarm_centralized_shows_the_nms_solve_share(tmp_path):
 
 
 def test_swarm_timeout_still_reports_what_the_nm_committed(tmp_path):
-    # uav4 of toy_6_2 with the icosahedron takes ~18 s: the 8 s timeout falls after some commits
+    # toy_6_2 with the icosahedron commits its first UAVs quickly and solves uav4 for far longer
+    # than 8 s: the timeout falls after some commits
     proc = atm4d("swarm", "toy_6_2", "--polyhedron", "icosahedron", "--timeout", "8", "--out", "p.json",
                  cwd=tmp_path, timeout=120)
     assert proc.returncode == 1
