@@ -8,8 +8,7 @@ import pytest
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Vehicle
 from atm4d.common.planning.motion import propagate_means, system_matrices
-from atm4d.common.planning.plants import (NOMINAL, PlantSpec, fly_open_loop, parse_plant_spec, parse_plant_specs,
-                                          plant_from_dict, wind_series)
+from atm4d.common.planning.plants import NOMINAL, PlantSpec, fly_open_loop, parse_plant_spec, wind_series
 
 V = Vehicle()
 DT = 1.0
@@ -68,8 +67,6 @@ def test_specs_from_the_command_line_and_the_scenario():
     uav, spec = parse_plant_spec("uav3:gust=3m/s,drag=0.05,thrust=0.5@10,wind=2/0/-1,tau=5s")
     assert uav == "uav3" and spec == PlantSpec(drag_n_s2_m2=0.05, wind_m_s=(2.0, 0.0, -1.0), gust_m_s=3.0,
                                               gust_tau_s=5.0, thrust_factor=0.5, thrust_from_step=10)
-    assert set(parse_plant_specs(["a:gust=1", "b:drag=0.1"])) == {"a", "b"}
-    assert plant_from_dict({"gust_m_s": 2.0, "wind_m_s": [1, 2, 3]}).wind_m_s == (1.0, 2.0, 3.0)
 
 
 @pytest.mark.parametrize("bad", ["uav3", "uav3:", "uav3:gust", "uav3:speed=3", "uav3:gust=x", "uav3:thrust=2",
@@ -78,10 +75,3 @@ def test_specs_from_the_command_line_and_the_scenario():
 def test_bad_specs_are_refused(bad):
     with pytest.raises(ConfigError):
         parse_plant_spec(bad)
-
-
-def test_bad_tables_and_repeats_are_refused():
-    with pytest.raises(ConfigError, match="unknown key"):
-        plant_from_dict({"gusts": 1.0})
-    with pytest.raises(ConfigError, match="twice"):
-        parse_plant_specs(["a:gust=1", "a:drag=1"])

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -96,18 +96,6 @@ def _number(text: str, what: str) -> float:
     return v
 
 
-def plant_from_dict(data: Mapping[str, Any], where: str = "plant") -> PlantSpec:
-    """A spec from a scenario's table (keys as :class:`PlantSpec`'s fields); unknown keys refused."""
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{where} must be a table")
-    fields = set(PlantSpec.__dataclass_fields__)
-    unknown = set(data) - fields
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {sorted(unknown)} (allowed: {sorted(fields)})")
-    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()}
-    return PlantSpec(**kw)
-
-
 def parse_plant_spec(text: str) -> tuple[str, PlantSpec]:
     """``"uav3:gust=3,drag=0.05,thrust=0.5@10,wind=2/0/0,tau=5"`` -> ``("uav3", PlantSpec(...))``.
 
@@ -138,17 +126,6 @@ def parse_plant_spec(text: str) -> tuple[str, PlantSpec]:
         else:
             kw[_KEYS[key]] = _number(value, key)
     return uav, PlantSpec(**kw)
-
-
-def parse_plant_specs(items: Sequence[str]) -> dict[str, PlantSpec]:
-    """Every ``--plant`` of a command line, by UAV (a UAV named twice is refused)."""
-    out: dict[str, PlantSpec] = {}
-    for item in items:
-        uav, spec = parse_plant_spec(item)
-        if uav in out:
-            raise ConfigError(f"--plant names {uav} twice")
-        out[uav] = spec
-    return out
 
 
 @lru_cache(maxsize=64)
