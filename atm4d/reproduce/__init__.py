@@ -3,8 +3,9 @@
 ::
 
     atm4d reproduce EXPERIMENT [--sims N] [--seed S] [--time-limit SEC] [--jobs J] [--out DIR]
-                               [--uavs K] [--approaches DD,CD,DB,CB] [--readings R1,R2,...]
-                               [--mc-runs N] [--formulation NAME] [--set SECTION.FIELD=VALUE ...]
+                               [--uavs K] [--approaches DD,CD,DB,CB|DO] [--readings R1,R2,...]
+                               [--fig6-readings R@N,...] [--mc-runs N] [--formulation NAME]
+                               [--set SECTION.FIELD=VALUE ...]
                                [--docs DIR]
 
 Experiments

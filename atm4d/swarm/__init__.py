@@ -21,6 +21,7 @@ The package, one idea per module:
 * :mod:`~atm4d.swarm.children`: the children's command lines and the work directory's files;
 * :mod:`~atm4d.swarm.procs`: starting, forwarding and stopping process groups;
 * :mod:`~atm4d.swarm.chaos`: the process faults and when they fire;
+* :mod:`~atm4d.swarm.flood`: a bounded flood of fake requests next to a swarm (fault matrix, flood figure);
 * :mod:`~atm4d.swarm.status`: the launcher's Zenoh session receiving the NM's statuses;
 * :mod:`~atm4d.swarm.result`: :class:`AgentInfo`, :class:`SwarmResult` and its summary table;
 * :mod:`~atm4d.swarm.flags` / :mod:`~atm4d.swarm.command`: the ``atm4d swarm`` flags and handler.
