@@ -176,8 +176,9 @@ class AgentCore:
         Imports, cached geometry and SCIP's start-up are a fixed cost of every fresh process.
         With local parameters (``--scenario`` or ``--params``) the UAV's obstacle-free optimum is
         solved too: it depends on nothing the NM commits, and the turn's solve finds it in the
-        planner's cache when the grant's parameters are the same. Different parameters only miss
-        the cache. The turn's solve waits for this thread, so
+        planner's cache when the grant's parameters are the same
+        (docs/decisions/obstacle-free-bound-before-turn.md). Different parameters only miss the
+        cache. The turn's solve waits for this thread, so
         two SCIP solves never run at once in the agent.
         """
         t0 = time.perf_counter()

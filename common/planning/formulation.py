@@ -113,13 +113,15 @@ class FormulationOptions:
     lone_from_bound: bool = False
     # SCIP's heuristic emphasis (solver.HEURISTIC_EMPHASES) for the models of one UAV against
     # committed plans (constraint-generation rounds and face probes): with the face probe giving
-    # each round its incumbent, SCIP's own heuristics mostly cost time (docs/architecture.md)
+    # each round its incumbent, SCIP's own heuristics mostly cost time
+    # (docs/decisions/fast-heuristics-single.md)
     single_heuristics: str = "default"
     # the same for the joint constraint-generation rounds that start from a known plan of Eq. 18
     # (the one-by-one plans or the order search's): SCIP only has to prove or improve on it
     joint_heuristics: str = "default"
     # further SCIP parameters for the face probes alone, as (name, value) pairs (realtime: no
-    # strong branching, a large share of a one-node probe, while the rounds need it)
+    # strong branching, a large share of a one-node probe, while the rounds need it;
+    # docs/decisions/probes-without-strong-branching.md)
     probe_settings: tuple[tuple[str, object], ...] = ()
     # separation rows (one UAV against a committed plan, and UAV pairs): the lowest and highest
     # value of each face's n . p_t from the one-axis LP along n (support.face_supports: the ball's projection
@@ -129,7 +131,7 @@ class FormulationOptions:
     directional_reach: bool = False
     # further SCIP parameters for the exact-sphere models (the Optimum's proof of the step below
     # its best plan, sandwich.py): realtime strengthens the nonlinear handler's cuts by their
-    # efficacy: a third fewer LP iterations on three slow proofs (docs/architecture.md)
+    # efficacy, for fewer LP iterations per proof (docs/decisions/sphere-cuts-efficacy.md)
     sphere_settings: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self) -> None:

@@ -99,7 +99,7 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
     # the states are variables too, tied to the forces by Eq. 1 as equality rows. With the
     # forces alone every position is a dense sum over the forces before it: CasADi then took
     # longer to derive the dense Hessian than IPOPT to solve, and IPOPT factored a dense KKT
-    # system, several times slower per call
+    # system, several times slower per call (docs/decisions/lifted-nlp.md)
     phi, gamma, _ = system_matrices(vehicle, dt)
     x0 = np.asarray(request.start_state, dtype=float)
     u = ca.SX.sym("u", 3 * n)  # u[3t + k] is force k at step t, as controls_n.reshape(-1)

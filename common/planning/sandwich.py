@@ -169,6 +169,7 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     if best is None and left() > 0:
         # and from rest: the relaxed plan can lead IPOPT into a local infeasibility that a start
         # from rest avoids, where SCIP's model at the last step may find nothing in the time left
+        # (docs/decisions/nlp-from-rest.md)
         best = local(n, np.zeros_like(guess))
     if best is None and left() > 0:
         last = solvers.feasible_at(n, left())
@@ -201,7 +202,7 @@ def _unproven(relaxed: SolveResult, n: int, local: Callable[..., UavPlan | None]
     there (from the incumbent, then from rest), then the NLP at the incumbent's own arrival,
     then -- if the plan is still above the bound -- the restriction with all the time left, and
     the best plan that passed the validator with its gap to the relaxation's dual bound (step 1
-    without one).
+    without one). docs/decisions/unproven-nlp.md has the figures.
     """
     lower = 1
     guesses = [np.zeros((n, 3))]

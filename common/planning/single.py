@@ -221,7 +221,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
             return anytime("no plan found within the time limit")
         if opts.face_probe:
             # SCIP finds the optimum of the round late when left to itself, and far sooner with
-            # a plan at it as the incumbent
+            # a plan at it as the incumbent (docs/decisions/face-probe.md)
             probe = fixed_face_plan(req, committed, params, variant, poly, opts, plan, lower, min(left, PROBE_S))
             if probe is not None and (best is None or probe.arrival_step < best.arrival_step):
                 best = probe

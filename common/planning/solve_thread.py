@@ -7,7 +7,7 @@ Two facts of SCIP as PySCIPOpt ships it decide how solves are run:
   expression, and a process in which more than about 64 different threads have done so
   segfaults in ``SCIPexprintEval``. A thread per solve -- per turn in an agent, per batch in the
   Network Manager -- would crash a long run. So every solve of the process runs on one
-  long-lived thread, this module's.
+  long-lived thread, this module's (docs/decisions/one-solve-thread.md).
 - Python runs signal handlers only in the main thread, between lines of Python, never while
   it is inside a GIL-free solve. A caller in the main thread therefore waits for the solve
   thread in short, interruptible waits: a Ctrl-C raises ``KeyboardInterrupt`` there at once, and
