@@ -36,6 +36,7 @@ import argparse
 import importlib
 import sys
 import time
+from importlib.metadata import version
 from typing import Any, Callable
 
 from atm4d.common.errors import ConfigError, PlanFormatError, SolverError
@@ -94,7 +95,9 @@ def _args_montecarlo(p: argparse.ArgumentParser) -> None:
     from atm4d.common.process.flags import figure_suffixes  # argparse only
 
     p.add_argument("plans", help="plan file (atm4d.plans/1)")
-    p.add_argument("--runs", type=int, default=100_000, help="number of noisy simulations (default 100000)")
+    p.add_argument("--runs", type=int, default=None,
+                   help="number of noisy simulations (default: the fewest that can show each pair and step "
+                        "within 2 eps, in whole chunks of 10000: 150000 at the default confidence 1 - 1e-5)")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise (default 0)")
     p.add_argument("--out-png", default=None, metavar="FILE.png",
                    help=f"write a histogram of the minimum pair distance here ({figure_suffixes()})")
@@ -379,7 +382,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     """``atm4d montecarlo``: noisy simulation of the admitted plans under the policy each states
     (open loop, or closed loop with saturation), with Clopper-Pearson bounds and verdicts."""
     check_outputs(figures=[("--out-png", args.out_png)])
-    if args.runs < 1:
+    if args.runs is not None and args.runs < 1:
         raise ConfigError(f"--runs must be >= 1, got {args.runs}")
     if args.seed < 0:  # (numpy's generator refused it with a traceback after the plans were read)
         raise ConfigError(f"--seed must be an integer >= 0, got {args.seed}")
@@ -387,12 +390,13 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     plans = [o.plan for o in run.outcomes if o.admitted and o.plan is not None]
     if not plans:
         raise ConfigError(f"{args.plans}: no admitted plans to simulate")
-    from atm4d.common.planning.montecarlo import monte_carlo
+    from atm4d.common.planning.montecarlo import monte_carlo, runs_for_verdict
 
     def mc_progress(done: int, total: int) -> None:
         _progress(done, total, "Monte Carlo runs")
 
-    result = monte_carlo(plans, run.params, runs=args.runs, seed=args.seed, progress=mc_progress)
+    runs = args.runs if args.runs is not None else runs_for_verdict(run.params.safety.epsilon)
+    result = monte_carlo(plans, run.params, runs=runs, seed=args.seed, progress=mc_progress)
     print(result.summary(per_step=getattr(args, "per_step", False)))
     if args.out_png:
         if len(result.pair_ids) == 0:
@@ -415,18 +419,21 @@ def _histogram(result: Any, path: str) -> None:
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
-    """``atm4d scenarios``: name and description of every packaged scenario."""
+    """``atm4d scenarios``: name, description and file of every packaged scenario."""
     del args
-    from atm4d.scenarios.loader import list_scenarios, load_scenario
+    from atm4d.scenarios.loader import list_scenarios, load_scenario, scenario_path
 
     names = list_scenarios()
     width = max((len(n) for n in names), default=0)
     for name in names:
+        path = scenario_path(name)
         try:
-            desc = load_scenario(name).description
+            desc = load_scenario(path).description
         except ConfigError as exc:  # a broken packaged file should not hide the others
             desc = f"(invalid: {exc})"
         print(f"{name.ljust(width)}  {desc}")
+        print(f"{''.ljust(width)}  {path}")
+    print("run one by name (atm4d plan NAME); copy its file to start your own scenario")
     return EXIT_OK
 
 
@@ -435,6 +442,8 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="atm4d", description="Safe 4D trajectory planning for many UAVs.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {version('atm4d')}",
+                        help="print the installed version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
         help_text, add_args = ARGUMENTS.get(name, ("", lambda p: None))

@@ -59,6 +59,27 @@ def test_scenarios_lists_packaged(capsys):
         assert name in out
 
 
+def test_scenarios_shows_each_file_under_its_name_and_description(capsys):
+    from pathlib import Path
+
+    from atm4d.scenarios.loader import list_scenarios, load_scenario
+
+    assert main(["scenarios"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    for name in list_scenarios():
+        k = next(i for i, line in enumerate(lines) if line.split()[0] == name)
+        scenario = load_scenario(name)
+        assert lines[k].split(None, 1)[1] == scenario.description
+        assert Path(lines[k + 1].strip()) == scenario.source and scenario.source.is_file()
+
+
+def test_version_is_the_installed_package_version(capsys):
+    from importlib.metadata import version
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"atm4d {version('atm4d')}"
+
+
 def test_light_commands_import_no_heavy_modules():
     code = (
         "import sys; from atm4d.cli import main; main(['scenarios']); main(['--help'])\n"
@@ -218,6 +239,17 @@ def test_montecarlo(planned, tmp_path, capsys):
     assert png.is_file() and png.stat().st_size > 0
 
 
+def test_montecarlo_by_default_runs_enough_for_a_verdict(planned, capsys):
+    from atm4d.common.planning.montecarlo import runs_for_verdict
+
+    _, _, _, path = planned
+    assert main(["montecarlo", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"Monte Carlo: {runs_for_verdict(1e-5)} runs" in out
+    assert "too few runs for any verdict" not in out
+    assert "alpha - bravo" in out and "consistent with the bound (steps:" in out
+
+
 def _help(command: str) -> str:
     from atm4d.cli import build_parser
 
@@ -236,7 +268,10 @@ def test_help_texts_say_defaults_and_tell_the_truth():
     assert "infeasible" not in faults and "the 4th toy UAV is admitted" in faults
     assert "default 1: real time" in _help("agent") and "`atm4d swarm`" in _help("agent")
     assert "default 0: as fast as possible" in _help("swarm") and "real time" in _help("swarm")
-    assert "(default 100000)" in _help("montecarlo")
+    from atm4d.common.params import Safety
+    from atm4d.common.planning.montecarlo import runs_for_verdict
+
+    assert f"{runs_for_verdict(Safety().epsilon)} at the default confidence" in _help("montecarlo")
 
 
 def test_optimum_summary_names_no_polyhedron():

@@ -233,3 +233,28 @@ def test_a_verdict_never_says_consistent_beside_a_rate_above_the_bound():
     assert "<= eps" not in text and "<= 2 eps" not in text
     far = monte_carlo([straight(-20.0, params), straight(20.0, params)], params, runs=200, seed=2)
     assert "too few runs to tell" in far.summary() and "consistent with the bound" not in far.summary().split("\n")[3]
+
+
+def test_too_few_runs_says_how_many_a_verdict_needs():
+    from atm4d.common.planning import binomial
+    from atm4d.common.planning.montecarlo import runs_for_verdict
+
+    params = make_params()
+    far = monte_carlo([straight(-20.0, params), straight(20.0, params)], params, runs=200, seed=2)
+    need = binomial.runs_needed(2.0 * params.safety.epsilon)
+    assert "too few runs for any verdict: 200 runs" in far.summary()
+    assert f"needs >= {need} runs without a collision (rerun with {runs_for_verdict(params.safety.epsilon)} runs)" \
+        in far.summary()
+    enough = monte_carlo([straight(-20.0, params), straight(20.0, params)], params, runs=need, seed=2)
+    assert "too few runs for any verdict" not in enough.summary()
+
+
+@pytest.mark.parametrize("eps", [1e-5, 1e-4, 3e-6, 0.01])
+def test_the_default_run_count_gives_a_verdict_in_whole_chunks(eps):
+    from atm4d.common.planning import binomial
+    from atm4d.common.planning.montecarlo import CHUNK, runs_for_verdict
+
+    runs = runs_for_verdict(eps)
+    assert runs % CHUNK == 0 and runs - CHUNK < binomial.runs_needed(2 * eps) <= runs
+    assert binomial.verdict(0, runs, 2 * eps) == "consistent"
+    assert runs_for_verdict(1e-5) == 150_000

@@ -175,9 +175,17 @@ class MonteCarloResult:
             m = len(flat)
             fw = [binomial.verdict(int(self.collisions_per_step[k, t]), n, bound, 1.0 - 0.05 / m)
                   for k in range(len(self.pair_ids)) for t in range(int(self.last_step[k]) + 1)]
+            fw_need = binomial.runs_needed(bound, 1.0 - 0.05 / m)
             lines.append(f"every pair and step against 2 eps: each at 95 %: {flat.count('consistent')} consistent, "
                          f"{flat.count('above')} above, {flat.count('undecided')} too few runs, of {m}; all {m} "
-                         f"together (Bonferroni, 95 % family-wise): {binomial.VERDICT_TEXT[_worst(fw)]}")
+                         f"together (Bonferroni, 95 % family-wise): {binomial.VERDICT_TEXT[_worst(fw)]}"
+                         + (f" (without a collision that needs >= {fw_need} runs)"
+                            if _worst(fw) == "undecided" and n < fw_need else ""))
+            need = binomial.runs_needed(bound)
+            if n < need:
+                lines.append(f"too few runs for any verdict: {n} runs cannot show a pair and step within 2 eps = "
+                             f"{bound:.3g}, that needs >= {need} runs without a collision (rerun with "
+                             f"{runs_for_verdict(eps)} runs)")
         lines += self._sphere_lines(eps)
         if closed:
             sat = int(self.saturated_per_step.sum()) if self.saturated_per_step is not None else 0
@@ -216,12 +224,22 @@ def _worst(verdicts: Sequence[str]) -> str:
     return "consistent"
 
 
+#: runs simulated at once by default
+CHUNK = 10_000
+
+
+def runs_for_verdict(epsilon: float) -> int:
+    """The fewest runs, in whole chunks of :data:`CHUNK`, with which a pair and step without a
+    collision is shown within the bound 2 eps (one-sided 95 %): ``atm4d montecarlo``'s default."""
+    return -(-binomial.runs_needed(2.0 * epsilon) // CHUNK) * CHUNK
+
+
 def monte_carlo(
     plans: Sequence[UavPlan],
     params: Params,
     runs: int = 100_000,
     seed: int = 0,
-    chunk: int = 10_000,
+    chunk: int = CHUNK,
     progress: Callable[[int, int], None] | None = None,
 ) -> MonteCarloResult:
     """Simulate the plans' policies (open or closed loop, with saturation) under the acceleration noise.
