@@ -157,3 +157,46 @@ def test_plan_figure_of_a_run(tmp_path):
     np.testing.assert_allclose(curves[0][1], np.linalg.norm(
         {p.uav_id: p for p in plans}[curves[0][0][0]].positions_m
         - {p.uav_id: p for p in plans}[curves[0][0][2]].positions_m, axis=1))
+
+
+def test_plan_figure_marks_rejected_uavs_and_says_what_each_marker_is():
+    from atm4d.common.outputs.plan_plot import REJECTED_COLOR, run_figure
+
+    params = Params().replace(planning={"horizon_steps": T})
+    plans = [_uav_plan(k) for k in range(3)]
+    outcomes = tuple(UavOutcome(UavRequest(p.uav_id, p.start_state, p.target_m), True, p) for p in plans)
+    rejected = UavOutcome(UavRequest("9", (0.0, 12.0, 0.0, 0, 0, 0), (5.0, 0.0, 0.0)), False, reason="infeasible",
+                          reason_code="target_blocked")
+    run = RunResult(params, "distributed", "dodecahedron", "dodecahedron", ("1", "2", "3", "9"),
+                    outcomes + (rejected,))
+    fig = run_figure(run)
+    ax3d = fig.axes[0]
+    assert "9 rejected (target_blocked)" in [t.get_text() for t in ax3d.get_legend().get_texts()]
+    starts = [c for c in ax3d.collections if c.get_label() == "9 rejected (target_blocked)"]
+    assert len(starts) == 1
+    np.testing.assert_allclose(starts[0]._offsets3d[0], [0.0])  # the rejected start, at x = 0, y = 12
+    np.testing.assert_allclose(starts[0]._offsets3d[1], [12.0])
+    # its target cube: 12 black dotted edges around (5, 0, 0)
+    edges = [line for line in ax3d.get_lines() if line.get_linestyle() == ":" and line.get_color() == REJECTED_COLOR]
+    assert len(edges) == 12
+    centre = np.mean([np.array(line.get_data_3d()).mean(axis=1) for line in edges], axis=0)
+    np.testing.assert_allclose(centre, [5.0, 0.0, 0.0], atol=1e-9)
+    marker_labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    for label in ("start", "target cube", "rejected UAV: start", "rejected UAV: target cube (dotted)"):
+        assert label in marker_labels
+
+
+def test_pair_colours_are_distinct_from_every_uav_colour():
+    from atm4d.common.outputs.plan_plot import MAX_PAIRS, PAIR_COLORS, run_figure
+    from atm4d.common.outputs.records import UAV_COLORS
+
+    uav, pair = np.array(UAV_COLORS, dtype=float), np.array(PAIR_COLORS, dtype=float)
+    assert np.linalg.norm(pair[:, None] - uav[None], axis=2).min() >= 60  # of 255 per channel
+    between = np.linalg.norm(pair[:, None] - pair[None], axis=2) + np.eye(len(pair)) * 1e9
+    assert between.min() >= 50
+    params = Params().replace(planning={"horizon_steps": T})
+    plans = [_uav_plan(k) for k in range(4)]
+    run = RunResult(params, "distributed", "dodecahedron", "dodecahedron", tuple(p.uav_id for p in plans),
+                    tuple(UavOutcome(UavRequest(p.uav_id, p.start_state, p.target_m), True, p) for p in plans))
+    drawn = {tuple(np.round(np.array(line.get_color()) * 255).astype(int)) for line in run_figure(run).axes[1].get_lines()}
+    assert len(drawn) == 6 <= MAX_PAIRS and drawn <= set(PAIR_COLORS)

@@ -1,10 +1,12 @@
 """One picture of a plan file without a GUI: ``atm4d plan|swarm --png`` and ``atm4d show --png``.
 
 Left, the expected 3-D paths of the admitted UAVs with their safety spheres (radius r_t, the
-sphere enclosing the position ellipsoid) at a few steps, starts and target cubes; right, the
-distance between the expected positions of every pair over time against the separation it
-needs, d_t = r_t^i + r_t^j + d_min (dashed, where it applies). A pair is safe where its solid
-line stays above its dashed one. Matplotlib on the Agg backend only.
+sphere enclosing the position ellipsoid) at a few steps, starts and target cubes, and the start
+and target of every rejected UAV (black, marked apart); a legend below says what each marker is.
+Right, the distance between the expected positions of every pair over time against the
+separation it needs, d_t = r_t^i + r_t^j + d_min (dashed, where it applies), one colour per pair
+from :data:`PAIR_COLORS`, none of them a UAV's colour. A pair is safe where its solid line stays
+above its dashed one. Matplotlib on the Agg backend only.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Sequence
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 
 from atm4d.common.outputs.plots import cube_axes, save_figure
 from atm4d.common.outputs.records import UAV_COLORS
@@ -23,12 +26,38 @@ from atm4d.common.types import RunResult, UavPlan
 from atm4d.common.validator import d_min_m, pair_last_step
 
 DPI = 120
-MAX_PAIRS = 12  # more pairs than this: only the closest ones are drawn
+#: one colour per drawn pair, each far from every colour of :data:`UAV_COLORS`, so a pair's curve
+#: is never read as one UAV's
+PAIR_COLORS: tuple[tuple[int, int, int], ...] = (
+    (25, 25, 112), (85, 107, 47), (0, 128, 128), (128, 0, 0), (199, 21, 133), (255, 215, 0),
+    (40, 40, 40), (0, 250, 154), (250, 128, 114), (135, 206, 250), (148, 0, 211), (189, 183, 107),
+)
+MAX_PAIRS = len(PAIR_COLORS)  # more pairs than this: only the closest ones are drawn
+REJECTED_COLOR = (0.0, 0.0, 0.0)
+
+
+def _rgb(color: tuple[int, int, int]) -> tuple[float, float, float]:
+    r, g, b = color
+    return (r / 255.0, g / 255.0, b / 255.0)
 
 
 def _color(i: int) -> tuple[float, float, float]:
-    r, g, b = UAV_COLORS[i % len(UAV_COLORS)]
-    return (r / 255.0, g / 255.0, b / 255.0)
+    return _rgb(UAV_COLORS[i % len(UAV_COLORS)])
+
+
+def _marker_legend() -> list[Line2D]:
+    """What each marker of the 3-D view is."""
+    grey = (0.5, 0.5, 0.5)
+    return [
+        Line2D([], [], color=grey, marker="s", markeredgecolor="k", linestyle="", label="start"),
+        Line2D([], [], color=grey, linewidth=1.2, label="expected path"),
+        Line2D([], [], color=grey, marker="o", markersize=4, linestyle="", label="expected position at a sphere step"),
+        Line2D([], [], color=grey, linewidth=0.5, alpha=0.6, label="safety sphere r_t (wireframe)"),
+        Line2D([], [], color=grey, marker="s", fillstyle="none", markersize=9, linestyle="", label="target cube"),
+        Line2D([], [], color=REJECTED_COLOR, marker="X", markersize=8, linestyle="", label="rejected UAV: start"),
+        Line2D([], [], color=REJECTED_COLOR, marker="s", fillstyle="none", markersize=9, linestyle=":",
+               label="rejected UAV: target cube (dotted)"),
+    ]
 
 
 def sphere_steps(horizon: int, n: int = 3) -> list[int]:
@@ -56,18 +85,24 @@ def _wire_sphere(ax, centre: np.ndarray, radius: float, color, n: int = 14) -> N
                       centre[2] + radius * np.cos(v), color=color, linewidth=0.3, alpha=0.35)
 
 
-def _cube(ax, centre: np.ndarray, edge: float, color) -> None:
+def _cube(ax, centre: np.ndarray, edge: float, color, linestyle: str = "-") -> None:
     h = 0.5 * edge
     c = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)]) + centre
     for i in range(8):
         for j in range(i + 1, 8):
             if np.count_nonzero(np.abs(c[i] - c[j]) > 1e-12) == 1:
-                ax.plot(*c[[i, j]].T, color=color, linewidth=1.0)
+                ax.plot(*c[[i, j]].T, color=color, linewidth=1.0, linestyle=linestyle)
 
 
 def plot_run(run: RunResult, path: str | os.PathLike, title: str = "") -> Path:
     """Draw ``run`` (see the module docstring) into ``path`` (format from its suffix)."""
+    return save_figure(run_figure(run, title), path, dpi=DPI)
+
+
+def run_figure(run: RunResult, title: str = "") -> Figure:
+    """The figure of ``run`` (see the module docstring)."""
     plans = [o.plan for o in run.outcomes if o.admitted and o.plan is not None]
+    rejected = [o for o in run.outcomes if not (o.admitted and o.plan is not None)]
     params = run.params
     fig = Figure(figsize=(13, 5.6), dpi=DPI)
     FigureCanvasAgg(fig)
@@ -84,15 +119,21 @@ def plot_run(run: RunResult, path: str | os.PathLike, title: str = "") -> Path:
         for t in steps:
             _wire_sphere(ax, mu[t], float(p.radii_m[t]), c)
             ax.scatter(*mu[t], s=12, color=c, depthshade=False)
+    for o in rejected:
+        start = np.asarray(o.request.start_state[:3], dtype=float)
+        ax.scatter(*start, s=60, marker="X", color=REJECTED_COLOR, depthshade=False,
+                   label=f"{o.request.uav_id} rejected" + (f" ({o.reason_code})" if o.reason_code else ""))
+        _cube(ax, np.asarray(o.request.target_m, dtype=float), params.airspace.target_edge_m, REJECTED_COLOR, ":")
     cube_axes(ax, h)
     ax.set_title(f"expected paths; safety spheres r_t at steps {', '.join(map(str, steps))}", fontsize="small")
-    if plans:
+    if plans or rejected:
         ax.legend(loc="upper left", fontsize="x-small")
+    fig.legend(handles=_marker_legend(), loc="lower left", ncol=4, fontsize="x-small", frameon=False)
     bx = fig.add_subplot(1, 2, 2)
     curves = pair_curves(plans, run)
     t = np.arange(horizon + 1) * params.planning.dt_s
     for k, (label, dist, need, last) in enumerate(curves[:MAX_PAIRS]):
-        c = f"C{k % 10}"
+        c = _rgb(PAIR_COLORS[k])
         bx.plot(t, dist, color=c, linewidth=1.2, label=label)
         if last >= 1:
             bx.plot(t[1 : last + 1], need[1 : last + 1], color=c, linewidth=1.0, linestyle="--")
@@ -106,7 +147,6 @@ def plot_run(run: RunResult, path: str | os.PathLike, title: str = "") -> Path:
     else:
         bx.text(0.5, 0.5, "fewer than two admitted UAVs: no pairs", ha="center", va="center", transform=bx.transAxes)
     bx.grid(alpha=0.3)
-    rejected = len(run.outcomes) - len(plans)
-    fig.suptitle(title or f"{run.mode} / {run.variant}: {len(plans)} admitted, {rejected} rejected, "
+    fig.suptitle(title or f"{run.mode} / {run.variant}: {len(plans)} admitted, {len(rejected)} rejected, "
                           f"aggregate flying time {run.aggregate_flying_time_s:g} s")
-    return save_figure(fig, path, dpi=DPI)
+    return fig
