@@ -46,6 +46,26 @@ UNCERTAINTIES = ("open_loop", "closed_loop")
 RATE_LIMITS = ("planned", "applied")
 
 
+@dataclass(frozen=True)
+class FieldDoc:
+    """What one parameter field means, for the parameter reference: its unit (``""`` for a pure
+    number or a choice), a sentence, and for a choice its allowed values (the first the default)."""
+
+    unit: str
+    meaning: str
+    choices: tuple[str, ...] = ()
+
+
+def _param(default: Any, unit: str, meaning: str, choices: tuple[str, ...] = ()) -> Any:
+    """A field with its default and its :class:`FieldDoc` (in the field's metadata)."""
+    return field(default=default, metadata={"doc": FieldDoc(unit, meaning, choices)})
+
+
+def field_doc(f: "dataclasses.Field[Any]") -> FieldDoc:
+    """The :class:`FieldDoc` of a field of a parameter section."""
+    return f.metadata["doc"]
+
+
 def _positive(obj: Any, name: str, allow_zero: bool = False) -> None:
     value = getattr(obj, name)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -71,8 +91,8 @@ def _probability(obj: Any, name: str) -> None:
 class Airspace:
     """The flying zone: a cube of edge ``edge_m`` centred at the origin, and target cube size."""
 
-    edge_m: float = 30.0
-    target_edge_m: float = 2.0
+    edge_m: float = _param(30.0, "m", "edge l of the cubic flying zone, centred at the origin (|coordinate| <= l/2)")
+    target_edge_m: float = _param(2.0, "m", "edge of the cube around each target that counts as arrived (Eq. 17c-d)")
 
     def __post_init__(self) -> None:
         _positive(self, "edge_m")
@@ -87,14 +107,16 @@ class Airspace:
 class Vehicle:
     """One UAV's physical model, noise and limits (Eq. 1-2, 8f-8h). UAVs may differ."""
 
-    mass_kg: float = 3.0
-    air_resistance: float = 0.8  # eta; phi = 1 - eta
-    sigma_alpha_m_s2: tuple[float, float, float] = (0.1, 0.1, 0.1)
-    noise_reading: str = "variance"
-    chassis_radius_m: float = 0.0  # d_i: barycentre-to-chassis distance
-    u_max_n: float = 10.0
-    du_max_n: float = 1.0
-    v_max_m_s: float = 14.0
+    mass_kg: float = _param(3.0, "kg", "mass m: a force u changes the velocity by u dt / m per step (Eq. 1)")
+    air_resistance: float = _param(0.8, "", "eta in [0, 1): the velocity keeps phi = 1 - eta of itself each step (Eq. 1)")
+    sigma_alpha_m_s2: tuple[float, float, float] = _param(
+        (0.1, 0.1, 0.1), "m/s^2", "diagonal of Sigma_alpha, the acceleration noise per axis (read as noise_reading says)")
+    noise_reading: str = _param("variance", "", "whether the entries of sigma_alpha_m_s2 are variances or standard "
+                                "deviations (the paper is ambiguous)", NOISE_READINGS)
+    chassis_radius_m: float = _param(0.0, "m", "d_i, barycentre-to-chassis distance: d_min = d_i + d_j + s")
+    u_max_n: float = _param(10.0, "N", "largest control force |u_t|")
+    du_max_n: float = _param(1.0, "N", "largest change of the control force between steps, Delta-u")
+    v_max_m_s: float = _param(14.0, "m/s", "largest speed |v_t|")
 
     def __post_init__(self) -> None:
         _positive(self, "mass_kg")
@@ -133,11 +155,14 @@ class Vehicle:
 class Safety:
     """Collision-probability bound and separation (Eq. 5-7): d_min = d_i + d_j + s."""
 
-    confidence: float = 0.99999  # 1 - epsilon
-    separation_m: float = 2.0  # s, the inter-UAV safe distance
-    scope: str = "horizon"
-    dwell_steps: int = 0  # scope "dwell": steps a UAV stays in its target cube after arrival
-    uncertainty: str = "open_loop"  # "closed_loop": the covariance of Tracking's feedback
+    confidence: float = _param(0.99999, "", "1 - eps: each UAV lies in its safety sphere r_t with this probability; "
+                               "a pair may collide with probability at most 2 eps per step (Eq. 5-7)")
+    separation_m: float = _param(2.0, "m", "s, the inter-UAV safe distance: d_min = d_i + d_j + s")
+    scope: str = _param("horizon", "", "when separation is enforced: the whole horizon, only while both fly, or "
+                        "until dwell_steps after arrival", SCOPES)
+    dwell_steps: int = _param(0, "steps", "scope dwell: steps a UAV stays in its target cube after arrival")
+    uncertainty: str = _param("open_loop", "", "open_loop: planned forces applied blindly (Eq. 3, the paper); "
+                              "closed_loop: tracked with the feedback of [tracking]", UNCERTAINTIES)
 
     def __post_init__(self) -> None:
         _probability(self, "confidence")
@@ -167,13 +192,17 @@ class Tracking:
     reserved for the feedback's increments, which are clipped at flight time when they need more.
     """
 
-    q_position: float = 1.0
-    q_velocity: float = 1.0
-    r_force: float = 1.0
-    gain: tuple[tuple[float, ...], ...] | None = None
-    margin_confidence: float = 0.99999
-    rate_limit: str = "planned"
-    rate_share_max: float = 0.5
+    q_position: float = _param(1.0, "1/m^2", "LQR state weight per position axis")
+    q_velocity: float = _param(1.0, "s^2/m^2", "LQR state weight per velocity axis")
+    r_force: float = _param(1.0, "1/N^2", "LQR force weight")
+    gain: tuple[tuple[float, ...], ...] | None = _param(
+        None, "N/m, N s/m", "the gain K, 3 rows of 6 (position then velocity columns); none: the LQR gain of the weights")
+    margin_confidence: float = _param(0.99999, "", "1 - delta: the probability with which the feedback fits, at each "
+                                      "step, into the margin taken off u_max")
+    rate_limit: str = _param("planned", "", "what Delta-u binds: the planned forces only, or the applied ones",
+                             RATE_LIMITS)
+    rate_share_max: float = _param(0.5, "", "rate_limit applied: the largest share of Delta-u reserved for the "
+                                   "feedback's increments, in (0, 1)")
 
     def __post_init__(self) -> None:
         _positive(self, "q_position", allow_zero=True)
@@ -207,11 +236,13 @@ def _gain_3x6(value: Any) -> tuple[tuple[float, ...], ...]:
 class Planning:
     """Discretisation, horizon and solve options."""
 
-    dt_s: float = 1.0
-    horizon_steps: int = 20
-    first_control: str = "free"
-    arrival: str = "stay"
-    time_limit_s: float = 60.0
+    dt_s: float = _param(1.0, "s", "length of one step")
+    horizon_steps: int = _param(20, "steps", "T, the planning horizon, in [1, 1000]")
+    first_control: str = _param("free", "", "whether Delta-u binds the first control against the UAV's previous "
+                                "one (rate_from_previous needs prev_control_n)", FIRST_CONTROLS)
+    arrival: str = _param("stay", "", "stay: once in its target cube a UAV stays (b_t >= b_t+1); literal: Eq. 17 "
+                          "as printed", ARRIVALS)
+    time_limit_s: float = _param(60.0, "s", "time limit of each solve")
 
     def __post_init__(self) -> None:
         _positive(self, "dt_s")
