@@ -21,6 +21,8 @@ markdown_extensions:
 
 hooks:
   - docs/_hooks/api_layout.py
+  # the command-line, parameter and scenario reference pages, generated from the code
+  - docs/_hooks/reference.py
 
 exclude_docs: |
   /_hooks/
@@ -45,17 +47,29 @@ not_in_nav: |
 
 nav:
   - Home: index.md
+  - Tutorial: tutorial.md
   - How-to:
-      - Reproduce Section 6: reproduction.md
+      - Write a scenario: howto-scenario.md
+      - Run on several hosts: howto-hosts.md
+      - Deploy securely: howto-secure.md
+      - Inject faults: howto-faults.md
+      - Reproduce the paper: howto-reproduce.md
+      - "Reproduction report (Section 6)": reproduction.md
       - Measure performance: performance.md
   - Reference:
+      - Command line: cli.md
+      - Parameters: parameters.md
+      - Scenario file format: scenario-format.md
+      - Packaged scenarios: scenarios.md
       - Plan file format: plan-format.md
       - Wire protocol: protocol.md
       - API: api.md
   - Explanation:
+      - The method: method.md
       - Architecture: architecture.md
       - Closed-loop tracking: closed-loop.md
       - Live service: live.md
+      - Security: security.md
       - Decisions:
           - decisions/index.md
           - "Distributed Dodecahedron: one UAV's solve":

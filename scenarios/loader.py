@@ -1,11 +1,12 @@
 """Scenario files (TOML) and their loader.
 
-A scenario is a TOML file with
+The user's reference, with an example, is docs/scenario-format.md (its test checks it names
+every key below). A scenario is a TOML file with
 
 * top-level keys ``name`` (default: the file's stem), ``description`` (default ``""``) and
   ``seed`` (int >= 0, default 0);
-* optional tables ``[airspace]``, ``[vehicle]``, ``[safety]`` and ``[planning]`` whose keys
-  override the fields of :class:`atm4d.common.params.Params` (defaults = Section 6.1);
+* optional tables ``[airspace]``, ``[vehicle]``, ``[safety]``, ``[planning]`` and ``[tracking]``
+  whose keys override the fields of :class:`atm4d.common.params.Params` (defaults = Section 6.1);
 * exactly one of
 
   - explicit ``[[uav]]`` entries with ``id`` (str), ``start`` (3 numbers, m), ``target``
@@ -21,7 +22,8 @@ A scenario is a TOML file with
 
 Optional ``[[fault]]`` tables configure the transport fault injector for ``atm4d swarm``
 (keys ``key``, ``delay``, ``drop``, ``dup``, ``reorder``, ``hold_s``; see :mod:`atm4d.common.wire.faults`);
-``atm4d plan`` ignores them.
+``atm4d plan`` ignores them. An optional ``[traffic]`` table (keys :data:`TRAFFIC_KEYS`) says what
+``atm4d traffic`` runs when its flags do not.
 
 Every unknown key, at the top level, in any table, in a ``[[uav]]`` entry or in its
 ``[uav.vehicle]`` table, raises :class:`~atm4d.common.errors.ConfigError` naming the key and where it is.
