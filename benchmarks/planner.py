@@ -31,7 +31,7 @@ import numpy as np
 from atm4d.common import choices
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
-from atm4d.common.planning.models import clear_turn_caches, prepare_turn
+from atm4d.common.planning.bounds import clear_turn_caches, prepare_turn
 from atm4d.common.planning.planner import plan_centralized, plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
 from atm4d.common.process.flags import figure_suffixes
@@ -69,7 +69,7 @@ class Tally:
 
     def solve_before_turn(self, req, params: Params, formulation: str) -> None:
         """What the request's turn needs of the request alone (its obstacle-free optimum, and the
-        face supports if ``formulation`` uses them: ``models.prepare_turn``), solved into the
+        face supports if ``formulation`` uses them: ``bounds.prepare_turn``), solved into the
         planner's caches as its agent does while it waits for its turn; its time goes to
         ``pre_turn_s``, not to the solves."""
         self.pre_turn_s += _timed(prepare_turn, req, params, formulation)[1]

@@ -7,14 +7,14 @@ import pytest
 from atm4d.common import choices
 from atm4d.common.errors import PROTOCOL_CODES, ConfigError, ProtocolError
 from atm4d.common.outputs import planfile
-from atm4d.common.planning import models, planner, polyhedra
+from atm4d.common.planning import formulation, planner, polyhedra
 from atm4d.common.wire import protocol as P
 
 
 def test_the_planner_knows_exactly_the_formulations_of_choices():
     for name in choices.FORMULATIONS:
         planner.formulation_options(name)  # no ConfigError
-    assert set(models.FORMULATION_OPTIONS) == set(choices.FORMULATIONS)
+    assert set(formulation.FORMULATION_OPTIONS) == set(choices.FORMULATIONS)
     with pytest.raises(ConfigError):
         planner.formulation_options("nope")
 

@@ -1,4 +1,4 @@
-"""The NLP reference for the face probe (``models.nlp_face_plan``, ``realtime`` only).
+"""The NLP reference for the face probe (``probes.nlp_face_plan``, ``realtime`` only).
 
 Under closed loop the obstacle-free plan often cuts through several committed regions, so the
 face probe from it finds nothing, and a turn whose rounds need more than its deadline ends
@@ -8,7 +8,8 @@ turns a validated plan with its gap.
 
 from __future__ import annotations
 
-from atm4d.common.planning import models, single
+from atm4d.common.planning import bounds, probes, single
+from atm4d.common.planning.formulation import formulation_options
 from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveStatus
@@ -21,10 +22,10 @@ def test_the_nlp_reference_finds_a_plan_where_the_obstacle_free_one_does_not():
     finds none; the one from the NLP's plan finds a plan the validator accepts, no earlier
     than the proven optimum."""
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
-    poly, opts = polyhedron("dodecahedron"), models.formulation_options("realtime")
-    free, free_plan = models.free_arrival(req, params.vehicle, params)
-    assert models.fixed_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free, 5.0) is None
-    got = models.nlp_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free, 5.0)
+    poly, opts = polyhedron("dodecahedron"), formulation_options("realtime")
+    free, free_plan = bounds.free_arrival(req, params.vehicle, params)
+    assert probes.fixed_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free, 5.0) is None
+    got = probes.nlp_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free, 5.0)
     assert got is not None and check_plans([got], params, against=committed) == []
     best = plan_distributed(req, committed, params, formulation="fast")
     assert best.status is SolveStatus.OPTIMAL

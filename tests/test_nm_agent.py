@@ -450,7 +450,7 @@ def test_the_agent_solves_its_obstacle_free_optimum_before_its_turn() -> None:
     """With local parameters the agent's warm-up solves the lone UAV's optimum while it waits
     for the grant, and the turn's solve takes it from the planner's cache (one solve, not
     two); with local parameters other than the NM's it only misses the cache."""
-    from atm4d.common.planning.models import free_arrival
+    from atm4d.common.planning.bounds import free_arrival
     from atm4d.common.planning.support import reach_supports
 
     free_arrival.cache_clear()

@@ -612,7 +612,7 @@ def test_realtime_lone_uav_is_the_cached_obstacle_free_optimum():
     """With nothing committed, ``realtime`` answers with the obstacle-free optimum (the plan
     ``fast`` solves for itself), from the planner's cache when an agent solved it before its
     turn: no second solve."""
-    from atm4d.common.planning.models import free_arrival
+    from atm4d.common.planning.bounds import free_arrival
 
     ref = plan_distributed(REQ_A, [], CROSS, formulation="fast")
     free_arrival.cache_clear()

@@ -128,7 +128,7 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
     SCIP: RENS and the sub-NLP heuristic off, and multistart and mpec still off) and the probe
     without strong branching (reliability 0; the round keeps SCIP's 5), under ``fast`` with SCIP's
     defaults; the same optimum either way, and a bad emphasis name is refused."""
-    from atm4d.common.planning import models, single
+    from atm4d.common.planning import probes, single
     from atm4d.common.planning.formulation import FormulationOptions
 
     req, committed, params = reading_chain(0, "uav4")
@@ -146,7 +146,7 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
         return solve
 
     monkeypatch.setattr(single, "solve", spy(single.solve))
-    monkeypatch.setattr(models, "solve", spy(models.solve))
+    monkeypatch.setattr(probes, "solve", spy(probes.solve))
     got = {}
     for name in ("fast", "realtime"):
         seen.clear()

@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning import models, planner, sandwich
+from atm4d.common.planning import planner, sandwich
 from atm4d.common.planning.clearance import target_blocked
-from atm4d.common.planning.models import plan_of
+from atm4d.common.planning.plans import plan_of
 from atm4d.common.planning.motion import min_distance_m
 from atm4d.common.planning.nlp import sphere_plan_nlp, sphere_rows
 from atm4d.common.planning.planner import plan_distributed
@@ -307,7 +307,7 @@ def test_the_exact_sphere_proof_takes_its_formulation_s_scip_settings(monkeypatc
     monkeypatch.setattr(planner, "solve", spy)
     assert dict(fm.REALTIME.sphere_settings) == {"constraints/nonlinear/strongcutefficacy": True}
     for options, expected in ((fm.REALTIME, True), (dataclasses.replace(fm.REALTIME, sphere_settings=()), None)):
-        monkeypatch.setitem(models.FORMULATION_OPTIONS, "realtime", options)
+        monkeypatch.setitem(fm.FORMULATION_OPTIONS, "realtime", options)
         seen.clear()
         res = plan_distributed(req, committed, params, variant="optimum", formulation="realtime")
         assert res.status is SolveStatus.OPTIMAL and res.plans[0].arrival_step == 13, res.message

@@ -12,7 +12,7 @@ import dataclasses
 import pytest
 
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning import models, single, solver
+from atm4d.common.planning import bounds, models, single, solver
 from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveStatus
@@ -37,7 +37,7 @@ def test_a_resumed_round_takes_a_plan_as_its_incumbent_in_the_solving_stage():
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
     best = plan_distributed(req, committed, params, formulation="fast")
     assert best.status is SolveStatus.OPTIMAL
-    opts, poly = models.formulation_options("fast"), polyhedron("dodecahedron")
+    opts, poly = fm.formulation_options("fast"), polyhedron("dodecahedron")
     model = solver.new_model("resume-start")
     uavs, objective = models.build_uavs(model, [req], params, opts)
     for obs in committed:
@@ -61,9 +61,9 @@ def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):
     monkeypatch.setattr(single, "resume", lambda *a, **k: resumed.append(1) or real(*a, **k))
     got = {}
     for on in (True, False):
-        opts = dataclasses.replace(models.FORMULATION_OPTIONS["realtime"], resume_round=on)
-        monkeypatch.setitem(models.FORMULATION_OPTIONS, "realtime", opts)
-        models.clear_turn_caches()
+        opts = dataclasses.replace(fm.FORMULATION_OPTIONS["realtime"], resume_round=on)
+        monkeypatch.setitem(fm.FORMULATION_OPTIONS, "realtime", opts)
+        bounds.clear_turn_caches()
         got[on] = plan_distributed(req, committed, params, formulation="realtime", time_limit_s=20)
         assert got[on].status is SolveStatus.OPTIMAL, got[on].message
         assert got[on].objective == ref.objective

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning.models import build_uavs, prepare_turn
+from atm4d.common.planning.bounds import prepare_turn
+from atm4d.common.planning.models import build_uavs
 from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.planning.reach import reach_boxes

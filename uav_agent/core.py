@@ -194,7 +194,7 @@ class AgentCore:
             safety_radii(self.request.vehicle or p.vehicle, p.planning, p.safety)
             new_model("warm-up").freeProb()
             if self._params is not None:
-                from atm4d.common.planning.models import prepare_turn
+                from atm4d.common.planning.bounds import prepare_turn
 
                 t1 = time.perf_counter()
                 step = prepare_turn(self.request, p)  # the obstacle-free optimum and the reach supports

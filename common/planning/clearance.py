@@ -1,6 +1,7 @@
 """Whether plans keep clear of each other: the steps at which a plan enters the polyhedron (or the
-exact sphere) about another, used by constraint generation and the obstacle-free screens, and a
-target cube that a committed plan's region holds at the horizon end (a refutation)."""
+exact sphere) about another, used by constraint generation and the obstacle-free screens, and
+two refutations: a target cube that a committed plan's region holds at the horizon end, and
+starts already within the separation of another UAV."""
 
 from __future__ import annotations
 
@@ -82,3 +83,24 @@ def target_blocked(request: UavRequest, vehicle: Vehicle, committed: Sequence[Ua
         if inside.all():
             return obs.uav_id
     return ""
+
+
+def start_conflicts(reqs: Sequence[UavRequest], params: Params, committed: Sequence[UavPlan]) -> list[str]:
+    """Starts already inside the separation of another UAV at their own step 0 (no controls
+    can change it): pairs of requests departing together from starts closer than d_min, and a
+    start closer than r + d_min to a committed plan in the air at that absolute step."""
+    out = []
+    starts = [(r.uav_id, np.array(r.start_state[:3]), r.vehicle or params.vehicle) for r in reqs]
+    for a, (ia, pa, va) in enumerate(starts):
+        for b, (ib, pb, vb) in enumerate(starts[a + 1 :], start=a + 1):
+            if reqs[a].start_step != reqs[b].start_step:
+                continue  # the later start meets the earlier UAV in the air: a model row, not a given
+            if np.linalg.norm(pa - pb) < min_distance_m(va, vb, params.safety):
+                out.append(f"start of {ia} within d_min of {ib}")
+    for req, (ia, pa, va) in zip(reqs, starts):
+        for p in committed:
+            seen = align(p, req.start_step, 0, params.safety)
+            if seen.present[0] and np.linalg.norm(pa - seen.positions_m[0]) < (
+                    seen.radii_m[0] + min_distance_m(va, p.vehicle, params.safety)):
+                out.append(f"start of {ia} within d_min of {p.uav_id}")
+    return out

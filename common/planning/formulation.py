@@ -29,6 +29,7 @@ from typing import Collection, Sequence
 import numpy as np
 from pyscipopt import Model, quicksum
 
+from atm4d.common.choices import FORMULATIONS, POLYHEDRA, VARIANTS
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.motion import min_distance_m, separation_distances
 from atm4d.common.planning.tracking import tracking_model
@@ -91,13 +92,13 @@ class FormulationOptions:
     joint_fallback: bool = False
     # constraint generation: before each round, a plan of Eq. 17 with the face of every separation
     # step where the last relaxed plan keeps clear fixed to the one it satisfies most
-    # (models.fixed_face_plan); the round's incumbent, the answer when it arrives at the proven
+    # (probes.fixed_face_plan); the round's incumbent, the answer when it arrives at the proven
     # bound, and the answer (with its gap) when time runs out
     face_probe: bool = False
     # constraint generation, the Dodecahedron: when a round has not finished within
     # single.NLP_PROBE_AFTER_S and no face probe has found a plan, the exact-sphere NLP (spheres
     # scaled up a little, at the horizon's end, from the obstacle-free plan and then from rest)
-    # gives the face probe another reference (models.nlp_face_plan), and the round has its plan
+    # gives the face probe another reference (probes.nlp_face_plan), and the round has its plan
     # as incumbent: a plan with its gap for turns that would end with nothing at a deadline
     nlp_probe: bool = False
     # the NLP probe's round goes on after the probe (solver.resume: SCIP's tree, cuts and
@@ -153,6 +154,20 @@ class FormulationOptions:
 BASELINE = FormulationOptions()
 
 
+@dataclass(frozen=True, eq=False)
+class SepGroup:
+    """The face binaries of one separation step, kept by the UAV that is the step's "j" (the
+    warm start and the face probes choose their values from a known plan)."""
+
+    other: "UavVars | None"  # the other planned UAV (its plan is the obstacle), or None
+    obstacle_m: np.ndarray | None  # (3,) the committed plan's position at this step (other is None)
+    step: int  # t, on the j UAV's clock
+    normals: np.ndarray  # (n, 3) of the faces kept
+    needs_m: np.ndarray  # (n,) n_k . (p_j - obstacle) >= need_k outside face k
+    binaries: list  # one per face kept
+    selection: str  # the formulation's face_selection ("select" or "relax")
+
+
 @dataclass
 class UavVars:
     """SCIP variables of one planned UAV (t = 0 entries are fixed to the start state)."""
@@ -171,9 +186,7 @@ class UavVars:
     reach_lo: np.ndarray = field(default=None)  # (T+1, 3) reachable position box (for pruning)
     reach_hi: np.ndarray = field(default=None)
     w: dict = field(default_factory=dict)  # t -> the 3 rate variables u_t - u_{t-1}
-    # face-binary groups this UAV is the "j" of: (other UavVars or None, obstacle positions or
-    # None, t, normals of the kept faces (n,3), needs (n,), binaries, face_selection)
-    sep_groups: list = field(default_factory=list)
+    sep_groups: list[SepGroup] = field(default_factory=list)  # the groups this UAV is the "j" of
 
     def flat_controls(self) -> list:
         return [x for row in self.u for x in row]
@@ -402,7 +415,8 @@ def add_separation_fixed(
             continue
         name = f"sep[{obstacle.uav_id},{uv.key},{t}]"
         bins, relaxed = _face_binaries(model, name, len(faces), opts)
-        uv.sep_groups.append((None, c[t], t, poly.normals[list(faces)], need[list(faces)], bins, opts.face_selection))
+        uv.sep_groups.append(SepGroup(None, c[t], t, poly.normals[list(faces)], need[list(faces)], bins,
+                                     opts.face_selection))
         for idx, k in enumerate(faces):
             if opts.big_m == "global":
                 m = m_global
@@ -477,7 +491,8 @@ def add_separation_pair(
             continue
         name = f"sep[{ui.key},{uj.key},{t}]"
         bins, relaxed = _face_binaries(model, name, len(faces), opts)
-        uj.sep_groups.append((ui, None, t, poly.normals[list(faces)], need[list(faces)], bins, opts.face_selection))
+        uj.sep_groups.append(SepGroup(ui, None, t, poly.normals[list(faces)], need[list(faces)], bins,
+                                     opts.face_selection))
         for idx, k in enumerate(faces):
             if opts.big_m == "global":
                 m = m_global
@@ -575,6 +590,30 @@ REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=F
 # Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
 SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
 
+FORMULATION_OPTIONS = {
+    "baseline": BASELINE,
+    "fast": FAST,
+    "search": SEARCH,
+    "fast-eager": FAST_EAGER,
+    "realtime": REALTIME,
+}
+
+
+def formulation_options(name: str) -> FormulationOptions:
+    """The named formulation (``baseline`` = the literal paper; ``fast`` = the exact fast path)."""
+    try:
+        return FORMULATION_OPTIONS[name]
+    except KeyError:
+        raise ConfigError(f"formulation must be one of {FORMULATIONS}, got {name!r}") from None
+
+
+def check_variant(variant: str, poly_name: str) -> None:
+    """ConfigError unless ``variant`` and ``poly_name`` are names of :mod:`atm4d.common.choices`."""
+    if variant not in VARIANTS:
+        raise ConfigError(f"variant must be one of {VARIANTS}, got {variant!r}")
+    if poly_name not in POLYHEDRA:
+        raise ConfigError(f"polyhedron must be one of {POLYHEDRA}, got {poly_name!r}")
+
 
 def chosen_face(normals: np.ndarray, needs: np.ndarray, offset: np.ndarray, selection: str) -> tuple[float, list[float]]:
     """The face a position satisfies most in one separation group, and the group's binary values
@@ -615,9 +654,9 @@ def complete_solution(uavs: Sequence[UavVars], plans: dict) -> list[tuple[object
             vals += [(w[k], float(plan.controls_n[t, k] - before[k])) for k in range(3)]
     for uv in uavs:
         pj = plans[uv.key].positions_m
-        for other, obstacle_pos, t, normals, needs, bins, selection in uv.sep_groups:
-            centre = obstacle_pos if other is None else \
-                plans[other.key].positions_m[t + uv.request.start_step - other.request.start_step]
-            _, values = chosen_face(normals, needs, pj[t] - centre, selection)
-            vals += list(zip(bins, values))
+        for g in uv.sep_groups:
+            centre = g.obstacle_m if g.other is None else \
+                plans[g.other.key].positions_m[g.step + uv.request.start_step - g.other.request.start_step]
+            _, values = chosen_face(g.normals, g.needs_m, pj[g.step] - centre, g.selection)
+            vals += list(zip(g.binaries, values))
     return vals

@@ -77,7 +77,7 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
         IPOPT's wall-clock limit.
     sphere_scale : float
         Factor on every sphere's radius (1: the exact spheres; above 1, a plan that keeps clear
-        of the dodecahedron about them at most steps: :func:`atm4d.common.planning.models.nlp_face_plan`).
+        of the dodecahedron about them at most steps: :func:`atm4d.common.planning.probes.nlp_face_plan`).
     """
     import casadi as ca
 

@@ -17,15 +17,16 @@ import numpy as np
 
 from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
-from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, check_variant, finish,
-                                          formulation_options, free_arrival, joint_model,
-                                          plan_from_controls, plan_of, single_arrival_model, start_conflicts,
-                                          tally, validate_plans, warm_start_of, widen)
+from atm4d.common.planning.bounds import free_arrival
+from atm4d.common.planning.formulation import check_variant, formulation_options
+from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, joint_model, single_arrival_model,
+                                          warm_start_of, widen)
+from atm4d.common.planning.plans import finish, plan_from_controls, plan_of, tally, validate_plans
 from atm4d.common.params import Params
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning import chains
 from atm4d.common.planning.chains import aggregate
-from atm4d.common.planning.clearance import all_clear, separation_violations, target_blocked
+from atm4d.common.planning.clearance import all_clear, separation_violations, start_conflicts, target_blocked
 from atm4d.common.planning.single import plan_single_arrival_search, plan_single_lazy, presolve_refutes
 from atm4d.common.planning.solver import new_model, solve
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest

@@ -14,9 +14,10 @@ import time
 from typing import Sequence
 
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning.models import (build_uavs, finish, fixed_face_plan, free_arrival, joint_model,
-                                          nlp_face_plan, plan_from_controls, single_arrival_model, tally,
-                                          validate_plans, warm_start_of, widen)
+from atm4d.common.planning.bounds import free_arrival
+from atm4d.common.planning.models import build_uavs, joint_model, single_arrival_model, warm_start_of, widen
+from atm4d.common.planning.plans import finish, plan_from_controls, tally, validate_plans
+from atm4d.common.planning.probes import fixed_face_plan, nlp_face_plan
 from atm4d.common.params import Params
 from atm4d.common.planning.clearance import polyhedron_clear, separation_violations, target_blocked
 from atm4d.common.planning.solver import new_model, optimize, resume, solve
@@ -40,7 +41,7 @@ def presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
 #: a probe usually needs, so that one stuck probe cannot eat a round's time
 PROBE_S = 1.0
 #: a round that has not finished by then, with no plan to answer with, waits for the face probe
-#: from an NLP plan (models.nlp_face_plan); the rounds that finish earlier -- most quick
+#: from an NLP plan (probes.nlp_face_plan); the rounds that finish earlier -- most quick
 #: refutations among them -- do not pay for it
 NLP_PROBE_AFTER_S = 0.25
 
@@ -236,7 +237,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
         raw, uavs, model = solve_round(min(left, NLP_PROBE_AFTER_S) if first_slice else left)
         if first_slice and raw.status not in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE):
             # the round needs longer and nothing could answer at a deadline: the face probe from
-            # an NLP plan around the regions (models.nlp_face_plan), then the round goes on
+            # an NLP plan around the regions (probes.nlp_face_plan), then the round goes on
             # with its plan as the incumbent
             nlp_pending = False
             left = budget - (time.perf_counter() - t_start)

@@ -22,7 +22,8 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import planner
 from atm4d.common.planning.clearance import polyhedron_clear
-from atm4d.common.planning.models import free_arrival, validate_plans
+from atm4d.common.planning.bounds import free_arrival
+from atm4d.common.planning.plans import validate_plans
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.timeline import last_present_step
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest, check_step

@@ -1,0 +1,113 @@
+"""What bounds one request's plan, and its rows bounded by them: the reach boxes (narrowed by the
+directional supports), the arrival floor -- the obstacle-free optimum of the UAV alone, cached per
+request, in joint models -- and what an agent's turn solves into the caches before it is granted.
+
+The obstacle-free optimum is itself the solve of a lone request's rows (:func:`add_request`),
+so both live here."""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import lru_cache
+
+import numpy as np
+
+from atm4d.common.params import Params
+from atm4d.common.planning import formulation as fm
+from atm4d.common.planning.plans import plan_from_controls
+from atm4d.common.planning.polyhedra import polyhedron
+from atm4d.common.planning.reach import earliest_arrival_bound, reach_boxes, speed_limit_redundant
+from atm4d.common.planning.solver import new_model, solve
+from atm4d.common.planning.support import axis_supports, face_supports, reach_supports
+from atm4d.common.types import SolveStatus, UavPlan, UavRequest
+
+
+def add_request(model, req: UavRequest, params: Params, opts: fm.FormulationOptions,
+                joint: bool) -> tuple[fm.UavVars, list]:
+    """One request's variables with its dynamics, control, speed and target rows; when ``opts``
+    prunes, its reach boxes and its arrival floor too (the obstacle-free optimum in a ``joint``
+    model). Returns its variables and its terms of the objective."""
+    vehicle = req.vehicle or params.vehicle
+    uv = fm.add_uav(model, req, vehicle, params)
+    fm.add_dynamics(model, uv, params.planning.dt_s)
+    fm.add_control_limits(model, uv, params.planning.first_control)
+    if not (opts.prune and speed_limit_redundant(req, vehicle, params)):
+        fm.add_speed_limits(model, uv)
+    objective = fm.add_target(model, uv, params, opts)
+    if opts.prune:
+        attach_reach_boxes(uv, params)
+        if opts.directional_reach:  # the boxes narrowed by the one-axis LP (rate limit, both ends)
+            lo, hi = axis_supports(req, vehicle, params)
+            uv.reach_lo, uv.reach_hi = np.maximum(uv.reach_lo, lo), np.minimum(uv.reach_hi, hi)
+        if not fm.tighten_position_bounds(model, uv):
+            model.addCons(uv.b[len(uv.u)] >= 1, name=f"unreachable[{req.uav_id}]")
+        # the obstacle-free optimum bounds each arrival; for a lone UAV SCIP finds that bound
+        # itself faster than the extra convex solves cost (benchmarks.planner), so skip it
+        # (a valid bound only under the 'stay' reading: a 'literal' plan may pass through early)
+        use_free = opts.free_bound and joint and params.planning.arrival == "stay"
+        free = free_arrival(req, vehicle, params)[0] if use_free else -1
+        if free < 0:
+            free = earliest_arrival_bound(req, uv.reach_lo, uv.reach_hi, params)
+        fm.fix_not_arrived_before(model, uv, free)
+    return uv, objective
+
+
+def attach_reach_boxes(uv: fm.UavVars, params: Params, arrival: int | None = None) -> None:
+    uv.reach_lo, uv.reach_hi = reach_boxes(uv.request, uv.vehicle, params, arrival)
+
+
+@lru_cache(maxsize=4096)
+def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan | None]:
+    """Least step from which ``req`` can stay in its target with no other UAV around, and a
+    plan achieving it.
+
+    The lone UAV's MIQCP (arrival reading 'stay', fast formulation) solved to optimality:
+    exact, and faster than a scan of convex probes once SCIP's multistart heuristic is off.
+    Returns ``(T + 1, None)`` if the target cannot be reached within the horizon, ``(-1, None)``
+    if the solve hit the time limit. The result bounds the arrival step of every plan from below
+    under the 'stay' reading.
+    """
+    if req.start_step or req.latest_step is not None:
+        # the lone UAV's optimum does not depend on the clock: one solve (one cache entry) serves
+        # every slot and every departure window, and an agent's solve before its turn
+        # (uav_agent.core) serves the turn's
+        step, plan = free_arrival(req.off_clock(), vehicle, params)
+        return step, (None if plan is None else dataclasses.replace(plan, start_step=req.start_step))
+    n = params.planning.horizon_steps
+    if req.vehicle is not None and req.vehicle != vehicle:
+        req = dataclasses.replace(req, vehicle=vehicle)
+    stay = params if params.planning.arrival == "stay" else params.replace(planning={"arrival": "stay"})
+    model = new_model(f"free-{req.uav_id}")
+    uv, objective = add_request(model, req, stay, fm.FAST, joint=False)
+    model.setObjective(fm.quicksum(objective), "minimize")
+    raw = solve(model, [uv.flat_controls()], time_limit_s=params.planning.time_limit_s,
+                cuts=fm.FAST.cuts, settings=fm.FAST.solver_settings())
+    if raw.status is SolveStatus.OPTIMAL:
+        plan = plan_from_controls(uv, raw.values[0].reshape(-1, 3), stay)
+        return plan.arrival_step, plan
+    if raw.status is SolveStatus.INFEASIBLE:
+        return n + 1, None
+    return -1, None
+
+
+def prepare_turn(req: UavRequest, params: Params, formulation: str | None = None) -> int:
+    """Solve into the planner's caches what a turn of ``req`` needs that depends on the request
+    alone, and return its obstacle-free arrival step (:func:`free_arrival`).
+
+    With ``formulation`` None (an agent waiting for its grant, which names the formulation) or
+    one with ``directional_reach``, the reach supports too: along the dodecahedron's face normals
+    and along the axes (:mod:`atm4d.common.planning.support`, about 10 ms).
+    """
+    vehicle = req.vehicle or params.vehicle
+    step, _ = free_arrival(req, vehicle, params)
+    opts = None if formulation is None else fm.formulation_options(formulation)
+    if opts is None or (opts.prune and opts.directional_reach):
+        face_supports(req, vehicle, params, polyhedron("dodecahedron", "circumscribed").normals)
+        axis_supports(req, vehicle, params)
+    return step
+
+
+def clear_turn_caches() -> None:
+    """Forget what :func:`prepare_turn` cached (a fresh agent process, in the benchmarks)."""
+    free_arrival.cache_clear()
+    reach_supports.cache_clear()
