@@ -32,7 +32,7 @@ import time
 from importlib.metadata import version
 from typing import Any, Callable
 
-from atm4d.common.errors import ConfigError, PlanFormatError, SolverError
+from atm4d.common.errors import ConfigError, PlanFormatError
 from atm4d.common.process import contract
 from atm4d.common.process.outpaths import check_outputs
 
@@ -458,9 +458,6 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         _err(str(exc))
         return EXIT_BAD_INPUT
-    except SolverError as exc:
-        _err(f"solver failed: {exc}")
-        return EXIT_FAIL
     except KeyboardInterrupt:
         _err("interrupted")
         return contract.INTERRUPTED

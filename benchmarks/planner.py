@@ -64,7 +64,7 @@ class Tally:
             self.sizes.append(size)
         self.labels.append(label)
         self.times_s.append(wall_s)
-        self.statuses.append(status or res.status.value)
+        self.statuses.append(status or status_label(res))
         self.objectives.append(_objective(res) if objective is None else objective)
 
     def solve_before_turn(self, req, params: Params, formulation: str) -> None:
@@ -94,6 +94,12 @@ class Tally:
         }
 
 
+def status_label(res: SolveResult) -> str:
+    """A solve's status in the benchmark's rows and JSON: its outcome, except that a stopped solve
+    with a plan counts as ``feasible`` (the rows' ``feasible_gap``, the plots' "with a gap")."""
+    return "feasible" if res.has_plan and res.status is not SolveStatus.OPTIMAL else res.status.value
+
+
 def _probe_row(probes: list[list[tuple[int, str, float]]], delays: list[int], total_s: float) -> dict:
     """Live workload: slots probed per request, the share of the time spent on slots refuted,
     and the delays (steps on the ground) of the plans."""
@@ -107,7 +113,7 @@ def _probe_row(probes: list[list[tuple[int, str, float]]], delays: list[int], to
 
 def _objective(res: SolveResult) -> float:
     """Aggregate arrival steps of the plans (comparable across formulations), NaN if none."""
-    if not res.status.has_plan:
+    if not res.has_plan:
         return float("nan")
     return float(sum(p.arrival_step for p in res.plans))
 
@@ -160,9 +166,9 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
                 tallies[f].add(res, wall, f"seed {seed} {req.uav_id} ({len(committed)} committed)")
                 results[f] = res
             base = results[ref]
-            if base.status.has_plan:
+            if base.has_plan:
                 committed.append(base.plans[0])
-            elif results[cand].status.has_plan and base.status is SolveStatus.TIME_LIMIT:
+            elif results[cand].has_plan and base.status.stopped:
                 committed.append(results[cand].plans[0])
         _progress(label, i + 1, len(seeds), t0)
     return tallies
@@ -275,13 +281,13 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                                       formulation=f, variant=variant)
                     turns.append(wall)
                     at += max(1, math.ceil(wall / dt - 1e-9))
-                    if (budget_s is None or sr.result.status is not SolveStatus.TIME_LIMIT
+                    if (budget_s is None or sr.result.has_plan or not sr.result.status.stopped
                             or len(turns) > max_undecided or at + lead_steps > first + max_delay):
                         break
                 proven = (sr.result.status is SolveStatus.OPTIMAL and len(turns) == 1
                           and all(st == "infeasible" for _, st, _ in probes[:-1]))
-                status = "optimal" if proven else ("feasible" if sr.result.status.has_plan else sr.result.status.value)
-                arrival = float(sr.start_step + sr.result.plans[0].arrival_step) if sr.result.status.has_plan \
+                status = "optimal" if proven else ("feasible" if sr.result.has_plan else sr.result.status.value)
+                arrival = float(sr.start_step + sr.result.plans[0].arrival_step) if sr.result.has_plan \
                     else float("nan")
                 tallies[f].add(sr.result, sum(turns), f"seed {seed} {uid} at step {step} ({len(live)} in the air)",
                                status=status, objective=arrival)
@@ -292,8 +298,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                     tallies[f].delays.append(sr.start_step - first)
                 results[f] = sr
             _progress(f"live session {k + 1} of {len(seeds)}, seed {seed}", i + 1, len(times), t0)
-            chosen = results[ref] if results[ref].result.status.has_plan else results[cand]
-            if chosen.result.status.has_plan:
+            chosen = results[ref] if results[ref].result.has_plan else results[cand]
+            if chosen.result.has_plan:
                 plan = dataclasses.replace(chosen.result.plans[0], start_step=chosen.start_step)
                 committed.append(plan)
                 in_use[uid] = (pair, chosen.start_step + plan.arrival_step + dwell + 1)

@@ -30,7 +30,8 @@ ON_DEADLINE = ("reject", "requeue")
 FIGURE_FORMATS = ("png", "pdf", "svg")
 
 #: why a UAV was not admitted (atm4d.common.planning.diagnose), in the order they are tried; no default
-REASONS = ("start_conflict", "beyond_reach", "target_blocked", "no_gap", "no_slot", "time_limit", "error")
+REASONS = ("start_conflict", "beyond_reach", "target_blocked", "no_gap", "no_slot", "time_limit", "work_limit",
+           "interrupted", "error")
 
 DESCRIPTIONS: dict[str, dict[str, str]] = {
     "mode": {
@@ -88,6 +89,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "no_gap": "no route through the committed plans (another --order, or fewer UAVs)",
         "no_slot": "no departure step of its window has a plan (a later latest_step, or a shorter safety.dwell_steps)",
         "time_limit": "no plan found within the time limit (--time-limit SEC)",
+        "work_limit": "no plan found within a limit of the solver's work (nodes, gap, solutions, memory)",
+        "interrupted": "the solve was interrupted (SIGINT) before it found a plan",
         "error": "solver or validator failure",
     },
 }

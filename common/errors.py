@@ -2,6 +2,9 @@
 
 Errors about network input carry a short ``code`` (one of :data:`PROTOCOL_CODES`): the message
 counters and the refusal log count by code, never by matching the message's text.
+
+A failing solve is no exception: the solver adapter reports SCIP raising as the ``error``
+outcome, and a plan the independent validator refuses becomes one too (it is never passed on).
 """
 
 from __future__ import annotations
@@ -54,10 +57,3 @@ class ProtocolError(ValueError):
         super().__init__(message)
         self.code = code if code in PROTOCOL_CODES else "bad_field"
 
-
-class SolverError(RuntimeError):
-    """The solver failed in a way that yields no usable result (crash, internal error)."""
-
-
-class UnsafePlanError(RuntimeError):
-    """A plan returned by the solver failed the independent validator; it is never passed on."""

@@ -157,33 +157,139 @@ class UavPlan:
 
 
 class SolveStatus(str, enum.Enum):
-    """Our own solver outcome; raw solver strings never leave the adapter."""
+    """How a solve -- or a planning call of several -- ended: our own outcome vocabulary (the
+    adapter maps every SCIP status to it: ``solver.STATUS_MAP``; raw solver strings never leave
+    it). Whether a plan was found besides is the result's own field
+    (:attr:`SolveResult.has_plan`): a stopped solve may hold a plan, with a gap."""
 
-    OPTIMAL = "optimal"
-    FEASIBLE = "feasible"  # a plan, optimality not proven (gap > 0)
-    INFEASIBLE = "infeasible"
-    TIME_LIMIT = "time_limit"  # no plan found within the time limit
-    ERROR = "error"
+    OPTIMAL = "optimal"  # proven optimal (with its plan)
+    INFEASIBLE = "infeasible"  # proven: no plan exists
+    TIME_LIMIT = "time_limit"  # stopped at the time limit, before a proof
+    WORK_LIMIT = "work_limit"  # stopped at a limit of the solver's work (nodes, gap, solutions, memory, ...)
+    INTERRUPTED = "interrupted"  # stopped by an interrupt (SIGINT, or the solve asked to stop)
+    ERROR = "error"  # the solver failed, or its plan failed the independent validator
 
     @property
-    def has_plan(self) -> bool:
-        return self in (SolveStatus.OPTIMAL, SolveStatus.FEASIBLE)
+    def decided(self) -> bool:
+        """Ended with a proof: the same answer however long it had run."""
+        return self in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE)
+
+    @property
+    def stopped(self) -> bool:
+        """Ended at a limit or an interrupt, before a proof (a plan may have been found)."""
+        return self in _LIMITS
+
+    @property
+    def limit(self) -> str:
+        """What stopped a stopped solve, in words for messages ("" for the others); the adapter
+        names SCIP's limits more precisely ("node limit", ...)."""
+        return _LIMITS.get(self, "")
+
+
+_LIMITS = {SolveStatus.TIME_LIMIT: "time limit", SolveStatus.WORK_LIMIT: "work limit",
+           SolveStatus.INTERRUPTED: "interrupt (SIGINT)"}
+
+
+def no_plan_found(limit: str) -> str:
+    """The one sentence for a stopped solve without a plan; ``limit`` names what stopped it
+    (the adapter's words for SCIP's status: "time limit", "node limit", ...)."""
+    return f"no plan found within the {limit}"
+
+
+def stopped_with_plan(limit: str) -> str:
+    """The sentence for a stopped solve that holds a plan (not proven optimal)."""
+    return f"stopped at the {limit} with a plan"
+
+
+@dataclass(frozen=True)
+class SolveStats:
+    """What one solve, or a call of several, cost: ``solve_time_s`` (s) and branch-and-bound
+    ``nodes``; the size of its (largest) model in binaries and constraints.
+
+    ``a + b`` is the cost of both: times and nodes add up, sizes are the larger one's.
+    """
+
+    solve_time_s: float = 0.0
+    nodes: int = 0
+    n_binaries: int = 0
+    n_constraints: int = 0
+
+    def __add__(self, other: "SolveStats") -> "SolveStats":
+        return SolveStats(self.solve_time_s + other.solve_time_s, self.nodes + other.nodes,
+                          max(self.n_binaries, other.n_binaries), max(self.n_constraints, other.n_constraints))
+
+    def timed(self, solve_time_s: float) -> "SolveStats":
+        """The same with ``solve_time_s`` as the time (a call's wall time instead of its solves')."""
+        return dataclasses.replace(self, solve_time_s=float(solve_time_s))
+
+
+def relative_gap(objective: float, dual_bound: float) -> float:
+    """The relative optimality gap of an incumbent ``objective`` over a proven ``dual_bound``."""
+    return max((objective - dual_bound) / max(abs(objective), 1e-9), 0.0)
 
 
 @dataclass(frozen=True)
 class SolveResult:
-    """Outcome of one solve: status, bounds and statistics, and the plans when there are any."""
+    """Outcome of one solve (or planning call): how it ended, its bounds and cost, and what it found.
+
+    The adapter's results carry the solution's ``values`` (one array per requested variable
+    group); the planner's carry ``plans`` read back from them. ``has_plan`` is whether either
+    holds a solution, whatever the status (a stopped solve may hold one).
+    """
 
     status: SolveStatus
     objective: float = math.nan
     dual_bound: float = math.nan
     gap: float = math.nan
-    solve_time_s: float = 0.0
-    nodes: int = 0
-    plans: tuple[UavPlan, ...] = field(default_factory=tuple)
+    stats: SolveStats = SolveStats()
+    plans: tuple[UavPlan, ...] = ()
     message: str = ""
-    n_binaries: int = 0
-    n_constraints: int = 0
+    values: tuple[np.ndarray, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.status in (SolveStatus.INFEASIBLE, SolveStatus.ERROR) and self.has_plan:
+            raise ValueError(f"a {self.status.value} result holds no plan")
+
+    @property
+    def has_plan(self) -> bool:
+        return bool(self.plans) or bool(self.values)
+
+    @property
+    def solve_time_s(self) -> float:
+        return self.stats.solve_time_s
+
+    @classmethod
+    def optimal(cls, plans: tuple[UavPlan, ...], objective: float, stats: SolveStats = SolveStats(),
+                message: str = "") -> "SolveResult":
+        """Proven optimal: the bound is the objective, the gap 0."""
+        return cls(SolveStatus.OPTIMAL, objective=objective, dual_bound=objective, gap=0.0, stats=stats,
+                   plans=tuple(plans), message=message)
+
+    @classmethod
+    def infeasible(cls, message: str = "", stats: SolveStats = SolveStats()) -> "SolveResult":
+        return cls(SolveStatus.INFEASIBLE, stats=stats, message=message)
+
+    @classmethod
+    def error(cls, message: str, stats: SolveStats = SolveStats()) -> "SolveResult":
+        return cls(SolveStatus.ERROR, stats=stats, message=message)
+
+    @classmethod
+    def no_plan(cls, status: SolveStatus = SolveStatus.TIME_LIMIT, stats: SolveStats = SolveStats()) -> "SolveResult":
+        """Stopped (``status``, by default at the time limit) before any plan was found."""
+        return cls(status, stats=stats, message=no_plan_found(status.limit))
+
+    @classmethod
+    def with_gap(cls, plans: tuple[UavPlan, ...], objective: float, dual_bound: float,
+                 stats: SolveStats = SolveStats(), message: str | None = None,
+                 status: SolveStatus = SolveStatus.TIME_LIMIT) -> "SolveResult":
+        """Stopped (``status``, by default at the time limit) with ``plans``, not proven optimal:
+        the gap of ``objective`` over the proven ``dual_bound``."""
+        return cls(status, objective=objective, dual_bound=dual_bound, gap=relative_gap(objective, dual_bound),
+                   stats=stats, plans=tuple(plans), message=stopped_with_plan(status.limit) if message is None else message)
+
+    def timed(self, solve_time_s: float) -> "SolveResult":
+        """The same result with ``solve_time_s`` as its time (a call's wall time)."""
+        return dataclasses.replace(self, stats=self.stats.timed(solve_time_s))
 
 
 @dataclass(frozen=True)

@@ -170,11 +170,17 @@ class NmStats:
 
 
 def status_code(status: SolveStatus) -> str:
-    """The reject code of a solve status."""
-    return {SolveStatus.INFEASIBLE: "infeasible", SolveStatus.TIME_LIMIT: "time_limit"}.get(status, "error")
+    """The reject code of a solve status without a plan: a stopped solve's is ``time_limit``
+    (no plan within the solve's limits; the outcome's ``solve_status`` says which stopped it)."""
+    if status is SolveStatus.INFEASIBLE:
+        return "infeasible"
+    return "time_limit" if status.stopped else "error"
 
 
 def reason_code(reason: str) -> str:
     """The reject code of an outcome's reason text (``status: message``), as the planner writes it."""
     head = reason.split(":", 1)[0].strip()
-    return head if head in ("infeasible", "time_limit") else "error"
+    try:
+        return status_code(SolveStatus(head))
+    except ValueError:
+        return "error"

@@ -291,7 +291,7 @@ def undecided(core: NmContext, uid: str, msg: P.Submission) -> bool:
     allows, only once ``max_undecided`` of its turns have ended so (or its window has passed,
     checked at the next grant). Without a budget a time limit is final, as before."""
     if (core.live.clock is None or core.cfg.live.turn_budget_s is None
-            or msg.status is not SolveStatus.TIME_LIMIT):
+            or not msg.status.stopped):
         return False
     entry = core.live.entries.get(uid)
     if entry is None or entry.undecided >= core.cfg.live.max_undecided:
@@ -308,7 +308,7 @@ def undecided(core: NmContext, uid: str, msg: P.Submission) -> bool:
 def committed(core: NmContext, plan: UavPlan, status: SolveStatus = SolveStatus.OPTIMAL) -> None:
     if plan.uav_id in core.live.entries:
         core.live.entries[plan.uav_id].start_step = plan.start_step
-        core.live.entries[plan.uav_id].unproven = status is SolveStatus.FEASIBLE
+        core.live.entries[plan.uav_id].unproven = status is not SolveStatus.OPTIMAL
         core.live.entries[plan.uav_id].decided_at = core.clock()
 
 

@@ -122,7 +122,7 @@ def on_submission(core: NmContext, msg: P.Submission) -> None:
     uid = msg.uav_id
     ticket = core.live.replans[uid]
     core.holder = None
-    if not msg.status.has_plan:
+    if not msg.has_plan:
         close(core, uid, "contingency", f"{uid}: no re-plan ({msg.status.value}); told to land")
         return
     try:

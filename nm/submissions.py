@@ -54,13 +54,13 @@ def on_submission(core: NmContext, msg: P.Submission) -> None:
         core.reject(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "
                     f"committed set is at {core.version}", turn=msg.turn, ref_seq=msg.seq,
                     solve_time_s=msg.solve_time_s)
-    elif not msg.status.has_plan and live.undecided(core, uid, msg):
+    elif not msg.has_plan and live.undecided(core, uid, msg):
         # live: the turn's budget ran out; queued again with a later window, behind the requests
         # that came meanwhile (ordered and granted first): a hard request does not hold them up
         if core.pending:
             scheduling.close_batch(core)
         core.queue.append(uid)
-    elif not msg.status.has_plan:
+    elif not msg.has_plan:
         # the agent says only how its solve ended; the NM knows what it planned against
         quoted = P.clean_text(msg.message, 48) if msg.message else ""  # network text: escaped, short
         diag = diagnose(entry.request, msg.status, quoted, core.params, fixed=core.committed,

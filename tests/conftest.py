@@ -14,7 +14,7 @@ import psutil
 import pytest
 
 from atm4d.common.params import Params
-from atm4d.common.types import SolveResult, SolveStatus, UavRequest
+from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavRequest
 from atm4d.common.wire import protocol as P
 from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import InMemoryBus
@@ -163,7 +163,7 @@ def shifted(result: SolveResult, req: UavRequest, dy: float) -> SolveResult:
     means = propagate_means(start, p.controls_n, p.vehicle, PARAMS.planning.dt_s)
     plan = UavPlan(req.uav_id, p.vehicle, req.start_state, req.target_m, p.controls_n, means, p.radii_m,
                    p.arrival_step)
-    return SolveResult(SolveStatus.OPTIMAL, plans=(plan,), solve_time_s=0.01)
+    return SolveResult(SolveStatus.OPTIMAL, plans=(plan,), stats=SolveStats(0.01))
 
 
 def reading_chain(seed: int, upto: str, reading: str = "sigma_x0.2"):
@@ -226,7 +226,7 @@ def rounds_time_out(monkeypatch) -> None:
     def limited(real):
         def run(model, groups, **kw):
             if "-lazy-" in model.getProbName():
-                return solver.RawSolve(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+                return SolveResult.no_plan()
             return real(model, groups, **kw)
         return run
 

@@ -92,9 +92,9 @@ def test_separation_rows_only_on_the_overlapping_steps():
 def test_planner_detours_when_together_and_flies_straight_when_offset():
     pa = _free(A)
     together = planner.plan_distributed(B, [pa], P)
-    assert together.status.has_plan and together.plans[0].arrival_step > _free(B).arrival_step
+    assert together.has_plan and together.plans[0].arrival_step > _free(B).arrival_step
     later = planner.plan_distributed(dataclasses.replace(B, start_step=9), [pa], P)
-    assert later.status.has_plan and later.plans[0].start_step == 9
+    assert later.has_plan and later.plans[0].start_step == 9
     assert later.plans[0].arrival_step == _free(B).arrival_step
     for res in (together, later):
         assert check_plans(res.plans, P, against=[pa]) == []
@@ -105,11 +105,11 @@ def test_overlap_refused_offset_accepted():
     accepted before and after (dwell scope: A leaves 2 steps after its arrival)."""
     pa = planner.plan_distributed(UavRequest("a", (-20, 0, 0, 0, 0, 0), (16, 0, 0)), [], DWELL).plans[0]
     b = UavRequest("b", (10, 0, 5, 0, 0, 0), (-10, 0, 18))
-    assert planner.plan_distributed(b, [pa], DWELL).status.has_plan
+    assert planner.plan_distributed(b, [pa], DWELL).has_plan
     blocked = planner.plan_distributed(dataclasses.replace(b, start_step=8), [pa], DWELL)
     assert blocked.status is SolveStatus.INFEASIBLE
     after = planner.plan_distributed(dataclasses.replace(b, start_step=pa.arrival_step + 3), [pa], DWELL)
-    assert after.status.has_plan and check_plans(after.plans, DWELL, against=[pa]) == []
+    assert after.has_plan and check_plans(after.plans, DWELL, against=[pa]) == []
     # under the paper's 'horizon' scope A holds its cube to the end of its horizon: still refused
     assert planner.plan_distributed(dataclasses.replace(b, start_step=pa.arrival_step + 3), [pa],
                                     P).status is SolveStatus.INFEASIBLE
@@ -188,8 +188,8 @@ def test_first_slot_is_the_earliest_feasible_by_brute_force(obstacle_a, start, t
     lo, hi = window
     probe = {k: planner.plan_distributed(dataclasses.replace(req, start_step=k), [obstacle_a], DWELL)
              for k in range(lo, hi + 1)}
-    feasible = [k for k, r in probe.items() if r.status.has_plan]
-    assert all(r.status in (SolveStatus.INFEASIBLE,) or r.status.has_plan for r in probe.values())
+    feasible = [k for k, r in probe.items() if r.has_plan]
+    assert all(r.status in (SolveStatus.INFEASIBLE,) or r.has_plan for r in probe.values())
     got = plan_first_slot(req, [obstacle_a], DWELL, lo, hi)
     if not feasible:
         assert got.start_step is None and got.result.status is SolveStatus.INFEASIBLE
@@ -220,7 +220,7 @@ def test_plan_request_uses_the_window_only_when_given(obstacle_a):
     req = UavRequest("b", (14, 4, 0, 0, 0, 0), (14, 18, 0), start_step=6)
     assert plan_request(req, [obstacle_a], DWELL).status is SolveStatus.INFEASIBLE
     res = plan_request(dataclasses.replace(req, latest_step=19), [obstacle_a], DWELL)
-    assert res.status.has_plan and res.plans[0].start_step > 6
+    assert res.has_plan and res.plans[0].start_step > 6
     with pytest.raises(ConfigError):
         plan_first_slot(req, [], DWELL, 5, 4)
 
@@ -238,7 +238,7 @@ def test_first_slot_against_brute_force_on_random_instances(obstacle_a):
         req = UavRequest(f"b{i}", (x, y, z, 0, 0, 0), tuple(rng.uniform(-18, 18, 3)))
         lo = int(rng.integers(0, 8))
         hi = lo + 10
-        ok = [planner.plan_distributed(dataclasses.replace(req, start_step=k), [obstacle_a], DWELL).status.has_plan
+        ok = [planner.plan_distributed(dataclasses.replace(req, start_step=k), [obstacle_a], DWELL).has_plan
               for k in range(lo, hi + 1)]
         got = plan_first_slot(req, [obstacle_a], DWELL, lo, hi)
         first = next((lo + j for j, f in enumerate(ok) if f), None)
@@ -314,7 +314,7 @@ def test_a_planned_uav_stops_constraining_dwell_steps_after_its_own_arrival():
         c = planner.plan_distributed(UavRequest("c", (2, 19, 0, 0, 0, 0), (-15, 0, 10), start_step=k), [],
                                      DWELL).plans[0]
         res = planner.plan_distributed(B, [c], scope)
-        assert res.status.has_plan is ok, (k, scope.safety.scope)
+        assert res.has_plan is ok, (k, scope.safety.scope)
         if ok:
             assert res.plans[0].arrival_step == _free(B).arrival_step
             assert check_plans(res.plans, scope, against=[c]) == []
@@ -360,7 +360,7 @@ def _clear_slots(req, obstacle, lo, hi, params=P):
 def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one():
     """Anytime (issue 16 item 2): when a turn's budget ends before any slot is decided, the
     answer is the first slot at which the obstacle-free optimum keeps clear -- a safe plan,
-    FEASIBLE (the earlier slots are undecided), never nothing when such a slot exists."""
+    TIME_LIMIT with that plan (the earlier slots are undecided), never nothing when such a slot exists."""
     import time
 
     from atm4d.common.types import SolveResult
@@ -373,12 +373,12 @@ def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one
     clear = _clear_slots(B, obstacle, 0, 15, DWELL)
     assert clear and clear[0] > 0  # B's lone optimum crosses A's lane at slot 0, not later
     got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=undecided, budget_s=0.2)
-    assert got.fallback and got.result.status is SolveStatus.FEASIBLE
+    assert got.fallback and got.result.status is SolveStatus.TIME_LIMIT and got.result.has_plan
     assert clear[0] <= got.start_step <= clear[-1]  # the dodecahedron's check is stricter than the sphere's
     plan = got.result.plans[0]
     assert plan.start_step == got.start_step and plan.arrival_step == _free(B, DWELL).arrival_step
     assert check_plans([plan], DWELL, against=[obstacle]) == []
-    assert "undecided" in got.result.message and got.tried[-1] == (got.start_step, SolveStatus.FEASIBLE)
+    assert "undecided" in got.result.message and got.tried[-1] == (got.start_step, SolveStatus.TIME_LIMIT)
     # the first such slot: one step earlier the lone optimum enters the dodecahedron about A
     assert free_slot(B, [obstacle], DWELL, 0, got.start_step - 1) is None
     # exactly the earliest feasible slot (OPTIMAL) when every slot before it was refuted
@@ -406,7 +406,7 @@ def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one
 def test_improve_share_probes_the_slots_before_the_fallback_downwards():
     """benchmarks.planner --improve-share: part of the budget is kept back; when the probes in
     increasing order decide nothing, the slots just before the fallback's are probed downwards
-    while each has a plan, and the lowest one is the answer (FEASIBLE, safe)."""
+    while each has a plan, and the lowest one is the answer (TIME_LIMIT with its plan, safe)."""
     import time
 
     from atm4d.common.types import SolveResult
@@ -427,7 +427,7 @@ def test_improve_share_probes_the_slots_before_the_fallback_downwards():
 
     got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=hard_early, budget_s=6.0, improve_share=0.8)
     assert calls == [0, *range(fallback - 1, low - 2, -1)]  # down to the first slot without a plan
-    assert got.start_step == low and got.fallback and got.result.status is SolveStatus.FEASIBLE
+    assert got.start_step == low and got.fallback and got.result.status is SolveStatus.TIME_LIMIT
     plan = got.result.plans[0]
     assert plan.start_step == low and check_plans([plan], DWELL, against=[obstacle]) == []
     assert [s for s, _ in got.tried] == [0, fallback, *range(fallback - 1, low - 2, -1)]
@@ -449,7 +449,7 @@ def test_probe_cap_leaves_a_hard_slot_undecided_and_takes_the_next_decided_one()
 
     obstacle = dataclasses.replace(_free(A), start_step=0)
     got = plan_first_slot(B, [obstacle], P, 0, 15, solve_one=hard_first, budget_s=30.0, probe_cap_s=0.25)
-    assert got.start_step == 2 and got.result.status.has_plan
+    assert got.start_step == 2 and got.result.has_plan
     assert [(s, st) for s, st in got.tried] == [(0, SolveStatus.TIME_LIMIT), (1, SolveStatus.TIME_LIMIT),
                                                  (2, got.result.status)]
     assert all(limit <= 0.25 for _, limit in calls)

@@ -27,7 +27,7 @@ A = UavRequest("a", (20, 0, 0, 0, 0, 0), (-20, 0, 0))
 @pytest.fixture(scope="module")
 def plan_a():
     res = planner.plan_distributed(A, [], PARAMS)
-    assert res.status.has_plan
+    assert res.has_plan
     return res.plans[0]
 
 
@@ -106,8 +106,17 @@ def test_summary_words():
         admitted, solve_status, solve_gap = True, "feasible", 0.027
         request = UavRequest("x", (0, 0, 0, 0, 0, 0), (1, 1, 1))
 
-    assert solve_text(O()) == "feasible gap 2.7%"
+    assert solve_text(O()) == "feasible gap 2.7%"  # a file written before the stops were told apart
     assert "NOT proven optimal" in status_line([O()]) and "x feasible gap 2.7%" in status_line([O()])
+
+    class Stopped(O):
+        solve_status = "work_limit"
+
+    class NoPlan(O):
+        admitted, solve_status = False, "time_limit"
+
+    assert solve_text(Stopped()) == "work_limit gap 2.7%" and "x work_limit gap 2.7%" in status_line([Stopped()])
+    assert solve_text(NoPlan()) == "time_limit"
 
 
 def test_watch_solves_reports_incumbent_and_bound():
@@ -138,5 +147,10 @@ def test_live_line_prints_only_after_the_delay():
 
 
 def test_an_interrupted_solve_is_diagnosed_as_such():
-    d = diagnose(A, SolveStatus.TIME_LIMIT, "no plan found within the interrupt (SIGINT)", PARAMS)
-    assert d.code == "time_limit" and "interrupted" in d.text
+    """By its status, whatever its message says; a work limit keeps its own code too."""
+    d = diagnose(A, SolveStatus.INTERRUPTED, "", PARAMS)
+    assert d.code == "interrupted" and "interrupted" in d.text
+    d = diagnose(A, SolveStatus.WORK_LIMIT, "no plan found within the node limit", PARAMS)
+    assert d.code == "work_limit" and d.text == "no plan found within the node limit"
+    d = diagnose(A, SolveStatus.TIME_LIMIT, "no plan found within the time limit", PARAMS)
+    assert d.code == "time_limit" and "--time-limit" in d.text

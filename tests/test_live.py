@@ -173,7 +173,7 @@ def test_a_turn_that_ends_undecided_is_granted_again_later_and_rejected_only_aft
 
     clock = FakeClock()
     bus, spy, nm = _driven_nm(clock, turn_budget_s=0.9, max_undecided=2)
-    undecided = SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+    undecided = SolveResult.no_plan()
     try:
         _at(nm, clock, 3)
         _send(bus, nm, "req", "a", P.Request.from_uav_request(dataclasses.replace(A, start_step=0, latest_step=40), 1))
@@ -218,7 +218,7 @@ def test_grants_carry_the_fallback_of_the_policy_and_a_fallback_plan_counts_as_u
         LiveConfig(fallback_after=-1)
     clock = FakeClock()
     bus, spy, nm = _driven_nm(clock, turn_budget_s=0.9, max_undecided=3, fallback_after=2)
-    undecided = SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+    undecided = SolveResult.no_plan()
     try:
         _at(nm, clock, 3)
         _send(bus, nm, "req", "a", P.Request.from_uav_request(dataclasses.replace(A, start_step=0, latest_step=40), 1))
@@ -236,7 +236,7 @@ def test_grants_carry_the_fallback_of_the_policy_and_a_fallback_plan_counts_as_u
         assert sr.fallback and sr.start_step == g.window[0]
         # nothing to avoid: the lone optimum at the window's first slot is proven the earliest
         assert sr.result.status is SolveStatus.OPTIMAL
-        unproven = dataclasses.replace(sr.result, status=SolveStatus.FEASIBLE)  # as with earlier slots undecided
+        unproven = dataclasses.replace(sr.result, status=SolveStatus.TIME_LIMIT)  # as with earlier slots undecided
         _send(bus, nm, "plan", "a", P.submission_from_result("a", 4, g.turn, nm.version, unproven))
         assert nm.outcomes["a"].admitted and nm.outcomes["a"].plan.start_step == sr.start_step
         live = nm.snapshot()["live"]

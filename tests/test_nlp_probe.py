@@ -34,12 +34,12 @@ def test_the_nlp_reference_finds_a_plan_where_the_obstacle_free_one_does_not():
 
 def test_a_turn_whose_rounds_run_out_of_time_answers_with_the_nlp_probes_plan(monkeypatch):
     """The same turn with every constraint-generation round stopped on its limit: realtime
-    answers FEASIBLE with the NLP probe's validated plan and its gap; without that probe it
+    answers TIME_LIMIT with the NLP probe's validated plan and its gap; without that probe it
     ends with nothing."""
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
     rounds_time_out(monkeypatch)
     got = plan_distributed(req, committed, params, formulation="realtime")
-    assert got.status is SolveStatus.FEASIBLE and "face probe" in got.message, got.message
+    assert got.status is SolveStatus.TIME_LIMIT and got.has_plan and "face probe" in got.message, got.message
     assert got.dual_bound < got.objective and got.gap > 0
     assert check_plans([got.plans[0]], params, against=committed) == []
     monkeypatch.setattr(single, "nlp_face_plan", lambda *a, **k: None)

@@ -425,7 +425,7 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
     assert completions == [["uav3"]] and chains == []  # fast: the full joint model decides
     res = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
     assert completions == [["uav3"]] * 2 and chains == [["uav3", "uav1", "uav2"]]
-    assert res.status.has_plan and len(res.plans) == 3, res.message
+    assert res.has_plan and len(res.plans) == 3, res.message
     assert [p.uav_id for p in res.plans] == ["uav1", "uav2", "uav3"]  # the requests' order, as always
     assert check_plans(list(res.plans), params) == []
     if fast.status is SolveStatus.OPTIMAL and res.status is SolveStatus.OPTIMAL:
@@ -433,13 +433,13 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
     assert solves == ["uav3", "uav1", "uav2"]
     again = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
     assert solves == ["uav3", "uav1", "uav2"]  # every solve of the chain was decided: reused
-    assert again.status.has_plan and [p.arrival_step for p in again.plans] == [p.arrival_step for p in res.plans]
+    assert again.has_plan and [p.arrival_step for p in again.plans] == [p.arrival_step for p in res.plans]
     # the new UAV's chain breaks: the requests' own order is tried next
     broken.add("uav3")
     chains.clear()
     other = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
     assert chains == [["uav3", "uav1", "uav2"], ["uav1", "uav2", "uav3"]]
-    assert other.status.has_plan and check_plans(list(other.plans), params) == []
+    assert other.has_plan and check_plans(list(other.plans), params) == []
 
 
 def test_tiny_time_limit_gives_our_status():
@@ -447,11 +447,11 @@ def test_tiny_time_limit_gives_our_status():
     for formulation in FORMULATIONS:
         res = plan_centralized(reqs, _hard_params(0.05), formulation=formulation)
         assert isinstance(res.status, SolveStatus)
-        assert res.status in (SolveStatus.TIME_LIMIT, SolveStatus.FEASIBLE), (formulation, res.status, res.message)
+        assert res.status is SolveStatus.TIME_LIMIT, (formulation, res.status, res.message)
         assert res.status.value in {s.value for s in SolveStatus}
         assert not [tok for tok in RAW_SCIP_LIMITS if tok in res.message], res.message
-        if res.status is SolveStatus.TIME_LIMIT:
-            assert res.plans == ()
+        if not res.has_plan:
+            assert res.plans == () and res.message == "no plan found within the time limit"
         else:
             assert len(res.plans) == 2 and res.gap >= 0.0
 
@@ -508,7 +508,7 @@ def test_solver_adapter_outcomes():
     raw = solver.solve(m, [xs], time_limit_s=10.0)
     assert raw.status is SolveStatus.OPTIMAL
     assert raw.objective == pytest.approx(1.0, abs=1e-6)  # y = 1, x = 0 (2y >= 1.5 needs y = 1)
-    assert raw.gap == 0.0 and raw.n_binaries == 1 and raw.n_constraints == 1
+    assert raw.gap == 0.0 and raw.stats.n_binaries == 1 and raw.stats.n_constraints == 1
     del m, xs  # values are copied out: usable after the model is gone
     import gc
 
@@ -517,7 +517,7 @@ def test_solver_adapter_outcomes():
 
     m, xs = _tiny_model("infeasible")
     raw = solver.solve(m, [xs], time_limit_s=10.0)
-    assert raw.status is SolveStatus.INFEASIBLE and raw.values == []
+    assert raw.status is SolveStatus.INFEASIBLE and raw.values == () and not raw.has_plan
 
     m, xs = _tiny_model("unbounded")
     raw = solver.solve(m, [xs], time_limit_s=10.0)
@@ -527,7 +527,8 @@ def test_solver_adapter_outcomes():
 
 
 def test_node_limit_is_a_limit_status():
-    """A limit other than time (SCIP 'nodelimit') also maps to FEASIBLE / TIME_LIMIT."""
+    """A limit on the solver's work (SCIP 'nodelimit') is WORK_LIMIT, kept apart from the time limit,
+    with or without a plan."""
     params = _hard_params(TIME_LIMIT_S)
     from atm4d.common.planning import formulation as fm
 
@@ -544,9 +545,10 @@ def test_node_limit_is_a_limit_status():
     fm.add_separation_pair(m, uavs[0], uavs[1], polyhedron(), params, fm.BASELINE)
     m.setObjective(quicksum(obj), "minimize")
     raw = solver.solve(m, [uv.flat_controls() for uv in uavs], time_limit_s=TIME_LIMIT_S, settings={"limits/nodes": 1})
-    assert raw.status in (SolveStatus.FEASIBLE, SolveStatus.TIME_LIMIT), (raw.status, raw.message)
+    assert raw.status is SolveStatus.WORK_LIMIT, (raw.status, raw.message)
     assert not [tok for tok in RAW_SCIP_LIMITS if tok in raw.message], raw.message
-    if raw.status is SolveStatus.FEASIBLE:
+    assert raw.message == ("stopped at the node limit with a plan" if raw.has_plan else "no plan found within the node limit")
+    if raw.has_plan:
         assert len(raw.values) == 2 and raw.values[0].shape == (60,)
         assert raw.gap > 0.0 and raw.dual_bound <= raw.objective + 1e-9
 

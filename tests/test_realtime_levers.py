@@ -1,6 +1,6 @@
 """Tests of the real-time levers of one UAV's and joint plans (formulation ``realtime``).
 
-* The face probe: its plan is the answer at the proven bound, and the anytime answer (FEASIBLE,
+* The face probe: its plan is the answer at the proven bound, and the anytime answer (TIME_LIMIT with a plan,
   with its gap) when the constraint-generation rounds run out of time.
 * Joint problems: the repair of a relaxation's conflicts and the order search over Distributed
   chains (common/planning/chains.py).
@@ -38,12 +38,12 @@ def test_face_probe_answers_at_the_proven_bound():
 
 def test_face_probe_plan_is_the_answer_when_the_rounds_run_out_of_time(monkeypatch):
     """seed 0 uav4: the probe finds a plan two steps above the proven bound; if the round's solve
-    stops on its limit, that validated plan comes back as FEASIBLE with its gap, not nothing."""
+    stops on its limit, that validated plan comes back (TIME_LIMIT) with its gap, not nothing."""
     req, committed, params = reading_chain(0, "uav4")
     best = plan_distributed(req, committed, params, formulation="realtime")
     rounds_time_out(monkeypatch)
     got = plan_distributed(req, committed, params, formulation="realtime")
-    assert got.status is SolveStatus.FEASIBLE and "face probe" in got.message
+    assert got.status is SolveStatus.TIME_LIMIT and got.has_plan and "face probe" in got.message
     assert got.objective >= best.objective and got.dual_bound < got.objective and got.gap > 0
     assert check_plans([got.plans[0]], params, against=committed) == []
 

@@ -83,7 +83,7 @@ class Stand:
 
 def _run(stand: Stand, monkeypatch, time_limit_s: float = 10.0, unproven_nlp: bool = False):
     stand._relaxed_candidate = _plan(stand.relaxed.plans[0].arrival_step, "relaxed") \
-        if stand.relaxed.status.has_plan else None
+        if stand.relaxed.has_plan else None
     stand._last_candidate = stand._relaxed_candidate
     monkeypatch.setattr(sandwich, "sphere_plan_nlp", stand.fake_nlp)
     params = SimpleNamespace(planning=SimpleNamespace(horizon_steps=20))
@@ -99,7 +99,7 @@ def test_an_infeasible_relaxation_proves_the_exact_problem_infeasible(monkeypatc
 def test_an_unproven_relaxation_still_gives_the_safe_plan_if_there_is_one(monkeypatch):
     stand = Stand(_res(SolveStatus.TIME_LIMIT), safe=_res(SolveStatus.OPTIMAL, _plan(14, "safe")))
     res = _run(stand, monkeypatch)
-    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "safe"
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans[0].tag == "safe"
     assert res.dual_bound == 0 and res.gap == 1.0  # no lower bound was proven
     stand = Stand(_res(SolveStatus.TIME_LIMIT), safe=_res(SolveStatus.TIME_LIMIT))
     res = _run(stand, monkeypatch)
@@ -110,7 +110,7 @@ def _unproven(plan=None, dual: float = float("nan")) -> SolveResult:
     """A relaxation stopped on its time limit, with its incumbent and dual bound if it had one."""
     if plan is None:
         return SolveResult(SolveStatus.TIME_LIMIT)
-    return SolveResult(SolveStatus.FEASIBLE, objective=plan.arrival_step - 1.0, dual_bound=dual, plans=(plan,))
+    return SolveResult(SolveStatus.TIME_LIMIT, objective=plan.arrival_step - 1.0, dual_bound=dual, plans=(plan,))
 
 
 def test_an_unproven_relaxation_gets_a_plan_from_the_nlp_at_the_horizon_end_first(monkeypatch):
@@ -118,7 +118,7 @@ def test_an_unproven_relaxation_gets_a_plan_from_the_nlp_at_the_horizon_end_firs
     # the NLP at the horizon's end from the relaxation's incumbent usually does
     stand = Stand(_unproven(_plan(15), dual=12.0), safe=_res(SolveStatus.TIME_LIMIT), nlp={20: "nlp20", 15: "nlp15"})
     res = _run(stand, monkeypatch, unproven_nlp=True)
-    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "nlp15"
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans[0].tag == "nlp15"
     assert res.objective == 14 and res.dual_bound == 12 and res.gap == pytest.approx(2 / 14)
     assert stand.calls == [("nlp", 20), ("nlp", 15), "restricted"]
     # the restriction, given the rest of the time, replaces the NLP's plan only by a better one
@@ -136,7 +136,7 @@ def test_an_unproven_relaxation_gets_a_plan_from_the_nlp_at_the_horizon_end_firs
 def test_an_unproven_relaxation_without_an_incumbent_starts_the_nlp_from_rest(monkeypatch):
     stand = Stand(_unproven(), safe=_res(SolveStatus.TIME_LIMIT), rest_nlp={20: "rest20"})
     res = _run(stand, monkeypatch, unproven_nlp=True)
-    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "rest20"
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans[0].tag == "rest20"
     assert res.dual_bound == 0 and res.gap == 1.0  # no lower bound was proven
     assert stand.calls == [("nlp from rest", 20), "restricted"]
     # the validator refuses the NLP's plan: no plan rather than an unchecked one
@@ -207,7 +207,7 @@ def test_without_any_local_plan_scip_decides_the_last_arrival(monkeypatch):
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE), bad={"relaxed"},
                   feasible={20: _res(SolveStatus.OPTIMAL, _plan(18, "scip18"))})
     res = _run(stand, monkeypatch)
-    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "scip18" and res.dual_bound == 10
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans[0].tag == "scip18" and res.dual_bound == 10
     # and a plan the validator refuses is never the incumbent
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(11)), safe=_res(SolveStatus.INFEASIBLE),
                   bad={"relaxed", "nlp20"}, nlp={20: "nlp20"})
@@ -234,7 +234,7 @@ def test_at_the_horizon_end_the_nlp_starts_from_rest_when_the_relaxed_plan_leads
 def test_when_time_runs_out_the_validated_plan_comes_with_its_gap(monkeypatch):
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(10)), bad={"relaxed"}, nlp={12: "nlp12"})  # SCIP: time limit
     res = _run(stand, monkeypatch)
-    assert res.status is SolveStatus.FEASIBLE and res.plans[0].tag == "nlp12"
+    assert res.status is SolveStatus.TIME_LIMIT and res.plans[0].tag == "nlp12"
     assert res.objective == 11 and res.dual_bound == 9 and res.gap == pytest.approx(2 / 11)
     # nothing validated and no restriction: no plan at all rather than an unchecked one
     stand = Stand(_res(SolveStatus.OPTIMAL, _plan(10)), safe=_res(SolveStatus.TIME_LIMIT),
@@ -369,8 +369,8 @@ def test_a_deadline_is_kept_and_whatever_comes_back_is_validated():
                                time_limit_s=limit)
         took = time.perf_counter() - t0
         assert took < limit + 1.5, took  # SCIP and IPOPT stop at their next check
-        assert res.status in (SolveStatus.OPTIMAL, SolveStatus.FEASIBLE, SolveStatus.TIME_LIMIT)
-        if res.status.has_plan:
+        assert res.status in (SolveStatus.OPTIMAL, SolveStatus.TIME_LIMIT)
+        if res.has_plan:
             assert check_plans(list(res.plans), params, against=committed) == []
 
 
@@ -413,8 +413,8 @@ def test_realtime_dodecahedron_gives_the_fast_path_s_answers(reading):
         fast = plan_distributed(req, committed, params, formulation="fast")
         ours = plan_distributed(req, committed, params, formulation="realtime")
         assert fast.status is ours.status and fast.objective == ours.objective or \
-            (not fast.status.has_plan and not ours.status.has_plan and fast.status is ours.status), (req.uav_id,)
-        if ours.status.has_plan:
+            (not fast.has_plan and not ours.has_plan and fast.status is ours.status), (req.uav_id,)
+        if ours.has_plan:
             assert check_plans(list(ours.plans), params, against=committed) == []
             committed.append(fast.plans[0])
         else:

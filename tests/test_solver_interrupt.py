@@ -78,7 +78,7 @@ def one():  # a quadratic constraint: SCIP's NLP heuristics evaluate it with Cpp
     m.addCons(quicksum(x * x for x in xs) <= 20)
     m.addCons(xs[0] * xs[1] + xs[2] * xs[3] >= 3)
     m.setObjective(quicksum((i + 1) * x for i, x in enumerate(xs)), "minimize")
-    assert solver.solve(m, [xs], time_limit_s=5).status.has_plan
+    assert solver.solve(m, [xs], time_limit_s=5).has_plan
 
 for _ in range(int(sys.argv[1])):
     th = threading.Thread(target=one)

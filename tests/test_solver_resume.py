@@ -23,11 +23,11 @@ from conftest import market_split, reading_chain
 def test_a_resumed_solve_goes_on_for_the_time_given_from_where_it_stopped():
     m, xs = market_split()
     first = solver.solve(m, [xs], time_limit_s=0.3)
-    assert first.status is SolveStatus.TIME_LIMIT and first.nodes > 0
+    assert first.status is SolveStatus.TIME_LIMIT and first.stats.nodes > 0
     again = solver.resume(m, [xs], time_limit_s=0.3)
     assert again.status is SolveStatus.TIME_LIMIT
     assert 0.2 < again.solve_time_s < 1.0, again.solve_time_s  # this part's time, not the total
-    assert again.nodes > 0  # this part's nodes: the tree grew on
+    assert again.stats.nodes > 0  # this part's nodes: the tree grew on
     assert m.getSolvingTime() >= 0.55  # one solve: the two parts
 
 
@@ -47,7 +47,7 @@ def test_a_resumed_round_takes_a_plan_as_its_incumbent_in_the_solving_stage():
     assert first.status is not SolveStatus.OPTIMAL
     start = models.warm_start_of(uavs, {req.uav_id: best.plans[0]})
     again = solver.resume(model, [uavs[0].flat_controls()], time_limit_s=0.0, warm_start=start)
-    assert again.status.has_plan and again.objective == pytest.approx(best.objective)
+    assert again.has_plan and again.objective == pytest.approx(best.objective)
 
 
 def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):

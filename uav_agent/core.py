@@ -43,7 +43,7 @@ from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.wire.signing import NmVerifier
 from atm4d.common.params import Params
 from atm4d.common.wire.transport import Handle, Transport
-from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
+from atm4d.common.types import SolveResult, UavPlan, UavRequest
 from atm4d.uav_agent.result import AgentResult
 
 log = logging.getLogger("atm4d.agent")
@@ -396,8 +396,7 @@ class AgentCore:
                           formulation=g.formulation, **kw)
         except Exception as exc:  # a failed solve is reported to the NM, never a dead agent
             log.exception("%s: solve failed", self.uav_id)
-            res = SolveResult(SolveStatus.ERROR, solve_time_s=time.perf_counter() - t0,
-                              message=f"{type(exc).__name__}: {exc}")
+            res = SolveResult.error(f"{type(exc).__name__}: {exc}").timed(time.perf_counter() - t0)
         self._events.put(("solved", g.turn, g.version, res, time.perf_counter() - t0))
 
     def _on_solved(self, turn: int, version: int, res: SolveResult, wall_s: float) -> None:

@@ -224,7 +224,7 @@ def _report_table2(s: Mapping[str, Any], links: Mapping[str, str], S: Mapping[st
     for a in apps.values():
         st = a["stops"]
         rows.append([a["label"], a["n_sims"], st["none"], st["infeasible"], st["time_limit"], st["error"],
-                     a["stops_alone_infeasible"], a["solve_status_counts"].get("feasible", 0), a["n_solves"],
+                     a["stops_alone_infeasible"], a["nonoptimal_solves"], a["n_solves"],
                      _num(a["solve_time_s"]["mean"]), _num(a["solve_time_s"]["max"]), a["violations"]])
     L += ["Why each simulation stopped, and solver statistics (a time limit without a plan counts as a failure; "
           "'failing UAV infeasible alone' = the UAV cannot reach its target within T even in an empty airspace; "

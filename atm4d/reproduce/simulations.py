@@ -16,7 +16,7 @@ import numpy as np
 from atm4d.common.errors import ConfigError
 from atm4d.common.outputs.planfile import run_from_dict, run_to_dict
 from atm4d.common.planning.montecarlo import monte_carlo
-from atm4d.common.types import RunResult, UavOutcome
+from atm4d.common.types import RunResult, SolveStatus, UavOutcome
 from atm4d.common.validator import check_plans
 from atm4d.reproduce.env import env_info
 from atm4d.reproduce.stats import pdf_peaks
@@ -93,11 +93,16 @@ def _load(spec: Mapping[str, Any]) -> Any:
 
 def _solve_info(res: Any, uav_id: str, n_planned: int) -> dict[str, Any]:
     return {
-        "uav": uav_id, "n_planned": n_planned, "status": res.status.value,
-        "solve_time_s": float(res.solve_time_s), "objective": _finite_or_none(res.objective),
+        "uav": uav_id, "n_planned": n_planned, "status": res.status.value, "has_plan": bool(res.has_plan),
+        "solve_time_s": float(res.stats.solve_time_s), "objective": _finite_or_none(res.objective),
         "dual_bound": _finite_or_none(res.dual_bound), "gap": _finite_or_none(res.gap),
-        "nodes": int(res.nodes), "message": res.message[:500],
+        "nodes": int(res.stats.nodes), "message": res.message[:500],
     }
+
+
+def nonoptimal(solve: Mapping[str, Any]) -> bool:
+    """A solve record that stopped with a plan not proven optimal (``feasible`` in older records)."""
+    return solve["status"] == "feasible" or (solve["status"] != "optimal" and bool(solve.get("has_plan")))
 
 
 def _plans_dict(params: Any, mode: str, variant: str, formulation: str, considered: Sequence[Any],
@@ -115,8 +120,11 @@ def _plans_dict(params: Any, mode: str, variant: str, formulation: str, consider
     return run_to_dict(run)
 
 
-def _failure_kind(status: str) -> str:
-    return {"infeasible": "infeasible", "time_limit": "time_limit"}.get(status, "error")
+def _failure_kind(status: SolveStatus) -> str:
+    """The failure's column in the tables: a stop without a plan (time, work or interrupt) is a time limit."""
+    if status is SolveStatus.INFEASIBLE:
+        return "infeasible"
+    return "time_limit" if status.stopped else "error"
 
 
 def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
@@ -159,7 +167,7 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
             return
         n_admitted = sum(1 for x in decisions if x.admitted)
         fail = {"uav": req.uav_id, "index": idx, "n_admitted": n_admitted, "status": res.status.value,
-                "kind": _failure_kind(res.status.value), "message": res.message[:500]}
+                "kind": _failure_kind(res.status), "message": res.message[:500]}
         if d.n_planned > 1:  # would it fit in an empty airspace?
             alone = ctx.distributed(req, [], params, variant, form)
             solves.append(_solve_info(alone, req.uav_id, 1) | {"alone_check": True})
@@ -233,12 +241,12 @@ def sim_toy_case(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
             for req in reqs:
                 res = ctx.distributed(req, hint, params, variant, form)
                 solves.append(_solve_info(res, req.uav_id, len(hint) + 1) | {"hint": True})
-                if res.status.has_plan:
+                if res.has_plan:
                     hint.append(res.plans[0])
             hint_info = {"plans": len(hint), "of": len(reqs)}
         res = ctx.centralized(reqs, params, variant, form, warm_start=hint)
         solves.append(_solve_info(res, "+".join(r.uav_id for r in reqs), len(reqs)))
-        plans = list(res.plans) if res.status.has_plan else []
+        plans = list(res.plans) if res.has_plan else []
         if plans:
             ctx.check(plans, params, variant, f"joint plan of {len(plans)}")
         else:
@@ -274,7 +282,7 @@ def sim_lone(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
     for req in reqs:
         res = ctx.distributed(req, [], params, "dodecahedron", spec["formulation"])
         solves.append(_solve_info(res, req.uav_id, 1))
-        if res.status.has_plan:
+        if res.has_plan:
             ctx.check(res.plans, params, "dodecahedron", f"{req.uav_id} alone")
             out[req.uav_id] = int(res.plans[0].arrival_step)
         else:

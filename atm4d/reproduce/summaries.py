@@ -11,7 +11,7 @@ from atm4d.common.planning.motion import top_speed_m_s, travel_bound_m
 from atm4d.common.planning.tracking import planning_vehicle
 from atm4d.common.validator import pair_last_step
 from atm4d.reproduce.paper import APPROACHES, PAPER
-from atm4d.reproduce.simulations import _load
+from atm4d.reproduce.simulations import _load, nonoptimal
 from atm4d.reproduce.stats import bootstrap_ci, cluster_bootstrap_ci, empirical_cdf
 from atm4d.reproduce.store import Store, Task
 from atm4d.reproduce.tasks import _toy_task_list
@@ -46,6 +46,7 @@ def _admission_stats(records: Sequence[dict], approach: str) -> dict[str, Any]:
         "cdf_support": support, "cdf": empirical_cdf(admitted, support),
         "stops": stops, "stops_alone_infeasible": alone_infeasible,
         "solve_status_counts": status_counts, "n_solves": len(solves),
+        "nonoptimal_solves": sum(1 for s in solves if nonoptimal(s)),
         "solve_time_s": {"mean": sum(times) / len(times) if times else None, "max": max(times) if times else None,
                          "total": sum(times)},
         "violations": sum(len(r["result"]["validation"]["violations"]) for r in recs),
@@ -200,7 +201,7 @@ def summarize_fig6(store: Store, tasks: Sequence[Task]) -> dict[str, Any]:
             "mean_admitted_total": sum(total) / len(total), "ci95_admitted_total": list(bootstrap_ci(total)),
             "failures": {k: sum(1 for f in fails if f["kind"] == k) for k in ("infeasible", "time_limit", "error")},
             "failures_alone_infeasible": sum(1 for f in fails if f.get("alone_status") == "infeasible"),
-            "n_solves": len(solves), "nonoptimal_solves": sum(1 for s in solves if s["status"] == "feasible"),
+            "n_solves": len(solves), "nonoptimal_solves": sum(1 for s in solves if nonoptimal(s)),
             "mean_flying_time_s": (sum(sum(g) for g in all_ft) / n_ft) if n_ft else None,
             "ci95_mean_flying_time_s": [lo, hi],
             "violations": sum(len(r["result"]["validation"]["violations"]) for r in rs),

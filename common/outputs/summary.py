@@ -19,13 +19,19 @@ def count_reasons(codes: Any) -> str:
 
 
 def solve_text(o: Any) -> str:
-    """How an outcome's solve ended, for a table: ``optimal``, ``feasible gap 2.7%`` (stopped at
-    the time limit with a plan, not proven optimal), ``infeasible``, ``time_limit``..."""
+    """How an outcome's solve ended, for a table: ``optimal``, ``time_limit gap 2.7%`` (stopped
+    at the time limit with a plan, not proven optimal; ``feasible gap ...`` in older files),
+    ``infeasible``, ``time_limit`` (without a plan)..."""
     status = getattr(o, "solve_status", "") or "-"
     gap = getattr(o, "solve_gap", float("nan"))
-    if status == "feasible":
-        return f"feasible gap {100 * gap:.1f}%" if gap == gap else "feasible (gap unknown)"
+    if _unproven(o):
+        return f"{status} gap {100 * gap:.1f}%" if gap == gap else f"{status} (gap unknown)"
     return status
+
+
+def _unproven(o: Any) -> bool:
+    """An admitted plan whose solve stopped before proving it optimal."""
+    return bool(o.admitted) and getattr(o, "solve_status", "") not in ("", "optimal")
 
 
 def reason_lines(outcomes: Any) -> list[str]:
@@ -46,13 +52,13 @@ def reason_lines(outcomes: Any) -> list[str]:
 def status_line(outcomes: Any) -> str:
     """The solver's final status over a run: all proven optimal, or which plans are not."""
     admitted = [o for o in outcomes if o.admitted]
-    unproven = [o for o in admitted if getattr(o, "solve_status", "") == "feasible"]
+    unproven = [o for o in admitted if _unproven(o)]
     unknown = [o for o in admitted if not getattr(o, "solve_status", "")]
     if unproven:
         groups: dict[str, list[str]] = {}  # one joint solve: one gap shared by its UAVs
         for o in unproven:
             groups.setdefault(solve_text(o), []).append(o.request.uav_id)
-        return ("solver: NOT proven optimal (stopped at the time limit with a plan): "
+        return ("solver: NOT proven optimal (stopped with a plan): "
                 + "; ".join(f"{', '.join(ids)} {text}" for text, ids in groups.items()))
     if unknown and len(unknown) == len(admitted):
         return "solver: status not recorded"

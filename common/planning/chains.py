@@ -73,7 +73,7 @@ def repair(requests: Sequence[UavRequest], committed: Sequence[UavPlan], relaxed
             if left <= MIN_LEFT_S:
                 return out
             res = solve_one(requests[idx], list(committed) + kept, min(left, solve_s))
-            if not res.status.has_plan:
+            if not res.has_plan:
                 break
             plans[idx] = res.plans[0]
             kept.append(res.plans[0])
@@ -118,7 +118,7 @@ def order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], s
                 if left <= MIN_LEFT_S:
                     break
                 res = solve_one(requests[idx], list(committed) + plans, min(left, solve_s))
-                planned[key] = res.plans[0] if res.status.has_plan else None
+                planned[key] = res.plans[0] if res.has_plan else None
             plan = planned[key]
             if plan is None:
                 stop = idx

@@ -1,6 +1,6 @@
 """Why a UAV was not admitted, in words a user can act on (pure numpy over the parameters).
 
-A solve only says *infeasible* or *time limit*; :func:`diagnose` finds what blocks the request,
+A solve only says *infeasible* or where it stopped; :func:`diagnose` finds what blocks the request,
 each test a sound proof of infeasibility on its own (so the sentence never blames the wrong
 thing), tried in this order:
 
@@ -21,8 +21,9 @@ thing), tried in this order:
     step of it; with a window, or among plans departing at other steps, the tests above that
     compare equal rows are not made (rows of equal index are then not the same instants): only
     the reach bound, then ``no_slot`` / ``no_gap``;
-``time_limit``
-    no plan found within the solver's time limit (not a proof of anything);
+``time_limit``, ``work_limit``, ``interrupted``
+    no plan found before the solve stopped -- at its time limit, at a limit of the solver's
+    work (nodes, gap, ...), or by an interrupt (SIGINT) -- not a proof of anything;
 ``error``
     the solver or the validator failed.
 
@@ -42,7 +43,7 @@ from atm4d.common.planning.motion import mean_map, min_distance_m
 from atm4d.common.planning.tracking import plan_radii
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.reach import earliest_arrival_bound, reach_boxes
-from atm4d.common.types import SolveStatus, UavPlan, UavRequest
+from atm4d.common.types import SolveStatus, UavPlan, UavRequest, no_plan_found
 
 _TOL_M = 1e-6
 
@@ -152,11 +153,11 @@ def diagnose(
     """
     if _off_one_clock(req, fixed, joint):
         return _clock_diagnosis(req, status, message, params)
-    if status is SolveStatus.TIME_LIMIT and "interrupt" in message:
-        return Diagnosis("time_limit", "the solve was interrupted (SIGINT) before it found a plan")
     if status is SolveStatus.TIME_LIMIT:
         return Diagnosis("time_limit", f"no plan found within the {params.planning.time_limit_s:g} s time limit"
                                        " (raise it with --time-limit SEC)")
+    if status.stopped:
+        return _stopped(status, message)
     if status is not SolveStatus.INFEASIBLE:
         return Diagnosis("error", message or status.value)
     others = [(p.uav_id, p.positions_m[0], p.vehicle) for p in fixed]
@@ -208,12 +209,21 @@ def _clock_diagnosis(req: UavRequest, status: SolveStatus, message: str, params:
     if status is SolveStatus.TIME_LIMIT:
         return Diagnosis("time_limit", message or f"no plan found within the {params.planning.time_limit_s:g} s "
                                                   "time limit")
+    if status.stopped:
+        return _stopped(status, message)
     if status is not SolveStatus.INFEASIBLE:
         return Diagnosis("error", message or status.value)
     if req.latest_step is not None and req.latest_step != req.start_step:  # (the slot search probed each)
         return Diagnosis("no_slot", f"no feasible slot in [{req.start_step}, {req.latest_step}]")
     return Diagnosis("no_gap", f"no route to its target keeps clear of the plans in the air on the airspace clock "
                                f"({message or 'infeasible'})")
+
+
+def _stopped(status: SolveStatus, message: str) -> Diagnosis:
+    """A solve stopped without a plan by a work limit or an interrupt (the code is its status)."""
+    if status is SolveStatus.INTERRUPTED:
+        return Diagnosis("interrupted", "the solve was interrupted (SIGINT) before it found a plan")
+    return Diagnosis(status.value, message or no_plan_found(status.limit))
 
 
 def _names(ids: Sequence[str], most: int = 5) -> str:

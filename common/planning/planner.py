@@ -21,7 +21,7 @@ from atm4d.common.planning.bounds import free_arrival
 from atm4d.common.planning.formulation import check_variant, formulation_options
 from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, joint_model, single_arrival_model,
                                           warm_start_of, widen)
-from atm4d.common.planning.plans import finish, plan_from_controls, plan_of, tally, validate_plans
+from atm4d.common.planning.plans import finish, plan_from_controls, plan_of, validate_plans
 from atm4d.common.params import Params
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning import chains
@@ -29,7 +29,7 @@ from atm4d.common.planning.chains import aggregate
 from atm4d.common.planning.clearance import all_clear, separation_violations, start_conflicts, target_blocked
 from atm4d.common.planning.single import plan_single_arrival_search, plan_single_lazy, presolve_refutes
 from atm4d.common.planning.solver import new_model, solve
-from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
+from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest
 
 
 def plan_distributed(
@@ -79,7 +79,7 @@ def plan_distributed(
             raise ConfigError(f"UAV {request.uav_id} is already among the committed plans")
         conflicts = start_conflicts([request], params, committed)
         if conflicts:
-            return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
+            return SolveResult.infeasible("; ".join(conflicts))
         if lazy:
             for p in committed:
                 if p.horizon_steps != params.planning.horizon_steps:
@@ -89,7 +89,7 @@ def plan_distributed(
         t0 = time.perf_counter()
         solve_one = plan_single_arrival_search if search else plan_single_lazy
         res = solve_one(request, committed, params, variant, poly, opts, budget)
-        return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
+        return res.timed(time.perf_counter() - t0)
     return plan_centralized([request], params, committed=committed, variant=variant,
                             polyhedron=polyhedron, formulation=formulation, time_limit_s=budget)
 
@@ -116,16 +116,16 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
 
     conflicts = start_conflicts([request], params, committed)
     if conflicts:
-        return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
+        return SolveResult.infeasible("; ".join(conflicts))
     if blocker := target_blocked(request, vehicle, committed, None, params):
-        return SolveResult(SolveStatus.INFEASIBLE, message=f"target cube inside {blocker}'s sphere at the horizon end")
+        return SolveResult.infeasible(f"target cube inside {blocker}'s sphere at the horizon end")
     solvers = Solvers(relaxed=polyhedral("bound"), restricted=polyhedral("dodecahedron"), feasible_at=feasible_at,
                       plan_of=lambda u: plan_of(request, vehicle, np.asarray(u, dtype=float).reshape(-1, 3), params),
                       violations=lambda p: validate_plans([p], params, committed, "optimum", [request]))
     res = plan_optimum(request, vehicle, committed, params, solvers, budget_s,
                        sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M,
                        unproven_nlp=opts.unproven_nlp)
-    return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
+    return res.timed(time.perf_counter() - t0)
 
 
 def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
@@ -143,9 +143,8 @@ def _screen_free_plans(requests: Sequence[UavRequest], committed: Sequence[UavPl
         return None
     if validate_plans(plans, params, committed, variant):
         return None
-    obj = aggregate(plans)
-    return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=tuple(plans),
-                       solve_time_s=time.perf_counter() - t0, message="obstacle-free optima are clear")
+    return SolveResult.optimal(tuple(plans), aggregate(plans), SolveStats(time.perf_counter() - t0),
+                               "obstacle-free optima are clear")
 
 
 def plan_centralized(
@@ -171,7 +170,7 @@ def plan_centralized(
     limit = params.planning.time_limit_s if time_limit_s is None else time_limit_s
     res = _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
                             deadline=t0 + limit)
-    return dataclasses.replace(res, solve_time_s=time.perf_counter() - t0)
+    return res.timed(time.perf_counter() - t0)
 
 
 def _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
@@ -187,7 +186,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
             raise ConfigError(f"committed plan {p.uav_id} has horizon {p.horizon_steps}, expected {params.planning.horizon_steps}")
     conflicts = start_conflicts(requests, params, committed)
     if conflicts:
-        return SolveResult(SolveStatus.INFEASIBLE, message="; ".join(conflicts))
+        return SolveResult.infeasible("; ".join(conflicts))
     opts = formulation_options(formulation)
     kind = "inscribed" if variant == "bound" else "circumscribed"
     poly = get_polyhedron(polyhedron, kind)
@@ -205,7 +204,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         refuted = presolve_refutes(model, left())
         del model, uavs, objective
         if refuted:
-            return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve")
+            return SolveResult.infeasible("refuted in presolve")
         screened = _screen_free_plans(requests, committed, params, variant, poly)
         if screened is not None:
             return screened
@@ -280,9 +279,9 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     t_start = time.perf_counter()
     frees = [free_arrival(r, r.vehicle or params.vehicle, params) for r in requests]
     if any(step > n for step, _ in frees):
-        return SolveResult(SolveStatus.INFEASIBLE, message="a target is not reachable within the horizon")
+        return SolveResult.infeasible("a target is not reachable within the horizon")
     if any(plan is None for _, plan in frees):
-        return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit")
+        return SolveResult.no_plan()
     plans = [plan for _, plan in frees]
     lower = aggregate(plans)
     k = len(requests)
@@ -297,12 +296,11 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         incumbent, params, committed, variant, requests) else None
 
     rounds, raw, uavs, clear = 0, None, None, False
-    stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
+    stats = SolveStats()
 
     def at_bound() -> SolveResult:
-        obj = aggregate(best)
-        return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=tuple(best),
-                           message=f"known plans at the proven bound after {rounds} round(s)", **stats)
+        return SolveResult.optimal(tuple(best), aggregate(best), stats,
+                                   f"known plans at the proven bound after {rounds} round(s)")
 
     while True:
         grew = False
@@ -339,7 +337,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left, warm_start=start,
                     cuts=opts.cuts, settings=opts.solver_settings(),
                     heuristics=opts.joint_heuristics if start is not None else "default")
-        tally(stats, raw)
+        stats += raw.stats
         del model
         if raw.status is not SolveStatus.OPTIMAL:
             break
@@ -359,33 +357,28 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
           f"{sum(map(len, obs_steps.values())) + sum(map(len, pair_steps.values()))} separation steps modelled"
     if clear and rounds == 0:  # the obstacle-free optima keep clear of everything
         if validate_plans(plans, params, committed, variant):
-            return SolveResult(SolveStatus.ERROR, message="obstacle-free plans failed independent validation")
-        return SolveResult(SolveStatus.OPTIMAL, objective=lower, dual_bound=lower, gap=0.0, plans=tuple(plans),
-                           message="obstacle-free optima are clear")
+            return SolveResult.error("obstacle-free plans failed independent validation")
+        return SolveResult.optimal(tuple(plans), lower, message="obstacle-free optima are clear")
     if clear and raw is not None and raw.status is SolveStatus.OPTIMAL:
         res = finish(raw, uavs, params, committed, variant)
-        return dataclasses.replace(res, message=res.message or msg, **stats)
+        return dataclasses.replace(res, message=res.message or msg, stats=stats)
     if raw is not None and raw.status in (SolveStatus.INFEASIBLE, SolveStatus.ERROR):
-        return SolveResult(raw.status, message=raw.message, **stats)
-    # stopped at the time limit: the relaxation's incumbent counts only if it keeps clear;
-    # otherwise the one-by-one plans are a plan of the full problem
+        return SolveResult(raw.status, stats=stats, message=raw.message)
+    # stopped (the call's time limit, or the round's solve at a limit): the relaxation's incumbent
+    # counts only if it keeps clear; otherwise the one-by-one plans are a plan of the full problem
+    stop = SolveStatus.TIME_LIMIT if raw is None else raw.status
     dual = lower if raw is None or math.isnan(raw.dual_bound) else max(lower, raw.dual_bound)
-    if raw is not None and raw.status is SolveStatus.FEASIBLE:
+    if raw is not None and raw.has_plan:
         cand = [plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
         if all_clear(cand, committed, poly, params) and (best is None or aggregate(cand) <= aggregate(best)):
             res = finish(raw, uavs, params, committed, variant)
-            return dataclasses.replace(res, dual_bound=dual, **{x: y for x, y in stats.items() if x != "solve_time_s"})
+            # (the time stays the round's: the call's wall time replaces it)
+            return dataclasses.replace(res, dual_bound=dual, stats=stats.timed(res.stats.solve_time_s))
     if best is not None:
-        obj = aggregate(best)
-        return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual,
-                           gap=max((obj - dual) / max(obj, 1e-9), 0.0), plans=tuple(best),
-                           message="stopped at the time limit with a plan", **stats)
+        return SolveResult.with_gap(tuple(best), aggregate(best), dual, stats, status=stop)
     if have_incumbent and not validate_plans(incumbent, params, committed, variant):
-        obj = aggregate(incumbent)
-        gap = (obj - dual) / max(obj, 1e-9)
-        return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual, gap=max(gap, 0.0),
-                           plans=tuple(incumbent), message="stopped at the time limit with a plan", **stats)
-    return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+        return SolveResult.with_gap(tuple(incumbent), aggregate(incumbent), dual, stats, status=stop)
+    return SolveResult.no_plan(stop, stats)
 
 
 #: decided Distributed plans of request sequences: (prefix key) -> the plan of its last request,
@@ -415,8 +408,8 @@ def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPl
                 break
             res = plan_distributed(req, list(committed) + plans, params, variant=variant, polyhedron=polyhedron,
                                    formulation=formulation, time_limit_s=left)
-            plan = res.plans[0] if res.status.has_plan else None
-            decided = decided and res.status in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE)
+            plan = res.plans[0] if res.has_plan else None
+            decided = decided and res.status.decided
             if decided:  # the same answer next time (a plan after an undecided one is not kept)
                 _CHAIN[key] = plan
                 while len(_CHAIN) > _CHAIN_SIZE:
@@ -475,7 +468,7 @@ def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPla
                 quick = params.replace(planning={"time_limit_s": left})
         res = plan_distributed(req, list(committed) + plans, quick, variant=variant, polyhedron=polyhedron,
                                formulation=formulation)
-        if not res.status.has_plan:
+        if not res.has_plan:
             break
         plans.append(res.plans[0])
     return plans

@@ -3,6 +3,7 @@ independent validator, and the solve's result made of them."""
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Sequence
 
 import numpy as np
@@ -48,23 +49,22 @@ def validate_plans(plans: Sequence[UavPlan], params: Params, against: Sequence[U
     return check_plans(plans, params, against=against, separation=(variant != "bound"), prev_controls=prev or None)
 
 
-def finish(raw, uavs, params: Params, committed: Sequence[UavPlan], variant: str) -> SolveResult:
-    stats = dict(objective=raw.objective, dual_bound=raw.dual_bound, gap=raw.gap, solve_time_s=raw.solve_time_s,
-                 nodes=raw.nodes, n_binaries=raw.n_binaries, n_constraints=raw.n_constraints)
-    if not raw.status.has_plan:
-        return SolveResult(raw.status, message=raw.message, **stats)
+def failed_validation(violations: Sequence) -> str:
+    """The message of an ``error`` result whose plans failed the independent validator (they are
+    never passed on)."""
+    text = "; ".join(str(v) for v in violations[:10])
+    more = f" (+{len(violations) - 10} more)" if len(violations) > 10 else ""
+    return f"solver plan failed independent validation: {text}{more}"
+
+
+def finish(raw: SolveResult, uavs, params: Params, committed: Sequence[UavPlan], variant: str) -> SolveResult:
+    """The adapter's result ``raw`` of a model of ``uavs`` with its values read back as plans,
+    checked by the independent validator (``error``, with its bounds and cost, if they fail)."""
+    if not raw.has_plan:
+        return raw
     plans = tuple(plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values))
     violations = validate_plans(plans, params, committed, variant, [uv.request for uv in uavs])
     if violations:
-        text = "; ".join(str(v) for v in violations[:10])
-        more = f" (+{len(violations) - 10} more)" if len(violations) > 10 else ""
-        return SolveResult(SolveStatus.ERROR, message=f"solver plan failed independent validation: {text}{more}", **stats)
-    return SolveResult(raw.status, plans=plans, message=raw.message, **stats)
-
-
-def tally(stats: dict, raw) -> None:
-    """Add one solve's statistics to a multi-solve call's totals."""
-    stats["solve_time_s"] += raw.solve_time_s
-    stats["nodes"] += raw.nodes
-    stats["n_binaries"] = max(stats["n_binaries"], raw.n_binaries)
-    stats["n_constraints"] = max(stats["n_constraints"], raw.n_constraints)
+        return dataclasses.replace(raw, status=SolveStatus.ERROR, values=(),
+                                   message=failed_validation(violations))
+    return dataclasses.replace(raw, plans=plans, values=())

@@ -45,7 +45,7 @@ def fixed_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Param
     model.setObjective(fm.quicksum(objective), "minimize")
     raw = solve(model, [uv.flat_controls()], time_limit_s=time_limit_s, cuts=opts.cuts,
                 settings={**opts.solver_settings(), **dict(opts.probe_settings)}, heuristics=opts.single_heuristics)
-    if not raw.status.has_plan:
+    if not raw.has_plan:
         return None
     plan = plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
     return None if validate_plans([plan], params, committed, variant, [req]) else plan

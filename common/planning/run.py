@@ -20,7 +20,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import planner, slots
 from atm4d.common.planning.diagnose import Diagnosis, diagnose
-from atm4d.common.types import RunResult, SolveResult, UavOutcome, UavPlan, UavRequest
+from atm4d.common.types import RunResult, SolveResult, SolveStatus, UavOutcome, UavPlan, UavRequest
 
 Progress = Callable[[int, int, str], None]
 #: ``(request, committed, params, **kw) -> SolveResult``, as :func:`planner.plan_distributed`
@@ -65,7 +65,7 @@ def outcome_of(req: UavRequest, res: SolveResult, admitted: bool, plan: UavPlan 
                diagnosis: Diagnosis | None = None) -> UavOutcome:
     """The outcome of a decided request, with how its solve ended (status, gap) and, when
     rejected, the diagnosed reason."""
-    gap = float(res.gap) if res.status.has_plan else float("nan")
+    gap = float(res.gap) if res.has_plan else float("nan")
     if admitted:
         return UavOutcome(req, True, plan, solve_time_s=solve_time_s, solve_status=res.status.value, solve_gap=gap)
     return UavOutcome(req, False, reason=reason_of(res, diagnosis), solve_time_s=solve_time_s,
@@ -170,7 +170,7 @@ def admit(
             if on_start is not None:
                 on_start(i, req)
             res = one(req, committed + plans, params, **kw)
-            ok = res.status.has_plan
+            ok = res.has_plan
             if ok:
                 plans.append(res.plans[0])
             diag = None if ok else why(req, res, committed + plans)
@@ -185,7 +185,7 @@ def admit(
         res = joint(ordered, params, committed=committed, **kw)
         if on_joint is not None:
             on_joint(res)
-        if res.status.has_plan:
+        if res.has_plan:
             share = res.solve_time_s / len(ordered)
             for i, req in enumerate(ordered):
                 decide(i, Decision(req, res, True, len(ordered), tuple(res.plans), share, whole_batch=True))
@@ -196,7 +196,7 @@ def admit(
         if on_start is not None:
             on_start(i, req)
         res = joint(admitted + [req], params, committed=committed, warm_start=current, **kw)
-        ok = res.status.has_plan
+        ok = res.has_plan
         if ok:
             admitted.append(req)
             current = tuple(res.plans)
@@ -251,8 +251,8 @@ def run_scenario(
             tell(i, f"joint solve with {req.uav_id} added")
 
     def joint_done(res: SolveResult) -> None:
-        if res.status.has_plan:
-            how = "proven optimal" if res.status.value == "optimal" else \
+        if res.has_plan:
+            how = "proven optimal" if res.status is SolveStatus.OPTIMAL else \
                 f"NOT proven optimal: {res.message or 'stopped early'}, gap {100 * res.gap:.1f}%"
             tell(total, f"all {total} admitted jointly in {res.solve_time_s:.2f} s ({how})")
         else:

@@ -8,7 +8,7 @@ constraint generation in well under a second; the sphere itself needs spatial br
 
 1. solve the relaxation (in at most half of the time); if it is infeasible, so is the exact
    problem (a proof); if it stops unproven, the restriction's plan (if it finds one in the rest
-   of the time) is returned as ``FEASIBLE`` without a proven bound -- or, with ``unproven_nlp``,
+   of the time) is returned as ``TIME_LIMIT`` with it and without a proven bound -- or, with ``unproven_nlp``,
    the best of the NLP's plans at the horizon's end and at the relaxation's incumbent arrival
    and the restriction's, with its gap to the relaxation's dual bound (:func:`_unproven`);
 2. if its plan already keeps clear of the exact spheres, it is the exact optimum;
@@ -24,7 +24,7 @@ constraint generation in well under a second; the sphere itself needs spatial br
    one proof suffices: SCIP decides the exact problem with the arrival fixed to ``k - 1`` (a
    feasibility model, no objective). Infeasible: the plan is optimal. A plan: it becomes the
    best, and the step below it is decided next;
-5. when the time runs out, the best validated plan is returned as ``FEASIBLE`` with its gap
+5. when the time runs out, the best validated plan is returned as ``TIME_LIMIT`` with its gap
    to the proven lower bound -- never nothing when a validated plan exists.
 
 Every plan returned here has passed the independent validator (the exact spheres on the
@@ -43,7 +43,7 @@ import numpy as np
 
 from atm4d.common.params import Params, Vehicle
 from atm4d.common.planning.nlp import sphere_plan_nlp
-from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
+from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest
 
 #: IPOPT's share of the call's time limit, and its cap (a local solve that takes longer is
 #: lost; SCIP has the rest)
@@ -57,7 +57,7 @@ class Solvers:
 
     ``relaxed(s)`` / ``restricted(s)``: the bound / dodecahedron variants of the same request;
     ``feasible_at(k, s)``: the exact-sphere problem with the arrival fixed to step ``k``
-    (``OPTIMAL`` with a validated plan, ``INFEASIBLE`` with a proof, or ``TIME_LIMIT``);
+    (``OPTIMAL`` with a validated plan, ``INFEASIBLE`` with a proof, or stopped);
     ``plan_of(u)``: the plan of forces ``u`` (re-propagated, with the plan's uncertainty
     model); ``violations(p)``: the independent validator's findings for ``p``.
     """
@@ -81,17 +81,18 @@ UNPROVEN_NLP_SHARE = 0.5
 RESTRICT_SHARE = 0.25
 
 
+def _since(start: float) -> SolveStats:
+    return SolveStats(time.perf_counter() - start)
+
+
 def _optimal(plan: UavPlan, how: str, start: float) -> SolveResult:
-    obj = float(max(plan.arrival_step - 1, 0))
-    return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(plan,),
-                       solve_time_s=time.perf_counter() - start, message=how)
+    return SolveResult.optimal((plan,), float(max(plan.arrival_step - 1, 0)), _since(start), how)
 
 
 def _with_gap(plan: UavPlan, lower: int, how: str, start: float) -> SolveResult:
-    obj = float(max(plan.arrival_step - 1, 0))
-    dual = float(max(lower - 1, 0))
-    return SolveResult(SolveStatus.FEASIBLE, objective=obj, dual_bound=dual, gap=(obj - dual) / max(obj, 1e-9),
-                       plans=(plan,), solve_time_s=time.perf_counter() - start, message=how)
+    """Stopped at the call's time limit with ``plan``, over the proven arrival ``lower``."""
+    return SolveResult.with_gap((plan,), float(max(plan.arrival_step - 1, 0)), float(max(lower - 1, 0)),
+                                _since(start), how)
 
 
 def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Params, solvers: Solvers,
@@ -106,9 +107,9 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     Returns
     -------
     SolveResult
-        ``OPTIMAL`` with a proof, ``INFEASIBLE`` when the relaxation is, ``FEASIBLE`` with the
-        gap to the proven lower bound (to step 1 if none was proven) when time ran out with a
-        validated plan, ``TIME_LIMIT`` without one.
+        ``OPTIMAL`` with a proof, ``INFEASIBLE`` when the relaxation is, ``TIME_LIMIT`` when time
+        ran out: with a validated plan and its gap to the proven lower bound (to step 1 if none
+        was proven), or without one.
     """
     start = time.perf_counter()
     n = params.planning.horizon_steps
@@ -132,16 +133,15 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
 
     relaxed = solvers.relaxed(RELAX_SHARE * left())
     if relaxed.status is SolveStatus.INFEASIBLE:
-        return SolveResult(SolveStatus.INFEASIBLE, solve_time_s=time.perf_counter() - start,
-                           message="the inscribed relaxation is infeasible: " + (relaxed.message or ""))
+        return SolveResult.infeasible("the inscribed relaxation is infeasible: " + (relaxed.message or ""),
+                                      _since(start))
     if relaxed.status is not SolveStatus.OPTIMAL and unproven_nlp:
         return _unproven(relaxed, n, local, solvers.restricted, left, start)
     if relaxed.status is not SolveStatus.OPTIMAL:  # no lower bound: a safe plan at least, if there is time
         safe = solvers.restricted(left()) if left() > 0 else None
-        if safe is not None and safe.status.has_plan:
+        if safe is not None and safe.has_plan:
             return _with_gap(safe.plans[0], 1, "the relaxation stopped unproven: the circumscribed plan", start)
-        return SolveResult(SolveStatus.TIME_LIMIT, solve_time_s=time.perf_counter() - start,
-                           message="no plan found within the time limit")
+        return SolveResult.no_plan(stats=_since(start))
     guess = np.asarray(relaxed.plans[0].controls_n)
     lower = relaxed.plans[0].arrival_step  # proven: no plan of the exact problem arrives earlier
     candidate = solvers.plan_of(guess)
@@ -159,7 +159,7 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
         # a share of the time only: the restriction can spend all of it failing to refute
         # itself
         safe = solvers.restricted(RESTRICT_SHARE * left())
-        best = safe.plans[0] if safe.status.has_plan else None
+        best = safe.plans[0] if safe.has_plan else None
     # the dodecahedron can be infeasible where the sphere is not (its extra volume): look for
     # any plan arriving by the horizon's end, locally (the most room) and then by SCIP (quick
     # when a plan exists, also where the NLP finds none), whose infeasibility there is a proof
@@ -174,19 +174,17 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     if best is None and left() > 0:
         last = solvers.feasible_at(n, left())
         if last.status is SolveStatus.INFEASIBLE:
-            return SolveResult(SolveStatus.INFEASIBLE, solve_time_s=time.perf_counter() - start,
-                               message=f"exact sphere infeasible at the last arrival {n} (SCIP)")
-        best = last.plans[0] if last.status.has_plan else None
+            return SolveResult.infeasible(f"exact sphere infeasible at the last arrival {n} (SCIP)", _since(start))
+        best = last.plans[0] if last.has_plan else None
     if best is None:
-        return SolveResult(SolveStatus.TIME_LIMIT, solve_time_s=time.perf_counter() - start,
-                           message="no plan found within the time limit")
+        return SolveResult.no_plan(stats=_since(start))
     while best.arrival_step - 1 >= lower:
         if left() <= 0:
             return _with_gap(best, lower, "stopped at the time limit with a validated plan", start)
         below = solvers.feasible_at(best.arrival_step - 1, left())
         if below.status is SolveStatus.INFEASIBLE:
             return _optimal(best, f"exact sphere infeasible at arrival {best.arrival_step - 1} (SCIP)", start)
-        if not below.status.has_plan or below.plans[0].arrival_step >= best.arrival_step:
+        if not below.has_plan or below.plans[0].arrival_step >= best.arrival_step:
             return _with_gap(best, lower, "stopped at the time limit with a validated plan", start)
         best = below.plans[0]
     return _optimal(best, "arrives at the relaxation's bound", start)
@@ -194,8 +192,8 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
 
 def _unproven(relaxed: SolveResult, n: int, local: Callable[..., UavPlan | None],
               restricted: Callable[[float], SolveResult], left: Callable[[], float], start: float) -> SolveResult:
-    """The sandwich after a relaxation that stopped unproven (``relaxed``: ``FEASIBLE`` with its
-    incumbent and dual bound, or ``TIME_LIMIT`` with neither): the time is short.
+    """The sandwich after a relaxation that stopped unproven (``relaxed``: stopped with its
+    incumbent and dual bound, or with neither): the time is short.
 
     The restriction rarely finds a plan in what is left, while the local NLP at the horizon's
     end usually finds one quickly from the relaxation's incumbent or from rest. So: the NLP
@@ -206,7 +204,7 @@ def _unproven(relaxed: SolveResult, n: int, local: Callable[..., UavPlan | None]
     """
     lower = 1
     guesses = [np.zeros((n, 3))]
-    if relaxed.status.has_plan:
+    if relaxed.has_plan:
         guesses.insert(0, np.asarray(relaxed.plans[0].controls_n))
         if math.isfinite(relaxed.dual_bound):  # objective = arrival step - 1, an integer
             lower = max(int(math.ceil(relaxed.dual_bound - 1e-6)) + 1, 1)
@@ -215,16 +213,15 @@ def _unproven(relaxed: SolveResult, n: int, local: Callable[..., UavPlan | None]
         best = local(n, guess, UNPROVEN_NLP_SHARE)
         if best is not None:
             break
-    if best is not None and relaxed.status.has_plan and relaxed.plans[0].arrival_step < best.arrival_step:
+    if best is not None and relaxed.has_plan and relaxed.plans[0].arrival_step < best.arrival_step:
         better = local(relaxed.plans[0].arrival_step, guesses[0], UNPROVEN_NLP_SHARE)
         best = better if better is not None and better.arrival_step < best.arrival_step else best
     if left() > 0 and (best is None or best.arrival_step > lower):
         safe = restricted(left())
-        if safe.status.has_plan and (best is None or safe.plans[0].arrival_step < best.arrival_step):
+        if safe.has_plan and (best is None or safe.plans[0].arrival_step < best.arrival_step):
             best = safe.plans[0]
     if best is None:
-        return SolveResult(SolveStatus.TIME_LIMIT, solve_time_s=time.perf_counter() - start,
-                           message="no plan found within the time limit")
+        return SolveResult.no_plan(stats=_since(start))
     if best.arrival_step <= lower:
         return _optimal(best, "the relaxation stopped unproven: a plan at its dual bound", start)
     return _with_gap(best, lower, "the relaxation stopped unproven: the best validated plan", start)

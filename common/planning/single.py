@@ -16,12 +16,12 @@ from typing import Sequence
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.bounds import free_arrival
 from atm4d.common.planning.models import build_uavs, joint_model, single_arrival_model, warm_start_of, widen
-from atm4d.common.planning.plans import finish, plan_from_controls, tally, validate_plans
+from atm4d.common.planning.plans import failed_validation, finish, plan_from_controls, validate_plans
 from atm4d.common.planning.probes import fixed_face_plan, nlp_face_plan
 from atm4d.common.params import Params
 from atm4d.common.planning.clearance import polyhedron_clear, separation_violations, target_blocked
 from atm4d.common.planning.solver import new_model, optimize, resume, solve
-from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
+from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest, no_plan_found
 
 
 def presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
@@ -61,77 +61,73 @@ def plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], pa
     n = params.planning.horizon_steps
     budget = budget_s
     t_start = time.perf_counter()
-    stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
+    stats = SolveStats()
     free, free_plan = free_arrival(req, vehicle, params)
     if free > n:
-        return SolveResult(SolveStatus.INFEASIBLE, message="target not reachable within the horizon", **stats)
+        return SolveResult.infeasible("target not reachable within the horizon", stats)
     if free < 0:
-        return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+        return SolveResult.no_plan(stats=stats)
     if polyhedron_clear(free_plan, committed, None if variant == "optimum" else poly, params):
         # the obstacle-free optimum already keeps clear of everyone: nothing can arrive earlier
         if not validate_plans([free_plan], params, committed, variant):
             obj = float(max(free_plan.arrival_step - 1, 0))
-            return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(free_plan,),
-                               message="obstacle-free optimum is clear", **stats)
+            return SolveResult.optimal((free_plan,), obj, stats, "obstacle-free optimum is clear")
     best: UavPlan | None = None
     proven_infeasible_upto = free - 1  # every arrival <= this is infeasible
-    timed_out = False
+    stop: SolveResult | None = None  # the probe that stopped before a proof (or the budget's end), with no plan
 
     def probe(arrival: int):
-        nonlocal timed_out
+        nonlocal stats, stop
         left = budget - (time.perf_counter() - t_start)
         if left <= 0:
-            timed_out = True
+            stop = SolveResult.no_plan()
             return None
         model, uv = single_arrival_model(req, vehicle, committed, params, variant, poly, opts, arrival)
         raw = solve(model, [uv.flat_controls()], time_limit_s=left, cuts=opts.cuts,
                     settings=opts.solver_settings())
-        tally(stats, raw)
+        stats += raw.stats
         if raw.status is SolveStatus.ERROR:
             raise _ProbeError(raw.message)
-        if raw.status.has_plan:
+        if raw.has_plan:
             return plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
-        if raw.status is SolveStatus.TIME_LIMIT:
-            timed_out = True
+        if raw.status.stopped:
+            stop = raw
         return None if raw.status is SolveStatus.INFEASIBLE else False
 
     try:
         first = probe(n)  # admission: is there any plan at all?
-        if first is None and not timed_out:
-            return SolveResult(SolveStatus.INFEASIBLE, message="no plan reaches the target by the horizon end", **stats)
+        if first is None and stop is None:
+            return SolveResult.infeasible("no plan reaches the target by the horizon end", stats)
         if not first:
-            return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+            return SolveResult(stop.status, stats=stats, message=stop.message)
         best = first
         proven_infeasible_upto = free - 1
-        if free < best.arrival_step and not timed_out:
+        if free < best.arrival_step and stop is None:
             got = probe(free)
             if got:
                 best = got  # arrives at the obstacle-free optimum: nothing can be earlier
-            elif got is None and not timed_out:
+            elif got is None and stop is None:
                 proven_infeasible_upto = free
-        while not timed_out and best.arrival_step - 1 > proven_infeasible_upto:
+        while stop is None and best.arrival_step - 1 > proven_infeasible_upto:
             mid = (proven_infeasible_upto + 1 + best.arrival_step - 1) // 2
             got = probe(mid)
             if got:
                 best = got if got.arrival_step < best.arrival_step else best
-            elif got is None and not timed_out:
+            elif got is None and stop is None:
                 proven_infeasible_upto = mid
             else:
                 break
     except _ProbeError as exc:
-        return SolveResult(SolveStatus.ERROR, message=str(exc), **stats)
+        return SolveResult.error(str(exc), stats)
 
     violations = validate_plans([best], params, committed, variant, [req])
     if violations:
-        text = "; ".join(str(v) for v in violations[:10])
-        return SolveResult(SolveStatus.ERROR, message=f"solver plan failed independent validation: {text}", **stats)
-    proven = best.arrival_step - 1 <= proven_infeasible_upto
+        return SolveResult.error(failed_validation(violations), stats)
     objective = float(max(best.arrival_step - 1, 0))
-    dual = float(max(proven_infeasible_upto, 0)) if not proven else objective
-    status = SolveStatus.OPTIMAL if proven else SolveStatus.FEASIBLE
-    gap = 0.0 if proven else (objective - dual) / max(objective, 1e-9)
-    msg = "" if proven else "stopped at the time limit with a plan"
-    return SolveResult(status, objective=objective, dual_bound=dual, gap=gap, plans=(best,), message=msg, **stats)
+    if best.arrival_step - 1 <= proven_infeasible_upto:
+        return SolveResult.optimal((best,), objective, stats)
+    status = SolveStatus.TIME_LIMIT if stop is None else stop.status  # (no stop: the bisection gave up)
+    return SolveResult.with_gap((best,), objective, float(max(proven_infeasible_upto, 0)), stats, status=status)
 
 
 class _ProbeError(Exception):
@@ -153,7 +149,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
     n = params.planning.horizon_steps
     budget = budget_s
     t_start = time.perf_counter()
-    stats = dict(solve_time_s=0.0, nodes=0, n_binaries=0, n_constraints=0)
+    stats = SolveStats()
 
     def refuted() -> bool:
         # SCIP's presolve refutes most infeasible requests on the full model at once; generating
@@ -165,35 +161,35 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
     # (screen_first: a nearly free screen instead, and constraint generation refutes the rest:
     # less time in total where most requests are feasible)
     if not opts.screen_first and refuted():
-        return SolveResult(SolveStatus.INFEASIBLE, message="refuted in presolve", **stats)
+        return SolveResult.infeasible("refuted in presolve", stats)
     if opts.screen_first and (blocker := target_blocked(req, vehicle, committed, poly, params)):
-        return SolveResult(SolveStatus.INFEASIBLE, message=f"target cube inside {blocker}'s region at the horizon end",
-                           **stats)
+        return SolveResult.infeasible(f"target cube inside {blocker}'s region at the horizon end", stats)
     free, plan = free_arrival(req, vehicle, params)
     if free > n:
-        return SolveResult(SolveStatus.INFEASIBLE, message="target not reachable within the horizon", **stats)
+        return SolveResult.infeasible("target not reachable within the horizon", stats)
     if free < 0:
-        return SolveResult(SolveStatus.TIME_LIMIT, message="no plan found within the time limit", **stats)
+        return SolveResult.no_plan(stats=stats)
     lower = free
     active: list[set[int]] = [set() for _ in committed]
     rounds = 0
     raw = uavs = None
     best: UavPlan | None = None  # the best plan of Eq. 17 the face probes found
 
-    def anytime(message: str) -> SolveResult:
-        # out of time: the best probe plan, safe and validated, with its gap to the proven bound
+    def anytime(status: SolveStatus, message: str | None = None) -> SolveResult:
+        # stopped (out of time, or a round at a limit): the best probe plan, safe and validated,
+        # with its gap to the proven bound
+        message = no_plan_found(status.limit) if message is None else message
         if best is None:
-            return SolveResult(SolveStatus.TIME_LIMIT, message=message, **stats)
-        obj, bound = float(best.arrival_step - 1), float(max(lower - 1, 0))
-        return SolveResult(SolveStatus.FEASIBLE, objective=obj, plans=(best,), message=f"{message}; a face probe's plan",
-                           **{**stats, "dual_bound": bound, "gap": (obj - bound) / max(obj, 1e-9)})
+            return SolveResult(status, stats=stats, message=message)
+        return SolveResult.with_gap((best,), float(best.arrival_step - 1), float(max(lower - 1, 0)), stats,
+                                    f"{message}; a face probe's plan", status)
 
     def at_bound() -> SolveResult:
-        obj = float(best.arrival_step - 1)
-        return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(best,),
-                           message=f"a face probe's plan at the proven bound after {rounds} round(s)", **stats)
+        return SolveResult.optimal((best,), float(best.arrival_step - 1), stats,
+                                   f"a face probe's plan at the proven bound after {rounds} round(s)")
 
     def solve_round(limit_s: float):
+        nonlocal stats
         # the relaxation with the separation steps modelled so far, the best plan as incumbent
         model = new_model(f"{variant}-lazy-{req.uav_id}-{rounds}")
         uavs, objective = build_uavs(model, [req], params, opts)
@@ -205,7 +201,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
         start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
         out = solve(model, [uavs[0].flat_controls()], time_limit_s=limit_s, cuts=opts.cuts,
                     settings=opts.solver_settings(), warm_start=start, heuristics=opts.single_heuristics)
-        tally(stats, out)
+        stats += out.stats
         return out, uavs, model
 
     free_plan = plan
@@ -219,7 +215,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
             break
         left = budget - (time.perf_counter() - t_start)
         if left <= 0:
-            return anytime("no plan found within the time limit")
+            return anytime(SolveStatus.TIME_LIMIT)
         if opts.face_probe:
             # SCIP finds the optimum of the round late when left to itself, and far sooner with
             # a plan at it as the incumbent (docs/decisions/face-probe.md)
@@ -230,12 +226,12 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
                 return at_bound()
             left = budget - (time.perf_counter() - t_start)
             if left <= 0:
-                return anytime("no plan proven within the time limit")
+                return anytime(SolveStatus.TIME_LIMIT, _unproven(SolveStatus.TIME_LIMIT))
         rounds += 1
         # (the Bound variant is only asked for a bound: no plan of its own is worth the time)
         first_slice = best is None and nlp_pending and variant == "dodecahedron"
         raw, uavs, model = solve_round(min(left, NLP_PROBE_AFTER_S) if first_slice else left)
-        if first_slice and raw.status not in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE):
+        if first_slice and not raw.status.decided:
             # the round needs longer and nothing could answer at a deadline: the face probe from
             # an NLP plan around the regions (probes.nlp_face_plan), then the round goes on
             # with its plan as the incumbent
@@ -246,24 +242,24 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
                 return at_bound()
             left = budget - (time.perf_counter() - t_start)
             if left <= 0:
-                return anytime("no plan proven within the time limit")
+                return anytime(SolveStatus.TIME_LIMIT, _unproven(SolveStatus.TIME_LIMIT))
             if opts.resume_round:
                 start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
                 raw = resume(model, [uavs[0].flat_controls()], time_limit_s=left, warm_start=start)
-                tally(stats, raw)
+                stats += raw.stats
             else:
                 raw, uavs, model = solve_round(left)
         if raw.status is not SolveStatus.OPTIMAL:
-            if raw.status is SolveStatus.FEASIBLE:
+            if raw.status.stopped and raw.has_plan:
                 # a relaxation's incumbent: a plan of Eq. 17 only if it happens to keep clear
                 plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
                 if polyhedron_clear(plan, committed, poly, params) and (
                         best is None or plan.arrival_step <= best.arrival_step):
                     return finish(raw, uavs, params, committed, variant)
-                return anytime("no plan proven within the time limit")
-            if raw.status is SolveStatus.TIME_LIMIT:
-                return anytime(raw.message)
-            return SolveResult(raw.status, message=raw.message, **stats)
+                return anytime(raw.status, _unproven(raw.status))
+            if raw.status.stopped:
+                return anytime(raw.status, raw.message)
+            return SolveResult(raw.status, stats=stats, message=raw.message)
         plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
         lower = max(lower, plan.arrival_step)
         if best is not None and best.arrival_step <= lower:
@@ -273,9 +269,11 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
     msg = f"constraint generation: {rounds} round(s), {sum(map(len, active))} separation steps modelled"
     if raw is None:  # the obstacle-free optimum keeps clear: nothing can arrive earlier
         if validate_plans([plan], params, committed, variant, [req]):
-            return SolveResult(SolveStatus.ERROR, message="obstacle-free plan failed independent validation", **stats)
-        obj = float(max(plan.arrival_step - 1, 0))
-        return SolveResult(SolveStatus.OPTIMAL, objective=obj, dual_bound=obj, gap=0.0, plans=(plan,),
-                           message="obstacle-free optimum is clear", **stats)
+            return SolveResult.error("obstacle-free plan failed independent validation", stats)
+        return SolveResult.optimal((plan,), float(max(plan.arrival_step - 1, 0)), stats, "obstacle-free optimum is clear")
     res = finish(raw, uavs, params, committed, variant)
-    return dataclasses.replace(res, message=res.message or msg, **{k: v for k, v in stats.items()})
+    return dataclasses.replace(res, message=res.message or msg, stats=stats)
+
+
+def _unproven(status: SolveStatus) -> str:
+    return f"no plan proven within the {status.limit}"

@@ -7,8 +7,8 @@ window with no feasible slot is refused with the reason ``"no feasible slot in [
 
 With a budget (a live turn) the search is anytime: :func:`free_slot` finds, without a solve, the
 first slot at which the request's obstacle-free optimum keeps clear of every committed plan, and
-when the budget ends before an earlier slot is decided that slot comes back (``FEASIBLE``: a safe
-departure, not proven the earliest) instead of nothing.
+when the budget ends before an earlier slot is decided that slot comes back (``TIME_LIMIT`` with
+its plan: a safe departure, not proven the earliest) instead of nothing.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from atm4d.common.planning.bounds import free_arrival
 from atm4d.common.planning.plans import validate_plans
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.timeline import last_present_step
-from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest, check_step
+from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest, check_step
 
 #: ``(request, committed, params, *, time_limit_s, **kw) -> SolveResult``, as
 #: :func:`planner.plan_distributed` (a slot search passes each probe's deadline as ``time_limit_s``)
@@ -142,9 +142,9 @@ def plan_first_slot(
         committed; a probe's solve gets at most that (then the search moves on to the next slot).
     fallback : bool
         With ``budget_s``: when the search ends with no slot decided feasible, the slot of
-        :func:`free_slot` (if the window has one) is the answer, ``FEASIBLE`` with the slots
-        before it left undecided (``OPTIMAL`` if every one of them was refuted). False: the
-        search answers ``TIME_LIMIT`` then, as without a budget.
+        :func:`free_slot` (if the window has one) is the answer, ``TIME_LIMIT`` with its plan
+        and the slots before it left undecided (``OPTIMAL`` if every one of them was refuted).
+        False: the search answers ``TIME_LIMIT`` without a plan then, as without a budget.
     improve_share : float, optional
         With ``budget_s`` and ``fallback``: this share of the budget is kept back from the probes
         in increasing order and spent, when they decide no slot, on probing the slots just
@@ -202,8 +202,8 @@ def plan_first_slot(
         res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, params,
                   time_limit_s=limit, **kw)
         tried.append((slot, res.status))
-        if res.status.has_plan:
-            return SlotResult(slot, dataclasses.replace(res, solve_time_s=time.perf_counter() - t0), tuple(tried))
+        if res.has_plan:
+            return SlotResult(slot, res.timed(time.perf_counter() - t0), tuple(tried))
         if res.status is not SolveStatus.INFEASIBLE:
             undecided += 1
         if slot >= free_from:
@@ -223,7 +223,7 @@ def plan_first_slot(
         why = f"no feasible slot in {window} ({undecided} slot(s) undecided{unprobed})"
     else:
         status, why = SolveStatus.INFEASIBLE, f"no feasible slot in {window}"
-    return SlotResult(None, SolveResult(status, message=why, solve_time_s=time.perf_counter() - t0), tuple(tried))
+    return SlotResult(None, SolveResult(status, message=why, stats=SolveStats(time.perf_counter() - t0)), tuple(tried))
 
 
 def _fallback(request: UavRequest, committed: Sequence[UavPlan], params: Params, earliest: int, latest: int,
@@ -246,8 +246,9 @@ def _fallback(request: UavRequest, committed: Sequence[UavPlan], params: Params,
     why = ("the obstacle-free optimum departing at the first slot after refuted ones" if proven else
            f"the first slot where the obstacle-free optimum keeps clear; {len(open_)} earlier slot(s) undecided "
            "within the budget")
-    res = SolveResult(SolveStatus.OPTIMAL if proven else SolveStatus.FEASIBLE, objective=obj, dual_bound=obj,
-                      gap=0.0, plans=(plan,), message=why, solve_time_s=time.perf_counter() - t0)
+    # (unproven: the slot is not proven the earliest; the plan is that slot's lone optimum)
+    res = SolveResult(SolveStatus.OPTIMAL if proven else SolveStatus.TIME_LIMIT, objective=obj, dual_bound=obj,
+                      gap=0.0, plans=(plan,), message=why, stats=SolveStats(time.perf_counter() - t0))
     return SlotResult(slot, res, tuple(tried) + ((slot, res.status),), fallback=True)
 
 
@@ -268,10 +269,10 @@ def _improve(found: SlotResult, request: UavRequest, committed: Sequence[UavPlan
         res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, params,
                   time_limit_s=min(left, params.planning.time_limit_s), **kw)
         out.append((slot, res.status))
-        if not res.status.has_plan:
+        if not res.has_plan:
             break
         best_slot, best = slot, dataclasses.replace(
-            res, status=SolveStatus.FEASIBLE, solve_time_s=time.perf_counter() - t0,
+            res, status=SolveStatus.TIME_LIMIT, stats=res.stats.timed(time.perf_counter() - t0),
             message=f"{found.start_step - slot} slot(s) before the obstacle-free one; earlier slots undecided")
         slot -= 1
     return SlotResult(best_slot, best, tuple(out), fallback=True)

@@ -1,7 +1,7 @@
 """The one adapter between atm4d and SCIP (PySCIPOpt).
 
 Everything SCIP-specific about *solving* lives here: parameter settings, the GIL-free solve,
-mapping SCIP's status strings to :class:`~atm4d.common.types.SolveStatus`, and copying values out of
+mapping SCIP's status strings to :class:`~atm4d.common.types.SolveStatus` (:data:`STATUS_MAP`), and copying values out of
 the model before it is freed (a PySCIPOpt ``Variable`` used after its model is collected
 segfaults). Raw SCIP status strings never leave this module.
 """
@@ -12,26 +12,45 @@ import math
 import time
 from contextlib import contextmanager
 from contextvars import ContextVar
-from dataclasses import dataclass, field
-from typing import Callable, Iterator, Sequence
+from typing import Callable, Iterator, NamedTuple, Sequence
 
 import numpy as np
 from pyscipopt import SCIP_EVENTTYPE, SCIP_PARAMSETTING, Eventhdlr, Model
 
 from atm4d.common.planning.solve_thread import run_solve
-from atm4d.common.types import SolveStatus
+from atm4d.common.types import SolveResult, SolveStats, SolveStatus, no_plan_found, relative_gap, stopped_with_plan
 
-# SCIP status strings that end a solve early for a reason other than infeasibility.
-_LIMIT_STATUSES = {
-    "timelimit", "gaplimit", "nodelimit", "totalnodelimit", "stallnodelimit", "sollimit",
-    "bestsollimit", "memlimit", "restartlimit", "userinterrupt", "primallimit", "duallimit",
-}
 
-_LIMIT_WORDS = {
-    "timelimit": "time limit", "gaplimit": "gap limit", "nodelimit": "node limit",
-    "totalnodelimit": "node limit", "stallnodelimit": "stall node limit", "sollimit": "solution limit",
-    "bestsollimit": "solution limit", "memlimit": "memory limit", "restartlimit": "restart limit",
-    "userinterrupt": "interrupt (SIGINT)", "primallimit": "objective limit", "duallimit": "objective limit",
+class ScipOutcome(NamedTuple):
+    """What one SCIP status string means: our outcome, and what stopped the solve in words."""
+
+    status: SolveStatus
+    words: str = ""
+
+
+_TIME = SolveStatus.TIME_LIMIT
+_WORK = SolveStatus.WORK_LIMIT
+
+#: every status string of SCIP (``Model.getStatus``) as our outcome: the one table, as CVXPY's
+#: STATUS_MAP is per solver. A limit on the solver's work is kept apart from the time limit.
+STATUS_MAP: dict[str, ScipOutcome] = {
+    "optimal": ScipOutcome(SolveStatus.OPTIMAL),
+    "infeasible": ScipOutcome(SolveStatus.INFEASIBLE),
+    "timelimit": ScipOutcome(_TIME, "time limit"),
+    "nodelimit": ScipOutcome(_WORK, "node limit"),
+    "totalnodelimit": ScipOutcome(_WORK, "node limit"),
+    "stallnodelimit": ScipOutcome(_WORK, "stall node limit"),
+    "gaplimit": ScipOutcome(_WORK, "gap limit"),
+    "sollimit": ScipOutcome(_WORK, "solution limit"),
+    "bestsollimit": ScipOutcome(_WORK, "solution limit"),
+    "memlimit": ScipOutcome(_WORK, "memory limit"),
+    "restartlimit": ScipOutcome(_WORK, "restart limit"),
+    "primallimit": ScipOutcome(_WORK, "objective limit"),
+    "duallimit": ScipOutcome(_WORK, "objective limit"),
+    "userinterrupt": ScipOutcome(SolveStatus.INTERRUPTED, "interrupt (SIGINT)"),
+    "unbounded": ScipOutcome(SolveStatus.ERROR, "unexpected solver outcome (unbounded)"),
+    "inforunbd": ScipOutcome(SolveStatus.ERROR, "unexpected solver outcome (infeasible or unbounded)"),
+    "unknown": ScipOutcome(SolveStatus.ERROR, "unexpected solver outcome (unknown)"),
 }
 
 # Settings applied to every solve. The mpec heuristic corrupted memory on large instances of
@@ -132,22 +151,6 @@ def optimize(model: Model) -> str:
     return model.getStatus()
 
 
-@dataclass
-class RawSolve:
-    """What a solve produced, with every value already copied out of SCIP."""
-
-    status: SolveStatus
-    objective: float = math.nan
-    dual_bound: float = math.nan
-    gap: float = math.nan
-    solve_time_s: float = 0.0
-    nodes: int = 0
-    values: list[np.ndarray] = field(default_factory=list)  # one array per requested var group
-    message: str = ""
-    n_binaries: int = 0
-    n_constraints: int = 0
-
-
 def solve(
     model: Model,
     var_groups: Sequence[Sequence],
@@ -157,7 +160,7 @@ def solve(
     warm_start: Callable[[Model], None] | None = None,
     cuts: bool = True,
     heuristics: str = "default",
-) -> RawSolve:
+) -> SolveResult:
     """Solve ``model`` without holding the GIL and copy out the values of ``var_groups``.
 
     Parameters
@@ -165,7 +168,7 @@ def solve(
     model : pyscipopt.Model
         A built model (from :func:`new_model`).
     var_groups : sequence of sequences of pyscipopt.Variable
-        Groups whose solution values are returned, as float arrays, in ``RawSolve.values``.
+        Groups whose solution values are returned, as float arrays, in ``SolveResult.values``.
     time_limit_s : float
         SCIP ``limits/time``. SCIP may overshoot it somewhat.
     settings : dict, optional
@@ -180,7 +183,9 @@ def solve(
 
     Returns
     -------
-    RawSolve
+    SolveResult
+        Its status from :data:`STATUS_MAP`; the values when SCIP holds a solution (a stopped
+        solve too). SCIP raising is the ``error`` outcome, never an exception.
     """
 
     def prepare() -> int:
@@ -199,7 +204,7 @@ def solve(
 
 
 def resume(model: Model, var_groups: Sequence[Sequence], *, time_limit_s: float,
-           warm_start: Callable[[Model], None] | None = None) -> RawSolve:
+           warm_start: Callable[[Model], None] | None = None) -> SolveResult:
     """Go on with a solve that :func:`solve` stopped at its time limit, for ``time_limit_s`` more.
 
     SCIP keeps its search tree, cuts and incumbent between the two calls, so nothing of the
@@ -219,7 +224,7 @@ def resume(model: Model, var_groups: Sequence[Sequence], *, time_limit_s: float,
     return _run(model, var_groups, prepare)
 
 
-def _run(model: Model, var_groups: Sequence[Sequence], prepare: Callable[[], int]) -> RawSolve:
+def _run(model: Model, var_groups: Sequence[Sequence], prepare: Callable[[], int]) -> SolveResult:
     """Set ``model`` up with ``prepare`` (which returns the nodes solved before), solve it and
     copy out what it produced."""
     n_bin = model.getNBinVars()
@@ -233,29 +238,22 @@ def _run(model: Model, var_groups: Sequence[Sequence], prepare: Callable[[], int
         nodes = int(model.getNNodes()) - nodes_before
         dual = float(model.getDualbound())
     except Exception as exc:  # SCIP raised: never let it escape as a raw SCIP error
-        return RawSolve(SolveStatus.ERROR, message=f"solver error: {exc}", n_binaries=n_bin, n_constraints=n_cons)
+        return SolveResult.error(f"solver error: {exc}", SolveStats(n_binaries=n_bin, n_constraints=n_cons))
 
-    if scip_status == "optimal" and n_sols > 0:
-        status = SolveStatus.OPTIMAL
-    elif scip_status == "infeasible":
-        status = SolveStatus.INFEASIBLE
-    elif scip_status in _LIMIT_STATUSES:
-        status = SolveStatus.FEASIBLE if n_sols > 0 else SolveStatus.TIME_LIMIT
-    else:
-        return RawSolve(SolveStatus.ERROR, solve_time_s=wall, nodes=nodes,
-                        message="unexpected solver outcome (unbounded or unknown)",
-                        n_binaries=n_bin, n_constraints=n_cons)
-
-    out = RawSolve(status, solve_time_s=wall, nodes=nodes, dual_bound=dual,
-                   n_binaries=n_bin, n_constraints=n_cons)
-    if status.has_plan:
-        sol = model.getBestSol()
-        out.objective = float(model.getSolObjVal(sol))
-        out.values = [np.array([model.getSolVal(sol, v) for v in group], dtype=float) for group in var_groups]
-        if status is SolveStatus.FEASIBLE and scip_status != "gaplimit":
-            out.message = f"stopped at the {_LIMIT_WORDS[scip_status]} with a plan"
-        denom = max(abs(out.objective), 1e-9)
-        out.gap = 0.0 if status is SolveStatus.OPTIMAL else abs(out.objective - dual) / denom
-    elif status is SolveStatus.TIME_LIMIT:
-        out.message = f"no plan found within the {_LIMIT_WORDS[scip_status]}"
-    return out
+    stats = SolveStats(wall, nodes, n_bin, n_cons)
+    outcome = STATUS_MAP.get(scip_status, STATUS_MAP["unknown"])
+    if outcome.status is SolveStatus.OPTIMAL and n_sols == 0:
+        outcome = STATUS_MAP["unknown"]
+    if outcome.status is SolveStatus.ERROR:
+        return SolveResult.error(outcome.words, stats)
+    if outcome.status is SolveStatus.INFEASIBLE or n_sols == 0:
+        return SolveResult(outcome.status, dual_bound=dual, stats=stats,
+                           message="" if outcome.status is SolveStatus.INFEASIBLE else no_plan_found(outcome.words))
+    sol = model.getBestSol()
+    objective = float(model.getSolObjVal(sol))
+    values = tuple(np.array([model.getSolVal(sol, v) for v in group], dtype=float) for group in var_groups)
+    if outcome.status is SolveStatus.OPTIMAL:
+        return SolveResult(SolveStatus.OPTIMAL, objective=objective, dual_bound=dual, gap=0.0, stats=stats,
+                           values=values)
+    return SolveResult(outcome.status, objective=objective, dual_bound=dual, gap=relative_gap(objective, dual),
+                       stats=stats, values=values, message=stopped_with_plan(outcome.words))

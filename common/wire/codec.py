@@ -296,9 +296,10 @@ def _decode_submission(o: dict[str, Any]) -> Submission:
             {"controls", "means", "radii", "arrival", "message", "start_step"})
     status = SolveStatus(_str(o, "status", 32, STATUSES))
     parts = [o.get(k) for k in ("controls", "means", "radii", "arrival")]
-    if status.has_plan:
+    has_plan = any(p is not None for p in parts) if status.stopped else status is SolveStatus.OPTIMAL
+    if has_plan:
         if any(p is None for p in parts):
-            raise ProtocolError(f"submission: status {status.value} needs controls, means, radii and arrival", code="bad_field")
+            raise ProtocolError("submission: a plan needs controls, means, radii and arrival", code="bad_field")
         controls = decode_array(o["controls"], "submission.controls", (None, 3))
         t = controls.shape[0]
         if not 1 <= t <= MAX_STEPS:
@@ -330,12 +331,12 @@ def _decode_submission(o: dict[str, Any]) -> Submission:
 
 def submission_from_result(uav_id: str, seq: int, turn: int, version: int, result: Any) -> Submission:
     """Build a submission from a :class:`~atm4d.common.types.SolveResult` of ``plan_distributed``."""
-    if result.status.has_plan and result.plans:
+    if result.plans:
         p = result.plans[0]
         return Submission(uav_id, seq, turn, version, result.status, p.controls_n, p.mean_states, p.radii_m,
                           int(p.arrival_step), float(result.solve_time_s), str(result.message)[:MAX_REASON_LEN],
                           start_step=int(p.start_step))
-    status = result.status if not result.status.has_plan else SolveStatus.ERROR
+    status = SolveStatus.ERROR if result.status is SolveStatus.OPTIMAL else result.status  # (an optimum without its plan)
     return Submission(uav_id, seq, turn, version, status, solve_time_s=float(result.solve_time_s),
                       message=str(result.message)[:MAX_REASON_LEN])
 

@@ -95,7 +95,7 @@ def parse_key(key_expr: str) -> tuple[str, str]:
 
 REJECT_CODES = (
     "infeasible",  # the solver found no plan (agent-side or centralized)
-    "time_limit",  # no plan within the time limit
+    "time_limit",  # no plan within the limits of the solve (time, work, or an interrupt)
     "invalid_plan",  # submission failed the NM's checks (shape, start, dynamics, radii, bounds)
     "unsafe",  # submission violates separation against the committed set
     "wrong_id",  # body id differs from the key id, or the UAV has no request
@@ -192,8 +192,10 @@ class Grant:
 class Submission:
     """Plan submission, agent -> NM on ``atm4d/plan/<id>``.
 
-    ``controls_n``/``mean_states``/``radii_m``/``arrival_step`` are set iff ``status`` has a plan;
-    otherwise the agent reports that it found none (``message`` says why).
+    ``controls_n``/``mean_states``/``radii_m``/``arrival_step`` are set iff the agent found a
+    plan (:attr:`has_plan`): always with ``optimal``, never with ``infeasible`` or ``error``,
+    either way with a stopped solve (``time_limit``, ``work_limit``, ``interrupted``); otherwise
+    the agent reports that it found none (``message`` says why).
     """
 
     uav_id: str
@@ -208,6 +210,10 @@ class Submission:
     solve_time_s: float = 0.0
     message: str = ""
     start_step: int = 0  # the plan's departure on the airspace clock (a slot of the request's window)
+
+    @property
+    def has_plan(self) -> bool:
+        return self.controls_n is not None
 
 
 @dataclass(frozen=True)

@@ -207,8 +207,8 @@ def test_long_solve_shows_a_live_line_and_its_final_status(tmp_path):
     import json
 
     uavs = json.loads((tmp_path / "p.json").read_text())["uavs"]
-    assert all(u["solve_status"] in ("optimal", "feasible") for u in uavs if u["status"] == "admitted")
-    unproven = [u for u in uavs if u.get("solve_status") == "feasible"]
+    assert all(u["solve_status"] in ("optimal", "time_limit") for u in uavs if u["status"] == "admitted")
+    unproven = [u for u in uavs if u["status"] == "admitted" and u.get("solve_status") != "optimal"]
     if unproven:  # stopped at the limit with a plan: the summary must say it is not proven optimal
         assert "NOT proven optimal" in proc.stdout and all(u["solve_gap"] > 0 for u in unproven)
 
