@@ -74,7 +74,7 @@ class LiveEntry:
     undecided: int = 0  # turns that ended with no plan and no proof (granted again)
     decided_at: float | None = None
     start_step: int | None = None  # the committed departure
-    unproven: bool = False  # committed on a plan not proven the earliest (status feasible: a gap, or the
+    unproven: bool = False  # committed on a plan not proven the earliest (a stopped solve: a gap, or the
     # obstacle-free slot of a turn whose budget decided no earlier one)
     non_conforming: list[dict[str, Any]] = field(default_factory=list)
 

@@ -40,7 +40,7 @@ from atm4d.common.params import Params
 from atm4d.common.planning.planner import formulation_options, plan_centralized, plan_distributed
 from atm4d.common.planning.run import run_scenario
 from atm4d.common.planning.polyhedra import polyhedron
-from atm4d.common.types import SolveResult, SolveStatus, UavRequest
+from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavRequest
 from atm4d.common.validator import check_plans, mean_trajectory, safety_radii_m
 from atm4d.scenarios.loader import load_scenario
 
@@ -524,6 +524,31 @@ def test_solver_adapter_outcomes():
     assert isinstance(raw.status, SolveStatus)
     assert raw.status is SolveStatus.ERROR  # unbounded is no outcome of ours: an error, with a message
     assert raw.message and "inforunbd" not in raw.message
+
+
+def test_every_scip_status_has_one_outcome_and_words_for_its_stops():
+    """solver.STATUS_MAP covers every string PySCIPOpt's getStatus returns; each stop names its
+    limit, and the limits of the solver's work are not the time limit."""
+    scip = {"optimal", "timelimit", "infeasible", "unbounded", "userinterrupt", "inforunbd", "nodelimit",
+            "totalnodelimit", "stallnodelimit", "gaplimit", "memlimit", "sollimit", "bestsollimit", "restartlimit",
+            "primallimit", "duallimit", "unknown"}
+    assert set(solver.STATUS_MAP) == scip
+    for name, outcome in solver.STATUS_MAP.items():
+        assert outcome.status.stopped == bool(outcome.words) or outcome.status is SolveStatus.ERROR, name
+    assert solver.STATUS_MAP["timelimit"].status is SolveStatus.TIME_LIMIT
+    assert {solver.STATUS_MAP[s].status for s in ("nodelimit", "gaplimit", "sollimit", "memlimit")} == \
+        {SolveStatus.WORK_LIMIT}
+    assert solver.STATUS_MAP["userinterrupt"].status is SolveStatus.INTERRUPTED
+
+
+def test_solve_stats_add_up_and_results_say_whether_they_hold_a_plan():
+    a, b = SolveStats(1.5, 10, 4, 30), SolveStats(0.5, 2, 7, 20)
+    assert a + b == SolveStats(2.0, 12, 7, 30) and (a + b).timed(9.0) == SolveStats(9.0, 12, 7, 30)
+    none = SolveResult.no_plan(SolveStatus.WORK_LIMIT, a)
+    assert not none.has_plan and none.message == "no plan found within the work limit" and none.solve_time_s == 1.5
+    assert SolveResult.no_plan().message == "no plan found within the time limit"
+    with pytest.raises(ValueError):
+        SolveResult(SolveStatus.INFEASIBLE, values=(np.zeros(3),))
 
 
 def test_node_limit_is_a_limit_status():

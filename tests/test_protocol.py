@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import random
 
 import msgpack
@@ -226,6 +227,16 @@ def test_submission_plan_must_match_status() -> None:
     d["status"] = "fabulous"
     with pytest.raises(ProtocolError, match="status"):
         P.decode(_raw(d))
+    # a stopped solve comes with its plan or without one; whether it has one is the arrays'
+    for stop in ("time_limit", "work_limit", "interrupted"):
+        with_plan = P.decode(P.encode(dataclasses.replace(ok, status=SolveStatus(stop))))
+        without = P.decode(P.encode(dataclasses.replace(none, status=SolveStatus(stop))))
+        assert with_plan.status.value == stop and with_plan.has_plan and with_plan.arrival_step == 17
+        assert without.status.value == stop and not without.has_plan
+        d = msgpack.unpackb(P.encode(dataclasses.replace(ok, status=SolveStatus(stop))))
+        d["radii"] = None  # a plan is whole or absent
+        with pytest.raises(ProtocolError, match="needs controls"):
+            P.decode(_raw(d))
 
 
 def test_grant_checks_plans_and_params() -> None:
