@@ -4,8 +4,9 @@ lists them with their one-line help from :data:`ARGUMENTS`; ``atm4d COMMAND --he
 Exit codes: 0 success (``plan`` also when some UAVs are rejected), 1 a check failed
 (``validate``: a violation; ``montecarlo``: a collision; ``swarm``, ``traffic``, ``faults``: a
 process or an invariant), 2 bad input (invalid scenario, option or plan file; the message is
-printed without a traceback), 130 interrupted. The processes ``nm`` and ``agent`` have their own
-(:mod:`atm4d.nm.main`, :mod:`atm4d.uav_agent.main`).
+printed without a traceback), 130 / 143 / 129 stopped by Ctrl-C / SIGTERM / SIGHUP (each stops a
+command the same way: :mod:`atm4d.common.process.contract`). The processes ``nm`` and ``agent``
+have their own (:mod:`atm4d.nm.main`, :mod:`atm4d.uav_agent.main`).
 
 Adding a sub-command
 --------------------
@@ -434,7 +435,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="atm4d", description="Safe 4D trajectory planning for many UAVs.")
+    parser = contract.Parser(prog="atm4d", description="Safe 4D trajectory planning for many UAVs.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {version('atm4d')}",
                         help="print the installed version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -446,6 +447,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the ``atm4d`` command; returns the exit code (see the module docstring)."""
+    contract.raise_on_stop_signals()  # SIGTERM and SIGHUP as Ctrl-C: the same cleanup, exit 143 / 129
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -459,8 +461,8 @@ def main(argv: list[str] | None = None) -> int:
         _err(str(exc))
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        _err("interrupted")
-        return contract.INTERRUPTED
+        _err(contract.interrupted_text())
+        return contract.interrupted_exit_code()
 
 
 if __name__ == "__main__":  # pragma: no cover

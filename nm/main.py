@@ -5,7 +5,8 @@ Example (loopback, 4 agents expected, write the result when all are decided)::
     atm4d nm --scenario toy_6_2 --expect 4 --out plans.json --listen tcp/127.0.0.1:7447
 
 Exit codes: 0 every expected request was decided (and the plan file written), 1 interrupted,
-timed out or failed, 2 bad input. The last stdout line is ``ATM4D-NM-SUMMARY {json}``; both are
+timed out or failed, 2 bad input; ``--live``: 0 stopped by SIGTERM (a managed stop), 130 / 129 by
+Ctrl-C / SIGHUP. The last stdout line is ``ATM4D-NM-SUMMARY {json}``; both are
 the agreement with the launcher in :mod:`atm4d.common.process.contract`.
 """
 
@@ -24,8 +25,9 @@ from typing import Any
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.process.outpaths import check_outputs
-from atm4d.common.process.contract import (entry_point, INTERRUPTED, NM_FAILED, NM_OK, NM_READY, NM_SUMMARY,
-                                           peak_rss_mib, print_summary, setup_logging, write_json_atomic)
+from atm4d.common.process.contract import (entry_point, NM_FAILED, NM_OK, NM_READY, NM_SUMMARY, on_stop_signals,
+                                           peak_rss_mib, print_summary, setup_logging, stopped_exit_code,
+                                           write_json_atomic)
 
 log = logging.getLogger("atm4d.nm")
 
@@ -108,14 +110,13 @@ def run(args: argparse.Namespace) -> int:
     signer = NmSigner.load_or_create(args.signing_key) if args.signing_key else NmSigner.generate()
     zcfg = config_from_args(args, role="nm")
     stop = threading.Event()
-    reason = {"why": ""}
+    reason: dict[str, Any] = {"why": "", "signal": None}
 
-    def on_signal(signum: int, frame: Any) -> None:
-        reason["why"] = signal.Signals(signum).name
+    def on_signal(sig: signal.Signals) -> None:
+        reason.update(why=sig.name, signal=sig)
         stop.set()
 
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    on_stop_signals(on_signal)  # SIGINT and SIGHUP only unless started with them ignored
     records = None
     if args.records:
         from atm4d.common.outputs.records import RecordWriter
@@ -181,7 +182,8 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("exiting with %d agent(s) still connected: %s", len(nm.alive), sorted(nm.alive))
         elif cfg.live is not None:  # a live service ends when it is stopped: what it committed is its result
             nm.stop()
-            rc = INTERRUPTED if reason["why"] == "SIGINT" else NM_OK  # SIGTERM: a managed stop
+            # SIGTERM: a managed stop (a launcher's, a service manager's); Ctrl-C 130, a hangup 129
+            rc = NM_OK if reason["signal"] in (None, signal.SIGTERM) else stopped_exit_code(reason["signal"])
             log.info("live service stopped (%s) at step %d", reason["why"] or "?", nm.live.step)
             if args.out:
                 try:

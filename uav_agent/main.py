@@ -17,15 +17,14 @@ import argparse
 import json
 import logging
 import os
-import signal
 import sys
 from pathlib import Path
 from typing import Any
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.process.outpaths import check_outputs
-from atm4d.common.process.contract import (entry_point, AGENT_FAILED, AGENT_SUMMARY, peak_rss_mib, print_summary,
-                                           setup_logging)
+from atm4d.common.process.contract import (entry_point, AGENT_FAILED, AGENT_SUMMARY, on_stop_signals, peak_rss_mib,
+                                           print_summary, setup_logging)
 
 log = logging.getLogger("atm4d.agent")
 
@@ -117,8 +116,7 @@ def run(args: argparse.Namespace) -> int:
             core = AgentCore(transport, req, index=args.index, seed=args.seed, time_scale=args.time_scale,
                              fly=not args.no_fly, nm_grace_s=args.nm_grace, records=records, params=params,
                              nm_key=nm_key, plant=plant)
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                signal.signal(sig, lambda s, f: core.stop(f"stopped by {signal.Signals(s).name}"))
+            on_stop_signals(lambda sig: core.stop(f"stopped by {sig.name}"))
             res = core.run(timeout_s=args.timeout)
         finally:
             transport.close()

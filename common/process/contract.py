@@ -13,7 +13,10 @@ Both sides import this module: the processes to write what the launcher reads, t
   atomically: :func:`write_json_atomic`) once it serves;
 * **the summary**: the last stdout line of each process is ``TAG {json}`` with
   :data:`NM_SUMMARY` or :data:`AGENT_SUMMARY` (:func:`print_summary`, :func:`read_summary`);
-* **logging**: on stderr, one format (:func:`setup_logging`), which the launcher forwards.
+* **logging**: on stderr, one format (:func:`setup_logging`), which the launcher forwards;
+* **stopping**: SIGTERM and SIGHUP stop a command as Ctrl-C does (:func:`raise_on_stop_signals`),
+  exiting 128 + the signal's number; a process a launcher started stops by itself when its
+  launcher is gone, even by SIGKILL (:func:`follow_launcher`, :data:`LAUNCHER_PID_ENV`).
 
 Standard library only (and :func:`atm4d.common.wire.counters.clean_text`, itself standard library only).
 """
@@ -21,13 +24,19 @@ Standard library only (and :func:`atm4d.common.wire.counters.clean_text`, itself
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import json
 import logging
 import os
+import re
 import resource
+import signal
 import sys
+import threading
+import time
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 from atm4d.common.errors import ConfigError
 
@@ -37,7 +46,7 @@ AGENT_MODULE = "atm4d.uav_agent.main"
 #: exit codes of both processes (OK, FAILED, BAD_INPUT and INTERRUPTED: of every atm4d command too)
 OK, FAILED = 0, 1
 BAD_INPUT = 2
-INTERRUPTED = 130  # Ctrl-C (SIGINT), as a shell reports it
+INTERRUPTED = 130  # Ctrl-C (SIGINT), as a shell reports it: 128 + the signal (stopped_exit_code)
 NM_OK, NM_FAILED = 0, 1
 AGENT_OK, AGENT_FAILED, AGENT_REJECTED = 0, 1, 3
 
@@ -118,14 +127,207 @@ def read_summary(path: str | os.PathLike, tag: str) -> dict[str, Any]:
     return parse_summary(lines, tag)
 
 
+# ---------------------------------------------------------------------------- stopping
+
+#: the signals that stop a command as Ctrl-C does: a terminal's Ctrl-C, ``kill`` / ``timeout`` /
+#: a CI cancel / ``subprocess.terminate()``, the terminal going away
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+# the first stop signal this process received (process-wide, as signal dispositions are)
+_received: list[int] = []
+
+
+def stopped_exit_code(sig: int) -> int:
+    """A command's exit code after stop signal ``sig``: 128 + its number, as a shell reports a
+    process killed by it (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP)."""
+    return 128 + int(sig)
+
+
+def handled_stop_signals() -> tuple[signal.Signals, ...]:
+    """The stop signals this process acts on: SIGTERM always (how a launcher stops its children);
+    SIGINT and SIGHUP unless the process was started with them ignored (the Unix convention: a
+    background job ignores Ctrl-C, ``nohup`` the hangup, and whatever it runs keeps doing so)."""
+    return tuple(s for s in STOP_SIGNALS if s == signal.SIGTERM or signal.getsignal(s) != signal.SIG_IGN)
+
+
+def _note(sig: int) -> None:
+    if not _received:
+        _received.append(int(sig))
+
+
+def _raise_interrupt(sig: int, frame: Any) -> None:
+    _note(sig)
+    raise KeyboardInterrupt
+
+
+def raise_on_stop_signals() -> None:
+    """Every stop signal raises ``KeyboardInterrupt`` in the main thread, as Ctrl-C does, so every
+    ``except KeyboardInterrupt`` / ``finally`` that cleans up after a Ctrl-C (children stopped,
+    temporary folders removed, no half result written) runs for SIGTERM and SIGHUP too;
+    :func:`interrupted_exit_code` then says which signal it was. Called by a command at its start
+    (outside the main thread, where no handler can be installed, it does nothing)."""
+    _received.clear()
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in handled_stop_signals():
+        signal.signal(sig, _raise_interrupt)
+
+
+def on_stop_signals(callback: Callable[[signal.Signals], None]) -> None:
+    """A process that ends by itself when asked (the NM, an agent): ``callback(sig)`` on each stop
+    signal instead of an exception. Main thread only."""
+    def handler(sig: int, frame: Any) -> None:
+        _note(sig)
+        callback(signal.Signals(sig))
+
+    for sig in handled_stop_signals():
+        signal.signal(sig, handler)
+
+
+def interrupted_exit_code() -> int:
+    """The exit code of a command ended by ``KeyboardInterrupt``: that of the first stop signal
+    received (:data:`INTERRUPTED` when none was noted: a Ctrl-C that Python's own handler raised)."""
+    return stopped_exit_code(_received[0]) if _received else INTERRUPTED
+
+
+def interrupted_text() -> str:
+    """What a command prints when a stop signal ended it: ``interrupted`` (Ctrl-C) or ``interrupted (SIGTERM)``."""
+    sig = _received[0] if _received else signal.SIGINT
+    return "interrupted" if sig == signal.SIGINT else f"interrupted ({signal.Signals(sig).name})"
+
+
+@contextlib.contextmanager
+def stop_signals_deferred() -> Iterator[None]:
+    """Within the block a stop signal is noted but raises nothing, so the cleanup after a first
+    one (children stopped, secrets removed) is not cut short by a second; on leaving, one that came
+    is raised as ``KeyboardInterrupt`` (unless the block is already ending with an exception).
+    Outside the main thread (where no signal handler runs) it changes nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    came: list[int] = []
+
+    def defer(sig: int, frame: Any) -> None:
+        _note(sig)
+        came.append(sig)
+
+    before = {}
+    for sig in handled_stop_signals():
+        old = signal.getsignal(sig)
+        if old is not None:  # (None: a handler not installed from Python, which cannot be put back)
+            before[sig] = old
+            signal.signal(sig, defer)
+    try:
+        yield
+    finally:
+        for sig, old in before.items():
+            signal.signal(sig, old)
+    if came:
+        raise KeyboardInterrupt
+
+
+# ---------------------------------------------------------------------------- a launcher's children
+
+#: the environment variable in which a launcher gives its children its pid (:func:`launcher_env`)
+LAUNCHER_PID_ENV = "ATM4D_LAUNCHER_PID"
+#: how often a child looks whether its launcher is still there
+LAUNCHER_POLL_S = 0.25
+#: how long a child whose launcher is gone has to end by itself (its stop: SIGTERM) before it exits hard
+LAUNCHER_GONE_GRACE_S = 2.5
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def launcher_env(env: dict[str, str]) -> dict[str, str]:
+    """``env`` for a child of this process, naming this process as its launcher (:func:`follow_launcher`)."""
+    return {**env, LAUNCHER_PID_ENV: str(os.getpid())}
+
+
+def _parent_death_signal(sig: signal.Signals) -> bool:
+    """Ask the kernel for ``sig`` when this process's parent dies (Linux ``prctl(PR_SET_PDEATHSIG)``)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_launcher(launcher_pid: int, kernel_signals: bool) -> None:
+    while os.getppid() == launcher_pid:
+        time.sleep(LAUNCHER_POLL_S)
+    log = logging.getLogger("atm4d")
+    log.warning("the launcher (pid %d) is gone: stopping", launcher_pid)
+    if not kernel_signals:
+        os.kill(os.getpid(), signal.SIGTERM)  # the process's own stop, as if the launcher had sent it
+    time.sleep(LAUNCHER_GONE_GRACE_S)
+    log.error("still running %.1f s after the launcher went: exiting", LAUNCHER_GONE_GRACE_S)
+    os._exit(FAILED)  # e.g. an agent in a long solve, which reads its stop only after it
+
+
+def follow_launcher() -> None:
+    """A process a launcher started (:data:`LAUNCHER_PID_ENV` set) ends when its launcher is gone,
+    whatever ended the launcher (SIGKILL, a crash): the kernel sends it SIGTERM when its parent
+    dies (Linux), else a thread watching its parent pid (a lease, which also covers a launcher
+    gone before this ran) sends it; either way the process exits hard if it has not ended
+    :data:`LAUNCHER_GONE_GRACE_S` later. Does nothing without the variable, which is removed so
+    that nothing this process starts takes it for its own."""
+    text = os.environ.pop(LAUNCHER_PID_ENV, None)
+    if not text:
+        return
+    try:
+        launcher_pid = int(text)
+    except ValueError:
+        return
+    # a launcher that died before the kernel was asked sends nothing: the lease then stops us at once
+    kernel = _parent_death_signal(signal.SIGTERM) and os.getppid() == launcher_pid
+    threading.Thread(target=_watch_launcher, args=(launcher_pid, kernel), name="atm4d-launcher-lease",
+                     daemon=True).start()
+
+
+# ---------------------------------------------------------------------------- parsing
+
+#: an option's value that argparse would take for an option: a dash and a digit (``-3/min``, ``-3s``)
+_DASH_VALUE = re.compile(r"-\.?[0-9]")
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse, except that a value beginning with a dash and a digit after an option that takes
+    one value is that option's value (``--rate -3/min``), so that the option's own check refuses
+    it with its message instead of argparse's "expected one argument" (argparse takes only plain
+    negative numbers such as ``-3`` for values). Sub-command parsers are of this class too."""
+
+    def parse_known_args(self, args: Sequence[str] | None = None, namespace: Any = None) -> Any:
+        argv = list(sys.argv[1:] if args is None else args)
+        one_value = {opt for action in self._actions if action.option_strings and action.nargs is None
+                     for opt in action.option_strings}
+        joined: list[str] = []
+        i = 0
+        while i < len(argv):
+            if argv[i] in one_value and i + 1 < len(argv) and _DASH_VALUE.match(argv[i + 1]):
+                joined.append(f"{argv[i]}={argv[i + 1]}")
+                i += 2
+                continue
+            if argv[i] == "--":
+                joined.extend(argv[i:])
+                break
+            joined.append(argv[i])
+            i += 1
+        return super().parse_known_args(joined, namespace)
+
+
 def entry_point(prog: str, description: str, add_args: Callable[[argparse.ArgumentParser], None],
                 handler: Callable[[argparse.Namespace], int], argv: Sequence[str] | None = None) -> int:
     """The ``main()`` of a process (``python -m ...``): parse its flags, run ``handler``.
 
     A usage error or ``--help`` exits with argparse's code, a :class:`ConfigError` with
-    :data:`BAD_INPUT` and a one-line message, Ctrl-C with :data:`INTERRUPTED`.
+    :data:`BAD_INPUT` and a one-line message, a stop signal (Ctrl-C, SIGTERM, SIGHUP) with
+    :func:`interrupted_exit_code`. A process a launcher started follows it (:func:`follow_launcher`).
     """
-    p = argparse.ArgumentParser(prog=prog, description=description)
+    raise_on_stop_signals()
+    follow_launcher()
+    p = Parser(prog=prog, description=description)
     add_args(p)
     try:
         args = p.parse_args(None if argv is None else list(argv))
@@ -137,5 +339,5 @@ def entry_point(prog: str, description: str, add_args: Callable[[argparse.Argume
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return BAD_INPUT
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
-        return INTERRUPTED
+        print(f"{prog}: {interrupted_text()}", file=sys.stderr)
+        return interrupted_exit_code()
