@@ -8,6 +8,7 @@ The NM runs as ``python -m atm4d.nm.main`` and every agent as ``python -m atm4d.
 from __future__ import annotations
 
 import json
+import shutil
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,6 +89,11 @@ class Workdir:
         j = self.journal
         for stale in (self.nm_plans, j, Path(f"{j}-wal"), Path(f"{j}-shm"), self.nm_key, public_key_path(self.nm_key)):
             stale.unlink(missing_ok=True)
+
+    def remove_secrets(self) -> None:
+        """The run's credentials (:attr:`secrets`) and the NM's private signing key; the logs stay."""
+        shutil.rmtree(self.secrets, ignore_errors=True)
+        self.nm_key.unlink(missing_ok=True)
 
     def new_run_keys(self, registry: Any) -> None:
         """This run's NM key pair (fresh, so nothing signed in an earlier run verifies) and registry."""

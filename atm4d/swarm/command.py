@@ -6,7 +6,6 @@ Exit codes: 0 every check passed, 1 a process or a check failed, 2 bad input, 13
 from __future__ import annotations
 
 import json
-import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -26,12 +25,14 @@ def cmd_swarm(args: Any) -> int:
                   dirs=[("--workdir", args.workdir)], figures=[("--png", png)])
     from atm4d.common.outputs.web_viewer import RecordsTail, open_viewer, serve_until_interrupted
     from atm4d.scenarios.overrides import overrides_from_args
-    from atm4d.swarm.launcher import run_swarm
+    from atm4d.swarm.children import Workdir
+    from atm4d.swarm.launcher import discard_workdir, run_swarm
 
     overrides = overrides_from_args(args)
     err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
     viewer = open_viewer(getattr(args, "serve_web", None))
     workdir, record, tail, own_dir = args.workdir, args.record, None, False
+    keep_logs = True  # as run_swarm keeps its own temporary folder
     try:
         if viewer is not None:
             # the processes write their records into the work directory as they go: follow them
@@ -55,8 +56,8 @@ def cmd_swarm(args: Any) -> int:
         if tail is not None:
             tail.close()
             tail = None
+        keep_logs = not res.ok
         if own_dir and res.ok:
-            shutil.rmtree(workdir, ignore_errors=True)
             res.workdir = None
             if res.recording and not args.record:
                 res.recording = None  # the live view's own file, gone with the work directory
@@ -72,11 +73,16 @@ def cmd_swarm(args: Any) -> int:
             print(f"wrote {png}")
         if viewer is not None:
             serve_until_interrupted(viewer)
+    except KeyboardInterrupt:
+        keep_logs = False
+        raise
     finally:
         if tail is not None:
             tail.close()
         if viewer is not None:
             viewer.close()
+        if own_dir:
+            discard_workdir(Workdir(Path(workdir)), keep_logs=keep_logs)
     return EXIT_OK if res.ok else EXIT_FAIL
 
 

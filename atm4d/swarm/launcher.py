@@ -26,10 +26,10 @@ from typing import Any, Callable, Sequence
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.process.contract import (AGENT_FAILED, AGENT_OK, AGENT_REJECTED, AGENT_SUMMARY, NM_OK, NM_SUMMARY,
-                                           read_summary)
+                                           read_summary, stop_signals_deferred)
 from atm4d.swarm.chaos import Chaos, ChaosSchedule
 from atm4d.swarm.children import Commands, Workdir, fault_argv
-from atm4d.swarm.procs import NmStartError, signal_group, start_child, stop_all, wait_ready
+from atm4d.swarm.procs import INTERRUPT_GRACE_S, NmStartError, signal_group, start_child, stop_all, wait_ready
 from atm4d.swarm.result import AgentInfo, SwarmResult, check_run
 
 
@@ -117,7 +117,9 @@ def run_swarm(
     timeout_s : float, optional
         Overall limit; default from the number of UAVs and the solver time limit.
     workdir : path, optional
-        Logs and intermediate files; default a temporary directory, removed on success.
+        Logs and intermediate files, and (secure mode) the run's credentials; made private (0700)
+        if it does not exist. Default a temporary directory, removed at the end, or when the run
+        failed stripped of its credentials and kept for its logs.
     progress : callable(str), optional
         Receives progress lines (the NM's log and the launcher's own lines).
     faults : sequence of FaultSpec or spec strings
@@ -169,28 +171,47 @@ def run_swarm(
     if not (math.isfinite(timeout_s) and timeout_s > 0):  # (0 killed the NM at start, NaN never timed out)
         raise ConfigError(f"--timeout must be > 0 s, got {timeout_s!r}")
     own_dir = workdir is None
-    wd = Workdir.at(workdir, "atm4d-swarm-")
-    wd.path.mkdir(parents=True, exist_ok=True)
-    wd.params.write_text(json.dumps(sc.params.to_dict()))
-    wd.clear_stale()
-    from atm4d.common.registry import Registry
+    wd = Workdir.at(workdir, "atm4d-swarm-")  # a new temporary folder is private (0700)
+    keep_logs = True  # a run that fails keeps its logs (without its secrets), one stopped or done nothing
+    try:
+        wd.path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        wd.params.write_text(json.dumps(sc.params.to_dict()))
+        wd.clear_stale()
+        from atm4d.common.registry import Registry
 
-    wd.new_run_keys(Registry.from_requests(sc.requests, sc.params.vehicle))
-    cmds = Commands(python=python, wd=wd, seed=sc.seed, mode=mode, order=order, variant=variant,
-                    polyhedron=polyhedron, formulation=formulation, expect=n, timeout_s=timeout_s,
-                    time_scale=time_scale, fly=fly, journal=journal, lease_ms=lease_ms, allow_remote=allow_remote,
-                    faults=tuple(fault_argv(fault_specs, sc.seed if fault_seed is None else int(fault_seed))),
-                    nm_extra=tuple(nm_args), agent_extra=tuple(agent_args))
-    swarm = _Swarm(sc, cmds, chaos=chaos, listen=listen, connect=connect, secure=secure, record=record,
-                   progress=progress, t_start=t_start, wall_start=wall_start)
-    swarm.run()
-    res = swarm.collect(out)
+        wd.new_run_keys(Registry.from_requests(sc.requests, sc.params.vehicle))
+        cmds = Commands(python=python, wd=wd, seed=sc.seed, mode=mode, order=order, variant=variant,
+                        polyhedron=polyhedron, formulation=formulation, expect=n, timeout_s=timeout_s,
+                        time_scale=time_scale, fly=fly, journal=journal, lease_ms=lease_ms, allow_remote=allow_remote,
+                        faults=tuple(fault_argv(fault_specs, sc.seed if fault_seed is None else int(fault_seed))),
+                        nm_extra=tuple(nm_args), agent_extra=tuple(agent_args))
+        swarm = _Swarm(sc, cmds, chaos=chaos, listen=listen, connect=connect, secure=secure, record=record,
+                       progress=progress, t_start=t_start, wall_start=wall_start)
+        swarm.run()
+        if swarm.interrupted:  # stopped: nothing that looks like a result (no plan file, no recording)
+            raise KeyboardInterrupt
+        res = swarm.collect(out)
+        keep_logs = not res.ok
+    except KeyboardInterrupt:
+        keep_logs = False
+        raise
+    finally:
+        if own_dir:
+            discard_workdir(wd, keep_logs=keep_logs)
     if own_dir and res.ok:
-        shutil.rmtree(wd.path, ignore_errors=True)
         res.workdir = None
-    if swarm.interrupted:
-        raise KeyboardInterrupt
     return res
+
+
+def discard_workdir(wd: Workdir, *, keep_logs: bool) -> None:
+    """A temporary work directory at the end of its run, on every path (a failure, Ctrl-C, SIGTERM):
+    removed, or with ``keep_logs`` (a failed run, whose logs say why) only its secrets (the run's
+    credentials and the NM's signing key). Not cut short by a second stop signal."""
+    with stop_signals_deferred():
+        if keep_logs:
+            wd.remove_secrets()
+        else:
+            shutil.rmtree(wd.path, ignore_errors=True)
 
 
 class _Swarm:
@@ -413,19 +434,25 @@ class _Swarm:
             self._wait()
         except KeyboardInterrupt:
             self.interrupted = True
-            self.problems.append("interrupted")
             self.say("swarm: interrupted; stopping every process")
         finally:
-            if self.watcher is not None:
-                self.watcher.close()
-            for p in self.procs:
-                if p.poll() is None:
-                    signal_group(p, signal.SIGCONT)  # a stopped process cannot act on SIGTERM
+            with stop_signals_deferred():
+                self._stop_all()
+
+    def _stop_all(self) -> None:
+        if self.watcher is not None:
+            self.watcher.close()
+        for p in self.procs:
+            if p.poll() is None:
+                signal_group(p, signal.SIGCONT)  # a stopped process cannot act on SIGTERM
+        if self.interrupted:  # nothing of the run is kept: everything at once, soon
+            stop_all(self.procs, grace_s=INTERRUPT_GRACE_S)
+        else:
             if self.nm is not None:  # the NM first: what it writes is what was decided by then,
                 stop_all([self.nm])   # not agents "lost" because the launcher stopped them
             stop_all(self.procs)
-            for th in self.nm_threads:
-                th.join(5)
+        for th in self.nm_threads:
+            th.join(5)
 
     # ------------------------------------------------------------------ the outcome
 
@@ -454,7 +481,7 @@ class _Swarm:
                 run = read_plan_file(wd.nm_plans)
             except Exception as exc:
                 problems.append(f"cannot read the NM's plan file: {exc}")
-        elif not self.interrupted:
+        else:
             problems.append("the NM wrote no plan file")
         journal_info = None
         if self.cmds.journal and wd.journal.exists():
@@ -464,20 +491,20 @@ class _Swarm:
                 journal_info = read_journal(wd.journal)
             except Exception as exc:
                 problems.append(f"cannot read the NM's journal: {exc}")
-        plan_file = None
-        if run is not None:
-            problems.extend(check_run(run, self.agents))
-            if out and not self.interrupted:  # after Ctrl-C nothing that looks like a result
-                from atm4d.common.outputs.planfile import write_plan_file
-
-                write_plan_file(run, out)
-                plan_file = str(out)
-        recording = None
+        recording = None  # (before the plan file: a stop while it renders leaves neither)
         if self.record and self.rec_files:
             try:
                 recording = str(render_recording([f for f in self.rec_files if f.exists()], self.record))
             except Exception as exc:
                 problems.append(f"recording not rendered: {type(exc).__name__}: {exc}")
+        plan_file = None
+        if run is not None:
+            problems.extend(check_run(run, self.agents))
+            if out:
+                from atm4d.common.outputs.planfile import write_plan_file
+
+                write_plan_file(run, out)
+                plan_file = str(out)
         wall = time.monotonic() - self.t_start
         fb, dw = nm_summary.get("first_batch_wall"), nm_summary.get("done_wall")
         timed = isinstance(fb, (int, float))

@@ -3,7 +3,8 @@ forwarded, stopped without leaving anything behind.
 
 Every child leads its own session, so a Ctrl-C in the terminal reaches only the launcher, which
 then terminates each child's group (SIGTERM, then SIGKILL after a grace period). Every wait has
-a timeout.
+a timeout. Every child follows its launcher (:func:`atm4d.common.process.contract.follow_launcher`):
+a launcher that dies without stopping them (SIGKILL) leaves nothing running.
 """
 
 from __future__ import annotations
@@ -17,9 +18,14 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
+from atm4d.common.process.contract import launcher_env
+
 log = logging.getLogger("atm4d.swarm")
 
 KILL_GRACE_S = 3.0
+#: a stopped run (Ctrl-C, SIGTERM, SIGHUP) keeps nothing its children write: less time to end
+#: cleanly, so the whole process tree is gone within about 2 s of the signal
+INTERRUPT_GRACE_S = 1.5
 NM_READY_TIMEOUT_S = 30.0
 
 
@@ -75,12 +81,13 @@ def start_child(cmd: Sequence[str], *, out: Path, log_path: Path, env: Mapping[s
     *appends* every line to ``log_path`` (so the logs of a restarted process follow each other)
     and passes it to ``echo``; else it is written straight to a new ``log_path``.
     """
+    env = launcher_env(dict(env))
     with open(out, "wb") as stdout:
         if not forward:
             with open(log_path, "wb") as stderr:
-                return subprocess.Popen(list(cmd), stdout=stdout, stderr=stderr, env=dict(env),
+                return subprocess.Popen(list(cmd), stdout=stdout, stderr=stderr, env=env,
                                         start_new_session=True, cwd=str(cwd)), None
-        p = subprocess.Popen(list(cmd), stdout=stdout, stderr=subprocess.PIPE, env=dict(env),
+        p = subprocess.Popen(list(cmd), stdout=stdout, stderr=subprocess.PIPE, env=env,
                              start_new_session=True, cwd=str(cwd))
     th = threading.Thread(target=_forward, args=(p.stderr, log_path, echo), daemon=True)
     th.start()

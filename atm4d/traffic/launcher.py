@@ -28,9 +28,10 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.process.contract import AGENT_MODULE, AGENT_SUMMARY, NM_MODULE, NM_SUMMARY, command, read_summary
+from atm4d.common.process.contract import (AGENT_MODULE, AGENT_SUMMARY, NM_MODULE, NM_SUMMARY, command, read_summary,
+                                           stop_signals_deferred)
 from atm4d.swarm.children import Workdir
-from atm4d.swarm.procs import signal_group, start_child, stop_all, wait_ready
+from atm4d.swarm.procs import INTERRUPT_GRACE_S, signal_group, start_child, stop_all, wait_ready
 from atm4d.traffic.arrivals import choose_pair, poisson_times, session_pool, traffic_request
 
 PROGRESS_EVERY_S = 2.0
@@ -157,7 +158,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     from atm4d.common.registry import Registry
     from atm4d.common.wire.signing import NmSigner, public_key_path
     from atm4d.common.wire.zenoh_transport import connection_argv, free_port, loopback_endpoint
-    from atm4d.swarm.launcher import load_scenario_for_swarm
+    from atm4d.swarm.launcher import discard_workdir, load_scenario_for_swarm
 
     sc = load_scenario_for_swarm(scenario, seed, overrides)
     given = {"rate_per_min": rate_per_min, "duration_s": duration_s, "max_delay_s": max_delay_s, "times_s": times_s,
@@ -191,136 +192,156 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
     ids = [f"t{i + 1:04d}" for i in range(len(times))]
     own = workdir is None
-    wd = Workdir.at(workdir, "atm4d-traffic-")
-    wd.path.mkdir(parents=True, exist_ok=True)
-    wd.clear_stale()
-    wd.params.write_text(json.dumps(params.to_dict()))
-    NmSigner.generate().save(wd.nm_key)
-    wd.registry.write_text(json.dumps(Registry(tuple(ids), tuple(params.vehicle for _ in ids)).to_dict()))
-    say = progress or (lambda line: None)
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    t_start = time.monotonic()
-    listen = loopback_endpoint(free_port())
-    nm_argv = ["--params", str(wd.params), "--live", "--time-scale", str(time_scale), "--lead", str(lead_s),
-               "--seed", str(seed), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
-               "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary), "--ready-file", str(wd.nm_ready),
-               *connection_argv("router", listen=[listen]), *nm_args]
-    if record:
-        nm_argv += ["--records", str(wd.nm_records(0))]
-    nm, nm_thread = start_child(command(python, NM_MODULE, nm_argv), out=wd.nm_out, log_path=wd.nm_log, env=env,
-                                cwd=wd.path, forward=True, echo=None)
-    procs: dict[str, subprocess.Popen] = {}
-    pairs: dict[str, tuple] = {}
-    running: set[str] = set()
-    started = skipped_pad = skipped_cap = peak = 0
-    problems: list[str] = []
-    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xBAD5])
-    plant_rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x91A7])
-    planted: list[str] = []
-    horizon_s = params.planning.horizon_steps * dt
-    agent_timeout = (max_delay_s + horizon_s) * time_scale + 8 * lead_s + 120.0
-    peak_rss = math.nan
-    interrupted = False
+    wd = Workdir.at(workdir, "atm4d-traffic-")  # a new temporary folder is private (0700)
+    keep_logs = True  # a session that fails keeps its logs (without the NM's key), one stopped or done nothing
     try:
-        if not wait_ready(nm, wd.nm_ready, time.monotonic() + 60):
-            raise RuntimeError(f"the live NM did not start (rc {nm.poll()}); see {wd.nm_log}")
-        t0 = time.monotonic()
-        say(f"traffic: live NM pid {nm.pid} on {listen}; {len(times)} requests over {duration_s:g} s "
-            f"(time scale {time_scale:g}: {duration_s * time_scale:.0f} s wall)")
-        next_progress = t0
-        i = 0
-        end_at = t0 + duration_s * time_scale
-        while True:
-            now = time.monotonic()
-            for uid in list(running):
-                if procs[uid].poll() is not None:
-                    running.discard(uid)
-            if i < len(times) and now >= t0 + times[i] * time_scale:
-                uid = ids[i]
-                i += 1
-                if len(running) >= max_agents:
-                    skipped_cap += 1
-                    say(f"traffic: {uid} turned away: {max_agents} agents running (--max-agents)")
-                    continue
-                pair = choose_pair(pool, [p for u in running for p in (pairs[u][0][:3], pairs[u][1])], d_min, rng)
-                if pair is None:
-                    skipped_pad += 1
-                    continue
-                req = traffic_request(uid, pair, max_delay_steps)
-                pairs[uid] = pair
-                on_plant = plant is not None and plant_rng.random() < plant_share
-                if on_plant:
-                    planted.append(uid)
-                procs[uid] = _start_agent(python, wd, req, started, seed, agent_timeout, time_scale, listen, env,
-                                          public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None,
-                                          wd.agent_records(uid) if record else None)
-                running.add(uid)
-                started += 1
-                peak = max(peak, len(running))
-                continue
-            if now >= next_progress:
-                next_progress = now + PROGRESS_EVERY_S
-                peak_rss = _max_rss([procs[u] for u in running], peak_rss)
-                say(f"traffic: t = {(now - t0) / time_scale:6.0f} s of {duration_s:g} s, {started} started, "
-                    f"{len(running)} running (peak {peak})")
-            if i >= len(times) and now >= end_at and not running:
-                break
-            if nm.poll() is not None:
-                problems.append(f"the NM exited with {nm.returncode} during the session; see {wd.nm_log}")
-                break
-            if now > end_at + agent_timeout:
-                problems.append(f"{len(running)} agent(s) still running {agent_timeout:.0f} s after the session")
-                break
-            time.sleep(0.01)
-    except KeyboardInterrupt:
-        interrupted = True
-        say("traffic: interrupted; stopping every process")
-    finally:
-        for p in list(procs.values()) + [nm]:
-            if p.poll() is None:
-                signal_group(p, signal.SIGCONT)
-        stop_all([nm])  # the NM first: its summary is what it decided by then
-        stop_all(list(procs.values()))
-        if nm_thread is not None:
-            nm_thread.join(5)
-    if interrupted:
-        if own:
-            shutil.rmtree(wd.path, ignore_errors=True)
-        raise KeyboardInterrupt
-    nm_summary = read_summary(wd.nm_out, NM_SUMMARY)
-    if not nm_summary:
-        problems.append(f"the NM wrote no summary; see {wd.nm_log}")
-    agents = {u: read_summary(wd.agent_out(u), AGENT_SUMMARY) for u in procs}
-    for u, a in agents.items():
-        if a.get("status") not in ("flown", "rejected", "contingency"):
-            problems.append(f"agent {u} ended {a.get('status', 'without a summary')}: {a.get('reason', '')}"[:300])
-    live = nm_summary.get("live", {})
-    if live.get("flown", {}).get("collisions"):
-        problems.append(f"{live['flown']['collisions']} collision(s) in the flown telemetry")
-    plan_file = None
-    if wd.nm_plans.exists():
-        problems += _revalidate(wd.nm_plans)
-        if out:
-            shutil.copyfile(wd.nm_plans, out)
-            plan_file = str(out)
-    recording = None
-    if record:
-        from atm4d.swarm.launcher import render_recording
-
-        files = [f for f in [wd.nm_records(0)] + [wd.agent_records(u) for u in procs] if f.exists()]
+        wd.path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        wd.clear_stale()
+        wd.params.write_text(json.dumps(params.to_dict()))
+        NmSigner.generate().save(wd.nm_key)
+        wd.registry.write_text(json.dumps(Registry(tuple(ids), tuple(params.vehicle for _ in ids)).to_dict()))
+        say = progress or (lambda line: None)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        t_start = time.monotonic()
+        listen = loopback_endpoint(free_port())
+        nm_argv = ["--params", str(wd.params), "--live", "--time-scale", str(time_scale), "--lead", str(lead_s),
+                   "--seed", str(seed), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
+                   "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary), "--ready-file", str(wd.nm_ready),
+                   *connection_argv("router", listen=[listen]), *nm_args]
+        if record:
+            nm_argv += ["--records", str(wd.nm_records(0))]
+        nm: subprocess.Popen | None = None
+        nm_thread = None
+        procs: dict[str, subprocess.Popen] = {}
+        pairs: dict[str, tuple] = {}
+        running: set[str] = set()
+        started = skipped_pad = skipped_cap = peak = 0
+        problems: list[str] = []
+        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xBAD5])
+        plant_rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x91A7])
+        planted: list[str] = []
+        horizon_s = params.planning.horizon_steps * dt
+        agent_timeout = (max_delay_s + horizon_s) * time_scale + 8 * lead_s + 120.0
+        peak_rss = math.nan
+        interrupted = False
         try:
-            recording = str(render_recording(files, record))
-        except Exception as exc:
-            problems.append(f"recording not rendered: {type(exc).__name__}: {exc}")
-    res = TrafficResult(ok=not problems, arrivals=len(times), started=started, skipped_no_pad=skipped_pad,
-                        skipped_cap=skipped_cap, peak_agents=peak, wall_time_s=time.monotonic() - t_start,
-                        duration_s=float(duration_s), nm=nm_summary, agents=agents, problems=problems,
-                        workdir=str(wd.path), plan_file=plan_file, peak_agent_rss_mib=peak_rss, planted=planted,
-                        recording=recording)
+            nm, nm_thread = start_child(command(python, NM_MODULE, nm_argv), out=wd.nm_out, log_path=wd.nm_log,
+                                        env=env, cwd=wd.path, forward=True, echo=None)
+            if not wait_ready(nm, wd.nm_ready, time.monotonic() + 60):
+                raise RuntimeError(f"the live NM did not start (rc {nm.poll()}); see {wd.nm_log}")
+            t0 = time.monotonic()
+            say(f"traffic: live NM pid {nm.pid} on {listen}; {len(times)} requests over {duration_s:g} s "
+                f"(time scale {time_scale:g}: {duration_s * time_scale:.0f} s wall)")
+            next_progress = t0
+            i = 0
+            end_at = t0 + duration_s * time_scale
+            while True:
+                now = time.monotonic()
+                for uid in list(running):
+                    if procs[uid].poll() is not None:
+                        running.discard(uid)
+                if i < len(times) and now >= t0 + times[i] * time_scale:
+                    uid = ids[i]
+                    i += 1
+                    if len(running) >= max_agents:
+                        skipped_cap += 1
+                        say(f"traffic: {uid} turned away: {max_agents} agents running (--max-agents)")
+                        continue
+                    pair = choose_pair(pool, [p for u in running for p in (pairs[u][0][:3], pairs[u][1])], d_min, rng)
+                    if pair is None:
+                        skipped_pad += 1
+                        continue
+                    req = traffic_request(uid, pair, max_delay_steps)
+                    pairs[uid] = pair
+                    on_plant = plant is not None and plant_rng.random() < plant_share
+                    if on_plant:
+                        planted.append(uid)
+                    procs[uid] = _start_agent(python, wd, req, started, seed, agent_timeout, time_scale, listen, env,
+                                              public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None,
+                                              wd.agent_records(uid) if record else None)
+                    running.add(uid)
+                    started += 1
+                    peak = max(peak, len(running))
+                    continue
+                if now >= next_progress:
+                    next_progress = now + PROGRESS_EVERY_S
+                    peak_rss = _max_rss([procs[u] for u in running], peak_rss)
+                    say(f"traffic: t = {(now - t0) / time_scale:6.0f} s of {duration_s:g} s, {started} started, "
+                        f"{len(running)} running (peak {peak})")
+                if i >= len(times) and now >= end_at and not running:
+                    break
+                if nm.poll() is not None:
+                    problems.append(f"the NM exited with {nm.returncode} during the session; see {wd.nm_log}")
+                    break
+                if now > end_at + agent_timeout:
+                    problems.append(f"{len(running)} agent(s) still running {agent_timeout:.0f} s after the session")
+                    break
+                time.sleep(0.01)
+        except KeyboardInterrupt:
+            interrupted = True
+            say("traffic: interrupted; stopping every process")
+        finally:
+            with stop_signals_deferred():
+                _stop_session(nm, list(procs.values()), interrupted)
+                if nm_thread is not None:
+                    nm_thread.join(5)
+        if interrupted:  # stopped: nothing that looks like a result (no plan file, no recording)
+            raise KeyboardInterrupt
+        nm_summary = read_summary(wd.nm_out, NM_SUMMARY)
+        if not nm_summary:
+            problems.append(f"the NM wrote no summary; see {wd.nm_log}")
+        agents = {u: read_summary(wd.agent_out(u), AGENT_SUMMARY) for u in procs}
+        for u, a in agents.items():
+            if a.get("status") not in ("flown", "rejected", "contingency"):
+                problems.append(f"agent {u} ended {a.get('status', 'without a summary')}: {a.get('reason', '')}"[:300])
+        live = nm_summary.get("live", {})
+        if live.get("flown", {}).get("collisions"):
+            problems.append(f"{live['flown']['collisions']} collision(s) in the flown telemetry")
+        recording = None  # (before the plan file: a stop while it renders leaves neither)
+        if record:
+            from atm4d.swarm.launcher import render_recording
+
+            files = [f for f in [wd.nm_records(0)] + [wd.agent_records(u) for u in procs] if f.exists()]
+            try:
+                recording = str(render_recording(files, record))
+            except Exception as exc:
+                problems.append(f"recording not rendered: {type(exc).__name__}: {exc}")
+        plan_file = None
+        if wd.nm_plans.exists():
+            problems += _revalidate(wd.nm_plans)
+            if out:
+                shutil.copyfile(wd.nm_plans, out)
+                plan_file = str(out)
+        res = TrafficResult(ok=not problems, arrivals=len(times), started=started, skipped_no_pad=skipped_pad,
+                            skipped_cap=skipped_cap, peak_agents=peak, wall_time_s=time.monotonic() - t_start,
+                            duration_s=float(duration_s), nm=nm_summary, agents=agents, problems=problems,
+                            workdir=str(wd.path), plan_file=plan_file, peak_agent_rss_mib=peak_rss, planted=planted,
+                            recording=recording)
+        keep_logs = not res.ok
+    except KeyboardInterrupt:
+        keep_logs = False
+        raise
+    finally:
+        if own:
+            discard_workdir(wd, keep_logs=keep_logs)
     if own and res.ok:
-        shutil.rmtree(wd.path, ignore_errors=True)
         res.workdir = None
     return res
+
+
+def _stop_session(nm: subprocess.Popen | None, agents: list[subprocess.Popen], interrupted: bool) -> None:
+    """Every process of the session: the NM first at the end of a session (its summary is what it
+    decided by then), everything at once and soon when the session was stopped."""
+    procs = agents + ([nm] if nm is not None else [])
+    for p in procs:
+        if p.poll() is None:
+            signal_group(p, signal.SIGCONT)
+    if interrupted:
+        stop_all(procs, grace_s=INTERRUPT_GRACE_S)
+        return
+    if nm is not None:
+        stop_all([nm])
+    stop_all(agents)
 
 
 def _start_agent(python: str, wd: Workdir, req: Any, index: int, seed: int, timeout_s: float, time_scale: float,
