@@ -153,7 +153,8 @@ def render_rrd(
     records : iterable of records
         Any mix of :mod:`atm4d.common.outputs.records` records, e.g. from :func:`~atm4d.common.outputs.records.read_records`.
     out_path : path
-        The ``.rrd`` file to (over)write; parent directories are created.
+        The ``.rrd`` file to (over)write, complete or not at all (written as a hidden temporary
+        file beside it, then renamed); parent directories are created.
     application_id, recording_id : str
         Rerun store ids. Give the same ``recording_id`` to every process's file to merge them
         into one recording; ``None`` lets Rerun pick a random one.
@@ -173,16 +174,23 @@ def render_rrd(
     records = list(records)
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
-
+    # written under a temporary name in the same folder and renamed when complete: a failed or
+    # stopped render (Ctrl-C, SIGTERM) leaves neither a partial recording at out_path nor the temp file
+    part = out.with_name(f".{out.name}.part{os.getpid()}")
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
-    if blueprint is False:
-        rec.save(out)
-    else:
-        rec.save(out, default_blueprint=default_blueprint() if blueprint is None else blueprint)
     try:
-        _log_all(rr, rec, records, scene=scene)
-    finally:
-        rec.disconnect()  # flush() alone writes no footer
+        if blueprint is False:
+            rec.save(part)
+        else:
+            rec.save(part, default_blueprint=default_blueprint() if blueprint is None else blueprint)
+        try:
+            _log_all(rr, rec, records, scene=scene)
+        finally:
+            rec.disconnect()  # flush() alone writes no footer
+        os.replace(part, out)
+    except BaseException:
+        part.unlink(missing_ok=True)
+        raise
     return out
 
 
