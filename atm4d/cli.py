@@ -224,18 +224,25 @@ def summary_lines(run: Any) -> list[str]:
     return lines
 
 
-def _registry(args: argparse.Namespace, default_vehicle: Any) -> Any:
+def _registry(args: argparse.Namespace, run: Any) -> Any:
     """The registry of ``--scenario`` or ``--registry`` (None without either; a registry file's
-    null entries are ``default_vehicle``, the plan file's)."""
+    null entries are ``run``'s default vehicle). A plan file checked against a scenario must have
+    been planned with the scenario's parameters in all that the check reads, else ConfigError
+    naming each field that differs (a 60 m airspace is no 30 m one)."""
     from atm4d.common.registry import Registry, load_registry
 
     if getattr(args, "scenario", None):
+        from atm4d.common.validator import params_differences
         from atm4d.scenarios.loader import load_scenario
 
         sc = load_scenario(args.scenario)
+        diff = params_differences(run.params, sc.params)
+        if diff:
+            raise ConfigError(f"{args.plans}: not planned with the parameters of scenario {sc.name}: "
+                              + ", ".join(f"{k} is {a!r} in the plan file, {b!r} in the scenario" for k, a, b in diff))
         return Registry.from_requests(sc.requests, sc.params.vehicle)
     if getattr(args, "registry", None):
-        return load_registry(args.registry, default_vehicle)
+        return load_registry(args.registry, run.params.vehicle)
     return None
 
 
@@ -358,7 +365,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 def cmd_validate(args: argparse.Namespace) -> int:
     """``atm4d validate``: independent check of every plan in a plan file."""
     run = _read_plans(args.plans)
-    registry = _registry(args, run.params.vehicle)
+    registry = _registry(args, run)
     from atm4d.common.validator import validate_run
 
     violations = list(validate_run(run, registry=registry))

@@ -328,6 +328,8 @@ def run(args: argparse.Namespace) -> int:
     check_outputs(files=[("--json", args.json)])
     if not (math.isfinite(args.timeout) and args.timeout > 0):  # before any row (0 ended in a traceback)
         raise ConfigError(f"--timeout must be > 0 s, got {args.timeout!r}")
+    if args.uavs < 0:  # (-1 took all but the last UAV: a slice from the end)
+        raise ConfigError(f"--uavs must be >= 0 (0 = all), got {args.uavs}")
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     bad = [r for r in rows if r not in ROW_NAMES]
     if bad or not rows:

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -613,6 +613,33 @@ def check_plans(
         for b in others:
             out.extend(_check_pair(a, b, params, tol))
     return out
+
+
+def checked_params(params: Params) -> dict[str, object]:
+    """What of ``params`` the checks of this module read, by ``section.field``: the airspace, the
+    time grid, the first control's rule, the safety model (``dwell_steps`` under scope ``dwell``)
+    and, under closed loop, the feedback of :class:`~atm4d.common.params.Tracking`. (Each plan
+    carries its own vehicle; a registry checks those.) A plan file checked "against a scenario"
+    means these values are the scenario's (:func:`params_differences`)."""
+    a, pl, sf = params.airspace, params.planning, params.safety
+    out: dict[str, object] = {
+        "airspace.edge_m": a.edge_m, "airspace.target_edge_m": a.target_edge_m,
+        "planning.dt_s": pl.dt_s, "planning.horizon_steps": pl.horizon_steps,
+        "planning.first_control": pl.first_control,
+        "safety.confidence": sf.confidence, "safety.separation_m": sf.separation_m, "safety.scope": sf.scope,
+        "safety.uncertainty": sf.uncertainty,
+    }
+    if sf.scope == "dwell":
+        out["safety.dwell_steps"] = sf.dwell_steps
+    if sf.uncertainty == "closed_loop":
+        out.update({f"tracking.{f.name}": getattr(params.tracking, f.name) for f in fields(params.tracking)})
+    return out
+
+
+def params_differences(mine: Params, theirs: Params) -> list[tuple[str, object, object]]:
+    """``(field, mine, theirs)`` for every field of :func:`checked_params` on which the two differ."""
+    a, b = checked_params(mine), checked_params(theirs)
+    return [(k, a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
 
 
 def validate_run(run: RunResult, tol: float = 1e-6, registry: Registry | None = None) -> list[Violation]:

@@ -3,7 +3,8 @@
 A command that writes (``--out``, ``--record``, ``--png``, ``--out-png``, ``--json``,
 ``--summary-json``, ``--workdir``, ``--docs`` ...) checks each of its paths with
 :func:`check_output_file` / :func:`check_output_dir` before it loads, plans or starts any
-process, so a typo costs a one-line error (exit 2) instead of the whole run. Folders are never
+process, so a typo costs a one-line error (exit 2) instead of the whole run. A folder counts as
+writable only if a file can really be made in it (a probe, made and removed). Folders are never
 created silently: the folder a file goes into must exist; a directory option may name a new
 directory, but only inside a folder that exists.
 
@@ -14,6 +15,7 @@ heavy).
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 from typing import Iterable
 
@@ -21,12 +23,24 @@ from atm4d.common.choices import figure_format
 from atm4d.common.errors import ConfigError
 
 
+def _can_create_in(folder: Path) -> bool:
+    """Whether a file can really be made in ``folder`` (made and removed at once): ``os.access``
+    alone says yes where the filesystem still refuses (``/proc``, a read-only mount, as root)."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".atm4d-probe-", dir=folder)
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(probe)
+    return True
+
+
 def _writable_folder(folder: Path, option: str, target: str) -> None:
     if not folder.exists():
         raise ConfigError(f"{option} {target}: the folder {str(folder)!r} does not exist (create it first)")
     if not folder.is_dir():
         raise ConfigError(f"{option} {target}: {str(folder)!r} is not a folder")
-    if not os.access(folder, os.W_OK | os.X_OK):
+    if not (os.access(folder, os.W_OK | os.X_OK) and _can_create_in(folder)):
         raise ConfigError(f"{option} {target}: the folder {str(folder)!r} is not writable")
 
 
@@ -71,7 +85,7 @@ def check_output_dir(path: str | os.PathLike | None, option: str) -> Path | None
     if p.exists():
         if not p.is_dir():
             raise ConfigError(f"{option} {target}: is a file, not a folder")
-        if not os.access(p, os.W_OK | os.X_OK):
+        if not (os.access(p, os.W_OK | os.X_OK) and _can_create_in(p)):
             raise ConfigError(f"{option} {target}: the folder is not writable")
         return p
     _writable_folder(p.absolute().parent, option, target)
