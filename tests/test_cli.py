@@ -304,3 +304,68 @@ def test_a_relative_workdir_is_resolved_before_the_children_run_inside_it(tmp_pa
         assert own.path.is_absolute() and own.path.is_dir() and own.path.name.startswith("atm4d-test-")
     finally:
         own.path.rmdir()
+
+
+def test_validate_against_a_scenario_planned_with_other_params_exits_2(planned, capsys):
+    """A plan file of a 40 m airspace checked against the 30 m cube of paper_6_1 printed OK."""
+    _, _, _, path = planned
+    assert main(["validate", str(path), "--scenario", "paper_6_1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not planned with the parameters of scenario paper_6_1" in err[0], err
+    assert "airspace.edge_m is 40.0 in the plan file, 30.0 in the scenario" in err[0]
+    assert main(["validate", str(path), "--scenario", "two_uav_demo"]) == 0  # its own scenario
+
+
+def test_validator_names_what_its_check_reads():
+    from atm4d.common.params import Params
+    from atm4d.common.validator import params_differences
+
+    p = Params()
+    assert params_differences(p, p.replace(planning={"time_limit_s": 5.0})) == []  # the solver's budget: not checked
+    assert params_differences(p, p.replace(tracking={"r_force": 2.0})) == []  # open loop: no feedback to check
+    closed = p.replace(safety={"uncertainty": "closed_loop"})
+    assert [d[0] for d in params_differences(closed, closed.replace(tracking={"r_force": 2.0}))] == ["tracking.r_force"]
+    assert params_differences(p, closed)[0][:1] == ("safety.uncertainty",)
+
+
+# --------------------------------------------------------------------------- bad input, before any work
+
+
+def _one_line(capsys) -> str:
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+def test_output_folder_that_cannot_be_written_is_refused(capsys):
+    """/proc exists and os.access says root may write there; planning then ended in a traceback."""
+    assert main(["plan", "two_uav_demo", "--out", "/proc/p.json"]) == 2
+    assert _one_line(capsys) == "atm4d: error: --out '/proc/p.json': the folder '/proc' is not writable"
+
+
+def test_faults_negative_uavs_is_refused(capsys):
+    assert main(["faults", "--uavs", "-1", "--rows", "none"]) == 2  # it ran all but the last UAV
+    assert _one_line(capsys) == "atm4d: error: --uavs must be >= 0 (0 = all), got -1"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--rate", "-3/min"], "argument --rate: not a rate > 0 (e.g. 20/min, 0.5/s): '-3/min'"),
+    (["--duration", "-3s"], "argument --duration: not a duration > 0 (e.g. 600s, 10min, 1h): '-3s'"),
+])
+def test_a_negative_looking_quantity_gets_its_options_own_message(capsys, argv, message):
+    """argparse took ``-3/min`` for an option ("expected one argument")."""
+    assert main(["traffic", "live_6_1", *argv]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == f"atm4d traffic: error: {message}"
+
+
+def test_a_dash_value_is_joined_only_to_an_option_that_takes_one(capsys):
+    from atm4d.common.process.contract import Parser
+
+    p = Parser(prog="x")
+    p.add_argument("--rate")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    p.add_argument("rest", nargs="*")
+    args = p.parse_args(["--rate", "-3/min", "-v", "--", "-4x"])
+    assert (args.rate, args.verbose, args.rest) == ("-3/min", 1, ["-4x"])
+    with pytest.raises(SystemExit):
+        p.parse_args(["-v", "-3x"])  # not a value of -v (a flag): still an unknown option

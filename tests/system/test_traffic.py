@@ -11,6 +11,7 @@ import sys
 import pytest
 
 from conftest import no_leftovers
+from proclib import default_signals
 
 pytestmark = pytest.mark.slow
 
@@ -70,7 +71,7 @@ def test_traffic_needs_uavs_that_land(tmp_path):
     assert proc.returncode == 2 and "dwell" in proc.stderr
 
 
-@pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 0)])
+@pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 0), ("SIGHUP", 129)])
 def test_a_live_nm_stops_on_a_signal_with_its_committed_plans(tmp_path, sig, rc):
     import os
     import signal
@@ -81,7 +82,8 @@ def test_a_live_nm_stops_on_a_signal_with_its_committed_plans(tmp_path, sig, rc)
     out, ready = tmp_path / "p.json", tmp_path / "ready.json"
     p = subprocess.Popen([*ATM4D, "nm", "--live", "--scenario", "live_6_1", "--out", str(out), "--ready-file",
                           str(ready), *connection_argv("router", listen=[loopback_endpoint(free_port())])],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                         preexec_fn=default_signals)
     try:
         t_end = time.monotonic() + 60
         while not ready.exists() and p.poll() is None and time.monotonic() < t_end:

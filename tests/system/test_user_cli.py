@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from proclib import default_signals
+
 pytestmark = pytest.mark.slow
 
 ATM4D = [sys.executable, "-m", "atm4d"]
@@ -103,7 +105,7 @@ def _interrupt(argv: list[str], cwd: Path, after_s: float) -> tuple[int, float, 
     """Start ``atm4d argv`` in its own process group, send SIGINT to the group (as a terminal's
     Ctrl-C does) after ``after_s``, and return (exit code, seconds until it exited, stderr)."""
     p = subprocess.Popen([*ATM4D, *argv], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+                         start_new_session=True, preexec_fn=default_signals)
     time.sleep(after_s)
     assert p.poll() is None, "finished before the interrupt: " + p.communicate()[1]
     t0 = time.monotonic()
@@ -275,7 +277,7 @@ def test_serve_web_answers_on_loopback(tmp_path, plans_json, argv):
 
     argv = [a.format(plans=plans_json) for a in argv]
     p = subprocess.Popen([*ATM4D, *argv, "--serve-web"], cwd=tmp_path, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, start_new_session=True)
+                         stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=default_signals)
     try:
         url = None
         t0 = time.monotonic()
