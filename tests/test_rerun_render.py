@@ -262,3 +262,24 @@ def test_a_live_plan_is_drawn_on_the_airspace_clock_and_cleared_after_it(tmp_pat
 
     assert "start_step" not in record_to_dict(recs[1].__class__(**{**recs[1].__dict__, "start_step": 0}))
     assert record_to_dict(recs[1])["start_step"] == 40
+
+
+@pytest.mark.parametrize("stop", [KeyboardInterrupt, ValueError])
+def test_a_stopped_render_leaves_no_recording_and_no_temporary_file(tmp_path, monkeypatch, stop):
+    """Ctrl-C, SIGTERM (both KeyboardInterrupt) or an error while rendering: nothing at the given
+    name (before, a partial .rrd), nothing beside it; a complete one is written under its name."""
+    from atm4d.common.outputs import rerun_render
+
+    def fail(*args, **kwargs):
+        raise stop
+
+    (tmp_path / "run.rrd").write_bytes(b"an older recording")
+    with monkeypatch.context() as m:
+        m.setattr(rerun_render, "_log_all", fail)
+        with pytest.raises(stop):
+            render_rrd(_synthetic_records(), tmp_path / "run.rrd")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.rrd"]
+    assert (tmp_path / "run.rrd").read_bytes() == b"an older recording"  # untouched until a complete one
+    render_rrd(_synthetic_records(), tmp_path / "run.rrd")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.rrd"]
+    assert _chunks(tmp_path / "run.rrd", "/world/**")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from proclib import descendants, gone_within, kill_tree, start, still_running, wait_for_descendants
+from proclib import default_signals, descendants, gone_within, kill_tree, start, still_running, wait_for_descendants
 
 pytestmark = pytest.mark.slow
 
@@ -48,14 +48,15 @@ def _nothing_left(tmp_path: Path) -> None:
     assert sorted(os.listdir(tmp_path / "tmp")) == [], "the run's temporary folder (its secrets) was left"
 
 
-@pytest.mark.parametrize("sig, rc", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+@pytest.mark.parametrize("sig, rc", [(signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGINT, 130)])
 def test_swarm_stopped_by_a_signal_leaves_nothing(tmp_path, sig, rc):
     # secure mode (the default): the temporary folder holds the run's signing key and passwords
     rc_, err, left = _stop(tmp_path, ["swarm", "toy_6_2", "--out", "p.json", "--record", "r.rrd",
                                       "--summary-json", "s.json"], sig, at_least=5)  # the NM and 4 agents
     assert rc_ == rc, err[-3000:]
     assert not left, left
-    assert "Traceback" not in err and err.strip().splitlines()[-1] == f"atm4d: error: interrupted ({sig.name})"
+    said = "interrupted" if sig == signal.SIGINT else f"interrupted ({sig.name})"
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == f"atm4d: error: {said}"
     _nothing_left(tmp_path)
 
 
@@ -109,3 +110,23 @@ def test_sigint_ignored_at_the_start_stays_ignored(tmp_path):
         kill_tree(p, tree)
     assert p.returncode == 143, err[-3000:]
     assert not (tmp_path / "p.json").exists()
+
+
+def test_a_child_whose_launcher_is_gone_exits_even_if_it_ignores_its_stop(tmp_path):
+    """The lease: a launcher gone before the child looked (its pid is not the child's parent);
+    the child does not end on SIGTERM (an agent in a long solve reads its stop only after it)."""
+    import subprocess
+    import sys
+
+    code = ("import signal, time\n"
+            "from atm4d.common.process.contract import follow_launcher\n"
+            "signal.signal(signal.SIGTERM, lambda s, f: print('stop asked', flush=True))\n"
+            "follow_launcher()\n"
+            "time.sleep(60)\n")
+    env = dict(os.environ, ATM4D_LAUNCHER_PID=str(os.getpid() + 10**6))  # not its parent: gone
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=30,
+                          preexec_fn=default_signals)
+    took = time.monotonic() - t0
+    assert proc.returncode == 1 and "stop asked" in proc.stdout, (proc.returncode, proc.stdout, proc.stderr)
+    assert took < 5.0, took
