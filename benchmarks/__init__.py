@@ -7,14 +7,15 @@ from typing import Callable, NoReturn
 
 
 def run_command(main: Callable[[], int], prog: str) -> NoReturn:
-    """Exit with ``main()``'s code; a Ctrl-C ends with one line and exit 130 instead of a
-    traceback (no benchmark writes its JSON or figure before its last solve, so nothing is
-    left half written)."""
-    from atm4d.common.process.contract import INTERRUPTED
+    """Exit with ``main()``'s code; a Ctrl-C (or SIGTERM, SIGHUP: the same stop) ends with one
+    line and exit 130 (143, 129) instead of a traceback (no benchmark writes its JSON or figure
+    before its last solve, so nothing is left half written)."""
+    from atm4d.common.process import contract
 
+    contract.raise_on_stop_signals()
     try:
         code = main()
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
-        code = INTERRUPTED
+        print(f"{prog}: {contract.interrupted_text()}", file=sys.stderr)
+        code = contract.interrupted_exit_code()
     sys.exit(code)
