@@ -42,6 +42,7 @@ def test_a_short_traffic_session_lands_everyone_safely(tmp_path):
     from atm4d.common.validator import validate_run
 
     assert validate_run(read_plan_file(plans)) == []  # re-verified on the absolute time line
+    assert wd.stat().st_mode & 0o077 == 0  # the work directory the launcher made is private
     no_leftovers([], str(wd))
 
 
