@@ -23,6 +23,7 @@ PROTOCOL_CODES = (
     "foreign",  # addressed to another UAV
     "bad_array",  # an array's dtype, shape, size or values
     "bad_id",  # a UAV id that is not valid, or ids that repeat
+    "wrong_id",  # a body's uav id that is not the id of the key it came on
     "bad_field",  # any other field out of its range or type
     "unsigned",  # an NM message without a signature (agents take signed NM messages only)
     "bad_signature",  # a signature that does not verify with the NM's public key

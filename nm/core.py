@@ -50,6 +50,7 @@ from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check
 
 from atm4d.nm import centralized, live, recovery, scheduling, submissions
 from atm4d.nm.admission import normalize_request, start_conflict, submission_for_turn, window_problem
+from atm4d.nm.decoding import DecodeWorker, decode_event
 from atm4d.nm.intake import Intake, TokenBucket
 from atm4d.nm.outbox import Outbox
 from atm4d.nm.recording import NmRecorder
@@ -98,8 +99,12 @@ class NmCore:
         self.stats = NmStats()
         self.rejections = P.RejectionLog(log, self.stats.counters)
         self.done = threading.Event()
-        self.intake = Intake(config.intake, config.registry, clock)  # bounded, rate-limited (intake.py)
+        # what the NM takes is decoded under its type's bounds for this horizon (common/wire/bounds.py)
+        self.bounds = P.inbound_bounds(self.params.planning.horizon_steps)
+        self.intake = Intake(config.intake, config.registry, clock,  # bounded, rate-limited (intake.py)
+                             {ch: self.bounds.of(t).max_bytes for ch, t in P.NM_INBOUND.items()})
         self._events: queue.Queue = queue.Queue(maxsize=config.intake.max_queue)
+        self.decoder = DecodeWorker(self.bounds, self._events, self.intake.overloaded)  # off the loop (decoding.py)
         self._status_bucket = TokenBucket(STATUS_HZ, STATUS_HZ, clock())  # status publishes coalesce in a burst
         self._status_dirty = False
         self.out = Outbox(transport, journal, self.stats.counters)  # publications, after the journal's group commit
@@ -154,6 +159,7 @@ class NmCore:
             self._handles.append(self.t.subscribe(P.key_all(kind), self._on_data))
         self._handles.append(self.t.subscribe_liveliness(P.key_all("alive"), self._on_live, history=True))
         self.rec.airspace()
+        self.decoder.start()
         self._thread = threading.Thread(target=self._loop, name="nm-loop", daemon=True)
         self._thread.start()
         self._handles.append(self.t.declare_token(P.KEY_NM_ALIVE))
@@ -196,6 +202,7 @@ class NmCore:
     def stop(self, timeout: float = 5.0) -> None:
         """Stop the loop and undeclare this NM's subscriptions and token (not the transport)."""
         self._stop.set()
+        self.decoder.stop()
         try:
             self._events.put_nowait(("stop",))
         except queue.Full:
@@ -212,14 +219,15 @@ class NmCore:
     # ------------------------------------------------------------------ callbacks (any thread)
 
     def _on_data(self, key: str, payload: bytes) -> None:
-        if self.intake.check(key) is None:  # O(1), before any decoding: unregistered ids, rate limits
-            self._enqueue(("data", key, payload))
+        # O(1), before any decoding: unregistered ids, size caps, rate limits; then the decoder's thread
+        if self.intake.check(key, len(payload)) is None:
+            self.decoder.submit(("data", key, payload))
 
     def _on_live(self, key: str, alive: bool) -> None:
         uid = key.rsplit("/", 1)[-1]
         if self.cfg.registry is not None and uid not in self.cfg.registry:
             return  # a token of an id the NM does not serve changes nothing
-        self._enqueue(("live", key, alive))
+        self.decoder.submit(("live", key, alive))  # in order with the data that arrived before it
 
     def _enqueue(self, ev: tuple) -> None:
         try:
@@ -260,8 +268,8 @@ class NmCore:
 
     def _handle(self, ev: tuple) -> None:
         kind = ev[0]
-        if kind == "data":
-            self.handle_data(ev[1], ev[2])
+        if kind == "decoded":
+            self.handle_decoded(ev[1], ev[2], ev[3])
         elif kind == "live":
             self.handle_liveliness(ev[1], ev[2])
         elif kind == "solved":
@@ -355,25 +363,24 @@ class NmCore:
     # ------------------------------------------------------------------ incoming
 
     def handle_data(self, key: str, payload: bytes) -> None:
-        """Decode and dispatch one message (public for tests that drive the machine directly)."""
-        channel = key_id = ""
-        try:
-            channel, key_id = P.parse_key(key)
-            expected = {"req": "request", "plan": "submission", "sync": "sync", "telemetry": "telemetry"}.get(channel)
-            if expected is None:
-                raise ProtocolError(f"the NM does not take {channel!r} messages", code="bad_key")
-            msg = P.decode(payload, expect=expected)
-        except ProtocolError as exc:
-            self.rejections.reject(key, len(payload), exc)
-            if channel == "plan":
-                self._on_bad_submission(key_id, payload, exc)
+        """Decode and dispatch one message on this thread (public for tests that drive the machine
+        directly; the running NM decodes on its decoder's thread)."""
+        self.handle_decoded(*decode_event(key, payload, self.bounds)[1:])
+
+    def handle_decoded(self, key: str, payload: bytes, msg: P.Message | ProtocolError) -> None:
+        """Dispatch one message the decoder made of ``payload``, or count its refusal."""
+        if isinstance(msg, ProtocolError):
+            self.rejections.reject(key, len(payload), msg)
+            parts = key.split("/")
+            if len(parts) == 3 and parts[1] == "plan":
+                self._on_bad_submission(parts[2], payload, msg)
             return
         self.stats.counters.count_received(type(msg).__name__.lower(), len(payload))
-        if getattr(msg, "uav_id", key_id) != key_id:
-            self.rejections.reject(key, len(payload), f"body id {msg.uav_id!r} differs from the key id {key_id!r}",
-                                   dropped_as="wrong_id", cls="wrong_id")
-            self.refuse(key_id, "wrong_id", f"body id {msg.uav_id!r} differs from the key id {key_id!r}",
-                        ref_seq=msg.seq)
+        try:  # a body under another id than its key's (telemetry included) is dropped, counted and refused
+            P.check_key_id(key, msg)
+        except ProtocolError as exc:
+            self.rejections.reject(key, len(payload), exc, dropped_as="wrong_id")
+            self.refuse(P.parse_key(key)[1], "wrong_id", str(exc), ref_seq=msg.seq)
             return
         if isinstance(msg, P.Request):
             self._on_request(msg)

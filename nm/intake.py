@@ -5,9 +5,13 @@ thread) decide in O(1), before any decoding, whether a message is queued at all:
 
 * with a registry, a request or submission under an unregistered id is dropped (``unregistered``):
   fake ids never reach the decoder, the journal or the log, and never count for ``--expect``;
-* every id has a token bucket (``per_id_hz``, burst ``per_id_burst``) and all ids share one
-  (``global_hz``, ``global_burst``): beyond them a message is dropped (``rate_limit``);
-* the queue to the loop is bounded (``max_queue``): beyond it a message is dropped (``overload``).
+* a payload longer than its type's cap (``caps``: per channel, from
+  :class:`atm4d.common.wire.bounds.InboundBounds` of the run's horizon) is dropped (``too_large``)
+  before it is queued, so a queue of raw payloads stays small;
+* every id has a token bucket in messages (``per_id_hz``, burst ``per_id_burst``) and one in bytes
+  (``per_id_bytes_hz``, burst ``per_id_bytes_burst``), and all ids share one of each (``global_*``):
+  beyond them a message is dropped (``rate_limit``);
+* the queue to the decoder is bounded (``max_queue``): beyond it a message is dropped (``overload``).
 
 Every drop is counted by reason and by id class. The NM tells the sender why -- a non-final
 reject with code ``unregistered`` or ``rate_limit`` -- at most once per id per ``notice_s`` and
@@ -21,7 +25,7 @@ from __future__ import annotations
 import threading
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.registry import Registry
@@ -36,31 +40,36 @@ class IntakeLimits:
     per_id_burst: float = 200.0
     global_hz: float = 5_000.0
     global_burst: float = 10_000.0
+    per_id_bytes_hz: float = 256 * 1024.0  # a burst must hold the largest capped message (bounds.py)
+    per_id_bytes_burst: float = 1024 * 1024.0
+    global_bytes_hz: float = 16 * 1024 * 1024.0
+    global_bytes_burst: float = 64 * 1024 * 1024.0
     notice_s: float = 1.0  # at most one refusal notice per id this often
     notices_hz: float = 50.0  # and at most this many notices a second in all
     max_ids: int = 100_000  # ids with a bucket (without a registry): beyond it, new ids share one
 
     def __post_init__(self) -> None:
-        for name in ("max_queue", "per_id_hz", "per_id_burst", "global_hz", "global_burst", "notice_s",
-                     "notices_hz", "max_ids"):
+        for name in ("max_queue", "per_id_hz", "per_id_burst", "global_hz", "global_burst", "per_id_bytes_hz",
+                     "per_id_bytes_burst", "global_bytes_hz", "global_bytes_burst", "notice_s", "notices_hz",
+                     "max_ids"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
                 raise ConfigError(f"IntakeLimits.{name} must be > 0, got {v!r}")
 
 
 class TokenBucket:
-    """``rate_hz`` tokens a second up to ``burst``; :meth:`take` spends one if there is one."""
+    """``rate_hz`` tokens a second up to ``burst``; :meth:`take` spends ``n`` if there are that many."""
 
     __slots__ = ("rate", "burst", "tokens", "t")
 
     def __init__(self, rate_hz: float, burst: float, now: float) -> None:
         self.rate, self.burst, self.tokens, self.t = float(rate_hz), float(burst), float(burst), now
 
-    def take(self, now: float) -> bool:
+    def take(self, now: float, n: float = 1.0) -> bool:
         self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate)
         self.t = now
-        if self.tokens >= 1.0:
-            self.tokens -= 1.0
+        if self.tokens >= n:
+            self.tokens -= n
             return True
         return False
 
@@ -71,43 +80,55 @@ _OVERFLOW = "\x00overflow"  # the one bucket shared by ids beyond max_ids (never
 class Intake:
     """Admission of raw messages into the NM's loop queue (thread-safe; see the module docstring)."""
 
-    def __init__(self, limits: IntakeLimits, registry: Registry | None, clock: Callable[[], float]) -> None:
+    def __init__(self, limits: IntakeLimits, registry: Registry | None, clock: Callable[[], float],
+                 caps: Mapping[str, int]) -> None:
         self.limits = limits
         self.registry = registry
         self.clock = clock
+        self.caps = dict(caps)  # channel -> the largest payload of the type it carries, in bytes
         self.dropped: dict[str, int] = {}
         self._lock = threading.Lock()
-        self._buckets: dict[str, TokenBucket] = {}
+        self._buckets: dict[str, tuple[TokenBucket, TokenBucket]] = {}  # id -> (messages, bytes)
         now = clock()
         self._global = TokenBucket(limits.global_hz, limits.global_burst, now)
+        self._global_bytes = TokenBucket(limits.global_bytes_hz, limits.global_bytes_burst, now)
         self._notice_budget = TokenBucket(limits.notices_hz, limits.notices_hz, now)
         self._noticed: dict[str, float] = {}
         self._notices: deque[tuple[str, str, str]] = deque(maxlen=int(max(1, limits.notices_hz * 2)))
 
-    def check(self, key: str) -> str | None:
-        """None if the message on ``key`` may be queued, else why it is dropped (counted)."""
+    def check(self, key: str, size: int) -> str | None:
+        """None if the message of ``size`` bytes on ``key`` may be queued, else why it is dropped (counted)."""
         parts = key.split("/")
         channel, uid = (parts[1], parts[2]) if len(parts) == 3 else ("", "")
         now = self.clock()
+        lim = self.limits
         with self._lock:
             if self.registry is not None and channel in ("req", "plan") and uid not in self.registry:
                 return self._drop("unregistered", uid, now, f"unregistered: {uid[:64]} is not a registered uav id")
-            bucket = self._buckets.get(uid)
-            if bucket is None:
-                if len(self._buckets) >= self.limits.max_ids:
+            if size > self.caps.get(channel, 0):  # before any queue holds it; no notice (no reject code says it)
+                return self._drop("too_large", "", now, "")
+            buckets = self._buckets.get(uid)
+            if buckets is None:
+                if len(self._buckets) >= lim.max_ids:
                     uid = _OVERFLOW
-                bucket = self._buckets.setdefault(uid, TokenBucket(self.limits.per_id_hz, self.limits.per_id_burst,
-                                                                   now))
-            if not bucket.take(now):
-                return self._drop("rate_limit", uid, now, f"rate_limit: more than {self.limits.per_id_hz:g} "
+                buckets = self._buckets.setdefault(uid, (TokenBucket(lim.per_id_hz, lim.per_id_burst, now),
+                                                         TokenBucket(lim.per_id_bytes_hz, lim.per_id_bytes_burst, now)))
+            if not buckets[0].take(now):
+                return self._drop("rate_limit", uid, now, f"rate_limit: more than {lim.per_id_hz:g} "
                                   f"messages/s from {uid[:64]}")
+            if not buckets[1].take(now, size):
+                return self._drop("rate_limit", uid, now, f"rate_limit: more than {lim.per_id_bytes_hz:g} "
+                                  f"bytes/s from {uid[:64]}")
             if not self._global.take(now):
                 return self._drop("rate_limit", uid, now, f"rate_limit: the NM takes at most "
-                                  f"{self.limits.global_hz:g} messages/s in all")
+                                  f"{lim.global_hz:g} messages/s in all")
+            if not self._global_bytes.take(now, size):
+                return self._drop("rate_limit", uid, now, f"rate_limit: the NM takes at most "
+                                  f"{lim.global_bytes_hz:g} bytes/s in all")
         return None
 
     def overloaded(self) -> None:
-        """The loop queue was full (counted)."""
+        """The decoder's queue was full (counted)."""
         with self._lock:
             self.dropped["overload"] = self.dropped.get("overload", 0) + 1
 

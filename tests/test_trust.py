@@ -7,6 +7,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from atm4d.common.params import Vehicle
 from atm4d.common.planning.planner import plan_distributed
@@ -15,6 +16,7 @@ from atm4d.common.registry import Registry
 from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.validator import validate_run
 from atm4d.common.wire import protocol as P
+
 from conftest import NM_KEY, PARAMS, REQS, SIGNER, Driver
 
 A, B, C = REQS
@@ -411,3 +413,133 @@ def test_an_agent_refuses_a_commit_outside_its_departure_window() -> None:
     nm.commit(1, [dataclasses.replace(_plan_of(A), start_step=4)], kind="full")
     th.join(5)
     assert out["res"].status == "admitted" and out["res"].plan.start_step == 4
+
+
+# ------------------------------------------------------------------ bounded decoding, telemetry ids
+
+
+def _tree_bomb(fan: int, budget: int) -> bytes:
+    """A map whose one value is the most empty arrays (``fan`` children each, as deep as fits) in ``budget`` bytes."""
+    level = b"\x90"
+    while len(bytes([0x90 | fan]) + level * fan) + 8 <= budget:
+        level = bytes([0x90 | fan]) + level * fan
+    return b"\x81\xa1v" + level
+
+
+def _flat_bomb(nbytes: int) -> bytes:
+    """Just under ``nbytes`` of empty arrays in 10 000-item lists (what the general limits let through)."""
+    inner = b"\xdc\x27\x10" + b"\x90" * 10_000
+    n = (nbytes - 3) // len(inner)
+    return b"\xdc" + n.to_bytes(2, "big") + inner * n
+
+
+def test_decode_bombs_are_refused_by_size_before_msgpack_and_cheaply_under_the_cap() -> None:
+    import resource
+
+    from atm4d.nm.intake import Intake, IntakeLimits
+
+    bounds = P.inbound_bounds(PARAMS.planning.horizon_steps)
+    caps = {ch: bounds.of(t).max_bytes for ch, t in P.NM_INBOUND.items()}
+    assert caps["plan"] < 16 * 1024 and caps["req"] < 4 * 1024  # a T = 20 plan is a few KiB, not 8 MiB
+    intake = Intake(IntakeLimits(), REGISTRY, lambda: 0.0, caps)
+    bomb = _flat_bomb(P.MAX_PAYLOAD_BYTES - 16)
+    assert intake.check("atm4d/req/a", len(bomb)) == "too_large"  # never queued, never decoded
+    assert intake.check("atm4d/plan/a", caps["plan"] + 1) == "too_large"
+    assert intake.check("atm4d/plan/a", caps["plan"]) is None
+    assert intake.as_dict() == {"too_large": 2}
+    with pytest.raises(P.ProtocolError) as exc:
+        P.decode_inbound("atm4d/req/a", bomb, bounds)
+    assert exc.value.code == "too_large"
+    # the worst that fits under each cap: refused by msgpack's limits or the depth check, in well under 50 ms
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    t0 = ru.ru_utime + ru.ru_stime
+    tries = 0
+    for ch, mtype in P.NM_INBOUND.items():
+        tb = bounds.of(mtype)
+        for payload in [_tree_bomb(f, tb.max_bytes) for f in range(1, max(2, tb.max_array_len) + 1)] + \
+                [b"\x91" * (tb.max_bytes - 1) + b"\x90"]:
+            assert len(payload) <= tb.max_bytes
+            with pytest.raises(P.ProtocolError) as exc:
+                P.decode_inbound(f"atm4d/{ch}/a", payload, bounds)
+            assert exc.value.code == "undecodable"
+            tries += 1
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    assert (ru.ru_utime + ru.ru_stime - t0) / tries < 0.05
+    # and every valid message still decodes under its bounds: the largest samples, and real ones
+    for mtype, sample in P.largest_messages(PARAMS.planning.horizon_steps).items():
+        ch = next(c for c, t in P.NM_INBOUND.items() if t == mtype)
+        assert type(P.decode_inbound(f"atm4d/{ch}/{'u' * 64}", sample, bounds)).__name__.lower() == mtype
+    res = plan_distributed(A, [], PARAMS)
+    sub = P.encode(P.submission_from_result("a", 1, 1, 0, res))
+    assert P.decode_inbound("atm4d/plan/a", sub, bounds).controls_n.shape == (PARAMS.planning.horizon_steps, 3)
+
+
+def test_a_byte_bucket_limits_large_messages_next_to_the_message_bucket() -> None:
+    from atm4d.nm.intake import Intake, IntakeLimits
+
+    now = [0.0]
+    limits = IntakeLimits(per_id_hz=1000.0, per_id_burst=1000.0, per_id_bytes_hz=1000.0, per_id_bytes_burst=10_000.0)
+    intake = Intake(limits, None, lambda: now[0], {"plan": 8000})
+    got = [intake.check("atm4d/plan/a", 4000) for _ in range(5)]
+    assert got == [None, None, "rate_limit", "rate_limit", "rate_limit"]  # 10 000 bytes of burst, not 5 messages
+    assert intake.check("atm4d/plan/b", 4000) is None  # per id: b has its own
+    now[0] += 4.0  # 4000 bytes refilled
+    assert intake.check("atm4d/plan/a", 4000) is None
+    assert any("bytes/s from a" in text for _, _, text in intake.notices())
+
+
+def test_decoding_runs_off_the_loop_and_a_full_decoder_queue_drops_as_overload() -> None:
+    import queue
+    import threading
+    import time
+
+    from atm4d.nm import decoding
+    from atm4d.nm.decoding import DecodeWorker
+
+    bounds = P.inbound_bounds(PARAMS.planning.horizon_steps)
+    d = Driver(expect=1)
+    threads: list[str] = []
+    real = P.decode_inbound
+
+    def spying(key, payload, b):
+        threads.append(threading.current_thread().name)
+        return real(key, payload, b)
+
+    d.nm.decoder.stop()
+    d.nm.decoder = DecodeWorker(bounds, d.nm._events, d.nm.intake.overloaded)
+    orig = decoding.P.decode_inbound
+    decoding.P.decode_inbound = spying
+    try:
+        d.nm.start()
+        d.bus.transport("a").publish("atm4d/req/a", P.encode(P.Request.from_uav_request(A, 1, index=0)))
+        d.bus.wait_idle(10)
+        deadline = time.monotonic() + 10
+        while "a" not in d.nm.requests and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        decoding.P.decode_inbound = orig
+        d.nm.stop()
+    assert "a" in d.nm.requests and threads == ["nm-decode"]
+    # a decoder whose loop queue is full holds at most max_pending; the rest is counted overload
+    full: queue.Queue = queue.Queue(maxsize=1)
+    full.put(("x",))
+    drops = []
+    w = DecodeWorker(bounds, full, lambda: drops.append(1), max_pending=3)
+    w.start()
+    for i in range(10):
+        w.submit(("live", f"atm4d/alive/u{i}", True))
+    time.sleep(0.3)
+    w.stop()
+    assert 6 <= len(drops) <= 7  # one in the worker's hand, three queued
+
+
+def test_telemetry_under_another_id_is_dropped_and_counted() -> None:
+    d = Driver(expect=1)
+    tel = P.Telemetry("b", 1, 0, 0.0, A.start_state, A.start_state)
+    d.nm.handle_data("atm4d/telemetry/a", P.encode(tel))  # a's key, b's body
+    c = d.nm.stats.counters
+    assert c.dropped == {"wrong_id": 1} and c.rejected == {"wrong_id": 1}
+    with pytest.raises(P.ProtocolError) as exc:  # the one check observers use as well
+        P.check_key_id("atm4d/telemetry/a", tel)
+    assert exc.value.code == "wrong_id"
+    P.check_key_id("atm4d/telemetry/b", tel)

@@ -31,9 +31,11 @@ from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan
 
 from atm4d.common.wire.fields import (MAX_CLOCK_STEP, _bool, _fields, _float, _id, _int, _opt_int, _opt_vec,
                                       _packb, _str, _vec, decode_array, encode_array, unpack)
+from atm4d.common.wire.bounds import InboundBounds, TypeBounds, bounds_of
 from atm4d.common.wire.messages import (CONFORMANCE_STATUSES, MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS,
-                                        PHASES, PROTOCOL_VERSION, REJECT_CODES, Ack, Commit, Conformance, Grant,
-                                        Message, Reject, Request, Status, Submission, Sync, Telemetry)
+                                        NM_INBOUND, PHASES, PROTOCOL_VERSION, REJECT_CODES, Ack, Commit, Conformance, Grant,
+                                        Message, Reject, Request, Status, Submission, Sync, Telemetry,
+                                        parse_key)
 
 
 # --------------------------------------------------------------------------- shared pieces
@@ -486,6 +488,26 @@ def _decode_conformance(o: dict[str, Any]) -> Conformance:
 
 # --------------------------------------------------------------------------- dispatch
 
+
+def check_key_id(key_expr: str, msg: Message) -> None:
+    """Refuse (``wrong_id``) a message whose body's ``uav_id`` is not the id of the per-UAV key it
+    came on: a UAV may publish only under its own key, so a body naming another UAV is a forgery
+    whatever the router let through."""
+    _, key_id = parse_key(key_expr)
+    body_id = getattr(msg, "uav_id", key_id)
+    if body_id != key_id:
+        raise ProtocolError(f"body id {body_id!r} differs from the key id {key_id!r}", code="wrong_id")
+
+
+def decode_inbound(key_expr: str, payload: bytes, bounds: InboundBounds | None = None) -> Message:
+    """A message the NM takes (:data:`NM_INBOUND`) on ``key_expr``: the key's channel names the one
+    type it may carry, decoded under that type's ``bounds`` (the caller checks :func:`check_key_id`)."""
+    channel, _ = parse_key(key_expr)
+    mtype = NM_INBOUND.get(channel)
+    if mtype is None:
+        raise ProtocolError(f"the NM does not take {channel!r} messages", code="bad_key")
+    return decode(payload, expect=mtype, bounds=None if bounds is None else bounds.of(mtype))
+
 _DECODERS: dict[str, Callable[[dict[str, Any]], Message]] = {
     "request": _decode_request,
     "ack": _decode_ack,
@@ -522,9 +544,10 @@ def encode(m: Message) -> bytes:
     return enc(m)
 
 
-def decode(payload: bytes, expect: str | tuple[str, ...] | None = None) -> Message:
-    """Decode any message; ``expect`` restricts the accepted type(s)."""
-    obj = unpack(payload)
+def decode(payload: bytes, expect: str | tuple[str, ...] | None = None, bounds: TypeBounds | None = None) -> Message:
+    """Decode any message; ``expect`` restricts the accepted type(s); ``bounds`` are the tighter
+    decoding bounds of the expected type (:mod:`atm4d.common.wire.bounds`)."""
+    obj = unpack(payload, bounds)
     mtype = obj["type"]
     if expect is not None and mtype not in ((expect,) if isinstance(expect, str) else expect):
         raise ProtocolError(f"expected {expect!r}, got a {mtype[:32]!r} message", code="wrong_type")
@@ -532,3 +555,31 @@ def decode(payload: bytes, expect: str | tuple[str, ...] | None = None) -> Messa
     if dec is None:
         raise ProtocolError(f"unknown message type {mtype[:32]!r}", code="wrong_type")
     return dec(obj)
+
+
+# --------------------------------------------------------------------------- bounds of what the NM takes
+
+
+def largest_messages(horizon_steps: int) -> dict[str, bytes]:
+    """The largest valid message of each type the NM takes, for ``horizon_steps``."""
+    t = int(horizon_steps)
+    uid = "u" * MAX_ID_LEN
+    big = 1.0e300  # every float packs to 9 bytes
+    vehicle = Vehicle(mass_kg=big, sigma_alpha_m_s2=(big, big, big), noise_reading="variance",
+                      chassis_radius_m=big, u_max_n=big, du_max_n=big, v_max_m_s=big)
+    widest = "\U0010ffff" * MAX_REASON_LEN  # 4 bytes a character in UTF-8
+    return {
+        "request": encode(Request(uid, MAX_SEQ, (big,) * 6, (big,) * 3, vehicle, (big,) * 3,
+                                  earliest_step=MAX_CLOCK_STEP, index=1 << 31, pid=1 << 31, sent_s=big,
+                                  latest_step=MAX_CLOCK_STEP)),
+        "submission": encode(Submission(uid, MAX_SEQ, MAX_SEQ, MAX_SEQ, SolveStatus.FEASIBLE, np.full((t, 3), big),
+                                        np.full((t + 1, 6), big), np.full(t + 1, big), t + 1, big, widest,
+                                        start_step=MAX_CLOCK_STEP)),
+        "sync": encode(Sync(uid, MAX_SEQ, MAX_SEQ)),
+        "telemetry": encode(Telemetry(uid, MAX_SEQ, MAX_STEPS, big, (big,) * 6, (big,) * 6, True, (big,) * 3, True)),
+    }
+
+
+def inbound_bounds(horizon_steps: int) -> InboundBounds:
+    """The decoding bounds of every type the NM takes, from its largest valid message for ``horizon_steps``."""
+    return InboundBounds(int(horizon_steps), {k: bounds_of(v) for k, v in largest_messages(horizon_steps).items()})

@@ -18,6 +18,7 @@ import numpy as np
 
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.types import MAX_STEP, check_uav_id
+from atm4d.common.wire.bounds import TypeBounds, check_depth
 from atm4d.common.wire.messages import (ALLOWED_DTYPES, MAX_BIN_LEN, MAX_PAYLOAD_BYTES, MAX_SEQ, MAX_STR_LEN,
                                         PROTOCOL_VERSION, SIG_LEN, SIGNED_MAGIC, UNPACK_LIMITS)
 
@@ -32,22 +33,29 @@ def _packb(obj: Any) -> bytes:
     return data
 
 
-def unpack(payload: Any) -> dict[str, Any]:
-    """Bytes -> the top-level map, with the size cap, msgpack limits and the version check."""
+def unpack(payload: Any, bounds: TypeBounds | None = None) -> dict[str, Any]:
+    """Bytes -> the top-level map, with the size cap, msgpack limits and the version check.
+
+    ``bounds``: the tighter bounds of the one type the key carries
+    (:mod:`atm4d.common.wire.bounds`): its byte cap before msgpack runs, its msgpack limits and
+    its nesting depth; without, the general limits of :data:`UNPACK_LIMITS`."""
     if isinstance(payload, (bytearray, memoryview)):
         payload = bytes(payload)
     if not isinstance(payload, bytes):
         raise ProtocolError(f"payload must be bytes, got {type(payload).__name__}", code="undecodable")
     if payload.startswith(SIGNED_MAGIC):  # an NM-signed envelope: the body, unverified (see signing.py)
-        payload = payload[len(SIGNED_MAGIC) + SIG_LEN:]
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ProtocolError(f"payload of {len(payload)} bytes exceeds the {MAX_PAYLOAD_BYTES}-byte cap", code="too_large")
+        payload = signed_body(payload)
+    cap = MAX_PAYLOAD_BYTES if bounds is None else bounds.max_bytes
+    if len(payload) > cap:
+        raise ProtocolError(f"payload of {len(payload)} bytes exceeds the {cap}-byte cap", code="too_large")
     if not payload:
         raise ProtocolError("empty payload", code="empty")
     try:
-        obj = msgpack.unpackb(payload, **UNPACK_LIMITS)
+        obj = msgpack.unpackb(payload, **(UNPACK_LIMITS if bounds is None else bounds.unpack_limits()))
     except (ValueError, msgpack.UnpackException, TypeError, RecursionError) as exc:
         raise ProtocolError(f"undecodable msgpack: {type(exc).__name__}: {str(exc)[:200]}", code="undecodable") from None
+    if bounds is not None:
+        check_depth(obj, bounds.max_depth)
     if not isinstance(obj, dict):
         raise ProtocolError(f"message must be a map, got {type(obj).__name__}", code="not_a_map")
     v = obj.get("v")
@@ -56,6 +64,11 @@ def unpack(payload: Any) -> dict[str, Any]:
     if not isinstance(obj.get("type"), str):
         raise ProtocolError("message has no type", code="wrong_type")
     return obj
+
+
+def signed_body(payload: bytes) -> bytes:
+    """The body of an NM-signed envelope, unverified (``common/wire/signing.py`` verifies)."""
+    return payload[len(SIGNED_MAGIC) + SIG_LEN:]
 
 
 def message_type(payload: bytes) -> str:

@@ -66,6 +66,10 @@ CHANNELS = {
 }
 
 
+#: the per-UAV channels the NM takes and the one message type each carries
+NM_INBOUND = {"req": "request", "plan": "submission", "sync": "sync", "telemetry": "telemetry"}
+
+
 def key(kind: str, uav_id: str) -> str:
     """``atm4d/<kind>/<uav_id>`` for one of :data:`CHANNELS`."""
     if kind not in CHANNELS:
