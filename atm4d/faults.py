@@ -30,10 +30,13 @@ import argparse
 import dataclasses
 import json
 import math
+import shutil
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 ROW_NAMES = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart", "nm-crash-in-commit", "flood")
@@ -99,12 +102,20 @@ def row_setup(name: str, ids: Sequence[str]) -> tuple[str, dict[str, Any]]:
 
 
 class CommitObserver:
-    """A Zenoh client recording every commit broadcast (reconnects by itself after an NM restart)."""
+    """A Zenoh client recording every commit broadcast (reconnects by itself after an NM restart).
 
-    def __init__(self, endpoint: str) -> None:
+    It takes only what the run's NM signed for ``atm4d/commit``, as an agent does: ``nm_key`` is
+    the public key file of the run (read when the first commit arrives: the launcher writes it
+    before the NM starts). Anything unsigned, signed by another key or for another key, or not a
+    commit is counted in ``refused`` by class and never recorded, so an anonymous client cannot
+    change the matrix's counts."""
+
+    def __init__(self, endpoint: str, nm_key: Path) -> None:
         self.endpoint = endpoint
+        self.nm_key = nm_key
         self.commits: list[Any] = []
-        self.errors = 0
+        self.refused: dict[str, int] = {}
+        self._verifier: Any = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._t: Any = None
@@ -134,13 +145,18 @@ class CommitObserver:
             return
 
     def _on(self, key: str, payload: bytes) -> None:
+        from atm4d.common.errors import ConfigError, ProtocolError
         from atm4d.common.wire import protocol as P
+        from atm4d.common.wire.signing import NmVerifier
 
         try:
-            c = P.decode_commit(payload)
-        except Exception:
+            if self._verifier is None:
+                self._verifier = NmVerifier.load(self.nm_key)
+            c = P.decode(self._verifier.open(key, payload), expect="commit")
+        except (ProtocolError, ConfigError) as exc:
+            cls = P.classify_rejection(exc) if isinstance(exc, ProtocolError) else "no_key"
             with self._lock:
-                self.errors += 1
+                self.refused[cls] = self.refused.get(cls, 0) + 1
             return
         with self._lock:
             self.commits.append(c)
@@ -217,8 +233,10 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
                timeout_s: float = 300.0, progress: Callable[[str], None] | None = None,
                time_scale: float = 0.0) -> list[Row]:
     """Run the rows (see the module docstring) and return them; ``none`` first if present."""
+    from atm4d.common.wire.signing import public_key_path
     from atm4d.common.wire.zenoh_transport import free_port, loopback_endpoint
     from atm4d.swarm import load_scenario_for_swarm, run_swarm
+    from atm4d.swarm.children import Workdir
 
     say = progress or (lambda line: None)
     sc = load_scenario_for_swarm(scenario, seed, overrides)
@@ -231,7 +249,8 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
     for name in order:
         desc, kw = row_setup(name, ids)
         ep = loopback_endpoint(free_port())
-        obs = CommitObserver(ep)
+        workdir = Path(tempfile.mkdtemp(prefix=f"atm4d-faults-{name}-"))
+        obs = CommitObserver(ep, public_key_path(Workdir(workdir).nm_key))
         say(f"faults: row {name!r}: {desc} ({len(ids)} UAVs of {sc.name})")
         flood_hz = kw.pop("flood_hz", None)
         flooder = None
@@ -243,13 +262,15 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
         try:
             # open mode: the observer (and the flooder) are anonymous clients of the NM's router
             res = run_swarm(sc, listen=[ep], timeout_s=timeout_s, time_scale=time_scale, secure=False,
-                            agent_args=["--nm-grace", "20"], **kw)
+                            agent_args=["--nm-grace", "20"], workdir=workdir, **kw)
         finally:
             time.sleep(0.1)
             obs.close()
             if flooder is not None:
                 flooder.stop()
                 flooder.join(10)
+        if res.ok:
+            shutil.rmtree(workdir, ignore_errors=True)
         wall = time.monotonic() - t0
         row = Row(name, desc, wall_s=wall)
         if res.run is not None:
@@ -265,6 +286,8 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
             row.notes.append(f"flood {fs.sent} fake requests at {fs.rate_hz:.0f}/s; NM intake dropped "
                              f"{res.nm_summary.get('intake', {})}; NM peak RSS "
                              f"{res.nm_summary.get('peak_rss_mib', math.nan):.0f} MiB")
+        if obs.refused:
+            row.notes.append(f"observer refused {obs.refused} on atm4d/commit")
         row.faults = res.fault_counts()
         row.problems = list(res.problems)
         row.ok = res.ok

@@ -543,3 +543,24 @@ def test_telemetry_under_another_id_is_dropped_and_counted() -> None:
         P.check_key_id("atm4d/telemetry/a", tel)
     assert exc.value.code == "wrong_id"
     P.check_key_id("atm4d/telemetry/b", tel)
+
+
+def test_the_fault_matrix_observer_records_only_commits_the_nm_signed(tmp_path) -> None:
+    from atm4d.common.wire.signing import NmSigner
+    from atm4d.faults import CommitObserver
+
+    pub = SIGNER.save(tmp_path / "nm.key")
+    res = plan_distributed(A, [], PARAMS)
+    commit = P.encode(P.Commit(1, 1, "delta", res.plans, 1))
+    obs = CommitObserver("tcp/127.0.0.1:9", pub)  # never connects: fed by hand
+    try:
+        obs._on(P.KEY_COMMIT, commit)  # an anonymous client's unsigned commit
+        obs._on(P.KEY_COMMIT, NmSigner.generate().sign(P.KEY_COMMIT, commit))  # another key
+        obs._on(P.KEY_COMMIT, SIGNER.sign("atm4d/grant/a", commit))  # signed for another key
+        obs._on(P.KEY_COMMIT, SIGNER.sign(P.KEY_COMMIT, P.encode(P.Sync("a", 1, 0))))  # signed, not a commit
+        assert obs.commits == []
+        assert obs.refused == {"unsigned": 1, "bad_signature": 2, "wrong_type": 1}
+        obs._on(P.KEY_COMMIT, SIGNER.sign(P.KEY_COMMIT, commit))
+        assert [c.version for c in obs.commits] == [1]
+    finally:
+        obs.close()
