@@ -152,7 +152,7 @@ class CommitObserver:
         try:
             if self._verifier is None:
                 self._verifier = NmVerifier.load(self.nm_key)
-            c = P.decode(self._verifier.open(key, payload), expect="commit")
+            c = P.decode(self._verifier.open(key, payload).body, expect="commit")
         except (ProtocolError, ConfigError) as exc:
             cls = P.classify_rejection(exc) if isinstance(exc, ProtocolError) else "no_key"
             with self._lock:

@@ -27,6 +27,8 @@ PROTOCOL_CODES = (
     "bad_field",  # any other field out of its range or type
     "unsigned",  # an NM message without a signature (agents take signed NM messages only)
     "bad_signature",  # a signature that does not verify with the NM's public key
+    "other_run",  # signed with the NM's key for another run (a reused key: an earlier run's message)
+    "replay",  # an NM message not newer than the last one taken on its key, or signed before the agent started
     "unregistered",  # a UAV id the NM's registry does not hold
     "rate_limit",  # over a per-id or the global rate limit
     "overload",  # the NM's bounded input queue was full

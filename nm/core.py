@@ -152,6 +152,7 @@ class NmCore:
             state = self.journal.load()
             if not state.empty:
                 self.recover(state)
+            self._keep_run(state.meta.get("run_id"))
         if self.cfg.live is not None:
             live.start(self)  # the clock (resumed if recovered), the conformance monitors
             self._handles.append(self.t.subscribe(P.key_all("telemetry"), self._on_data))
@@ -168,6 +169,19 @@ class NmCore:
         self.publish_status()
         log.info("NM up: mode=%s order=%s seed=%s expect=%s", self.cfg.mode, self.cfg.order, self.cfg.seed,
                  self.cfg.expect)
+
+    def _keep_run(self, journaled: Any) -> None:
+        """An NM on a journal serves the journal's run: it signs with the run id journaled first
+        (agents bound to it follow the restarted NM), else journals its own before it signs anything."""
+        try:
+            run_id = bytes.fromhex(journaled) if isinstance(journaled, str) else None
+            if run_id is not None:
+                self.signer = self.signer.for_run(run_id)
+        except (ValueError, ConfigError):
+            run_id = None
+        if run_id is None:
+            self.journal.record_state(run_id=self.signer.run_id.hex())
+        log.info("NM run id %s", self.signer.run_id.hex())
 
     def config_fingerprint(self) -> dict[str, Any]:
         """What a journal must have been written under to be recovered by this NM."""
@@ -284,19 +298,23 @@ class NmCore:
         return self._seq
 
     def send(self, key: str, msg: P.Message, remember_for: str | None = None) -> bytes:
-        data = self.signer.sign(key, P.encode(msg))
+        body = P.encode(msg)
+        data = self.signer.sign(key, body)
         self.out.publish(key, data)
         self.stats.counters.count_sent(type(msg).__name__.lower(), len(data))
         if remember_for is not None:
-            self.last_reply[remember_for] = (key, data)
+            self.last_reply[remember_for] = (key, body)
         return data
 
     def resend(self, uav_id: str) -> bool:
+        """Re-send the last reply to ``uav_id``: the same body, signed anew (a new sequence number
+        on its key, so an agent that refuses replays takes it)."""
         last = self.last_reply.get(uav_id)
         if last is None:
             return False
-        self.out.publish(*last)
-        self.stats.counters.count_sent("resend", len(last[1]))
+        data = self.signer.sign(*last)
+        self.out.publish(last[0], data)
+        self.stats.counters.count_sent("resend", len(data))
         return True
 
     def refuse(self, uav_id: str, code: str, reason: str, *, turn: int = 0, ref_seq: int = 0) -> None:
@@ -561,7 +579,7 @@ class NmCore:
         self.version = version
         self.committed.extend(plans)
         self.commit_times.extend(times)
-        data = self.signer.sign(P.KEY_COMMIT, data)  # journaled as the plain body, broadcast signed
+        body, data = data, self.signer.sign(P.KEY_COMMIT, data)  # journaled as the plain body, broadcast signed
         self.out.publish(P.KEY_COMMIT, data)
         self.stats.counters.count_sent("commit", len(data))
         self.stats.commits += 1
@@ -572,7 +590,7 @@ class NmCore:
             self.outcomes[uid] = UavOutcome(self.requests[uid].request, True, plan, solve_time_s=float(st),
                                             solve_status=status, solve_gap=gap)
             self.decided_turn[uid] = turn
-            self.last_reply[uid] = (P.KEY_COMMIT, data)
+            self.last_reply[uid] = (P.KEY_COMMIT, body)
             log.info("committed %s as version %d (arrival step %d, solve %.3f s)", uid, self.version,
                      plan.arrival_step, st)
             self.rec.plan(plan, "committed", self.version)

@@ -391,9 +391,9 @@ def test_a_burst_of_requests_is_journaled_in_one_transaction_before_any_ack(tmp_
         nm.stop()
         journal.close()
     assert on_disk_at_ack == {"a": True, "b": True, "c": True}
-    # start() stores the configuration (one transaction); then three requests, the batch's order and
-    # the first grant: one transaction (one fsync), not five
-    assert journal.writes >= 5 and journal.transactions - before == 2, (journal.writes, journal.transactions)
+    # start() stores the configuration and the run id (two transactions); then three requests, the
+    # batch's order and the first grant: one transaction (one fsync), not five
+    assert journal.writes >= 5 and journal.transactions - before == 3, (journal.writes, journal.transactions)
 
 
 def test_an_agent_refuses_a_commit_outside_its_departure_window() -> None:
@@ -564,3 +564,59 @@ def test_the_fault_matrix_observer_records_only_commits_the_nm_signed(tmp_path) 
         assert [c.version for c in obs.commits] == [1]
     finally:
         obs.close()
+
+
+# ------------------------------------------------------------------ NM messages bound to their run
+
+
+def test_an_agent_refuses_an_earlier_runs_messages_under_the_same_key_and_replays_within_its_run(monkeypatch) -> None:
+    import os
+    import time
+
+    from atm4d.common.wire import signing
+    from atm4d.common.wire.transport import InMemoryBus
+
+    bus = InMemoryBus()
+    run1 = SIGNER.for_run(os.urandom(16))  # the same key, reused: an earlier run of the scenario
+    # captured in run 1, a minute ago: a's plan from a's own start (it passes every other check)
+    real_ns = time.time_ns
+    monkeypatch.setattr(signing.time, "time_ns", lambda: real_ns() - 60 * 10**9)
+    old_commit = run1.sign(P.KEY_COMMIT, P.encode(P.Commit(1, 1, "delta", (_plan_of(A),), 1)))
+    monkeypatch.setattr(signing.time, "time_ns", real_ns)
+    nm = _FakeNm(bus, signer=SIGNER.for_run(os.urandom(16)))  # run 2's NM
+    core, th, out = _agent(bus, A)
+    time.sleep(0.2)
+    replayer = bus.transport("replayer")
+    replayer.publish(P.KEY_COMMIT, old_commit)  # before the agent took anything of run 2: too old
+    nm.t.publish(P.key("ack", "a"), nm.encode(P.key("ack", "a"), P.Ack("a", 1, 1)))  # binds it to run 2
+    recent = run1.sign(P.KEY_COMMIT, P.encode(P.Commit(1, 1, "delta", (_plan_of(A),), 1)))
+    replayer.publish(P.KEY_COMMIT, recent)  # signed just now, but for run 1
+    other = nm.encode(P.KEY_COMMIT, P.Commit(5, 1, "delta", (_plan_of(B),), 1))
+    nm.t.publish(P.KEY_COMMIT, other)
+    replayer.publish(P.KEY_COMMIT, other)  # run 2's own message again: a replay within the run
+    time.sleep(0.3)
+    assert core.state == "requested" and core._run_id == nm.signer.run_id
+    assert core.counters.rejected == {"replay": 2, "other_run": 1}
+    nm.commit(2, [_plan_of(B), _plan_of(A)], kind="full")
+    th.join(5)
+    assert out["res"].status == "admitted"
+
+
+def test_the_nm_journals_its_run_id_and_keeps_it_when_recovered(tmp_path) -> None:
+    from atm4d.common.wire.transport import InMemoryBus
+    from atm4d.nm.core import NmConfig, NmCore
+    from atm4d.nm.journal import Journal
+
+    path = tmp_path / "j.sqlite"
+    bus = InMemoryBus()
+    nm1 = NmCore(bus.transport("nm1"), NmConfig(PARAMS, expect=3), journal=Journal(path), signer=SIGNER)
+    nm1.start()
+    nm1.stop()
+    nm1.journal.close()
+    nm2 = NmCore(bus.transport("nm2"), NmConfig(PARAMS, expect=3), journal=Journal(path), signer=SIGNER.for_run(b"x" * 16))
+    nm2.start()
+    nm2.stop()
+    nm2.journal.close()
+    assert nm2.signer.run_id == nm1.signer.run_id != b"x" * 16
+    fresh = NmCore(bus.transport("nm3"), NmConfig(PARAMS, expect=3), signer=SIGNER.for_run(b"y" * 16))
+    assert fresh.signer.run_id == b"y" * 16  # without a journal, every NM is a run of its own

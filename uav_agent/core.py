@@ -40,7 +40,7 @@ import numpy as np
 
 from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError, ProtocolError
-from atm4d.common.wire.signing import NmVerifier
+from atm4d.common.wire.signing import FRESH_NS, NmVerifier, Signed
 from atm4d.common.params import Params
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import SolveResult, UavPlan, UavRequest
@@ -89,6 +89,9 @@ class AgentCore:
         if not isinstance(nm_key, NmVerifier):
             raise ConfigError("AgentCore needs the NM's public key (nm_key): it takes signed NM messages only")
         self.nm_key = nm_key
+        self._run_id: bytes | None = None  # the NM run this agent serves: from the first message it takes
+        self._last_seq: dict[str, int] = {}  # key -> the sequence of the last NM message taken on it
+        self._started_ns = time.time_ns()
         self.plant = plant  # a PlantSpec to fly on (common/planning/plants.py); None: the planning model
         self.t = transport
         self.request = request
@@ -316,9 +319,28 @@ class AgentCore:
                 self._nm_lost_at = self.clock()
             log.warning("%s: NM liveliness lost", self.uav_id)
 
+    def _check_stamp(self, key: str, signed: Signed) -> None:
+        """Refuse a verified NM message of another run, or one that is not newer than the last taken
+        on its key or was signed before this agent started (a replay): the first message taken
+        binds the agent to its NM's run (an NM recovered from its journal keeps it)."""
+        if signed.seq < self._started_ns - FRESH_NS:
+            raise ProtocolError("replay: signed before this agent started", code="replay")
+        if self._run_id is None:
+            self._run_id = signed.run_id
+            log.info("%s: serving NM run %s", self.uav_id, signed.run_id.hex())
+        elif signed.run_id != self._run_id:
+            raise ProtocolError(f"other_run: signed for NM run {signed.run_id.hex()}, this agent's is "
+                                f"{self._run_id.hex()}", code="other_run")
+        if signed.seq <= self._last_seq.get(key, 0):
+            raise ProtocolError(f"replay: sequence {signed.seq} on {key} not after {self._last_seq[key]}",
+                                code="replay")
+        self._last_seq[key] = signed.seq
+
     def _on_message(self, key: str, payload: bytes) -> None:
-        try:  # anything unsigned, or signed by another key (another NM, an earlier run), is dropped
-            msg = P.decode(self.nm_key.open(key, payload), expect=("ack", "grant", "reject", "commit", "conformance"))
+        try:  # anything unsigned, signed by another key, for another run or replayed is dropped
+            signed = self.nm_key.open(key, payload)
+            self._check_stamp(key, signed)
+            msg = P.decode(signed.body, expect=("ack", "grant", "reject", "commit", "conformance"))
             if not isinstance(msg, P.Commit) and (msg.uav_id != self.uav_id or
                                                   P.parse_key(key) != (msg_channel(msg), self.uav_id)):
                 raise ProtocolError(f"message for {msg.uav_id!r} on {key!r}", code="foreign")

@@ -20,7 +20,7 @@ from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.types import MAX_STEP, check_uav_id
 from atm4d.common.wire.bounds import TypeBounds, check_depth
 from atm4d.common.wire.messages import (ALLOWED_DTYPES, MAX_BIN_LEN, MAX_PAYLOAD_BYTES, MAX_SEQ, MAX_STR_LEN,
-                                        PROTOCOL_VERSION, SIG_LEN, SIGNED_MAGIC, UNPACK_LIMITS)
+                                        PROTOCOL_VERSION, SIGNED_HEAD_LEN, SIGNED_MAGIC, UNPACK_LIMITS)
 
 
 MAX_CLOCK_STEP = MAX_STEP - 1  # the last step of the airspace clock a message may name
@@ -68,7 +68,7 @@ def unpack(payload: Any, bounds: TypeBounds | None = None) -> dict[str, Any]:
 
 def signed_body(payload: bytes) -> bytes:
     """The body of an NM-signed envelope, unverified (``common/wire/signing.py`` verifies)."""
-    return payload[len(SIGNED_MAGIC) + SIG_LEN:]
+    return payload[SIGNED_HEAD_LEN:]
 
 
 def message_type(payload: bytes) -> str:

@@ -27,9 +27,13 @@ MAX_STEPS = 1000  # = Planning.horizon_steps upper bound
 MAX_SEQ = (1 << 63) - 1
 
 #: start of a signed NM message (``common/wire/signing.py``): 0xc1 is the one byte msgpack never
-#: uses, so no plain message starts like this; then the 64-byte Ed25519 signature, then the body
-SIGNED_MAGIC = b"\xc1atm4d-sig1"
+#: uses, so no plain message starts like this; then the 64-byte Ed25519 signature, the NM's run id,
+#: the message's sequence number on its key (8 bytes, big-endian), then the body
+SIGNED_MAGIC = b"\xc1atm4d-sig2"
 SIG_LEN = 64
+RUN_ID_LEN = 16
+STAMP_SEQ_LEN = 8
+SIGNED_HEAD_LEN = len(SIGNED_MAGIC) + SIG_LEN + RUN_ID_LEN + STAMP_SEQ_LEN
 
 UNPACK_LIMITS: dict[str, Any] = dict(
     max_str_len=MAX_STR_LEN,

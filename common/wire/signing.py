@@ -1,23 +1,34 @@
 """Signed NM messages: the NM signs every message it publishes (grants, acks, rejects, commits,
 status) with an Ed25519 key, and agents take only what verifies with the NM's public key.
 
-The envelope is ``SIGNED_MAGIC + signature (64 bytes) + body``, where ``body`` is the message as
-:func:`~atm4d.common.wire.codec.encode` makes it and the signature covers
-``SIGN_CONTEXT + key expression + NUL + body``: a signed message cannot be moved to another key
-(a grant for uav1 replayed on uav2's key fails), and ``SIGNED_MAGIC`` starts with 0xc1, the one
-byte msgpack never uses, so no unsigned message can look signed. Observers that do not verify
-(recorders, tests) decode the body as usual: :func:`~atm4d.common.wire.fields.unpack` skips the
-envelope.
+The envelope is ``SIGNED_MAGIC + signature (64 bytes) + run id (16 bytes) + seq (8 bytes) + body``,
+where ``body`` is the message as :func:`~atm4d.common.wire.codec.encode` makes it and the
+signature covers ``SIGN_CONTEXT + key expression + NUL + run id + seq + body``:
 
-The key pair is made for one run (by the launcher, or by the NM when it starts without a key
-file) and the public key reaches the agents out of band (a file named on their command line),
-so a message signed in an earlier run never verifies in this one: replays across runs are
-refused by the signature alone; within a run, agents refuse commits older than what they hold.
+* a signed message cannot be moved to another key (a grant for uav1 replayed on uav2's key fails);
+* the *run id* is chosen at random when the NM starts (an NM recovered from its journal keeps
+  its run's), so a message of another run is told apart even when the key is reused;
+* ``seq`` increases with every message the NM signs for one key, and is at least the NM's wall
+  clock in nanoseconds when it signs (so it keeps increasing across a restart of the same run,
+  and says how old a message is): an agent refuses a message whose ``seq`` is not above the
+  last it took on that key (a replay within the run), and one signed before it started
+  (:data:`FRESH_NS` of clock skew allowed).
+
+``SIGNED_MAGIC`` starts with 0xc1, the one byte msgpack never uses, so no unsigned message can
+look signed. Observers that do not verify (recorders, tests) decode the body as usual:
+:func:`~atm4d.common.wire.fields.unpack` skips the envelope.
+
+The key pair is made for one run by default (by the launcher, or by the NM when it starts
+without a key file) and the public key reaches the agents out of band (a file named on their
+command line); a key reused across runs is still bound to each run by its run id.
 """
 
 from __future__ import annotations
 
 import os
+import threading
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from cryptography.exceptions import InvalidSignature
@@ -25,13 +36,25 @@ from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
 
 from atm4d.common.errors import ConfigError, ProtocolError
-from atm4d.common.wire.messages import MAX_PAYLOAD_BYTES, SIG_LEN, SIGNED_MAGIC
+from atm4d.common.wire.messages import (MAX_PAYLOAD_BYTES, RUN_ID_LEN, SIG_LEN, SIGNED_HEAD_LEN, SIGNED_MAGIC,
+                                        STAMP_SEQ_LEN)
 
-SIGN_CONTEXT = b"atm4d/1 nm-signed\0"
+SIGN_CONTEXT = b"atm4d/2 nm-signed\0"
+#: how much earlier than an agent's start a message may have been signed (clock skew between hosts)
+FRESH_NS = 30 * 10**9
 
 
-def _signed_bytes(key_expr: str, body: bytes) -> bytes:
-    return SIGN_CONTEXT + key_expr.encode("utf-8") + b"\0" + body
+def _signed_bytes(key_expr: str, stamp: bytes, body: bytes) -> bytes:
+    return SIGN_CONTEXT + key_expr.encode("utf-8") + b"\0" + stamp + body
+
+
+@dataclass(frozen=True)
+class Signed:
+    """What a verified envelope holds: the NM's run id, the message's sequence on its key, the body."""
+
+    run_id: bytes
+    seq: int
+    body: bytes
 
 
 def _read(path: str | os.PathLike, what: str) -> bytes:
@@ -70,29 +93,42 @@ class NmVerifier:
     def pem(self) -> bytes:
         return self._key.public_bytes(serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo)
 
-    def open(self, key_expr: str, payload: bytes) -> bytes:
-        """The body of a payload signed for ``key_expr`` by this key; ProtocolError (``unsigned``
-        or ``bad_signature``) otherwise."""
+    def open(self, key_expr: str, payload: bytes) -> Signed:
+        """The run id, sequence and body of a payload signed for ``key_expr`` by this key;
+        ProtocolError (``unsigned`` or ``bad_signature``) otherwise."""
         if isinstance(payload, (bytearray, memoryview)):
             payload = bytes(payload)
         if not isinstance(payload, bytes) or not payload.startswith(SIGNED_MAGIC):
             raise ProtocolError("unsigned: NM messages must be signed", code="unsigned")
-        if len(payload) > MAX_PAYLOAD_BYTES + len(SIGNED_MAGIC) + SIG_LEN:
+        if len(payload) > MAX_PAYLOAD_BYTES + SIGNED_HEAD_LEN:
             raise ProtocolError(f"signed payload of {len(payload)} bytes exceeds the cap", code="too_large")
+        if len(payload) < SIGNED_HEAD_LEN:
+            raise ProtocolError("bad_signature: a signed envelope cut short", code="bad_signature")
         head = len(SIGNED_MAGIC)
-        sig, body = payload[head:head + SIG_LEN], payload[head + SIG_LEN:]
+        sig, stamp, body = payload[head:head + SIG_LEN], payload[head + SIG_LEN:SIGNED_HEAD_LEN], \
+            payload[SIGNED_HEAD_LEN:]
         try:
-            self._key.verify(sig, _signed_bytes(key_expr, body))
+            self._key.verify(sig, _signed_bytes(key_expr, stamp, body))
         except InvalidSignature:
-            raise ProtocolError("bad_signature: not signed by this run's NM key", code="bad_signature") from None
-        return body
+            raise ProtocolError("bad_signature: not signed by this NM key", code="bad_signature") from None
+        return Signed(stamp[:RUN_ID_LEN], int.from_bytes(stamp[RUN_ID_LEN:], "big"), body)
 
 
 class NmSigner:
-    """The NM's private key."""
+    """The NM's private key, bound to one run: its ``run_id`` (random unless given) and the last
+    sequence number it signed on each key (see the module docstring)."""
 
-    def __init__(self, private_key: Ed25519PrivateKey) -> None:
+    def __init__(self, private_key: Ed25519PrivateKey, run_id: bytes | None = None) -> None:
         self._key = private_key
+        self.run_id = os.urandom(RUN_ID_LEN) if run_id is None else bytes(run_id)
+        if len(self.run_id) != RUN_ID_LEN:
+            raise ConfigError(f"a run id has {RUN_ID_LEN} bytes, got {len(self.run_id)}")
+        self._last: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def for_run(self, run_id: bytes) -> "NmSigner":
+        """The same key bound to ``run_id`` (an NM recovered from its journal keeps its run's)."""
+        return NmSigner(self._key, run_id)
 
     @classmethod
     def generate(cls) -> "NmSigner":
@@ -136,5 +172,10 @@ class NmSigner:
         return NmVerifier(self._key.public_key())
 
     def sign(self, key_expr: str, body: bytes) -> bytes:
-        """The signed envelope of ``body`` for publication on ``key_expr``."""
-        return SIGNED_MAGIC + self._key.sign(_signed_bytes(key_expr, body)) + body
+        """The signed envelope of ``body`` for publication on ``key_expr``, with the next sequence
+        number of that key (each call signs anew: a re-sent message is a new one to its receiver)."""
+        with self._lock:
+            seq = max(self._last.get(key_expr, 0) + 1, time.time_ns())
+            self._last[key_expr] = seq
+        stamp = self.run_id + seq.to_bytes(STAMP_SEQ_LEN, "big")
+        return SIGNED_MAGIC + self._key.sign(_signed_bytes(key_expr, stamp, body)) + stamp + body
