@@ -4,7 +4,9 @@
 Nothing a UAV says about itself is taken on trust: its vehicle must be the registered one (the
 NM then uses the registry's copy), its self-declared ``index`` is at most a hint (ignored when
 the NM has a registry, whose order is the rank, or when hints are off), and a start within
-d_min of the start of a request that arrived first is a conflict: the first request wins.
+d_min of the start of a request that arrived first is a conflict: the first request wins. Each
+agent publishes its state as telemetry before it requests; a request whose start is not where
+that latest telemetry puts the UAV is refused (``bad_start``, :class:`PositionReports`).
 """
 
 from __future__ import annotations
@@ -101,3 +103,37 @@ def submission_for_turn(payload: bytes, uav_id: str, turn: int) -> int | None:
     if head.get("type") != "submission" or head.get("uav_id") != uav_id or type(t) is not int or t != turn:
         return None
     return seq if type(seq) is int and 0 <= seq <= P.MAX_SEQ else 0
+
+
+#: how far a request's start may be from the UAV's own latest telemetry (position, velocity)
+START_TOLERANCE_M = 0.1
+START_TOLERANCE_M_S = 0.1
+
+
+class PositionReports:
+    """The latest telemetry state of each UAV id (bounded: ``max_ids``; with a registry only its ids)."""
+
+    def __init__(self, registry: Registry | None, max_ids: int) -> None:
+        self.registry = registry
+        self.max_ids = max_ids
+        self.latest: dict[str, tuple[float, ...]] = {}
+
+    def report(self, msg: P.Telemetry) -> None:
+        uid = msg.uav_id
+        if (self.registry is not None and uid not in self.registry) or \
+                (uid not in self.latest and len(self.latest) >= self.max_ids):
+            return
+        self.latest[uid] = tuple(msg.state)
+
+    def start_problem(self, msg: P.Request) -> tuple[str, str] | None:
+        """A final ``bad_start`` when the request's start is not where the UAV's own latest telemetry
+        puts it; None when it is, or when the UAV has sent no telemetry (nothing to compare with)."""
+        state = self.latest.get(msg.uav_id)
+        if state is None:
+            return None
+        dp = math.dist(msg.start_state[:3], state[:3])
+        dv = math.dist(msg.start_state[3:], state[3:])
+        if dp <= START_TOLERANCE_M and dv <= START_TOLERANCE_M_S:
+            return None
+        return "bad_start", (f"bad_start: the requested start is {dp:.3g} m and {dv:.3g} m/s from where this UAV's "
+                             f"own telemetry puts it (tolerance {START_TOLERANCE_M:g} m, {START_TOLERANCE_M_S:g} m/s)")

@@ -49,7 +49,8 @@ from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
 
 from atm4d.nm import centralized, live, recovery, scheduling, submissions
-from atm4d.nm.admission import normalize_request, start_conflict, submission_for_turn, window_problem
+from atm4d.nm.admission import (PositionReports, normalize_request, start_conflict, submission_for_turn,
+                                window_problem)
 from atm4d.nm.decoding import DecodeWorker, decode_event
 from atm4d.nm.intake import Intake, TokenBucket
 from atm4d.nm.outbox import Outbox
@@ -105,6 +106,7 @@ class NmCore:
                              {ch: self.bounds.of(t).max_bytes for ch, t in P.NM_INBOUND.items()})
         self._events: queue.Queue = queue.Queue(maxsize=config.intake.max_queue)
         self.decoder = DecodeWorker(self.bounds, self._events, self.intake.overloaded)  # off the loop (decoding.py)
+        self.positions = PositionReports(config.registry, config.intake.max_ids)  # latest telemetry per id
         self._status_bucket = TokenBucket(STATUS_HZ, STATUS_HZ, clock())  # status publishes coalesce in a burst
         self._status_dirty = False
         self.out = Outbox(transport, journal, self.stats.counters)  # publications, after the journal's group commit
@@ -155,8 +157,8 @@ class NmCore:
             self._keep_run(state.meta.get("run_id"))
         if self.cfg.live is not None:
             live.start(self)  # the clock (resumed if recovered), the conformance monitors
-            self._handles.append(self.t.subscribe(P.key_all("telemetry"), self._on_data))
-        for kind in ("req", "plan", "sync"):
+        # telemetry in every mode: position reports for the start check (and conformance, live)
+        for kind in ("req", "plan", "sync", "telemetry"):
             self._handles.append(self.t.subscribe(P.key_all(kind), self._on_data))
         self._handles.append(self.t.subscribe_liveliness(P.key_all("alive"), self._on_live, history=True))
         self.rec.airspace()
@@ -407,7 +409,9 @@ class NmCore:
         elif isinstance(msg, P.Sync):
             self._on_sync(msg)
         elif isinstance(msg, P.Telemetry):
-            live.on_telemetry(self, msg)
+            self.positions.report(msg)  # where the UAV is, for the start check of its request (admission.py)
+            if self.cfg.live is not None and (msg.step > 0 or msg.uav_id in self.outcomes):
+                live.on_telemetry(self, msg)  # (step 0 of an undecided UAV is its report before it requests)
 
     def _on_bad_submission(self, uid: str, payload: bytes, exc: ProtocolError) -> None:
         """A submission for the open turn that the codec refuses (NaN controls, bad shapes, ...)
@@ -494,7 +498,8 @@ class NmCore:
                 return  # not acknowledged: the agent re-sends it
         self.requests[uid] = QueuedRequest(msg, request, self.arrivals, now)
         log.info("request from %s (index %s, pid %s)", uid, msg.index, msg.pid)
-        problem = problem or self._request_problem(msg) or self._conflict(uid) or live.on_request(self, uid)
+        problem = (problem or self._request_problem(msg) or self.positions.start_problem(msg) or self._conflict(uid)
+                   or live.on_request(self, uid))
         if problem is not None:
             code, reason = problem
             self.reject(uid, code, reason, ref_seq=msg.seq)

@@ -55,7 +55,9 @@ def test_distributed_admission_equals_in_process_run() -> None:
     assert [(g.uav_id, g.turn, len(g.committed)) for g in grants] == [("c", 1, 0), ("b", 2, 1), ("a", 3, 2)]
     assert len(spy.of(P.Ack)) == 3 and len(spy.of(P.Request)) == 3  # acked: no retransmissions
     tel = spy.of(P.Telemetry, "a")
-    assert [t.step for t in tel] == list(range(PARAMS.planning.horizon_steps + 1)) and tel[-1].done
+    # one position report before its one request (its start, for the NM's start check), then the flight
+    assert tel[0].step == 0 and tel[0].state == tel[0].planned == tuple(REQS[0].start_state)
+    assert [t.step for t in tel[1:]] == list(range(PARAMS.planning.horizon_steps + 1)) and tel[-1].done
     assert nm.stats.counters.dropped == {}
     spy.close()
 
@@ -381,7 +383,7 @@ def test_closed_loop_run_over_the_bus_flies_the_feedback() -> None:
         res = results[r.uav_id]
         assert res.status == "flown" and res.plan.uncertainty == "closed_loop"
         assert 0 < res.max_deviation_ratio < 1.5 and res.saturated_steps == 0
-        tel = spy.of(P.Telemetry, r.uav_id)
+        tel = [t for t in spy.of(P.Telemetry, r.uav_id)][-(params.planning.horizon_steps + 1):]  # the flight
         assert all(t.force_n is not None and t.saturated is False for t in tel[:-1])
         assert tel[-1].force_n is None  # no force after the last step
         # the applied force is the nominal one plus the feedback -K e of that step's deviation

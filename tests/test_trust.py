@@ -620,3 +620,53 @@ def test_the_nm_journals_its_run_id_and_keeps_it_when_recovered(tmp_path) -> Non
     assert nm2.signer.run_id == nm1.signer.run_id != b"x" * 16
     fresh = NmCore(bus.transport("nm3"), NmConfig(PARAMS, expect=3), signer=SIGNER.for_run(b"y" * 16))
     assert fresh.signer.run_id == b"y" * 16  # without a journal, every NM is a run of its own
+
+
+# ------------------------------------------------------------------ starts checked against telemetry
+
+
+def test_a_start_away_from_the_uavs_own_telemetry_is_refused_bad_start_and_the_honest_uav_is_served() -> None:
+    real = (0.0, 0.0, 3.0, 0.0, 0.0, 0.0)  # where the insider is
+    squat = UavRequest("rjump", (A.start_state[0] - 0.5, *A.start_state[1:]), (0.0, 0.0, 0.0))
+    reg = Registry.from_requests([*REQS, squat], PARAMS.vehicle)
+    d = Driver(expect=2, registry=reg)
+    d.send("telemetry", "rjump", P.Telemetry("rjump", 1, 0, 0.0, real, real))
+    d.request(squat, index=0)  # first, with a start 0.5 m from a's: not where its own telemetry puts it
+    (rej,) = d.rejects("rjump")
+    assert rej.final and rej.code == "bad_start" and "own telemetry" in rej.reason
+    d.send("telemetry", "a", P.Telemetry("a", 1, 0, 0.0, A.start_state, A.start_state))
+    d.request(A, index=1)
+    assert d.rejects("a") == [] and "a" in d.nm.requests  # not `conflict`: the squat never counted
+    # a start within the tolerance of the report is taken
+    d = Driver(expect=1, registry=reg)
+    d.send("telemetry", "a", P.Telemetry("a", 1, 0, 0.0, (A.start_state[0] + 0.05, *A.start_state[1:]),
+                                         A.start_state))
+    d.request(A, index=0)
+    assert d.rejects("a") == [] and d.last_grant().uav_id == "a"
+    # without any telemetry the NM cannot know: the start is taken as stated (the threat model says so)
+    d = Driver(expect=2, registry=reg)
+    d.request(squat, index=0)
+    d.request(A, index=0)
+    assert d.rejects("rjump") == [] and d.rejects("a")[0].code == "conflict"
+
+
+def test_an_agent_reports_its_start_as_telemetry_before_each_request() -> None:
+    import time
+
+    from atm4d.common.wire.transport import InMemoryBus
+    from conftest import Spy
+
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    nm = _FakeNm(bus)
+    core, th, out = _agent(bus, A, request_retry_s=0.1)
+    deadline = time.monotonic() + 5
+    while len(spy.of(P.Request)) < 2 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    with spy.lock:
+        seen = [type(m).__name__ for _, m in spy.msgs if type(m) in (P.Telemetry, P.Request)]
+    assert seen[:4] == ["Telemetry", "Request", "Telemetry", "Request"]
+    assert all(t.state == tuple(A.start_state) and t.step == 0 for t in spy.of(P.Telemetry, "a"))
+    nm.commit(1, [_plan_of(A)])
+    th.join(5)
+    spy.close()

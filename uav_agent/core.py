@@ -297,6 +297,11 @@ class AgentCore:
 
     def _send_request(self) -> None:
         assert self._request_bytes is not None  # built in start()
+        # where this UAV is, first: the NM checks the request's start against it (bad_start)
+        start = tuple(float(x) for x in self.request.start_state)
+        self._seq += 1
+        self._publish(P.key("telemetry", self.uav_id),
+                      P.encode(P.Telemetry(self.uav_id, self._seq, 0, 0.0, start, start)), "telemetry")
         self._publish(P.key("req", self.uav_id), self._request_bytes, "request")
         self._next_request_at = self.clock() + self._retry
         self._retry = min(self._retry * 2.0, self.max_retry_s)

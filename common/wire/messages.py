@@ -119,6 +119,7 @@ REJECT_CODES = (
     "unregistered",  # the uav id is not in the NM's registry
     "rate_limit",  # over a per-id or the global rate limit (non-final)
     "late",  # live: the departure window passed before a plan could be committed
+    "bad_start",  # a request's start that is not where the UAV's own latest telemetry puts it
 )
 
 PHASES = ("collecting", "planning", "done")

@@ -188,7 +188,9 @@ def test_secure_router_refuses_strangers_and_forgeries(tmp_path: Path) -> None:
         run = nm.result()
         np.testing.assert_array_equal(run.outcomes[0].plan.controls_n, results["uav1"].plan.controls_n)
         np.testing.assert_allclose(run.outcomes[0].plan.mean_states, res_a.plans[0].mean_states, atol=1e-6)
-        assert nm.stats.counters.received == {"request": 1, "submission": 1} and nm.stats.refusals == 0
+        # (and the agent's one position report before its request: the NM checks the start against it)
+        assert nm.stats.counters.received == {"telemetry": 1, "request": 1, "submission": 1}
+        assert nm.stats.refusals == 0
         # no snooping either (a session sees its own publications locally: the forgeries, seq 900/902)
         assert all(g.seq == 902 for g in rogue.of(P.Grant)) and all(s.seq == 900 for s in rogue.of(P.Submission))
         # the observer saw the honest exchange and none of the forgeries (the NM is done once the
@@ -198,6 +200,12 @@ def test_secure_router_refuses_strangers_and_forgeries(tmp_path: Path) -> None:
         assert [m.seq for m in observer.of(P.Commit)] != [901] and len(observer.of(P.Commit)) == 1
         assert all(g.seq != 902 for g in observer.of(P.Grant)) and len(observer.of(P.Grant)) >= 1
         assert all(s.seq != 900 for s in observer.of(P.Submission))
+        # telemetry on uav2's own key whose body says uav1: dropped and counted, never uav1's position
+        far = (10.0, 10.0, 10.0, 0.0, 0.0, 0.0)
+        rogue.t.publish("atm4d/telemetry/uav2", P.encode(P.Telemetry("uav1", 904, 0, 0.0, far, far)))
+        assert wait_for(lambda: nm.stats.counters.dropped.get("wrong_id", 0) == 1)
+        assert nm.stats.counters.rejected.get("wrong_id") == 1
+        assert nm.positions.latest["uav1"] == tuple(req.start_state) and "uav2" not in nm.positions.latest
     finally:
         nm.stop()
         for c in opened:
