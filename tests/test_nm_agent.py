@@ -328,12 +328,18 @@ def test_agent_drops_malformed_and_foreign_messages() -> None:
         nm.start()
         tx = bus.transport("a")
         core = AgentCore(tx, REQS[0], params=PARAMS, fly=False, nm_key=NM_KEY)
-        core.start()
+        out: dict = {}
+        th = threading.Thread(target=lambda: out.setdefault("res", core.run(60)), daemon=True)
+        th.start()
+        deadline = time.monotonic() + 10
+        while core._requested_ns is None and time.monotonic() < deadline:  # NM messages are signed after it
+            time.sleep(0.01)
         junk.publish("atm4d/grant/a", b"\xc1")
         # signed by the NM, but a body for someone else
         junk.publish("atm4d/reject/a", SIGNER.sign("atm4d/reject/a", P.encode(P.Reject("b", 1, "error", "not for you"))))
         junk.publish("atm4d/commit", b"\x00\x01")
-        res = core.run(60)
+        th.join(60)
+        res = out["res"]
         tx.close()
         assert res.status == "admitted"
         assert res.counters["dropped"].get("malformed", 0) >= 3

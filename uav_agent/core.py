@@ -40,7 +40,7 @@ import numpy as np
 
 from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError, ProtocolError
-from atm4d.common.wire.signing import FRESH_NS, NmVerifier, Signed
+from atm4d.common.wire.signing import CLOCK_SKEW_NS, NmVerifier, Signed
 from atm4d.common.params import Params
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import SolveResult, UavPlan, UavRequest
@@ -91,7 +91,7 @@ class AgentCore:
         self.nm_key = nm_key
         self._run_id: bytes | None = None  # the NM run this agent serves: from the first message it takes
         self._last_seq: dict[str, int] = {}  # key -> the sequence of the last NM message taken on it
-        self._started_ns = time.time_ns()
+        self._requested_ns: int | None = None  # wall clock (ns) when this agent first sent its request
         self.plant = plant  # a PlantSpec to fly on (common/planning/plants.py); None: the planning model
         self.t = transport
         self.request = request
@@ -302,6 +302,8 @@ class AgentCore:
         self._seq += 1
         self._publish(P.key("telemetry", self.uav_id),
                       P.encode(P.Telemetry(self.uav_id, self._seq, 0, 0.0, start, start)), "telemetry")
+        if self._requested_ns is None:
+            self._requested_ns = time.time_ns()
         self._publish(P.key("req", self.uav_id), self._request_bytes, "request")
         self._next_request_at = self.clock() + self._retry
         self._retry = min(self._retry * 2.0, self.max_retry_s)
@@ -325,11 +327,12 @@ class AgentCore:
             log.warning("%s: NM liveliness lost", self.uav_id)
 
     def _check_stamp(self, key: str, signed: Signed) -> None:
-        """Refuse a verified NM message of another run, or one that is not newer than the last taken
-        on its key or was signed before this agent started (a replay): the first message taken
-        binds the agent to its NM's run (an NM recovered from its journal keeps it)."""
-        if signed.seq < self._started_ns - FRESH_NS:
-            raise ProtocolError("replay: signed before this agent started", code="replay")
+        """Refuse a verified NM message signed before this agent's first request (a replay: nothing
+        the NM says to this agent can be older), one of another run than the first message taken
+        (which binds the agent to its NM's run; an NM recovered from its journal keeps it), and one
+        not newer than the last taken on its key (a replay within the run)."""
+        if self._requested_ns is None or signed.seq < self._requested_ns - CLOCK_SKEW_NS:
+            raise ProtocolError("replay: signed before this agent's request", code="replay")
         if self._run_id is None:
             self._run_id = signed.run_id
             log.info("%s: serving NM run %s", self.uav_id, signed.run_id.hex())

@@ -10,9 +10,11 @@ signature covers ``SIGN_CONTEXT + key expression + NUL + run id + seq + body``:
   its run's), so a message of another run is told apart even when the key is reused;
 * ``seq`` increases with every message the NM signs for one key, and is at least the NM's wall
   clock in nanoseconds when it signs (so it keeps increasing across a restart of the same run,
-  and says how old a message is): an agent refuses a message whose ``seq`` is not above the
-  last it took on that key (a replay within the run), and one signed before it started
-  (:data:`FRESH_NS` of clock skew allowed).
+  and says when a message was signed): an agent refuses a message signed before its own first
+  request (:data:`CLOCK_SKEW_NS` allowed between the NM's clock and its own), so nothing
+  captured earlier -- in an earlier run under the same key, or earlier in this one -- binds or
+  moves it, and one whose ``seq`` is not above the last it took on that key (a replay within
+  the run).
 
 ``SIGNED_MAGIC`` starts with 0xc1, the one byte msgpack never uses, so no unsigned message can
 look signed. Observers that do not verify (recorders, tests) decode the body as usual:
@@ -40,8 +42,9 @@ from atm4d.common.wire.messages import (MAX_PAYLOAD_BYTES, RUN_ID_LEN, SIG_LEN, 
                                         STAMP_SEQ_LEN)
 
 SIGN_CONTEXT = b"atm4d/2 nm-signed\0"
-#: how much earlier than an agent's start a message may have been signed (clock skew between hosts)
-FRESH_NS = 30 * 10**9
+#: how far the NM's wall clock may be behind an agent's: a message signed more than this before the
+#: agent's first request is a replay (hosts of one deployment keep their clocks in step, e.g. NTP)
+CLOCK_SKEW_NS = 500_000_000
 
 
 def _signed_bytes(key_expr: str, stamp: bytes, body: bytes) -> bytes:
