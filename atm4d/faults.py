@@ -19,7 +19,11 @@ Per row it prints:
 
 The ``flood`` row runs the swarm with :data:`FLOOD_HZ` well-formed requests a second under fake
 ids (:class:`atm4d.swarm.flood.Flooder`) for the whole run; its notes give the rate achieved,
-what the NM's intake dropped and the NM's peak RSS.
+what the NM's intake dropped and the NM's peak RSS. The ``bombs`` row has a client send
+:data:`BOMB_HZ` decode bombs a second under a registered UAV's id (:func:`bomb_payloads`); the
+``replay`` row first runs the swarm once with an NM key it then reuses, capturing every signed
+NM message an agent takes (:class:`Capture`), and replays them at :data:`REPLAY_HZ` into the
+row's run. The observer takes only commits the row's NM signed (:class:`CommitObserver`).
 
 Exit code 0 if every row's invariants hold, 1 otherwise.
 """
@@ -39,11 +43,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-ROW_NAMES = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart", "nm-crash-in-commit", "flood")
+ROW_NAMES = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart", "nm-crash-in-commit", "flood",
+             "bombs", "replay")
 #: the flood row: fake requests a second from an anonymous client, for the whole run (open mode: the
 #: worst case, since in secure mode the router refuses anonymous clients and a UAV may publish
 #: only under its own id)
 FLOOD_HZ = 10_000.0
+#: the bombs row: decode bombs a second under a registered id (two of every three of 8 MiB)
+BOMB_HZ = 6.0
+#: the replay row: an earlier run's signed NM messages a second, replayed under the same key
+REPLAY_HZ = 100.0
+MAX_CAPTURED = 10_000
 DEFAULT_ROWS = ROW_NAMES
 
 
@@ -98,28 +108,27 @@ def row_setup(name: str, ids: Sequence[str]) -> tuple[str, dict[str, Any]]:
             "chaos": [Chaos("kill_nm", after_commit=1, in_commit=True)]}
     if name == "flood":
         return f"{FLOOD_HZ:.0f} fake requests/s for the whole run", {"flood_hz": FLOOD_HZ}
+    if name == "bombs":
+        insider = ids[-1]
+        return f"{BOMB_HZ:g} decode bombs/s under {insider}'s id for the whole run", {"bombs": insider}
+    if name == "replay":
+        return (f"an earlier run's signed NM messages replayed at {REPLAY_HZ:.0f}/s, same NM key",
+                {"replay": True})
     raise ValueError(f"unknown row {name!r} (rows: {', '.join(ROW_NAMES)})")
 
 
-class CommitObserver:
-    """A Zenoh client recording every commit broadcast (reconnects by itself after an NM restart).
+class Watcher:
+    """A Zenoh client subscribed to ``keyexpr`` once the router is up (it retries until then);
+    subclasses take each message in :meth:`_on` (a delivery thread)."""
 
-    It takes only what the run's NM signed for ``atm4d/commit``, as an agent does: ``nm_key`` is
-    the public key file of the run (read when the first commit arrives: the launcher writes it
-    before the NM starts). Anything unsigned, signed by another key or for another key, or not a
-    commit is counted in ``refused`` by class and never recorded, so an anonymous client cannot
-    change the matrix's counts."""
+    keyexpr = "atm4d/**"
 
-    def __init__(self, endpoint: str, nm_key: Path) -> None:
+    def __init__(self, endpoint: str) -> None:
         self.endpoint = endpoint
-        self.nm_key = nm_key
-        self.commits: list[Any] = []
-        self.refused: dict[str, int] = {}
-        self._verifier: Any = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._t: Any = None
-        self._thread = threading.Thread(target=self._connect, name="commit-observer", daemon=True)
+        self._thread = threading.Thread(target=self._connect, name=type(self).__name__, daemon=True)
         self._thread.start()
 
     def _connect(self) -> None:
@@ -132,7 +141,7 @@ class CommitObserver:
                 self._stop.wait(0.1)
                 continue
             try:
-                t.subscribe("atm4d/commit", self._on)
+                t.subscribe(self.keyexpr, self._on)
             except Exception:  # the router went away meanwhile: never leave a session open
                 t.close()
                 self._stop.wait(0.1)
@@ -145,21 +154,7 @@ class CommitObserver:
             return
 
     def _on(self, key: str, payload: bytes) -> None:
-        from atm4d.common.errors import ConfigError, ProtocolError
-        from atm4d.common.wire import protocol as P
-        from atm4d.common.wire.signing import NmVerifier
-
-        try:
-            if self._verifier is None:
-                self._verifier = NmVerifier.load(self.nm_key)
-            c = P.decode(self._verifier.open(key, payload).body, expect="commit")
-        except (ProtocolError, ConfigError) as exc:
-            cls = P.classify_rejection(exc) if isinstance(exc, ProtocolError) else "no_key"
-            with self._lock:
-                self.refused[cls] = self.refused.get(cls, 0) + 1
-            return
-        with self._lock:
-            self.commits.append(c)
+        raise NotImplementedError
 
     def close(self) -> None:
         with self._lock:
@@ -168,6 +163,124 @@ class CommitObserver:
         if t is not None:
             t.close()
         self._thread.join(5)
+
+
+class CommitObserver(Watcher):
+    """Records every commit broadcast (reconnects by itself after an NM restart).
+
+    It takes only what the run's NM signed for ``atm4d/commit``, as an agent does: ``nm_key`` is
+    the public key file of the run (read when the first commit arrives: the launcher writes it
+    before the NM starts); a commit signed before the observer started is a replay, one of
+    another run than the first taken is refused. Whatever it refuses is counted in ``refused``
+    by class and never recorded, so no other client can change the matrix's counts."""
+
+    keyexpr = "atm4d/commit"
+
+    def __init__(self, endpoint: str, nm_key: Path) -> None:
+        from atm4d.common.wire.signing import CLOCK_SKEW_NS
+
+        self.nm_key = nm_key
+        self.commits: list[Any] = []
+        self.refused: dict[str, int] = {}
+        self._verifier: Any = None
+        self._since_ns = time.time_ns() - CLOCK_SKEW_NS
+        self._run_id: bytes | None = None
+        super().__init__(endpoint)
+
+    def _on(self, key: str, payload: bytes) -> None:
+        from atm4d.common.errors import ConfigError, ProtocolError
+        from atm4d.common.wire import protocol as P
+        from atm4d.common.wire.signing import NmVerifier
+
+        try:
+            if self._verifier is None:
+                self._verifier = NmVerifier.load(self.nm_key)
+            signed = self._verifier.open(key, payload)
+            if signed.seq < self._since_ns:
+                raise ProtocolError("replay: signed before the observer started", code="replay")
+            if self._run_id not in (None, signed.run_id):
+                raise ProtocolError("other_run: another NM run", code="other_run")
+            c = P.decode(signed.body, expect="commit")
+        except (ProtocolError, ConfigError) as exc:
+            cls = P.classify_rejection(exc) if isinstance(exc, ProtocolError) else "no_key"
+            with self._lock:
+                self.refused[cls] = self.refused.get(cls, 0) + 1
+            return
+        with self._lock:
+            self._run_id = signed.run_id
+            self.commits.append(c)
+
+
+class Capture(Watcher):
+    """Records every NM-signed message on the keys agents take (``ack``, ``grant``, ``reject``,
+    ``conformance``, ``commit``) as its raw bytes: what a client could replay later."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.captured: list[tuple[str, bytes]] = []
+        super().__init__(endpoint)
+
+    def _on(self, key: str, payload: bytes) -> None:
+        from atm4d.common.wire import protocol as P
+
+        parts = key.split("/")
+        agents_take = key == P.KEY_COMMIT or (len(parts) == 3 and parts[1] in ("ack", "grant", "reject",
+                                                                                 "conformance"))
+        if agents_take and bytes(payload[:len(P.SIGNED_MAGIC)]) == P.SIGNED_MAGIC:
+            with self._lock:
+                if len(self.captured) < MAX_CAPTURED:
+                    self.captured.append((key, bytes(payload)))
+
+
+class HostileClient:
+    """An anonymous client publishing ``payloads`` (``(key, bytes)``, cycled) at ``rate_hz`` for at
+    most ``duration_s`` once its router is up, until :meth:`stop`; ``sent`` counts them."""
+
+    def __init__(self, endpoint: str, payloads: Sequence[tuple[str, bytes]], rate_hz: float,
+                 duration_s: float) -> None:
+        self.endpoint, self.payloads, self.rate_hz, self.duration_s = endpoint, list(payloads), rate_hz, duration_s
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="hostile-client", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from atm4d.common.wire.zenoh_transport import make_config, open_session
+
+        try:
+            session = open_session(make_config("client", connect=[self.endpoint]), retry_s=60.0)
+        except ConnectionError:
+            return
+        try:
+            t0 = time.monotonic()
+            while not self._stop.is_set() and time.monotonic() - t0 < self.duration_s and self.payloads:
+                due = int((time.monotonic() - t0) * self.rate_hz) + 1
+                while self.sent < due and not self._stop.is_set():
+                    key, data = self.payloads[self.sent % len(self.payloads)]
+                    try:
+                        session.put(key, data)
+                    except Exception:
+                        pass  # the router went away: the row ends anyway
+                    self.sent += 1
+                self._stop.wait(0.002)
+        finally:
+            session.close()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(10)
+
+
+def bomb_payloads(insider: str, params: Any) -> list[tuple[str, bytes]]:
+    """An insider's decode bombs: nested empty arrays just under the general 8 MiB cap on its
+    request and plan keys, and the most empty arrays its sync key's own cap lets through."""
+    from atm4d.common.wire import protocol as P
+
+    inner = b"\xdc\x27\x10" + b"\x90" * 10_000  # a 10 000-item list of empty lists
+    n = (P.MAX_PAYLOAD_BYTES - 16) // len(inner)
+    flat = b"\xdc" + n.to_bytes(2, "big") + inner * n
+    cap = P.inbound_bounds(params.planning.horizon_steps).of("sync").max_bytes
+    deep = b"\x91" * (cap - 1) + b"\x90"
+    return [(P.key("req", insider), flat), (P.key("plan", insider), flat), (P.key("sync", insider), deep)]
 
 
 def evaluate(res: Any, observed: Sequence[Any]) -> tuple[int, int, int, list[str]]:
@@ -233,7 +346,7 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
                timeout_s: float = 300.0, progress: Callable[[str], None] | None = None,
                time_scale: float = 0.0) -> list[Row]:
     """Run the rows (see the module docstring) and return them; ``none`` first if present."""
-    from atm4d.common.wire.signing import public_key_path
+    from atm4d.common.wire.signing import NmSigner, public_key_path
     from atm4d.common.wire.zenoh_transport import free_port, loopback_endpoint
     from atm4d.swarm import load_scenario_for_swarm, run_swarm
     from atm4d.swarm.children import Workdir
@@ -253,6 +366,21 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
         obs = CommitObserver(ep, public_key_path(Workdir(workdir).nm_key))
         say(f"faults: row {name!r}: {desc} ({len(ids)} UAVs of {sc.name})")
         flood_hz = kw.pop("flood_hz", None)
+        insider = kw.pop("bombs", None)
+        nm_args: list[str] = []
+        agent_args = ["--nm-grace", "20"]
+        hostile = captured = None
+        if kw.pop("replay", False):  # the same NM key in both runs (the launcher's own key is fresh)
+            key = workdir / "reused_nm.key"
+            pub = NmSigner.generate().save(key)
+            nm_args, agent_args = ["--signing-key", str(key)], agent_args + ["--nm-key", str(pub)]
+            captured = _earlier_run(sc, nm_args, agent_args, timeout_s, time_scale)
+            obs.close()
+            obs = CommitObserver(ep, pub)  # started after the earlier run, as the row's agents are
+            say(f"faults: row {name!r}: captured {len(captured)} signed NM messages of the earlier run")
+            hostile = HostileClient(ep, captured, REPLAY_HZ, timeout_s)
+        elif insider is not None:
+            hostile = HostileClient(ep, bomb_payloads(insider, sc.params), BOMB_HZ, timeout_s)
         flooder = None
         if flood_hz:
             from atm4d.swarm.flood import Flooder
@@ -262,13 +390,15 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
         try:
             # open mode: the observer (and the flooder) are anonymous clients of the NM's router
             res = run_swarm(sc, listen=[ep], timeout_s=timeout_s, time_scale=time_scale, secure=False,
-                            agent_args=["--nm-grace", "20"], workdir=workdir, **kw)
+                            nm_args=nm_args, agent_args=agent_args, workdir=workdir, **kw)
         finally:
             time.sleep(0.1)
             obs.close()
             if flooder is not None:
                 flooder.stop()
                 flooder.join(10)
+            if hostile is not None:
+                hostile.stop()
         if res.ok:
             shutil.rmtree(workdir, ignore_errors=True)
         wall = time.monotonic() - t0
@@ -288,6 +418,17 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
                              f"{res.nm_summary.get('peak_rss_mib', math.nan):.0f} MiB")
         if obs.refused:
             row.notes.append(f"observer refused {obs.refused} on atm4d/commit")
+        if insider is not None:
+            nm_rej = res.nm_summary.get("messages", {}).get("rejected", {})
+            row.notes.append(f"{hostile.sent} decode bombs under {insider}; NM intake dropped "
+                             f"{res.nm_summary.get('intake', {})}, decoder refused {nm_rej}; NM peak RSS "
+                             f"{res.nm_summary.get('peak_rss_mib', math.nan):.0f} MiB")
+        if captured is not None:
+            refused: dict[str, int] = {}
+            for a in res.agents:
+                for cls, n in a.messages.get("rejected", {}).items():
+                    refused[cls] = refused.get(cls, 0) + n
+            row.notes.append(f"replayed {hostile.sent} of {len(captured)} captured messages; agents refused {refused}")
         row.faults = res.fault_counts()
         row.problems = list(res.problems)
         row.ok = res.ok
@@ -307,6 +448,23 @@ def run_matrix(scenario: Any = "toy_6_2", *, uavs: int | None = 3, rows: Sequenc
             f"lost {row.lost}, dup {row.duplicate}, undecided {row.undecided}, {wall:.1f} s" + ("" if row.ok else f"; problems: {row.problems}"))
         out.append(row)
     return out
+
+
+def _earlier_run(sc: Any, nm_args: list[str], agent_args: list[str], timeout_s: float,
+                 time_scale: float) -> list[tuple[str, bytes]]:
+    """Run ``sc`` once with these arguments and return the signed NM messages a client captured."""
+    from atm4d.common.wire.zenoh_transport import free_port, loopback_endpoint
+    from atm4d.swarm import run_swarm
+
+    ep = loopback_endpoint(free_port())
+    cap = Capture(ep)
+    try:
+        run_swarm(sc, listen=[ep], timeout_s=timeout_s, time_scale=time_scale, secure=False, nm_args=nm_args,
+                  agent_args=agent_args)
+    finally:
+        time.sleep(0.1)
+        cap.close()
+    return cap.captured
 
 
 def format_table(rows: Sequence[Row]) -> list[str]:

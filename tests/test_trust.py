@@ -545,15 +545,26 @@ def test_telemetry_under_another_id_is_dropped_and_counted() -> None:
     P.check_key_id("atm4d/telemetry/b", tel)
 
 
-def test_the_fault_matrix_observer_records_only_commits_the_nm_signed(tmp_path) -> None:
+def test_the_fault_matrix_observer_records_only_commits_the_nm_signed(tmp_path, monkeypatch) -> None:
+    import os
+    import time
+
+    from atm4d.common.wire import signing
     from atm4d.common.wire.signing import NmSigner
     from atm4d.faults import CommitObserver
 
     pub = SIGNER.save(tmp_path / "nm.key")
     res = plan_distributed(A, [], PARAMS)
     commit = P.encode(P.Commit(1, 1, "delta", res.plans, 1))
+    real_ns = time.time_ns
+    monkeypatch.setattr(signing.time, "time_ns", lambda: real_ns() - 60 * 10**9)
+    earlier = SIGNER.sign(P.KEY_COMMIT, commit)  # a minute before the observer started
+    monkeypatch.setattr(signing.time, "time_ns", real_ns)
     obs = CommitObserver("tcp/127.0.0.1:9", pub)  # never connects: fed by hand
     try:
+        obs._on(P.KEY_COMMIT, earlier)
+        assert obs.refused == {"replay": 1}
+        obs.refused.clear()
         obs._on(P.KEY_COMMIT, commit)  # an anonymous client's unsigned commit
         obs._on(P.KEY_COMMIT, NmSigner.generate().sign(P.KEY_COMMIT, commit))  # another key
         obs._on(P.KEY_COMMIT, SIGNER.sign("atm4d/grant/a", commit))  # signed for another key
@@ -562,6 +573,8 @@ def test_the_fault_matrix_observer_records_only_commits_the_nm_signed(tmp_path) 
         assert obs.refused == {"unsigned": 1, "bad_signature": 2, "wrong_type": 1}
         obs._on(P.KEY_COMMIT, SIGNER.sign(P.KEY_COMMIT, commit))
         assert [c.version for c in obs.commits] == [1]
+        obs._on(P.KEY_COMMIT, SIGNER.for_run(os.urandom(16)).sign(P.KEY_COMMIT, commit))  # a concurrent run
+        assert obs.refused["other_run"] == 1 and len(obs.commits) == 1
     finally:
         obs.close()
 

@@ -12,7 +12,7 @@ import pytest
 
 pytestmark = pytest.mark.slow
 
-ROWS = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart", "flood")
+ROWS = ("none", "delay", "loss", "dup+reorder", "agent-kill", "nm-restart", "flood", "bombs", "replay")
 
 
 def test_reduced_fault_matrix_keeps_the_invariants(tmp_path: Path) -> None:
@@ -28,7 +28,7 @@ def test_reduced_fault_matrix_keeps_the_invariants(tmp_path: Path) -> None:
         assert r["unsafe"] == r["lost"] == r["duplicate"] == r["undecided"] == 0, (name, r)
         assert r["relative"] > 0
     # without a crash every UAV is admitted; the killed agent is the only one rejected
-    for name in ("none", "delay", "loss", "dup+reorder", "nm-restart", "flood"):
+    for name in ("none", "delay", "loss", "dup+reorder", "nm-restart", "flood", "bombs", "replay"):
         assert (rows[name]["admitted"], rows[name]["rejected"]) == (2, 0), rows[name]
     assert (rows["agent-kill"]["admitted"], rows["agent-kill"]["rejected"]) == (1, 1)
     assert any("agent_lost" in n for n in rows["agent-kill"]["notes"])
@@ -40,6 +40,14 @@ def test_reduced_fault_matrix_keeps_the_invariants(tmp_path: Path) -> None:
     # the flood really happened, and the NM dropped it before decoding
     flood = next(n for n in rows["flood"]["notes"] if n.startswith("flood "))
     assert "'unregistered'" in flood and int(flood.split()[1]) > 10_000, flood
+    # an insider's decode bombs: the 8 MiB ones dropped at the intake, the rest refused by the decoder
+    bombs = next(n for n in rows["bombs"]["notes"] if "decode bombs under" in n)
+    assert "'too_large'" in bombs and "'undecodable'" in bombs, bombs
+    # an earlier run's messages under the same key: every agent refused them, none was flown
+    replay = next(n for n in rows["replay"]["notes"] if n.startswith("replayed "))
+    assert "'replay'" in replay and int(replay.split()[1]) > 0, replay
+    for name in ("bombs", "replay"):  # honest UAVs decided within 1.5x of the no-fault time
+        assert rows[name]["relative"] < 1.5, rows[name]
 
 
 def test_the_checks_catch_unsafe_lost_and_duplicate_commits() -> None:
