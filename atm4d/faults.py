@@ -170,20 +170,19 @@ class CommitObserver(Watcher):
 
     It takes only what the run's NM signed for ``atm4d/commit``, as an agent does: ``nm_key`` is
     the public key file of the run (read when the first commit arrives: the launcher writes it
-    before the NM starts); a commit signed before the observer started is a replay, one of
-    another run than the first taken is refused. Whatever it refuses is counted in ``refused``
+    before the NM starts); a commit signed before the observer started is a replay (it runs on
+    the NM's host and starts before the NM: no clock skew to allow), one of another run than the
+    first taken is refused. Whatever it refuses is counted in ``refused``
     by class and never recorded, so no other client can change the matrix's counts."""
 
     keyexpr = "atm4d/commit"
 
     def __init__(self, endpoint: str, nm_key: Path) -> None:
-        from atm4d.common.wire.signing import CLOCK_SKEW_NS
-
         self.nm_key = nm_key
         self.commits: list[Any] = []
         self.refused: dict[str, int] = {}
         self._verifier: Any = None
-        self._since_ns = time.time_ns() - CLOCK_SKEW_NS
+        self._since_ns = time.time_ns()
         self._run_id: bytes | None = None
         super().__init__(endpoint)
 

@@ -47,7 +47,7 @@ class StatusWatcher:
 
     def _on(self, key: str, payload: bytes) -> None:
         try:
-            st = self._decode(payload if self._nm_key is None else self._nm_key.open(key, payload))
+            st = self._decode(payload if self._nm_key is None else self._nm_key.open(key, payload).body)
         except ProtocolError as exc:  # never from the NM: counted and ignored
             self.errors += 1
             log.debug("undecodable status on %s: %s", key, exc)
