@@ -68,7 +68,8 @@ def test_distributed_toy_swarm_cli(tmp_path: Path) -> None:
     t = sc.params.planning.horizon_steps
     assert msgs["grant"] == 4 and msgs["commit"] == len(run.admitted) and msgs["ack"] == 4
     assert msgs["request"] == 4  # acknowledged at once: no retransmission while waiting for a turn
-    assert msgs["telemetry"] == (t + 1) * len(run.admitted)
+    # one position report per request sent (before it: the NM's start check), then every step flown
+    assert msgs["telemetry"] == msgs["request"] + (t + 1) * len(run.admitted)
     assert s["messages"]["dropped"] == {}
 
     # the recording: one per run, every admitted UAV's plan, safety spheres per step, telemetry

@@ -150,7 +150,9 @@ def test_nm_and_agent_over_zenoh(pair) -> None:
         assert run.outcomes[0].admitted
         ref = plan_distributed(req, [], params)
         assert run.outcomes[0].plan.arrival_step == ref.plans[0].arrival_step
-        assert wait_for(lambda: len(telemetry) == params.planning.horizon_steps + 1)
+        # the position report before the request (the NM's start check), then the flight
+        assert wait_for(lambda: len(telemetry) == params.planning.horizon_steps + 2)
+        assert telemetry[0].state == tuple(float(x) for x in req.start_state) and telemetry[1].step == 0
         assert telemetry[-1].done and nm.stats.counters.dropped == {}
     finally:
         nm.stop()
