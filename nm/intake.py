@@ -86,6 +86,10 @@ class Intake:
         self.registry = registry
         self.clock = clock
         self.caps = dict(caps)  # channel -> the largest payload of the type it carries, in bytes
+        largest = max(self.caps.values(), default=0)
+        if largest > min(limits.per_id_bytes_burst, limits.global_bytes_burst):
+            raise ConfigError(f"IntakeLimits: byte bursts must hold the largest message ({largest} bytes), got "
+                              f"{limits.per_id_bytes_burst:g} per id and {limits.global_bytes_burst:g} in all")
         self.dropped: dict[str, int] = {}
         self._lock = threading.Lock()
         self._buckets: dict[str, tuple[TokenBucket, TokenBucket]] = {}  # id -> (messages, bytes)

@@ -475,6 +475,7 @@ def test_decode_bombs_are_refused_by_size_before_msgpack_and_cheaply_under_the_c
 
 
 def test_a_byte_bucket_limits_large_messages_next_to_the_message_bucket() -> None:
+    from atm4d.common.errors import ConfigError
     from atm4d.nm.intake import Intake, IntakeLimits
 
     now = [0.0]
@@ -486,6 +487,8 @@ def test_a_byte_bucket_limits_large_messages_next_to_the_message_bucket() -> Non
     now[0] += 4.0  # 4000 bytes refilled
     assert intake.check("atm4d/plan/a", 4000) is None
     assert any("bytes/s from a" in text for _, _, text in intake.notices())
+    with pytest.raises(ConfigError):  # a burst smaller than the largest message would never let it through
+        Intake(limits, None, lambda: 0.0, {"plan": 20_000})
 
 
 def test_decoding_runs_off_the_loop_and_a_full_decoder_queue_drops_as_overload() -> None:
