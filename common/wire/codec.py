@@ -572,7 +572,7 @@ def largest_messages(horizon_steps: int) -> dict[str, bytes]:
         "request": encode(Request(uid, MAX_SEQ, (big,) * 6, (big,) * 3, vehicle, (big,) * 3,
                                   earliest_step=MAX_CLOCK_STEP, index=1 << 31, pid=1 << 31, sent_s=big,
                                   latest_step=MAX_CLOCK_STEP)),
-        "submission": encode(Submission(uid, MAX_SEQ, MAX_SEQ, MAX_SEQ, SolveStatus.FEASIBLE, np.full((t, 3), big),
+        "submission": encode(Submission(uid, MAX_SEQ, MAX_SEQ, MAX_SEQ, SolveStatus.INTERRUPTED, np.full((t, 3), big),
                                         np.full((t + 1, 6), big), np.full(t + 1, big), t + 1, big, widest,
                                         start_step=MAX_CLOCK_STEP)),
         "sync": encode(Sync(uid, MAX_SEQ, MAX_SEQ)),
