@@ -332,7 +332,7 @@ def test_agent_drops_malformed_and_foreign_messages() -> None:
         th = threading.Thread(target=lambda: out.setdefault("res", core.run(60)), daemon=True)
         th.start()
         deadline = time.monotonic() + 10
-        while core._requested_ns is None and time.monotonic() < deadline:  # NM messages are signed after it
+        while not core.counters.sent.get("request") and time.monotonic() < deadline:  # NM messages follow it
             time.sleep(0.01)
         junk.publish("atm4d/grant/a", b"\xc1")
         # signed by the NM, but a body for someone else

@@ -187,6 +187,7 @@ class _FakeNm:
 
 def _agent(bus, req, **kw):
     import threading
+    import time
 
     from atm4d.uav_agent.core import AgentCore
 
@@ -194,6 +195,9 @@ def _agent(bus, req, **kw):
     out: dict = {}
     th = threading.Thread(target=lambda: out.setdefault("res", core.run(timeout_s=3.0)), daemon=True)
     th.start()
+    deadline = time.monotonic() + 5
+    while not core.counters.sent.get("request") and time.monotonic() < deadline:
+        time.sleep(0.01)  # what the NM says to it is signed after its request (else a replay)
     return core, th, out
 
 
