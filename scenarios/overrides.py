@@ -30,11 +30,28 @@ def parse_overrides(items: list[str]) -> Overrides:
     out: Overrides = {}
     for item in items:
         key, sep, value = item.partition("=")
-        section, dot, name = key.strip().partition(".")
-        if not sep or not dot or not section or not name or "." in name:
+        if not sep:
             raise ConfigError(f"--set expects section.field=value, got {item!r}")
+        section, name = split_key(key, item)
         out.setdefault(section, {})[name] = parse_value(value.strip())
     return out
+
+
+def split_key(key: str, given: object = None) -> tuple[str, str]:
+    """``"planning.time_limit_s"`` -> ``("planning", "time_limit_s")``; ConfigError naming
+    ``given`` (the whole item, default ``key``) unless it is exactly ``section.field``."""
+    section, dot, name = key.strip().partition(".")
+    if not dot or not section or not name or "." in name:
+        raise ConfigError(f"--set expects section.field=value, got {key if given is None else given!r}")
+    return section, name
+
+
+def with_time_limit(overrides: Overrides, time_limit_s: float | None) -> Overrides:
+    """``overrides`` with ``planning.time_limit_s`` set to ``time_limit_s`` (which wins over a
+    ``--set`` of it); unchanged when None."""
+    if time_limit_s is not None:
+        overrides.setdefault("planning", {})["time_limit_s"] = time_limit_s
+    return overrides
 
 
 def overrides_from_args(args: Any) -> Overrides:
@@ -44,10 +61,7 @@ def overrides_from_args(args: Any) -> Overrides:
     optionally, ``time_limit`` (seconds or None).
     """
     overrides = parse_overrides(list(getattr(args, "overrides", None) or []))
-    time_limit = getattr(args, "time_limit", None)
-    if time_limit is not None:
-        overrides.setdefault("planning", {})["time_limit_s"] = time_limit
-    return overrides
+    return with_time_limit(overrides, getattr(args, "time_limit", None))
 
 
 def apply_overrides(params: Params, overrides: Mapping[str, Mapping[str, Any]]) -> Params:

@@ -15,15 +15,6 @@ from atm4d.common.process import contract
 EXIT_OK, EXIT_FAIL = contract.OK, contract.FAILED
 
 
-def _nm_args(args: Any) -> list[str]:
-    """The flags of ``atm4d traffic`` that the live NM takes as they are."""
-    out = ["--variant", args.variant, "--formulation", args.formulation]
-    out += ["--turn-budget", repr(float(args.turn_budget))] if args.turn_budget is not None else []
-    out += ["--max-undecided", str(args.max_undecided)]
-    out += ["--fallback-after", "never" if args.fallback_after is None else str(args.fallback_after)]
-    return out + (["--parallel-turns", str(args.parallel_turns)] if args.parallel_turns != 1 else [])
-
-
 def cmd_traffic(args: Any) -> int:
     """Handler of ``atm4d traffic``."""
     from atm4d.common.process.outpaths import check_outputs
@@ -32,7 +23,7 @@ def cmd_traffic(args: Any) -> int:
                   dirs=[("--workdir", args.workdir)])
     from atm4d.nm import live_clock_config
     from atm4d.scenarios.overrides import overrides_from_args
-    from atm4d.traffic.launcher import run_traffic
+    from atm4d.traffic.launcher import live_nm_args, run_traffic
 
     live_clock_config(args)  # the live NM's flags, refused here (exit 2), not by the NM process later
 
@@ -42,7 +33,10 @@ def cmd_traffic(args: Any) -> int:
                           seed=args.seed or 0, max_delay_s=args.max_delay, max_agents=args.max_agents,
                           lead_s=args.lead, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
                           out=args.out, workdir=args.workdir, progress=err, record=args.record, pads=args.pads,
-                          nm_args=_nm_args(args))
+                          nm_args=live_nm_args(variant=args.variant, formulation=args.formulation,
+                                               turn_budget_s=args.turn_budget, max_undecided=args.max_undecided,
+                                               fallback_after=args.fallback_after,
+                                               parallel_turns=args.parallel_turns))
     except RuntimeError as exc:
         print(f"atm4d traffic: {exc}", file=sys.stderr)
         return EXIT_FAIL

@@ -57,6 +57,8 @@ class TrafficResult:
     peak_agent_rss_mib: float = math.nan
     planted: list[str] = field(default_factory=list)  # the UAVs that flew on the --plant
     recording: str | None = None
+    request_times_s: dict[str, float] = field(default_factory=dict)  # every arrival's id -> its request time
+    turned_away: dict[str, str] = field(default_factory=dict)  # id -> "no_free_pad" or "agent_cap"
 
     def figures(self) -> dict[str, Any]:
         live = self.nm.get("live", {})
@@ -145,19 +147,33 @@ DEFAULTS = {"rate_per_min": 20.0, "duration_s": 600.0, "max_delay_s": 60.0, "tim
             "plant": None, "plant_share": 0.1}
 
 
+def live_nm_args(*, variant: str, formulation: str, turn_budget_s: float | None, max_undecided: int,
+                 fallback_after: int | None, parallel_turns: int) -> list[str]:
+    """The live NM's flags for what a traffic session passes on to it as it is."""
+    out = ["--variant", variant, "--formulation", formulation]
+    out += ["--turn-budget", repr(float(turn_budget_s))] if turn_budget_s is not None else []
+    out += ["--max-undecided", str(max_undecided)]
+    out += ["--fallback-after", "never" if fallback_after is None else str(fallback_after)]
+    return out + (["--parallel-turns", str(parallel_turns)] if parallel_turns != 1 else [])
+
+
 def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s: float | None = None,
                 time_scale: float = 1.0, seed: int = 0, max_delay_s: float | None = None, max_agents: int = 32,
                 lead_s: float = 1.0, times_s: Sequence[float] | None = None,
                 overrides: dict | None = None, out: str | os.PathLike | None = None, plant: str | None = None,
                 plant_share: float | None = None, record: str | os.PathLike | None = None, pads: int | None = None,
                 workdir: str | os.PathLike | None = None, python: str = sys.executable,
-                progress: Callable[[str], None] | None = None, nm_args: Sequence[str] = ()) -> TrafficResult:
+                progress: Callable[[str], None] | None = None, nm_args: Sequence[str] = (),
+                faults: Sequence[Any] = ()) -> TrafficResult:
     """Run a traffic session of ``scenario`` (see the module docstring); ConfigError on bad input
     before anything starts. ``times_s`` replaces the Poisson arrivals by these request times.
-    An argument left None takes the scenario's ``[traffic]`` value, else :data:`DEFAULTS`."""
+    An argument left None takes the scenario's ``[traffic]`` value, else :data:`DEFAULTS`.
+    ``faults`` (:class:`~atm4d.common.wire.faults.FaultSpec` s) are injected in the NM and in every
+    agent, their decisions seeded by ``seed`` (the scenario's ``[[fault]]`` tables are not used)."""
     from atm4d.common.registry import Registry
     from atm4d.common.wire.signing import NmSigner, public_key_path
     from atm4d.common.wire.zenoh_transport import connection_argv, free_port, loopback_endpoint
+    from atm4d.swarm.children import fault_argv
     from atm4d.swarm.launcher import discard_workdir, load_scenario_for_swarm
 
     sc = load_scenario_for_swarm(scenario, seed, overrides)
@@ -191,6 +207,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     pool = session_pool(sc.requests, params, pads, seed)
     d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
     ids = [f"t{i + 1:04d}" for i in range(len(times))]
+    fault_flags = fault_argv(tuple(faults), seed)
     own = workdir is None
     wd = Workdir.at(workdir, "atm4d-traffic-")  # a new temporary folder is private (0700)
     keep_logs = True  # a session that fails keeps its logs (without the NM's key), one stopped or done nothing
@@ -207,7 +224,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         nm_argv = ["--params", str(wd.params), "--live", "--time-scale", str(time_scale), "--lead", str(lead_s),
                    "--seed", str(seed), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
                    "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary), "--ready-file", str(wd.nm_ready),
-                   *connection_argv("router", listen=[listen]), *nm_args]
+                   *connection_argv("router", listen=[listen]), *nm_args, *fault_flags]
         if record:
             nm_argv += ["--records", str(wd.nm_records(0))]
         nm: subprocess.Popen | None = None
@@ -220,6 +237,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0xBAD5])
         plant_rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x91A7])
         planted: list[str] = []
+        turned_away: dict[str, str] = {}
         horizon_s = params.planning.horizon_steps * dt
         agent_timeout = (max_delay_s + horizon_s) * time_scale + 8 * lead_s + 120.0
         peak_rss = math.nan
@@ -245,11 +263,13 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                     i += 1
                     if len(running) >= max_agents:
                         skipped_cap += 1
+                        turned_away[uid] = "agent_cap"
                         say(f"traffic: {uid} turned away: {max_agents} agents running (--max-agents)")
                         continue
                     pair = choose_pair(pool, [p for u in running for p in (pairs[u][0][:3], pairs[u][1])], d_min, rng)
                     if pair is None:
                         skipped_pad += 1
+                        turned_away[uid] = "no_free_pad"
                         continue
                     req = traffic_request(uid, pair, max_delay_steps)
                     pairs[uid] = pair
@@ -258,7 +278,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                         planted.append(uid)
                     procs[uid] = _start_agent(python, wd, req, started, seed, agent_timeout, time_scale, listen, env,
                                               public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None,
-                                              wd.agent_records(uid) if record else None)
+                                              wd.agent_records(uid) if record else None, fault_flags)
                     running.add(uid)
                     started += 1
                     peak = max(peak, len(running))
@@ -316,7 +336,8 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                             skipped_cap=skipped_cap, peak_agents=peak, wall_time_s=time.monotonic() - t_start,
                             duration_s=float(duration_s), nm=nm_summary, agents=agents, problems=problems,
                             workdir=str(wd.path), plan_file=plan_file, peak_agent_rss_mib=peak_rss, planted=planted,
-                            recording=recording)
+                            recording=recording, request_times_s=dict(zip(ids, times)),
+                            turned_away=turned_away)
         keep_logs = not res.ok
     except KeyboardInterrupt:
         keep_logs = False
@@ -345,14 +366,15 @@ def _stop_session(nm: subprocess.Popen | None, agents: list[subprocess.Popen], i
 
 
 def _start_agent(python: str, wd: Workdir, req: Any, index: int, seed: int, timeout_s: float, time_scale: float,
-                 listen: str, env: dict, nm_pub: Path, plant: str | None, records: Path | None) -> subprocess.Popen:
+                 listen: str, env: dict, nm_pub: Path, plant: str | None, records: Path | None,
+                 fault_flags: Sequence[str]) -> subprocess.Popen:
     from atm4d.common.wire.zenoh_transport import connection_argv
     from atm4d.uav_agent import request_to_json
 
     argv = ["--request", request_to_json(req), "--index", str(index), "--seed", str(seed), "--params",
             str(wd.params), "--time-scale", str(time_scale), "--timeout", str(timeout_s), "--nm-key", str(nm_pub),
             *connection_argv("client", connect=[listen]), *(["--plant", plant] if plant else []),
-            *(["--records", str(records)] if records else [])]
+            *(["--records", str(records)] if records else []), *fault_flags]
     p, _ = start_child(command(python, AGENT_MODULE, argv), out=wd.agent_out(req.uav_id),
                        log_path=wd.agent_log(req.uav_id), env=env, cwd=wd.path)
     return p
