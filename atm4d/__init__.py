@@ -11,7 +11,8 @@ The Python API (:mod:`atm4d.api`) is re-exported here: ``atm4d.plan``, ``atm4d.s
 first used, so ``import atm4d`` imports no solver, network or viewer.
 
 ``atm4d.swarm`` and ``atm4d.traffic`` are the API's functions, not the subpackages of the same
-names: import those by their full names (``from atm4d.swarm.launcher import run_swarm``).
+names: import from those by their full names (``from atm4d.swarm.launcher import run_swarm``,
+``from atm4d.swarm import launcher``; ``import atm4d.swarm.launcher as x`` finds the function).
 """
 
 from __future__ import annotations
