@@ -63,6 +63,7 @@ nav:
       - Packaged scenarios: scenarios.md
       - Plan file format: plan-format.md
       - Wire protocol: protocol.md
+      - Python API: python-api.md
       - API: api.md
   - Explanation:
       - The method: method.md
