@@ -24,6 +24,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Protocol, Sequence
 
@@ -274,11 +275,12 @@ def _decision(o: "UavOutcome | None", dt_s: float) -> dict[str, Any]:
             "solve_gap": None if o is None else _plain(o.solve_gap)}
 
 
-class _Table:
+class _Table(ABC):
     """Rows, and what is made of them: a CSV file, a pandas DataFrame."""
 
-    def rows(self) -> list[dict[str, Any]]:  # pragma: no cover - every result defines it
-        raise NotImplementedError
+    @abstractmethod
+    def rows(self) -> list[dict[str, Any]]:
+        """One flat dict of JSON-able values per row."""
 
     def to_csv(self, path: str | os.PathLike[str]) -> None:
         """Write :meth:`rows` as CSV (a header of every column; an empty cell for None)."""

@@ -94,10 +94,14 @@ def test_plan_is_what_atm4d_plan_writes(demo, tmp_path):
         np.testing.assert_allclose(x.plan.mean_states, y.plan.mean_states, atol=1e-6)
 
 
-def test_to_dataframe(demo, monkeypatch):
+def test_to_dataframe(demo):
     pd = pytest.importorskip("pandas")
     df = demo.to_dataframe()
     assert isinstance(df, pd.DataFrame) and list(df["uav"]) == ["alpha", "bravo"]
+    assert df.to_dict("records") == demo.rows()
+
+
+def test_to_dataframe_without_pandas_says_how_to_get_it(demo, monkeypatch):
     monkeypatch.setitem(sys.modules, "pandas", None)  # as if not installed
     with pytest.raises(ImportError, match=r"atm4d\[pandas\]"):
         demo.to_dataframe()
