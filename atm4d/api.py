@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Protocol, Se
 
 from atm4d.common import choices
 from atm4d.common.errors import ConfigError
-from atm4d.common.wire.faults import DEFAULT_HOLD_S, DEFAULT_KEYEXPR, FaultSpec
+from atm4d.common.wire.faults import DEFAULT_HOLD_S, DEFAULT_KEYEXPR, Delay, FaultSpec, parse_fault_spec
 
 if TYPE_CHECKING:
     import pandas
@@ -91,15 +91,11 @@ class Fault:
     delay_exp_mean_s: float | None = None
 
     def __post_init__(self) -> None:
-        from atm4d.common.wire.faults import parse_fault_spec
-
         canonical = Fault._fields(parse_fault_spec(self._spec().text()))
         for name, value in canonical.items():
             object.__setattr__(self, name, value)
 
     def _spec(self) -> FaultSpec:
-        from atm4d.common.wire.faults import Delay
-
         if self.delay_s is not None and self.delay_exp_mean_s is not None:
             raise ConfigError("a fault has one delay: delay_s or delay_exp_mean_s, not both")
         d = self.delay_s
@@ -138,8 +134,6 @@ class Fault:
     @classmethod
     def parse(cls, text: str) -> "Fault":
         """A ``--fault`` spec, e.g. ``"atm4d/**:delay=0.5..2.0,drop=0.2"``; ConfigError if invalid."""
-        from atm4d.common.wire.faults import parse_fault_spec
-
         return cls.from_spec(parse_fault_spec(text))
 
 
@@ -193,11 +187,7 @@ def _seed(seed: Any) -> int | None:
 
 
 def _choice(kind: str, value: str | None, default: str | None = None) -> str:
-    if value is None:
-        return default or choices.default(kind)
-    if not isinstance(value, str):
-        raise ConfigError(f"{kind} must be one of {', '.join(choices.names(kind))}; got {value!r}")
-    return choices.check(kind, value)
+    return default or choices.default(kind) if value is None else choices.check(kind, value)
 
 
 def _plan_choice(choice: ChoiceLike | None, formulation_default: str | None = None) -> dict[str, str]:
