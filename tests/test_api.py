@@ -64,7 +64,7 @@ def test_plan_rows_summary_and_csv(demo, tmp_path):
         assert r["status"] == "admitted" and r["reason"] == ""
         assert r["arrival_step"] == o.plan.arrival_step
         assert r["flying_time_s"] == o.plan.arrival_step * demo.scenario.params.planning.dt_s
-        assert r["solve_time_s"] == o.solve_time_s and r["solve_status"] in ("optimal", "feasible")
+        assert r["solve_time_s"] == o.solve_time_s and r["solve_status"] == o.solve_status == "optimal"
     json.dumps(rows, allow_nan=False)  # flat and JSON-able
     s = demo.summary()
     assert (s["uavs"], s["admitted"], s["rejected"]) == (2, 2, 0)
