@@ -54,6 +54,7 @@ nav:
       - Deploy securely: howto-secure.md
       - Inject faults: howto-faults.md
       - Reproduce the paper: howto-reproduce.md
+      - Run a study: study.md
       - "Reproduction report (Section 6)": reproduction.md
       - Measure performance: performance.md
   - Reference:

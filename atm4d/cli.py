@@ -52,6 +52,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "traffic": ("atm4d.traffic.command", "cmd_traffic"),
     "reproduce": ("atm4d.reproduce", "run"),
     "faults": ("atm4d.faults", "run"),
+    "study": ("atm4d.study.command", "run"),
 }
 
 EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = contract.OK, contract.FAILED, contract.BAD_INPUT
@@ -154,6 +155,12 @@ def _args_faults(p: argparse.ArgumentParser) -> None:
     add_args(p)
 
 
+def _args_study(p: argparse.ArgumentParser) -> None:
+    from atm4d.study.command import add_args  # argparse only: no SCIP/Zenoh import
+
+    add_args(p)
+
+
 #: sub-command name -> (help, function adding its arguments). Keep these light.
 ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "plan": ("plan a scenario and write a plan file", _args_plan),
@@ -168,6 +175,8 @@ ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "reproduce": ("reproduce the paper's Section 6 experiments (resumable) and write the report", _args_reproduce),
     "faults": ("fault matrix: delay, loss, duplication/reordering, agent and NM crashes; checks no commit is "
                "unsafe, lost or duplicated", _args_faults),
+    "study": ("a grid of plan, swarm or traffic runs (resumable), one tidy table and a figure per metric "
+              "with confidence intervals", _args_study),
 }
 
 

@@ -27,6 +27,7 @@ __all__ = [
     "plot_cdf",
     "plot_band",
     "band_stats",
+    "plot_intervals",
     "cube_axes",
     "save_figure",
 ]
@@ -319,4 +320,44 @@ def plot_band(
         ax.set_title(title)
     ax.legend(fontsize="small")
     ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def plot_intervals(
+    labels: Sequence[str],
+    estimates: Sequence[float],
+    intervals: Sequence[tuple[float, float]],
+    path: str | os.PathLike,
+    ylabel: str,
+    *,
+    xlabel: str = "",
+    title: str = "",
+    estimate_label: str = "mean",
+    interval_label: str = "95 % interval",
+) -> Path:
+    """One point per group (``labels``) at its estimate, with its interval as an error bar; NaN
+    estimates are left out, NaN interval ends drawn as no bar."""
+    if not (len(labels) == len(estimates) == len(intervals)) or not labels:
+        raise ConfigError(f"plot_intervals: {len(labels)} labels, {len(estimates)} estimates and "
+                          f"{len(intervals)} intervals (at least one each, as many of each)")
+    est = np.asarray(estimates, dtype=float)
+    lo = np.array([iv[0] for iv in intervals], dtype=float)
+    hi = np.array([iv[1] for iv in intervals], dtype=float)
+    below = np.where(np.isfinite(lo), est - lo, 0.0)
+    above = np.where(np.isfinite(hi), hi - est, 0.0)
+    fig = _new_figure((max(4.0, 1.0 + 0.9 * len(labels)), 4.0))
+    ax = fig.add_subplot()
+    xs = np.arange(len(labels))
+    ax.errorbar(xs, est, yerr=np.vstack([below, above]), fmt="o", color=_color(0), capsize=4,
+                label=f"{estimate_label} ({interval_label})")
+    long = max(len(t) for t in labels) > 12  # long labels slant so they do not overlap
+    ax.set_xticks(xs, list(labels), rotation=30 if long else 0, ha="right" if long else "center", fontsize="small")
+    ax.set_xlim(-0.5, len(labels) - 0.5)
+    ax.set_ylabel(ylabel)
+    if xlabel:
+        ax.set_xlabel(xlabel)
+    if title:
+        ax.set_title(title)
+    ax.legend(fontsize="small")
+    ax.grid(alpha=0.3, axis="y")
     return save_figure(fig, path)
