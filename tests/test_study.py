@@ -3,7 +3,7 @@
 The fast tests run their cells in this process: a recording cell function where only the
 runner's machinery is under test, or real ``plan`` runs of two_uav_demo. The process pool and
 the Dask cluster are ``slow``. Their equality tests compare tables without the measured times
-(the columns that end in ``time_s``), and plan two_uav_demo, whose two solves end far below
+(``solve_time_s``), and plan two_uav_demo, whose two solves end far below
 their time limit, so a loaded machine changes how long they take, not what they find.
 """
 
@@ -55,10 +55,14 @@ class Recorder:
                 "summary": {"admitted": int(ok)}, "elapsed_s": 0.0}
 
 
+#: the columns of a plan row that are measured, not planned
+MEASURED = ("solve_time_s",)
+
+
 def table(out: Path, drop_times: bool = True) -> list[dict]:
     with open(out / "table.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    return [{k: v for k, v in r.items() if not (drop_times and k.endswith("time_s"))} for r in rows]
+    return [{k: v for k, v in r.items() if not (drop_times and k in MEASURED)} for r in rows]
 
 
 # --------------------------------------------------------------------------- the grid
@@ -108,6 +112,15 @@ def test_a_relative_scenario_path_is_the_study_files_neighbour(tmp_path):
     assert st.cells()[0].scenario == "sub/mine.toml"  # the key does not depend on where the study is
 
 
+def test_the_example_of_the_docs_is_the_example_file_and_loads(tmp_path):
+    root = Path(__file__).resolve().parents[1]
+    example = (root / "examples" / "study_demo.toml").read_text()
+    page = (root / "docs" / "study.md").read_text()
+    assert f"```toml\n{example}```" in page
+    st = load_study(root / "examples" / "study_demo.toml")
+    assert len(st.cells()) == 8 and st.options == (("order", "random"),) and st.varied() == ["reading"]
+
+
 BAD = [
     ('[grid]\nscenarios = ["two_uav_demo"]\n', "[study]"),
     ('[study]\nrun = "fly"\n[grid]\nscenarios = ["two_uav_demo"]\n', "run"),
@@ -131,6 +144,9 @@ BAD = [
     ('[study]\nrun = "plan"\nmetrics = []\n[grid]\nscenarios = ["two_uav_demo"]\n', "metrics"),
     ('[study]\nrun = "plan"\nmetrics = ["status="]\n[grid]\nscenarios = ["two_uav_demo"]\n', "metrics"),
     ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[options]\nwings = 2\n', "wings"),
+    ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[options]\nseed = 2\n', "seed"),
+    ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[options]\nchoice = "fast"\n', "choice"),
+    ('[study]\nrun = "swarm"\n[grid]\nscenarios = ["two_uav_demo"]\n[options]\nout = "p.json"\n', "out"),
     ('[study\n', "TOML"),
 ]
 
@@ -259,10 +275,12 @@ def test_figure_estimates_group_by_what_varies_and_pool_the_seeds():
     rows = [{"cell": f"c{s}{r}", "reading": r, "status": "admitted" if (r == "a" or s) else "rejected", "x": float(s)}
             for s in range(4) for r in ("a", "b")]
     prop = {g.label: g for g in estimates(Metric.parse("status=admitted"), rows, ["reading"])}
-    assert prop["reading=a"].estimate == 1.0 and prop["reading=b"].estimate == 0.75
-    assert prop["reading=b"].n_rows == 4 and prop["reading=b"].low < 0.75 < prop["reading=b"].high
+    assert prop["a"].estimate == 1.0 and prop["b"].estimate == 0.75
+    assert prop["b"].n_rows == 4 and prop["b"].low < 0.75 < prop["b"].high
     mean = {g.label: g for g in estimates(Metric.parse("x"), rows, ["reading"])}
-    assert mean["reading=a"].estimate == 1.5 and mean["reading=a"].low < 1.5 < mean["reading=a"].high
+    assert mean["a"].estimate == 1.5 and mean["a"].low < 1.5 < mean["a"].high
+    (both,) = estimates(Metric.parse("x"), rows, [])
+    assert both.label == "all cells" and both.n_rows == 8
 
 
 # --------------------------------------------------------------------------- real plan cells
@@ -287,7 +305,8 @@ def test_jobs_1_and_jobs_2_give_the_same_table(tmp_path):
     p = write(tmp_path, DEMO)
     run_study(load_study(p, out=tmp_path / "one"), Where(jobs=1))
     run_study(load_study(p, out=tmp_path / "two"), Where(jobs=2))
-    assert table(tmp_path / "one") == table(tmp_path / "two") and len(table(tmp_path / "one")) == 8
+    one = table(tmp_path / "one")
+    assert one == table(tmp_path / "two") and len(one) == 8 and all(r["flying_time_s"] for r in one)
 
 
 @pytest.mark.slow

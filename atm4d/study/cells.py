@@ -14,6 +14,8 @@ from atm4d.common.errors import ConfigError
 
 #: the keyword arguments of a run that the grid itself sets, per cell
 GRID_OWNED = frozenset({"scenario", "seed", "mode", "faults", "overrides"})
+#: those a study file cannot set: objects no TOML value is, and files every cell would write over
+NOT_IN_FILE = frozenset({"choice", "progress", "out", "record", "workdir"})
 
 
 def _api_function(run: str) -> Any:
@@ -26,15 +28,16 @@ def option_names(run: str) -> tuple[frozenset[str], bool]:
     """The keyword arguments of the API's ``run`` function that ``[options]`` may set (none that
     the grid sets), and whether it takes others too (``**options``, which it checks itself)."""
     params = inspect.signature(_api_function(run)).parameters.values()
-    named = frozenset(p.name for p in params if p.kind is inspect.Parameter.KEYWORD_ONLY and p.name not in GRID_OWNED)
+    named = frozenset(p.name for p in params
+                      if p.kind is inspect.Parameter.KEYWORD_ONLY and p.name not in GRID_OWNED | NOT_IN_FILE)
     return named, any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
 
 
 def reading_overrides(scenario_ref: str, reading: str) -> dict[str, Any]:
     """The ``section.field -> value`` overrides of a reading (:func:`atm4d.reproduce.readings.parse_reading`)
     on the scenario's own vehicle."""
+    from atm4d.api import load_scenario
     from atm4d.reproduce.readings import parse_reading
-    from atm4d.scenarios.loader import load_scenario
 
     base = load_scenario(scenario_ref).params.vehicle
     return {f"{sec}.{name}": v for sec, fields in parse_reading(reading, base).items() for name, v in fields.items()}
@@ -43,18 +46,14 @@ def reading_overrides(scenario_ref: str, reading: str) -> dict[str, Any]:
 def cell_overrides(params: Mapping[str, Any], scenario_ref: str) -> dict[str, Any]:
     """The overrides of a cell (its reading's, then its ``set`` values), checked by loading the
     scenario with them. ConfigError when they do not load or a reading and ``set`` both change a field."""
-    from atm4d.scenarios.loader import load_scenario
+    from atm4d.api import load_scenario
 
     out = reading_overrides(scenario_ref, params["reading"])
     both = sorted(set(out) & set(params["set"]))
     if both:
         raise ConfigError(f"the reading and [grid.set] both change {both[0]}")
     out.update(params["set"])
-    nested: dict[str, dict[str, Any]] = {}
-    for key, value in out.items():
-        section, _, name = key.partition(".")
-        nested.setdefault(section, {})[name] = value
-    load_scenario(scenario_ref, overrides=nested)
+    load_scenario(scenario_ref, overrides=out)
     return out
 
 

@@ -50,6 +50,9 @@ def _number(v: Any) -> float | None:
 
 
 def group_label(row: Mapping[str, Any], varied: Sequence[str]) -> str:
+    """The values of the ``varied`` columns (with their names when several vary)."""
+    if len(varied) == 1:
+        return str(row.get(varied[0]))
     return ", ".join(f"{c.removeprefix('set.')}={row.get(c)}" for c in varied) if varied else "all cells"
 
 

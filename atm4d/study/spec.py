@@ -301,13 +301,13 @@ def _options(value: Any, run: str, where: str) -> tuple[tuple[str, Any], ...]:
     """``[options]``: keyword arguments of every cell's run that the grid does not own."""
     if not isinstance(value, dict):
         raise ConfigError(f"{where}: [options] must be a table")
-    from atm4d.study.cells import GRID_OWNED, option_names
+    from atm4d.study.cells import GRID_OWNED, NOT_IN_FILE, option_names
 
     if not value:
         return ()
     allowed, more = option_names(run)
     for name, v in value.items():
-        if name in GRID_OWNED or (name not in allowed and not more):
+        if name in GRID_OWNED | NOT_IN_FILE or (name not in allowed and not more):
             raise ConfigError(f"{where}: [options] {name}: not an option of a {run} run "
                               f"(allowed: {', '.join(sorted(allowed))})")
         if isinstance(v, dict):

@@ -48,7 +48,7 @@ class CellStore:
     def add(self, params: Mapping[str, Any], result: Mapping[str, Any]) -> dict[str, Any]:
         """Append a finished cell: its key, parameters and ``result`` (rows, summary, elapsed_s)."""
         rec = {"schema": SCHEMA, "key": cell_key(params), "cell": dict(params), **result}
-        line = (json.dumps(_finite(rec), sort_keys=True, allow_nan=False, default=_plain) + "\n").encode()
+        line = (json.dumps(_finite(rec), allow_nan=False, default=_plain) + "\n").encode()  # rows keep their column order
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "ab") as fh:
             fh.write(line)
