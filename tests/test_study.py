@@ -133,6 +133,7 @@ BAD = [
     ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\nmodes = ["solo"]\n', "modes"),
     ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\nfaults = ["drop=0.1"]\n', "faults"),
     ('[study]\nrun = "swarm"\n[grid]\nscenarios = ["two_uav_demo"]\nfaults = ["drop=2"]\n', "faults"),
+    ('[study]\nrun = "traffic"\n[grid]\nscenarios = ["two_uav_demo"]\nmodes = ["distributed"]\n', "modes"),
     ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[grid.set]\n"planning.nope" = [1]\n', "nope"),
     ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[grid.set]\n"planning" = [1]\n', "planning"),
     ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[grid.set]\n"planning.horizon_steps" = []\n',
@@ -172,6 +173,15 @@ def test_cli_refuses_a_bad_study_before_any_work(tmp_path, capsys):
     assert main(["study", str(good), "--out", str(tmp_path / "no" / "such")]) == 2
     assert "--out" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_dask_missing_is_refused_naming_the_extra(tmp_path, capsys, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
+    out = tmp_path / "out"
+    assert main(["study", str(write(tmp_path, DEMO)), "--out", str(out), "--dask", "tcp://127.0.0.1:8786"]) == 2
+    assert "atm4d[dask]" in capsys.readouterr().err and not out.exists()
 
 
 # --------------------------------------------------------------------------- resuming
@@ -319,3 +329,25 @@ def test_a_dask_cluster_gives_the_same_table(tmp_path):
         outcome = run_study(load_study(p, out=tmp_path / "dask"), Where(dask=cluster.scheduler_address))
     assert outcome.ran == 4 and not outcome.errors
     assert table(tmp_path / "here") == table(tmp_path / "dask")
+
+
+@pytest.mark.slow
+def test_swarm_cells_over_a_fault_axis(tmp_path):
+    p = write(tmp_path, """
+[study]
+run = "swarm"
+metrics = ["status=admitted"]
+[grid]
+scenarios = ["two_uav_demo"]
+faults = ["", "drop=0.2"]
+[options]
+fly = false
+""")
+    st = load_study(p, out=tmp_path / "out")
+    assert [c.fault for c in st.cells()] == ["", "atm4d/**:drop=0.2"]
+    outcome = run_study(st)
+    assert outcome.ran == 2 and not outcome.errors
+    rows = table(st.out)
+    assert sorted((r["fault"], r["uav"]) for r in rows) == [("", "alpha"), ("", "bravo"),
+                                                             ("atm4d/**:drop=0.2", "alpha"), ("atm4d/**:drop=0.2", "bravo")]
+    assert {r["agent_status"] for r in rows} == {"admitted"}

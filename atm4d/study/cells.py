@@ -33,6 +33,11 @@ def option_names(run: str) -> tuple[frozenset[str], bool]:
     return named, any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
 
 
+def takes(run: str, argument: str) -> bool:
+    """Whether the API's ``run`` function has the keyword argument ``argument``."""
+    return argument in inspect.signature(_api_function(run)).parameters
+
+
 def reading_overrides(scenario_ref: str, reading: str) -> dict[str, Any]:
     """The ``section.field -> value`` overrides of a reading (:func:`atm4d.reproduce.readings.parse_reading`)
     on the scenario's own vehicle."""

@@ -37,7 +37,8 @@ def run(args: argparse.Namespace) -> int:
     study = load_study(args.study, out=args.out)
     check_outputs(dirs=[("--out", study.out)])
     outcome = run_study(study, where)
-    print(f"study {study.path.name}: {outcome.total} cells, {outcome.resumed} resumed, {outcome.ran} ran"
+    print(f"study {study.path.name}: {outcome.total} cell{'s' if outcome.total != 1 else ''}, "
+          f"{outcome.resumed} resumed, {outcome.ran} ran"
           + (f", {len(outcome.errors)} failed (rerun to retry them)" if outcome.errors else ""))
     for note in outcome.notes:
         print(note)

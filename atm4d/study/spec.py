@@ -13,7 +13,7 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 from atm4d.common import choices
 from atm4d.common.errors import ConfigError
@@ -23,8 +23,6 @@ from atm4d.common.wire.faults import parse_fault_spec
 SCHEMA = "atm4d.study/1"
 #: what a cell runs: the public API's function of that name
 RUNS = ("plan", "swarm", "traffic")
-#: runs whose processes talk over a transport that faults can disturb
-FAULTED_RUNS = ("swarm", "traffic")
 #: the grid's axes other than ``set``, in the order of a cell's parameters and of the table's columns
 AXES = ("scenarios", "seeds", "readings", "modes", "faults")
 #: what a metric's column is summarised as
@@ -171,6 +169,8 @@ def load_study(path: str | Path, out: str | Path | None = None) -> Study:
     seeds = tuple(_seeds(grid.get("seeds", [0]), where))
     readings = tuple(_strings(grid, "readings", where) or ["baseline"])
     named_modes = _strings(grid, "modes", where)
+    if named_modes:
+        _takes(run, "mode", "modes", where)
     for m in named_modes:
         if m not in choices.MODES:
             raise ConfigError(f"{where}: [grid] modes: {m!r} is not one of {', '.join(choices.MODES)}")
@@ -255,14 +255,20 @@ def _int(v: Any, lowest: int) -> bool:
     return isinstance(v, int) and not isinstance(v, bool) and v >= lowest
 
 
+def _takes(run: str, argument: str, axis: str, where: str) -> None:
+    """ConfigError unless the API's ``run`` function takes ``argument`` (the ``axis`` sets it)."""
+    from atm4d.study.cells import takes
+
+    if not takes(run, argument):
+        raise ConfigError(f"{where}: [grid] {axis}: a {run} run takes no {argument}")
+
+
 def _faults(grid: Mapping[str, Any], run: str, where: str) -> tuple[str | None, ...]:
     """Each a fault spec (``--fault`` text, several joined by ``;``), ``""`` for none."""
     value = grid.get("faults")
     if value is None:
         return (None,)
-    if run not in FAULTED_RUNS:
-        raise ConfigError(f"{where}: [grid] faults: a {run} run has no transport to disturb "
-                          f"(faults need run = {' or '.join(FAULTED_RUNS)})")
+    _takes(run, "faults", "faults", where)
     if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
         raise ConfigError(f"{where}: [grid] faults must be a non-empty list of fault specs (\"\" for none)")
     out: list[str | None] = []

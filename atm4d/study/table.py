@@ -5,6 +5,7 @@ cells give the same table whatever order they finished in."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -50,8 +51,6 @@ def _cell_text(v: Any) -> Any:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (list, tuple, dict)):
-        import json
-
         return json.dumps(v, sort_keys=True)
     return v
 
