@@ -210,6 +210,24 @@ def test_resume_skips_finished_cells_and_drops_a_cut_line(tmp_path):
     assert table(st.out) == whole
 
 
+def test_an_interrupted_study_keeps_the_cells_before_and_none_of_the_one_running(tmp_path):
+    st = load_study(write(tmp_path, DEMO), out=tmp_path / "out")
+    rec = Recorder()
+
+    def stopped(params, ref):
+        if len(rec.ran) == 2:
+            raise KeyboardInterrupt
+        return rec(params, ref)
+
+    with pytest.raises(KeyboardInterrupt):
+        run_study(st, cell_fn=stopped)
+    assert len((st.out / CELLS_FILE).read_text().splitlines()) == 2 and not (st.out / "table.csv").exists()
+    rest = Recorder()
+    assert run_study(st, cell_fn=rest).ran == 2
+    assert {json.dumps(c, sort_keys=True) for c in rec.ran + rest.ran} == \
+        {json.dumps(c.params(), sort_keys=True) for c in st.cells()}
+
+
 def test_a_line_whose_key_is_not_its_cells_hash_is_not_a_finished_cell(tmp_path):
     st = load_study(write(tmp_path, DEMO), out=tmp_path / "out")
     run_study(st, cell_fn=Recorder())
