@@ -95,6 +95,18 @@ modes = ["distributed", "centralized"]
     assert len({c.key for c in load_study(p2).cells()} & {c.key for c in cells}) == len(cells) // 2
 
 
+def test_an_option_axis_crosses_the_runs_keyword_arguments(tmp_path):
+    st = load_study(write(tmp_path, DEMO + '[grid.options]\norder = ["arrival", "random"]\n'
+                          '[options]\ntime_limit_s = 30.0\n'), out=tmp_path / "out")
+    cells = st.cells()
+    assert len(cells) == 8 and {c.options for c in cells} == {
+        (("order", "arrival"), ("time_limit_s", 30.0)), (("order", "random"), ("time_limit_s", 30.0))}
+    assert st.varied() == ["reading", "option.order"]
+    run_study(st, cell_fn=Recorder())
+    rows = table(st.out)
+    assert {(r["option.order"], r["option.time_limit_s"]) for r in rows} == {("arrival", "30.0"), ("random", "30.0")}
+
+
 def test_defaults_one_seed_the_baseline_and_the_scenarios_mode(tmp_path):
     st = load_study(write(tmp_path, '[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n'))
     (cell,) = st.cells()
@@ -119,6 +131,12 @@ def test_the_example_of_the_docs_is_the_example_file_and_loads(tmp_path):
     assert f"```toml\n{example}```" in page
     st = load_study(root / "examples" / "study_demo.toml")
     assert len(st.cells()) == 8 and st.options == (("order", "random"),) and st.varied() == ["reading"]
+    # every other study file the page shows is one too
+    blocks = [b.split("```", 1)[0] for b in page.split("```toml\n")[1:]]
+    studies = [b for b in blocks if b.lstrip().startswith(("[study]", "#"))]
+    assert len(studies) == 2
+    for i, text in enumerate(studies):
+        assert load_study(write(tmp_path, text, f"page{i}.toml")).cells()
 
 
 BAD = [
@@ -148,6 +166,10 @@ BAD = [
     ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[options]\nseed = 2\n', "seed"),
     ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[options]\nchoice = "fast"\n', "choice"),
     ('[study]\nrun = "swarm"\n[grid]\nscenarios = ["two_uav_demo"]\n[options]\nout = "p.json"\n', "out"),
+    ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[grid.options]\nwings = [1]\n', "wings"),
+    ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[grid.options]\norder = "random"\n', "order"),
+    ('[study]\nrun = "plan"\n[grid]\nscenarios = ["two_uav_demo"]\n[grid.options]\norder = ["random"]\n'
+     '[options]\norder = "arrival"\n', "order"),
     ('[study\n', "TOML"),
 ]
 

@@ -30,7 +30,7 @@ PROPORTION, MEAN = "proportion", "mean"
 
 _TOP_KEYS = frozenset({"study", "grid", "options"})
 _STUDY_KEYS = frozenset({"run", "out", "metrics"})
-_GRID_KEYS = frozenset(AXES) | {"set"}
+_GRID_KEYS = frozenset(AXES) | {"set", "options"}
 
 
 @dataclass(frozen=True)
@@ -116,15 +116,20 @@ class Study:
     faults: tuple[str | None, ...]
     sets: tuple[tuple[str, tuple[Any, ...]], ...]
     options: tuple[tuple[str, Any], ...]
+    option_axes: tuple[tuple[str, tuple[Any, ...]], ...] = ()
 
     def cells(self) -> list[Cell]:
         """Every cell of the grid, in the order of the axes (scenarios outermost, ``set`` innermost)."""
         set_names = [name for name, _ in self.sets]
+        option_names = [name for name, _ in self.option_axes]
         out = []
         for scenario, seed, reading, mode, fault, *values in itertools.product(
-                self.scenarios, self.seeds, self.readings, self.modes, self.faults, *(v for _, v in self.sets)):
-            out.append(Cell(self.run, scenario, seed, reading, mode, fault, tuple(zip(set_names, values)),
-                            self.options, scenario_ref=self.scenario_ref(scenario)))
+                self.scenarios, self.seeds, self.readings, self.modes, self.faults,
+                *(v for _, v in self.sets), *(v for _, v in self.option_axes)):
+            sets = tuple(zip(set_names, values[:len(set_names)]))
+            options = tuple(sorted(self.options + tuple(zip(option_names, values[len(set_names):]))))
+            out.append(Cell(self.run, scenario, seed, reading, mode, fault, sets, options,
+                            scenario_ref=self.scenario_ref(scenario)))
         return out
 
     def scenario_ref(self, scenario: str) -> str:
@@ -139,7 +144,8 @@ class Study:
         figure's groups."""
         axes = {"scenario": self.scenarios, "reading": self.readings, "mode": self.modes, "fault": self.faults}
         out = [name for name, values in axes.items() if len(values) > 1]
-        return out + [f"set.{name}" for name, values in self.sets if len(values) > 1]
+        out += [f"set.{name}" for name, values in self.sets if len(values) > 1]
+        return out + [f"option.{name}" for name, values in self.option_axes if len(values) > 1]
 
 
 def load_study(path: str | Path, out: str | Path | None = None) -> Study:
@@ -176,11 +182,20 @@ def load_study(path: str | Path, out: str | Path | None = None) -> Study:
             raise ConfigError(f"{where}: [grid] modes: {m!r} is not one of {', '.join(choices.MODES)}")
     modes: tuple[str | None, ...] = tuple(named_modes) or (None,)
     faults = _faults(grid, run, where)
-    sets = _sets(grid.get("set", {}), where)
-    options = _options(data.get("options", {}), run, where)
+    sets = _axes(grid.get("set", {}), "[grid.set]", where)
+    for name, _ in sets:
+        section, dot, fname = name.partition(".")
+        if not dot or not section or not fname or "." in fname:
+            raise ConfigError(f"{where}: [grid.set] {name!r}: a key must be \"section.field\"")
+    options = _options(data.get("options", {}), run, "[options]", where)
+    option_axes = _axes(grid.get("options", {}), "[grid.options]", where)
+    _options({name: values[0] for name, values in option_axes}, run, "[grid.options]", where)
+    both = sorted({n for n, _ in options} & {n for n, _ in option_axes})
+    if both:
+        raise ConfigError(f"{where}: [grid.options] {both[0]}: also set in [options]")
 
     st = Study(path=path, run=run, out=out_path, metrics=metrics, scenarios=scenarios, seeds=seeds,
-               readings=readings, modes=modes, faults=faults, sets=sets, options=options)
+               readings=readings, modes=modes, faults=faults, sets=sets, options=options, option_axes=option_axes)
     _check_scenarios(st, where)
     return st
 
@@ -283,30 +298,29 @@ def _faults(grid: Mapping[str, Any], run: str, where: str) -> tuple[str | None, 
     return tuple(out)
 
 
-def _sets(value: Any, where: str) -> tuple[tuple[str, tuple[Any, ...]], ...]:
-    """``[grid.set]`` ``"section.field" = [v1, v2, ...]``: every value of each, crossed."""
+def _axes(value: Any, what: str, where: str) -> tuple[tuple[str, tuple[Any, ...]], ...]:
+    """A table of ``name = [v1, v2, ...]`` (``[grid.set]``, ``[grid.options]``): every value of
+    each, crossed."""
     if not isinstance(value, dict):
-        raise ConfigError(f"{where}: [grid.set] must be a table of \"section.field\" = [values]")
+        raise ConfigError(f"{where}: {what} must be a table of names = [values]")
     out = []
     for name, values in value.items():
-        section, dot, fname = name.partition(".")
-        if not dot or not section or not fname or "." in fname:
-            raise ConfigError(f"{where}: [grid.set] {name!r}: a key must be \"section.field\"")
         if not isinstance(values, list) or not values:
-            raise ConfigError(f"{where}: [grid.set] {name}: must be a non-empty list of values")
+            raise ConfigError(f"{where}: {what} {name}: must be a non-empty list of values")
         for v in values:
             if isinstance(v, float) and not math.isfinite(v):
-                raise ConfigError(f"{where}: [grid.set] {name}: {v} is not a finite number")
+                raise ConfigError(f"{where}: {what} {name}: {v} is not a finite number")
         if len({json.dumps(v, sort_keys=True) for v in values}) != len(values):
-            raise ConfigError(f"{where}: [grid.set] {name}: a value is listed twice")
+            raise ConfigError(f"{where}: {what} {name}: a value is listed twice")
         out.append((name, tuple(values)))
     return tuple(out)
 
 
-def _options(value: Any, run: str, where: str) -> tuple[tuple[str, Any], ...]:
-    """``[options]``: keyword arguments of every cell's run that the grid does not own."""
+def _options(value: Any, run: str, what: str, where: str) -> tuple[tuple[str, Any], ...]:
+    """``[options]``: keyword arguments of every cell's run that the grid does not own (their
+    values are the run's to check)."""
     if not isinstance(value, dict):
-        raise ConfigError(f"{where}: [options] must be a table")
+        raise ConfigError(f"{where}: {what} must be a table")
     from atm4d.study.cells import GRID_OWNED, NOT_IN_FILE, option_names
 
     if not value:
@@ -314,10 +328,10 @@ def _options(value: Any, run: str, where: str) -> tuple[tuple[str, Any], ...]:
     allowed, more = option_names(run)
     for name, v in value.items():
         if name in GRID_OWNED | NOT_IN_FILE or (name not in allowed and not more):
-            raise ConfigError(f"{where}: [options] {name}: not an option of a {run} run "
+            raise ConfigError(f"{where}: {what} {name}: not an option of a {run} run "
                               f"(allowed: {', '.join(sorted(allowed))})")
         if isinstance(v, dict):
-            raise ConfigError(f"{where}: [options] {name}: must be a value, not a table")
+            raise ConfigError(f"{where}: {what} {name}: must be a value, not a table")
     return tuple(sorted(value.items()))
 
 

@@ -13,7 +13,8 @@ from typing import Any, Mapping, Sequence
 from atm4d.study.spec import Cell
 
 TABLE_CSV, TABLE_PARQUET = "table.csv", "table.parquet"
-#: the columns of a cell's parameters (options are the study's, the same in every row)
+#: the columns of a cell's parameters, before one ``set.NAME`` per ``[grid.set]`` axis and one
+#: ``option.NAME`` per option
 CELL_COLUMNS = ("cell", "run", "scenario", "seed", "reading", "mode", "fault")
 #: the prefix of a result column whose name is also a cell column
 RESULT_PREFIX = "result."
@@ -23,6 +24,7 @@ def cell_columns(cell: Cell) -> dict[str, Any]:
     p = cell.params()
     out = {"cell": cell.key, **{c: p[c] for c in CELL_COLUMNS[1:]}}
     out.update({f"set.{name}": value for name, value in cell.sets})
+    out.update({f"option.{name}": value for name, value in cell.options})
     return out
 
 
