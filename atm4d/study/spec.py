@@ -23,7 +23,7 @@ from atm4d.common.wire.faults import parse_fault_spec
 SCHEMA = "atm4d.study/1"
 #: what a cell runs: the public API's function of that name
 RUNS = ("plan", "swarm", "traffic")
-#: the grid's axes other than ``set``, in the order of a cell's parameters and of the table's columns
+#: the grid's list axes (besides the tables [grid.set] and [grid.options])
 AXES = ("scenarios", "seeds", "readings", "modes", "faults")
 #: what a metric's column is summarised as
 PROPORTION, MEAN = "proportion", "mean"
@@ -70,9 +70,9 @@ class Cell:
     """One run of the grid: the whole of what decides its outcome, and nothing else.
 
     ``scenario`` as written in the study file (a relative path is resolved against the study
-    file's folder, ``scenario_ref``); ``overrides`` the ``--set`` fields of the cell's reading and
-    of the grid's ``set`` axes (``section.field -> value``); ``options`` the study's fixed keyword
-    arguments of the run.
+    file's folder, ``scenario_ref``); ``sets`` the cell's values of the ``[grid.set]`` axes
+    (``section.field -> value``; its reading's overrides come from ``reading``); ``options`` the
+    keyword arguments of its run, of ``[options]`` and the ``[grid.options]`` axes, by name.
     """
 
     run: str
@@ -119,7 +119,8 @@ class Study:
     option_axes: tuple[tuple[str, tuple[Any, ...]], ...] = ()
 
     def cells(self) -> list[Cell]:
-        """Every cell of the grid, in the order of the axes (scenarios outermost, ``set`` innermost)."""
+        """Every cell of the grid, in the order of the axes (scenarios outermost, then seeds,
+        readings, modes, faults, ``[grid.set]``, ``[grid.options]`` innermost)."""
         set_names = [name for name, _ in self.sets]
         option_names = [name for name, _ in self.option_axes]
         out = []
