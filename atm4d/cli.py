@@ -33,6 +33,7 @@ import time
 from importlib.metadata import version
 from typing import Any, Callable
 
+from atm4d.common import choices
 from atm4d.common.errors import ConfigError, PlanFormatError
 from atm4d.common.process import contract
 from atm4d.common.process.outpaths import check_outputs
@@ -118,7 +119,8 @@ def _args_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fig6-readings", default=None, metavar="R@N,...",
                    help="sensitivity: also run fig6 (l = 70 and 100 m) under these readings, N simulations each (default 3)")
     p.add_argument("--mc-runs", type=int, default=None, help="toy Monte Carlo runs (default 100000)")
-    p.add_argument("--formulation", default="fast", help="planner formulation (default fast)")
+    p.add_argument("--formulation", default=choices.default("formulation"),
+                   help=f"planner formulation (default {choices.default('formulation')})")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a parameter in every simulation (repeatable)")
     p.add_argument("--docs", default=None, metavar="DIR",
@@ -222,9 +224,10 @@ def summary_lines(run: Any) -> list[str]:
     total_solve = sum(o.solve_time_s for o in run.outcomes)
     lines.append("")
     # the polyhedron is named only where one replaces the sphere (not for the exact 'optimum')
-    how = run.variant if run.variant == "optimum" else f"{run.variant} / {run.polyhedron}"
+    c = run.choice
+    how = c.variant if c.variant == "optimum" else f"{c.variant} / {c.polyhedron}"
     lines.append(
-        f"{run.mode} / {how} / {run.formulation}: "
+        f"{run.mode} / {how} / {c.formulation}: "
         f"admitted {len(run.admitted)}/{len(run.outcomes)}, "
         f"aggregate flying time {run.aggregate_flying_time_s:.1f} s, "
         f"total solve time {total_solve:.2f} s (wall {run.wall_time_s:.2f} s)"
@@ -299,6 +302,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     from atm4d.common.outputs.live import LiveLine
     from atm4d.common.planning.run import run_scenario
+    from atm4d.common.process.flags import plan_choice
     from atm4d.common.planning.solver import watch_solves
 
     print(
@@ -326,11 +330,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
                 scenario.requests,
                 scenario.params,
                 mode=args.mode,
-                variant=args.variant,
-                polyhedron=args.polyhedron,
+                choice=plan_choice(args),
                 order=args.order,
                 seed=scenario.seed,
-                formulation=args.formulation,
                 progress=progress,
                 on_decision=shown if viewer is not None else None,
             )

@@ -333,7 +333,7 @@ def evaluate(res: Any, observed: Sequence[Any]) -> tuple[int, int, int, list[str
             dup += 1
             notes.append(f"{uid}: the broadcast plan differs from the final one")
     if len(wire_plans) > 1:  # everything ever broadcast, pairwise
-        wire = check_plans(list(wire_plans.values()), run.params, separation=run.variant != "bound")
+        wire = check_plans(list(wire_plans.values()), run.params, separation=run.choice.variant != "bound")
         sep = [v for v in wire if v.kind == "separation"]
         unsafe += len(sep)
         notes += [f"wire: {v}" for v in sep[:3]]

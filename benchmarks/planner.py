@@ -41,7 +41,9 @@ from atm4d.scenarios.loader import load_scenario
 from atm4d.scenarios.overrides import apply_overrides
 from benchmarks.plot import WORKLOADS, plot_result
 
-FORMULATIONS = ("baseline", "fast")  # (reference, candidate); --compare changes them
+#: (reference, candidate) by default: the literal formulation against the fast path; --compare and
+#: --variant change them
+COMPARED = (choices.PlanChoice(formulation=choices.BASELINE.name), choices.PlanChoice(formulation=choices.FAST.name))
 
 
 @dataclass
@@ -67,12 +69,12 @@ class Tally:
         self.statuses.append(status or status_label(res))
         self.objectives.append(_objective(res) if objective is None else objective)
 
-    def solve_before_turn(self, req, params: Params, formulation: str) -> None:
+    def solve_before_turn(self, req, params: Params, choice: choices.PlanChoice) -> None:
         """What the request's turn needs of the request alone (its obstacle-free optimum, and the
-        face supports if ``formulation`` uses them: ``bounds.prepare_turn``), solved into the
-        planner's caches as its agent does while it waits for its turn; its time goes to
+        face supports if ``choice``'s formulation uses them: ``bounds.prepare_turn``), solved into
+        the planner's caches as its agent does while it waits for its turn; its time goes to
         ``pre_turn_s``, not to the solves."""
-        self.pre_turn_s += _timed(prepare_turn, req, params, formulation)[1]
+        self.pre_turn_s += _timed(prepare_turn, req, params, choice)[1]
 
     def row(self) -> dict:
         t = np.array(self.times_s) if self.times_s else np.zeros(1)
@@ -139,17 +141,17 @@ def reading_params(params: Params, reading: str, time_limit_s: float) -> Params:
 
 
 def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, label: str,
-                        count: int | None = None, forms: tuple[str, str] = FORMULATIONS,
-                        reading: str = "baseline", variant: str = "dodecahedron",
-                        bound_before_turn: bool = False) -> dict[str, Tally]:
-    """UAVs of each seed's scenario request one after another (Distributed ``variant``).
+                        count: int | None = None, compared: tuple[choices.PlanChoice, choices.PlanChoice] = COMPARED,
+                        reading: str = "baseline", bound_before_turn: bool = False) -> dict[str, Tally]:
+    """UAVs of each seed's scenario request one after another (Distributed, the variant of
+    ``compared``; the tallies by formulation name).
 
     With ``bound_before_turn`` each request's obstacle-free optimum is solved before its timed
     solve, as an agent does while it waits for its turn (``uav_agent.core``), and tallied apart
     (``pre_turn_s``): the times are then what the NM waits for.
     """
-    ref, cand = forms
-    tallies = {f: Tally(runs=len(seeds)) for f in forms}
+    ref, cand = (c.formulation for c in compared)
+    tallies = {c.formulation: Tally(runs=len(seeds)) for c in compared}
     t0 = time.perf_counter()
     for i, seed in enumerate(seeds):
         sc = load_scenario(scenario, seed=seed)
@@ -158,11 +160,12 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
         committed = []
         for req in reqs:
             results = {}
-            for f in forms:
+            for c in compared:
+                f = c.formulation
                 clear_turn_caches()  # each formulation pays for its own bounds
                 if bound_before_turn:
-                    tallies[f].solve_before_turn(req, params, f)
-                res, wall = _timed(plan_distributed, req, committed, params, formulation=f, variant=variant)
+                    tallies[f].solve_before_turn(req, params, c)
+                res, wall = _timed(plan_distributed, req, committed, params, choice=c)
                 tallies[f].add(res, wall, f"seed {seed} {req.uav_id} ({len(committed)} committed)")
                 results[f] = res
             base = results[ref]
@@ -175,25 +178,25 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
 
 
 def workload_centralized(seeds: list[int], sizes: list[int], time_limit_s: float,
-                         forms: tuple[str, str] = FORMULATIONS, reading: str = "baseline",
-                         variant: str = "dodecahedron") -> dict[str, Tally]:
-    """Centralized ``variant`` with the first k UAVs of the Section 6.1 set-up."""
-    tallies = {f: Tally() for f in forms}
+                         compared: tuple[choices.PlanChoice, choices.PlanChoice] = COMPARED,
+                         reading: str = "baseline") -> dict[str, Tally]:
+    """Centralized, the variant of ``compared``, with the first k UAVs of the Section 6.1 set-up."""
+    tallies = {c.formulation: Tally() for c in compared}
     t0 = time.perf_counter()
     jobs = [(s, k) for s in seeds for k in sizes]
     for i, (seed, k) in enumerate(jobs):
         sc = load_scenario("paper_6_1", seed=seed)
         params = reading_params(sc.params, reading, time_limit_s)
-        for f in forms:
+        for c in compared:
             clear_turn_caches()
-            res, wall = _timed(plan_centralized, sc.requests[:k], params, formulation=f, variant=variant)
-            tallies[f].add(res, wall, f"seed {seed} k={k}", size=k)
+            res, wall = _timed(plan_centralized, sc.requests[:k], params, choice=c)
+            tallies[c.formulation].add(res, wall, f"seed {seed} k={k}", size=k)
         _progress("central", i + 1, len(jobs), t0)
     return tallies
 
 
 def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration_s: float,
-                  forms: tuple[str, str] = FORMULATIONS, reading: str = "baseline", variant: str = "dodecahedron",
+                  compared: tuple[choices.PlanChoice, choices.PlanChoice] = COMPARED, reading: str = "baseline",
                   lead_steps: int = 2, budget_s: float | None = None,
                   max_undecided: int | None = None, probe_cap_s: float | None = None,
                   fallback_after: int | None = 0, improve_share: float | None = None,
@@ -226,8 +229,8 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
     from atm4d.common.planning.timeline import constraining
     from atm4d.traffic.arrivals import choose_pair, poisson_times, session_pool, traffic_request
 
-    ref, cand = forms
-    tallies = {f: Tally(runs=len(seeds)) for f in forms}
+    ref, cand = (c.formulation for c in compared)
+    tallies = {c.formulation: Tally(runs=len(seeds)) for c in compared}
     if max_undecided is None:
         max_undecided = LiveConfig().max_undecided
     policy = LiveConfig(turn_budget_s=budget_s, max_undecided=max_undecided, fallback_after=fallback_after)
@@ -258,10 +261,11 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
             first = step + lead_steps
             live = constraining(committed, first, params.safety)
             results = {}
-            for f in forms:
+            for c in compared:
+                f = c.formulation
                 clear_turn_caches()  # an agent is a fresh process: no bound cached from others
                 if bound_before_turn:
-                    tallies[f].solve_before_turn(req, params, f)
+                    tallies[f].solve_before_turn(req, params, c)
                 probes: list[tuple[int, str, float]] = []
 
                 def one(r, c, p, _probes=probes, **kw):
@@ -278,7 +282,7 @@ def workload_live(scenario: str, seeds: list[int], time_limit_s: float, duration
                     sr, wall = _timed(plan_first_slot, req, live, params, at + lead_steps, first + max_delay,
                                       solve_one=one, budget_s=budget_s, probe_cap_s=probe_cap_s,
                                       fallback=policy.fallback_at(len(turns)), improve_share=improve_share,
-                                      formulation=f, variant=variant)
+                                      choice=c)
                     turns.append(wall)
                     at += max(1, math.ceil(wall / dt - 1e-9))
                     if (budget_s is None or sr.result.has_plan or not sr.result.status.stopped
@@ -412,8 +416,10 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"also draw each formulation's solve times as a CDF here ({figure_suffixes()}; one file "
                          "per workload, OUT_WORKLOAD.png, when several run; python -m benchmarks.plot draws it "
                          "from a JSON)")
-    ap.add_argument("--compare", default=",".join(FORMULATIONS), metavar="REF,CAND",
-                    help=f"the two formulations to compare (default baseline,fast; of {', '.join(choices.FORMULATIONS)})")
+    default_compare = ",".join(c.formulation for c in COMPARED)
+    ap.add_argument("--compare", default=default_compare, metavar="REF,CAND",
+                    help=f"the two formulations to compare (default {default_compare}; of "
+                         f"{', '.join(choices.FORMULATIONS)})")
     ap.add_argument("--reading", default="baseline",
                     help="a reading of the reproduction, e.g. sigma_x0.2, std, eta_0.2+std (default baseline)")
     ap.add_argument("--variant", choices=choices.VARIANTS, default=choices.default("variant"),
@@ -422,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
     forms = tuple(args.compare.split(","))
     if len(forms) != 2 or len(set(forms)) != 2 or not set(forms) <= set(choices.FORMULATIONS):
         ap.error(f"--compare takes two different formulation names of {', '.join(choices.FORMULATIONS)}, "
-                 "e.g. baseline,fast")
+                 f"e.g. {default_compare}")
     for flag, value in (("--seeds", args.seeds), ("--central-seeds", args.central_seeds),
                         ("--live-seeds", args.live_seeds), ("--lead-steps", args.lead_steps)):
         if value < 1:  # (a run of nothing printed an empty table and exited 0)
@@ -456,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
         check_outputs(files=[("--json", args.json)], figures=[("--png", args.png)])  # before the minutes of solving
     except ConfigError as exc:
         ap.error(str(exc))
-    kw = dict(forms=forms, reading=args.reading, variant=args.variant)
+    kw = dict(compared=tuple(choices.PlanChoice(args.variant, formulation=f) for f in forms), reading=args.reading)
     what = f"reading {args.reading}, variant {args.variant}"
     out: dict = {"machine": platform.platform(), "python": platform.python_version(), "compare": list(forms),
                  "reading": args.reading, "variant": args.variant,

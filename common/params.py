@@ -36,14 +36,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from atm4d.common.choices import ARRIVALS, FIRST_CONTROLS, NOISE_READINGS, RATE_LIMITS, SCOPES, UNCERTAINTIES
 from atm4d.common.errors import ConfigError
-
-NOISE_READINGS = ("variance", "std")
-SCOPES = ("horizon", "until_arrival", "dwell")
-FIRST_CONTROLS = ("free", "rate_from_previous")
-ARRIVALS = ("stay", "literal")
-UNCERTAINTIES = ("open_loop", "closed_loop")
-RATE_LIMITS = ("planned", "applied")
 
 
 @dataclass(frozen=True)
@@ -111,7 +105,7 @@ class Vehicle:
     air_resistance: float = _param(0.8, "", "eta in [0, 1): the velocity keeps phi = 1 - eta of itself each step (Eq. 1)")
     sigma_alpha_m_s2: tuple[float, float, float] = _param(
         (0.1, 0.1, 0.1), "m/s^2", "diagonal of Sigma_alpha, the acceleration noise per axis (read as noise_reading says)")
-    noise_reading: str = _param("variance", "", "whether the entries of sigma_alpha_m_s2 are variances or standard "
+    noise_reading: str = _param(NOISE_READINGS[0], "", "whether the entries of sigma_alpha_m_s2 are variances or standard "
                                 "deviations (the paper is ambiguous)", NOISE_READINGS)
     chassis_radius_m: float = _param(0.0, "m", "d_i, barycentre-to-chassis distance: d_min = d_i + d_j + s")
     u_max_n: float = _param(10.0, "N", "largest control force |u_t|")
@@ -158,10 +152,10 @@ class Safety:
     confidence: float = _param(0.99999, "", "1 - eps: each UAV lies in its safety sphere r_t with this probability; "
                                "a pair may collide with probability at most 2 eps per step (Eq. 5-7)")
     separation_m: float = _param(2.0, "m", "s, the inter-UAV safe distance: d_min = d_i + d_j + s")
-    scope: str = _param("horizon", "", "when separation is enforced: the whole horizon, only while both fly, or "
+    scope: str = _param(SCOPES[0], "", "when separation is enforced: the whole horizon, only while both fly, or "
                         "until dwell_steps after arrival", SCOPES)
     dwell_steps: int = _param(0, "steps", "scope dwell: steps a UAV stays in its target cube after arrival")
-    uncertainty: str = _param("open_loop", "", "open_loop: planned forces applied blindly (Eq. 3, the paper); "
+    uncertainty: str = _param(UNCERTAINTIES[0], "", "open_loop: planned forces applied blindly (Eq. 3, the paper); "
                               "closed_loop: tracked with the feedback of [tracking]", UNCERTAINTIES)
 
     def __post_init__(self) -> None:
@@ -199,7 +193,7 @@ class Tracking:
         None, "N/m, N s/m", "the gain K, 3 rows of 6 (position then velocity columns); none: the LQR gain of the weights")
     margin_confidence: float = _param(0.99999, "", "1 - delta: the probability with which the feedback fits, at each "
                                       "step, into the margin taken off u_max")
-    rate_limit: str = _param("planned", "", "what Delta-u binds: the planned forces only, or the applied ones",
+    rate_limit: str = _param(RATE_LIMITS[0], "", "what Delta-u binds: the planned forces only, or the applied ones",
                              RATE_LIMITS)
     rate_share_max: float = _param(0.5, "", "rate_limit applied: the largest share of Delta-u reserved for the "
                                    "feedback's increments, in (0, 1)")
@@ -238,9 +232,9 @@ class Planning:
 
     dt_s: float = _param(1.0, "s", "length of one step")
     horizon_steps: int = _param(20, "steps", "T, the planning horizon, in [1, 1000]")
-    first_control: str = _param("free", "", "whether Delta-u binds the first control against the UAV's previous "
+    first_control: str = _param(FIRST_CONTROLS[0], "", "whether Delta-u binds the first control against the UAV's previous "
                                 "one (rate_from_previous needs prev_control_n)", FIRST_CONTROLS)
-    arrival: str = _param("stay", "", "stay: once in its target cube a UAV stays (b_t >= b_t+1); literal: Eq. 17 "
+    arrival: str = _param(ARRIVALS[0], "", "stay: once in its target cube a UAV stays (b_t >= b_t+1); literal: Eq. 17 "
                           "as printed", ARRIVALS)
     time_limit_s: float = _param(60.0, "s", "time limit of each solve")
 

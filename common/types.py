@@ -9,8 +9,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from atm4d.common.choices import UNCERTAINTIES, PlanChoice
 from atm4d.common.errors import ConfigError
-from atm4d.common.params import UNCERTAINTIES, Vehicle
+from atm4d.common.params import Vehicle
 
 MAX_ID_LEN = 64
 
@@ -108,7 +109,7 @@ class UavPlan:
     # how the plan is flown (Safety.uncertainty): "closed_loop" tracks the means with
     # u = u_bar + sat(-K e) and plans ||u_bar|| <= u_max - control_margin_n,
     # ||u_bar_t - u_bar_{t-1}|| <= du_max - rate_margin_n (docs/closed-loop.md)
-    uncertainty: str = "open_loop"
+    uncertainty: str = UNCERTAINTIES[0]
     feedback_gain: np.ndarray | None = None  # (3, 6) K, closed loop only
     control_margin_n: float = 0.0
     rate_margin_n: float = 0.0
@@ -315,11 +316,9 @@ class RunResult:
 
     params: "object"  # atm4d.common.params.Params (kept loose to avoid an import cycle in type hints)
     mode: str  # one of atm4d.common.choices.MODES
-    variant: str  # one of atm4d.common.choices.VARIANTS
-    polyhedron: str  # one of atm4d.common.choices.POLYHEDRA
     order: tuple[str, ...]
     outcomes: tuple[UavOutcome, ...]
-    formulation: str = "fast"  # one of atm4d.common.choices.FORMULATIONS
+    choice: PlanChoice = PlanChoice()
     wall_time_s: float = 0.0
 
     @property

@@ -649,7 +649,7 @@ def validate_run(run: RunResult, tol: float = 1e-6, registry: Registry | None = 
     target or vehicle differ from their request (a request without vehicle uses
     ``params.vehicle``). Previous controls are taken from the requests.
 
-    For ``run.variant == "bound"`` separation is **not** checked: the Bound variant uses the
+    For ``run.choice.variant == "bound"`` separation is **not** checked: the Bound variant uses the
     polyhedron inscribed in the separation sphere, so its plans are a performance bound (a lower
     bound on flying time), not safe plans, and are expected to violate the sphere separation.
 
@@ -692,5 +692,5 @@ def validate_run(run: RunResult, tol: float = 1e-6, registry: Registry | None = 
         plans.append(p)
         if req.prev_control_n is not None:
             prev[p.uav_id] = req.prev_control_n
-    out.extend(check_plans(plans, params, separation=run.variant != "bound", tol=tol, prev_controls=prev))
+    out.extend(check_plans(plans, params, separation=run.choice.variant != "bound", tol=tol, prev_controls=prev))
     return out

@@ -36,8 +36,7 @@ def solve_batch(cfg: NmConfig, reqs: list[UavRequest], committed: list[UavPlan],
     from atm4d.common.planning.run import admit, order_requests
 
     ordered = order_requests(reqs, cfg.order, seed)
-    adm = admit(ordered, cfg.params, mode="centralized", committed=committed, variant=cfg.variant,
-                polyhedron=cfg.polyhedron, formulation=cfg.formulation)
+    adm = admit(ordered, cfg.params, mode="centralized", committed=committed, choice=cfg.choice)
     return adm.outcomes()
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from atm4d.common.choices import MODES, ON_DEADLINE, ORDERS, POLYHEDRA, VARIANTS
+from atm4d.common.choices import MODES, ON_DEADLINE, ORDERS, PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.registry import Registry
@@ -78,17 +78,15 @@ class NmConfig:
     """How the NM runs. ``grant_timeout_s=None``: 2 x the solver time limit + 15 s."""
 
     params: Params
-    mode: str = "distributed"
-    order: str = "arrival"
+    mode: str = MODES[0]
+    order: str = ORDERS[0]
     seed: int = 0
-    variant: str = "dodecahedron"
-    polyhedron: str = "dodecahedron"
-    formulation: str = "fast"
+    choice: PlanChoice = PlanChoice()
     expect: int | None = None
     window_s: float = 0.0
     collect_timeout_s: float = 300.0
     grant_timeout_s: float | None = None
-    on_deadline: str = "reject"
+    on_deadline: str = ON_DEADLINE[0]
     max_requeues: int = 1
     sync_min_interval_s: float = 0.05
     grant_retry_s: float = 5.0  # re-send the open grant this often until its submission arrives (0 = never)
@@ -100,10 +98,11 @@ class NmConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.params, Params):
             raise ConfigError("NmConfig.params must be a Params")
-        for name, choices in (("mode", MODES), ("order", ORDERS), ("on_deadline", ON_DEADLINE),
-                              ("variant", VARIANTS), ("polyhedron", POLYHEDRA)):
+        for name, choices in (("mode", MODES), ("order", ORDERS), ("on_deadline", ON_DEADLINE)):
             if getattr(self, name) not in choices:
                 raise ConfigError(f"NmConfig.{name} must be one of {choices}, got {getattr(self, name)!r}")
+        if not isinstance(self.choice, PlanChoice):
+            raise ConfigError(f"NmConfig.choice must be a PlanChoice, got {self.choice!r}")
         if self.expect is not None and (isinstance(self.expect, bool) or not isinstance(self.expect, int)
                                         or self.expect < 1):
             raise ConfigError(f"NmConfig.expect must be a positive int or None, got {self.expect!r}")

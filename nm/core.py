@@ -188,8 +188,9 @@ class NmCore:
     def config_fingerprint(self) -> dict[str, Any]:
         """What a journal must have been written under to be recovered by this NM."""
         c = self.cfg
-        return {"mode": c.mode, "order": c.order, "seed": c.seed, "variant": c.variant, "polyhedron": c.polyhedron,
-                "formulation": c.formulation, "expect": c.expect, "params": self.params.to_dict(),
+        return {"mode": c.mode, "order": c.order, "seed": c.seed, "variant": c.choice.variant,
+                "polyhedron": c.choice.polyhedron, "formulation": c.choice.formulation, "expect": c.expect,
+                "params": self.params.to_dict(),
                 "registry": None if c.registry is None else c.registry.to_dict(),
                 **({} if c.live is None else {"live": dataclasses.asdict(c.live)})}
 
@@ -555,7 +556,7 @@ class NmCore:
         from atm4d.common.validator import check_plans
 
         prev = {p.uav_id: self.requests[p.uav_id].request.prev_control_n for p in plans if p.uav_id in self.requests}
-        return check_plans(plans, self.params, against=against, separation=(self.cfg.variant != "bound"),
+        return check_plans(plans, self.params, against=against, separation=(self.cfg.choice.variant != "bound"),
                            prev_controls=prev)
 
     def commit(self, plans: Sequence[UavPlan], solve_times: Sequence[float], *, turn: int = 0,
@@ -662,9 +663,8 @@ class NmCore:
         """The committed result in planning order (UAVs not yet decided are left out)."""
         order = [u for u in self.planning_order if u in self.outcomes]
         order += [u for u in self.outcomes if u not in order]  # decided before planning (bad requests, lost)
-        return RunResult(params=self.params, mode=self.cfg.mode, variant=self.cfg.variant,
-                         polyhedron=self.cfg.polyhedron, order=tuple(order),
-                         outcomes=tuple(self.outcomes[u] for u in order), formulation=self.cfg.formulation,
+        return RunResult(params=self.params, mode=self.cfg.mode, order=tuple(order),
+                         outcomes=tuple(self.outcomes[u] for u in order), choice=self.cfg.choice,
                          wall_time_s=self.clock() - self._t0)
 
     def undecided(self) -> list[str]:

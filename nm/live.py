@@ -247,7 +247,7 @@ def grant_msg(core: NmContext, uid: str) -> P.Grant:
     window = core.live.entries[uid].granted_window
     against = constraining(core.committed, window[0], core.params.safety)
     return P.Grant(uid, core.next_seq(), core.turn, core.version, tuple(against), core.cfg.grant_deadline_s,
-                   core.params, core.cfg.variant, core.cfg.polyhedron, core.cfg.formulation,
+                   core.params, core.cfg.choice,
                    window=window, clock_step=core.live.step, step_wall_s=core.live.clock.step_wall_s,
                    budget_s=core.cfg.live.turn_budget_s,
                    fallback=core.cfg.live.fallback_at(core.live.entries[uid].undecided))

@@ -96,11 +96,11 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--crash-after-journal takes a commit version >= 1, got {args.crash_after_journal}")
     from atm4d.common.wire.faults import FaultInjector, parse_fault_specs
     from atm4d.common.wire.zenoh_transport import ZenohTransport, config_from_args
+    from atm4d.common.process.flags import plan_choice
     from atm4d.nm.core import NmConfig, NmCore
 
     params, seed, registry = load_params(args)
-    cfg = NmConfig(params, mode=args.mode, order=args.order, seed=seed, variant=args.variant,
-                   polyhedron=args.polyhedron, formulation=args.formulation, expect=args.expect,
+    cfg = NmConfig(params, mode=args.mode, order=args.order, seed=seed, choice=plan_choice(args), expect=args.expect,
                    window_s=args.window, collect_timeout_s=args.collect_timeout,
                    grant_timeout_s=args.grant_timeout, on_deadline=args.on_deadline,
                    registry=registry, index_hint=not args.auth_file,  # secure: a UAV's index is never trusted

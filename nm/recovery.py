@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 
+from atm4d.common.choices import REJECT_CODES
 from atm4d.common.errors import ConfigError
 from atm4d.common.types import UavOutcome
 from atm4d.common.wire import protocol as P
@@ -60,7 +61,7 @@ def recover(core: NmContext, state: JournalState) -> None:
             core.outcomes[uid] = UavOutcome(core.requests[uid].request, False, reason=d["reason"],
                                             solve_time_s=float(d["solve_time_s"]))
         core.last_reply[uid] = (P.key("reject", uid), P.encode(P.Reject(
-            uid, core.next_seq(), d["code"] if d["code"] in P.REJECT_CODES else "error", d["reason"], True,
+            uid, core.next_seq(), d["code"] if d["code"] in REJECT_CODES else "error", d["reason"], True,
             int(d["turn"]), 0, float(d["solve_time_s"]))))
     core.batches = int(meta.get("batches", 0))
     fb = meta.get("first_batch_wall")

@@ -182,4 +182,4 @@ def grant_msg(core: NmContext, uid: str) -> P.Grant:
     if core.live.clock is not None:
         return live.grant_msg(core, uid)
     return P.Grant(uid, core.next_seq(), core.turn, core.version, tuple(core.committed), core.cfg.grant_deadline_s,
-                   core.params, core.cfg.variant, core.cfg.polyhedron, core.cfg.formulation)
+                   core.params, core.cfg.choice)

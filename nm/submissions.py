@@ -64,7 +64,7 @@ def on_submission(core: NmContext, msg: P.Submission) -> None:
         # the agent says only how its solve ended; the NM knows what it planned against
         quoted = P.clean_text(msg.message, 48) if msg.message else ""  # network text: escaped, short
         diag = diagnose(entry.request, msg.status, quoted, core.params, fixed=core.committed,
-                        variant=core.cfg.variant, polyhedron=core.cfg.polyhedron)
+                        choice=core.cfg.choice)
         reason = msg.status.value + f": {diag.text}"
         core.reject(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
                     solve_time_s=msg.solve_time_s, why=diag.code, solve_status=msg.status.value)
@@ -110,4 +110,3 @@ def check_and_commit(core: NmContext, entry: QueuedRequest, msg: P.Submission, s
         return
     if core.commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
         live.committed(core, plan, msg.status)
-

@@ -13,6 +13,7 @@ import numpy as np
 import psutil
 import pytest
 
+from atm4d.common.choices import PlanChoice
 from atm4d.common.params import Params
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavRequest
 from atm4d.common.wire import protocol as P
@@ -180,7 +181,7 @@ def reading_chain(seed: int, upto: str, reading: str = "sigma_x0.2"):
     for req in sc.requests:
         if req.uav_id == upto:
             return req, committed, params
-        res = plan_distributed(req, committed, params, formulation="fast")
+        res = plan_distributed(req, committed, params, choice=PlanChoice(formulation="fast"))
         if res.plans:
             committed.append(res.plans[0])
     raise AssertionError(upto)

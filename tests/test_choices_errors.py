@@ -5,18 +5,27 @@ from __future__ import annotations
 import pytest
 
 from atm4d.common import choices
-from atm4d.common.errors import PROTOCOL_CODES, ConfigError, ProtocolError
+from atm4d.common.choices import PROTOCOL_CODES, PlanChoice
+from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.outputs import planfile
-from atm4d.common.planning import formulation, planner, polyhedra
+from atm4d.common.planning import polyhedra
 from atm4d.common.wire import protocol as P
 
 
-def test_the_planner_knows_exactly_the_formulations_of_choices():
+def test_a_plan_choice_is_checked_when_made_and_resolves_its_formulation_once():
+    """Every formulation name has its options (named as it is); the default choice is each
+    kind's default; a name of no choice is refused on construction, naming the kind."""
+    assert tuple(choices.FORMULATION_OPTIONS) == choices.FORMULATIONS
     for name in choices.FORMULATIONS:
-        planner.formulation_options(name)  # no ConfigError
-    assert set(formulation.FORMULATION_OPTIONS) == set(choices.FORMULATIONS)
-    with pytest.raises(ConfigError):
-        planner.formulation_options("nope")
+        choice = PlanChoice(formulation=name)
+        assert choice.options is choices.FORMULATION_OPTIONS[name] and choice.options.name == name
+    default = PlanChoice()
+    assert (default.variant, default.polyhedron, default.formulation) == tuple(
+        choices.default(k) for k in ("variant", "polyhedron", "formulation"))
+    assert PlanChoice("bound", "cube") == PlanChoice("bound", "cube", choices.default("formulation"))
+    for kind in ("variant", "polyhedron", "formulation"):
+        with pytest.raises(ConfigError, match=f"^{kind} must be one of"):
+            PlanChoice(**{kind: "nope"})
 
 
 def test_every_choice_has_a_description_and_a_default_first():
@@ -64,11 +73,11 @@ def test_a_plan_file_of_every_formulation_reads_back(tmp_path):
     from atm4d.common.types import RunResult
 
     for name in choices.FORMULATIONS:
-        run = RunResult(params=Params(), mode="distributed", variant="dodecahedron", polyhedron="dodecahedron",
-                        order=(), outcomes=(), formulation=name)
+        run = RunResult(params=Params(), mode="distributed", order=(), outcomes=(),
+                        choice=PlanChoice(formulation=name))
         path = tmp_path / f"{name}.json"
         planfile.write_plan_file(run, path)
-        assert planfile.read_plan_file(path).formulation == name
+        assert planfile.read_plan_file(path).choice == PlanChoice(formulation=name)
 
 
 def test_refusals_are_classed_by_code_not_by_text():

@@ -277,17 +277,17 @@ def test_help_texts_say_defaults_and_tell_the_truth():
 
 
 def test_optimum_summary_names_no_polyhedron():
+    from atm4d.common.choices import PlanChoice
     from atm4d.common.params import Params
     from atm4d.common.types import RunResult
 
     from atm4d.cli import summary_lines
 
-    run = RunResult(params=Params(), mode="distributed", variant="optimum", polyhedron="dodecahedron", order=(),
-                    outcomes=())
+    run = RunResult(params=Params(), mode="distributed", order=(), outcomes=(), choice=PlanChoice("optimum"))
     text = "\n".join(summary_lines(run))
     assert "distributed / optimum / fast" in text and "dodecahedron" not in text
-    run = RunResult(params=Params(), mode="distributed", variant="dodecahedron", polyhedron="icosahedron", order=(),
-                    outcomes=())
+    run = RunResult(params=Params(), mode="distributed", order=(), outcomes=(),
+                    choice=PlanChoice("dodecahedron", "icosahedron"))
     assert "distributed / dodecahedron / icosahedron / fast" in "\n".join(summary_lines(run))
 
 

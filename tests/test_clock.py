@@ -8,12 +8,14 @@ import dataclasses
 import numpy as np
 import pytest
 
+from atm4d.common import choices
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning import planner
 from atm4d.common.planning.clearance import separation_violations
 from atm4d.common.planning.polyhedra import polyhedron
+from atm4d.common.choices import PlanChoice
 from atm4d.common.planning.slots import free_slot, plan_first_slot, plan_request
 from atm4d.common.planning.solver import new_model
 from atm4d.common.planning.timeline import align, last_present_step
@@ -74,7 +76,7 @@ def test_separation_rows_only_on_the_overlapping_steps():
     """add_separation_fixed writes rows on the obstacle's absolute steps only; same start: all."""
     pa = _free(A)
     poly = polyhedron("dodecahedron", "circumscribed")
-    opts = dataclasses.replace(fm.BASELINE)
+    opts = dataclasses.replace(choices.BASELINE)
 
     def rows_for(obstacle, start):
         model = new_model("t")
@@ -135,11 +137,11 @@ def test_dwell_scope_is_until_arrival_plus_dwell():
 @pytest.mark.slow
 def test_joint_problem_on_the_airspace_clock():
     """Centralized (Eq. 18) with B departing 3 steps after A: the lazy fast path and the full
-    model (fast-eager) agree on the optimum, their plans pass the validator on the absolute
+    model (baseline) agree on the optimum, their plans pass the validator on the absolute
     clock, and the joint optimum is no worse than either one-by-one order."""
     late_b = dataclasses.replace(B, start_step=3)
     lazy = planner.plan_centralized([A, late_b], P)
-    full = planner.plan_centralized([A, late_b], P, formulation="fast-eager")
+    full = planner.plan_centralized([A, late_b], P, choice=PlanChoice(formulation="baseline"))
     assert lazy.status is full.status is SolveStatus.OPTIMAL and lazy.objective == full.objective
     for res in (lazy, full):
         assert [p.start_step for p in res.plans] == [0, 3] and check_plans(res.plans, P) == []
@@ -153,7 +155,7 @@ def test_joint_problem_on_the_airspace_clock():
     model = new_model("t")
     ua, ub = (fm.add_uav(model, r, P.vehicle, P) for r in (A, late_b))
     with pytest.raises(ConfigError, match="departs after"):
-        fm.add_separation_pair(model, ua, ub, polyhedron("dodecahedron", "circumscribed"), P, fm.FAST)
+        fm.add_separation_pair(model, ua, ub, polyhedron("dodecahedron", "circumscribed"), P, choices.FAST)
     assert fm.pair_order(0, 1, [0, 3]) == (1, 0) and fm.pair_order(0, 1, [2, 2]) == (0, 1)
 
 
@@ -256,7 +258,7 @@ def test_validate_run_checks_the_departure_window():
 
     plan = dataclasses.replace(_free(B), start_step=4)
     inside = dataclasses.replace(B, start_step=2, latest_step=6)
-    run = RunResult(P, "distributed", "dodecahedron", "dodecahedron", ("b",), (UavOutcome(inside, True, plan),))
+    run = RunResult(P, "distributed", ("b",), (UavOutcome(inside, True, plan),))
     assert validate_run(run) == []
     outside = dataclasses.replace(B, start_step=5, latest_step=9)
     bad = dataclasses.replace(run, outcomes=(UavOutcome(outside, True, plan),))
@@ -269,7 +271,7 @@ def test_plan_file_keeps_the_clock_and_batch_files_unchanged():
     from atm4d.common.types import RunResult, UavOutcome
 
     pa = _free(A)
-    batch = RunResult(P, "distributed", "dodecahedron", "dodecahedron", ("a",), (UavOutcome(A, True, pa),))
+    batch = RunResult(P, "distributed", ("a",), (UavOutcome(A, True, pa),))
     d = run_to_dict(batch)
     assert not {"start_step", "earliest_step", "latest_step"} & set(d["uavs"][0])  # additive
     late = dataclasses.replace(pa, start_step=7)
@@ -398,7 +400,7 @@ def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one
     got = plan_first_slot(B, [obstacle], DWELL, 0, first - 1, solve_one=undecided, budget_s=0.2)
     assert got.start_step is None and got.result.status is SolveStatus.TIME_LIMIT and not got.fallback
     # without a budget (a batch run) or for the bound variant (its plans are not safe): no fallback
-    assert free_slot(B, [obstacle], DWELL, 0, 15, variant="bound") is None
+    assert free_slot(B, [obstacle], DWELL, 0, 15, choice=PlanChoice("bound")) is None
     got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=undecided)
     assert got.start_step is None and not got.fallback
 

@@ -15,6 +15,7 @@ import re
 import numpy as np
 import pytest
 
+from atm4d.common import choices
 from atm4d.common.planning import formulation as fm
 from atm4d.common.params import Params
 from atm4d.common.planning.polyhedra import polyhedron
@@ -51,8 +52,8 @@ def _names(model) -> list[str]:
 
 def test_readable_constraint_names_exist():
     params = _params()
-    model, (a, b) = _build(params, fm.BASELINE)
-    fm.add_separation_pair(model, a, b, polyhedron("dodecahedron", "circumscribed"), params, fm.BASELINE)
+    model, (a, b) = _build(params, choices.BASELINE)
+    fm.add_separation_pair(model, a, b, polyhedron("dodecahedron", "circumscribed"), params, choices.BASELINE)
     names = set(_names(model))
     for expected in ("sep[uavA,uavB,3,0]", "sep[uavA,uavB,1,11]", "umax[uavA,0]", "umax[uavB,2]", "dyn_p[uavA,0,0]",
                      "dyn_v[uavB,2,2]", "tgt_hi[uavA,1,0]", "tgt_lo[uavB,3,2]", "du[uavA,1]", "vmax[uavA,3]",
@@ -66,16 +67,16 @@ def test_face_selection_row_has_its_documented_name():
     """The module and add_separation_fixed document the face-selection rows as
     ``sepsel[i,j,t]`` (Eq. 17j / 18k); the rows must carry that name."""
     params = _params()
-    model, (a, b) = _build(params, fm.BASELINE)
-    fm.add_separation_pair(model, a, b, polyhedron("dodecahedron", "circumscribed"), params, fm.BASELINE)
+    model, (a, b) = _build(params, choices.BASELINE)
+    fm.add_separation_pair(model, a, b, polyhedron("dodecahedron", "circumscribed"), params, choices.BASELINE)
     names = set(_names(model))
     assert {f"sepsel[uavA,uavB,{t}]" for t in range(1, T + 1)} <= names, sorted(n for n in names if "sel" in n)
 
 
 def test_row_family_counts():
     params = _params()
-    model, (a, b) = _build(params, fm.BASELINE)
-    fm.add_separation_pair(model, a, b, polyhedron("dodecahedron", "circumscribed"), params, fm.BASELINE)
+    model, (a, b) = _build(params, choices.BASELINE)
+    fm.add_separation_pair(model, a, b, polyhedron("dodecahedron", "circumscribed"), params, choices.BASELINE)
     fam: dict[str, int] = {}
     for n in _names(model):
         key = n.split("[")[0]
@@ -90,16 +91,16 @@ def test_row_family_counts():
 
 def test_rate_from_previous_adds_the_first_rate_row():
     params = _params(planning={"horizon_steps": T, "first_control": "rate_from_previous"})
-    model, _ = _build(params, fm.BASELINE, first_control="rate_from_previous", prev=(0.0, 0.0, 0.0))
+    model, _ = _build(params, choices.BASELINE, first_control="rate_from_previous", prev=(0.0, 0.0, 0.0))
     names = set(_names(model))
     assert "du[uavA,0]" in names and "du[uavB,0]" in names
-    model2, _ = _build(_params(), fm.BASELINE)
+    model2, _ = _build(_params(), choices.BASELINE)
     assert "du[uavA,0]" not in set(_names(model2))
 
 
 def test_sphere_rows_are_named():
     params = _params()
-    model, (a, b) = _build(params, fm.BASELINE)
+    model, (a, b) = _build(params, choices.BASELINE)
     fm.add_sphere_separation_pair(model, a, b, params)
     names = set(_names(model))
     assert {f"sph[uavA,uavB,{t}]" for t in range(1, T + 1)} <= names
@@ -147,7 +148,7 @@ def _relaxed_rows_hold_everywhere(model, uavs, prefix: str) -> int:
     return checked
 
 
-@pytest.mark.parametrize("opts", [fm.BASELINE, fm.FAST], ids=["baseline", "fast"])
+@pytest.mark.parametrize("opts", [choices.BASELINE, choices.FAST], ids=["baseline", "fast"])
 def test_big_m_of_pair_rows_is_valid(opts):
     params = _params(4)
     model, (a, b) = _build(params, opts)
@@ -158,7 +159,7 @@ def test_big_m_of_pair_rows_is_valid(opts):
     assert _relaxed_rows_hold_everywhere(model, [a, b], "sep") > 0
 
 
-@pytest.mark.parametrize("opts", [fm.BASELINE, fm.FAST], ids=["baseline", "fast"])
+@pytest.mark.parametrize("opts", [choices.BASELINE, choices.FAST], ids=["baseline", "fast"])
 def test_big_m_of_fixed_obstacle_rows_is_valid(opts):
     params = _params(6)
     model, (a, _) = _build(params, opts)
@@ -172,7 +173,7 @@ def test_big_m_of_fixed_obstacle_rows_is_valid(opts):
 def test_big_m_of_target_rows_is_valid():
     """tgt_hi / tgt_lo with b_t = 1 hold at every position of the airspace (both M readings)."""
     params = _params()
-    for opts in (fm.BASELINE, fm.FAST):
+    for opts in (choices.BASELINE, choices.FAST):
         model, uavs = _build(params, opts)
         for cons in model.getConss():
             if not cons.name.startswith(("tgt_hi[", "tgt_lo[")):
@@ -228,7 +229,7 @@ def test_pruning_keeps_every_row_that_can_bind(case):
     every reachable point satisfies (so dropping it changes nothing)."""
     n = 10
     params = _params(n)
-    model, (a, _) = _build(params, fm.FAST)
+    model, (a, _) = _build(params, choices.FAST)
     lo, hi = _reach_boxes(a.request, params)
     a.reach_lo, a.reach_hi = lo, hi
     centre = 0.5 * (lo + hi)
@@ -241,7 +242,7 @@ def test_pruning_keeps_every_row_that_can_bind(case):
         obs_pos = np.where((np.arange(n + 1) % 2 == 0)[:, None], centre, centre + np.array([0.0, 19.0, -19.0]))
     obs = _obstacle(params, obs_pos)
     poly = polyhedron("dodecahedron", "circumscribed")
-    fm.add_separation_fixed(model, a, obs, poly, params, fm.FAST)
+    fm.add_separation_fixed(model, a, obs, poly, params, choices.FAST)
     names = set(_names(model))
     d = obs.radii_m + safety_radii_m(params.vehicle, params) + params.safety.separation_m
     corners = lambda t: np.array(list(itertools.product(*zip(lo[t], hi[t]))))  # noqa: E731
@@ -270,9 +271,9 @@ def test_pruning_keeps_every_row_that_can_bind(case):
 def test_baseline_keeps_all_rows_of_a_fixed_obstacle():
     n = 6
     params = _params(n)
-    model, (a, _) = _build(params, fm.BASELINE)
+    model, (a, _) = _build(params, choices.BASELINE)
     obs = _obstacle(params, [(0.0, 0.0, 19.0)] * (n + 1))
-    fm.add_separation_fixed(model, a, obs, polyhedron("dodecahedron", "circumscribed"), params, fm.BASELINE)
+    fm.add_separation_fixed(model, a, obs, polyhedron("dodecahedron", "circumscribed"), params, choices.BASELINE)
     names = set(_names(model))
     assert all(f"sep[obs,uavA,{t},{k}]" in names for t in range(1, n + 1) for k in range(12))
 

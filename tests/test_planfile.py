@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from atm4d.common.choices import PlanChoice
 from atm4d.common.planning import motion
 from atm4d.common.errors import PlanFormatError
 from atm4d.common.params import Params, Vehicle
@@ -46,14 +47,12 @@ def make_run() -> RunResult:
         UavOutcome(rc, False, None, "infeasible", 2.5),
         UavOutcome(rb, True, make_plan(rb, params, 2), "", 1e-3),
     )
-    return RunResult(params, "distributed", "dodecahedron", "dodecahedron", ("uav-a", "c", "uav_b.2"), outcomes,
-                     formulation="fast", wall_time_s=3.75)
+    return RunResult(params, "distributed", ("uav-a", "c", "uav_b.2"), outcomes, PlanChoice(), wall_time_s=3.75)
 
 
 def assert_runs_equal(a: RunResult, b: RunResult) -> None:
     assert a.params == b.params
-    assert (a.mode, a.variant, a.polyhedron, a.formulation, a.order, a.wall_time_s) == (
-        b.mode, b.variant, b.polyhedron, b.formulation, b.order, b.wall_time_s)
+    assert (a.mode, a.choice, a.order, a.wall_time_s) == (b.mode, b.choice, b.order, b.wall_time_s)
     assert len(a.outcomes) == len(b.outcomes)
     for oa, ob in zip(a.outcomes, b.outcomes):
         assert oa.request == ob.request

@@ -34,10 +34,10 @@ import pytest
 from pyscipopt import quicksum
 
 from atm4d.common.planning import solver
-from atm4d.common.errors import ConfigError
 from atm4d.common.planning.montecarlo import monte_carlo
 from atm4d.common.params import Params
-from atm4d.common.planning.planner import formulation_options, plan_centralized, plan_distributed
+from atm4d.common.choices import BASELINE, PlanChoice
+from atm4d.common.planning.planner import plan_centralized, plan_distributed
 from atm4d.common.planning.run import run_scenario
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavRequest
@@ -47,17 +47,6 @@ from atm4d.scenarios.loader import load_scenario
 TIME_LIMIT_S = 60.0
 FORMULATIONS = ("baseline", "fast")
 
-
-def _registered(name: str) -> bool:
-    try:
-        formulation_options(name)
-    except ConfigError:
-        return False
-    return True
-
-
-# further exact formulations registered by the planner are held to the same single-UAV answers
-SINGLE_UAV_FORMULATIONS = FORMULATIONS + tuple(f for f in ("search", "fast-eager") if _registered(f))
 VARIANTS = ("bound", "optimum", "dodecahedron")
 
 
@@ -170,8 +159,8 @@ def test_single_uav_minimum_arrival_matches_1d_lp(axis, x0, v0, goal):
     target = [0.0] * 3
     target[axis] = goal
     req = UavRequest("solo", tuple(start), tuple(target))
-    for formulation in SINGLE_UAV_FORMULATIONS:
-        res = plan_distributed(req, [], params, formulation=formulation)
+    for formulation in FORMULATIONS:
+        res = plan_distributed(req, [], params, choice=PlanChoice(formulation=formulation))
         assert res.status is SolveStatus.OPTIMAL, (formulation, res.message)
         (plan,) = res.plans
         assert plan.arrival_step == expected, formulation
@@ -183,11 +172,11 @@ def test_infeasible_request_is_reported_not_raised():
     params = Params().replace(airspace={"edge_m": 60.0}, planning={"horizon_steps": 5, "time_limit_s": TIME_LIMIT_S})
     req = UavRequest("far", (30.0, 0.0, 0.0, 0.0, 0.0, 0.0), (-30.0, 0.0, 0.0))
     for formulation in FORMULATIONS:
-        res = plan_distributed(req, [], params, formulation=formulation)
+        res = plan_distributed(req, [], params, choice=PlanChoice(formulation=formulation))
         assert res.status is SolveStatus.INFEASIBLE, (formulation, res.status, res.message)
         assert res.plans == ()
         other = UavRequest("near", (0.0, 10.0, 0.0, 0.0, 0.0, 0.0), (0.0, 8.0, 0.0))
-        joint = plan_centralized([other, req], params, formulation=formulation)
+        joint = plan_centralized([other, req], params, choice=PlanChoice(formulation=formulation))
         assert joint.status is SolveStatus.INFEASIBLE and joint.plans == ()
     run = run_scenario([req], params, mode="distributed")
     (outcome,) = run.outcomes
@@ -215,7 +204,7 @@ REQ_B = UavRequest("uavB", (0.0, 10.0, 0.0, 0.0, 0.0, 0.0), (0.0, -10.0, 0.0))
 
 @functools.lru_cache(maxsize=None)
 def first_plan(variant: str, formulation: str, params: Params = CROSS) -> SolveResult:
-    return plan_distributed(REQ_A, [], params, variant=variant, formulation=formulation)
+    return plan_distributed(REQ_A, [], params, choice=PlanChoice(variant, formulation=formulation))
 
 
 @functools.lru_cache(maxsize=None)
@@ -227,12 +216,12 @@ def committed_a():
 
 @functools.lru_cache(maxsize=None)
 def second_plan(variant: str, formulation: str, params: Params = CROSS) -> SolveResult:
-    return plan_distributed(REQ_B, [committed_a()], params, variant=variant, formulation=formulation)
+    return plan_distributed(REQ_B, [committed_a()], params, choice=PlanChoice(variant, formulation=formulation))
 
 
 @functools.lru_cache(maxsize=None)
 def joint_plan(variant: str, formulation: str, params: Params = CROSS) -> SolveResult:
-    return plan_centralized([REQ_A, REQ_B], params, variant=variant, formulation=formulation)
+    return plan_centralized([REQ_A, REQ_B], params, choice=PlanChoice(variant, formulation=formulation))
 
 
 def _optimal(res: SolveResult, what: str) -> SolveResult:
@@ -270,8 +259,8 @@ def test_centralized_ordering_bound_optimum_dodecahedron(formulation):
 
 
 def test_centralized_not_worse_than_distributed():
-    dist = run_scenario([REQ_A, REQ_B], CROSS, mode="distributed", variant="dodecahedron")
-    cent = run_scenario([REQ_A, REQ_B], CROSS, mode="centralized", variant="dodecahedron")
+    dist = run_scenario([REQ_A, REQ_B], CROSS, mode="distributed")
+    cent = run_scenario([REQ_A, REQ_B], CROSS, mode="centralized")
     assert all(o.admitted for o in dist.outcomes) and all(o.admitted for o in cent.outcomes)
     # the joint solve run_scenario makes is the (optimal) one of the ordering test
     joint = _optimal(joint_plan("dodecahedron", "fast"), "joint dodecahedron")
@@ -325,12 +314,6 @@ def test_baseline_and_fast_give_the_same_objective(variant):
         assert sum(p.arrival_step for p in base.plans) == sum(p.arrival_step for p in fast.plans), (variant, what)
         if what != "A alone" and variant != "optimum":  # the crossing plans meet: steps were generated
             assert "constraint generation: 1 round(s)" in fast.message, (variant, what, fast.message)
-    for extra in SINGLE_UAV_FORMULATIONS[len(FORMULATIONS):]:  # single-UAV formulations: distributed only
-        for getter, what in ((first_plan, "A alone"), (second_plan, "B against A")):
-            res = _optimal(getter(variant, extra), f"{what} {extra}")
-            assert res.objective == pytest.approx(getter(variant, "baseline").objective, abs=1e-6), (variant, what, extra)
-            against = [] if getter is first_plan else [committed_a()]
-            assert check_plans(list(res.plans), CROSS, against=against, separation=variant != "bound") == []
 
 
 def test_constraint_generation_matches_the_literal_formulation_against_many_obstacles():
@@ -343,8 +326,8 @@ def test_constraint_generation_matches_the_literal_formulation_against_many_obst
     params = sc.params.replace(planning={"time_limit_s": TIME_LIMIT_S})
     committed, rounds = [], 0
     for req in sc.requests[:5]:
-        base = plan_distributed(req, committed, params, formulation="baseline")
-        lazy = plan_distributed(req, committed, params, formulation="fast")
+        base = plan_distributed(req, committed, params, choice=PlanChoice(formulation="baseline"))
+        lazy = plan_distributed(req, committed, params, choice=PlanChoice(formulation="fast"))
         assert base.status in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE), (req.uav_id, base.message)
         assert lazy.status is base.status, (req.uav_id, lazy.status, lazy.message)
         if base.status is SolveStatus.OPTIMAL:
@@ -365,7 +348,7 @@ def test_monte_carlo_on_the_toy_scenario_has_no_collision():
     (the full four-UAV toy takes minutes); 100 000 noisy runs of their open-loop controls."""
     sc = load_scenario("toy_6_2")
     params = sc.params.replace(planning={"time_limit_s": TIME_LIMIT_S})
-    run = run_scenario(sc.requests[:2], params, mode="distributed", variant="dodecahedron")
+    run = run_scenario(sc.requests[:2], params, mode="distributed")
     plans = [o.plan for o in run.outcomes]
     assert all(o.admitted for o in run.outcomes), [o.reason for o in run.outcomes]
     assert check_plans(plans, params) == []
@@ -421,9 +404,9 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
     monkeypatch.setattr(planner, "_distributed_chain", chain)
     monkeypatch.setattr(planner, "plan_distributed", distributed)
     monkeypatch.setattr(planner, "_CHAIN", planner.OrderedDict())
-    fast = plan_centralized(reqs, params, warm_start=first_two, formulation="fast")
+    fast = plan_centralized(reqs, params, warm_start=first_two, choice=PlanChoice(formulation="fast"))
     assert completions == [["uav3"]] and chains == []  # fast: the full joint model decides
-    res = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
+    res = plan_centralized(reqs, params, warm_start=first_two, choice=PlanChoice(formulation="realtime"))
     assert completions == [["uav3"]] * 2 and chains == [["uav3", "uav1", "uav2"]]
     assert res.has_plan and len(res.plans) == 3, res.message
     assert [p.uav_id for p in res.plans] == ["uav1", "uav2", "uav3"]  # the requests' order, as always
@@ -431,13 +414,13 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
     if fast.status is SolveStatus.OPTIMAL and res.status is SolveStatus.OPTIMAL:
         assert sum(p.arrival_step for p in res.plans) == sum(p.arrival_step for p in fast.plans)
     assert solves == ["uav3", "uav1", "uav2"]
-    again = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
+    again = plan_centralized(reqs, params, warm_start=first_two, choice=PlanChoice(formulation="realtime"))
     assert solves == ["uav3", "uav1", "uav2"]  # every solve of the chain was decided: reused
     assert again.has_plan and [p.arrival_step for p in again.plans] == [p.arrival_step for p in res.plans]
     # the new UAV's chain breaks: the requests' own order is tried next
     broken.add("uav3")
     chains.clear()
-    other = plan_centralized(reqs, params, warm_start=first_two, formulation="realtime")
+    other = plan_centralized(reqs, params, warm_start=first_two, choice=PlanChoice(formulation="realtime"))
     assert chains == [["uav3", "uav1", "uav2"], ["uav1", "uav2", "uav3"]]
     assert other.has_plan and check_plans(list(other.plans), params) == []
 
@@ -445,7 +428,7 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
 def test_tiny_time_limit_gives_our_status():
     reqs = [UavRequest("a", (20.0, 0, 0, 0, 0, 0), (-20.0, 0, 0)), UavRequest("b", (0, 20.0, 0, 0, 0, 0), (0, -20.0, 0))]
     for formulation in FORMULATIONS:
-        res = plan_centralized(reqs, _hard_params(0.05), formulation=formulation)
+        res = plan_centralized(reqs, _hard_params(0.05), choice=PlanChoice(formulation=formulation))
         assert isinstance(res.status, SolveStatus)
         assert res.status is SolveStatus.TIME_LIMIT, (formulation, res.status, res.message)
         assert res.status.value in {s.value for s in SolveStatus}
@@ -486,8 +469,7 @@ def test_joint_time_limit_covers_the_warm_start(monkeypatch):
         assert lim <= limit - (before - t0) + 1e-3, (before - t0, lim)
     # past its deadline, the one-by-one warm start starts no solve
     n = len(granted)
-    assert planner._sequential_plans(sc.requests[:2], [], params, "dodecahedron", "dodecahedron",
-                                     deadline=time.perf_counter()) == []
+    assert planner._sequential_plans(sc.requests[:2], [], params, PlanChoice(), deadline=time.perf_counter()) == []
     assert len(granted) == n
 
 
@@ -565,9 +547,9 @@ def test_node_limit_is_a_limit_status():
         fm.add_dynamics(m, uv, 1.0)
         fm.add_control_limits(m, uv, "free")
         fm.add_speed_limits(m, uv)
-        obj += fm.add_target(m, uv, params, fm.BASELINE)
+        obj += fm.add_target(m, uv, params, BASELINE)
         uavs.append(uv)
-    fm.add_separation_pair(m, uavs[0], uavs[1], polyhedron(), params, fm.BASELINE)
+    fm.add_separation_pair(m, uavs[0], uavs[1], polyhedron(), params, BASELINE)
     m.setObjective(quicksum(obj), "minimize")
     raw = solver.solve(m, [uv.flat_controls() for uv in uavs], time_limit_s=TIME_LIMIT_S, settings={"limits/nodes": 1})
     assert raw.status is SolveStatus.WORK_LIMIT, (raw.status, raw.message)
@@ -590,11 +572,11 @@ def test_until_arrival_scope_never_arrives_later():
     joint_h = _optimal(joint_plan("dodecahedron", "fast"), "joint horizon")
     objectives = {}
     for formulation in FORMULATIONS:
-        res = _optimal(plan_distributed(REQ_B, [a], until, formulation=formulation), f"B until {formulation}")
+        res = _optimal(plan_distributed(REQ_B, [a], until, choice=PlanChoice(formulation=formulation)), f"B until {formulation}")
         (b,) = res.plans
         assert check_plans([b], until, against=[a]) == []
         assert b.arrival_step <= horizon_b.arrival_step
-        joint = _optimal(plan_centralized([REQ_A, REQ_B], until, formulation=formulation), f"joint until {formulation}")
+        joint = _optimal(plan_centralized([REQ_A, REQ_B], until, choice=PlanChoice(formulation=formulation)), f"joint until {formulation}")
         assert check_plans(list(joint.plans), until) == []
         assert joint.objective <= joint_h.objective + 1e-6
         objectives[formulation] = (round(res.objective, 6), round(joint.objective, 6))
@@ -609,8 +591,8 @@ def test_literal_arrival_reading():
     stay_b = _optimal(second_plan("dodecahedron", "fast"), "B stay")
     objectives = {}
     for formulation in FORMULATIONS:
-        alone = _optimal(plan_distributed(REQ_A, [], literal, formulation=formulation), "A literal")
-        res = _optimal(plan_distributed(REQ_B, [a], literal, formulation=formulation), "B literal")
+        alone = _optimal(plan_distributed(REQ_A, [], literal, choice=PlanChoice(formulation=formulation)), "A literal")
+        res = _optimal(plan_distributed(REQ_B, [a], literal, choice=PlanChoice(formulation=formulation)), "B literal")
         for r, against in ((alone, []), (res, [a])):
             (plan,) = r.plans
             assert check_plans([plan], literal, against=against) == []
@@ -641,11 +623,11 @@ def test_realtime_lone_uav_is_the_cached_obstacle_free_optimum():
     turn: no second solve."""
     from atm4d.common.planning.bounds import free_arrival
 
-    ref = plan_distributed(REQ_A, [], CROSS, formulation="fast")
+    ref = plan_distributed(REQ_A, [], CROSS, choice=PlanChoice(formulation="fast"))
     free_arrival.cache_clear()
     free_arrival(REQ_A, CROSS.vehicle, CROSS)  # what the agent's warm-up does
     before = free_arrival.cache_info()
-    res = plan_distributed(REQ_A, [], CROSS, formulation="realtime")
+    res = plan_distributed(REQ_A, [], CROSS, choice=PlanChoice(formulation="realtime"))
     after = free_arrival.cache_info()
     assert after.misses == before.misses and after.hits > before.hits  # taken from the cache, not solved again
     assert res.status is ref.status is SolveStatus.OPTIMAL and res.objective == ref.objective

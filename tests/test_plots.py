@@ -144,7 +144,7 @@ def test_plan_figure_of_a_run(tmp_path):
     plans = [_uav_plan(k) for k in range(3)]
     outcomes = tuple(UavOutcome(UavRequest(p.uav_id, p.start_state, p.target_m), True, p) for p in plans)
     rejected = UavOutcome(UavRequest("9", (0.0, 0.0, 0.0, 0, 0, 0), (5.0, 0.0, 0.0)), False, reason="infeasible")
-    run = RunResult(params, "distributed", "dodecahedron", "dodecahedron", tuple(p.uav_id for p in plans) + ("9",),
+    run = RunResult(params, "distributed", tuple(p.uav_id for p in plans) + ("9",),
                     outcomes + (rejected,))
     out = plot_run(run, tmp_path / "plans.png", "three crossing UAVs")
     size, w, h = _png_size(out)

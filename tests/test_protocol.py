@@ -9,6 +9,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from atm4d.common.choices import PlanChoice
 from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ProtocolError
 from atm4d.common.planning.motion import propagate_means, safety_radii
@@ -44,7 +45,7 @@ def sample_messages() -> list:
                   earliest_step=0, index=3, pid=4242, sent_s=1.5),
         P.Ack("uav1", 3, 0, None),
         P.Ack("uav1", 4, 0, 7),
-        P.Grant("uav3", 5, 3, 2, (plan1, plan2), 30.0, PARAMS, "dodecahedron", "cube", "fast"),
+        P.Grant("uav3", 5, 3, 2, (plan1, plan2), 30.0, PARAMS, PlanChoice("dodecahedron", "cube", "fast")),
         P.Grant("uav3", 5, 1, 0, (), 30.0, PARAMS),
         P.Submission("uav3", 7, 3, 2, SolveStatus.OPTIMAL, plan1.controls_n, plan1.mean_states, plan1.radii_m, 17,
                      0.25, "ok"),
@@ -257,10 +258,12 @@ def test_grant_checks_plans_and_params() -> None:
     d["committed"][0]["radii"] = P.encode_array(-np.ones(21))
     with pytest.raises(ProtocolError, match="negative"):
         P.decode(_raw(d))
-    d = msgpack.unpackb(P.encode(grant))
-    d["variant"] = "teleport"
-    with pytest.raises(ProtocolError, match="variant"):
-        P.decode(_raw(d))
+    for name in ("variant", "polyhedron", "formulation"):  # each a name of its choice, or refused whole
+        d = msgpack.unpackb(P.encode(grant))
+        d[name] = "teleport"
+        with pytest.raises(ProtocolError, match=name) as err:
+            P.decode(_raw(d))
+        assert err.value.code == "bad_field"
 
 
 def test_commit_consistency() -> None:

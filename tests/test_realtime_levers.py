@@ -16,6 +16,7 @@ import time
 
 import pytest
 
+from atm4d.common.choices import PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.planner import plan_centralized, plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
@@ -29,8 +30,8 @@ def test_face_probe_answers_at_the_proven_bound():
     arrives at the obstacle-free bound, so no constraint-generation round is solved; the same
     optimum as the fast path, and a plan the validator accepts."""
     req, committed, params = reading_chain(0, "uav5")
-    ref = plan_distributed(req, committed, params, formulation="fast")
-    got = plan_distributed(req, committed, params, formulation="realtime")
+    ref = plan_distributed(req, committed, params, choice=PlanChoice(formulation="fast"))
+    got = plan_distributed(req, committed, params, choice=PlanChoice(formulation="realtime"))
     assert got.status is SolveStatus.OPTIMAL and got.objective == ref.objective
     assert "face probe" in got.message and "0 round(s)" in got.message
     assert check_plans([got.plans[0]], params, against=committed) == []
@@ -40,9 +41,9 @@ def test_face_probe_plan_is_the_answer_when_the_rounds_run_out_of_time(monkeypat
     """seed 0 uav4: the probe finds a plan two steps above the proven bound; if the round's solve
     stops on its limit, that validated plan comes back (TIME_LIMIT) with its gap, not nothing."""
     req, committed, params = reading_chain(0, "uav4")
-    best = plan_distributed(req, committed, params, formulation="realtime")
+    best = plan_distributed(req, committed, params, choice=PlanChoice(formulation="realtime"))
     rounds_time_out(monkeypatch)
-    got = plan_distributed(req, committed, params, formulation="realtime")
+    got = plan_distributed(req, committed, params, choice=PlanChoice(formulation="realtime"))
     assert got.status is SolveStatus.TIME_LIMIT and got.has_plan and "face probe" in got.message
     assert got.objective >= best.objective and got.dual_bound < got.objective and got.gap > 0
     assert check_plans([got.plans[0]], params, against=committed) == []
@@ -68,8 +69,8 @@ def test_joint_repair_answers_at_the_relaxation_bound(monkeypatch):
         return out
 
     monkeypatch.setattr(chains, "repair", spy)
-    got = plan_centralized(sc.requests[:3], params, formulation="realtime")
-    ref = plan_centralized(sc.requests[:3], params, formulation="fast")
+    got = plan_centralized(sc.requests[:3], params, choice=PlanChoice(formulation="realtime"))
+    ref = plan_centralized(sc.requests[:3], params, choice=PlanChoice(formulation="fast"))
     assert ref.status is SolveStatus.OPTIMAL and got.status is SolveStatus.OPTIMAL, (ref.message, got.message)
     assert got.objective == ref.objective and got.objective in repaired
     assert "proven bound after 1 round(s)" in got.message
@@ -127,9 +128,10 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
     ``realtime`` both models are solved with SCIP's 'fast' heuristic emphasis (read back from
     SCIP: RENS and the sub-NLP heuristic off, and multistart and mpec still off) and the probe
     without strong branching (reliability 0; the round keeps SCIP's 5), under ``fast`` with SCIP's
-    defaults; the same optimum either way, and a bad emphasis name is refused."""
+    defaults; the same optimum either way, and a bad emphasis name is refused (for the joint
+    rounds too)."""
+    from atm4d.common.choices import FormulationOptions
     from atm4d.common.planning import probes, single
-    from atm4d.common.planning.formulation import FormulationOptions
 
     req, committed, params = reading_chain(0, "uav4")
     seen: list[tuple[str, int, int, int, int]] = []
@@ -151,7 +153,7 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
     for name in ("fast", "realtime"):
         seen.clear()
         reliable.clear()
-        got[name] = plan_distributed(req, committed, params, formulation=name)
+        got[name] = plan_distributed(req, committed, params, choice=PlanChoice(formulation=name))
         assert reliable["round"] == {5.0}
         if name == "realtime":
             assert reliable["probe"] == {0.0}
@@ -165,8 +167,9 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
             assert {"-lazy-" in s[0] for s in rows} == {True, False}  # a round and a probe
     assert got["realtime"].status is got["fast"].status is SolveStatus.OPTIMAL
     assert got["realtime"].objective == got["fast"].objective
-    with pytest.raises(ConfigError, match="single_heuristics"):
-        FormulationOptions(single_heuristics="aggressive")
+    for field in ("single_heuristics", "joint_heuristics"):
+        with pytest.raises(ConfigError, match=field):
+            FormulationOptions(name="fast", **{field: "aggressive"})
 
 
 def test_warm_started_joint_rounds_run_without_scip_heuristics_in_realtime(monkeypatch):
@@ -188,9 +191,9 @@ def test_warm_started_joint_rounds_run_without_scip_heuristics_in_realtime(monke
         return real(model, groups, **kw)
 
     monkeypatch.setattr(planner, "solve", spy)
-    got = plan_centralized(sc.requests[:3], params, formulation="realtime")
+    got = plan_centralized(sc.requests[:3], params, choice=PlanChoice(formulation="realtime"))
     rt, seen[:] = list(seen), []
-    ref = plan_centralized(sc.requests[:3], params, formulation="fast")
+    ref = plan_centralized(sc.requests[:3], params, choice=PlanChoice(formulation="fast"))
     assert got.status is SolveStatus.OPTIMAL and ref.status is SolveStatus.OPTIMAL
     assert got.objective == ref.objective
     assert rt and all(h == ("off" if started else "default") for started, h in rt) and any(s for s, _ in rt), rt

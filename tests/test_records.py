@@ -216,7 +216,7 @@ def _hand_run():
             outcomes.append(UavOutcome(req, True, plan, solve_time_s=0.5))
         else:
             outcomes.append(UavOutcome(req, False, reason="infeasible", solve_time_s=1.25))
-    return RunResult(params, "distributed", "dodecahedron", "dodecahedron", ("uav1", "uav2", "uav3"), tuple(outcomes))
+    return RunResult(params, "distributed", ("uav1", "uav2", "uav3"), tuple(outcomes))
 
 
 def test_records_from_run():
@@ -236,7 +236,7 @@ def test_records_from_run():
     assert [s.wall_time_s for s in solves] == [1000.5, 1001.0, 1002.25]  # cumulative, distributed
     assert any("uav3 rejected: infeasible" in d.text and d.level == "WARN" for d in decisions)
 
-    central = RunResult(run.params, "centralized", "dodecahedron", "dodecahedron", run.order, run.outcomes)
+    central = RunResult(run.params, "centralized", run.order, run.outcomes)
     walls = {s.wall_time_s for s in records_from_run(central, wall_time0_s=0.0) if isinstance(s, SolveRecord)}
     assert walls == {1.25}  # one joint solve: one time for all UAVs
 

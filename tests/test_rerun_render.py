@@ -198,7 +198,7 @@ def _hand_run():
         ms = np.c_[mu, np.zeros((T + 1, 3))]
         plan = UavPlan(uav, Vehicle(), st, target, np.zeros((T, 3)), ms, radii, T - 2)
         outcomes.append(UavOutcome(UavRequest(uav, st, target), True, plan, solve_time_s=0.1))
-    return RunResult(Params(), "distributed", "dodecahedron", "dodecahedron", UAVS, tuple(outcomes))
+    return RunResult(Params(), "distributed", UAVS, tuple(outcomes))
 
 
 def test_render_plan_file_uses_read_plan_file(tmp_path, monkeypatch):

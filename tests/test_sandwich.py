@@ -24,6 +24,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from atm4d.common import choices
+from atm4d.common.choices import PlanChoice
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning import planner, sandwich
 from atm4d.common.planning.clearance import target_blocked
@@ -253,7 +255,7 @@ def _committed(seed: int, upto: str, params):
     for req in sc.requests:
         if req.uav_id == upto:
             return req, committed
-        res = plan_distributed(req, committed, params, variant="optimum", formulation="realtime")
+        res = plan_distributed(req, committed, params, choice=PlanChoice("optimum", formulation="realtime"))
         assert res.status is SolveStatus.OPTIMAL, res.message
         committed.append(res.plans[0])
     raise AssertionError(upto)
@@ -277,14 +279,14 @@ def test_the_sandwich_proves_the_global_solve_s_optimum(seed, uav, branch):
     are the global solve's either way, and each branch also has its fake-solver test above."""
     params = _sigma_params(seed)
     req, committed = _committed(seed, uav, params)
-    fast = plan_distributed(req, committed, params, variant="optimum", formulation="fast")
-    ours = plan_distributed(req, committed, params, variant="optimum", formulation="realtime")
+    fast = plan_distributed(req, committed, params, choice=PlanChoice("optimum", formulation="fast"))
+    ours = plan_distributed(req, committed, params, choice=PlanChoice("optimum", formulation="realtime"))
     assert fast.status is SolveStatus.OPTIMAL and ours.status is SolveStatus.OPTIMAL, (fast.message, ours.message)
     assert ours.message.startswith(branch), ours.message
     assert ours.plans[0].arrival_step == fast.plans[0].arrival_step
     assert ours.objective == fast.objective
     assert check_plans(list(ours.plans), params, against=committed) == []
-    bound = plan_distributed(req, committed, params, variant="bound")
+    bound = plan_distributed(req, committed, params, choice=PlanChoice("bound"))
     assert bound.plans[0].arrival_step <= ours.plans[0].arrival_step
 
 
@@ -305,20 +307,20 @@ def test_the_exact_sphere_proof_takes_its_formulation_s_scip_settings(monkeypatc
         return raw
 
     monkeypatch.setattr(planner, "solve", spy)
-    assert dict(fm.REALTIME.sphere_settings) == {"constraints/nonlinear/strongcutefficacy": True}
-    for options, expected in ((fm.REALTIME, True), (dataclasses.replace(fm.REALTIME, sphere_settings=()), None)):
-        monkeypatch.setitem(fm.FORMULATION_OPTIONS, "realtime", options)
+    assert dict(choices.REALTIME.sphere_settings) == {"constraints/nonlinear/strongcutefficacy": True}
+    for options, expected in ((choices.REALTIME, True), (dataclasses.replace(choices.REALTIME, sphere_settings=()), None)):
+        monkeypatch.setitem(choices.FORMULATION_OPTIONS, "realtime", options)
         seen.clear()
-        res = plan_distributed(req, committed, params, variant="optimum", formulation="realtime")
+        res = plan_distributed(req, committed, params, choice=PlanChoice("optimum", formulation="realtime"))
         assert res.status is SolveStatus.OPTIMAL and res.plans[0].arrival_step == 13, res.message
         assert seen == [("uav4-arrive-12", expected, SolveStatus.INFEASIBLE)], seen
-    assert fm.FAST.sphere_settings == ()
+    assert choices.FAST.sphere_settings == ()
 
 
 def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
     params = _sigma_params(0)
     req, committed = _committed(0, "uav5", params)
-    bound = plan_distributed(req, committed, params, variant="bound")
+    bound = plan_distributed(req, committed, params, choice=PlanChoice("bound"))
     a = bound.plans[0].arrival_step
     rows = sphere_rows(req, params.vehicle, committed, params, a)
     assert rows  # the committed UAVs are in the air with it
@@ -343,7 +345,7 @@ def test_the_nlp_holds_the_force_rate_and_speed_limits_from_the_previous_force()
     is 1.5 rate limits away from the previous one: the NLP's plan must move it within the limit."""
     params = _sigma_params(1)
     req, committed = _committed(1, "uav5", params)
-    free = plan_distributed(req, committed, params, variant="bound")
+    free = plan_distributed(req, committed, params, choice=PlanChoice("bound"))
     a, guess = free.plans[0].arrival_step, np.asarray(free.plans[0].controls_n)
     track = tracking_model(params.vehicle, params)
     u_max, du_max = track.nominal_u_max_n(params.vehicle), track.nominal_du_max_n(params.vehicle)
@@ -365,7 +367,7 @@ def test_a_deadline_is_kept_and_whatever_comes_back_is_validated():
     req, committed = _committed(0, "uav4", params)
     for limit in (0.05, 0.3):
         t0 = time.perf_counter()
-        res = plan_distributed(req, committed, params, variant="optimum", formulation="realtime",
+        res = plan_distributed(req, committed, params, choice=PlanChoice("optimum", formulation="realtime"),
                                time_limit_s=limit)
         took = time.perf_counter() - t0
         assert took < limit + 1.5, took  # SCIP and IPOPT stop at their next check
@@ -396,7 +398,7 @@ def test_a_target_held_by_a_committed_region_is_refuted_without_a_solve():
     far = type(parked)("far", parked.start_state, tuple(np.asarray(first.positions_m[-1]) + [0.0, 0.0, 1.3 * d_end]))
     assert target_blocked(far, params.vehicle, [first], poly, params) == ""
     for formulation in ("fast", "realtime"):
-        res = plan_distributed(parked, [first], params, formulation=formulation)
+        res = plan_distributed(parked, [first], params, choice=PlanChoice(formulation=formulation))
         assert res.status is SolveStatus.INFEASIBLE, (formulation, res.message)
     assert "target cube inside" in res.message
 
@@ -410,8 +412,8 @@ def test_realtime_dodecahedron_gives_the_fast_path_s_answers(reading):
         planning={"time_limit_s": 60.0})
     committed, refused = [], 0
     for req in sc.requests:
-        fast = plan_distributed(req, committed, params, formulation="fast")
-        ours = plan_distributed(req, committed, params, formulation="realtime")
+        fast = plan_distributed(req, committed, params, choice=PlanChoice(formulation="fast"))
+        ours = plan_distributed(req, committed, params, choice=PlanChoice(formulation="realtime"))
         assert fast.status is ours.status and fast.objective == ours.objective or \
             (not fast.has_plan and not ours.has_plan and fast.status is ours.status), (req.uav_id,)
         if ours.has_plan:

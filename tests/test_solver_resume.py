@@ -11,6 +11,8 @@ import dataclasses
 
 import pytest
 
+from atm4d.common import choices
+from atm4d.common.choices import PlanChoice
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning import bounds, models, single, solver
 from atm4d.common.planning.planner import plan_distributed
@@ -35,9 +37,9 @@ def test_a_resumed_round_takes_a_plan_as_its_incumbent_in_the_solving_stage():
     """The full Eq.-17 model of a closed-loop turn, stopped almost at once, then resumed with
     no time at all and the optimal plan as the warm start: SCIP answers with that plan."""
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
-    best = plan_distributed(req, committed, params, formulation="fast")
+    best = plan_distributed(req, committed, params, choice=PlanChoice(formulation="fast"))
     assert best.status is SolveStatus.OPTIMAL
-    opts, poly = fm.formulation_options("fast"), polyhedron("dodecahedron")
+    opts, poly = choices.FAST, polyhedron("dodecahedron")
     model = solver.new_model("resume-start")
     uavs, objective = models.build_uavs(model, [req], params, opts)
     for obs in committed:
@@ -55,16 +57,16 @@ def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):
     resumed or solved again, realtime proves the optimum ``fast`` proves, and the plan passes the
     validator."""
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
-    ref = plan_distributed(req, committed, params, formulation="fast")
+    ref = plan_distributed(req, committed, params, choice=PlanChoice(formulation="fast"))
     resumed = []
     real = single.resume
     monkeypatch.setattr(single, "resume", lambda *a, **k: resumed.append(1) or real(*a, **k))
     got = {}
     for on in (True, False):
-        opts = dataclasses.replace(fm.FORMULATION_OPTIONS["realtime"], resume_round=on)
-        monkeypatch.setitem(fm.FORMULATION_OPTIONS, "realtime", opts)
+        opts = dataclasses.replace(choices.FORMULATION_OPTIONS["realtime"], resume_round=on)
+        monkeypatch.setitem(choices.FORMULATION_OPTIONS, "realtime", opts)
         bounds.clear_turn_caches()
-        got[on] = plan_distributed(req, committed, params, formulation="realtime", time_limit_s=20)
+        got[on] = plan_distributed(req, committed, params, choice=PlanChoice(formulation="realtime"), time_limit_s=20)
         assert got[on].status is SolveStatus.OPTIMAL, got[on].message
         assert got[on].objective == ref.objective
         assert check_plans([got[on].plans[0]], params, against=committed) == []

@@ -12,6 +12,8 @@ import dataclasses
 import numpy as np
 import pytest
 
+from atm4d.common.choices import PlanChoice
+from atm4d.common import choices
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.bounds import prepare_turn
 from atm4d.common.planning.models import build_uavs
@@ -38,7 +40,7 @@ def _max_along(req, params, direction, t: int) -> float:
     """The largest ``direction . p_t`` of the three-axis problem without obstacles, in its target
     at the horizon end (b_t = 1 before it: the one-axis LP's end condition; a convex QCP)."""
     model = new_model("max-along")
-    opts = dataclasses.replace(fm.REALTIME, directional_reach=False)
+    opts = dataclasses.replace(choices.REALTIME, directional_reach=False)
     uavs, _ = build_uavs(model, [req], params, opts)
     uv = uavs[0]
     fm.fix_not_arrived_before(model, uv, params.planning.horizon_steps)
@@ -79,7 +81,7 @@ def test_supports_hold_for_every_fast_plan_of_an_admission_sequence() -> None:
     committed = []
     checked = 0
     for req in sc.requests[:5]:
-        res = plan_distributed(req, committed, params, formulation="fast", variant="dodecahedron")
+        res = plan_distributed(req, committed, params, choice=PlanChoice("dodecahedron", formulation="fast"))
         if not res.plans:
             continue
         plan = res.plans[0]
@@ -105,7 +107,7 @@ def test_supports_ignore_the_clock_and_are_cached_per_request() -> None:
     a = face_supports(later, vehicle, params, POLY.normals)
     b = face_supports(req, vehicle, params, POLY.normals)
     assert reach_supports.cache_info().misses == 2 and all(np.array_equal(x, y) for x, y in zip(a, b))
-    prepare_turn(sc.requests[3], params, "fast")  # a formulation without them: the bound alone
+    prepare_turn(sc.requests[3], params, PlanChoice(formulation="fast"))  # a formulation without them: the bound alone
     assert reach_supports.cache_info().misses == 2
 
 
@@ -116,11 +118,11 @@ def test_realtime_rows_take_their_big_m_from_the_supports() -> None:
     req = sc.requests[5]
     committed = []
     for r in sc.requests[:5]:
-        res = plan_distributed(r, committed, params, formulation="fast", variant="dodecahedron")
+        res = plan_distributed(r, committed, params, choice=PlanChoice("dodecahedron", formulation="fast"))
         committed += list(res.plans)
     measured = {}
     for flag in (False, True):
-        opts = dataclasses.replace(fm.REALTIME, directional_reach=flag)
+        opts = dataclasses.replace(choices.REALTIME, directional_reach=flag)
         model = new_model("rows")
         uavs, _ = build_uavs(model, [req], params, opts)
         for obs in committed:
@@ -131,4 +133,4 @@ def test_realtime_rows_take_their_big_m_from_the_supports() -> None:
     (bins_box, m_box, rows_box), (bins_dir, m_dir, rows_dir) = measured[False], measured[True]
     assert bins_dir <= bins_box and rows_dir <= rows_box
     assert m_dir / max(rows_dir, 1) < m_box / max(rows_box, 1)
-    assert fm.REALTIME.directional_reach and not fm.FAST.directional_reach
+    assert choices.REALTIME.directional_reach and not choices.FAST.directional_reach

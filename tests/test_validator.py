@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from atm4d.common.choices import PlanChoice
 from atm4d.common.planning import motion
 from atm4d.common import validator
 from atm4d.common.params import Params, Vehicle
@@ -386,8 +387,7 @@ def _run(plans, params, variant, prev=None):
         outs.append(UavOutcome(req, True, p, "", 0.1))
     rejected = UavRequest("R", (0.0,) * 6, (1.0, 1.0, 1.0))
     outs.append(UavOutcome(rejected, False, None, "infeasible", 0.2))
-    return RunResult(params, "distributed", variant, "dodecahedron", tuple(o.request.uav_id for o in outs),
-                     tuple(outs))
+    return RunResult(params, "distributed", tuple(o.request.uav_id for o in outs), tuple(outs), PlanChoice(variant))
 
 
 def test_validate_run_skips_separation_only_for_bound():

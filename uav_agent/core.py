@@ -188,11 +188,12 @@ class AgentCore:
         try:
             import atm4d.common.planning.planner  # noqa: F401  (SCIP, formulation, solver)
             import atm4d.common.validator  # noqa: F401
+            from atm4d.common.choices import PlanChoice
             from atm4d.common.planning.motion import safety_radii
             from atm4d.common.planning.polyhedra import polyhedron
             from atm4d.common.planning.solver import new_model
 
-            polyhedron("dodecahedron", "circumscribed")
+            polyhedron(PlanChoice().polyhedron, "circumscribed")
             p = self._params or Params()
             safety_radii(self.request.vehicle or p.vehicle, p.planning, p.safety)
             new_model("warm-up").freeProb()
@@ -422,8 +423,7 @@ class AgentCore:
                 if g.replan_state is not None:  # from the NM's predicted state, with its previous force
                     req = dataclasses.replace(req, start_state=g.replan_state, prev_control_n=g.replan_prev_n,
                                               latest_step=None)
-            res = planner(req, list(g.committed), g.params, variant=g.variant, polyhedron=g.polyhedron,
-                          formulation=g.formulation, **kw)
+            res = planner(req, list(g.committed), g.params, choice=g.choice, **kw)
         except Exception as exc:  # a failed solve is reported to the NM, never a dead agent
             log.exception("%s: solve failed", self.uav_id)
             res = SolveResult.error(f"{type(exc).__name__}: {exc}").timed(time.perf_counter() - t0)

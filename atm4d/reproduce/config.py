@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
+from atm4d.common import choices
+from atm4d.common.choices import FORMULATIONS
 from atm4d.common.errors import ConfigError
 from atm4d.reproduce.paper import (
     APPROACHES,
@@ -45,7 +47,7 @@ class Config:
     reading_sims: dict = field(default_factory=dict)  # reading -> simulations (``--readings r@N``)
     fig6_readings: dict = field(default_factory=dict)  # reading -> fig6 simulations (``--fig6-readings r@N``)
     mc_runs: int = DEFAULT_MC_RUNS
-    formulation: str = "fast"
+    formulation: str = FORMULATIONS[0]
     sets: dict = field(default_factory=dict)
     docs: Path | None = None
 
@@ -61,7 +63,6 @@ class Config:
 
 def config_from_args(args: argparse.Namespace) -> Config:
     """Validate the command-line options (ConfigError on bad input)."""
-    from atm4d.common.planning.planner import formulation_options  # lazy: the planner loads SCIP (pyscipopt)
 
     def positive_int(name: str, v: Any, minimum: int = 1) -> int:
         if v is None:
@@ -92,8 +93,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
     fig6_readings = {r: DEFAULT_FIG6_READING_SIMS if n is None else n
                      for r, n in _reading_counts(getattr(args, "fig6_readings", None) or "", "--fig6-readings").items()}
     mc_runs = positive_int("mc-runs", getattr(args, "mc_runs", None)) or DEFAULT_MC_RUNS
-    formulation = getattr(args, "formulation", None) or "fast"
-    formulation_options(formulation)
+    formulation = choices.check("formulation", getattr(args, "formulation", None) or choices.default("formulation"))
     sets = parse_overrides(list(getattr(args, "overrides", None) or []))
     docs = getattr(args, "docs", None)
     return Config(out=Path(getattr(args, "out", None) or DEFAULT_OUT), sims=sims, seed=seed,

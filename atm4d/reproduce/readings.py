@@ -7,7 +7,8 @@ import math
 from typing import Any, Mapping
 
 from atm4d.common.errors import ConfigError
-from atm4d.common.params import RATE_LIMITS, UNCERTAINTIES, Vehicle
+from atm4d.common.choices import RATE_LIMITS, UNCERTAINTIES
+from atm4d.common.params import Vehicle
 from atm4d.scenarios.loader import load_scenario
 
 

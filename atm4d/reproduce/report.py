@@ -11,6 +11,7 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import Any, Mapping
 
+from atm4d.common import choices
 from atm4d.reproduce.env import git_version
 from atm4d.reproduce.formatting import _fmt_hms, _md_table
 from atm4d.reproduce.paper import PAPER
@@ -137,7 +138,7 @@ def _command_line(exp: str, s: Mapping[str, Any] | None, out: str) -> str:
             parts.append("--fig6-readings " + ",".join(f"{r}@{k}" for r, k in c["fig6_readings"].items()))
     if exp == "toy" and c.get("mc_runs"):
         parts.append(f"--mc-runs {c['mc_runs']}")
-    if c.get("formulation") and c["formulation"] != "fast":
+    if c.get("formulation") and c["formulation"] != choices.default("formulation"):
         parts.append(f"--formulation {c['formulation']}")
     for sec, fields in sorted((c.get("sets") or {}).items()):
         for k, v in sorted(fields.items()):

@@ -13,6 +13,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from atm4d.common.choices import PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.outputs.planfile import run_from_dict, run_to_dict
 from atm4d.common.planning.montecarlo import monte_carlo
@@ -57,21 +58,19 @@ class SimContext:
         self.n_solves = 0
         self.violations: list[str] = []
 
-    def distributed(self, req: Any, committed: Sequence[Any], params: Any, variant: str, formulation: str) -> Any:
+    def distributed(self, req: Any, committed: Sequence[Any], params: Any, choice: PlanChoice) -> Any:
         # lazy (here and in centralized): the planner loads SCIP (pyscipopt), which the report and the
         # summaries never need; called through the module, so tests can replace its functions
         from atm4d.common.planning import planner
 
         self.n_solves += 1
-        return _guard(planner.plan_distributed(req, list(committed), params, variant=variant, formulation=formulation))
+        return _guard(planner.plan_distributed(req, list(committed), params, choice=choice))
 
-    def centralized(self, reqs: Sequence[Any], params: Any, variant: str, formulation: str,
-                    warm_start: Sequence[Any] = ()) -> Any:
+    def centralized(self, reqs: Sequence[Any], params: Any, choice: PlanChoice, warm_start: Sequence[Any] = ()) -> Any:
         from atm4d.common.planning import planner
 
         self.n_solves += 1
-        return _guard(planner.plan_centralized(list(reqs), params, variant=variant, formulation=formulation,
-                                               warm_start=tuple(warm_start)))
+        return _guard(planner.plan_centralized(list(reqs), params, choice=choice, warm_start=tuple(warm_start)))
 
     def check(self, plans: Sequence[Any], params: Any, variant: str, what: str, against: Sequence[Any] = ()) -> int:
         """Independent validator on admitted plans (separation only for safe variants)."""
@@ -82,6 +81,11 @@ class SimContext:
             self.violations.append(msg)
             print(f"atm4d reproduce: VALIDATION FAILURE in record {self.key}: {msg}", file=sys.stderr, flush=True)
         return len(violations)
+
+
+def _choice_of(spec: Mapping[str, Any]) -> PlanChoice:
+    """The plan choice a simulation's spec names (its polyhedron is always the paper's)."""
+    return PlanChoice(spec["variant"], formulation=spec["formulation"])
 
 
 def _load(spec: Mapping[str, Any]) -> Any:
@@ -105,7 +109,7 @@ def nonoptimal(solve: Mapping[str, Any]) -> bool:
     return solve["status"] == "feasible" or (solve["status"] != "optimal" and bool(solve.get("has_plan")))
 
 
-def _plans_dict(params: Any, mode: str, variant: str, formulation: str, considered: Sequence[Any],
+def _plans_dict(params: Any, mode: str, choice: PlanChoice, considered: Sequence[Any],
                 plans: Sequence[Any], reasons: Mapping[str, str]) -> dict[str, Any]:
     """An ``atm4d.plans/1`` dict of the considered requests (admitted ones with their plans)."""
     by_id = {p.uav_id: p for p in plans}
@@ -115,8 +119,8 @@ def _plans_dict(params: Any, mode: str, variant: str, formulation: str, consider
             outcomes.append(UavOutcome(req, True, by_id[req.uav_id]))
         else:
             outcomes.append(UavOutcome(req, False, reason=reasons.get(req.uav_id, "not admitted")))
-    run = RunResult(params=params, mode=mode, variant=variant, polyhedron="dodecahedron",
-                    order=tuple(r.uav_id for r in considered), outcomes=tuple(outcomes), formulation=formulation)
+    run = RunResult(params=params, mode=mode, order=tuple(r.uav_id for r in considered), outcomes=tuple(outcomes),
+                    choice=choice)
     return run_to_dict(run)
 
 
@@ -139,7 +143,8 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
 
     sc, reqs = _load(spec)
     params = sc.params
-    mode, variant, form = spec["mode"], spec["variant"], spec["formulation"]
+    mode, choice = spec["mode"], _choice_of(spec)
+    variant = choice.variant
     stop_first = spec["stop"] == "first_failure"
     dt = params.planning.dt_s
     solves: list[dict] = []
@@ -169,7 +174,7 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
         fail = {"uav": req.uav_id, "index": idx, "n_admitted": n_admitted, "status": res.status.value,
                 "kind": _failure_kind(res.status), "message": res.message[:500]}
         if d.n_planned > 1:  # would it fit in an empty airspace?
-            alone = ctx.distributed(req, [], params, variant, form)
+            alone = ctx.distributed(req, [], params, choice)
             solves.append(_solve_info(alone, req.uav_id, 1) | {"alone_check": True})
             fail["alone_status"] = alone.status.value
         else:
@@ -178,9 +183,9 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
         reasons[req.uav_id] = f"{res.status.value}: {res.message}"[:500]
 
     adm = admit(reqs, params, mode=mode, joint_first=False, stop_at_first_failure=stop_first,
-                solve_one=lambda req, committed, params, **kw: ctx.distributed(req, committed, params, variant, form),
+                solve_one=lambda req, committed, params, **kw: ctx.distributed(req, committed, params, choice),
                 solve_joint=lambda reqs_, params, *, committed, warm_start=(), **kw: ctx.centralized(
-                    reqs_, params, variant, form, warm_start=warm_start),
+                    reqs_, params, choice, warm_start=warm_start),
                 on_decision=decided)
     considered = [d.request for d in adm.decisions]
     plans = list(adm.plans)
@@ -200,7 +205,7 @@ def sim_admission(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
         "dt_s": dt,
         "validation": {"checks": n_checks + (1 if mode == "distributed" and len(plans) > 1 else 0),
                        "violations": list(ctx.violations), "final_check_violations": final_check},
-        "plans": _plans_dict(params, mode, variant, form, considered, plans, reasons),
+        "plans": _plans_dict(params, mode, choice, considered, plans, reasons),
     }
 
 
@@ -210,7 +215,8 @@ def sim_toy_case(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
 
     sc, reqs = _load(spec)
     params = sc.params
-    variant, form = spec["variant"], spec["formulation"]
+    choice = _choice_of(spec)
+    variant = choice.variant
     dt = params.planning.dt_s
     solves: list[dict] = []
     reasons: dict[str, str] = {}
@@ -230,7 +236,7 @@ def sim_toy_case(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
 
         plans: list[Any] = list(admit(
             ordered, params, mode="distributed", on_decision=decided,
-            solve_one=lambda req, committed, params, **kw: ctx.distributed(req, committed, params, variant, form)).plans)
+            solve_one=lambda req, committed, params, **kw: ctx.distributed(req, committed, params, choice)).plans)
         if len(plans) > 1:
             ctx.check(plans, params, variant, "final committed set")
         status = "all_admitted" if len(plans) == len(ordered) else "some_rejected"
@@ -239,12 +245,12 @@ def sim_toy_case(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
         hint: list[Any] = []
         if spec.get("warm_start") == "distributed":
             for req in reqs:
-                res = ctx.distributed(req, hint, params, variant, form)
+                res = ctx.distributed(req, hint, params, choice)
                 solves.append(_solve_info(res, req.uav_id, len(hint) + 1) | {"hint": True})
                 if res.has_plan:
                     hint.append(res.plans[0])
             hint_info = {"plans": len(hint), "of": len(reqs)}
-        res = ctx.centralized(reqs, params, variant, form, warm_start=hint)
+        res = ctx.centralized(reqs, params, choice, warm_start=hint)
         solves.append(_solve_info(res, "+".join(r.uav_id for r in reqs), len(reqs)))
         plans = list(res.plans) if res.has_plan else []
         if plans:
@@ -269,7 +275,7 @@ def sim_toy_case(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
         "solves": solves,
         "dt_s": dt,
         "validation": {"violations": list(ctx.violations)},
-        "plans": _plans_dict(params, spec["mode"], variant, form, considered, plans, reasons),
+        "plans": _plans_dict(params, spec["mode"], choice, considered, plans, reasons),
     }
 
 
@@ -280,10 +286,10 @@ def sim_lone(spec: Mapping[str, Any], ctx: SimContext) -> dict[str, Any]:
     out = {}
     solves = []
     for req in reqs:
-        res = ctx.distributed(req, [], params, "dodecahedron", spec["formulation"])
+        res = ctx.distributed(req, [], params, PlanChoice(formulation=spec["formulation"]))
         solves.append(_solve_info(res, req.uav_id, 1))
         if res.has_plan:
-            ctx.check(res.plans, params, "dodecahedron", f"{req.uav_id} alone")
+            ctx.check(res.plans, params, PlanChoice().variant, f"{req.uav_id} alone")
             out[req.uav_id] = int(res.plans[0].arrival_step)
         else:
             out[req.uav_id] = None

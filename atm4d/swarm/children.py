@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
+from atm4d.common.choices import PlanChoice
 from atm4d.common.process.contract import AGENT_MODULE, NM_MODULE, command
 from atm4d.common.wire.signing import public_key_path
 
@@ -122,9 +123,7 @@ class Commands:
     seed: int
     mode: str
     order: str
-    variant: str
-    polyhedron: str
-    formulation: str
+    choice: PlanChoice
     expect: int
     timeout_s: float
     time_scale: float
@@ -149,7 +148,8 @@ class Commands:
         """The NM: expects every UAV, writes its plan file, summary and ready file into the work directory."""
         wd = self.wd
         argv = ["--params", str(wd.params), "--mode", self.mode, "--order", self.order, "--seed", str(self.seed),
-                "--variant", self.variant, "--polyhedron", self.polyhedron, "--formulation", self.formulation,
+                "--variant", self.choice.variant, "--polyhedron", self.choice.polyhedron,
+                "--formulation", self.choice.formulation,
                 "--expect", str(self.expect), "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary),
                 "--ready-file", str(wd.nm_ready), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
                 "--collect-timeout", str(max(60.0, min(600.0, self.timeout_s / 4))),

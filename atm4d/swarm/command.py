@@ -24,6 +24,7 @@ def cmd_swarm(args: Any) -> int:
     check_outputs(files=[("--out", args.out), ("--record", args.record), ("--summary-json", args.summary_json)],
                   dirs=[("--workdir", args.workdir)], figures=[("--png", png)])
     from atm4d.common.outputs.web_viewer import RecordsTail, open_viewer, serve_until_interrupted
+    from atm4d.common.process.flags import plan_choice
     from atm4d.scenarios.overrides import overrides_from_args
     from atm4d.swarm.children import Workdir
     from atm4d.swarm.launcher import discard_workdir, run_swarm
@@ -42,8 +43,7 @@ def cmd_swarm(args: Any) -> int:
             tail = RecordsTail(Path(workdir), viewer, on_error=err)
         try:
             res = run_swarm(args.scenario, secure=not args.insecure, mode=args.mode, order=args.order, seed=args.seed,
-                            variant=args.variant,
-                            polyhedron=args.polyhedron, formulation=args.formulation, overrides=overrides or None,
+                            choice=plan_choice(args), overrides=overrides or None,
                             out=args.out, record=record, listen=args.listen, connect=args.connect,
                             lease_ms=args.lease_ms, allow_remote=args.allow_remote, time_scale=args.time_scale,
                             fly=not args.no_fly, timeout_s=args.timeout, workdir=workdir, progress=err,

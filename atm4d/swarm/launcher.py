@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from atm4d.common.choices import MODES, ORDERS, PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.process.contract import (AGENT_FAILED, AGENT_OK, AGENT_REJECTED, AGENT_SUMMARY, NM_OK, NM_SUMMARY,
                                            read_summary, stop_signals_deferred)
@@ -67,12 +68,10 @@ def render_recording(record_files: Sequence[Path], out: str | os.PathLike) -> Pa
 def run_swarm(
     scenario: Any,
     *,
-    mode: str = "distributed",
-    order: str = "arrival",
+    mode: str = MODES[0],
+    order: str = ORDERS[0],
     seed: int | None = None,
-    variant: str = "dodecahedron",
-    polyhedron: str = "dodecahedron",
-    formulation: str = "fast",
+    choice: PlanChoice = PlanChoice(),
     overrides: dict[str, dict[str, Any]] | None = None,
     out: str | os.PathLike | None = None,
     record: str | os.PathLike | None = None,
@@ -99,7 +98,7 @@ def run_swarm(
 
     Parameters
     ----------
-    mode, order, seed, variant, polyhedron, formulation :
+    mode, order, seed, choice :
         As for :func:`atm4d.common.planning.run.run_scenario` (``seed`` defaults to the scenario's).
     overrides : dict, optional
         ``{section: {field: value}}`` applied to the scenario's parameters.
@@ -180,9 +179,9 @@ def run_swarm(
         from atm4d.common.registry import Registry
 
         wd.new_run_keys(Registry.from_requests(sc.requests, sc.params.vehicle))
-        cmds = Commands(python=python, wd=wd, seed=sc.seed, mode=mode, order=order, variant=variant,
-                        polyhedron=polyhedron, formulation=formulation, expect=n, timeout_s=timeout_s,
-                        time_scale=time_scale, fly=fly, journal=journal, lease_ms=lease_ms, allow_remote=allow_remote,
+        cmds = Commands(python=python, wd=wd, seed=sc.seed, mode=mode, order=order, choice=choice, expect=n,
+                        timeout_s=timeout_s, time_scale=time_scale, fly=fly, journal=journal, lease_ms=lease_ms,
+                        allow_remote=allow_remote,
                         faults=tuple(fault_argv(fault_specs, sc.seed if fault_seed is None else int(fault_seed))),
                         nm_extra=tuple(nm_args), agent_extra=tuple(agent_args))
         swarm = _Swarm(sc, cmds, chaos=chaos, listen=listen, connect=connect, secure=secure, record=record,

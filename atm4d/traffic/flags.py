@@ -52,8 +52,8 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
                         "exact sphere; with --formulation realtime) (default dodecahedron)")
     # the live service plans against the clock: the real-time path by default (the same plans
     # as "fast" for the dodecahedron, found faster: docs/architecture.md, Formulations)
-    p.add_argument("--formulation", choices=choices.names("formulation"), default="realtime",
-                   help=choices.help_text("formulation", "how the agents' MIQCPs are written", "realtime")
+    p.add_argument("--formulation", choices=choices.names("formulation"), default=choices.REALTIME.name,
+                   help=choices.help_text("formulation", "how the agents' MIQCPs are written", choices.REALTIME.name)
                    + " (passed on to the live NM)")
     p.add_argument("--rate", type=parse_rate, default=None, metavar="N/min",
                    help="Poisson arrivals per minute of the airspace clock (20/min, 0.5/s, 600/h; default: the "

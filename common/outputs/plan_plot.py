@@ -147,6 +147,6 @@ def run_figure(run: RunResult, title: str = "") -> Figure:
     else:
         bx.text(0.5, 0.5, "fewer than two admitted UAVs: no pairs", ha="center", va="center", transform=bx.transAxes)
     bx.grid(alpha=0.3)
-    fig.suptitle(title or f"{run.mode} / {run.variant}: {len(plans)} admitted, {len(rejected)} rejected, "
+    fig.suptitle(title or f"{run.mode} / {run.choice.variant}: {len(plans)} admitted, {len(rejected)} rejected, "
                           f"aggregate flying time {run.aggregate_flying_time_s:g} s")
     return fig

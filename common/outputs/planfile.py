@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from atm4d.common.choices import FORMULATIONS, MODES, POLYHEDRA, VARIANTS
+from atm4d.common.choices import FORMULATIONS, MODES, POLYHEDRA, VARIANTS, PlanChoice
 from atm4d.common.errors import ConfigError, PlanFormatError
 from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
@@ -123,9 +123,9 @@ def run_to_dict(run: RunResult) -> dict[str, Any]:
         "format": FORMAT,
         "params": params.to_dict(),
         "mode": run.mode,
-        "variant": run.variant,
-        "polyhedron": run.polyhedron,
-        "formulation": run.formulation,
+        "variant": run.choice.variant,
+        "polyhedron": run.choice.polyhedron,
+        "formulation": run.choice.formulation,
         "order": list(run.order),
         "aggregate_flying_time_s": float(run.aggregate_flying_time_s),
         "wall_time_s": float(run.wall_time_s),
@@ -307,9 +307,8 @@ def run_from_dict(data: Any) -> RunResult:
     except ConfigError as exc:
         raise PlanFormatError(f"params: {exc}") from None
     mode = _str(data["mode"], "mode", MODES)
-    variant = _str(data["variant"], "variant", VARIANTS)
-    polyhedron = _str(data["polyhedron"], "polyhedron", POLYHEDRA)
-    formulation = _str(data["formulation"], "formulation", FORMULATIONS)
+    choice = PlanChoice(_str(data["variant"], "variant", VARIANTS), _str(data["polyhedron"], "polyhedron", POLYHEDRA),
+                        _str(data["formulation"], "formulation", FORMULATIONS))
     order = data["order"]
     if not isinstance(order, list) or not all(isinstance(x, str) for x in order):
         raise PlanFormatError("order: must be a list of UAV id strings")
@@ -323,8 +322,7 @@ def run_from_dict(data: Any) -> RunResult:
         raise PlanFormatError(f"uavs: duplicate UAV ids in {ids}")
     if order != ids:
         raise PlanFormatError(f"order: {order} does not match the ids of uavs {ids}")
-    run = RunResult(params, mode, variant, polyhedron, tuple(order), outcomes, formulation=formulation,
-                    wall_time_s=wall)
+    run = RunResult(params, mode, tuple(order), outcomes, choice, wall_time_s=wall)
     agg = _num(data["aggregate_flying_time_s"], "aggregate_flying_time_s", nonneg=True)
     if not math.isclose(agg, run.aggregate_flying_time_s, rel_tol=1e-12, abs_tol=1e-12):
         raise PlanFormatError(f"aggregate_flying_time_s: {agg!r} != sum of the UAVs' flying times "

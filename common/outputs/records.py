@@ -552,8 +552,8 @@ def records_from_run(run: RunResult, *, wall_time0_s: float | None = None) -> li
     out.append(
         DecisionRecord(
             wall_time_s=t,
-            text=f"run: mode={run.mode} variant={run.variant} polyhedron={run.polyhedron} "
-            f"formulation={run.formulation} order={','.join(run.order)}",
+            text=f"run: mode={run.mode} variant={run.choice.variant} polyhedron={run.choice.polyhedron} "
+            f"formulation={run.choice.formulation} order={','.join(run.order)}",
             level="INFO",
         )
     )

@@ -12,6 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from atm4d.common.choices import FAST, PlanChoice
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.plans import plan_from_controls
@@ -78,10 +79,10 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
         req = dataclasses.replace(req, vehicle=vehicle)
     stay = params if params.planning.arrival == "stay" else params.replace(planning={"arrival": "stay"})
     model = new_model(f"free-{req.uav_id}")
-    uv, objective = add_request(model, req, stay, fm.FAST, joint=False)
+    uv, objective = add_request(model, req, stay, FAST, joint=False)
     model.setObjective(fm.quicksum(objective), "minimize")
     raw = solve(model, [uv.flat_controls()], time_limit_s=params.planning.time_limit_s,
-                cuts=fm.FAST.cuts, settings=fm.FAST.solver_settings())
+                cuts=FAST.cuts, settings=FAST.solver_settings())
     if raw.status is SolveStatus.OPTIMAL:
         plan = plan_from_controls(uv, raw.values[0].reshape(-1, 3), stay)
         return plan.arrival_step, plan
@@ -90,19 +91,20 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     return -1, None
 
 
-def prepare_turn(req: UavRequest, params: Params, formulation: str | None = None) -> int:
+def prepare_turn(req: UavRequest, params: Params, choice: PlanChoice | None = None) -> int:
     """Solve into the planner's caches what a turn of ``req`` needs that depends on the request
     alone, and return its obstacle-free arrival step (:func:`free_arrival`).
 
-    With ``formulation`` None (an agent waiting for its grant, which names the formulation) or
-    one with ``directional_reach``, the reach supports too: along the dodecahedron's face normals
-    and along the axes (:mod:`atm4d.common.planning.support`, about 10 ms).
+    With ``choice`` None (an agent waiting for its grant, which names the choice: the default
+    one's polyhedron) or one whose formulation has ``directional_reach``, the reach supports too:
+    along the polyhedron's face normals and along the axes (:mod:`atm4d.common.planning.support`,
+    about 10 ms).
     """
     vehicle = req.vehicle or params.vehicle
     step, _ = free_arrival(req, vehicle, params)
-    opts = None if formulation is None else fm.formulation_options(formulation)
-    if opts is None or (opts.prune and opts.directional_reach):
-        face_supports(req, vehicle, params, polyhedron("dodecahedron", "circumscribed").normals)
+    if choice is None or (choice.options.prune and choice.options.directional_reach):
+        name = (choice or PlanChoice()).polyhedron
+        face_supports(req, vehicle, params, polyhedron(name, "circumscribed").normals)
         axis_supports(req, vehicle, params)
     return step
 

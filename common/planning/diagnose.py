@@ -38,6 +38,7 @@ from typing import Sequence
 
 import numpy as np
 
+from atm4d.common.choices import PlanChoice
 from atm4d.common.params import Params
 from atm4d.common.planning.motion import mean_map, min_distance_m
 from atm4d.common.planning.tracking import plan_radii
@@ -73,11 +74,11 @@ def _cube_corners(centre: Sequence[float], edge_m: float) -> np.ndarray:
     return np.asarray(centre, dtype=float) + h * signs
 
 
-def _region(variant: str, polyhedron: str):
+def _region(choice: PlanChoice):
     """The separation region the planner enforced: None for the exact sphere."""
-    if variant == "optimum":
+    if choice.variant == "optimum":
         return None
-    return get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
+    return get_polyhedron(choice.polyhedron, "inscribed" if choice.variant == "bound" else "circumscribed")
 
 
 def _inside(diffs: np.ndarray, size_m: float, poly) -> bool:
@@ -132,8 +133,7 @@ def diagnose(
     *,
     fixed: Sequence[UavPlan] = (),
     joint: Sequence[UavRequest] = (),
-    variant: str = "dodecahedron",
-    polyhedron: str = "dodecahedron",
+    choice: PlanChoice = PlanChoice(),
 ) -> Diagnosis:
     """Why ``req`` got no plan.
 
@@ -148,8 +148,8 @@ def diagnose(
         mode the plans admitted before it).
     joint : sequence of UavRequest
         Requests solved jointly with it (centralized mode), whose plans could move.
-    variant, polyhedron : str
-        The separation constraint that was enforced.
+    choice : PlanChoice
+        Its variant and polyhedron: the separation constraint that was enforced.
     """
     if _off_one_clock(req, fixed, joint):
         return _clock_diagnosis(req, status, message, params)
@@ -172,14 +172,14 @@ def diagnose(
         return Diagnosis("beyond_reach", f"its target cube is {need:.1f} m beyond where it drifts to, but in "
                                          f"{n} steps ({n * dt:g} s) full thrust moves it at most {reach:.1f} m",
                          step=t)
-    blocked = _target_blocked(req, params, fixed, joint, _region(variant, polyhedron), lo, hi)
+    blocked = _target_blocked(req, params, fixed, joint, _region(choice), lo, hi)
     if blocked is not None:
         return blocked
     names = [p.uav_id for p in fixed] + [r.uav_id for r in joint if r.uav_id != req.uav_id]
     if not names:  # infeasible alone: the limits the reach bound leaves out (speed, control rate, airspace)
         return Diagnosis("beyond_reach", f"even with no other UAV, no plan reaches its target within {n} steps under "
                                          f"its speed, control-rate and airspace limits ({message or 'infeasible'})")
-    near = _covering_at_end(req, params, fixed, _region(variant, polyhedron))
+    near = _covering_at_end(req, params, fixed, _region(choice))
     covers = f"the safety region of {near[0]} covers" if len(near) == 1 else \
         f"the safety regions of {_names(near)} cover"
     where = (f"; at step {n} {covers} part of its target cube" if near else

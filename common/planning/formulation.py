@@ -29,13 +29,12 @@ from typing import Collection, Sequence
 import numpy as np
 from pyscipopt import Model, quicksum
 
-from atm4d.common.choices import FORMULATIONS, POLYHEDRA, VARIANTS
+from atm4d.common.choices import FormulationOptions
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.motion import min_distance_m, separation_distances
 from atm4d.common.planning.tracking import tracking_model
 from atm4d.common.params import Params, Vehicle
 from atm4d.common.planning.polyhedra import Polyhedron
-from atm4d.common.planning.solver import HEURISTIC_EMPHASES
 from atm4d.common.planning.support import face_supports
 from atm4d.common.planning.timeline import align, presence_lag
 from atm4d.common.types import UavPlan, UavRequest
@@ -44,114 +43,6 @@ from atm4d.common.types import UavPlan, UavRequest
 SEP_MARGIN_M = 1e-4
 TARGET_MARGIN_M = 1e-5
 LIMIT_REL_MARGIN = 1e-6
-
-
-
-@dataclass(frozen=True)
-class FormulationOptions:
-    """How the separation and target constraints are written (same feasible plans either way).
-
-    ``big_m``: ``"global"`` uses one M per family (the literal paper); ``"tight"`` derives each
-    row's M from the variable bounds. ``prune``: drop separation rows/binaries that reachability
-    proves can never bind. ``face_selection``: ``"relax"`` (b_k relaxes face k, sum b <= n-1, the
-    paper) or ``"select"`` (z_k selects face k, sum z = 1). ``arrival_search``: solve a single
-    UAV by searching its arrival step over feasibility problems (exact with arrival 'stay').
-    ``free_bound``: fix b_t = 1 before each UAV's obstacle-free optimum, and return the
-    obstacle-free plans at once when they already keep clear. ``cuts``: SCIP separators on/off.
-    """
-
-    name: str = "baseline"
-    big_m: str = "global"
-    prune: bool = False
-    face_selection: str = "relax"
-    arrival_search: bool = False
-    free_bound: bool = False  # bound arrivals by each UAV's obstacle-free optimum (and screen with it)
-    cuts: bool = True  # False: SCIP's cutting-plane separators off (same optimum; they cost more than they save)
-    # lazy: one UAV against committed plans by constraint generation -- solve with the
-    # separation steps found violated so far (+- lazy_width steps, -1: all steps of that
-    # obstacle), re-check the plan, repeat; a relaxation's optimum that keeps clear is optimal
-    lazy: bool = False
-    lazy_width: int = 2
-    lazy_joint: bool = False  # the same for joint (centralized) problems
-    # SCIP heuristics switched off (they never change the optimum; multistart alone takes most of
-    # a lone UAV's solve)
-    heuristics_off: tuple[str, ...] = ()
-    # the exact-sphere Optimum of one UAV between the inscribed relaxation and the circumscribed
-    # restriction, with a local NLP at the relaxation's arrival (atm4d.common.planning.sandwich)
-    sandwich: bool = False
-    # the sandwich when the relaxation stops unproven (the call's time is short): a plan from the
-    # local NLP at the horizon's end (from the relaxation's incumbent, else from rest), improved
-    # by the NLP at that incumbent's arrival and then by the restriction, before nothing
-    unproven_nlp: bool = False
-    # one UAV against committed plans: no SCIP presolve refutation of the full model (which every
-    # feasible request pays for too) but a screen for a target cube held by a committed region at
-    # the horizon end (nearly free); constraint generation refutes the other infeasible ones
-    screen_first: bool = False
-    # centralized: when the warm start's new UAVs find no plan one by one around the hinted
-    # plans, the Distributed plans of all requests in order as the incumbent instead
-    joint_fallback: bool = False
-    # constraint generation: before each round, a plan of Eq. 17 with the face of every separation
-    # step where the last relaxed plan keeps clear fixed to the one it satisfies most
-    # (probes.fixed_face_plan); the round's incumbent, the answer when it arrives at the proven
-    # bound, and the answer (with its gap) when time runs out
-    face_probe: bool = False
-    # constraint generation, the Dodecahedron: when a round has not finished within
-    # single.NLP_PROBE_AFTER_S and no face probe has found a plan, the exact-sphere NLP (spheres
-    # scaled up a little, at the horizon's end, from the obstacle-free plan and then from rest)
-    # gives the face probe another reference (probes.nlp_face_plan), and the round has its plan
-    # as incumbent: a plan with its gap for turns that would end with nothing at a deadline
-    nlp_probe: bool = False
-    # the NLP probe's round goes on after the probe (solver.resume: SCIP's tree, cuts and
-    # incumbent kept) instead of being solved again from the start with the probe's plan
-    resume_round: bool = False
-    # centralized: plans of the joint problem from Distributed solves -- a relaxation's conflicts
-    # repaired, chains of the requests in further orders (atm4d.common.planning.chains) -- as the
-    # incumbents of constraint generation, and the answer when they reach a proven lower bound
-    order_search: bool = False
-    # one UAV with nothing committed: the (cached) obstacle-free optimum is the answer, so an
-    # agent that solved it while waiting for its turn (uav_agent.core) answers at once; the
-    # same model as the lone MIQCP, so the same plan
-    lone_from_bound: bool = False
-    # SCIP's heuristic emphasis (solver.HEURISTIC_EMPHASES) for the models of one UAV against
-    # committed plans (constraint-generation rounds and face probes): with the face probe giving
-    # each round its incumbent, SCIP's own heuristics mostly cost time
-    # (docs/decisions/fast-heuristics-single.md)
-    single_heuristics: str = "default"
-    # the same for the joint constraint-generation rounds that start from a known plan of Eq. 18
-    # (the one-by-one plans or the order search's): SCIP only has to prove or improve on it
-    joint_heuristics: str = "default"
-    # further SCIP parameters for the face probes alone, as (name, value) pairs (realtime: no
-    # strong branching, a large share of a one-node probe, while the rounds need it;
-    # docs/decisions/probes-without-strong-branching.md)
-    probe_settings: tuple[tuple[str, object], ...] = ()
-    # separation rows (one UAV against a committed plan, and UAV pairs): the lowest and highest
-    # value of each face's n . p_t from the one-axis LP along n (support.face_supports: the ball's projection
-    # and the rate limit) where it is tighter than the reach box's, for each row's big-M and
-    # for dropping steps and faces, and the reach boxes narrowed by the same LP along the axes
-    # (exact: outer bounds of what a plan can reach)
-    directional_reach: bool = False
-    # further SCIP parameters for the exact-sphere models (the Optimum's proof of the step below
-    # its best plan, sandwich.py): realtime strengthens the nonlinear handler's cuts by their
-    # efficacy, for fewer LP iterations per proof (docs/decisions/sphere-cuts-efficacy.md)
-    sphere_settings: tuple[tuple[str, object], ...] = ()
-
-    def __post_init__(self) -> None:
-        if self.big_m not in ("global", "tight"):
-            raise ConfigError(f"FormulationOptions.big_m must be 'global' or 'tight', got {self.big_m!r}")
-        if self.face_selection not in ("relax", "select"):
-            raise ConfigError(f"FormulationOptions.face_selection must be 'relax' or 'select', got {self.face_selection!r}")
-        if self.single_heuristics not in HEURISTIC_EMPHASES:
-            raise ConfigError(f"FormulationOptions.single_heuristics must be one of {sorted(HEURISTIC_EMPHASES)}, "
-                              f"got {self.single_heuristics!r}")
-        if self.lazy_width < -1:
-            raise ConfigError(f"FormulationOptions.lazy_width must be >= -1, got {self.lazy_width}")
-
-    def solver_settings(self) -> dict[str, object]:
-        """SCIP parameters this formulation adds to the base settings."""
-        return {f"heuristics/{h}/freq": -1 for h in self.heuristics_off}
-
-
-BASELINE = FormulationOptions()
 
 
 @dataclass(frozen=True, eq=False)
@@ -566,53 +457,6 @@ def _forbid_presence(model: Model, name: str, presence: list, any_pos_var, bound
         model.addCons(quicksum(presence) <= len(presence) - 1, name=name)
     else:
         model.addCons(any_pos_var >= bound + 1.0, name=name)  # outside its own bounds: infeasible
-
-
-# The fast path: the levers that keep the optimum exact and shorten the solves (benchmarks.planner
-# compares the formulations).
-FAST = FormulationOptions(name="fast", big_m="tight", prune=True, cuts=False, free_bound=True,
-                          heuristics_off=("multistart",), lazy=True, lazy_joint=True)
-# The fast path without constraint generation (every separation step modelled up front),
-# kept selectable for measurement.
-FAST_EAGER = FormulationOptions(name="fast-eager", big_m="tight", prune=True, cuts=False, free_bound=True,
-                                heuristics_off=("multistart",))
-# The real-time path: the fast path with the levers of the real-time work (benchmarks.planner
-# measures each against "fast", which stays the reproduction's formulation).
-REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
-                              heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
-                              unproven_nlp=True, screen_first=True, joint_fallback=True, face_probe=True, nlp_probe=True,
-                              order_search=True, lone_from_bound=True, single_heuristics="fast", joint_heuristics="off",
-                              resume_round=True,
-                              probe_settings=(("branching/relpscost/maxreliable", 0.0),
-                                              ("branching/relpscost/minreliable", 0.0)),
-                              directional_reach=True,
-                              sphere_settings=(("constraints/nonlinear/strongcutefficacy", True),))
-# Arrival-time search over feasibility probes (Section 5.2), kept selectable for measurement.
-SEARCH = FormulationOptions(name="search", big_m="tight", prune=True, arrival_search=True, free_bound=True)
-
-FORMULATION_OPTIONS = {
-    "baseline": BASELINE,
-    "fast": FAST,
-    "search": SEARCH,
-    "fast-eager": FAST_EAGER,
-    "realtime": REALTIME,
-}
-
-
-def formulation_options(name: str) -> FormulationOptions:
-    """The named formulation (``baseline`` = the literal paper; ``fast`` = the exact fast path)."""
-    try:
-        return FORMULATION_OPTIONS[name]
-    except KeyError:
-        raise ConfigError(f"formulation must be one of {FORMULATIONS}, got {name!r}") from None
-
-
-def check_variant(variant: str, poly_name: str) -> None:
-    """ConfigError unless ``variant`` and ``poly_name`` are names of :mod:`atm4d.common.choices`."""
-    if variant not in VARIANTS:
-        raise ConfigError(f"variant must be one of {VARIANTS}, got {variant!r}")
-    if poly_name not in POLYHEDRA:
-        raise ConfigError(f"polyhedron must be one of {POLYHEDRA}, got {poly_name!r}")
 
 
 def chosen_face(normals: np.ndarray, needs: np.ndarray, offset: np.ndarray, selection: str) -> tuple[float, list[float]]:

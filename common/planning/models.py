@@ -2,8 +2,8 @@
 built from :mod:`atm4d.common.planning.formulation`'s constraint families, and the warm start
 that gives SCIP known plans.
 
-The strategies of :mod:`atm4d.common.planning.planner` (constraint generation, arrival search,
-the exact-sphere sandwich, joint solves) differ only in which of these models they solve and in
+The strategies of :mod:`atm4d.common.planning.planner` (constraint generation, the
+exact-sphere sandwich, joint solves) differ only in which of these models they solve and in
 what order.
 """
 

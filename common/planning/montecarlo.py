@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from atm4d.common.choices import RATE_LIMITS
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning import binomial
 from atm4d.common.planning.motion import propagate_means, system_matrices
@@ -104,7 +105,7 @@ class MonteCarloResult:
     bound_per_pair_step: float
     overall_min_distance_m: float
     uncertainty: tuple[str, ...] = ()
-    rate_limit: str = "planned"
+    rate_limit: str = RATE_LIMITS[0]
     outside_per_step: np.ndarray | None = None
     saturated_per_step: np.ndarray | None = None
 

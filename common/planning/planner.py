@@ -15,10 +15,10 @@ from typing import Sequence
 
 import numpy as np
 
+from atm4d.common.choices import FAST, PlanChoice
 from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.bounds import free_arrival
-from atm4d.common.planning.formulation import check_variant, formulation_options
 from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, joint_model, single_arrival_model,
                                           warm_start_of, widen)
 from atm4d.common.planning.plans import finish, plan_from_controls, plan_of, validate_plans
@@ -27,7 +27,7 @@ from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning import chains
 from atm4d.common.planning.chains import aggregate
 from atm4d.common.planning.clearance import all_clear, separation_violations, start_conflicts, target_blocked
-from atm4d.common.planning.single import plan_single_arrival_search, plan_single_lazy, presolve_refutes
+from atm4d.common.planning.single import plan_single_lazy, presolve_refutes
 from atm4d.common.planning.solver import new_model, solve
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest
 
@@ -37,9 +37,7 @@ def plan_distributed(
     committed: Sequence[UavPlan],
     params: Params,
     *,
-    variant: str = "dodecahedron",
-    polyhedron: str = "dodecahedron",
-    formulation: str = "fast",
+    choice: PlanChoice = PlanChoice(),
     time_limit_s: float | None = None,
 ) -> SolveResult:
     """Distributed Dodecahedron (Eq. 17) / Bound / Optimum for one UAV against committed plans.
@@ -51,11 +49,9 @@ def plan_distributed(
     committed : sequence of UavPlan
         Plans of earlier UAVs; they are fixed moving obstacles.
     params : Params
-    variant : {"dodecahedron", "bound", "optimum"}
-    polyhedron : {"dodecahedron", "cube", "octahedron", "icosahedron"}
-    formulation : str
-        ``"baseline"`` (literal Eq. 17), ``"fast"`` (same optimum, faster), ... (the names of
-        :data:`atm4d.common.choices.FORMULATIONS`).
+    choice : PlanChoice
+        The variant (Dodecahedron, Bound, Optimum), the polyhedron and the formulation
+        (``baseline``: the literal Eq. 17; ``fast``: the same optimum, faster; ...).
     time_limit_s : float, optional
         The call's deadline from now (default: ``params.planning.time_limit_s``); it bounds
         the solves, not the cached obstacle-free bound, which keeps the parameters' limit.
@@ -65,53 +61,46 @@ def plan_distributed(
     SolveResult
         With one plan when the status has one.
     """
-    opts = formulation_options(formulation)
+    opts, variant = choice.options, choice.variant
     budget = params.planning.time_limit_s if time_limit_s is None else max(float(time_limit_s), MIN_GRANT_S)
     if opts.sandwich and variant == "optimum" and params.planning.arrival == "stay":
-        return _plan_sandwich(request, committed, params, polyhedron, budget, formulation)
-    search = opts.arrival_search and params.planning.arrival == "stay"
+        return _plan_sandwich(request, committed, params, choice, budget)
     # (the obstacle-free arrival bounds the relaxations only under the 'stay' reading)
-    lazy = (not search and opts.lazy and (bool(committed) or opts.lone_from_bound) and variant != "optimum"
+    lazy = (opts.lazy and (bool(committed) or opts.lone_from_bound) and variant != "optimum"
             and params.planning.arrival == "stay")
-    if search or lazy:
-        check_variant(variant, polyhedron)
+    if lazy:
         if any(p.uav_id == request.uav_id for p in committed):
             raise ConfigError(f"UAV {request.uav_id} is already among the committed plans")
         conflicts = start_conflicts([request], params, committed)
         if conflicts:
             return SolveResult.infeasible("; ".join(conflicts))
-        if lazy:
-            for p in committed:
-                if p.horizon_steps != params.planning.horizon_steps:
-                    raise ConfigError(f"committed plan {p.uav_id} has horizon {p.horizon_steps}, "
-                                      f"expected {params.planning.horizon_steps}")
-        poly = get_polyhedron(polyhedron, "inscribed" if variant == "bound" else "circumscribed")
+        for p in committed:
+            if p.horizon_steps != params.planning.horizon_steps:
+                raise ConfigError(f"committed plan {p.uav_id} has horizon {p.horizon_steps}, "
+                                  f"expected {params.planning.horizon_steps}")
+        poly = get_polyhedron(choice.polyhedron, "inscribed" if variant == "bound" else "circumscribed")
         t0 = time.perf_counter()
-        solve_one = plan_single_arrival_search if search else plan_single_lazy
-        res = solve_one(request, committed, params, variant, poly, opts, budget)
+        res = plan_single_lazy(request, committed, params, variant, poly, opts, budget)
         return res.timed(time.perf_counter() - t0)
-    return plan_centralized([request], params, committed=committed, variant=variant,
-                            polyhedron=polyhedron, formulation=formulation, time_limit_s=budget)
+    return plan_centralized([request], params, committed=committed, choice=choice, time_limit_s=budget)
 
 
-def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Params, polyhedron: str,
-                   budget_s: float, formulation: str) -> SolveResult:
+def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Params, choice: PlanChoice,
+                   budget_s: float) -> SolveResult:
     """The exact-sphere Optimum by :func:`atm4d.common.planning.sandwich.plan_optimum`."""
     from atm4d.common.planning.sandwich import Solvers, plan_optimum
 
-    check_variant("optimum", polyhedron)
-    opts = formulation_options(formulation)
     vehicle = request.vehicle or params.vehicle
     t0 = time.perf_counter()
 
     def polyhedral(variant: str):
-        return lambda s: plan_distributed(request, committed, params, variant=variant, polyhedron=polyhedron,
-                                          formulation=formulation, time_limit_s=s)
+        polyhedral_choice = dataclasses.replace(choice, variant=variant)
+        return lambda s: plan_distributed(request, committed, params, choice=polyhedral_choice, time_limit_s=s)
 
     def feasible_at(arrival: int, s: float) -> SolveResult:
-        model, uv = single_arrival_model(request, vehicle, committed, params, "optimum", None, fm.FAST, arrival)
-        raw = solve(model, [uv.flat_controls()], time_limit_s=max(s, MIN_GRANT_S), cuts=fm.FAST.cuts,
-                    settings={**fm.FAST.solver_settings(), **dict(opts.sphere_settings)})
+        model, uv = single_arrival_model(request, vehicle, committed, params, "optimum", None, FAST, arrival)
+        raw = solve(model, [uv.flat_controls()], time_limit_s=max(s, MIN_GRANT_S), cuts=FAST.cuts,
+                    settings={**FAST.solver_settings(), **dict(choice.options.sphere_settings)})
         return finish(raw, [uv], params, committed, "optimum")
 
     conflicts = start_conflicts([request], params, committed)
@@ -124,7 +113,7 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
                       violations=lambda p: validate_plans([p], params, committed, "optimum", [request]))
     res = plan_optimum(request, vehicle, committed, params, solvers, budget_s,
                        sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M,
-                       unproven_nlp=opts.unproven_nlp)
+                       unproven_nlp=choice.options.unproven_nlp)
     return res.timed(time.perf_counter() - t0)
 
 
@@ -152,9 +141,7 @@ def plan_centralized(
     params: Params,
     *,
     committed: Sequence[UavPlan] = (),
-    variant: str = "dodecahedron",
-    polyhedron: str = "dodecahedron",
-    formulation: str = "fast",
+    choice: PlanChoice = PlanChoice(),
     warm_start: Sequence[UavPlan] = (),
     time_limit_s: float | None = None,
 ) -> SolveResult:
@@ -168,14 +155,12 @@ def plan_centralized(
     """
     t0 = time.perf_counter()
     limit = params.planning.time_limit_s if time_limit_s is None else time_limit_s
-    res = _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
-                            deadline=t0 + limit)
+    res = _plan_centralized(requests, params, committed, choice, warm_start, deadline=t0 + limit)
     return res.timed(time.perf_counter() - t0)
 
 
-def _plan_centralized(requests, params, committed, variant, polyhedron, formulation, warm_start,
+def _plan_centralized(requests, params, committed, choice: PlanChoice, warm_start,
                       deadline: float) -> SolveResult:
-    check_variant(variant, polyhedron)
     if not requests:
         raise ConfigError("plan_centralized needs at least one request")
     ids = [r.uav_id for r in requests] + [p.uav_id for p in committed]
@@ -187,9 +172,9 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     conflicts = start_conflicts(requests, params, committed)
     if conflicts:
         return SolveResult.infeasible("; ".join(conflicts))
-    opts = formulation_options(formulation)
+    opts, variant = choice.options, choice.variant
     kind = "inscribed" if variant == "bound" else "circumscribed"
-    poly = get_polyhedron(polyhedron, kind)
+    poly = get_polyhedron(choice.polyhedron, kind)
 
     def left() -> float:  # what remains of the call's time limit (a little is always granted)
         return max(deadline - time.perf_counter(), MIN_GRANT_S)
@@ -213,8 +198,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     if missing and opts.prune and len(requests) > 1:
         # complete the hint: the missing UAVs planned one by one around the hinted plans
         known = [hints[r.uav_id] for r in requests if r.uav_id in hints]
-        done = _sequential_plans(missing, list(committed) + known, params, variant, polyhedron, deadline,
-                                 formulation=formulation)
+        done = _sequential_plans(missing, list(committed) + known, params, choice, deadline)
         for plan in done:
             hints[plan.uav_id] = plan
         if opts.joint_fallback and len(done) < len(missing) and deadline - time.perf_counter() > MIN_GRANT_S:
@@ -228,7 +212,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
             first = sorted(requests, key=lambda r: r.uav_id not in newcomers)  # stable: the rest keep their order
             same = [r.uav_id for r in first] == [r.uav_id for r in requests]
             for order in [first] + ([] if same else [list(requests)]):
-                alt = _distributed_chain(order, committed, params, variant, polyhedron, deadline, formulation)
+                alt = _distributed_chain(order, committed, params, choice, deadline)
                 if len(alt) == len(requests):
                     hints = {p.uav_id: p for p in alt}
                     break
@@ -239,8 +223,8 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
                     floor = sum(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)
                                 for r in requests)
                     now = time.perf_counter()
-                    found = _joint_heuristics(requests, committed, params, variant, polyhedron, formulation, poly,
-                                              None, None, float(floor), until=now + ORDER_SHARE * (deadline - now))
+                    found = _joint_heuristics(requests, committed, params, choice, poly, None, None, float(floor),
+                                              until=now + ORDER_SHARE * (deadline - now))
                     if found is not None:
                         hints = {p.uav_id: p for p in found}
     if (opts.lazy_joint and joint and variant != "optimum"
@@ -250,8 +234,7 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
         # to prove: constraint generation does that faster. Without one, the request may well be
         # infeasible, and SCIP refutes it on the full model, where constraint generation tends to
         # run into the time limit instead
-        return _plan_joint_lazy(requests, committed, params, variant, poly, opts, hints, budget_s=left(),
-                                polyhedron=polyhedron, formulation=formulation)
+        return _plan_joint_lazy(requests, committed, params, choice, poly, hints, budget_s=left())
     model, uavs, objective = joint_model(requests, committed, params, variant, poly, opts)
     model.setObjective(fm.quicksum(objective), "minimize")
     start = warm_start_of(uavs, hints) if hints else None
@@ -260,9 +243,8 @@ def _plan_centralized(requests, params, committed, variant, polyhedron, formulat
     return finish(raw, uavs, params, committed, variant)
 
 
-def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
-                     poly, opts: fm.FormulationOptions, hints: dict, budget_s: float | None = None,
-                     polyhedron: str = "dodecahedron", formulation: str = "fast") -> SolveResult:
+def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
+                     choice: PlanChoice, poly, hints: dict, budget_s: float | None = None) -> SolveResult:
     """Centralized Dodecahedron / Bound by constraint generation (exact).
 
     As :func:`~atm4d.common.planning.single.plan_single_lazy`, over pairs of planned UAVs and (UAV, committed plan) pairs:
@@ -274,6 +256,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     Distributed solves: the next round's incumbent, the answer when they are at the proven
     bound, and the answer with its gap when time runs out.
     """
+    opts, variant = choice.options, choice.variant
     n = params.planning.horizon_steps
     budget = params.planning.time_limit_s if budget_s is None else budget_s
     t_start = time.perf_counter()
@@ -349,8 +332,8 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
             # SCIP finds the relaxation's optimum fast but a plan of Eq. 18 at it late: look for
             # one by Distributed solves, each far cheaper than the joint one
             now = time.perf_counter()
-            best = _joint_heuristics(requests, committed, params, variant, polyhedron, formulation, poly, plans,
-                                     best, lower, until=now + ORDER_SHARE * (budget - (now - t_start)))
+            best = _joint_heuristics(requests, committed, params, choice, poly, plans, best, lower,
+                                     until=now + ORDER_SHARE * (budget - (now - t_start)))
             if best is not None and aggregate(best) <= lower:
                 return at_bound()
     msg = f"constraint generation: {rounds} round(s), " \
@@ -389,12 +372,12 @@ _CHAIN_SIZE = 512
 
 
 def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
-                       variant: str, polyhedron: str, deadline: float, formulation: str) -> list[UavPlan]:
+                       choice: PlanChoice, deadline: float) -> list[UavPlan]:
     """Distributed plans of ``requests`` in order (Eq. 17's sequence, each solve up to
     ``deadline``), reusing the decided solves of earlier calls on the same sequence; the plans
     up to the first request without one."""
     base = (tuple(p.uav_id for p in committed), tuple(p.start_step for p in committed),
-            tuple(p.controls_n.tobytes() for p in committed), params, variant, polyhedron, formulation)
+            tuple(p.controls_n.tobytes() for p in committed), params, choice)
     plans: list[UavPlan] = []
     decided = True  # every plan so far is the one a call without a deadline would find
     for j, req in enumerate(requests):
@@ -406,8 +389,7 @@ def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPl
             left = deadline - time.perf_counter()
             if left <= MIN_GRANT_S:
                 break
-            res = plan_distributed(req, list(committed) + plans, params, variant=variant, polyhedron=polyhedron,
-                                   formulation=formulation, time_limit_s=left)
+            res = plan_distributed(req, list(committed) + plans, params, choice=choice, time_limit_s=left)
             plan = res.plans[0] if res.has_plan else None
             decided = decided and res.status.decided
             if decided:  # the same answer next time (a plan after an undecided one is not kept)
@@ -424,20 +406,19 @@ ORDER_SOLVE_S = 2.0  # the most one Distributed solve of the joint heuristics is
 ORDER_SHARE = 0.5  # the share of a joint call's remaining time the joint heuristics may use
 
 
-def _joint_heuristics(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params, variant: str,
-                      polyhedron: str, formulation: str, poly, relaxed: Sequence[UavPlan] | None,
+def _joint_heuristics(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
+                      choice: PlanChoice, poly, relaxed: Sequence[UavPlan] | None,
                       best: list[UavPlan] | None, lower: float, until: float) -> list[UavPlan] | None:
     """The best validated plans of Eq. 18 among ``best`` and those :func:`chains.repair` (from
     a relaxation's plans ``relaxed``, if any) and then :func:`chains.order_search` find by
     ``until``, both by Distributed solves; they stop at ``lower``, a proven lower bound of the
     aggregate objective."""
     def solve_one(req: UavRequest, avoid: Sequence[UavPlan], limit_s: float) -> SolveResult:
-        return plan_distributed(req, avoid, params, variant=variant, polyhedron=polyhedron, formulation=formulation,
-                                time_limit_s=limit_s)
+        return plan_distributed(req, avoid, params, choice=choice, time_limit_s=limit_s)
 
     def better(cand: list[UavPlan]) -> bool:
         return (best is None or aggregate(cand) < aggregate(best)) and not validate_plans(
-            cand, params, committed, variant, requests)
+            cand, params, committed, choice.variant, requests)
 
     if relaxed is not None:
         for fixed in chains.repair(requests, committed, relaxed, poly, params, solve_one, until, ORDER_SOLVE_S):
@@ -451,8 +432,7 @@ def _joint_heuristics(requests: Sequence[UavRequest], committed: Sequence[UavPla
 
 
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
-                      variant: str, polyhedron: str, deadline: float | None = None,
-                      formulation: str = "fast") -> list[UavPlan]:
+                      choice: PlanChoice, deadline: float | None = None) -> list[UavPlan]:
     """Distributed plans of ``requests`` in order: a feasible start for the joint problem when
     all of them succeed (each later UAV avoids the earlier ones). Each solve gets at most 10 s
     and none starts after ``deadline`` (a ``time.perf_counter`` value)."""
@@ -466,8 +446,7 @@ def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPla
                 break
             if left < cap:
                 quick = params.replace(planning={"time_limit_s": left})
-        res = plan_distributed(req, list(committed) + plans, quick, variant=variant, polyhedron=polyhedron,
-                               formulation=formulation)
+        res = plan_distributed(req, list(committed) + plans, quick, choice=choice)
         if not res.has_plan:
             break
         plans.append(res.plans[0])

@@ -128,7 +128,7 @@ def _in_over_circ(name: str) -> float:
 
 
 @lru_cache(maxsize=None)
-def polyhedron(name: str = "dodecahedron", kind: str = "circumscribed") -> Polyhedron:
+def polyhedron(name: str = POLYHEDRA[0], kind: str = "circumscribed") -> Polyhedron:
     """The named regular polyhedron circumscribed about (or inscribed in) the unit sphere."""
     if kind not in KINDS:
         raise ConfigError(f"polyhedron kind must be one of {KINDS}, got {kind!r}")

@@ -15,7 +15,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from atm4d.common.choices import MODES, ORDERS
+from atm4d.common.choices import MODES, ORDERS, PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import planner, slots
@@ -29,7 +29,7 @@ SolveOne = Callable[..., SolveResult]
 SolveJoint = Callable[..., SolveResult]
 
 
-def order_requests(requests: Sequence[UavRequest], policy: str = "arrival", seed: int = 0) -> list[UavRequest]:
+def order_requests(requests: Sequence[UavRequest], policy: str = ORDERS[0], seed: int = 0) -> list[UavRequest]:
     """Planning order: ``arrival`` (as given), ``random`` (seeded shuffle, the paper's), or
     ``shortest`` (shortest straight-line trip first, ties by arrival)."""
     reqs = list(requests)
@@ -110,7 +110,7 @@ def admit(
     ordered: Sequence[UavRequest],
     params: Params,
     *,
-    mode: str = "distributed",
+    mode: str = MODES[0],
     committed: Sequence[UavPlan] = (),
     joint_first: bool = True,
     stop_at_first_failure: bool = False,
@@ -119,7 +119,7 @@ def admit(
     on_start: Callable[[int, UavRequest], None] | None = None,
     on_decision: Callable[[int, Decision], None] | None = None,
     on_joint: Callable[[SolveResult], None] | None = None,
-    **kw,
+    choice: PlanChoice = PlanChoice(),
 ) -> Admission:
     """Admit ``ordered`` (already in planning order) around the ``committed`` plans.
 
@@ -140,8 +140,8 @@ def admit(
     on_start, on_decision, on_joint
         Called with the request's position before each solve (-1 before the joint solve of
         the whole batch) and after each decision, and with the result of that joint solve.
-    **kw
-        ``variant``, ``polyhedron``, ``formulation``: passed to every solve.
+    choice : PlanChoice
+        Passed to every solve.
     """
     if mode not in MODES:
         raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
@@ -155,8 +155,7 @@ def admit(
     decisions: list[Decision] = []
 
     def why(req: UavRequest, res: SolveResult, fixed: Sequence[UavPlan], joint: Sequence[UavRequest] = ()) -> Diagnosis:
-        return diagnose(req, res.status, res.message, params, fixed=fixed, joint=joint,
-                        variant=kw.get("variant", "dodecahedron"), polyhedron=kw.get("polyhedron", "dodecahedron"))
+        return diagnose(req, res.status, res.message, params, fixed=fixed, joint=joint, choice=choice)
 
     def decide(i: int, d: Decision) -> bool:
         decisions.append(d)
@@ -169,7 +168,7 @@ def admit(
         for i, req in enumerate(ordered):
             if on_start is not None:
                 on_start(i, req)
-            res = one(req, committed + plans, params, **kw)
+            res = one(req, committed + plans, params, choice=choice)
             ok = res.has_plan
             if ok:
                 plans.append(res.plans[0])
@@ -182,7 +181,7 @@ def admit(
     if joint_first and ordered:
         if on_start is not None:
             on_start(-1, ordered[0])
-        res = joint(ordered, params, committed=committed, **kw)
+        res = joint(ordered, params, committed=committed, choice=choice)
         if on_joint is not None:
             on_joint(res)
         if res.has_plan:
@@ -195,7 +194,7 @@ def admit(
     for i, req in enumerate(ordered):
         if on_start is not None:
             on_start(i, req)
-        res = joint(admitted + [req], params, committed=committed, warm_start=current, **kw)
+        res = joint(admitted + [req], params, committed=committed, warm_start=current, choice=choice)
         ok = res.has_plan
         if ok:
             admitted.append(req)
@@ -211,12 +210,10 @@ def run_scenario(
     requests: Sequence[UavRequest],
     params: Params,
     *,
-    mode: str = "distributed",
-    variant: str = "dodecahedron",
-    polyhedron: str = "dodecahedron",
-    order: str = "arrival",
+    mode: str = MODES[0],
+    choice: PlanChoice = PlanChoice(),
+    order: str = ORDERS[0],
     seed: int = 0,
-    formulation: str = "fast",
     progress: Progress | None = None,
     on_decision: Callable[[Decision], None] | None = None,
 ) -> RunResult:
@@ -231,7 +228,6 @@ def run_scenario(
     """
     if mode not in MODES:
         raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
-    planner.check_variant(variant, polyhedron)
     if mode == "centralized":
         check_one_clock(requests)
     ordered = order_requests(requests, order, seed)
@@ -265,9 +261,8 @@ def run_scenario(
             tell(i + 1, f"{d.request.uav_id}: {d.result.status.value} in {d.result.solve_time_s:.2f} s")
 
     adm = admit(ordered, params, mode=mode, on_start=started, on_decision=decided, on_joint=joint_done,
-                variant=variant, polyhedron=polyhedron, formulation=formulation)
+                choice=choice)
     return RunResult(
-        params=params, mode=mode, variant=variant, polyhedron=polyhedron,
-        order=tuple(r.uav_id for r in ordered), outcomes=tuple(adm.outcomes()),
-        formulation=formulation, wall_time_s=time.perf_counter() - t0,
+        params=params, mode=mode, order=tuple(r.uav_id for r in ordered), outcomes=tuple(adm.outcomes()),
+        choice=choice, wall_time_s=time.perf_counter() - t0,
     )

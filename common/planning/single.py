@@ -1,10 +1,9 @@
-"""One UAV against committed plans: constraint generation (``lazy``) and the arrival-time search.
+"""One UAV against committed plans by constraint generation (``lazy``).
 
 :func:`plan_single_lazy` solves the Distributed Dodecahedron (or the Bound) by constraint
 generation with the realtime levers (face probes, the NLP probe, anytime answers);
-:func:`plan_single_arrival_search` is Section 5.2's feasibility search over arrival steps.
-:func:`atm4d.common.planning.planner.plan_distributed` picks one of them (or the sandwich, or
-the eager model); every plan they return has passed the independent validator.
+:func:`atm4d.common.planning.planner.plan_distributed` picks it (or the sandwich, or the eager
+model); every plan it returns has passed the independent validator.
 """
 
 from __future__ import annotations
@@ -15,8 +14,8 @@ from typing import Sequence
 
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.bounds import free_arrival
-from atm4d.common.planning.models import build_uavs, joint_model, single_arrival_model, warm_start_of, widen
-from atm4d.common.planning.plans import failed_validation, finish, plan_from_controls, validate_plans
+from atm4d.common.planning.models import build_uavs, joint_model, warm_start_of, widen
+from atm4d.common.planning.plans import finish, plan_from_controls, validate_plans
 from atm4d.common.planning.probes import fixed_face_plan, nlp_face_plan
 from atm4d.common.params import Params
 from atm4d.common.planning.clearance import polyhedron_clear, separation_violations, target_blocked
@@ -44,94 +43,6 @@ PROBE_S = 1.0
 #: from an NLP plan (probes.nlp_face_plan); the rounds that finish earlier -- most quick
 #: refutations among them -- do not pay for it
 NLP_PROBE_AFTER_S = 0.25
-
-
-def plan_single_arrival_search(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
-                                poly, opts: fm.FormulationOptions, budget_s: float) -> SolveResult:
-    """Exact arrival-time search (Section 5.2's suggestion) for one UAV, arrival reading 'stay'.
-
-    With 'stay', a plan that arrives by step a is also a plan for every later step, so
-    feasibility is monotone in the arrival step and the optimum is the least feasible one.
-    The obstacle-free optimum bounds it from below (and is the answer if it keeps clear);
-    then the horizon end is probed (admission), then the lower bound, then the search bisects
-    between the best known plan and the highest step proven infeasible. Each probe is a
-    feasibility MIQCP whose target constraints are plain bounds.
-    """
-    vehicle = req.vehicle or params.vehicle
-    n = params.planning.horizon_steps
-    budget = budget_s
-    t_start = time.perf_counter()
-    stats = SolveStats()
-    free, free_plan = free_arrival(req, vehicle, params)
-    if free > n:
-        return SolveResult.infeasible("target not reachable within the horizon", stats)
-    if free < 0:
-        return SolveResult.no_plan(stats=stats)
-    if polyhedron_clear(free_plan, committed, None if variant == "optimum" else poly, params):
-        # the obstacle-free optimum already keeps clear of everyone: nothing can arrive earlier
-        if not validate_plans([free_plan], params, committed, variant):
-            obj = float(max(free_plan.arrival_step - 1, 0))
-            return SolveResult.optimal((free_plan,), obj, stats, "obstacle-free optimum is clear")
-    best: UavPlan | None = None
-    proven_infeasible_upto = free - 1  # every arrival <= this is infeasible
-    stop: SolveResult | None = None  # the probe that stopped before a proof (or the budget's end), with no plan
-
-    def probe(arrival: int):
-        nonlocal stats, stop
-        left = budget - (time.perf_counter() - t_start)
-        if left <= 0:
-            stop = SolveResult.no_plan()
-            return None
-        model, uv = single_arrival_model(req, vehicle, committed, params, variant, poly, opts, arrival)
-        raw = solve(model, [uv.flat_controls()], time_limit_s=left, cuts=opts.cuts,
-                    settings=opts.solver_settings())
-        stats += raw.stats
-        if raw.status is SolveStatus.ERROR:
-            raise _ProbeError(raw.message)
-        if raw.has_plan:
-            return plan_from_controls(uv, raw.values[0].reshape(-1, 3), params)
-        if raw.status.stopped:
-            stop = raw
-        return None if raw.status is SolveStatus.INFEASIBLE else False
-
-    try:
-        first = probe(n)  # admission: is there any plan at all?
-        if first is None and stop is None:
-            return SolveResult.infeasible("no plan reaches the target by the horizon end", stats)
-        if not first:
-            return SolveResult(stop.status, stats=stats, message=stop.message)
-        best = first
-        proven_infeasible_upto = free - 1
-        if free < best.arrival_step and stop is None:
-            got = probe(free)
-            if got:
-                best = got  # arrives at the obstacle-free optimum: nothing can be earlier
-            elif got is None and stop is None:
-                proven_infeasible_upto = free
-        while stop is None and best.arrival_step - 1 > proven_infeasible_upto:
-            mid = (proven_infeasible_upto + 1 + best.arrival_step - 1) // 2
-            got = probe(mid)
-            if got:
-                best = got if got.arrival_step < best.arrival_step else best
-            elif got is None and stop is None:
-                proven_infeasible_upto = mid
-            else:
-                break
-    except _ProbeError as exc:
-        return SolveResult.error(str(exc), stats)
-
-    violations = validate_plans([best], params, committed, variant, [req])
-    if violations:
-        return SolveResult.error(failed_validation(violations), stats)
-    objective = float(max(best.arrival_step - 1, 0))
-    if best.arrival_step - 1 <= proven_infeasible_upto:
-        return SolveResult.optimal((best,), objective, stats)
-    status = SolveStatus.TIME_LIMIT if stop is None else stop.status  # (no stop: the bisection gave up)
-    return SolveResult.with_gap((best,), objective, float(max(proven_infeasible_upto, 0)), stats, status=status)
-
-
-class _ProbeError(Exception):
-    pass
 
 
 def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,

@@ -18,6 +18,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
+from atm4d.common.choices import PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import planner
@@ -61,25 +62,26 @@ def _clear_from(committed: Sequence[UavPlan], params: Params) -> int:
 
 
 def free_slot(request: UavRequest, committed: Sequence[UavPlan], params: Params, earliest: int, latest: int,
-              *, variant: str = "dodecahedron", polyhedron: str = "dodecahedron",
+              *, choice: PlanChoice = PlanChoice(),
               usable: Callable[[int], bool] | None = None) -> tuple[int, UavPlan] | None:
     """The first slot in ``[earliest, latest]`` at which the request's obstacle-free optimum,
     departing then, keeps clear of every committed plan, with that plan (None: no such slot).
 
     A safe departure found without a search: the lone UAV's optimum is one cached solve, and each
-    slot costs a clearance check (``variant``'s region: the circumscribed polyhedron, or the exact
-    sphere for ``optimum``) and the independent validator's. The plan is the optimum *of that
+    slot costs a clearance check (the region of ``choice``'s variant: the circumscribed polyhedron,
+    or the exact sphere for ``optimum``) and the independent validator's. The plan is the optimum *of that
     slot* (nothing arrives earlier than the lone UAV), not necessarily the earliest departure.
     ``usable(slot)`` False skips a slot (on a live clock: one that can no longer be committed).
     The ``bound`` variant, a relaxation whose plans are not safe, has none.
     """
+    variant = choice.variant
     if variant == "bound" or latest < earliest:
         return None
     vehicle = request.vehicle or params.vehicle
     _, plan = free_arrival(dataclasses.replace(request, start_step=earliest, latest_step=None), vehicle, params)
     if plan is None:
         return None
-    poly = None if variant == "optimum" else get_polyhedron(polyhedron, "circumscribed")
+    poly = None if variant == "optimum" else get_polyhedron(choice.polyhedron, "circumscribed")
     free_from = _clear_from(committed, params)
     for slot in range(earliest, latest + 1):
         if usable is not None and not usable(slot):
@@ -151,7 +153,7 @@ def plan_first_slot(
         before the fallback's, downwards, while each has a plan (a measurement lever of
         ``benchmarks.planner --improve-share``). None: the probes may use the whole budget.
     **kw
-        ``variant``, ``polyhedron``, ``formulation``: passed to every solve.
+        ``choice`` (a :class:`~atm4d.common.choices.PlanChoice`): passed to every solve.
 
     Returns
     -------
@@ -234,8 +236,8 @@ def _fallback(request: UavRequest, committed: Sequence[UavPlan], params: Params,
     def usable(slot: int) -> bool:
         return slot >= first and (time_left is None or time_left(slot) > 0)
 
-    found = free_slot(request, committed, params, earliest, latest, variant=kw.get("variant", "dodecahedron"),
-                      polyhedron=kw.get("polyhedron", "dodecahedron"), usable=usable)
+    found = free_slot(request, committed, params, earliest, latest, choice=kw.get("choice", PlanChoice()),
+                      usable=usable)
     if found is None:
         return None
     slot, plan = found

@@ -17,6 +17,7 @@ from typing import Callable, Iterator, NamedTuple, Sequence
 import numpy as np
 from pyscipopt import SCIP_EVENTTYPE, SCIP_PARAMSETTING, Eventhdlr, Model
 
+from atm4d.common import choices
 from atm4d.common.planning.solve_thread import run_solve
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, no_plan_found, relative_gap, stopped_with_plan
 
@@ -65,10 +66,7 @@ BASE_SETTINGS: dict[str, object] = {
 
 #: SCIP's emphasis settings for its primal heuristics, by the name a formulation gives them
 HEURISTIC_EMPHASES: dict[str, SCIP_PARAMSETTING] = {
-    "default": SCIP_PARAMSETTING.DEFAULT,
-    "fast": SCIP_PARAMSETTING.FAST,
-    "off": SCIP_PARAMSETTING.OFF,
-}
+    name: getattr(SCIP_PARAMSETTING, name.upper()) for name in choices.HEURISTIC_EMPHASES}
 
 
 #: ``fn(model_name, incumbent, bound)`` told of every solve's progress (nan: none yet), or None. A context
@@ -159,7 +157,7 @@ def solve(
     settings: dict[str, object] | None = None,
     warm_start: Callable[[Model], None] | None = None,
     cuts: bool = True,
-    heuristics: str = "default",
+    heuristics: str = choices.HEURISTIC_EMPHASES[0],
 ) -> SolveResult:
     """Solve ``model`` without holding the GIL and copy out the values of ``var_groups``.
 

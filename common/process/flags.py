@@ -24,6 +24,11 @@ def add_planning_args(p: argparse.ArgumentParser) -> None:
                        help=choices.help_text(kind, what))
 
 
+def plan_choice(args: argparse.Namespace) -> choices.PlanChoice:
+    """The :class:`~atm4d.common.choices.PlanChoice` of :func:`add_planning_args`' flags."""
+    return choices.PlanChoice(args.variant, args.polyhedron, args.formulation)
+
+
 def add_set_arg(p: argparse.ArgumentParser, help: str = _SET_HELP) -> None:
     """``--set SECTION.FIELD=VALUE`` (repeatable) into ``args.overrides``."""
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE", help=help)

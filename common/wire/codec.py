@@ -24,7 +24,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from atm4d.common.choices import MODES, POLYHEDRA, VARIANTS
+from atm4d.common.choices import (CONFORMANCE_STATUSES, FORMULATIONS, MODES, PHASES, POLYHEDRA, REJECT_CODES, VARIANTS,
+                                  PlanChoice)
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
 from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan
@@ -32,10 +33,9 @@ from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan
 from atm4d.common.wire.fields import (MAX_CLOCK_STEP, _bool, _fields, _float, _id, _int, _opt_int, _opt_vec,
                                       _packb, _str, _vec, decode_array, encode_array, unpack)
 from atm4d.common.wire.bounds import InboundBounds, TypeBounds, bounds_of
-from atm4d.common.wire.messages import (CONFORMANCE_STATUSES, MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS,
-                                        NM_INBOUND, PHASES, PROTOCOL_VERSION, REJECT_CODES, Ack, Commit, Conformance, Grant,
-                                        Message, Reject, Request, Status, Submission, Sync, Telemetry,
-                                        parse_key)
+from atm4d.common.wire.messages import (MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, NM_INBOUND, PROTOCOL_VERSION, Ack,
+                                        Commit, Conformance, Grant, Message, Reject, Request, Status, Submission, Sync,
+                                        Telemetry, parse_key)
 
 
 # --------------------------------------------------------------------------- shared pieces
@@ -198,9 +198,9 @@ def encode_grant(m: Grant) -> bytes:
         committed=[plan_to_wire(p) for p in m.committed],
         deadline_s=float(m.deadline_s),
         params=m.params.to_dict(),
-        variant=m.variant,
-        polyhedron=m.polyhedron,
-        formulation=m.formulation,
+        variant=m.choice.variant,
+        polyhedron=m.choice.polyhedron,
+        formulation=m.choice.formulation,
     )
     if m.window is not None:  # live service only: a batch grant is sent as before
         d.update(window=[int(m.window[0]), int(m.window[1])], clock_step=int(m.clock_step),
@@ -261,9 +261,8 @@ def _decode_grant(o: dict[str, Any]) -> Grant:
         committed=committed,
         deadline_s=_float(o, "deadline_s", 0.0, 1e6),
         params=params,
-        variant=_str(o, "variant", 32, VARIANTS),
-        polyhedron=_str(o, "polyhedron", 32, POLYHEDRA),
-        formulation=_str(o, "formulation", 32),
+        choice=PlanChoice(_str(o, "variant", 32, VARIANTS), _str(o, "polyhedron", 32, POLYHEDRA),
+                          _str(o, "formulation", 32, FORMULATIONS)),
         **_live_grant(o),
     )
 

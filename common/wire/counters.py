@@ -7,7 +7,7 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
-from atm4d.common.errors import PROTOCOL_CODES
+from atm4d.common.choices import PROTOCOL_CODES
 
 
 #: how much of one string from the network a log line or a reason shows
@@ -26,7 +26,7 @@ def clean_text(text: object, max_len: int = MAX_LOGGED_CHARS) -> str:
 
 def classify_rejection(exc: BaseException | str) -> str:
     """The class of a refusal, for counters: the ``code`` of a
-    :class:`~atm4d.common.errors.ProtocolError` (one of ``PROTOCOL_CODES``); ``"bad_field"``
+    :class:`~atm4d.common.errors.ProtocolError` (one of :data:`~atm4d.common.choices.PROTOCOL_CODES`); ``"bad_field"``
     for anything else. The full reason goes to the log."""
     code = getattr(exc, "code", None)
     return code if isinstance(code, str) and code in PROTOCOL_CODES else "bad_field"

@@ -1,5 +1,6 @@
-"""The messages of the NM <-> UAV agent protocol: version, size limits, key expressions, reject
-codes, and one frozen dataclass per message type (``docs/protocol.md``)."""
+"""The messages of the NM <-> UAV agent protocol: version, size limits, key expressions, and one
+frozen dataclass per message type (``docs/protocol.md``; the names its fields take -- reject
+codes, NM phases, conformance statuses -- are in :mod:`atm4d.common.choices`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from atm4d.common.choices import CONFORMANCE_STATUSES, PlanChoice
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.params import Params, Vehicle
 from atm4d.common.types import SolveStatus, UavPlan, UavRequest, check_uav_id
@@ -99,32 +101,6 @@ def parse_key(key_expr: str) -> tuple[str, str]:
         raise ProtocolError(f"bad uav id in key {str(key_expr)[:200]!r}: {exc}", code="bad_key") from None
 
 
-# --------------------------------------------------------------------------- reject codes
-
-REJECT_CODES = (
-    "infeasible",  # the solver found no plan (agent-side or centralized)
-    "time_limit",  # no plan within the limits of the solve (time, work, or an interrupt)
-    "invalid_plan",  # submission failed the NM's checks (shape, start, dynamics, radii, bounds)
-    "unsafe",  # submission violates separation against the committed set
-    "wrong_id",  # body id differs from the key id, or the UAV has no request
-    "out_of_turn",  # submission without a grant, or for another turn
-    "deadline",  # the turn's deadline passed
-    "agent_lost",  # the agent's liveliness token disappeared
-    "duplicate",  # a different request under an id that already has one
-    "unsupported",  # a request the NM cannot serve (e.g. earliest_step > 0)
-    "bad_request",  # a request with impossible content (out of the airspace, ...)
-    "error",  # solver error or internal failure
-    "shutdown",  # the NM stopped before deciding
-    "conflict",  # a start within d_min of the start of a request that arrived first
-    "unregistered",  # the uav id is not in the NM's registry
-    "rate_limit",  # over a per-id or the global rate limit (non-final)
-    "late",  # live: the departure window passed before a plan could be committed
-    "bad_start",  # a request's start that is not where the UAV's own latest telemetry puts it
-)
-
-PHASES = ("collecting", "planning", "done")
-
-
 # --------------------------------------------------------------------------- messages
 
 
@@ -177,9 +153,7 @@ class Grant:
     committed: tuple[UavPlan, ...]
     deadline_s: float  # seconds from receipt to submit
     params: Params
-    variant: str = "dodecahedron"
-    polyhedron: str = "dodecahedron"
-    formulation: str = "fast"
+    choice: PlanChoice = PlanChoice()  # on the wire as its three names
     # live service only (additive; None in a batch run): the departure window this turn allows,
     # the airspace clock when the grant was sent and the wall seconds of one of its steps
     window: tuple[int, int] | None = None
@@ -319,9 +293,6 @@ class Conformance:
     deviation_m: float
     radius_m: float
     samples: int = 1
-    status: str = "non_conforming"
-
-
-CONFORMANCE_STATUSES = ("non_conforming", "replanned", "contingency")
+    status: str = CONFORMANCE_STATUSES[0]
 
 Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status | Conformance
