@@ -135,13 +135,18 @@ def test_dwell_scope_is_until_arrival_plus_dwell():
 
 
 @pytest.mark.slow
-def test_joint_problem_on_the_airspace_clock():
+def test_joint_problem_on_the_airspace_clock(monkeypatch):
     """Centralized (Eq. 18) with B departing 3 steps after A: the lazy fast path and the full
-    model (baseline) agree on the optimum, their plans pass the validator on the absolute
-    clock, and the joint optimum is no worse than either one-by-one order."""
+    model (the fast path without constraint generation: every separation step modelled up
+    front) agree on the optimum, their plans pass the validator on the absolute clock, and the
+    joint optimum is no worse than either one-by-one order."""
     late_b = dataclasses.replace(B, start_step=3)
     lazy = planner.plan_centralized([A, late_b], P)
-    full = planner.plan_centralized([A, late_b], P, choice=PlanChoice(formulation="baseline"))
+    eager = dataclasses.replace(choices.FAST, lazy=False, lazy_joint=False)
+    monkeypatch.setitem(choices.FORMULATION_OPTIONS, choices.FAST.name, eager)
+    full_model = PlanChoice(formulation=choices.FAST.name)
+    assert full_model.options is eager
+    full = planner.plan_centralized([A, late_b], P, choice=full_model)
     assert lazy.status is full.status is SolveStatus.OPTIMAL and lazy.objective == full.objective
     for res in (lazy, full):
         assert [p.start_step for p in res.plans] == [0, 3] and check_plans(res.plans, P) == []
