@@ -167,7 +167,7 @@ def test_plan_figure_marks_rejected_uavs_and_says_what_each_marker_is():
     outcomes = tuple(UavOutcome(UavRequest(p.uav_id, p.start_state, p.target_m), True, p) for p in plans)
     rejected = UavOutcome(UavRequest("9", (0.0, 12.0, 0.0, 0, 0, 0), (5.0, 0.0, 0.0)), False, reason="infeasible",
                           reason_code="target_blocked")
-    run = RunResult(params, "distributed", "dodecahedron", "dodecahedron", ("1", "2", "3", "9"),
+    run = RunResult(params, "distributed", ("1", "2", "3", "9"),
                     outcomes + (rejected,))
     fig = run_figure(run)
     ax3d = fig.axes[0]
@@ -196,7 +196,7 @@ def test_pair_colours_are_distinct_from_every_uav_colour():
     assert between.min() >= 50
     params = Params().replace(planning={"horizon_steps": T})
     plans = [_uav_plan(k) for k in range(4)]
-    run = RunResult(params, "distributed", "dodecahedron", "dodecahedron", tuple(p.uav_id for p in plans),
+    run = RunResult(params, "distributed", tuple(p.uav_id for p in plans),
                     tuple(UavOutcome(UavRequest(p.uav_id, p.start_state, p.target_m), True, p) for p in plans))
     drawn = {tuple(np.round(np.array(line.get_color()) * 255).astype(int)) for line in run_figure(run).axes[1].get_lines()}
     assert len(drawn) == 6 <= MAX_PAIRS and drawn <= set(PAIR_COLORS)
