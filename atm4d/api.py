@@ -190,11 +190,11 @@ def _choice(kind: str, value: str | None, default: str | None = None) -> str:
     return default or choices.default(kind) if value is None else choices.check(kind, value)
 
 
-def _plan_choice(choice: ChoiceLike | None, formulation_default: str | None = None) -> dict[str, str]:
-    """The variant, polyhedron and formulation of ``choice`` (the defaults when None), checked."""
-    return {kind: _choice(kind, getattr(choice, kind, None),
-                          formulation_default if kind == "formulation" else None)
-            for kind in ("variant", "polyhedron", "formulation")}
+def _plan_choice(choice: ChoiceLike | None, formulation_default: str | None = None) -> choices.PlanChoice:
+    """The :class:`~atm4d.common.choices.PlanChoice` of ``choice`` (the defaults when None), checked."""
+    return choices.PlanChoice(**{kind: _choice(kind, getattr(choice, kind, None),
+                                               formulation_default if kind == "formulation" else None)
+                                 for kind in ("variant", "polyhedron", "formulation")})
 
 
 def _scenario(scenario: Any, seed: int | None, overrides: dict[str, dict[str, Any]]) -> "Scenario":
@@ -318,7 +318,8 @@ class PlanResult(_Table):
                 "admitted": len(r.admitted), "rejected": len(r.outcomes) - len(r.admitted),
                 "aggregate_flying_time_s": r.aggregate_flying_time_s,
                 "solve_time_s": sum(o.solve_time_s for o in r.outcomes), "wall_time_s": r.wall_time_s,
-                "mode": r.mode, "variant": r.variant, "polyhedron": r.polyhedron, "formulation": r.formulation}
+                "mode": r.mode, "variant": r.choice.variant, "polyhedron": r.choice.polyhedron,
+                "formulation": r.choice.formulation}
 
     def to_plan_file(self, path: str | os.PathLike[str]) -> None:
         """Write the plan file (``atm4d.plans/1``) ``atm4d plan --out`` writes."""
@@ -469,11 +470,12 @@ def plan(scenario: "Scenario | str | os.PathLike[str]", *, seed: int | None = No
     """
     ov = _overrides(overrides, time_limit_s)
     mode, order = _choice("mode", mode), _choice("order", order)
-    kw = _plan_choice(choice)
+    plan_choice = _plan_choice(choice)
     sc = _scenario(scenario, _seed(seed), ov)
     from atm4d.common.planning.run import run_scenario
 
-    run = run_scenario(sc.requests, sc.params, mode=mode, order=order, seed=sc.seed, progress=progress, **kw)
+    run = run_scenario(sc.requests, sc.params, mode=mode, order=order, seed=sc.seed, progress=progress,
+                       choice=plan_choice)
     return PlanResult(scenario=sc, run=run)
 
 
@@ -525,7 +527,7 @@ def swarm(scenario: "Scenario | str | os.PathLike[str]", *, seed: int | None = N
     """
     ov = _overrides(overrides, time_limit_s)
     mode, order = _choice("mode", mode), _choice("order", order)
-    kw = _plan_choice(choice)
+    plan_choice = _plan_choice(choice)
     specs = _fault_specs(faults)
     _seed(fault_seed)
     sc = _scenario(scenario, _seed(seed), ov)
@@ -535,7 +537,7 @@ def swarm(scenario: "Scenario | str | os.PathLike[str]", *, seed: int | None = N
     check_outputs(files=[("out", out), ("record", record)], dirs=[("workdir", workdir)])
     res = run_swarm(sc, secure=not insecure, mode=mode, order=order, seed=sc.seed, out=out, record=record,
                     fly=fly, time_scale=time_scale, timeout_s=timeout_s, workdir=workdir, progress=progress,
-                    faults=specs, fault_seed=fault_seed, **kw)
+                    faults=specs, fault_seed=fault_seed, choice=plan_choice)
     return SwarmResult(scenario=sc, detail=res)
 
 
@@ -586,8 +588,8 @@ def traffic(scenario: "Scenario | str | os.PathLike[str]", *, rate_per_min: floa
         Bad input, before any process starts.
     """
     ov = _overrides(overrides, time_limit_s)
-    kw = _plan_choice(choice, formulation_default="realtime")
-    if kw["variant"] == "bound" or kw["polyhedron"] != choices.default("polyhedron"):
+    plan_choice = _plan_choice(choice, formulation_default=choices.REALTIME.name)
+    if plan_choice.variant == "bound" or plan_choice.polyhedron != choices.default("polyhedron"):
         raise ConfigError("the live service flies safe plans with the dodecahedron: choose the variant dodecahedron "
                           "or optimum and the polyhedron dodecahedron")
     specs = _fault_specs(faults)
@@ -607,7 +609,7 @@ def traffic(scenario: "Scenario | str | os.PathLike[str]", *, rate_per_min: floa
     res = run_traffic(sc, rate_per_min=rate_per_min, duration_s=duration_s, time_scale=time_scale, seed=sc.seed,
                       max_delay_s=max_delay_s, max_agents=max_agents, lead_s=lead_s, times_s=times_s, plant=plant,
                       plant_share=plant_share, out=out, workdir=workdir, progress=progress, record=record, pads=pads,
-                      faults=specs, nm_args=live_nm_args(variant=kw["variant"], formulation=kw["formulation"],
+                      faults=specs, nm_args=live_nm_args(variant=plan_choice.variant, formulation=plan_choice.formulation,
                                                          turn_budget_s=turn_budget_s, max_undecided=max_undecided,
                                                          fallback_after=fallback_after,
                                                          parallel_turns=parallel_turns))

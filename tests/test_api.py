@@ -87,8 +87,7 @@ def test_plan_is_what_atm4d_plan_writes(demo, tmp_path):
     assert main(["plan", "two_uav_demo", "--out", str(cli_file)]) == 0
     demo.to_plan_file(api_file)
     a, b = read_plan_file(cli_file), read_plan_file(api_file)
-    assert (a.mode, a.variant, a.polyhedron, a.formulation, a.order) == (b.mode, b.variant, b.polyhedron,
-                                                                         b.formulation, b.order)
+    assert (a.mode, a.choice, a.order) == (b.mode, b.choice, b.order)
     for x, y in zip(a.outcomes, b.outcomes):
         assert (x.admitted, x.plan.arrival_step) == (y.admitted, y.plan.arrival_step)
         np.testing.assert_allclose(x.plan.mean_states, y.plan.mean_states, atol=1e-6)
