@@ -1,4 +1,4 @@
-"""The ``atm4d`` command line (atm4d/cli.py).
+"""The ``atm4d`` command line (app/cli.py).
 
 Tests of ``plan`` / ``validate`` / ``montecarlo`` need the planner, the plan file and the Monte
 Carlo modules; they are skipped while those modules do not exist yet.

@@ -199,13 +199,13 @@ def _process_surfaces() -> dict[str, set[str]]:
 
 
 def test_the_application_and_the_benchmarks_use_only_the_processes_public_names():
-    """atm4d/ (the application) and benchmarks/ import of atm4d.nm and atm4d.uav_agent only
+    """The application (the folder mapped to ``atm4d``) and benchmarks/ import of atm4d.nm and atm4d.uav_agent only
     the names their ``__all__`` lists; the CLI runs each process by its entry point
     ``<package>.main.run`` (a command, named in its table, not imported)."""
     from atm4d.cli import COMMANDS
 
     public = _process_surfaces()
-    sources = sorted((ROOT / "atm4d").rglob("*.py")) + [f for p in BESIDE for f in sorted((ROOT / p).glob("*.py"))]
+    sources = sorted((ROOT / PYPROJECT["tool"]["setuptools"]["package-dir"]["atm4d"]).rglob("*.py")) + [f for p in BESIDE for f in sorted((ROOT / p).glob("*.py"))]
     private = [f"{src.relative_to(ROOT)}: {imp}" for src in sources
                for imp in _private_process_imports(src.read_text(), public)]
     assert not private, "\n".join(private)
@@ -303,3 +303,14 @@ def test_nmcore_declares_its_state_in_init_and_has_every_context_member():
         assert not set_on_self(fn) - declared, f"NmCore.{name} sets {sorted(set_on_self(fn) - declared)}"
     missing = _context_members() - declared - set(methods)
     assert not missing, f"NmCore lacks {sorted(missing)} of NmContext"
+
+
+def test_no_root_folder_hides_the_installed_package():
+    """A script run from the repository root has the root first on its import path: a root folder
+    named like an installed top-level package would be imported instead of it (and without the
+    folder mapping, ``atm4d.common`` would not exist)."""
+    mapping = PYPROJECT["tool"]["setuptools"]["package-dir"]
+    installed_top = {name.split(".")[0] for name in mapping}
+    shadows = sorted(n for n in installed_top if (ROOT / n).exists() and mapping.get(n) != n)
+    same = sorted(n for n in installed_top if mapping.get(n) == n)
+    assert not shadows and not same, (shadows, same)

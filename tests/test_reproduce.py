@@ -1,4 +1,4 @@
-"""``atm4d reproduce`` (atm4d/reproduce/): reduced versions of every experiment.
+"""``atm4d reproduce`` (app/reproduce/): reduced versions of every experiment.
 
 The experiments run once per module into a shared directory (2 simulations, 2-3 UAVs, short time
 limits, ``--jobs 1``); the tests then check real properties of what they wrote. Seeds 2 and 3 of

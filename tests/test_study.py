@@ -1,4 +1,4 @@
-"""``atm4d study`` (atm4d/study/): the study file, its grid, resuming, the table and the figures.
+"""``atm4d study`` (app/study/): the study file, its grid, resuming, the table and the figures.
 
 The fast tests run their cells in this process: a recording cell function where only the
 runner's machinery is under test, or real ``plan`` runs of two_uav_demo. The process pool and

@@ -338,3 +338,18 @@ def test_commands_write_only_where_told_or_into_the_current_directory(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["docs", "p.json", "p.png", "runs", "s.png"]
     assert (tmp_path / "docs" / "reproduction.md").is_file()
     assert {str(r): _tree(r) for r in roots} == before  # nothing written into the installed package
+
+
+def test_a_script_run_from_the_repository_root_imports_the_installed_package(tmp_path: Path):
+    """The root is first on a script's import path there; the package it imports must be the
+    installed one, with its mapped folders (``atm4d.common``), not a root folder of the same name."""
+    root = Path(__file__).resolve().parents[2]
+    script = root / f".script_{os.getpid()}.py"
+    script.write_text("import atm4d.common.choices, atm4d.cli\nprint(atm4d.common.choices.PlanChoice())\n")
+    try:
+        proc = subprocess.run([sys.executable, str(script)], cwd=root, capture_output=True, text=True,
+                              timeout=120, preexec_fn=default_signals)
+    finally:
+        script.unlink()
+    assert proc.returncode == 0, proc.stderr
+    assert "PlanChoice(" in proc.stdout
