@@ -34,6 +34,7 @@ _EXPORTS = {
     "PlanResult": "atm4d.api",
     "SwarmResult": "atm4d.api",
     "TrafficResult": "atm4d.api",
+    "PlanChoice": "atm4d.common.choices",
     "ConfigError": "atm4d.common.errors",
 }
 
@@ -41,6 +42,7 @@ __all__ = list(_EXPORTS)
 
 if TYPE_CHECKING:
     from atm4d.api import Fault, PlanResult, SwarmResult, TrafficResult, load_scenario, plan, swarm, traffic
+    from atm4d.common.choices import PlanChoice
     from atm4d.common.errors import ConfigError
 
 

@@ -44,7 +44,10 @@ def test_the_functions_keep_their_names_beside_the_subpackages(tmp_path):
                   "from atm4d.swarm import run_swarm\n"
                   "print(run_swarm.__module__)", tmp_path)
     assert out.split() == ["True", "True", "True", "True", "atm4d.swarm.launcher"]
-    assert set(atm4d.__all__) >= {"load_scenario", "plan", "swarm", "traffic", "Fault", "ConfigError"}
+    assert set(atm4d.__all__) >= {"load_scenario", "plan", "swarm", "traffic", "Fault", "PlanChoice", "ConfigError"}
+    from atm4d.common.choices import PlanChoice
+
+    assert atm4d.PlanChoice is PlanChoice and atm4d.ConfigError is ConfigError
     with pytest.raises(AttributeError):
         atm4d.no_such_name  # noqa: B018
 
@@ -142,6 +145,26 @@ def test_plan_refuses_bad_input_before_any_solve(kwargs, fragment, monkeypatch):
     scenario = kwargs.pop("scenario", "two_uav_demo")
     with pytest.raises(ConfigError, match=fragment):
         atm4d.plan(scenario, **kwargs)
+
+
+def test_plan_passes_the_plan_choice_whole(monkeypatch):
+    import atm4d.common.planning.run as run
+
+    seen = {}
+
+    def capture(requests, params, **kw):
+        seen.update(kw)
+        raise KeyboardInterrupt  # stop here: what was passed is the test
+
+    monkeypatch.setattr(run, "run_scenario", capture)
+    with pytest.raises(KeyboardInterrupt):
+        atm4d.plan("two_uav_demo", choice=atm4d.PlanChoice(polyhedron="cube", formulation="baseline"))
+    assert seen["choice"] == atm4d.PlanChoice(polyhedron="cube", formulation="baseline")
+    with pytest.raises(KeyboardInterrupt):
+        atm4d.plan("two_uav_demo")
+    assert seen["choice"] == atm4d.PlanChoice()
+    with pytest.raises(ConfigError, match="variant must be one of"):
+        atm4d.PlanChoice(variant="sphere")
 
 
 def test_swarm_and_traffic_refuse_bad_input_before_any_process(monkeypatch):
