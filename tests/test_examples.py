@@ -32,7 +32,7 @@ def test_every_example_is_run_here_and_says_what_it_shows():
 @pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if procs else [])
                                   for n, (_, procs) in RUNS.items()])
 def test_example_runs_at_its_small_size(name, tmp_path):
-    # from a folder of its own: in the checkout's root, `import atm4d` would find the source folder
+    # from a folder of its own, so that what it writes lands there and not in the checkout
     proc = subprocess.run([sys.executable, str(EXAMPLES / name), "--quick"], cwd=tmp_path, capture_output=True,
                           text=True, timeout=600)
     assert proc.returncode == 0, (proc.stdout[-2000:], proc.stderr[-3000:])
