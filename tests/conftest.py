@@ -6,6 +6,7 @@ swarms live in ``tests/system/`` and are marked ``slow``.
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
 
@@ -235,6 +236,25 @@ def rounds_time_out(monkeypatch) -> None:
     monkeypatch.setattr(single, "solve", limited(single.solve))  # one UAV's rounds
     monkeypatch.setattr(single, "resume", limited(single.resume))  # a round that goes on, too
 
+
+# ------------------------------------------------------------------ signals
+
+# A test run started in the background without job control (`cmd &` from a script, some
+# service managers) inherits SIGINT ignored: Python then installs no KeyboardInterrupt handler,
+# and an ignored signal stays ignored across exec into every child. A test that sends a signal
+# sets the disposition it relies on rather than inheriting one: in this process with
+# :func:`sigint_raises`, in a child with ``tests/system/proclib.default_signals``.
+
+
+@pytest.fixture
+def sigint_raises():
+    """SIGINT raises KeyboardInterrupt in this process during the test (Python's own handler, as
+    in a foreground shell), whatever the run inherited; the previous disposition comes back after."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 # ------------------------------------------------------------------ processes

@@ -25,7 +25,7 @@ def _sigint_after(delay_s: float) -> threading.Timer:
     return timer
 
 
-def test_ctrl_c_stops_a_long_solve_in_the_main_thread_at_once():
+def test_ctrl_c_stops_a_long_solve_in_the_main_thread_at_once(sigint_raises):
     m, xs = market_split("long", seed=1)
     _sigint_after(0.5)
     t0 = time.monotonic()
@@ -35,7 +35,7 @@ def test_ctrl_c_stops_a_long_solve_in_the_main_thread_at_once():
     assert 0.4 < took < 1.5, took  # the interrupt, not the 60 s limit, ended it
 
 
-def test_ctrl_c_between_or_inside_short_solves_is_never_lost():
+def test_ctrl_c_between_or_inside_short_solves_is_never_lost(sigint_raises):
     """The failure this guards against: SCIP's own handler took a Ctrl-C just before a short
     solve ended, the solve returned ``optimal``, and the next solve reset SCIP's count, so the
     program planned on (a flaky ``plan --mode centralized`` Ctrl-C test, 2 runs in 4)."""
@@ -111,7 +111,7 @@ def test_a_solve_error_on_the_solve_thread_is_reported_not_lost():
     assert raw.status.name == "ERROR" and "no" in raw.message
 
 
-def test_a_stage_that_refuses_the_interrupt_does_not_replace_the_ctrl_c():
+def test_a_stage_that_refuses_the_interrupt_does_not_replace_the_ctrl_c(sigint_raises):
     """SCIP refuses ``interruptSolve`` in its INITSOLVE stage; raised in the wait's handler, that
     error replaced the KeyboardInterrupt and the solve came back as a solver error (1 run in 10
     of the test above). The interrupt is asked again until the solve ends."""
@@ -136,3 +136,28 @@ def test_a_stage_that_refuses_the_interrupt_does_not_replace_the_ctrl_c():
     with pytest.raises(KeyboardInterrupt):
         solve_thread.run_solve(m)
     assert m.asked == 3 and time.monotonic() - t0 < 1.0
+
+
+@pytest.mark.slow
+def test_the_ctrl_c_tests_pass_in_a_run_that_inherits_sigint_ignored():
+    """A job started in the background without job control (``cmd &`` from a script, nohup)
+    inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler; the Ctrl-C
+    tests set the disposition they rely on, so they pass in such a run too."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    def sigint_ignored() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    root = Path(__file__).resolve().parents[1]
+    probe = subprocess.run([sys.executable, "-c", "import signal; print(signal.getsignal(signal.SIGINT))"],
+                           capture_output=True, text=True, timeout=60, preexec_fn=sigint_ignored)
+    assert probe.stdout.strip() == str(signal.SIG_IGN)  # the child really starts with SIGINT ignored
+    tests = [f"{Path(__file__).name}::{t.__name__}" for t in (
+        test_ctrl_c_between_or_inside_short_solves_is_never_lost,
+        test_a_stage_that_refuses_the_interrupt_does_not_replace_the_ctrl_c)]
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0",
+                           *[f"tests/{t}" for t in tests]],
+                          capture_output=True, text=True, timeout=300, cwd=root, preexec_fn=sigint_ignored)
+    assert proc.returncode == 0 and "2 passed" in proc.stdout, proc.stdout[-3000:]

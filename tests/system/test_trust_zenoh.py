@@ -25,6 +25,7 @@ from atm4d.common.wire.signing import NmSigner, public_key_path
 from atm4d.common.wire.zenoh_transport import ZenohTransport, free_port, loopback_endpoint, make_config
 from atm4d.nm.core import NmConfig, NmCore
 from conftest import PARAMS, REQS, SIGNER
+from proclib import default_signals
 from test_security import Client, run_agent, wait_for
 
 pytest.importorskip("zenoh")
@@ -145,7 +146,8 @@ def test_nm_under_a_flood_serves_honest_uavs_and_stops_within_2_s_of_sigterm(tmp
     nm = subprocess.Popen([sys.executable, "-m", "atm4d.nm.main", "--scenario", "toy_6_2", "--expect", "3", "--collect-timeout", "2",
                            "--listen", ep, "--signing-key", str(key), "--out", str(out_file), "--summary",
                            str(summary), "--ready-file", str(tmp_path / "ready.json")],
-                          stdout=open(tmp_path / "nm.out", "w"), stderr=open(tmp_path / "nm.log", "w"))
+                          stdout=open(tmp_path / "nm.out", "w"), stderr=open(tmp_path / "nm.log", "w"),
+                          preexec_fn=default_signals)
     flood = None
     agent = agent2 = None
     try:
