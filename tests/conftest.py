@@ -7,6 +7,7 @@ swarms live in ``tests/system/`` and are marked ``slow``.
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 import time
 
@@ -287,7 +288,50 @@ def no_leftovers(pids, marker: str) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Every test under tests/system/ is ``slow`` (it starts processes or Zenoh sessions)."""
+    """Every test under tests/system/ is ``slow`` (it starts processes or Zenoh sessions). The
+    xdist groups (``--dist loadgroup``): all of tests/system/ is one, so its timed stops never
+    share the cores with another swarm; any other module is one, so its module fixtures run once."""
     for item in items:
         if "system" in item.path.parts:
             item.add_marker(pytest.mark.slow)
+            item.add_marker(pytest.mark.xdist_group("system"))
+        else:
+            item.add_marker(pytest.mark.xdist_group(item.path.stem))
+
+
+# ------------------------------------------------------------------ the fast tier
+
+class FastTier:
+    """``python -m pytest -m "not slow"`` is the fast loop: a test not marked ``slow`` that starts
+    a process or opens a Zenoh session fails with the reason, in whichever run it runs."""
+
+    PROCESS_EVENTS = frozenset({"subprocess.Popen", "os.system", "os.fork", "os.posix_spawn"})
+
+    def __init__(self) -> None:
+        self.test: str | None = None  # the node id of the running test not marked slow
+
+    def audit(self, event: str, args: tuple) -> None:
+        if self.test is not None and event in self.PROCESS_EVENTS:
+            raise RuntimeError(f"{self.test} starts a process ({event}): mark it slow")
+
+    def refuse_zenoh(self, *args, **kwargs):
+        raise RuntimeError(f"{self.test} opens a Zenoh session: mark it slow")
+
+
+FAST_TIER = FastTier()
+sys.addaudithook(FAST_TIER.audit)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None):
+    if item.get_closest_marker("slow") is not None:
+        return (yield)
+    import zenoh
+
+    FAST_TIER.test = item.nodeid
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(zenoh, "open", FAST_TIER.refuse_zenoh)
+        try:
+            return (yield)
+        finally:
+            FAST_TIER.test = None

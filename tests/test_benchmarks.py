@@ -44,6 +44,7 @@ def live_run(tmp_path_factory):
     return _run(tmp_path_factory.mktemp("live"), "live", LIVE)
 
 
+@pytest.mark.slow
 def test_one_seed_side_by_side_agrees_and_keeps_every_solve(table2_run):
     rc, printed, data, png = table2_run
     assert rc == 0
@@ -64,6 +65,7 @@ def test_one_seed_side_by_side_agrees_and_keeps_every_solve(table2_run):
     assert [s["objective"] for s in t2["solves"]["fast"]] == [s["objective"] for s in t2["solves"]["realtime"]]
 
 
+@pytest.mark.slow
 def test_live_workload_replays_one_session_with_slot_searches(live_run):
     """A few seconds of live_6_1's traffic on the simulated clock: each request is one slot
     search per formulation against the same committed plans, so their answers agree; every
@@ -95,6 +97,7 @@ def test_live_workload_refuses_bad_options_before_solving(capsys):
     assert "--live-duration must be > 0" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_live_workload_with_a_turn_budget_grants_undecided_requests_again(tmp_path):
     """--live-budget: as the service's --turn-budget, a request whose turn ends undecided gets
     another turn (at 50 ms some do), so there are more turns than requests, and every request is answered
@@ -111,6 +114,7 @@ def test_live_workload_with_a_turn_budget_grants_undecided_requests_again(tmp_pa
         assert {s["status"] for s in solves} <= {"optimal", "feasible", "infeasible", "time_limit"}
 
 
+@pytest.mark.slow
 def test_live_workload_falls_back_to_the_obstacle_free_slot_by_default(tmp_path):
     """The service's default (--fallback-after 0): a turn that decides no slot within its budget
     answers with the first slot where the lone UAV's optimum keeps clear, so every request that
@@ -127,6 +131,7 @@ def test_live_workload_falls_back_to_the_obstacle_free_slot_by_default(tmp_path)
         assert row["turns"] == row["solves"]  # nobody needed a second turn
 
 
+@pytest.mark.slow
 def test_central_workload_counts_the_proven_joint_solves_per_size(tmp_path, capsys):
     out = tmp_path / "c.json"
     rc = main(["--workload", "central", "--central-seeds", "1", "--central-sizes", "2,3", "--compare",
@@ -143,6 +148,7 @@ def test_central_workload_counts_the_proven_joint_solves_per_size(tmp_path, caps
         assert line in printed
 
 
+@pytest.mark.slow
 def test_bound_before_turn_reports_the_obstacle_free_solves_apart_and_changes_no_answer(tmp_path, table2_run):
     """``--bound-before-turn`` solves each request's lone optimum before the timed solve (as an
     agent does while it waits for its turn): the time goes to its own line and field, the
@@ -159,6 +165,7 @@ def test_bound_before_turn_reports_the_obstacle_free_solves_apart_and_changes_no
                 == [s["objective"] for s in without["table2"]["solves"][form]])
 
 
+@pytest.mark.slow
 def test_live_workload_with_the_bound_before_the_turn_gives_the_same_answers(tmp_path, live_run):
     """The live workload with ``--bound-before-turn``: each request's obstacle-free solve is
     tallied apart, and without a turn budget (so the answers do not depend on the wall clock)

@@ -80,6 +80,7 @@ def test_version_is_the_installed_package_version(capsys):
     assert capsys.readouterr().out.strip() == f"atm4d {version('atm4d')}"
 
 
+@pytest.mark.slow
 def test_light_commands_import_no_heavy_modules():
     code = (
         "import sys; from atm4d.cli import main; main(['scenarios']); main(['--help'])\n"
@@ -172,6 +173,7 @@ def planned(tmp_path_factory):
     return proc.returncode, proc.stdout, proc.stderr, out
 
 
+@pytest.mark.slow
 def test_plan_two_uav_demo(planned):
     rc, out, err, path = planned
     assert rc == 0, err
@@ -181,6 +183,7 @@ def test_plan_two_uav_demo(planned):
     assert path.is_file()
 
 
+@pytest.mark.slow
 def test_validate_ok(planned, capsys):
     _, _, _, path = planned
     assert main(["validate", str(path)]) == 0
@@ -203,6 +206,7 @@ def _tamper(obj, done: list) -> None:
             _tamper(value, done)
 
 
+@pytest.mark.slow
 def test_validate_tampered_file_exits_1(planned, tmp_path, capsys):
     _, _, _, path = planned
     data = json.loads(path.read_text())
@@ -216,6 +220,7 @@ def test_validate_tampered_file_exits_1(planned, tmp_path, capsys):
     assert "VIOLATION" in out and "alpha" in out
 
 
+@pytest.mark.slow
 def test_plan_with_rejection_exits_0(tmp_path):
     pytest.importorskip("atm4d.common.planning.planner")
     p = tmp_path / "two_close.toml"
@@ -232,6 +237,7 @@ def test_plan_with_rejection_exits_0(tmp_path):
     assert "1 rejected: target_blocked 1" in proc.stdout
 
 
+@pytest.mark.slow
 def test_montecarlo(planned, tmp_path, capsys):
     pytest.importorskip("atm4d.common.planning.montecarlo")
     _, _, _, path = planned

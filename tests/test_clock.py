@@ -91,6 +91,7 @@ def test_separation_rows_only_on_the_overlapping_steps():
     assert rows_for(pa, 20) == []  # A's last row meets B's row 0 only (the start check)
 
 
+@pytest.mark.slow
 def test_planner_detours_when_together_and_flies_straight_when_offset():
     pa = _free(A)
     together = planner.plan_distributed(B, [pa], P)
@@ -190,6 +191,7 @@ def obstacle_a():
 
 
 @pytest.mark.parametrize("start,target,window", SLOT_CASES)
+@pytest.mark.slow
 def test_first_slot_is_the_earliest_feasible_by_brute_force(obstacle_a, start, target, window):
     req = UavRequest("b", start + (0, 0, 0), target)
     lo, hi = window
@@ -410,6 +412,7 @@ def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one
     assert got.start_step is None and not got.fallback
 
 
+@pytest.mark.slow
 def test_improve_share_probes_the_slots_before_the_fallback_downwards():
     """benchmarks.planner --improve-share: part of the budget is kept back; when the probes in
     increasing order decide nothing, the slots just before the fallback's are probed downwards
@@ -440,6 +443,7 @@ def test_improve_share_probes_the_slots_before_the_fallback_downwards():
     assert [s for s, _ in got.tried] == [0, fallback, *range(fallback - 1, low - 2, -1)]
 
 
+@pytest.mark.slow
 def test_probe_cap_leaves_a_hard_slot_undecided_and_takes_the_next_decided_one():
     """benchmarks.planner --probe-cap: a slot's solve gets at most the cap; one that stops on it is undecided (the
     answer is the earliest *decided* slot, and not a proven earliest), the next slot gets the

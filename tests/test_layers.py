@@ -75,6 +75,7 @@ def test_every_package_folder_is_listed_and_only_atm4d_is_top_level():
     assert PYPROJECT["project"]["scripts"]["atm4d"].startswith("atm4d.")
 
 
+@pytest.mark.slow
 def test_import_contracts_hold(installed_layout):
     """``lint-imports`` with the contracts of pyproject.toml (layers, independence, forbidden)."""
     exe = Path(sys.executable).with_name("lint-imports")
@@ -112,6 +113,7 @@ for c in sccs: print("CYCLE", " <-> ".join(c))
 """
 
 
+@pytest.mark.slow
 def test_no_import_cycles_counting_imports_inside_functions(installed_layout):
     """No two modules import each other, directly or through others, anywhere in their code."""
     proc = subprocess.run([sys.executable, "-c", _CYCLES, *ROOT_PACKAGES], cwd=installed_layout,
@@ -124,6 +126,7 @@ def test_no_import_cycles_counting_imports_inside_functions(installed_layout):
     assert not cycles, "\n".join(cycles)
 
 
+@pytest.mark.slow
 def test_a_cycle_would_be_found(tmp_path):
     """The cycle check itself: two modules that import each other inside functions are caught."""
     pkg = tmp_path / "atm4d"

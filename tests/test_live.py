@@ -294,6 +294,7 @@ def test_turn_budget_is_checked_and_sent_only_with_a_window():
         P.decode(msgpack.packb(d))
 
 
+@pytest.mark.slow
 def test_live_session_end_to_end_plans_depart_in_their_slots_and_land():
     """Three UAVs request at different times on a fast clock; each departs at a committed step
     after its request and after the commit, flies on the clock and lands; the committed set is
@@ -373,6 +374,7 @@ def test_conformance_is_detected_after_the_configured_samples_and_reported_once(
         nm.stop()
 
 
+@pytest.mark.slow
 def test_a_non_conforming_uav_is_replanned_first_from_the_nms_prediction_and_its_plan_replaced():
     clock, bus, spy, nm, plan = _committed_nm()
     try:
@@ -531,6 +533,7 @@ def test_the_live_benchmark_prints_what_a_session_measured():
     assert r == ["7", "5", "4", "1", "0.50/1.25/2.00", "0.25/n/a/1.00", "1.0", "2", "3.46", "0", "1.2"]
 
 
+@pytest.mark.slow
 def test_parallel_turns_commit_a_stale_plan_only_if_it_is_still_safe():
     clock = FakeClock()
     bus, spy, nm = _driven_nm(clock, parallel_turns=2)

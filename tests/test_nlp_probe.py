@@ -8,6 +8,8 @@ turns a validated plan with its gap.
 
 from __future__ import annotations
 
+import pytest
+
 from atm4d.common import choices
 from atm4d.common.choices import PlanChoice
 from atm4d.common.planning import bounds, probes, single
@@ -18,6 +20,7 @@ from atm4d.common.validator import check_plans
 from conftest import reading_chain, rounds_time_out
 
 
+@pytest.mark.slow
 def test_the_nlp_reference_finds_a_plan_where_the_obstacle_free_one_does_not():
     """closed_loop seed 4 uav4, three plans committed: the probe from the obstacle-free plan
     finds none; the one from the NLP's plan finds a plan the validator accepts, no earlier
@@ -33,6 +36,7 @@ def test_the_nlp_reference_finds_a_plan_where_the_obstacle_free_one_does_not():
     assert got.arrival_step >= best.plans[0].arrival_step > free
 
 
+@pytest.mark.slow
 def test_a_turn_whose_rounds_run_out_of_time_answers_with_the_nlp_probes_plan(monkeypatch):
     """The same turn with every constraint-generation round stopped on its limit: realtime
     answers TIME_LIMIT with the NLP probe's validated plan and its gap; without that probe it

@@ -284,6 +284,7 @@ def test_missed_deadline_rejects_and_late_submission_is_refused() -> None:
         spy.close()
 
 
+@pytest.mark.slow
 def test_requeue_on_deadline_gives_a_second_turn() -> None:
     bus = InMemoryBus()
     nm_t = bus.transport("nm")

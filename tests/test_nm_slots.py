@@ -56,6 +56,7 @@ def test_request_wire_carries_the_window_and_the_plan_its_departure():
     assert sub.start_step == 5
 
 
+@pytest.mark.slow
 def test_nm_commits_the_slot_the_agent_found_and_checks_the_window():
     bus, spy, nm = _driver()
     try:
@@ -79,6 +80,7 @@ def test_nm_commits_the_slot_the_agent_found_and_checks_the_window():
         spy.close()
 
 
+@pytest.mark.slow
 def test_agents_depart_at_their_slots_like_the_in_process_run():
     """Real agents (in-memory bus): b waits for the earliest slot, c's window has none; the NM's
     run equals atm4d plan's in-process run and passes the validator on the airspace clock."""

@@ -231,6 +231,7 @@ def _optimal(res: SolveResult, what: str) -> SolveResult:
 
 
 @pytest.mark.parametrize("formulation", FORMULATIONS)
+@pytest.mark.slow
 def test_distributed_ordering_bound_optimum_dodecahedron(formulation):
     first = {v: _optimal(first_plan(v, formulation), f"A {v}") for v in VARIANTS}
     second = {v: _optimal(second_plan(v, formulation), f"B {v}") for v in VARIANTS}
@@ -247,6 +248,7 @@ def test_distributed_ordering_bound_optimum_dodecahedron(formulation):
 
 
 @pytest.mark.parametrize("formulation", FORMULATIONS)
+@pytest.mark.slow
 def test_centralized_ordering_bound_optimum_dodecahedron(formulation):
     res = {v: _optimal(joint_plan(v, formulation), f"joint {v}") for v in VARIANTS}
     obj = {v: r.objective for v, r in res.items()}
@@ -258,6 +260,7 @@ def test_centralized_ordering_bound_optimum_dodecahedron(formulation):
         assert sum(p.arrival_step - 1 for p in r.plans) == pytest.approx(r.objective, abs=1e-6), v
 
 
+@pytest.mark.slow
 def test_centralized_not_worse_than_distributed():
     dist = run_scenario([REQ_A, REQ_B], CROSS, mode="distributed")
     cent = run_scenario([REQ_A, REQ_B], CROSS, mode="centralized")
@@ -273,6 +276,7 @@ def test_centralized_not_worse_than_distributed():
 
 
 @pytest.mark.parametrize("formulation", FORMULATIONS)
+@pytest.mark.slow
 def test_safe_plans_pass_the_independent_validator(formulation):
     a = committed_a()
     for variant in ("dodecahedron", "optimum"):
@@ -290,6 +294,7 @@ def test_safe_plans_pass_the_independent_validator(formulation):
 
 
 @pytest.mark.parametrize("formulation", FORMULATIONS)
+@pytest.mark.slow
 def test_dodecahedron_plans_stay_outside_the_polyhedron(formulation):
     """Eq. 17h-17j / 18i-18k as stated, checked on the returned plans with numpy: at every step
     t >= 1 the second UAV is outside the circumscribed dodecahedron about the first (some face
@@ -306,6 +311,7 @@ def test_dodecahedron_plans_stay_outside_the_polyhedron(formulation):
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.slow
 def test_baseline_and_fast_give_the_same_objective(variant):
     for getter, what in ((first_plan, "A alone"), (second_plan, "B against A"), (joint_plan, "joint")):
         base = _optimal(getter(variant, "baseline"), f"{what} baseline")
@@ -316,6 +322,7 @@ def test_baseline_and_fast_give_the_same_objective(variant):
             assert "constraint generation: 1 round(s)" in fast.message, (variant, what, fast.message)
 
 
+@pytest.mark.slow
 def test_constraint_generation_matches_the_literal_formulation_against_many_obstacles():
     """Constraint generation (the fast path's separation steps added only where the current plan
     violates them) must end
@@ -343,6 +350,7 @@ def test_constraint_generation_matches_the_literal_formulation_against_many_obst
 # --------------------------------------------------------------------------- Monte Carlo on the toy
 
 
+@pytest.mark.slow
 def test_monte_carlo_on_the_toy_scenario_has_no_collision():
     """Toy of Section 6.2 (l = 60 m, T = 20, Section 6.1 noise). The first two UAVs are planned
     (the full four-UAV toy takes minutes); 100 000 noisy runs of their open-loop controls."""
@@ -372,6 +380,7 @@ def _hard_params(limit: float) -> Params:
     return Params().replace(airspace={"edge_m": 40.0}, planning={"horizon_steps": 20, "time_limit_s": limit})
 
 
+@pytest.mark.slow
 def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails(monkeypatch):
     """realtime: when the new UAV of a warm-started joint call finds no plan around the hinted
     plans, the Distributed plans of all requests -- the new UAV first, then (if that chain
@@ -439,6 +448,7 @@ def test_tiny_time_limit_gives_our_status():
             assert len(res.plans) == 2 and res.gap >= 0.0
 
 
+@pytest.mark.slow
 def test_joint_time_limit_covers_the_warm_start(monkeypatch):
     """The one-by-one warm start comes out of the joint call's time limit: every solve is
     granted at most what is left of it (the obstacle-free bounds, one cached lone-UAV solve
@@ -533,6 +543,7 @@ def test_solve_stats_add_up_and_results_say_whether_they_hold_a_plan():
         SolveResult(SolveStatus.INFEASIBLE, values=(np.zeros(3),))
 
 
+@pytest.mark.slow
 def test_node_limit_is_a_limit_status():
     """A limit on the solver's work (SCIP 'nodelimit') is WORK_LIMIT, kept apart from the time limit,
     with or without a plan."""
@@ -563,6 +574,7 @@ def test_node_limit_is_a_limit_status():
 # --------------------------------------------------------------------------- readings of the paper
 
 
+@pytest.mark.slow
 def test_until_arrival_scope_never_arrives_later():
     """Scope 'until_arrival' only drops separation rows, so (against the same committed plan) it
     can never arrive later than scope 'horizon'; its plans pass the validator under that scope."""
@@ -583,6 +595,7 @@ def test_until_arrival_scope_never_arrives_later():
     assert len(set(objectives.values())) == 1, objectives  # baseline == fast
 
 
+@pytest.mark.slow
 def test_literal_arrival_reading():
     """Eq. 17 as printed: the objective counts the steps outside the target (the UAV may leave
     it again); it is a relaxation of the 'stay' reading, and plans still end in the target."""

@@ -128,6 +128,7 @@ def test_a_figure_with_an_unknown_suffix_is_refused_in_one_line(tmp_path):
     assert not (tmp_path / "cdf.txt").exists()
 
 
+@pytest.mark.slow
 def test_plots_module_does_not_import_pyplot():
     import subprocess
     import sys

@@ -25,6 +25,7 @@ from atm4d.scenarios.loader import load_scenario
 from conftest import reading_chain, rounds_time_out
 
 
+@pytest.mark.slow
 def test_face_probe_answers_at_the_proven_bound():
     """seed 0 uav5: the probe's plan (faces of the obstacle-free plan where it keeps clear)
     arrives at the obstacle-free bound, so no constraint-generation round is solved; the same
@@ -37,6 +38,7 @@ def test_face_probe_answers_at_the_proven_bound():
     assert check_plans([got.plans[0]], params, against=committed) == []
 
 
+@pytest.mark.slow
 def test_face_probe_plan_is_the_answer_when_the_rounds_run_out_of_time(monkeypatch):
     """seed 0 uav4: the probe finds a plan two steps above the proven bound; if the round's solve
     stops on its limit, that validated plan comes back (TIME_LIMIT) with its gap, not nothing."""
@@ -49,6 +51,7 @@ def test_face_probe_plan_is_the_answer_when_the_rounds_run_out_of_time(monkeypat
     assert check_plans([got.plans[0]], params, against=committed) == []
 
 
+@pytest.mark.slow
 def test_joint_repair_answers_at_the_relaxation_bound(monkeypatch):
     """sigma_x0.2 seed 19, 3 UAVs jointly: the first relaxation's plans cut into each other;
     re-planning a cover of the conflicts one by one around the others gives plans at the
@@ -123,6 +126,7 @@ def test_order_search_puts_the_uav_a_chain_stops_at_first():
     assert len(calls) == len(set(calls))  # a planned prefix is not solved again
 
 
+@pytest.mark.slow
 def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
     """seed 0 uav4 at ``sigma_x0.2`` (a face probe and a constraint-generation round): under
     ``realtime`` both models are solved with SCIP's 'fast' heuristic emphasis (read back from
@@ -172,6 +176,7 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
             FormulationOptions(name="fast", **{field: "aggressive"})
 
 
+@pytest.mark.slow
 def test_warm_started_joint_rounds_run_without_scip_heuristics_in_realtime(monkeypatch):
     """sigma_x0.2 seed 19, 3 UAVs: realtime's joint rounds that start from a known plan of
     Eq. 18 switch SCIP's primal heuristics off (it only has to prove or improve on that plan);

@@ -174,6 +174,7 @@ def test_writer_is_thread_safe(tmp_path):
         w.write(AirspaceRecord(1.0))
 
 
+@pytest.mark.slow
 def test_sigkilled_writer_leaves_a_readable_file(tmp_path):
     path = tmp_path / "killed.jsonl"
     code = textwrap.dedent(f"""

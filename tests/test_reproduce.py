@@ -182,6 +182,7 @@ def test_store_ignores_a_corrupt_record(tmp_path):
 # --------------------------------------------------------------------------- table2 / fig5
 
 
+@pytest.mark.slow
 def test_table2_cdf_and_properties(out, table2):
     apps = table2["approaches"]
     assert set(apps) == {"DD", "CD", "DB", "CB"}
@@ -210,6 +211,7 @@ def test_table2_cdf_and_properties(out, table2):
     assert (out / "table2" / "figures" / "table2_cdf.png").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_every_admitted_dodecahedron_plan_passes_the_validator(out, table2):
     from atm4d.common.outputs.planfile import run_from_dict
     from atm4d.common.validator import validate_run
@@ -230,6 +232,7 @@ def test_every_admitted_dodecahedron_plan_passes_the_validator(out, table2):
     assert n_plans >= 4
 
 
+@pytest.mark.slow
 def test_resume_skips_finished_work(out, table2, monkeypatch, capsys):
     counter = CountSolves(monkeypatch)
     before = {p: p.stat().st_mtime_ns for p in (out / "table2").glob("*.json") if p.name != "summary.json"}
@@ -241,6 +244,7 @@ def test_resume_skips_finished_work(out, table2, monkeypatch, capsys):
     assert "0 simulations run, 8 resumed, 0 solves" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_resume_reruns_a_deleted_record(out, table2, monkeypatch):
     rec = next(r for r in _records(out, "table2") if r["spec"]["mode"] == "distributed"
                and r["spec"]["variant"] == "bound")
@@ -251,6 +255,7 @@ def test_resume_reruns_a_deleted_record(out, table2, monkeypatch):
     assert _summary(out, "table2")["run"]["ran"] == 1
 
 
+@pytest.mark.slow
 def test_fig5_reuses_table2_and_bands_are_ordered(out, table2, monkeypatch):
     counter = CountSolves(monkeypatch)
     assert main(["reproduce", "fig5", "--out", str(out), *T2_ARGS]) == 0
@@ -268,6 +273,7 @@ def test_fig5_reuses_table2_and_bands_are_ordered(out, table2, monkeypatch):
 # --------------------------------------------------------------------------- toy
 
 
+@pytest.mark.slow
 def test_toy_reduced(out, toy):
     cases = {c["k"]: c for c in toy["cases"]}
     assert set(cases) == {1, 2}
@@ -302,6 +308,7 @@ def test_toy_reduced(out, toy):
 # --------------------------------------------------------------------------- fig6, sensitivity
 
 
+@pytest.mark.slow
 def test_fig6_reduced(fig6):
     scs = fig6["scenarios"]
     assert set(scs) == {"large_6_3_l70", "large_6_3_l100"}
@@ -321,6 +328,7 @@ def test_fig6_reduced(fig6):
             assert reach["sims_with_beyond_reach"] == 1 == reach["n_sims"]
 
 
+@pytest.mark.slow
 def test_sensitivity_reduced(out, sensitivity):
     rows = {r["reading"]: r for r in sensitivity["readings"]}
     assert set(rows) == {"baseline", "std+until_arrival"}
@@ -355,6 +363,7 @@ def test_sensitivity_reduced(out, sensitivity):
 # --------------------------------------------------------------------------- report
 
 
+@pytest.mark.slow
 def test_report_has_every_section_and_figure(out, table2, toy, fig6, sensitivity, tmp_path):
     assert main(["reproduce", "fig5", "--out", str(out), *T2_ARGS]) == 0
     docs = tmp_path / "docs"
@@ -440,6 +449,7 @@ def test_a_crashing_simulation_is_reported_and_retried(tmp_path, monkeypatch, ca
     assert not math.isnan(s["cases"][0]["dist"]["aggregate_s"])
 
 
+@pytest.mark.slow
 def test_sensitivity_approaches_subset(tmp_path):
     with pytest.raises(ConfigError, match="selects none"):
         R.exp_sensitivity(R.Config(out=tmp_path, approaches=("DB", "CB")))
@@ -483,6 +493,7 @@ def test_report_command_line_round_trips_the_configuration(tmp_path):
         assert getattr(back, name) == getattr(cfg, name), name
 
 
+@pytest.mark.slow
 def test_the_distributed_optimum_is_an_opt_in_approach(tmp_path):
     from atm4d.reproduce.paper import APPROACHES
 

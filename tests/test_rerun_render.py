@@ -157,6 +157,7 @@ def test_from_jsonl_with_truncated_tail(tmp_path):
     assert not _chunks(out, "/world/uav/uav9/**")
 
 
+@pytest.mark.slow
 def test_merge_two_process_files_into_one_recording(tmp_path):
     recs = _synthetic_records()
     per_uav = {uav: [r for r in recs if getattr(r, "uav_id", None) == uav] for uav in UAVS}
@@ -177,6 +178,7 @@ def test_merge_two_process_files_into_one_recording(tmp_path):
         assert sum(c.num_rows for c in _chunks(merged, f"/world/uav/{uav}/safety", is_static=False)) == T + 1
 
 
+@pytest.mark.slow
 def test_merge_errors(tmp_path):
     with pytest.raises(FileNotFoundError):
         merge_rrd([tmp_path / "missing.rrd"], tmp_path / "out.rrd")

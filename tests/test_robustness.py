@@ -61,6 +61,7 @@ def faulty_run(spec: str, seed: int, *, timeout: float = 120.0):
     return run, results, nm, injectors, spy
 
 
+@pytest.mark.slow
 def test_loss_duplication_reordering_and_delay_change_nothing(reference) -> None:
     run, results, nm, inj, spy = faulty_run("atm4d/**:delay=0.01..0.15,drop=0.25,dup=0.3,reorder=0.3,hold=0.3", 7)
     same_run(run, reference)

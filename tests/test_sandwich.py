@@ -270,6 +270,7 @@ def _sigma_params(seed: int = 0, time_limit_s: float = 60.0):
 @pytest.mark.parametrize("seed, uav, branch", [(0, "uav4", "exact sphere infeasible at arrival 12"),
                                                (1, "uav5", "local NLP at the relaxation's arrival"),
                                                (0, "uav5", "the relaxation's plan keeps clear of the exact spheres")])
+@pytest.mark.slow
 def test_the_sandwich_proves_the_global_solve_s_optimum(seed, uav, branch):
     """seed 0 uav4: a plan above the relaxation's bound, the step below refuted by SCIP; seed 1
     uav5: the NLP's plan at the bound; seed 0 uav5: the relaxation's own plan (its face probe's,
@@ -290,6 +291,7 @@ def test_the_sandwich_proves_the_global_solve_s_optimum(seed, uav, branch):
     assert bound.plans[0].arrival_step <= ours.plans[0].arrival_step
 
 
+@pytest.mark.slow
 def test_the_exact_sphere_proof_takes_its_formulation_s_scip_settings(monkeypatch):
     """seed 0 uav4 is refuted at arrival 12 by SCIP's exact-sphere model: under ``realtime`` that
     model gets ``sphere_settings`` (the nonlinear handler's cuts strengthened by efficacy);
@@ -317,6 +319,7 @@ def test_the_exact_sphere_proof_takes_its_formulation_s_scip_settings(monkeypatc
     assert choices.FAST.sphere_settings == ()
 
 
+@pytest.mark.slow
 def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
     params = _sigma_params(0)
     req, committed = _committed(0, "uav5", params)
@@ -340,6 +343,7 @@ def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
     assert got is None
 
 
+@pytest.mark.slow
 def test_the_nlp_holds_the_force_rate_and_speed_limits_from_the_previous_force():
     """seed 1 uav5 under first_control='rate_from_previous', started from a guess whose first force
     is 1.5 rate limits away from the previous one: the NLP's plan must move it within the limit."""
@@ -404,6 +408,7 @@ def test_a_target_held_by_a_committed_region_is_refuted_without_a_solve():
 
 
 @pytest.mark.parametrize("reading", ["baseline", "sigma_x0.2"])
+@pytest.mark.slow
 def test_realtime_dodecahedron_gives_the_fast_path_s_answers(reading):
     """The screens change how an answer is found, never the answer: the same arrival (or the
     same refusal) as the fast path for every UAV of a seed, against the same committed plans."""

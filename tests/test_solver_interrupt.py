@@ -88,6 +88,7 @@ print("ok")
 """
 
 
+@pytest.mark.slow
 def test_solves_asked_for_from_many_threads_do_not_crash_scip(tmp_path):
     """More than about 64 threads that have run a SCIP solve with a quadratic constraint crash
     the process in CppAD (one new thread per agent turn or NM batch would crash a long run);

@@ -33,6 +33,7 @@ def test_a_resumed_solve_goes_on_for_the_time_given_from_where_it_stopped():
     assert m.getSolvingTime() >= 0.55  # one solve: the two parts
 
 
+@pytest.mark.slow
 def test_a_resumed_round_takes_a_plan_as_its_incumbent_in_the_solving_stage():
     """The full Eq.-17 model of a closed-loop turn, stopped almost at once, then resumed with
     no time at all and the optimal plan as the warm start: SCIP answers with that plan."""
@@ -52,6 +53,7 @@ def test_a_resumed_round_takes_a_plan_as_its_incumbent_in_the_solving_stage():
     assert again.has_plan and again.objective == pytest.approx(best.objective)
 
 
+@pytest.mark.slow
 def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):
     """closed_loop seed 4 uav4: its first round outlives the NLP probe's slice. With the round
     resumed or solved again, realtime proves the optimum ``fast`` proves, and the plan passes the

@@ -51,6 +51,7 @@ def _max_along(req, params, direction, t: int) -> float:
 
 
 @pytest.mark.parametrize("reading", ["sigma_x0.2", "closed_loop"])
+@pytest.mark.slow
 def test_supports_bound_the_three_axis_problem_and_are_tighter_than_the_boxes(reading: str) -> None:
     sc, params = _setup(reading)
     req = sc.requests[5]  # seed 27 uav6: from the top face to a far corner
@@ -75,6 +76,7 @@ def test_supports_bound_the_three_axis_problem_and_are_tighter_than_the_boxes(re
     assert np.all(hi_f[:, 9] <= over_box + PAD_M + 1e-9) and np.sum(hi_f[:, 9] < over_box - 1.0) >= 8
 
 
+@pytest.mark.slow
 def test_supports_hold_for_every_fast_plan_of_an_admission_sequence() -> None:
     """``fast`` never uses the supports: each plan it admits lies within them at every step."""
     sc, params = _setup("sigma_x0.2", seed=3)
@@ -111,6 +113,7 @@ def test_supports_ignore_the_clock_and_are_cached_per_request() -> None:
     assert reach_supports.cache_info().misses == 2
 
 
+@pytest.mark.slow
 def test_realtime_rows_take_their_big_m_from_the_supports() -> None:
     """The same separation rows with and without the supports: the supports drop steps or faces
     (fewer face binaries) and shrink the big-Ms."""

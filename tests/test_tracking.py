@@ -168,6 +168,7 @@ def closed_run():
     return run_scenario(reqs, params, mode="distributed")
 
 
+@pytest.mark.slow
 def test_planner_uses_closed_loop_radii_and_tightened_limits(closed_run):
     assert len(closed_run.admitted) == 2
     veh = closed_run.params.vehicle
@@ -181,6 +182,7 @@ def test_planner_uses_closed_loop_radii_and_tightened_limits(closed_run):
     assert validator.validate_run(closed_run) == []
 
 
+@pytest.mark.slow
 def test_validator_refuses_a_plan_that_breaks_the_closed_loop_model(closed_run):
     p = closed_run.admitted[0].plan
     params = closed_run.params
@@ -203,6 +205,7 @@ def test_validator_refuses_a_plan_that_breaks_the_closed_loop_model(closed_run):
     assert bad and bad[0].step == 3 and "margin" in bad[0].detail
 
 
+@pytest.mark.slow
 def test_plan_file_round_trip_with_tracking_fields(closed_run):
     d = run_to_dict(closed_run)
     entry = d["uavs"][0]

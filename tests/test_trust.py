@@ -205,6 +205,7 @@ def _plan_of(req):
     return plan_distributed(req, [], PARAMS).plans[0]
 
 
+@pytest.mark.slow
 def test_an_agent_refuses_a_commit_for_another_start_and_an_older_version() -> None:
     import time
 
@@ -297,6 +298,7 @@ def test_every_nm_publication_is_signed() -> None:
 # ------------------------------------------------------------------ 7. bounded under load
 
 
+@pytest.mark.slow
 def test_a_flood_of_fake_and_repeated_requests_is_bounded_and_honest_uavs_are_admitted() -> None:
     import time
 
