@@ -1,7 +1,8 @@
 """Shared test helpers (imported by the test modules as ``from conftest import ...``) and markers.
 
 Unit tests live in ``tests/``; tests that start processes, open Zenoh sessions or run whole
-swarms live in ``tests/system/`` and are marked ``slow``.
+swarms live in ``tests/system/`` and are all marked ``slow``, as is a unit test that starts a
+process or solves SCIP for over a second (:class:`FastTier` checks the first part).
 """
 
 from __future__ import annotations
