@@ -247,6 +247,7 @@ def test_montecarlo(planned, tmp_path, capsys):
     assert png.is_file() and png.stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_montecarlo_by_default_runs_enough_for_a_verdict(planned, capsys):
     from atm4d.common.planning.montecarlo import runs_for_verdict
 

@@ -389,6 +389,7 @@ def test_report_has_every_section_and_figure(out, table2, toy, fig6, sensitivity
     assert "In the sensitivity runs: `eta_0.2+std` admitted all 2 in " in why
 
 
+@pytest.mark.slow
 def test_report_without_data_says_what_is_missing(tmp_path):
     docs = tmp_path / "docs"
     assert main(["reproduce", "report", "--out", str(tmp_path / "empty"), "--docs", str(docs)]) == 0
@@ -396,6 +397,7 @@ def test_report_without_data_says_what_is_missing(tmp_path):
     assert text.count("Not run yet") == 5
 
 
+@pytest.mark.slow
 def test_report_appends_the_hand_measured_sections_verbatim(tmp_path):
     docs = tmp_path / "docs"
     docs.mkdir()
@@ -460,6 +462,7 @@ def test_sensitivity_approaches_subset(tmp_path):
     assert "--approaches DD" in R._command_line("sensitivity", {"config": cfg.describe()}, tmp_path)
 
 
+@pytest.mark.slow
 def test_report_header_names_the_code_version_and_the_out_as_given(tmp_path, monkeypatch):
     from importlib.metadata import version
 
