@@ -155,10 +155,9 @@ def test_the_ctrl_c_tests_pass_in_a_run_that_inherits_sigint_ignored():
     probe = subprocess.run([sys.executable, "-c", "import signal; print(signal.getsignal(signal.SIGINT))"],
                            capture_output=True, text=True, timeout=60, preexec_fn=sigint_ignored)
     assert probe.stdout.strip() == str(signal.SIG_IGN)  # the child really starts with SIGINT ignored
-    tests = [f"{Path(__file__).name}::{t.__name__}" for t in (
+    tests = [f"tests/{Path(__file__).name}::{t.__name__}" for t in (
         test_ctrl_c_between_or_inside_short_solves_is_never_lost,
         test_a_stage_that_refuses_the_interrupt_does_not_replace_the_ctrl_c)]
-    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0",
-                           *[f"tests/{t}" for t in tests]],
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0", *tests],
                           capture_output=True, text=True, timeout=300, cwd=root, preexec_fn=sigint_ignored)
     assert proc.returncode == 0 and "2 passed" in proc.stdout, proc.stdout[-3000:]
