@@ -313,6 +313,7 @@ def test_a_relative_workdir_is_resolved_before_the_children_run_inside_it(tmp_pa
         own.path.rmdir()
 
 
+@pytest.mark.slow
 def test_validate_against_a_scenario_planned_with_other_params_exits_2(planned, capsys):
     """A plan file of a 40 m airspace checked against the 30 m cube of paper_6_1 printed OK."""
     _, _, _, path = planned

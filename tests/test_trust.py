@@ -554,6 +554,7 @@ def test_telemetry_under_another_id_is_dropped_and_counted() -> None:
     P.check_key_id("atm4d/telemetry/b", tel)
 
 
+@pytest.mark.slow
 def test_the_fault_matrix_observer_records_only_commits_the_nm_signed(tmp_path, monkeypatch) -> None:
     import os
     import time
