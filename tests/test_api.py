@@ -27,6 +27,7 @@ def _python(code: str, cwd) -> str:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=cwd).stdout
 
 
+@pytest.mark.slow
 def test_import_atm4d_and_every_exported_name_is_light(tmp_path):
     out = _python("import sys, atm4d\n"
                   "names = [getattr(atm4d, n) for n in atm4d.__all__]\n"
@@ -34,6 +35,7 @@ def test_import_atm4d_and_every_exported_name_is_light(tmp_path):
     assert out.strip().splitlines()[-1] == "[]"
 
 
+@pytest.mark.slow
 def test_the_functions_keep_their_names_beside_the_subpackages(tmp_path):
     # importing atm4d.swarm's modules (the launcher, the CLI's flags) does not bind the
     # subpackage over the function atm4d.swarm, before or after the function is first used
