@@ -154,7 +154,7 @@ REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=F
                               sphere_settings=(("constraints/nonlinear/strongcutefficacy", True),))
 #: every formulation by its name, the default first
 FORMULATION_OPTIONS: dict[str, FormulationOptions] = {o.name: o for o in (FAST, BASELINE, REALTIME)}
-#: how the MIQCP is written (all give the same optimum; ``fast`` is the measured fastest)
+#: how the MIQCP is written (all give the same optimum; ``fast`` is the default, ``realtime`` the live service's)
 FORMULATIONS = tuple(FORMULATION_OPTIONS)
 
 #: what the NM does with a UAV that misses its turn's deadline
@@ -254,7 +254,7 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "icosahedron": "20 faces",
     },
     "formulation": {
-        "fast": "exact levers measured faster (constraint generation, reach boxes, tight big-M)",
+        "fast": "exact levers that keep the optimum and solve faster (constraint generation, reach boxes, tight big-M)",
         "baseline": "the literal Eq. 17/18 with one global big-M",
         "realtime": "fast, plus: the obstacle-free plan screened before the presolve refutation, a face "
                     "probe's plan as each constraint-generation round's incumbent (SCIP's heuristics on their "

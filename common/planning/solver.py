@@ -54,8 +54,8 @@ STATUS_MAP: dict[str, ScipOutcome] = {
     "unknown": ScipOutcome(SolveStatus.ERROR, "unexpected solver outcome (unknown)"),
 }
 
-# Settings applied to every solve. The mpec heuristic corrupted memory on large instances of
-# this family in SCIP 10.0 (see shared platform notes), so it is off. SCIP's own SIGINT handler
+# Settings applied to every solve. SCIP 10.0's mpec heuristic corrupts memory on large instances
+# of this model family, so it is off. SCIP's own SIGINT handler
 # is off too: Ctrl-C reaches the program instead (:func:`optimize`).
 BASE_SETTINGS: dict[str, object] = {
     "parallel/maxnthreads": 1,
