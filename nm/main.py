@@ -4,9 +4,9 @@ Example (loopback, 4 agents expected, write the result when all are decided)::
 
     atm4d nm --scenario toy_6_2 --expect 4 --out plans.json --listen tcp/127.0.0.1:7447
 
-Exit codes: 0 every expected request was decided (and the plan file written), 1 interrupted,
-timed out or failed, 2 bad input; ``--live``: 0 stopped by SIGTERM (a managed stop), 130 / 129 by
-Ctrl-C / SIGHUP. The last stdout line is ``ATM4D-NM-SUMMARY {json}``; both are
+Exit codes: 0 every expected request was decided (and the plan file written), 1 timed out or
+failed, 2 bad input, 130 / 143 / 129 stopped by Ctrl-C / SIGTERM / SIGHUP (as every command; the
+plan file of what was committed is written either way, those plans were broadcast). The last stdout line is ``ATM4D-NM-SUMMARY {json}``; both are
 the agreement with the launcher in :mod:`atm4d.common.process.contract`.
 """
 
@@ -182,8 +182,7 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("exiting with %d agent(s) still connected: %s", len(nm.alive), sorted(nm.alive))
         elif cfg.live is not None:  # a live service ends when it is stopped: what it committed is its result
             nm.stop()
-            # SIGTERM: a managed stop (a launcher's, a service manager's); Ctrl-C 130, a hangup 129
-            rc = NM_OK if reason["signal"] in (None, signal.SIGTERM) else stopped_exit_code(reason["signal"])
+            rc = NM_OK if reason["signal"] is None else stopped_exit_code(reason["signal"])
             log.info("live service stopped (%s) at step %d", reason["why"] or "?", nm.live.step)
             if args.out:
                 try:
@@ -195,6 +194,8 @@ def run(args: argparse.Namespace) -> int:
                     rc = NM_FAILED
         else:
             nm.stop()  # first: no decision after the stop (e.g. an agent "lost" because it was stopped too)
+            if reason["signal"] is not None:
+                rc = stopped_exit_code(reason["signal"])
             log.warning("stopped (%s) before all requests were decided; undecided: %s", reason["why"] or "?",
                         nm.undecided())
             if args.out:  # what was committed so far (decided UAVs only), never lost to a stop

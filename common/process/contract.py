@@ -6,7 +6,8 @@ Both sides import this module: the processes to write what the launcher reads, t
 * **how a process is started**: ``python -m NM_MODULE ...`` / ``python -m AGENT_MODULE ...``
   (:func:`command`); the flags are those of ``atm4d nm`` / ``atm4d agent``;
 * **exit codes**: the NM exits :data:`NM_OK` once every expected request is decided (and the
-  plan file written), :data:`NM_FAILED` when interrupted, timed out or failed; an agent exits
+  plan file written), :data:`NM_FAILED` when timed out or failed, and the stop signal's code (:func:`stopped_exit_code`)
+  when stopped; an agent exits
   :data:`AGENT_OK` admitted (and flown), :data:`AGENT_REJECTED` rejected, :data:`AGENT_FAILED` on
   an error (timeout, NM lost, no connection); both exit :data:`BAD_INPUT` on bad input;
 * **the ready signal**: the NM prints :data:`NM_READY` and writes its ``--ready-file`` (JSON,

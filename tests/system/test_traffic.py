@@ -72,7 +72,7 @@ def test_traffic_needs_uavs_that_land(tmp_path):
     assert proc.returncode == 2 and "dwell" in proc.stderr
 
 
-@pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 0), ("SIGHUP", 129)])
+@pytest.mark.parametrize("sig, rc", [("SIGINT", 130), ("SIGTERM", 143), ("SIGHUP", 129)])
 def test_a_live_nm_stops_on_a_signal_with_its_committed_plans(tmp_path, sig, rc):
     import os
     import signal

@@ -174,7 +174,7 @@ def test_nm_under_a_flood_serves_honest_uavs_and_stops_within_2_s_of_sigterm(tmp
         if flood is not None:
             flood.stop()
             flood.join(10)
-    assert rc == 1 and stop_s < 2.0, (rc, stop_s)
+    assert rc == 143 and stop_s < 2.0, (rc, stop_s)
     s = json.loads(summary.read_text())
     assert s["admitted"] == 2 and s["requests"] == 2  # the fake ids hold no state
     assert s["intake"]["unregistered"] >= 0.9 * flood.stats.sent - 20_000, (s["intake"], flood.stats.as_dict())
