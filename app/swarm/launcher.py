@@ -171,8 +171,7 @@ def run_swarm(
         raise ConfigError(f"--timeout must be > 0 s, got {timeout_s!r}")
     own_dir = workdir is None
     wd = Workdir.at(workdir, "atm4d-swarm-")  # a new temporary folder is private (0700)
-    keep_logs = True  # a run that fails keeps its logs (without its secrets), one stopped or done nothing
-    try:
+    with OwnedWorkdir(wd, own_dir) as owned:
         wd.path.mkdir(mode=0o700, parents=True, exist_ok=True)
         wd.params.write_text(json.dumps(sc.params.to_dict()))
         wd.clear_stale()
@@ -190,16 +189,33 @@ def run_swarm(
         if swarm.interrupted:  # stopped: nothing that looks like a result (no plan file, no recording)
             raise KeyboardInterrupt
         res = swarm.collect(out)
-        keep_logs = not res.ok
-    except KeyboardInterrupt:
-        keep_logs = False
-        raise
-    finally:
-        if own_dir:
-            discard_workdir(wd, keep_logs=keep_logs)
+        owned.done(res.ok)
     if own_dir and res.ok:
         res.workdir = None
     return res
+
+
+class OwnedWorkdir:
+    """A run's work directory for the length of the run: on leaving the block, on every path (a
+    failure, Ctrl-C, SIGTERM), one the run made itself (``own``) is discarded
+    (:func:`discard_workdir`): a run that failed keeps its logs without its secrets (it says
+    :meth:`done` with ``ok`` False, or raises), one stopped or done keeps nothing."""
+
+    def __init__(self, wd: Workdir, own: bool) -> None:
+        self.wd, self.own, self.keep_logs = wd, own, True
+
+    def done(self, ok: bool) -> None:
+        """The run ended with its result: its logs are kept only if it failed."""
+        self.keep_logs = not ok
+
+    def __enter__(self) -> "OwnedWorkdir":
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: object) -> None:
+        if exc_type is not None and issubclass(exc_type, KeyboardInterrupt):
+            self.keep_logs = False
+        if self.own:
+            discard_workdir(self.wd, keep_logs=self.keep_logs)
 
 
 def discard_workdir(wd: Workdir, *, keep_logs: bool) -> None:

@@ -174,7 +174,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     from atm4d.common.wire.signing import NmSigner, public_key_path
     from atm4d.common.wire.zenoh_transport import connection_argv, free_port, loopback_endpoint
     from atm4d.swarm.children import fault_argv
-    from atm4d.swarm.launcher import discard_workdir, load_scenario_for_swarm
+    from atm4d.swarm.launcher import OwnedWorkdir, load_scenario_for_swarm
 
     sc = load_scenario_for_swarm(scenario, seed, overrides)
     given = {"rate_per_min": rate_per_min, "duration_s": duration_s, "max_delay_s": max_delay_s, "times_s": times_s,
@@ -210,8 +210,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     fault_flags = fault_argv(tuple(faults), seed)
     own = workdir is None
     wd = Workdir.at(workdir, "atm4d-traffic-")  # a new temporary folder is private (0700)
-    keep_logs = True  # a session that fails keeps its logs (without the NM's key), one stopped or done nothing
-    try:
+    with OwnedWorkdir(wd, own) as owned:
         wd.path.mkdir(mode=0o700, parents=True, exist_ok=True)
         wd.clear_stale()
         wd.params.write_text(json.dumps(params.to_dict()))
@@ -338,13 +337,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                             workdir=str(wd.path), plan_file=plan_file, peak_agent_rss_mib=peak_rss, planted=planted,
                             recording=recording, request_times_s=dict(zip(ids, times)),
                             turned_away=turned_away)
-        keep_logs = not res.ok
-    except KeyboardInterrupt:
-        keep_logs = False
-        raise
-    finally:
-        if own:
-            discard_workdir(wd, keep_logs=keep_logs)
+        owned.done(res.ok)
     if own and res.ok:
         res.workdir = None
     return res
