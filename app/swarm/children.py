@@ -91,8 +91,12 @@ class Workdir:
         for stale in (self.nm_plans, j, Path(f"{j}-wal"), Path(f"{j}-shm"), self.nm_key, public_key_path(self.nm_key)):
             stale.unlink(missing_ok=True)
 
+    def secret_paths(self) -> tuple[Path, ...]:
+        """What holds the run's secrets: its credentials (:attr:`secrets`) and the NM's private signing key."""
+        return self.secrets, self.nm_key
+
     def remove_secrets(self) -> None:
-        """The run's credentials (:attr:`secrets`) and the NM's private signing key; the logs stay."""
+        """The run's secrets (:meth:`secret_paths`); the logs stay."""
         shutil.rmtree(self.secrets, ignore_errors=True)
         self.nm_key.unlink(missing_ok=True)
 

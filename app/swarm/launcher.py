@@ -27,7 +27,7 @@ from typing import Any, Callable, Sequence
 from atm4d.common.choices import MODES, ORDERS, PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.process.contract import (AGENT_FAILED, AGENT_OK, AGENT_REJECTED, AGENT_SUMMARY, NM_OK, NM_SUMMARY,
-                                           read_summary, stop_signals_deferred)
+                                           read_summary, secrets_env, stop_signals_deferred)
 from atm4d.swarm.chaos import Chaos, ChaosSchedule
 from atm4d.swarm.children import Commands, Workdir, fault_argv
 from atm4d.swarm.procs import INTERRUPT_GRACE_S, NmStartError, signal_group, start_child, stop_all, wait_ready
@@ -243,7 +243,7 @@ class _Swarm:
         self.say: Callable[[str], None] = progress or (lambda line: None)
         self.t_start, self.wall_start = t_start, wall_start
         self.deadline = t_start + cmds.timeout_s
-        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.env = secrets_env(dict(os.environ, PYTHONUNBUFFERED="1"), self.wd.secret_paths())
         self.schedule = ChaosSchedule(chaos)
         self.crash_in_commit = next((c for c in chaos if c.kind == "kill_nm" and c.in_commit), None)
         self.creds = None

@@ -29,7 +29,7 @@ import numpy as np
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.process.contract import (AGENT_MODULE, AGENT_SUMMARY, NM_MODULE, NM_SUMMARY, command, read_summary,
-                                           stop_signals_deferred)
+                                           secrets_env, stop_signals_deferred)
 from atm4d.swarm.children import Workdir
 from atm4d.swarm.procs import INTERRUPT_GRACE_S, signal_group, start_child, stop_all, wait_ready
 from atm4d.traffic.arrivals import choose_pair, poisson_times, session_pool, traffic_request
@@ -217,7 +217,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         NmSigner.generate().save(wd.nm_key)
         wd.registry.write_text(json.dumps(Registry(tuple(ids), tuple(params.vehicle for _ in ids)).to_dict()))
         say = progress or (lambda line: None)
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env = secrets_env(dict(os.environ, PYTHONUNBUFFERED="1"), wd.secret_paths())
         t_start = time.monotonic()
         listen = loopback_endpoint(free_port())
         nm_argv = ["--params", str(wd.params), "--live", "--time-scale", str(time_scale), "--lead", str(lead_s),

@@ -32,6 +32,7 @@ import logging
 import os
 import re
 import resource
+import shutil
 import signal
 import sys
 import threading
@@ -231,6 +232,10 @@ def stop_signals_deferred() -> Iterator[None]:
 
 #: the environment variable in which a launcher gives its children its pid (:func:`launcher_env`)
 LAUNCHER_PID_ENV = "ATM4D_LAUNCHER_PID"
+#: the environment variable in which a launcher names the files and folders holding its run's secrets
+#: (joined by ``os.pathsep``): a child removes them when the launcher is gone (:func:`follow_launcher`),
+#: since a launcher killed by SIGKILL runs no cleanup of its own
+LAUNCHER_SECRETS_ENV = "ATM4D_LAUNCHER_SECRETS"
 #: how often a child looks whether its launcher is still there
 LAUNCHER_POLL_S = 0.25
 #: how long a child whose launcher is gone has to end by itself (its stop: SIGTERM) before it exits hard
@@ -244,6 +249,21 @@ def launcher_env(env: dict[str, str]) -> dict[str, str]:
     return {**env, LAUNCHER_PID_ENV: str(os.getpid())}
 
 
+def secrets_env(env: dict[str, str], paths: Sequence[Path]) -> dict[str, str]:
+    """``env`` for the children of a run whose secrets are ``paths``: removed by the children when
+    the launcher is gone (:data:`LAUNCHER_SECRETS_ENV`)."""
+    return {**env, LAUNCHER_SECRETS_ENV: os.pathsep.join(str(p) for p in paths)}
+
+
+def _discard(paths: Sequence[str]) -> None:
+    for p in paths:
+        if os.path.isdir(p) and not os.path.islink(p):
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                os.unlink(p)
+
+
 def _parent_death_signal(sig: signal.Signals) -> bool:
     """Ask the kernel for ``sig`` when this process's parent dies (Linux ``prctl(PR_SET_PDEATHSIG)``)."""
     if not sys.platform.startswith("linux"):
@@ -255,11 +275,12 @@ def _parent_death_signal(sig: signal.Signals) -> bool:
         return False
 
 
-def _watch_launcher(launcher_pid: int, kernel_signals: bool) -> None:
+def _watch_launcher(launcher_pid: int, kernel_signals: bool, secrets: Sequence[str]) -> None:
     while os.getppid() == launcher_pid:
         time.sleep(LAUNCHER_POLL_S)
     log = logging.getLogger("atm4d")
     log.warning("the launcher (pid %d) is gone: stopping", launcher_pid)
+    _discard(secrets)  # (an ended launcher removed them already: then there is nothing left to remove)
     if not kernel_signals:
         os.kill(os.getpid(), signal.SIGTERM)  # the process's own stop, as if the launcher had sent it
     time.sleep(LAUNCHER_GONE_GRACE_S)
@@ -275,6 +296,7 @@ def follow_launcher() -> None:
     :data:`LAUNCHER_GONE_GRACE_S` later. Does nothing without the variable, which is removed so
     that nothing this process starts takes it for its own."""
     text = os.environ.pop(LAUNCHER_PID_ENV, None)
+    secrets = [p for p in os.environ.pop(LAUNCHER_SECRETS_ENV, "").split(os.pathsep) if p]
     if not text:
         return
     try:
@@ -283,7 +305,7 @@ def follow_launcher() -> None:
         return
     # a launcher that died before the kernel was asked sends nothing: the lease then stops us at once
     kernel = _parent_death_signal(signal.SIGTERM) and os.getppid() == launcher_pid
-    threading.Thread(target=_watch_launcher, args=(launcher_pid, kernel), name="atm4d-launcher-lease",
+    threading.Thread(target=_watch_launcher, args=(launcher_pid, kernel, secrets), name="atm4d-launcher-lease",
                      daemon=True).start()
 
 

@@ -86,6 +86,11 @@ def test_children_of_a_killed_launcher_end_within_5_s(tmp_path):
     finally:
         kill_tree(p, tree)
     assert not (run / "p.json").exists()
+    # no cleanup of the launcher's ran, so its children removed the run's secrets themselves
+    folders = list((tmp_path / "tmp").glob("atm4d-swarm-*"))
+    assert folders, "the run's temporary folder (its logs) stays"
+    secrets = [f for d in folders for f in (d / "secrets", d / "nm_signing.key") if f.exists()]
+    assert not secrets, secrets
 
 
 def test_sigint_ignored_at_the_start_stays_ignored(tmp_path):
