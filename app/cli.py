@@ -44,6 +44,7 @@ Handler = Callable[[argparse.Namespace], int]
 COMMANDS: dict[str, tuple[str, str]] = {
     "plan": ("atm4d.cli", "cmd_plan"),
     "validate": ("atm4d.cli", "cmd_validate"),
+    "diff": ("atm4d.cli", "cmd_diff"),
     "montecarlo": ("atm4d.cli", "cmd_montecarlo"),
     "scenarios": ("atm4d.cli", "cmd_scenarios"),
     "show": ("atm4d.cli", "cmd_show"),
@@ -85,6 +86,13 @@ def _args_validate(p: argparse.ArgumentParser) -> None:
                    help="also check every admitted UAV against this scenario's registered vehicles")
     g.add_argument("--registry", default=None, metavar="FILE.json",
                    help="also check every admitted UAV against this registry file (as `atm4d nm --registry`)")
+
+
+def _args_diff(p: argparse.ArgumentParser) -> None:
+    p.add_argument("first", help="plan file (atm4d.plans/1)")
+    p.add_argument("second", help="plan file (atm4d.plans/1)")
+    p.add_argument("--tolerance", type=float, default=0.0, metavar="X",
+                   help="numbers within X of each other count as equal (default 0: exactly equal)")
 
 
 def _args_montecarlo(p: argparse.ArgumentParser) -> None:
@@ -167,6 +175,7 @@ def _args_study(p: argparse.ArgumentParser) -> None:
 ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "plan": ("plan a scenario and write a plan file", _args_plan),
     "validate": ("check a plan file with the independent validator", _args_validate),
+    "diff": ("compare two plan files field by field, timings left out (exit 1 when they differ)", _args_diff),
     "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's policies (open or closed loop)", _args_montecarlo),
     "scenarios": ("list the packaged scenarios", _args_scenarios),
     "show": ("print a plan file's summary; draw it (--png) or serve it to a browser (--serve-web)", _args_show),
@@ -387,6 +396,32 @@ def cmd_validate(args: argparse.Namespace) -> int:
     for v in violations:
         print(f"VIOLATION: {v}")
     print(f"FAILED: {n_plans} plans, {len(violations)} violations")
+    return EXIT_FAIL
+
+
+def cmd_diff(args: argparse.Namespace) -> int:
+    """``atm4d diff``: two plan files compared field by field, their wall times left out; exit 0
+    when they plan the same, 1 with every difference listed."""
+    import json
+    import math
+
+    from atm4d.common.outputs.plandiff import TIMING_FIELDS, plan_differences
+
+    if not (math.isfinite(args.tolerance) and args.tolerance >= 0):
+        raise ConfigError(f"--tolerance must be a finite number >= 0, got {args.tolerance}")
+    contents = []
+    for path in (args.first, args.second):
+        _read_plans(path)  # a plan file, checked whole, before anything is compared
+        with open(path, encoding="utf-8") as fh:
+            contents.append(json.load(fh))
+    differences = plan_differences(*contents, tolerance=args.tolerance)
+    ignored = ", ".join(f for fields in TIMING_FIELDS.values() for f in fields)
+    if not differences:
+        print(f"equal (timings left out: {ignored})")
+        return EXIT_OK
+    for line in differences:
+        print(line)
+    print(f"{len(differences)} difference(s) (timings left out: {ignored})")
     return EXIT_FAIL
 
 
