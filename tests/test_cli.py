@@ -124,6 +124,7 @@ def test_parse_value_and_overrides():
         (["faults", "--rows", "none", "--timeout", "0"], "--timeout must be > 0 s"),
         (["montecarlo", "nosuch.json", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),
         (["traffic", "live_6_1", "--plant-share", "2"], "--plant-share must be in [0, 1], got 2.0"),
+        (["traffic", "live_6_1", "--fault", "atm4d/**:drop=2"], "drop must be a probability in [0, 1], got 2.0"),
     ],
 )
 def test_plan_bad_input_exits_2_without_traceback(capsys, argv, fragment):

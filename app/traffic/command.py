@@ -26,6 +26,9 @@ def cmd_traffic(args: Any) -> int:
     from atm4d.traffic.launcher import live_nm_args, run_traffic
 
     live_clock_config(args)  # the live NM's flags, refused here (exit 2), not by the NM process later
+    from atm4d.common.wire.faults import parse_fault_specs
+
+    faults = parse_fault_specs(args.faults)  # a bad spec refused before any process starts
 
     err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
     try:
@@ -33,6 +36,7 @@ def cmd_traffic(args: Any) -> int:
                           seed=args.seed or 0, max_delay_s=args.max_delay, max_agents=args.max_agents,
                           lead_s=args.lead, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
                           out=args.out, workdir=args.workdir, progress=err, record=args.record, pads=args.pads,
+                          faults=faults,
                           nm_args=live_nm_args(variant=args.variant, formulation=args.formulation,
                                                turn_budget_s=args.turn_budget, max_undecided=args.max_undecided,
                                                fallback_after=args.fallback_after,

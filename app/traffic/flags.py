@@ -76,6 +76,9 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
                         "(common/planning/plants.py); with --plant-share")
     p.add_argument("--plant-share", type=float, default=None, metavar="F",
                    help="with --plant: the share of the UAVs (chosen at random, seeded) that fly on it (default 0.1)")
+    p.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
+                   help="inject message faults in the NM and every agent, e.g. 'atm4d/**:delay=0.5..2.0,drop=0.1' "
+                        "(repeatable, first match wins; the fault decisions seeded by --seed; see atm4d swarm --fault)")
     p.add_argument("--out", default=None, metavar="PLANS.json", help="the session's committed plans (atm4d.plans/1)")
     p.add_argument("--record", default=None, metavar="OUT.rrd",
                    help="a Rerun recording of the session on the airspace clock (plans appear when they depart, "
