@@ -170,6 +170,9 @@ FIRST_CONTROLS = ("free", "rate_from_previous")
 ARRIVALS = ("stay", "literal")
 UNCERTAINTIES = ("open_loop", "closed_loop")
 RATE_LIMITS = ("planned", "applied")
+#: the second stage of one UAV's solve (planning.tie_break): which plan among those with the
+#: optimal arrival (atm4d.common.planning.tiebreak)
+TIE_BREAKS = ("none", "energy", "free")
 
 #: why the NM refused a UAV or a message of it (the ``code`` of a reject message)
 REJECT_CODES = (

@@ -36,7 +36,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from atm4d.common.choices import ARRIVALS, FIRST_CONTROLS, NOISE_READINGS, RATE_LIMITS, SCOPES, UNCERTAINTIES
+from atm4d.common.choices import (ARRIVALS, FIRST_CONTROLS, NOISE_READINGS, RATE_LIMITS, SCOPES, TIE_BREAKS,
+                                  UNCERTAINTIES)
 from atm4d.common.errors import ConfigError
 
 
@@ -237,6 +238,10 @@ class Planning:
     arrival: str = _param(ARRIVALS[0], "", "stay: once in its target cube a UAV stays (b_t >= b_t+1); literal: Eq. 17 "
                           "as printed", ARRIVALS)
     time_limit_s: float = _param(60.0, "s", "time limit of each solve")
+    tie_break: str = _param(TIE_BREAKS[0], "", "which plan among one UAV's plans with the optimal arrival: none: the "
+                            "one SCIP finds first; energy: least L1 norm of the forces; free: least L1 distance "
+                            "from its obstacle-free plan (a second solve with the arrival fixed, under the same "
+                            "limits; docs/tie-break.md)", TIE_BREAKS)
 
     def __post_init__(self) -> None:
         _positive(self, "dt_s")
@@ -246,6 +251,7 @@ class Planning:
             raise ConfigError(f"Planning.horizon_steps must be an int in [1, 1000], got {h!r}")
         _choice(self, "first_control", FIRST_CONTROLS)
         _choice(self, "arrival", ARRIVALS)
+        _choice(self, "tie_break", TIE_BREAKS)
 
 
 @dataclass(frozen=True)
@@ -269,6 +275,7 @@ class Params:
         Under ``safety.uncertainty = "open_loop"`` (the paper) the tracking parameters have no
         effect, so unless ``full`` the dict leaves them and ``safety.uncertainty`` out: open-loop
         plan files, messages and reproduction keys stay what they were before closed loop existed.
+        The same for ``planning.tie_break = "none"`` (the plans before the second stage existed).
         """
         out = {}
         closed = full or self.safety.uncertainty != "open_loop"
@@ -279,6 +286,8 @@ class Params:
             out[name] = {k: _plain(v) for k, v in sec.items()}
             if name == "safety" and not closed:
                 del out[name]["uncertainty"]
+            if name == "planning" and not full and self.planning.tie_break == "none":
+                del out[name]["tie_break"]
         return out
 
     @classmethod

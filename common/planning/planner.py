@@ -29,6 +29,7 @@ from atm4d.common.planning.chains import aggregate
 from atm4d.common.planning.clearance import all_clear, separation_violations, start_conflicts, target_blocked
 from atm4d.common.planning.single import plan_single_lazy, presolve_refutes
 from atm4d.common.planning.solver import new_model, solve
+from atm4d.common.planning.tiebreak import tie_break
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest
 
 
@@ -59,10 +60,25 @@ def plan_distributed(
     Returns
     -------
     SolveResult
-        With one plan when the status has one.
+        With one plan when the status has one. For the Dodecahedron a proven optimum's plan is
+        the one ``params.planning.tie_break`` picks among the plans with its arrival
+        (:func:`atm4d.common.planning.tiebreak.tie_break`: a second solve with the same limit).
     """
-    opts, variant = choice.options, choice.variant
     budget = params.planning.time_limit_s if time_limit_s is None else max(float(time_limit_s), MIN_GRANT_S)
+    t0 = time.perf_counter()
+    res = _first_stage(request, committed, params, choice, budget)
+    if choice.variant != "dodecahedron" or params.planning.tie_break == "none":
+        return res
+    poly = get_polyhedron(choice.polyhedron, "circumscribed")
+    res = tie_break(res, request, committed, params, poly, choice.options, budget)
+    return res.timed(time.perf_counter() - t0)
+
+
+def _first_stage(request: UavRequest, committed: Sequence[UavPlan], params: Params, choice: PlanChoice,
+                 budget: float) -> SolveResult:
+    """:func:`plan_distributed` without its second stage: a proven optimum's plan is the first
+    SCIP finds (the joint solves' Distributed heuristics take it so: each is an incumbent only)."""
+    opts, variant = choice.options, choice.variant
     if opts.sandwich and variant == "optimum" and params.planning.arrival == "stay":
         return _plan_sandwich(request, committed, params, choice, budget)
     # (the obstacle-free arrival bounds the relaxations only under the 'stay' reading)
@@ -95,7 +111,7 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
 
     def polyhedral(variant: str):
         polyhedral_choice = dataclasses.replace(choice, variant=variant)
-        return lambda s: plan_distributed(request, committed, params, choice=polyhedral_choice, time_limit_s=s)
+        return lambda s: _first_stage(request, committed, params, polyhedral_choice, max(s, MIN_GRANT_S))
 
     def feasible_at(arrival: int, s: float) -> SolveResult:
         model, uv = single_arrival_model(request, vehicle, committed, params, "optimum", None, FAST, arrival)
@@ -389,7 +405,7 @@ def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPl
             left = deadline - time.perf_counter()
             if left <= MIN_GRANT_S:
                 break
-            res = plan_distributed(req, list(committed) + plans, params, choice=choice, time_limit_s=left)
+            res = _first_stage(req, list(committed) + plans, params, choice, max(left, MIN_GRANT_S))
             plan = res.plans[0] if res.has_plan else None
             decided = decided and res.status.decided
             if decided:  # the same answer next time (a plan after an undecided one is not kept)
@@ -414,7 +430,7 @@ def _joint_heuristics(requests: Sequence[UavRequest], committed: Sequence[UavPla
     ``until``, both by Distributed solves; they stop at ``lower``, a proven lower bound of the
     aggregate objective."""
     def solve_one(req: UavRequest, avoid: Sequence[UavPlan], limit_s: float) -> SolveResult:
-        return plan_distributed(req, avoid, params, choice=choice, time_limit_s=limit_s)
+        return _first_stage(req, avoid, params, choice, max(limit_s, MIN_GRANT_S))
 
     def better(cand: list[UavPlan]) -> bool:
         return (best is None or aggregate(cand) < aggregate(best)) and not validate_plans(
@@ -446,7 +462,7 @@ def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPla
                 break
             if left < cap:
                 quick = params.replace(planning={"time_limit_s": left})
-        res = plan_distributed(req, list(committed) + plans, quick, choice=choice)
+        res = _first_stage(req, list(committed) + plans, quick, choice, quick.planning.time_limit_s)
         if not res.has_plan:
             break
         plans.append(res.plans[0])
