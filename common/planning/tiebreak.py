@@ -83,6 +83,8 @@ def _pick(req: UavRequest, committed: Sequence[UavPlan], params: Params, poly, o
                         [polished], params, committed, "dodecahedron", [req]):
                     return polished, raw, how
             return found, raw, f"{how} (not polished)"
+        if res.has_plan:  # (the 'literal' reading: the same count of steps outside, another arrival)
+            return None, raw, "its plan arrives at another step"
     return None, raw, f"stopped at its {raw.status.limit}" if raw.status.stopped else raw.status.value
 
 
