@@ -70,6 +70,7 @@ nav:
       - The method: method.md
       - Architecture: architecture.md
       - Closed-loop tracking: closed-loop.md
+      - "One plan per optimum: the tie-break": tie-break.md
       - Live service: live.md
       - Security: security.md
       - Decisions:
@@ -104,6 +105,7 @@ nav:
               - "face_selection=\"select\" (one binary per face, sum z = 1)": decisions/face-selection-select.md
               - "A reachability screen through the committed regions": decisions/reachability-screen.md
               - "The convex-hull formulation of each separation disjunction": decisions/convex-hull-disjunction.md
+              - "A second stage among the plans of the optimal arrival (tie-break)": decisions/tie-break.md
           - "Distributed Optimum: the exact spheres":
               - "The exact-sphere proofs with SCIP's nonlinear cuts strengthened by efficacy": decisions/sphere-cuts-efficacy.md
               - "The exact-sphere NLP with the states as variables": decisions/lifted-nlp.md
