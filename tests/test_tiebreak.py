@@ -88,4 +88,13 @@ def test_stopped_second_stage_keeps_the_first_stage_plan(monkeypatch):
 def test_tie_break_is_a_checked_choice():
     with pytest.raises(ConfigError, match="tie_break"):
         CROSS.replace(planning={"tie_break": "fastest"})
-    assert Params().planning.tie_break == TIE_BREAKS[0]
+    assert Params().planning.tie_break == TIE_BREAKS[0] == "none"
+
+
+def test_plan_files_and_messages_name_the_tie_break_only_when_there_is_one():
+    # "none" is the planner before the second stage: its files and messages stay as they were
+    assert "tie_break" not in Params().to_dict()["planning"]
+    assert Params().to_dict(full=True)["planning"]["tie_break"] == "none"
+    energy = Params().replace(planning={"tie_break": "energy"})
+    assert energy.to_dict()["planning"]["tie_break"] == "energy"
+    assert Params.from_dict(energy.to_dict()) == energy
