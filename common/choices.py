@@ -175,6 +175,12 @@ RATE_LIMITS = ("planned", "applied")
 TIE_BREAKS = ("none", "energy", "free")
 
 #: why the NM refused a UAV or a message of it (the ``code`` of a reject message)
+#: EUROCAE ED-269's restrictions of a geofence (a scenario's ``[[zone]]`` ``restriction``), and the
+#: ones that constrain a plan: a ``REQ_AUTHORISATION`` zone binds every UAV it does not
+#: authorise; ``CONDITIONAL`` (advisory here) and ``NO_RESTRICTION`` zones bind none
+ZONE_RESTRICTIONS = ("PROHIBITED", "REQ_AUTHORISATION", "CONDITIONAL", "NO_RESTRICTION")
+CONSTRAINING_RESTRICTIONS = ("PROHIBITED", "REQ_AUTHORISATION")
+
 REJECT_CODES = (
     "infeasible",  # the solver found no plan (agent-side or centralized)
     "time_limit",  # no plan within the limits of the solve (time, work, or an interrupt)
@@ -194,6 +200,7 @@ REJECT_CODES = (
     "rate_limit",  # over a per-id or the global rate limit (non-final)
     "late",  # live: the departure window passed before a plan could be committed
     "bad_start",  # a request's start that is not where the UAV's own latest telemetry puts it
+    "blocked",  # no plan because of a static obstacle or a geofence (the message names it)
 )
 
 #: the phases of a batch NM (the ``phase`` of a status message)

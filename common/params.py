@@ -39,6 +39,7 @@ from typing import Any
 from atm4d.common.choices import (ARRIVALS, FIRST_CONTROLS, NOISE_READINGS, RATE_LIMITS, SCOPES, TIE_BREAKS,
                                   UNCERTAINTIES)
 from atm4d.common.errors import ConfigError
+from atm4d.common.obstacles import Obstacle, obstacle_from_dict
 
 
 @dataclass(frozen=True)
@@ -84,18 +85,73 @@ def _probability(obj: Any, name: str) -> None:
 
 @dataclass(frozen=True)
 class Airspace:
-    """The flying zone: a cube of edge ``edge_m`` centred at the origin, and target cube size."""
+    """The flying zone: a cube of edge ``edge_m`` centred at the origin, and target cube size.
+
+    A floor and a ceiling (``floor_m``, ``ceiling_m``; none: the cube's faces) cut it
+    vertically; the static ``obstacles`` (:class:`~atm4d.common.obstacles.Obstacle`: buildings,
+    and the geofences that constrain) lie in it. A UAV's mean keeps ``r_t`` plus its chassis from
+    a floor, a ceiling and every obstacle at every step it is airborne."""
 
     edge_m: float = _param(30.0, "m", "edge l of the cubic flying zone, centred at the origin (|coordinate| <= l/2)")
     target_edge_m: float = _param(2.0, "m", "edge of the cube around each target that counts as arrived (Eq. 17c-d)")
+    floor_m: float | None = _param(None, "m", "lowest altitude z of the flying zone, kept by r_t plus the chassis "
+                                   "(none: -l/2, the cube's face, kept by the mean itself)")
+    ceiling_m: float | None = _param(None, "m", "highest altitude z of the flying zone, kept by r_t plus the chassis "
+                                     "(none: +l/2, the cube's face, kept by the mean itself)")
+    obstacles: tuple[Obstacle, ...] = _param((), "", "the static obstacles: a scenario's [[obstacle]] tables and the "
+                                             "constraining windows of its [[zone]] tables (not a --set value)")
 
     def __post_init__(self) -> None:
         _positive(self, "edge_m")
         _positive(self, "target_edge_m")
+        half = self.half_edge_m
+        for name in ("floor_m", "ceiling_m"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not -half <= value <= half:
+                raise ConfigError(f"Airspace.{name} must be a number in [-l/2, l/2] = [{-half:g}, {half:g}], "
+                                  f"got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if not self.z_floor_m < self.z_ceiling_m:
+            raise ConfigError(f"Airspace.floor_m ({self.z_floor_m:g}) must be below ceiling_m ({self.z_ceiling_m:g})")
+        obs = self.obstacles
+        if isinstance(obs, (str, bytes, dict)) or not hasattr(obs, "__iter__"):
+            raise ConfigError(f"Airspace.obstacles must be a list of obstacles, got {type(obs).__name__}")
+        parsed = tuple(obstacle_from_dict(o, f"Airspace.obstacles[{k}]") for k, o in enumerate(obs))
+        ids = [o.id for o in parsed]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ConfigError(f"Airspace.obstacles: duplicate obstacle id(s) {dup}")
+        object.__setattr__(self, "obstacles", parsed)
 
     @property
     def half_edge_m(self) -> float:
         return 0.5 * self.edge_m
+
+    @property
+    def z_floor_m(self) -> float:
+        """The floor's altitude (the cube's lower face when none is set)."""
+        return -self.half_edge_m if self.floor_m is None else self.floor_m
+
+    @property
+    def z_ceiling_m(self) -> float:
+        return self.half_edge_m if self.ceiling_m is None else self.ceiling_m
+
+    def binding(self, uav_id: str) -> tuple[Obstacle, ...]:
+        """The obstacles that constrain UAV ``uav_id`` (at the steps each is active)."""
+        return tuple(o for o in self.obstacles if o.binds(uav_id))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The section as plain JSON; a floor, a ceiling or obstacles only when set (a file of an
+        empty cube stays what it was before they existed)."""
+        out: dict[str, Any] = {"edge_m": self.edge_m, "target_edge_m": self.target_edge_m}
+        for name in ("floor_m", "ceiling_m"):
+            if getattr(self, name) is not None:
+                out[name] = getattr(self, name)
+        if self.obstacles:
+            out["obstacles"] = [o.to_dict() for o in self.obstacles]
+        return out
 
 
 @dataclass(frozen=True)
@@ -281,6 +337,9 @@ class Params:
         closed = full or self.safety.uncertainty != "open_loop"
         for name in SECTIONS:
             if name == "tracking" and not closed:
+                continue
+            if name == "airspace":
+                out[name] = self.airspace.to_dict()
                 continue
             sec = dataclasses.asdict(getattr(self, name))
             out[name] = {k: _plain(v) for k, v in sec.items()}

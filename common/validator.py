@@ -63,6 +63,8 @@ KINDS = (
     "tracking",  # stated uncertainty model, feedback gain or margins differ from the derived ones
     "arrival",  # stored arrival_step is not the first step from which the UAV stays in its target
     "separation",  # ||mu_i - mu_j|| < r_i + r_j + d_min on an absolute step both are in the air
+    "obstacle",  # distance from mu_t to a binding, active obstacle < r_t + d_i at a step it is in the air
+    "altitude",  # mu_t,z within r_t + d_i of a floor or a ceiling that is set, at a step it is in the air
     "registry",  # validate_run with a registry: an unregistered id, or a vehicle other than the registered one
 )
 
@@ -536,6 +538,41 @@ def _check_pair(a: _Checked, b: _Checked, params: Params, tol: float) -> list[Vi
     return out
 
 
+def _check_obstacles(data: _Checked, params: Params, tol: float) -> list[Violation]:
+    """Every step t >= 1 it is in the air (t = 0 is the given start): the exact distance from
+    the mean to each obstacle that binds the UAV and is active at that absolute step is at least
+    r_t plus the chassis radius; a floor or a ceiling that is set is kept by as much."""
+    plan, air = data.plan, params.airspace
+    rows = np.arange(1, data.last_abs - data.first_abs + 1)
+    if rows.size == 0:
+        return []
+    pos = data.means[rows, :3]
+    keep = data.radii[rows] + plan.vehicle.chassis_radius_m
+    out = []
+    for ob in air.obstacles:
+        if plan.uav_id in ob.exempt:
+            continue
+        active = ob.active_mask(rows + data.first_abs)
+        if not active.any():
+            continue
+        dist = ob.signed_distance_m(pos)
+        bad = active & ~(keep - dist <= tol * np.maximum(1.0, np.abs(dist)))  # NaN fails
+        for k in np.flatnonzero(bad).tolist():
+            t = int(rows[k])
+            out.append(Violation("obstacle", (plan.uav_id,), t, f"mean {pos[k].tolist()} is {dist[k]:.9g} m from "
+                                 f"obstacle {ob.id!r} ({ob.source}) at absolute step {t + data.first_abs}, "
+                                 f"< r_t + d_i = {keep[k]:.9g} m", float(keep[k] - dist[k])))
+    for name, limit, sign in (("floor", air.floor_m, 1.0), ("ceiling", air.ceiling_m, -1.0)):
+        if limit is None:
+            continue
+        gap = sign * (pos[:, 2] - limit)
+        for k in np.flatnonzero(~(keep - gap <= tol * np.maximum(1.0, np.abs(gap)))).tolist():
+            out.append(Violation("altitude", (plan.uav_id,), int(rows[k]), f"mean altitude {pos[k, 2]:.9g} m is "
+                                 f"{gap[k]:.9g} m from the {name} at {limit:g} m, < r_t + d_i = {keep[k]:.9g} m",
+                                 float(keep[k] - gap[k])))
+    return out
+
+
 def _finite(plan: UavPlan) -> bool:
     return bool(np.all(np.isfinite(plan.controls_n)) and np.all(np.isfinite(plan.mean_states))
                 and np.all(np.isfinite(plan.radii_m)))
@@ -595,6 +632,7 @@ def check_plans(
             if plan.uav_id in prev_controls and prev_controls[plan.uav_id] is not None:
                 prev = np.asarray(prev_controls[plan.uav_id], dtype=float).reshape(3)
         out.extend(_check_one(plan, data, params, prev, tol))
+        out.extend(_check_obstacles(data, params, tol))
         ok.append(data)
     if not separation:
         return out
@@ -631,6 +669,11 @@ def checked_params(params: Params) -> dict[str, object]:
     }
     if sf.scope == "dwell":
         out["safety.dwell_steps"] = sf.dwell_steps
+    for name in ("floor_m", "ceiling_m"):
+        if getattr(a, name) is not None:
+            out[f"airspace.{name}"] = getattr(a, name)
+    if a.obstacles:
+        out["airspace.obstacles"] = a.obstacles
     if sf.uncertainty == "closed_loop":
         out.update({f"tracking.{f.name}": getattr(params.tracking, f.name) for f in fields(params.tracking)})
     return out

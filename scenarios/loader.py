@@ -76,7 +76,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from atm4d.common.choices import CONSTRAINING_RESTRICTIONS, ZONE_RESTRICTIONS
 from atm4d.common.errors import ConfigError
+from atm4d.common.obstacles import Obstacle, circumscribed_polygon
 from atm4d.common.params import SECTIONS, Params, Vehicle, section_from_dict
 from atm4d.common.types import MAX_STEP, UavRequest, check_uav_id
 from atm4d.common.planning.motion import min_distance_m
@@ -84,7 +86,15 @@ from atm4d.scenarios.overrides import apply_overrides
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
 
-TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault", "traffic", *SECTIONS})
+TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault", "traffic", "obstacle", "zone",
+                      *SECTIONS})
+#: an ``[[obstacle]]`` table's keys, by kind
+OBSTACLE_KEYS = {"box": frozenset({"id", "kind", "min_m", "max_m"}),
+                 "prism": frozenset({"id", "kind", "polygon_m", "z_min_m", "z_max_m"})}
+ZONE_KEYS = frozenset({"id", "name", "restriction", "authorised", "polygon_m", "circle_centre_m", "circle_radius_m",
+                       "z_min_m", "z_max_m", "active_steps"})
+#: a circular zone is planned as the regular polygon of this many sides circumscribed about it
+CIRCLE_SIDES = 16
 #: the optional ``[traffic]`` table: what ``atm4d traffic`` runs when its flags do not say
 TRAFFIC_KEYS = frozenset({"rate_per_min", "duration_s", "times_s", "max_delay_s", "pads", "plant", "plant_share"})
 UAV_KEYS = frozenset({"id", "start", "target", "velocity", "speed_m_s", "prev_control_n", "vehicle",
@@ -362,10 +372,15 @@ def scenario_from_dict(
     file_seed = _seed(data.get("seed", 0), "seed")
     eff_seed = file_seed if seed is None else _seed(seed, "seed argument")
 
+    if isinstance(data.get("airspace"), Mapping) and "obstacles" in data["airspace"]:
+        raise ConfigError("[airspace] obstacles is not a scenario key: give [[obstacle]] and [[zone]] tables")
     sections = {sec: section_from_dict(cls, data.get(sec, {}), f"[{sec}]") for sec, cls in SECTIONS.items()}
     params = Params(**sections)
     if overrides:
         params = apply_overrides(params, overrides)
+    statics = _obstacles(data.get("obstacle", [])) + _zones(data.get("zone", []))
+    if statics:
+        params = params.replace(airspace={"obstacles": statics})
 
     has_uav, has_gen = "uav" in data, "generator" in data
     if has_uav == has_gen:
@@ -375,6 +390,7 @@ def scenario_from_dict(
     else:
         requests = _generated_uavs(data["generator"], params, eff_seed)
     _check_starts_apart(requests, params)
+    _check_outside_obstacles(requests, params)
     faults = _faults(data.get("fault", []))
     _check_tracking(params, requests)
     return Scenario(name=name, description=description, params=params, requests=requests, seed=eff_seed,
@@ -398,6 +414,105 @@ def _check_starts_apart(requests: Sequence[UavRequest], params: Params) -> None:
             if gap < d_min:
                 raise ConfigError(f"UAVs {requests[a].uav_id!r} and {requests[b].uav_id!r} start {gap:.2f} m apart, "
                                   f"within d_min = {d_min:g} m of each other (they would collide at t = 0)")
+
+
+def _array_of_tables(entries: Any, what: str) -> list:
+    if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+        raise ConfigError(f"[[{what}]] must be an array of tables")
+    return entries
+
+
+def _entry_where(what: str, k: int, entry: Mapping[str, Any]) -> str:
+    ident = entry.get("id")
+    return f"[[{what}]] #{k}" + (f" (id {ident!r})" if isinstance(ident, str) else "")
+
+
+def _obstacles(entries: Any) -> tuple[Obstacle, ...]:
+    """The ``[[obstacle]]`` tables: boxes (``min_m``, ``max_m``) and prisms over a convex polygon."""
+    out = []
+    for k, entry in enumerate(_array_of_tables(entries, "obstacle"), start=1):
+        where = _entry_where("obstacle", k, entry)
+        kind = entry.get("kind")
+        if kind not in OBSTACLE_KEYS:
+            raise ConfigError(f"{where}: kind must be one of {sorted(OBSTACLE_KEYS)}, got {kind!r}")
+        _unknown(entry, OBSTACLE_KEYS[kind], where)
+        missing = sorted(OBSTACLE_KEYS[kind] - set(entry))
+        if missing:
+            raise ConfigError(f"{where}: missing required key(s) {missing}")
+        try:
+            if kind == "box":
+                out.append(Obstacle.box(entry["id"], entry["min_m"], entry["max_m"]))
+            else:
+                out.append(Obstacle(entry["id"], "prism", entry["polygon_m"], entry["z_min_m"], entry["z_max_m"]))
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+    return tuple(out)
+
+
+def _zones(entries: Any) -> tuple[Obstacle, ...]:
+    """The ``[[zone]]`` tables (geofences in local metres): one prism per window of each zone
+    whose restriction constrains (ids ``Z``, ``Z#2``, ...), exempting the UAVs it authorises."""
+    out = []
+    for k, entry in enumerate(_array_of_tables(entries, "zone"), start=1):
+        where = _entry_where("zone", k, entry)
+        _unknown(entry, ZONE_KEYS, where)
+        for key in ("id", "restriction", "z_min_m", "z_max_m"):
+            if key not in entry:
+                raise ConfigError(f"{where}: missing required key {key!r}")
+        if not isinstance(entry["id"], str) or not entry["id"]:
+            raise ConfigError(f"{where}: id must be a non-empty string")
+        if "name" in entry and not isinstance(entry["name"], str):
+            raise ConfigError(f"{where}: name must be a string, got {entry['name']!r}")
+        restriction = entry["restriction"]
+        if restriction not in ZONE_RESTRICTIONS:
+            raise ConfigError(f"{where}: restriction must be one of {ZONE_RESTRICTIONS}, got {restriction!r}")
+        authorised = entry.get("authorised", [])
+        if not isinstance(authorised, list) or not all(isinstance(u, str) for u in authorised):
+            raise ConfigError(f"{where}: authorised must be a list of UAV ids, got {authorised!r}")
+        if authorised and restriction != "REQ_AUTHORISATION":
+            raise ConfigError(f"{where}: authorised UAVs need restriction 'REQ_AUTHORISATION', not {restriction!r}")
+        circle = "circle_centre_m" in entry or "circle_radius_m" in entry
+        if circle == ("polygon_m" in entry):
+            raise ConfigError(f"{where}: give exactly one of polygon_m or circle_centre_m with circle_radius_m")
+        if circle:
+            centre = entry.get("circle_centre_m")
+            if not isinstance(centre, list) or len(centre) != 2 or not all(_is_number(c) for c in centre):
+                raise ConfigError(f"{where}: circle_centre_m must be [x, y], two finite numbers, got {centre!r}")
+            radius = _number(entry.get("circle_radius_m"), f"{where} circle_radius_m")
+            if radius <= 0:
+                raise ConfigError(f"{where}: circle_radius_m must be > 0, got {radius!r}")
+            polygon: Any = circumscribed_polygon(centre, radius, CIRCLE_SIDES)
+        else:
+            polygon = entry["polygon_m"]
+        windows: list[Any] = [None]
+        if "active_steps" in entry:
+            windows = entry["active_steps"]
+            if not isinstance(windows, list) or not windows:
+                raise ConfigError(f"{where}: active_steps must be a non-empty list of [a, b] windows")
+        zone_obstacles = []
+        for w, window in enumerate(windows, start=1):
+            ident = entry["id"] if w == 1 else f"{entry['id']}#{w}"
+            try:
+                zone_obstacles.append(Obstacle(ident, "prism", polygon, entry["z_min_m"], entry["z_max_m"],
+                                               active_steps=window, exempt=tuple(authorised),
+                                               source=f"zone {restriction}"))
+            except ConfigError as exc:
+                raise ConfigError(f"{where}: {exc}") from None
+        if restriction in CONSTRAINING_RESTRICTIONS:
+            out += zone_obstacles
+    return tuple(out)
+
+
+def _check_outside_obstacles(requests: Sequence[UavRequest], params: Params) -> None:
+    """A start or a target inside an obstacle that binds its UAV at every step cannot be flown:
+    refused when the scenario loads."""
+    for req in requests:
+        for ob in params.airspace.binding(req.uav_id):
+            if ob.active_steps is not None:
+                continue
+            for what, point in (("start", req.start_state[:3]), ("target", req.target_m)):
+                if ob.signed_distance_m(np.array([point]))[0] < 0:
+                    raise ConfigError(f"uav {req.uav_id!r}: its {what} {list(point)} lies inside obstacle {ob.id!r}")
 
 
 def _check_tracking(params: Params, requests: Any) -> None:

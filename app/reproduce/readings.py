@@ -83,7 +83,7 @@ def effective_params(scenario: str, overrides: Mapping[str, Mapping[str, Any]]) 
     defaults = type(params)().to_dict(full=True)
     for sec, fields in data.items():
         for k, v in fields.items():
-            d = defaults[sec][k]
+            d = defaults[sec].get(k)
             if isinstance(d, float) and isinstance(v, int) and not isinstance(v, bool):
                 fields[k] = float(v)
             if isinstance(d, list):

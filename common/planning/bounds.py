@@ -50,6 +50,7 @@ def add_request(model, req: UavRequest, params: Params, opts: fm.FormulationOpti
         if free < 0:
             free = earliest_arrival_bound(req, uv.reach_lo, uv.reach_hi, params)
         fm.fix_not_arrived_before(model, uv, free)
+    fm.add_static_obstacles(model, uv, params, opts)
     return uv, objective
 
 
@@ -68,11 +69,13 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     if the solve hit the time limit. The result bounds the arrival step of every plan from below
     under the 'stay' reading.
     """
-    if req.start_step or req.latest_step is not None:
-        # the lone UAV's optimum does not depend on the clock: one solve (one cache entry) serves
-        # every slot and every departure window, and an agent's solve before its turn
-        # (uav_agent.core) serves the turn's
-        step, plan = free_arrival(req.off_clock(), vehicle, params)
+    # the lone UAV's optimum does not depend on the clock unless a time-windowed obstacle binds
+    # it: then one solve (one cache entry) serves every slot and every departure window, and an
+    # agent's solve before its turn (uav_agent.core) serves the turn's
+    windowed = any(o.active_steps is not None for o in params.airspace.binding(req.uav_id))
+    key = dataclasses.replace(req, latest_step=None) if windowed else req.off_clock()
+    if key != req:
+        step, plan = free_arrival(key, vehicle, params)
         return step, (None if plan is None else dataclasses.replace(plan, start_step=req.start_step))
     n = params.planning.horizon_steps
     if req.vehicle is not None and req.vehicle != vehicle:

@@ -51,7 +51,9 @@ class SepGroup:
     warm start and the face probes choose their values from a known plan)."""
 
     other: "UavVars | None"  # the other planned UAV (its plan is the obstacle), or None
-    obstacle_m: np.ndarray | None  # (3,) the committed plan's position at this step (other is None)
+    # (3,) with other None: the committed plan's position at this step, or the origin for a static
+    # obstacle (whose needs are then the faces' offsets pushed out)
+    obstacle_m: np.ndarray | None
     step: int  # t, on the j UAV's clock
     normals: np.ndarray  # (n, 3) of the faces kept
     needs_m: np.ndarray  # (n,) n_k . (p_j - obstacle) >= need_k outside face k
@@ -102,8 +104,81 @@ def add_uav(model: Model, req: UavRequest, vehicle: Vehicle, params: Params) -> 
         v.append([model.addVar(f"v[{key},{t},{k}]", lb=-vmax, ub=vmax) for k in range(3)])
     b = [1.0] + [model.addVar(f"b[{key},{t}]", vtype="B") for t in range(1, n + 1)]
     model_ = tracking_model(vehicle, params)
-    return UavVars(key=key, request=req, vehicle=vehicle, u=u, p=p, v=v, b=b, radii_m=np.array(model_.radii_m),
-                   u_max_n=model_.nominal_u_max_n(vehicle), du_max_n=model_.nominal_du_max_n(vehicle))
+    uv = UavVars(key=key, request=req, vehicle=vehicle, u=u, p=p, v=v, b=b, radii_m=np.array(model_.radii_m),
+                 u_max_n=model_.nominal_u_max_n(vehicle), du_max_n=model_.nominal_du_max_n(vehicle))
+    _add_floor_ceiling(model, uv, params)
+    return uv
+
+
+def _add_floor_ceiling(model: Model, uv: UavVars, params: Params) -> None:
+    """A floor or a ceiling that is set bounds the mean altitude, kept by r_t plus the chassis, at
+    every step t >= 1 (t = 0 is the given start); the cube's own faces bound the mean itself."""
+    air = params.airspace
+    if air.floor_m is None and air.ceiling_m is None:
+        return
+    for t in range(1, len(uv.p)):
+        keep = float(uv.radii_m[t]) + uv.vehicle.chassis_radius_m + SEP_MARGIN_M
+        lo = -air.half_edge_m if air.floor_m is None else max(-air.half_edge_m, air.floor_m + keep)
+        hi = air.half_edge_m if air.ceiling_m is None else min(air.half_edge_m, air.ceiling_m - keep)
+        var = uv.p[t][2]
+        if lo > hi:  # no altitude keeps clear of both: no plan
+            model.addCons(var >= air.half_edge_m + 1.0, name=f"floorceil[{uv.key},{t}]")
+            continue
+        model.chgVarLb(var, lo)
+        model.chgVarUb(var, hi)
+
+
+def add_static_obstacles(model: Model, uv: UavVars, params: Params, opts: FormulationOptions) -> int:
+    """Keep ``uv``'s mean ``r_t`` + chassis (+ a margin) outside each obstacle that binds it, at
+    every step t >= 1 it is airborne (the scope's presence) and the obstacle is active: rows
+    ``obs[id,uav,t,face]`` and ``obssel[id,uav,t]``, one disjunction over the obstacle's faces
+    (:meth:`~atm4d.common.obstacles.Obstacle.half_spaces`) as for a committed plan.
+
+    With ``opts.prune`` a step whose reach box lies beyond some face gets no row (a building out
+    of reach costs nothing), faces no reachable point satisfies are left out, and M is the
+    least value over the box (the airspace box without the reach boxes). Returns the number
+    of (obstacle, step) pairs that got rows.
+    """
+    air = params.airspace
+    obstacles = air.binding(uv.key)
+    if not obstacles:
+        return 0
+    n = len(uv.u)
+    half = air.half_edge_m
+    box_lo = np.array([-half, -half, air.z_floor_m])
+    box_hi = np.array([half, half, air.z_ceiling_m])
+    steps = np.arange(uv.request.start_step, uv.request.start_step + n + 1)
+    rows = 0
+    for ob in obstacles:
+        normals, offsets = ob.half_spaces()
+        active = ob.active_mask(steps)
+        for t in range(1, n + 1):
+            if not active[t]:
+                continue
+            need = offsets + float(uv.radii_m[t]) + uv.vehicle.chassis_radius_m + SEP_MARGIN_M
+            lo, hi = (uv.reach_lo[t], uv.reach_hi[t]) if uv.reach_lo is not None else (box_lo, box_hi)
+            low = np.where(normals > 0, normals * lo, normals * hi).sum(axis=1)
+            high = np.where(normals > 0, normals * hi, normals * lo).sum(axis=1)
+            if np.any(low >= need):  # every reachable point is beyond some face: nothing to model
+                continue
+            faces = [k for k in range(len(need)) if high[k] >= need[k]] if opts.prune else list(range(len(need)))
+            count, pres = _presence_terms(params, [(uv, t)])
+            if not faces:  # no reachable point keeps clear: the UAV must have left, or no plan exists
+                _forbid_presence(model, f"obsinf[{ob.id},{uv.key},{t}]", pres, uv.p[t][0], half)
+                rows += 1
+                continue
+            name = f"obs[{ob.id},{uv.key},{t}]"
+            bins, relaxed = _face_binaries(model, name, len(faces), opts)
+            uv.sep_groups.append(SepGroup(None, np.zeros(3), t, normals[faces], need[faces], bins, opts.face_selection))
+            for idx, k in enumerate(faces):
+                m = float(need[k] - min(low[k], need[k]))
+                lhs = quicksum(float(normals[k, a]) * uv.p[t][a] for a in range(3) if normals[k, a] != 0.0)
+                slack = m * relaxed[idx]
+                if count:
+                    slack = slack + m * (count - quicksum(pres))
+                model.addCons(lhs + slack >= float(need[k]), name=f"obs[{ob.id},{uv.key},{t},{k}]")
+            rows += 1
+    return rows
 
 
 def add_dynamics(model: Model, uv: UavVars, dt_s: float) -> None:
@@ -245,10 +320,10 @@ def _face_binaries(model: Model, name: str, n_faces: int, opts: FormulationOptio
     """Per-face binaries; returns (vars, the 'relaxed' expression per face: b_k or 1 - z_k)."""
     if opts.face_selection == "relax":
         bs = [model.addVar(f"{name}_b[{k}]", vtype="B") for k in range(n_faces)]
-        model.addCons(quicksum(bs) <= n_faces - 1, name="sepsel" + name[len("sep"):])
+        model.addCons(quicksum(bs) <= n_faces - 1, name=name.replace("[", "sel[", 1))
         return bs, bs
     zs = [model.addVar(f"{name}_z[{k}]", vtype="B") for k in range(n_faces)]
-    model.addCons(quicksum(zs) == 1, name="sepsel" + name[len("sep"):])
+    model.addCons(quicksum(zs) == 1, name=name.replace("[", "sel[", 1))
     return zs, [1 - z for z in zs]
 
 

@@ -45,6 +45,7 @@ def single_arrival_model(req: UavRequest, vehicle, committed: Sequence[UavPlan],
     attach_reach_boxes(uv, params, arrival)
     if not fm.tighten_position_bounds(model, uv):
         model.addCons(uv.b[len(uv.u)] >= 1, name=f"unreachable[{req.uav_id}]")  # b_T = 0: infeasible
+    fm.add_static_obstacles(model, uv, params, opts)
     for obs in committed:
         if variant == "optimum":
             fm.add_sphere_separation_fixed(model, uv, obs, params)
