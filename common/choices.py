@@ -200,7 +200,6 @@ REJECT_CODES = (
     "rate_limit",  # over a per-id or the global rate limit (non-final)
     "late",  # live: the departure window passed before a plan could be committed
     "bad_start",  # a request's start that is not where the UAV's own latest telemetry puts it
-    "blocked",  # no plan because of a static obstacle or a geofence (the message names it)
 )
 
 #: the phases of a batch NM (the ``phase`` of a status message)
@@ -239,8 +238,8 @@ PROTOCOL_CODES = (
 )
 
 #: why a UAV was not admitted (atm4d.common.planning.diagnose), in the order they are tried; no default
-REASONS = ("start_conflict", "beyond_reach", "target_blocked", "no_gap", "no_slot", "time_limit", "work_limit",
-           "interrupted", "error")
+REASONS = ("start_conflict", "beyond_reach", "blocked", "target_blocked", "no_gap", "no_slot", "time_limit",
+           "work_limit", "interrupted", "error")
 
 DESCRIPTIONS: dict[str, dict[str, str]] = {
     "mode": {
@@ -290,6 +289,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
     "reason": {
         "start_conflict": "starts within d_min of another UAV (fix the scenario)",
         "beyond_reach": "target farther than the UAV can fly within the horizon (longer horizon or nearer target)",
+        "blocked": "a static obstacle or an active geofence closes every route (the reason names it: move the "
+                   "target, a later departure for a time-windowed zone, or authorise the UAV)",
         "target_blocked": "target cube inside another UAV's safety region to the horizon end (the paper's noise "
                           "reading makes that region large: --set vehicle.noise_reading=std, or --set "
                           "safety.scope=until_arrival, or a bigger airspace)",

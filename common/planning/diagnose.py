@@ -1,4 +1,5 @@
-"""Why a UAV was not admitted, in words a user can act on (pure numpy over the parameters).
+"""Why a UAV was not admitted, in words a user can act on (numpy over the parameters, and the lone
+UAV's cached solves when static obstacles bind it).
 
 A solve only says *infeasible* or where it stopped; :func:`diagnose` finds what blocks the request,
 each test a sound proof of infeasibility on its own (so the sentence never blames the wrong
@@ -9,6 +10,11 @@ thing), tried in this order:
 ``beyond_reach``
     the target cube is farther from where the UAV drifts to than full thrust can take it within
     the horizon (the reach bound in m against the distance);
+``blocked``
+    alone among the static obstacles it has no plan, but without the obstacles that bind it
+    it has one: the reason names the obstacle (or geofence window) whose removal alone gives a
+    plan, else the ones that together close the way (two solves of the lone UAV, one more per
+    obstacle tried, nearest to its straight path first);
 ``target_blocked``
     at every step from k to the horizon end, its whole target cube lies inside the separation
     region (the polyhedron, or sphere, of radius d_t = r_t^i + r_t^j + d_min) about one other
@@ -151,6 +157,10 @@ def diagnose(
     choice : PlanChoice
         Its variant and polyhedron: the separation constraint that was enforced.
     """
+    if status is SolveStatus.INFEASIBLE and (req.latest_step is None or req.latest_step == req.start_step):
+        found = _blocked_by_obstacles(req, params)
+        if found is not None:
+            return found
     if _off_one_clock(req, fixed, joint):
         return _clock_diagnosis(req, status, message, params)
     if status is SolveStatus.TIME_LIMIT:
@@ -187,6 +197,41 @@ def diagnose(
     return Diagnosis("no_gap", f"no route to its target within {n} steps keeps clear of the plans of "
                                f"{_names(names) or 'none'}{where} ({message or 'infeasible'})",
                      blocker=near[0] if near else "")
+
+
+#: the most obstacles :func:`_blocked_by_obstacles` tries one at a time
+MAX_OBSTACLES_TRIED = 8
+
+
+def _blocked_by_obstacles(req: UavRequest, params: Params) -> Diagnosis | None:
+    """``blocked`` when the lone UAV has no plan among the obstacles that bind it and has one
+    without them (each a solve of the lone UAV, cached: the planner's own start); None if that
+    is not so, or a solve stopped."""
+    from atm4d.common.planning.bounds import free_arrival
+
+    binding = params.airspace.binding(req.uav_id)
+    if not binding:
+        return None
+    vehicle, n = _vehicle(req, params), params.planning.horizon_steps
+
+    def feasible(without: Sequence[str]) -> bool | None:
+        kept = tuple(o for o in params.airspace.obstacles if o.id not in without)
+        step = free_arrival(req, vehicle, params.replace(airspace={"obstacles": kept}))[0]
+        return None if step < 0 else step <= n
+
+    if feasible(()) is not False or feasible([o.id for o in binding]) is not True:
+        return None
+    a, b = np.array(req.start_state[:3]), np.array(req.target_m)
+    line = a + np.linspace(0.0, 1.0, 33)[:, None] * (b - a)
+    nearest = sorted(binding, key=lambda o: float(o.signed_distance_m(line).min()))
+    for ob in nearest[:MAX_OBSTACLES_TRIED]:
+        if feasible([ob.id]):
+            when = "" if ob.active_steps is None else f", active in steps {ob.active_steps[0]}-{ob.active_steps[1]}"
+            return Diagnosis("blocked", f"obstacle {ob.id} ({ob.source}{when}) closes every route to its target "
+                                        f"within {n} steps: without it a plan exists", blocker=ob.id)
+    ids = [o.id for o in nearest]
+    return Diagnosis("blocked", f"the obstacles {_names(ids)} together close every route to its target within {n} "
+                                f"steps (no one of the nearest alone does)", blocker=ids[0])
 
 
 def _off_one_clock(req: UavRequest, fixed: Sequence[UavPlan], joint: Sequence[UavRequest]) -> bool:

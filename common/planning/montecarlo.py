@@ -19,6 +19,14 @@ independent :func:`atm4d.common.validator.safety_radii_m`, or its closed-loop ra
 plan's gain) around its noise-free mean -- to compare with eps per UAV, and with the bound
 2 eps of Eq. 5 per pair and step. :meth:`MonteCarloResult.summary` states each comparison with
 a one-sided 95 % Clopper-Pearson bound and a verdict (:mod:`atm4d.common.planning.binomial`).
+
+Static obstacles (``params.airspace.obstacles``) are counted apart from the pairs: per UAV and
+step it is in the air, the runs whose chassis enters an obstacle that binds it and is active
+then (the exact distance of :meth:`~atm4d.common.obstacles.Obstacle.signed_distance_m` below
+the chassis radius), against eps -- the planner keeps the mean r_t plus the chassis away, so
+only a sample outside its 1-eps sphere can enter. A chunk's samples are tested against an
+obstacle only where the farthest of them from its mean could reach it (exact: the distance is
+1-Lipschitz), so far buildings cost nothing.
 """
 
 from __future__ import annotations
@@ -36,7 +44,7 @@ from atm4d.common.planning.motion import propagate_means, system_matrices
 from atm4d.common.planning.tracking import applied_force
 from atm4d.common.params import Params
 from atm4d.common.types import UavPlan
-from atm4d.common.validator import closed_loop_model, d_min_m, pair_last_step, safety_radii_m
+from atm4d.common.validator import closed_loop_model, d_min_m, last_in_air_step, pair_last_step, safety_radii_m
 
 
 @dataclass(frozen=True)
@@ -85,6 +93,20 @@ class MonteCarloResult:
         Runs in which the UAV is outside its 1-eps sphere at that step (0 at t = 0).
     saturated_per_step : (n_uav, T) ndarray of int
         Runs in which the UAV's feedback was cut by the limits at that step (0 for open loop).
+    obstacle_collisions_per_step : (n_uav, T+1) ndarray of int, or None
+        Runs in which the UAV's chassis enters an obstacle that binds it and is active at that
+        step (its barycentre closer to the solid than ``chassis_radius_m``), at the steps t >= 1
+        it is in the air (:func:`atm4d.common.validator.last_in_air_step`); None without obstacles.
+    obstacle_collision_runs : (n_uav,) ndarray of int, or None
+        Runs in which that happens to the UAV at some step.
+    obstacles_hit : tuple of str
+        The ids of the obstacles entered in some run, sorted.
+    overall_min_obstacle_clearance_m : float
+        Smallest gap between a chassis and an obstacle among the samples tested (those that came
+        within their chunk's spread of one; negative: it entered one; inf if none was tested).
+    obstacle_steps_tested : int
+        The (UAV, step) cells at which some sample came near enough to an obstacle to be tested
+        (the family of the Bonferroni verdict; the others cannot collide).
     """
 
     runs: int
@@ -108,6 +130,24 @@ class MonteCarloResult:
     rate_limit: str = RATE_LIMITS[0]
     outside_per_step: np.ndarray | None = None
     saturated_per_step: np.ndarray | None = None
+    obstacle_collisions_per_step: np.ndarray | None = None
+    obstacle_collision_runs: np.ndarray | None = None
+    obstacles_hit: tuple[str, ...] = ()
+    overall_min_obstacle_clearance_m: float = math.inf
+    obstacle_steps_tested: int = 0
+
+    @property
+    def obstacle_collisions(self) -> int:
+        """Runs in which a UAV entered an obstacle, summed over the UAVs (0 without obstacles)."""
+        return 0 if self.obstacle_collision_runs is None else int(self.obstacle_collision_runs.sum())
+
+    @property
+    def obstacle_rate_upper_95(self) -> float:
+        """The one-sided 95 % upper bound on the obstacle-collision rate of the worst UAV and step,
+        to compare with eps (a UAV outside its 1-eps sphere is the only way in); 0 without obstacles."""
+        if self.obstacle_collisions_per_step is None:
+            return 0.0
+        return binomial.upper_bound(int(self.obstacle_collisions_per_step.max()), self.runs)
 
     @property
     def total_collisions(self) -> int:
@@ -188,11 +228,30 @@ class MonteCarloResult:
                              f"{bound:.3g}, that needs >= {need} runs without a collision (rerun with "
                              f"{runs_for_verdict(eps)} runs)")
         lines += self._sphere_lines(eps)
+        lines += self._obstacle_lines(eps)
         if closed:
             sat = int(self.saturated_per_step.sum()) if self.saturated_per_step is not None else 0
             lines.append(f"saturated feedback: {sat} of {closed * n * self.saturated_per_step.shape[1]} closed-loop "
                          f"UAV steps = {self.saturated_fraction:.3g}")
         return "\n".join(lines)
+
+    def _obstacle_lines(self, eps: float) -> list[str]:
+        counts = self.obstacle_collisions_per_step
+        if counts is None:
+            return []
+        n = self.runs
+        worst = np.unravel_index(int(np.argmax(counts)), counts.shape)
+        c = int(counts[worst])
+        m = max(self.obstacle_steps_tested, 1)
+        conf = 1.0 - 0.05 / m
+        hit = f" (entered: {', '.join(self.obstacles_hit)})" if self.obstacles_hit else ""
+        return [f"collisions with obstacles (a chassis inside one): {self.obstacle_collisions} UAV runs in {n} runs"
+                f"{hit}; smallest chassis clearance {self.overall_min_obstacle_clearance_m:.4g} m",
+                f"  worst UAV step: {self.uav_ids[worst[0]]} at step {int(worst[1])}: {c}/{n} = {c / n:.3g}, "
+                f"95 % upper bound {binomial.upper_bound(c, n):.4g} vs eps = {eps:.3g}: "
+                f"{binomial.VERDICT_TEXT[binomial.verdict(c, n, eps)]}; all {m} UAV steps near an obstacle together "
+                f"(Bonferroni, 95 % family-wise): "
+                f"{binomial.VERDICT_TEXT[binomial.verdict(c, n, eps, conf)]}"]
 
     def _sphere_lines(self, eps: float) -> list[str]:
         if self.outside_per_step is None:
@@ -319,6 +378,14 @@ def monte_carlo(
             d = np.linalg.norm(mean_pos[t, pi[act]] - mean_pos[t, pj[act]], axis=1)
             mean_min[act] = np.minimum(mean_min[act], d)
 
+    # per UAV: the obstacles that bind it, each with the steps in scope at which it is active
+    walls = _obstacle_steps(plans, params, n_steps)
+    obs_step = np.zeros((n_uav, n_steps + 1), dtype=np.int64) if walls is not None else None
+    obs_runs = np.zeros(n_uav, dtype=np.int64)
+    obs_tested = np.zeros((n_uav, n_steps + 1), dtype=bool)
+    hit: set[str] = set()
+    clearance = math.inf
+
     rng = np.random.default_rng(seed)
     # layout (UAV, run, state) so that per-UAV slices are contiguous and the dynamics are one
     # batched matmul; pairs (i, j > i) of UAV i are the contiguous columns first[i]:first[i+1]
@@ -339,14 +406,32 @@ def monte_carlo(
         x = np.broadcast_to(x0[:, None, :], (n_uav, c, 6)).copy()
         prev: list = [None] * n_uav  # applied force of the previous step, closed-loop UAVs
         run_min2 = np.full((n_pairs, c), np.inf)
+        entered = np.zeros((n_uav, c), dtype=bool)
         for t in range(n_steps + 1):
             pos = np.ascontiguousarray(x[:, :, :3].transpose(2, 0, 1))  # (3, n_uav, c): long rows
             if t >= 1:
                 dev = pos - mean_pos[t].T[:, :, None]
-                outside = (dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2) > radii2[t][:, None]  # (n_uav, c)
+                dev2 = dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2
+                outside = dev2 > radii2[t][:, None]  # (n_uav, c)
                 per_uav = np.count_nonzero(outside, axis=1)
                 outside_step[:, t] += per_uav
                 out_uav += int(per_uav.sum())
+                if walls is not None:
+                    spread = np.sqrt(dev2.max(axis=1))  # no sample of the UAV is farther from its mean
+                    for k in range(n_uav):
+                        for ob, steps, mean_gap in walls[k]:
+                            # (a sample within the spread of the mean, the mean farther than that
+                            # from the obstacle: none of this chunk can be near it)
+                            if not steps[t] or mean_gap[t] - spread[k] > 0.0:
+                                continue
+                            obs_tested[k, t] = True
+                            gap = ob.signed_distance_m(pos[:, k, :].T) - plans[k].vehicle.chassis_radius_m
+                            inside = gap < 0.0
+                            clearance = min(clearance, float(gap.min()))
+                            if inside.any():
+                                hit.add(ob.id)
+                                obs_step[k, t] += int(np.count_nonzero(inside))
+                                entered[k] |= inside
             for i in range(n_uav - 1):
                 cols = np.arange(first[i], first[i + 1])
                 js = np.arange(i + 1, n_uav)
@@ -390,6 +475,7 @@ def monte_carlo(
         run_min = np.sqrt(run_min2)
         min_dist[done:done + c] = run_min.T
         collisions += np.count_nonzero(run_min2 < dmin2[:, None], axis=1)  # float64, before rounding
+        obs_runs += np.count_nonzero(entered, axis=1)
         done += c
         if progress is not None:
             progress(done, runs)
@@ -418,4 +504,31 @@ def monte_carlo(
         rate_limit=params.tracking.rate_limit,
         outside_per_step=outside_step,
         saturated_per_step=sat_step,
+        obstacle_collisions_per_step=obs_step,
+        obstacle_collision_runs=obs_runs if walls is not None else None,
+        obstacles_hit=tuple(sorted(hit)),
+        overall_min_obstacle_clearance_m=clearance,
+        obstacle_steps_tested=int(np.count_nonzero(obs_tested)),
     )
+
+
+def _obstacle_steps(plans: Sequence[UavPlan], params: Params, n_steps: int) -> list | None:
+    """Per UAV, ``(obstacle, in_scope (T+1,) bool, mean gap (T+1,))`` for each obstacle that binds
+    it: the steps t >= 1 it is in the air and the obstacle is active, and the mean's distance to
+    the obstacle less the chassis (a sample nearer its mean than that is clear). None without
+    obstacles."""
+    if not params.airspace.obstacles:
+        return None
+    dt = params.planning.dt_s
+    out = []
+    for p in plans:
+        steps = np.arange(n_steps + 1)
+        airborne = (steps >= 1) & (steps <= last_in_air_step(p, params))
+        means = propagate_means(np.asarray(p.start_state), p.controls_n, p.vehicle, dt)[:, :3]
+        mine = []
+        for ob in params.airspace.binding(p.uav_id):
+            scope = airborne & ob.active_mask(steps + p.start_step)
+            if scope.any():
+                mine.append((ob, scope, ob.signed_distance_m(means) - p.vehicle.chassis_radius_m))
+        out.append(mine)
+    return out
