@@ -326,7 +326,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         if viewer is not None:
             from atm4d.common.outputs.records import AirspaceRecord
 
-            viewer.log([AirspaceRecord(edge_m=float(scenario.params.airspace.edge_m))])
+            viewer.log([AirspaceRecord.of(scenario.params.airspace)])
         with LiveLine() as live, watch_solves(live.update):
             def progress(done: int, total: int, message: str) -> None:
                 _progress(done, total, message)
@@ -451,7 +451,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         else:
             _histogram(result, args.out_png)
             print(f"wrote {args.out_png}")
-    return EXIT_FAIL if result.total_collisions > 0 else EXIT_OK
+    return EXIT_FAIL if result.total_collisions > 0 or result.obstacle_collisions > 0 else EXIT_OK
 
 
 def _histogram(result: Any, path: str) -> None:

@@ -25,7 +25,7 @@ class NmRecorder:
             self.records.write_quietly(make)
 
     def airspace(self) -> None:
-        self._write(lambda: AirspaceRecord(edge_m=float(self.params.airspace.edge_m)))
+        self._write(lambda: AirspaceRecord.of(self.params.airspace))
 
     def decision(self, text: str, level: str = "INFO") -> None:
         self._write(lambda: DecisionRecord(wall_time_s=time.time(), text=text, level=level, source="nm"))

@@ -307,3 +307,58 @@ def test_a_scenario_without_obstacles_writes_its_airspace_as_before():
     params = load_scenario("paper_6_1").params
     assert params.airspace.obstacles == ()
     assert params.to_dict()["airspace"] == {"edge_m": 30.0, "target_edge_m": 2.0}
+
+
+# --------------------------------------------------------------------------- records, Rerun, picture
+
+
+def test_the_airspace_record_carries_the_obstacles_and_old_records_stay_as_they_were():
+    from atm4d.common.outputs.records import AirspaceRecord, record_from_dict, record_to_dict
+
+    zone = Obstacle("Z", "prism", ((5.0, 5.0), (8.0, 5.0), (6.0, 8.0)), 0.0, 10.0, active_steps=(3, 6),
+                    source="zone PROHIBITED")
+    rec = AirspaceRecord.of(with_obstacles(BUILDING, zone).airspace)
+    assert record_from_dict(record_to_dict(rec)) == rec
+    assert record_to_dict(rec)["obstacles"][1]["active_steps"] == [3, 6]
+    assert record_to_dict(AirspaceRecord(30.0)) == {"kind": "airspace", "edge_m": 30.0}
+    with pytest.raises(ConfigError, match="obstacles"):
+        record_from_dict({"kind": "airspace", "edge_m": 30.0, "obstacles": [{"id": "x", "kind": "box"}]})
+
+
+def test_rerun_draws_buildings_always_and_a_zone_only_in_its_window(tmp_path):
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader
+
+    from atm4d.common.outputs.records import AirspaceRecord
+    from atm4d.common.outputs.rerun_render import prism_mesh, render_rrd
+
+    zone = Obstacle("Z", "prism", ((5.0, 5.0), (8.0, 5.0), (6.0, 8.0)), 0.0, 10.0, active_steps=(3, 6),
+                    source="zone PROHIBITED")
+    path = render_rrd([AirspaceRecord.of(with_obstacles(BUILDING, zone).airspace)], tmp_path / "o.rrd",
+                      recording_id="obstacles")
+
+    def batches(entity, static):
+        return [c.to_record_batch() for c in
+                RrdReader(path).stream().filter(content=entity, is_static=static).to_chunks()]
+
+    assert any("Mesh3D:vertex_positions" in b.schema.names for b in batches("/world/obstacles/b1", True))
+    timed = batches("/world/obstacles/Z", False)
+    shown = [b.column("step").to_pylist() for b in timed if "Mesh3D:vertex_positions" in b.schema.names]
+    cleared = [b.column("step").to_pylist() for b in timed if "Clear:is_recursive" in b.schema.names]
+    assert shown == [[3]] and cleared == [[7]]
+    assert not batches("/world/obstacles/Z", True)
+    verts, tris = prism_mesh(zone)
+    assert verts.shape == (6, 3) and tris.shape == (3 * 2 + 2 * 1, 3)
+
+
+def test_show_png_draws_the_footprints(tmp_path):
+    from atm4d.common.outputs.plan_plot import ZONE_COLOR, run_figure
+
+    zone = Obstacle("Z", "prism", ((5.0, 5.0), (8.0, 5.0), (6.0, 8.0)), 0.0, 10.0, source="zone PROHIBITED")
+    params = with_obstacles(BUILDING, zone)
+    run = run_scenario([REQ], params)
+    ax = run_figure(run).axes[0]
+    zone_lines = [ln for ln in ax.get_lines() if ln.get_color() == ZONE_COLOR]
+    assert len(zone_lines) == 2 + 3  # the footprint at the bottom and the top, and three vertical edges
+    xs = np.concatenate([ln.get_data_3d()[0] for ln in zone_lines])
+    assert set(np.round(xs, 6)) == {5.0, 6.0, 8.0}

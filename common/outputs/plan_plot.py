@@ -6,7 +6,8 @@ and target of every rejected UAV (black, marked apart); a legend below says what
 Right, the distance between the expected positions of every pair over time against the
 separation it needs, d_t = r_t^i + r_t^j + d_min (dashed, where it applies), one colour per pair
 from :data:`PAIR_COLORS`, none of them a UAV's colour. A pair is safe where its solid line stays
-above its dashed one. Matplotlib on the Agg backend only.
+above its dashed one. The static obstacles are drawn as outlines on the left: buildings grey,
+geofences red, dashed when they bind only in a window of steps. Matplotlib on the Agg backend only.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from atm4d.common.obstacles import BUILDING, Obstacle
 from atm4d.common.outputs.plots import cube_axes, save_figure
 from atm4d.common.outputs.records import UAV_COLORS
 from atm4d.common.types import RunResult, UavPlan
@@ -94,6 +96,22 @@ def _cube(ax, centre: np.ndarray, edge: float, color, linestyle: str = "-") -> N
                 ax.plot(*c[[i, j]].T, color=color, linewidth=1.0, linestyle=linestyle)
 
 
+#: buildings grey, geofences red (dashed when they bind only in a window of steps)
+BUILDING_COLOR = (0.45, 0.45, 0.5)
+ZONE_COLOR = (0.85, 0.2, 0.2)
+
+
+def _prism(ax, ob: Obstacle) -> None:
+    """An obstacle's outline: its footprint at the bottom and the top, and the vertical edges."""
+    xy = np.array(ob.polygon_m + ob.polygon_m[:1])
+    color = BUILDING_COLOR if ob.source == BUILDING else ZONE_COLOR
+    style = "-" if ob.active_steps is None else "--"
+    for z in (ob.z_min_m, ob.z_max_m):
+        ax.plot(xy[:, 0], xy[:, 1], np.full(len(xy), z), color=color, linewidth=0.8, linestyle=style)
+    for x, y in ob.polygon_m:
+        ax.plot([x, x], [y, y], [ob.z_min_m, ob.z_max_m], color=color, linewidth=0.8, linestyle=style)
+
+
 def plot_run(run: RunResult, path: str | os.PathLike, title: str = "") -> Path:
     """Draw ``run`` (see the module docstring) into ``path`` (format from its suffix)."""
     return save_figure(run_figure(run, title), path, dpi=DPI)
@@ -124,6 +142,8 @@ def run_figure(run: RunResult, title: str = "") -> Figure:
         ax.scatter(*start, s=60, marker="X", color=REJECTED_COLOR, depthshade=False,
                    label=f"{o.request.uav_id} rejected" + (f" ({o.reason_code})" if o.reason_code else ""))
         _cube(ax, np.asarray(o.request.target_m, dtype=float), params.airspace.target_edge_m, REJECTED_COLOR, ":")
+    for ob in params.airspace.obstacles:
+        _prism(ax, ob)
     cube_axes(ax, h)
     ax.set_title(f"expected paths; safety spheres r_t at steps {', '.join(map(str, steps))}", fontsize="small")
     if plans or rejected:

@@ -31,6 +31,7 @@ from typing import Any, Callable, ClassVar, Iterable, Sequence, Union
 import numpy as np
 
 from atm4d.common.errors import ConfigError, RecordFormatError
+from atm4d.common.obstacles import Obstacle, obstacle_from_dict
 from atm4d.common.types import RunResult, UavPlan, check_uav_id
 
 __all__ = [
@@ -310,16 +311,28 @@ class SolveRecord:
 
 @dataclass(frozen=True)
 class AirspaceRecord:
-    """The flying zone: a cube of edge ``edge_m`` centred at the origin."""
+    """The flying zone: a cube of edge ``edge_m`` centred at the origin, and its static obstacles
+    (written in the plan file's form, :meth:`~atm4d.common.obstacles.Obstacle.to_dict`)."""
 
     KIND: ClassVar[str] = "airspace"
 
     edge_m: float
+    obstacles: tuple[Obstacle, ...] = ()
 
     def __post_init__(self) -> None:
         _set(self, "edge_m", _finite(self, "edge_m", lo=0.0))
         if self.edge_m <= 0:
             raise ConfigError("AirspaceRecord.edge_m must be > 0")
+        obs = self.obstacles
+        if isinstance(obs, (str, bytes, dict)) or not isinstance(obs, (list, tuple)):
+            raise ConfigError("AirspaceRecord.obstacles must be a list of obstacles")
+        _set(self, "obstacles", tuple(obstacle_from_dict(o, f"AirspaceRecord.obstacles[{k}]")
+                                      for k, o in enumerate(obs)))
+
+    @classmethod
+    def of(cls, airspace: Any) -> "AirspaceRecord":
+        """The record of a :class:`~atm4d.common.params.Airspace`."""
+        return cls(edge_m=float(airspace.edge_m), obstacles=airspace.obstacles)
 
 
 Record = Union[PlanRecord, TelemetryRecord, DecisionRecord, SolveRecord, AirspaceRecord]
@@ -330,6 +343,8 @@ _KINDS: dict[str, type] = {c.KIND: c for c in (PlanRecord, TelemetryRecord, Deci
 
 
 def _jsonable(value: Any) -> Any:
+    if isinstance(value, Obstacle):
+        return value.to_dict()
     if isinstance(value, tuple):
         return [_jsonable(v) for v in value]
     if isinstance(value, float) and not math.isfinite(value):
@@ -351,7 +366,7 @@ def record_to_dict(record: Record) -> dict[str, Any]:
 
 
 #: fields added to a record kind after its first release, left out of the JSON at their default
-_ADDITIVE = frozenset({"start_step"})
+_ADDITIVE = frozenset({"start_step", "obstacles"})
 
 
 def record_from_dict(data: Any) -> Record:
@@ -548,7 +563,7 @@ def records_from_run(run: RunResult, *, wall_time0_s: float | None = None) -> li
     dt_s = float(params.planning.dt_s)  # type: ignore[attr-defined]
     target_edge_m = float(params.airspace.target_edge_m)  # type: ignore[attr-defined]
     t = time.time() if wall_time0_s is None else float(wall_time0_s)
-    out: list[Record] = [AirspaceRecord(edge_m=float(params.airspace.edge_m))]  # type: ignore[attr-defined]
+    out: list[Record] = [AirspaceRecord.of(params.airspace)]  # type: ignore[attr-defined]
     out.append(
         DecisionRecord(
             wall_time_s=t,

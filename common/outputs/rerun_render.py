@@ -51,6 +51,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from atm4d.common.errors import ConfigError
+from atm4d.common.obstacles import BUILDING, Obstacle
 from atm4d.common.outputs.records import (
     AirspaceRecord,
     DecisionRecord,
@@ -222,6 +223,10 @@ def _log_all(rr, rec, records: list[Record], *, scene: bool, color_index: dict[s
             static=True,
         )
 
+    if airspaces:
+        for ob in airspaces[-1].obstacles:
+            _log_obstacle(rr, rec, ob)
+
     # --- plans -------------------------------------------------------------------------
     plans = [r for r in records if isinstance(r, PlanRecord)]
     main = select_plans(plans)
@@ -330,6 +335,43 @@ def _log_endpoints(rr, rec, plan: PlanRecord, rgb: tuple[int, int, int]) -> None
                    labels=[f"{plan.uav_id} target"]),
         static=True,
     )
+
+
+#: buildings solid grey; geofences translucent red
+BUILDING_RGBA = (130, 130, 140, 255)
+ZONE_RGBA = (220, 50, 50, 80)
+
+
+def prism_mesh(ob: Obstacle) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (2m, 3) and triangles of an obstacle's prism: the bottom ring, then the top ring."""
+    xy = np.array(ob.polygon_m)
+    m = len(xy)
+    verts = np.vstack([np.c_[xy, np.full(m, ob.z_min_m)], np.c_[xy, np.full(m, ob.z_max_m)]])
+    tris = []
+    for k in range(m):  # the sides
+        a, b = k, (k + 1) % m
+        tris += [(a, b, m + b), (a, m + b, m + a)]
+    for k in range(1, m - 1):  # the bottom and the top, as fans (the polygon is convex)
+        tris += [(0, k + 1, k), (m, m + k, m + k + 1)]
+    return verts, np.array(tris, dtype=np.uint32)
+
+
+def _log_obstacle(rr, rec, ob: Obstacle) -> None:
+    """A building or a geofence, at ``world/obstacles/<id>``; a time-windowed one shown only in
+    its window of the step timeline."""
+    path = f"world/obstacles/{ob.id}"
+    rgba = BUILDING_RGBA if ob.source == BUILDING else ZONE_RGBA
+    verts, tris = prism_mesh(ob)
+    mesh = rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, albedo_factor=rgba)
+    if ob.active_steps is None:
+        rec.log(path, mesh, static=True)
+        return
+    first, last = ob.active_steps
+    rec.set_time("step", sequence=first)
+    rec.log(path, mesh)
+    rec.set_time("step", sequence=last + 1)
+    rec.log(path, rr.Clear(recursive=False))
+    rec.reset_time()
 
 
 def _log_plan(rr, rec, plan: PlanRecord, rgb: tuple[int, int, int]) -> None:
