@@ -59,6 +59,7 @@ class Tally:
     fallbacks: int = 0  # live: requests answered by the obstacle-free slot after an undecided search
     sizes: list[int] = field(default_factory=list)  # central: UAVs planned jointly, per solve
     pre_turn_s: float = 0.0  # --bound-before-turn: the obstacle-free solves made before the timed ones
+    binaries: list[int] = field(default_factory=list)  # obstacles: the largest model's binaries, per solve
 
     def add(self, res: SolveResult, wall_s: float, label: str = "", *, status: str | None = None,
             objective: float | None = None, size: int | None = None) -> None:
@@ -93,6 +94,8 @@ class Tally:
             "error": self.statuses.count("error"),
             **(_probe_row(self.probes, self.delays, float(t.sum())) if self.probes else {}),
             **({"pre_turn_s": self.pre_turn_s} if self.pre_turn_s else {}),
+            **({"binaries_mean": float(np.mean(self.binaries)), "binaries_max": int(max(self.binaries))}
+               if self.binaries else {}),
         }
 
 
@@ -174,6 +177,33 @@ def workload_sequential(scenario: str, seeds: list[int], time_limit_s: float, la
             elif results[cand].has_plan and base.status.stopped:
                 committed.append(results[cand].plans[0])
         _progress(label, i + 1, len(seeds), t0)
+    return tallies
+
+
+def workload_obstacles(scenario: str, time_limit_s: float, choice: choices.PlanChoice,
+                       reading: str = "baseline") -> dict[str, Tally]:
+    """What the static obstacles cost per solve: the scenario's UAVs request one after another
+    (Distributed, ``choice``), each solved twice against the same committed set -- with the
+    scenario's obstacles and with none -- and the plan made with them committed. The tallies
+    are ``"with"`` and ``"without"``; a solve's model size is in its result's stats."""
+    sc = load_scenario(scenario)
+    with_obs = reading_params(sc.params, reading, time_limit_s)
+    if not with_obs.airspace.obstacles:
+        raise ConfigError(f"scenario {scenario!r} has no obstacle: nothing to compare")
+    without = with_obs.replace(airspace={"obstacles": ()})
+    tallies = {"with": Tally(runs=1), "without": Tally(runs=1)}
+    committed = []
+    t0 = time.perf_counter()
+    for i, req in enumerate(sc.requests):
+        made = {}
+        for name, params in (("with", with_obs), ("without", without)):
+            clear_turn_caches()
+            made[name], wall = _timed(plan_distributed, req, committed, params, choice=choice)
+            tallies[name].add(made[name], wall, f"{req.uav_id} ({len(committed)} committed)")
+            tallies[name].binaries.append(made[name].stats.n_binaries)
+        if made["with"].has_plan:
+            committed.append(made["with"].plans[0])
+        _progress("obstacles", i + 1, len(sc.requests), t0)
     return tallies
 
 
@@ -337,9 +367,12 @@ def proven_by_size(tally: Tally) -> dict[int, tuple[int, int]]:
     return dict(sorted(out.items()))
 
 
-def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_s: float = 1.0) -> dict:
+def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_s: float = 1.0,
+                same_problems: bool = True) -> dict:
+    """One workload's table; ``same_problems`` False when the two tallies solve different
+    problems (with and without obstacles), whose objectives are not compared."""
     rows = {f: t.row() for f, t in tallies.items()}
-    comp, eq, bad = agreement(tallies)
+    comp, eq, bad = agreement(tallies) if same_problems else (0, 0, [])
     print(f"\n== {name} ==")
     hdr = (f"{'':10s} {per[:6]:>6s} {'median s':>9s} {'p95 s':>8s} {'max s':>8s} {'total s':>9s} {'optim':>6s} "
            f"{'infeas':>6s} {'tlimit':>6s} {'gap':>4s} {'err':>4s} {'admitted':>8s}")
@@ -374,7 +407,8 @@ def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_
     ra, rb = rows.values()
     ratio = {k: (ra[k] / rb[k] if rb[k] > 0 else float("inf")) for k in ("median_s", "p95_s", "max_s", "total_s")}
     print(f"{'ratio':10s} {'':6s} {ratio['median_s']:9.1f}x {ratio['p95_s']:7.1f}x {ratio['max_s']:7.1f}x {ratio['total_s']:8.1f}x")
-    print(f"objective agreement: {eq}/{comp} decided solves equal" + (f"; DIFFER at {bad}" if bad else ""))
+    if same_problems:
+        print(f"objective agreement: {eq}/{comp} decided solves equal" + (f"; DIFFER at {bad}" if bad else ""))
     solves = {f: [{"label": lab, "status": st, "wall_s": round(w, 4), "objective": None if np.isnan(o) else o}
                   for lab, st, w, o in zip(t.labels, t.statuses, t.times_s, t.objectives)]
               for f, t in tallies.items()}
@@ -383,7 +417,11 @@ def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workload", choices=WORKLOADS + ("all",), default="all")
+    ap.add_argument("--workload", choices=WORKLOADS + ("all", "obstacles"), default="all",
+                    help="the workload (all: the four before obstacles; obstacles: the solves of --scenario with "
+                         "its static obstacles and without them, the candidate formulation)")
+    ap.add_argument("--scenario", default="buildings_demo",
+                    help="the obstacles workload's scenario (default buildings_demo)")
     ap.add_argument("--seeds", type=int, default=30, help="seeds of the Table-2 workload (default 30)")
     ap.add_argument("--central-seeds", type=int, default=10)
     ap.add_argument("--central-sizes", default="2,3,4,5,6,7,8")
@@ -462,6 +500,8 @@ def main(argv: list[str] | None = None) -> int:
         check_outputs(files=[("--json", args.json)], figures=[("--png", args.png)])  # before the minutes of solving
     except ConfigError as exc:
         ap.error(str(exc))
+    if args.workload == "obstacles" and args.png:
+        ap.error("--png draws the timing workloads, not obstacles (its figures are in the table it prints)")
     kw = dict(compared=tuple(choices.PlanChoice(args.variant, formulation=f) for f in forms), reading=args.reading)
     what = f"reading {args.reading}, variant {args.variant}"
     out: dict = {"machine": platform.platform(), "python": platform.python_version(), "compare": list(forms),
@@ -494,6 +534,16 @@ def main(argv: list[str] | None = None) -> int:
                                   + ("" if not args.improve_share else f", {args.improve_share:g} of it kept to improve it")
                                   + f", {what}{pre}",
                                   t, per="requests")
+    if args.workload == "obstacles":
+        try:
+            t = workload_obstacles(args.scenario, args.time_limit, kw["compared"][1], args.reading)
+        except ConfigError as exc:
+            ap.error(f"--scenario: {exc}")
+        out["obstacles"] = print_table(f"{args.scenario}: its UAVs in turn, distributed, {forms[1]} formulation, "
+                                       f"with its static obstacles and without them, {what}", t, same_problems=False)
+        for name, row in out["obstacles"]["rows"].items():
+            print(f"{name:10s} binaries of a solve's largest model: mean {row['binaries_mean']:.0f}, "
+                  f"max {row['binaries_max']}")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(out, fh, indent=2)

@@ -259,3 +259,25 @@ def test_planner_refuses_a_figure_name_before_solving(capsys):
     with pytest.raises(SystemExit) as exc:
         main(["--workload", "table2", "--seeds", "1", "--png", "out.txt"])
     assert exc.value.code == 2 and "--png 'out.txt': a figure's file name ends in .png" in capsys.readouterr().err
+
+
+def test_obstacles_workload_solves_each_request_with_and_without_them(tmp_path, capsys):
+    scenario = tmp_path / "one_building.toml"
+    scenario.write_text('[airspace]\nedge_m = 40.0\n[vehicle]\nnoise_reading = "std"\n[planning]\nhorizon_steps = 20\n'
+                        '[[obstacle]]\nid = "b1"\nkind = "box"\nmin_m = [-3.0, -4.0, -20.0]\nmax_m = [3.0, 4.0, 5.0]\n'
+                        '[[uav]]\nid = "a"\nstart = [15.0, 0.0, 0.0]\ntarget = [-15.0, 0.0, 0.0]\n')
+    out = tmp_path / "o.json"
+    assert main(["--workload", "obstacles", "--scenario", str(scenario), "--time-limit", "30",
+                 "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["obstacles"]["rows"]
+    assert rows["with"]["solves"] == rows["without"]["solves"] == 1
+    assert rows["with"]["optimal"] == rows["without"]["optimal"] == 1
+    assert rows["with"]["binaries_max"] > rows["without"]["binaries_max"]
+    printed = capsys.readouterr().out
+    assert "with its static obstacles and without them" in printed and "objective agreement" not in printed
+
+
+def test_obstacles_workload_refuses_a_scenario_without_obstacles(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--workload", "obstacles", "--scenario", "toy_6_2"])
+    assert exc.value.code == 2 and "has no obstacle" in capsys.readouterr().err

@@ -240,18 +240,22 @@ class MonteCarloResult:
         if counts is None:
             return []
         n = self.runs
+        hit = f" (entered: {', '.join(self.obstacles_hit)})" if self.obstacles_hit else ""
+        lines = [f"collisions with obstacles (a chassis inside one): {self.obstacle_collisions} UAV runs in {n} runs"
+                 f"{hit}; smallest chassis clearance among the samples near one "
+                 f"{self.overall_min_obstacle_clearance_m:.4g} m"]
+        m = self.obstacle_steps_tested
+        if m == 0:
+            return lines + ["  no sample came within reach of an obstacle at a step it binds"]
         worst = np.unravel_index(int(np.argmax(counts)), counts.shape)
         c = int(counts[worst])
-        m = max(self.obstacle_steps_tested, 1)
         conf = 1.0 - 0.05 / m
-        hit = f" (entered: {', '.join(self.obstacles_hit)})" if self.obstacles_hit else ""
-        return [f"collisions with obstacles (a chassis inside one): {self.obstacle_collisions} UAV runs in {n} runs"
-                f"{hit}; smallest chassis clearance {self.overall_min_obstacle_clearance_m:.4g} m",
-                f"  worst UAV step: {self.uav_ids[worst[0]]} at step {int(worst[1])}: {c}/{n} = {c / n:.3g}, "
-                f"95 % upper bound {binomial.upper_bound(c, n):.4g} vs eps = {eps:.3g}: "
-                f"{binomial.VERDICT_TEXT[binomial.verdict(c, n, eps)]}; all {m} UAV steps near an obstacle together "
-                f"(Bonferroni, 95 % family-wise): "
-                f"{binomial.VERDICT_TEXT[binomial.verdict(c, n, eps, conf)]}"]
+        where = f"worst UAV step: {self.uav_ids[worst[0]]} at step {int(worst[1])}" if c else "every UAV step"
+        return lines + [
+            f"  {where}: {c}/{n} = {c / n:.3g}, 95 % upper "
+            f"bound {binomial.upper_bound(c, n):.4g} vs eps = {eps:.3g}: {binomial.VERDICT_TEXT[binomial.verdict(c, n, eps)]}"
+            f"; the {m} UAV steps with samples near an obstacle together (Bonferroni, 95 % family-wise): "
+            f"{binomial.VERDICT_TEXT[binomial.verdict(c, n, eps, conf)]}"]
 
     def _sphere_lines(self, eps: float) -> list[str]:
         if self.outside_per_step is None:

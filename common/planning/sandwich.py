@@ -122,7 +122,9 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
         validator (None as well when no time is left: ``left()`` only decreases); the NLP gets
         ``share`` of what is left, up to ``NLP_CAP_S``."""
         nlp_s = min(NLP_CAP_S, share * left())
-        if nlp_s <= 0:
+        if nlp_s <= 0 or params.airspace.binding(request.uav_id):
+            # (the NLP knows no static obstacle: its plans would cross buildings the validator
+            # then refuses; the SCIP models of the sandwich keep clear of them)
             return None
         forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, from_n, sep_margin_m=sep_margin_m,
                                  target_margin_m=target_margin_m, time_limit_s=nlp_s)
