@@ -71,6 +71,7 @@ nav:
       - Architecture: architecture.md
       - Closed-loop tracking: closed-loop.md
       - "One plan per optimum: the tie-break": tie-break.md
+      - Obstacles and geofences: obstacles.md
       - Live service: live.md
       - Security: security.md
       - Decisions:

@@ -20,6 +20,15 @@ every key below). A scenario is a TOML file with
     :mod:`atm4d.common.planning.slots`; a window needs the distributed mode);
   - a ``[generator]`` table (see below).
 
+Optional ``[[obstacle]]`` tables (keys :data:`OBSTACLE_KEYS` by kind: a ``"box"`` with ``min_m``
+and ``max_m``, a ``"prism"`` over a convex ``polygon_m`` from ``z_min_m`` to ``z_max_m``) and
+``[[zone]]`` tables (keys :data:`ZONE_KEYS`: an ED-269 geofence in local metres over a convex
+polygon or a circle, with its restriction, its authorised UAVs and its windows of steps) become
+``Params.airspace.obstacles`` (:class:`atm4d.common.obstacles.Obstacle`): each obstacle, and each
+window of a zone whose restriction constrains (:data:`atm4d.common.choices.CONSTRAINING_RESTRICTIONS`;
+ids ``Z``, ``Z#2``, ...). A start or a target inside an obstacle that always binds its UAV is
+refused.
+
 Optional ``[[fault]]`` tables configure the transport fault injector for ``atm4d swarm``
 (keys ``key``, ``delay``, ``drop``, ``dup``, ``reorder``, ``hold_s``; see :mod:`atm4d.common.wire.faults`);
 ``atm4d plan`` ignores them. An optional ``[traffic]`` table (keys :data:`TRAFFIC_KEYS`) says what

@@ -13,7 +13,8 @@ import pytest
 from atm4d.cli import COMMANDS, main
 from atm4d.common.params import SECTIONS, field_doc
 from atm4d.common.wire.faults import FAULT_KEYS
-from atm4d.scenarios.loader import GENERATOR_KEYS, TOP_KEYS, TRAFFIC_KEYS, UAV_KEYS, list_scenarios
+from atm4d.scenarios.loader import (GENERATOR_KEYS, OBSTACLE_KEYS, TOP_KEYS, TRAFFIC_KEYS, UAV_KEYS, ZONE_KEYS,
+                                    list_scenarios)
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
@@ -73,7 +74,8 @@ def test_scenarios_page_names_every_packaged_scenario(reference):
 
 def test_scenario_format_page_names_every_key():
     page = (DOCS / "scenario-format.md").read_text(encoding="utf-8")
-    for key in sorted(TOP_KEYS | UAV_KEYS | GENERATOR_KEYS | TRAFFIC_KEYS | FAULT_KEYS):
+    obstacle_keys = frozenset().union(*OBSTACLE_KEYS.values())
+    for key in sorted(TOP_KEYS | UAV_KEYS | GENERATOR_KEYS | TRAFFIC_KEYS | FAULT_KEYS | obstacle_keys | ZONE_KEYS):
         assert f"`{key}`" in page, key
 
 
