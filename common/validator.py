@@ -1,4 +1,5 @@
-"""Independent numpy check of UAV plans: dynamics, limits, airspace, target, radii, separation.
+"""Independent numpy check of UAV plans: dynamics, limits, airspace, target, radii, separation,
+static obstacles.
 
 This module is the *second* check of every plan the planner returns, so it deliberately shares
 no code with :mod:`atm4d.common.planning.motion`, :mod:`atm4d.common.planning.formulation` or :mod:`atm4d.common.planning.planner`:
@@ -26,6 +27,13 @@ no code with :mod:`atm4d.common.planning.motion`, :mod:`atm4d.common.planning.fo
   planner's Lyapunov recursion; radii and the margins m_u, m_du follow from it. The plan's
   stated gain and margins must match these, and its controls must keep the tightened limits
   ``|u_t| <= u_max - m_u``, ``|u_t - u_{t-1}| <= du_max - m_du``.
+
+* Static obstacles (``params.airspace.obstacles``): the exact Euclidean distance from the mean
+  to each obstacle that binds the UAV and is active at that absolute step, by
+  :meth:`atm4d.common.obstacles.Obstacle.signed_distance_m` (the distance to the footprint and to
+  the height interval combined), not the planner's face disjunction; it must be at least
+  ``r_t + d_i`` at every step ``t >= 1`` the UAV is in the air, and so must the gap to a floor or
+  a ceiling that is set.
 
 Tolerances: a quantity ``q`` bounded by ``b`` fails when ``q - b > tol * max(1, |b|)``; comparisons
 are written so that NaN always fails. Every violation is listed, not only the first one.

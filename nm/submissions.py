@@ -63,8 +63,9 @@ def on_submission(core: NmContext, msg: P.Submission) -> None:
     elif not msg.has_plan:
         # the agent says only how its solve ended; the NM knows what it planned against
         quoted = P.clean_text(msg.message, 48) if msg.message else ""  # network text: escaped, short
+        # (no solves of its own: the NM answers every message at once)
         diag = diagnose(entry.request, msg.status, quoted, core.params, fixed=core.committed,
-                        choice=core.cfg.choice)
+                        choice=core.cfg.choice, obstacle_solves=False)
         reason = msg.status.value + f": {diag.text}"
         core.reject(uid, status_code(msg.status), reason, turn=msg.turn, ref_seq=msg.seq,
                     solve_time_s=msg.solve_time_s, why=diag.code, solve_status=msg.status.value)

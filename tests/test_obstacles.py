@@ -201,6 +201,9 @@ def test_a_uav_whose_only_route_is_closed_for_the_whole_horizon_is_refused_namin
     assert res.status is SolveStatus.INFEASIBLE
     why = diagnose(REQ, res.status, res.message, params)
     assert why.code == "blocked" and why.blocker == "WALL-1" and "WALL-1" in why.text
+    # without solves of its own (the NM's diagnosis) it says only that obstacles bind it
+    quick = diagnose(REQ, res.status, res.message, params, obstacle_solves=False)
+    assert quick.code == "beyond_reach" and "2 static obstacle(s) that bind it" in quick.text
 
 
 def _count_vars(params: Params, req: UavRequest = REQ) -> tuple[int, int]:

@@ -60,8 +60,8 @@ def attach_reach_boxes(uv: fm.UavVars, params: Params, arrival: int | None = Non
 
 @lru_cache(maxsize=4096)
 def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan | None]:
-    """Least step from which ``req`` can stay in its target with no other UAV around, and a
-    plan achieving it.
+    """Least step from which ``req`` can stay in its target with no other UAV around (among the
+    static obstacles that bind it, which are part of its own rows), and a plan achieving it.
 
     The lone UAV's MIQCP (arrival reading 'stay', fast formulation) solved to optimality:
     exact, and faster than a scan of convex probes once SCIP's multistart heuristic is off.

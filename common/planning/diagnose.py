@@ -140,6 +140,7 @@ def diagnose(
     fixed: Sequence[UavPlan] = (),
     joint: Sequence[UavRequest] = (),
     choice: PlanChoice = PlanChoice(),
+    obstacle_solves: bool = True,
 ) -> Diagnosis:
     """Why ``req`` got no plan.
 
@@ -156,8 +157,12 @@ def diagnose(
         Requests solved jointly with it (centralized mode), whose plans could move.
     choice : PlanChoice
         Its variant and polyhedron: the separation constraint that was enforced.
+    obstacle_solves : bool
+        Whether the ``blocked`` test may solve the lone UAV (a process that must answer at
+        once, the NM, passes False: the sentence then only says that obstacles bind it).
     """
-    if status is SolveStatus.INFEASIBLE and (req.latest_step is None or req.latest_step == req.start_step):
+    if obstacle_solves and status is SolveStatus.INFEASIBLE and (req.latest_step is None
+                                                                 or req.latest_step == req.start_step):
         found = _blocked_by_obstacles(req, params)
         if found is not None:
             return found
@@ -186,16 +191,19 @@ def diagnose(
     if blocked is not None:
         return blocked
     names = [p.uav_id for p in fixed] + [r.uav_id for r in joint if r.uav_id != req.uav_id]
+    binding = params.airspace.binding(req.uav_id)
+    among = f" and the {len(binding)} static obstacle(s) that bind it" if binding else ""
     if not names:  # infeasible alone: the limits the reach bound leaves out (speed, control rate, airspace)
         return Diagnosis("beyond_reach", f"even with no other UAV, no plan reaches its target within {n} steps under "
-                                         f"its speed, control-rate and airspace limits ({message or 'infeasible'})")
+                                         f"its speed, control-rate and airspace limits{among} "
+                                         f"({message or 'infeasible'})")
     near = _covering_at_end(req, params, fixed, _region(choice))
     covers = f"the safety region of {near[0]} covers" if len(near) == 1 else \
         f"the safety regions of {_names(near)} cover"
     where = (f"; at step {n} {covers} part of its target cube" if near else
              f"; its target cube is clear at step {n}, so they close the way there" if fixed else "")
     return Diagnosis("no_gap", f"no route to its target within {n} steps keeps clear of the plans of "
-                               f"{_names(names) or 'none'}{where} ({message or 'infeasible'})",
+                               f"{_names(names) or 'none'}{among}{where} ({message or 'infeasible'})",
                      blocker=near[0] if near else "")
 
 
