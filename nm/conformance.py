@@ -10,7 +10,9 @@ term); the NM then announces it once, with the measured state.
 
 Independently the monitor keeps what the airspace actually flew (:class:`FlownSeparation`): the
 smallest distance between any two UAVs' *telemetry* positions at the same step of the clock,
-and every pair closer than its d_min (a collision).
+and every pair closer than its d_min (a collision); with static obstacles also the smallest gap
+between a flown chassis and an obstacle that binds the UAV and is active at that step, and every
+sample whose chassis is inside one (a collision with an obstacle).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from atm4d.common.obstacles import Obstacle
 from atm4d.common.types import UavPlan
 
 #: a sample at a step whose radius is 0 (the fixed start) may differ from the mean by rounding only
@@ -101,8 +104,14 @@ class FlownSeparation:
     (the NM does so a few steps behind its clock, so late samples of a step still count).
     """
 
-    def __init__(self, d_min: Callable[[str, str], float]) -> None:
+    def __init__(self, d_min: Callable[[str, str], float], obstacles: Sequence[Obstacle] = (),
+                 chassis_m: Callable[[str], float] | None = None) -> None:
         self._d_min = d_min
+        self._obstacles = tuple(obstacles)
+        self._chassis_m = chassis_m or (lambda uav_id: 0.0)
+        self.min_obstacle_gap_m = math.inf  # smallest chassis-to-obstacle gap flown
+        self.min_obstacle: tuple[str, str, int] | None = None  # (obstacle, uav, step) of it
+        self.obstacle_collisions: list[tuple[str, str, int, float]] = []
         self._open: dict[int, dict[str, np.ndarray]] = {}
         self.min_distance_m = math.inf
         self.min_pair: tuple[str, str, int] | None = None
@@ -121,6 +130,8 @@ class FlownSeparation:
         for step in sorted(s for s in self._open if s < before_step):
             pos = self._open.pop(step)
             ids = sorted(pos)
+            if self._obstacles:
+                self._fold_obstacles(step, pos)
             self.uav_steps += len(ids)
             self.peak_airborne = max(self.peak_airborne, len(ids))
             for i, a in enumerate(ids):
@@ -134,9 +145,27 @@ class FlownSeparation:
                     if d < dm:
                         self.collisions.append((a, b, step, d))
 
+    def _fold_obstacles(self, step: int, pos: dict[str, np.ndarray]) -> None:
+        for ob in self._obstacles:
+            if not ob.active_at(step):
+                continue
+            for uid, p in pos.items():
+                if not ob.binds(uid):
+                    continue
+                gap = float(ob.signed_distance_m(p[None, :])[0]) - self._chassis_m(uid)
+                if gap < self.min_obstacle_gap_m:
+                    self.min_obstacle_gap_m, self.min_obstacle = gap, (ob.id, uid, step)
+                if gap < 0.0:
+                    self.obstacle_collisions.append((ob.id, uid, step, gap))
+
     def as_dict(self) -> dict:
-        return {"min_flown_distance_m": None if math.isinf(self.min_distance_m) else self.min_distance_m,
-                "min_pair": None if self.min_pair is None else list(self.min_pair),
-                "min_margin_to_d_min_m": None if math.isinf(self.min_margin_m) else self.min_margin_m,
-                "collisions": len(self.collisions), "pair_steps": self.pair_steps, "landed": len(self.landed),
-                "uav_steps": self.uav_steps, "peak_airborne": self.peak_airborne}
+        out = {"min_flown_distance_m": None if math.isinf(self.min_distance_m) else self.min_distance_m,
+               "min_pair": None if self.min_pair is None else list(self.min_pair),
+               "min_margin_to_d_min_m": None if math.isinf(self.min_margin_m) else self.min_margin_m,
+               "collisions": len(self.collisions), "pair_steps": self.pair_steps, "landed": len(self.landed),
+               "uav_steps": self.uav_steps, "peak_airborne": self.peak_airborne}
+        if self._obstacles:  # (a summary of an empty airspace stays what it was)
+            out.update(min_obstacle_gap_m=None if math.isinf(self.min_obstacle_gap_m) else self.min_obstacle_gap_m,
+                       min_obstacle=None if self.min_obstacle is None else list(self.min_obstacle),
+                       obstacle_collisions=len(self.obstacle_collisions))
+        return out

@@ -111,14 +111,18 @@ def start(core: NmContext) -> None:
     ls.clock = AirspaceClock.started(core.params.planning.dt_s, lc.time_scale, core.clock, ls.recovered_epoch)
     ls.step = ls.clock.step(core.clock())
     ls.monitor = ConformanceMonitor(lc.conformance_steps)
-    ls.flown = FlownSeparation(lambda a, b: _d_min(core, a, b))
+    ls.flown = FlownSeparation(lambda a, b: _d_min(core, a, b), core.params.airspace.obstacles,
+                               lambda a: _vehicle(core, a).chassis_radius_m)
     log.info("live airspace: step %d, %.4g s of wall time per %g s step", core.live.step,
              core.live.clock.step_wall_s, core.params.planning.dt_s)
 
 
+def _vehicle(core: NmContext, uav_id: str):
+    return (core.requests[uav_id].request.vehicle if uav_id in core.requests else None) or core.params.vehicle
+
+
 def _d_min(core: NmContext, a: str, b: str) -> float:
-    va = (core.requests[a].request.vehicle if a in core.requests else None) or core.params.vehicle
-    vb = (core.requests[b].request.vehicle if b in core.requests else None) or core.params.vehicle
+    va, vb = _vehicle(core, a), _vehicle(core, b)
     return va.chassis_radius_m + vb.chassis_radius_m + core.params.safety.separation_m
 
 

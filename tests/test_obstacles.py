@@ -365,3 +365,19 @@ def test_show_png_draws_the_footprints(tmp_path):
     assert len(zone_lines) == 2 + 3  # the footprint at the bottom and the top, and three vertical edges
     xs = np.concatenate([ln.get_data_3d()[0] for ln in zone_lines])
     assert set(np.round(xs, 6)) == {5.0, 6.0, 8.0}
+
+
+def test_the_live_monitor_keeps_the_smallest_flown_gap_to_an_obstacle_and_its_collisions():
+    from atm4d.nm.conformance import FlownSeparation
+
+    zone = Obstacle("Z", "prism", WALL["polygon_m"], -20.0, 20.0, active_steps=(0, 5), exempt=("c",))
+    fs = FlownSeparation(lambda a, b: 2.0, (BUILDING, zone), lambda uav: 0.5)
+    fs.add(4, "a", (6.0, 0.0, 0.0))  # 3 m from the building, 4 m from the zone: gap 2.5 m
+    fs.add(4, "c", (0.0, 10.0, 0.0))  # inside the zone, which exempts it; 6 m from the building
+    fs.add(6, "b", (0.0, 10.0, 0.0))  # the zone is over: 6 m from the building
+    fs.add(7, "a", (3.2, 0.0, 0.0))  # 0.2 m from the building: its chassis is inside
+    fs.fold(8)
+    assert fs.obstacle_collisions == [("b1", "a", 7, pytest.approx(-0.3))]
+    assert fs.min_obstacle == ("b1", "a", 7) and fs.min_obstacle_gap_m == pytest.approx(-0.3)
+    assert fs.as_dict()["obstacle_collisions"] == 1
+    assert "obstacle_collisions" not in FlownSeparation(lambda a, b: 2.0).as_dict()

@@ -83,6 +83,8 @@ class TrafficResult:
             "replans": live.get("replans"),
             "min_flown_distance_m": flown.get("min_flown_distance_m"),
             "min_margin_to_d_min_m": flown.get("min_margin_to_d_min_m"), "collisions": flown.get("collisions"),
+            "min_obstacle_gap_m": flown.get("min_obstacle_gap_m"), "min_obstacle": flown.get("min_obstacle"),
+            "obstacle_collisions": flown.get("obstacle_collisions"),
             "landed": landed, "landed_per_hour": landed / (self.duration_s / 3600.0) if self.duration_s else None,
             "agents_lost": self.nm.get("agents_lost"), "peak_concurrent_agents": self.peak_agents,
             "mean_airborne": live.get("mean_airborne"), "peak_airborne": flown.get("peak_airborne"),
@@ -116,7 +118,12 @@ class TrafficResult:
             f"flown: smallest distance {_num(f['min_flown_distance_m'])} m (margin to d_min "
             f"{_num(f['min_margin_to_d_min_m'])} m), collisions {f['collisions']}, landed {f['landed']} "
             f"({_num(f['landed_per_hour'])} per hour), agents lost {f['agents_lost']}; airborne "
-            f"{_num(f['mean_airborne'])} on average, {f['peak_airborne']} at most",
+            f"{_num(f['mean_airborne'])} on average, {f['peak_airborne']} at most"
+            + ("" if f["obstacle_collisions"] is None else
+               f"; smallest gap between a chassis and an obstacle {_num(f['min_obstacle_gap_m'])} m"
+               + (f" ({f['min_obstacle'][1]} to {f['min_obstacle'][0]} at step {f['min_obstacle'][2]})"
+                  if f["min_obstacle"] else "")
+               + f", collisions with obstacles {f['obstacle_collisions']}"),
             f"on the plant: {f['on_plant']} UAVs ({f['on_plant_flown']} flew), {f['on_plant_non_conforming']} of them "
             f"non-conforming; non-conforming UAVs on the planning model: {f['non_conforming_not_on_plant']}",
             f"re-plans after non-conformance: {f['replans']}",
@@ -316,6 +323,8 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         live = nm_summary.get("live", {})
         if live.get("flown", {}).get("collisions"):
             problems.append(f"{live['flown']['collisions']} collision(s) in the flown telemetry")
+        if live.get("flown", {}).get("obstacle_collisions"):
+            problems.append(f"{live['flown']['obstacle_collisions']} chassis inside an obstacle in the flown telemetry")
         recording = None  # (before the plan file: a stop while it renders leaves neither)
         if record:
             from atm4d.swarm.launcher import render_recording
