@@ -381,3 +381,16 @@ def test_the_live_monitor_keeps_the_smallest_flown_gap_to_an_obstacle_and_its_co
     assert fs.min_obstacle == ("b1", "a", 7) and fs.min_obstacle_gap_m == pytest.approx(-0.3)
     assert fs.as_dict()["obstacle_collisions"] == 1
     assert "obstacle_collisions" not in FlownSeparation(lambda a, b: 2.0).as_dict()
+
+
+def test_validate_and_montecarlo_fail_on_a_plan_file_through_a_building(tmp_path, capsys):
+    from atm4d.cli import main
+
+    free = run_scenario([REQ], BASE)
+    path = tmp_path / "through.json"
+    write_plan_file(dataclasses.replace(free, params=with_obstacles(BUILDING)), path)
+    assert main(["validate", str(path)]) == 1
+    assert "VIOLATION: obstacle: a" in capsys.readouterr().out
+    assert main(["montecarlo", str(path), "--runs", "200"]) == 1
+    assert "collisions with obstacles (a chassis inside one): 200 UAV runs in 200 runs (entered: b1)" in \
+        capsys.readouterr().out
