@@ -147,11 +147,11 @@ def add_static_obstacles(model: Model, uv: UavVars, params: Params, opts: Formul
     half = air.half_edge_m
     box_lo = np.array([-half, -half, air.z_floor_m])
     box_hi = np.array([half, half, air.z_ceiling_m])
-    steps = np.arange(uv.request.start_step, uv.request.start_step + n + 1)
+    clock = np.arange(uv.request.start_step, uv.request.start_step + n + 1)  # each row's step on the clock
     rows = 0
     for ob in obstacles:
         normals, offsets = ob.half_spaces()
-        active = ob.active_mask(steps)
+        active = ob.active_mask(clock)
         for t in range(1, n + 1):
             if not active[t]:
                 continue
