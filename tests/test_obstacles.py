@@ -394,3 +394,10 @@ def test_validate_and_montecarlo_fail_on_a_plan_file_through_a_building(tmp_path
     assert main(["montecarlo", str(path), "--runs", "200"]) == 1
     assert "collisions with obstacles (a chassis inside one): 200 UAV runs in 200 runs (entered: b1)" in \
         capsys.readouterr().out
+
+
+def test_the_exact_sphere_optimum_keeps_out_of_the_building_without_its_local_nlp():
+    params = with_obstacles(BUILDING)
+    other = plan_distributed(UavRequest("b", (-15.0, 10.0, 0.0, 0.0, 0.0, 0.0), (15.0, 10.0, 0.0)), [], params).plans
+    res = plan_distributed(REQ, other, params, choice=PlanChoice(variant="optimum"))
+    assert res.has_plan and check_plans(res.plans, params, against=other) == []

@@ -129,7 +129,8 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
                       violations=lambda p: validate_plans([p], params, committed, "optimum", [request]))
     res = plan_optimum(request, vehicle, committed, params, solvers, budget_s,
                        sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M,
-                       unproven_nlp=choice.options.unproven_nlp)
+                       unproven_nlp=choice.options.unproven_nlp,
+                       local_nlp=not params.airspace.binding(request.uav_id))
     return res.timed(time.perf_counter() - t0)
 
 

@@ -97,12 +97,14 @@ def _with_gap(plan: UavPlan, lower: int, how: str, start: float) -> SolveResult:
 
 def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Params, solvers: Solvers,
                  time_limit_s: float, *, sep_margin_m: float, target_margin_m: float,
-                 unproven_nlp: bool = False) -> SolveResult:
+                 unproven_nlp: bool = False, local_nlp: bool = True) -> SolveResult:
     """The exact-sphere Optimum of ``request`` against ``committed`` (see the module's text),
     under the arrival reading 'stay'.
 
     With ``unproven_nlp``, a relaxation that stops unproven is followed by :func:`_unproven`
-    (the local NLP first) instead of the restriction alone.
+    (the local NLP first) instead of the restriction alone. Without ``local_nlp`` the local NLP
+    is never tried (it knows no static obstacle: its plans would cross the buildings the
+    validator then refuses), only the SCIP models of ``solvers``.
 
     Returns
     -------
@@ -122,9 +124,7 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
         validator (None as well when no time is left: ``left()`` only decreases); the NLP gets
         ``share`` of what is left, up to ``NLP_CAP_S``."""
         nlp_s = min(NLP_CAP_S, share * left())
-        if nlp_s <= 0 or params.airspace.binding(request.uav_id):
-            # (the NLP knows no static obstacle: its plans would cross buildings the validator
-            # then refuses; the SCIP models of the sandwich keep clear of them)
+        if nlp_s <= 0 or not local_nlp:
             return None
         forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, from_n, sep_margin_m=sep_margin_m,
                                  target_margin_m=target_margin_m, time_limit_s=nlp_s)
