@@ -401,3 +401,14 @@ def test_the_exact_sphere_optimum_keeps_out_of_the_building_without_its_local_nl
     other = plan_distributed(UavRequest("b", (-15.0, 10.0, 0.0, 0.0, 0.0, 0.0), (15.0, 10.0, 0.0)), [], params).plans
     res = plan_distributed(REQ, other, params, choice=PlanChoice(variant="optimum"))
     assert res.has_plan and check_plans(res.plans, params, against=other) == []
+
+
+@pytest.mark.parametrize("tie_break", ["energy", "free"])
+def test_the_tie_break_keeps_out_of_the_building(tie_break):
+    other = UavRequest("b", (-15.0, 10.0, 0.0, 0.0, 0.0, 0.0), (15.0, 10.0, 0.0))
+    params = with_obstacles(BUILDING).replace(planning={"tie_break": tie_break})
+    committed = plan_distributed(other, [], params).plans
+    res = plan_distributed(REQ, committed, params)
+    assert res.status is SolveStatus.OPTIMAL and f"tie-break {tie_break}: optimal" in res.message
+    assert check_plans(res.plans, params, against=committed) == []
+    assert "not polished" not in res.message  # the polish knows the building's faces too

@@ -34,6 +34,7 @@ from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.bounds import add_request, free_arrival
 from atm4d.common.planning.plans import finish, plan_of, validate_plans
 from atm4d.common.planning.solver import new_model, solve
+from atm4d.common.planning.timeline import last_present_step
 from atm4d.common.types import SolveResult, SolveStatus, UavPlan, UavRequest
 
 #: weight of the third term (its coefficients in (-1, 1), per N of force) against the
@@ -188,7 +189,8 @@ def polish(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Param
     the one ``found`` satisfies most and the arrival fixed to ``found``'s, the problem is convex
     (linear rows, second-order cones) with the one optimum the third term makes strict, which
     IPOPT reaches from any start (``found``) within its tolerance. Where the found plan sits on
-    an edge of a polyhedron, either face gives that same optimum.
+    an edge of a polyhedron, either face gives that same optimum. A static obstacle's rows are
+    fixed the same way, at the steps the found plan is in the air and the obstacle binds it.
     """
     import casadi as ca
 
@@ -241,6 +243,17 @@ def polish(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Param
         normals = ca.DM(poly.normals[face].T)  # (3, rows)
         family(ca.sum1(normals * (pos[:, cols] - ca.DM(centres.T))), need[np.arange(len(face)), face] + POLISH_MARGIN_M,
                np.inf)
+    for ob in params.airspace.binding(req.uav_id):
+        # each static obstacle's row at every step it binds the found plan, on the face that
+        # plan satisfies most (as in the MIQCP: r_t plus the chassis beyond it)
+        normals_o, offsets_o = ob.half_spaces()
+        last = last_present_step(found, params.safety)
+        for t in range(1, last + 1):
+            if not ob.active_at(req.start_step + t):
+                continue
+            need_o = offsets_o + float(found.radii_m[t]) + vehicle.chassis_radius_m + fm.SEP_MARGIN_M
+            k = int(np.argmax(normals_o @ found.positions_m[t] - need_o))
+            family(ca.dot(ca.DM(normals_o[k]), pos[:, t - 1]), need_o[k] + POLISH_MARGIN_M, np.inf)
     target = u if reference is None else ca.reshape(pos, -1, 1)
     ref = np.zeros(3 * n) if reference is None else reference.positions_m[1:].reshape(-1)
     family(a - (target - ca.DM(ref)), 0.0, np.inf)
