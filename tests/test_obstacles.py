@@ -156,10 +156,11 @@ def test_a_straight_path_through_a_building_goes_around_or_over_it():
 
 
 def test_the_joint_model_keeps_both_uavs_out_of_the_building():
-    other = UavRequest("b", (-15.0, 2.0, 0.0, 0.0, 0.0, 0.0), (15.0, 2.0, 0.0))
+    # b crosses above the building, a through it: the joint model must route a around or over
+    other = UavRequest("b", (-15.0, 2.0, 12.0, 0.0, 0.0, 0.0), (15.0, 2.0, 12.0))
     params = with_obstacles(BUILDING)
     res = plan_centralized([REQ, other], params)
-    assert res.status is SolveStatus.OPTIMAL
+    assert res.status is SolveStatus.OPTIMAL, res.message
     assert check_plans(res.plans, params) == []
     for plan in res.plans:
         assert np.all(BUILDING.signed_distance_m(plan.positions_m[1:]) >= plan.radii_m[1:] - 1e-6)
