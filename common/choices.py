@@ -175,6 +175,12 @@ RATE_LIMITS = ("planned", "applied")
 TIE_BREAKS = ("none", "energy", "free")
 
 #: why the NM refused a UAV or a message of it (the ``code`` of a reject message)
+#: EUROCAE ED-269's restrictions of a geofence (a scenario's ``[[zone]]`` ``restriction``), and the
+#: ones that constrain a plan: a ``REQ_AUTHORISATION`` zone binds every UAV it does not
+#: authorise; ``CONDITIONAL`` (advisory here) and ``NO_RESTRICTION`` zones bind none
+ZONE_RESTRICTIONS = ("PROHIBITED", "REQ_AUTHORISATION", "CONDITIONAL", "NO_RESTRICTION")
+CONSTRAINING_RESTRICTIONS = ("PROHIBITED", "REQ_AUTHORISATION")
+
 REJECT_CODES = (
     "infeasible",  # the solver found no plan (agent-side or centralized)
     "time_limit",  # no plan within the limits of the solve (time, work, or an interrupt)
@@ -232,8 +238,8 @@ PROTOCOL_CODES = (
 )
 
 #: why a UAV was not admitted (atm4d.common.planning.diagnose), in the order they are tried; no default
-REASONS = ("start_conflict", "beyond_reach", "target_blocked", "no_gap", "no_slot", "time_limit", "work_limit",
-           "interrupted", "error")
+REASONS = ("start_conflict", "beyond_reach", "blocked", "target_blocked", "no_gap", "no_slot", "time_limit",
+           "work_limit", "interrupted", "error")
 
 DESCRIPTIONS: dict[str, dict[str, str]] = {
     "mode": {
@@ -283,6 +289,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
     "reason": {
         "start_conflict": "starts within d_min of another UAV (fix the scenario)",
         "beyond_reach": "target farther than the UAV can fly within the horizon (longer horizon or nearer target)",
+        "blocked": "a static obstacle or an active geofence closes every route (the reason names it: move the "
+                   "target, a later departure for a time-windowed zone, or authorise the UAV)",
         "target_blocked": "target cube inside another UAV's safety region to the horizon end (the paper's noise "
                           "reading makes that region large: --set vehicle.noise_reading=std, or --set "
                           "safety.scope=until_arrival, or a bigger airspace)",
