@@ -160,6 +160,10 @@ FORMULATIONS = tuple(FORMULATION_OPTIONS)
 #: what the NM does with a UAV that misses its turn's deadline
 ON_DEADLINE = ("reject", "requeue")
 
+#: the clock of the live airspace: simulated (lockstep: a step ends when its decisions are in) or
+#: the wall clock (a step every dt_s x time_scale wall seconds)
+CLOCKS = ("sim", "wall")
+
 #: the file formats of every figure a command writes (``--png``, ``--out-png``), from the file's suffix
 FIGURE_FORMATS = ("png", "pdf", "svg")
 

@@ -242,10 +242,16 @@ class Planning:
                             "one SCIP finds first; energy: least L1 norm of the forces; free: least L1 distance "
                             "from its obstacle-free plan (a second solve with the arrival fixed, under the same "
                             "limits; docs/tie-break.md)", TIE_BREAKS)
+    latency_steps: int = _param(1, "steps", "live airspace on the simulated clock: the planning latency declared "
+                                "in steps; a request granted at step s departs at s + latency_steps at the earliest "
+                                "(the wall clock's live service uses its lead instead)")
 
     def __post_init__(self) -> None:
         _positive(self, "dt_s")
         _positive(self, "time_limit_s")
+        n = self.latency_steps
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 1000:
+            raise ConfigError(f"Planning.latency_steps must be an int in [1, 1000], got {n!r}")
         h = self.horizon_steps
         if isinstance(h, bool) or not isinstance(h, int) or not 1 <= h <= 1000:
             raise ConfigError(f"Planning.horizon_steps must be an int in [1, 1000], got {h!r}")

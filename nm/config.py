@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from atm4d.common.choices import MODES, ON_DEADLINE, ORDERS, PlanChoice
+from atm4d.common.choices import CLOCKS, MODES, ON_DEADLINE, ORDERS, PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.registry import Registry
@@ -36,6 +36,13 @@ class LiveConfig:
     slot answers with the first slot at which the UAV's obstacle-free plan keeps clear
     (:func:`atm4d.common.planning.slots.free_slot`: a safe departure, maybe later than the earliest
     feasible one) instead of nothing; None: never.
+
+    ``clock``: ``"wall"`` (the steps on the wall clock, ``time_scale`` wall seconds a simulated
+    second) or ``"sim"`` (the simulated clock: a step ends when every decision due in it is in,
+    :mod:`atm4d.nm.live`; ``time_scale`` and ``lead_s`` then play no part, a grant's lead is
+    ``Planning.latency_steps``); ``sim_wait_s``: under ``"sim"``, the wall seconds a step may wait
+    for what is due in it before it ends anyway (a process that died), the session then marked
+    not deterministic with the reason.
     """
 
     time_scale: float = 1.0
@@ -47,6 +54,12 @@ class LiveConfig:
     turn_budget_s: float | None = None
     max_undecided: int = 3
     fallback_after: int | None = 0
+    clock: str = "wall"
+    sim_wait_s: float = 120.0
+
+    @property
+    def simulated(self) -> bool:
+        return self.clock == "sim"
 
     def fallback_at(self, undecided: int) -> bool:
         """Whether a turn of a request that has had ``undecided`` undecided turns may fall back."""
@@ -55,7 +68,9 @@ class LiveConfig:
         return self.turn_budget_s is None or undecided >= min(self.fallback_after, self.max_undecided)
 
     def __post_init__(self) -> None:
-        for name in ("time_scale", "lead_s"):
+        if self.clock not in CLOCKS:
+            raise ConfigError(f"live.clock must be one of {CLOCKS}, got {self.clock!r}")
+        for name in ("time_scale", "lead_s", "sim_wait_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"live.{name} must be a finite number > 0, got {v!r}")

@@ -63,6 +63,9 @@ log = logging.getLogger("atm4d.nm")
 #: events handled in one drain of the loop queue (one journal transaction, then the publications)
 DRAIN_MAX = 256
 
+#: the largest announcement of a step's arrivals the NM decodes
+ARRIVALS_MAX_BYTES = 1 << 16
+
 #: status publishes a second before they coalesce (a burst of changes costs one status per 1/STATUS_HZ s)
 STATUS_HZ = 20.0
 
@@ -161,6 +164,8 @@ class NmCore:
         for kind in ("req", "plan", "sync", "telemetry"):
             self._handles.append(self.t.subscribe(P.key_all(kind), self._on_data))
         self._handles.append(self.t.subscribe_liveliness(P.key_all("alive"), self._on_live, history=True))
+        if self.live.sim is not None:  # the launcher's announcements of each step's arrivals
+            self._handles.append(self.t.subscribe(P.KEY_NM_ARRIVALS, self._on_arrivals))
         self.rec.airspace()
         self.decoder.start()
         self._thread = threading.Thread(target=self._loop, name="nm-loop", daemon=True)
@@ -240,6 +245,18 @@ class NmCore:
         if self.intake.check(key, len(payload)) is None:
             self.decoder.submit(("data", key, payload))
 
+    def _on_arrivals(self, key: str, payload: bytes) -> None:
+        """An announcement of a step's arrivals: taken only signed with this NM's own key (the
+        launcher that made the key holds it; no agent does)."""
+        try:
+            if len(payload) > ARRIVALS_MAX_BYTES:
+                raise ProtocolError(f"arrivals of {len(payload)} bytes exceed {ARRIVALS_MAX_BYTES}", code="too_large")
+            msg = P.decode(self.signer.verifier().open(key, payload).body, expect="arrivals")
+        except ProtocolError as exc:
+            self.rejections.reject(key, len(payload), exc)
+            return
+        self._enqueue(("arrivals", msg))
+
     def _on_live(self, key: str, alive: bool) -> None:
         uid = key.rsplit("/", 1)[-1]
         if self.cfg.registry is not None and uid not in self.cfg.registry:
@@ -293,6 +310,8 @@ class NmCore:
             centralized.on_solved(self, *ev[1:])
         elif kind == "recovered":
             self._on_recovered()
+        elif kind == "arrivals":
+            live.on_arrivals(self, ev[1])
 
     # ------------------------------------------------------------------ publishing
 

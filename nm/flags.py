@@ -8,17 +8,24 @@ from __future__ import annotations
 
 import argparse
 
+from atm4d.common.choices import CLOCKS
+
 from atm4d.common.process.flags import (add_deadline_args, add_fault_args, add_params_args, add_planning_args,
                                         add_verbose_arg)
 from atm4d.common.wire.zenoh_transport import add_connection_args
 
 
-def add_live_clock_args(p: argparse.ArgumentParser) -> None:
+def add_live_clock_args(p: argparse.ArgumentParser, clock: str = "wall") -> None:
     """How the live service keeps time and turns (``atm4d nm --live`` and ``atm4d traffic``, which
-    passes them on to its NM)."""
-    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
-                   help="live: wall seconds per second of the airspace clock (default 1: real time; 0.05 runs a "
-                        "1 s step in 50 ms but leaves planning 20x less of a step)")
+    passes them on to its NM); ``clock``: the default of ``--clock``."""
+    p.add_argument("--clock", choices=CLOCKS, default=clock,
+                   help="live: the airspace clock: 'sim' steps in lockstep (a step ends when every decision due "
+                        "in it is in; as fast as the machine allows; the same outcome on any machine), 'wall' a "
+                        f"step every dt_s x --time-scale wall seconds (default {clock})")
+    p.add_argument("--time-scale", type=float, default=None, metavar="X",
+                   help="live, --clock wall only: wall seconds per second of the airspace clock (default 1: real "
+                        "time; 0.05 runs a 1 s step in 50 ms but leaves planning 20x less of a step); refused "
+                        "with --clock sim, whose steps take what their decisions take")
     p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
                    help="live: wall time a grant leaves for planning before the earliest departure it allows")
     p.add_argument("--turn-budget", type=float, default=None, metavar="SEC",
@@ -38,7 +45,7 @@ def add_live_clock_args(p: argparse.ArgumentParser) -> None:
 
 
 #: LiveConfig field -> the flag of add_live_clock_args that sets it (for the messages of a refusal)
-LIVE_CLOCK_FLAGS = {"time_scale": "--time-scale", "lead_s": "--lead", "parallel_turns": "--parallel-turns",
+LIVE_CLOCK_FLAGS = {"clock": "--clock", "time_scale": "--time-scale", "lead_s": "--lead", "parallel_turns": "--parallel-turns",
                     "turn_budget_s": "--turn-budget", "max_undecided": "--max-undecided",
                     "fallback_after": "--fallback-after"}
 
@@ -63,6 +70,11 @@ def live_clock_config(args: argparse.Namespace, **more):
     from atm4d.nm.config import LiveConfig
 
     fields = {f: getattr(args, flag[2:].replace("-", "_")) for f, flag in LIVE_CLOCK_FLAGS.items()}
+    if fields["time_scale"] is None:
+        fields["time_scale"] = 1.0
+    elif fields["clock"] == "sim":
+        raise ConfigError("--time-scale sets the pace of the wall clock; with --clock sim a step takes what its "
+                          "decisions take (use --clock wall to run on a scaled wall clock)")
     try:
         return LiveConfig(**fields, **more)
     except ConfigError as exc:

@@ -4,8 +4,14 @@ windows on that clock, never a late commit, and landed UAVs that stop constraini
 A batch run is the special case in which every request arrives at step 0 and nothing has a
 clock; ``NmConfig.live`` (a :class:`atm4d.nm.config.LiveConfig`) switches the NM to this module's rules:
 
-* **The clock.** Step ``k`` of the airspace begins ``k * dt_s * time_scale`` wall seconds after
-  the NM's epoch (:class:`~atm4d.nm.state.AirspaceClock`). The NM publishes it with every status (one per step)
+* **The clock.** On the wall clock (``LiveConfig.clock = "wall"``) step ``k`` of the airspace
+  begins ``k * dt_s * time_scale`` wall seconds after the NM's epoch
+  (:class:`~atm4d.nm.state.AirspaceClock`). On the simulated clock (``"sim"``,
+  :class:`~atm4d.nm.state.SimClock`) step ``k + 1`` begins when every decision due at step ``k`` is
+  in (:func:`sim_waits_for`): the step's arrivals (announced by the launcher, :class:`P.Arrivals`)
+  have requested, every turn is answered, every UAV in the air has sent its sample of step ``k``;
+  the NM then publishes :class:`P.Clock` and the agents fly and report that step. A grant's lead
+  is then ``Planning.latency_steps``, so no outcome depends on how fast the machine is. The NM publishes it with every status (one per step)
   and in every grant, so an agent departs at the step its plan says, measured on its own
   monotonic clock from the grant's receipt (no wall-clock agreement between hosts is needed,
   only the message latency, a few ms here, which is far below a step).
@@ -39,7 +45,7 @@ from atm4d.common.types import SolveStatus, UavPlan
 from atm4d.common.wire import protocol as P
 from atm4d.nm import replan
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
-from atm4d.nm.state import AirspaceClock, LiveEntry, NmContext
+from atm4d.nm.state import AirspaceClock, LiveEntry, NmContext, SimClock, SimState
 
 log = logging.getLogger("atm4d.nm")
 
@@ -108,12 +114,135 @@ def start(core: NmContext) -> None:
     the telemetry they watch."""
     lc = core.cfg.live
     ls = core.live
-    ls.clock = AirspaceClock.started(core.params.planning.dt_s, lc.time_scale, core.clock, ls.recovered_epoch)
-    ls.step = ls.clock.step(core.clock())
     ls.monitor = ConformanceMonitor(lc.conformance_steps)
     ls.flown = FlownSeparation(lambda a, b: _d_min(core, a, b))
+    if lc.simulated:
+        ls.clock = SimClock(core.params.planning.latency_steps)
+        ls.sim = SimState(wall_t0=core.clock())
+        ls.step = 0
+        log.info("live airspace on the simulated clock: step 0, a grant's lead %d step(s)", ls.clock.latency_steps)
+        return
+    ls.clock = AirspaceClock.started(core.params.planning.dt_s, lc.time_scale, core.clock, ls.recovered_epoch)
+    ls.step = ls.clock.step(core.clock())
     log.info("live airspace: step %d, %.4g s of wall time per %g s step", core.live.step,
              core.live.clock.step_wall_s, core.params.planning.dt_s)
+
+
+# --------------------------------------------------------------------------- the simulated clock
+
+#: wall seconds between two copies of the current step's Clock message while the step waits
+CLOCK_REPUBLISH_S = 0.25
+
+
+def sim_waits_for(core: NmContext) -> str | None:
+    """What the current step of the simulated clock still waits for (None: nothing, it may end):
+    the launcher's announcement of its arrivals, their requests, the batch they form, every open
+    or queued turn, and the sample of this step of every UAV in the air. An agent that is gone
+    (its liveliness token) owes nothing."""
+    k = core.live.step
+    sim = core.live.sim
+    ids = sim.arrivals.get(k)
+    if ids is None:
+        return f"the arrivals of step {k}"
+    for uid in ids:
+        if uid not in core.requests and uid not in core.lost:
+            return f"the request of {uid}"
+    if core.pending:
+        return "the batch of the step's requests"
+    if core.holder is not None:
+        return f"the turn of {core.holder.uav_id}"
+    if core.extra:
+        return f"the turn of {min(core.extra)}"
+    if core.queue:
+        return f"the turn of {core.queue[0]}"
+    if core.solving:
+        return "a centralized solve"
+    for uid, o in core.outcomes.items():
+        if not o.admitted or uid in core.lost or uid in core.live.flown.landed:
+            continue
+        plan = replan.telemetry_plan(core, uid, o.plan, k)
+        if plan.start_step <= k and sim.sampled.get(uid, -1) < k:
+            return f"the telemetry of {uid} for step {k}"
+    return None
+
+
+def sim_batch_ready(core: NmContext) -> bool:
+    """On the simulated clock a step's requests form one batch once all of them are in (their order
+    is then the scenario's, not the order the network delivered them in)."""
+    sim = core.live.sim
+    ids = sim.arrivals.get(core.live.step)
+    return ids is not None and all(u in core.requests or u in core.lost for u in ids)
+
+
+def on_arrivals(core: NmContext, msg: P.Arrivals) -> None:
+    """The launcher's announcement of the current step's arrivals (a copy, or one for another step,
+    changes nothing)."""
+    sim = core.live.sim
+    if sim is None or msg.step != core.live.step or msg.step in sim.arrivals:
+        return
+    sim.arrivals[msg.step] = tuple(msg.uav_ids)
+    log.debug("step %d: %d arrival(s) announced", msg.step, len(msg.uav_ids))
+
+
+def _gone(core: NmContext) -> list[str]:
+    """The UAVs that left the airspace since the last Clock message: rejected, landed, or lost
+    after their decision (sorted: the order of a step's events is not the network's)."""
+    sim = core.live.sim
+    out = [u for u in core.requests if u not in sim.gone and u in core.outcomes
+           and (not core.outcomes[u].admitted or u in core.live.flown.landed or u in core.lost)]
+    return sorted(out)
+
+
+def publish_clock(core: NmContext, gone: Sequence[str] = ()) -> None:
+    core.send(P.KEY_NM_CLOCK, P.Clock(core.next_seq(), core.live.clock.current, tuple(gone)))
+
+
+def sim_tick(core: NmContext, now: float) -> bool:
+    """The simulated clock: end the current step if nothing is due in it (or the safety timeout
+    ``LiveConfig.sim_wait_s`` passed: recorded as a forced step); while it waits, its Clock
+    message again every :data:`CLOCK_REPUBLISH_S` (a lost copy must not stall the airspace).
+    True if a new step began."""
+    sim = core.live.sim
+    why = sim_waits_for(core)
+    if why is not None:
+        if sim.waiting_since is None:
+            sim.waiting_since = now
+        if now - sim.waiting_since < core.cfg.live.sim_wait_s:
+            if now >= sim.republish_at:
+                sim.republish_at = now + CLOCK_REPUBLISH_S
+                publish_clock(core, sim.last_gone)
+            return False
+        sim.forced.append({"step": core.live.step, "waiting_for": why, "waited_s": now - sim.waiting_since})
+        log.warning("step %d ended by the safety timeout (%g s) waiting for %s: the session is not deterministic",
+                    core.live.step, core.cfg.live.sim_wait_s, why)
+    gone = _gone(core)
+    sim.gone.update(gone)
+    sim.last_gone = tuple(gone)
+    sim.waiting_since = None
+    sim.republish_at = now + CLOCK_REPUBLISH_S
+    core.live.clock.current += 1
+    publish_clock(core, gone)
+    return True
+
+
+def real_time_factor(core: NmContext) -> float:
+    """Simulated seconds per wall second since step 0."""
+    ls = core.live
+    t0 = ls.sim.wall_t0 if ls.sim is not None else ls.clock.t0
+    wall = core.clock() - t0
+    return ls.step * core.params.planning.dt_s / wall if wall > 0 else math.nan
+
+
+def determinism(core: NmContext) -> dict[str, Any]:
+    """Whether the session's outcome depends only on its seed and scenario: on the simulated clock
+    unless a step was ended by the safety timeout or a turn by its wall-clock deadline."""
+    if core.live.sim is None:
+        return {"deterministic": False, "why": ["the wall clock"]}
+    why = [f"step {f['step']} ended after {f['waited_s']:.0f} s waiting for {f['waiting_for']}"
+           for f in core.live.sim.forced]
+    if core.stats.deadlines:
+        why.append(f"{core.stats.deadlines} turn(s) ended by their wall-clock deadline")
+    return {"deterministic": not why, "why": why}
 
 
 def _d_min(core: NmContext, a: str, b: str) -> float:
@@ -151,6 +280,8 @@ def recover(core: NmContext, meta: dict[str, Any]) -> None:
 
 def tick(core: NmContext, now: float) -> None:
     """A new step of the clock: publish it (the status), fold the flown positions of old steps."""
+    if core.live.sim is not None and not sim_tick(core, now):
+        return
     step = core.live.clock.step(now)
     if step == core.live.step:
         return
@@ -248,7 +379,9 @@ def grant_msg(core: NmContext, uid: str) -> P.Grant:
     against = constraining(core.committed, window[0], core.params.safety)
     return P.Grant(uid, core.next_seq(), core.turn, core.version, tuple(against), core.cfg.grant_deadline_s,
                    core.params, core.cfg.choice,
-                   window=window, clock_step=core.live.step, step_wall_s=core.live.clock.step_wall_s,
+                   window=window, clock_step=core.live.step,
+                   # the simulated clock has no wall time per step: its grant names the simulated one
+                   step_wall_s=core.live.clock.step_wall_s or core.params.planning.dt_s,
                    budget_s=core.cfg.live.turn_budget_s,
                    fallback=core.cfg.live.fallback_at(core.live.entries[uid].undecided))
 
@@ -343,6 +476,12 @@ def on_telemetry(core: NmContext, msg: P.Telemetry) -> None:
         core.rejections.reject(P.key("telemetry", uid), 0, f"telemetry of {uid} for step {absolute} "
                                f"(local {msg.step}) at clock step {clock}", dropped_as="off_clock", cls="off_clock")
         return
+    sim = core.live.sim
+    if sim is not None:  # lockstep: one sample per step, the one of the step in progress
+        if absolute != clock or sim.sampled.get(uid, -1) >= absolute:
+            core.stats.counters.count_dropped("telemetry_copy")
+            return
+        sim.sampled[uid] = absolute
     core.live.flown.add(absolute, uid, msg.state)
     if msg.done:
         core.live.flown.landed[uid] = absolute
@@ -385,5 +524,15 @@ def snapshot(core: NmContext) -> dict[str, Any]:
                         for k in ("replanned", "contingency", "lands")},
                conformance_samples=sum(t.samples for t in core.live.monitor.tracks.values()),
                max_deviation_ratio=max((t.max_ratio for t in core.live.monitor.tracks.values()), default=None),
-               nm_cpu_s=ru.ru_utime + ru.ru_stime, nm_max_rss_mib=ru.ru_maxrss / 1024.0)
+               nm_cpu_s=ru.ru_utime + ru.ru_stime, nm_max_rss_mib=ru.ru_maxrss / 1024.0,
+               clock=core.cfg.live.clock, real_time_factor=real_time_factor(core),
+               planning_wall_share=_planning_share(core), **determinism(core))
     return out
+
+
+def _planning_share(core: NmContext) -> float:
+    """Share of the session's wall time some turn was open (grant to submission), NaN before any."""
+    ls = core.live
+    t0 = ls.sim.wall_t0 if ls.sim is not None else ls.clock.t0
+    wall = core.clock() - t0
+    return min(1.0, sum(ls.turn_log) / wall) if wall > 0 and ls.turn_log else math.nan

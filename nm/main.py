@@ -82,7 +82,11 @@ def live_config(args: argparse.Namespace) -> Any:
 
     if args.expect is not None:
         raise ConfigError("--live serves until stopped: it takes no --expect")
-    return live_clock_config(args, conformance_steps=args.conformance_steps)
+    cfg = live_clock_config(args, conformance_steps=args.conformance_steps)
+    if cfg.simulated and args.journal:
+        raise ConfigError("--journal: a recovered NM resumes the wall clock's steps; with --clock sim there is no "
+                          "wall-clock epoch to resume (use --clock wall)")
+    return cfg
 
 
 def run(args: argparse.Namespace) -> int:

@@ -97,7 +97,7 @@ def grant_next(core: NmContext) -> bool:
         others = [p for p in core.committed if p.uav_id != uid]
         g = P.Grant(uid, core.next_seq(), core.turn, core.version, tuple(constraining(others, s1, core.params.safety)),
                     core.cfg.grant_deadline_s, core.params, core.cfg.choice, window=(s1, s1), clock_step=core.live.step,
-                    step_wall_s=core.live.clock.step_wall_s, replan_state=req.start_state,
+                    step_wall_s=core.live.clock.step_wall_s or core.params.planning.dt_s, replan_state=req.start_state,
                     replan_prev_n=req.prev_control_n)
         core.send(P.key("grant", uid), g, remember_for=uid)
         core.stats.grants += 1

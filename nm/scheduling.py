@@ -69,6 +69,8 @@ def batch_ready(core: NmContext, now: float) -> bool:
         return core.batch_opened_at is not None and now - core.batch_opened_at >= core.cfg.collect_timeout_s
     if core.cfg.mode == "distributed" and (core.holder is not None or core.queue) and not live.room(core):
         return False  # let the current batch finish first
+    if core.live.sim is not None:
+        return live.sim_batch_ready(core)
     return core.batch_opened_at is not None and now - core.batch_opened_at >= core.cfg.window_s
 
 

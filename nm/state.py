@@ -62,6 +62,44 @@ class AirspaceClock:
 
 
 @dataclass
+class SimClock:
+    """The simulated step clock of the live airspace (``LiveConfig.clock = "sim"``): it advances
+    only when :func:`atm4d.nm.live.sim_waits_for` finds nothing due at the current step, so the
+    step at which anything happens depends on the seed and the scenario, never on wall time.
+
+    It answers the questions :class:`AirspaceClock` answers, in steps: ``step(now)`` is the step
+    in progress whatever ``now``, and a grant's lead is the declared planning latency
+    (``Planning.latency_steps``), not wall time. ``step_wall_s`` (the wall time a step takes) is
+    0: a step takes whatever the decisions due in it take.
+    """
+
+    latency_steps: int
+    current: int = 0
+    epoch_wall: float = field(default_factory=time.time)
+    step_wall_s: float = 0.0
+
+    def step(self, now: float) -> int:
+        return self.current
+
+    def lead_steps(self, lead_s: float) -> int:
+        return self.latency_steps
+
+
+@dataclass
+class SimState:
+    """What the simulated clock's lockstep keeps between two events (:mod:`atm4d.nm.live`)."""
+
+    arrivals: dict[int, tuple[str, ...]] = field(default_factory=dict)  # step -> ids announced (launcher)
+    sampled: dict[str, int] = field(default_factory=dict)  # uav id -> the last step its telemetry was taken for
+    gone: set[str] = field(default_factory=set)  # UAVs announced gone in a Clock message
+    last_gone: tuple[str, ...] = ()  # the gone of the current step's Clock message (its copies say the same)
+    waiting_since: float | None = None  # wall (monotonic) time the current step began to wait
+    republish_at: float = 0.0  # monotonic time of the next copy of the current step's Clock message
+    forced: list[dict[str, Any]] = field(default_factory=list)  # steps ended by the safety timeout (why)
+    wall_t0: float | None = None  # monotonic time of step 0, for the real-time factor
+
+
+@dataclass
 class LiveEntry:
     """What the live NM knows about one request's time line (steps of the airspace clock)."""
 
@@ -96,7 +134,8 @@ class LiveState:
     """The live service's state on the NM. In a batch run ``clock`` stays None, ``step`` -1 and
     the rest empty; :func:`atm4d.nm.live.start` starts the clock and the monitors."""
 
-    clock: AirspaceClock | None = None
+    clock: AirspaceClock | SimClock | None = None
+    sim: SimState | None = None  # the simulated clock's lockstep (None on the wall clock)
     step: int = -1  # the step of the airspace clock the NM last published
     entries: dict[str, LiveEntry] = field(default_factory=dict)  # uav id -> its request's time line
     monitor: ConformanceMonitor | None = None

@@ -22,7 +22,11 @@ Flying: the committed plan's policy (:func:`fly`: open loop its controls, closed
 plus the saturated feedback) is applied to the noisy model of Eq. 1,
 ``x_{t+1} = Phi x_t + Gamma u_t + G alpha_t`` with ``alpha_t ~ N(0, Sigma_alpha)`` from a seeded
 generator, one step every ``dt_s * time_scale`` seconds (0 = as fast as possible); each step is
-published as telemetry (step 0 = the start state).
+published as telemetry (step 0 = the start state). In the live airspace a step is flown when the
+airspace clock reaches it: measured on the agent's monotonic clock from the grant (the wall
+clock), or, with ``sim_clock``, when the NM's :class:`~atm4d.common.wire.messages.Clock` message
+says the step has begun (the simulated clock: the NM ends a step only once this agent's sample of
+it is in).
 """
 
 from __future__ import annotations
@@ -85,13 +89,17 @@ class AgentCore:
                  max_retry_s: float = 8.0, submit_retry_s: float = 3.0, nm_grace_s: float = 10.0,
                  acked_retry_s: float = 30.0,
                  records: Any = None, planner: Planner | None = None, params: Params | None = None,
-                 clock: Callable[[], float] = time.monotonic, nm_key: NmVerifier, plant: Any = None) -> None:
+                 clock: Callable[[], float] = time.monotonic, nm_key: NmVerifier, plant: Any = None,
+                 sim_clock: bool = False) -> None:
         if not isinstance(nm_key, NmVerifier):
             raise ConfigError("AgentCore needs the NM's public key (nm_key): it takes signed NM messages only")
         self.nm_key = nm_key
         self._run_id: bytes | None = None  # the NM run this agent serves: from the first message it takes
         self._last_seq: dict[str, int] = {}  # key -> the sequence of the last NM message taken on it
         self._requested_ns: int | None = None  # wall clock (ns) when this agent first sent its request
+        self.sim_clock = bool(sim_clock)  # live: fly the steps the NM's Clock messages announce
+        self._sim_step = -1  # the last step a Clock message announced
+        self._last_telemetry: bytes | None = None  # sent again when the NM announces its step again
         self.plant = plant  # a PlantSpec to fly on (common/planning/plants.py); None: the planning model
         self.t = transport
         self.request = request
@@ -162,6 +170,8 @@ class AgentCore:
         self._handles.append(self.t.subscribe(P.key("reject", uid), self._on_data))
         self._handles.append(self.t.subscribe(P.key("conformance", uid), self._on_data))
         self._handles.append(self.t.subscribe(P.KEY_COMMIT, self._on_data))
+        if self.sim_clock:
+            self._handles.append(self.t.subscribe(P.KEY_NM_CLOCK, self._on_data))
         self._handles.append(self.t.declare_token(P.key("alive", uid)))
         self._handles.append(self.t.subscribe_liveliness(P.KEY_NM_ALIVE, self._on_live, history=True))
         self._seq += 1
@@ -349,8 +359,10 @@ class AgentCore:
         try:  # anything unsigned, signed by another key, for another run or replayed is dropped
             signed = self.nm_key.open(key, payload)
             self._check_stamp(key, signed)
-            msg = P.decode(signed.body, expect=("ack", "grant", "reject", "commit", "conformance"))
-            if not isinstance(msg, P.Commit) and (msg.uav_id != self.uav_id or
+            msg = P.decode(signed.body, expect=("ack", "grant", "reject", "commit", "conformance", "clock"))
+            if isinstance(msg, P.Clock) != (key == P.KEY_NM_CLOCK):
+                raise ProtocolError(f"a {type(msg).__name__.lower()} message on {key!r}", code="foreign")
+            if not isinstance(msg, (P.Commit, P.Clock)) and (msg.uav_id != self.uav_id or
                                                   P.parse_key(key) != (msg_channel(msg), self.uav_id)):
                 raise ProtocolError(f"message for {msg.uav_id!r} on {key!r}", code="foreign")
         except ProtocolError as exc:
@@ -365,8 +377,27 @@ class AgentCore:
             self._on_reject(msg)
         elif isinstance(msg, P.Conformance):
             self._on_conformance(msg)
+        elif isinstance(msg, P.Clock):
+            self._on_clock(msg)
         else:
             self._on_commit(msg)
+
+    def _on_clock(self, c: P.Clock) -> None:
+        """The simulated clock: step ``c.step`` has begun. Flying, this agent flies every step up
+        to it (one, unless a Clock message was lost); the same step announced again means the NM
+        still waits for its sample, whose copy may have been lost: sent again."""
+        if not self.sim_clock or c.step < self._sim_step:
+            return
+        again = c.step == self._sim_step
+        self._sim_step = c.step
+        if self.state != "flying" or self._plan is None:
+            return
+        flew = False
+        while self.state == "flying" and self._plan.start_step + self._step <= c.step:
+            self._fly_step(self.clock())
+            flew = True
+        if again and not flew and self._last_telemetry is not None and self._plan.start_step <= c.step:
+            self._publish(P.key("telemetry", self.uav_id), self._last_telemetry, "telemetry")
 
     def _on_ack(self, a: P.Ack) -> None:
         if self.state == "requested":
@@ -392,8 +423,10 @@ class AgentCore:
         self._turn = g.turn
         self._params = g.params
         if g.window is not None:  # live: plan in the granted window, depart on the airspace clock
-            self._window, self._step_wall_s = g.window, float(g.step_wall_s)
-            self._epoch = self.clock() - int(g.clock_step) * self._step_wall_s
+            self._window = g.window
+            if not self.sim_clock:  # (the simulated clock's steps are the NM's Clock messages)
+                self._step_wall_s = float(g.step_wall_s)
+                self._epoch = self.clock() - int(g.clock_step) * self._step_wall_s
         self._submission = None
         self._next_submit_at = math.inf
         self._next_request_at = math.inf
@@ -413,7 +446,7 @@ class AgentCore:
                 from atm4d.common.planning.slots import plan_request as planner
                 kw = {"budget_s": SLOT_BUDGET_SHARE * g.deadline_s if g.budget_s is None
                       else min(g.budget_s, SLOT_BUDGET_SHARE * g.deadline_s)}
-                if g.window is not None:  # live: never probe a slot the clock has (nearly) reached
+                if g.window is not None and not self.sim_clock:  # live: never probe a slot the clock has (nearly) reached
                     kw["not_before"] = self._first_committable_step
                     kw["time_left"] = self._time_left
                 kw["fallback"] = bool(g.fallback)  # as the NM's grant says (a batch grant: never)
@@ -604,10 +637,11 @@ class AgentCore:
         self._take_flight(mine, noise_rng(self.seed, self.uav_id), rate_bound)
         self._step = 0
         self._next_step_at = self.clock()
-        if self._epoch is not None and self._params is not None:  # live: wait on the ground for the slot
+        if self._window is not None and self._params is not None:  # live: wait on the ground for the slot
             from atm4d.common.planning.timeline import last_present_step
 
-            self._next_step_at = self._epoch + mine.start_step * self._step_wall_s
+            self._next_step_at = (math.inf if self._epoch is None  # simulated: at the Clock message of the step
+                                  else self._epoch + mine.start_step * self._step_wall_s)
             self._last_row = last_present_step(mine, self._params.safety)  # landed (gone) after it
         self._set_state("flying")
 
@@ -620,7 +654,7 @@ class AgentCore:
         elif self.state == "submitted" and now >= self._next_submit_at and self._submission is not None:
             self._publish(P.key("plan", self.uav_id), self._submission, "submission")
             self._next_submit_at = now + self.submit_retry_s
-        elif self.state == "flying" and now >= self._next_step_at:
+        elif self.state == "flying" and now >= self._next_step_at and not self.sim_clock:
             self._fly_step(now)
         if (self._nm_lost_at is not None and self.state in ("requested", "planning", "submitted")
                 and now - self._nm_lost_at > self.nm_grace_s):
@@ -644,11 +678,14 @@ class AgentCore:
             self._sat_steps += int(self._saturated[k])
             extra = {"force_n": tuple(self._forces[k]), "saturated": bool(self._saturated[k])}
         tel = P.Telemetry(self.uav_id, self._seq, k, k * self._dt, tuple(x), tuple(mean), last, **extra)
-        self._publish(P.key("telemetry", self.uav_id), P.encode(tel), "telemetry")
-        self._record_telemetry(k + (self._plan.start_step if self._epoch is not None else 0), x)
+        self._last_telemetry = P.encode(tel)
+        self._publish(P.key("telemetry", self.uav_id), self._last_telemetry, "telemetry")
+        self._record_telemetry(k + (self._plan.start_step if self._window is not None else 0), x)
         self._step = k + 1
         if last:
             self._finish("flown")
+        elif self.sim_clock and self._window is not None:
+            self._next_step_at = math.inf  # the simulated clock: at the Clock message of the step
         elif self._epoch is not None:  # live: step k + 1 of the plan on the airspace clock
             self._next_step_at = self._epoch + (self._plan.start_step + k + 1) * self._step_wall_s
         else:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from atm4d.common.choices import CLOCKS
+
 from atm4d.common.process.flags import add_fault_args, add_set_arg, add_verbose_arg
 from atm4d.common.wire.zenoh_transport import add_connection_args
 
@@ -34,6 +36,9 @@ def add_agent_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-scale", type=float, default=1.0, metavar="F",
                    help="wall seconds per simulated second while flying (default 1: real time, as a UAV flies; "
                         "0 = as fast as possible, as `atm4d swarm` does by default)")
+    p.add_argument("--clock", choices=CLOCKS, default="wall",
+                   help="in the live airspace: 'wall' flies each step on this agent's monotonic clock from the "
+                        "grant, 'sim' when the NM's clock message announces it (the NM's --clock sim; default wall)")
     p.add_argument("--no-fly", action="store_true", help="exit once admitted, without flying")
     p.add_argument("--timeout", type=float, default=3600.0, metavar="SEC", help="give up (exit 1) after this long (default 3600)")
     p.add_argument("--nm-grace", type=float, default=10.0, metavar="SEC",

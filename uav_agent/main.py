@@ -115,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             core = AgentCore(transport, req, index=args.index, seed=args.seed, time_scale=args.time_scale,
                              fly=not args.no_fly, nm_grace_s=args.nm_grace, records=records, params=params,
-                             nm_key=nm_key, plant=plant)
+                             nm_key=nm_key, plant=plant, sim_clock=args.clock == "sim")
             on_stop_signals(lambda sig: core.stop(f"stopped by {sig.name}"))
             res = core.run(timeout_s=args.timeout)
         finally:

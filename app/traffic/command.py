@@ -25,14 +25,15 @@ def cmd_traffic(args: Any) -> int:
     from atm4d.scenarios.overrides import overrides_from_args
     from atm4d.traffic.launcher import live_nm_args, run_traffic
 
-    live_clock_config(args)  # the live NM's flags, refused here (exit 2), not by the NM process later
+    clock = live_clock_config(args)  # the live NM's flags, refused here (exit 2), not by the NM process later
     from atm4d.common.wire.faults import parse_fault_specs
 
     faults = parse_fault_specs(args.faults)  # a bad spec refused before any process starts
 
     err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
     try:
-        res = run_traffic(args.scenario, rate_per_min=args.rate, duration_s=args.duration, time_scale=args.time_scale,
+        res = run_traffic(args.scenario, rate_per_min=args.rate, duration_s=args.duration, time_scale=clock.time_scale,
+                          clock=clock.clock,
                           seed=args.seed or 0, max_delay_s=args.max_delay, max_agents=args.max_agents,
                           lead_s=args.lead, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
                           out=args.out, workdir=args.workdir, progress=err, record=args.record, pads=args.pads,

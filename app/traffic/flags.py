@@ -45,7 +45,7 @@ def parse_times(text: str) -> list[float]:
 def add_traffic_args(p: argparse.ArgumentParser) -> None:
     """``atm4d traffic``: the live NM plus one agent process per arriving UAV."""
     add_params_args(p, scenario_positional=True)
-    add_live_clock_args(p)  # --time-scale, --lead, --parallel-turns: passed on to the live NM
+    add_live_clock_args(p, clock="sim")  # --clock, --time-scale, --lead, --parallel-turns: passed on to the live NM
     # a traffic session flies its plans: the bound variant (not a safe plan) is not offered
     p.add_argument("--variant", choices=[v for v in choices.VARIANTS if v != "bound"], default=choices.default("variant"),
                    help="separation constraint of the live NM's plans: dodecahedron (the paper) or optimum (the "

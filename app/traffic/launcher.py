@@ -36,6 +36,13 @@ from atm4d.traffic.arrivals import choose_pair, poisson_times, session_pool, tra
 
 PROGRESS_EVERY_S = 2.0
 
+#: the simulated clock: an agent's own safety timeout (its steps take what the session's decisions take)
+SIM_AGENT_TIMEOUT_S = 3600.0
+
+#: the simulated clock: wall seconds without a new step after which the session is given up (beyond
+#: the NM's own safety timeout, LiveConfig.sim_wait_s, which ends a step that waits for a dead process)
+SIM_STALL_S = 300.0
+
 
 @dataclass
 class TrafficResult:
@@ -88,7 +95,9 @@ class TrafficResult:
             "mean_airborne": live.get("mean_airborne"), "peak_airborne": flown.get("peak_airborne"),
             "peak_agent_rss_mib": self.peak_agent_rss_mib,
             "nm_cpu_s": live.get("nm_cpu_s"), "nm_peak_rss_mib": self.nm.get("peak_rss_mib"),
-            "wall_time_s": self.wall_time_s,
+            "wall_time_s": self.wall_time_s, "clock": live.get("clock"),
+            "real_time_factor": live.get("real_time_factor"), "planning_wall_share": live.get("planning_wall_share"),
+            "deterministic": live.get("deterministic"), "not_deterministic_because": live.get("why"),
         }
 
     def summary_lines(self) -> list[str]:
@@ -123,6 +132,10 @@ class TrafficResult:
             f"non-conforming {f['non_conforming']} (detected after {f['non_conforming_detected_after_steps']} step(s)); "
             f"peak concurrent agents {f['peak_concurrent_agents']} (largest agent {_num(f['peak_agent_rss_mib'])} MiB)",
             f"NM: {_num(f['nm_cpu_s'])} s CPU, {_num(f['nm_peak_rss_mib'])} MiB peak; wall {self.wall_time_s:.1f} s",
+            f"clock {f['clock']}: real-time factor {_num(f['real_time_factor'])} (simulated s per wall s), "
+            f"a turn open {_share(f['planning_wall_share'])} of the wall time; "
+            + ("deterministic (the outcome depends only on the seed and the scenario)" if f["deterministic"]
+               else f"not deterministic: {'; '.join(f['not_deterministic_because'] or ['?'])}"),
         ]
         if self.recording:
             lines.append(f"recording: {self.recording} (timeline 'step' is the airspace clock)")
@@ -164,12 +177,15 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                 plant_share: float | None = None, record: str | os.PathLike | None = None, pads: int | None = None,
                 workdir: str | os.PathLike | None = None, python: str = sys.executable,
                 progress: Callable[[str], None] | None = None, nm_args: Sequence[str] = (),
-                faults: Sequence[Any] = ()) -> TrafficResult:
+                faults: Sequence[Any] = (), clock: str = "wall") -> TrafficResult:
     """Run a traffic session of ``scenario`` (see the module docstring); ConfigError on bad input
     before anything starts. ``times_s`` replaces the Poisson arrivals by these request times.
     An argument left None takes the scenario's ``[traffic]`` value, else :data:`DEFAULTS`.
     ``faults`` (:class:`~atm4d.common.wire.faults.FaultSpec` s) are injected in the NM and in every
-    agent, their decisions seeded by ``seed`` (the scenario's ``[[fault]]`` tables are not used)."""
+    agent, their decisions seeded by ``seed`` (the scenario's ``[[fault]]`` tables are not used).
+    ``clock``: ``"wall"`` (arrivals and steps in scaled wall time) or ``"sim"`` (the simulated
+    clock, :mod:`atm4d.traffic.simclock`: arrivals at their steps in lockstep with the NM;
+    ``time_scale`` and ``lead_s`` play no part)."""
     from atm4d.common.registry import Registry
     from atm4d.common.wire.signing import NmSigner, public_key_path
     from atm4d.common.wire.zenoh_transport import connection_argv, free_port, loopback_endpoint
@@ -183,6 +199,10 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     rate_per_min, duration_s, max_delay_s, times_s = (cfg[k] for k in ("rate_per_min", "duration_s", "max_delay_s",
                                                                      "times_s"))
     pads, plant, plant_share = cfg["pads"], cfg["plant"], cfg["plant_share"]
+    from atm4d.common.choices import CLOCKS
+
+    if clock not in CLOCKS:
+        raise ConfigError(f"--clock must be one of {CLOCKS}, got {clock!r}")
     if not (time_scale > 0 and math.isfinite(time_scale)):
         raise ConfigError(f"--time-scale must be > 0, got {time_scale!r}")
     if not (max_delay_s >= 0 and math.isfinite(max_delay_s)):
@@ -220,7 +240,8 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         env = secrets_env(dict(os.environ, PYTHONUNBUFFERED="1"), wd.secret_paths())
         t_start = time.monotonic()
         listen = loopback_endpoint(free_port())
-        nm_argv = ["--params", str(wd.params), "--live", "--time-scale", str(time_scale), "--lead", str(lead_s),
+        pace = ["--time-scale", str(time_scale), "--lead", str(lead_s)] if clock == "wall" else []
+        nm_argv = ["--params", str(wd.params), "--live", "--clock", clock, *pace,
                    "--seed", str(seed), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
                    "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary), "--ready-file", str(wd.nm_ready),
                    *connection_argv("router", listen=[listen]), *nm_args, *fault_flags]
@@ -238,7 +259,8 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         planted: list[str] = []
         turned_away: dict[str, str] = {}
         horizon_s = params.planning.horizon_steps * dt
-        agent_timeout = (max_delay_s + horizon_s) * time_scale + 8 * lead_s + 120.0
+        agent_timeout = ((max_delay_s + horizon_s) * time_scale + 8 * lead_s + 120.0 if clock == "wall"
+                         else SIM_AGENT_TIMEOUT_S)
         peak_rss = math.nan
         interrupted = False
         try:
@@ -248,54 +270,67 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                 raise RuntimeError(f"the live NM did not start (rc {nm.poll()}); see {wd.nm_log}")
             t0 = time.monotonic()
             say(f"traffic: live NM pid {nm.pid} on {listen}; {len(times)} requests over {duration_s:g} s "
-                f"(time scale {time_scale:g}: {duration_s * time_scale:.0f} s wall)")
-            next_progress = t0
-            i = 0
-            end_at = t0 + duration_s * time_scale
-            while True:
-                now = time.monotonic()
-                for uid in list(running):
-                    if procs[uid].poll() is not None:
-                        running.discard(uid)
-                if i < len(times) and now >= t0 + times[i] * time_scale:
-                    uid = ids[i]
-                    i += 1
-                    if len(running) >= max_agents:
-                        skipped_cap += 1
-                        turned_away[uid] = "agent_cap"
-                        say(f"traffic: {uid} turned away: {max_agents} agents running (--max-agents)")
+                + (f"(time scale {time_scale:g}: {duration_s * time_scale:.0f} s wall)" if clock == "wall"
+                   else "(simulated clock: in lockstep, as fast as the decisions allow)"))
+
+            def arrive(uid: str, in_use: set[str]) -> bool:
+                """Start the agent of ``uid`` on a free pad (True), or turn it away (counted)."""
+                nonlocal skipped_cap, skipped_pad, started, peak
+                if len(in_use) >= max_agents:
+                    skipped_cap += 1
+                    turned_away[uid] = "agent_cap"
+                    say(f"traffic: {uid} turned away: {max_agents} agents running (--max-agents)")
+                    return False
+                pair = choose_pair(pool, [p for u in sorted(in_use) for p in (pairs[u][0][:3], pairs[u][1])], d_min,
+                                   rng)
+                if pair is None:
+                    skipped_pad += 1
+                    turned_away[uid] = "no_free_pad"
+                    return False
+                req = traffic_request(uid, pair, max_delay_steps)
+                pairs[uid] = pair
+                on_plant = plant is not None and plant_rng.random() < plant_share
+                if on_plant:
+                    planted.append(uid)
+                procs[uid] = _start_agent(python, wd, req, started, seed, agent_timeout, time_scale, listen, env,
+                                          public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None,
+                                          wd.agent_records(uid) if record else None, fault_flags, clock)
+                running.add(uid)
+                started += 1
+                peak = max(peak, len(running))
+                return True
+
+            if clock == "sim":
+                peak_rss = _sim_session(nm, wd, listen, ids, times, dt, duration_s, arrive, running, procs, problems,
+                                        say, peak_rss)
+            else:
+                next_progress = t0
+                i = 0
+                end_at = t0 + duration_s * time_scale
+                while True:
+                    now = time.monotonic()
+                    for uid in list(running):
+                        if procs[uid].poll() is not None:
+                            running.discard(uid)
+                    if i < len(times) and now >= t0 + times[i] * time_scale:
+                        i += 1
+                        arrive(ids[i - 1], running)
                         continue
-                    pair = choose_pair(pool, [p for u in running for p in (pairs[u][0][:3], pairs[u][1])], d_min, rng)
-                    if pair is None:
-                        skipped_pad += 1
-                        turned_away[uid] = "no_free_pad"
-                        continue
-                    req = traffic_request(uid, pair, max_delay_steps)
-                    pairs[uid] = pair
-                    on_plant = plant is not None and plant_rng.random() < plant_share
-                    if on_plant:
-                        planted.append(uid)
-                    procs[uid] = _start_agent(python, wd, req, started, seed, agent_timeout, time_scale, listen, env,
-                                              public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None,
-                                              wd.agent_records(uid) if record else None, fault_flags)
-                    running.add(uid)
-                    started += 1
-                    peak = max(peak, len(running))
-                    continue
-                if now >= next_progress:
-                    next_progress = now + PROGRESS_EVERY_S
-                    peak_rss = _max_rss([procs[u] for u in running], peak_rss)
-                    say(f"traffic: t = {(now - t0) / time_scale:6.0f} s of {duration_s:g} s, {started} started, "
-                        f"{len(running)} running (peak {peak})")
-                if i >= len(times) and now >= end_at and not running:
-                    break
-                if nm.poll() is not None:
-                    problems.append(f"the NM exited with {nm.returncode} during the session; see {wd.nm_log}")
-                    break
-                if now > end_at + agent_timeout:
-                    problems.append(f"{len(running)} agent(s) still running {agent_timeout:.0f} s after the session")
-                    break
-                time.sleep(0.01)
+                    if now >= next_progress:
+                        next_progress = now + PROGRESS_EVERY_S
+                        peak_rss = _max_rss([procs[u] for u in running], peak_rss)
+                        say(f"traffic: t = {(now - t0) / time_scale:6.0f} s of {duration_s:g} s, {started} started, "
+                            f"{len(running)} running (peak {peak})")
+                    if i >= len(times) and now >= end_at and not running:
+                        break
+                    if nm.poll() is not None:
+                        problems.append(f"the NM exited with {nm.returncode} during the session; see {wd.nm_log}")
+                        break
+                    if now > end_at + agent_timeout:
+                        problems.append(f"{len(running)} agent(s) still running {agent_timeout:.0f} s after the "
+                                        "session")
+                        break
+                    time.sleep(0.01)
         except KeyboardInterrupt:
             interrupted = True
             say("traffic: interrupted; stopping every process")
@@ -343,6 +378,60 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     return res
 
 
+def _sim_session(nm: subprocess.Popen, wd: Workdir, listen: str, ids: Sequence[str], times: Sequence[float],
+                 dt_s: float, duration_s: float, arrive: Callable[[str, set[str]], bool], running: set[str],
+                 procs: dict[str, subprocess.Popen], problems: list[str], say: Callable[[str], None],
+                 peak_rss: float) -> float:
+    """The session on the simulated clock (:mod:`atm4d.traffic.simclock`): at each step the NM
+    announces, free the pads of the UAVs gone, start the step's arrivals (a request at ``t`` s
+    arrives at step ``floor(t / dt_s)``), announce them; until the session's last step has come
+    and every UAV is gone (that step is not announced: the NM's clock ends there). The largest agent's memory so far is returned."""
+    from atm4d.common.wire.signing import NmSigner
+    from atm4d.common.wire.zenoh_transport import ZenohTransport, make_config
+    from atm4d.traffic.simclock import ClockFollower
+
+    due: dict[int, list[str]] = {}
+    for uid, t in zip(ids, times):
+        due.setdefault(int(math.floor(t / dt_s + 1e-9)), []).append(uid)
+    last_step = int(math.ceil(duration_s / dt_s - 1e-9))
+    transport = ZenohTransport.open(make_config("client", connect=[listen]), retry_s=10.0)
+    follower = ClockFollower(transport, NmSigner.load(wd.nm_key))
+    in_air: set[str] = set()  # arrived and not gone (rejected, landed or lost) by the NM's clock
+    last_new = next_progress = time.monotonic()
+    over = False
+    try:
+        while True:
+            c = follower.next_step(0.05)
+            now = time.monotonic()
+            for uid in list(running):
+                if procs[uid].poll() is not None:
+                    running.discard(uid)
+            if c is not None and not over:
+                last_new = now
+                in_air.difference_update(c.gone)
+                over = c.step >= last_step and not in_air  # the session's end: the NM stays at this step
+                if not over:
+                    came = tuple(uid for uid in due.get(c.step, ()) if arrive(uid, in_air))
+                    in_air.update(came)
+                    follower.announce(c.step, came)
+            if over and not running:
+                return peak_rss
+            if now >= next_progress:
+                next_progress = now + PROGRESS_EVERY_S
+                peak_rss = _max_rss([procs[u] for u in running], peak_rss)
+                say(f"traffic: step {follower.step} of {last_step} (simulated clock), {len(procs)} started, "
+                    f"{len(in_air)} in the airspace, {len(running)} agent process(es) running")
+            if nm.poll() is not None:
+                problems.append(f"the NM exited with {nm.returncode} during the session; see {wd.nm_log}")
+                return peak_rss
+            if now - last_new > SIM_STALL_S and not over:
+                problems.append(f"the simulated clock stood at step {follower.step} for {SIM_STALL_S:.0f} s")
+                return peak_rss
+    finally:
+        follower.close()
+        transport.close()
+
+
 def _stop_session(nm: subprocess.Popen | None, agents: list[subprocess.Popen], interrupted: bool) -> None:
     """Every process of the session: the NM first at the end of a session (its summary is what it
     decided by then), everything at once and soon when the session was stopped."""
@@ -360,14 +449,14 @@ def _stop_session(nm: subprocess.Popen | None, agents: list[subprocess.Popen], i
 
 def _start_agent(python: str, wd: Workdir, req: Any, index: int, seed: int, timeout_s: float, time_scale: float,
                  listen: str, env: dict, nm_pub: Path, plant: str | None, records: Path | None,
-                 fault_flags: Sequence[str]) -> subprocess.Popen:
+                 fault_flags: Sequence[str], clock: str = "wall") -> subprocess.Popen:
     from atm4d.common.wire.zenoh_transport import connection_argv
     from atm4d.uav_agent import request_to_json
 
     argv = ["--request", request_to_json(req), "--index", str(index), "--seed", str(seed), "--params",
             str(wd.params), "--time-scale", str(time_scale), "--timeout", str(timeout_s), "--nm-key", str(nm_pub),
             *connection_argv("client", connect=[listen]), *(["--plant", plant] if plant else []),
-            *(["--records", str(records)] if records else []), *fault_flags]
+            *(["--records", str(records)] if records else []), *fault_flags, "--clock", clock]
     p, _ = start_child(command(python, AGENT_MODULE, argv), out=wd.agent_out(req.uav_id),
                        log_path=wd.agent_log(req.uav_id), env=env, cwd=wd.path)
     return p

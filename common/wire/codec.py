@@ -34,7 +34,7 @@ from atm4d.common.wire.fields import (MAX_CLOCK_STEP, _bool, _fields, _float, _i
                                       _packb, _str, _vec, decode_array, encode_array, unpack)
 from atm4d.common.wire.bounds import InboundBounds, TypeBounds, bounds_of
 from atm4d.common.wire.messages import (MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, NM_INBOUND, PROTOCOL_VERSION, Ack,
-                                        Commit, Conformance, Grant, Message, Reject, Request, Status, Submission, Sync,
+                                        Arrivals, Clock, Commit, Conformance, Grant, Message, Reject, Request, Status, Submission, Sync,
                                         Telemetry, parse_key)
 
 
@@ -485,6 +485,44 @@ def _decode_conformance(o: dict[str, Any]) -> Conformance:
                        status=_str(o, "status", 32, CONFORMANCE_STATUSES))
 
 
+# --------------------------------------------------------------------------- the simulated clock
+
+#: UAV ids one Clock or Arrivals message may name
+MAX_IDS_PER_STEP = 4096
+
+
+def _ids(o: dict[str, Any], name: str) -> tuple[str, ...]:
+    x = o[name]
+    if not isinstance(x, list) or len(x) > MAX_IDS_PER_STEP:
+        raise ProtocolError(f"field {name!r} must be a list of at most {MAX_IDS_PER_STEP} uav ids", code="bad_field")
+    out = tuple(_id({name: v}, name) for v in x)
+    if len(set(out)) != len(out):
+        raise ProtocolError(f"field {name!r} names a uav id twice", code="bad_field")
+    return out
+
+
+def encode_clock(m: Clock) -> bytes:
+    d = _head("clock", m.seq)
+    d.update(step=int(m.step), gone=list(m.gone))
+    return _packb(d)
+
+
+def _decode_clock(o: dict[str, Any]) -> Clock:
+    _fields(o, "clock", {"seq", "step", "gone"})
+    return Clock(seq=_int(o, "seq"), step=_int(o, "step", 0, MAX_CLOCK_STEP), gone=_ids(o, "gone"))
+
+
+def encode_arrivals(m: Arrivals) -> bytes:
+    d = _head("arrivals", m.seq)
+    d.update(step=int(m.step), uav_ids=list(m.uav_ids))
+    return _packb(d)
+
+
+def _decode_arrivals(o: dict[str, Any]) -> Arrivals:
+    _fields(o, "arrivals", {"seq", "step", "uav_ids"})
+    return Arrivals(seq=_int(o, "seq"), step=_int(o, "step", 0, MAX_CLOCK_STEP), uav_ids=_ids(o, "uav_ids"))
+
+
 # --------------------------------------------------------------------------- dispatch
 
 
@@ -518,6 +556,8 @@ _DECODERS: dict[str, Callable[[dict[str, Any]], Message]] = {
     "sync": _decode_sync,
     "status": _decode_status,
     "conformance": _decode_conformance,
+    "clock": _decode_clock,
+    "arrivals": _decode_arrivals,
 }
 
 _ENCODERS: dict[type, Callable[[Any], bytes]] = {
@@ -531,6 +571,8 @@ _ENCODERS: dict[type, Callable[[Any], bytes]] = {
     Sync: encode_sync,
     Status: encode_status,
     Conformance: encode_conformance,
+    Clock: encode_clock,
+    Arrivals: encode_arrivals,
 }
 
 

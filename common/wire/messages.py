@@ -57,6 +57,8 @@ PREFIX = "atm4d"
 KEY_COMMIT = f"{PREFIX}/commit"
 KEY_NM_ALIVE = f"{PREFIX}/nm/alive"
 KEY_NM_STATUS = f"{PREFIX}/nm/status"
+KEY_NM_CLOCK = f"{PREFIX}/nm/clock"  # the simulated clock of the live airspace, NM -> all
+KEY_NM_ARRIVALS = f"{PREFIX}/nm/arrivals"  # the simulated clock's arrivals of a step, launcher -> NM
 
 #: per-UAV channels: kind -> who publishes it
 CHANNELS = {
@@ -295,4 +297,28 @@ class Conformance:
     samples: int = 1
     status: str = CONFORMANCE_STATUSES[0]
 
-Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status | Conformance
+@dataclass(frozen=True)
+class Clock:
+    """Live airspace on the simulated clock, NM -> all on ``atm4d/nm/clock``: step ``step`` has
+    begun (every decision due at the step before is in). ``gone`` names the UAVs that left the
+    airspace during the step before (rejected, landed or lost), so that whoever hands out pads
+    frees theirs at the same step in every run. The NM publishes it again at a wall-clock interval
+    while it waits, for a copy that was lost."""
+
+    seq: int
+    step: int
+    gone: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Arrivals:
+    """Live airspace on the simulated clock, the launcher -> NM on ``atm4d/nm/arrivals``, signed
+    with the NM's own key (the launcher made it): the UAVs whose requests arrive at ``step``. The
+    NM does not advance past ``step`` before it has this message and each of their requests."""
+
+    seq: int
+    step: int
+    uav_ids: tuple[str, ...] = ()
+
+
+Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status | Conformance | Clock | Arrivals

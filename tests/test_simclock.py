@@ -1,0 +1,209 @@
+"""The simulated clock of the live airspace: a step ends only when every decision due in it is in
+(the launcher's arrivals, their requests, every turn, every sample of a UAV in the air), a grant's
+lead is ``Planning.latency_steps``, and a session in lockstep gives the same outcome twice."""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+
+import pytest
+
+from atm4d.common.errors import ConfigError
+from atm4d.common.params import Params
+from atm4d.common.planning import planner
+from atm4d.common.types import UavRequest
+from atm4d.common.wire import protocol as P
+from atm4d.common.wire.signing import NmSigner
+from atm4d.common.wire.transport import InMemoryBus
+from atm4d.nm import live
+from atm4d.nm.config import LiveConfig, NmConfig
+from atm4d.nm.core import NmCore
+from atm4d.traffic.simclock import ClockFollower
+from atm4d.uav_agent.core import AgentCore
+from conftest import NM_KEY, SIGNER, Spy
+
+DWELL = Params().replace(airspace={"edge_m": 40.0}, safety={"scope": "dwell", "dwell_steps": 2})
+A = UavRequest("a", (-20, 0, 0, 0, 0, 0), (16, 0, 0), latest_step=60)
+B = UavRequest("b", (0, 6, 0, 0, 0, 0), (0, -18, 0), latest_step=60)
+C = UavRequest("c", (20, 10, 5, 0, 0, 0), (-16, 10, 5), latest_step=60)
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _driven_sim_nm(params=DWELL, **lc):
+    """A live NM on the simulated clock whose loop is halted: the test drives it."""
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    clock = FakeClock()
+    nm = NmCore(bus.transport("nm"), NmConfig(params, live=LiveConfig(clock="sim", **lc)), signer=SIGNER,
+                clock=clock)
+    nm.start()
+    nm._stop.set()
+    nm._thread.join(5)
+    return bus, spy, nm, clock
+
+
+def _announce(nm, step, ids, signer=SIGNER):
+    """The launcher's announcement, through the NM's subscription callback (signature checked)."""
+    body = P.encode(P.Arrivals(1, step, tuple(ids)))
+    nm._on_arrivals(P.KEY_NM_ARRIVALS, signer.sign(P.KEY_NM_ARRIVALS, body))
+    while not nm._events.empty():
+        nm._handle(nm._events.get_nowait())
+    nm._tick()
+
+
+def _send(bus, nm, kind, uid, msg):
+    nm.handle_data(P.key(kind, uid), P.encode(msg))
+    nm._tick()
+    bus.wait_idle()
+
+
+def test_clock_and_arrivals_round_trip_and_malformed_ones_are_refused():
+    c = P.Clock(3, 17, ("a", "b"))
+    assert P.decode(P.encode(c)) == c
+    a = P.Arrivals(4, 17, ("c",))
+    assert P.decode(P.encode(a)) == a
+    import msgpack
+
+    for bad in ({"step": -1}, {"gone": ["a", "a"]}, {"gone": ["no/slash"]}, {"gone": "a"}):
+        d = P.unpack(P.encode(c))
+        d.update(bad)
+        with pytest.raises(P.ProtocolError):
+            P.decode(msgpack.packb(d))
+
+
+def test_latency_steps_is_a_checked_planning_field():
+    assert Params().planning.latency_steps == 1
+    for bad in (0, 1.5, True, 1001):
+        with pytest.raises(ConfigError):
+            Params().replace(planning={"latency_steps": bad})
+    with pytest.raises(ConfigError):
+        LiveConfig(clock="lunar")
+
+
+def test_the_clock_advances_only_when_the_steps_decisions_are_in():
+    bus, spy, nm, clock = _driven_sim_nm()
+    nm._tick()
+    assert nm.live.step == 0 and live.sim_waits_for(nm) == "the arrivals of step 0"
+    bus.wait_idle()
+    assert [c.step for c in spy.of(P.Clock)][-1] == 0  # the step is announced (again while it waits)
+
+    _announce(nm, 0, ["a"], signer=NmSigner.generate())  # not signed with the NM's key: not taken
+    assert live.sim_waits_for(nm) == "the arrivals of step 0"
+    _announce(nm, 0, ["a"])
+    assert live.sim_waits_for(nm) == "the request of a"
+    clock.t += 100.0  # wall time alone ends no step
+    nm._tick()
+    assert nm.live.step == 0
+
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
+    g = spy.of(P.Grant, "a")[-1]
+    assert g.window[0] == 0 + DWELL.planning.latency_steps  # the declared latency, not the wall time taken
+    assert live.sim_waits_for(nm) == "the turn of a" and nm.live.step == 0
+    res = planner.plan_distributed(dataclasses.replace(A, start_step=g.window[0]), [], DWELL)
+    _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version, res))
+    assert nm.outcomes["a"].admitted and nm.live.step == 1  # the turn answered: step 1 began
+    plan = nm.outcomes["a"].plan
+    assert plan.start_step == 1
+
+    assert live.sim_waits_for(nm) == "the arrivals of step 1"
+    _announce(nm, 1, [])
+    assert live.sim_waits_for(nm) == "the telemetry of a for step 1"  # a departs at step 1: its sample is due
+    x = tuple(plan.mean_states[0])
+    _send(bus, nm, "telemetry", "a", P.Telemetry("a", 3, 0, 0.0, x, x))
+    assert nm.live.step == 2  # the sample was the last thing step 1 waited for
+    _announce(nm, 2, [])
+    assert live.sim_waits_for(nm) == "the telemetry of a for step 2"
+    _send(bus, nm, "telemetry", "a", P.Telemetry("a", 4, 0, 0.0, x, x))  # a copy of step 1's sample: not step 2's
+    assert nm.live.step == 2 and nm.live.sim.sampled["a"] == 1
+    x1 = tuple(plan.mean_states[1])
+    _send(bus, nm, "telemetry", "a", P.Telemetry("a", 5, 1, 1.0, x1, x1))
+    assert nm.live.step == 3
+    snap = nm.snapshot()["live"]
+    assert snap["clock"] == "sim" and snap["deterministic"] and snap["why"] == []
+
+
+def test_a_step_that_waits_for_a_dead_process_ends_after_the_safety_timeout_and_says_so():
+    bus, spy, nm, clock = _driven_sim_nm(sim_wait_s=30.0)
+    _announce(nm, 0, ["a"])  # whose agent never requests
+    clock.t += 29.0
+    nm._tick()
+    assert nm.live.step == 0
+    clock.t += 2.0
+    nm._tick()
+    assert nm.live.step == 1
+    snap = nm.snapshot()["live"]
+    assert not snap["deterministic"] and "waiting for the request of a" in snap["why"][0]
+
+
+def test_a_rejected_or_landed_uav_is_announced_gone_at_the_next_step():
+    bus, spy, nm, clock = _driven_sim_nm()
+    _announce(nm, 0, ["a"])
+    far = dataclasses.replace(A, latest_step=0)  # a window that ends before the latency allows: late
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(far, 1))
+    assert not nm.outcomes["a"].admitted and nm.live.step == 1
+    bus.wait_idle()
+    assert spy.of(P.Clock)[-1].step == 1 and spy.of(P.Clock)[-1].gone == ("a",)
+
+
+# ------------------------------------------------------------------ a session in lockstep, twice
+
+
+def _lockstep_session(arrivals: dict[int, list[UavRequest]], last_step: int) -> dict:
+    """The NM's loop, agents on the simulated clock and a launcher that follows it (in memory)."""
+    bus = InMemoryBus()
+    nm = NmCore(bus.transport("nm"), NmConfig(DWELL, live=LiveConfig(clock="sim"), grant_timeout_s=60),
+                signer=SIGNER)
+    follower = ClockFollower(bus.transport("launcher"), SIGNER)
+    threads, results = [], {}
+    nm.start()
+    try:
+        in_air: set[str] = set()
+        index = 0
+        while True:
+            c = follower.next_step(20.0)
+            assert c is not None, f"the clock stood at step {follower.step}: {live.sim_waits_for(nm)}"
+            in_air.difference_update(c.gone)
+            if c.step >= last_step and not in_air:
+                break  # not announced: the NM stays at this step
+            came = []
+            for r in arrivals.get(c.step, []):
+                core = AgentCore(bus.transport(r.uav_id), r, index=index, seed=3, params=DWELL, nm_key=NM_KEY,
+                                 sim_clock=True)
+                index += 1
+                th = threading.Thread(target=lambda core=core: results.__setitem__(core.uav_id, core.run(90)),
+                                      daemon=True)
+                th.start()
+                threads.append(th)
+                came.append(r.uav_id)
+            in_air.update(came)
+            follower.announce(c.step, tuple(came))
+        for th in threads:
+            th.join(30)
+        snap = nm.snapshot()["live"]
+        return {"plans": {u: (o.plan.start_step, o.plan.arrival_step, o.plan.controls_n.round(9).tolist())
+                          for u, o in nm.outcomes.items() if o.admitted},
+                "rejected": {u: o.reason for u, o in nm.outcomes.items() if not o.admitted},
+                "entries": {u: (e.arrived_step, e.granted_window, e.start_step) for u, e in nm.live.entries.items()},
+                "agents": {u: (r.status, r.telemetry_steps) for u, r in results.items()},
+                "steps": nm.live.step, "flown": snap["flown"]["uav_steps"], "deterministic": snap["deterministic"]}
+    finally:
+        follower.close()
+        nm.stop()
+
+
+def test_a_lockstep_session_gives_the_same_outcome_twice():
+    arrivals = {0: [A, B], 3: [C]}
+    first = _lockstep_session(arrivals, 4)
+    assert set(first["plans"]) == {"a", "b", "c"} and first["deterministic"]
+    assert all(status == "flown" for status, _ in first["agents"].values()), first["agents"]
+    for u, (arrived, window, start) in first["entries"].items():
+        assert window[0] == arrived + DWELL.planning.latency_steps and start >= window[0]
+    assert first == _lockstep_session(arrivals, 4)
