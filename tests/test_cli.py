@@ -125,6 +125,10 @@ def test_parse_value_and_overrides():
         (["montecarlo", "nosuch.json", "--seed", "-1"], "--seed must be an integer >= 0, got -1"),
         (["traffic", "live_6_1", "--plant-share", "2"], "--plant-share must be in [0, 1], got 2.0"),
         (["traffic", "live_6_1", "--fault", "atm4d/**:drop=2"], "drop must be a probability in [0, 1], got 2.0"),
+        # the wall clock's pace: a step of the simulated clock takes what its decisions take
+        (["traffic", "live_6_1", "--time-scale", "0.5"], "(use --clock wall to run on a scaled wall clock)"),
+        (["nm", "--live", "--clock", "sim", "--journal", "j.sqlite"], "with --clock sim there is no wall-clock epoch"),
+        (["plan", "two_uav_demo", "--set", "planning.latency_steps=0"], "latency_steps must be an int in [1, 1000]"),
     ],
 )
 def test_plan_bad_input_exits_2_without_traceback(capsys, argv, fragment):

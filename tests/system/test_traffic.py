@@ -25,7 +25,7 @@ def test_a_short_traffic_session_lands_everyone_safely(tmp_path):
     plans = tmp_path / "plans.json"
     proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", *LIVE, "--times", "0,1,2,6,9", "--duration", "12s",
                            # a relative --workdir (the NM and the agents run inside it: it must be resolved)
-                           "--time-scale", "0.25", "--lead", "0.75", "--workdir", "wd", "--summary-json", str(out),
+                           "--clock", "wall", "--time-scale", "0.25", "--lead", "0.75", "--workdir", "wd", "--summary-json", str(out),
                            "--out", str(plans), "--plant", "drag=0.3,gust=3m/s", "--plant-share", "0.4",
                            # the exact sphere on the live clock (the Dodecahedron's live path: tests/test_live.py)
                            "--variant", "optimum", "--formulation", "realtime"],
@@ -44,6 +44,31 @@ def test_a_short_traffic_session_lands_everyone_safely(tmp_path):
     assert validate_run(read_plan_file(plans)) == []  # re-verified on the absolute time line
     assert wd.stat().st_mode & 0o077 == 0  # the work directory the launcher made is private
     no_leftovers([], str(wd))
+
+
+def _sim_session(tmp_path, name, *argv):
+    plans, summary = tmp_path / f"{name}.json", tmp_path / f"{name}.summary.json"
+    proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", *LIVE, "--times", "0,0.5,1,2,2.5,6", "--duration", "8s",
+                           "--seed", "4", "--out", str(plans), "--summary-json", str(summary), "-q", *argv],
+                          capture_output=True, text=True, timeout=400, cwd=tmp_path)
+    assert proc.returncode == 0, (proc.stdout, proc.stderr[-3000:])
+    return plans, json.loads(summary.read_text())["figures"]
+
+
+@pytest.mark.parametrize("faults", [[], ["--fault", "atm4d/**:delay=0.05..0.3,drop=0.1,dup=0.1"]],
+                         ids=["quiet", "faults"])
+def test_a_session_on_the_simulated_clock_gives_the_same_plans_twice(tmp_path, faults):
+    """The simulated clock (the default): the same admissions, windows and plans in two runs, with
+    message faults too (they delay the steps that wait for the messages, not what is decided)."""
+    a, fa = _sim_session(tmp_path, "a", *faults)
+    b, fb = _sim_session(tmp_path, "b", *faults)
+    diff = subprocess.run([*ATM4D, "diff", str(a), str(b)], capture_output=True, text=True, timeout=60)
+    assert diff.returncode == 0, diff.stdout
+    same = ("requests", "admitted", "rejected", "delay_s", "late_regrants", "landed", "min_flown_distance_m",
+            "mean_airborne", "deterministic")
+    assert {k: fa[k] for k in same} == {k: fb[k] for k in same}
+    assert fa["deterministic"] and fa["clock"] == "sim" and fa["real_time_factor"] > 0
+    assert fa["admitted"] >= 1 and fa["collisions"] == 0
 
 
 @pytest.mark.parametrize("argv, fragment", [
