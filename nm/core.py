@@ -44,6 +44,7 @@ from typing import Any, Callable, Sequence
 
 from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError, ProtocolError
+from atm4d.common.wire.faults import SimFaults
 from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
@@ -56,6 +57,7 @@ from atm4d.nm.intake import Intake, TokenBucket
 from atm4d.nm.outbox import Outbox
 from atm4d.nm.recording import NmRecorder
 from atm4d.nm.config import NmConfig, NmStats, OpenTurn, QueuedRequest
+from atm4d.nm.simfaults import FaultHold
 from atm4d.nm.state import LiveState
 
 log = logging.getLogger("atm4d.nm")
@@ -85,7 +87,8 @@ class NmCore:
                  clock: Callable[[], float] = time.monotonic,
                  batch_solver: centralized.BatchSolver | None = None,
                  journal: Any = None, after_journal_commit: Callable[[int], None] | None = None,
-                 recover_grace_s: float = 5.0, signer: NmSigner | None = None) -> None:
+                 recover_grace_s: float = 5.0, signer: NmSigner | None = None,
+                 sim_faults: SimFaults | None = None) -> None:
         self.t = transport
         self.signer = signer or NmSigner.generate()  # signs everything the NM publishes (signing.py)
         self.journal = journal  # atm4d.nm.journal.Journal or None
@@ -146,6 +149,10 @@ class NmCore:
         self._last_sync = -math.inf
         self.arrivals = 0  # requests recorded so far (each one's arrival number)
         self.live = LiveState()  # the live service's (nm/live.py); its clock stays None in a batch run
+        # the simulated clock's faults (nm/simfaults.py): what the NM receives, held for later steps
+        self.held = FaultHold(sim_faults) if sim_faults is not None else None
+        if self.held is not None and (config.live is None or not config.live.simulated):
+            raise ConfigError("faults in simulated time need the live service on the simulated clock")
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -422,6 +429,17 @@ class NmCore:
             self.rejections.reject(key, len(payload), exc, dropped_as="wrong_id")
             self.refuse(P.parse_key(key)[1], "wrong_id", str(exc), ref_seq=msg.seq)
             return
+        if self.held is not None and not self.held.take_now(key, msg, self.live.step):
+            return  # lost (its sender sends it again) or held for a later step of the simulated clock
+        self._dispatch(msg)
+
+    def release_held(self) -> None:
+        """A new step of the simulated clock: take the messages held for it (nm/simfaults.py)."""
+        if self.held is not None:
+            for _, msg in self.held.due(self.live.step):
+                self._dispatch(msg)
+
+    def _dispatch(self, msg: P.Message) -> None:
         if isinstance(msg, P.Request):
             self._on_request(msg)
         elif isinstance(msg, P.Submission):

@@ -144,24 +144,27 @@ def sim_waits_for(core: NmContext) -> str | None:
     ids = sim.arrivals.get(k)
     if ids is None:
         return f"the arrivals of step {k}"
+    held = core.held
     for uid in ids:
-        if uid not in core.requests and uid not in core.lost:
+        if uid not in core.requests and uid not in core.lost and not (held and held.holds_request(uid)):
             return f"the request of {uid}"
-    if core.pending:
-        return "the batch of the step's requests"
-    if core.holder is not None:
-        return f"the turn of {core.holder.uav_id}"
-    if core.extra:
-        return f"the turn of {min(core.extra)}"
-    if core.queue:
-        return f"the turn of {core.queue[0]}"
+    open_turns = ([core.holder] if core.holder is not None else []) + [core.extra[u] for u in sorted(core.extra)]
+    for h in open_turns:  # (a submission held for a later step is in)
+        if not (held and held.holds_submission(h.uav_id, h.turn)):
+            return f"the turn of {h.uav_id}"
+    if not open_turns:  # (behind a turn whose submission is held, the batch and the queue wait for it)
+        if core.pending:
+            return "the batch of the step's requests"
+        if core.queue:
+            return f"the turn of {core.queue[0]}"
     if core.solving:
         return "a centralized solve"
     for uid, o in core.outcomes.items():
         if not o.admitted or uid in core.lost or uid in core.live.flown.landed:
             continue
         plan = replan.telemetry_plan(core, uid, o.plan, k)
-        if plan.start_step <= k and sim.sampled.get(uid, -1) < k:
+        if (plan.start_step <= k and sim.sampled.get(uid, -1) < k
+                and not (held and held.held_sample_step(uid, plan.start_step) >= k)):
             return f"the telemetry of {uid} for step {k}"
     return None
 
@@ -171,7 +174,9 @@ def sim_batch_ready(core: NmContext) -> bool:
     is then the scenario's, not the order the network delivered them in)."""
     sim = core.live.sim
     ids = sim.arrivals.get(core.live.step)
-    return ids is not None and all(u in core.requests or u in core.lost for u in ids)
+    held = core.held
+    return ids is not None and all(u in core.requests or u in core.lost or (held and held.holds_request(u))
+                                   for u in ids)
 
 
 def on_arrivals(core: NmContext, msg: P.Arrivals) -> None:
@@ -221,6 +226,7 @@ def sim_tick(core: NmContext, now: float) -> bool:
     sim.waiting_since = None
     sim.republish_at = now + CLOCK_REPUBLISH_S
     core.live.clock.current += 1
+    core.live.step = core.live.clock.current
     publish_clock(core, gone)
     return True
 
@@ -280,12 +286,15 @@ def recover(core: NmContext, meta: dict[str, Any]) -> None:
 
 def tick(core: NmContext, now: float) -> None:
     """A new step of the clock: publish it (the status), fold the flown positions of old steps."""
-    if core.live.sim is not None and not sim_tick(core, now):
-        return
-    step = core.live.clock.step(now)
-    if step == core.live.step:
-        return
-    core.live.step = step
+    if core.live.sim is not None:
+        if not sim_tick(core, now):
+            return
+        step = core.live.step
+    else:
+        step = core.live.clock.step(now)
+        if step == core.live.step:
+            return
+        core.live.step = step
     core.publish_status(force=True)
     core.live.flown.fold(step - FOLD_LAG_STEPS)
     if core.extra:
@@ -299,6 +308,8 @@ def tick(core: NmContext, now: float) -> None:
             replan.close(core, h.uav_id, "contingency", f"{h.uav_id}: no re-plan within {t.tries} tries; "
                           "told to land")
         core.grant_next()
+    if core.live.sim is not None:
+        core.release_held()  # what faults held for this step arrives now
 
 
 def on_request(core: NmContext, uid: str) -> tuple[str, str] | None:
@@ -471,14 +482,16 @@ def on_telemetry(core: NmContext, msg: P.Telemetry) -> None:
     plan = replan.telemetry_plan(core, uid, o.plan, core.live.clock.step(core.clock()))
     absolute = plan.start_step + msg.step
     clock = core.live.clock.step(core.clock())
-    if abs(absolute - clock) > core.cfg.live.step_tolerance or msg.step > plan.horizon_steps:
+    # (on the simulated clock a sample may come steps late, held by a fault: never early)
+    off = absolute > clock if core.live.sim is not None else abs(absolute - clock) > core.cfg.live.step_tolerance
+    if off or msg.step > plan.horizon_steps:
         # the NM knows the clock: a sample that claims another step is not believed
         core.rejections.reject(P.key("telemetry", uid), 0, f"telemetry of {uid} for step {absolute} "
                                f"(local {msg.step}) at clock step {clock}", dropped_as="off_clock", cls="off_clock")
         return
     sim = core.live.sim
     if sim is not None:  # lockstep: one sample per step, the one of the step in progress
-        if absolute != clock or sim.sampled.get(uid, -1) >= absolute:
+        if sim.sampled.get(uid, -1) >= absolute:
             core.stats.counters.count_dropped("telemetry_copy")
             return
         sim.sampled[uid] = absolute

@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--linger must be a finite number >= 0 s, got {args.linger!r}")
     if args.crash_after_journal is not None and args.crash_after_journal < 1:  # versions count from 1
         raise ConfigError(f"--crash-after-journal takes a commit version >= 1, got {args.crash_after_journal}")
-    from atm4d.common.wire.faults import FaultInjector, parse_fault_specs
+    from atm4d.common.wire.faults import FaultInjector, SimFaults, in_steps, parse_fault_specs
     from atm4d.common.wire.zenoh_transport import ZenohTransport, config_from_args
     from atm4d.common.process.flags import plan_choice
     from atm4d.nm.core import NmConfig, NmCore
@@ -130,12 +130,17 @@ def run(args: argparse.Namespace) -> int:
     rc = NM_FAILED
     summary: dict[str, Any] = {}
     specs = parse_fault_specs(args.faults)
+    simulated = cfg.live is not None and cfg.live.simulated
+    if in_steps(specs) and not simulated:
+        raise ConfigError("--fault: a delay in steps is the simulated clock's (atm4d nm --live --clock sim)")
+    # on the simulated clock the NM applies the faults in simulated time to what it receives (nm/simfaults.py)
+    sim_faults = SimFaults(specs, seed=args.fault_seed or 0, dt_s=params.planning.dt_s) if simulated and specs else None
     try:
         transport = ZenohTransport.open(zcfg, declared_publishers=not args.auth_file)
     except ConnectionError as exc:
         log.error("%s", exc)
         return NM_FAILED
-    if specs:
+    if specs and sim_faults is None:
         transport = FaultInjector(transport, specs, seed=args.fault_seed or 0, name="nm")
         log.info("fault injection: %s (seed %d)", "; ".join(s.text() for s in specs), args.fault_seed or 0)
     journal = None
@@ -158,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
                 log.warning("fault testing: SIGKILL after journaling version %d, before its broadcast", version)
                 os.kill(os.getpid(), signal.SIGKILL)
 
-    nm = NmCore(transport, cfg, records=records, journal=journal, after_journal_commit=after_write, signer=signer)
+    nm = NmCore(transport, cfg, records=records, journal=journal, after_journal_commit=after_write, signer=signer,
+                sim_faults=sim_faults)
     try:
         nm.start()  # a journal of another configuration raises ConfigError (exit 2)
         if args.ready_file:
@@ -219,6 +225,8 @@ def run(args: argparse.Namespace) -> int:
             journal.close()
         if isinstance(transport, FaultInjector) and summary:
             summary["faults"] = transport.stats.as_dict()
+        elif nm.held is not None and summary:
+            summary["faults"] = nm.held.as_dict()
         if records is not None:
             records.close()
     if args.summary:

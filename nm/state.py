@@ -189,6 +189,7 @@ class NmContext(Protocol):
     lost: set[str]
     alive: set[str]
     live: LiveState
+    held: Any  # atm4d.nm.simfaults.FaultHold or None: the simulated clock's faults
 
     # the NM's actions
     def next_seq(self) -> int: ...
@@ -221,3 +222,5 @@ class NmContext(Protocol):
     def publish_status(self, force: bool = False) -> None: ...
 
     def maybe_done(self) -> None: ...
+
+    def release_held(self) -> None: ...

@@ -14,6 +14,7 @@ from atm4d.common.params import Params
 from atm4d.common.planning import planner
 from atm4d.common.types import UavRequest
 from atm4d.common.wire import protocol as P
+from atm4d.common.wire.faults import FaultInjector, SimFaults, parse_fault_spec
 from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import InMemoryBus
 from atm4d.nm import live
@@ -37,13 +38,13 @@ class FakeClock:
         return self.t
 
 
-def _driven_sim_nm(params=DWELL, **lc):
+def _driven_sim_nm(params=DWELL, sim_faults=None, **lc):
     """A live NM on the simulated clock whose loop is halted: the test drives it."""
     bus = InMemoryBus()
     spy = Spy(bus)
     clock = FakeClock()
     nm = NmCore(bus.transport("nm"), NmConfig(params, live=LiveConfig(clock="sim", **lc)), signer=SIGNER,
-                clock=clock)
+                clock=clock, sim_faults=sim_faults)
     nm.start()
     nm._stop.set()
     nm._thread.join(5)
@@ -153,14 +154,51 @@ def test_a_rejected_or_landed_uav_is_announced_gone_at_the_next_step():
     assert spy.of(P.Clock)[-1].step == 1 and spy.of(P.Clock)[-1].gone == ("a",)
 
 
+# ------------------------------------------------------------------ faults in simulated time
+
+
+def test_a_delay_in_steps_is_the_simulated_clocks_and_decisions_depend_on_the_message_not_the_order():
+    spec = parse_fault_spec("atm4d/**:delay=1..3steps,drop=0.2")
+    assert spec.delay.steps and parse_fault_spec(spec.text()) == spec
+    with pytest.raises(ConfigError, match="simulated clock"):
+        FaultInjector(InMemoryBus().transport(), [spec])  # the wall clock's layer takes seconds only
+    assert parse_fault_spec("delay=0.5..2.0").delay.sample_steps(0.0, 1.0) == 1  # simulated seconds, rounded up
+    assert parse_fault_spec("delay=0.5..2.0").delay.sample_steps(0.99, 1.0) == 2
+    msgs = [("atm4d/req/a", "request|a", 0), ("atm4d/req/b", "request|b", 0), ("atm4d/plan/a", "submission|a|1", 0),
+            ("atm4d/req/a", "request|a", 1)]
+    one, two = SimFaults([spec], seed=5, dt_s=1.0), SimFaults([spec], seed=5, dt_s=1.0)
+    first = [one.decide(*m) for m in msgs]
+    assert [two.decide(*m) for m in reversed(msgs)][::-1] == first  # in any order, the same decisions
+    assert {d.delay_steps for d in first if not d.drop} <= {1, 2, 3}
+    seeds = {tuple(SimFaults([spec], seed=n, dt_s=1.0).decide(*m) for m in msgs) for n in range(8)}
+    assert len(seeds) > 1  # and the seed draws them
+
+
+def test_a_request_held_by_a_fault_arrives_steps_later_and_the_clock_does_not_wait_for_it():
+    faults = SimFaults([parse_fault_spec("atm4d/req/*:delay=2steps")], seed=0, dt_s=DWELL.planning.dt_s)
+    bus, spy, nm, clock = _driven_sim_nm(sim_faults=faults)
+    _announce(nm, 0, ["a"])
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
+    assert "a" not in nm.requests and nm.live.step == 1  # held for step 2: step 0 had nothing left to wait for
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))  # a copy of the held request changes nothing
+    _announce(nm, 1, [])
+    assert nm.live.step == 2 and nm.live.entries["a"].arrived_step == 2
+    _announce(nm, 2, [])  # (the batch of step 2: its own arrivals and the held request)
+    bus.wait_idle()
+    assert spy.of(P.Grant, "a")[-1].window[0] == 2 + DWELL.planning.latency_steps
+    with pytest.raises(ConfigError):
+        NmCore(bus.transport("x"), NmConfig(DWELL, live=LiveConfig()), signer=SIGNER, sim_faults=faults)
+
+
 # ------------------------------------------------------------------ a session in lockstep, twice
 
 
-def _lockstep_session(arrivals: dict[int, list[UavRequest]], last_step: int) -> dict:
+def _lockstep_session(arrivals: dict[int, list[UavRequest]], last_step: int, faults: str | None = None) -> dict:
     """The NM's loop, agents on the simulated clock and a launcher that follows it (in memory)."""
     bus = InMemoryBus()
+    sim_faults = SimFaults([parse_fault_spec(faults)], seed=1, dt_s=DWELL.planning.dt_s) if faults else None
     nm = NmCore(bus.transport("nm"), NmConfig(DWELL, live=LiveConfig(clock="sim"), grant_timeout_s=60),
-                signer=SIGNER)
+                signer=SIGNER, sim_faults=sim_faults)
     follower = ClockFollower(bus.transport("launcher"), SIGNER)
     threads, results = [], {}
     nm.start()
@@ -168,7 +206,7 @@ def _lockstep_session(arrivals: dict[int, list[UavRequest]], last_step: int) -> 
         in_air: set[str] = set()
         index = 0
         while True:
-            c = follower.next_step(20.0)
+            c = follower.next_step(120.0)
             assert c is not None, f"the clock stood at step {follower.step}: {live.sim_waits_for(nm)}"
             in_air.difference_update(c.gone)
             if c.step >= last_step and not in_air:
@@ -193,7 +231,8 @@ def _lockstep_session(arrivals: dict[int, list[UavRequest]], last_step: int) -> 
                 "rejected": {u: o.reason for u, o in nm.outcomes.items() if not o.admitted},
                 "entries": {u: (e.arrived_step, e.granted_window, e.start_step) for u, e in nm.live.entries.items()},
                 "agents": {u: (r.status, r.telemetry_steps) for u, r in results.items()},
-                "steps": nm.live.step, "flown": snap["flown"]["uav_steps"], "deterministic": snap["deterministic"]}
+                "steps": nm.live.step, "flown": snap["flown"]["uav_steps"], "deterministic": snap["deterministic"], "why": snap["why"],
+                "faults": None if nm.held is None else nm.held.faults.stats.delayed}
     finally:
         follower.close()
         nm.stop()
@@ -207,3 +246,11 @@ def test_a_lockstep_session_gives_the_same_outcome_twice():
     for u, (arrived, window, start) in first["entries"].items():
         assert window[0] == arrived + DWELL.planning.latency_steps and start >= window[0]
     assert first == _lockstep_session(arrivals, 4)
+
+
+def test_a_lockstep_session_under_faults_in_simulated_time_gives_the_same_outcome_twice():
+    arrivals = {0: [A, B], 3: [C]}
+    spec = "atm4d/**:delay=0.5..2.0,drop=0.1"
+    first = _lockstep_session(arrivals, 4, spec)
+    assert first["faults"] > 0 and first["deterministic"] and set(first["plans"]) == {"a", "b", "c"}
+    assert first == _lockstep_session(arrivals, 4, spec)

@@ -95,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--plant names {uid}, this agent is {req.uav_id}")
     zcfg = config_from_args(args, role="agent")
     specs = parse_fault_specs(args.faults)
+    if specs and args.clock == "sim":
+        raise ConfigError("--fault with --clock sim: on the simulated clock the NM applies the faults, in "
+                          "simulated time (atm4d nm --live --clock sim --fault SPEC)")
     records = None
     if args.records:
         from atm4d.common.outputs.records import RecordWriter

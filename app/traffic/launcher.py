@@ -228,6 +228,11 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
     ids = [f"t{i + 1:04d}" for i in range(len(times))]
     fault_flags = fault_argv(tuple(faults), seed)
+    from atm4d.common.wire.faults import in_steps
+
+    if in_steps(faults) and clock != "sim":
+        raise ConfigError("--fault: a delay in steps is the simulated clock's (--clock sim)")
+    agent_faults = fault_flags if clock == "wall" else []  # on the simulated clock the NM applies them
     own = workdir is None
     wd = Workdir.at(workdir, "atm4d-traffic-")  # a new temporary folder is private (0700)
     with OwnedWorkdir(wd, own) as owned:
@@ -294,7 +299,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                     planted.append(uid)
                 procs[uid] = _start_agent(python, wd, req, started, seed, agent_timeout, time_scale, listen, env,
                                           public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None,
-                                          wd.agent_records(uid) if record else None, fault_flags, clock)
+                                          wd.agent_records(uid) if record else None, agent_faults, clock)
                 running.add(uid)
                 started += 1
                 peak = max(peak, len(running))

@@ -21,7 +21,8 @@ Options:
 ``delay``
     ``X`` fixed seconds, ``A..B`` uniform in [A, B], ``exp:M`` exponential with mean M (capped at
     10 M, so no wait is unbounded). Each copy of a message gets its own draw, so a spread of
-    delays also reorders messages.
+    delays also reorders messages. A trailing ``steps`` (``delay=1..3steps``) counts the delay in
+    steps of the simulated clock: only for the live airspace on ``--clock sim`` (below).
 ``drop``
     probability that a message is lost.
 ``dup``
@@ -36,6 +37,18 @@ Determinism: each (spec, key) pair has its own ``random.Random`` stream seeded f
 ``(seed, name, spec index, key)`` (``name`` is the process: ``nm`` or the UAV id), and every
 message draws the same five numbers from it, so the decisions for the n-th message on a key
 depend only on the seed, the process and n -- not on timing or on traffic on other keys.
+
+On the simulated clock (``atm4d traffic --clock sim``, ``atm4d nm --live --clock sim``) faults
+are in simulated time and reproducible: the NM applies them (:class:`SimFaults`) to what it
+receives from the agents (requests, submissions, telemetry), and no process applies the wall
+clock's. A delay holds a message for whole steps of the airspace clock: ``steps`` as given,
+seconds read as simulated seconds and rounded up to steps (``delay=0.5..2.0`` on 1 s steps: 1 or
+2 steps). Every decision is drawn from a hash of (seed, spec, key, the message's identity, its
+copy number) -- a request's identity is its UAV, a submission's its UAV and turn, a sample's its
+UAV, step and state -- never from a stream consumed in the order messages happen to arrive. A
+dropped copy is lost; its sender sends it again (the protocol's retransmissions), and since the
+step waits for it that costs wall time, not a decision. ``dup`` and ``reorder`` change nothing a
+step decides (the NM takes one copy; the steps order the rest) and are not drawn.
 
 In a scenario file::
 
@@ -94,11 +107,13 @@ def check_keyexpr(keyexpr: str) -> str:
 
 @dataclass(frozen=True)
 class Delay:
-    """``none``, ``fixed`` (a), ``uniform`` (a..b) or ``exp`` (mean a, capped at 10 a)."""
+    """``none``, ``fixed`` (a), ``uniform`` (a..b) or ``exp`` (mean a, capped at 10 a), in
+    seconds, or (``steps``) in steps of the simulated clock."""
 
     kind: str = "none"
     a: float = 0.0
     b: float = 0.0
+    steps: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in ("none", "fixed", "uniform", "exp"):
@@ -123,13 +138,20 @@ class Delay:
         return 0.0
 
     def text(self) -> str:
+        unit = "steps" if self.steps else ""
         if self.kind == "fixed":
-            return f"{self.a:g}"
+            return f"{self.a:g}{unit}"
         if self.kind == "uniform":
-            return f"{self.a:g}..{self.b:g}"
+            return f"{self.a:g}..{self.b:g}{unit}"
         if self.kind == "exp":
-            return f"exp:{self.a:g}"
+            return f"exp:{self.a:g}{unit}"
         return "0"
+
+    def sample_steps(self, u: float, dt_s: float) -> int:
+        """The delay in whole steps of the simulated clock for a draw ``u`` (seconds are simulated
+        seconds, rounded up to steps)."""
+        d = self.sample(u)
+        return int(math.ceil(d - 1e-9)) if self.steps else int(math.ceil(d / dt_s - 1e-9))
 
     @classmethod
     def parse(cls, value: Any, what: str = "delay") -> "Delay":
@@ -140,6 +162,9 @@ class Delay:
         if not isinstance(value, str):
             raise ConfigError(f"{what} must be a number or a string like 0.5..2.0 or exp:0.5, got {value!r}")
         s = value.strip()
+        if s.endswith("steps"):
+            d = cls.parse(s[:-len("steps")].strip(), what)
+            return cls(d.kind, d.a, d.b, steps=True) if d.kind != "none" else d
         m = re.fullmatch(rf"({_NUM})\s*\.\.\s*({_NUM})", s)
         if m:
             return cls("uniform", _secs(float(m.group(1)), what), _secs(float(m.group(2)), what))
@@ -150,7 +175,8 @@ class Delay:
         if m:
             v = _secs(float(s), what)
             return cls("fixed", v) if v > 0 else cls()
-        raise ConfigError(f"{what} {value!r}: expected SECONDS, MIN..MAX or exp:MEAN")
+        raise ConfigError(f"{what} {value!r}: expected SECONDS, MIN..MAX or exp:MEAN (a trailing 'steps': in steps "
+                          "of the simulated clock)")
 
 
 @dataclass(frozen=True)
@@ -264,6 +290,11 @@ def fault_from_dict(d: Mapping[str, Any], where: str = "[[fault]]") -> FaultSpec
         raise ConfigError(f"{where}: {exc}") from None
 
 
+def in_steps(specs: Sequence[FaultSpec]) -> bool:
+    """Whether any spec counts its delay in steps (the simulated clock's only)."""
+    return any(s.delay.steps for s in specs)
+
+
 def parse_fault_specs(texts: Iterable[str]) -> tuple[FaultSpec, ...]:
     return tuple(parse_fault_spec(t) for t in texts)
 
@@ -324,6 +355,8 @@ class FaultInjector(TransportWrapper):
         for s in self.specs:
             if not isinstance(s, FaultSpec):
                 raise ConfigError(f"not a FaultSpec: {s!r}")
+        if in_steps(self.specs):
+            raise ConfigError("a fault delay in steps is the simulated clock's (--clock sim), not the wall clock's")
         self.seed = int(seed)
         self.name = str(name)
         self.clock = clock
@@ -481,3 +514,49 @@ class FaultInjector(TransportWrapper):
             if self.stats.faulted:
                 log.info("%s: faults %s", self.name, self.stats.as_dict())
             self.inner.close()
+
+
+# --------------------------------------------------------------------------- the simulated clock's
+
+
+@dataclass(frozen=True)
+class SimDecision:
+    """What happens to one copy of a message on the simulated clock: lost, or taken
+    ``delay_steps`` steps after the step it arrived in."""
+
+    spec: int  # index of the matching spec, -1 if none
+    drop: bool = False
+    delay_steps: int = 0
+
+
+class SimFaults:
+    """The faults of ``specs`` in simulated time (see the module docstring): pure, seeded by
+    ``seed``; ``dt_s`` turns seconds into steps."""
+
+    def __init__(self, specs: Sequence[FaultSpec], *, seed: int, dt_s: float) -> None:
+        self.specs = tuple(specs)
+        self.seed = int(seed)
+        self.dt_s = float(dt_s)
+        self.stats = FaultStats()
+
+    def decide(self, key: str, identity: str, copy: int) -> SimDecision:
+        """The decision for copy number ``copy`` (0 first) of the message ``identity`` on ``key``:
+        the same in every run. Every copy of a message that is not lost gets the first's delay."""
+        for idx, spec in enumerate(self.specs):
+            if spec.matches(key):
+                break
+        else:
+            return SimDecision(-1)
+        import hashlib
+
+        def u(what: str, n: int) -> float:
+            h = hashlib.sha256(f"atm4d-simfaults|{self.seed}|{idx}|{key}|{identity}|{what}|{n}".encode()).digest()
+            return int.from_bytes(h[:8], "big") / 2.0 ** 64
+
+        if u("drop", copy) < spec.drop:
+            self.stats.dropped += 1
+            return SimDecision(idx, drop=True)
+        steps = spec.delay.sample_steps(u("delay", 0), self.dt_s) if spec.delay.active else 0
+        if steps:
+            self.stats.delayed += 1
+        return SimDecision(idx, delay_steps=steps)

@@ -55,17 +55,25 @@ def _sim_session(tmp_path, name, *argv):
     return plans, json.loads(summary.read_text())["figures"]
 
 
-@pytest.mark.parametrize("faults", [[], ["--fault", "atm4d/**:delay=0.05..0.3,drop=0.1,dup=0.1"]],
-                         ids=["quiet", "faults"])
-def test_a_session_on_the_simulated_clock_gives_the_same_plans_twice(tmp_path, faults):
-    """The simulated clock (the default): the same admissions, windows and plans in two runs, with
-    message faults too (they delay the steps that wait for the messages, not what is decided)."""
+def _slots(plan_file):
+    """Who was admitted, departing and arriving at which steps (the plan files' plans themselves may
+    still differ where the planner's own budget in seconds stopped a solve: docs/live.md)."""
+    from atm4d.common.outputs.planfile import read_plan_file
+
+    run = read_plan_file(plan_file)
+    return sorted((o.request.uav_id, o.admitted, o.plan.start_step if o.admitted else None,
+                   o.plan.arrival_step if o.admitted else None) for o in run.outcomes)
+
+
+@pytest.mark.parametrize("faults", [[], ["--fault", "atm4d/**:delay=0.5..2.0,drop=0.1"]], ids=["quiet", "faults"])
+def test_a_session_on_the_simulated_clock_gives_the_same_outcome_twice(tmp_path, faults):
+    """The simulated clock (the default): the same admissions, windows, slots and figures in two
+    runs, with faults in simulated time too."""
     a, fa = _sim_session(tmp_path, "a", *faults)
     b, fb = _sim_session(tmp_path, "b", *faults)
-    diff = subprocess.run([*ATM4D, "diff", str(a), str(b)], capture_output=True, text=True, timeout=60)
-    assert diff.returncode == 0, diff.stdout
-    same = ("requests", "admitted", "rejected", "delay_s", "late_regrants", "landed", "min_flown_distance_m",
-            "mean_airborne", "deterministic")
+    assert _slots(a) == _slots(b)
+    same = ("requests", "admitted", "rejected", "delay_s", "late_regrants", "landed", "mean_airborne",
+            "skipped_no_free_pad", "deterministic")
     assert {k: fa[k] for k in same} == {k: fb[k] for k in same}
     assert fa["deterministic"] and fa["clock"] == "sim" and fa["real_time_factor"] > 0
     assert fa["admitted"] >= 1 and fa["collisions"] == 0
