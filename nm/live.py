@@ -531,7 +531,8 @@ def snapshot(core: NmContext) -> dict[str, Any]:
                lead_steps=_lead(core), flown=core.live.flown.as_dict(),
                turn_s={"p50": _pct(core.live.turn_log, 0.5), "p95": _pct(core.live.turn_log, 0.95),
                        "max": max(core.live.turn_log, default=math.nan)},
-               turns_within_step=_share_within(core.live.turn_log, core.live.clock.step_wall_s),
+               turns_within_step=(_share_within(core.live.turn_log, core.live.clock.step_wall_s)
+                                  if core.live.sim is None else math.nan),  # (a simulated step has no wall length)
                non_conforming=[e for e in core.events if e["kind"] == "non_conforming"],
                replans={k: sum(1 for e in core.events if e["kind"] == f"replan_{k}")
                         for k in ("replanned", "contingency", "lands")},

@@ -118,7 +118,8 @@ class TrafficResult:
             f"rejected {sum(rej.values())}"
             + (f" ({', '.join(f'{k} {v}' for k, v in sorted(rej.items()))})" if rej else ""),
             f"decision latency (request to decision) {pct(f['decision_latency_s'], 's wall')}; turns (grant to "
-            f"submission) {pct(f['turn_s'], 's wall')}; against a step of {f['step_wall_s']} s wall",
+            f"submission) {pct(f['turn_s'], 's wall')}; against a step of "
+            + (f"{f['step_wall_s']} s wall" if f["clock"] != "sim" else "the simulated clock (as long as it takes)"),
             f"{f['late_regrants']} turn(s) planned again for a later slot (late), {f['undecided_regrants']} after a "
             f"turn ended undecided within its budget; turns within one step: {_share(f['turns_within_step'])}; "
             f"lead at the end {f['lead_steps']} step(s)",
