@@ -282,6 +282,8 @@ class Params:
         effect, so unless ``full`` the dict leaves them and ``safety.uncertainty`` out: open-loop
         plan files, messages and reproduction keys stay what they were before closed loop existed.
         The same for ``planning.tie_break = "none"`` (the plans before the second stage existed).
+        Likewise ``planning.latency_steps`` (the live airspace's simulated clock only) is left out
+        at its default.
         """
         out = {}
         closed = full or self.safety.uncertainty != "open_loop"
@@ -294,6 +296,8 @@ class Params:
                 del out[name]["uncertainty"]
             if name == "planning" and not full and self.planning.tie_break == "none":
                 del out[name]["tie_break"]
+            if name == "planning" and not full and self.planning.latency_steps == Planning.latency_steps:
+                del out[name]["latency_steps"]  # the simulated clock's only: plan files stay what they were
         return out
 
     @classmethod
