@@ -82,6 +82,9 @@ def test_clock_and_arrivals_round_trip_and_malformed_ones_are_refused():
 
 def test_latency_steps_is_a_checked_planning_field():
     assert Params().planning.latency_steps == 1
+    assert "latency_steps" not in Params().to_dict()["planning"]  # plan files stay what they were
+    three = Params().replace(planning={"latency_steps": 3})
+    assert Params.from_dict(three.to_dict()) == three
     for bad in (0, 1.5, True, 1001):
         with pytest.raises(ConfigError):
             Params().replace(planning={"latency_steps": bad})
