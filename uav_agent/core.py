@@ -100,6 +100,7 @@ class AgentCore:
         self.sim_clock = bool(sim_clock)  # live: fly the steps the NM's Clock messages announce
         self._sim_step = -1  # the last step a Clock message announced
         self._last_telemetry: bytes | None = None  # sent again when the NM announces its step again
+        self._landed_at: int | None = None  # simulated clock: the step of the last sample (it leaves after it)
         self.plant = plant  # a PlantSpec to fly on (common/planning/plants.py); None: the planning model
         self.t = transport
         self.request = request
@@ -392,8 +393,11 @@ class AgentCore:
         self._sim_step = c.step
         if self.state != "flying" or self._plan is None:
             return
+        if self._landed_at is not None and c.step > self._landed_at:
+            self._finish("flown")  # the NM has taken the last sample: it began the next step
+            return
         flew = False
-        while self.state == "flying" and self._plan.start_step + self._step <= c.step:
+        while self.state == "flying" and self._landed_at is None and self._plan.start_step + self._step <= c.step:
             self._fly_step(self.clock())
             flew = True
         if again and not flew and self._last_telemetry is not None and self._plan.start_step <= c.step:
@@ -682,7 +686,12 @@ class AgentCore:
         self._publish(P.key("telemetry", self.uav_id), self._last_telemetry, "telemetry")
         self._record_telemetry(k + (self._plan.start_step if self._window is not None else 0), x)
         self._step = k + 1
-        if last:
+        if last and self.sim_clock and self._window is not None:
+            # landed; leaving now could take the token away before the NM has this last sample,
+            # and the step waits for a sample only while the token is there: leave at the next step
+            self._landed_at = self._plan.start_step + k
+            self._next_step_at = math.inf
+        elif last:
             self._finish("flown")
         elif self.sim_clock and self._window is not None:
             self._next_step_at = math.inf  # the simulated clock: at the Clock message of the step
