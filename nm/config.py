@@ -40,7 +40,8 @@ class LiveConfig:
     ``clock``: ``"wall"`` (the steps on the wall clock, ``time_scale`` wall seconds a simulated
     second) or ``"sim"`` (the simulated clock: a step ends when every decision due in it is in,
     :mod:`atm4d.nm.live`; ``time_scale`` and ``lead_s`` then play no part, a grant's lead is
-    ``Planning.latency_steps``); ``sim_wait_s``: under ``"sim"``, the wall seconds a step may wait
+    ``Planning.latency_steps``); ``sim_wait_s``: under ``"sim"``, the wall seconds a step may wait (longer than any turn's grant
+    deadline: a slow turn is not a dead process, and a process that dies takes its liveliness token with it)
     for what is due in it before it ends anyway (a process that died), the session then marked
     not deterministic with the reason.
     """
@@ -55,7 +56,7 @@ class LiveConfig:
     max_undecided: int = 3
     fallback_after: int | None = 0
     clock: str = "wall"
-    sim_wait_s: float = 120.0
+    sim_wait_s: float = 900.0
 
     @property
     def simulated(self) -> bool:

@@ -41,7 +41,7 @@ SIM_AGENT_TIMEOUT_S = 3600.0
 
 #: the simulated clock: wall seconds without a new step after which the session is given up (beyond
 #: the NM's own safety timeout, LiveConfig.sim_wait_s, which ends a step that waits for a dead process)
-SIM_STALL_S = 300.0
+SIM_STALL_S = 1200.0
 
 
 @dataclass
