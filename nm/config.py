@@ -40,10 +40,10 @@ class LiveConfig:
     ``clock``: ``"wall"`` (the steps on the wall clock, ``time_scale`` wall seconds a simulated
     second) or ``"sim"`` (the simulated clock: a step ends when every decision due in it is in,
     :mod:`atm4d.nm.live`; ``time_scale`` and ``lead_s`` then play no part, a grant's lead is
-    ``Planning.latency_steps``); ``sim_wait_s``: under ``"sim"``, the wall seconds a step may wait (longer than any turn's grant
-    deadline: a slow turn is not a dead process, and a process that dies takes its liveliness token with it)
-    for what is due in it before it ends anyway (a process that died), the session then marked
-    not deterministic with the reason.
+    ``Planning.latency_steps``); ``sim_wait_s``: under ``"sim"``, the wall seconds a step may wait
+    for what is due in it before it ends anyway (a process that hangs), the session then marked
+    not deterministic with the reason; longer than any turn's grant deadline (a slow turn is not
+    a dead process, and a process that dies takes its liveliness token with it).
     """
 
     time_scale: float = 1.0
