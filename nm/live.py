@@ -241,13 +241,19 @@ def real_time_factor(core: NmContext) -> float:
 
 def determinism(core: NmContext) -> dict[str, Any]:
     """Whether the session's outcome depends only on its seed and scenario: on the simulated clock
-    unless a step was ended by the safety timeout or a turn by its wall-clock deadline."""
+    unless a step was ended by the safety timeout, a turn by its wall-clock deadline, or a solve by
+    its budget in seconds (a plan committed unproven, a turn that ended undecided)."""
     if core.live.sim is None:
         return {"deterministic": False, "why": ["the wall clock"]}
     why = [f"step {f['step']} ended after {f['waited_s']:.0f} s waiting for {f['waiting_for']}"
            for f in core.live.sim.forced]
     if core.stats.deadlines:
         why.append(f"{core.stats.deadlines} turn(s) ended by their wall-clock deadline")
+    entries = core.live.entries.values()
+    if (unproven := sum(1 for e in entries if e.unproven)):
+        why.append(f"{unproven} plan(s) committed from a solve its time budget stopped")
+    if (undecided := sum(e.undecided for e in entries)):
+        why.append(f"{undecided} turn(s) ended undecided by their time budget")
     return {"deterministic": not why, "why": why}
 
 
