@@ -95,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--plant names {uid}, this agent is {req.uav_id}")
     zcfg = config_from_args(args, role="agent")
     specs = parse_fault_specs(args.faults)
+    if specs and args.clock == "sim":
+        raise ConfigError("--fault with --clock sim: on the simulated clock the NM applies the faults, in "
+                          "simulated time (atm4d nm --live --clock sim --fault SPEC)")
     records = None
     if args.records:
         from atm4d.common.outputs.records import RecordWriter
@@ -115,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             core = AgentCore(transport, req, index=args.index, seed=args.seed, time_scale=args.time_scale,
                              fly=not args.no_fly, nm_grace_s=args.nm_grace, records=records, params=params,
-                             nm_key=nm_key, plant=plant)
+                             nm_key=nm_key, plant=plant, sim_clock=args.clock == "sim")
             on_stop_signals(lambda sig: core.stop(f"stopped by {sig.name}"))
             res = core.run(timeout_s=args.timeout)
         finally:

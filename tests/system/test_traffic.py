@@ -25,7 +25,7 @@ def test_a_short_traffic_session_lands_everyone_safely(tmp_path):
     plans = tmp_path / "plans.json"
     proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", *LIVE, "--times", "0,1,2,6,9", "--duration", "12s",
                            # a relative --workdir (the NM and the agents run inside it: it must be resolved)
-                           "--time-scale", "0.25", "--lead", "0.75", "--workdir", "wd", "--summary-json", str(out),
+                           "--clock", "wall", "--time-scale", "0.25", "--lead", "0.75", "--workdir", "wd", "--summary-json", str(out),
                            "--out", str(plans), "--plant", "drag=0.3,gust=3m/s", "--plant-share", "0.4",
                            # the exact sphere on the live clock (the Dodecahedron's live path: tests/test_live.py)
                            "--variant", "optimum", "--formulation", "realtime"],
@@ -44,6 +44,39 @@ def test_a_short_traffic_session_lands_everyone_safely(tmp_path):
     assert validate_run(read_plan_file(plans)) == []  # re-verified on the absolute time line
     assert wd.stat().st_mode & 0o077 == 0  # the work directory the launcher made is private
     no_leftovers([], str(wd))
+
+
+def _sim_session(tmp_path, name, *argv):
+    plans, summary = tmp_path / f"{name}.json", tmp_path / f"{name}.summary.json"
+    proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", *LIVE, "--times", "0,0.5,1,2,2.5,6", "--duration", "8s",
+                           "--seed", "4", "--out", str(plans), "--summary-json", str(summary), "-q", *argv],
+                          capture_output=True, text=True, timeout=400, cwd=tmp_path)
+    assert proc.returncode == 0, (proc.stdout, proc.stderr[-3000:])
+    return plans, json.loads(summary.read_text())["figures"]
+
+
+def _slots(plan_file):
+    """Who was admitted, departing and arriving at which steps (the plan files' plans themselves may
+    still differ where the planner's own budget in seconds stopped a solve: docs/live.md)."""
+    from atm4d.common.outputs.planfile import read_plan_file
+
+    run = read_plan_file(plan_file)
+    return sorted((o.request.uav_id, o.admitted, o.plan.start_step if o.admitted else None,
+                   o.plan.arrival_step if o.admitted else None) for o in run.outcomes)
+
+
+@pytest.mark.parametrize("faults", [[], ["--fault", "atm4d/**:delay=0.5..2.0,drop=0.1"]], ids=["quiet", "faults"])
+def test_a_session_on_the_simulated_clock_gives_the_same_outcome_twice(tmp_path, faults):
+    """The simulated clock (the default): the same admissions, windows, slots and figures in two
+    runs, with faults in simulated time too."""
+    a, fa = _sim_session(tmp_path, "a", *faults)
+    b, fb = _sim_session(tmp_path, "b", *faults)
+    assert _slots(a) == _slots(b)
+    same = ("requests", "admitted", "rejected", "delay_s", "late_regrants", "landed", "mean_airborne",
+            "skipped_no_free_pad", "deterministic")
+    assert {k: fa[k] for k in same} == {k: fb[k] for k in same}
+    assert fa["deterministic"] and fa["clock"] == "sim" and fa["real_time_factor"] > 0
+    assert fa["admitted"] >= 1 and fa["collisions"] == 0
 
 
 @pytest.mark.parametrize("argv, fragment", [
