@@ -157,6 +157,10 @@ FORMULATION_OPTIONS: dict[str, FormulationOptions] = {o.name: o for o in (FAST, 
 #: how the MIQCP is written (all give the same optimum; ``fast`` is the default, ``realtime`` the live service's)
 FORMULATIONS = tuple(FORMULATION_OPTIONS)
 
+#: what bounds each planning call: the solver's work (nodes, LP and IPOPT iterations:
+#: deterministic, the same plan on any machine) or the wall clock (the live service's seconds)
+BUDGETS = ("work", "time")
+
 #: what the NM does with a UAV that misses its turn's deadline
 ON_DEADLINE = ("reject", "requeue")
 
@@ -285,6 +289,12 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "pdf": "a vector document",
         "svg": "a vector image for the web",
     },
+    "budget": {
+        "work": "each solve bounded by SCIP's nodes and LP iterations and IPOPT's iterations: the same "
+                "answer on any machine and under any load",
+        "time": "each solve bounded by seconds of the wall clock (the live service): the answer depends on "
+                "the machine's speed",
+    },
     "on_deadline": {
         "reject": "reject the UAV",
         "requeue": "put it back at the end of the queue once",
@@ -313,6 +323,7 @@ _BY_KIND: dict[str, tuple[str, ...]] = {
     "variant": VARIANTS,
     "polyhedron": POLYHEDRA,
     "formulation": FORMULATIONS,
+    "budget": BUDGETS,
     "on_deadline": ON_DEADLINE,
     "figure_format": FIGURE_FORMATS,
     "reason": REASONS,

@@ -36,7 +36,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from atm4d.common.choices import (ARRIVALS, FIRST_CONTROLS, NOISE_READINGS, RATE_LIMITS, SCOPES, TIE_BREAKS,
+from atm4d.common.choices import (ARRIVALS, BUDGETS, FIRST_CONTROLS, NOISE_READINGS, RATE_LIMITS, SCOPES, TIE_BREAKS,
                                   UNCERTAINTIES)
 from atm4d.common.errors import ConfigError
 from atm4d.common.obstacles import Obstacle, obstacle_from_dict
@@ -293,7 +293,16 @@ class Planning:
                                 "one (rate_from_previous needs prev_control_n)", FIRST_CONTROLS)
     arrival: str = _param(ARRIVALS[0], "", "stay: once in its target cube a UAV stays (b_t >= b_t+1); literal: Eq. 17 "
                           "as printed", ARRIVALS)
-    time_limit_s: float = _param(60.0, "s", "time limit of each solve")
+    budget: str = _param(BUDGETS[0], "", "what bounds each planning call: work (SCIP's LP iterations and nodes, "
+                         "IPOPT's iterations: the same answer on any machine) or time (time_limit_s of the wall "
+                         "clock; the default of the live service, nm --live)", BUDGETS)
+    time_limit_s: float = _param(60.0, "s", "budget time: the wall-clock limit of each planning call")
+    work_lp_iterations: int = _param(300_000, "LP iterations", "budget work: the LP iterations of each planning call "
+                                     "(one UAV's plan, one joint plan), shared among its SCIP solves")
+    work_nodes: int = _param(200_000, "nodes", "budget work: the branch-and-bound nodes of each SCIP solve")
+    work_nlp_iterations: int = _param(500, "iterations", "budget work: the IPOPT iterations of each local NLP")
+    work_cap_s: float = _param(600.0, "s", "budget work: the wall-clock safety cap of each SCIP solve and NLP; a "
+                               "result it stopped is marked not deterministic, with the reason")
     tie_break: str = _param(TIE_BREAKS[0], "", "which plan among one UAV's plans with the optimal arrival: none: the "
                             "one SCIP finds first; energy: least L1 norm of the forces; free: least L1 distance "
                             "from its obstacle-free plan (a second solve with the arrival fixed, under the same "
@@ -308,6 +317,12 @@ class Planning:
         n = self.latency_steps
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 1000:
             raise ConfigError(f"Planning.latency_steps must be an int in [1, 1000], got {n!r}")
+        _choice(self, "budget", BUDGETS)
+        for name in ("work_lp_iterations", "work_nodes", "work_nlp_iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ConfigError(f"Planning.{name} must be an int >= 1, got {v!r}")
+        _positive(self, "work_cap_s")
         h = self.horizon_steps
         if isinstance(h, bool) or not isinstance(h, int) or not 1 <= h <= 1000:
             raise ConfigError(f"Planning.horizon_steps must be an int in [1, 1000], got {h!r}")

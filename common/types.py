@@ -235,7 +235,9 @@ class SolveResult:
 
     The adapter's results carry the solution's ``values`` (one array per requested variable
     group); the planner's carry ``plans`` read back from them. ``has_plan`` is whether either
-    holds a solution, whatever the status (a stopped solve may hold one).
+    holds a solution, whatever the status (a stopped solve may hold one). ``nondeterminism``
+    says why another run may answer otherwise ("" when it cannot: bounded by the solver's work,
+    no wall-clock safety cap fired; ``planning.budget``).
     """
 
     status: SolveStatus
@@ -246,6 +248,7 @@ class SolveResult:
     plans: tuple[UavPlan, ...] = ()
     message: str = ""
     values: tuple[np.ndarray, ...] = ()
+    nondeterminism: str = ""
 
     def __post_init__(self) -> None:
         if self.status in (SolveStatus.INFEASIBLE, SolveStatus.ERROR) and self.has_plan:
@@ -258,6 +261,11 @@ class SolveResult:
     @property
     def solve_time_s(self) -> float:
         return self.stats.solve_time_s
+
+    @property
+    def deterministic(self) -> bool:
+        """The same answer on any machine and any run (see ``nondeterminism``)."""
+        return not self.nondeterminism
 
     @classmethod
     def optimal(cls, plans: tuple[UavPlan, ...], objective: float, stats: SolveStats = SolveStats(),
@@ -305,6 +313,7 @@ class UavOutcome:
     reason_code: str = ""  # set when rejected and diagnosed: one of atm4d.common.choices.REASONS
     solve_status: str = ""  # how the deciding solve ended (a SolveStatus value; "" if not known)
     solve_gap: float = math.nan  # its relative optimality gap (0 when proven optimal)
+    nondeterminism: str = ""  # why another run may decide otherwise ("" when it cannot: SolveResult's)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from atm4d.common.planning import planner, solver
 from atm4d.common.planning.diagnose import diagnose, reach_gap
 from atm4d.common.planning.run import run_scenario
 from atm4d.common.types import SolveStatus, UavRequest
+from atm4d.common.planning.budget import Budget
 from conftest import tiny_model
 
 PARAMS = Params().replace(airspace={"edge_m": 40.0}, planning={"time_limit_s": 20.0})
@@ -123,7 +124,7 @@ def test_watch_solves_reports_incumbent_and_bound():
     seen = []
     with solver.watch_solves(lambda name, inc, bound: seen.append((name, inc, bound))):
         m, xy = tiny_model("tiny")
-        raw = solver.solve(m, [xy], time_limit_s=10)
+        raw = solver.solve(m, [xy], Budget.seconds(10))
     assert raw.status is SolveStatus.OPTIMAL
     assert seen and all(name == "tiny" for name, _, _ in seen)
     incumbents = [inc for _, inc, _ in seen if not math.isnan(inc)]

@@ -17,6 +17,7 @@ from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveStatus
 from atm4d.common.validator import check_plans
+from atm4d.common.planning.budget import Budget
 from conftest import reading_chain, rounds_time_out
 
 
@@ -28,8 +29,10 @@ def test_the_nlp_reference_finds_a_plan_where_the_obstacle_free_one_does_not():
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
     poly, opts = polyhedron("dodecahedron"), choices.REALTIME
     free, free_plan = bounds.free_arrival(req, params.vehicle, params)
-    assert probes.fixed_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free, 5.0) is None
-    got = probes.nlp_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free, 5.0)
+    assert probes.fixed_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free,
+                                  Budget.seconds(5.0), 5.0) is None
+    got = probes.nlp_face_plan(req, committed, params, "dodecahedron", poly, opts, free_plan, free,
+                              Budget.seconds(5.0), 5.0)
     assert got is not None and check_plans([got], params, against=committed) == []
     best = plan_distributed(req, committed, params, choice=PlanChoice(formulation="fast"))
     assert best.status is SolveStatus.OPTIMAL

@@ -43,6 +43,7 @@ from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavRequest
 from atm4d.common.validator import check_plans, mean_trajectory, safety_radii_m
 from atm4d.scenarios.loader import load_scenario
+from atm4d.common.planning.budget import Budget
 
 TIME_LIMIT_S = 60.0
 FORMULATIONS = ("baseline", "fast")
@@ -457,14 +458,14 @@ def test_joint_time_limit_covers_the_warm_start(monkeypatch):
 
     sc = load_scenario("paper_6_1", seed=0)  # 3 UAVs: feasible, solved by constraint generation
     limit = 30.0
-    params = sc.params.replace(planning={"time_limit_s": limit})
+    params = sc.params.replace(planning={"time_limit_s": limit, "budget": "time"})
     granted = []
     real_solve = planner.solve
 
-    def spy(model, groups, *, time_limit_s, **kw):
-        raw = real_solve(model, groups, time_limit_s=time_limit_s, **kw)
+    def spy(model, groups, budget, limit_s, **kw):
+        raw = real_solve(model, groups, budget, limit_s, **kw)
         if not model.getProbName().startswith("free-"):
-            granted.append((time_limit_s, time.perf_counter()))
+            granted.append((limit_s, time.perf_counter()))
         return raw
 
     monkeypatch.setattr(planner, "solve", spy)
@@ -479,7 +480,8 @@ def test_joint_time_limit_covers_the_warm_start(monkeypatch):
         assert lim <= limit - (before - t0) + 1e-3, (before - t0, lim)
     # past its deadline, the one-by-one warm start starts no solve
     n = len(granted)
-    assert planner._sequential_plans(sc.requests[:2], [], params, PlanChoice(), deadline=time.perf_counter()) == []
+    assert planner._sequential_plans(sc.requests[:2], [], params, PlanChoice(), Budget.of(params.planning),
+                                     deadline=time.perf_counter()) == []
     assert len(granted) == n
 
 
@@ -497,7 +499,7 @@ def _tiny_model(kind: str):
 
 def test_solver_adapter_outcomes():
     m, xs = _tiny_model("optimal")
-    raw = solver.solve(m, [xs], time_limit_s=10.0)
+    raw = solver.solve(m, [xs], Budget.seconds(10.0))
     assert raw.status is SolveStatus.OPTIMAL
     assert raw.objective == pytest.approx(1.0, abs=1e-6)  # y = 1, x = 0 (2y >= 1.5 needs y = 1)
     assert raw.gap == 0.0 and raw.stats.n_binaries == 1 and raw.stats.n_constraints == 1
@@ -508,11 +510,11 @@ def test_solver_adapter_outcomes():
     np.testing.assert_allclose(raw.values[0], [0.0, 1.0], atol=1e-6)
 
     m, xs = _tiny_model("infeasible")
-    raw = solver.solve(m, [xs], time_limit_s=10.0)
+    raw = solver.solve(m, [xs], Budget.seconds(10.0))
     assert raw.status is SolveStatus.INFEASIBLE and raw.values == () and not raw.has_plan
 
     m, xs = _tiny_model("unbounded")
-    raw = solver.solve(m, [xs], time_limit_s=10.0)
+    raw = solver.solve(m, [xs], Budget.seconds(10.0))
     assert isinstance(raw.status, SolveStatus)
     assert raw.status is SolveStatus.ERROR  # unbounded is no outcome of ours: an error, with a message
     assert raw.message and "inforunbd" not in raw.message
@@ -562,7 +564,7 @@ def test_node_limit_is_a_limit_status():
         uavs.append(uv)
     fm.add_separation_pair(m, uavs[0], uavs[1], polyhedron(), params, BASELINE)
     m.setObjective(quicksum(obj), "minimize")
-    raw = solver.solve(m, [uv.flat_controls() for uv in uavs], time_limit_s=TIME_LIMIT_S, settings={"limits/nodes": 1})
+    raw = solver.solve(m, [uv.flat_controls() for uv in uavs], Budget.seconds(TIME_LIMIT_S), settings={"limits/nodes": 1})
     assert raw.status is SolveStatus.WORK_LIMIT, (raw.status, raw.message)
     assert not [tok for tok in RAW_SCIP_LIMITS if tok in raw.message], raw.message
     assert raw.message == ("stopped at the node limit with a plan" if raw.has_plan else "no plan found within the node limit")

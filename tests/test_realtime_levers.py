@@ -22,6 +22,7 @@ from atm4d.common.planning.planner import plan_centralized, plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
 from atm4d.common.validator import check_plans
 from atm4d.scenarios.loader import load_scenario
+from atm4d.common.planning.budget import Budget
 from conftest import reading_chain, rounds_time_out
 
 
@@ -101,14 +102,14 @@ def test_order_search_puts_the_uav_a_chain_stops_at_first():
 
     lone = [(5, plan(r.uav_id)) for r in reqs]  # the obstacle-free arrival and plan of each
     until = time.perf_counter() + 30
-    best, tried = chains.order_search(reqs, [], solve_one, lone, None, 12.0, until, 2.0)
+    best, tried = chains.order_search(reqs, [], solve_one, lone, None, 12.0, Budget.seconds(30), until, 2.0)
     assert tried == 2 and [p.uav_id for p in best] == ["a", "b", "c"]  # the requests' order, as always
     assert chains.aggregate(best) == 12.0
     # order (a, b, c): a flies its lone plan, b and c solved; then (c, a, b): c lone, a and b solved
     assert calls == [("b", ("a",)), ("c", ("a", "b")), ("a", ("c",)), ("b", ("c", "a"))]
     # at the lower bound already: nothing is tried
     calls.clear()
-    same, tried = chains.order_search(reqs, [], solve_one, lone, best, 12.0, until, 2.0)
+    same, tried = chains.order_search(reqs, [], solve_one, lone, best, 12.0, Budget.seconds(30), until, 2.0)
     assert same is best and tried == 0 and calls == []
     # a chain that cannot beat the best known is abandoned: every solve here costs 12 steps, so
     # each order stops right after its second UAV (its lone first UAV costs 4), never completes
@@ -120,7 +121,8 @@ def test_order_search_puts_the_uav_a_chain_stops_at_first():
                            plans=(SimpleNamespace(uav_id=req.uav_id, arrival_step=13),))
 
     floors = [(1, plan(r.uav_id)) for r in reqs]  # bounds of 0: the lower bound 0 is never reached
-    kept, tried = chains.order_search(reqs, [], slow, floors, best, 0.0, time.perf_counter() + 30, 2.0)
+    kept, tried = chains.order_search(reqs, [], slow, floors, best, 0.0, Budget.seconds(30),
+                                      time.perf_counter() + 30, 2.0)
     assert kept is best and tried == 6  # every order of three tried, none better
     assert calls and all(len(avoid) == 1 for _, avoid in calls)
     assert len(calls) == len(set(calls))  # a planned prefix is not solved again

@@ -40,6 +40,7 @@ from atm4d.common.validator import check_plans
 from atm4d.reproduce.readings import parse_reading
 from atm4d.scenarios.loader import load_scenario
 from atm4d.scenarios.overrides import apply_overrides
+from atm4d.common.planning.budget import Budget
 
 # --------------------------------------------------------------------------- stand-in solvers
 
@@ -89,7 +90,8 @@ def _run(stand: Stand, monkeypatch, time_limit_s: float = 10.0, unproven_nlp: bo
     stand._last_candidate = stand._relaxed_candidate
     monkeypatch.setattr(sandwich, "sphere_plan_nlp", stand.fake_nlp)
     params = SimpleNamespace(planning=SimpleNamespace(horizon_steps=20))
-    return sandwich.plan_optimum(None, None, [], params, stand.solvers(), time_limit_s,
+    return sandwich.plan_optimum(None, None, [], params, stand.solvers(),
+                                 Budget.seconds(time_limit_s), time_limit_s,
                                  sep_margin_m=1e-4, target_margin_m=1e-5, unproven_nlp=unproven_nlp)
 
 
@@ -328,7 +330,7 @@ def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
     rows = sphere_rows(req, params.vehicle, committed, params, a)
     assert rows  # the committed UAVs are in the air with it
     forces = sphere_plan_nlp(req, params.vehicle, committed, params, a, bound.plans[0].controls_n,
-                             sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M, time_limit_s=5.0)
+                             Budget.seconds(5.0), 5.0, sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M)
     assert forces is not None
     plan = plan_of(req, params.vehicle, forces, params)
     assert plan.arrival_step <= a and check_plans([plan], params, against=committed) == []
@@ -338,8 +340,8 @@ def test_the_nlp_keeps_clear_of_the_spheres_or_returns_nothing():
     blocker = committed[0]
     trapped = type(req)(req.uav_id, req.start_state, tuple(blocker.positions_m[-1]))
     got = sphere_plan_nlp(trapped, params.vehicle, [blocker], params, params.planning.horizon_steps,
-                          bound.plans[0].controls_n, sep_margin_m=fm.SEP_MARGIN_M,
-                          target_margin_m=fm.TARGET_MARGIN_M, time_limit_s=2.0)
+                          bound.plans[0].controls_n, Budget.seconds(2.0), 2.0, sep_margin_m=fm.SEP_MARGIN_M,
+                          target_margin_m=fm.TARGET_MARGIN_M)
     assert got is None
 
 
@@ -356,8 +358,8 @@ def test_the_nlp_holds_the_force_rate_and_speed_limits_from_the_previous_force()
     prev = guess[0] + np.array([1.5 * du_max, 0.0, 0.0])
     req = dataclasses.replace(req, prev_control_n=tuple(prev))
     params = params.replace(planning={"first_control": "rate_from_previous"})
-    forces = sphere_plan_nlp(req, params.vehicle, committed, params, a, guess, sep_margin_m=fm.SEP_MARGIN_M,
-                             target_margin_m=fm.TARGET_MARGIN_M, time_limit_s=5.0)
+    forces = sphere_plan_nlp(req, params.vehicle, committed, params, a, guess, Budget.seconds(5.0), 5.0,
+                             sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M)
     assert forces is not None
     steps = np.diff(np.vstack([prev, forces]), axis=0)
     assert np.linalg.norm(steps, axis=1).max() <= du_max and np.linalg.norm(forces, axis=1).max() <= u_max
@@ -369,10 +371,11 @@ def test_the_nlp_holds_the_force_rate_and_speed_limits_from_the_previous_force()
 def test_a_deadline_is_kept_and_whatever_comes_back_is_validated():
     params = _sigma_params(0)
     req, committed = _committed(0, "uav4", params)
+    params = params.replace(planning={"budget": "time"})
     for limit in (0.05, 0.3):
         t0 = time.perf_counter()
         res = plan_distributed(req, committed, params, choice=PlanChoice("optimum", formulation="realtime"),
-                               time_limit_s=limit)
+                               limit=limit)
         took = time.perf_counter() - t0
         assert took < limit + 1.5, took  # SCIP and IPOPT stop at their next check
         assert res.status in (SolveStatus.OPTIMAL, SolveStatus.TIME_LIMIT)

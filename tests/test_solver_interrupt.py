@@ -15,6 +15,7 @@ import time
 import pytest
 
 from atm4d.common.planning import solver
+from atm4d.common.planning.budget import Budget
 from conftest import market_split, tiny_model
 
 
@@ -30,7 +31,7 @@ def test_ctrl_c_stops_a_long_solve_in_the_main_thread_at_once(sigint_raises):
     _sigint_after(0.5)
     t0 = time.monotonic()
     with pytest.raises(KeyboardInterrupt):
-        solver.solve(m, [xs], time_limit_s=60)
+        solver.solve(m, [xs], Budget.seconds(60))
     took = time.monotonic() - t0
     assert 0.4 < took < 1.5, took  # the interrupt, not the 60 s limit, ended it
 
@@ -46,19 +47,19 @@ def test_ctrl_c_between_or_inside_short_solves_is_never_lost(sigint_raises):
         with pytest.raises(KeyboardInterrupt):
             while time.monotonic() - t0 < 3.0:
                 m, xs = tiny_model(f"t{trial}")
-                assert solver.solve(m, [xs], time_limit_s=5).objective == pytest.approx(3.0)
+                assert solver.solve(m, [xs], Budget.seconds(5)).objective == pytest.approx(3.0)
         assert time.monotonic() - t0 < 1.0, trial
 
 
 def test_scip_never_catches_ctrl_c_itself():
     m, xs = tiny_model("main")
-    solver.solve(m, [xs], time_limit_s=5)
+    solver.solve(m, [xs], Budget.seconds(5))
     assert m.getParam("misc/catchctrlc") is False  # the main thread waits interruptibly instead
     seen = {}
 
     def in_thread():
         m2, xs2 = tiny_model("thread")
-        solver.solve(m2, [xs2], time_limit_s=5)
+        solver.solve(m2, [xs2], Budget.seconds(5))
         seen["thread"] = m2.getParam("misc/catchctrlc")
 
     th = threading.Thread(target=in_thread)
@@ -71,6 +72,7 @@ MANY_THREADS = """
 import sys, threading
 from pyscipopt import quicksum
 from atm4d.common.planning import solver
+from atm4d.common.planning.budget import Budget
 
 def one():  # a quadratic constraint: SCIP's NLP heuristics evaluate it with CppAD
     m = solver.new_model("q")
@@ -78,7 +80,7 @@ def one():  # a quadratic constraint: SCIP's NLP heuristics evaluate it with Cpp
     m.addCons(quicksum(x * x for x in xs) <= 20)
     m.addCons(xs[0] * xs[1] + xs[2] * xs[3] >= 3)
     m.setObjective(quicksum((i + 1) * x for i, x in enumerate(xs)), "minimize")
-    assert solver.solve(m, [xs], time_limit_s=5).has_plan
+    assert solver.solve(m, [xs], Budget.seconds(5)).has_plan
 
 for _ in range(int(sys.argv[1])):
     th = threading.Thread(target=one)
@@ -108,7 +110,7 @@ def test_a_solve_error_on_the_solve_thread_is_reported_not_lost():
     def broken_start(model):
         raise RuntimeError("no")
 
-    raw = solver.solve(m, [xs], time_limit_s=5, warm_start=broken_start)
+    raw = solver.solve(m, [xs], Budget.seconds(5), warm_start=broken_start)
     assert raw.status.name == "ERROR" and "no" in raw.message
 
 

@@ -19,14 +19,15 @@ from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveStatus
 from atm4d.common.validator import check_plans
+from atm4d.common.planning.budget import Budget
 from conftest import market_split, reading_chain
 
 
 def test_a_resumed_solve_goes_on_for_the_time_given_from_where_it_stopped():
     m, xs = market_split()
-    first = solver.solve(m, [xs], time_limit_s=0.3)
+    first = solver.solve(m, [xs], Budget.seconds(0.3))
     assert first.status is SolveStatus.TIME_LIMIT and first.stats.nodes > 0
-    again = solver.resume(m, [xs], time_limit_s=0.3)
+    again = solver.resume(m, [xs], Budget.seconds(0.3), 0.3)
     assert again.status is SolveStatus.TIME_LIMIT
     assert 0.2 < again.solve_time_s < 1.0, again.solve_time_s  # this part's time, not the total
     assert again.stats.nodes > 0  # this part's nodes: the tree grew on
@@ -46,10 +47,10 @@ def test_a_resumed_round_takes_a_plan_as_its_incumbent_in_the_solving_stage():
     for obs in committed:
         fm.add_separation_fixed(model, uavs[0], obs, poly, params, opts)
     model.setObjective(fm.quicksum(objective), "minimize")
-    first = solver.solve(model, [uavs[0].flat_controls()], time_limit_s=0.02, heuristics="off")
+    first = solver.solve(model, [uavs[0].flat_controls()], Budget.seconds(0.02), heuristics="off")
     assert first.status is not SolveStatus.OPTIMAL
     start = models.warm_start_of(uavs, {req.uav_id: best.plans[0]})
-    again = solver.resume(model, [uavs[0].flat_controls()], time_limit_s=0.0, warm_start=start)
+    again = solver.resume(model, [uavs[0].flat_controls()], Budget.seconds(0.0), 0.0, warm_start=start)
     assert again.has_plan and again.objective == pytest.approx(best.objective)
 
 
@@ -59,6 +60,7 @@ def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):
     resumed or solved again, realtime proves the optimum ``fast`` proves, and the plan passes the
     validator."""
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
+    params = params.replace(planning={"budget": "time"})  # the slice is a share of seconds here
     ref = plan_distributed(req, committed, params, choice=PlanChoice(formulation="fast"))
     resumed = []
     real = single.resume
@@ -68,7 +70,7 @@ def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):
         opts = dataclasses.replace(choices.FORMULATION_OPTIONS["realtime"], resume_round=on)
         monkeypatch.setitem(choices.FORMULATION_OPTIONS, "realtime", opts)
         bounds.clear_turn_caches()
-        got[on] = plan_distributed(req, committed, params, choice=PlanChoice(formulation="realtime"), time_limit_s=20)
+        got[on] = plan_distributed(req, committed, params, choice=PlanChoice(formulation="realtime"), limit=20)
         assert got[on].status is SolveStatus.OPTIMAL, got[on].message
         assert got[on].objective == ref.objective
         assert check_plans([got[on].plans[0]], params, against=committed) == []

@@ -26,6 +26,7 @@ from atm4d.common.types import SolveStatus
 from atm4d.reproduce.readings import parse_reading
 from atm4d.scenarios.loader import load_scenario
 from atm4d.scenarios.overrides import apply_overrides
+from atm4d.common.planning.budget import Budget
 
 POLY = polyhedron("dodecahedron", "circumscribed")
 
@@ -45,7 +46,7 @@ def _max_along(req, params, direction, t: int) -> float:
     uv = uavs[0]
     fm.fix_not_arrived_before(model, uv, params.planning.horizon_steps)
     model.setObjective(fm.quicksum(float(direction[k]) * uv.p[t][k] for k in range(3)), "maximize")
-    raw = solve(model, [uv.flat_controls()], time_limit_s=30.0, cuts=False, settings=opts.solver_settings())
+    raw = solve(model, [uv.flat_controls()], Budget.seconds(30.0), cuts=False, settings=opts.solver_settings())
     assert raw.status is SolveStatus.OPTIMAL
     return float(raw.objective)
 

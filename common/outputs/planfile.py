@@ -30,7 +30,7 @@ _TOP_REQUIRED = ("format", "params", "mode", "variant", "polyhedron", "formulati
 _TOP_OPTIONAL = ("wall_time_s",)
 _UAV_COMMON = ("id", "status", "start_state", "target", "solve_time_s")
 _UAV_OPTIONAL = ("vehicle", "prev_control_n", "reason_code", "solve_status", "solve_gap", "earliest_step",
-                 "latest_step", "start_step")
+                 "latest_step", "start_step", "deterministic", "nondeterminism")
 _UAV_ADMITTED = ("controls", "mean_states", "radii_m", "arrival_step", "flying_time_s")
 # additive, closed-loop plans only (absent: flown open loop, the paper); docs/closed-loop.md
 _UAV_TRACKING = ("uncertainty", "feedback_gain", "control_margin_n", "rate_margin_n")
@@ -92,6 +92,9 @@ def run_to_dict(run: RunResult) -> dict[str, Any]:
             entry["solve_status"] = str(o.solve_status)
         if math.isfinite(o.solve_gap):
             entry["solve_gap"] = float(o.solve_gap)
+        if o.nondeterminism:  # (absent: decided within the solver's work, the same on any machine)
+            entry["deterministic"] = False
+            entry["nondeterminism"] = str(o.nondeterminism)
         if o.admitted:
             p = o.plan
             if p is None:
@@ -249,6 +252,10 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
             extra[key] = _str(d[key], f"{where}.{key}")
     if "solve_gap" in d:
         extra["solve_gap"] = _num(d["solve_gap"], f"{where}.solve_gap", nonneg=True)
+    if d.get("deterministic", True) is not True:
+        if d["deterministic"] is not False or "nondeterminism" not in d:
+            raise PlanFormatError(f"{where}.deterministic: false with a 'nondeterminism' reason, or absent")
+        extra["nondeterminism"] = _str(d["nondeterminism"], f"{where}.nondeterminism")
     if "start_step" in d and not admitted:
         raise PlanFormatError(f"{where}.start_step: only an admitted UAV has a departure step")
     if not admitted:

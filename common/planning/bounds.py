@@ -18,6 +18,7 @@ from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.plans import plan_from_controls
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.planning.reach import earliest_arrival_bound, reach_boxes, speed_limit_redundant
+from atm4d.common.planning.budget import Budget
 from atm4d.common.planning.solver import new_model, solve
 from atm4d.common.planning.support import axis_supports, face_supports, reach_supports
 from atm4d.common.types import SolveStatus, UavPlan, UavRequest
@@ -84,7 +85,7 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     model = new_model(f"free-{req.uav_id}")
     uv, objective = add_request(model, req, stay, FAST, joint=False)
     model.setObjective(fm.quicksum(objective), "minimize")
-    raw = solve(model, [uv.flat_controls()], time_limit_s=params.planning.time_limit_s,
+    raw = solve(model, [uv.flat_controls()], Budget.of(params.planning),
                 cuts=FAST.cuts, settings=FAST.solver_settings())
     if raw.status is SolveStatus.OPTIMAL:
         plan = plan_from_controls(uv, raw.values[0].reshape(-1, 3), stay)

@@ -14,19 +14,19 @@ from __future__ import annotations
 
 import math
 import random
-import time
 import zlib
 from typing import Callable, Sequence
 
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
+from atm4d.common.planning.budget import Budget
 from atm4d.common.planning.clearance import separation_violations
 from atm4d.common.types import SolveResult, UavPlan, UavRequest
 
-#: ``(request, plans to avoid, time limit s) -> SolveResult`` with at most one plan
+#: ``(request, plans to avoid, limit in the budget's unit) -> SolveResult`` with at most one plan
 SolveOne = Callable[[UavRequest, Sequence[UavPlan], float], SolveResult]
 
-MIN_LEFT_S = 0.05  # no solve is started with less time than this left
+MIN_LEFT_S = 0.05  # no solve is started with less than this left (its work equivalent under work)
 
 
 def aggregate(plans: Sequence[UavPlan]) -> float:
@@ -35,14 +35,15 @@ def aggregate(plans: Sequence[UavPlan]) -> float:
 
 
 def repair(requests: Sequence[UavRequest], committed: Sequence[UavPlan], relaxed: Sequence[UavPlan], poly,
-           params: Params, solve_one: SolveOne, until: float, solve_s: float, tries: int = 4) -> list[list[UavPlan]]:
+           params: Params, solve_one: SolveOne, budget: Budget, until: float, solve_cap: float,
+           tries: int = 4) -> list[list[UavPlan]]:
     """Plan sets of Eq. 18 repaired from a relaxation's plans ``relaxed`` (one per request).
 
     The UAVs of a cover of the conflicts (every UAV that cuts into a committed plan, and one of
     each pair of relaxed plans that cut into each other) are re-planned one by one around the
     plans of the others, which keep clear of each other and of ``committed`` and stay. Up to
-    ``tries`` covers; each solve at most ``solve_s``, none started after ``until`` (a
-    ``time.perf_counter`` value). Returns the complete sets found, each in the requests' order.
+    ``tries`` covers; each solve at most ``solve_cap``, none started after ``until`` (a
+    ``budget.clock()`` value). Returns the complete sets found, each in the requests' order.
     """
     k = len(requests)
     margin = fm.SEP_MARGIN_M - 1e-7
@@ -69,10 +70,10 @@ def repair(requests: Sequence[UavRequest], committed: Sequence[UavPlan], relaxed
         kept = [relaxed[i] for i in range(k) if i not in cover]
         plans = {i: relaxed[i] for i in range(k) if i not in cover}
         for idx in sorted(cover, key=lambda i: -degree[i]):
-            left = until - time.perf_counter()
-            if left <= MIN_LEFT_S:
+            left = until - budget.clock()
+            if left <= budget.amount(MIN_LEFT_S):
                 return out
-            res = solve_one(requests[idx], list(committed) + kept, min(left, solve_s))
+            res = solve_one(requests[idx], list(committed) + kept, min(left, solve_cap))
             if not res.has_plan:
                 break
             plans[idx] = res.plans[0]
@@ -84,9 +85,9 @@ def repair(requests: Sequence[UavRequest], committed: Sequence[UavPlan], relaxed
 
 def order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], solve_one: SolveOne,
                  lone: Sequence[tuple[int, UavPlan | None]], best: list[UavPlan] | None, lower: float,
-                 until: float, solve_s: float) -> tuple[list[UavPlan] | None, int]:
+                 budget: Budget, until: float, solve_cap: float) -> tuple[list[UavPlan] | None, int]:
     """Distributed chains of ``requests`` in further orders until ``until`` (a
-    ``time.perf_counter`` value) or until one arrives at ``lower``: the best plans of Eq. 18
+    ``budget.clock()`` value) or until one arrives at ``lower``: the best plans of Eq. 18
     found (in the requests' order; ``best`` if none beats it) and how many orders were tried.
 
     ``lone`` holds each request's obstacle-free arrival step and plan (the planner's
@@ -94,7 +95,7 @@ def order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], s
     steps bound each UAV's objective from below. A chain stops as soon as a UAV finds no plan or
     its UAVs so far plus those bounds for the rest cannot beat ``best``; the next order puts the
     UAV it stopped at first (the others keep theirs), or is a seeded random one when that was
-    tried. Solves of a prefix already planned are not repeated; each takes at most ``solve_s``.
+    tried. Solves of a prefix already planned are not repeated; each takes at most ``solve_cap``.
     """
     k = len(requests)
     floor = [float(max(step - 1, 0)) for step, _ in lone]
@@ -103,7 +104,7 @@ def order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], s
     seen: set[tuple[int, ...]] = set()
     planned: dict[tuple[int, ...], UavPlan | None] = {}  # prefix -> the plan of its last UAV
     order = tuple(range(k))
-    while target > lower and len(seen) < math.factorial(min(k, 10)) and time.perf_counter() < until:
+    while target > lower and len(seen) < math.factorial(min(k, 10)) and budget.clock() < until:
         while order in seen:
             order = tuple(rng.sample(range(k), k))
         seen.add(order)
@@ -114,10 +115,10 @@ def order_search(requests: Sequence[UavRequest], committed: Sequence[UavPlan], s
             if key not in planned and not committed and not plans:
                 planned[key] = lone[idx][1]
             if key not in planned:
-                left = until - time.perf_counter()
-                if left <= MIN_LEFT_S:
+                left = until - budget.clock()
+                if left <= budget.amount(MIN_LEFT_S):
                     break
-                res = solve_one(requests[idx], list(committed) + plans, min(left, solve_s))
+                res = solve_one(requests[idx], list(committed) + plans, min(left, solve_cap))
                 planned[key] = res.plans[0] if res.has_plan else None
             plan = planned[key]
             if plan is None:

@@ -24,6 +24,8 @@ from typing import Sequence
 import numpy as np
 
 from atm4d.common.params import Params, Vehicle
+from atm4d.common.planning import budget as work
+from atm4d.common.planning.budget import Budget
 from atm4d.common.planning.motion import min_distance_m, propagate_means, separation_distances, system_matrices
 from atm4d.common.planning.timeline import align, presence_lag
 from atm4d.common.planning.tracking import tracking_model
@@ -55,13 +57,18 @@ def sphere_rows(request: UavRequest, vehicle: Vehicle, committed: Sequence[UavPl
     return rows
 
 
+#: IPOPT's iterations under the ``time`` budget (its wall time binds first on most calls)
+TIME_MAX_ITER = 500
+
+
 def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[UavPlan], params: Params,
-                    arrival: int, guess_controls_n: np.ndarray, *, sep_margin_m: float,
-                    target_margin_m: float, time_limit_s: float = 1.0,
+                    arrival: int, guess_controls_n: np.ndarray, budget: Budget, limit: float, *,
+                    sep_margin_m: float, target_margin_m: float,
                     sphere_scale: float = 1.0) -> np.ndarray | None:
     """Forces (T, 3) of a plan that keeps clear of the exact spheres and stays in the target
     cube from ``arrival`` on, found by IPOPT from ``guess_controls_n``; None if IPOPT does not
-    report success within ``time_limit_s``.
+    report success within its budget: ``limit`` seconds under the ``time`` budget, the budget's
+    IPOPT iterations under ``work`` (where ``limit`` only says whether any of the call is left).
 
     Parameters
     ----------
@@ -73,8 +80,8 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
         The start point and the plan the NLP stays close to (the relaxed optimum).
     sep_margin_m, target_margin_m : float
         The planner's margins (added to the spheres, taken off the target cube).
-    time_limit_s : float
-        IPOPT's wall-clock limit.
+    budget, limit : Budget, float
+        What bounds IPOPT (:mod:`.budget`) and the NLP's share of the call, in the budget's unit.
     sphere_scale : float
         Factor on every sphere's radius (1: the exact spheres; above 1, a plan that keeps clear
         of the dodecahedron about them at most steps: :func:`atm4d.common.planning.probes.nlp_face_plan`).
@@ -83,7 +90,7 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
 
     n = params.planning.horizon_steps
     dt = params.planning.dt_s
-    if not 1 <= arrival <= n or time_limit_s <= 0:
+    if not 1 <= arrival <= n or limit <= 0:
         return None
     track = tracking_model(vehicle, params)
     u_max = track.nominal_u_max_n(vehicle) * (1 - _LIMIT_REL)
@@ -139,10 +146,12 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
     guess_x = propagate_means(x0, guess.reshape(n, 3), vehicle, dt)[1:].reshape(-1)
     problem = {"x": ca.vertcat(u, x), "f": ca.sumsqr(u - ca.DM(guess)),
                "g": ca.vertcat(*[ca.reshape(e, -1, 1) for e, _, _ in rows])}
+    # under work IPOPT stops at its iterations alone (the wall time only as the safety cap)
+    wall_s, iterations = (budget.cap_s, budget.nlp_iterations) if budget.work else (float(limit), TIME_MAX_ITER)
     solver = ca.nlpsol("sphere_nlp", "ipopt", problem,
                        {"print_time": False,
-                        "ipopt": {"print_level": 0, "sb": "yes", "max_wall_time": float(time_limit_s),
-                                  "max_iter": 500}})
+                        "ipopt": {"print_level": 0, "sb": "yes", "max_wall_time": float(wall_s),
+                                  "max_iter": int(iterations)}})
     free = np.full(3 * n, np.inf)  # the forces are bounded by their rows
     t0 = time.perf_counter()
     try:
@@ -152,8 +161,11 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
                      lbg=np.concatenate([lb for _, lb, _ in rows]), ubg=np.concatenate([ub for _, _, ub in rows]))
     except RuntimeError:  # an evaluation error
         return None
-    if not solver.stats()["success"]:  # IPOPT gave up (infeasible locally, iteration or time limit)
+    stats = solver.stats()
+    if budget.work and stats.get("return_status") == "Maximum_WallTime_Exceeded":
+        work.cap_fired(f"a local NLP stopped by the {budget.cap_s:g} s wall-clock safety cap")
+    if not stats["success"]:  # IPOPT gave up (infeasible locally, iteration or time limit)
         return None
-    if time.perf_counter() - t0 > time_limit_s * 1.5:
+    if not budget.work and time.perf_counter() - t0 > limit * 1.5:
         return None
     return np.asarray(sol["x"], dtype=float)[: 3 * n].reshape(n, 3)

@@ -18,7 +18,9 @@ import numpy as np
 from atm4d.common.choices import FAST, PlanChoice
 from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
+from atm4d.common.planning import budget as work
 from atm4d.common.planning.bounds import free_arrival
+from atm4d.common.planning.budget import Budget
 from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, joint_model, single_arrival_model,
                                           warm_start_of, widen)
 from atm4d.common.planning.plans import finish, plan_from_controls, plan_of, validate_plans
@@ -27,8 +29,8 @@ from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning import chains
 from atm4d.common.planning.chains import aggregate
 from atm4d.common.planning.clearance import all_clear, separation_violations, start_conflicts, target_blocked
-from atm4d.common.planning.single import plan_single_lazy, presolve_refutes
-from atm4d.common.planning.solver import new_model, solve
+from atm4d.common.planning.single import plan_single_lazy
+from atm4d.common.planning.solver import new_model, presolve_refutes, solve
 from atm4d.common.planning.tiebreak import tie_break
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest
 
@@ -39,7 +41,7 @@ def plan_distributed(
     params: Params,
     *,
     choice: PlanChoice = PlanChoice(),
-    time_limit_s: float | None = None,
+    limit: float | None = None,
 ) -> SolveResult:
     """Distributed Dodecahedron (Eq. 17) / Bound / Optimum for one UAV against committed plans.
 
@@ -53,34 +55,46 @@ def plan_distributed(
     choice : PlanChoice
         The variant (Dodecahedron, Bound, Optimum), the polyhedron and the formulation
         (``baseline``: the literal Eq. 17; ``fast``: the same optimum, faster; ...).
-    time_limit_s : float, optional
-        The call's deadline from now (default: ``params.planning.time_limit_s``); it bounds
-        the solves, not the cached obstacle-free bound, which keeps the parameters' limit.
+    limit : float, optional
+        The call's limit from now, in the unit of the parameters' budget (:mod:`.budget`;
+        default: the budget's whole call); it bounds the solves, not the cached obstacle-free
+        bound, which keeps the parameters' limit.
 
     Returns
     -------
     SolveResult
-        With one plan when the status has one. For the Dodecahedron a proven optimum's plan is
-        the one ``params.planning.tie_break`` picks among the plans with its arrival
-        (:func:`atm4d.common.planning.tiebreak.tie_break`: a second solve with the same limit).
+        With one plan when the status has one; ``nondeterminism`` set when another run may answer
+        otherwise (the ``time`` budget, or a wall-clock safety cap that fired). For the
+        Dodecahedron a proven optimum's plan is the one ``params.planning.tie_break`` picks among
+        the plans with its arrival (:func:`atm4d.common.planning.tiebreak.tie_break`: a second
+        solve with the same limit).
     """
-    budget = params.planning.time_limit_s if time_limit_s is None else max(float(time_limit_s), MIN_GRANT_S)
+    bud = Budget.of(params.planning)
+    mark = work.caps_mark()
+    budget = bud.call_limit if limit is None else max(float(limit), bud.amount(MIN_GRANT_S))
     t0 = time.perf_counter()
-    res = _first_stage(request, committed, params, choice, budget)
-    if choice.variant != "dodecahedron" or params.planning.tie_break == "none":
-        return res
-    poly = get_polyhedron(choice.polyhedron, "circumscribed")
-    res = tie_break(res, request, committed, params, poly, choice.options, budget)
-    return res.timed(time.perf_counter() - t0)
+    res = _first_stage(request, committed, params, choice, bud, budget)
+    if choice.variant == "dodecahedron" and params.planning.tie_break != "none":
+        poly = get_polyhedron(choice.polyhedron, "circumscribed")
+        res = tie_break(res, request, committed, params, poly, choice.options, bud, budget).timed(
+            time.perf_counter() - t0)
+    return _with_determinism(res, bud, mark)
+
+
+def _with_determinism(res: SolveResult, bud: Budget, mark: int) -> SolveResult:
+    """``res`` with why another run may answer otherwise: the time budget, or the safety caps
+    that fired since ``mark``."""
+    why = work.caps_since(mark) if bud.work else work.TIME_BUDGET_WHY
+    return res if why == res.nondeterminism else dataclasses.replace(res, nondeterminism=why)
 
 
 def _first_stage(request: UavRequest, committed: Sequence[UavPlan], params: Params, choice: PlanChoice,
-                 budget: float) -> SolveResult:
+                 bud: Budget, budget: float) -> SolveResult:
     """:func:`plan_distributed` without its second stage: a proven optimum's plan is the first
     SCIP finds (the joint solves' Distributed heuristics take it so: each is an incumbent only)."""
     opts, variant = choice.options, choice.variant
     if opts.sandwich and variant == "optimum" and params.planning.arrival == "stay":
-        return _plan_sandwich(request, committed, params, choice, budget)
+        return _plan_sandwich(request, committed, params, choice, bud, budget)
     # (the obstacle-free arrival bounds the relaxations only under the 'stay' reading)
     lazy = (opts.lazy and (bool(committed) or opts.lone_from_bound) and variant != "optimum"
             and params.planning.arrival == "stay")
@@ -96,13 +110,13 @@ def _first_stage(request: UavRequest, committed: Sequence[UavPlan], params: Para
                                   f"expected {params.planning.horizon_steps}")
         poly = get_polyhedron(choice.polyhedron, "inscribed" if variant == "bound" else "circumscribed")
         t0 = time.perf_counter()
-        res = plan_single_lazy(request, committed, params, variant, poly, opts, budget)
+        res = plan_single_lazy(request, committed, params, variant, poly, opts, bud, budget)
         return res.timed(time.perf_counter() - t0)
-    return plan_centralized([request], params, committed=committed, choice=choice, time_limit_s=budget)
+    return plan_centralized([request], params, committed=committed, choice=choice, limit=budget)
 
 
 def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Params, choice: PlanChoice,
-                   budget_s: float) -> SolveResult:
+                   bud: Budget, budget: float) -> SolveResult:
     """The exact-sphere Optimum by :func:`atm4d.common.planning.sandwich.plan_optimum`."""
     from atm4d.common.planning.sandwich import Solvers, plan_optimum
 
@@ -111,11 +125,12 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
 
     def polyhedral(variant: str):
         polyhedral_choice = dataclasses.replace(choice, variant=variant)
-        return lambda s: _first_stage(request, committed, params, polyhedral_choice, max(s, MIN_GRANT_S))
+        return lambda s: _first_stage(request, committed, params, polyhedral_choice, bud,
+                                      max(s, bud.amount(MIN_GRANT_S)))
 
     def feasible_at(arrival: int, s: float) -> SolveResult:
         model, uv = single_arrival_model(request, vehicle, committed, params, "optimum", None, FAST, arrival)
-        raw = solve(model, [uv.flat_controls()], time_limit_s=max(s, MIN_GRANT_S), cuts=FAST.cuts,
+        raw = solve(model, [uv.flat_controls()], bud, max(s, bud.amount(MIN_GRANT_S)), cuts=FAST.cuts,
                     settings={**FAST.solver_settings(), **dict(choice.options.sphere_settings)})
         return finish(raw, [uv], params, committed, "optimum")
 
@@ -127,7 +142,7 @@ def _plan_sandwich(request: UavRequest, committed: Sequence[UavPlan], params: Pa
     solvers = Solvers(relaxed=polyhedral("bound"), restricted=polyhedral("dodecahedron"), feasible_at=feasible_at,
                       plan_of=lambda u: plan_of(request, vehicle, np.asarray(u, dtype=float).reshape(-1, 3), params),
                       violations=lambda p: validate_plans([p], params, committed, "optimum", [request]))
-    res = plan_optimum(request, vehicle, committed, params, solvers, budget_s,
+    res = plan_optimum(request, vehicle, committed, params, solvers, bud, budget,
                        sep_margin_m=fm.SEP_MARGIN_M, target_margin_m=fm.TARGET_MARGIN_M,
                        unproven_nlp=choice.options.unproven_nlp,
                        local_nlp=not params.airspace.binding(request.uav_id))
@@ -160,7 +175,7 @@ def plan_centralized(
     committed: Sequence[UavPlan] = (),
     choice: PlanChoice = PlanChoice(),
     warm_start: Sequence[UavPlan] = (),
-    time_limit_s: float | None = None,
+    limit: float | None = None,
 ) -> SolveResult:
     """Centralized Dodecahedron (Eq. 18) / Bound / Optimum: all ``requests`` jointly.
 
@@ -168,15 +183,18 @@ def plan_centralized(
     Plans in the result follow the order of ``requests``. ``solve_time_s`` of the result is the
     wall time of the whole call (model building, bounds, solve and validation); the time limit
     covers the whole call too (the one-by-one warm start included), up to SCIP's overshoot;
-    ``time_limit_s`` replaces the parameters' limit for this call (a deadline from now).
+    ``limit`` replaces the budget's limit for this call (from now, in the budget's unit:
+    :mod:`.budget`).
     """
     t0 = time.perf_counter()
-    limit = params.planning.time_limit_s if time_limit_s is None else time_limit_s
-    res = _plan_centralized(requests, params, committed, choice, warm_start, deadline=t0 + limit)
-    return res.timed(time.perf_counter() - t0)
+    bud = Budget.of(params.planning)
+    mark = work.caps_mark()
+    res = _plan_centralized(requests, params, committed, choice, warm_start, bud,
+                            deadline=bud.clock() + (bud.call_limit if limit is None else limit))
+    return _with_determinism(res.timed(time.perf_counter() - t0), bud, mark)
 
 
-def _plan_centralized(requests, params, committed, choice: PlanChoice, warm_start,
+def _plan_centralized(requests, params, committed, choice: PlanChoice, warm_start, bud: Budget,
                       deadline: float) -> SolveResult:
     if not requests:
         raise ConfigError("plan_centralized needs at least one request")
@@ -193,8 +211,10 @@ def _plan_centralized(requests, params, committed, choice: PlanChoice, warm_star
     kind = "inscribed" if variant == "bound" else "circumscribed"
     poly = get_polyhedron(choice.polyhedron, kind)
 
-    def left() -> float:  # what remains of the call's time limit (a little is always granted)
-        return max(deadline - time.perf_counter(), MIN_GRANT_S)
+    grant = bud.amount(MIN_GRANT_S)
+
+    def left() -> float:  # what remains of the call's limit (a little is always granted)
+        return max(deadline - bud.clock(), grant)
 
     joint = opts.free_bound and params.planning.arrival == "stay" and len(requests) > 1
     if joint:
@@ -203,7 +223,7 @@ def _plan_centralized(requests, params, committed, choice: PlanChoice, warm_star
         quick = dataclasses.replace(opts, free_bound=False)
         model, uavs, objective = joint_model(requests, committed, params, variant, poly, quick)
         model.setObjective(fm.quicksum(objective), "minimize")
-        refuted = presolve_refutes(model, left())
+        refuted = presolve_refutes(model, bud, min(PRESOLVE_S, left()))
         del model, uavs, objective
         if refuted:
             return SolveResult.infeasible("refuted in presolve")
@@ -215,10 +235,10 @@ def _plan_centralized(requests, params, committed, choice: PlanChoice, warm_star
     if missing and opts.prune and len(requests) > 1:
         # complete the hint: the missing UAVs planned one by one around the hinted plans
         known = [hints[r.uav_id] for r in requests if r.uav_id in hints]
-        done = _sequential_plans(missing, list(committed) + known, params, choice, deadline)
+        done = _sequential_plans(missing, list(committed) + known, params, choice, bud, deadline)
         for plan in done:
             hints[plan.uav_id] = plan
-        if opts.joint_fallback and len(done) < len(missing) and deadline - time.perf_counter() > MIN_GRANT_S:
+        if opts.joint_fallback and len(done) < len(missing) and deadline - bud.clock() > grant:
             # the new UAVs found no plan around the hinted ones: the Distributed plans of all
             # requests (Eq. 17's chain) are another incumbent, and with one the joint problem is
             # known feasible (a time limit then returns that plan, never nothing). The new UAVs
@@ -229,7 +249,7 @@ def _plan_centralized(requests, params, committed, choice: PlanChoice, warm_star
             first = sorted(requests, key=lambda r: r.uav_id not in newcomers)  # stable: the rest keep their order
             same = [r.uav_id for r in first] == [r.uav_id for r in requests]
             for order in [first] + ([] if same else [list(requests)]):
-                alt = _distributed_chain(order, committed, params, choice, deadline)
+                alt = _distributed_chain(order, committed, params, choice, bud, deadline)
                 if len(alt) == len(requests):
                     hints = {p.uav_id: p for p in alt}
                     break
@@ -239,9 +259,9 @@ def _plan_centralized(requests, params, committed, choice: PlanChoice, warm_star
                     # time, or stopping at the first plans found, places fewer UAVs)
                     floor = sum(max(free_arrival(r, r.vehicle or params.vehicle, params)[0] - 1, 0)
                                 for r in requests)
-                    now = time.perf_counter()
+                    now = bud.clock()
                     found = _joint_heuristics(requests, committed, params, choice, poly, None, None, float(floor),
-                                              until=now + ORDER_SHARE * (deadline - now))
+                                              bud, until=now + ORDER_SHARE * (deadline - now))
                     if found is not None:
                         hints = {p.uav_id: p for p in found}
     if (opts.lazy_joint and joint and variant != "optimum"
@@ -251,17 +271,17 @@ def _plan_centralized(requests, params, committed, choice: PlanChoice, warm_star
         # to prove: constraint generation does that faster. Without one, the request may well be
         # infeasible, and SCIP refutes it on the full model, where constraint generation tends to
         # run into the time limit instead
-        return _plan_joint_lazy(requests, committed, params, choice, poly, hints, budget_s=left())
+        return _plan_joint_lazy(requests, committed, params, choice, poly, hints, bud, left())
     model, uavs, objective = joint_model(requests, committed, params, variant, poly, opts)
     model.setObjective(fm.quicksum(objective), "minimize")
     start = warm_start_of(uavs, hints) if hints else None
-    raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left(),
+    raw = solve(model, [uv.flat_controls() for uv in uavs], bud, left(),
                 warm_start=start, cuts=opts.cuts, settings=opts.solver_settings())
     return finish(raw, uavs, params, committed, variant)
 
 
 def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
-                     choice: PlanChoice, poly, hints: dict, budget_s: float | None = None) -> SolveResult:
+                     choice: PlanChoice, poly, hints: dict, bud: Budget, limit: float) -> SolveResult:
     """Centralized Dodecahedron / Bound by constraint generation (exact).
 
     As :func:`~atm4d.common.planning.single.plan_single_lazy`, over pairs of planned UAVs and (UAV, committed plan) pairs:
@@ -275,8 +295,8 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     """
     opts, variant = choice.options, choice.variant
     n = params.planning.horizon_steps
-    budget = params.planning.time_limit_s if budget_s is None else budget_s
-    t_start = time.perf_counter()
+    budget = limit
+    t_start = bud.clock()
     frees = [free_arrival(r, r.vehicle or params.vehicle, params) for r in requests]
     if any(step > n for step, _ in frees):
         return SolveResult.infeasible("a target is not reachable within the horizon")
@@ -313,7 +333,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         if not grew:
             clear = True
             break
-        left = budget - (time.perf_counter() - t_start)
+        left = budget - (bud.clock() - t_start)
         if left <= 0:
             raw = None
             break
@@ -334,7 +354,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
             start = warm_start_of(uavs, {p.uav_id: p for p in best})
         else:
             start = warm_start_of(uavs, hints) if have_incumbent else None
-        raw = solve(model, [uv.flat_controls() for uv in uavs], time_limit_s=left, warm_start=start,
+        raw = solve(model, [uv.flat_controls() for uv in uavs], bud, left, warm_start=start,
                     cuts=opts.cuts, settings=opts.solver_settings(),
                     heuristics=opts.joint_heuristics if start is not None else "default")
         stats += raw.stats
@@ -348,9 +368,9 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         if opts.order_search and not all_clear(plans, committed, poly, params):
             # SCIP finds the relaxation's optimum fast but a plan of Eq. 18 at it late: look for
             # one by Distributed solves, each far cheaper than the joint one
-            now = time.perf_counter()
+            now = bud.clock()
             best = _joint_heuristics(requests, committed, params, choice, poly, plans, best, lower,
-                                     until=now + ORDER_SHARE * (budget - (now - t_start)))
+                                     bud, until=now + ORDER_SHARE * (budget - (now - t_start)))
             if best is not None and aggregate(best) <= lower:
                 return at_bound()
     msg = f"constraint generation: {rounds} round(s), " \
@@ -366,7 +386,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         return SolveResult(raw.status, stats=stats, message=raw.message)
     # stopped (the call's time limit, or the round's solve at a limit): the relaxation's incumbent
     # counts only if it keeps clear; otherwise the one-by-one plans are a plan of the full problem
-    stop = SolveStatus.TIME_LIMIT if raw is None else raw.status
+    stop = (SolveStatus.WORK_LIMIT if bud.work else SolveStatus.TIME_LIMIT) if raw is None else raw.status
     dual = lower if raw is None or math.isnan(raw.dual_bound) else max(lower, raw.dual_bound)
     if raw is not None and raw.has_plan:
         cand = [plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]
@@ -389,9 +409,9 @@ _CHAIN_SIZE = 512
 
 
 def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
-                       choice: PlanChoice, deadline: float) -> list[UavPlan]:
+                       choice: PlanChoice, bud: Budget, deadline: float) -> list[UavPlan]:
     """Distributed plans of ``requests`` in order (Eq. 17's sequence, each solve up to
-    ``deadline``), reusing the decided solves of earlier calls on the same sequence; the plans
+    ``deadline``, a ``bud.clock()`` value), reusing the decided solves of earlier calls on the same sequence; the plans
     up to the first request without one."""
     base = (tuple(p.uav_id for p in committed), tuple(p.start_step for p in committed),
             tuple(p.controls_n.tobytes() for p in committed), params, choice)
@@ -403,10 +423,10 @@ def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPl
             _CHAIN.move_to_end(key)
             plan = _CHAIN[key]
         else:
-            left = deadline - time.perf_counter()
-            if left <= MIN_GRANT_S:
+            left = deadline - bud.clock()
+            if left <= bud.amount(MIN_GRANT_S):
                 break
-            res = _first_stage(req, list(committed) + plans, params, choice, max(left, MIN_GRANT_S))
+            res = _first_stage(req, list(committed) + plans, params, choice, bud, left)
             plan = res.plans[0] if res.has_plan else None
             decided = decided and res.status.decided
             if decided:  # the same answer next time (a plan after an undecided one is not kept)
@@ -420,50 +440,52 @@ def _distributed_chain(requests: Sequence[UavRequest], committed: Sequence[UavPl
 
 
 ORDER_SOLVE_S = 2.0  # the most one Distributed solve of the joint heuristics is given
+PRESOLVE_S = 5.0  # the most SCIP's presolve refutation of a joint request may take (time budget)
+SEQUENTIAL_S = 10.0  # the most each one-by-one solve of a joint call's warm start is given
 ORDER_SHARE = 0.5  # the share of a joint call's remaining time the joint heuristics may use
 
 
 def _joint_heuristics(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
                       choice: PlanChoice, poly, relaxed: Sequence[UavPlan] | None,
-                      best: list[UavPlan] | None, lower: float, until: float) -> list[UavPlan] | None:
+                      best: list[UavPlan] | None, lower: float, bud: Budget,
+                      until: float) -> list[UavPlan] | None:
     """The best validated plans of Eq. 18 among ``best`` and those :func:`chains.repair` (from
     a relaxation's plans ``relaxed``, if any) and then :func:`chains.order_search` find by
-    ``until``, both by Distributed solves; they stop at ``lower``, a proven lower bound of the
-    aggregate objective."""
-    def solve_one(req: UavRequest, avoid: Sequence[UavPlan], limit_s: float) -> SolveResult:
-        return _first_stage(req, avoid, params, choice, max(limit_s, MIN_GRANT_S))
+    ``until`` (a ``bud.clock()`` value), both by Distributed solves; they stop at ``lower``, a
+    proven lower bound of the aggregate objective."""
+    def solve_one(req: UavRequest, avoid: Sequence[UavPlan], limit: float) -> SolveResult:
+        return _first_stage(req, avoid, params, choice, bud, max(limit, bud.amount(MIN_GRANT_S)))
+
+    solve_cap = bud.amount(ORDER_SOLVE_S)
 
     def better(cand: list[UavPlan]) -> bool:
         return (best is None or aggregate(cand) < aggregate(best)) and not validate_plans(
             cand, params, committed, choice.variant, requests)
 
     if relaxed is not None:
-        for fixed in chains.repair(requests, committed, relaxed, poly, params, solve_one, until, ORDER_SOLVE_S):
+        for fixed in chains.repair(requests, committed, relaxed, poly, params, solve_one, bud, until, solve_cap):
             if better(fixed):
                 best = fixed
         if best is not None and aggregate(best) <= lower:
             return best
     lone = [free_arrival(r, r.vehicle or params.vehicle, params) for r in requests]
-    found, _ = chains.order_search(requests, committed, solve_one, lone, best, lower, until, ORDER_SOLVE_S)
+    found, _ = chains.order_search(requests, committed, solve_one, lone, best, lower, bud, until, solve_cap)
     return found if found is not None and found is not best and better(found) else best
 
 
 def _sequential_plans(requests: Sequence[UavRequest], committed: Sequence[UavPlan], params: Params,
-                      choice: PlanChoice, deadline: float | None = None) -> list[UavPlan]:
+                      choice: PlanChoice, bud: Budget, deadline: float) -> list[UavPlan]:
     """Distributed plans of ``requests`` in order: a feasible start for the joint problem when
-    all of them succeed (each later UAV avoids the earlier ones). Each solve gets at most 10 s
-    and none starts after ``deadline`` (a ``time.perf_counter`` value)."""
+    all of them succeed (each later UAV avoids the earlier ones). Each solve gets at most
+    ``SEQUENTIAL_S`` (its work equivalent under the work budget) and none starts after
+    ``deadline`` (a ``bud.clock()`` value)."""
     plans: list[UavPlan] = []
-    cap = min(params.planning.time_limit_s, 10.0)
-    quick = params.replace(planning={"time_limit_s": cap})  # one Params: free_arrival's cache hits
+    cap = min(bud.call_limit, bud.amount(SEQUENTIAL_S))
     for req in requests:
-        if deadline is not None:
-            left = deadline - time.perf_counter()
-            if left <= MIN_GRANT_S:
-                break
-            if left < cap:
-                quick = params.replace(planning={"time_limit_s": left})
-        res = _first_stage(req, list(committed) + plans, quick, choice, quick.planning.time_limit_s)
+        left = deadline - bud.clock()
+        if left <= bud.amount(MIN_GRANT_S):
+            break
+        res = _first_stage(req, list(committed) + plans, params, choice, bud, min(cap, left))
         if not res.has_plan:
             break
         plans.append(res.plans[0])

@@ -3,13 +3,13 @@ reference plan (the obstacle-free optimum, or an exact-sphere NLP plan around th
 
 from __future__ import annotations
 
-import time
 from typing import Sequence
 
 import numpy as np
 
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
+from atm4d.common.planning.budget import Budget
 from atm4d.common.planning.models import build_uavs
 from atm4d.common.planning.nlp import sphere_plan_nlp
 from atm4d.common.planning.plans import plan_from_controls, plan_of, validate_plans
@@ -18,7 +18,8 @@ from atm4d.common.types import UavPlan, UavRequest
 
 
 def fixed_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str, poly,
-                    opts: fm.FormulationOptions, reference: UavPlan, lower: int, time_limit_s: float) -> UavPlan | None:
+                    opts: fm.FormulationOptions, reference: UavPlan, lower: int, budget: Budget,
+                    limit: float) -> UavPlan | None:
     """A validated plan of Eq. 17 near ``reference``, or None: a primal heuristic.
 
     Every separation step (against every committed plan) where ``reference`` keeps clear keeps
@@ -43,7 +44,7 @@ def fixed_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Param
         for var, value in zip(g.binaries, values):
             model.fixVar(var, value)
     model.setObjective(fm.quicksum(objective), "minimize")
-    raw = solve(model, [uv.flat_controls()], time_limit_s=time_limit_s, cuts=opts.cuts,
+    raw = solve(model, [uv.flat_controls()], budget, limit, cuts=opts.cuts,
                 settings={**opts.solver_settings(), **dict(opts.probe_settings)}, heuristics=opts.single_heuristics)
     if not raw.has_plan:
         return None
@@ -61,7 +62,7 @@ NLP_PROBE_CAP_S = 0.5  # per NLP (a success takes 0.05-0.3 s there, a failure up
 
 def nlp_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str, poly,
                   opts: fm.FormulationOptions, free_plan: UavPlan, lower: int,
-                  time_limit_s: float) -> UavPlan | None:
+                  budget: Budget, limit: float) -> UavPlan | None:
     """A validated plan of Eq. 17 by :func:`fixed_face_plan` from an NLP plan, or None.
 
     The obstacle-free plan is a poor reference where it cuts through several committed regions
@@ -72,23 +73,23 @@ def nlp_face_plan(req: UavRequest, committed: Sequence[UavPlan], params: Params,
     Its plan keeps clear of the dodecahedra at most steps, so the face probe from it has few
     binaries left and seeks the earliest arrival from ``lower`` on.
     """
-    t0 = time.perf_counter()
+    t0 = budget.clock()
     vehicle = req.vehicle or params.vehicle
     n = params.planning.horizon_steps
     for start in (free_plan.controls_n, np.zeros_like(free_plan.controls_n)):
-        left = time_limit_s - (time.perf_counter() - t0)
+        left = limit - (budget.clock() - t0)
         if left <= 0:
             return None
-        forces = sphere_plan_nlp(req, vehicle, committed, params, n, start, sep_margin_m=fm.SEP_MARGIN_M,
-                                 target_margin_m=fm.TARGET_MARGIN_M, time_limit_s=min(NLP_PROBE_CAP_S, 0.5 * left),
-                                 sphere_scale=NLP_PROBE_SCALE)
+        forces = sphere_plan_nlp(req, vehicle, committed, params, n, start, budget,
+                                 min(budget.amount(NLP_PROBE_CAP_S), 0.5 * left), sep_margin_m=fm.SEP_MARGIN_M,
+                                 target_margin_m=fm.TARGET_MARGIN_M, sphere_scale=NLP_PROBE_SCALE)
         if forces is None:
             continue
-        left = time_limit_s - (time.perf_counter() - t0)
+        left = limit - (budget.clock() - t0)
         if left <= 0:
             return None
         plan = fixed_face_plan(req, committed, params, variant, poly, opts, plan_of(req, vehicle, forces, params),
-                               lower, left)
+                               lower, budget, left)
         if plan is not None:
             return plan
     return None

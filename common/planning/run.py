@@ -67,9 +67,11 @@ def outcome_of(req: UavRequest, res: SolveResult, admitted: bool, plan: UavPlan 
     rejected, the diagnosed reason."""
     gap = float(res.gap) if res.has_plan else float("nan")
     if admitted:
-        return UavOutcome(req, True, plan, solve_time_s=solve_time_s, solve_status=res.status.value, solve_gap=gap)
+        return UavOutcome(req, True, plan, solve_time_s=solve_time_s, solve_status=res.status.value, solve_gap=gap,
+                          nondeterminism=res.nondeterminism)
     return UavOutcome(req, False, reason=reason_of(res, diagnosis), solve_time_s=solve_time_s,
-                      reason_code=diagnosis.code if diagnosis is not None else "", solve_status=res.status.value)
+                      reason_code=diagnosis.code if diagnosis is not None else "", solve_status=res.status.value,
+                      nondeterminism=res.nondeterminism)
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ from typing import Callable
 import numpy as np
 
 from atm4d.common.params import Params, Vehicle
+from atm4d.common.planning.budget import Budget
 from atm4d.common.planning.nlp import sphere_plan_nlp
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest
 
@@ -96,7 +97,7 @@ def _with_gap(plan: UavPlan, lower: int, how: str, start: float) -> SolveResult:
 
 
 def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Params, solvers: Solvers,
-                 time_limit_s: float, *, sep_margin_m: float, target_margin_m: float,
+                 budget: Budget, limit: float, *, sep_margin_m: float, target_margin_m: float,
                  unproven_nlp: bool = False, local_nlp: bool = True) -> SolveResult:
     """The exact-sphere Optimum of ``request`` against ``committed`` (see the module's text),
     under the arrival reading 'stay'.
@@ -114,20 +115,21 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
         was proven), or without one.
     """
     start = time.perf_counter()
+    begun = budget.clock()
     n = params.planning.horizon_steps
 
-    def left() -> float:
-        return time_limit_s - (time.perf_counter() - start)
+    def left() -> float:  # what is left of the call's ``limit``, in the budget's unit
+        return limit - (budget.clock() - begun)
 
     def local(arrival: int, from_n: np.ndarray, share: float = NLP_SHARE) -> UavPlan | None:
         """The NLP's plan arriving by ``arrival``, from the forces ``from_n``, if it passes the
         validator (None as well when no time is left: ``left()`` only decreases); the NLP gets
         ``share`` of what is left, up to ``NLP_CAP_S``."""
-        nlp_s = min(NLP_CAP_S, share * left())
-        if nlp_s <= 0 or not local_nlp:
+        nlp = min(budget.amount(NLP_CAP_S), share * left())
+        if nlp <= 0 or not local_nlp:
             return None
-        forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, from_n, sep_margin_m=sep_margin_m,
-                                 target_margin_m=target_margin_m, time_limit_s=nlp_s)
+        forces = sphere_plan_nlp(request, vehicle, committed, params, arrival, from_n, budget, nlp,
+                                 sep_margin_m=sep_margin_m, target_margin_m=target_margin_m)
         if forces is None:
             return None
         plan = solvers.plan_of(forces)

@@ -9,36 +9,26 @@ model); every plan it returns has passed the independent validator.
 from __future__ import annotations
 
 import dataclasses
-import time
 from typing import Sequence
 
 from atm4d.common.planning import formulation as fm
+from atm4d.common.planning.budget import Budget
 from atm4d.common.planning.bounds import free_arrival
 from atm4d.common.planning.models import build_uavs, joint_model, warm_start_of, widen
 from atm4d.common.planning.plans import finish, plan_from_controls, validate_plans
 from atm4d.common.planning.probes import fixed_face_plan, nlp_face_plan
 from atm4d.common.params import Params
 from atm4d.common.planning.clearance import polyhedron_clear, separation_violations, target_blocked
-from atm4d.common.planning.solver import new_model, optimize, resume, solve
+from atm4d.common.planning.solver import new_model, presolve_refutes, resume, solve
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest, no_plan_found
 
 
-def presolve_refutes(model, time_limit_s: float = 5.0) -> bool:
-    """True if SCIP's presolve alone proves the model infeasible.
-
-    Run as a GIL-free solve stopped before the first node (``Model.presolve`` holds the GIL,
-    which stalled the transport callbacks of an agent for a few hundred milliseconds).
-    """
-    try:
-        model.setParams({"limits/time": min(5.0, time_limit_s), "limits/nodes": 0})
-        return optimize(model) == "infeasible"
-    except Exception:  # a presolve failure only means we learnt nothing
-        return False
-
-
 #: the most a face probe (a primal heuristic of constraint generation) may take: a cap above what
-#: a probe usually needs, so that one stuck probe cannot eat a round's time
+#: a probe usually needs, so that one stuck probe cannot eat a round's time (under the work
+#: budget its work equivalent, ``Budget.amount``)
 PROBE_S = 1.0
+#: the most SCIP's presolve refutation of a request may take under the time budget
+PRESOLVE_S = 5.0
 #: a round that has not finished by then, with no plan to answer with, waits for the face probe
 #: from an NLP plan (probes.nlp_face_plan); the rounds that finish earlier -- most quick
 #: refutations among them -- do not pay for it
@@ -46,7 +36,7 @@ NLP_PROBE_AFTER_S = 0.25
 
 
 def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Params, variant: str,
-                      poly, opts: fm.FormulationOptions, budget_s: float) -> SolveResult:
+                      poly, opts: fm.FormulationOptions, bud: Budget, limit: float) -> SolveResult:
     """Distributed Dodecahedron / Bound for one UAV by constraint generation (exact).
 
     Start from the obstacle-free optimum; while the current plan enters the polyhedron about a
@@ -54,12 +44,14 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
     either side) and re-solve the MIQCP with only the modelled steps. Each model is a
     relaxation of Eq. 17, so its optimal arrival bounds the true one from below (and is fixed
     as a bound in the next model), its infeasibility proves Eq. 17 infeasible, and an optimal
-    plan that keeps clear at every step is optimal for Eq. 17.
+    plan that keeps clear at every step is optimal for Eq. 17. ``limit`` bounds the call, in the
+    unit of the budget ``bud``; the probes' caps are its work equivalents of seconds.
     """
     vehicle = req.vehicle or params.vehicle
     n = params.planning.horizon_steps
-    budget = budget_s
-    t_start = time.perf_counter()
+    budget = limit
+    t_start = bud.clock()
+    probe_cap = bud.amount(PROBE_S)
     stats = SolveStats()
 
     def refuted() -> bool:
@@ -67,7 +59,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
         # constraints for them would take several rounds
         model, uavs, objective = joint_model([req], committed, params, variant, poly, opts)
         model.setObjective(fm.quicksum(objective), "minimize")
-        return presolve_refutes(model, budget)
+        return presolve_refutes(model, bud, min(PRESOLVE_S, budget))
 
     # (screen_first: a nearly free screen instead, and constraint generation refutes the rest:
     # less time in total where most requests are feasible)
@@ -85,6 +77,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
     rounds = 0
     raw = uavs = None
     best: UavPlan | None = None  # the best plan of Eq. 17 the face probes found
+    stop = SolveStatus.WORK_LIMIT if bud.work else SolveStatus.TIME_LIMIT  # the call's budget ran out
 
     def anytime(status: SolveStatus, message: str | None = None) -> SolveResult:
         # stopped (out of time, or a round at a limit): the best probe plan, safe and validated,
@@ -110,7 +103,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
                 fm.add_separation_fixed(model, uavs[0], obs, poly, params, opts, steps=active[i])
         model.setObjective(fm.quicksum(objective), "minimize")
         start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
-        out = solve(model, [uavs[0].flat_controls()], time_limit_s=limit_s, cuts=opts.cuts,
+        out = solve(model, [uavs[0].flat_controls()], bud, limit_s, cuts=opts.cuts,
                     settings=opts.solver_settings(), warm_start=start, heuristics=opts.single_heuristics)
         stats += out.stats
         return out, uavs, model
@@ -124,39 +117,40 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
             grew |= widen(active[i], bad, n, opts.lazy_width)
         if not grew:
             break
-        left = budget - (time.perf_counter() - t_start)
+        left = budget - (bud.clock() - t_start)
         if left <= 0:
-            return anytime(SolveStatus.TIME_LIMIT)
+            return anytime(stop)
         if opts.face_probe:
             # SCIP finds the optimum of the round late when left to itself, and far sooner with
             # a plan at it as the incumbent (docs/decisions/face-probe.md)
-            probe = fixed_face_plan(req, committed, params, variant, poly, opts, plan, lower, min(left, PROBE_S))
+            probe = fixed_face_plan(req, committed, params, variant, poly, opts, plan, lower, bud, min(left, probe_cap))
             if probe is not None and (best is None or probe.arrival_step < best.arrival_step):
                 best = probe
             if best is not None and best.arrival_step <= lower:  # at a proven lower bound: optimal
                 return at_bound()
-            left = budget - (time.perf_counter() - t_start)
+            left = budget - (bud.clock() - t_start)
             if left <= 0:
-                return anytime(SolveStatus.TIME_LIMIT, _unproven(SolveStatus.TIME_LIMIT))
+                return anytime(stop, _unproven(stop))
         rounds += 1
         # (the Bound variant is only asked for a bound: no plan of its own is worth the time)
         first_slice = best is None and nlp_pending and variant == "dodecahedron"
-        raw, uavs, model = solve_round(min(left, NLP_PROBE_AFTER_S) if first_slice else left)
+        raw, uavs, model = solve_round(min(left, bud.amount(NLP_PROBE_AFTER_S)) if first_slice else left)
         if first_slice and not raw.status.decided:
             # the round needs longer and nothing could answer at a deadline: the face probe from
             # an NLP plan around the regions (probes.nlp_face_plan), then the round goes on
             # with its plan as the incumbent
             nlp_pending = False
-            left = budget - (time.perf_counter() - t_start)
-            best = nlp_face_plan(req, committed, params, variant, poly, opts, free_plan, lower, min(left, PROBE_S))
+            left = budget - (bud.clock() - t_start)
+            best = nlp_face_plan(req, committed, params, variant, poly, opts, free_plan, lower, bud,
+                                 min(left, probe_cap))
             if best is not None and best.arrival_step <= lower:
                 return at_bound()
-            left = budget - (time.perf_counter() - t_start)
+            left = budget - (bud.clock() - t_start)
             if left <= 0:
-                return anytime(SolveStatus.TIME_LIMIT, _unproven(SolveStatus.TIME_LIMIT))
+                return anytime(stop, _unproven(stop))
             if opts.resume_round:
                 start = warm_start_of(uavs, {req.uav_id: best}) if best is not None else None
-                raw = resume(model, [uavs[0].flat_controls()], time_limit_s=left, warm_start=start)
+                raw = resume(model, [uavs[0].flat_controls()], bud, left, warm_start=start)
                 stats += raw.stats
             else:
                 raw, uavs, model = solve_round(left)

@@ -22,6 +22,7 @@ from atm4d.common.choices import PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import planner
+from atm4d.common.planning.budget import Budget
 from atm4d.common.planning.clearance import polyhedron_clear
 from atm4d.common.planning.bounds import free_arrival
 from atm4d.common.planning.plans import validate_plans
@@ -29,8 +30,9 @@ from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.timeline import last_present_step
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest, check_step
 
-#: ``(request, committed, params, *, time_limit_s, **kw) -> SolveResult``, as
-#: :func:`planner.plan_distributed` (a slot search passes each probe's deadline as ``time_limit_s``)
+#: ``(request, committed, params, *, limit, **kw) -> SolveResult``, as
+#: :func:`planner.plan_distributed` (a slot search passes each probe's share as ``limit``, in the
+#: unit of the parameters' budget)
 SolveOne = Callable[..., SolveResult]
 
 MAX_SLOTS = 100_000  # a window wider than this is refused before any solve
@@ -127,8 +129,9 @@ def plan_first_slot(
     earliest, latest : int
         The window of acceptable departure steps (absolute, inclusive).
     budget_s : float, optional
-        Wall time for the whole search (e.g. what is left of an NM turn): each slot's solve
-        gets at most what remains (as its ``time_limit_s``), and the search stops when nothing does (``TIME_LIMIT``, the
+        Wall time for the whole search (e.g. what is left of an NM turn; under the work budget
+        its work equivalent, ``Budget.amount``): each slot's solve gets at most what remains
+        (as its ``limit``), and the search stops when nothing does (``TIME_LIMIT``, the
         reason naming the slots not probed). None: each slot has the solver's own time limit.
     probe_cap_s : float, optional
         Wall time for one slot's solve at most: a slot that is hard to decide is left undecided
@@ -168,9 +171,12 @@ def plan_first_slot(
         raise ConfigError(f"slot window [{earliest}, {latest}] has more than {MAX_SLOTS} slots")
     one = solve_one or planner.plan_distributed
     t0 = time.perf_counter()
-    full_budget = budget_s
-    if budget_s is not None and fallback and improve_share:
-        budget_s = budget_s * (1.0 - improve_share)  # the rest is for the slots before the fallback's
+    bud = Budget.of(params.planning)
+    begun = bud.clock()
+    full_budget = None if budget_s is None else bud.amount(budget_s)
+    budget = full_budget
+    if budget is not None and fallback and improve_share:
+        budget = budget * (1.0 - improve_share)  # the rest is for the slots before the fallback's
     tried: list[tuple[int, SolveStatus | str]] = []
     free_from = _clear_from(committed, params)
     undecided = 0
@@ -186,23 +192,23 @@ def plan_first_slot(
                 break
         # the probe's deadline goes as the call's time limit, not into the parameters: the same
         # parameters for every probe keep the obstacle-free bound of the request cached
-        limit = params.planning.time_limit_s
-        if budget_s is not None:
-            left = budget_s - (time.perf_counter() - t0)
+        limit = bud.call_limit
+        if budget is not None:
+            left = budget - (bud.clock() - begun)
             if left <= 0:
                 unprobed = f"; slots {slot}..{latest} not probed within the {budget_s:g} s budget"
                 break
             limit = min(limit, left)
         if probe_cap_s is not None:
-            limit = min(limit, probe_cap_s)
+            limit = min(limit, bud.amount(probe_cap_s))
         if time_left is not None:
             left = time_left(slot)
             if left <= 0:
                 tried.append((slot, "passed"))  # the clock got there first
                 continue
-            limit = min(limit, left)
+            limit = min(limit, bud.amount(left))
         res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, params,
-                  time_limit_s=limit, **kw)
+                  limit=limit, **kw)
         tried.append((slot, res.status))
         if res.has_plan:
             return SlotResult(slot, res.timed(time.perf_counter() - t0), tuple(tried))
@@ -214,11 +220,12 @@ def plan_first_slot(
     passed = sum(1 for _, st in tried if st == "passed")
     if passed and not unprobed:
         unprobed = f"; {passed} slot(s) passed by the clock before they were probed"
-    if budget_s is not None and fallback and (undecided or unprobed):
+    if budget is not None and fallback and (undecided or unprobed):
         found = _fallback(request, committed, params, earliest, latest, tried, not_before, time_left, t0, **kw)
         if found is not None:
             if improve_share and found.result.status is not SolveStatus.OPTIMAL:
-                found = _improve(found, request, committed, params, one, tried, full_budget, t0, time_left, **kw)
+                found = _improve(found, request, committed, params, one, tried, full_budget, begun, t0, time_left,
+                                 **kw)
             return found
     if undecided or unprobed:
         status = SolveStatus.TIME_LIMIT
@@ -255,21 +262,23 @@ def _fallback(request: UavRequest, committed: Sequence[UavPlan], params: Params,
 
 
 def _improve(found: SlotResult, request: UavRequest, committed: Sequence[UavPlan], params: Params, one: SolveOne,
-             tried: list, budget_s: float, t0: float, time_left, **kw) -> SlotResult:
+             tried: list, budget: float, begun: float, t0: float, time_left, **kw) -> SlotResult:
     """The fallback's slot improved by probing the slots before it, downwards, while each has a
-    plan and the budget lasts (they are close to clear, so they may be cheap to decide)."""
+    plan and the ``budget`` from ``begun`` lasts (in the unit and on the clock of the parameters'
+    budget; they are close to clear, so they may be cheap to decide)."""
+    bud = Budget.of(params.planning)
     best_slot, best = found.start_step, found.result
     floor = max((s for s, _ in tried), default=found.start_step - 1)  # probed already, upwards
     out = list(found.tried)
     slot = found.start_step - 1
     while slot > floor:
-        left = budget_s - (time.perf_counter() - t0)
+        left = budget - (bud.clock() - begun)
         if time_left is not None:
-            left = min(left, time_left(slot))
+            left = min(left, bud.amount(time_left(slot)))
         if left <= 0:
             break
         res = one(dataclasses.replace(request, start_step=slot, latest_step=None), committed, params,
-                  time_limit_s=min(left, params.planning.time_limit_s), **kw)
+                  limit=min(left, bud.call_limit), **kw)
         out.append((slot, res.status))
         if not res.has_plan:
             break
@@ -287,11 +296,13 @@ def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Para
     """One request against the committed plans: at its ``start_step``, or -- with a window
     (``latest_step`` after it) -- at the earliest feasible slot of that window (within
     ``budget_s``, see :func:`plan_first_slot`). A single slot's solve, too, ends by
-    ``budget_s`` when that is shorter than the parameters' time limit."""
+    ``budget_s`` (its work equivalent under the work budget) when that is shorter than the
+    budget's call limit."""
     one = solve_one or planner.plan_distributed
     if request.latest_step is None or request.latest_step == request.start_step:
-        if budget_s is not None and budget_s < params.planning.time_limit_s:  # the turn's deadline first
-            kw["time_limit_s"] = max(budget_s, 0.0)
+        bud = Budget.of(params.planning)
+        if budget_s is not None and bud.amount(budget_s) < bud.call_limit:  # the turn's deadline first
+            kw["limit"] = max(bud.amount(budget_s), 0.0)
         return one(request, committed, params, **kw)
     return plan_first_slot(request, committed, params, request.start_step, request.latest_step,
                            solve_one=one, budget_s=budget_s, probe_cap_s=probe_cap_s, not_before=not_before,

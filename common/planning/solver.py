@@ -18,6 +18,8 @@ import numpy as np
 from pyscipopt import SCIP_EVENTTYPE, SCIP_PARAMSETTING, Eventhdlr, Model
 
 from atm4d.common import choices
+from atm4d.common.planning import budget as work
+from atm4d.common.planning.budget import Budget
 from atm4d.common.planning.solve_thread import run_solve
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, no_plan_found, relative_gap, stopped_with_plan
 
@@ -53,6 +55,10 @@ STATUS_MAP: dict[str, ScipOutcome] = {
     "inforunbd": ScipOutcome(SolveStatus.ERROR, "unexpected solver outcome (infeasible or unbounded)"),
     "unknown": ScipOutcome(SolveStatus.ERROR, "unexpected solver outcome (unknown)"),
 }
+
+#: a solve that :class:`_WorkLimit` stopped (SCIP reports it as ``userinterrupt``): SCIP has no
+#: limit on a solve's total LP iterations, so the adapter keeps it and this is its outcome
+LP_ITERATION_LIMIT = ScipOutcome(_WORK, "LP iteration limit")
 
 # Settings applied to every solve. SCIP 10.0's mpec heuristic corrupts memory on large instances
 # of this model family, so it is off. SCIP's own SIGINT handler
@@ -121,6 +127,36 @@ class _Watcher(Eventhdlr):
             pass
 
 
+class _WorkLimit(Eventhdlr):
+    """Stops a solve once SCIP's LP iterations reach ``threshold`` (checked after every LP and
+    every node: on one thread the same point of the search on any machine)."""
+
+    EVENTS = SCIP_EVENTTYPE.LPSOLVED | SCIP_EVENTTYPE.NODESOLVED
+
+    def __init__(self) -> None:
+        self.threshold = math.inf
+        self.fired = False
+
+    def eventinit(self) -> None:
+        self.model.catchEvent(self.EVENTS, self)
+
+    def eventexec(self, event) -> None:
+        if not self.fired and self.model.getNLPIterations() >= self.threshold:
+            self.fired = True
+            self.model.interruptSolve()
+
+
+def _work_limit(model: Model) -> _WorkLimit:
+    """The model's :class:`_WorkLimit` (included at its first work-bounded solve)."""
+    data = model.data if isinstance(model.data, dict) else {}
+    hdlr = data.get("atm4d_work_limit")
+    if hdlr is None:
+        hdlr = _WorkLimit()
+        model.includeEventhdlr(hdlr, "atm4d_work_limit", "stops a solve at its LP iteration budget")
+        model.data = {**data, "atm4d_work_limit": hdlr}
+    return hdlr
+
+
 def new_model(name: str) -> Model:
     """A fresh, silent SCIP model with the project's base settings (and the watcher of
     :func:`watch_solves`, if one is set)."""
@@ -152,8 +188,9 @@ def optimize(model: Model) -> str:
 def solve(
     model: Model,
     var_groups: Sequence[Sequence],
+    budget: Budget,
+    limit: float | None = None,
     *,
-    time_limit_s: float,
     settings: dict[str, object] | None = None,
     warm_start: Callable[[Model], None] | None = None,
     cuts: bool = True,
@@ -167,8 +204,12 @@ def solve(
         A built model (from :func:`new_model`).
     var_groups : sequence of sequences of pyscipopt.Variable
         Groups whose solution values are returned, as float arrays, in ``SolveResult.values``.
-    time_limit_s : float
-        SCIP ``limits/time``. SCIP may overshoot it somewhat.
+    budget : Budget
+        What bounds the solve (:mod:`.budget`): under ``work`` the LP iterations ``limit``, the
+        budget's nodes and its wall-clock safety cap; under ``time`` SCIP's ``limits/time`` of
+        ``limit`` seconds (SCIP may overshoot it somewhat).
+    limit : float, optional
+        The solve's share of the call, in the budget's unit (default: the whole call's limit).
     settings : dict, optional
         Extra SCIP parameters.
     warm_start : callable, optional
@@ -187,7 +228,7 @@ def solve(
     """
 
     def prepare() -> int:
-        model.setParam("limits/time", float(time_limit_s))
+        _set_limits(model, budget, budget.call_limit if limit is None else limit, resumed=False)
         if not cuts:
             model.setSeparating(SCIP_PARAMSETTING.OFF)
         if heuristics != "default":
@@ -198,12 +239,13 @@ def solve(
             warm_start(model)
         return 0
 
-    return _run(model, var_groups, prepare)
+    return _run(model, var_groups, prepare, budget)
 
 
-def resume(model: Model, var_groups: Sequence[Sequence], *, time_limit_s: float,
+def resume(model: Model, var_groups: Sequence[Sequence], budget: Budget, limit: float, *,
            warm_start: Callable[[Model], None] | None = None) -> SolveResult:
-    """Go on with a solve that :func:`solve` stopped at its time limit, for ``time_limit_s`` more.
+    """Go on with a solve that :func:`solve` stopped at a limit, for ``limit`` more (in the
+    budget's unit).
 
     SCIP keeps its search tree, cuts and incumbent between the two calls, so nothing of the
     first part is solved again. ``warm_start`` may add a plan found meanwhile (it is then called
@@ -213,25 +255,60 @@ def resume(model: Model, var_groups: Sequence[Sequence], *, time_limit_s: float,
 
     def prepare() -> int:
         nodes_before = int(model.getNNodes())
-        # SCIP's limit is on the whole solving time of the problem, this part included
-        model.setParam("limits/time", float(model.getSolvingTime()) + float(time_limit_s))
+        _set_limits(model, budget, limit, resumed=True)
         if warm_start is not None:
             warm_start(model)
         return nodes_before
 
-    return _run(model, var_groups, prepare)
+    return _run(model, var_groups, prepare, budget)
 
 
-def _run(model: Model, var_groups: Sequence[Sequence], prepare: Callable[[], int]) -> SolveResult:
+def _set_limits(model: Model, budget: Budget, limit: float, resumed: bool) -> None:
+    """SCIP's limits for one solve (or one more part of a solve, ``resumed``) of ``limit`` in
+    the budget's unit. SCIP's limits are on the whole problem, earlier parts included."""
+    so_far_s = float(model.getSolvingTime()) if resumed else 0.0
+    if not budget.work:
+        model.setParam("limits/time", so_far_s + max(float(limit), 0.0))
+        return
+    model.setParam("limits/time", so_far_s + float(budget.cap_s))
+    model.setParam("limits/totalnodes", (int(model.getNTotalNodes()) if resumed else 0) + int(budget.nodes))
+    hdlr = _work_limit(model)
+    hdlr.fired = False
+    hdlr.threshold = (int(model.getNLPIterations()) if resumed else 0) + max(int(math.ceil(limit)), 1)
+
+
+def presolve_refutes(model: Model, budget: Budget, limit_s: float = 5.0) -> bool:
+    """True if SCIP's presolve alone proves the model infeasible (within ``limit_s``, under the
+    ``time`` budget; under ``work`` presolve has no LP to count and is bounded by the budget's
+    safety cap alone).
+
+    Run as a GIL-free solve stopped before the first node (``Model.presolve`` holds the GIL,
+    which stalled the transport callbacks of an agent for a few hundred milliseconds).
+    """
+    try:
+        model.setParams({"limits/time": budget.cap_s if budget.work else limit_s, "limits/nodes": 0})
+        t0 = time.perf_counter()
+        status = optimize(model)
+        if budget.work and status == "timelimit":
+            work.cap_fired(f"presolve stopped by the {budget.cap_s:g} s wall-clock safety cap "
+                           f"after {time.perf_counter() - t0:.1f} s")
+        return status == "infeasible"
+    except Exception:  # a presolve failure only means we learnt nothing
+        return False
+
+
+def _run(model: Model, var_groups: Sequence[Sequence], prepare: Callable[[], int], budget: Budget) -> SolveResult:
     """Set ``model`` up with ``prepare`` (which returns the nodes solved before), solve it and
     copy out what it produced."""
     n_bin = model.getNBinVars()
     n_cons = model.getNConss()
     try:
         nodes_before = prepare()
+        lp_before = int(model.getNLPIterations()) if model.getStage() > 1 else 0
         t0 = time.perf_counter()
         scip_status = optimize(model)
         wall = time.perf_counter() - t0
+        work.charge(int(model.getNLPIterations()) - lp_before)
         n_sols = model.getNSols()
         nodes = int(model.getNNodes()) - nodes_before
         dual = float(model.getDualbound())
@@ -240,18 +317,29 @@ def _run(model: Model, var_groups: Sequence[Sequence], prepare: Callable[[], int
 
     stats = SolveStats(wall, nodes, n_bin, n_cons)
     outcome = STATUS_MAP.get(scip_status, STATUS_MAP["unknown"])
+    nondeterminism = ""
+    if budget.work:
+        hdlr = _work_limit(model)
+        if outcome.status is SolveStatus.INTERRUPTED and hdlr.fired:
+            outcome = LP_ITERATION_LIMIT
+        elif outcome.status is SolveStatus.TIME_LIMIT:
+            nondeterminism = f"stopped by the {budget.cap_s:g} s wall-clock safety cap"
+            work.cap_fired(nondeterminism)
+    else:
+        nondeterminism = work.TIME_BUDGET_WHY
     if outcome.status is SolveStatus.OPTIMAL and n_sols == 0:
         outcome = STATUS_MAP["unknown"]
     if outcome.status is SolveStatus.ERROR:
         return SolveResult.error(outcome.words, stats)
     if outcome.status is SolveStatus.INFEASIBLE or n_sols == 0:
-        return SolveResult(outcome.status, dual_bound=dual, stats=stats,
+        return SolveResult(outcome.status, dual_bound=dual, stats=stats, nondeterminism=nondeterminism,
                            message="" if outcome.status is SolveStatus.INFEASIBLE else no_plan_found(outcome.words))
     sol = model.getBestSol()
     objective = float(model.getSolObjVal(sol))
     values = tuple(np.array([model.getSolVal(sol, v) for v in group], dtype=float) for group in var_groups)
     if outcome.status is SolveStatus.OPTIMAL:
         return SolveResult(SolveStatus.OPTIMAL, objective=objective, dual_bound=dual, gap=0.0, stats=stats,
-                           values=values)
+                           values=values, nondeterminism=nondeterminism)
     return SolveResult(outcome.status, objective=objective, dual_bound=dual, gap=relative_gap(objective, dual),
-                       stats=stats, values=values, message=stopped_with_plan(outcome.words))
+                       stats=stats, values=values, message=stopped_with_plan(outcome.words),
+                       nondeterminism=nondeterminism)

@@ -29,6 +29,8 @@ from typing import Sequence
 
 import numpy as np
 
+from atm4d.common.planning import budget as work
+from atm4d.common.planning.budget import Budget
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.bounds import add_request, free_arrival
@@ -44,10 +46,11 @@ TIE_EPS = 1e-3
 
 
 def tie_break(first: SolveResult, req: UavRequest, committed: Sequence[UavPlan], params: Params, poly,
-              opts: fm.FormulationOptions, time_limit_s: float) -> SolveResult:
+              opts: fm.FormulationOptions, budget: Budget, limit: float) -> SolveResult:
     """``first``, a proven optimal result of one UAV (the Dodecahedron), with its plan replaced
     by the one ``params.planning.tie_break`` picks among the plans with the same first
-    objective; ``first`` itself for ``"none"``, or when it holds no proven optimum."""
+    objective; ``first`` itself for ``"none"``, or when it holds no proven optimum. The second
+    stage has ``limit`` of ``budget`` (in its unit)."""
     mode = params.planning.tie_break
     if mode == "none" or first.status is not SolveStatus.OPTIMAL or len(first.plans) != 1:
         return first
@@ -59,7 +62,7 @@ def tie_break(first: SolveResult, req: UavRequest, committed: Sequence[UavPlan],
             return _kept(first, "tie-break free: no obstacle-free reference; the first stage's plan")
         reference = dataclasses.replace(reference, start_step=req.start_step)
     found, raw, how = _pick(req, committed, params, poly, opts, plan, float(round(first.objective)), reference,
-                            time_limit_s)
+                            budget, limit)
     stats = first.stats + raw.stats
     if found is not None:
         return dataclasses.replace(first, plans=(found,), stats=stats, message=_note(first, f"tie-break {mode}: {how}"))
@@ -67,17 +70,17 @@ def tie_break(first: SolveResult, req: UavRequest, committed: Sequence[UavPlan],
 
 
 def _pick(req: UavRequest, committed: Sequence[UavPlan], params: Params, poly, opts: fm.FormulationOptions,
-          first: UavPlan, spent: float, reference: UavPlan | None, time_limit_s: float):
+          first: UavPlan, spent: float, reference: UavPlan | None, budget: Budget, limit: float):
     """The second stage's plan (validated, at ``first``'s arrival) polished (:func:`polish`)
     where IPOPT succeeds and its plan passes the validator, or None; with the adapter's result
     and how the stage ended, in words."""
-    raw, uv = _second_stage(req, committed, params, poly, opts, first, spent, reference, time_limit_s)
+    raw, uv = _second_stage(req, committed, params, poly, opts, first, spent, reference, budget, limit)
     if raw.has_plan:
         res = finish(raw, [uv], params, committed, "dodecahedron")
         if res.has_plan and res.plans[0].arrival_step == first.arrival_step:
             how = "optimal" if raw.status is SolveStatus.OPTIMAL else f"stopped at its {raw.status.limit}; its best plan"
             found = res.plans[0]
-            forces = polish(req, uv.vehicle, committed, params, poly, found, reference)
+            forces = polish(req, uv.vehicle, committed, params, poly, found, reference, budget)
             if forces is not None:
                 polished = plan_of(req, uv.vehicle, forces, params)
                 if polished.arrival_step == found.arrival_step and not validate_plans(
@@ -106,13 +109,14 @@ def obstacle_free_plan(req: UavRequest, vehicle, params: Params, opts: fm.Formul
         return None
     # (the obstacle-free optimum is the 'stay' reading's, as free_arrival solves it)
     stay = params if params.planning.arrival == "stay" else params.replace(planning={"arrival": "stay"})
-    found, _, _ = _pick(req, (), stay, None, opts, plan, float(step - 1), None, params.planning.time_limit_s)
+    budget = Budget.of(params.planning)
+    found, _, _ = _pick(req, (), stay, None, opts, plan, float(step - 1), None, budget, budget.call_limit)
     return found
 
 
 def _second_stage(req: UavRequest, committed: Sequence[UavPlan], params: Params, poly,
                   opts: fm.FormulationOptions, first: UavPlan, spent: float, reference: UavPlan | None,
-                  time_limit_s: float):
+                  budget: Budget, limit: float):
     """The model of Eq. 17 with the first objective bounded by its optimum ``spent`` (that of
     ``first``), minimising the
     secondary objective (the distance from ``reference``'s positions, or the forces' L1 norm
@@ -156,7 +160,7 @@ def _second_stage(req: UavRequest, committed: Sequence[UavPlan], params: Params,
             m.setSolVal(sol, var, val)
         m.addSol(sol)
 
-    raw = solve(model, [uv.flat_controls()], time_limit_s=time_limit_s, cuts=opts.cuts,
+    raw = solve(model, [uv.flat_controls()], budget, limit, cuts=opts.cuts,
                 settings=opts.solver_settings(), warm_start=warm, heuristics=opts.single_heuristics)
     return raw, uv
 
@@ -179,7 +183,7 @@ POLISH_MARGIN_M = 2e-5
 
 
 def polish(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Params, poly, found: UavPlan,
-           reference: UavPlan | None, time_limit_s: float = 1.0) -> np.ndarray | None:
+           reference: UavPlan | None, budget: Budget, polish_s: float = 1.0) -> np.ndarray | None:
     """The forces (T, 3) of the second stage's optimum to IPOPT's precision, or None.
 
     SCIP meets the force, rate and speed cones by outer approximation: its optimum is exact in
@@ -267,7 +271,9 @@ def polish(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Param
                "g": ca.vertcat(*[e for e, _, _ in rows])}
     solver = ca.nlpsol("tie_break_polish", "ipopt", problem,
                        {"print_time": False,
-                        "ipopt": {"print_level": 0, "sb": "yes", "max_wall_time": float(time_limit_s),
+                        "ipopt": {"print_level": 0, "sb": "yes",
+                                  # under work IPOPT stops at its iterations (the wall time only as the safety cap)
+                                  "max_wall_time": float(budget.cap_s if budget.work else polish_s),
                                   "max_iter": 1000, "tol": 1e-10}})
     guess_u = found.controls_n.reshape(-1)
     guess_x = found.mean_states[1:].reshape(-1)
@@ -280,6 +286,9 @@ def polish(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Param
                      lbg=np.concatenate([lb for _, lb, _ in rows]), ubg=np.concatenate([ub for _, _, ub in rows]))
     except RuntimeError:  # an evaluation error
         return None
-    if not solver.stats()["success"]:
+    stats = solver.stats()
+    if budget.work and stats.get("return_status") == "Maximum_WallTime_Exceeded":
+        work.cap_fired(f"the tie-break's polish stopped by the {budget.cap_s:g} s wall-clock safety cap")
+    if not stats["success"]:
         return None
     return np.asarray(sol["x"], dtype=float)[: 3 * n].reshape(n, 3)
