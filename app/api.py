@@ -190,10 +190,9 @@ def _choice(kind: str, value: str | None, default: str | None = None) -> str:
     return default or choices.default(kind) if value is None else choices.check(kind, value)
 
 
-def _plan_choice(choice: ChoiceLike | None, formulation_default: str | None = None) -> choices.PlanChoice:
+def _plan_choice(choice: ChoiceLike | None) -> choices.PlanChoice:
     """The :class:`~atm4d.common.choices.PlanChoice` of ``choice`` (the defaults when None), checked."""
-    return choices.PlanChoice(**{kind: _choice(kind, getattr(choice, kind, None),
-                                               formulation_default if kind == "formulation" else None)
+    return choices.PlanChoice(**{kind: _choice(kind, getattr(choice, kind, None))
                                  for kind in ("variant", "polyhedron", "formulation")})
 
 
@@ -588,7 +587,7 @@ def traffic(scenario: "Scenario | str | os.PathLike[str]", *, rate_per_min: floa
         Bad input, before any process starts.
     """
     ov = _overrides(overrides, time_limit_s)
-    plan_choice = _plan_choice(choice, formulation_default=choices.REALTIME.name)
+    plan_choice = _plan_choice(choice)
     if plan_choice.variant == "bound" or plan_choice.polyhedron != choices.default("polyhedron"):
         raise ConfigError("the live service flies safe plans with the dodecahedron: choose the variant dodecahedron "
                           "or optimum and the polyhedron dodecahedron")

@@ -212,7 +212,7 @@ def _fmt(x: float, spec: str = ".2f") -> str:
 
 def summary_lines(run: Any) -> list[str]:
     """The per-UAV summary table of a RunResult and its totals, as lines."""
-    from atm4d.common.outputs.summary import reason_lines, solve_text, status_line
+    from atm4d.common.outputs.summary import budget_line, reason_lines, solve_text, status_line
 
     dt = run.params.planning.dt_s
     rows = [("uav", "status", "solver", "arrival", "flying_s", "solve_s")]
@@ -242,6 +242,7 @@ def summary_lines(run: Any) -> list[str]:
         f"total solve time {total_solve:.2f} s (wall {run.wall_time_s:.2f} s)"
     )
     lines.append(status_line(run.outcomes))
+    lines.append(budget_line(run.params, run.outcomes))
     return lines
 
 

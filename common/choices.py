@@ -142,7 +142,8 @@ BASELINE = FormulationOptions(name="baseline")
 FAST = FormulationOptions(name="fast", big_m="tight", prune=True, cuts=False, free_bound=True,
                           heuristics_off=("multistart",), lazy=True, lazy_joint=True)
 #: the real-time path: the fast path with the levers of the real-time work (benchmarks.planner
-#: measures each against "fast", which stays the reproduction's formulation)
+#: measures each against "fast"); the default of every command: it admits the most under closed
+#: loop within the default work budget (docs/decisions/work-budget.md)
 REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=False, free_bound=True,
                               heuristics_off=("multistart",), lazy=True, lazy_joint=True, sandwich=True,
                               unproven_nlp=True, screen_first=True, joint_fallback=True, face_probe=True, nlp_probe=True,
@@ -153,8 +154,8 @@ REALTIME = FormulationOptions(name="realtime", big_m="tight", prune=True, cuts=F
                               directional_reach=True,
                               sphere_settings=(("constraints/nonlinear/strongcutefficacy", True),))
 #: every formulation by its name, the default first
-FORMULATION_OPTIONS: dict[str, FormulationOptions] = {o.name: o for o in (FAST, BASELINE, REALTIME)}
-#: how the MIQCP is written (all give the same optimum; ``fast`` is the default, ``realtime`` the live service's)
+FORMULATION_OPTIONS: dict[str, FormulationOptions] = {o.name: o for o in (REALTIME, FAST, BASELINE)}
+#: how the MIQCP is written (all give the same optimum; ``realtime`` is every command's default)
 FORMULATIONS = tuple(FORMULATION_OPTIONS)
 
 #: what bounds each planning call: the solver's work (nodes, LP and IPOPT iterations:
@@ -271,8 +272,6 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "icosahedron": "20 faces",
     },
     "formulation": {
-        "fast": "exact levers that keep the optimum and solve faster (constraint generation, reach boxes, tight big-M)",
-        "baseline": "the literal Eq. 17/18 with one global big-M",
         "realtime": "fast, plus: the obstacle-free plan screened before the presolve refutation, a face "
                     "probe's plan as each constraint-generation round's incumbent (SCIP's heuristics on their "
                     "fast emphasis, the probe without strong branching), big-Ms and pruning from directional "
@@ -283,6 +282,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
                     "exact-sphere Optimum between the inscribed and circumscribed polyhedra with a local NLP "
                     "(its SCIP proofs with the nonlinear cuts strengthened by efficacy; the NLP's plan first "
                     "when the relaxation stops unproven)",
+        "fast": "exact levers that keep the optimum and solve faster (constraint generation, reach boxes, tight big-M)",
+        "baseline": "the literal Eq. 17/18 with one global big-M",
     },
     "figure_format": {
         "png": "a raster image",

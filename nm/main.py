@@ -104,6 +104,10 @@ def run(args: argparse.Namespace) -> int:
     from atm4d.nm.core import NmConfig, NmCore
 
     params, seed, registry = load_params(args)
+    if getattr(args, "live", False):  # the live service on the wall clock: seconds bound its solves
+        from atm4d.scenarios.overrides import overrides_from_args, with_budget_default
+
+        params = with_budget_default(params, overrides_from_args(args), "time")
     cfg = NmConfig(params, mode=args.mode, order=args.order, seed=seed, choice=plan_choice(args), expect=args.expect,
                    window_s=args.window, collect_timeout_s=args.collect_timeout,
                    grant_timeout_s=args.grant_timeout, on_deadline=args.on_deadline,

@@ -54,6 +54,16 @@ def with_time_limit(overrides: Overrides, time_limit_s: float | None) -> Overrid
     return overrides
 
 
+def with_budget_default(params: Any, overrides: Any, budget: str) -> Any:
+    """``params`` planned under ``budget`` (a name of ``choices.BUDGETS``) unless ``overrides``
+    (``{section: {field: value}}``) choose one: the default of a command whose solves must keep
+    up with the wall clock (the live service plans under ``time``, the batch commands under the
+    parameters' default ``work``)."""
+    if isinstance(overrides, dict) and "budget" in (overrides.get("planning") or {}):
+        return params
+    return params.replace(planning={"budget": budget})
+
+
 def overrides_from_args(args: Any) -> Overrides:
     """The overrides a command's flags ask for: every ``--set``, then ``--time-limit`` (which wins).
 

@@ -228,10 +228,10 @@ def rounds_time_out(monkeypatch) -> None:
     from atm4d.common.planning import planner, single, solver
 
     def limited(real):
-        def run(model, groups, **kw):
+        def run(model, groups, *a, **kw):
             if "-lazy-" in model.getProbName():
                 return SolveResult.no_plan()
-            return real(model, groups, **kw)
+            return real(model, groups, *a, **kw)
         return run
 
     monkeypatch.setattr(planner, "solve", limited(planner.solve))  # joint rounds

@@ -18,7 +18,7 @@ from atm4d.common.planning import planner, solver
 from atm4d.common.planning.diagnose import diagnose, reach_gap
 from atm4d.common.planning.run import run_scenario
 from atm4d.common.types import SolveStatus, UavRequest
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from conftest import tiny_model
 
 PARAMS = Params().replace(airspace={"edge_m": 40.0}, planning={"time_limit_s": 20.0})

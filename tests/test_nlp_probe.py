@@ -17,7 +17,7 @@ from atm4d.common.planning.planner import plan_distributed
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveStatus
 from atm4d.common.validator import check_plans
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from conftest import reading_chain, rounds_time_out
 
 

@@ -43,7 +43,7 @@ from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavRequest
 from atm4d.common.validator import check_plans, mean_trajectory, safety_radii_m
 from atm4d.scenarios.loader import load_scenario
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 
 TIME_LIMIT_S = 60.0
 FORMULATIONS = ("baseline", "fast")

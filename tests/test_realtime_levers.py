@@ -22,7 +22,7 @@ from atm4d.common.planning.planner import plan_centralized, plan_distributed
 from atm4d.common.types import SolveResult, SolveStatus
 from atm4d.common.validator import check_plans
 from atm4d.scenarios.loader import load_scenario
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from conftest import reading_chain, rounds_time_out
 
 

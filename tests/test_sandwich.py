@@ -40,7 +40,7 @@ from atm4d.common.validator import check_plans
 from atm4d.reproduce.readings import parse_reading
 from atm4d.scenarios.loader import load_scenario
 from atm4d.scenarios.overrides import apply_overrides
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 
 # --------------------------------------------------------------------------- stand-in solvers
 

@@ -12,7 +12,7 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params, Vehicle
 from atm4d.scenarios.loader import Scenario, list_scenarios, load_scenario, pool_points
 
-PACKAGED = ["large_6_3_l100", "large_6_3_l70", "live_6_1", "paper_6_1", "toy_6_2", "two_uav_demo"]
+PACKAGED = ["faces_6_l100", "large_6_3_l100", "large_6_3_l70", "live_6_1", "paper_6_1", "toy_6_2", "two_uav_demo"]
 
 
 def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:

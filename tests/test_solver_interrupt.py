@@ -15,7 +15,7 @@ import time
 import pytest
 
 from atm4d.common.planning import solver
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from conftest import market_split, tiny_model
 
 
@@ -72,7 +72,7 @@ MANY_THREADS = """
 import sys, threading
 from pyscipopt import quicksum
 from atm4d.common.planning import solver
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 
 def one():  # a quadratic constraint: SCIP's NLP heuristics evaluate it with CppAD
     m = solver.new_model("q")

@@ -26,7 +26,7 @@ from atm4d.common.types import SolveStatus
 from atm4d.reproduce.readings import parse_reading
 from atm4d.scenarios.loader import load_scenario
 from atm4d.scenarios.overrides import apply_overrides
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 
 POLY = polyhedron("dodecahedron", "circumscribed")
 

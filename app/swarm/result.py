@@ -114,7 +114,7 @@ class SwarmResult:
         return out
 
     def summary_lines(self) -> list[str]:
-        from atm4d.common.outputs.summary import reason_lines, solve_text, status_line
+        from atm4d.common.outputs.summary import budget_line, reason_lines, solve_text, status_line
 
         dt = self.run.params.planning.dt_s if self.run is not None else 1.0
         outcomes = {o.request.uav_id: o for o in self.run.outcomes} if self.run is not None else {}
@@ -162,6 +162,7 @@ class SwarmResult:
                          "each UAV's solve_s (the agents solve nothing in centralized mode)")
         if self.run is not None:
             lines.append(status_line(self.run.outcomes))
+            lines.append(budget_line(self.run.params, self.run.outcomes))
         lines.append(f"messages sent: {mc['total_sent']} ({mc['bytes_sent']} bytes) "
                      + ", ".join(f"{k} {v}" for k, v in sorted(mc["sent"].items()))
                      + (f"; dropped: {mc['dropped']}" if mc["dropped"] else ""))

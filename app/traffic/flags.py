@@ -50,10 +50,8 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--variant", choices=[v for v in choices.VARIANTS if v != "bound"], default=choices.default("variant"),
                    help="separation constraint of the live NM's plans: dodecahedron (the paper) or optimum (the "
                         "exact sphere; with --formulation realtime) (default dodecahedron)")
-    # the live service plans against the clock: the real-time path by default (the same plans
-    # as "fast" for the dodecahedron, found faster: docs/architecture.md, Formulations)
-    p.add_argument("--formulation", choices=choices.names("formulation"), default=choices.REALTIME.name,
-                   help=choices.help_text("formulation", "how the agents' MIQCPs are written", choices.REALTIME.name)
+    p.add_argument("--formulation", choices=choices.names("formulation"), default=choices.default("formulation"),
+                   help=choices.help_text("formulation", "how the agents' MIQCPs are written")
                    + " (passed on to the live NM)")
     p.add_argument("--rate", type=parse_rate, default=None, metavar="N/min",
                    help="Poisson arrivals per minute of the airspace clock (20/min, 0.5/s, 600/h; default: the "

@@ -223,7 +223,9 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         parse_plant_spec(f"x:{plant}")  # refused here, before anything starts
     if not 0.0 <= plant_share <= 1.0:  # (also without --plant: a share of nothing is still a typo)
         raise ConfigError(f"--plant-share must be in [0, 1], got {plant_share!r}")
-    params = sc.params
+    from atm4d.scenarios.overrides import with_budget_default
+
+    params = with_budget_default(sc.params, overrides, "time")  # a session on the wall clock
     if params.safety.scope == "horizon":
         raise ConfigError("live traffic needs UAVs that land: set safety.scope = \"dwell\" (or until_arrival); "
                           "under \"horizon\" every plan holds the airspace to the end of its horizon")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from atm4d.common.budget import Budget
 from atm4d.common.choices import DESCRIPTIONS, REASONS
 
 
@@ -63,3 +64,18 @@ def status_line(outcomes: Any) -> str:
     if unknown and len(unknown) == len(admitted):
         return "solver: status not recorded"
     return f"solver: every admitted plan proven optimal ({len(admitted) - len(unknown)} of {len(admitted)})"
+
+
+def budget_line(params: Any, outcomes: Any) -> str:
+    """What bounded the solves (``planning.budget`` and its limits) and how many decisions another
+    run may make otherwise: under ``time`` all of them, under ``work`` those a wall-clock safety
+    cap stopped (each outcome's ``nondeterminism``)."""
+    outcomes = list(outcomes)
+    odd = [o for o in outcomes if getattr(o, "nondeterminism", "")]
+    head = f"budget: {Budget.of(params.planning).describe()}"
+    if not odd:
+        return f"{head}; every decision deterministic"
+    if len(odd) == len(outcomes) and not Budget.of(params.planning).work:
+        return f"{head}; no decision deterministic (bounded by the wall clock)"
+    return (f"{head}; {len(odd)} of {len(outcomes)} decisions NOT deterministic: "
+            + "; ".join(f"{o.request.uav_id} {o.nondeterminism}" for o in odd))

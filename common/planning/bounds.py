@@ -18,7 +18,7 @@ from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.plans import plan_from_controls
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.planning.reach import earliest_arrival_bound, reach_boxes, speed_limit_redundant
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from atm4d.common.planning.solver import new_model, solve
 from atm4d.common.planning.support import axis_supports, face_supports, reach_supports
 from atm4d.common.types import SolveStatus, UavPlan, UavRequest

@@ -19,7 +19,7 @@ from typing import Callable, Sequence
 
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from atm4d.common.planning.clearance import separation_violations
 from atm4d.common.types import SolveResult, UavPlan, UavRequest
 

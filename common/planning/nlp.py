@@ -24,8 +24,8 @@ from typing import Sequence
 import numpy as np
 
 from atm4d.common.params import Params, Vehicle
-from atm4d.common.planning import budget as work
-from atm4d.common.planning.budget import Budget
+from atm4d.common import budget as work
+from atm4d.common.budget import Budget
 from atm4d.common.planning.motion import min_distance_m, propagate_means, separation_distances, system_matrices
 from atm4d.common.planning.timeline import align, presence_lag
 from atm4d.common.planning.tracking import tracking_model

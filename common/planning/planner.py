@@ -18,9 +18,9 @@ import numpy as np
 from atm4d.common.choices import FAST, PlanChoice
 from atm4d.common.planning import formulation as fm
 from atm4d.common.errors import ConfigError
-from atm4d.common.planning import budget as work
+from atm4d.common import budget as work
 from atm4d.common.planning.bounds import free_arrival
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, joint_model, single_arrival_model,
                                           warm_start_of, widen)
 from atm4d.common.planning.plans import finish, plan_from_controls, plan_of, validate_plans

@@ -9,7 +9,7 @@ import numpy as np
 
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from atm4d.common.planning.models import build_uavs
 from atm4d.common.planning.nlp import sphere_plan_nlp
 from atm4d.common.planning.plans import plan_from_controls, plan_of, validate_plans

@@ -42,7 +42,7 @@ from typing import Callable
 import numpy as np
 
 from atm4d.common.params import Params, Vehicle
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from atm4d.common.planning.nlp import sphere_plan_nlp
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest
 

@@ -12,7 +12,7 @@ import dataclasses
 from typing import Sequence
 
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from atm4d.common.planning.bounds import free_arrival
 from atm4d.common.planning.models import build_uavs, joint_model, warm_start_of, widen
 from atm4d.common.planning.plans import finish, plan_from_controls, validate_plans

@@ -22,7 +22,7 @@ from atm4d.common.choices import PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
 from atm4d.common.planning import planner
-from atm4d.common.planning.budget import Budget
+from atm4d.common.budget import Budget
 from atm4d.common.planning.clearance import polyhedron_clear
 from atm4d.common.planning.bounds import free_arrival
 from atm4d.common.planning.plans import validate_plans

@@ -18,8 +18,8 @@ import numpy as np
 from pyscipopt import SCIP_EVENTTYPE, SCIP_PARAMSETTING, Eventhdlr, Model
 
 from atm4d.common import choices
-from atm4d.common.planning import budget as work
-from atm4d.common.planning.budget import Budget
+from atm4d.common import budget as work
+from atm4d.common.budget import Budget
 from atm4d.common.planning.solve_thread import run_solve
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, no_plan_found, relative_gap, stopped_with_plan
 
