@@ -312,7 +312,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
         "no_gap": "no route through the committed plans (another --order, or fewer UAVs)",
         "no_slot": "no departure step of its window has a plan (a later latest_step, or a shorter safety.dwell_steps)",
         "time_limit": "no plan found within the time limit (--time-limit SEC)",
-        "work_limit": "no plan found within a limit of the solver's work (nodes, gap, solutions, memory)",
+        "work_limit": "no plan found within the solver's work budget (--set planning.work_lp_iterations=N, "
+                      "planning.work_nodes=N) or another of its limits (gap, solutions, memory)",
         "interrupted": "the solve was interrupted (SIGINT) before it found a plan",
         "error": "solver or validator failure",
     },

@@ -275,7 +275,7 @@ def _help(command: str) -> str:
 def test_help_texts_say_defaults_and_tell_the_truth():
     plan = _help("plan")
     for opt, default in (("--mode", "distributed"), ("--variant", "dodecahedron"), ("--polyhedron", "dodecahedron"),
-                         ("--formulation", "fast"), ("--order", "arrival")):
+                         ("--formulation", "realtime"), ("--order", "arrival")):
         assert f"(default: {default})" in plan.split(opt + " {")[-1].split(" --")[0], opt
     assert "default: the scenario's" in plan  # --seed, --time-limit
     faults = _help("faults")
@@ -297,10 +297,10 @@ def test_optimum_summary_names_no_polyhedron():
 
     run = RunResult(params=Params(), mode="distributed", order=(), outcomes=(), choice=PlanChoice("optimum"))
     text = "\n".join(summary_lines(run))
-    assert "distributed / optimum / fast" in text and "dodecahedron" not in text
+    assert "distributed / optimum / realtime" in text and "dodecahedron" not in text
     run = RunResult(params=Params(), mode="distributed", order=(), outcomes=(),
                     choice=PlanChoice("dodecahedron", "icosahedron"))
-    assert "distributed / dodecahedron / icosahedron / fast" in "\n".join(summary_lines(run))
+    assert "distributed / dodecahedron / icosahedron / realtime" in "\n".join(summary_lines(run))
 
 
 def test_a_relative_workdir_is_resolved_before_the_children_run_inside_it(tmp_path, monkeypatch):
