@@ -126,6 +126,7 @@ nav:
           - "Solver, settings and process":
               - "SCIP emphasis, heuristic, branching and cone settings on the first fast models": decisions/early-scip-settings.md
               - "One solve thread per process": decisions/one-solve-thread.md
+              - "Solves bounded by the solver's work, and one default formulation": decisions/work-budget.md
               - "Gurobi as a reference for the solver's share of the tail": decisions/gurobi-reference.md
               - "The control balls as second-order cones": decisions/soc-cones.md
               - "SCIP's branching and node-selection settings on the rounds": decisions/branching-settings.md

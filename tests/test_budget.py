@@ -58,6 +58,7 @@ def test_two_solves_of_one_model_under_work_limits_return_the_same_plan():
     assert (v0 is None and v1 is None) or np.array_equal(v0, v1)
 
 
+@pytest.mark.slow
 def test_a_work_bounded_plan_is_the_same_twice_and_says_it_is_deterministic():
     """A planning call whose LP iterations run out (closed loop seed 4, uav4 against three
     committed plans: constraint generation with face probes) answers the same plan both times,
