@@ -452,7 +452,9 @@ def plan(scenario: "Scenario | str | os.PathLike[str]", *, seed: int | None = No
     choice : PlanChoice, optional
         The variant, polyhedron and formulation (default: the commands' default).
     time_limit_s : float, optional
-        Per solve, as ``--time-limit`` (it wins over an override of it).
+        Seconds per planning call, as ``--time-limit`` (it wins over an override of it, and
+        bounds the solves by the wall clock: ``planning.budget = "time"`` unless the overrides
+        choose a budget; without it the solves are bounded by the solver's work).
     overrides : mapping or list of str, optional
         As ``--set``.
     progress : callable(done, total, message), optional

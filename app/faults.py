@@ -490,7 +490,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
                         "but its solve is the slowest; 0 = all)")
     p.add_argument("--rows", default=",".join(DEFAULT_ROWS), help=f"comma-separated subset of {','.join(ROW_NAMES)}")
     p.add_argument("--time-limit", type=float, default=None, metavar="SEC",
-                   help="planning.time_limit_s per solve (default: the scenario's)")
+                   help="planning.time_limit_s per planning call, with planning.budget=time (default: the "
+                        "scenario's budget)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="override a parameter (repeatable)")
     p.add_argument("--seed", type=int, default=None, help="scenario seed (also the fault seed; default: the scenario's)")

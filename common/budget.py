@@ -73,6 +73,13 @@ class Budget:
         """A cap the planner states in seconds, in the budget's unit."""
         return float(seconds) * LP_ITERATIONS_PER_S if self.work else float(seconds)
 
+    @property
+    def call_s(self) -> float:
+        """About how long a call takes at most, in seconds, for the timeouts of whoever waits
+        for one: its limit under ``time``; under ``work`` its LP iterations at
+        :data:`LP_ITERATIONS_PER_S` (a slower machine takes longer: callers add their margin)."""
+        return self.call_limit / LP_ITERATIONS_PER_S if self.work else self.call_limit
+
     def clock(self) -> float:
         """Now, in the budget's unit: the LP iterations this thread's solves have run so far
         (``work``), or ``time.perf_counter()`` (``time``). Only differences of it mean anything."""

@@ -48,9 +48,12 @@ def split_key(key: str, given: object = None) -> tuple[str, str]:
 
 def with_time_limit(overrides: Overrides, time_limit_s: float | None) -> Overrides:
     """``overrides`` with ``planning.time_limit_s`` set to ``time_limit_s`` (which wins over a
-    ``--set`` of it); unchanged when None."""
+    ``--set`` of it) and the solves bounded by it (``planning.budget = "time"``, unless the
+    overrides choose a budget); unchanged when None."""
     if time_limit_s is not None:
-        overrides.setdefault("planning", {})["time_limit_s"] = time_limit_s
+        planning = overrides.setdefault("planning", {})
+        planning["time_limit_s"] = time_limit_s
+        planning.setdefault("budget", "time")
     return overrides
 
 

@@ -90,10 +90,11 @@ def _optimal(plan: UavPlan, how: str, start: float) -> SolveResult:
     return SolveResult.optimal((plan,), float(max(plan.arrival_step - 1, 0)), _since(start), how)
 
 
-def _with_gap(plan: UavPlan, lower: int, how: str, start: float) -> SolveResult:
-    """Stopped at the call's time limit with ``plan``, over the proven arrival ``lower``."""
+def _with_gap(plan: UavPlan, lower: int, how: str, start: float,
+              stop: SolveStatus = SolveStatus.TIME_LIMIT) -> SolveResult:
+    """Stopped at the call's limit (``stop``) with ``plan``, over the proven arrival ``lower``."""
     return SolveResult.with_gap((plan,), float(max(plan.arrival_step - 1, 0)), float(max(lower - 1, 0)),
-                                _since(start), how)
+                                _since(start), how, stop)
 
 
 def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Params, solvers: Solvers,
@@ -116,6 +117,7 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     """
     start = time.perf_counter()
     begun = budget.clock()
+    stop = SolveStatus.WORK_LIMIT if budget.work else SolveStatus.TIME_LIMIT  # the call's limit ran out
     n = params.planning.horizon_steps
 
     def left() -> float:  # what is left of the call's ``limit``, in the budget's unit
@@ -140,12 +142,12 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
         return SolveResult.infeasible("the inscribed relaxation is infeasible: " + (relaxed.message or ""),
                                       _since(start))
     if relaxed.status is not SolveStatus.OPTIMAL and unproven_nlp:
-        return _unproven(relaxed, n, local, solvers.restricted, left, start)
+        return _unproven(relaxed, n, local, solvers.restricted, left, start, stop)
     if relaxed.status is not SolveStatus.OPTIMAL:  # no lower bound: a safe plan at least, if there is time
         safe = solvers.restricted(left()) if left() > 0 else None
         if safe is not None and safe.has_plan:
-            return _with_gap(safe.plans[0], 1, "the relaxation stopped unproven: the circumscribed plan", start)
-        return SolveResult.no_plan(stats=_since(start))
+            return _with_gap(safe.plans[0], 1, "the relaxation stopped unproven: the circumscribed plan", start, stop)
+        return SolveResult.no_plan(stop, _since(start))
     guess = np.asarray(relaxed.plans[0].controls_n)
     lower = relaxed.plans[0].arrival_step  # proven: no plan of the exact problem arrives earlier
     candidate = solvers.plan_of(guess)
@@ -181,21 +183,22 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
             return SolveResult.infeasible(f"exact sphere infeasible at the last arrival {n} (SCIP)", _since(start))
         best = last.plans[0] if last.has_plan else None
     if best is None:
-        return SolveResult.no_plan(stats=_since(start))
+        return SolveResult.no_plan(stop, _since(start))
     while best.arrival_step - 1 >= lower:
         if left() <= 0:
-            return _with_gap(best, lower, "stopped at the time limit with a validated plan", start)
+            return _with_gap(best, lower, f"stopped at the {stop.limit} with a validated plan", start, stop)
         below = solvers.feasible_at(best.arrival_step - 1, left())
         if below.status is SolveStatus.INFEASIBLE:
             return _optimal(best, f"exact sphere infeasible at arrival {best.arrival_step - 1} (SCIP)", start)
         if not below.has_plan or below.plans[0].arrival_step >= best.arrival_step:
-            return _with_gap(best, lower, "stopped at the time limit with a validated plan", start)
+            return _with_gap(best, lower, f"stopped at the {stop.limit} with a validated plan", start, stop)
         best = below.plans[0]
     return _optimal(best, "arrives at the relaxation's bound", start)
 
 
 def _unproven(relaxed: SolveResult, n: int, local: Callable[..., UavPlan | None],
-              restricted: Callable[[float], SolveResult], left: Callable[[], float], start: float) -> SolveResult:
+              restricted: Callable[[float], SolveResult], left: Callable[[], float], start: float,
+              stop: SolveStatus) -> SolveResult:
     """The sandwich after a relaxation that stopped unproven (``relaxed``: stopped with its
     incumbent and dual bound, or with neither): the time is short.
 
@@ -225,7 +228,7 @@ def _unproven(relaxed: SolveResult, n: int, local: Callable[..., UavPlan | None]
         if safe.has_plan and (best is None or safe.plans[0].arrival_step < best.arrival_step):
             best = safe.plans[0]
     if best is None:
-        return SolveResult.no_plan(stats=_since(start))
+        return SolveResult.no_plan(stop, _since(start))
     if best.arrival_step <= lower:
         return _optimal(best, "the relaxation stopped unproven: a plan at its dual bound", start)
-    return _with_gap(best, lower, "the relaxation stopped unproven: the best validated plan", start)
+    return _with_gap(best, lower, "the relaxation stopped unproven: the best validated plan", start, stop)

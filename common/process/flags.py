@@ -46,7 +46,9 @@ def add_params_args(p: argparse.ArgumentParser, *, scenario_positional: bool) ->
     p.add_argument("--seed", type=int, default=None,
                    help="overrides the scenario's seed (generator and order; default: the scenario's)")
     p.add_argument("--time-limit", type=float, default=None, metavar="SEC",
-                   help="planning.time_limit_s per solve (default: the scenario's, 60 s unless it says otherwise)")
+                   help="bound each planning call by SEC seconds of the wall clock (planning.time_limit_s, and "
+                        "planning.budget=time unless --set gives a budget; default: the scenario's budget, "
+                        "work: the solver's LP iterations, planning.work_lp_iterations)")
     add_set_arg(p)
 
 
