@@ -244,7 +244,7 @@ def summary_lines(run: Any) -> list[str]:
         f"total solve time {total_solve:.2f} s (wall {run.wall_time_s:.2f} s)"
     )
     lines.append(status_line(run.outcomes))
-    lines.append(budget_line(run.params, run.outcomes))
+    lines.append(budget_line(run))
     return lines
 
 

@@ -335,6 +335,11 @@ class RunResult:
         return tuple(o for o in self.outcomes if o.admitted)
 
     @property
+    def nondeterministic(self) -> tuple[UavOutcome, ...]:
+        """The outcomes another run may decide otherwise (each with its ``nondeterminism``)."""
+        return tuple(o for o in self.outcomes if o.nondeterminism)
+
+    @property
     def aggregate_flying_time_s(self) -> float:
         dt = self.params.planning.dt_s  # type: ignore[attr-defined]
         return float(sum(o.plan.arrival_step * dt for o in self.admitted if o.plan is not None))

@@ -91,3 +91,37 @@ def test_the_budget_of_the_parameters_and_its_units():
     for bad in ({"budget": "seconds"}, {"work_lp_iterations": 0}, {"work_nodes": 1.5}, {"work_cap_s": -1.0}):
         with pytest.raises(ConfigError):
             Params().replace(planning=bad)
+
+
+def test_the_summary_names_the_budget_and_counts_the_decisions_that_are_not_deterministic():
+    from atm4d.common.outputs.summary import budget_line
+    from atm4d.common.types import RunResult, UavOutcome
+
+    sc = load_scenario("two_uav_demo")
+    a, b = sc.requests[:2]
+    run = RunResult(sc.params, "distributed", ("alpha", "bravo"),
+                    (UavOutcome(a, False, reason="x"),
+                     UavOutcome(b, False, reason="y", nondeterminism="stopped by the 600 s wall-clock safety cap")))
+    line = budget_line(run)
+    assert line.startswith("budget: work: ") and "LP iterations per call" in line
+    assert "1 of 2 decisions NOT deterministic" in line and "bravo stopped by the 600 s" in line
+    assert run.nondeterministic == run.outcomes[1:]
+    clean = RunResult(sc.params, "distributed", ("alpha",), (UavOutcome(a, False, reason="x"),))
+    assert budget_line(clean).endswith("every decision deterministic")
+
+
+def test_the_plan_file_keeps_a_decision_that_is_not_deterministic(tmp_path):
+    from atm4d.common.outputs.planfile import read_plan_file, write_plan_file
+    from atm4d.common.types import RunResult, UavOutcome
+
+    sc = load_scenario("two_uav_demo")
+    why = "stopped by the 600 s wall-clock safety cap"
+    run = RunResult(sc.params, "distributed", ("alpha", "bravo"),
+                    (UavOutcome(sc.requests[0], False, reason="x"),
+                     UavOutcome(sc.requests[1], False, reason="y", nondeterminism=why)))
+    path = tmp_path / "p.json"
+    write_plan_file(run, path)
+    text = path.read_text()
+    assert text.count('"deterministic": false') == 1
+    back = read_plan_file(path)
+    assert [o.nondeterminism for o in back.outcomes] == ["", why]

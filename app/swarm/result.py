@@ -162,7 +162,7 @@ class SwarmResult:
                          "each UAV's solve_s (the agents solve nothing in centralized mode)")
         if self.run is not None:
             lines.append(status_line(self.run.outcomes))
-            lines.append(budget_line(self.run.params, self.run.outcomes))
+            lines.append(budget_line(self.run))
         lines.append(f"messages sent: {mc['total_sent']} ({mc['bytes_sent']} bytes) "
                      + ", ".join(f"{k} {v}" for k, v in sorted(mc["sent"].items()))
                      + (f"; dropped: {mc['dropped']}" if mc["dropped"] else ""))

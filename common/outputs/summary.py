@@ -66,12 +66,11 @@ def status_line(outcomes: Any) -> str:
     return f"solver: every admitted plan proven optimal ({len(admitted) - len(unknown)} of {len(admitted)})"
 
 
-def budget_line(params: Any, outcomes: Any) -> str:
-    """What bounded the solves (``planning.budget`` and its limits) and how many decisions another
-    run may make otherwise: under ``time`` all of them, under ``work`` those a wall-clock safety
-    cap stopped (each outcome's ``nondeterminism``)."""
-    outcomes = list(outcomes)
-    odd = [o for o in outcomes if getattr(o, "nondeterminism", "")]
+def budget_line(run: Any) -> str:
+    """What bounded a run's solves (``planning.budget`` and its limits) and how many decisions
+    another run may make otherwise: under ``time`` all of them, under ``work`` those a wall-clock
+    safety cap stopped (``RunResult.nondeterministic``)."""
+    params, outcomes, odd = run.params, list(run.outcomes), list(run.nondeterministic)
     head = f"budget: {Budget.of(params.planning).describe()}"
     if not odd:
         return f"{head}; every decision deterministic"
