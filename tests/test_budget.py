@@ -125,3 +125,16 @@ def test_the_plan_file_keeps_a_decision_that_is_not_deterministic(tmp_path):
     assert text.count('"deterministic": false') == 1
     back = read_plan_file(path)
     assert [o.nondeterminism for o in back.outcomes] == ["", why]
+
+
+def test_the_live_service_defaults_to_the_time_budget_and_an_explicit_choice_wins():
+    from atm4d.scenarios.overrides import parse_overrides, with_budget_default, with_time_limit
+
+    p = Params()
+    assert with_budget_default(p, {}, "time").planning.budget == "time"
+    assert with_budget_default(p, parse_overrides(["planning.budget=work"]), "time").planning.budget == "work"
+    # --time-limit asks for seconds, unless a budget is chosen too
+    assert with_time_limit({}, 5.0) == {"planning": {"time_limit_s": 5.0, "budget": "time"}}
+    chosen = with_time_limit(parse_overrides(["planning.budget=work"]), 5.0)
+    assert chosen["planning"]["budget"] == "work"
+    assert with_time_limit({}, None) == {}
