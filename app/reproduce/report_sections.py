@@ -31,7 +31,9 @@ def _param_lines(params: Mapping[str, Any] | None) -> list[str]:
         f"Sigma_alpha = {v['sigma_alpha_m_s2']} read as **{v['noise_reading']}**, "
         f"1-eps = {s['confidence']}, s = {s['separation_m']:g} m, separation scope **{s['scope']}**, "
         f"first control {p['first_control']}, arrival rule {p['arrival']}, "
-        f"time limit {p['time_limit_s']:g} s per solve"
+        + (f"work budget {p['work_lp_iterations']} LP iterations per planning call, {p['work_nodes']} nodes per "
+           f"solve, {p['work_nlp_iterations']} IPOPT iterations per NLP (the same on any machine)"
+           if p.get("budget") == "work" else f"time limit {p['time_limit_s']:g} s per solve")
     ]
 
 
