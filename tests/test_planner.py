@@ -378,7 +378,8 @@ RAW_SCIP_LIMITS = ("timelimit", "nodelimit", "totalnodelimit", "stallnodelimit",
 
 
 def _hard_params(limit: float) -> Params:
-    return Params().replace(airspace={"edge_m": 40.0}, planning={"horizon_steps": 20, "time_limit_s": limit})
+    return Params().replace(airspace={"edge_m": 40.0}, planning={"horizon_steps": 20, "time_limit_s": limit,
+                                                                 "budget": "time"})
 
 
 @pytest.mark.slow
@@ -391,7 +392,8 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
     import atm4d.common.planning.planner as planner
 
     sc = load_scenario("paper_6_1", seed=0)
-    params = sc.params.replace(planning={"time_limit_s": 30.0})
+    # (fast's full joint model runs to its limit: 30 s, as the work budget's LP iterations take longer)
+    params = sc.params.replace(planning={"time_limit_s": 30.0, "budget": "time"})
     reqs = list(sc.requests[:3])
     first_two = plan_centralized(reqs[:2], params).plans
     completions, chains, solves = [], [], []
@@ -471,7 +473,7 @@ def test_joint_time_limit_covers_the_warm_start(monkeypatch):
     monkeypatch.setattr(planner, "solve", spy)
     planner.free_arrival.cache_clear()
     t0 = time.perf_counter()
-    res = plan_centralized(sc.requests[:3], params)
+    res = plan_centralized(sc.requests[:3], params, choice=PlanChoice(formulation="fast"))
     assert res.status is SolveStatus.OPTIMAL, res.message
     assert len(granted) >= 2  # the one-by-one plans and the joint rounds
     # each grant was computed after the previous solve had ended

@@ -144,8 +144,8 @@ def test_realtime_one_uav_models_use_scips_fast_heuristics(monkeypatch):
     reliable: dict[str, set[float]] = {}
 
     def spy(real):
-        def solve(model, groups, **kw):
-            raw = real(model, groups, **kw)
+        def solve(model, groups, *a, **kw):
+            raw = real(model, groups, *a, **kw)
             seen.append((model.getProbName(), *(model.getParam(f"heuristics/{h}/freq")
                                                 for h in ("rens", "subnlp", "multistart", "mpec"))))
             kind = "probe" if "-faces-" in model.getProbName() else "round"
@@ -192,10 +192,10 @@ def test_warm_started_joint_rounds_run_without_scip_heuristics_in_realtime(monke
     seen = []
     real = planner.solve
 
-    def spy(model, groups, **kw):
+    def spy(model, groups, *a, **kw):
         if "-lazy-3-" in model.getProbName():
             seen.append((kw.get("warm_start") is not None, kw.get("heuristics", "default")))
-        return real(model, groups, **kw)
+        return real(model, groups, *a, **kw)
 
     monkeypatch.setattr(planner, "solve", spy)
     got = plan_centralized(sc.requests[:3], params, choice=PlanChoice(formulation="realtime"))

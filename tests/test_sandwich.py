@@ -73,7 +73,7 @@ class Stand:
             violations=lambda p: ["inside a sphere"] if p.tag in self.bad else [],
         )
 
-    def fake_nlp(self, request, vehicle, committed, params, arrival, guess, **kw):
+    def fake_nlp(self, request, vehicle, committed, params, arrival, guess, budget, limit, **kw):
         rest = not np.any(guess)
         self.calls.append(("nlp from rest" if rest else "nlp", arrival))
         tag = (self.rest_nlp if rest else self.nlp).get(arrival)

@@ -60,7 +60,6 @@ def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):
     resumed or solved again, realtime proves the optimum ``fast`` proves, and the plan passes the
     validator."""
     req, committed, params = reading_chain(4, "uav4", "closed_loop")
-    params = params.replace(planning={"budget": "time"})  # the slice is a share of seconds here
     ref = plan_distributed(req, committed, params, choice=PlanChoice(formulation="fast"))
     resumed = []
     real = single.resume
@@ -70,7 +69,7 @@ def test_the_resumed_nlp_probe_round_gives_the_same_proven_optimum(monkeypatch):
         opts = dataclasses.replace(choices.FORMULATION_OPTIONS["realtime"], resume_round=on)
         monkeypatch.setitem(choices.FORMULATION_OPTIONS, "realtime", opts)
         bounds.clear_turn_caches()
-        got[on] = plan_distributed(req, committed, params, choice=PlanChoice(formulation="realtime"), limit=20)
+        got[on] = plan_distributed(req, committed, params, choice=PlanChoice(formulation="realtime"))
         assert got[on].status is SolveStatus.OPTIMAL, got[on].message
         assert got[on].objective == ref.objective
         assert check_plans([got[on].plans[0]], params, against=committed) == []
