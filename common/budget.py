@@ -93,6 +93,13 @@ class Budget:
         return f"time: {self.call_limit:g} s per call"
 
 
+def call_wall_s(planning) -> float:
+    """Seconds one planning call of ``planning`` (a :class:`~atm4d.common.params.Planning`) may
+    take, for the timeouts that wait for one: its time limit under either budget, or more when
+    the work budget's LP iterations take longer at :data:`LP_ITERATIONS_PER_S`."""
+    return max(float(planning.time_limit_s), Budget.of(planning).call_s)
+
+
 @lru_cache(maxsize=64)
 def _of(planning) -> Budget:
     if planning.budget == "work":

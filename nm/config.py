@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from atm4d.common.budget import Budget
+from atm4d.common.budget import call_wall_s
 from atm4d.common.choices import CLOCKS, MODES, ON_DEADLINE, ORDERS, PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Params
@@ -14,13 +14,6 @@ from atm4d.common.registry import Registry
 from atm4d.nm.intake import IntakeLimits
 from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.wire import protocol as P
-
-
-def call_wall_s(params: Params) -> float:
-    """Seconds one planning call may take, for the timeouts that wait for one: the time limit
-    under either budget, or more when the work budget's LP iterations take longer at
-    ``LP_ITERATIONS_PER_S``."""
-    return max(float(params.planning.time_limit_s), Budget.of(params.planning).call_s)
 
 
 @dataclass(frozen=True)
@@ -152,7 +145,7 @@ class NmConfig:
     def grant_deadline_s(self) -> float:
         if self.grant_timeout_s is not None:
             return float(self.grant_timeout_s)
-        return 2.0 * call_wall_s(self.params) + 15.0
+        return 2.0 * call_wall_s(self.params.planning) + 15.0
 
 
 @dataclass

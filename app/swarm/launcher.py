@@ -53,9 +53,9 @@ def load_scenario_for_swarm(scenario: Any, seed: int | None = None, overrides: d
 def default_timeout(n: int, params: Any) -> float:
     """Generous: every solve at its time limit (with overshoot), plus start-up (centralized: up to
     n + 1 joint solves, distributed: n solves)."""
-    from atm4d.nm.config import call_wall_s
+    from atm4d.common.budget import call_wall_s
 
-    return 120.0 + (n + 2) * (2.0 * call_wall_s(params) + 15.0)
+    return 120.0 + (n + 2) * (2.0 * call_wall_s(params.planning) + 15.0)
 
 
 def render_recording(record_files: Sequence[Path], out: str | os.PathLike) -> Path:
