@@ -23,6 +23,7 @@ from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.validator import check_plans, last_in_air_step
 
 P = Params().replace(airspace={"edge_m": 40.0})
+WALL = P.replace(planning={"budget": "time"})  # a live turn's budgets in seconds
 DWELL = P.replace(safety={"scope": "dwell", "dwell_steps": 2})
 A = UavRequest("a", (-20, 0, 0, 0, 0, 0), (20, 0, 0))
 B = UavRequest("b", (0, -20, 0, 0, 0, 0), (0, 20, 0))  # crosses A's lane at the origin
@@ -340,11 +341,12 @@ def test_slot_search_keeps_to_its_budget():
     calls = []
 
     def slow_refusal(req, committed, params, **kw):
-        calls.append((req.start_step, kw.get("time_limit_s")))
+        calls.append((req.start_step, kw.get("limit")))
         time.sleep(0.1)
         return SolveResult(SolveStatus.INFEASIBLE)
 
     obstacle = dataclasses.replace(_free(A), start_step=0)
+    P = WALL  # a turn's budget in seconds of the wall clock
     got = plan_first_slot(B, [obstacle], P, 0, 15, solve_one=slow_refusal, budget_s=0.35, fallback=False)
     assert got.start_step is None and got.result.status is SolveStatus.TIME_LIMIT
     assert 2 <= len(calls) <= 5 and f"slots {len(calls)}..15 not probed" in got.result.message
@@ -430,12 +432,13 @@ def test_improve_share_probes_the_slots_before_the_fallback_downwards():
     def hard_early(req, committed, params, **kw):
         calls.append(req.start_step)
         if req.start_step == 0:
-            time.sleep(kw["time_limit_s"])  # the forward probe uses all it is given
+            time.sleep(kw["limit"])  # the forward probe uses all it is given
         if req.start_step < low:
             return SolveResult(SolveStatus.TIME_LIMIT)
         return planner.plan_distributed(req, committed, params, **kw)
 
-    got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=hard_early, budget_s=6.0, improve_share=0.8)
+    wall = DWELL.replace(planning={"budget": "time"})  # the budget in seconds of the wall clock
+    got = plan_first_slot(B, [obstacle], wall, 0, 15, solve_one=hard_early, budget_s=6.0, improve_share=0.8)
     assert calls == [0, *range(fallback - 1, low - 2, -1)]  # down to the first slot without a plan
     assert got.start_step == low and got.fallback and got.result.status is SolveStatus.TIME_LIMIT
     plan = got.result.plans[0]
@@ -453,12 +456,13 @@ def test_probe_cap_leaves_a_hard_slot_undecided_and_takes_the_next_decided_one()
     calls = []
 
     def hard_first(req, committed, params, **kw):
-        calls.append((req.start_step, kw.get("time_limit_s")))
+        calls.append((req.start_step, kw.get("limit")))
         if req.start_step < 2:  # as SCIP on a hard slot: it would need more than any cap
             return SolveResult(SolveStatus.TIME_LIMIT)
         return planner.plan_distributed(req, committed, params)  # an easy slot: decided within the cap
 
     obstacle = dataclasses.replace(_free(A), start_step=0)
+    P = WALL  # the cap in seconds of the wall clock
     got = plan_first_slot(B, [obstacle], P, 0, 15, solve_one=hard_first, budget_s=30.0, probe_cap_s=0.25)
     assert got.start_step == 2 and got.result.has_plan
     assert [(s, st) for s, st in got.tried] == [(0, SolveStatus.TIME_LIMIT), (1, SolveStatus.TIME_LIMIT),
