@@ -77,6 +77,9 @@ def test_without_tie_break_the_seeds_decide(monkeypatch):
 
 
 def test_stopped_second_stage_keeps_the_first_stage_plan(monkeypatch):
+    from atm4d.common.planning.bounds import clear_turn_caches
+
+    clear_turn_caches()  # (the lone UAV's cached plan of the tests above came under other SCIP seeds)
     first = plan_distributed(REQ_A, [], CROSS, choice=PlanChoice())
     monkeypatch.setattr(tiebreak, "solve", lambda *a, **k: SolveResult.no_plan(SolveStatus.TIME_LIMIT))
     res = plan_distributed(REQ_A, [], CROSS.replace(planning={"tie_break": "energy"}), choice=PlanChoice())

@@ -29,8 +29,8 @@ from typing import Sequence
 
 import numpy as np
 
-from atm4d.common.planning import budget as work
-from atm4d.common.planning.budget import Budget
+from atm4d.common import budget as work
+from atm4d.common.budget import Budget
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
 from atm4d.common.planning.bounds import add_request, free_arrival
