@@ -397,7 +397,7 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
     reqs = list(sc.requests[:3])
     first_two = plan_centralized(reqs[:2], params).plans
     completions, chains, solves = [], [], []
-    real_chain, real_distributed = planner._distributed_chain, planner.plan_distributed
+    real_chain, real_distributed = planner._distributed_chain, planner._first_stage
     broken = set()  # chains (by their first UAV) made to find nothing
 
     def completion_fails(requests, *a, **kw):  # the completion of the warm start finds nothing
@@ -414,7 +414,7 @@ def test_joint_fallback_takes_the_distributed_sequence_when_the_completion_fails
 
     monkeypatch.setattr(planner, "_sequential_plans", completion_fails)
     monkeypatch.setattr(planner, "_distributed_chain", chain)
-    monkeypatch.setattr(planner, "plan_distributed", distributed)
+    monkeypatch.setattr(planner, "_first_stage", distributed)  # (the chain's one-UAV solves)
     monkeypatch.setattr(planner, "_CHAIN", planner.OrderedDict())
     fast = plan_centralized(reqs, params, warm_start=first_two, choice=PlanChoice(formulation="fast"))
     assert completions == [["uav3"]] and chains == []  # fast: the full joint model decides
