@@ -104,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
     from atm4d.nm.core import NmConfig, NmCore
 
     params, seed, registry = load_params(args)
-    if getattr(args, "live", False):  # the live service on the wall clock: seconds bound its solves
+    if getattr(args, "live", False) and getattr(args, "clock", "wall") == "wall":
+        # the live service on the wall clock: seconds bound its solves (on the simulated clock,
+        # as in a batch run, the solver's work)
         from atm4d.scenarios.overrides import overrides_from_args, with_budget_default
 
         params = with_budget_default(params, overrides_from_args(args), "time")

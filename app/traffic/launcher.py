@@ -225,7 +225,9 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         raise ConfigError(f"--plant-share must be in [0, 1], got {plant_share!r}")
     from atm4d.scenarios.overrides import with_budget_default
 
-    params = with_budget_default(sc.params, overrides, "time")  # a session on the wall clock
+    # the wall clock's session must answer within its steps: seconds bound its solves; the
+    # simulated clock waits for every decision, so the solver's work bounds them, as in a batch run
+    params = with_budget_default(sc.params, overrides, "time" if clock == "wall" else "work")
     if params.safety.scope == "horizon":
         raise ConfigError("live traffic needs UAVs that land: set safety.scope = \"dwell\" (or until_arrival); "
                           "under \"horizon\" every plan holds the airspace to the end of its horizon")
