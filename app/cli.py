@@ -47,6 +47,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "diff": ("atm4d.cli", "cmd_diff"),
     "montecarlo": ("atm4d.cli", "cmd_montecarlo"),
     "scenarios": ("atm4d.cli", "cmd_scenarios"),
+    "zones": ("atm4d.cli", "cmd_zones"),
     "show": ("atm4d.cli", "cmd_show"),
     "nm": ("atm4d.nm.main", "run"),
     "agent": ("atm4d.uav_agent.main", "run"),
@@ -110,6 +111,22 @@ def _args_montecarlo(p: argparse.ArgumentParser) -> None:
 
 def _args_scenarios(p: argparse.ArgumentParser) -> None:
     del p  # no arguments
+
+
+def _args_zones(p: argparse.ArgumentParser) -> None:
+    p.add_argument("action", choices=("import",), help="import: an ED-269 JSON file as [[zone]] tables")
+    p.add_argument("file", metavar="FILE.json", help="EUROCAE ED-269 zones (WGS84 JSON)")
+    p.add_argument("--origin", required=True, metavar="LAT,LON,ALT",
+                   help="the scenario's origin (degrees, degrees, metres AMSL): local (0, 0, 0)")
+    p.add_argument("--epoch", default=None, metavar="ISO-UTC",
+                   help="the instant of step 0 (2026-06-01T14:00:00Z); needed by time-windowed zones")
+    p.add_argument("--dt-s", type=float, default=None, metavar="S",
+                   help="step length of the airspace clock (default: the planning default)")
+    p.add_argument("--ceiling-m", type=float, default=None, metavar="M",
+                   help="local height written for a volume without an upper limit (else it is refused)")
+    p.add_argument("--authorise", action="append", default=[], metavar="ZONE=UAV,UAV",
+                   help="UAVs a REQ_AUTHORISATION zone does not constrain (ED-269 names no vehicles); repeatable")
+    p.add_argument("--out", default=None, metavar="ZONES.toml", help="write the tables here (default: stdout)")
 
 
 def _args_reproduce(p: argparse.ArgumentParser) -> None:
@@ -178,6 +195,7 @@ ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "diff": ("compare two plan files field by field, timings left out (exit 1 when they differ)", _args_diff),
     "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's policies (open or closed loop)", _args_montecarlo),
     "scenarios": ("list the packaged scenarios", _args_scenarios),
+    "zones": ("import EUROCAE ED-269 geographical zones (WGS84 JSON) as a scenario's [[zone]] tables", _args_zones),
     "show": ("print a plan file's summary; draw it (--png) or serve it to a browser (--serve-web)", _args_show),
     "nm": ("run the Network Manager process (Zenoh router on loopback by default)", _args_nm),
     "agent": ("run one UAV agent process (Zenoh client of the NM)", _args_agent),
@@ -485,6 +503,49 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------------------- entry point
+
+
+def cmd_zones(args: argparse.Namespace) -> int:
+    """``atm4d zones import``: ED-269 zones in the scenario's local frame, as ``[[zone]]`` tables."""
+    import json
+    from pathlib import Path
+
+    from atm4d.common.params import Planning
+    from atm4d.common.types import check_uav_id
+    from atm4d.scenarios.ed269 import parse_epoch, parse_origin, zones_from_ed269, zones_toml
+
+    check_outputs(files=[("--out", args.out)])
+    origin = parse_origin(args.origin)
+    epoch = None if args.epoch is None else parse_epoch(args.epoch)
+    dt_s = Planning().dt_s if args.dt_s is None else args.dt_s
+    authorised: dict[str, list[str]] = {}
+    for spec in args.authorise:
+        zone, sep, ids = spec.partition("=")
+        if not sep or not zone or not ids:
+            raise ConfigError(f"--authorise must be ZONE=UAV,UAV, got {spec!r}")
+        authorised.setdefault(zone, []).extend(check_uav_id(u.strip()) for u in ids.split(","))
+    try:
+        data = json.loads(Path(args.file).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{args.file}: cannot read: {exc.strerror or exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{args.file}: not JSON: {exc}") from None
+    try:
+        zones = zones_from_ed269(data, origin, epoch=epoch, dt_s=dt_s, authorised=authorised,
+                                 ceiling_m=args.ceiling_m)
+    except ConfigError as exc:
+        raise ConfigError(f"{args.file}: {exc}") from None
+    header = [f"{len(zones)} zone(s) of {Path(args.file).name} (EUROCAE ED-269), written by `atm4d zones import`",
+              f"origin {origin.lat_deg:g}, {origin.lon_deg:g}, {origin.alt_m:g} m (local east, north, up in metres)"]
+    if epoch is not None:
+        header.append(f"step 0 at {epoch.isoformat().replace('+00:00', 'Z')}, dt = {dt_s:g} s")
+    text = zones_toml(zones, header)
+    if args.out:
+        Path(args.out).write_text(text, encoding="utf-8")
+        print(f"wrote {args.out}: {len(zones)} zone(s)")
+    else:
+        sys.stdout.write(text)
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
