@@ -475,7 +475,7 @@ def plan(scenario: "Scenario | str | os.PathLike[str]", *, seed: int | None = No
     from atm4d.common.planning.run import run_scenario
 
     run = run_scenario(sc.requests, sc.params, mode=mode, order=order, seed=sc.seed, progress=progress,
-                       choice=plan_choice)
+                       choice=plan_choice, vertiports=sc.vertiports)
     return PlanResult(scenario=sc, run=run)
 
 

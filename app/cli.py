@@ -362,6 +362,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
                 seed=scenario.seed,
                 progress=progress,
                 on_decision=shown if viewer is not None else None,
+                vertiports=scenario.vertiports,
             )
         print("\n".join(summary_lines(run)))
         if args.out:

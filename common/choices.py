@@ -204,6 +204,7 @@ REJECT_CODES = (
     "rate_limit",  # over a per-id or the global rate limit (non-final)
     "late",  # live: the departure window passed before a plan could be committed
     "bad_start",  # a request's start that is not where the UAV's own latest telemetry puts it
+    "pad_full",  # its vertiport would hold more UAVs than its capacity (atm4d.common.vertiports)
 )
 
 #: the phases of a batch NM (the ``phase`` of a status message)
@@ -242,8 +243,8 @@ PROTOCOL_CODES = (
 )
 
 #: why a UAV was not admitted (atm4d.common.planning.diagnose), in the order they are tried; no default
-REASONS = ("start_conflict", "beyond_reach", "blocked", "target_blocked", "no_gap", "no_slot", "time_limit",
-           "work_limit", "interrupted", "error")
+REASONS = ("start_conflict", "beyond_reach", "blocked", "target_blocked", "no_gap", "no_slot", "pad_full",
+           "time_limit", "work_limit", "interrupted", "error")
 
 DESCRIPTIONS: dict[str, dict[str, str]] = {
     "mode": {
@@ -300,6 +301,8 @@ DESCRIPTIONS: dict[str, dict[str, str]] = {
                           "safety.scope=until_arrival, or a bigger airspace)",
         "no_gap": "no route through the committed plans (another --order, or fewer UAVs)",
         "no_slot": "no departure step of its window has a plan (a later latest_step, or a shorter safety.dwell_steps)",
+        "pad_full": "its vertiport has no room when it would wait, depart or land (a later window, another pad, "
+                    "or a larger capacity)",
         "time_limit": "no plan found within the time limit (--time-limit SEC)",
         "work_limit": "no plan found within a limit of the solver's work (nodes, gap, solutions, memory)",
         "interrupted": "the solve was interrupted (SIGINT) before it found a plan",

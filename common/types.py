@@ -320,6 +320,7 @@ class RunResult:
     outcomes: tuple[UavOutcome, ...]
     choice: PlanChoice = PlanChoice()
     wall_time_s: float = 0.0
+    vertiports: tuple = ()  # atm4d.common.vertiports.Vertiport, the pads the plans were made against
 
     @property
     def admitted(self) -> tuple[UavOutcome, ...]:

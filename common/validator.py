@@ -54,6 +54,7 @@ import numpy as np
 from atm4d.common.params import Params, Vehicle
 from atm4d.common.registry import Registry
 from atm4d.common.types import RunResult, UavPlan
+from atm4d.common.vertiports import overfull, plan_uses
 
 KINDS = (
     "horizon",  # plan length differs from params.planning.horizon_steps
@@ -74,6 +75,7 @@ KINDS = (
     "obstacle",  # distance from mu_t to a binding, active obstacle < r_t + d_i at a step it is in the air
     "altitude",  # mu_t,z within r_t + d_i of a floor or a ceiling that is set, at a step it is in the air
     "registry",  # validate_run with a registry: an unregistered id, or a vehicle other than the registered one
+    "vertiport",  # a vertiport holds more UAVs than its capacity at a step (atm4d.common.vertiports)
 )
 
 RADII_RTOL = 1e-6
@@ -744,4 +746,15 @@ def validate_run(run: RunResult, tol: float = 1e-6, registry: Registry | None = 
         if req.prev_control_n is not None:
             prev[p.uav_id] = req.prev_control_n
     out.extend(check_plans(plans, params, separation=run.choice.variant != "bound", tol=tol, prev_controls=prev))
+    out.extend(_check_pads(run))
     return out
+
+
+def _check_pads(run: RunResult) -> list[Violation]:
+    """The vertiports' occupancy over the admitted plans (each request's window start, its
+    plan's departure and landing): kind ``"vertiport"`` at every step a pad is over-full."""
+    if not run.vertiports:
+        return []
+    uses = [u for o in run.admitted if o.plan is not None for u in plan_uses(o.request, o.plan, run.vertiports)]
+    return [Violation("vertiport", e.holders, e.step, str(e), float(len(e.holders) - e.capacity))
+            for e in overfull(uses, run.vertiports)]

@@ -12,6 +12,7 @@ from atm4d.common.params import Params
 from atm4d.common.registry import Registry
 from atm4d.nm.intake import IntakeLimits
 from atm4d.common.types import SolveStatus, UavRequest
+from atm4d.common.vertiports import Vertiport, check_vertiports
 from atm4d.common.wire import protocol as P
 
 
@@ -110,6 +111,7 @@ class NmConfig:
     index_hint: bool = True  # without a registry: order a batch by the requests' own `index` (never when secure)
     intake: IntakeLimits = field(default_factory=IntakeLimits)  # queue bound and rate limits (nm/intake.py)
     live: LiveConfig | None = None  # the live service on the airspace clock (nm/live.py); None: a batch run
+    vertiports: tuple[Vertiport, ...] = ()  # the pads whose occupancy every commit respects (common/vertiports.py)
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, Params):
@@ -136,6 +138,9 @@ class NmConfig:
             if self.mode != "distributed" or self.expect is not None:
                 raise ConfigError("the live service runs in mode distributed without expect (it serves traffic "
                                   "until stopped; a centralized slot search is not built)")
+        object.__setattr__(self, "vertiports", check_vertiports(self.vertiports))
+        if not all(isinstance(v, Vertiport) for v in self.vertiports):
+            raise ConfigError("NmConfig.vertiports must be Vertiport values")
         if not isinstance(self.grant_retry_s, (int, float)) or not math.isfinite(self.grant_retry_s) \
                 or self.grant_retry_s < 0:
             raise ConfigError(f"NmConfig.grant_retry_s must be a finite number >= 0, got {self.grant_retry_s!r}")

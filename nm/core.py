@@ -48,6 +48,7 @@ from atm4d.common.wire.faults import SimFaults
 from atm4d.common.wire.signing import NmSigner
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
+from atm4d.common.vertiports import PadBook
 
 from atm4d.nm import centralized, live, recovery, scheduling, submissions
 from atm4d.nm.admission import (PositionReports, normalize_request, start_conflict, submission_for_turn,
@@ -561,6 +562,9 @@ class NmCore:
             return "bad_request", "bad_request: start outside the airspace"
         if max(abs(x) for x in msg.target_m) > half:
             return "bad_request", "bad_request: target outside the airspace"
+        if self.cfg.mode == "centralized" and PadBook(self.cfg.vertiports).involves(msg.to_uav_request()):
+            return "unsupported", ("unsupported: a UAV that departs from or lands on a vertiport is planned in mode "
+                                   "distributed (its slots against the pads booked before it)")
         if self.params.safety.uncertainty == "closed_loop":  # else its vehicle would fail a whole batch's solve
             from atm4d.common.planning.tracking import tracking_model
 
@@ -702,7 +706,7 @@ class NmCore:
         order += [u for u in self.outcomes if u not in order]  # decided before planning (bad requests, lost)
         return RunResult(params=self.params, mode=self.cfg.mode, order=tuple(order),
                          outcomes=tuple(self.outcomes[u] for u in order), choice=self.cfg.choice,
-                         wall_time_s=self.clock() - self._t0)
+                         wall_time_s=self.clock() - self._t0, vertiports=self.cfg.vertiports)
 
     def undecided(self) -> list[str]:
         return [u for u in self.requests if u not in self.outcomes]

@@ -32,18 +32,19 @@ from atm4d.common.process.contract import (entry_point, NM_FAILED, NM_OK, NM_REA
 log = logging.getLogger("atm4d.nm")
 
 
-def load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
-    """Params, the seed and the registry (None without one) from ``--scenario`` or ``--params``,
-    with ``--set``/``--time-limit``; ``--registry FILE`` replaces the scenario's registry."""
-    params, seed, registry = _load_params(args)
+def load_params(args: argparse.Namespace) -> tuple[Any, int, Any, tuple]:
+    """Params, the seed, the registry (None without one) and the vertiports (the scenario's) from
+    ``--scenario`` or ``--params``, with ``--set``/``--time-limit``; ``--registry FILE`` replaces
+    the scenario's registry."""
+    params, seed, registry, vertiports = _load_params(args)
     if getattr(args, "registry", None):
         from atm4d.common.registry import load_registry
 
         registry = load_registry(args.registry, params.vehicle)
-    return params, seed, registry
+    return params, seed, registry, vertiports
 
 
-def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
+def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any, tuple]:
     from atm4d.common.params import Params
     from atm4d.scenarios.overrides import overrides_from_args
 
@@ -59,7 +60,7 @@ def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
         from atm4d.common.registry import Registry
 
         sc = load_scenario(scenario, seed=seed, overrides=overrides)
-        return sc.params, sc.seed, Registry.from_requests(sc.requests, sc.params.vehicle)
+        return sc.params, sc.seed, Registry.from_requests(sc.requests, sc.params.vehicle), sc.vertiports
     params = Params()
     if params_file:
         try:
@@ -71,7 +72,7 @@ def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any]:
         from atm4d.scenarios.overrides import apply_overrides
 
         params = apply_overrides(params, overrides)
-    return params, 0 if seed is None else int(seed), None
+    return params, 0 if seed is None else int(seed), None, ()
 
 
 def live_config(args: argparse.Namespace) -> Any:
@@ -103,12 +104,12 @@ def run(args: argparse.Namespace) -> int:
     from atm4d.common.process.flags import plan_choice
     from atm4d.nm.core import NmConfig, NmCore
 
-    params, seed, registry = load_params(args)
+    params, seed, registry, vertiports = load_params(args)
     cfg = NmConfig(params, mode=args.mode, order=args.order, seed=seed, choice=plan_choice(args), expect=args.expect,
                    window_s=args.window, collect_timeout_s=args.collect_timeout,
                    grant_timeout_s=args.grant_timeout, on_deadline=args.on_deadline,
                    registry=registry, index_hint=not args.auth_file,  # secure: a UAV's index is never trusted
-                   live=live_config(args))
+                   live=live_config(args), vertiports=vertiports)
     from atm4d.common.wire.signing import NmSigner
 
     signer = NmSigner.load_or_create(args.signing_key) if args.signing_key else NmSigner.generate()

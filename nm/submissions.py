@@ -8,6 +8,8 @@ from __future__ import annotations
 import math
 
 from atm4d.common.errors import ConfigError
+from atm4d.common.types import UavPlan, UavRequest
+from atm4d.common.vertiports import PadBook
 from atm4d.common.planning.diagnose import diagnose
 from atm4d.common.wire import protocol as P
 from atm4d.nm import live, replan, scheduling
@@ -75,6 +77,18 @@ def on_submission(core: NmContext, msg: P.Submission) -> None:
     core.maybe_done()
 
 
+def pad_refusal(core: NmContext, request: UavRequest, plan: UavPlan) -> str:
+    """Why the vertiports cannot take ``plan`` after the plans committed so far ("" if they can):
+    the one occupancy rule (:class:`atm4d.common.vertiports.PadBook`), booked in commit order."""
+    if not core.cfg.vertiports:
+        return ""
+    book = PadBook(core.cfg.vertiports)
+    for o in core.outcomes.values():
+        if o.admitted and o.plan is not None:
+            book = book.booked(o.request, o.plan)
+    return book.plan_refusal(request, plan)
+
+
 def check_and_commit(core: NmContext, entry: QueuedRequest, msg: P.Submission, stale: bool = False) -> None:
     """Rebuild the submitted plan from the *request*, re-validate it against the committed set,
     commit it or reject it with the validator's findings."""
@@ -108,6 +122,12 @@ def check_and_commit(core: NmContext, entry: QueuedRequest, msg: P.Submission, s
         core.rec.plan(plan, "rejected", None)
         core.reject(uid, code, f"{code}: {text}{more}", turn=msg.turn, ref_seq=msg.seq,
                     solve_time_s=msg.solve_time_s)
+        return
+    why = pad_refusal(core, req, plan)
+    if why:
+        core.rec.plan(plan, "rejected", None)
+        core.reject(uid, "pad_full", f"pad_full: {why}", turn=msg.turn, ref_seq=msg.seq,
+                    solve_time_s=msg.solve_time_s, why="pad_full")
         return
     if core.commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
         live.committed(core, plan, msg.status)

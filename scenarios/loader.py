@@ -9,8 +9,9 @@ every key below). A scenario is a TOML file with
   whose keys override the fields of :class:`atm4d.common.params.Params` (defaults = Section 6.1);
 * exactly one of
 
-  - explicit ``[[uav]]`` entries with ``id`` (str), ``start`` (3 numbers, m), ``target``
-    (3 numbers, m), and *at most one* of ``velocity`` (3 numbers, m/s) or ``speed_m_s``
+  - explicit ``[[uav]]`` entries with ``id`` (str), ``start`` (3 numbers, m) or ``from`` (a
+    ``[[vertiport]]`` id: the start is its pad), ``target`` (3 numbers, m) or ``to`` (a vertiport
+    id), and *at most one* of ``velocity`` (3 numbers, m/s) or ``speed_m_s``
     (number >= 0, direction towards the centre of the flying zone: velocity
     ``-s * p / |p|`` for a start ``p``); with neither the UAV starts at rest. Optional
     ``prev_control_n`` (3 numbers, N) and a ``[uav.vehicle]`` table whose keys override the
@@ -31,7 +32,9 @@ refused.
 
 Optional ``[[fault]]`` tables configure the transport fault injector for ``atm4d swarm``
 (keys ``key``, ``delay``, ``drop``, ``dup``, ``reorder``, ``hold_s``; see :mod:`atm4d.common.wire.faults`);
-``atm4d plan`` ignores them. An optional ``[traffic]`` table (keys :data:`TRAFFIC_KEYS`) says what
+``atm4d plan`` ignores them. Optional ``[[vertiport]]`` tables (keys ``id``, ``position_m``,
+``capacity``, ``turnaround_steps``; :mod:`atm4d.common.vertiports`) are pads whose occupancy the
+plans respect. An optional ``[traffic]`` table (keys :data:`TRAFFIC_KEYS`) says what
 ``atm4d traffic`` runs when its flags do not.
 
 Every unknown key, at the top level, in any table, in a ``[[uav]]`` entry or in its
@@ -90,13 +93,14 @@ from atm4d.common.errors import ConfigError
 from atm4d.common.obstacles import Obstacle, circumscribed_polygon
 from atm4d.common.params import SECTIONS, Params, Vehicle, section_from_dict
 from atm4d.common.types import MAX_STEP, UavRequest, check_uav_id
+from atm4d.common.vertiports import Vertiport, check_vertiports, vertiport_at, vertiport_from_dict
 from atm4d.common.planning.motion import min_distance_m
 from atm4d.scenarios.overrides import apply_overrides
 
 __all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
 
 TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault", "traffic", "obstacle", "zone",
-                      *SECTIONS})
+                      "vertiport", *SECTIONS})
 #: an ``[[obstacle]]`` table's keys, by kind
 OBSTACLE_KEYS = {"box": frozenset({"id", "kind", "min_m", "max_m"}),
                  "prism": frozenset({"id", "kind", "polygon_m", "z_min_m", "z_max_m"})}
@@ -106,7 +110,7 @@ ZONE_KEYS = frozenset({"id", "name", "restriction", "authorised", "polygon_m", "
 CIRCLE_SIDES = 16
 #: the optional ``[traffic]`` table: what ``atm4d traffic`` runs when its flags do not say
 TRAFFIC_KEYS = frozenset({"rate_per_min", "duration_s", "times_s", "max_delay_s", "pads", "plant", "plant_share"})
-UAV_KEYS = frozenset({"id", "start", "target", "velocity", "speed_m_s", "prev_control_n", "vehicle",
+UAV_KEYS = frozenset({"id", "start", "target", "from", "to", "velocity", "speed_m_s", "prev_control_n", "vehicle",
                       "earliest_step", "latest_step"})
 GENERATOR_KEYS = frozenset(
     {"kind", "count", "pool", "speed_min_m_s", "speed_max_m_s", "distinct_starts", "distinct_targets", "target_not_start"}
@@ -144,6 +148,7 @@ class Scenario:
     source: Path | None = None
     faults: tuple[Any, ...] = ()
     traffic: Mapping[str, Any] = dataclasses.field(default_factory=dict)  # the [traffic] table, validated
+    vertiports: tuple[Vertiport, ...] = ()  # the [[vertiport]] tables, in file order
 
 
 # --------------------------------------------------------------------------- helpers
@@ -225,7 +230,33 @@ def pool_points(pool: str, edge_m: float) -> np.ndarray:
 # --------------------------------------------------------------------------- UAV tables
 
 
-def _explicit_uavs(entries: Any, params: Params) -> tuple[UavRequest, ...]:
+def _end(entry: dict, point: str, pad: str, vertiports: Sequence[Vertiport], params: Params,
+         where: str) -> tuple[float, float, float]:
+    """A UAV's ``start`` (``target``), or the position of the vertiport its ``from`` (``to``) names."""
+    if (point in entry) == (pad in entry):
+        raise ConfigError(f"{where}: give exactly one of {point!r} or {pad!r} (a vertiport id)")
+    if point in entry:
+        p = _vec3(entry[point], f"{where} {point}")
+        _check_in_zone(p, params, f"{where} {point}")
+        return p
+    found = next((v for v in vertiports if v.vertiport_id == entry[pad]), None)
+    if found is None:
+        raise ConfigError(f"{where}: {pad} = {entry[pad]!r} is not a [[vertiport]] id "
+                          f"{[v.vertiport_id for v in vertiports]}")
+    return found.position_m
+
+
+def _vertiports(entries: Any, params: Params) -> tuple[Vertiport, ...]:
+    """The ``[[vertiport]]`` tables: ids and positions distinct, pads in the flying zone."""
+    if not isinstance(entries, list):
+        raise ConfigError("[[vertiport]] must be an array of tables")
+    out = check_vertiports(vertiport_from_dict(e, f"[[vertiport]] #{k}") for k, e in enumerate(entries, start=1))
+    for v in out:
+        _check_in_zone(v.position_m, params, f"[[vertiport]] {v.vertiport_id!r} position_m")
+    return out
+
+
+def _explicit_uavs(entries: Any, params: Params, vertiports: Sequence[Vertiport] = ()) -> tuple[UavRequest, ...]:
     if not isinstance(entries, list) or not entries:
         raise ConfigError("[[uav]] must be a non-empty array of tables")
     if len(entries) > MAX_UAVS:
@@ -240,9 +271,8 @@ def _explicit_uavs(entries: Any, params: Params) -> tuple[UavRequest, ...]:
         if "id" in entry and isinstance(entry["id"], str):
             where = f"[[uav]] #{k} (id {entry['id']!r})"
         _unknown(entry, UAV_KEYS, where)
-        for key in ("id", "start", "target"):
-            if key not in entry:
-                raise ConfigError(f"{where}: missing required key {key!r}")
+        if "id" not in entry:
+            raise ConfigError(f"{where}: missing required key 'id'")
         try:
             uav_id = check_uav_id(entry["id"])
         except ConfigError as exc:
@@ -250,10 +280,8 @@ def _explicit_uavs(entries: Any, params: Params) -> tuple[UavRequest, ...]:
         if uav_id in seen:
             raise ConfigError(f"{where}: duplicate uav id {uav_id!r}")
         seen.add(uav_id)
-        start = _vec3(entry["start"], f"{where} start")
-        target = _vec3(entry["target"], f"{where} target")
-        _check_in_zone(start, params, f"{where} start")
-        _check_in_zone(target, params, f"{where} target")
+        start = _end(entry, "start", "from", vertiports, params, where)
+        target = _end(entry, "target", "to", vertiports, params, where)
         if "velocity" in entry and "speed_m_s" in entry:
             raise ConfigError(f"{where}: give either 'velocity' or 'speed_m_s', not both")
         if "velocity" in entry:
@@ -394,29 +422,34 @@ def scenario_from_dict(
     has_uav, has_gen = "uav" in data, "generator" in data
     if has_uav == has_gen:
         raise ConfigError("a scenario needs exactly one of [[uav]] entries or a [generator] table")
+    vertiports = _vertiports(data.get("vertiport", []), params)
     if has_uav:
-        requests = _explicit_uavs(data["uav"], params)
+        requests = _explicit_uavs(data["uav"], params, vertiports)
     else:
         requests = _generated_uavs(data["generator"], params, eff_seed)
-    _check_starts_apart(requests, params)
+    _check_starts_apart(requests, params, vertiports)
     _check_outside_obstacles(requests, params)
     faults = _faults(data.get("fault", []))
     _check_tracking(params, requests)
     return Scenario(name=name, description=description, params=params, requests=requests, seed=eff_seed,
-                    source=source, faults=faults, traffic=_traffic(data.get("traffic", {})))
+                    source=source, faults=faults, traffic=_traffic(data.get("traffic", {})), vertiports=vertiports)
 
 
-def _check_starts_apart(requests: Sequence[UavRequest], params: Params) -> None:
+def _check_starts_apart(requests: Sequence[UavRequest], params: Params, vertiports: Sequence[Vertiport] = ()) -> None:
     """Two UAVs that depart together from starts within d_min of each other collide at their
     departure whatever is planned: a bad scenario, refused when it loads (as the planner would
     refuse the second of them). UAVs departing at other steps (or with a departure window) may
-    share a pad: the planner sees where the earlier one is when the later one leaves."""
+    share a pad: the planner sees where the earlier one is when the later one leaves. Two that
+    depart from one vertiport are the pad's to order (its capacity refuses the later one, by name)."""
     starts = [np.array(r.start_state[:3]) for r in requests]
     vehicles = [r.vehicle or params.vehicle for r in requests]
     fixed = [r.latest_step is None or r.latest_step == r.start_step for r in requests]
     for a in range(len(requests)):
         for b in range(a + 1, len(requests)):
             if not (fixed[a] and fixed[b] and requests[a].start_step == requests[b].start_step):
+                continue
+            pad = vertiport_at(starts[a], vertiports)
+            if pad is not None and pad.holds(starts[b]):
                 continue
             gap = float(np.linalg.norm(starts[a] - starts[b]))
             d_min = min_distance_m(vehicles[a], vehicles[b], params.safety)

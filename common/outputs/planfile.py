@@ -21,13 +21,16 @@ from atm4d.common.choices import FORMULATIONS, MODES, POLYHEDRA, VARIANTS, PlanC
 from atm4d.common.errors import ConfigError, PlanFormatError
 from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest
+from atm4d.common.vertiports import check_vertiports, vertiport_from_dict
 
 FORMAT = "atm4d.plans/1"
 STATUSES = ("admitted", "rejected")
 
 _TOP_REQUIRED = ("format", "params", "mode", "variant", "polyhedron", "formulation", "order",
                  "aggregate_flying_time_s", "uavs")
-_TOP_OPTIONAL = ("wall_time_s",)
+_TOP_OPTIONAL = ("wall_time_s", "airspace")
+# what the plans were made against besides the parameters (additive: absent means none)
+_AIRSPACE_OPTIONAL = ("vertiports",)
 _UAV_COMMON = ("id", "status", "start_state", "target", "solve_time_s")
 _UAV_OPTIONAL = ("vehicle", "prev_control_n", "reason_code", "solve_status", "solve_gap", "earliest_step",
                  "latest_step", "start_step")
@@ -119,6 +122,9 @@ def run_to_dict(run: RunResult) -> dict[str, Any]:
                 entry["control_margin_n"] = float(p.control_margin_n)
                 entry["rate_margin_n"] = float(p.rate_margin_n)
         uavs.append(entry)
+    extra: dict[str, Any] = {}
+    if run.vertiports:
+        extra["airspace"] = {"vertiports": [v.to_dict() for v in run.vertiports]}
     return {
         "format": FORMAT,
         "params": params.to_dict(),
@@ -129,6 +135,7 @@ def run_to_dict(run: RunResult) -> dict[str, Any]:
         "order": list(run.order),
         "aggregate_flying_time_s": float(run.aggregate_flying_time_s),
         "wall_time_s": float(run.wall_time_s),
+        **extra,
         "uavs": uavs,
     }
 
@@ -322,12 +329,24 @@ def run_from_dict(data: Any) -> RunResult:
         raise PlanFormatError(f"uavs: duplicate UAV ids in {ids}")
     if order != ids:
         raise PlanFormatError(f"order: {order} does not match the ids of uavs {ids}")
-    run = RunResult(params, mode, tuple(order), outcomes, choice, wall_time_s=wall)
+    run = RunResult(params, mode, tuple(order), outcomes, choice, wall_time_s=wall,
+                    vertiports=_vertiports(data.get("airspace", {})))
     agg = _num(data["aggregate_flying_time_s"], "aggregate_flying_time_s", nonneg=True)
     if not math.isclose(agg, run.aggregate_flying_time_s, rel_tol=1e-12, abs_tol=1e-12):
         raise PlanFormatError(f"aggregate_flying_time_s: {agg!r} != sum of the UAVs' flying times "
                               f"{run.aggregate_flying_time_s!r}")
     return run
+
+
+def _vertiports(airspace: Any) -> tuple:
+    _check_keys(airspace, (), _AIRSPACE_OPTIONAL, "airspace")
+    entries = airspace.get("vertiports", [])
+    if not isinstance(entries, list):
+        raise PlanFormatError("airspace.vertiports: must be a list")
+    try:
+        return check_vertiports(vertiport_from_dict(d, f"airspace.vertiports[{k}]") for k, d in enumerate(entries))
+    except ConfigError as exc:
+        raise PlanFormatError(str(exc)) from None
 
 
 def read_plan_file(path: str | os.PathLike[str]) -> RunResult:

@@ -21,6 +21,7 @@ from atm4d.common.params import Params
 from atm4d.common.planning import planner, slots
 from atm4d.common.planning.diagnose import Diagnosis, diagnose
 from atm4d.common.types import RunResult, SolveResult, SolveStatus, UavOutcome, UavPlan, UavRequest
+from atm4d.common.vertiports import PadBook, Vertiport
 
 Progress = Callable[[int, int, str], None]
 #: ``(request, committed, params, **kw) -> SolveResult``, as :func:`planner.plan_distributed`
@@ -120,6 +121,7 @@ def admit(
     on_decision: Callable[[int, Decision], None] | None = None,
     on_joint: Callable[[SolveResult], None] | None = None,
     choice: PlanChoice = PlanChoice(),
+    pads: PadBook | None = None,
 ) -> Admission:
     """Admit ``ordered`` (already in planning order) around the ``committed`` plans.
 
@@ -142,9 +144,19 @@ def admit(
         the whole batch) and after each decision, and with the result of that joint solve.
     choice : PlanChoice
         Passed to every solve.
+    pads : PadBook, optional
+        The vertiports and the pad uses of the ``committed`` plans: each request that departs
+        from or lands on a vertiport is planned by :func:`slots.plan_at_pads` (its slots
+        respect the pads' occupancy; refused ``pad_full`` when they cannot), and its admitted
+        plan books its pads for the requests after it. Distributed mode, with admit's own
+        slot search (no ``solve_one``).
     """
     if mode not in MODES:
         raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
+    padded = pads is not None and any(pads.involves(r) for r in ordered)
+    if padded and (mode != "distributed" or solve_one is not None):
+        raise ConfigError("UAVs that depart from or land on vertiports are planned in mode distributed "
+                          "(each one's slots against the pads booked before it)")
     if mode == "centralized":
         check_one_clock(ordered)
     # (a request with a departure window is planned at the earliest feasible slot of it)
@@ -168,11 +180,17 @@ def admit(
         for i, req in enumerate(ordered):
             if on_start is not None:
                 on_start(i, req)
-            res = one(req, committed + plans, params, choice=choice)
+            pad_why = ""
+            if padded and pads.involves(req):
+                res, pad_why = slots.plan_at_pads(req, committed + plans, params, pads, choice=choice)
+            else:
+                res = one(req, committed + plans, params, choice=choice)
             ok = res.has_plan
             if ok:
                 plans.append(res.plans[0])
-            diag = None if ok else why(req, res, committed + plans)
+                if padded:
+                    pads = pads.booked(req, res.plans[0])
+            diag = None if ok else (Diagnosis("pad_full", pad_why) if pad_why else why(req, res, committed + plans))
             if not decide(i, Decision(req, res, ok, len(plans) + (0 if ok else 1), tuple(plans), res.solve_time_s,
                                       diagnosis=diag)):
                 return Admission(tuple(decisions), tuple(plans), stopped_early=i + 1 < len(ordered))
@@ -216,6 +234,7 @@ def run_scenario(
     seed: int = 0,
     progress: Progress | None = None,
     on_decision: Callable[[Decision], None] | None = None,
+    vertiports: Sequence[Vertiport] = (),
 ) -> RunResult:
     """Plan a whole scenario in-process: :func:`order_requests`, then :func:`admit`.
 
@@ -225,6 +244,8 @@ def run_scenario(
     one by one, each admission re-solving the admitted set plus the newcomer jointly (warm
     started from the previous joint plan), and a newcomer that does not fit is rejected.
     ``on_decision`` is called with each :class:`Decision` as it is made (e.g. to draw it live).
+    ``vertiports``: the scenario's; the UAVs that use them respect their occupancy (see
+    :func:`admit`'s ``pads``), and the result records them.
     """
     if mode not in MODES:
         raise ConfigError(f"mode must be one of {MODES}, got {mode!r}")
@@ -261,8 +282,8 @@ def run_scenario(
             tell(i + 1, f"{d.request.uav_id}: {d.result.status.value} in {d.result.solve_time_s:.2f} s")
 
     adm = admit(ordered, params, mode=mode, on_start=started, on_decision=decided, on_joint=joint_done,
-                choice=choice)
+                choice=choice, pads=PadBook(tuple(vertiports)) if vertiports else None)
     return RunResult(
         params=params, mode=mode, order=tuple(r.uav_id for r in ordered), outcomes=tuple(adm.outcomes()),
-        choice=choice, wall_time_s=time.perf_counter() - t0,
+        choice=choice, wall_time_s=time.perf_counter() - t0, vertiports=tuple(vertiports),
     )

@@ -28,6 +28,7 @@ from atm4d.common.planning.plans import validate_plans
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning.timeline import last_present_step
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest, check_step
+from atm4d.common.vertiports import PadBook
 
 #: ``(request, committed, params, *, time_limit_s, **kw) -> SolveResult``, as
 #: :func:`planner.plan_distributed` (a slot search passes each probe's deadline as ``time_limit_s``)
@@ -296,3 +297,36 @@ def plan_request(request: UavRequest, committed: Sequence[UavPlan], params: Para
     return plan_first_slot(request, committed, params, request.start_step, request.latest_step,
                            solve_one=one, budget_s=budget_s, probe_cap_s=probe_cap_s, not_before=not_before,
                            time_left=time_left, fallback=fallback, **kw).result
+
+
+def plan_at_pads(request: UavRequest, committed: Sequence[UavPlan], params: Params, book: PadBook,
+                 *, solve_one: SolveOne | None = None, **kw) -> tuple[SolveResult, str]:
+    """:func:`plan_request` under the vertiports' occupancy (:mod:`atm4d.common.vertiports`).
+
+    The departure window ends at the last step at which the departure pad has room from the
+    window's start on (none: refused at once); a plan that lands on a full pad moves the search
+    on to the slots after its own. Returns the result and, when the pads refused the request,
+    the sentence naming the vertiport ("" otherwise: the result is the slot search's own).
+    """
+    if not book.involves(request):
+        return plan_request(request, committed, params, solve_one=solve_one, **kw), ""
+    t0 = time.perf_counter()
+    last, why = book.last_departure(request)
+    if last is None:
+        return SolveResult.infeasible(why, SolveStats(time.perf_counter() - t0)), why
+    first = request.start_step
+    while first <= last:
+        slot_req = dataclasses.replace(request, start_step=first, latest_step=last if last > first else None)
+        res = plan_request(slot_req, committed, params, solve_one=solve_one, **kw)
+        if not res.has_plan:
+            if why:  # the pads refused the earlier slots' plans: theirs is the reason
+                return SolveResult(res.status, message=f"{why}; no plan departing later ({res.message})",
+                                   stats=SolveStats(time.perf_counter() - t0)), why
+            return res, ""
+        why = book.plan_refusal(request, res.plans[0])
+        if not why:
+            return res.timed(time.perf_counter() - t0), ""
+        first = res.plans[0].start_step + 1
+    if request.latest_step is not None:
+        why = f"{why}, and no later departure in [{request.start_step}, {request.latest_step}] has room"
+    return SolveResult.infeasible(why, SolveStats(time.perf_counter() - t0)), why
