@@ -91,6 +91,9 @@ def add_nm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--registry", default=None, metavar="FILE.json",
                    help="the registered vehicles ({uav id: vehicle fields or null}, in rank order); default: "
                         "the --scenario's UAVs. Only registered ids are served, each with its registered vehicle")
+    p.add_argument("--vertiports", default=None, metavar="FILE.json",
+                   help="the vertiports whose occupancy every commit respects (a JSON list of {id, position_m, "
+                        "capacity, turnaround_steps}); default: the --scenario's")
     p.add_argument("--signing-key", default=None, metavar="FILE",
                    help="the NM's Ed25519 signing key (PEM); made (0600, public half in FILE.pub) if missing. "
                         "Agents take only messages this key signed (`atm4d agent --nm-key FILE.pub`). Default: a "

@@ -41,7 +41,22 @@ def load_params(args: argparse.Namespace) -> tuple[Any, int, Any, tuple]:
         from atm4d.common.registry import load_registry
 
         registry = load_registry(args.registry, params.vehicle)
+    if getattr(args, "vertiports", None):
+        vertiports = load_vertiports(args.vertiports)
     return params, seed, registry, vertiports
+
+
+def load_vertiports(path: str) -> tuple:
+    """The vertiports of a ``--vertiports`` file: a JSON list of their tables."""
+    from atm4d.common.vertiports import check_vertiports, vertiport_from_dict
+
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read --vertiports {path!r}: {exc}") from None
+    if not isinstance(data, list):
+        raise ConfigError(f"--vertiports {path!r} must hold a JSON list of vertiports")
+    return check_vertiports(vertiport_from_dict(d, f"--vertiports [{k}]") for k, d in enumerate(data))
 
 
 def _load_params(args: argparse.Namespace) -> tuple[Any, int, Any, tuple]:

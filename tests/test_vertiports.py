@@ -4,6 +4,7 @@ check of a submission, the plan file's record and the validator's check from the
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from atm4d.common.params import Params
 from atm4d.common.planning.run import run_scenario
 from atm4d.common.types import UavPlan, UavRequest
 from atm4d.common.validator import validate_run
-from atm4d.common.vertiports import PadBook, PadUse, Vertiport, overfull, plan_uses
+from atm4d.common.vertiports import PadBook, PadUse, Vertiport, overfull, plan_uses, vertiport_at
 from atm4d.scenarios.loader import scenario_from_dict
 from conftest import run_nm_with_agents
 
@@ -139,3 +140,27 @@ def test_a_capacity_1_pad_never_holds_two_uavs_through_the_nm():
     assert b.reason_code == "pad_full" and "vertiport V2 is full" in b.reason
     assert run.vertiports == PADS and validate_run(run) == []
     assert _occupancy(run) == []
+
+
+# --------------------------------------------------------------------------- traffic and the NM process
+
+
+def test_traffic_pairs_vertiports_and_takes_a_pad_while_it_has_room(tmp_path):
+    from atm4d.nm.main import load_vertiports
+    from atm4d.traffic.arrivals import choose_pair, session_pool, vertiport_pool
+
+    pool = session_pool([], PARAMS, None, 0, PADS)
+    assert len(pool) == 6 and all(vertiport_at(s, PADS) and vertiport_at(t, PADS) for s, t in pool)
+    rng = np.random.default_rng(0)
+    in_use = [V1.position_m, V2.position_m]  # one UAV from V1 to V2 still about
+    assert choose_pair(pool, in_use, 2.0, rng, PADS) is None  # only V3 has room: no pair of two
+    roomy = (dataclasses.replace(V1, capacity=2), V2, V3)
+    for _ in range(10):
+        start, target = choose_pair(vertiport_pool(roomy), in_use, 2.0, rng, roomy)
+        assert {start[:3], target} == {V1.position_m, V3.position_m}
+    path = tmp_path / "v.json"
+    path.write_text(json.dumps([v.to_dict() for v in PADS]))
+    assert load_vertiports(str(path)) == PADS
+    path.write_text(json.dumps([{"id": "V1", "position_m": [0, 0, 0], "capacity": 0}]))
+    with pytest.raises(ConfigError, match="capacity"):
+        load_vertiports(str(path))

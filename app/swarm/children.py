@@ -69,6 +69,11 @@ class Workdir:
         return self.path / "registry.json"
 
     @property
+    def vertiports(self) -> Path:
+        """The scenario's vertiports (``atm4d nm --vertiports``)."""
+        return self.path / "vertiports.json"
+
+    @property
     def nm_key(self) -> Path:
         """The NM's signing key of this run (its public half: :func:`atm4d.common.wire.signing.public_key_path`)."""
         return self.path / "nm_signing.key"
@@ -155,8 +160,8 @@ class Commands:
                 "--variant", self.choice.variant, "--polyhedron", self.choice.polyhedron,
                 "--formulation", self.choice.formulation,
                 "--expect", str(self.expect), "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary),
-                "--ready-file", str(wd.nm_ready), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
-                "--collect-timeout", str(max(60.0, min(600.0, self.timeout_s / 4))),
+                "--ready-file", str(wd.nm_ready), "--registry", str(wd.registry), "--vertiports", str(wd.vertiports),
+                "--signing-key", str(wd.nm_key), "--collect-timeout", str(max(60.0, min(600.0, self.timeout_s / 4))),
                 "--linger", str(self.timeout_s), *conn, *self.faults, *self.nm_extra]
         if self.journal:
             argv += ["--journal", str(wd.journal)]

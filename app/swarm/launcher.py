@@ -174,6 +174,7 @@ def run_swarm(
     with OwnedWorkdir(wd, own_dir) as owned:
         wd.path.mkdir(mode=0o700, parents=True, exist_ok=True)
         wd.params.write_text(json.dumps(sc.params.to_dict()))
+        wd.vertiports.write_text(json.dumps([v.to_dict() for v in sc.vertiports]))
         wd.clear_stale()
         from atm4d.common.registry import Registry
 

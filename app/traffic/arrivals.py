@@ -5,7 +5,9 @@ Arrivals are a Poisson process (exponential gaps at ``rate_per_min``, seeded) ov
 takes a start and a target from a *pool*: the scenario's own start/target pairs and, so that a
 busy airspace does not run out of pads, their images under the 24 rotations of the cube (the
 airspace is a cube centred at the origin, so a rotated pair is as valid as the original), or a
-grid of pads on the cube's faces (:func:`grid_pool`). A pad
+grid of pads on the cube's faces (:func:`grid_pool`), or -- when the scenario has vertiports --
+every pair of two of its vertiports (:func:`vertiport_pool`; a vertiport is free while fewer
+UAVs than its capacity use it, and the NM books its steps). A pad
 and its target are in use from the request until the UAV's agent has exited (landed, or rejected),
 and a UAV never takes a pair with a point near one in use: a UAV waiting on its pad is on the
 ground, where no plan sees it, so nobody may land on it or share it. An arrival that finds no
@@ -23,6 +25,7 @@ import numpy as np
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.types import UavRequest
+from atm4d.common.vertiports import Vertiport, vertiport_at
 
 
 def poisson_times(rate_per_min: float, duration_s: float, seed: int) -> list[float]:
@@ -93,10 +96,21 @@ def grid_pool(half_edge_m: float, n: int, seed: int, targets_per_pad: int = 3,
     return pool
 
 
-def session_pool(requests: Sequence[UavRequest], params, pads: int | None, seed: int) -> list[tuple[tuple, tuple]]:
-    """The (start, target) pairs of a traffic session: the scenario's pairs and their rotations,
-    or (``pads``) a seeded grid of pads whose targets are within the reach from rest with the
-    force a plan may use (no plan could get further). ConfigError if no two pads are in reach."""
+def vertiport_pool(vertiports: Sequence[Vertiport]) -> list[tuple[tuple, tuple]]:
+    """(start, target) pairs between the scenario's vertiports: every ordered pair of two of them,
+    starting at rest on the first pad."""
+    return [((*a.position_m, 0.0, 0.0, 0.0), b.position_m) for a in vertiports for b in vertiports if a is not b]
+
+
+def session_pool(requests: Sequence[UavRequest], params, pads: int | None, seed: int,
+                 vertiports: Sequence[Vertiport] = ()) -> list[tuple[tuple, tuple]]:
+    """The (start, target) pairs of a traffic session: with ``pads``, a seeded grid of pads whose
+    targets are within the reach from rest with the force a plan may use (no plan could get
+    further; ConfigError if no two pads are in reach); else the scenario's vertiports (every
+    pair of two, :func:`vertiport_pool`) when it has at least two; else the scenario's pairs and
+    their rotations."""
+    if pads is None and len(vertiports) >= 2:
+        return vertiport_pool(vertiports)
     if pads is None:
         return pad_pool(requests)
     from atm4d.common.planning.motion import travel_bound_m
@@ -111,16 +125,22 @@ def session_pool(requests: Sequence[UavRequest], params, pads: int | None, seed:
 
 
 def choose_pair(pool: Sequence[tuple[tuple, tuple]], in_use: Sequence[Sequence[float]], d_min_m: float,
-                rng: np.random.Generator) -> tuple[tuple, tuple] | None:
-    """A (start, target) pair of ``pool`` whose start and target are both at least ``d_min_m`` from
-    every point ``in_use`` (the pads and targets of UAVs not yet gone), chosen at random; None if
-    there is none."""
+                rng: np.random.Generator, vertiports: Sequence[Vertiport] = ()) -> tuple[tuple, tuple] | None:
+    """A (start, target) pair of ``pool`` whose start and target are both free, chosen at random;
+    None if there is none. A point is free when it is at least ``d_min_m`` from every point
+    ``in_use`` (the pads and targets of UAVs not yet gone) -- or, on one of ``vertiports``, when
+    fewer than its ``capacity`` points in use are on it (the NM then books the pad's steps)."""
     used = np.asarray(in_use, dtype=float).reshape(-1, 3)
-    free = []
-    for i, (start, target) in enumerate(pool):
-        if used.size == 0 or (np.linalg.norm(used - np.asarray(start[:3]), axis=1).min() >= d_min_m
-                              and np.linalg.norm(used - np.asarray(target), axis=1).min() >= d_min_m):
-            free.append(i)
+
+    def free_at(point: Sequence[float]) -> bool:
+        if used.size == 0:
+            return True
+        pad = vertiport_at(point, vertiports)
+        if pad is not None:
+            return sum(pad.holds(u) for u in used) < pad.capacity
+        return bool(np.linalg.norm(used - np.asarray(point[:3]), axis=1).min() >= d_min_m)
+
+    free = [i for i, (start, target) in enumerate(pool) if free_at(start[:3]) and free_at(target)]
     if not free:
         return None
     return pool[free[int(rng.integers(len(free)))]]

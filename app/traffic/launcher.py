@@ -232,7 +232,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         raise ConfigError(f"every request time must be in [0, {duration_s:g}) s")
     dt = params.planning.dt_s
     max_delay_steps = int(round(max_delay_s / dt))
-    pool = session_pool(sc.requests, params, pads, seed)
+    pool = session_pool(sc.requests, params, pads, seed, sc.vertiports)
     d_min = 2 * params.vehicle.chassis_radius_m + params.safety.separation_m
     ids = [f"t{i + 1:04d}" for i in range(len(times))]
     fault_flags = fault_argv(tuple(faults), seed)
@@ -249,13 +249,15 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         wd.params.write_text(json.dumps(params.to_dict()))
         NmSigner.generate().save(wd.nm_key)
         wd.registry.write_text(json.dumps(Registry(tuple(ids), tuple(params.vehicle for _ in ids)).to_dict()))
+        wd.vertiports.write_text(json.dumps([v.to_dict() for v in sc.vertiports]))
         say = progress or (lambda line: None)
         env = secrets_env(dict(os.environ, PYTHONUNBUFFERED="1"), wd.secret_paths())
         t_start = time.monotonic()
         listen = loopback_endpoint(free_port())
         pace = ["--time-scale", str(time_scale), "--lead", str(lead_s)] if clock == "wall" else []
         nm_argv = ["--params", str(wd.params), "--live", "--clock", clock, *pace,
-                   "--seed", str(seed), "--registry", str(wd.registry), "--signing-key", str(wd.nm_key),
+                   "--seed", str(seed), "--registry", str(wd.registry), "--vertiports", str(wd.vertiports),
+                   "--signing-key", str(wd.nm_key),
                    "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary), "--ready-file", str(wd.nm_ready),
                    *connection_argv("router", listen=[listen]), *nm_args, *fault_flags]
         if record:
@@ -295,7 +297,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                     say(f"traffic: {uid} turned away: {max_agents} agents running (--max-agents)")
                     return False
                 pair = choose_pair(pool, [p for u in sorted(in_use) for p in (pairs[u][0][:3], pairs[u][1])], d_min,
-                                   rng)
+                                   rng, sc.vertiports)
                 if pair is None:
                     skipped_pad += 1
                     turned_away[uid] = "no_free_pad"
