@@ -50,6 +50,7 @@ nav:
   - Tutorial: tutorial.md
   - How-to:
       - Write a scenario: howto-scenario.md
+      - Plan against a real district: howto-district.md
       - Run on several hosts: howto-hosts.md
       - Deploy securely: howto-secure.md
       - Inject faults: howto-faults.md
