@@ -134,8 +134,11 @@ def arrival_use(request: UavRequest, plan: UavPlan, vertiports: Sequence[Vertipo
 
 
 def plan_uses(request: UavRequest, plan: UavPlan, vertiports: Sequence[Vertiport]) -> tuple[PadUse, ...]:
-    """Every pad use of an admitted request: its departure (at the plan's start step), its landing."""
-    uses = (departure_use(request, plan.start_step, vertiports), arrival_use(request, plan, vertiports))
+    """Every pad use of an admitted request: its departure (at the plan's start step; none for a
+    plan that starts in the air, as a re-plan in flight does), its landing."""
+    on_pad = vertiport_at(plan.start_state, vertiports) is not None
+    uses = (departure_use(request, plan.start_step, vertiports) if on_pad else None,
+            arrival_use(request, plan, vertiports))
     return tuple(u for u in uses if u is not None)
 
 

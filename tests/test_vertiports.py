@@ -48,6 +48,8 @@ def test_a_pad_counts_a_uav_from_its_window_start_to_its_turnaround():
     a = UavRequest("a", (*V1.position_m, 0, 0, 0), V2.position_m, start_step=3, latest_step=9)
     plan = _plan("a", V1.position_m, V2.position_m, start_step=5, arrival_step=11)
     assert plan_uses(a, plan, PADS) == (PadUse("V1", "a", 3, 7, False), PadUse("V2", "a", 16, 24, True))
+    in_flight = _plan("a", (0.0, 5.0, 10.0), V2.position_m, start_step=9, arrival_step=8)  # a re-plan in the air
+    assert plan_uses(a, in_flight, PADS) == (PadUse("V2", "a", 17, 25, True),)
     book = PadBook(PADS).booked(a, plan)
     # a second UAV waiting on V1 from step 7 overlaps a's turnaround; from step 8 it is free
     b = UavRequest("b", (*V1.position_m, 0, 0, 0), (0.0, 10.0, 0.0), start_step=7)
