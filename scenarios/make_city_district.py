@@ -10,7 +10,9 @@ the others hold 46 buildings (boxes of varied heights, a few hexagonal towers an
 prisms, some blocks split in two). The three geofences are the EUROCAE ED-269 zones of
 ``examples/city_district_zones.json`` imported into the local frame (``atm4d zones import``'s
 conversion, with the same origin and clock), so the scenario plans against a real zone file.
-Eight closed-loop UAVs fly between the vertiports and land; the ``[traffic]`` table makes
+Eight closed-loop UAVs fly between the vertiports and land (a calm vehicle: its closed-loop safety
+radius stays under 5 m, so a street keeps a corridor once the buildings are inflated by it, and
+the pads' hover points are 8 m up, clear of the floor by it); the ``[traffic]`` table makes
 ``atm4d traffic city_district`` a 10-minute session at 60 requests a minute.
 """
 
@@ -31,7 +33,7 @@ DT_S = 2.0
 HORIZON_STEPS = 55  # 110 s: a UAV at 14 m/s crosses the 1 km district in ~75 s plus its climb
 CENTRES_M = (-420.0, -280.0, -140.0, 0.0, 140.0, 280.0, 420.0)
 HALF_BLOCK_M = 45.0
-PAD_Z_M = 3.0  # the hover point over a pad: UAVs depart from and land at it
+PAD_Z_M = 8.0  # the hover point over a pad (UAVs depart from and land at it): above the floor by r_t
 #: the open squares: (vertiport id, block centre)
 VERTIPORTS = (("V1", (-420.0, -420.0)), ("V2", (0.0, -420.0)), ("V3", (420.0, -420.0)),
               ("V4", (-420.0, 420.0)), ("V5", (0.0, 420.0)), ("V6", (420.0, 420.0)))
@@ -108,7 +110,7 @@ def scenario() -> str:
               '6 vertiports, closed loop"',
               "seed = 0", "",
               "[airspace]", "edge_m = 1000.0", "floor_m = 0.0", "ceiling_m = 120.0", "target_edge_m = 4.0", "",
-              "[vehicle]", "u_max_n = 30.0", "du_max_n = 5.0", "", "[safety]", 'uncertainty = "closed_loop"',
+              "[vehicle]", "u_max_n = 30.0", "du_max_n = 5.0", "sigma_alpha_m_s2 = [0.02, 0.02, 0.02]", "", "[safety]", 'uncertainty = "closed_loop"',
               'scope = "dwell"', "dwell_steps = 2", "",
               "[planning]", f"dt_s = {DT_S}", f"horizon_steps = {HORIZON_STEPS}", "",
               "[traffic]", "rate_per_min = 60.0", "duration_s = 600.0", "max_delay_s = 60.0", ""]
