@@ -353,3 +353,47 @@ def test_a_script_run_from_the_repository_root_imports_the_installed_package(tmp
         script.unlink()
     assert proc.returncode == 0, proc.stderr
     assert "PlanChoice(" in proc.stdout
+
+
+PADS_SCENARIO = """name = "pads"
+seed = 0
+[airspace]
+edge_m = 40.0
+[safety]
+uncertainty = "closed_loop"
+scope = "dwell"
+dwell_steps = 2
+[[vertiport]]
+id = "V1"
+position_m = [-15.0, 0.0, 0.0]
+[[vertiport]]
+id = "V2"
+position_m = [15.0, 0.0, 0.0]
+turnaround_steps = 8
+[[uav]]
+id = "a"
+from = "V1"
+to = "V2"
+[[uav]]
+id = "b"
+from = "V2"
+target = [15.0, 15.0, 10.0]
+earliest_step = 5
+"""
+
+
+def test_swarm_nm_books_the_scenarios_vertiports(tmp_path):
+    """b waits on V2 from step 5 while a lands on it: the NM process (given the scenario's
+    vertiports by the launcher) refuses b's plan naming the pad, and the plan file records them."""
+    (tmp_path / "pads.toml").write_text(PADS_SCENARIO)
+    proc = atm4d("swarm", "pads.toml", "--no-fly", "--out", "p.json", cwd=tmp_path, timeout=180)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    import json
+
+    data = json.loads((tmp_path / "p.json").read_text())
+    assert [v["id"] for v in data["airspace"]["vertiports"]] == ["V1", "V2"]
+    by_id = {u["id"]: u for u in data["uavs"]}
+    assert by_id["a"]["status"] == "admitted" and by_id["b"]["status"] == "rejected"
+    assert by_id["b"]["reason_code"] == "pad_full" and "vertiport V2 is full" in by_id["b"]["reason"]
+    check = atm4d("validate", "p.json", cwd=tmp_path)
+    assert check.returncode == 0 and "0 violations" in check.stdout, check.stdout
