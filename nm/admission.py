@@ -19,8 +19,19 @@ from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.params import Params, Vehicle
 from atm4d.common.planning.slots import MAX_SLOTS
 from atm4d.common.registry import Registry
-from atm4d.common.types import UavPlan, UavRequest
+from atm4d.common.types import UavOutcome, UavPlan, UavRequest
+from atm4d.common.vertiports import PadBook, Vertiport
 from atm4d.common.wire import protocol as P
+
+
+def pad_book(vertiports: tuple[Vertiport, ...], outcomes: Iterable[UavOutcome]) -> PadBook:
+    """The pads booked by the admitted outcomes, in the order they were decided (the one
+    occupancy rule, :mod:`atm4d.common.vertiports`)."""
+    book = PadBook(vertiports)
+    for o in outcomes:
+        if o.admitted and o.plan is not None:
+            book = book.booked(o.request, o.plan)
+    return book
 
 
 def normalize_request(msg: P.Request, params: Params, registry: Registry | None,

@@ -44,6 +44,7 @@ from atm4d.common.planning.timeline import constraining, last_present_step
 from atm4d.common.types import SolveStatus, UavPlan
 from atm4d.common.wire import protocol as P
 from atm4d.nm import replan
+from atm4d.nm.admission import pad_book
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
 from atm4d.nm.state import AirspaceClock, LiveEntry, NmContext, SimClock, SimState
 
@@ -364,8 +365,15 @@ def open_window(core: NmContext, uid: str) -> bool:
                     f"before the earliest departure a grant can allow now (clock at step {core.live.step}, "
                     f"lead {lead} step(s) after {entry.lates} late plan(s))")
         return False
-    entry.granted_window = window
     q = core.requests[uid]  # submitted_plan checks the slot against this window
+    if core.cfg.vertiports:  # no slot after its departure pad fills up again is granted
+        last, why = pad_book(core.cfg.vertiports, core.outcomes.values()).last_departure(
+            dataclasses.replace(q.request, start_step=window[0], latest_step=window[1]))
+        if last is None:
+            core.reject(uid, "pad_full", f"pad_full: {why}", why="pad_full")
+            return False
+        window = (window[0], min(window[1], last))
+    entry.granted_window = window
     q.request = dataclasses.replace(q.request, start_step=window[0], latest_step=window[1])
     return True
 

@@ -9,11 +9,10 @@ import math
 
 from atm4d.common.errors import ConfigError
 from atm4d.common.types import UavPlan, UavRequest
-from atm4d.common.vertiports import PadBook
 from atm4d.common.planning.diagnose import diagnose
 from atm4d.common.wire import protocol as P
 from atm4d.nm import live, replan, scheduling
-from atm4d.nm.admission import submitted_plan
+from atm4d.nm.admission import pad_book, submitted_plan
 from atm4d.nm.config import QueuedRequest, status_code
 from atm4d.nm.state import NmContext
 
@@ -82,11 +81,7 @@ def pad_refusal(core: NmContext, request: UavRequest, plan: UavPlan) -> str:
     the one occupancy rule (:class:`atm4d.common.vertiports.PadBook`), booked in commit order."""
     if not core.cfg.vertiports:
         return ""
-    book = PadBook(core.cfg.vertiports)
-    for o in core.outcomes.values():
-        if o.admitted and o.plan is not None:
-            book = book.booked(o.request, o.plan)
-    return book.plan_refusal(request, plan)
+    return pad_book(core.cfg.vertiports, core.outcomes.values()).plan_refusal(request, plan)
 
 
 def check_and_commit(core: NmContext, entry: QueuedRequest, msg: P.Submission, stale: bool = False) -> None:

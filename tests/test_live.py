@@ -578,3 +578,37 @@ def test_a_stale_plan_that_is_still_safe_is_committed():
         assert check_plans(list(nm.committed), DWELL) == []
     finally:
         nm.stop()
+
+
+def test_a_live_grant_ends_before_the_departure_pad_fills_up_and_a_full_pad_is_refused():
+    from atm4d.common.vertiports import Vertiport
+
+    pads = (Vertiport("VA", (-20.0, 0.0, 0.0), turnaround_steps=2), Vertiport("VT", (16.0, 0.0, 0.0),
+                                                                                turnaround_steps=2))
+    clock = FakeClock()
+    bus = InMemoryBus()
+    spy = Spy(bus)
+    cfg = NmConfig(DWELL, live=LiveConfig(time_scale=1.0, lead_s=2.0), vertiports=pads)
+    nm = _driven(NmCore(bus.transport("nm"), cfg, signer=SIGNER, clock=clock))
+    try:
+        _at(nm, clock, 7)
+        _send(bus, nm, "req", "a", P.Request.from_uav_request(dataclasses.replace(A, latest_step=30), 1))
+        g = spy.of(P.Grant, "a")[-1]
+        res = planner.plan_distributed(dataclasses.replace(A, start_step=g.window[0]), list(g.committed), DWELL)
+        _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version, res))
+        plan = nm.outcomes["a"].plan
+        landing = plan.start_step + plan.arrival_step  # VT holds a from here to 2 steps after
+        # b waits on VT: its grant ends where its departure's turnaround would meet a's landing
+        b = UavRequest("b", (16, 0, 0, 0, 0, 0), (16, 16, 10), latest_step=60)
+        _send(bus, nm, "req", "b", P.Request.from_uav_request(b, 2))
+        gb = spy.of(P.Grant, "b")[-1]
+        assert gb.window[1] == landing - 2 - 1
+        # c waits on VA while a's departure turnaround holds it: refused when its turn comes
+        c = UavRequest("c", (-20, 0, 0, 0, 0, 0), (0, 18, 0), latest_step=60)
+        _send(bus, nm, "req", "c", P.Request.from_uav_request(c, 3))
+        res = planner.plan_distributed(dataclasses.replace(b, start_step=gb.window[0]), list(gb.committed), DWELL)
+        _send(bus, nm, "plan", "b", P.submission_from_result("b", 4, gb.turn, nm.version, res))
+        assert nm.outcomes["b"].admitted
+        assert nm.outcomes["c"].reason_code == "pad_full" and "vertiport VA is full" in nm.outcomes["c"].reason
+    finally:
+        nm.stop()
