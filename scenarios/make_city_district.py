@@ -37,11 +37,12 @@ PAD_Z_M = 8.0  # the hover point over a pad (UAVs depart from and land at it): a
 #: the open squares: (vertiport id, block centre)
 VERTIPORTS = (("V1", (-420.0, -420.0)), ("V2", (0.0, -420.0)), ("V3", (420.0, -420.0)),
               ("V4", (-420.0, 420.0)), ("V5", (0.0, 420.0)), ("V6", (420.0, 420.0)))
-#: (id, from, to, earliest_step, latest_step or None); UAVs that share a pad start their windows
-#: after the earlier one's turnaround
+#: (id, from, to, earliest_step, latest_step or None); UAVs that share a pad depart after the
+#: earlier one's turnaround. Fixed departures: each UAV is one solve (a window probes a solve per
+#: slot, and a district's solves are long)
 UAVS = (("u1", "V1", "V4", 0, None), ("u2", "V3", "V6", 0, None), ("u3", "V5", "V2", 0, None),
-        ("u4", "V6", "V5", 0, None), ("u5", "V2", "V1", 0, None), ("u6", "V1", "V5", 5, 30),
-        ("u7", "V6", "V2", 6, 30), ("u8", "V2", "V4", 8, 30))
+        ("u4", "V6", "V5", 0, None), ("u5", "V2", "V1", 0, None), ("u6", "V1", "V5", 5, None),
+        ("u7", "V6", "V2", 6, None), ("u8", "V2", "V4", 8, None))
 TOWERS = {(280.0, 0.0), (-280.0, 140.0), (0.0, -140.0), (140.0, 280.0)}  # hexagonal prisms
 TRIANGLES = {(-280.0, -140.0), (280.0, -280.0)}
 ZONES_FILE = Path(__file__).resolve().parent.parent / "examples" / "city_district_zones.json"
