@@ -186,6 +186,13 @@ class SolveStatus(str, enum.Enum):
         names SCIP's limits more precisely ("node limit", ...)."""
         return _LIMITS.get(self, "")
 
+    @property
+    def known_gap(self) -> float:
+        """The relative gap that the outcome alone implies: 0 for a proven optimum, unknown (nan)
+        otherwise -- what a record holds when only the outcome was reported (a UAV's submission
+        names its outcome, not its bounds)."""
+        return 0.0 if self is SolveStatus.OPTIMAL else math.nan
+
 
 _LIMITS = {SolveStatus.TIME_LIMIT: "time limit", SolveStatus.WORK_LIMIT: "work limit",
            SolveStatus.INTERRUPTED: "interrupt (SIGINT)"}

@@ -146,7 +146,7 @@ def on_submission(core: NmContext, msg: P.Submission) -> None:
     i = next(i for i, p in enumerate(core.committed) if p.uav_id == uid)
     core.committed.pop(i)
     old_time = core.commit_times.pop(i)
-    if not core.commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
+    if not core.commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, msg.status.known_gap)]):
         core.committed.insert(i, old)
         core.commit_times.insert(i, old_time)
         core.requests[uid].request = old_request

@@ -5,8 +5,6 @@ validator against every committed plan, and commit or reject it."""
 
 from __future__ import annotations
 
-import math
-
 from atm4d.common.errors import ConfigError
 from atm4d.common.types import UavPlan, UavRequest
 from atm4d.common.planning.diagnose import diagnose
@@ -124,5 +122,5 @@ def check_and_commit(core: NmContext, entry: QueuedRequest, msg: P.Submission, s
         core.reject(uid, "pad_full", f"pad_full: {why}", turn=msg.turn, ref_seq=msg.seq,
                     solve_time_s=msg.solve_time_s, why="pad_full")
         return
-    if core.commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, math.nan)]):
+    if core.commit([plan], [msg.solve_time_s], turn=msg.turn, statuses=[(msg.status.value, msg.status.known_gap)]):
         live.committed(core, plan, msg.status)

@@ -43,6 +43,10 @@ def test_distributed_admission_equals_in_process_run() -> None:
     ref = run_scenario(list(reversed(REQS)), PARAMS, mode="distributed")
     same_run(run, ref)
     assert [o.admitted for o in run.outcomes] == [True, True, True]
+    # a submission says its outcome only: a proven optimum's gap is 0 (as in-process), others unknown
+    assert [(o.solve_status, o.solve_gap) for o in run.outcomes] == [
+        (o.solve_status, 0.0 if o.solve_status == "optimal" else o.solve_gap) for o in ref.outcomes]
+    assert all(o.solve_status == "optimal" and o.solve_gap == 0.0 for o in run.outcomes)
     for r in REQS:
         res = results[r.uav_id]
         assert res.status == "flown" and res.exit_code == EXIT_OK
