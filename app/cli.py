@@ -5,7 +5,8 @@ Exit codes: 0 success (``plan`` also when some UAVs are rejected), 1 a check fai
 (``validate``: a violation; ``montecarlo``: a collision; ``swarm``, ``traffic``, ``faults``: a
 process or an invariant), 2 bad input (invalid scenario, option or plan file; the message is
 printed without a traceback), 130 / 143 / 129 stopped by Ctrl-C / SIGTERM / SIGHUP (each stops a
-command the same way: :mod:`atm4d.common.process.contract`). The processes ``nm`` and ``agent``
+command the same way: :mod:`atm4d.common.process.contract`), 141 when the reader of its output
+left (``atm4d diff A B | head``). The processes ``nm`` and ``agent``
 have their own (:mod:`atm4d.nm.main`, :mod:`atm4d.uav_agent.main`).
 
 Adding a sub-command
@@ -28,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import time
 from importlib.metadata import version
@@ -59,6 +61,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 EXIT_OK, EXIT_FAIL, EXIT_BAD_INPUT = contract.OK, contract.FAILED, contract.BAD_INPUT
+#: stdout closed by its reader: 128 + SIGPIPE, what a shell reports for a filter stopped so
+EXIT_BROKEN_PIPE = 141
 
 
 # --------------------------------------------------------------------------- argument adders
@@ -581,6 +585,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         _err(contract.interrupted_text())
         return contract.interrupted_exit_code()
+    except BrokenPipeError:
+        # the reader of stdout left (``atm4d diff A B | head``): stop quietly, as a filter does;
+        # stdout goes to devnull so that the interpreter's own flush at exit cannot fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -72,3 +72,25 @@ def test_the_command_exits_0_when_equal_1_with_the_differences_and_2_on_bad_inpu
     assert main(["diff", str(plan_file), str(tmp_path / "missing.json")]) == 2
     assert main(["diff", str(plan_file), str(_write(tmp_path, "bad.json", {"format": "nope"}))]) == 2
     assert main(["diff", str(plan_file), str(same), "--tolerance", "-1"]) == 2
+
+
+def test_a_reader_that_leaves_ends_the_command_with_141_and_no_traceback(plan_file, tmp_path, monkeypatch):
+    import io
+    import sys
+
+    class LeftReader(io.TextIOBase):  # as stdout is when ``| head`` has exited
+        def __init__(self, fd: int) -> None:
+            self.fd = fd
+
+        def write(self, s: str) -> int:
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def fileno(self) -> int:
+            return self.fd
+
+    b = json.loads(plan_file.read_text())
+    b["params"]["planning"]["time_limit_s"] /= 2
+    other = _write(tmp_path, "other.json", b)
+    with open(tmp_path / "stdout", "w") as sink:
+        monkeypatch.setattr(sys, "stdout", LeftReader(sink.fileno()))
+        assert main(["diff", str(plan_file), str(other)]) == 141
