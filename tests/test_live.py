@@ -502,22 +502,24 @@ def test_a_slot_search_on_the_clock_skips_the_slots_it_can_no_longer_commit():
     probed, limits = [], []
     clock = {"step": 0}
 
+    timed = DWELL.replace(planning={"budget": "time"})  # time_left is in wall seconds: the time budget's unit
+
     def one(req, committed, params, **kw):  # each probe takes one step of the clock
         probed.append(req.start_step)
-        limits.append(kw["time_limit_s"])
+        limits.append(kw["limit"])
         clock["step"] += 1
         ok = req.start_step >= 6
         return SolveResult(SolveStatus.OPTIMAL if ok else SolveStatus.INFEASIBLE,
                            plans=(planner.plan_distributed(req, [], DWELL).plans[0],) if ok else ())
 
     far = [dataclasses.replace(planner.plan_distributed(B, [], DWELL).plans[0], start_step=100)]  # in the air later
-    res = plan_first_slot(A, far, DWELL, 2, 12, solve_one=one, not_before=lambda: clock["step"] + 3,
+    res = plan_first_slot(A, far, timed, 2, 12, solve_one=one, not_before=lambda: clock["step"] + 3,
                           time_left=lambda slot: 2.5 if slot % 2 else -1.0)
     # slots 2 (before not_before = 3) and every even slot (no time left) are never probed; odd ones
     # get at most the time left; the first probed slot with a plan is chosen
     assert probed == [3, 5, 7] and res.start_step == 7 and limits == [2.5, 2.5, 2.5]
     assert dict(res.tried)[2] == "passed" and dict(res.tried)[4] == "passed"
-    none = plan_first_slot(A, far, DWELL, 2, 4, solve_one=one, time_left=lambda slot: -1.0)
+    none = plan_first_slot(A, far, timed, 2, 4, solve_one=one, time_left=lambda slot: -1.0)
     assert none.start_step is None and none.result.status is SolveStatus.TIME_LIMIT
     assert "passed by the clock" in none.result.message
 

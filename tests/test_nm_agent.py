@@ -481,4 +481,6 @@ def test_the_agent_solves_its_obstacle_free_optimum_before_its_turn() -> None:
     other = PARAMS.replace(planning={"time_limit_s": 7.0})
     run, results = run_nm_with_agents(REQS[:2], PARAMS, agent_kw={"params": other})
     assert [o.admitted for o in run.outcomes] == [True, True] and results["b"].status == "flown"
-    assert free_arrival.cache_info().misses == 3  # the two guesses, and b's turn under the grant's parameters
+    # the two guesses, and each turn under the grant's parameters (a's too: the default
+    # formulation bounds even a lone UAV's solve by its obstacle-free arrival)
+    assert free_arrival.cache_info().misses == 4

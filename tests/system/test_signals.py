@@ -64,8 +64,9 @@ def test_swarm_stopped_by_a_signal_leaves_nothing(tmp_path, sig, rc):
 def test_traffic_stopped_by_a_signal_leaves_nothing(tmp_path, sig, rc):
     # the live NM serves until stopped: before, it and every agent served on after the launcher had gone
     rc_, err, left = _stop(tmp_path, ["traffic", "paper_6_1", *LIVE, "--times", "0,0.5,1,1.5,2,2.5", "--duration",
-                                      "60s", "--time-scale", "0.25", "--out", "p.json", "--record", "r.rrd",
-                                      "--summary-json", "s.json"], sig, at_least=3)  # the live NM and 2 agents
+                                      "60s", "--clock", "wall", "--time-scale", "0.25", "--out", "p.json",
+                                      "--record", "r.rrd", "--summary-json", "s.json"],
+                           sig, at_least=3)  # the live NM and 2 agents
     assert rc_ == rc, err[-3000:]
     assert not left, left
     assert "Traceback" not in err
