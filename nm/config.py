@@ -152,6 +152,16 @@ class NmConfig:
             return float(self.grant_timeout_s)
         return 2.0 * call_wall_s(self.params.planning) + 15.0
 
+    @property
+    def turn_wait_s(self) -> float:
+        """Wall seconds the NM waits for a turn's submission before it ends the turn. On the
+        simulated clock a slow machine must not decide a turn, so only the lockstep's own safety
+        wait ends one (a hung agent whose liveliness token stays); on the wall clock it is the
+        deadline the grant states."""
+        if self.live is not None and self.live.simulated:
+            return max(self.grant_deadline_s, float(self.live.sim_wait_s))
+        return self.grant_deadline_s
+
 
 @dataclass
 class QueuedRequest:

@@ -394,7 +394,7 @@ def expire_extra(core: NmContext, now: float) -> None:
             core.stats.deadlines += 1
             core.events.append({"kind": "deadline", "uav_id": uid, "turn": h.turn, "wall": time.time()})
             core.reject(uid, "deadline", f"deadline: no submission for turn {h.turn} within "
-                        f"{core.cfg.grant_deadline_s:g} s", turn=h.turn)
+                        f"{core.cfg.turn_wait_s:g} s", turn=h.turn)
         elif now >= h.resend_at:
             core.stats.grant_resends += 1
             core.resend(uid)

@@ -56,7 +56,7 @@ def tick(core: NmContext, now: float) -> None:
             core.refuse(h.uav_id, "deadline", f"deadline: turn {h.turn} expired; re-queued", turn=h.turn)
         else:
             core.reject(h.uav_id, "deadline", f"deadline: no submission for turn {h.turn} within "
-                        f"{core.cfg.grant_deadline_s:g} s", turn=h.turn)
+                        f"{core.cfg.turn_wait_s:g} s", turn=h.turn)
         grant_next(core)
         core.maybe_done()
 
@@ -168,7 +168,7 @@ def open_turn(core: NmContext, uid: str) -> OpenTurn:
         except Exception as exc:
             log.error("journal: could not record turn %d: %s", core.turn, exc)
             core.stats.counters.count_dropped("journal_failed")
-    turn = OpenTurn(uid, core.turn, now + core.cfg.grant_deadline_s, now,
+    turn = OpenTurn(uid, core.turn, now + core.cfg.turn_wait_s, now,
                     now + core.cfg.grant_retry_s if core.cfg.grant_retry_s > 0 else math.inf)
     grant = grant_msg(core, uid)
     core.send(P.key("grant", uid), grant, remember_for=uid)

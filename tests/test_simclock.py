@@ -147,6 +147,23 @@ def test_a_step_that_waits_for_a_dead_process_ends_after_the_safety_timeout_and_
     assert not snap["deterministic"] and "waiting for the request of a" in snap["why"][0]
 
 
+def test_a_turn_slower_than_its_grant_deadline_is_not_ended_on_the_simulated_clock():
+    # a loaded machine must not decide a turn: only the lockstep's safety wait ends one
+    bus, spy, nm, clock = _driven_sim_nm(sim_wait_s=600.0)
+    _announce(nm, 0, ["a"])
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
+    g = spy.of(P.Grant, "a")[-1]
+    assert nm.cfg.turn_wait_s == 600.0 > g.deadline_s == nm.cfg.grant_deadline_s
+    clock.t += g.deadline_s + 60.0
+    nm._tick()
+    assert "a" not in nm.outcomes and live.sim_waits_for(nm) == "the turn of a"
+    res = planner.plan_distributed(dataclasses.replace(A, start_step=g.window[0]), [], DWELL)
+    _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version, res))
+    assert nm.outcomes["a"].admitted and nm.snapshot()["live"]["deterministic"]
+    wall = NmConfig(DWELL, live=LiveConfig(time_scale=1.0))
+    assert wall.turn_wait_s == wall.grant_deadline_s
+
+
 def test_a_rejected_or_landed_uav_is_announced_gone_at_the_next_step():
     bus, spy, nm, clock = _driven_sim_nm()
     _announce(nm, 0, ["a"])
