@@ -12,6 +12,7 @@ import math
 import time
 from contextlib import contextmanager
 from contextvars import ContextVar
+from pathlib import Path
 from typing import Callable, Iterator, NamedTuple, Sequence
 
 import numpy as np
@@ -60,12 +61,18 @@ STATUS_MAP: dict[str, ScipOutcome] = {
 #: limit on a solve's total LP iterations, so the adapter keeps it and this is its outcome
 LP_ITERATION_LIMIT = ScipOutcome(_WORK, "LP iteration limit")
 
+#: Ipopt's options for the NLPs of SCIP's heuristics: MUMPS orders without METIS, whose copy
+#: bundled with SCIP aborts the process (``free(): invalid pointer``) on some large NLPs of
+#: this model family (the obstacle models of a district, in the NLP diving heuristic)
+IPOPT_OPTIONS = Path(__file__).with_name("ipopt.opt")
+
 # Settings applied to every solve. SCIP 10.0's mpec heuristic corrupts memory on large instances
-# of this model family, so it is off. SCIP's own SIGINT handler
+# of this model family, so it is off; Ipopt reads :data:`IPOPT_OPTIONS`. SCIP's own SIGINT handler
 # is off too: Ctrl-C reaches the program instead (:func:`optimize`).
 BASE_SETTINGS: dict[str, object] = {
     "parallel/maxnthreads": 1,
     "heuristics/mpec/freq": -1,
+    "nlpi/ipopt/optfile": str(IPOPT_OPTIONS),
     "display/verblevel": 0,
     "misc/catchctrlc": False,
 }
