@@ -61,9 +61,11 @@ STATUS_MAP: dict[str, ScipOutcome] = {
 #: limit on a solve's total LP iterations, so the adapter keeps it and this is its outcome
 LP_ITERATION_LIMIT = ScipOutcome(_WORK, "LP iteration limit")
 
-#: Ipopt's options for the NLPs of SCIP's heuristics: MUMPS orders without METIS, whose copy
-#: bundled with SCIP aborts the process (``free(): invalid pointer``) on some large NLPs of
-#: this model family (the obstacle models of a district, in the NLP diving heuristic)
+#: Ipopt's options for the NLPs of SCIP's heuristics: MUMPS orders by approximate minimum fill,
+#: the ordering its automatic choice takes for small matrices, and never by METIS (which that
+#: choice takes for large ones), whose copy bundled with SCIP aborts the process
+#: (``free(): invalid pointer``) on some large NLPs of this model family (the obstacle models
+#: of a district, in the NLP diving heuristic)
 IPOPT_OPTIONS = Path(__file__).with_name("ipopt.opt")
 
 # Settings applied to every solve. SCIP 10.0's mpec heuristic corrupts memory on large instances
