@@ -19,12 +19,15 @@ from atm4d.common.obstacles import Obstacle, obstacle_from_dict
 from atm4d.common.outputs.planfile import read_plan_file, write_plan_file
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
-from atm4d.common.planning.bounds import add_request
+from atm4d.common.budget import Budget
+from atm4d.common.planning.bounds import add_request, free_arrival
+from atm4d.common.planning.clearance import obstacle_violations
 from atm4d.common.planning.diagnose import diagnose
 from atm4d.common.planning.montecarlo import monte_carlo
 from atm4d.common.planning.planner import plan_centralized, plan_distributed
 from atm4d.common.planning.run import run_scenario
-from atm4d.common.planning.solver import new_model
+from atm4d.common.planning.plans import plan_from_controls
+from atm4d.common.planning.solver import new_model, solve
 from atm4d.common.choices import FAST
 from atm4d.common.types import SolveStatus, UavRequest
 from atm4d.common.validator import check_plans, validate_run
@@ -413,3 +416,27 @@ def test_the_tie_break_keeps_out_of_the_building(tie_break):
     assert res.status is SolveStatus.OPTIMAL and f"tie-break {tie_break}: optimal" in res.message
     assert check_plans(res.plans, params, against=committed) == []
     assert "not polished" not in res.message  # the polish knows the building's faces too
+
+
+def test_the_lone_uavs_optimum_models_only_the_obstacle_steps_its_rounds_entered():
+    # constraint generation over the static obstacles (bounds.free_arrival): the first round's
+    # straight plan enters the building, the rows added for those steps route it clear, and
+    # its arrival is that of the model with every (obstacle, step) pair
+    params = with_obstacles(BUILDING)
+    straight = free_arrival(REQ, params.vehicle, BASE)[1]
+    entered = obstacle_violations(straight, params)
+    assert set(entered) == {"b1"}
+    step, plan = free_arrival(REQ, params.vehicle, params)
+    assert obstacle_violations(plan, params) == {}
+    assert check_plans([plan], params) == []
+    model = new_model("eager")
+    uv, objective = add_request(model, REQ, params, FAST, joint=False)
+    model.setObjective(fm.quicksum(objective), "minimize")
+    eager = solve(model, [uv.flat_controls()], Budget.of(params.planning), cuts=FAST.cuts,
+                  settings=FAST.solver_settings())
+    assert eager.status is SolveStatus.OPTIMAL
+    assert step == plan_from_controls(uv, eager.values[0].reshape(-1, 3), params).arrival_step
+    # fewer face binaries than the eager model's: only steps near the ones the plan entered
+    lazy = new_model("lazy")
+    add_request(lazy, REQ, params, FAST, joint=False, obstacle_steps={"b1": set(entered["b1"])})
+    assert lazy.getNBinVars() < model.getNBinVars()

@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 from functools import lru_cache
+from typing import Mapping
 
 import numpy as np
 
 from atm4d.common.choices import FAST, PlanChoice
 from atm4d.common.params import Params
 from atm4d.common.planning import formulation as fm
+from atm4d.common.planning.clearance import obstacle_violations, widen
 from atm4d.common.planning.plans import plan_from_controls
 from atm4d.common.planning.polyhedra import polyhedron
 from atm4d.common.planning.reach import earliest_arrival_bound, reach_boxes, speed_limit_redundant
@@ -25,10 +27,12 @@ from atm4d.common.types import SolveStatus, UavPlan, UavRequest
 
 
 def add_request(model, req: UavRequest, params: Params, opts: fm.FormulationOptions,
-                joint: bool) -> tuple[fm.UavVars, list]:
+                joint: bool, obstacle_steps: Mapping[str, set[int]] | None = None) -> tuple[fm.UavVars, list]:
     """One request's variables with its dynamics, control, speed and target rows; when ``opts``
     prunes, its reach boxes and its arrival floor too (the obstacle-free optimum in a ``joint``
-    model). Returns its variables and its terms of the objective."""
+    model); the static obstacles' rows at every step, or at ``obstacle_steps`` only
+    (:func:`formulation.add_static_obstacles`). Returns its variables and its terms of the
+    objective."""
     vehicle = req.vehicle or params.vehicle
     uv = fm.add_uav(model, req, vehicle, params)
     fm.add_dynamics(model, uv, params.planning.dt_s)
@@ -51,7 +55,7 @@ def add_request(model, req: UavRequest, params: Params, opts: fm.FormulationOpti
         if free < 0:
             free = earliest_arrival_bound(req, uv.reach_lo, uv.reach_hi, params)
         fm.fix_not_arrived_before(model, uv, free)
-    fm.add_static_obstacles(model, uv, params, opts)
+    fm.add_static_obstacles(model, uv, params, opts, obstacle_steps)
     return uv, objective
 
 
@@ -66,6 +70,10 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
 
     The lone UAV's MIQCP (arrival reading 'stay', fast formulation) solved to optimality:
     exact, and faster than a scan of convex probes once SCIP's multistart heuristic is off.
+    The static obstacles by constraint generation: a round models the (obstacle, step) pairs
+    that the plans of the rounds before entered (+- ``lazy_width`` steps), so its optimum
+    bounds the arrival from below, and the first optimum that keeps clear of every obstacle
+    is the lone UAV's (a building far from the UAV's path costs nothing).
     Returns ``(T + 1, None)`` if the target cannot be reached within the horizon, ``(-1, None)``
     if the solve hit the time limit. The result bounds the arrival step of every plan from below
     under the 'stay' reading.
@@ -82,17 +90,28 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     if req.vehicle is not None and req.vehicle != vehicle:
         req = dataclasses.replace(req, vehicle=vehicle)
     stay = params if params.planning.arrival == "stay" else params.replace(planning={"arrival": "stay"})
-    model = new_model(f"free-{req.uav_id}")
-    uv, objective = add_request(model, req, stay, FAST, joint=False)
-    model.setObjective(fm.quicksum(objective), "minimize")
-    raw = solve(model, [uv.flat_controls()], Budget.of(params.planning),
-                cuts=FAST.cuts, settings=FAST.solver_settings())
-    if raw.status is SolveStatus.OPTIMAL:
+    bud = Budget.of(params.planning)
+    t0 = bud.clock()
+    modelled: dict[str, set[int]] = {}
+    while True:
+        model = new_model(f"free-{req.uav_id}")
+        uv, objective = add_request(model, req, stay, FAST, joint=False, obstacle_steps=modelled)
+        model.setObjective(fm.quicksum(objective), "minimize")
+        # (the first round has the whole call, the others what is left of it)
+        left = None if not modelled else bud.call_limit - (bud.clock() - t0)
+        if left is not None and left <= 0:
+            return -1, None
+        raw = solve(model, [uv.flat_controls()], bud, left, cuts=FAST.cuts, settings=FAST.solver_settings())
+        if raw.status is SolveStatus.INFEASIBLE:
+            return n + 1, None
+        if raw.status is not SolveStatus.OPTIMAL:
+            return -1, None
         plan = plan_from_controls(uv, raw.values[0].reshape(-1, 3), stay)
-        return plan.arrival_step, plan
-    if raw.status is SolveStatus.INFEASIBLE:
-        return n + 1, None
-    return -1, None
+        grew = False
+        for ob_id, bad in obstacle_violations(plan, stay).items():
+            grew |= widen(modelled.setdefault(ob_id, set()), bad, n, FAST.lazy_width)
+        if not grew:
+            return plan.arrival_step, plan
 
 
 def prepare_turn(req: UavRequest, params: Params, choice: PlanChoice | None = None) -> int:

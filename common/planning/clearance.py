@@ -42,6 +42,43 @@ def separation_violations(plan: UavPlan, obstacle: UavPlan, poly, params: Params
     return np.flatnonzero(here)[~ok]
 
 
+def widen(active: set, bad, n: int, width: int) -> bool:
+    """Add the violated steps ``bad`` (+- ``width``, or every step for ``width < 0``) to the
+    modelled steps ``active``; True if any step was not modelled yet."""
+    new = set(int(t) for t in bad) - active
+    if not new:
+        return False
+    if width < 0:
+        active.update(range(1, n + 1))
+    else:
+        active.update(s for t in new for s in range(max(1, t - width), min(n, t + width) + 1))
+    return True
+
+
+def obstacle_violations(plan: UavPlan, params: Params) -> dict[str, list[int]]:
+    """The local steps t >= 1 at which ``plan``'s mean is inside an obstacle that binds it,
+    grown as :func:`formulation.add_static_obstacles` grows it (each obstacle's id to its
+    steps, only the obstacles with one): the pairs a relaxation without them has to model.
+
+    Every step counts, the UAV's presence aside: a step it has left at is one whose rows the
+    presence terms relax, so modelling it cuts off no plan.
+    """
+    obstacles = params.airspace.binding(plan.uav_id)
+    if not obstacles:
+        return {}
+    n = plan.horizon_steps
+    clock = np.arange(plan.start_step, plan.start_step + n + 1)
+    out: dict[str, list[int]] = {}
+    for ob in obstacles:
+        normals, offsets = ob.half_spaces()
+        active = ob.active_mask(clock)
+        bad = [t for t in range(1, n + 1) if active[t] and np.all(
+            normals @ plan.positions_m[t] < fm.obstacle_needs(offsets, plan.radii_m[t], plan.vehicle) - 1e-7)]
+        if bad:
+            out[ob.id] = bad
+    return out
+
+
 def polyhedron_clear(plan: UavPlan, others: Sequence[UavPlan], poly, params: Params) -> bool:
     """True if ``plan`` lies outside the polyhedron about every plan in ``others`` at every
     step (t >= 1) where separation applies -- i.e. it satisfies Eq. 17h-17j as it is."""

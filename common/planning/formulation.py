@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Collection, Sequence
+from typing import Collection, Mapping, Sequence
 
 import numpy as np
 from pyscipopt import Model, quicksum
@@ -128,7 +128,14 @@ def _add_floor_ceiling(model: Model, uv: UavVars, params: Params) -> None:
         model.chgVarUb(var, hi)
 
 
-def add_static_obstacles(model: Model, uv: UavVars, params: Params, opts: FormulationOptions) -> int:
+def obstacle_needs(offsets: np.ndarray, radius_m: float, vehicle: Vehicle) -> np.ndarray:
+    """How far out along each face normal the mean must be to keep clear of an obstacle whose
+    solid is ``normals @ x <= offsets``: by the safety radius, the chassis and the margin."""
+    return offsets + float(radius_m) + vehicle.chassis_radius_m + SEP_MARGIN_M
+
+
+def add_static_obstacles(model: Model, uv: UavVars, params: Params, opts: FormulationOptions,
+                         steps: Mapping[str, set[int]] | None = None) -> int:
     """Keep ``uv``'s mean ``r_t`` + chassis (+ a margin) outside each obstacle that binds it, at
     every step t >= 1 it is airborne (the scope's presence) and the obstacle is active: rows
     ``obs[id,uav,t,face]`` and ``obssel[id,uav,t]``, one disjunction over the obstacle's faces
@@ -136,8 +143,10 @@ def add_static_obstacles(model: Model, uv: UavVars, params: Params, opts: Formul
 
     With ``opts.prune`` a step whose reach box lies beyond some face gets no row (a building out
     of reach costs nothing), faces no reachable point satisfies are left out, and M is the
-    least value over the box (the airspace box without the reach boxes). Returns the number
-    of (obstacle, step) pairs that got rows.
+    least value over the box (the airspace box without the reach boxes). ``steps`` (obstacle id
+    to local steps), when given, models only those pairs: a relaxation, for constraint
+    generation (:func:`~atm4d.common.planning.clearance.obstacle_violations`). Returns the
+    number of (obstacle, step) pairs that got rows.
     """
     air = params.airspace
     obstacles = air.binding(uv.key)
@@ -152,10 +161,11 @@ def add_static_obstacles(model: Model, uv: UavVars, params: Params, opts: Formul
     for ob in obstacles:
         normals, offsets = ob.half_spaces()
         active = ob.active_mask(clock)
+        chosen = None if steps is None else steps.get(ob.id, set())
         for t in range(1, n + 1):
-            if not active[t]:
+            if not active[t] or (chosen is not None and t not in chosen):
                 continue
-            need = offsets + float(uv.radii_m[t]) + uv.vehicle.chassis_radius_m + SEP_MARGIN_M
+            need = obstacle_needs(offsets, uv.radii_m[t], uv.vehicle)
             lo, hi = (uv.reach_lo[t], uv.reach_hi[t]) if uv.reach_lo is not None else (box_lo, box_hi)
             low = np.where(normals > 0, normals * lo, normals * hi).sum(axis=1)
             high = np.where(normals > 0, normals * hi, normals * lo).sum(axis=1)

@@ -9,7 +9,7 @@ what order.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Mapping, Sequence
 
 from pyscipopt import SCIP_STAGE
 
@@ -21,12 +21,14 @@ from atm4d.common.planning.solver import new_model
 from atm4d.common.types import UavPlan, UavRequest
 
 
-def build_uavs(model, reqs: Sequence[UavRequest], params: Params, opts: fm.FormulationOptions) -> tuple[list, list]:
-    """The rows of every request in ``reqs`` (:func:`bounds.add_request`), without separation;
-    their variables and the objective's terms."""
+def build_uavs(model, reqs: Sequence[UavRequest], params: Params, opts: fm.FormulationOptions,
+               obstacle_steps: Mapping[str, set[int]] | None = None) -> tuple[list, list]:
+    """The rows of every request in ``reqs`` (:func:`bounds.add_request`, the static obstacles
+    at ``obstacle_steps`` only when given), without separation; their variables and the
+    objective's terms."""
     uavs, objective = [], []
     for req in reqs:
-        uv, terms = add_request(model, req, params, opts, joint=len(reqs) > 1)
+        uv, terms = add_request(model, req, params, opts, joint=len(reqs) > 1, obstacle_steps=obstacle_steps)
         uavs.append(uv)
         objective += terms
     return uavs, objective
@@ -52,19 +54,6 @@ def single_arrival_model(req: UavRequest, vehicle, committed: Sequence[UavPlan],
         else:
             fm.add_separation_fixed(model, uv, obs, poly, params, opts)
     return model, uv
-
-
-def widen(active: set, bad, n: int, width: int) -> bool:
-    """Add the violated steps ``bad`` (+- ``width``, or every step for ``width < 0``) to the
-    modelled steps ``active``; True if any step was not modelled yet."""
-    new = set(int(t) for t in bad) - active
-    if not new:
-        return False
-    if width < 0:
-        active.update(range(1, n + 1))
-    else:
-        active.update(s for t in new for s in range(max(1, t - width), min(n, t + width) + 1))
-    return True
 
 
 def joint_model(requests, committed, params: Params, variant: str, poly, opts: fm.FormulationOptions):

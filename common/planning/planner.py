@@ -21,14 +21,13 @@ from atm4d.common.errors import ConfigError
 from atm4d.common import budget as work
 from atm4d.common.planning.bounds import free_arrival
 from atm4d.common.budget import Budget
-from atm4d.common.planning.models import (MIN_GRANT_S, build_uavs, joint_model, single_arrival_model,
-                                          warm_start_of, widen)
+from atm4d.common.planning.models import MIN_GRANT_S, build_uavs, joint_model, single_arrival_model, warm_start_of
 from atm4d.common.planning.plans import finish, plan_from_controls, plan_of, validate_plans
 from atm4d.common.params import Params
 from atm4d.common.planning.polyhedra import polyhedron as get_polyhedron
 from atm4d.common.planning import chains
 from atm4d.common.planning.chains import aggregate
-from atm4d.common.planning.clearance import all_clear, separation_violations, start_conflicts, target_blocked
+from atm4d.common.planning.clearance import all_clear, separation_violations, start_conflicts, target_blocked, widen
 from atm4d.common.planning.single import plan_single_lazy
 from atm4d.common.planning.solver import new_model, presolve_refutes, solve
 from atm4d.common.planning.tiebreak import tie_break

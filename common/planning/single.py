@@ -14,11 +14,12 @@ from typing import Sequence
 from atm4d.common.planning import formulation as fm
 from atm4d.common.budget import Budget
 from atm4d.common.planning.bounds import free_arrival
-from atm4d.common.planning.models import build_uavs, joint_model, warm_start_of, widen
+from atm4d.common.planning.models import build_uavs, joint_model, warm_start_of
 from atm4d.common.planning.plans import finish, plan_from_controls, validate_plans
 from atm4d.common.planning.probes import fixed_face_plan, nlp_face_plan
 from atm4d.common.params import Params
-from atm4d.common.planning.clearance import polyhedron_clear, separation_violations, target_blocked
+from atm4d.common.planning.clearance import (obstacle_violations, polyhedron_clear, separation_violations,
+                                             target_blocked, widen)
 from atm4d.common.planning.solver import new_model, presolve_refutes, resume, solve
 from atm4d.common.types import SolveResult, SolveStats, SolveStatus, UavPlan, UavRequest, no_plan_found
 
@@ -40,10 +41,10 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
     """Distributed Dodecahedron / Bound for one UAV by constraint generation (exact).
 
     Start from the obstacle-free optimum; while the current plan enters the polyhedron about a
-    committed plan at steps not yet modelled, add those steps (and ``opts.lazy_width`` steps
-    either side) and re-solve the MIQCP with only the modelled steps. Each model is a
-    relaxation of Eq. 17, so its optimal arrival bounds the true one from below (and is fixed
-    as a bound in the next model), its infeasibility proves Eq. 17 infeasible, and an optimal
+    committed plan, or a static obstacle, at steps not yet modelled, add those steps (and
+    ``opts.lazy_width`` steps either side) and re-solve the MIQCP with only the modelled steps.
+    Each model is a relaxation of Eq. 17, so its optimal arrival bounds the true one from below
+    (and is fixed as a bound in the next model), its infeasibility proves Eq. 17 infeasible, and an optimal
     plan that keeps clear at every step is optimal for Eq. 17. ``limit`` bounds the call, in the
     unit of the budget ``bud``; the probes' caps are its work equivalents of seconds.
     """
@@ -74,6 +75,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
         return SolveResult.no_plan(stats=stats)
     lower = free
     active: list[set[int]] = [set() for _ in committed]
+    obstacle_steps: dict[str, set[int]] = {}  # the static obstacles' modelled steps, by id
     rounds = 0
     raw = uavs = None
     best: UavPlan | None = None  # the best plan of Eq. 17 the face probes found
@@ -96,7 +98,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
         nonlocal stats
         # the relaxation with the separation steps modelled so far, the best plan as incumbent
         model = new_model(f"{variant}-lazy-{req.uav_id}-{rounds}")
-        uavs, objective = build_uavs(model, [req], params, opts)
+        uavs, objective = build_uavs(model, [req], params, opts, obstacle_steps)
         fm.fix_not_arrived_before(model, uavs[0], lower)
         for i, obs in enumerate(committed):
             if active[i]:
@@ -115,6 +117,8 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
         for i, obs in enumerate(committed):
             bad = separation_violations(plan, obs, poly, params, fm.SEP_MARGIN_M - 1e-7)
             grew |= widen(active[i], bad, n, opts.lazy_width)
+        for ob_id, bad in obstacle_violations(plan, params).items():
+            grew |= widen(obstacle_steps.setdefault(ob_id, set()), bad, n, opts.lazy_width)
         if not grew:
             break
         left = budget - (bud.clock() - t_start)
@@ -158,7 +162,7 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
             if raw.status.stopped and raw.has_plan:
                 # a relaxation's incumbent: a plan of Eq. 17 only if it happens to keep clear
                 plan = plan_from_controls(uavs[0], raw.values[0].reshape(-1, 3), params)
-                if polyhedron_clear(plan, committed, poly, params) and (
+                if polyhedron_clear(plan, committed, poly, params) and not obstacle_violations(plan, params) and (
                         best is None or plan.arrival_step <= best.arrival_step):
                     return finish(raw, uavs, params, committed, variant)
                 return anytime(raw.status, _unproven(raw.status))
@@ -172,6 +176,8 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
             # of the relaxation with the same arrival may still cut into unmodelled steps)
             return at_bound()
     msg = f"constraint generation: {rounds} round(s), {sum(map(len, active))} separation steps modelled"
+    if obstacle_steps:
+        msg += f", and {sum(map(len, obstacle_steps.values()))} steps of static obstacles"
     if raw is None:  # the obstacle-free optimum keeps clear: nothing can arrive earlier
         if validate_plans([plan], params, committed, variant, [req]):
             return SolveResult.error("obstacle-free plan failed independent validation", stats)
