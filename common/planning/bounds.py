@@ -72,8 +72,9 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     exact, and faster than a scan of convex probes once SCIP's multistart heuristic is off.
     The static obstacles by constraint generation: a round models the (obstacle, step) pairs
     that the plans of the rounds before entered (+- ``lazy_width`` steps), so its optimum
-    bounds the arrival from below, and the first optimum that keeps clear of every obstacle
-    is the lone UAV's (a building far from the UAV's path costs nothing).
+    bounds the arrival from below (and is fixed as a bound in the next round), and the first
+    optimum that keeps clear of every obstacle is the lone UAV's (a building far from the
+    UAV's path costs nothing).
     Returns ``(T + 1, None)`` if the target cannot be reached within the horizon, ``(-1, None)``
     if the solve hit the time limit. The result bounds the arrival step of every plan from below
     under the 'stay' reading.
@@ -93,9 +94,12 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
     bud = Budget.of(params.planning)
     t0 = bud.clock()
     modelled: dict[str, set[int]] = {}
+    lower = 0  # the arrival of the round before: a round's optimum bounds the next one's
     while True:
         model = new_model(f"free-{req.uav_id}")
         uv, objective = add_request(model, req, stay, FAST, joint=False, obstacle_steps=modelled)
+        if lower:
+            fm.fix_not_arrived_before(model, uv, lower)
         model.setObjective(fm.quicksum(objective), "minimize")
         # (the first round has the whole call, the others what is left of it)
         left = None if not modelled else bud.call_limit - (bud.clock() - t0)
@@ -107,6 +111,7 @@ def free_arrival(req: UavRequest, vehicle, params: Params) -> tuple[int, UavPlan
         if raw.status is not SolveStatus.OPTIMAL:
             return -1, None
         plan = plan_from_controls(uv, raw.values[0].reshape(-1, 3), stay)
+        lower = plan.arrival_step
         grew = False
         for ob_id, bad in obstacle_violations(plan, stay).items():
             grew |= widen(modelled.setdefault(ob_id, set()), bad, n, FAST.lazy_width)
