@@ -119,6 +119,7 @@ class FlownSeparation:
         self.collisions: list[tuple[str, str, int, float]] = []
         self.pair_steps = 0
         self.uav_steps = 0  # flown (UAV, step) samples: their mean per step is the traffic airborne
+        self.last_flown_step = -1  # the last step with a sample (-1: none yet)
         self.peak_airborne = 0
         self.landed: dict[str, int] = {}
 
@@ -133,6 +134,7 @@ class FlownSeparation:
             if self._obstacles:
                 self._fold_obstacles(step, pos)
             self.uav_steps += len(ids)
+            self.last_flown_step = max(self.last_flown_step, step)
             self.peak_airborne = max(self.peak_airborne, len(ids))
             for i, a in enumerate(ids):
                 for b in ids[i + 1:]:

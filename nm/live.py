@@ -535,6 +535,15 @@ def on_telemetry(core: NmContext, msg: P.Telemetry) -> None:
     replan.open_ticket(core, uid, verdict.step, msg.state)
 
 
+def _airborne_span(core: NmContext) -> int:
+    """The steps the mean airborne count is taken over: on the wall clock every step so far; on the
+    simulated clock the steps up to the last one flown, as the steps after it run as fast as the
+    launcher takes to stop the NM (how many there are is the machine's, not the session's)."""
+    if core.live.sim is not None:
+        return core.live.flown.last_flown_step + 1
+    return core.live.step
+
+
 def _share_within(seconds: Sequence[float], limit_s: float) -> float:
     """Share of ``seconds`` that are at most ``limit_s`` (NaN if there are none)."""
     return sum(t <= limit_s for t in seconds) / len(seconds) if seconds else math.nan
@@ -545,7 +554,7 @@ def snapshot(core: NmContext) -> dict[str, Any]:
     ru = resource.getrusage(resource.RUSAGE_SELF)
     out = summary(core.live.entries, core.outcomes, core.params.planning.dt_s, core.live.clock.step_wall_s)
     out.update(clock_step=core.live.step, time_scale=core.cfg.live.time_scale,
-               mean_airborne=core.live.flown.uav_steps / max(1, core.live.step),
+               mean_airborne=core.live.flown.uav_steps / max(1, _airborne_span(core)),
                lead_steps=_lead(core), flown=core.live.flown.as_dict(),
                turn_s={"p50": _pct(core.live.turn_log, 0.5), "p95": _pct(core.live.turn_log, 0.95),
                        "max": max(core.live.turn_log, default=math.nan)},

@@ -432,6 +432,9 @@ def test_monitor_and_flown_separation_units():
     fs.add(6, "a", (0, 0, 0))
     fs.fold(6)  # step 6 still open
     assert fs.collisions == [("a", "b", 5, 1.5)] and fs.pair_steps == 1 and fs.min_distance_m == 1.5
+    assert fs.uav_steps == 2 and fs.last_flown_step == 5  # the span of the simulated clock's mean airborne
+    fs.fold(40)  # empty steps after the last sample do not stretch it
+    assert fs.uav_steps == 3 and fs.last_flown_step == 6
 
 
 # ------------------------------------------------------------------ restart
