@@ -512,6 +512,12 @@ def on_telemetry(core: NmContext, msg: P.Telemetry) -> None:
         if sim.sampled.get(uid, -1) >= absolute:
             core.stats.counters.count_dropped("telemetry_copy")
             return
+        landed = core.live.flown.landed.get(uid)
+        if landed is not None and absolute > landed:
+            # no step waits for a sample after the landing one: whether it comes before the NM
+            # stops is the machine's, so it must not count in the flown figures
+            core.stats.counters.count_dropped("telemetry_after_landing")
+            return
         sim.sampled[uid] = absolute
     core.live.flown.add(absolute, uid, msg.state)
     if msg.done:

@@ -132,6 +132,14 @@ def test_the_clock_advances_only_when_the_steps_decisions_are_in():
     assert nm.live.step == 3
     snap = nm.snapshot()["live"]
     assert snap["clock"] == "sim" and snap["deterministic"] and snap["why"] == []
+    # a sample after the landing one is owed to no step: it never counts (it may or may not come)
+    _announce(nm, 3, [])
+    x2 = tuple(plan.mean_states[2])
+    _send(bus, nm, "telemetry", "a", P.Telemetry("a", 6, 2, 2.0, x2, x2, done=True))
+    assert nm.live.flown.landed == {"a": 3}
+    _announce(nm, 4, [])
+    _send(bus, nm, "telemetry", "a", P.Telemetry("a", 7, 3, 3.0, x2, x2))
+    assert nm.stats.counters.dropped.get("telemetry_after_landing") == 1 and nm.live.sim.sampled["a"] == 3
 
 
 def test_a_step_that_waits_for_a_dead_process_ends_after_the_safety_timeout_and_says_so():
