@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Collection, Mapping, Sequence
+from typing import Any, Callable, Collection, Mapping, Sequence
 
 import numpy as np
 from pyscipopt import Model, quicksum
@@ -172,23 +172,37 @@ def add_static_obstacles(model: Model, uv: UavVars, params: Params, opts: Formul
             if np.any(low >= need):  # every reachable point is beyond some face: nothing to model
                 continue
             faces = [k for k in range(len(need)) if high[k] >= need[k]] if opts.prune else list(range(len(need)))
-            count, pres = _presence_terms(params, [(uv, t)])
-            if not faces:  # no reachable point keeps clear: the UAV must have left, or no plan exists
-                _forbid_presence(model, f"obsinf[{ob.id},{uv.key},{t}]", pres, uv.p[t][0], half)
-                rows += 1
-                continue
-            name = f"obs[{ob.id},{uv.key},{t}]"
-            bins, relaxed = _face_binaries(model, name, len(faces), opts)
-            uv.sep_groups.append(SepGroup(None, np.zeros(3), t, normals[faces], need[faces], bins, opts.face_selection))
-            for idx, k in enumerate(faces):
-                m = float(need[k] - min(low[k], need[k]))
+
+            def face_row(k: int):  # (called at once, for this obstacle and step)
                 lhs = quicksum(float(normals[k, a]) * uv.p[t][a] for a in range(3) if normals[k, a] != 0.0)
-                slack = m * relaxed[idx]
-                if count:
-                    slack = slack + m * (count - quicksum(pres))
-                model.addCons(lhs + slack >= float(need[k]), name=f"obs[{ob.id},{uv.key},{t},{k}]")
+                return lhs, float(need[k] - min(low[k], need[k]))
+
+            _face_disjunction(model, params, uv, t, ("obs", ob.id), np.zeros(3), normals, need, faces, face_row, opts)
             rows += 1
     return rows
+
+
+def _face_disjunction(model: Model, params: Params, uv: UavVars, t: int, tag: tuple[str, str],
+                      centre: np.ndarray, normals: np.ndarray, need: np.ndarray, faces: Sequence[int],
+                      face_row: Callable[[int], tuple[Any, float]], opts: FormulationOptions) -> None:
+    """One disjunction at step ``t``: ``uv``'s mean lies beyond at least one of ``faces`` (a face
+    binary each, big-M rows ``face_row(k) -> (n_k . p expression, M)``), while it is present;
+    with no face that can hold, it must be gone. The rows are named ``tag[0][tag[1],key,t,k]``
+    (``tag[0]inf[...]`` for the latter), and the group is kept for the incumbent's face choice."""
+    kind, owner = tag
+    count, pres = _presence_terms(params, [(uv, t)])
+    if not faces:  # no reachable point is outside: the UAV must be gone, or no plan exists
+        _forbid_presence(model, f"{kind}inf[{owner},{uv.key},{t}]", pres, uv.p[t][0], params.airspace.half_edge_m)
+        return
+    bins, relaxed = _face_binaries(model, f"{kind}[{owner},{uv.key},{t}]", len(faces), opts)
+    uv.sep_groups.append(SepGroup(None, centre, t, normals[list(faces)], need[list(faces)], bins,
+                                  opts.face_selection))
+    for idx, k in enumerate(faces):
+        lhs, m = face_row(k)
+        slack = m * relaxed[idx]
+        if count:
+            slack = slack + m * (count - quicksum(pres))
+        model.addCons(lhs + slack >= float(need[k]), name=f"{kind}[{owner},{uv.key},{t},{k}]")
 
 
 def add_dynamics(model: Model, uv: UavVars, dt_s: float) -> None:
@@ -384,26 +398,17 @@ def add_separation_fixed(
             if np.any(reach_low >= need):  # some face is satisfied by every reachable point
                 continue
             faces = [k for k in faces if reach_high[k] >= need[k]]  # others can never be chosen
-        count, pres = _presence_terms(params, [(uv, t)])
-        if not faces:  # no reachable point is outside: the UAV must be gone, or no plan exists
-            _forbid_presence(model, f"sepinf[{obstacle.uav_id},{uv.key},{t}]", pres, uv.p[t][0], half)
-            rows += 1
-            continue
-        name = f"sep[{obstacle.uav_id},{uv.key},{t}]"
-        bins, relaxed = _face_binaries(model, name, len(faces), opts)
-        uv.sep_groups.append(SepGroup(None, c[t], t, poly.normals[list(faces)], need[list(faces)], bins,
-                                     opts.face_selection))
-        for idx, k in enumerate(faces):
+
+        def face_row(k: int):  # (called at once, for this step)
             if opts.big_m == "global":
                 m = m_global
             else:  # from the lowest value of n_k . (p - c_t) over the box p can occupy
                 low_k = reach_low[k] if opts.prune else lowest[k]
                 m = float(need[k] - min(low_k, need[k]))
-            lhs = quicksum(float(poly.normals[k, a]) * (uv.p[t][a] - float(c[t, a])) for a in range(3))
-            slack = m * relaxed[idx]
-            if count:
-                slack = slack + m * (count - quicksum(pres))
-            model.addCons(lhs + slack >= float(need[k]), name=f"sep[{obstacle.uav_id},{uv.key},{t},{k}]")
+            return quicksum(float(poly.normals[k, a]) * (uv.p[t][a] - float(c[t, a])) for a in range(3)), m
+
+        _face_disjunction(model, params, uv, t, ("sep", obstacle.uav_id), c[t], poly.normals, need, faces,
+                          face_row, opts)
         rows += 1
     return rows
 
