@@ -296,3 +296,15 @@ def test_reach_box_helper_is_an_outer_bound():
         pos = mean_trajectory(req.start_state, u, params.vehicle, 1.0)[:, :3]
         inside = np.all(np.abs(pos) <= 20.0, axis=1)
         assert np.all((pos[inside] >= lo[inside] - 1e-9) & (pos[inside] <= hi[inside] + 1e-9))
+
+
+def test_a_face_bound_over_an_unbounded_box_ignores_the_axes_the_face_does_not_use() -> None:
+    from atm4d.common.planning.formulation import box_support
+
+    normals = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.6, 0.8, 0.0]])
+    lo = np.array([-1.0, -2.0, -np.inf])  # unbounded in z, which none of the faces measures
+    hi = np.array([3.0, 4.0, np.inf])
+    low, high = box_support(normals, lo, hi)
+    assert np.allclose(low, [-1.0, -4.0, 0.6 * -1 + 0.8 * -2]) and np.allclose(high, [3.0, 2.0, 0.6 * 3 + 0.8 * 4])
+    low, high = box_support(np.array([[0.0, 0.0, 1.0]]), lo, hi)
+    assert low[0] == -np.inf and high[0] == np.inf  # a face along the unbounded axis is unbounded, not NaN

@@ -167,8 +167,7 @@ def add_static_obstacles(model: Model, uv: UavVars, params: Params, opts: Formul
                 continue
             need = obstacle_needs(offsets, uv.radii_m[t], uv.vehicle)
             lo, hi = (uv.reach_lo[t], uv.reach_hi[t]) if uv.reach_lo is not None else (box_lo, box_hi)
-            low = np.where(normals > 0, normals * lo, normals * hi).sum(axis=1)
-            high = np.where(normals > 0, normals * hi, normals * lo).sum(axis=1)
+            low, high = box_support(normals, lo, hi)
             if np.any(low >= need):  # every reachable point is beyond some face: nothing to model
                 continue
             faces = [k for k in range(len(need)) if high[k] >= need[k]] if opts.prune else list(range(len(need)))
@@ -456,8 +455,7 @@ def add_separation_pair(
         if opts.prune and ui.reach_lo is not None and uj.reach_lo is not None:
             lo = uj.reach_lo[t] - ui.reach_hi[tau]  # box of D = p_j - p_i
             hi = uj.reach_hi[t] - ui.reach_lo[tau]
-            low = np.where(poly.normals > 0, poly.normals * lo, poly.normals * hi).sum(axis=1)
-            high = np.where(poly.normals > 0, poly.normals * hi, poly.normals * lo).sum(axis=1)
+            low, high = box_support(poly.normals, lo, hi)
             if supports is not None:
                 (lo_i, hi_i), (lo_j, hi_j) = supports
                 low = np.maximum(low, lo_j[:, t] - hi_i[:, tau])
@@ -530,14 +528,22 @@ def pair_order(a: int, b: int, starts: Sequence[int]) -> tuple[int, int]:
     return (a, b) if starts[b] <= starts[a] else (b, a)
 
 
+def box_support(normals: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The least and the greatest ``n . x`` over the box ``[lo, hi]``, one per row of ``normals``.
+    A zero component adds nothing even where the box is unbounded (``0 * inf`` would be NaN, and
+    a NaN bound silently drops the face)."""
+    with np.errstate(invalid="ignore"):
+        low = np.where(normals > 0, normals * lo, np.where(normals < 0, normals * hi, 0.0)).sum(axis=1)
+        high = np.where(normals > 0, normals * hi, np.where(normals < 0, normals * lo, 0.0)).sum(axis=1)
+    return low, high
+
+
 def _lowest_over_box(normals: np.ndarray, uv: UavVars, t: int) -> np.ndarray:
-    lo, hi = uv.reach_lo[t], uv.reach_hi[t]
-    return np.where(normals > 0, normals * lo, normals * hi).sum(axis=1)
+    return box_support(normals, uv.reach_lo[t], uv.reach_hi[t])[0]
 
 
 def _highest_over_box(normals: np.ndarray, uv: UavVars, t: int) -> np.ndarray:
-    lo, hi = uv.reach_lo[t], uv.reach_hi[t]
-    return np.where(normals > 0, normals * hi, normals * lo).sum(axis=1)
+    return box_support(normals, uv.reach_lo[t], uv.reach_hi[t])[1]
 
 
 def _forbid_presence(model: Model, name: str, presence: list, any_pos_var, bound: float) -> None:
