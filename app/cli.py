@@ -139,8 +139,8 @@ def _args_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sims", type=int, default=None, help="simulations (table2/fig5/fig6/sensitivity; default 100)")
     p.add_argument("--seed", type=int, default=0, help="base seed: simulation i uses seed S+i (default 0)")
     p.add_argument("--time-limit", type=float, default=None, metavar="SEC",
-                   help="seconds per planning call, under --set planning.budget=time (default 60; the default "
-                        "budget is work: planning.work_lp_iterations)")
+                   help="bound each planning call by SEC seconds of the wall clock (the time budget: results then "
+                        "depend on the machine); default: the work budget, planning.work_lp_iterations")
     p.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
     p.add_argument("--out", default="runs/reproduce", metavar="DIR", help="data directory (default runs/reproduce)")
     p.add_argument("--uavs", type=int, default=None, metavar="K", help="use only the first K UAVs of each instance")

@@ -20,9 +20,8 @@ from atm4d.cli import main
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Vehicle
 
-TL = "10"  # seconds per solve
-T2_ARGS = ["--sims", "2", "--seed", "2", "--uavs", "3", "--time-limit", TL, "--jobs", "1"]
-TOY_ARGS = ["--uavs", "2", "--time-limit", TL, "--jobs", "1", "--mc-runs", "3000"]
+T2_ARGS = ["--sims", "2", "--seed", "2", "--uavs", "3", "--jobs", "1"]
+TOY_ARGS = ["--uavs", "2", "--jobs", "1", "--mc-runs", "3000"]
 
 
 @pytest.fixture(scope="module")
@@ -52,8 +51,7 @@ def toy(out) -> dict:
 
 @pytest.fixture(scope="module")
 def fig6(out) -> dict:
-    assert main(["reproduce", "fig6", "--out", str(out), "--sims", "1", "--uavs", "3", "--time-limit", TL,
-                 "--jobs", "1"]) == 0
+    assert main(["reproduce", "fig6", "--out", str(out), "--sims", "1", "--uavs", "3", "--jobs", "1"]) == 0
     return _summary(out, "fig6")
 
 
@@ -167,6 +165,23 @@ def test_bad_input_exits_2(tmp_path, capsys, argv, fragment):
     assert main(["reproduce", "table2", "--out", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err
     assert fragment in err and "Traceback" not in err
+
+
+def test_a_time_limit_selects_the_time_budget_and_its_absence_the_work_budget(tmp_path):
+    import argparse
+
+    from atm4d.cli import _args_reproduce
+
+    p = argparse.ArgumentParser()
+    _args_reproduce(p)
+    work = R.config_from_args(p.parse_args(["table2", "--out", str(tmp_path)]))
+    timed = R.config_from_args(p.parse_args(["table2", "--out", str(tmp_path), "--time-limit", "7"]))
+    chosen = R.config_from_args(p.parse_args(["table2", "--out", str(tmp_path), "--time-limit", "7",
+                                              "--set", "planning.budget=work"]))
+    assert R.effective_params("paper_6_1", work.overrides())["planning"]["budget"] == "work"
+    assert R.effective_params("paper_6_1", timed.overrides())["planning"] == {
+        **R.effective_params("paper_6_1", work.overrides())["planning"], "budget": "time", "time_limit_s": 7.0}
+    assert R.effective_params("paper_6_1", chosen.overrides())["planning"]["budget"] == "work"  # --set wins
 
 
 def test_store_ignores_a_corrupt_record(tmp_path):
@@ -346,7 +361,7 @@ def test_sensitivity_reduced(out, sensitivity):
     assert sorted(sensitivity["ranking"]) == sorted(r for r in rows if rows[r]["score"]["score"] is not None)
     # the baseline toy cases are the toy experiment's own records (same spec, so the same key)
     toy_keys = {p.stem for p in (out / "toy").glob("*.json")}
-    base_roles = R.toy_tasks("x", R.Config(out=out, time_limit_s=float(TL), uavs=2), random_order=False)
+    base_roles = R.toy_tasks("x", R.Config(out=out, uavs=2), random_order=False)
     assert {t.key for t in R._toy_task_list(base_roles)} <= toy_keys
     assert (out / "sensitivity" / "sensitivity.csv").is_file()
     # fig6 under a reading: both airspaces, one simulation, the reading's parameters, validated plans
@@ -426,7 +441,7 @@ def test_validator_failure_is_loud_and_fails_the_command(tmp_path, monkeypatch, 
         return [Violation("separation", (plans[0].uav_id, "x"), 3, "seeded", 1.0)]
 
     monkeypatch.setattr(R.SimContext, "checker", staticmethod(fake))
-    assert main(["reproduce", "toy", "--out", str(tmp_path), "--uavs", "1", "--time-limit", "5", "--jobs", "1"]) == 1
+    assert main(["reproduce", "toy", "--out", str(tmp_path), "--uavs", "1", "--jobs", "1"]) == 1
     err = capsys.readouterr().err
     assert "VALIDATION FAILURE" in err and "FAILED" in err
     recs = [json.loads(p.read_text()) for p in tmp_path.glob("toy/" + "[0-9a-f]" * 16 + ".json")]
@@ -438,7 +453,7 @@ def test_a_crashing_simulation_is_reported_and_retried(tmp_path, monkeypatch, ca
         raise RuntimeError("seeded crash")
 
     monkeypatch.setitem(R.SIMULATIONS, "lone", boom)
-    args = ["reproduce", "toy", "--out", str(tmp_path), "--uavs", "1", "--time-limit", "5", "--jobs", "1"]
+    args = ["reproduce", "toy", "--out", str(tmp_path), "--uavs", "1", "--jobs", "1"]
     assert main(args) == 1
     assert "seeded crash" in capsys.readouterr().err
     assert _summary(tmp_path, "toy")["run"]["errors"]
@@ -455,7 +470,7 @@ def test_a_crashing_simulation_is_reported_and_retried(tmp_path, monkeypatch, ca
 def test_sensitivity_approaches_subset(tmp_path):
     with pytest.raises(ConfigError, match="selects none"):
         R.exp_sensitivity(R.Config(out=tmp_path, approaches=("DB", "CB")))
-    cfg = R.Config(out=tmp_path, sims=1, time_limit_s=float(TL), uavs=2, readings=("baseline",), approaches=("DD",))
+    cfg = R.Config(out=tmp_path, sims=1, uavs=2, readings=("baseline",), approaches=("DD",))
     summary, _ = R.exp_sensitivity(cfg)
     (row,) = summary["readings"]
     assert set(row["table2"]["approaches"]) == {"DD"}
@@ -502,7 +517,7 @@ def test_the_distributed_optimum_is_an_opt_in_approach(tmp_path):
 
     assert APPROACHES["DO"][:2] == ("distributed", "optimum")
     assert main(["reproduce", "sensitivity", "--readings", "closed_loop", "--approaches", "DD,DO", "--sims", "2",
-                 "--uavs", "3", "--time-limit", "10", "--jobs", "1", "--out", str(tmp_path)]) == 0
+                 "--uavs", "3", "--jobs", "1", "--out", str(tmp_path)]) == 0
     (row,) = json.loads((tmp_path / "sensitivity" / "summary.json").read_text())["readings"]
     apps = row["table2"]["approaches"]
     assert set(apps) == {"DD", "DO"} and apps["DO"]["n_sims"] == 2 and "DO-DD" in row["table2"]["paired"]

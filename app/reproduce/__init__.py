@@ -20,8 +20,8 @@ Experiments
     with seed S + i request access one after another (arrival order); for each approach
     (Distributed/Centralized Dodecahedron/Bound) the number admitted before the first solve
     without a plan. Centralized = joint re-solve of the admitted UAVs plus the newcomer, warm
-    started from the previous joint plans. A time limit without a plan is a failure, counted
-    separately. CDF table and plot, means with bootstrap CIs.
+    started from the previous joint plans. A solve stopped at its limit (of work, or of time
+    under ``--time-limit``) without a plan is a failure, counted separately. CDF table and plot, means with bootstrap CIs.
 ``fig5``
     Flying time (mean, 20th-80th percentile) against the number of UAVs in the airspace, from
     the same simulations as ``table2`` (shared records, stored under ``table2/``).
@@ -40,8 +40,9 @@ Experiments
 Storage
 -------
 Every simulation is a pure function of its *spec* (kind, scenario, seed, the full effective
-parameter set, approach, ...) -- up to solver time limits, which make results depend on the
-machine's speed. Its record ``DIR/<experiment>/<key>.json`` (``key`` = first 16 hex digits of the
+parameter set, approach, ...): the default work budget bounds solves by SCIP's LP iterations
+and nodes, the same on any machine; ``--time-limit SEC`` bounds them by the wall clock instead
+(the time budget), and then results depend on the machine's speed. Its record ``DIR/<experiment>/<key>.json`` (``key`` = first 16 hex digits of the
 SHA-256 of the canonical JSON of the spec and :data:`SCHEMA`) is written atomically when it
 finishes; a rerun skips every key found in any ``DIR/*/`` (so ``sensitivity``'s baseline reuses
 ``table2``'s and ``toy``'s records). Each experiment writes ``DIR/<experiment>/summary.json``,

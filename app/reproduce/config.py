@@ -19,10 +19,9 @@ from atm4d.reproduce.paper import (
     DEFAULT_OUT,
     DEFAULT_READINGS,
     DEFAULT_SIMS,
-    DEFAULT_TIME_LIMIT_S,
 )
 from atm4d.reproduce.readings import _reading_counts
-from atm4d.scenarios.overrides import parse_overrides
+from atm4d.scenarios.overrides import parse_overrides, with_time_limit
 
 
 def _merge(base: Mapping[str, Mapping[str, Any]], extra: Mapping[str, Mapping[str, Any]]) -> dict:
@@ -39,7 +38,7 @@ class Config:
     out: Path
     sims: int = DEFAULT_SIMS
     seed: int = 0
-    time_limit_s: float = DEFAULT_TIME_LIMIT_S
+    time_limit_s: float | None = None  # --time-limit: solves bounded by seconds (budget time); None: work
     jobs: int = 1
     uavs: int | None = None
     approaches: tuple[str, ...] = ("DD", "CD", "DB", "CB")
@@ -52,8 +51,7 @@ class Config:
     docs: Path | None = None
 
     def overrides(self, extra: Mapping[str, Mapping[str, Any]] | None = None) -> dict:
-        base = _merge(self.sets, {"planning": {"time_limit_s": float(self.time_limit_s)}})
-        return _merge(base, extra or {})
+        return _merge(with_time_limit(_merge(self.sets, {}), self.time_limit_s), extra or {})
 
     def describe(self) -> dict[str, Any]:
         return {"sims": self.sims, "seed": self.seed, "time_limit_s": self.time_limit_s, "jobs": self.jobs,
@@ -76,8 +74,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"--seed must be an integer >= 0, got {seed!r}")
     tl = getattr(args, "time_limit", None)
-    tl = DEFAULT_TIME_LIMIT_S if tl is None else tl
-    if not isinstance(tl, (int, float)) or not math.isfinite(tl) or tl <= 0:
+    if tl is not None and (not isinstance(tl, (int, float)) or not math.isfinite(tl) or tl <= 0):
         raise ConfigError(f"--time-limit must be > 0 seconds, got {tl!r}")
     jobs = getattr(args, "jobs", None)
     jobs = (os.cpu_count() or 1) if jobs is None else positive_int("jobs", jobs)
@@ -97,6 +94,6 @@ def config_from_args(args: argparse.Namespace) -> Config:
     sets = parse_overrides(list(getattr(args, "overrides", None) or []))
     docs = getattr(args, "docs", None)
     return Config(out=Path(getattr(args, "out", None) or DEFAULT_OUT), sims=sims, seed=seed,
-                  time_limit_s=float(tl), jobs=jobs, uavs=uavs, approaches=approaches, readings=readings,
+                  time_limit_s=None if tl is None else float(tl), jobs=jobs, uavs=uavs, approaches=approaches, readings=readings,
                   reading_sims=reading_sims, fig6_readings=fig6_readings, mc_runs=mc_runs, formulation=formulation, sets=sets,
                   docs=Path(docs) if docs else None)

@@ -24,6 +24,7 @@ from atm4d.reproduce.report_sections import (
     _report_summary_table,
     _report_table2,
     _report_toy,
+    budget_of,
 )
 
 REPORT_EXPERIMENTS = ("toy", "table2", "fig5", "fig6", "sensitivity")
@@ -125,7 +126,7 @@ def _command_line(exp: str, s: Mapping[str, Any] | None, out: str) -> str:
     parts = [f"atm4d reproduce {exp} --out {out} --jobs 2"]
     if exp != "toy" and c.get("sims"):
         parts.append(f"--sims {c['sims']}")
-    if c.get("time_limit_s") is not None:
+    if c.get("time_limit_s") is not None and budget_of(s or {}) == "time":
         parts.append(f"--time-limit {c['time_limit_s']:g}")
     if c.get("uavs"):
         parts.append(f"--uavs {c['uavs']}")

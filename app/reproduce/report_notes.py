@@ -13,7 +13,7 @@ from atm4d.common.params import Params
 from atm4d.common.validator import safety_radii_m
 from atm4d.reproduce.formatting import _ci_text, _num
 from atm4d.reproduce.paper import PAPER
-from atm4d.reproduce.report_sections import _toy_missing
+from atm4d.reproduce.report_sections import _limit_text, _toy_missing, stop_name
 from atm4d.scenarios.loader import pool_points
 
 
@@ -48,9 +48,9 @@ def _report_deviations(S: Mapping[str, Any]) -> list[str]:
             if c["k"] in PAPER["toy_savings_s"]:
                 sv = c.get("saving_dist_s")
                 if sv is None:
-                    notes.append(f"**Toy, {c['k']} UAVs:** no saving measured: {_toy_missing(c)}. A time limit "
-                                 f"({toy['params']['planning']['time_limit_s']:g} s per solve) means SCIP found no plan in "
-                                 "time; the paper's GUROBI runs have no stated limit.")
+                    notes.append(f"**Toy, {c['k']} UAVs:** no saving measured: {_toy_missing(c)}. A {stop_name(toy)} "
+                                 f"({_limit_text(toy)}) means SCIP found no plan within it; the paper's GUROBI runs "
+                                 "have no stated limit.")
                 elif abs(sv - PAPER["toy_savings_s"][c["k"]]) > 1e-9:
                     gap = (c.get("cent") or {}).get("gap")
                     notes.append(f"**Toy, {c['k']} UAVs:** saving {sv:g} s vs the paper's {PAPER['toy_savings_s'][c['k']]:g} s. "
@@ -78,13 +78,14 @@ def _report_deviations(S: Mapping[str, Any]) -> list[str]:
             stops = a["n_sims"] - st["none"]
             txt = (f"**Table 2, {a['label']}:** mean {a['mean']:.2f} (95% CI {_ci_text(a['ci95'])}) vs the paper's {paper}. "
                    f"Of {a['n_sims']} simulations {st['none']} admitted everyone; of the {stops} stops {st['infeasible']} "
-                   f"were infeasible solves, {st['time_limit']} time limits without a plan "
-                   f"({t2['params']['planning']['time_limit_s']:g} s per solve) and {st['error']} errors; in "
+                   f"were infeasible solves, {st['time_limit']} {stop_name(t2)}s without a plan "
+                   f"({_limit_text(t2)}) and {st['error']} errors; in "
                    f"{a['stops_alone_infeasible']} stops the failing UAV cannot reach its target within T even alone.")
             if a["stops_alone_infeasible"]:
                 txt += " Those UAVs are rejected by every approach, whatever the others do."
             if st["time_limit"]:
-                txt += " Time-limit stops make the measured mean a lower bound of what a longer limit would admit."
+                txt += (f" {stop_name(t2).capitalize()} stops make the measured mean a lower bound of what a larger "
+                        "limit would admit.")
             best = _best_reading_for(sens_rows, code)
             if best:
                 txt += (f" In the sensitivity runs the reading `{best[0]}` gives {best[1]:.2f} (the closest to the paper"
@@ -97,12 +98,12 @@ def _report_deviations(S: Mapping[str, Any]) -> list[str]:
                 f = x["failures"]
                 notes.append(f"**Fig. 6, l = {x['edge_m']:g} m:** all 25 admitted in {x['n_all_admitted']}/{x['n_sims']} "
                              f"simulations (paper: all). Failures: {f['infeasible']} infeasible ({x['failures_alone_infeasible']} "
-                             f"of them infeasible even alone), {f['time_limit']} time limits, {f['error']} errors."
+                             f"of them infeasible even alone), {f['time_limit']} {stop_name(f6)}s, {f['error']} errors."
                              + _reach_text(x, sc, S.get("sensitivity")))
     notes += _radius_notes(S)
-    notes.append("**Solver.** The paper used GUROBI with no stated time limit; we use SCIP with the time limit "
-                 "given above per solve. Optimal values agree whenever both prove optimality; differences arise "
-                 "only from time limits (counted above) and from ties between optimal plans.")
+    notes.append("**Solver.** The paper used GUROBI with no stated time limit; we use SCIP with the limits given "
+                 "above per solve. Optimal values agree whenever both prove optimality; differences arise only from "
+                 "stops at those limits (counted above) and from ties between optimal plans.")
     return L + [f"* {n}" for n in notes] + [""]
 
 

@@ -37,6 +37,35 @@ def _param_lines(params: Mapping[str, Any] | None) -> list[str]:
     ]
 
 
+def _planning_of(s: Mapping[str, Any]) -> Mapping[str, Any]:
+    """The planning parameters of an experiment's records: the summary's own, or its first
+    airspace's (fig6), or its first reading's Table 2 (sensitivity)."""
+    found = [s.get("params")] + [x.get("params") for x in (s.get("scenarios") or {}).values()] \
+        + [(r.get("table2") or {}).get("params") for r in s.get("readings") or []]
+    return next(((p.get("planning") or {}) for p in found if p), {})
+
+
+def budget_of(s: Mapping[str, Any]) -> str:
+    """The budget an experiment's solves ran under (``work`` or ``time``; records made before the
+    work budget existed were bounded by time)."""
+    return _planning_of(s).get("budget", "time")
+
+
+def stop_name(s: Mapping[str, Any]) -> str:
+    """What a stop without a plan is in an experiment's tables: the limit of its budget."""
+    return "work limit" if budget_of(s) == "work" else "time limit"
+
+
+def _limit_text(s: Mapping[str, Any]) -> str:
+    c = s.get("config", {})
+    if budget_of(s) == "work":
+        return "work-bounded solves (the budget in the parameters)"
+    tl = c.get("time_limit_s")
+    if tl is None:
+        tl = _planning_of(s).get("time_limit_s")
+    return f"time limit {tl:g} s per solve" if tl is not None else "time-bounded solves"
+
+
 def _config_line(s: Mapping[str, Any]) -> str:
     c = s.get("config", {})
     run = s.get("run", {})
@@ -48,7 +77,7 @@ def _config_line(s: Mapping[str, Any]) -> str:
         if c.get("reading_sims"):
             what += " except " + ", ".join(f"`{r}` {n}" for r, n in sorted(c["reading_sims"].items()))
     uavs = f", only the first {c['uavs']} UAVs of each instance" if c.get("uavs") else ""
-    return (f"{what}, time limit {c.get('time_limit_s'):g} s per solve, formulation `{c.get('formulation')}`{uavs}, "
+    return (f"{what}, {_limit_text(s)}, formulation `{c.get('formulation')}`{uavs}, "
             f"extra settings {c.get('sets') or 'none'}; the last invocation ran {run.get('ran')} simulations "
             f"({run.get('resumed')} resumed) with {run.get('jobs')} jobs in {_fmt_hms(run.get('elapsed_s', math.nan))}.")
 
@@ -228,17 +257,18 @@ def _report_table2(s: Mapping[str, Any], links: Mapping[str, str], S: Mapping[st
         rows.append([a["label"], a["n_sims"], st["none"], st["infeasible"], st["time_limit"], st["error"],
                      a["stops_alone_infeasible"], a["nonoptimal_solves"], a["n_solves"],
                      _num(a["solve_time_s"]["mean"]), _num(a["solve_time_s"]["max"]), a["violations"]])
-    L += ["Why each simulation stopped, and solver statistics (a time limit without a plan counts as a failure; "
+    stop = stop_name(s)
+    L += [f"Why each simulation stopped, and solver statistics (a {stop} without a plan counts as a failure; "
           "'failing UAV infeasible alone' = the UAV cannot reach its target within T even in an empty airspace; "
           "'feasible, gap > 0' = admitted with a plan not proven optimal):", "",
-          *_md_table(["approach", "sims", "all admitted", "infeasible", "time limit", "error",
+          *_md_table(["approach", "sims", "all admitted", "infeasible", stop, "error",
                       "failing UAV infeasible alone", "feasible, gap > 0", "solves", "mean solve [s]",
                       "max solve [s]", "validator violations"], rows), ""]
     for name, p in s["paired"].items():
         b, a = name.split("-")
         L.append(f"* Paired on the same instances, {APPROACHES[b][2]} - {APPROACHES[a][2]}: mean {p['mean_diff']:+.2f} "
                  f"(95% CI {_ci_text(p['ci95'])}), >= in {p['n_ge']}/{p['n']} simulations; excluding simulations where "
-                 f"{APPROACHES[b][2]} stopped on a time limit: >= in {p['n_ge_comparable']}/{p['n_comparable']}.")
+                 f"{APPROACHES[b][2]} stopped on a {stop}: >= in {p['n_ge_comparable']}/{p['n_comparable']}.")
     L.append("")
     if "table2_cdf.png" in links:
         L += [f"![Table 2 CDF]({links['table2_cdf.png']})", ""]
@@ -274,7 +304,7 @@ def _report_fig6(s: Mapping[str, Any], links: Mapping[str, str], S: Mapping[str,
                      x["failures_alone_infeasible"], _num(x["mean_flying_time_s"]), _ci_text(x["ci95_mean_flying_time_s"]),
                      x["violations"]])
     L += _md_table(["airspace", "sims", "UAVs", "all admitted", "mean admitted (95% CI)",
-                    "mean admitted before first failure", "failures infeasible/time limit/error",
+                    "mean admitted before first failure", f"failures infeasible/{stop_name(s)}/error",
                     "failing UAV infeasible alone", "mean flying time [s]", "95% CI", "validator violations"], rows)
     L += ["", "Paper: all 25 UAVs admitted in all 100 simulations for both sizes; the curves stay flat in k and "
           "the l = 100 m times lie above the l = 70 m ones.", ""]
@@ -293,7 +323,7 @@ def _report_fig6_readings(s: Mapping[str, Any]) -> list[str]:
         return []
     L = ["### Fig. 6 under the readings", "",
          "Distributed Dodecahedron, 25 UAVs in arrival order, a UAV without a plan is rejected and the next one goes "
-         "on (as in `fig6`), with the time limit above. Paper: all 25 admitted in all 100 simulations, flying times "
+         f"on (as in `fig6`), with the {stop_name(s)} above. Paper: all 25 admitted in all 100 simulations, flying times "
          "larger at l = 100 m than at l = 70 m.", ""]
     rows = []
     for r in runs:
@@ -308,7 +338,7 @@ def _report_fig6_readings(s: Mapping[str, Any]) -> list[str]:
                          _num(reach.get("top_speed_m_s"), ".2f"), "-" if ft is None else f"{ft:.2f}",
                          str(x["violations"])])
     L += _md_table(["reading", "airspace", "sims", "all 25 admitted", "mean admitted (95% CI)",
-                    "failures infeasible/time limit/error", "requests beyond reach", "top speed [m/s]",
+                    f"failures infeasible/{stop_name(s)}/error", "requests beyond reach", "top speed [m/s]",
                     "mean flying time [s]", "validator violations"], rows) + [""]
     return L
 
@@ -332,7 +362,7 @@ def _report_sensitivity(s: Mapping[str, Any], links: Mapping[str, str], S: Mappi
          "",
          "Score = mean relative error over the available metrics: |mean admitted - paper| / paper for both "
          "Dodecahedron approaches, |4-UAV toy total - 62| / 62 (closest interpretation), and |saving - paper| / "
-         "paper for the toy savings at k = 2, 3, 4. Lower is closer; a metric without data (time limit) is "
+         f"paper for the toy savings at k = 2, 3, 4. Lower is closer; a metric without data ({stop_name(s)}) is "
          "left out and listed.", ""]
     rows = []
     for r in sorted(s["readings"], key=lambda r: (r["score"]["score"] is None, r["score"]["score"] or 0.0)):
@@ -345,7 +375,7 @@ def _report_sensitivity(s: Mapping[str, Any], links: Mapping[str, str], S: Mappi
             if not x:
                 return "-"
             tl = x["stops"]["time_limit"]
-            return f"{x['mean']:.2f} {_ci_text(x['ci95'])}" + (f", {tl} time-limit stops" if tl else "")
+            return f"{x['mean']:.2f} {_ci_text(x['ci95'])}" + (f", {tl} {stop_name(s)} stops" if tl else "")
         lone = (r.get("lone_arrival_steps") or {})
         n_sims = max((x.get("n_sims", 0) for x in a.values()), default=0)
         rows.append([f"`{r['reading']}`", _num(r["score"]["score"], ".3f"), str(n_sims), mean_ci("DD"), mean_ci("CD"),
