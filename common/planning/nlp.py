@@ -19,7 +19,8 @@ Pure maths over numpy and CasADi (a dependency); no network, no viewer.
 from __future__ import annotations
 
 import time
-from typing import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -61,6 +62,92 @@ def sphere_rows(request: UavRequest, vehicle: Vehicle, committed: Sequence[UavPl
 TIME_MAX_ITER = 500
 
 
+@dataclass
+class LiftedNlp:
+    """A one-UAV local NLP in CasADi being built: the forces ``u`` (``u[3t + k]``, force k at
+    step t, as ``controls_n.reshape(-1)``) and the states ``x`` (``x[6(t - 1) + k]``, state k at
+    step t) as variables, the constraint ``rows`` so far and the state bounds ``lbx``/``ubx``
+    (6, T) (airspace, and the target cube from the arrival on)."""
+
+    u: Any
+    x: Any
+    forces: Any  # (3, T): column t the force at step t
+    pos: Any  # (3, T): column t - 1 the position at step t
+    vel: Any
+    lbx: np.ndarray
+    ubx: np.ndarray
+    rows: list = field(default_factory=list)  # (expression column, lower, upper) per family
+
+    def family(self, expr, lower, upper) -> None:
+        """Add the rows ``lower <= expr <= upper`` (bounds broadcast to ``expr``'s shape)."""
+        import casadi as ca
+
+        self.rows.append((ca.reshape(expr, -1, 1), np.broadcast_to(np.asarray(lower, dtype=float), expr.shape).reshape(-1, order="F"),
+                          np.broadcast_to(np.asarray(upper, dtype=float), expr.shape).reshape(-1, order="F")))
+
+    def g(self):
+        import casadi as ca
+
+        return ca.vertcat(*[e for e, _, _ in self.rows])
+
+    def lbg(self) -> np.ndarray:
+        return np.concatenate([lb for _, lb, _ in self.rows])
+
+    def ubg(self) -> np.ndarray:
+        return np.concatenate([ub for _, _, ub in self.rows])
+
+
+def lifted_nlp(request: UavRequest, vehicle: Vehicle, params: Params, arrival: int, *, limit_rel: float,
+               target_margins_m: Sequence[float]) -> LiftedNlp | None:
+    """The rows every local NLP of a plan shares: Eq. 1 as equality rows between the state and
+    force variables, the nominal force, rate (from the previous control under
+    ``first_control = "rate_from_previous"``) and speed cones shrunk by ``limit_rel``, and as
+    bounds the airspace and the target cube from ``arrival`` on, its half edge less each of
+    ``target_margins_m`` in turn. None when the margins leave no target cube."""
+    import casadi as ca
+
+    n = params.planning.horizon_steps
+    track = tracking_model(vehicle, params)
+    u_max = track.nominal_u_max_n(vehicle) * (1 - limit_rel)
+    du_max = track.nominal_du_max_n(vehicle) * (1 - limit_rel)
+    v_max = vehicle.v_max_m_s * (1 - limit_rel)
+    half = params.airspace.half_edge_m
+    g = np.asarray(request.target_m, dtype=float)
+    lim = 0.5 * params.airspace.target_edge_m
+    for margin in target_margins_m:
+        lim = lim - margin
+    lo, hi = np.maximum(g - lim, -half), np.minimum(g + lim, half)
+    if np.any(lo > hi):
+        return None
+    # the states are variables too, tied to the forces by Eq. 1 as equality rows. With the
+    # forces alone every position is a dense sum over the forces before it: CasADi then took
+    # longer to derive the dense Hessian than IPOPT to solve, and IPOPT factored a dense KKT
+    # system, several times slower per call (docs/decisions/lifted-nlp.md)
+    phi, gamma, _ = system_matrices(vehicle, params.planning.dt_s)
+    x0 = np.asarray(request.start_state, dtype=float)
+    u = ca.SX.sym("u", 3 * n)
+    x = ca.SX.sym("x", 6 * n)
+    forces = ca.reshape(u, 3, n)
+    states = ca.reshape(x, 6, n)  # column t - 1: the state at step t
+    before = ca.horzcat(ca.DM(x0), states[:, :-1])
+    in_target = np.arange(1, n + 1) >= arrival
+    lbx = np.full((6, n), -np.inf)
+    ubx = np.full((6, n), np.inf)
+    lbx[:3], ubx[:3] = np.where(in_target, lo[:, None], -half), np.where(in_target, hi[:, None], half)
+    nlp = LiftedNlp(u=u, x=x, forces=forces, pos=states[:3, :], vel=states[3:, :], lbx=lbx, ubx=ubx)
+    nlp.family(states - ca.mtimes(ca.DM(phi), before) - ca.mtimes(ca.DM(gamma), forces), 0.0, 0.0)
+    nlp.family(ca.sum1(forces ** 2), -np.inf, u_max ** 2)
+    if np.isfinite(du_max):
+        steps = forces[:, 1:] - forces[:, :-1]
+        prev = request.prev_control_n
+        if params.planning.first_control == "rate_from_previous" and prev is not None:
+            steps = ca.horzcat(forces[:, 0] - ca.DM(np.asarray(prev, dtype=float)), steps)
+        if steps.shape[1]:
+            nlp.family(ca.sum1(steps ** 2), -np.inf, du_max ** 2)
+    nlp.family(ca.sum1(nlp.vel ** 2), -np.inf, v_max ** 2)
+    return nlp
+
+
 def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[UavPlan], params: Params,
                     arrival: int, guess_controls_n: np.ndarray, budget: Budget, limit: float, *,
                     sep_margin_m: float, target_margin_m: float,
@@ -92,60 +179,21 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
     dt = params.planning.dt_s
     if not 1 <= arrival <= n or limit <= 0:
         return None
-    track = tracking_model(vehicle, params)
-    u_max = track.nominal_u_max_n(vehicle) * (1 - _LIMIT_REL)
-    du_max = track.nominal_du_max_n(vehicle) * (1 - _LIMIT_REL)
-    v_max = vehicle.v_max_m_s * (1 - _LIMIT_REL)
-    half = params.airspace.half_edge_m
-    g = np.asarray(request.target_m, dtype=float)
-    lim = 0.5 * params.airspace.target_edge_m - target_margin_m - NLP_MARGIN_M
-    lo, hi = np.maximum(g - lim, -half), np.minimum(g + lim, half)
-    if np.any(lo > hi):
+    nlp = lifted_nlp(request, vehicle, params, arrival, limit_rel=_LIMIT_REL,
+                     target_margins_m=(target_margin_m, NLP_MARGIN_M))
+    if nlp is None:
         return None
-
-    # the states are variables too, tied to the forces by Eq. 1 as equality rows. With the
-    # forces alone every position is a dense sum over the forces before it: CasADi then took
-    # longer to derive the dense Hessian than IPOPT to solve, and IPOPT factored a dense KKT
-    # system, several times slower per call (docs/decisions/lifted-nlp.md)
-    phi, gamma, _ = system_matrices(vehicle, dt)
-    x0 = np.asarray(request.start_state, dtype=float)
-    u = ca.SX.sym("u", 3 * n)  # u[3t + k] is force k at step t, as controls_n.reshape(-1)
-    x = ca.SX.sym("x", 6 * n)  # x[6(t - 1) + k] is state k at step t
-    forces = ca.reshape(u, 3, n)  # column t: the force at step t
-    states = ca.reshape(x, 6, n)  # column t - 1: the state at step t
-    before = ca.horzcat(ca.DM(x0), states[:, :-1])
-    pos, vel = states[:3, :], states[3:, :]
-    rows: list = []  # (expression, lower, upper) of each constraint family
-
-    def family(expr, lower, upper) -> None:
-        rows.append((expr, np.broadcast_to(np.asarray(lower, dtype=float), expr.shape).reshape(-1, order="F"),
-                     np.broadcast_to(np.asarray(upper, dtype=float), expr.shape).reshape(-1, order="F")))
-
-    family(states - ca.mtimes(ca.DM(phi), before) - ca.mtimes(ca.DM(gamma), forces), 0.0, 0.0)
-    family(ca.sum1(forces ** 2), -np.inf, u_max ** 2)
-    if np.isfinite(du_max):
-        steps = forces[:, 1:] - forces[:, :-1]
-        prev = request.prev_control_n
-        if params.planning.first_control == "rate_from_previous" and prev is not None:
-            steps = ca.horzcat(forces[:, 0] - ca.DM(np.asarray(prev, dtype=float)), steps)
-        if steps.shape[1]:
-            family(ca.sum1(steps ** 2), -np.inf, du_max ** 2)
-    family(ca.sum1(vel ** 2), -np.inf, v_max ** 2)
-    # the airspace and the target cube are bounds on the position variables
-    in_target = np.arange(1, n + 1) >= arrival
-    lbx = np.full((6, n), -np.inf)
-    ubx = np.full((6, n), np.inf)
-    lbx[:3], ubx[:3] = np.where(in_target, lo[:, None], -half), np.where(in_target, hi[:, None], half)
     spheres = sphere_rows(request, vehicle, committed, params, arrival)
     if spheres:
         cols = [t - 1 for t, _, _ in spheres]
         centres = np.array([c for _, c, _ in spheres], dtype=float).T
         need = sphere_scale * np.array([d for _, _, d in spheres], dtype=float) + sep_margin_m + NLP_MARGIN_M
-        family(ca.sum1((pos[:, cols] - ca.DM(centres)) ** 2).T, need[:, None] ** 2, np.inf)
+        nlp.family(ca.sum1((nlp.pos[:, cols] - ca.DM(centres)) ** 2).T, need[:, None] ** 2, np.inf)
     guess = np.asarray(guess_controls_n, dtype=float).reshape(-1)
+    x0 = np.asarray(request.start_state, dtype=float)
     guess_x = propagate_means(x0, guess.reshape(n, 3), vehicle, dt)[1:].reshape(-1)
-    problem = {"x": ca.vertcat(u, x), "f": ca.sumsqr(u - ca.DM(guess)),
-               "g": ca.vertcat(*[ca.reshape(e, -1, 1) for e, _, _ in rows])}
+    u, x, lbx, ubx = nlp.u, nlp.x, nlp.lbx, nlp.ubx
+    problem = {"x": ca.vertcat(u, x), "f": ca.sumsqr(u - ca.DM(guess)), "g": nlp.g()}
     # under work IPOPT stops at its iterations alone (the wall time only as the safety cap)
     wall_s, iterations = (budget.cap_s, budget.nlp_iterations) if budget.work else (float(limit), TIME_MAX_ITER)
     solver = ca.nlpsol("sphere_nlp", "ipopt", problem,
@@ -158,7 +206,7 @@ def sphere_plan_nlp(request: UavRequest, vehicle: Vehicle, committed: Sequence[U
         sol = solver(x0=np.concatenate([guess, guess_x]),
                      lbx=np.concatenate([-free, lbx.reshape(-1, order="F")]),
                      ubx=np.concatenate([free, ubx.reshape(-1, order="F")]),
-                     lbg=np.concatenate([lb for _, lb, _ in rows]), ubg=np.concatenate([ub for _, _, ub in rows]))
+                     lbg=nlp.lbg(), ubg=nlp.ubg())
     except RuntimeError:  # an evaluation error
         return None
     stats = solver.stats()

@@ -198,44 +198,18 @@ def polish(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Param
     """
     import casadi as ca
 
-    from atm4d.common.planning.motion import system_matrices
-    from atm4d.common.planning.nlp import sphere_rows
-    from atm4d.common.planning.tracking import tracking_model
+    from atm4d.common.planning.nlp import lifted_nlp, sphere_rows
 
     n = params.planning.horizon_steps
     arrival = found.arrival_step
-    track = tracking_model(vehicle, params)
-    u_max = track.nominal_u_max_n(vehicle) * (1 - POLISH_REL)
-    du_max = track.nominal_du_max_n(vehicle) * (1 - POLISH_REL)
-    v_max = vehicle.v_max_m_s * (1 - POLISH_REL)
-    half = params.airspace.half_edge_m
-    g = np.asarray(req.target_m, dtype=float)
-    lim = 0.5 * params.airspace.target_edge_m - fm.TARGET_MARGIN_M - POLISH_MARGIN_M
-    lo, hi = np.maximum(g - lim, -half), np.minimum(g + lim, half)
-    if np.any(lo > hi) or not 1 <= arrival <= n:
+    if not 1 <= arrival <= n:
         return None
-    phi, gamma, _ = system_matrices(vehicle, params.planning.dt_s)
-    x0 = np.asarray(req.start_state, dtype=float)
-    u = ca.SX.sym("u", 3 * n)
-    x = ca.SX.sym("x", 6 * n)
+    nlp = lifted_nlp(req, vehicle, params, arrival, limit_rel=POLISH_REL,
+                     target_margins_m=(fm.TARGET_MARGIN_M, POLISH_MARGIN_M))
+    if nlp is None:
+        return None
+    u, x, pos, family = nlp.u, nlp.x, nlp.pos, nlp.family
     a = ca.SX.sym("a", 3 * n)  # the L1 term's auxiliaries: a >= |u| (energy) or |p - r| (free)
-    forces, states = ca.reshape(u, 3, n), ca.reshape(x, 6, n)
-    before = ca.horzcat(ca.DM(x0), states[:, :-1])
-    pos, vel = states[:3, :], states[3:, :]
-    rows: list = []
-
-    def family(expr, lower, upper) -> None:
-        rows.append((ca.reshape(expr, -1, 1), np.broadcast_to(np.asarray(lower, float), expr.shape).reshape(-1, order="F"),
-                     np.broadcast_to(np.asarray(upper, float), expr.shape).reshape(-1, order="F")))
-
-    family(states - ca.mtimes(ca.DM(phi), before) - ca.mtimes(ca.DM(gamma), forces), 0.0, 0.0)
-    family(ca.sum1(forces ** 2), -np.inf, u_max ** 2)
-    steps = forces[:, 1:] - forces[:, :-1]
-    if params.planning.first_control == "rate_from_previous" and req.prev_control_n is not None:
-        steps = ca.horzcat(forces[:, 0] - ca.DM(np.asarray(req.prev_control_n, dtype=float)), steps)
-    if steps.shape[1] and np.isfinite(du_max):
-        family(ca.sum1(steps ** 2), -np.inf, du_max ** 2)
-    family(ca.sum1(vel ** 2), -np.inf, v_max ** 2)
     spheres = sphere_rows(req, vehicle, committed, params, arrival)
     if spheres:
         cols = [t - 1 for t, _, _ in spheres]
@@ -263,12 +237,8 @@ def polish(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Param
     family(a - (target - ca.DM(ref)), 0.0, np.inf)
     family(a + (target - ca.DM(ref)), 0.0, np.inf)
     order = ca.DM(_order_weights(n).reshape(-1))
-    lbx = np.full((6, n), -np.inf)
-    ubx = np.full((6, n), np.inf)
-    in_target = np.arange(1, n + 1) >= arrival
-    lbx[:3], ubx[:3] = np.where(in_target, lo[:, None], -half), np.where(in_target, hi[:, None], half)
-    problem = {"x": ca.vertcat(u, x, a), "f": ca.sum1(a) + TIE_EPS * ca.dot(order, u),
-               "g": ca.vertcat(*[e for e, _, _ in rows])}
+    lbx, ubx = nlp.lbx, nlp.ubx
+    problem = {"x": ca.vertcat(u, x, a), "f": ca.sum1(a) + TIE_EPS * ca.dot(order, u), "g": nlp.g()}
     solver = ca.nlpsol("tie_break_polish", "ipopt", problem,
                        {"print_time": False,
                         "ipopt": {"print_level": 0, "sb": "yes",
@@ -283,7 +253,7 @@ def polish(req: UavRequest, vehicle, committed: Sequence[UavPlan], params: Param
         sol = solver(x0=np.concatenate([guess_u, guess_x, guess_a]),
                      lbx=np.concatenate([-free, lbx.reshape(-1, order="F"), np.zeros(3 * n)]),
                      ubx=np.concatenate([free, ubx.reshape(-1, order="F"), free]),
-                     lbg=np.concatenate([lb for _, lb, _ in rows]), ubg=np.concatenate([ub for _, _, ub in rows]))
+                     lbg=nlp.lbg(), ubg=nlp.ubg())
     except RuntimeError:  # an evaluation error
         return None
     stats = solver.stats()
