@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 
 import numpy as np
 import pytest
@@ -258,3 +259,142 @@ def test_the_default_run_count_gives_a_verdict_in_whole_chunks(eps):
     assert runs % CHUNK == 0 and runs - CHUNK < binomial.runs_needed(2 * eps) <= runs
     assert binomial.verdict(0, runs, 2 * eps) == "consistent"
     assert runs_for_verdict(1e-5) == 150_000
+
+
+# --------------------------------------------------------------------------- plans that start apart
+
+
+def _digest(res: MonteCarloResult) -> str:
+    """sha256 of every field a result had before plans could start on different steps."""
+    h = hashlib.sha256()
+    for name in ("runs", "seed", "chunk", "scope", "uav_ids", "pair_ids", "d_min_m", "last_step",
+                 "mean_min_distance_m", "min_distance_m", "collisions", "collisions_per_step",
+                 "outside_fraction_uav", "outside_fraction_pair", "epsilon", "bound_per_pair_step",
+                 "overall_min_distance_m", "uncertainty", "rate_limit", "outside_per_step", "saturated_per_step",
+                 "obstacle_collisions_per_step", "obstacle_collision_runs", "obstacles_hit",
+                 "overall_min_obstacle_clearance_m", "obstacle_steps_tested"):
+        v = getattr(res, name)
+        if isinstance(v, np.ndarray):
+            a = np.ascontiguousarray(v)
+            h.update(f"{name}{a.dtype}{a.shape}".encode())
+            h.update(a.tobytes())
+        else:
+            h.update(f"{name}{v!r}".encode())
+    return h.hexdigest()[:16]
+
+
+def test_plans_that_start_together_give_the_numbers_of_the_shared_step_loop():
+    """Bit for bit the results of the sampler that ran every UAV on one step loop (the digests
+    were taken from it): open loop with a time-windowed obstacle; closed loop with saturation
+    under the applied rate limit, scope dwell, pairs of different scopes, all departing on step 5."""
+    from atm4d.common.obstacles import Obstacle
+
+    p = make_params(airspace={"edge_m": 200.0, "target_edge_m": 2.0, "obstacles": (
+        Obstacle.box("B", [-1.0, -24.0, -5.0], [1.0, -22.6, 5.0], active_steps=(3, 8)),)})
+    a = monte_carlo([straight(0.0, p), straight(3.0, p), straight(-20.0, p)], p, runs=3000, seed=21, chunk=1100)
+    assert (a.total_collisions, a.obstacle_collisions, a.obstacle_steps_tested) == (663, 52, 6)
+    assert _digest(a) == "6c174563ce981bbc"
+    q = make_params(safety={"confidence": 0.99, "uncertainty": "closed_loop", "scope": "dwell", "dwell_steps": 1},
+                    vehicle={"u_max_n": 3.6}, tracking={"rate_limit": "applied"},
+                    airspace={"edge_m": 200.0, "target_edge_m": 2.0, "obstacles": (
+                        Obstacle.box("C", [-1.0, 4.0, -5.0], [1.0, 6.0, 5.0], active_steps=(9, 14)),)})
+    parked = make_plan("P", (1.0, -2.0, 0.0, 0.0, 0.0, 0.0), np.zeros((T, 3)), q, target=(1.0, -2.0, 0.0))
+    plans = [dataclasses.replace(closed(x, q), start_step=5)
+             for x in (straight(0.0, q), straight(2.6, q, -1.0), straight(7.0, q), parked)]
+    b = monte_carlo(plans, q, runs=2500, seed=22, chunk=1000)
+    assert b.last_step.tolist() == [7, 7, 1, 7, 1, 1] and b.first_step.tolist() == [0] * 6
+    assert (b.total_collisions, b.obstacle_collisions, int(b.outside_per_step.sum())) == (468, 320, 2875)
+    assert b.saturated_fraction == 0.47837
+    assert _digest(b) == "851f638814e1b626"
+    assert b.origin_step == 5 and b.line_steps == T
+    # and the summary (what atm4d montecarlo prints) word for word: local steps, as before
+    for res, text in ((a, "5b9e8c34ffd4454c"), (b, "719ffb55a669136b")):
+        assert hashlib.sha256(res.summary(per_step=True).encode()).hexdigest()[:16] == text
+    assert "worst step 4: rate 0.116" in b.summary()
+
+
+SLOW_NOISE = {"sigma_alpha_m_s2": (0.001, 0.001, 0.001)}  # r_T ~ 0.8 m: the geometry decides
+
+
+def cruise(uav_id: str, start_xy, heading_xy, params: Params, start_step: int = 0) -> UavPlan:
+    """2 m per step along ``heading_xy`` (a unit axis) from ``start_xy``: the force that holds the
+    speed against the air resistance (v = u dt / (m a_r))."""
+    veh = params.vehicle
+    speed = 2.0
+    force = speed * veh.mass_kg * veh.air_resistance / params.planning.dt_s
+    h = np.array([*heading_xy, 0.0])
+    u = np.tile(force * h, (T, 1))
+    start = (*start_xy, 0.0, *(speed * h))
+    return dataclasses.replace(make_plan(uav_id, start, u, params), start_step=start_step)
+
+
+def test_a_later_departure_is_compared_at_the_same_absolute_steps():
+    """A crosses the origin along x at step 5; B, departing 4 steps later, along y at its local
+    step 5 (absolute 9): 5.7 m apart at the closest, no collision, though row for row they meet.
+    C, departing as late, crosses at its local step 1 = absolute 5, with A: every run collides,
+    at the absolute step the validator names, though row for row they are 5.7 m apart."""
+    params = make_params(vehicle=SLOW_NOISE)
+    a = cruise("A", (-10.0, 0.0), (1.0, 0.0), params)
+    b = cruise("B", (0.0, -10.0), (0.0, 1.0), params, start_step=4)
+    c = cruise("C", (0.0, -2.0), (0.0, 1.0), params, start_step=4)
+    apart = monte_carlo([a, b], params, runs=2000, seed=1)
+    assert check_plans([a, b], params) == []
+    assert apart.total_collisions == 0 and apart.collisions_per_step.sum() == 0
+    assert (apart.first_step.tolist(), apart.last_step.tolist(), apart.line_steps) == ([4], [T], T + 4)
+    assert apart.mean_min_distance_m[0] == pytest.approx(np.hypot(4.0, 4.0))
+    met = monte_carlo([a, c], params, runs=2000, seed=1)
+    bad = check_plans([a, c], params)
+    assert met.total_collisions == 2000
+    assert {v.kind for v in bad} == {"separation"}
+    worst = int(np.argmax(met.collisions_per_step[0]))
+    assert met.collisions_per_step[0, worst] == 2000 and met.origin_step + worst == 5
+    assert 5 in {v.step for v in bad}
+    assert "worst absolute step 5" in met.summary()
+    # the same plans with the shift ignored: the other way round
+    together = [dataclasses.replace(p, start_step=0) for p in (a, b, c)]
+    row = monte_carlo(together, params, runs=2000, seed=1)
+    assert row.collisions.tolist() == [2000, 0, 0]  # A-B meet row for row; A-C and B-C do not
+
+
+def test_a_uav_not_yet_departed_or_landed_is_no_partner():
+    """P waits at the origin: departing on step 7, it is not in the air when A crosses the origin at
+    step 5; parked there from step 0 under scope until_arrival, it has landed (arrived at its
+    step 0) before A, departing on step 2, comes by -- as the validator says in both cases."""
+    params = make_params(vehicle=SLOW_NOISE)
+    a = cruise("A", (-10.0, 0.0), (1.0, 0.0), params)
+    parked = make_plan("P", (0.0,) * 6, np.zeros((T, 3)), params, target=(0.0, 0.0, 0.0))
+    late = dataclasses.replace(parked, start_step=7)
+    res = monte_carlo([a, late], params, runs=2000, seed=3)
+    assert check_plans([a, late], params) == []
+    assert res.total_collisions == 0 and res.first_step.tolist() == [7]
+    early = dataclasses.replace(parked, start_step=0)
+    assert monte_carlo([a, early], params, runs=2000, seed=3).total_collisions == 2000  # both in the air at 5
+    until = params.replace(safety={"scope": "until_arrival"})
+    moved = dataclasses.replace(a, start_step=2)
+    landed = monte_carlo([early, moved], until, runs=2000, seed=3)
+    assert check_plans([early, moved], until) == []
+    assert landed.pairs_never_together == (("P", "A"),) and landed.total_collisions == 0
+    assert landed.first_step.tolist() == [2] and landed.last_step.tolist() == [0]
+    assert np.isinf(landed.min_distance_m).all()
+    assert "1 pair(s) never in the air on the same step, not compared: P - A" in landed.summary()
+    horizon = monte_carlo([early, moved], params, runs=2000, seed=3)
+    assert horizon.total_collisions == 2000 and {v.kind for v in check_plans([early, moved], params)} == {"separation"}
+
+
+def test_each_uav_leaves_its_sphere_at_eps_on_its_own_steps():
+    params = make_params(safety={"confidence": 0.99})
+    k = 4
+    a = dataclasses.replace(straight(-20.0, params), start_step=3)
+    b = dataclasses.replace(straight(20.0, params), start_step=3 + k)
+    res = monte_carlo([a, b], params, runs=RUNS, seed=4)
+    assert res.origin_step == 3 and res.outside_per_step.shape == (2, T + k + 1)
+    per_uav = res.outside_per_step.sum(axis=1) / (RUNS * T)
+    assert per_uav == pytest.approx([0.01, 0.01], rel=0.15)
+    assert res.outside_fraction_uav == pytest.approx(0.01, rel=0.1)
+    # counted only on each UAV's own local steps 1..T
+    assert res.outside_per_step[0, T + 1:].sum() == 0 and res.outside_per_step[0, 1:T + 1].min() > 0
+    assert res.outside_per_step[1, : k + 1].sum() == 0 and res.outside_per_step[1, k + 1:].min() > 0
+    # the pair's samples: the steps both are in the air; B's first one has only A's noise
+    assert 0.01 < res.outside_fraction_pair < 1 - 0.99**2
+    assert res.outside_fraction_pair == pytest.approx(1 - 0.99**2, rel=0.25)
+    assert f"of {2 * RUNS * T} UAV samples" in res.summary()

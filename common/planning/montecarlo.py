@@ -44,12 +44,19 @@ from atm4d.common.planning.motion import propagate_means, system_matrices
 from atm4d.common.planning.tracking import applied_force
 from atm4d.common.params import Params
 from atm4d.common.types import UavPlan
-from atm4d.common.validator import closed_loop_model, d_min_m, last_in_air_step, pair_last_step, safety_radii_m
+from atm4d.common.validator import closed_loop_model, d_min_m, last_in_air_step, safety_radii_m
 
 
 @dataclass(frozen=True)
 class MonteCarloResult:
     """Outcome of :func:`monte_carlo`.
+
+    Every per-step array is indexed on the *step line*: index ``s`` is the airspace-clock step
+    ``origin_step + s``, from the earliest departure (``origin_step``) to the last step of the
+    latest plan, ``max(start_steps) - origin_step + T`` (its last index ``line_steps``). When every
+    plan starts on the same step, index s is every plan's local step t (rows 0..T), as it was
+    before plans could start apart. A UAV's own local step at index s is ``s - (start_steps[k] -
+    origin_step)``.
 
     Attributes
     ----------
@@ -59,26 +66,34 @@ class MonteCarloResult:
         ``params.safety.scope`` used.
     uav_ids : tuple of str
         The plans' ids, in input order.
+    start_steps : tuple of int
+        Each plan's ``start_step`` (its row 0 on the airspace clock), in input order.
+    horizon_steps : int
+        T, the plans' common horizon.
     pair_ids : tuple of (str, str)
         Pairs (i < j in input order), the column order of the per-pair arrays.
     d_min_m : (n_pairs,) ndarray
         d_min = d_i + d_j + s of each pair.
-    last_step : (n_pairs,) ndarray of int
-        Last step in scope of each pair (steps 0..last_step are checked).
+    first_step, last_step : (n_pairs,) ndarray of int
+        First and last line index in scope of each pair (indices first_step..last_step are checked):
+        the steps both are in the air, as :func:`atm4d.common.validator.check_plans` checks a pair,
+        from the later departure to the earlier of the two ends of
+        :func:`atm4d.common.validator.last_in_air_step`; ``first_step > last_step`` for a pair that
+        is never in the air together (then never compared: its distances are inf).
     mean_min_distance_m : (n_pairs,) ndarray
         Minimum over the steps in scope of the distance between the noise-free means.
     min_distance_m : (runs, n_pairs) float32 ndarray
         Per run, the minimum over the steps in scope of the distance between the pair.
     collisions : (n_pairs,) ndarray of int
         Runs whose minimum distance is below the pair's d_min.
-    collisions_per_step : (n_pairs, T+1) ndarray of int
-        Runs whose distance at that step is below d_min (0 outside the scope).
+    collisions_per_step : (n_pairs, line_steps+1) ndarray of int
+        Runs whose distance at that line index is below d_min (0 outside the scope).
     outside_fraction_uav : float
-        Fraction of (run, UAV, step t=1..T) samples with the position outside the 1-eps sphere
+        Fraction of (run, UAV, local step t=1..T) samples with the position outside the 1-eps sphere
         ``||x_t - mu_t|| > r_t``; at most eps in theory (= eps when Sigma_alpha is isotropic).
     outside_fraction_pair : float
-        Fraction of (run, pair, step in scope with t >= 1) samples where at least one of the two
-        UAVs is outside its sphere; at most 2 eps (Eq. 5).
+        Fraction of (run, pair, step in scope but the one both depart on) samples where at least
+        one of the two UAVs is outside its sphere; at most 2 eps (Eq. 5).
     epsilon : float
         1 - confidence.
     bound_per_pair_step : float
@@ -89,14 +104,17 @@ class MonteCarloResult:
         Each UAV's policy (``"open_loop"`` / ``"closed_loop"``), in input order.
     rate_limit : str
         ``params.tracking.rate_limit`` the closed-loop UAVs were flown with.
-    outside_per_step : (n_uav, T+1) ndarray of int
-        Runs in which the UAV is outside its 1-eps sphere at that step (0 at t = 0).
-    saturated_per_step : (n_uav, T) ndarray of int
-        Runs in which the UAV's feedback was cut by the limits at that step (0 for open loop).
-    obstacle_collisions_per_step : (n_uav, T+1) ndarray of int, or None
+    outside_per_step : (n_uav, line_steps+1) ndarray of int
+        Runs in which the UAV is outside its 1-eps sphere at that line index (0 at its local
+        step 0 and outside its rows).
+    saturated_per_step : (n_uav, line_steps) ndarray of int
+        Runs in which the UAV's feedback was cut by the limits in the force applied from that
+        line index to the next (0 for open loop and outside its rows).
+    obstacle_collisions_per_step : (n_uav, line_steps+1) ndarray of int, or None
         Runs in which the UAV's chassis enters an obstacle that binds it and is active at that
-        step (its barycentre closer to the solid than ``chassis_radius_m``), at the steps t >= 1
-        it is in the air (:func:`atm4d.common.validator.last_in_air_step`); None without obstacles.
+        step (its barycentre closer to the solid than ``chassis_radius_m``), at the local steps
+        t >= 1 it is in the air (:func:`atm4d.common.validator.last_in_air_step`); None without
+        obstacles.
     obstacle_collision_runs : (n_uav,) ndarray of int, or None
         Runs in which that happens to the UAV at some step.
     obstacles_hit : tuple of str
@@ -114,8 +132,11 @@ class MonteCarloResult:
     chunk: int
     scope: str
     uav_ids: tuple[str, ...]
+    start_steps: tuple[int, ...]
+    horizon_steps: int
     pair_ids: tuple[tuple[str, str], ...]
     d_min_m: np.ndarray
+    first_step: np.ndarray
     last_step: np.ndarray
     mean_min_distance_m: np.ndarray
     min_distance_m: np.ndarray
@@ -135,6 +156,28 @@ class MonteCarloResult:
     obstacles_hit: tuple[str, ...] = ()
     overall_min_obstacle_clearance_m: float = math.inf
     obstacle_steps_tested: int = 0
+
+    @property
+    def origin_step(self) -> int:
+        """The airspace-clock step of line index 0: the earliest departure."""
+        return min(self.start_steps)
+
+    @property
+    def line_steps(self) -> int:
+        """The last line index: the latest plan's row T."""
+        return max(self.start_steps) - self.origin_step + self.horizon_steps
+
+    def step_name(self, s: int) -> str:
+        """Line index ``s`` as the summary names it: the plans' common local step when they all
+        start together, else the absolute step of the airspace clock (as the validator does)."""
+        if len(set(self.start_steps)) <= 1:
+            return f"step {s}"
+        return f"absolute step {self.origin_step + s}"
+
+    @property
+    def pairs_never_together(self) -> tuple[tuple[str, str], ...]:
+        """The pairs that are never in the air on the same step (never compared)."""
+        return tuple(pair for pair, a, b in zip(self.pair_ids, self.first_step, self.last_step) if a > b)
 
     @property
     def obstacle_collisions(self) -> int:
@@ -166,14 +209,14 @@ class MonteCarloResult:
         if self.saturated_per_step is None:
             return 0.0
         closed = np.array([u == "closed_loop" for u in self.uncertainty], dtype=bool)
-        n = int(closed.sum()) * self.runs * self.saturated_per_step.shape[1]
+        n = int(closed.sum()) * self.runs * self.horizon_steps
         return float(self.saturated_per_step[closed].sum()) / n if n else 0.0
 
     def pair_step_verdicts(self) -> np.ndarray:
         """Verdict (:data:`binomial.VERDICTS`) of each pair and step in scope against 2 eps; '' outside it."""
         out = np.full(self.collisions_per_step.shape, "", dtype=object)
         for k in range(self.collisions_per_step.shape[0]):
-            for t in range(int(self.last_step[k]) + 1):
+            for t in range(int(self.first_step[k]), int(self.last_step[k]) + 1):
                 out[k, t] = binomial.verdict(int(self.collisions_per_step[k, t]), self.runs, self.bound_per_pair_step)
         return out
 
@@ -195,27 +238,34 @@ class MonteCarloResult:
         ]
         verdicts = self.pair_step_verdicts()
         for k, (a, b) in enumerate(self.pair_ids):
+            lo, hi = int(self.first_step[k]), int(self.last_step[k]) + 1
+            if lo >= hi:
+                continue
             col = self.min_distance_m[:, k]
-            counts = self.collisions_per_step[k, : int(self.last_step[k]) + 1]
-            t = int(np.argmax(counts))  # step 0 when no step has a collision
+            counts = self.collisions_per_step[k, lo:hi]
+            t = int(np.argmax(counts))  # the first step in scope when no step has a collision
             c = int(counts[t])
-            v = list(verdicts[k, : int(self.last_step[k]) + 1])
+            v = list(verdicts[k, lo:hi])
             lines.append(
                 f"  {a} - {b}: d_min {self.d_min_m[k]:.4g} m, mean-path min {self.mean_min_distance_m[k]:.4g} m, "
                 f"simulated min {float(col.min()):.4g} m (p1 {float(np.percentile(col, 1)):.4g} m), "
-                f"collisions {int(self.collisions[k])}; worst step {t}: rate {c / n:.3g}, 95 % upper bound "
+                f"collisions {int(self.collisions[k])}; worst {self.step_name(lo + t)}: rate {c / n:.3g}, 95 % upper bound "
                 f"{binomial.upper_bound(c, n):.4g} vs 2 eps = {bound:.3g}: {binomial.VERDICT_TEXT[_worst(v)]} "
                 f"(steps: {v.count('consistent')} consistent, {v.count('above')} above, "
                 f"{v.count('undecided')} too few runs)")
             if per_step:
-                for s_, cs in enumerate(counts.tolist()):
-                    lines.append(f"    step {s_}: {cs}/{n} = {cs / n:.3g}, 95 % upper bound "
+                for s_, cs in enumerate(counts.tolist(), start=lo):
+                    lines.append(f"    {self.step_name(s_)}: {cs}/{n} = {cs / n:.3g}, 95 % upper bound "
                                  f"{binomial.upper_bound(cs, n):.4g}: {binomial.VERDICT_TEXT[verdicts[k, s_]]}")
+        apart = self.pairs_never_together
+        if apart:
+            lines.append(f"  {len(apart)} pair(s) never in the air on the same step, not compared: "
+                         + ", ".join(f"{a} - {b}" for a, b in apart))
         flat = [x for row in verdicts for x in row if x]
         if flat:
             m = len(flat)
             fw = [binomial.verdict(int(self.collisions_per_step[k, t]), n, bound, 1.0 - 0.05 / m)
-                  for k in range(len(self.pair_ids)) for t in range(int(self.last_step[k]) + 1)]
+                  for k in range(len(self.pair_ids)) for t in range(int(self.first_step[k]), int(self.last_step[k]) + 1)]
             fw_need = binomial.runs_needed(bound, 1.0 - 0.05 / m)
             lines.append(f"every pair and step against 2 eps: each at 95 %: {flat.count('consistent')} consistent, "
                          f"{flat.count('above')} above, {flat.count('undecided')} too few runs, of {m}; all {m} "
@@ -231,7 +281,7 @@ class MonteCarloResult:
         lines += self._obstacle_lines(eps)
         if closed:
             sat = int(self.saturated_per_step.sum()) if self.saturated_per_step is not None else 0
-            lines.append(f"saturated feedback: {sat} of {closed * n * self.saturated_per_step.shape[1]} closed-loop "
+            lines.append(f"saturated feedback: {sat} of {closed * n * self.horizon_steps} closed-loop "
                          f"UAV steps = {self.saturated_fraction:.3g}")
         return "\n".join(lines)
 
@@ -250,7 +300,7 @@ class MonteCarloResult:
         worst = np.unravel_index(int(np.argmax(counts)), counts.shape)
         c = int(counts[worst])
         conf = 1.0 - 0.05 / m
-        where = f"worst UAV step: {self.uav_ids[worst[0]]} at step {int(worst[1])}" if c else "every UAV step"
+        where = f"worst UAV step: {self.uav_ids[worst[0]]} at {self.step_name(int(worst[1]))}" if c else "every UAV step"
         return lines + [
             f"  {where}: {c}/{n} = {c / n:.3g}, 95 % upper "
             f"bound {binomial.upper_bound(c, n):.4g} vs eps = {eps:.3g}: {binomial.VERDICT_TEXT[binomial.verdict(c, n, eps)]}"
@@ -260,7 +310,7 @@ class MonteCarloResult:
     def _sphere_lines(self, eps: float) -> list[str]:
         if self.outside_per_step is None:
             return [f"outside the 1-eps sphere: {self.outside_fraction_uav:.3g} of UAV samples (eps = {eps:.3g})"]
-        steps = self.outside_per_step.shape[1] - 1
+        steps = self.horizon_steps  # each UAV's samples at its local steps 1..T
         total, samples = int(self.outside_per_step.sum()), len(self.uav_ids) * self.runs * steps
         if samples == 0:
             return []
@@ -273,7 +323,7 @@ class MonteCarloResult:
         c = int(self.outside_per_step[worst])
         m = len(self.uav_ids) * steps  # the worst of m cells: judged at 95 % family-wise (Bonferroni)
         conf = 1.0 - 0.05 / m
-        out.append(f"  worst of the {m} UAV steps: {self.uav_ids[worst[0]]} at step {int(worst[1])}: {c}/{self.runs} = "
+        out.append(f"  worst of the {m} UAV steps: {self.uav_ids[worst[0]]} at {self.step_name(int(worst[1]))}: {c}/{self.runs} = "
                    f"{c / self.runs:.3g}; Bonferroni 95 % family-wise upper bound "
                    f"{binomial.upper_bound(c, self.runs, conf):.4g} vs eps: "
                    f"{binomial.VERDICT_TEXT[binomial.verdict(c, self.runs, eps, conf)]}")
@@ -336,14 +386,19 @@ def monte_carlo(
     n_steps = plans[0].horizon_steps
     if any(p.horizon_steps != n_steps for p in plans):
         raise ConfigError("monte_carlo: all plans must have the same horizon")
-    if len({p.start_step for p in plans}) > 1:
-        # the sampler runs every UAV on one shared step loop; plans offset on the airspace clock
-        # would need per-UAV windows (not built: live flights are checked on their telemetry, by
-        # the NM's conformance monitor)
-        raise ConfigError("monte_carlo: all plans must start on the same step of the airspace clock")
     runs, chunk = int(runs), int(chunk)
     dt = params.planning.dt_s
     n_uav = len(plans)
+    # the step line: index s is the airspace-clock step origin + s; UAV k flies its rows
+    # 0..T at s = off[k]..off[k] + T (local step s - off[k])
+    origin = min(p.start_step for p in plans)
+    off = np.array([p.start_step - origin for p in plans], dtype=int)
+    n_line = int(off.max()) + n_steps
+    local = np.arange(n_line + 1)[:, None] - off[None, :]  # (n_line+1, n_uav)
+    row = np.clip(local, 0, n_steps)  # the row each UAV's per-step arrays are read at
+    live = (local >= 1) & (local <= n_steps)  # in the air and past its exactly known start
+    moving = (local >= 0) & (local < n_steps)  # a force is applied from s to s + 1
+    uav = np.arange(n_uav)[None, :]
 
     phi = np.empty((n_uav, 6, 6))
     ctrl = np.empty((n_steps, n_uav, 6))  # Gamma u_t per UAV
@@ -362,9 +417,12 @@ def monte_carlo(
             radii[:, k] = closed_loop_model(p.vehicle, params, n_steps, gain=p.feedback_gain).radii_m
         else:
             radii[:, k] = safety_radii_m(p.vehicle, params, n_steps)
+    # the per-UAV arrays on the step line (copies of the rows, so a common start reads the same numbers)
+    ctrl_line = ctrl[np.minimum(row[:-1], n_steps - 1), uav] if n_steps else ctrl
+    mean_pos = means[row, uav, :3]  # (n_line+1, n_uav, 3)
     rate_bound = params.tracking.rate_limit == "applied"
-    outside_step = np.zeros((n_uav, n_steps + 1), dtype=np.int64)
-    sat_step = np.zeros((n_uav, n_steps), dtype=np.int64)
+    outside_step = np.zeros((n_uav, n_line + 1), dtype=np.int64)
+    sat_step = np.zeros((n_uav, n_line), dtype=np.int64)
     x0 = np.array([p.start_state for p in plans], dtype=float)  # (n_uav, 6)
 
     pairs = [(i, j) for i in range(n_uav) for j in range(i + 1, n_uav)]
@@ -373,33 +431,35 @@ def monte_carlo(
     pj = np.array([b for _, b in pairs], dtype=int)
     # (pairs are ordered i-major: (0, 1), (0, 2), ..., (1, 2), ...; the inner loop relies on it)
     dmin = np.array([d_min_m(plans[a].vehicle, plans[b].vehicle, params) for a, b in pairs], dtype=float)
-    last = np.array([pair_last_step(plans[a], plans[b], params) for a, b in pairs], dtype=int)
-    mean_pos = means[:, :, :3]
+    # as the validator's pair check: the steps both are in the air, each to its own last_in_air_step
+    in_air = off + np.array([last_in_air_step(p, params) for p in plans], dtype=int)
+    first = np.maximum(off[pi], off[pj])
+    last = np.minimum(in_air[pi], in_air[pj])
     mean_min = np.full(n_pairs, np.inf)
-    for t in range(n_steps + 1):
-        act = last >= t
+    for s in range(n_line + 1):
+        act = (first <= s) & (last >= s)
         if act.any():
-            d = np.linalg.norm(mean_pos[t, pi[act]] - mean_pos[t, pj[act]], axis=1)
+            d = np.linalg.norm(mean_pos[s, pi[act]] - mean_pos[s, pj[act]], axis=1)
             mean_min[act] = np.minimum(mean_min[act], d)
 
-    # per UAV: the obstacles that bind it, each with the steps in scope at which it is active
+    # per UAV: the obstacles that bind it, each with the local steps in scope at which it is active
     walls = _obstacle_steps(plans, params, n_steps)
-    obs_step = np.zeros((n_uav, n_steps + 1), dtype=np.int64) if walls is not None else None
+    obs_step = np.zeros((n_uav, n_line + 1), dtype=np.int64) if walls is not None else None
     obs_runs = np.zeros(n_uav, dtype=np.int64)
-    obs_tested = np.zeros((n_uav, n_steps + 1), dtype=bool)
+    obs_tested = np.zeros((n_uav, n_line + 1), dtype=bool)
     hit: set[str] = set()
     clearance = math.inf
 
     rng = np.random.default_rng(seed)
     # layout (UAV, run, state) so that per-UAV slices are contiguous and the dynamics are one
-    # batched matmul; pairs (i, j > i) of UAV i are the contiguous columns first[i]:first[i+1]
+    # batched matmul; pairs (i, j > i) of UAV i are the contiguous columns head[i]:head[i+1]
     phi_t = np.ascontiguousarray(phi.transpose(0, 2, 1))
     g_t = np.ascontiguousarray(g_mat.transpose(0, 2, 1))
-    first = np.concatenate([[0], np.cumsum([n_uav - 1 - i for i in range(n_uav)])]).astype(int)
+    head = np.concatenate([[0], np.cumsum([n_uav - 1 - i for i in range(n_uav)])]).astype(int)
     dmin2 = dmin**2
-    radii2 = radii**2
+    radii2 = radii[row, uav] ** 2  # (n_line+1, n_uav)
     min_dist = np.empty((runs, n_pairs), dtype=np.float32)
-    coll_step = np.zeros((n_pairs, n_steps + 1), dtype=np.int64)
+    coll_step = np.zeros((n_pairs, n_line + 1), dtype=np.int64)
     collisions = np.zeros(n_pairs, dtype=np.int64)
     out_uav = 0
     out_pair = 0
@@ -407,44 +467,47 @@ def monte_carlo(
     done = 0
     while done < runs:
         c = min(chunk, runs - done)
+        # a UAV waits at its start state until it departs, and keeps its last one after its row T
         x = np.broadcast_to(x0[:, None, :], (n_uav, c, 6)).copy()
         prev: list = [None] * n_uav  # applied force of the previous step, closed-loop UAVs
         run_min2 = np.full((n_pairs, c), np.inf)
         entered = np.zeros((n_uav, c), dtype=bool)
-        for t in range(n_steps + 1):
+        for s in range(n_line + 1):
             pos = np.ascontiguousarray(x[:, :, :3].transpose(2, 0, 1))  # (3, n_uav, c): long rows
-            if t >= 1:
-                dev = pos - mean_pos[t].T[:, :, None]
+            outside = None
+            if live[s].any():
+                dev = pos - mean_pos[s].T[:, :, None]
                 dev2 = dev[0] ** 2 + dev[1] ** 2 + dev[2] ** 2
-                outside = dev2 > radii2[t][:, None]  # (n_uav, c)
+                outside = (dev2 > radii2[s][:, None]) & live[s][:, None]  # (n_uav, c)
                 per_uav = np.count_nonzero(outside, axis=1)
-                outside_step[:, t] += per_uav
+                outside_step[:, s] += per_uav
                 out_uav += int(per_uav.sum())
                 if walls is not None:
                     spread = np.sqrt(dev2.max(axis=1))  # no sample of the UAV is farther from its mean
-                    for k in range(n_uav):
+                    for k in np.flatnonzero(live[s]).tolist():
+                        t = int(local[s, k])
                         for ob, steps, mean_gap in walls[k]:
                             # (a sample within the spread of the mean, the mean farther than that
                             # from the obstacle: none of this chunk can be near it)
                             if not steps[t] or mean_gap[t] - spread[k] > 0.0:
                                 continue
-                            obs_tested[k, t] = True
+                            obs_tested[k, s] = True
                             gap = ob.signed_distance_m(pos[:, k, :].T) - plans[k].vehicle.chassis_radius_m
                             inside = gap < 0.0
                             clearance = min(clearance, float(gap.min()))
                             if inside.any():
                                 hit.add(ob.id)
-                                obs_step[k, t] += int(np.count_nonzero(inside))
+                                obs_step[k, s] += int(np.count_nonzero(inside))
                                 entered[k] |= inside
             for i in range(n_uav - 1):
-                cols = np.arange(first[i], first[i + 1])
+                cols = np.arange(head[i], head[i + 1])
                 js = np.arange(i + 1, n_uav)
-                act = last[cols] >= t
+                act = (first[cols] <= s) & (last[cols] >= s)
                 if not act.any():
                     continue
                 if act.all():
                     sel = slice(i + 1, n_uav)
-                    sl = slice(first[i], first[i + 1])
+                    sl = slice(head[i], head[i + 1])
                 else:
                     cols, js = cols[act], js[act]
                     sel = sl = None
@@ -458,24 +521,32 @@ def monte_carlo(
                     d2 += (pos[1, js] - pos[1, i]) ** 2
                     d2 += (pos[2, js] - pos[2, i]) ** 2
                     run_min2[cols] = np.minimum(run_min2[cols], d2)
-                coll_step[cols, t] += np.count_nonzero(d2 < dmin2[cols][:, None], axis=1)
-                if t >= 1:
-                    out_pair += int(np.count_nonzero(outside[js] | outside[i][None]))
-                    pair_samples += c * cols.size
-            if t < n_steps:
-                alpha = rng.standard_normal((n_uav, c, 3)) * std[:, None, :]
-                if any(closed):
-                    push = np.broadcast_to(ctrl[t][:, None, :], (n_uav, c, 6)).copy()
-                    for k in (k for k in range(n_uav) if closed[k]):
-                        feedback = -(x[k] - means[t, k]) @ plans[k].feedback_gain.T  # (c, 3)
-                        u, cut = applied_force(plans[k].controls_n[t], feedback, prev[k], plans[k].vehicle,
-                                               rate_bound)
-                        prev[k] = u
-                        sat_step[k, t] += int(np.count_nonzero(cut))
-                        push[k] = u @ gammas[k].T
-                    x = np.matmul(x, phi_t) + push + np.matmul(alpha, g_t)
-                else:  # the open-loop arithmetic exactly as before closed loop existed
-                    x = np.matmul(x, phi_t) + ctrl[t][:, None, :] + np.matmul(alpha, g_t)
+                coll_step[cols, s] += np.count_nonzero(d2 < dmin2[cols][:, None], axis=1)
+                # a pair sample has a noisy UAV in it: not the step both depart on
+                noisy = js[live[s, i] | live[s, js]]
+                if noisy.size:
+                    out_pair += int(np.count_nonzero(outside[noisy] | outside[i][None]))
+                    pair_samples += c * noisy.size
+            if s == n_line or not moving[s].any():
+                continue
+            # every UAV that flies from s to s + 1, all of them as one batch when all do
+            ks = np.flatnonzero(moving[s]).tolist()
+            fly = slice(None) if len(ks) == n_uav else ks
+            alpha = rng.standard_normal((len(ks), c, 3)) * std[fly, None, :]
+            if any(closed[k] for k in ks):
+                push = np.broadcast_to(ctrl_line[s][fly][:, None, :], (len(ks), c, 6)).copy()
+                for b, k in enumerate(ks):
+                    if not closed[k]:
+                        continue
+                    t = int(local[s, k])
+                    feedback = -(x[k] - means[t, k]) @ plans[k].feedback_gain.T  # (c, 3)
+                    u, cut = applied_force(plans[k].controls_n[t], feedback, prev[k], plans[k].vehicle, rate_bound)
+                    prev[k] = u
+                    sat_step[k, s] += int(np.count_nonzero(cut))
+                    push[b] = u @ gammas[k].T
+                x[fly] = np.matmul(x[fly], phi_t[fly]) + push + np.matmul(alpha, g_t[fly])
+            else:  # the open-loop arithmetic exactly as before closed loop existed
+                x[fly] = np.matmul(x[fly], phi_t[fly]) + ctrl_line[s][fly][:, None, :] + np.matmul(alpha, g_t[fly])
         run_min = np.sqrt(run_min2)
         min_dist[done:done + c] = run_min.T
         collisions += np.count_nonzero(run_min2 < dmin2[:, None], axis=1)  # float64, before rounding
@@ -492,8 +563,11 @@ def monte_carlo(
         chunk=chunk,
         scope=params.safety.scope,
         uav_ids=tuple(p.uav_id for p in plans),
+        start_steps=tuple(int(p.start_step) for p in plans),
+        horizon_steps=n_steps,
         pair_ids=tuple((plans[a].uav_id, plans[b].uav_id) for a, b in pairs),
         d_min_m=dmin,
+        first_step=first,
         last_step=last,
         mean_min_distance_m=mean_min,
         min_distance_m=min_dist,
