@@ -474,6 +474,8 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
     if args.out_png:
         if len(result.pair_ids) == 0:
             print(f"no pairs of UAVs: {args.out_png} not written")
+        elif len(result.pairs_never_together) == len(result.pair_ids):
+            print(f"no pair of UAVs is in the air on the same step: {args.out_png} not written")
         else:
             _histogram(result, args.out_png)
             print(f"wrote {args.out_png}")

@@ -398,3 +398,34 @@ def test_each_uav_leaves_its_sphere_at_eps_on_its_own_steps():
     assert 0.01 < res.outside_fraction_pair < 1 - 0.99**2
     assert res.outside_fraction_pair == pytest.approx(1 - 0.99**2, rel=0.25)
     assert f"of {2 * RUNS * T} UAV samples" in res.summary()
+
+
+def test_atm4d_montecarlo_reads_a_plan_file_of_staggered_departures(tmp_path, capsys):
+    from atm4d.cli import main
+    from atm4d.common.choices import MODES
+    from atm4d.common.outputs.planfile import write_plan_file
+    from atm4d.common.types import RunResult, UavOutcome, UavRequest
+
+    params = make_params(vehicle=SLOW_NOISE)
+
+    def plan_file(name, *plans):
+        outcomes = tuple(UavOutcome(UavRequest(p.uav_id, p.start_state, p.target_m, start_step=p.start_step), True, p)
+                         for p in plans)
+        path = tmp_path / name
+        write_plan_file(RunResult(params, MODES[0], tuple(p.uav_id for p in plans), outcomes), path)
+        return str(path)
+
+    a = cruise("A", (-10.0, 0.0), (1.0, 0.0), params)
+    crossing = plan_file("crossing.json", a, cruise("B", (0.0, -10.0), (0.0, 1.0), params, start_step=4))
+    assert main(["validate", crossing]) == 0
+    capsys.readouterr()
+    png = tmp_path / "h.png"
+    assert main(["montecarlo", crossing, "--runs", "2000", "--out-png", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "collisions (distance < d_min): 0 in 2000 runs" in out and "A - B: " in out and "worst absolute step 4" in out
+    assert png.is_file()
+    later = plan_file("later.json", a, cruise("B", (0.0, -10.0), (0.0, 1.0), params, start_step=T + 1))
+    assert main(["montecarlo", later, "--runs", "200", "--out-png", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "1 pair(s) never in the air on the same step, not compared: A - B" in out
+    assert "no pair of UAVs is in the air on the same step" in out

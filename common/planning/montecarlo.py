@@ -5,15 +5,25 @@ Every run applies each plan's force to
 loop (``plan.uncertainty == "closed_loop"``) ``u_bar_t - K (x_t - x_bar_t)`` saturated to u_max
 (and to Delta-u per step under ``tracking.rate_limit = "applied"``) by
 :func:`atm4d.common.planning.tracking.applied_force`, every saturated UAV-step counted; ``alpha_t ~ N(0, diag(noise_variances_m2_s4))``
-(Eq. 1-2, per UAV with its own vehicle), starting from the exactly known start state. Runs are
-simulated ``chunk`` at a time (working memory ~ ``chunk * (16 n_uav + 2 n_pairs)`` float64, plus
-the ``runs x n_pairs`` float32 result), with one ``numpy.random.default_rng(seed)`` stream; within
-a chunk the noise is drawn step by step as an ``(n_uav, chunk, 3)`` block, so results are
-reproducible for a given (seed, chunk, plan order).
+(Eq. 1-2, per UAV with its own vehicle), starting from the exactly known start state.
 
-Per pair of UAVs and run it records the minimum distance over the steps in scope (t = 0..T, or
-t <= min(arrival_i, arrival_j) for ``Safety.scope == "until_arrival"``, with the arrival steps of
-:func:`atm4d.common.validator.scope_arrival_step`), counts collisions (distance < d_min), and measures
+Plans may depart on different steps of the airspace clock (``plan.start_step``): every UAV flies
+on one *step line* from the earliest departure to the latest plan's last row, each from its own
+start step (where it is at its start state) through its own rows 0..T, read at its own local
+step (controls, gain, means, radii, rate limit); before it departs and after its row T it is in
+no comparison. Runs are simulated ``chunk`` at a time (working memory ~ ``chunk * (16 n_uav + 2
+n_pairs)`` float64, plus the ``runs x n_pairs`` float32 result), with one
+``numpy.random.default_rng(seed)`` stream; within a chunk the noise is drawn step by step of the
+line as an ``(n_flying, chunk, 3)`` block for the UAVs that fly from that step to the next (all
+of them, every step, when the plans start together), so results are reproducible for a given
+(seed, chunk, plan order).
+
+Per pair of UAVs and run it records the minimum distance over the steps in scope -- the steps of
+the airspace clock both are in the air, as :func:`atm4d.common.validator.check_plans` checks a
+pair: from the later departure to the earlier of the two ends of
+:func:`atm4d.common.validator.last_in_air_step` (row T, the arrival under ``Safety.scope ==
+"until_arrival"`` with the arrival steps of :func:`atm4d.common.validator.scope_arrival_step`,
+or ``dwell_steps`` after it) -- counts collisions (distance < d_min), and measures
 how often a UAV leaves its 1-eps sphere of radius r_t (Eq. 6, computed by the validator's
 independent :func:`atm4d.common.validator.safety_radii_m`, or its closed-loop radii from the
 plan's gain) around its noise-free mean -- to compare with eps per UAV, and with the bound
@@ -361,7 +371,7 @@ def monte_carlo(
     Parameters
     ----------
     plans : sequence of UavPlan
-        All with the same horizon; each uses its own ``plan.vehicle``.
+        All with the same horizon, departing on any steps; each uses its own ``plan.vehicle``.
     params : Params
         dt, confidence, separation and scope.
     runs : int
@@ -418,7 +428,9 @@ def monte_carlo(
         else:
             radii[:, k] = safety_radii_m(p.vehicle, params, n_steps)
     # the per-UAV arrays on the step line (copies of the rows, so a common start reads the same numbers)
-    ctrl_line = ctrl[np.minimum(row[:-1], n_steps - 1), uav] if n_steps else ctrl
+    at_s, at_k = np.nonzero(moving[:n_line])
+    ctrl_line = np.zeros((n_line, n_uav, 6))  # Gamma u of the force applied from s to s + 1
+    ctrl_line[at_s, at_k] = ctrl[local[at_s, at_k], at_k]
     mean_pos = means[row, uav, :3]  # (n_line+1, n_uav, 3)
     rate_bound = params.tracking.rate_limit == "applied"
     outside_step = np.zeros((n_uav, n_line + 1), dtype=np.int64)
