@@ -199,7 +199,8 @@ ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "plan": ("plan a scenario and write a plan file", _args_plan),
     "validate": ("check a plan file with the independent validator", _args_validate),
     "diff": ("compare two plan files field by field, timings left out (exit 1 when they differ)", _args_diff),
-    "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's policies (open or closed loop)", _args_montecarlo),
+    "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's policies (open or closed loop; exit 1 "
+                   "when the runs show a collision rate above its bound)", _args_montecarlo),
     "scenarios": ("list the packaged scenarios", _args_scenarios),
     "zones": ("import EUROCAE ED-269 geographical zones (WGS84 JSON) as a scenario's [[zone]] tables", _args_zones),
     "show": ("print a plan file's summary; draw it (--png) or serve it to a browser (--serve-web)", _args_show),
@@ -479,7 +480,14 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
         else:
             _histogram(result, args.out_png)
             print(f"wrote {args.out_png}")
-    return EXIT_FAIL if result.total_collisions > 0 or result.obstacle_collisions > 0 else EXIT_OK
+    collided = result.total_collisions + result.obstacle_collisions
+    if result.bound_exceeded:
+        print("risk bound EXCEEDED: the collision rate is above its bound at some step (95 % family-wise)")
+        return EXIT_FAIL
+    print(f"risk bound not exceeded: {collided} collision(s) in {result.runs} runs, none at a rate the runs show "
+          "above its bound (95 % family-wise)" if collided else
+          f"risk bound not exceeded: no collision in {result.runs} runs")
+    return EXIT_OK
 
 
 def _histogram(result: Any, path: str) -> None:

@@ -230,6 +230,31 @@ class MonteCarloResult:
                 out[k, t] = binomial.verdict(int(self.collisions_per_step[k, t]), self.runs, self.bound_per_pair_step)
         return out
 
+    def pair_family_verdict(self) -> str:
+        """Every pair and step in scope against 2 eps together, at 95 % family-wise (Bonferroni over
+        the pair steps): ``binomial.VERDICTS``, or '' when no pair shares a step."""
+        cells = [(k, t) for k in range(len(self.pair_ids)) for t in range(int(self.first_step[k]), int(self.last_step[k]) + 1)]
+        if not cells:
+            return ""
+        conf = 1.0 - 0.05 / len(cells)
+        return _worst([binomial.verdict(int(self.collisions_per_step[k, t]), self.runs, self.bound_per_pair_step, conf)
+                       for k, t in cells])
+
+    def obstacle_family_verdict(self) -> str:
+        """The worst UAV step's obstacle collisions against eps, at 95 % family-wise over the UAV
+        steps with samples near an obstacle; '' without obstacles or without such steps."""
+        counts, m = self.obstacle_collisions_per_step, self.obstacle_steps_tested
+        if counts is None or m == 0:
+            return ""
+        return binomial.verdict(int(counts.max()), self.runs, self.epsilon, 1.0 - 0.05 / m)
+
+    @property
+    def bound_exceeded(self) -> bool:
+        """Whether the runs show a collision rate above its bound: a pair's above 2 eps at a step,
+        or a UAV's obstacle collisions above eps at a step, each family at 95 %. A collision now
+        and then is what the chance constraint allows; this is the evidence that it does not hold."""
+        return "above" in (self.pair_family_verdict(), self.obstacle_family_verdict())
+
     def summary(self, per_step: bool = False) -> str:
         """A human-readable report; ``per_step`` adds one line per pair and step."""
         eps, bound, n = self.epsilon, self.bound_per_pair_step, self.runs
@@ -274,14 +299,13 @@ class MonteCarloResult:
         flat = [x for row in verdicts for x in row if x]
         if flat:
             m = len(flat)
-            fw = [binomial.verdict(int(self.collisions_per_step[k, t]), n, bound, 1.0 - 0.05 / m)
-                  for k in range(len(self.pair_ids)) for t in range(int(self.first_step[k]), int(self.last_step[k]) + 1)]
+            fw = self.pair_family_verdict()
             fw_need = binomial.runs_needed(bound, 1.0 - 0.05 / m)
             lines.append(f"every pair and step against 2 eps: each at 95 %: {flat.count('consistent')} consistent, "
                          f"{flat.count('above')} above, {flat.count('undecided')} too few runs, of {m}; all {m} "
-                         f"together (Bonferroni, 95 % family-wise): {binomial.VERDICT_TEXT[_worst(fw)]}"
+                         f"together (Bonferroni, 95 % family-wise): {binomial.VERDICT_TEXT[fw]}"
                          + (f" (without a collision that needs >= {fw_need} runs)"
-                            if _worst(fw) == "undecided" and n < fw_need else ""))
+                            if fw == "undecided" and n < fw_need else ""))
             need = binomial.runs_needed(bound)
             if n < need:
                 lines.append(f"too few runs for any verdict: {n} runs cannot show a pair and step within 2 eps = "
@@ -309,13 +333,12 @@ class MonteCarloResult:
             return lines + ["  no sample came within reach of an obstacle at a step it binds"]
         worst = np.unravel_index(int(np.argmax(counts)), counts.shape)
         c = int(counts[worst])
-        conf = 1.0 - 0.05 / m
         where = f"worst UAV step: {self.uav_ids[worst[0]]} at {self.step_name(int(worst[1]))}" if c else "every UAV step"
         return lines + [
             f"  {where}: {c}/{n} = {c / n:.3g}, 95 % upper "
             f"bound {binomial.upper_bound(c, n):.4g} vs eps = {eps:.3g}: {binomial.VERDICT_TEXT[binomial.verdict(c, n, eps)]}"
             f"; the {m} UAV steps with samples near an obstacle together (Bonferroni, 95 % family-wise): "
-            f"{binomial.VERDICT_TEXT[binomial.verdict(c, n, eps, conf)]}"]
+            f"{binomial.VERDICT_TEXT[self.obstacle_family_verdict()]}"]
 
     def _sphere_lines(self, eps: float) -> list[str]:
         if self.outside_per_step is None:
