@@ -151,13 +151,27 @@ def test_plan_figure_of_a_run(tmp_path):
     size, w, h = _png_size(out)
     assert size > 20_000 and w > 1000 and h > 400
     curves = pair_curves(plans, run)
-    assert sorted(c[0] for c in curves) == ["1-2", "1-3", "2-3"]
+    assert sorted(c.label for c in curves) == ["1-2", "1-3", "2-3"]
     # closest first: the smallest distance-minus-needed of the first pair is the least of all
-    margins = [float(np.min((d - need)[1:last + 1])) for _, d, need, last in curves]
-    assert margins == sorted(margins)
-    np.testing.assert_allclose(curves[0][1], np.linalg.norm(
-        {p.uav_id: p for p in plans}[curves[0][0][0]].positions_m
-        - {p.uav_id: p for p in plans}[curves[0][0][2]].positions_m, axis=1))
+    margins = [float(np.min((c.distance_m - c.needed_m)[1:c.needed_to + 1])) for c in curves]
+    assert margins == sorted(margins) and margins == [c.margin_m for c in curves]
+    np.testing.assert_allclose(curves[0].distance_m, np.linalg.norm(
+        {p.uav_id: p for p in plans}[curves[0].label[0]].positions_m
+        - {p.uav_id: p for p in plans}[curves[0].label[2]].positions_m, axis=1))
+
+
+def test_pair_curves_of_plans_that_depart_apart_are_on_the_airspace_clock():
+    import dataclasses
+
+    params = Params().replace(planning={"horizon_steps": T})
+    early, late = _uav_plan(0), dataclasses.replace(_uav_plan(1), start_step=3)
+    run = RunResult(params, "distributed", ("1", "2"),
+                    tuple(UavOutcome(UavRequest(p.uav_id, p.start_state, p.target_m), True, p) for p in (early, late)))
+    (curve,) = pair_curves([early, late], run)
+    assert curve.steps.tolist() == list(range(3, T + 1))  # the steps both have a row
+    # the late plan's row 0 meets the early one's row 3, not its row 0
+    np.testing.assert_allclose(curve.distance_m, np.linalg.norm(early.positions_m[3:] - late.positions_m[:T - 2], axis=1))
+    assert curve.needed_from == 3  # from the later departure on, as the validator checks it
 
 
 def test_plan_figure_marks_rejected_uavs_and_says_what_each_marker_is():

@@ -13,6 +13,7 @@ geofences red, dashed when they bind only in a window of steps. Matplotlib on th
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
@@ -25,7 +26,7 @@ from atm4d.common.obstacles import BUILDING, Obstacle
 from atm4d.common.outputs.plots import cube_axes, save_figure
 from atm4d.common.outputs.records import UAV_COLORS
 from atm4d.common.types import RunResult, UavPlan
-from atm4d.common.validator import d_min_m, pair_last_step
+from atm4d.common.validator import d_min_m, last_in_air_step
 
 DPI = 120
 #: one colour per drawn pair, each far from every colour of :data:`UAV_COLORS`, so a pair's curve
@@ -67,17 +68,49 @@ def sphere_steps(horizon: int, n: int = 3) -> list[int]:
     return sorted({max(1, round(horizon * (k + 1) / (n + 1))) for k in range(n)})
 
 
-def pair_curves(plans: Sequence[UavPlan], run: RunResult) -> list[tuple[str, np.ndarray, np.ndarray, int]]:
-    """``(label, distance_m (T+1,), needed_m (T+1,), last_step)`` per pair, closest first."""
+@dataclass(frozen=True)
+class PairCurve:
+    """Two plans' distance on the steps of the airspace clock both have a row, against the
+    distance they need on the steps both must keep it (``needed_from``..``needed_to``, the
+    validator's: from the later departure, or from step 1 after a common one, to the earlier
+    end of the two in the air; none when ``needed_to < needed_from``)."""
+
+    label: str
+    steps: np.ndarray  # absolute steps
+    distance_m: np.ndarray
+    needed_m: np.ndarray
+    needed_from: int
+    needed_to: int
+
+    @property
+    def in_scope(self) -> np.ndarray:
+        return (self.steps >= self.needed_from) & (self.steps <= self.needed_to)
+
+    @property
+    def margin_m(self) -> float:
+        """The least distance beyond the needed one (inf when the pair is never in scope)."""
+        scope = self.in_scope
+        return float(np.min(self.distance_m[scope] - self.needed_m[scope])) if scope.any() else np.inf
+
+
+def pair_curves(plans: Sequence[UavPlan], run: RunResult) -> list[PairCurve]:
+    """One :class:`PairCurve` per pair of plans that share a step, closest first."""
     out = []
     for a in range(len(plans)):
         for b in range(a + 1, len(plans)):
             pi, pj = plans[a], plans[b]
-            dist = np.linalg.norm(pi.positions_m - pj.positions_m, axis=1)
-            need = pi.radii_m + pj.radii_m + d_min_m(pi.vehicle, pj.vehicle, run.params)
-            last = pair_last_step(pi, pj, run.params)
-            out.append((f"{pi.uav_id}-{pj.uav_id}", dist, need, last))
-    out.sort(key=lambda c: float(np.min((c[1] - c[2])[1 : c[3] + 1])) if c[3] >= 1 else np.inf)
+            first = max(pi.start_step, pj.start_step)
+            end = min(pi.start_step + pi.horizon_steps, pj.start_step + pj.horizon_steps)
+            if end < first:
+                continue
+            steps = np.arange(first, end + 1)
+            ri, rj = steps - pi.start_step, steps - pj.start_step
+            dist = np.linalg.norm(pi.positions_m[ri] - pj.positions_m[rj], axis=1)
+            need = pi.radii_m[ri] + pj.radii_m[rj] + d_min_m(pi.vehicle, pj.vehicle, run.params)
+            last = min(pi.start_step + last_in_air_step(pi, run.params), pj.start_step + last_in_air_step(pj, run.params))
+            together = pi.start_step == pj.start_step  # (their given starts)
+            out.append(PairCurve(f"{pi.uav_id}-{pj.uav_id}", steps, dist, need, first + int(together), last))
+    out.sort(key=lambda c: c.margin_m)
     return out
 
 
@@ -151,13 +184,14 @@ def run_figure(run: RunResult, title: str = "") -> Figure:
     fig.legend(handles=_marker_legend(), loc="lower left", ncol=4, fontsize="x-small", frameon=False)
     bx = fig.add_subplot(1, 2, 2)
     curves = pair_curves(plans, run)
-    t = np.arange(horizon + 1) * params.planning.dt_s
-    for k, (label, dist, need, last) in enumerate(curves[:MAX_PAIRS]):
+    for k, curve in enumerate(curves[:MAX_PAIRS]):
         c = _rgb(PAIR_COLORS[k])
-        bx.plot(t, dist, color=c, linewidth=1.2, label=label)
-        if last >= 1:
-            bx.plot(t[1 : last + 1], need[1 : last + 1], color=c, linewidth=1.0, linestyle="--")
-    bx.set_xlabel("time [s]")
+        t = curve.steps * params.planning.dt_s
+        bx.plot(t, curve.distance_m, color=c, linewidth=1.2, label=curve.label)
+        scope = curve.in_scope
+        if scope.any():
+            bx.plot(t[scope], curve.needed_m[scope], color=c, linewidth=1.0, linestyle="--")
+    bx.set_xlabel("time on the airspace clock [s]")
     bx.set_ylabel("distance between expected positions [m]")
     more = f" (the {MAX_PAIRS} closest of {len(curves)} pairs)" if len(curves) > MAX_PAIRS else ""
     bx.set_title("pair distance (solid) against the needed d_t = r_i + r_j + d_min (dashed)" + more,
