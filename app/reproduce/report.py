@@ -25,6 +25,7 @@ from atm4d.reproduce.report_sections import (
     _report_table2,
     _report_toy,
     budget_of,
+    budgets_line,
 )
 
 REPORT_EXPERIMENTS = ("toy", "table2", "fig5", "fig6", "sensitivity")
@@ -84,6 +85,8 @@ def build_report(out: Path, docs: Path) -> str:
         f"Solver: SCIP {env.get('scip', '?')} via PySCIPOpt {env.get('pyscipopt', '?')}, one thread per solve "
         f"(paper: {PAPER['solver']}). Machine: {env.get('cpus', '?')} CPUs, Python {env.get('python', '?')}, "
         f"code {env.get('git') or '?'}.",
+        "",
+        budgets_line(S),
         "",
         "Flying time of a UAV = `arrival_step * dt`, where `arrival_step` is the first step from which its "
         "mean position stays in its target cube. The paper's objective `sum_{t=1..T} b_t` counts one step "

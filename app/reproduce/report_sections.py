@@ -20,6 +20,33 @@ def _verdict(paper: float, measured: float | None, ci: Sequence[float] | None = 
     return "match" if abs(measured - paper) < 1e-9 else f"**deviation** ({measured - paper:+.2f})"
 
 
+def budget_text(p: Mapping[str, Any]) -> str:
+    """What bounded each solve, from the planning parameters of the records."""
+    if p.get("budget") == "work":
+        return (f"work budget {p['work_lp_iterations']} LP iterations per planning call, {p['work_nodes']} nodes per "
+                f"solve, {p['work_nlp_iterations']} IPOPT iterations per NLP (the same on any machine)")
+    return f"time limit {p['time_limit_s']:g} s per solve"
+
+
+def budgets_line(S: Mapping[str, Mapping[str, Any]]) -> str:
+    """The header's line: the budget and the seeds of each experiment present."""
+    if not S:
+        return "Budget and seeds: no experiments."
+    budgets: dict[str, list[str]] = {}
+    seeds = []
+    for exp, s in S.items():
+        c = s.get("config", {})
+        planning = _planning_of(s)
+        budgets.setdefault(budget_text(planning) if planning else "no records", []).append(f"`{exp}`")
+        seeds.append(f"`{exp}` {c.get('seed')}" if exp == "toy" else
+                     f"`{exp}` {c.get('seed')}..{c.get('seed', 0) + (c.get('sims') or 1) - 1}")
+    if len(budgets) == 1:
+        budget = f"Budget of every solve: {next(iter(budgets))}."
+    else:
+        budget = "Budgets: " + "; ".join(f"{', '.join(e)}: {b}" for b, e in budgets.items()) + "."
+    return f"{budget} Seeds: {', '.join(seeds)}."
+
+
 def _param_lines(params: Mapping[str, Any] | None) -> list[str]:
     if not params:
         return ["(no data)"]
@@ -31,9 +58,7 @@ def _param_lines(params: Mapping[str, Any] | None) -> list[str]:
         f"Sigma_alpha = {v['sigma_alpha_m_s2']} read as **{v['noise_reading']}**, "
         f"1-eps = {s['confidence']}, s = {s['separation_m']:g} m, separation scope **{s['scope']}**, "
         f"first control {p['first_control']}, arrival rule {p['arrival']}, "
-        + (f"work budget {p['work_lp_iterations']} LP iterations per planning call, {p['work_nodes']} nodes per "
-           f"solve, {p['work_nlp_iterations']} IPOPT iterations per NLP (the same on any machine)"
-           if p.get("budget") == "work" else f"time limit {p['time_limit_s']:g} s per solve")
+        + budget_text(p)
     ]
 
 
