@@ -226,6 +226,21 @@ def test_slot_search_stops_once_alone_in_the_air():
     assert got.tried[-1][0] == obstacle.arrival_step + 2 + 1 < 500
 
 
+@pytest.mark.parametrize("params,stop", [(P, SolveStatus.WORK_LIMIT), (WALL, SolveStatus.TIME_LIMIT)])
+def test_a_slot_search_with_undecided_slots_ends_with_its_budgets_stop(obstacle_a, params, stop):
+    """A slot whose solve stopped undecided makes the window's answer the budget's own stop (a
+    work limit under the work budget, a time limit under seconds), without a fallback plan."""
+    from atm4d.common.types import SolveResult
+
+    def undecided(req, committed, params, limit=None, **kw):
+        return SolveResult.no_plan(stop)
+
+    req = UavRequest("b", (14, 4, 0, 0, 0, 0), (14, 18, 0))
+    got = plan_first_slot(req, [obstacle_a], params, 3, 5, solve_one=undecided)
+    assert got.start_step is None and got.result.status is stop
+    assert got.result.message == "no feasible slot in [3, 5] (3 slot(s) undecided)"
+
+
 def test_plan_request_uses_the_window_only_when_given(obstacle_a):
     req = UavRequest("b", (14, 4, 0, 0, 0, 0), (14, 18, 0), start_step=6)
     assert plan_request(req, [obstacle_a], DWELL).status is SolveStatus.INFEASIBLE

@@ -7,7 +7,7 @@ window with no feasible slot is refused with the reason ``"no feasible slot in [
 
 With a budget (a live turn) the search is anytime: :func:`free_slot` finds, without a solve, the
 first slot at which the request's obstacle-free optimum keeps clear of every committed plan, and
-when the budget ends before an earlier slot is decided that slot comes back (``TIME_LIMIT`` with
+when the budget ends before an earlier slot is decided that slot comes back (the budget's stop (``TIME_LIMIT``, ``WORK_LIMIT`` under work) with
 its plan: a safe departure, not proven the earliest) instead of nothing.
 """
 
@@ -132,7 +132,7 @@ def plan_first_slot(
     budget_s : float, optional
         Wall time for the whole search (e.g. what is left of an NM turn; under the work budget
         its work equivalent, ``Budget.amount``): each slot's solve gets at most what remains
-        (as its ``limit``), and the search stops when nothing does (``TIME_LIMIT``, the
+        (as its ``limit``), and the search stops when nothing does (the budget's stop (``TIME_LIMIT``, ``WORK_LIMIT`` under work), the
         reason naming the slots not probed). None: each slot has the solver's own time limit.
     probe_cap_s : float, optional
         Wall time for one slot's solve at most: a slot that is hard to decide is left undecided
@@ -148,9 +148,9 @@ def plan_first_slot(
         committed; a probe's solve gets at most that (then the search moves on to the next slot).
     fallback : bool
         With ``budget_s``: when the search ends with no slot decided feasible, the slot of
-        :func:`free_slot` (if the window has one) is the answer, ``TIME_LIMIT`` with its plan
+        :func:`free_slot` (if the window has one) is the answer, the budget's stop (``TIME_LIMIT``, ``WORK_LIMIT`` under work) with its plan
         and the slots before it left undecided (``OPTIMAL`` if every one of them was refuted).
-        False: the search answers ``TIME_LIMIT`` without a plan then, as without a budget.
+        False: the search answers the budget's stop (``TIME_LIMIT``, ``WORK_LIMIT`` under work) without a plan then, as without a budget.
     improve_share : float, optional
         With ``budget_s`` and ``fallback``: this share of the budget is kept back from the probes
         in increasing order and spent, when they decide no slot, on probing the slots just
@@ -163,7 +163,7 @@ def plan_first_slot(
     -------
     SlotResult
         With the plan of the chosen slot, or ``SolveStatus.INFEASIBLE`` with the message
-        ``"no feasible slot in [earliest, latest]"`` (``TIME_LIMIT`` if some slot was undecided).
+        ``"no feasible slot in [earliest, latest]"`` (the budget's stop (``TIME_LIMIT``, ``WORK_LIMIT`` under work) if some slot was undecided).
     """
     earliest, latest = check_step(earliest, "earliest"), check_step(latest, "latest")
     if latest < earliest:
@@ -229,7 +229,7 @@ def plan_first_slot(
                                  **kw)
             return found
     if undecided or unprobed:
-        status = SolveStatus.TIME_LIMIT
+        status = bud.stop
         why = f"no feasible slot in {window} ({undecided} slot(s) undecided{unprobed})"
     else:
         status, why = SolveStatus.INFEASIBLE, f"no feasible slot in {window}"
@@ -257,7 +257,7 @@ def _fallback(request: UavRequest, committed: Sequence[UavPlan], params: Params,
            f"the first slot where the obstacle-free optimum keeps clear; {len(open_)} earlier slot(s) undecided "
            "within the budget")
     # (unproven: the slot is not proven the earliest; the plan is that slot's lone optimum)
-    res = SolveResult(SolveStatus.OPTIMAL if proven else SolveStatus.TIME_LIMIT, objective=obj, dual_bound=obj,
+    res = SolveResult(SolveStatus.OPTIMAL if proven else Budget.of(params.planning).stop, objective=obj, dual_bound=obj,
                       gap=0.0, plans=(plan,), message=why, stats=SolveStats(time.perf_counter() - t0))
     return SlotResult(slot, res, tuple(tried) + ((slot, res.status),), fallback=True)
 
@@ -284,7 +284,7 @@ def _improve(found: SlotResult, request: UavRequest, committed: Sequence[UavPlan
         if not res.has_plan:
             break
         best_slot, best = slot, dataclasses.replace(
-            res, status=SolveStatus.TIME_LIMIT, stats=res.stats.timed(time.perf_counter() - t0),
+            res, status=bud.stop, stats=res.stats.timed(time.perf_counter() - t0),
             message=f"{found.start_step - slot} slot(s) before the obstacle-free one; earlier slots undecided")
         slot -= 1
     return SlotResult(best_slot, best, tuple(out), fallback=True)
