@@ -90,6 +90,7 @@ class Tally:
             "optimal": self.statuses.count("optimal"),
             "infeasible": self.statuses.count("infeasible"),
             "time_limit": self.statuses.count("time_limit"),
+            "work_limit": self.statuses.count("work_limit"),
             "feasible_gap": self.statuses.count("feasible"),
             "error": self.statuses.count("error"),
             **(_probe_row(self.probes, self.delays, float(t.sum())) if self.probes else {}),
@@ -375,12 +376,12 @@ def print_table(name: str, tallies: dict[str, Tally], per: str = "solves", step_
     comp, eq, bad = agreement(tallies) if same_problems else (0, 0, [])
     print(f"\n== {name} ==")
     hdr = (f"{'':10s} {per[:6]:>6s} {'median s':>9s} {'p95 s':>8s} {'max s':>8s} {'total s':>9s} {'optim':>6s} "
-           f"{'infeas':>6s} {'tlimit':>6s} {'gap':>4s} {'err':>4s} {'admitted':>8s}")
+           f"{'infeas':>6s} {'tlimit':>6s} {'wlimit':>6s} {'gap':>4s} {'err':>4s} {'admitted':>8s}")
     print(hdr)
     for f in rows:
         r = rows[f]
         print(f"{f:10s} {r['solves']:6d} {r['median_s']:9.3f} {r['p95_s']:8.3f} {r['max_s']:8.3f} {r['total_s']:9.2f} "
-              f"{r['optimal']:6d} {r['infeasible']:6d} {r['time_limit']:6d} {r['feasible_gap']:4d} {r['error']:4d} "
+              f"{r['optimal']:6d} {r['infeasible']:6d} {r['time_limit']:6d} {r['work_limit']:6d} {r['feasible_gap']:4d} {r['error']:4d} "
               f"{r['mean_admitted']:8.2f}")
     for f, t in tallies.items():
         if t.probes:  # live: the latency against the step, and where it went

@@ -59,7 +59,8 @@ def test_one_seed_side_by_side_agrees_and_keeps_every_solve(table2_run):
         assert row["mean_admitted"] == plans  # one seed: plans of its one sequence
         assert row["infeasible"] == sum(s["status"] == "infeasible" for s in solves)
         assert row["optimal"] == sum(s["status"] == "optimal" for s in solves)
-        assert row["optimal"] + row["infeasible"] + row["time_limit"] + row["feasible_gap"] + row["error"] == 8
+        assert row["optimal"] + row["infeasible"] + row["time_limit"] + row["work_limit"] + row["feasible_gap"] \
+            + row["error"] == 8
         assert abs(row["total_s"] - sum(s["wall_s"] for s in solves)) < 1e-2
     # the two formulations faced the same instances and gave the same answers
     assert [s["objective"] for s in t2["solves"]["fast"]] == [s["objective"] for s in t2["solves"]["realtime"]]
@@ -111,7 +112,7 @@ def test_live_workload_with_a_turn_budget_grants_undecided_requests_again(tmp_pa
         row, solves = live["rows"][form], live["solves"][form]
         assert row["turns"] > row["solves"] == len(solves) >= 3  # 50 ms: some turns end undecided
         assert 0.0 <= row["turns_within_step"] <= 1.0
-        assert {s["status"] for s in solves} <= {"optimal", "feasible", "infeasible", "time_limit"}
+        assert {s["status"] for s in solves} <= {"optimal", "feasible", "infeasible", "time_limit", "work_limit"}
 
 
 @pytest.mark.slow
@@ -127,7 +128,7 @@ def test_live_workload_falls_back_to_the_obstacle_free_slot_by_default(tmp_path)
     for form in ("fast", "realtime"):
         row, solves = live["rows"][form], live["solves"][form]
         assert row["fallbacks"] >= 1  # 50 ms: some slot searches decide nothing
-        assert row["time_limit"] == 0 and row["mean_admitted"] == row["solves"] == len(solves)
+        assert row["time_limit"] == row["work_limit"] == 0 and row["mean_admitted"] == row["solves"] == len(solves)
         assert row["turns"] == row["solves"]  # nobody needed a second turn
 
 
