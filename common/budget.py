@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 from atm4d.common.choices import BUDGETS
-from atm4d.common.types import SolveStatus
 
 #: the work equivalent of one second of the planner's own caps (the face probe's, the NLP probe's
 #: slice, a turn's share): LP iterations per second of a cap, about what SCIP runs in a second of
@@ -69,11 +68,6 @@ class Budget:
     @property
     def unit(self) -> str:
         return "LP iterations" if self.work else "s"
-
-    @property
-    def stop(self) -> SolveStatus:
-        """The status of a call this budget ended before it decided: ``WORK_LIMIT`` or ``TIME_LIMIT``."""
-        return SolveStatus.WORK_LIMIT if self.work else SolveStatus.TIME_LIMIT
 
     def amount(self, seconds: float) -> float:
         """A cap the planner states in seconds, in the budget's unit."""

@@ -5,13 +5,17 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from atm4d.common.choices import UNCERTAINTIES, PlanChoice
 from atm4d.common.errors import ConfigError
 from atm4d.common.params import Vehicle
+
+if TYPE_CHECKING:
+    from atm4d.common.budget import Budget
 
 MAX_ID_LEN = 64
 
@@ -185,6 +189,12 @@ class SolveStatus(str, enum.Enum):
         """What stopped a stopped solve, in words for messages ("" for the others); the adapter
         names SCIP's limits more precisely ("node limit", ...)."""
         return _LIMITS.get(self, "")
+
+    @classmethod
+    def stop_of(cls, budget: "Budget") -> "SolveStatus":
+        """The status of a call ``budget`` ended before it decided: ``WORK_LIMIT`` under the work
+        budget, ``TIME_LIMIT`` under seconds."""
+        return cls.WORK_LIMIT if budget.work else cls.TIME_LIMIT
 
     @property
     def known_gap(self) -> float:

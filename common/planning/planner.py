@@ -300,7 +300,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
     if any(step > n for step, _ in frees):
         return SolveResult.infeasible("a target is not reachable within the horizon")
     if any(plan is None for _, plan in frees):
-        return SolveResult.no_plan(bud.stop)
+        return SolveResult.no_plan(SolveStatus.stop_of(bud))
     plans = [plan for _, plan in frees]
     lower = aggregate(plans)
     k = len(requests)
@@ -385,7 +385,7 @@ def _plan_joint_lazy(requests: Sequence[UavRequest], committed: Sequence[UavPlan
         return SolveResult(raw.status, stats=stats, message=raw.message)
     # stopped (the call's time limit, or the round's solve at a limit): the relaxation's incumbent
     # counts only if it keeps clear; otherwise the one-by-one plans are a plan of the full problem
-    stop = bud.stop if raw is None else raw.status
+    stop = SolveStatus.stop_of(bud) if raw is None else raw.status
     dual = lower if raw is None or math.isnan(raw.dual_bound) else max(lower, raw.dual_bound)
     if raw is not None and raw.has_plan:
         cand = [plan_from_controls(uv, vals.reshape(-1, 3), params) for uv, vals in zip(uavs, raw.values)]

@@ -117,7 +117,7 @@ def plan_optimum(request: UavRequest, vehicle: Vehicle, committed, params: Param
     """
     start = time.perf_counter()
     begun = budget.clock()
-    stop = budget.stop  # the call's limit ran out
+    stop = SolveStatus.stop_of(budget)  # the call's limit ran out
     n = params.planning.horizon_steps
 
     def left() -> float:  # what is left of the call's ``limit``, in the budget's unit

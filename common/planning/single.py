@@ -72,14 +72,14 @@ def plan_single_lazy(req: UavRequest, committed: Sequence[UavPlan], params: Para
     if free > n:
         return SolveResult.infeasible("target not reachable within the horizon", stats)
     if free < 0:
-        return SolveResult.no_plan(bud.stop, stats)
+        return SolveResult.no_plan(SolveStatus.stop_of(bud), stats)
     lower = free
     active: list[set[int]] = [set() for _ in committed]
     obstacle_steps: dict[str, set[int]] = {}  # the static obstacles' modelled steps, by id
     rounds = 0
     raw = uavs = None
     best: UavPlan | None = None  # the best plan of Eq. 17 the face probes found
-    stop = bud.stop  # the call's budget ran out
+    stop = SolveStatus.stop_of(bud)  # the call's budget ran out
 
     def anytime(status: SolveStatus, message: str | None = None) -> SolveResult:
         # stopped (out of time, or a round at a limit): the best probe plan, safe and validated,

@@ -229,7 +229,7 @@ def plan_first_slot(
                                  **kw)
             return found
     if undecided or unprobed:
-        status = bud.stop
+        status = SolveStatus.stop_of(bud)
         why = f"no feasible slot in {window} ({undecided} slot(s) undecided{unprobed})"
     else:
         status, why = SolveStatus.INFEASIBLE, f"no feasible slot in {window}"
@@ -257,7 +257,8 @@ def _fallback(request: UavRequest, committed: Sequence[UavPlan], params: Params,
            f"the first slot where the obstacle-free optimum keeps clear; {len(open_)} earlier slot(s) undecided "
            "within the budget")
     # (unproven: the slot is not proven the earliest; the plan is that slot's lone optimum)
-    res = SolveResult(SolveStatus.OPTIMAL if proven else Budget.of(params.planning).stop, objective=obj, dual_bound=obj,
+    res = SolveResult(SolveStatus.OPTIMAL if proven else SolveStatus.stop_of(Budget.of(params.planning)),
+                      objective=obj, dual_bound=obj,
                       gap=0.0, plans=(plan,), message=why, stats=SolveStats(time.perf_counter() - t0))
     return SlotResult(slot, res, tuple(tried) + ((slot, res.status),), fallback=True)
 
@@ -284,7 +285,7 @@ def _improve(found: SlotResult, request: UavRequest, committed: Sequence[UavPlan
         if not res.has_plan:
             break
         best_slot, best = slot, dataclasses.replace(
-            res, status=bud.stop, stats=res.stats.timed(time.perf_counter() - t0),
+            res, status=SolveStatus.stop_of(bud), stats=res.stats.timed(time.perf_counter() - t0),
             message=f"{found.start_step - slot} slot(s) before the obstacle-free one; earlier slots undecided")
         slot -= 1
     return SlotResult(best_slot, best, tuple(out), fallback=True)
