@@ -384,9 +384,9 @@ def _clear_slots(req, obstacle, lo, hi, params=P):
 
 
 def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one():
-    """Anytime (issue 16 item 2): when a turn's budget ends before any slot is decided, the
+    """Anytime: when a turn's budget ends before any slot is decided, the
     answer is the first slot at which the obstacle-free optimum keeps clear -- a safe plan,
-    TIME_LIMIT with that plan (the earlier slots are undecided), never nothing when such a slot exists."""
+    the budget's stop with that plan (the earlier slots are undecided), never nothing when such a slot exists."""
     import time
 
     from atm4d.common.types import SolveResult
@@ -399,12 +399,13 @@ def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one
     clear = _clear_slots(B, obstacle, 0, 15, DWELL)
     assert clear and clear[0] > 0  # B's lone optimum crosses A's lane at slot 0, not later
     got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=undecided, budget_s=0.2)
-    assert got.fallback and got.result.status is SolveStatus.TIME_LIMIT and got.result.has_plan
+    # (DWELL's budget is work: the search's own stop is a work limit, whatever its probes said)
+    assert got.fallback and got.result.status is SolveStatus.WORK_LIMIT and got.result.has_plan
     assert clear[0] <= got.start_step <= clear[-1]  # the dodecahedron's check is stricter than the sphere's
     plan = got.result.plans[0]
     assert plan.start_step == got.start_step and plan.arrival_step == _free(B, DWELL).arrival_step
     assert check_plans([plan], DWELL, against=[obstacle]) == []
-    assert "undecided" in got.result.message and got.tried[-1] == (got.start_step, SolveStatus.TIME_LIMIT)
+    assert "undecided" in got.result.message and got.tried[-1] == (got.start_step, SolveStatus.WORK_LIMIT)
     # the first such slot: one step earlier the lone optimum enters the dodecahedron about A
     assert free_slot(B, [obstacle], DWELL, 0, got.start_step - 1) is None
     # exactly the earliest feasible slot (OPTIMAL) when every slot before it was refuted
@@ -422,7 +423,7 @@ def test_a_budgeted_search_that_decides_no_slot_answers_with_the_first_clear_one
     got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=undecided, budget_s=0.2, not_before=lambda: first + 3)
     assert got.start_step == first + 3 and got.fallback
     got = plan_first_slot(B, [obstacle], DWELL, 0, first - 1, solve_one=undecided, budget_s=0.2)
-    assert got.start_step is None and got.result.status is SolveStatus.TIME_LIMIT and not got.fallback
+    assert got.start_step is None and got.result.status is SolveStatus.WORK_LIMIT and not got.fallback
     # without a budget (a batch run) or for the bound variant (its plans are not safe): no fallback
     assert free_slot(B, [obstacle], DWELL, 0, 15, choice=PlanChoice("bound")) is None
     got = plan_first_slot(B, [obstacle], DWELL, 0, 15, solve_one=undecided)
