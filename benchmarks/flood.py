@@ -1,4 +1,4 @@
-"""The flood figure (issue 15): a swarm with and without a flood of fake requests.
+"""The flood figure: a swarm with and without a flood of fake requests.
 
     python benchmarks/flood.py [--scenario paper_6_1] [--rate 10000] [--duration 20] [--json out.json]
 

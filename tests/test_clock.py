@@ -1,4 +1,4 @@
-"""One clock for the airspace (issue 13, items 1-2): plans on absolute start steps, the 'dwell'
+"""One clock for the airspace: plans on absolute start steps, the 'dwell'
 scope, and departure slots proven earliest against a brute-force probe of every slot."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The live service (issue 13, items 1-3 and 5): one airspace clock, windows served on it, never a
+"""The live service: one airspace clock, windows served on it, never a
 late commit, landed plans that stop constraining, conformance monitoring on telemetry, and a
 restart that resumes the clock and the queue."""
 

@@ -1,4 +1,4 @@
-"""The NM serves departure windows in distributed mode (issue 13, item 2): the agent plans at the
+"""The NM serves departure windows in distributed mode: the agent plans at the
 earliest feasible slot, the NM checks the slot against the request's window, commits the plan
 with its start_step, and the run re-validates on the airspace clock."""
 

@@ -1,4 +1,4 @@
-"""Issue 15, in memory: the NM trusts nothing a UAV says about itself (registered vehicles,
+"""In memory: the NM trusts nothing a UAV says about itself (registered vehicles,
 NM-assigned order, start conflicts, escaped logs, prompt refusals), agents trust only what the NM
 signed and what starts where they are, and a flood is bounded."""
 

@@ -2,7 +2,7 @@
 
 The planner plans with the linear-Gaussian model of Eq. 1 (``x+ = Phi x + Gamma u + G alpha``).
 A UAV can be *flown* on a different plant, so that conformance monitoring and re-planning meet
-realistic deviations on purpose (issue 13):
+realistic deviations on purpose:
 
 * **quadratic drag** against the air: a force ``-c |v - w| (v - w)`` (N, with ``c`` in
   N s^2/m^2), on top of the model's linear air resistance;

@@ -41,8 +41,8 @@ def test_fuzzed_live_swarm_keeps_serving_and_finishes_correctly(tmp_path: Path) 
     rng = random.Random(20240601)
     seeds = corpus(ids[0]) + corpus(ids[1]) + corpus("fz1")
     nm_eps = {ch: [f"atm4d/{ch}/{u}" for u in ids + ["fz1", "x" * 65]] for ch in ("req", "sync")}
-    # a malformed submission on the key of the UAV holding the turn ends that turn at once (issue 15,
-    # tests/test_trust.py), so the NM's plan keys are fuzzed under ids that hold no turn
+    # a malformed submission on the key of the UAV holding the turn ends that turn at once
+    # (tests/test_trust.py), so the NM's plan keys are fuzzed under ids that hold no turn
     nm_eps["plan"] = [f"atm4d/plan/{u}" for u in ["fz1", "fz2", "x" * 65]]
     agent_eps = {(u, ch): [f"atm4d/{ch}/{u}"] for u in ids for ch in ("grant", "ack", "reject")}
     batches: list[tuple[str, list[tuple[str, bytes]]]] = []
@@ -98,7 +98,7 @@ def test_fuzzed_live_swarm_keeps_serving_and_finishes_correctly(tmp_path: Path) 
     # every message was refused, counted and classified; the processes kept going
     nm_msgs = res.nm_summary["messages"]
     decoded_refused = sum(nm_msgs["dropped"].get(k, 0) for k in ("malformed", "wrong_id", "sync_rate"))
-    # a burst this fast meets the NM's intake first (issue 15): unregistered ids are dropped before
+    # a burst this fast meets the NM's intake first: unregistered ids are dropped before
     # decoding, a registered id's burst beyond its token bucket is dropped as rate_limit; what the
     # buckets let through is decoded and refused by class
     intake = res.nm_summary["intake"]

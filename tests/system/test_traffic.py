@@ -1,4 +1,4 @@
-"""``atm4d traffic`` on the real command line (issue 13, item 4): the live NM and one agent
+"""``atm4d traffic`` on the real command line: the live NM and one agent
 process per arriving UAV, a short session on a fast clock, its figures, no process left behind,
 bad input refused before anything starts."""
 

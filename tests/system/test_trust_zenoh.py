@@ -1,4 +1,4 @@
-"""Issue 15 over real Zenoh: registered vehicles and the NM's order enforced against a UAV with its
+"""Over real Zenoh: registered vehicles and the NM's order enforced against a UAV with its
 own credentials (secure mode), agent processes that drop forged NM messages and commits for
 another start, and the NM under a flood of fake requests."""
 

@@ -1,4 +1,4 @@
-"""What a new user hits (issue 14), checked on the real command line: bad output paths refused
+"""What a new user hits, checked on the real command line: bad output paths refused
 before any work, Ctrl-C, bad scenarios, help texts, pictures and the live viewer."""
 
 from __future__ import annotations
