@@ -26,6 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from atm4d.common.choices import CONSTRAINING_RESTRICTIONS, ZONE_RESTRICTIONS
 from atm4d.common.errors import ConfigError
 
 OBSTACLE_KINDS = ("box", "prism")
@@ -35,6 +36,11 @@ PRISM_KEYS = ("id", "kind", "polygon_m", "z_min_m", "z_max_m", "active_steps", "
 #: what a building is; a geofence's source is ``"zone <RESTRICTION>"``
 BUILDING = "building"
 MAX_POLYGON_VERTICES = 256
+#: a geofence's keys (a scenario's ``[[zone]]`` table, a published zone): ED-269 in local metres
+ZONE_KEYS = frozenset({"id", "name", "restriction", "authorised", "polygon_m", "circle_centre_m", "circle_radius_m",
+                       "z_min_m", "z_max_m", "active_steps"})
+#: a circular zone is planned as the regular polygon of this many sides circumscribed about it
+CIRCLE_SIDES = 16
 _CONVEX_TOL = 1e-9
 
 
@@ -254,3 +260,59 @@ def circumscribed_polygon(centre_m: Sequence[float], radius_m: float, sides: int
     return tuple((float(centre_m[0] + r * math.cos(2 * math.pi * k / sides)),
                   float(centre_m[1] + r * math.sin(2 * math.pi * k / sides))) for k in range(sides))
 
+
+
+def zone_obstacles(entry: Any, where: str) -> tuple[Obstacle, ...]:
+    """The obstacles of one geofence in local metres (keys :data:`ZONE_KEYS`): one prism per
+    window of its ``active_steps`` (ids ``Z``, ``Z#2``, ...; always active without it), exempting
+    the UAVs it authorises; none if its restriction does not constrain. ConfigError naming
+    ``where`` on anything else."""
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{where} must be a table, got {type(entry).__name__}")
+    unknown = set(entry) - ZONE_KEYS
+    if unknown:
+        raise ConfigError(f"unknown key(s) in {where}: {sorted(unknown)} (allowed: {sorted(ZONE_KEYS)})")
+    for key in ("id", "restriction", "z_min_m", "z_max_m"):
+        if key not in entry:
+            raise ConfigError(f"{where}: missing required key {key!r}")
+    if not isinstance(entry["id"], str) or not entry["id"]:
+        raise ConfigError(f"{where}: id must be a non-empty string")
+    if "name" in entry and not isinstance(entry["name"], str):
+        raise ConfigError(f"{where}: name must be a string, got {entry['name']!r}")
+    restriction = entry["restriction"]
+    if restriction not in ZONE_RESTRICTIONS:
+        raise ConfigError(f"{where}: restriction must be one of {ZONE_RESTRICTIONS}, got {restriction!r}")
+    authorised = entry.get("authorised", [])
+    if not isinstance(authorised, list) or not all(isinstance(u, str) for u in authorised):
+        raise ConfigError(f"{where}: authorised must be a list of UAV ids, got {authorised!r}")
+    if authorised and restriction != "REQ_AUTHORISATION":
+        raise ConfigError(f"{where}: authorised UAVs need restriction 'REQ_AUTHORISATION', not {restriction!r}")
+    circle = "circle_centre_m" in entry or "circle_radius_m" in entry
+    if circle == ("polygon_m" in entry):
+        raise ConfigError(f"{where}: give exactly one of polygon_m or circle_centre_m with circle_radius_m")
+    if circle:
+        centre = entry.get("circle_centre_m")
+        if not isinstance(centre, list) or len(centre) != 2 or not all(_finite(c) for c in centre):
+            raise ConfigError(f"{where}: circle_centre_m must be [x, y], two finite numbers, got {centre!r}")
+        radius = entry.get("circle_radius_m")
+        if not _finite(radius):
+            raise ConfigError(f"{where} circle_radius_m must be a finite number, got {radius!r}")
+        if radius <= 0:
+            raise ConfigError(f"{where}: circle_radius_m must be > 0, got {radius!r}")
+        polygon: Any = circumscribed_polygon(centre, radius, CIRCLE_SIDES)
+    else:
+        polygon = entry["polygon_m"]
+    windows: list[Any] = [None]
+    if "active_steps" in entry:
+        windows = entry["active_steps"]
+        if not isinstance(windows, list) or not windows:
+            raise ConfigError(f"{where}: active_steps must be a non-empty list of [a, b] windows")
+    out = []
+    for w, window in enumerate(windows, start=1):
+        ident = entry["id"] if w == 1 else f"{entry['id']}#{w}"
+        try:
+            out.append(Obstacle(ident, "prism", polygon, entry["z_min_m"], entry["z_max_m"], active_steps=window,
+                                exempt=tuple(authorised), source=f"zone {restriction}"))
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+    return tuple(out) if restriction in CONSTRAINING_RESTRICTIONS else ()

@@ -88,9 +88,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from atm4d.common.choices import CONSTRAINING_RESTRICTIONS, ZONE_RESTRICTIONS
 from atm4d.common.errors import ConfigError
-from atm4d.common.obstacles import Obstacle, circumscribed_polygon
+from atm4d.common.obstacles import ZONE_KEYS, Obstacle, zone_obstacles
 from atm4d.common.params import SECTIONS, Params, Vehicle, section_from_dict
 from atm4d.common.types import MAX_STEP, UavRequest, check_uav_id
 from atm4d.common.vertiports import Vertiport, check_vertiports, vertiport_at, vertiport_from_dict
@@ -104,10 +103,6 @@ TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault"
 #: an ``[[obstacle]]`` table's keys, by kind
 OBSTACLE_KEYS = {"box": frozenset({"id", "kind", "min_m", "max_m"}),
                  "prism": frozenset({"id", "kind", "polygon_m", "z_min_m", "z_max_m"})}
-ZONE_KEYS = frozenset({"id", "name", "restriction", "authorised", "polygon_m", "circle_centre_m", "circle_radius_m",
-                       "z_min_m", "z_max_m", "active_steps"})
-#: a circular zone is planned as the regular polygon of this many sides circumscribed about it
-CIRCLE_SIDES = 16
 #: the optional ``[traffic]`` table: what ``atm4d traffic`` runs when its flags do not say
 TRAFFIC_KEYS = frozenset({"rate_per_min", "duration_s", "times_s", "max_delay_s", "pads", "plant", "plant_share"})
 UAV_KEYS = frozenset({"id", "start", "target", "from", "to", "velocity", "speed_m_s", "prev_control_n", "vehicle",
@@ -492,56 +487,11 @@ def _obstacles(entries: Any) -> tuple[Obstacle, ...]:
 
 
 def _zones(entries: Any) -> tuple[Obstacle, ...]:
-    """The ``[[zone]]`` tables (geofences in local metres): one prism per window of each zone
-    whose restriction constrains (ids ``Z``, ``Z#2``, ...), exempting the UAVs it authorises."""
-    out = []
+    """The ``[[zone]]`` tables (geofences in local metres), each by
+    :func:`atm4d.common.obstacles.zone_obstacles` (the one recipe a published zone follows too)."""
+    out: list[Obstacle] = []
     for k, entry in enumerate(_array_of_tables(entries, "zone"), start=1):
-        where = _entry_where("zone", k, entry)
-        _unknown(entry, ZONE_KEYS, where)
-        for key in ("id", "restriction", "z_min_m", "z_max_m"):
-            if key not in entry:
-                raise ConfigError(f"{where}: missing required key {key!r}")
-        if not isinstance(entry["id"], str) or not entry["id"]:
-            raise ConfigError(f"{where}: id must be a non-empty string")
-        if "name" in entry and not isinstance(entry["name"], str):
-            raise ConfigError(f"{where}: name must be a string, got {entry['name']!r}")
-        restriction = entry["restriction"]
-        if restriction not in ZONE_RESTRICTIONS:
-            raise ConfigError(f"{where}: restriction must be one of {ZONE_RESTRICTIONS}, got {restriction!r}")
-        authorised = entry.get("authorised", [])
-        if not isinstance(authorised, list) or not all(isinstance(u, str) for u in authorised):
-            raise ConfigError(f"{where}: authorised must be a list of UAV ids, got {authorised!r}")
-        if authorised and restriction != "REQ_AUTHORISATION":
-            raise ConfigError(f"{where}: authorised UAVs need restriction 'REQ_AUTHORISATION', not {restriction!r}")
-        circle = "circle_centre_m" in entry or "circle_radius_m" in entry
-        if circle == ("polygon_m" in entry):
-            raise ConfigError(f"{where}: give exactly one of polygon_m or circle_centre_m with circle_radius_m")
-        if circle:
-            centre = entry.get("circle_centre_m")
-            if not isinstance(centre, list) or len(centre) != 2 or not all(_is_number(c) for c in centre):
-                raise ConfigError(f"{where}: circle_centre_m must be [x, y], two finite numbers, got {centre!r}")
-            radius = _number(entry.get("circle_radius_m"), f"{where} circle_radius_m")
-            if radius <= 0:
-                raise ConfigError(f"{where}: circle_radius_m must be > 0, got {radius!r}")
-            polygon: Any = circumscribed_polygon(centre, radius, CIRCLE_SIDES)
-        else:
-            polygon = entry["polygon_m"]
-        windows: list[Any] = [None]
-        if "active_steps" in entry:
-            windows = entry["active_steps"]
-            if not isinstance(windows, list) or not windows:
-                raise ConfigError(f"{where}: active_steps must be a non-empty list of [a, b] windows")
-        zone_obstacles = []
-        for w, window in enumerate(windows, start=1):
-            ident = entry["id"] if w == 1 else f"{entry['id']}#{w}"
-            try:
-                zone_obstacles.append(Obstacle(ident, "prism", polygon, entry["z_min_m"], entry["z_max_m"],
-                                               active_steps=window, exempt=tuple(authorised),
-                                               source=f"zone {restriction}"))
-            except ConfigError as exc:
-                raise ConfigError(f"{where}: {exc}") from None
-        if restriction in CONSTRAINING_RESTRICTIONS:
-            out += zone_obstacles
+        out += zone_obstacles(entry, _entry_where("zone", k, entry))
     return tuple(out)
 
 
