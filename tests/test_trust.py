@@ -614,16 +614,16 @@ def test_an_agent_refuses_an_earlier_runs_messages_under_the_same_key_and_replay
     nm.t.publish(P.key("ack", "a"), nm.encode(P.key("ack", "a"), P.Ack("a", 1, 1)))  # binds it to run 2
     # each key has its own delivery queue: the ack must be taken before run 1's commit arrives
     deadline = time.monotonic() + 5
-    while core._run_id is None and time.monotonic() < deadline:
+    while core.stamps.run_id is None and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert core._run_id == nm.signer.run_id
+    assert core.stamps.run_id == nm.signer.run_id
     recent = run1.sign(P.KEY_COMMIT, P.encode(P.Commit(1, 1, "delta", (_plan_of(A),), 1)))
     replayer.publish(P.KEY_COMMIT, recent)  # signed just now, but for run 1
     other = nm.encode(P.KEY_COMMIT, P.Commit(5, 1, "delta", (_plan_of(B),), 1))
     nm.t.publish(P.KEY_COMMIT, other)
     replayer.publish(P.KEY_COMMIT, other)  # run 2's own message again: a replay within the run
     time.sleep(0.3)
-    assert core.state == "requested" and core._run_id == nm.signer.run_id
+    assert core.state == "requested" and core.stamps.run_id == nm.signer.run_id
     assert core.counters.rejected == {"replay": 2, "other_run": 1}
     nm.commit(2, [_plan_of(B), _plan_of(A)], kind="full")
     th.join(5)

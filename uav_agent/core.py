@@ -44,7 +44,7 @@ import numpy as np
 
 from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError, ProtocolError
-from atm4d.common.wire.signing import CLOCK_SKEW_NS, NmVerifier, Signed
+from atm4d.common.wire.signing import NmVerifier, Signed, StampGuard
 from atm4d.common.params import Params
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import SolveResult, UavPlan, UavRequest
@@ -94,9 +94,9 @@ class AgentCore:
         if not isinstance(nm_key, NmVerifier):
             raise ConfigError("AgentCore needs the NM's public key (nm_key): it takes signed NM messages only")
         self.nm_key = nm_key
-        self._run_id: bytes | None = None  # the NM run this agent serves: from the first message it takes
-        self._last_seq: dict[str, int] = {}  # key -> the sequence of the last NM message taken on it
-        self._requested_ns: int | None = None  # wall clock (ns) when this agent first sent its request
+        # the NM run this agent serves (bound by the first message it takes), the last sequence
+        # taken on each key, and nothing signed before this agent first sent its request
+        self.stamps = StampGuard()
         self.sim_clock = bool(sim_clock)  # live: fly the steps the NM's Clock messages announce
         self._sim_step = -1  # the last step a Clock message announced
         self._last_telemetry: bytes | None = None  # sent again when the NM announces its step again
@@ -314,8 +314,8 @@ class AgentCore:
         self._seq += 1
         self._publish(P.key("telemetry", self.uav_id),
                       P.encode(P.Telemetry(self.uav_id, self._seq, 0, 0.0, start, start)), "telemetry")
-        if self._requested_ns is None:
-            self._requested_ns = time.time_ns()
+        if self.stamps.not_before_ns is None:
+            self.stamps.not_before_ns = time.time_ns()
         self._publish(P.key("req", self.uav_id), self._request_bytes, "request")
         self._next_request_at = self.clock() + self._retry
         self._retry = min(self._retry * 2.0, self.max_retry_s)
@@ -343,18 +343,10 @@ class AgentCore:
         the NM says to this agent can be older), one of another run than the first message taken
         (which binds the agent to its NM's run; an NM recovered from its journal keeps it), and one
         not newer than the last taken on its key (a replay within the run)."""
-        if self._requested_ns is None or signed.seq < self._requested_ns - CLOCK_SKEW_NS:
-            raise ProtocolError("replay: signed before this agent's request", code="replay")
-        if self._run_id is None:
-            self._run_id = signed.run_id
+        bound = self.stamps.run_id is not None
+        self.stamps.check(key, signed)
+        if not bound:
             log.info("%s: serving NM run %s", self.uav_id, signed.run_id.hex())
-        elif signed.run_id != self._run_id:
-            raise ProtocolError(f"other_run: signed for NM run {signed.run_id.hex()}, this agent's is "
-                                f"{self._run_id.hex()}", code="other_run")
-        if signed.seq <= self._last_seq.get(key, 0):
-            raise ProtocolError(f"replay: sequence {signed.seq} on {key} not after {self._last_seq[key]}",
-                                code="replay")
-        self._last_seq[key] = signed.seq
 
     def _on_message(self, key: str, payload: bytes) -> None:
         try:  # anything unsigned, signed by another key, for another run or replayed is dropped

@@ -1,9 +1,14 @@
-"""Signed NM messages: the NM signs every message it publishes (grants, acks, rejects, commits,
-status) with an Ed25519 key, and agents take only what verifies with the NM's public key.
+"""Signed messages: the NM signs every message it publishes (grants, acks, rejects, commits,
+status) with an Ed25519 key, and agents take only what verifies with the NM's public key; an
+airspace authority signs the zones it publishes (:class:`AuthoritySigner`) with its own key, and
+the NM takes only what verifies with the authority's public key. Both are one recipe (the
+envelope, the stamp, the key files), each with its own signing context, so a message one role
+signed can never verify as the other's even under the same key pair.
 
 The envelope is ``SIGNED_MAGIC + signature (64 bytes) + run id (16 bytes) + seq (8 bytes) + body``,
 where ``body`` is the message as :func:`~atm4d.common.wire.codec.encode` makes it and the
-signature covers ``SIGN_CONTEXT + key expression + NUL + run id + seq + body``:
+signature covers ``context + key expression + NUL + run id + seq + body`` (``context``:
+:data:`SIGN_CONTEXT` for the NM, :data:`AUTHORITY_CONTEXT` for an authority):
 
 * a signed message cannot be moved to another key (a grant for uav1 replayed on uav2's key fails);
 * the *run id* is chosen at random when the NM starts (an NM recovered from its journal keeps
@@ -22,7 +27,10 @@ look signed. Observers that do not verify (recorders, tests) decode the body as 
 
 The key pair is made for one run by default (by the launcher, or by the NM when it starts
 without a key file) and the public key reaches the agents out of band (a file named on their
-command line); a key reused across runs is still bound to each run by its run id.
+command line); a key reused across runs is still bound to each run by its run id. An
+authority's key pair is its own (``atm4d zones keygen``, or made by the traffic launcher for one
+session); the NM is given its public half (``atm4d nm --authority-key FILE.pub``), and the
+authority signs for the NM's run id, which it reads from the envelope of any NM message.
 """
 
 from __future__ import annotations
@@ -42,13 +50,14 @@ from atm4d.common.wire.messages import (MAX_PAYLOAD_BYTES, RUN_ID_LEN, SIG_LEN, 
                                         STAMP_SEQ_LEN)
 
 SIGN_CONTEXT = b"atm4d/2 nm-signed\0"
+AUTHORITY_CONTEXT = b"atm4d/2 authority-signed\0"
 #: how far the NM's wall clock may be behind an agent's: a message signed more than this before the
 #: agent's first request is a replay (hosts of one deployment keep their clocks in step, e.g. NTP)
 CLOCK_SKEW_NS = 500_000_000
 
 
-def _signed_bytes(key_expr: str, stamp: bytes, body: bytes) -> bytes:
-    return SIGN_CONTEXT + key_expr.encode("utf-8") + b"\0" + stamp + body
+def _signed_bytes(context: bytes, key_expr: str, stamp: bytes, body: bytes) -> bytes:
+    return context + key_expr.encode("utf-8") + b"\0" + stamp + body
 
 
 @dataclass(frozen=True)
@@ -73,13 +82,17 @@ def public_key_path(private_path: str | os.PathLike) -> Path:
 
 
 class NmVerifier:
-    """The NM's public key, as an agent holds it."""
+    """The NM's public key, as an agent holds it (a subclass names another signer's role)."""
+
+    CONTEXT = SIGN_CONTEXT
+    WHO = "NM"
 
     def __init__(self, public_key: Ed25519PublicKey) -> None:
         self._key = public_key
 
     @classmethod
-    def from_pem(cls, data: bytes, what: str = "NM public key") -> "NmVerifier":
+    def from_pem(cls, data: bytes, what: str | None = None) -> "NmVerifier":
+        what = what or f"{cls.WHO} public key"
         try:
             key = serialization.load_pem_public_key(data)
         except (ValueError, TypeError) as exc:
@@ -90,8 +103,8 @@ class NmVerifier:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "NmVerifier":
-        """The public key file (PEM) an NM or the launcher wrote."""
-        return cls.from_pem(_read(path, "NM public key"), str(path))
+        """The public key file (PEM) the signer or the launcher wrote."""
+        return cls.from_pem(_read(path, f"{cls.WHO} public key"), str(path))
 
     def pem(self) -> bytes:
         return self._key.public_bytes(serialization.Encoding.PEM, serialization.PublicFormat.SubjectPublicKeyInfo)
@@ -102,7 +115,7 @@ class NmVerifier:
         if isinstance(payload, (bytearray, memoryview)):
             payload = bytes(payload)
         if not isinstance(payload, bytes) or not payload.startswith(SIGNED_MAGIC):
-            raise ProtocolError("unsigned: NM messages must be signed", code="unsigned")
+            raise ProtocolError(f"unsigned: {self.WHO} messages must be signed", code="unsigned")
         if len(payload) > MAX_PAYLOAD_BYTES + SIGNED_HEAD_LEN:
             raise ProtocolError(f"signed payload of {len(payload)} bytes exceeds the cap", code="too_large")
         if len(payload) < SIGNED_HEAD_LEN:
@@ -111,15 +124,18 @@ class NmVerifier:
         sig, stamp, body = payload[head:head + SIG_LEN], payload[head + SIG_LEN:SIGNED_HEAD_LEN], \
             payload[SIGNED_HEAD_LEN:]
         try:
-            self._key.verify(sig, _signed_bytes(key_expr, stamp, body))
+            self._key.verify(sig, _signed_bytes(self.CONTEXT, key_expr, stamp, body))
         except InvalidSignature:
-            raise ProtocolError("bad_signature: not signed by this NM key", code="bad_signature") from None
+            raise ProtocolError(f"bad_signature: not signed by this {self.WHO} key", code="bad_signature") from None
         return Signed(stamp[:RUN_ID_LEN], int.from_bytes(stamp[RUN_ID_LEN:], "big"), body)
 
 
 class NmSigner:
     """The NM's private key, bound to one run: its ``run_id`` (random unless given) and the last
-    sequence number it signed on each key (see the module docstring)."""
+    sequence number it signed on each key (see the module docstring). A subclass is another
+    signer's role: its ``VERIFIER`` (with the context it signs under)."""
+
+    VERIFIER: type[NmVerifier] = NmVerifier
 
     def __init__(self, private_key: Ed25519PrivateKey, run_id: bytes | None = None) -> None:
         self._key = private_key
@@ -131,7 +147,7 @@ class NmSigner:
 
     def for_run(self, run_id: bytes) -> "NmSigner":
         """The same key bound to ``run_id`` (an NM recovered from its journal keeps its run's)."""
-        return NmSigner(self._key, run_id)
+        return type(self)(self._key, run_id)
 
     @classmethod
     def generate(cls) -> "NmSigner":
@@ -141,7 +157,7 @@ class NmSigner:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "NmSigner":
         try:
-            key = serialization.load_pem_private_key(_read(path, "NM signing key"), password=None)
+            key = serialization.load_pem_private_key(_read(path, f"{cls.VERIFIER.WHO} signing key"), password=None)
         except (ValueError, TypeError) as exc:
             raise ConfigError(f"not a PEM private key: {str(path)!r}: {exc}") from None
         if not isinstance(key, Ed25519PrivateKey):
@@ -172,7 +188,7 @@ class NmSigner:
         return pub
 
     def verifier(self) -> NmVerifier:
-        return NmVerifier(self._key.public_key())
+        return self.VERIFIER(self._key.public_key())
 
     def sign(self, key_expr: str, body: bytes) -> bytes:
         """The signed envelope of ``body`` for publication on ``key_expr``, with the next sequence
@@ -181,4 +197,43 @@ class NmSigner:
             seq = max(self._last.get(key_expr, 0) + 1, time.time_ns())
             self._last[key_expr] = seq
         stamp = self.run_id + seq.to_bytes(STAMP_SEQ_LEN, "big")
-        return SIGNED_MAGIC + self._key.sign(_signed_bytes(key_expr, stamp, body)) + stamp + body
+        return SIGNED_MAGIC + self._key.sign(_signed_bytes(self.VERIFIER.CONTEXT, key_expr, stamp, body)) + stamp + body
+
+
+class AuthorityVerifier(NmVerifier):
+    """An airspace authority's public key, as the NM holds it (``--authority-key``)."""
+
+    CONTEXT = AUTHORITY_CONTEXT
+    WHO = "authority"
+
+
+class AuthoritySigner(NmSigner):
+    """An airspace authority's private key, bound to the run of the NM it publishes to
+    (:meth:`for_run` with the run id of the NM's envelopes)."""
+
+    VERIFIER = AuthorityVerifier
+
+
+class StampGuard:
+    """What a receiver takes of verified envelopes (module docstring): one signed before
+    ``not_before_ns`` less :data:`CLOCK_SKEW_NS` (None: nothing yet) is a ``replay``, one of
+    another run than ``run_id`` (None: the first one taken binds it) is ``other_run``, and one
+    whose sequence is not above the last taken on its key is a ``replay``."""
+
+    def __init__(self, run_id: bytes | None = None, not_before_ns: int | None = None) -> None:
+        self.run_id = run_id
+        self.not_before_ns = not_before_ns
+        self._last: dict[str, int] = {}
+
+    def check(self, key: str, signed: Signed) -> None:
+        """Take ``signed`` (received on ``key``) or raise the ProtocolError that says why not."""
+        if self.not_before_ns is None or signed.seq < self.not_before_ns - CLOCK_SKEW_NS:
+            raise ProtocolError("replay: signed before this receiver started", code="replay")
+        if self.run_id is None:
+            self.run_id = signed.run_id
+        elif signed.run_id != self.run_id:
+            raise ProtocolError(f"other_run: signed for run {signed.run_id.hex()}, this receiver's is "
+                                f"{self.run_id.hex()}", code="other_run")
+        if signed.seq <= self._last.get(key, 0):
+            raise ProtocolError(f"replay: sequence {signed.seq} on {key} not after {self._last[key]}", code="replay")
+        self._last[key] = signed.seq
