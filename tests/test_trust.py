@@ -473,7 +473,10 @@ def test_decode_bombs_are_refused_by_size_before_msgpack_and_cheaply_under_the_c
     assert (ru.ru_utime + ru.ru_stime - t0) / tries < 0.05
     # and every valid message still decodes under its bounds: the largest samples, and real ones
     for mtype, sample in P.largest_messages(PARAMS.planning.horizon_steps).items():
-        ch = next(c for c, t in P.NM_INBOUND.items() if t == mtype)
+        ch = next((c for c, t in P.NM_INBOUND.items() if t == mtype), None)
+        if ch is None:  # not on a per-UAV channel (a published zone): decoded under its own bounds
+            assert type(P.decode(sample, expect=mtype, bounds=bounds.of(mtype))).__name__.lower() == mtype
+            continue
         assert type(P.decode_inbound(f"atm4d/{ch}/{'u' * 64}", sample, bounds)).__name__.lower() == mtype
     res = plan_distributed(A, [], PARAMS)
     sub = P.encode(P.submission_from_result("a", 1, 1, 0, res))

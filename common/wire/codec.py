@@ -33,9 +33,11 @@ from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan
 from atm4d.common.wire.fields import (MAX_CLOCK_STEP, _bool, _fields, _float, _id, _int, _opt_int, _opt_vec,
                                       _packb, _str, _vec, decode_array, encode_array, unpack)
 from atm4d.common.wire.bounds import InboundBounds, TypeBounds, bounds_of
-from atm4d.common.wire.messages import (MAX_PLANS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, NM_INBOUND, PROTOCOL_VERSION, Ack,
+from atm4d.common.obstacles import MAX_POLYGON_VERTICES, circumscribed_polygon, zone_obstacles
+from atm4d.common.wire.counters import clean_text
+from atm4d.common.wire.messages import (MAX_PLANS, MAX_ZONE_AUTHORISED, MAX_ZONE_WINDOWS, MAX_REASON_LEN, MAX_SEQ, MAX_STEPS, NM_INBOUND, PROTOCOL_VERSION, Ack,
                                         Arrivals, Clock, Commit, Conformance, Grant, Message, Reject, Request, Status, Submission, Sync,
-                                        Telemetry, parse_key)
+                                        Telemetry, Zone, parse_key)
 
 
 # --------------------------------------------------------------------------- shared pieces
@@ -515,12 +517,43 @@ def _decode_clock(o: dict[str, Any]) -> Clock:
 def encode_arrivals(m: Arrivals) -> bytes:
     d = _head("arrivals", m.seq)
     d.update(step=int(m.step), uav_ids=list(m.uav_ids))
+    if m.zone_ids:
+        d["zone_ids"] = list(m.zone_ids)
     return _packb(d)
 
 
 def _decode_arrivals(o: dict[str, Any]) -> Arrivals:
-    _fields(o, "arrivals", {"seq", "step", "uav_ids"})
-    return Arrivals(seq=_int(o, "seq"), step=_int(o, "step", 0, MAX_CLOCK_STEP), uav_ids=_ids(o, "uav_ids"))
+    _fields(o, "arrivals", {"seq", "step", "uav_ids"}, {"zone_ids"})
+    return Arrivals(seq=_int(o, "seq"), step=_int(o, "step", 0, MAX_CLOCK_STEP), uav_ids=_ids(o, "uav_ids"),
+                    zone_ids=_ids(o, "zone_ids") if "zone_ids" in o else ())
+
+
+# --------------------------------------------------------------------------- a published zone
+
+
+def encode_zone(m: Zone) -> bytes:
+    d = _head("zone", m.seq)
+    d["zone"] = dict(m.zone)
+    if m.step is not None:
+        d["step"] = int(m.step)
+    return _packb(d)
+
+
+def _decode_zone(o: dict[str, Any]) -> Zone:
+    _fields(o, "zone", {"seq", "zone"}, {"step"})
+    table = o["zone"]
+    if not isinstance(table, dict):
+        raise ProtocolError("field 'zone' must be a map", code="bad_field")
+    windows, authorised = table.get("active_steps", []), table.get("authorised", [])
+    if (isinstance(windows, list) and len(windows) > MAX_ZONE_WINDOWS) or \
+            (isinstance(authorised, list) and len(authorised) > MAX_ZONE_AUTHORISED):
+        raise ProtocolError(f"zone: at most {MAX_ZONE_WINDOWS} windows and {MAX_ZONE_AUTHORISED} authorised UAVs",
+                            code="bad_field")
+    try:  # the scenario's recipe: a zone that decodes is one the NM can plan against
+        zone_obstacles(table, "zone")
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise ProtocolError(f"zone: {clean_text(exc)}", code="bad_field") from None
+    return Zone(seq=_int(o, "seq"), zone=table, step=_opt_int(o, "step", 0, MAX_CLOCK_STEP))
 
 
 # --------------------------------------------------------------------------- dispatch
@@ -558,6 +591,7 @@ _DECODERS: dict[str, Callable[[dict[str, Any]], Message]] = {
     "conformance": _decode_conformance,
     "clock": _decode_clock,
     "arrivals": _decode_arrivals,
+    "zone": _decode_zone,
 }
 
 _ENCODERS: dict[type, Callable[[Any], bytes]] = {
@@ -573,6 +607,7 @@ _ENCODERS: dict[type, Callable[[Any], bytes]] = {
     Conformance: encode_conformance,
     Clock: encode_clock,
     Arrivals: encode_arrivals,
+    Zone: encode_zone,
 }
 
 
@@ -618,6 +653,13 @@ def largest_messages(horizon_steps: int) -> dict[str, bytes]:
                                         start_step=MAX_CLOCK_STEP)),
         "sync": encode(Sync(uid, MAX_SEQ, MAX_SEQ)),
         "telemetry": encode(Telemetry(uid, MAX_SEQ, MAX_STEPS, big, (big,) * 6, (big,) * 6, True, (big,) * 3, True)),
+        # (a valid zone: the id leaves room for its windows' "#64", the polygon is convex)
+        "zone": encode(Zone(MAX_SEQ, {
+            "id": "z" * 124, "name": widest, "restriction": "REQ_AUTHORISATION",
+            "authorised": [uid] * MAX_ZONE_AUTHORISED,
+            "polygon_m": [list(p) for p in circumscribed_polygon((0.0, 0.0), 1e9, MAX_POLYGON_VERTICES)],
+            "z_min_m": -big, "z_max_m": big,
+            "active_steps": [[MAX_CLOCK_STEP, MAX_CLOCK_STEP]] * MAX_ZONE_WINDOWS}, MAX_CLOCK_STEP)),
     }
 
 

@@ -5,7 +5,7 @@ codes, NM phases, conformance statuses -- are in :mod:`atm4d.common.choices`).""
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -59,6 +59,11 @@ KEY_NM_ALIVE = f"{PREFIX}/nm/alive"
 KEY_NM_STATUS = f"{PREFIX}/nm/status"
 KEY_NM_CLOCK = f"{PREFIX}/nm/clock"  # the simulated clock of the live airspace, NM -> all
 KEY_NM_ARRIVALS = f"{PREFIX}/nm/arrivals"  # the simulated clock's arrivals of a step, launcher -> NM
+KEY_AUTHORITY_ZONE = f"{PREFIX}/authority/zone"  # a geofence published in a live session, authority -> NM
+
+#: a published zone's limits on the wire (its polygon's vertices are the obstacles' own limit)
+MAX_ZONE_WINDOWS = 64
+MAX_ZONE_AUTHORISED = 256
 
 #: per-UAV channels: kind -> who publishes it
 CHANNELS = {
@@ -319,6 +324,27 @@ class Arrivals:
     seq: int
     step: int
     uav_ids: tuple[str, ...] = ()
+    # the ids of the zones the launcher publishes at ``step`` (:class:`Zone`): the step waits for them too
+    zone_ids: tuple[str, ...] = ()
 
 
-Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status | Conformance | Clock | Arrivals
+@dataclass(frozen=True)
+class Zone:
+    """A geofence published in a live session, an airspace authority -> NM on
+    ``atm4d/authority/zone``, signed with the authority's key for the NM's run
+    (:class:`~atm4d.common.wire.signing.AuthoritySigner`): ``zone`` is one ED-269-like zone in
+    local metres, a scenario's ``[[zone]]`` table (keys
+    :data:`~atm4d.common.obstacles.ZONE_KEYS`, read by the one recipe
+    :func:`~atm4d.common.obstacles.zone_obstacles`), and ``step`` the step of the airspace clock
+    it is published at (None: when the NM takes it; a later step: the NM holds it until then)."""
+
+    seq: int
+    zone: Mapping[str, Any]
+    step: int | None = None
+
+    @property
+    def zone_id(self) -> str:
+        return str(self.zone["id"])
+
+
+Message = Request | Ack | Grant | Submission | Commit | Reject | Telemetry | Sync | Status | Conformance | Clock | Arrivals | Zone
