@@ -123,6 +123,10 @@ class FlownSeparation:
         self.peak_airborne = 0
         self.landed: dict[str, int] = {}
 
+    def add_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
+        """Obstacles added to the airspace during the session (a published zone) count from now on."""
+        self._obstacles += tuple(obstacles)
+
     def add(self, step: int, uav_id: str, position_m: Sequence[float]) -> None:
         self._open.setdefault(int(step), {})[uav_id] = np.asarray(position_m, dtype=float)[:3]
 

@@ -45,12 +45,12 @@ from typing import Any, Callable, Sequence
 from atm4d.common.wire import protocol as P
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.wire.faults import SimFaults
-from atm4d.common.wire.signing import NmSigner
+from atm4d.common.wire.signing import AuthorityVerifier, NmSigner, StampGuard
 from atm4d.common.wire.transport import Handle, Transport
 from atm4d.common.types import RunResult, UavOutcome, UavPlan, UavRequest, check_uav_id
 from atm4d.common.vertiports import PadBook
 
-from atm4d.nm import centralized, live, recovery, scheduling, submissions
+from atm4d.nm import centralized, live, recovery, scheduling, submissions, zones
 from atm4d.nm.admission import (PositionReports, normalize_request, start_conflict, submission_for_turn,
                                 window_problem)
 from atm4d.nm.decoding import DecodeWorker, decode_event
@@ -89,9 +89,14 @@ class NmCore:
                  batch_solver: centralized.BatchSolver | None = None,
                  journal: Any = None, after_journal_commit: Callable[[int], None] | None = None,
                  recover_grace_s: float = 5.0, signer: NmSigner | None = None,
-                 sim_faults: SimFaults | None = None) -> None:
+                 sim_faults: SimFaults | None = None, authority: AuthorityVerifier | None = None) -> None:
         self.t = transport
         self.signer = signer or NmSigner.generate()  # signs everything the NM publishes (signing.py)
+        # the airspace authority whose zones the NM takes (nm/zones.py), and what it took of them
+        self.authority = authority
+        self.zone_stamps = StampGuard()
+        if authority is not None and config.live is None:
+            raise ConfigError("an airspace authority publishes zones into a live session (--live)")
         self.journal = journal  # atm4d.nm.journal.Journal or None
         self._after_journal_commit = after_journal_commit  # fault testing: called between write and broadcast
         self.recover_grace_s = float(recover_grace_s)
@@ -174,6 +179,9 @@ class NmCore:
         self._handles.append(self.t.subscribe_liveliness(P.key_all("alive"), self._on_live, history=True))
         if self.live.sim is not None:  # the launcher's announcements of each step's arrivals
             self._handles.append(self.t.subscribe(P.KEY_NM_ARRIVALS, self._on_arrivals))
+        if self.authority is not None:  # zones signed for this run, from now on (nm/zones.py)
+            self.zone_stamps = StampGuard(self.signer.run_id, time.time_ns())
+            self._handles.append(self.t.subscribe(P.KEY_AUTHORITY_ZONE, self._on_zone))
         self.rec.airspace()
         self.decoder.start()
         self._thread = threading.Thread(target=self._loop, name="nm-loop", daemon=True)
@@ -265,6 +273,22 @@ class NmCore:
             return
         self._enqueue(("arrivals", msg))
 
+    def _on_zone(self, key: str, payload: bytes) -> None:
+        """A zone: taken only within its type's bounds, signed by the authority for this run,
+        after the NM started and newer than the last one (nm/zones.py)."""
+        bounds = self.bounds.of("zone")
+        try:
+            if len(payload) > bounds.max_bytes + P.SIGNED_HEAD_LEN:
+                raise ProtocolError(f"zone of {len(payload)} bytes exceeds {bounds.max_bytes}", code="too_large")
+            signed = self.authority.open(key, payload)
+            self.zone_stamps.check(key, signed)
+            msg = P.decode(signed.body, expect="zone", bounds=bounds)
+        except ProtocolError as exc:
+            self.rejections.reject(key, len(payload), exc)
+            return
+        self.stats.counters.count_received("zone", len(payload))
+        self._enqueue(("zone", msg))
+
     def _on_live(self, key: str, alive: bool) -> None:
         uid = key.rsplit("/", 1)[-1]
         if self.cfg.registry is not None and uid not in self.cfg.registry:
@@ -320,6 +344,8 @@ class NmCore:
             self._on_recovered()
         elif kind == "arrivals":
             live.on_arrivals(self, ev[1])
+        elif kind == "zone":
+            zones.take(self, ev[1])
 
     # ------------------------------------------------------------------ publishing
 

@@ -98,6 +98,9 @@ def add_nm_args(p: argparse.ArgumentParser) -> None:
                    help="the NM's Ed25519 signing key (PEM); made (0600, public half in FILE.pub) if missing. "
                         "Agents take only messages this key signed (`atm4d agent --nm-key FILE.pub`). Default: a "
                         "key made for this run, its public half written to the --ready-file")
+    p.add_argument("--authority-key", default=None, metavar="FILE.pub",
+                   help="the public key (PEM) of the airspace authority whose zones this live NM takes "
+                        "(`atm4d zones publish`); zones from anyone else are refused. Default: none are taken")
     p.add_argument("--expect", type=int, default=None, metavar="N",
                    help="number of requests to expect: the first batch closes when they are in, and the NM "
                         "finishes once all are decided (default: serve until stopped)")

@@ -43,7 +43,7 @@ from typing import Any, Sequence
 from atm4d.common.planning.timeline import constraining, last_present_step
 from atm4d.common.types import SolveStatus, UavPlan
 from atm4d.common.wire import protocol as P
-from atm4d.nm import replan
+from atm4d.nm import replan, zones
 from atm4d.nm.admission import pad_book
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
 from atm4d.nm.state import AirspaceClock, LiveEntry, NmContext, SimClock, SimState
@@ -150,6 +150,8 @@ def sim_waits_for(core: NmContext) -> str | None:
     ids = sim.arrivals.get(k)
     if ids is None:
         return f"the arrivals of step {k}"
+    if (zone := zones.waits_for(core)) is not None:
+        return zone
     held = core.held
     for uid in ids:
         if uid not in core.requests and uid not in core.lost and not (held and held.holds_request(uid)):
@@ -181,8 +183,8 @@ def sim_batch_ready(core: NmContext) -> bool:
     sim = core.live.sim
     ids = sim.arrivals.get(core.live.step)
     held = core.held
-    return ids is not None and all(u in core.requests or u in core.lost or (held and held.holds_request(u))
-                                   for u in ids)
+    return ids is not None and zones.waits_for(core) is None and all(
+        u in core.requests or u in core.lost or (held and held.holds_request(u)) for u in ids)
 
 
 def on_arrivals(core: NmContext, msg: P.Arrivals) -> None:
@@ -192,7 +194,11 @@ def on_arrivals(core: NmContext, msg: P.Arrivals) -> None:
     if sim is None or msg.step != core.live.step or msg.step in sim.arrivals:
         return
     sim.arrivals[msg.step] = tuple(msg.uav_ids)
+    if msg.zone_ids:
+        sim.zones[msg.step] = tuple(msg.zone_ids)
     log.debug("step %d: %d arrival(s) announced", msg.step, len(msg.uav_ids))
+    if core.authority is not None:  # the step's turns waited for its announcement (zones.gate)
+        core.grant_next()
 
 
 def _gone(core: NmContext) -> list[str]:
@@ -272,11 +278,12 @@ def journal_meta(core: NmContext) -> dict[str, Any]:
     """What a restarted NM needs of the clock and the requests' time lines."""
     return {"clock_epoch_wall": core.live.clock.epoch_wall,
             "live": {u: [e.arrived_step, e.first_step, e.last_step, e.lates, e.undecided]
-                     for u, e in core.live.entries.items()}}
+                     for u, e in core.live.entries.items()}, **zones.journal_meta(core)}
 
 
 def recover(core: NmContext, meta: dict[str, Any]) -> None:
-    """Before :func:`start`: the journaled clock epoch and time lines (recovery.py)."""
+    """Before :func:`start`: the journaled clock epoch, time lines and published zones (recovery.py)."""
+    zones.recover(core, meta)
     epoch = meta.get("clock_epoch_wall")
     if isinstance(epoch, (int, float)) and math.isfinite(epoch):
         core.live.recovered_epoch = float(epoch)
@@ -307,6 +314,7 @@ def tick(core: NmContext, now: float) -> None:
             return
         core.live.step = step
     core.publish_status(force=True)
+    zones.release(core)  # zones published for this step
     core.live.flown.fold(step - FOLD_LAG_STEPS)
     if core.extra:
         expire_extra(core, now)
@@ -569,6 +577,7 @@ def snapshot(core: NmContext) -> dict[str, Any]:
                non_conforming=[e for e in core.events if e["kind"] == "non_conforming"],
                replans={k: sum(1 for e in core.events if e["kind"] == f"replan_{k}")
                         for k in ("replanned", "contingency", "lands")},
+               **({"zones": zs} if (zs := zones.snapshot(core)) else {}),
                conformance_samples=sum(t.samples for t in core.live.monitor.tracks.values()),
                max_deviation_ratio=max((t.max_ratio for t in core.live.monitor.tracks.values()), default=None),
                nm_cpu_s=ru.ru_utime + ru.ru_stime, nm_max_rss_mib=ru.ru_maxrss / 1024.0,

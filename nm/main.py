@@ -134,6 +134,13 @@ def run(args: argparse.Namespace) -> int:
     from atm4d.common.wire.signing import NmSigner
 
     signer = NmSigner.load_or_create(args.signing_key) if args.signing_key else NmSigner.generate()
+    authority = None
+    if args.authority_key:
+        from atm4d.common.wire.signing import AuthorityVerifier
+
+        if cfg.live is None:
+            raise ConfigError("--authority-key: zones are published into a live session (--live)")
+        authority = AuthorityVerifier.load(args.authority_key)
     zcfg = config_from_args(args, role="nm")
     stop = threading.Event()
     reason: dict[str, Any] = {"why": "", "signal": None}
@@ -186,7 +193,7 @@ def run(args: argparse.Namespace) -> int:
                 os.kill(os.getpid(), signal.SIGKILL)
 
     nm = NmCore(transport, cfg, records=records, journal=journal, after_journal_commit=after_write, signer=signer,
-                sim_faults=sim_faults)
+                sim_faults=sim_faults, authority=authority)
     try:
         nm.start()  # a journal of another configuration raises ConfigError (exit 2)
         if args.ready_file:

@@ -1,4 +1,5 @@
-"""Re-planning a non-conforming UAV in the live service, with priority over new requests.
+"""Re-planning a non-conforming UAV in the live service, with priority over new requests (and,
+by the same path, a UAV whose committed plan enters a zone published later: :mod:`atm4d.nm.zones`).
 
 When :mod:`atm4d.nm.conformance` flags a UAV at absolute step ``s`` with the measured state
 ``x_s``, the NM (not the UAV: it knows the clock, the committed plan and the telemetry) predicts
@@ -75,7 +76,7 @@ def grant_next(core: NmContext) -> bool:
             continue
         plan = o.plan
         lead = core.live.clock.lead_steps(core.cfg.live.lead_s) * (2 ** ticket.tries)
-        s1 = core.live.step + lead
+        s1 = max(core.live.step + lead, ticket.step)  # (a UAV not yet flown keeps its departure)
         from atm4d.common.planning.timeline import last_present_step
 
         if s1 > plan.start_step + last_present_step(plan, core.params.safety):
@@ -172,7 +173,8 @@ def close(core: NmContext, uid: str, outcome: str, text: str) -> None:
 
 def _event(core: NmContext, uid: str, outcome: str, text: str, ticket: Ticket | None) -> None:
     core.events.append({"kind": f"replan_{outcome}", "uav_id": uid, "detected_step": ticket.step if ticket else None,
-                        "clock_step": core.live.step, "reason": text})
+                        "clock_step": core.live.step, "reason": text,
+                        "cause": ticket.cause if ticket else "non_conforming"})
     core.rec.decision(text, "WARN")
     log.warning("%s", text)
 

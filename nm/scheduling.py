@@ -17,7 +17,7 @@ import math
 import time
 
 from atm4d.common.wire import protocol as P
-from atm4d.nm import live, replan
+from atm4d.nm import live, replan, zones
 from atm4d.nm.config import OpenTurn
 from atm4d.nm.state import NmContext
 
@@ -109,7 +109,10 @@ def close_batch(core: NmContext) -> None:
 
 def grant_next(core: NmContext) -> None:
     """Open the next turn if none is open (a re-plan first), and more in a live service with
-    ``parallel_turns`` > 1."""
+    ``parallel_turns`` > 1. On the simulated clock with an authority, none before the step's
+    zones are in (:func:`atm4d.nm.zones.gate`)."""
+    if core.live.clock is not None and not zones.gate(core):
+        return
     _grant_primary(core)
     if core.live.clock is not None:
         _grant_extra(core)  # LiveConfig.parallel_turns > 1: more turns at once

@@ -17,6 +17,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol, Sequence
 
+from atm4d.common.obstacles import Obstacle
 from atm4d.common.params import Params
 from atm4d.common.types import UavOutcome, UavPlan, UavRequest
 from atm4d.common.wire import protocol as P
@@ -90,6 +91,7 @@ class SimState:
     """What the simulated clock's lockstep keeps between two events (:mod:`atm4d.nm.live`)."""
 
     arrivals: dict[int, tuple[str, ...]] = field(default_factory=dict)  # step -> ids announced (launcher)
+    zones: dict[int, tuple[str, ...]] = field(default_factory=dict)  # step -> zone ids announced (launcher)
     sampled: dict[str, int] = field(default_factory=dict)  # uav id -> the last step its telemetry was taken for
     gone: set[str] = field(default_factory=set)  # UAVs announced gone in a Clock message
     last_gone: tuple[str, ...] = ()  # the gone of the current step's Clock message (its copies say the same)
@@ -119,7 +121,9 @@ class LiveEntry:
 
 @dataclass
 class Ticket:
-    """A non-conforming UAV waiting for (or holding) its re-plan turn (:mod:`atm4d.nm.replan`)."""
+    """A UAV waiting for (or holding) its re-plan turn (:mod:`atm4d.nm.replan`): non-conforming,
+    or its plan enters a zone published after it was committed (:mod:`atm4d.nm.zones`). ``step``
+    is no earlier than the re-plan may depart (the plan's own departure, for one not yet flown)."""
 
     uav_id: str
     step: int  # absolute step of the measured state
@@ -127,6 +131,7 @@ class Ticket:
     tries: int = 0
     request: UavRequest | None = None  # the re-plan as the NM planned it (start, window, previous force)
     turn: int = 0
+    cause: str = "non_conforming"  # or "zone <id>": a zone published over its plan (nm/zones.py)
 
 
 @dataclass
@@ -145,6 +150,10 @@ class LiveState:
     turn_log: list[float] = field(default_factory=list)  # every turn (grant to submission, wall s), for the summary
     superseded: dict[str, UavPlan] = field(default_factory=dict)  # the plan a re-plan replaces, until it starts
     recovered_epoch: float | None = None  # the journaled clock epoch a restarted NM resumes
+    # published zones (nm/zones.py): held for a later step, the ids taken, the obstacles added
+    zones_held: list[P.Zone] = field(default_factory=list)
+    zones_taken: set[str] = field(default_factory=set)
+    zones_added: tuple[Obstacle, ...] = ()
 
 
 class NmContext(Protocol):
@@ -190,6 +199,7 @@ class NmContext(Protocol):
     alive: set[str]
     live: LiveState
     held: Any  # atm4d.nm.simfaults.FaultHold or None: the simulated clock's faults
+    authority: Any  # atm4d.common.wire.signing.AuthorityVerifier or None: who may publish zones
 
     # the NM's actions
     def next_seq(self) -> int: ...
