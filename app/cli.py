@@ -118,10 +118,16 @@ def _args_scenarios(p: argparse.ArgumentParser) -> None:
 
 
 def _args_zones(p: argparse.ArgumentParser) -> None:
-    p.add_argument("action", choices=("import",), help="import: an ED-269 JSON file as [[zone]] tables")
-    p.add_argument("file", metavar="FILE.json", help="EUROCAE ED-269 zones (WGS84 JSON)")
-    p.add_argument("--origin", required=True, metavar="LAT,LON,ALT",
-                   help="the scenario's origin (degrees, degrees, metres AMSL): local (0, 0, 0)")
+    from atm4d.common.wire.zenoh_transport import add_connection_args  # argparse only: no Zenoh import
+
+    p.add_argument("action", choices=("import", "keygen", "publish"),
+                   help="import: an ED-269 JSON file as [[zone]] tables; keygen: an airspace authority's key pair "
+                        "(FILE, public half FILE.pub); publish: one zone (FILE.json, a [[zone]] table in local "
+                        "metres) to a live NM, signed with --key")
+    p.add_argument("file", metavar="FILE.json",
+                   help="import: EUROCAE ED-269 zones (WGS84 JSON); keygen: the key file to make; publish: the zone")
+    p.add_argument("--origin", default=None, metavar="LAT,LON,ALT",
+                   help="import (required): the scenario's origin (degrees, degrees, metres AMSL): local (0, 0, 0)")
     p.add_argument("--epoch", default=None, metavar="ISO-UTC",
                    help="the instant of step 0 (2026-06-01T14:00:00Z); needed by time-windowed zones")
     p.add_argument("--dt-s", type=float, default=None, metavar="S",
@@ -131,6 +137,18 @@ def _args_zones(p: argparse.ArgumentParser) -> None:
     p.add_argument("--authorise", action="append", default=[], metavar="ZONE=UAV,UAV",
                    help="UAVs a REQ_AUTHORISATION zone does not constrain (ED-269 names no vehicles); repeatable")
     p.add_argument("--out", default=None, metavar="ZONES.toml", help="write the tables here (default: stdout)")
+    p.add_argument("--key", default=None, metavar="AUTH.key",
+                   help="publish (required): the authority's private key (`atm4d zones keygen`); the NM takes "
+                        "zones signed with it only (`atm4d nm --authority-key AUTH.key.pub`)")
+    p.add_argument("--nm-key", default=None, metavar="NM.pub",
+                   help="publish (required): the NM's public key; the zone is signed for the run of the NM "
+                        "messages that verify with it")
+    p.add_argument("--at-step", type=int, default=None, metavar="S",
+                   help="publish: the step of the airspace clock the zone is published at (the NM holds it until "
+                        "then; default: when the NM takes it)")
+    p.add_argument("--wait", type=float, default=10.0, metavar="SEC",
+                   help="publish: how long to wait for a message of the NM (default 10)")
+    add_connection_args(p, role="agent")
 
 
 def _args_reproduce(p: argparse.ArgumentParser) -> None:
@@ -202,7 +220,8 @@ ARGUMENTS: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None]]] = {
     "montecarlo": ("Monte Carlo of the noisy dynamics under a plan file's policies (open or closed loop; exit 1 "
                    "when the runs show a collision rate above its bound)", _args_montecarlo),
     "scenarios": ("list the packaged scenarios", _args_scenarios),
-    "zones": ("import EUROCAE ED-269 geographical zones (WGS84 JSON) as a scenario's [[zone]] tables", _args_zones),
+    "zones": ("import EUROCAE ED-269 geographical zones (WGS84 JSON) as a scenario's [[zone]] tables, or publish "
+              "a zone to a live NM as an airspace authority", _args_zones),
     "show": ("print a plan file's summary; draw it (--png) or serve it to a browser (--serve-web)", _args_show),
     "nm": ("run the Network Manager process (Zenoh router on loopback by default)", _args_nm),
     "agent": ("run one UAV agent process (Zenoh client of the NM)", _args_agent),
@@ -524,7 +543,14 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_zones(args: argparse.Namespace) -> int:
-    """``atm4d zones import``: ED-269 zones in the scenario's local frame, as ``[[zone]]`` tables."""
+    """``atm4d zones import``: ED-269 zones in the scenario's local frame, as ``[[zone]]`` tables;
+    ``keygen``: an authority's key pair; ``publish``: one zone to a live NM (:func:`publish_zone`)."""
+    if args.action == "keygen":
+        return _zones_keygen(args)
+    if args.action == "publish":
+        return _zones_publish(args)
+    if args.origin is None:
+        raise ConfigError("atm4d zones import: --origin LAT,LON,ALT is required")
     import json
     from pathlib import Path
 
@@ -564,6 +590,76 @@ def cmd_zones(args: argparse.Namespace) -> int:
     else:
         sys.stdout.write(text)
     return EXIT_OK
+
+
+def _zones_keygen(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from atm4d.common.wire.signing import AuthoritySigner
+
+    if Path(args.file).exists():
+        raise ConfigError(f"{args.file}: exists; an authority's key is not replaced")
+    pub = AuthoritySigner.generate().save(args.file)
+    print(f"wrote {args.file} (private, 0600) and {pub} (give it to the NM: --authority-key {pub})")
+    return EXIT_OK
+
+
+def _zones_publish(args: argparse.Namespace) -> int:
+    from atm4d.common.wire.signing import AuthoritySigner, NmVerifier
+    from atm4d.common.wire.zenoh_transport import config_from_args
+    from atm4d.scenarios.loader import load_zone
+
+    if args.key is None or args.nm_key is None:
+        raise ConfigError("atm4d zones publish: --key AUTH.key and --nm-key NM.pub are required")
+    if args.at_step is not None and args.at_step < 0:
+        raise ConfigError(f"--at-step must be a step >= 0, got {args.at_step}")
+    if not args.wait > 0:
+        raise ConfigError(f"--wait must be > 0 s, got {args.wait!r}")
+    zone = load_zone(args.file)
+    authority, nm_key = AuthoritySigner.load(args.key), NmVerifier.load(args.nm_key)
+    run_id = publish_zone(zone, authority, nm_key, config_from_args(args, role="agent"), args.at_step, args.wait)
+    if run_id is None:
+        print(f"atm4d zones publish: no message of the NM within {args.wait:g} s; nothing published",
+              file=sys.stderr)
+        return EXIT_FAIL
+    at = "" if args.at_step is None else f" for step {args.at_step}"
+    print(f"published zone {zone['id']!r}{at} to NM run {run_id.hex()}")
+    return EXIT_OK
+
+
+def publish_zone(zone: dict, authority: Any, nm_key: Any, config: Any, at_step: int | None,
+                 wait_s: float) -> bytes | None:
+    """Publish ``zone`` signed with ``authority`` for the run of the first NM message (its status,
+    its clock) that verifies with ``nm_key``; the run id, or None if none came within ``wait_s``."""
+    import queue
+
+    from atm4d.common.errors import ProtocolError
+    from atm4d.common.wire import protocol as P
+    from atm4d.common.wire.zenoh_transport import ZenohTransport
+
+    runs: queue.Queue = queue.Queue()
+
+    def on_nm(key: str, payload: bytes) -> None:
+        try:
+            runs.put(nm_key.open(key, payload).run_id)
+        except ProtocolError:
+            pass  # not the NM's: its run is not learnt from it
+
+    transport = ZenohTransport.open(config, retry_s=wait_s, declared_publishers=False)
+    try:
+        handle = transport.subscribe(f"{P.PREFIX}/nm/*", on_nm)
+        try:
+            run_id = runs.get(timeout=wait_s)
+        except queue.Empty:
+            return None
+        finally:
+            handle.undeclare()
+        body = P.encode(P.Zone(1, zone, at_step))
+        transport.publish(P.KEY_AUTHORITY_ZONE, authority.for_run(run_id).sign(P.KEY_AUTHORITY_ZONE, body))
+        time.sleep(0.5)  # the put is routed before the session closes
+        return run_id
+    finally:
+        transport.close()
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -152,7 +152,7 @@ class LiveState:
     recovered_epoch: float | None = None  # the journaled clock epoch a restarted NM resumes
     # published zones (nm/zones.py): held for a later step, the ids taken, the obstacles added
     zones_held: list[P.Zone] = field(default_factory=list)
-    zones_taken: set[str] = field(default_factory=set)
+    zones_taken: dict[str, dict[str, Any]] = field(default_factory=dict)  # zone id -> its table
     zones_added: tuple[Obstacle, ...] = ()
 
 

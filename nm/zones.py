@@ -9,7 +9,8 @@ and is newer than the last zone taken (:class:`~atm4d.common.wire.signing.StampG
 else is refused and counted like any refused input. The zone is read by the scenario's own
 recipe (:func:`~atm4d.common.obstacles.zone_obstacles`).
 
-A zone taken at step ``s`` (its ``step``, held until the clock reaches it, or the clock's step
+A copy of a zone taken (the same id and table, signed anew) changes nothing; another zone under
+a taken id is refused. A zone taken at step ``s`` (its ``step``, held until the clock reaches it, or the clock's step
 when it came) **takes effect at** ``e = s + lead``, the first step a re-plan granted now can
 depart at (``Planning.latency_steps`` on the simulated clock): before ``e`` nothing already
 committed can be changed. Its obstacles' windows are clipped to start at ``e`` and added to the
@@ -95,7 +96,9 @@ def apply(core: NmContext, zone: P.Zone) -> None:
     """Add the zone to the airspace from the step it takes effect, and re-plan the committed
     plans that enter it (module docstring); recorded as a ``zone_published`` event."""
     step = core.live.step
-    core.live.zones_taken.add(zone.zone_id)
+    if core.live.zones_taken.get(zone.zone_id) == dict(zone.zone):
+        core.stats.counters.count_dropped("zone_copy")  # the launcher's copy of a step's zone: in already
+        return
     lead = core.live.clock.lead_steps(core.cfg.live.lead_s)
     start = effective(zone, step) + lead
     try:
@@ -109,8 +112,10 @@ def apply(core: NmContext, zone: P.Zone) -> None:
         core.rejections.reject(P.KEY_AUTHORITY_ZONE, 0, ProtocolError(str(exc), code="bad_field"))
         return
     core.params = params
+    core.live.zones_taken[zone.zone_id] = dict(zone.zone)
     core.live.zones_added += obstacles
     core.live.flown.add_obstacles(obstacles)
+    core.journal_state()  # a restarted NM keeps it
     replans = []
     for uid in entering(core, obstacles) if obstacles else []:
         plan = core.outcomes[uid].plan
@@ -168,5 +173,14 @@ def recover(core: NmContext, meta: dict[str, Any]) -> None:
 
 
 def snapshot(core: NmContext) -> list[dict[str, Any]]:
-    """The zones published in the session and the re-plans each caused."""
-    return [e for e in core.events if e["kind"] == "zone_published"]
+    """The zones published in the session, each with how the re-plans it caused ended
+    (``replanned``, ``contingency``, ``lands``; None while one is open)."""
+    out = []
+    for e in core.events:
+        if e["kind"] != "zone_published":
+            continue
+        ended = {r["uav_id"]: r["kind"].removeprefix("replan_") for r in core.events
+                 if r["kind"].startswith("replan_") and r.get("cause") == f"zone {e['zone_id']}"}
+        out.append({**{k: v for k, v in e.items() if k != "wall"},
+                    "replan_outcomes": {u: ended.get(u) for u in e["replans"]}})
+    return out

@@ -96,7 +96,7 @@ from atm4d.common.vertiports import Vertiport, check_vertiports, vertiport_at, v
 from atm4d.common.planning.motion import min_distance_m
 from atm4d.scenarios.overrides import apply_overrides
 
-__all__ = ["Scenario", "load_scenario", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
+__all__ = ["Scenario", "load_scenario", "load_zone", "list_scenarios", "pool_points", "POOLS", "scenario_path"]
 
 TOP_KEYS = frozenset({"name", "description", "seed", "uav", "generator", "fault", "traffic", "obstacle", "zone",
                       "vertiport", *SECTIONS})
@@ -493,6 +493,22 @@ def _zones(entries: Any) -> tuple[Obstacle, ...]:
     for k, entry in enumerate(_array_of_tables(entries, "zone"), start=1):
         out += zone_obstacles(entry, _entry_where("zone", k, entry))
     return tuple(out)
+
+
+def load_zone(path: str | Path) -> dict[str, Any]:
+    """A zone file: one ``[[zone]]`` table in local metres as a JSON object (what ``atm4d zones
+    publish`` and ``atm4d traffic --zone-at`` publish); ConfigError if it cannot be read or is
+    not a zone :func:`~atm4d.common.obstacles.zone_obstacles` takes."""
+    import json
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: not JSON: {exc}") from None
+    zone_obstacles(data, f"zone file {str(path)!r}")
+    return data
 
 
 def _check_outside_obstacles(requests: Sequence[UavRequest], params: Params) -> None:

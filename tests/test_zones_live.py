@@ -38,12 +38,12 @@ class FakeClock:
         return self.t
 
 
-def _nm(authority=AUTHORITY):
+def _nm(authority=AUTHORITY, journal=None):
     bus = InMemoryBus()
     spy = Spy(bus)
     clock = FakeClock()
     cfg = NmConfig(DWELL, live=LiveConfig(time_scale=1.0, lead_s=2.0, conformance_steps=2))
-    nm = NmCore(bus.transport("nm"), cfg, signer=SIGNER, clock=clock,
+    nm = NmCore(bus.transport("nm"), cfg, signer=SIGNER, clock=clock, journal=journal,
                 authority=None if authority is None else authority.verifier())
     nm.start()
     nm._stop.set()  # the test drives the loop
@@ -165,7 +165,9 @@ def test_a_replayed_zone_is_refused_and_a_zone_is_taken_once():
         nm._on_zone(P.KEY_AUTHORITY_ZONE, data)  # the same envelope again
         _drain(nm, bus)
         assert _refused(nm).get("replay") == 1
-        _publish(bus, nm, TOWER, seq=2)  # signed anew, but the zone is in already
+        _publish(bus, nm, TOWER, seq=2)  # signed anew: a copy, which changes nothing
+        assert nm.stats.counters.as_dict()["dropped"].get("zone_copy") == 1
+        _publish(bus, nm, {**TOWER, "z_max_m": 30.0}, seq=3)  # another zone under a taken id
         assert _refused(nm).get("bad_field") == 1
         assert [ob.id for ob in nm.params.airspace.obstacles].count("TWR") == 1
         assert len([e for e in nm.events if e["kind"] == "zone_published"]) == 1
@@ -201,3 +203,20 @@ def test_without_an_authority_key_no_zone_is_taken_and_a_batch_nm_refuses_one():
         nm.stop()
     with pytest.raises(ConfigError, match="live session"):
         NmCore(InMemoryBus().transport("nm"), NmConfig(DWELL), signer=SIGNER, authority=AUTHORITY.verifier())
+
+
+def test_a_restarted_nm_keeps_the_zones_it_had_taken(tmp_path):
+    from atm4d.nm.journal import Journal
+
+    bus, spy, clock, nm = _nm(journal=Journal(tmp_path / "nm.db"))
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))  # (a journal with nothing in it is not recovered)
+    _publish(bus, nm, TOWER)
+    zone = next(ob for ob in nm.params.airspace.obstacles if ob.id == "TWR")
+    nm.stop()
+    nm.out.flush(reopen=False)
+    nm.journal.close()
+    bus2, spy2, clock2, nm2 = _nm(journal=Journal(tmp_path / "nm.db"))
+    try:
+        assert [ob for ob in nm2.params.airspace.obstacles if ob.id == "TWR"] == [zone]
+    finally:
+        nm2.stop()

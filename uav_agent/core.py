@@ -388,6 +388,12 @@ class AgentCore:
         if self._landed_at is not None and c.step > self._landed_at:
             self._finish("flown")  # the NM has taken the last sample: it began the next step
             return
+        nxt = self._next_plan
+        if nxt is not None and nxt.start_step <= c.step < self._plan.start_step + self._step:
+            # the re-plan's commit came after the Clock message of its first step, which was flown
+            # (and refused by the NM) on the old plan: that step is flown again on the new one, from
+            # where the flight was at it
+            self._step = nxt.start_step - self._plan.start_step
         flew = False
         while self.state == "flying" and self._landed_at is None and self._plan.start_step + self._step <= c.step:
             self._fly_step(self.clock())

@@ -78,6 +78,12 @@ class Workdir:
         """The NM's signing key of this run (its public half: :func:`atm4d.common.wire.signing.public_key_path`)."""
         return self.path / "nm_signing.key"
 
+    @property
+    def authority_pub(self) -> Path:
+        """The public key of a traffic session's airspace authority (its private half stays in the
+        launcher's memory): the zones the NM takes (``atm4d nm --authority-key``)."""
+        return self.path / "authority.pub"
+
     def nm_records(self, restarts: int) -> Path:
         return self.path / ("nm.jsonl" if restarts == 0 else f"nm_{restarts}.jsonl")
 

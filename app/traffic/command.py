@@ -29,6 +29,9 @@ def cmd_traffic(args: Any) -> int:
     from atm4d.common.wire.faults import parse_fault_specs
 
     faults = parse_fault_specs(args.faults)  # a bad spec refused before any process starts
+    from atm4d.scenarios.loader import load_zone
+
+    zones = [(step, load_zone(path)) for step, path in args.zones_at]  # (refused here too: exit 2)
 
     err = (lambda line: print(line, file=sys.stderr, flush=True)) if not args.quiet else None
     try:
@@ -37,7 +40,7 @@ def cmd_traffic(args: Any) -> int:
                           seed=args.seed or 0, max_delay_s=args.max_delay, max_agents=args.max_agents,
                           lead_s=args.lead, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
                           out=args.out, workdir=args.workdir, progress=err, record=args.record, pads=args.pads,
-                          faults=faults,
+                          faults=faults, zones=zones,
                           nm_args=live_nm_args(variant=args.variant, formulation=args.formulation,
                                                turn_budget_s=args.turn_budget, max_undecided=args.max_undecided,
                                                fallback_after=args.fallback_after,

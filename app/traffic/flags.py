@@ -42,6 +42,14 @@ def parse_times(text: str) -> list[float]:
     return out
 
 
+def parse_zone_at(text: str) -> tuple[int, str]:
+    """``STEP:FILE``: publish the zone of FILE (one ``[[zone]]`` table as JSON) at that simulated step."""
+    step, sep, path = text.partition(":")
+    if not sep or not path or not step.strip().isdigit():
+        raise argparse.ArgumentTypeError(f"not STEP:ZONE.json (a step >= 0, a file): {text!r}")
+    return int(step), path
+
+
 def add_traffic_args(p: argparse.ArgumentParser) -> None:
     """``atm4d traffic``: the live NM plus one agent process per arriving UAV."""
     add_params_args(p, scenario_positional=True)
@@ -77,6 +85,11 @@ def add_traffic_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
                    help="inject message faults in the NM and every agent, e.g. 'atm4d/**:delay=0.5..2.0,drop=0.1' "
                         "(repeatable, first match wins; the fault decisions seeded by --seed; see atm4d swarm --fault)")
+    p.add_argument("--zone-at", dest="zones_at", type=parse_zone_at, action="append", default=[],
+                   metavar="STEP:ZONE.json",
+                   help="publish this zone (one [[zone]] table in local metres, as JSON) at this step of the "
+                        "simulated clock, signed by an airspace authority the session makes; the NM re-plans the "
+                        "committed plans that enter it (repeatable; --clock sim only)")
     p.add_argument("--out", default=None, metavar="PLANS.json", help="the session's committed plans (atm4d.plans/1)")
     p.add_argument("--record", default=None, metavar="OUT.rrd",
                    help="a Rerun recording of the session on the airspace clock (plans appear when they depart, "

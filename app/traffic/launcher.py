@@ -23,7 +23,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -100,6 +100,7 @@ class TrafficResult:
             "wall_time_s": self.wall_time_s, "clock": live.get("clock"),
             "real_time_factor": live.get("real_time_factor"), "planning_wall_share": live.get("planning_wall_share"),
             "deterministic": live.get("deterministic"), "not_deterministic_because": live.get("why"),
+            **({"zones": live["zones"]} if live.get("zones") else {}),  # published mid-session (nm/zones.py)
         }
 
     def summary_lines(self) -> list[str]:
@@ -136,7 +137,7 @@ class TrafficResult:
                + f", collisions with obstacles {f['obstacle_collisions']}"),
             f"on the plant: {f['on_plant']} UAVs ({f['on_plant_flown']} flew), {f['on_plant_non_conforming']} of them "
             f"non-conforming; non-conforming UAVs on the planning model: {f['non_conforming_not_on_plant']}",
-            f"re-plans after non-conformance: {f['replans']}",
+            f"re-plans (after non-conformance or a zone): {f['replans']}",
             f"non-conforming {f['non_conforming']} (detected after {f['non_conforming_detected_after_steps']} step(s)); "
             f"peak concurrent agents {f['peak_concurrent_agents']} (largest agent {_num(f['peak_agent_rss_mib'])} MiB)",
             f"NM: {_num(f['nm_cpu_s'])} s CPU, {_num(f['nm_peak_rss_mib'])} MiB peak; wall {self.wall_time_s:.1f} s",
@@ -145,6 +146,10 @@ class TrafficResult:
             + ("deterministic (the outcome depends only on the seed and the scenario)" if f["deterministic"]
                else f"not deterministic: {'; '.join(f['not_deterministic_because'] or ['?'])}"),
         ]
+        for z in f.get("zones", []):
+            ends = ", ".join(f"{u} {how or 'open'}" for u, how in z["replan_outcomes"].items())
+            lines.append(f"zone {z['zone_id']} published at step {z['step']}, binding from step {z['effective_step']}: "
+                         f"{len(z['replans'])} committed plan(s) entered it" + (f" (re-plans: {ends})" if ends else ""))
         if self.recording:
             lines.append(f"recording: {self.recording} (timeline 'step' is the airspace clock)")
         lines += [f"problem: {p}" for p in self.problems]
@@ -185,7 +190,8 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                 plant_share: float | None = None, record: str | os.PathLike | None = None, pads: int | None = None,
                 workdir: str | os.PathLike | None = None, python: str = sys.executable,
                 progress: Callable[[str], None] | None = None, nm_args: Sequence[str] = (),
-                faults: Sequence[Any] = (), clock: str = "wall") -> TrafficResult:
+                faults: Sequence[Any] = (), clock: str = "wall",
+                zones: Sequence[tuple[int, Mapping[str, Any]]] = ()) -> TrafficResult:
     """Run a traffic session of ``scenario`` (see the module docstring); ConfigError on bad input
     before anything starts. ``times_s`` replaces the Poisson arrivals by these request times.
     An argument left None takes the scenario's ``[traffic]`` value, else :data:`DEFAULTS`.
@@ -193,7 +199,9 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
     agent, their decisions seeded by ``seed`` (the scenario's ``[[fault]]`` tables are not used).
     ``clock``: ``"wall"`` (arrivals and steps in scaled wall time) or ``"sim"`` (the simulated
     clock, :mod:`atm4d.traffic.simclock`: arrivals at their steps in lockstep with the NM;
-    ``time_scale`` and ``lead_s`` play no part)."""
+    ``time_scale`` and ``lead_s`` play no part). ``zones``: (step, ``[[zone]]`` table) pairs, each
+    published at that simulated step signed by an airspace authority the session makes (its public
+    half given to the NM; :mod:`atm4d.nm.zones`)."""
     from atm4d.common.registry import Registry
     from atm4d.common.wire.signing import NmSigner, public_key_path
     from atm4d.common.wire.zenoh_transport import connection_argv, free_port, loopback_endpoint
@@ -244,6 +252,17 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
 
     if in_steps(faults) and clock != "sim":
         raise ConfigError("--fault: a delay in steps is the simulated clock's (--clock sim)")
+    from atm4d.common.obstacles import zone_obstacles
+
+    for step, zone in zones:
+        if clock != "sim":
+            raise ConfigError("--zone-at: a zone is published at a step of the simulated clock (--clock sim)")
+        zone_obstacles(zone, f"--zone-at {step}")
+        if step >= math.ceil(duration_s / dt - 1e-9):
+            raise ConfigError(f"--zone-at {step}: the session's last step is {math.ceil(duration_s / dt - 1e-9) - 1}")
+    ids_of = [str(z["id"]) for _, z in zones]
+    if len(set(ids_of)) != len(ids_of):
+        raise ConfigError(f"--zone-at: zone ids must differ, got {ids_of}")
     agent_faults = fault_flags if clock == "wall" else []  # on the simulated clock the NM applies them
     own = workdir is None
     wd = Workdir.at(workdir, "atm4d-traffic-")  # a new temporary folder is private (0700)
@@ -252,6 +271,12 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         wd.clear_stale()
         wd.params.write_text(json.dumps(params.to_dict()))
         NmSigner.generate().save(wd.nm_key)
+        authority = None
+        if zones:  # the private half stays here; the NM takes zones signed with it only
+            from atm4d.common.wire.signing import AuthoritySigner
+
+            authority = AuthoritySigner.generate()
+            wd.authority_pub.write_bytes(authority.verifier().pem())
         wd.registry.write_text(json.dumps(Registry(tuple(ids), tuple(params.vehicle for _ in ids)).to_dict()))
         wd.vertiports.write_text(json.dumps([v.to_dict() for v in sc.vertiports]))
         say = progress or (lambda line: None)
@@ -262,6 +287,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         nm_argv = ["--params", str(wd.params), "--live", "--clock", clock, *pace,
                    "--seed", str(seed), "--registry", str(wd.registry), "--vertiports", str(wd.vertiports),
                    "--signing-key", str(wd.nm_key),
+                   *(["--authority-key", str(wd.authority_pub)] if authority is not None else []),
                    "--out", str(wd.nm_plans), "--summary", str(wd.nm_summary), "--ready-file", str(wd.nm_ready),
                    *connection_argv("router", listen=[listen]), *nm_args, *fault_flags]
         if record:
@@ -321,7 +347,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
 
             if clock == "sim":
                 peak_rss = _sim_session(nm, wd, listen, ids, times, dt, duration_s, arrive, running, procs, problems,
-                                        say, peak_rss)
+                                        say, peak_rss, authority, zones)
             else:
                 next_progress = t0
                 i = 0
@@ -402,11 +428,13 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
 def _sim_session(nm: subprocess.Popen, wd: Workdir, listen: str, ids: Sequence[str], times: Sequence[float],
                  dt_s: float, duration_s: float, arrive: Callable[[str, set[str]], bool], running: set[str],
                  procs: dict[str, subprocess.Popen], problems: list[str], say: Callable[[str], None],
-                 peak_rss: float) -> float:
+                 peak_rss: float, authority: Any = None, zones: Sequence[tuple[int, Mapping[str, Any]]] = ()) -> float:
     """The session on the simulated clock (:mod:`atm4d.traffic.simclock`): at each step the NM
     announces, free the pads of the UAVs gone, start the step's arrivals (a request at ``t`` s
     arrives at step ``floor(t / dt_s)``), announce them; until the session's last step has come
-    and every UAV is gone (that step is not announced: the NM's clock ends there). The largest agent's memory so far is returned."""
+    and every UAV is gone (that step is not announced: the NM's clock ends there). The step's
+    ``zones`` are published with its announcement, signed with ``authority``. The largest agent's
+    memory so far is returned."""
     from atm4d.common.wire.signing import NmSigner
     from atm4d.common.wire.zenoh_transport import ZenohTransport, make_config
     from atm4d.traffic.simclock import ClockFollower
@@ -416,7 +444,10 @@ def _sim_session(nm: subprocess.Popen, wd: Workdir, listen: str, ids: Sequence[s
         due.setdefault(int(math.floor(t / dt_s + 1e-9)), []).append(uid)
     last_step = int(math.ceil(duration_s / dt_s - 1e-9))
     transport = ZenohTransport.open(make_config("client", connect=[listen]), retry_s=10.0)
-    follower = ClockFollower(transport, NmSigner.load(wd.nm_key))
+    zones_due: dict[int, list[Mapping[str, Any]]] = {}
+    for step, zone in zones:
+        zones_due.setdefault(int(step), []).append(zone)
+    follower = ClockFollower(transport, NmSigner.load(wd.nm_key), authority)
     in_air: set[str] = set()  # arrived and not gone (rejected, landed or lost) by the NM's clock
     last_new = next_progress = time.monotonic()
     over = False
@@ -434,7 +465,10 @@ def _sim_session(nm: subprocess.Popen, wd: Workdir, listen: str, ids: Sequence[s
                 if not over:
                     came = tuple(uid for uid in due.get(c.step, ()) if arrive(uid, in_air))
                     in_air.update(came)
-                    follower.announce(c.step, came)
+                    follower.announce(c.step, came, zones_due.get(c.step, ()))
+                    if c.step in zones_due:
+                        say(f"traffic: step {c.step}: zone(s) {', '.join(str(z['id']) for z in zones_due[c.step])} "
+                            "published")
             if over and not running:
                 return peak_rss
             if now >= next_progress:
