@@ -167,6 +167,13 @@ def sim_waits_for(core: NmContext) -> str | None:
             return f"the turn of {core.queue[0]}"
     if core.solving:
         return "a centralized solve"
+    return samples_due(core)
+
+
+def samples_due(core: NmContext) -> str | None:
+    """On the simulated clock: the first UAV in the air whose sample of the current step is not
+    in yet (a sample held by a fault for a later step counts as in)."""
+    k, sim, held = core.live.step, core.live.sim, core.held
     for uid, o in core.outcomes.items():
         if not o.admitted or uid in core.lost or uid in core.live.flown.landed:
             continue
@@ -175,6 +182,13 @@ def sim_waits_for(core: NmContext) -> str | None:
                 and not (held and held.held_sample_step(uid, plan.start_step) >= k)):
             return f"the telemetry of {uid} for step {k}"
     return None
+
+
+def replans_may_open(core: NmContext) -> bool:
+    """Whether a re-plan turn may open now: on the simulated clock only once every sample of the
+    step is in, so the step's re-plan tickets (a non-conformance is found in a sample) are all
+    there and are granted in the same order in every run, whatever order the samples came in."""
+    return core.live.sim is None or samples_due(core) is None
 
 
 def sim_batch_ready(core: NmContext) -> bool:
@@ -530,6 +544,12 @@ def on_telemetry(core: NmContext, msg: P.Telemetry) -> None:
     core.live.flown.add(absolute, uid, msg.state)
     if msg.done:
         core.live.flown.landed[uid] = absolute
+    if sim is not None and core.live.replans:
+        core.grant_next()  # the step's re-plans wait for its samples (replans_may_open)
+    if sim is not None and core.live.superseded.get(uid) is plan:
+        # its replacement is committed: whether a sample of the plan it leaves comes before or
+        # after that commit is the network's, so it is not monitored any more
+        return
     verdict = core.live.monitor.observe(uid, plan, msg.step, msg.state)
     if verdict is None:
         return

@@ -67,9 +67,11 @@ def open_ticket(core: NmContext, uid: str, step: int, state: Sequence[float]) ->
 def grant_next(core: NmContext) -> bool:
     """Open the next re-plan turn if one waits (True: a turn was opened or a ticket closed)."""
     while core.live.replans:
-        uid, ticket = next(iter(core.live.replans.items()))
-        if ticket.turn:
-            return False  # its turn is open
+        if any(t.turn for t in core.live.replans.values()):
+            return False  # a re-plan turn is open
+        # (on the simulated clock by id, the same order in every run; else as they were found)
+        uid = min(core.live.replans) if core.live.sim is not None else next(iter(core.live.replans))
+        ticket = core.live.replans[uid]
         o = core.outcomes.get(uid)
         if o is None or not o.admitted:
             core.live.replans.pop(uid)

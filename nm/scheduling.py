@@ -121,7 +121,7 @@ def grant_next(core: NmContext) -> None:
 def _grant_primary(core: NmContext) -> None:
     if core.cfg.mode != "distributed" or core.holder is not None:
         return
-    if core.live.clock is not None and replan.grant_next(core):
+    if core.live.clock is not None and live.replans_may_open(core) and replan.grant_next(core):
         return  # a non-conforming UAV's re-plan goes first
     uid = next_grantable(core)
     if uid is None:

@@ -68,7 +68,7 @@ def entering(core: NmContext, obstacles: tuple[Obstacle, ...]) -> list[str]:
     params = core.params.replace(airspace={"obstacles": obstacles, "floor_m": None, "ceiling_m": None})
     out = []
     for uid, o in sorted(core.outcomes.items()):
-        if not o.admitted or uid in core.lost or uid in core.live.flown.landed or uid in core.live.replans:
+        if not o.admitted or uid in core.lost:
             continue
         if any(v.kind == "obstacle" for v in check_plans([o.plan], params, separation=False)):
             out.append(uid)
@@ -123,13 +123,16 @@ def apply(core: NmContext, zone: P.Zone) -> None:
         if at > plan.start_step + last_present_step(plan, core.params.safety):
             continue
         replans.append(uid)
+        if uid in core.live.replans:
+            continue  # re-planned already (non-conforming): that re-plan is planned against the zone too
         core.live.replans[uid] = Ticket(uid, at, tuple(float(x) for x in plan.mean_states[min(at - plan.start_step, plan.horizon_steps)]),
                                         cause=f"zone {zone.zone_id}")
+    binds = min((ob.active_steps[0] for ob in obstacles), default=start)  # (a window may open later)
     event: dict[str, Any] = {"kind": "zone_published", "zone_id": zone.zone_id, "step": step,
-                             "effective_step": start, "obstacles": [ob.id for ob in obstacles],
+                             "effective_step": binds, "obstacles": [ob.id for ob in obstacles],
                              "replans": replans, "wall": time.time()}
     core.events.append(event)
-    text = (f"zone {zone.zone_id!r} published at step {step}: binding from step {start} "
+    text = (f"zone {zone.zone_id!r} published at step {step}: binding from step {binds} "
             f"({len(obstacles)} obstacle(s)); {len(replans)} committed plan(s) enter it"
             + (f", re-planned: {', '.join(replans)}" if replans else ""))
     log.warning("%s", text)

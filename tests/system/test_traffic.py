@@ -141,3 +141,36 @@ def test_a_live_nm_stops_on_a_signal_with_its_committed_plans(tmp_path, sig, rc)
 
     assert read_plan_file(out).outcomes == ()  # nobody asked: an empty but complete plan file
     assert '"clock_step"' in stdout and "Traceback" not in stderr
+
+
+#: a prohibited zone at the centre of paper_6_1's cube, over the UAVs' straight paths
+CRANE = {"id": "CRANE", "name": "crane lift", "restriction": "PROHIBITED",
+         "polygon_m": [[-5, -5], [5, -5], [5, 5], [-5, 5]], "z_min_m": -6, "z_max_m": 6, "active_steps": [[6, 1000]]}
+
+
+def test_a_zone_published_mid_session_re_plans_the_same_way_twice(tmp_path):
+    """``--zone-at``: the launcher's authority publishes the zone at step 2 of the simulated clock;
+    the NM takes it at that step, re-plans the committed plans that enter it, and two runs give
+    the same plan file, with the zone among its obstacles from the step it binds."""
+    from atm4d.common.outputs.plandiff import plan_differences
+    from atm4d.common.outputs.planfile import read_plan_file
+
+    zone = tmp_path / "crane.json"
+    zone.write_text(json.dumps(CRANE))
+    runs = []
+    for name in ("za", "zb"):
+        plans, summary = tmp_path / f"{name}.json", tmp_path / f"{name}.summary.json"
+        proc = subprocess.run([*ATM4D, "traffic", "paper_6_1", *LIVE, "--times", "0,0.5,1", "--duration", "4s",
+                               "--seed", "4", "--zone-at", f"2:{zone}", "--out", str(plans),
+                               "--summary-json", str(summary), "-q"],
+                              capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        assert proc.returncode in (0, 1), (proc.stdout, proc.stderr[-3000:])
+        runs.append((plans, json.loads(summary.read_text())["figures"], proc.stdout))
+    (a, fa, out), (b, fb, _) = runs
+    assert plan_differences(json.loads(a.read_text()), json.loads(b.read_text())) == []
+    assert fa["zones"] == fb["zones"] and fa["deterministic"] and fb["deterministic"]
+    z = fa["zones"][0]
+    assert z["zone_id"] == "CRANE" and z["step"] == 2 and z["effective_step"] == 6 and z["replans"]
+    assert "zone CRANE published at step 2, binding from step 6" in out
+    crane = [ob for ob in read_plan_file(a).params.airspace.obstacles if ob.id == "CRANE"]
+    assert len(crane) == 1 and crane[0].active_steps[0] == 6
