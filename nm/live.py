@@ -40,6 +40,8 @@ import resource
 import time
 from typing import Any, Sequence
 
+import numpy as np
+
 from atm4d.common.planning.timeline import constraining, last_present_step
 from atm4d.common.types import SolveStatus, UavPlan
 from atm4d.common.wire import protocol as P
@@ -540,18 +542,25 @@ def on_telemetry(core: NmContext, msg: P.Telemetry) -> None:
             # stops is the machine's, so it must not count in the flown figures
             core.stats.counters.count_dropped("telemetry_after_landing")
             return
+        if not np.allclose(msg.planned, plan.mean_states[msg.step], rtol=0.0, atol=1e-6):
+            # a sample of the plan a re-plan replaced, sent again after the switch: it would pass
+            # for the new plan's sample of this step in one run and not in another
+            core.rejections.reject(P.key("telemetry", uid), 0, f"telemetry of {uid} for step {absolute} follows "
+                                   f"another plan than its committed one", dropped_as="off_plan", cls="off_plan")
+            return
         sim.sampled[uid] = absolute
     core.live.flown.add(absolute, uid, msg.state)
     if msg.done:
         core.live.flown.landed[uid] = absolute
-    if sim is not None and core.live.replans:
-        core.grant_next()  # the step's re-plans wait for its samples (replans_may_open)
     if sim is not None and core.live.superseded.get(uid) is plan:
         # its replacement is committed: whether a sample of the plan it leaves comes before or
         # after that commit is the network's, so it is not monitored any more
-        return
-    verdict = core.live.monitor.observe(uid, plan, msg.step, msg.state)
+        verdict = None
+    else:
+        verdict = core.live.monitor.observe(uid, plan, msg.step, msg.state)
     if verdict is None:
+        if sim is not None and core.live.replans:
+            core.grant_next()  # the step's re-plans wait for its samples (replans_may_open)
         return
     entry = core.live.entries.get(uid)
     event = {"kind": "non_conforming", "uav_id": uid, "step": verdict.step, "first_outside": verdict.first_outside,
