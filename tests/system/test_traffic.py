@@ -164,7 +164,7 @@ def test_a_zone_published_mid_session_re_plans_the_same_way_twice(tmp_path):
                                "--seed", "4", "--zone-at", f"2:{zone}", "--out", str(plans),
                                "--summary-json", str(summary), "-q"],
                               capture_output=True, text=True, timeout=600, cwd=tmp_path)
-        assert proc.returncode in (0, 1), (proc.stdout, proc.stderr[-3000:])
+        assert proc.returncode == 0, (proc.stdout, proc.stderr[-3000:])
         runs.append((plans, json.loads(summary.read_text())["figures"], proc.stdout))
     (a, fa, out), (b, fb, _) = runs
     assert plan_differences(json.loads(a.read_text()), json.loads(b.read_text())) == []
