@@ -40,10 +40,12 @@ import resource
 import time
 from typing import Any, Sequence
 
+import numpy as np
+
 from atm4d.common.planning.timeline import constraining, last_present_step
 from atm4d.common.types import SolveStatus, UavPlan
 from atm4d.common.wire import protocol as P
-from atm4d.nm import replan
+from atm4d.nm import replan, zones
 from atm4d.nm.admission import pad_book
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
 from atm4d.nm.state import AirspaceClock, LiveEntry, NmContext, SimClock, SimState
@@ -150,6 +152,8 @@ def sim_waits_for(core: NmContext) -> str | None:
     ids = sim.arrivals.get(k)
     if ids is None:
         return f"the arrivals of step {k}"
+    if (zone := zones.waits_for(core)) is not None:
+        return zone
     held = core.held
     for uid in ids:
         if uid not in core.requests and uid not in core.lost and not (held and held.holds_request(uid)):
@@ -165,6 +169,13 @@ def sim_waits_for(core: NmContext) -> str | None:
             return f"the turn of {core.queue[0]}"
     if core.solving:
         return "a centralized solve"
+    return samples_due(core)
+
+
+def samples_due(core: NmContext) -> str | None:
+    """On the simulated clock: the first UAV in the air whose sample of the current step is not
+    in yet (a sample held by a fault for a later step counts as in)."""
+    k, sim, held = core.live.step, core.live.sim, core.held
     for uid, o in core.outcomes.items():
         if not o.admitted or uid in core.lost or uid in core.live.flown.landed:
             continue
@@ -175,14 +186,21 @@ def sim_waits_for(core: NmContext) -> str | None:
     return None
 
 
+def replans_may_open(core: NmContext) -> bool:
+    """Whether a re-plan turn may open now: on the simulated clock only once every sample of the
+    step is in, so the step's re-plan tickets (a non-conformance is found in a sample) are all
+    there and are granted in the same order in every run, whatever order the samples came in."""
+    return core.live.sim is None or samples_due(core) is None
+
+
 def sim_batch_ready(core: NmContext) -> bool:
     """On the simulated clock a step's requests form one batch once all of them are in (their order
     is then the scenario's, not the order the network delivered them in)."""
     sim = core.live.sim
     ids = sim.arrivals.get(core.live.step)
     held = core.held
-    return ids is not None and all(u in core.requests or u in core.lost or (held and held.holds_request(u))
-                                   for u in ids)
+    return ids is not None and zones.waits_for(core) is None and all(
+        u in core.requests or u in core.lost or (held and held.holds_request(u)) for u in ids)
 
 
 def on_arrivals(core: NmContext, msg: P.Arrivals) -> None:
@@ -192,7 +210,11 @@ def on_arrivals(core: NmContext, msg: P.Arrivals) -> None:
     if sim is None or msg.step != core.live.step or msg.step in sim.arrivals:
         return
     sim.arrivals[msg.step] = tuple(msg.uav_ids)
+    if msg.zone_ids:
+        sim.zones[msg.step] = tuple(msg.zone_ids)
     log.debug("step %d: %d arrival(s) announced", msg.step, len(msg.uav_ids))
+    if core.authority is not None:  # the step's turns waited for its announcement (zones.gate)
+        core.grant_next()
 
 
 def _gone(core: NmContext) -> list[str]:
@@ -272,11 +294,12 @@ def journal_meta(core: NmContext) -> dict[str, Any]:
     """What a restarted NM needs of the clock and the requests' time lines."""
     return {"clock_epoch_wall": core.live.clock.epoch_wall,
             "live": {u: [e.arrived_step, e.first_step, e.last_step, e.lates, e.undecided]
-                     for u, e in core.live.entries.items()}}
+                     for u, e in core.live.entries.items()}, **zones.journal_meta(core)}
 
 
 def recover(core: NmContext, meta: dict[str, Any]) -> None:
-    """Before :func:`start`: the journaled clock epoch and time lines (recovery.py)."""
+    """Before :func:`start`: the journaled clock epoch, time lines and published zones (recovery.py)."""
+    zones.recover(core, meta)
     epoch = meta.get("clock_epoch_wall")
     if isinstance(epoch, (int, float)) and math.isfinite(epoch):
         core.live.recovered_epoch = float(epoch)
@@ -307,6 +330,7 @@ def tick(core: NmContext, now: float) -> None:
             return
         core.live.step = step
     core.publish_status(force=True)
+    zones.release(core)  # zones published for this step
     core.live.flown.fold(step - FOLD_LAG_STEPS)
     if core.extra:
         expire_extra(core, now)
@@ -518,12 +542,25 @@ def on_telemetry(core: NmContext, msg: P.Telemetry) -> None:
             # stops is the machine's, so it must not count in the flown figures
             core.stats.counters.count_dropped("telemetry_after_landing")
             return
+        if not np.allclose(msg.planned, plan.mean_states[msg.step], rtol=0.0, atol=1e-6):
+            # a sample of the plan a re-plan replaced, sent again after the switch: it would pass
+            # for the new plan's sample of this step in one run and not in another
+            core.rejections.reject(P.key("telemetry", uid), 0, f"telemetry of {uid} for step {absolute} follows "
+                                   f"another plan than its committed one", dropped_as="off_plan", cls="off_plan")
+            return
         sim.sampled[uid] = absolute
     core.live.flown.add(absolute, uid, msg.state)
     if msg.done:
         core.live.flown.landed[uid] = absolute
-    verdict = core.live.monitor.observe(uid, plan, msg.step, msg.state)
+    if sim is not None and core.live.superseded.get(uid) is plan:
+        # its replacement is committed: whether a sample of the plan it leaves comes before or
+        # after that commit is the network's, so it is not monitored any more
+        verdict = None
+    else:
+        verdict = core.live.monitor.observe(uid, plan, msg.step, msg.state)
     if verdict is None:
+        if sim is not None and core.live.replans:
+            core.grant_next()  # the step's re-plans wait for its samples (replans_may_open)
         return
     entry = core.live.entries.get(uid)
     event = {"kind": "non_conforming", "uav_id": uid, "step": verdict.step, "first_outside": verdict.first_outside,
@@ -569,6 +606,7 @@ def snapshot(core: NmContext) -> dict[str, Any]:
                non_conforming=[e for e in core.events if e["kind"] == "non_conforming"],
                replans={k: sum(1 for e in core.events if e["kind"] == f"replan_{k}")
                         for k in ("replanned", "contingency", "lands")},
+               **({"zones": zs} if (zs := zones.snapshot(core)) else {}),
                conformance_samples=sum(t.samples for t in core.live.monitor.tracks.values()),
                max_deviation_ratio=max((t.max_ratio for t in core.live.monitor.tracks.values()), default=None),
                nm_cpu_s=ru.ru_utime + ru.ru_stime, nm_max_rss_mib=ru.ru_maxrss / 1024.0,

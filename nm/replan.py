@@ -1,4 +1,5 @@
-"""Re-planning a non-conforming UAV in the live service, with priority over new requests.
+"""Re-planning a non-conforming UAV in the live service, with priority over new requests (and,
+by the same path, a UAV whose committed plan enters a zone published later: :mod:`atm4d.nm.zones`).
 
 When :mod:`atm4d.nm.conformance` flags a UAV at absolute step ``s`` with the measured state
 ``x_s``, the NM (not the UAV: it knows the clock, the committed plan and the telemetry) predicts
@@ -66,16 +67,18 @@ def open_ticket(core: NmContext, uid: str, step: int, state: Sequence[float]) ->
 def grant_next(core: NmContext) -> bool:
     """Open the next re-plan turn if one waits (True: a turn was opened or a ticket closed)."""
     while core.live.replans:
-        uid, ticket = next(iter(core.live.replans.items()))
-        if ticket.turn:
-            return False  # its turn is open
+        if any(t.turn for t in core.live.replans.values()):
+            return False  # a re-plan turn is open
+        # (on the simulated clock by id, the same order in every run; else as they were found)
+        uid = min(core.live.replans) if core.live.sim is not None else next(iter(core.live.replans))
+        ticket = core.live.replans[uid]
         o = core.outcomes.get(uid)
         if o is None or not o.admitted:
             core.live.replans.pop(uid)
             continue
         plan = o.plan
         lead = core.live.clock.lead_steps(core.cfg.live.lead_s) * (2 ** ticket.tries)
-        s1 = core.live.step + lead
+        s1 = max(core.live.step + lead, ticket.step)  # (a UAV not yet flown keeps its departure)
         from atm4d.common.planning.timeline import last_present_step
 
         if s1 > plan.start_step + last_present_step(plan, core.params.safety):
@@ -172,7 +175,8 @@ def close(core: NmContext, uid: str, outcome: str, text: str) -> None:
 
 def _event(core: NmContext, uid: str, outcome: str, text: str, ticket: Ticket | None) -> None:
     core.events.append({"kind": f"replan_{outcome}", "uav_id": uid, "detected_step": ticket.step if ticket else None,
-                        "clock_step": core.live.step, "reason": text})
+                        "clock_step": core.live.step, "reason": text,
+                        "cause": ticket.cause if ticket else "non_conforming"})
     core.rec.decision(text, "WARN")
     log.warning("%s", text)
 

@@ -473,7 +473,10 @@ def test_decode_bombs_are_refused_by_size_before_msgpack_and_cheaply_under_the_c
     assert (ru.ru_utime + ru.ru_stime - t0) / tries < 0.05
     # and every valid message still decodes under its bounds: the largest samples, and real ones
     for mtype, sample in P.largest_messages(PARAMS.planning.horizon_steps).items():
-        ch = next(c for c, t in P.NM_INBOUND.items() if t == mtype)
+        ch = next((c for c, t in P.NM_INBOUND.items() if t == mtype), None)
+        if ch is None:  # not on a per-UAV channel (a published zone): decoded under its own bounds
+            assert type(P.decode(sample, expect=mtype, bounds=bounds.of(mtype))).__name__.lower() == mtype
+            continue
         assert type(P.decode_inbound(f"atm4d/{ch}/{'u' * 64}", sample, bounds)).__name__.lower() == mtype
     res = plan_distributed(A, [], PARAMS)
     sub = P.encode(P.submission_from_result("a", 1, 1, 0, res))
@@ -614,16 +617,16 @@ def test_an_agent_refuses_an_earlier_runs_messages_under_the_same_key_and_replay
     nm.t.publish(P.key("ack", "a"), nm.encode(P.key("ack", "a"), P.Ack("a", 1, 1)))  # binds it to run 2
     # each key has its own delivery queue: the ack must be taken before run 1's commit arrives
     deadline = time.monotonic() + 5
-    while core._run_id is None and time.monotonic() < deadline:
+    while core.stamps.run_id is None and time.monotonic() < deadline:
         time.sleep(0.01)
-    assert core._run_id == nm.signer.run_id
+    assert core.stamps.run_id == nm.signer.run_id
     recent = run1.sign(P.KEY_COMMIT, P.encode(P.Commit(1, 1, "delta", (_plan_of(A),), 1)))
     replayer.publish(P.KEY_COMMIT, recent)  # signed just now, but for run 1
     other = nm.encode(P.KEY_COMMIT, P.Commit(5, 1, "delta", (_plan_of(B),), 1))
     nm.t.publish(P.KEY_COMMIT, other)
     replayer.publish(P.KEY_COMMIT, other)  # run 2's own message again: a replay within the run
     time.sleep(0.3)
-    assert core.state == "requested" and core._run_id == nm.signer.run_id
+    assert core.state == "requested" and core.stamps.run_id == nm.signer.run_id
     assert core.counters.rejected == {"replay": 2, "other_run": 1}
     nm.commit(2, [_plan_of(B), _plan_of(A)], kind="full")
     th.join(5)
