@@ -8,6 +8,6 @@ benchmarks use anything else.
 """
 
 from atm4d.uav_agent.flags import add_agent_args
-from atm4d.uav_agent.request_json import request_to_json
+from atm4d.uav_agent.request_json import FROM_STDIN, handoff_to_json, request_to_json
 
-__all__ = ["add_agent_args", "request_to_json"]
+__all__ = ["FROM_STDIN", "add_agent_args", "handoff_to_json", "request_to_json"]

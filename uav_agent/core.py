@@ -32,6 +32,7 @@ it is in).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import queue
@@ -75,6 +76,20 @@ def fly(plan: UavPlan, dt_s: float, rng: np.random.Generator, rate_bound: bool =
     from atm4d.common.planning.tracking import fly_plan
 
     return fly_plan(plan, dt_s, rng, rate_bound)
+
+
+@functools.cache
+def load_planner() -> None:
+    """The planner's first-call costs that need no request, once per process: its imports (SCIP,
+    the formulation, the solver), its cached geometry and SCIP's start-up."""
+    import atm4d.common.planning.planner  # noqa: F401
+    import atm4d.common.validator  # noqa: F401
+    from atm4d.common.choices import PlanChoice
+    from atm4d.common.planning.polyhedra import polyhedron
+    from atm4d.common.planning.solver import new_model
+
+    polyhedron(PlanChoice().polyhedron, "circumscribed")
+    new_model("warm-up").freeProb()
 
 
 def msg_channel(msg: P.Message) -> str:
@@ -197,17 +212,11 @@ class AgentCore:
         """
         t0 = time.perf_counter()
         try:
-            import atm4d.common.planning.planner  # noqa: F401  (SCIP, formulation, solver)
-            import atm4d.common.validator  # noqa: F401
-            from atm4d.common.choices import PlanChoice
             from atm4d.common.planning.motion import safety_radii
-            from atm4d.common.planning.polyhedra import polyhedron
-            from atm4d.common.planning.solver import new_model
 
-            polyhedron(PlanChoice().polyhedron, "circumscribed")
+            load_planner()
             p = self._params or Params()
             safety_radii(self.request.vehicle or p.vehicle, p.planning, p.safety)
-            new_model("warm-up").freeProb()
             if self._params is not None:
                 from atm4d.common.planning.bounds import prepare_turn
 

@@ -73,16 +73,62 @@ def load_request(args: argparse.Namespace) -> tuple[Any, Any]:
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d agent`` (see the module docstring)."""
     check_outputs(files=[("--records", args.records)])
+    from atm4d.uav_agent.request_json import FROM_STDIN
+
+    if args.request != FROM_STDIN:
+        return _serve(args, None)
+    # started ahead of its request: the Zenoh session and the planner's start-up are paid while
+    # the UAV has not arrived yet, and the hand-off on stdin names the request when it does
+    setup_logging(args.verbose, "agent")
+    _check_flags(args)
+    from atm4d.common.wire.zenoh_transport import ZenohTransport, config_from_args
+    from atm4d.uav_agent.core import load_planner
+    from atm4d.uav_agent.request_json import handoff_from_json
+
+    try:
+        load_planner()
+    except Exception as exc:  # only an optimisation: the turn's warm-up tries again
+        log.debug("planner start-up failed: %s", exc)
+    try:
+        transport = ZenohTransport.open(config_from_args(args, role="agent"), retry_s=10.0,
+                                        declared_publishers=not args.auth_file)
+    except ConnectionError as exc:
+        log.error("%s", exc)
+        print_summary(AGENT_SUMMARY, {"uav_id": None, "pid": os.getpid(), "status": "error",
+                                      "exit_code": AGENT_FAILED, "reason": str(exc)})
+        return AGENT_FAILED
+    try:  # (closing twice is harmless: _serve closes it too)
+        line = sys.stdin.readline()
+        if not line.strip():  # the launcher closed it: the UAV did not arrive (turned away)
+            log.info("no request on stdin: the UAV did not arrive")
+            return AGENT_OK
+        args.request, index, args.plant = handoff_from_json(line)
+        args.index = index if index is not None else args.index
+        return _serve(args, transport)
+    finally:
+        transport.close()
+
+
+def _check_flags(args: argparse.Namespace) -> None:
+    """The flags refused before anything else is done (ConfigError)."""
+    if args.time_scale < 0 or args.timeout <= 0:
+        raise ConfigError("--time-scale must be >= 0 and --timeout > 0")
+    if not args.nm_key:
+        raise ConfigError("give --nm-key FILE: the NM's public key (the agent takes only messages it signed)")
+    if args.faults and args.clock == "sim":
+        raise ConfigError("--fault with --clock sim: on the simulated clock the NM applies the faults, in "
+                          "simulated time (atm4d nm --live --clock sim --fault SPEC)")
+
+
+def _serve(args: argparse.Namespace, transport: Any) -> int:
+    """The UAV of ``args``'s request, on ``transport`` (None: its own, opened here and closed at the end)."""
     req, params = load_request(args)
     setup_logging(args.verbose, req.uav_id)
     from atm4d.common.wire.faults import FaultInjector, parse_fault_specs
     from atm4d.common.wire.zenoh_transport import ZenohTransport, config_from_args
     from atm4d.uav_agent.core import AgentCore
 
-    if args.time_scale < 0 or args.timeout <= 0:
-        raise ConfigError("--time-scale must be >= 0 and --timeout > 0")
-    if not args.nm_key:
-        raise ConfigError("give --nm-key FILE: the NM's public key (the agent takes only messages it signed)")
+    _check_flags(args)
     from atm4d.common.wire.signing import NmVerifier
 
     nm_key = NmVerifier.load(args.nm_key)
@@ -95,9 +141,6 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--plant names {uid}, this agent is {req.uav_id}")
     zcfg = config_from_args(args, role="agent")
     specs = parse_fault_specs(args.faults)
-    if specs and args.clock == "sim":
-        raise ConfigError("--fault with --clock sim: on the simulated clock the NM applies the faults, in "
-                          "simulated time (atm4d nm --live --clock sim --fault SPEC)")
     records = None
     if args.records:
         from atm4d.common.outputs.records import RecordWriter
@@ -107,7 +150,8 @@ def run(args: argparse.Namespace) -> int:
     rc = AGENT_FAILED
     try:
         try:
-            transport = ZenohTransport.open(zcfg, retry_s=10.0, declared_publishers=not args.auth_file)
+            if transport is None:
+                transport = ZenohTransport.open(zcfg, retry_s=10.0, declared_publishers=not args.auth_file)
         except ConnectionError as exc:
             log.error("%s", exc)
             summary.update(status="error", exit_code=AGENT_FAILED, reason=str(exc))

@@ -73,21 +73,23 @@ def _forward(stream: Any, log_file: Path, echo: Callable[[str], None] | None) ->
 
 
 def start_child(cmd: Sequence[str], *, out: Path, log_path: Path, env: Mapping[str, str], cwd: Path,
-                forward: bool = False, echo: Callable[[str], None] | None = None,
+                forward: bool = False, echo: Callable[[str], None] | None = None, stdin_pipe: bool = False,
                 ) -> tuple[subprocess.Popen, threading.Thread | None]:
     """Start ``cmd`` in a new session, stdout to ``out``, stderr to ``log_path``.
 
     ``forward``: the stderr goes through a pipe and a thread (returned, to be joined) that
     *appends* every line to ``log_path`` (so the logs of a restarted process follow each other)
     and passes it to ``echo``; else it is written straight to a new ``log_path``.
+    ``stdin_pipe``: its stdin is a pipe the caller writes (``p.stdin``), else the launcher's.
     """
     env = launcher_env(dict(env))
+    stdin = subprocess.PIPE if stdin_pipe else None
     with open(out, "wb") as stdout:
         if not forward:
             with open(log_path, "wb") as stderr:
-                return subprocess.Popen(list(cmd), stdout=stdout, stderr=stderr, env=env,
+                return subprocess.Popen(list(cmd), stdin=stdin, stdout=stdout, stderr=stderr, env=env,
                                         start_new_session=True, cwd=str(cwd)), None
-        p = subprocess.Popen(list(cmd), stdout=stdout, stderr=subprocess.PIPE, env=env,
+        p = subprocess.Popen(list(cmd), stdin=stdin, stdout=stdout, stderr=subprocess.PIPE, env=env,
                              start_new_session=True, cwd=str(cwd))
     th = threading.Thread(target=_forward, args=(p.stderr, log_path, echo), daemon=True)
     th.start()

@@ -39,6 +39,11 @@ PROGRESS_EVERY_S = 2.0
 #: the simulated clock: an agent's own safety timeout (its steps take what the session's decisions take)
 SIM_AGENT_TIMEOUT_S = 3600.0
 
+#: the simulated clock: the arrivals whose agents are started ahead (``--request -``), each waiting
+#: for its request on stdin, so that a process's start-up (its imports, its Zenoh session, SCIP's
+#: start-up) is paid while the airspace runs the steps before its arrival instead of at its step
+AHEAD_AGENTS = 4
+
 #: the simulated clock: wall seconds without a new step after which the session is given up (beyond
 #: the NM's own safety timeout, LiveConfig.sim_wait_s, which ends a step that waits for a dead process)
 SIM_STALL_S = 1200.0
@@ -295,6 +300,8 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         nm: subprocess.Popen | None = None
         nm_thread = None
         procs: dict[str, subprocess.Popen] = {}
+        ahead: dict[str, subprocess.Popen] = {}  # simulated clock: agents started before their arrival
+        dismissed: list[subprocess.Popen] = []  # ... and told their UAV did not arrive (turned away)
         pairs: dict[str, tuple] = {}
         running: set[str] = set()
         started = skipped_pad = skipped_cap = peak = 0
@@ -318,36 +325,52 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
                 + (f"(time scale {time_scale:g}: {duration_s * time_scale:.0f} s wall)" if clock == "wall"
                    else "(simulated clock: in lockstep, as fast as the decisions allow)"))
 
+            def start_agent(uid: str, req: Any, index: int | None, plant_spec: str | None) -> subprocess.Popen:
+                return _start_agent(python, wd, uid, req, index, seed, agent_timeout, time_scale, listen, env,
+                                    public_key_path(wd.nm_key), plant_spec, wd.agent_records(uid) if record else None,
+                                    agent_faults, clock)
+
+            def start_ahead(uid: str) -> None:
+                """Start the agent of ``uid`` before its arrival; it waits for its request."""
+                ahead[uid] = start_agent(uid, None, None, None)
+
             def arrive(uid: str, in_use: set[str]) -> bool:
-                """Start the agent of ``uid`` on a free pad (True), or turn it away (counted)."""
+                """Start the agent of ``uid`` on a free pad, or hand it its request if it was started
+                ahead (True), or turn it away (counted)."""
                 nonlocal skipped_cap, skipped_pad, started, peak
+                waiting = ahead.pop(uid, None)
                 if len(in_use) >= max_agents:
                     skipped_cap += 1
                     turned_away[uid] = "agent_cap"
                     say(f"traffic: {uid} turned away: {max_agents} agents running (--max-agents)")
+                    _dismiss(waiting, dismissed)
                     return False
                 pair = choose_pair(pool, [p for u in sorted(in_use) for p in (pairs[u][0][:3], pairs[u][1])], d_min,
                                    rng, sc.vertiports)
                 if pair is None:
                     skipped_pad += 1
                     turned_away[uid] = "no_free_pad"
+                    _dismiss(waiting, dismissed)
                     return False
                 req = traffic_request(uid, pair, max_delay_steps)
                 pairs[uid] = pair
                 on_plant = plant is not None and plant_rng.random() < plant_share
                 if on_plant:
                     planted.append(uid)
-                procs[uid] = _start_agent(python, wd, req, started, seed, agent_timeout, time_scale, listen, env,
-                                          public_key_path(wd.nm_key), f"{uid}:{plant}" if on_plant else None,
-                                          wd.agent_records(uid) if record else None, agent_faults, clock)
+                plant_spec = f"{uid}:{plant}" if on_plant else None
+                if waiting is not None and _hand_off(waiting, req, started, plant_spec):
+                    procs[uid] = waiting
+                else:  # (none started ahead, or it is gone: a new one, as without the lookahead)
+                    _dismiss(waiting, dismissed)
+                    procs[uid] = start_agent(uid, req, started, plant_spec)
                 running.add(uid)
                 started += 1
                 peak = max(peak, len(running))
                 return True
 
             if clock == "sim":
-                peak_rss = _sim_session(nm, wd, listen, ids, times, dt, duration_s, arrive, running, procs, problems,
-                                        say, peak_rss, authority, zones)
+                peak_rss = _sim_session(nm, wd, listen, ids, times, dt, duration_s, arrive, start_ahead, running,
+                                        procs, problems, say, peak_rss, authority, zones)
             else:
                 next_progress = t0
                 i = 0
@@ -381,7 +404,7 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
             say("traffic: interrupted; stopping every process")
         finally:
             with stop_signals_deferred():
-                _stop_session(nm, list(procs.values()), interrupted)
+                _stop_session(nm, list(procs.values()) + list(ahead.values()) + dismissed, interrupted)
                 if nm_thread is not None:
                     nm_thread.join(5)
         if interrupted:  # stopped: nothing that looks like a result (no plan file, no recording)
@@ -426,15 +449,17 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
 
 
 def _sim_session(nm: subprocess.Popen, wd: Workdir, listen: str, ids: Sequence[str], times: Sequence[float],
-                 dt_s: float, duration_s: float, arrive: Callable[[str, set[str]], bool], running: set[str],
-                 procs: dict[str, subprocess.Popen], problems: list[str], say: Callable[[str], None],
-                 peak_rss: float, authority: Any = None, zones: Sequence[tuple[int, Mapping[str, Any]]] = ()) -> float:
+                 dt_s: float, duration_s: float, arrive: Callable[[str, set[str]], bool],
+                 start_ahead: Callable[[str], None], running: set[str], procs: dict[str, subprocess.Popen],
+                 problems: list[str], say: Callable[[str], None], peak_rss: float, authority: Any = None,
+                 zones: Sequence[tuple[int, Mapping[str, Any]]] = ()) -> float:
     """The session on the simulated clock (:mod:`atm4d.traffic.simclock`): at each step the NM
     announces, free the pads of the UAVs gone, start the step's arrivals (a request at ``t`` s
     arrives at step ``floor(t / dt_s)``), announce them; until the session's last step has come
     and every UAV is gone (that step is not announced: the NM's clock ends there). The step's
-    ``zones`` are published with its announcement, signed with ``authority``. The largest agent's
-    memory so far is returned."""
+    ``zones`` are published with its announcement, signed with ``authority``. The agents of the
+    next :data:`AHEAD_AGENTS` arrivals are started ahead (``start_ahead``), ``arrive`` hands them
+    their requests. The largest agent's memory so far is returned."""
     from atm4d.common.wire.signing import NmSigner
     from atm4d.common.wire.zenoh_transport import ZenohTransport, make_config
     from atm4d.traffic.simclock import ClockFollower
@@ -451,7 +476,16 @@ def _sim_session(nm: subprocess.Popen, wd: Workdir, listen: str, ids: Sequence[s
     in_air: set[str] = set()  # arrived and not gone (rejected, landed or lost) by the NM's clock
     last_new = next_progress = time.monotonic()
     over = False
+    arrived = started_ahead = 0  # of ``ids``, in their order (the order of their steps)
+
+    def start_next() -> None:
+        nonlocal started_ahead
+        while started_ahead < min(len(ids), arrived + AHEAD_AGENTS):
+            start_ahead(ids[started_ahead])
+            started_ahead += 1
+
     try:
+        start_next()
         while True:
             c = follower.next_step(0.05)
             now = time.monotonic()
@@ -469,6 +503,8 @@ def _sim_session(nm: subprocess.Popen, wd: Workdir, listen: str, ids: Sequence[s
                     if c.step in zones_due:
                         say(f"traffic: step {c.step}: zone(s) {', '.join(str(z['id']) for z in zones_due[c.step])} "
                             "published")
+                    arrived += len(due.get(c.step, ()))
+                    start_next()
             if over and not running:
                 return peak_rss
             if now >= next_progress:
@@ -502,19 +538,47 @@ def _stop_session(nm: subprocess.Popen | None, agents: list[subprocess.Popen], i
     stop_all(agents)
 
 
-def _start_agent(python: str, wd: Workdir, req: Any, index: int, seed: int, timeout_s: float, time_scale: float,
-                 listen: str, env: dict, nm_pub: Path, plant: str | None, records: Path | None,
-                 fault_flags: Sequence[str], clock: str = "wall") -> subprocess.Popen:
+def _start_agent(python: str, wd: Workdir, uav_id: str, req: Any | None, index: int | None, seed: int,
+                 timeout_s: float, time_scale: float, listen: str, env: dict, nm_pub: Path, plant: str | None,
+                 records: Path | None, fault_flags: Sequence[str], clock: str = "wall") -> subprocess.Popen:
+    """The agent of ``uav_id``; with ``req`` None started ahead of its request (``--request -``),
+    which :func:`_hand_off` gives it, with its index and plant, when it arrives."""
     from atm4d.common.wire.zenoh_transport import connection_argv
-    from atm4d.uav_agent import request_to_json
+    from atm4d.uav_agent import FROM_STDIN, request_to_json
 
-    argv = ["--request", request_to_json(req), "--index", str(index), "--seed", str(seed), "--params",
+    argv = ["--request", FROM_STDIN if req is None else request_to_json(req),
+            *(["--index", str(index)] if index is not None else []), "--seed", str(seed), "--params",
             str(wd.params), "--time-scale", str(time_scale), "--timeout", str(timeout_s), "--nm-key", str(nm_pub),
             *connection_argv("client", connect=[listen]), *(["--plant", plant] if plant else []),
             *(["--records", str(records)] if records else []), *fault_flags, "--clock", clock]
-    p, _ = start_child(command(python, AGENT_MODULE, argv), out=wd.agent_out(req.uav_id),
-                       log_path=wd.agent_log(req.uav_id), env=env, cwd=wd.path)
+    p, _ = start_child(command(python, AGENT_MODULE, argv), out=wd.agent_out(uav_id), log_path=wd.agent_log(uav_id),
+                       env=env, cwd=wd.path, stdin_pipe=req is None)
     return p
+
+
+def _hand_off(p: subprocess.Popen, req: Any, index: int, plant: str | None) -> bool:
+    """Give an agent started ahead its request (False if it is gone: nothing was handed off)."""
+    from atm4d.uav_agent import handoff_to_json
+
+    if p.poll() is not None:
+        return False
+    try:
+        p.stdin.write((handoff_to_json(req, index, plant) + "\n").encode())
+        p.stdin.close()
+    except OSError:  # (it exited meanwhile)
+        return False
+    return True
+
+
+def _dismiss(p: subprocess.Popen | None, dismissed: list[subprocess.Popen]) -> None:
+    """An agent started ahead whose UAV does not arrive: the end of its stdin tells it so (it exits)."""
+    if p is None:
+        return
+    try:
+        p.stdin.close()
+    except OSError:
+        pass
+    dismissed.append(p)
 
 
 def _max_rss(procs: Sequence[subprocess.Popen], so_far: float) -> float:

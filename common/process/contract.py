@@ -77,12 +77,13 @@ class OneLineFormatter(logging.Formatter):
 
 def setup_logging(verbose: int, name: str) -> None:
     """Log records of ``atm4d.*`` on stderr as ``HH:MM:SS.mmm NAME LEVEL message`` (one line each:
-    :class:`OneLineFormatter`)."""
+    :class:`OneLineFormatter`). Called again, it replaces the handler: an agent started ahead of
+    its request learns its name from it."""
     level = logging.DEBUG if verbose > 0 else logging.INFO
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(OneLineFormatter(f"%(asctime)s.%(msecs)03d {name} %(levelname)s %(message)s",
                                           datefmt="%H:%M:%S"))
-    logging.basicConfig(level=level, handlers=[handler])
+    logging.basicConfig(level=level, handlers=[handler], force=True)
     logging.getLogger("atm4d").setLevel(level)
 
 
