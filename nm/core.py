@@ -457,7 +457,9 @@ class NmCore:
             self.refuse(P.parse_key(key)[1], "wrong_id", str(exc), ref_seq=msg.seq)
             return
         if self.held is not None and not self.held.take_now(key, msg, self.live.step):
-            return  # lost (its sender sends it again) or held for a later step of the simulated clock
+            if not self.held.holds(msg):  # lost: its sender sends it again on the step's Clock message
+                live.lost_in_step(self)
+            return  # (or held for a later step of the simulated clock)
         self._dispatch(msg)
 
     def release_held(self) -> None:

@@ -226,6 +226,12 @@ def _gone(core: NmContext) -> list[str]:
     return sorted(out)
 
 
+def lost_in_step(core: NmContext) -> None:
+    """A fault of the simulated clock lost a message: the step's Clock message goes out again at
+    once (not at the next :data:`CLOCK_REPUBLISH_S`), as its sender sends a lost message again on it."""
+    core.live.sim.republish_at = -math.inf
+
+
 def publish_clock(core: NmContext, gone: Sequence[str] = ()) -> None:
     core.send(P.KEY_NM_CLOCK, P.Clock(core.next_seq(), core.live.clock.current, tuple(gone)))
 

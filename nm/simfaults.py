@@ -65,6 +65,10 @@ class FaultHold:
             out.append((key, msg))
         return out
 
+    def holds(self, msg: P.Message) -> bool:
+        """Whether ``msg`` (a copy of it) is held for a later step."""
+        return identity(msg) in self.held
+
     def holds_request(self, uav_id: str) -> bool:
         return f"request|{uav_id}" in self.held
 

@@ -114,6 +114,7 @@ class AgentCore:
         self.stamps = StampGuard()
         self.sim_clock = bool(sim_clock)  # live: fly the steps the NM's Clock messages announce
         self._sim_step = -1  # the last step a Clock message announced
+        self._acked = False  # the NM acknowledged the request (it has it)
         self._last_telemetry: bytes | None = None  # sent again when the NM announces its step again
         self._landed_at: int | None = None  # simulated clock: the step of the last sample (it leaves after it)
         self.plant = plant  # a PlantSpec to fly on (common/planning/plants.py); None: the planning model
@@ -385,13 +386,21 @@ class AgentCore:
             self._on_commit(msg)
 
     def _on_clock(self, c: P.Clock) -> None:
-        """The simulated clock: step ``c.step`` has begun. Flying, this agent flies every step up
-        to it (one, unless a Clock message was lost); the same step announced again means the NM
-        still waits for its sample, whose copy may have been lost: sent again."""
+        """The simulated clock: step ``c.step`` has begun, or the NM still waits in it (it announces
+        its step again while it waits, and at once when a fault lost a message the step waits
+        for). A request not yet acknowledged and a submission not yet answered are sent again:
+        the NM may have lost them, and the step cannot end without them. Flying, this agent
+        flies every step up to it (one, unless a Clock message was lost); the same step announced
+        again means the NM still waits for its sample, whose copy may have been lost: sent again."""
         if not self.sim_clock or c.step < self._sim_step:
             return
         again = c.step == self._sim_step
         self._sim_step = c.step
+        if self.state == "requested" and not self._acked:
+            self._send_request()
+        elif self.state == "submitted" and self._submission is not None:
+            self._publish(P.key("plan", self.uav_id), self._submission, "submission")
+            self._next_submit_at = self.clock() + self.submit_retry_s
         if self.state != "flying" or self._plan is None:
             return
         if self._landed_at is not None and c.step > self._landed_at:
@@ -411,6 +420,7 @@ class AgentCore:
             self._publish(P.key("telemetry", self.uav_id), self._last_telemetry, "telemetry")
 
     def _on_ack(self, a: P.Ack) -> None:
+        self._acked = True
         if self.state == "requested":
             # received and queued: keep only a slow keep-alive retransmission
             self._next_request_at = self.clock() + self.acked_retry_s
