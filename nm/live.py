@@ -141,6 +141,10 @@ def _vehicle(core: NmContext, uav_id: str):
 #: wall seconds between two copies of the current step's Clock message while the step waits
 CLOCK_REPUBLISH_S = 0.25
 
+#: wall seconds at least between two copies when faults lose messages (:func:`lost_in_step`): a
+#: fault that loses every copy must not make the NM and an agent answer each other as fast as they can
+CLOCK_AGAIN_S = 0.01
+
 
 def sim_waits_for(core: NmContext) -> str | None:
     """What the current step of the simulated clock still waits for (None: nothing, it may end):
@@ -228,11 +232,14 @@ def _gone(core: NmContext) -> list[str]:
 
 def lost_in_step(core: NmContext) -> None:
     """A fault of the simulated clock lost a message: the step's Clock message goes out again at
-    once (not at the next :data:`CLOCK_REPUBLISH_S`), as its sender sends a lost message again on it."""
-    core.live.sim.republish_at = -math.inf
+    once (not :data:`CLOCK_REPUBLISH_S` after the last copy, but at least :data:`CLOCK_AGAIN_S`
+    after it), as the sender of a lost message sends it again on it."""
+    sim = core.live.sim
+    sim.republish_at = min(sim.republish_at, sim.clock_sent_at + CLOCK_AGAIN_S)
 
 
 def publish_clock(core: NmContext, gone: Sequence[str] = ()) -> None:
+    core.live.sim.clock_sent_at = core.clock()
     core.send(P.KEY_NM_CLOCK, P.Clock(core.next_seq(), core.live.clock.current, tuple(gone)))
 
 

@@ -97,6 +97,7 @@ class SimState:
     last_gone: tuple[str, ...] = ()  # the gone of the current step's Clock message (its copies say the same)
     waiting_since: float | None = None  # wall (monotonic) time the current step began to wait
     republish_at: float = 0.0  # monotonic time of the next copy of the current step's Clock message
+    clock_sent_at: float = -math.inf  # monotonic time the current step's Clock message was last sent
     forced: list[dict[str, Any]] = field(default_factory=list)  # steps ended by the safety timeout (why)
     wall_t0: float | None = None  # monotonic time of step 0, for the real-time factor
 
