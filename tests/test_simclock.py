@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 
 import pytest
 
@@ -218,6 +219,62 @@ def test_a_request_held_by_a_fault_arrives_steps_later_and_the_clock_does_not_wa
         NmCore(bus.transport("x"), NmConfig(DWELL, live=LiveConfig()), signer=SIGNER, sim_faults=faults)
 
 
+def _deliver(bus, nm, agent, until=lambda: True):
+    """What is on the bus, until nothing moves and ``until()``: the driven NM's events and the agent's."""
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        bus.wait_idle()
+        time.sleep(0.01)  # (the NM's decoder thread and the agent's solve hand their events on)
+        moved = False
+        while not nm._events.empty():
+            nm._handle(nm._events.get_nowait())
+            moved = True
+        nm._tick()
+        while not agent._events.empty():
+            agent._handle(agent._events.get_nowait())
+            moved = True
+        if not moved and until() and bus.wait_idle() and nm._events.empty() and agent._events.empty():
+            return
+    raise AssertionError("the NM and the agent did not settle")
+
+
+def test_a_message_a_fault_lost_is_sent_again_on_the_clock_message_the_nm_sends_again_at_once():
+    # no retransmission timer paces the lockstep: the wall clock moves by CLOCK_AGAIN_S only here
+    faults = SimFaults([parse_fault_spec("atm4d/req/*:drop=1")], seed=0, dt_s=DWELL.planning.dt_s)
+    bus, spy, nm, clock = _driven_sim_nm(sim_faults=faults)
+    agent = AgentCore(bus.transport("a"), A, index=0, seed=3, params=DWELL, nm_key=NM_KEY, sim_clock=True,
+                      planner=lambda req, committed, params, **kw: planner.plan_distributed(req, committed, params),
+                      clock=clock)
+    agent.start()
+    _announce(nm, 0, ["a"])
+    _deliver(bus, nm, agent)
+    assert len(spy.of(P.Request, "a")) == 1 and faults.stats.dropped == 1
+    assert live.sim_waits_for(nm) == "the request of a"
+    for n in (2, 3):  # (a fault that loses every copy: one Clock message per CLOCK_AGAIN_S, no faster)
+        clock.t += live.CLOCK_AGAIN_S
+        _deliver(bus, nm, agent)
+        assert len(spy.of(P.Request, "a")) == n and faults.stats.dropped == n
+    assert clock.t - 1000.0 < live.CLOCK_REPUBLISH_S < agent.request_retry_s  # every copy came on a Clock message
+
+
+def test_an_agent_sends_its_unanswered_submission_again_on_a_clock_message_but_not_its_acknowledged_request():
+    faults = SimFaults([parse_fault_spec("atm4d/plan/*:drop=1")], seed=0, dt_s=DWELL.planning.dt_s)
+    bus, spy, nm, clock = _driven_sim_nm(sim_faults=faults)
+    agent = AgentCore(bus.transport("a"), A, index=0, seed=3, params=DWELL, nm_key=NM_KEY, sim_clock=True,
+                      planner=lambda req, committed, params, **kw: planner.plan_distributed(req, committed, params),
+                      clock=clock)
+    agent.start()
+    _announce(nm, 0, ["a"])
+    _deliver(bus, nm, agent, until=lambda: faults.stats.dropped == 1)  # requested, granted, planned: lost
+    assert agent.state == "submitted" and live.sim_waits_for(nm) == "the turn of a"
+    requests, submissions = len(spy.of(P.Request, "a")), len(spy.of(P.Submission, "a"))
+    assert submissions == 1
+    clock.t += live.CLOCK_AGAIN_S
+    _deliver(bus, nm, agent)
+    assert len(spy.of(P.Submission, "a")) == 2 and faults.stats.dropped == 2
+    assert len(spy.of(P.Request, "a")) == requests  # acknowledged: the NM has it
+
+
 # ------------------------------------------------------------------ a session in lockstep, twice
 
 
@@ -282,3 +339,18 @@ def test_a_lockstep_session_under_faults_in_simulated_time_gives_the_same_outcom
     first = _lockstep_session(arrivals, 4, spec)
     assert first["faults"] > 0 and first["deterministic"] and set(first["plans"]) == {"a", "b", "c"}
     assert first == _lockstep_session(arrivals, 4, spec)
+
+
+def test_the_hand_off_of_an_agent_started_ahead_names_its_request_index_and_plant():
+    from atm4d.uav_agent import handoff_to_json, request_to_json
+    from atm4d.uav_agent.request_json import handoff_from_json, request_from_json
+
+    line = handoff_to_json(A, 7, "a:drag=0.3")
+    assert "\n" not in line  # one line on the agent's stdin
+    text, index, plant = handoff_from_json(line)
+    assert request_to_json(request_from_json(text)) == request_to_json(A) and (index, plant) == (7, "a:drag=0.3")
+    assert handoff_from_json(handoff_to_json(A, None, None))[1:] == (None, None)
+    for bad in ("not json", "[]", '{"request": {}}', '{"request": "x", "index": 1, "plant": null}',
+                '{"request": {}, "index": true, "plant": null}', '{"request": {}, "index": 1, "plant": 3}'):
+        with pytest.raises(ConfigError, match="hand-off"):
+            handoff_from_json(bad)

@@ -3,7 +3,9 @@
 The NM starts first (``atm4d nm --live``, a Zenoh router on a free loopback port). Request times
 come from :func:`atm4d.traffic.arrivals.poisson_times` (or a list); at each one, in scaled real
 time, the launcher gives the UAV a free pad (:func:`~atm4d.traffic.arrivals.choose_pair`) and
-starts its agent, which requests, plans its turn in the window the NM grants, waits on the
+starts its agent (on the simulated clock the agents of the next arrivals are started ahead and
+handed their request on stdin when their UAV arrives: :data:`AHEAD_AGENTS`), which requests,
+plans its turn in the window the NM grants, waits on the
 ground for its slot, flies on the airspace clock and exits once it has landed. A cap on the
 agents running at once turns an arrival away (counted, with a message) instead of overloading
 the machine. When the session's duration is over and every agent has exited, the NM is

@@ -60,11 +60,14 @@ def test_swarm_stopped_by_a_signal_leaves_nothing(tmp_path, sig, rc):
     _nothing_left(tmp_path)
 
 
-@pytest.mark.parametrize("sig, rc", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
-def test_traffic_stopped_by_a_signal_leaves_nothing(tmp_path, sig, rc):
+@pytest.mark.parametrize("sig, rc, clock", [(signal.SIGTERM, 143, ["--clock", "wall", "--time-scale", "0.25"]),
+                                           (signal.SIGHUP, 129, ["--clock", "wall", "--time-scale", "0.25"]),
+                                           # and the agents started ahead of their arrival, waiting for it
+                                           (signal.SIGTERM, 143, ["--clock", "sim"])], ids=["term", "hup", "sim"])
+def test_traffic_stopped_by_a_signal_leaves_nothing(tmp_path, sig, rc, clock):
     # the live NM serves until stopped: before, it and every agent served on after the launcher had gone
     rc_, err, left = _stop(tmp_path, ["traffic", "paper_6_1", *LIVE, "--times", "0,0.5,1,1.5,2,2.5", "--duration",
-                                      "60s", "--clock", "wall", "--time-scale", "0.25", "--out", "p.json",
+                                      "60s", *clock, "--out", "p.json",
                                       "--record", "r.rrd", "--summary-json", "s.json"],
                            sig, at_least=3)  # the live NM and 2 agents
     assert rc_ == rc, err[-3000:]

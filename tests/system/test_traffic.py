@@ -84,6 +84,19 @@ def test_a_session_on_the_simulated_clock_gives_the_same_outcome_twice(tmp_path,
     assert fa["admitted"] >= 1 and fa["collisions"] == 0
 
 
+def test_on_the_simulated_clock_an_agent_started_ahead_exits_when_its_uav_is_turned_away(tmp_path):
+    """The agents of the next arrivals start before them and wait for their request on stdin; one
+    whose UAV is turned away (here by the agent cap) is told so and exits, and nothing is left."""
+    wd = tmp_path / "wd"
+    plans, out = _sim_session(tmp_path, "capped", "--max-agents", "1", "--workdir", str(wd))
+    assert out["skipped_agent_cap"] >= 1 and out["agents_started"] >= 1
+    assert out["agents_started"] + out["skipped_agent_cap"] + out["skipped_no_free_pad"] == out["arrivals"] == 6
+    assert out["requests"] == out["agents_started"] and out["landed"] == out["admitted"] >= 1
+    away = [log for log in wd.glob("agent_*.log") if "did not arrive" in log.read_text()]
+    assert len(away) == out["skipped_agent_cap"] + out["skipped_no_free_pad"]
+    no_leftovers([], str(wd))
+
+
 @pytest.mark.parametrize("argv, fragment", [
     (["--rate", "fast"], "not a rate"),
     (["--duration=-3s"], "not a duration"),
