@@ -32,6 +32,7 @@ it is in).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import queue
@@ -77,6 +78,20 @@ def fly(plan: UavPlan, dt_s: float, rng: np.random.Generator, rate_bound: bool =
     return fly_plan(plan, dt_s, rng, rate_bound)
 
 
+@functools.cache
+def load_planner() -> None:
+    """The planner's first-call costs that need no request, once per process: its imports (SCIP,
+    the formulation, the solver), its cached geometry and SCIP's start-up."""
+    import atm4d.common.planning.planner  # noqa: F401
+    import atm4d.common.validator  # noqa: F401
+    from atm4d.common.choices import PlanChoice
+    from atm4d.common.planning.polyhedra import polyhedron
+    from atm4d.common.planning.solver import new_model
+
+    polyhedron(PlanChoice().polyhedron, "circumscribed")
+    new_model("warm-up").freeProb()
+
+
 def msg_channel(msg: P.Message) -> str:
     return {P.Ack: "ack", P.Grant: "grant", P.Reject: "reject", P.Conformance: "conformance"}[type(msg)]
 
@@ -99,6 +114,7 @@ class AgentCore:
         self.stamps = StampGuard()
         self.sim_clock = bool(sim_clock)  # live: fly the steps the NM's Clock messages announce
         self._sim_step = -1  # the last step a Clock message announced
+        self._acked = False  # the NM acknowledged the request (it has it)
         self._last_telemetry: bytes | None = None  # sent again when the NM announces its step again
         self._landed_at: int | None = None  # simulated clock: the step of the last sample (it leaves after it)
         self.plant = plant  # a PlantSpec to fly on (common/planning/plants.py); None: the planning model
@@ -197,17 +213,11 @@ class AgentCore:
         """
         t0 = time.perf_counter()
         try:
-            import atm4d.common.planning.planner  # noqa: F401  (SCIP, formulation, solver)
-            import atm4d.common.validator  # noqa: F401
-            from atm4d.common.choices import PlanChoice
             from atm4d.common.planning.motion import safety_radii
-            from atm4d.common.planning.polyhedra import polyhedron
-            from atm4d.common.planning.solver import new_model
 
-            polyhedron(PlanChoice().polyhedron, "circumscribed")
+            load_planner()
             p = self._params or Params()
             safety_radii(self.request.vehicle or p.vehicle, p.planning, p.safety)
-            new_model("warm-up").freeProb()
             if self._params is not None:
                 from atm4d.common.planning.bounds import prepare_turn
 
@@ -376,13 +386,21 @@ class AgentCore:
             self._on_commit(msg)
 
     def _on_clock(self, c: P.Clock) -> None:
-        """The simulated clock: step ``c.step`` has begun. Flying, this agent flies every step up
-        to it (one, unless a Clock message was lost); the same step announced again means the NM
-        still waits for its sample, whose copy may have been lost: sent again."""
+        """The simulated clock: step ``c.step`` has begun, or the NM still waits in it (it announces
+        its step again while it waits, and at once when a fault lost a message the step waits
+        for). A request not yet acknowledged and a submission not yet answered are sent again:
+        the NM may have lost them, and the step cannot end without them. Flying, this agent
+        flies every step up to it (one, unless a Clock message was lost); the same step announced
+        again means the NM still waits for its sample, whose copy may have been lost: sent again."""
         if not self.sim_clock or c.step < self._sim_step:
             return
         again = c.step == self._sim_step
         self._sim_step = c.step
+        if self.state == "requested" and not self._acked:
+            self._send_request()
+        elif self.state == "submitted" and self._submission is not None:
+            self._publish(P.key("plan", self.uav_id), self._submission, "submission")
+            self._next_submit_at = self.clock() + self.submit_retry_s
         if self.state != "flying" or self._plan is None:
             return
         if self._landed_at is not None and c.step > self._landed_at:
@@ -402,6 +420,7 @@ class AgentCore:
             self._publish(P.key("telemetry", self.uav_id), self._last_telemetry, "telemetry")
 
     def _on_ack(self, a: P.Ack) -> None:
+        self._acked = True
         if self.state == "requested":
             # received and queued: keep only a slow keep-alive retransmission
             self._next_request_at = self.clock() + self.acked_retry_s
