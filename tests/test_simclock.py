@@ -238,15 +238,21 @@ def _deliver(bus, nm, agent, until=lambda: True):
     raise AssertionError("the NM and the agent did not settle")
 
 
-def test_a_message_a_fault_lost_is_sent_again_on_the_clock_message_the_nm_sends_again_at_once():
-    # no retransmission timer paces the lockstep: the wall clock moves by CLOCK_AGAIN_S only here
-    faults = SimFaults([parse_fault_spec("atm4d/req/*:drop=1")], seed=0, dt_s=DWELL.planning.dt_s)
+def _agent_a_under(fault: str):
+    """The driven NM with every message on ``fault``'s keys lost, and agent a started and announced."""
+    faults = SimFaults([parse_fault_spec(fault)], seed=0, dt_s=DWELL.planning.dt_s)
     bus, spy, nm, clock = _driven_sim_nm(sim_faults=faults)
     agent = AgentCore(bus.transport("a"), A, index=0, seed=3, params=DWELL, nm_key=NM_KEY, sim_clock=True,
                       planner=lambda req, committed, params, **kw: planner.plan_distributed(req, committed, params),
                       clock=clock)
     agent.start()
     _announce(nm, 0, ["a"])
+    return faults, bus, spy, nm, clock, agent
+
+
+def test_a_message_a_fault_lost_is_sent_again_on_the_clock_message_the_nm_sends_again_at_once():
+    # no retransmission timer paces the lockstep: the wall clock moves by CLOCK_AGAIN_S only here
+    faults, bus, spy, nm, clock, agent = _agent_a_under("atm4d/req/*:drop=1")
     _deliver(bus, nm, agent)
     assert len(spy.of(P.Request, "a")) == 1 and faults.stats.dropped == 1
     assert live.sim_waits_for(nm) == "the request of a"
@@ -258,13 +264,7 @@ def test_a_message_a_fault_lost_is_sent_again_on_the_clock_message_the_nm_sends_
 
 
 def test_an_agent_sends_its_unanswered_submission_again_on_a_clock_message_but_not_its_acknowledged_request():
-    faults = SimFaults([parse_fault_spec("atm4d/plan/*:drop=1")], seed=0, dt_s=DWELL.planning.dt_s)
-    bus, spy, nm, clock = _driven_sim_nm(sim_faults=faults)
-    agent = AgentCore(bus.transport("a"), A, index=0, seed=3, params=DWELL, nm_key=NM_KEY, sim_clock=True,
-                      planner=lambda req, committed, params, **kw: planner.plan_distributed(req, committed, params),
-                      clock=clock)
-    agent.start()
-    _announce(nm, 0, ["a"])
+    faults, bus, spy, nm, clock, agent = _agent_a_under("atm4d/plan/*:drop=1")
     _deliver(bus, nm, agent, until=lambda: faults.stats.dropped == 1)  # requested, granted, planned: lost
     assert agent.state == "submitted" and live.sim_waits_for(nm) == "the turn of a"
     requests, submissions = len(spy.of(P.Request, "a")), len(spy.of(P.Submission, "a"))
