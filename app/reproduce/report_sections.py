@@ -28,6 +28,14 @@ def budget_text(p: Mapping[str, Any]) -> str:
     return f"time limit {p['time_limit_s']:g} s per solve"
 
 
+def _except_readings(c: Mapping[str, Any], first: int) -> str:
+    """`` (0..9 for `a`, `b`)``: the seeds of the readings run with fewer simulations, by count."""
+    by_n: dict[int, list[str]] = {}
+    for r, n in sorted((c.get("reading_sims") or {}).items()):
+        by_n.setdefault(n, []).append(f"`{r}`")
+    return "".join(f" ({first}..{first + n - 1} for {', '.join(rs)})" for n, rs in sorted(by_n.items()))
+
+
 def budgets_line(S: Mapping[str, Mapping[str, Any]]) -> str:
     """The header's line: the budget and the seeds of each experiment present."""
     if not S:
@@ -38,8 +46,10 @@ def budgets_line(S: Mapping[str, Mapping[str, Any]]) -> str:
         c = s.get("config", {})
         planning = _planning_of(s)
         budgets.setdefault(budget_text(planning) if planning else "no records", []).append(f"`{exp}`")
-        seeds.append(f"`{exp}` {c.get('seed')}" if exp == "toy" else
-                     f"`{exp}` {c.get('seed')}..{c.get('seed', 0) + (c.get('sims') or 1) - 1}")
+        first = c.get("seed", 0)
+        seeds.append(f"`{exp}` {first}" if exp == "toy" else
+                     f"`{exp}` {first}..{first + (c.get('sims') or 1) - 1}"
+                     + _except_readings(c, first))
     if len(budgets) == 1:
         budget = f"Budget of every solve: {next(iter(budgets))}."
     else:
