@@ -5,6 +5,7 @@ signed and what starts where they are, and a flood is bounded."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -191,6 +192,7 @@ def _agent(bus, req, **kw):
 
     from atm4d.uav_agent.core import AgentCore
 
+    _plan_of(A), _plan_of(B)  # solved before the agent's clock runs: its run times out after 3 s
     core = AgentCore(bus.transport(req.uav_id), req, seed=1, params=PARAMS, fly=False, **kw, nm_key=NM_KEY)
     out: dict = {}
     th = threading.Thread(target=lambda: out.setdefault("res", core.run(timeout_s=3.0)), daemon=True)
@@ -201,6 +203,7 @@ def _agent(bus, req, **kw):
     return core, th, out
 
 
+@functools.lru_cache(maxsize=None)
 def _plan_of(req):
     return plan_distributed(req, [], PARAMS).plans[0]
 
@@ -213,9 +216,10 @@ def test_an_agent_refuses_a_commit_for_another_start_and_an_older_version() -> N
 
     bus = InMemoryBus()
     nm = _FakeNm(bus)
+    squatter = UavRequest("a", (0.0, 0.0, 3.0, 0, 0, 0), A.target_m)
+    _plan_of(squatter)
     core, th, out = _agent(bus, A)
     time.sleep(0.2)
-    squatter = UavRequest("a", (0.0, 0.0, 3.0, 0, 0, 0), A.target_m)
     nm.commit(1, [_plan_of(squatter)])  # "a"'s plan, from where the squatter is
     nm.commit(3, [_plan_of(B)], count=3)  # the agent now holds version 3
     nm.commit(2, [_plan_of(A)], count=2)  # its own plan, but older than what it holds (a replay)
