@@ -127,6 +127,18 @@ class FlownSeparation:
         """Obstacles added to the airspace during the session (a published zone) count from now on."""
         self._obstacles += tuple(obstacles)
 
+    def airborne(self, through_step: int | None = None) -> tuple[int, int]:
+        """``(UAV samples, steps)`` of the mean airborne count: the folded steps, and with
+        ``through_step`` the open steps up to it too (those whose samples are all in), without
+        folding them; the steps run from 0 to the last with a sample."""
+        samples, last = self.uav_steps, self.last_flown_step
+        if through_step is not None:
+            for step, pos in self._open.items():
+                if step <= through_step:
+                    samples += len(pos)
+                    last = max(last, step)
+        return samples, last + 1
+
     def add(self, step: int, uav_id: str, position_m: Sequence[float]) -> None:
         self._open.setdefault(int(step), {})[uav_id] = np.asarray(position_m, dtype=float)[:3]
 

@@ -591,13 +591,18 @@ def on_telemetry(core: NmContext, msg: P.Telemetry) -> None:
     replan.open_ticket(core, uid, verdict.step, msg.state)
 
 
-def _airborne_span(core: NmContext) -> int:
-    """The steps the mean airborne count is taken over: on the wall clock every step so far; on the
-    simulated clock the steps up to the last one flown, as the steps after it run as fast as the
-    launcher takes to stop the NM (how many there are is the machine's, not the session's)."""
+def _mean_airborne(core: NmContext) -> float:
+    """UAVs in the air on average per step. On the wall clock over every step so far, folded. On the
+    simulated clock over the steps up to the last one flown (the steps after it run as fast as the
+    launcher takes to stop the NM: how many there are is the machine's), counting the steps whose
+    samples are all in whether or not the clock has folded them yet (how far it got past the last
+    landing before the NM stopped is the machine's too)."""
+    flown = core.live.flown
     if core.live.sim is not None:
-        return core.live.flown.last_flown_step + 1
-    return core.live.step
+        complete = core.live.step if sim_waits_for(core) is None else core.live.step - 1
+        samples, steps = flown.airborne(complete)
+        return samples / max(1, steps)
+    return flown.uav_steps / max(1, core.live.step)
 
 
 def _share_within(seconds: Sequence[float], limit_s: float) -> float:
@@ -610,7 +615,7 @@ def snapshot(core: NmContext) -> dict[str, Any]:
     ru = resource.getrusage(resource.RUSAGE_SELF)
     out = summary(core.live.entries, core.outcomes, core.params.planning.dt_s, core.live.clock.step_wall_s)
     out.update(clock_step=core.live.step, time_scale=core.cfg.live.time_scale,
-               mean_airborne=core.live.flown.uav_steps / max(1, _airborne_span(core)),
+               mean_airborne=_mean_airborne(core),
                lead_steps=_lead(core), flown=core.live.flown.as_dict(),
                turn_s={"p50": _pct(core.live.turn_log, 0.5), "p95": _pct(core.live.turn_log, 0.95),
                        "max": max(core.live.turn_log, default=math.nan)},
