@@ -175,6 +175,9 @@ def test_agent_ignores_stale_grants_and_commits() -> None:
         core.start()
         th = threading.Thread(target=lambda: core.run(30), daemon=True)
         th.start()
+        t0 = time.monotonic()  # what the NM says to it is signed after its request (else a replay)
+        while not core.counters.sent.get("request") and time.monotonic() - t0 < 10:
+            time.sleep(0.01)
         g2 = P.Grant("a", 10, 2, 0, (), 30.0, PARAMS)
         g1 = P.Grant("a", 9, 1, 0, (), 30.0, PARAMS)
         for g in (g2, g2, g1):

@@ -181,14 +181,17 @@ def test_callbacks_are_not_stalled_by_a_solve(pair) -> None:
     """A SCIP solve (optimizeNogil in the planner) in a worker thread leaves callbacks running:
     no telemetry message waits anywhere near as long as the solve takes (a solve holding the GIL
     would delay some message by about its whole length). Relative, so a loaded machine that
-    slows both does not fail it."""
+    slows both does not fail it. The `fast` formulation: SCIP's MIQCP solves alone, the solves
+    this is about (the default one adds Python work between them, such as its local NLP)."""
+    from atm4d.common.choices import PlanChoice
     from atm4d.common.planning.planner import plan_distributed
     from atm4d.scenarios.loader import load_scenario
 
     router, client = pair
     sc = load_scenario("paper_6_1", seed=19)  # uav2 against uav1: a solve of about a second
     params = sc.params
-    first = plan_distributed(sc.requests[0], [], params)
+    miqcp = PlanChoice(formulation="fast")
+    first = plan_distributed(sc.requests[0], [], params, choice=miqcp)
     assert first.status is SolveStatus.OPTIMAL
     stamps: list[float] = []
     router.subscribe("atm4d/telemetry/x", lambda k, p: stamps.append(time.monotonic()))
@@ -197,7 +200,7 @@ def test_callbacks_are_not_stalled_by_a_solve(pair) -> None:
 
     def solve() -> None:
         try:
-            res = plan_distributed(sc.requests[1], [first.plans[0]], params)
+            res = plan_distributed(sc.requests[1], [first.plans[0]], params, choice=miqcp)
             solve_s.append(res.solve_time_s)
         finally:
             done.set()
