@@ -283,7 +283,8 @@ def real_time_factor(core: NmContext) -> float:
 def determinism(core: NmContext) -> dict[str, Any]:
     """Whether the session's outcome depends only on its seed and scenario: on the simulated clock
     unless a step was ended by the safety timeout, a turn by its wall-clock deadline, or a solve by
-    its budget in seconds (a plan committed unproven, a turn that ended undecided)."""
+    its budget in seconds (a plan committed unproven from a solve a time limit stopped, a turn that
+    ended undecided); a plan committed from a solve its work limit stopped is the same in every run."""
     if core.live.sim is None:
         return {"deterministic": False, "why": ["the wall clock"]}
     why = [f"step {f['step']} ended after {f['waited_s']:.0f} s waiting for {f['waiting_for']}"
@@ -291,7 +292,7 @@ def determinism(core: NmContext) -> dict[str, Any]:
     if core.stats.deadlines:
         why.append(f"{core.stats.deadlines} turn(s) ended by their wall-clock deadline")
     entries = core.live.entries.values()
-    if (unproven := sum(1 for e in entries if e.unproven)):
+    if (unproven := sum(1 for e in entries if e.unproven and e.stopped_by_time)):
         why.append(f"{unproven} plan(s) committed from a solve its time budget stopped")
     if (undecided := sum(e.undecided for e in entries)):
         why.append(f"{undecided} turn(s) ended undecided by their time budget")
@@ -508,6 +509,8 @@ def committed(core: NmContext, plan: UavPlan, status: SolveStatus = SolveStatus.
     if plan.uav_id in core.live.entries:
         core.live.entries[plan.uav_id].start_step = plan.start_step
         core.live.entries[plan.uav_id].unproven = status is not SolveStatus.OPTIMAL
+        # a work limit stops a solve at the same point on any machine; a time limit does not
+        core.live.entries[plan.uav_id].stopped_by_time = status in (SolveStatus.TIME_LIMIT, SolveStatus.INTERRUPTED)
         core.live.entries[plan.uav_id].decided_at = core.clock()
 
 

@@ -117,6 +117,7 @@ class LiveEntry:
     start_step: int | None = None  # the committed departure
     unproven: bool = False  # committed on a plan not proven the earliest (a stopped solve: a gap, or the
     # obstacle-free slot of a turn whose budget decided no earlier one)
+    stopped_by_time: bool = False  # ... and what stopped it was the wall clock (not a work limit)
     non_conforming: list[dict[str, Any]] = field(default_factory=list)
 
 

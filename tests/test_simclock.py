@@ -354,3 +354,17 @@ def test_the_hand_off_of_an_agent_started_ahead_names_its_request_index_and_plan
                 '{"request": {}, "index": true, "plant": null}', '{"request": {}, "index": 1, "plant": 3}'):
         with pytest.raises(ConfigError, match="hand-off"):
             handoff_from_json(bad)
+
+
+def test_a_plan_its_work_limit_stopped_keeps_the_session_deterministic_and_one_its_time_limit_stopped_does_not():
+    from atm4d.common.types import SolveStatus
+    from atm4d.nm.state import LiveEntry
+
+    _, _, nm, _ = _driven_sim_nm()
+    nm.live.entries["a"] = LiveEntry(arrived_step=0, first_step=1, last_step=5, received_at=0.0)
+    plan = planner.plan_distributed(A, [], DWELL).plans[0]
+    live.committed(nm, plan, SolveStatus.WORK_LIMIT)  # stopped at the same LP iteration on any machine
+    assert live.determinism(nm) == {"deterministic": True, "why": []}
+    live.committed(nm, plan, SolveStatus.TIME_LIMIT)
+    assert live.determinism(nm) == {"deterministic": False,
+                                    "why": ["1 plan(s) committed from a solve its time budget stopped"]}
