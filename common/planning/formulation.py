@@ -389,8 +389,8 @@ def add_separation_fixed(
         lowest = -abs_n * half - poly.normals @ c[t]
         faces = range(poly.n_faces)
         if opts.prune:
-            reach_low = _lowest_over_box(poly.normals, uv, t) - poly.normals @ c[t]
-            reach_high = _highest_over_box(poly.normals, uv, t) - poly.normals @ c[t]
+            low, high = box_support(poly.normals, uv.reach_lo[t], uv.reach_hi[t])
+            reach_low, reach_high = low - poly.normals @ c[t], high - poly.normals @ c[t]
             if supports is not None:  # along the normals themselves, with the rate limit: tighter
                 reach_low = np.maximum(reach_low, supports[0][:, t] - poly.normals @ c[t])
                 reach_high = np.minimum(reach_high, supports[1][:, t] - poly.normals @ c[t])
@@ -536,14 +536,6 @@ def box_support(normals: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np
         low = np.where(normals > 0, normals * lo, np.where(normals < 0, normals * hi, 0.0)).sum(axis=1)
         high = np.where(normals > 0, normals * hi, np.where(normals < 0, normals * lo, 0.0)).sum(axis=1)
     return low, high
-
-
-def _lowest_over_box(normals: np.ndarray, uv: UavVars, t: int) -> np.ndarray:
-    return box_support(normals, uv.reach_lo[t], uv.reach_hi[t])[0]
-
-
-def _highest_over_box(normals: np.ndarray, uv: UavVars, t: int) -> np.ndarray:
-    return box_support(normals, uv.reach_lo[t], uv.reach_hi[t])[1]
 
 
 def _forbid_presence(model: Model, name: str, presence: list, any_pos_var, bound: float) -> None:
