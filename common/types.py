@@ -30,6 +30,8 @@ def check_uav_id(uav_id: object) -> str:
 
 
 MAX_STEP = 1 << 31  # absolute steps of the airspace clock (also the wire's bound)
+#: a start state predicted this many steps ahead has an error no plan can bound usefully
+MAX_AGE_STEPS = 10_000
 
 
 def check_step(step: object, what: str) -> int:
@@ -37,6 +39,13 @@ def check_step(step: object, what: str) -> int:
     if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or not 0 <= int(step) < MAX_STEP:
         raise ConfigError(f"{what} must be an int in [0, {MAX_STEP}), got {step!r}")
     return int(step)
+
+
+def check_age(age: object, what: str) -> int:
+    """Steps of tracking error already in a start state: an int in [0, MAX_AGE_STEPS]."""
+    if isinstance(age, bool) or not isinstance(age, (int, np.integer)) or not 0 <= int(age) <= MAX_AGE_STEPS:
+        raise ConfigError(f"{what} must be an int in [0, {MAX_AGE_STEPS}], got {age!r}")
+    return int(age)
 
 
 def _vec(values: object, n: int, what: str) -> tuple[float, ...]:
@@ -68,10 +77,15 @@ class UavRequest:
     # earliest departure); with latest_step set, any later slot up to it is acceptable too
     start_step: int = 0
     latest_step: int | None = None
+    # the start state is a prediction whose error is that of a UAV which has flown its policy
+    # this many steps from an exactly known state (a re-plan in flight; 0: the start is exact),
+    # so the plan's radii are r_{age + t} instead of r_t
+    start_age_steps: int = 0
 
     def __post_init__(self) -> None:
         check_uav_id(self.uav_id)
         object.__setattr__(self, "start_step", check_step(self.start_step, "start_step"))
+        object.__setattr__(self, "start_age_steps", check_age(self.start_age_steps, "start_age_steps"))
         if self.latest_step is not None:
             object.__setattr__(self, "latest_step", check_step(self.latest_step, "latest_step"))
             if self.latest_step < self.start_step:
@@ -117,10 +131,12 @@ class UavPlan:
     feedback_gain: np.ndarray | None = None  # (3, 6) K, closed loop only
     control_margin_n: float = 0.0
     rate_margin_n: float = 0.0
+    start_age_steps: int = 0  # as UavRequest.start_age_steps: its radii (and margins) are r_{age + t}
 
     def __post_init__(self) -> None:
         check_uav_id(self.uav_id)
         object.__setattr__(self, "start_step", check_step(self.start_step, "start_step"))
+        object.__setattr__(self, "start_age_steps", check_age(self.start_age_steps, "start_age_steps"))
         object.__setattr__(self, "start_state", _vec(self.start_state, 6, "start_state"))
         object.__setattr__(self, "target_m", _vec(self.target_m, 3, "target_m"))
         for name in ("controls_n", "mean_states", "radii_m"):

@@ -259,11 +259,13 @@ def position_variances(vehicle: Vehicle, dt_s: float, horizon_steps: int) -> np.
     return c[:, None] * var[None, :]
 
 
-def safety_radii_m(vehicle: Vehicle, params: Params, horizon_steps: int | None = None) -> np.ndarray:
-    """r_t = sqrt(K_eps * max eigenvalue of M_t) (Eq. 6), shape (T+1,), r_0 = 0."""
+def safety_radii_m(vehicle: Vehicle, params: Params, horizon_steps: int | None = None,
+                   age_steps: int = 0) -> np.ndarray:
+    """r_t = sqrt(K_eps * max eigenvalue of M_t) (Eq. 6), shape (T+1,), r_0 = 0; with
+    ``age_steps`` (a start predicted with that many steps of error) r_{age + t}."""
     n = params.planning.horizon_steps if horizon_steps is None else int(horizon_steps)
     k_eps = chi2_3_quantile(params.safety.confidence)
-    lam_max = position_variances(vehicle, params.planning.dt_s, n).max(axis=1)
+    lam_max = position_variances(vehicle, params.planning.dt_s, n + age_steps)[age_steps:].max(axis=1)
     return np.sqrt(k_eps * lam_max)
 
 
@@ -309,21 +311,12 @@ class ClosedLoop:
 
 
 def closed_loop_model(vehicle: Vehicle, params: Params, horizon_steps: int | None = None,
-                      gain: np.ndarray | None = None) -> ClosedLoop:
-    """Gain, radii and margins under ``u = u_bar - K e`` (``gain`` given, or :func:`feedback_gain_n`)."""
+                      gain: np.ndarray | None = None, age_steps: int = 0) -> ClosedLoop:
+    """Gain, radii and margins under ``u = u_bar - K e`` (``gain`` given, or :func:`feedback_gain_n`);
+    with ``age_steps`` those of steps ``age .. age + T`` (a start predicted with that many steps of error)."""
     n = params.planning.horizon_steps if horizon_steps is None else int(horizon_steps)
-    dt = params.planning.dt_s
-    k_mat = feedback_gain_n(vehicle, params) if gain is None else np.asarray(gain, dtype=float)
-    phi, gam = 1.0 - vehicle.air_resistance, dt / vehicle.mass_kg
-    eye = np.eye(3)
-    a_cl = np.block([[eye, dt * eye], [np.zeros((3, 3)), phi * eye]]) - np.vstack([np.zeros((3, 3)), gam * eye]) @ k_mat
-    g_sq = np.vstack([0.5 * dt * dt * eye, dt * eye]) * np.sqrt(np.asarray(vehicle.noise_variances_m2_s4))[None, :]
-    terms = np.empty((n, 6, 6))  # A_cl^tau G Sigma^1/2 (..)^T, tau = 0..T-1
-    m = g_sq
-    for tau in range(n):
-        terms[tau] = m @ m.T
-        m = a_cl @ m
-    xi = np.concatenate([np.zeros((1, 6, 6)), np.cumsum(terms, axis=0)])  # Xi_t = sum_{tau<t}
+    xi, k_mat, first = deviation_covariances(vehicle, params, n + age_steps, gain)
+    xi = xi[age_steps:]
     k_eps = chi2_3_quantile(params.safety.confidence)
     radii = np.sqrt(k_eps * np.clip(np.linalg.eigvalsh(xi[:, :3, :3]), 0.0, None)[:, -1])
     k_del = chi2_3_quantile(params.tracking.margin_confidence)
@@ -331,11 +324,51 @@ def closed_loop_model(vehicle: Vehicle, params: Params, horizon_steps: int | Non
     m_u = float(np.sqrt(k_del * np.clip(np.linalg.eigvalsh(fb), 0.0, None)[:, -1]).max())
     m_du = 0.0
     if params.tracking.rate_limit == "applied" and n >= 1:
+        a_cl = closed_loop_matrix(vehicle, params.planning.dt_s, k_mat)
         d = a_cl - np.eye(6)
-        inc = k_mat @ (d @ xi[:-1] @ d.T + terms[0]) @ k_mat.T  # e_t - e_{t-1} = D e_{t-1} + G alpha
+        inc = k_mat @ (d @ xi[:-1] @ d.T + first) @ k_mat.T  # e_t - e_{t-1} = D e_{t-1} + G alpha
         cover = float(np.sqrt(k_del * np.clip(np.linalg.eigvalsh(inc), 0.0, None)[:, -1]).max())
         m_du = min(cover, params.tracking.rate_share_max * vehicle.du_max_n)
     return ClosedLoop(k_mat, radii, m_u, m_du)
+
+
+def closed_loop_matrix(vehicle: Vehicle, dt_s: float, k_mat: np.ndarray) -> np.ndarray:
+    """A_cl = A - B K of the deviation e under ``u = u_bar - K e``."""
+    phi, gam = 1.0 - vehicle.air_resistance, dt_s / vehicle.mass_kg
+    eye = np.eye(3)
+    return np.block([[eye, dt_s * eye], [np.zeros((3, 3)), phi * eye]]) - np.vstack([np.zeros((3, 3)), gam * eye]) @ k_mat
+
+
+def deviation_covariances(vehicle: Vehicle, params: Params, n: int,
+                          gain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Xi_t, t = 0..n, of the closed-loop deviation from an exact start (shape (n+1, 6, 6)), the
+    gain K, and G Sigma_alpha G^T (one step's noise)."""
+    dt = params.planning.dt_s
+    k_mat = feedback_gain_n(vehicle, params) if gain is None else np.asarray(gain, dtype=float)
+    a_cl = closed_loop_matrix(vehicle, dt, k_mat)
+    eye = np.eye(3)
+    g_sq = np.vstack([0.5 * dt * dt * eye, dt * eye]) * np.sqrt(np.asarray(vehicle.noise_variances_m2_s4))[None, :]
+    terms = np.empty((max(n, 1), 6, 6))  # A_cl^tau G Sigma^1/2 (..)^T, tau = 0..n-1
+    m = g_sq
+    for tau in range(max(n, 1)):
+        terms[tau] = m @ m.T
+        m = a_cl @ m
+    xi = np.concatenate([np.zeros((1, 6, 6)), np.cumsum(terms[:n], axis=0)])  # Xi_t = sum_{tau<t}
+    return xi, k_mat, terms[0]
+
+
+def open_loop_covariance(vehicle: Vehicle, params: Params, steps: int) -> np.ndarray:
+    """Xi_steps (6 x 6) of the open-loop deviation from an exact start: sum_{tau<steps} Phi^tau Q Phi^tau^T."""
+    dt = params.planning.dt_s
+    phi = 1.0 - vehicle.air_resistance
+    eye = np.eye(3)
+    a = np.block([[eye, dt * eye], [np.zeros((3, 3)), phi * eye]])
+    m = np.vstack([0.5 * dt * dt * eye, dt * eye]) * np.sqrt(np.asarray(vehicle.noise_variances_m2_s4))[None, :]
+    xi = np.zeros((6, 6))
+    for _ in range(int(steps)):
+        xi += m @ m.T
+        m = a @ m
+    return xi
 
 
 def d_min_m(vehicle_i: Vehicle, vehicle_j: Vehicle, params: Params) -> float:
@@ -417,10 +450,10 @@ class _Checked:
         self.means = mean_trajectory(plan.start_state, plan.controls_n, plan.vehicle, params.planning.dt_s)
         self.closed = None
         if params.safety.uncertainty == "closed_loop":
-            self.closed = closed_loop_model(plan.vehicle, params, plan.horizon_steps)
+            self.closed = closed_loop_model(plan.vehicle, params, plan.horizon_steps, age_steps=plan.start_age_steps)
             self.radii = self.closed.radii_m
         else:
-            self.radii = safety_radii_m(plan.vehicle, params, plan.horizon_steps)
+            self.radii = safety_radii_m(plan.vehicle, params, plan.horizon_steps, plan.start_age_steps)
         # the absolute steps (airspace clock) in which this plan is in the air and keeps clear
         self.first_abs = int(plan.start_step)
         self.last_abs = self.first_abs + last_in_air_step(plan, params, tol)

@@ -80,7 +80,7 @@ def submitted_plan(req: UavRequest, sub: P.Submission, vehicle: Vehicle) -> UavP
                           f"[{req.start_step}, {req.last_departure_step}]")
     return UavPlan(uav_id=req.uav_id, vehicle=vehicle, start_state=req.start_state, target_m=req.target_m,
                    controls_n=sub.controls_n, mean_states=sub.mean_states, radii_m=sub.radii_m,
-                   arrival_step=int(sub.arrival_step), start_step=sub.start_step)
+                   arrival_step=int(sub.arrival_step), start_step=sub.start_step, start_age_steps=req.start_age_steps)
 
 
 def start_conflict(req: UavRequest, earlier: Iterable[UavRequest], params: Params) -> str | None:

@@ -14,8 +14,11 @@ the UAV is told to land (``contingency``), which is recorded.
 
 What is guaranteed in between (from the first sample outside to ``s1``): nothing more than the
 others' own spheres and d_min -- the non-conforming UAV's old tube no longer holds. The new plan
-starts from a prediction, so its radii (which start at 0 at ``s1``) do not cover the error of
-that prediction either; both are measured in the flown telemetry (the smallest flown distance).
+starts from a prediction: its error at ``s1`` is that of the steps flown since the last exact
+state (the measured sample, or the old plan's own start), so the re-plan is made with
+``start_age_steps`` = those steps and its radii are r_{age + t} -- the tube the UAV is actually
+in, not one that starts at 0 and that the next sample would leave. The flown telemetry measures
+what this gives (the smallest flown distance, further non-conformance).
 """
 
 from __future__ import annotations
@@ -29,7 +32,7 @@ import numpy as np
 from atm4d.common.errors import ConfigError
 from atm4d.common.planning.motion import system_matrices
 from atm4d.common.planning.timeline import constraining
-from atm4d.common.types import UavPlan, UavRequest
+from atm4d.common.types import MAX_AGE_STEPS, UavPlan, UavRequest
 from atm4d.common.wire import protocol as P
 from atm4d.nm.config import OpenTurn
 from atm4d.nm.state import NmContext, Ticket
@@ -90,8 +93,12 @@ def grant_next(core: NmContext) -> bool:
         if not np.all(np.isfinite(x1)) or np.max(np.abs(x1[:3])) > half:
             close(core, uid, "contingency", f"{uid}: predicted to leave the airspace; told to land")
             continue
+        age = ticket.age_steps + s1 - ticket.step  # the prediction's error at s1
+        if age > MAX_AGE_STEPS:
+            close(core, uid, "contingency", f"{uid}: its predicted state is {age} steps of error old; told to land")
+            continue
         req = UavRequest(uid, tuple(float(v) for v in x1), plan.target_m, plan.vehicle,
-                         tuple(float(v) for v in prev), start_step=s1)
+                         tuple(float(v) for v in prev), start_step=s1, start_age_steps=age)
         ticket.request = req
         core.turn += 1
         ticket.turn = core.turn
@@ -101,7 +108,7 @@ def grant_next(core: NmContext) -> bool:
         g = P.Grant(uid, core.next_seq(), core.turn, core.version, tuple(constraining(others, s1, core.params.safety)),
                     core.cfg.grant_deadline_s, core.params, core.cfg.choice, window=(s1, s1), clock_step=core.live.step,
                     step_wall_s=core.live.clock.step_wall_s or core.params.planning.dt_s, replan_state=req.start_state,
-                    replan_prev_n=req.prev_control_n)
+                    replan_prev_n=req.prev_control_n, replan_age_steps=age)
         core.send(P.key("grant", uid), g, remember_for=uid)
         core.stats.grants += 1
         core.rec.decision(f"turn {core.turn}: RE-PLAN of {uid} from step {s1} (priority)", "WARN")

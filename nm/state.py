@@ -134,6 +134,9 @@ class Ticket:
     request: UavRequest | None = None  # the re-plan as the NM planned it (start, window, previous force)
     turn: int = 0
     cause: str = "non_conforming"  # or "zone <id>": a zone published over its plan (nm/zones.py)
+    # the error of ``state``: that of this many steps of flight from an exact state (0: a measured
+    # sample; a committed plan's mean at ``step``: the steps it has flown, plus its own start's)
+    age_steps: int = 0
 
 
 @dataclass
@@ -150,6 +153,7 @@ class LiveState:
     replans: dict[str, Ticket] = field(default_factory=dict)  # non-conforming UAVs waiting for a re-plan turn
     turn_times: deque[float] = field(default_factory=lambda: deque(maxlen=TURN_WINDOW))  # the lead's window
     turn_log: list[float] = field(default_factory=list)  # every turn (grant to submission, wall s), for the summary
+    turn_steps: deque[int] = field(default_factory=lambda: deque(maxlen=TURN_WINDOW))  # the same in clock steps
     superseded: dict[str, UavPlan] = field(default_factory=dict)  # the plan a re-plan replaces, until it starts
     recovered_epoch: float | None = None  # the journaled clock epoch a restarted NM resumes
     # published zones (nm/zones.py): held for a later step, the ids taken, the obstacles added

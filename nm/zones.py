@@ -126,7 +126,8 @@ def apply(core: NmContext, zone: P.Zone) -> None:
         if uid in core.live.replans:
             continue  # re-planned already (non-conforming): that re-plan is planned against the zone too
         core.live.replans[uid] = Ticket(uid, at, tuple(float(x) for x in plan.mean_states[min(at - plan.start_step, plan.horizon_steps)]),
-                                        cause=f"zone {zone.zone_id}")
+                                        cause=f"zone {zone.zone_id}",
+                                        age_steps=plan.start_age_steps + at - plan.start_step)
     binds = min((ob.active_steps[0] for ob in obstacles), default=start)  # (a window may open later)
     event: dict[str, Any] = {"kind": "zone_published", "zone_id": zone.zone_id, "step": step,
                              "effective_step": binds, "obstacles": [ob.id for ob in obstacles],

@@ -391,7 +391,8 @@ def test_a_non_conforming_uav_is_replanned_first_from_the_nms_prediction_and_its
         g = spy.of(P.Grant, "a")[-1]  # the re-plan turn comes next, before anything else waiting
         assert g.replan_state is not None and g.window[0] == g.window[1] > nm.live.step
         assert "a" not in [p.uav_id for p in g.committed]  # planned against the others only
-        req = UavRequest("a", g.replan_state, A.target_m, prev_control_n=g.replan_prev_n, start_step=g.window[0])
+        req = UavRequest("a", g.replan_state, A.target_m, prev_control_n=g.replan_prev_n, start_step=g.window[0],
+                     start_age_steps=g.replan_age_steps)
         res = planner.plan_distributed(req, list(g.committed), DWELL)
         version = nm.version
         _send(bus, nm, "plan", "a", P.submission_from_result("a", 9, g.turn, nm.version, res))
@@ -399,6 +400,9 @@ def test_a_non_conforming_uav_is_replanned_first_from_the_nms_prediction_and_its
         assert nm.version == version + 1 and new.start_step == g.window[0]
         assert [p.uav_id for p in nm.committed].count("a") == 1
         np.testing.assert_allclose(new.start_state, g.replan_state)
+        # the prediction's error: the steps from the measured sample (flagged at start + 2) to s1
+        assert g.replan_age_steps == new.start_age_steps == g.window[0] - (plan.start_step + 2) >= 1
+        assert new.radii_m[0] == pytest.approx(plan.radii_m[g.replan_age_steps], rel=1e-12)
         assert spy.of(P.Conformance, "a")[-1].status == "replanned"
         assert check_plans([p for p in nm.committed], DWELL) == []
         assert nm.snapshot()["live"]["replans"]["replanned"] == 1
@@ -482,7 +486,8 @@ def test_a_replaced_plan_survives_a_restart(tmp_path):
         _at(nm, clock, plan.start_step + k)
         _telemetry(bus, nm, plan, k, 3.0 * plan.radii_m[k] + 1.0, k)
     g = spy.of(P.Grant, "a")[-1]
-    req = UavRequest("a", g.replan_state, A.target_m, prev_control_n=g.replan_prev_n, start_step=g.window[0])
+    req = UavRequest("a", g.replan_state, A.target_m, prev_control_n=g.replan_prev_n, start_step=g.window[0],
+                     start_age_steps=g.replan_age_steps)
     _send(bus, nm, "plan", "a", P.submission_from_result("a", 9, g.turn, nm.version,
                                                          planner.plan_distributed(req, list(g.committed), DWELL)))
     new = nm.outcomes["a"].plan

@@ -94,11 +94,17 @@ def test_a_zone_over_a_committed_path_re_plans_it_clear_and_the_plan_file_holds_
         g = spy.of(P.Grant, "a")[-1]  # the re-plan turn, as for a non-conforming UAV
         assert g.replan_state is not None and g.window == (max(start, old.start_step),) * 2
         assert any(ob.id == "TWR" for ob in g.params.airspace.obstacles)  # planned against the zone
-        req = UavRequest("a", g.replan_state, A.target_m, prev_control_n=g.replan_prev_n, start_step=g.window[0])
+        req = UavRequest("a", g.replan_state, A.target_m, prev_control_n=g.replan_prev_n, start_step=g.window[0],
+                     start_age_steps=g.replan_age_steps)
         res = planner.plan_distributed(req, list(g.committed), g.params)
         _send(bus, nm, "plan", "a", P.submission_from_result("a", 3, g.turn, nm.version, res))
         new = nm.outcomes["a"].plan
         assert new.start_step == g.window[0] and [p.uav_id for p in nm.committed] == ["a"]
+        # planned from the old plan's mean there, with the old tube's error: the new tube starts
+        # where the old one is, not at radius 0
+        age = g.window[0] - old.start_step
+        assert g.replan_age_steps == age and new.start_age_steps == age
+        assert new.radii_m[0] == pytest.approx(old.radii_m[age], rel=1e-12)
         run = nm.result()  # what the plan file records: the zone among the obstacles, the plans clear of it
         assert any(ob.id == "TWR" for ob in run.params.airspace.obstacles)
         assert check_plans(list(nm.committed), run.params) == []

@@ -476,6 +476,7 @@ class AgentCore:
                 req = dataclasses.replace(req, start_step=g.window[0], latest_step=g.window[1])
                 if g.replan_state is not None:  # from the NM's predicted state, with its previous force
                     req = dataclasses.replace(req, start_state=g.replan_state, prev_control_n=g.replan_prev_n,
+                                              start_age_steps=g.replan_age_steps,
                                               latest_step=None)
             res = planner(req, list(g.committed), g.params, choice=g.choice, **kw)
         except Exception as exc:  # a failed solve is reported to the NM, never a dead agent

@@ -33,7 +33,7 @@ _TOP_OPTIONAL = ("wall_time_s", "airspace")
 _AIRSPACE_OPTIONAL = ("vertiports",)
 _UAV_COMMON = ("id", "status", "start_state", "target", "solve_time_s")
 _UAV_OPTIONAL = ("vehicle", "prev_control_n", "reason_code", "solve_status", "solve_gap", "earliest_step",
-                 "latest_step", "start_step", "deterministic", "nondeterminism")
+                 "latest_step", "start_step", "deterministic", "nondeterminism", "start_age_steps")
 _UAV_ADMITTED = ("controls", "mean_states", "radii_m", "arrival_step", "flying_time_s")
 # additive, closed-loop plans only (absent: flown open loop, the paper); docs/closed-loop.md
 _UAV_TRACKING = ("uncertainty", "feedback_gain", "control_margin_n", "rate_margin_n")
@@ -86,6 +86,8 @@ def run_to_dict(run: RunResult) -> dict[str, Any]:
             entry["earliest_step"] = int(req.start_step)
         if req.latest_step is not None:
             entry["latest_step"] = int(req.latest_step)
+        if req.start_age_steps:  # (absent: the start is exact, as in every batch run)
+            entry["start_age_steps"] = int(req.start_age_steps)
         if o.admitted and o.plan is not None and o.plan.start_step:
             entry["start_step"] = int(o.plan.start_step)
         entry["solve_time_s"] = float(o.solve_time_s)
@@ -108,6 +110,8 @@ def run_to_dict(run: RunResult) -> dict[str, Any]:
                 raise PlanFormatError(f"{where}.start_state: plan and request start states differ")
             if tuple(p.target_m) != tuple(req.target_m):
                 raise PlanFormatError(f"{where}.target: plan and request targets differ")
+            if p.start_age_steps != req.start_age_steps:
+                raise PlanFormatError(f"{where}.start_age_steps: plan and request differ")
             expected = req.vehicle if req.vehicle is not None else params.vehicle
             if p.vehicle != expected:
                 raise PlanFormatError(f"{where}.vehicle: the plan's vehicle differs from the request's")
@@ -248,9 +252,10 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
     solve_time = _num(d["solve_time_s"], f"{where}.solve_time_s", nonneg=True)
     earliest = _int(d["earliest_step"], f"{where}.earliest_step") if "earliest_step" in d else 0
     latest = _int(d["latest_step"], f"{where}.latest_step") if "latest_step" in d else None
+    age = _int(d["start_age_steps"], f"{where}.start_age_steps") if "start_age_steps" in d else 0
     try:
         request = UavRequest(uav_id, start, target, vehicle=vehicle, prev_control_n=prev,
-                             start_step=earliest, latest_step=latest)
+                             start_step=earliest, latest_step=latest, start_age_steps=age)
     except ConfigError as exc:
         raise PlanFormatError(f"{where}: {exc}") from None
     extra: dict[str, Any] = {}
@@ -283,7 +288,7 @@ def _uav_from_dict(d: Any, k: int, params: Params) -> UavOutcome:
     tracking = _tracking_fields(d, where)
     try:
         plan = UavPlan(uav_id, vehicle if vehicle is not None else params.vehicle, start, target,
-                       controls, means, radii, arrival, start_step=departure, **tracking)
+                       controls, means, radii, arrival, start_step=departure, start_age_steps=age, **tracking)
     except ConfigError as exc:
         raise PlanFormatError(f"{where}: {exc}") from None
     extra.pop("reason_code", None)

@@ -106,7 +106,7 @@ def target_blocked(request: UavRequest, vehicle: Vehicle, committed: Sequence[Ua
     h = 0.5 * params.airspace.target_edge_m
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
     corners = np.asarray(request.target_m, dtype=float) + h * signs
-    own = tracking_model(vehicle, params).radii_m[n]
+    own = tracking_model(vehicle, params, request.start_age_steps).radii_m[n]
     for obs in committed:
         seen = align(obs, request.start_step, n, params.safety)
         if not seen.present[n]:

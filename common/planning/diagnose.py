@@ -289,7 +289,7 @@ def _covering_at_end(req: UavRequest, params: Params, fixed: Sequence[UavPlan], 
     n = params.planning.horizon_steps
     points = np.vstack([_cube_corners(req.target_m, params.airspace.target_edge_m), np.asarray(req.target_m)])
     vi = _vehicle(req, params)
-    r_i = plan_radii(vi, params)
+    r_i = plan_radii(vi, params, req.start_age_steps)
     out = []
     for plan in fixed:
         if params.safety.scope != "horizon" and plan.arrival_step < n:
@@ -307,7 +307,7 @@ def _target_blocked(req: UavRequest, params: Params, fixed: Sequence[UavPlan], j
     edge = params.airspace.target_edge_m
     corners = _cube_corners(req.target_m, edge)
     vi = _vehicle(req, params)
-    r_i = plan_radii(vi, params)
+    r_i = plan_radii(vi, params, req.start_age_steps)
     # 'stay': in the target from its arrival to T, so blocked at T suffices; 'literal': it may
     # be in the target at any one step from the earliest it can get there
     first = n if params.planning.arrival == "stay" else earliest_arrival_bound(req, lo, hi, params)
@@ -333,7 +333,7 @@ def _target_blocked(req: UavRequest, params: Params, fixed: Sequence[UavPlan], j
             if other.uav_id == req.uav_id:
                 continue
             vj = _vehicle(other, params)
-            size_t = r_i[n] + plan_radii(vj, params)[n] + min_distance_m(vi, vj, params.safety)
+            size_t = r_i[n] + plan_radii(vj, params, other.start_age_steps)[n] + min_distance_m(vi, vj, params.safety)
             if _inside(corner_pairs - np.array(other.target_m), size_t, poly):
                 return Diagnosis("target_blocked", f"its target cube and {other.uav_id}'s are too close: at step {n}"
                                                    f" both must be in their cubes, but every pair of points of the two"

@@ -103,7 +103,7 @@ def add_uav(model: Model, req: UavRequest, vehicle: Vehicle, params: Params) -> 
         p.append([model.addVar(f"p[{key},{t},{k}]", lb=-half, ub=half) for k in range(3)])
         v.append([model.addVar(f"v[{key},{t},{k}]", lb=-vmax, ub=vmax) for k in range(3)])
     b = [1.0] + [model.addVar(f"b[{key},{t}]", vtype="B") for t in range(1, n + 1)]
-    model_ = tracking_model(vehicle, params)
+    model_ = tracking_model(vehicle, params, req.start_age_steps)
     uv = UavVars(key=key, request=req, vehicle=vehicle, u=u, p=p, v=v, b=b, radii_m=np.array(model_.radii_m),
                  u_max_n=model_.nominal_u_max_n(vehicle), du_max_n=model_.nominal_du_max_n(vehicle))
     _add_floor_ceiling(model, uv, params)

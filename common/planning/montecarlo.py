@@ -54,7 +54,8 @@ from atm4d.common.planning.motion import propagate_means, system_matrices
 from atm4d.common.planning.tracking import applied_force
 from atm4d.common.params import Params
 from atm4d.common.types import UavPlan
-from atm4d.common.validator import closed_loop_model, d_min_m, last_in_air_step, safety_radii_m
+from atm4d.common.validator import (closed_loop_model, d_min_m, deviation_covariances, last_in_air_step,
+                                    open_loop_covariance, safety_radii_m)
 
 
 @dataclass(frozen=True)
@@ -447,9 +448,14 @@ def monte_carlo(
         std[k] = np.sqrt(np.asarray(p.vehicle.noise_variances_m2_s4, dtype=float))
         means[:, k, :] = propagate_means(np.asarray(p.start_state), p.controls_n, p.vehicle, dt)
         if closed[k]:  # the radii of the plan's own gain, by the validator's independent code
-            radii[:, k] = closed_loop_model(p.vehicle, params, n_steps, gain=p.feedback_gain).radii_m
+            radii[:, k] = closed_loop_model(p.vehicle, params, n_steps, gain=p.feedback_gain,
+                                            age_steps=p.start_age_steps).radii_m
         else:
-            radii[:, k] = safety_radii_m(p.vehicle, params, n_steps)
+            radii[:, k] = safety_radii_m(p.vehicle, params, n_steps, p.start_age_steps)
+    # a start predicted with the error of `start_age_steps` of flight (a re-plan in flight) is
+    # drawn about the plan's start with that error's covariance; an exact start is not drawn
+    aged = [(k, np.linalg.cholesky(_start_covariance(p, params) + 1e-18 * np.eye(6)))
+            for k, p in enumerate(plans) if p.start_age_steps > 0]
     # the per-UAV arrays on the step line (copies of the rows, so a common start reads the same numbers)
     at_s, at_k = np.nonzero(moving[:n_line])
     ctrl_line = np.zeros((n_line, n_uav, 6))  # Gamma u of the force applied from s to s + 1
@@ -504,6 +510,8 @@ def monte_carlo(
         c = min(chunk, runs - done)
         # a UAV waits at its start state until it departs, and keeps its last one after its row T
         x = np.broadcast_to(x0[:, None, :], (n_uav, c, 6)).copy()
+        for k, chol in aged:
+            x[k] += rng.standard_normal((c, 6)) @ chol.T
         prev: list = [None] * n_uav  # applied force of the previous step, closed-loop UAVs
         run_min2 = np.full((n_pairs, c), np.inf)
         entered = np.zeros((n_uav, c), dtype=bool)
@@ -623,6 +631,14 @@ def monte_carlo(
         overall_min_obstacle_clearance_m=clearance,
         obstacle_steps_tested=int(np.count_nonzero(obs_tested)),
     )
+
+
+def _start_covariance(plan: UavPlan, params: Params) -> np.ndarray:
+    """The covariance (6 x 6) of a start predicted ``plan.start_age_steps`` steps ahead under the plan's policy."""
+    age = plan.start_age_steps
+    if plan.uncertainty == "closed_loop":
+        return deviation_covariances(plan.vehicle, params, age, gain=plan.feedback_gain)[0][age]
+    return open_loop_covariance(plan.vehicle, params, age)
 
 
 def _obstacle_steps(plans: Sequence[UavPlan], params: Params, n_steps: int) -> list | None:

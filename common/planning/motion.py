@@ -145,16 +145,18 @@ def k_epsilon(confidence: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def ellipsoid_semi_axes(vehicle: Vehicle, planning: Planning, safety: Safety) -> np.ndarray:
-    """Semi-axes a_{t,k} = sqrt(K_eps lambda_{t,k}) of the 1-eps position ellipsoid, shape (T+1, 3)."""
-    xi = state_covariances(vehicle, planning.dt_s, planning.horizon_steps)
+def ellipsoid_semi_axes(vehicle: Vehicle, planning: Planning, safety: Safety, age_steps: int = 0) -> np.ndarray:
+    """Semi-axes a_{t,k} = sqrt(K_eps lambda_{t,k}) of the 1-eps position ellipsoid, shape (T+1, 3)
+    (of steps ``age_steps + t``: a start predicted with that many steps of error)."""
+    xi = state_covariances(vehicle, planning.dt_s, planning.horizon_steps + age_steps)[age_steps:]
     lam = np.linalg.eigvalsh(xi[:, :3, :3])
     return np.sqrt(k_epsilon(safety.confidence) * np.clip(lam, 0.0, None))
 
 
-def safety_radii(vehicle: Vehicle, planning: Planning, safety: Safety) -> np.ndarray:
-    """r_t of Eq. 6 (radius of the sphere enclosing the ellipsoid), shape (T+1,), r_0 = 0."""
-    return ellipsoid_semi_axes(vehicle, planning, safety).max(axis=1)
+def safety_radii(vehicle: Vehicle, planning: Planning, safety: Safety, age_steps: int = 0) -> np.ndarray:
+    """r_t of Eq. 6 (radius of the sphere enclosing the ellipsoid), shape (T+1,), r_0 = 0 (with
+    ``age_steps``: r_{age + t}, the radii of a start predicted with that many steps of error)."""
+    return ellipsoid_semi_axes(vehicle, planning, safety, age_steps).max(axis=1)
 
 
 def min_distance_m(vehicle_i: Vehicle, vehicle_j: Vehicle, safety: Safety) -> float:

@@ -46,7 +46,7 @@ def sphere_rows(request: UavRequest, vehicle: Vehicle, committed: Sequence[UavPl
     n = params.planning.horizon_steps
     lag = presence_lag(params.safety)
     own_last = n if lag is None else min(n, arrival + lag)
-    radii = np.asarray(tracking_model(vehicle, params).radii_m)
+    radii = np.asarray(tracking_model(vehicle, params, request.start_age_steps).radii_m)
     rows = []
     for obs in committed:
         seen = align(obs, request.start_step, n, params.safety)
@@ -107,7 +107,7 @@ def lifted_nlp(request: UavRequest, vehicle: Vehicle, params: Params, arrival: i
     import casadi as ca
 
     n = params.planning.horizon_steps
-    track = tracking_model(vehicle, params)
+    track = tracking_model(vehicle, params, request.start_age_steps)
     u_max = track.nominal_u_max_n(vehicle) * (1 - limit_rel)
     du_max = track.nominal_du_max_n(vehicle) * (1 - limit_rel)
     v_max = vehicle.v_max_m_s * (1 - limit_rel)

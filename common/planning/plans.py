@@ -23,7 +23,7 @@ def plan_from_controls(uv: fm.UavVars, controls: np.ndarray, params: Params) -> 
 def plan_of(req: UavRequest, vehicle, controls: np.ndarray, params: Params) -> UavPlan:
     """The plan of forces ``controls`` for ``req``: means re-propagated, radii of its policy."""
     means = propagate_means(np.array(req.start_state), controls, vehicle, params.planning.dt_s)
-    track = tracking_model(vehicle, params)
+    track = tracking_model(vehicle, params, req.start_age_steps)
     return UavPlan(
         uav_id=req.uav_id,
         vehicle=vehicle,
@@ -38,6 +38,7 @@ def plan_of(req: UavRequest, vehicle, controls: np.ndarray, params: Params) -> U
         feedback_gain=track.gain,
         control_margin_n=track.control_margin_n,
         rate_margin_n=track.rate_margin_n,
+        start_age_steps=req.start_age_steps,
     )
 
 

@@ -151,26 +151,30 @@ def planning_vehicle(vehicle: Vehicle, params: Params) -> Vehicle:
                                du_max_n=track.nominal_du_max_n(vehicle))
 
 
-def tracking_model(vehicle: Vehicle, params: Params) -> TrackingModel:
+def tracking_model(vehicle: Vehicle, params: Params, age_steps: int = 0) -> TrackingModel:
     """The :class:`TrackingModel` of a UAV with ``vehicle`` under ``params`` (cached; read-only arrays).
+
+    ``age_steps`` (:attr:`~atm4d.common.types.UavRequest.start_age_steps`): the start is a
+    prediction with the error of that many steps of flight, so the covariances, radii and
+    margins are those of steps ``age .. age + T`` (0: the exact start of Eq. 4).
 
     Raises
     ------
     ConfigError
         If the margins leave no room for the nominal plan (m_u >= u_max).
     """
-    return _model_cached(vehicle, params)
+    return _model_cached(vehicle, params, int(age_steps))
 
 
 @lru_cache(maxsize=256)
-def _model_cached(vehicle: Vehicle, params: Params) -> TrackingModel:
+def _model_cached(vehicle: Vehicle, params: Params, age: int) -> TrackingModel:
     n, dt = params.planning.horizon_steps, params.planning.dt_s
     if params.safety.uncertainty == "open_loop":
-        radii = safety_radii(vehicle, params.planning, params.safety)
+        radii = safety_radii(vehicle, params.planning, params.safety, age)
         radii.setflags(write=False)
         return TrackingModel("open_loop", None, radii, 0.0, 0.0, 0.0)
     gain = feedback_gain(vehicle, params)
-    xi = closed_loop_covariances(vehicle, dt, n, gain)
+    xi = closed_loop_covariances(vehicle, dt, n + age, gain)[age:]
     radii = _sphere_radius(xi[:, :3, :3], k_epsilon(params.safety.confidence))
     k_delta = k_epsilon(params.tracking.margin_confidence)
     m_u = float(_sphere_radius(gain @ xi @ gain.T, k_delta).max())
@@ -191,9 +195,9 @@ def _model_cached(vehicle: Vehicle, params: Params) -> TrackingModel:
     return TrackingModel("closed_loop", gain, radii, m_u, m_du, cover)
 
 
-def plan_radii(vehicle: Vehicle, params: Params) -> np.ndarray:
+def plan_radii(vehicle: Vehicle, params: Params, age_steps: int = 0) -> np.ndarray:
     """r_t, t = 0..T, under the plan's uncertainty model (a writable copy)."""
-    return np.array(tracking_model(vehicle, params).radii_m)
+    return np.array(tracking_model(vehicle, params, age_steps).radii_m)
 
 
 def with_policy(plan: UavPlan, params: Params) -> UavPlan:
@@ -202,7 +206,7 @@ def with_policy(plan: UavPlan, params: Params) -> UavPlan:
     For plans that travel without them (the wire's committed plans, a submission): the NM and
     the agents derive the policy from their own params, never from what another process says.
     """
-    track = tracking_model(plan.vehicle, params)
+    track = tracking_model(plan.vehicle, params, plan.start_age_steps)
     return dataclasses.replace(plan, uncertainty=track.uncertainty, feedback_gain=track.gain,
                                control_margin_n=track.control_margin_n, rate_margin_n=track.rate_margin_n)
 

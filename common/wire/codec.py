@@ -28,7 +28,7 @@ from atm4d.common.choices import (CONFORMANCE_STATUSES, FORMULATIONS, MODES, PHA
                                   PlanChoice)
 from atm4d.common.errors import ConfigError, ProtocolError
 from atm4d.common.params import Params, Vehicle, section_from_dict, vehicle_to_dict
-from atm4d.common.types import MAX_ID_LEN, SolveStatus, UavPlan
+from atm4d.common.types import MAX_AGE_STEPS, MAX_ID_LEN, SolveStatus, UavPlan
 
 from atm4d.common.wire.fields import (MAX_CLOCK_STEP, _bool, _fields, _float, _id, _int, _opt_int, _opt_vec,
                                       _packb, _str, _vec, decode_array, encode_array, unpack)
@@ -72,11 +72,13 @@ def plan_to_wire(plan: UavPlan) -> dict[str, Any]:
         "arrival": int(plan.arrival_step),
         # the airspace clock, additive: absent (every batch) means departure at step 0
         **({"start_step": int(plan.start_step)} if plan.start_step else {}),
+        # a start predicted with this many steps of error (a re-plan in flight); absent: exact
+        **({"age": int(plan.start_age_steps)} if plan.start_age_steps else {}),
     }
 
 
 _PLAN_FIELDS = {"uav_id", "vehicle", "start", "target", "controls", "means", "radii", "arrival"}
-_PLAN_OPTIONAL = {"start_step"}
+_PLAN_OPTIONAL = {"start_step", "age"}
 
 
 def plan_from_wire(obj: Any, what: str = "plan") -> UavPlan:
@@ -108,6 +110,7 @@ def plan_from_wire(obj: Any, what: str = "plan") -> UavPlan:
             radii_m=radii,
             arrival_step=arrival,
             start_step=_int(obj, "start_step", 0, MAX_CLOCK_STEP) if "start_step" in obj else 0,
+            start_age_steps=_int(obj, "age", 0, MAX_AGE_STEPS) if "age" in obj else 0,
         )
     except ConfigError as exc:
         raise ProtocolError(f"{what}: {exc}", code="bad_field") from None
@@ -210,6 +213,8 @@ def encode_grant(m: Grant) -> bytes:
         if m.replan_state is not None:
             d.update(replan_state=[float(x) for x in m.replan_state],
                      replan_prev=[float(x) for x in m.replan_prev_n])
+            if m.replan_age_steps:
+                d.update(replan_age=int(m.replan_age_steps))
         if m.budget_s is not None:
             d.update(budget_s=float(m.budget_s))
         if m.fallback:
@@ -221,7 +226,7 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
     """The live fields of a grant (all three or none)."""
     present = {"window", "clock_step", "step_wall_s"} & set(o)
     if not present:
-        if "replan_state" in o or "replan_prev" in o or "budget_s" in o or "fallback" in o:
+        if "replan_state" in o or "replan_prev" in o or "replan_age" in o or "budget_s" in o or "fallback" in o:
             raise ProtocolError("grant: a re-plan, a turn budget or a fallback needs a window", code="missing_field")
         return {}
     if len(present) != 3:
@@ -240,15 +245,20 @@ def _live_grant(o: dict[str, Any]) -> dict[str, Any]:
         out["fallback"] = _bool(o, "fallback")
     if ("replan_state" in o) != ("replan_prev" in o):
         raise ProtocolError("grant: replan_state and replan_prev come together", code="missing_field")
+    if "replan_age" in o and "replan_state" not in o:
+        raise ProtocolError("grant: replan_age needs replan_state", code="missing_field")
     if "replan_state" in o:
         out.update(replan_state=_vec(o, "replan_state", 6), replan_prev_n=_vec(o, "replan_prev", 3))
+        if "replan_age" in o:
+            out.update(replan_age_steps=_int(o, "replan_age", 0, MAX_AGE_STEPS))
     return out
 
 
 def _decode_grant(o: dict[str, Any]) -> Grant:
     _fields(o, "grant", {"seq", "uav_id", "turn", "version", "committed", "deadline_s", "params",
                          "variant", "polyhedron", "formulation"},
-            {"window", "clock_step", "step_wall_s", "replan_state", "replan_prev", "budget_s", "fallback"})
+            {"window", "clock_step", "step_wall_s", "replan_state", "replan_prev", "replan_age", "budget_s",
+             "fallback"})
     params = _params_from(o["params"])
     committed = _plans_from(o["committed"], "grant.committed")
     for p in committed:

@@ -170,6 +170,8 @@ class Grant:
     # where it will be at the window's step), with this force applied in the step before
     replan_state: tuple[float, ...] | None = None
     replan_prev_n: tuple[float, ...] | None = None
+    # the prediction's error: that of this many steps of flight (UavRequest.start_age_steps)
+    replan_age_steps: int = 0
     # live: wall seconds the agent's planning may take in this turn (None: a share of the deadline);
     # a turn that ends undecided within it is granted again with a later window
     budget_s: float | None = None
