@@ -182,6 +182,7 @@ class OpenTurn:
     deadline: float
     granted_at: float
     resend_at: float = math.inf
+    granted_step: int = -1  # live: the clock's step when it was granted (-1: not known)
 
 
 @dataclass

@@ -377,19 +377,30 @@ def on_request(core: NmContext, uid: str) -> tuple[str, str] | None:
 def _lead(core: NmContext) -> int:
     """Steps a grant leaves before its earliest departure: ``lead_s``, or -- once turns have been
     timed -- 1.5 x the 90th percentile of the last :data:`~atm4d.nm.state.TURN_WINDOW` turns
-    (grant to submission, wall), if that is longer: a lead shorter than a turn makes every plan late."""
+    (grant to submission), if that is longer: a lead shorter than a turn makes every plan late.
+    On the wall clock turns are timed in wall seconds; on the simulated clock in its steps (a
+    planning latency of its own, plus what simulated faults hold a submission back), so the
+    lead, like everything there, depends on the seed and the scenario only."""
+    if core.live.sim is not None:
+        lead = core.live.clock.latency_steps
+        if core.live.turn_steps:
+            lead = max(lead, math.ceil(1.5 * _pct(list(core.live.turn_steps), 0.9) - 1e-9))
+        return lead
     lead_s = core.cfg.live.lead_s
     if core.live.turn_times:
         lead_s = max(lead_s, 1.5 * _pct(list(core.live.turn_times), 0.9))
     return core.live.clock.lead_steps(lead_s)
 
 
-def turn_took(core: NmContext, seconds: float) -> None:
-    """A turn (grant to submission) took ``seconds`` of wall time (live service only)."""
+def turn_took(core: NmContext, seconds: float, granted_step: int = -1) -> None:
+    """A turn (grant to submission) took ``seconds`` of wall time and, granted at step
+    ``granted_step`` (-1: not known), the clock's steps since (live service only)."""
     if core.live.clock is None or not math.isfinite(seconds) or seconds < 0:
         return
     core.live.turn_times.append(float(seconds))
     core.live.turn_log.append(float(seconds))
+    if granted_step >= 0 and core.live.step >= granted_step:
+        core.live.turn_steps.append(int(core.live.step - granted_step))
 
 
 def open_window(core: NmContext, uid: str) -> bool:

@@ -103,7 +103,7 @@ def grant_next(core: NmContext) -> bool:
         core.turn += 1
         ticket.turn = core.turn
         now = core.clock()
-        core.holder = OpenTurn(uid, core.turn, now + core.cfg.turn_wait_s, now, math.inf)
+        core.holder = OpenTurn(uid, core.turn, now + core.cfg.turn_wait_s, now, math.inf, core.live.step)
         others = [p for p in core.committed if p.uav_id != uid]
         g = P.Grant(uid, core.next_seq(), core.turn, core.version, tuple(constraining(others, s1, core.params.safety)),
                     core.cfg.grant_deadline_s, core.params, core.cfg.choice, window=(s1, s1), clock_step=core.live.step,

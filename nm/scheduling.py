@@ -172,7 +172,7 @@ def open_turn(core: NmContext, uid: str) -> OpenTurn:
             log.error("journal: could not record turn %d: %s", core.turn, exc)
             core.stats.counters.count_dropped("journal_failed")
     turn = OpenTurn(uid, core.turn, now + core.cfg.turn_wait_s, now,
-                    now + core.cfg.grant_retry_s if core.cfg.grant_retry_s > 0 else math.inf)
+                    now + core.cfg.grant_retry_s if core.cfg.grant_retry_s > 0 else math.inf, core.live.step)
     grant = grant_msg(core, uid)
     core.send(P.key("grant", uid), grant, remember_for=uid)
     core.stats.grants += 1

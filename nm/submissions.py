@@ -47,7 +47,7 @@ def on_submission(core: NmContext, msg: P.Submission) -> None:
         return
     else:
         core.holder = None
-    live.turn_took(core, core.clock() - h.granted_at)  # the live lead learns how long turns take
+    live.turn_took(core, core.clock() - h.granted_at, h.granted_step)  # the live lead learns how long turns take
     optimistic = core.cfg.live is not None and core.cfg.live.parallel_turns > 1
     if msg.version != core.version and not optimistic:
         core.reject(uid, "invalid_plan", f"invalid_plan: planned against version {msg.version}, "

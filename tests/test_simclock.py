@@ -368,3 +368,25 @@ def test_a_plan_its_work_limit_stopped_keeps_the_session_deterministic_and_one_i
     live.committed(nm, plan, SolveStatus.TIME_LIMIT)
     assert live.determinism(nm) == {"deterministic": False,
                                     "why": ["1 plan(s) committed from a solve its time budget stopped"]}
+
+
+def test_the_lead_learns_in_steps_how_long_simulated_faults_hold_a_submission_back():
+    """On the simulated clock a turn is timed in its steps: a submission that faults hold back
+    two steps comes in after its departure (late), and the grants after it leave 1.5 x that."""
+    faults = SimFaults([parse_fault_spec("atm4d/plan/*:delay=2steps")], seed=0, dt_s=DWELL.planning.dt_s)
+    bus, spy, nm, clock = _driven_sim_nm(sim_faults=faults)
+    _announce(nm, 0, ["a", "b"])
+    for r in (A, B):
+        _send(bus, nm, "req", r.uav_id, P.Request.from_uav_request(r, 1))
+    assert live._lead(nm) == DWELL.planning.latency_steps == 1
+    g = spy.of(P.Grant, "a")[-1]
+    assert g.window[0] == g.clock_step + 1
+    req = dataclasses.replace(A, start_step=g.window[0], latest_step=g.window[1])
+    res = planner.plan_distributed(req, list(g.committed), DWELL)
+    _send(bus, nm, "plan", "a", P.submission_from_result("a", 5, g.turn, g.version, res))
+    assert "a" not in nm.outcomes and nm.live.step == g.clock_step + 1  # held: the step did not wait
+    _announce(nm, nm.live.step, [])
+    _announce(nm, nm.live.step, [])  # the submission arrives two steps after its grant: too late
+    assert nm.live.turn_steps[-1] == 2 and live._lead(nm) == 3
+    later = [m for m in spy.of(P.Grant) if m.turn > g.turn]
+    assert later and all(m.window[0] >= m.clock_step + 3 for m in later)
