@@ -194,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
 
     nm = NmCore(transport, cfg, records=records, journal=journal, after_journal_commit=after_write, signer=signer,
                 sim_faults=sim_faults, authority=authority)
+    plan_error = ""  # why the plan file could not be written (the summary says it)
     try:
         nm.start()  # a journal of another configuration raises ConfigError (exit 2)
         if args.ready_file:
@@ -213,6 +214,7 @@ def run(args: argparse.Namespace) -> int:
                     log.info("wrote %s", args.out)
                 except Exception as exc:
                     log.error("could not write the plan file %s: %s", args.out, exc)
+                    plan_error = f"{type(exc).__name__}: {exc}"
                     rc = NM_FAILED
             linger_end = time.monotonic() + args.linger
             while nm.alive and not stop.is_set() and time.monotonic() < linger_end:
@@ -230,6 +232,7 @@ def run(args: argparse.Namespace) -> int:
                     write_plan_file(nm.result(), args.out)
                 except Exception as exc:
                     log.error("could not write the plan file %s: %s", args.out, exc)
+                    plan_error = f"{type(exc).__name__}: {exc}"
                     rc = NM_FAILED
         else:
             nm.stop()  # first: no decision after the stop (e.g. an agent "lost" because it was stopped too)
@@ -245,8 +248,11 @@ def run(args: argparse.Namespace) -> int:
                     log.info("wrote %s with the %d decided request(s)", args.out, len(nm.outcomes))
                 except Exception as exc:
                     log.error("could not write the plan file %s: %s", args.out, exc)
+                    plan_error = f"{type(exc).__name__}: {exc}"
         summary = {"rc": rc, "pid": os.getpid(), "wall_time_s": time.monotonic() - t0,
                    "peak_rss_mib": peak_rss_mib(), "stopped_by": reason["why"], **nm.snapshot()}
+        if plan_error:
+            summary["plan_file_error"] = plan_error[:500]
     finally:
         nm.stop()
         transport.close()

@@ -438,6 +438,9 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
             if out:
                 shutil.copyfile(wd.nm_plans, out)
                 plan_file = str(out)
+        elif nm_summary:  # the NM ended but could not write what it committed
+            problems.append(f"the NM wrote no plan file ({nm_summary.get('plan_file_error', 'no reason given')}); "
+                            f"see {wd.nm_log}")
         res = TrafficResult(ok=not problems, arrivals=len(times), started=started, skipped_no_pad=skipped_pad,
                             skipped_cap=skipped_cap, peak_agents=peak, wall_time_s=time.monotonic() - t_start,
                             duration_s=float(duration_s), nm=nm_summary, agents=agents, problems=problems,
