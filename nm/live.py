@@ -294,7 +294,7 @@ def determinism(core: NmContext) -> dict[str, Any]:
     entries = core.live.entries.values()
     if (unproven := sum(1 for e in entries if e.unproven and e.stopped_by_time)):
         why.append(f"{unproven} plan(s) committed from a solve its time budget stopped")
-    if (undecided := sum(e.undecided for e in entries)):
+    if (undecided := sum(e.undecided_by_time for e in entries)):
         why.append(f"{undecided} turn(s) ended undecided by their time budget")
     return {"deterministic": not why, "why": why}
 
@@ -508,6 +508,8 @@ def undecided(core: NmContext, uid: str, msg: P.Submission) -> bool:
     if entry is None or entry.undecided >= core.cfg.live.max_undecided:
         return False
     entry.undecided += 1
+    if msg.status is not SolveStatus.WORK_LIMIT:  # (a work limit ends the same turn on any machine)
+        entry.undecided_by_time += 1
     core.stats.counters.count_dropped("undecided_turn")
     core.rec.decision(f"{uid}: turn {msg.turn} ended undecided ({entry.undecided} of "
                       f"{core.cfg.live.max_undecided}); queued again", "WARN")

@@ -113,6 +113,7 @@ class LiveEntry:
     granted_window: tuple[int, int] | None = None
     lates: int = 0
     undecided: int = 0  # turns that ended with no plan and no proof (granted again)
+    undecided_by_time: int = 0  # ... of them, those the wall clock ended (not a work limit)
     decided_at: float | None = None
     start_step: int | None = None  # the committed departure
     unproven: bool = False  # committed on a plan not proven the earliest (a stopped solve: a gap, or the

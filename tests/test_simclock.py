@@ -390,3 +390,21 @@ def test_the_lead_learns_in_steps_how_long_simulated_faults_hold_a_submission_ba
     assert nm.live.turn_steps[-1] == 2 and live._lead(nm) == 3
     later = [m for m in spy.of(P.Grant) if m.turn > g.turn]
     assert later and all(m.window[0] >= m.clock_step + 3 for m in later)
+
+
+@pytest.mark.parametrize("status, deterministic", [("work_limit", True), ("time_limit", False)])
+def test_a_turn_its_work_limit_left_undecided_keeps_the_session_deterministic(status, deterministic):
+    """With a turn budget, a turn that ends undecided is granted again later; whether the session
+    stays the same in every run depends on what ended it: SCIP's work limit (the same on any
+    machine) or the wall clock."""
+    from atm4d.common.types import SolveStatus
+
+    bus, spy, nm, clock = _driven_sim_nm(turn_budget_s=0.9, max_undecided=2)
+    _announce(nm, 0, ["a"])
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
+    g = spy.of(P.Grant, "a")[-1]
+    _send(bus, nm, "plan", "a", P.Submission("a", 2, g.turn, g.version, SolveStatus(status), solve_time_s=0.5))
+    assert "a" not in nm.outcomes and nm.live.entries["a"].undecided == 1  # queued again, not rejected
+    verdict = live.determinism(nm)
+    assert verdict["deterministic"] is deterministic
+    assert any("undecided" in w for w in verdict["why"]) is (not deterministic)
