@@ -3,6 +3,8 @@ decisions, the open turn and the queue, exactly as they were journaled."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import logging
 
 from atm4d.common.choices import REJECT_CODES
@@ -42,6 +44,12 @@ def recover(core: NmContext, state: JournalState) -> None:
                 core.committed.pop(i)
                 core.commit_times.pop(i)
                 counts.pop(p.uav_id)
+                # the outcome's request is the re-plan's, as nm/replan.py makes it: the plan's own
+                # start, step and age (its previous force is not journaled: left out)
+                q = core.requests[p.uav_id]
+                q.request = dataclasses.replace(q.request, start_state=p.start_state, vehicle=p.vehicle,
+                                                prev_control_n=None, start_step=p.start_step, latest_step=None,
+                                                start_age_steps=p.start_age_steps)
         core.committed.extend(plans)
         core.commit_times.extend(times)
         for p, st in zip(plans, times):

@@ -499,6 +499,14 @@ def test_a_replaced_plan_survives_a_restart(tmp_path):
     try:
         assert nm2.version == 2 and [p.uav_id for p in nm2.committed] == ["a"]
         assert nm2.committed[0].start_step == new.start_step and nm2.outcomes["a"].plan.start_step == new.start_step
+        # the outcome is the re-plan's, request and plan: the restarted NM can write its plan file
+        out = nm2.outcomes["a"]
+        assert out.request.start_state == new.start_state and out.request.start_step == new.start_step
+        assert out.request.start_age_steps == new.start_age_steps == g.replan_age_steps > 0
+        from atm4d.common.outputs.planfile import run_from_dict, run_to_dict
+
+        back = run_from_dict(run_to_dict(nm2.result()))
+        assert back.outcomes[0].plan.start_age_steps == new.start_age_steps
     finally:
         nm2.stop()
 
