@@ -500,7 +500,7 @@ class _Swarm:
             except Exception as exc:
                 problems.append(f"cannot read the NM's plan file: {exc}")
         else:
-            problems.append("the NM wrote no plan file")
+            problems.append(f"the NM wrote no plan file ({nm_summary.get('plan_file_error', 'no reason given')})")
         journal_info = None
         if self.cmds.journal and wd.journal.exists():
             from atm4d.nm import read_journal
