@@ -358,17 +358,9 @@ def deviation_covariances(vehicle: Vehicle, params: Params, n: int,
 
 
 def open_loop_covariance(vehicle: Vehicle, params: Params, steps: int) -> np.ndarray:
-    """Xi_steps (6 x 6) of the open-loop deviation from an exact start: sum_{tau<steps} Phi^tau Q Phi^tau^T."""
-    dt = params.planning.dt_s
-    phi = 1.0 - vehicle.air_resistance
-    eye = np.eye(3)
-    a = np.block([[eye, dt * eye], [np.zeros((3, 3)), phi * eye]])
-    m = np.vstack([0.5 * dt * dt * eye, dt * eye]) * np.sqrt(np.asarray(vehicle.noise_variances_m2_s4))[None, :]
-    xi = np.zeros((6, 6))
-    for _ in range(int(steps)):
-        xi += m @ m.T
-        m = a @ m
-    return xi
+    """Xi_steps (6 x 6) of the open-loop deviation from an exact start: sum_{tau<steps} Phi^tau Q Phi^tau^T
+    (the closed loop's sum with K = 0)."""
+    return deviation_covariances(vehicle, params, int(steps), gain=np.zeros((3, 6)))[0][int(steps)]
 
 
 def d_min_m(vehicle_i: Vehicle, vehicle_j: Vehicle, params: Params) -> float:

@@ -126,3 +126,16 @@ def test_monte_carlo_draws_an_aged_start_from_its_error():
     _, exact = _plan(params, 0)
     same = montecarlo.monte_carlo([exact], params, runs=4000, seed=3)
     assert np.array_equal(same.outside_per_step, montecarlo.monte_carlo([exact], params, runs=4000, seed=3).outside_per_step)
+
+
+@pytest.mark.parametrize("params", [OPEN, CLOSED], ids=["open", "closed"])
+@pytest.mark.parametrize("age", [1, 3])
+def test_monte_carlo_draws_a_start_of_one_steps_error_whose_covariance_is_singular(params, age):
+    """One step's noise moves a state in 3 of its 6 directions: the start's covariance is then
+    singular, and the drawn starts still have it."""
+    _, aged = _plan(params, age)
+    cov = montecarlo._start_covariance(aged, params)
+    root = montecarlo._square_root(cov)
+    np.testing.assert_allclose(root @ root.T, cov, rtol=1e-9, atol=1e-15)
+    res = montecarlo.monte_carlo([aged], params, runs=2000, seed=1)
+    assert res.runs == 2000 and not res.bound_exceeded

@@ -454,8 +454,7 @@ def monte_carlo(
             radii[:, k] = safety_radii_m(p.vehicle, params, n_steps, p.start_age_steps)
     # a start predicted with the error of `start_age_steps` of flight (a re-plan in flight) is
     # drawn about the plan's start with that error's covariance; an exact start is not drawn
-    aged = [(k, np.linalg.cholesky(_start_covariance(p, params) + 1e-18 * np.eye(6)))
-            for k, p in enumerate(plans) if p.start_age_steps > 0]
+    aged = [(k, _square_root(_start_covariance(p, params))) for k, p in enumerate(plans) if p.start_age_steps > 0]
     # the per-UAV arrays on the step line (copies of the rows, so a common start reads the same numbers)
     at_s, at_k = np.nonzero(moving[:n_line])
     ctrl_line = np.zeros((n_line, n_uav, 6))  # Gamma u of the force applied from s to s + 1
@@ -510,8 +509,8 @@ def monte_carlo(
         c = min(chunk, runs - done)
         # a UAV waits at its start state until it departs, and keeps its last one after its row T
         x = np.broadcast_to(x0[:, None, :], (n_uav, c, 6)).copy()
-        for k, chol in aged:
-            x[k] += rng.standard_normal((c, 6)) @ chol.T
+        for k, root in aged:
+            x[k] += rng.standard_normal((c, 6)) @ root.T
         prev: list = [None] * n_uav  # applied force of the previous step, closed-loop UAVs
         run_min2 = np.full((n_pairs, c), np.inf)
         entered = np.zeros((n_uav, c), dtype=bool)
@@ -639,6 +638,12 @@ def _start_covariance(plan: UavPlan, params: Params) -> np.ndarray:
     if plan.uncertainty == "closed_loop":
         return deviation_covariances(plan.vehicle, params, age, gain=plan.feedback_gain)[0][age]
     return open_loop_covariance(plan.vehicle, params, age)
+
+
+def _square_root(cov: np.ndarray) -> np.ndarray:
+    """L with L L^T = ``cov`` for a covariance that may be singular (one step's noise has rank 3)."""
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    return v * np.sqrt(np.clip(w, 0.0, None))[None, :]
 
 
 def _obstacle_steps(plans: Sequence[UavPlan], params: Params, n_steps: int) -> list | None:
