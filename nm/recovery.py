@@ -4,7 +4,6 @@ decisions, the open turn and the queue, exactly as they were journaled."""
 from __future__ import annotations
 
 import dataclasses
-
 import logging
 
 from atm4d.common.choices import REJECT_CODES
