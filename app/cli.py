@@ -689,6 +689,7 @@ def main(argv: list[str] | None = None) -> int:
         _err(str(exc))
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
+        contract.ignore_stop_signals()  # stopped and cleaned up: the exit code is decided
         _err(contract.interrupted_text())
         return contract.interrupted_exit_code()
     except BrokenPipeError:

@@ -388,6 +388,7 @@ def test_the_lead_learns_in_steps_how_long_simulated_faults_hold_a_submission_ba
     _announce(nm, nm.live.step, [])
     _announce(nm, nm.live.step, [])  # the submission arrives two steps after its grant: too late
     assert nm.live.turn_steps[-1] == 2 and live._lead(nm) == 3
+    bus.wait_idle()  # (the grants that followed are delivered)
     later = [m for m in spy.of(P.Grant) if m.turn > g.turn]
     assert later and all(m.window[0] >= m.clock_step + 3 for m in later)
 

@@ -176,6 +176,16 @@ def raise_on_stop_signals() -> None:
         signal.signal(sig, _raise_interrupt)
 
 
+def ignore_stop_signals() -> None:
+    """From now on the stop signals do nothing: for a command that has stopped everything it
+    started and decided its exit code, so that a signal arriving while the interpreter exits
+    cannot turn that exit into a death by signal. Main thread only."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in handled_stop_signals():
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def on_stop_signals(callback: Callable[[signal.Signals], None]) -> None:
     """A process that ends by itself when asked (the NM, an agent): ``callback(sig)`` on each stop
     signal instead of an exception. Main thread only."""
