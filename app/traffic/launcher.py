@@ -261,12 +261,13 @@ def run_traffic(scenario: Any, *, rate_per_min: float | None = None, duration_s:
         raise ConfigError("--fault: a delay in steps is the simulated clock's (--clock sim)")
     from atm4d.common.obstacles import zone_obstacles
 
+    session_steps = math.ceil(duration_s / dt - 1e-9)
     for step, zone in zones:
         if clock != "sim":
             raise ConfigError("--zone-at: a zone is published at a step of the simulated clock (--clock sim)")
         zone_obstacles(zone, f"--zone-at {step}")
-        if step >= math.ceil(duration_s / dt - 1e-9):
-            raise ConfigError(f"--zone-at {step}: the session's last step is {math.ceil(duration_s / dt - 1e-9) - 1}")
+        if step >= session_steps:
+            raise ConfigError(f"--zone-at {step}: the session's last step is {session_steps - 1}")
     ids_of = [str(z["id"]) for _, z in zones]
     if len(set(ids_of)) != len(ids_of):
         raise ConfigError(f"--zone-at: zone ids must differ, got {ids_of}")
