@@ -48,7 +48,7 @@ from atm4d.common.wire import protocol as P
 from atm4d.nm import replan, zones
 from atm4d.nm.admission import pad_book
 from atm4d.nm.conformance import ConformanceMonitor, FlownSeparation
-from atm4d.nm.state import AirspaceClock, LiveEntry, NmContext, SimClock, SimState
+from atm4d.nm.state import AirspaceClock, LiveEntry, NmContext, SimClock, SimState, percentile
 
 log = logging.getLogger("atm4d.nm")
 
@@ -78,13 +78,6 @@ def too_late(plan: UavPlan, clock_step: int) -> bool:
     return plan.start_step <= clock_step
 
 
-def _pct(values: Sequence[float], q: float) -> float:
-    if not values:
-        return math.nan
-    v = sorted(values)
-    return float(v[min(len(v) - 1, max(0, math.ceil(q * len(v)) - 1))])
-
-
 def summary(entries: dict[str, LiveEntry], outcomes: dict[str, Any], dt_s: float, step_wall_s: float) -> dict:
     """Figures of a live session from its per-request entries and the NM's outcomes."""
     admitted = [u for u, o in outcomes.items() if o.admitted and u in entries]
@@ -100,10 +93,10 @@ def summary(entries: dict[str, LiveEntry], outcomes: dict[str, Any], dt_s: float
     return {"requests": len(entries), "admitted": len(admitted),
             "admitted_after_delay": sum(1 for d in delays if d > 0),
             "admitted_unproven": sum(1 for u in admitted if entries[u].unproven),
-            "delay_s": {"p50": _pct(delays, 0.5), "p95": _pct(delays, 0.95), "max": max(delays, default=math.nan)},
+            "delay_s": {"p50": percentile(delays, 0.5), "p95": percentile(delays, 0.95), "max": max(delays, default=math.nan)},
             "rejected": rejected, "late_regrants": sum(e.lates for e in entries.values()),
             "undecided_regrants": sum(e.undecided for e in entries.values()),
-            "decision_latency_s": {"p50": _pct(latency, 0.5), "p95": _pct(latency, 0.95),
+            "decision_latency_s": {"p50": percentile(latency, 0.5), "p95": percentile(latency, 0.95),
                                    "max": max(latency, default=math.nan)},
             "step_wall_s": step_wall_s}
 
@@ -375,21 +368,7 @@ def on_request(core: NmContext, uid: str) -> tuple[str, str] | None:
 
 
 def _lead(core: NmContext) -> int:
-    """Steps a grant leaves before its earliest departure: ``lead_s``, or -- once turns have been
-    timed -- 1.5 x the 90th percentile of the last :data:`~atm4d.nm.state.TURN_WINDOW` turns
-    (grant to submission), if that is longer: a lead shorter than a turn makes every plan late.
-    On the wall clock turns are timed in wall seconds; on the simulated clock in its steps (a
-    planning latency of its own, plus what simulated faults hold a submission back), so the
-    lead, like everything there, depends on the seed and the scenario only."""
-    if core.live.sim is not None:
-        lead = core.live.clock.latency_steps
-        if core.live.turn_steps:
-            lead = max(lead, math.ceil(1.5 * _pct(list(core.live.turn_steps), 0.9) - 1e-9))
-        return lead
-    lead_s = core.cfg.live.lead_s
-    if core.live.turn_times:
-        lead_s = max(lead_s, 1.5 * _pct(list(core.live.turn_times), 0.9))
-    return core.live.clock.lead_steps(lead_s)
+    return core.live.lead_steps(core.cfg.live.lead_s)
 
 
 def turn_took(core: NmContext, seconds: float, granted_step: int = -1) -> None:
@@ -633,7 +612,7 @@ def snapshot(core: NmContext) -> dict[str, Any]:
     out.update(clock_step=core.live.step, time_scale=core.cfg.live.time_scale,
                mean_airborne=_mean_airborne(core),
                lead_steps=_lead(core), flown=core.live.flown.as_dict(),
-               turn_s={"p50": _pct(core.live.turn_log, 0.5), "p95": _pct(core.live.turn_log, 0.95),
+               turn_s={"p50": percentile(core.live.turn_log, 0.5), "p95": percentile(core.live.turn_log, 0.95),
                        "max": max(core.live.turn_log, default=math.nan)},
                turns_within_step=(_share_within(core.live.turn_log, core.live.clock.step_wall_s)
                                   if core.live.sim is None else math.nan),  # (a simulated step has no wall length)

@@ -3,8 +3,10 @@ by the same path, a UAV whose committed plan enters a zone published later: :mod
 
 When :mod:`atm4d.nm.conformance` flags a UAV at absolute step ``s`` with the measured state
 ``x_s``, the NM (not the UAV: it knows the clock, the committed plan and the telemetry) predicts
-where the UAV will be at ``s1 = clock + lead`` if it keeps flying its policy -- the noise-free
-closed loop (or open loop) from ``x_s`` (:func:`predict`) -- and grants the UAV a priority turn:
+where the UAV will be at ``s1 = clock + lead`` (the grants' lead,
+:meth:`~atm4d.nm.state.LiveState.lead_steps`, doubled for each late try) if it keeps flying its
+policy -- the noise-free closed loop (or open loop) from ``x_s`` (:func:`predict`) -- and grants
+the UAV a priority turn:
 plan from that state, departing at ``s1``, against every *other* plan still in the air. The
 submission is rebuilt from the NM's own start state and re-validated like any other; committed,
 it *replaces* the UAV's plan from ``s1`` on (the agent switches at ``s1``, from wherever it
@@ -80,7 +82,7 @@ def grant_next(core: NmContext) -> bool:
             core.live.replans.pop(uid)
             continue
         plan = o.plan
-        lead = core.live.clock.lead_steps(core.cfg.live.lead_s) * (2 ** ticket.tries)
+        lead = core.live.lead_steps(core.cfg.live.lead_s) * (2 ** ticket.tries)
         s1 = max(core.live.step + lead, ticket.step)  # (a UAV not yet flown keeps its departure)
         from atm4d.common.planning.timeline import last_present_step
 

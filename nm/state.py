@@ -162,6 +162,34 @@ class LiveState:
     zones_taken: dict[str, dict[str, Any]] = field(default_factory=dict)  # zone id -> its table
     zones_added: tuple[Obstacle, ...] = ()
 
+    def lead_steps(self, lead_s: float) -> int:
+        """Steps a grant -- a request's or a re-plan's -- leaves before its earliest departure,
+        and so the step from which a zone published now binds: ``lead_s`` (on the simulated
+        clock ``Planning.latency_steps``), or -- once turns have been timed -- 1.5 x the 90th
+        percentile of the last :data:`TURN_WINDOW` turns (grant to submission), if that is
+        longer: a lead shorter than a turn makes every plan late. On the wall clock turns are
+        timed in wall seconds; on the simulated clock in its steps (a planning latency of its
+        own, plus what simulated faults hold a submission back), so the lead, like everything
+        there, depends on the seed and the scenario only."""
+        if self.clock is None:
+            raise RuntimeError("the live service's clock has not started")
+        if self.sim is not None:
+            lead = self.clock.latency_steps
+            if self.turn_steps:
+                lead = max(lead, math.ceil(1.5 * percentile(list(self.turn_steps), 0.9) - 1e-9))
+            return lead
+        if self.turn_times:
+            lead_s = max(lead_s, 1.5 * percentile(list(self.turn_times), 0.9))
+        return self.clock.lead_steps(lead_s)
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q`` quantile of ``values`` by the nearest rank (NaN for none)."""
+    if not values:
+        return math.nan
+    v = sorted(values)
+    return float(v[min(len(v) - 1, max(0, math.ceil(q * len(v)) - 1))])
+
 
 class NmContext(Protocol):
     """What the NM's helper modules use of the core: its configuration and records, the state

@@ -12,7 +12,7 @@ recipe (:func:`~atm4d.common.obstacles.zone_obstacles`).
 A copy of a zone taken (the same id and table, signed anew) changes nothing; another zone under
 a taken id is refused. A zone taken at step ``s`` (its ``step``, held until the clock reaches it, or the clock's step
 when it came) **takes effect at** ``e = s + lead``, the first step a re-plan granted now can
-depart at (``Planning.latency_steps`` on the simulated clock): before ``e`` nothing already
+depart at (the grants' lead, :meth:`~atm4d.nm.state.LiveState.lead_steps`): before ``e`` nothing already
 committed can be changed. Its obstacles' windows are clipped to start at ``e`` and added to the
 airspace the NM plans and validates against (``core.params``, which every later grant carries),
 so the plan file's ``airspace.obstacles`` lists them as they bind and the committed plans can
@@ -99,7 +99,7 @@ def apply(core: NmContext, zone: P.Zone) -> None:
     if core.live.zones_taken.get(zone.zone_id) == dict(zone.zone):
         core.stats.counters.count_dropped("zone_copy")  # the launcher's copy of a step's zone: in already
         return
-    lead = core.live.clock.lead_steps(core.cfg.live.lead_s)
+    lead = core.live.lead_steps(core.cfg.live.lead_s)
     start = effective(zone, step) + lead
     try:
         obstacles = clipped(zone_obstacles(dict(zone.zone), f"zone {zone.zone_id!r}"), start)

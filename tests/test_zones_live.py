@@ -87,7 +87,7 @@ def test_a_zone_over_a_committed_path_re_plans_it_clear_and_the_plan_file_holds_
         ev = [e for e in nm.events if e["kind"] == "zone_published"]
         assert len(ev) == 1 and ev[0]["replans"] == ["a"] and ev[0]["obstacles"] == ["TWR"]
         start = ev[0]["effective_step"]
-        assert start == nm.live.step + nm.live.clock.lead_steps(nm.cfg.live.lead_s)
+        assert start == nm.live.step + nm.live.lead_steps(nm.cfg.live.lead_s)
         tower = next(ob for ob in nm.params.airspace.obstacles if ob.id == "TWR")
         assert tower.active_steps[0] == start and tower.source == "zone PROHIBITED"
         assert any(v.kind == "obstacle" and "'TWR'" in v.detail for v in nm.validate([old], []))
@@ -111,6 +111,29 @@ def test_a_zone_over_a_committed_path_re_plans_it_clear_and_the_plan_file_holds_
         replans = [e for e in nm.events if e["kind"] == "replan_replanned"]
         assert [(e["uav_id"], e["cause"]) for e in replans] == [("a", "zone TWR")]
         assert nm.snapshot()["live"]["zones"][0]["zone_id"] == "TWR"
+    finally:
+        nm.stop()
+
+
+def test_a_zone_binds_and_its_re_plans_are_granted_at_the_lead_the_turns_have_taught():
+    """Turns that took 4 s teach the NM a 6 s lead (1.5 x their 90th percentile); a zone
+    published then binds from the step a re-plan granted now can depart at, that lead away, and
+    the re-plan's grant allows no earlier departure (the base lead, 2 s, would make it late)."""
+    bus, spy, clock, nm = _nm()
+    try:
+        old = _commit_a(bus, spy, nm)
+        nm.live.turn_times.extend([4.0] * 5)
+        base = nm.live.clock.lead_steps(nm.cfg.live.lead_s)
+        learned = nm.live.lead_steps(nm.cfg.live.lead_s)
+        assert (base, learned) == (2, 6)
+        _publish(bus, nm, TOWER)
+        ev = [e for e in nm.events if e["kind"] == "zone_published"]
+        assert len(ev) == 1 and ev[0]["replans"] == ["a"]
+        start = ev[0]["effective_step"]
+        assert start == nm.live.step + learned
+        g = spy.of(P.Grant, "a")[-1]
+        assert g.replan_state is not None and g.window == (max(start, old.start_step),) * 2
+        assert g.window[0] >= nm.live.step + learned
     finally:
         nm.stop()
 
