@@ -216,10 +216,14 @@ def on_arrivals(core: NmContext, msg: P.Arrivals) -> None:
 
 def _gone(core: NmContext) -> list[str]:
     """The UAVs that left the airspace since the last Clock message: rejected, landed, or lost
-    after their decision (sorted: the order of a step's events is not the network's)."""
-    sim = core.live.sim
+    after their decision (sorted: the order of a step's events is not the network's). One with a
+    sample held by a fault is not gone before that sample's step: an agent leaves the step after
+    its landing sample, which a fault may hold, and whether its token is gone before the sample's
+    step is the machine's (the session could then end without the sample)."""
+    sim, held = core.live.sim, core.held
     out = [u for u in core.requests if u not in sim.gone and u in core.outcomes
-           and (not core.outcomes[u].admitted or u in core.live.flown.landed or u in core.lost)]
+           and (not core.outcomes[u].admitted or u in core.live.flown.landed or u in core.lost)
+           and not (held is not None and held.holds_telemetry_of(u))]
     return sorted(out)
 
 

@@ -75,6 +75,10 @@ class FaultHold:
     def holds_submission(self, uav_id: str, turn: int) -> bool:
         return f"submission|{uav_id}|{turn}" in self.held
 
+    def holds_telemetry_of(self, uav_id: str) -> bool:
+        """Whether a telemetry sample of ``uav_id`` is held for a later step."""
+        return any(i.startswith(f"telemetry|{uav_id}|") for i in self.held)
+
     def held_sample_step(self, uav_id: str, plan_start: int) -> int:
         """The latest absolute step of a held sample of ``uav_id`` (-1 if none)."""
         steps = [plan_start + m.step for i, (_, _, m) in self.held.items()

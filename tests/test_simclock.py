@@ -173,6 +173,34 @@ def test_a_turn_slower_than_its_grant_deadline_is_not_ended_on_the_simulated_clo
     assert wall.turn_wait_s == wall.grant_deadline_s
 
 
+def test_a_uav_whose_landing_sample_a_fault_holds_is_not_gone_before_the_sample_is_in():
+    """The agent leaves the step after its landing sample; a fault holds that sample two steps.
+    Were the UAV gone with its token, the session could end before the sample's step (how soon the
+    token goes is the machine's): it is gone only once the sample is in, and it counts as landed."""
+    faults = SimFaults([parse_fault_spec("atm4d/telemetry/*:delay=2steps")], seed=0, dt_s=DWELL.planning.dt_s)
+    bus, spy, nm, clock = _driven_sim_nm(sim_faults=faults)
+    _announce(nm, 0, ["a"])
+    _send(bus, nm, "req", "a", P.Request.from_uav_request(A, 1))
+    g = spy.of(P.Grant, "a")[-1]
+    res = planner.plan_distributed(dataclasses.replace(A, start_step=g.window[0]), [], DWELL)
+    _send(bus, nm, "plan", "a", P.submission_from_result("a", 2, g.turn, nm.version, res))
+    plan = nm.outcomes["a"].plan
+    assert plan.start_step == nm.live.step == 1
+    for k in range(3):  # every sample held two steps: no step waits for it
+        _announce(nm, nm.live.step, [])
+        x = tuple(plan.mean_states[k])
+        _send(bus, nm, "telemetry", "a", P.Telemetry("a", 3 + k, k, float(k), x, x, done=k == 2))
+    assert nm.live.step == 4 and "a" not in nm.live.flown.landed and nm.held.holds_telemetry_of("a")
+    nm.handle_liveliness(P.key("alive", "a"), False)  # its agent has left
+    _announce(nm, 4, [])
+    bus.wait_idle()
+    assert nm.live.step == 5 and spy.of(P.Clock)[-1].gone == ()  # its landing sample is due at step 5
+    assert nm.live.flown.landed == {"a": 3} and not nm.held.holds_telemetry_of("a")  # released at step 5
+    _announce(nm, 5, [])
+    bus.wait_idle()
+    assert spy.of(P.Clock)[-1].step == 6 and spy.of(P.Clock)[-1].gone == ("a",)
+
+
 def test_a_rejected_or_landed_uav_is_announced_gone_at_the_next_step():
     bus, spy, nm, clock = _driven_sim_nm()
     _announce(nm, 0, ["a"])
