@@ -68,9 +68,8 @@ def _slots(plan_file):
 @pytest.mark.parametrize("faults", [[], ["--fault", "atm4d/**:delay=0.5..2.0,drop=0.1"]], ids=["quiet", "faults"])
 def test_a_session_on_the_simulated_clock_gives_the_same_outcome_twice(tmp_path, faults):
     """The simulated clock (the default): the same admissions, windows, slots, plans and figures in
-    two runs, with faults in simulated time too. Under faults the mean airborne is left out: a
-    sample held by a fault at the session's end may or may not be counted before the NM stops
-    (docs/live.md)."""
+    two runs, with faults in simulated time too (a UAV whose landing sample a fault holds stays in
+    the airspace until that sample's step: docs/live.md)."""
     from atm4d.common.outputs.plandiff import plan_differences
 
     a, fa = _sim_session(tmp_path, "a", *faults)
@@ -78,7 +77,7 @@ def test_a_session_on_the_simulated_clock_gives_the_same_outcome_twice(tmp_path,
     assert _slots(a) == _slots(b)
     assert plan_differences(json.loads(a.read_text()), json.loads(b.read_text())) == []
     same = ("requests", "admitted", "rejected", "delay_s", "late_regrants", "landed",
-            "skipped_no_free_pad", "deterministic") + (() if faults else ("mean_airborne",))
+            "skipped_no_free_pad", "deterministic", "mean_airborne", "peak_airborne")
     assert {k: fa[k] for k in same} == {k: fb[k] for k in same}
     assert fa["deterministic"] and fa["clock"] == "sim" and fa["real_time_factor"] > 0
     assert fa["admitted"] >= 1 and fa["collisions"] == 0
