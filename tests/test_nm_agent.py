@@ -325,14 +325,25 @@ def test_agent_without_nm_times_out_with_error() -> None:
 
 
 def test_agent_drops_malformed_and_foreign_messages() -> None:
+    """Junk on the agent's keys after its request: the agent drops it and is admitted. Its solve
+    waits until the junk is counted, so no run can end before the junk is handled."""
     bus = InMemoryBus()
     nm_t = bus.transport("nm")
     nm = NmCore(nm_t, NmConfig(PARAMS, expect=1), signer=SIGNER)
     junk = bus.transport("junk")
+    core = None
+
+    def after_the_junk(req, committed, params, choice=None, **kw):
+        deadline = time.monotonic() + 10
+        while (core.counters.rejected.get("foreign"), core.counters.rejected.get("unsigned")) != (1, 2) \
+                and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return plan_distributed(req, committed, params, choice=choice)
+
     try:
         nm.start()
         tx = bus.transport("a")
-        core = AgentCore(tx, REQS[0], params=PARAMS, fly=False, nm_key=NM_KEY)
+        core = AgentCore(tx, REQS[0], params=PARAMS, fly=False, nm_key=NM_KEY, planner=after_the_junk)
         out: dict = {}
         th = threading.Thread(target=lambda: out.setdefault("res", core.run(60)), daemon=True)
         th.start()
