@@ -7,7 +7,8 @@ names as a command; every other module and name of the package is the NM's own.
 """
 
 from atm4d.nm.config import LiveConfig
-from atm4d.nm.flags import add_live_clock_args, add_nm_args, fallback_after, live_clock_config
+from atm4d.nm.flags import add_live_clock_args, add_nm_args, fallback_after, live_clock_config, live_config
 from atm4d.nm.journal import read_journal
 
-__all__ = ["LiveConfig", "add_live_clock_args", "add_nm_args", "fallback_after", "live_clock_config", "read_journal"]
+__all__ = ["LiveConfig", "add_live_clock_args", "add_nm_args", "fallback_after", "live_clock_config", "live_config",
+           "read_journal"]

@@ -26,8 +26,10 @@ def add_live_clock_args(p: argparse.ArgumentParser, clock: str = "wall") -> None
                    help="live, --clock wall only: wall seconds per second of the airspace clock (default 1: real "
                         "time; 0.05 runs a 1 s step in 50 ms but leaves planning 20x less of a step); refused "
                         "with --clock sim, whose steps take what their decisions take")
-    p.add_argument("--lead", type=float, default=1.0, metavar="SEC",
-                   help="live: wall time a grant leaves for planning before the earliest departure it allows")
+    p.add_argument("--lead", type=float, default=None, metavar="SEC",
+                   help="live, --clock wall only: wall time a grant leaves for planning before the earliest "
+                        "departure it allows (default 1); refused with --clock sim, whose lead is "
+                        "planning.latency_steps")
     p.add_argument("--turn-budget", type=float, default=None, metavar="SEC",
                    help="live: wall seconds an agent may plan in one turn (sent in the grant; default: a share of "
                         "the grant's deadline); a turn that ends undecided within it is granted again later")
@@ -40,8 +42,9 @@ def add_live_clock_args(p: argparse.ArgumentParser, clock: str = "wall") -> None
                         "which the UAV's obstacle-free plan keeps clear of every committed plan -- a safe departure, "
                         "maybe later than the earliest feasible one; 'never': the turn ends undecided")
     p.add_argument("--parallel-turns", type=int, default=1, metavar="K",
-                   help="live: turns open at once (default 1, Eq. 17's one at a time); above 1 a plan made "
-                        "against an older committed set is committed only if it still passes the validator")
+                   help="live, --clock wall only above 1: turns open at once (default 1, Eq. 17's one at a time); "
+                        "above 1 a plan made against an older committed set is committed only if it still passes "
+                        "the validator")
 
 
 #: LiveConfig field -> the flag of add_live_clock_args that sets it (for the messages of a refusal)
@@ -67,21 +70,39 @@ def live_clock_config(args: argparse.Namespace, **more):
     """The :class:`atm4d.nm.config.LiveConfig` of the flags of :func:`add_live_clock_args` (and
     ``more`` fields); ConfigError naming the flag that is wrong."""
     from atm4d.common.errors import ConfigError
-    from atm4d.nm.config import LiveConfig
 
     fields = {f: getattr(args, flag[2:].replace("-", "_")) for f, flag in LIVE_CLOCK_FLAGS.items()}
-    if fields["time_scale"] is None:
-        fields["time_scale"] = 1.0
-    elif fields["clock"] == "sim":
-        raise ConfigError("--time-scale sets the pace of the wall clock; with --clock sim a step takes what its "
-                          "decisions take (use --clock wall to run on a scaled wall clock)")
     try:
-        return LiveConfig(**fields, **more)
+        return live_config(**fields, **more)
     except ConfigError as exc:
         text = str(exc)
         for field, flag in LIVE_CLOCK_FLAGS.items():
             text = text.replace(f"live.{field}", flag)
-        raise ConfigError(text) from None
+        raise ConfigError(text.replace("choose the wall clock", "use --clock wall")) from None
+
+
+def live_config(clock: str, time_scale: float | None = None, lead_s: float | None = None, **fields):
+    """The :class:`atm4d.nm.config.LiveConfig` of a live session's choices (``time_scale`` and
+    ``lead_s`` None: the wall clock's defaults). ConfigError for what the simulated clock does not
+    take, as each would make the outcome the machine's: a time scale or a lead in wall seconds,
+    and several turns at once (committed in the order their plans come in)."""
+    from atm4d.common.errors import ConfigError
+    from atm4d.nm.config import LiveConfig
+
+    if clock == "sim":
+        if time_scale is not None:
+            raise ConfigError("live.time_scale sets the pace of the wall clock; on the simulated clock a step takes "
+                              "what its decisions take (choose the wall clock to run on a scaled wall clock)")
+        if lead_s is not None:
+            raise ConfigError("live.lead_s is wall time a grant leaves for planning; on the simulated clock the "
+                              "lead is planning.latency_steps, longer once turns have taught it (choose the wall "
+                              "clock for a lead in seconds)")
+        if fields.get("parallel_turns", 1) != 1:
+            raise ConfigError("live.parallel_turns above 1 commits turns in the order their plans come in, which is "
+                              "the machine's; the simulated clock opens one turn at a time (choose the wall clock "
+                              "for several)")
+    return LiveConfig(clock=clock, time_scale=1.0 if time_scale is None else time_scale,
+                      lead_s=1.0 if lead_s is None else lead_s, **fields)
 
 
 def add_nm_args(p: argparse.ArgumentParser) -> None:

@@ -38,7 +38,7 @@ def cmd_traffic(args: Any) -> int:
         res = run_traffic(args.scenario, rate_per_min=args.rate, duration_s=args.duration, time_scale=clock.time_scale,
                           clock=clock.clock,
                           seed=args.seed or 0, max_delay_s=args.max_delay, max_agents=args.max_agents,
-                          lead_s=args.lead, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
+                          lead_s=clock.lead_s, times_s=args.times, plant=args.plant, plant_share=args.plant_share, overrides=overrides_from_args(args) or None,
                           out=args.out, workdir=args.workdir, progress=err, record=args.record, pads=args.pads,
                           faults=faults, zones=zones,
                           nm_args=live_nm_args(variant=args.variant, formulation=args.formulation,

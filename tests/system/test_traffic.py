@@ -105,6 +105,8 @@ def test_on_the_simulated_clock_an_agent_started_ahead_exits_when_its_uav_is_tur
     (["--variant", "bound"], "--variant"),  # not a safe plan: never flown
     (["--turn-budget", "0"], "--turn-budget"),  # the live NM's flags: refused here, not by the NM process
     (["--parallel-turns", "0"], "--parallel-turns"),
+    (["--lead", "3"], "--lead is wall time"),  # the wall clock's, refused on the simulated clock (the default)
+    (["--parallel-turns", "2"], "the simulated clock opens one turn at a time"),
     (["--max-undecided", "-1"], "--max-undecided"),
     (["--fallback-after", "soon"], "--fallback-after"),
 ])
