@@ -545,8 +545,9 @@ def swarm(scenario: "Scenario | str | os.PathLike[str]", *, seed: int | None = N
 def traffic(scenario: "Scenario | str | os.PathLike[str]", *, rate_per_min: float | None = None,
             duration_s: float | None = None, seed: int = 0, faults: Sequence[Fault | str] = (),
             overrides: Mapping[str, object] | Iterable[str] | None = None, choice: ChoiceLike | None = None,
-            time_limit_s: float | None = None, times_s: Sequence[float] | None = None, time_scale: float = 1.0,
-            lead_s: float = 1.0, turn_budget_s: float | None = None, max_undecided: int = 3,
+            time_limit_s: float | None = None, times_s: Sequence[float] | None = None, clock: str = "sim",
+            time_scale: float | None = None, lead_s: float | None = None, turn_budget_s: float | None = None,
+            max_undecided: int = 3,
             fallback_after: int | None = 0, parallel_turns: int = 1, max_delay_s: float | None = None,
             max_agents: int = 32, pads: int | None = None, plant: str | None = None, plant_share: float | None = None,
             out: str | os.PathLike[str] | None = None, record: str | os.PathLike[str] | None = None,
@@ -571,9 +572,14 @@ def traffic(scenario: "Scenario | str | os.PathLike[str]", *, rate_per_min: floa
         live service plans with the dodecahedron polyhedron and offers no ``bound``.
     times_s : sequence of float, optional
         Request times instead of Poisson arrivals.
+    clock : {"sim", "wall"}
+        The airspace clock, as ``--clock`` (default ``"sim"``, as ``atm4d traffic``: steps in
+        lockstep, the same outcome on any machine; ``"wall"``: real time, scaled by ``time_scale``).
     time_scale, lead_s, turn_budget_s, max_undecided, fallback_after, parallel_turns :
         The live NM's clock and turns, as ``--time-scale``, ``--lead``, ``--turn-budget``,
         ``--max-undecided``, ``--fallback-after`` (None: never) and ``--parallel-turns``.
+        ``time_scale`` and ``lead_s`` (None: 1) and ``parallel_turns`` above 1 are the wall
+        clock's, refused with ``clock="sim"``.
     max_delay_s, max_agents, pads, plant, plant_share :
         As ``--max-delay``, ``--max-agents``, ``--pads``, ``--plant``, ``--plant-share``.
     out, record, workdir, progress :
@@ -594,10 +600,10 @@ def traffic(scenario: "Scenario | str | os.PathLike[str]", *, rate_per_min: floa
         raise ConfigError("the live service flies safe plans with the dodecahedron: choose the variant dodecahedron "
                           "or optimum and the polyhedron dodecahedron")
     specs = _fault_specs(faults)
-    from atm4d.nm import LiveConfig
+    from atm4d.nm import live_config
 
-    LiveConfig(time_scale=time_scale, lead_s=lead_s, turn_budget_s=turn_budget_s, max_undecided=max_undecided,
-               fallback_after=fallback_after, parallel_turns=parallel_turns)
+    live = live_config(_choice("clock", clock), time_scale, lead_s, turn_budget_s=turn_budget_s, max_undecided=max_undecided,
+                       fallback_after=fallback_after, parallel_turns=parallel_turns)
     for name, value in (("rate_per_min", rate_per_min), ("duration_s", duration_s)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
                                   or not math.isfinite(value) or value <= 0):
@@ -607,8 +613,9 @@ def traffic(scenario: "Scenario | str | os.PathLike[str]", *, rate_per_min: floa
     from atm4d.traffic.launcher import live_nm_args, run_traffic
 
     check_outputs(files=[("out", out), ("record", record)], dirs=[("workdir", workdir)])
-    res = run_traffic(sc, rate_per_min=rate_per_min, duration_s=duration_s, time_scale=time_scale, seed=sc.seed,
-                      max_delay_s=max_delay_s, max_agents=max_agents, lead_s=lead_s, times_s=times_s, plant=plant,
+    res = run_traffic(sc, rate_per_min=rate_per_min, duration_s=duration_s, time_scale=live.time_scale,
+                      clock=live.clock, seed=sc.seed, max_delay_s=max_delay_s, max_agents=max_agents,
+                      lead_s=live.lead_s, times_s=times_s, plant=plant,
                       plant_share=plant_share, out=out, workdir=workdir, progress=progress, record=record, pads=pads,
                       faults=specs, nm_args=live_nm_args(variant=plan_choice.variant, formulation=plan_choice.formulation,
                                                          turn_budget_s=turn_budget_s, max_undecided=max_undecided,

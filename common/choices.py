@@ -332,6 +332,7 @@ _BY_KIND: dict[str, tuple[str, ...]] = {
     "on_deadline": ON_DEADLINE,
     "figure_format": FIGURE_FORMATS,
     "reason": REASONS,
+    "clock": CLOCKS,
 }
 
 

@@ -184,7 +184,11 @@ def test_swarm_and_traffic_refuse_bad_input_before_any_process(monkeypatch):
         (lambda: atm4d.swarm("two_uav_demo", mode="both"), "mode must be one of"),
         (lambda: atm4d.swarm("two_uav_demo", fault_seed=-2), "seed must be an integer"),
         (lambda: atm4d.traffic("live_6_1", rate_per_min=-3), "rate_per_min must be a number > 0"),
-        (lambda: atm4d.traffic("live_6_1", time_scale=0), "time_scale"),
+        (lambda: atm4d.traffic("live_6_1", clock="wall", time_scale=0), "time_scale must be a finite number"),
+        (lambda: atm4d.traffic("live_6_1", time_scale=0.25), "time_scale sets the pace of the wall clock"),
+        (lambda: atm4d.traffic("live_6_1", lead_s=2.0), "lead_s is wall time"),
+        (lambda: atm4d.traffic("live_6_1", parallel_turns=2), "parallel_turns above 1"),
+        (lambda: atm4d.traffic("live_6_1", clock="fast"), "clock must be one of sim, wall"),
         (lambda: atm4d.traffic("live_6_1", choice=type("C", (), {"variant": "bound"})()), "dodecahedron"),
     ]:
         with pytest.raises(ConfigError, match=fragment):
@@ -269,9 +273,10 @@ def test_swarm_with_a_fault(tmp_path):
 
 @pytest.mark.slow
 def test_traffic_rows_one_per_request(tmp_path):
-    res = atm4d.traffic("paper_6_1", times_s=[0, 1, 3], duration_s=6, time_scale=0.25, lead_s=0.75,
+    res = atm4d.traffic("paper_6_1", times_s=[0, 1, 3], duration_s=6,
                         overrides=["safety.uncertainty=closed_loop", "safety.scope=dwell", "safety.dwell_steps=2"])
     assert res.ok, res.summary_lines()
+    assert res.summary()["clock"] == "sim" and res.summary()["deterministic"]  # the default, as atm4d traffic
     rows = res.rows()
     assert [r["request_time_s"] for r in rows] == [0, 1, 3] and len({r["uav"] for r in rows}) == 3
     assert all(r["status"] in ("flown", "rejected", "turned_away") for r in rows)
