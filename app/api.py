@@ -602,8 +602,8 @@ def traffic(scenario: "Scenario | str | os.PathLike[str]", *, rate_per_min: floa
     specs = _fault_specs(faults)
     from atm4d.nm import live_config
 
-    live = live_config(_choice("clock", clock), time_scale, lead_s, turn_budget_s=turn_budget_s, max_undecided=max_undecided,
-                       fallback_after=fallback_after, parallel_turns=parallel_turns)
+    live = live_config(_choice("clock", clock), time_scale, lead_s, turn_budget_s=turn_budget_s,
+                       max_undecided=max_undecided, fallback_after=fallback_after, parallel_turns=parallel_turns)
     for name, value in (("rate_per_min", rate_per_min), ("duration_s", duration_s)):
         if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
                                   or not math.isfinite(value) or value <= 0):
