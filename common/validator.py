@@ -357,12 +357,6 @@ def deviation_covariances(vehicle: Vehicle, params: Params, n: int,
     return xi, k_mat, terms[0]
 
 
-def open_loop_covariance(vehicle: Vehicle, params: Params, steps: int) -> np.ndarray:
-    """Xi_steps (6 x 6) of the open-loop deviation from an exact start: sum_{tau<steps} Phi^tau Q Phi^tau^T
-    (the closed loop's sum with K = 0)."""
-    return deviation_covariances(vehicle, params, int(steps), gain=np.zeros((3, 6)))[0][int(steps)]
-
-
 def d_min_m(vehicle_i: Vehicle, vehicle_j: Vehicle, params: Params) -> float:
     """d_min = d_i + d_j + s (Section 4.1)."""
     return vehicle_i.chassis_radius_m + vehicle_j.chassis_radius_m + params.safety.separation_m

@@ -78,7 +78,7 @@ def live_clock_config(args: argparse.Namespace, **more):
         text = str(exc)
         for field, flag in LIVE_CLOCK_FLAGS.items():
             text = text.replace(f"live.{field}", flag)
-        raise ConfigError(text.replace("choose the wall clock", "use --clock wall")) from None
+        raise ConfigError(text) from None
 
 
 def live_config(clock: str, time_scale: float | None = None, lead_s: float | None = None, **fields):
@@ -92,14 +92,14 @@ def live_config(clock: str, time_scale: float | None = None, lead_s: float | Non
     if clock == "sim":
         if time_scale is not None:
             raise ConfigError("live.time_scale sets the pace of the wall clock; on the simulated clock a step takes "
-                              "what its decisions take (choose the wall clock to run on a scaled wall clock)")
+                              "what its decisions take (use live.clock wall to run on a scaled wall clock)")
         if lead_s is not None:
             raise ConfigError("live.lead_s is wall time a grant leaves for planning; on the simulated clock the "
-                              "lead is planning.latency_steps, longer once turns have taught it (choose the wall "
-                              "clock for a lead in seconds)")
+                              "lead is planning.latency_steps, longer once turns have taught it (use live.clock "
+                              "wall for a lead in seconds)")
         if fields.get("parallel_turns", 1) != 1:
             raise ConfigError("live.parallel_turns above 1 commits turns in the order their plans come in, which is "
-                              "the machine's; the simulated clock opens one turn at a time (choose the wall clock "
+                              "the machine's; the simulated clock opens one turn at a time (use live.clock wall "
                               "for several)")
     return LiveConfig(clock=clock, time_scale=1.0 if time_scale is None else time_scale,
                       lead_s=1.0 if lead_s is None else lead_s, **fields)

@@ -105,6 +105,19 @@ def live_config(args: argparse.Namespace) -> Any:
     return cfg
 
 
+def _write_plans(nm: Any, path: str, note: str = "") -> str:
+    """Write the NM's plan file to ``path``; why it could not be written ("" when it was)."""
+    from atm4d.common.outputs.planfile import write_plan_file
+
+    try:
+        write_plan_file(nm.result(), path)
+    except Exception as exc:
+        log.error("could not write the plan file %s: %s", path, exc)
+        return f"{type(exc).__name__}: {exc}"
+    log.info("wrote %s%s", path, note)
+    return ""
+
+
 def run(args: argparse.Namespace) -> int:
     """Handler of ``atm4d nm`` (see the module docstring)."""
     setup_logging(args.verbose, "nm")
@@ -206,16 +219,8 @@ def run(args: argparse.Namespace) -> int:
             stop.wait(0.1)
         if nm.done.is_set():
             rc = NM_OK
-            if args.out:
-                try:
-                    from atm4d.common.outputs.planfile import write_plan_file
-
-                    write_plan_file(nm.result(), args.out)
-                    log.info("wrote %s", args.out)
-                except Exception as exc:
-                    log.error("could not write the plan file %s: %s", args.out, exc)
-                    plan_error = f"{type(exc).__name__}: {exc}"
-                    rc = NM_FAILED
+            if args.out and (plan_error := _write_plans(nm, args.out)):
+                rc = NM_FAILED
             linger_end = time.monotonic() + args.linger
             while nm.alive and not stop.is_set() and time.monotonic() < linger_end:
                 stop.wait(0.1)
@@ -225,15 +230,8 @@ def run(args: argparse.Namespace) -> int:
             nm.stop()
             rc = NM_OK if reason["signal"] is None else stopped_exit_code(reason["signal"])
             log.info("live service stopped (%s) at step %d", reason["why"] or "?", nm.live.step)
-            if args.out:
-                try:
-                    from atm4d.common.outputs.planfile import write_plan_file
-
-                    write_plan_file(nm.result(), args.out)
-                except Exception as exc:
-                    log.error("could not write the plan file %s: %s", args.out, exc)
-                    plan_error = f"{type(exc).__name__}: {exc}"
-                    rc = NM_FAILED
+            if args.out and (plan_error := _write_plans(nm, args.out)):
+                rc = NM_FAILED
         else:
             nm.stop()  # first: no decision after the stop (e.g. an agent "lost" because it was stopped too)
             if reason["signal"] is not None:
@@ -241,14 +239,7 @@ def run(args: argparse.Namespace) -> int:
             log.warning("stopped (%s) before all requests were decided; undecided: %s", reason["why"] or "?",
                         nm.undecided())
             if args.out:  # what was committed so far (decided UAVs only), never lost to a stop
-                try:
-                    from atm4d.common.outputs.planfile import write_plan_file
-
-                    write_plan_file(nm.result(), args.out)
-                    log.info("wrote %s with the %d decided request(s)", args.out, len(nm.outcomes))
-                except Exception as exc:
-                    log.error("could not write the plan file %s: %s", args.out, exc)
-                    plan_error = f"{type(exc).__name__}: {exc}"
+                plan_error = _write_plans(nm, args.out, f" with the {len(nm.outcomes)} decided request(s)")
         summary = {"rc": rc, "pid": os.getpid(), "wall_time_s": time.monotonic() - t0,
                    "peak_rss_mib": peak_rss_mib(), "stopped_by": reason["why"], **nm.snapshot()}
         if plan_error:

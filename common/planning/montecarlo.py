@@ -55,7 +55,7 @@ from atm4d.common.planning.tracking import applied_force
 from atm4d.common.params import Params
 from atm4d.common.types import UavPlan
 from atm4d.common.validator import (closed_loop_model, d_min_m, deviation_covariances, last_in_air_step,
-                                    open_loop_covariance, safety_radii_m)
+                                    safety_radii_m)
 
 
 @dataclass(frozen=True)
@@ -635,9 +635,8 @@ def monte_carlo(
 def _start_covariance(plan: UavPlan, params: Params) -> np.ndarray:
     """The covariance (6 x 6) of a start predicted ``plan.start_age_steps`` steps ahead under the plan's policy."""
     age = plan.start_age_steps
-    if plan.uncertainty == "closed_loop":
-        return deviation_covariances(plan.vehicle, params, age, gain=plan.feedback_gain)[0][age]
-    return open_loop_covariance(plan.vehicle, params, age)
+    gain = plan.feedback_gain if plan.uncertainty == "closed_loop" else np.zeros((3, 6))  # open loop: K = 0
+    return deviation_covariances(plan.vehicle, params, age, gain=gain)[0][age]
 
 
 def _square_root(cov: np.ndarray) -> np.ndarray:
